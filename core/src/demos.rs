@@ -1,0 +1,242 @@
+//! Demonstration files: expert episodes in safetensors, readable from Python
+//! with `safetensors.numpy.load_file` alone. The format is documented in
+//! docs/DEMOS.md; in short, per-step arrays concatenated over episodes
+//! (`observations`, `actions`, `next_observations`, `rewards`), per-episode
+//! `episode_lengths` and `terminated`, and metadata naming the environment and
+//! its spaces.
+
+use std::collections::HashMap;
+use std::path::Path;
+
+use crate::safetensors_io::{self, Array, TensorFile, TensorFileError};
+use crate::space::Space;
+use crate::trajectory::Segment;
+
+pub const FORMAT: &str = "irl-demos/1";
+
+#[derive(Debug, thiserror::Error)]
+pub enum DemoError {
+    #[error("demos: {0}")]
+    File(#[from] TensorFileError),
+    #[error("demos: {0}")]
+    Invalid(String),
+    #[error("demos: {path}: {source}")]
+    Io { path: String, source: std::io::Error },
+}
+
+#[derive(Clone, Debug, PartialEq)]
+pub struct Demos {
+    pub env_id: String,
+    pub observation_space: Space,
+    pub action_space: Space,
+    /// Whole episodes; `log_probs` are those of the demonstrator when known,
+    /// zeros otherwise.
+    pub episodes: Vec<Segment>,
+}
+
+impl Demos {
+    pub fn obs_dim(&self) -> usize {
+        self.observation_space.flat_dim()
+    }
+
+    pub fn num_steps(&self) -> usize {
+        self.episodes.iter().map(Segment::len).sum()
+    }
+
+    pub fn returns(&self) -> Vec<f64> {
+        self.episodes.iter().map(Segment::env_return).collect()
+    }
+
+    pub fn mean_return(&self) -> f64 {
+        let r = self.returns();
+        r.iter().sum::<f64>() / r.len().max(1) as f64
+    }
+
+    pub fn to_bytes(&self) -> Result<Vec<u8>, DemoError> {
+        let obs_dim = self.obs_dim();
+        let act_dim = self.action_space.flat_dim();
+        let n = self.num_steps();
+        let mut observations = Vec::with_capacity(n * obs_dim);
+        let mut next_observations = Vec::with_capacity(n * obs_dim);
+        let mut actions = Vec::with_capacity(n * act_dim);
+        let mut rewards = Vec::with_capacity(n);
+        let mut log_probs = Vec::with_capacity(n);
+        let mut lengths = Vec::with_capacity(self.episodes.len());
+        let mut terminated = Vec::with_capacity(self.episodes.len());
+        for ep in &self.episodes {
+            observations.extend_from_slice(&ep.observations);
+            next_observations.extend(ep.next_observations(obs_dim));
+            actions.extend_from_slice(&ep.actions);
+            rewards.extend_from_slice(&ep.env_rewards);
+            log_probs.extend_from_slice(&ep.log_probs);
+            lengths.push(ep.len() as i64);
+            terminated.push(ep.terminated as u8);
+        }
+        let discrete_actions: Vec<i64> = actions.iter().map(|a| *a as i64).collect();
+        let action_array = match self.action_space {
+            Space::Discrete { .. } => ("actions", vec![n], Array::I64(&discrete_actions)),
+            Space::Box { .. } => ("actions", vec![n, act_dim], Array::F32(&actions)),
+        };
+        let arrays = [
+            ("observations", vec![n, obs_dim], Array::F32(&observations)),
+            action_array,
+            ("next_observations", vec![n, obs_dim], Array::F32(&next_observations)),
+            ("rewards", vec![n], Array::F32(&rewards)),
+            ("log_probs", vec![n], Array::F32(&log_probs)),
+            ("episode_lengths", vec![lengths.len()], Array::I64(&lengths)),
+            ("terminated", vec![terminated.len()], Array::U8(&terminated)),
+        ];
+        let mut meta = HashMap::new();
+        meta.insert("format".to_string(), FORMAT.to_string());
+        meta.insert("env_id".to_string(), self.env_id.clone());
+        meta.insert("observation_space".to_string(), serde_json::to_string(&self.observation_space).expect("space serializes"));
+        meta.insert("action_space".to_string(), serde_json::to_string(&self.action_space).expect("space serializes"));
+        Ok(safetensors_io::encode(&arrays, meta)?)
+    }
+
+    /// Parses and fully validates a demo file: shapes consistent, every
+    /// number finite, every action inside the action space, at least one
+    /// episode, no empty episode.
+    pub fn from_bytes(bytes: &[u8]) -> Result<Self, DemoError> {
+        let file = TensorFile::parse(bytes)?;
+        let format = file.metadata("format")?;
+        if format != FORMAT {
+            return Err(DemoError::Invalid(format!("format '{format}' is not {FORMAT}")));
+        }
+        let parse_space = |key: &str| -> Result<Space, DemoError> {
+            serde_json::from_str(file.metadata(key)?).map_err(|e| DemoError::Invalid(format!("metadata '{key}': {e}")))
+        };
+        let observation_space = parse_space("observation_space")?;
+        let action_space = parse_space("action_space")?;
+        let env_id = file.metadata("env_id")?.to_string();
+        let obs_dim = observation_space.flat_dim();
+        let act_dim = action_space.flat_dim();
+
+        let (obs_shape, observations) = file.f32("observations")?;
+        let (_, lengths) = file.i64("episode_lengths")?;
+        let (_, terminated) = file.u8("terminated")?;
+        if lengths.is_empty() {
+            return Err(DemoError::Invalid("the file holds zero episodes".into()));
+        }
+        if terminated.len() != lengths.len() {
+            return Err(DemoError::Invalid(format!("terminated has {} entries for {} episodes", terminated.len(), lengths.len())));
+        }
+        if let Some(i) = lengths.iter().position(|l| *l <= 0) {
+            return Err(DemoError::Invalid(format!("episode {i} has length {}", lengths[i])));
+        }
+        let n: usize = lengths.iter().map(|l| *l as usize).sum();
+        if obs_shape != [n, obs_dim] {
+            return Err(DemoError::Invalid(format!(
+                "observations have shape {obs_shape:?}, expected [{n}, {obs_dim}] ({n} steps of the {obs_dim}-dim observation space)"
+            )));
+        }
+        let expect = |name: &str, shape: &[usize], want: &[usize]| -> Result<(), DemoError> {
+            if shape != want {
+                return Err(DemoError::Invalid(format!("{name} have shape {shape:?}, expected {want:?}")));
+            }
+            Ok(())
+        };
+        let actions: Vec<f32> = match action_space {
+            Space::Discrete { .. } => {
+                let (shape, a) = file.i64("actions")?;
+                expect("actions", &shape, &[n])?;
+                a.into_iter().map(|x| x as f32).collect()
+            }
+            Space::Box { .. } => {
+                let (shape, a) = file.f32("actions")?;
+                expect("actions", &shape, &[n, act_dim])?;
+                a
+            }
+        };
+        let (shape, next_observations) = file.f32("next_observations")?;
+        expect("next_observations", &shape, &[n, obs_dim])?;
+        let (shape, rewards) = file.f32("rewards")?;
+        expect("rewards", &shape, &[n])?;
+        let log_probs = match file.f32("log_probs") {
+            Ok((shape, lp)) => {
+                expect("log_probs", &shape, &[n])?;
+                lp
+            }
+            Err(_) => vec![0.0; n],
+        };
+
+        let mut episodes = Vec::with_capacity(lengths.len());
+        let mut start = 0usize;
+        for (i, len) in lengths.iter().enumerate() {
+            let len = *len as usize;
+            let end = start + len;
+            let episode = Segment {
+                env_index: 0,
+                observations: observations[start * obs_dim..end * obs_dim].to_vec(),
+                actions: actions[start * act_dim..end * act_dim].to_vec(),
+                log_probs: log_probs[start..end].to_vec(),
+                env_rewards: rewards[start..end].to_vec(),
+                final_observation: next_observations[(end - 1) * obs_dim..end * obs_dim].to_vec(),
+                terminated: terminated[i] != 0,
+                truncated: terminated[i] == 0,
+                starts_episode: true,
+            };
+            episode.validate(obs_dim, &action_space).map_err(|e| DemoError::Invalid(format!("episode {i}: {e}")))?;
+            episodes.push(episode);
+            start = end;
+        }
+        Ok(Self { env_id, observation_space, action_space, episodes })
+    }
+
+    pub fn load(path: &Path) -> Result<Self, DemoError> {
+        let bytes = std::fs::read(path).map_err(|source| DemoError::Io { path: path.display().to_string(), source })?;
+        Self::from_bytes(&bytes)
+    }
+
+    /// Writes atomically: a temporary file beside `path`, then a rename, so a
+    /// crash never leaves half a demo file.
+    pub fn save(&self, path: &Path) -> Result<(), DemoError> {
+        let bytes = self.to_bytes()?;
+        crate::write_atomically(path, &bytes).map_err(|source| DemoError::Io { path: path.display().to_string(), source })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn demos() -> Demos {
+        let ep = |len: usize, offset: f32| Segment {
+            env_index: 0,
+            observations: (0..len * 2).map(|i| i as f32 + offset).collect(),
+            actions: (0..len).map(|i| (i % 2) as f32).collect(),
+            log_probs: vec![-0.1; len],
+            env_rewards: vec![1.0; len],
+            final_observation: vec![99.0, 98.0],
+            terminated: offset == 0.0,
+            truncated: offset != 0.0,
+            starts_episode: true,
+        };
+        Demos {
+            env_id: "Test-v0".into(),
+            observation_space: Space::uniform_box(2, -1e3, 1e3),
+            action_space: Space::Discrete { n: 2 },
+            episodes: vec![ep(3, 0.0), ep(2, 0.5)],
+        }
+    }
+
+    #[test]
+    fn round_trip_keeps_everything() {
+        let d = demos();
+        let back = Demos::from_bytes(&d.to_bytes().unwrap()).unwrap();
+        assert_eq!(back, d);
+        assert_eq!(back.mean_return(), 2.5);
+    }
+
+    #[test]
+    fn rejects_empty_and_non_finite() {
+        let mut d = demos();
+        d.episodes.clear();
+        assert!(Demos::from_bytes(&d.to_bytes().unwrap()).unwrap_err().to_string().contains("zero episodes"));
+        let mut d = demos();
+        d.episodes[1].observations[0] = f32::NAN;
+        let err = Demos::from_bytes(&d.to_bytes().unwrap()).unwrap_err().to_string();
+        assert!(err.contains("episode 1") && err.contains("observations[0]"), "{err}");
+        assert!(Demos::from_bytes(b"\x08\0\0\0\0\0\0\0{}garbage").is_err());
+    }
+}

@@ -1,0 +1,131 @@
+//! Native environments and the registry that builds them from a gymnasium id
+//! and keyword options (the `[env]` table of a job file).
+
+pub mod cartpole;
+
+use serde_json::{Map, Value};
+
+use crate::env::{Env, EnvError, TimeLimit};
+use crate::space::Space;
+
+/// What `irl env list` shows about one registered environment.
+#[derive(Clone, Debug)]
+pub struct EnvInfo {
+    pub id: &'static str,
+    pub observation_space: Space,
+    pub action_space: Space,
+    pub max_episode_steps: Option<u32>,
+    /// Keyword options `make` accepts, besides `max_episode_steps`.
+    pub options: &'static [&'static str],
+}
+
+const IDS: &[&str] = &["CartPole-v1"];
+
+/// Every registered environment, as made with default options.
+pub fn list() -> Vec<EnvInfo> {
+    IDS.iter()
+        .map(|id| {
+            let env = make(id, &Map::new()).expect("registered envs build with defaults");
+            EnvInfo {
+                id,
+                observation_space: env.observation_space().clone(),
+                action_space: env.action_space().clone(),
+                max_episode_steps: env.max_episode_steps(),
+                options: options_of(id),
+            }
+        })
+        .collect()
+}
+
+fn options_of(id: &str) -> &'static [&'static str] {
+    match id {
+        "CartPole-v1" => &["sutton_barto_reward"],
+        _ => &[],
+    }
+}
+
+/// Builds environment `id` with keyword `options`, wrapped in its TimeLimit
+/// (overridable with the `max_episode_steps` option, as in `gymnasium.make`).
+pub fn make(id: &str, options: &Map<String, Value>) -> Result<Box<dyn Env>, EnvError> {
+    let known = options_of(id);
+    if !IDS.contains(&id) {
+        return Err(EnvError::UnknownEnv { id: id.into(), available: IDS.join(", ") });
+    }
+    let mut opts = Options { env: id, map: options };
+    for key in options.keys() {
+        if key != "max_episode_steps" && !known.contains(&key.as_str()) {
+            return Err(opts.bad(key, format!("unknown option; accepted: max_episode_steps, {}", known.join(", "))));
+        }
+    }
+    match id {
+        "CartPole-v1" => {
+            let sutton_barto = opts.bool("sutton_barto_reward", false)?;
+            let steps = opts.max_steps(cartpole::MAX_EPISODE_STEPS)?;
+            Ok(Box::new(TimeLimit::new(cartpole::CartPole::new(sutton_barto), steps)))
+        }
+        _ => unreachable!("id checked against IDS above"),
+    }
+}
+
+struct Options<'a> {
+    env: &'a str,
+    map: &'a Map<String, Value>,
+}
+
+impl Options<'_> {
+    fn bad(&mut self, option: &str, message: String) -> EnvError {
+        EnvError::BadOption { env: self.env.into(), option: option.into(), message }
+    }
+
+    fn bool(&mut self, key: &str, default: bool) -> Result<bool, EnvError> {
+        match self.map.get(key) {
+            None => Ok(default),
+            Some(Value::Bool(b)) => Ok(*b),
+            Some(other) => Err(self.bad(key, format!("expected true or false, got {other}"))),
+        }
+    }
+
+    fn max_steps(&mut self, default: u32) -> Result<u32, EnvError> {
+        match self.map.get("max_episode_steps") {
+            None => Ok(default),
+            Some(v) => match v.as_u64() {
+                Some(n) if n >= 1 && n <= u32::MAX as u64 => Ok(n as u32),
+                _ => Err(self.bad("max_episode_steps", format!("expected a positive integer, got {v}"))),
+            },
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn unknown_ids_and_options_are_named() {
+        let err = make("CartPole-v9", &Map::new()).err().unwrap().to_string();
+        assert!(err.contains("CartPole-v9") && err.contains("CartPole-v1"), "{err}");
+        let mut opts = Map::new();
+        opts.insert("gravity".into(), Value::from(3.0));
+        let err = make("CartPole-v1", &opts).err().unwrap().to_string();
+        assert!(err.contains("gravity") && err.contains("sutton_barto_reward"), "{err}");
+    }
+
+    #[test]
+    fn cartpole_truncates_at_500() {
+        let mut env = make("CartPole-v1", &Map::new()).unwrap();
+        let mut obs = [0f32; 4];
+        env.reset(Some(3), &mut obs);
+        let mut steps = 0;
+        // Alternating pushes keep the pole up long enough on most seeds; only
+        // the truncation at 500, if reached, is checked.
+        loop {
+            let out = env.step(&[(steps % 2) as f32], &mut obs).unwrap();
+            steps += 1;
+            if out.done() {
+                assert!(out.terminated || steps == 500);
+                assert_eq!(out.truncated, steps == 500);
+                break;
+            }
+        }
+    }
+}

@@ -1,0 +1,39 @@
+//! irl-core: the pieces shared by the learner server, the rollout workers and
+//! the CLI. Nothing here knows about gRPC or tokio.
+//!
+//! - [`space`]: observation and action spaces.
+//! - [`env`]: the gymnasium-style [`env::Env`] trait and the TimeLimit wrapper.
+//! - [`envs`]: native environments and the registry that builds them by id.
+//! - [`rollout`]: stepping many environments with one policy into segments.
+//! - [`trajectory`]: segments of experience and the training batches built from them.
+//! - [`demos`]: the demonstration file format (safetensors).
+//! - [`nets`]: policy, value and discriminator networks (tch) and weight transfer.
+
+pub mod demos;
+pub mod env;
+pub mod envs;
+pub mod nets;
+pub mod rollout;
+pub mod safetensors_io;
+pub mod space;
+pub mod trajectory;
+
+pub use env::{Env, EnvError, StepOutcome};
+pub use space::Space;
+pub use trajectory::Segment;
+
+/// Writes `bytes` to `path` through a temporary file in the same directory,
+/// fsync and rename: readers see the old file or the new one, never half.
+pub fn write_atomically(path: &std::path::Path, bytes: &[u8]) -> std::io::Result<()> {
+    use std::io::Write;
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir)?;
+    }
+    let tmp = path.with_extension(format!("tmp.{}", std::process::id()));
+    {
+        let mut file = std::fs::File::create(&tmp)?;
+        file.write_all(bytes)?;
+        file.sync_all()?;
+    }
+    std::fs::rename(&tmp, path)
+}

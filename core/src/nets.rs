@@ -1,0 +1,451 @@
+//! Network definitions shared by the learner (which trains them) and the
+//! workers (which run policy copies): policy, value and discriminator MLPs,
+//! a running input normalizer, and weight transfer as safetensors bytes.
+//!
+//! Devices: everything is built on the `Device` of the `VarStore` it lives in;
+//! nothing here assumes CPU.
+
+use std::collections::HashMap;
+
+use rand::{Rng, SeedableRng};
+use rand_pcg::Pcg64;
+use serde::{Deserialize, Serialize};
+use tch::{nn, nn::Module, Device, Kind, Tensor};
+
+use crate::rollout::ActionSource;
+use crate::safetensors_io::{self, Array, TensorFile, TensorFileError};
+use crate::space::Space;
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Activation {
+    Tanh,
+    Relu,
+}
+
+/// Everything needed to build a policy network; travels to workers as JSON
+/// beside the weights.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PolicyArch {
+    pub obs_dim: usize,
+    pub action_space: Space,
+    pub hidden: Vec<usize>,
+    pub activation: Activation,
+    /// Gaussian policies only: the log-std is a head of the network (true)
+    /// or one learned vector shared by all states (false).
+    #[serde(default)]
+    pub state_dependent_std: bool,
+    /// Gaussian policies only: initial log standard deviation.
+    #[serde(default)]
+    pub init_log_std: f64,
+}
+
+/// A multilayer perceptron: hidden layers with `activation`, linear output.
+/// Orthogonal initialization (gain sqrt 2 in hidden layers, `output_gain` on
+/// the last) as in the PPO implementation studies: a small policy output gain
+/// starts the policy near uniform.
+pub fn mlp(path: &nn::Path, input: usize, hidden: &[usize], output: usize, activation: Activation, output_gain: f64) -> nn::Sequential {
+    let mut seq = nn::seq();
+    let mut width = input as i64;
+    for (i, h) in hidden.iter().enumerate() {
+        let cfg = nn::LinearConfig { ws_init: nn::Init::Orthogonal { gain: 2f64.sqrt() }, bs_init: Some(nn::Init::Const(0.0)), bias: true };
+        seq = seq.add(nn::linear(path / format!("layer{i}"), width, *h as i64, cfg));
+        seq = match activation {
+            Activation::Tanh => seq.add_fn(|x| x.tanh()),
+            Activation::Relu => seq.add_fn(|x| x.relu()),
+        };
+        width = *h as i64;
+    }
+    let cfg = nn::LinearConfig { ws_init: nn::Init::Orthogonal { gain: output_gain }, bs_init: Some(nn::Init::Const(0.0)), bias: true };
+    seq.add(nn::linear(path / "out", width, output as i64, cfg))
+}
+
+/// Observations as a float tensor of shape `[n, obs_dim]` on `device`.
+pub fn obs_tensor(observations: &[f32], obs_dim: usize, device: Device) -> Tensor {
+    Tensor::from_slice(observations).view([-1, obs_dim as i64]).to_device(device)
+}
+
+/// Encodes flat actions (`[n, flat_dim]` float) for networks: one-hot for
+/// discrete spaces (feeding the index as a number is a classic bug), as is
+/// for boxes.
+pub fn encode_actions(actions: &Tensor, space: &Space) -> Tensor {
+    match space {
+        Space::Discrete { n } => actions.view([-1]).to_kind(Kind::Int64).one_hot(*n as i64).to_kind(Kind::Float),
+        Space::Box { low, .. } => actions.view([-1, low.len() as i64]),
+    }
+}
+
+pub struct PolicyNet {
+    pub arch: PolicyArch,
+    net: nn::Sequential,
+    log_std: Option<Tensor>,
+}
+
+/// The action distribution of a batch of states.
+pub enum Dist {
+    Categorical { log_probs: Tensor },
+    Gaussian { mean: Tensor, log_std: Tensor },
+}
+
+impl PolicyNet {
+    pub fn new(path: &nn::Path, arch: &PolicyArch) -> Self {
+        let (out, log_std) = match &arch.action_space {
+            Space::Discrete { n } => (*n, None),
+            Space::Box { low, .. } if arch.state_dependent_std => (2 * low.len(), None),
+            Space::Box { low, .. } => {
+                let d = low.len() as i64;
+                (low.len(), Some(path.var("log_std", &[d], nn::Init::Const(arch.init_log_std))))
+            }
+        };
+        let net = mlp(&(path / "net"), arch.obs_dim, &arch.hidden, out, arch.activation, 0.01);
+        Self { arch: arch.clone(), net, log_std }
+    }
+
+    pub fn dist(&self, obs: &Tensor) -> Dist {
+        let out = self.net.forward(obs);
+        match &self.arch.action_space {
+            Space::Discrete { .. } => Dist::Categorical { log_probs: out.log_softmax(-1, Kind::Float) },
+            Space::Box { low, .. } => {
+                let d = low.len() as i64;
+                match &self.log_std {
+                    Some(log_std) => Dist::Gaussian { mean: out.shallow_clone(), log_std: log_std.expand_as(&out) },
+                    None => {
+                        let mean = out.narrow(-1, 0, d);
+                        let log_std = (out.narrow(-1, d, d) + self.arch.init_log_std).clamp(-20.0, 2.0);
+                        Dist::Gaussian { mean, log_std }
+                    }
+                }
+            }
+        }
+    }
+}
+
+const LOG_SQRT_2PI: f64 = 0.918_938_533_204_672_8;
+
+impl Dist {
+    /// log pi(a|s) for flat actions `[n, flat_dim]`; returns `[n]`.
+    pub fn log_prob(&self, actions: &Tensor) -> Tensor {
+        match self {
+            Dist::Categorical { log_probs } => {
+                log_probs.gather(-1, &actions.view([-1, 1]).to_kind(Kind::Int64), false).squeeze_dim(-1)
+            }
+            Dist::Gaussian { mean, log_std } => {
+                let z = (actions - mean) / log_std.exp();
+                (z.square() * -0.5 - log_std - LOG_SQRT_2PI).sum_dim_intlist(-1, false, Kind::Float)
+            }
+        }
+    }
+
+    /// Entropy per state, `[n]`.
+    pub fn entropy(&self) -> Tensor {
+        match self {
+            Dist::Categorical { log_probs } => -(log_probs.exp() * log_probs).sum_dim_intlist(-1, false, Kind::Float),
+            Dist::Gaussian { log_std, .. } => (log_std + 0.5 + LOG_SQRT_2PI).sum_dim_intlist(-1, false, Kind::Float),
+        }
+    }
+}
+
+/// A state-value network V(s).
+pub struct ValueNet {
+    net: nn::Sequential,
+}
+
+impl ValueNet {
+    pub fn new(path: &nn::Path, obs_dim: usize, hidden: &[usize], activation: Activation) -> Self {
+        Self { net: mlp(path, obs_dim, hidden, 1, activation, 1.0) }
+    }
+
+    /// `[n]` values of `[n, obs_dim]` observations.
+    pub fn forward(&self, obs: &Tensor) -> Tensor {
+        self.net.forward(obs).squeeze_dim(-1)
+    }
+}
+
+/// Running mean and variance of inputs (Chan et al.'s parallel update),
+/// stored as non-trainable variables so they travel with the weights.
+pub struct RunningNorm {
+    mean: Tensor,
+    var: Tensor,
+    count: Tensor,
+}
+
+impl RunningNorm {
+    pub fn new(path: &nn::Path, dim: usize) -> Self {
+        let d = dim as i64;
+        Self { mean: path.zeros_no_train("mean", &[d]), var: path.ones_no_train("var", &[d]), count: path.zeros_no_train("count", &[1]) }
+    }
+
+    /// Folds a batch `[n, dim]` into the statistics.
+    pub fn update(&mut self, batch: &Tensor) {
+        tch::no_grad(|| {
+            let n = batch.size()[0] as f64;
+            if n == 0.0 {
+                return;
+            }
+            let batch_mean = batch.mean_dim(0, false, Kind::Float);
+            let batch_var = batch.var_dim(0, false, false);
+            let count = self.count.double_value(&[0]);
+            let total = count + n;
+            let delta = &batch_mean - &self.mean;
+            let new_mean = &self.mean + &delta * (n / total);
+            let m2 = &self.var * count + batch_var * n + delta.square() * (count * n / total);
+            self.mean.copy_(&new_mean);
+            self.var.copy_(&(m2 / total));
+            let _ = self.count.fill_(total);
+        })
+    }
+
+    /// `(x - mean) / sqrt(var + 1e-8)`, clipped to [-10, 10].
+    pub fn normalize(&self, x: &Tensor) -> Tensor {
+        ((x - &self.mean) / (&self.var + 1e-8).sqrt()).clamp(-10.0, 10.0)
+    }
+}
+
+/// The GAIL discriminator D(s, a) = sigmoid(logit): inputs normalized with
+/// running statistics, discrete actions one-hot encoded. Expert pairs are
+/// labelled 1.
+pub struct Discriminator {
+    action_space: Space,
+    obs_norm: RunningNorm,
+    net: nn::Sequential,
+}
+
+impl Discriminator {
+    pub fn new(path: &nn::Path, obs_dim: usize, action_space: &Space, hidden: &[usize], activation: Activation) -> Self {
+        let input = obs_dim + action_space.encoded_dim();
+        Self {
+            action_space: action_space.clone(),
+            obs_norm: RunningNorm::new(&(path / "obs_norm"), obs_dim),
+            net: mlp(&(path / "net"), input, hidden, 1, activation, 1.0),
+        }
+    }
+
+    pub fn update_normalizer(&mut self, obs: &Tensor) {
+        self.obs_norm.update(obs)
+    }
+
+    /// Logits `[n]` for observations `[n, obs_dim]` and flat actions.
+    pub fn logits(&self, obs: &Tensor, actions: &Tensor) -> Tensor {
+        let input = Tensor::cat(&[self.obs_norm.normalize(obs), encode_actions(actions, &self.action_space)], -1);
+        self.net.forward(&input).squeeze_dim(-1)
+    }
+}
+
+// ------------------------------------------------------- weight transfer ----
+
+#[derive(Debug, thiserror::Error)]
+pub enum WeightsError {
+    #[error(transparent)]
+    File(#[from] TensorFileError),
+    #[error("weights do not fit the network: {0}")]
+    Mismatch(String),
+    #[error("torch: {0}")]
+    Torch(#[from] tch::TchError),
+}
+
+/// Every variable of `vs` (trainable or not) as safetensors bytes, names as
+/// tch gives them (`net.layer0.weight`, ...), loadable by
+/// `safetensors.torch.load_file`.
+pub fn save_vars(vs: &nn::VarStore, metadata: HashMap<String, String>) -> Result<Vec<u8>, WeightsError> {
+    let vars = vs.variables();
+    let mut names: Vec<&String> = vars.keys().collect();
+    names.sort();
+    let mut data: Vec<(String, Vec<usize>, Vec<f32>)> = Vec::with_capacity(names.len());
+    for name in names {
+        let t = vars[name].to_device(Device::Cpu).to_kind(Kind::Float).contiguous();
+        let shape = t.size().iter().map(|d| *d as usize).collect();
+        let values = Vec::<f32>::try_from(t.view([-1]))?;
+        data.push((name.clone(), shape, values));
+    }
+    let arrays: Vec<(&str, Vec<usize>, Array)> = data.iter().map(|(n, s, v)| (n.as_str(), s.clone(), Array::F32(v))).collect();
+    Ok(safetensors_io::encode(&arrays, metadata)?)
+}
+
+/// Copies weights saved by [`save_vars`] into `vs`; every variable must be
+/// present with the same shape, and nothing else may be.
+pub fn load_vars(vs: &mut nn::VarStore, bytes: &[u8]) -> Result<(), WeightsError> {
+    let file = TensorFile::parse(bytes)?;
+    let mut vars = vs.variables();
+    let names = file.names();
+    if names.len() != vars.len() {
+        return Err(WeightsError::Mismatch(format!("{} tensors in file, {} in network", names.len(), vars.len())));
+    }
+    tch::no_grad(|| {
+        for name in names {
+            let Some(var) = vars.get_mut(&name) else {
+                return Err(WeightsError::Mismatch(format!("unexpected tensor '{name}'")));
+            };
+            let (shape, values) = file.f32(&name)?;
+            let want: Vec<usize> = var.size().iter().map(|d| *d as usize).collect();
+            if shape != want {
+                return Err(WeightsError::Mismatch(format!("'{name}' has shape {shape:?}, network expects {want:?}")));
+            }
+            if values.iter().any(|v| !v.is_finite()) {
+                return Err(WeightsError::Mismatch(format!("'{name}' holds non-finite values")));
+            }
+            let dims: Vec<i64> = want.iter().map(|d| *d as i64).collect();
+            var.f_copy_(&Tensor::from_slice(&values).view(dims.as_slice()).to_device(var.device()))?;
+        }
+        Ok(())
+    })
+}
+
+// ------------------------------------------------------- acting ----
+
+/// A policy network that acts: the worker's local copy of the learner's
+/// policy. Sampling happens here in Rust with a seeded generator (not torch's
+/// global one), so a task's rollouts are reproducible whatever else runs in
+/// the process.
+pub struct TorchPolicy {
+    _vs: nn::VarStore,
+    net: PolicyNet,
+    device: Device,
+    rng: Pcg64,
+    deterministic: bool,
+}
+
+impl TorchPolicy {
+    pub fn from_weights(arch: &PolicyArch, weights: &[u8], device: Device) -> Result<Self, WeightsError> {
+        let mut vs = nn::VarStore::new(device);
+        let net = PolicyNet::new(&vs.root(), arch);
+        load_vars(&mut vs, weights)?;
+        Ok(Self { _vs: vs, net, device, rng: Pcg64::seed_from_u64(0), deterministic: false })
+    }
+
+    /// Re-seeds the sampling stream and chooses sampling or the mode.
+    pub fn configure(&mut self, seed: u64, deterministic: bool) {
+        self.rng = Pcg64::seed_from_u64(seed);
+        self.deterministic = deterministic;
+    }
+}
+
+/// Samples from (or takes the mode of) one batch of action distributions.
+fn choose_actions(dist: &Dist, rng: &mut Pcg64, deterministic: bool, n: usize, actions: &mut [f32], log_probs: &mut [f32]) {
+    match dist {
+        Dist::Categorical { log_probs: lp } => {
+            let k = lp.size()[1] as usize;
+            let lp: Vec<f32> = Vec::try_from(lp.to_device(Device::Cpu).contiguous().view([-1])).expect("float log-probs");
+            for i in 0..n {
+                let row = &lp[i * k..(i + 1) * k];
+                let choice = if deterministic {
+                    (0..k).fold(0, |best, j| if row[j] > row[best] { j } else { best })
+                } else {
+                    let u: f32 = rng.random();
+                    let mut acc = 0f32;
+                    let mut pick = k - 1;
+                    for (j, l) in row.iter().enumerate() {
+                        acc += l.exp();
+                        if u < acc {
+                            pick = j;
+                            break;
+                        }
+                    }
+                    pick
+                };
+                actions[i] = choice as f32;
+                log_probs[i] = row[choice];
+            }
+        }
+        Dist::Gaussian { mean, log_std } => {
+            let d = mean.size()[1] as usize;
+            let mean: Vec<f32> = Vec::try_from(mean.to_device(Device::Cpu).contiguous().view([-1])).expect("float mean");
+            let log_std: Vec<f32> = Vec::try_from(log_std.to_device(Device::Cpu).contiguous().view([-1])).expect("float log-std");
+            for i in 0..n {
+                let mut lp = 0f64;
+                for j in 0..d {
+                    let z: f64 = if deterministic { 0.0 } else { rng.sample(rand_distr_standard_normal()) };
+                    let idx = i * d + j;
+                    actions[idx] = mean[idx] + (z as f32) * log_std[idx].exp();
+                    lp += -0.5 * z * z - log_std[idx] as f64 - LOG_SQRT_2PI;
+                }
+                log_probs[i] = lp as f32;
+            }
+        }
+    }
+}
+
+/// A standard normal sampler (Box-Muller), to avoid a dependency for one
+/// distribution.
+fn rand_distr_standard_normal() -> StandardNormal {
+    StandardNormal
+}
+
+struct StandardNormal;
+
+impl rand::distr::Distribution<f64> for StandardNormal {
+    fn sample<R: Rng + ?Sized>(&self, rng: &mut R) -> f64 {
+        let u1: f64 = 1.0 - rng.random::<f64>();
+        let u2: f64 = rng.random();
+        (-2.0 * u1.ln()).sqrt() * (2.0 * std::f64::consts::PI * u2).cos()
+    }
+}
+
+impl ActionSource for TorchPolicy {
+    fn act(&mut self, observations: &[f32], n: usize, actions: &mut [f32], log_probs: &mut [f32]) {
+        let dist = tch::no_grad(|| self.net.dist(&obs_tensor(observations, self.net.arch.obs_dim, self.device)));
+        choose_actions(&dist, &mut self.rng, self.deterministic, n, actions, log_probs);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn one_hot_encoding_of_discrete_actions() {
+        let a = Tensor::from_slice(&[2f32, 0.0, 1.0]).view([3, 1]);
+        let enc = encode_actions(&a, &Space::Discrete { n: 3 });
+        let v: Vec<f32> = Vec::try_from(enc.view([-1])).unwrap();
+        assert_eq!(v, vec![0., 0., 1., 1., 0., 0., 0., 1., 0.]);
+    }
+
+    #[test]
+    fn categorical_log_prob_and_entropy() {
+        let logits = Tensor::from_slice(&[0f32, (3f32).ln()]).view([1, 2]);
+        let dist = Dist::Categorical { log_probs: logits.log_softmax(-1, Kind::Float) };
+        // probs (0.25, 0.75)
+        let lp = dist.log_prob(&Tensor::from_slice(&[1f32]).view([1, 1])).double_value(&[0]);
+        assert!((lp - 0.75f64.ln()).abs() < 1e-6);
+        let h = dist.entropy().double_value(&[0]);
+        assert!((h - -(0.25 * 0.25f64.ln() + 0.75 * 0.75f64.ln())).abs() < 1e-6);
+    }
+
+    #[test]
+    fn gaussian_log_prob_matches_formula() {
+        let dist = Dist::Gaussian { mean: Tensor::from_slice(&[1f32, 0.0]).view([1, 2]), log_std: Tensor::from_slice(&[0f32, (2f32).ln()]).view([1, 2]) };
+        let lp = dist.log_prob(&Tensor::from_slice(&[2f32, 1.0]).view([1, 2])).double_value(&[0]);
+        let want = (-0.5 - LOG_SQRT_2PI) + (-0.5 * 0.25 - 2f64.ln() - LOG_SQRT_2PI);
+        assert!((lp - want).abs() < 1e-5, "{lp} vs {want}");
+    }
+
+    #[test]
+    fn running_norm_matches_batch_statistics() {
+        let vs = nn::VarStore::new(Device::Cpu);
+        let mut norm = RunningNorm::new(&vs.root(), 1);
+        norm.update(&Tensor::from_slice(&[1f32, 2.0]).view([2, 1]));
+        norm.update(&Tensor::from_slice(&[3f32, 4.0, 5.0]).view([3, 1]));
+        // mean 3, population variance 2 of 1..5
+        assert!((norm.mean.double_value(&[0]) - 3.0).abs() < 1e-6);
+        assert!((norm.var.double_value(&[0]) - 2.0).abs() < 1e-6);
+    }
+
+    #[test]
+    fn weights_round_trip_and_reject_wrong_shapes() {
+        let arch = PolicyArch { obs_dim: 4, action_space: Space::Discrete { n: 2 }, hidden: vec![8], activation: Activation::Tanh, state_dependent_std: false, init_log_std: 0.0 };
+        let vs = nn::VarStore::new(Device::Cpu);
+        let net = PolicyNet::new(&vs.root(), &arch);
+        let bytes = save_vars(&vs, HashMap::new()).unwrap();
+        let mut policy = TorchPolicy::from_weights(&arch, &bytes, Device::Cpu).unwrap();
+        let obs = [0.1f32, -0.2, 0.3, 0.0];
+        let want = match net.dist(&obs_tensor(&obs, 4, Device::Cpu)) {
+            Dist::Categorical { log_probs } => log_probs.argmax(-1, false).int64_value(&[0]),
+            _ => unreachable!(),
+        };
+        policy.configure(0, true);
+        let (mut a, mut lp) = ([0f32], [0f32]);
+        policy.act(&obs, 1, &mut a, &mut lp);
+        assert_eq!(a[0] as i64, want);
+        let wider = PolicyArch { hidden: vec![16], ..arch };
+        assert!(TorchPolicy::from_weights(&wider, &bytes, Device::Cpu).is_err());
+    }
+}

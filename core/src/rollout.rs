@@ -1,0 +1,205 @@
+//! Stepping a set of environments with one policy, batched: at every step the
+//! observations of all environments still running go through the policy in
+//! one call. Used by workers for rollout tasks and by the CLI to record demos.
+
+use rand::{Rng, SeedableRng};
+use rand_pcg::Pcg64;
+
+use crate::env::{Env, EnvError};
+use crate::space::Space;
+use crate::trajectory::Segment;
+
+/// Something that picks actions for a batch of observations.
+pub trait ActionSource {
+    /// `observations` holds `n` rows of obs_dim; write `n` rows of the action
+    /// space's flat dim into `actions`, and log pi(a|s) into `log_probs`.
+    fn act(&mut self, observations: &[f32], n: usize, actions: &mut [f32], log_probs: &mut [f32]);
+}
+
+/// How much experience a rollout collects from each environment.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Budget {
+    /// Exactly this many steps; an episode still running at the end is sent
+    /// as a cut segment (neither terminated nor truncated).
+    StepsPerEnv(u32),
+    /// Exactly this many whole episodes; an environment that has finished
+    /// its episodes stops stepping while the others go on.
+    EpisodesPerEnv(u32),
+}
+
+/// Runs `envs` under `policy` until `budget` is spent, handing every finished
+/// segment to `sink`. Environment i is first reset with `seed + i`; later
+/// resets continue its random stream. Returns the number of env steps taken.
+pub fn run(
+    envs: &mut [Box<dyn Env>],
+    seed: u64,
+    budget: Budget,
+    policy: &mut dyn ActionSource,
+    sink: &mut dyn FnMut(Segment),
+) -> Result<u64, EnvError> {
+    let Some(first) = envs.first() else { return Ok(0) };
+    let obs_dim = first.observation_space().flat_dim();
+    let act_dim = first.action_space().flat_dim();
+    let n = envs.len();
+    let mut obs = vec![0f32; n * obs_dim];
+    let mut segments: Vec<Segment> = Vec::with_capacity(n);
+    for (i, env) in envs.iter_mut().enumerate() {
+        env.reset(Some(seed.wrapping_add(i as u64)), &mut obs[i * obs_dim..(i + 1) * obs_dim]);
+        segments.push(Segment { env_index: i as u32, starts_episode: true, ..Default::default() });
+    }
+    let quota = match budget {
+        Budget::StepsPerEnv(s) => s,
+        Budget::EpisodesPerEnv(e) => e,
+    };
+    let mut left = vec![quota; n];
+    let mut active: Vec<usize> = if quota == 0 { vec![] } else { (0..n).collect() };
+    let mut batch_obs = Vec::with_capacity(n * obs_dim);
+    let mut batch_actions = vec![0f32; n * act_dim];
+    let mut batch_log_probs = vec![0f32; n];
+    let mut steps = 0u64;
+
+    while !active.is_empty() {
+        batch_obs.clear();
+        for &i in &active {
+            batch_obs.extend_from_slice(&obs[i * obs_dim..(i + 1) * obs_dim]);
+        }
+        let k = active.len();
+        policy.act(&batch_obs, k, &mut batch_actions[..k * act_dim], &mut batch_log_probs[..k]);
+
+        let mut still_active = Vec::with_capacity(k);
+        for (j, &i) in active.iter().enumerate() {
+            let action = &batch_actions[j * act_dim..(j + 1) * act_dim];
+            let env_obs = &mut obs[i * obs_dim..(i + 1) * obs_dim];
+            let segment = &mut segments[i];
+            segment.observations.extend_from_slice(env_obs);
+            segment.actions.extend_from_slice(action);
+            segment.log_probs.push(batch_log_probs[j]);
+            let out = envs[i].step(action, env_obs)?;
+            segment.env_rewards.push(out.reward as f32);
+            steps += 1;
+
+            let mut keep_going = true;
+            if out.done() {
+                segment.final_observation = env_obs.to_vec();
+                segment.terminated = out.terminated;
+                segment.truncated = out.truncated;
+                let fresh = Segment { env_index: i as u32, starts_episode: true, ..Default::default() };
+                sink(std::mem::replace(segment, fresh));
+                if budget == Budget::EpisodesPerEnv(quota) {
+                    left[i] -= 1;
+                    keep_going = left[i] > 0;
+                }
+                if keep_going {
+                    envs[i].reset(None, env_obs);
+                }
+            }
+            if let Budget::StepsPerEnv(_) = budget {
+                left[i] -= 1;
+                if left[i] == 0 {
+                    keep_going = false;
+                    if !segments[i].is_empty() {
+                        segments[i].final_observation = env_obs.to_vec();
+                        sink(std::mem::take(&mut segments[i]));
+                    }
+                }
+            }
+            if keep_going {
+                still_active.push(i);
+            }
+        }
+        active = still_active;
+    }
+    Ok(steps)
+}
+
+/// Uniformly random actions: the baseline of normalized returns.
+pub struct RandomPolicy {
+    space: Space,
+    rng: Pcg64,
+}
+
+impl RandomPolicy {
+    pub fn new(space: Space, seed: u64) -> Self {
+        Self { space, rng: Pcg64::seed_from_u64(seed) }
+    }
+}
+
+impl ActionSource for RandomPolicy {
+    fn act(&mut self, _observations: &[f32], n: usize, actions: &mut [f32], log_probs: &mut [f32]) {
+        match &self.space {
+            Space::Discrete { n: choices } => {
+                for t in 0..n {
+                    actions[t] = self.rng.random_range(0..*choices) as f32;
+                    log_probs[t] = -(*choices as f32).ln();
+                }
+            }
+            Space::Box { low, high } => {
+                let dim = low.len();
+                // Unbounded dimensions are sampled from a unit normal's range
+                // stand-in [-1, 1]; their density is then not well defined, so
+                // only bounded dimensions enter the log-probability.
+                let mut log_density = 0f32;
+                for d in 0..dim {
+                    if low[d].is_finite() && high[d].is_finite() {
+                        log_density -= (high[d] - low[d]).ln();
+                    }
+                }
+                for t in 0..n {
+                    for d in 0..dim {
+                        let (lo, hi) = if low[d].is_finite() && high[d].is_finite() { (low[d], high[d]) } else { (-1.0, 1.0) };
+                        actions[t * dim + d] = self.rng.random_range(lo..=hi);
+                    }
+                    log_probs[t] = log_density;
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::envs;
+
+    fn cartpoles(n: usize) -> Vec<Box<dyn Env>> {
+        (0..n).map(|_| envs::make("CartPole-v1", &Default::default()).unwrap()).collect()
+    }
+
+    #[test]
+    fn steps_budget_gives_exact_steps_and_cut_segments() {
+        let mut envs = cartpoles(3);
+        let mut policy = RandomPolicy::new(Space::Discrete { n: 2 }, 0);
+        let mut segments = vec![];
+        let steps = run(&mut envs, 7, Budget::StepsPerEnv(50), &mut policy, &mut |s| segments.push(s)).unwrap();
+        assert_eq!(steps, 150);
+        assert_eq!(segments.iter().map(|s| s.len()).sum::<usize>(), 150);
+        for env in 0..3 {
+            let mine: Vec<_> = segments.iter().filter(|s| s.env_index == env).collect();
+            assert_eq!(mine.iter().map(|s| s.len()).sum::<usize>(), 50);
+            // Random CartPole episodes are short: some end inside 50 steps,
+            // and the last piece is cut unless an episode ended exactly at 50.
+            let last = mine.last().unwrap();
+            assert!(last.terminated || !last.truncated);
+            for s in &mine {
+                assert!(s.validate(4, &Space::Discrete { n: 2 }).is_ok());
+                assert_eq!(s.final_observation.len(), 4);
+            }
+            assert!(mine[0].starts_episode);
+        }
+    }
+
+    #[test]
+    fn episodes_budget_gives_whole_episodes_and_is_deterministic() {
+        let collect = || {
+            let mut envs = cartpoles(2);
+            let mut policy = RandomPolicy::new(Space::Discrete { n: 2 }, 1);
+            let mut segments = vec![];
+            run(&mut envs, 11, Budget::EpisodesPerEnv(3), &mut policy, &mut |s| segments.push(s)).unwrap();
+            segments
+        };
+        let a = collect();
+        assert_eq!(a.len(), 6);
+        assert!(a.iter().all(|s| s.is_complete_episode() && s.terminated));
+        assert_eq!(a, collect());
+    }
+}

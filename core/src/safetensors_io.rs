@@ -1,0 +1,128 @@
+//! Thin typed layer over the `safetensors` crate: named arrays of f32, i64 or
+//! u8 plus string metadata, in the format PyTorch's and numpy's safetensors
+//! loaders read. Used for network weights and for demonstration files.
+
+use std::collections::HashMap;
+
+use safetensors::tensor::{Dtype, SafeTensors, TensorView};
+
+#[derive(Debug, thiserror::Error)]
+pub enum TensorFileError {
+    #[error("not a safetensors file: {0}")]
+    Format(String),
+    #[error("tensor '{name}': {message}")]
+    Tensor { name: String, message: String },
+    #[error("metadata '{key}': {message}")]
+    Metadata { key: String, message: String },
+}
+
+/// One named array to write.
+pub enum Array<'a> {
+    F32(&'a [f32]),
+    I64(&'a [i64]),
+    U8(&'a [u8]),
+}
+
+/// Writes `arrays` (name, shape, data) and `metadata` to safetensors bytes.
+pub fn encode(arrays: &[(&str, Vec<usize>, Array<'_>)], metadata: HashMap<String, String>) -> Result<Vec<u8>, TensorFileError> {
+    let mut owned: Vec<(String, Dtype, Vec<usize>, Vec<u8>)> = Vec::with_capacity(arrays.len());
+    for (name, shape, data) in arrays {
+        let (dtype, bytes): (Dtype, Vec<u8>) = match data {
+            Array::F32(v) => (Dtype::F32, v.iter().flat_map(|x| x.to_le_bytes()).collect()),
+            Array::I64(v) => (Dtype::I64, v.iter().flat_map(|x| x.to_le_bytes()).collect()),
+            Array::U8(v) => (Dtype::U8, v.to_vec()),
+        };
+        owned.push((name.to_string(), dtype, shape.clone(), bytes));
+    }
+    let views = owned
+        .iter()
+        .map(|(name, dtype, shape, bytes)| {
+            TensorView::new(*dtype, shape.clone(), bytes)
+                .map(|v| (name.clone(), v))
+                .map_err(|e| TensorFileError::Tensor { name: name.clone(), message: e.to_string() })
+        })
+        .collect::<Result<Vec<_>, _>>()?;
+    let metadata = if metadata.is_empty() { None } else { Some(metadata) };
+    safetensors::serialize(views, metadata).map_err(|e| TensorFileError::Format(e.to_string()))
+}
+
+/// A parsed safetensors buffer with typed, checked accessors.
+pub struct TensorFile<'a> {
+    tensors: SafeTensors<'a>,
+    metadata: HashMap<String, String>,
+}
+
+impl<'a> TensorFile<'a> {
+    pub fn parse(bytes: &'a [u8]) -> Result<Self, TensorFileError> {
+        let tensors = SafeTensors::deserialize(bytes).map_err(|e| TensorFileError::Format(e.to_string()))?;
+        let (_, meta) = SafeTensors::read_metadata(bytes).map_err(|e| TensorFileError::Format(e.to_string()))?;
+        Ok(Self { tensors, metadata: meta.metadata().clone().unwrap_or_default() })
+    }
+
+    pub fn names(&self) -> Vec<String> {
+        self.tensors.names().into_iter().map(String::from).collect()
+    }
+
+    pub fn metadata(&self, key: &str) -> Result<&str, TensorFileError> {
+        self.metadata
+            .get(key)
+            .map(String::as_str)
+            .ok_or_else(|| TensorFileError::Metadata { key: key.into(), message: "missing".into() })
+    }
+
+    fn view(&self, name: &str, dtype: Dtype) -> Result<TensorView<'a>, TensorFileError> {
+        let view = self
+            .tensors
+            .tensor(name)
+            .map_err(|_| TensorFileError::Tensor { name: name.into(), message: "missing".into() })?;
+        if view.dtype() != dtype {
+            return Err(TensorFileError::Tensor { name: name.into(), message: format!("dtype {:?}, expected {:?}", view.dtype(), dtype) });
+        }
+        Ok(view)
+    }
+
+    pub fn shape(&self, name: &str) -> Result<Vec<usize>, TensorFileError> {
+        self.tensors
+            .tensor(name)
+            .map(|v| v.shape().to_vec())
+            .map_err(|_| TensorFileError::Tensor { name: name.into(), message: "missing".into() })
+    }
+
+    pub fn f32(&self, name: &str) -> Result<(Vec<usize>, Vec<f32>), TensorFileError> {
+        let v = self.view(name, Dtype::F32)?;
+        let data = v.data().chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().unwrap())).collect();
+        Ok((v.shape().to_vec(), data))
+    }
+
+    pub fn i64(&self, name: &str) -> Result<(Vec<usize>, Vec<i64>), TensorFileError> {
+        let v = self.view(name, Dtype::I64)?;
+        let data = v.data().chunks_exact(8).map(|c| i64::from_le_bytes(c.try_into().unwrap())).collect();
+        Ok((v.shape().to_vec(), data))
+    }
+
+    pub fn u8(&self, name: &str) -> Result<(Vec<usize>, Vec<u8>), TensorFileError> {
+        let v = self.view(name, Dtype::U8)?;
+        Ok((v.shape().to_vec(), v.data().to_vec()))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn round_trip() {
+        let f = [1.5f32, -2.0, 3.25, 0.0];
+        let i = [7i64, -9];
+        let mut meta = HashMap::new();
+        meta.insert("k".to_string(), "v".to_string());
+        let bytes = encode(&[("a", vec![2, 2], Array::F32(&f)), ("b", vec![2], Array::I64(&i))], meta).unwrap();
+        let file = TensorFile::parse(&bytes).unwrap();
+        assert_eq!(file.f32("a").unwrap(), (vec![2, 2], f.to_vec()));
+        assert_eq!(file.i64("b").unwrap(), (vec![2], i.to_vec()));
+        assert_eq!(file.metadata("k").unwrap(), "v");
+        assert!(file.f32("b").is_err());
+        assert!(file.f32("c").unwrap_err().to_string().contains("'c'"));
+        assert!(TensorFile::parse(b"garbage").is_err());
+    }
+}

@@ -1,0 +1,134 @@
+//! Segments of experience, as workers send them and demo files store them.
+
+use crate::space::Space;
+
+/// A contiguous piece of one environment's experience: a whole episode, or
+/// the part of one that fell inside a rollout task.
+///
+/// Actions are stored flat as f32: the index for discrete spaces (exact for
+/// any realistic number of actions), the vector for boxes. Networks never see
+/// the raw index: they one-hot encode it (see `nets::encode_actions`).
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Segment {
+    pub env_index: u32,
+    /// `len * obs_dim`: the observation each action was taken in.
+    pub observations: Vec<f32>,
+    /// `len * action_flat_dim`.
+    pub actions: Vec<f32>,
+    /// log pi(a_t | s_t) under the behaviour policy, recorded at sampling time.
+    pub log_probs: Vec<f32>,
+    /// The environment's own reward; kept for evaluation, never for IRL.
+    pub env_rewards: Vec<f32>,
+    /// The observation after the last action.
+    pub final_observation: Vec<f32>,
+    pub terminated: bool,
+    pub truncated: bool,
+    /// The segment begins at a reset.
+    pub starts_episode: bool,
+}
+
+impl Segment {
+    pub fn len(&self) -> usize {
+        self.log_probs.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.log_probs.is_empty()
+    }
+
+    /// A whole episode: starts at a reset and ends terminated or truncated.
+    pub fn is_complete_episode(&self) -> bool {
+        self.starts_episode && (self.terminated || self.truncated)
+    }
+
+    pub fn env_return(&self) -> f64 {
+        self.env_rewards.iter().map(|r| *r as f64).sum()
+    }
+
+    /// `len * obs_dim`: the observation after each action.
+    pub fn next_observations(&self, obs_dim: usize) -> Vec<f32> {
+        let mut next = Vec::with_capacity(self.observations.len());
+        if self.observations.len() > obs_dim {
+            next.extend_from_slice(&self.observations[obs_dim..]);
+        }
+        next.extend_from_slice(&self.final_observation);
+        next
+    }
+
+    /// Checks every array's length and that all numbers are finite. Used on
+    /// everything that arrives from outside (workers, demo files).
+    pub fn validate(&self, obs_dim: usize, action_space: &Space) -> Result<(), String> {
+        let n = self.len();
+        let act_dim = action_space.flat_dim();
+        let checks = [
+            ("observations", self.observations.len(), n * obs_dim),
+            ("actions", self.actions.len(), n * act_dim),
+            ("env_rewards", self.env_rewards.len(), n),
+            ("final_observation", self.final_observation.len(), obs_dim),
+        ];
+        for (name, got, want) in checks {
+            if got != want {
+                return Err(format!("{name} has {got} numbers, expected {want} ({n} steps, obs_dim {obs_dim}, action dim {act_dim})"));
+            }
+        }
+        if n == 0 {
+            return Err("segment has no steps".into());
+        }
+        let arrays: [(&str, &[f32]); 5] = [
+            ("observations", &self.observations),
+            ("actions", &self.actions),
+            ("log_probs", &self.log_probs),
+            ("env_rewards", &self.env_rewards),
+            ("final_observation", &self.final_observation),
+        ];
+        for (name, values) in arrays {
+            if let Some(i) = values.iter().position(|v| !v.is_finite()) {
+                return Err(format!("{name}[{i}] is {} (not finite)", values[i]));
+            }
+        }
+        for t in 0..n {
+            action_space.check_action(&self.actions[t * act_dim..(t + 1) * act_dim]).map_err(|e| format!("actions[{t}]: {e}"))?;
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn segment() -> Segment {
+        Segment {
+            env_index: 0,
+            observations: vec![0.0, 1.0, 2.0, 3.0],
+            actions: vec![1.0, 0.0],
+            log_probs: vec![-0.5, -0.7],
+            env_rewards: vec![1.0, 1.0],
+            final_observation: vec![4.0, 5.0],
+            terminated: true,
+            truncated: false,
+            starts_episode: true,
+        }
+    }
+
+    #[test]
+    fn next_observations_shift_by_one_step() {
+        assert_eq!(segment().next_observations(2), vec![2.0, 3.0, 4.0, 5.0]);
+        assert_eq!(segment().env_return(), 2.0);
+    }
+
+    #[test]
+    fn validation_names_the_bad_array() {
+        let space = Space::Discrete { n: 2 };
+        assert!(segment().validate(2, &space).is_ok());
+        let mut s = segment();
+        s.observations.pop();
+        assert!(s.validate(2, &space).unwrap_err().contains("observations"));
+        let mut s = segment();
+        s.actions[1] = 3.0;
+        assert!(s.validate(2, &space).unwrap_err().contains("actions[1]"));
+        let mut s = segment();
+        s.env_rewards[0] = f32::NAN;
+        assert!(s.validate(2, &space).unwrap_err().contains("env_rewards[0]"));
+    }
+}
