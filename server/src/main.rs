@@ -1,1 +1,46 @@
-fn main() {}
+//! `irl-server`: the learner process.
+
+use std::net::SocketAddr;
+use std::path::PathBuf;
+
+use anyhow::Context;
+use clap::Parser;
+use tracing::info;
+
+/// The irl learner server: owns the networks and the jobs; rollout workers
+/// (irl-worker) connect to it, the irl CLI submits and watches jobs.
+#[derive(Parser, Debug)]
+#[command(version)]
+struct Args {
+    /// Address to listen on. Loopback by default: the server has no
+    /// authentication yet, so exposing it is a deliberate choice.
+    #[arg(long, default_value = "127.0.0.1:50051")]
+    listen: SocketAddr,
+    /// Where job specs, demonstrations, metrics and artifacts are written.
+    #[arg(long, default_value = "irl-data")]
+    data_dir: PathBuf,
+    /// Print the bound address on stdout as `listening on ADDR` (useful with
+    /// port 0, which picks a free port).
+    #[arg(long)]
+    print_address: bool,
+}
+
+#[tokio::main]
+async fn main() -> anyhow::Result<()> {
+    tracing_subscriber::fmt()
+        .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()))
+        .with_writer(std::io::stderr)
+        .init();
+    let args = Args::parse();
+    let listener = tokio::net::TcpListener::bind(args.listen).await.with_context(|| format!("cannot listen on {}", args.listen))?;
+    let addr = listener.local_addr()?;
+    info!(%addr, data_dir = %args.data_dir.display(), "irl-server listening");
+    if args.print_address {
+        println!("listening on {addr}");
+    }
+    let shutdown = async {
+        let _ = tokio::signal::ctrl_c().await;
+        info!("shutting down");
+    };
+    irl_server::serve(listener, args.data_dir, shutdown).await
+}

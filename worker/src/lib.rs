@@ -1,0 +1,235 @@
+//! irl-worker: connects to the learner, receives policy weights and rollout
+//! tasks, steps environments with a local copy of the policy on one OS thread
+//! per slot, and streams the trajectories back. It holds no state that
+//! matters: kill it at any moment and the server hands its tasks to others.
+
+use std::collections::HashMap;
+use std::sync::{mpsc as std_mpsc, Arc, Mutex};
+use std::time::Duration;
+
+use irl_core::env::Env;
+use irl_core::nets::{PolicyArch, TorchPolicy};
+use irl_core::rollout::{self, ActionSource, Budget, RandomPolicy};
+use irl_core::{Segment, Space};
+use irl_proto::v1 as pb;
+use irl_proto::v1::rollout_service_client::RolloutServiceClient;
+use rand::Rng;
+use tokio::sync::mpsc;
+use tokio_util::sync::CancellationToken;
+use tracing::{info, warn};
+
+#[derive(Clone, Debug)]
+pub struct WorkerConfig {
+    /// The learner's URL, e.g. `http://127.0.0.1:50051`.
+    pub server: String,
+    /// Tasks run at once, one OS thread each.
+    pub slots: usize,
+    /// Shown in the server's logs.
+    pub name: String,
+}
+
+/// Runs until `shutdown` is cancelled, reconnecting with jittered
+/// exponential backoff whenever the server goes away.
+pub async fn run(config: WorkerConfig, shutdown: CancellationToken) -> anyhow::Result<()> {
+    const MIN_BACKOFF: Duration = Duration::from_millis(100);
+    const MAX_BACKOFF: Duration = Duration::from_secs(5);
+    let mut backoff = MIN_BACKOFF;
+    loop {
+        let outcome = tokio::select! {
+            _ = shutdown.cancelled() => return Ok(()),
+            outcome = session(&config) => outcome,
+        };
+        match outcome {
+            Ok(()) => {
+                info!(server = %config.server, "server closed the session");
+                backoff = MIN_BACKOFF;
+            }
+            Err(SessionError::Refused(reason)) => {
+                warn!(server = %config.server, %reason, "session ended by the server");
+                backoff = MIN_BACKOFF;
+            }
+            Err(SessionError::Unreachable(reason)) => {
+                warn!(server = %config.server, %reason, retry_in_ms = backoff.as_millis() as u64, "cannot reach the server");
+            }
+        }
+        let jitter = rand::rng().random_range(0.5..1.5);
+        tokio::select! {
+            _ = shutdown.cancelled() => return Ok(()),
+            _ = tokio::time::sleep(backoff.mul_f64(jitter)) => {}
+        }
+        backoff = (backoff * 2).min(MAX_BACKOFF);
+    }
+}
+
+#[derive(Debug)]
+enum SessionError {
+    /// Never got a session: connection refused, bad address...
+    Unreachable(String),
+    /// Had a session, and the server ended it with an error.
+    Refused(String),
+}
+
+type Work = (pb::RolloutTask, Arc<pb::PolicyWeights>);
+
+async fn session(config: &WorkerConfig) -> Result<(), SessionError> {
+    let endpoint = tonic::transport::Endpoint::from_shared(config.server.clone())
+        .map_err(|e| SessionError::Unreachable(format!("bad server URL: {e}")))?
+        .connect_timeout(Duration::from_secs(5))
+        .tcp_nodelay(true);
+    let channel = endpoint.connect().await.map_err(|e| SessionError::Unreachable(e.to_string()))?;
+    let mut client = RolloutServiceClient::new(channel)
+        .max_decoding_message_size(irl_proto::MAX_MESSAGE_BYTES)
+        .max_encoding_message_size(irl_proto::MAX_MESSAGE_BYTES);
+
+    let (out, out_rx) = mpsc::channel::<pb::WorkerMessage>(1024);
+    let hello = pb::WorkerHello {
+        name: config.name.clone(),
+        slots: config.slots as u32,
+        env_ids: irl_core::envs::list().iter().map(|e| e.id.to_string()).collect(),
+        version: env!("CARGO_PKG_VERSION").into(),
+    };
+    out.send(pb::WorkerMessage { msg: Some(pb::worker_message::Msg::Hello(hello)) }).await.expect("receiver alive");
+    let mut inbound = client
+        .session(tokio_stream::wrappers::ReceiverStream::new(out_rx))
+        .await
+        .map_err(|s| SessionError::Unreachable(s.message().to_string()))?
+        .into_inner();
+
+    // Slot threads share one work queue; each keeps its own policy copy.
+    let (work_tx, work_rx) = std_mpsc::channel::<Work>();
+    let work_rx = Arc::new(Mutex::new(work_rx));
+    let slots: Vec<_> = (0..config.slots)
+        .map(|i| {
+            let rx = work_rx.clone();
+            let out = out.clone();
+            std::thread::Builder::new().name(format!("slot-{i}")).spawn(move || slot_loop(rx, out)).expect("spawn slot thread")
+        })
+        .collect();
+
+    let mut weights: HashMap<String, Arc<pb::PolicyWeights>> = HashMap::new();
+    let result = loop {
+        match inbound.message().await {
+            Ok(Some(pb::ServerMessage { msg: Some(msg) })) => match msg {
+                pb::server_message::Msg::Welcome(w) => info!(worker_id = %w.worker_id, slots = config.slots, "connected to the learner"),
+                pb::server_message::Msg::Weights(w) => {
+                    weights.insert(w.job_id.clone(), Arc::new(w));
+                }
+                pb::server_message::Msg::Task(task) => match weights.get(&task.job_id).filter(|w| w.version == task.policy_version) {
+                    Some(w) => work_tx.send((task, w.clone())).expect("slot threads alive"),
+                    None => {
+                        let reason = format!("no weights for job {} version {}", task.job_id, task.policy_version);
+                        let failed = pb::TaskFailed { task_id: task.task_id, reason };
+                        let _ = out.send(pb::WorkerMessage { msg: Some(pb::worker_message::Msg::Failed(failed)) }).await;
+                    }
+                },
+            },
+            Ok(Some(_)) => {}
+            Ok(None) => break Ok(()),
+            Err(status) => break Err(SessionError::Refused(status.message().to_string())),
+        }
+    };
+    drop(work_tx);
+    drop(out);
+    // Slots finish their current task; its results go nowhere, which is fine:
+    // the server requeues whatever was in flight on this session.
+    tokio::task::spawn_blocking(move || slots.into_iter().for_each(|s| drop(s.join()))).await.ok();
+    result
+}
+
+/// One slot: takes tasks one at a time and runs them to the end.
+fn slot_loop(work: Arc<Mutex<std_mpsc::Receiver<Work>>>, out: mpsc::Sender<pb::WorkerMessage>) {
+    let mut policy_cache: Option<(String, u64, TorchPolicy)> = None;
+    let mut env_cache: HashMap<(String, String), Vec<Box<dyn Env>>> = HashMap::new();
+    loop {
+        let next = work.lock().unwrap_or_else(|p| p.into_inner()).recv();
+        let Ok((task, weights)) = next else { return };
+        let task_id = task.task_id;
+        let msg = match run_task(&task, &weights, &mut policy_cache, &mut env_cache, &out) {
+            Ok(done) => pb::worker_message::Msg::Done(done),
+            Err(reason) => {
+                warn!(task_id, %reason, "task failed");
+                pb::worker_message::Msg::Failed(pb::TaskFailed { task_id, reason })
+            }
+        };
+        if out.blocking_send(pb::WorkerMessage { msg: Some(msg) }).is_err() {
+            return;
+        }
+    }
+}
+
+fn run_task(
+    task: &pb::RolloutTask,
+    weights: &pb::PolicyWeights,
+    policy_cache: &mut Option<(String, u64, TorchPolicy)>,
+    env_cache: &mut HashMap<(String, String), Vec<Box<dyn Env>>>,
+    out: &mpsc::Sender<pb::WorkerMessage>,
+) -> Result<pb::TaskDone, String> {
+    let options: serde_json::Map<String, serde_json::Value> =
+        serde_json::from_str(&task.env_options_json).map_err(|e| format!("env_options_json: {e}"))?;
+    let envs = env_cache.entry((task.env_id.clone(), task.env_options_json.clone())).or_default();
+    while envs.len() < task.num_envs as usize {
+        envs.push(irl_core::envs::make(&task.env_id, &options).map_err(|e| e.to_string())?);
+    }
+    let envs = &mut envs[..task.num_envs as usize];
+    let action_space: Space = envs[0].action_space().clone();
+
+    let budget = match (task.steps_per_env, task.episodes_per_env) {
+        (s, 0) if s > 0 => Budget::StepsPerEnv(s),
+        (0, e) if e > 0 => Budget::EpisodesPerEnv(e),
+        _ => return Err("exactly one of steps_per_env and episodes_per_env must be positive".into()),
+    };
+
+    let mut random;
+    let policy: &mut dyn ActionSource = if task.random_policy {
+        random = RandomPolicy::new(action_space.clone(), task.seed);
+        &mut random
+    } else {
+        let fresh = !matches!(policy_cache, Some((job, version, _)) if *job == weights.job_id && *version == weights.version);
+        if fresh {
+            let arch: PolicyArch = serde_json::from_str(&weights.arch_json).map_err(|e| format!("arch_json: {e}"))?;
+            let policy = TorchPolicy::from_weights(&arch, &weights.safetensors, tch::Device::Cpu).map_err(|e| e.to_string())?;
+            *policy_cache = Some((weights.job_id.clone(), weights.version, policy));
+        }
+        let (_, _, policy) = policy_cache.as_mut().expect("filled above");
+        policy.configure(task.seed, task.deterministic);
+        policy
+    };
+
+    let mut segments = 0u32;
+    let mut send_error = None;
+    let steps = rollout::run(envs, task.seed, budget, policy, &mut |segment| {
+        let msg = encode_segment(segment, task, segments, &action_space);
+        segments += 1;
+        if send_error.is_none() && out.blocking_send(pb::WorkerMessage { msg: Some(pb::worker_message::Msg::Trajectory(msg)) }).is_err() {
+            send_error = Some("session closed".to_string());
+        }
+    })
+    .map_err(|e| e.to_string())?;
+    if let Some(e) = send_error {
+        return Err(e);
+    }
+    Ok(pb::TaskDone { task_id: task.task_id, segments, env_steps: steps })
+}
+
+fn encode_segment(s: Segment, task: &pb::RolloutTask, index: u32, action_space: &Space) -> pb::Trajectory {
+    let (continuous_actions, discrete_actions) = match action_space {
+        Space::Discrete { .. } => (vec![], s.actions.iter().map(|a| *a as i64).collect()),
+        Space::Box { .. } => (s.actions, vec![]),
+    };
+    pb::Trajectory {
+        task_id: task.task_id,
+        policy_version: task.policy_version,
+        env_index: s.env_index,
+        segment_index: index,
+        length: s.log_probs.len() as u32,
+        observations: s.observations,
+        continuous_actions,
+        discrete_actions,
+        log_probs: s.log_probs,
+        env_rewards: s.env_rewards,
+        final_observation: s.final_observation,
+        terminated: s.terminated,
+        truncated: s.truncated,
+        starts_episode: s.starts_episode,
+    }
+}

@@ -1,1 +1,49 @@
-fn main() {}
+//! `irl-worker`: a rollout worker process.
+
+use clap::Parser;
+use tokio_util::sync::CancellationToken;
+
+/// An irl rollout worker: connects to an irl-server, runs rollout tasks with
+/// local copies of the policy, and streams trajectories back. Reconnects
+/// with backoff whenever the server goes away.
+#[derive(Parser, Debug)]
+#[command(version)]
+struct Args {
+    /// The learner's URL.
+    #[arg(long, default_value = "http://127.0.0.1:50051")]
+    server: String,
+    /// Tasks run in parallel (one OS thread each). Default: the CPU count.
+    #[arg(long)]
+    slots: Option<usize>,
+    /// Name shown in the server's logs. Default: worker-<pid>.
+    #[arg(long)]
+    name: Option<String>,
+}
+
+#[tokio::main]
+async fn main() -> anyhow::Result<()> {
+    tracing_subscriber::fmt()
+        .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()))
+        .with_writer(std::io::stderr)
+        .init();
+    let args = Args::parse();
+    let slots = args.slots.unwrap_or_else(|| std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1));
+    if slots == 0 {
+        anyhow::bail!("--slots: must be at least 1");
+    }
+    // Policy copies run small batches: one intra-op thread per slot is
+    // fastest and keeps slots from fighting over cores.
+    tch::set_num_threads(1);
+    let config = irl_worker::WorkerConfig {
+        server: args.server,
+        slots,
+        name: args.name.unwrap_or_else(|| format!("worker-{}", std::process::id())),
+    };
+    let shutdown = CancellationToken::new();
+    let signal = shutdown.clone();
+    tokio::spawn(async move {
+        let _ = tokio::signal::ctrl_c().await;
+        signal.cancel();
+    });
+    irl_worker::run(config, shutdown).await
+}

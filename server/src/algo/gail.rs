@@ -1,0 +1,189 @@
+//! Generative Adversarial Imitation Learning (Ho & Ermon 2016).
+//!
+//! A discriminator D(s, a) = σ(logit) learns to tell expert pairs (label 1)
+//! from the policy's (label 0) by binary cross-entropy; the policy is then
+//! trained by the policy optimizer on a reward derived from D:
+//! `-log(1 - D)` (always positive: suits tasks where surviving longer is
+//! better, like CartPole) or `log D` (always negative: suits tasks that end on
+//! success, like landing, where a positive per-step reward would teach the
+//! agent to hover). Observations are normalized by running statistics and
+//! discrete actions one-hot encoded inside the discriminator.
+
+use rand::{Rng, SeedableRng};
+use rand_pcg::Pcg64;
+use serde::{Deserialize, Serialize};
+use tch::{nn, Kind, Reduction, Tensor};
+
+use super::{check_finite, to_vec, Batch};
+use irl_core::nets::{Activation, Discriminator};
+use irl_core::Space;
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum GailReward {
+    /// -log(1 - D(s, a)) = softplus(logit).
+    NegLogOneMinusD,
+    /// log D(s, a) = -softplus(-logit).
+    LogD,
+}
+
+/// GAIL hyperparameters (`[gail]` in a job file).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct GailConfig {
+    /// Adam step size of the discriminator.
+    pub learning_rate: f64,
+    /// Discriminator gradient steps per iteration.
+    pub updates_per_iteration: usize,
+    /// Expert pairs and policy pairs per discriminator step (each).
+    pub batch_size: usize,
+    pub hidden: Vec<usize>,
+    pub activation: Activation,
+    /// Which function of D the policy maximizes.
+    pub reward: GailReward,
+    /// L2 penalty on the discriminator's weights (Adam weight decay).
+    pub weight_decay: f64,
+}
+
+impl Default for GailConfig {
+    fn default() -> Self {
+        Self {
+            learning_rate: 3e-4,
+            updates_per_iteration: 4,
+            batch_size: 256,
+            hidden: vec![64, 64],
+            activation: Activation::Tanh,
+            reward: GailReward::NegLogOneMinusD,
+            weight_decay: 0.0,
+        }
+    }
+}
+
+impl GailConfig {
+    pub fn validate(&self) -> Result<(), (String, String)> {
+        let bad = |field: &str, msg: String| Err((format!("gail.{field}"), msg));
+        if !(self.learning_rate.is_finite() && self.learning_rate > 0.0) {
+            return bad("learning_rate", format!("must be a positive number, got {}", self.learning_rate));
+        }
+        if self.batch_size == 0 {
+            return bad("batch_size", "must be at least 1".into());
+        }
+        if self.hidden.iter().any(|h| *h == 0) {
+            return bad("hidden", "layer widths must be at least 1".into());
+        }
+        if !(self.weight_decay.is_finite() && self.weight_decay >= 0.0) {
+            return bad("weight_decay", format!("must be a non-negative number, got {}", self.weight_decay));
+        }
+        Ok(())
+    }
+}
+
+/// Binary cross-entropy of the discriminator, experts labelled 1.
+pub fn discriminator_loss(expert_logits: &Tensor, policy_logits: &Tensor) -> Tensor {
+    let logits = Tensor::cat(&[expert_logits, policy_logits], 0);
+    let labels = Tensor::cat(&[expert_logits.ones_like(), policy_logits.zeros_like()], 0);
+    logits.binary_cross_entropy_with_logits::<Tensor>(&labels, None, None, Reduction::Mean)
+}
+
+/// The policy's reward for discriminator logits.
+pub fn reward_from_logits(logits: &Tensor, kind: GailReward) -> Tensor {
+    match kind {
+        GailReward::NegLogOneMinusD => logits.softplus(),
+        GailReward::LogD => -(-logits).softplus(),
+    }
+}
+
+/// Expert demonstrations as tensors, sampled from at every step.
+pub struct ExpertData {
+    pub obs: Tensor,
+    pub actions: Tensor,
+}
+
+#[derive(Clone, Copy, Debug, Default)]
+pub struct GailStats {
+    pub loss: f64,
+    /// Fraction of expert and policy pairs classified correctly.
+    pub accuracy: f64,
+}
+
+pub struct Gail {
+    pub config: GailConfig,
+    pub discriminator: Discriminator,
+    optimizer: nn::Optimizer,
+    rng: Pcg64,
+}
+
+impl Gail {
+    pub fn new(config: GailConfig, vs: &nn::VarStore, obs_dim: usize, action_space: &Space, seed: u64) -> Result<Self, tch::TchError> {
+        use tch::nn::OptimizerConfig;
+        let discriminator = Discriminator::new(&vs.root(), obs_dim, action_space, &config.hidden, config.activation);
+        let optimizer = nn::Adam { wd: config.weight_decay, ..Default::default() }.build(vs, config.learning_rate)?;
+        Ok(Self { config, discriminator, optimizer, rng: Pcg64::seed_from_u64(seed) })
+    }
+
+    fn sample_rows(&mut self, n: usize, k: usize) -> Tensor {
+        let idx: Vec<i64> = (0..k).map(|_| self.rng.random_range(0..n as i64)).collect();
+        Tensor::from_slice(&idx)
+    }
+
+    /// Trains the discriminator on the expert data against `batch`, then
+    /// returns the policy's reward for every step of `batch`.
+    pub fn update(&mut self, expert: &ExpertData, batch: &Batch) -> Result<(Vec<f32>, GailStats), String> {
+        let n_expert = expert.obs.size()[0] as usize;
+        let n_policy = batch.len();
+        self.discriminator.update_normalizer(&Tensor::cat(&[&expert.obs, &batch.obs], 0));
+        let mut stats = GailStats::default();
+        let k = self.config.batch_size;
+        let device = batch.obs.device();
+        for _ in 0..self.config.updates_per_iteration {
+            let e = self.sample_rows(n_expert, k).to_device(device);
+            let p = self.sample_rows(n_policy, k).to_device(device);
+            let expert_logits = self.discriminator.logits(&expert.obs.index_select(0, &e), &expert.actions.index_select(0, &e));
+            let policy_logits = self.discriminator.logits(&batch.obs.index_select(0, &p), &batch.actions.index_select(0, &p));
+            let loss = discriminator_loss(&expert_logits, &policy_logits);
+            stats.loss = check_finite("gail discriminator loss", loss.double_value(&[]))?;
+            self.optimizer.zero_grad();
+            loss.backward();
+            self.optimizer.step();
+            stats.accuracy = tch::no_grad(|| {
+                let right = expert_logits.gt(0.0).to_kind(Kind::Float).sum(Kind::Float) + policy_logits.le(0.0).to_kind(Kind::Float).sum(Kind::Float);
+                right.double_value(&[]) / (2 * k) as f64
+            });
+        }
+        let rewards = tch::no_grad(|| to_vec(&reward_from_logits(&self.discriminator.logits(&batch.obs, &batch.actions), self.config.reward)));
+        if let Some(i) = rewards.iter().position(|r| !r.is_finite()) {
+            return Err(format!("gail reward diverged at step {i} ({})", rewards[i]));
+        }
+        Ok((rewards, stats))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn discriminator_loss_is_bce_with_experts_labelled_one() {
+        // Expert logit 2 (label 1): -log σ(2) = softplus(-2).
+        // Policy logit 0 (label 0): -log(1 - σ(0)) = ln 2.
+        let loss = discriminator_loss(&Tensor::from_slice(&[2f32]), &Tensor::from_slice(&[0f32])).double_value(&[]);
+        let softplus = |x: f64| (1.0 + x.exp()).ln();
+        let want = (softplus(-2.0) + 2f64.ln()) / 2.0;
+        assert!((loss - want).abs() < 1e-6, "{loss} vs {want}");
+    }
+
+    #[test]
+    fn reward_sign_and_value() {
+        let logits = Tensor::from_slice(&[0f32, 3.0, -3.0]);
+        let r = to_vec(&reward_from_logits(&logits, GailReward::NegLogOneMinusD));
+        // -log(1 - σ(0)) = ln 2; more expert-like (higher D) earns more; always > 0.
+        assert!((r[0] - 2f32.ln()).abs() < 1e-6);
+        assert!(r[1] > r[0] && r[0] > r[2] && r[2] > 0.0);
+        let d = 1.0 / (1.0 + (-3f32).exp());
+        assert!((r[1] - -(1.0 - d).ln()).abs() < 1e-5);
+        let r = to_vec(&reward_from_logits(&logits, GailReward::LogD));
+        // log σ(0) = -ln 2; always < 0; still increasing in D.
+        assert!((r[0] + 2f32.ln()).abs() < 1e-6);
+        assert!(r[1] > r[0] && r[0] > r[2] && r[1] < 0.0);
+    }
+}

@@ -1,0 +1,297 @@
+//! Proximal Policy Optimization (Schulman et al. 2017), the RL step inside
+//! GAIL and the expert trainer.
+//!
+//! One update: compute advantages with GAE(γ, λ) per segment (bootstrapping
+//! from V(final observation) unless the episode terminated), then several
+//! epochs of minibatch steps on
+//!     L = -E[min(r A, clip(r, 1-ε, 1+ε) A)] + c_v E[(V - R)²] - c_e E[H],
+//! with r = π(a|s) / π_old(a|s) and advantages whitened per minibatch.
+
+use rand::seq::SliceRandom;
+use rand::SeedableRng;
+use rand_pcg::Pcg64;
+use serde::{Deserialize, Serialize};
+use tch::{nn, Kind, Tensor};
+
+use super::{check_finite, to_vec, Batch};
+use irl_core::nets::{PolicyNet, ValueNet};
+
+/// PPO hyperparameters (`[ppo]` in a job file).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PpoConfig {
+    /// Adam step size for policy and value networks.
+    pub learning_rate: f64,
+    /// Decay the learning rate linearly to 0 over the job's iterations.
+    pub anneal_learning_rate: bool,
+    /// Passes over each iteration's batch.
+    pub epochs: usize,
+    /// Transitions per gradient step.
+    pub minibatch_size: usize,
+    /// Discount factor γ.
+    pub gamma: f64,
+    /// GAE's λ: 1 is Monte Carlo, 0 is one-step TD.
+    pub gae_lambda: f64,
+    /// Clipping range ε of the probability ratio.
+    pub clip_range: f64,
+    /// Weight of the value loss.
+    pub value_coef: f64,
+    /// Weight of the entropy bonus.
+    pub entropy_coef: f64,
+    /// Gradients are rescaled to at most this global norm.
+    pub max_grad_norm: f64,
+    /// Whiten advantages (zero mean, unit variance) in each minibatch.
+    pub normalize_advantages: bool,
+    /// Stop the epochs early once the approximate KL to the old policy
+    /// exceeds this (none if absent).
+    pub target_kl: Option<f64>,
+}
+
+impl Default for PpoConfig {
+    fn default() -> Self {
+        Self {
+            learning_rate: 3e-4,
+            anneal_learning_rate: false,
+            epochs: 10,
+            minibatch_size: 64,
+            gamma: 0.99,
+            gae_lambda: 0.95,
+            clip_range: 0.2,
+            value_coef: 0.5,
+            entropy_coef: 0.0,
+            max_grad_norm: 0.5,
+            normalize_advantages: true,
+            target_kl: None,
+        }
+    }
+}
+
+impl PpoConfig {
+    pub fn validate(&self) -> Result<(), (String, String)> {
+        let bad = |field: &str, msg: String| Err((format!("ppo.{field}"), msg));
+        if !(self.learning_rate.is_finite() && self.learning_rate > 0.0) {
+            return bad("learning_rate", format!("must be a positive number, got {}", self.learning_rate));
+        }
+        if self.epochs == 0 {
+            return bad("epochs", "must be at least 1".into());
+        }
+        if self.minibatch_size == 0 {
+            return bad("minibatch_size", "must be at least 1".into());
+        }
+        for (field, v) in [("gamma", self.gamma), ("gae_lambda", self.gae_lambda)] {
+            if !(0.0..=1.0).contains(&v) {
+                return bad(field, format!("must be in [0, 1], got {v}"));
+            }
+        }
+        for (field, v) in [("clip_range", self.clip_range), ("max_grad_norm", self.max_grad_norm)] {
+            if !(v.is_finite() && v > 0.0) {
+                return bad(field, format!("must be a positive number, got {v}"));
+            }
+        }
+        for (field, v) in [("value_coef", self.value_coef), ("entropy_coef", self.entropy_coef)] {
+            if !(v.is_finite() && v >= 0.0) {
+                return bad(field, format!("must be a non-negative number, got {v}"));
+            }
+        }
+        if let Some(kl) = self.target_kl {
+            if !(kl.is_finite() && kl > 0.0) {
+                return bad("target_kl", format!("must be a positive number, got {kl}"));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Generalized advantage estimation over one segment.
+/// `bootstrap` is V(s_T) after the last step (0 if the episode terminated).
+/// Returns (advantages, value targets = advantages + values).
+pub fn gae(rewards: &[f32], values: &[f32], bootstrap: f32, gamma: f64, lambda: f64) -> (Vec<f32>, Vec<f32>) {
+    let n = rewards.len();
+    let mut advantages = vec![0f32; n];
+    let mut running = 0f64;
+    let mut next_value = bootstrap as f64;
+    for t in (0..n).rev() {
+        let delta = rewards[t] as f64 + gamma * next_value - values[t] as f64;
+        running = delta + gamma * lambda * running;
+        advantages[t] = running as f32;
+        next_value = values[t] as f64;
+    }
+    let returns = advantages.iter().zip(values).map(|(a, v)| a + v).collect();
+    (advantages, returns)
+}
+
+/// The clipped surrogate objective, as a loss to minimize.
+pub fn clipped_surrogate_loss(ratio: &Tensor, advantages: &Tensor, clip_range: f64) -> Tensor {
+    let unclipped = ratio * advantages;
+    let clipped = ratio.clamp(1.0 - clip_range, 1.0 + clip_range) * advantages;
+    -unclipped.min_other(&clipped).mean(Kind::Float)
+}
+
+/// What one update did, for progress reports.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct PpoStats {
+    pub policy_loss: f64,
+    pub value_loss: f64,
+    pub entropy: f64,
+    pub approx_kl: f64,
+    pub clip_fraction: f64,
+}
+
+/// The policy and value networks with their optimizers.
+pub struct Ppo {
+    pub config: PpoConfig,
+    policy_opt: nn::Optimizer,
+    value_opt: nn::Optimizer,
+    rng: Pcg64,
+}
+
+impl Ppo {
+    pub fn new(config: PpoConfig, policy_vs: &nn::VarStore, value_vs: &nn::VarStore, seed: u64) -> Result<Self, tch::TchError> {
+        use tch::nn::OptimizerConfig;
+        let adam = nn::Adam { eps: 1e-5, ..Default::default() };
+        Ok(Self {
+            policy_opt: adam.build(policy_vs, config.learning_rate)?,
+            value_opt: adam.build(value_vs, config.learning_rate)?,
+            config,
+            rng: Pcg64::seed_from_u64(seed),
+        })
+    }
+
+    /// Sets the learning rate for the fraction `progress` in [0, 1] of training done.
+    pub fn set_progress(&mut self, progress: f64) {
+        if self.config.anneal_learning_rate {
+            let lr = self.config.learning_rate * (1.0 - progress).max(0.0);
+            self.policy_opt.set_lr(lr);
+            self.value_opt.set_lr(lr);
+        }
+    }
+
+    /// Advantages and value targets for `rewards` (one per batch step).
+    pub fn advantages(&self, value: &ValueNet, batch: &Batch, rewards: &[f32]) -> (Tensor, Tensor) {
+        let (values, bootstrap) = tch::no_grad(|| (to_vec(&value.forward(&batch.obs)), to_vec(&value.forward(&batch.final_obs))));
+        let mut advantages = Vec::with_capacity(batch.len());
+        let mut returns = Vec::with_capacity(batch.len());
+        for (i, span) in batch.spans.iter().enumerate() {
+            let range = span.start..span.start + span.len;
+            let boot = if span.terminated { 0.0 } else { bootstrap[i] };
+            let (a, r) = gae(&rewards[range.clone()], &values[range], boot, self.config.gamma, self.config.gae_lambda);
+            advantages.extend(a);
+            returns.extend(r);
+        }
+        let device = batch.obs.device();
+        (Tensor::from_slice(&advantages).to_device(device), Tensor::from_slice(&returns).to_device(device))
+    }
+
+    pub fn update(&mut self, policy: &PolicyNet, value: &ValueNet, batch: &Batch, rewards: &[f32]) -> Result<PpoStats, String> {
+        let (advantages, returns) = self.advantages(value, batch, rewards);
+        let n = batch.len();
+        let mut order: Vec<i64> = (0..n as i64).collect();
+        let mut stats = PpoStats::default();
+        let mut steps = 0usize;
+        'epochs: for _ in 0..self.config.epochs {
+            order.shuffle(&mut self.rng);
+            let mut epoch_kl = 0.0;
+            let mut epoch_steps = 0usize;
+            for chunk in order.chunks(self.config.minibatch_size) {
+                let idx = Tensor::from_slice(chunk).to_device(batch.obs.device());
+                let obs = batch.obs.index_select(0, &idx);
+                let dist = policy.dist(&obs);
+                let log_probs = dist.log_prob(&batch.actions.index_select(0, &idx));
+                let log_ratio = &log_probs - batch.old_log_probs.index_select(0, &idx);
+                let ratio = log_ratio.exp();
+                let mut adv = advantages.index_select(0, &idx);
+                if self.config.normalize_advantages && chunk.len() > 1 {
+                    adv = (&adv - adv.mean(Kind::Float)) / (adv.std(true) + 1e-8);
+                }
+                let policy_loss = clipped_surrogate_loss(&ratio, &adv, self.config.clip_range);
+                let value_loss = (value.forward(&obs) - returns.index_select(0, &idx)).square().mean(Kind::Float);
+                let entropy = dist.entropy().mean(Kind::Float);
+                let loss = &policy_loss + &value_loss * self.config.value_coef - &entropy * self.config.entropy_coef;
+                check_finite("ppo loss", loss.double_value(&[]))?;
+
+                self.policy_opt.zero_grad();
+                self.value_opt.zero_grad();
+                loss.backward();
+                self.policy_opt.clip_grad_norm(self.config.max_grad_norm);
+                self.value_opt.clip_grad_norm(self.config.max_grad_norm);
+                self.policy_opt.step();
+                self.value_opt.step();
+
+                let (kl, clipped) = tch::no_grad(|| {
+                    // The low-variance KL estimator E[(r - 1) - log r].
+                    let kl = ((&ratio - 1.0) - &log_ratio).mean(Kind::Float).double_value(&[]);
+                    let clipped = (&ratio - 1.0).abs().gt(self.config.clip_range).to_kind(Kind::Float).mean(Kind::Float).double_value(&[]);
+                    (kl, clipped)
+                });
+                stats.policy_loss += policy_loss.double_value(&[]);
+                stats.value_loss += value_loss.double_value(&[]);
+                stats.entropy += entropy.double_value(&[]);
+                stats.approx_kl += kl;
+                stats.clip_fraction += clipped;
+                steps += 1;
+                epoch_kl += kl;
+                epoch_steps += 1;
+            }
+            if let Some(target) = self.config.target_kl {
+                if epoch_kl / epoch_steps.max(1) as f64 > target {
+                    break 'epochs;
+                }
+            }
+        }
+        let k = steps.max(1) as f64;
+        Ok(PpoStats {
+            policy_loss: stats.policy_loss / k,
+            value_loss: stats.value_loss / k,
+            entropy: stats.entropy / k,
+            approx_kl: stats.approx_kl / k,
+            clip_fraction: stats.clip_fraction / k,
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn gae_on_a_three_step_trajectory() {
+        // r = (1, 2, 3), V = (0.5, 1.0, 1.5), bootstrap V(s_3) = 2, γ = 0.9, λ = 0.8.
+        // δ2 = 3 + 0.9*2 - 1.5 = 3.3
+        // δ1 = 2 + 0.9*1.5 - 1.0 = 2.35
+        // δ0 = 1 + 0.9*1.0 - 0.5 = 1.4
+        // A2 = 3.3; A1 = 2.35 + 0.72*3.3 = 4.726; A0 = 1.4 + 0.72*4.726 = 4.80272
+        let (a, r) = gae(&[1.0, 2.0, 3.0], &[0.5, 1.0, 1.5], 2.0, 0.9, 0.8);
+        for (got, want) in a.iter().zip([4.80272f32, 4.726, 3.3]) {
+            assert!((got - want).abs() < 1e-5, "{a:?}");
+        }
+        for (got, want) in r.iter().zip([5.30272f32, 5.726, 4.8]) {
+            assert!((got - want).abs() < 1e-5, "{r:?}");
+        }
+        // Terminated: no bootstrap, and λ = 1 gives discounted return minus V.
+        let (a, _) = gae(&[1.0, 1.0], &[0.0, 0.0], 0.0, 0.5, 1.0);
+        assert_eq!(a, vec![1.5, 1.0]);
+    }
+
+    #[test]
+    fn clipped_objective_takes_the_pessimistic_side() {
+        // ε = 0.2. Positive advantage: ratio 1.5 is clipped to 1.2 -> 1.2*2 = 2.4.
+        // Negative advantage: ratio 0.5 is clipped to 0.8 -> min(-0.5, -0.8) = -0.8.
+        // Inside the range: ratio 1.1, A = 1 -> 1.1.
+        let ratio = Tensor::from_slice(&[1.5f32, 0.5, 1.1]);
+        let adv = Tensor::from_slice(&[2.0f32, -1.0, 1.0]);
+        let loss = clipped_surrogate_loss(&ratio, &adv, 0.2).double_value(&[]);
+        let want = -(2.4 - 0.8 + 1.1) / 3.0;
+        assert!((loss - want).abs() < 1e-6, "{loss} vs {want}");
+        // Ratio 1.5 with a negative advantage is not clipped (pessimistic): -1.5.
+        let loss = clipped_surrogate_loss(&Tensor::from_slice(&[1.5f32]), &Tensor::from_slice(&[-1.0f32]), 0.2).double_value(&[]);
+        assert!((loss - 1.5).abs() < 1e-6);
+    }
+
+    #[test]
+    fn negative_learning_rate_is_named() {
+        let cfg = PpoConfig { learning_rate: -1e-3, ..Default::default() };
+        let (field, msg) = cfg.validate().unwrap_err();
+        assert_eq!(field, "ppo.learning_rate");
+        assert!(msg.contains("-0.001"));
+    }
+}

@@ -1,0 +1,355 @@
+//! The worker registry and the scheduler.
+//!
+//! Every connected worker has one bidirectional stream (RolloutService) and a
+//! number of slots. Jobs put rollout tasks on one shared queue; each worker's
+//! dispatcher takes a task whenever one of its slots is free, sends the
+//! policy weights first if that worker has not got that version yet, and
+//! keeps the task in flight until its TaskDone arrives. A worker that
+//! disconnects has its in-flight tasks put back at the head of the queue, so
+//! another worker runs them: workers hold nothing that matters.
+
+use std::collections::{HashMap, VecDeque};
+use std::pin::Pin;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
+
+use dashmap::DashMap;
+use futures::Stream;
+use irl_core::{Segment, Space};
+use irl_proto::v1 as pb;
+use tokio::sync::{mpsc, Notify, OwnedSemaphorePermit, Semaphore};
+use tokio_util::sync::CancellationToken;
+use tonic::{Request, Response, Status, Streaming};
+use tracing::{info, warn};
+
+/// What every trajectory of a task must look like.
+#[derive(Clone, Debug)]
+pub struct TaskShape {
+    pub obs_dim: usize,
+    pub action_space: Space,
+}
+
+/// The result of one task, in the order the job listed its tasks.
+#[derive(Debug)]
+pub struct TaskResult {
+    pub segments: Vec<Segment>,
+    pub env_steps: u64,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum RunError {
+    #[error("cancelled")]
+    Cancelled,
+    #[error("a worker could not run the task: {0}")]
+    TaskFailed(String),
+}
+
+enum Outcome {
+    Done { index: usize, result: TaskResult },
+    Failed { reason: String },
+}
+
+struct Queued {
+    task: pb::RolloutTask,
+    index: usize,
+    weights: Arc<pb::PolicyWeights>,
+    shape: Arc<TaskShape>,
+    reply: mpsc::UnboundedSender<Outcome>,
+}
+
+struct Inflight {
+    worker_id: String,
+    queued: Queued,
+    segments: Vec<Segment>,
+    _slot: OwnedSemaphorePermit,
+}
+
+/// What `irl-server` knows about a connected worker.
+#[derive(Clone, Debug)]
+pub struct WorkerInfo {
+    pub id: String,
+    pub name: String,
+    pub slots: u32,
+}
+
+#[derive(Default)]
+struct TaskQueue {
+    items: Mutex<VecDeque<Queued>>,
+    changed: Notify,
+}
+
+impl TaskQueue {
+    fn push_back(&self, q: Queued) {
+        self.items.lock().unwrap().push_back(q);
+        self.changed.notify_waiters();
+    }
+
+    fn push_front(&self, q: Queued) {
+        self.items.lock().unwrap().push_front(q);
+        self.changed.notify_waiters();
+    }
+
+    /// The next task whose job still waits for it (a cancelled job's tasks
+    /// are dropped here).
+    async fn pop(&self) -> Queued {
+        loop {
+            let changed = self.changed.notified();
+            {
+                let mut items = self.items.lock().unwrap();
+                while let Some(q) = items.pop_front() {
+                    if !q.reply.is_closed() {
+                        return q;
+                    }
+                }
+            }
+            changed.await;
+        }
+    }
+}
+
+#[derive(Default)]
+pub struct Hub {
+    workers: DashMap<String, WorkerInfo>,
+    queue: TaskQueue,
+    inflight: DashMap<u64, Inflight>,
+    next_task_id: AtomicU64,
+    next_worker_id: AtomicU64,
+    trajectories_accepted: AtomicU64,
+}
+
+impl Hub {
+    pub fn new() -> Arc<Self> {
+        Arc::new(Self::default())
+    }
+
+    pub fn workers(&self) -> Vec<WorkerInfo> {
+        let mut w: Vec<_> = self.workers.iter().map(|e| e.value().clone()).collect();
+        w.sort_by(|a, b| a.id.cmp(&b.id));
+        w
+    }
+
+    pub fn trajectories_accepted(&self) -> u64 {
+        self.trajectories_accepted.load(Ordering::Relaxed)
+    }
+
+    /// Runs `tasks` on whatever workers are connected (waiting for some if
+    /// none are) and returns their results in order.
+    pub async fn run_tasks(
+        &self,
+        tasks: Vec<pb::RolloutTask>,
+        weights: Arc<pb::PolicyWeights>,
+        shape: Arc<TaskShape>,
+        cancel: &CancellationToken,
+    ) -> Result<Vec<TaskResult>, RunError> {
+        let (reply, mut outcomes) = mpsc::unbounded_channel();
+        let n = tasks.len();
+        for (index, mut task) in tasks.into_iter().enumerate() {
+            task.task_id = self.next_task_id.fetch_add(1, Ordering::Relaxed) + 1;
+            self.queue.push_back(Queued { task, index, weights: weights.clone(), shape: shape.clone(), reply: reply.clone() });
+        }
+        drop(reply);
+        let mut results: Vec<Option<TaskResult>> = (0..n).map(|_| None).collect();
+        let mut remaining = n;
+        while remaining > 0 {
+            tokio::select! {
+                _ = cancel.cancelled() => return Err(RunError::Cancelled),
+                outcome = outcomes.recv() => match outcome {
+                    Some(Outcome::Done { index, result }) => {
+                        if results[index].replace(result).is_none() {
+                            remaining -= 1;
+                        }
+                    }
+                    Some(Outcome::Failed { reason }) => return Err(RunError::TaskFailed(reason)),
+                    None => unreachable!("queued tasks hold a reply sender until they are answered"),
+                }
+            }
+        }
+        Ok(results.into_iter().map(|r| r.expect("all answered")).collect())
+    }
+
+    /// Puts a disconnected worker's in-flight tasks back on the queue.
+    fn requeue_tasks_of(&self, worker_id: &str) {
+        let ids: Vec<u64> = self.inflight.iter().filter(|e| e.value().worker_id == worker_id).map(|e| *e.key()).collect();
+        for id in ids {
+            if let Some((_, inflight)) = self.inflight.remove(&id) {
+                info!(task_id = id, worker_id, "requeueing task of a disconnected worker");
+                self.queue.push_front(inflight.queued);
+            }
+        }
+    }
+
+    /// Feeds the queue to one worker: one task per free slot.
+    async fn dispatch(self: Arc<Self>, worker_id: String, slots: Arc<Semaphore>, out: mpsc::Sender<Result<pb::ServerMessage, Status>>) {
+        let mut sent_versions: HashMap<String, u64> = HashMap::new();
+        loop {
+            let Ok(slot) = slots.clone().acquire_owned().await else { return };
+            let queued = self.queue.pop().await;
+            let job_id = queued.task.job_id.clone();
+            let needs_weights = sent_versions.get(&job_id) != Some(&queued.weights.version);
+            let weights = queued.weights.clone();
+            let task = queued.task.clone();
+            let task_id = task.task_id;
+            self.inflight.insert(task_id, Inflight { worker_id: worker_id.clone(), queued, segments: Vec::new(), _slot: slot });
+            if needs_weights {
+                let msg = pb::ServerMessage { msg: Some(pb::server_message::Msg::Weights((*weights).clone())) };
+                if out.send(Ok(msg)).await.is_err() {
+                    return;
+                }
+                sent_versions.insert(job_id, weights.version);
+            }
+            if out.send(Ok(pb::ServerMessage { msg: Some(pb::server_message::Msg::Task(task)) })).await.is_err() {
+                return;
+            }
+        }
+    }
+
+    /// Handles one message from a worker. An error is a protocol violation:
+    /// the worker is disconnected with that reason.
+    fn on_worker_message(&self, worker_id: &str, msg: pb::WorkerMessage) -> Result<(), String> {
+        use pb::worker_message::Msg;
+        match msg.msg {
+            None => Err("empty message".into()),
+            Some(Msg::Hello(_)) => Err("hello sent twice".into()),
+            Some(Msg::Trajectory(t)) => {
+                let mut entry = self.inflight.get_mut(&t.task_id).ok_or_else(|| format!("trajectory for unknown task {}", t.task_id))?;
+                if entry.worker_id != worker_id {
+                    return Err(format!("trajectory for task {} of another worker", t.task_id));
+                }
+                let expected = entry.segments.len() as u32;
+                let segment = decode_trajectory(t, &entry.queued.task, &entry.queued.shape, expected)?;
+                entry.segments.push(segment);
+                Ok(())
+            }
+            Some(Msg::Done(done)) => {
+                let owner = self.inflight.get(&done.task_id).map(|e| e.worker_id.clone());
+                if owner.as_deref() != Some(worker_id) {
+                    return Err(format!("done for task {} that is not in flight on this worker", done.task_id));
+                }
+                let (_, inflight) = self.inflight.remove(&done.task_id).expect("checked above");
+                if inflight.segments.len() as u32 != done.segments {
+                    return Err(format!("task {}: done says {} segments, {} arrived", done.task_id, done.segments, inflight.segments.len()));
+                }
+                let steps: u64 = inflight.segments.iter().map(|s| s.len() as u64).sum();
+                if steps != done.env_steps {
+                    return Err(format!("task {}: done says {} env steps, segments hold {steps}", done.task_id, done.env_steps));
+                }
+                self.trajectories_accepted.fetch_add(inflight.segments.len() as u64, Ordering::Relaxed);
+                let result = TaskResult { segments: inflight.segments, env_steps: steps };
+                let _ = inflight.queued.reply.send(Outcome::Done { index: inflight.queued.index, result });
+                Ok(())
+            }
+            Some(Msg::Failed(failed)) => {
+                let owner = self.inflight.get(&failed.task_id).map(|e| e.worker_id.clone());
+                if owner.as_deref() != Some(worker_id) {
+                    return Err(format!("failure for task {} that is not in flight on this worker", failed.task_id));
+                }
+                let (_, inflight) = self.inflight.remove(&failed.task_id).expect("checked above");
+                warn!(task_id = failed.task_id, worker_id, reason = %failed.reason, "task failed on worker");
+                let _ = inflight.queued.reply.send(Outcome::Failed { reason: failed.reason });
+                Ok(())
+            }
+        }
+    }
+}
+
+/// Checks a trajectory against its task and turns it into a [`Segment`].
+fn decode_trajectory(t: pb::Trajectory, task: &pb::RolloutTask, shape: &TaskShape, expected_index: u32) -> Result<Segment, String> {
+    let where_ = format!("task {} segment {}", t.task_id, t.segment_index);
+    if t.policy_version != task.policy_version {
+        return Err(format!("{where_}: policy version {} but the task is for {}", t.policy_version, task.policy_version));
+    }
+    if t.segment_index != expected_index {
+        return Err(format!("{where_}: expected segment {expected_index}"));
+    }
+    if t.env_index >= task.num_envs {
+        return Err(format!("{where_}: env_index {} but the task has {} envs", t.env_index, task.num_envs));
+    }
+    let n = t.length as usize;
+    if t.log_probs.len() != n {
+        return Err(format!("{where_}: length {n} but {} log_probs", t.log_probs.len()));
+    }
+    let actions = match &shape.action_space {
+        Space::Discrete { .. } => {
+            if !t.continuous_actions.is_empty() || t.discrete_actions.len() != n {
+                return Err(format!("{where_}: a discrete action space needs {n} discrete_actions and no continuous ones"));
+            }
+            t.discrete_actions.iter().map(|a| *a as f32).collect()
+        }
+        Space::Box { .. } => {
+            if !t.discrete_actions.is_empty() {
+                return Err(format!("{where_}: a continuous action space takes no discrete_actions"));
+            }
+            t.continuous_actions
+        }
+    };
+    let segment = Segment {
+        env_index: t.env_index,
+        observations: t.observations,
+        actions,
+        log_probs: t.log_probs,
+        env_rewards: t.env_rewards,
+        final_observation: t.final_observation,
+        terminated: t.terminated,
+        truncated: t.truncated,
+        starts_episode: t.starts_episode,
+    };
+    segment.validate(shape.obs_dim, &shape.action_space).map_err(|e| format!("{where_}: {e}"))?;
+    Ok(segment)
+}
+
+/// The gRPC face of the hub.
+pub struct RolloutApi {
+    pub hub: Arc<Hub>,
+}
+
+type ServerStream = Pin<Box<dyn Stream<Item = Result<pb::ServerMessage, Status>> + Send>>;
+
+#[tonic::async_trait]
+impl pb::rollout_service_server::RolloutService for RolloutApi {
+    type SessionStream = ServerStream;
+
+    async fn session(&self, request: Request<Streaming<pb::WorkerMessage>>) -> Result<Response<Self::SessionStream>, Status> {
+        let mut inbound = request.into_inner();
+        let hello = match inbound.message().await? {
+            Some(pb::WorkerMessage { msg: Some(pb::worker_message::Msg::Hello(h)) }) => h,
+            _ => return Err(Status::invalid_argument("hello: the first message on the stream must be a WorkerHello")),
+        };
+        if hello.slots == 0 || hello.slots > 4096 {
+            return Err(Status::invalid_argument(format!("hello.slots: must be in 1..=4096, got {}", hello.slots)));
+        }
+        let hub = self.hub.clone();
+        let worker_id = format!("w{}", hub.next_worker_id.fetch_add(1, Ordering::Relaxed) + 1);
+        let info = WorkerInfo { id: worker_id.clone(), name: hello.name.clone(), slots: hello.slots };
+        info!(worker_id, name = %hello.name, slots = hello.slots, "worker connected");
+        hub.workers.insert(worker_id.clone(), info);
+
+        let (out, rx) = mpsc::channel::<Result<pb::ServerMessage, Status>>(64);
+        let welcome = pb::ServerMessage { msg: Some(pb::server_message::Msg::Welcome(pb::Welcome { worker_id: worker_id.clone() })) };
+        let _ = out.send(Ok(welcome)).await;
+        let slots = Arc::new(Semaphore::new(hello.slots as usize));
+        let dispatcher = tokio::spawn(hub.clone().dispatch(worker_id.clone(), slots.clone(), out.clone()));
+
+        tokio::spawn(async move {
+            let reason = loop {
+                match inbound.message().await {
+                    Ok(Some(msg)) => {
+                        if let Err(reason) = hub.on_worker_message(&worker_id, msg) {
+                            warn!(worker_id, %reason, "disconnecting worker: protocol violation");
+                            let _ = out.send(Err(Status::invalid_argument(reason.clone()))).await;
+                            break reason;
+                        }
+                    }
+                    Ok(None) => break "stream closed".to_string(),
+                    Err(status) => break format!("stream error: {}", status.message()),
+                }
+            };
+            dispatcher.abort();
+            let _ = dispatcher.await;
+            slots.close();
+            hub.workers.remove(&worker_id);
+            hub.requeue_tasks_of(&worker_id);
+            info!(worker_id, %reason, "worker disconnected");
+        });
+        Ok(Response::new(Box::pin(tokio_stream::wrappers::ReceiverStream::new(rx))))
+    }
+}

@@ -1,0 +1,254 @@
+//! The job manager and the JobService: submission and validation, one
+//! training thread per job, progress fan-out to watchers, cancellation, and
+//! the artifact directory of every job (`<data-dir>/jobs/<id>/`).
+
+use std::path::PathBuf;
+use std::pin::Pin;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::Arc;
+use std::time::{SystemTime, UNIX_EPOCH};
+
+use dashmap::DashMap;
+use futures::{Stream, StreamExt};
+use irl_core::demos::Demos;
+use irl_proto::v1 as pb;
+use tokio::sync::watch;
+use tokio_util::sync::CancellationToken;
+use tonic::{Request, Response, Status};
+use tracing::{error, info};
+
+use crate::hub::Hub;
+use crate::spec::{JobSpec, SpecError};
+use crate::trainer::{self, JobContext, TrainError};
+
+pub struct Job {
+    pub id: String,
+    pub dir: PathBuf,
+    info: watch::Sender<pb::JobInfo>,
+    cancel: CancellationToken,
+}
+
+impl Job {
+    pub fn info(&self) -> pb::JobInfo {
+        self.info.borrow().clone()
+    }
+}
+
+pub fn is_final(state: i32) -> bool {
+    [pb::JobState::Succeeded, pb::JobState::Failed, pb::JobState::Cancelled].iter().any(|s| *s as i32 == state)
+}
+
+pub struct JobManager {
+    jobs: DashMap<String, Arc<Job>>,
+    hub: Arc<Hub>,
+    data_dir: PathBuf,
+    next_id: AtomicU64,
+    runtime: tokio::runtime::Handle,
+}
+
+impl JobManager {
+    pub fn new(hub: Arc<Hub>, data_dir: PathBuf, runtime: tokio::runtime::Handle) -> std::io::Result<Arc<Self>> {
+        let jobs_dir = data_dir.join("jobs");
+        std::fs::create_dir_all(&jobs_dir)?;
+        // Job ids continue after those already in the data directory, so a
+        // restarted server never reuses an artifact directory.
+        let highest = std::fs::read_dir(&jobs_dir)?
+            .filter_map(|e| e.ok()?.file_name().to_str()?.strip_prefix("job-")?.parse::<u64>().ok())
+            .max()
+            .unwrap_or(0);
+        Ok(Arc::new(Self { jobs: DashMap::new(), hub, data_dir, next_id: AtomicU64::new(highest), runtime }))
+    }
+
+    pub fn get(&self, id: &str) -> Option<Arc<Job>> {
+        self.jobs.get(id).map(|j| j.value().clone())
+    }
+
+    pub fn list(&self) -> Vec<pb::JobInfo> {
+        let mut jobs: Vec<_> = self.jobs.iter().map(|j| j.info()).collect();
+        jobs.sort_by(|a, b| a.job_id.cmp(&b.job_id));
+        jobs
+    }
+
+    /// Validates a job and starts its training thread.
+    pub fn submit(&self, spec_toml: &str, demo_bytes: &[u8]) -> Result<String, SpecError> {
+        let spec = JobSpec::parse(spec_toml)?;
+        let demos = if spec.algo.needs_demos() {
+            if demo_bytes.is_empty() {
+                return Err(SpecError::new("demos", "this algorithm needs demonstrations, and none were uploaded"));
+            }
+            let mut demos = Demos::from_bytes(demo_bytes).map_err(|e| SpecError::new("demos", e.to_string()))?;
+            spec.check_demos(&demos)?;
+            if let Some(n) = spec.demos.as_ref().and_then(|d| d.episodes) {
+                if n == 0 || n > demos.episodes.len() {
+                    return Err(SpecError::new("demos.episodes", format!("must be in 1..={} (episodes in the file), got {n}", demos.episodes.len())));
+                }
+                demos.episodes.truncate(n);
+            }
+            Some(demos)
+        } else {
+            None
+        };
+
+        let id = format!("job-{:06}", self.next_id.fetch_add(1, Ordering::Relaxed) + 1);
+        let dir = self.data_dir.join("jobs").join(&id);
+        let io = |e: std::io::Error| SpecError::new("(server)", format!("cannot write the job directory {}: {e}", dir.display()));
+        std::fs::create_dir_all(&dir).map_err(io)?;
+        irl_core::write_atomically(&dir.join("spec.toml"), spec.to_toml().as_bytes()).map_err(io)?;
+        if let Some(d) = &demos {
+            d.save(&dir.join("demos.safetensors")).map_err(|e| SpecError::new("(server)", e.to_string()))?;
+        }
+
+        let created = SystemTime::now().duration_since(UNIX_EPOCH).map(|d| d.as_millis() as i64).unwrap_or(0);
+        let info = pb::JobInfo {
+            job_id: id.clone(),
+            name: spec.name.clone(),
+            algo: spec.algo.name().into(),
+            env_id: spec.env.id.clone(),
+            state: pb::JobState::Queued as i32,
+            error: String::new(),
+            spec_toml: spec.to_toml(),
+            progress: Some(pb::Progress { max_iterations: spec.train.max_iterations, max_env_steps: spec.train.max_env_steps, ..Default::default() }),
+            created_unix_ms: created,
+        };
+        let job = Arc::new(Job { id: id.clone(), dir: dir.clone(), info: watch::Sender::new(info), cancel: CancellationToken::new() });
+        self.jobs.insert(id.clone(), job.clone());
+        info!(job_id = %id, name = %spec.name, algo = spec.algo.name(), env = %spec.env.id, "job submitted");
+
+        let reporter = job.clone();
+        let ctx = JobContext {
+            id: id.clone(),
+            spec,
+            demos,
+            dir,
+            hub: self.hub.clone(),
+            runtime: self.runtime.clone(),
+            cancel: job.cancel.clone(),
+            report: Box::new(move |p| reporter.info.send_modify(|i| i.progress = Some(p.clone()))),
+        };
+        let thread_job = job.clone();
+        std::thread::Builder::new()
+            .name(format!("train-{id}"))
+            .spawn(move || {
+                thread_job.info.send_modify(|i| i.state = pb::JobState::Running as i32);
+                let outcome = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| trainer::run(&ctx)));
+                let (state, message) = match outcome {
+                    Ok(Ok(_)) => (pb::JobState::Succeeded, String::new()),
+                    Ok(Err(TrainError::Cancelled)) => (pb::JobState::Cancelled, String::new()),
+                    Ok(Err(TrainError::Failed(m))) => (pb::JobState::Failed, m),
+                    Err(panic) => {
+                        let m = panic.downcast_ref::<String>().cloned().or_else(|| panic.downcast_ref::<&str>().map(|s| s.to_string()));
+                        (pb::JobState::Failed, format!("internal error: {}", m.unwrap_or_default()))
+                    }
+                };
+                if !message.is_empty() {
+                    error!(job_id = %thread_job.id, %message, "job failed");
+                } else {
+                    info!(job_id = %thread_job.id, state = ?state, "job finished");
+                }
+                thread_job.info.send_modify(|i| {
+                    i.state = state as i32;
+                    i.error = message;
+                });
+            })
+            .map_err(|e| SpecError::new("(server)", format!("cannot start the training thread: {e}")))?;
+        Ok(id)
+    }
+}
+
+/// The gRPC face of the job manager.
+pub struct JobApi {
+    pub jobs: Arc<JobManager>,
+}
+
+impl JobApi {
+    fn job(&self, id: &str) -> Result<Arc<Job>, Status> {
+        if id.is_empty() {
+            return Err(Status::invalid_argument("job_id: must not be empty"));
+        }
+        self.jobs.get(id).ok_or_else(|| Status::not_found(format!("job_id: no job '{id}'")))
+    }
+}
+
+type InfoStream = Pin<Box<dyn Stream<Item = Result<pb::JobInfo, Status>> + Send>>;
+type ChunkStream = Pin<Box<dyn Stream<Item = Result<pb::ArtifactChunk, Status>> + Send>>;
+
+const CHUNK_BYTES: usize = 1 << 20;
+
+#[tonic::async_trait]
+impl pb::job_service_server::JobService for JobApi {
+    async fn submit_job(&self, request: Request<pb::SubmitJobRequest>) -> Result<Response<pb::SubmitJobResponse>, Status> {
+        let req = request.into_inner();
+        let jobs = self.jobs.clone();
+        // Parsing demos and writing the job directory is blocking work.
+        let result = tokio::task::spawn_blocking(move || jobs.submit(&req.spec_toml, &req.demos))
+            .await
+            .map_err(|e| Status::internal(format!("submit: {e}")))?;
+        match result {
+            Ok(job_id) => Ok(Response::new(pb::SubmitJobResponse { job_id })),
+            Err(e) => Err(Status::invalid_argument(e.to_string())),
+        }
+    }
+
+    async fn get_job(&self, request: Request<pb::GetJobRequest>) -> Result<Response<pb::JobInfo>, Status> {
+        Ok(Response::new(self.job(&request.into_inner().job_id)?.info()))
+    }
+
+    async fn list_jobs(&self, _request: Request<pb::ListJobsRequest>) -> Result<Response<pb::ListJobsResponse>, Status> {
+        Ok(Response::new(pb::ListJobsResponse { jobs: self.jobs.list() }))
+    }
+
+    type WatchJobStream = InfoStream;
+
+    async fn watch_job(&self, request: Request<pb::WatchJobRequest>) -> Result<Response<Self::WatchJobStream>, Status> {
+        let job = self.job(&request.into_inner().job_id)?;
+        let updates = tokio_stream::wrappers::WatchStream::new(job.info.subscribe());
+        // Everything up to and including the first final state.
+        let stream = updates
+            .scan(false, |ended, info| {
+                if *ended {
+                    return futures::future::ready(None);
+                }
+                *ended = is_final(info.state);
+                futures::future::ready(Some(Ok(info)))
+            })
+            .boxed();
+        Ok(Response::new(stream))
+    }
+
+    async fn cancel_job(&self, request: Request<pb::CancelJobRequest>) -> Result<Response<pb::JobInfo>, Status> {
+        let job = self.job(&request.into_inner().job_id)?;
+        if !is_final(job.info().state) {
+            info!(job_id = %job.id, "cancel requested");
+            job.cancel.cancel();
+        }
+        Ok(Response::new(job.info()))
+    }
+
+    type GetArtifactsStream = ChunkStream;
+
+    async fn get_artifacts(&self, request: Request<pb::GetArtifactsRequest>) -> Result<Response<Self::GetArtifactsStream>, Status> {
+        let job = self.job(&request.into_inner().job_id)?;
+        if !is_final(job.info().state) {
+            return Err(Status::failed_precondition(format!("job_id: job '{}' has not finished yet", job.id)));
+        }
+        let dir = job.dir.clone();
+        let mut names: Vec<String> = std::fs::read_dir(&dir)
+            .map_err(|e| Status::internal(format!("artifacts of {}: {e}", job.id)))?
+            .filter_map(|e| e.ok())
+            .filter(|e| e.file_type().map(|t| t.is_file()).unwrap_or(false))
+            .filter_map(|e| e.file_name().into_string().ok())
+            .filter(|n| !n.contains(".tmp."))
+            .collect();
+        names.sort();
+        let stream = futures::stream::iter(names).flat_map(move |name| {
+            let path = dir.join(&name);
+            let chunks: Vec<Result<pb::ArtifactChunk, Status>> = match std::fs::read(&path) {
+                Ok(bytes) if bytes.is_empty() => vec![Ok(pb::ArtifactChunk { file_name: name.clone(), data: vec![] })],
+                Ok(bytes) => bytes.chunks(CHUNK_BYTES).map(|c| Ok(pb::ArtifactChunk { file_name: name.clone(), data: c.to_vec() })).collect(),
+                Err(e) => vec![Err(Status::internal(format!("{name}: {e}")))],
+            };
+            futures::stream::iter(chunks)
+        });
+        Ok(Response::new(stream.boxed()))
+    }
+}

@@ -1,0 +1,391 @@
+//! One job's training loop, run on its own OS thread (tch work is CPU-bound
+//! and must not stall the async runtime). Each iteration: publish the policy
+//! weights, have the workers roll them out, update the reward model (GAIL),
+//! take the PPO step, evaluate on the true reward, report.
+
+use std::collections::HashMap;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use irl_core::demos::Demos;
+use irl_core::nets::{self, PolicyArch, PolicyNet, ValueNet};
+use irl_core::{Segment, Space};
+use irl_proto::v1 as pb;
+use serde::Serialize;
+use tch::{nn, Device};
+use tokio_util::sync::CancellationToken;
+use tracing::info;
+
+use crate::algo::gail::{ExpertData, Gail};
+use crate::algo::ppo::Ppo;
+use crate::algo::Batch;
+use crate::hub::{Hub, RunError, TaskShape};
+use crate::spec::{AlgoKind, JobSpec};
+
+#[derive(Debug, thiserror::Error)]
+pub enum TrainError {
+    #[error("cancelled")]
+    Cancelled,
+    #[error("{0}")]
+    Failed(String),
+}
+
+impl From<RunError> for TrainError {
+    fn from(e: RunError) -> Self {
+        match e {
+            RunError::Cancelled => TrainError::Cancelled,
+            other => TrainError::Failed(other.to_string()),
+        }
+    }
+}
+
+fn fail(context: &str, e: impl std::fmt::Display) -> TrainError {
+    TrainError::Failed(format!("{context}: {e}"))
+}
+
+/// Everything a training loop gets from the job manager.
+pub struct JobContext {
+    pub id: String,
+    pub spec: JobSpec,
+    pub demos: Option<Demos>,
+    pub dir: PathBuf,
+    pub hub: Arc<Hub>,
+    pub runtime: tokio::runtime::Handle,
+    pub cancel: CancellationToken,
+    /// Called with every progress change.
+    pub report: Box<dyn Fn(&pb::Progress) + Send>,
+}
+
+/// The job's final figures, written to summary.json.
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct Summary {
+    pub job_id: String,
+    pub algo: String,
+    pub env_id: String,
+    pub iterations: u64,
+    pub env_steps: u64,
+    pub wall_seconds: f64,
+    pub train_seconds: f64,
+    pub expert_return: Option<f64>,
+    pub random_return: f64,
+    pub final_return_mean: f64,
+    pub final_return_std: f64,
+    pub final_normalized_return: Option<f64>,
+    pub target_reached_env_steps: Option<u64>,
+    pub target_reached_train_seconds: Option<f64>,
+}
+
+/// Network initialization draws from torch's process-wide generator; jobs
+/// starting at the same time take turns so each one's seed means something.
+static INIT_LOCK: Mutex<()> = Mutex::new(());
+
+/// splitmix64: well-spread seeds from (job seed, iteration, task) tuples.
+pub fn mix_seed(parts: &[u64]) -> u64 {
+    let mut z = 0x9E37_79B9_7F4A_7C15u64;
+    for p in parts {
+        z = z.wrapping_add(*p).wrapping_add(0x9E37_79B9_7F4A_7C15);
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^= z >> 31;
+    }
+    z
+}
+
+fn mean_std(values: &[f64]) -> (f64, f64) {
+    let n = values.len().max(1) as f64;
+    let mean = values.iter().sum::<f64>() / n;
+    let var = values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / n;
+    (mean, var.sqrt())
+}
+
+struct Trainer<'a> {
+    ctx: &'a JobContext,
+    spec: &'a JobSpec,
+    shape: Arc<TaskShape>,
+    arch: PolicyArch,
+    policy_vs: nn::VarStore,
+    policy: PolicyNet,
+    version: u64,
+    published: Option<Arc<pb::PolicyWeights>>,
+    progress: pb::Progress,
+    started: Instant,
+    eval_time: Duration,
+    metrics: std::fs::File,
+}
+
+pub fn run(ctx: &JobContext) -> Result<Summary, TrainError> {
+    let spec = &ctx.spec;
+    let device = Device::Cpu;
+    let env = irl_core::envs::make(&spec.env.id, &spec.env.options).map_err(|e| TrainError::Failed(e.to_string()))?;
+    let obs_dim = env.observation_space().flat_dim();
+    let action_space = env.action_space().clone();
+    drop(env);
+    let arch = PolicyArch {
+        obs_dim,
+        action_space: action_space.clone(),
+        hidden: spec.policy.hidden.clone(),
+        activation: spec.policy.activation,
+        state_dependent_std: false,
+        init_log_std: 0.0,
+    };
+
+    let (policy_vs, policy, value_vs, value, disc_vs) = {
+        let _guard = INIT_LOCK.lock().unwrap_or_else(|p| p.into_inner());
+        tch::manual_seed(spec.seed as i64);
+        let policy_vs = nn::VarStore::new(device);
+        let policy = PolicyNet::new(&policy_vs.root(), &arch);
+        let value_vs = nn::VarStore::new(device);
+        let value = ValueNet::new(&value_vs.root(), obs_dim, &spec.policy.value_hidden, spec.policy.activation);
+        let disc_vs = nn::VarStore::new(device);
+        (policy_vs, policy, value_vs, value, disc_vs)
+    };
+    let mut ppo = Ppo::new(spec.ppo.clone(), &policy_vs, &value_vs, mix_seed(&[spec.seed, 1])).map_err(|e| fail("optimizer", e))?;
+    let mut gail = match spec.algo {
+        AlgoKind::Gail => Some(
+            Gail::new(spec.gail.clone(), &disc_vs, obs_dim, &action_space, mix_seed(&[spec.seed, 2])).map_err(|e| fail("discriminator", e))?,
+        ),
+        AlgoKind::Ppo => None,
+    };
+    let expert = ctx.demos.as_ref().map(|d| expert_tensors(d, obs_dim, &action_space, device));
+
+    let metrics_path = ctx.dir.join("metrics.csv");
+    let mut metrics = std::fs::File::create(&metrics_path).map_err(|e| fail("metrics.csv", e))?;
+    writeln!(metrics, "iteration,env_steps,wall_seconds,train_seconds,eval_return_mean,eval_return_std,normalized_return,reward_loss,reward_accuracy,learned_reward_mean,policy_loss,value_loss,entropy,approx_kl,clip_fraction")
+        .map_err(|e| fail("metrics.csv", e))?;
+
+    let mut t = Trainer {
+        ctx,
+        spec,
+        shape: Arc::new(TaskShape { obs_dim, action_space: action_space.clone() }),
+        arch,
+        policy_vs,
+        policy,
+        version: 0,
+        published: None,
+        progress: pb::Progress {
+            max_iterations: spec.train.max_iterations,
+            max_env_steps: spec.train.max_env_steps,
+            ..Default::default()
+        },
+        started: Instant::now(),
+        eval_time: Duration::ZERO,
+        metrics,
+    };
+
+    // The two ends of the normalized return.
+    let expert_return = spec.eval.expert_return.or(ctx.demos.as_ref().map(Demos::mean_return));
+    let random_returns = t.evaluate(spec.eval.random_episodes.max(1), mix_seed(&[spec.seed, 3]), true)?;
+    let random_return = mean_std(&random_returns).0;
+    t.progress.random_return = random_return;
+    t.progress.expert_return = expert_return.unwrap_or(0.0);
+    let normalize = |r: f64| expert_return.map(|e| (r - random_return) / (e - random_return).abs().max(1e-9));
+    info!(job_id = %ctx.id, random_return, ?expert_return, "training starts");
+
+    let eval_seed = mix_seed(&[spec.seed, 4]);
+    let mut summary = Summary {
+        job_id: ctx.id.clone(),
+        algo: spec.algo.name().into(),
+        env_id: spec.env.id.clone(),
+        expert_return,
+        random_return,
+        ..Default::default()
+    };
+    let tasks_per_iteration = spec.rollout.num_envs / spec.rollout.envs_per_task;
+
+    for iteration in 1..=spec.train.max_iterations {
+        if ctx.cancel.is_cancelled() {
+            return Err(TrainError::Cancelled);
+        }
+        let weights = t.publish()?;
+        let tasks = (0..tasks_per_iteration)
+            .map(|j| t.task(mix_seed(&[spec.seed, 5, iteration, j as u64]), spec.rollout.envs_per_task, spec.rollout.steps_per_env, 0, false, false))
+            .collect();
+        let results = ctx.runtime.block_on(ctx.hub.run_tasks(tasks, weights, t.shape.clone(), &ctx.cancel))?;
+        let segments: Vec<Segment> = results.into_iter().flat_map(|r| r.segments).collect();
+        let batch = Batch::from_segments(&segments, obs_dim, &action_space, device);
+        t.progress.env_steps += batch.len() as u64;
+        t.progress.iteration = iteration;
+
+        let (rewards, learned_reward_mean) = match (&mut gail, &expert) {
+            (Some(gail), Some(expert)) => {
+                let (rewards, stats) = gail.update(expert, &batch).map_err(TrainError::Failed)?;
+                t.progress.reward_loss = stats.loss;
+                t.progress.reward_accuracy = stats.accuracy;
+                let mean = rewards.iter().map(|r| *r as f64).sum::<f64>() / rewards.len().max(1) as f64;
+                (rewards, mean)
+            }
+            _ => (batch.env_rewards.clone(), 0.0),
+        };
+        ppo.set_progress((iteration - 1) as f64 / spec.train.max_iterations as f64);
+        let stats = ppo.update(&t.policy, &value, &batch, &rewards).map_err(TrainError::Failed)?;
+        t.published = None;
+        t.progress.policy_loss = stats.policy_loss;
+        t.progress.value_loss = stats.value_loss;
+        t.progress.entropy = stats.entropy;
+
+        let last = iteration == spec.train.max_iterations || t.progress.env_steps >= spec.train.max_env_steps;
+        let mut reached = false;
+        if spec.eval.every > 0 && iteration % spec.eval.every == 0 {
+            let returns = t.evaluate(spec.eval.episodes, eval_seed, false)?;
+            let (mean, std) = mean_std(&returns);
+            t.progress.has_eval = true;
+            t.progress.eval_return_mean = mean;
+            t.progress.eval_return_std = std;
+            if let Some(norm) = normalize(mean) {
+                t.progress.normalized_return = norm;
+                if let Some(target) = spec.train.stop_at_normalized_return {
+                    reached = norm >= target;
+                }
+                if reached || spec.train.stop_at_normalized_return.is_none() {
+                    // Without a stop target, record the first time 95% is seen.
+                    let target = spec.train.stop_at_normalized_return.unwrap_or(0.95);
+                    if norm >= target && t.progress.target_reached_env_steps == 0 {
+                        t.progress.target_reached_env_steps = t.progress.env_steps;
+                        t.progress.target_reached_train_seconds = t.train_seconds();
+                    }
+                }
+            }
+        }
+        t.tick();
+        t.write_metrics(learned_reward_mean, stats.approx_kl, stats.clip_fraction)?;
+        (ctx.report)(&t.progress);
+        if reached || last {
+            break;
+        }
+    }
+
+    // Final evaluation on seeds never seen in training or evaluation.
+    let final_returns = t.evaluate(spec.eval.final_episodes, mix_seed(&[spec.seed, 6]), false)?;
+    let (mean, std) = mean_std(&final_returns);
+    t.tick();
+    summary.iterations = t.progress.iteration;
+    summary.env_steps = t.progress.env_steps;
+    summary.wall_seconds = t.progress.wall_seconds;
+    summary.train_seconds = t.progress.train_seconds;
+    summary.final_return_mean = mean;
+    summary.final_return_std = std;
+    summary.final_normalized_return = normalize(mean);
+    if t.progress.target_reached_env_steps > 0 {
+        summary.target_reached_env_steps = Some(t.progress.target_reached_env_steps);
+        summary.target_reached_train_seconds = Some(t.progress.target_reached_train_seconds);
+    }
+    (ctx.report)(&t.progress);
+
+    // Artifacts.
+    let mut meta = HashMap::new();
+    meta.insert("format".to_string(), "irl-policy/1".to_string());
+    meta.insert("arch".to_string(), serde_json::to_string(&t.arch).expect("arch serializes"));
+    meta.insert("env_id".to_string(), spec.env.id.clone());
+    save(&ctx.dir.join("policy.safetensors"), &t.policy_vs, meta)?;
+    save(&ctx.dir.join("value.safetensors"), &value_vs, HashMap::new())?;
+    if gail.is_some() {
+        let mut meta = HashMap::new();
+        meta.insert("format".to_string(), "irl-gail-discriminator/1".to_string());
+        meta.insert("reward".to_string(), serde_json::to_string(&spec.gail.reward).expect("serializes"));
+        save(&ctx.dir.join("reward.safetensors"), &disc_vs, meta)?;
+    }
+    let json = serde_json::to_string_pretty(&summary).expect("summary serializes");
+    irl_core::write_atomically(&ctx.dir.join("summary.json"), json.as_bytes()).map_err(|e| fail("summary.json", e))?;
+    info!(job_id = %ctx.id, final_return = mean, normalized = ?summary.final_normalized_return, "training done");
+    Ok(summary)
+}
+
+fn save(path: &Path, vs: &nn::VarStore, meta: HashMap<String, String>) -> Result<(), TrainError> {
+    let bytes = nets::save_vars(vs, meta).map_err(|e| fail("saving weights", e))?;
+    irl_core::write_atomically(path, &bytes).map_err(|e| fail("saving weights", e))
+}
+
+fn expert_tensors(demos: &Demos, obs_dim: usize, action_space: &Space, device: Device) -> ExpertData {
+    let batch = Batch::from_segments(&demos.episodes, obs_dim, action_space, device);
+    ExpertData { obs: batch.obs, actions: batch.actions }
+}
+
+impl Trainer<'_> {
+    /// The current policy's weights, as a new version if the policy changed
+    /// since they were last published.
+    fn publish(&mut self) -> Result<Arc<pb::PolicyWeights>, TrainError> {
+        if let Some(weights) = &self.published {
+            return Ok(weights.clone());
+        }
+        self.version += 1;
+        let bytes = nets::save_vars(&self.policy_vs, HashMap::new()).map_err(|e| fail("policy weights", e))?;
+        let weights = Arc::new(pb::PolicyWeights {
+            job_id: self.ctx.id.clone(),
+            version: self.version,
+            arch_json: serde_json::to_string(&self.arch).expect("arch serializes"),
+            safetensors: bytes,
+        });
+        self.published = Some(weights.clone());
+        Ok(weights)
+    }
+
+    fn task(&self, seed: u64, num_envs: u32, steps_per_env: u32, episodes_per_env: u32, deterministic: bool, random_policy: bool) -> pb::RolloutTask {
+        pb::RolloutTask {
+            task_id: 0,
+            job_id: self.ctx.id.clone(),
+            policy_version: self.version,
+            env_id: self.spec.env.id.clone(),
+            env_options_json: serde_json::Value::Object(self.spec.env.options.clone()).to_string(),
+            seed,
+            num_envs,
+            steps_per_env,
+            episodes_per_env,
+            deterministic,
+            random_policy,
+        }
+    }
+
+    /// Returns of `episodes` whole episodes under the current policy (or the
+    /// random one), episode k seeded with `seed + k`.
+    fn evaluate(&mut self, episodes: u32, seed: u64, random_policy: bool) -> Result<Vec<f64>, TrainError> {
+        let started = Instant::now();
+        let weights = self.publish()?;
+        let per_task = self.spec.rollout.envs_per_task.max(1);
+        let mut tasks = Vec::new();
+        let mut first = 0u32;
+        while first < episodes {
+            let n = per_task.min(episodes - first);
+            tasks.push(self.task(seed.wrapping_add(first as u64), n, 0, 1, self.spec.eval.deterministic, random_policy));
+            first += n;
+        }
+        let results = self.ctx.runtime.block_on(self.ctx.hub.run_tasks(tasks, weights, self.shape.clone(), &self.ctx.cancel))?;
+        self.eval_time += started.elapsed();
+        Ok(results.iter().flat_map(|r| r.segments.iter().map(Segment::env_return)).collect())
+    }
+
+    fn train_seconds(&self) -> f64 {
+        (self.started.elapsed().saturating_sub(self.eval_time)).as_secs_f64()
+    }
+
+    fn tick(&mut self) {
+        self.progress.wall_seconds = self.started.elapsed().as_secs_f64();
+        self.progress.train_seconds = self.train_seconds();
+    }
+
+    fn write_metrics(&mut self, learned_reward_mean: f64, approx_kl: f64, clip_fraction: f64) -> Result<(), TrainError> {
+        let p = &self.progress;
+        let eval = |v: f64| if p.has_eval { format!("{v}") } else { String::new() };
+        writeln!(
+            self.metrics,
+            "{},{},{:.4},{:.4},{},{},{},{},{},{},{},{},{},{},{}",
+            p.iteration,
+            p.env_steps,
+            p.wall_seconds,
+            p.train_seconds,
+            eval(p.eval_return_mean),
+            eval(p.eval_return_std),
+            eval(p.normalized_return),
+            p.reward_loss,
+            p.reward_accuracy,
+            learned_reward_mean,
+            p.policy_loss,
+            p.value_loss,
+            p.entropy,
+            approx_kl,
+            clip_fraction
+        )
+        .map_err(|e| fail("metrics.csv", e))
+    }
+}
