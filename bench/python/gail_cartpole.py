@@ -14,6 +14,7 @@ Prints diagnostics to stderr and one JSON line to stdout.
 
 import argparse
 import json
+import os
 import sys
 import tempfile
 import time
@@ -152,9 +153,11 @@ def main() -> None:
     # ---- timed: GAIL ---------------------------------------------------------------
     eval_env = vec_env(seed + 50_000, n_envs=N_EVAL_ENVS)
     eval_seconds = 0.0
+    eval_cpu = 0.0
     state = {"reached": False, "env_steps": 0, "train_seconds": 0.0, "norm": float("nan")}
 
     t0 = time.perf_counter()
+    c0 = time.process_time()
     env = vec_env(seed)
     learner = PPO(
         env=env,
@@ -188,16 +191,21 @@ def main() -> None:
     )
 
     def on_round(round_num: int) -> None:
-        nonlocal eval_seconds
-        te = time.perf_counter()
+        nonlocal eval_seconds, eval_cpu
+        te, ce = time.perf_counter(), time.process_time()
         train_s = te - t0 - eval_seconds
+        train_cpu = ce - c0 - eval_cpu
         mean, std = evaluate_policy(learner, eval_env, n_eval_episodes=N_EVAL_EPISODES,
                                     deterministic=True)
         eval_seconds += time.perf_counter() - te
+        eval_cpu += time.process_time() - ce
         norm = normalized(mean)
         state.update(env_steps=int(learner.num_timesteps), train_seconds=train_s, norm=norm)
-        log(f"round {round_num}: {learner.num_timesteps} steps, {train_s:.1f} s train, "
-            f"return {mean:.1f} +- {std:.1f}, normalized {norm:.3f}")
+        # CPU time of this process and the 1-min load average show whether something
+        # else was competing for the 2 cores (wall time then grows, CPU time does not).
+        log(f"round {round_num}: {learner.num_timesteps} steps, {train_s:.1f} s train "
+            f"({train_cpu:.1f} s cpu), return {mean:.1f} +- {std:.1f}, "
+            f"normalized {norm:.3f}, loadavg {os.getloadavg()[0]:.2f}")
         if norm >= args.threshold:
             state["reached"] = True
             raise ReachedTarget

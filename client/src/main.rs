@@ -1,1 +1,382 @@
-fn main() {}
+//! `irl`: the command-line client of the irl service.
+
+mod demos;
+mod embedded;
+mod runfile;
+
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use anyhow::{anyhow, bail, Context};
+use clap::{Parser, Subcommand};
+use futures::StreamExt;
+use indicatif::{ProgressBar, ProgressStyle};
+use irl_proto::v1 as pb;
+use irl_proto::v1::job_service_client::JobServiceClient;
+use tonic::transport::Channel;
+
+use crate::runfile::RunFile;
+
+/// irl: learn reward functions and policies from demonstrations.
+///
+/// `irl run JOB.toml` does everything in one process (server and workers
+/// embedded); the other commands talk to a running irl-server.
+#[derive(Parser, Debug)]
+#[command(version, propagate_version = true)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(clap::Args, Debug, Clone)]
+struct ServerArg {
+    /// The irl-server to talk to.
+    #[arg(long, default_value = "http://127.0.0.1:50051", env = "IRL_SERVER")]
+    server: String,
+}
+
+#[derive(Subcommand, Debug)]
+enum Command {
+    /// Run a job end to end in this process: an embedded server and
+    /// workers, the expert and demonstrations if the job file asks for them,
+    /// training with a progress bar, and the artifacts written to --out.
+    Run {
+        job: PathBuf,
+        /// Rollout workers to start.
+        #[arg(long, default_value_t = 2)]
+        workers: usize,
+        /// Slots (parallel tasks) per worker.
+        #[arg(long, default_value_t = 1)]
+        slots: usize,
+        /// Where the artifacts go. Default: runs/<job name>.
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Print one JSON line per progress update instead of a bar.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Submit a job file to a server; prints the job id.
+    Submit {
+        job: PathBuf,
+        #[command(flatten)]
+        server: ServerArg,
+    },
+    /// List the server's jobs.
+    Jobs {
+        #[command(flatten)]
+        server: ServerArg,
+    },
+    /// Follow a job's progress until it ends.
+    Watch {
+        job_id: String,
+        #[command(flatten)]
+        server: ServerArg,
+        /// Print one JSON line per progress update instead of a bar.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Cancel a job.
+    Cancel {
+        job_id: String,
+        #[command(flatten)]
+        server: ServerArg,
+    },
+    /// Download a finished job's artifacts: policy and reward weights
+    /// (safetensors, loadable in PyTorch), the job spec, metrics.csv, summary.json.
+    Export {
+        job_id: String,
+        #[arg(long)]
+        out: PathBuf,
+        #[command(flatten)]
+        server: ServerArg,
+    },
+    /// Demonstrations.
+    #[command(subcommand)]
+    Demos(DemosCommand),
+    /// Environments.
+    #[command(subcommand)]
+    Env(EnvCommand),
+}
+
+#[derive(Subcommand, Debug)]
+enum DemosCommand {
+    /// Record episodes of a trained policy into a demo file.
+    Record {
+        /// A policy.safetensors exported from a job.
+        #[arg(long)]
+        policy: PathBuf,
+        #[arg(long)]
+        env: String,
+        #[arg(long, default_value_t = 10)]
+        episodes: usize,
+        /// Drop episodes whose true return is below this.
+        #[arg(long)]
+        min_return: Option<f64>,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Take the most likely action instead of sampling.
+        #[arg(long)]
+        deterministic: bool,
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Summarize a demo file.
+    Info { file: PathBuf },
+}
+
+#[derive(Subcommand, Debug)]
+enum EnvCommand {
+    /// Registered environments: ids, spaces, time limits, options.
+    List,
+}
+
+#[tokio::main]
+async fn main() {
+    tracing_subscriber::fmt()
+        .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "warn".into()))
+        .with_writer(std::io::stderr)
+        .init();
+    let cli = Cli::parse();
+    if let Err(e) = dispatch(cli.command).await {
+        eprintln!("error: {e:#}");
+        std::process::exit(1);
+    }
+}
+
+async fn dispatch(command: Command) -> anyhow::Result<()> {
+    match command {
+        Command::Run { job, workers, slots, out, json } => run(&job, workers, slots, out, json).await,
+        Command::Submit { job, server } => {
+            let run_file = RunFile::load(&job)?;
+            let mut client = connect(&server.server).await?;
+            let id = submit(&mut client, &run_file).await?;
+            println!("{id}");
+            Ok(())
+        }
+        Command::Jobs { server } => {
+            let mut client = connect(&server.server).await?;
+            let jobs = client.list_jobs(pb::ListJobsRequest {}).await?.into_inner().jobs;
+            println!("{:<12} {:<10} {:<6} {:<16} {:>6} {:>10} {:>9}  NAME", "JOB", "STATE", "ALGO", "ENV", "ITER", "STEPS", "NORM");
+            for j in jobs {
+                let p = j.progress.clone().unwrap_or_default();
+                let norm = if p.has_eval { format!("{:.3}", p.normalized_return) } else { "-".into() };
+                println!("{:<12} {:<10} {:<6} {:<16} {:>6} {:>10} {:>9}  {}", j.job_id, state_name(j.state), j.algo, j.env_id, p.iteration, p.env_steps, norm, j.name);
+            }
+            Ok(())
+        }
+        Command::Watch { job_id, server, json } => {
+            let mut client = connect(&server.server).await?;
+            let info = watch(&mut client, &job_id, &job_id, json).await?;
+            finish_message(&info)
+        }
+        Command::Cancel { job_id, server } => {
+            let mut client = connect(&server.server).await?;
+            client.cancel_job(pb::CancelJobRequest { job_id: job_id.clone() }).await?;
+            // Cancellation is asynchronous: wait for the training loop to stop.
+            let info = watch(&mut client, &job_id, &job_id, true).await?;
+            println!("{job_id}: {}", state_name(info.state));
+            Ok(())
+        }
+        Command::Export { job_id, out, server } => {
+            let mut client = connect(&server.server).await?;
+            let files = export(&mut client, &job_id, &out).await?;
+            println!("wrote {} files to {}", files.len(), out.display());
+            Ok(())
+        }
+        Command::Demos(DemosCommand::Record { policy, env, episodes, min_return, seed, deterministic, out }) => {
+            let options = serde_json::Map::new();
+            let opts = demos::RecordOptions { env_id: &env, env_options: &options, episodes, min_return, seed, deterministic };
+            let (demos, attempts) = demos::record(&policy, &opts)?;
+            demos.save(&out)?;
+            println!("recorded {} episodes ({} attempts), mean return {:.2}, to {}", demos.episodes.len(), attempts, demos.mean_return(), out.display());
+            Ok(())
+        }
+        Command::Demos(DemosCommand::Info { file }) => {
+            let demos = irl_core::demos::Demos::load(&file)?;
+            let returns = demos.returns();
+            println!("env: {}", demos.env_id);
+            println!("observation space: {}, action space: {}", demos.observation_space.describe(), demos.action_space.describe());
+            println!("episodes: {}, steps: {}", demos.episodes.len(), demos.num_steps());
+            let min = returns.iter().cloned().fold(f64::INFINITY, f64::min);
+            let max = returns.iter().cloned().fold(f64::NEG_INFINITY, f64::max);
+            println!("return: mean {:.2}, min {:.2}, max {:.2}", demos.mean_return(), min, max);
+            Ok(())
+        }
+        Command::Env(EnvCommand::List) => {
+            println!("{:<16} {:<14} {:<12} {:>10}  OPTIONS", "ID", "OBSERVATION", "ACTION", "TIME LIMIT");
+            for e in irl_core::envs::list() {
+                let limit = e.max_episode_steps.map(|s| s.to_string()).unwrap_or_else(|| "-".into());
+                println!("{:<16} {:<14} {:<12} {:>10}  {}", e.id, e.observation_space.describe(), e.action_space.describe(), limit, e.options.join(", "));
+            }
+            Ok(())
+        }
+    }
+}
+
+async fn connect(url: &str) -> anyhow::Result<JobServiceClient<Channel>> {
+    let channel = tonic::transport::Endpoint::from_shared(url.to_string())
+        .map_err(|e| anyhow!("--server {url}: {e}"))?
+        .connect_timeout(Duration::from_secs(5))
+        .connect()
+        .await
+        .with_context(|| format!("cannot reach irl-server at {url}"))?;
+    Ok(JobServiceClient::new(channel)
+        .max_decoding_message_size(irl_proto::MAX_MESSAGE_BYTES)
+        .max_encoding_message_size(irl_proto::MAX_MESSAGE_BYTES))
+}
+
+/// Submits the job, uploading its demo file if it has one.
+async fn submit(client: &mut JobServiceClient<Channel>, run_file: &RunFile) -> anyhow::Result<String> {
+    let demos = match &run_file.demos_path {
+        Some(path) => std::fs::read(path).with_context(|| format!("demos.path: cannot read {}", path.display()))?,
+        None => Vec::new(),
+    };
+    let response = client
+        .submit_job(pb::SubmitJobRequest { spec_toml: run_file.spec_toml.clone(), demos })
+        .await
+        .map_err(|s| anyhow!("job refused: {}", s.message()))?;
+    Ok(response.into_inner().job_id)
+}
+
+async fn submit_spec(client: &mut JobServiceClient<Channel>, spec: &irl_server::spec::JobSpec) -> anyhow::Result<String> {
+    let request = pb::SubmitJobRequest { spec_toml: spec.to_toml(), demos: vec![] };
+    let response = client.submit_job(request).await.map_err(|s| anyhow!("job refused: {}", s.message()))?;
+    Ok(response.into_inner().job_id)
+}
+
+fn state_name(state: i32) -> &'static str {
+    match pb::JobState::try_from(state).unwrap_or(pb::JobState::Unspecified) {
+        pb::JobState::Unspecified => "unknown",
+        pb::JobState::Queued => "queued",
+        pb::JobState::Running => "running",
+        pb::JobState::Succeeded => "succeeded",
+        pb::JobState::Failed => "failed",
+        pb::JobState::Cancelled => "cancelled",
+    }
+}
+
+fn progress_line(p: &pb::Progress) -> String {
+    let ret = if p.has_eval { format!("return {:.1} ({:.0}%)", p.eval_return_mean, 100.0 * p.normalized_return) } else { "return -".into() };
+    let disc = if p.reward_loss != 0.0 { format!(" | D loss {:.3} acc {:.2}", p.reward_loss, p.reward_accuracy) } else { String::new() };
+    format!("{} steps | {ret}{disc}", p.env_steps)
+}
+
+/// Follows a job to its end with a progress bar (or JSON lines).
+async fn watch(client: &mut JobServiceClient<Channel>, job_id: &str, label: &str, json: bool) -> anyhow::Result<pb::JobInfo> {
+    let mut stream = client.watch_job(pb::WatchJobRequest { job_id: job_id.to_string() }).await.map_err(|s| anyhow!("{}", s.message()))?.into_inner();
+    let bar = if json { ProgressBar::hidden() } else { ProgressBar::new(0) };
+    bar.set_style(
+        ProgressStyle::with_template("{prefix:.bold} [{elapsed_precise}] {bar:30.cyan/blue} it {pos}/{len} {msg}")
+            .expect("valid template")
+            .progress_chars("=> "),
+    );
+    bar.set_prefix(label.to_string());
+    let mut last = None;
+    while let Some(info) = stream.next().await {
+        let info = info.map_err(|s| anyhow!("watching {job_id}: {}", s.message()))?;
+        let p = info.progress.clone().unwrap_or_default();
+        if json {
+            let line = serde_json::json!({
+                "job_id": info.job_id, "state": state_name(info.state), "iteration": p.iteration, "env_steps": p.env_steps,
+                "eval_return_mean": p.eval_return_mean, "normalized_return": p.normalized_return,
+                "reward_loss": p.reward_loss, "reward_accuracy": p.reward_accuracy, "train_seconds": p.train_seconds,
+            });
+            println!("{line}");
+        }
+        bar.set_length(p.max_iterations);
+        bar.set_position(p.iteration);
+        bar.set_message(progress_line(&p));
+        last = Some(info);
+    }
+    bar.finish();
+    last.ok_or_else(|| anyhow!("watching {job_id}: the stream ended without any update"))
+}
+
+fn finish_message(info: &pb::JobInfo) -> anyhow::Result<()> {
+    match pb::JobState::try_from(info.state) {
+        Ok(pb::JobState::Succeeded) => Ok(()),
+        Ok(pb::JobState::Failed) => bail!("job {} failed: {}", info.job_id, info.error),
+        _ => bail!("job {} ended {}", info.job_id, state_name(info.state)),
+    }
+}
+
+/// Writes every artifact file of a finished job into `out`.
+async fn export(client: &mut JobServiceClient<Channel>, job_id: &str, out: &Path) -> anyhow::Result<Vec<String>> {
+    let mut stream = client
+        .get_artifacts(pb::GetArtifactsRequest { job_id: job_id.to_string() })
+        .await
+        .map_err(|s| anyhow!("export {job_id}: {}", s.message()))?
+        .into_inner();
+    let mut files: Vec<(String, Vec<u8>)> = Vec::new();
+    while let Some(chunk) = stream.next().await {
+        let chunk = chunk.map_err(|s| anyhow!("export {job_id}: {}", s.message()))?;
+        if chunk.file_name.contains('/') || chunk.file_name.contains("..") || chunk.file_name.is_empty() {
+            bail!("export {job_id}: the server sent a bad file name '{}'", chunk.file_name);
+        }
+        match files.last_mut() {
+            Some((name, data)) if *name == chunk.file_name => data.extend_from_slice(&chunk.data),
+            _ => files.push((chunk.file_name, chunk.data)),
+        }
+    }
+    std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
+    for (name, data) in &files {
+        irl_core::write_atomically(&out.join(name), data).with_context(|| format!("cannot write {}", out.join(name).display()))?;
+    }
+    Ok(files.into_iter().map(|(n, _)| n).collect())
+}
+
+/// `irl run`: the whole pipeline in one process.
+async fn run(job: &Path, workers: usize, slots: usize, out: Option<PathBuf>, json: bool) -> anyhow::Result<()> {
+    if workers == 0 || slots == 0 {
+        bail!("--workers and --slots must be at least 1");
+    }
+    let run_file = RunFile::load(job)?;
+    let out = out.unwrap_or_else(|| PathBuf::from("runs").join(&run_file.spec.name));
+    let embedded = embedded::Embedded::start(out.join("server"), workers, slots).await?;
+    let result = run_pipeline(&embedded.url, &run_file, &out, json).await;
+    embedded.stop().await;
+    result
+}
+
+async fn run_pipeline(url: &str, run_file: &RunFile, out: &Path, json: bool) -> anyhow::Result<()> {
+    let mut client = connect(url).await?;
+    if let Some(demos_path) = &run_file.demos_path {
+        if !demos_path.exists() {
+            let Some(expert_spec) = run_file.expert_spec() else {
+                bail!("demos.path: {} does not exist, and the job file has no [expert] table to make it", demos_path.display());
+            };
+            let cfg = run_file.expert.as_ref().expect("expert_spec implies expert");
+            eprintln!("demos {} not found: training an expert with PPO on the true reward", demos_path.display());
+            let id = submit_spec(&mut client, &expert_spec).await?;
+            let info = watch(&mut client, &id, "expert", json).await?;
+            finish_message(&info)?;
+            let expert_dir = out.join("expert");
+            export(&mut client, &id, &expert_dir).await?;
+            let opts = demos::RecordOptions {
+                env_id: &run_file.spec.env.id,
+                env_options: &run_file.spec.env.options,
+                episodes: cfg.episodes,
+                min_return: cfg.min_return,
+                seed: irl_server::trainer::mix_seed(&[run_file.spec.seed, 7]),
+                deterministic: cfg.deterministic,
+            };
+            let (demos, attempts) = demos::record(&expert_dir.join("policy.safetensors"), &opts)?;
+            demos.save(demos_path)?;
+            eprintln!(
+                "recorded {} expert episodes ({} attempts), mean return {:.1}, to {}",
+                demos.episodes.len(),
+                attempts,
+                demos.mean_return(),
+                demos_path.display()
+            );
+        }
+    }
+    let id = submit(&mut client, run_file).await?;
+    let info = watch(&mut client, &id, run_file.spec.algo.name(), json).await?;
+    finish_message(&info)?;
+    export(&mut client, &id, out).await?;
+    let summary = std::fs::read_to_string(out.join("summary.json")).unwrap_or_default();
+    println!("{summary}");
+    eprintln!("artifacts in {}", out.display());
+    Ok(())
+}

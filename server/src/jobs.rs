@@ -201,17 +201,17 @@ impl pb::job_service_server::JobService for JobApi {
 
     async fn watch_job(&self, request: Request<pb::WatchJobRequest>) -> Result<Response<Self::WatchJobStream>, Status> {
         let job = self.job(&request.into_inner().job_id)?;
-        let updates = tokio_stream::wrappers::WatchStream::new(job.info.subscribe());
-        // Everything up to and including the first final state.
-        let stream = updates
-            .scan(false, |ended, info| {
-                if *ended {
-                    return futures::future::ready(None);
-                }
-                *ended = is_final(info.state);
-                futures::future::ready(Some(Ok(info)))
-            })
-            .boxed();
+        // The current state, then every change, up to and including the
+        // first final state.
+        let stream = futures::stream::unfold((job.info.subscribe(), true, false), |(mut rx, first, ended)| async move {
+            if ended || (!first && rx.changed().await.is_err()) {
+                return None;
+            }
+            let info = rx.borrow_and_update().clone();
+            let ended = is_final(info.state);
+            Some((Ok(info), (rx, false, ended)))
+        })
+        .boxed();
         Ok(Response::new(stream))
     }
 

@@ -111,11 +111,14 @@ pub struct TrainConfig {
     /// Stop once an evaluation reaches this normalized return (none: run
     /// to the limits above).
     pub stop_at_normalized_return: Option<f64>,
+    /// Stop once an evaluation's mean true return reaches this (for RL jobs
+    /// such as expert training, which have no expert to normalize by).
+    pub stop_at_return: Option<f64>,
 }
 
 impl Default for TrainConfig {
     fn default() -> Self {
-        Self { max_iterations: 200, max_env_steps: 1_000_000, stop_at_normalized_return: None }
+        Self { max_iterations: 200, max_env_steps: 1_000_000, stop_at_normalized_return: None, stop_at_return: None }
     }
 }
 
@@ -211,9 +214,11 @@ impl JobSpec {
         if self.train.max_iterations == 0 {
             return Err(SpecError::new("train.max_iterations", "must be at least 1"));
         }
-        if let Some(t) = self.train.stop_at_normalized_return {
-            if !t.is_finite() {
-                return Err(SpecError::new("train.stop_at_normalized_return", format!("must be a finite number, got {t}")));
+        for (field, value) in [("stop_at_normalized_return", self.train.stop_at_normalized_return), ("stop_at_return", self.train.stop_at_return)] {
+            if let Some(t) = value {
+                if !t.is_finite() {
+                    return Err(SpecError::new(format!("train.{field}"), format!("must be a finite number, got {t}")));
+                }
             }
         }
         if self.eval.episodes == 0 || self.eval.final_episodes == 0 {

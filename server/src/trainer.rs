@@ -233,10 +233,13 @@ pub fn run(ctx: &JobContext) -> Result<Summary, TrainError> {
             t.progress.has_eval = true;
             t.progress.eval_return_mean = mean;
             t.progress.eval_return_std = std;
+            if let Some(target) = spec.train.stop_at_return {
+                reached |= mean >= target;
+            }
             if let Some(norm) = normalize(mean) {
                 t.progress.normalized_return = norm;
                 if let Some(target) = spec.train.stop_at_normalized_return {
-                    reached = norm >= target;
+                    reached |= norm >= target;
                 }
                 if reached || spec.train.stop_at_normalized_return.is_none() {
                     // Without a stop target, record the first time 95% is seen.

@@ -1,0 +1,74 @@
+//! Recording demonstrations with a trained policy, in this process.
+
+use std::path::Path;
+
+use anyhow::{anyhow, bail, Context};
+use irl_core::demos::Demos;
+use irl_core::nets::{PolicyArch, TorchPolicy};
+use irl_core::rollout::{self, Budget};
+use irl_core::safetensors_io::TensorFile;
+use serde_json::{Map, Value};
+
+/// Loads a `policy.safetensors` written by a job (its architecture is in the
+/// file's metadata).
+pub fn load_policy(path: &Path) -> anyhow::Result<(PolicyArch, TorchPolicy)> {
+    let bytes = std::fs::read(path).with_context(|| format!("cannot read policy {}", path.display()))?;
+    let file = TensorFile::parse(&bytes).map_err(|e| anyhow!("{}: {e}", path.display()))?;
+    let arch: PolicyArch = serde_json::from_str(file.metadata("arch").map_err(|e| anyhow!("{}: {e}", path.display()))?)
+        .map_err(|e| anyhow!("{}: metadata 'arch': {e}", path.display()))?;
+    let policy = TorchPolicy::from_weights(&arch, &bytes, tch::Device::Cpu).map_err(|e| anyhow!("{}: {e}", path.display()))?;
+    Ok((arch, policy))
+}
+
+pub struct RecordOptions<'a> {
+    pub env_id: &'a str,
+    pub env_options: &'a Map<String, Value>,
+    pub episodes: usize,
+    pub min_return: Option<f64>,
+    pub seed: u64,
+    pub deterministic: bool,
+}
+
+/// Records `episodes` whole episodes, dropping those under `min_return`.
+/// Gives up after ten times as many attempts.
+pub fn record(policy_path: &Path, opts: &RecordOptions) -> anyhow::Result<(Demos, usize)> {
+    let (arch, mut policy) = load_policy(policy_path)?;
+    let probe = irl_core::envs::make(opts.env_id, opts.env_options)?;
+    if probe.observation_space().flat_dim() != arch.obs_dim {
+        bail!("policy {} takes {}-dim observations, {} has {}", policy_path.display(), arch.obs_dim, opts.env_id, probe.observation_space().flat_dim());
+    }
+    let mut demos = Demos {
+        env_id: opts.env_id.to_string(),
+        observation_space: probe.observation_space().clone(),
+        action_space: probe.action_space().clone(),
+        episodes: Vec::new(),
+    };
+    let batch = opts.episodes.clamp(1, 16);
+    let mut envs: Vec<_> = (0..batch).map(|_| irl_core::envs::make(opts.env_id, opts.env_options)).collect::<Result<_, _>>()?;
+    let mut attempts = 0usize;
+    let mut round = 0u64;
+    while demos.episodes.len() < opts.episodes {
+        if attempts >= 10 * opts.episodes {
+            bail!(
+                "only {} of {} episodes reached the minimum return {:?} after {attempts} attempts",
+                demos.episodes.len(),
+                opts.episodes,
+                opts.min_return
+            );
+        }
+        let seed = opts.seed.wrapping_add(round * batch as u64);
+        policy.configure(seed, opts.deterministic);
+        let mut fresh = Vec::new();
+        rollout::run(&mut envs, seed, Budget::EpisodesPerEnv(1), &mut policy, &mut |s| fresh.push(s))?;
+        fresh.sort_by_key(|s| s.env_index);
+        for episode in fresh {
+            attempts += 1;
+            let good = opts.min_return.is_none_or(|m| episode.env_return() >= m);
+            if good && demos.episodes.len() < opts.episodes {
+                demos.episodes.push(episode);
+            }
+        }
+        round += 1;
+    }
+    Ok((demos, attempts))
+}

@@ -1,0 +1,38 @@
+//! The embedded mode: a learner server and rollout workers inside this
+//! process, talking gRPC over a loopback port: the same code path as the
+//! distributed mode, not a second implementation.
+
+use std::path::PathBuf;
+
+use tokio_util::sync::CancellationToken;
+
+pub struct Embedded {
+    pub url: String,
+    shutdown: CancellationToken,
+    server: tokio::task::JoinHandle<anyhow::Result<()>>,
+    workers: Vec<tokio::task::JoinHandle<anyhow::Result<()>>>,
+}
+
+impl Embedded {
+    pub async fn start(data_dir: PathBuf, workers: usize, slots: usize) -> anyhow::Result<Self> {
+        let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await?;
+        let url = format!("http://{}", listener.local_addr()?);
+        let shutdown = CancellationToken::new();
+        let server = tokio::spawn(irl_server::serve(listener, data_dir, shutdown.clone().cancelled_owned()));
+        let workers = (0..workers)
+            .map(|i| {
+                let config = irl_worker::WorkerConfig { server: url.clone(), slots, name: format!("embedded-{i}") };
+                tokio::spawn(irl_worker::run(config, shutdown.clone()))
+            })
+            .collect();
+        Ok(Self { url, shutdown, server, workers })
+    }
+
+    pub async fn stop(self) {
+        self.shutdown.cancel();
+        for w in self.workers {
+            let _ = w.await;
+        }
+        let _ = self.server.await;
+    }
+}

@@ -1,0 +1,84 @@
+//! The file `irl run` and `irl submit` take: a job file (see
+//! irl_server::spec::JobSpec), optionally with an `[expert]` table that tells
+//! the client how to make the demonstrations when the demo file does not
+//! exist yet: train a PPO expert on the true reward, then record episodes.
+//! The `[expert]` table never reaches the server.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{anyhow, Context};
+use irl_server::algo::ppo::PpoConfig;
+use irl_server::spec::{JobSpec, RolloutConfig, TrainConfig};
+use serde::{Deserialize, Serialize};
+
+/// `[expert]`: how to make demonstrations when `demos.path` is missing.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ExpertConfig {
+    /// Episodes to record.
+    pub episodes: usize,
+    /// Recorded episodes below this true return are dropped (and more are
+    /// recorded in their place).
+    #[serde(default)]
+    pub min_return: Option<f64>,
+    /// Record by sampling from the expert (false) or by its most likely action.
+    #[serde(default)]
+    pub deterministic: bool,
+    /// PPO settings of the expert's training job.
+    #[serde(default)]
+    pub ppo: PpoConfig,
+    #[serde(default)]
+    pub train: TrainConfig,
+    #[serde(default)]
+    pub rollout: RolloutConfig,
+}
+
+pub struct RunFile {
+    /// The job spec exactly as the server will see it.
+    pub spec_toml: String,
+    pub spec: JobSpec,
+    pub expert: Option<ExpertConfig>,
+    /// `demos.path`, resolved against the job file's directory.
+    pub demos_path: Option<PathBuf>,
+}
+
+impl RunFile {
+    pub fn load(path: &Path) -> anyhow::Result<Self> {
+        let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+        let mut table: toml::Table = text.parse().map_err(|e: toml::de::Error| anyhow!("{}: {}", path.display(), e.to_string().trim()))?;
+        let expert = match table.remove("expert") {
+            None => None,
+            Some(value) => {
+                let cfg: ExpertConfig = serde_path_to_error_free(value).map_err(|e| anyhow!("{}: expert.{e}", path.display()))?;
+                Some(cfg)
+            }
+        };
+        let spec_toml = toml::to_string(&table).expect("a parsed table serializes");
+        let spec = JobSpec::parse(&spec_toml).map_err(|e| anyhow!("{}: {e}", path.display()))?;
+        let base = path.parent().unwrap_or(Path::new("."));
+        let demos_path = spec.demos.as_ref().map(|d| base.join(&d.path));
+        Ok(Self { spec_toml, spec, expert, demos_path })
+    }
+
+    /// The PPO job that trains the expert for `[expert]`.
+    pub fn expert_spec(&self) -> Option<JobSpec> {
+        let cfg = self.expert.as_ref()?;
+        let mut spec = self.spec.clone();
+        spec.name = format!("expert-{}", spec.env.id);
+        spec.algo = irl_server::spec::AlgoKind::Ppo;
+        spec.ppo = cfg.ppo.clone();
+        spec.train = cfg.train.clone();
+        spec.rollout = cfg.rollout.clone();
+        spec.demos = None;
+        Some(spec)
+    }
+}
+
+/// Deserializes a TOML value, naming the field path of the first error.
+fn serde_path_to_error_free<T: serde::de::DeserializeOwned>(value: toml::Value) -> Result<T, String> {
+    serde_path_to_error::deserialize(value).map_err(|e| {
+        let path = e.path().to_string();
+        let message = e.into_inner().to_string();
+        if path == "." { message } else { format!("{path}: {message}") }
+    })
+}
