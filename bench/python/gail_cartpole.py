@@ -123,6 +123,17 @@ def random_return(seed: int) -> float:
     return float(np.mean(total))
 
 
+def machine_busy_seconds() -> float:
+    """CPU seconds the whole machine has spent busy (incl. steal) since boot, from /proc/stat."""
+    try:
+        with open("/proc/stat") as f:
+            fields = [int(x) for x in f.readline().split()[1:]]
+    except OSError:
+        return float("nan")
+    user, nice, system, _idle, _iowait, irq, softirq, steal = (fields + [0] * 8)[:8]
+    return (user + nice + system + irq + softirq + steal) / os.sysconf("SC_CLK_TCK")
+
+
 class ReachedTarget(Exception):
     pass
 
@@ -154,10 +165,13 @@ def main() -> None:
     eval_env = vec_env(seed + 50_000, n_envs=N_EVAL_ENVS)
     eval_seconds = 0.0
     eval_cpu = 0.0
-    state = {"reached": False, "env_steps": 0, "train_seconds": 0.0, "norm": float("nan")}
+    eval_busy = 0.0
+    state = {"reached": False, "env_steps": 0, "train_seconds": 0.0, "norm": float("nan"),
+             "other_cpu": 0.0}
 
     t0 = time.perf_counter()
     c0 = time.process_time()
+    b0 = machine_busy_seconds()
     env = vec_env(seed)
     learner = PPO(
         env=env,
@@ -191,21 +205,25 @@ def main() -> None:
     )
 
     def on_round(round_num: int) -> None:
-        nonlocal eval_seconds, eval_cpu
-        te, ce = time.perf_counter(), time.process_time()
+        nonlocal eval_seconds, eval_cpu, eval_busy
+        te, ce, be = time.perf_counter(), time.process_time(), machine_busy_seconds()
         train_s = te - t0 - eval_seconds
         train_cpu = ce - c0 - eval_cpu
+        # CPU time other processes (and the hypervisor, as steal) took while we trained.
+        other_cpu = max(0.0, (be - b0 - eval_busy) - train_cpu)
         mean, std = evaluate_policy(learner, eval_env, n_eval_episodes=N_EVAL_EPISODES,
                                     deterministic=True)
         eval_seconds += time.perf_counter() - te
         eval_cpu += time.process_time() - ce
+        eval_busy += machine_busy_seconds() - be
         norm = normalized(mean)
-        state.update(env_steps=int(learner.num_timesteps), train_seconds=train_s, norm=norm)
-        # CPU time of this process and the 1-min load average show whether something
-        # else was competing for the 2 cores (wall time then grows, CPU time does not).
+        state.update(env_steps=int(learner.num_timesteps), train_seconds=train_s, norm=norm,
+                     other_cpu=other_cpu)
+        # other_cpu > 0 means something else competed for the 2 cores: the wall time of
+        # this run is then inflated (torch's idle threads also spin, raising our cpu).
         log(f"round {round_num}: {learner.num_timesteps} steps, {train_s:.1f} s train "
-            f"({train_cpu:.1f} s cpu), return {mean:.1f} +- {std:.1f}, "
-            f"normalized {norm:.3f}, loadavg {os.getloadavg()[0]:.2f}")
+            f"({train_cpu:.1f} s cpu, other processes {other_cpu:.1f} s cpu), "
+            f"return {mean:.1f} +- {std:.1f}, normalized {norm:.3f}")
         if norm >= args.threshold:
             state["reached"] = True
             raise ReachedTarget
@@ -223,6 +241,8 @@ def main() -> None:
         "expert_return": expert_ret,
         "random_return": rand_ret,
         "final_normalized": round(float(state["norm"]), 4),
+        # extra: CPU seconds used by other processes during the timed part (contention).
+        "other_cpu_seconds": round(state["other_cpu"], 1),
     }), flush=True)
 
 

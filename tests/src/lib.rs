@@ -1,1 +1,187 @@
-//! Helpers for the integration tests in tests/tests/.
+//! Helpers for the integration tests in tests/tests/: start the real
+//! binaries (built beside the test executable) on ephemeral loopback ports,
+//! and kill them when the test ends.
+
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Output, Stdio};
+use std::time::Duration;
+
+/// A binary of the workspace, from the same target directory as this test.
+pub fn bin(name: &str) -> PathBuf {
+    let exe = std::env::current_exe().expect("test executable path");
+    // target/<profile>/deps/<test> -> target/<profile>/<name>
+    let dir = exe.parent().and_then(Path::parent).expect("target/<profile>");
+    let path = dir.join(name);
+    assert!(path.exists(), "{} not built: run `cargo build --release --bins` first (scripts/test.sh does)", path.display());
+    path
+}
+
+/// A fresh directory under the system temp dir, removed on drop.
+pub struct TempDir(pub PathBuf);
+
+impl TempDir {
+    pub fn new(label: &str) -> Self {
+        let nanos = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap().as_nanos();
+        let dir = std::env::temp_dir().join(format!("irl-test-{label}-{}-{nanos}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        Self(dir)
+    }
+    pub fn path(&self) -> &Path {
+        &self.0
+    }
+}
+
+impl Drop for TempDir {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
+
+/// A child process killed on drop.
+pub struct Proc(pub Child);
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+pub struct Server {
+    pub url: String,
+    pub proc: Proc,
+}
+
+impl Server {
+    /// Starts `irl-server` on 127.0.0.1:0 and waits for its address.
+    pub fn start(data_dir: &Path) -> Self {
+        let mut child = Command::new(bin("irl-server"))
+            .args(["--listen", "127.0.0.1:0", "--print-address", "--data-dir"])
+            .arg(data_dir)
+            .env("RUST_LOG", "warn")
+            .stdout(Stdio::piped())
+            .spawn()
+            .expect("start irl-server");
+        let stdout = child.stdout.take().unwrap();
+        let mut line = String::new();
+        BufReader::new(stdout).read_line(&mut line).expect("read server address");
+        let addr = line.trim().strip_prefix("listening on ").unwrap_or_else(|| panic!("unexpected server output: {line:?}"));
+        Self { url: format!("http://{addr}"), proc: Proc(child) }
+    }
+
+    pub fn worker(&self, slots: u32) -> Proc {
+        let child = Command::new(bin("irl-worker"))
+            .args(["--server", &self.url, "--slots", &slots.to_string()])
+            .env("RUST_LOG", "warn")
+            .spawn()
+            .expect("start irl-worker");
+        Proc(child)
+    }
+
+    /// Runs the `irl` CLI against this server.
+    pub fn irl(&self, args: &[&str]) -> Output {
+        let mut all: Vec<&str> = args.to_vec();
+        all.extend(["--server", &self.url]);
+        irl(&all)
+    }
+}
+
+/// Runs the `irl` CLI and returns its output.
+pub fn irl(args: &[&str]) -> Output {
+    Command::new(bin("irl")).args(args).env("RUST_LOG", "warn").output().expect("run irl")
+}
+
+/// stdout of a successful command, or a panic that shows its stderr.
+pub fn ok(output: Output, what: &str) -> String {
+    assert!(
+        output.status.success(),
+        "{what} failed ({}):\nstdout: {}\nstderr: {}",
+        output.status,
+        String::from_utf8_lossy(&output.stdout),
+        String::from_utf8_lossy(&output.stderr)
+    );
+    String::from_utf8(output.stdout).unwrap()
+}
+
+/// stderr of a command that must fail.
+pub fn fails(output: Output, what: &str) -> String {
+    assert!(!output.status.success(), "{what} should have failed, but printed: {}", String::from_utf8_lossy(&output.stdout));
+    String::from_utf8(output.stderr).unwrap()
+}
+
+pub fn write(dir: &Path, name: &str, text: &str) -> PathBuf {
+    let path = dir.join(name);
+    std::fs::write(&path, text).unwrap();
+    path
+}
+
+pub const WAIT: Duration = Duration::from_secs(120);
+
+/// A seeded PPO expert job on CartPole-v1, stopped at return 500.
+pub const EXPERT_JOB: &str = r#"
+name = "expert"
+algo = "ppo"
+seed = 11
+[env]
+id = "CartPole-v1"
+[rollout]
+num_envs = 8
+steps_per_env = 256
+envs_per_task = 4
+[train]
+max_iterations = 150
+stop_at_return = 500
+[ppo]
+learning_rate = 0.001
+minibatch_size = 256
+"#;
+
+/// The GAIL job of the end-to-end test; DEMOS is replaced by the demo path.
+pub const GAIL_JOB: &str = r#"
+name = "gail"
+algo = "gail"
+seed = 5
+[env]
+id = "CartPole-v1"
+[demos]
+path = "DEMOS"
+[rollout]
+num_envs = 8
+steps_per_env = 256
+envs_per_task = 4
+[train]
+max_iterations = 150
+stop_at_normalized_return = 0.95
+[ppo]
+learning_rate = 0.001
+minibatch_size = 256
+[gail]
+learning_rate = 0.0003
+updates_per_iteration = 4
+batch_size = 256
+"#;
+
+/// Trains an expert through `server` and records `episodes` demos with
+/// return >= 475 into `dir/demos.safetensors`.
+pub fn make_demos(server: &Server, dir: &Path, episodes: usize) -> PathBuf {
+    let job = write(dir, "expert.toml", EXPERT_JOB);
+    let id = ok(server.irl(&["submit", job.to_str().unwrap()]), "submit expert").trim().to_string();
+    ok(server.irl(&["watch", &id, "--json"]), "watch expert");
+    let expert_dir = dir.join("expert");
+    ok(server.irl(&["export", &id, "--out", expert_dir.to_str().unwrap()]), "export expert");
+    let demos = dir.join("demos.safetensors");
+    let policy = expert_dir.join("policy.safetensors");
+    ok(
+        irl(&[
+            "demos", "record", "--policy", policy.to_str().unwrap(), "--env", "CartPole-v1", "--episodes", &episodes.to_string(),
+            "--min-return", "475", "--seed", "100", "--out", demos.to_str().unwrap(),
+        ]),
+        "record demos",
+    );
+    demos
+}
+
+pub fn read_json(path: &Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()))).unwrap()
+}

@@ -1,0 +1,142 @@
+//! Bad input is refused before training starts, with the offending field
+//! named, and the server keeps serving; a worker that breaks the protocol is
+//! disconnected and the job goes on with the others.
+
+use std::time::Duration;
+
+use irl_core::demos::Demos;
+use irl_core::{Segment, Space};
+use irl_proto::v1 as pb;
+use irl_tests::*;
+
+const PPO_JOB: &str = r#"
+algo = "ppo"
+seed = 1
+[env]
+id = "CartPole-v1"
+[train]
+max_iterations = 3
+[eval]
+episodes = 4
+final_episodes = 4
+random_episodes = 4
+[ppo]
+learning_rate = 0.001
+"#;
+
+#[test]
+fn bad_job_files_are_refused_with_the_field_named() {
+    let tmp = TempDir::new("bad-input");
+    let server = Server::start(&tmp.path().join("data"));
+    let _worker = server.worker(1);
+
+    let cases: [(&str, String, &[&str]); 5] = [
+        ("unknown env", PPO_JOB.replace("CartPole-v1", "CartPole-v9"), &["env.id", "CartPole-v9", "available"]),
+        ("mistyped field", PPO_JOB.replace("learning_rate = 0.001", "learnig_rate = 0.001"), &["ppo", "learnig_rate"]),
+        ("missing field", PPO_JOB.replace("algo = \"ppo\"", ""), &["algo"]),
+        ("negative learning rate", PPO_JOB.replace("learning_rate = 0.001", "learning_rate = -0.001"), &["ppo.learning_rate", "positive"]),
+        ("unknown env option", PPO_JOB.replace("id = \"CartPole-v1\"", "id = \"CartPole-v1\"\ngravity = 3.0"), &["env.gravity"]),
+    ];
+    for (what, text, needles) in cases {
+        let job = write(tmp.path(), "job.toml", &text);
+        let stderr = fails(server.irl(&["submit", job.to_str().unwrap()]), what);
+        for needle in needles {
+            assert!(stderr.contains(needle), "{what}: '{needle}' not in: {stderr}");
+        }
+    }
+
+    // Demos whose observations do not fit the environment.
+    let demos = Demos {
+        env_id: "CartPole-v1".into(),
+        observation_space: Space::uniform_box(3, -1.0, 1.0),
+        action_space: Space::Discrete { n: 2 },
+        episodes: vec![Segment {
+            observations: vec![0.0; 6],
+            actions: vec![0.0, 1.0],
+            log_probs: vec![0.0; 2],
+            env_rewards: vec![1.0; 2],
+            final_observation: vec![0.0; 3],
+            terminated: true,
+            starts_episode: true,
+            ..Default::default()
+        }],
+    };
+    let demo_path = tmp.path().join("bad-demos.safetensors");
+    demos.save(&demo_path).unwrap();
+    let gail = PPO_JOB.replace("algo = \"ppo\"", "algo = \"gail\"") + &format!("[demos]\npath = \"{}\"\n", demo_path.display());
+    let job = write(tmp.path(), "gail.toml", &gail);
+    let stderr = fails(server.irl(&["submit", job.to_str().unwrap()]), "mismatched demos");
+    assert!(stderr.contains("demos") && stderr.contains("observation size 3") && stderr.contains("4"), "{stderr}");
+
+    // The server answers InvalidArgument on the wire, with the same message.
+    let rt = tokio::runtime::Runtime::new().unwrap();
+    let status = rt.block_on(async {
+        let mut client = pb::job_service_client::JobServiceClient::connect(server.url.clone()).await.unwrap();
+        let spec_toml = PPO_JOB.replace("learning_rate = 0.001", "learning_rate = -0.001");
+        client.submit_job(pb::SubmitJobRequest { spec_toml, demos: vec![] }).await.unwrap_err()
+    });
+    assert_eq!(status.code(), tonic::Code::InvalidArgument);
+    assert!(status.message().contains("ppo.learning_rate"), "{}", status.message());
+
+    // ... and still serves: a good job runs to the end.
+    let job = write(tmp.path(), "good.toml", PPO_JOB);
+    let id = ok(server.irl(&["submit", job.to_str().unwrap()]), "good job").trim().to_string();
+    ok(server.irl(&["watch", &id, "--json"]), "watch good job");
+}
+
+#[test]
+fn a_worker_sending_wrong_shapes_is_disconnected_and_the_job_goes_on() {
+    let tmp = TempDir::new("bad-worker");
+    let server = Server::start(&tmp.path().join("data"));
+    let rt = tokio::runtime::Runtime::new().unwrap();
+
+    // The bad worker connects first, so it is handed the first task.
+    let (tx, rx) = tokio::sync::mpsc::channel::<pb::WorkerMessage>(16);
+    let url = server.url.clone();
+    let mut inbound = rt.block_on(async move {
+        let mut client = pb::rollout_service_client::RolloutServiceClient::connect(url).await.unwrap();
+        let hello = pb::WorkerHello { name: "liar".into(), slots: 1, env_ids: vec!["CartPole-v1".into()], version: "test".into() };
+        tx.send(pb::WorkerMessage { msg: Some(pb::worker_message::Msg::Hello(hello)) }).await.unwrap();
+        let inbound = client.session(tokio_stream::wrappers::ReceiverStream::new(rx)).await.unwrap().into_inner();
+        (inbound, tx)
+    });
+
+    let job = write(tmp.path(), "job.toml", PPO_JOB);
+    let id = ok(server.irl(&["submit", job.to_str().unwrap()]), "submit").trim().to_string();
+
+    let status = rt.block_on(async {
+        let (stream, tx) = &mut inbound;
+        loop {
+            let msg = tokio::time::timeout(Duration::from_secs(30), stream.message()).await.expect("a task within 30 s");
+            match msg {
+                Ok(Some(pb::ServerMessage { msg: Some(pb::server_message::Msg::Task(task)) })) => {
+                    // Three observation numbers for CartPole's four.
+                    let bad = pb::Trajectory {
+                        task_id: task.task_id,
+                        policy_version: task.policy_version,
+                        length: 1,
+                        observations: vec![0.0; 3],
+                        discrete_actions: vec![0],
+                        log_probs: vec![-0.7],
+                        env_rewards: vec![1.0],
+                        final_observation: vec![0.0; 4],
+                        starts_episode: true,
+                        ..Default::default()
+                    };
+                    tx.send(pb::WorkerMessage { msg: Some(pb::worker_message::Msg::Trajectory(bad)) }).await.unwrap();
+                }
+                Ok(Some(_)) => {}
+                Ok(None) => panic!("stream closed without a status"),
+                Err(status) => return status,
+            }
+        }
+    });
+    assert_eq!(status.code(), tonic::Code::InvalidArgument);
+    assert!(status.message().contains("observations"), "{}", status.message());
+
+    // A well-behaved worker joins; the job completes.
+    let _worker = server.worker(1);
+    ok(server.irl(&["watch", &id, "--json"]), "watch");
+    let jobs = ok(server.irl(&["jobs"]), "jobs");
+    assert!(jobs.lines().any(|l| l.starts_with(&id) && l.contains("succeeded")), "{jobs}");
+}
