@@ -12,12 +12,27 @@ CUDA_RT_VERSION=13.2.86   # libtorch_cpu.so links libcudart/libcupti even on CPU
 LIBTORCH_DIR="$ROOT/.libtorch"
 STAMP="$LIBTORCH_DIR/.irl-installed-$TORCH_VERSION"
 
+# pip and venv are part of most Python installs; Debian splits them out.
+if ! python3 -m pip --version >/dev/null 2>&1 || ! python3 -c "import venv, ensurepip" >/dev/null 2>&1; then
+    echo "setup: installing python3-pip and python3-venv (Debian)" >&2
+    apt-get update -qq && apt-get install -y -qq python3-pip python3-venv >/dev/null
+fi
+
 if [ ! -f "$STAMP" ]; then
     echo "setup: installing libtorch $TORCH_VERSION from PyPI into .libtorch (about 1.3 GB, once)" >&2
     rm -rf "$LIBTORCH_DIR"
     python3 -m pip install --quiet --disable-pip-version-check --no-deps --target "$LIBTORCH_DIR" \
         "torch==$TORCH_VERSION" "nvidia-cuda-runtime==$CUDA_RT_VERSION" "nvidia-cuda-cupti==$CUDA_RT_VERSION"
     touch "$STAMP"
+fi
+
+# A small venv for the tests that read our files back from Python the way
+# users will (numpy + safetensors only).
+TEST_VENV="$ROOT/.venv-test"
+if [ ! -x "$TEST_VENV/bin/python" ] || ! "$TEST_VENV/bin/python" -c "import numpy, safetensors" >/dev/null 2>&1; then
+    echo "setup: creating .venv-test with numpy and safetensors" >&2
+    python3 -m venv "$TEST_VENV"
+    "$TEST_VENV/bin/python" -m pip install --quiet --disable-pip-version-check "numpy==2.*" "safetensors==0.*"
 fi
 
 cat > "$ROOT/scripts/env.sh" <<ENV

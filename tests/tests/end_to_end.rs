@@ -29,6 +29,21 @@ fn gail_learns_cartpole_over_grpc_and_cancel_works() {
         assert!(out.join(file).exists(), "artifact {file} missing");
     }
 
+    // Users read demos and weights from Python with numpy + safetensors alone.
+    let python = std::env::var("IRL_TEST_PYTHON").unwrap_or_else(|_| "python3".into());
+    let script = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("python/read_artifacts.py");
+    let output = std::process::Command::new(&python).arg(&script).arg(&demos).arg(out.join("policy.safetensors")).output().expect("run python");
+    let read: serde_json::Value = serde_json::from_str(&ok(output, "python reads the artifacts")).unwrap();
+    eprintln!("python read: {read}");
+    assert_eq!(read["format"], "irl-demos/1");
+    assert_eq!(read["env_id"], "CartPole-v1");
+    assert_eq!(read["episodes"], 10);
+    assert_eq!(read["obs_shape"][0], read["steps"]);
+    assert_eq!(read["obs_shape"][1], 4);
+    assert_eq!(read["actions_dtype"], "int64");
+    assert!(read["min_return"].as_f64().unwrap() >= 475.0);
+    assert!(read["policy_tensors"].as_array().unwrap().iter().any(|t| t == "net.out.weight"), "{read}");
+
     // A second job, long enough to still be running when it is cancelled.
     let long = GAIL_JOB.replace("DEMOS", demos.to_str().unwrap()).replace("stop_at_normalized_return = 0.95", "").replace("max_iterations = 150", "max_iterations = 100000");
     let long_job = write(tmp.path(), "long.toml", &long);
