@@ -54,12 +54,18 @@ enum Command {
         /// Print one JSON line per progress update instead of a bar.
         #[arg(long)]
         json: bool,
+        /// Override the job file's seed.
+        #[arg(long)]
+        seed: Option<u64>,
     },
     /// Submit a job file to a server; prints the job id.
     Submit {
         job: PathBuf,
         #[command(flatten)]
         server: ServerArg,
+        /// Override the job file's seed.
+        #[arg(long)]
+        seed: Option<u64>,
     },
     /// List the server's jobs.
     Jobs {
@@ -145,9 +151,9 @@ async fn main() {
 
 async fn dispatch(command: Command) -> anyhow::Result<()> {
     match command {
-        Command::Run { job, workers, slots, out, json } => run(&job, workers, slots, out, json).await,
-        Command::Submit { job, server } => {
-            let run_file = RunFile::load(&job)?;
+        Command::Run { job, workers, slots, out, json, seed } => run(&job, workers, slots, out, json, seed).await,
+        Command::Submit { job, server, seed } => {
+            let run_file = RunFile::load(&job, seed)?;
             let mut client = connect(&server.server).await?;
             let id = submit(&mut client, &run_file).await?;
             println!("{id}");
@@ -326,11 +332,11 @@ async fn export(client: &mut JobServiceClient<Channel>, job_id: &str, out: &Path
 }
 
 /// `irl run`: the whole pipeline in one process.
-async fn run(job: &Path, workers: usize, slots: usize, out: Option<PathBuf>, json: bool) -> anyhow::Result<()> {
+async fn run(job: &Path, workers: usize, slots: usize, out: Option<PathBuf>, json: bool, seed: Option<u64>) -> anyhow::Result<()> {
     if workers == 0 || slots == 0 {
         bail!("--workers and --slots must be at least 1");
     }
-    let run_file = RunFile::load(job)?;
+    let run_file = RunFile::load(job, seed)?;
     let out = out.unwrap_or_else(|| PathBuf::from("runs").join(&run_file.spec.name));
     let embedded = embedded::Embedded::start(out.join("server"), workers, slots).await?;
     let result = run_pipeline(&embedded.url, &run_file, &out, json).await;

@@ -43,7 +43,8 @@ pub struct RunFile {
 }
 
 impl RunFile {
-    pub fn load(path: &Path) -> anyhow::Result<Self> {
+    /// Reads a job file; `seed` overrides its `seed` field.
+    pub fn load(path: &Path, seed: Option<u64>) -> anyhow::Result<Self> {
         let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
         let mut table: toml::Table = text.parse().map_err(|e: toml::de::Error| anyhow!("{}: {}", path.display(), e.to_string().trim()))?;
         let expert = match table.remove("expert") {
@@ -53,6 +54,10 @@ impl RunFile {
                 Some(cfg)
             }
         };
+        if let Some(seed) = seed {
+            let seed = i64::try_from(seed).map_err(|_| anyhow!("--seed: at most {}", i64::MAX))?;
+            table.insert("seed".into(), toml::Value::Integer(seed));
+        }
         let spec_toml = toml::to_string(&table).expect("a parsed table serializes");
         let spec = JobSpec::parse(&spec_toml).map_err(|e| anyhow!("{}: {e}", path.display()))?;
         let base = path.parent().unwrap_or(Path::new("."));

@@ -85,7 +85,7 @@ pub fn run(
                 segment.truncated = out.truncated;
                 let fresh = Segment { env_index: i as u32, starts_episode: true, ..Default::default() };
                 sink(std::mem::replace(segment, fresh));
-                if budget == Budget::EpisodesPerEnv(quota) {
+                if let Budget::EpisodesPerEnv(_) = budget {
                     left[i] -= 1;
                     keep_going = left[i] > 0;
                 }

@@ -221,11 +221,7 @@ impl Hub {
                 Ok(())
             }
             Some(Msg::Done(done)) => {
-                let owner = self.inflight.get(&done.task_id).map(|e| e.worker_id.clone());
-                if owner.as_deref() != Some(worker_id) {
-                    return Err(format!("done for task {} that is not in flight on this worker", done.task_id));
-                }
-                let (_, inflight) = self.inflight.remove(&done.task_id).expect("checked above");
+                let inflight = self.take_inflight(worker_id, done.task_id, "done")?;
                 if inflight.segments.len() as u32 != done.segments {
                     return Err(format!("task {}: done says {} segments, {} arrived", done.task_id, done.segments, inflight.segments.len()));
                 }
@@ -239,16 +235,22 @@ impl Hub {
                 Ok(())
             }
             Some(Msg::Failed(failed)) => {
-                let owner = self.inflight.get(&failed.task_id).map(|e| e.worker_id.clone());
-                if owner.as_deref() != Some(worker_id) {
-                    return Err(format!("failure for task {} that is not in flight on this worker", failed.task_id));
-                }
-                let (_, inflight) = self.inflight.remove(&failed.task_id).expect("checked above");
+                let inflight = self.take_inflight(worker_id, failed.task_id, "failure")?;
                 warn!(task_id = failed.task_id, worker_id, reason = %failed.reason, "task failed on worker");
                 let _ = inflight.queued.reply.send(Outcome::Failed { reason: failed.reason });
                 Ok(())
             }
         }
+    }
+}
+
+impl Hub {
+    /// Removes task `task_id` from the in-flight table if this worker runs it.
+    fn take_inflight(&self, worker_id: &str, task_id: u64, what: &str) -> Result<Inflight, String> {
+        self.inflight
+            .remove_if(&task_id, |_, inflight| inflight.worker_id == worker_id)
+            .map(|(_, inflight)| inflight)
+            .ok_or_else(|| format!("{what} for task {task_id} that is not in flight on this worker"))
     }
 }
 

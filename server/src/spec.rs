@@ -291,7 +291,7 @@ path = "demos.safetensors"
         assert_eq!(err(&GOOD.replace("CartPole-v1", "CartPole-v7")).field, "env.id");
         assert_eq!(err(&GOOD.replace("learning_rate = 0.001", "learning_rate = -0.001")).field, "ppo.learning_rate");
         let e = err(&GOOD.replace("learning_rate = 0.001", "learnin_rate = 0.001"));
-        assert_eq!(e.field, "ppo");
+        assert_eq!(e.field, "ppo.learnin_rate");
         assert!(e.message.contains("learnin_rate"), "{e}");
         let e = err(&GOOD.replace("algo = \"gail\"", ""));
         assert!(e.message.contains("algo"), "{e}");
