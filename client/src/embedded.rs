@@ -15,6 +15,10 @@ pub struct Embedded {
 
 impl Embedded {
     pub async fn start(data_dir: PathBuf, workers: usize, slots: usize) -> anyhow::Result<Self> {
+        // Training and the policy copies share this process and its cores;
+        // one intra-op thread each avoids OpenMP threads spinning against
+        // one another (see irl-server --torch-threads).
+        tch::set_num_threads(1);
         let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await?;
         let url = format!("http://{}", listener.local_addr()?);
         let shutdown = CancellationToken::new();

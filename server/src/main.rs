@@ -23,6 +23,10 @@ struct Args {
     /// port 0, which picks a free port).
     #[arg(long)]
     print_address: bool,
+    /// libtorch intra-op threads for training. The networks are small and
+    /// workers usually share the machine: more threads mostly spin.
+    #[arg(long, default_value_t = 1)]
+    torch_threads: i32,
 }
 
 #[tokio::main]
@@ -32,6 +36,10 @@ async fn main() -> anyhow::Result<()> {
         .with_writer(std::io::stderr)
         .init();
     let args = Args::parse();
+    if args.torch_threads < 1 {
+        anyhow::bail!("--torch-threads: must be at least 1");
+    }
+    tch::set_num_threads(args.torch_threads);
     let listener = tokio::net::TcpListener::bind(args.listen).await.with_context(|| format!("cannot listen on {}", args.listen))?;
     let addr = listener.local_addr()?;
     info!(%addr, data_dir = %args.data_dir.display(), "irl-server listening");

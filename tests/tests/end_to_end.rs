@@ -30,7 +30,9 @@ fn gail_learns_cartpole_over_grpc_and_cancel_works() {
     }
 
     // Users read demos and weights from Python with numpy + safetensors alone.
-    let python = std::env::var("IRL_TEST_PYTHON").unwrap_or_else(|_| "python3".into());
+    // scripts/setup.sh makes .venv-test; IRL_TEST_PYTHON overrides it.
+    let venv = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../.venv-test/bin/python");
+    let python = std::env::var("IRL_TEST_PYTHON").unwrap_or_else(|_| venv.display().to_string());
     let script = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("python/read_artifacts.py");
     let output = std::process::Command::new(&python).arg(&script).arg(&demos).arg(out.join("policy.safetensors")).output().expect("run python");
     let read: serde_json::Value = serde_json::from_str(&ok(output, "python reads the artifacts")).unwrap();
