@@ -150,8 +150,7 @@ pub fn run(ctx: &JobContext) -> Result<Summary, TrainError> {
     };
     let expert = ctx.demos.as_ref().map(|d| expert_tensors(d, obs_dim, &action_space, device));
 
-    let metrics_path = ctx.dir.join("metrics.csv");
-    let mut metrics = std::fs::File::create(&metrics_path).map_err(|e| fail("metrics.csv", e))?;
+    let mut metrics = std::fs::File::create(ctx.dir.join("metrics.csv")).map_err(|e| fail("metrics.csv", e))?;
     writeln!(metrics, "iteration,env_steps,wall_seconds,train_seconds,eval_return_mean,eval_return_std,normalized_return,reward_loss,reward_accuracy,learned_reward_mean,policy_loss,value_loss,entropy,approx_kl,clip_fraction")
         .map_err(|e| fail("metrics.csv", e))?;
 
@@ -238,17 +237,13 @@ pub fn run(ctx: &JobContext) -> Result<Summary, TrainError> {
             }
             if let Some(norm) = normalize(mean) {
                 t.progress.normalized_return = norm;
-                if let Some(target) = spec.train.stop_at_normalized_return {
-                    reached |= norm >= target;
+                // When the target (95% if the job sets none) is first reached.
+                let target = spec.train.stop_at_normalized_return.unwrap_or(0.95);
+                if norm >= target && t.progress.target_reached_env_steps == 0 {
+                    t.progress.target_reached_env_steps = t.progress.env_steps;
+                    t.progress.target_reached_train_seconds = t.train_seconds();
                 }
-                if reached || spec.train.stop_at_normalized_return.is_none() {
-                    // Without a stop target, record the first time 95% is seen.
-                    let target = spec.train.stop_at_normalized_return.unwrap_or(0.95);
-                    if norm >= target && t.progress.target_reached_env_steps == 0 {
-                        t.progress.target_reached_env_steps = t.progress.env_steps;
-                        t.progress.target_reached_train_seconds = t.train_seconds();
-                    }
-                }
+                reached |= spec.train.stop_at_normalized_return.is_some_and(|target| norm >= target);
             }
         }
         t.tick();
