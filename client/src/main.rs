@@ -262,7 +262,13 @@ fn state_name(state: i32) -> &'static str {
 }
 
 fn progress_line(p: &pb::Progress) -> String {
-    let ret = if p.has_eval { format!("return {:.1} ({:.0}%)", p.eval_return_mean, 100.0 * p.normalized_return) } else { "return -".into() };
+    // Jobs without an expert (plain RL) have no normalized return to show.
+    let has_expert = p.expert_return != 0.0 && p.expert_return != p.random_return;
+    let ret = match (p.has_eval, has_expert) {
+        (false, _) => "return -".to_string(),
+        (true, false) => format!("return {:.1}", p.eval_return_mean),
+        (true, true) => format!("return {:.1} ({:.0}% of expert)", p.eval_return_mean, 100.0 * p.normalized_return),
+    };
     let disc = if p.reward_loss != 0.0 { format!(" | D loss {:.3} acc {:.2}", p.reward_loss, p.reward_accuracy) } else { String::new() };
     format!("{} steps | {ret}{disc}", p.env_steps)
 }

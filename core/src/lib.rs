@@ -13,6 +13,7 @@ pub mod demos;
 pub mod env;
 pub mod envs;
 pub mod nets;
+pub mod np_random;
 pub mod rollout;
 pub mod safetensors_io;
 pub mod space;

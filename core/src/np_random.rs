@@ -1,0 +1,169 @@
+//! numpy's default random generator, bit for bit: `SeedSequence` seeding a
+//! `PCG64` bit generator, and `Generator.uniform`/`random` on top of it.
+//! gymnasium seeds every environment with
+//! `np.random.Generator(np.random.PCG64(np.random.SeedSequence(seed)))`, so
+//! drawing through this type is what makes `reset(seed)` give gymnasium's
+//! initial states. Constants and algorithms follow numpy's
+//! `bit_generator.pyx` and `pcg64.h` (read for facts, not copied).
+
+/// SeedSequence's hashing constants.
+const INIT_A: u32 = 0x43b0_d7e5;
+const MULT_A: u32 = 0x931e_8875;
+const INIT_B: u32 = 0x8b51_f9dd;
+const MULT_B: u32 = 0x58f3_8ded;
+const MIX_MULT_L: u32 = 0xca01_f9dd;
+const MIX_MULT_R: u32 = 0x4973_f715;
+const XSHIFT: u32 = 16;
+const POOL_SIZE: usize = 4;
+
+/// PCG's default 128-bit LCG multiplier.
+const PCG_MULTIPLIER: u128 = 0x2360_ED05_1FC6_5DA4_4385_DF64_9FCC_F645;
+
+/// `np.random.SeedSequence(seed)` for a non-negative integer seed, reduced
+/// to its entropy pool.
+pub struct SeedSequence {
+    pool: [u32; POOL_SIZE],
+}
+
+fn hashmix(value: u32, hash_const: &mut u32) -> u32 {
+    let mut value = value ^ *hash_const;
+    *hash_const = hash_const.wrapping_mul(MULT_A);
+    value = value.wrapping_mul(*hash_const);
+    value ^ (value >> XSHIFT)
+}
+
+fn mix(x: u32, y: u32) -> u32 {
+    let result = MIX_MULT_L.wrapping_mul(x).wrapping_sub(MIX_MULT_R.wrapping_mul(y));
+    result ^ (result >> XSHIFT)
+}
+
+impl SeedSequence {
+    pub fn new(seed: u64) -> Self {
+        // The integer as little-endian 32-bit words, at least one.
+        let entropy: Vec<u32> = if seed >> 32 == 0 { vec![seed as u32] } else { vec![seed as u32, (seed >> 32) as u32] };
+        let mut hash_const = INIT_A;
+        let mut pool = [0u32; POOL_SIZE];
+        for (i, slot) in pool.iter_mut().enumerate() {
+            *slot = hashmix(entropy.get(i).copied().unwrap_or(0), &mut hash_const);
+        }
+        for src in 0..POOL_SIZE {
+            for dst in 0..POOL_SIZE {
+                if src != dst {
+                    let hashed = hashmix(pool[src], &mut hash_const);
+                    pool[dst] = mix(pool[dst], hashed);
+                }
+            }
+        }
+        for &word in entropy.iter().skip(POOL_SIZE) {
+            for dst in 0..POOL_SIZE {
+                let hashed = hashmix(word, &mut hash_const);
+                pool[dst] = mix(pool[dst], hashed);
+            }
+        }
+        Self { pool }
+    }
+
+    /// `generate_state(n, np.uint32)`.
+    pub fn generate_state_u32(&self, n: usize) -> Vec<u32> {
+        let mut hash_const = INIT_B;
+        (0..n)
+            .map(|i| {
+                let mut value = self.pool[i % POOL_SIZE] ^ hash_const;
+                hash_const = hash_const.wrapping_mul(MULT_B);
+                value = value.wrapping_mul(hash_const);
+                value ^ (value >> XSHIFT)
+            })
+            .collect()
+    }
+
+    /// `generate_state(n, np.uint64)`: pairs of 32-bit words, low word first.
+    pub fn generate_state_u64(&self, n: usize) -> Vec<u64> {
+        self.generate_state_u32(2 * n).chunks_exact(2).map(|w| w[0] as u64 | ((w[1] as u64) << 32)).collect()
+    }
+}
+
+/// `np.random.PCG64`: a 128-bit LCG with the XSL-RR output function.
+#[derive(Clone, Debug)]
+pub struct Pcg64 {
+    state: u128,
+    increment: u128,
+}
+
+impl Pcg64 {
+    pub fn from_seed_sequence(seq: &SeedSequence) -> Self {
+        let words = seq.generate_state_u64(4);
+        // numpy passes words 0-1 as the initial state and 2-3 as the stream,
+        // the first word of each pair being the high half.
+        let init_state = ((words[0] as u128) << 64) | words[1] as u128;
+        let init_seq = ((words[2] as u128) << 64) | words[3] as u128;
+        let mut rng = Self { state: 0, increment: (init_seq << 1) | 1 };
+        rng.step();
+        rng.state = rng.state.wrapping_add(init_state);
+        rng.step();
+        rng
+    }
+
+    fn step(&mut self) {
+        self.state = self.state.wrapping_mul(PCG_MULTIPLIER).wrapping_add(self.increment);
+    }
+
+    pub fn next_u64(&mut self) -> u64 {
+        self.step();
+        let rotation = (self.state >> 122) as u32;
+        (((self.state >> 64) as u64) ^ (self.state as u64)).rotate_right(rotation)
+    }
+}
+
+/// `np.random.Generator(PCG64(SeedSequence(seed)))`: the draws gymnasium's
+/// environments make.
+#[derive(Clone, Debug)]
+pub struct NpRandom {
+    bits: Pcg64,
+}
+
+impl NpRandom {
+    pub fn new(seed: u64) -> Self {
+        Self { bits: Pcg64::from_seed_sequence(&SeedSequence::new(seed)) }
+    }
+
+    /// `Generator.random()`: a double in [0, 1) with 53 random bits.
+    pub fn random(&mut self) -> f64 {
+        (self.bits.next_u64() >> 11) as f64 * (1.0 / 9_007_199_254_740_992.0)
+    }
+
+    /// `Generator.uniform(low, high)`.
+    pub fn uniform(&mut self, low: f64, high: f64) -> f64 {
+        low + (high - low) * self.random()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    // Reference values printed by numpy 2.x:
+    //   ss = np.random.SeedSequence(S); ss.generate_state(4, np.uint32)
+    //   g = np.random.Generator(np.random.PCG64(S)); g.random(3); g.uniform(-0.05, 0.05, 4)
+    // (see tests/python/np_random_reference.py).
+    include!("np_random_reference.rs");
+
+    #[test]
+    fn seed_sequence_matches_numpy() {
+        for (seed, state, _, _) in REFERENCE {
+            assert_eq!(SeedSequence::new(*seed).generate_state_u32(4), state.to_vec(), "seed {seed}");
+        }
+    }
+
+    #[test]
+    fn generator_matches_numpy() {
+        for (seed, _, randoms, uniforms) in REFERENCE {
+            let mut g = NpRandom::new(*seed);
+            for want in randoms.iter() {
+                assert_eq!(g.random(), *want, "seed {seed}");
+            }
+            for want in uniforms.iter() {
+                assert_eq!(g.uniform(-0.05, 0.05), *want, "seed {seed}");
+            }
+        }
+    }
+}
