@@ -2,18 +2,17 @@
 //! same constants, Euler integration, termination thresholds, reward 1 on
 //! every step (including the one that terminates), TimeLimit 500 (applied by
 //! the registry). State is kept in f64 as gymnasium keeps it, observations
-//! are handed out as f32 as gymnasium returns them.
-
-use rand::{Rng, SeedableRng};
-use rand_pcg::Pcg64;
+//! are handed out as f32 as gymnasium returns them, and resets draw from
+//! numpy's generator exactly as gymnasium's do.
 
 use crate::env::{Env, EnvError, StepOutcome};
+use crate::np_random::NpRandom;
 use crate::space::Space;
 
 const GRAVITY: f64 = 9.8;
 const MASS_CART: f64 = 1.0;
 const MASS_POLE: f64 = 0.1;
-const TOTAL_MASS: f64 = MASS_CART + MASS_POLE;
+const TOTAL_MASS: f64 = MASS_POLE + MASS_CART;
 /// Half the pole's length, as in gymnasium.
 const HALF_POLE_LENGTH: f64 = 0.5;
 const POLE_MASS_LENGTH: f64 = MASS_POLE * HALF_POLE_LENGTH;
@@ -30,7 +29,8 @@ pub const MAX_EPISODE_STEPS: u32 = 500;
 
 pub struct CartPole {
     state: [f64; 4],
-    rng: Pcg64,
+    /// numpy's generator, seeded as gymnasium seeds it: same seed, same episode.
+    rng: NpRandom,
     /// gymnasium's `sutton_barto_reward` option: 0 per step, -1 on failure.
     sutton_barto_reward: bool,
     /// The episode has terminated. gymnasium lets callers step on (with a
@@ -52,7 +52,7 @@ impl CartPole {
         ];
         Self {
             state: [0.0; 4],
-            rng: Pcg64::seed_from_u64(0),
+            rng: NpRandom::new(0),
             sutton_barto_reward,
             terminated: true,
             observation_space: Space::Box { low: high.iter().map(|h| -h).collect(), high: high.to_vec() },
@@ -80,10 +80,10 @@ impl Env for CartPole {
 
     fn reset(&mut self, seed: Option<u64>, obs: &mut [f32]) {
         if let Some(seed) = seed {
-            self.rng = Pcg64::seed_from_u64(seed);
+            self.rng = NpRandom::new(seed);
         }
         for s in self.state.iter_mut() {
-            *s = self.rng.random_range(-RESET_BOUND..RESET_BOUND);
+            *s = self.rng.uniform(-RESET_BOUND, RESET_BOUND);
         }
         self.terminated = false;
         self.write_obs(obs);
@@ -98,10 +98,12 @@ impl Env for CartPole {
         }
         let [x, x_dot, theta, theta_dot] = self.state;
         let force = if action[0] == 1.0 { FORCE_MAG } else { -FORCE_MAG };
-        let (sin_theta, cos_theta) = theta.sin_cos();
-        let temp = (force + POLE_MASS_LENGTH * theta_dot * theta_dot * sin_theta) / TOTAL_MASS;
+        let (sin_theta, cos_theta) = (theta.sin(), theta.cos());
+        // Products grouped as gymnasium groups them (θ̇² and cos² first): the
+        // same rounding, so long episodes stay identical.
+        let temp = (force + POLE_MASS_LENGTH * (theta_dot * theta_dot) * sin_theta) / TOTAL_MASS;
         let theta_acc = (GRAVITY * sin_theta - cos_theta * temp)
-            / (HALF_POLE_LENGTH * (4.0 / 3.0 - MASS_POLE * cos_theta * cos_theta / TOTAL_MASS));
+            / (HALF_POLE_LENGTH * (4.0 / 3.0 - MASS_POLE * (cos_theta * cos_theta) / TOTAL_MASS));
         let x_acc = temp - POLE_MASS_LENGTH * theta_acc * cos_theta / TOTAL_MASS;
         // Explicit Euler, in gymnasium's order: positions use the old velocities.
         self.state = [x + TAU * x_dot, x_dot + TAU * x_acc, theta + TAU * theta_dot, theta_dot + TAU * theta_acc];

@@ -2,6 +2,7 @@
 //! and keyword options (the `[env]` table of a job file).
 
 pub mod cartpole;
+pub mod pendulum;
 
 use serde_json::{Map, Value};
 
@@ -19,7 +20,7 @@ pub struct EnvInfo {
     pub options: &'static [&'static str],
 }
 
-const IDS: &[&str] = &["CartPole-v1"];
+const IDS: &[&str] = &["CartPole-v1", "Pendulum-v1"];
 
 /// Every registered environment, as made with default options.
 pub fn list() -> Vec<EnvInfo> {
@@ -40,6 +41,7 @@ pub fn list() -> Vec<EnvInfo> {
 fn options_of(id: &str) -> &'static [&'static str] {
     match id {
         "CartPole-v1" => &["sutton_barto_reward"],
+        "Pendulum-v1" => &["g"],
         _ => &[],
     }
 }
@@ -63,6 +65,11 @@ pub fn make(id: &str, options: &Map<String, Value>) -> Result<Box<dyn Env>, EnvE
             let steps = opts.max_steps(cartpole::MAX_EPISODE_STEPS)?;
             Ok(Box::new(TimeLimit::new(cartpole::CartPole::new(sutton_barto), steps)))
         }
+        "Pendulum-v1" => {
+            let g = opts.number("g", pendulum::DEFAULT_GRAVITY)?;
+            let steps = opts.max_steps(pendulum::MAX_EPISODE_STEPS)?;
+            Ok(Box::new(TimeLimit::new(pendulum::Pendulum::new(g), steps)))
+        }
         _ => unreachable!("id checked against IDS above"),
     }
 }
@@ -82,6 +89,16 @@ impl Options<'_> {
             None => Ok(default),
             Some(Value::Bool(b)) => Ok(*b),
             Some(other) => Err(self.bad(key, format!("expected true or false, got {other}"))),
+        }
+    }
+
+    fn number(&mut self, key: &str, default: f64) -> Result<f64, EnvError> {
+        match self.map.get(key) {
+            None => Ok(default),
+            Some(v) => match v.as_f64() {
+                Some(x) if x.is_finite() => Ok(x),
+                _ => Err(self.bad(key, format!("expected a finite number, got {v}"))),
+            },
         }
     }
 

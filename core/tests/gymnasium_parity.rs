@@ -1,0 +1,78 @@
+//! Replays traces recorded from gymnasium 1.4.0 (tests/fixtures/
+//! record_gymnasium.py) through the native environments: same seed, same
+//! actions, the same observations, rewards and flags on every step.
+
+use std::path::Path;
+
+use serde_json::Value;
+
+const TOLERANCE: f64 = 1e-5;
+
+fn numbers(v: &Value) -> Vec<f64> {
+    v.as_array().expect("array").iter().map(|x| x.as_f64().expect("number")).collect()
+}
+
+fn close(got: &[f32], want: &[f64], what: &str) -> Result<(), String> {
+    for (i, (g, w)) in got.iter().zip(want).enumerate() {
+        if (*g as f64 - w).abs() > TOLERANCE {
+            return Err(format!("{what}: obs[{i}] = {g}, gymnasium {w}"));
+        }
+    }
+    Ok(())
+}
+
+fn replay(trace: &Value) -> Result<usize, String> {
+    let id = trace["env_id"].as_str().unwrap();
+    let options = trace["options"].as_object().unwrap().clone();
+    let mut env = irl_core::envs::make(id, &options).map_err(|e| e.to_string())?;
+    let mut obs = vec![0f32; env.observation_space().flat_dim()];
+    env.reset(Some(trace["seed"].as_u64().unwrap()), &mut obs);
+    close(&obs, &numbers(&trace["reset_obs"]), "reset")?;
+    let steps = trace["steps"].as_array().unwrap();
+    for (t, (action, step)) in trace["actions"].as_array().unwrap().iter().zip(steps).enumerate() {
+        let action: Vec<f32> = match action {
+            Value::Array(_) => numbers(action).into_iter().map(|a| a as f32).collect(),
+            n => vec![n.as_f64().unwrap() as f32],
+        };
+        let out = env.step(&action, &mut obs).map_err(|e| format!("step {t}: {e}"))?;
+        close(&obs, &numbers(&step["obs"]), &format!("step {t}"))?;
+        let reward = step["reward"].as_f64().unwrap();
+        if (out.reward - reward).abs() > TOLERANCE {
+            return Err(format!("step {t}: reward {} vs gymnasium {reward}", out.reward));
+        }
+        if out.terminated != step["terminated"].as_bool().unwrap() || out.truncated != step["truncated"].as_bool().unwrap() {
+            return Err(format!("step {t}: flags ({}, {}) vs gymnasium {step}", out.terminated, out.truncated));
+        }
+    }
+    Ok(steps.len())
+}
+
+fn check_all(prefix: &str) {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../tests/fixtures/gymnasium");
+    let mut files: Vec<_> = std::fs::read_dir(&dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.file_name().unwrap().to_string_lossy().starts_with(prefix))
+        .collect();
+    files.sort();
+    assert!(!files.is_empty(), "no {prefix} fixtures in {}", dir.display());
+    let mut failures = vec![];
+    for file in &files {
+        let trace: Value = serde_json::from_str(&std::fs::read_to_string(file).unwrap()).unwrap();
+        match replay(&trace) {
+            Ok(n) => eprintln!("{}: {n} steps match", file.file_name().unwrap().to_string_lossy()),
+            Err(e) => failures.push(format!("{}: {e}", file.display())),
+        }
+    }
+    assert!(failures.is_empty(), "{}", failures.join("\n"));
+}
+
+#[test]
+fn cartpole_matches_gymnasium_on_whole_episodes() {
+    check_all("CartPole-v1");
+}
+
+#[test]
+fn pendulum_matches_gymnasium_on_whole_episodes() {
+    check_all("Pendulum-v1");
+}
