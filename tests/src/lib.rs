@@ -152,7 +152,8 @@ steps_per_env = 256
 envs_per_task = 4
 [train]
 max_iterations = 150
-stop_at_normalized_return = 0.95
+# Train past the 95% that is asserted, so the check on unseen seeds has margin.
+stop_at_normalized_return = 0.99
 [ppo]
 learning_rate = 0.001
 minibatch_size = 256

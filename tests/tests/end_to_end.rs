@@ -47,7 +47,7 @@ fn gail_learns_cartpole_over_grpc_and_cancel_works() {
     assert!(read["policy_tensors"].as_array().unwrap().iter().any(|t| t == "net.out.weight"), "{read}");
 
     // A second job, long enough to still be running when it is cancelled.
-    let long = GAIL_JOB.replace("DEMOS", demos.to_str().unwrap()).replace("stop_at_normalized_return = 0.95", "").replace("max_iterations = 150", "max_iterations = 100000");
+    let long = GAIL_JOB.replace("DEMOS", demos.to_str().unwrap()).replace("stop_at_normalized_return = 0.99", "").replace("max_iterations = 150", "max_iterations = 100000");
     let long_job = write(tmp.path(), "long.toml", &long);
     let long_id = ok(server.irl(&["submit", long_job.to_str().unwrap()]), "submit long job").trim().to_string();
     std::thread::sleep(std::time::Duration::from_secs(2));
