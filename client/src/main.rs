@@ -2,6 +2,7 @@
 
 mod demos;
 mod embedded;
+mod envtools;
 mod runfile;
 
 use std::path::{Path, PathBuf};
@@ -134,6 +135,36 @@ enum DemosCommand {
 enum EnvCommand {
     /// Registered environments: ids, spaces, time limits, options.
     List,
+    /// Step an environment through a file of actions and print JSON lines:
+    /// {"obs": [...]} after reset, then {"obs", "reward", "terminated",
+    /// "truncated"} per action, until the episode or the actions end.
+    Trace {
+        #[arg(long)]
+        env: String,
+        /// Environment option, KEY=VALUE (VALUE as JSON: 9.81, true, "x"); repeatable.
+        #[arg(long = "option", value_name = "KEY=VALUE")]
+        options: Vec<String>,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// A JSON array of actions: integers for discrete spaces, arrays for boxes.
+        #[arg(long)]
+        actions: PathBuf,
+        /// Stop after this many steps.
+        #[arg(long)]
+        steps: Option<usize>,
+    },
+    /// Steps per second with uniformly random actions, one environment per thread.
+    Bench {
+        #[arg(long)]
+        env: String,
+        #[arg(long = "option", value_name = "KEY=VALUE")]
+        options: Vec<String>,
+        /// Steps per thread.
+        #[arg(long, default_value_t = 1_000_000)]
+        steps: u64,
+        #[arg(long, default_value_t = 1)]
+        threads: usize,
+    },
 }
 
 #[tokio::main]
@@ -208,6 +239,8 @@ async fn dispatch(command: Command) -> anyhow::Result<()> {
             println!("return: mean {:.2}, min {:.2}, max {:.2}", demos.mean_return(), min, max);
             Ok(())
         }
+        Command::Env(EnvCommand::Trace { env, options, seed, actions, steps }) => envtools::trace(&env, &parse_options(&options)?, seed, &actions, steps),
+        Command::Env(EnvCommand::Bench { env, options, steps, threads }) => envtools::bench(&env, &parse_options(&options)?, steps, threads),
         Command::Env(EnvCommand::List) => {
             println!("{:<16} {:<14} {:<12} {:>10}  OPTIONS", "ID", "OBSERVATION", "ACTION", "TIME LIMIT");
             for e in irl_core::envs::list() {
@@ -217,6 +250,18 @@ async fn dispatch(command: Command) -> anyhow::Result<()> {
             Ok(())
         }
     }
+}
+
+/// `--option KEY=VALUE` pairs as an options object; VALUE is JSON when it
+/// parses as JSON, a string otherwise.
+fn parse_options(pairs: &[String]) -> anyhow::Result<serde_json::Map<String, serde_json::Value>> {
+    let mut map = serde_json::Map::new();
+    for pair in pairs {
+        let (key, value) = pair.split_once('=').ok_or_else(|| anyhow!("--option {pair}: expected KEY=VALUE"))?;
+        let value = serde_json::from_str(value).unwrap_or_else(|_| serde_json::Value::String(value.to_string()));
+        map.insert(key.to_string(), value);
+    }
+    Ok(map)
 }
 
 async fn connect(url: &str) -> anyhow::Result<JobServiceClient<Channel>> {

@@ -1,0 +1,80 @@
+//! `irl env trace` and `irl env bench`: environments without the service.
+
+use std::path::Path;
+use std::time::Instant;
+
+use anyhow::{anyhow, bail, Context};
+use irl_core::rollout::{ActionSource, RandomPolicy};
+use irl_core::Space;
+use serde_json::{json, Map, Value};
+
+/// One action from the trace file, checked against the action space.
+fn parse_action(value: &Value, space: &Space, index: usize) -> anyhow::Result<Vec<f32>> {
+    let numbers: Vec<f64> = match (space, value) {
+        (Space::Discrete { .. }, Value::Number(n)) => vec![n.as_f64().unwrap_or(f64::NAN)],
+        (Space::Box { .. }, Value::Array(items)) => {
+            items.iter().map(|v| v.as_f64().ok_or_else(|| anyhow!("actions[{index}]: {v} is not a number"))).collect::<Result<_, _>>()?
+        }
+        (Space::Discrete { n }, other) => bail!("actions[{index}]: {other} is not an integer action of Discrete({n})"),
+        (Space::Box { low, .. }, other) => bail!("actions[{index}]: {other} is not an array of {} numbers", low.len()),
+    };
+    let action: Vec<f32> = numbers.into_iter().map(|x| x as f32).collect();
+    space.check_action(&action).map_err(|e| anyhow!("actions[{index}]: {e}"))?;
+    Ok(action)
+}
+
+pub fn trace(env_id: &str, options: &Map<String, Value>, seed: u64, actions: &Path, steps: Option<usize>) -> anyhow::Result<()> {
+    let mut env = irl_core::envs::make(env_id, options)?;
+    let text = std::fs::read_to_string(actions).with_context(|| format!("--actions: cannot read {}", actions.display()))?;
+    let list: Vec<Value> = serde_json::from_str(&text).map_err(|e| anyhow!("--actions {}: not a JSON array: {e}", actions.display()))?;
+    let space = env.action_space().clone();
+    let parsed = list.iter().enumerate().map(|(i, v)| parse_action(v, &space, i)).collect::<anyhow::Result<Vec<_>>>()?;
+    let mut obs = vec![0f32; env.observation_space().flat_dim()];
+    env.reset(Some(seed), &mut obs);
+    println!("{}", json!({ "obs": obs }));
+    for action in parsed.iter().take(steps.unwrap_or(usize::MAX)) {
+        let out = env.step(action, &mut obs)?;
+        println!("{}", json!({ "obs": obs, "reward": out.reward, "terminated": out.terminated, "truncated": out.truncated }));
+        if out.done() {
+            break;
+        }
+    }
+    Ok(())
+}
+
+pub fn bench(env_id: &str, options: &Map<String, Value>, steps: u64, threads: usize) -> anyhow::Result<()> {
+    if threads == 0 {
+        bail!("--threads: must be at least 1");
+    }
+    irl_core::envs::make(env_id, options)?;
+    let started = Instant::now();
+    let handles: Vec<_> = (0..threads)
+        .map(|t| {
+            let env_id = env_id.to_string();
+            let options = options.clone();
+            std::thread::spawn(move || -> anyhow::Result<u64> {
+                let mut env = irl_core::envs::make(&env_id, &options)?;
+                let space = env.action_space().clone();
+                let mut policy = RandomPolicy::new(space.clone(), t as u64);
+                let mut obs = vec![0f32; env.observation_space().flat_dim()];
+                let mut action = vec![0f32; space.flat_dim()];
+                let mut log_prob = [0f32];
+                env.reset(Some(t as u64), &mut obs);
+                for _ in 0..steps {
+                    policy.act(&obs, 1, &mut action, &mut log_prob);
+                    if env.step(&action, &mut obs)?.done() {
+                        env.reset(None, &mut obs);
+                    }
+                }
+                Ok(steps)
+            })
+        })
+        .collect();
+    let mut total = 0;
+    for h in handles {
+        total += h.join().map_err(|_| anyhow!("a bench thread panicked"))??;
+    }
+    let seconds = started.elapsed().as_secs_f64();
+    println!("{}", json!({ "env": env_id, "threads": threads, "steps": total, "seconds": seconds, "steps_per_second": total as f64 / seconds }));
+    Ok(())
+}
