@@ -14,7 +14,6 @@ normalized return (20 deterministic episodes) reaches 0.95.
 """
 import argparse
 import json
-import os
 import statistics
 import subprocess
 import sys

@@ -282,16 +282,11 @@ async fn submit(client: &mut JobServiceClient<Channel>, run_file: &RunFile) -> a
         Some(path) => std::fs::read(path).with_context(|| format!("demos.path: cannot read {}", path.display()))?,
         None => Vec::new(),
     };
-    let response = client
-        .submit_job(pb::SubmitJobRequest { spec_toml: run_file.spec_toml.clone(), demos })
-        .await
-        .map_err(|s| anyhow!("job refused: {}", s.message()))?;
-    Ok(response.into_inner().job_id)
+    submit_toml(client, run_file.spec_toml.clone(), demos).await
 }
 
-async fn submit_spec(client: &mut JobServiceClient<Channel>, spec: &irl_server::spec::JobSpec) -> anyhow::Result<String> {
-    let request = pb::SubmitJobRequest { spec_toml: spec.to_toml(), demos: vec![] };
-    let response = client.submit_job(request).await.map_err(|s| anyhow!("job refused: {}", s.message()))?;
+async fn submit_toml(client: &mut JobServiceClient<Channel>, spec_toml: String, demos: Vec<u8>) -> anyhow::Result<String> {
+    let response = client.submit_job(pb::SubmitJobRequest { spec_toml, demos }).await.map_err(|s| anyhow!("job refused: {}", s.message()))?;
     Ok(response.into_inner().job_id)
 }
 
@@ -404,7 +399,7 @@ async fn run_pipeline(url: &str, run_file: &RunFile, out: &Path, json: bool) -> 
             };
             let cfg = run_file.expert.as_ref().expect("expert_spec implies expert");
             eprintln!("demos {} not found: training an expert with PPO on the true reward", demos_path.display());
-            let id = submit_spec(&mut client, &expert_spec).await?;
+            let id = submit_toml(&mut client, expert_spec.to_toml(), Vec::new()).await?;
             let info = watch(&mut client, &id, "expert", json).await?;
             finish_message(&info)?;
             let expert_dir = out.join("expert");

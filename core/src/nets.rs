@@ -353,7 +353,7 @@ fn choose_actions(dist: &Dist, rng: &mut Pcg64, deterministic: bool, n: usize, a
             for i in 0..n {
                 let mut lp = 0f64;
                 for j in 0..d {
-                    let z: f64 = if deterministic { 0.0 } else { rng.sample(rand_distr_standard_normal()) };
+                    let z: f64 = if deterministic { 0.0 } else { rng.sample(StandardNormal) };
                     let idx = i * d + j;
                     actions[idx] = mean[idx] + (z as f32) * log_std[idx].exp();
                     lp += -0.5 * z * z - log_std[idx] as f64 - LOG_SQRT_2PI;
@@ -366,10 +366,6 @@ fn choose_actions(dist: &Dist, rng: &mut Pcg64, deterministic: bool, n: usize, a
 
 /// A standard normal sampler (Box-Muller), to avoid a dependency for one
 /// distribution.
-fn rand_distr_standard_normal() -> StandardNormal {
-    StandardNormal
-}
-
 struct StandardNormal;
 
 impl rand::distr::Distribution<f64> for StandardNormal {

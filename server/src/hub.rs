@@ -114,22 +114,11 @@ pub struct Hub {
     inflight: DashMap<u64, Inflight>,
     next_task_id: AtomicU64,
     next_worker_id: AtomicU64,
-    trajectories_accepted: AtomicU64,
 }
 
 impl Hub {
     pub fn new() -> Arc<Self> {
         Arc::new(Self::default())
-    }
-
-    pub fn workers(&self) -> Vec<WorkerInfo> {
-        let mut w: Vec<_> = self.workers.iter().map(|e| e.value().clone()).collect();
-        w.sort_by(|a, b| a.id.cmp(&b.id));
-        w
-    }
-
-    pub fn trajectories_accepted(&self) -> u64 {
-        self.trajectories_accepted.load(Ordering::Relaxed)
     }
 
     /// Runs `tasks` on whatever workers are connected (waiting for some if
@@ -229,7 +218,6 @@ impl Hub {
                 if steps != done.env_steps {
                     return Err(format!("task {}: done says {} env steps, segments hold {steps}", done.task_id, done.env_steps));
                 }
-                self.trajectories_accepted.fetch_add(inflight.segments.len() as u64, Ordering::Relaxed);
                 let result = TaskResult { segments: inflight.segments, env_steps: steps };
                 let _ = inflight.queued.reply.send(Outcome::Done { index: inflight.queued.index, result });
                 Ok(())
@@ -322,8 +310,8 @@ impl pb::rollout_service_server::RolloutService for RolloutApi {
         let hub = self.hub.clone();
         let worker_id = format!("w{}", hub.next_worker_id.fetch_add(1, Ordering::Relaxed) + 1);
         let info = WorkerInfo { id: worker_id.clone(), name: hello.name.clone(), slots: hello.slots };
-        info!(worker_id, name = %hello.name, slots = hello.slots, "worker connected");
         hub.workers.insert(worker_id.clone(), info);
+        info!(worker_id, name = %hello.name, slots = hello.slots, connected = hub.workers.len(), "worker connected");
 
         let (out, rx) = mpsc::channel::<Result<pb::ServerMessage, Status>>(64);
         let welcome = pb::ServerMessage { msg: Some(pb::server_message::Msg::Welcome(pb::Welcome { worker_id: worker_id.clone() })) };
@@ -350,7 +338,7 @@ impl pb::rollout_service_server::RolloutService for RolloutApi {
             slots.close();
             hub.workers.remove(&worker_id);
             hub.requeue_tasks_of(&worker_id);
-            info!(worker_id, %reason, "worker disconnected");
+            info!(worker_id, %reason, connected = hub.workers.len(), "worker disconnected");
         });
         Ok(Response::new(Box::pin(tokio_stream::wrappers::ReceiverStream::new(rx))))
     }

@@ -72,6 +72,7 @@ impl JobManager {
     /// Validates a job and starts its training thread.
     pub fn submit(&self, spec_toml: &str, demo_bytes: &[u8]) -> Result<String, SpecError> {
         let spec = JobSpec::parse(spec_toml)?;
+        let resolved_toml = spec.to_toml();
         let demos = if spec.algo.needs_demos() {
             if demo_bytes.is_empty() {
                 return Err(SpecError::new("demos", "this algorithm needs demonstrations, and none were uploaded"));
@@ -93,7 +94,7 @@ impl JobManager {
         let dir = self.data_dir.join("jobs").join(&id);
         let io = |e: std::io::Error| SpecError::new("(server)", format!("cannot write the job directory {}: {e}", dir.display()));
         std::fs::create_dir_all(&dir).map_err(io)?;
-        irl_core::write_atomically(&dir.join("spec.toml"), spec.to_toml().as_bytes()).map_err(io)?;
+        irl_core::write_atomically(&dir.join("spec.toml"), resolved_toml.as_bytes()).map_err(io)?;
         if let Some(d) = &demos {
             d.save(&dir.join("demos.safetensors")).map_err(|e| SpecError::new("(server)", e.to_string()))?;
         }
@@ -106,7 +107,7 @@ impl JobManager {
             env_id: spec.env.id.clone(),
             state: pb::JobState::Queued as i32,
             error: String::new(),
-            spec_toml: spec.to_toml(),
+            spec_toml: resolved_toml,
             progress: Some(pb::Progress { max_iterations: spec.train.max_iterations, max_env_steps: spec.train.max_env_steps, ..Default::default() }),
             created_unix_ms: created,
         };

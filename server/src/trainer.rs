@@ -59,7 +59,7 @@ pub struct JobContext {
 }
 
 /// The job's final figures, written to summary.json.
-#[derive(Clone, Debug, Default, Serialize)]
+#[derive(Clone, Debug, Serialize)]
 pub struct Summary {
     pub job_id: String,
     pub algo: String,
@@ -183,14 +183,6 @@ pub fn run(ctx: &JobContext) -> Result<Summary, TrainError> {
     info!(job_id = %ctx.id, random_return, ?expert_return, "training starts");
 
     let eval_seed = mix_seed(&[spec.seed, 4]);
-    let mut summary = Summary {
-        job_id: ctx.id.clone(),
-        algo: spec.algo.name().into(),
-        env_id: spec.env.id.clone(),
-        expert_return,
-        random_return,
-        ..Default::default()
-    };
     let tasks_per_iteration = spec.rollout.num_envs / spec.rollout.envs_per_task;
 
     for iteration in 1..=spec.train.max_iterations {
@@ -258,17 +250,24 @@ pub fn run(ctx: &JobContext) -> Result<Summary, TrainError> {
     let final_returns = t.evaluate(spec.eval.final_episodes, mix_seed(&[spec.seed, 6]), false)?;
     let (mean, std) = mean_std(&final_returns);
     t.tick();
-    summary.iterations = t.progress.iteration;
-    summary.env_steps = t.progress.env_steps;
-    summary.wall_seconds = t.progress.wall_seconds;
-    summary.train_seconds = t.progress.train_seconds;
-    summary.final_return_mean = mean;
-    summary.final_return_std = std;
-    summary.final_normalized_return = normalize(mean);
-    if t.progress.target_reached_env_steps > 0 {
-        summary.target_reached_env_steps = Some(t.progress.target_reached_env_steps);
-        summary.target_reached_train_seconds = Some(t.progress.target_reached_train_seconds);
-    }
+    let p = &t.progress;
+    let reached = p.target_reached_env_steps > 0;
+    let summary = Summary {
+        job_id: ctx.id.clone(),
+        algo: spec.algo.name().into(),
+        env_id: spec.env.id.clone(),
+        iterations: p.iteration,
+        env_steps: p.env_steps,
+        wall_seconds: p.wall_seconds,
+        train_seconds: p.train_seconds,
+        expert_return,
+        random_return,
+        final_return_mean: mean,
+        final_return_std: std,
+        final_normalized_return: normalize(mean),
+        target_reached_env_steps: reached.then_some(p.target_reached_env_steps),
+        target_reached_train_seconds: reached.then_some(p.target_reached_train_seconds),
+    };
     (ctx.report)(&t.progress);
 
     // Artifacts.

@@ -10,7 +10,6 @@
 pub mod gail;
 pub mod ppo;
 
-use irl_core::nets::encode_actions;
 use irl_core::{Segment, Space};
 use tch::{Device, Tensor};
 
@@ -69,11 +68,6 @@ impl Batch {
 
     pub fn is_empty(&self) -> bool {
         self.env_rewards.is_empty()
-    }
-
-    /// Actions as networks see them (one-hot for discrete spaces).
-    pub fn encoded_actions(&self, space: &Space) -> Tensor {
-        encode_actions(&self.actions, space)
     }
 }
 
