@@ -18,6 +18,12 @@ if ! python3 -m pip --version >/dev/null 2>&1 || ! python3 -c "import venv, ensu
     apt-get update -qq && apt-get install -y -qq python3-pip python3-venv >/dev/null
 fi
 
+# cmake builds the Box2D 2.3 sources bundled in the wrapped2d crate (LunarLander).
+if ! command -v cmake >/dev/null 2>&1 || ! command -v c++ >/dev/null 2>&1; then
+    echo "setup: installing cmake and g++ (Debian) for Box2D" >&2
+    apt-get update -qq && apt-get install -y -qq cmake g++ >/dev/null
+fi
+
 if [ ! -f "$STAMP" ]; then
     echo "setup: installing libtorch $TORCH_VERSION from PyPI into .libtorch (about 1.3 GB, once)" >&2
     rm -rf "$LIBTORCH_DIR"

@@ -119,11 +119,45 @@ impl Pcg64 {
 #[derive(Clone, Debug)]
 pub struct NpRandom {
     bits: Pcg64,
+    /// numpy's PCG64 hands out 32-bit draws in pairs: the low half of a
+    /// 64-bit output first, then the high half, kept here until asked for.
+    /// 64-bit draws (`random`, `uniform`) leave it untouched, as in numpy.
+    spare_u32: Option<u32>,
 }
 
 impl NpRandom {
     pub fn new(seed: u64) -> Self {
-        Self { bits: Pcg64::from_seed_sequence(&SeedSequence::new(seed)) }
+        Self { bits: Pcg64::from_seed_sequence(&SeedSequence::new(seed)), spare_u32: None }
+    }
+
+    fn next_u32(&mut self) -> u32 {
+        if let Some(spare) = self.spare_u32.take() {
+            return spare;
+        }
+        let both = self.bits.next_u64();
+        self.spare_u32 = Some((both >> 32) as u32);
+        both as u32
+    }
+
+    /// `Generator.integers(low, high)` (int64, `high` excluded) for ranges
+    /// below 2^32: numpy's Lemire rejection sampler on 32-bit draws.
+    pub fn integers(&mut self, low: i64, high: i64) -> i64 {
+        assert!(low < high && high - low <= u32::MAX as i64, "integers({low}, {high}): range must be 1..2^32");
+        let range = (high - low - 1) as u32; // numpy's closed-interval `rng`
+        if range == 0 {
+            return low;
+        }
+        let span = range as u64 + 1;
+        let mut m = self.next_u32() as u64 * span;
+        let mut leftover = m as u32;
+        if (leftover as u64) < span {
+            let threshold = ((u32::MAX - range) as u64 % span) as u32;
+            while leftover < threshold {
+                m = self.next_u32() as u64 * span;
+                leftover = m as u32;
+            }
+        }
+        low + (m >> 32) as i64
     }
 
     /// `Generator.random()`: a double in [0, 1) with 53 random bits.
@@ -164,6 +198,19 @@ mod tests {
             for want in uniforms.iter() {
                 assert_eq!(g.uniform(-0.05, 0.05), *want, "seed {seed}");
             }
+        }
+    }
+
+    #[test]
+    fn integers_and_their_32_bit_buffer_match_numpy() {
+        for (seed, ints, after) in INTEGERS_REFERENCE {
+            let mut g = NpRandom::new(*seed);
+            for want in ints.iter() {
+                assert_eq!(g.integers(-9999, 9999), *want, "seed {seed}");
+            }
+            // A 64-bit draw in between takes a fresh word and keeps the buffer.
+            assert_eq!(g.random(), after[0], "seed {seed}");
+            assert_eq!(g.integers(-9999, 9999) as f64, after[1], "seed {seed}");
         }
     }
 }

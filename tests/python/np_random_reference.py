@@ -14,3 +14,12 @@ for s in SEEDS:
     fmt = lambda xs: ", ".join(repr(float(x)) for x in xs)
     print(f"    ({s}, [{', '.join(str(int(x)) for x in state)}], [{fmt(randoms)}], [{fmt(uniforms)}]),")
 print("];")
+# integers(-9999, 9999) as LunarLander's wind draws them: three in a row,
+# then a double and one more integer (the 32-bit buffer survives the double).
+print("const INTEGERS_REFERENCE: &[(u64, [i64; 3], [f64; 2])] = &[")
+for s in SEEDS:
+    g = np.random.Generator(np.random.PCG64(s))
+    ints = [int(g.integers(-9999, 9999)) for _ in range(3)]
+    after = [float(g.random()), float(g.integers(-9999, 9999))]
+    print(f"    ({s}, [{', '.join(map(str, ints))}], [{', '.join(repr(x) for x in after)}]),")
+print("];")

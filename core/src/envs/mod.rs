@@ -2,6 +2,7 @@
 //! and keyword options (the `[env]` table of a job file).
 
 pub mod cartpole;
+pub mod lunar_lander;
 pub mod pendulum;
 
 use serde_json::{Map, Value};
@@ -20,7 +21,7 @@ pub struct EnvInfo {
     pub options: &'static [&'static str],
 }
 
-const IDS: &[&str] = &["CartPole-v1", "Pendulum-v1"];
+const IDS: &[&str] = &["CartPole-v1", "Pendulum-v1", "LunarLander-v3"];
 
 /// Every registered environment, as made with default options.
 pub fn list() -> Vec<EnvInfo> {
@@ -42,6 +43,7 @@ fn options_of(id: &str) -> &'static [&'static str] {
     match id {
         "CartPole-v1" => &["sutton_barto_reward"],
         "Pendulum-v1" => &["g"],
+        "LunarLander-v3" => &["continuous", "gravity", "enable_wind", "wind_power", "turbulence_power"],
         _ => &[],
     }
 }
@@ -69,6 +71,21 @@ pub fn make(id: &str, options: &Map<String, Value>) -> Result<Box<dyn Env>, EnvE
             let g = opts.number("g", pendulum::DEFAULT_GRAVITY)?;
             let steps = opts.max_steps(pendulum::MAX_EPISODE_STEPS)?;
             Ok(Box::new(TimeLimit::new(pendulum::Pendulum::new(g), steps)))
+        }
+        "LunarLander-v3" => {
+            let defaults = lunar_lander::LunarLanderOptions::default();
+            let options = lunar_lander::LunarLanderOptions {
+                continuous: opts.bool("continuous", defaults.continuous)?,
+                gravity: opts.number("gravity", defaults.gravity)?,
+                enable_wind: opts.bool("enable_wind", defaults.enable_wind)?,
+                wind_power: opts.number("wind_power", defaults.wind_power)?,
+                turbulence_power: opts.number("turbulence_power", defaults.turbulence_power)?,
+            };
+            for warning in options.validate().map_err(|(option, message)| opts.bad(option, message))? {
+                tracing::warn!(env = id, "{warning}");
+            }
+            let steps = opts.max_steps(lunar_lander::MAX_EPISODE_STEPS)?;
+            Ok(Box::new(TimeLimit::new(lunar_lander::LunarLander::new(options), steps)))
         }
         _ => unreachable!("id checked against IDS above"),
     }
