@@ -78,3 +78,53 @@ pub fn bench(env_id: &str, options: &Map<String, Value>, steps: u64, threads: us
     println!("{}", json!({ "env": env_id, "threads": threads, "steps": total, "seconds": seconds, "steps_per_second": total as f64 / seconds }));
     Ok(())
 }
+
+/// gymnasium's heuristic lander over `episodes` seeded episodes (seed, seed+1,
+/// ...), each run to its end or its time limit.
+pub fn heuristic(env_id: &str, options: &Map<String, Value>, episodes: usize, seed: u64, per_episode: bool) -> anyhow::Result<()> {
+    if !env_id.starts_with("LunarLander") {
+        bail!("--env {env_id}: the heuristic controller is LunarLander's; use LunarLander-v3");
+    }
+    if episodes == 0 {
+        bail!("--episodes: must be at least 1");
+    }
+    let mut env = irl_core::envs::make(env_id, options)?;
+    let continuous = !env.action_space().is_discrete();
+    let mut obs = vec![0f32; env.observation_space().flat_dim()];
+    let mut action = vec![0f32; env.action_space().flat_dim()];
+    let (mut returns, mut steps, mut landed) = (Vec::with_capacity(episodes), 0u64, 0usize);
+    let started = Instant::now();
+    for episode in 0..episodes {
+        env.reset(Some(seed + episode as u64), &mut obs);
+        let mut total = 0.0;
+        loop {
+            irl_core::envs::lunar_lander::heuristic(&obs, continuous, &mut action);
+            let out = env.step(&action, &mut obs)?;
+            total += out.reward;
+            steps += 1;
+            if out.done() {
+                // The lander came to rest (gymnasium's +100), not crashed or timed out.
+                landed += (out.terminated && out.reward == 100.0) as usize;
+                break;
+            }
+        }
+        returns.push(total);
+    }
+    let n = returns.len() as f64;
+    let mean = returns.iter().sum::<f64>() / n;
+    let std = (returns.iter().map(|r| (r - mean).powi(2)).sum::<f64>() / n).sqrt();
+    let solved = returns.iter().filter(|&&r| r >= 200.0).count();
+    let mut report = json!({
+            "env": env_id, "continuous": continuous, "episodes": episodes, "seed": seed,
+            "mean_return": mean, "std_return": std,
+            "min_return": returns.iter().cloned().fold(f64::INFINITY, f64::min),
+            "max_return": returns.iter().cloned().fold(f64::NEG_INFINITY, f64::max),
+            "solved_fraction": solved as f64 / n, "landed_fraction": landed as f64 / n,
+            "steps": steps, "seconds": started.elapsed().as_secs_f64(),
+    });
+    if per_episode {
+        report["returns"] = json!(returns);
+    }
+    println!("{report}");
+    Ok(())
+}

@@ -165,6 +165,24 @@ enum EnvCommand {
         #[arg(long, default_value_t = 1)]
         threads: usize,
     },
+    /// Run gymnasium's hand-written lander controller (re-implemented) and
+    /// report the mean and std of its returns; episode i is reset with seed S+i.
+    Heuristic {
+        #[arg(long, default_value = "LunarLander-v3")]
+        env: String,
+        /// Continuous actions (the same as --option continuous=true).
+        #[arg(long)]
+        continuous: bool,
+        #[arg(long = "option", value_name = "KEY=VALUE")]
+        options: Vec<String>,
+        #[arg(long, default_value_t = 100)]
+        episodes: usize,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Also list every episode's return.
+        #[arg(long)]
+        per_episode: bool,
+    },
 }
 
 #[tokio::main]
@@ -241,6 +259,13 @@ async fn dispatch(command: Command) -> anyhow::Result<()> {
         }
         Command::Env(EnvCommand::Trace { env, options, seed, actions, steps }) => envtools::trace(&env, &parse_options(&options)?, seed, &actions, steps),
         Command::Env(EnvCommand::Bench { env, options, steps, threads }) => envtools::bench(&env, &parse_options(&options)?, steps, threads),
+        Command::Env(EnvCommand::Heuristic { env, continuous, options, episodes, seed, per_episode }) => {
+            let mut options = parse_options(&options)?;
+            if continuous {
+                options.insert("continuous".into(), true.into());
+            }
+            envtools::heuristic(&env, &options, episodes, seed, per_episode)
+        }
         Command::Env(EnvCommand::List) => {
             println!("{:<16} {:<14} {:<12} {:>10}  OPTIONS", "ID", "OBSERVATION", "ACTION", "TIME LIMIT");
             for e in irl_core::envs::list() {

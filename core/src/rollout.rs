@@ -116,40 +116,45 @@ pub fn run(
 pub struct RandomPolicy {
     space: Space,
     rng: Pcg64,
+    /// The (constant) log-probability of every action: computed once, since
+    /// benchmarks call `act` once per step.
+    log_prob: f32,
 }
 
 impl RandomPolicy {
     pub fn new(space: Space, seed: u64) -> Self {
-        Self { space, rng: Pcg64::seed_from_u64(seed) }
+        let log_prob = match &space {
+            Space::Discrete { n } => -(*n as f32).ln(),
+            // Unbounded dimensions are sampled from the stand-in range
+            // [-1, 1]; their density is then not well defined, so only
+            // bounded dimensions enter the log-probability.
+            Space::Box { low, high } => low
+                .iter()
+                .zip(high)
+                .filter(|(l, h)| l.is_finite() && h.is_finite())
+                .map(|(l, h)| -(h - l).ln())
+                .sum(),
+        };
+        Self { space, rng: Pcg64::seed_from_u64(seed), log_prob }
     }
 }
 
 impl ActionSource for RandomPolicy {
     fn act(&mut self, _observations: &[f32], n: usize, actions: &mut [f32], log_probs: &mut [f32]) {
+        log_probs[..n].fill(self.log_prob);
         match &self.space {
             Space::Discrete { n: choices } => {
-                for t in 0..n {
-                    actions[t] = self.rng.random_range(0..*choices) as f32;
-                    log_probs[t] = -(*choices as f32).ln();
+                for a in &mut actions[..n] {
+                    *a = self.rng.random_range(0..*choices) as f32;
                 }
             }
             Space::Box { low, high } => {
                 let dim = low.len();
-                // Unbounded dimensions are sampled from a unit normal's range
-                // stand-in [-1, 1]; their density is then not well defined, so
-                // only bounded dimensions enter the log-probability.
-                let mut log_density = 0f32;
-                for d in 0..dim {
-                    if low[d].is_finite() && high[d].is_finite() {
-                        log_density -= (high[d] - low[d]).ln();
-                    }
-                }
                 for t in 0..n {
                     for d in 0..dim {
                         let (lo, hi) = if low[d].is_finite() && high[d].is_finite() { (low[d], high[d]) } else { (-1.0, 1.0) };
                         actions[t * dim + d] = self.rng.random_range(lo..=hi);
                     }
-                    log_probs[t] = log_density;
                 }
             }
         }
@@ -201,5 +206,34 @@ mod tests {
         assert_eq!(a.len(), 6);
         assert!(a.iter().all(|s| s.is_complete_episode() && s.terminated));
         assert_eq!(a, collect());
+    }
+
+    #[test]
+    fn truncated_lunar_lander_episodes_keep_their_final_observation() {
+        let mut options = serde_json::Map::new();
+        options.insert("continuous".into(), true.into());
+        options.insert("max_episode_steps".into(), 10.into());
+        let mut envs: Vec<Box<dyn Env>> = (0..2).map(|_| envs::make("LunarLander-v3", &options).unwrap()).collect();
+        let space = envs[0].action_space().clone();
+        let mut policy = RandomPolicy::new(space.clone(), 3);
+        let mut segments = vec![];
+        let steps = run(&mut envs, 5, Budget::StepsPerEnv(25), &mut policy, &mut |s| segments.push(s)).unwrap();
+        assert_eq!(steps, 50);
+        // 25 steps per env at a 10-step limit: two truncated episodes, then a cut piece.
+        let truncated: Vec<_> = segments.iter().filter(|s| s.truncated).collect();
+        assert_eq!(truncated.len(), 4);
+        for s in &segments {
+            assert!(s.validate(8, &space).is_ok());
+        }
+        for env in 0..2 {
+            let mine: Vec<_> = segments.iter().filter(|s| s.env_index == env).collect();
+            assert_eq!(mine.iter().map(|s| s.truncated).collect::<Vec<_>>(), [true, true, false]);
+            for pair in mine.windows(2) {
+                // The next episode starts from a fresh reset, not from the final observation.
+                assert_eq!(pair[0].final_observation.len(), 8);
+                assert_ne!(pair[0].final_observation[..], pair[1].observations[..8]);
+                assert!(pair[1].starts_episode);
+            }
+        }
     }
 }

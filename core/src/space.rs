@@ -58,7 +58,10 @@ impl Space {
                     return Err(format!("expected 1 number for Discrete({n}), got {}", action.len()));
                 }
                 let a = action[0];
-                if !(a.fract() == 0.0 && a >= 0.0 && (a as usize) < *n) {
+                // `as usize` saturates (NaN becomes 0), so the round trip
+                // accepts exactly the integers 0..n, without a call to trunc.
+                let index = a as usize;
+                if !(index as f32 == a && index < *n) {
                     return Err(format!("action {a} is not in Discrete({n}) (0..{n})"));
                 }
                 Ok(())

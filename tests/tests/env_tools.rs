@@ -43,5 +43,81 @@ fn bad_actions_and_options_are_named() {
     let stderr = fails(irl(&["env", "trace", "--env", "CartPole-v1", "--option", "gravity=1", "--actions", actions.to_str().unwrap()]), "bad option");
     assert!(stderr.contains("gravity") && stderr.contains("sutton_barto_reward"), "{stderr}");
     let stderr = fails(irl(&["env", "trace", "--env", "LunarLander-v9", "--actions", actions.to_str().unwrap()]), "unknown env");
-    assert!(stderr.contains("CartPole-v1") && stderr.contains("Pendulum-v1"), "{stderr}");
+    assert!(stderr.contains("CartPole-v1") && stderr.contains("LunarLander-v3"), "{stderr}");
+    // gymnasium's range for the lander's gravity is (-12, 0).
+    let stderr = fails(irl(&["env", "trace", "--env", "LunarLander-v3", "--option", "gravity=-15", "--actions", actions.to_str().unwrap()]), "gravity");
+    assert!(stderr.contains("gravity") && stderr.contains("-12"), "{stderr}");
+    let stderr = fails(irl(&["env", "trace", "--env", "LunarLander-v3", "--option", "gravity=1", "--actions", actions.to_str().unwrap()]), "gravity");
+    assert!(stderr.contains("gravity"), "{stderr}");
+    let cases = [("[4]", "actions[0]"), ("[[1.0, 0.0]]", "actions[0]")];
+    for (text, needle) in cases {
+        let actions = write(tmp.path(), "a.json", text);
+        let stderr = fails(irl(&["env", "trace", "--env", "LunarLander-v3", "--actions", actions.to_str().unwrap()]), text);
+        assert!(stderr.contains(needle) && !stderr.contains("panicked"), "{text}: {stderr}");
+    }
+    let nan = write(tmp.path(), "a.json", "[[0.0, 0.0], [1e999, 0.0]]");
+    let stderr = fails(irl(&["env", "trace", "--env", "LunarLander-v3", "--option", "continuous=true", "--actions", nan.to_str().unwrap()]), "inf");
+    assert!(!stderr.contains("panicked"), "{stderr}");
+}
+
+#[test]
+fn heuristic_lander_lands_and_reports_mean_and_std() {
+    let out = ok(irl(&["env", "heuristic", "--continuous", "--episodes", "20", "--seed", "0", "--per-episode"]), "heuristic");
+    let report: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
+    assert_eq!(report["episodes"], 20);
+    assert_eq!(report["returns"].as_array().unwrap().len(), 20);
+    // gymnasium's controller solves the continuous lander ~99.8% of the time
+    // (bench/lander_heuristic.py: 282.8 +- 25.0 over 1000 seeds).
+    let mean = report["mean_return"].as_f64().unwrap();
+    assert!(mean > 250.0 && report["solved_fraction"].as_f64().unwrap() >= 0.9, "{report}");
+    let stderr = fails(irl(&["env", "heuristic", "--env", "CartPole-v1"]), "heuristic on CartPole");
+    assert!(stderr.contains("LunarLander"), "{stderr}");
+}
+
+#[test]
+fn list_shows_every_environment_with_its_time_limit() {
+    let out = ok(irl(&["env", "list"]), "env list");
+    for (id, limit) in [("CartPole-v1", "500"), ("Pendulum-v1", "200"), ("LunarLander-v3", "1000")] {
+        let line = out.lines().find(|l| l.starts_with(id)).unwrap_or_else(|| panic!("{id} missing: {out}"));
+        assert!(line.contains(limit), "{line}");
+    }
+    assert!(out.contains("enable_wind"), "{out}");
+}
+
+#[test]
+fn workers_roll_out_the_continuous_lander() {
+    // Two embedded workers step LunarLander-v3 (continuous, with wind) for one
+    // PPO iteration and the evaluations: the Box2D environment runs behind
+    // the same gRPC path as every other.
+    let tmp = TempDir::new("lander-run");
+    let job = write(
+        tmp.path(),
+        "job.toml",
+        r#"
+algo = "ppo"
+seed = 3
+[env]
+id = "LunarLander-v3"
+continuous = true
+enable_wind = true
+[rollout]
+num_envs = 4
+steps_per_env = 64
+envs_per_task = 2
+[train]
+max_iterations = 1
+[eval]
+episodes = 2
+final_episodes = 2
+random_episodes = 4
+"#,
+    );
+    let out_dir = tmp.path().join("out");
+    ok(irl(&["run", job.to_str().unwrap(), "--out", out_dir.to_str().unwrap()]), "irl run lander");
+    let summary: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out_dir.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(summary["env_steps"], 256);
+    // Random landers crash: returns far below zero, and finite.
+    let random = summary["random_return"].as_f64().unwrap();
+    assert!(random < -50.0 && random > -2000.0, "{summary}");
+    assert!(summary["final_return_mean"].as_f64().unwrap().is_finite());
 }
