@@ -71,6 +71,7 @@ impl RunFile {
         let mut spec = self.spec.clone();
         spec.name = format!("expert-{}", spec.env.id);
         spec.algo = irl_server::spec::AlgoKind::Ppo;
+        spec.optimizer = irl_server::algo::OptimizerKind::Ppo;
         spec.ppo = cfg.ppo.clone();
         spec.train = cfg.train.clone();
         spec.rollout = cfg.rollout.clone();

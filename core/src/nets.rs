@@ -136,6 +136,31 @@ impl Dist {
         }
     }
 
+    /// The same distribution cut from the autograd graph (a fixed "old"
+    /// policy for KL terms).
+    pub fn detach(&self) -> Dist {
+        match self {
+            Dist::Categorical { log_probs } => Dist::Categorical { log_probs: log_probs.detach() },
+            Dist::Gaussian { mean, log_std } => Dist::Gaussian { mean: mean.detach(), log_std: log_std.detach() },
+        }
+    }
+
+    /// KL(self || other) per state, `[n]`; both must be of the same kind.
+    pub fn kl(&self, other: &Dist) -> Tensor {
+        match (self, other) {
+            (Dist::Categorical { log_probs: p }, Dist::Categorical { log_probs: q }) => {
+                (p.exp() * (p - q)).sum_dim_intlist(-1, false, Kind::Float)
+            }
+            (Dist::Gaussian { mean: m1, log_std: s1 }, Dist::Gaussian { mean: m2, log_std: s2 }) => {
+                // log(σ2/σ1) + (σ1² + (μ1-μ2)²) / (2σ2²) - 1/2, per dimension.
+                let var1 = (s1 * 2.0).exp();
+                let var2 = (s2 * 2.0).exp();
+                ((s2 - s1) + (var1 + (m1 - m2).square()) / (var2 * 2.0) - 0.5).sum_dim_intlist(-1, false, Kind::Float)
+            }
+            _ => panic!("KL between a categorical and a Gaussian distribution"),
+        }
+    }
+
     /// Entropy per state, `[n]`.
     pub fn entropy(&self) -> Tensor {
         match self {
@@ -412,6 +437,21 @@ mod tests {
         let lp = dist.log_prob(&Tensor::from_slice(&[2f32, 1.0]).view([1, 2])).double_value(&[0]);
         let want = (-0.5 - LOG_SQRT_2PI) + (-0.5 * 0.25 - 2f64.ln() - LOG_SQRT_2PI);
         assert!((lp - want).abs() < 1e-5, "{lp} vs {want}");
+    }
+
+    #[test]
+    fn kl_divergences_match_hand_computation() {
+        // KL((0.25, 0.75) || (0.5, 0.5)) = 0.25 ln 0.5 + 0.75 ln 1.5.
+        let p = Dist::Categorical { log_probs: Tensor::from_slice(&[0.25f32, 0.75]).log().view([1, 2]) };
+        let q = Dist::Categorical { log_probs: Tensor::from_slice(&[0.5f32, 0.5]).log().view([1, 2]) };
+        let want = 0.25 * 0.5f64.ln() + 0.75 * 1.5f64.ln();
+        assert!((p.kl(&q).double_value(&[0]) - want).abs() < 1e-6);
+        assert!(p.kl(&p.detach()).double_value(&[0]).abs() < 1e-7);
+        // N(0, 1) to N(1, 2²): ln 2 + (1 + 1) / 8 - 1/2.
+        let a = Dist::Gaussian { mean: Tensor::from_slice(&[0f32]).view([1, 1]), log_std: Tensor::from_slice(&[0f32]).view([1, 1]) };
+        let b = Dist::Gaussian { mean: Tensor::from_slice(&[1f32]).view([1, 1]), log_std: Tensor::from_slice(&[2f32.ln()]).view([1, 1]) };
+        let want = 2f64.ln() + 2.0 / 8.0 - 0.5;
+        assert!((a.kl(&b).double_value(&[0]) - want).abs() < 1e-6);
     }
 
     #[test]

@@ -3,8 +3,12 @@
 
 use serde::{Deserialize, Serialize};
 
+use crate::algo::a2c::A2cConfig;
 use crate::algo::gail::GailConfig;
 use crate::algo::ppo::PpoConfig;
+use crate::algo::reinforce::ReinforceConfig;
+use crate::algo::trpo::TrpoConfig;
+use crate::algo::OptimizerKind;
 use irl_core::demos::Demos;
 use irl_core::nets::Activation;
 
@@ -63,8 +67,18 @@ pub struct JobSpec {
     pub eval: EvalConfig,
     #[serde(default)]
     pub policy: PolicyConfig,
+    /// The RL step: "ppo" (default), "trpo", "a2c" or "reinforce"; each reads
+    /// its own table of hyperparameters.
+    #[serde(default)]
+    pub optimizer: OptimizerKind,
     #[serde(default)]
     pub ppo: PpoConfig,
+    #[serde(default)]
+    pub trpo: TrpoConfig,
+    #[serde(default)]
+    pub a2c: A2cConfig,
+    #[serde(default)]
+    pub reinforce: ReinforceConfig,
     #[serde(default)]
     pub gail: GailConfig,
     /// Where the demonstrations come from (algorithms that learn from them).
@@ -233,6 +247,9 @@ impl JobSpec {
             return Err(SpecError::new("policy.hidden", "layer widths must be at least 1"));
         }
         self.ppo.validate().map_err(|(f, m)| SpecError::new(f, m))?;
+        self.trpo.validate().map_err(|(f, m)| SpecError::new(f, m))?;
+        self.a2c.validate().map_err(|(f, m)| SpecError::new(f, m))?;
+        self.reinforce.validate().map_err(|(f, m)| SpecError::new(f, m))?;
         self.gail.validate().map_err(|(f, m)| SpecError::new(f, m))?;
         if self.algo.needs_demos() && self.demos.is_none() {
             return Err(SpecError::new("demos", format!("algorithm '{}' learns from demonstrations: add a [demos] table with a path", self.algo.name())));

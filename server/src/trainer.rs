@@ -19,8 +19,7 @@ use tokio_util::sync::CancellationToken;
 use tracing::info;
 
 use crate::algo::gail::{ExpertData, Gail};
-use crate::algo::ppo::Ppo;
-use crate::algo::Batch;
+use crate::algo::{build_optimizer, Batch};
 use crate::hub::{Hub, RunError, TaskShape};
 use crate::spec::{AlgoKind, JobSpec};
 
@@ -141,7 +140,7 @@ pub fn run(ctx: &JobContext) -> Result<Summary, TrainError> {
         let disc_vs = nn::VarStore::new(device);
         (policy_vs, policy, value_vs, value, disc_vs)
     };
-    let mut ppo = Ppo::new(spec.ppo.clone(), &policy_vs, &value_vs, mix_seed(&[spec.seed, 1])).map_err(|e| fail("optimizer", e))?;
+    let mut optimizer = build_optimizer(spec, &policy_vs, &value_vs, mix_seed(&[spec.seed, 1])).map_err(|e| fail("optimizer", e))?;
     let mut gail = match spec.algo {
         AlgoKind::Gail => Some(
             Gail::new(spec.gail.clone(), &disc_vs, obs_dim, &action_space, mix_seed(&[spec.seed, 2])).map_err(|e| fail("discriminator", e))?,
@@ -209,8 +208,8 @@ pub fn run(ctx: &JobContext) -> Result<Summary, TrainError> {
             }
             _ => (batch.env_rewards.clone(), 0.0),
         };
-        ppo.set_progress((iteration - 1) as f64 / spec.train.max_iterations as f64);
-        let stats = ppo.update(&t.policy, &value, &batch, &rewards).map_err(TrainError::Failed)?;
+        optimizer.set_progress((iteration - 1) as f64 / spec.train.max_iterations as f64);
+        let stats = optimizer.update(&t.policy, &value, &batch, &rewards).map_err(TrainError::Failed)?;
         t.published = None;
         t.progress.policy_loss = stats.policy_loss;
         t.progress.value_loss = stats.value_loss;

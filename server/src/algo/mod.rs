@@ -1,17 +1,158 @@
 //! The learning algorithms. Each one is one file, readable top to bottom,
-//! with its hyperparameters in one documented serde struct:
+//! with its hyperparameters in one documented serde struct.
 //!
-//! - [`ppo`]: the policy optimizer (clipped surrogate, GAE, value baseline).
+//! Policy optimizers (the RL step inside IRL), behind [`PolicyOptimizer`]:
+//! - [`reinforce`]: REINFORCE with a learned baseline.
+//! - [`a2c`]: advantage actor-critic with GAE.
+//! - [`ppo`]: clipped surrogate, several epochs of minibatches.
+//! - [`trpo`]: natural gradient step under a KL limit (conjugate gradient,
+//!   Fisher-vector products, backtracking line search).
+//!
+//! Learned rewards:
 //! - [`gail`]: the adversarial imitation reward (discriminator, -log(1-D)).
 //!
 //! They work on a [`Batch`]: the segments of one iteration's rollouts laid
 //! out as tensors.
 
+pub mod a2c;
 pub mod gail;
 pub mod ppo;
+pub mod reinforce;
+pub mod trpo;
 
+use irl_core::nets::{PolicyNet, ValueNet};
 use irl_core::{Segment, Space};
-use tch::{Device, Tensor};
+use serde::{Deserialize, Serialize};
+use tch::{nn, Device, Kind, Tensor};
+
+/// Which policy optimizer a job uses (`optimizer = "..."` in a job file).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum OptimizerKind {
+    Reinforce,
+    A2c,
+    #[default]
+    Ppo,
+    Trpo,
+}
+
+/// What one policy update did, for progress reports and metrics.csv.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct PolicyStats {
+    pub policy_loss: f64,
+    pub value_loss: f64,
+    pub entropy: f64,
+    /// KL(old || new) over the batch, estimated.
+    pub approx_kl: f64,
+    /// PPO only: the fraction of ratios outside the clipping range.
+    pub clip_fraction: f64,
+}
+
+/// The RL step: improves `policy` (and its baseline `value`) on `batch`,
+/// with one reward per step given in `rewards` (the env's, or a learned one).
+pub trait PolicyOptimizer: Send {
+    fn update(&mut self, policy: &PolicyNet, value: &ValueNet, batch: &Batch, rewards: &[f32]) -> Result<PolicyStats, String>;
+    /// The fraction of training done, in [0, 1], for learning-rate schedules.
+    fn set_progress(&mut self, _progress: f64) {}
+}
+
+/// Generalized advantage estimation over one segment.
+/// `bootstrap` is V(s_T) after the last step (0 if the episode terminated).
+/// Returns (advantages, value targets = advantages + values).
+pub fn gae(rewards: &[f32], values: &[f32], bootstrap: f32, gamma: f64, lambda: f64) -> (Vec<f32>, Vec<f32>) {
+    let n = rewards.len();
+    let mut advantages = vec![0f32; n];
+    let mut running = 0f64;
+    let mut next_value = bootstrap as f64;
+    for t in (0..n).rev() {
+        let delta = rewards[t] as f64 + gamma * next_value - values[t] as f64;
+        running = delta + gamma * lambda * running;
+        advantages[t] = running as f32;
+        next_value = values[t] as f64;
+    }
+    let returns = advantages.iter().zip(values).map(|(a, v)| a + v).collect();
+    (advantages, returns)
+}
+
+/// GAE over every segment of `batch`: bootstraps from V(final observation)
+/// unless the episode terminated. With λ = 1 the value targets are the
+/// discounted returns (REINFORCE's). Returns (advantages, value targets).
+pub fn batch_advantages(value: &ValueNet, batch: &Batch, rewards: &[f32], gamma: f64, lambda: f64) -> (Tensor, Tensor) {
+    let (values, bootstrap) = tch::no_grad(|| (to_vec(&value.forward(&batch.obs)), to_vec(&value.forward(&batch.final_obs))));
+    let mut advantages = Vec::with_capacity(batch.len());
+    let mut returns = Vec::with_capacity(batch.len());
+    for (i, span) in batch.spans.iter().enumerate() {
+        let range = span.start..span.start + span.len;
+        let boot = if span.terminated { 0.0 } else { bootstrap[i] };
+        let (a, r) = gae(&rewards[range.clone()], &values[range], boot, gamma, lambda);
+        advantages.extend(a);
+        returns.extend(r);
+    }
+    let device = batch.obs.device();
+    (Tensor::from_slice(&advantages).to_device(device), Tensor::from_slice(&returns).to_device(device))
+}
+
+/// KL(behaviour || current policy) on the batch, by the low-variance
+/// estimator E[(r - 1) - log r] with r the probability ratio.
+pub fn approx_kl(policy: &PolicyNet, batch: &Batch) -> f64 {
+    tch::no_grad(|| {
+        let log_ratio = policy.dist(&batch.obs).log_prob(&batch.actions) - &batch.old_log_probs;
+        ((log_ratio.exp() - 1.0) - &log_ratio).mean(Kind::Float).double_value(&[])
+    })
+}
+
+/// Builds the job's policy optimizer over the policy and value networks.
+pub fn build_optimizer(
+    spec: &crate::spec::JobSpec,
+    policy_vs: &nn::VarStore,
+    value_vs: &nn::VarStore,
+    seed: u64,
+) -> Result<Box<dyn PolicyOptimizer>, tch::TchError> {
+    Ok(match spec.optimizer {
+        OptimizerKind::Reinforce => Box::new(reinforce::Reinforce::new(spec.reinforce.clone(), policy_vs, value_vs, seed)?),
+        OptimizerKind::A2c => Box::new(a2c::A2c::new(spec.a2c.clone(), policy_vs, value_vs)?),
+        OptimizerKind::Ppo => Box::new(ppo::Ppo::new(spec.ppo.clone(), policy_vs, value_vs, seed)?),
+        OptimizerKind::Trpo => Box::new(trpo::Trpo::new(spec.trpo.clone(), policy_vs, value_vs, seed)?),
+    })
+}
+
+/// Zero mean, unit variance (left alone for a single element).
+pub fn whiten(x: &Tensor) -> Tensor {
+    if x.numel() < 2 {
+        return x.shallow_clone();
+    }
+    (x - x.mean(Kind::Float)) / (x.std(true) + 1e-8)
+}
+
+/// Regresses `value` on `targets` with minibatch steps of `optimizer`;
+/// returns the mean squared error over the steps taken.
+pub fn fit_value(
+    value: &ValueNet,
+    optimizer: &mut nn::Optimizer,
+    obs: &Tensor,
+    targets: &Tensor,
+    epochs: usize,
+    minibatch_size: usize,
+    rng: &mut rand_pcg::Pcg64,
+) -> Result<f64, String> {
+    use rand::seq::SliceRandom;
+    let n = obs.size()[0];
+    let mut order: Vec<i64> = (0..n).collect();
+    let (mut total, mut steps) = (0.0, 0usize);
+    for _ in 0..epochs {
+        order.shuffle(rng);
+        for chunk in order.chunks(minibatch_size.max(1)) {
+            let idx = Tensor::from_slice(chunk).to_device(obs.device());
+            let loss = (value.forward(&obs.index_select(0, &idx)) - targets.index_select(0, &idx)).square().mean(Kind::Float);
+            total += check_finite("value loss", loss.double_value(&[]))?;
+            steps += 1;
+            optimizer.zero_grad();
+            loss.backward();
+            optimizer.step();
+        }
+    }
+    Ok(total / steps.max(1) as f64)
+}
 
 /// Where one segment sits in a [`Batch`].
 #[derive(Clone, Copy, Debug, PartialEq)]

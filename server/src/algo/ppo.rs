@@ -13,7 +13,7 @@ use rand_pcg::Pcg64;
 use serde::{Deserialize, Serialize};
 use tch::{nn, Kind, Tensor};
 
-use super::{check_finite, to_vec, Batch};
+use super::{batch_advantages, check_finite, whiten, Batch, PolicyOptimizer, PolicyStats};
 use irl_core::nets::{PolicyNet, ValueNet};
 
 /// PPO hyperparameters (`[ppo]` in a job file).
@@ -102,39 +102,11 @@ impl PpoConfig {
     }
 }
 
-/// Generalized advantage estimation over one segment.
-/// `bootstrap` is V(s_T) after the last step (0 if the episode terminated).
-/// Returns (advantages, value targets = advantages + values).
-pub fn gae(rewards: &[f32], values: &[f32], bootstrap: f32, gamma: f64, lambda: f64) -> (Vec<f32>, Vec<f32>) {
-    let n = rewards.len();
-    let mut advantages = vec![0f32; n];
-    let mut running = 0f64;
-    let mut next_value = bootstrap as f64;
-    for t in (0..n).rev() {
-        let delta = rewards[t] as f64 + gamma * next_value - values[t] as f64;
-        running = delta + gamma * lambda * running;
-        advantages[t] = running as f32;
-        next_value = values[t] as f64;
-    }
-    let returns = advantages.iter().zip(values).map(|(a, v)| a + v).collect();
-    (advantages, returns)
-}
-
 /// The clipped surrogate objective, as a loss to minimize.
 pub fn clipped_surrogate_loss(ratio: &Tensor, advantages: &Tensor, clip_range: f64) -> Tensor {
     let unclipped = ratio * advantages;
     let clipped = ratio.clamp(1.0 - clip_range, 1.0 + clip_range) * advantages;
     -unclipped.min_other(&clipped).mean(Kind::Float)
-}
-
-/// What one update did, for progress reports.
-#[derive(Clone, Copy, Debug, Default)]
-pub struct PpoStats {
-    pub policy_loss: f64,
-    pub value_loss: f64,
-    pub entropy: f64,
-    pub approx_kl: f64,
-    pub clip_fraction: f64,
 }
 
 /// The policy and value networks with their optimizers.
@@ -156,9 +128,10 @@ impl Ppo {
             rng: Pcg64::seed_from_u64(seed),
         })
     }
+}
 
-    /// Sets the learning rate for the fraction `progress` in [0, 1] of training done.
-    pub fn set_progress(&mut self, progress: f64) {
+impl PolicyOptimizer for Ppo {
+    fn set_progress(&mut self, progress: f64) {
         if self.config.anneal_learning_rate {
             let lr = self.config.learning_rate * (1.0 - progress).max(0.0);
             self.policy_opt.set_lr(lr);
@@ -166,27 +139,11 @@ impl Ppo {
         }
     }
 
-    /// Advantages and value targets for `rewards` (one per batch step).
-    pub fn advantages(&self, value: &ValueNet, batch: &Batch, rewards: &[f32]) -> (Tensor, Tensor) {
-        let (values, bootstrap) = tch::no_grad(|| (to_vec(&value.forward(&batch.obs)), to_vec(&value.forward(&batch.final_obs))));
-        let mut advantages = Vec::with_capacity(batch.len());
-        let mut returns = Vec::with_capacity(batch.len());
-        for (i, span) in batch.spans.iter().enumerate() {
-            let range = span.start..span.start + span.len;
-            let boot = if span.terminated { 0.0 } else { bootstrap[i] };
-            let (a, r) = gae(&rewards[range.clone()], &values[range], boot, self.config.gamma, self.config.gae_lambda);
-            advantages.extend(a);
-            returns.extend(r);
-        }
-        let device = batch.obs.device();
-        (Tensor::from_slice(&advantages).to_device(device), Tensor::from_slice(&returns).to_device(device))
-    }
-
-    pub fn update(&mut self, policy: &PolicyNet, value: &ValueNet, batch: &Batch, rewards: &[f32]) -> Result<PpoStats, String> {
-        let (advantages, returns) = self.advantages(value, batch, rewards);
+    fn update(&mut self, policy: &PolicyNet, value: &ValueNet, batch: &Batch, rewards: &[f32]) -> Result<PolicyStats, String> {
+        let (advantages, returns) = batch_advantages(value, batch, rewards, self.config.gamma, self.config.gae_lambda);
         let n = batch.len();
         let mut order: Vec<i64> = (0..n as i64).collect();
-        let mut stats = PpoStats::default();
+        let mut stats = PolicyStats::default();
         let mut steps = 0usize;
         'epochs: for _ in 0..self.config.epochs {
             order.shuffle(&mut self.rng);
@@ -200,8 +157,8 @@ impl Ppo {
                 let log_ratio = &log_probs - batch.old_log_probs.index_select(0, &idx);
                 let ratio = log_ratio.exp();
                 let mut adv = advantages.index_select(0, &idx);
-                if self.config.normalize_advantages && chunk.len() > 1 {
-                    adv = (&adv - adv.mean(Kind::Float)) / (adv.std(true) + 1e-8);
+                if self.config.normalize_advantages {
+                    adv = whiten(&adv);
                 }
                 let policy_loss = clipped_surrogate_loss(&ratio, &adv, self.config.clip_range);
                 let value_loss = (value.forward(&obs) - returns.index_select(0, &idx)).square().mean(Kind::Float);
@@ -239,7 +196,7 @@ impl Ppo {
             }
         }
         let k = steps.max(1) as f64;
-        Ok(PpoStats {
+        Ok(PolicyStats {
             policy_loss: stats.policy_loss / k,
             value_loss: stats.value_loss / k,
             entropy: stats.entropy / k,
@@ -252,6 +209,8 @@ impl Ppo {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    use crate::algo::gae;
 
     #[test]
     fn gae_on_a_three_step_trajectory() {

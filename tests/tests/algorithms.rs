@@ -1,0 +1,40 @@
+//! Seeded learning tests of the algorithm suite through the real path
+//! (`irl run`: embedded server and workers over loopback gRPC). Each asserts
+//! a measured outcome: the true return over 20 episodes on unseen seeds.
+
+use irl_tests::*;
+
+fn summary_of(job_toml: &str, tag: &str) -> serde_json::Value {
+    let tmp = TempDir::new(tag);
+    let job = write(tmp.path(), "job.toml", job_toml);
+    let out = tmp.path().join("out");
+    ok(irl(&["run", job.to_str().unwrap(), "--out", out.to_str().unwrap()]), tag);
+    serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap()
+}
+
+#[test]
+fn every_policy_optimizer_solves_cartpole() {
+    for (optimizer, seed) in [("trpo", 1), ("a2c", 1), ("reinforce", 1)] {
+        let job = format!(
+            r#"
+algo = "ppo"
+optimizer = "{optimizer}"
+seed = {seed}
+[env]
+id = "CartPole-v1"
+[rollout]
+num_envs = 8
+steps_per_env = 256
+envs_per_task = 4
+[train]
+max_iterations = 150
+stop_at_return = 500
+"#
+        );
+        let summary = summary_of(&job, optimizer);
+        let final_return = summary["final_return_mean"].as_f64().unwrap();
+        eprintln!("{optimizer}: final return {final_return} after {} env steps", summary["env_steps"]);
+        // 95% of CartPole's maximum of 500.
+        assert!(final_return >= 475.0, "{optimizer}: {summary}");
+    }
+}
