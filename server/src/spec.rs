@@ -4,6 +4,8 @@
 use serde::{Deserialize, Serialize};
 
 use crate::algo::a2c::A2cConfig;
+use crate::algo::airl::AirlConfig;
+use crate::algo::bc::BcConfig;
 use crate::algo::gail::GailConfig;
 use crate::algo::ppo::PpoConfig;
 use crate::algo::reinforce::ReinforceConfig;
@@ -31,8 +33,12 @@ impl SpecError {
 pub enum AlgoKind {
     /// Plain RL on the environment's reward (the expert trainer).
     Ppo,
-    /// GAIL with a PPO generator.
+    /// GAIL: a discriminator's reward for the policy optimizer.
     Gail,
+    /// AIRL: a shaped discriminator whose g(s) is the recovered reward.
+    Airl,
+    /// Behavioural cloning alone: no rollouts but the evaluations.
+    Bc,
 }
 
 impl AlgoKind {
@@ -40,11 +46,13 @@ impl AlgoKind {
         match self {
             AlgoKind::Ppo => "ppo",
             AlgoKind::Gail => "gail",
+            AlgoKind::Airl => "airl",
+            AlgoKind::Bc => "bc",
         }
     }
 
     pub fn needs_demos(self) -> bool {
-        matches!(self, AlgoKind::Gail)
+        matches!(self, AlgoKind::Gail | AlgoKind::Airl | AlgoKind::Bc)
     }
 }
 
@@ -81,6 +89,10 @@ pub struct JobSpec {
     pub reinforce: ReinforceConfig,
     #[serde(default)]
     pub gail: GailConfig,
+    #[serde(default)]
+    pub airl: AirlConfig,
+    #[serde(default)]
+    pub bc: BcConfig,
     /// Where the demonstrations come from (algorithms that learn from them).
     #[serde(default)]
     pub demos: Option<DemosConfig>,
@@ -251,6 +263,11 @@ impl JobSpec {
         self.a2c.validate().map_err(|(f, m)| SpecError::new(f, m))?;
         self.reinforce.validate().map_err(|(f, m)| SpecError::new(f, m))?;
         self.gail.validate().map_err(|(f, m)| SpecError::new(f, m))?;
+        self.airl.validate().map_err(|(f, m)| SpecError::new(f, m))?;
+        self.bc.validate().map_err(|(f, m)| SpecError::new(f, m))?;
+        if self.bc.warm_start && self.demos.is_none() {
+            return Err(SpecError::new("bc.warm_start", "cloning needs demonstrations: add a [demos] table with a path"));
+        }
         if self.algo.needs_demos() && self.demos.is_none() {
             return Err(SpecError::new("demos", format!("algorithm '{}' learns from demonstrations: add a [demos] table with a path", self.algo.name())));
         }
@@ -307,6 +324,14 @@ path = "demos.safetensors"
         let err = |text: &str| JobSpec::parse(text).unwrap_err();
         assert_eq!(err(&GOOD.replace("CartPole-v1", "CartPole-v7")).field, "env.id");
         assert_eq!(err(&GOOD.replace("learning_rate = 0.001", "learning_rate = -0.001")).field, "ppo.learning_rate");
+        // The algorithm suite's own tables, and the optimizer choice.
+        assert_eq!(err(&GOOD.replace("seed = 3", "seed = 3\noptimizer = \"sgd\"")).field, "optimizer");
+        assert_eq!(err(&format!("{GOOD}[trpo]\nmax_kl = -0.01\n")).field, "trpo.max_kl");
+        assert_eq!(err(&format!("{GOOD}[airl]\ngamma = 1.5\n")).field, "airl.gamma");
+        assert_eq!(err(&format!("{GOOD}[reinforce]\nvalue_minibatch_size = 0\n")).field, "reinforce.value_minibatch_size");
+        let no_demos = GOOD.replace("algo = \"gail\"", "algo = \"ppo\"").replace("[demos]\npath = \"demos.safetensors\"", "[bc]\nwarm_start = true");
+        assert_eq!(err(&no_demos).field, "bc.warm_start");
+        assert_eq!(err(&GOOD.replace("algo = \"gail\"", "algo = \"airl\"").replace("[demos]\npath = \"demos.safetensors\"", "")).field, "demos");
         let e = err(&GOOD.replace("learning_rate = 0.001", "learnin_rate = 0.001"));
         assert_eq!(e.field, "ppo.learnin_rate");
         assert!(e.message.contains("learnin_rate"), "{e}");

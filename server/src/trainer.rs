@@ -11,15 +11,17 @@ use std::time::{Duration, Instant};
 
 use irl_core::demos::Demos;
 use irl_core::nets::{self, PolicyArch, PolicyNet, ValueNet};
-use irl_core::{Segment, Space};
+use irl_core::Segment;
 use irl_proto::v1 as pb;
 use serde::Serialize;
 use tch::{nn, Device};
 use tokio_util::sync::CancellationToken;
 use tracing::info;
 
-use crate::algo::gail::{ExpertData, Gail};
-use crate::algo::{build_optimizer, Batch};
+use crate::algo::airl::Airl;
+use crate::algo::bc;
+use crate::algo::gail::Gail;
+use crate::algo::{build_optimizer, Batch, RewardLearner};
 use crate::hub::{Hub, RunError, TaskShape};
 use crate::spec::{AlgoKind, JobSpec};
 
@@ -130,24 +132,28 @@ pub fn run(ctx: &JobContext) -> Result<Summary, TrainError> {
         init_log_std: 0.0,
     };
 
-    let (policy_vs, policy, value_vs, value, disc_vs) = {
+    let (policy_vs, policy, value_vs, value, mut reward_learner) = {
         let _guard = INIT_LOCK.lock().unwrap_or_else(|p| p.into_inner());
         tch::manual_seed(spec.seed as i64);
         let policy_vs = nn::VarStore::new(device);
         let policy = PolicyNet::new(&policy_vs.root(), &arch);
         let value_vs = nn::VarStore::new(device);
         let value = ValueNet::new(&value_vs.root(), obs_dim, &spec.policy.value_hidden, spec.policy.activation);
-        let disc_vs = nn::VarStore::new(device);
-        (policy_vs, policy, value_vs, value, disc_vs)
+        let reward_seed = mix_seed(&[spec.seed, 2]);
+        let reward_vs = nn::VarStore::new(device);
+        let reward_learner: Option<Box<dyn RewardLearner>> = match spec.algo {
+            AlgoKind::Gail => Some(Box::new(
+                Gail::new(spec.gail.clone(), reward_vs, obs_dim, &action_space, reward_seed).map_err(|e| fail("discriminator", e))?,
+            )),
+            AlgoKind::Airl => Some(Box::new(
+                Airl::new(spec.airl.clone(), reward_vs, obs_dim, &action_space, reward_seed).map_err(|e| fail("discriminator", e))?,
+            )),
+            AlgoKind::Ppo | AlgoKind::Bc => None,
+        };
+        (policy_vs, policy, value_vs, value, reward_learner)
     };
     let mut optimizer = build_optimizer(spec, &policy_vs, &value_vs, mix_seed(&[spec.seed, 1])).map_err(|e| fail("optimizer", e))?;
-    let mut gail = match spec.algo {
-        AlgoKind::Gail => Some(
-            Gail::new(spec.gail.clone(), &disc_vs, obs_dim, &action_space, mix_seed(&[spec.seed, 2])).map_err(|e| fail("discriminator", e))?,
-        ),
-        AlgoKind::Ppo => None,
-    };
-    let expert = ctx.demos.as_ref().map(|d| expert_tensors(d, obs_dim, &action_space, device));
+    let expert = ctx.demos.as_ref().map(|d| Batch::from_segments(&d.episodes, obs_dim, &action_space, device));
 
     let mut metrics = std::fs::File::create(ctx.dir.join("metrics.csv")).map_err(|e| fail("metrics.csv", e))?;
     writeln!(metrics, "iteration,env_steps,wall_seconds,train_seconds,eval_return_mean,eval_return_std,normalized_return,reward_loss,reward_accuracy,learned_reward_mean,policy_loss,value_loss,entropy,approx_kl,clip_fraction")
@@ -184,7 +190,17 @@ pub fn run(ctx: &JobContext) -> Result<Summary, TrainError> {
     let eval_seed = mix_seed(&[spec.seed, 4]);
     let tasks_per_iteration = spec.rollout.num_envs / spec.rollout.envs_per_task;
 
-    for iteration in 1..=spec.train.max_iterations {
+    if spec.algo == AlgoKind::Bc || spec.bc.warm_start {
+        let demos = expert.as_ref().ok_or_else(|| TrainError::Failed("behavioural cloning needs demonstrations".into()))?;
+        let stats = bc::clone_demos(&spec.bc, &t.policy, &t.policy_vs, demos, mix_seed(&[spec.seed, 7])).map_err(TrainError::Failed)?;
+        t.published = None;
+        t.progress.policy_loss = stats.loss;
+        info!(job_id = %ctx.id, loss = stats.loss, accuracy = ?stats.accuracy, "cloned the demonstrations");
+    }
+    // Behavioural cloning alone takes no training rollouts.
+    let iterations = if spec.algo == AlgoKind::Bc { 0 } else { spec.train.max_iterations };
+
+    for iteration in 1..=iterations {
         if ctx.cancel.is_cancelled() {
             return Err(TrainError::Cancelled);
         }
@@ -198,9 +214,9 @@ pub fn run(ctx: &JobContext) -> Result<Summary, TrainError> {
         t.progress.env_steps += batch.len() as u64;
         t.progress.iteration = iteration;
 
-        let (rewards, learned_reward_mean) = match (&mut gail, &expert) {
-            (Some(gail), Some(expert)) => {
-                let (rewards, stats) = gail.update(expert, &batch).map_err(TrainError::Failed)?;
+        let (rewards, learned_reward_mean) = match (&mut reward_learner, &expert) {
+            (Some(learner), Some(expert)) => {
+                let (rewards, stats) = learner.update(expert, &batch, &t.policy).map_err(TrainError::Failed)?;
                 t.progress.reward_loss = stats.loss;
                 t.progress.reward_accuracy = stats.accuracy;
                 let mean = rewards.iter().map(|r| *r as f64).sum::<f64>() / rewards.len().max(1) as f64;
@@ -276,11 +292,9 @@ pub fn run(ctx: &JobContext) -> Result<Summary, TrainError> {
     meta.insert("env_id".to_string(), spec.env.id.clone());
     save(&ctx.dir.join("policy.safetensors"), &t.policy_vs, meta)?;
     save(&ctx.dir.join("value.safetensors"), &value_vs, HashMap::new())?;
-    if gail.is_some() {
-        let mut meta = HashMap::new();
-        meta.insert("format".to_string(), "irl-gail-discriminator/1".to_string());
-        meta.insert("reward".to_string(), serde_json::to_string(&spec.gail.reward).expect("serializes"));
-        save(&ctx.dir.join("reward.safetensors"), &disc_vs, meta)?;
+    if let Some(learner) = &reward_learner {
+        let bytes = learner.save().map_err(|e| fail("saving the reward", e))?;
+        irl_core::write_atomically(&ctx.dir.join("reward.safetensors"), &bytes).map_err(|e| fail("saving the reward", e))?;
     }
     let json = serde_json::to_string_pretty(&summary).expect("summary serializes");
     irl_core::write_atomically(&ctx.dir.join("summary.json"), json.as_bytes()).map_err(|e| fail("summary.json", e))?;
@@ -291,11 +305,6 @@ pub fn run(ctx: &JobContext) -> Result<Summary, TrainError> {
 fn save(path: &Path, vs: &nn::VarStore, meta: HashMap<String, String>) -> Result<(), TrainError> {
     let bytes = nets::save_vars(vs, meta).map_err(|e| fail("saving weights", e))?;
     irl_core::write_atomically(path, &bytes).map_err(|e| fail("saving weights", e))
-}
-
-fn expert_tensors(demos: &Demos, obs_dim: usize, action_space: &Space, device: Device) -> ExpertData {
-    let batch = Batch::from_segments(&demos.episodes, obs_dim, action_space, device);
-    ExpertData { obs: batch.obs, actions: batch.actions }
 }
 
 impl Trainer<'_> {

@@ -38,3 +38,53 @@ stop_at_return = 500
         assert!(final_return >= 475.0, "{optimizer}: {summary}");
     }
 }
+
+/// An imitation job on CartPole-v1 from 10 demonstrations, which `irl run`
+/// makes first with the `[expert]` table (a PPO expert, episodes >= 475).
+fn imitation_job(algo: &str, seed: u64, demos: &std::path::Path) -> String {
+    format!(
+        r#"
+algo = "{algo}"
+seed = {seed}
+[env]
+id = "CartPole-v1"
+[demos]
+path = "{demos}"
+[rollout]
+num_envs = 8
+steps_per_env = 256
+envs_per_task = 4
+[train]
+max_iterations = 150
+stop_at_normalized_return = 0.99
+[ppo]
+learning_rate = 0.001
+minibatch_size = 256
+[expert]
+episodes = 10
+min_return = 475
+[expert.train]
+max_iterations = 150
+stop_at_return = 500
+[expert.ppo]
+learning_rate = 0.001
+minibatch_size = 256
+"#,
+        demos = demos.display()
+    )
+}
+
+#[test]
+fn bc_and_airl_imitate_cartpole_to_90_percent() {
+    let tmp = TempDir::new("imitation");
+    let demos = tmp.path().join("demos.safetensors");
+    for (algo, seed) in [("bc", 1), ("airl", 1)] {
+        let summary = summary_of(&imitation_job(algo, seed, &demos), algo);
+        let normalized = summary["final_normalized_return"].as_f64().unwrap();
+        eprintln!("{algo}: normalized {normalized} (return {}) after {} env steps", summary["final_return_mean"], summary["env_steps"]);
+        assert!(normalized >= 0.9, "{algo}: {summary}");
+        if algo == "bc" {
+            assert_eq!(summary["env_steps"], 0, "cloning alone takes no training rollouts");
+        }
+    }
+}

@@ -14,7 +14,8 @@ use rand_pcg::Pcg64;
 use serde::{Deserialize, Serialize};
 use tch::{nn, Kind, Reduction, Tensor};
 
-use super::{check_finite, to_vec, Batch};
+use super::{check_finite, to_vec, Batch, RewardLearner, RewardStats};
+use irl_core::nets::{self, PolicyNet};
 use irl_core::nets::{Activation, Discriminator};
 use irl_core::Space;
 
@@ -93,32 +94,20 @@ pub fn reward_from_logits(logits: &Tensor, kind: GailReward) -> Tensor {
     }
 }
 
-/// Expert demonstrations as tensors, sampled from at every step.
-pub struct ExpertData {
-    pub obs: Tensor,
-    pub actions: Tensor,
-}
-
-#[derive(Clone, Copy, Debug, Default)]
-pub struct GailStats {
-    pub loss: f64,
-    /// Fraction of expert and policy pairs classified correctly.
-    pub accuracy: f64,
-}
-
 pub struct Gail {
     pub config: GailConfig,
+    vs: nn::VarStore,
     pub discriminator: Discriminator,
     optimizer: nn::Optimizer,
     rng: Pcg64,
 }
 
 impl Gail {
-    pub fn new(config: GailConfig, vs: &nn::VarStore, obs_dim: usize, action_space: &Space, seed: u64) -> Result<Self, tch::TchError> {
+    pub fn new(config: GailConfig, vs: nn::VarStore, obs_dim: usize, action_space: &Space, seed: u64) -> Result<Self, tch::TchError> {
         use tch::nn::OptimizerConfig;
         let discriminator = Discriminator::new(&vs.root(), obs_dim, action_space, &config.hidden, config.activation);
-        let optimizer = nn::Adam { wd: config.weight_decay, ..Default::default() }.build(vs, config.learning_rate)?;
-        Ok(Self { config, discriminator, optimizer, rng: Pcg64::seed_from_u64(seed) })
+        let optimizer = nn::Adam { wd: config.weight_decay, ..Default::default() }.build(&vs, config.learning_rate)?;
+        Ok(Self { config, vs, discriminator, optimizer, rng: Pcg64::seed_from_u64(seed) })
     }
 
     fn sample_rows(&mut self, n: usize, k: usize) -> Tensor {
@@ -126,13 +115,16 @@ impl Gail {
         Tensor::from_slice(&idx)
     }
 
+}
+
+impl RewardLearner for Gail {
     /// Trains the discriminator on the expert data against `batch`, then
     /// returns the policy's reward for every step of `batch`.
-    pub fn update(&mut self, expert: &ExpertData, batch: &Batch) -> Result<(Vec<f32>, GailStats), String> {
+    fn update(&mut self, expert: &Batch, batch: &Batch, _policy: &PolicyNet) -> Result<(Vec<f32>, RewardStats), String> {
         let n_expert = expert.obs.size()[0] as usize;
         let n_policy = batch.len();
         self.discriminator.update_normalizer(&Tensor::cat(&[&expert.obs, &batch.obs], 0));
-        let mut stats = GailStats::default();
+        let mut stats = RewardStats::default();
         let k = self.config.batch_size;
         let device = batch.obs.device();
         for _ in 0..self.config.updates_per_iteration {
@@ -155,6 +147,13 @@ impl Gail {
             return Err(format!("gail reward diverged at step {i} ({})", rewards[i]));
         }
         Ok((rewards, stats))
+    }
+
+    fn save(&self) -> Result<Vec<u8>, String> {
+        let mut meta = std::collections::HashMap::new();
+        meta.insert("format".to_string(), "irl-gail-discriminator/1".to_string());
+        meta.insert("reward".to_string(), serde_json::to_string(&self.config.reward).expect("serializes"));
+        nets::save_vars(&self.vs, meta).map_err(|e| e.to_string())
     }
 }
 

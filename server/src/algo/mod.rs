@@ -8,13 +8,19 @@
 //! - [`trpo`]: natural gradient step under a KL limit (conjugate gradient,
 //!   Fisher-vector products, backtracking line search).
 //!
-//! Learned rewards:
+//! Learned rewards, behind [`RewardLearner`]:
 //! - [`gail`]: the adversarial imitation reward (discriminator, -log(1-D)).
+//! - [`airl`]: adversarial inverse RL, a discriminator shaped as
+//!   f = g(s) + γ h(s') - h(s) against the policy's own log-probabilities.
+//!
+//! And [`bc`], behavioural cloning, alone or as a warm start.
 //!
 //! They work on a [`Batch`]: the segments of one iteration's rollouts laid
 //! out as tensors.
 
 pub mod a2c;
+pub mod airl;
+pub mod bc;
 pub mod gail;
 pub mod ppo;
 pub mod reinforce;
@@ -24,6 +30,23 @@ use irl_core::nets::{PolicyNet, ValueNet};
 use irl_core::{Segment, Space};
 use serde::{Deserialize, Serialize};
 use tch::{nn, Device, Kind, Tensor};
+
+/// What one reward-model update did, for progress reports.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct RewardStats {
+    pub loss: f64,
+    /// Fraction of expert and policy samples classified correctly.
+    pub accuracy: f64,
+}
+
+/// A learned reward (GAIL's discriminator, AIRL's f, GCL's cost): updated
+/// on the demonstrations against each iteration's samples, then asked for
+/// the policy's reward on every step of those samples.
+pub trait RewardLearner: Send {
+    fn update(&mut self, expert: &Batch, samples: &Batch, policy: &PolicyNet) -> Result<(Vec<f32>, RewardStats), String>;
+    /// reward.safetensors: the weights, with a "format" metadata entry.
+    fn save(&self) -> Result<Vec<u8>, String>;
+}
 
 /// Which policy optimizer a job uses (`optimizer = "..."` in a job file).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
@@ -171,6 +194,11 @@ pub struct Batch {
     pub old_log_probs: Tensor,
     /// The observation after the last step of each segment, `[segments, obs_dim]`.
     pub final_obs: Tensor,
+    /// s' of every step, `[n, obs_dim]`: the next step's observation, or the
+    /// segment's final observation after its last step.
+    pub next_obs: Tensor,
+    /// 1 where the step ended the episode in a terminal state (s' absorbing).
+    pub dones: Tensor,
     pub env_rewards: Vec<f32>,
     pub spans: Vec<SegmentSpan>,
 }
@@ -183,10 +211,15 @@ impl Batch {
         let mut log_probs = Vec::new();
         let mut final_obs = Vec::new();
         let mut env_rewards = Vec::new();
+        let mut next_obs = Vec::new();
+        let mut dones = Vec::new();
         let mut spans = Vec::with_capacity(segments.len());
         for s in segments {
             spans.push(SegmentSpan { start: log_probs.len(), len: s.len(), terminated: s.terminated });
             obs.extend_from_slice(&s.observations);
+            next_obs.extend_from_slice(s.observations.get(obs_dim..).unwrap_or(&[]));
+            next_obs.extend_from_slice(&s.final_observation);
+            dones.extend((0..s.len()).map(|t| (s.terminated && t + 1 == s.len()) as u8 as f32));
             actions.extend_from_slice(&s.actions);
             log_probs.extend_from_slice(&s.log_probs);
             final_obs.extend_from_slice(&s.final_observation);
@@ -198,6 +231,8 @@ impl Batch {
             actions: Tensor::from_slice(&actions).view([-1, act_dim]).to_device(device),
             old_log_probs: Tensor::from_slice(&log_probs).to_device(device),
             final_obs: Tensor::from_slice(&final_obs).view([-1, d]).to_device(device),
+            next_obs: Tensor::from_slice(&next_obs).view([-1, d]).to_device(device),
+            dones: Tensor::from_slice(&dones).to_device(device),
             env_rewards,
             spans,
         }

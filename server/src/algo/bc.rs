@@ -1,0 +1,103 @@
+//! Behavioural cloning: maximum likelihood of the expert's actions,
+//!     L = -E_demos[log π(a|s)] - c_e E[H(π(·|s))],
+//! by minibatch Adam over the demonstrations. Used alone (`algo = "bc"`) or
+//! as a warm start for the other algorithms (`[bc] warm_start = true`),
+//! which rescues adversarial methods on hard tasks.
+
+use rand::seq::SliceRandom;
+use rand::SeedableRng;
+use rand_pcg::Pcg64;
+use serde::{Deserialize, Serialize};
+use tch::{nn, Kind, Tensor};
+
+use super::{check_finite, Batch};
+use irl_core::nets::PolicyNet;
+
+/// Behavioural-cloning hyperparameters (`[bc]` in a job file).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct BcConfig {
+    /// Passes over the demonstrations.
+    pub epochs: usize,
+    pub learning_rate: f64,
+    pub minibatch_size: usize,
+    /// Weight of the entropy bonus (keeps a little exploration for a warm start).
+    pub entropy_coef: f64,
+    /// L2 penalty on the policy's weights (Adam weight decay).
+    pub weight_decay: f64,
+    /// For algorithms other than "bc": clone the demos first.
+    pub warm_start: bool,
+}
+
+impl Default for BcConfig {
+    fn default() -> Self {
+        Self { epochs: 50, learning_rate: 1e-3, minibatch_size: 64, entropy_coef: 1e-3, weight_decay: 0.0, warm_start: false }
+    }
+}
+
+impl BcConfig {
+    pub fn validate(&self) -> Result<(), (String, String)> {
+        let bad = |field: &str, msg: String| Err((format!("bc.{field}"), msg));
+        if !(self.learning_rate.is_finite() && self.learning_rate > 0.0) {
+            return bad("learning_rate", format!("must be a positive number, got {}", self.learning_rate));
+        }
+        if self.epochs == 0 {
+            return bad("epochs", "must be at least 1".into());
+        }
+        if self.minibatch_size == 0 {
+            return bad("minibatch_size", "must be at least 1".into());
+        }
+        for (field, v) in [("entropy_coef", self.entropy_coef), ("weight_decay", self.weight_decay)] {
+            if !(v.is_finite() && v >= 0.0) {
+                return bad(field, format!("must be a non-negative number, got {v}"));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// What cloning reached.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct BcStats {
+    /// Mean negative log-likelihood of the demos' actions, last epoch.
+    pub loss: f64,
+    /// Discrete actions: fraction of demo states where the most likely action is the expert's.
+    pub accuracy: Option<f64>,
+}
+
+/// Fits `policy` (whose parameters live in `policy_vs`) to the demos.
+pub fn clone_demos(config: &BcConfig, policy: &PolicyNet, policy_vs: &nn::VarStore, demos: &Batch, seed: u64) -> Result<BcStats, String> {
+    use tch::nn::OptimizerConfig;
+    let mut optimizer = nn::Adam { wd: config.weight_decay, ..Default::default() }
+        .build(policy_vs, config.learning_rate)
+        .map_err(|e| e.to_string())?;
+    let mut rng = Pcg64::seed_from_u64(seed);
+    let mut order: Vec<i64> = (0..demos.len() as i64).collect();
+    let mut stats = BcStats::default();
+    for _ in 0..config.epochs {
+        order.shuffle(&mut rng);
+        let (mut total, mut steps) = (0.0, 0usize);
+        for chunk in order.chunks(config.minibatch_size) {
+            let idx = Tensor::from_slice(chunk).to_device(demos.obs.device());
+            let dist = policy.dist(&demos.obs.index_select(0, &idx));
+            let nll = -dist.log_prob(&demos.actions.index_select(0, &idx)).mean(Kind::Float);
+            let loss = &nll - dist.entropy().mean(Kind::Float) * config.entropy_coef;
+            total += check_finite("bc loss", nll.double_value(&[]))?;
+            steps += 1;
+            optimizer.zero_grad();
+            loss.backward();
+            optimizer.step();
+        }
+        stats.loss = total / steps.max(1) as f64;
+    }
+    if policy.arch.action_space.is_discrete() {
+        stats.accuracy = Some(tch::no_grad(|| match policy.dist(&demos.obs) {
+            irl_core::nets::Dist::Categorical { log_probs } => {
+                let chosen = log_probs.argmax(-1, false).to_kind(Kind::Float);
+                chosen.eq_tensor(&demos.actions.view([-1])).to_kind(Kind::Float).mean(Kind::Float).double_value(&[])
+            }
+            irl_core::nets::Dist::Gaussian { .. } => unreachable!("discrete policies are categorical"),
+        }));
+    }
+    Ok(stats)
+}
