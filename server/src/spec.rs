@@ -7,6 +7,7 @@ use crate::algo::a2c::A2cConfig;
 use crate::algo::airl::AirlConfig;
 use crate::algo::bc::BcConfig;
 use crate::algo::gail::GailConfig;
+use crate::algo::gcl::{GclConfig, ImportanceWeights};
 use crate::algo::ppo::PpoConfig;
 use crate::algo::reinforce::ReinforceConfig;
 use crate::algo::trpo::TrpoConfig;
@@ -37,6 +38,8 @@ pub enum AlgoKind {
     Gail,
     /// AIRL: a shaped discriminator whose g(s) is the recovered reward.
     Airl,
+    /// Guided cost learning: a cost by importance-sampled max-likelihood.
+    Gcl,
     /// Behavioural cloning alone: no rollouts but the evaluations.
     Bc,
 }
@@ -47,12 +50,13 @@ impl AlgoKind {
             AlgoKind::Ppo => "ppo",
             AlgoKind::Gail => "gail",
             AlgoKind::Airl => "airl",
+            AlgoKind::Gcl => "gcl",
             AlgoKind::Bc => "bc",
         }
     }
 
     pub fn needs_demos(self) -> bool {
-        matches!(self, AlgoKind::Gail | AlgoKind::Airl | AlgoKind::Bc)
+        matches!(self, AlgoKind::Gail | AlgoKind::Airl | AlgoKind::Gcl | AlgoKind::Bc)
     }
 }
 
@@ -92,6 +96,8 @@ pub struct JobSpec {
     #[serde(default)]
     pub airl: AirlConfig,
     #[serde(default)]
+    pub gcl: GclConfig,
+    #[serde(default)]
     pub bc: BcConfig,
     /// Where the demonstrations come from (algorithms that learn from them).
     #[serde(default)]
@@ -119,11 +125,15 @@ pub struct RolloutConfig {
     /// slot. Tasks are fixed by the job, not by the workers present, so a
     /// seeded job gives the same result with one worker or ten.
     pub envs_per_task: u32,
+    /// Whole episodes each environment runs per iteration, instead of
+    /// `steps_per_env` steps (GCL's trajectory-level weights need them).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub episodes_per_env: Option<u32>,
 }
 
 impl Default for RolloutConfig {
     fn default() -> Self {
-        Self { num_envs: 8, steps_per_env: 256, envs_per_task: 4 }
+        Self { num_envs: 8, steps_per_env: 256, envs_per_task: 4, episodes_per_env: None }
     }
 }
 
@@ -234,6 +244,9 @@ impl JobSpec {
                 return Err(SpecError::new(format!("rollout.{field}"), "must be at least 1"));
             }
         }
+        if r.episodes_per_env == Some(0) {
+            return Err(SpecError::new("rollout.episodes_per_env", "must be at least 1"));
+        }
         if r.num_envs % r.envs_per_task != 0 {
             return Err(SpecError::new("rollout.envs_per_task", format!("must divide rollout.num_envs ({})", r.num_envs)));
         }
@@ -264,6 +277,10 @@ impl JobSpec {
         self.reinforce.validate().map_err(|(f, m)| SpecError::new(f, m))?;
         self.gail.validate().map_err(|(f, m)| SpecError::new(f, m))?;
         self.airl.validate().map_err(|(f, m)| SpecError::new(f, m))?;
+        self.gcl.validate().map_err(|(f, m)| SpecError::new(f, m))?;
+        if self.algo == AlgoKind::Gcl && self.gcl.importance == ImportanceWeights::Trajectory && self.rollout.episodes_per_env.is_none() {
+            return Err(SpecError::new("gcl.importance", "trajectory weights need whole episodes: set rollout.episodes_per_env"));
+        }
         self.bc.validate().map_err(|(f, m)| SpecError::new(f, m))?;
         if self.bc.warm_start && self.demos.is_none() {
             return Err(SpecError::new("bc.warm_start", "cloning needs demonstrations: add a [demos] table with a path"));

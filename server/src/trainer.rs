@@ -21,6 +21,7 @@ use tracing::info;
 use crate::algo::airl::Airl;
 use crate::algo::bc;
 use crate::algo::gail::Gail;
+use crate::algo::gcl::Gcl;
 use crate::algo::{build_optimizer, Batch, RewardLearner};
 use crate::hub::{Hub, RunError, TaskShape};
 use crate::spec::{AlgoKind, JobSpec};
@@ -148,6 +149,9 @@ pub fn run(ctx: &JobContext) -> Result<Summary, TrainError> {
             AlgoKind::Airl => Some(Box::new(
                 Airl::new(spec.airl.clone(), reward_vs, obs_dim, &action_space, reward_seed).map_err(|e| fail("discriminator", e))?,
             )),
+            AlgoKind::Gcl => Some(Box::new(
+                Gcl::new(spec.gcl.clone(), reward_vs, obs_dim, &action_space, reward_seed).map_err(|e| fail("cost network", e))?,
+            )),
             AlgoKind::Ppo | AlgoKind::Bc => None,
         };
         (policy_vs, policy, value_vs, value, reward_learner)
@@ -206,7 +210,13 @@ pub fn run(ctx: &JobContext) -> Result<Summary, TrainError> {
         }
         let weights = t.publish()?;
         let tasks = (0..tasks_per_iteration)
-            .map(|j| t.task(mix_seed(&[spec.seed, 5, iteration, j as u64]), spec.rollout.envs_per_task, spec.rollout.steps_per_env, 0, false, false))
+            .map(|j| {
+                let seed = mix_seed(&[spec.seed, 5, iteration, j as u64]);
+                match spec.rollout.episodes_per_env {
+                    Some(episodes) => t.task(seed, spec.rollout.envs_per_task, 0, episodes, false, false),
+                    None => t.task(seed, spec.rollout.envs_per_task, spec.rollout.steps_per_env, 0, false, false),
+                }
+            })
             .collect();
         let results = ctx.runtime.block_on(ctx.hub.run_tasks(tasks, weights, t.shape.clone(), &ctx.cancel))?;
         let segments: Vec<Segment> = results.into_iter().flat_map(|r| r.segments).collect();

@@ -75,10 +75,10 @@ minibatch_size = 256
 }
 
 #[test]
-fn bc_and_airl_imitate_cartpole_to_90_percent() {
+fn bc_airl_and_gcl_imitate_cartpole_to_90_percent() {
     let tmp = TempDir::new("imitation");
     let demos = tmp.path().join("demos.safetensors");
-    for (algo, seed) in [("bc", 1), ("airl", 1)] {
+    for (algo, seed) in [("bc", 1), ("airl", 1), ("gcl", 1)] {
         let summary = summary_of(&imitation_job(algo, seed, &demos), algo);
         let normalized = summary["final_normalized_return"].as_f64().unwrap();
         eprintln!("{algo}: normalized {normalized} (return {}) after {} env steps", summary["final_return_mean"], summary["env_steps"]);

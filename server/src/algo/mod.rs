@@ -10,6 +10,8 @@
 //!
 //! Learned rewards, behind [`RewardLearner`]:
 //! - [`gail`]: the adversarial imitation reward (discriminator, -log(1-D)).
+//! - [`gcl`]: guided cost learning, a cost fitted by importance-sampled
+//!   maximum likelihood of the demonstrations.
 //! - [`airl`]: adversarial inverse RL, a discriminator shaped as
 //!   f = g(s) + γ h(s') - h(s) against the policy's own log-probabilities.
 //!
@@ -22,6 +24,7 @@ pub mod a2c;
 pub mod airl;
 pub mod bc;
 pub mod gail;
+pub mod gcl;
 pub mod ppo;
 pub mod reinforce;
 pub mod trpo;
@@ -184,6 +187,8 @@ pub struct SegmentSpan {
     pub len: usize,
     /// The episode ended in a terminal state: nothing to bootstrap.
     pub terminated: bool,
+    /// The segment is a whole episode, from reset to its end.
+    pub complete: bool,
 }
 
 /// One iteration's experience as tensors, in segment order.
@@ -215,7 +220,7 @@ impl Batch {
         let mut dones = Vec::new();
         let mut spans = Vec::with_capacity(segments.len());
         for s in segments {
-            spans.push(SegmentSpan { start: log_probs.len(), len: s.len(), terminated: s.terminated });
+            spans.push(SegmentSpan { start: log_probs.len(), len: s.len(), terminated: s.terminated, complete: s.is_complete_episode() });
             obs.extend_from_slice(&s.observations);
             next_obs.extend_from_slice(s.observations.get(obs_dim..).unwrap_or(&[]));
             next_obs.extend_from_slice(&s.final_observation);

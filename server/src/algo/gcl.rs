@@ -1,0 +1,359 @@
+//! Guided Cost Learning (Finn, Levine & Abbeel 2016).
+//!
+//! A cost network c(s, a) defines the maximum-entropy trajectory density
+//! p(τ) ∝ exp(-C(τ)), C(τ) = Σ_t c(s_t, a_t). Its partition function Z is
+//! estimated by importance sampling from the trajectories at hand, so the
+//! negative log-likelihood of the demonstrations is
+//!     L = mean_demos C(τ) + log( (1/M) Σ_j exp(-C(τ_j)) / q(τ_j) ),
+//! computed in log space (logsumexp of -C(τ_j) - log q(τ_j)), since q(τ) of
+//! a long trajectory underflows any float.
+//!
+//! The sample set is the paper's mixture: this iteration's policy samples and
+//! the demonstrations together, each weighted against the mixture density
+//! q(τ) = ½ π(τ) + ½ π_demo(τ). π(τ) is the behaviour probability recorded
+//! when the sample was drawn (for demos, the current policy's); π_demo is a
+//! density model of the demonstrations, a policy cloned from them once at the
+//! start. The environment's dynamics appear in every q(τ) and p(τ) alike and
+//! cancel in the normalized weights, so only action probabilities enter.
+//!
+//! Weights: `trajectory` uses whole trajectories (the paper; needs
+//! `rollout.episodes_per_env`); `per_step` treats every (s, a) as its own
+//! sample with q = ½ π(a|s) + ½ π_demo(a|s), far lower variance on long
+//! episodes. Regularization: weight decay, and the paper's two trajectory
+//! terms on the cost sequence c_1..c_T of demos and samples — monotonic,
+//! Σ max(0, c_t - c_{t-1} - 1)², and local constant rate,
+//! Σ ((c_{t+1} - c_t) - (c_t - c_{t-1}))². The policy's reward is -c(s, a),
+//! and it takes one (lazy) policy step per cost update.
+
+use rand::{Rng, SeedableRng};
+use rand_pcg::Pcg64;
+use serde::{Deserialize, Serialize};
+use tch::{nn, Kind, Tensor};
+
+use super::bc::{clone_demos, BcConfig};
+use super::{check_finite, to_vec, Batch, RewardLearner, RewardStats, SegmentSpan};
+use irl_core::nets::{self, Activation, PolicyNet, RunningNorm};
+use irl_core::Space;
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ImportanceWeights {
+    /// One weight per whole trajectory, as in the paper.
+    Trajectory,
+    /// One weight per (s, a) step.
+    PerStep,
+}
+
+/// GCL hyperparameters (`[gcl]` in a job file).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct GclConfig {
+    /// Adam step size of the cost network.
+    pub learning_rate: f64,
+    /// Cost gradient steps per iteration.
+    pub updates_per_iteration: usize,
+    /// Per-step weights: demo steps and sample steps per cost step (each).
+    /// Trajectory weights: demo and sample trajectories per cost step (each).
+    pub batch_size: usize,
+    pub importance: ImportanceWeights,
+    pub hidden: Vec<usize>,
+    pub activation: Activation,
+    /// L2 penalty on the cost network (Adam weight decay): without it the
+    /// cost runs away on the states the policy has not visited yet.
+    pub weight_decay: f64,
+    /// Weight of the monotonic regularizer.
+    pub monotonic_coef: f64,
+    /// Weight of the local-constant-rate regularizer.
+    pub lcr_coef: f64,
+    /// Epochs of cloning for the demonstrations' density model π_demo.
+    pub demo_density_epochs: usize,
+}
+
+impl Default for GclConfig {
+    fn default() -> Self {
+        Self {
+            learning_rate: 3e-4,
+            updates_per_iteration: 4,
+            batch_size: 256,
+            importance: ImportanceWeights::PerStep,
+            hidden: vec![64, 64],
+            activation: Activation::Relu,
+            weight_decay: 1e-4,
+            monotonic_coef: 0.0,
+            lcr_coef: 0.0,
+            demo_density_epochs: 20,
+        }
+    }
+}
+
+impl GclConfig {
+    pub fn validate(&self) -> Result<(), (String, String)> {
+        let bad = |field: &str, msg: String| Err((format!("gcl.{field}"), msg));
+        if !(self.learning_rate.is_finite() && self.learning_rate > 0.0) {
+            return bad("learning_rate", format!("must be a positive number, got {}", self.learning_rate));
+        }
+        for (field, v) in [("batch_size", self.batch_size), ("updates_per_iteration", self.updates_per_iteration), ("demo_density_epochs", self.demo_density_epochs)] {
+            if v == 0 {
+                return bad(field, "must be at least 1".into());
+            }
+        }
+        if self.hidden.iter().any(|h| *h == 0) {
+            return bad("hidden", "layer widths must be at least 1".into());
+        }
+        for (field, v) in [("weight_decay", self.weight_decay), ("monotonic_coef", self.monotonic_coef), ("lcr_coef", self.lcr_coef)] {
+            if !(v.is_finite() && v >= 0.0) {
+                return bad(field, format!("must be a non-negative number, got {v}"));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// log(½ p + ½ p') from log p and log p', without leaving log space.
+pub fn mixture_log_density(log_p: &Tensor, log_p_other: &Tensor) -> Tensor {
+    Tensor::stack(&[log_p, log_p_other], 0).logsumexp([0], false) - std::f64::consts::LN_2
+}
+
+/// The GCL loss: mean demo cost plus the log of the importance-sampled
+/// partition function, log (1/M) Σ_j exp(-C_j - log q_j).
+pub fn gcl_loss(demo_costs: &Tensor, sample_costs: &Tensor, sample_log_q: &Tensor) -> Tensor {
+    let m = sample_costs.size()[0] as f64;
+    demo_costs.mean(demo_costs.kind()) + (-sample_costs - sample_log_q).logsumexp([0], false) - m.ln()
+}
+
+/// The normalized importance weights w_j ∝ exp(-C_j) / q_j of the samples.
+pub fn importance_weights(sample_costs: &Tensor, sample_log_q: &Tensor) -> Tensor {
+    (-sample_costs - sample_log_q).softmax(0, sample_costs.kind())
+}
+
+/// The paper's regularizers over one trajectory's costs c_1..c_T: returns
+/// (monotonic, local constant rate).
+pub fn trajectory_regularizers(costs: &Tensor) -> (Tensor, Tensor) {
+    let n = costs.size()[0];
+    let zero = costs.zeros_like().sum(costs.kind());
+    if n < 2 {
+        return (zero.shallow_clone(), zero);
+    }
+    let diff = costs.narrow(0, 1, n - 1) - costs.narrow(0, 0, n - 1);
+    let monotonic = (&diff - 1.0).relu().square().sum(costs.kind());
+    let lcr = if n < 3 { zero } else { (diff.narrow(0, 1, n - 2) - diff.narrow(0, 0, n - 2)).square().sum(costs.kind()) };
+    (monotonic, lcr)
+}
+
+pub struct Gcl {
+    config: GclConfig,
+    action_space: Space,
+    vs: nn::VarStore,
+    obs_norm: RunningNorm,
+    cost_net: nn::Sequential,
+    optimizer: nn::Optimizer,
+    /// π_demo, cloned from the demonstrations on the first update.
+    demo_density: Option<(nn::VarStore, PolicyNet)>,
+    rng: Pcg64,
+    seed: u64,
+}
+
+impl Gcl {
+    pub fn new(config: GclConfig, vs: nn::VarStore, obs_dim: usize, action_space: &Space, seed: u64) -> Result<Self, tch::TchError> {
+        use tch::nn::OptimizerConfig;
+        let root = vs.root();
+        let obs_norm = RunningNorm::new(&(&root / "obs_norm"), obs_dim);
+        let cost_net = nets::mlp(&(&root / "cost"), obs_dim + action_space.encoded_dim(), &config.hidden, 1, config.activation, 1.0);
+        let optimizer = nn::Adam { wd: config.weight_decay, ..Default::default() }.build(&vs, config.learning_rate)?;
+        Ok(Self {
+            config,
+            action_space: action_space.clone(),
+            vs,
+            obs_norm,
+            cost_net,
+            optimizer,
+            demo_density: None,
+            rng: Pcg64::seed_from_u64(seed),
+            seed,
+        })
+    }
+
+    /// c(s, a) per row, `[n]`.
+    pub fn cost(&self, obs: &Tensor, actions: &Tensor) -> Tensor {
+        use tch::nn::Module;
+        let input = Tensor::cat(&[self.obs_norm.normalize(obs), nets::encode_actions(actions, &self.action_space)], 1);
+        self.cost_net.forward(&input).squeeze_dim(-1)
+    }
+
+    fn ensure_demo_density(&mut self, expert: &Batch, policy: &PolicyNet) -> Result<(), String> {
+        if self.demo_density.is_some() {
+            return Ok(());
+        }
+        let vs = nn::VarStore::new(expert.obs.device());
+        let density = PolicyNet::new(&vs.root(), &policy.arch);
+        let bc = BcConfig { epochs: self.config.demo_density_epochs, ..Default::default() };
+        clone_demos(&bc, &density, &vs, expert, self.seed ^ 0xD3E0)?;
+        self.demo_density = Some((vs, density));
+        Ok(())
+    }
+
+    /// log π_demo(a|s) per row.
+    fn demo_log_prob(&self, obs: &Tensor, actions: &Tensor) -> Tensor {
+        let (_, density) = self.demo_density.as_ref().expect("demo density is fitted on the first update");
+        tch::no_grad(|| density.dist(obs).log_prob(actions))
+    }
+
+    fn sample_rows(&mut self, n: usize, k: usize, device: tch::Device) -> Tensor {
+        let idx: Vec<i64> = (0..k).map(|_| self.rng.random_range(0..n as i64)).collect();
+        Tensor::from_slice(&idx).to_device(device)
+    }
+
+    /// One cost step with per-step weights.
+    fn per_step_loss(&mut self, expert: &Batch, samples: &Batch, policy: &PolicyNet) -> Tensor {
+        let device = samples.obs.device();
+        let k = self.config.batch_size;
+        let e = self.sample_rows(expert.len(), k, device);
+        let p = self.sample_rows(samples.len(), k, device);
+        let (e_obs, e_act) = (expert.obs.index_select(0, &e), expert.actions.index_select(0, &e));
+        let (p_obs, p_act) = (samples.obs.index_select(0, &p), samples.actions.index_select(0, &p));
+        let demo_costs = self.cost(&e_obs, &e_act);
+        // Sample set: the policy's steps and the demos' steps.
+        let e_log_pi = tch::no_grad(|| policy.dist(&e_obs).log_prob(&e_act));
+        let log_q = Tensor::cat(
+            &[
+                mixture_log_density(&samples.old_log_probs.index_select(0, &p), &self.demo_log_prob(&p_obs, &p_act)),
+                mixture_log_density(&e_log_pi, &self.demo_log_prob(&e_obs, &e_act)),
+            ],
+            0,
+        );
+        let sample_costs = Tensor::cat(&[self.cost(&p_obs, &p_act), demo_costs.shallow_clone()], 0);
+        gcl_loss(&demo_costs, &sample_costs, &log_q)
+    }
+
+    /// C(τ), log π_behaviour(τ) and log π_demo(τ) for whole trajectories,
+    /// plus the regularizer sums; `log_pi_of` gives each row's behaviour
+    /// log-probability.
+    fn trajectories(&self, data: &Batch, spans: &[SegmentSpan], log_pi: &Tensor) -> (Tensor, Tensor, Tensor, Tensor) {
+        let costs = self.cost(&data.obs, &data.actions);
+        let log_demo = self.demo_log_prob(&data.obs, &data.actions);
+        let (mut c, mut lp, mut ld, mut reg) = (vec![], vec![], vec![], vec![]);
+        for span in spans {
+            let (start, len) = (span.start as i64, span.len as i64);
+            let traj = costs.narrow(0, start, len);
+            c.push(traj.sum(Kind::Float));
+            lp.push(log_pi.narrow(0, start, len).sum(Kind::Float));
+            ld.push(log_demo.narrow(0, start, len).sum(Kind::Float));
+            let (mono, lcr) = trajectory_regularizers(&traj);
+            reg.push(mono * self.config.monotonic_coef + lcr * self.config.lcr_coef);
+        }
+        (Tensor::stack(&c, 0), Tensor::stack(&lp, 0), Tensor::stack(&ld, 0), Tensor::stack(&reg, 0).sum(Kind::Float))
+    }
+
+    /// One cost step with trajectory weights, over whole episodes only.
+    fn trajectory_loss(&mut self, expert: &Batch, samples: &Batch, policy: &PolicyNet) -> Result<Tensor, String> {
+        let whole: Vec<SegmentSpan> = samples.spans.iter().copied().filter(|s| s.complete).collect();
+        if whole.is_empty() {
+            return Err("gcl: trajectory weights need whole episodes; set rollout.episodes_per_env".into());
+        }
+        let pick = |rng: &mut Pcg64, spans: &[SegmentSpan], k: usize| -> Vec<SegmentSpan> {
+            (0..k.min(spans.len()).max(1)).map(|_| spans[rng.random_range(0..spans.len())]).collect()
+        };
+        let demo_spans = pick(&mut self.rng, &expert.spans, self.config.batch_size);
+        let sample_spans = pick(&mut self.rng, &whole, self.config.batch_size);
+        let e_log_pi = tch::no_grad(|| policy.dist(&expert.obs).log_prob(&expert.actions));
+        let (demo_c, demo_lp, demo_ld, demo_reg) = self.trajectories(expert, &demo_spans, &e_log_pi);
+        let (samp_c, samp_lp, samp_ld, samp_reg) = self.trajectories(samples, &sample_spans, &samples.old_log_probs);
+        let sample_costs = Tensor::cat(&[&samp_c, &demo_c], 0);
+        let log_q = Tensor::cat(&[mixture_log_density(&samp_lp, &samp_ld), mixture_log_density(&demo_lp, &demo_ld)], 0);
+        Ok(gcl_loss(&demo_c, &sample_costs, &log_q) + (demo_reg + samp_reg) / (demo_spans.len() + sample_spans.len()) as f64)
+    }
+}
+
+impl RewardLearner for Gcl {
+    fn update(&mut self, expert: &Batch, samples: &Batch, policy: &PolicyNet) -> Result<(Vec<f32>, RewardStats), String> {
+        self.ensure_demo_density(expert, policy)?;
+        self.obs_norm.update(&Tensor::cat(&[&expert.obs, &samples.obs], 0));
+        let mut stats = RewardStats::default();
+        for _ in 0..self.config.updates_per_iteration {
+            let loss = match self.config.importance {
+                ImportanceWeights::PerStep => self.per_step_loss(expert, samples, policy),
+                ImportanceWeights::Trajectory => self.trajectory_loss(expert, samples, policy)?,
+            };
+            stats.loss = check_finite("gcl cost loss", loss.double_value(&[]))?;
+            self.optimizer.zero_grad();
+            loss.backward();
+            self.optimizer.step();
+        }
+        // "Accuracy": how often a demo step costs less than a policy step.
+        stats.accuracy = tch::no_grad(|| {
+            let n = self.config.batch_size.min(expert.len()).min(samples.len());
+            let device = samples.obs.device();
+            let e = self.sample_rows(expert.len(), n, device);
+            let p = self.sample_rows(samples.len(), n, device);
+            let ce = self.cost(&expert.obs.index_select(0, &e), &expert.actions.index_select(0, &e));
+            let cp = self.cost(&samples.obs.index_select(0, &p), &samples.actions.index_select(0, &p));
+            ce.lt_tensor(&cp).to_kind(Kind::Float).mean(Kind::Float).double_value(&[])
+        });
+        let rewards = tch::no_grad(|| to_vec(&-self.cost(&samples.obs, &samples.actions)));
+        if let Some(i) = rewards.iter().position(|r| !r.is_finite()) {
+            return Err(format!("gcl cost diverged at step {i} ({})", rewards[i]));
+        }
+        Ok((rewards, stats))
+    }
+
+    fn save(&self) -> Result<Vec<u8>, String> {
+        let mut meta = std::collections::HashMap::new();
+        meta.insert("format".to_string(), "irl-gcl-cost/1".to_string());
+        nets::save_vars(&self.vs, meta).map_err(|e| e.to_string())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn t(v: &[f64]) -> Tensor {
+        Tensor::from_slice(v)
+    }
+
+    #[test]
+    fn loss_and_weights_on_two_trajectories() {
+        // Demo cost 1. Samples: C = (1, 3), q = (0.5, 0.25).
+        // Z estimate = ½ (e^-1 / 0.5 + e^-3 / 0.25) = e^-1 + 2 e^-3.
+        // L = 1 + ln(e^-1 + 2 e^-3); weights ∝ (2 e^-1, 4 e^-3).
+        let (c, log_q) = (t(&[1.0, 3.0]), t(&[0.5f64.ln(), 0.25f64.ln()]));
+        let loss = gcl_loss(&t(&[1.0]), &c, &log_q).double_value(&[]);
+        let e = std::f64::consts::E;
+        let want = 1.0 + (1.0 / e + 2.0 / e.powi(3)).ln();
+        assert!((loss - want).abs() < 1e-12, "{loss} vs {want}");
+        let w: Vec<f64> = Vec::try_from(importance_weights(&c, &log_q)).unwrap();
+        let (a, b) = (2.0 / e, 4.0 / e.powi(3));
+        assert!((w[0] - a / (a + b)).abs() < 1e-12 && (w[1] - b / (a + b)).abs() < 1e-12, "{w:?}");
+    }
+
+    #[test]
+    fn log_space_survives_vanishing_trajectory_probabilities() {
+        // log q of -2000 (a 500-step trajectory at log π = -4 a step) is 0 in
+        // any float; in log space the loss is exact: with C = (1000, 1010) and
+        // log q = (-2000, -2000): -C - log q = (1000, 990).
+        // L = 0 + logsumexp(1000, 990) - ln 2 = 1000 + ln(1 + e^-10) - ln 2.
+        let loss = gcl_loss(&t(&[0.0]), &t(&[1000.0, 1010.0]), &t(&[-2000.0, -2000.0])).double_value(&[]);
+        let want = 1000.0 + (1.0 + (-10f64).exp()).ln() - 2f64.ln();
+        assert!((loss - want).abs() < 1e-9, "{loss} vs {want}");
+        let w: Vec<f64> = Vec::try_from(importance_weights(&t(&[1000.0, 1010.0]), &t(&[-2000.0, -2000.0]))).unwrap();
+        assert!((w[0] - 1.0 / (1.0 + (-10f64).exp())).abs() < 1e-12 && w.iter().all(|x| x.is_finite()));
+    }
+
+    #[test]
+    fn mixture_density_in_log_space() {
+        // ½ 0.2 + ½ 0.6 = 0.4, and for vanishing densities ½ e^-1000 + ½ e^-1001.
+        let got = mixture_log_density(&t(&[0.2f64.ln(), -1000.0]), &t(&[0.6f64.ln(), -1001.0]));
+        let got: Vec<f64> = Vec::try_from(got).unwrap();
+        assert!((got[0] - 0.4f64.ln()).abs() < 1e-12);
+        assert!((got[1] - (-1000.0 + (1.0 + (-1f64).exp()).ln() - 2f64.ln())).abs() < 1e-9);
+    }
+
+    #[test]
+    fn regularizers_on_a_hand_computed_cost_sequence() {
+        // c = (0, 2, 3, 3): differences (2, 1, 0).
+        // Monotonic: max(0, d - 1)² = (1, 0, 0) -> 1. LCR: (1-2)² + (0-1)² = 2.
+        let (mono, lcr) = trajectory_regularizers(&t(&[0.0, 2.0, 3.0, 3.0]));
+        assert!((mono.double_value(&[]) - 1.0).abs() < 1e-12);
+        assert!((lcr.double_value(&[]) - 2.0).abs() < 1e-12);
+    }
+}
