@@ -220,6 +220,11 @@ impl RunningNorm {
         })
     }
 
+    /// The width of the inputs it normalizes.
+    pub fn dim(&self) -> usize {
+        self.mean.size()[0] as usize
+    }
+
     /// `(x - mean) / sqrt(var + 1e-8)`, clipped to [-10, 10].
     pub fn normalize(&self, x: &Tensor) -> Tensor {
         ((x - &self.mean) / (&self.var + 1e-8).sqrt()).clamp(-10.0, 10.0)

@@ -24,6 +24,15 @@
 //! Σ max(0, c_t - c_{t-1} - 1)², and local constant rate,
 //! Σ ((c_{t+1} - c_t) - (c_t - c_{t-1}))². The policy's reward is -c(s, a),
 //! and it takes one (lazy) policy step per cost update.
+//!
+//! Episodes that end early would bias a per-step cost (with c > 0 on average
+//! the policy learns to die young; CartPole showed exactly that). So, as in
+//! the absorbing-state treatment of Kostrikov et al. (2019), a terminal step
+//! leads into an absorbing state with a learned cost c_abs (the cost network
+//! with its absorbing flag set): absorbing steps join the demo and sample sets
+//! as often as episodes terminate there, and the policy's reward on a
+//! terminal step adds the discounted cost of staying there forever,
+//! -c_abs γ / (1 - γ).
 
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64;
@@ -67,6 +76,8 @@ pub struct GclConfig {
     pub lcr_coef: f64,
     /// Epochs of cloning for the demonstrations' density model π_demo.
     pub demo_density_epochs: usize,
+    /// γ of the absorbing state's discounted cost; match the optimizer's.
+    pub gamma: f64,
 }
 
 impl Default for GclConfig {
@@ -82,6 +93,7 @@ impl Default for GclConfig {
             monotonic_coef: 0.0,
             lcr_coef: 0.0,
             demo_density_epochs: 20,
+            gamma: 0.99,
         }
     }
 }
@@ -99,6 +111,9 @@ impl GclConfig {
         }
         if self.hidden.iter().any(|h| *h == 0) {
             return bad("hidden", "layer widths must be at least 1".into());
+        }
+        if !(0.0..1.0).contains(&self.gamma) {
+            return bad("gamma", format!("must be in [0, 1), got {}", self.gamma));
         }
         for (field, v) in [("weight_decay", self.weight_decay), ("monotonic_coef", self.monotonic_coef), ("lcr_coef", self.lcr_coef)] {
             if !(v.is_finite() && v >= 0.0) {
@@ -158,7 +173,8 @@ impl Gcl {
         use tch::nn::OptimizerConfig;
         let root = vs.root();
         let obs_norm = RunningNorm::new(&(&root / "obs_norm"), obs_dim);
-        let cost_net = nets::mlp(&(&root / "cost"), obs_dim + action_space.encoded_dim(), &config.hidden, 1, config.activation, 1.0);
+        // Inputs: normalized s, encoded a, and the absorbing-state flag.
+        let cost_net = nets::mlp(&(&root / "cost"), obs_dim + action_space.encoded_dim() + 1, &config.hidden, 1, config.activation, 1.0);
         let optimizer = nn::Adam { wd: config.weight_decay, ..Default::default() }.build(&vs, config.learning_rate)?;
         Ok(Self {
             config,
@@ -176,8 +192,26 @@ impl Gcl {
     /// c(s, a) per row, `[n]`.
     pub fn cost(&self, obs: &Tensor, actions: &Tensor) -> Tensor {
         use tch::nn::Module;
-        let input = Tensor::cat(&[self.obs_norm.normalize(obs), nets::encode_actions(actions, &self.action_space)], 1);
+        let flag = obs.zeros_like().narrow(1, 0, 1);
+        let input = Tensor::cat(&[self.obs_norm.normalize(obs), nets::encode_actions(actions, &self.action_space), flag], 1);
         self.cost_net.forward(&input).squeeze_dim(-1)
+    }
+
+    /// c_abs, the cost of one step in the absorbing state, `[count]` copies.
+    fn absorbing_cost(&self, count: i64, device: tch::Device) -> Tensor {
+        use tch::nn::Module;
+        let width = self.obs_norm.dim() + self.action_space.encoded_dim();
+        let mut input = vec![0f32; width + 1];
+        input[width] = 1.0;
+        let row = Tensor::from_slice(&input).to_device(device).view([1, -1]);
+        self.cost_net.forward(&row).view([1]).repeat([count])
+    }
+
+    /// Absorbing steps to add to `k` sampled steps of `data`: as many as its
+    /// episodes terminate per step.
+    fn absorbing_rows(data: &Batch, k: usize) -> i64 {
+        let terminated = data.spans.iter().filter(|s| s.terminated).count();
+        (k as f64 * terminated as f64 / data.len().max(1) as f64).round() as i64
     }
 
     fn ensure_demo_density(&mut self, expert: &Batch, policy: &PolicyNet) -> Result<(), String> {
@@ -211,17 +245,21 @@ impl Gcl {
         let p = self.sample_rows(samples.len(), k, device);
         let (e_obs, e_act) = (expert.obs.index_select(0, &e), expert.actions.index_select(0, &e));
         let (p_obs, p_act) = (samples.obs.index_select(0, &p), samples.actions.index_select(0, &p));
-        let demo_costs = self.cost(&e_obs, &e_act);
-        // Sample set: the policy's steps and the demos' steps.
+        let (e_abs, p_abs) = (Self::absorbing_rows(expert, k), Self::absorbing_rows(samples, k));
+        let demo_costs = Tensor::cat(&[self.cost(&e_obs, &e_act), self.absorbing_cost(e_abs, device)], 0);
+        // Sample set: the policy's steps and the demos' steps. Entering the
+        // absorbing state is the dynamics' doing, not an action: log q = 0.
         let e_log_pi = tch::no_grad(|| policy.dist(&e_obs).log_prob(&e_act));
         let log_q = Tensor::cat(
             &[
                 mixture_log_density(&samples.old_log_probs.index_select(0, &p), &self.demo_log_prob(&p_obs, &p_act)),
+                Tensor::zeros([p_abs], (Kind::Float, device)),
                 mixture_log_density(&e_log_pi, &self.demo_log_prob(&e_obs, &e_act)),
+                Tensor::zeros([e_abs], (Kind::Float, device)),
             ],
             0,
         );
-        let sample_costs = Tensor::cat(&[self.cost(&p_obs, &p_act), demo_costs.shallow_clone()], 0);
+        let sample_costs = Tensor::cat(&[self.cost(&p_obs, &p_act), self.absorbing_cost(p_abs, device), demo_costs.shallow_clone()], 0);
         gcl_loss(&demo_costs, &sample_costs, &log_q)
     }
 
@@ -239,6 +277,11 @@ impl Gcl {
             lp.push(log_pi.narrow(0, start, len).sum(Kind::Float));
             ld.push(log_demo.narrow(0, start, len).sum(Kind::Float));
             let (mono, lcr) = trajectory_regularizers(&traj);
+            if span.terminated {
+                // One absorbing step closes a terminated trajectory.
+                c.pop();
+                c.push(traj.sum(Kind::Float) + self.absorbing_cost(1, data.obs.device()).squeeze());
+            }
             reg.push(mono * self.config.monotonic_coef + lcr * self.config.lcr_coef);
         }
         (Tensor::stack(&c, 0), Tensor::stack(&lp, 0), Tensor::stack(&ld, 0), Tensor::stack(&reg, 0).sum(Kind::Float))
@@ -289,7 +332,11 @@ impl RewardLearner for Gcl {
             let cp = self.cost(&samples.obs.index_select(0, &p), &samples.actions.index_select(0, &p));
             ce.lt_tensor(&cp).to_kind(Kind::Float).mean(Kind::Float).double_value(&[])
         });
-        let rewards = tch::no_grad(|| to_vec(&-self.cost(&samples.obs, &samples.actions)));
+        let gamma = self.config.gamma;
+        let rewards = tch::no_grad(|| {
+            let absorbing = self.absorbing_cost(1, samples.obs.device()) * (gamma / (1.0 - gamma));
+            to_vec(&(-self.cost(&samples.obs, &samples.actions) - &samples.dones * absorbing))
+        });
         if let Some(i) = rewards.iter().position(|r| !r.is_finite()) {
             return Err(format!("gcl cost diverged at step {i} ({})", rewards[i]));
         }
