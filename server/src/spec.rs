@@ -8,6 +8,7 @@ use crate::algo::airl::AirlConfig;
 use crate::algo::bc::BcConfig;
 use crate::algo::gail::GailConfig;
 use crate::algo::gcl::{GclConfig, ImportanceWeights};
+use crate::algo::maxent::MaxEntConfig;
 use crate::algo::ppo::PpoConfig;
 use crate::algo::reinforce::ReinforceConfig;
 use crate::algo::trpo::TrpoConfig;
@@ -42,6 +43,8 @@ pub enum AlgoKind {
     Gcl,
     /// Behavioural cloning alone: no rollouts but the evaluations.
     Bc,
+    /// MaxEnt IRL with known dynamics (GridWorld-v0), on the server alone.
+    Maxent,
 }
 
 impl AlgoKind {
@@ -52,6 +55,7 @@ impl AlgoKind {
             AlgoKind::Airl => "airl",
             AlgoKind::Gcl => "gcl",
             AlgoKind::Bc => "bc",
+            AlgoKind::Maxent => "maxent",
         }
     }
 
@@ -97,6 +101,8 @@ pub struct JobSpec {
     pub airl: AirlConfig,
     #[serde(default)]
     pub gcl: GclConfig,
+    #[serde(default)]
+    pub maxent: MaxEntConfig,
     #[serde(default)]
     pub bc: BcConfig,
     /// Where the demonstrations come from (algorithms that learn from them).
@@ -278,6 +284,10 @@ impl JobSpec {
         self.gail.validate().map_err(|(f, m)| SpecError::new(f, m))?;
         self.airl.validate().map_err(|(f, m)| SpecError::new(f, m))?;
         self.gcl.validate().map_err(|(f, m)| SpecError::new(f, m))?;
+        self.maxent.validate().map_err(|(f, m)| SpecError::new(f, m))?;
+        if self.algo == AlgoKind::Maxent && self.env.id != "GridWorld-v0" {
+            return Err(SpecError::new("env.id", "maxent needs known tabular dynamics: use GridWorld-v0"));
+        }
         if self.algo == AlgoKind::Gcl && self.gcl.importance == ImportanceWeights::Trajectory && self.rollout.episodes_per_env.is_none() {
             return Err(SpecError::new("gcl.importance", "trajectory weights need whole episodes: set rollout.episodes_per_env"));
         }

@@ -77,6 +77,10 @@ pub struct Summary {
     pub final_normalized_return: Option<f64>,
     pub target_reached_env_steps: Option<u64>,
     pub target_reached_train_seconds: Option<f64>,
+    /// Pearson correlation of the learned reward with the true one, where
+    /// it is measured.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub learned_reward_correlation: Option<f64>,
 }
 
 /// Network initialization draws from torch's process-wide generator; jobs
@@ -119,6 +123,9 @@ struct Trainer<'a> {
 
 pub fn run(ctx: &JobContext) -> Result<Summary, TrainError> {
     let spec = &ctx.spec;
+    if spec.algo == AlgoKind::Maxent {
+        return run_maxent(ctx);
+    }
     let device = Device::Cpu;
     let env = irl_core::envs::make(&spec.env.id, &spec.env.options).map_err(|e| TrainError::Failed(e.to_string()))?;
     let obs_dim = env.observation_space().flat_dim();
@@ -152,7 +159,7 @@ pub fn run(ctx: &JobContext) -> Result<Summary, TrainError> {
             AlgoKind::Gcl => Some(Box::new(
                 Gcl::new(spec.gcl.clone(), reward_vs, obs_dim, &action_space, reward_seed).map_err(|e| fail("cost network", e))?,
             )),
-            AlgoKind::Ppo | AlgoKind::Bc => None,
+            AlgoKind::Ppo | AlgoKind::Bc | AlgoKind::Maxent => None,
         };
         (policy_vs, policy, value_vs, value, reward_learner)
     };
@@ -292,6 +299,7 @@ pub fn run(ctx: &JobContext) -> Result<Summary, TrainError> {
         final_normalized_return: normalize(mean),
         target_reached_env_steps: reached.then_some(p.target_reached_env_steps),
         target_reached_train_seconds: reached.then_some(p.target_reached_train_seconds),
+        learned_reward_correlation: None,
     };
     (ctx.report)(&t.progress);
 
@@ -309,6 +317,55 @@ pub fn run(ctx: &JobContext) -> Result<Summary, TrainError> {
     let json = serde_json::to_string_pretty(&summary).expect("summary serializes");
     irl_core::write_atomically(&ctx.dir.join("summary.json"), json.as_bytes()).map_err(|e| fail("summary.json", e))?;
     info!(job_id = %ctx.id, final_return = mean, normalized = ?summary.final_normalized_return, "training done");
+    Ok(summary)
+}
+
+/// MaxEnt IRL on GridWorld-v0: exact dynamic programming on the server, no
+/// rollouts. Writes reward.json (learned and true reward per cell) besides
+/// the usual summary.
+fn run_maxent(ctx: &JobContext) -> Result<Summary, TrainError> {
+    let spec = &ctx.spec;
+    let started = Instant::now();
+    let grid = irl_core::envs::gridworld_grid(&spec.env.options).map_err(|e| TrainError::Failed(e.to_string()))?;
+    let horizon = spec.env.options.get("max_episode_steps").and_then(|v| v.as_u64()).unwrap_or(irl_core::envs::gridworld::MAX_EPISODE_STEPS as u64) as usize;
+    let result = crate::algo::maxent::run(&spec.maxent, &grid.transitions(), &grid.true_reward(), horizon, spec.seed);
+    let normalized = (result.learned_policy_return - result.random_return) / (result.expert_return - result.random_return).abs().max(1e-9);
+    let seconds = started.elapsed().as_secs_f64();
+    let progress = pb::Progress {
+        iteration: spec.maxent.iterations as u64,
+        max_iterations: spec.maxent.iterations as u64,
+        has_eval: true,
+        eval_return_mean: result.learned_policy_return,
+        normalized_return: normalized,
+        expert_return: result.expert_return,
+        random_return: result.random_return,
+        wall_seconds: seconds,
+        train_seconds: seconds,
+        ..Default::default()
+    };
+    (ctx.report)(&progress);
+    let summary = Summary {
+        job_id: ctx.id.clone(),
+        algo: spec.algo.name().into(),
+        env_id: spec.env.id.clone(),
+        iterations: spec.maxent.iterations as u64,
+        env_steps: 0,
+        wall_seconds: seconds,
+        train_seconds: seconds,
+        expert_return: Some(result.expert_return),
+        random_return: result.random_return,
+        final_return_mean: result.learned_policy_return,
+        final_return_std: 0.0,
+        final_normalized_return: Some(normalized),
+        target_reached_env_steps: None,
+        target_reached_train_seconds: None,
+        learned_reward_correlation: Some(result.correlation),
+    };
+    let reward = serde_json::to_string_pretty(&result).expect("serializes");
+    irl_core::write_atomically(&ctx.dir.join("reward.json"), reward.as_bytes()).map_err(|e| fail("reward.json", e))?;
+    let json = serde_json::to_string_pretty(&summary).expect("summary serializes");
+    irl_core::write_atomically(&ctx.dir.join("summary.json"), json.as_bytes()).map_err(|e| fail("summary.json", e))?;
+    info!(job_id = %ctx.id, correlation = result.correlation, normalized, "maxent done");
     Ok(summary)
 }
 

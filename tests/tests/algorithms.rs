@@ -88,3 +88,16 @@ fn bc_airl_and_gcl_imitate_cartpole_to_90_percent() {
         }
     }
 }
+
+#[test]
+fn maxent_irl_recovers_the_gridworld_reward() {
+    for seed in 0..3 {
+        let job = format!("algo = \"maxent\"\nseed = {seed}\n[env]\nid = \"GridWorld-v0\"\nsize = 5\nslip = 0.1\n");
+        let summary = summary_of(&job, "maxent");
+        let correlation = summary["learned_reward_correlation"].as_f64().unwrap();
+        let normalized = summary["final_normalized_return"].as_f64().unwrap();
+        eprintln!("maxent seed {seed}: correlation {correlation}, normalized return {normalized}");
+        assert!(correlation >= 0.95, "seed {seed}: {summary}");
+        assert!(normalized >= 0.9, "seed {seed}: {summary}");
+    }
+}

@@ -2,6 +2,7 @@
 //! and keyword options (the `[env]` table of a job file).
 
 pub mod cartpole;
+pub mod gridworld;
 pub mod lunar_lander;
 pub mod pendulum;
 
@@ -21,7 +22,7 @@ pub struct EnvInfo {
     pub options: &'static [&'static str],
 }
 
-const IDS: &[&str] = &["CartPole-v1", "Pendulum-v1", "LunarLander-v3"];
+const IDS: &[&str] = &["CartPole-v1", "Pendulum-v1", "LunarLander-v3", "GridWorld-v0"];
 
 /// Every registered environment, as made with default options.
 pub fn list() -> Vec<EnvInfo> {
@@ -44,6 +45,7 @@ fn options_of(id: &str) -> &'static [&'static str] {
         "CartPole-v1" => &["sutton_barto_reward"],
         "Pendulum-v1" => &["g"],
         "LunarLander-v3" => &["continuous", "gravity", "enable_wind", "wind_power", "turbulence_power"],
+        "GridWorld-v0" => &["size", "slip"],
         _ => &[],
     }
 }
@@ -87,8 +89,27 @@ pub fn make(id: &str, options: &Map<String, Value>) -> Result<Box<dyn Env>, EnvE
             let steps = opts.max_steps(lunar_lander::MAX_EPISODE_STEPS)?;
             Ok(Box::new(TimeLimit::new(lunar_lander::LunarLander::new(options), steps)))
         }
+        "GridWorld-v0" => {
+            let grid = gridworld_grid(options)?;
+            let steps = opts.max_steps(gridworld::MAX_EPISODE_STEPS)?;
+            Ok(Box::new(TimeLimit::new(gridworld::GridWorld::new(grid), steps)))
+        }
         _ => unreachable!("id checked against IDS above"),
     }
+}
+
+/// GridWorld-v0's layout from its options (MaxEnt IRL needs it besides the env).
+pub fn gridworld_grid(options: &Map<String, Value>) -> Result<gridworld::Grid, EnvError> {
+    let mut opts = Options { env: "GridWorld-v0", map: options };
+    let size = opts.number("size", gridworld::DEFAULT_SIZE as f64)?;
+    if !(size.fract() == 0.0 && (2.0..=30.0).contains(&size)) {
+        return Err(opts.bad("size", format!("must be an integer from 2 to 30, got {size}")));
+    }
+    let slip = opts.number("slip", gridworld::DEFAULT_SLIP)?;
+    if !(0.0..=1.0).contains(&slip) {
+        return Err(opts.bad("slip", format!("must be in [0, 1], got {slip}")));
+    }
+    Ok(gridworld::Grid { size: size as usize, slip })
 }
 
 struct Options<'a> {

@@ -15,7 +15,8 @@
 //! - [`airl`]: adversarial inverse RL, a discriminator shaped as
 //!   f = g(s) + γ h(s') - h(s) against the policy's own log-probabilities.
 //!
-//! And [`bc`], behavioural cloning, alone or as a warm start.
+//! And [`bc`], behavioural cloning, alone or as a warm start; [`maxent`],
+//! MaxEnt IRL with known dynamics on a tabular MDP, solved exactly.
 //!
 //! They work on a [`Batch`]: the segments of one iteration's rollouts laid
 //! out as tensors.
@@ -25,6 +26,7 @@ pub mod airl;
 pub mod bc;
 pub mod gail;
 pub mod gcl;
+pub mod maxent;
 pub mod ppo;
 pub mod reinforce;
 pub mod trpo;
