@@ -279,8 +279,16 @@ pub fn run(ctx: &JobContext) -> Result<Summary, TrainError> {
     }
 
     // Final evaluation on seeds never seen in training or evaluation.
-    let final_returns = t.evaluate(spec.eval.final_episodes, mix_seed(&[spec.seed, 6]), false)?;
+    let final_segments = t.evaluate_segments(spec.eval.final_episodes, mix_seed(&[spec.seed, 6]), false)?;
+    let final_returns: Vec<f64> = final_segments.iter().map(Segment::env_return).collect();
     let (mean, std) = mean_std(&final_returns);
+    // The learned reward against the true one, on transitions no update saw.
+    let learned_reward_correlation = reward_learner.as_ref().map(|learner| {
+        let held_out = Batch::from_segments(&final_segments, obs_dim, &action_space, device);
+        let learned: Vec<f64> = learner.learned_reward(&held_out).into_iter().map(f64::from).collect();
+        let truth: Vec<f64> = held_out.env_rewards.iter().map(|r| *r as f64).collect();
+        crate::algo::maxent::pearson(&learned, &truth)
+    });
     t.tick();
     let p = &t.progress;
     let reached = p.target_reached_env_steps > 0;
@@ -299,7 +307,7 @@ pub fn run(ctx: &JobContext) -> Result<Summary, TrainError> {
         final_normalized_return: normalize(mean),
         target_reached_env_steps: reached.then_some(p.target_reached_env_steps),
         target_reached_train_seconds: reached.then_some(p.target_reached_train_seconds),
-        learned_reward_correlation: None,
+        learned_reward_correlation: learned_reward_correlation.filter(|c| c.is_finite()),
     };
     (ctx.report)(&t.progress);
 
@@ -412,6 +420,11 @@ impl Trainer<'_> {
     /// Returns of `episodes` whole episodes under the current policy (or the
     /// random one), episode k seeded with `seed + k`.
     fn evaluate(&mut self, episodes: u32, seed: u64, random_policy: bool) -> Result<Vec<f64>, TrainError> {
+        Ok(self.evaluate_segments(episodes, seed, random_policy)?.iter().map(Segment::env_return).collect())
+    }
+
+    /// The whole episodes of an evaluation.
+    fn evaluate_segments(&mut self, episodes: u32, seed: u64, random_policy: bool) -> Result<Vec<Segment>, TrainError> {
         let started = Instant::now();
         let weights = self.publish()?;
         let per_task = self.spec.rollout.envs_per_task.max(1);
@@ -424,7 +437,7 @@ impl Trainer<'_> {
         }
         let results = self.ctx.runtime.block_on(self.ctx.hub.run_tasks(tasks, weights, self.shape.clone(), &self.ctx.cancel))?;
         self.eval_time += started.elapsed();
-        Ok(results.iter().flat_map(|r| r.segments.iter().map(Segment::env_return)).collect())
+        Ok(results.into_iter().flat_map(|r| r.segments).collect())
     }
 
     fn train_seconds(&self) -> f64 {

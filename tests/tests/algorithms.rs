@@ -101,3 +101,53 @@ fn maxent_irl_recovers_the_gridworld_reward() {
         assert!(normalized >= 0.9, "seed {seed}: {summary}");
     }
 }
+
+#[test]
+fn gail_imitates_pendulum_to_90_percent() {
+    // Continuous actions: a Gaussian policy, PPO with γ = 0.9 as the usual
+    // Pendulum settings; the expert (PPO, stopped at -200) records 10 demos.
+    let tmp = TempDir::new("gail-pendulum");
+    let demos = tmp.path().join("demos.safetensors");
+    let job = format!(
+        r#"
+algo = "gail"
+seed = 1
+[env]
+id = "Pendulum-v1"
+[demos]
+path = "{demos}"
+[rollout]
+num_envs = 8
+steps_per_env = 256
+envs_per_task = 4
+[train]
+max_iterations = 250
+stop_at_normalized_return = 0.95
+[eval]
+episodes = 10
+[ppo]
+learning_rate = 0.001
+gamma = 0.9
+gae_lambda = 0.95
+minibatch_size = 256
+[gail]
+learning_rate = 0.0003
+[expert]
+episodes = 10
+min_return = -250
+[expert.train]
+max_iterations = 200
+stop_at_return = -200
+[expert.ppo]
+learning_rate = 0.001
+gamma = 0.9
+gae_lambda = 0.95
+minibatch_size = 256
+"#,
+        demos = demos.display()
+    );
+    let summary = summary_of(&job, "gail-pendulum");
+    let normalized = summary["final_normalized_return"].as_f64().unwrap();
+    eprintln!("gail pendulum: normalized {normalized} (return {}) after {} env steps; reward correlation {}", summary["final_return_mean"], summary["env_steps"], summary["learned_reward_correlation"]);
+    assert!(normalized >= 0.9, "{summary}");
+}

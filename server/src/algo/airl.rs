@@ -173,6 +173,10 @@ impl RewardLearner for Airl {
         Ok((rewards, stats))
     }
 
+    fn learned_reward(&self, batch: &Batch) -> Vec<f32> {
+        tch::no_grad(|| to_vec(&self.reward(&batch.obs, &batch.actions)))
+    }
+
     fn save(&self) -> Result<Vec<u8>, String> {
         let mut meta = std::collections::HashMap::new();
         meta.insert("format".to_string(), "irl-airl-reward/1".to_string());

@@ -149,6 +149,10 @@ impl RewardLearner for Gail {
         Ok((rewards, stats))
     }
 
+    fn learned_reward(&self, batch: &Batch) -> Vec<f32> {
+        tch::no_grad(|| to_vec(&reward_from_logits(&self.discriminator.logits(&batch.obs, &batch.actions), self.config.reward)))
+    }
+
     fn save(&self) -> Result<Vec<u8>, String> {
         let mut meta = std::collections::HashMap::new();
         meta.insert("format".to_string(), "irl-gail-discriminator/1".to_string());

@@ -116,14 +116,18 @@ pub fn state_visitation(mdp: &Mdp, policies: &[Vec<Vec<f64>>]) -> Vec<f64> {
     total
 }
 
-/// Pearson correlation of two equally long series.
+/// Pearson correlation of two equally long series; NaN when either is
+/// constant (CartPole's true reward, for one), where it is undefined.
 pub fn pearson(x: &[f64], y: &[f64]) -> f64 {
     let n = x.len() as f64;
     let (mx, my) = (x.iter().sum::<f64>() / n, y.iter().sum::<f64>() / n);
     let cov: f64 = x.iter().zip(y).map(|(a, b)| (a - mx) * (b - my)).sum();
     let vx: f64 = x.iter().map(|a| (a - mx).powi(2)).sum();
     let vy: f64 = y.iter().map(|b| (b - my).powi(2)).sum();
-    cov / (vx * vy).sqrt().max(1e-300)
+    if vx == 0.0 || vy == 0.0 {
+        return f64::NAN;
+    }
+    cov / (vx * vy).sqrt()
 }
 
 /// What a MaxEnt run recovered.
@@ -237,5 +241,6 @@ mod tests {
     fn pearson_of_affine_copies_is_one() {
         assert!((pearson(&[1.0, 2.0, 4.0], &[3.0, 5.0, 9.0]) - 1.0).abs() < 1e-12);
         assert!((pearson(&[1.0, 2.0, 4.0], &[-1.0, -2.0, -4.0]) + 1.0).abs() < 1e-12);
+        assert!(pearson(&[1.0, 2.0], &[1.0, 1.0]).is_nan());
     }
 }

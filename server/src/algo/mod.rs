@@ -51,6 +51,10 @@ pub trait RewardLearner: Send {
     fn update(&mut self, expert: &Batch, samples: &Batch, policy: &PolicyNet) -> Result<(Vec<f32>, RewardStats), String>;
     /// reward.safetensors: the weights, with a "format" metadata entry.
     fn save(&self) -> Result<Vec<u8>, String>;
+    /// The learned reward of every step of `batch`, as the algorithm defines
+    /// it (GAIL: its reward of D; AIRL: g; GCL: -c), for comparison with the
+    /// true reward.
+    fn learned_reward(&self, batch: &Batch) -> Vec<f32>;
 }
 
 /// Which policy optimizer a job uses (`optimizer = "..."` in a job file).
