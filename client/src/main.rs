@@ -3,6 +3,7 @@
 mod demos;
 mod embedded;
 mod envtools;
+mod plot;
 mod runfile;
 
 use std::path::{Path, PathBuf};
@@ -103,6 +104,42 @@ enum Command {
     /// Environments.
     #[command(subcommand)]
     Env(EnvCommand),
+    /// PNG figures of a job: learning curves, the learned reward.
+    #[command(subcommand)]
+    Plot(PlotCommand),
+}
+
+#[derive(Subcommand, Debug)]
+enum PlotCommand {
+    /// True return per evaluation (with the expert's and the random policy's)
+    /// and the reward model's loss, against iterations.
+    Curves {
+        /// An exported job directory (`irl export`, `irl run --out`), or a job id on the server.
+        job: String,
+        #[arg(long, default_value = "curves.png")]
+        out: PathBuf,
+        #[command(flatten)]
+        server: ServerArg,
+    },
+    /// Heatmap of the learned reward over two input dimensions, the others
+    /// held fixed, beside the true reward where the environment defines it.
+    Reward {
+        /// An exported job directory, or a job id on the server.
+        job: String,
+        /// Horizontal dimension: s<i> (observation) or a<i> (action).
+        #[arg(long)]
+        x: String,
+        /// Vertical dimension.
+        #[arg(long)]
+        y: String,
+        /// Value of another dimension, DIM=VALUE (default 0); repeatable.
+        #[arg(long, value_name = "DIM=VALUE")]
+        fix: Vec<String>,
+        #[arg(long, default_value = "reward.png")]
+        out: PathBuf,
+        #[command(flatten)]
+        server: ServerArg,
+    },
 }
 
 #[derive(Subcommand, Debug)]
@@ -265,6 +302,27 @@ async fn dispatch(command: Command) -> anyhow::Result<()> {
                 options.insert("continuous".into(), true.into());
             }
             envtools::heuristic(&env, &options, episodes, seed, per_episode)
+        }
+        Command::Plot(command) => {
+            let (job, server, out) = match &command {
+                PlotCommand::Curves { job, server, out } | PlotCommand::Reward { job, server, out, .. } => (job.clone(), server, out.clone()),
+            };
+            // A directory is plotted as it is; anything else is a job id to export first.
+            let local = PathBuf::from(&job);
+            let dir = if local.is_dir() {
+                local
+            } else {
+                let mut client = connect(&server.server).await?;
+                let dir = std::env::temp_dir().join(format!("irl-plot-{job}-{}", std::process::id()));
+                export(&mut client, &job, &dir).await?;
+                dir
+            };
+            match &command {
+                PlotCommand::Curves { .. } => plot::curves(&dir, &out)?,
+                PlotCommand::Reward { x, y, fix, .. } => plot::reward(&dir, x, y, fix, &out)?,
+            }
+            println!("{}", out.display());
+            Ok(())
         }
         Command::Env(EnvCommand::List) => {
             println!("{:<16} {:<14} {:<12} {:>10}  OPTIONS", "ID", "OBSERVATION", "ACTION", "TIME LIMIT");

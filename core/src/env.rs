@@ -49,6 +49,13 @@ pub trait Env: Send {
     fn max_episode_steps(&self) -> Option<u32> {
         None
     }
+    /// The true reward as a function of (observation, action), for
+    /// environments where it is one (Pendulum, GridWorld, CartPole): what
+    /// learned rewards are drawn beside. None where the reward depends on
+    /// more than that (LunarLander's shaping depends on the previous step).
+    fn reward_function(&self, _obs: &[f32], _action: &[f32]) -> Option<f64> {
+        None
+    }
 }
 
 /// gymnasium's TimeLimit wrapper: sets `truncated` once `max_steps` steps
@@ -90,5 +97,8 @@ impl<E: Env> Env for TimeLimit<E> {
     }
     fn max_episode_steps(&self) -> Option<u32> {
         Some(self.max_steps)
+    }
+    fn reward_function(&self, obs: &[f32], action: &[f32]) -> Option<f64> {
+        self.inner.reward_function(obs, action)
     }
 }

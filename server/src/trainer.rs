@@ -18,11 +18,8 @@ use tch::{nn, Device};
 use tokio_util::sync::CancellationToken;
 use tracing::info;
 
-use crate::algo::airl::Airl;
 use crate::algo::bc;
-use crate::algo::gail::Gail;
-use crate::algo::gcl::Gcl;
-use crate::algo::{build_optimizer, Batch, RewardLearner};
+use crate::algo::{build_optimizer, build_reward_learner, Batch};
 use crate::hub::{Hub, RunError, TaskShape};
 use crate::spec::{AlgoKind, JobSpec};
 
@@ -147,20 +144,8 @@ pub fn run(ctx: &JobContext) -> Result<Summary, TrainError> {
         let policy = PolicyNet::new(&policy_vs.root(), &arch);
         let value_vs = nn::VarStore::new(device);
         let value = ValueNet::new(&value_vs.root(), obs_dim, &spec.policy.value_hidden, spec.policy.activation);
-        let reward_seed = mix_seed(&[spec.seed, 2]);
-        let reward_vs = nn::VarStore::new(device);
-        let reward_learner: Option<Box<dyn RewardLearner>> = match spec.algo {
-            AlgoKind::Gail => Some(Box::new(
-                Gail::new(spec.gail.clone(), reward_vs, obs_dim, &action_space, reward_seed).map_err(|e| fail("discriminator", e))?,
-            )),
-            AlgoKind::Airl => Some(Box::new(
-                Airl::new(spec.airl.clone(), reward_vs, obs_dim, &action_space, reward_seed).map_err(|e| fail("discriminator", e))?,
-            )),
-            AlgoKind::Gcl => Some(Box::new(
-                Gcl::new(spec.gcl.clone(), reward_vs, obs_dim, &action_space, reward_seed).map_err(|e| fail("cost network", e))?,
-            )),
-            AlgoKind::Ppo | AlgoKind::Bc | AlgoKind::Maxent => None,
-        };
+        let reward_learner =
+            build_reward_learner(spec, obs_dim, &action_space, device, mix_seed(&[spec.seed, 2])).map_err(|e| fail("reward network", e))?;
         (policy_vs, policy, value_vs, value, reward_learner)
     };
     let mut optimizer = build_optimizer(spec, &policy_vs, &value_vs, mix_seed(&[spec.seed, 1])).map_err(|e| fail("optimizer", e))?;

@@ -5,11 +5,23 @@
 use irl_tests::*;
 
 fn summary_of(job_toml: &str, tag: &str) -> serde_json::Value {
+    run_job(job_toml, tag).1
+}
+
+/// Runs a job with `irl run`; returns its directory (artifacts in `out/`) and summary.
+fn run_job(job_toml: &str, tag: &str) -> (TempDir, serde_json::Value) {
     let tmp = TempDir::new(tag);
     let job = write(tmp.path(), "job.toml", job_toml);
     let out = tmp.path().join("out");
     ok(irl(&["run", job.to_str().unwrap(), "--out", out.to_str().unwrap()]), tag);
-    serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap()
+    let summary = serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    (tmp, summary)
+}
+
+/// A PNG of at least `min_bytes`, as a person would open it.
+fn assert_png(path: &std::path::Path, min_bytes: usize) {
+    let bytes = std::fs::read(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    assert!(bytes.starts_with(b"\x89PNG\r\n\x1a\n") && bytes.len() >= min_bytes, "{}: {} bytes", path.display(), bytes.len());
 }
 
 #[test]
@@ -146,8 +158,19 @@ minibatch_size = 256
 "#,
         demos = demos.display()
     );
-    let summary = summary_of(&job, "gail-pendulum");
+    let (tmp, summary) = run_job(&job, "gail-pendulum");
     let normalized = summary["final_normalized_return"].as_f64().unwrap();
+    // The figures people look at: learning curves, and the learned reward
+    // over sin θ and θ̇ (cos θ fixed at 1) beside the true one.
+    let out = tmp.path().join("out");
+    let curves = tmp.path().join("curves.png");
+    ok(irl(&["plot", "curves", out.to_str().unwrap(), "--out", curves.to_str().unwrap()]), "plot curves");
+    assert_png(&curves, 10_000);
+    let reward = tmp.path().join("reward.png");
+    ok(irl(&["plot", "reward", out.to_str().unwrap(), "--x", "s1", "--y", "s2", "--fix", "s0=1", "--out", reward.to_str().unwrap()]), "plot reward");
+    assert_png(&reward, 10_000);
+    let stderr = fails(irl(&["plot", "reward", out.to_str().unwrap(), "--x", "s7", "--y", "s2"]), "bad dim");
+    assert!(stderr.contains("--x s7") && !stderr.contains("panicked"), "{stderr}");
     eprintln!("gail pendulum: normalized {normalized} (return {}) after {} env steps; reward correlation {}", summary["final_return_mean"], summary["env_steps"], summary["learned_reward_correlation"]);
     assert!(normalized >= 0.9, "{summary}");
 }

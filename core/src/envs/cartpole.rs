@@ -89,6 +89,11 @@ impl Env for CartPole {
         self.write_obs(obs);
     }
 
+    fn reward_function(&self, _obs: &[f32], _action: &[f32]) -> Option<f64> {
+        // 1 on every step (the Sutton-Barto variant depends on termination).
+        (!self.sutton_barto_reward).then_some(1.0)
+    }
+
     fn step(&mut self, action: &[f32], obs: &mut [f32]) -> Result<StepOutcome, EnvError> {
         self.action_space
             .check_action(action)

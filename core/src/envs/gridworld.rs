@@ -131,6 +131,11 @@ impl Env for GridWorld {
         self.write_obs(obs);
     }
 
+    fn reward_function(&self, obs: &[f32], _action: &[f32]) -> Option<f64> {
+        let cell = obs.iter().enumerate().max_by(|a, b| a.1.total_cmp(b.1)).map(|(i, _)| i)?;
+        self.reward.get(cell).copied()
+    }
+
     fn step(&mut self, action: &[f32], obs: &mut [f32]) -> Result<StepOutcome, EnvError> {
         self.action_space
             .check_action(action)

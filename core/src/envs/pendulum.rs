@@ -76,6 +76,13 @@ impl Env for Pendulum {
         self.write_obs(obs);
     }
 
+    fn reward_function(&self, obs: &[f32], action: &[f32]) -> Option<f64> {
+        // The observation gives θ back through atan2, already in [-π, π].
+        let theta = (obs[1] as f64).atan2(obs[0] as f64);
+        let u = action[0].clamp(-MAX_TORQUE, MAX_TORQUE);
+        Some(-(theta * theta + 0.1 * (obs[2] as f64).powi(2) + (0.001f32 * (u * u)) as f64))
+    }
+
     fn step(&mut self, action: &[f32], obs: &mut [f32]) -> Result<StepOutcome, EnvError> {
         self.action_space
             .check_action(action)

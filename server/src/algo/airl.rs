@@ -177,6 +177,10 @@ impl RewardLearner for Airl {
         tch::no_grad(|| to_vec(&self.reward(&batch.obs, &batch.actions)))
     }
 
+    fn load(&mut self, bytes: &[u8]) -> Result<(), String> {
+        nets::load_vars(&mut self.vs, bytes).map_err(|e| e.to_string())
+    }
+
     fn save(&self) -> Result<Vec<u8>, String> {
         let mut meta = std::collections::HashMap::new();
         meta.insert("format".to_string(), "irl-airl-reward/1".to_string());

@@ -153,6 +153,10 @@ impl RewardLearner for Gail {
         tch::no_grad(|| to_vec(&reward_from_logits(&self.discriminator.logits(&batch.obs, &batch.actions), self.config.reward)))
     }
 
+    fn load(&mut self, bytes: &[u8]) -> Result<(), String> {
+        nets::load_vars(&mut self.vs, bytes).map_err(|e| e.to_string())
+    }
+
     fn save(&self) -> Result<Vec<u8>, String> {
         let mut meta = std::collections::HashMap::new();
         meta.insert("format".to_string(), "irl-gail-discriminator/1".to_string());

@@ -347,6 +347,10 @@ impl RewardLearner for Gcl {
         tch::no_grad(|| to_vec(&-self.cost(&batch.obs, &batch.actions)))
     }
 
+    fn load(&mut self, bytes: &[u8]) -> Result<(), String> {
+        nets::load_vars(&mut self.vs, bytes).map_err(|e| e.to_string())
+    }
+
     fn save(&self) -> Result<Vec<u8>, String> {
         let mut meta = std::collections::HashMap::new();
         meta.insert("format".to_string(), "irl-gcl-cost/1".to_string());

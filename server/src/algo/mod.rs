@@ -51,10 +51,31 @@ pub trait RewardLearner: Send {
     fn update(&mut self, expert: &Batch, samples: &Batch, policy: &PolicyNet) -> Result<(Vec<f32>, RewardStats), String>;
     /// reward.safetensors: the weights, with a "format" metadata entry.
     fn save(&self) -> Result<Vec<u8>, String>;
+    /// Loads weights written by `save` (shapes must match the job's).
+    fn load(&mut self, bytes: &[u8]) -> Result<(), String>;
     /// The learned reward of every step of `batch`, as the algorithm defines
     /// it (GAIL: its reward of D; AIRL: g; GCL: -c), for comparison with the
     /// true reward.
     fn learned_reward(&self, batch: &Batch) -> Vec<f32>;
+}
+
+/// The job's learned reward, if its algorithm learns one (GAIL, AIRL, GCL),
+/// with freshly initialized networks.
+pub fn build_reward_learner(
+    spec: &crate::spec::JobSpec,
+    obs_dim: usize,
+    action_space: &Space,
+    device: Device,
+    seed: u64,
+) -> Result<Option<Box<dyn RewardLearner>>, tch::TchError> {
+    use crate::spec::AlgoKind;
+    let vs = nn::VarStore::new(device);
+    Ok(match spec.algo {
+        AlgoKind::Gail => Some(Box::new(gail::Gail::new(spec.gail.clone(), vs, obs_dim, action_space, seed)?)),
+        AlgoKind::Airl => Some(Box::new(airl::Airl::new(spec.airl.clone(), vs, obs_dim, action_space, seed)?)),
+        AlgoKind::Gcl => Some(Box::new(gcl::Gcl::new(spec.gcl.clone(), vs, obs_dim, action_space, seed)?)),
+        AlgoKind::Ppo | AlgoKind::Bc | AlgoKind::Maxent => None,
+    })
 }
 
 /// Which policy optimizer a job uses (`optimizer = "..."` in a job file).

@@ -1,0 +1,245 @@
+//! `irl plot curves` and `irl plot reward`: PNG figures of an exported job
+//! (the directory `irl export` or `irl run --out` writes).
+
+use std::path::Path;
+
+use anyhow::{anyhow, bail, Context};
+use irl_core::{Segment, Space};
+use irl_server::algo::{build_reward_learner, Batch};
+use irl_server::spec::JobSpec;
+use plotters::prelude::*;
+use plotters::style::colors::colormaps::ViridisRGB;
+
+/// Text goes through the DejaVu font compiled into the binary: no system
+/// fonts needed.
+fn register_fonts() {
+    static ONCE: std::sync::Once = std::sync::Once::new();
+    ONCE.call_once(|| {
+        let _ = plotters::style::register_font("sans-serif", FontStyle::Normal, dejavu::sans::regular());
+        let _ = plotters::style::register_font("sans-serif", FontStyle::Bold, dejavu::sans::bold());
+    });
+}
+
+fn plot_error(e: impl std::fmt::Display) -> anyhow::Error {
+    anyhow!("drawing the plot: {e}")
+}
+
+/// metrics.csv as columns by name.
+struct Metrics {
+    header: Vec<String>,
+    rows: Vec<Vec<Option<f64>>>,
+}
+
+impl Metrics {
+    fn read(path: &Path) -> anyhow::Result<Self> {
+        let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+        let mut lines = text.lines();
+        let header: Vec<String> = lines.next().ok_or_else(|| anyhow!("{}: empty", path.display()))?.split(',').map(String::from).collect();
+        let rows = lines.map(|l| l.split(',').map(|v| v.parse::<f64>().ok()).collect()).collect();
+        Ok(Self { header, rows })
+    }
+
+    /// (iteration, value) pairs of a column, skipping empty cells.
+    fn series(&self, name: &str) -> Vec<(f64, f64)> {
+        let Some(col) = self.header.iter().position(|h| h == name) else { return vec![] };
+        self.rows
+            .iter()
+            .filter_map(|r| Some((r.first().copied().flatten()?, r.get(col).copied().flatten()?)))
+            .filter(|(_, v)| v.is_finite())
+            .collect()
+    }
+}
+
+fn bounds(points: &[(f64, f64)], extra: &[f64]) -> (f64, f64) {
+    let values = points.iter().map(|p| p.1).chain(extra.iter().copied());
+    let (lo, hi) = values.fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| (lo.min(v), hi.max(v)));
+    if !lo.is_finite() {
+        return (0.0, 1.0);
+    }
+    let pad = ((hi - lo) * 0.05).max(1e-6);
+    (lo - pad, hi + pad)
+}
+
+/// Learning curves: the true return of every evaluation (with the expert's
+/// and the random policy's as reference lines), and the reward model's loss.
+pub fn curves(dir: &Path, out: &Path) -> anyhow::Result<()> {
+    register_fonts();
+    let metrics = Metrics::read(&dir.join("metrics.csv"))?;
+    let summary: serde_json::Value = std::fs::read_to_string(dir.join("summary.json"))
+        .ok()
+        .and_then(|t| serde_json::from_str(&t).ok())
+        .unwrap_or_default();
+    let returns = metrics.series("eval_return_mean");
+    if returns.is_empty() {
+        bail!("{}: no evaluations to plot", dir.join("metrics.csv").display());
+    }
+    let title = format!("{} on {}", summary["algo"].as_str().unwrap_or("job"), summary["env_id"].as_str().unwrap_or("?"));
+    let expert = summary["expert_return"].as_f64();
+    let random = summary["random_return"].as_f64();
+    let last = metrics.rows.len().max(2) as f64;
+
+    let root = BitMapBackend::new(out, (1000, 800)).into_drawing_area();
+    root.fill(&WHITE).map_err(plot_error)?;
+    let root = root.titled(&title, ("sans-serif", 26)).map_err(plot_error)?;
+    let (top, bottom) = root.split_vertically(480);
+
+    let refs: Vec<f64> = expert.into_iter().chain(random).collect();
+    let (lo, hi) = bounds(&returns, &refs);
+    let mut chart = ChartBuilder::on(&top)
+        .margin(15)
+        .x_label_area_size(40)
+        .y_label_area_size(70)
+        .build_cartesian_2d(1f64..last, lo..hi)
+        .map_err(plot_error)?;
+    chart.configure_mesh().x_desc("iteration").y_desc("true return (evaluation)").draw().map_err(plot_error)?;
+    chart
+        .draw_series(LineSeries::new(returns.iter().copied(), BLUE.stroke_width(2)))
+        .map_err(plot_error)?
+        .label("policy")
+        .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLUE));
+    for (value, name, color) in [(expert, "expert", GREEN), (random, "random", RED)] {
+        if let Some(v) = value {
+            chart
+                .draw_series(LineSeries::new([(1.0, v), (last, v)], color.stroke_width(1)))
+                .map_err(plot_error)?
+                .label(name)
+                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color));
+        }
+    }
+    chart.configure_series_labels().background_style(WHITE.mix(0.8)).border_style(BLACK).draw().map_err(plot_error)?;
+
+    let (column, label) = if metrics.series("reward_loss").iter().any(|p| p.1 != 0.0) {
+        ("reward_loss", "reward model loss")
+    } else {
+        ("policy_loss", "policy loss")
+    };
+    let losses = metrics.series(column);
+    let (lo, hi) = bounds(&losses, &[]);
+    let mut chart = ChartBuilder::on(&bottom)
+        .margin(15)
+        .x_label_area_size(40)
+        .y_label_area_size(70)
+        .build_cartesian_2d(1f64..last, lo..hi)
+        .map_err(plot_error)?;
+    chart.configure_mesh().x_desc("iteration").y_desc(label).draw().map_err(plot_error)?;
+    chart.draw_series(LineSeries::new(losses, MAGENTA.stroke_width(2))).map_err(plot_error)?;
+    root.present().map_err(plot_error)?;
+    Ok(())
+}
+
+/// A dimension of the reward's input: observation `s<i>` or action `a<i>`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum Dim {
+    Obs(usize),
+    Act(usize),
+}
+
+fn parse_dim(text: &str, obs_dim: usize, act_dim: usize, what: &str) -> anyhow::Result<Dim> {
+    let bad = || anyhow!("{what} {text}: expected s0..s{} (observation) or a0..a{} (action)", obs_dim - 1, act_dim.max(1) - 1);
+    let (kind, index) = text.split_at(1.min(text.len()));
+    let index: usize = index.parse().map_err(|_| bad())?;
+    match kind {
+        "s" if index < obs_dim => Ok(Dim::Obs(index)),
+        "a" if index < act_dim => Ok(Dim::Act(index)),
+        _ => Err(bad()),
+    }
+}
+
+/// The plotted range of a dimension: the space's bounds where finite, else
+/// [-3, 3] (about the range of normalized inputs).
+fn range_of(dim: Dim, obs_space: &Space, action_space: &Space) -> (f64, f64) {
+    let (space, i) = match dim {
+        Dim::Obs(i) => (obs_space, i),
+        Dim::Act(i) => (action_space, i),
+    };
+    match space {
+        Space::Box { low, high } if low[i].is_finite() && high[i].is_finite() && (high[i] as f64) < 1e6 => (low[i] as f64, high[i] as f64),
+        Space::Discrete { n } => (0.0, (*n - 1) as f64),
+        _ => (-3.0, 3.0),
+    }
+}
+
+/// Heatmaps of the learned reward (normalized to [0, 1]) over dims `x` and
+/// `y` with every other input fixed (`fix`: "s2=0", default 0), beside the
+/// true reward on the same grid where the environment defines one.
+pub fn reward(dir: &Path, x: &str, y: &str, fix: &[String], out: &Path) -> anyhow::Result<()> {
+    register_fonts();
+    let spec_text = std::fs::read_to_string(dir.join("spec.toml")).with_context(|| format!("cannot read {}", dir.join("spec.toml").display()))?;
+    let spec = JobSpec::parse(&spec_text).map_err(|e| anyhow!("{}: {e}", dir.join("spec.toml").display()))?;
+    let env = irl_core::envs::make(&spec.env.id, &spec.env.options)?;
+    let (obs_space, action_space) = (env.observation_space().clone(), env.action_space().clone());
+    let (obs_dim, act_dim) = (obs_space.flat_dim(), action_space.flat_dim());
+    let device = tch::Device::Cpu;
+    let mut learner = build_reward_learner(&spec, obs_dim, &action_space, device, 0)?
+        .ok_or_else(|| anyhow!("job algorithm '{}' learns no reward to plot", spec.algo.name()))?;
+    let weights = std::fs::read(dir.join("reward.safetensors")).with_context(|| format!("cannot read {}", dir.join("reward.safetensors").display()))?;
+    learner.load(&weights).map_err(|e| anyhow!("reward.safetensors: {e}"))?;
+
+    let (dx, dy) = (parse_dim(x, obs_dim, act_dim, "--x")?, parse_dim(y, obs_dim, act_dim, "--y")?);
+    if dx == dy {
+        bail!("--x and --y must differ");
+    }
+    let (mut base_obs, mut base_act) = (vec![0f32; obs_dim], vec![0f32; act_dim]);
+    for item in fix {
+        let (name, value) = item.split_once('=').ok_or_else(|| anyhow!("--fix {item}: expected DIM=VALUE"))?;
+        let value: f32 = value.parse().map_err(|_| anyhow!("--fix {item}: {value} is not a number"))?;
+        match parse_dim(name, obs_dim, act_dim, "--fix")? {
+            Dim::Obs(i) => base_obs[i] = value,
+            Dim::Act(i) => base_act[i] = value,
+        }
+    }
+    let (xr, yr) = (range_of(dx, &obs_space, &action_space), range_of(dy, &obs_space, &action_space));
+    const CELLS: usize = 60;
+    let at = |r: (f64, f64), k: usize| r.0 + (r.1 - r.0) * k as f64 / (CELLS - 1) as f64;
+    let mut segment = Segment::default();
+    for j in 0..CELLS {
+        for i in 0..CELLS {
+            let (mut o, mut a) = (base_obs.clone(), base_act.clone());
+            for (dim, v) in [(dx, at(xr, i)), (dy, at(yr, j))] {
+                match dim {
+                    Dim::Obs(k) => o[k] = v as f32,
+                    Dim::Act(k) => a[k] = v as f32,
+                }
+            }
+            segment.observations.extend(o);
+            segment.actions.extend(a);
+            segment.log_probs.push(0.0);
+            segment.env_rewards.push(0.0);
+        }
+    }
+    segment.final_observation = base_obs.clone();
+    let batch = Batch::from_segments(std::slice::from_ref(&segment), obs_dim, &action_space, device);
+    let learned: Vec<f64> = learner.learned_reward(&batch).into_iter().map(f64::from).collect();
+    let truth: Option<Vec<f64>> = (0..CELLS * CELLS)
+        .map(|k| env.reward_function(&segment.observations[k * obs_dim..(k + 1) * obs_dim], &segment.actions[k * act_dim..(k + 1) * act_dim]))
+        .collect();
+
+    let panels: Vec<(&str, Vec<f64>)> = std::iter::once(("learned reward", learned)).chain(truth.map(|t| ("true reward", t))).collect();
+    let root = BitMapBackend::new(out, (560 * panels.len() as u32, 560)).into_drawing_area();
+    root.fill(&WHITE).map_err(plot_error)?;
+    let title = format!("{} on {}: reward over {x} and {y} (normalized to [0, 1])", spec.algo.name(), spec.env.id);
+    let root = root.titled(&title, ("sans-serif", 20)).map_err(plot_error)?;
+    for (area, (name, values)) in root.split_evenly((1, panels.len())).iter().zip(&panels) {
+        let (lo, hi) = values.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| (lo.min(*v), hi.max(*v)));
+        let span = (hi - lo).max(1e-12);
+        let mut chart = ChartBuilder::on(area)
+            .caption(*name, ("sans-serif", 18))
+            .margin(12)
+            .x_label_area_size(40)
+            .y_label_area_size(55)
+            .build_cartesian_2d(xr.0..xr.1, yr.0..yr.1)
+            .map_err(plot_error)?;
+        chart.configure_mesh().disable_mesh().x_desc(x).y_desc(y).draw().map_err(plot_error)?;
+        let (wx, wy) = ((xr.1 - xr.0) / (CELLS - 1) as f64, (yr.1 - yr.0) / (CELLS - 1) as f64);
+        chart
+            .draw_series((0..CELLS * CELLS).map(|k| {
+                let (i, j) = (k % CELLS, k / CELLS);
+                let (cx, cy) = (at(xr, i), at(yr, j));
+                let color = ViridisRGB::get_color(((values[k] - lo) / span) as f32);
+                Rectangle::new([(cx - wx / 2.0, cy - wy / 2.0), (cx + wx / 2.0, cy + wy / 2.0)], color.filled())
+            }))
+            .map_err(plot_error)?;
+    }
+    root.present().map_err(plot_error)?;
+    Ok(())
+}
