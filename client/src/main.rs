@@ -4,6 +4,7 @@ mod demos;
 mod embedded;
 mod envtools;
 mod plot;
+mod study;
 mod runfile;
 
 use std::path::{Path, PathBuf};
@@ -104,6 +105,34 @@ enum Command {
     /// Environments.
     #[command(subcommand)]
     Env(EnvCommand),
+    /// The demonstrations grid: one job per (number of demos, seed), run in
+    /// parallel; writes a table and a PNG of normalized return against the
+    /// number of expert trajectories.
+    Study {
+        /// A job file with a [demos] table (and an [expert] table to make the
+        /// demo file if it is missing).
+        job: PathBuf,
+        /// Override the job file's algorithm.
+        #[arg(long)]
+        algo: Option<String>,
+        /// Override the job file's environment id.
+        #[arg(long)]
+        env: Option<String>,
+        /// Numbers of demonstrations, comma-separated.
+        #[arg(long, value_delimiter = ',', default_value = "1,4,10,25")]
+        demos: Vec<usize>,
+        /// Seeds per number of demos (the job's seed, +1, ...).
+        #[arg(long, default_value_t = 3)]
+        seeds: u64,
+        #[arg(long, default_value = "runs/study")]
+        out: PathBuf,
+        /// Use this server instead of an embedded one.
+        #[arg(long)]
+        server: Option<String>,
+        /// Embedded workers (without --server).
+        #[arg(long, default_value_t = 2)]
+        workers: usize,
+    },
     /// PNG figures of a job: learning curves, the learned reward.
     #[command(subcommand)]
     Plot(PlotCommand),
@@ -303,6 +332,18 @@ async fn dispatch(command: Command) -> anyhow::Result<()> {
             }
             envtools::heuristic(&env, &options, episodes, seed, per_episode)
         }
+        Command::Study { job, algo, env, demos, seeds, out, server, workers } => {
+            let args = study::StudyArgs { job, algo, env, demos, seeds, out: out.clone() };
+            match server {
+                Some(url) => study::study(&url, &args).await,
+                None => {
+                    let embedded = embedded::Embedded::start(out.join("server"), workers.max(1), 1).await?;
+                    let result = study::study(&embedded.url, &args).await;
+                    embedded.stop().await;
+                    result
+                }
+            }
+        }
         Command::Plot(command) => {
             let (job, server, out) = match &command {
                 PlotCommand::Curves { job, server, out } | PlotCommand::Reward { job, server, out, .. } => (job.clone(), server, out.clone()),
@@ -475,6 +516,20 @@ async fn run(job: &Path, workers: usize, slots: usize, out: Option<PathBuf>, jso
 
 async fn run_pipeline(url: &str, run_file: &RunFile, out: &Path, json: bool) -> anyhow::Result<()> {
     let mut client = connect(url).await?;
+    ensure_demos(&mut client, run_file, out, json).await?;
+    let id = submit(&mut client, run_file).await?;
+    let info = watch(&mut client, &id, run_file.spec.algo.name(), json).await?;
+    finish_message(&info)?;
+    export(&mut client, &id, out).await?;
+    let summary = std::fs::read_to_string(out.join("summary.json")).unwrap_or_default();
+    println!("{summary}");
+    eprintln!("artifacts in {}", out.display());
+    Ok(())
+}
+
+/// Makes the job's demo file with its `[expert]` table if it does not exist
+/// yet (the expert's artifacts go to `out/expert`).
+async fn ensure_demos(client: &mut JobServiceClient<Channel>, run_file: &RunFile, out: &Path, json: bool) -> anyhow::Result<()> {
     if let Some(demos_path) = &run_file.demos_path {
         if !demos_path.exists() {
             let Some(expert_spec) = run_file.expert_spec() else {
@@ -482,11 +537,11 @@ async fn run_pipeline(url: &str, run_file: &RunFile, out: &Path, json: bool) -> 
             };
             let cfg = run_file.expert.as_ref().expect("expert_spec implies expert");
             eprintln!("demos {} not found: training an expert with PPO on the true reward", demos_path.display());
-            let id = submit_toml(&mut client, expert_spec.to_toml(), Vec::new()).await?;
-            let info = watch(&mut client, &id, "expert", json).await?;
+            let id = submit_toml(client, expert_spec.to_toml(), Vec::new()).await?;
+            let info = watch(client, &id, "expert", json).await?;
             finish_message(&info)?;
             let expert_dir = out.join("expert");
-            export(&mut client, &id, &expert_dir).await?;
+            export(client, &id, &expert_dir).await?;
             let opts = demos::RecordOptions {
                 env_id: &run_file.spec.env.id,
                 env_options: &run_file.spec.env.options,
@@ -506,12 +561,5 @@ async fn run_pipeline(url: &str, run_file: &RunFile, out: &Path, json: bool) -> 
             );
         }
     }
-    let id = submit(&mut client, run_file).await?;
-    let info = watch(&mut client, &id, run_file.spec.algo.name(), json).await?;
-    finish_message(&info)?;
-    export(&mut client, &id, out).await?;
-    let summary = std::fs::read_to_string(out.join("summary.json")).unwrap_or_default();
-    println!("{summary}");
-    eprintln!("artifacts in {}", out.display());
     Ok(())
 }

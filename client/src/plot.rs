@@ -12,7 +12,7 @@ use plotters::style::colors::colormaps::ViridisRGB;
 
 /// Text goes through the DejaVu font compiled into the binary: no system
 /// fonts needed.
-fn register_fonts() {
+pub fn register_fonts() {
     static ONCE: std::sync::Once = std::sync::Once::new();
     ONCE.call_once(|| {
         let _ = plotters::style::register_font("sans-serif", FontStyle::Normal, dejavu::sans::regular());

@@ -174,3 +174,27 @@ minibatch_size = 256
     eprintln!("gail pendulum: normalized {normalized} (return {}) after {} env steps; reward correlation {}", summary["final_return_mean"], summary["env_steps"], summary["learned_reward_correlation"]);
     assert!(normalized >= 0.9, "{summary}");
 }
+
+#[test]
+fn study_runs_the_demonstrations_grid_and_draws_it() {
+    let tmp = TempDir::new("study");
+    let demos = tmp.path().join("demos.safetensors");
+    let job = write(tmp.path(), "job.toml", &imitation_job("gail", 1, &demos));
+    let out = tmp.path().join("study");
+    // Behavioural cloning keeps the grid cheap: no training rollouts.
+    let stdout = ok(
+        irl(&["study", job.to_str().unwrap(), "--algo", "bc", "--demos", "1,5", "--seeds", "2", "--out", out.to_str().unwrap()]),
+        "irl study",
+    );
+    assert!(stdout.contains("| 1 |") && stdout.contains("| 5 |"), "{stdout}");
+    let csv = std::fs::read_to_string(out.join("study.csv")).unwrap();
+    assert_eq!(csv.lines().count(), 1 + 4, "{csv}");
+    // Five clean CartPole demos are enough for cloning to match the expert.
+    for line in csv.lines().skip(1).filter(|l| l.starts_with("5,")) {
+        let normalized: f64 = line.split(',').nth(2).unwrap().parse().unwrap();
+        assert!(normalized >= 0.9, "{line}");
+    }
+    assert_png(&out.join("study.png"), 5_000);
+    let stderr = fails(irl(&["study", job.to_str().unwrap(), "--demos", "1,500", "--out", out.to_str().unwrap()]), "too many demos");
+    assert!(stderr.contains("500") && stderr.contains("10 episodes"), "{stderr}");
+}

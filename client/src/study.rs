@@ -1,0 +1,179 @@
+//! `irl study`: the number-of-demonstrations grid of the GAIL paper's
+//! figures. One job per (demo count, seed), all submitted at once so the
+//! service runs them in parallel over its workers; then a table and a PNG of
+//! normalized return against the number of expert trajectories.
+
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use anyhow::{anyhow, bail, Context};
+use indicatif::{ProgressBar, ProgressStyle};
+use irl_core::demos::Demos;
+use irl_proto::v1 as pb;
+use plotters::prelude::*;
+
+use crate::runfile::RunFile;
+
+pub struct StudyArgs {
+    pub job: PathBuf,
+    pub algo: Option<String>,
+    pub env: Option<String>,
+    pub demos: Vec<usize>,
+    pub seeds: u64,
+    pub out: PathBuf,
+}
+
+/// One cell of the grid, once its job has finished.
+struct Cell {
+    demos: usize,
+    seed: u64,
+    normalized: f64,
+    final_return: f64,
+    env_steps: u64,
+    steps_to_target: Option<u64>,
+}
+
+fn mean_std(values: &[f64]) -> (f64, f64) {
+    let n = values.len().max(1) as f64;
+    let mean = values.iter().sum::<f64>() / n;
+    (mean, (values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / n).sqrt())
+}
+
+pub async fn study(url: &str, args: &StudyArgs) -> anyhow::Result<()> {
+    if args.demos.is_empty() || args.demos.contains(&0) {
+        bail!("--demos: a list of positive episode counts, e.g. 1,4,10,25");
+    }
+    if args.seeds == 0 {
+        bail!("--seeds: must be at least 1");
+    }
+    let mut run_file = RunFile::load(&args.job, None)?;
+    if let Some(algo) = &args.algo {
+        run_file.spec.algo = serde_json::from_value(serde_json::Value::String(algo.clone())).map_err(|e| anyhow!("--algo {algo}: {e}"))?;
+    }
+    if let Some(env) = &args.env {
+        run_file.spec.env.id = env.clone();
+    }
+    run_file.spec.validate().map_err(|e| anyhow!("{}: {e}", args.job.display()))?;
+    let demos_path = run_file.demos_path.clone().ok_or_else(|| anyhow!("{}: a study needs a [demos] table", args.job.display()))?;
+
+    let mut client = crate::connect(url).await?;
+    crate::ensure_demos(&mut client, &run_file, &args.out, true).await?;
+    let demo_bytes = std::fs::read(&demos_path).with_context(|| format!("cannot read {}", demos_path.display()))?;
+    let all_demos = Demos::load(&demos_path)?;
+    let most = *args.demos.iter().max().expect("non-empty");
+    if all_demos.episodes.len() < most {
+        bail!("--demos: {most} requested, but {} holds {} episodes", demos_path.display(), all_demos.episodes.len());
+    }
+    // Every cell is normalized by the same expert: the mean of all demos.
+    let expert_return = run_file.spec.eval.expert_return.unwrap_or_else(|| all_demos.mean_return());
+
+    let mut jobs = Vec::new();
+    for &n in &args.demos {
+        for s in 0..args.seeds {
+            let mut spec = run_file.spec.clone();
+            let seed = run_file.spec.seed + s;
+            spec.seed = seed;
+            spec.name = format!("study-{}-{}-demos{n}-seed{seed}", spec.algo.name(), spec.env.id);
+            spec.eval.expert_return = Some(expert_return);
+            if let Some(d) = spec.demos.as_mut() {
+                d.episodes = Some(n);
+            }
+            let id = crate::submit_toml(&mut client, spec.to_toml(), demo_bytes.clone()).await?;
+            jobs.push((id, n, seed));
+        }
+    }
+
+    let bar = ProgressBar::new(jobs.len() as u64);
+    bar.set_style(ProgressStyle::with_template("{bar:40} {pos}/{len} jobs done, {elapsed} {msg}").expect("valid template"));
+    let mut finished: Vec<Option<pb::JobInfo>> = vec![None; jobs.len()];
+    while finished.iter().any(Option::is_none) {
+        for (slot, (id, _, _)) in finished.iter_mut().zip(&jobs) {
+            if slot.is_some() {
+                continue;
+            }
+            let info = client.get_job(pb::GetJobRequest { job_id: id.clone() }).await.map_err(|s| anyhow!("{id}: {}", s.message()))?.into_inner();
+            let state = pb::JobState::try_from(info.state).unwrap_or(pb::JobState::Unspecified);
+            if matches!(state, pb::JobState::Succeeded | pb::JobState::Failed | pb::JobState::Cancelled) {
+                bar.inc(1);
+                *slot = Some(info);
+            }
+        }
+        tokio::time::sleep(Duration::from_millis(300)).await;
+    }
+    bar.finish_and_clear();
+
+    let mut cells = Vec::new();
+    for ((id, n, seed), info) in jobs.iter().zip(finished) {
+        crate::finish_message(&info.expect("every job finished"))?;
+        let dir = args.out.join("jobs").join(format!("demos{n}-seed{seed}"));
+        crate::export(&mut client, id, &dir).await?;
+        let summary: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json"))?)?;
+        cells.push(Cell {
+            demos: *n,
+            seed: *seed,
+            normalized: summary["final_normalized_return"].as_f64().unwrap_or(f64::NAN),
+            final_return: summary["final_return_mean"].as_f64().unwrap_or(f64::NAN),
+            env_steps: summary["env_steps"].as_u64().unwrap_or(0),
+            steps_to_target: summary["target_reached_env_steps"].as_u64(),
+        });
+    }
+    write_outputs(&args.out, &run_file, expert_return, &args.demos, &cells)
+}
+
+fn write_outputs(out: &Path, run_file: &RunFile, expert_return: f64, demo_counts: &[usize], cells: &[Cell]) -> anyhow::Result<()> {
+    let spec = &run_file.spec;
+    let mut csv = String::from("demos,seed,normalized_return,final_return,env_steps,env_steps_to_target\n");
+    for c in cells {
+        let target = c.steps_to_target.map(|s| s.to_string()).unwrap_or_default();
+        csv += &format!("{},{},{},{},{},{}\n", c.demos, c.seed, c.normalized, c.final_return, c.env_steps, target);
+    }
+    irl_core::write_atomically(&out.join("study.csv"), csv.as_bytes())?;
+
+    let mut table = format!(
+        "{} on {}, normalized by the expert's {expert_return:.1} (mean of all demos); {} seeds per row\n\n| demos | normalized return (mean ± std) | true return | env steps | reached target |\n|---|---|---|---|---|\n",
+        spec.algo.name(),
+        spec.env.id,
+        cells.iter().filter(|c| c.demos == demo_counts[0]).count()
+    );
+    let mut points = Vec::new();
+    for &n in demo_counts {
+        let row: Vec<&Cell> = cells.iter().filter(|c| c.demos == n).collect();
+        let (mean, std) = mean_std(&row.iter().map(|c| c.normalized).collect::<Vec<_>>());
+        let (ret, _) = mean_std(&row.iter().map(|c| c.final_return).collect::<Vec<_>>());
+        let (steps, _) = mean_std(&row.iter().map(|c| c.env_steps as f64).collect::<Vec<_>>());
+        let reached = row.iter().filter(|c| c.steps_to_target.is_some()).count();
+        table += &format!("| {n} | {mean:.3} ± {std:.3} | {ret:.1} | {steps:.0} | {reached}/{} |\n", row.len());
+        points.push((n as f64, mean, std));
+    }
+    irl_core::write_atomically(&out.join("study.md"), table.as_bytes())?;
+    plot(&out.join("study.png"), &format!("{} on {}", spec.algo.name(), spec.env.id), &points)?;
+    println!("{table}");
+    eprintln!("study.md, study.csv, study.png and each job's artifacts in {}", out.display());
+    Ok(())
+}
+
+fn plot(path: &Path, title: &str, points: &[(f64, f64, f64)]) -> anyhow::Result<()> {
+    crate::plot::register_fonts();
+    let err = |e: &dyn std::fmt::Display| anyhow!("drawing {}: {e}", path.display());
+    let max_x = points.iter().map(|p| p.0).fold(1.0, f64::max);
+    let lo = points.iter().map(|p| p.1 - p.2).fold(0.0, f64::min).min(0.0);
+    let hi = points.iter().map(|p| p.1 + p.2).fold(1.1, f64::max);
+    let root = BitMapBackend::new(path, (800, 560)).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| err(&e))?;
+    let mut chart = ChartBuilder::on(&root)
+        .caption(title, ("sans-serif", 24))
+        .margin(15)
+        .x_label_area_size(45)
+        .y_label_area_size(60)
+        .build_cartesian_2d(0f64..max_x * 1.05, lo..hi)
+        .map_err(|e| err(&e))?;
+    chart.configure_mesh().x_desc("expert trajectories").y_desc("normalized return (1 = expert, 0 = random)").draw().map_err(|e| err(&e))?;
+    chart.draw_series(LineSeries::new([(0.0, 1.0), (max_x * 1.05, 1.0)], GREEN.stroke_width(1))).map_err(|e| err(&e))?;
+    chart.draw_series(LineSeries::new(points.iter().map(|p| (p.0, p.1)), BLUE.stroke_width(2))).map_err(|e| err(&e))?;
+    chart
+        .draw_series(points.iter().map(|&(x, y, s)| ErrorBar::new_vertical(x, y - s, y, y + s, BLUE.filled(), 8)))
+        .map_err(|e| err(&e))?;
+    chart.draw_series(points.iter().map(|&(x, y, _)| Circle::new((x, y), 4, BLUE.filled()))).map_err(|e| err(&e))?;
+    root.present().map_err(|e| err(&e))?;
+    Ok(())
+}
