@@ -8,6 +8,7 @@
 //! - [`algo`]: the algorithms (PPO, GAIL).
 
 pub mod algo;
+pub mod epic;
 pub mod hub;
 pub mod jobs;
 pub mod spec;

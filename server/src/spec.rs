@@ -301,6 +301,16 @@ impl JobSpec {
         Ok(())
     }
 
+    /// γ of the job's policy optimizer.
+    pub fn discount(&self) -> f64 {
+        match self.optimizer {
+            OptimizerKind::Ppo => self.ppo.gamma,
+            OptimizerKind::Trpo => self.trpo.gamma,
+            OptimizerKind::A2c => self.a2c.gamma,
+            OptimizerKind::Reinforce => self.reinforce.gamma,
+        }
+    }
+
     /// Checks that demonstrations fit this job's environment.
     pub fn check_demos(&self, demos: &Demos) -> Result<(), SpecError> {
         let env = irl_core::envs::make(&self.env.id, &self.env.options).map_err(|e| SpecError::new("env.id", e.to_string()))?;

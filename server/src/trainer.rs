@@ -78,6 +78,11 @@ pub struct Summary {
     /// it is measured.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub learned_reward_correlation: Option<f64>,
+    /// EPIC distance (0 = the same reward up to shaping and scale, 1 =
+    /// opposite) of the learned reward to the true one, where the
+    /// environment's reward is a function of (s, a).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub epic_distance: Option<f64>,
 }
 
 /// Network initialization draws from torch's process-wide generator; jobs
@@ -274,6 +279,10 @@ pub fn run(ctx: &JobContext) -> Result<Summary, TrainError> {
         let truth: Vec<f64> = held_out.env_rewards.iter().map(|r| *r as f64).collect();
         crate::algo::maxent::pearson(&learned, &truth)
     });
+    let epic_distance = match &reward_learner {
+        Some(learner) => epic_against_truth(spec, learner.as_ref(), &final_segments, obs_dim, &action_space, device)?,
+        None => None,
+    };
     t.tick();
     let p = &t.progress;
     let reached = p.target_reached_env_steps > 0;
@@ -293,6 +302,7 @@ pub fn run(ctx: &JobContext) -> Result<Summary, TrainError> {
         target_reached_env_steps: reached.then_some(p.target_reached_env_steps),
         target_reached_train_seconds: reached.then_some(p.target_reached_train_seconds),
         learned_reward_correlation: learned_reward_correlation.filter(|c| c.is_finite()),
+        epic_distance,
     };
     (ctx.report)(&t.progress);
 
@@ -311,6 +321,66 @@ pub fn run(ctx: &JobContext) -> Result<Summary, TrainError> {
     irl_core::write_atomically(&ctx.dir.join("summary.json"), json.as_bytes()).map_err(|e| fail("summary.json", e))?;
     info!(job_id = %ctx.id, final_return = mean, normalized = ?summary.final_normalized_return, "training done");
     Ok(summary)
+}
+
+/// EPIC distance of the learned reward to the environment's true reward on
+/// held-out transitions (at most 500 of them), with D_S 16 of their states
+/// and D_A every discrete action or 8 uniform continuous ones. None where the
+/// true reward is not a function of (s, a).
+fn epic_against_truth(
+    spec: &JobSpec,
+    learner: &dyn crate::algo::RewardLearner,
+    segments: &[Segment],
+    obs_dim: usize,
+    action_space: &irl_core::Space,
+    device: Device,
+) -> Result<Option<f64>, TrainError> {
+    use crate::epic::{canonicalize, epic_from_canonical, Coverage, Rows};
+    use rand::{Rng, SeedableRng};
+    let env = irl_core::envs::make(&spec.env.id, &spec.env.options).map_err(|e| TrainError::Failed(e.to_string()))?;
+    let act_dim = action_space.flat_dim();
+    let probe = (vec![0f32; obs_dim], vec![0f32; act_dim]);
+    if env.reward_function(&probe.0, &probe.1).is_none() || segments.is_empty() {
+        return Ok(None);
+    }
+    let all = Batch::from_segments(segments, obs_dim, action_space, Device::Cpu);
+    let n = all.len().min(500);
+    let stride = (all.len() / n.max(1)).max(1);
+    let rows: Vec<usize> = (0..n).map(|i| i * stride).collect();
+    let flat = |t: &tch::Tensor| crate::algo::to_vec(t);
+    let (obs_all, act_all, next_all, done_all) = (flat(&all.obs), flat(&all.actions), flat(&all.next_obs), flat(&all.dones));
+    let pick = |data: &[f32], width: usize, idx: &[usize]| idx.iter().flat_map(|&i| data[i * width..(i + 1) * width].to_vec()).collect::<Vec<f32>>();
+    let (obs, actions, next_obs) = (pick(&obs_all, obs_dim, &rows), pick(&act_all, act_dim, &rows), pick(&next_all, obs_dim, &rows));
+    let dones: Vec<f32> = rows.iter().map(|&i| done_all[i]).collect();
+    let coverage_rows: Vec<usize> = (0..16.min(n)).map(|i| rows[i * n / 16.min(n)]).collect();
+    let states = pick(&obs_all, obs_dim, &coverage_rows);
+    let action_samples: Vec<f32> = match action_space {
+        irl_core::Space::Discrete { n } => (0..*n).map(|a| a as f32).collect(),
+        irl_core::Space::Box { low, high } => {
+            let mut rng = rand_pcg::Pcg64::seed_from_u64(mix_seed(&[spec.seed, 8]));
+            (0..8).flat_map(|_| low.iter().zip(high).map(|(l, h)| rng.random_range(*l..=*h)).collect::<Vec<_>>()).collect()
+        }
+    };
+    let cov = Coverage { obs: &obs, actions: &actions, next_obs: &next_obs, dones: &dones, states: &states, action_samples: &action_samples, obs_dim, act_dim };
+    let gamma = spec.discount();
+    let mut learned = |r: &Rows| {
+        let segment = Segment {
+            observations: r.obs.clone(),
+            actions: r.actions.clone(),
+            log_probs: vec![0.0; r.obs.len() / obs_dim],
+            env_rewards: vec![0.0; r.obs.len() / obs_dim],
+            final_observation: vec![0.0; obs_dim],
+            ..Default::default()
+        };
+        let batch = Batch::from_segments(std::slice::from_ref(&segment), obs_dim, action_space, device);
+        learner.learned_reward(&batch).into_iter().map(f64::from).collect()
+    };
+    let mut truth = |r: &Rows| {
+        r.obs.chunks(obs_dim).zip(r.actions.chunks(act_dim)).map(|(o, a)| env.reward_function(o, a).unwrap_or(0.0)).collect()
+    };
+    let c_learned = canonicalize(&mut learned, &cov, gamma);
+    let c_true = canonicalize(&mut truth, &cov, gamma);
+    Ok(epic_from_canonical(&c_learned, &c_true))
 }
 
 /// MaxEnt IRL on GridWorld-v0: exact dynamic programming on the server, no
@@ -353,6 +423,7 @@ fn run_maxent(ctx: &JobContext) -> Result<Summary, TrainError> {
         target_reached_env_steps: None,
         target_reached_train_seconds: None,
         learned_reward_correlation: Some(result.correlation),
+        epic_distance: None,
     };
     let reward = serde_json::to_string_pretty(&result).expect("serializes");
     irl_core::write_atomically(&ctx.dir.join("reward.json"), reward.as_bytes()).map_err(|e| fail("reward.json", e))?;
