@@ -198,3 +198,24 @@ fn study_runs_the_demonstrations_grid_and_draws_it() {
     let stderr = fails(irl(&["study", job.to_str().unwrap(), "--demos", "1,500", "--out", out.to_str().unwrap()]), "too many demos");
     assert!(stderr.contains("500") && stderr.contains("10 episodes"), "{stderr}");
 }
+
+#[test]
+fn diverging_training_fails_naming_the_loss() {
+    // A learning rate of 1e20 blows the policy up within an iteration or two:
+    // the job must fail and say which loss diverged, not train a NaN policy.
+    let job = r#"
+algo = "ppo"
+seed = 1
+[env]
+id = "CartPole-v1"
+[train]
+max_iterations = 20
+[ppo]
+learning_rate = 1e20
+"#;
+    let tmp = TempDir::new("diverge");
+    let file = write(tmp.path(), "job.toml", job);
+    let stderr = fails(irl(&["run", file.to_str().unwrap(), "--out", tmp.path().join("out").to_str().unwrap()]), "diverging job");
+    assert!(stderr.contains("diverged") && stderr.contains("loss"), "{stderr}");
+    assert!(!stderr.contains("panicked"), "{stderr}");
+}
