@@ -8,7 +8,7 @@
 use serde::{Deserialize, Serialize};
 use tch::{nn, Kind};
 
-use super::{approx_kl, batch_advantages, check_finite, whiten, Batch, PolicyOptimizer, PolicyStats};
+use super::{approx_kl, batch_advantages, check_finite, whiten, Batch, PolicyOptimizer, PolicyStats, step_both};
 use irl_core::nets::{PolicyNet, ValueNet};
 
 /// A2C hyperparameters (`[a2c]` in a job file).
@@ -95,13 +95,7 @@ impl PolicyOptimizer for A2c {
         let value_loss = (value.forward(&batch.obs) - &returns).square().mean(Kind::Float);
         let loss = &policy_loss + &value_loss * self.config.value_coef - &entropy * self.config.entropy_coef;
         check_finite("a2c loss", loss.double_value(&[]))?;
-        self.policy_opt.zero_grad();
-        self.value_opt.zero_grad();
-        loss.backward();
-        self.policy_opt.clip_grad_norm(self.config.max_grad_norm);
-        self.value_opt.clip_grad_norm(self.config.max_grad_norm);
-        self.policy_opt.step();
-        self.value_opt.step();
+        step_both(&mut self.policy_opt, &mut self.value_opt, &loss, self.config.max_grad_norm);
         let approx_kl = approx_kl(policy, batch);
         Ok(PolicyStats {
             policy_loss: policy_loss.double_value(&[]),

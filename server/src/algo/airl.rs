@@ -11,13 +11,13 @@
 //! h is a potential that absorbs the shaping. Observations are normalized by
 //! running statistics, and discrete actions one-hot encoded.
 
-use rand::{Rng, SeedableRng};
+use rand::SeedableRng;
 use rand_pcg::Pcg64;
 use serde::{Deserialize, Serialize};
 use tch::{nn, Kind, Tensor};
 
 use super::gail::discriminator_loss;
-use super::{check_finite, to_vec, Batch, RewardLearner, RewardStats};
+use super::{check_finite, discriminator_accuracy, sample_rows, to_vec, Batch, RewardLearner, RewardStats};
 use irl_core::nets::{self, Activation, PolicyNet, RunningNorm};
 use irl_core::Space;
 
@@ -138,10 +138,6 @@ impl Airl {
         )
     }
 
-    fn sample_rows(&mut self, n: usize, k: usize, device: tch::Device) -> Tensor {
-        let idx: Vec<i64> = (0..k).map(|_| self.rng.random_range(0..n as i64)).collect();
-        Tensor::from_slice(&idx).to_device(device)
-    }
 }
 
 impl RewardLearner for Airl {
@@ -151,8 +147,8 @@ impl RewardLearner for Airl {
         let k = self.config.batch_size;
         let mut stats = RewardStats::default();
         for _ in 0..self.config.updates_per_iteration {
-            let e = self.sample_rows(expert.len(), k, device);
-            let p = self.sample_rows(samples.len(), k, device);
+            let e = sample_rows(&mut self.rng, expert.len(), k, device);
+            let p = sample_rows(&mut self.rng, samples.len(), k, device);
             let expert_logits = self.logits(expert, &e, policy);
             let policy_logits = self.logits(samples, &p, policy);
             let loss = discriminator_loss(&expert_logits, &policy_logits);
@@ -160,10 +156,7 @@ impl RewardLearner for Airl {
             self.optimizer.zero_grad();
             loss.backward();
             self.optimizer.step();
-            stats.accuracy = tch::no_grad(|| {
-                let right = expert_logits.gt(0.0).to_kind(Kind::Float).sum(Kind::Float) + policy_logits.le(0.0).to_kind(Kind::Float).sum(Kind::Float);
-                right.double_value(&[]) / (2 * k) as f64
-            });
+            stats.accuracy = discriminator_accuracy(&expert_logits, &policy_logits);
         }
         let all = Tensor::arange(samples.len() as i64, (Kind::Int64, device));
         let rewards = tch::no_grad(|| to_vec(&self.logits(samples, &all, policy)));

@@ -9,12 +9,12 @@
 //! agent to hover). Observations are normalized by running statistics and
 //! discrete actions one-hot encoded inside the discriminator.
 
-use rand::{Rng, SeedableRng};
+use rand::SeedableRng;
 use rand_pcg::Pcg64;
 use serde::{Deserialize, Serialize};
-use tch::{nn, Kind, Reduction, Tensor};
+use tch::{nn, Reduction, Tensor};
 
-use super::{check_finite, to_vec, Batch, RewardLearner, RewardStats};
+use super::{check_finite, discriminator_accuracy, sample_rows, to_vec, Batch, RewardLearner, RewardStats};
 use irl_core::nets::{self, PolicyNet};
 use irl_core::nets::{Activation, Discriminator};
 use irl_core::Space;
@@ -110,11 +110,6 @@ impl Gail {
         Ok(Self { config, vs, discriminator, optimizer, rng: Pcg64::seed_from_u64(seed) })
     }
 
-    fn sample_rows(&mut self, n: usize, k: usize) -> Tensor {
-        let idx: Vec<i64> = (0..k).map(|_| self.rng.random_range(0..n as i64)).collect();
-        Tensor::from_slice(&idx)
-    }
-
 }
 
 impl RewardLearner for Gail {
@@ -128,8 +123,8 @@ impl RewardLearner for Gail {
         let k = self.config.batch_size;
         let device = batch.obs.device();
         for _ in 0..self.config.updates_per_iteration {
-            let e = self.sample_rows(n_expert, k).to_device(device);
-            let p = self.sample_rows(n_policy, k).to_device(device);
+            let e = sample_rows(&mut self.rng, n_expert, k, device);
+            let p = sample_rows(&mut self.rng, n_policy, k, device);
             let expert_logits = self.discriminator.logits(&expert.obs.index_select(0, &e), &expert.actions.index_select(0, &e));
             let policy_logits = self.discriminator.logits(&batch.obs.index_select(0, &p), &batch.actions.index_select(0, &p));
             let loss = discriminator_loss(&expert_logits, &policy_logits);
@@ -137,10 +132,7 @@ impl RewardLearner for Gail {
             self.optimizer.zero_grad();
             loss.backward();
             self.optimizer.step();
-            stats.accuracy = tch::no_grad(|| {
-                let right = expert_logits.gt(0.0).to_kind(Kind::Float).sum(Kind::Float) + policy_logits.le(0.0).to_kind(Kind::Float).sum(Kind::Float);
-                right.double_value(&[]) / (2 * k) as f64
-            });
+            stats.accuracy = discriminator_accuracy(&expert_logits, &policy_logits);
         }
         let rewards = tch::no_grad(|| to_vec(&reward_from_logits(&self.discriminator.logits(&batch.obs, &batch.actions), self.config.reward)));
         if let Some(i) = rewards.iter().position(|r| !r.is_finite()) {

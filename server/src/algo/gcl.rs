@@ -40,7 +40,7 @@ use serde::{Deserialize, Serialize};
 use tch::{nn, Kind, Tensor};
 
 use super::bc::{clone_demos, BcConfig};
-use super::{check_finite, to_vec, Batch, RewardLearner, RewardStats, SegmentSpan};
+use super::{check_finite, sample_rows, to_vec, Batch, RewardLearner, RewardStats, SegmentSpan};
 use irl_core::nets::{self, Activation, PolicyNet, RunningNorm};
 use irl_core::Space;
 
@@ -232,17 +232,12 @@ impl Gcl {
         tch::no_grad(|| density.dist(obs).log_prob(actions))
     }
 
-    fn sample_rows(&mut self, n: usize, k: usize, device: tch::Device) -> Tensor {
-        let idx: Vec<i64> = (0..k).map(|_| self.rng.random_range(0..n as i64)).collect();
-        Tensor::from_slice(&idx).to_device(device)
-    }
-
     /// One cost step with per-step weights.
     fn per_step_loss(&mut self, expert: &Batch, samples: &Batch, policy: &PolicyNet) -> Tensor {
         let device = samples.obs.device();
         let k = self.config.batch_size;
-        let e = self.sample_rows(expert.len(), k, device);
-        let p = self.sample_rows(samples.len(), k, device);
+        let e = sample_rows(&mut self.rng, expert.len(), k, device);
+        let p = sample_rows(&mut self.rng, samples.len(), k, device);
         let (e_obs, e_act) = (expert.obs.index_select(0, &e), expert.actions.index_select(0, &e));
         let (p_obs, p_act) = (samples.obs.index_select(0, &p), samples.actions.index_select(0, &p));
         let (e_abs, p_abs) = (Self::absorbing_rows(expert, k), Self::absorbing_rows(samples, k));
@@ -326,8 +321,8 @@ impl RewardLearner for Gcl {
         stats.accuracy = tch::no_grad(|| {
             let n = self.config.batch_size.min(expert.len()).min(samples.len());
             let device = samples.obs.device();
-            let e = self.sample_rows(expert.len(), n, device);
-            let p = self.sample_rows(samples.len(), n, device);
+            let e = sample_rows(&mut self.rng, expert.len(), n, device);
+            let p = sample_rows(&mut self.rng, samples.len(), n, device);
             let ce = self.cost(&expert.obs.index_select(0, &e), &expert.actions.index_select(0, &e));
             let cp = self.cost(&samples.obs.index_select(0, &p), &samples.actions.index_select(0, &p));
             ce.lt_tensor(&cp).to_kind(Kind::Float).mean(Kind::Float).double_value(&[])

@@ -169,6 +169,33 @@ pub fn build_optimizer(
     })
 }
 
+/// `k` row indices drawn uniformly (with replacement) from `0..n`.
+pub fn sample_rows(rng: &mut rand_pcg::Pcg64, n: usize, k: usize, device: Device) -> Tensor {
+    use rand::Rng;
+    let idx: Vec<i64> = (0..k).map(|_| rng.random_range(0..n as i64)).collect();
+    Tensor::from_slice(&idx).to_device(device)
+}
+
+/// Fraction of expert logits above 0 and policy logits at or below 0.
+pub fn discriminator_accuracy(expert_logits: &Tensor, policy_logits: &Tensor) -> f64 {
+    tch::no_grad(|| {
+        let right = expert_logits.gt(0.0).to_kind(Kind::Float).sum(Kind::Float) + policy_logits.le(0.0).to_kind(Kind::Float).sum(Kind::Float);
+        right.double_value(&[]) / (expert_logits.numel() + policy_logits.numel()).max(1) as f64
+    })
+}
+
+/// One step of a policy and a value optimizer on a joint loss, each
+/// network's gradients clipped to `max_grad_norm`.
+pub fn step_both(policy_opt: &mut nn::Optimizer, value_opt: &mut nn::Optimizer, loss: &Tensor, max_grad_norm: f64) {
+    policy_opt.zero_grad();
+    value_opt.zero_grad();
+    loss.backward();
+    policy_opt.clip_grad_norm(max_grad_norm);
+    value_opt.clip_grad_norm(max_grad_norm);
+    policy_opt.step();
+    value_opt.step();
+}
+
 /// Zero mean, unit variance (left alone for a single element).
 pub fn whiten(x: &Tensor) -> Tensor {
     if x.numel() < 2 {

@@ -13,7 +13,7 @@ use rand_pcg::Pcg64;
 use serde::{Deserialize, Serialize};
 use tch::{nn, Kind, Tensor};
 
-use super::{batch_advantages, check_finite, whiten, Batch, PolicyOptimizer, PolicyStats};
+use super::{batch_advantages, check_finite, whiten, Batch, PolicyOptimizer, PolicyStats, step_both};
 use irl_core::nets::{PolicyNet, ValueNet};
 
 /// PPO hyperparameters (`[ppo]` in a job file).
@@ -166,13 +166,7 @@ impl PolicyOptimizer for Ppo {
                 let loss = &policy_loss + &value_loss * self.config.value_coef - &entropy * self.config.entropy_coef;
                 check_finite("ppo loss", loss.double_value(&[]))?;
 
-                self.policy_opt.zero_grad();
-                self.value_opt.zero_grad();
-                loss.backward();
-                self.policy_opt.clip_grad_norm(self.config.max_grad_norm);
-                self.value_opt.clip_grad_norm(self.config.max_grad_norm);
-                self.policy_opt.step();
-                self.value_opt.step();
+                step_both(&mut self.policy_opt, &mut self.value_opt, &loss, self.config.max_grad_norm);
 
                 let (kl, clipped) = tch::no_grad(|| {
                     // The low-variance KL estimator E[(r - 1) - log r].
