@@ -155,7 +155,9 @@ enum PlotCommand {
     Reward {
         /// An exported job directory, or a job id on the server.
         job: String,
-        /// Horizontal dimension: s<i> (observation) or a<i> (action).
+        /// Horizontal dimension: s<i> (observation), a<i> (action), or an
+        /// angle observed as (cos, sin): atan2(s<sin>,s<cos>), e.g. Pendulum's
+        /// theta = atan2(s1,s0).
         #[arg(long)]
         x: String,
         /// Vertical dimension.

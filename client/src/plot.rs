@@ -127,15 +127,42 @@ pub fn curves(dir: &Path, out: &Path) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// A dimension of the reward's input: observation `s<i>` or action `a<i>`.
+/// A dimension of the reward's input: observation `s<i>`, action `a<i>`,
+/// or an angle θ observed as (cos θ, sin θ) in `s<c>`, `s<s>`: `atan2(s<s>,s<c>)`
+/// (`theta` is Pendulum's, `atan2(s1,s0)`).
 #[derive(Clone, Copy, Debug, PartialEq)]
 enum Dim {
     Obs(usize),
     Act(usize),
+    Angle { cos: usize, sin: usize },
+}
+
+impl Dim {
+    /// Writes `value` of this dimension into an input row.
+    fn set(self, value: f64, obs: &mut [f32], act: &mut [f32]) {
+        match self {
+            Dim::Obs(k) => obs[k] = value as f32,
+            Dim::Act(k) => act[k] = value as f32,
+            Dim::Angle { cos, sin } => {
+                obs[cos] = value.cos() as f32;
+                obs[sin] = value.sin() as f32;
+            }
+        }
+    }
 }
 
 fn parse_dim(text: &str, obs_dim: usize, act_dim: usize, what: &str) -> anyhow::Result<Dim> {
-    let bad = || anyhow!("{what} {text}: expected s0..s{} (observation) or a0..a{} (action)", obs_dim - 1, act_dim.max(1) - 1);
+    let bad = || {
+        anyhow!("{what} {text}: expected s0..s{} (observation), a0..a{} (action), atan2(s<i>,s<j>) or theta", obs_dim - 1, act_dim.max(1) - 1)
+    };
+    let text_angle = if text == "theta" { "atan2(s1,s0)" } else { text };
+    if let Some(inner) = text_angle.strip_prefix("atan2(").and_then(|t| t.strip_suffix(')')) {
+        let (sin, cos) = inner.split_once(',').ok_or_else(bad)?;
+        return match (parse_dim(sin.trim(), obs_dim, act_dim, what), parse_dim(cos.trim(), obs_dim, act_dim, what)) {
+            (Ok(Dim::Obs(sin)), Ok(Dim::Obs(cos))) if sin != cos => Ok(Dim::Angle { cos, sin }),
+            _ => Err(bad()),
+        };
+    }
     let (kind, index) = text.split_at(1.min(text.len()));
     let index: usize = index.parse().map_err(|_| bad())?;
     match kind {
@@ -151,6 +178,7 @@ fn range_of(dim: Dim, obs_space: &Space, action_space: &Space) -> (f64, f64) {
     let (space, i) = match dim {
         Dim::Obs(i) => (obs_space, i),
         Dim::Act(i) => (action_space, i),
+        Dim::Angle { .. } => return (-std::f64::consts::PI, std::f64::consts::PI),
     };
     match space {
         Space::Box { low, high } if low[i].is_finite() && high[i].is_finite() && (high[i] as f64) < 1e6 => (low[i] as f64, high[i] as f64),
@@ -182,11 +210,8 @@ pub fn reward(dir: &Path, x: &str, y: &str, fix: &[String], out: &Path) -> anyho
     let (mut base_obs, mut base_act) = (vec![0f32; obs_dim], vec![0f32; act_dim]);
     for item in fix {
         let (name, value) = item.split_once('=').ok_or_else(|| anyhow!("--fix {item}: expected DIM=VALUE"))?;
-        let value: f32 = value.parse().map_err(|_| anyhow!("--fix {item}: {value} is not a number"))?;
-        match parse_dim(name, obs_dim, act_dim, "--fix")? {
-            Dim::Obs(i) => base_obs[i] = value,
-            Dim::Act(i) => base_act[i] = value,
-        }
+        let value: f64 = value.parse().map_err(|_| anyhow!("--fix {item}: {value} is not a number"))?;
+        parse_dim(name, obs_dim, act_dim, "--fix")?.set(value, &mut base_obs, &mut base_act);
     }
     let (xr, yr) = (range_of(dx, &obs_space, &action_space), range_of(dy, &obs_space, &action_space));
     const CELLS: usize = 60;
@@ -196,10 +221,7 @@ pub fn reward(dir: &Path, x: &str, y: &str, fix: &[String], out: &Path) -> anyho
         for i in 0..CELLS {
             let (mut o, mut a) = (base_obs.clone(), base_act.clone());
             for (dim, v) in [(dx, at(xr, i)), (dy, at(yr, j))] {
-                match dim {
-                    Dim::Obs(k) => o[k] = v as f32,
-                    Dim::Act(k) => a[k] = v as f32,
-                }
+                dim.set(v, &mut o, &mut a);
             }
             segment.observations.extend(o);
             segment.actions.extend(a);

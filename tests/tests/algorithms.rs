@@ -161,13 +161,13 @@ minibatch_size = 256
     let (tmp, summary) = run_job(&job, "gail-pendulum");
     let normalized = summary["final_normalized_return"].as_f64().unwrap();
     // The figures people look at: learning curves, and the learned reward
-    // over sin θ and θ̇ (cos θ fixed at 1) beside the true one.
+    // over θ and θ̇ (torque 0) beside the true one.
     let out = tmp.path().join("out");
     let curves = tmp.path().join("curves.png");
     ok(irl(&["plot", "curves", out.to_str().unwrap(), "--out", curves.to_str().unwrap()]), "plot curves");
     assert_png(&curves, 10_000);
     let reward = tmp.path().join("reward.png");
-    ok(irl(&["plot", "reward", out.to_str().unwrap(), "--x", "s1", "--y", "s2", "--fix", "s0=1", "--out", reward.to_str().unwrap()]), "plot reward");
+    ok(irl(&["plot", "reward", out.to_str().unwrap(), "--x", "theta", "--y", "s2", "--fix", "a0=0", "--out", reward.to_str().unwrap()]), "plot reward");
     assert_png(&reward, 10_000);
     let stderr = fails(irl(&["plot", "reward", out.to_str().unwrap(), "--x", "s7", "--y", "s2"]), "bad dim");
     assert!(stderr.contains("--x s7") && !stderr.contains("panicked"), "{stderr}");
