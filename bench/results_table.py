@@ -1,0 +1,55 @@
+#!/usr/bin/env python3
+"""The results table of docs/RESULTS.md: for each environment and algorithm,
+`irl study` over 1, 4, 10 and 25 demonstrations and 3 seeds (one job per
+cell, in parallel over the embedded workers), then one markdown table of
+normalized return (mean +- std) per number of demos, median env steps to the
+jobs' target and the learned-reward correlation.
+
+    python3 bench/results_table.py [--envs cartpole pendulum] [--algos gail airl gcl bc] [--seeds 3]
+"""
+import argparse
+import csv
+import json
+import statistics
+import subprocess
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+JOBS = {"cartpole": "examples/imitation-cartpole.toml", "pendulum": "examples/imitation-pendulum.toml"}
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--envs", nargs="+", default=list(JOBS))
+    parser.add_argument("--algos", nargs="+", default=["gail", "airl", "gcl", "bc"])
+    parser.add_argument("--demos", default="1,4,10,25")
+    parser.add_argument("--seeds", type=int, default=3)
+    args = parser.parse_args()
+    subprocess.run(["bash", "-c", "./scripts/setup.sh && source scripts/env.sh && cargo build --release --bins -q"], cwd=ROOT, check=True)
+    counts = [int(n) for n in args.demos.split(",")]
+    print("| env | algo | " + " | ".join(f"{n} demos" for n in counts) + " | median env steps to target | reward correlation |")
+    print("|---|---|" + "---|" * len(counts) + "---|---|")
+    for env in args.envs:
+        for algo in args.algos:
+            out = ROOT / "runs" / "results" / f"{env}-{algo}"
+            cmd = f"source scripts/env.sh && ./target/release/irl study {JOBS[env]} --algo {algo} --demos {args.demos} --seeds {args.seeds} --out {out}"
+            subprocess.run(["bash", "-c", cmd], cwd=ROOT, check=True, stdout=subprocess.DEVNULL)
+            rows = list(csv.DictReader(open(out / "study.csv")))
+            cells = []
+            for n in counts:
+                values = [float(r["normalized_return"]) for r in rows if int(r["demos"]) == n]
+                std = statistics.pstdev(values) if len(values) > 1 else 0.0
+                cells.append(f"{statistics.mean(values):.3f} ± {std:.3f}")
+            steps = [int(r["env_steps_to_target"]) for r in rows if r["env_steps_to_target"]]
+            corr = []
+            for job in (out / "jobs").iterdir():
+                c = json.loads((job / "summary.json").read_text()).get("learned_reward_correlation")
+                if c is not None:
+                    corr.append(c)
+            median_steps = f"{statistics.median(steps):,.0f} ({len(steps)}/{len(rows)})" if steps else f"- (0/{len(rows)})"
+            corr_text = f"{statistics.mean(corr):.2f}" if corr else "-"
+            print(f"| {env} | {algo} | " + " | ".join(cells) + f" | {median_steps} | {corr_text} |", flush=True)
+
+
+if __name__ == "__main__":
+    main()
