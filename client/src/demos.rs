@@ -34,9 +34,8 @@ pub struct RecordOptions<'a> {
 pub fn record(policy_path: &Path, opts: &RecordOptions) -> anyhow::Result<(Demos, usize)> {
     let (arch, mut policy) = load_policy(policy_path)?;
     let probe = irl_core::envs::make(opts.env_id, opts.env_options)?;
-    if probe.observation_space().flat_dim() != arch.obs_dim {
-        bail!("policy {} takes {}-dim observations, {} has {}", policy_path.display(), arch.obs_dim, opts.env_id, probe.observation_space().flat_dim());
-    }
+    arch.check_fits(probe.observation_space(), probe.action_space())
+        .map_err(|e| anyhow!("policy {} does not fit {} (check --option): {e}", policy_path.display(), opts.env_id))?;
     let mut demos = Demos {
         env_id: opts.env_id.to_string(),
         observation_space: probe.observation_space().clone(),

@@ -182,6 +182,9 @@ enum DemosCommand {
         policy: PathBuf,
         #[arg(long)]
         env: String,
+        /// Environment option, KEY=VALUE (VALUE as JSON: true, 9.81); repeatable.
+        #[arg(long = "option", value_name = "KEY=VALUE")]
+        options: Vec<String>,
         #[arg(long, default_value_t = 10)]
         episodes: usize,
         /// Drop episodes whose true return is below this.
@@ -306,8 +309,8 @@ async fn dispatch(command: Command) -> anyhow::Result<()> {
             println!("wrote {} files to {}", files.len(), out.display());
             Ok(())
         }
-        Command::Demos(DemosCommand::Record { policy, env, episodes, min_return, seed, deterministic, out }) => {
-            let options = serde_json::Map::new();
+        Command::Demos(DemosCommand::Record { policy, env, options, episodes, min_return, seed, deterministic, out }) => {
+            let options = parse_options(&options)?;
             let opts = demos::RecordOptions { env_id: &env, env_options: &options, episodes, min_return, seed, deterministic };
             let (demos, attempts) = demos::record(&policy, &opts)?;
             demos.save(&out)?;

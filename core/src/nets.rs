@@ -40,6 +40,21 @@ pub struct PolicyArch {
     pub init_log_std: f64,
 }
 
+impl PolicyArch {
+    /// Whether this policy can act in an environment with these spaces: the
+    /// same observation size, and the same kind and size of action.
+    pub fn check_fits(&self, observation_space: &Space, action_space: &Space) -> Result<(), String> {
+        if self.obs_dim != observation_space.flat_dim() {
+            return Err(format!("the policy takes {}-dim observations, the environment gives {}", self.obs_dim, observation_space.flat_dim()));
+        }
+        let same_kind = self.action_space.is_discrete() == action_space.is_discrete();
+        if !same_kind || self.action_space.encoded_dim() != action_space.encoded_dim() {
+            return Err(format!("the policy acts in {}, the environment in {}", self.action_space.describe(), action_space.describe()));
+        }
+        Ok(())
+    }
+}
+
 /// A multilayer perceptron: hidden layers with `activation`, linear output.
 /// Orthogonal initialization (gain sqrt 2 in hidden layers, `output_gain` on
 /// the last) as in the PPO implementation studies: a small policy output gain
@@ -343,6 +358,10 @@ impl TorchPolicy {
     }
 
     /// Re-seeds the sampling stream and chooses sampling or the mode.
+    pub fn arch(&self) -> &PolicyArch {
+        &self.net.arch
+    }
+
     pub fn configure(&mut self, seed: u64, deterministic: bool) {
         self.rng = Pcg64::seed_from_u64(seed);
         self.deterministic = deterministic;

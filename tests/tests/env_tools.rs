@@ -120,4 +120,18 @@ random_episodes = 4
     let random = summary["random_return"].as_f64().unwrap();
     assert!(random < -50.0 && random > -2000.0, "{summary}");
     assert!(summary["final_return_mean"].as_f64().unwrap().is_finite());
+
+    // Recording with that continuous policy: the env's options are given
+    // with --option; on the discrete lander the mismatch is an error, not a panic.
+    let policy = out_dir.join("policy.safetensors");
+    let demos = tmp.path().join("demos.safetensors");
+    let record = |extra: &[&str]| {
+        let mut args = vec!["demos", "record", "--policy", policy.to_str().unwrap(), "--env", "LunarLander-v3", "--episodes", "1", "--out", demos.to_str().unwrap()];
+        args.extend_from_slice(extra);
+        irl(&args)
+    };
+    let stderr = fails(record(&[]), "continuous policy on the discrete lander");
+    assert!(stderr.contains("Box(2)") && stderr.contains("Discrete(4)") && !stderr.contains("panicked"), "{stderr}");
+    ok(record(&["--option", "continuous=true", "--option", "enable_wind=true"]), "record on the continuous lander");
+    assert!(demos.exists());
 }
