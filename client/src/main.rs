@@ -61,6 +61,9 @@ enum Command {
         #[arg(long)]
         seed: Option<u64>,
     },
+    /// Check a job file without running it: parses, fills in the defaults
+    /// and validates every field; prints the complete job.
+    Check { job: PathBuf },
     /// Submit a job file to a server; prints the job id.
     Submit {
         job: PathBuf,
@@ -272,6 +275,17 @@ async fn main() {
 async fn dispatch(command: Command) -> anyhow::Result<()> {
     match command {
         Command::Run { job, workers, slots, out, json, seed } => run(&job, workers, slots, out, json, seed).await,
+        Command::Check { job } => {
+            let run_file = RunFile::load(&job, None)?;
+            print!("{}", run_file.spec.to_toml());
+            if let Some(path) = &run_file.demos_path {
+                let made = if run_file.expert.is_some() { " (made by [expert] when missing)" } else { "" };
+                eprintln!("{}: ok; demos {}{made}", job.display(), path.display());
+            } else {
+                eprintln!("{}: ok", job.display());
+            }
+            Ok(())
+        }
         Command::Submit { job, server, seed } => {
             let run_file = RunFile::load(&job, seed)?;
             let mut client = connect(&server.server).await?;

@@ -140,3 +140,21 @@ fn a_worker_sending_wrong_shapes_is_disconnected_and_the_job_goes_on() {
     let jobs = ok(server.irl(&["jobs"]), "jobs");
     assert!(jobs.lines().any(|l| l.starts_with(&id) && l.contains("succeeded")), "{jobs}");
 }
+
+#[test]
+fn every_example_job_file_is_valid() {
+    let examples = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../examples");
+    let mut checked = 0;
+    for entry in std::fs::read_dir(&examples).unwrap() {
+        let path = entry.unwrap().path();
+        if path.extension().is_some_and(|e| e == "toml") {
+            ok(irl(&["check", path.to_str().unwrap()]), &path.display().to_string());
+            checked += 1;
+        }
+    }
+    assert!(checked >= 6, "only {checked} example job files");
+    let tmp = TempDir::new("check");
+    let bad = write(tmp.path(), "bad.toml", "algo = \"gcl\"\n[env]\nid = \"CartPole-v1\"\n[gcl]\nimportance = \"sometimes\"\n");
+    let stderr = fails(irl(&["check", bad.to_str().unwrap()]), "bad gcl.importance");
+    assert!(stderr.contains("gcl.importance"), "{stderr}");
+}
