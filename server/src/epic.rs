@@ -69,7 +69,7 @@ pub fn canonicalize(reward: &mut dyn FnMut(&Rows) -> Vec<f64>, cov: &Coverage, g
 /// EPIC distance between two canonicalized rewards; None where one is
 /// constant (a constant reward carries no preference to compare).
 pub fn epic_from_canonical(a: &[f64], b: &[f64]) -> Option<f64> {
-    let rho = crate::algo::maxent::pearson(a, b);
+    let rho = crate::algo::pearson(a, b);
     rho.is_finite().then(|| ((1.0 - rho) / 2.0).max(0.0).sqrt())
 }
 
@@ -111,6 +111,6 @@ mod tests {
         // Raw Pearson, by contrast, is fooled by the shaping.
         let raw_shaped: Vec<f64> = (0..5).map(|i| (obs[i] * actions[i] + actions[i] * actions[i]) as f64 + gamma * phi(next[i]) - phi(obs[i])).collect();
         let raw: Vec<f64> = (0..5).map(|i| (obs[i] * actions[i] + actions[i] * actions[i]) as f64).collect();
-        assert!(crate::algo::maxent::pearson(&raw, &raw_shaped) < 0.9);
+        assert!(crate::algo::pearson(&raw, &raw_shaped) < 0.9);
     }
 }

@@ -1,7 +1,9 @@
 //! One job's training loop, run on its own OS thread (tch work is CPU-bound
-//! and must not stall the async runtime). Each iteration: publish the policy
-//! weights, have the workers roll them out, update the reward model (GAIL),
-//! take the PPO step, evaluate on the true reward, report.
+//! and must not stall the async runtime). Optionally clone the demos first
+//! (BC); then each iteration: publish the policy weights, have the workers
+//! roll them out, update the learned reward (GAIL, AIRL, GCL) and relabel the
+//! samples with it, take the policy optimizer's step, evaluate on the true
+//! reward, report. MaxEnt IRL, with known dynamics, runs on its own.
 
 use std::collections::HashMap;
 use std::io::Write;
@@ -277,7 +279,7 @@ pub fn run(ctx: &JobContext) -> Result<Summary, TrainError> {
         let held_out = Batch::from_segments(&final_segments, obs_dim, &action_space, device);
         let learned: Vec<f64> = learner.learned_reward(&held_out).into_iter().map(f64::from).collect();
         let truth: Vec<f64> = held_out.env_rewards.iter().map(|r| *r as f64).collect();
-        crate::algo::maxent::pearson(&learned, &truth)
+        crate::algo::pearson(&learned, &truth)
     });
     let epic_distance = match &reward_learner {
         Some(learner) => epic_against_truth(spec, learner.as_ref(), &final_segments, obs_dim, &action_space, device)?,

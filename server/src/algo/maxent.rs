@@ -20,6 +20,8 @@ use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64;
 use serde::{Deserialize, Serialize};
 
+use super::pearson;
+
 /// MaxEnt IRL hyperparameters (`[maxent]` in a job file).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -116,20 +118,6 @@ pub fn state_visitation(mdp: &Mdp, policies: &[Vec<Vec<f64>>]) -> Vec<f64> {
     total
 }
 
-/// Pearson correlation of two equally long series; NaN when either is
-/// constant (CartPole's true reward, for one), where it is undefined.
-pub fn pearson(x: &[f64], y: &[f64]) -> f64 {
-    let n = x.len() as f64;
-    let (mx, my) = (x.iter().sum::<f64>() / n, y.iter().sum::<f64>() / n);
-    let cov: f64 = x.iter().zip(y).map(|(a, b)| (a - mx) * (b - my)).sum();
-    let vx: f64 = x.iter().map(|a| (a - mx).powi(2)).sum();
-    let vy: f64 = y.iter().map(|b| (b - my).powi(2)).sum();
-    if vx == 0.0 || vy == 0.0 {
-        return f64::NAN;
-    }
-    cov / (vx * vy).sqrt()
-}
-
 /// What a MaxEnt run recovered.
 #[derive(Clone, Debug, Serialize)]
 pub struct MaxEntResult {
@@ -212,6 +200,7 @@ pub fn run(config: &MaxEntConfig, p: &[Vec<Vec<f64>>], true_reward: &[f64], hori
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::algo::pearson;
 
     #[test]
     fn soft_value_iteration_on_a_two_state_mdp() {

@@ -169,6 +169,20 @@ pub fn build_optimizer(
     })
 }
 
+/// Pearson correlation of two equally long series; NaN when either is
+/// constant (CartPole's true reward, for one), where it is undefined.
+pub fn pearson(x: &[f64], y: &[f64]) -> f64 {
+    let n = x.len() as f64;
+    let (mx, my) = (x.iter().sum::<f64>() / n, y.iter().sum::<f64>() / n);
+    let cov: f64 = x.iter().zip(y).map(|(a, b)| (a - mx) * (b - my)).sum();
+    let vx: f64 = x.iter().map(|a| (a - mx).powi(2)).sum();
+    let vy: f64 = y.iter().map(|b| (b - my).powi(2)).sum();
+    if vx == 0.0 || vy == 0.0 {
+        return f64::NAN;
+    }
+    cov / (vx * vy).sqrt()
+}
+
 /// `k` row indices drawn uniformly (with replacement) from `0..n`.
 pub fn sample_rows(rng: &mut rand_pcg::Pcg64, n: usize, k: usize, device: Device) -> Tensor {
     use rand::Rng;
