@@ -19,6 +19,7 @@ use std::f64::consts::PI;
 use std::rc::Rc;
 
 use wrapped2d::b2;
+use wrapped2d::dynamics::world::callbacks::ContactAccess;
 use wrapped2d::user_data::{UserData, UserDataTypes};
 
 use crate::env::{Env, EnvError, StepOutcome};
@@ -120,7 +121,7 @@ struct ContactFlags {
 struct ContactDetector(Rc<ContactFlags>);
 
 impl b2::ContactListener<Tags> for ContactDetector {
-    fn begin_contact(&mut self, contact: wrapped2d::dynamics::world::callbacks::ContactAccess<Tags>) {
+    fn begin_contact(&mut self, contact: ContactAccess<Tags>) {
         let parts = [*contact.body_a.user_data(), *contact.body_b.user_data()];
         if parts.contains(&Part::Lander) {
             self.0.game_over.set(true);
@@ -132,7 +133,7 @@ impl b2::ContactListener<Tags> for ContactDetector {
         }
     }
 
-    fn end_contact(&mut self, contact: wrapped2d::dynamics::world::callbacks::ContactAccess<Tags>) {
+    fn end_contact(&mut self, contact: ContactAccess<Tags>) {
         let parts = [*contact.body_a.user_data(), *contact.body_b.user_data()];
         for (i, flag) in self.0.leg_contact.iter().enumerate() {
             if parts.contains(&Part::Leg(i)) {
@@ -281,8 +282,8 @@ impl LunarLander {
             joint.local_anchor_a = vec2(0.0, 0.0);
             joint.local_anchor_b = vec2(side * LEG_AWAY / SCALE, LEG_DOWN / SCALE);
             // pybox2d's revoluteJointDef sets the reference angle to the
-            // bodies' relative angle at creation (the lander starts level).
-            joint.reference_angle = (leg_def.angle as f64 - 0.0) as f32;
+            // bodies' relative angle at creation; the lander starts level.
+            joint.reference_angle = leg_def.angle;
             joint.enable_motor = true;
             joint.enable_limit = true;
             joint.max_motor_torque = LEG_SPRING_TORQUE as f32;
