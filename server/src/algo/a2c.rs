@@ -8,6 +8,7 @@
 use serde::{Deserialize, Serialize};
 use tch::{nn, Kind};
 
+use super::check::{FieldError, Table};
 use super::{approx_kl, batch_advantages, check_finite, whiten, Batch, PolicyOptimizer, PolicyStats, step_both};
 use irl_core::nets::{PolicyNet, ValueNet};
 
@@ -46,24 +47,11 @@ impl Default for A2cConfig {
 }
 
 impl A2cConfig {
-    pub fn validate(&self) -> Result<(), (String, String)> {
-        let bad = |field: &str, msg: String| Err((format!("a2c.{field}"), msg));
-        for (field, v) in [("learning_rate", self.learning_rate), ("max_grad_norm", self.max_grad_norm)] {
-            if !(v.is_finite() && v > 0.0) {
-                return bad(field, format!("must be a positive number, got {v}"));
-            }
-        }
-        for (field, v) in [("gamma", self.gamma), ("gae_lambda", self.gae_lambda)] {
-            if !(0.0..=1.0).contains(&v) {
-                return bad(field, format!("must be in [0, 1], got {v}"));
-            }
-        }
-        for (field, v) in [("value_coef", self.value_coef), ("entropy_coef", self.entropy_coef)] {
-            if !(v.is_finite() && v >= 0.0) {
-                return bad(field, format!("must be a non-negative number, got {v}"));
-            }
-        }
-        Ok(())
+    pub fn validate(&self) -> Result<(), FieldError> {
+        let t = Table("a2c");
+        t.positive(&[("learning_rate", self.learning_rate), ("max_grad_norm", self.max_grad_norm)])?;
+        t.unit_interval(&[("gamma", self.gamma), ("gae_lambda", self.gae_lambda)])?;
+        t.non_negative(&[("value_coef", self.value_coef), ("entropy_coef", self.entropy_coef)])
     }
 }
 

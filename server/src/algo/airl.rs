@@ -16,6 +16,7 @@ use rand_pcg::Pcg64;
 use serde::{Deserialize, Serialize};
 use tch::{nn, Kind, Tensor};
 
+use super::check::{FieldError, Table};
 use super::gail::discriminator_loss;
 use super::{check_finite, discriminator_accuracy, sample_rows, to_vec, Batch, RewardLearner, RewardStats};
 use irl_core::nets::{self, Activation, PolicyNet, RunningNorm};
@@ -59,24 +60,13 @@ impl Default for AirlConfig {
 }
 
 impl AirlConfig {
-    pub fn validate(&self) -> Result<(), (String, String)> {
-        let bad = |field: &str, msg: String| Err((format!("airl.{field}"), msg));
-        if !(self.learning_rate.is_finite() && self.learning_rate > 0.0) {
-            return bad("learning_rate", format!("must be a positive number, got {}", self.learning_rate));
-        }
-        if self.batch_size == 0 {
-            return bad("batch_size", "must be at least 1".into());
-        }
-        if !(0.0..=1.0).contains(&self.gamma) {
-            return bad("gamma", format!("must be in [0, 1], got {}", self.gamma));
-        }
-        if self.reward_hidden.iter().chain(&self.potential_hidden).any(|h| *h == 0) {
-            return bad("reward_hidden", "layer widths must be at least 1".into());
-        }
-        if !(self.weight_decay.is_finite() && self.weight_decay >= 0.0) {
-            return bad("weight_decay", format!("must be a non-negative number, got {}", self.weight_decay));
-        }
-        Ok(())
+    pub fn validate(&self) -> Result<(), FieldError> {
+        let t = Table("airl");
+        t.positive(&[("learning_rate", self.learning_rate)])?;
+        t.at_least_one(&[("batch_size", self.batch_size)])?;
+        t.unit_interval(&[("gamma", self.gamma)])?;
+        t.widths(&[("reward_hidden", &self.reward_hidden), ("potential_hidden", &self.potential_hidden)])?;
+        t.non_negative(&[("weight_decay", self.weight_decay)])
     }
 }
 

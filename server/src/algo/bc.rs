@@ -10,6 +10,7 @@ use rand_pcg::Pcg64;
 use serde::{Deserialize, Serialize};
 use tch::{nn, Kind, Tensor};
 
+use super::check::{FieldError, Table};
 use super::{check_finite, Batch};
 use irl_core::nets::PolicyNet;
 
@@ -36,23 +37,11 @@ impl Default for BcConfig {
 }
 
 impl BcConfig {
-    pub fn validate(&self) -> Result<(), (String, String)> {
-        let bad = |field: &str, msg: String| Err((format!("bc.{field}"), msg));
-        if !(self.learning_rate.is_finite() && self.learning_rate > 0.0) {
-            return bad("learning_rate", format!("must be a positive number, got {}", self.learning_rate));
-        }
-        if self.epochs == 0 {
-            return bad("epochs", "must be at least 1".into());
-        }
-        if self.minibatch_size == 0 {
-            return bad("minibatch_size", "must be at least 1".into());
-        }
-        for (field, v) in [("entropy_coef", self.entropy_coef), ("weight_decay", self.weight_decay)] {
-            if !(v.is_finite() && v >= 0.0) {
-                return bad(field, format!("must be a non-negative number, got {v}"));
-            }
-        }
-        Ok(())
+    pub fn validate(&self) -> Result<(), FieldError> {
+        let t = Table("bc");
+        t.positive(&[("learning_rate", self.learning_rate)])?;
+        t.at_least_one(&[("epochs", self.epochs), ("minibatch_size", self.minibatch_size)])?;
+        t.non_negative(&[("entropy_coef", self.entropy_coef), ("weight_decay", self.weight_decay)])
     }
 }
 

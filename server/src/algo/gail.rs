@@ -14,6 +14,7 @@ use rand_pcg::Pcg64;
 use serde::{Deserialize, Serialize};
 use tch::{nn, Reduction, Tensor};
 
+use super::check::{FieldError, Table};
 use super::{check_finite, discriminator_accuracy, sample_rows, to_vec, Batch, RewardLearner, RewardStats};
 use irl_core::nets::{self, PolicyNet};
 use irl_core::nets::{Activation, Discriminator};
@@ -61,21 +62,12 @@ impl Default for GailConfig {
 }
 
 impl GailConfig {
-    pub fn validate(&self) -> Result<(), (String, String)> {
-        let bad = |field: &str, msg: String| Err((format!("gail.{field}"), msg));
-        if !(self.learning_rate.is_finite() && self.learning_rate > 0.0) {
-            return bad("learning_rate", format!("must be a positive number, got {}", self.learning_rate));
-        }
-        if self.batch_size == 0 {
-            return bad("batch_size", "must be at least 1".into());
-        }
-        if self.hidden.iter().any(|h| *h == 0) {
-            return bad("hidden", "layer widths must be at least 1".into());
-        }
-        if !(self.weight_decay.is_finite() && self.weight_decay >= 0.0) {
-            return bad("weight_decay", format!("must be a non-negative number, got {}", self.weight_decay));
-        }
-        Ok(())
+    pub fn validate(&self) -> Result<(), FieldError> {
+        let t = Table("gail");
+        t.positive(&[("learning_rate", self.learning_rate)])?;
+        t.at_least_one(&[("batch_size", self.batch_size)])?;
+        t.widths(&[("hidden", &self.hidden)])?;
+        t.non_negative(&[("weight_decay", self.weight_decay)])
     }
 }
 

@@ -39,6 +39,7 @@ use rand_pcg::Pcg64;
 use serde::{Deserialize, Serialize};
 use tch::{nn, Kind, Tensor};
 
+use super::check::{FieldError, Table};
 use super::bc::{clone_demos, BcConfig};
 use super::{check_finite, sample_rows, to_vec, Batch, RewardLearner, RewardStats, SegmentSpan};
 use irl_core::nets::{self, Activation, PolicyNet, RunningNorm};
@@ -99,26 +100,15 @@ impl Default for GclConfig {
 }
 
 impl GclConfig {
-    pub fn validate(&self) -> Result<(), (String, String)> {
-        let bad = |field: &str, msg: String| Err((format!("gcl.{field}"), msg));
-        if !(self.learning_rate.is_finite() && self.learning_rate > 0.0) {
-            return bad("learning_rate", format!("must be a positive number, got {}", self.learning_rate));
-        }
-        for (field, v) in [("batch_size", self.batch_size), ("updates_per_iteration", self.updates_per_iteration), ("demo_density_epochs", self.demo_density_epochs)] {
-            if v == 0 {
-                return bad(field, "must be at least 1".into());
-            }
-        }
-        if self.hidden.iter().any(|h| *h == 0) {
-            return bad("hidden", "layer widths must be at least 1".into());
-        }
+    pub fn validate(&self) -> Result<(), FieldError> {
+        let t = Table("gcl");
+        t.positive(&[("learning_rate", self.learning_rate)])?;
+        t.at_least_one(&[("batch_size", self.batch_size), ("updates_per_iteration", self.updates_per_iteration), ("demo_density_epochs", self.demo_density_epochs)])?;
+        t.widths(&[("hidden", &self.hidden)])?;
+        t.non_negative(&[("weight_decay", self.weight_decay), ("monotonic_coef", self.monotonic_coef), ("lcr_coef", self.lcr_coef)])?;
         if !(0.0..1.0).contains(&self.gamma) {
-            return bad("gamma", format!("must be in [0, 1), got {}", self.gamma));
-        }
-        for (field, v) in [("weight_decay", self.weight_decay), ("monotonic_coef", self.monotonic_coef), ("lcr_coef", self.lcr_coef)] {
-            if !(v.is_finite() && v >= 0.0) {
-                return bad(field, format!("must be a non-negative number, got {v}"));
-            }
+            // The absorbing state's cost is discounted to c γ / (1 - γ).
+            return Err(("gcl.gamma".into(), format!("must be in [0, 1), got {}", self.gamma)));
         }
         Ok(())
     }

@@ -20,6 +20,7 @@ use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64;
 use serde::{Deserialize, Serialize};
 
+use super::check::{FieldError, Table};
 use super::pearson;
 
 /// MaxEnt IRL hyperparameters (`[maxent]` in a job file).
@@ -44,23 +45,12 @@ impl Default for MaxEntConfig {
 }
 
 impl MaxEntConfig {
-    pub fn validate(&self) -> Result<(), (String, String)> {
-        let bad = |field: &str, msg: String| Err((format!("maxent.{field}"), msg));
-        for (field, v) in [("demo_episodes", self.demo_episodes), ("iterations", self.iterations)] {
-            if v == 0 {
-                return bad(field, "must be at least 1".into());
-            }
-        }
-        if !(self.learning_rate.is_finite() && self.learning_rate > 0.0) {
-            return bad("learning_rate", format!("must be a positive number, got {}", self.learning_rate));
-        }
-        if !(self.l2.is_finite() && self.l2 >= 0.0) {
-            return bad("l2", format!("must be a non-negative number, got {}", self.l2));
-        }
-        if !(0.0..=1.0).contains(&self.gamma) {
-            return bad("gamma", format!("must be in [0, 1], got {}", self.gamma));
-        }
-        Ok(())
+    pub fn validate(&self) -> Result<(), FieldError> {
+        let t = Table("maxent");
+        t.at_least_one(&[("demo_episodes", self.demo_episodes), ("iterations", self.iterations)])?;
+        t.positive(&[("learning_rate", self.learning_rate)])?;
+        t.non_negative(&[("l2", self.l2)])?;
+        t.unit_interval(&[("gamma", self.gamma)])
     }
 }
 

@@ -24,6 +24,7 @@
 pub mod a2c;
 pub mod airl;
 pub mod bc;
+pub mod check;
 pub mod gail;
 pub mod gcl;
 pub mod maxent;

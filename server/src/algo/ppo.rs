@@ -13,6 +13,7 @@ use rand_pcg::Pcg64;
 use serde::{Deserialize, Serialize};
 use tch::{nn, Kind, Tensor};
 
+use super::check::{FieldError, Table};
 use super::{batch_advantages, check_finite, whiten, Batch, PolicyOptimizer, PolicyStats, step_both};
 use irl_core::nets::{PolicyNet, ValueNet};
 
@@ -67,36 +68,14 @@ impl Default for PpoConfig {
 }
 
 impl PpoConfig {
-    pub fn validate(&self) -> Result<(), (String, String)> {
-        let bad = |field: &str, msg: String| Err((format!("ppo.{field}"), msg));
-        if !(self.learning_rate.is_finite() && self.learning_rate > 0.0) {
-            return bad("learning_rate", format!("must be a positive number, got {}", self.learning_rate));
-        }
-        if self.epochs == 0 {
-            return bad("epochs", "must be at least 1".into());
-        }
-        if self.minibatch_size == 0 {
-            return bad("minibatch_size", "must be at least 1".into());
-        }
-        for (field, v) in [("gamma", self.gamma), ("gae_lambda", self.gae_lambda)] {
-            if !(0.0..=1.0).contains(&v) {
-                return bad(field, format!("must be in [0, 1], got {v}"));
-            }
-        }
-        for (field, v) in [("clip_range", self.clip_range), ("max_grad_norm", self.max_grad_norm)] {
-            if !(v.is_finite() && v > 0.0) {
-                return bad(field, format!("must be a positive number, got {v}"));
-            }
-        }
-        for (field, v) in [("value_coef", self.value_coef), ("entropy_coef", self.entropy_coef)] {
-            if !(v.is_finite() && v >= 0.0) {
-                return bad(field, format!("must be a non-negative number, got {v}"));
-            }
-        }
+    pub fn validate(&self) -> Result<(), FieldError> {
+        let t = Table("ppo");
+        t.positive(&[("learning_rate", self.learning_rate), ("clip_range", self.clip_range), ("max_grad_norm", self.max_grad_norm)])?;
+        t.at_least_one(&[("epochs", self.epochs), ("minibatch_size", self.minibatch_size)])?;
+        t.unit_interval(&[("gamma", self.gamma), ("gae_lambda", self.gae_lambda)])?;
+        t.non_negative(&[("value_coef", self.value_coef), ("entropy_coef", self.entropy_coef)])?;
         if let Some(kl) = self.target_kl {
-            if !(kl.is_finite() && kl > 0.0) {
-                return bad("target_kl", format!("must be a positive number, got {kl}"));
-            }
+            t.positive(&[("target_kl", kl)])?;
         }
         Ok(())
     }

@@ -11,6 +11,7 @@ use rand_pcg::Pcg64;
 use serde::{Deserialize, Serialize};
 use tch::{nn, Kind};
 
+use super::check::{FieldError, Table};
 use super::{approx_kl, batch_advantages, check_finite, fit_value, whiten, Batch, PolicyOptimizer, PolicyStats};
 use irl_core::nets::{PolicyNet, ValueNet};
 
@@ -51,23 +52,12 @@ impl Default for ReinforceConfig {
 }
 
 impl ReinforceConfig {
-    pub fn validate(&self) -> Result<(), (String, String)> {
-        let bad = |field: &str, msg: String| Err((format!("reinforce.{field}"), msg));
-        for (field, v) in [("learning_rate", self.learning_rate), ("value_learning_rate", self.value_learning_rate), ("max_grad_norm", self.max_grad_norm)] {
-            if !(v.is_finite() && v > 0.0) {
-                return bad(field, format!("must be a positive number, got {v}"));
-            }
-        }
-        if !(0.0..=1.0).contains(&self.gamma) {
-            return bad("gamma", format!("must be in [0, 1], got {}", self.gamma));
-        }
-        if !(self.entropy_coef.is_finite() && self.entropy_coef >= 0.0) {
-            return bad("entropy_coef", format!("must be a non-negative number, got {}", self.entropy_coef));
-        }
-        if self.value_minibatch_size == 0 {
-            return bad("value_minibatch_size", "must be at least 1".into());
-        }
-        Ok(())
+    pub fn validate(&self) -> Result<(), FieldError> {
+        let t = Table("reinforce");
+        t.positive(&[("learning_rate", self.learning_rate), ("value_learning_rate", self.value_learning_rate), ("max_grad_norm", self.max_grad_norm)])?;
+        t.unit_interval(&[("gamma", self.gamma)])?;
+        t.non_negative(&[("entropy_coef", self.entropy_coef)])?;
+        t.at_least_one(&[("value_minibatch_size", self.value_minibatch_size)])
     }
 }
 

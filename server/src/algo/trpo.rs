@@ -15,6 +15,7 @@ use rand_pcg::Pcg64;
 use serde::{Deserialize, Serialize};
 use tch::{nn, Kind, Tensor};
 
+use super::check::{FieldError, Table};
 use super::{batch_advantages, check_finite, fit_value, whiten, Batch, PolicyOptimizer, PolicyStats};
 use irl_core::nets::{Dist, PolicyNet, ValueNet};
 
@@ -60,27 +61,12 @@ impl Default for TrpoConfig {
 }
 
 impl TrpoConfig {
-    pub fn validate(&self) -> Result<(), (String, String)> {
-        let bad = |field: &str, msg: String| Err((format!("trpo.{field}"), msg));
-        for (field, v) in [("max_kl", self.max_kl), ("value_learning_rate", self.value_learning_rate)] {
-            if !(v.is_finite() && v > 0.0) {
-                return bad(field, format!("must be a positive number, got {v}"));
-            }
-        }
-        if !(self.cg_damping.is_finite() && self.cg_damping >= 0.0) {
-            return bad("cg_damping", format!("must be a non-negative number, got {}", self.cg_damping));
-        }
-        for (field, v) in [("gamma", self.gamma), ("gae_lambda", self.gae_lambda)] {
-            if !(0.0..=1.0).contains(&v) {
-                return bad(field, format!("must be in [0, 1], got {v}"));
-            }
-        }
-        for (field, v) in [("cg_iterations", self.cg_iterations), ("line_search_steps", self.line_search_steps), ("value_minibatch_size", self.value_minibatch_size)] {
-            if v == 0 {
-                return bad(field, "must be at least 1".into());
-            }
-        }
-        Ok(())
+    pub fn validate(&self) -> Result<(), FieldError> {
+        let t = Table("trpo");
+        t.positive(&[("max_kl", self.max_kl), ("value_learning_rate", self.value_learning_rate)])?;
+        t.non_negative(&[("cg_damping", self.cg_damping)])?;
+        t.unit_interval(&[("gamma", self.gamma), ("gae_lambda", self.gae_lambda)])?;
+        t.at_least_one(&[("cg_iterations", self.cg_iterations), ("line_search_steps", self.line_search_steps), ("value_minibatch_size", self.value_minibatch_size)])
     }
 }
 
