@@ -6,8 +6,10 @@
 //! trained by binary cross-entropy with expert transitions labelled 1, where
 //! π is the current policy (its log-probabilities enter as constants). The
 //! policy's reward is log D - log(1 - D) = f - log π: the shaped reward plus
-//! an entropy bonus. g is the learned reward; with `state_only` (the default)
-//! it depends on s alone, the form the paper shows transfers to new dynamics.
+//! an entropy bonus. g is the learned reward: g(s, a) by default; with
+//! `state_only` it depends on s alone, the form the paper shows transfers to
+//! new dynamics — but on Pendulum the state-only form did not learn here
+//! (normalized 0.09 against 0.88 for g(s, a), 10 demos; docs/RESULTS.md).
 //! h is a potential that absorbs the shaping. Observations are normalized by
 //! running statistics, and discrete actions one-hot encoded.
 
@@ -32,7 +34,8 @@ pub struct AirlConfig {
     pub updates_per_iteration: usize,
     /// Expert transitions and policy transitions per step (each).
     pub batch_size: usize,
-    /// The reward g depends on the state only (else on state and action).
+    /// The reward g depends on the state only (else on state and action):
+    /// the paper's form for rewards that transfer across dynamics.
     pub state_only: bool,
     /// γ of the shaping term; match the policy optimizer's.
     pub gamma: f64,
@@ -49,7 +52,7 @@ impl Default for AirlConfig {
             learning_rate: 3e-4,
             updates_per_iteration: 4,
             batch_size: 256,
-            state_only: true,
+            state_only: false,
             gamma: 0.99,
             reward_hidden: vec![64, 64],
             potential_hidden: vec![64, 64],
