@@ -160,12 +160,12 @@ enum PlotCommand {
         job: String,
         /// Horizontal dimension: s<i> (observation), a<i> (action), or an
         /// angle observed as (cos, sin): atan2(s<sin>,s<cos>), e.g. Pendulum's
-        /// theta = atan2(s1,s0).
+        /// theta = atan2(s1,s0). Not needed for MaxEnt jobs (drawn as the grid).
         #[arg(long)]
-        x: String,
+        x: Option<String>,
         /// Vertical dimension.
         #[arg(long)]
-        y: String,
+        y: Option<String>,
         /// Value of another dimension, DIM=VALUE (default 0); repeatable.
         #[arg(long, value_name = "DIM=VALUE")]
         fix: Vec<String>,
@@ -379,7 +379,7 @@ async fn dispatch(command: Command) -> anyhow::Result<()> {
             };
             match &command {
                 PlotCommand::Curves { .. } => plot::curves(&dir, &out)?,
-                PlotCommand::Reward { x, y, fix, .. } => plot::reward(&dir, x, y, fix, &out)?,
+                PlotCommand::Reward { x, y, fix, .. } => plot::reward(&dir, x.as_deref(), y.as_deref(), fix, &out)?,
             }
             println!("{}", out.display());
             Ok(())

@@ -190,10 +190,14 @@ fn range_of(dim: Dim, obs_space: &Space, action_space: &Space) -> (f64, f64) {
 /// Heatmaps of the learned reward (normalized to [0, 1]) over dims `x` and
 /// `y` with every other input fixed (`fix`: "s2=0", default 0), beside the
 /// true reward on the same grid where the environment defines one.
-pub fn reward(dir: &Path, x: &str, y: &str, fix: &[String], out: &Path) -> anyhow::Result<()> {
+pub fn reward(dir: &Path, x: Option<&str>, y: Option<&str>, fix: &[String], out: &Path) -> anyhow::Result<()> {
     register_fonts();
     let spec_text = std::fs::read_to_string(dir.join("spec.toml")).with_context(|| format!("cannot read {}", dir.join("spec.toml").display()))?;
     let spec = JobSpec::parse(&spec_text).map_err(|e| anyhow!("{}: {e}", dir.join("spec.toml").display()))?;
+    if spec.algo == irl_server::spec::AlgoKind::Maxent {
+        return gridworld_reward(dir, &spec, out);
+    }
+    let (Some(x), Some(y)) = (x, y) else { bail!("--x and --y: which two input dimensions to draw (e.g. --x s0 --y s1)") };
     let env = irl_core::envs::make(&spec.env.id, &spec.env.options)?;
     let (obs_space, action_space) = (env.observation_space().clone(), env.action_space().clone());
     let (obs_dim, act_dim) = (obs_space.flat_dim(), action_space.flat_dim());
@@ -259,6 +263,46 @@ pub fn reward(dir: &Path, x: &str, y: &str, fix: &[String], out: &Path) -> anyho
                 let (cx, cy) = (at(xr, i), at(yr, j));
                 let color = ViridisRGB::get_color(((values[k] - lo) / span) as f32);
                 Rectangle::new([(cx - wx / 2.0, cy - wy / 2.0), (cx + wx / 2.0, cy + wy / 2.0)], color.filled())
+            }))
+            .map_err(plot_error)?;
+    }
+    root.present().map_err(plot_error)?;
+    Ok(())
+}
+
+/// MaxEnt IRL's tabular reward (reward.json) as the grid it lives on,
+/// beside the true reward, each normalized to [0, 1].
+fn gridworld_reward(dir: &Path, spec: &JobSpec, out: &Path) -> anyhow::Result<()> {
+    let path = dir.join("reward.json");
+    let result: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&path).with_context(|| format!("cannot read {}", path.display()))?)
+        .map_err(|e| anyhow!("{}: {e}", path.display()))?;
+    let cells = |key: &str| -> anyhow::Result<Vec<f64>> {
+        result[key].as_array().ok_or_else(|| anyhow!("{}: no {key}", path.display()))?.iter().map(|v| v.as_f64().ok_or_else(|| anyhow!("{}: {key}", path.display()))).collect()
+    };
+    let panels = [("learned reward", cells("learned_reward")?), ("true reward", cells("true_reward")?)];
+    let size = (panels[0].1.len() as f64).sqrt().round() as usize;
+    if size * size != panels[0].1.len() || size == 0 {
+        bail!("{}: {} cells do not make a square grid", path.display(), panels[0].1.len());
+    }
+    let root = BitMapBackend::new(out, (1000, 520)).into_drawing_area();
+    root.fill(&WHITE).map_err(plot_error)?;
+    let title = format!("maxent on {}: reward per cell (normalized to [0, 1]), correlation {:.3}", spec.env.id, result["correlation"].as_f64().unwrap_or(f64::NAN));
+    let root = root.titled(&title, ("sans-serif", 20)).map_err(plot_error)?;
+    for (area, (name, values)) in root.split_evenly((1, 2)).iter().zip(&panels) {
+        let (lo, hi) = values.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| (lo.min(*v), hi.max(*v)));
+        let span = (hi - lo).max(1e-12);
+        let mut chart = ChartBuilder::on(area)
+            .caption(*name, ("sans-serif", 18))
+            .margin(12)
+            .x_label_area_size(30)
+            .y_label_area_size(30)
+            .build_cartesian_2d(0f64..size as f64, size as f64..0f64)
+            .map_err(plot_error)?;
+        chart.configure_mesh().disable_mesh().x_desc("column").y_desc("row").draw().map_err(plot_error)?;
+        chart
+            .draw_series(values.iter().enumerate().map(|(k, v)| {
+                let (row, col) = ((k / size) as f64, (k % size) as f64);
+                Rectangle::new([(col, row), (col + 1.0, row + 1.0)], ViridisRGB::get_color(((v - lo) / span) as f32).filled())
             }))
             .map_err(plot_error)?;
     }

@@ -105,8 +105,14 @@ fn bc_airl_and_gcl_imitate_cartpole_to_90_percent() {
 fn maxent_irl_recovers_the_gridworld_reward() {
     for seed in 0..3 {
         let job = format!("algo = \"maxent\"\nseed = {seed}\n[env]\nid = \"GridWorld-v0\"\nsize = 5\nslip = 0.1\n");
-        let summary = summary_of(&job, "maxent");
+        let (tmp, summary) = run_job(&job, "maxent");
         let correlation = summary["learned_reward_correlation"].as_f64().unwrap();
+        if seed == 0 {
+            // The recovered reward drawn on its grid beside the true one.
+            let png = tmp.path().join("grid.png");
+            ok(irl(&["plot", "reward", tmp.path().join("out").to_str().unwrap(), "--out", png.to_str().unwrap()]), "plot maxent reward");
+            assert_png(&png, 5_000);
+        }
         let normalized = summary["final_normalized_return"].as_f64().unwrap();
         eprintln!("maxent seed {seed}: correlation {correlation}, normalized return {normalized}");
         assert!(correlation >= 0.95, "seed {seed}: {summary}");
