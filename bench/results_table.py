@@ -27,8 +27,8 @@ def main():
     args = parser.parse_args()
     subprocess.run(["bash", "-c", "./scripts/setup.sh && source scripts/env.sh && cargo build --release --bins -q"], cwd=ROOT, check=True)
     counts = [int(n) for n in args.demos.split(",")]
-    print("| env | algo | " + " | ".join(f"{n} demos" for n in counts) + " | median env steps to target | reward correlation |")
-    print("|---|---|" + "---|" * len(counts) + "---|---|")
+    print("| env | algo | " + " | ".join(f"{n} demos" for n in counts) + " | median env steps to target | median train seconds to target | reward correlation |")
+    print("|---|---|" + "---|" * len(counts) + "---|---|---|")
     for env in args.envs:
         for algo in args.algos:
             out = ROOT / "runs" / "results" / f"{env}-{algo}"
@@ -41,6 +41,7 @@ def main():
                 std = statistics.pstdev(values) if len(values) > 1 else 0.0
                 cells.append(f"{statistics.mean(values):.3f} ± {std:.3f}")
             steps = [int(r["env_steps_to_target"]) for r in rows if r["env_steps_to_target"]]
+            seconds = [float(r["train_seconds_to_target"]) for r in rows if r.get("train_seconds_to_target")]
             corr = []
             for job in (out / "jobs").iterdir():
                 c = json.loads((job / "summary.json").read_text()).get("learned_reward_correlation")
@@ -48,7 +49,8 @@ def main():
                     corr.append(c)
             median_steps = f"{statistics.median(steps):,.0f} ({len(steps)}/{len(rows)})" if steps else f"- (0/{len(rows)})"
             corr_text = f"{statistics.mean(corr):.2f}" if corr else "-"
-            print(f"| {env} | {algo} | " + " | ".join(cells) + f" | {median_steps} | {corr_text} |", flush=True)
+            median_seconds = f"{statistics.median(seconds):.2f}" if seconds else "-"
+            print(f"| {env} | {algo} | " + " | ".join(cells) + f" | {median_steps} | {median_seconds} | {corr_text} |", flush=True)
 
 
 if __name__ == "__main__":

@@ -31,6 +31,8 @@ struct Cell {
     final_return: f64,
     env_steps: u64,
     steps_to_target: Option<u64>,
+    /// Training seconds (evaluation excluded) to the target.
+    seconds_to_target: Option<f64>,
 }
 
 fn mean_std(values: &[f64]) -> (f64, f64) {
@@ -115,6 +117,7 @@ pub async fn study(url: &str, args: &StudyArgs) -> anyhow::Result<()> {
             final_return: summary["final_return_mean"].as_f64().unwrap_or(f64::NAN),
             env_steps: summary["env_steps"].as_u64().unwrap_or(0),
             steps_to_target: summary["target_reached_env_steps"].as_u64(),
+            seconds_to_target: summary["target_reached_train_seconds"].as_f64(),
         });
     }
     write_outputs(&args.out, &run_file, expert_return, &args.demos, &cells)
@@ -122,10 +125,11 @@ pub async fn study(url: &str, args: &StudyArgs) -> anyhow::Result<()> {
 
 fn write_outputs(out: &Path, run_file: &RunFile, expert_return: f64, demo_counts: &[usize], cells: &[Cell]) -> anyhow::Result<()> {
     let spec = &run_file.spec;
-    let mut csv = String::from("demos,seed,normalized_return,final_return,env_steps,env_steps_to_target\n");
+    let mut csv = String::from("demos,seed,normalized_return,final_return,env_steps,env_steps_to_target,train_seconds_to_target\n");
     for c in cells {
         let target = c.steps_to_target.map(|s| s.to_string()).unwrap_or_default();
-        csv += &format!("{},{},{},{},{},{}\n", c.demos, c.seed, c.normalized, c.final_return, c.env_steps, target);
+        let seconds = c.seconds_to_target.map(|s| format!("{s:.3}")).unwrap_or_default();
+        csv += &format!("{},{},{},{},{},{},{}\n", c.demos, c.seed, c.normalized, c.final_return, c.env_steps, target, seconds);
     }
     irl_core::write_atomically(&out.join("study.csv"), csv.as_bytes())?;
 
