@@ -42,7 +42,7 @@ use tch::{nn, Kind, Tensor};
 use super::check::{FieldError, Table};
 use super::bc::{clone_demos, BcConfig};
 use super::{check_finite, sample_rows, to_vec, Batch, RewardLearner, RewardStats, SegmentSpan};
-use irl_core::nets::{self, Activation, PolicyNet, RunningNorm};
+use irl_core::nets::{self, Activation, PolicyArch, PolicyNet, RunningNorm};
 use irl_core::Space;
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -152,8 +152,11 @@ pub struct Gcl {
     obs_norm: RunningNorm,
     cost_net: nn::Sequential,
     optimizer: nn::Optimizer,
-    /// π_demo, cloned from the demonstrations on the first update.
-    demo_density: Option<(nn::VarStore, PolicyNet)>,
+    /// π_demo: its network is created (initialized) with the others, so that
+    /// the job's seed fixes it; it is cloned from the demos on the first update.
+    demo_density_vs: nn::VarStore,
+    demo_density: PolicyNet,
+    demo_density_fitted: bool,
     rng: Pcg64,
     seed: u64,
 }
@@ -166,6 +169,16 @@ impl Gcl {
         // Inputs: normalized s, encoded a, and the absorbing-state flag.
         let cost_net = nets::mlp(&(&root / "cost"), obs_dim + action_space.encoded_dim() + 1, &config.hidden, 1, config.activation, 1.0);
         let optimizer = nn::Adam { wd: config.weight_decay, ..Default::default() }.build(&vs, config.learning_rate)?;
+        let demo_density_vs = nn::VarStore::new(vs.device());
+        let density_arch = PolicyArch {
+            obs_dim,
+            action_space: action_space.clone(),
+            hidden: vec![64, 64],
+            activation: Activation::Tanh,
+            state_dependent_std: false,
+            init_log_std: 0.0,
+        };
+        let demo_density = PolicyNet::new(&demo_density_vs.root(), &density_arch);
         Ok(Self {
             config,
             action_space: action_space.clone(),
@@ -173,7 +186,9 @@ impl Gcl {
             obs_norm,
             cost_net,
             optimizer,
-            demo_density: None,
+            demo_density_vs,
+            demo_density,
+            demo_density_fitted: false,
             rng: Pcg64::seed_from_u64(seed),
             seed,
         })
@@ -204,22 +219,18 @@ impl Gcl {
         (k as f64 * terminated as f64 / data.len().max(1) as f64).round() as i64
     }
 
-    fn ensure_demo_density(&mut self, expert: &Batch, policy: &PolicyNet) -> Result<(), String> {
-        if self.demo_density.is_some() {
-            return Ok(());
+    fn ensure_demo_density(&mut self, expert: &Batch) -> Result<(), String> {
+        if !self.demo_density_fitted {
+            let bc = BcConfig { epochs: self.config.demo_density_epochs, ..Default::default() };
+            clone_demos(&bc, &self.demo_density, &self.demo_density_vs, expert, self.seed ^ 0xD3E0)?;
+            self.demo_density_fitted = true;
         }
-        let vs = nn::VarStore::new(expert.obs.device());
-        let density = PolicyNet::new(&vs.root(), &policy.arch);
-        let bc = BcConfig { epochs: self.config.demo_density_epochs, ..Default::default() };
-        clone_demos(&bc, &density, &vs, expert, self.seed ^ 0xD3E0)?;
-        self.demo_density = Some((vs, density));
         Ok(())
     }
 
     /// log π_demo(a|s) per row.
     fn demo_log_prob(&self, obs: &Tensor, actions: &Tensor) -> Tensor {
-        let (_, density) = self.demo_density.as_ref().expect("demo density is fitted on the first update");
-        tch::no_grad(|| density.dist(obs).log_prob(actions))
+        tch::no_grad(|| self.demo_density.dist(obs).log_prob(actions))
     }
 
     /// One cost step with per-step weights.
@@ -294,7 +305,7 @@ impl Gcl {
 
 impl RewardLearner for Gcl {
     fn update(&mut self, expert: &Batch, samples: &Batch, policy: &PolicyNet) -> Result<(Vec<f32>, RewardStats), String> {
-        self.ensure_demo_density(expert, policy)?;
+        self.ensure_demo_density(expert)?;
         self.obs_norm.update(&Tensor::cat(&[&expert.obs, &samples.obs], 0));
         let mut stats = RewardStats::default();
         for _ in 0..self.config.updates_per_iteration {
