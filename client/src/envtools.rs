@@ -111,8 +111,7 @@ pub fn heuristic(env_id: &str, options: &Map<String, Value>, episodes: usize, se
         returns.push(total);
     }
     let n = returns.len() as f64;
-    let mean = returns.iter().sum::<f64>() / n;
-    let std = (returns.iter().map(|r| (r - mean).powi(2)).sum::<f64>() / n).sqrt();
+    let (mean, std) = irl_server::trainer::mean_std(&returns);
     let solved = returns.iter().filter(|&&r| r >= 200.0).count();
     let mut report = json!({
             "env": env_id, "continuous": continuous, "episodes": episodes, "seed": seed,

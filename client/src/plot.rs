@@ -4,7 +4,7 @@
 use std::path::Path;
 
 use anyhow::{anyhow, bail, Context};
-use irl_core::{Segment, Space};
+use irl_core::Space;
 use irl_server::algo::{build_reward_learner, Batch};
 use irl_server::spec::JobSpec;
 use plotters::prelude::*;
@@ -220,24 +220,21 @@ pub fn reward(dir: &Path, x: Option<&str>, y: Option<&str>, fix: &[String], out:
     let (xr, yr) = (range_of(dx, &obs_space, &action_space), range_of(dy, &obs_space, &action_space));
     const CELLS: usize = 60;
     let at = |r: (f64, f64), k: usize| r.0 + (r.1 - r.0) * k as f64 / (CELLS - 1) as f64;
-    let mut segment = Segment::default();
+    let (mut grid_obs, mut grid_act) = (Vec::with_capacity(CELLS * CELLS * obs_dim), Vec::with_capacity(CELLS * CELLS * act_dim));
     for j in 0..CELLS {
         for i in 0..CELLS {
             let (mut o, mut a) = (base_obs.clone(), base_act.clone());
             for (dim, v) in [(dx, at(xr, i)), (dy, at(yr, j))] {
                 dim.set(v, &mut o, &mut a);
             }
-            segment.observations.extend(o);
-            segment.actions.extend(a);
-            segment.log_probs.push(0.0);
-            segment.env_rewards.push(0.0);
+            grid_obs.extend(o);
+            grid_act.extend(a);
         }
     }
-    segment.final_observation = base_obs.clone();
-    let batch = Batch::from_segments(std::slice::from_ref(&segment), obs_dim, &action_space, device);
+    let batch = Batch::from_rows(&grid_obs, &grid_act, obs_dim, &action_space, device);
     let learned: Vec<f64> = learner.learned_reward(&batch).into_iter().map(f64::from).collect();
     let truth: Option<Vec<f64>> = (0..CELLS * CELLS)
-        .map(|k| env.reward_function(&segment.observations[k * obs_dim..(k + 1) * obs_dim], &segment.actions[k * act_dim..(k + 1) * act_dim]))
+        .map(|k| env.reward_function(&grid_obs[k * obs_dim..(k + 1) * obs_dim], &grid_act[k * act_dim..(k + 1) * act_dim]))
         .collect();
 
     let panels: Vec<(&str, Vec<f64>)> = std::iter::once(("learned reward", learned)).chain(truth.map(|t| ("true reward", t))).collect();

@@ -13,6 +13,7 @@ use irl_proto::v1 as pb;
 use plotters::prelude::*;
 
 use crate::runfile::RunFile;
+use irl_server::trainer::mean_std;
 
 pub struct StudyArgs {
     pub job: PathBuf,
@@ -33,12 +34,6 @@ struct Cell {
     steps_to_target: Option<u64>,
     /// Training seconds (evaluation excluded) to the target.
     seconds_to_target: Option<f64>,
-}
-
-fn mean_std(values: &[f64]) -> (f64, f64) {
-    let n = values.len().max(1) as f64;
-    let mean = values.iter().sum::<f64>() / n;
-    (mean, (values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / n).sqrt())
 }
 
 pub async fn study(url: &str, args: &StudyArgs) -> anyhow::Result<()> {

@@ -103,7 +103,8 @@ pub fn mix_seed(parts: &[u64]) -> u64 {
     z
 }
 
-fn mean_std(values: &[f64]) -> (f64, f64) {
+/// Mean and population standard deviation (0, 0 for no values).
+pub fn mean_std(values: &[f64]) -> (f64, f64) {
     let n = values.len().max(1) as f64;
     let mean = values.iter().sum::<f64>() / n;
     let var = values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / n;
@@ -275,15 +276,15 @@ pub fn run(ctx: &JobContext) -> Result<Summary, TrainError> {
     let final_returns: Vec<f64> = final_segments.iter().map(Segment::env_return).collect();
     let (mean, std) = mean_std(&final_returns);
     // The learned reward against the true one, on transitions no update saw.
-    let learned_reward_correlation = reward_learner.as_ref().map(|learner| {
-        let held_out = Batch::from_segments(&final_segments, obs_dim, &action_space, device);
-        let learned: Vec<f64> = learner.learned_reward(&held_out).into_iter().map(f64::from).collect();
-        let truth: Vec<f64> = held_out.env_rewards.iter().map(|r| *r as f64).collect();
-        crate::algo::pearson(&learned, &truth)
-    });
-    let epic_distance = match &reward_learner {
-        Some(learner) => epic_against_truth(spec, learner.as_ref(), &final_segments, obs_dim, &action_space, device)?,
-        None => None,
+    let (learned_reward_correlation, epic_distance) = match &reward_learner {
+        Some(learner) => {
+            let held_out = Batch::from_segments(&final_segments, obs_dim, &action_space, device);
+            let learned: Vec<f64> = learner.learned_reward(&held_out).into_iter().map(f64::from).collect();
+            let truth: Vec<f64> = held_out.env_rewards.iter().map(|r| *r as f64).collect();
+            let epic = epic_against_truth(spec, learner.as_ref(), &held_out, obs_dim, &action_space, device)?;
+            (Some(crate::algo::pearson(&learned, &truth)), epic)
+        }
+        None => (None, None),
     };
     t.tick();
     let p = &t.progress;
@@ -332,7 +333,7 @@ pub fn run(ctx: &JobContext) -> Result<Summary, TrainError> {
 fn epic_against_truth(
     spec: &JobSpec,
     learner: &dyn crate::algo::RewardLearner,
-    segments: &[Segment],
+    all: &Batch,
     obs_dim: usize,
     action_space: &irl_core::Space,
     device: Device,
@@ -342,10 +343,9 @@ fn epic_against_truth(
     let env = irl_core::envs::make(&spec.env.id, &spec.env.options).map_err(|e| TrainError::Failed(e.to_string()))?;
     let act_dim = action_space.flat_dim();
     let probe = (vec![0f32; obs_dim], vec![0f32; act_dim]);
-    if env.reward_function(&probe.0, &probe.1).is_none() || segments.is_empty() {
+    if env.reward_function(&probe.0, &probe.1).is_none() || all.is_empty() {
         return Ok(None);
     }
-    let all = Batch::from_segments(segments, obs_dim, action_space, Device::Cpu);
     let n = all.len().min(500);
     let stride = (all.len() / n.max(1)).max(1);
     let rows: Vec<usize> = (0..n).map(|i| i * stride).collect();
@@ -366,15 +366,7 @@ fn epic_against_truth(
     let cov = Coverage { obs: &obs, actions: &actions, next_obs: &next_obs, dones: &dones, states: &states, action_samples: &action_samples, obs_dim, act_dim };
     let gamma = spec.discount();
     let mut learned = |r: &Rows| {
-        let segment = Segment {
-            observations: r.obs.clone(),
-            actions: r.actions.clone(),
-            log_probs: vec![0.0; r.obs.len() / obs_dim],
-            env_rewards: vec![0.0; r.obs.len() / obs_dim],
-            final_observation: vec![0.0; obs_dim],
-            ..Default::default()
-        };
-        let batch = Batch::from_segments(std::slice::from_ref(&segment), obs_dim, action_space, device);
+        let batch = Batch::from_rows(&r.obs, &r.actions, obs_dim, action_space, device);
         learner.learned_reward(&batch).into_iter().map(f64::from).collect()
     };
     let mut truth = |r: &Rows| {
@@ -392,7 +384,9 @@ fn run_maxent(ctx: &JobContext) -> Result<Summary, TrainError> {
     let spec = &ctx.spec;
     let started = Instant::now();
     let grid = irl_core::envs::gridworld_grid(&spec.env.options).map_err(|e| TrainError::Failed(e.to_string()))?;
-    let horizon = spec.env.options.get("max_episode_steps").and_then(|v| v.as_u64()).unwrap_or(irl_core::envs::gridworld::MAX_EPISODE_STEPS as u64) as usize;
+    // The horizon is the env's TimeLimit, as the registry sets it.
+    let env = irl_core::envs::make(&spec.env.id, &spec.env.options).map_err(|e| TrainError::Failed(e.to_string()))?;
+    let horizon = env.max_episode_steps().unwrap_or(irl_core::envs::gridworld::MAX_EPISODE_STEPS) as usize;
     let result = crate::algo::maxent::run(&spec.maxent, &grid.transitions(), &grid.true_reward(), horizon, spec.seed);
     let normalized = (result.learned_policy_return - result.random_return) / (result.expert_return - result.random_return).abs().max(1e-9);
     let seconds = started.elapsed().as_secs_f64();

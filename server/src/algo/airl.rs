@@ -20,7 +20,7 @@ use tch::{nn, Kind, Tensor};
 
 use super::check::{FieldError, Table};
 use super::gail::discriminator_loss;
-use super::{check_finite, discriminator_accuracy, sample_rows, to_vec, Batch, RewardLearner, RewardStats};
+use super::{check_finite, check_rewards_finite, discriminator_accuracy, sample_rows, to_vec, Batch, RewardLearner, RewardStats};
 use irl_core::nets::{self, Activation, PolicyNet, RunningNorm};
 use irl_core::Space;
 
@@ -153,9 +153,7 @@ impl RewardLearner for Airl {
         }
         let all = Tensor::arange(samples.len() as i64, (Kind::Int64, device));
         let rewards = tch::no_grad(|| to_vec(&self.logits(samples, &all, policy)));
-        if let Some(i) = rewards.iter().position(|r| !r.is_finite()) {
-            return Err(format!("airl reward diverged at step {i} ({})", rewards[i]));
-        }
+        check_rewards_finite("airl reward", &rewards)?;
         Ok((rewards, stats))
     }
 

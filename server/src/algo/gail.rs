@@ -15,7 +15,7 @@ use serde::{Deserialize, Serialize};
 use tch::{nn, Reduction, Tensor};
 
 use super::check::{FieldError, Table};
-use super::{check_finite, discriminator_accuracy, sample_rows, to_vec, Batch, RewardLearner, RewardStats};
+use super::{check_finite, check_rewards_finite, discriminator_accuracy, sample_rows, to_vec, Batch, RewardLearner, RewardStats};
 use irl_core::nets::{self, PolicyNet};
 use irl_core::nets::{Activation, Discriminator};
 use irl_core::Space;
@@ -127,9 +127,7 @@ impl RewardLearner for Gail {
             stats.accuracy = discriminator_accuracy(&expert_logits, &policy_logits);
         }
         let rewards = tch::no_grad(|| to_vec(&reward_from_logits(&self.discriminator.logits(&batch.obs, &batch.actions), self.config.reward)));
-        if let Some(i) = rewards.iter().position(|r| !r.is_finite()) {
-            return Err(format!("gail reward diverged at step {i} ({})", rewards[i]));
-        }
+        check_rewards_finite("gail reward", &rewards)?;
         Ok((rewards, stats))
     }
 

@@ -41,7 +41,7 @@ use tch::{nn, Kind, Tensor};
 
 use super::check::{FieldError, Table};
 use super::bc::{clone_demos, BcConfig};
-use super::{check_finite, sample_rows, to_vec, Batch, RewardLearner, RewardStats, SegmentSpan};
+use super::{check_finite, check_rewards_finite, sample_rows, to_vec, Batch, RewardLearner, RewardStats, SegmentSpan};
 use irl_core::nets::{self, Activation, PolicyArch, PolicyNet, RunningNorm};
 use irl_core::Space;
 
@@ -333,9 +333,7 @@ impl RewardLearner for Gcl {
             let absorbing = self.absorbing_cost(1, samples.obs.device()) * (gamma / (1.0 - gamma));
             to_vec(&(-self.cost(&samples.obs, &samples.actions) - &samples.dones * absorbing))
         });
-        if let Some(i) = rewards.iter().position(|r| !r.is_finite()) {
-            return Err(format!("gcl cost diverged at step {i} ({})", rewards[i]));
-        }
+        check_rewards_finite("gcl cost", &rewards)?;
         Ok((rewards, stats))
     }
 

@@ -312,6 +312,21 @@ impl Batch {
         }
     }
 
+    /// Arbitrary (s, a) rows as a batch, to evaluate a learned reward on
+    /// (a grid to draw, EPIC's coverage samples); flat `[n, dim]` slices.
+    pub fn from_rows(obs: &[f32], actions: &[f32], obs_dim: usize, action_space: &Space, device: Device) -> Self {
+        let n = obs.len() / obs_dim;
+        let segment = Segment {
+            observations: obs.to_vec(),
+            actions: actions.to_vec(),
+            log_probs: vec![0.0; n],
+            env_rewards: vec![0.0; n],
+            final_observation: vec![0.0; obs_dim],
+            ..Default::default()
+        };
+        Self::from_segments(std::slice::from_ref(&segment), obs_dim, action_space, device)
+    }
+
     pub fn len(&self) -> usize {
         self.env_rewards.len()
     }
@@ -324,6 +339,14 @@ impl Batch {
 /// Tensor to Vec<f32>, for the per-segment loops that are clearer on the CPU.
 pub(crate) fn to_vec(t: &Tensor) -> Vec<f32> {
     Vec::<f32>::try_from(t.to_device(Device::Cpu).to_kind(tch::Kind::Float).contiguous().view([-1])).expect("float tensor")
+}
+
+/// Fails loudly on a NaN/inf learned reward: `what` names it ("gail reward").
+pub(crate) fn check_rewards_finite(what: &str, rewards: &[f32]) -> Result<(), String> {
+    match rewards.iter().position(|r| !r.is_finite()) {
+        Some(i) => Err(format!("{what} diverged at step {i} ({})", rewards[i])),
+        None => Ok(()),
+    }
 }
 
 /// Fails loudly on NaN/inf instead of training on: `what` names the loss.
