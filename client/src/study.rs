@@ -34,6 +34,36 @@ struct Cell {
     steps_to_target: Option<u64>,
     /// Training seconds (evaluation excluded) to the target.
     seconds_to_target: Option<f64>,
+    /// The first evaluation at >= 90% normalized (the GAIL paper's and this
+    /// project's yardstick, whatever the job's own stopping target).
+    to_90: Option<Milestone>,
+}
+
+#[derive(Clone, Copy)]
+struct Milestone {
+    env_steps: u64,
+    train_seconds: f64,
+}
+
+/// When a job's evaluations first reached `level` normalized, from its
+/// metrics.csv; a job without rollouts (BC) is there at step 0 if its final
+/// return is.
+fn first_reaching(job_dir: &Path, level: f64, final_normalized: f64, train_seconds: f64) -> anyhow::Result<Option<Milestone>> {
+    let text = std::fs::read_to_string(job_dir.join("metrics.csv")).with_context(|| format!("reading {}/metrics.csv", job_dir.display()))?;
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap_or_default().split(',').collect();
+    let column = |name: &str| header.iter().position(|h| *h == name).ok_or_else(|| anyhow!("{}/metrics.csv has no {name} column", job_dir.display()));
+    let (steps_col, seconds_col, norm_col) = (column("env_steps")?, column("train_seconds")?, column("normalized_return")?);
+    let mut any_row = false;
+    for line in lines {
+        any_row = true;
+        let fields: Vec<&str> = line.split(',').collect();
+        let number = |col: usize| fields.get(col).and_then(|f| f.parse::<f64>().ok());
+        if number(norm_col).is_some_and(|n| n >= level) {
+            return Ok(Some(Milestone { env_steps: number(steps_col).unwrap_or(0.0) as u64, train_seconds: number(seconds_col).unwrap_or(0.0) }));
+        }
+    }
+    Ok((!any_row && final_normalized >= level).then_some(Milestone { env_steps: 0, train_seconds }))
 }
 
 pub async fn study(url: &str, args: &StudyArgs) -> anyhow::Result<()> {
@@ -105,10 +135,12 @@ pub async fn study(url: &str, args: &StudyArgs) -> anyhow::Result<()> {
         let dir = args.out.join("jobs").join(format!("demos{n}-seed{seed}"));
         crate::export(&mut client, id, &dir).await?;
         let summary: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json"))?)?;
+        let normalized = summary["final_normalized_return"].as_f64().unwrap_or(f64::NAN);
         cells.push(Cell {
             demos: *n,
             seed: *seed,
-            normalized: summary["final_normalized_return"].as_f64().unwrap_or(f64::NAN),
+            normalized,
+            to_90: first_reaching(&dir, 0.9, normalized, summary["train_seconds"].as_f64().unwrap_or(0.0))?,
             final_return: summary["final_return_mean"].as_f64().unwrap_or(f64::NAN),
             env_steps: summary["env_steps"].as_u64().unwrap_or(0),
             steps_to_target: summary["target_reached_env_steps"].as_u64(),
@@ -120,16 +152,18 @@ pub async fn study(url: &str, args: &StudyArgs) -> anyhow::Result<()> {
 
 fn write_outputs(out: &Path, run_file: &RunFile, expert_return: f64, demo_counts: &[usize], cells: &[Cell]) -> anyhow::Result<()> {
     let spec = &run_file.spec;
-    let mut csv = String::from("demos,seed,normalized_return,final_return,env_steps,env_steps_to_target,train_seconds_to_target\n");
+    let mut csv = String::from("demos,seed,normalized_return,final_return,env_steps,env_steps_to_target,train_seconds_to_target,env_steps_to_90,train_seconds_to_90\n");
     for c in cells {
         let target = c.steps_to_target.map(|s| s.to_string()).unwrap_or_default();
         let seconds = c.seconds_to_target.map(|s| format!("{s:.3}")).unwrap_or_default();
-        csv += &format!("{},{},{},{},{},{},{}\n", c.demos, c.seed, c.normalized, c.final_return, c.env_steps, target, seconds);
+        let steps_90 = c.to_90.map(|m| m.env_steps.to_string()).unwrap_or_default();
+        let seconds_90 = c.to_90.map(|m| format!("{:.3}", m.train_seconds)).unwrap_or_default();
+        csv += &format!("{},{},{},{},{},{target},{seconds},{steps_90},{seconds_90}\n", c.demos, c.seed, c.normalized, c.final_return, c.env_steps);
     }
     irl_core::write_atomically(&out.join("study.csv"), csv.as_bytes())?;
 
     let mut table = format!(
-        "{} on {}, normalized by the expert's {expert_return:.1} (mean of all demos); {} seeds per row\n\n| demos | normalized return (mean ± std) | true return | env steps | reached target |\n|---|---|---|---|---|\n",
+        "{} on {}, normalized by the expert's {expert_return:.1} (mean of all demos); {} seeds per row\n\n| demos | normalized return (mean ± std) | true return | env steps | reached target | median env steps to 90% | median train seconds to 90% |\n|---|---|---|---|---|---|---|\n",
         spec.algo.name(),
         spec.env.id,
         cells.iter().filter(|c| c.demos == demo_counts[0]).count()
@@ -141,7 +175,15 @@ fn write_outputs(out: &Path, run_file: &RunFile, expert_return: f64, demo_counts
         let (ret, _) = mean_std(&row.iter().map(|c| c.final_return).collect::<Vec<_>>());
         let (steps, _) = mean_std(&row.iter().map(|c| c.env_steps as f64).collect::<Vec<_>>());
         let reached = row.iter().filter(|c| c.steps_to_target.is_some()).count();
-        table += &format!("| {n} | {mean:.3} ± {std:.3} | {ret:.1} | {steps:.0} | {reached}/{} |\n", row.len());
+        let milestones: Vec<Milestone> = row.iter().filter_map(|c| c.to_90).collect();
+        let (steps_90, seconds_90) = if milestones.is_empty() {
+            (format!("- (0/{})", row.len()), "-".to_string())
+        } else {
+            let steps = median(milestones.iter().map(|m| m.env_steps as f64).collect());
+            let seconds = median(milestones.iter().map(|m| m.train_seconds).collect());
+            (format!("{steps:.0} ({}/{})", milestones.len(), row.len()), format!("{seconds:.1}"))
+        };
+        table += &format!("| {n} | {mean:.3} ± {std:.3} | {ret:.1} | {steps:.0} | {reached}/{} | {steps_90} | {seconds_90} |\n", row.len());
         points.push((n as f64, mean, std));
     }
     irl_core::write_atomically(&out.join("study.md"), table.as_bytes())?;
@@ -149,6 +191,12 @@ fn write_outputs(out: &Path, run_file: &RunFile, expert_return: f64, demo_counts
     println!("{table}");
     eprintln!("study.md, study.csv, study.png and each job's artifacts in {}", out.display());
     Ok(())
+}
+
+fn median(mut values: Vec<f64>) -> f64 {
+    values.sort_by(f64::total_cmp);
+    let mid = values.len() / 2;
+    if values.len() % 2 == 1 { values[mid] } else { (values[mid - 1] + values[mid]) / 2.0 }
 }
 
 fn plot(path: &Path, title: &str, points: &[(f64, f64, f64)]) -> anyhow::Result<()> {

@@ -75,8 +75,9 @@ pub struct GclConfig {
     pub monotonic_coef: f64,
     /// Weight of the local-constant-rate regularizer.
     pub lcr_coef: f64,
-    /// Epochs of cloning for the demonstrations' density model π_demo.
-    pub demo_density_epochs: usize,
+    /// Cloning steps (as `[bc] gradient_steps`) for the demonstrations'
+    /// density model π_demo.
+    pub demo_density_steps: usize,
     /// γ of the absorbing state's discounted cost; match the optimizer's.
     pub gamma: f64,
 }
@@ -93,7 +94,7 @@ impl Default for GclConfig {
             weight_decay: 1e-4,
             monotonic_coef: 0.0,
             lcr_coef: 0.0,
-            demo_density_epochs: 20,
+            demo_density_steps: 10_000,
             gamma: 0.99,
         }
     }
@@ -103,7 +104,7 @@ impl GclConfig {
     pub fn validate(&self) -> Result<(), FieldError> {
         let t = Table("gcl");
         t.positive(&[("learning_rate", self.learning_rate)])?;
-        t.at_least_one(&[("batch_size", self.batch_size), ("updates_per_iteration", self.updates_per_iteration), ("demo_density_epochs", self.demo_density_epochs)])?;
+        t.at_least_one(&[("batch_size", self.batch_size), ("updates_per_iteration", self.updates_per_iteration), ("demo_density_steps", self.demo_density_steps)])?;
         t.widths(&[("hidden", &self.hidden)])?;
         t.non_negative(&[("weight_decay", self.weight_decay), ("monotonic_coef", self.monotonic_coef), ("lcr_coef", self.lcr_coef)])?;
         if !(0.0..1.0).contains(&self.gamma) {
@@ -221,7 +222,7 @@ impl Gcl {
 
     fn ensure_demo_density(&mut self, expert: &Batch) -> Result<(), String> {
         if !self.demo_density_fitted {
-            let bc = BcConfig { epochs: self.config.demo_density_epochs, ..Default::default() };
+            let bc = BcConfig { gradient_steps: self.config.demo_density_steps, ..Default::default() };
             clone_demos(&bc, &self.demo_density, &self.demo_density_vs, expert, self.seed ^ 0xD3E0)?;
             self.demo_density_fitted = true;
         }
