@@ -28,6 +28,7 @@ JOBS = {
 }
 # Where an algorithm needs its own settings on an environment.
 ALGO_JOBS = {
+    ("pendulum", "gcl"): "examples/gcl-pendulum.toml",
     ("lunarlander", "gcl"): "examples/gcl-lunarlander.toml",
     ("lunarlander-continuous", "gcl"): "examples/gcl-lunarlander-continuous.toml",
 }

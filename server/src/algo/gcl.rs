@@ -80,6 +80,10 @@ pub struct GclConfig {
     pub demo_density_steps: usize,
     /// γ of the absorbing state's discounted cost; match the optimizer's.
     pub gamma: f64,
+    /// α of the policy's reward -c(s, a) - α log π(a|s): the paper's policy
+    /// step minimizes E_q[c] - H(q), a maximum-entropy objective; without
+    /// the entropy term the policy can collapse onto the cost's minimum.
+    pub entropy_weight: f64,
 }
 
 impl Default for GclConfig {
@@ -96,6 +100,7 @@ impl Default for GclConfig {
             lcr_coef: 0.0,
             demo_density_steps: 10_000,
             gamma: 0.99,
+            entropy_weight: 0.0,
         }
     }
 }
@@ -106,7 +111,7 @@ impl GclConfig {
         t.positive(&[("learning_rate", self.learning_rate)])?;
         t.at_least_one(&[("batch_size", self.batch_size), ("updates_per_iteration", self.updates_per_iteration), ("demo_density_steps", self.demo_density_steps)])?;
         t.widths(&[("hidden", &self.hidden)])?;
-        t.non_negative(&[("weight_decay", self.weight_decay), ("monotonic_coef", self.monotonic_coef), ("lcr_coef", self.lcr_coef)])?;
+        t.non_negative(&[("weight_decay", self.weight_decay), ("monotonic_coef", self.monotonic_coef), ("lcr_coef", self.lcr_coef), ("entropy_weight", self.entropy_weight)])?;
         if !(0.0..1.0).contains(&self.gamma) {
             // The absorbing state's cost is discounted to c γ / (1 - γ).
             return Err(("gcl.gamma".into(), format!("must be in [0, 1), got {}", self.gamma)));
@@ -332,7 +337,8 @@ impl RewardLearner for Gcl {
         let gamma = self.config.gamma;
         let rewards = tch::no_grad(|| {
             let absorbing = self.absorbing_cost(1, samples.obs.device()) * (gamma / (1.0 - gamma));
-            to_vec(&(-self.cost(&samples.obs, &samples.actions) - &samples.dones * absorbing))
+            let entropy_bonus = &samples.old_log_probs * -self.config.entropy_weight;
+            to_vec(&(-self.cost(&samples.obs, &samples.actions) - &samples.dones * absorbing + entropy_bonus))
         });
         check_rewards_finite("gcl cost", &rewards)?;
         Ok((rewards, stats))
