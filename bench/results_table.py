@@ -2,7 +2,8 @@
 """The results table of docs/RESULTS.md: for each environment and algorithm,
 `irl study` over 1, 4, 10 and 25 demonstrations and 3 seeds (one job per
 cell, in parallel over the embedded workers), then one markdown table of
-normalized return (mean +- std) per number of demos, median env steps to the
+normalized return (mean +- std, and the mean true return in brackets) per
+number of demos, median env steps to the
 jobs' target, median env steps and training seconds to 90% normalized,
 and the learned-reward correlation.
 
@@ -41,9 +42,10 @@ def main():
     parser.add_argument("--demos", default="1,4,10,25")
     parser.add_argument("--seeds", type=int, default=3)
     parser.add_argument("--irl", help="the irl binary to run (default: build target/release/irl)")
+    parser.add_argument("--table-only", action="store_true", help="re-print the table from runs/results without running")
     args = parser.parse_args()
     irl = args.irl
-    if irl is None:
+    if irl is None and not args.table_only:
         subprocess.run(["bash", "-c", "./scripts/setup.sh && source scripts/env.sh && cargo build --release --bins -q"], cwd=ROOT, check=True)
         irl = "./target/release/irl"
     counts = [int(n) for n in args.demos.split(",")]
@@ -54,13 +56,15 @@ def main():
             out = ROOT / "runs" / "results" / f"{env}-{algo}"
             job = ALGO_JOBS.get((env, algo), JOBS[env])
             cmd = f"source scripts/env.sh && {irl} study {job} --algo {algo} --demos {args.demos} --seeds {args.seeds} --out {out}"
-            subprocess.run(["bash", "-c", cmd], cwd=ROOT, check=True, stdout=subprocess.DEVNULL)
+            if not args.table_only:
+                subprocess.run(["bash", "-c", cmd], cwd=ROOT, check=True, stdout=subprocess.DEVNULL)
             rows = list(csv.DictReader(open(out / "study.csv")))
             cells = []
             for n in counts:
                 values = [float(r["normalized_return"]) for r in rows if int(r["demos"]) == n]
+                returns = [float(r["final_return"]) for r in rows if int(r["demos"]) == n]
                 std = statistics.pstdev(values) if len(values) > 1 else 0.0
-                cells.append(f"{statistics.mean(values):.3f} ± {std:.3f}")
+                cells.append(f"{statistics.mean(values):.3f} ± {std:.3f} ({statistics.mean(returns):.1f})")
             steps = [int(r["env_steps_to_target"]) for r in rows if r["env_steps_to_target"]]
             seconds = [float(r["train_seconds_to_target"]) for r in rows if r.get("train_seconds_to_target")]
             steps_90 = [int(r["env_steps_to_90"]) for r in rows if r.get("env_steps_to_90")]
