@@ -156,11 +156,18 @@ pub struct TrainConfig {
     /// Stop once an evaluation's mean true return reaches this (for RL jobs
     /// such as expert training, which have no expert to normalize by).
     pub stop_at_return: Option<f64>,
+    /// End with the policy of the best evaluation rather than the last one
+    /// (model selection on the evaluation seeds, as Stable-Baselines3's
+    /// EvalCallback keeps a best model); the final evaluation stays on
+    /// seeds no evaluation has seen. Adversarial training swings: on
+    /// Pendulum AIRL touched 90% on its evaluations in 8 of 12 jobs and
+    /// ended there in 2.
+    pub keep_best: bool,
 }
 
 impl Default for TrainConfig {
     fn default() -> Self {
-        Self { max_iterations: 200, max_env_steps: 1_000_000, stop_at_normalized_return: None, stop_at_return: None }
+        Self { max_iterations: 200, max_env_steps: 1_000_000, stop_at_normalized_return: None, stop_at_return: None, keep_best: false }
     }
 }
 

@@ -76,6 +76,9 @@ pub struct Summary {
     pub final_normalized_return: Option<f64>,
     pub target_reached_env_steps: Option<u64>,
     pub target_reached_train_seconds: Option<f64>,
+    /// With `train.keep_best`: the iteration whose policy was kept.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub kept_best_iteration: Option<u64>,
     /// Pearson correlation of the learned reward with the true one, where
     /// it is measured.
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -85,6 +88,13 @@ pub struct Summary {
     /// environment's reward is a function of (s, a).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub epic_distance: Option<f64>,
+}
+
+/// The best-evaluated policy so far (`train.keep_best`).
+struct BestPolicy {
+    iteration: u64,
+    eval_return: f64,
+    weights: Vec<u8>,
 }
 
 /// Network initialization draws from torch's process-wide generator; jobs
@@ -204,6 +214,7 @@ pub fn run(ctx: &JobContext) -> Result<Summary, TrainError> {
     // Behavioural cloning alone takes no training rollouts.
     let iterations = if spec.algo == AlgoKind::Bc { 0 } else { spec.train.max_iterations };
 
+    let mut best: Option<BestPolicy> = None;
     for iteration in 1..=iterations {
         if ctx.cancel.is_cancelled() {
             return Err(TrainError::Cancelled);
@@ -252,6 +263,10 @@ pub fn run(ctx: &JobContext) -> Result<Summary, TrainError> {
             if let Some(target) = spec.train.stop_at_return {
                 reached |= mean >= target;
             }
+            if spec.train.keep_best && best.as_ref().is_none_or(|b| mean > b.eval_return) {
+                let weights = nets::save_vars(&t.policy_vs, HashMap::new()).map_err(|e| fail("policy weights", e))?;
+                best = Some(BestPolicy { iteration, eval_return: mean, weights });
+            }
             if let Some(norm) = normalize(mean) {
                 t.progress.normalized_return = norm;
                 // When the target (95% if the job sets none) is first reached.
@@ -269,6 +284,11 @@ pub fn run(ctx: &JobContext) -> Result<Summary, TrainError> {
         if reached || last {
             break;
         }
+    }
+
+    if let Some(b) = &best {
+        nets::load_vars(&mut t.policy_vs, &b.weights).map_err(|e| fail("best policy weights", e))?;
+        t.published = None;
     }
 
     // Final evaluation on seeds never seen in training or evaluation.
@@ -304,6 +324,7 @@ pub fn run(ctx: &JobContext) -> Result<Summary, TrainError> {
         final_normalized_return: normalize(mean),
         target_reached_env_steps: reached.then_some(p.target_reached_env_steps),
         target_reached_train_seconds: reached.then_some(p.target_reached_train_seconds),
+        kept_best_iteration: best.as_ref().map(|b| b.iteration),
         learned_reward_correlation: learned_reward_correlation.filter(|c| c.is_finite()),
         epic_distance,
     };
@@ -418,6 +439,7 @@ fn run_maxent(ctx: &JobContext) -> Result<Summary, TrainError> {
         final_normalized_return: Some(normalized),
         target_reached_env_steps: None,
         target_reached_train_seconds: None,
+        kept_best_iteration: None,
         learned_reward_correlation: Some(result.correlation),
         epic_distance: None,
     };

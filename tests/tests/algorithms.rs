@@ -225,3 +225,42 @@ learning_rate = 1e20
     assert!(stderr.contains("diverged") && stderr.contains("loss"), "{stderr}");
     assert!(!stderr.contains("panicked"), "{stderr}");
 }
+
+#[test]
+fn keep_best_ends_with_the_best_evaluated_policy() {
+    // A short PPO run on CartPole whose evaluations rise and fall. With
+    // keep_best the job must end on the iteration of its highest evaluation,
+    // and (training being deterministic under a seed) its final evaluation
+    // must equal that of the same job stopped at that iteration.
+    let job = |iterations: u64, keep_best: bool| {
+        format!(
+            r#"
+algo = "ppo"
+seed = 3
+[env]
+id = "CartPole-v1"
+[rollout]
+num_envs = 4
+steps_per_env = 128
+envs_per_task = 2
+[train]
+max_iterations = {iterations}
+keep_best = {keep_best}
+[eval]
+episodes = 10
+"#
+        )
+    };
+    let (tmp, summary) = run_job(&job(12, true), "keep-best");
+    let metrics = std::fs::read_to_string(tmp.path().join("out").join("metrics.csv")).unwrap();
+    let mut lines = metrics.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let col = header.iter().position(|h| *h == "eval_return_mean").unwrap();
+    let evals: Vec<f64> = lines.map(|l| l.split(',').nth(col).unwrap().parse().unwrap()).collect();
+    let best_iteration = 1 + evals.iter().enumerate().fold(0, |best, (i, v)| if *v > evals[best] { i } else { best }) as u64;
+    eprintln!("keep_best: evaluations {evals:?}; kept iteration {}, final {}", summary["kept_best_iteration"], summary["final_return_mean"]);
+    assert_eq!(summary["kept_best_iteration"].as_u64(), Some(best_iteration), "{summary}");
+    assert_ne!(best_iteration, evals.len() as u64, "the test needs a run whose last evaluation is not its best: {evals:?}");
+    let stopped_there = summary_of(&job(best_iteration, false), "keep-best-reference");
+    assert_eq!(summary["final_return_mean"], stopped_there["final_return_mean"], "kept {summary}\nreference {stopped_there}");
+}
