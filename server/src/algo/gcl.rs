@@ -82,7 +82,7 @@ pub struct GclConfig {
     /// c_abs γ / (1 - γ). Not necessarily the optimizer's: at 0.999 the
     /// terminal step weighs 999 steps and an error in the one c_abs shared by
     /// landings and crashes swamps the approach (LunarLander from scratch
-    /// landed on 1 seed in 3); 0.99 (99 steps) landed on 3 of 3.
+    /// landed on 1 seed in 3); 0.99 (99 steps) brought all 3 to 198-225.
     pub gamma: f64,
     /// α of the policy's reward -c(s, a) - α log π(a|s): the paper's policy
     /// step minimizes E_q[c] - H(q), a maximum-entropy objective; without
