@@ -20,8 +20,8 @@ use irl_core::nets::PolicyNet;
 pub struct BcConfig {
     /// Adam steps on minibatches. A budget in steps rather than epochs, so
     /// one demonstration is not cloned with 1/25th of the updates of 25
-    /// (50 epochs left Pendulum's BC at 0.59 normalized from 25 demos; 15k
-    /// steps reach 0.91).
+    /// (50 epochs left Pendulum's BC at 0.59 normalized from 25 demos;
+    /// 10k steps reach 0.995 from 10).
     pub gradient_steps: usize,
     pub learning_rate: f64,
     pub minibatch_size: usize,
@@ -66,6 +66,9 @@ pub fn clone_demos(config: &BcConfig, policy: &PolicyNet, policy_vs: &nn::VarSto
     let mut rng = Pcg64::seed_from_u64(seed);
     let mut order: Vec<i64> = (0..demos.len() as i64).collect();
     let mut stats = BcStats::default();
+    if demos.len() == 0 {
+        return Err("bc: no demonstration steps to clone".into());
+    }
     let mut steps_left = config.gradient_steps;
     while steps_left > 0 {
         order.shuffle(&mut rng);
