@@ -25,13 +25,14 @@ fn plot_error(e: impl std::fmt::Display) -> anyhow::Error {
 }
 
 /// metrics.csv as columns by name.
-struct Metrics {
+pub(crate) struct Metrics {
     header: Vec<String>,
-    rows: Vec<Vec<Option<f64>>>,
+    /// One row per iteration; empty cells (no evaluation that iteration) are None.
+    pub rows: Vec<Vec<Option<f64>>>,
 }
 
 impl Metrics {
-    fn read(path: &Path) -> anyhow::Result<Self> {
+    pub fn read(path: &Path) -> anyhow::Result<Self> {
         let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
         let mut lines = text.lines();
         let header: Vec<String> = lines.next().ok_or_else(|| anyhow!("{}: empty", path.display()))?.split(',').map(String::from).collect();
@@ -39,9 +40,14 @@ impl Metrics {
         Ok(Self { header, rows })
     }
 
+    /// The index of a column.
+    pub fn column(&self, name: &str) -> Option<usize> {
+        self.header.iter().position(|h| h == name)
+    }
+
     /// (iteration, value) pairs of a column, skipping empty cells.
     fn series(&self, name: &str) -> Vec<(f64, f64)> {
-        let Some(col) = self.header.iter().position(|h| h == name) else { return vec![] };
+        let Some(col) = self.column(name) else { return vec![] };
         self.rows
             .iter()
             .filter_map(|r| Some((r.first().copied().flatten()?, r.get(col).copied().flatten()?)))
@@ -50,9 +56,19 @@ impl Metrics {
     }
 }
 
+fn min_max(values: impl Iterator<Item = f64>) -> (f64, f64) {
+    values.fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| (lo.min(v), hi.max(v)))
+}
+
+/// The heatmaps' colour of each value, the values normalized to [0, 1].
+fn unit_colors(values: &[f64]) -> impl Fn(f64) -> RGBColor {
+    let (lo, hi) = min_max(values.iter().copied());
+    let span = (hi - lo).max(1e-12);
+    move |v| ViridisRGB::get_color(((v - lo) / span) as f32)
+}
+
 fn bounds(points: &[(f64, f64)], extra: &[f64]) -> (f64, f64) {
-    let values = points.iter().map(|p| p.1).chain(extra.iter().copied());
-    let (lo, hi) = values.fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| (lo.min(v), hi.max(v)));
+    let (lo, hi) = min_max(points.iter().map(|p| p.1).chain(extra.iter().copied()));
     if !lo.is_finite() {
         return (0.0, 1.0);
     }
@@ -243,8 +259,7 @@ pub fn reward(dir: &Path, x: Option<&str>, y: Option<&str>, fix: &[String], out:
     let title = format!("{} on {}: reward over {x} and {y} (normalized to [0, 1])", spec.algo.name(), spec.env.id);
     let root = root.titled(&title, ("sans-serif", 20)).map_err(plot_error)?;
     for (area, (name, values)) in root.split_evenly((1, panels.len())).iter().zip(&panels) {
-        let (lo, hi) = values.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| (lo.min(*v), hi.max(*v)));
-        let span = (hi - lo).max(1e-12);
+        let color_of = unit_colors(values);
         let mut chart = ChartBuilder::on(area)
             .caption(*name, ("sans-serif", 18))
             .margin(12)
@@ -258,8 +273,7 @@ pub fn reward(dir: &Path, x: Option<&str>, y: Option<&str>, fix: &[String], out:
             .draw_series((0..CELLS * CELLS).map(|k| {
                 let (i, j) = (k % CELLS, k / CELLS);
                 let (cx, cy) = (at(xr, i), at(yr, j));
-                let color = ViridisRGB::get_color(((values[k] - lo) / span) as f32);
-                Rectangle::new([(cx - wx / 2.0, cy - wy / 2.0), (cx + wx / 2.0, cy + wy / 2.0)], color.filled())
+                Rectangle::new([(cx - wx / 2.0, cy - wy / 2.0), (cx + wx / 2.0, cy + wy / 2.0)], color_of(values[k]).filled())
             }))
             .map_err(plot_error)?;
     }
@@ -286,8 +300,7 @@ fn gridworld_reward(dir: &Path, spec: &JobSpec, out: &Path) -> anyhow::Result<()
     let title = format!("maxent on {}: reward per cell (normalized to [0, 1]), correlation {:.3}", spec.env.id, result["correlation"].as_f64().unwrap_or(f64::NAN));
     let root = root.titled(&title, ("sans-serif", 20)).map_err(plot_error)?;
     for (area, (name, values)) in root.split_evenly((1, 2)).iter().zip(&panels) {
-        let (lo, hi) = values.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| (lo.min(*v), hi.max(*v)));
-        let span = (hi - lo).max(1e-12);
+        let color_of = unit_colors(values);
         let mut chart = ChartBuilder::on(area)
             .caption(*name, ("sans-serif", 18))
             .margin(12)
@@ -299,7 +312,7 @@ fn gridworld_reward(dir: &Path, spec: &JobSpec, out: &Path) -> anyhow::Result<()
         chart
             .draw_series(values.iter().enumerate().map(|(k, v)| {
                 let (row, col) = ((k / size) as f64, (k % size) as f64);
-                Rectangle::new([(col, row), (col + 1.0, row + 1.0)], ViridisRGB::get_color(((v - lo) / span) as f32).filled())
+                Rectangle::new([(col, row), (col + 1.0, row + 1.0)], color_of(*v).filled())
             }))
             .map_err(plot_error)?;
     }

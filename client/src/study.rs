@@ -49,21 +49,17 @@ struct Milestone {
 /// metrics.csv; a job without rollouts (BC) is there at step 0 if its final
 /// return is.
 fn first_reaching(job_dir: &Path, level: f64, final_normalized: f64, train_seconds: f64) -> anyhow::Result<Option<Milestone>> {
-    let text = std::fs::read_to_string(job_dir.join("metrics.csv")).with_context(|| format!("reading {}/metrics.csv", job_dir.display()))?;
-    let mut lines = text.lines();
-    let header: Vec<&str> = lines.next().unwrap_or_default().split(',').collect();
-    let column = |name: &str| header.iter().position(|h| *h == name).ok_or_else(|| anyhow!("{}/metrics.csv has no {name} column", job_dir.display()));
+    let path = job_dir.join("metrics.csv");
+    let metrics = crate::plot::Metrics::read(&path)?;
+    let column = |name: &str| metrics.column(name).ok_or_else(|| anyhow!("{} has no {name} column", path.display()));
     let (steps_col, seconds_col, norm_col) = (column("env_steps")?, column("train_seconds")?, column("normalized_return")?);
-    let mut any_row = false;
-    for line in lines {
-        any_row = true;
-        let fields: Vec<&str> = line.split(',').collect();
-        let number = |col: usize| fields.get(col).and_then(|f| f.parse::<f64>().ok());
+    for row in &metrics.rows {
+        let number = |col: usize| row.get(col).copied().flatten();
         if number(norm_col).is_some_and(|n| n >= level) {
             return Ok(Some(Milestone { env_steps: number(steps_col).unwrap_or(0.0) as u64, train_seconds: number(seconds_col).unwrap_or(0.0) }));
         }
     }
-    Ok((!any_row && final_normalized >= level).then_some(Milestone { env_steps: 0, train_seconds }))
+    Ok((metrics.rows.is_empty() && final_normalized >= level).then_some(Milestone { env_steps: 0, train_seconds }))
 }
 
 pub async fn study(url: &str, args: &StudyArgs) -> anyhow::Result<()> {

@@ -66,7 +66,7 @@ pub fn clone_demos(config: &BcConfig, policy: &PolicyNet, policy_vs: &nn::VarSto
     let mut rng = Pcg64::seed_from_u64(seed);
     let mut order: Vec<i64> = (0..demos.len() as i64).collect();
     let mut stats = BcStats::default();
-    if demos.len() == 0 {
+    if demos.is_empty() {
         return Err("bc: no demonstration steps to clone".into());
     }
     let mut steps_left = config.gradient_steps;
