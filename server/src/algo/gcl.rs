@@ -41,6 +41,7 @@ use tch::{nn, Kind, Tensor};
 
 use super::check::{FieldError, Table};
 use super::bc::{clone_demos, BcConfig};
+use super::gail::discriminator_loss;
 use super::{check_finite, check_rewards_finite, sample_rows, to_vec, Batch, RewardLearner, RewardStats, SegmentSpan};
 use irl_core::nets::{self, Activation, PolicyArch, PolicyNet, RunningNorm};
 use irl_core::Space;
@@ -52,6 +53,20 @@ pub enum ImportanceWeights {
     Trajectory,
     /// One weight per (s, a) step.
     PerStep,
+}
+
+/// How the cost is fitted to the sample set.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum CostLoss {
+    /// The paper's importance-sampled negative log-likelihood of the demos.
+    ImportanceSampling,
+    /// GAN-GCL (Finn, Christiano, Abbeel & Levine 2016): the same model as a
+    /// discriminator D = exp(-c) / (exp(-c) + q), fitted by cross-entropy
+    /// with demos labelled 1 and policy samples 0. Its optimum is the same
+    /// cost with the partition function learned into it; the cross-entropy
+    /// is bounded, so no single sample's weight dominates a step.
+    Discriminator,
 }
 
 /// GCL hyperparameters (`[gcl]` in a job file).
@@ -66,6 +81,7 @@ pub struct GclConfig {
     /// Trajectory weights: demo and sample trajectories per cost step (each).
     pub batch_size: usize,
     pub importance: ImportanceWeights,
+    pub loss: CostLoss,
     pub hidden: Vec<usize>,
     pub activation: Activation,
     /// L2 penalty on the cost network (Adam weight decay): without it the
@@ -97,6 +113,7 @@ impl Default for GclConfig {
             updates_per_iteration: 4,
             batch_size: 256,
             importance: ImportanceWeights::PerStep,
+            loss: CostLoss::ImportanceSampling,
             hidden: vec![64, 64],
             activation: Activation::Relu,
             weight_decay: 1e-4,
@@ -243,6 +260,15 @@ impl Gcl {
         tch::no_grad(|| self.demo_density.dist(obs).log_prob(actions))
     }
 
+    /// The cost loss from the demos' and the policy samples' costs and log q.
+    fn fit_loss(&self, demo_costs: &Tensor, demo_log_q: &Tensor, policy_costs: &Tensor, policy_log_q: &Tensor) -> Tensor {
+        match self.config.loss {
+            // The sample set is the mixture: the policy's samples and the demos.
+            CostLoss::ImportanceSampling => gcl_loss(demo_costs, &Tensor::cat(&[policy_costs, demo_costs], 0), &Tensor::cat(&[policy_log_q, demo_log_q], 0)),
+            CostLoss::Discriminator => discriminator_loss(&(-demo_costs - demo_log_q), &(-policy_costs - policy_log_q)),
+        }
+    }
+
     /// One cost step with per-step weights.
     fn per_step_loss(&mut self, expert: &Batch, samples: &Batch, policy: &PolicyNet) -> Tensor {
         let device = samples.obs.device();
@@ -253,20 +279,15 @@ impl Gcl {
         let (p_obs, p_act) = (samples.obs.index_select(0, &p), samples.actions.index_select(0, &p));
         let (e_abs, p_abs) = (Self::absorbing_rows(expert, k), Self::absorbing_rows(samples, k));
         let demo_costs = Tensor::cat(&[self.cost(&e_obs, &e_act), self.absorbing_cost(e_abs, device)], 0);
-        // Sample set: the policy's steps and the demos' steps. Entering the
-        // absorbing state is the dynamics' doing, not an action: log q = 0.
+        let policy_costs = Tensor::cat(&[self.cost(&p_obs, &p_act), self.absorbing_cost(p_abs, device)], 0);
+        // Entering the absorbing state is the dynamics' doing, not an action: log q = 0.
         let e_log_pi = tch::no_grad(|| policy.dist(&e_obs).log_prob(&e_act));
-        let log_q = Tensor::cat(
-            &[
-                mixture_log_density(&samples.old_log_probs.index_select(0, &p), &self.demo_log_prob(&p_obs, &p_act)),
-                Tensor::zeros([p_abs], (Kind::Float, device)),
-                mixture_log_density(&e_log_pi, &self.demo_log_prob(&e_obs, &e_act)),
-                Tensor::zeros([e_abs], (Kind::Float, device)),
-            ],
+        let demo_log_q = Tensor::cat(&[mixture_log_density(&e_log_pi, &self.demo_log_prob(&e_obs, &e_act)), Tensor::zeros([e_abs], (Kind::Float, device))], 0);
+        let policy_log_q = Tensor::cat(
+            &[mixture_log_density(&samples.old_log_probs.index_select(0, &p), &self.demo_log_prob(&p_obs, &p_act)), Tensor::zeros([p_abs], (Kind::Float, device))],
             0,
         );
-        let sample_costs = Tensor::cat(&[self.cost(&p_obs, &p_act), self.absorbing_cost(p_abs, device), demo_costs.shallow_clone()], 0);
-        gcl_loss(&demo_costs, &sample_costs, &log_q)
+        self.fit_loss(&demo_costs, &demo_log_q, &policy_costs, &policy_log_q)
     }
 
     /// C(τ), log π_behaviour(τ) and log π_demo(τ) for whole trajectories,
@@ -307,9 +328,8 @@ impl Gcl {
         let e_log_pi = tch::no_grad(|| policy.dist(&expert.obs).log_prob(&expert.actions));
         let (demo_c, demo_lp, demo_ld, demo_reg) = self.trajectories(expert, &demo_spans, &e_log_pi);
         let (samp_c, samp_lp, samp_ld, samp_reg) = self.trajectories(samples, &sample_spans, &samples.old_log_probs);
-        let sample_costs = Tensor::cat(&[&samp_c, &demo_c], 0);
-        let log_q = Tensor::cat(&[mixture_log_density(&samp_lp, &samp_ld), mixture_log_density(&demo_lp, &demo_ld)], 0);
-        Ok(gcl_loss(&demo_c, &sample_costs, &log_q) + (demo_reg + samp_reg) / (demo_spans.len() + sample_spans.len()) as f64)
+        let fit = self.fit_loss(&demo_c, &mixture_log_density(&demo_lp, &demo_ld), &samp_c, &mixture_log_density(&samp_lp, &samp_ld));
+        Ok(fit + (demo_reg + samp_reg) / (demo_spans.len() + sample_spans.len()) as f64)
     }
 }
 
