@@ -56,6 +56,18 @@ pub trait Env: Send {
     fn reward_function(&self, _obs: &[f32], _action: &[f32]) -> Option<f64> {
         None
     }
+    /// The wall time one step should take, for simulators that run on a
+    /// clock (uav-landing's clock_speed, as AirSim's ClockSpeed). Rollouts
+    /// pace the whole batch of environments to it rather than sleep in each
+    /// environment, so one thread overlaps many real-time simulators.
+    fn real_time_step(&self) -> Option<std::time::Duration> {
+        None
+    }
+    /// Per-episode measurements besides the return (uav-landing: success and
+    /// touchdown error), read once the episode has ended.
+    fn episode_metrics(&self) -> Vec<(&'static str, f64)> {
+        Vec::new()
+    }
 }
 
 /// gymnasium's TimeLimit wrapper: sets `truncated` once `max_steps` steps
@@ -100,5 +112,11 @@ impl<E: Env> Env for TimeLimit<E> {
     }
     fn reward_function(&self, obs: &[f32], action: &[f32]) -> Option<f64> {
         self.inner.reward_function(obs, action)
+    }
+    fn real_time_step(&self) -> Option<std::time::Duration> {
+        self.inner.real_time_step()
+    }
+    fn episode_metrics(&self) -> Vec<(&'static str, f64)> {
+        self.inner.episode_metrics()
     }
 }

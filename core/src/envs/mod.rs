@@ -5,6 +5,7 @@ pub mod cartpole;
 pub mod gridworld;
 pub mod lunar_lander;
 pub mod pendulum;
+pub mod uav_landing;
 
 use serde_json::{Map, Value};
 
@@ -22,7 +23,7 @@ pub struct EnvInfo {
     pub options: &'static [&'static str],
 }
 
-const IDS: &[&str] = &["CartPole-v1", "Pendulum-v1", "LunarLander-v3", "GridWorld-v0"];
+const IDS: &[&str] = &["CartPole-v1", "Pendulum-v1", "LunarLander-v3", "GridWorld-v0", uav_landing::ID];
 
 /// Every registered environment, as made with default options.
 pub fn list() -> Vec<EnvInfo> {
@@ -46,6 +47,17 @@ fn options_of(id: &str) -> &'static [&'static str] {
         "Pendulum-v1" => &["g"],
         "LunarLander-v3" => &["continuous", "gravity", "enable_wind", "wind_power", "turbulence_power"],
         "GridWorld-v0" => &["size", "slip"],
+        uav_landing::ID => &[
+            "pad_radius",
+            "start_region",
+            "min_start_height",
+            "max_start_height",
+            "wind",
+            "sensor_noise",
+            "clock_speed",
+            "max_touchdown_speed",
+            "max_touchdown_tilt",
+        ],
         _ => &[],
     }
 }
@@ -93,6 +105,23 @@ pub fn make(id: &str, options: &Map<String, Value>) -> Result<Box<dyn Env>, EnvE
             let grid = gridworld_grid(options)?;
             let steps = opts.max_steps(gridworld::MAX_EPISODE_STEPS)?;
             Ok(Box::new(TimeLimit::new(gridworld::GridWorld::new(grid), steps)))
+        }
+        uav_landing::ID => {
+            let d = uav_landing::UavLandingOptions::default();
+            let options = uav_landing::UavLandingOptions {
+                pad_radius: opts.number("pad_radius", d.pad_radius)?,
+                start_region: opts.number("start_region", d.start_region)?,
+                min_start_height: opts.number("min_start_height", d.min_start_height)?,
+                max_start_height: opts.number("max_start_height", d.max_start_height)?,
+                wind: opts.number("wind", d.wind)?,
+                sensor_noise: opts.number("sensor_noise", d.sensor_noise)?,
+                clock_speed: opts.number("clock_speed", d.clock_speed)?,
+                max_touchdown_speed: opts.number("max_touchdown_speed", d.max_touchdown_speed)?,
+                max_touchdown_tilt: opts.number("max_touchdown_tilt", d.max_touchdown_tilt)?,
+            };
+            options.validate().map_err(|(option, message)| opts.bad(option, message))?;
+            let steps = opts.max_steps(uav_landing::MAX_EPISODE_STEPS)?;
+            Ok(Box::new(TimeLimit::new(uav_landing::UavLanding::new(options), steps)))
         }
         _ => unreachable!("id checked against IDS above"),
     }

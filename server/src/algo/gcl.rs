@@ -153,6 +153,12 @@ pub fn gcl_loss(demo_costs: &Tensor, sample_costs: &Tensor, sample_log_q: &Tenso
     demo_costs.mean(demo_costs.kind()) + (-sample_costs - sample_log_q).logsumexp([0], false) - m.ln()
 }
 
+/// The GAN-GCL loss: cross-entropy of D = exp(-c) / (exp(-c) + q), i.e.
+/// logit D = -c - log q, with demos labelled 1 and policy samples 0.
+pub fn gan_gcl_loss(demo_costs: &Tensor, demo_log_q: &Tensor, policy_costs: &Tensor, policy_log_q: &Tensor) -> Tensor {
+    discriminator_loss(&(-demo_costs - demo_log_q), &(-policy_costs - policy_log_q))
+}
+
 /// The normalized importance weights w_j ∝ exp(-C_j) / q_j of the samples.
 pub fn importance_weights(sample_costs: &Tensor, sample_log_q: &Tensor) -> Tensor {
     (-sample_costs - sample_log_q).softmax(0, sample_costs.kind())
@@ -265,7 +271,7 @@ impl Gcl {
         match self.config.loss {
             // The sample set is the mixture: the policy's samples and the demos.
             CostLoss::ImportanceSampling => gcl_loss(demo_costs, &Tensor::cat(&[policy_costs, demo_costs], 0), &Tensor::cat(&[policy_log_q, demo_log_q], 0)),
-            CostLoss::Discriminator => discriminator_loss(&(-demo_costs - demo_log_q), &(-policy_costs - policy_log_q)),
+            CostLoss::Discriminator => gan_gcl_loss(demo_costs, demo_log_q, policy_costs, policy_log_q),
         }
     }
 
@@ -404,6 +410,19 @@ mod tests {
         let w: Vec<f64> = Vec::try_from(importance_weights(&c, &log_q)).unwrap();
         let (a, b) = (2.0 / e, 4.0 / e.powi(3));
         assert!((w[0] - a / (a + b)).abs() < 1e-12 && (w[1] - b / (a + b)).abs() < 1e-12, "{w:?}");
+    }
+
+    #[test]
+    fn gan_form_is_cross_entropy_of_the_cost_discriminator() {
+        // Demo: c = 1, q = 0.5 -> D = e^-1 / (e^-1 + 0.5). Policy sample:
+        // c = 3, q = 0.25 -> D = e^-3 / (e^-3 + 0.25).
+        // L = -½ (ln D_demo + ln(1 - D_sample)).
+        let e = std::f64::consts::E;
+        let d_demo = (1.0 / e) / (1.0 / e + 0.5);
+        let d_sample = e.powi(-3) / (e.powi(-3) + 0.25);
+        let want = -0.5 * (d_demo.ln() + (1.0 - d_sample).ln());
+        let loss = gan_gcl_loss(&t(&[1.0]), &t(&[0.5f64.ln()]), &t(&[3.0]), &t(&[0.25f64.ln()])).double_value(&[]);
+        assert!((loss - want).abs() < 1e-12, "{loss} vs {want}");
     }
 
     #[test]

@@ -1,0 +1,821 @@
+//! uav-landing: land a small quadrotor on a pad, in the mould of AirSim's
+//! generic quad flown by its SimpleFlight firmware.
+//!
+//! The craft is a rigid body (mass, diagonal inertia, four rotors whose thrust
+//! and reaction torque are proportional to speed squared, i.e. linear in the
+//! motor signal, behind a first-order motor lag; quadratic body drag on six
+//! faces; gravity), integrated every 3 ms as AirSim's physics loop runs. The
+//! constants are AirSim's (`QuadParams::generic`); docs/ENVIRONMENTS.md lists
+//! where each comes from and where this model departs from AirSim's.
+//!
+//! A cascaded controller in the spirit of SimpleFlight runs every physics
+//! step: the agent's two actions are roll-rate and pitch-rate goals in
+//! [-1, 1] times the rate limit (2.5 rad/s); a P rate loop turns rate errors
+//! into torque commands; the tilt is held inside SimpleFlight's angle limit
+//! (π/5.5) by narrowing the rate goals near it; yaw is held at 0; and a
+//! descent controller (a PI loop on vertical speed, SimpleFlight's velocity
+//! gains) brings the craft down, slowing near the ground. So the agent steers
+//! only where it touches down. A quad-X mixer turns throttle and torques into
+//! the four motor signals.
+//!
+//! Frames: world x forward, y left, z up (height above the ground); body
+//! x forward, y left, z up. Roll is about x (positive: right side down, the
+//! craft drifts to -y), pitch about y (positive: nose down, drifts to +x).
+//!
+//! Observation (15): position x, y, z; velocity; roll, pitch, yaw; body
+//! rates; the pad's position relative to the craft (x, y); the pad's radius.
+//! Episodes start at rest-ish (small random velocity) at a random point above
+//! the start region and end on touchdown (z reaches 0: a success inside the
+//! pad radius below the speed and tilt limits, else a crash), on leaving the
+//! bounding box, or at the time limit. Reward per step: minus the horizontal
+//! distance to the pad centre times the step's length in seconds; +10 on a
+//! successful touchdown, -10 on a crash or leaving the box. Episode metrics:
+//! `success` (0 or 1) and `touchdown_error` (horizontal distance from the
+//! pad centre when the episode ended, in metres).
+
+use std::time::Duration;
+
+use nalgebra::{UnitQuaternion, Vector3};
+
+use crate::env::{Env, EnvError, StepOutcome};
+use crate::np_random::NpRandom;
+use crate::space::Space;
+
+pub const ID: &str = "uav-landing";
+pub const OBS_DIM: usize = 15;
+/// The physics (and firmware) step, as AirSim's physics loop.
+pub const PHYSICS_DT: f64 = 0.003;
+/// Physics steps per agent action: 33 x 3 ms = 99 ms, about 10 Hz.
+pub const PHYSICS_STEPS_PER_ACTION: u32 = 33;
+/// 300 actions, 29.7 s: longer than any descent from the start region.
+pub const MAX_EPISODE_STEPS: u32 = 300;
+
+/// The airframe and its rotors: AirSim's generic quad (MultiRotorParams
+/// `setupFrameGenericQuad`, RotorParams defaults).
+#[derive(Clone, Debug, PartialEq)]
+pub struct QuadParams {
+    /// Total mass, kg.
+    pub mass: f64,
+    /// Centre to rotor, m (F450 frame).
+    pub arm_length: f64,
+    /// Each motor assembly, kg; the rest of the mass is the central box.
+    pub motor_mass: f64,
+    /// How far the rotors sit below the centre of gravity, m.
+    pub rotor_drop: f64,
+    /// The central box (x, y, z), m.
+    pub body_box: [f64; 3],
+    /// Rotor thrust and power coefficients (GWS 9x5 propeller).
+    pub thrust_coefficient: f64,
+    pub power_coefficient: f64,
+    pub air_density: f64,
+    pub max_rpm: f64,
+    pub propeller_diameter: f64,
+    pub propeller_height: f64,
+    /// Motor lag, s: the signal reaches the rotor through a first-order filter.
+    pub motor_time_constant: f64,
+    /// Scales the drag of every face; 0 turns drag off.
+    pub linear_drag_coefficient: f64,
+    pub gravity: f64,
+}
+
+impl QuadParams {
+    pub fn generic() -> Self {
+        Self {
+            mass: 1.0,
+            arm_length: 0.2275,
+            motor_mass: 0.055,
+            rotor_drop: 0.025,
+            body_box: [0.180, 0.11, 0.040],
+            thrust_coefficient: 0.109919,
+            power_coefficient: 0.040164,
+            air_density: 1.225,
+            max_rpm: 6396.667,
+            propeller_diameter: 0.2286,
+            propeller_height: 0.01,
+            motor_time_constant: 0.005,
+            linear_drag_coefficient: 1.3 / 4.0,
+            gravity: 9.80665,
+        }
+    }
+
+    fn revolutions_per_second(&self) -> f64 {
+        self.max_rpm / 60.0
+    }
+
+    /// One rotor's thrust at full signal: C_T ρ n² D⁴ with n in rev/s (4.18 N).
+    pub fn max_thrust(&self) -> f64 {
+        self.thrust_coefficient * self.air_density * self.revolutions_per_second().powi(2) * self.propeller_diameter.powi(4)
+    }
+
+    /// One rotor's reaction torque at full signal: C_P ρ n² D⁵ / 2π (0.0556 N m).
+    pub fn max_torque(&self) -> f64 {
+        self.power_coefficient * self.air_density * self.revolutions_per_second().powi(2) * self.propeller_diameter.powi(5) / (2.0 * std::f64::consts::PI)
+    }
+
+    /// The motor signal at which four rotors carry the weight (0.587).
+    pub fn hover_signal(&self) -> f64 {
+        self.mass * self.gravity / (4.0 * self.max_thrust())
+    }
+
+    /// Rotor positions in the body frame, in mixer order: front-right,
+    /// rear-left, front-left, rear-right (AirSim's quad-X order).
+    fn rotor_positions(&self) -> [Vector3<f64>; 4] {
+        let (c, z) = (self.arm_length / 2f64.sqrt(), -self.rotor_drop);
+        [Vector3::new(c, -c, z), Vector3::new(-c, c, z), Vector3::new(c, c, z), Vector3::new(-c, -c, z)]
+    }
+
+    /// The diagonal of the inertia tensor: the box's plus each motor as a
+    /// point mass at its rotor (AirSim's computeInertiaMatrix).
+    pub fn inertia(&self) -> Vector3<f64> {
+        let box_mass = self.mass - 4.0 * self.motor_mass;
+        let [bx, by, bz] = self.body_box;
+        let mut inertia = Vector3::new(by * by + bz * bz, bx * bx + bz * bz, bx * bx + by * by) * (box_mass / 12.0);
+        for p in self.rotor_positions() {
+            inertia += Vector3::new(p.y * p.y + p.z * p.z, p.x * p.x + p.z * p.z, p.x * p.x + p.y * p.y) * self.motor_mass;
+        }
+        inertia
+    }
+
+    /// The six drag faces: (outward normal, position, drag factor). As in
+    /// AirSim, the factor of a face is the box's cross-section plus the
+    /// rotors' (four propeller discs, π D² as AirSim writes it, facing up and
+    /// down; four propeller edges, π D h, facing sideways), times half the
+    /// drag coefficient.
+    fn drag_faces(&self) -> [(Vector3<f64>, Vector3<f64>, f64); 6] {
+        let [bx, by, bz] = self.body_box;
+        let disc = std::f64::consts::PI * self.propeller_diameter.powi(2);
+        let edge = std::f64::consts::PI * self.propeller_diameter * self.propeller_height;
+        let k = self.linear_drag_coefficient / 2.0;
+        let (fx, fy, fz) = ((by * bz + 4.0 * edge) * k, (bx * bz + 4.0 * edge) * k, (bx * by + 4.0 * disc) * k);
+        [
+            (Vector3::x(), Vector3::new(bx, 0.0, 0.0), fx),
+            (-Vector3::x(), Vector3::new(-bx, 0.0, 0.0), fx),
+            (Vector3::y(), Vector3::new(0.0, by, 0.0), fy),
+            (-Vector3::y(), Vector3::new(0.0, -by, 0.0), fy),
+            (Vector3::z(), Vector3::new(0.0, 0.0, bz), fz),
+            (-Vector3::z(), Vector3::new(0.0, 0.0, -bz), fz),
+        ]
+    }
+}
+
+/// Reaction torque direction of each rotor about body z, mixer order.
+const ROTOR_SPIN: [f64; 4] = [-1.0, -1.0, 1.0, 1.0];
+/// Faces slower than this through the air feel no drag (AirSim's threshold).
+const DRAG_MIN_SPEED: f64 = 0.1;
+
+/// The rigid body and its rotors.
+#[derive(Clone, Debug)]
+pub struct Quadrotor {
+    pub params: QuadParams,
+    pub position: Vector3<f64>,
+    pub velocity: Vector3<f64>,
+    /// Body to world.
+    pub attitude: UnitQuaternion<f64>,
+    /// Body frame, rad/s.
+    pub body_rates: Vector3<f64>,
+    /// The rotors' signals after the motor lag, in [0, 1].
+    pub rotor_signals: [f64; 4],
+    inertia: Vector3<f64>,
+    rotor_positions: [Vector3<f64>; 4],
+    drag_faces: [(Vector3<f64>, Vector3<f64>, f64); 6],
+    max_thrust: f64,
+    max_torque: f64,
+}
+
+impl Quadrotor {
+    pub fn new(params: QuadParams) -> Self {
+        Self {
+            inertia: params.inertia(),
+            rotor_positions: params.rotor_positions(),
+            drag_faces: params.drag_faces(),
+            max_thrust: params.max_thrust(),
+            max_torque: params.max_torque(),
+            position: Vector3::zeros(),
+            velocity: Vector3::zeros(),
+            attitude: UnitQuaternion::identity(),
+            body_rates: Vector3::zeros(),
+            rotor_signals: [0.0; 4],
+            params,
+        }
+    }
+
+    /// Body-frame force and torque of the rotors.
+    fn rotor_wrench(&self) -> (Vector3<f64>, Vector3<f64>) {
+        let mut force = Vector3::zeros();
+        let mut torque = Vector3::zeros();
+        for i in 0..4 {
+            let thrust = Vector3::new(0.0, 0.0, self.rotor_signals[i] * self.max_thrust);
+            force += thrust;
+            torque += self.rotor_positions[i].cross(&thrust);
+            torque.z += ROTOR_SPIN[i] * self.rotor_signals[i] * self.max_torque;
+        }
+        (force, torque)
+    }
+
+    /// Body-frame drag force and torque: each face moving into the air at
+    /// speed v along its normal is pushed back by factor ρ v².
+    fn drag_wrench(&self, wind: &Vector3<f64>) -> (Vector3<f64>, Vector3<f64>) {
+        let air_velocity_body = self.attitude.inverse_transform_vector(&(self.velocity - wind));
+        let mut force = Vector3::zeros();
+        let mut torque = Vector3::zeros();
+        for (normal, position, factor) in &self.drag_faces {
+            let face_velocity = air_velocity_body + self.body_rates.cross(position);
+            let speed = normal.dot(&face_velocity);
+            if speed > DRAG_MIN_SPEED {
+                let f = -normal * (factor * self.params.air_density * speed * speed);
+                force += f;
+                torque += position.cross(&f);
+            }
+        }
+        (force, torque)
+    }
+
+    /// One physics step of `dt` with motor signals `commands` (clipped to
+    /// [0, 1]) in `wind` (world frame, m/s): the motor lag, then semi-implicit
+    /// Euler on the translational and Euler's rotational equations.
+    pub fn step(&mut self, commands: &[f64; 4], wind: &Vector3<f64>, dt: f64) {
+        let alpha = (-dt / self.params.motor_time_constant).exp();
+        for (signal, command) in self.rotor_signals.iter_mut().zip(commands) {
+            *signal = *signal * alpha + command.clamp(0.0, 1.0) * (1.0 - alpha);
+        }
+        let (rotor_force, rotor_torque) = self.rotor_wrench();
+        let (drag_force, drag_torque) = self.drag_wrench(wind);
+        let acceleration = self.attitude.transform_vector(&(rotor_force + drag_force)) / self.params.mass - Vector3::new(0.0, 0.0, self.params.gravity);
+        let torque = rotor_torque + drag_torque;
+        let w = self.body_rates;
+        let angular_momentum = self.inertia.component_mul(&w);
+        let angular_acceleration = (torque - w.cross(&angular_momentum)).component_div(&self.inertia);
+        self.velocity += acceleration * dt;
+        self.body_rates += angular_acceleration * dt;
+        self.position += self.velocity * dt;
+        self.attitude *= UnitQuaternion::from_scaled_axis(self.body_rates * dt);
+        self.attitude.renormalize();
+    }
+
+    /// (roll, pitch, yaw), ZYX Euler angles.
+    pub fn euler(&self) -> (f64, f64, f64) {
+        self.attitude.euler_angles()
+    }
+
+    /// Angle between the body's z axis and the vertical.
+    pub fn tilt(&self) -> f64 {
+        self.attitude.transform_vector(&Vector3::z()).z.clamp(-1.0, 1.0).acos()
+    }
+}
+
+/// The firmware's limits and gains (SimpleFlight's Params defaults where it
+/// has them).
+#[derive(Clone, Debug, PartialEq)]
+pub struct ControllerParams {
+    /// Rate goals at full command, rad/s.
+    pub max_rate: f64,
+    /// P gain of the rate loop (torque command per rad/s of error).
+    pub rate_p: f64,
+    /// Largest tilt the angle loop allows, rad.
+    pub max_tilt: f64,
+    /// P gain of the angle loop (used to hold yaw and the tilt limit).
+    pub angle_p: f64,
+    /// PI gains of the vertical-speed loop.
+    pub climb_p: f64,
+    pub climb_i: f64,
+    /// Throttle floor (SimpleFlight's min_throttle).
+    pub min_throttle: f64,
+    /// Descent speed goal: `descent_rate_per_metre` times the height, kept
+    /// within [min_descent_speed, max_descent_speed] m/s.
+    pub descent_rate_per_metre: f64,
+    pub min_descent_speed: f64,
+    pub max_descent_speed: f64,
+    /// Below this throttle the mixer gives every motor the throttle alone.
+    pub min_angling_throttle: f64,
+}
+
+impl Default for ControllerParams {
+    fn default() -> Self {
+        Self {
+            max_rate: 2.5,
+            rate_p: 0.25,
+            max_tilt: std::f64::consts::PI / 5.5,
+            angle_p: 2.5,
+            climb_p: 2.0,
+            climb_i: 2.0,
+            min_throttle: 0.3,
+            descent_rate_per_metre: 0.3,
+            min_descent_speed: 0.3,
+            max_descent_speed: 1.0,
+            min_angling_throttle: 0.05,
+        }
+    }
+}
+
+/// The cascaded controller's state.
+#[derive(Clone, Debug)]
+pub struct FlightController {
+    pub params: ControllerParams,
+    /// The vertical-speed loop's integral.
+    climb_integral: f64,
+}
+
+impl FlightController {
+    pub fn new(params: ControllerParams) -> Self {
+        Self { params, climb_integral: 0.0 }
+    }
+
+    /// Starts in steady hover: the integral holds the throttle that carries
+    /// the weight, so an episode does not begin with a sag.
+    pub fn reset(&mut self, hover_signal: f64) {
+        self.climb_integral = 2.0 * hover_signal - 1.0;
+    }
+
+    /// A rate goal kept inside the tilt limit: near ±max_tilt the angle loop's
+    /// output bounds it, so the craft can roll back but not past the limit.
+    fn limited_rate(&self, command: f64, angle: f64) -> f64 {
+        let p = &self.params;
+        let hi = p.max_rate * (p.angle_p * (p.max_tilt - angle)).clamp(-1.0, 1.0);
+        let lo = p.max_rate * (p.angle_p * (-p.max_tilt - angle)).clamp(-1.0, 1.0);
+        (command.clamp(-1.0, 1.0) * p.max_rate).clamp(lo, hi)
+    }
+
+    /// The vertical speed the descent controller asks for at `height`.
+    pub fn descent_goal(&self, height: f64) -> f64 {
+        let p = &self.params;
+        -(p.descent_rate_per_metre * height.max(0.0)).clamp(p.min_descent_speed, p.max_descent_speed)
+    }
+
+    /// Motor signals for roll- and pitch-rate commands in [-1, 1], with the
+    /// descent controller flying the height, over one step of `dt`.
+    pub fn motor_commands(&mut self, quad: &Quadrotor, roll_command: f64, pitch_command: f64, dt: f64) -> [f64; 4] {
+        let (roll, pitch, yaw) = quad.euler();
+        let rate_goal = Vector3::new(
+            self.limited_rate(roll_command, roll),
+            self.limited_rate(pitch_command, pitch),
+            self.params.max_rate * (self.params.angle_p * -yaw).clamp(-1.0, 1.0),
+        );
+        let torque = (rate_goal - quad.body_rates).map(|e| (self.params.rate_p * e).clamp(-1.0, 1.0));
+        let climb_error = self.descent_goal(quad.position.z) - quad.velocity.z;
+        self.climb_integral = (self.climb_integral + self.params.climb_i * climb_error * dt).clamp(-1.0, 1.0);
+        let climb = (self.params.climb_p * climb_error + self.climb_integral).clamp(-1.0, 1.0);
+        let throttle = ((climb + 1.0) / 2.0).max(self.params.min_throttle);
+        mix_quad_x(throttle, torque.x, torque.y, torque.z, self.params.min_angling_throttle)
+    }
+}
+
+/// SimpleFlight's quad-X mixer: motor = throttle + r·roll + p·pitch + y·yaw,
+/// shifted up if any motor would go below 0, scaled down if any exceeds 1.
+/// Order as `QuadParams::rotor_positions`.
+pub fn mix_quad_x(throttle: f64, roll: f64, pitch: f64, yaw: f64, min_angling_throttle: f64) -> [f64; 4] {
+    // Roll torque (about +x) comes from the left rotors (y > 0), pitch torque
+    // (about +y) from the rear ones (x < 0), yaw torque from the rotors that
+    // spin to push the body +z.
+    const MIX: [[f64; 3]; 4] = [[-1.0, -1.0, -1.0], [1.0, 1.0, -1.0], [1.0, -1.0, 1.0], [-1.0, 1.0, 1.0]];
+    if throttle < min_angling_throttle {
+        return [throttle; 4];
+    }
+    let mut out = MIX.map(|[r, p, y]| throttle + r * roll + p * pitch + y * yaw);
+    let min = out.iter().cloned().fold(f64::INFINITY, f64::min);
+    if min < 0.0 {
+        out.iter_mut().for_each(|m| *m -= min);
+    }
+    let max = out.iter().cloned().fold(f64::NEG_INFINITY, f64::max);
+    if max > 1.0 {
+        out.iter_mut().for_each(|m| *m /= max);
+    }
+    out.map(|m| m.clamp(0.0, 1.0))
+}
+
+/// `[env]` options of uav-landing.
+#[derive(Clone, Debug, PartialEq)]
+pub struct UavLandingOptions {
+    /// Pad radius, m.
+    pub pad_radius: f64,
+    /// Starts are drawn within ±start_region (m) of the pad in x and y.
+    pub start_region: f64,
+    /// Start height range, m.
+    pub min_start_height: f64,
+    pub max_start_height: f64,
+    /// Wind gusts: the wind is an Ornstein-Uhlenbeck process per horizontal
+    /// axis with this standard deviation (m/s) and a 2 s correlation time.
+    pub wind: f64,
+    /// Standard deviation of Gaussian noise on every observed quantity but
+    /// the pad radius (metres, m/s, rad, rad/s alike).
+    pub sensor_noise: f64,
+    /// AirSim's ClockSpeed: simulated seconds per wall second. 1 paces every
+    /// step to wall time, 2 runs twice as fast, 0 as fast as the CPU goes.
+    pub clock_speed: f64,
+    /// Touchdown limits for a success.
+    pub max_touchdown_speed: f64,
+    pub max_touchdown_tilt: f64,
+}
+
+impl Default for UavLandingOptions {
+    fn default() -> Self {
+        Self {
+            pad_radius: 0.5,
+            start_region: 3.0,
+            min_start_height: 3.0,
+            max_start_height: 5.0,
+            wind: 0.0,
+            sensor_noise: 0.0,
+            clock_speed: 1.0,
+            max_touchdown_speed: 1.0,
+            max_touchdown_tilt: 0.35,
+        }
+    }
+}
+
+impl UavLandingOptions {
+    /// The first option out of range: (name, message).
+    pub fn validate(&self) -> Result<(), (&'static str, String)> {
+        let positive = [("pad_radius", self.pad_radius), ("max_touchdown_speed", self.max_touchdown_speed), ("max_touchdown_tilt", self.max_touchdown_tilt), ("min_start_height", self.min_start_height)];
+        for (name, value) in positive {
+            if value <= 0.0 {
+                return Err((name, format!("must be positive, got {value}")));
+            }
+        }
+        let non_negative = [("start_region", self.start_region), ("wind", self.wind), ("sensor_noise", self.sensor_noise), ("clock_speed", self.clock_speed)];
+        for (name, value) in non_negative {
+            if value < 0.0 {
+                return Err((name, format!("must be >= 0, got {value}")));
+            }
+        }
+        if self.max_start_height < self.min_start_height {
+            return Err(("max_start_height", format!("must be >= min_start_height ({}), got {}", self.min_start_height, self.max_start_height)));
+        }
+        if self.max_start_height > 50.0 {
+            return Err(("max_start_height", format!("at most 50 m, got {}", self.max_start_height)));
+        }
+        Ok(())
+    }
+}
+
+/// How an episode ended, for the metrics.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Outcome {
+    Flying,
+    Landed,
+    Crashed,
+    OutOfBounds,
+}
+
+pub const SUCCESS_BONUS: f64 = 10.0;
+pub const CRASH_PENALTY: f64 = 10.0;
+/// The box is the start region plus this margin (m) around the pad, and
+/// this much above the highest start.
+const BOUNDS_MARGIN: f64 = 5.0;
+/// Wind gusts' correlation time, s.
+const GUST_TIME: f64 = 2.0;
+
+pub struct UavLanding {
+    pub options: UavLandingOptions,
+    pub quad: Quadrotor,
+    pub controller: FlightController,
+    pad: Vector3<f64>,
+    wind: Vector3<f64>,
+    rng: NpRandom,
+    outcome: Outcome,
+    observation_space: Space,
+    action_space: Space,
+}
+
+/// A standard normal draw (Box-Muller) from the env's numpy-compatible stream.
+fn normal(rng: &mut NpRandom) -> f64 {
+    let u1 = 1.0 - rng.random();
+    let u2 = rng.random();
+    (-2.0 * u1.ln()).sqrt() * (2.0 * std::f64::consts::PI * u2).cos()
+}
+
+impl UavLanding {
+    pub fn new(options: UavLandingOptions) -> Self {
+        let bound = (options.start_region + BOUNDS_MARGIN) as f32;
+        let top = (options.max_start_height + BOUNDS_MARGIN) as f32;
+        let big = f32::INFINITY;
+        let low = vec![-bound, -bound, 0.0, -big, -big, -big, -std::f32::consts::PI, -std::f32::consts::PI, -std::f32::consts::PI, -big, -big, -big, -2.0 * bound, -2.0 * bound, 0.0];
+        let high = vec![bound, bound, top, big, big, big, std::f32::consts::PI, std::f32::consts::PI, std::f32::consts::PI, big, big, big, 2.0 * bound, 2.0 * bound, big];
+        Self {
+            quad: Quadrotor::new(QuadParams::generic()),
+            controller: FlightController::new(ControllerParams::default()),
+            pad: Vector3::zeros(),
+            wind: Vector3::zeros(),
+            rng: NpRandom::new(0),
+            outcome: Outcome::Flying,
+            observation_space: Space::Box { low, high },
+            action_space: Space::uniform_box(2, -1.0, 1.0),
+            options,
+        }
+    }
+
+    pub fn outcome(&self) -> Outcome {
+        self.outcome
+    }
+
+    /// Horizontal distance from the pad centre, m.
+    pub fn pad_distance(&self) -> f64 {
+        (self.quad.position - self.pad).xy().norm()
+    }
+
+    fn write_obs(&mut self, obs: &mut [f32]) {
+        let q = &self.quad;
+        let (roll, pitch, yaw) = q.euler();
+        let values = [
+            q.position.x,
+            q.position.y,
+            q.position.z,
+            q.velocity.x,
+            q.velocity.y,
+            q.velocity.z,
+            roll,
+            pitch,
+            yaw,
+            q.body_rates.x,
+            q.body_rates.y,
+            q.body_rates.z,
+            self.pad.x - q.position.x,
+            self.pad.y - q.position.y,
+        ];
+        for (slot, value) in obs.iter_mut().zip(values) {
+            let noise = if self.options.sensor_noise > 0.0 { self.options.sensor_noise * normal(&mut self.rng) } else { 0.0 };
+            *slot = (value + noise) as f32;
+        }
+        obs[14] = self.options.pad_radius as f32;
+    }
+
+    fn out_of_bounds(&self) -> bool {
+        let offset = self.quad.position - self.pad;
+        let bound = self.options.start_region + BOUNDS_MARGIN;
+        offset.x.abs() > bound || offset.y.abs() > bound || self.quad.position.z > self.options.max_start_height + BOUNDS_MARGIN
+    }
+
+    /// Ornstein-Uhlenbeck gusts, advanced once per action.
+    fn advance_wind(&mut self, dt: f64) {
+        if self.options.wind == 0.0 {
+            return;
+        }
+        let decay = (-dt / GUST_TIME).exp();
+        let spread = self.options.wind * (1.0 - decay * decay).sqrt();
+        self.wind.x = self.wind.x * decay + spread * normal(&mut self.rng);
+        self.wind.y = self.wind.y * decay + spread * normal(&mut self.rng);
+    }
+}
+
+impl Env for UavLanding {
+    fn id(&self) -> &str {
+        ID
+    }
+    fn observation_space(&self) -> &Space {
+        &self.observation_space
+    }
+    fn action_space(&self) -> &Space {
+        &self.action_space
+    }
+
+    fn reset(&mut self, seed: Option<u64>, obs: &mut [f32]) {
+        if let Some(seed) = seed {
+            self.rng = NpRandom::new(seed);
+        }
+        let o = &self.options;
+        let (region, low, high) = (o.start_region, o.min_start_height, o.max_start_height);
+        let mut quad = Quadrotor::new(self.quad.params.clone());
+        quad.position = Vector3::new(self.rng.uniform(-region, region), self.rng.uniform(-region, region), self.rng.uniform(low, high));
+        quad.velocity = Vector3::new(self.rng.uniform(-0.5, 0.5), self.rng.uniform(-0.5, 0.5), 0.0);
+        let hover = quad.params.hover_signal();
+        quad.rotor_signals = [hover; 4];
+        self.quad = quad;
+        self.controller.reset(hover);
+        self.wind = if self.options.wind > 0.0 { Vector3::new(normal(&mut self.rng), normal(&mut self.rng), 0.0) * self.options.wind } else { Vector3::zeros() };
+        self.outcome = Outcome::Flying;
+        self.write_obs(obs);
+    }
+
+    fn step(&mut self, action: &[f32], obs: &mut [f32]) -> Result<StepOutcome, EnvError> {
+        self.action_space
+            .check_action(action)
+            .map_err(|message| EnvError::InvalidAction { env: ID.into(), message })?;
+        if self.outcome != Outcome::Flying {
+            return Err(EnvError::NeedsReset { env: ID.into() });
+        }
+        let (roll_command, pitch_command) = (action[0] as f64, action[1] as f64);
+        let action_dt = PHYSICS_DT * PHYSICS_STEPS_PER_ACTION as f64;
+        self.advance_wind(action_dt);
+        let mut reward = 0.0;
+        for _ in 0..PHYSICS_STEPS_PER_ACTION {
+            let commands = self.controller.motor_commands(&self.quad, roll_command, pitch_command, PHYSICS_DT);
+            self.quad.step(&commands, &self.wind, PHYSICS_DT);
+            reward -= self.pad_distance() * PHYSICS_DT;
+            if self.quad.position.z <= 0.0 {
+                let v = self.quad.velocity;
+                let soft = v.norm() <= self.options.max_touchdown_speed && self.quad.tilt() <= self.options.max_touchdown_tilt;
+                let on_pad = self.pad_distance() <= self.options.pad_radius;
+                self.outcome = if soft && on_pad { Outcome::Landed } else { Outcome::Crashed };
+                self.quad.position.z = 0.0;
+                break;
+            }
+            if self.out_of_bounds() {
+                self.outcome = Outcome::OutOfBounds;
+                break;
+            }
+        }
+        reward += match self.outcome {
+            Outcome::Landed => SUCCESS_BONUS,
+            Outcome::Crashed | Outcome::OutOfBounds => -CRASH_PENALTY,
+            Outcome::Flying => 0.0,
+        };
+        self.write_obs(obs);
+        Ok(StepOutcome { reward, terminated: self.outcome != Outcome::Flying, truncated: false })
+    }
+
+    fn real_time_step(&self) -> Option<Duration> {
+        (self.options.clock_speed > 0.0).then(|| Duration::from_secs_f64(PHYSICS_DT * PHYSICS_STEPS_PER_ACTION as f64 / self.options.clock_speed))
+    }
+
+    fn episode_metrics(&self) -> Vec<(&'static str, f64)> {
+        vec![("success", (self.outcome == Outcome::Landed) as u8 as f64), ("touchdown_error", self.pad_distance())]
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn hovering_quad(height: f64) -> Quadrotor {
+        let mut quad = Quadrotor::new(QuadParams::generic());
+        quad.position.z = height;
+        quad.rotor_signals = [quad.params.hover_signal(); 4];
+        quad
+    }
+
+    #[test]
+    fn rotor_constants_match_airsim() {
+        let p = QuadParams::generic();
+        assert!((p.max_thrust() - 4.179446268).abs() < 1e-6, "{}", p.max_thrust());
+        assert!((p.max_torque() - 0.055562).abs() < 1e-6, "{}", p.max_torque());
+        let i = p.inertia();
+        assert!((i.x - 0.0067212).abs() < 1e-6 && (i.y - 0.0080407).abs() < 1e-6 && (i.z - 0.0142789).abs() < 1e-6, "{i}");
+    }
+
+    #[test]
+    fn hover_thrust_balances_gravity_within_one_percent() {
+        let mut quad = hovering_quad(10.0);
+        let hover = [quad.params.hover_signal(); 4];
+        let seconds = 1.0;
+        for _ in 0..(seconds / PHYSICS_DT) as usize {
+            quad.step(&hover, &Vector3::zeros(), PHYSICS_DT);
+        }
+        // Net vertical acceleration under 1% of g.
+        let net = quad.velocity.z / seconds;
+        assert!(net.abs() < 0.01 * quad.params.gravity, "net acceleration {net}");
+        assert!(quad.body_rates.norm() < 1e-9 && quad.tilt() < 1e-9);
+    }
+
+    #[test]
+    fn free_fall_matches_half_g_t_squared() {
+        let params = QuadParams { linear_drag_coefficient: 0.0, ..QuadParams::generic() };
+        let mut quad = Quadrotor::new(params);
+        quad.position.z = 100.0;
+        let t = 2.0;
+        for _ in 0..(t / PHYSICS_DT).round() as usize {
+            quad.step(&[0.0; 4], &Vector3::zeros(), PHYSICS_DT);
+        }
+        let fallen = 100.0 - quad.position.z;
+        let want = quad.params.gravity * t * t / 2.0;
+        assert!((fallen - want).abs() / want < 0.005, "fell {fallen} m, g t²/2 = {want}");
+        // With AirSim's drag the same fall is slower: the up face's discs.
+        let mut dragged = Quadrotor::new(QuadParams::generic());
+        dragged.position.z = 100.0;
+        for _ in 0..(t / PHYSICS_DT).round() as usize {
+            dragged.step(&[0.0; 4], &Vector3::zeros(), PHYSICS_DT);
+        }
+        assert!(100.0 - dragged.position.z < 0.9 * want);
+    }
+
+    #[test]
+    fn roll_rate_command_is_tracked_within_the_settling_time() {
+        let mut quad = hovering_quad(50.0);
+        let mut controller = FlightController::new(ControllerParams::default());
+        controller.reset(quad.params.hover_signal());
+        // 0.4 of the 2.5 rad/s limit: 1 rad/s, for 0.3 s (0.3 rad, inside the tilt limit).
+        let goal = 0.4 * controller.params.max_rate;
+        let mut settled_at = None;
+        for step in 0..100 {
+            let commands = controller.motor_commands(&quad, 0.4, 0.0, PHYSICS_DT);
+            quad.step(&commands, &Vector3::zeros(), PHYSICS_DT);
+            // Settled: inside a 5% band from here on (the motor lag gives a
+            // few percent of overshoot).
+            let error = (quad.body_rates.x - goal).abs() / goal;
+            if error < 0.05 && settled_at.is_none() {
+                settled_at = Some(step as f64 * PHYSICS_DT);
+            }
+            if settled_at.is_some() {
+                assert!(error < 0.05, "left the band at {} s: rate {}", step as f64 * PHYSICS_DT, quad.body_rates.x);
+            }
+        }
+        let settled_at = settled_at.expect("never within 5% of the commanded rate");
+        assert!((quad.body_rates.x - goal).abs() / goal < 0.01, "final rate {}", quad.body_rates.x);
+        // The rate loop's time constant is about 10 ms, the motors' 5 ms.
+        assert!(settled_at < 0.1, "settled after {settled_at} s");
+        assert!(quad.body_rates.y.abs() < 0.02 && quad.body_rates.z.abs() < 0.02, "{}", quad.body_rates);
+    }
+
+    #[test]
+    fn ten_minutes_of_random_commands_stay_finite_and_inside_the_tilt_limit() {
+        let mut quad = hovering_quad(1000.0);
+        let mut controller = FlightController::new(ControllerParams::default());
+        controller.reset(quad.params.hover_signal());
+        let mut rng = NpRandom::new(3);
+        let (mut roll, mut pitch) = (0.0, 0.0);
+        let steps = (600.0 / PHYSICS_DT) as usize;
+        let (mut max_tilt, mut max_angle): (f64, f64) = (0.0, 0.0);
+        for step in 0..steps {
+            if step % PHYSICS_STEPS_PER_ACTION as usize == 0 {
+                roll = rng.uniform(-1.0, 1.0);
+                pitch = rng.uniform(-1.0, 1.0);
+            }
+            let commands = controller.motor_commands(&quad, roll, pitch, PHYSICS_DT);
+            quad.step(&commands, &Vector3::zeros(), PHYSICS_DT);
+            max_tilt = max_tilt.max(quad.tilt());
+            let (r, p, _) = quad.euler();
+            max_angle = max_angle.max(r.abs()).max(p.abs());
+        }
+        let energy = 0.5 * quad.velocity.norm_squared() + 0.5 * quad.params.inertia().dot(&quad.body_rates.component_mul(&quad.body_rates));
+        assert!(energy.is_finite() && quad.position.iter().all(|x| x.is_finite()), "energy {energy}, position {}", quad.position);
+        assert!(quad.velocity.norm() < 20.0, "speed {}", quad.velocity.norm());
+        // Roll and pitch each stay at their limit (with a little overshoot);
+        // both at the limit tilt the craft by acos(cos² limit).
+        let limit = controller.params.max_tilt;
+        assert!(max_angle < limit + 0.05, "max roll or pitch {max_angle}");
+        assert!(max_tilt < (limit.cos() * limit.cos()).acos() + 0.05, "max tilt {max_tilt}");
+        // The descent controller held close to its 1 m/s (600 m in 10
+        // minutes; hard manoeuvres saturate the mixer and cost some lift).
+        let descent = (1000.0 - quad.position.z) / 600.0;
+        assert!((0.9..1.3).contains(&descent), "descended at {descent} m/s");
+    }
+
+    #[test]
+    fn mixer_on_hand_computed_cases() {
+        // Roll 0.1: the left rotors (rear-left, front-left) up, the right down.
+        assert_eq!(mix_quad_x(0.5, 0.1, 0.0, 0.0, 0.05).map(|m| (m * 1e9).round() / 1e9), [0.4, 0.6, 0.6, 0.4]);
+        // Pitch 0.1 at throttle 0.95: (0.85, 1.05, 0.85, 1.05), scaled by 1/1.05.
+        let m = mix_quad_x(0.95, 0.0, 0.1, 0.0, 0.05);
+        let want = [0.85 / 1.05, 1.0, 0.85 / 1.05, 1.0];
+        assert!(m.iter().zip(want).all(|(a, b)| (a - b).abs() < 1e-12), "{m:?}");
+        // Yaw -0.2 at throttle 0.1: (0.3, 0.3, -0.1, -0.1) shifted up by 0.1.
+        let m = mix_quad_x(0.1, 0.0, 0.0, -0.2, 0.05);
+        assert!(m.iter().zip([0.4, 0.4, 0.0, 0.0]).all(|(a, b)| (a - b).abs() < 1e-12), "{m:?}");
+        assert_eq!(mix_quad_x(0.01, 0.5, 0.5, 0.5, 0.05), [0.01; 4]);
+    }
+
+    fn landing_from(x: f64, y: f64) -> (UavLanding, f64, u32) {
+        let mut env = UavLanding::new(UavLandingOptions { clock_speed: 0.0, ..Default::default() });
+        let mut obs = [0f32; OBS_DIM];
+        env.reset(Some(0), &mut obs);
+        env.quad.position = Vector3::new(x, y, 3.0);
+        env.quad.velocity = Vector3::zeros();
+        let (mut total, mut steps) = (0.0, 0);
+        loop {
+            let out = env.step(&[0.0, 0.0], &mut obs).unwrap();
+            total += out.reward;
+            steps += 1;
+            assert!(obs.iter().all(|v| v.is_finite()));
+            if out.terminated {
+                return (env, total, steps);
+            }
+            assert!(steps < MAX_EPISODE_STEPS);
+        }
+    }
+
+    #[test]
+    fn a_vertical_descent_over_the_pad_lands_and_one_beside_it_crashes() {
+        let (env, total, steps) = landing_from(0.1, 0.0);
+        assert_eq!(env.outcome(), Outcome::Landed);
+        assert!(env.quad.velocity.norm() < 0.5, "touchdown speed {}", env.quad.velocity.norm());
+        // 3 m at 0.3-0.9 m/s: 5-10 s.
+        let seconds = steps as f64 * PHYSICS_DT * PHYSICS_STEPS_PER_ACTION as f64;
+        assert!((4.0..10.0).contains(&seconds), "{seconds} s");
+        assert!(total > SUCCESS_BONUS - 0.1 * seconds, "return {total}");
+        let metrics = env.episode_metrics();
+        assert_eq!(metrics[0], ("success", 1.0));
+        assert!((metrics[1].1 - 0.1).abs() < 0.02, "{metrics:?}");
+
+        let (env, total, _) = landing_from(2.0, 0.0);
+        assert_eq!(env.outcome(), Outcome::Crashed);
+        assert!(total < -CRASH_PENALTY, "return {total}");
+        assert_eq!(env.episode_metrics()[0], ("success", 0.0));
+    }
+
+    #[test]
+    fn steering_moves_the_touchdown_point() {
+        // Pitching nose-down drifts the craft to +x.
+        let mut env = UavLanding::new(UavLandingOptions { clock_speed: 0.0, ..Default::default() });
+        let mut obs = [0f32; OBS_DIM];
+        env.reset(Some(1), &mut obs);
+        env.quad.position = Vector3::new(0.0, 0.0, 4.0);
+        env.quad.velocity = Vector3::zeros();
+        for _ in 0..3 {
+            env.step(&[0.0, 0.5], &mut obs).unwrap();
+        }
+        for _ in 0..10 {
+            env.step(&[0.0, 0.0], &mut obs).unwrap();
+        }
+        assert!(obs[3] > 0.3 && obs[0] > 0.05, "vx {} x {}", obs[3], obs[0]);
+        assert!(obs[4].abs() < 0.05, "vy {}", obs[4]);
+        assert!(env.step(&[f32::NAN, 0.0], &mut obs).is_err());
+    }
+}
