@@ -13,6 +13,8 @@ use crate::space::Space;
 use crate::trajectory::Segment;
 
 pub const FORMAT: &str = "irl-demos/1";
+/// Per-episode metric arrays are named `episode_metric.<name>`.
+pub const METRIC_PREFIX: &str = "episode_metric.";
 
 #[derive(Debug, thiserror::Error)]
 pub enum DemoError {
@@ -72,12 +74,25 @@ impl Demos {
             lengths.push(ep.len() as i64);
             terminated.push(ep.terminated as u8);
         }
+        // Per-episode metrics, as `episode_metric.<name>` arrays, for the
+        // names every episode has.
+        let metric_names: Vec<String> = match self.episodes.first() {
+            Some(first) => first.episode_metrics.iter().map(|(k, _)| k.clone()).filter(|k| self.episodes.iter().all(|ep| ep.episode_metrics.iter().any(|(name, _)| name == k))).collect(),
+            None => vec![],
+        };
+        let metric_values: Vec<(String, Vec<f32>)> = metric_names
+            .iter()
+            .map(|name| {
+                let values = self.episodes.iter().map(|ep| ep.episode_metrics.iter().find(|(k, _)| k == name).map_or(0.0, |(_, v)| *v as f32)).collect();
+                (format!("{METRIC_PREFIX}{name}"), values)
+            })
+            .collect();
         let discrete_actions: Vec<i64> = actions.iter().map(|a| *a as i64).collect();
         let action_array = match self.action_space {
             Space::Discrete { .. } => ("actions", vec![n], Array::I64(&discrete_actions)),
             Space::Box { .. } => ("actions", vec![n, act_dim], Array::F32(&actions)),
         };
-        let arrays = [
+        let mut arrays = vec![
             ("observations", vec![n, obs_dim], Array::F32(&observations)),
             action_array,
             ("next_observations", vec![n, obs_dim], Array::F32(&next_observations)),
@@ -86,6 +101,9 @@ impl Demos {
             ("episode_lengths", vec![lengths.len()], Array::I64(&lengths)),
             ("terminated", vec![terminated.len()], Array::U8(&terminated)),
         ];
+        for (name, values) in &metric_values {
+            arrays.push((name.as_str(), vec![values.len()], Array::F32(values)));
+        }
         let mut meta = HashMap::new();
         meta.insert("format".to_string(), FORMAT.to_string());
         meta.insert("env_id".to_string(), self.env_id.clone());
@@ -160,6 +178,13 @@ impl Demos {
             Err(_) => vec![0.0; n],
         };
 
+        let mut metrics: Vec<(String, Vec<f32>)> = Vec::new();
+        for name in file.names().into_iter().filter(|n| n.starts_with(METRIC_PREFIX)) {
+            let (shape, values) = file.f32(&name)?;
+            expect(&name, &shape, &[lengths.len()])?;
+            metrics.push((name[METRIC_PREFIX.len()..].to_string(), values));
+        }
+        metrics.sort_by(|a, b| a.0.cmp(&b.0));
         let mut episodes = Vec::with_capacity(lengths.len());
         let mut start = 0usize;
         for (i, len) in lengths.iter().enumerate() {
@@ -175,6 +200,7 @@ impl Demos {
                 terminated: terminated[i] != 0,
                 truncated: terminated[i] == 0,
                 starts_episode: true,
+                episode_metrics: metrics.iter().map(|(name, values)| (name.clone(), values[i] as f64)).collect(),
             };
             episode.validate(obs_dim, &action_space).map_err(|e| DemoError::Invalid(format!("episode {i}: {e}")))?;
             episodes.push(episode);
@@ -211,6 +237,7 @@ mod tests {
             terminated: offset == 0.0,
             truncated: offset != 0.0,
             starts_episode: true,
+            episode_metrics: vec![("success".into(), (offset == 0.0) as u8 as f64), ("touchdown_error".into(), 0.25 + offset as f64)],
         };
         Demos {
             env_id: "Test-v0".into(),

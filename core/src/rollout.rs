@@ -40,6 +40,8 @@ pub fn run(
     let Some(first) = envs.first() else { return Ok(0) };
     let obs_dim = first.observation_space().flat_dim();
     let act_dim = first.action_space().flat_dim();
+    // Real-time simulators: every batch step is due `pace` after the last.
+    let pace = first.real_time_step();
     let n = envs.len();
     let mut obs = vec![0f32; n * obs_dim];
     let mut segments: Vec<Segment> = Vec::with_capacity(n);
@@ -57,8 +59,18 @@ pub fn run(
     let mut batch_actions = vec![0f32; n * act_dim];
     let mut batch_log_probs = vec![0f32; n];
     let mut steps = 0u64;
+    let started = std::time::Instant::now();
+    let mut ticks = 0u32;
 
     while !active.is_empty() {
+        if let Some(pace) = pace {
+            let due = started + pace * ticks;
+            let now = std::time::Instant::now();
+            if due > now {
+                std::thread::sleep(due - now);
+            }
+            ticks += 1;
+        }
         batch_obs.clear();
         for &i in &active {
             batch_obs.extend_from_slice(&obs[i * obs_dim..(i + 1) * obs_dim]);
@@ -83,6 +95,7 @@ pub fn run(
                 segment.final_observation = env_obs.to_vec();
                 segment.terminated = out.terminated;
                 segment.truncated = out.truncated;
+                segment.episode_metrics = envs[i].episode_metrics().into_iter().map(|(k, v)| (k.to_string(), v)).collect();
                 let fresh = Segment { env_index: i as u32, starts_episode: true, ..Default::default() };
                 sink(std::mem::replace(segment, fresh));
                 if let Budget::EpisodesPerEnv(_) = budget {

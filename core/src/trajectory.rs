@@ -2,6 +2,19 @@
 
 use crate::space::Space;
 
+/// The mean of each per-episode metric over the episodes that report it.
+pub fn mean_episode_metrics<'a>(segments: impl IntoIterator<Item = &'a Segment>) -> std::collections::BTreeMap<String, f64> {
+    let mut sums: std::collections::BTreeMap<String, (f64, usize)> = Default::default();
+    for segment in segments {
+        for (name, value) in &segment.episode_metrics {
+            let entry = sums.entry(name.clone()).or_default();
+            entry.0 += value;
+            entry.1 += 1;
+        }
+    }
+    sums.into_iter().map(|(name, (sum, count))| (name, sum / count as f64)).collect()
+}
+
 /// A contiguous piece of one environment's experience: a whole episode, or
 /// the part of one that fell inside a rollout task.
 ///
@@ -25,6 +38,9 @@ pub struct Segment {
     pub truncated: bool,
     /// The segment begins at a reset.
     pub starts_episode: bool,
+    /// The environment's per-episode measurements (`Env::episode_metrics`),
+    /// on the segment that ends an episode.
+    pub episode_metrics: Vec<(String, f64)>,
 }
 
 impl Segment {
@@ -74,6 +90,9 @@ impl Segment {
         if n == 0 {
             return Err("segment has no steps".into());
         }
+        if let Some((name, value)) = self.episode_metrics.iter().find(|(_, v)| !v.is_finite()) {
+            return Err(format!("episode_metrics[{name}] is {value}"));
+        }
         let arrays: [(&str, &[f32]); 5] = [
             ("observations", &self.observations),
             ("actions", &self.actions),
@@ -108,7 +127,17 @@ mod tests {
             terminated: true,
             truncated: false,
             starts_episode: true,
+            episode_metrics: vec![("success".into(), 1.0)],
         }
+    }
+
+    #[test]
+    fn metric_means_skip_episodes_without_them() {
+        let mut other = segment();
+        other.episode_metrics = vec![("success".into(), 0.0), ("touchdown_error".into(), 1.5)];
+        let means = mean_episode_metrics(&[segment(), other, Segment::default()]);
+        assert_eq!(means.get("success"), Some(&0.5));
+        assert_eq!(means.get("touchdown_error"), Some(&1.5));
     }
 
     #[test]
@@ -130,5 +159,8 @@ mod tests {
         let mut s = segment();
         s.env_rewards[0] = f32::NAN;
         assert!(s.validate(2, &space).unwrap_err().contains("env_rewards[0]"));
+        let mut s = segment();
+        s.episode_metrics[0].1 = f64::INFINITY;
+        assert!(s.validate(2, &space).unwrap_err().contains("episode_metrics[success]"));
     }
 }

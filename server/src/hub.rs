@@ -282,6 +282,7 @@ fn decode_trajectory(t: pb::Trajectory, task: &pb::RolloutTask, shape: &TaskShap
         terminated: t.terminated,
         truncated: t.truncated,
         starts_episode: t.starts_episode,
+        episode_metrics: t.episode_metrics.into_iter().collect::<std::collections::BTreeMap<_, _>>().into_iter().collect(),
     };
     segment.validate(shape.obs_dim, &shape.action_space).map_err(|e| format!("{where_}: {e}"))?;
     Ok(segment)

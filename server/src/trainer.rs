@@ -5,7 +5,7 @@
 //! samples with it, take the policy optimizer's step, evaluate on the true
 //! reward, report. MaxEnt IRL, with known dynamics, runs on its own.
 
-use std::collections::HashMap;
+use std::collections::{BTreeMap, HashMap};
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
@@ -13,6 +13,7 @@ use std::time::{Duration, Instant};
 
 use irl_core::demos::Demos;
 use irl_core::nets::{self, PolicyArch, PolicyNet, ValueNet};
+use irl_core::trajectory::mean_episode_metrics;
 use irl_core::Segment;
 use irl_proto::v1 as pb;
 use serde::Serialize;
@@ -88,6 +89,13 @@ pub struct Summary {
     /// environment's reward is a function of (s, a).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub epic_distance: Option<f64>,
+    /// The environment's per-episode metrics (uav-landing: success rate and
+    /// touchdown error), averaged over the final evaluation's episodes, and
+    /// over the demonstrations'.
+    #[serde(skip_serializing_if = "BTreeMap::is_empty")]
+    pub final_episode_metrics: BTreeMap<String, f64>,
+    #[serde(skip_serializing_if = "BTreeMap::is_empty")]
+    pub expert_episode_metrics: BTreeMap<String, f64>,
 }
 
 /// The best-evaluated policy so far (`train.keep_best`).
@@ -327,6 +335,8 @@ pub fn run(ctx: &JobContext) -> Result<Summary, TrainError> {
         kept_best_iteration: best.as_ref().map(|b| b.iteration),
         learned_reward_correlation: learned_reward_correlation.filter(|c| c.is_finite()),
         epic_distance,
+        final_episode_metrics: mean_episode_metrics(&final_segments),
+        expert_episode_metrics: ctx.demos.as_ref().map(|d| mean_episode_metrics(&d.episodes)).unwrap_or_default(),
     };
     (ctx.report)(&t.progress);
 
@@ -442,6 +452,8 @@ fn run_maxent(ctx: &JobContext) -> Result<Summary, TrainError> {
         kept_best_iteration: None,
         learned_reward_correlation: Some(result.correlation),
         epic_distance: None,
+        final_episode_metrics: BTreeMap::new(),
+        expert_episode_metrics: BTreeMap::new(),
     };
     let reward = serde_json::to_string_pretty(&result).expect("serializes");
     irl_core::write_atomically(&ctx.dir.join("reward.json"), reward.as_bytes()).map_err(|e| fail("reward.json", e))?;

@@ -234,5 +234,6 @@ fn encode_segment(s: Segment, task: &pb::RolloutTask, index: u32, action_space: 
         terminated: s.terminated,
         truncated: s.truncated,
         starts_episode: s.starts_episode,
+        episode_metrics: s.episode_metrics.into_iter().collect(),
     }
 }

@@ -6,6 +6,7 @@ pub mod gridworld;
 pub mod lunar_lander;
 pub mod pendulum;
 pub mod uav_landing;
+pub mod uav_pilot;
 
 use serde_json::{Map, Value};
 

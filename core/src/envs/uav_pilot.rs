@@ -1,0 +1,184 @@
+//! A scripted pilot for uav-landing with a person's imperfections, to make
+//! demonstration sets where no person is at hand.
+//!
+//! It flies as a person with a stick would: look at where the pad is, want
+//! to drift toward it (faster when far), lean the craft to get that drift,
+//! and command roll and pitch rates to reach that lean. The imperfections,
+//! drawn per episode or per step from the pilot's own seeded stream:
+//! - reaction delay: it acts on what it saw 1-3 steps (0.1-0.3 s) ago;
+//! - noisy corrections: Gaussian noise on every command;
+//! - saturating corrections: commands never beyond ±`max_command`, and
+//!   small ones are not made at all (a dead zone, as a thumb on a stick);
+//! - occasional overshoot: in some episodes it is over-eager, with a higher
+//!   drift gain for the whole approach.
+
+use std::collections::VecDeque;
+
+use crate::env::{Env, EnvError};
+use crate::np_random::NpRandom;
+use crate::trajectory::Segment;
+
+use super::uav_landing::OBS_DIM;
+
+/// The pilot's habits.
+#[derive(Clone, Debug, PartialEq)]
+pub struct PilotParams {
+    /// Reaction delay, in steps, drawn uniformly per episode (inclusive).
+    pub min_delay_steps: usize,
+    pub max_delay_steps: usize,
+    /// Wanted drift speed per metre to the pad (1/s), and its cap (m/s).
+    pub drift_gain: f64,
+    pub max_drift_speed: f64,
+    /// Lean per m/s² of wanted acceleration is 1/g; this many 1/s of
+    /// acceleration per m/s of drift error.
+    pub velocity_gain: f64,
+    /// Largest lean the pilot asks for, rad.
+    pub max_lean: f64,
+    /// Rate command (rad/s) per rad of lean error.
+    pub lean_gain: f64,
+    /// Standard deviation of the noise on each command (in [-1, 1] units).
+    pub command_noise: f64,
+    /// Commands saturate here, and are dropped below the dead zone.
+    pub max_command: f64,
+    pub dead_zone: f64,
+    /// Chance that an episode is flown over-eagerly, and the drift gain's
+    /// factor when it is.
+    pub overshoot_chance: f64,
+    pub overshoot_factor: f64,
+}
+
+impl Default for PilotParams {
+    fn default() -> Self {
+        Self {
+            min_delay_steps: 1,
+            max_delay_steps: 3,
+            drift_gain: 0.5,
+            max_drift_speed: 1.0,
+            velocity_gain: 1.0,
+            max_lean: 0.3,
+            lean_gain: 3.0,
+            command_noise: 0.1,
+            max_command: 0.8,
+            dead_zone: 0.05,
+            overshoot_chance: 0.25,
+            overshoot_factor: 2.0,
+        }
+    }
+}
+
+pub struct ScriptedPilot {
+    pub params: PilotParams,
+    rng: NpRandom,
+    seen: VecDeque<[f32; OBS_DIM]>,
+    delay: usize,
+    drift_gain: f64,
+}
+
+const GRAVITY: f64 = 9.80665;
+/// The controller's rate limit: commands are rates over this.
+const MAX_RATE: f64 = 2.5;
+
+fn normal(rng: &mut NpRandom) -> f64 {
+    let u1 = 1.0 - rng.random();
+    let u2 = rng.random();
+    (-2.0 * u1.ln()).sqrt() * (2.0 * std::f64::consts::PI * u2).cos()
+}
+
+impl ScriptedPilot {
+    pub fn new(params: PilotParams, seed: u64) -> Self {
+        Self { drift_gain: params.drift_gain, params, rng: NpRandom::new(seed), seen: VecDeque::new(), delay: 0 }
+    }
+
+    /// A new episode: a fresh delay and temperament.
+    pub fn start_episode(&mut self) {
+        let p = &self.params;
+        self.delay = self.rng.integers(p.min_delay_steps as i64, p.max_delay_steps as i64 + 1) as usize;
+        let eager = self.rng.random() < p.overshoot_chance;
+        self.drift_gain = if eager { p.drift_gain * p.overshoot_factor } else { p.drift_gain };
+        self.seen.clear();
+    }
+
+    fn command(&mut self, lean_wanted: f64, lean: f64) -> f32 {
+        let p = &self.params;
+        let rate = p.lean_gain * (lean_wanted - lean);
+        let mut command = rate / MAX_RATE + p.command_noise * normal(&mut self.rng);
+        if command.abs() < p.dead_zone {
+            command = 0.0;
+        }
+        command.clamp(-p.max_command, p.max_command) as f32
+    }
+
+    /// The (roll, pitch) command for the newest observation `obs`.
+    pub fn act(&mut self, obs: &[f32]) -> [f32; 2] {
+        let mut frame = [0f32; OBS_DIM];
+        frame.copy_from_slice(&obs[..OBS_DIM]);
+        self.seen.push_back(frame);
+        while self.seen.len() > self.delay + 1 {
+            self.seen.pop_front();
+        }
+        // What it reacts to: the oldest frame it still holds (at the start,
+        // before `delay` frames have passed, the first one).
+        let o = self.seen[0];
+        let (to_pad_x, to_pad_y) = (o[12] as f64, o[13] as f64);
+        let (vx, vy) = (o[3] as f64, o[4] as f64);
+        let (roll, pitch) = (o[6] as f64, o[7] as f64);
+        let p = &self.params;
+        let mut drift = [self.drift_gain * to_pad_x, self.drift_gain * to_pad_y];
+        let speed = (drift[0] * drift[0] + drift[1] * drift[1]).sqrt();
+        if speed > p.max_drift_speed {
+            drift = drift.map(|d| d * p.max_drift_speed / speed);
+        }
+        let accel_x = p.velocity_gain * (drift[0] - vx);
+        let accel_y = p.velocity_gain * (drift[1] - vy);
+        // Pitch nose-down accelerates to +x; roll right-down to -y.
+        let pitch_wanted = (accel_x / GRAVITY).atan().clamp(-p.max_lean, p.max_lean);
+        let roll_wanted = (-accel_y / GRAVITY).atan().clamp(-p.max_lean, p.max_lean);
+        [self.command(roll_wanted, roll), self.command(pitch_wanted, pitch)]
+    }
+}
+
+/// Flies one whole episode of `env` (reset with `seed`) and returns it as a
+/// demonstration segment (log-probabilities 0: the pilot has none).
+pub fn fly_episode(env: &mut dyn Env, pilot: &mut ScriptedPilot, seed: u64) -> Result<Segment, EnvError> {
+    let obs_dim = env.observation_space().flat_dim();
+    let mut obs = vec![0f32; obs_dim];
+    env.reset(Some(seed), &mut obs);
+    pilot.start_episode();
+    let mut episode = Segment { starts_episode: true, ..Default::default() };
+    loop {
+        let action = pilot.act(&obs);
+        episode.observations.extend_from_slice(&obs);
+        episode.actions.extend_from_slice(&action);
+        episode.log_probs.push(0.0);
+        let out = env.step(&action, &mut obs)?;
+        episode.env_rewards.push(out.reward as f32);
+        if out.done() {
+            episode.final_observation = obs;
+            episode.terminated = out.terminated;
+            episode.truncated = out.truncated;
+            episode.episode_metrics = env.episode_metrics().into_iter().map(|(k, v)| (k.to_string(), v)).collect();
+            return Ok(episode);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::trajectory::mean_episode_metrics;
+
+    #[test]
+    fn the_pilot_lands_often_but_not_always() {
+        let mut options = serde_json::Map::new();
+        options.insert("clock_speed".into(), 0.0.into());
+        let mut env = crate::envs::make(super::super::uav_landing::ID, &options).unwrap();
+        let mut pilot = ScriptedPilot::new(PilotParams::default(), 7);
+        let episodes: Vec<Segment> = (0..100).map(|i| fly_episode(env.as_mut(), &mut pilot, 1000 + i).unwrap()).collect();
+        let metrics = mean_episode_metrics(&episodes);
+        let success = metrics["success"];
+        let error = metrics["touchdown_error"];
+        eprintln!("scripted pilot: success {success}, touchdown error {error}");
+        assert!((0.5..0.95).contains(&success), "success rate {success}");
+        assert!((0.1..1.0).contains(&error), "touchdown error {error}");
+    }
+}
