@@ -29,6 +29,30 @@ pub struct RecordOptions<'a> {
     pub deterministic: bool,
 }
 
+/// `episodes` uav-landing episodes flown by the scripted pilot, with a
+/// progress bar (at clock speed 1 they take real time).
+pub fn fly_scripted_pilot(env_id: &str, env_options: &Map<String, Value>, episodes: usize, seed: u64) -> anyhow::Result<Demos> {
+    use irl_core::envs::{uav_landing, uav_pilot};
+    if env_id != uav_landing::ID {
+        bail!("--env {env_id}: the scripted pilot flies {}", uav_landing::ID);
+    }
+    if episodes == 0 {
+        bail!("--episodes: must be at least 1");
+    }
+    let mut env = irl_core::envs::make(env_id, env_options)?;
+    let mut pilot = uav_pilot::ScriptedPilot::new(uav_pilot::PilotParams::default(), seed);
+    let bar = indicatif::ProgressBar::new(episodes as u64).with_style(
+        indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} episodes, {elapsed} (eta {eta})").expect("valid template"),
+    );
+    let mut flown = Vec::with_capacity(episodes);
+    for k in 0..episodes {
+        flown.push(uav_pilot::fly_episode(env.as_mut(), &mut pilot, seed.wrapping_add(k as u64))?);
+        bar.inc(1);
+    }
+    bar.finish_and_clear();
+    Ok(Demos { env_id: env_id.into(), observation_space: env.observation_space().clone(), action_space: env.action_space().clone(), episodes: flown })
+}
+
 /// Records `episodes` whole episodes, dropping those under `min_return`.
 /// Gives up after ten times as many attempts.
 pub fn record(policy_path: &Path, opts: &RecordOptions) -> anyhow::Result<(Demos, usize)> {

@@ -203,6 +203,25 @@ enum DemosCommand {
     },
     /// Summarize a demo file.
     Info { file: PathBuf },
+    /// Fly uav-landing episodes with the scripted pilot (a person's reaction
+    /// delay, noisy and saturating corrections, occasional overshoot) and
+    /// save them as demonstrations, failed landings included, as a person's
+    /// would be. Prints the set's success rate and touchdown error.
+    Pilot {
+        #[arg(long, default_value = "uav-landing")]
+        env: String,
+        /// Environment option, KEY=VALUE; clock_speed defaults to 0 here (as
+        /// fast as the CPU goes) unless given.
+        #[arg(long = "option", value_name = "KEY=VALUE")]
+        options: Vec<String>,
+        #[arg(long, default_value_t = 100)]
+        episodes: usize,
+        /// Episode k is seeded with seed + k; the pilot's own habits with seed.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        #[arg(long)]
+        out: PathBuf,
+    },
 }
 
 #[derive(Subcommand, Debug)]
@@ -340,6 +359,25 @@ async fn dispatch(command: Command) -> anyhow::Result<()> {
             let min = returns.iter().cloned().fold(f64::INFINITY, f64::min);
             let max = returns.iter().cloned().fold(f64::NEG_INFINITY, f64::max);
             println!("return: mean {:.2}, min {:.2}, max {:.2}", demos.mean_return(), min, max);
+            for (name, mean) in irl_core::trajectory::mean_episode_metrics(&demos.episodes) {
+                println!("{name}: mean {mean:.4}");
+            }
+            Ok(())
+        }
+        Command::Demos(DemosCommand::Pilot { env, options, episodes, seed, out }) => {
+            let mut options = parse_options(&options)?;
+            options.entry("clock_speed").or_insert(0.0.into());
+            let demos = demos::fly_scripted_pilot(&env, &options, episodes, seed)?;
+            demos.save(&out)?;
+            let metrics = irl_core::trajectory::mean_episode_metrics(&demos.episodes);
+            println!(
+                "flew {} episodes: success rate {:.3}, mean touchdown error {:.3} m, mean return {:.2}; saved to {}",
+                demos.episodes.len(),
+                metrics.get("success").copied().unwrap_or(f64::NAN),
+                metrics.get("touchdown_error").copied().unwrap_or(f64::NAN),
+                demos.mean_return(),
+                out.display()
+            );
             Ok(())
         }
         Command::Env(EnvCommand::Trace { env, options, seed, actions, steps }) => envtools::trace(&env, &parse_options(&options)?, seed, &actions, steps),
@@ -551,8 +589,19 @@ async fn run_pipeline(url: &str, run_file: &RunFile, out: &Path, json: bool) -> 
 async fn ensure_demos(client: &mut JobServiceClient<Channel>, run_file: &RunFile, out: &Path, json: bool) -> anyhow::Result<()> {
     if let Some(demos_path) = &run_file.demos_path {
         if !demos_path.exists() {
+            if let Some(pilot) = &run_file.pilot {
+                eprintln!("demos {} not found: flying {} episodes with the scripted pilot", demos_path.display(), pilot.episodes);
+                let mut options = run_file.spec.env.options.clone();
+                // The pilot needs no wall clock, whatever the job's.
+                options.insert("clock_speed".into(), 0.0.into());
+                let demos = demos::fly_scripted_pilot(&run_file.spec.env.id, &options, pilot.episodes, pilot.seed)?;
+                demos.save(demos_path)?;
+                let metrics = irl_core::trajectory::mean_episode_metrics(&demos.episodes);
+                eprintln!("pilot demos: {metrics:?}, mean return {:.2}, to {}", demos.mean_return(), demos_path.display());
+                return Ok(());
+            }
             let Some(expert_spec) = run_file.expert_spec() else {
-                bail!("demos.path: {} does not exist, and the job file has no [expert] table to make it", demos_path.display());
+                bail!("demos.path: {} does not exist, and the job file has no [expert] or [pilot] table to make it", demos_path.display());
             };
             let cfg = run_file.expert.as_ref().expect("expert_spec implies expert");
             eprintln!("demos {} not found: training an expert with PPO on the true reward", demos_path.display());

@@ -2,7 +2,8 @@
 //! irl_server::spec::JobSpec), optionally with an `[expert]` table that tells
 //! the client how to make the demonstrations when the demo file does not
 //! exist yet: train a PPO expert on the true reward, then record episodes.
-//! The `[expert]` table never reaches the server.
+//! Or, for uav-landing, a `[pilot]` table: fly the scripted pilot. Neither
+//! table ever reaches the server.
 
 use std::path::{Path, PathBuf};
 
@@ -33,11 +34,22 @@ pub struct ExpertConfig {
     pub rollout: RolloutConfig,
 }
 
+/// `[pilot]`: make uav-landing demonstrations with the scripted pilot.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PilotConfig {
+    pub episodes: usize,
+    /// Episode k is seeded with seed + k.
+    #[serde(default)]
+    pub seed: u64,
+}
+
 pub struct RunFile {
     /// The job spec exactly as the server will see it.
     pub spec_toml: String,
     pub spec: JobSpec,
     pub expert: Option<ExpertConfig>,
+    pub pilot: Option<PilotConfig>,
     /// `demos.path`, resolved against the job file's directory.
     pub demos_path: Option<PathBuf>,
 }
@@ -54,6 +66,10 @@ impl RunFile {
                 Some(cfg)
             }
         };
+        let pilot = match table.remove("pilot") {
+            None => None,
+            Some(value) => Some(serde_path_to_error_free::<PilotConfig>(value).map_err(|e| anyhow!("{}: pilot.{e}", path.display()))?),
+        };
         if let Some(seed) = seed {
             let seed = i64::try_from(seed).map_err(|_| anyhow!("--seed: at most {}", i64::MAX))?;
             table.insert("seed".into(), toml::Value::Integer(seed));
@@ -62,7 +78,7 @@ impl RunFile {
         let spec = JobSpec::parse(&spec_toml).map_err(|e| anyhow!("{}: {e}", path.display()))?;
         let base = path.parent().unwrap_or(Path::new("."));
         let demos_path = spec.demos.as_ref().map(|d| base.join(&d.path));
-        Ok(Self { spec_toml, spec, expert, demos_path })
+        Ok(Self { spec_toml, spec, expert, pilot, demos_path })
     }
 
     /// The PPO job that trains the expert for `[expert]`.

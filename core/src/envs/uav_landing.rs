@@ -487,7 +487,9 @@ impl UavLanding {
     pub fn new(options: UavLandingOptions) -> Self {
         let bound = (options.start_region + BOUNDS_MARGIN) as f32;
         let top = (options.max_start_height + BOUNDS_MARGIN) as f32;
-        let big = f32::INFINITY;
+        // Unbounded quantities as gymnasium declares them (CartPole's velocities):
+        // float32 max, which JSON (demo files' metadata) can hold and infinity cannot.
+        let big = f32::MAX;
         let low = vec![-bound, -bound, 0.0, -big, -big, -big, -std::f32::consts::PI, -std::f32::consts::PI, -std::f32::consts::PI, -big, -big, -big, -2.0 * bound, -2.0 * bound, 0.0];
         let high = vec![bound, bound, top, big, big, big, std::f32::consts::PI, std::f32::consts::PI, std::f32::consts::PI, big, big, big, 2.0 * bound, 2.0 * bound, big];
         Self {
