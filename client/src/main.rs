@@ -1,5 +1,6 @@
 //! `irl`: the command-line client of the irl service.
 
+mod csv_import;
 mod demos;
 mod embedded;
 mod envtools;
@@ -203,6 +204,18 @@ enum DemosCommand {
     },
     /// Summarize a demo file.
     Info { file: PathBuf },
+    /// Import pilot logs flown elsewhere from CSV (uav-landing: an `episode`
+    /// column, the 15 observation columns and the 2 action columns, by name;
+    /// docs/DEMOS.md). Bad rows are refused with their row and column, and
+    /// nothing is written then.
+    Import {
+        #[arg(long, default_value = "uav-landing")]
+        env: String,
+        #[arg(long)]
+        csv: PathBuf,
+        #[arg(long)]
+        out: PathBuf,
+    },
     /// Fly uav-landing episodes with the scripted pilot (a person's reaction
     /// delay, noisy and saturating corrections, occasional overshoot) and
     /// save them as demonstrations, failed landings included, as a person's
@@ -362,6 +375,15 @@ async fn dispatch(command: Command) -> anyhow::Result<()> {
             for (name, mean) in irl_core::trajectory::mean_episode_metrics(&demos.episodes) {
                 println!("{name}: mean {mean:.4}");
             }
+            Ok(())
+        }
+        Command::Demos(DemosCommand::Import { env, csv, out }) => {
+            if env != irl_core::envs::uav_landing::ID {
+                bail!("--env {env}: CSV import reads {} logs", irl_core::envs::uav_landing::ID);
+            }
+            let demos = csv_import::read_uav_log(&csv)?;
+            demos.save(&out)?;
+            println!("imported {} episodes ({} steps) from {} to {}", demos.episodes.len(), demos.num_steps(), csv.display(), out.display());
             Ok(())
         }
         Command::Demos(DemosCommand::Pilot { env, options, episodes, seed, out }) => {

@@ -43,6 +43,11 @@ use crate::space::Space;
 
 pub const ID: &str = "uav-landing";
 pub const OBS_DIM: usize = 15;
+/// The observation's components, in order (also the CSV log columns).
+pub const OBSERVATION_NAMES: [&str; OBS_DIM] =
+    ["x", "y", "z", "vx", "vy", "vz", "roll", "pitch", "yaw", "roll_rate", "pitch_rate", "yaw_rate", "pad_dx", "pad_dy", "pad_radius"];
+/// The actions: roll- and pitch-rate commands in [-1, 1].
+pub const ACTION_NAMES: [&str; 2] = ["roll_rate_command", "pitch_rate_command"];
 /// The physics (and firmware) step, as AirSim's physics loop.
 pub const PHYSICS_DT: f64 = 0.003;
 /// Physics steps per agent action: 33 x 3 ms = 99 ms, about 10 Hz.
