@@ -24,6 +24,12 @@ if ! command -v cmake >/dev/null 2>&1 || ! command -v c++ >/dev/null 2>&1; then
     apt-get update -qq && apt-get install -y -qq cmake g++ >/dev/null
 fi
 
+# tmux drives the teleop command through a pseudo-terminal in the tests.
+if ! command -v tmux >/dev/null 2>&1; then
+    echo "setup: installing tmux (Debian) for the teleop test" >&2
+    apt-get update -qq && apt-get install -y -qq tmux >/dev/null
+fi
+
 if [ ! -f "$STAMP" ]; then
     echo "setup: installing libtorch $TORCH_VERSION from PyPI into .libtorch (about 1.3 GB, once)" >&2
     rm -rf "$LIBTORCH_DIR"

@@ -1,6 +1,7 @@
 //! `irl`: the command-line client of the irl service.
 
 mod csv_import;
+mod teleop;
 mod demos;
 mod embedded;
 mod envtools;
@@ -204,6 +205,24 @@ enum DemosCommand {
     },
     /// Summarize a demo file.
     Info { file: PathBuf },
+    /// Fly uav-landing yourself with the keyboard in this terminal (a
+    /// top-down view of the craft and pad, altitude and speed readouts; the
+    /// simulator on its clock, real time by default) and save the completed
+    /// episodes, the file rewritten after each one.
+    Teleop {
+        #[arg(long, default_value = "uav-landing")]
+        env: String,
+        /// Environment option, KEY=VALUE (clock_speed=0.5 gives more time).
+        #[arg(long = "option", value_name = "KEY=VALUE")]
+        options: Vec<String>,
+        #[arg(long, default_value_t = 10)]
+        episodes: usize,
+        /// Episode k starts from seed + k.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        #[arg(long)]
+        out: PathBuf,
+    },
     /// Import pilot logs flown elsewhere from CSV (uav-landing: an `episode`
     /// column, the 15 observation columns and the 2 action columns, by name;
     /// docs/DEMOS.md). Bad rows are refused with their row and column, and
@@ -374,6 +393,18 @@ async fn dispatch(command: Command) -> anyhow::Result<()> {
             println!("return: mean {:.2}, min {:.2}, max {:.2}", demos.mean_return(), min, max);
             for (name, mean) in irl_core::trajectory::mean_episode_metrics(&demos.episodes) {
                 println!("{name}: mean {mean:.4}");
+            }
+            Ok(())
+        }
+        Command::Demos(DemosCommand::Teleop { env, options, episodes, seed, out }) => {
+            if env != irl_core::envs::uav_landing::ID {
+                bail!("--env {env}: teleop flies {}", irl_core::envs::uav_landing::ID);
+            }
+            let kept = teleop::teleop(&parse_options(&options)?, episodes, seed, &out)?;
+            if kept == 0 {
+                println!("no episode completed; nothing saved");
+            } else {
+                println!("kept {kept} completed episodes in {}", out.display());
             }
             Ok(())
         }
