@@ -142,6 +142,10 @@ struct Trainer<'a> {
     started: Instant,
     eval_time: Duration,
     metrics: std::fs::File,
+    /// The environment's per-episode metrics, as `eval_<name>` columns of
+    /// metrics.csv, and their means at the last evaluation.
+    episode_metric_names: Vec<&'static str>,
+    eval_episode_metrics: BTreeMap<String, f64>,
 }
 
 pub fn run(ctx: &JobContext) -> Result<Summary, TrainError> {
@@ -153,6 +157,7 @@ pub fn run(ctx: &JobContext) -> Result<Summary, TrainError> {
     let env = irl_core::envs::make(&spec.env.id, &spec.env.options).map_err(|e| TrainError::Failed(e.to_string()))?;
     let obs_dim = env.observation_space().flat_dim();
     let action_space = env.action_space().clone();
+    let episode_metric_names: Vec<&'static str> = env.episode_metrics().into_iter().map(|(name, _)| name).collect();
     drop(env);
     let arch = PolicyArch {
         obs_dim,
@@ -178,7 +183,8 @@ pub fn run(ctx: &JobContext) -> Result<Summary, TrainError> {
     let expert = ctx.demos.as_ref().map(|d| Batch::from_segments(&d.episodes, obs_dim, &action_space, device));
 
     let mut metrics = std::fs::File::create(ctx.dir.join("metrics.csv")).map_err(|e| fail("metrics.csv", e))?;
-    writeln!(metrics, "iteration,env_steps,wall_seconds,train_seconds,eval_return_mean,eval_return_std,normalized_return,reward_loss,reward_accuracy,learned_reward_mean,policy_loss,value_loss,entropy,approx_kl,clip_fraction")
+    let metric_columns: String = episode_metric_names.iter().map(|name| format!(",eval_{name}")).collect();
+    writeln!(metrics, "iteration,env_steps,wall_seconds,train_seconds,eval_return_mean,eval_return_std,normalized_return,reward_loss,reward_accuracy,learned_reward_mean,policy_loss,value_loss,entropy,approx_kl,clip_fraction{metric_columns}")
         .map_err(|e| fail("metrics.csv", e))?;
 
     let mut t = Trainer {
@@ -198,6 +204,8 @@ pub fn run(ctx: &JobContext) -> Result<Summary, TrainError> {
         started: Instant::now(),
         eval_time: Duration::ZERO,
         metrics,
+        episode_metric_names,
+        eval_episode_metrics: BTreeMap::new(),
     };
 
     // The two ends of the normalized return.
@@ -263,7 +271,9 @@ pub fn run(ctx: &JobContext) -> Result<Summary, TrainError> {
         let last = iteration == spec.train.max_iterations || t.progress.env_steps >= spec.train.max_env_steps;
         let mut reached = false;
         if spec.eval.every > 0 && iteration % spec.eval.every == 0 {
-            let returns = t.evaluate(spec.eval.episodes, eval_seed, false)?;
+            let segments = t.evaluate_segments(spec.eval.episodes, eval_seed, false)?;
+            t.eval_episode_metrics = mean_episode_metrics(&segments);
+            let returns: Vec<f64> = segments.iter().map(Segment::env_return).collect();
             let (mean, std) = mean_std(&returns);
             t.progress.has_eval = true;
             t.progress.eval_return_mean = mean;
@@ -538,9 +548,11 @@ impl Trainer<'_> {
     fn write_metrics(&mut self, learned_reward_mean: f64, approx_kl: f64, clip_fraction: f64) -> Result<(), TrainError> {
         let p = &self.progress;
         let eval = |v: f64| if p.has_eval { format!("{v}") } else { String::new() };
+        let metric_cells: String =
+            self.episode_metric_names.iter().map(|name| format!(",{}", self.eval_episode_metrics.get(*name).map(|v| v.to_string()).unwrap_or_default())).collect();
         writeln!(
             self.metrics,
-            "{},{},{:.4},{:.4},{},{},{},{},{},{},{},{},{},{},{}",
+            "{},{},{:.4},{:.4},{},{},{},{},{},{},{},{},{},{},{}{}",
             p.iteration,
             p.env_steps,
             p.wall_seconds,
@@ -555,7 +567,8 @@ impl Trainer<'_> {
             p.value_loss,
             p.entropy,
             approx_kl,
-            clip_fraction
+            clip_fraction,
+            metric_cells
         )
         .map_err(|e| fail("metrics.csv", e))
     }
