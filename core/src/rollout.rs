@@ -249,4 +249,26 @@ mod tests {
             }
         }
     }
+
+    #[test]
+    fn real_time_environments_are_paced_together_not_one_by_one() {
+        // clock_speed 20: a 99 ms step is due every 4.95 ms of wall time.
+        let mut options = serde_json::Map::new();
+        options.insert("clock_speed".into(), 20.0.into());
+        let timed = |n: usize| {
+            let mut envs: Vec<Box<dyn Env>> = (0..n).map(|_| envs::make("uav-landing", &options).unwrap()).collect();
+            let mut policy = RandomPolicy::new(envs[0].action_space().clone(), 1);
+            let started = std::time::Instant::now();
+            let mut episodes = vec![];
+            run(&mut envs, 0, Budget::StepsPerEnv(40), &mut policy, &mut |s| episodes.push(s)).unwrap();
+            assert!(episodes.iter().filter(|s| s.terminated).all(|s| s.episode_metrics.iter().any(|(k, _)| k == "success")));
+            started.elapsed().as_secs_f64()
+        };
+        let one = timed(1);
+        let many = timed(32);
+        let due = 39.0 * 0.099 / 20.0;
+        assert!(one >= due, "1 env: {one} s, steps due over {due} s");
+        // 32 simulators on the same thread take about the time of one.
+        assert!(many >= due && many < 1.5 * one.max(due), "32 envs: {many} s against {one} s for 1");
+    }
 }
