@@ -6,16 +6,20 @@ AirSim, so one simulator yields one episode per episode length and the CPU
 idles: throughput can only come from running many simulators at once. This
 starts an irl-server and N irl-worker processes (one slot each) on loopback,
 runs a PPO job whose every iteration asks for whole episodes from
-N x envs_per_task simulators, and measures the trajectories per minute the
-learner receives (num_envs divided by each iteration's wall time, median over
-the iterations after the first). The baseline, in the same invocation, is the
+N x envs_per_task simulators for 256 steps each (25.3 s of simulated time)
+and measures the trajectories per minute the learner receives: the
+episodes that ended in an iteration's rollouts (metrics.csv's `episodes`)
+over that iteration's wall time, median over the iterations after the
+first. (A whole-episodes budget would measure the slowest episode instead:
+each iteration waits for its last straggler.) The baseline, in the same invocation, is the
 one-worker run: the scaling ratio is throughput / (N x one worker's).
 Also the system-wide CPU use while the rollouts ran, and with clock_speed 0
 the simulator's env steps per second on one core and on two.
 
-    python3 bench/uav_realtime.py [--workers 1 2 4 8] [--envs-per-task 8] [--wide 64] [--iterations 6]
+    python3 bench/uav_realtime.py [--workers 1 2 4 8] [--envs-per-task 8] [--wide 64 256] [--iterations 4]
 """
 import argparse
+import csv
 import json
 import os
 import statistics
@@ -48,7 +52,7 @@ clock_speed = 1.0
 [rollout]
 num_envs = {num_envs}
 envs_per_task = {envs_per_task}
-episodes_per_env = 1
+steps_per_env = 256
 [train]
 max_iterations = {iterations}
 [eval]
@@ -64,7 +68,7 @@ def run(workers, envs_per_task, iterations):
         tmp = Path(tmp)
         server = subprocess.Popen(
             [BIN / "irl-server", "--listen", "127.0.0.1:0", "--print-address", "--data-dir", tmp / "data"],
-            stdout=subprocess.PIPE, text=True, env=ENV)
+            stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, env=ENV)
         address = server.stdout.readline().split()[-1]
         url = f"http://{address}"
         procs = [subprocess.Popen([BIN / "irl-worker", "--server", url, "--slots", "1"], env=ENV,
@@ -78,10 +82,10 @@ def run(workers, envs_per_task, iterations):
             total1, idle1 = cpu_times()
             out = tmp / "export"
             subprocess.run([BIN / "irl", "export", job_id, "--server", url, "--out", out], stdout=subprocess.DEVNULL, env=ENV, check=True)
-            rows = [line.split(",") for line in (out / "metrics.csv").read_text().splitlines()[1:]]
-            walls = [float(r[2]) for r in rows]
-            deltas = [b - a for a, b in zip(walls, walls[1:])]
-            per_minute = workers * envs_per_task / statistics.median(deltas) * 60
+            with open(out / "metrics.csv") as f:
+                rows = list(csv.DictReader(f))
+            rates = [int(b["episodes"]) / (float(b["wall_seconds"]) - float(a["wall_seconds"])) * 60 for a, b in zip(rows, rows[1:])]
+            per_minute = statistics.median(rates)
             busy = 1 - (idle1 - idle0) / max(total1 - total0, 1)
             return per_minute, busy
         finally:
@@ -104,7 +108,7 @@ def main():
     parser.add_argument("--workers", type=int, nargs="+", default=[1, 2, 4, 8])
     parser.add_argument("--envs-per-task", type=int, default=8)
     parser.add_argument("--wide", type=int, nargs="+", default=[64, 256], help="envs per task for the one-worker, many-environments rows")
-    parser.add_argument("--iterations", type=int, default=6)
+    parser.add_argument("--iterations", type=int, default=4)
     parser.add_argument("--repeats", type=int, default=5, help="runs of the clock_speed 0 measurement")
     args = parser.parse_args()
     subprocess.run(["bash", "-c", "source scripts/env.sh && cargo build --release --bins -q"], cwd=ROOT, check=True)

@@ -146,6 +146,8 @@ struct Trainer<'a> {
     /// metrics.csv, and their means at the last evaluation.
     episode_metric_names: Vec<&'static str>,
     eval_episode_metrics: BTreeMap<String, f64>,
+    /// Episodes that ended in the last iteration's rollouts.
+    episodes_ended: usize,
 }
 
 pub fn run(ctx: &JobContext) -> Result<Summary, TrainError> {
@@ -184,7 +186,7 @@ pub fn run(ctx: &JobContext) -> Result<Summary, TrainError> {
 
     let mut metrics = std::fs::File::create(ctx.dir.join("metrics.csv")).map_err(|e| fail("metrics.csv", e))?;
     let metric_columns: String = episode_metric_names.iter().map(|name| format!(",eval_{name}")).collect();
-    writeln!(metrics, "iteration,env_steps,wall_seconds,train_seconds,eval_return_mean,eval_return_std,normalized_return,reward_loss,reward_accuracy,learned_reward_mean,policy_loss,value_loss,entropy,approx_kl,clip_fraction{metric_columns}")
+    writeln!(metrics, "iteration,env_steps,wall_seconds,train_seconds,eval_return_mean,eval_return_std,normalized_return,reward_loss,reward_accuracy,learned_reward_mean,policy_loss,value_loss,entropy,approx_kl,clip_fraction,episodes{metric_columns}")
         .map_err(|e| fail("metrics.csv", e))?;
 
     let mut t = Trainer {
@@ -206,6 +208,7 @@ pub fn run(ctx: &JobContext) -> Result<Summary, TrainError> {
         metrics,
         episode_metric_names,
         eval_episode_metrics: BTreeMap::new(),
+        episodes_ended: 0,
     };
 
     // The two ends of the normalized return.
@@ -247,6 +250,7 @@ pub fn run(ctx: &JobContext) -> Result<Summary, TrainError> {
             .collect();
         let results = ctx.runtime.block_on(ctx.hub.run_tasks(tasks, weights, t.shape.clone(), &ctx.cancel))?;
         let segments: Vec<Segment> = results.into_iter().flat_map(|r| r.segments).collect();
+        t.episodes_ended = segments.iter().filter(|s| s.terminated || s.truncated).count();
         let batch = Batch::from_segments(&segments, obs_dim, &action_space, device);
         t.progress.env_steps += batch.len() as u64;
         t.progress.iteration = iteration;
@@ -552,7 +556,7 @@ impl Trainer<'_> {
             self.episode_metric_names.iter().map(|name| format!(",{}", self.eval_episode_metrics.get(*name).map(|v| v.to_string()).unwrap_or_default())).collect();
         writeln!(
             self.metrics,
-            "{},{},{:.4},{:.4},{},{},{},{},{},{},{},{},{},{},{}{}",
+            "{},{},{:.4},{:.4},{},{},{},{},{},{},{},{},{},{},{},{}{}",
             p.iteration,
             p.env_steps,
             p.wall_seconds,
@@ -568,6 +572,7 @@ impl Trainer<'_> {
             p.entropy,
             approx_kl,
             clip_fraction,
+            self.episodes_ended,
             metric_cells
         )
         .map_err(|e| fail("metrics.csv", e))

@@ -825,4 +825,30 @@ mod tests {
         assert!(obs[4].abs() < 0.05, "vy {}", obs[4]);
         assert!(env.step(&[f32::NAN, 0.0], &mut obs).is_err());
     }
+
+    #[test]
+    fn wind_pushes_the_craft_and_sensor_noise_blurs_what_it_sees() {
+        let drift = |options: UavLandingOptions| {
+            let mut env = UavLanding::new(UavLandingOptions { clock_speed: 0.0, ..options });
+            let mut obs = [0f32; OBS_DIM];
+            env.reset(Some(4), &mut obs);
+            env.quad.velocity = Vector3::zeros();
+            let start = env.quad.position;
+            let mut seen_error: f64 = 0.0;
+            for _ in 0..30 {
+                env.step(&[0.0, 0.0], &mut obs).unwrap();
+                seen_error = seen_error.max((obs[0] as f64 - env.quad.position.x).abs());
+            }
+            ((env.quad.position - start).xy().norm(), seen_error)
+        };
+        let (calm, calm_error) = drift(UavLandingOptions::default());
+        let (windy, _) = drift(UavLandingOptions { wind: 3.0, ..Default::default() });
+        // AirSim's side faces are small: a 3 m/s gust moves the craft by decimetres in 3 s.
+        assert!(calm < 0.01 && windy > 0.1, "drift {calm} m calm, {windy} m in wind");
+        let (_, noisy_error) = drift(UavLandingOptions { sensor_noise: 0.2, ..Default::default() });
+        assert!(calm_error < 1e-6 && noisy_error > 0.1, "observation error {calm_error} calm, {noisy_error} with noise");
+        // Options out of range name themselves.
+        assert_eq!(UavLandingOptions { pad_radius: 0.0, ..Default::default() }.validate().unwrap_err().0, "pad_radius");
+        assert_eq!(UavLandingOptions { clock_speed: -1.0, ..Default::default() }.validate().unwrap_err().0, "clock_speed");
+    }
 }
