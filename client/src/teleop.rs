@@ -200,16 +200,11 @@ pub fn teleop(env_options: &Map<String, Value>, episodes: usize, seed: u64, out:
                 return Ok(demos.episodes.len());
             }
             let action = [command.0, command.1];
-            episode.observations.extend_from_slice(&obs);
-            episode.actions.extend_from_slice(&action);
-            episode.log_probs.push(0.0);
+            let seen = obs.clone();
             let step = env.step(&action, &mut obs)?;
-            episode.env_rewards.push(step.reward as f32);
+            episode.push_step(&seen, &action, 0.0, step.reward);
             if step.done() {
-                episode.final_observation = obs.clone();
-                episode.terminated = step.terminated;
-                episode.truncated = step.truncated;
-                episode.episode_metrics = env.episode_metrics().into_iter().map(|(name, v)| (name.to_string(), v)).collect();
+                episode.end_episode(&obs, &step, env.as_ref());
                 let success = episode.episode_metrics.iter().any(|(name, v)| name == "success" && *v > 0.5);
                 landed += success as usize;
                 let error = episode.episode_metrics.iter().find(|(name, _)| name == "touchdown_error").map_or(f64::NAN, |(_, v)| *v);

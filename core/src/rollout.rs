@@ -92,10 +92,7 @@ pub fn run(
 
             let mut keep_going = true;
             if out.done() {
-                segment.final_observation = env_obs.to_vec();
-                segment.terminated = out.terminated;
-                segment.truncated = out.truncated;
-                segment.episode_metrics = envs[i].episode_metrics().into_iter().map(|(k, v)| (k.to_string(), v)).collect();
+                segment.end_episode(env_obs, &out, envs[i].as_ref());
                 let fresh = Segment { env_index: i as u32, starts_episode: true, ..Default::default() };
                 sink(std::mem::replace(segment, fresh));
                 if let Budget::EpisodesPerEnv(_) = budget {

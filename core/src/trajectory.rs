@@ -44,6 +44,24 @@ pub struct Segment {
 }
 
 impl Segment {
+    /// Appends one step: the observation the action was taken in, the
+    /// action, its log-probability and the environment's reward.
+    pub fn push_step(&mut self, obs: &[f32], action: &[f32], log_prob: f32, reward: f64) {
+        self.observations.extend_from_slice(obs);
+        self.actions.extend_from_slice(action);
+        self.log_probs.push(log_prob);
+        self.env_rewards.push(reward as f32);
+    }
+
+    /// Closes the episode `env` has just ended with `outcome`: its final
+    /// observation, how it ended, and the environment's episode metrics.
+    pub fn end_episode(&mut self, final_obs: &[f32], outcome: &crate::env::StepOutcome, env: &dyn crate::env::Env) {
+        self.final_observation = final_obs.to_vec();
+        self.terminated = outcome.terminated;
+        self.truncated = outcome.truncated;
+        self.episode_metrics = env.episode_metrics().into_iter().map(|(k, v)| (k.to_string(), v)).collect();
+    }
+
     pub fn len(&self) -> usize {
         self.log_probs.len()
     }

@@ -481,8 +481,9 @@ pub struct UavLanding {
     action_space: Space,
 }
 
-/// A standard normal draw (Box-Muller) from the env's numpy-compatible stream.
-fn normal(rng: &mut NpRandom) -> f64 {
+/// A standard normal draw (Box-Muller) from the env's numpy-compatible
+/// stream (not numpy's own normal: nothing here is compared with gymnasium).
+pub(crate) fn normal(rng: &mut NpRandom) -> f64 {
     let u1 = 1.0 - rng.random();
     let u2 = rng.random();
     (-2.0 * u1.ln()).sqrt() * (2.0 * std::f64::consts::PI * u2).cos()

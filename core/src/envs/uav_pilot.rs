@@ -18,7 +18,7 @@ use crate::env::{Env, EnvError};
 use crate::np_random::NpRandom;
 use crate::trajectory::Segment;
 
-use super::uav_landing::OBS_DIM;
+use super::uav_landing::{normal, OBS_DIM};
 
 /// The pilot's habits.
 #[derive(Clone, Debug, PartialEq)]
@@ -77,12 +77,6 @@ pub struct ScriptedPilot {
 const GRAVITY: f64 = 9.80665;
 /// The controller's rate limit: commands are rates over this.
 const MAX_RATE: f64 = 2.5;
-
-fn normal(rng: &mut NpRandom) -> f64 {
-    let u1 = 1.0 - rng.random();
-    let u2 = rng.random();
-    (-2.0 * u1.ln()).sqrt() * (2.0 * std::f64::consts::PI * u2).cos()
-}
 
 impl ScriptedPilot {
     pub fn new(params: PilotParams, seed: u64) -> Self {
@@ -147,16 +141,11 @@ pub fn fly_episode(env: &mut dyn Env, pilot: &mut ScriptedPilot, seed: u64) -> R
     let mut episode = Segment { starts_episode: true, ..Default::default() };
     loop {
         let action = pilot.act(&obs);
-        episode.observations.extend_from_slice(&obs);
-        episode.actions.extend_from_slice(&action);
-        episode.log_probs.push(0.0);
+        let seen = obs.clone();
         let out = env.step(&action, &mut obs)?;
-        episode.env_rewards.push(out.reward as f32);
+        episode.push_step(&seen, &action, 0.0, out.reward);
         if out.done() {
-            episode.final_observation = obs;
-            episode.terminated = out.terminated;
-            episode.truncated = out.truncated;
-            episode.episode_metrics = env.episode_metrics().into_iter().map(|(k, v)| (k.to_string(), v)).collect();
+            episode.end_episode(&obs, &out, env);
             return Ok(episode);
         }
     }
