@@ -16,6 +16,13 @@
 //! start. The environment's dynamics appear in every q(τ) and p(τ) alike and
 //! cancel in the normalized weights, so only action probabilities enter.
 //!
+//! `loss = "discriminator"` fits the same cost as GAN-GCL (Finn, Christiano,
+//! Abbeel & Levine 2016) does: cross-entropy of D = exp(-C) / (exp(-C) + q)
+//! over the same samples and q, demos labelled 1 and policy samples 0, whose
+//! optimum is the same cost with log Z folded in. Bounded where the
+//! log-sum-exp estimate is not, it is what learned Pendulum and the
+//! continuous lander (docs/ALGORITHMS.md).
+//!
 //! Weights: `trajectory` uses whole trajectories (the paper; needs
 //! `rollout.episodes_per_env`); `per_step` treats every (s, a) as its own
 //! sample with q = ½ π(a|s) + ½ π_demo(a|s), far lower variance on long
