@@ -16,7 +16,7 @@ one-worker run: the scaling ratio is throughput / (N x one worker's).
 Also the system-wide CPU use while the rollouts ran, and with clock_speed 0
 the simulator's env steps per second on one core and on two.
 
-    python3 bench/uav_realtime.py [--workers 1 2 4 8] [--envs-per-task 8] [--wide 64 256] [--iterations 4]
+    python3 bench/uav_realtime.py [--workers 1 2 4 8] [--envs-per-task 8] [--wide 64 256] [--iterations 4] [--light-update]
 """
 import argparse
 import csv
@@ -41,7 +41,10 @@ def cpu_times():
     return sum(fields), idle
 
 
-def job_toml(num_envs, envs_per_task, iterations):
+def job_toml(num_envs, envs_per_task, iterations, light_update):
+    # A light update (one pass, large minibatches) keeps the learner's serial
+    # PPO step from hiding the rollouts' scaling; off, it is the whole loop.
+    ppo = "[ppo]\nepochs = 1\nminibatch_size = 4096\n" if light_update else ""
     return f"""
 name = "uav-realtime-bench"
 algo = "ppo"
@@ -59,10 +62,10 @@ max_iterations = {iterations}
 every = 0
 random_episodes = 1
 final_episodes = 1
-"""
+{ppo}"""
 
 
-def run(workers, envs_per_task, iterations):
+def run(workers, envs_per_task, iterations, light_update):
     """Trajectories per minute and CPU busy fraction for one configuration."""
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
@@ -75,7 +78,7 @@ def run(workers, envs_per_task, iterations):
                                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL) for _ in range(workers)]
         try:
             job = tmp / "job.toml"
-            job.write_text(job_toml(workers * envs_per_task, envs_per_task, iterations))
+            job.write_text(job_toml(workers * envs_per_task, envs_per_task, iterations, light_update))
             job_id = subprocess.check_output([BIN / "irl", "submit", job, "--server", url], text=True, env=ENV).split()[-1]
             total0, idle0 = cpu_times()
             subprocess.run([BIN / "irl", "watch", job_id, "--server", url, "--json"], stdout=subprocess.DEVNULL, env=ENV, check=True)
@@ -110,6 +113,7 @@ def main():
     parser.add_argument("--wide", type=int, nargs="+", default=[64, 256], help="envs per task for the one-worker, many-environments rows")
     parser.add_argument("--iterations", type=int, default=4)
     parser.add_argument("--repeats", type=int, default=5, help="runs of the clock_speed 0 measurement")
+    parser.add_argument("--light-update", action="store_true", help="one PPO pass with 4096-step minibatches, so the table measures the rollouts")
     args = parser.parse_args()
     subprocess.run(["bash", "-c", "source scripts/env.sh && cargo build --release --bins -q"], cwd=ROOT, check=True)
 
@@ -117,11 +121,11 @@ def main():
     print("|---|---|---|---|---|")
     base = None
     for workers in args.workers:
-        rate, busy = run(workers, args.envs_per_task, args.iterations)
+        rate, busy = run(workers, args.envs_per_task, args.iterations, args.light_update)
         base = base or rate / workers
         print(f"| {workers} | {args.envs_per_task} | {rate:,.0f} | {rate / (workers * base):.2f} | {busy:.0%} |", flush=True)
     for wide in args.wide:
-        rate, busy = run(1, wide, args.iterations)
+        rate, busy = run(1, wide, args.iterations, args.light_update)
         print(f"| 1 | {wide} | {rate:,.0f} | {rate / (wide / args.envs_per_task * base):.2f} | {busy:.0%} |", flush=True)
 
     ones = [steps_per_second(1) for _ in range(args.repeats)]
