@@ -38,6 +38,11 @@ pub struct PolicyArch {
     /// Gaussian policies only: initial log standard deviation.
     #[serde(default)]
     pub init_log_std: f64,
+    /// Inputs pass through running mean/variance statistics (stored with the
+    /// weights, so workers normalize as the learner does), for observations
+    /// far from unit scale (air-purifier's VOC in ppb).
+    #[serde(default)]
+    pub normalize_observations: bool,
 }
 
 impl PolicyArch {
@@ -94,6 +99,7 @@ pub struct PolicyNet {
     pub arch: PolicyArch,
     net: nn::Sequential,
     log_std: Option<Tensor>,
+    obs_norm: Option<RunningNorm>,
 }
 
 /// The action distribution of a batch of states.
@@ -113,11 +119,24 @@ impl PolicyNet {
             }
         };
         let net = mlp(&(path / "net"), arch.obs_dim, &arch.hidden, out, arch.activation, 0.01);
-        Self { arch: arch.clone(), net, log_std }
+        let obs_norm = arch.normalize_observations.then(|| RunningNorm::new(&(path / "obs_norm"), arch.obs_dim));
+        Self { arch: arch.clone(), net, log_std, obs_norm }
+    }
+
+    /// Folds observations into the input statistics (no-op without them).
+    /// The trainer calls it after an update, so that an update and the
+    /// rollouts it learns from see the same normalization.
+    pub fn update_normalizer(&mut self, obs: &Tensor) {
+        if let Some(norm) = &mut self.obs_norm {
+            norm.update(obs);
+        }
     }
 
     pub fn dist(&self, obs: &Tensor) -> Dist {
-        let out = self.net.forward(obs);
+        let out = match &self.obs_norm {
+            Some(norm) => self.net.forward(&norm.normalize(obs)),
+            None => self.net.forward(obs),
+        };
         match &self.arch.action_space {
             Space::Discrete { .. } => Dist::Categorical { log_probs: out.log_softmax(-1, Kind::Float) },
             Space::Box { low, .. } => {
@@ -188,16 +207,28 @@ impl Dist {
 /// A state-value network V(s).
 pub struct ValueNet {
     net: nn::Sequential,
+    obs_norm: Option<RunningNorm>,
 }
 
 impl ValueNet {
-    pub fn new(path: &nn::Path, obs_dim: usize, hidden: &[usize], activation: Activation) -> Self {
-        Self { net: mlp(path, obs_dim, hidden, 1, activation, 1.0) }
+    pub fn new(path: &nn::Path, obs_dim: usize, hidden: &[usize], activation: Activation, normalize_observations: bool) -> Self {
+        let obs_norm = normalize_observations.then(|| RunningNorm::new(&(path / "obs_norm"), obs_dim));
+        Self { net: mlp(path, obs_dim, hidden, 1, activation, 1.0), obs_norm }
+    }
+
+    /// As `PolicyNet::update_normalizer`.
+    pub fn update_normalizer(&mut self, obs: &Tensor) {
+        if let Some(norm) = &mut self.obs_norm {
+            norm.update(obs);
+        }
     }
 
     /// `[n]` values of `[n, obs_dim]` observations.
     pub fn forward(&self, obs: &Tensor) -> Tensor {
-        self.net.forward(obs).squeeze_dim(-1)
+        match &self.obs_norm {
+            Some(norm) => self.net.forward(&norm.normalize(obs)).squeeze_dim(-1),
+            None => self.net.forward(obs).squeeze_dim(-1),
+        }
     }
 }
 
@@ -491,7 +522,15 @@ mod tests {
 
     #[test]
     fn weights_round_trip_and_reject_wrong_shapes() {
-        let arch = PolicyArch { obs_dim: 4, action_space: Space::Discrete { n: 2 }, hidden: vec![8], activation: Activation::Tanh, state_dependent_std: false, init_log_std: 0.0 };
+        let arch = PolicyArch {
+            obs_dim: 4,
+            action_space: Space::Discrete { n: 2 },
+            hidden: vec![8],
+            activation: Activation::Tanh,
+            state_dependent_std: false,
+            init_log_std: 0.0,
+            normalize_observations: false,
+        };
         let vs = nn::VarStore::new(Device::Cpu);
         let net = PolicyNet::new(&vs.root(), &arch);
         let bytes = save_vars(&vs, HashMap::new()).unwrap();

@@ -205,11 +205,14 @@ pub struct PolicyConfig {
     pub hidden: Vec<usize>,
     pub activation: Activation,
     pub value_hidden: Vec<usize>,
+    /// Running mean/variance normalization of the policy's and value
+    /// network's inputs (as SB3's VecNormalize does for observations).
+    pub normalize_observations: bool,
 }
 
 impl Default for PolicyConfig {
     fn default() -> Self {
-        Self { hidden: vec![64, 64], activation: Activation::Tanh, value_hidden: vec![64, 64] }
+        Self { hidden: vec![64, 64], activation: Activation::Tanh, value_hidden: vec![64, 64], normalize_observations: false }
     }
 }
 

@@ -168,15 +168,16 @@ pub fn run(ctx: &JobContext) -> Result<Summary, TrainError> {
         activation: spec.policy.activation,
         state_dependent_std: false,
         init_log_std: 0.0,
+        normalize_observations: spec.policy.normalize_observations,
     };
 
-    let (policy_vs, policy, value_vs, value, mut reward_learner) = {
+    let (policy_vs, policy, value_vs, mut value, mut reward_learner) = {
         let _guard = INIT_LOCK.lock().unwrap_or_else(|p| p.into_inner());
         tch::manual_seed(spec.seed as i64);
         let policy_vs = nn::VarStore::new(device);
         let policy = PolicyNet::new(&policy_vs.root(), &arch);
         let value_vs = nn::VarStore::new(device);
-        let value = ValueNet::new(&value_vs.root(), obs_dim, &spec.policy.value_hidden, spec.policy.activation);
+        let value = ValueNet::new(&value_vs.root(), obs_dim, &spec.policy.value_hidden, spec.policy.activation, spec.policy.normalize_observations);
         let reward_learner =
             build_reward_learner(spec, obs_dim, &action_space, device, mix_seed(&[spec.seed, 2])).map_err(|e| fail("reward network", e))?;
         (policy_vs, policy, value_vs, value, reward_learner)
@@ -225,6 +226,9 @@ pub fn run(ctx: &JobContext) -> Result<Summary, TrainError> {
 
     if spec.algo == AlgoKind::Bc || spec.bc.warm_start {
         let demos = expert.as_ref().ok_or_else(|| TrainError::Failed("behavioural cloning needs demonstrations".into()))?;
+        // Cloning sees only the demos: their statistics start the normalizer.
+        t.policy.update_normalizer(&demos.obs);
+        value.update_normalizer(&demos.obs);
         let stats = bc::clone_demos(&spec.bc, &t.policy, &t.policy_vs, demos, mix_seed(&[spec.seed, 7])).map_err(TrainError::Failed)?;
         t.published = None;
         t.progress.policy_loss = stats.loss;
@@ -267,6 +271,9 @@ pub fn run(ctx: &JobContext) -> Result<Summary, TrainError> {
         };
         optimizer.set_progress((iteration - 1) as f64 / spec.train.max_iterations as f64);
         let stats = optimizer.update(&t.policy, &value, &batch, &rewards).map_err(TrainError::Failed)?;
+        // After the update, so that it saw the normalization its rollouts were sampled under.
+        t.policy.update_normalizer(&batch.obs);
+        value.update_normalizer(&batch.obs);
         t.published = None;
         t.progress.policy_loss = stats.policy_loss;
         t.progress.value_loss = stats.value_loss;

@@ -1,6 +1,7 @@
 //! Native environments and the registry that builds them from a gymnasium id
 //! and keyword options (the `[env]` table of a job file).
 
+pub mod air_purifier;
 pub mod cartpole;
 pub mod gridworld;
 pub mod lunar_lander;
@@ -24,7 +25,7 @@ pub struct EnvInfo {
     pub options: &'static [&'static str],
 }
 
-const IDS: &[&str] = &["CartPole-v1", "Pendulum-v1", "LunarLander-v3", "GridWorld-v0", uav_landing::ID];
+const IDS: &[&str] = &["CartPole-v1", "Pendulum-v1", "LunarLander-v3", "GridWorld-v0", uav_landing::ID, air_purifier::ID];
 
 /// Every registered environment, as made with default options.
 pub fn list() -> Vec<EnvInfo> {
@@ -48,6 +49,7 @@ fn options_of(id: &str) -> &'static [&'static str] {
         "Pendulum-v1" => &["g"],
         "LunarLander-v3" => &["continuous", "gravity", "enable_wind", "wind_power", "turbulence_power"],
         "GridWorld-v0" => &["size", "slip"],
+        air_purifier::ID => &["continuous", "comfort_ppb", "power_weight", "sensor_noise"],
         uav_landing::ID => &[
             "pad_radius",
             "start_region",
@@ -123,6 +125,18 @@ pub fn make(id: &str, options: &Map<String, Value>) -> Result<Box<dyn Env>, EnvE
             options.validate().map_err(|(option, message)| opts.bad(option, message))?;
             let steps = opts.max_steps(uav_landing::MAX_EPISODE_STEPS)?;
             Ok(Box::new(TimeLimit::new(uav_landing::UavLanding::new(options), steps)))
+        }
+        air_purifier::ID => {
+            let d = air_purifier::AirPurifierOptions::default();
+            let options = air_purifier::AirPurifierOptions {
+                continuous: opts.bool("continuous", d.continuous)?,
+                comfort_ppb: opts.number("comfort_ppb", d.comfort_ppb)?,
+                power_weight: opts.number("power_weight", d.power_weight)?,
+                sensor_noise: opts.number("sensor_noise", d.sensor_noise)?,
+            };
+            options.validate().map_err(|(option, message)| opts.bad(option, message))?;
+            let steps = opts.max_steps(air_purifier::MAX_EPISODE_STEPS)?;
+            Ok(Box::new(TimeLimit::new(air_purifier::AirPurifier::new(options), steps)))
         }
         _ => unreachable!("id checked against IDS above"),
     }

@@ -217,6 +217,7 @@ impl Gcl {
             activation: Activation::Tanh,
             state_dependent_std: false,
             init_log_std: 0.0,
+            normalize_observations: false,
         };
         let demo_density = PolicyNet::new(&demo_density_vs.root(), &density_arch);
         Ok(Self {

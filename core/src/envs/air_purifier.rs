@@ -1,0 +1,400 @@
+//! air-purifier: a cooker-hood purifier's "auto sense" mode, the ground
+//! truth for learning from logged product data.
+//!
+//! A well-mixed kitchen: the VOC level V (ppb) rises with the cooking's
+//! emission e(t) and falls by the purifier's removal, proportional to fan
+//! speed times the excess over the background, and by natural ventilation:
+//!     dV/dt = e(t) - (k_fan u/4 + k_vent) (V - V_background).
+//! Within each 3 s sub-step e is constant and the update is the exact
+//! exponential solution, so the tests check it against the formula. Each
+//! episode is one cooking session with an emission profile drawn at reset
+//! and never observed: boiling (moderate, long, lid lifts), frying (strong,
+//! short, bursty) or oven (slow ramp, door openings), with a random onset.
+//!
+//! Observation (3): measured VOC (ppb; multiplicative and additive Gaussian
+//! sensor noise), the current fan speed (0-4), minutes since cooking began.
+//! Action: fan speed, Discrete(5), or with `continuous = true` a Box(1) in
+//! [0, 4]. One step is 30 s; an episode 40 minutes (80 steps, truncated).
+//! Power P(u) = 1 W + 45 W (u/4)³. True reward per step: minus the exposure
+//! above `comfort_ppb` (ppm·minutes) minus `power_weight` times the energy
+//! (Wh). Episode metrics: `exposure_ppm_min`, `energy_wh`, `peak_ppb`.
+//!
+//! `RuleController` is "today's controller": fan level from VOC thresholds,
+//! acting on a reading a minute old, with hysteresis and a minimum dwell,
+//! the kind of logs a product fleet produces.
+
+use crate::env::{Env, EnvError, StepOutcome};
+use crate::np_random::NpRandom;
+use crate::space::Space;
+
+pub const ID: &str = "air-purifier";
+pub const OBS_DIM: usize = 3;
+/// Seconds per step, and the sub-step the dynamics are solved on.
+pub const STEP_SECONDS: f64 = 30.0;
+const SUB_STEPS: usize = 10;
+/// 40 minutes of cooking and clearing.
+pub const MAX_EPISODE_STEPS: u32 = 80;
+pub const MAX_FAN: f64 = 4.0;
+
+/// The kitchen and the purifier.
+#[derive(Clone, Debug, PartialEq)]
+pub struct PurifierParams {
+    pub background_ppb: f64,
+    /// Removal rate at full fan, 1/s (a 400 m³/h purifier in a 35 m³ kitchen).
+    pub fan_removal_rate: f64,
+    /// Natural ventilation, 1/s (about 0.7 air changes an hour).
+    pub ventilation_rate: f64,
+    pub standby_watts: f64,
+    pub max_fan_watts: f64,
+}
+
+impl Default for PurifierParams {
+    fn default() -> Self {
+        Self { background_ppb: 100.0, fan_removal_rate: 0.0035, ventilation_rate: 0.0002, standby_watts: 1.0, max_fan_watts: 45.0 }
+    }
+}
+
+impl PurifierParams {
+    /// Watts at fan speed u in [0, 4]: the fan law, power with the cube of speed.
+    pub fn power(&self, u: f64) -> f64 {
+        self.standby_watts + self.max_fan_watts * (u / MAX_FAN).powi(3)
+    }
+
+    /// V after `seconds` at fan speed u under constant emission e (ppb/s):
+    /// the exact solution of dV/dt = e - k (V - V_bg).
+    pub fn advance(&self, voc: f64, u: f64, emission: f64, seconds: f64) -> f64 {
+        let k = self.fan_removal_rate * u / MAX_FAN + self.ventilation_rate;
+        let steady = self.background_ppb + emission / k;
+        steady + (voc - steady) * (-k * seconds).exp()
+    }
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Dish {
+    Boiling,
+    Frying,
+    Oven,
+}
+
+/// One cooking session's emissions (ppb/s over time), drawn at reset.
+#[derive(Clone, Debug, PartialEq)]
+pub struct EmissionProfile {
+    pub dish: Dish,
+    pub onset_s: f64,
+    pub duration_s: f64,
+    pub base_rate: f64,
+    /// (start s, length s, factor) of bursts: lids lifted, oil spitting, doors opened.
+    pub bursts: Vec<(f64, f64, f64)>,
+    /// The oven's ramp to full emission, s (0 for the others).
+    pub ramp_s: f64,
+}
+
+impl EmissionProfile {
+    pub fn draw(rng: &mut NpRandom) -> Self {
+        let dish = match rng.integers(0, 3) {
+            0 => Dish::Boiling,
+            1 => Dish::Frying,
+            _ => Dish::Oven,
+        };
+        let minutes = 60.0;
+        let (onset, duration, rate, burst_every, burst_factor, ramp) = match dish {
+            Dish::Boiling => (rng.uniform(0.0, 3.0), rng.uniform(15.0, 25.0), rng.uniform(0.8, 1.5), 6.0, 1.5, 0.0),
+            Dish::Frying => (rng.uniform(1.0, 4.0), rng.uniform(8.0, 15.0), rng.uniform(2.0, 4.0), 2.0, 3.0, 0.0),
+            Dish::Oven => (rng.uniform(0.0, 2.0), rng.uniform(25.0, 32.0), rng.uniform(0.5, 1.0), 8.0, 2.0, 10.0),
+        };
+        let (onset_s, duration_s) = (onset * minutes, duration * minutes);
+        // Bursts arrive as a Poisson process during cooking.
+        let mut bursts = Vec::new();
+        let mut t = onset_s;
+        loop {
+            t += -(1.0 - rng.random()).ln() * burst_every * minutes;
+            if t >= onset_s + duration_s {
+                break;
+            }
+            bursts.push((t, rng.uniform(30.0, 60.0), burst_factor));
+        }
+        Self { dish, onset_s, duration_s, base_rate: rate, bursts, ramp_s: ramp * minutes }
+    }
+
+    /// Emission (ppb/s) at `t` seconds after the session began.
+    pub fn rate(&self, t: f64) -> f64 {
+        if t < self.onset_s || t >= self.onset_s + self.duration_s {
+            return 0.0;
+        }
+        let ramp = if self.ramp_s > 0.0 { ((t - self.onset_s) / self.ramp_s).min(1.0) } else { 1.0 };
+        let burst = self.bursts.iter().filter(|(start, len, _)| t >= *start && t < start + len).map(|b| b.2).fold(1.0, f64::max);
+        self.base_rate * ramp * burst
+    }
+}
+
+/// `[env]` options of air-purifier.
+#[derive(Clone, Debug, PartialEq)]
+pub struct AirPurifierOptions {
+    pub continuous: bool,
+    /// Exposure counts above this level, ppb.
+    pub comfort_ppb: f64,
+    /// Reward per Wh of energy, against one ppm·minute of exposure.
+    pub power_weight: f64,
+    /// The sensor's relative noise (standard deviation); 10% of it in ppb
+    /// is added on top.
+    pub sensor_noise: f64,
+}
+
+impl Default for AirPurifierOptions {
+    fn default() -> Self {
+        Self { continuous: false, comfort_ppb: 400.0, power_weight: 0.3, sensor_noise: 0.05 }
+    }
+}
+
+impl AirPurifierOptions {
+    pub fn validate(&self) -> Result<(), (&'static str, String)> {
+        if self.comfort_ppb < 0.0 {
+            return Err(("comfort_ppb", format!("must be >= 0, got {}", self.comfort_ppb)));
+        }
+        if self.power_weight < 0.0 {
+            return Err(("power_weight", format!("must be >= 0, got {}", self.power_weight)));
+        }
+        if !(0.0..=1.0).contains(&self.sensor_noise) {
+            return Err(("sensor_noise", format!("must be in [0, 1], got {}", self.sensor_noise)));
+        }
+        Ok(())
+    }
+}
+
+fn normal(rng: &mut NpRandom) -> f64 {
+    super::uav_landing::normal(rng)
+}
+
+pub struct AirPurifier {
+    pub options: AirPurifierOptions,
+    pub params: PurifierParams,
+    pub voc: f64,
+    pub fan: f64,
+    pub seconds: f64,
+    pub profile: EmissionProfile,
+    rng: NpRandom,
+    exposure_ppm_min: f64,
+    energy_wh: f64,
+    peak_ppb: f64,
+    observation_space: Space,
+    action_space: Space,
+}
+
+impl AirPurifier {
+    pub fn new(options: AirPurifierOptions) -> Self {
+        let action_space = if options.continuous { Space::uniform_box(1, 0.0, MAX_FAN as f32) } else { Space::Discrete { n: 5 } };
+        let mut rng = NpRandom::new(0);
+        let profile = EmissionProfile::draw(&mut rng);
+        Self {
+            params: PurifierParams::default(),
+            voc: 0.0,
+            fan: 0.0,
+            seconds: 0.0,
+            profile,
+            rng,
+            exposure_ppm_min: 0.0,
+            energy_wh: 0.0,
+            peak_ppb: 0.0,
+            observation_space: Space::Box { low: vec![0.0, 0.0, 0.0], high: vec![f32::MAX, MAX_FAN as f32, 60.0] },
+            action_space,
+            options,
+        }
+    }
+
+    fn write_obs(&mut self, obs: &mut [f32]) {
+        let noise = self.options.sensor_noise;
+        let measured = self.voc * (1.0 + noise * normal(&mut self.rng)) + 0.1 * noise * self.params.background_ppb * normal(&mut self.rng);
+        obs[0] = measured.max(0.0) as f32;
+        obs[1] = self.fan as f32;
+        obs[2] = (self.seconds / 60.0) as f32;
+    }
+}
+
+impl Env for AirPurifier {
+    fn id(&self) -> &str {
+        ID
+    }
+    fn observation_space(&self) -> &Space {
+        &self.observation_space
+    }
+    fn action_space(&self) -> &Space {
+        &self.action_space
+    }
+
+    fn reset(&mut self, seed: Option<u64>, obs: &mut [f32]) {
+        if let Some(seed) = seed {
+            self.rng = NpRandom::new(seed);
+        }
+        self.profile = EmissionProfile::draw(&mut self.rng);
+        self.voc = self.params.background_ppb * self.rng.uniform(0.8, 1.5);
+        self.fan = 0.0;
+        self.seconds = 0.0;
+        self.exposure_ppm_min = 0.0;
+        self.energy_wh = 0.0;
+        self.peak_ppb = self.voc;
+        self.write_obs(obs);
+    }
+
+    fn step(&mut self, action: &[f32], obs: &mut [f32]) -> Result<StepOutcome, EnvError> {
+        self.action_space
+            .check_action(action)
+            .map_err(|message| EnvError::InvalidAction { env: ID.into(), message })?;
+        self.fan = (action[0] as f64).clamp(0.0, MAX_FAN);
+        let h = STEP_SECONDS / SUB_STEPS as f64;
+        let mut exposure = 0.0;
+        for _ in 0..SUB_STEPS {
+            let emission = self.profile.rate(self.seconds);
+            self.voc = self.params.advance(self.voc, self.fan, emission, h);
+            self.seconds += h;
+            exposure += (self.voc - self.options.comfort_ppb).max(0.0) / 1000.0 * h / 60.0;
+            self.peak_ppb = self.peak_ppb.max(self.voc);
+        }
+        let energy = self.params.power(self.fan) * STEP_SECONDS / 3600.0;
+        self.exposure_ppm_min += exposure;
+        self.energy_wh += energy;
+        self.write_obs(obs);
+        Ok(StepOutcome { reward: -exposure - self.options.power_weight * energy, terminated: false, truncated: false })
+    }
+
+    fn episode_metrics(&self) -> Vec<(&'static str, f64)> {
+        vec![("exposure_ppm_min", self.exposure_ppm_min), ("energy_wh", self.energy_wh), ("peak_ppb", self.peak_ppb)]
+    }
+}
+
+/// Today's "auto sense": the fan level is the number of VOC thresholds the
+/// reading exceeds, read a minute late; it steps down only once the reading
+/// is 30% below the current level's threshold, and holds each level for at
+/// least a minute.
+#[derive(Clone, Debug)]
+pub struct RuleController {
+    pub thresholds_ppb: [f64; 4],
+    pub lag_steps: usize,
+    pub hysteresis: f64,
+    pub min_dwell_steps: usize,
+    readings: std::collections::VecDeque<f64>,
+    level: usize,
+    dwell: usize,
+}
+
+impl Default for RuleController {
+    fn default() -> Self {
+        Self { thresholds_ppb: [250.0, 500.0, 900.0, 1400.0], lag_steps: 2, hysteresis: 0.3, min_dwell_steps: 2, readings: Default::default(), level: 0, dwell: 0 }
+    }
+}
+
+impl RuleController {
+    pub fn reset(&mut self) {
+        self.readings.clear();
+        self.level = 0;
+        self.dwell = 0;
+    }
+
+    /// The fan level for the newest observation.
+    pub fn act(&mut self, obs: &[f32]) -> usize {
+        self.readings.push_back(obs[0] as f64);
+        while self.readings.len() > self.lag_steps + 1 {
+            self.readings.pop_front();
+        }
+        let reading = self.readings[0];
+        self.dwell += 1;
+        if self.dwell < self.min_dwell_steps {
+            return self.level;
+        }
+        let wanted = self.thresholds_ppb.iter().filter(|t| reading > **t).count();
+        let next = if wanted > self.level {
+            wanted
+        } else if self.level > 0 && reading < self.thresholds_ppb[self.level - 1] * (1.0 - self.hysteresis) {
+            self.level - 1
+        } else {
+            self.level
+        };
+        if next != self.level {
+            self.level = next;
+            self.dwell = 0;
+        }
+        self.level
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn removal_follows_the_exponential_solution() {
+        let p = PurifierParams::default();
+        // No emission, full fan, from 1100 ppb: the excess 1000 decays at k = 0.0037/s.
+        let after = p.advance(1100.0, 4.0, 0.0, 30.0);
+        let want = 100.0 + 1000.0 * (-0.0037f64 * 30.0).exp();
+        assert!((after - want).abs() < 1e-9, "{after} vs {want}");
+        // Constant emission with the fan off: the level heads to 100 + e / k_vent.
+        let steady = p.advance(100.0, 0.0, 2.0, 1e7);
+        assert!((steady - (100.0 + 2.0 / 0.0002)).abs() < 1e-6);
+        // Power: the cube law. Full speed 46 W, half speed 1 + 45/8.
+        assert_eq!(p.power(4.0), 46.0);
+        assert!((p.power(2.0) - (1.0 + 45.0 / 8.0)).abs() < 1e-12);
+    }
+
+    fn episode(env: &mut AirPurifier, seed: u64, mut policy: impl FnMut(&[f32]) -> f32) -> (f64, Vec<(&'static str, f64)>) {
+        let mut obs = [0f32; OBS_DIM];
+        env.reset(Some(seed), &mut obs);
+        let mut total = 0.0;
+        for _ in 0..MAX_EPISODE_STEPS {
+            let out = env.step(&[policy(&obs)], &mut obs).unwrap();
+            total += out.reward;
+            assert!(obs.iter().all(|x| x.is_finite()));
+        }
+        (total, env.episode_metrics())
+    }
+
+    #[test]
+    fn the_rule_controller_beats_fan_off_and_fan_full_on_true_reward() {
+        let mut env = AirPurifier::new(AirPurifierOptions::default());
+        let (mut off, mut full, mut rule) = (0.0, 0.0, 0.0);
+        let (mut off_exposure, mut full_energy, mut rule_energy) = (0.0, 0.0, 0.0);
+        let mut controller = RuleController::default();
+        for seed in 0..50 {
+            let (r, m) = episode(&mut env, seed, |_| 0.0);
+            off += r;
+            off_exposure += m[0].1;
+            let (r, m) = episode(&mut env, seed, |_| 4.0);
+            full += r;
+            full_energy += m[1].1;
+            controller.reset();
+            let (r, m) = episode(&mut env, seed, |o| controller.act(o) as f32);
+            rule += r;
+            rule_energy += m[1].1;
+        }
+        eprintln!("50 episodes, mean return: fan off {:.2}, full {:.2}, rule {:.2}", off / 50.0, full / 50.0, rule / 50.0);
+        assert!(rule > off && rule > full, "rule {rule}, off {off}, full {full}");
+        assert!(off_exposure > 0.0 && rule_energy < full_energy);
+    }
+
+    #[test]
+    fn every_dish_emits_inside_its_session_only() {
+        let mut rng = NpRandom::new(5);
+        let mut seen = std::collections::HashSet::new();
+        for _ in 0..60 {
+            let p = EmissionProfile::draw(&mut rng);
+            seen.insert(format!("{:?}", p.dish));
+            assert_eq!(p.rate(p.onset_s - 1.0), 0.0);
+            assert_eq!(p.rate(p.onset_s + p.duration_s + 1.0), 0.0);
+            assert!(p.rate(p.onset_s + p.duration_s / 2.0) > 0.0);
+        }
+        assert_eq!(seen.len(), 3);
+    }
+
+    #[test]
+    fn options_and_actions_are_checked() {
+        assert_eq!(AirPurifierOptions { sensor_noise: 2.0, ..Default::default() }.validate().unwrap_err().0, "sensor_noise");
+        let mut env = AirPurifier::new(AirPurifierOptions::default());
+        let mut obs = [0f32; OBS_DIM];
+        env.reset(Some(0), &mut obs);
+        assert!(env.step(&[5.0], &mut obs).is_err());
+        assert!(env.step(&[2.0], &mut obs).is_ok());
+        let mut continuous = AirPurifier::new(AirPurifierOptions { continuous: true, ..Default::default() });
+        continuous.reset(Some(0), &mut obs);
+        assert!(continuous.step(&[2.5], &mut obs).is_ok() && obs[1] == 2.5);
+        assert!(continuous.step(&[f32::NAN], &mut obs).is_err());
+    }
+}
