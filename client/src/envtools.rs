@@ -79,11 +79,56 @@ pub fn bench(env_id: &str, options: &Map<String, Value>, steps: u64, threads: us
     Ok(())
 }
 
+/// air-purifier's rule-based controller ("today's" auto mode) over
+/// `episodes` seeded episodes: mean and std of the true returns and the
+/// means of the episode metrics.
+fn purifier_rule(options: &Map<String, Value>, episodes: usize, seed: u64, per_episode: bool) -> anyhow::Result<()> {
+    use irl_core::envs::air_purifier::{RuleController, ID};
+    if episodes == 0 {
+        bail!("--episodes: must be at least 1");
+    }
+    let mut env = irl_core::envs::make(ID, options)?;
+    let continuous = !env.action_space().is_discrete();
+    let mut obs = vec![0f32; env.observation_space().flat_dim()];
+    let mut controller = RuleController::default();
+    let (mut returns, mut ended) = (Vec::with_capacity(episodes), Vec::with_capacity(episodes));
+    for episode in 0..episodes {
+        env.reset(Some(seed + episode as u64), &mut obs);
+        controller.reset();
+        let mut segment = irl_core::Segment::default();
+        loop {
+            let level = controller.act(&obs) as f32;
+            let out = env.step(&[level], &mut obs)?;
+            segment.env_rewards.push(out.reward as f32);
+            if out.done() {
+                segment.end_episode(&obs, &out, env.as_ref());
+                break;
+            }
+        }
+        returns.push(segment.env_return());
+        ended.push(segment);
+    }
+    let (mean, std) = irl_server::trainer::mean_std(&returns);
+    let mut report = json!({
+        "env": ID, "continuous": continuous, "episodes": episodes, "seed": seed,
+        "mean_return": mean, "std_return": std,
+        "episode_metrics": irl_core::trajectory::mean_episode_metrics(&ended),
+    });
+    if per_episode {
+        report["returns"] = json!(returns);
+    }
+    println!("{report}");
+    Ok(())
+}
+
 /// gymnasium's heuristic lander over `episodes` seeded episodes (seed, seed+1,
 /// ...), each run to its end or its time limit.
 pub fn heuristic(env_id: &str, options: &Map<String, Value>, episodes: usize, seed: u64, per_episode: bool) -> anyhow::Result<()> {
+    if env_id == irl_core::envs::air_purifier::ID {
+        return purifier_rule(options, episodes, seed, per_episode);
+    }
     if !env_id.starts_with("LunarLander") {
-        bail!("--env {env_id}: the heuristic controller is LunarLander's; use LunarLander-v3");
+        bail!("--env {env_id}: hand-written controllers exist for LunarLander-v3 (gymnasium's heuristic) and air-purifier (today's rule controller)");
     }
     if episodes == 0 {
         bail!("--episodes: must be at least 1");

@@ -290,8 +290,10 @@ enum EnvCommand {
         #[arg(long, default_value_t = 1)]
         threads: usize,
     },
-    /// Run gymnasium's hand-written lander controller (re-implemented) and
-    /// report the mean and std of its returns; episode i is reset with seed S+i.
+    /// Run a hand-written controller and report the mean and std of its
+    /// returns: gymnasium's lander heuristic (re-implemented) for
+    /// LunarLander-v3, today's rule-based controller for air-purifier;
+    /// episode i is reset with seed S+i.
     Heuristic {
         #[arg(long, default_value = "LunarLander-v3")]
         env: String,
