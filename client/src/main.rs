@@ -332,7 +332,11 @@ async fn dispatch(command: Command) -> anyhow::Result<()> {
             let run_file = RunFile::load(&job, None)?;
             print!("{}", run_file.spec.to_toml());
             if let Some(path) = &run_file.demos_path {
-                let made = if run_file.expert.is_some() { " (made by [expert] when missing)" } else { "" };
+                let made = match (&run_file.expert, &run_file.pilot) {
+                    (Some(_), _) => " (made by [expert] when missing)",
+                    (None, Some(_)) => " (made by [pilot] when missing)",
+                    (None, None) => "",
+                };
                 eprintln!("{}: ok; demos {}{made}", job.display(), path.display());
             } else {
                 eprintln!("{}: ok", job.display());
