@@ -77,7 +77,9 @@ fn bounds(points: &[(f64, f64)], extra: &[f64]) -> (f64, f64) {
 }
 
 /// Learning curves: the true return of every evaluation (with the expert's
-/// and the random policy's as reference lines), and the reward model's loss.
+/// and the random policy's as reference lines), the environment's episode
+/// metrics at every evaluation (with the demonstrations'), and the reward
+/// model's loss.
 pub fn curves(dir: &Path, out: &Path) -> anyhow::Result<()> {
     register_fonts();
     let metrics = Metrics::read(&dir.join("metrics.csv"))?;
@@ -94,10 +96,20 @@ pub fn curves(dir: &Path, out: &Path) -> anyhow::Result<()> {
     let random = summary["random_return"].as_f64();
     let last = metrics.rows.len().max(2) as f64;
 
-    let root = BitMapBackend::new(out, (1000, 800)).into_drawing_area();
+    // One more panel per episode metric the environment reports (uav-landing's
+    // success rate and touchdown error), with the demonstrations' mean.
+    let episode_metrics: Vec<(String, Vec<(f64, f64)>)> = metrics
+        .header
+        .iter()
+        .filter_map(|h| h.strip_prefix("eval_").filter(|name| !["return_mean", "return_std"].contains(name)))
+        .map(|name| (name.to_string(), metrics.series(&format!("eval_{name}"))))
+        .filter(|(_, points)| !points.is_empty())
+        .collect();
+    let panel = 320;
+    let root = BitMapBackend::new(out, (1000, 480 + panel * (1 + episode_metrics.len() as u32))).into_drawing_area();
     root.fill(&WHITE).map_err(plot_error)?;
     let root = root.titled(&title, ("sans-serif", 26)).map_err(plot_error)?;
-    let (top, bottom) = root.split_vertically(480);
+    let (top, rest) = root.split_vertically(480);
 
     let refs: Vec<f64> = expert.into_iter().chain(random).collect();
     let (lo, hi) = bounds(&returns, &refs);
@@ -124,22 +136,43 @@ pub fn curves(dir: &Path, out: &Path) -> anyhow::Result<()> {
     }
     chart.configure_series_labels().background_style(WHITE.mix(0.8)).border_style(BLACK).draw().map_err(plot_error)?;
 
+    let mut area = rest;
+    for (name, points) in &episode_metrics {
+        let (this, below) = area.split_vertically(panel);
+        let demos = summary["expert_episode_metrics"][name.as_str()].as_f64();
+        line_panel(&this, points, &format!("{name} (evaluation)"), demos, last)?;
+        area = below;
+    }
     let (column, label) = if metrics.series("reward_loss").iter().any(|p| p.1 != 0.0) {
         ("reward_loss", "reward model loss")
     } else {
         ("policy_loss", "policy loss")
     };
-    let losses = metrics.series(column);
-    let (lo, hi) = bounds(&losses, &[]);
-    let mut chart = ChartBuilder::on(&bottom)
+    line_panel(&area, &metrics.series(column), label, None, last)?;
+    root.present().map_err(plot_error)?;
+    Ok(())
+}
+
+/// One curve against the iteration, with an optional reference line (the
+/// demonstrations' value).
+fn line_panel(area: &DrawingArea<BitMapBackend, plotters::coord::Shift>, points: &[(f64, f64)], label: &str, reference: Option<f64>, last: f64) -> anyhow::Result<()> {
+    let (lo, hi) = bounds(points, &reference.into_iter().collect::<Vec<_>>());
+    let mut chart = ChartBuilder::on(area)
         .margin(15)
         .x_label_area_size(40)
         .y_label_area_size(70)
         .build_cartesian_2d(1f64..last, lo..hi)
         .map_err(plot_error)?;
     chart.configure_mesh().x_desc("iteration").y_desc(label).draw().map_err(plot_error)?;
-    chart.draw_series(LineSeries::new(losses, MAGENTA.stroke_width(2))).map_err(plot_error)?;
-    root.present().map_err(plot_error)?;
+    chart.draw_series(LineSeries::new(points.iter().copied(), MAGENTA.stroke_width(2))).map_err(plot_error)?;
+    if let Some(v) = reference {
+        chart
+            .draw_series(LineSeries::new([(1.0, v), (last, v)], GREEN.stroke_width(1)))
+            .map_err(plot_error)?
+            .label("demonstrations")
+            .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], GREEN));
+        chart.configure_series_labels().background_style(WHITE.mix(0.8)).border_style(BLACK).draw().map_err(plot_error)?;
+    }
     Ok(())
 }
 
