@@ -192,4 +192,12 @@ fn gail_from_the_pilots_lands_more_often_and_closer_than_they_do() {
     let (pilot_success, pilot_error) = (metric("expert_episode_metrics", "success"), metric("expert_episode_metrics", "touchdown_error"));
     eprintln!("GAIL: success {success}, touchdown error {error} m; pilots {pilot_success}, {pilot_error} m");
     assert!(success > pilot_success && error < pilot_error, "GAIL {success} / {error} m against pilots {pilot_success} / {pilot_error} m");
+
+    // The learning curves get a panel per episode metric: return, success,
+    // touchdown error and the discriminator's loss, 480 + 3 x 320 pixels tall.
+    let curves = tmp.path().join("curves.png");
+    ok(irl(&["plot", "curves", out_dir.to_str().unwrap(), "--out", curves.to_str().unwrap()]), "plot curves");
+    let png = std::fs::read(&curves).unwrap();
+    let height = u32::from_be_bytes(png[20..24].try_into().unwrap());
+    assert_eq!(height, 1440, "PNG height");
 }
