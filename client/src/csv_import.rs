@@ -20,7 +20,7 @@ use std::path::Path;
 
 use anyhow::{bail, Context};
 use irl_core::demos::Demos;
-use irl_core::envs::uav_landing::{self, ACTION_NAMES, OBSERVATION_NAMES, OBS_DIM, PHYSICS_DT, PHYSICS_STEPS_PER_ACTION};
+use irl_core::envs::uav_landing::{self, ACTION_NAMES, ACTION_SECONDS, OBSERVATION_NAMES, OBS_DIM};
 use irl_core::Segment;
 
 /// Reads and validates `csv_path`; returns the demos (nothing is written).
@@ -35,7 +35,6 @@ pub fn read_uav_log(csv_path: &Path) -> anyhow::Result<Demos> {
         bail!("{shown}: missing columns: {} (a header row must name them all: {})", missing.join(", "), wanted.join(", "));
     }
     let columns: Vec<usize> = wanted.iter().map(|name| find(name).expect("checked above")).collect();
-    let step_seconds = PHYSICS_DT * PHYSICS_STEPS_PER_ACTION as f64;
 
     let mut episodes: Vec<(String, Vec<[f32; OBS_DIM + 2]>)> = Vec::new();
     for (index, record) in reader.records().enumerate() {
@@ -79,11 +78,8 @@ pub fn read_uav_log(csv_path: &Path) -> anyhow::Result<Demos> {
         let (steps, last) = rows.split_at(rows.len() - 1);
         let mut episode = Segment { starts_episode: true, terminated: true, ..Default::default() };
         for values in steps {
-            episode.observations.extend_from_slice(&values[..OBS_DIM]);
-            episode.actions.extend_from_slice(&values[OBS_DIM..]);
-            episode.log_probs.push(0.0);
             let distance = (values[12] as f64).hypot(values[13] as f64);
-            episode.env_rewards.push((-distance * step_seconds) as f32);
+            episode.push_step(&values[..OBS_DIM], &values[OBS_DIM..], 0.0, -distance * ACTION_SECONDS);
         }
         episode.final_observation = last[0][..OBS_DIM].to_vec();
         episode.validate(OBS_DIM, &demos.action_space).map_err(|e| anyhow::anyhow!("{shown}: episode '{id}': {e}"))?;

@@ -79,55 +79,44 @@ pub fn bench(env_id: &str, options: &Map<String, Value>, steps: u64, threads: us
     Ok(())
 }
 
-/// air-purifier's rule-based controller ("today's" auto mode) over
-/// `episodes` seeded episodes: mean and std of the true returns and the
-/// means of the episode metrics.
-fn purifier_rule(options: &Map<String, Value>, episodes: usize, seed: u64, per_episode: bool) -> anyhow::Result<()> {
-    use irl_core::envs::air_purifier::{RuleController, ID};
-    if episodes == 0 {
-        bail!("--episodes: must be at least 1");
-    }
-    let mut env = irl_core::envs::make(ID, options)?;
-    let continuous = !env.action_space().is_discrete();
+/// One episode of a hand-written controller: its return, how the last step
+/// ended, and the environment's episode metrics.
+struct Flight {
+    total: f64,
+    last: irl_core::env::StepOutcome,
+    metrics: Vec<(&'static str, f64)>,
+}
+
+/// Runs `episodes` episodes reset with seeds seed, seed+1, ..., to their end
+/// or time limit; `act(obs, action, first)` picks each action, `first` on an
+/// episode's first step. Returns the flights and the steps taken.
+fn fly(env: &mut dyn irl_core::env::Env, episodes: usize, seed: u64, mut act: impl FnMut(&[f32], &mut [f32], bool)) -> anyhow::Result<(Vec<Flight>, u64)> {
     let mut obs = vec![0f32; env.observation_space().flat_dim()];
-    let mut controller = RuleController::default();
-    let (mut returns, mut ended) = (Vec::with_capacity(episodes), Vec::with_capacity(episodes));
+    let mut action = vec![0f32; env.action_space().flat_dim()];
+    let (mut flights, mut steps) = (Vec::with_capacity(episodes), 0u64);
     for episode in 0..episodes {
         env.reset(Some(seed + episode as u64), &mut obs);
-        controller.reset();
-        let mut segment = irl_core::Segment::default();
+        let (mut total, mut first) = (0.0, true);
         loop {
-            let level = controller.act(&obs) as f32;
-            let out = env.step(&[level], &mut obs)?;
-            segment.env_rewards.push(out.reward as f32);
+            act(&obs, &mut action, std::mem::take(&mut first));
+            let out = env.step(&action, &mut obs)?;
+            total += out.reward;
+            steps += 1;
             if out.done() {
-                segment.end_episode(&obs, &out, env.as_ref());
+                flights.push(Flight { total, last: out, metrics: env.episode_metrics() });
                 break;
             }
         }
-        returns.push(segment.env_return());
-        ended.push(segment);
     }
-    let (mean, std) = irl_server::trainer::mean_std(&returns);
-    let mut report = json!({
-        "env": ID, "continuous": continuous, "episodes": episodes, "seed": seed,
-        "mean_return": mean, "std_return": std,
-        "episode_metrics": irl_core::trajectory::mean_episode_metrics(&ended),
-    });
-    if per_episode {
-        report["returns"] = json!(returns);
-    }
-    println!("{report}");
-    Ok(())
+    Ok((flights, steps))
 }
 
-/// gymnasium's heuristic lander over `episodes` seeded episodes (seed, seed+1,
-/// ...), each run to its end or its time limit.
+/// A hand-written controller over `episodes` seeded episodes (seed, seed+1,
+/// ...): gymnasium's heuristic lander for LunarLander-v3, today's rule-based
+/// controller for air-purifier.
 pub fn heuristic(env_id: &str, options: &Map<String, Value>, episodes: usize, seed: u64, per_episode: bool) -> anyhow::Result<()> {
-    if env_id == irl_core::envs::air_purifier::ID {
-        return purifier_rule(options, episodes, seed, per_episode);
-    }
-    if !env_id.starts_with("LunarLander") {
+    let purifier = env_id == irl_core::envs::air_purifier::ID;
+    if !purifier && !env_id.starts_with("LunarLander") {
         bail!("--env {env_id}: hand-written controllers exist for LunarLander-v3 (gymnasium's heuristic) and air-purifier (today's rule controller)");
     }
     if episodes == 0 {
@@ -135,37 +124,40 @@ pub fn heuristic(env_id: &str, options: &Map<String, Value>, episodes: usize, se
     }
     let mut env = irl_core::envs::make(env_id, options)?;
     let continuous = !env.action_space().is_discrete();
-    let mut obs = vec![0f32; env.observation_space().flat_dim()];
-    let mut action = vec![0f32; env.action_space().flat_dim()];
-    let (mut returns, mut steps, mut landed) = (Vec::with_capacity(episodes), 0u64, 0usize);
     let started = Instant::now();
-    for episode in 0..episodes {
-        env.reset(Some(seed + episode as u64), &mut obs);
-        let mut total = 0.0;
-        loop {
-            irl_core::envs::lunar_lander::heuristic(&obs, continuous, &mut action);
-            let out = env.step(&action, &mut obs)?;
-            total += out.reward;
-            steps += 1;
-            if out.done() {
-                // The lander came to rest (gymnasium's +100), not crashed or timed out.
-                landed += (out.terminated && out.reward == 100.0) as usize;
-                break;
+    let (flights, steps) = if purifier {
+        let mut controller = irl_core::envs::air_purifier::RuleController::default();
+        fly(env.as_mut(), episodes, seed, |obs, action, first| {
+            if first {
+                controller.reset();
             }
-        }
-        returns.push(total);
-    }
-    let n = returns.len() as f64;
+            action[0] = controller.act(obs) as f32;
+        })?
+    } else {
+        fly(env.as_mut(), episodes, seed, |obs, action, _| irl_core::envs::lunar_lander::heuristic(obs, continuous, action))?
+    };
+    let returns: Vec<f64> = flights.iter().map(|f| f.total).collect();
     let (mean, std) = irl_server::trainer::mean_std(&returns);
-    let solved = returns.iter().filter(|&&r| r >= 200.0).count();
-    let mut report = json!({
+    let mut report = if purifier {
+        let means = irl_core::trajectory::mean_metrics(flights.iter().map(|f| f.metrics.as_slice()));
+        json!({
+            "env": env_id, "continuous": continuous, "episodes": episodes, "seed": seed,
+            "mean_return": mean, "std_return": std, "episode_metrics": means,
+        })
+    } else {
+        let n = returns.len() as f64;
+        let solved = returns.iter().filter(|&&r| r >= 200.0).count();
+        // The lander came to rest (gymnasium's +100), not crashed or timed out.
+        let landed = flights.iter().filter(|f| f.last.terminated && f.last.reward == 100.0).count();
+        json!({
             "env": env_id, "continuous": continuous, "episodes": episodes, "seed": seed,
             "mean_return": mean, "std_return": std,
             "min_return": returns.iter().cloned().fold(f64::INFINITY, f64::min),
             "max_return": returns.iter().cloned().fold(f64::NEG_INFINITY, f64::max),
             "solved_fraction": solved as f64 / n, "landed_fraction": landed as f64 / n,
             "steps": steps, "seconds": started.elapsed().as_secs_f64(),
-    });
+        })
+    };
     if per_episode {
         report["returns"] = json!(returns);
     }

@@ -34,8 +34,6 @@ const HOLD: Duration = Duration::from_millis(250);
 const STICK: f32 = 0.6;
 /// A released axis commands this much rate (rad/s) per rad of lean, back to level.
 const LEVELLING: f32 = 2.0;
-/// uav-landing's rate limit: commands are rates over this.
-const MAX_RATE: f32 = 2.5;
 const VIEW_COLS: usize = 61;
 const VIEW_ROWS: usize = 25;
 
@@ -76,7 +74,7 @@ impl Axis {
             Some(t) if now < t => self.value,
             _ => {
                 self.until = None;
-                (-LEVELLING * angle / MAX_RATE).clamp(-1.0, 1.0)
+                (-LEVELLING * angle / uav_landing::MAX_RATE as f32).clamp(-1.0, 1.0)
             }
         }
     }
@@ -179,7 +177,9 @@ pub fn teleop(env_options: &Map<String, Value>, episodes: usize, seed: u64, out:
     let Some(step_time) = env.real_time_step() else {
         bail!("--option clock_speed: teleop needs a clock (clock_speed > 0; 1 is real time)");
     };
-    let half_width = env_options.get("start_region").and_then(Value::as_f64).unwrap_or(uav_landing::UavLandingOptions::default().start_region) + 5.0;
+    // The view spans the bounding box, which the observation space declares for x.
+    let irl_core::Space::Box { high, .. } = env.observation_space() else { bail!("{} observes a box", uav_landing::ID) };
+    let half_width = high[0] as f64;
     let mut demos = Demos { env_id: uav_landing::ID.into(), observation_space: env.observation_space().clone(), action_space: env.action_space().clone(), episodes: vec![] };
     let mut obs = vec![0f32; env.observation_space().flat_dim()];
     let mut landed = 0;

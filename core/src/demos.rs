@@ -76,15 +76,13 @@ impl Demos {
         }
         // Per-episode metrics, as `episode_metric.<name>` arrays, for the
         // names every episode has.
-        let metric_names: Vec<String> = match self.episodes.first() {
-            Some(first) => first.episode_metrics.iter().map(|(k, _)| k.clone()).filter(|k| self.episodes.iter().all(|ep| ep.episode_metrics.iter().any(|(name, _)| name == k))).collect(),
-            None => vec![],
-        };
-        let metric_values: Vec<(String, Vec<f32>)> = metric_names
+        let first_metrics = self.episodes.first().map_or(&[][..], |ep| ep.episode_metrics.as_slice());
+        let metric_values: Vec<(String, Vec<f32>)> = first_metrics
             .iter()
-            .map(|name| {
-                let values = self.episodes.iter().map(|ep| ep.episode_metrics.iter().find(|(k, _)| k == name).map_or(0.0, |(_, v)| *v as f32)).collect();
-                (format!("{METRIC_PREFIX}{name}"), values)
+            .filter_map(|(name, _)| {
+                let values: Option<Vec<f32>> =
+                    self.episodes.iter().map(|ep| ep.episode_metrics.iter().find(|(k, _)| k == name).map(|(_, v)| *v as f32)).collect();
+                Some((format!("{METRIC_PREFIX}{name}"), values?))
             })
             .collect();
         let discrete_actions: Vec<i64> = actions.iter().map(|a| *a as i64).collect();

@@ -133,10 +133,7 @@ impl PolicyNet {
     }
 
     pub fn dist(&self, obs: &Tensor) -> Dist {
-        let out = match &self.obs_norm {
-            Some(norm) => self.net.forward(&norm.normalize(obs)),
-            None => self.net.forward(obs),
-        };
+        let out = self.net.forward(&normalized(&self.obs_norm, obs));
         match &self.arch.action_space {
             Space::Discrete { .. } => Dist::Categorical { log_probs: out.log_softmax(-1, Kind::Float) },
             Space::Box { low, .. } => {
@@ -225,10 +222,15 @@ impl ValueNet {
 
     /// `[n]` values of `[n, obs_dim]` observations.
     pub fn forward(&self, obs: &Tensor) -> Tensor {
-        match &self.obs_norm {
-            Some(norm) => self.net.forward(&norm.normalize(obs)).squeeze_dim(-1),
-            None => self.net.forward(obs).squeeze_dim(-1),
-        }
+        self.net.forward(&normalized(&self.obs_norm, obs)).squeeze_dim(-1)
+    }
+}
+
+/// The network input: `obs` through the normalizer when there is one.
+fn normalized(norm: &Option<RunningNorm>, obs: &Tensor) -> Tensor {
+    match norm {
+        Some(norm) => norm.normalize(obs),
+        None => obs.shallow_clone(),
     }
 }
 

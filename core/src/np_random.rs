@@ -169,6 +169,15 @@ impl NpRandom {
     pub fn uniform(&mut self, low: f64, high: f64) -> f64 {
         low + (high - low) * self.random()
     }
+
+    /// A standard normal draw by Box-Muller from two `random()` draws. Not
+    /// numpy's `standard_normal` (a ziggurat): for irl's own environments
+    /// (uav-landing, air-purifier), which no gymnasium trace checks.
+    pub fn box_muller_normal(&mut self) -> f64 {
+        let u1 = 1.0 - self.random();
+        let u2 = self.random();
+        (-2.0 * u1.ln()).sqrt() * (2.0 * std::f64::consts::PI * u2).cos()
+    }
 }
 
 #[cfg(test)]

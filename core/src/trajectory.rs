@@ -4,10 +4,15 @@ use crate::space::Space;
 
 /// The mean of each per-episode metric over the episodes that report it.
 pub fn mean_episode_metrics<'a>(segments: impl IntoIterator<Item = &'a Segment>) -> std::collections::BTreeMap<String, f64> {
+    mean_metrics(segments.into_iter().map(|s| s.episode_metrics.as_slice()))
+}
+
+/// The mean of each named metric over the lists that hold it.
+pub fn mean_metrics<'a, N: AsRef<str> + 'a>(lists: impl IntoIterator<Item = &'a [(N, f64)]>) -> std::collections::BTreeMap<String, f64> {
     let mut sums: std::collections::BTreeMap<String, (f64, usize)> = Default::default();
-    for segment in segments {
-        for (name, value) in &segment.episode_metrics {
-            let entry = sums.entry(name.clone()).or_default();
+    for list in lists {
+        for (name, value) in list {
+            let entry = sums.entry(name.as_ref().to_string()).or_default();
             entry.0 += value;
             entry.1 += 1;
         }

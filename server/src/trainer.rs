@@ -146,8 +146,6 @@ struct Trainer<'a> {
     /// metrics.csv, and their means at the last evaluation.
     episode_metric_names: Vec<&'static str>,
     eval_episode_metrics: BTreeMap<String, f64>,
-    /// Episodes that ended in the last iteration's rollouts.
-    episodes_ended: usize,
 }
 
 pub fn run(ctx: &JobContext) -> Result<Summary, TrainError> {
@@ -209,7 +207,6 @@ pub fn run(ctx: &JobContext) -> Result<Summary, TrainError> {
         metrics,
         episode_metric_names,
         eval_episode_metrics: BTreeMap::new(),
-        episodes_ended: 0,
     };
 
     // The two ends of the normalized return.
@@ -254,7 +251,7 @@ pub fn run(ctx: &JobContext) -> Result<Summary, TrainError> {
             .collect();
         let results = ctx.runtime.block_on(ctx.hub.run_tasks(tasks, weights, t.shape.clone(), &ctx.cancel))?;
         let segments: Vec<Segment> = results.into_iter().flat_map(|r| r.segments).collect();
-        t.episodes_ended = segments.iter().filter(|s| s.terminated || s.truncated).count();
+        let episodes_ended = segments.iter().filter(|s| s.terminated || s.truncated).count();
         let batch = Batch::from_segments(&segments, obs_dim, &action_space, device);
         t.progress.env_steps += batch.len() as u64;
         t.progress.iteration = iteration;
@@ -308,7 +305,7 @@ pub fn run(ctx: &JobContext) -> Result<Summary, TrainError> {
             }
         }
         t.tick();
-        t.write_metrics(learned_reward_mean, stats.approx_kl, stats.clip_fraction)?;
+        t.write_metrics(learned_reward_mean, stats.approx_kl, stats.clip_fraction, episodes_ended)?;
         (ctx.report)(&t.progress);
         if reached || last {
             break;
@@ -556,7 +553,9 @@ impl Trainer<'_> {
         self.progress.train_seconds = self.train_seconds();
     }
 
-    fn write_metrics(&mut self, learned_reward_mean: f64, approx_kl: f64, clip_fraction: f64) -> Result<(), TrainError> {
+    /// One metrics.csv row; `episodes_ended` counts the episodes that ended
+    /// in this iteration's rollouts.
+    fn write_metrics(&mut self, learned_reward_mean: f64, approx_kl: f64, clip_fraction: f64, episodes_ended: usize) -> Result<(), TrainError> {
         let p = &self.progress;
         let eval = |v: f64| if p.has_eval { format!("{v}") } else { String::new() };
         let metric_cells: String =
@@ -579,7 +578,7 @@ impl Trainer<'_> {
             p.entropy,
             approx_kl,
             clip_fraction,
-            self.episodes_ended,
+            episodes_ended,
             metric_cells
         )
         .map_err(|e| fail("metrics.csv", e))

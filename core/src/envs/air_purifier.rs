@@ -161,10 +161,6 @@ impl AirPurifierOptions {
     }
 }
 
-fn normal(rng: &mut NpRandom) -> f64 {
-    super::uav_landing::normal(rng)
-}
-
 pub struct AirPurifier {
     pub options: AirPurifierOptions,
     pub params: PurifierParams,
@@ -203,7 +199,7 @@ impl AirPurifier {
 
     fn write_obs(&mut self, obs: &mut [f32]) {
         let noise = self.options.sensor_noise;
-        let measured = self.voc * (1.0 + noise * normal(&mut self.rng)) + 0.1 * noise * self.params.background_ppb * normal(&mut self.rng);
+        let measured = self.voc * (1.0 + noise * self.rng.box_muller_normal()) + 0.1 * noise * self.params.background_ppb * self.rng.box_muller_normal();
         obs[0] = measured.max(0.0) as f32;
         obs[1] = self.fan as f32;
         obs[2] = (self.seconds / 60.0) as f32;

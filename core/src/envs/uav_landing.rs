@@ -52,6 +52,11 @@ pub const ACTION_NAMES: [&str; 2] = ["roll_rate_command", "pitch_rate_command"];
 pub const PHYSICS_DT: f64 = 0.003;
 /// Physics steps per agent action: 33 x 3 ms = 99 ms, about 10 Hz.
 pub const PHYSICS_STEPS_PER_ACTION: u32 = 33;
+/// The rate loop's limit (SimpleFlight's), rad/s: a command of 1 asks for it.
+pub const MAX_RATE: f64 = 2.5;
+pub const GRAVITY: f64 = 9.80665;
+/// Simulated seconds per action.
+pub const ACTION_SECONDS: f64 = PHYSICS_DT * PHYSICS_STEPS_PER_ACTION as f64;
 /// 300 actions, 29.7 s: longer than any descent from the start region.
 pub const MAX_EPISODE_STEPS: u32 = 300;
 
@@ -99,7 +104,7 @@ impl QuadParams {
             propeller_height: 0.01,
             motor_time_constant: 0.005,
             linear_drag_coefficient: 1.3 / 4.0,
-            gravity: 9.80665,
+            gravity: GRAVITY,
         }
     }
 
@@ -297,7 +302,7 @@ pub struct ControllerParams {
 impl Default for ControllerParams {
     fn default() -> Self {
         Self {
-            max_rate: 2.5,
+            max_rate: MAX_RATE,
             rate_p: 0.25,
             max_tilt: std::f64::consts::PI / 5.5,
             angle_p: 2.5,
@@ -481,14 +486,6 @@ pub struct UavLanding {
     action_space: Space,
 }
 
-/// A standard normal draw (Box-Muller) from the env's numpy-compatible
-/// stream (not numpy's own normal: nothing here is compared with gymnasium).
-pub(crate) fn normal(rng: &mut NpRandom) -> f64 {
-    let u1 = 1.0 - rng.random();
-    let u2 = rng.random();
-    (-2.0 * u1.ln()).sqrt() * (2.0 * std::f64::consts::PI * u2).cos()
-}
-
 impl UavLanding {
     pub fn new(options: UavLandingOptions) -> Self {
         let bound = (options.start_region + BOUNDS_MARGIN) as f32;
@@ -540,7 +537,7 @@ impl UavLanding {
             self.pad.y - q.position.y,
         ];
         for (slot, value) in obs.iter_mut().zip(values) {
-            let noise = if self.options.sensor_noise > 0.0 { self.options.sensor_noise * normal(&mut self.rng) } else { 0.0 };
+            let noise = if self.options.sensor_noise > 0.0 { self.options.sensor_noise * self.rng.box_muller_normal() } else { 0.0 };
             *slot = (value + noise) as f32;
         }
         obs[14] = self.options.pad_radius as f32;
@@ -559,8 +556,8 @@ impl UavLanding {
         }
         let decay = (-dt / GUST_TIME).exp();
         let spread = self.options.wind * (1.0 - decay * decay).sqrt();
-        self.wind.x = self.wind.x * decay + spread * normal(&mut self.rng);
-        self.wind.y = self.wind.y * decay + spread * normal(&mut self.rng);
+        self.wind.x = self.wind.x * decay + spread * self.rng.box_muller_normal();
+        self.wind.y = self.wind.y * decay + spread * self.rng.box_muller_normal();
     }
 }
 
@@ -588,7 +585,7 @@ impl Env for UavLanding {
         quad.rotor_signals = [hover; 4];
         self.quad = quad;
         self.controller.reset(hover);
-        self.wind = if self.options.wind > 0.0 { Vector3::new(normal(&mut self.rng), normal(&mut self.rng), 0.0) * self.options.wind } else { Vector3::zeros() };
+        self.wind = if self.options.wind > 0.0 { Vector3::new(self.rng.box_muller_normal(), self.rng.box_muller_normal(), 0.0) * self.options.wind } else { Vector3::zeros() };
         self.outcome = Outcome::Flying;
         self.write_obs(obs);
     }
@@ -601,8 +598,7 @@ impl Env for UavLanding {
             return Err(EnvError::NeedsReset { env: ID.into() });
         }
         let (roll_command, pitch_command) = (action[0] as f64, action[1] as f64);
-        let action_dt = PHYSICS_DT * PHYSICS_STEPS_PER_ACTION as f64;
-        self.advance_wind(action_dt);
+        self.advance_wind(ACTION_SECONDS);
         let mut reward = 0.0;
         for _ in 0..PHYSICS_STEPS_PER_ACTION {
             let commands = self.controller.motor_commands(&self.quad, roll_command, pitch_command, PHYSICS_DT);
@@ -631,7 +627,7 @@ impl Env for UavLanding {
     }
 
     fn real_time_step(&self) -> Option<Duration> {
-        (self.options.clock_speed > 0.0).then(|| Duration::from_secs_f64(PHYSICS_DT * PHYSICS_STEPS_PER_ACTION as f64 / self.options.clock_speed))
+        (self.options.clock_speed > 0.0).then(|| Duration::from_secs_f64(ACTION_SECONDS / self.options.clock_speed))
     }
 
     fn episode_metrics(&self) -> Vec<(&'static str, f64)> {
@@ -795,7 +791,7 @@ mod tests {
         assert_eq!(env.outcome(), Outcome::Landed);
         assert!(env.quad.velocity.norm() < 0.5, "touchdown speed {}", env.quad.velocity.norm());
         // 3 m at 0.3-0.9 m/s: 5-10 s.
-        let seconds = steps as f64 * PHYSICS_DT * PHYSICS_STEPS_PER_ACTION as f64;
+        let seconds = steps as f64 * ACTION_SECONDS;
         assert!((4.0..10.0).contains(&seconds), "{seconds} s");
         assert!(total > SUCCESS_BONUS - 0.1 * seconds, "return {total}");
         let metrics = env.episode_metrics();

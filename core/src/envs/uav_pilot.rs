@@ -18,7 +18,7 @@ use crate::env::{Env, EnvError};
 use crate::np_random::NpRandom;
 use crate::trajectory::Segment;
 
-use super::uav_landing::{normal, OBS_DIM};
+use super::uav_landing::{GRAVITY, MAX_RATE, OBS_DIM};
 
 /// The pilot's habits.
 #[derive(Clone, Debug, PartialEq)]
@@ -74,10 +74,6 @@ pub struct ScriptedPilot {
     drift_gain: f64,
 }
 
-const GRAVITY: f64 = 9.80665;
-/// The controller's rate limit: commands are rates over this.
-const MAX_RATE: f64 = 2.5;
-
 impl ScriptedPilot {
     pub fn new(params: PilotParams, seed: u64) -> Self {
         Self { drift_gain: params.drift_gain, params, rng: NpRandom::new(seed), seen: VecDeque::new(), delay: 0 }
@@ -95,7 +91,7 @@ impl ScriptedPilot {
     fn command(&mut self, lean_wanted: f64, lean: f64) -> f32 {
         let p = &self.params;
         let rate = p.lean_gain * (lean_wanted - lean);
-        let mut command = rate / MAX_RATE + p.command_noise * normal(&mut self.rng);
+        let mut command = rate / MAX_RATE + p.command_noise * self.rng.box_muller_normal();
         if command.abs() < p.dead_zone {
             command = 0.0;
         }
