@@ -7,11 +7,15 @@
 //! - [`rollout`]: stepping many environments with one policy into segments.
 //! - [`trajectory`]: segments of experience and the training batches built from them.
 //! - [`demos`]: the demonstration file format (safetensors).
+//! - [`dynamics`]: fitted dynamics ensembles, stepped in plain Rust by learned environments.
+//! - [`logs`]: logged product data (CSV, JSON Lines, Parquet) read by a schema.
 //! - [`nets`]: policy, value and discriminator networks (tch) and weight transfer.
 
 pub mod demos;
+pub mod dynamics;
 pub mod env;
 pub mod envs;
+pub mod logs;
 pub mod nets;
 pub mod np_random;
 pub mod rollout;

@@ -4,6 +4,7 @@
 pub mod air_purifier;
 pub mod cartpole;
 pub mod gridworld;
+pub mod learned;
 pub mod lunar_lander;
 pub mod pendulum;
 pub mod uav_landing;
@@ -68,6 +69,15 @@ fn options_of(id: &str) -> &'static [&'static str] {
 /// Builds environment `id` with keyword `options`, wrapped in its TimeLimit
 /// (overridable with the `max_episode_steps` option, as in `gymnasium.make`).
 pub fn make(id: &str, options: &Map<String, Value>) -> Result<Box<dyn Env>, EnvError> {
+    make_with_model(id, options, None)
+}
+
+/// [`make`], for ids that include `learned:<model>` ids, stepped by `model`
+/// (a fitted dynamics model: what the job file's model path held).
+pub fn make_with_model(id: &str, options: &Map<String, Value>, model: Option<&std::sync::Arc<crate::dynamics::DynamicsModel>>) -> Result<Box<dyn Env>, EnvError> {
+    if id.starts_with(learned::PREFIX) {
+        return make_learned(id, options, model);
+    }
     let known = options_of(id);
     if !IDS.contains(&id) {
         return Err(EnvError::UnknownEnv { id: id.into(), available: IDS.join(", ") });
@@ -140,6 +150,35 @@ pub fn make(id: &str, options: &Map<String, Value>) -> Result<Box<dyn Env>, EnvE
         }
         _ => unreachable!("id checked against IDS above"),
     }
+}
+
+const LEARNED_OPTIONS: &[&str] = &["disagreement_penalty", "member", "residual_noise"];
+
+fn make_learned(id: &str, options: &Map<String, Value>, model: Option<&std::sync::Arc<crate::dynamics::DynamicsModel>>) -> Result<Box<dyn Env>, EnvError> {
+    let mut opts = Options { env: id, map: options };
+    let Some(model) = model else {
+        return Err(opts.bad("id", "a learned environment needs its fitted model: `learned:<path to a dynamics job's dynamics.safetensors>`".into()));
+    };
+    for key in options.keys() {
+        if key != "max_episode_steps" && !LEARNED_OPTIONS.contains(&key.as_str()) {
+            return Err(opts.bad(key, format!("unknown option; accepted: max_episode_steps, {}", LEARNED_OPTIONS.join(", "))));
+        }
+    }
+    let d = learned::LearnedOptions::default();
+    let penalty = opts.number("disagreement_penalty", d.disagreement_penalty)?;
+    if penalty < 0.0 {
+        return Err(opts.bad("disagreement_penalty", format!("must be at least 0, got {penalty}")));
+    }
+    let member = match options.get("member") {
+        None => d.member,
+        Some(Value::String(s)) if s == "random" => learned::MemberChoice::Random,
+        Some(Value::String(s)) if s == "mean" => learned::MemberChoice::Mean,
+        Some(other) => return Err(opts.bad("member", format!("expected \"random\" or \"mean\", got {other}"))),
+    };
+    let residual_noise = opts.bool("residual_noise", d.residual_noise)?;
+    let env = learned::LearnedEnv::new(id, model.clone(), learned::LearnedOptions { disagreement_penalty: penalty, member, residual_noise });
+    let steps = opts.max_steps(env.longest_horizon())?;
+    Ok(Box::new(TimeLimit::new(env, steps)))
 }
 
 /// GridWorld-v0's layout from its options (MaxEnt IRL needs it besides the env).

@@ -1,0 +1,312 @@
+//! A fitted dynamics model: an ensemble of MLPs mapping (state, action) to
+//! the change of state, with what a learned environment needs besides (the
+//! logged start states and horizons, the state bounds). The server fits it
+//! with libtorch (`irl_server::algo::dynamics`); stepping it is plain Rust
+//! here, so workers run learned environments with no tensors per step.
+//!
+//! Stored as safetensors: `member<i>.layer<j>.weight` ([out, in], as torch's
+//! Linear) and `.bias`, the input and output normalizers, `start_states`
+//! ([episodes, state_dim]) and `horizons`, with names and spaces as metadata.
+
+use std::collections::HashMap;
+
+use crate::nets::Activation;
+use crate::safetensors_io::{self, Array, TensorFile, TensorFileError};
+use crate::space::Space;
+
+pub const FORMAT: &str = "irl-dynamics-v1";
+
+#[derive(Debug, thiserror::Error)]
+pub enum ModelError {
+    #[error("dynamics model: {0}")]
+    File(#[from] TensorFileError),
+    #[error("dynamics model: {0}")]
+    Invalid(String),
+}
+
+/// One linear layer, `weight` row-major [outputs, inputs].
+#[derive(Clone, Debug, PartialEq)]
+pub struct Dense {
+    pub inputs: usize,
+    pub outputs: usize,
+    pub weight: Vec<f32>,
+    pub bias: Vec<f32>,
+}
+
+impl Dense {
+    fn forward(&self, x: &[f32], y: &mut Vec<f32>) {
+        y.clear();
+        for (row, b) in self.weight.chunks_exact(self.inputs).zip(&self.bias) {
+            y.push(row.iter().zip(x).map(|(w, x)| w * x).sum::<f32>() + b);
+        }
+    }
+}
+
+#[derive(Clone, Debug, PartialEq)]
+pub struct DynamicsModel {
+    /// Names of the state numbers (the log's state columns).
+    pub state_names: Vec<String>,
+    /// The state's logged range: what a learned environment observes in,
+    /// and (widened) clamps its states to.
+    pub observation_space: Space,
+    pub action_space: Space,
+    pub activation: Activation,
+    /// Normalizers of the input [state, encoded action] and of the output
+    /// (the state change), from the training transitions.
+    pub input_mean: Vec<f32>,
+    pub input_std: Vec<f32>,
+    pub delta_mean: Vec<f32>,
+    pub delta_std: Vec<f32>,
+    /// The ensemble: each member its layers, hidden ones followed by the
+    /// activation.
+    pub members: Vec<Vec<Dense>>,
+    /// First states of the logged episodes (row-major) and their lengths in
+    /// steps: where learned episodes start and when they end.
+    pub start_states: Vec<f32>,
+    pub horizons: Vec<u32>,
+    /// Held-out one-step error of the ensemble mean, per state number (state
+    /// units): the noise a learned environment can add back.
+    pub residual_std: Vec<f32>,
+    /// Where the training logs came from.
+    pub source: String,
+}
+
+/// Reusable buffers for stepping, so that stepping allocates nothing.
+#[derive(Clone, Debug, Default)]
+pub struct Scratch {
+    input: Vec<f32>,
+    a: Vec<f32>,
+    b: Vec<f32>,
+}
+
+impl DynamicsModel {
+    pub fn state_dim(&self) -> usize {
+        self.state_names.len()
+    }
+
+    pub fn num_members(&self) -> usize {
+        self.members.len()
+    }
+
+    pub fn input_dim(&self) -> usize {
+        self.state_dim() + self.action_space.encoded_dim()
+    }
+
+    /// Every member's predicted next state, `members * state_dim` numbers
+    /// into `out`.
+    pub fn predict(&self, state: &[f32], action: &[f32], scratch: &mut Scratch, out: &mut Vec<f32>) {
+        let sd = self.state_dim();
+        scratch.input.clear();
+        scratch.input.extend_from_slice(state);
+        match self.action_space {
+            Space::Discrete { n } => {
+                let index = action[0] as usize;
+                scratch.input.extend((0..n).map(|k| (k == index) as u8 as f32));
+            }
+            Space::Box { .. } => scratch.input.extend_from_slice(action),
+        }
+        for ((x, m), s) in scratch.input.iter_mut().zip(&self.input_mean).zip(&self.input_std) {
+            *x = (*x - m) / s;
+        }
+        out.clear();
+        for layers in &self.members {
+            scratch.a.clear();
+            scratch.a.extend_from_slice(&scratch.input);
+            for (j, layer) in layers.iter().enumerate() {
+                layer.forward(&scratch.a, &mut scratch.b);
+                if j + 1 < layers.len() {
+                    match self.activation {
+                        Activation::Tanh => scratch.b.iter_mut().for_each(|v| *v = v.tanh()),
+                        Activation::Relu => scratch.b.iter_mut().for_each(|v| *v = v.max(0.0)),
+                    }
+                }
+                std::mem::swap(&mut scratch.a, &mut scratch.b);
+            }
+            for k in 0..sd {
+                out.push(state[k] + self.delta_mean[k] + self.delta_std[k] * scratch.a[k]);
+            }
+        }
+    }
+
+    /// Checks that every part has the sizes the others imply.
+    pub fn validate(&self) -> Result<(), ModelError> {
+        let bad = |m: String| Err(ModelError::Invalid(m));
+        let sd = self.state_dim();
+        let input = self.input_dim();
+        if sd == 0 || self.members.is_empty() {
+            return bad("no state or no members".into());
+        }
+        if self.observation_space.flat_dim() != sd {
+            return bad(format!("observation space {} for {sd} state names", self.observation_space.describe()));
+        }
+        for (name, v, n) in [("input_mean", &self.input_mean, input), ("input_std", &self.input_std, input), ("delta_mean", &self.delta_mean, sd), ("delta_std", &self.delta_std, sd), ("residual_std", &self.residual_std, sd)] {
+            if v.len() != n || v.iter().any(|x| !x.is_finite()) {
+                return bad(format!("{name}: {} numbers, {n} finite ones expected", v.len()));
+            }
+        }
+        if self.input_std.iter().chain(&self.delta_std).any(|s| *s <= 0.0) {
+            return bad("normalizer standard deviations must be positive".into());
+        }
+        for (i, layers) in self.members.iter().enumerate() {
+            let mut width = input;
+            for (j, layer) in layers.iter().enumerate() {
+                if layer.inputs != width || layer.weight.len() != layer.inputs * layer.outputs || layer.bias.len() != layer.outputs {
+                    return bad(format!("member {i} layer {j}: shapes do not chain"));
+                }
+                if layer.weight.iter().chain(&layer.bias).any(|x| !x.is_finite()) {
+                    return bad(format!("member {i} layer {j}: non-finite weights"));
+                }
+                width = layer.outputs;
+            }
+            if width != sd {
+                return bad(format!("member {i} outputs {width} numbers for {sd} states"));
+            }
+        }
+        if self.horizons.is_empty() || self.start_states.len() != self.horizons.len() * sd || self.horizons.contains(&0) {
+            return bad("start states and horizons: one start state and a positive horizon per logged episode".into());
+        }
+        Ok(())
+    }
+
+    pub fn to_bytes(&self) -> Result<Vec<u8>, ModelError> {
+        let sd = self.state_dim();
+        let layers: Vec<(String, String, &Dense)> = self
+            .members
+            .iter()
+            .enumerate()
+            .flat_map(|(i, layers)| layers.iter().enumerate().map(move |(j, layer)| (format!("member{i}.layer{j}.weight"), format!("member{i}.layer{j}.bias"), layer)))
+            .collect();
+        let horizons: Vec<i64> = self.horizons.iter().map(|&h| h as i64).collect();
+        let mut arrays: Vec<(&str, Vec<usize>, Array<'_>)> = vec![
+            ("input_mean", vec![self.input_mean.len()], Array::F32(&self.input_mean)),
+            ("input_std", vec![self.input_std.len()], Array::F32(&self.input_std)),
+            ("delta_mean", vec![sd], Array::F32(&self.delta_mean)),
+            ("delta_std", vec![sd], Array::F32(&self.delta_std)),
+            ("residual_std", vec![sd], Array::F32(&self.residual_std)),
+            ("start_states", vec![self.horizons.len(), sd], Array::F32(&self.start_states)),
+            ("horizons", vec![horizons.len()], Array::I64(&horizons)),
+        ];
+        for (weight, bias, layer) in &layers {
+            arrays.push((weight, vec![layer.outputs, layer.inputs], Array::F32(&layer.weight)));
+            arrays.push((bias, vec![layer.outputs], Array::F32(&layer.bias)));
+        }
+        let mut meta = HashMap::new();
+        meta.insert("format".to_string(), FORMAT.to_string());
+        meta.insert("state_names".to_string(), serde_json::to_string(&self.state_names).expect("names serialize"));
+        meta.insert("observation_space".to_string(), serde_json::to_string(&self.observation_space).expect("space serializes"));
+        meta.insert("action_space".to_string(), serde_json::to_string(&self.action_space).expect("space serializes"));
+        meta.insert("activation".to_string(), serde_json::to_string(&self.activation).expect("activation serializes"));
+        meta.insert("members".to_string(), self.members.len().to_string());
+        meta.insert("layers".to_string(), self.members[0].len().to_string());
+        meta.insert("source".to_string(), self.source.clone());
+        Ok(safetensors_io::encode(&arrays, meta)?)
+    }
+
+    /// Parses and validates a model file.
+    pub fn from_bytes(bytes: &[u8]) -> Result<Self, ModelError> {
+        let file = TensorFile::parse(bytes)?;
+        let format = file.metadata("format")?;
+        if format != FORMAT {
+            return Err(ModelError::Invalid(format!("format '{format}' is not {FORMAT} (is this a dynamics job's dynamics.safetensors?)")));
+        }
+        let json = |key: &str| -> Result<serde_json::Value, ModelError> {
+            serde_json::from_str(file.metadata(key)?).map_err(|e| ModelError::Invalid(format!("metadata '{key}': {e}")))
+        };
+        let parse = |v: serde_json::Value, key: &str| ModelError::Invalid(format!("metadata '{key}': {v}"));
+        let state_names: Vec<String> = serde_json::from_value(json("state_names")?).map_err(|e| ModelError::Invalid(format!("state_names: {e}")))?;
+        let observation_space: Space = serde_json::from_value(json("observation_space")?).map_err(|e| ModelError::Invalid(format!("observation_space: {e}")))?;
+        let action_space: Space = serde_json::from_value(json("action_space")?).map_err(|e| ModelError::Invalid(format!("action_space: {e}")))?;
+        let activation: Activation = serde_json::from_value(json("activation")?).map_err(|e| ModelError::Invalid(format!("activation: {e}")))?;
+        let count = |key: &str| -> Result<usize, ModelError> {
+            let v = json(key)?;
+            v.as_u64().filter(|n| (1..=1000).contains(n)).map(|n| n as usize).ok_or_else(|| parse(v, key))
+        };
+        let (n_members, n_layers) = (count("members")?, count("layers")?);
+        let vector = |name: &str| -> Result<Vec<f32>, ModelError> { Ok(file.f32(name)?.1) };
+        let mut members = Vec::with_capacity(n_members);
+        for i in 0..n_members {
+            let mut layers = Vec::with_capacity(n_layers);
+            for j in 0..n_layers {
+                let (shape, weight) = file.f32(&format!("member{i}.layer{j}.weight"))?;
+                if shape.len() != 2 {
+                    return Err(ModelError::Invalid(format!("member{i}.layer{j}.weight: shape {shape:?} is not [out, in]")));
+                }
+                let bias = vector(&format!("member{i}.layer{j}.bias"))?;
+                layers.push(Dense { inputs: shape[1], outputs: shape[0], weight, bias });
+            }
+            members.push(layers);
+        }
+        let (_, horizons) = file.i64("horizons")?;
+        if horizons.iter().any(|&h| !(1..=u32::MAX as i64).contains(&h)) {
+            return Err(ModelError::Invalid("horizons: must be positive".into()));
+        }
+        let model = DynamicsModel {
+            state_names,
+            observation_space,
+            action_space,
+            activation,
+            input_mean: vector("input_mean")?,
+            input_std: vector("input_std")?,
+            delta_mean: vector("delta_mean")?,
+            delta_std: vector("delta_std")?,
+            members,
+            start_states: vector("start_states")?,
+            horizons: horizons.into_iter().map(|h| h as u32).collect(),
+            residual_std: vector("residual_std")?,
+            source: file.metadata("source")?.to_string(),
+        };
+        model.validate()?;
+        Ok(model)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A one-member, one-layer model: next = s + 0.5 + 2 * (w . normalized input).
+    fn tiny() -> DynamicsModel {
+        DynamicsModel {
+            state_names: vec!["x".into()],
+            observation_space: Space::Box { low: vec![-10.0], high: vec![10.0] },
+            action_space: Space::Discrete { n: 2 },
+            activation: Activation::Tanh,
+            input_mean: vec![1.0, 0.0, 0.0],
+            input_std: vec![2.0, 1.0, 1.0],
+            delta_mean: vec![0.5],
+            delta_std: vec![2.0],
+            members: vec![vec![Dense { inputs: 3, outputs: 1, weight: vec![1.0, 0.0, 3.0], bias: vec![0.25] }]],
+            start_states: vec![0.0, 1.0],
+            horizons: vec![5, 7],
+            residual_std: vec![0.1],
+            source: "test.csv".into(),
+        }
+    }
+
+    #[test]
+    fn predicts_hand_computed_steps_and_round_trips() {
+        let model = tiny();
+        model.validate().unwrap();
+        let (mut scratch, mut out) = (Scratch::default(), Vec::new());
+        // s = 3, a = 1: input (3-1)/2 = 1, one-hot (0, 1); net = 1 + 3 + 0.25 = 4.25;
+        // next = 3 + 0.5 + 2 * 4.25 = 12.
+        model.predict(&[3.0], &[1.0], &mut scratch, &mut out);
+        assert_eq!(out, vec![12.0]);
+        // s = 1, a = 0: input 0, one-hot (1, 0); net = 0.25; next = 1 + 0.5 + 0.5 = 2.
+        model.predict(&[1.0], &[0.0], &mut scratch, &mut out);
+        assert_eq!(out, vec![2.0]);
+        let back = DynamicsModel::from_bytes(&model.to_bytes().unwrap()).unwrap();
+        assert_eq!(back, model);
+    }
+
+    #[test]
+    fn inconsistent_models_are_refused() {
+        let mut model = tiny();
+        model.members[0][0].weight.pop();
+        assert!(model.validate().unwrap_err().to_string().contains("member 0 layer 0"));
+        let mut model = tiny();
+        model.horizons = vec![5];
+        assert!(model.validate().is_err());
+        assert!(DynamicsModel::from_bytes(b"not a model").is_err());
+    }
+}
