@@ -5,6 +5,7 @@ mod teleop;
 mod demos;
 mod embedded;
 mod envtools;
+mod logs;
 mod plot;
 mod study;
 mod runfile;
@@ -110,6 +111,10 @@ enum Command {
     /// Environments.
     #[command(subcommand)]
     Env(EnvCommand),
+    /// Logged product data: record logs from an environment and a
+    /// controller; check a log against a schema.
+    #[command(subcommand)]
+    Logs(LogsCommand),
     /// The demonstrations grid: one job per (number of demos, seed), run in
     /// parallel; writes a table and a PNG of normalized return against the
     /// number of expert trajectories.
@@ -144,6 +149,45 @@ enum Command {
 }
 
 #[derive(Subcommand, Debug)]
+enum LogsCommand {
+    /// Run a controller in an environment and write what a device would
+    /// log: one row per step (episode, time_s, the observation's named
+    /// columns, the action's), as .csv, .jsonl or .parquet by --out's
+    /// extension. Prints the run's figures and the [logs] table that reads
+    /// the file.
+    Record {
+        #[arg(long)]
+        env: String,
+        /// Environment option, KEY=VALUE; repeatable.
+        #[arg(long = "option", value_name = "KEY=VALUE")]
+        options: Vec<String>,
+        /// `rule` (air-purifier's rule-based controller), `random`, or a
+        /// policy.safetensors exported from a job (sampling from it).
+        #[arg(long, default_value = "rule")]
+        controller: String,
+        /// With a policy controller: its most likely action instead of a sample.
+        #[arg(long)]
+        deterministic: bool,
+        /// Each step, act uniformly at random with this probability instead.
+        #[arg(long, default_value_t = 0.0)]
+        epsilon: f64,
+        #[arg(long, default_value_t = 500)]
+        episodes: usize,
+        /// Episode k is reset with seed + k.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Read a log with a job file's [logs] table and summarize it: episodes,
+    /// transitions, each state's range; or name the first bad cell.
+    Info {
+        /// A job file with a [logs] table.
+        job: PathBuf,
+    },
+}
+
+#[derive(Subcommand, Debug)]
 enum PlotCommand {
     /// True return per evaluation (with the expert's and the random policy's)
     /// and the reward model's loss, against iterations.
@@ -151,6 +195,16 @@ enum PlotCommand {
         /// An exported job directory (`irl export`, `irl run --out`), or a job id on the server.
         job: String,
         #[arg(long, default_value = "curves.png")]
+        out: PathBuf,
+        #[command(flatten)]
+        server: ServerArg,
+    },
+    /// A dynamics job's held-out episodes: each state number's logged
+    /// trajectory against the model's open-loop rollout of the same actions.
+    Dynamics {
+        /// An exported dynamics job directory, or a job id on the server.
+        job: String,
+        #[arg(long, default_value = "dynamics.png")]
         out: PathBuf,
         #[command(flatten)]
         server: ServerArg,
@@ -331,6 +385,18 @@ async fn dispatch(command: Command) -> anyhow::Result<()> {
         Command::Check { job } => {
             let run_file = RunFile::load(&job, None)?;
             print!("{}", run_file.spec.to_toml());
+            if let (Some(schema), Some(path)) = (&run_file.spec.logs, &run_file.logs_path) {
+                let logs = schema.read(path)?;
+                eprintln!("{}: ok; logs {}: {} episodes, {} transitions", job.display(), path.display(), logs.episodes.len(), logs.num_transitions());
+                return Ok(());
+            }
+            let model = run_file.load_model()?;
+            let env = run_file.spec.check_model(model.as_ref()).map_err(|e| anyhow!("{}: {e}", job.display()))?;
+            if let Some(path) = run_file.demos_path.as_ref().filter(|p| p.is_file()) {
+                let demos = irl_core::demos::Demos::load(path)?;
+                run_file.spec.check_demos(&demos, model.as_ref()).map_err(|e| anyhow!("{}: {e}", job.display()))?;
+            }
+            drop(env);
             if let Some(path) = &run_file.demos_path {
                 let made = match (&run_file.expert, &run_file.pilot) {
                     (Some(_), _) => " (made by [expert] when missing)",
@@ -462,7 +528,9 @@ async fn dispatch(command: Command) -> anyhow::Result<()> {
         }
         Command::Plot(command) => {
             let (job, server, out) = match &command {
-                PlotCommand::Curves { job, server, out } | PlotCommand::Reward { job, server, out, .. } => (job.clone(), server, out.clone()),
+                PlotCommand::Curves { job, server, out } | PlotCommand::Dynamics { job, server, out } | PlotCommand::Reward { job, server, out, .. } => {
+                    (job.clone(), server, out.clone())
+                }
             };
             // A directory is plotted as it is; anything else is a job id to export first.
             let local = PathBuf::from(&job);
@@ -476,9 +544,35 @@ async fn dispatch(command: Command) -> anyhow::Result<()> {
             };
             match &command {
                 PlotCommand::Curves { .. } => plot::curves(&dir, &out)?,
+                PlotCommand::Dynamics { .. } => plot::dynamics(&dir, &out)?,
                 PlotCommand::Reward { x, y, fix, .. } => plot::reward(&dir, x.as_deref(), y.as_deref(), fix, &out)?,
             }
             println!("{}", out.display());
+            Ok(())
+        }
+        Command::Logs(LogsCommand::Record { env, options, controller, deterministic, epsilon, episodes, seed, out }) => {
+            let options = parse_options(&options)?;
+            let policy_path = PathBuf::from(&controller);
+            let controller = match controller.as_str() {
+                "rule" => logs::Controller::Rule,
+                "random" => logs::Controller::Random,
+                _ if policy_path.is_file() => logs::Controller::Policy { path: &policy_path, deterministic },
+                other => bail!("--controller: '{other}' is not rule, random, or a policy file"),
+            };
+            let opts = logs::RecordLogs { env_id: &env, env_options: &options, controller, epsilon, episodes, seed };
+            let report = logs::record(&opts, &out)?;
+            println!("{report}");
+            let probe = irl_core::envs::make(&env, &options)?;
+            let schema = logs::schema_for(probe.as_ref(), &out.display().to_string());
+            eprintln!("a job reads it with:\n[logs]\n{}", toml::to_string(&schema).expect("schemas serialize"));
+            Ok(())
+        }
+        Command::Logs(LogsCommand::Info { job }) => {
+            let run_file = RunFile::load(&job, None)?;
+            let (Some(schema), Some(path)) = (&run_file.spec.logs, &run_file.logs_path) else {
+                bail!("{}: no [logs] table", job.display());
+            };
+            println!("{}", logs::info(schema, path)?);
             Ok(())
         }
         Command::Env(EnvCommand::List) => {
@@ -518,15 +612,12 @@ async fn connect(url: &str) -> anyhow::Result<JobServiceClient<Channel>> {
 
 /// Submits the job, uploading its demo file if it has one.
 async fn submit(client: &mut JobServiceClient<Channel>, run_file: &RunFile) -> anyhow::Result<String> {
-    let demos = match &run_file.demos_path {
-        Some(path) => std::fs::read(path).with_context(|| format!("demos.path: cannot read {}", path.display()))?,
-        None => Vec::new(),
-    };
-    submit_toml(client, run_file.spec_toml.clone(), demos).await
+    let (demos, env_model) = run_file.uploads()?;
+    submit_toml(client, run_file.spec_toml.clone(), demos, env_model).await
 }
 
-async fn submit_toml(client: &mut JobServiceClient<Channel>, spec_toml: String, demos: Vec<u8>) -> anyhow::Result<String> {
-    let response = client.submit_job(pb::SubmitJobRequest { spec_toml, demos }).await.map_err(|s| anyhow!("job refused: {}", s.message()))?;
+async fn submit_toml(client: &mut JobServiceClient<Channel>, spec_toml: String, demos: Vec<u8>, env_model: Vec<u8>) -> anyhow::Result<String> {
+    let response = client.submit_job(pb::SubmitJobRequest { spec_toml, demos, env_model }).await.map_err(|s| anyhow!("job refused: {}", s.message()))?;
     Ok(response.into_inner().job_id)
 }
 
@@ -648,12 +739,13 @@ async fn run_pipeline(url: &str, run_file: &RunFile, out: &Path, json: bool) -> 
 async fn ensure_demos(client: &mut JobServiceClient<Channel>, run_file: &RunFile, out: &Path, json: bool) -> anyhow::Result<()> {
     if let Some(demos_path) = &run_file.demos_path {
         if !demos_path.exists() {
+            let demo_env = run_file.demo_env()?;
             if let Some(pilot) = &run_file.pilot {
                 eprintln!("demos {} not found: flying {} episodes with the scripted pilot", demos_path.display(), pilot.episodes);
-                let mut options = run_file.spec.env.options.clone();
+                let mut options = demo_env.options.clone();
                 // The pilot needs no wall clock, whatever the job's.
                 options.insert("clock_speed".into(), 0.0.into());
-                let demos = demos::fly_scripted_pilot(&run_file.spec.env.id, &options, pilot.episodes, pilot.seed)?;
+                let demos = demos::fly_scripted_pilot(&demo_env.id, &options, pilot.episodes, pilot.seed)?;
                 demos.save(demos_path)?;
                 let metrics = irl_core::trajectory::mean_episode_metrics(&demos.episodes);
                 eprintln!("pilot demos: {metrics:?}, mean return {:.2}, to {}", demos.mean_return(), demos_path.display());
@@ -664,14 +756,14 @@ async fn ensure_demos(client: &mut JobServiceClient<Channel>, run_file: &RunFile
             };
             let cfg = run_file.expert.as_ref().expect("expert_spec implies expert");
             eprintln!("demos {} not found: training an expert with PPO on the true reward", demos_path.display());
-            let id = submit_toml(client, expert_spec.to_toml(), Vec::new()).await?;
+            let id = submit_toml(client, expert_spec.to_toml(), Vec::new(), Vec::new()).await?;
             let info = watch(client, &id, "expert", json).await?;
             finish_message(&info)?;
             let expert_dir = out.join("expert");
             export(client, &id, &expert_dir).await?;
             let opts = demos::RecordOptions {
-                env_id: &run_file.spec.env.id,
-                env_options: &run_file.spec.env.options,
+                env_id: &demo_env.id,
+                env_options: &demo_env.options,
                 episodes: cfg.episodes,
                 min_return: cfg.min_return,
                 seed: irl_server::trainer::mix_seed(&[run_file.spec.seed, 7]),

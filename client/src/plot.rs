@@ -352,3 +352,62 @@ fn gridworld_reward(dir: &Path, spec: &JobSpec, out: &Path) -> anyhow::Result<()
     root.present().map_err(plot_error)?;
     Ok(())
 }
+
+/// A dynamics job's held-out episodes (dynamics_rollouts.csv): a row of
+/// panels per episode, a panel per state number, the logged trajectory
+/// against the model's open-loop rollout of the same logged actions.
+pub fn dynamics(dir: &Path, out: &Path) -> anyhow::Result<()> {
+    register_fonts();
+    let path = dir.join("dynamics_rollouts.csv");
+    let text = std::fs::read_to_string(&path).with_context(|| format!("cannot read {} (is this a dynamics job?)", path.display()))?;
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().ok_or_else(|| anyhow!("{}: empty", path.display()))?.split(',').collect();
+    let names: Vec<&str> = header.iter().skip(3).copied().collect();
+    // (episode, source) -> per state number, (step, value) points.
+    let mut series: std::collections::BTreeMap<(usize, bool), Vec<Vec<(f64, f64)>>> = Default::default();
+    for (i, line) in lines.enumerate() {
+        let cells: Vec<&str> = line.split(',').collect();
+        let bad = || anyhow!("{}: row {}: not episode,step,source,<{} numbers>", path.display(), i + 1, names.len());
+        if cells.len() != 3 + names.len() {
+            return Err(bad());
+        }
+        let episode: usize = cells[0].parse().map_err(|_| bad())?;
+        let step: f64 = cells[1].parse().map_err(|_| bad())?;
+        let entry = series.entry((episode, cells[2] == "model")).or_insert_with(|| vec![Vec::new(); names.len()]);
+        for (k, cell) in cells[3..].iter().enumerate() {
+            entry[k].push((step, cell.parse().map_err(|_| bad())?));
+        }
+    }
+    let episodes: Vec<usize> = series.keys().map(|(e, _)| *e).collect::<std::collections::BTreeSet<_>>().into_iter().collect();
+    if episodes.is_empty() {
+        bail!("{}: no rollouts", path.display());
+    }
+    let summary: serde_json::Value = std::fs::read_to_string(dir.join("summary.json")).ok().and_then(|t| serde_json::from_str(&t).ok()).unwrap_or_default();
+    let (w, h) = (360 * names.len() as u32, 260 * episodes.len() as u32 + 50);
+    let root = BitMapBackend::new(out, (w.max(720), h)).into_drawing_area();
+    root.fill(&WHITE).map_err(plot_error)?;
+    let title = format!("{}: held-out episodes, logged (black) and open-loop model rollout of the logged actions (red)", summary["logs"].as_str().unwrap_or("dynamics"));
+    let root = root.titled(&title, ("sans-serif", 18)).map_err(plot_error)?;
+    let panels = root.split_evenly((episodes.len(), names.len()));
+    for (row, episode) in episodes.iter().enumerate() {
+        for (k, name) in names.iter().enumerate() {
+            let logged = series.get(&(*episode, false)).map(|s| s[k].clone()).unwrap_or_default();
+            let model = series.get(&(*episode, true)).map(|s| s[k].clone()).unwrap_or_default();
+            let all: Vec<(f64, f64)> = logged.iter().chain(&model).copied().collect();
+            let (lo, hi) = bounds(&all, &[]);
+            let steps = all.iter().map(|p| p.0).fold(1.0, f64::max);
+            let mut chart = ChartBuilder::on(&panels[row * names.len() + k])
+                .margin(10)
+                .caption(format!("episode {episode}: {name}"), ("sans-serif", 15))
+                .x_label_area_size(30)
+                .y_label_area_size(60)
+                .build_cartesian_2d(0f64..steps, lo..hi)
+                .map_err(plot_error)?;
+            chart.configure_mesh().x_desc("step").draw().map_err(plot_error)?;
+            chart.draw_series(LineSeries::new(logged, BLACK.stroke_width(2))).map_err(plot_error)?;
+            chart.draw_series(LineSeries::new(model, RED.stroke_width(2))).map_err(plot_error)?;
+        }
+    }
+    root.present().map_err(plot_error)?;
+    Ok(())
+}

@@ -7,7 +7,7 @@
 
 use std::path::{Path, PathBuf};
 
-use anyhow::{anyhow, Context};
+use anyhow::{anyhow, bail, Context};
 use irl_server::algo::ppo::PpoConfig;
 use irl_server::spec::{JobSpec, RolloutConfig, TrainConfig};
 use serde::{Deserialize, Serialize};
@@ -52,6 +52,10 @@ pub struct RunFile {
     pub pilot: Option<PilotConfig>,
     /// `demos.path`, resolved against the job file's directory.
     pub demos_path: Option<PathBuf>,
+    /// `logs.path` (dynamics jobs), resolved likewise.
+    pub logs_path: Option<PathBuf>,
+    /// The model file of a `learned:<path>` environment, resolved likewise.
+    pub model_path: Option<PathBuf>,
 }
 
 impl RunFile {
@@ -78,13 +82,55 @@ impl RunFile {
         let spec = JobSpec::parse(&spec_toml).map_err(|e| anyhow!("{}: {e}", path.display()))?;
         let base = path.parent().unwrap_or(Path::new("."));
         let demos_path = spec.demos.as_ref().map(|d| base.join(&d.path));
-        Ok(Self { spec_toml, spec, expert, pilot, demos_path })
+        let logs_path = spec.logs.as_ref().map(|l| base.join(&l.path));
+        let model_path = spec.env.model_path().map(|p| base.join(p));
+        Ok(Self { spec_toml, spec, expert, pilot, demos_path, logs_path, model_path })
+    }
+
+    /// What `irl submit` uploads with the job: the demo file (for a dynamics
+    /// job, the logs read by the schema, every cell checked) and the model
+    /// of a learned environment.
+    pub fn uploads(&self) -> anyhow::Result<(Vec<u8>, Vec<u8>)> {
+        let demos = match (&self.logs_path, &self.demos_path) {
+            (Some(path), _) => {
+                let schema = self.spec.logs.as_ref().expect("logs_path implies [logs]");
+                let logs = schema.read(path)?;
+                logs.to_demos().to_bytes()?
+            }
+            (None, Some(path)) => std::fs::read(path).with_context(|| format!("demos.path: cannot read {}", path.display()))?,
+            (None, None) => Vec::new(),
+        };
+        let model = match &self.model_path {
+            Some(path) => std::fs::read(path).with_context(|| format!("env.id: cannot read the model {} (a dynamics job's dynamics.safetensors)", path.display()))?,
+            None => Vec::new(),
+        };
+        Ok((demos, model))
+    }
+
+    /// The learned environment's model, parsed.
+    pub fn load_model(&self) -> anyhow::Result<Option<std::sync::Arc<irl_core::dynamics::DynamicsModel>>> {
+        let Some(path) = &self.model_path else { return Ok(None) };
+        let bytes = std::fs::read(path).with_context(|| format!("env.id: cannot read the model {}", path.display()))?;
+        let model = irl_core::dynamics::DynamicsModel::from_bytes(&bytes).map_err(|e| anyhow!("{}: {e}", path.display()))?;
+        Ok(Some(std::sync::Arc::new(model)))
+    }
+
+    /// The environment demonstrations are made in: the training one, or for
+    /// a learned environment the real one it stands in for (`[eval.env]`).
+    pub fn demo_env(&self) -> anyhow::Result<&irl_server::spec::EnvSpec> {
+        match (&self.spec.eval.env, self.spec.env.is_learned()) {
+            (_, false) => Ok(&self.spec.env),
+            (Some(real), true) => Ok(real),
+            (None, true) => bail!("[expert] and [pilot] make demonstrations in a real environment: give a learned environment's job an [eval.env]"),
+        }
     }
 
     /// The PPO job that trains the expert for `[expert]`.
     pub fn expert_spec(&self) -> Option<JobSpec> {
         let cfg = self.expert.as_ref()?;
         let mut spec = self.spec.clone();
+        spec.env = self.demo_env().ok()?.clone();
+        spec.eval.env = None;
         spec.name = format!("expert-{}", spec.env.id);
         spec.algo = irl_server::spec::AlgoKind::Ppo;
         spec.optimizer = irl_server::algo::OptimizerKind::Ppo;

@@ -82,6 +82,7 @@ pub async fn study(url: &str, args: &StudyArgs) -> anyhow::Result<()> {
     let mut client = crate::connect(url).await?;
     crate::ensure_demos(&mut client, &run_file, &args.out, true).await?;
     let demo_bytes = std::fs::read(&demos_path).with_context(|| format!("cannot read {}", demos_path.display()))?;
+    let (_, model_bytes) = run_file.uploads()?;
     let all_demos = Demos::load(&demos_path)?;
     let most = *args.demos.iter().max().expect("non-empty");
     if all_demos.episodes.len() < most {
@@ -101,7 +102,7 @@ pub async fn study(url: &str, args: &StudyArgs) -> anyhow::Result<()> {
             if let Some(d) = spec.demos.as_mut() {
                 d.episodes = Some(n);
             }
-            let id = crate::submit_toml(&mut client, spec.to_toml(), demo_bytes.clone()).await?;
+            let id = crate::submit_toml(&mut client, spec.to_toml(), demo_bytes.clone(), model_bytes.clone()).await?;
             jobs.push((id, n, seed));
         }
     }

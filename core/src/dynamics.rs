@@ -4,6 +4,10 @@
 //! with libtorch (`irl_server::algo::dynamics`); stepping it is plain Rust
 //! here, so workers run learned environments with no tensors per step.
 //!
+//! Logged states may not be Markov (air-purifier's emission is hidden): with
+//! `history` h > 0 the model also sees the h previous state changes, which
+//! carry what the state alone does not (how fast the VOC has been rising).
+//!
 //! Stored as safetensors: `member<i>.layer<j>.weight` ([out, in], as torch's
 //! Linear) and `.bias`, the input and output normalizers, `start_states`
 //! ([episodes, state_dim]) and `horizons`, with names and spaces as metadata.
@@ -51,7 +55,10 @@ pub struct DynamicsModel {
     pub observation_space: Space,
     pub action_space: Space,
     pub activation: Activation,
-    /// Normalizers of the input [state, encoded action] and of the output
+    /// Previous state changes the model sees besides the state (most recent
+    /// first; zeros before an episode's first step).
+    pub history: usize,
+    /// Normalizers of the input [state, history, encoded action] and of the output
     /// (the state change), from the training transitions.
     pub input_mean: Vec<f32>,
     pub input_std: Vec<f32>,
@@ -89,15 +96,18 @@ impl DynamicsModel {
     }
 
     pub fn input_dim(&self) -> usize {
-        self.state_dim() + self.action_space.encoded_dim()
+        self.state_dim() * (1 + self.history) + self.action_space.encoded_dim()
     }
 
     /// Every member's predicted next state, `members * state_dim` numbers
-    /// into `out`.
-    pub fn predict(&self, state: &[f32], action: &[f32], scratch: &mut Scratch, out: &mut Vec<f32>) {
+    /// into `out`. `history` holds the `self.history` previous state
+    /// changes, most recent first.
+    pub fn predict(&self, state: &[f32], history: &[f32], action: &[f32], scratch: &mut Scratch, out: &mut Vec<f32>) {
         let sd = self.state_dim();
+        debug_assert_eq!(history.len(), sd * self.history);
         scratch.input.clear();
         scratch.input.extend_from_slice(state);
+        scratch.input.extend_from_slice(history);
         match self.action_space {
             Space::Discrete { n } => {
                 let index = action[0] as usize;
@@ -197,6 +207,7 @@ impl DynamicsModel {
         meta.insert("action_space".to_string(), serde_json::to_string(&self.action_space).expect("space serializes"));
         meta.insert("activation".to_string(), serde_json::to_string(&self.activation).expect("activation serializes"));
         meta.insert("members".to_string(), self.members.len().to_string());
+        meta.insert("history".to_string(), self.history.to_string());
         meta.insert("layers".to_string(), self.members[0].len().to_string());
         meta.insert("source".to_string(), self.source.clone());
         Ok(safetensors_io::encode(&arrays, meta)?)
@@ -222,6 +233,7 @@ impl DynamicsModel {
             v.as_u64().filter(|n| (1..=1000).contains(n)).map(|n| n as usize).ok_or_else(|| parse(v, key))
         };
         let (n_members, n_layers) = (count("members")?, count("layers")?);
+        let history = json("history")?.as_u64().filter(|h| *h <= 64).ok_or_else(|| ModelError::Invalid("metadata 'history': at most 64".into()))? as usize;
         let vector = |name: &str| -> Result<Vec<f32>, ModelError> { Ok(file.f32(name)?.1) };
         let mut members = Vec::with_capacity(n_members);
         for i in 0..n_members {
@@ -245,6 +257,7 @@ impl DynamicsModel {
             observation_space,
             action_space,
             activation,
+            history,
             input_mean: vector("input_mean")?,
             input_std: vector("input_std")?,
             delta_mean: vector("delta_mean")?,
@@ -271,6 +284,7 @@ mod tests {
             observation_space: Space::Box { low: vec![-10.0], high: vec![10.0] },
             action_space: Space::Discrete { n: 2 },
             activation: Activation::Tanh,
+            history: 0,
             input_mean: vec![1.0, 0.0, 0.0],
             input_std: vec![2.0, 1.0, 1.0],
             delta_mean: vec![0.5],
@@ -290,10 +304,10 @@ mod tests {
         let (mut scratch, mut out) = (Scratch::default(), Vec::new());
         // s = 3, a = 1: input (3-1)/2 = 1, one-hot (0, 1); net = 1 + 3 + 0.25 = 4.25;
         // next = 3 + 0.5 + 2 * 4.25 = 12.
-        model.predict(&[3.0], &[1.0], &mut scratch, &mut out);
+        model.predict(&[3.0], &[], &[1.0], &mut scratch, &mut out);
         assert_eq!(out, vec![12.0]);
         // s = 1, a = 0: input 0, one-hot (1, 0); net = 0.25; next = 1 + 0.5 + 0.5 = 2.
-        model.predict(&[1.0], &[0.0], &mut scratch, &mut out);
+        model.predict(&[1.0], &[], &[0.0], &mut scratch, &mut out);
         assert_eq!(out, vec![2.0]);
         let back = DynamicsModel::from_bytes(&model.to_bytes().unwrap()).unwrap();
         assert_eq!(back, model);

@@ -22,11 +22,15 @@ use tokio_util::sync::CancellationToken;
 use tonic::{Request, Response, Status, Streaming};
 use tracing::{info, warn};
 
-/// What every trajectory of a task must look like.
+/// What every trajectory of a task must look like, and what a worker needs
+/// besides the policy to run it.
 #[derive(Clone, Debug)]
 pub struct TaskShape {
     pub obs_dim: usize,
     pub action_space: Space,
+    /// The dynamics model of a learned environment, sent to each worker
+    /// once per job before its first task.
+    pub env_model: Option<Arc<pb::EnvModel>>,
 }
 
 /// The result of one task, in the order the job listed its tasks.
@@ -170,15 +174,24 @@ impl Hub {
     /// Feeds the queue to one worker: one task per free slot.
     async fn dispatch(self: Arc<Self>, worker_id: String, slots: Arc<Semaphore>, out: mpsc::Sender<Result<pb::ServerMessage, Status>>) {
         let mut sent_versions: HashMap<String, u64> = HashMap::new();
+        let mut sent_models: std::collections::HashSet<String> = Default::default();
         loop {
             let Ok(slot) = slots.clone().acquire_owned().await else { return };
             let queued = self.queue.pop().await;
             let job_id = queued.task.job_id.clone();
             let needs_weights = sent_versions.get(&job_id) != Some(&queued.weights.version);
             let weights = queued.weights.clone();
+            let queued_model = queued.shape.env_model.clone();
             let task = queued.task.clone();
             let task_id = task.task_id;
             self.inflight.insert(task_id, Inflight { worker_id: worker_id.clone(), queued, segments: Vec::new(), _slot: slot });
+            if let Some(model) = queued_model.filter(|_| !sent_models.contains(&job_id)) {
+                let msg = pb::ServerMessage { msg: Some(pb::server_message::Msg::EnvModel((*model).clone())) };
+                if out.send(Ok(msg)).await.is_err() {
+                    return;
+                }
+                sent_models.insert(job_id.clone());
+            }
             if needs_weights {
                 let msg = pb::ServerMessage { msg: Some(pb::server_message::Msg::Weights((*weights).clone())) };
                 if out.send(Ok(msg)).await.is_err() {

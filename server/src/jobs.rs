@@ -11,6 +11,7 @@ use std::time::{SystemTime, UNIX_EPOCH};
 use dashmap::DashMap;
 use futures::{Stream, StreamExt};
 use irl_core::demos::Demos;
+use irl_core::dynamics::DynamicsModel;
 use irl_proto::v1 as pb;
 use tokio::sync::watch;
 use tokio_util::sync::CancellationToken;
@@ -18,7 +19,7 @@ use tonic::{Request, Response, Status};
 use tracing::{error, info};
 
 use crate::hub::Hub;
-use crate::spec::{JobSpec, SpecError};
+use crate::spec::{AlgoKind, JobSpec, SpecError};
 use crate::trainer::{self, JobContext, TrainError};
 
 pub struct Job {
@@ -70,15 +71,31 @@ impl JobManager {
     }
 
     /// Validates a job and starts its training thread.
-    pub fn submit(&self, spec_toml: &str, demo_bytes: &[u8]) -> Result<String, SpecError> {
+    pub fn submit(&self, spec_toml: &str, demo_bytes: &[u8], model_bytes: &[u8]) -> Result<String, SpecError> {
         let spec = JobSpec::parse(spec_toml)?;
         let resolved_toml = spec.to_toml();
-        let demos = if spec.algo.needs_demos() {
+        let env_model = match (spec.env.is_learned(), model_bytes.is_empty()) {
+            (true, false) => {
+                let model = DynamicsModel::from_bytes(model_bytes).map_err(|e| SpecError::new("env.id", e.to_string()))?;
+                Some(Arc::new(model))
+            }
+            (false, false) => return Err(SpecError::new("env.id", format!("a model was uploaded, but '{}' is not a learned: environment", spec.env.id))),
+            (_, true) => None,
+        };
+        if spec.algo != AlgoKind::Dynamics {
+            spec.check_model(env_model.as_ref())?;
+        }
+        let demos = if spec.algo == AlgoKind::Dynamics {
+            if demo_bytes.is_empty() {
+                return Err(SpecError::new("logs", "a dynamics job fits logged episodes, and none were uploaded"));
+            }
+            Some(Demos::from_bytes(demo_bytes).map_err(|e| SpecError::new("logs", e.to_string()))?)
+        } else if spec.algo.needs_demos() {
             if demo_bytes.is_empty() {
                 return Err(SpecError::new("demos", "this algorithm needs demonstrations, and none were uploaded"));
             }
             let mut demos = Demos::from_bytes(demo_bytes).map_err(|e| SpecError::new("demos", e.to_string()))?;
-            spec.check_demos(&demos)?;
+            spec.check_demos(&demos, env_model.as_ref())?;
             if let Some(n) = spec.demos.as_ref().and_then(|d| d.episodes) {
                 if n == 0 || n > demos.episodes.len() {
                     return Err(SpecError::new("demos.episodes", format!("must be in 1..={} (episodes in the file), got {n}", demos.episodes.len())));
@@ -96,7 +113,11 @@ impl JobManager {
         std::fs::create_dir_all(&dir).map_err(io)?;
         irl_core::write_atomically(&dir.join("spec.toml"), resolved_toml.as_bytes()).map_err(io)?;
         if let Some(d) = &demos {
-            d.save(&dir.join("demos.safetensors")).map_err(|e| SpecError::new("(server)", e.to_string()))?;
+            let name = if spec.algo == AlgoKind::Dynamics { "logs.safetensors" } else { "demos.safetensors" };
+            d.save(&dir.join(name)).map_err(|e| SpecError::new("(server)", e.to_string()))?;
+        }
+        if env_model.is_some() {
+            irl_core::write_atomically(&dir.join("env_model.safetensors"), model_bytes).map_err(io)?;
         }
 
         let created = SystemTime::now().duration_since(UNIX_EPOCH).map(|d| d.as_millis() as i64).unwrap_or(0);
@@ -104,11 +125,11 @@ impl JobManager {
             job_id: id.clone(),
             name: spec.name.clone(),
             algo: spec.algo.name().into(),
-            env_id: spec.env.id.clone(),
+            env_id: if spec.algo == AlgoKind::Dynamics { spec.logs.as_ref().map(|l| format!("logs:{}", l.path)).unwrap_or_default() } else { spec.env.id.clone() },
             state: pb::JobState::Queued as i32,
             error: String::new(),
             spec_toml: resolved_toml,
-            progress: Some(pb::Progress { max_iterations: spec.train.max_iterations, max_env_steps: spec.train.max_env_steps, ..Default::default() }),
+            progress: Some(pb::Progress { max_iterations: if spec.algo == AlgoKind::Dynamics { spec.dynamics.epochs as u64 } else { spec.train.max_iterations }, max_env_steps: spec.train.max_env_steps, ..Default::default() }),
             created_unix_ms: created,
         };
         let job = Arc::new(Job { id: id.clone(), dir: dir.clone(), info: watch::Sender::new(info), cancel: CancellationToken::new() });
@@ -120,6 +141,7 @@ impl JobManager {
             id: id.clone(),
             spec,
             demos,
+            env_model: env_model.map(|model| (model, Arc::new(pb::EnvModel { job_id: id.clone(), safetensors: model_bytes.to_vec() }))),
             dir,
             hub: self.hub.clone(),
             runtime: self.runtime.clone(),
@@ -181,7 +203,7 @@ impl pb::job_service_server::JobService for JobApi {
         let req = request.into_inner();
         let jobs = self.jobs.clone();
         // Parsing demos and writing the job directory is blocking work.
-        let result = tokio::task::spawn_blocking(move || jobs.submit(&req.spec_toml, &req.demos))
+        let result = tokio::task::spawn_blocking(move || jobs.submit(&req.spec_toml, &req.demos, &req.env_model))
             .await
             .map_err(|e| Status::internal(format!("submit: {e}")))?;
         match result {

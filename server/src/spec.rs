@@ -1,11 +1,15 @@
 //! The job file: what to learn, from what, and how. TOML, every field
 //! documented, unknown fields refused, every error naming its field.
 
+use std::path::Path;
+use std::sync::Arc;
+
 use serde::{Deserialize, Serialize};
 
 use crate::algo::a2c::A2cConfig;
 use crate::algo::airl::AirlConfig;
 use crate::algo::bc::BcConfig;
+use crate::algo::dynamics::DynamicsConfig;
 use crate::algo::gail::GailConfig;
 use crate::algo::gcl::{GclConfig, ImportanceWeights};
 use crate::algo::maxent::MaxEntConfig;
@@ -14,7 +18,10 @@ use crate::algo::reinforce::ReinforceConfig;
 use crate::algo::trpo::TrpoConfig;
 use crate::algo::OptimizerKind;
 use irl_core::demos::Demos;
+use irl_core::dynamics::DynamicsModel;
+use irl_core::logs::LogSchema;
 use irl_core::nets::Activation;
+use irl_core::Env;
 
 /// An error in a job file, naming the field (`ppo.learning_rate`, `env.id`).
 #[derive(Clone, Debug, PartialEq, thiserror::Error)]
@@ -45,6 +52,9 @@ pub enum AlgoKind {
     Bc,
     /// MaxEnt IRL with known dynamics (GridWorld-v0), on the server alone.
     Maxent,
+    /// A dynamics ensemble fitted on logged data (`[logs]`), on the server
+    /// alone: the model `learned:<model>` environments step.
+    Dynamics,
 }
 
 impl AlgoKind {
@@ -56,6 +66,7 @@ impl AlgoKind {
             AlgoKind::Gcl => "gcl",
             AlgoKind::Bc => "bc",
             AlgoKind::Maxent => "maxent",
+            AlgoKind::Dynamics => "dynamics",
         }
     }
 
@@ -74,6 +85,8 @@ pub struct JobSpec {
     /// Seeds everything: rollouts, minibatch order, network initialization.
     #[serde(default)]
     pub seed: u64,
+    /// Every job but dynamics fitting acts in an environment.
+    #[serde(default, skip_serializing_if = "EnvSpec::is_unset")]
     pub env: EnvSpec,
     #[serde(default)]
     pub rollout: RolloutConfig,
@@ -108,15 +121,47 @@ pub struct JobSpec {
     /// Where the demonstrations come from (algorithms that learn from them).
     #[serde(default)]
     pub demos: Option<DemosConfig>,
+    /// The logged data a dynamics job fits (read by the client, uploaded
+    /// as episodes).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub logs: Option<LogSchema>,
+    #[serde(default)]
+    pub dynamics: DynamicsConfig,
 }
 
 /// `[env]`: a registered id and its keyword options, e.g.
-/// `id = "CartPole-v1"` and `max_episode_steps = 200`.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+/// `id = "CartPole-v1"` and `max_episode_steps = 200`; or
+/// `id = "learned:<path>"`, an environment stepped by the dynamics model a
+/// dynamics job exported (the path relative to the job file; the client
+/// uploads the model with the job).
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct EnvSpec {
     pub id: String,
     #[serde(flatten)]
     pub options: serde_json::Map<String, serde_json::Value>,
+}
+
+impl EnvSpec {
+    fn is_unset(&self) -> bool {
+        self.id.is_empty() && self.options.is_empty()
+    }
+
+    pub fn is_learned(&self) -> bool {
+        self.id.starts_with(irl_core::envs::learned::PREFIX)
+    }
+
+    /// The model file a `learned:<path>` id names.
+    pub fn model_path(&self) -> Option<&str> {
+        self.id.strip_prefix(irl_core::envs::learned::PREFIX)
+    }
+
+    /// Builds the environment; errors name `<table>.<option>` or `<table>.id`.
+    pub fn make(&self, table: &str, model: Option<&Arc<DynamicsModel>>) -> Result<Box<dyn Env>, SpecError> {
+        irl_core::envs::make_with_model(&self.id, &self.options, model).map_err(|e| match e {
+            irl_core::EnvError::BadOption { option, message, .. } => SpecError::new(format!("{table}.{option}"), message),
+            other => SpecError::new(format!("{table}.id"), other.to_string()),
+        })
+    }
 }
 
 /// `[rollout]`: how each iteration's experience is gathered.
@@ -190,11 +235,17 @@ pub struct EvalConfig {
     /// mean return of the demonstrations; required for RL jobs that should
     /// report a normalized return.
     pub expert_return: Option<f64>,
+    /// Evaluate in this environment instead of the training one: the true
+    /// system a learned environment stands in for, where one exists to test
+    /// against (`[eval.env] id = "air-purifier"`). Its reward is the true
+    /// return; with `train.keep_best` it would also select on it.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub env: Option<EnvSpec>,
 }
 
 impl Default for EvalConfig {
     fn default() -> Self {
-        Self { episodes: 20, every: 1, final_episodes: 20, deterministic: true, random_episodes: 100, expert_return: None }
+        Self { episodes: 20, every: 1, final_episodes: 20, deterministic: true, random_episodes: 100, expert_return: None, env: None }
     }
 }
 
@@ -238,7 +289,11 @@ impl JobSpec {
             SpecError::new(field, e.into_inner().message().trim().to_string())
         })?;
         if spec.name.is_empty() {
-            spec.name = format!("{}-{}", spec.algo.name(), spec.env.id);
+            let on = match &spec.logs {
+                Some(logs) if spec.algo == AlgoKind::Dynamics => Path::new(&logs.path).file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default(),
+                _ => spec.env.id.rsplit(['/', ':']).next().unwrap_or_default().trim_end_matches(".safetensors").to_string(),
+            };
+            spec.name = format!("{}-{on}", spec.algo.name());
         }
         spec.validate()?;
         Ok(spec)
@@ -248,12 +303,30 @@ impl JobSpec {
         toml::to_string(self).expect("job specs serialize")
     }
 
+    /// Checks every field. A `learned:` environment can only be built with
+    /// its model: `check_model` does that once the model is at hand.
     pub fn validate(&self) -> Result<(), SpecError> {
-        let env = irl_core::envs::make(&self.env.id, &self.env.options).map_err(|e| match e {
-            irl_core::EnvError::BadOption { option, message, .. } => SpecError::new(format!("env.{option}"), message),
-            other => SpecError::new("env.id", other.to_string()),
-        })?;
-        drop(env);
+        if self.algo == AlgoKind::Dynamics {
+            return self.validate_dynamics();
+        }
+        if self.env.id.is_empty() {
+            return Err(SpecError::new("env.id", "missing: every job but a dynamics fit acts in an environment ([env] id = \"CartPole-v1\")"));
+        }
+        if self.logs.is_some() {
+            return Err(SpecError::new("logs", format!("only dynamics jobs read logs; '{}' learns from [demos]", self.algo.name())));
+        }
+        if !self.env.is_learned() {
+            self.env.make("env", None)?;
+        }
+        if let Some(eval_env) = &self.eval.env {
+            if eval_env.is_learned() {
+                return Err(SpecError::new("eval.env.id", "evaluate on a real environment, not a learned one"));
+            }
+            let eval = eval_env.make("eval.env", None)?;
+            if !self.env.is_learned() {
+                check_fits(self.env.make("env", None)?.as_ref(), eval.as_ref(), "eval.env")?;
+            }
+        }
         let r = &self.rollout;
         for (field, v) in [("num_envs", r.num_envs), ("steps_per_env", r.steps_per_env), ("envs_per_task", r.envs_per_task)] {
             if v == 0 {
@@ -311,6 +384,34 @@ impl JobSpec {
         Ok(())
     }
 
+    fn validate_dynamics(&self) -> Result<(), SpecError> {
+        if !self.env.is_unset() {
+            return Err(SpecError::new("env", "a dynamics job fits logs, not an environment: remove [env]"));
+        }
+        let logs = self.logs.as_ref().ok_or_else(|| SpecError::new("logs", "a dynamics job needs a [logs] table: path, states, actions (docs/LOGS.md)"))?;
+        logs.validate().map_err(|e| match e {
+            irl_core::logs::LogError::Schema { field, message } => SpecError::new(format!("logs.{field}"), message),
+            other => SpecError::new("logs", other.to_string()),
+        })?;
+        if self.demos.is_some() {
+            return Err(SpecError::new("demos", "a dynamics job fits [logs]; demonstrations go to the IRL job that uses the model"));
+        }
+        self.dynamics.validate().map_err(|(f, m)| SpecError::new(f, m))
+    }
+
+    /// Builds the training environment with the uploaded model (for
+    /// `learned:` ids), checking it against the evaluation environment.
+    pub fn check_model(&self, model: Option<&Arc<DynamicsModel>>) -> Result<Box<dyn Env>, SpecError> {
+        if self.env.is_learned() && model.is_none() {
+            return Err(SpecError::new("env.id", format!("'{}': the model file was not uploaded with the job", self.env.id)));
+        }
+        let env = self.env.make("env", model)?;
+        if let Some(eval_env) = &self.eval.env {
+            check_fits(env.as_ref(), eval_env.make("eval.env", None)?.as_ref(), "eval.env")?;
+        }
+        Ok(env)
+    }
+
     /// γ of the job's policy optimizer.
     pub fn discount(&self) -> f64 {
         match self.optimizer {
@@ -322,8 +423,8 @@ impl JobSpec {
     }
 
     /// Checks that demonstrations fit this job's environment.
-    pub fn check_demos(&self, demos: &Demos) -> Result<(), SpecError> {
-        let env = irl_core::envs::make(&self.env.id, &self.env.options).map_err(|e| SpecError::new("env.id", e.to_string()))?;
+    pub fn check_demos(&self, demos: &Demos, model: Option<&Arc<DynamicsModel>>) -> Result<(), SpecError> {
+        let env = self.check_model(model)?;
         let obs_dim = env.observation_space().flat_dim();
         if demos.obs_dim() != obs_dim {
             return Err(SpecError::new(
@@ -339,6 +440,20 @@ impl JobSpec {
         }
         Ok(())
     }
+}
+
+/// The policy trained in `train` must act in `eval`: the same observation
+/// size and the same kind and size of action.
+fn check_fits(train: &dyn Env, eval: &dyn Env, table: &str) -> Result<(), SpecError> {
+    let (a, b) = (train.observation_space(), eval.observation_space());
+    if a.flat_dim() != b.flat_dim() {
+        return Err(SpecError::new(table, format!("observes {} numbers where the training environment observes {}", b.flat_dim(), a.flat_dim())));
+    }
+    let (a, b) = (train.action_space(), eval.action_space());
+    if a.is_discrete() != b.is_discrete() || a.encoded_dim() != b.encoded_dim() {
+        return Err(SpecError::new(table, format!("acts in {} where the training environment acts in {}", b.describe(), a.describe())));
+    }
+    Ok(())
 }
 
 #[cfg(test)]

@@ -12,6 +12,7 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use irl_core::demos::Demos;
+use irl_core::dynamics::DynamicsModel;
 use irl_core::nets::{self, PolicyArch, PolicyNet, ValueNet};
 use irl_core::trajectory::mean_episode_metrics;
 use irl_core::Segment;
@@ -24,7 +25,7 @@ use tracing::info;
 use crate::algo::bc;
 use crate::algo::{build_optimizer, build_reward_learner, Batch};
 use crate::hub::{Hub, RunError, TaskShape};
-use crate::spec::{AlgoKind, JobSpec};
+use crate::spec::{AlgoKind, EnvSpec, JobSpec};
 
 #[derive(Debug, thiserror::Error)]
 pub enum TrainError {
@@ -51,7 +52,10 @@ fn fail(context: &str, e: impl std::fmt::Display) -> TrainError {
 pub struct JobContext {
     pub id: String,
     pub spec: JobSpec,
+    /// Demonstrations; for a dynamics job, the logged episodes.
     pub demos: Option<Demos>,
+    /// A learned environment's model, parsed and as workers receive it.
+    pub env_model: Option<(Arc<DynamicsModel>, Arc<pb::EnvModel>)>,
     pub dir: PathBuf,
     pub hub: Arc<Hub>,
     pub runtime: tokio::runtime::Handle,
@@ -148,17 +152,31 @@ struct Trainer<'a> {
     eval_episode_metrics: BTreeMap<String, f64>,
 }
 
-pub fn run(ctx: &JobContext) -> Result<Summary, TrainError> {
+pub fn run(ctx: &JobContext) -> Result<(), TrainError> {
     let spec = &ctx.spec;
     if spec.algo == AlgoKind::Maxent {
-        return run_maxent(ctx);
+        return run_maxent(ctx).map(|_| ());
     }
+    if spec.algo == AlgoKind::Dynamics {
+        return run_dynamics(ctx);
+    }
+    run_policy_job(ctx).map(|_| ())
+}
+
+fn run_policy_job(ctx: &JobContext) -> Result<Summary, TrainError> {
+    let spec = &ctx.spec;
     let device = Device::Cpu;
-    let env = irl_core::envs::make(&spec.env.id, &spec.env.options).map_err(|e| TrainError::Failed(e.to_string()))?;
+    let model = ctx.env_model.as_ref().map(|(model, _)| model);
+    let env = spec.check_model(model).map_err(|e| TrainError::Failed(e.to_string()))?;
     let obs_dim = env.observation_space().flat_dim();
     let action_space = env.action_space().clone();
-    let episode_metric_names: Vec<&'static str> = env.episode_metrics().into_iter().map(|(name, _)| name).collect();
-    drop(env);
+    // The metrics evaluations report: the evaluation environment's.
+    let eval_env = match &spec.eval.env {
+        Some(eval_env) => eval_env.make("eval.env", None).map_err(|e| TrainError::Failed(e.to_string()))?,
+        None => env,
+    };
+    let episode_metric_names: Vec<&'static str> = eval_env.episode_metrics().into_iter().map(|(name, _)| name).collect();
+    drop(eval_env);
     let arch = PolicyArch {
         obs_dim,
         action_space: action_space.clone(),
@@ -191,7 +209,7 @@ pub fn run(ctx: &JobContext) -> Result<Summary, TrainError> {
     let mut t = Trainer {
         ctx,
         spec,
-        shape: Arc::new(TaskShape { obs_dim, action_space: action_space.clone() }),
+        shape: Arc::new(TaskShape { obs_dim, action_space: action_space.clone(), env_model: ctx.env_model.as_ref().map(|(_, wire)| wire.clone()) }),
         arch,
         policy_vs,
         policy,
@@ -244,8 +262,8 @@ pub fn run(ctx: &JobContext) -> Result<Summary, TrainError> {
             .map(|j| {
                 let seed = mix_seed(&[spec.seed, 5, iteration, j as u64]);
                 match spec.rollout.episodes_per_env {
-                    Some(episodes) => t.task(seed, spec.rollout.envs_per_task, 0, episodes, false, false),
-                    None => t.task(seed, spec.rollout.envs_per_task, spec.rollout.steps_per_env, 0, false, false),
+                    Some(episodes) => t.task(&spec.env, seed, spec.rollout.envs_per_task, 0, episodes, false, false),
+                    None => t.task(&spec.env, seed, spec.rollout.envs_per_task, spec.rollout.steps_per_env, 0, false, false),
                 }
             })
             .collect();
@@ -265,6 +283,13 @@ pub fn run(ctx: &JobContext) -> Result<Summary, TrainError> {
                 (rewards, mean)
             }
             _ => (batch.env_rewards.clone(), 0.0),
+        };
+        // A learned environment's own reward is its disagreement penalty:
+        // IRL's policy optimizes it besides the learned reward.
+        let rewards = if reward_learner.is_some() && spec.env.is_learned() {
+            rewards.iter().zip(&batch.env_rewards).map(|(r, penalty)| r + penalty).collect()
+        } else {
+            rewards
         };
         optimizer.set_progress((iteration - 1) as f64 / spec.train.max_iterations as f64);
         let stats = optimizer.update(&t.policy, &value, &batch, &rewards).map_err(TrainError::Failed)?;
@@ -373,6 +398,50 @@ pub fn run(ctx: &JobContext) -> Result<Summary, TrainError> {
     irl_core::write_atomically(&ctx.dir.join("summary.json"), json.as_bytes()).map_err(|e| fail("summary.json", e))?;
     info!(job_id = %ctx.id, final_return = mean, normalized = ?summary.final_normalized_return, "training done");
     Ok(summary)
+}
+
+/// Fits a dynamics ensemble on the uploaded logs; artifacts:
+/// dynamics.safetensors (the model `learned:` environments step),
+/// summary.json (held-out errors), metrics.csv (losses per epoch),
+/// dynamics_rollouts.csv (logged and predicted states of held-out episodes).
+fn run_dynamics(ctx: &JobContext) -> Result<(), TrainError> {
+    let spec = &ctx.spec;
+    let logs = ctx.demos.as_ref().ok_or_else(|| TrainError::Failed("a dynamics job needs its logs".into()))?;
+    let schema = spec.logs.as_ref().ok_or_else(|| TrainError::Failed("a dynamics job needs a [logs] table".into()))?;
+    // Columns holding arrays are several state numbers: name them by index.
+    let names: Vec<String> = if schema.states.len() == logs.obs_dim() {
+        schema.states.clone()
+    } else {
+        (0..logs.obs_dim()).map(|k| format!("s{k}")).collect()
+    };
+    let started = Instant::now();
+    let mut progress = pb::Progress { max_iterations: spec.dynamics.epochs as u64, ..Default::default() };
+    let fit = crate::algo::dynamics::fit(
+        &spec.dynamics,
+        logs,
+        names,
+        spec.seed,
+        |epoch, train, validation| {
+            progress.iteration = epoch as u64;
+            progress.reward_loss = train;
+            progress.value_loss = validation;
+            progress.wall_seconds = started.elapsed().as_secs_f64();
+            progress.train_seconds = progress.wall_seconds;
+            (ctx.report)(&progress);
+        },
+        || ctx.cancel.is_cancelled(),
+    )
+    .map_err(TrainError::Failed)?;
+    let Some(mut fit) = fit else { return Err(TrainError::Cancelled) };
+    fit.summary.job_id = ctx.id.clone();
+    let bytes = fit.model.to_bytes().map_err(|e| fail("dynamics.safetensors", e))?;
+    irl_core::write_atomically(&ctx.dir.join("dynamics.safetensors"), &bytes).map_err(|e| fail("dynamics.safetensors", e))?;
+    crate::algo::dynamics::write_losses(&ctx.dir.join("metrics.csv"), &fit.losses).map_err(|e| fail("metrics.csv", e))?;
+    irl_core::write_atomically(&ctx.dir.join("dynamics_rollouts.csv"), fit.rollouts_csv.as_bytes()).map_err(|e| fail("dynamics_rollouts.csv", e))?;
+    let json = serde_json::to_string_pretty(&fit.summary).expect("summary serializes");
+    irl_core::write_atomically(&ctx.dir.join("summary.json"), json.as_bytes()).map_err(|e| fail("summary.json", e))?;
+    info!(job_id = %ctx.id, epochs = fit.summary.epochs, one_step = ?fit.summary.one_step_rmse, rollout = ?fit.summary.rollout_rmse, "dynamics fitted");
+    Ok(())
 }
 
 /// EPIC distance of the learned reward to the environment's true reward on
@@ -505,13 +574,14 @@ impl Trainer<'_> {
         Ok(weights)
     }
 
-    fn task(&self, seed: u64, num_envs: u32, steps_per_env: u32, episodes_per_env: u32, deterministic: bool, random_policy: bool) -> pb::RolloutTask {
+    #[allow(clippy::too_many_arguments)]
+    fn task(&self, env: &EnvSpec, seed: u64, num_envs: u32, steps_per_env: u32, episodes_per_env: u32, deterministic: bool, random_policy: bool) -> pb::RolloutTask {
         pb::RolloutTask {
             task_id: 0,
             job_id: self.ctx.id.clone(),
             policy_version: self.version,
-            env_id: self.spec.env.id.clone(),
-            env_options_json: serde_json::Value::Object(self.spec.env.options.clone()).to_string(),
+            env_id: env.id.clone(),
+            env_options_json: serde_json::Value::Object(env.options.clone()).to_string(),
             seed,
             num_envs,
             steps_per_env,
@@ -536,7 +606,8 @@ impl Trainer<'_> {
         let mut first = 0u32;
         while first < episodes {
             let n = per_task.min(episodes - first);
-            tasks.push(self.task(seed.wrapping_add(first as u64), n, 0, 1, self.spec.eval.deterministic, random_policy));
+            let env = self.spec.eval.env.as_ref().unwrap_or(&self.spec.env);
+            tasks.push(self.task(env, seed.wrapping_add(first as u64), n, 0, 1, self.spec.eval.deterministic, random_policy));
             first += n;
         }
         let results = self.ctx.runtime.block_on(self.ctx.hub.run_tasks(tasks, weights, self.shape.clone(), &self.ctx.cancel))?;

@@ -7,6 +7,7 @@ use std::collections::HashMap;
 use std::sync::{mpsc as std_mpsc, Arc, Mutex};
 use std::time::Duration;
 
+use irl_core::dynamics::DynamicsModel;
 use irl_core::env::Env;
 use irl_core::nets::{PolicyArch, TorchPolicy};
 use irl_core::rollout::{self, ActionSource, Budget, RandomPolicy};
@@ -69,7 +70,9 @@ enum SessionError {
     Refused(String),
 }
 
-type Work = (pb::RolloutTask, Arc<pb::PolicyWeights>);
+/// A task, the policy it runs, and the dynamics model of its environment
+/// if that is a learned one.
+type Work = (pb::RolloutTask, Arc<pb::PolicyWeights>, Option<Arc<DynamicsModel>>);
 
 async fn session(config: &WorkerConfig) -> Result<(), SessionError> {
     let endpoint = tonic::transport::Endpoint::from_shared(config.server.clone())
@@ -107,6 +110,8 @@ async fn session(config: &WorkerConfig) -> Result<(), SessionError> {
         .collect();
 
     let mut weights: HashMap<String, Arc<pb::PolicyWeights>> = HashMap::new();
+    // A bad model fails the job's tasks with the reason, not the session.
+    let mut models: HashMap<String, Result<Arc<DynamicsModel>, String>> = HashMap::new();
     let result = loop {
         match inbound.message().await {
             Ok(Some(pb::ServerMessage { msg: Some(msg) })) => match msg {
@@ -114,8 +119,27 @@ async fn session(config: &WorkerConfig) -> Result<(), SessionError> {
                 pb::server_message::Msg::Weights(w) => {
                     weights.insert(w.job_id.clone(), Arc::new(w));
                 }
+                pb::server_message::Msg::EnvModel(m) => {
+                    let model = DynamicsModel::from_bytes(&m.safetensors).map(Arc::new).map_err(|e| e.to_string());
+                    models.insert(m.job_id, model);
+                }
                 pb::server_message::Msg::Task(task) => match weights.get(&task.job_id).filter(|w| w.version == task.policy_version) {
-                    Some(w) => work_tx.send((task, w.clone())).expect("slot threads alive"),
+                    Some(w) => {
+                        let model = if task.env_id.starts_with(irl_core::envs::learned::PREFIX) {
+                            match models.get(&task.job_id) {
+                                Some(Ok(model)) => Some(model.clone()),
+                                Some(Err(e)) => {
+                                    let failed = pb::TaskFailed { task_id: task.task_id, reason: e.clone() };
+                                    let _ = out.send(pb::WorkerMessage { msg: Some(pb::worker_message::Msg::Failed(failed)) }).await;
+                                    continue;
+                                }
+                                None => None,
+                            }
+                        } else {
+                            None
+                        };
+                        work_tx.send((task, w.clone(), model)).expect("slot threads alive")
+                    }
                     None => {
                         let reason = format!("no weights for job {} version {}", task.job_id, task.policy_version);
                         let failed = pb::TaskFailed { task_id: task.task_id, reason };
@@ -139,12 +163,12 @@ async fn session(config: &WorkerConfig) -> Result<(), SessionError> {
 /// One slot: takes tasks one at a time and runs them to the end.
 fn slot_loop(work: Arc<Mutex<std_mpsc::Receiver<Work>>>, out: mpsc::Sender<pb::WorkerMessage>) {
     let mut policy_cache: Option<(String, u64, TorchPolicy)> = None;
-    let mut env_cache: HashMap<(String, String), Vec<Box<dyn Env>>> = HashMap::new();
+    let mut env_cache: HashMap<EnvKey, Vec<Box<dyn Env>>> = HashMap::new();
     loop {
         let next = work.lock().unwrap_or_else(|p| p.into_inner()).recv();
-        let Ok((task, weights)) = next else { return };
+        let Ok((task, weights, model)) = next else { return };
         let task_id = task.task_id;
-        let msg = match run_task(&task, &weights, &mut policy_cache, &mut env_cache, &out) {
+        let msg = match run_task(&task, &weights, model.as_ref(), &mut policy_cache, &mut env_cache, &out) {
             Ok(done) => pb::worker_message::Msg::Done(done),
             Err(reason) => {
                 warn!(task_id, %reason, "task failed");
@@ -157,18 +181,24 @@ fn slot_loop(work: Arc<Mutex<std_mpsc::Receiver<Work>>>, out: mpsc::Sender<pb::W
     }
 }
 
+/// Environments are kept between tasks by (id, options), and by job for
+/// learned ones (two jobs may name different models alike).
+type EnvKey = (String, String, Option<String>);
+
 fn run_task(
     task: &pb::RolloutTask,
     weights: &pb::PolicyWeights,
+    model: Option<&Arc<DynamicsModel>>,
     policy_cache: &mut Option<(String, u64, TorchPolicy)>,
-    env_cache: &mut HashMap<(String, String), Vec<Box<dyn Env>>>,
+    env_cache: &mut HashMap<EnvKey, Vec<Box<dyn Env>>>,
     out: &mpsc::Sender<pb::WorkerMessage>,
 ) -> Result<pb::TaskDone, String> {
     let options: serde_json::Map<String, serde_json::Value> =
         serde_json::from_str(&task.env_options_json).map_err(|e| format!("env_options_json: {e}"))?;
-    let envs = env_cache.entry((task.env_id.clone(), task.env_options_json.clone())).or_default();
+    let key = (task.env_id.clone(), task.env_options_json.clone(), model.map(|_| task.job_id.clone()));
+    let envs = env_cache.entry(key).or_default();
     while envs.len() < task.num_envs as usize {
-        envs.push(irl_core::envs::make(&task.env_id, &options).map_err(|e| e.to_string())?);
+        envs.push(irl_core::envs::make_with_model(&task.env_id, &options, model).map_err(|e| e.to_string())?);
     }
     let envs = &mut envs[..task.num_envs as usize];
     let action_space: Space = envs[0].action_space().clone();

@@ -18,7 +18,7 @@ const HALF_POLE_LENGTH: f64 = 0.5;
 const POLE_MASS_LENGTH: f64 = MASS_POLE * HALF_POLE_LENGTH;
 const FORCE_MAG: f64 = 10.0;
 /// Seconds between state updates.
-const TAU: f64 = 0.02;
+pub const TAU: f64 = 0.02;
 /// 12 degrees.
 const THETA_THRESHOLD_RADIANS: f64 = 12.0 * 2.0 * std::f64::consts::PI / 360.0;
 const X_THRESHOLD: f64 = 2.4;

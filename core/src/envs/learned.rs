@@ -53,6 +53,10 @@ pub struct LearnedEnv {
     high: Vec<f32>,
     rng: NpRandom,
     state: Vec<f32>,
+    /// The model's `history` previous state changes, most recent first.
+    history: Vec<f32>,
+    previous: Vec<f32>,
+    clipped_action: Vec<f32>,
     horizon: u32,
     steps: u32,
     disagreement_sum: f64,
@@ -70,6 +74,9 @@ impl LearnedEnv {
             id: id.to_string(),
             action_space: model.action_space.clone(),
             state: vec![0.0; model.state_dim()],
+            history: vec![0.0; model.state_dim() * model.history],
+            previous: vec![0.0; model.state_dim()],
+            clipped_action: Vec::new(),
             model,
             options,
             low,
@@ -109,6 +116,7 @@ impl Env for LearnedEnv {
         let sd = self.model.state_dim();
         self.state.copy_from_slice(&self.model.start_states[k * sd..(k + 1) * sd]);
         self.horizon = self.model.horizons[k];
+        self.history.iter_mut().for_each(|h| *h = 0.0);
         self.steps = 0;
         self.disagreement_sum = 0.0;
         obs.copy_from_slice(&self.state);
@@ -119,18 +127,19 @@ impl Env for LearnedEnv {
             return Err(EnvError::NeedsReset { env: self.id.clone() });
         }
         self.action_space.check_action(action).map_err(|message| EnvError::InvalidAction { env: self.id.clone(), message })?;
-        let clipped: Vec<f32>;
-        let action = match &self.action_space {
+        let action: &[f32] = match &self.action_space {
             Space::Box { low, high } => {
-                clipped = action.iter().zip(low.iter().zip(high)).map(|(a, (l, h))| a.clamp(*l, *h)).collect();
-                &clipped[..]
+                self.clipped_action.clear();
+                self.clipped_action.extend(action.iter().zip(low.iter().zip(high)).map(|(a, (l, h))| a.clamp(*l, *h)));
+                &self.clipped_action
             }
             Space::Discrete { .. } => action,
         };
         let model = &self.model;
         let sd = model.state_dim();
         let members = model.num_members();
-        model.predict(&self.state, action, &mut self.scratch, &mut self.predictions);
+        model.predict(&self.state, &self.history, action, &mut self.scratch, &mut self.predictions);
+        self.previous.copy_from_slice(&self.state);
 
         let mut disagreement = 0f64;
         for k in 0..sd {
@@ -151,6 +160,12 @@ impl Env for LearnedEnv {
                 self.state[k] += (model.residual_std[k] as f64 * self.rng.box_muller_normal()) as f32;
             }
             self.state[k] = self.state[k].clamp(self.low[k], self.high[k]);
+        }
+        if !self.history.is_empty() {
+            self.history.rotate_right(sd);
+            for k in 0..sd {
+                self.history[k] = self.state[k] - self.previous[k];
+            }
         }
         self.steps += 1;
         self.disagreement_sum += disagreement;
@@ -179,6 +194,7 @@ mod tests {
             observation_space: Space::Box { low: vec![0.0], high: vec![10.0] },
             action_space: Space::uniform_box(1, -1.0, 1.0),
             activation: Activation::Relu,
+            history: 0,
             input_mean: vec![0.0, 0.0],
             input_std: vec![1.0, 1.0],
             delta_mean: vec![0.0],

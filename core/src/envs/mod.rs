@@ -181,6 +181,46 @@ fn make_learned(id: &str, options: &Map<String, Value>, model: Option<&std::sync
     Ok(Box::new(TimeLimit::new(env, steps)))
 }
 
+/// Names of an environment's observation numbers, as logs name their
+/// columns (s0, s1, ... where the environment has no names for them).
+pub fn observation_names(env: &dyn Env) -> Vec<String> {
+    let named: &[&str] = match env.id() {
+        "CartPole-v1" => &["cart_position", "cart_velocity", "pole_angle", "pole_angular_velocity"],
+        "Pendulum-v1" => &["cos_theta", "sin_theta", "theta_dot"],
+        air_purifier::ID => &["voc_ppb", "fan_speed", "minutes"],
+        uav_landing::ID => &uav_landing::OBSERVATION_NAMES,
+        _ => &[],
+    };
+    names_or_indexed(named, env.observation_space().flat_dim(), "s")
+}
+
+/// Names of an environment's action numbers (a0, a1, ... by default).
+pub fn action_names(env: &dyn Env) -> Vec<String> {
+    let named: &[&str] = match env.id() {
+        "Pendulum-v1" => &["torque"],
+        air_purifier::ID => &["fan_command"],
+        uav_landing::ID => &uav_landing::ACTION_NAMES,
+        _ => &[],
+    };
+    names_or_indexed(named, env.action_space().flat_dim(), "a")
+}
+
+fn names_or_indexed(named: &[&str], dim: usize, prefix: &str) -> Vec<String> {
+    if named.len() == dim { named.iter().map(|s| s.to_string()).collect() } else { (0..dim).map(|k| format!("{prefix}{k}")).collect() }
+}
+
+/// Simulated seconds per step (1 where the environment has no clock).
+pub fn step_seconds(id: &str) -> f64 {
+    match id {
+        "CartPole-v1" => cartpole::TAU,
+        "Pendulum-v1" => pendulum::DT,
+        air_purifier::ID => air_purifier::STEP_SECONDS,
+        uav_landing::ID => uav_landing::ACTION_SECONDS,
+        id if id.starts_with("LunarLander") => 1.0 / 50.0,
+        _ => 1.0,
+    }
+}
+
 /// GridWorld-v0's layout from its options (MaxEnt IRL needs it besides the env).
 pub fn gridworld_grid(options: &Map<String, Value>) -> Result<gridworld::Grid, EnvError> {
     let mut opts = Options { env: "GridWorld-v0", map: options };

@@ -13,7 +13,7 @@ use crate::space::Space;
 
 const MAX_SPEED: f64 = 8.0;
 const MAX_TORQUE: f32 = 2.0;
-const DT: f64 = 0.05;
+pub const DT: f64 = 0.05;
 const MASS: f64 = 1.0;
 const LENGTH: f64 = 1.0;
 /// Reset draws θ from [-π, π] and θ̇ from [-1, 1].

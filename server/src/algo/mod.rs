@@ -25,6 +25,7 @@ pub mod a2c;
 pub mod airl;
 pub mod bc;
 pub mod check;
+pub mod dynamics;
 pub mod gail;
 pub mod gcl;
 pub mod maxent;
@@ -75,7 +76,7 @@ pub fn build_reward_learner(
         AlgoKind::Gail => Some(Box::new(gail::Gail::new(spec.gail.clone(), vs, obs_dim, action_space, seed)?)),
         AlgoKind::Airl => Some(Box::new(airl::Airl::new(spec.airl.clone(), vs, obs_dim, action_space, seed)?)),
         AlgoKind::Gcl => Some(Box::new(gcl::Gcl::new(spec.gcl.clone(), vs, obs_dim, action_space, seed)?)),
-        AlgoKind::Ppo | AlgoKind::Bc | AlgoKind::Maxent => None,
+        AlgoKind::Ppo | AlgoKind::Bc | AlgoKind::Maxent | AlgoKind::Dynamics => None,
     })
 }
 
