@@ -1,7 +1,8 @@
 //! `irl logs record`: logs of the kind a product fleet writes, made from an
 //! environment and a controller (today's rule controller, a trained policy,
 //! or random actions, optionally with a fraction of random actions mixed
-//! in), in CSV, JSON Lines or Parquet; and `irl logs info`.
+//! in), in CSV, JSON Lines or Parquet; `irl logs info`; and `irl eval`,
+//! the same episodes scored without a log.
 
 use std::path::Path;
 
@@ -22,6 +23,18 @@ pub enum Controller<'a> {
     Policy { path: &'a Path, deterministic: bool },
 }
 
+impl<'a> Controller<'a> {
+    /// `rule`, `random`, or the path of a policy file.
+    pub fn parse(text: &str, path: &'a Path, deterministic: bool) -> anyhow::Result<Self> {
+        match text {
+            "rule" => Ok(Controller::Rule),
+            "random" => Ok(Controller::Random),
+            _ if path.is_file() => Ok(Controller::Policy { path, deterministic }),
+            other => bail!("--controller: '{other}' is not rule, random, or a policy file"),
+        }
+    }
+}
+
 pub struct RecordLogs<'a> {
     pub env_id: &'a str,
     pub env_options: &'a Map<String, Value>,
@@ -35,13 +48,39 @@ pub struct RecordLogs<'a> {
 /// Runs the episodes (episode k reset with seed + k) and writes the log;
 /// returns its summary as JSON.
 pub fn record(opts: &RecordLogs, out: &Path) -> anyhow::Result<Value> {
+    irl_core::logs::LogFormat::of(&out.display().to_string()).map_err(|e| anyhow!("--out: {e}"))?;
+    let (episodes, env) = run_episodes(opts)?;
+    let state_names = irl_core::envs::observation_names(env.as_ref());
+    let action_names = irl_core::envs::action_names(env.as_ref());
+    irl_core::logs::write(out, &state_names, &action_names, irl_core::envs::step_seconds(opts.env_id), &episodes)?;
+    let mut report = evaluation(opts, &episodes);
+    report["out"] = json!(out.display().to_string());
+    report["rows"] = json!(episodes.iter().map(|e| e.len() + 1).sum::<usize>());
+    report["states"] = json!(state_names);
+    report["actions"] = json!(action_names);
+    Ok(report)
+}
+
+/// The mean and spread of the episodes' true returns and metrics.
+pub fn evaluation(opts: &RecordLogs, episodes: &[Segment]) -> Value {
+    let returns: Vec<f64> = episodes.iter().map(Segment::env_return).collect();
+    let (mean, std) = irl_server::trainer::mean_std(&returns);
+    json!({
+        "env": opts.env_id, "episodes": episodes.len(), "seed": opts.seed, "epsilon": opts.epsilon,
+        "mean_return": mean, "std_return": std,
+        "episode_metrics": irl_core::trajectory::mean_episode_metrics(episodes),
+    })
+}
+
+/// The controller's episodes, episode k reset with seed + k, and the
+/// environment they ran in.
+pub fn run_episodes(opts: &RecordLogs) -> anyhow::Result<(Vec<Segment>, Box<dyn Env>)> {
     if opts.episodes == 0 {
         bail!("--episodes: must be at least 1");
     }
     if !(0.0..=1.0).contains(&opts.epsilon) {
         bail!("--epsilon: must be in [0, 1], got {}", opts.epsilon);
     }
-    irl_core::logs::LogFormat::of(&out.display().to_string()).map_err(|e| anyhow!("--out: {e}"))?;
     let mut env = irl_core::envs::make(opts.env_id, opts.env_options)?;
     let action_space = env.action_space().clone();
     let act_dim = action_space.flat_dim();
@@ -89,18 +128,7 @@ pub fn record(opts: &RecordLogs, out: &Path) -> anyhow::Result<Value> {
         bar.inc(1);
     }
     bar.finish_and_clear();
-    let state_names = irl_core::envs::observation_names(env.as_ref());
-    let action_names = irl_core::envs::action_names(env.as_ref());
-    irl_core::logs::write(out, &state_names, &action_names, irl_core::envs::step_seconds(opts.env_id), &episodes)?;
-    let returns: Vec<f64> = episodes.iter().map(Segment::env_return).collect();
-    let (mean, std) = irl_server::trainer::mean_std(&returns);
-    Ok(json!({
-        "out": out.display().to_string(), "env": opts.env_id, "episodes": episodes.len(),
-        "rows": episodes.iter().map(|e| e.len() + 1).sum::<usize>(),
-        "states": state_names, "actions": action_names,
-        "mean_return": mean, "std_return": std,
-        "episode_metrics": irl_core::trajectory::mean_episode_metrics(&episodes),
-    }))
+    Ok((episodes, env))
 }
 
 /// Reads a log by a schema and summarizes it (or names its first bad cell).

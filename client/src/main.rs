@@ -111,6 +111,28 @@ enum Command {
     /// Environments.
     #[command(subcommand)]
     Env(EnvCommand),
+    /// Score a controller on an environment's true reward: mean and spread
+    /// of the return and of the episode metrics over seeded episodes
+    /// (episode k reset with seed + k), as JSON. The same seeds give every
+    /// controller the same episodes.
+    Eval {
+        #[arg(long)]
+        env: String,
+        /// Environment option, KEY=VALUE; repeatable.
+        #[arg(long = "option", value_name = "KEY=VALUE")]
+        options: Vec<String>,
+        /// A policy.safetensors exported from a job, `rule` (air-purifier's
+        /// rule-based controller) or `random`.
+        #[arg(long)]
+        controller: String,
+        /// With a policy: sample from it instead of taking its most likely action.
+        #[arg(long)]
+        sample: bool,
+        #[arg(long, default_value_t = 200)]
+        episodes: usize,
+        #[arg(long, default_value_t = 1000)]
+        seed: u64,
+    },
     /// Logged product data: record logs from an environment and a
     /// controller; check a log against a schema.
     #[command(subcommand)]
@@ -550,15 +572,19 @@ async fn dispatch(command: Command) -> anyhow::Result<()> {
             println!("{}", out.display());
             Ok(())
         }
+        Command::Eval { env, options, controller, sample, episodes, seed } => {
+            let options = parse_options(&options)?;
+            let policy_path = PathBuf::from(&controller);
+            let controller = logs::Controller::parse(&controller, &policy_path, !sample)?;
+            let opts = logs::RecordLogs { env_id: &env, env_options: &options, controller, epsilon: 0.0, episodes, seed };
+            let (episodes, _) = logs::run_episodes(&opts)?;
+            println!("{}", logs::evaluation(&opts, &episodes));
+            Ok(())
+        }
         Command::Logs(LogsCommand::Record { env, options, controller, deterministic, epsilon, episodes, seed, out }) => {
             let options = parse_options(&options)?;
             let policy_path = PathBuf::from(&controller);
-            let controller = match controller.as_str() {
-                "rule" => logs::Controller::Rule,
-                "random" => logs::Controller::Random,
-                _ if policy_path.is_file() => logs::Controller::Policy { path: &policy_path, deterministic },
-                other => bail!("--controller: '{other}' is not rule, random, or a policy file"),
-            };
+            let controller = logs::Controller::parse(&controller, &policy_path, deterministic)?;
             let opts = logs::RecordLogs { env_id: &env, env_options: &options, controller, epsilon, episodes, seed };
             let report = logs::record(&opts, &out)?;
             println!("{report}");

@@ -247,7 +247,17 @@ pub fn reward(dir: &Path, x: Option<&str>, y: Option<&str>, fix: &[String], out:
         return gridworld_reward(dir, &spec, out);
     }
     let (Some(x), Some(y)) = (x, y) else { bail!("--x and --y: which two input dimensions to draw (e.g. --x s0 --y s1)") };
-    let env = irl_core::envs::make(&spec.env.id, &spec.env.options)?;
+    // The true reward is drawn beside where the (evaluation) environment has one.
+    let env_spec = spec.eval.env.as_ref().unwrap_or(&spec.env);
+    let model = match env_spec.is_learned() {
+        true => {
+            let path = dir.join("env_model.safetensors");
+            let bytes = std::fs::read(&path).with_context(|| format!("cannot read {}", path.display()))?;
+            Some(std::sync::Arc::new(irl_core::dynamics::DynamicsModel::from_bytes(&bytes)?))
+        }
+        false => None,
+    };
+    let env = env_spec.make("env", model.as_ref())?;
     let (obs_space, action_space) = (env.observation_space().clone(), env.action_space().clone());
     let (obs_dim, act_dim) = (obs_space.flat_dim(), action_space.flat_dim());
     let device = tch::Device::Cpu;

@@ -126,24 +126,25 @@ pub struct Logs {
 
 impl Logs {
     /// The episodes as a demo file of this schema's spaces: what the client
-    /// uploads for a dynamics job. The observation bounds are the logged
-    /// minimum and maximum of each state number.
+    /// uploads for a dynamics job. The observation bounds, and a continuous
+    /// action's, are the logged minimum and maximum of each number (a model
+    /// knows nothing beyond them).
     pub fn to_demos(&self) -> Demos {
-        let mut low = vec![f32::INFINITY; self.state_dim];
-        let mut high = vec![f32::NEG_INFINITY; self.state_dim];
-        for episode in &self.episodes {
-            for row in episode.observations.chunks(self.state_dim).chain(std::iter::once(episode.final_observation.as_slice())) {
-                for (k, &x) in row.iter().enumerate() {
-                    low[k] = low[k].min(x);
-                    high[k] = high[k].max(x);
-                }
+        let states = self.episodes.iter().flat_map(|e| e.observations.chunks(self.state_dim).chain(std::iter::once(e.final_observation.as_slice())));
+        let (low, high) = logged_range(states, self.state_dim);
+        let action_space = match &self.action_space {
+            Space::Box { low, .. } => {
+                let dim = low.len();
+                let (low, high) = logged_range(self.episodes.iter().flat_map(|e| e.actions.chunks(dim)), dim);
+                Space::Box { low, high }
             }
-        }
+            discrete => discrete.clone(),
+        };
         let name = Path::new(&self.schema.path).file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
         Demos {
             env_id: format!("logs:{name}"),
             observation_space: Space::Box { low, high },
-            action_space: self.action_space.clone(),
+            action_space,
             episodes: self.episodes.clone(),
         }
     }
@@ -151,6 +152,19 @@ impl Logs {
     pub fn num_transitions(&self) -> usize {
         self.episodes.iter().map(Segment::len).sum()
     }
+}
+
+/// Per-number minimum and maximum of `rows`.
+fn logged_range<'a>(rows: impl Iterator<Item = &'a [f32]>, dim: usize) -> (Vec<f32>, Vec<f32>) {
+    let mut low = vec![f32::INFINITY; dim];
+    let mut high = vec![f32::NEG_INFINITY; dim];
+    for row in rows {
+        for (k, &x) in row.iter().enumerate() {
+            low[k] = low[k].min(x);
+            high[k] = high[k].max(x);
+        }
+    }
+    (low, high)
 }
 
 impl LogSchema {
@@ -557,6 +571,10 @@ mod tests {
         let logs = s.read(&path).unwrap();
         assert_eq!(logs.state_dim, 2);
         assert_eq!(logs.episodes[0].final_observation, vec![3.0, 4.0]);
+        // Continuous actions are bounded by their logged range, so the demo
+        // file (JSON metadata, no infinities) holds them.
+        let demos = crate::demos::Demos::from_bytes(&logs.to_demos().to_bytes().unwrap()).unwrap();
+        assert_eq!(demos.action_space, Space::Box { low: vec![0.25], high: vec![0.5] });
         // A row whose action has another width is refused with row and column.
         let bad = temp("bad-width.jsonl", "{\"episode\": 1, \"s\": [1, 2], \"a\": [0.5]}\n{\"episode\": 1, \"s\": [3, 4], \"a\": [0.25, 1]}\n");
         let e = s.read(&bad).unwrap_err().to_string();

@@ -458,7 +458,13 @@ fn epic_against_truth(
 ) -> Result<Option<f64>, TrainError> {
     use crate::epic::{canonicalize, epic_from_canonical, Coverage, Rows};
     use rand::{Rng, SeedableRng};
-    let env = irl_core::envs::make(&spec.env.id, &spec.env.options).map_err(|e| TrainError::Failed(e.to_string()))?;
+    // The true reward is the evaluation environment's (the held-out
+    // transitions were sampled there); a learned environment has none.
+    let truth = spec.eval.env.as_ref().unwrap_or(&spec.env);
+    if truth.is_learned() {
+        return Ok(None);
+    }
+    let env = truth.make("eval.env", None).map_err(|e| TrainError::Failed(e.to_string()))?;
     let act_dim = action_space.flat_dim();
     let probe = (vec![0f32; obs_dim], vec![0f32; act_dim]);
     if env.reward_function(&probe.0, &probe.1).is_none() || all.is_empty() {

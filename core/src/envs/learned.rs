@@ -6,7 +6,9 @@
 //! episodes cover what the logs covered. Each step moves by one ensemble
 //! member drawn at random (`member = "random"`, as MBPO does, which keeps
 //! the members' spread as stochasticity) or by their mean; the next state is
-//! clamped to the logged range widened by 10% on each side. The environment
+//! clamped to the logged range (beyond it the model knows nothing, and
+//! extrapolating MLPs run away: Pendulum's angular velocity past its limit
+//! of 8). The environment
 //! has no reward of its own: its reward is minus `disagreement_penalty`
 //! times the members' disagreement (the largest, over state numbers, of the
 //! members' standard deviation in units of that number's logged step
@@ -40,7 +42,9 @@ pub struct LearnedOptions {
 
 impl Default for LearnedOptions {
     fn default() -> Self {
-        Self { disagreement_penalty: 0.0, member: MemberChoice::Random, residual_noise: false }
+        // On Pendulum through a model of 50 logged episodes, GAIL reached
+        // 1.01 of the expert with 1.0 and 0.53 with none (docs/RESULTS.md).
+        Self { disagreement_penalty: 1.0, member: MemberChoice::Random, residual_noise: false }
     }
 }
 
@@ -67,7 +71,7 @@ pub struct LearnedEnv {
 impl LearnedEnv {
     pub fn new(id: &str, model: Arc<DynamicsModel>, options: LearnedOptions) -> Self {
         let (low, high) = match &model.observation_space {
-            Space::Box { low, high } => low.iter().zip(high).map(|(&l, &h)| (l - 0.1 * (h - l), h + 0.1 * (h - l))).unzip(),
+            Space::Box { low, high } => (low.clone(), high.clone()),
             Space::Discrete { .. } => unreachable!("a model's state space is a box (checked when it was parsed)"),
         };
         Self {
@@ -234,16 +238,16 @@ mod tests {
         env.reset(Some(2), &mut obs);
         env.step(&[1.0], &mut obs).unwrap();
         assert!(obs == [5.5] || obs == [6.5], "{obs:?}");
-        // Clamped at the logged maximum 10 widened by 10%: 11.
+        // Clamped at the logged maximum, 10.
         for _ in 0..2 {
             env.step(&[1.0], &mut obs).unwrap();
         }
         env.reset(None, &mut obs);
         let mut high = two_members().as_ref().clone();
-        high.start_states = vec![10.8];
+        high.start_states = vec![9.8];
         let mut env = LearnedEnv::new("learned:test", Arc::new(high), LearnedOptions::default());
         env.reset(Some(0), &mut obs);
         env.step(&[1.0], &mut obs).unwrap();
-        assert_eq!(obs, [11.0]);
+        assert_eq!(obs, [10.0]);
     }
 }
