@@ -39,12 +39,13 @@ if [ ! -f "$STAMP" ]; then
 fi
 
 # A small venv for the tests that read our files back from Python the way
-# users will (numpy + safetensors only).
+# users will (numpy + safetensors), and write logs as they would (pyarrow's
+# Parquet).
 TEST_VENV="$ROOT/.venv-test"
-if [ ! -x "$TEST_VENV/bin/python" ] || ! "$TEST_VENV/bin/python" -c "import numpy, safetensors" >/dev/null 2>&1; then
-    echo "setup: creating .venv-test with numpy and safetensors" >&2
+if [ ! -x "$TEST_VENV/bin/python" ] || ! "$TEST_VENV/bin/python" -c "import numpy, safetensors, pyarrow" >/dev/null 2>&1; then
+    echo "setup: creating .venv-test with numpy, safetensors and pyarrow" >&2
     python3 -m venv "$TEST_VENV"
-    "$TEST_VENV/bin/python" -m pip install --quiet --disable-pip-version-check "numpy==2.*" "safetensors==0.*"
+    "$TEST_VENV/bin/python" -m pip install --quiet --disable-pip-version-check "numpy==2.*" "safetensors==0.*" "pyarrow>=20"
 fi
 
 cat > "$ROOT/scripts/env.sh" <<ENV

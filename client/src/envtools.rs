@@ -24,7 +24,7 @@ fn parse_action(value: &Value, space: &Space, index: usize) -> anyhow::Result<Ve
 }
 
 pub fn trace(env_id: &str, options: &Map<String, Value>, seed: u64, actions: &Path, steps: Option<usize>) -> anyhow::Result<()> {
-    let mut env = irl_core::envs::make(env_id, options)?;
+    let mut env = make_env(env_id, options)?;
     let text = std::fs::read_to_string(actions).with_context(|| format!("--actions: cannot read {}", actions.display()))?;
     let list: Vec<Value> = serde_json::from_str(&text).map_err(|e| anyhow!("--actions {}: not a JSON array: {e}", actions.display()))?;
     let space = env.action_space().clone();
@@ -42,18 +42,30 @@ pub fn trace(env_id: &str, options: &Map<String, Value>, seed: u64, actions: &Pa
     Ok(())
 }
 
+/// Builds an environment by id; `learned:<path>` reads the model file.
+pub fn make_env(env_id: &str, options: &Map<String, Value>) -> anyhow::Result<Box<dyn irl_core::env::Env>> {
+    let model = match env_id.strip_prefix(irl_core::envs::learned::PREFIX) {
+        Some(path) => {
+            let bytes = std::fs::read(path).with_context(|| format!("--env {env_id}: cannot read the model {path}"))?;
+            Some(std::sync::Arc::new(irl_core::dynamics::DynamicsModel::from_bytes(&bytes).map_err(|e| anyhow!("{path}: {e}"))?))
+        }
+        None => None,
+    };
+    Ok(irl_core::envs::make_with_model(env_id, options, model.as_ref())?)
+}
+
 pub fn bench(env_id: &str, options: &Map<String, Value>, steps: u64, threads: usize) -> anyhow::Result<()> {
     if threads == 0 {
         bail!("--threads: must be at least 1");
     }
-    irl_core::envs::make(env_id, options)?;
+    make_env(env_id, options)?;
     let started = Instant::now();
     let handles: Vec<_> = (0..threads)
         .map(|t| {
             let env_id = env_id.to_string();
             let options = options.clone();
             std::thread::spawn(move || -> anyhow::Result<u64> {
-                let mut env = irl_core::envs::make(&env_id, &options)?;
+                let mut env = make_env(&env_id, &options)?;
                 let space = env.action_space().clone();
                 let mut policy = RandomPolicy::new(space.clone(), t as u64);
                 let mut obs = vec![0f32; env.observation_space().flat_dim()];

@@ -574,7 +574,7 @@ mod tests {
         // Continuous actions are bounded by their logged range, so the demo
         // file (JSON metadata, no infinities) holds them.
         let demos = crate::demos::Demos::from_bytes(&logs.to_demos().to_bytes().unwrap()).unwrap();
-        assert_eq!(demos.action_space, Space::Box { low: vec![0.25], high: vec![0.5] });
+        assert_eq!(demos.action_space, Space::Box { low: vec![0.5], high: vec![0.5] }, "the last row's action is unused");
         // A row whose action has another width is refused with row and column.
         let bad = temp("bad-width.jsonl", "{\"episode\": 1, \"s\": [1, 2], \"a\": [0.5]}\n{\"episode\": 1, \"s\": [3, 4], \"a\": [0.25, 1]}\n");
         let e = s.read(&bad).unwrap_err().to_string();

@@ -506,4 +506,40 @@ path = "demos.safetensors"
         let e = err(&GOOD.replace("[env]\nid = \"CartPole-v1\"", "[env]\nid = \"CartPole-v1\"\ngravity = 1.0"));
         assert_eq!(e.field, "env.gravity");
     }
+
+    const DYNAMICS: &str = r#"
+algo = "dynamics"
+[logs]
+path = "logs.parquet"
+states = ["voc", "fan"]
+actions = ["cmd"]
+discrete_actions = 5
+"#;
+
+    #[test]
+    fn dynamics_jobs_fit_logs_and_learned_envs_evaluate_on_real_ones() {
+        let spec = JobSpec::parse(DYNAMICS).unwrap();
+        assert_eq!(spec.name, "dynamics-logs");
+        assert!(spec.env.is_unset());
+        assert_eq!(JobSpec::parse(&spec.to_toml()).unwrap(), spec);
+        let err = |text: &str| JobSpec::parse(text).unwrap_err();
+        assert_eq!(err(&DYNAMICS.replace("discrete_actions = 5", "discrete_actions = 1")).field, "logs.discrete_actions");
+        assert_eq!(err(&DYNAMICS.replace("logs.parquet", "logs.xlsx")).field, "logs.path");
+        assert_eq!(err(&format!("{DYNAMICS}[dynamics]\nensemble = 0\n")).field, "dynamics.ensemble");
+        assert_eq!(err(&format!("{DYNAMICS}[env]\nid = \"CartPole-v1\"\n")).field, "env");
+        assert_eq!(err(&DYNAMICS.replace("[logs]", "[logz]")).field, "logz");
+        assert_eq!(err(&format!("{GOOD}[logs]\npath = \"a.csv\"\nstates = [\"s\"]\nactions = [\"a\"]\n")).field, "logs");
+
+        // A learned environment parses without its model; building it needs one.
+        let learned = GOOD.replace("id = \"CartPole-v1\"", "id = \"learned:runs/d/dynamics.safetensors\"");
+        let spec = JobSpec::parse(&learned).unwrap();
+        assert_eq!(spec.name, "gail-dynamics");
+        assert_eq!(spec.env.model_path(), Some("runs/d/dynamics.safetensors"));
+        assert_eq!(spec.check_model(None).err().map(|e| e.field).as_deref(), Some("env.id"));
+        // The evaluation environment must be real and fit the training one.
+        assert_eq!(err(&format!("{GOOD}[eval.env]\nid = \"learned:x\"\n")).field, "eval.env.id");
+        assert_eq!(err(&format!("{GOOD}[eval.env]\nid = \"Pendulum-v1\"\n")).field, "eval.env");
+        assert_eq!(err(&format!("{GOOD}[eval.env]\nid = \"CartPole-v1\"\nwind = 1\n")).field, "eval.env.wind");
+        JobSpec::parse(&format!("{GOOD}[eval.env]\nid = \"CartPole-v1\"\nmax_episode_steps = 100\n")).unwrap();
+    }
 }

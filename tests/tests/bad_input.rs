@@ -73,7 +73,7 @@ fn bad_job_files_are_refused_with_the_field_named() {
     let status = rt.block_on(async {
         let mut client = pb::job_service_client::JobServiceClient::connect(server.url.clone()).await.unwrap();
         let spec_toml = PPO_JOB.replace("learning_rate = 0.001", "learning_rate = -0.001");
-        client.submit_job(pb::SubmitJobRequest { spec_toml, demos: vec![] }).await.unwrap_err()
+        client.submit_job(pb::SubmitJobRequest { spec_toml, demos: vec![], env_model: vec![] }).await.unwrap_err()
     });
     assert_eq!(status.code(), tonic::Code::InvalidArgument);
     assert!(status.message().contains("ppo.learning_rate"), "{}", status.message());
