@@ -7,7 +7,9 @@
 //! cell that is not a number, a NaN or infinity, an episode that resumes
 //! after another began, or a one-row episode is refused with its row (1 is
 //! the first row after the header) and column; the demo file is then written
-//! atomically, so a bad log never leaves half a file.
+//! atomically, so a bad log never leaves half a file. The reading is
+//! irl_core::logs' (the product logs of dynamics jobs), with the
+//! uav-landing column names as the schema.
 //!
 //! A log has no rewards or outcomes. Each step's reward is the environment's
 //! distance term, minus the horizontal distance to the pad times the step's
@@ -18,71 +20,30 @@
 
 use std::path::Path;
 
-use anyhow::{bail, Context};
 use irl_core::demos::Demos;
 use irl_core::envs::uav_landing::{self, ACTION_NAMES, ACTION_SECONDS, OBSERVATION_NAMES, OBS_DIM};
-use irl_core::Segment;
+use irl_core::logs::{LogFormat, LogSchema};
 
 /// Reads and validates `csv_path`; returns the demos (nothing is written).
 pub fn read_uav_log(csv_path: &Path) -> anyhow::Result<Demos> {
-    let shown = csv_path.display();
-    let mut reader = csv::ReaderBuilder::new().trim(csv::Trim::All).from_path(csv_path).with_context(|| format!("cannot read {shown}"))?;
-    let header = reader.headers().with_context(|| format!("{shown}: cannot read the header row"))?.clone();
-    let find = |name: &str| header.iter().position(|h| h == name);
-    let wanted: Vec<&str> = std::iter::once("episode").chain(OBSERVATION_NAMES).chain(ACTION_NAMES).collect();
-    let missing: Vec<&str> = wanted.iter().copied().filter(|name| find(name).is_none()).collect();
-    if !missing.is_empty() {
-        bail!("{shown}: missing columns: {} (a header row must name them all: {})", missing.join(", "), wanted.join(", "));
-    }
-    let columns: Vec<usize> = wanted.iter().map(|name| find(name).expect("checked above")).collect();
-
-    let mut episodes: Vec<(String, Vec<[f32; OBS_DIM + 2]>)> = Vec::new();
-    for (index, record) in reader.records().enumerate() {
-        let row = index + 1;
-        let record = record.with_context(|| format!("{shown}: row {row}: not a CSV row"))?;
-        let cell = |k: usize| record.get(columns[k]).unwrap_or("");
-        let id = cell(0).to_string();
-        if id.is_empty() {
-            bail!("{shown}: row {row}, column 'episode': empty");
-        }
-        let mut values = [0f32; OBS_DIM + 2];
-        for (k, value) in values.iter_mut().enumerate() {
-            let name = wanted[k + 1];
-            let text = cell(k + 1);
-            let parsed: f64 = text.parse().map_err(|_| anyhow::anyhow!("{shown}: row {row}, column '{name}': '{text}' is not a number"))?;
-            if !parsed.is_finite() {
-                bail!("{shown}: row {row}, column '{name}': {text} is not a finite number");
-            }
-            *value = parsed as f32;
-        }
-        match episodes.last_mut() {
-            Some((last, rows)) if *last == id => rows.push(values),
-            _ => {
-                if episodes.iter().any(|(seen, _)| *seen == id) {
-                    bail!("{shown}: row {row}, column 'episode': episode '{id}' resumes after another one began (rows of an episode must be contiguous)");
-                }
-                episodes.push((id, vec![values]));
-            }
-        }
-    }
-    if episodes.is_empty() {
-        bail!("{shown}: no rows after the header");
-    }
-
+    let schema = LogSchema {
+        path: csv_path.display().to_string(),
+        episode: "episode".into(),
+        states: OBSERVATION_NAMES.iter().map(|s| s.to_string()).collect(),
+        actions: ACTION_NAMES.iter().map(|s| s.to_string()).collect(),
+        timestamp: None,
+        discrete_actions: None,
+    };
+    let logs = schema.read_as(csv_path, LogFormat::Csv)?;
     let probe = irl_core::envs::make(uav_landing::ID, &Default::default())?;
     let mut demos = Demos { env_id: uav_landing::ID.into(), observation_space: probe.observation_space().clone(), action_space: probe.action_space().clone(), episodes: vec![] };
-    for (id, rows) in episodes {
-        if rows.len() < 2 {
-            bail!("{shown}: episode '{id}' has one row; an episode needs a step and its final observation");
+    for (k, mut episode) in logs.episodes.into_iter().enumerate() {
+        for (t, reward) in episode.env_rewards.iter_mut().enumerate() {
+            let obs = &episode.observations[t * OBS_DIM..(t + 1) * OBS_DIM];
+            *reward = (-(obs[12] as f64).hypot(obs[13] as f64) * ACTION_SECONDS) as f32;
         }
-        let (steps, last) = rows.split_at(rows.len() - 1);
-        let mut episode = Segment { starts_episode: true, terminated: true, ..Default::default() };
-        for values in steps {
-            let distance = (values[12] as f64).hypot(values[13] as f64);
-            episode.push_step(&values[..OBS_DIM], &values[OBS_DIM..], 0.0, -distance * ACTION_SECONDS);
-        }
-        episode.final_observation = last[0][..OBS_DIM].to_vec();
-        episode.validate(OBS_DIM, &demos.action_space).map_err(|e| anyhow::anyhow!("{shown}: episode '{id}': {e}"))?;
+        (episode.terminated, episode.truncated) = (true, false);
+        episode.validate(OBS_DIM, &demos.action_space).map_err(|e| anyhow::anyhow!("{}: episode {}: {e}", csv_path.display(), k + 1))?;
         demos.episodes.push(episode);
     }
     Ok(demos)

@@ -169,6 +169,11 @@ fn logged_range<'a>(rows: impl Iterator<Item = &'a [f32]>, dim: usize) -> (Vec<f
 
 impl LogSchema {
     pub fn validate(&self) -> Result<(), LogError> {
+        self.validate_columns()?;
+        LogFormat::of(&self.path).map(|_| ())
+    }
+
+    fn validate_columns(&self) -> Result<(), LogError> {
         let bad = |field, message: &str| Err(LogError::Schema { field, message: message.into() });
         if self.states.is_empty() {
             return bad("states", "name at least one state column");
@@ -191,17 +196,22 @@ impl LogSchema {
                 return Err(LogError::Schema { field: "states", message: format!("column '{name}' is named twice") });
             }
         }
-        LogFormat::of(&self.path).map(|_| ())
+        Ok(())
     }
 
     /// Reads and checks the log at `path` (the schema's path resolved by the
-    /// caller).
+    /// caller), in the format its extension says.
     pub fn read(&self, path: &Path) -> Result<Logs, LogError> {
-        self.validate()?;
+        self.read_as(path, LogFormat::of(&self.path)?)
+    }
+
+    /// [`LogSchema::read`] in a given format, whatever the file is named.
+    pub fn read_as(&self, path: &Path, format: LogFormat) -> Result<Logs, LogError> {
+        self.validate_columns()?;
         let file = path.display().to_string();
         let wanted: Vec<&str> =
             std::iter::once(self.episode.as_str()).chain(self.states.iter().map(String::as_str)).chain(self.actions.iter().map(String::as_str)).chain(self.timestamp.as_deref()).collect();
-        let table = match LogFormat::of(&self.path)? {
+        let table = match format {
             LogFormat::Csv => read_csv(path, &wanted),
             LogFormat::JsonLines => read_jsonl(path, &wanted),
             LogFormat::Parquet => read_parquet(path, &wanted),
@@ -211,7 +221,7 @@ impl LogSchema {
         if !missing.is_empty() {
             return Err(LogError::File {
                 file,
-                message: format!("missing column{} {}; the file has: {}", if missing.len() > 1 { "s" } else { "" }, missing.join(", "), table.available.join(", ")),
+                message: format!("missing columns: {} (the file has: {})", missing.join(", "), table.available.join(", ")),
             });
         }
         if table.rows == 0 {
@@ -584,7 +594,7 @@ mod tests {
     #[test]
     fn bad_logs_are_refused_naming_file_row_and_column() {
         let cases = [
-            (GOOD.replace("voc,", "vox,"), "missing column voc"),
+            (GOOD.replace("voc,", "vox,"), "missing columns: voc"),
             (GOOD.replace("7,30,120", "7,30,lots"), "row 2, column 'voc': 'lots' is not a number"),
             (GOOD.replace("7,30,120", "7,30,NaN"), "row 2, column 'voc': 'NaN' is not a finite number"),
             (GOOD.replace("7,30,120", "7,30,"), "row 2, column 'voc': empty"),

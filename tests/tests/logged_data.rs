@@ -60,7 +60,7 @@ pq.write_table(pa.table(rows), sys.argv[1] + "/nan.parquet")
     let csv = "episode,t,voc,fan,cmd\n1,0,100,0,1\n1,30,120,1,2\n1,60,90,2,2\n2,0,50,0,0\n2,30,55,0,0\n";
     let cases: Vec<(&str, String, &str)> = vec![
         ("nan.parquet", String::new(), "row 4, column 'voc'"),
-        ("missing.csv", csv.replace("voc,", "vox,"), "missing column voc"),
+        ("missing.csv", csv.replace("voc,", "vox,"), "missing columns: voc"),
         ("text.csv", csv.replace("1,30,120", "1,30,high"), "row 2, column 'voc': 'high' is not a number"),
         ("nan.csv", csv.replace("1,30,120", "1,30,nan"), "row 2, column 'voc'"),
         ("short.csv", csv.replace("2,30,55,0,0\n", ""), "row 4, column 'episode': episode '2' has one row"),
