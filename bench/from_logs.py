@@ -6,7 +6,7 @@ environment on the same 200 seeded episodes (1000-1199) as the baselines.
 Needs the logs, the expert and its demos that the example scripts make:
 
     examples/air-purifier-from-logs/run.sh; examples/pendulum-from-logs/run.sh
-    python3 bench/from_logs.py [--cases air-purifier pendulum] [--seeds 1 2 3] [--parallel 2]
+    python3 bench/from_logs.py [--cases air-purifier pendulum] [--seeds 1 2 3] [--parallel 2] [--reuse]
 
 Writes the dynamics errors and the score table to bench/results-from-logs.md.
 """
@@ -46,7 +46,7 @@ def job_file(case, algo, model, out):
     return path
 
 
-def run_seed(name, case, seed):
+def run_seed(name, case, seed, reuse):
     out = ROOT / "runs" / "from-logs-bench" / name / f"seed{seed}"
     out.mkdir(parents=True, exist_ok=True)
     example = ROOT / "examples" / case["example"]
@@ -54,7 +54,10 @@ def run_seed(name, case, seed):
     dynamics = json.loads((out / "dynamics" / "summary.json").read_text())
     scores = {}
     for algo in case["algos"]:
-        irl("run", job_file(case, algo, out / "dynamics" / "dynamics.safetensors", out), "--seed", seed, "--out", out / algo, stdout=subprocess.DEVNULL)
+        # --reuse: keep a policy already trained (the dynamics fit is seeded
+        # and deterministic, so it is the same model).
+        if not (reuse and (out / algo / "policy.safetensors").exists()):
+            irl("run", job_file(case, algo, out / "dynamics" / "dynamics.safetensors", out), "--seed", seed, "--out", out / algo, stdout=subprocess.DEVNULL)
         scores[algo] = score(case["env"], out / algo / "policy.safetensors")
     return seed, dynamics, scores
 
@@ -74,15 +77,19 @@ def report(name, case, runs):
     names = list(runs[0][1]["one_step_rmse"].keys())
     lines += ["| held-out error | " + " | ".join(names) + " |", "|---" * (len(names) + 1) + "|"]
     for key, label in [("one_step_rmse", "one-step RMSE"), ("one_step_rmse_persistence", "one-step, persistence"),
-                       ("rollout_rmse", f"{runs[0][1]['rollout_horizon']}-step open-loop RMSE"), ("rollout_rmse_persistence", "open-loop, persistence")]:
+                       ("rollout_rmse", f"{runs[0][1]['rollout_horizon']}-step open-loop RMSE"), ("rollout_rmse_persistence", "open-loop, persistence"),
+                       ("rollout_rmse_step_mean", "open-loop, logged mean at each step")]:
+        if key not in runs[0][1]:
+            continue
         lines.append(f"| {label} | " + " | ".join(fmt([d[key][n] for _, d, _ in runs], 4) for n in names) + " |")
     metric_names = sorted(expert["episode_metrics"].keys())
-    lines += ["", "| controller | true return | normalized | " + " | ".join(metric_names) + " |", "|---" * (3 + len(metric_names)) + "|"]
+    lines += ["", "| controller | true return | normalized |" + "".join(f" {m} |" for m in metric_names), "|---" * (3 + len(metric_names)) + "|"]
 
     def row(label, results):
         returns = [r["mean_return"] for r in results]
-        metrics = " | ".join(fmt([r["episode_metrics"][m] for r in results], 2) for m in metric_names)
-        lines.append(f"| {label} | {fmt(returns, 2)} | {fmt([normalize(r) for r in returns], 3)} | {metrics} |")
+        metrics = "".join(f" {fmt([r['episode_metrics'][m] for r in results], 2)} |" for m in metric_names)
+        per_seed = " (" + ", ".join(f"{normalize(r):.3f}" for r in returns) + ")" if len(returns) > 1 else ""
+        lines.append(f"| {label} | {fmt(returns, 2)} | {fmt([normalize(r) for r in returns], 3)}{per_seed} |{metrics}")
 
     for label, controller in case["baselines"].items():
         row(label, [score(case["env"], controller)])
@@ -97,12 +104,13 @@ def main():
     parser.add_argument("--cases", nargs="+", default=list(CASES), choices=list(CASES))
     parser.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3])
     parser.add_argument("--parallel", type=int, default=2)
+    parser.add_argument("--reuse", action="store_true", help="refit the dynamics, but keep policies already trained")
     args = parser.parse_args()
     sections = []
     for name in args.cases:
         case = CASES[name]
         with ThreadPoolExecutor(args.parallel) as pool:
-            runs = sorted(pool.map(lambda s: run_seed(name, case, s), args.seeds))
+            runs = sorted(pool.map(lambda s: run_seed(name, case, s, args.reuse), args.seeds))
         sections.append(report(name, case, runs))
         print(sections[-1], flush=True)
     header = "# IRL from logged data\n\n`python3 bench/from_logs.py " + " ".join(["--cases", *args.cases, "--seeds", *map(str, args.seeds)]) + "`\n\n"

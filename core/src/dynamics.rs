@@ -41,9 +41,26 @@ impl Dense {
     fn forward(&self, x: &[f32], y: &mut Vec<f32>) {
         y.clear();
         for (row, b) in self.weight.chunks_exact(self.inputs).zip(&self.bias) {
-            y.push(row.iter().zip(x).map(|(w, x)| w * x).sum::<f32>() + b);
+            y.push(dot(row, x) + b);
         }
     }
+}
+
+/// A dot product over eight independent partial sums, which the compiler
+/// turns into SIMD (a single running sum must be added in order, so it
+/// cannot): 1.6x the steps per second of learned environments, whose time
+/// then goes mostly to tanh (docs/BENCHMARKS.md).
+fn dot(a: &[f32], b: &[f32]) -> f32 {
+    const LANES: usize = 8;
+    let mut sums = [0f32; LANES];
+    let (a_chunks, b_chunks) = (a.chunks_exact(LANES), b.chunks_exact(LANES));
+    let tail: f32 = a_chunks.remainder().iter().zip(b_chunks.remainder()).map(|(x, y)| x * y).sum();
+    for (x, y) in a_chunks.zip(b_chunks) {
+        for k in 0..LANES {
+            sums[k] += x[k] * y[k];
+        }
+    }
+    sums.iter().sum::<f32>() + tail
 }
 
 #[derive(Clone, Debug, PartialEq)]
@@ -145,6 +162,9 @@ impl DynamicsModel {
         let input = self.input_dim();
         if sd == 0 || self.members.is_empty() {
             return bad("no state or no members".into());
+        }
+        if self.observation_space.is_discrete() {
+            return bad("the state space must be a box".into());
         }
         if self.observation_space.flat_dim() != sd {
             return bad(format!("observation space {} for {sd} state names", self.observation_space.describe()));

@@ -167,6 +167,7 @@ every = 10
 final_episodes = 20
 [ppo]
 learning_rate = 0.001
+anneal_learning_rate = true
 gamma = 0.9
 gae_lambda = 0.95
 minibatch_size = 256

@@ -125,6 +125,11 @@ pub struct DynamicsSummary {
     pub rollout_rmse: BTreeMap<String, f64>,
     pub rollout_rmse_at_horizon: BTreeMap<String, f64>,
     pub rollout_rmse_persistence: BTreeMap<String, f64>,
+    /// The open-loop error of the training episodes' mean state at each
+    /// step: the best a prediction from the time alone can do (where a
+    /// hidden cause, such as what is being cooked, decides the trajectory,
+    /// no open-loop model can beat it by much).
+    pub rollout_rmse_step_mean: BTreeMap<String, f64>,
     pub rollout_nrmse: BTreeMap<String, f64>,
 }
 
@@ -371,7 +376,7 @@ pub fn fit(
     // Measurements on the held-out episodes, with the model as workers step it.
     let all_states: Vec<f32> = demos.episodes.iter().flat_map(|ep| ep.observations.iter().chain(&ep.final_observation).copied()).collect();
     let (_, state_std) = column_stats(&all_states, sd);
-    let errors = held_out_errors(&model, &validation, demos, cfg.rollout_horizon);
+    let errors = held_out_errors(&model, &validation, &training, demos, cfg.rollout_horizon);
     model.residual_std = errors.one_step.iter().map(|v| v.sqrt() as f32).collect();
     let by_name = |values: &[f64], scale: Option<&[f32]>| -> BTreeMap<String, f64> {
         state_names.iter().enumerate().map(|(k, n)| (n.clone(), values[k].sqrt() / scale.map_or(1.0, |s| s[k] as f64))).collect()
@@ -394,6 +399,7 @@ pub fn fit(
         rollout_rmse: by_name(&errors.rollout, None),
         rollout_rmse_at_horizon: by_name(&errors.rollout_at_horizon, None),
         rollout_rmse_persistence: by_name(&errors.rollout_persistence, None),
+        rollout_rmse_step_mean: by_name(&errors.rollout_step_mean, None),
         rollout_nrmse: by_name(&errors.rollout, Some(&state_std)),
     };
     let rollouts_csv = rollouts_csv(&model, &validation[..cfg.plot_episodes.min(validation.len())], demos);
@@ -407,6 +413,7 @@ struct HeldOutErrors {
     rollout: Vec<f64>,
     rollout_at_horizon: Vec<f64>,
     rollout_persistence: Vec<f64>,
+    rollout_step_mean: Vec<f64>,
 }
 
 /// The ensemble mean's next state.
@@ -419,23 +426,38 @@ fn mean_prediction(model: &DynamicsModel, state: &[f32], history: &[f32], action
 }
 
 /// The open-loop rollout of an episode's logged actions from its first
-/// state, the model's history its own predicted changes.
+/// state, the model's history its own predicted changes, each state clamped
+/// to the logged range as learned environments clamp it.
 fn open_loop(model: &DynamicsModel, ep: &Segment, ad: usize, steps: usize) -> Vec<f32> {
     let sd = model.state_dim();
     let (mut scratch, mut members) = (Scratch::default(), Vec::new());
     let mut predicted = Segment { observations: ep.observations[..sd].to_vec(), ..Default::default() };
     let (mut next, mut context) = (vec![0f32; sd], Vec::new());
+    let irl_core::Space::Box { low, high } = &model.observation_space else { unreachable!("a model's states are a box") };
     for t in 0..steps {
         history_before(&predicted, t, sd, model.history, &mut context);
         let state = predicted.observations[t * sd..(t + 1) * sd].to_vec();
         mean_prediction(model, &state, &context, &ep.actions[t * ad..(t + 1) * ad], &mut scratch, &mut members, &mut next);
+        next.iter_mut().zip(low.iter().zip(high)).for_each(|(x, (l, h))| *x = x.clamp(*l, *h));
         predicted.observations.extend_from_slice(&next);
     }
     predicted.observations
 }
 
-fn held_out_errors(model: &DynamicsModel, episodes: &[&Segment], demos: &Demos, horizon: usize) -> HeldOutErrors {
+/// Per step 0..=horizon, the mean state over the episodes that long.
+fn step_means(episodes: &[&Segment], sd: usize, horizon: usize) -> Vec<Vec<f64>> {
+    (0..=horizon)
+        .map(|t| {
+            let rows: Vec<&[f32]> = episodes.iter().filter(|ep| ep.len() >= t).map(|ep| if t < ep.len() { &ep.observations[t * sd..(t + 1) * sd] } else { &ep.final_observation[..] }).collect();
+            (0..sd).map(|k| rows.iter().map(|r| r[k] as f64).sum::<f64>() / rows.len().max(1) as f64).collect()
+        })
+        .collect()
+}
+
+fn held_out_errors(model: &DynamicsModel, episodes: &[&Segment], training: &[&Segment], demos: &Demos, horizon: usize) -> HeldOutErrors {
     let sd = model.state_dim();
+    let means = step_means(training, sd, horizon);
+    let mut roll_m = vec![0f64; sd];
     let ad = demos.action_space.flat_dim();
     let mean = |sum: Vec<f64>, n: usize| sum.into_iter().map(|s| s / n.max(1) as f64).collect::<Vec<f64>>();
     let (mut one, mut one_p, mut n_one) = (vec![0f64; sd], vec![0f64; sd], 0usize);
@@ -462,6 +484,7 @@ fn held_out_errors(model: &DynamicsModel, episodes: &[&Segment], demos: &Demos, 
                 let actual = truth[t * sd + k] as f64;
                 roll[k] += (predicted[t * sd + k] as f64 - actual).powi(2);
                 roll_p[k] += (truth[k] as f64 - actual).powi(2);
+                roll_m[k] += (means[t][k] - actual).powi(2);
             }
             n_roll += 1;
         }
@@ -478,6 +501,7 @@ fn held_out_errors(model: &DynamicsModel, episodes: &[&Segment], demos: &Demos, 
         rollout: mean(roll, n_roll),
         rollout_at_horizon: if n_at_h == 0 { vec![f64::NAN; sd] } else { mean(at_h, n_at_h) },
         rollout_persistence: mean(roll_p, n_roll),
+        rollout_step_mean: mean(roll_m, n_roll),
     }
 }
 
