@@ -2,7 +2,7 @@
 //! (Parquet as pyarrow writes it), bad logs refused with file, row and
 //! column before anything is submitted, and the two learning checks of the
 //! workflow: GAIL on Pendulum-v1 through a model of 50 logged episodes, and
-//! air-purifier controllers learned in a model of today's controller's logs,
+//! a GCL air-purifier controller learned in a model of today's controller's logs,
 //! scored on the real environments.
 
 use irl_tests::*;
@@ -189,7 +189,7 @@ fn controllers_learned_from_air_purifier_logs_beat_todays_controller() {
     let tmp = TempDir::new("air-purifier-from-logs");
     let dir = tmp.path();
     let logs = dir.join("logs.parquet");
-    ok(irl(&["logs", "record", "--env", "air-purifier", "--controller", "rule", "--episodes", "300", "--seed", "0", "--out", path(&logs)]), "logs");
+    ok(irl(&["logs", "record", "--env", "air-purifier", "--controller", "rule", "--episodes", "500", "--seed", "0", "--out", path(&logs)]), "logs");
     let dynamics = format!(
         r#"
 algo = "dynamics"
@@ -216,9 +216,11 @@ history = 2
     let demos = dir.join("demos.safetensors");
     ok(irl(&["demos", "record", "--policy", path(&policy), "--env", "air-purifier", "--episodes", "50", "--seed", "12345", "--deterministic", "--out", path(&demos)]), "demos");
 
-    let gail = format!(
+    // GCL, the steadier of the two in the learned environment (over three
+    // seeds GCL 1.019-1.032 of the expert, GAIL 0.968-1.049: docs/RESULTS.md).
+    let gcl = format!(
         r#"
-algo = "gail"
+algo = "gcl"
 seed = 1
 [env]
 id = "learned:{}"
@@ -232,27 +234,29 @@ num_envs = 16
 steps_per_env = 80
 envs_per_task = 8
 [train]
-max_iterations = 250
+max_iterations = 300
 [eval]
 every = 0
 [policy]
 normalize_observations = true
 [ppo]
 minibatch_size = 256
-[gail]
+[gcl]
+loss = "discriminator"
 updates_per_iteration = 16
 learning_rate = 0.001
+entropy_weight = 0.1
 "#,
         dir.join("dynamics/dynamics.safetensors").display(),
         demos.display()
     );
-    ok(irl(&["run", path(&write(dir, "gail.toml", &gail)), "--out", path(&dir.join("gail"))]), "gail in the learned model");
+    ok(irl(&["run", path(&write(dir, "gcl.toml", &gcl)), "--out", path(&dir.join("gcl"))]), "gcl in the learned model");
     let rule = true_return("air-purifier", "rule");
     let random = true_return("air-purifier", "random");
     let expert = true_return("air-purifier", path(&policy));
-    let learned = true_return("air-purifier", path(&dir.join("gail/policy.safetensors")));
+    let learned = true_return("air-purifier", path(&dir.join("gcl/policy.safetensors")));
     let normalized = (learned - random) / (expert - random);
-    eprintln!("air-purifier from logs: GAIL {learned:.3}, rule {rule:.3}, expert {expert:.3}, random {random:.3} -> normalized {normalized:.3}");
-    assert!(learned > rule, "GAIL {learned:.3} does not beat today's controller {rule:.3}");
+    eprintln!("air-purifier from logs: GCL {learned:.3}, rule {rule:.3}, expert {expert:.3}, random {random:.3} -> normalized {normalized:.3}");
+    assert!(learned > rule, "GCL {learned:.3} does not beat today's controller {rule:.3}");
     assert!(normalized >= 0.9, "normalized {normalized:.3}");
 }
