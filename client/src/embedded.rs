@@ -25,7 +25,7 @@ impl Embedded {
         let server = tokio::spawn(irl_server::serve(listener, data_dir, shutdown.clone().cancelled_owned()));
         let workers = (0..workers)
             .map(|i| {
-                let config = irl_worker::WorkerConfig { server: url.clone(), slots, name: format!("embedded-{i}") };
+                let config = irl_worker::WorkerConfig { server: url.clone(), slots, name: format!("embedded-{i}"), token: None };
                 tokio::spawn(irl_worker::run(config, shutdown.clone()))
             })
             .collect();

@@ -19,6 +19,7 @@ use futures::StreamExt;
 use indicatif::{ProgressBar, ProgressStyle};
 use irl_proto::v1 as pb;
 use irl_proto::v1::job_service_client::JobServiceClient;
+use tonic::service::interceptor::InterceptedService;
 use tonic::transport::Channel;
 
 use crate::runfile::RunFile;
@@ -39,7 +40,13 @@ struct ServerArg {
     /// The irl-server to talk to.
     #[arg(long, default_value = "http://127.0.0.1:50051", env = "IRL_SERVER")]
     server: String,
+    /// The server's client token, for servers that check one.
+    #[arg(long, env = "IRL_TOKEN", hide_env_values = true)]
+    token: Option<String>,
 }
+
+/// A JobService client that sends the token on every call.
+type Client = JobServiceClient<InterceptedService<Channel, irl_proto::auth::BearerToken>>;
 
 #[derive(Subcommand, Debug)]
 enum Command {
@@ -433,13 +440,13 @@ async fn dispatch(command: Command) -> anyhow::Result<()> {
         }
         Command::Submit { job, server, seed } => {
             let run_file = RunFile::load(&job, seed)?;
-            let mut client = connect(&server.server).await?;
+            let mut client = connect(&server.server, server.token.as_deref()).await?;
             let id = submit(&mut client, &run_file).await?;
             println!("{id}");
             Ok(())
         }
         Command::Jobs { server } => {
-            let mut client = connect(&server.server).await?;
+            let mut client = connect(&server.server, server.token.as_deref()).await?;
             let jobs = client.list_jobs(pb::ListJobsRequest {}).await?.into_inner().jobs;
             println!("{:<12} {:<10} {:<6} {:<16} {:>6} {:>10} {:>9}  NAME", "JOB", "STATE", "ALGO", "ENV", "ITER", "STEPS", "NORM");
             for j in jobs {
@@ -450,12 +457,12 @@ async fn dispatch(command: Command) -> anyhow::Result<()> {
             Ok(())
         }
         Command::Watch { job_id, server, json } => {
-            let mut client = connect(&server.server).await?;
+            let mut client = connect(&server.server, server.token.as_deref()).await?;
             let info = watch(&mut client, &job_id, &job_id, json).await?;
             finish_message(&info)
         }
         Command::Cancel { job_id, server } => {
-            let mut client = connect(&server.server).await?;
+            let mut client = connect(&server.server, server.token.as_deref()).await?;
             client.cancel_job(pb::CancelJobRequest { job_id: job_id.clone() }).await?;
             // Cancellation is asynchronous: wait for the training loop to stop.
             let info = watch(&mut client, &job_id, &job_id, true).await?;
@@ -463,7 +470,7 @@ async fn dispatch(command: Command) -> anyhow::Result<()> {
             Ok(())
         }
         Command::Export { job_id, out, server } => {
-            let mut client = connect(&server.server).await?;
+            let mut client = connect(&server.server, server.token.as_deref()).await?;
             let files = export(&mut client, &job_id, &out).await?;
             println!("wrote {} files to {}", files.len(), out.display());
             Ok(())
@@ -537,7 +544,7 @@ async fn dispatch(command: Command) -> anyhow::Result<()> {
             envtools::heuristic(&env, &options, episodes, seed, per_episode)
         }
         Command::Study { job, algo, env, demos, seeds, out, server, workers } => {
-            let args = study::StudyArgs { job, algo, env, demos, seeds, out: out.clone() };
+            let args = study::StudyArgs { job, algo, env, demos, seeds, out: out.clone(), token: std::env::var("IRL_TOKEN").ok() };
             match server {
                 Some(url) => study::study(&url, &args).await,
                 None => {
@@ -559,7 +566,7 @@ async fn dispatch(command: Command) -> anyhow::Result<()> {
             let dir = if local.is_dir() {
                 local
             } else {
-                let mut client = connect(&server.server).await?;
+                let mut client = connect(&server.server, server.token.as_deref()).await?;
                 let dir = std::env::temp_dir().join(format!("irl-plot-{job}-{}", std::process::id()));
                 export(&mut client, &job, &dir).await?;
                 dir
@@ -624,25 +631,26 @@ fn parse_options(pairs: &[String]) -> anyhow::Result<serde_json::Map<String, ser
     Ok(map)
 }
 
-async fn connect(url: &str) -> anyhow::Result<JobServiceClient<Channel>> {
+async fn connect(url: &str, token: Option<&str>) -> anyhow::Result<Client> {
     let channel = tonic::transport::Endpoint::from_shared(url.to_string())
         .map_err(|e| anyhow!("--server {url}: {e}"))?
         .connect_timeout(Duration::from_secs(5))
         .connect()
         .await
         .with_context(|| format!("cannot reach irl-server at {url}"))?;
-    Ok(JobServiceClient::new(channel)
+    let token = irl_proto::auth::BearerToken::new(token).map_err(|e| anyhow!("--token: {e}"))?;
+    Ok(JobServiceClient::with_interceptor(channel, token)
         .max_decoding_message_size(irl_proto::MAX_MESSAGE_BYTES)
         .max_encoding_message_size(irl_proto::MAX_MESSAGE_BYTES))
 }
 
 /// Submits the job, uploading its demo file if it has one.
-async fn submit(client: &mut JobServiceClient<Channel>, run_file: &RunFile) -> anyhow::Result<String> {
+async fn submit(client: &mut Client, run_file: &RunFile) -> anyhow::Result<String> {
     let (demos, env_model) = run_file.uploads()?;
     submit_toml(client, run_file.spec_toml.clone(), demos, env_model).await
 }
 
-async fn submit_toml(client: &mut JobServiceClient<Channel>, spec_toml: String, demos: Vec<u8>, env_model: Vec<u8>) -> anyhow::Result<String> {
+async fn submit_toml(client: &mut Client, spec_toml: String, demos: Vec<u8>, env_model: Vec<u8>) -> anyhow::Result<String> {
     let response = client.submit_job(pb::SubmitJobRequest { spec_toml, demos, env_model }).await.map_err(|s| anyhow!("job refused: {}", s.message()))?;
     Ok(response.into_inner().job_id)
 }
@@ -671,7 +679,7 @@ fn progress_line(p: &pb::Progress) -> String {
 }
 
 /// Follows a job to its end with a progress bar (or JSON lines).
-async fn watch(client: &mut JobServiceClient<Channel>, job_id: &str, label: &str, json: bool) -> anyhow::Result<pb::JobInfo> {
+async fn watch(client: &mut Client, job_id: &str, label: &str, json: bool) -> anyhow::Result<pb::JobInfo> {
     let mut stream = client.watch_job(pb::WatchJobRequest { job_id: job_id.to_string() }).await.map_err(|s| anyhow!("{}", s.message()))?.into_inner();
     let bar = if json { ProgressBar::hidden() } else { ProgressBar::new(0) };
     bar.set_style(
@@ -710,7 +718,7 @@ fn finish_message(info: &pb::JobInfo) -> anyhow::Result<()> {
 }
 
 /// Writes every artifact file of a finished job into `out`.
-async fn export(client: &mut JobServiceClient<Channel>, job_id: &str, out: &Path) -> anyhow::Result<Vec<String>> {
+async fn export(client: &mut Client, job_id: &str, out: &Path) -> anyhow::Result<Vec<String>> {
     let mut stream = client
         .get_artifacts(pb::GetArtifactsRequest { job_id: job_id.to_string() })
         .await
@@ -748,7 +756,7 @@ async fn run(job: &Path, workers: usize, slots: usize, out: Option<PathBuf>, jso
 }
 
 async fn run_pipeline(url: &str, run_file: &RunFile, out: &Path, json: bool) -> anyhow::Result<()> {
-    let mut client = connect(url).await?;
+    let mut client = connect(url, None).await?;
     ensure_demos(&mut client, run_file, out, json).await?;
     let id = submit(&mut client, run_file).await?;
     let info = watch(&mut client, &id, run_file.spec.algo.name(), json).await?;
@@ -762,7 +770,7 @@ async fn run_pipeline(url: &str, run_file: &RunFile, out: &Path, json: bool) -> 
 
 /// Makes the job's demo file with its `[expert]` table if it does not exist
 /// yet (the expert's artifacts go to `out/expert`).
-async fn ensure_demos(client: &mut JobServiceClient<Channel>, run_file: &RunFile, out: &Path, json: bool) -> anyhow::Result<()> {
+async fn ensure_demos(client: &mut Client, run_file: &RunFile, out: &Path, json: bool) -> anyhow::Result<()> {
     if let Some(demos_path) = &run_file.demos_path {
         if !demos_path.exists() {
             let demo_env = run_file.demo_env()?;

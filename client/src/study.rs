@@ -22,6 +22,8 @@ pub struct StudyArgs {
     pub demos: Vec<usize>,
     pub seeds: u64,
     pub out: PathBuf,
+    /// The client token of a server that checks one.
+    pub token: Option<String>,
 }
 
 /// One cell of the grid, once its job has finished.
@@ -79,7 +81,7 @@ pub async fn study(url: &str, args: &StudyArgs) -> anyhow::Result<()> {
     run_file.spec.validate().map_err(|e| anyhow!("{}: {e}", args.job.display()))?;
     let demos_path = run_file.demos_path.clone().ok_or_else(|| anyhow!("{}: a study needs a [demos] table", args.job.display()))?;
 
-    let mut client = crate::connect(url).await?;
+    let mut client = crate::connect(url, args.token.as_deref()).await?;
     crate::ensure_demos(&mut client, &run_file, &args.out, true).await?;
     let demo_bytes = std::fs::read(&demos_path).with_context(|| format!("cannot read {}", demos_path.display()))?;
     let (_, model_bytes) = run_file.uploads()?;

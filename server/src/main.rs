@@ -12,10 +12,18 @@ use tracing::info;
 #[derive(Parser, Debug)]
 #[command(version)]
 struct Args {
-    /// Address to listen on. Loopback by default: the server has no
-    /// authentication yet, so exposing it is a deliberate choice.
+    /// Address to listen on. Loopback by default; any other address needs
+    /// the two tokens below.
     #[arg(long, default_value = "127.0.0.1:50051")]
     listen: SocketAddr,
+    /// A file holding the token clients (irl) must present (at least 16
+    /// characters; a Kubernetes Secret mounted as a file, say).
+    #[arg(long, env = "IRL_CLIENT_TOKEN_FILE")]
+    client_token_file: Option<PathBuf>,
+    /// A file holding the token workers must present; it must differ from
+    /// the client token, and cannot submit or read jobs.
+    #[arg(long, env = "IRL_WORKER_TOKEN_FILE")]
+    worker_token_file: Option<PathBuf>,
     /// Where job specs, demonstrations, metrics and artifacts are written.
     #[arg(long, default_value = "irl-data")]
     data_dir: PathBuf,
@@ -40,6 +48,19 @@ async fn main() -> anyhow::Result<()> {
         anyhow::bail!("--torch-threads: must be at least 1");
     }
     tch::set_num_threads(args.torch_threads);
+    let read = |path: &Option<PathBuf>, flag: &str| -> anyhow::Result<Option<String>> {
+        let Some(path) = path else { return Ok(None) };
+        let token = std::fs::read_to_string(path).with_context(|| format!("{flag}: cannot read {}", path.display()))?;
+        Ok(Some(token.trim().to_string()))
+    };
+    let tokens = irl_server::auth::Tokens { client: read(&args.client_token_file, "--client-token-file")?, worker: read(&args.worker_token_file, "--worker-token-file")? };
+    tokens.validate().map_err(|e| anyhow::anyhow!("--client-token-file / --worker-token-file: {e}"))?;
+    if !args.listen.ip().is_loopback() && !tokens.enabled() {
+        anyhow::bail!(
+            "--listen {}: not a loopback address, and no tokens are set: anyone who can reach it could submit jobs. Give --client-token-file and --worker-token-file (or listen on 127.0.0.1)",
+            args.listen
+        );
+    }
     let listener = tokio::net::TcpListener::bind(args.listen).await.with_context(|| format!("cannot listen on {}", args.listen))?;
     let addr = listener.local_addr()?;
     info!(%addr, data_dir = %args.data_dir.display(), "irl-server listening");
@@ -50,5 +71,5 @@ async fn main() -> anyhow::Result<()> {
         let _ = tokio::signal::ctrl_c().await;
         info!("shutting down");
     };
-    irl_server::serve(listener, args.data_dir, shutdown).await
+    irl_server::serve_with_tokens(listener, args.data_dir, tokens, shutdown).await
 }

@@ -56,9 +56,15 @@ pub struct Server {
 impl Server {
     /// Starts `irl-server` on 127.0.0.1:0 and waits for its address.
     pub fn start(data_dir: &Path) -> Self {
+        Self::start_with(data_dir, &[])
+    }
+
+    /// [`Server::start`] with more command-line arguments.
+    pub fn start_with(data_dir: &Path, args: &[&str]) -> Self {
         let mut child = Command::new(bin("irl-server"))
             .args(["--listen", "127.0.0.1:0", "--print-address", "--data-dir"])
             .arg(data_dir)
+            .args(args)
             .env("RUST_LOG", "warn")
             .stdout(Stdio::piped())
             .spawn()
@@ -71,8 +77,14 @@ impl Server {
     }
 
     pub fn worker(&self, slots: u32) -> Proc {
+        self.worker_with(slots, &[])
+    }
+
+    /// [`Server::worker`] with more command-line arguments.
+    pub fn worker_with(&self, slots: u32, args: &[&str]) -> Proc {
         let child = Command::new(bin("irl-worker"))
             .args(["--server", &self.url, "--slots", &slots.to_string()])
+            .args(args)
             .env("RUST_LOG", "warn")
             .spawn()
             .expect("start irl-worker");

@@ -27,6 +27,8 @@ pub struct WorkerConfig {
     pub slots: usize,
     /// Shown in the server's logs.
     pub name: String,
+    /// The worker token of a server that checks tokens.
+    pub token: Option<String>,
 }
 
 /// Runs until `shutdown` is cancelled, reconnecting with jittered
@@ -52,6 +54,8 @@ pub async fn run(config: WorkerConfig, shutdown: CancellationToken) -> anyhow::R
             Err(SessionError::Unreachable(reason)) => {
                 warn!(server = %config.server, %reason, retry_in_ms = backoff.as_millis() as u64, "cannot reach the server");
             }
+            // Retrying a refused token only fills the server's log.
+            Err(SessionError::Forbidden(reason)) => anyhow::bail!("{}: {reason}", config.server),
         }
         let jitter = rand::rng().random_range(0.5..1.5);
         tokio::select! {
@@ -68,6 +72,8 @@ enum SessionError {
     Unreachable(String),
     /// Had a session, and the server ended it with an error.
     Refused(String),
+    /// The server refused the token.
+    Forbidden(String),
 }
 
 /// A task, the policy it runs, and the dynamics model of its environment
@@ -80,7 +86,8 @@ async fn session(config: &WorkerConfig) -> Result<(), SessionError> {
         .connect_timeout(Duration::from_secs(5))
         .tcp_nodelay(true);
     let channel = endpoint.connect().await.map_err(|e| SessionError::Unreachable(e.to_string()))?;
-    let mut client = RolloutServiceClient::new(channel)
+    let token = irl_proto::auth::BearerToken::new(config.token.as_deref()).map_err(SessionError::Unreachable)?;
+    let mut client = RolloutServiceClient::with_interceptor(channel, token)
         .max_decoding_message_size(irl_proto::MAX_MESSAGE_BYTES)
         .max_encoding_message_size(irl_proto::MAX_MESSAGE_BYTES);
 
@@ -95,7 +102,10 @@ async fn session(config: &WorkerConfig) -> Result<(), SessionError> {
     let mut inbound = client
         .session(tokio_stream::wrappers::ReceiverStream::new(out_rx))
         .await
-        .map_err(|s| SessionError::Unreachable(s.message().to_string()))?
+        .map_err(|s| match s.code() {
+            tonic::Code::Unauthenticated | tonic::Code::PermissionDenied => SessionError::Forbidden(s.message().to_string()),
+            _ => SessionError::Unreachable(s.message().to_string()),
+        })?
         .into_inner();
 
     // Slot threads share one work queue; each keeps its own policy copy.

@@ -18,6 +18,10 @@ struct Args {
     /// Name shown in the server's logs. Default: worker-<pid>.
     #[arg(long)]
     name: Option<String>,
+    /// A file holding the server's worker token (servers off loopback
+    /// check one).
+    #[arg(long, env = "IRL_WORKER_TOKEN_FILE")]
+    token_file: Option<std::path::PathBuf>,
 }
 
 #[tokio::main]
@@ -34,10 +38,15 @@ async fn main() -> anyhow::Result<()> {
     // Policy copies run small batches: one intra-op thread per slot is
     // fastest and keeps slots from fighting over cores.
     tch::set_num_threads(1);
+    let token = match &args.token_file {
+        Some(path) => Some(std::fs::read_to_string(path).map_err(|e| anyhow::anyhow!("--token-file {}: {e}", path.display()))?.trim().to_string()),
+        None => None,
+    };
     let config = irl_worker::WorkerConfig {
         server: args.server,
         slots,
         name: args.name.unwrap_or_else(|| format!("worker-{}", std::process::id())),
+        token,
     };
     let shutdown = CancellationToken::new();
     let signal = shutdown.clone();

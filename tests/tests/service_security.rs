@@ -1,0 +1,87 @@
+//! Who may talk to a server: tokens by role on every call, and no
+//! listening beyond loopback without them.
+
+use std::process::Command;
+use std::time::{Duration, Instant};
+
+use irl_tests::*;
+
+const CLIENT: &str = "client-token-0123456789abcdef";
+const WORKER: &str = "worker-token-0123456789abcdef";
+
+const TINY_JOB: &str = r#"
+algo = "ppo"
+seed = 1
+[env]
+id = "CartPole-v1"
+[rollout]
+num_envs = 4
+steps_per_env = 64
+envs_per_task = 2
+[train]
+max_iterations = 2
+[eval]
+episodes = 2
+final_episodes = 2
+random_episodes = 2
+"#;
+
+#[test]
+fn tokens_are_checked_by_role_on_every_call() {
+    let tmp = TempDir::new("tokens");
+    let client_file = write(tmp.path(), "client.token", &format!("{CLIENT}\n"));
+    let worker_file = write(tmp.path(), "worker.token", WORKER);
+    let server = Server::start_with(
+        &tmp.path().join("data"),
+        &["--client-token-file", client_file.to_str().unwrap(), "--worker-token-file", worker_file.to_str().unwrap()],
+    );
+    let jobs = |token: Option<&str>| {
+        let mut args = vec!["jobs", "--server", &server.url];
+        if let Some(t) = token {
+            args.extend(["--token", t]);
+        }
+        irl(&args)
+    };
+    for (token, expected) in [(None, "missing token"), (Some("not-the-token-at-all"), "invalid client token"), (Some(WORKER), "worker token")] {
+        let stderr = fails(jobs(token), &format!("jobs with {token:?}"));
+        assert!(stderr.contains(expected), "{token:?}: expected '{expected}' in {stderr}");
+        assert!(!stderr.contains("panicked"), "{stderr}");
+    }
+    ok(jobs(Some(CLIENT)), "jobs with the client token");
+
+    // A worker with the client token is refused and exits at once, saying why.
+    let started = Instant::now();
+    let out = Command::new(bin("irl-worker"))
+        .args(["--server", &server.url, "--slots", "1", "--token-file", client_file.to_str().unwrap()])
+        .env("RUST_LOG", "warn")
+        .output()
+        .unwrap();
+    assert!(!out.status.success() && started.elapsed() < Duration::from_secs(20));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(stderr.contains("client token"), "{stderr}");
+
+    // With the right tokens a job runs end to end.
+    let _worker = server.worker_with(1, &["--token-file", worker_file.to_str().unwrap()]);
+    let job = write(tmp.path(), "job.toml", TINY_JOB);
+    let id = ok(irl(&["submit", job.to_str().unwrap(), "--server", &server.url, "--token", CLIENT]), "submit").trim().to_string();
+    let watched = ok(irl(&["watch", &id, "--server", &server.url, "--token", CLIENT, "--json"]), "watch");
+    assert!(watched.lines().last().unwrap_or_default().contains("succeeded"), "{watched}");
+}
+
+#[test]
+fn the_server_listens_beyond_loopback_only_with_tokens() {
+    let tmp = TempDir::new("listen");
+    let out = Command::new(bin("irl-server")).args(["--listen", "0.0.0.0:0", "--data-dir"]).arg(tmp.path()).output().unwrap();
+    assert!(!out.status.success());
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(stderr.contains("--listen 0.0.0.0:0") && stderr.contains("--client-token-file"), "{stderr}");
+    // Tokens that are equal, or only one of the two, are refused too.
+    let same = write(tmp.path(), "same.token", CLIENT);
+    let out = Command::new(bin("irl-server"))
+        .args(["--listen", "127.0.0.1:0", "--data-dir"])
+        .arg(tmp.path())
+        .args(["--client-token-file", same.to_str().unwrap(), "--worker-token-file", same.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert!(!out.status.success() && String::from_utf8_lossy(&out.stderr).contains("must differ"), "{}", String::from_utf8_lossy(&out.stderr));
+}
