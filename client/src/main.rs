@@ -97,6 +97,12 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Ask the server's grpc.health.v1 service whether it serves; exits 0
+    /// if it does (for compose health checks and scripts).
+    Health {
+        #[command(flatten)]
+        server: ServerArg,
+    },
     /// Cancel a job.
     Cancel {
         job_id: String,
@@ -443,6 +449,22 @@ async fn dispatch(command: Command) -> anyhow::Result<()> {
             let mut client = connect(&server.server, server.token.as_deref()).await?;
             let id = submit(&mut client, &run_file).await?;
             println!("{id}");
+            Ok(())
+        }
+        Command::Health { server } => {
+            let channel = tonic::transport::Endpoint::from_shared(server.server.clone())
+                .map_err(|e| anyhow!("--server {}: {e}", server.server))?
+                .connect_timeout(Duration::from_secs(5))
+                .connect()
+                .await
+                .with_context(|| format!("cannot reach irl-server at {}", server.server))?;
+            let mut health = tonic_health::pb::health_client::HealthClient::new(channel);
+            let reply = health.check(tonic_health::pb::HealthCheckRequest { service: String::new() }).await.map_err(|s| anyhow!("health: {}", s.message()))?;
+            let status = tonic_health::pb::health_check_response::ServingStatus::try_from(reply.into_inner().status).unwrap_or_default();
+            println!("{}", status.as_str_name());
+            if status != tonic_health::pb::health_check_response::ServingStatus::Serving {
+                bail!("{} is not serving", server.server);
+            }
             Ok(())
         }
         Command::Jobs { server } => {

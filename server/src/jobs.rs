@@ -39,16 +39,58 @@ pub fn is_final(state: i32) -> bool {
     [pb::JobState::Succeeded, pb::JobState::Failed, pb::JobState::Cancelled].iter().any(|s| *s as i32 == state)
 }
 
+/// What the server refuses to take on, each refusal naming its limit.
+#[derive(Clone, Debug)]
+pub struct Limits {
+    /// Demo file (or logs) plus model uploaded with one job.
+    pub max_upload_bytes: usize,
+    /// Jobs queued or running at once.
+    pub max_jobs: usize,
+    /// A job's `train.max_env_steps` at most.
+    pub max_job_env_steps: u64,
+    /// A job is stopped (failed) after this long.
+    pub max_job_wall: Option<std::time::Duration>,
+}
+
+impl Default for Limits {
+    fn default() -> Self {
+        Self { max_upload_bytes: 128 << 20, max_jobs: 16, max_job_env_steps: 1_000_000_000, max_job_wall: None }
+    }
+}
+
+/// Why a job was not taken: its spec, or a limit of this server.
+#[derive(Debug, thiserror::Error)]
+pub enum SubmitError {
+    #[error("{0}")]
+    Spec(#[from] SpecError),
+    #[error("{0}")]
+    Limit(String),
+}
+
+impl From<SubmitError> for Status {
+    fn from(e: SubmitError) -> Self {
+        match e {
+            SubmitError::Spec(e) => Status::invalid_argument(e.to_string()),
+            SubmitError::Limit(m) => Status::resource_exhausted(m),
+        }
+    }
+}
+
 pub struct JobManager {
     jobs: DashMap<String, Arc<Job>>,
     hub: Arc<Hub>,
     data_dir: PathBuf,
     next_id: AtomicU64,
     runtime: tokio::runtime::Handle,
+    limits: Limits,
 }
 
 impl JobManager {
     pub fn new(hub: Arc<Hub>, data_dir: PathBuf, runtime: tokio::runtime::Handle) -> std::io::Result<Arc<Self>> {
+        Self::with_limits(hub, data_dir, runtime, Limits::default())
+    }
+
+    pub fn with_limits(hub: Arc<Hub>, data_dir: PathBuf, runtime: tokio::runtime::Handle, limits: Limits) -> std::io::Result<Arc<Self>> {
         let jobs_dir = data_dir.join("jobs");
         std::fs::create_dir_all(&jobs_dir)?;
         // Job ids continue after those already in the data directory, so a
@@ -57,7 +99,7 @@ impl JobManager {
             .filter_map(|e| e.ok()?.file_name().to_str()?.strip_prefix("job-")?.parse::<u64>().ok())
             .max()
             .unwrap_or(0);
-        Ok(Arc::new(Self { jobs: DashMap::new(), hub, data_dir, next_id: AtomicU64::new(highest), runtime }))
+        Ok(Arc::new(Self { jobs: DashMap::new(), hub, data_dir, next_id: AtomicU64::new(highest), runtime, limits }))
     }
 
     pub fn get(&self, id: &str) -> Option<Arc<Job>> {
@@ -71,8 +113,34 @@ impl JobManager {
     }
 
     /// Validates a job and starts its training thread.
-    pub fn submit(&self, spec_toml: &str, demo_bytes: &[u8], model_bytes: &[u8]) -> Result<String, SpecError> {
+    pub fn submit(&self, spec_toml: &str, demo_bytes: &[u8], model_bytes: &[u8]) -> Result<String, SubmitError> {
+        let limits = &self.limits;
+        let upload = demo_bytes.len() + model_bytes.len();
+        if upload > limits.max_upload_bytes {
+            return Err(SubmitError::Limit(format!(
+                "the upload (demos {:.1} MB, model {:.1} MB) is over this server's limit of {:.1} MB (irl-server --max-upload-mb)",
+                mb(demo_bytes.len()),
+                mb(model_bytes.len()),
+                mb(limits.max_upload_bytes)
+            )));
+        }
+        let active = self.jobs.iter().filter(|j| !is_final(j.info().state)).count();
+        if active >= limits.max_jobs {
+            return Err(SubmitError::Limit(format!("{active} jobs are queued or running, this server's limit (irl-server --max-jobs); cancel one or wait")));
+        }
         let spec = JobSpec::parse(spec_toml)?;
+        if spec.train.max_env_steps > limits.max_job_env_steps {
+            return Err(SubmitError::Limit(format!(
+                "train.max_env_steps: {} is over this server's limit of {} (irl-server --max-job-env-steps)",
+                spec.train.max_env_steps, limits.max_job_env_steps
+            )));
+        }
+        Ok(self.start(spec, demo_bytes, model_bytes)?)
+    }
+
+    /// Checks the uploads against the spec, writes the job directory and
+    /// starts the training thread.
+    fn start(&self, spec: JobSpec, demo_bytes: &[u8], model_bytes: &[u8]) -> Result<String, SpecError> {
         let resolved_toml = spec.to_toml();
         let env_model = match (spec.env.is_learned(), model_bytes.is_empty()) {
             (true, false) => {
@@ -142,6 +210,7 @@ impl JobManager {
             spec,
             demos,
             env_model: env_model.map(|model| (model, Arc::new(pb::EnvModel { job_id: id.clone(), safetensors: model_bytes.to_vec() }))),
+            max_wall: self.limits.max_job_wall,
             dir,
             hub: self.hub.clone(),
             runtime: self.runtime.clone(),
@@ -178,6 +247,10 @@ impl JobManager {
     }
 }
 
+fn mb(bytes: usize) -> f64 {
+    bytes as f64 / (1 << 20) as f64
+}
+
 /// The gRPC face of the job manager.
 pub struct JobApi {
     pub jobs: Arc<JobManager>,
@@ -208,7 +281,7 @@ impl pb::job_service_server::JobService for JobApi {
             .map_err(|e| Status::internal(format!("submit: {e}")))?;
         match result {
             Ok(job_id) => Ok(Response::new(pb::SubmitJobResponse { job_id })),
-            Err(e) => Err(Status::invalid_argument(e.to_string())),
+            Err(e) => Err(e.into()),
         }
     }
 

@@ -25,20 +25,31 @@ use irl_proto::MAX_MESSAGE_BYTES;
 use tokio::net::TcpListener;
 
 pub use hub::Hub;
+
+/// The names the health service reports on ("" is the whole server).
+pub const HEALTH_SERVICES: [&str; 3] = ["", "irl.v1.JobService", "irl.v1.RolloutService"];
 pub use jobs::JobManager;
 
-/// Serves JobService and RolloutService on `listener` until `shutdown`
-/// resolves, without tokens (the embedded mode of `irl run`, on loopback).
-pub async fn serve(listener: TcpListener, data_dir: PathBuf, shutdown: impl Future<Output = ()> + Send + 'static) -> anyhow::Result<()> {
-    serve_with_tokens(listener, data_dir, auth::Tokens::default(), shutdown).await
+/// What `irl-server`'s flags set: who may call, and what it refuses.
+#[derive(Clone, Debug, Default)]
+pub struct ServerOptions {
+    pub tokens: auth::Tokens,
+    pub limits: jobs::Limits,
 }
 
-/// [`serve`], each call checked against `tokens` (`irl-server`).
-pub async fn serve_with_tokens(listener: TcpListener, data_dir: PathBuf, tokens: auth::Tokens, shutdown: impl Future<Output = ()> + Send + 'static) -> anyhow::Result<()> {
-    tokens.validate().map_err(|e| anyhow::anyhow!(e))?;
+/// Serves JobService and RolloutService on `listener` until `shutdown`
+/// resolves, without tokens and with the default limits (the embedded mode
+/// of `irl run`, on loopback).
+pub async fn serve(listener: TcpListener, data_dir: PathBuf, shutdown: impl Future<Output = ()> + Send + 'static) -> anyhow::Result<()> {
+    serve_with_options(listener, data_dir, ServerOptions::default(), shutdown).await
+}
+
+/// [`serve`] with `irl-server`'s options.
+pub async fn serve_with_options(listener: TcpListener, data_dir: PathBuf, options: ServerOptions, shutdown: impl Future<Output = ()> + Send + 'static) -> anyhow::Result<()> {
+    options.tokens.validate().map_err(|e| anyhow::anyhow!(e))?;
     let hub = Hub::new();
-    let jobs = JobManager::new(hub.clone(), data_dir, tokio::runtime::Handle::current())?;
-    serve_with(listener, hub, jobs, tokens, shutdown).await
+    let jobs = JobManager::with_limits(hub.clone(), data_dir, tokio::runtime::Handle::current(), options.limits)?;
+    serve_with(listener, hub, jobs, options.tokens, shutdown).await
 }
 
 pub async fn serve_with(
@@ -61,7 +72,20 @@ pub async fn serve_with(
     let rollout_api = tonic::service::interceptor::InterceptedService::new(rollout_api, move |r: tonic::Request<()>| {
         tokens.check(&r, auth::Role::Worker).map(|_| r)
     });
+    // grpc.health.v1, open to all (probes carry no tokens): "" and both
+    // services serve until shutdown begins.
+    let (health, health_service) = tonic_health::server::health_reporter();
+    for service in HEALTH_SERVICES {
+        health.set_service_status(service, tonic_health::ServingStatus::Serving).await;
+    }
+    let shutdown = async move {
+        shutdown.await;
+        for service in HEALTH_SERVICES {
+            health.set_service_status(service, tonic_health::ServingStatus::NotServing).await;
+        }
+    };
     tonic::transport::Server::builder()
+        .add_service(health_service)
         .add_service(job_api)
         .add_service(rollout_api)
         .serve_with_incoming_shutdown(tokio_stream::wrappers::TcpListenerStream::new(listener), shutdown)

@@ -31,6 +31,18 @@ struct Args {
     /// port 0, which picks a free port).
     #[arg(long)]
     print_address: bool,
+    /// Largest upload (demo file or logs, plus a model) one job may carry, MB.
+    #[arg(long, default_value_t = 128)]
+    max_upload_mb: usize,
+    /// Jobs queued or running at once; more are refused until one ends.
+    #[arg(long, default_value_t = 16)]
+    max_jobs: usize,
+    /// Largest `train.max_env_steps` a job may ask for.
+    #[arg(long, default_value_t = 1_000_000_000)]
+    max_job_env_steps: u64,
+    /// Stop (fail) a job that has trained this many seconds (default: no limit).
+    #[arg(long)]
+    max_job_seconds: Option<u64>,
     /// libtorch intra-op threads for training. The networks are small and
     /// workers usually share the machine: more threads mostly spin.
     #[arg(long, default_value_t = 1)]
@@ -71,5 +83,14 @@ async fn main() -> anyhow::Result<()> {
         let _ = tokio::signal::ctrl_c().await;
         info!("shutting down");
     };
-    irl_server::serve_with_tokens(listener, args.data_dir, tokens, shutdown).await
+    if args.max_jobs == 0 || args.max_upload_mb == 0 {
+        anyhow::bail!("--max-jobs and --max-upload-mb: must be at least 1");
+    }
+    let limits = irl_server::jobs::Limits {
+        max_upload_bytes: args.max_upload_mb << 20,
+        max_jobs: args.max_jobs,
+        max_job_env_steps: args.max_job_env_steps,
+        max_job_wall: args.max_job_seconds.map(std::time::Duration::from_secs),
+    };
+    irl_server::serve_with_options(listener, args.data_dir, irl_server::ServerOptions { tokens, limits }, shutdown).await
 }

@@ -56,6 +56,8 @@ pub struct JobContext {
     pub demos: Option<Demos>,
     /// A learned environment's model, parsed and as workers receive it.
     pub env_model: Option<(Arc<DynamicsModel>, Arc<pb::EnvModel>)>,
+    /// The server's wall-time limit per job.
+    pub max_wall: Option<Duration>,
     pub dir: PathBuf,
     pub hub: Arc<Hub>,
     pub runtime: tokio::runtime::Handle,
@@ -256,6 +258,12 @@ fn run_policy_job(ctx: &JobContext) -> Result<Summary, TrainError> {
     for iteration in 1..=iterations {
         if ctx.cancel.is_cancelled() {
             return Err(TrainError::Cancelled);
+        }
+        if let Some(limit) = ctx.max_wall.filter(|limit| t.started.elapsed() > *limit) {
+            return Err(TrainError::Failed(format!(
+                "stopped at iteration {iteration}: the job ran past this server's wall-time limit of {} s (irl-server --max-job-seconds)",
+                limit.as_secs()
+            )));
         }
         let weights = t.publish()?;
         let tasks = (0..tasks_per_iteration)

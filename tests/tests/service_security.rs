@@ -85,3 +85,27 @@ fn the_server_listens_beyond_loopback_only_with_tokens() {
         .unwrap();
     assert!(!out.status.success() && String::from_utf8_lossy(&out.stderr).contains("must differ"), "{}", String::from_utf8_lossy(&out.stderr));
 }
+
+#[test]
+fn limits_are_refused_naming_the_limit_and_health_is_served() {
+    let tmp = TempDir::new("limits");
+    let server = Server::start_with(&tmp.path().join("data"), &["--max-jobs", "1", "--max-job-env-steps", "2000000", "--max-upload-mb", "1"]);
+    let health = ok(irl(&["health", "--server", &server.url]), "health");
+    assert_eq!(health.trim(), "SERVING");
+
+    let over_steps = write(tmp.path(), "steps.toml", &TINY_JOB.replace("max_iterations = 2", "max_iterations = 2\nmax_env_steps = 3000000"));
+    let stderr = fails(irl(&["submit", over_steps.to_str().unwrap(), "--server", &server.url]), "env steps over the limit");
+    assert!(stderr.contains("train.max_env_steps") && stderr.contains("--max-job-env-steps"), "{stderr}");
+
+    // A demo file over the upload limit (2 MB of episodes; the limit is 1 MB).
+    let big = write(tmp.path(), "big.toml", &format!("{}\n[demos]\npath = \"big.safetensors\"\n", TINY_JOB.replace("algo = \"ppo\"", "algo = \"bc\"")));
+    std::fs::write(tmp.path().join("big.safetensors"), vec![0u8; 2 << 20]).unwrap();
+    let stderr = fails(irl(&["submit", big.to_str().unwrap(), "--server", &server.url]), "upload over the limit");
+    assert!(stderr.contains("--max-upload-mb"), "{stderr}");
+
+    // With one job queued (no worker runs it), a second is refused.
+    let job = write(tmp.path(), "job.toml", TINY_JOB);
+    ok(irl(&["submit", job.to_str().unwrap(), "--server", &server.url]), "first job");
+    let stderr = fails(irl(&["submit", job.to_str().unwrap(), "--server", &server.url]), "second job");
+    assert!(stderr.contains("--max-jobs"), "{stderr}");
+}
