@@ -36,6 +36,9 @@ pub struct TaskShape {
 /// The result of one task, in the order the job listed its tasks.
 #[derive(Debug)]
 pub struct TaskResult {
+    /// The task's id: with each segment's index, what makes delivery
+    /// idempotent (a requeued task keeps it).
+    pub task_id: u64,
     pub segments: Vec<Segment>,
     pub env_steps: u64,
 }
@@ -118,6 +121,8 @@ pub struct Hub {
     inflight: DashMap<u64, Inflight>,
     next_task_id: AtomicU64,
     next_worker_id: AtomicU64,
+    /// Tasks handed to another worker after theirs went away, per job.
+    reassigned: DashMap<String, u64>,
 }
 
 impl Hub {
@@ -160,12 +165,18 @@ impl Hub {
         Ok(results.into_iter().map(|r| r.expect("all answered")).collect())
     }
 
+    /// Tasks of `job_id` requeued because their worker went away.
+    pub fn reassigned(&self, job_id: &str) -> u64 {
+        self.reassigned.get(job_id).map(|n| *n).unwrap_or(0)
+    }
+
     /// Puts a disconnected worker's in-flight tasks back on the queue.
     fn requeue_tasks_of(&self, worker_id: &str) {
         let ids: Vec<u64> = self.inflight.iter().filter(|e| e.value().worker_id == worker_id).map(|e| *e.key()).collect();
         for id in ids {
             if let Some((_, inflight)) = self.inflight.remove(&id) {
                 info!(task_id = id, worker_id, "requeueing task of a disconnected worker");
+                *self.reassigned.entry(inflight.queued.task.job_id.clone()).or_default() += 1;
                 self.queue.push_front(inflight.queued);
             }
         }
@@ -231,7 +242,7 @@ impl Hub {
                 if steps != done.env_steps {
                     return Err(format!("task {}: done says {} env steps, segments hold {steps}", done.task_id, done.env_steps));
                 }
-                let result = TaskResult { segments: inflight.segments, env_steps: steps };
+                let result = TaskResult { task_id: done.task_id, segments: inflight.segments, env_steps: steps };
                 let _ = inflight.queued.reply.send(Outcome::Done { index: inflight.queued.index, result });
                 Ok(())
             }

@@ -35,6 +35,9 @@ pub use jobs::JobManager;
 pub struct ServerOptions {
     pub tokens: auth::Tokens,
     pub limits: jobs::Limits,
+    /// Heartbeat interval (a silent peer is dropped after twice this);
+    /// None: 10 s.
+    pub heartbeat: Option<std::time::Duration>,
 }
 
 /// Serves JobService and RolloutService on `listener` until `shutdown`
@@ -49,7 +52,7 @@ pub async fn serve_with_options(listener: TcpListener, data_dir: PathBuf, option
     options.tokens.validate().map_err(|e| anyhow::anyhow!(e))?;
     let hub = Hub::new();
     let jobs = JobManager::with_limits(hub.clone(), data_dir, tokio::runtime::Handle::current(), options.limits)?;
-    serve_with(listener, hub, jobs, options.tokens, shutdown).await
+    serve_with(listener, hub, jobs, options.tokens, options.heartbeat.unwrap_or(std::time::Duration::from_secs(10)), shutdown).await
 }
 
 pub async fn serve_with(
@@ -57,6 +60,7 @@ pub async fn serve_with(
     hub: Arc<Hub>,
     jobs: Arc<JobManager>,
     tokens: auth::Tokens,
+    heartbeat: std::time::Duration,
     shutdown: impl Future<Output = ()> + Send + 'static,
 ) -> anyhow::Result<()> {
     let client_tokens = tokens.clone();
@@ -84,7 +88,12 @@ pub async fn serve_with(
             health.set_service_status(service, tonic_health::ServingStatus::NotServing).await;
         }
     };
+    // Heartbeats: HTTP/2 pings both ways. A worker that stops answering
+    // (hung, frozen, its host gone without a FIN) loses its session after
+    // the timeout, and its in-flight tasks go to other workers.
     tonic::transport::Server::builder()
+        .http2_keepalive_interval(Some(heartbeat))
+        .http2_keepalive_timeout(Some(heartbeat * 2))
         .add_service(health_service)
         .add_service(job_api)
         .add_service(rollout_api)

@@ -43,6 +43,10 @@ struct Args {
     /// Stop (fail) a job that has trained this many seconds (default: no limit).
     #[arg(long)]
     max_job_seconds: Option<u64>,
+    /// Seconds between heartbeats (HTTP/2 pings) to each worker; a worker
+    /// silent for twice this is dropped and its tasks reassigned.
+    #[arg(long, default_value_t = 10)]
+    heartbeat_seconds: u64,
     /// libtorch intra-op threads for training. The networks are small and
     /// workers usually share the machine: more threads mostly spin.
     #[arg(long, default_value_t = 1)]
@@ -92,5 +96,9 @@ async fn main() -> anyhow::Result<()> {
         max_job_env_steps: args.max_job_env_steps,
         max_job_wall: args.max_job_seconds.map(std::time::Duration::from_secs),
     };
-    irl_server::serve_with_options(listener, args.data_dir, irl_server::ServerOptions { tokens, limits }, shutdown).await
+    if args.heartbeat_seconds == 0 {
+        anyhow::bail!("--heartbeat-seconds: must be at least 1");
+    }
+    let heartbeat = Some(std::time::Duration::from_secs(args.heartbeat_seconds));
+    irl_server::serve_with_options(listener, args.data_dir, irl_server::ServerOptions { tokens, limits, heartbeat }, shutdown).await
 }

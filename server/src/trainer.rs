@@ -98,6 +98,11 @@ pub struct Summary {
     /// The environment's per-episode metrics (uav-landing: success rate and
     /// touchdown error), averaged over the final evaluation's episodes, and
     /// over the demonstrations'.
+    /// Training trajectories accepted, the distinct ones among them, and
+    /// the tasks requeued because a worker went away.
+    pub trajectories_accepted: u64,
+    pub trajectories_distinct: u64,
+    pub tasks_reassigned: u64,
     #[serde(skip_serializing_if = "BTreeMap::is_empty")]
     pub final_episode_metrics: BTreeMap<String, f64>,
     #[serde(skip_serializing_if = "BTreeMap::is_empty")]
@@ -255,6 +260,9 @@ fn run_policy_job(ctx: &JobContext) -> Result<Summary, TrainError> {
     let iterations = if spec.algo == AlgoKind::Bc { 0 } else { spec.train.max_iterations };
 
     let mut best: Option<BestPolicy> = None;
+    // Every training trajectory accepted, and the distinct (task, env,
+    // segment) keys among them: equal unless one was counted twice.
+    let (mut trajectories_accepted, mut trajectory_keys) = (0u64, std::collections::HashSet::new());
     for iteration in 1..=iterations {
         if ctx.cancel.is_cancelled() {
             return Err(TrainError::Cancelled);
@@ -276,6 +284,12 @@ fn run_policy_job(ctx: &JobContext) -> Result<Summary, TrainError> {
             })
             .collect();
         let results = ctx.runtime.block_on(ctx.hub.run_tasks(tasks, weights, t.shape.clone(), &ctx.cancel))?;
+        for r in &results {
+            for (k, segment) in r.segments.iter().enumerate() {
+                trajectory_keys.insert((r.task_id, segment.env_index, k as u32));
+            }
+            trajectories_accepted += r.segments.len() as u64;
+        }
         let segments: Vec<Segment> = results.into_iter().flat_map(|r| r.segments).collect();
         let episodes_ended = segments.iter().filter(|s| s.terminated || s.truncated).count();
         let batch = Batch::from_segments(&segments, obs_dim, &action_space, device);
@@ -386,6 +400,9 @@ fn run_policy_job(ctx: &JobContext) -> Result<Summary, TrainError> {
         kept_best_iteration: best.as_ref().map(|b| b.iteration),
         learned_reward_correlation: learned_reward_correlation.filter(|c| c.is_finite()),
         epic_distance,
+        trajectories_accepted,
+        trajectories_distinct: trajectory_keys.len() as u64,
+        tasks_reassigned: ctx.hub.reassigned(&ctx.id),
         final_episode_metrics: mean_episode_metrics(&final_segments),
         expert_episode_metrics: ctx.demos.as_ref().map(|d| mean_episode_metrics(&d.episodes)).unwrap_or_default(),
     };
@@ -553,6 +570,9 @@ fn run_maxent(ctx: &JobContext) -> Result<Summary, TrainError> {
         kept_best_iteration: None,
         learned_reward_correlation: Some(result.correlation),
         epic_distance: None,
+        trajectories_accepted: 0,
+        trajectories_distinct: 0,
+        tasks_reassigned: 0,
         final_episode_metrics: BTreeMap::new(),
         expert_episode_metrics: BTreeMap::new(),
     };

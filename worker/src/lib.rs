@@ -84,7 +84,12 @@ async fn session(config: &WorkerConfig) -> Result<(), SessionError> {
     let endpoint = tonic::transport::Endpoint::from_shared(config.server.clone())
         .map_err(|e| SessionError::Unreachable(format!("bad server URL: {e}")))?
         .connect_timeout(Duration::from_secs(5))
-        .tcp_nodelay(true);
+        .tcp_nodelay(true)
+        // Heartbeats to the server: a server that stops answering ends the
+        // session, and the worker reconnects (with backoff) to its successor.
+        .http2_keep_alive_interval(Duration::from_secs(10))
+        .keep_alive_timeout(Duration::from_secs(20))
+        .keep_alive_while_idle(true);
     let channel = endpoint.connect().await.map_err(|e| SessionError::Unreachable(e.to_string()))?;
     let token = irl_proto::auth::BearerToken::new(config.token.as_deref()).map_err(SessionError::Unreachable)?;
     let mut client = RolloutServiceClient::with_interceptor(channel, token)

@@ -1,0 +1,82 @@
+//! Workers come and go: killed mid-job (kill -9) or frozen (SIGSTOP, so
+//! only the heartbeat notices), their in-flight tasks go to the others, the
+//! job reaches the same threshold as an undisturbed run, and no trajectory
+//! is counted twice.
+
+use std::process::Command;
+use std::time::{Duration, Instant};
+
+use irl_tests::*;
+
+/// Submits EXPERT_JOB (PPO on CartPole to 500), in tasks of one
+/// environment (eight per iteration, so that kills land mid-task), and
+/// returns its id.
+fn submit(server: &Server, dir: &std::path::Path) -> String {
+    let job = write(dir, "job.toml", &EXPERT_JOB.replace("envs_per_task = 4", "envs_per_task = 1"));
+    ok(server.irl(&["submit", job.to_str().unwrap()]), "submit").trim().to_string()
+}
+
+fn state_of(server: &Server, id: &str) -> String {
+    let jobs = ok(server.irl(&["jobs"]), "jobs");
+    jobs.lines().find(|l| l.starts_with(id)).and_then(|l| l.split_whitespace().nth(1)).unwrap_or("unknown").to_string()
+}
+
+fn summary_of(server: &Server, id: &str, dir: &std::path::Path) -> serde_json::Value {
+    let out = dir.join("out");
+    ok(server.irl(&["export", id, "--out", out.to_str().unwrap()]), "export");
+    serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap()
+}
+
+fn wait_until_done(server: &Server, id: &str, mut between: impl FnMut()) {
+    let started = Instant::now();
+    while !matches!(state_of(server, id).as_str(), "succeeded" | "failed" | "cancelled") {
+        assert!(started.elapsed() < Duration::from_secs(600), "job {id} did not finish");
+        between();
+    }
+}
+
+fn assert_undamaged(summary: &serde_json::Value) {
+    eprintln!("summary: {summary}");
+    assert!(summary["final_return_mean"].as_f64().unwrap() >= 475.0, "{summary}");
+    assert_eq!(summary["trajectories_accepted"], summary["trajectories_distinct"], "{summary}");
+    assert!(summary["trajectories_accepted"].as_u64().unwrap() > 0);
+}
+
+#[test]
+fn killing_a_worker_mid_job_again_and_again_loses_nothing() {
+    let tmp = TempDir::new("kill-workers");
+    let server = Server::start(&tmp.path().join("data"));
+    let _steady = server.worker(1);
+    let mut victim = server.worker(1);
+    let id = submit(&server, tmp.path());
+    let mut kills = 0;
+    wait_until_done(&server, &id, || {
+        std::thread::sleep(Duration::from_millis(300));
+        let _ = victim.0.kill(); // SIGKILL
+        let _ = victim.0.wait();
+        kills += 1;
+        victim = server.worker(1);
+    });
+    assert_eq!(state_of(&server, &id), "succeeded");
+    let summary = summary_of(&server, &id, tmp.path());
+    eprintln!("{kills} kills");
+    assert!(kills >= 3, "the job ended before the worker was killed a few times ({kills})");
+    assert!(summary["tasks_reassigned"].as_u64().unwrap() >= 1, "no task was in flight on a killed worker: {summary}");
+    assert_undamaged(&summary);
+}
+
+#[test]
+fn a_frozen_worker_is_dropped_after_the_heartbeat_timeout() {
+    let tmp = TempDir::new("frozen-worker");
+    let server = Server::start_with(&tmp.path().join("data"), &["--heartbeat-seconds", "1"]);
+    let _steady = server.worker(1);
+    let frozen = server.worker(1);
+    let id = submit(&server, tmp.path());
+    std::thread::sleep(Duration::from_secs(2));
+    let pid = frozen.0.id().to_string();
+    assert!(Command::new("kill").args(["-STOP", &pid]).status().unwrap().success());
+    wait_until_done(&server, &id, || std::thread::sleep(Duration::from_millis(300)));
+    let _ = Command::new("kill").args(["-CONT", &pid]).status();
+    assert_eq!(state_of(&server, &id), "succeeded");
+    assert_undamaged(&summary_of(&server, &id, tmp.path()));
+}
