@@ -673,7 +673,10 @@ async fn submit(client: &mut Client, run_file: &RunFile) -> anyhow::Result<Strin
 }
 
 async fn submit_toml(client: &mut Client, spec_toml: String, demos: Vec<u8>, env_model: Vec<u8>) -> anyhow::Result<String> {
-    let response = client.submit_job(pb::SubmitJobRequest { spec_toml, demos, env_model }).await.map_err(|s| anyhow!("job refused: {}", s.message()))?;
+    let response = client.submit_job(pb::SubmitJobRequest { spec_toml, demos, env_model }).await.map_err(|s| {
+        let hint = if s.message().contains("message length too large") { " (the server's limit: irl-server --max-message-mb)" } else { "" };
+        anyhow!("job refused: {}{hint}", s.message())
+    })?;
     Ok(response.into_inner().job_id)
 }
 

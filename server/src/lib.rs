@@ -38,6 +38,8 @@ pub struct ServerOptions {
     /// Heartbeat interval (a silent peer is dropped after twice this);
     /// None: 10 s.
     pub heartbeat: Option<std::time::Duration>,
+    /// Largest gRPC message accepted; None: irl_proto::MAX_MESSAGE_BYTES.
+    pub max_message_bytes: Option<usize>,
 }
 
 /// Serves JobService and RolloutService on `listener` until `shutdown`
@@ -52,7 +54,8 @@ pub async fn serve_with_options(listener: TcpListener, data_dir: PathBuf, option
     options.tokens.validate().map_err(|e| anyhow::anyhow!(e))?;
     let hub = Hub::new();
     let jobs = JobManager::with_limits(hub.clone(), data_dir, tokio::runtime::Handle::current(), options.limits)?;
-    serve_with(listener, hub, jobs, options.tokens, options.heartbeat.unwrap_or(std::time::Duration::from_secs(10)), shutdown).await
+    let heartbeat = options.heartbeat.unwrap_or(std::time::Duration::from_secs(10));
+    serve_with(listener, hub, jobs, options.tokens, heartbeat, options.max_message_bytes.unwrap_or(MAX_MESSAGE_BYTES), shutdown).await
 }
 
 pub async fn serve_with(
@@ -61,17 +64,18 @@ pub async fn serve_with(
     jobs: Arc<JobManager>,
     tokens: auth::Tokens,
     heartbeat: std::time::Duration,
+    max_message_bytes: usize,
     shutdown: impl Future<Output = ()> + Send + 'static,
 ) -> anyhow::Result<()> {
     let client_tokens = tokens.clone();
     let job_api = JobServiceServer::new(jobs::JobApi { jobs })
-        .max_decoding_message_size(MAX_MESSAGE_BYTES)
+        .max_decoding_message_size(max_message_bytes)
         .max_encoding_message_size(MAX_MESSAGE_BYTES);
     let job_api = tonic::service::interceptor::InterceptedService::new(job_api, move |r: tonic::Request<()>| {
         client_tokens.check(&r, auth::Role::Client).map(|_| r)
     });
     let rollout_api = RolloutServiceServer::new(hub::RolloutApi { hub })
-        .max_decoding_message_size(MAX_MESSAGE_BYTES)
+        .max_decoding_message_size(max_message_bytes)
         .max_encoding_message_size(MAX_MESSAGE_BYTES);
     let rollout_api = tonic::service::interceptor::InterceptedService::new(rollout_api, move |r: tonic::Request<()>| {
         tokens.check(&r, auth::Role::Worker).map(|_| r)

@@ -43,6 +43,10 @@ struct Args {
     /// Stop (fail) a job that has trained this many seconds (default: no limit).
     #[arg(long)]
     max_job_seconds: Option<u64>,
+    /// Largest gRPC message the server accepts, MB (a job's upload travels
+    /// in one message).
+    #[arg(long, default_value_t = (irl_proto::MAX_MESSAGE_BYTES >> 20) as u64)]
+    max_message_mb: u64,
     /// Seconds between heartbeats (HTTP/2 pings) to each worker; a worker
     /// silent for twice this is dropped and its tasks reassigned.
     #[arg(long, default_value_t = 10)]
@@ -100,5 +104,10 @@ async fn main() -> anyhow::Result<()> {
         anyhow::bail!("--heartbeat-seconds: must be at least 1");
     }
     let heartbeat = Some(std::time::Duration::from_secs(args.heartbeat_seconds));
-    irl_server::serve_with_options(listener, args.data_dir, irl_server::ServerOptions { tokens, limits, heartbeat }, shutdown).await
+    if args.max_message_mb == 0 || args.max_message_mb > (irl_proto::MAX_MESSAGE_BYTES >> 20) as u64 {
+        anyhow::bail!("--max-message-mb: from 1 to {}", irl_proto::MAX_MESSAGE_BYTES >> 20);
+    }
+    let max_message_bytes = Some((args.max_message_mb as usize) << 20);
+    let options = irl_server::ServerOptions { tokens, limits, heartbeat, max_message_bytes };
+    irl_server::serve_with_options(listener, args.data_dir, options, shutdown).await
 }

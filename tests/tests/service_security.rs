@@ -109,3 +109,25 @@ fn limits_are_refused_naming_the_limit_and_health_is_served() {
     let stderr = fails(irl(&["submit", job.to_str().unwrap(), "--server", &server.url]), "second job");
     assert!(stderr.contains("--max-jobs"), "{stderr}");
 }
+
+#[test]
+fn garbage_and_oversized_messages_are_refused_and_the_server_serves_on() {
+    use std::io::Write;
+    let tmp = TempDir::new("garbage");
+    let server = Server::start_with(&tmp.path().join("data"), &["--max-message-mb", "1"]);
+    let addr = server.url.strip_prefix("http://").unwrap();
+    // Not HTTP/2 at all, then a valid preface followed by noise.
+    for bytes in [b"GET / HTTP/1.1\r\n\r\n\x00\xff garbage".to_vec(), [b"PRI * HTTP/2.0\r\n\r\nSM\r\n\r\n".to_vec(), vec![0xAB; 4096]].concat()] {
+        let mut socket = std::net::TcpStream::connect(addr).unwrap();
+        let _ = socket.write_all(&bytes);
+        std::thread::sleep(Duration::from_millis(200));
+    }
+    assert_eq!(ok(irl(&["health", "--server", &server.url]), "health after garbage").trim(), "SERVING");
+
+    // A 2 MB upload against a 1 MB message limit: refused with the limit named.
+    let job = write(tmp.path(), "big.toml", &format!("{}\n[demos]\npath = \"big.safetensors\"\n", TINY_JOB.replace("algo = \"ppo\"", "algo = \"bc\"")));
+    std::fs::write(tmp.path().join("big.safetensors"), vec![0u8; 2 << 20]).unwrap();
+    let stderr = fails(irl(&["submit", job.to_str().unwrap(), "--server", &server.url]), "oversized message");
+    assert!(stderr.contains("too large") && stderr.contains("--max-message-mb"), "{stderr}");
+    assert_eq!(ok(irl(&["health", "--server", &server.url]), "health after the big message").trim(), "SERVING");
+}
