@@ -123,6 +123,10 @@ pub struct Hub {
     next_worker_id: AtomicU64,
     /// Tasks handed to another worker after theirs went away, per job.
     reassigned: DashMap<String, u64>,
+    /// Cancelled when the server shuts down: every session's stream to its
+    /// worker ends, so workers let go (and reconnect to the next server)
+    /// instead of holding the shutdown open.
+    closing: CancellationToken,
 }
 
 impl Hub {
@@ -163,6 +167,11 @@ impl Hub {
             }
         }
         Ok(results.into_iter().map(|r| r.expect("all answered")).collect())
+    }
+
+    /// Ends every worker session (server shutdown).
+    pub fn close_sessions(&self) {
+        self.closing.cancel();
     }
 
     /// Tasks of `job_id` requeued because their worker went away.
@@ -365,6 +374,7 @@ impl pb::rollout_service_server::RolloutService for RolloutApi {
             hub.requeue_tasks_of(&worker_id);
             info!(worker_id, %reason, connected = hub.workers.len(), "worker disconnected");
         });
-        Ok(Response::new(Box::pin(tokio_stream::wrappers::ReceiverStream::new(rx))))
+        let stream = futures::StreamExt::take_until(tokio_stream::wrappers::ReceiverStream::new(rx), self.hub.closing.clone().cancelled_owned());
+        Ok(Response::new(Box::pin(stream)))
     }
 }

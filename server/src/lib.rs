@@ -67,6 +67,7 @@ pub async fn serve_with(
     max_message_bytes: usize,
     shutdown: impl Future<Output = ()> + Send + 'static,
 ) -> anyhow::Result<()> {
+    let closing = hub.clone();
     let client_tokens = tokens.clone();
     let job_api = JobServiceServer::new(jobs::JobApi { jobs })
         .max_decoding_message_size(max_message_bytes)
@@ -88,6 +89,7 @@ pub async fn serve_with(
     }
     let shutdown = async move {
         shutdown.await;
+        closing.close_sessions();
         for service in HEALTH_SERVICES {
             health.set_service_status(service, tonic_health::ServingStatus::NotServing).await;
         }

@@ -87,8 +87,14 @@ async fn main() -> anyhow::Result<()> {
     if args.print_address {
         println!("listening on {addr}");
     }
-    let shutdown = async {
-        let _ = tokio::signal::ctrl_c().await;
+    // Ctrl-C or SIGTERM (what `docker stop` and Kubernetes send): stop
+    // accepting calls, report NotServing, and exit cleanly.
+    let mut terminate = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()).context("cannot watch SIGTERM")?;
+    let shutdown = async move {
+        tokio::select! {
+            _ = tokio::signal::ctrl_c() => {}
+            _ = terminate.recv() => {}
+        }
         info!("shutting down");
     };
     if args.max_jobs == 0 || args.max_upload_mb == 0 {
