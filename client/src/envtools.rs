@@ -45,10 +45,7 @@ pub fn trace(env_id: &str, options: &Map<String, Value>, seed: u64, actions: &Pa
 /// Builds an environment by id; `learned:<path>` reads the model file.
 pub fn make_env(env_id: &str, options: &Map<String, Value>) -> anyhow::Result<Box<dyn irl_core::env::Env>> {
     let model = match env_id.strip_prefix(irl_core::envs::learned::PREFIX) {
-        Some(path) => {
-            let bytes = std::fs::read(path).with_context(|| format!("--env {env_id}: cannot read the model {path}"))?;
-            Some(std::sync::Arc::new(irl_core::dynamics::DynamicsModel::from_bytes(&bytes).map_err(|e| anyhow!("{path}: {e}"))?))
-        }
+        Some(path) => Some(std::sync::Arc::new(irl_core::dynamics::DynamicsModel::load(path.as_ref()).map_err(|e| anyhow!("--env {env_id}: {e}"))?)),
         None => None,
     };
     Ok(irl_core::envs::make_with_model(env_id, options, model.as_ref())?)

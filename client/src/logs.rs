@@ -46,8 +46,8 @@ pub struct RecordLogs<'a> {
 }
 
 /// Runs the episodes (episode k reset with seed + k) and writes the log;
-/// returns its summary as JSON.
-pub fn record(opts: &RecordLogs, out: &Path) -> anyhow::Result<Value> {
+/// returns its summary as JSON, and the `[logs]` table that reads it.
+pub fn record(opts: &RecordLogs, out: &Path) -> anyhow::Result<(Value, LogSchema)> {
     irl_core::logs::LogFormat::of(&out.display().to_string()).map_err(|e| anyhow!("--out: {e}"))?;
     let (episodes, env) = run_episodes(opts)?;
     let state_names = irl_core::envs::observation_names(env.as_ref());
@@ -58,7 +58,7 @@ pub fn record(opts: &RecordLogs, out: &Path) -> anyhow::Result<Value> {
     report["rows"] = json!(episodes.iter().map(|e| e.len() + 1).sum::<usize>());
     report["states"] = json!(state_names);
     report["actions"] = json!(action_names);
-    Ok(report)
+    Ok((report, schema_for(env.as_ref(), &out.display().to_string())))
 }
 
 /// The mean and spread of the episodes' true returns and metrics.
@@ -151,7 +151,7 @@ pub fn info(schema: &LogSchema, path: &Path) -> anyhow::Result<Value> {
 
 /// The schema `irl logs record` writes for an environment: what a `[logs]`
 /// table for its output says.
-pub fn schema_for(env: &dyn Env, path: &str) -> LogSchema {
+fn schema_for(env: &dyn Env, path: &str) -> LogSchema {
     LogSchema {
         path: path.into(),
         episode: "episode".into(),

@@ -429,7 +429,7 @@ async fn dispatch(command: Command) -> anyhow::Result<()> {
             let env = run_file.spec.check_model(model.as_ref()).map_err(|e| anyhow!("{}: {e}", job.display()))?;
             if let Some(path) = run_file.demos_path.as_ref().filter(|p| p.is_file()) {
                 let demos = irl_core::demos::Demos::load(path)?;
-                run_file.spec.check_demos(&demos, model.as_ref()).map_err(|e| anyhow!("{}: {e}", job.display()))?;
+                run_file.spec.check_demos(&demos, env.as_ref()).map_err(|e| anyhow!("{}: {e}", job.display()))?;
             }
             drop(env);
             if let Some(path) = &run_file.demos_path {
@@ -615,10 +615,8 @@ async fn dispatch(command: Command) -> anyhow::Result<()> {
             let policy_path = PathBuf::from(&controller);
             let controller = logs::Controller::parse(&controller, &policy_path, deterministic)?;
             let opts = logs::RecordLogs { env_id: &env, env_options: &options, controller, epsilon, episodes, seed };
-            let report = logs::record(&opts, &out)?;
+            let (report, schema) = logs::record(&opts, &out)?;
             println!("{report}");
-            let probe = irl_core::envs::make(&env, &options)?;
-            let schema = logs::schema_for(probe.as_ref(), &out.display().to_string());
             eprintln!("a job reads it with:\n[logs]\n{}", toml::to_string(&schema).expect("schemas serialize"));
             Ok(())
         }

@@ -250,11 +250,7 @@ pub fn reward(dir: &Path, x: Option<&str>, y: Option<&str>, fix: &[String], out:
     // The true reward is drawn beside where the (evaluation) environment has one.
     let env_spec = spec.eval.env.as_ref().unwrap_or(&spec.env);
     let model = match env_spec.is_learned() {
-        true => {
-            let path = dir.join("env_model.safetensors");
-            let bytes = std::fs::read(&path).with_context(|| format!("cannot read {}", path.display()))?;
-            Some(std::sync::Arc::new(irl_core::dynamics::DynamicsModel::from_bytes(&bytes)?))
-        }
+        true => Some(std::sync::Arc::new(irl_core::dynamics::DynamicsModel::load(&dir.join("env_model.safetensors"))?)),
         false => None,
     };
     let env = env_spec.make("env", model.as_ref())?;

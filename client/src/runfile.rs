@@ -110,8 +110,7 @@ impl RunFile {
     /// The learned environment's model, parsed.
     pub fn load_model(&self) -> anyhow::Result<Option<std::sync::Arc<irl_core::dynamics::DynamicsModel>>> {
         let Some(path) = &self.model_path else { return Ok(None) };
-        let bytes = std::fs::read(path).with_context(|| format!("env.id: cannot read the model {}", path.display()))?;
-        let model = irl_core::dynamics::DynamicsModel::from_bytes(&bytes).map_err(|e| anyhow!("{}: {e}", path.display()))?;
+        let model = irl_core::dynamics::DynamicsModel::load(path).map_err(|e| anyhow!("env.id: {e}"))?;
         Ok(Some(std::sync::Arc::new(model)))
     }
 

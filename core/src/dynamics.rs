@@ -26,6 +26,8 @@ pub enum ModelError {
     File(#[from] TensorFileError),
     #[error("dynamics model: {0}")]
     Invalid(String),
+    #[error("dynamics model {path}: {source}")]
+    Io { path: String, source: std::io::Error },
 }
 
 /// One linear layer, `weight` row-major [outputs, inputs].
@@ -155,6 +157,16 @@ impl DynamicsModel {
         }
     }
 
+    /// The ensemble's mean and standard deviation of state number `k` in
+    /// `predictions` (as [`DynamicsModel::predict`] writes them).
+    pub fn member_stats(&self, predictions: &[f32], k: usize) -> (f64, f64) {
+        let (sd, n) = (self.state_dim(), self.num_members() as f64);
+        let value = |m: usize| predictions[m * sd + k] as f64;
+        let mean = (0..self.num_members()).map(value).sum::<f64>() / n;
+        let var = (0..self.num_members()).map(|m| (value(m) - mean).powi(2)).sum::<f64>() / n;
+        (mean, var.sqrt())
+    }
+
     /// Checks that every part has the sizes the others imply.
     pub fn validate(&self) -> Result<(), ModelError> {
         let bad = |m: String| Err(ModelError::Invalid(m));
@@ -231,6 +243,12 @@ impl DynamicsModel {
         meta.insert("layers".to_string(), self.members[0].len().to_string());
         meta.insert("source".to_string(), self.source.clone());
         Ok(safetensors_io::encode(&arrays, meta)?)
+    }
+
+    /// Reads and validates a model file (a dynamics job's dynamics.safetensors).
+    pub fn load(path: &std::path::Path) -> Result<Self, ModelError> {
+        let bytes = std::fs::read(path).map_err(|source| ModelError::Io { path: path.display().to_string(), source })?;
+        Self::from_bytes(&bytes).map_err(|e| ModelError::Invalid(format!("{}: {e}", path.display())))
     }
 
     /// Parses and validates a model file.

@@ -150,9 +150,7 @@ impl JobManager {
             (false, false) => return Err(SpecError::new("env.id", format!("a model was uploaded, but '{}' is not a learned: environment", spec.env.id))),
             (_, true) => None,
         };
-        if spec.algo != AlgoKind::Dynamics {
-            spec.check_model(env_model.as_ref())?;
-        }
+        let env = if spec.algo == AlgoKind::Dynamics { None } else { Some(spec.check_model(env_model.as_ref())?) };
         let demos = if spec.algo == AlgoKind::Dynamics {
             if demo_bytes.is_empty() {
                 return Err(SpecError::new("logs", "a dynamics job fits logged episodes, and none were uploaded"));
@@ -163,7 +161,7 @@ impl JobManager {
                 return Err(SpecError::new("demos", "this algorithm needs demonstrations, and none were uploaded"));
             }
             let mut demos = Demos::from_bytes(demo_bytes).map_err(|e| SpecError::new("demos", e.to_string()))?;
-            spec.check_demos(&demos, env_model.as_ref())?;
+            spec.check_demos(&demos, env.as_deref().expect("built for every job but dynamics"))?;
             if let Some(n) = spec.demos.as_ref().and_then(|d| d.episodes) {
                 if n == 0 || n > demos.episodes.len() {
                     return Err(SpecError::new("demos.episodes", format!("must be in 1..={} (episodes in the file), got {n}", demos.episodes.len())));

@@ -315,16 +315,14 @@ impl JobSpec {
         if self.logs.is_some() {
             return Err(SpecError::new("logs", format!("only dynamics jobs read logs; '{}' learns from [demos]", self.algo.name())));
         }
-        if !self.env.is_learned() {
-            self.env.make("env", None)?;
-        }
+        let train_env = if self.env.is_learned() { None } else { Some(self.env.make("env", None)?) };
         if let Some(eval_env) = &self.eval.env {
             if eval_env.is_learned() {
                 return Err(SpecError::new("eval.env.id", "evaluate on a real environment, not a learned one"));
             }
             let eval = eval_env.make("eval.env", None)?;
-            if !self.env.is_learned() {
-                check_fits(self.env.make("env", None)?.as_ref(), eval.as_ref(), "eval.env")?;
+            if let Some(train) = &train_env {
+                check_fits(train.as_ref(), eval.as_ref(), "eval.env")?;
             }
         }
         let r = &self.rollout;
@@ -422,9 +420,9 @@ impl JobSpec {
         }
     }
 
-    /// Checks that demonstrations fit this job's environment.
-    pub fn check_demos(&self, demos: &Demos, model: Option<&Arc<DynamicsModel>>) -> Result<(), SpecError> {
-        let env = self.check_model(model)?;
+    /// Checks that demonstrations fit this job's environment (as
+    /// [`JobSpec::check_model`] built it).
+    pub fn check_demos(&self, demos: &Demos, env: &dyn Env) -> Result<(), SpecError> {
         let obs_dim = env.observation_space().flat_dim();
         if demos.obs_dim() != obs_dim {
             return Err(SpecError::new(

@@ -147,13 +147,9 @@ impl Env for LearnedEnv {
 
         let mut disagreement = 0f64;
         for k in 0..sd {
-            let mean = (0..members).map(|m| self.predictions[m * sd + k] as f64).sum::<f64>() / members as f64;
-            let var = (0..members).map(|m| (self.predictions[m * sd + k] as f64 - mean).powi(2)).sum::<f64>() / members as f64;
-            disagreement = disagreement.max(var.sqrt() / model.delta_std[k] as f64);
-            self.state[k] = match self.options.member {
-                MemberChoice::Mean => mean as f32,
-                MemberChoice::Random => 0.0,
-            };
+            let (mean, std) = model.member_stats(&self.predictions, k);
+            disagreement = disagreement.max(std / model.delta_std[k] as f64);
+            self.state[k] = mean as f32;
         }
         if self.options.member == MemberChoice::Random {
             let m = self.rng.integers(0, members as i64) as usize;

@@ -418,10 +418,9 @@ struct HeldOutErrors {
 
 /// The ensemble mean's next state.
 fn mean_prediction(model: &DynamicsModel, state: &[f32], history: &[f32], action: &[f32], scratch: &mut Scratch, members: &mut Vec<f32>, out: &mut [f32]) {
-    let sd = model.state_dim();
     model.predict(state, history, action, scratch, members);
     for (k, o) in out.iter_mut().enumerate() {
-        *o = (0..model.num_members()).map(|m| members[m * sd + k]).sum::<f32>() / model.num_members() as f32;
+        *o = model.member_stats(members, k).0 as f32;
     }
 }
 
