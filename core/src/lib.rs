@@ -28,17 +28,27 @@ pub use space::Space;
 pub use trajectory::Segment;
 
 /// Writes `bytes` to `path` through a temporary file in the same directory,
-/// fsync and rename: readers see the old file or the new one, never half.
+/// fsync, rename and fsync of the directory: readers see the old file or the
+/// new one, never half, and after a crash the new one is there or the old.
 pub fn write_atomically(path: &std::path::Path, bytes: &[u8]) -> std::io::Result<()> {
     use std::io::Write;
-    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+    use std::sync::atomic::{AtomicU64, Ordering};
+    // Distinct per write, so two threads writing the same path never share one.
+    static NEXT: AtomicU64 = AtomicU64::new(0);
+    let dir = path.parent().filter(|d| !d.as_os_str().is_empty());
+    if let Some(dir) = dir {
         std::fs::create_dir_all(dir)?;
     }
-    let tmp = path.with_extension(format!("tmp.{}", std::process::id()));
+    let tmp = path.with_extension(format!("tmp.{}.{}", std::process::id(), NEXT.fetch_add(1, Ordering::Relaxed)));
     {
         let mut file = std::fs::File::create(&tmp)?;
         file.write_all(bytes)?;
         file.sync_all()?;
     }
-    std::fs::rename(&tmp, path)
+    std::fs::rename(&tmp, path)?;
+    // The rename itself is durable only once the directory is synced.
+    if let Ok(dir) = std::fs::File::open(dir.unwrap_or(std::path::Path::new("."))) {
+        let _ = dir.sync_all();
+    }
+    Ok(())
 }

@@ -5,7 +5,7 @@
 use std::path::PathBuf;
 use std::pin::Pin;
 use std::sync::atomic::{AtomicU64, Ordering};
-use std::sync::Arc;
+use std::sync::{Arc, Mutex};
 use std::time::{SystemTime, UNIX_EPOCH};
 
 use dashmap::DashMap;
@@ -20,6 +20,7 @@ use tracing::{error, info};
 
 use crate::hub::Hub;
 use crate::spec::{AlgoKind, JobSpec, SpecError};
+use crate::store::Store;
 use crate::trainer::{self, JobContext, TrainError};
 
 pub struct Job {
@@ -80,9 +81,19 @@ pub struct JobManager {
     jobs: DashMap<String, Arc<Job>>,
     hub: Arc<Hub>,
     data_dir: PathBuf,
+    store: Arc<Store>,
     next_id: AtomicU64,
     runtime: tokio::runtime::Handle,
     limits: Limits,
+    /// Cancelled on server shutdown; every job's `cancel` is its child.
+    shutdown: CancellationToken,
+    trainers: Mutex<Vec<std::thread::JoinHandle<()>>>,
+}
+
+/// A job's uploads, parsed and checked against its spec.
+struct Prepared {
+    env_model: Option<Arc<DynamicsModel>>,
+    demos: Option<Demos>,
 }
 
 impl JobManager {
@@ -90,16 +101,58 @@ impl JobManager {
         Self::with_limits(hub, data_dir, runtime, Limits::default())
     }
 
+    /// Opens the data directory's job store: finished jobs are listed as they
+    /// ended, and queued or running ones resume from their newest checkpoint.
     pub fn with_limits(hub: Arc<Hub>, data_dir: PathBuf, runtime: tokio::runtime::Handle, limits: Limits) -> std::io::Result<Arc<Self>> {
         let jobs_dir = data_dir.join("jobs");
         std::fs::create_dir_all(&jobs_dir)?;
+        let store = Arc::new(Store::open(&data_dir).map_err(std::io::Error::other)?);
         // Job ids continue after those already in the data directory, so a
         // restarted server never reuses an artifact directory.
         let highest = std::fs::read_dir(&jobs_dir)?
             .filter_map(|e| e.ok()?.file_name().to_str()?.strip_prefix("job-")?.parse::<u64>().ok())
             .max()
-            .unwrap_or(0);
-        Ok(Arc::new(Self { jobs: DashMap::new(), hub, data_dir, next_id: AtomicU64::new(highest), runtime, limits }))
+            .unwrap_or(0)
+            .max(store.highest_job_number().map_err(std::io::Error::other)?);
+        let manager = Arc::new(Self {
+            jobs: DashMap::new(),
+            hub,
+            data_dir,
+            store: store.clone(),
+            next_id: AtomicU64::new(highest),
+            runtime,
+            limits,
+            shutdown: CancellationToken::new(),
+            trainers: Mutex::new(Vec::new()),
+        });
+        for stored in store.jobs().map_err(std::io::Error::other)? {
+            let id = stored.info.job_id.clone();
+            let dir = manager.data_dir.join("jobs").join(&id);
+            let job = Arc::new(Job { id: id.clone(), dir, info: watch::Sender::new(stored.info.clone()), cancel: manager.shutdown.child_token() });
+            manager.jobs.insert(id.clone(), job.clone());
+            if is_final(stored.info.state) {
+                continue;
+            }
+            // Interrupted by a shutdown or a crash: rebuilt from the stored
+            // spec and uploads, and resumed.
+            let resumed = (|| -> Result<(), String> {
+                let spec = JobSpec::parse(&stored.info.spec_toml).map_err(|e| e.to_string())?;
+                let demo_bytes = stored.demos_sha256.as_deref().map(|d| store.blob(d)).transpose()?.unwrap_or_default();
+                let model_bytes = stored.model_sha256.as_deref().map(|d| store.blob(d)).transpose()?.unwrap_or_default();
+                let prepared = prepare(&spec, &demo_bytes, &model_bytes).map_err(|e| e.to_string())?;
+                info!(job_id = %id, "resuming job after a restart");
+                manager.start_thread(job.clone(), spec, prepared, model_bytes, true).map_err(|e| e.to_string())
+            })();
+            if let Err(message) = resumed {
+                error!(job_id = %id, %message, "cannot resume job");
+                job.info.send_modify(|i| {
+                    i.state = pb::JobState::Failed as i32;
+                    i.error = format!("could not be resumed after a server restart: {message}");
+                });
+                manager.persist(&job, true);
+            }
+        }
+        Ok(manager)
     }
 
     pub fn get(&self, id: &str) -> Option<Arc<Job>> {
@@ -112,8 +165,29 @@ impl JobManager {
         jobs
     }
 
+    /// The artifact names of a finished job, from the store's index (or
+    /// its directory, for a job that finished before there was one).
+    pub fn artifact_names(&self, job: &Job) -> Result<Vec<String>, String> {
+        let indexed = self.store.artifacts(&job.id)?;
+        if !indexed.is_empty() {
+            return Ok(indexed);
+        }
+        let mut names: Vec<String> = std::fs::read_dir(&job.dir)
+            .map_err(|e| format!("artifacts of {}: {e}", job.id))?
+            .filter_map(|e| e.ok())
+            .filter(|e| e.file_type().map(|t| t.is_file()).unwrap_or(false))
+            .filter_map(|e| e.file_name().into_string().ok())
+            .filter(|n| !n.contains(".tmp."))
+            .collect();
+        names.sort();
+        Ok(names)
+    }
+
     /// Validates a job and starts its training thread.
     pub fn submit(&self, spec_toml: &str, demo_bytes: &[u8], model_bytes: &[u8]) -> Result<String, SubmitError> {
+        if self.shutdown.is_cancelled() {
+            return Err(SubmitError::Limit("the server is shutting down; submit to its successor".into()));
+        }
         let limits = &self.limits;
         let upload = demo_bytes.len() + model_bytes.len();
         if upload > limits.max_upload_bytes {
@@ -135,56 +209,29 @@ impl JobManager {
                 spec.train.max_env_steps, limits.max_job_env_steps
             )));
         }
-        Ok(self.start(spec, demo_bytes, model_bytes)?)
+        let prepared = prepare(&spec, demo_bytes, model_bytes)?;
+        Ok(self.start(spec, prepared, demo_bytes, model_bytes)?)
     }
 
-    /// Checks the uploads against the spec, writes the job directory and
-    /// starts the training thread.
-    fn start(&self, spec: JobSpec, demo_bytes: &[u8], model_bytes: &[u8]) -> Result<String, SpecError> {
+    /// Writes the job directory and the store's record, then starts the
+    /// training thread.
+    fn start(&self, spec: JobSpec, prepared: Prepared, demo_bytes: &[u8], model_bytes: &[u8]) -> Result<String, SpecError> {
         let resolved_toml = spec.to_toml();
-        let env_model = match (spec.env.is_learned(), model_bytes.is_empty()) {
-            (true, false) => {
-                let model = DynamicsModel::from_bytes(model_bytes).map_err(|e| SpecError::new("env.id", e.to_string()))?;
-                Some(Arc::new(model))
-            }
-            (false, false) => return Err(SpecError::new("env.id", format!("a model was uploaded, but '{}' is not a learned: environment", spec.env.id))),
-            (_, true) => None,
-        };
-        let env = if spec.algo == AlgoKind::Dynamics { None } else { Some(spec.check_model(env_model.as_ref())?) };
-        let demos = if spec.algo == AlgoKind::Dynamics {
-            if demo_bytes.is_empty() {
-                return Err(SpecError::new("logs", "a dynamics job fits logged episodes, and none were uploaded"));
-            }
-            Some(Demos::from_bytes(demo_bytes).map_err(|e| SpecError::new("logs", e.to_string()))?)
-        } else if spec.algo.needs_demos() {
-            if demo_bytes.is_empty() {
-                return Err(SpecError::new("demos", "this algorithm needs demonstrations, and none were uploaded"));
-            }
-            let mut demos = Demos::from_bytes(demo_bytes).map_err(|e| SpecError::new("demos", e.to_string()))?;
-            spec.check_demos(&demos, env.as_deref().expect("built for every job but dynamics"))?;
-            if let Some(n) = spec.demos.as_ref().and_then(|d| d.episodes) {
-                if n == 0 || n > demos.episodes.len() {
-                    return Err(SpecError::new("demos.episodes", format!("must be in 1..={} (episodes in the file), got {n}", demos.episodes.len())));
-                }
-                demos.episodes.truncate(n);
-            }
-            Some(demos)
-        } else {
-            None
-        };
-
         let id = format!("job-{:06}", self.next_id.fetch_add(1, Ordering::Relaxed) + 1);
         let dir = self.data_dir.join("jobs").join(&id);
         let io = |e: std::io::Error| SpecError::new("(server)", format!("cannot write the job directory {}: {e}", dir.display()));
         std::fs::create_dir_all(&dir).map_err(io)?;
         irl_core::write_atomically(&dir.join("spec.toml"), resolved_toml.as_bytes()).map_err(io)?;
-        if let Some(d) = &demos {
+        if let Some(d) = &prepared.demos {
             let name = if spec.algo == AlgoKind::Dynamics { "logs.safetensors" } else { "demos.safetensors" };
             d.save(&dir.join(name)).map_err(|e| SpecError::new("(server)", e.to_string()))?;
         }
-        if env_model.is_some() {
+        if prepared.env_model.is_some() {
             irl_core::write_atomically(&dir.join("env_model.safetensors"), model_bytes).map_err(io)?;
         }
+        let store = |e: String| SpecError::new("(server)", e);
+        let demos_sha256 = (!demo_bytes.is_empty()).then(|| self.store.put_blob(demo_bytes)).transpose().map_err(store)?;
+        let model_sha256 = (!model_bytes.is_empty()).then(|| self.store.put_blob(model_bytes)).transpose().map_err(store)?;
 
         let created = SystemTime::now().duration_since(UNIX_EPOCH).map(|d| d.as_millis() as i64).unwrap_or(0);
         let info = pb::JobInfo {
@@ -198,31 +245,71 @@ impl JobManager {
             progress: Some(pb::Progress { max_iterations: if spec.algo == AlgoKind::Dynamics { spec.dynamics.epochs as u64 } else { spec.train.max_iterations }, max_env_steps: spec.train.max_env_steps, ..Default::default() }),
             created_unix_ms: created,
         };
-        let job = Arc::new(Job { id: id.clone(), dir: dir.clone(), info: watch::Sender::new(info), cancel: CancellationToken::new() });
+        // Recorded before anything runs: from here on a crash resumes it.
+        self.store.insert_job(&info, demos_sha256.as_deref(), model_sha256.as_deref()).map_err(store)?;
+        let job = Arc::new(Job { id: id.clone(), dir, info: watch::Sender::new(info), cancel: self.shutdown.child_token() });
         self.jobs.insert(id.clone(), job.clone());
         info!(job_id = %id, name = %spec.name, algo = spec.algo.name(), env = %spec.env.id, "job submitted");
+        self.start_thread(job, spec, prepared, model_bytes.to_vec(), false)?;
+        Ok(id)
+    }
 
+    /// Saves a job's current info in the store (logging, not failing, if
+    /// the store cannot be written); for a finished job, indexes its
+    /// artifacts too.
+    fn persist(&self, job: &Job, index_artifacts: bool) {
+        let info = job.info();
+        if let Err(message) = self.store.update_job(&info) {
+            error!(job_id = %job.id, %message, "cannot record the job's state");
+        }
+        if index_artifacts {
+            if let Err(message) = self.store.index_artifacts(&job.id, &job.dir) {
+                error!(job_id = %job.id, %message, "cannot index the job's artifacts");
+            }
+        }
+    }
+
+    fn start_thread(&self, job: Arc<Job>, spec: JobSpec, prepared: Prepared, model_bytes: Vec<u8>, resume: bool) -> Result<(), SpecError> {
+        let id = job.id.clone();
         let reporter = job.clone();
+        let store = self.store.clone();
+        // Progress goes to watchers at once and to the store at most once a
+        // second (a restarted server shows it until the job reports again).
+        let last_stored = Mutex::new(std::time::Instant::now());
+        let report = move |p: &pb::Progress| {
+            reporter.info.send_modify(|i| i.progress = Some(p.clone()));
+            let mut last = last_stored.lock().unwrap_or_else(|e| e.into_inner());
+            if last.elapsed() >= std::time::Duration::from_secs(1) {
+                *last = std::time::Instant::now();
+                let _ = store.update_job(&reporter.info());
+            }
+        };
         let ctx = JobContext {
             id: id.clone(),
             spec,
-            demos,
-            env_model: env_model.map(|model| (model, Arc::new(pb::EnvModel { job_id: id.clone(), safetensors: model_bytes.to_vec() }))),
+            demos: prepared.demos,
+            env_model: prepared.env_model.map(|model| (model, Arc::new(pb::EnvModel { job_id: id.clone(), safetensors: model_bytes }))),
             max_wall: self.limits.max_job_wall,
-            dir,
+            dir: job.dir.clone(),
             hub: self.hub.clone(),
             runtime: self.runtime.clone(),
             cancel: job.cancel.clone(),
-            report: Box::new(move |p| reporter.info.send_modify(|i| i.progress = Some(p.clone()))),
+            shutdown: self.shutdown.clone(),
+            resume,
+            report: Box::new(report),
         };
-        let thread_job = job.clone();
-        std::thread::Builder::new()
+        let thread_job = job;
+        let store = self.store.clone();
+        let handle = std::thread::Builder::new()
             .name(format!("train-{id}"))
             .spawn(move || {
                 thread_job.info.send_modify(|i| i.state = pb::JobState::Running as i32);
+                let _ = store.update_job(&thread_job.info());
                 let outcome = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| trainer::run(&ctx)));
                 let (state, message) = match outcome {
                     Ok(Ok(_)) => (pb::JobState::Succeeded, String::new()),
+                    Ok(Err(TrainError::Cancelled)) if ctx.shutdown.is_cancelled() => (pb::JobState::Running, String::new()),
+                    Ok(Err(TrainError::Interrupted)) => (pb::JobState::Running, String::new()),
                     Ok(Err(TrainError::Cancelled)) => (pb::JobState::Cancelled, String::new()),
                     Ok(Err(TrainError::Failed(m))) => (pb::JobState::Failed, m),
                     Err(panic) => {
@@ -230,10 +317,24 @@ impl JobManager {
                         (pb::JobState::Failed, format!("internal error: {}", m.unwrap_or_default()))
                     }
                 };
+                if state == pb::JobState::Running {
+                    // Left running in the store: the next server resumes it.
+                    info!(job_id = %thread_job.id, "job interrupted by shutdown; it resumes when the server restarts");
+                    let _ = store.update_job(&thread_job.info());
+                    return;
+                }
                 if !message.is_empty() {
                     error!(job_id = %thread_job.id, %message, "job failed");
                 } else {
                     info!(job_id = %thread_job.id, state = ?state, "job finished");
+                }
+                // The store first: a watcher told the job ended can rely on
+                // a restarted server saying so too.
+                let mut info = thread_job.info();
+                info.state = state as i32;
+                info.error = message.clone();
+                if let Err(e) = store.update_job(&info).and_then(|_| store.index_artifacts(&thread_job.id, &thread_job.dir)) {
+                    error!(job_id = %thread_job.id, message = %e, "cannot record the job's end");
                 }
                 thread_job.info.send_modify(|i| {
                     i.state = state as i32;
@@ -241,8 +342,65 @@ impl JobManager {
                 });
             })
             .map_err(|e| SpecError::new("(server)", format!("cannot start the training thread: {e}")))?;
-        Ok(id)
+        let mut trainers = self.trainers.lock().unwrap_or_else(|e| e.into_inner());
+        trainers.retain(|h| !h.is_finished());
+        trainers.push(handle);
+        Ok(())
     }
+
+    /// Server shutdown: refuses new jobs, has every running job write its
+    /// checkpoint and stop, and waits (up to `grace`) for them to.
+    pub fn shutdown(&self, grace: std::time::Duration) {
+        self.shutdown.cancel();
+        let deadline = std::time::Instant::now() + grace;
+        let handles: Vec<_> = std::mem::take(&mut *self.trainers.lock().unwrap_or_else(|e| e.into_inner()));
+        for handle in handles {
+            while !handle.is_finished() && std::time::Instant::now() < deadline {
+                std::thread::sleep(std::time::Duration::from_millis(20));
+            }
+            if handle.is_finished() {
+                let _ = handle.join();
+            } else {
+                error!("a training thread did not stop within the shutdown grace period; its job resumes from its last periodic checkpoint");
+            }
+        }
+    }
+}
+
+/// Parses a job's uploads and checks them against its spec (the model
+/// against `env`, the demos against the environment it builds).
+fn prepare(spec: &JobSpec, demo_bytes: &[u8], model_bytes: &[u8]) -> Result<Prepared, SpecError> {
+    let env_model = match (spec.env.is_learned(), model_bytes.is_empty()) {
+        (true, false) => {
+            let model = DynamicsModel::from_bytes(model_bytes).map_err(|e| SpecError::new("env.id", e.to_string()))?;
+            Some(Arc::new(model))
+        }
+        (false, false) => return Err(SpecError::new("env.id", format!("a model was uploaded, but '{}' is not a learned: environment", spec.env.id))),
+        (_, true) => None,
+    };
+    let env = if spec.algo == AlgoKind::Dynamics { None } else { Some(spec.check_model(env_model.as_ref())?) };
+    let demos = if spec.algo == AlgoKind::Dynamics {
+        if demo_bytes.is_empty() {
+            return Err(SpecError::new("logs", "a dynamics job fits logged episodes, and none were uploaded"));
+        }
+        Some(Demos::from_bytes(demo_bytes).map_err(|e| SpecError::new("logs", e.to_string()))?)
+    } else if spec.algo.needs_demos() {
+        if demo_bytes.is_empty() {
+            return Err(SpecError::new("demos", "this algorithm needs demonstrations, and none were uploaded"));
+        }
+        let mut demos = Demos::from_bytes(demo_bytes).map_err(|e| SpecError::new("demos", e.to_string()))?;
+        spec.check_demos(&demos, env.as_deref().expect("built for every job but dynamics"))?;
+        if let Some(n) = spec.demos.as_ref().and_then(|d| d.episodes) {
+            if n == 0 || n > demos.episodes.len() {
+                return Err(SpecError::new("demos.episodes", format!("must be in 1..={} (episodes in the file), got {n}", demos.episodes.len())));
+            }
+            demos.episodes.truncate(n);
+        }
+        Some(demos)
+    } else {
+        None
+    };
+    Ok(Prepared { env_model, demos })
 }
 
 fn mb(bytes: usize) -> f64 {
@@ -326,14 +484,7 @@ impl pb::job_service_server::JobService for JobApi {
             return Err(Status::failed_precondition(format!("job_id: job '{}' has not finished yet", job.id)));
         }
         let dir = job.dir.clone();
-        let mut names: Vec<String> = std::fs::read_dir(&dir)
-            .map_err(|e| Status::internal(format!("artifacts of {}: {e}", job.id)))?
-            .filter_map(|e| e.ok())
-            .filter(|e| e.file_type().map(|t| t.is_file()).unwrap_or(false))
-            .filter_map(|e| e.file_name().into_string().ok())
-            .filter(|n| !n.contains(".tmp."))
-            .collect();
-        names.sort();
+        let names = self.jobs.artifact_names(&job).map_err(Status::internal)?;
         let stream = futures::stream::iter(names).flat_map(move |name| {
             let path = dir.join(&name);
             let chunks: Vec<Result<pb::ArtifactChunk, Status>> = match std::fs::read(&path) {

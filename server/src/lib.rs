@@ -9,10 +9,13 @@
 
 pub mod algo;
 pub mod auth;
+pub mod checkpoint;
 pub mod epic;
 pub mod hub;
 pub mod jobs;
+pub mod optim;
 pub mod spec;
+pub mod store;
 pub mod trainer;
 
 use std::future::Future;
@@ -29,6 +32,9 @@ pub use hub::Hub;
 /// The names the health service reports on ("" is the whole server).
 pub const HEALTH_SERVICES: [&str; 3] = ["", "irl.v1.JobService", "irl.v1.RolloutService"];
 pub use jobs::JobManager;
+
+/// How long a shutdown waits for running jobs to write their checkpoints.
+const SHUTDOWN_GRACE: std::time::Duration = std::time::Duration::from_secs(20);
 
 /// What `irl-server`'s flags set: who may call, and what it refuses.
 #[derive(Clone, Debug, Default)]
@@ -68,6 +74,7 @@ pub async fn serve_with(
     shutdown: impl Future<Output = ()> + Send + 'static,
 ) -> anyhow::Result<()> {
     let closing = hub.clone();
+    let stopping = jobs.clone();
     let client_tokens = tokens.clone();
     let job_api = JobServiceServer::new(jobs::JobApi { jobs })
         .max_decoding_message_size(max_message_bytes)
@@ -87,12 +94,17 @@ pub async fn serve_with(
     for service in HEALTH_SERVICES {
         health.set_service_status(service, tonic_health::ServingStatus::Serving).await;
     }
+    // Shutdown: NotServing at once (no new traffic), every running job
+    // checkpoints and stops (its state stays "running" in the store, to
+    // resume on the next start), then the worker sessions end and workers
+    // reconnect to the next server.
     let shutdown = async move {
         shutdown.await;
-        closing.close_sessions();
         for service in HEALTH_SERVICES {
             health.set_service_status(service, tonic_health::ServingStatus::NotServing).await;
         }
+        let _ = tokio::task::spawn_blocking(move || stopping.shutdown(SHUTDOWN_GRACE)).await;
+        closing.close_sessions();
     };
     // Heartbeats: HTTP/2 pings both ways. A worker that stops answering
     // (hung, frozen, its host gone without a FIN) loses its session after

@@ -208,11 +208,27 @@ pub struct TrainConfig {
     /// Pendulum AIRL touched 90% on its evaluations in 8 of 12 jobs and
     /// ended there in 2.
     pub keep_best: bool,
+    /// Write a checkpoint (networks, optimizer moments, normalizers,
+    /// generators, counters) every this many iterations, and when the
+    /// server shuts down; a restarted server resumes from the newest. 0: only
+    /// on shutdown.
+    pub checkpoint_every: u64,
+    /// Checkpoint files kept (the newest ones): a corrupt newest one falls
+    /// back to the one before.
+    pub checkpoints_kept: usize,
 }
 
 impl Default for TrainConfig {
     fn default() -> Self {
-        Self { max_iterations: 200, max_env_steps: 1_000_000, stop_at_normalized_return: None, stop_at_return: None, keep_best: false }
+        Self {
+            max_iterations: 200,
+            max_env_steps: 1_000_000,
+            stop_at_normalized_return: None,
+            stop_at_return: None,
+            keep_best: false,
+            checkpoint_every: 10,
+            checkpoints_kept: 3,
+        }
     }
 }
 
@@ -339,6 +355,9 @@ impl JobSpec {
         }
         if self.train.max_iterations == 0 {
             return Err(SpecError::new("train.max_iterations", "must be at least 1"));
+        }
+        if self.train.checkpoints_kept == 0 {
+            return Err(SpecError::new("train.checkpoints_kept", "must be at least 1 (the checkpoint a restarted server resumes from)"));
         }
         for (field, value) in [("stop_at_normalized_return", self.train.stop_at_normalized_return), ("stop_at_return", self.train.stop_at_return)] {
             if let Some(t) = value {

@@ -23,6 +23,7 @@ use tokio_util::sync::CancellationToken;
 use tracing::info;
 
 use crate::algo::bc;
+use crate::checkpoint::{Checkpoints, State};
 use crate::algo::{build_optimizer, build_reward_learner, Batch};
 use crate::hub::{Hub, RunError, TaskShape};
 use crate::spec::{AlgoKind, EnvSpec, JobSpec};
@@ -31,6 +32,10 @@ use crate::spec::{AlgoKind, EnvSpec, JobSpec};
 pub enum TrainError {
     #[error("cancelled")]
     Cancelled,
+    /// The server is shutting down: the job's checkpoint is written and it
+    /// resumes when a server starts on the same data directory.
+    #[error("interrupted by server shutdown")]
+    Interrupted,
     #[error("{0}")]
     Failed(String),
 }
@@ -62,6 +67,11 @@ pub struct JobContext {
     pub hub: Arc<Hub>,
     pub runtime: tokio::runtime::Handle,
     pub cancel: CancellationToken,
+    /// Cancelled when the server shuts down (`cancel` is its child): the
+    /// job checkpoints and stops, to resume on the next start.
+    pub shutdown: CancellationToken,
+    /// Continue from the newest readable checkpoint, if there is one.
+    pub resume: bool,
     /// Called with every progress change.
     pub report: Box<dyn Fn(&pb::Progress) + Send>,
 }
@@ -103,10 +113,35 @@ pub struct Summary {
     pub trajectories_accepted: u64,
     pub trajectories_distinct: u64,
     pub tasks_reassigned: u64,
+    /// The iterations of the checkpoints the job resumed from after server
+    /// restarts, in order (empty if it ran uninterrupted).
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub resumed_from_iterations: Vec<u64>,
     #[serde(skip_serializing_if = "BTreeMap::is_empty")]
     pub final_episode_metrics: BTreeMap<String, f64>,
     #[serde(skip_serializing_if = "BTreeMap::is_empty")]
     pub expert_episode_metrics: BTreeMap<String, f64>,
+}
+
+/// What a checkpoint holds besides the networks and optimizers: where the
+/// job is, and the figures its summary accumulates.
+#[derive(Serialize, serde::Deserialize)]
+struct Counters {
+    progress: pb::Progress,
+    /// The policy version last published (versions stay increasing across
+    /// restarts, so no worker mistakes new weights for ones it holds).
+    version: u64,
+    eval_seconds: f64,
+    /// The loop ended (limits or target reached); only the final evaluation
+    /// is left.
+    training_done: bool,
+    trajectories_accepted: u64,
+    trajectories_distinct: u64,
+    /// The kept policy's iteration and evaluation; its weights are the
+    /// checkpoint's "best_policy" bytes.
+    best: Option<(u64, f64)>,
+    eval_episode_metrics: BTreeMap<String, f64>,
+    resumed_from_iterations: Vec<u64>,
 }
 
 /// The best-evaluated policy so far (`train.keep_best`).
@@ -208,10 +243,11 @@ fn run_policy_job(ctx: &JobContext) -> Result<Summary, TrainError> {
     let mut optimizer = build_optimizer(spec, &policy_vs, &value_vs, mix_seed(&[spec.seed, 1])).map_err(|e| fail("optimizer", e))?;
     let expert = ctx.demos.as_ref().map(|d| Batch::from_segments(&d.episodes, obs_dim, &action_space, device));
 
-    let mut metrics = std::fs::File::create(ctx.dir.join("metrics.csv")).map_err(|e| fail("metrics.csv", e))?;
+    let checkpoints = Checkpoints::new(&ctx.dir, spec.train.checkpoints_kept);
+    let resumed = if ctx.resume { checkpoints.load_latest(&ctx.id) } else { None };
     let metric_columns: String = episode_metric_names.iter().map(|name| format!(",eval_{name}")).collect();
-    writeln!(metrics, "iteration,env_steps,wall_seconds,train_seconds,eval_return_mean,eval_return_std,normalized_return,reward_loss,reward_accuracy,learned_reward_mean,policy_loss,value_loss,entropy,approx_kl,clip_fraction,episodes{metric_columns}")
-        .map_err(|e| fail("metrics.csv", e))?;
+    let header = format!("iteration,env_steps,wall_seconds,train_seconds,eval_return_mean,eval_return_std,normalized_return,reward_loss,reward_accuracy,learned_reward_mean,policy_loss,value_loss,entropy,approx_kl,clip_fraction,episodes{metric_columns}");
+    let metrics = open_metrics(&ctx.dir.join("metrics.csv"), &header, resumed.as_ref().map(|(iteration, _)| *iteration)).map_err(|e| fail("metrics.csv", e))?;
 
     let mut t = Trainer {
         ctx,
@@ -233,37 +269,121 @@ fn run_policy_job(ctx: &JobContext) -> Result<Summary, TrainError> {
         episode_metric_names,
         eval_episode_metrics: BTreeMap::new(),
     };
-
-    // The two ends of the normalized return.
     let expert_return = spec.eval.expert_return.or(ctx.demos.as_ref().map(Demos::mean_return));
-    let random_returns = t.evaluate(spec.eval.random_episodes.max(1), mix_seed(&[spec.seed, 3]), true)?;
-    let random_return = mean_std(&random_returns).0;
-    t.progress.random_return = random_return;
-    t.progress.expert_return = expert_return.unwrap_or(0.0);
+    let mut best: Option<BestPolicy> = None;
+    // Every training trajectory accepted, and the distinct (task, env,
+    // segment) keys among them: equal unless one was counted twice. Keys
+    // are those of this server's tasks; a resumed job adds the distinct
+    // count from before.
+    let (mut trajectories_accepted, mut trajectory_keys, mut distinct_before) = (0u64, std::collections::HashSet::new(), 0u64);
+    let mut resumed_from_iterations = Vec::new();
+    let mut training_done = false;
+    let first_iteration = match resumed {
+        Some((iteration, state)) => {
+            let mut restore = || -> Result<Counters, String> {
+                state.load_vars("policy.", &t.policy_vs)?;
+                state.load_vars("value.", &value_vs)?;
+                optimizer.load_state(&state)?;
+                if let Some(learner) = reward_learner.as_mut() {
+                    learner.load_state(&state)?;
+                }
+                state.get("counters")
+            };
+            let counters = restore().map_err(|e| fail(&format!("resuming from the checkpoint of iteration {iteration}"), e))?;
+            if let Some((best_iteration, eval_return)) = counters.best {
+                let weights = state.bytes("best_policy").map_err(|e| fail("resuming", e))?.to_vec();
+                best = Some(BestPolicy { iteration: best_iteration, eval_return, weights });
+            }
+            t.progress = counters.progress;
+            t.version = counters.version;
+            t.eval_time = Duration::from_secs_f64(counters.eval_seconds);
+            t.started = Instant::now().checked_sub(Duration::from_secs_f64(t.progress.wall_seconds)).unwrap_or_else(Instant::now);
+            t.eval_episode_metrics = counters.eval_episode_metrics;
+            trajectories_accepted = counters.trajectories_accepted;
+            distinct_before = counters.trajectories_distinct;
+            training_done = counters.training_done;
+            resumed_from_iterations = counters.resumed_from_iterations;
+            resumed_from_iterations.push(iteration);
+            info!(job_id = %ctx.id, iteration, env_steps = t.progress.env_steps, "resumed from checkpoint");
+            (ctx.report)(&t.progress);
+            iteration + 1
+        }
+        None => {
+            if ctx.resume {
+                info!(job_id = %ctx.id, "no checkpoint to resume from: the job starts over");
+            }
+            // The two ends of the normalized return.
+            let random_returns = t.evaluate(spec.eval.random_episodes.max(1), mix_seed(&[spec.seed, 3]), true)?;
+            t.progress.random_return = mean_std(&random_returns).0;
+            t.progress.expert_return = expert_return.unwrap_or(0.0);
+            info!(job_id = %ctx.id, random_return = t.progress.random_return, ?expert_return, "training starts");
+            if spec.algo == AlgoKind::Bc || spec.bc.warm_start {
+                let demos = expert.as_ref().ok_or_else(|| TrainError::Failed("behavioural cloning needs demonstrations".into()))?;
+                // Cloning sees only the demos: their statistics start the normalizer.
+                t.policy.update_normalizer(&demos.obs);
+                value.update_normalizer(&demos.obs);
+                let stats = bc::clone_demos(&spec.bc, &t.policy, &t.policy_vs, demos, mix_seed(&[spec.seed, 7])).map_err(TrainError::Failed)?;
+                t.published = None;
+                t.progress.policy_loss = stats.loss;
+                info!(job_id = %ctx.id, loss = stats.loss, accuracy = ?stats.accuracy, "cloned the demonstrations");
+            }
+            1
+        }
+    };
+    let random_return = t.progress.random_return;
     let normalize = |r: f64| expert_return.map(|e| (r - random_return) / (e - random_return).abs().max(1e-9));
-    info!(job_id = %ctx.id, random_return, ?expert_return, "training starts");
 
     let eval_seed = mix_seed(&[spec.seed, 4]);
     let tasks_per_iteration = spec.rollout.num_envs / spec.rollout.envs_per_task;
-
-    if spec.algo == AlgoKind::Bc || spec.bc.warm_start {
-        let demos = expert.as_ref().ok_or_else(|| TrainError::Failed("behavioural cloning needs demonstrations".into()))?;
-        // Cloning sees only the demos: their statistics start the normalizer.
-        t.policy.update_normalizer(&demos.obs);
-        value.update_normalizer(&demos.obs);
-        let stats = bc::clone_demos(&spec.bc, &t.policy, &t.policy_vs, demos, mix_seed(&[spec.seed, 7])).map_err(TrainError::Failed)?;
-        t.published = None;
-        t.progress.policy_loss = stats.loss;
-        info!(job_id = %ctx.id, loss = stats.loss, accuracy = ?stats.accuracy, "cloned the demonstrations");
-    }
     // Behavioural cloning alone takes no training rollouts.
-    let iterations = if spec.algo == AlgoKind::Bc { 0 } else { spec.train.max_iterations };
+    let iterations = if spec.algo == AlgoKind::Bc || training_done { 0 } else { spec.train.max_iterations };
 
-    let mut best: Option<BestPolicy> = None;
-    // Every training trajectory accepted, and the distinct (task, env,
-    // segment) keys among them: equal unless one was counted twice.
-    let (mut trajectories_accepted, mut trajectory_keys) = (0u64, std::collections::HashSet::new());
-    for iteration in 1..=iterations {
+    // The whole state at the end of an iteration, for a restarted server.
+    macro_rules! checkpoint {
+        ($iteration:expr, $training_done:expr) => {{
+            let mut state = State::new();
+            state.put_vars("policy.", &t.policy_vs);
+            state.put_vars("value.", &value_vs);
+            optimizer.save_state(&mut state);
+            if let Some(learner) = &reward_learner {
+                learner.save_state(&mut state);
+            }
+            if let Some(b) = &best {
+                state.put_bytes("best_policy", &b.weights);
+            }
+            t.tick();
+            let counters = Counters {
+                progress: t.progress.clone(),
+                version: t.version,
+                eval_seconds: t.eval_time.as_secs_f64(),
+                training_done: $training_done,
+                trajectories_accepted,
+                trajectories_distinct: distinct_before + trajectory_keys.len() as u64,
+                best: best.as_ref().map(|b| (b.iteration, b.eval_return)),
+                eval_episode_metrics: t.eval_episode_metrics.clone(),
+                resumed_from_iterations: resumed_from_iterations.clone(),
+            };
+            state.put("counters", &counters);
+            t.metrics.sync_data().map_err(|e| fail("metrics.csv", e))?;
+            let path = checkpoints.save($iteration, &state).map_err(|e| fail("writing a checkpoint", e))?;
+            info!(job_id = %ctx.id, iteration = $iteration, file = %path.display(), "checkpoint written");
+        }};
+    }
+    // A shutdown while the workers roll out leaves the state at the end of
+    // the previous iteration: that is what the checkpoint holds.
+    macro_rules! interrupted {
+        ($last_complete:expr, $training_done:expr) => {{
+            if $last_complete > 0 {
+                checkpoint!($last_complete, $training_done);
+            }
+            return Err(TrainError::Interrupted);
+        }};
+    }
+
+    for iteration in first_iteration..=iterations {
+        if ctx.shutdown.is_cancelled() {
+            interrupted!(iteration - 1, false);
+        }
         if ctx.cancel.is_cancelled() {
             return Err(TrainError::Cancelled);
         }
@@ -283,7 +403,10 @@ fn run_policy_job(ctx: &JobContext) -> Result<Summary, TrainError> {
                 }
             })
             .collect();
-        let results = ctx.runtime.block_on(ctx.hub.run_tasks(tasks, weights, t.shape.clone(), &ctx.cancel))?;
+        let results = match ctx.runtime.block_on(ctx.hub.run_tasks(tasks, weights, t.shape.clone(), &ctx.cancel)) {
+            Err(RunError::Cancelled) if ctx.shutdown.is_cancelled() => interrupted!(iteration - 1, false),
+            other => other?,
+        };
         for r in &results {
             for (k, segment) in r.segments.iter().enumerate() {
                 trajectory_keys.insert((r.task_id, segment.env_index, k as u32));
@@ -325,8 +448,17 @@ fn run_policy_job(ctx: &JobContext) -> Result<Summary, TrainError> {
 
         let last = iteration == spec.train.max_iterations || t.progress.env_steps >= spec.train.max_env_steps;
         let mut reached = false;
-        if spec.eval.every > 0 && iteration % spec.eval.every == 0 {
-            let segments = t.evaluate_segments(spec.eval.episodes, eval_seed, false)?;
+        // A shutdown during the evaluation skips it: the iteration's update
+        // is done, so the checkpoint is of this iteration.
+        let segments = if spec.eval.every > 0 && iteration % spec.eval.every == 0 {
+            match t.evaluate_segments(spec.eval.episodes, eval_seed, false) {
+                Err(TrainError::Cancelled) if ctx.shutdown.is_cancelled() => None,
+                other => Some(other?),
+            }
+        } else {
+            None
+        };
+        if let Some(segments) = segments {
             t.eval_episode_metrics = mean_episode_metrics(&segments);
             let returns: Vec<f64> = segments.iter().map(Segment::env_return).collect();
             let (mean, std) = mean_std(&returns);
@@ -354,10 +486,17 @@ fn run_policy_job(ctx: &JobContext) -> Result<Summary, TrainError> {
         t.tick();
         t.write_metrics(learned_reward_mean, stats.approx_kl, stats.clip_fraction, episodes_ended)?;
         (ctx.report)(&t.progress);
+        if ctx.shutdown.is_cancelled() {
+            interrupted!(iteration, reached || last);
+        }
         if reached || last {
             break;
         }
+        if spec.train.checkpoint_every > 0 && iteration % spec.train.checkpoint_every == 0 {
+            checkpoint!(iteration, false);
+        }
     }
+    let trained_iterations = t.progress.iteration;
 
     if let Some(b) = &best {
         nets::load_vars(&mut t.policy_vs, &b.weights).map_err(|e| fail("best policy weights", e))?;
@@ -365,7 +504,10 @@ fn run_policy_job(ctx: &JobContext) -> Result<Summary, TrainError> {
     }
 
     // Final evaluation on seeds never seen in training or evaluation.
-    let final_segments = t.evaluate_segments(spec.eval.final_episodes, mix_seed(&[spec.seed, 6]), false)?;
+    let final_segments = match t.evaluate_segments(spec.eval.final_episodes, mix_seed(&[spec.seed, 6]), false) {
+        Err(TrainError::Cancelled) if ctx.shutdown.is_cancelled() => interrupted!(trained_iterations, true),
+        other => other?,
+    };
     let final_returns: Vec<f64> = final_segments.iter().map(Segment::env_return).collect();
     let (mean, std) = mean_std(&final_returns);
     // The learned reward against the true one, on transitions no update saw.
@@ -401,8 +543,9 @@ fn run_policy_job(ctx: &JobContext) -> Result<Summary, TrainError> {
         learned_reward_correlation: learned_reward_correlation.filter(|c| c.is_finite()),
         epic_distance,
         trajectories_accepted,
-        trajectories_distinct: trajectory_keys.len() as u64,
+        trajectories_distinct: distinct_before + trajectory_keys.len() as u64,
         tasks_reassigned: ctx.hub.reassigned(&ctx.id),
+        resumed_from_iterations,
         final_episode_metrics: mean_episode_metrics(&final_segments),
         expert_episode_metrics: ctx.demos.as_ref().map(|d| mean_episode_metrics(&d.episodes)).unwrap_or_default(),
     };
@@ -573,6 +716,7 @@ fn run_maxent(ctx: &JobContext) -> Result<Summary, TrainError> {
         trajectories_accepted: 0,
         trajectories_distinct: 0,
         tasks_reassigned: 0,
+        resumed_from_iterations: Vec::new(),
         final_episode_metrics: BTreeMap::new(),
         expert_episode_metrics: BTreeMap::new(),
     };
@@ -582,6 +726,24 @@ fn run_maxent(ctx: &JobContext) -> Result<Summary, TrainError> {
     irl_core::write_atomically(&ctx.dir.join("summary.json"), json.as_bytes()).map_err(|e| fail("summary.json", e))?;
     info!(job_id = %ctx.id, correlation = result.correlation, normalized, "maxent done");
     Ok(summary)
+}
+
+/// metrics.csv, ready to append to: a new file with its header, or for a
+/// resumed job the old one cut back to the checkpoint's iteration (rows
+/// after it are trained again).
+fn open_metrics(path: &Path, header: &str, resumed_at: Option<u64>) -> std::io::Result<std::fs::File> {
+    let mut kept = format!("{header}\n");
+    if let Some(iteration) = resumed_at {
+        let old = std::fs::read_to_string(path).unwrap_or_default();
+        for row in old.lines().skip(1) {
+            match row.split(',').next().and_then(|cell| cell.parse::<u64>().ok()) {
+                Some(i) if i <= iteration => kept.extend([row, "\n"]),
+                _ => {}
+            }
+        }
+    }
+    irl_core::write_atomically(path, kept.as_bytes())?;
+    std::fs::OpenOptions::new().append(true).open(path)
 }
 
 fn save(path: &Path, vs: &nn::VarStore, meta: HashMap<String, String>) -> Result<(), TrainError> {

@@ -5,6 +5,8 @@
 //!     L = -E[log π(a|s) A] + c_v E[(V(s) - R)²] - c_e E[H],
 //! where R = A + V(s) are the λ-returns.
 
+use crate::checkpoint::State;
+use crate::optim::Adam;
 use serde::{Deserialize, Serialize};
 use tch::{nn, Kind};
 
@@ -57,16 +59,15 @@ impl A2cConfig {
 
 pub struct A2c {
     config: A2cConfig,
-    policy_opt: nn::Optimizer,
-    value_opt: nn::Optimizer,
+    policy_opt: Adam,
+    value_opt: Adam,
 }
 
 impl A2c {
     pub fn new(config: A2cConfig, policy_vs: &nn::VarStore, value_vs: &nn::VarStore) -> Result<Self, tch::TchError> {
-        use tch::nn::OptimizerConfig;
         Ok(Self {
-            policy_opt: nn::Adam::default().build(policy_vs, config.learning_rate)?,
-            value_opt: nn::Adam::default().build(value_vs, config.learning_rate)?,
+            policy_opt: Adam::new(policy_vs, config.learning_rate),
+            value_opt: Adam::new(value_vs, config.learning_rate),
             config,
         })
     }
@@ -92,5 +93,16 @@ impl PolicyOptimizer for A2c {
             approx_kl,
             clip_fraction: 0.0,
         })
+    }
+
+    fn save_state(&self, state: &mut State) {
+        self.policy_opt.save_state("a2c.policy_adam.", state);
+        self.value_opt.save_state("a2c.value_adam.", state);
+    }
+
+    fn load_state(&mut self, state: &State) -> Result<(), String> {
+        self.policy_opt.load_state("a2c.policy_adam.", state)?;
+        self.value_opt.load_state("a2c.value_adam.", state)?;
+        Ok(())
     }
 }

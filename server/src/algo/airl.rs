@@ -13,6 +13,8 @@
 //! h is a potential that absorbs the shaping. Observations are normalized by
 //! running statistics, and discrete actions one-hot encoded.
 
+use crate::checkpoint::State;
+use crate::optim::{Adam, AdamConfig};
 use rand::SeedableRng;
 use rand_pcg::Pcg64;
 use serde::{Deserialize, Serialize};
@@ -87,19 +89,18 @@ pub struct Airl {
     obs_norm: RunningNorm,
     reward_net: nn::Sequential,
     potential_net: nn::Sequential,
-    optimizer: nn::Optimizer,
+    optimizer: Adam,
     rng: Pcg64,
 }
 
 impl Airl {
     pub fn new(config: AirlConfig, vs: nn::VarStore, obs_dim: usize, action_space: &Space, seed: u64) -> Result<Self, tch::TchError> {
-        use tch::nn::OptimizerConfig;
         let root = vs.root();
         let reward_input = obs_dim + if config.state_only { 0 } else { action_space.encoded_dim() };
         let obs_norm = RunningNorm::new(&(&root / "obs_norm"), obs_dim);
         let reward_net = nets::mlp(&(&root / "g"), reward_input, &config.reward_hidden, 1, config.activation, 1.0);
         let potential_net = nets::mlp(&(&root / "h"), obs_dim, &config.potential_hidden, 1, config.activation, 1.0);
-        let optimizer = nn::Adam { wd: config.weight_decay, ..Default::default() }.build(&vs, config.learning_rate)?;
+        let optimizer = Adam::with_config(&vs, config.learning_rate, AdamConfig { weight_decay: config.weight_decay, ..Default::default() });
         Ok(Self { config, action_space: action_space.clone(), vs, obs_norm, reward_net, potential_net, optimizer, rng: Pcg64::seed_from_u64(seed) })
     }
 
@@ -171,6 +172,19 @@ impl RewardLearner for Airl {
         meta.insert("state_only".to_string(), self.config.state_only.to_string());
         meta.insert("gamma".to_string(), self.config.gamma.to_string());
         nets::save_vars(&self.vs, meta).map_err(|e| e.to_string())
+    }
+
+    fn save_state(&self, state: &mut State) {
+        state.put_vars("airl.", &self.vs);
+        self.optimizer.save_state("airl.adam.", state);
+        state.put("airl.rng", &self.rng);
+    }
+
+    fn load_state(&mut self, state: &State) -> Result<(), String> {
+        state.load_vars("airl.", &self.vs)?;
+        self.optimizer.load_state("airl.adam.", state)?;
+        self.rng = state.get("airl.rng")?;
+        Ok(())
     }
 }
 

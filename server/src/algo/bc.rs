@@ -4,6 +4,7 @@
 //! as a warm start for the other algorithms (`[bc] warm_start = true`),
 //! which rescues adversarial methods on hard tasks.
 
+use crate::optim::{Adam, AdamConfig};
 use rand::seq::SliceRandom;
 use rand::SeedableRng;
 use rand_pcg::Pcg64;
@@ -59,10 +60,7 @@ pub struct BcStats {
 
 /// Fits `policy` (whose parameters live in `policy_vs`) to the demos.
 pub fn clone_demos(config: &BcConfig, policy: &PolicyNet, policy_vs: &nn::VarStore, demos: &Batch, seed: u64) -> Result<BcStats, String> {
-    use tch::nn::OptimizerConfig;
-    let mut optimizer = nn::Adam { wd: config.weight_decay, ..Default::default() }
-        .build(policy_vs, config.learning_rate)
-        .map_err(|e| e.to_string())?;
+    let mut optimizer = Adam::with_config(policy_vs, config.learning_rate, AdamConfig { weight_decay: config.weight_decay, ..Default::default() });
     let mut rng = Pcg64::seed_from_u64(seed);
     let mut order: Vec<i64> = (0..demos.len() as i64).collect();
     let mut stats = BcStats::default();

@@ -13,6 +13,7 @@
 //! "persistence" (the state does not change), the baseline a model must
 //! beat to be worth anything.
 
+use crate::optim::Adam;
 use std::collections::BTreeMap;
 use std::io::Write;
 
@@ -20,7 +21,7 @@ use rand::seq::SliceRandom;
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64;
 use serde::{Deserialize, Serialize};
-use tch::{nn, nn::OptimizerConfig, Device, Kind, Tensor};
+use tch::{nn, Device, Kind, Tensor};
 
 use irl_core::demos::Demos;
 use irl_core::dynamics::{Dense, DynamicsModel, Scratch};
@@ -316,7 +317,7 @@ pub fn fit(
     let vs = nn::VarStore::new(device);
     tch::manual_seed(seed as i64);
     let ensemble = Ensemble::new(&vs.root(), e, input_dim, &cfg.hidden, sd, cfg.activation);
-    let mut opt = nn::Adam::default().build(&vs, cfg.learning_rate).map_err(|e| format!("optimizer: {e}"))?;
+    let mut opt = Adam::new(&vs, cfg.learning_rate);
     // Each member's bootstrap resample of the training transitions.
     let bootstraps: Vec<Vec<i64>> = (0..e).map(|_| (0..train.len).map(|_| rng.random_range(0..train.len) as i64).collect()).collect();
     let batch = cfg.batch_size.min(train.len);

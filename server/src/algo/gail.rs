@@ -9,6 +9,8 @@
 //! agent to hover). Observations are normalized by running statistics and
 //! discrete actions one-hot encoded inside the discriminator.
 
+use crate::checkpoint::State;
+use crate::optim::{Adam, AdamConfig};
 use rand::SeedableRng;
 use rand_pcg::Pcg64;
 use serde::{Deserialize, Serialize};
@@ -90,15 +92,14 @@ pub struct Gail {
     pub config: GailConfig,
     vs: nn::VarStore,
     pub discriminator: Discriminator,
-    optimizer: nn::Optimizer,
+    optimizer: Adam,
     rng: Pcg64,
 }
 
 impl Gail {
     pub fn new(config: GailConfig, vs: nn::VarStore, obs_dim: usize, action_space: &Space, seed: u64) -> Result<Self, tch::TchError> {
-        use tch::nn::OptimizerConfig;
         let discriminator = Discriminator::new(&vs.root(), obs_dim, action_space, &config.hidden, config.activation);
-        let optimizer = nn::Adam { wd: config.weight_decay, ..Default::default() }.build(&vs, config.learning_rate)?;
+        let optimizer = Adam::with_config(&vs, config.learning_rate, AdamConfig { weight_decay: config.weight_decay, ..Default::default() });
         Ok(Self { config, vs, discriminator, optimizer, rng: Pcg64::seed_from_u64(seed) })
     }
 
@@ -144,6 +145,19 @@ impl RewardLearner for Gail {
         meta.insert("format".to_string(), "irl-gail-discriminator/1".to_string());
         meta.insert("reward".to_string(), serde_json::to_string(&self.config.reward).expect("serializes"));
         nets::save_vars(&self.vs, meta).map_err(|e| e.to_string())
+    }
+
+    fn save_state(&self, state: &mut State) {
+        state.put_vars("gail.", &self.vs);
+        self.optimizer.save_state("gail.adam.", state);
+        state.put("gail.rng", &self.rng);
+    }
+
+    fn load_state(&mut self, state: &State) -> Result<(), String> {
+        state.load_vars("gail.", &self.vs)?;
+        self.optimizer.load_state("gail.adam.", state)?;
+        self.rng = state.get("gail.rng")?;
+        Ok(())
     }
 }
 

@@ -41,6 +41,8 @@
 //! terminal step adds the discounted cost of staying there forever,
 //! -c_abs γ / (1 - γ).
 
+use crate::checkpoint::State;
+use crate::optim::{Adam, AdamConfig};
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64;
 use serde::{Deserialize, Serialize};
@@ -191,7 +193,7 @@ pub struct Gcl {
     vs: nn::VarStore,
     obs_norm: RunningNorm,
     cost_net: nn::Sequential,
-    optimizer: nn::Optimizer,
+    optimizer: Adam,
     /// π_demo: its network is created (initialized) with the others, so that
     /// the job's seed fixes it; it is cloned from the demos on the first update.
     demo_density_vs: nn::VarStore,
@@ -203,12 +205,11 @@ pub struct Gcl {
 
 impl Gcl {
     pub fn new(config: GclConfig, vs: nn::VarStore, obs_dim: usize, action_space: &Space, seed: u64) -> Result<Self, tch::TchError> {
-        use tch::nn::OptimizerConfig;
         let root = vs.root();
         let obs_norm = RunningNorm::new(&(&root / "obs_norm"), obs_dim);
         // Inputs: normalized s, encoded a, and the absorbing-state flag.
         let cost_net = nets::mlp(&(&root / "cost"), obs_dim + action_space.encoded_dim() + 1, &config.hidden, 1, config.activation, 1.0);
-        let optimizer = nn::Adam { wd: config.weight_decay, ..Default::default() }.build(&vs, config.learning_rate)?;
+        let optimizer = Adam::with_config(&vs, config.learning_rate, AdamConfig { weight_decay: config.weight_decay, ..Default::default() });
         let demo_density_vs = nn::VarStore::new(vs.device());
         let density_arch = PolicyArch {
             obs_dim,
@@ -394,6 +395,27 @@ impl RewardLearner for Gcl {
         let mut meta = std::collections::HashMap::new();
         meta.insert("format".to_string(), "irl-gcl-cost/1".to_string());
         nets::save_vars(&self.vs, meta).map_err(|e| e.to_string())
+    }
+
+    fn save_state(&self, state: &mut State) {
+        state.put_vars("gcl.", &self.vs);
+        self.optimizer.save_state("gcl.adam.", state);
+        state.put("gcl.rng", &self.rng);
+        state.put("gcl.demo_density_fitted", &self.demo_density_fitted);
+        if self.demo_density_fitted {
+            state.put_vars("gcl.demo_density.", &self.demo_density_vs);
+        }
+    }
+
+    fn load_state(&mut self, state: &State) -> Result<(), String> {
+        state.load_vars("gcl.", &self.vs)?;
+        self.optimizer.load_state("gcl.adam.", state)?;
+        self.rng = state.get("gcl.rng")?;
+        self.demo_density_fitted = state.get("gcl.demo_density_fitted")?;
+        if self.demo_density_fitted {
+            state.load_vars("gcl.demo_density.", &self.demo_density_vs)?;
+        }
+        Ok(())
     }
 }
 

@@ -33,6 +33,8 @@ pub mod ppo;
 pub mod reinforce;
 pub mod trpo;
 
+use crate::checkpoint::State;
+use crate::optim::Adam;
 use irl_core::nets::{PolicyNet, ValueNet};
 use irl_core::{Segment, Space};
 use serde::{Deserialize, Serialize};
@@ -59,6 +61,10 @@ pub trait RewardLearner: Send {
     /// it (GAIL: its reward of D; AIRL: g; GCL: -c), for comparison with the
     /// true reward.
     fn learned_reward(&self, batch: &Batch) -> Vec<f32>;
+    /// Its networks, optimizer moments and generator, for a checkpoint.
+    fn save_state(&self, state: &mut State);
+    /// Restores what `save_state` wrote.
+    fn load_state(&mut self, state: &State) -> Result<(), String>;
 }
 
 /// The job's learned reward, if its algorithm learns one (GAIL, AIRL, GCL),
@@ -109,6 +115,10 @@ pub trait PolicyOptimizer: Send {
     fn update(&mut self, policy: &PolicyNet, value: &ValueNet, batch: &Batch, rewards: &[f32]) -> Result<PolicyStats, String>;
     /// The fraction of training done, in [0, 1], for learning-rate schedules.
     fn set_progress(&mut self, _progress: f64) {}
+    /// Its optimizers' moments and its generator, for a checkpoint.
+    fn save_state(&self, state: &mut State);
+    /// Restores what `save_state` wrote.
+    fn load_state(&mut self, state: &State) -> Result<(), String>;
 }
 
 /// Generalized advantage estimation over one segment.
@@ -202,7 +212,7 @@ pub fn discriminator_accuracy(expert_logits: &Tensor, policy_logits: &Tensor) ->
 
 /// One step of a policy and a value optimizer on a joint loss, each
 /// network's gradients clipped to `max_grad_norm`.
-pub fn step_both(policy_opt: &mut nn::Optimizer, value_opt: &mut nn::Optimizer, loss: &Tensor, max_grad_norm: f64) {
+pub fn step_both(policy_opt: &mut Adam, value_opt: &mut Adam, loss: &Tensor, max_grad_norm: f64) {
     policy_opt.zero_grad();
     value_opt.zero_grad();
     loss.backward();
@@ -224,7 +234,7 @@ pub fn whiten(x: &Tensor) -> Tensor {
 /// returns the mean squared error over the steps taken.
 pub fn fit_value(
     value: &ValueNet,
-    optimizer: &mut nn::Optimizer,
+    optimizer: &mut Adam,
     obs: &Tensor,
     targets: &Tensor,
     epochs: usize,

@@ -7,6 +7,8 @@
 //!     L = -E[min(r A, clip(r, 1-ε, 1+ε) A)] + c_v E[(V - R)²] - c_e E[H],
 //! with r = π(a|s) / π_old(a|s) and advantages whitened per minibatch.
 
+use crate::checkpoint::State;
+use crate::optim::{Adam, AdamConfig};
 use rand::seq::SliceRandom;
 use rand::SeedableRng;
 use rand_pcg::Pcg64;
@@ -91,18 +93,17 @@ pub fn clipped_surrogate_loss(ratio: &Tensor, advantages: &Tensor, clip_range: f
 /// The policy and value networks with their optimizers.
 pub struct Ppo {
     pub config: PpoConfig,
-    policy_opt: nn::Optimizer,
-    value_opt: nn::Optimizer,
+    policy_opt: Adam,
+    value_opt: Adam,
     rng: Pcg64,
 }
 
 impl Ppo {
     pub fn new(config: PpoConfig, policy_vs: &nn::VarStore, value_vs: &nn::VarStore, seed: u64) -> Result<Self, tch::TchError> {
-        use tch::nn::OptimizerConfig;
-        let adam = nn::Adam { eps: 1e-5, ..Default::default() };
+        let adam = AdamConfig { eps: 1e-5, ..Default::default() };
         Ok(Self {
-            policy_opt: adam.build(policy_vs, config.learning_rate)?,
-            value_opt: adam.build(value_vs, config.learning_rate)?,
+            policy_opt: Adam::with_config(policy_vs, config.learning_rate, adam),
+            value_opt: Adam::with_config(value_vs, config.learning_rate, adam),
             config,
             rng: Pcg64::seed_from_u64(seed),
         })
@@ -176,6 +177,19 @@ impl PolicyOptimizer for Ppo {
             approx_kl: stats.approx_kl / k,
             clip_fraction: stats.clip_fraction / k,
         })
+    }
+
+    fn save_state(&self, state: &mut State) {
+        self.policy_opt.save_state("ppo.policy_adam.", state);
+        self.value_opt.save_state("ppo.value_adam.", state);
+        state.put("ppo.rng", &self.rng);
+    }
+
+    fn load_state(&mut self, state: &State) -> Result<(), String> {
+        self.policy_opt.load_state("ppo.policy_adam.", state)?;
+        self.value_opt.load_state("ppo.value_adam.", state)?;
+        self.rng = state.get("ppo.rng")?;
+        Ok(())
     }
 }
 

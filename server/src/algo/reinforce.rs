@@ -6,6 +6,8 @@
 //!     L = -E[log π(a_t|s_t) A_t] - c_e E[H],
 //! then the baseline V is regressed on G_t.
 
+use crate::checkpoint::State;
+use crate::optim::Adam;
 use rand::SeedableRng;
 use rand_pcg::Pcg64;
 use serde::{Deserialize, Serialize};
@@ -63,17 +65,16 @@ impl ReinforceConfig {
 
 pub struct Reinforce {
     config: ReinforceConfig,
-    policy_opt: nn::Optimizer,
-    value_opt: nn::Optimizer,
+    policy_opt: Adam,
+    value_opt: Adam,
     rng: Pcg64,
 }
 
 impl Reinforce {
     pub fn new(config: ReinforceConfig, policy_vs: &nn::VarStore, value_vs: &nn::VarStore, seed: u64) -> Result<Self, tch::TchError> {
-        use tch::nn::OptimizerConfig;
         Ok(Self {
-            policy_opt: nn::Adam::default().build(policy_vs, config.learning_rate)?,
-            value_opt: nn::Adam::default().build(value_vs, config.value_learning_rate)?,
+            policy_opt: Adam::new(policy_vs, config.learning_rate),
+            value_opt: Adam::new(value_vs, config.value_learning_rate),
             config,
             rng: Pcg64::seed_from_u64(seed),
         })
@@ -111,5 +112,18 @@ impl PolicyOptimizer for Reinforce {
             approx_kl,
             clip_fraction: 0.0,
         })
+    }
+
+    fn save_state(&self, state: &mut State) {
+        self.policy_opt.save_state("reinforce.policy_adam.", state);
+        self.value_opt.save_state("reinforce.value_adam.", state);
+        state.put("reinforce.rng", &self.rng);
+    }
+
+    fn load_state(&mut self, state: &State) -> Result<(), String> {
+        self.policy_opt.load_state("reinforce.policy_adam.", state)?;
+        self.value_opt.load_state("reinforce.value_adam.", state)?;
+        self.rng = state.get("reinforce.rng")?;
+        Ok(())
     }
 }

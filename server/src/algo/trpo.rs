@@ -10,6 +10,8 @@
 //! that keeps the first fraction of it whose true KL is within δ and whose
 //! surrogate improves. The value baseline is fitted separately with Adam.
 
+use crate::checkpoint::State;
+use crate::optim::Adam;
 use rand::SeedableRng;
 use rand_pcg::Pcg64;
 use serde::{Deserialize, Serialize};
@@ -101,16 +103,15 @@ pub struct Trpo {
     config: TrpoConfig,
     /// The policy's parameters (sharing storage with its VarStore).
     params: Vec<Tensor>,
-    value_opt: nn::Optimizer,
+    value_opt: Adam,
     rng: Pcg64,
 }
 
 impl Trpo {
     pub fn new(config: TrpoConfig, policy_vs: &nn::VarStore, value_vs: &nn::VarStore, seed: u64) -> Result<Self, tch::TchError> {
-        use tch::nn::OptimizerConfig;
         Ok(Self {
             params: policy_vs.trainable_variables(),
-            value_opt: nn::Adam::default().build(value_vs, config.value_learning_rate)?,
+            value_opt: Adam::new(value_vs, config.value_learning_rate),
             config,
             rng: Pcg64::seed_from_u64(seed),
         })
@@ -186,6 +187,17 @@ impl PolicyOptimizer for Trpo {
 
         let value_loss = fit_value(value, &mut self.value_opt, &batch.obs, &returns, cfg.value_epochs, cfg.value_minibatch_size, &mut self.rng)?;
         Ok(PolicyStats { policy_loss: -after, value_loss, entropy, approx_kl: accepted_kl, clip_fraction: 0.0 })
+    }
+
+    fn save_state(&self, state: &mut State) {
+        self.value_opt.save_state("trpo.value_adam.", state);
+        state.put("trpo.rng", &self.rng);
+    }
+
+    fn load_state(&mut self, state: &State) -> Result<(), String> {
+        self.value_opt.load_state("trpo.value_adam.", state)?;
+        self.rng = state.get("trpo.rng")?;
+        Ok(())
     }
 }
 

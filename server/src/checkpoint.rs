@@ -1,0 +1,245 @@
+//! Checkpoints: a job's whole training state between two iterations, so a
+//! restarted server picks the job up where it stopped.
+//!
+//! A [`State`] is named f32 tensors (network weights, normalizer statistics,
+//! optimizer moments) and named JSON values (counters, generator states),
+//! filled by each part of the job for itself under its own prefix. On disk
+//! (`<job dir>/checkpoints/iter-000040.ckpt`) it is safetensors bytes (the
+//! JSON as the "state" metadata entry) behind an 16-byte header: the magic
+//! `IRLCKPT1`, the payload's length (u32 LE) and its CRC-32 (u32 LE), so a
+//! torn or bit-flipped file is detected and the previous one used instead.
+//! Files are written atomically (temporary file, fsync, rename, fsync of the
+//! directory); the newest `keep` are kept.
+
+use std::collections::{BTreeMap, HashMap};
+use std::path::{Path, PathBuf};
+
+use irl_core::safetensors_io::{self, Array, TensorFile};
+use serde::de::DeserializeOwned;
+use serde::Serialize;
+use tch::{nn, Device, Kind, Tensor};
+use tracing::warn;
+
+const MAGIC: &[u8; 8] = b"IRLCKPT1";
+const HEADER: usize = 16;
+
+/// Named tensors and values: what a job needs to continue.
+#[derive(Default)]
+pub struct State {
+    tensors: BTreeMap<String, (Vec<usize>, Vec<f32>)>,
+    blobs: BTreeMap<String, Vec<u8>>,
+    values: serde_json::Map<String, serde_json::Value>,
+}
+
+impl State {
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Stores a copy of `tensor` (any float kind, any device) as f32.
+    pub fn put_tensor(&mut self, name: impl Into<String>, tensor: &Tensor) {
+        let t = tensor.detach().to_device(Device::Cpu).to_kind(Kind::Float).contiguous();
+        let shape = t.size().iter().map(|d| *d as usize).collect();
+        let values = Vec::<f32>::try_from(t.view([-1])).expect("a float tensor converts to Vec<f32>");
+        self.tensors.insert(name.into(), (shape, values));
+    }
+
+    /// Copies the stored tensor `name` into `target`, whose shape it must have.
+    pub fn copy_tensor(&self, name: &str, target: &Tensor) -> Result<(), String> {
+        let (shape, values) = self.tensors.get(name).ok_or_else(|| format!("the checkpoint has no tensor '{name}'"))?;
+        let want: Vec<usize> = target.size().iter().map(|d| *d as usize).collect();
+        if *shape != want {
+            return Err(format!("'{name}' has shape {shape:?} in the checkpoint, {want:?} in the job"));
+        }
+        let dims: Vec<i64> = want.iter().map(|d| *d as i64).collect();
+        let source = Tensor::from_slice(values).view(dims.as_slice()).to_device(target.device()).to_kind(target.kind());
+        tch::no_grad(|| target.shallow_clone().f_copy_(&source)).map_err(|e| format!("'{name}': {e}"))
+    }
+
+    /// Every variable of `vs` (weights and normalizer statistics), under `prefix`.
+    pub fn put_vars(&mut self, prefix: &str, vs: &nn::VarStore) {
+        for (name, tensor) in vs.variables() {
+            self.put_tensor(format!("{prefix}{name}"), &tensor);
+        }
+    }
+
+    /// Restores every variable of `vs` from `prefix`; all must be present.
+    pub fn load_vars(&self, prefix: &str, vs: &nn::VarStore) -> Result<(), String> {
+        for (name, tensor) in vs.variables() {
+            self.copy_tensor(&format!("{prefix}{name}"), &tensor)?;
+        }
+        Ok(())
+    }
+
+    /// Stores opaque bytes (a weights file, say).
+    pub fn put_bytes(&mut self, name: impl Into<String>, bytes: &[u8]) {
+        self.blobs.insert(name.into(), bytes.to_vec());
+    }
+
+    pub fn bytes(&self, name: &str) -> Result<&[u8], String> {
+        self.blobs.get(name).map(Vec::as_slice).ok_or_else(|| format!("the checkpoint has no bytes '{name}'"))
+    }
+
+    pub fn put<T: Serialize>(&mut self, key: impl Into<String>, value: &T) {
+        self.values.insert(key.into(), serde_json::to_value(value).expect("checkpoint values serialize"));
+    }
+
+    pub fn get<T: DeserializeOwned>(&self, key: &str) -> Result<T, String> {
+        let value = self.values.get(key).ok_or_else(|| format!("the checkpoint has no value '{key}'"))?;
+        serde_json::from_value(value.clone()).map_err(|e| format!("the checkpoint's '{key}': {e}"))
+    }
+
+    /// The file's bytes: header, then safetensors.
+    pub fn to_bytes(&self) -> Vec<u8> {
+        let names: Vec<String> = self.tensors.keys().map(|n| format!("t/{n}")).chain(self.blobs.keys().map(|n| format!("b/{n}"))).collect();
+        let data = self.tensors.values().map(|(s, v)| (s.clone(), Array::F32(v))).chain(self.blobs.values().map(|b| (vec![b.len()], Array::U8(b))));
+        let arrays: Vec<(&str, Vec<usize>, Array)> = names.iter().zip(data).map(|(n, (s, a))| (n.as_str(), s, a)).collect();
+        let mut meta = HashMap::new();
+        meta.insert("format".to_string(), "irl-checkpoint/1".to_string());
+        meta.insert("state".to_string(), serde_json::Value::Object(self.values.clone()).to_string());
+        let payload = safetensors_io::encode(&arrays, meta).expect("finite shapes encode");
+        let mut bytes = Vec::with_capacity(HEADER + payload.len());
+        bytes.extend_from_slice(MAGIC);
+        bytes.extend_from_slice(&(payload.len() as u32).to_le_bytes());
+        bytes.extend_from_slice(&crc32fast::hash(&payload).to_le_bytes());
+        bytes.extend_from_slice(&payload);
+        bytes
+    }
+
+    /// Parses and verifies a checkpoint file's bytes.
+    pub fn from_bytes(bytes: &[u8]) -> Result<Self, String> {
+        if bytes.len() < HEADER || &bytes[..8] != MAGIC {
+            return Err("not an irl checkpoint (bad header)".into());
+        }
+        let len = u32::from_le_bytes(bytes[8..12].try_into().expect("4 bytes")) as usize;
+        let crc = u32::from_le_bytes(bytes[12..16].try_into().expect("4 bytes"));
+        let payload = &bytes[HEADER..];
+        if payload.len() != len {
+            return Err(format!("truncated: {} bytes of payload, the header says {len}", payload.len()));
+        }
+        if crc32fast::hash(payload) != crc {
+            return Err("CRC-32 mismatch: the file is corrupt".into());
+        }
+        let file = TensorFile::parse(payload).map_err(|e| e.to_string())?;
+        let values = match serde_json::from_str(file.metadata("state").map_err(|e| e.to_string())?) {
+            Ok(serde_json::Value::Object(map)) => map,
+            _ => return Err("its state is not a JSON object".into()),
+        };
+        let (mut tensors, mut blobs) = (BTreeMap::new(), BTreeMap::new());
+        for name in file.names() {
+            if let Some(tensor) = name.strip_prefix("t/") {
+                tensors.insert(tensor.to_string(), file.f32(&name).map_err(|e| e.to_string())?);
+            } else if let Some(blob) = name.strip_prefix("b/") {
+                blobs.insert(blob.to_string(), file.u8(&name).map_err(|e| e.to_string())?.1);
+            } else {
+                return Err(format!("unexpected entry '{name}'"));
+            }
+        }
+        Ok(Self { tensors, blobs, values })
+    }
+}
+
+/// A job's checkpoint directory.
+pub struct Checkpoints {
+    dir: PathBuf,
+    keep: usize,
+}
+
+impl Checkpoints {
+    pub fn new(job_dir: &Path, keep: usize) -> Self {
+        Self { dir: job_dir.join("checkpoints"), keep: keep.max(1) }
+    }
+
+    fn path(&self, iteration: u64) -> PathBuf {
+        self.dir.join(format!("iter-{iteration:06}.ckpt"))
+    }
+
+    /// The iterations that have a checkpoint file, newest first.
+    pub fn iterations(&self) -> Vec<u64> {
+        let mut found: Vec<u64> = std::fs::read_dir(&self.dir)
+            .into_iter()
+            .flatten()
+            .filter_map(|e| e.ok()?.file_name().to_str()?.strip_prefix("iter-")?.strip_suffix(".ckpt")?.parse().ok())
+            .collect();
+        found.sort_unstable_by(|a, b| b.cmp(a));
+        found
+    }
+
+    /// Writes the checkpoint of `iteration` atomically, then drops all but
+    /// the newest `keep`.
+    pub fn save(&self, iteration: u64, state: &State) -> std::io::Result<PathBuf> {
+        let path = self.path(iteration);
+        irl_core::write_atomically(&path, &state.to_bytes())?;
+        for old in self.iterations().into_iter().skip(self.keep) {
+            let _ = std::fs::remove_file(self.path(old));
+        }
+        Ok(path)
+    }
+
+    /// The newest checkpoint that reads back whole, with its iteration;
+    /// each unreadable newer one is logged (naming the file and what is
+    /// wrong) and skipped.
+    pub fn load_latest(&self, job_id: &str) -> Option<(u64, State)> {
+        for iteration in self.iterations() {
+            let path = self.path(iteration);
+            match std::fs::read(&path).map_err(|e| e.to_string()).and_then(|b| State::from_bytes(&b)) {
+                Ok(state) => return Some((iteration, state)),
+                Err(reason) => warn!(job_id, file = %path.display(), %reason, "checkpoint unreadable; falling back to the previous one"),
+            }
+        }
+        None
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn sample() -> State {
+        let mut s = State::new();
+        s.put_tensor("a", &Tensor::from_slice(&[1f32, 2.0, 3.0, 4.0]).view([2, 2]));
+        s.put("iteration", &7u64);
+        s.put_bytes("blob", b"abc");
+        s
+    }
+
+    #[test]
+    fn round_trips_tensors_and_values() {
+        let back = State::from_bytes(&sample().to_bytes()).unwrap();
+        let t = Tensor::zeros([2, 2], (Kind::Float, Device::Cpu));
+        back.copy_tensor("a", &t).unwrap();
+        assert_eq!(Vec::<f32>::try_from(t.view([-1])).unwrap(), vec![1.0, 2.0, 3.0, 4.0]);
+        assert_eq!(back.get::<u64>("iteration").unwrap(), 7);
+        assert_eq!(back.bytes("blob").unwrap(), b"abc");
+        let wrong = Tensor::zeros([4], (Kind::Float, Device::Cpu));
+        assert!(back.copy_tensor("a", &wrong).unwrap_err().contains("shape"));
+    }
+
+    #[test]
+    fn any_flipped_bit_or_truncation_is_detected() {
+        let bytes = sample().to_bytes();
+        for i in [0, 9, 13, HEADER, bytes.len() / 2, bytes.len() - 1] {
+            let mut bad = bytes.clone();
+            bad[i] ^= 0x10;
+            assert!(State::from_bytes(&bad).is_err(), "flip at {i} not detected");
+        }
+        assert!(State::from_bytes(&bytes[..bytes.len() - 1]).err().unwrap().contains("truncated"));
+    }
+
+    #[test]
+    fn keeps_the_newest_and_falls_back_past_a_corrupt_one() {
+        let dir = std::env::temp_dir().join(format!("irl-ckpt-test-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let store = Checkpoints::new(&dir, 2);
+        for it in [5, 10, 15] {
+            let mut s = sample();
+            s.put("iteration", &it);
+            store.save(it, &s).unwrap();
+        }
+        assert_eq!(store.iterations(), vec![15, 10]);
+        std::fs::write(store.path(15), b"IRLCKPT1 garbage").unwrap();
+        let (it, state) = store.load_latest("job").unwrap();
+        assert_eq!((it, state.get::<u64>("iteration").unwrap()), (10, 10));
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+}

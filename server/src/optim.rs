@@ -1,0 +1,216 @@
+//! Adam (Kingma & Ba 2015) over a VarStore's trainable variables, as
+//! libtorch's C++ `torch::optim::Adam` computes it (L2 weight decay added to
+//! the gradient, bias corrections per parameter), with one difference: its
+//! moments can be saved and restored, which checkpoints need and tch's
+//! `nn::Optimizer` does not offer.
+
+use tch::{nn, Tensor};
+
+use crate::checkpoint::State;
+
+/// Adam's constants; the defaults are PyTorch's.
+#[derive(Clone, Copy, Debug)]
+pub struct AdamConfig {
+    pub beta1: f64,
+    pub beta2: f64,
+    pub eps: f64,
+    /// L2 penalty added to each gradient (PyTorch's `weight_decay`).
+    pub weight_decay: f64,
+}
+
+impl Default for AdamConfig {
+    fn default() -> Self {
+        Self { beta1: 0.9, beta2: 0.999, eps: 1e-8, weight_decay: 0.0 }
+    }
+}
+
+struct Param {
+    name: String,
+    value: Tensor,
+    exp_avg: Tensor,
+    exp_avg_sq: Tensor,
+    /// Steps taken on this parameter (it may have had no gradient in some).
+    steps: i64,
+}
+
+pub struct Adam {
+    params: Vec<Param>,
+    lr: f64,
+    config: AdamConfig,
+}
+
+impl Adam {
+    /// Adam with PyTorch's defaults.
+    pub fn new(vs: &nn::VarStore, lr: f64) -> Self {
+        Self::with_config(vs, lr, AdamConfig::default())
+    }
+
+    /// Over every trainable variable of `vs` at this moment, in name order
+    /// (so saved moments find their parameter again).
+    pub fn with_config(vs: &nn::VarStore, lr: f64, config: AdamConfig) -> Self {
+        let mut named: Vec<(String, Tensor)> = vs.variables().into_iter().filter(|(_, t)| t.requires_grad()).collect();
+        named.sort_by(|a, b| a.0.cmp(&b.0));
+        let params = named
+            .into_iter()
+            .map(|(name, value)| Param { exp_avg: value.zeros_like(), exp_avg_sq: value.zeros_like(), name, value, steps: 0 })
+            .collect();
+        Self { params, lr, config }
+    }
+
+    pub fn set_lr(&mut self, lr: f64) {
+        self.lr = lr;
+    }
+
+    pub fn zero_grad(&mut self) {
+        for p in &self.params {
+            let mut grad = p.value.grad();
+            if grad.defined() {
+                let _ = grad.detach_();
+                let _ = grad.zero_();
+            }
+        }
+    }
+
+    /// Scales all gradients together so their joint L2 norm is at most `max`.
+    pub fn clip_grad_norm(&mut self, max: f64) {
+        tch::no_grad(|| {
+            let norms: Vec<Tensor> = self.params.iter().map(|p| p.value.grad()).filter(Tensor::defined).map(|g| g.norm()).collect();
+            if norms.is_empty() {
+                return;
+            }
+            let total = Tensor::stack(&norms, 0).norm().double_value(&[]);
+            let coef = max / (total + 1e-6);
+            if coef < 1.0 {
+                for p in &self.params {
+                    let mut grad = p.value.grad();
+                    if grad.defined() {
+                        let _ = grad.g_mul_scalar_(coef);
+                    }
+                }
+            }
+        })
+    }
+
+    /// zero_grad, backward, step.
+    pub fn backward_step(&mut self, loss: &Tensor) {
+        self.zero_grad();
+        loss.backward();
+        self.step();
+    }
+
+    pub fn step(&mut self) {
+        let AdamConfig { beta1, beta2, eps, weight_decay } = self.config;
+        tch::no_grad(|| {
+            for p in &mut self.params {
+                let grad = p.value.grad();
+                if !grad.defined() {
+                    continue;
+                }
+                let grad = if weight_decay != 0.0 { grad + &p.value * weight_decay } else { grad };
+                p.steps += 1;
+                let _ = p.exp_avg.g_mul_scalar_(beta1).g_add_(&(&grad * (1.0 - beta1)));
+                let _ = p.exp_avg_sq.g_mul_scalar_(beta2).addcmul_(&(&grad * (1.0 - beta2)), &grad);
+                let bias_correction1 = 1.0 - beta1.powf(p.steps as f64);
+                let bias_correction2 = 1.0 - beta2.powf(p.steps as f64);
+                let denom = (p.exp_avg_sq.sqrt() / bias_correction2.sqrt()) + eps;
+                let step_size = self.lr / bias_correction1;
+                let _ = p.value.shallow_clone().g_add_(&((&p.exp_avg / &denom) * -step_size));
+            }
+        })
+    }
+
+    /// The moments and step counts, under `prefix`.
+    pub fn save_state(&self, prefix: &str, state: &mut State) {
+        for p in &self.params {
+            state.put_tensor(format!("{prefix}{}.exp_avg", p.name), &p.exp_avg);
+            state.put_tensor(format!("{prefix}{}.exp_avg_sq", p.name), &p.exp_avg_sq);
+        }
+        let steps: Vec<(&str, i64)> = self.params.iter().map(|p| (p.name.as_str(), p.steps)).collect();
+        state.put(format!("{prefix}steps"), &steps);
+        state.put(format!("{prefix}lr"), &self.lr);
+    }
+
+    pub fn load_state(&mut self, prefix: &str, state: &State) -> Result<(), String> {
+        let steps: Vec<(String, i64)> = state.get(&format!("{prefix}steps"))?;
+        if steps.len() != self.params.len() || steps.iter().zip(&self.params).any(|((name, _), p)| *name != p.name) {
+            return Err(format!("{prefix}: the checkpoint's optimizer covers other parameters than the job's"));
+        }
+        for (p, (_, n)) in self.params.iter_mut().zip(steps) {
+            state.copy_tensor(&format!("{prefix}{}.exp_avg", p.name), &p.exp_avg)?;
+            state.copy_tensor(&format!("{prefix}{}.exp_avg_sq", p.name), &p.exp_avg_sq)?;
+            p.steps = n;
+        }
+        self.lr = state.get(&format!("{prefix}lr"))?;
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use tch::nn::{Module, OptimizerConfig};
+    use tch::{Device, Kind};
+
+    /// A small regression net, identically initialized for both optimizers.
+    fn net(seed: i64) -> (nn::VarStore, nn::Sequential) {
+        tch::manual_seed(seed);
+        let vs = nn::VarStore::new(Device::Cpu);
+        let net = nn::seq().add(nn::linear(vs.root() / "l0", 3, 8, Default::default())).add_fn(|x| x.tanh()).add(nn::linear(vs.root() / "l1", 8, 1, Default::default()));
+        (vs, net)
+    }
+
+    fn loss(net: &nn::Sequential) -> Tensor {
+        let x = Tensor::from_slice(&[0.5f32, -1.0, 2.0, 1.5, 0.0, -0.5]).view([2, 3]);
+        let y = Tensor::from_slice(&[1.0f32, -2.0]).view([2, 1]);
+        (net.forward(&x) - y).square().mean(Kind::Float)
+    }
+
+    fn flat(vs: &nn::VarStore) -> Vec<f32> {
+        let mut vars: Vec<_> = vs.variables().into_iter().collect();
+        vars.sort_by(|a, b| a.0.cmp(&b.0));
+        vars.iter().flat_map(|(_, t)| Vec::<f32>::try_from(t.view([-1])).unwrap()).collect()
+    }
+
+    #[test]
+    fn matches_libtorch_adam_with_weight_decay_and_clipping() {
+        let (vs_ref, net_ref) = net(3);
+        let (vs, net_ours) = net(3);
+        let mut reference = nn::Adam { wd: 0.01, ..Default::default() }.build(&vs_ref, 0.01).unwrap();
+        let mut ours = Adam::with_config(&vs, 0.01, AdamConfig { weight_decay: 0.01, ..Default::default() });
+        for _ in 0..50 {
+            reference.zero_grad();
+            loss(&net_ref).backward();
+            reference.clip_grad_norm(0.5);
+            reference.step();
+            ours.zero_grad();
+            loss(&net_ours).backward();
+            ours.clip_grad_norm(0.5);
+            ours.step();
+        }
+        let worst = flat(&vs_ref).iter().zip(flat(&vs)).map(|(a, b)| (a - b).abs()).fold(0f32, f32::max);
+        assert!(worst < 1e-5, "largest difference {worst}");
+        assert!(loss(&net_ours).double_value(&[]) < 0.05);
+    }
+
+    #[test]
+    fn restored_moments_continue_exactly() {
+        let (vs_a, net_a) = net(5);
+        let mut a = Adam::new(&vs_a, 0.01);
+        for _ in 0..10 {
+            a.backward_step(&loss(&net_a));
+        }
+        let mut state = State::new();
+        state.put_vars("net.", &vs_a);
+        a.save_state("adam.", &mut state);
+        let state = State::from_bytes(&state.to_bytes()).unwrap();
+        let (vs_b, net_b) = net(99);
+        state.load_vars("net.", &vs_b).unwrap();
+        let mut b = Adam::new(&vs_b, 0.5);
+        b.load_state("adam.", &state).unwrap();
+        for _ in 0..10 {
+            a.backward_step(&loss(&net_a));
+            b.backward_step(&loss(&net_b));
+        }
+        assert_eq!(flat(&vs_a), flat(&vs_b));
+    }
+}
