@@ -28,7 +28,9 @@ const HEADER: usize = 16;
 pub struct State {
     tensors: BTreeMap<String, (Vec<usize>, Vec<f32>)>,
     blobs: BTreeMap<String, Vec<u8>>,
-    values: serde_json::Map<String, serde_json::Value>,
+    /// JSON texts, not values: generators hold u128s, which serde_json
+    /// writes and reads as text but cannot hold in a `Value`.
+    values: BTreeMap<String, String>,
 }
 
 impl State {
@@ -81,12 +83,12 @@ impl State {
     }
 
     pub fn put<T: Serialize>(&mut self, key: impl Into<String>, value: &T) {
-        self.values.insert(key.into(), serde_json::to_value(value).expect("checkpoint values serialize"));
+        self.values.insert(key.into(), serde_json::to_string(value).expect("checkpoint values serialize"));
     }
 
     pub fn get<T: DeserializeOwned>(&self, key: &str) -> Result<T, String> {
         let value = self.values.get(key).ok_or_else(|| format!("the checkpoint has no value '{key}'"))?;
-        serde_json::from_value(value.clone()).map_err(|e| format!("the checkpoint's '{key}': {e}"))
+        serde_json::from_str(value).map_err(|e| format!("the checkpoint's '{key}': {e}"))
     }
 
     /// The file's bytes: header, then safetensors.
@@ -96,7 +98,7 @@ impl State {
         let arrays: Vec<(&str, Vec<usize>, Array)> = names.iter().zip(data).map(|(n, (s, a))| (n.as_str(), s, a)).collect();
         let mut meta = HashMap::new();
         meta.insert("format".to_string(), "irl-checkpoint/1".to_string());
-        meta.insert("state".to_string(), serde_json::Value::Object(self.values.clone()).to_string());
+        meta.insert("state".to_string(), serde_json::to_string(&self.values).expect("strings serialize"));
         let payload = safetensors_io::encode(&arrays, meta).expect("finite shapes encode");
         let mut bytes = Vec::with_capacity(HEADER + payload.len());
         bytes.extend_from_slice(MAGIC);
@@ -121,10 +123,8 @@ impl State {
             return Err("CRC-32 mismatch: the file is corrupt".into());
         }
         let file = TensorFile::parse(payload).map_err(|e| e.to_string())?;
-        let values = match serde_json::from_str(file.metadata("state").map_err(|e| e.to_string())?) {
-            Ok(serde_json::Value::Object(map)) => map,
-            _ => return Err("its state is not a JSON object".into()),
-        };
+        let values: BTreeMap<String, String> =
+            serde_json::from_str(file.metadata("state").map_err(|e| e.to_string())?).map_err(|e| format!("its state is not a JSON object of texts: {e}"))?;
         let (mut tensors, mut blobs) = (BTreeMap::new(), BTreeMap::new());
         for name in file.names() {
             if let Some(tensor) = name.strip_prefix("t/") {
@@ -199,6 +199,7 @@ mod tests {
         let mut s = State::new();
         s.put_tensor("a", &Tensor::from_slice(&[1f32, 2.0, 3.0, 4.0]).view([2, 2]));
         s.put("iteration", &7u64);
+        s.put("rng", &rand_pcg::Pcg64::new(u128::MAX - 3, 5));
         s.put_bytes("blob", b"abc");
         s
     }
@@ -211,6 +212,7 @@ mod tests {
         assert_eq!(Vec::<f32>::try_from(t.view([-1])).unwrap(), vec![1.0, 2.0, 3.0, 4.0]);
         assert_eq!(back.get::<u64>("iteration").unwrap(), 7);
         assert_eq!(back.bytes("blob").unwrap(), b"abc");
+        assert_eq!(back.get::<rand_pcg::Pcg64>("rng").unwrap(), rand_pcg::Pcg64::new(u128::MAX - 3, 5));
         let wrong = Tensor::zeros([4], (Kind::Float, Device::Cpu));
         assert!(back.copy_tensor("a", &wrong).unwrap_err().contains("shape"));
     }

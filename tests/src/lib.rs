@@ -61,12 +61,23 @@ impl Server {
 
     /// [`Server::start`] with more command-line arguments.
     pub fn start_with(data_dir: &Path, args: &[&str]) -> Self {
+        Self::start_at(data_dir, "127.0.0.1:0", args, None)
+    }
+
+    /// Starts `irl-server` listening on `addr`; with `log`, its log (at info
+    /// level) is appended to that file.
+    pub fn start_at(data_dir: &Path, addr: &str, args: &[&str], log: Option<&Path>) -> Self {
+        let stderr = match log {
+            Some(path) => Stdio::from(std::fs::OpenOptions::new().create(true).append(true).open(path).expect("open the server log")),
+            None => Stdio::inherit(),
+        };
         let mut child = Command::new(bin("irl-server"))
-            .args(["--listen", "127.0.0.1:0", "--print-address", "--data-dir"])
+            .args(["--listen", addr, "--print-address", "--data-dir"])
             .arg(data_dir)
             .args(args)
-            .env("RUST_LOG", "warn")
+            .env("RUST_LOG", if log.is_some() { "info" } else { "warn" })
             .stdout(Stdio::piped())
+            .stderr(stderr)
             .spawn()
             .expect("start irl-server");
         let stdout = child.stdout.take().unwrap();
@@ -97,6 +108,12 @@ impl Server {
         all.extend(["--server", &self.url]);
         irl(&all)
     }
+}
+
+/// A loopback port free at the moment (for a server that must come back on
+/// the same address).
+pub fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
 }
 
 /// Runs the `irl` CLI and returns its output.

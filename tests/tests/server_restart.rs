@@ -1,0 +1,168 @@
+//! The learner dies and comes back: killed (kill -9) mid-job, or stopped
+//! (SIGTERM), a server restarted on the same data directory resumes the job
+//! from its newest readable checkpoint, the workers reconnect by themselves,
+//! and finished jobs stay listed with their artifacts.
+
+use std::time::{Duration, Instant};
+
+use irl_proto::v1 as pb;
+use irl_tests::*;
+
+/// EXPERT_JOB (PPO on CartPole to 500) with a checkpoint every `every` iterations.
+fn submit(server: &Server, dir: &std::path::Path, every: u64) -> String {
+    let text = EXPERT_JOB.replace("[train]\n", &format!("[train]\ncheckpoint_every = {every}\ncheckpoints_kept = 3\n"));
+    let job = write(dir, "job.toml", &text);
+    ok(server.irl(&["submit", job.to_str().unwrap()]), "submit").trim().to_string()
+}
+
+/// The job's info from the server, or None while it cannot be reached.
+fn info(server: &Server, id: &str) -> Option<pb::JobInfo> {
+    let rt = tokio::runtime::Builder::new_current_thread().enable_all().build().unwrap();
+    rt.block_on(async {
+        let mut client = pb::job_service_client::JobServiceClient::connect(server.url.clone()).await.ok()?;
+        client.get_job(pb::GetJobRequest { job_id: id.to_string() }).await.ok().map(|r| r.into_inner())
+    })
+}
+
+fn iteration(info: &pb::JobInfo) -> u64 {
+    info.progress.as_ref().map(|p| p.iteration).unwrap_or(0)
+}
+
+/// Polls until the job has trained at least `n` iterations; returns the count seen.
+fn wait_for_iteration(server: &Server, id: &str, n: u64) -> u64 {
+    let started = Instant::now();
+    loop {
+        if let Some(i) = info(server, id) {
+            assert!(i.state == pb::JobState::Running as i32 || i.state == pb::JobState::Queued as i32, "job ended before iteration {n}: {i:?}");
+            if iteration(&i) >= n {
+                return iteration(&i);
+            }
+        }
+        assert!(started.elapsed() < Duration::from_secs(300), "job {id} never reached iteration {n}");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+fn wait_until_final(server: &Server, id: &str) -> pb::JobInfo {
+    let started = Instant::now();
+    loop {
+        if let Some(i) = info(server, id) {
+            if [pb::JobState::Succeeded, pb::JobState::Failed, pb::JobState::Cancelled].iter().any(|s| *s as i32 == i.state) {
+                return i;
+            }
+        }
+        assert!(started.elapsed() < Duration::from_secs(600), "job {id} did not finish");
+        std::thread::sleep(Duration::from_millis(200));
+    }
+}
+
+fn summary_of(server: &Server, id: &str, out: &std::path::Path) -> serde_json::Value {
+    ok(server.irl(&["export", id, "--out", out.to_str().unwrap()]), "export");
+    read_json(&out.join("summary.json"))
+}
+
+fn checkpoint_iterations(data: &std::path::Path, id: &str) -> Vec<u64> {
+    let mut found: Vec<u64> = std::fs::read_dir(data.join("jobs").join(id).join("checkpoints"))
+        .map(|d| d.flatten().filter_map(|e| e.file_name().to_str()?.strip_prefix("iter-")?.strip_suffix(".ckpt")?.parse().ok()).collect())
+        .unwrap_or_default();
+    found.sort_unstable();
+    found
+}
+
+fn kill9(server: &mut Server) {
+    let _ = server.proc.0.kill();
+    let _ = server.proc.0.wait();
+}
+
+#[test]
+fn a_server_killed_mid_job_resumes_it_from_its_checkpoint_and_the_workers_come_back() {
+    let tmp = TempDir::new("server-kill9");
+    let data = tmp.path().join("data");
+    let log = tmp.path().join("server.log");
+    let addr = format!("127.0.0.1:{}", free_port());
+    let mut server = Server::start_at(&data, &addr, &[], Some(&log));
+    let mut workers = [server.worker(1), server.worker(1)];
+    let id = submit(&server, tmp.path(), 2);
+    let seen = wait_for_iteration(&server, &id, 5);
+    kill9(&mut server);
+    let checkpoints = checkpoint_iterations(&data, &id);
+    let newest = *checkpoints.last().expect("a checkpoint was written before the kill");
+    eprintln!("killed at iteration >= {seen}; checkpoints {checkpoints:?}");
+    assert!(newest + 2 >= seen, "the newest checkpoint ({newest}) is more than one interval behind iteration {seen}");
+
+    // Same address and data directory; the same two workers, not restarted.
+    let server = Server::start_at(&data, &addr, &[], Some(&log));
+    let ended = wait_until_final(&server, &id);
+    assert_eq!(ended.state, pb::JobState::Succeeded as i32, "{ended:?}");
+    for w in &mut workers {
+        assert!(w.0.try_wait().unwrap().is_none(), "a worker exited instead of reconnecting");
+    }
+    let summary = summary_of(&server, &id, &tmp.path().join("out"));
+    eprintln!("summary: {summary}");
+    assert_eq!(summary["resumed_from_iterations"], serde_json::json!([newest]), "{summary}");
+    assert!(summary["final_return_mean"].as_f64().unwrap() >= 475.0, "{summary}");
+    assert_eq!(summary["trajectories_accepted"], summary["trajectories_distinct"], "{summary}");
+    // metrics.csv has each iteration once: rows after the checkpoint were
+    // cut when the job resumed, then trained again.
+    let metrics = std::fs::read_to_string(tmp.path().join("out").join("metrics.csv")).unwrap();
+    let rows: Vec<u64> = metrics.lines().skip(1).map(|l| l.split(',').next().unwrap().parse().unwrap()).collect();
+    assert_eq!(rows, (1..=summary["iterations"].as_u64().unwrap()).collect::<Vec<_>>(), "{metrics}");
+    let text = std::fs::read_to_string(&log).unwrap();
+    assert!(text.contains("resumed from checkpoint"), "{text}");
+
+    // Finished jobs outlive the next restart too, artifacts and all.
+    let mut server = server;
+    kill9(&mut server);
+    let server = Server::start_at(&data, &addr, &[], Some(&log));
+    let listed = ok(server.irl(&["jobs"]), "jobs");
+    assert!(listed.lines().any(|l| l.starts_with(&id) && l.contains("succeeded")), "{listed}");
+    let again = summary_of(&server, &id, &tmp.path().join("out2"));
+    assert_eq!(again, summary);
+}
+
+#[test]
+fn sigterm_checkpoints_and_a_corrupt_newest_checkpoint_falls_back_to_the_previous() {
+    let tmp = TempDir::new("server-corrupt");
+    let data = tmp.path().join("data");
+    let log = tmp.path().join("server.log");
+    let addr = format!("127.0.0.1:{}", free_port());
+    let mut server = Server::start_at(&data, &addr, &[], Some(&log));
+    let _worker = server.worker(2);
+    // Periodic checkpoints far apart: the ones there are come from SIGTERM.
+    let id = submit(&server, tmp.path(), 1000);
+    let seen = wait_for_iteration(&server, &id, 3);
+    assert!(std::process::Command::new("kill").args(["-TERM", &server.proc.0.id().to_string()]).status().unwrap().success());
+    let status = server.proc.0.wait().unwrap();
+    assert!(status.success(), "irl-server exited with {status} on SIGTERM");
+    let after_first = checkpoint_iterations(&data, &id);
+    assert_eq!(after_first.len(), 1, "{after_first:?}");
+    assert!(after_first[0] >= seen - 1, "SIGTERM's checkpoint ({after_first:?}) is behind iteration {seen}");
+
+    // Resume, stop again after two more iterations: two checkpoints.
+    let mut server = Server::start_at(&data, &addr, &[], Some(&log));
+    wait_for_iteration(&server, &id, after_first[0] + 2);
+    assert!(std::process::Command::new("kill").args(["-TERM", &server.proc.0.id().to_string()]).status().unwrap().success());
+    assert!(server.proc.0.wait().unwrap().success());
+    let both = checkpoint_iterations(&data, &id);
+    assert_eq!(both.len(), 2, "{both:?}");
+
+    // Flip bytes in the middle of the newest.
+    let newest = data.join("jobs").join(&id).join("checkpoints").join(format!("iter-{:06}.ckpt", both[1]));
+    let mut bytes = std::fs::read(&newest).unwrap();
+    let middle = bytes.len() / 2;
+    for b in &mut bytes[middle..middle + 16] {
+        *b ^= 0xA5;
+    }
+    std::fs::write(&newest, bytes).unwrap();
+
+    let server = Server::start_at(&data, &addr, &[], Some(&log));
+    let ended = wait_until_final(&server, &id);
+    assert_eq!(ended.state, pb::JobState::Succeeded as i32, "{ended:?}");
+    let text = std::fs::read_to_string(&log).unwrap();
+    let warning = text.lines().find(|l| l.contains("falling back to the previous one")).unwrap_or_else(|| panic!("no fallback warning in:\n{text}"));
+    assert!(warning.contains(&format!("iter-{:06}.ckpt", both[1])) && warning.contains("CRC-32"), "{warning}");
+    let summary = summary_of(&server, &id, &tmp.path().join("out"));
+    // The second resume was from the checkpoint the corrupt one replaced.
+    assert_eq!(summary["resumed_from_iterations"], serde_json::json!([both[0]]), "{summary}");
+    assert!(summary["final_return_mean"].as_f64().unwrap() >= 475.0, "{summary}");
+}
