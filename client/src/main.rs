@@ -33,6 +33,10 @@ use crate::runfile::RunFile;
 struct Cli {
     #[command(subcommand)]
     command: Command,
+    /// The CA certificate (PEM) that an https:// server's certificate
+    /// chains to.
+    #[arg(long, global = true, env = "IRL_TLS_CA")]
+    tls_ca: Option<PathBuf>,
 }
 
 #[derive(clap::Args, Debug, Clone)]
@@ -408,6 +412,7 @@ async fn main() {
         .with_writer(std::io::stderr)
         .init();
     let cli = Cli::parse();
+    let _ = TLS_CA.set(cli.tls_ca.clone());
     if let Err(e) = dispatch(cli.command).await {
         eprintln!("error: {e:#}");
         std::process::exit(1);
@@ -452,7 +457,9 @@ async fn dispatch(command: Command) -> anyhow::Result<()> {
             Ok(())
         }
         Command::Health { server } => {
-            let channel = tonic::transport::Endpoint::from_shared(server.server.clone())
+            let tls = irl_proto::tls::ClientTls { ca: TLS_CA.get().cloned().flatten(), ..Default::default() };
+            let channel = tls
+                .endpoint(&server.server)
                 .map_err(|e| anyhow!("--server {}: {e}", server.server))?
                 .connect_timeout(Duration::from_secs(5))
                 .connect()
@@ -651,8 +658,14 @@ fn parse_options(pairs: &[String]) -> anyhow::Result<serde_json::Map<String, ser
     Ok(map)
 }
 
+/// The CA of an https:// server, from --tls-ca (set once, before any
+/// connection).
+static TLS_CA: std::sync::OnceLock<Option<PathBuf>> = std::sync::OnceLock::new();
+
 async fn connect(url: &str, token: Option<&str>) -> anyhow::Result<Client> {
-    let channel = tonic::transport::Endpoint::from_shared(url.to_string())
+    let tls = irl_proto::tls::ClientTls { ca: TLS_CA.get().cloned().flatten(), ..Default::default() };
+    let channel = tls
+        .endpoint(url)
         .map_err(|e| anyhow!("--server {url}: {e}"))?
         .connect_timeout(Duration::from_secs(5))
         .connect()

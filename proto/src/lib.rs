@@ -47,3 +47,48 @@ pub mod auth {
         request.metadata().get("authorization")?.to_str().ok()?.strip_prefix("Bearer ")
     }
 }
+
+/// TLS for the client and workers (rustls underneath): the CA that signed
+/// the server's certificate, and for mutual TLS the worker's own
+/// certificate and key, all PEM files.
+pub mod tls {
+    use std::path::{Path, PathBuf};
+    use tonic::transport::{Certificate, ClientTlsConfig, Endpoint, Identity};
+
+    #[derive(Clone, Debug, Default)]
+    pub struct ClientTls {
+        /// The CA certificate the server's certificate must chain to.
+        pub ca: Option<PathBuf>,
+        /// This end's certificate and key (mutual TLS).
+        pub cert: Option<PathBuf>,
+        pub key: Option<PathBuf>,
+    }
+
+    fn read(path: &Path, flag: &str) -> Result<Vec<u8>, String> {
+        std::fs::read(path).map_err(|e| format!("{flag} {}: {e}", path.display()))
+    }
+
+    impl ClientTls {
+        /// An endpoint for `url`: `https://` needs `--tls-ca`; `http://` with
+        /// TLS flags is refused rather than silently sent in the clear.
+        pub fn endpoint(&self, url: &str) -> Result<Endpoint, String> {
+            let endpoint = Endpoint::from_shared(url.to_string()).map_err(|e| format!("bad server URL '{url}': {e}"))?;
+            let https = url.starts_with("https://");
+            let configured = self.ca.is_some() || self.cert.is_some() || self.key.is_some();
+            if !https {
+                if configured {
+                    return Err(format!("--tls-* flags given, but '{url}' is not an https:// URL"));
+                }
+                return Ok(endpoint);
+            }
+            let ca = self.ca.as_ref().ok_or_else(|| format!("'{url}' is https://: give the server's CA certificate with --tls-ca"))?;
+            let mut config = ClientTlsConfig::new().ca_certificate(Certificate::from_pem(read(ca, "--tls-ca")?));
+            match (&self.cert, &self.key) {
+                (Some(cert), Some(key)) => config = config.identity(Identity::from_pem(read(cert, "--tls-cert")?, read(key, "--tls-key")?)),
+                (None, None) => {}
+                _ => return Err("--tls-cert and --tls-key go together".into()),
+            }
+            endpoint.tls_config(config).map_err(|e| format!("TLS: {e}"))
+        }
+    }
+}

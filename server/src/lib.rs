@@ -46,6 +46,19 @@ pub struct ServerOptions {
     pub heartbeat: Option<std::time::Duration>,
     /// Largest gRPC message accepted; None: irl_proto::MAX_MESSAGE_BYTES.
     pub max_message_bytes: Option<usize>,
+    /// TLS; None: plaintext (loopback).
+    pub tls: Option<ServerTls>,
+}
+
+/// The server's TLS material, PEM bytes.
+#[derive(Clone, Debug)]
+pub struct ServerTls {
+    pub cert: Vec<u8>,
+    pub key: Vec<u8>,
+    /// Mutual TLS for workers: RolloutService calls must come with a
+    /// client certificate signed by this CA (clients of JobService may
+    /// present none and are held to their token).
+    pub worker_ca: Option<Vec<u8>>,
 }
 
 /// Serves JobService and RolloutService on `listener` until `shutdown`
@@ -61,7 +74,7 @@ pub async fn serve_with_options(listener: TcpListener, data_dir: PathBuf, option
     let hub = Hub::new();
     let jobs = JobManager::with_limits(hub.clone(), data_dir, tokio::runtime::Handle::current(), options.limits)?;
     let heartbeat = options.heartbeat.unwrap_or(std::time::Duration::from_secs(10));
-    serve_with(listener, hub, jobs, options.tokens, heartbeat, options.max_message_bytes.unwrap_or(MAX_MESSAGE_BYTES), shutdown).await
+    serve_with(listener, hub, jobs, options.tokens, heartbeat, options.max_message_bytes.unwrap_or(MAX_MESSAGE_BYTES), options.tls, shutdown).await
 }
 
 pub async fn serve_with(
@@ -71,8 +84,10 @@ pub async fn serve_with(
     tokens: auth::Tokens,
     heartbeat: std::time::Duration,
     max_message_bytes: usize,
+    tls: Option<ServerTls>,
     shutdown: impl Future<Output = ()> + Send + 'static,
 ) -> anyhow::Result<()> {
+    let require_worker_cert = tls.as_ref().is_some_and(|t| t.worker_ca.is_some());
     let closing = hub.clone();
     let stopping = jobs.clone();
     let client_tokens = tokens.clone();
@@ -86,6 +101,13 @@ pub async fn serve_with(
         .max_decoding_message_size(max_message_bytes)
         .max_encoding_message_size(MAX_MESSAGE_BYTES);
     let rollout_api = tonic::service::interceptor::InterceptedService::new(rollout_api, move |r: tonic::Request<()>| {
+        // rustls has verified any certificate presented against the worker
+        // CA; here it must have been presented at all.
+        if require_worker_cert && r.peer_certs().is_none_or(|certs| certs.is_empty()) {
+            return Err(tonic::Status::unauthenticated(
+                "this server requires mutual TLS of workers: give irl-worker --tls-cert and --tls-key, a certificate signed by the server's --tls-client-ca",
+            ));
+        }
         tokens.check(&r, auth::Role::Worker).map(|_| r)
     });
     // grpc.health.v1, open to all (probes carry no tokens): "" and both
@@ -109,7 +131,15 @@ pub async fn serve_with(
     // Heartbeats: HTTP/2 pings both ways. A worker that stops answering
     // (hung, frozen, its host gone without a FIN) loses its session after
     // the timeout, and its in-flight tasks go to other workers.
-    tonic::transport::Server::builder()
+    let mut builder = tonic::transport::Server::builder();
+    if let Some(tls) = tls {
+        let mut config = tonic::transport::ServerTlsConfig::new().identity(tonic::transport::Identity::from_pem(tls.cert, tls.key));
+        if let Some(ca) = tls.worker_ca {
+            config = config.client_ca_root(tonic::transport::Certificate::from_pem(ca)).client_auth_optional(true);
+        }
+        builder = builder.tls_config(config)?;
+    }
+    builder
         .http2_keepalive_interval(Some(heartbeat))
         .http2_keepalive_timeout(Some(heartbeat * 2))
         .add_service(health_service)

@@ -5,7 +5,7 @@ use std::path::PathBuf;
 
 use anyhow::Context;
 use clap::Parser;
-use tracing::info;
+use tracing::{info, warn};
 
 /// The irl learner server: owns the networks and the jobs; rollout workers
 /// (irl-worker) connect to it, the irl CLI submits and watches jobs.
@@ -51,6 +51,17 @@ struct Args {
     /// silent for twice this is dropped and its tasks reassigned.
     #[arg(long, default_value_t = 10)]
     heartbeat_seconds: u64,
+    /// TLS: the server's certificate chain (PEM). With --tls-key, the server
+    /// speaks only TLS (clients and workers use https:// URLs and --tls-ca).
+    #[arg(long, env = "IRL_TLS_CERT", requires = "tls_key")]
+    tls_cert: Option<PathBuf>,
+    /// The private key (PEM) of --tls-cert.
+    #[arg(long, env = "IRL_TLS_KEY", requires = "tls_cert")]
+    tls_key: Option<PathBuf>,
+    /// Mutual TLS for workers: a CA certificate (PEM); workers must present
+    /// a certificate it signed (irl-worker --tls-cert/--tls-key).
+    #[arg(long, env = "IRL_TLS_CLIENT_CA", requires = "tls_cert")]
+    tls_client_ca: Option<PathBuf>,
     /// libtorch intra-op threads for training. The networks are small and
     /// workers usually share the machine: more threads mostly spin.
     #[arg(long, default_value_t = 1)]
@@ -114,6 +125,18 @@ async fn main() -> anyhow::Result<()> {
         anyhow::bail!("--max-message-mb: from 1 to {}", irl_proto::MAX_MESSAGE_BYTES >> 20);
     }
     let max_message_bytes = Some((args.max_message_mb as usize) << 20);
-    let options = irl_server::ServerOptions { tokens, limits, heartbeat, max_message_bytes };
+    let pem = |path: &PathBuf, flag: &str| std::fs::read(path).with_context(|| format!("{flag}: cannot read {}", path.display()));
+    let tls = match (&args.tls_cert, &args.tls_key) {
+        (Some(cert), Some(key)) => Some(irl_server::ServerTls {
+            cert: pem(cert, "--tls-cert")?,
+            key: pem(key, "--tls-key")?,
+            worker_ca: args.tls_client_ca.as_ref().map(|ca| pem(ca, "--tls-client-ca")).transpose()?,
+        }),
+        _ => None,
+    };
+    if !args.listen.ip().is_loopback() && tls.is_none() {
+        warn!(listen = %args.listen, "listening off loopback without TLS: tokens and trajectories cross the network in the clear (give --tls-cert and --tls-key)");
+    }
+    let options = irl_server::ServerOptions { tokens, limits, heartbeat, max_message_bytes, tls };
     irl_server::serve_with_options(listener, args.data_dir, options, shutdown).await
 }

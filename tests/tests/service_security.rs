@@ -131,3 +131,107 @@ fn garbage_and_oversized_messages_are_refused_and_the_server_serves_on() {
     assert!(stderr.contains("too large") && stderr.contains("--max-message-mb"), "{stderr}");
     assert_eq!(ok(irl(&["health", "--server", &server.url]), "health after the big message").trim(), "SERVING");
 }
+
+/// A CA and PEM files for a server (SAN 127.0.0.1) and a worker it signed,
+/// plus a worker certificate from another CA.
+struct Pki {
+    ca: std::path::PathBuf,
+    server_cert: std::path::PathBuf,
+    server_key: std::path::PathBuf,
+    worker_cert: std::path::PathBuf,
+    worker_key: std::path::PathBuf,
+    rogue_cert: std::path::PathBuf,
+    rogue_key: std::path::PathBuf,
+}
+
+fn make_pki(dir: &std::path::Path) -> Pki {
+    use rcgen::{BasicConstraints, CertificateParams, ExtendedKeyUsagePurpose, IsCa, Issuer, KeyPair};
+    let authority = |name: &str| {
+        let mut params = CertificateParams::new(Vec::<String>::new()).unwrap();
+        params.is_ca = IsCa::Ca(BasicConstraints::Unconstrained);
+        params.distinguished_name.push(rcgen::DnType::CommonName, name);
+        let key = KeyPair::generate().unwrap();
+        let cert = params.self_signed(&key).unwrap();
+        (cert, Issuer::new(params, key))
+    };
+    let leaf = |names: Vec<String>, usage: ExtendedKeyUsagePurpose, issuer: &Issuer<'_, KeyPair>| {
+        let mut params = CertificateParams::new(names).unwrap();
+        params.extended_key_usages = vec![usage];
+        let key = KeyPair::generate().unwrap();
+        (params.signed_by(&key, issuer).unwrap().pem(), key.serialize_pem())
+    };
+    let (ca_cert, ca) = authority("irl test CA");
+    let (rogue_ca_cert, rogue_ca) = authority("someone else's CA");
+    let _ = rogue_ca_cert;
+    let (server_pem, server_key) = leaf(vec!["127.0.0.1".into(), "localhost".into()], ExtendedKeyUsagePurpose::ServerAuth, &ca);
+    let (worker_pem, worker_key) = leaf(vec!["worker-1".into()], ExtendedKeyUsagePurpose::ClientAuth, &ca);
+    let (rogue_pem, rogue_key) = leaf(vec!["worker-x".into()], ExtendedKeyUsagePurpose::ClientAuth, &rogue_ca);
+    Pki {
+        ca: write(dir, "ca.pem", &ca_cert.pem()),
+        server_cert: write(dir, "server.pem", &server_pem),
+        server_key: write(dir, "server.key", &server_key),
+        worker_cert: write(dir, "worker.pem", &worker_pem),
+        worker_key: write(dir, "worker.key", &worker_key),
+        rogue_cert: write(dir, "rogue.pem", &rogue_pem),
+        rogue_key: write(dir, "rogue.key", &rogue_key),
+    }
+}
+
+#[test]
+fn tls_with_mutual_tls_for_workers() {
+    let tmp = TempDir::new("tls");
+    let pki = make_pki(tmp.path());
+    let p = |path: &std::path::PathBuf| path.to_str().unwrap().to_string();
+    let server = Server::start_with(
+        &tmp.path().join("data"),
+        &["--tls-cert", &p(&pki.server_cert), "--tls-key", &p(&pki.server_key), "--tls-client-ca", &p(&pki.ca)],
+    );
+    let url = server.url.replace("http://", "https://");
+
+    // Plaintext to a TLS server, and https without the CA, fail saying why.
+    let plain = fails(irl(&["jobs", "--server", &server.url]), "plaintext to a TLS server");
+    assert!(plain.contains("transport error") || plain.contains("cannot reach"), "{plain}");
+    let no_ca = fails(irl(&["jobs", "--server", &url]), "https without --tls-ca");
+    assert!(no_ca.contains("--tls-ca"), "{no_ca}");
+
+    // A worker without a certificate is told mutual TLS is required, and exits.
+    let mut bare = Command::new(bin("irl-worker"))
+        .args(["--server", &url, "--slots", "1", "--tls-ca", &p(&pki.ca)])
+        .env("RUST_LOG", "warn")
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let started = Instant::now();
+    while bare.try_wait().unwrap().is_none() {
+        assert!(started.elapsed() < Duration::from_secs(20), "a worker without a certificate kept running");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let out = bare.wait_with_output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && stderr.contains("mutual TLS") && stderr.contains("--tls-cert"), "{stderr}");
+
+    // A certificate from another CA fails the handshake.
+    let rt = tokio::runtime::Runtime::new().unwrap();
+    let rogue = irl_proto::tls::ClientTls { ca: Some(pki.ca.clone()), cert: Some(pki.rogue_cert.clone()), key: Some(pki.rogue_key.clone()) };
+    let refused = rt.block_on(async {
+        let channel = rogue.endpoint(&url).unwrap().connect().await?;
+        let mut client = irl_proto::v1::rollout_service_client::RolloutServiceClient::new(channel);
+        let (_tx, rx) = tokio::sync::mpsc::channel::<irl_proto::v1::WorkerMessage>(1);
+        client.session(tokio_stream::wrappers::ReceiverStream::new(rx)).await.map(|_| ()).map_err(anyhow::Error::from)
+    });
+    assert!(refused.is_err(), "a worker certificate from another CA was accepted");
+
+    // The real worker and a client trusting the CA run a job end to end.
+    let _worker = Proc(
+        Command::new(bin("irl-worker"))
+            .args(["--server", &url, "--slots", "2", "--tls-ca", &p(&pki.ca), "--tls-cert", &p(&pki.worker_cert), "--tls-key", &p(&pki.worker_key)])
+            .env("RUST_LOG", "warn")
+            .spawn()
+            .unwrap(),
+    );
+    let job = write(tmp.path(), "job.toml", TINY_JOB);
+    let id = ok(irl(&["submit", job.to_str().unwrap(), "--server", &url, "--tls-ca", &p(&pki.ca)]), "submit over TLS").trim().to_string();
+    ok(irl(&["watch", &id, "--json", "--server", &url, "--tls-ca", &p(&pki.ca)]), "watch over TLS");
+    let jobs = ok(irl(&["jobs", "--server", &url, "--tls-ca", &p(&pki.ca)]), "jobs over TLS");
+    assert!(jobs.lines().any(|l| l.starts_with(&id) && l.contains("succeeded")), "{jobs}");
+}

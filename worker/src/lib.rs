@@ -29,6 +29,9 @@ pub struct WorkerConfig {
     pub name: String,
     /// The worker token of a server that checks tokens.
     pub token: Option<String>,
+    /// TLS (an https:// server): its CA, and this worker's certificate for
+    /// a server that requires mutual TLS.
+    pub tls: irl_proto::tls::ClientTls,
 }
 
 /// Runs until `shutdown` is cancelled, reconnecting with jittered
@@ -81,8 +84,10 @@ enum SessionError {
 type Work = (pb::RolloutTask, Arc<pb::PolicyWeights>, Option<Arc<DynamicsModel>>);
 
 async fn session(config: &WorkerConfig) -> Result<(), SessionError> {
-    let endpoint = tonic::transport::Endpoint::from_shared(config.server.clone())
-        .map_err(|e| SessionError::Unreachable(format!("bad server URL: {e}")))?
+    let endpoint = config
+        .tls
+        .endpoint(&config.server)
+        .map_err(SessionError::Forbidden)?
         .connect_timeout(Duration::from_secs(5))
         .tcp_nodelay(true)
         // Heartbeats to the server: a server that stops answering ends the

@@ -22,6 +22,16 @@ struct Args {
     /// check one).
     #[arg(long, env = "IRL_WORKER_TOKEN_FILE")]
     token_file: Option<std::path::PathBuf>,
+    /// The CA certificate (PEM) of an https:// server.
+    #[arg(long, env = "IRL_TLS_CA")]
+    tls_ca: Option<std::path::PathBuf>,
+    /// This worker's certificate (PEM), for a server that requires mutual TLS
+    /// of workers (irl-server --tls-client-ca).
+    #[arg(long, env = "IRL_TLS_CERT", requires = "tls_key")]
+    tls_cert: Option<std::path::PathBuf>,
+    /// The private key (PEM) of --tls-cert.
+    #[arg(long, env = "IRL_TLS_KEY", requires = "tls_cert")]
+    tls_key: Option<std::path::PathBuf>,
 }
 
 #[tokio::main]
@@ -47,6 +57,7 @@ async fn main() -> anyhow::Result<()> {
         slots,
         name: args.name.unwrap_or_else(|| format!("worker-{}", std::process::id())),
         token,
+        tls: irl_proto::tls::ClientTls { ca: args.tls_ca, cert: args.tls_cert, key: args.tls_key },
     };
     let shutdown = CancellationToken::new();
     let signal = shutdown.clone();
