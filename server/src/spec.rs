@@ -353,6 +353,7 @@ impl JobSpec {
         if r.num_envs % r.envs_per_task != 0 {
             return Err(SpecError::new("rollout.envs_per_task", format!("must divide rollout.num_envs ({})", r.num_envs)));
         }
+        self.check_sizes()?;
         if self.train.max_iterations == 0 {
             return Err(SpecError::new("train.max_iterations", "must be at least 1"));
         }
@@ -401,7 +402,54 @@ impl JobSpec {
         Ok(())
     }
 
+    /// Sizes that would exhaust the server's memory rather than train (a
+    /// 10^8-wide layer, 10^9 evaluation episodes) are refused up front.
+    fn check_sizes(&self) -> Result<(), SpecError> {
+        let r = &self.rollout;
+        let caps: [(&str, u64, u64); 14] = [
+            ("rollout.num_envs", r.num_envs as u64, 4096),
+            ("rollout.steps_per_env", r.steps_per_env as u64, 1_000_000),
+            ("rollout.episodes_per_env", r.episodes_per_env.unwrap_or(1) as u64, 10_000),
+            ("eval.episodes", self.eval.episodes as u64, 100_000),
+            ("eval.final_episodes", self.eval.final_episodes as u64, 100_000),
+            ("eval.random_episodes", self.eval.random_episodes as u64, 100_000),
+            ("ppo.minibatch_size", self.ppo.minibatch_size as u64, 1_000_000),
+            ("ppo.epochs", self.ppo.epochs as u64, 10_000),
+            ("gail.batch_size", self.gail.batch_size as u64, 1_000_000),
+            ("airl.batch_size", self.airl.batch_size as u64, 1_000_000),
+            ("gcl.batch_size", self.gcl.batch_size as u64, 1_000_000),
+            ("bc.minibatch_size", self.bc.minibatch_size as u64, 1_000_000),
+            ("trpo.value_minibatch_size", self.trpo.value_minibatch_size as u64, 1_000_000),
+            ("reinforce.value_minibatch_size", self.reinforce.value_minibatch_size as u64, 1_000_000),
+        ];
+        for (field, value, max) in caps {
+            if value > max {
+                return Err(SpecError::new(field, format!("{value} is beyond what one server can hold; at most {max}")));
+            }
+        }
+        let per_iteration = r.num_envs as u64 * r.steps_per_env as u64;
+        if per_iteration > 10_000_000 {
+            return Err(SpecError::new(
+                "rollout.steps_per_env",
+                format!("num_envs x steps_per_env = {per_iteration} steps per iteration; at most 10,000,000 fit in one update"),
+            ));
+        }
+        check_widths(&[
+            ("policy.hidden", &self.policy.hidden),
+            ("policy.value_hidden", &self.policy.value_hidden),
+            ("gail.hidden", &self.gail.hidden),
+            ("airl.reward_hidden", &self.airl.reward_hidden),
+            ("airl.potential_hidden", &self.airl.potential_hidden),
+            ("gcl.hidden", &self.gcl.hidden),
+            ("dynamics.hidden", &self.dynamics.hidden),
+        ])
+    }
+
     fn validate_dynamics(&self) -> Result<(), SpecError> {
+        check_widths(&[("dynamics.hidden", &self.dynamics.hidden)])?;
+        if self.dynamics.ensemble > 64 {
+            return Err(SpecError::new("dynamics.ensemble", format!("{} members; at most 64", self.dynamics.ensemble)));
+        }
         if !self.env.is_unset() {
             return Err(SpecError::new("env", "a dynamics job fits logs, not an environment: remove [env]"));
         }
@@ -469,6 +517,19 @@ fn check_fits(train: &dyn Env, eval: &dyn Env, table: &str) -> Result<(), SpecEr
     let (a, b) = (train.action_space(), eval.action_space());
     if a.is_discrete() != b.is_discrete() || a.encoded_dim() != b.encoded_dim() {
         return Err(SpecError::new(table, format!("acts in {} where the training environment acts in {}", b.describe(), a.describe())));
+    }
+    Ok(())
+}
+
+/// Network layer lists: at most 16 layers of at most 4096 units.
+fn check_widths(lists: &[(&str, &Vec<usize>)]) -> Result<(), SpecError> {
+    for (field, widths) in lists {
+        if widths.len() > 16 {
+            return Err(SpecError::new(*field, format!("{} layers; at most 16", widths.len())));
+        }
+        if let Some(w) = widths.iter().find(|w| **w > 4096) {
+            return Err(SpecError::new(*field, format!("a layer of {w} units; at most 4096")));
+        }
     }
     Ok(())
 }

@@ -30,7 +30,11 @@ fn bad_job_files_are_refused_with_the_field_named() {
     let server = Server::start(&tmp.path().join("data"));
     let _worker = server.worker(1);
 
-    let cases: [(&str, String, &[&str]); 5] = [
+    let cases: [(&str, String, &[&str]); 9] = [
+        ("NaN learning rate", PPO_JOB.replace("learning_rate = 0.001", "learning_rate = nan"), &["ppo.learning_rate", "NaN"]),
+        ("infinite target", PPO_JOB.replace("max_iterations = 3", "max_iterations = 3\nstop_at_return = inf"), &["train.stop_at_return", "finite"]),
+        ("absurd layer", PPO_JOB.replace("[ppo]", "[policy]\nhidden = [100000000]\n[ppo]"), &["policy.hidden", "4096"]),
+        ("absurd evaluation", PPO_JOB.replace("episodes = 4\n", "episodes = 4000000000\n"), &["eval.episodes", "100000"]),
         ("unknown env", PPO_JOB.replace("CartPole-v1", "CartPole-v9"), &["env.id", "CartPole-v9", "available"]),
         ("mistyped field", PPO_JOB.replace("learning_rate = 0.001", "learnig_rate = 0.001"), &["ppo", "learnig_rate"]),
         ("missing field", PPO_JOB.replace("algo = \"ppo\"", ""), &["algo"]),
@@ -67,6 +71,21 @@ fn bad_job_files_are_refused_with_the_field_named() {
     let job = write(tmp.path(), "gail.toml", &gail);
     let stderr = fails(server.irl(&["submit", job.to_str().unwrap()]), "mismatched demos");
     assert!(stderr.contains("demos") && stderr.contains("observation size 3") && stderr.contains("4"), "{stderr}");
+
+    // Demos with a NaN, and with zero episodes.
+    let mut nan_demos = demos.clone();
+    nan_demos.observation_space = Space::uniform_box(4, -1.0, 1.0);
+    nan_demos.episodes[0].observations = vec![0.0, f32::NAN, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0];
+    nan_demos.episodes[0].final_observation = vec![0.0; 4];
+    let mut empty_demos = nan_demos.clone();
+    empty_demos.episodes.clear();
+    for (what, bad, needle) in [("NaN demos", nan_demos, "finite"), ("zero-episode demos", empty_demos, "zero episodes")] {
+        let path = tmp.path().join("bad.safetensors");
+        std::fs::write(&path, bad.to_bytes().unwrap()).unwrap();
+        let job = write(tmp.path(), "gail.toml", &(PPO_JOB.replace("algo = \"ppo\"", "algo = \"gail\"") + &format!("[demos]\npath = \"{}\"\n", path.display())));
+        let stderr = fails(server.irl(&["submit", job.to_str().unwrap()]), what);
+        assert!(stderr.contains("demos") && stderr.contains(needle), "{what}: {stderr}");
+    }
 
     // The server answers InvalidArgument on the wire, with the same message.
     let rt = tokio::runtime::Runtime::new().unwrap();
