@@ -237,8 +237,22 @@ impl Hub {
                 if entry.worker_id != worker_id {
                     return Err(format!("trajectory for task {} of another worker", t.task_id));
                 }
+                // A task's segments are bounded by what it asked for, so a
+                // worker cannot grow the server's memory past its tasks.
+                let task = &entry.queued.task;
                 let expected = entry.segments.len() as u32;
-                let segment = decode_trajectory(t, &entry.queued.task, &entry.queued.shape, expected)?;
+                let max_segments = task.num_envs.saturating_mul(if task.episodes_per_env > 0 { task.episodes_per_env } else { task.steps_per_env });
+                if expected >= max_segments {
+                    return Err(format!("task {}: more segments than its {} envs can produce", t.task_id, task.num_envs));
+                }
+                let segment = decode_trajectory(t, task, &entry.queued.shape, expected)?;
+                if task.episodes_per_env == 0 {
+                    let steps: usize = entry.segments.iter().map(Segment::len).sum::<usize>() + segment.len();
+                    let budget = task.num_envs as usize * task.steps_per_env as usize;
+                    if steps > budget {
+                        return Err(format!("task {}: {steps} env steps sent, the task asked for {budget}", task.task_id));
+                    }
+                }
                 entry.segments.push(segment);
                 Ok(())
             }

@@ -272,10 +272,10 @@ fn run_policy_job(ctx: &JobContext) -> Result<Summary, TrainError> {
     let expert_return = spec.eval.expert_return.or(ctx.demos.as_ref().map(Demos::mean_return));
     let mut best: Option<BestPolicy> = None;
     // Every training trajectory accepted, and the distinct (task, env,
-    // segment) keys among them: equal unless one was counted twice. Keys
-    // are those of this server's tasks; a resumed job adds the distinct
-    // count from before.
-    let (mut trajectories_accepted, mut trajectory_keys, mut distinct_before) = (0u64, std::collections::HashSet::new(), 0u64);
+    // segment) keys among them: equal unless one was counted twice. Task
+    // ids are new every iteration, so keys are counted per iteration and
+    // memory stays flat over long jobs.
+    let (mut trajectories_accepted, mut trajectories_distinct) = (0u64, 0u64);
     let mut resumed_from_iterations = Vec::new();
     let mut training_done = false;
     let first_iteration = match resumed {
@@ -300,7 +300,7 @@ fn run_policy_job(ctx: &JobContext) -> Result<Summary, TrainError> {
             t.started = Instant::now().checked_sub(Duration::from_secs_f64(t.progress.wall_seconds)).unwrap_or_else(Instant::now);
             t.eval_episode_metrics = counters.eval_episode_metrics;
             trajectories_accepted = counters.trajectories_accepted;
-            distinct_before = counters.trajectories_distinct;
+            trajectories_distinct = counters.trajectories_distinct;
             training_done = counters.training_done;
             resumed_from_iterations = counters.resumed_from_iterations;
             resumed_from_iterations.push(iteration);
@@ -358,7 +358,7 @@ fn run_policy_job(ctx: &JobContext) -> Result<Summary, TrainError> {
                 eval_seconds: t.eval_time.as_secs_f64(),
                 training_done: $training_done,
                 trajectories_accepted,
-                trajectories_distinct: distinct_before + trajectory_keys.len() as u64,
+                trajectories_distinct,
                 best: best.as_ref().map(|b| (b.iteration, b.eval_return)),
                 eval_episode_metrics: t.eval_episode_metrics.clone(),
                 resumed_from_iterations: resumed_from_iterations.clone(),
@@ -407,12 +407,14 @@ fn run_policy_job(ctx: &JobContext) -> Result<Summary, TrainError> {
             Err(RunError::Cancelled) if ctx.shutdown.is_cancelled() => interrupted!(iteration - 1, false),
             other => other?,
         };
+        let mut keys = std::collections::HashSet::new();
         for r in &results {
             for (k, segment) in r.segments.iter().enumerate() {
-                trajectory_keys.insert((r.task_id, segment.env_index, k as u32));
+                keys.insert((r.task_id, segment.env_index, k as u32));
             }
             trajectories_accepted += r.segments.len() as u64;
         }
+        trajectories_distinct += keys.len() as u64;
         let segments: Vec<Segment> = results.into_iter().flat_map(|r| r.segments).collect();
         let episodes_ended = segments.iter().filter(|s| s.terminated || s.truncated).count();
         let batch = Batch::from_segments(&segments, obs_dim, &action_space, device);
@@ -543,7 +545,7 @@ fn run_policy_job(ctx: &JobContext) -> Result<Summary, TrainError> {
         learned_reward_correlation: learned_reward_correlation.filter(|c| c.is_finite()),
         epic_distance,
         trajectories_accepted,
-        trajectories_distinct: distinct_before + trajectory_keys.len() as u64,
+        trajectories_distinct,
         tasks_reassigned: ctx.hub.reassigned(&ctx.id),
         resumed_from_iterations,
         final_episode_metrics: mean_episode_metrics(&final_segments),
