@@ -169,6 +169,13 @@ impl Checkpoints {
     /// the newest `keep`.
     pub fn save(&self, iteration: u64, state: &State) -> std::io::Result<PathBuf> {
         let path = self.path(iteration);
+        // Temporary files of writes a crash interrupted (one writer per job,
+        // so none is in progress now).
+        for entry in std::fs::read_dir(&self.dir).into_iter().flatten().flatten() {
+            if entry.file_name().to_str().is_some_and(|n| n.contains(".tmp.")) {
+                let _ = std::fs::remove_file(entry.path());
+            }
+        }
         irl_core::write_atomically(&path, &state.to_bytes())?;
         for old in self.iterations().into_iter().skip(self.keep) {
             let _ = std::fs::remove_file(self.path(old));

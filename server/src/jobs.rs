@@ -98,12 +98,14 @@ struct Prepared {
 
 impl JobManager {
     pub fn new(hub: Arc<Hub>, data_dir: PathBuf, runtime: tokio::runtime::Handle) -> std::io::Result<Arc<Self>> {
-        Self::with_limits(hub, data_dir, runtime, Limits::default())
+        Self::open(hub, data_dir, runtime, Limits::default(), false)
     }
 
     /// Opens the data directory's job store: finished jobs are listed as they
-    /// ended, and queued or running ones resume from their newest checkpoint.
-    pub fn with_limits(hub: Arc<Hub>, data_dir: PathBuf, runtime: tokio::runtime::Handle, limits: Limits) -> std::io::Result<Arc<Self>> {
+    /// ended; queued or running ones (interrupted by a shutdown or a crash)
+    /// resume from their newest checkpoint, or with `resume` false are
+    /// marked failed.
+    pub fn open(hub: Arc<Hub>, data_dir: PathBuf, runtime: tokio::runtime::Handle, limits: Limits, resume: bool) -> std::io::Result<Arc<Self>> {
         let jobs_dir = data_dir.join("jobs");
         std::fs::create_dir_all(&jobs_dir)?;
         let store = Arc::new(Store::open(&data_dir).map_err(std::io::Error::other)?);
@@ -136,6 +138,9 @@ impl JobManager {
             // Interrupted by a shutdown or a crash: rebuilt from the stored
             // spec and uploads, and resumed.
             let resumed = (|| -> Result<(), String> {
+                if !resume {
+                    return Err("this server was started without resuming jobs (irl run's embedded server never resumes; irl-server does)".into());
+                }
                 let spec = JobSpec::parse(&stored.info.spec_toml).map_err(|e| e.to_string())?;
                 let demo_bytes = stored.demos_sha256.as_deref().map(|d| store.blob(d)).transpose()?.unwrap_or_default();
                 let model_bytes = stored.model_sha256.as_deref().map(|d| store.blob(d)).transpose()?.unwrap_or_default();

@@ -48,6 +48,9 @@ pub struct ServerOptions {
     pub max_message_bytes: Option<usize>,
     /// TLS; None: plaintext (loopback).
     pub tls: Option<ServerTls>,
+    /// Resume the data directory's interrupted jobs on start (irl-server
+    /// does; the embedded server of `irl run` marks them failed instead).
+    pub resume_jobs: bool,
 }
 
 /// The server's TLS material, PEM bytes.
@@ -72,7 +75,7 @@ pub async fn serve(listener: TcpListener, data_dir: PathBuf, shutdown: impl Futu
 pub async fn serve_with_options(listener: TcpListener, data_dir: PathBuf, options: ServerOptions, shutdown: impl Future<Output = ()> + Send + 'static) -> anyhow::Result<()> {
     options.tokens.validate().map_err(|e| anyhow::anyhow!(e))?;
     let hub = Hub::new();
-    let jobs = JobManager::with_limits(hub.clone(), data_dir, tokio::runtime::Handle::current(), options.limits)?;
+    let jobs = JobManager::open(hub.clone(), data_dir, tokio::runtime::Handle::current(), options.limits, options.resume_jobs)?;
     let heartbeat = options.heartbeat.unwrap_or(std::time::Duration::from_secs(10));
     serve_with(listener, hub, jobs, options.tokens, heartbeat, options.max_message_bytes.unwrap_or(MAX_MESSAGE_BYTES), options.tls, shutdown).await
 }

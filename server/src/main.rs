@@ -137,6 +137,6 @@ async fn main() -> anyhow::Result<()> {
     if !args.listen.ip().is_loopback() && tls.is_none() {
         warn!(listen = %args.listen, "listening off loopback without TLS: tokens and trajectories cross the network in the clear (give --tls-cert and --tls-key)");
     }
-    let options = irl_server::ServerOptions { tokens, limits, heartbeat, max_message_bytes, tls };
+    let options = irl_server::ServerOptions { tokens, limits, heartbeat, max_message_bytes, tls, resume_jobs: true };
     irl_server::serve_with_options(listener, args.data_dir, options, shutdown).await
 }

@@ -365,8 +365,9 @@ fn run_policy_job(ctx: &JobContext) -> Result<Summary, TrainError> {
             };
             state.put("counters", &counters);
             t.metrics.sync_data().map_err(|e| fail("metrics.csv", e))?;
+            let writing = Instant::now();
             let path = checkpoints.save($iteration, &state).map_err(|e| fail("writing a checkpoint", e))?;
-            info!(job_id = %ctx.id, iteration = $iteration, file = %path.display(), "checkpoint written");
+            info!(job_id = %ctx.id, iteration = $iteration, file = %path.display(), ms = writing.elapsed().as_secs_f64() * 1e3, "checkpoint written");
         }};
     }
     // A shutdown while the workers roll out leaves the state at the end of

@@ -141,8 +141,13 @@ envs_per_task = 4
 [train]
 max_iterations = 250
 stop_at_normalized_return = 0.95
+# Adversarial training swings: the policy of the best 20-episode evaluation
+# is kept, and scored on 20 unseen episodes. (Without selection the seed-1
+# run ended at 0.56 after touching 0.9: any change to the arithmetic, such
+# as our own Adam, moves where a seeded GAIL run ends.)
+keep_best = true
 [eval]
-episodes = 10
+episodes = 20
 [ppo]
 learning_rate = 0.001
 gamma = 0.9

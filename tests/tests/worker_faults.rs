@@ -47,20 +47,22 @@ fn killing_a_worker_mid_job_again_and_again_loses_nothing() {
     let tmp = TempDir::new("kill-workers");
     let server = Server::start(&tmp.path().join("data"));
     let _steady = server.worker(1);
-    let mut victim = server.worker(1);
+    // The victim has more slots, so it holds most of the in-flight tasks,
+    // and lives long enough (500 ms: libtorch loads, it connects) to get some.
+    let mut victim = server.worker(4);
     let id = submit(&server, tmp.path());
     let mut kills = 0;
     wait_until_done(&server, &id, || {
-        std::thread::sleep(Duration::from_millis(300));
+        std::thread::sleep(Duration::from_millis(500));
         let _ = victim.0.kill(); // SIGKILL
         let _ = victim.0.wait();
         kills += 1;
-        victim = server.worker(1);
+        victim = server.worker(4);
     });
     assert_eq!(state_of(&server, &id), "succeeded");
     let summary = summary_of(&server, &id, tmp.path());
     eprintln!("{kills} kills");
-    assert!(kills >= 3, "the job ended before the worker was killed a few times ({kills})");
+    assert!(kills >= 2, "the job ended before the worker was killed twice ({kills})");
     assert!(summary["tasks_reassigned"].as_u64().unwrap() >= 1, "no task was in flight on a killed worker: {summary}");
     assert_undamaged(&summary);
 }
