@@ -187,7 +187,7 @@ def main():
         f"{statistics.median(s['episodes_per_s'] for s in body):.1f}).",
         f"- Server memory (VmRSS): median {rss_first:.1f} MB over the first fifth, {rss_last:.1f} MB over the last; "
         f"slope after the first minute {slope:+.2f} MB/min. Server exit code on SIGTERM: {server_rc}.",
-        f"- {len(write_ms)} checkpoints written (every 20 iterations and on SIGTERM), {statistics.median(ckpt_bytes) / 1024:.0f} KiB each, "
+        f"- {len(write_ms)} checkpoints written (every 20 iterations), {statistics.median(ckpt_bytes) / 1024:.0f} KiB each, "
         f"median {statistics.median(write_ms) if write_ms else float('nan'):.2f} ms to write (fsync included).",
         "",
         "| t (s) | workers | server RSS (MB) | iteration | env steps/s | trajectories/s |",

@@ -92,3 +92,23 @@ pub mod tls {
         }
     }
 }
+
+/// The Prometheus scrape endpoint of the server and the workers: `GET
+/// /metrics` answers the text exposition `render` returns at that moment.
+pub mod metrics_http {
+    use std::sync::Arc;
+
+    pub type Render = Arc<dyn Fn() -> String + Send + Sync>;
+
+    /// Serves until the process exits (or the listener fails).
+    pub async fn serve(listener: tokio::net::TcpListener, render: Render) -> std::io::Result<()> {
+        let app = axum::Router::new().route(
+            "/metrics",
+            axum::routing::get(move || {
+                let render = render.clone();
+                async move { ([(axum::http::header::CONTENT_TYPE, "text/plain; version=0.0.4")], render()) }
+            }),
+        );
+        axum::serve(listener, app).await
+    }
+}

@@ -22,6 +22,8 @@ use tokio_util::sync::CancellationToken;
 use tonic::{Request, Response, Status, Streaming};
 use tracing::{info, warn};
 
+use crate::metrics::METRICS;
+
 /// What every trajectory of a task must look like, and what a worker needs
 /// besides the policy to run it.
 #[derive(Clone, Debug)]
@@ -62,6 +64,8 @@ struct Queued {
     weights: Arc<pb::PolicyWeights>,
     shape: Arc<TaskShape>,
     reply: mpsc::UnboundedSender<Outcome>,
+    /// When the job queued it (for irl_task_seconds).
+    queued_at: std::time::Instant,
 }
 
 struct Inflight {
@@ -147,7 +151,7 @@ impl Hub {
         let n = tasks.len();
         for (index, mut task) in tasks.into_iter().enumerate() {
             task.task_id = self.next_task_id.fetch_add(1, Ordering::Relaxed) + 1;
-            self.queue.push_back(Queued { task, index, weights: weights.clone(), shape: shape.clone(), reply: reply.clone() });
+            self.queue.push_back(Queued { task, index, weights: weights.clone(), shape: shape.clone(), reply: reply.clone(), queued_at: std::time::Instant::now() });
         }
         drop(reply);
         let mut results: Vec<Option<TaskResult>> = (0..n).map(|_| None).collect();
@@ -169,6 +173,13 @@ impl Hub {
         Ok(results.into_iter().map(|r| r.expect("all answered")).collect())
     }
 
+    /// (connected workers, their slots, tasks queued, tasks in flight), for
+    /// the metrics.
+    pub fn load(&self) -> (usize, u64, usize, usize) {
+        let slots = self.workers.iter().map(|w| w.slots as u64).sum();
+        (self.workers.len(), slots, self.queue.items.lock().unwrap().len(), self.inflight.len())
+    }
+
     /// Ends every worker session (server shutdown).
     pub fn close_sessions(&self) {
         self.closing.cancel();
@@ -186,6 +197,7 @@ impl Hub {
             if let Some((_, inflight)) = self.inflight.remove(&id) {
                 info!(task_id = id, worker_id, "requeueing task of a disconnected worker");
                 *self.reassigned.entry(inflight.queued.task.job_id.clone()).or_default() += 1;
+                METRICS.tasks_reassigned.inc();
                 self.queue.push_front(inflight.queued);
             }
         }
@@ -265,6 +277,10 @@ impl Hub {
                 if steps != done.env_steps {
                     return Err(format!("task {}: done says {} env steps, segments hold {steps}", done.task_id, done.env_steps));
                 }
+                METRICS.tasks_done.inc();
+                METRICS.trajectories.inc_by(inflight.segments.len() as u64);
+                METRICS.env_steps.inc_by(steps);
+                METRICS.policy_age.observe(inflight.queued.queued_at.elapsed().as_secs_f64());
                 let result = TaskResult { task_id: done.task_id, segments: inflight.segments, env_steps: steps };
                 let _ = inflight.queued.reply.send(Outcome::Done { index: inflight.queued.index, result });
                 Ok(())

@@ -13,6 +13,7 @@ pub mod checkpoint;
 pub mod epic;
 pub mod hub;
 pub mod jobs;
+pub mod metrics;
 pub mod optim;
 pub mod spec;
 pub mod store;
@@ -51,6 +52,8 @@ pub struct ServerOptions {
     /// Resume the data directory's interrupted jobs on start (irl-server
     /// does; the embedded server of `irl run` marks them failed instead).
     pub resume_jobs: bool,
+    /// Where to serve Prometheus metrics (`GET /metrics`); None: nowhere.
+    pub metrics_listen: Option<std::net::SocketAddr>,
 }
 
 /// The server's TLS material, PEM bytes.
@@ -77,6 +80,12 @@ pub async fn serve_with_options(listener: TcpListener, data_dir: PathBuf, option
     let hub = Hub::new();
     let jobs = JobManager::open(hub.clone(), data_dir, tokio::runtime::Handle::current(), options.limits, options.resume_jobs)?;
     let heartbeat = options.heartbeat.unwrap_or(std::time::Duration::from_secs(10));
+    if let Some(addr) = options.metrics_listen {
+        let listener = TcpListener::bind(addr).await.map_err(|e| anyhow::anyhow!("--metrics-listen {addr}: {e}"))?;
+        tracing::info!(addr = %listener.local_addr()?, "metrics at /metrics");
+        let (hub, jobs) = (hub.clone(), jobs.clone());
+        tokio::spawn(irl_proto::metrics_http::serve(listener, Arc::new(move || metrics::render(&hub, &jobs))));
+    }
     serve_with(listener, hub, jobs, options.tokens, heartbeat, options.max_message_bytes.unwrap_or(MAX_MESSAGE_BYTES), options.tls, shutdown).await
 }
 

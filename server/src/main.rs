@@ -62,6 +62,11 @@ struct Args {
     /// a certificate it signed (irl-worker --tls-cert/--tls-key).
     #[arg(long, env = "IRL_TLS_CLIENT_CA", requires = "tls_cert")]
     tls_client_ca: Option<PathBuf>,
+    /// Serve Prometheus metrics at http://ADDR/metrics (jobs by state,
+    /// workers and slots, trajectories and env steps, update times, queue
+    /// depths, checkpoint age).
+    #[arg(long, env = "IRL_METRICS_LISTEN")]
+    metrics_listen: Option<SocketAddr>,
     /// libtorch intra-op threads for training. The networks are small and
     /// workers usually share the machine: more threads mostly spin.
     #[arg(long, default_value_t = 1)]
@@ -137,6 +142,6 @@ async fn main() -> anyhow::Result<()> {
     if !args.listen.ip().is_loopback() && tls.is_none() {
         warn!(listen = %args.listen, "listening off loopback without TLS: tokens and trajectories cross the network in the clear (give --tls-cert and --tls-key)");
     }
-    let options = irl_server::ServerOptions { tokens, limits, heartbeat, max_message_bytes, tls, resume_jobs: true };
+    let options = irl_server::ServerOptions { tokens, limits, heartbeat, max_message_bytes, tls, resume_jobs: true, metrics_listen: args.metrics_listen };
     irl_server::serve_with_options(listener, args.data_dir, options, shutdown).await
 }

@@ -244,6 +244,7 @@ fn run_policy_job(ctx: &JobContext) -> Result<Summary, TrainError> {
     let expert = ctx.demos.as_ref().map(|d| Batch::from_segments(&d.episodes, obs_dim, &action_space, device));
 
     let checkpoints = Checkpoints::new(&ctx.dir, spec.train.checkpoints_kept);
+    let checkpoint_clock = crate::metrics::CheckpointClock::start(&ctx.id);
     let resumed = if ctx.resume { checkpoints.load_latest(&ctx.id) } else { None };
     let metric_columns: String = episode_metric_names.iter().map(|name| format!(",eval_{name}")).collect();
     let header = format!("iteration,env_steps,wall_seconds,train_seconds,eval_return_mean,eval_return_std,normalized_return,reward_loss,reward_accuracy,learned_reward_mean,policy_loss,value_loss,entropy,approx_kl,clip_fraction,episodes{metric_columns}");
@@ -367,6 +368,7 @@ fn run_policy_job(ctx: &JobContext) -> Result<Summary, TrainError> {
             t.metrics.sync_data().map_err(|e| fail("metrics.csv", e))?;
             let writing = Instant::now();
             let path = checkpoints.save($iteration, &state).map_err(|e| fail("writing a checkpoint", e))?;
+            checkpoint_clock.checkpointed();
             info!(job_id = %ctx.id, iteration = $iteration, file = %path.display(), ms = writing.elapsed().as_secs_f64() * 1e3, "checkpoint written");
         }};
     }
@@ -422,6 +424,7 @@ fn run_policy_job(ctx: &JobContext) -> Result<Summary, TrainError> {
         t.progress.env_steps += batch.len() as u64;
         t.progress.iteration = iteration;
 
+        let update_started = Instant::now();
         let (rewards, learned_reward_mean) = match (&mut reward_learner, &expert) {
             (Some(learner), Some(expert)) => {
                 let (rewards, stats) = learner.update(expert, &batch, &t.policy).map_err(TrainError::Failed)?;
@@ -443,6 +446,7 @@ fn run_policy_job(ctx: &JobContext) -> Result<Summary, TrainError> {
         let stats = optimizer.update(&t.policy, &value, &batch, &rewards).map_err(TrainError::Failed)?;
         // After the update, so that it saw the normalization its rollouts were sampled under.
         t.policy.update_normalizer(&batch.obs);
+        crate::metrics::METRICS.update_seconds.observe(update_started.elapsed().as_secs_f64());
         value.update_normalizer(&batch.obs);
         t.published = None;
         t.progress.policy_loss = stats.policy_loss;
@@ -488,6 +492,7 @@ fn run_policy_job(ctx: &JobContext) -> Result<Summary, TrainError> {
         }
         t.tick();
         t.write_metrics(learned_reward_mean, stats.approx_kl, stats.clip_fraction, episodes_ended)?;
+        crate::metrics::METRICS.iterations.inc();
         (ctx.report)(&t.progress);
         if ctx.shutdown.is_cancelled() {
             interrupted!(iteration, reached || last);

@@ -45,6 +45,7 @@ pub async fn run(config: WorkerConfig, shutdown: CancellationToken) -> anyhow::R
             _ = shutdown.cancelled() => return Ok(()),
             outcome = session(&config) => outcome,
         };
+        metrics::WORKER.connected.set(0);
         match outcome {
             Ok(()) => {
                 info!(server = %config.server, "server closed the session");
@@ -96,6 +97,7 @@ async fn session(config: &WorkerConfig) -> Result<(), SessionError> {
         .keep_alive_timeout(Duration::from_secs(20))
         .keep_alive_while_idle(true);
     let channel = endpoint.connect().await.map_err(|e| SessionError::Unreachable(e.to_string()))?;
+    metrics::WORKER.connected.set(1);
     let token = irl_proto::auth::BearerToken::new(config.token.as_deref()).map_err(SessionError::Unreachable)?;
     let mut client = RolloutServiceClient::with_interceptor(channel, token)
         .max_decoding_message_size(irl_proto::MAX_MESSAGE_BYTES)
@@ -188,8 +190,14 @@ fn slot_loop(work: Arc<Mutex<std_mpsc::Receiver<Work>>>, out: mpsc::Sender<pb::W
         let next = work.lock().unwrap_or_else(|p| p.into_inner()).recv();
         let Ok((task, weights, model)) = next else { return };
         let task_id = task.task_id;
+        let started = std::time::Instant::now();
         let msg = match run_task(&task, &weights, model.as_ref(), &mut policy_cache, &mut env_cache, &out) {
-            Ok(done) => pb::worker_message::Msg::Done(done),
+            Ok(done) => {
+                metrics::WORKER.tasks.inc();
+                metrics::WORKER.env_steps.inc_by(done.env_steps);
+                metrics::WORKER.task_seconds.observe(started.elapsed().as_secs_f64());
+                pb::worker_message::Msg::Done(done)
+            }
             Err(reason) => {
                 warn!(task_id, %reason, "task failed");
                 pb::worker_message::Msg::Failed(pb::TaskFailed { task_id, reason })
@@ -285,5 +293,39 @@ fn encode_segment(s: Segment, task: &pb::RolloutTask, index: u32, action_space: 
         truncated: s.truncated,
         starts_episode: s.starts_episode,
         episode_metrics: s.episode_metrics.into_iter().collect(),
+    }
+}
+
+/// The worker's Prometheus metrics (`irl-worker --metrics-listen ADDR`).
+pub mod metrics {
+    use std::sync::LazyLock;
+
+    use prometheus::{Histogram, HistogramOpts, IntCounter, IntGauge, Registry};
+
+    pub struct WorkerMetrics {
+        registry: Registry,
+        pub tasks: IntCounter,
+        pub env_steps: IntCounter,
+        pub task_seconds: Histogram,
+        pub connected: IntGauge,
+    }
+
+    pub static WORKER: LazyLock<WorkerMetrics> = LazyLock::new(|| {
+        let registry = Registry::new();
+        let tasks = IntCounter::new("irl_worker_tasks_total", "Rollout tasks completed").expect("valid metric");
+        let env_steps = IntCounter::new("irl_worker_env_steps_total", "Environment steps simulated").expect("valid metric");
+        let buckets = prometheus::exponential_buckets(0.001, 2.0, 16).expect("valid buckets");
+        let task_seconds = Histogram::with_opts(HistogramOpts::new("irl_worker_task_seconds", "Seconds from a task's start to its last trajectory").buckets(buckets)).expect("valid metric");
+        let connected = IntGauge::new("irl_worker_connected", "1 while a session with the server is open").expect("valid metric");
+        for m in [Box::new(tasks.clone()) as Box<dyn prometheus::core::Collector>, Box::new(env_steps.clone()), Box::new(task_seconds.clone()), Box::new(connected.clone())] {
+            registry.register(m).expect("registered once");
+        }
+        WorkerMetrics { registry, tasks, env_steps, task_seconds, connected }
+    });
+
+    pub fn render() -> String {
+        let mut out = String::new();
+        prometheus::TextEncoder::new().encode_utf8(&WORKER.registry.gather(), &mut out).expect("text encoding");
+        out
     }
 }

@@ -32,6 +32,10 @@ struct Args {
     /// The private key (PEM) of --tls-cert.
     #[arg(long, env = "IRL_TLS_KEY", requires = "tls_cert")]
     tls_key: Option<std::path::PathBuf>,
+    /// Serve Prometheus metrics at http://ADDR/metrics (tasks, env steps,
+    /// task latency, whether connected).
+    #[arg(long, env = "IRL_METRICS_LISTEN")]
+    metrics_listen: Option<std::net::SocketAddr>,
 }
 
 #[tokio::main]
@@ -59,6 +63,10 @@ async fn main() -> anyhow::Result<()> {
         token,
         tls: irl_proto::tls::ClientTls { ca: args.tls_ca, cert: args.tls_cert, key: args.tls_key },
     };
+    if let Some(addr) = args.metrics_listen {
+        let listener = tokio::net::TcpListener::bind(addr).await.map_err(|e| anyhow::anyhow!("--metrics-listen {addr}: {e}"))?;
+        tokio::spawn(irl_proto::metrics_http::serve(listener, std::sync::Arc::new(irl_worker::metrics::render)));
+    }
     let shutdown = CancellationToken::new();
     let signal = shutdown.clone();
     let mut terminate = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())?;

@@ -1,0 +1,119 @@
+//! The server's Prometheus metrics (`irl-server --metrics-listen ADDR`,
+//! text format at `/metrics`). Counters and histograms are updated where
+//! things happen (the hub, the training loops); gauges of state (jobs by
+//! state, workers, queue depths, checkpoint age) are read at scrape time.
+
+use std::sync::LazyLock;
+
+use prometheus::{Histogram, HistogramOpts, IntCounter, IntGauge, IntGaugeVec, Opts, Registry};
+
+pub struct ServerMetrics {
+    pub registry: Registry,
+    pub jobs: IntGaugeVec,
+    pub workers: IntGauge,
+    pub worker_slots: IntGauge,
+    pub tasks_queued: IntGauge,
+    pub tasks_in_flight: IntGauge,
+    pub tasks_done: IntCounter,
+    pub tasks_reassigned: IntCounter,
+    pub trajectories: IntCounter,
+    pub env_steps: IntCounter,
+    /// Seconds from a policy's publication to a trajectory of it arriving.
+    pub policy_age: Histogram,
+    /// Seconds of one learner update (reward and policy) per iteration.
+    pub update_seconds: Histogram,
+    pub iterations: IntCounter,
+    pub checkpoints: IntCounter,
+    /// Seconds since the oldest running job's newest checkpoint.
+    pub checkpoint_age: prometheus::Gauge,
+}
+
+fn counter(registry: &Registry, name: &str, help: &str) -> IntCounter {
+    let c = IntCounter::new(name, help).expect("valid metric");
+    registry.register(Box::new(c.clone())).expect("registered once");
+    c
+}
+
+fn gauge(registry: &Registry, name: &str, help: &str) -> IntGauge {
+    let g = IntGauge::new(name, help).expect("valid metric");
+    registry.register(Box::new(g.clone())).expect("registered once");
+    g
+}
+
+fn histogram(registry: &Registry, name: &str, help: &str, buckets: Vec<f64>) -> Histogram {
+    let h = Histogram::with_opts(HistogramOpts::new(name, help).buckets(buckets)).expect("valid metric");
+    registry.register(Box::new(h.clone())).expect("registered once");
+    h
+}
+
+/// The process-wide metrics (one server per process; tests that embed
+/// several share them, which only sums their counts).
+pub static METRICS: LazyLock<ServerMetrics> = LazyLock::new(|| {
+    let r = Registry::new();
+    let jobs = IntGaugeVec::new(Opts::new("irl_jobs", "Jobs by state"), &["state"]).expect("valid metric");
+    r.register(Box::new(jobs.clone())).expect("registered once");
+    let checkpoint_age = prometheus::Gauge::new("irl_checkpoint_age_seconds", "Seconds since the newest checkpoint of the running job that checkpointed longest ago (0: none running)").expect("valid metric");
+    r.register(Box::new(checkpoint_age.clone())).expect("registered once");
+    let seconds = prometheus::exponential_buckets(0.001, 2.0, 16).expect("valid buckets");
+    ServerMetrics {
+        workers: gauge(&r, "irl_workers_connected", "Rollout workers connected"),
+        worker_slots: gauge(&r, "irl_worker_slots", "Task slots of the connected workers"),
+        tasks_queued: gauge(&r, "irl_tasks_queued", "Rollout tasks waiting for a slot"),
+        tasks_in_flight: gauge(&r, "irl_tasks_in_flight", "Rollout tasks running on workers"),
+        tasks_done: counter(&r, "irl_tasks_done_total", "Rollout tasks completed"),
+        tasks_reassigned: counter(&r, "irl_tasks_reassigned_total", "Tasks requeued because their worker went away"),
+        trajectories: counter(&r, "irl_trajectories_total", "Trajectory segments accepted from workers"),
+        env_steps: counter(&r, "irl_env_steps_total", "Environment steps received from workers (training and evaluation)"),
+        policy_age: histogram(&r, "irl_policy_age_seconds", "Seconds from a task's queueing (right after its policy version is published) to its completion: the age of the policy behind arriving trajectories", seconds.clone()),
+        update_seconds: histogram(&r, "irl_learner_update_seconds", "Seconds of one learner update (reward and policy)", seconds),
+        iterations: counter(&r, "irl_iterations_total", "Training iterations completed, over all jobs"),
+        checkpoints: counter(&r, "irl_checkpoints_total", "Checkpoints written"),
+        checkpoint_age,
+        jobs,
+        registry: r,
+    }
+});
+
+/// Each running policy job's last checkpoint (or start), for
+/// irl_checkpoint_age_seconds; the guard removes the job when it ends.
+static CHECKPOINTED: LazyLock<dashmap::DashMap<String, std::time::Instant>> = LazyLock::new(Default::default);
+
+pub struct CheckpointClock(String);
+
+impl CheckpointClock {
+    pub fn start(job_id: &str) -> Self {
+        CHECKPOINTED.insert(job_id.to_string(), std::time::Instant::now());
+        Self(job_id.to_string())
+    }
+
+    pub fn checkpointed(&self) {
+        METRICS.checkpoints.inc();
+        CHECKPOINTED.insert(self.0.clone(), std::time::Instant::now());
+    }
+}
+
+impl Drop for CheckpointClock {
+    fn drop(&mut self) {
+        CHECKPOINTED.remove(&self.0);
+    }
+}
+
+/// Sets the gauges read off the server's state, then renders every metric
+/// in the text exposition format.
+pub fn render(hub: &crate::hub::Hub, jobs: &crate::jobs::JobManager) -> String {
+    let m = &*METRICS;
+    let (workers, slots, queued, in_flight) = hub.load();
+    m.workers.set(workers as i64);
+    m.worker_slots.set(slots as i64);
+    m.tasks_queued.set(queued as i64);
+    m.tasks_in_flight.set(in_flight as i64);
+    let list = jobs.list();
+    for state in [irl_proto::v1::JobState::Queued, irl_proto::v1::JobState::Running, irl_proto::v1::JobState::Succeeded, irl_proto::v1::JobState::Failed, irl_proto::v1::JobState::Cancelled] {
+        let n = list.iter().filter(|j| j.state == state as i32).count();
+        m.jobs.with_label_values(&[&state.as_str_name().to_lowercase()]).set(n as i64);
+    }
+    m.checkpoint_age.set(CHECKPOINTED.iter().map(|e| e.value().elapsed().as_secs_f64()).fold(0.0, f64::max));
+    let mut out = String::new();
+    prometheus::TextEncoder::new().encode_utf8(&METRICS.registry.gather(), &mut out).expect("text encoding");
+    out
+}
