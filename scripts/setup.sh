@@ -39,13 +39,14 @@ if [ ! -f "$STAMP" ]; then
 fi
 
 # A small venv for the tests that read our files back from Python the way
-# users will (numpy + safetensors), and write logs as they would (pyarrow's
-# Parquet).
+# users will (numpy + safetensors; TensorBoard's own event reader), write
+# logs as they would (pyarrow's Parquet), and check the deployment
+# manifests against the Kubernetes and Compose schemas, offline.
 TEST_VENV="$ROOT/.venv-test"
-if [ ! -x "$TEST_VENV/bin/python" ] || ! "$TEST_VENV/bin/python" -c "import numpy, safetensors, pyarrow" >/dev/null 2>&1; then
-    echo "setup: creating .venv-test with numpy, safetensors and pyarrow" >&2
+if [ ! -x "$TEST_VENV/bin/python" ] || ! "$TEST_VENV/bin/python" -c "import numpy, safetensors, pyarrow, tensorboard, kubernetes_validate, check_jsonschema" >/dev/null 2>&1; then
+    echo "setup: creating .venv-test with numpy, safetensors, pyarrow, tensorboard, kubernetes-validate and check-jsonschema" >&2
     python3 -m venv "$TEST_VENV"
-    "$TEST_VENV/bin/python" -m pip install --quiet --disable-pip-version-check "numpy==2.*" "safetensors==0.*" "pyarrow>=20"
+    "$TEST_VENV/bin/python" -m pip install --quiet --disable-pip-version-check "numpy==2.*" "safetensors==0.*" "pyarrow>=20" "tensorboard==2.*" "kubernetes-validate==1.*" "check-jsonschema==0.*"
 fi
 
 cat > "$ROOT/scripts/env.sh" <<ENV

@@ -112,3 +112,27 @@ pub mod metrics_http {
         axum::serve(listener, app).await
     }
 }
+
+/// Logging set-up shared by the binaries: human-readable text (colored only
+/// on a terminal) or JSON lines, one object per event with its fields
+/// (job_id, worker_id, ...) at the top level, for log collectors.
+pub mod logging {
+    use std::io::IsTerminal;
+
+    #[derive(clap::ValueEnum, Clone, Copy, Debug, Default, PartialEq, Eq)]
+    pub enum LogFormat {
+        #[default]
+        Text,
+        Json,
+    }
+
+    /// Logs to stderr at `RUST_LOG`'s levels (default: `default_level`).
+    pub fn init(format: LogFormat, default_level: &str) {
+        let filter = tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| default_level.into());
+        let builder = tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr);
+        match format {
+            LogFormat::Text => builder.with_ansi(std::io::stderr().is_terminal()).init(),
+            LogFormat::Json => builder.json().flatten_event(true).with_current_span(true).with_span_list(false).init(),
+        }
+    }
+}

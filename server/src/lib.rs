@@ -17,6 +17,7 @@ pub mod metrics;
 pub mod optim;
 pub mod spec;
 pub mod store;
+pub mod tensorboard;
 pub mod trainer;
 
 use std::future::Future;

@@ -67,6 +67,10 @@ struct Args {
     /// depths, checkpoint age).
     #[arg(long, env = "IRL_METRICS_LISTEN")]
     metrics_listen: Option<SocketAddr>,
+    /// Log lines as text or as JSON objects (one per line, fields such as
+    /// job_id and worker_id at the top level).
+    #[arg(long, value_enum, default_value = "text", env = "IRL_LOG_FORMAT")]
+    log_format: irl_proto::logging::LogFormat,
     /// libtorch intra-op threads for training. The networks are small and
     /// workers usually share the machine: more threads mostly spin.
     #[arg(long, default_value_t = 1)]
@@ -75,11 +79,8 @@ struct Args {
 
 #[tokio::main]
 async fn main() -> anyhow::Result<()> {
-    tracing_subscriber::fmt()
-        .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()))
-        .with_writer(std::io::stderr)
-        .init();
     let args = Args::parse();
+    irl_proto::logging::init(args.log_format, "info");
     if args.torch_threads < 1 {
         anyhow::bail!("--torch-threads: must be at least 1");
     }

@@ -110,7 +110,7 @@ pub fn render(hub: &crate::hub::Hub, jobs: &crate::jobs::JobManager) -> String {
     let list = jobs.list();
     for state in [irl_proto::v1::JobState::Queued, irl_proto::v1::JobState::Running, irl_proto::v1::JobState::Succeeded, irl_proto::v1::JobState::Failed, irl_proto::v1::JobState::Cancelled] {
         let n = list.iter().filter(|j| j.state == state as i32).count();
-        m.jobs.with_label_values(&[&state.as_str_name().to_lowercase()]).set(n as i64);
+        m.jobs.with_label_values(&[&state.as_str_name().trim_start_matches("JOB_STATE_").to_lowercase()]).set(n as i64);
     }
     m.checkpoint_age.set(CHECKPOINTED.iter().map(|e| e.value().elapsed().as_secs_f64()).fold(0.0, f64::max));
     let mut out = String::new();

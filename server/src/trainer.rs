@@ -188,6 +188,11 @@ struct Trainer<'a> {
     started: Instant,
     eval_time: Duration,
     metrics: std::fs::File,
+    /// The same rows as TensorBoard scalars (None if the file could not be made).
+    events: Option<crate::tensorboard::EventWriter>,
+    /// (env steps, train seconds) at the previous row, for the step rate.
+    last_row: (u64, f64),
+    learned_reward_std: f64,
     /// The environment's per-episode metrics, as `eval_<name>` columns of
     /// metrics.csv, and their means at the last evaluation.
     episode_metric_names: Vec<&'static str>,
@@ -267,6 +272,15 @@ fn run_policy_job(ctx: &JobContext) -> Result<Summary, TrainError> {
         started: Instant::now(),
         eval_time: Duration::ZERO,
         metrics,
+        events: match crate::tensorboard::EventWriter::create(&ctx.dir) {
+            Ok(w) => Some(w),
+            Err(e) => {
+                tracing::warn!(job_id = %ctx.id, error = %e, "cannot create the TensorBoard event file; metrics.csv only");
+                None
+            }
+        },
+        last_row: (0, 0.0),
+        learned_reward_std: 0.0,
         episode_metric_names,
         eval_episode_metrics: BTreeMap::new(),
     };
@@ -430,7 +444,9 @@ fn run_policy_job(ctx: &JobContext) -> Result<Summary, TrainError> {
                 let (rewards, stats) = learner.update(expert, &batch, &t.policy).map_err(TrainError::Failed)?;
                 t.progress.reward_loss = stats.loss;
                 t.progress.reward_accuracy = stats.accuracy;
-                let mean = rewards.iter().map(|r| *r as f64).sum::<f64>() / rewards.len().max(1) as f64;
+                let values: Vec<f64> = rewards.iter().map(|r| *r as f64).collect();
+                let (mean, std) = mean_std(&values);
+                t.learned_reward_std = std;
                 (rewards, mean)
             }
             _ => (batch.env_rewards.clone(), 0.0),
@@ -856,6 +872,34 @@ impl Trainer<'_> {
             episodes_ended,
             metric_cells
         )
-        .map_err(|e| fail("metrics.csv", e))
+        .map_err(|e| fail("metrics.csv", e))?;
+        let (steps_before, seconds_before) = self.last_row;
+        let rate = (p.env_steps.saturating_sub(steps_before)) as f64 / (p.train_seconds - seconds_before).max(1e-9);
+        self.last_row = (p.env_steps, p.train_seconds);
+        if let Some(events) = &mut self.events {
+            let mut scalars = vec![
+                ("reward/loss", p.reward_loss),
+                ("reward/accuracy", p.reward_accuracy),
+                ("reward/learned_mean", learned_reward_mean),
+                ("reward/learned_std", self.learned_reward_std),
+                ("policy/loss", p.policy_loss),
+                ("policy/value_loss", p.value_loss),
+                ("policy/entropy", p.entropy),
+                ("policy/approx_kl", approx_kl),
+                ("policy/clip_fraction", clip_fraction),
+                ("throughput/env_steps_per_second", rate),
+                ("iteration", p.iteration as f64),
+            ];
+            if p.has_eval {
+                scalars.extend([("eval/return_mean", p.eval_return_mean), ("eval/return_std", p.eval_return_std), ("eval/normalized_return", p.normalized_return)]);
+            }
+            let metric_tags: Vec<(String, f64)> = self.eval_episode_metrics.iter().map(|(name, v)| (format!("eval/{name}"), *v)).collect();
+            scalars.extend(metric_tags.iter().map(|(t, v)| (t.as_str(), *v)));
+            if let Err(e) = events.scalars(p.env_steps, &scalars) {
+                tracing::warn!(job_id = %self.ctx.id, error = %e, "TensorBoard event file: write failed; stopping it");
+                self.events = None;
+            }
+        }
+        Ok(())
     }
 }

@@ -17,7 +17,7 @@ use irl_proto::v1::rollout_service_client::RolloutServiceClient;
 use rand::Rng;
 use tokio::sync::mpsc;
 use tokio_util::sync::CancellationToken;
-use tracing::{info, warn};
+use tracing::{info, warn, Instrument};
 
 #[derive(Clone, Debug)]
 pub struct WorkerConfig {
@@ -43,7 +43,7 @@ pub async fn run(config: WorkerConfig, shutdown: CancellationToken) -> anyhow::R
     loop {
         let outcome = tokio::select! {
             _ = shutdown.cancelled() => return Ok(()),
-            outcome = session(&config) => outcome,
+            outcome = session(&config).instrument(tracing::info_span!("session", worker = %config.name)) => outcome,
         };
         metrics::WORKER.connected.set(0);
         match outcome {

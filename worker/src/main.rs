@@ -36,15 +36,15 @@ struct Args {
     /// task latency, whether connected).
     #[arg(long, env = "IRL_METRICS_LISTEN")]
     metrics_listen: Option<std::net::SocketAddr>,
+    /// Log lines as text or as JSON objects (one per line).
+    #[arg(long, value_enum, default_value = "text", env = "IRL_LOG_FORMAT")]
+    log_format: irl_proto::logging::LogFormat,
 }
 
 #[tokio::main]
 async fn main() -> anyhow::Result<()> {
-    tracing_subscriber::fmt()
-        .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()))
-        .with_writer(std::io::stderr)
-        .init();
     let args = Args::parse();
+    irl_proto::logging::init(args.log_format, "info");
     let slots = args.slots.unwrap_or_else(|| std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1));
     if slots == 0 {
         anyhow::bail!("--slots: must be at least 1");
