@@ -74,6 +74,14 @@ enum Command {
         /// Override the job file's seed.
         #[arg(long)]
         seed: Option<u64>,
+        /// Run it on this irl-server (and its workers) instead of an
+        /// embedded one: the expert and demos if missing, training, export.
+        /// (Only this flag: IRL_SERVER does not turn the embedded run off.)
+        #[arg(long)]
+        server: Option<String>,
+        /// The server's client token (with --server).
+        #[arg(long, env = "IRL_TOKEN", hide_env_values = true)]
+        token: Option<String>,
     },
     /// Check a job file without running it: parses, fills in the defaults
     /// and validates every field; prints the complete job.
@@ -421,7 +429,14 @@ async fn main() {
 
 async fn dispatch(command: Command) -> anyhow::Result<()> {
     match command {
-        Command::Run { job, workers, slots, out, json, seed } => run(&job, workers, slots, out, json, seed).await,
+        Command::Run { job, workers, slots, out, json, seed, server, token } => match server {
+            Some(url) => {
+                let run_file = RunFile::load(&job, seed)?;
+                let out = out.unwrap_or_else(|| PathBuf::from("runs").join(&run_file.spec.name));
+                run_pipeline(&url, token.as_deref(), &run_file, &out, json).await
+            }
+            None => run(&job, workers, slots, out, json, seed).await,
+        },
         Command::Check { job } => {
             let run_file = RunFile::load(&job, None)?;
             print!("{}", run_file.spec.to_toml());
@@ -786,13 +801,13 @@ async fn run(job: &Path, workers: usize, slots: usize, out: Option<PathBuf>, jso
     let run_file = RunFile::load(job, seed)?;
     let out = out.unwrap_or_else(|| PathBuf::from("runs").join(&run_file.spec.name));
     let embedded = embedded::Embedded::start(out.join("server"), workers, slots).await?;
-    let result = run_pipeline(&embedded.url, &run_file, &out, json).await;
+    let result = run_pipeline(&embedded.url, None, &run_file, &out, json).await;
     embedded.stop().await;
     result
 }
 
-async fn run_pipeline(url: &str, run_file: &RunFile, out: &Path, json: bool) -> anyhow::Result<()> {
-    let mut client = connect(url, None).await?;
+async fn run_pipeline(url: &str, token: Option<&str>, run_file: &RunFile, out: &Path, json: bool) -> anyhow::Result<()> {
+    let mut client = connect(url, token).await?;
     ensure_demos(&mut client, run_file, out, json).await?;
     let id = submit(&mut client, run_file).await?;
     let info = watch(&mut client, &id, run_file.spec.algo.name(), json).await?;
