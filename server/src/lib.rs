@@ -5,7 +5,11 @@
 //! - [`jobs`]: the job manager and JobService.
 //! - [`hub`]: the worker registry, the scheduler and RolloutService.
 //! - [`trainer`]: one job's training loop.
-//! - [`algo`]: the algorithms (PPO, GAIL).
+//! - [`algo`]: the algorithms, and [`optim`] the Adam they share.
+//! - [`store`]: the durable job store (SQLite, content-addressed uploads).
+//! - [`checkpoint`]: a job's state between iterations, on disk.
+//! - [`auth`]: tokens by role; [`metrics`]: Prometheus; [`tensorboard`]:
+//!   event files.
 
 pub mod algo;
 pub mod auth;
@@ -58,7 +62,7 @@ pub struct ServerOptions {
 }
 
 /// The server's TLS material, PEM bytes.
-#[derive(Clone, Debug)]
+#[derive(Clone)]
 pub struct ServerTls {
     pub cert: Vec<u8>,
     pub key: Vec<u8>,
@@ -66,6 +70,13 @@ pub struct ServerTls {
     /// client certificate signed by this CA (clients of JobService may
     /// present none and are held to their token).
     pub worker_ca: Option<Vec<u8>>,
+}
+
+/// Never prints the private key.
+impl std::fmt::Debug for ServerTls {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("ServerTls").field("cert_bytes", &self.cert.len()).field("mutual_tls", &self.worker_ca.is_some()).finish_non_exhaustive()
+    }
 }
 
 /// Serves JobService and RolloutService on `listener` until `shutdown`

@@ -23,8 +23,8 @@ use tokio_util::sync::CancellationToken;
 use tracing::info;
 
 use crate::algo::bc;
-use crate::checkpoint::{Checkpoints, State};
 use crate::algo::{build_optimizer, build_reward_learner, Batch};
+use crate::checkpoint::{Checkpoints, State};
 use crate::hub::{Hub, RunError, TaskShape};
 use crate::spec::{AlgoKind, EnvSpec, JobSpec};
 
@@ -314,6 +314,7 @@ fn run_policy_job(ctx: &JobContext) -> Result<Summary, TrainError> {
             t.eval_time = Duration::from_secs_f64(counters.eval_seconds);
             t.started = Instant::now().checked_sub(Duration::from_secs_f64(t.progress.wall_seconds)).unwrap_or_else(Instant::now);
             t.eval_episode_metrics = counters.eval_episode_metrics;
+            t.last_row = (t.progress.env_steps, t.progress.train_seconds);
             trajectories_accepted = counters.trajectories_accepted;
             trajectories_distinct = counters.trajectories_distinct;
             training_done = counters.training_done;
