@@ -8,5 +8,8 @@ chmod 700 secrets
 for role in client worker; do
     [ -s "secrets/$role-token" ] || head -c 24 /dev/urandom | od -An -tx1 | tr -d ' \n' > "secrets/$role-token"
 done
-chmod 600 secrets/*-token
+# The directory keeps them private on the host; the files themselves are
+# readable, because compose mounts each one into its container as it is and
+# irl runs there as uid 10001, not as their owner.
+chmod 644 secrets/*-token
 echo "tokens in $(pwd)/secrets"

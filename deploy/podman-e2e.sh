@@ -27,7 +27,7 @@ chmod 644 "$WORK/secrets/"*
 chown -R 10001:10001 "$WORK/data"
 NAMES=(irl-e2e-server-$PORT irl-e2e-worker1-$PORT irl-e2e-worker2-$PORT)
 cleanup() {
-    for n in "${NAMES[@]}"; do podman "${PODMAN_ARGS[@]}" rm -f -t 20 "$n" >/dev/null 2>&1 || true; done
+    for n in "${NAMES[@]}"; do podman "${PODMAN_ARGS[@]}" rm -f -v -t 20 "$n" >/dev/null 2>&1 || true; done
     rm -rf "$WORK"
 }
 trap cleanup EXIT

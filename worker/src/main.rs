@@ -15,7 +15,8 @@ struct Args {
     /// Tasks run in parallel (one OS thread each). Default: the CPU count.
     #[arg(long)]
     slots: Option<usize>,
-    /// Name shown in the server's logs. Default: worker-<pid>.
+    /// Name shown in the server's logs. Default: <host name>-<pid> (in a
+    /// container, where every worker is pid 1, the host name tells them apart).
     #[arg(long)]
     name: Option<String>,
     /// A file holding the server's worker token (servers off loopback
@@ -59,7 +60,7 @@ async fn main() -> anyhow::Result<()> {
     let config = irl_worker::WorkerConfig {
         server: args.server,
         slots,
-        name: args.name.unwrap_or_else(|| format!("worker-{}", std::process::id())),
+        name: args.name.unwrap_or_else(default_name),
         token,
         tls: irl_proto::tls::ClientTls { ca: args.tls_ca, cert: args.tls_cert, key: args.tls_key },
     };
@@ -79,4 +80,10 @@ async fn main() -> anyhow::Result<()> {
         signal.cancel();
     });
     irl_worker::run(config, shutdown).await
+}
+
+fn default_name() -> String {
+    let host = std::fs::read_to_string("/etc/hostname").map(|h| h.trim().to_string()).unwrap_or_default();
+    let host = if host.is_empty() { "worker".to_string() } else { host };
+    format!("{host}-{}", std::process::id())
 }
