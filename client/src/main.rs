@@ -429,14 +429,7 @@ async fn main() {
 
 async fn dispatch(command: Command) -> anyhow::Result<()> {
     match command {
-        Command::Run { job, workers, slots, out, json, seed, server, token } => match server {
-            Some(url) => {
-                let run_file = RunFile::load(&job, seed)?;
-                let out = out.unwrap_or_else(|| PathBuf::from("runs").join(&run_file.spec.name));
-                run_pipeline(&url, token.as_deref(), &run_file, &out, json).await
-            }
-            None => run(&job, workers, slots, out, json, seed).await,
-        },
+        Command::Run { job, workers, slots, out, json, seed, server, token } => run(&job, workers, slots, out, json, seed, server, token).await,
         Command::Check { job } => {
             let run_file = RunFile::load(&job, None)?;
             print!("{}", run_file.spec.to_toml());
@@ -794,12 +787,18 @@ async fn export(client: &mut Client, job_id: &str, out: &Path) -> anyhow::Result
 }
 
 /// `irl run`: the whole pipeline in one process.
-async fn run(job: &Path, workers: usize, slots: usize, out: Option<PathBuf>, json: bool, seed: Option<u64>) -> anyhow::Result<()> {
+/// `irl run`: the pipeline on `server` if given, else on an embedded
+/// server with `workers` workers.
+#[allow(clippy::too_many_arguments)]
+async fn run(job: &Path, workers: usize, slots: usize, out: Option<PathBuf>, json: bool, seed: Option<u64>, server: Option<String>, token: Option<String>) -> anyhow::Result<()> {
     if workers == 0 || slots == 0 {
         bail!("--workers and --slots must be at least 1");
     }
     let run_file = RunFile::load(job, seed)?;
     let out = out.unwrap_or_else(|| PathBuf::from("runs").join(&run_file.spec.name));
+    if let Some(url) = server {
+        return run_pipeline(&url, token.as_deref(), &run_file, &out, json).await;
+    }
     let embedded = embedded::Embedded::start(out.join("server"), workers, slots).await?;
     let result = run_pipeline(&embedded.url, None, &run_file, &out, json).await;
     embedded.stop().await;

@@ -27,6 +27,12 @@ pub use env::{Env, EnvError, StepOutcome};
 pub use space::Space;
 pub use trajectory::Segment;
 
+/// This machine's (or container's) host name, if it has one.
+pub fn host_name() -> Option<String> {
+    let name = std::fs::read_to_string("/etc/hostname").ok()?.trim().to_string();
+    (!name.is_empty()).then_some(name)
+}
+
 /// Writes `bytes` to `path` through a temporary file in the same directory,
 /// fsync, rename and fsync of the directory: readers see the old file or the
 /// new one, never half, and after a crash the new one is there or the old.

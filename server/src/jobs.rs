@@ -154,7 +154,7 @@ impl JobManager {
                     i.state = pb::JobState::Failed as i32;
                     i.error = format!("could not be resumed after a server restart: {message}");
                 });
-                manager.persist(&job, true);
+                record(&store, &job.info(), &job.dir, true);
             }
         }
         Ok(manager)
@@ -177,15 +177,7 @@ impl JobManager {
         if !indexed.is_empty() {
             return Ok(indexed);
         }
-        let mut names: Vec<String> = std::fs::read_dir(&job.dir)
-            .map_err(|e| format!("artifacts of {}: {e}", job.id))?
-            .filter_map(|e| e.ok())
-            .filter(|e| e.file_type().map(|t| t.is_file()).unwrap_or(false))
-            .filter_map(|e| e.file_name().into_string().ok())
-            .filter(|n| !n.contains(".tmp."))
-            .collect();
-        names.sort();
-        Ok(names)
+        crate::store::artifact_files(&job.dir)
     }
 
     /// Validates a job and starts its training thread.
@@ -259,21 +251,6 @@ impl JobManager {
         Ok(id)
     }
 
-    /// Saves a job's current info in the store (logging, not failing, if
-    /// the store cannot be written); for a finished job, indexes its
-    /// artifacts too.
-    fn persist(&self, job: &Job, index_artifacts: bool) {
-        let info = job.info();
-        if let Err(message) = self.store.update_job(&info) {
-            error!(job_id = %job.id, %message, "cannot record the job's state");
-        }
-        if index_artifacts {
-            if let Err(message) = self.store.index_artifacts(&job.id, &job.dir) {
-                error!(job_id = %job.id, %message, "cannot index the job's artifacts");
-            }
-        }
-    }
-
     fn start_thread(&self, job: Arc<Job>, spec: JobSpec, prepared: Prepared, model_bytes: Vec<u8>, resume: bool) -> Result<(), SpecError> {
         let id = job.id.clone();
         let reporter = job.clone();
@@ -309,7 +286,7 @@ impl JobManager {
             .name(format!("train-{id}"))
             .spawn(move || {
                 thread_job.info.send_modify(|i| i.state = pb::JobState::Running as i32);
-                let _ = store.update_job(&thread_job.info());
+                record(&store, &thread_job.info(), &thread_job.dir, false);
                 let outcome = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| trainer::run(&ctx)));
                 let (state, message) = match outcome {
                     Ok(Ok(_)) => (pb::JobState::Succeeded, String::new()),
@@ -325,7 +302,7 @@ impl JobManager {
                 if state == pb::JobState::Running {
                     // Left running in the store: the next server resumes it.
                     info!(job_id = %thread_job.id, "job interrupted by shutdown; it resumes when the server restarts");
-                    let _ = store.update_job(&thread_job.info());
+                    record(&store, &thread_job.info(), &thread_job.dir, false);
                     return;
                 }
                 if !message.is_empty() {
@@ -338,9 +315,7 @@ impl JobManager {
                 let mut info = thread_job.info();
                 info.state = state as i32;
                 info.error = message.clone();
-                if let Err(e) = store.update_job(&info).and_then(|_| store.index_artifacts(&thread_job.id, &thread_job.dir)) {
-                    error!(job_id = %thread_job.id, message = %e, "cannot record the job's end");
-                }
+                record(&store, &info, &thread_job.dir, true);
                 thread_job.info.send_modify(|i| {
                     i.state = state as i32;
                     i.error = message;
@@ -369,6 +344,15 @@ impl JobManager {
                 error!("a training thread did not stop within the shutdown grace period; its job resumes from its last periodic checkpoint");
             }
         }
+    }
+}
+
+/// Saves a job's info in the store, and with `ended` indexes its artifacts;
+/// a store that cannot be written is logged, not fatal to the job.
+fn record(store: &Store, info: &pb::JobInfo, dir: &std::path::Path, ended: bool) {
+    let result = store.update_job(info).and_then(|_| if ended { store.index_artifacts(&info.job_id, dir) } else { Ok(()) });
+    if let Err(message) = result {
+        error!(job_id = %info.job_id, %message, "cannot record the job in the store");
     }
 }
 

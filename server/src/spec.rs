@@ -441,7 +441,6 @@ impl JobSpec {
             ("airl.reward_hidden", &self.airl.reward_hidden),
             ("airl.potential_hidden", &self.airl.potential_hidden),
             ("gcl.hidden", &self.gcl.hidden),
-            ("dynamics.hidden", &self.dynamics.hidden),
         ])
     }
 

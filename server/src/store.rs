@@ -136,12 +136,8 @@ impl Store {
     /// size, SHA-256), replacing any earlier index of the job.
     pub fn index_artifacts(&self, job_id: &str, dir: &Path) -> Result<()> {
         let mut rows = Vec::new();
-        for entry in std::fs::read_dir(dir).map_err(|e| format!("{}: {e}", dir.display()))?.flatten() {
-            let Ok(name) = entry.file_name().into_string() else { continue };
-            if !entry.file_type().map(|t| t.is_file()).unwrap_or(false) || name.contains(".tmp.") {
-                continue;
-            }
-            let bytes = std::fs::read(entry.path()).map_err(|e| format!("{name}: {e}"))?;
+        for name in artifact_files(dir)? {
+            let bytes = std::fs::read(dir.join(&name)).map_err(|e| format!("{name}: {e}"))?;
             rows.push((name, bytes.len() as i64, hex(&Sha256::digest(&bytes))));
         }
         let mut db = self.db();
@@ -195,6 +191,21 @@ impl Store {
         let id: Option<String> = self.db().query_row("SELECT MAX(id) FROM jobs", [], |row| row.get(0)).optional().map_err(db_err)?.flatten();
         Ok(id.and_then(|id| id.strip_prefix("job-")?.parse().ok()).unwrap_or(0))
     }
+}
+
+/// The files at the top of a job directory, sorted: its artifacts
+/// (checkpoints live in a subdirectory; half-written temporary files are
+/// left out).
+pub fn artifact_files(dir: &Path) -> Result<Vec<String>> {
+    let mut names: Vec<String> = std::fs::read_dir(dir)
+        .map_err(|e| format!("{}: {e}", dir.display()))?
+        .flatten()
+        .filter(|e| e.file_type().map(|t| t.is_file()).unwrap_or(false))
+        .filter_map(|e| e.file_name().into_string().ok())
+        .filter(|n| !n.contains(".tmp."))
+        .collect();
+    names.sort();
+    Ok(names)
 }
 
 fn hex(bytes: &[u8]) -> String {

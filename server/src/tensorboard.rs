@@ -78,8 +78,7 @@ impl EventWriter {
     /// Creates `events.out.tfevents.<unix time>.<host>.<pid>` in `dir` (a
     /// resumed job starts a new file; TensorBoard reads all of them).
     pub fn create(dir: &Path) -> std::io::Result<Self> {
-        let host = std::fs::read_to_string("/etc/hostname").map(|h| h.trim().to_string()).unwrap_or_default();
-        let host = if host.is_empty() { "irl".to_string() } else { host };
+        let host = irl_core::host_name().unwrap_or_else(|| "irl".into());
         let path = dir.join(format!("events.out.tfevents.{}.{host}.{}", now() as u64, std::process::id()));
         let file = std::fs::OpenOptions::new().create(true).append(true).open(&path)?;
         let mut writer = Self { file, path };

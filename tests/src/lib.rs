@@ -5,7 +5,7 @@
 use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 /// A binary of the workspace, from the same target directory as this test.
 pub fn bin(name: &str) -> PathBuf {
@@ -108,6 +108,20 @@ impl Server {
         all.extend(["--server", &self.url]);
         irl(&all)
     }
+}
+
+/// Sends SIGTERM and waits (at most 20 s) for a clean exit.
+pub fn terminate(name: &str, child: &mut Child) {
+    assert!(Command::new("kill").args(["-TERM", &child.id().to_string()]).status().unwrap().success());
+    let started = Instant::now();
+    let status = loop {
+        if let Some(status) = child.try_wait().unwrap() {
+            break status;
+        }
+        assert!(started.elapsed() < Duration::from_secs(20), "{name} did not exit on SIGTERM");
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    assert!(status.success(), "{name} exited with {status}");
 }
 
 /// A loopback port free at the moment (for a server that must come back on

@@ -131,9 +131,7 @@ fn sigterm_checkpoints_and_a_corrupt_newest_checkpoint_falls_back_to_the_previou
     // Periodic checkpoints far apart: the ones there are come from SIGTERM.
     let id = submit(&server, tmp.path(), 1000);
     let seen = wait_for_iteration(&server, &id, 3);
-    assert!(std::process::Command::new("kill").args(["-TERM", &server.proc.0.id().to_string()]).status().unwrap().success());
-    let status = server.proc.0.wait().unwrap();
-    assert!(status.success(), "irl-server exited with {status} on SIGTERM");
+    terminate("irl-server", &mut server.proc.0);
     let after_first = checkpoint_iterations(&data, &id);
     assert_eq!(after_first.len(), 1, "{after_first:?}");
     assert!(after_first[0] >= seen - 1, "SIGTERM's checkpoint ({after_first:?}) is behind iteration {seen}");
@@ -141,8 +139,7 @@ fn sigterm_checkpoints_and_a_corrupt_newest_checkpoint_falls_back_to_the_previou
     // Resume, stop again after two more iterations: two checkpoints.
     let mut server = Server::start_at(&data, &addr, &[], Some(&log));
     wait_for_iteration(&server, &id, after_first[0] + 2);
-    assert!(std::process::Command::new("kill").args(["-TERM", &server.proc.0.id().to_string()]).status().unwrap().success());
-    assert!(server.proc.0.wait().unwrap().success());
+    terminate("irl-server", &mut server.proc.0);
     let both = checkpoint_iterations(&data, &id);
     assert_eq!(both.len(), 2, "{both:?}");
 

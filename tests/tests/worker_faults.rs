@@ -83,20 +83,6 @@ fn a_frozen_worker_is_dropped_after_the_heartbeat_timeout() {
     assert_undamaged(&summary_of(&server, &id, tmp.path()));
 }
 
-/// Sends SIGTERM and waits (at most 20 s) for a clean exit.
-fn terminate(name: &str, child: &mut std::process::Child) {
-    assert!(Command::new("kill").args(["-TERM", &child.id().to_string()]).status().unwrap().success());
-    let started = Instant::now();
-    let status = loop {
-        if let Some(status) = child.try_wait().unwrap() {
-            break status;
-        }
-        assert!(started.elapsed() < Duration::from_secs(20), "{name} did not exit on SIGTERM");
-        std::thread::sleep(Duration::from_millis(50));
-    };
-    assert!(status.success(), "{name} exited with {status}");
-}
-
 #[test]
 fn sigterm_stops_the_server_with_workers_connected_and_the_workers_wait_for_the_next() {
     let tmp = TempDir::new("sigterm");

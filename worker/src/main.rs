@@ -83,7 +83,5 @@ async fn main() -> anyhow::Result<()> {
 }
 
 fn default_name() -> String {
-    let host = std::fs::read_to_string("/etc/hostname").map(|h| h.trim().to_string()).unwrap_or_default();
-    let host = if host.is_empty() { "worker".to_string() } else { host };
-    format!("{host}-{}", std::process::id())
+    format!("{}-{}", irl_core::host_name().unwrap_or_else(|| "worker".into()), std::process::id())
 }
