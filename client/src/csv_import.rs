@@ -21,7 +21,7 @@
 use std::path::Path;
 
 use irl_core::demos::Demos;
-use irl_core::envs::uav_landing::{self, ACTION_NAMES, ACTION_SECONDS, OBSERVATION_NAMES, OBS_DIM};
+use irl_core::envs::uav_landing::{self, ACTION_NAMES, ACTION_SECONDS, OBS_DIM, OBSERVATION_NAMES};
 use irl_core::logs::{LogFormat, LogSchema};
 
 /// Reads and validates `csv_path`; returns the demos (nothing is written).
@@ -36,7 +36,12 @@ pub fn read_uav_log(csv_path: &Path) -> anyhow::Result<Demos> {
     };
     let logs = schema.read_as(csv_path, LogFormat::Csv)?;
     let probe = irl_core::envs::make(uav_landing::ID, &Default::default())?;
-    let mut demos = Demos { env_id: uav_landing::ID.into(), observation_space: probe.observation_space().clone(), action_space: probe.action_space().clone(), episodes: vec![] };
+    let mut demos = Demos {
+        env_id: uav_landing::ID.into(),
+        observation_space: probe.observation_space().clone(),
+        action_space: probe.action_space().clone(),
+        episodes: vec![],
+    };
     for (k, mut episode) in logs.episodes.into_iter().enumerate() {
         for (t, reward) in episode.env_rewards.iter_mut().enumerate() {
             let obs = &episode.observations[t * OBS_DIM..(t + 1) * OBS_DIM];

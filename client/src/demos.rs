@@ -2,7 +2,7 @@
 
 use std::path::Path;
 
-use anyhow::{anyhow, bail, Context};
+use anyhow::{Context, anyhow, bail};
 use irl_core::demos::Demos;
 use irl_core::nets::{PolicyArch, TorchPolicy};
 use irl_core::rollout::{self, Budget};
@@ -50,7 +50,12 @@ pub fn fly_scripted_pilot(env_id: &str, env_options: &Map<String, Value>, episod
         bar.inc(1);
     }
     bar.finish_and_clear();
-    Ok(Demos { env_id: env_id.into(), observation_space: env.observation_space().clone(), action_space: env.action_space().clone(), episodes: flown })
+    Ok(Demos {
+        env_id: env_id.into(),
+        observation_space: env.observation_space().clone(),
+        action_space: env.action_space().clone(),
+        episodes: flown,
+    })
 }
 
 /// Records `episodes` whole episodes, dropping those under `min_return`.

@@ -25,7 +25,13 @@ impl Embedded {
         let server = tokio::spawn(irl_server::serve(listener, data_dir, shutdown.clone().cancelled_owned()));
         let workers = (0..workers)
             .map(|i| {
-                let config = irl_worker::WorkerConfig { server: url.clone(), slots, name: format!("embedded-{i}"), token: None, tls: Default::default() };
+                let config = irl_worker::WorkerConfig {
+                    server: url.clone(),
+                    slots,
+                    name: format!("embedded-{i}"),
+                    token: None,
+                    tls: Default::default(),
+                };
                 tokio::spawn(irl_worker::run(config, shutdown.clone()))
             })
             .collect();

@@ -3,10 +3,10 @@
 use std::path::Path;
 use std::time::Instant;
 
-use anyhow::{anyhow, bail, Context};
-use irl_core::rollout::{ActionSource, RandomPolicy};
+use anyhow::{Context, anyhow, bail};
 use irl_core::Space;
-use serde_json::{json, Map, Value};
+use irl_core::rollout::{ActionSource, RandomPolicy};
+use serde_json::{Map, Value, json};
 
 /// One action from the trace file, checked against the action space.
 fn parse_action(value: &Value, space: &Space, index: usize) -> anyhow::Result<Vec<f32>> {
@@ -45,7 +45,9 @@ pub fn trace(env_id: &str, options: &Map<String, Value>, seed: u64, actions: &Pa
 /// Builds an environment by id; `learned:<path>` reads the model file.
 pub fn make_env(env_id: &str, options: &Map<String, Value>) -> anyhow::Result<Box<dyn irl_core::env::Env>> {
     let model = match env_id.strip_prefix(irl_core::envs::learned::PREFIX) {
-        Some(path) => Some(std::sync::Arc::new(irl_core::dynamics::DynamicsModel::load(path.as_ref()).map_err(|e| anyhow!("--env {env_id}: {e}"))?)),
+        Some(path) => {
+            Some(std::sync::Arc::new(irl_core::dynamics::DynamicsModel::load(path.as_ref()).map_err(|e| anyhow!("--env {env_id}: {e}"))?))
+        }
         None => None,
     };
     Ok(irl_core::envs::make_with_model(env_id, options, model.as_ref())?)
@@ -84,7 +86,10 @@ pub fn bench(env_id: &str, options: &Map<String, Value>, steps: u64, threads: us
         total += h.join().map_err(|_| anyhow!("a bench thread panicked"))??;
     }
     let seconds = started.elapsed().as_secs_f64();
-    println!("{}", json!({ "env": env_id, "threads": threads, "steps": total, "seconds": seconds, "steps_per_second": total as f64 / seconds }));
+    println!(
+        "{}",
+        json!({ "env": env_id, "threads": threads, "steps": total, "seconds": seconds, "steps_per_second": total as f64 / seconds })
+    );
     Ok(())
 }
 
@@ -99,7 +104,12 @@ struct Flight {
 /// Runs `episodes` episodes reset with seeds seed, seed+1, ..., to their end
 /// or time limit; `act(obs, action, first)` picks each action, `first` on an
 /// episode's first step. Returns the flights and the steps taken.
-fn fly(env: &mut dyn irl_core::env::Env, episodes: usize, seed: u64, mut act: impl FnMut(&[f32], &mut [f32], bool)) -> anyhow::Result<(Vec<Flight>, u64)> {
+fn fly(
+    env: &mut dyn irl_core::env::Env,
+    episodes: usize,
+    seed: u64,
+    mut act: impl FnMut(&[f32], &mut [f32], bool),
+) -> anyhow::Result<(Vec<Flight>, u64)> {
     let mut obs = vec![0f32; env.observation_space().flat_dim()];
     let mut action = vec![0f32; env.action_space().flat_dim()];
     let (mut flights, mut steps) = (Vec::with_capacity(episodes), 0u64);
@@ -126,7 +136,9 @@ fn fly(env: &mut dyn irl_core::env::Env, episodes: usize, seed: u64, mut act: im
 pub fn heuristic(env_id: &str, options: &Map<String, Value>, episodes: usize, seed: u64, per_episode: bool) -> anyhow::Result<()> {
     let purifier = env_id == irl_core::envs::air_purifier::ID;
     if !purifier && !env_id.starts_with("LunarLander") {
-        bail!("--env {env_id}: hand-written controllers exist for LunarLander-v3 (gymnasium's heuristic) and air-purifier (today's rule controller)");
+        bail!(
+            "--env {env_id}: hand-written controllers exist for LunarLander-v3 (gymnasium's heuristic) and air-purifier (today's rule controller)"
+        );
     }
     if episodes == 0 {
         bail!("--episodes: must be at least 1");

@@ -7,11 +7,11 @@
 use std::path::Path;
 
 use anyhow::{anyhow, bail};
+use irl_core::Segment;
 use irl_core::env::Env;
 use irl_core::logs::LogSchema;
 use irl_core::rollout::{ActionSource, RandomPolicy};
-use irl_core::Segment;
-use serde_json::{json, Map, Value};
+use serde_json::{Map, Value, json};
 
 /// Who acts in the logged episodes.
 pub enum Controller<'a> {
@@ -20,7 +20,10 @@ pub enum Controller<'a> {
     Random,
     /// A policy.safetensors exported from a job, sampling (or its most
     /// likely action).
-    Policy { path: &'a Path, deterministic: bool },
+    Policy {
+        path: &'a Path,
+        deterministic: bool,
+    },
 }
 
 impl<'a> Controller<'a> {
@@ -86,7 +89,9 @@ pub fn run_episodes(opts: &RecordLogs) -> anyhow::Result<(Vec<Segment>, Box<dyn 
     let act_dim = action_space.flat_dim();
     let mut rule = irl_core::envs::air_purifier::RuleController::default();
     let mut policy = match &opts.controller {
-        Controller::Rule if opts.env_id != irl_core::envs::air_purifier::ID => bail!("--controller rule: the rule controller runs {}", irl_core::envs::air_purifier::ID),
+        Controller::Rule if opts.env_id != irl_core::envs::air_purifier::ID => {
+            bail!("--controller rule: the rule controller runs {}", irl_core::envs::air_purifier::ID)
+        }
         Controller::Policy { path, deterministic } => {
             let (arch, mut policy) = crate::demos::load_policy(path)?;
             arch.check_fits(env.observation_space(), &action_space).map_err(|e| anyhow!("{}: {e}", path.display()))?;
@@ -97,8 +102,9 @@ pub fn run_episodes(opts: &RecordLogs) -> anyhow::Result<(Vec<Segment>, Box<dyn 
     };
     let mut random = RandomPolicy::new(action_space.clone(), opts.seed ^ 0x5eed);
     let mut coin = irl_core::np_random::NpRandom::new(opts.seed);
-    let bar = indicatif::ProgressBar::new(opts.episodes as u64)
-        .with_style(indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} episodes, {elapsed} (eta {eta})").expect("valid template"));
+    let bar = indicatif::ProgressBar::new(opts.episodes as u64).with_style(
+        indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} episodes, {elapsed} (eta {eta})").expect("valid template"),
+    );
     let mut episodes = Vec::with_capacity(opts.episodes);
     let mut obs = vec![0f32; env.observation_space().flat_dim()];
     let mut action = vec![0f32; act_dim];
@@ -136,7 +142,9 @@ pub fn info(schema: &LogSchema, path: &Path) -> anyhow::Result<Value> {
     let logs = schema.read(path)?;
     let demos = logs.to_demos();
     let lengths: Vec<usize> = logs.episodes.iter().map(Segment::len).collect();
-    let (irl_core::Space::Box { low, high }, names) = (&demos.observation_space, &schema.states) else { unreachable!("logged states are a box") };
+    let (irl_core::Space::Box { low, high }, names) = (&demos.observation_space, &schema.states) else {
+        unreachable!("logged states are a box")
+    };
     let ranges: Map<String, Value> = if names.len() == low.len() {
         names.iter().enumerate().map(|(k, n)| (n.clone(), json!([low[k], high[k]]))).collect()
     } else {

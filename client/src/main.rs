@@ -1,19 +1,19 @@
 //! `irl`: the command-line client of the irl service.
 
 mod csv_import;
-mod teleop;
 mod demos;
 mod embedded;
 mod envtools;
 mod logs;
 mod plot;
-mod study;
 mod runfile;
+mod study;
+mod teleop;
 
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
-use anyhow::{anyhow, bail, Context};
+use anyhow::{Context, anyhow, bail};
 use clap::{Parser, Subcommand};
 use futures::StreamExt;
 use indicatif::{ProgressBar, ProgressStyle};
@@ -429,13 +429,21 @@ async fn main() {
 
 async fn dispatch(command: Command) -> anyhow::Result<()> {
     match command {
-        Command::Run { job, workers, slots, out, json, seed, server, token } => run(&job, workers, slots, out, json, seed, server, token).await,
+        Command::Run { job, workers, slots, out, json, seed, server, token } => {
+            run(&job, workers, slots, out, json, seed, server, token).await
+        }
         Command::Check { job } => {
             let run_file = RunFile::load(&job, None)?;
             print!("{}", run_file.spec.to_toml());
             if let (Some(schema), Some(path)) = (&run_file.spec.logs, &run_file.logs_path) {
                 let logs = schema.read(path)?;
-                eprintln!("{}: ok; logs {}: {} episodes, {} transitions", job.display(), path.display(), logs.episodes.len(), logs.num_transitions());
+                eprintln!(
+                    "{}: ok; logs {}: {} episodes, {} transitions",
+                    job.display(),
+                    path.display(),
+                    logs.episodes.len(),
+                    logs.num_transitions()
+                );
                 return Ok(());
             }
             let model = run_file.load_model()?;
@@ -474,7 +482,10 @@ async fn dispatch(command: Command) -> anyhow::Result<()> {
                 .await
                 .with_context(|| format!("cannot reach irl-server at {}", server.server))?;
             let mut health = tonic_health::pb::health_client::HealthClient::new(channel);
-            let reply = health.check(tonic_health::pb::HealthCheckRequest { service: String::new() }).await.map_err(|s| anyhow!("health: {}", s.message()))?;
+            let reply = health
+                .check(tonic_health::pb::HealthCheckRequest { service: String::new() })
+                .await
+                .map_err(|s| anyhow!("health: {}", s.message()))?;
             let status = tonic_health::pb::health_check_response::ServingStatus::try_from(reply.into_inner().status).unwrap_or_default();
             println!("{}", status.as_str_name());
             if status != tonic_health::pb::health_check_response::ServingStatus::Serving {
@@ -489,7 +500,17 @@ async fn dispatch(command: Command) -> anyhow::Result<()> {
             for j in jobs {
                 let p = j.progress.clone().unwrap_or_default();
                 let norm = if p.has_eval { format!("{:.3}", p.normalized_return) } else { "-".into() };
-                println!("{:<12} {:<10} {:<6} {:<16} {:>6} {:>10} {:>9}  {}", j.job_id, state_name(j.state), j.algo, j.env_id, p.iteration, p.env_steps, norm, j.name);
+                println!(
+                    "{:<12} {:<10} {:<6} {:<16} {:>6} {:>10} {:>9}  {}",
+                    j.job_id,
+                    state_name(j.state),
+                    j.algo,
+                    j.env_id,
+                    p.iteration,
+                    p.env_steps,
+                    norm,
+                    j.name
+                );
             }
             Ok(())
         }
@@ -517,7 +538,13 @@ async fn dispatch(command: Command) -> anyhow::Result<()> {
             let opts = demos::RecordOptions { env_id: &env, env_options: &options, episodes, min_return, seed, deterministic };
             let (demos, attempts) = demos::record(&policy, &opts)?;
             demos.save(&out)?;
-            println!("recorded {} episodes ({} attempts), mean return {:.2}, to {}", demos.episodes.len(), attempts, demos.mean_return(), out.display());
+            println!(
+                "recorded {} episodes ({} attempts), mean return {:.2}, to {}",
+                demos.episodes.len(),
+                attempts,
+                demos.mean_return(),
+                out.display()
+            );
             Ok(())
         }
         Command::Demos(DemosCommand::Info { file }) => {
@@ -552,7 +579,13 @@ async fn dispatch(command: Command) -> anyhow::Result<()> {
             }
             let demos = csv_import::read_uav_log(&csv)?;
             demos.save(&out)?;
-            println!("imported {} episodes ({} steps) from {} to {}", demos.episodes.len(), demos.num_steps(), csv.display(), out.display());
+            println!(
+                "imported {} episodes ({} steps) from {} to {}",
+                demos.episodes.len(),
+                demos.num_steps(),
+                csv.display(),
+                out.display()
+            );
             Ok(())
         }
         Command::Demos(DemosCommand::Pilot { env, options, episodes, seed, out }) => {
@@ -571,8 +604,12 @@ async fn dispatch(command: Command) -> anyhow::Result<()> {
             );
             Ok(())
         }
-        Command::Env(EnvCommand::Trace { env, options, seed, actions, steps }) => envtools::trace(&env, &parse_options(&options)?, seed, &actions, steps),
-        Command::Env(EnvCommand::Bench { env, options, steps, threads }) => envtools::bench(&env, &parse_options(&options)?, steps, threads),
+        Command::Env(EnvCommand::Trace { env, options, seed, actions, steps }) => {
+            envtools::trace(&env, &parse_options(&options)?, seed, &actions, steps)
+        }
+        Command::Env(EnvCommand::Bench { env, options, steps, threads }) => {
+            envtools::bench(&env, &parse_options(&options)?, steps, threads)
+        }
         Command::Env(EnvCommand::Heuristic { env, continuous, options, episodes, seed, per_episode }) => {
             let mut options = parse_options(&options)?;
             if continuous {
@@ -594,9 +631,9 @@ async fn dispatch(command: Command) -> anyhow::Result<()> {
         }
         Command::Plot(command) => {
             let (job, server, out) = match &command {
-                PlotCommand::Curves { job, server, out } | PlotCommand::Dynamics { job, server, out } | PlotCommand::Reward { job, server, out, .. } => {
-                    (job.clone(), server, out.clone())
-                }
+                PlotCommand::Curves { job, server, out }
+                | PlotCommand::Dynamics { job, server, out }
+                | PlotCommand::Reward { job, server, out, .. } => (job.clone(), server, out.clone()),
             };
             // A directory is plotted as it is; anything else is a job id to export first.
             let local = PathBuf::from(&job);
@@ -647,7 +684,14 @@ async fn dispatch(command: Command) -> anyhow::Result<()> {
             println!("{:<16} {:<14} {:<12} {:>10}  OPTIONS", "ID", "OBSERVATION", "ACTION", "TIME LIMIT");
             for e in irl_core::envs::list() {
                 let limit = e.max_episode_steps.map(|s| s.to_string()).unwrap_or_else(|| "-".into());
-                println!("{:<16} {:<14} {:<12} {:>10}  {}", e.id, e.observation_space.describe(), e.action_space.describe(), limit, e.options.join(", "));
+                println!(
+                    "{:<16} {:<14} {:<12} {:>10}  {}",
+                    e.id,
+                    e.observation_space.describe(),
+                    e.action_space.describe(),
+                    limit,
+                    e.options.join(", ")
+                );
             }
             Ok(())
         }
@@ -724,7 +768,8 @@ fn progress_line(p: &pb::Progress) -> String {
 
 /// Follows a job to its end with a progress bar (or JSON lines).
 async fn watch(client: &mut Client, job_id: &str, label: &str, json: bool) -> anyhow::Result<pb::JobInfo> {
-    let mut stream = client.watch_job(pb::WatchJobRequest { job_id: job_id.to_string() }).await.map_err(|s| anyhow!("{}", s.message()))?.into_inner();
+    let mut stream =
+        client.watch_job(pb::WatchJobRequest { job_id: job_id.to_string() }).await.map_err(|s| anyhow!("{}", s.message()))?.into_inner();
     let bar = if json { ProgressBar::hidden() } else { ProgressBar::new(0) };
     bar.set_style(
         ProgressStyle::with_template("{prefix:.bold} [{elapsed_precise}] {bar:30.cyan/blue} it {pos}/{len} {msg}")
@@ -790,7 +835,16 @@ async fn export(client: &mut Client, job_id: &str, out: &Path) -> anyhow::Result
 /// `irl run`: the pipeline on `server` if given, else on an embedded
 /// server with `workers` workers.
 #[allow(clippy::too_many_arguments)]
-async fn run(job: &Path, workers: usize, slots: usize, out: Option<PathBuf>, json: bool, seed: Option<u64>, server: Option<String>, token: Option<String>) -> anyhow::Result<()> {
+async fn run(
+    job: &Path,
+    workers: usize,
+    slots: usize,
+    out: Option<PathBuf>,
+    json: bool,
+    seed: Option<u64>,
+    server: Option<String>,
+    token: Option<String>,
+) -> anyhow::Result<()> {
     if workers == 0 || slots == 0 {
         bail!("--workers and --slots must be at least 1");
     }

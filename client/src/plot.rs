@@ -3,9 +3,9 @@
 
 use std::path::Path;
 
-use anyhow::{anyhow, bail, Context};
+use anyhow::{Context, anyhow, bail};
 use irl_core::Space;
-use irl_server::algo::{build_reward_learner, Batch};
+use irl_server::algo::{Batch, build_reward_learner};
 use irl_server::spec::JobSpec;
 use plotters::prelude::*;
 use plotters::style::colors::colormaps::ViridisRGB;
@@ -83,10 +83,8 @@ fn bounds(points: &[(f64, f64)], extra: &[f64]) -> (f64, f64) {
 pub fn curves(dir: &Path, out: &Path) -> anyhow::Result<()> {
     register_fonts();
     let metrics = Metrics::read(&dir.join("metrics.csv"))?;
-    let summary: serde_json::Value = std::fs::read_to_string(dir.join("summary.json"))
-        .ok()
-        .and_then(|t| serde_json::from_str(&t).ok())
-        .unwrap_or_default();
+    let summary: serde_json::Value =
+        std::fs::read_to_string(dir.join("summary.json")).ok().and_then(|t| serde_json::from_str(&t).ok()).unwrap_or_default();
     let returns = metrics.series("eval_return_mean");
     if returns.is_empty() {
         bail!("{}: no evaluations to plot", dir.join("metrics.csv").display());
@@ -155,7 +153,13 @@ pub fn curves(dir: &Path, out: &Path) -> anyhow::Result<()> {
 
 /// One curve against the iteration, with an optional reference line (the
 /// demonstrations' value).
-fn line_panel(area: &DrawingArea<BitMapBackend, plotters::coord::Shift>, points: &[(f64, f64)], label: &str, reference: Option<f64>, last: f64) -> anyhow::Result<()> {
+fn line_panel(
+    area: &DrawingArea<BitMapBackend, plotters::coord::Shift>,
+    points: &[(f64, f64)],
+    label: &str,
+    reference: Option<f64>,
+    last: f64,
+) -> anyhow::Result<()> {
     let (lo, hi) = bounds(points, &reference.into_iter().collect::<Vec<_>>());
     let mut chart = ChartBuilder::on(area)
         .margin(15)
@@ -202,7 +206,11 @@ impl Dim {
 
 fn parse_dim(text: &str, obs_dim: usize, act_dim: usize, what: &str) -> anyhow::Result<Dim> {
     let bad = || {
-        anyhow!("{what} {text}: expected s0..s{} (observation), a0..a{} (action), atan2(s<i>,s<j>) or theta", obs_dim - 1, act_dim.max(1) - 1)
+        anyhow!(
+            "{what} {text}: expected s0..s{} (observation), a0..a{} (action), atan2(s<i>,s<j>) or theta",
+            obs_dim - 1,
+            act_dim.max(1) - 1
+        )
     };
     let text_angle = if text == "theta" { "atan2(s1,s0)" } else { text };
     if let Some(inner) = text_angle.strip_prefix("atan2(").and_then(|t| t.strip_suffix(')')) {
@@ -241,7 +249,8 @@ fn range_of(dim: Dim, obs_space: &Space, action_space: &Space) -> (f64, f64) {
 /// true reward on the same grid where the environment defines one.
 pub fn reward(dir: &Path, x: Option<&str>, y: Option<&str>, fix: &[String], out: &Path) -> anyhow::Result<()> {
     register_fonts();
-    let spec_text = std::fs::read_to_string(dir.join("spec.toml")).with_context(|| format!("cannot read {}", dir.join("spec.toml").display()))?;
+    let spec_text =
+        std::fs::read_to_string(dir.join("spec.toml")).with_context(|| format!("cannot read {}", dir.join("spec.toml").display()))?;
     let spec = JobSpec::parse(&spec_text).map_err(|e| anyhow!("{}: {e}", dir.join("spec.toml").display()))?;
     if spec.algo == irl_server::spec::AlgoKind::Maxent {
         return gridworld_reward(dir, &spec, out);
@@ -259,7 +268,8 @@ pub fn reward(dir: &Path, x: Option<&str>, y: Option<&str>, fix: &[String], out:
     let device = tch::Device::Cpu;
     let mut learner = build_reward_learner(&spec, obs_dim, &action_space, device, 0)?
         .ok_or_else(|| anyhow!("job algorithm '{}' learns no reward to plot", spec.algo.name()))?;
-    let weights = std::fs::read(dir.join("reward.safetensors")).with_context(|| format!("cannot read {}", dir.join("reward.safetensors").display()))?;
+    let weights = std::fs::read(dir.join("reward.safetensors"))
+        .with_context(|| format!("cannot read {}", dir.join("reward.safetensors").display()))?;
     learner.load(&weights).map_err(|e| anyhow!("reward.safetensors: {e}"))?;
 
     let (dx, dy) = (parse_dim(x, obs_dim, act_dim, "--x")?, parse_dim(y, obs_dim, act_dim, "--y")?);
@@ -324,10 +334,16 @@ pub fn reward(dir: &Path, x: Option<&str>, y: Option<&str>, fix: &[String], out:
 /// beside the true reward, each normalized to [0, 1].
 fn gridworld_reward(dir: &Path, spec: &JobSpec, out: &Path) -> anyhow::Result<()> {
     let path = dir.join("reward.json");
-    let result: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&path).with_context(|| format!("cannot read {}", path.display()))?)
-        .map_err(|e| anyhow!("{}: {e}", path.display()))?;
+    let result: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&path).with_context(|| format!("cannot read {}", path.display()))?)
+            .map_err(|e| anyhow!("{}: {e}", path.display()))?;
     let cells = |key: &str| -> anyhow::Result<Vec<f64>> {
-        result[key].as_array().ok_or_else(|| anyhow!("{}: no {key}", path.display()))?.iter().map(|v| v.as_f64().ok_or_else(|| anyhow!("{}: {key}", path.display()))).collect()
+        result[key]
+            .as_array()
+            .ok_or_else(|| anyhow!("{}: no {key}", path.display()))?
+            .iter()
+            .map(|v| v.as_f64().ok_or_else(|| anyhow!("{}: {key}", path.display())))
+            .collect()
     };
     let panels = [("learned reward", cells("learned_reward")?), ("true reward", cells("true_reward")?)];
     let size = (panels[0].1.len() as f64).sqrt().round() as usize;
@@ -336,7 +352,11 @@ fn gridworld_reward(dir: &Path, spec: &JobSpec, out: &Path) -> anyhow::Result<()
     }
     let root = BitMapBackend::new(out, (1000, 520)).into_drawing_area();
     root.fill(&WHITE).map_err(plot_error)?;
-    let title = format!("maxent on {}: reward per cell (normalized to [0, 1]), correlation {:.3}", spec.env.id, result["correlation"].as_f64().unwrap_or(f64::NAN));
+    let title = format!(
+        "maxent on {}: reward per cell (normalized to [0, 1]), correlation {:.3}",
+        spec.env.id,
+        result["correlation"].as_f64().unwrap_or(f64::NAN)
+    );
     let root = root.titled(&title, ("sans-serif", 20)).map_err(plot_error)?;
     for (area, (name, values)) in root.split_evenly((1, 2)).iter().zip(&panels) {
         let color_of = unit_colors(values);
@@ -388,11 +408,15 @@ pub fn dynamics(dir: &Path, out: &Path) -> anyhow::Result<()> {
     if episodes.is_empty() {
         bail!("{}: no rollouts", path.display());
     }
-    let summary: serde_json::Value = std::fs::read_to_string(dir.join("summary.json")).ok().and_then(|t| serde_json::from_str(&t).ok()).unwrap_or_default();
+    let summary: serde_json::Value =
+        std::fs::read_to_string(dir.join("summary.json")).ok().and_then(|t| serde_json::from_str(&t).ok()).unwrap_or_default();
     let (w, h) = (360 * names.len() as u32, 260 * episodes.len() as u32 + 50);
     let root = BitMapBackend::new(out, (w.max(720), h)).into_drawing_area();
     root.fill(&WHITE).map_err(plot_error)?;
-    let title = format!("{}: held-out episodes, logged (black) and open-loop model rollout of the logged actions (red)", summary["logs"].as_str().unwrap_or("dynamics"));
+    let title = format!(
+        "{}: held-out episodes, logged (black) and open-loop model rollout of the logged actions (red)",
+        summary["logs"].as_str().unwrap_or("dynamics")
+    );
     let root = root.titled(&title, ("sans-serif", 18)).map_err(plot_error)?;
     let panels = root.split_evenly((episodes.len(), names.len()));
     for (row, episode) in episodes.iter().enumerate() {

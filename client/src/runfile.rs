@@ -7,7 +7,7 @@
 
 use std::path::{Path, PathBuf};
 
-use anyhow::{anyhow, bail, Context};
+use anyhow::{Context, anyhow, bail};
 use irl_server::algo::ppo::PpoConfig;
 use irl_server::spec::{JobSpec, RolloutConfig, TrainConfig};
 use serde::{Deserialize, Serialize};
@@ -101,7 +101,8 @@ impl RunFile {
             (None, None) => Vec::new(),
         };
         let model = match &self.model_path {
-            Some(path) => std::fs::read(path).with_context(|| format!("env.id: cannot read the model {} (a dynamics job's dynamics.safetensors)", path.display()))?,
+            Some(path) => std::fs::read(path)
+                .with_context(|| format!("env.id: cannot read the model {} (a dynamics job's dynamics.safetensors)", path.display()))?,
             None => Vec::new(),
         };
         Ok((demos, model))
@@ -120,7 +121,9 @@ impl RunFile {
         match (&self.spec.eval.env, self.spec.env.is_learned()) {
             (_, false) => Ok(&self.spec.env),
             (Some(real), true) => Ok(real),
-            (None, true) => bail!("[expert] and [pilot] make demonstrations in a real environment: give a learned environment's job an [eval.env]"),
+            (None, true) => {
+                bail!("[expert] and [pilot] make demonstrations in a real environment: give a learned environment's job an [eval.env]")
+            }
         }
     }
 

@@ -6,7 +6,7 @@
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
-use anyhow::{anyhow, bail, Context};
+use anyhow::{Context, anyhow, bail};
 use indicatif::{ProgressBar, ProgressStyle};
 use irl_core::demos::Demos;
 use irl_proto::v1 as pb;
@@ -58,7 +58,10 @@ fn first_reaching(job_dir: &Path, level: f64, final_normalized: f64, train_secon
     for row in &metrics.rows {
         let number = |col: usize| row.get(col).copied().flatten();
         if number(norm_col).is_some_and(|n| n >= level) {
-            return Ok(Some(Milestone { env_steps: number(steps_col).unwrap_or(0.0) as u64, train_seconds: number(seconds_col).unwrap_or(0.0) }));
+            return Ok(Some(Milestone {
+                env_steps: number(steps_col).unwrap_or(0.0) as u64,
+                train_seconds: number(seconds_col).unwrap_or(0.0),
+            }));
         }
     }
     Ok((metrics.rows.is_empty() && final_normalized >= level).then_some(Milestone { env_steps: 0, train_seconds }))
@@ -117,7 +120,8 @@ pub async fn study(url: &str, args: &StudyArgs) -> anyhow::Result<()> {
             if slot.is_some() {
                 continue;
             }
-            let info = client.get_job(pb::GetJobRequest { job_id: id.clone() }).await.map_err(|s| anyhow!("{id}: {}", s.message()))?.into_inner();
+            let info =
+                client.get_job(pb::GetJobRequest { job_id: id.clone() }).await.map_err(|s| anyhow!("{id}: {}", s.message()))?.into_inner();
             let state = pb::JobState::try_from(info.state).unwrap_or(pb::JobState::Unspecified);
             if matches!(state, pb::JobState::Succeeded | pb::JobState::Failed | pb::JobState::Cancelled) {
                 bar.inc(1);
@@ -151,13 +155,18 @@ pub async fn study(url: &str, args: &StudyArgs) -> anyhow::Result<()> {
 
 fn write_outputs(out: &Path, run_file: &RunFile, expert_return: f64, demo_counts: &[usize], cells: &[Cell]) -> anyhow::Result<()> {
     let spec = &run_file.spec;
-    let mut csv = String::from("demos,seed,normalized_return,final_return,env_steps,env_steps_to_target,train_seconds_to_target,env_steps_to_90,train_seconds_to_90\n");
+    let mut csv = String::from(
+        "demos,seed,normalized_return,final_return,env_steps,env_steps_to_target,train_seconds_to_target,env_steps_to_90,train_seconds_to_90\n",
+    );
     for c in cells {
         let target = c.steps_to_target.map(|s| s.to_string()).unwrap_or_default();
         let seconds = c.seconds_to_target.map(|s| format!("{s:.3}")).unwrap_or_default();
         let steps_90 = c.to_90.map(|m| m.env_steps.to_string()).unwrap_or_default();
         let seconds_90 = c.to_90.map(|m| format!("{:.3}", m.train_seconds)).unwrap_or_default();
-        csv += &format!("{},{},{},{},{},{target},{seconds},{steps_90},{seconds_90}\n", c.demos, c.seed, c.normalized, c.final_return, c.env_steps);
+        csv += &format!(
+            "{},{},{},{},{},{target},{seconds},{steps_90},{seconds_90}\n",
+            c.demos, c.seed, c.normalized, c.final_return, c.env_steps
+        );
     }
     irl_core::write_atomically(&out.join("study.csv"), csv.as_bytes())?;
 
@@ -213,12 +222,15 @@ fn plot(path: &Path, title: &str, points: &[(f64, f64, f64)]) -> anyhow::Result<
         .y_label_area_size(60)
         .build_cartesian_2d(0f64..max_x * 1.05, lo..hi)
         .map_err(|e| err(&e))?;
-    chart.configure_mesh().x_desc("expert trajectories").y_desc("normalized return (1 = expert, 0 = random)").draw().map_err(|e| err(&e))?;
+    chart
+        .configure_mesh()
+        .x_desc("expert trajectories")
+        .y_desc("normalized return (1 = expert, 0 = random)")
+        .draw()
+        .map_err(|e| err(&e))?;
     chart.draw_series(LineSeries::new([(0.0, 1.0), (max_x * 1.05, 1.0)], GREEN.stroke_width(1))).map_err(|e| err(&e))?;
     chart.draw_series(LineSeries::new(points.iter().map(|p| (p.0, p.1)), BLUE.stroke_width(2))).map_err(|e| err(&e))?;
-    chart
-        .draw_series(points.iter().map(|&(x, y, s)| ErrorBar::new_vertical(x, y - s, y, y + s, BLUE.filled(), 8)))
-        .map_err(|e| err(&e))?;
+    chart.draw_series(points.iter().map(|&(x, y, s)| ErrorBar::new_vertical(x, y - s, y, y + s, BLUE.filled(), 8))).map_err(|e| err(&e))?;
     chart.draw_series(points.iter().map(|&(x, y, _)| Circle::new((x, y), 4, BLUE.filled()))).map_err(|e| err(&e))?;
     root.present().map_err(|e| err(&e))?;
     Ok(())

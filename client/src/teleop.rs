@@ -20,12 +20,12 @@ use std::io::Write;
 use std::path::Path;
 use std::time::{Duration, Instant};
 
-use anyhow::{bail, Context};
+use anyhow::{Context, bail};
 use crossterm::event::{self, Event, KeyCode, KeyEventKind, KeyModifiers};
 use crossterm::{cursor, execute, queue, style, terminal};
+use irl_core::Segment;
 use irl_core::demos::Demos;
 use irl_core::envs::uav_landing;
-use irl_core::Segment;
 use serde_json::{Map, Value};
 
 /// How long one key press holds its command.
@@ -153,9 +153,15 @@ fn draw(obs: &[f32], half_width: f64, status: &Status) -> anyhow::Result<()> {
     let mut out = std::io::stdout();
     queue!(out, terminal::Clear(terminal::ClearType::All), cursor::MoveTo(0, 0))?;
     let lines = [
-        format!("uav-landing teleop  episode {}/{}  kept {}  landed {}  last: {}", status.episode, status.episodes, status.kept, status.landed, status.last),
+        format!(
+            "uav-landing teleop  episode {}/{}  kept {}  landed {}  last: {}",
+            status.episode, status.episodes, status.kept, status.landed, status.last
+        ),
         format!("altitude {z:5.2} m  descent {:5.2} m/s  ground speed {speed:4.2} m/s  to pad {distance:5.2} m", -obs[5]),
-        format!("arrows/WASD lean (forward is up; release to level), q quits   command roll {:+.1} pitch {:+.1}", status.command.0, status.command.1),
+        format!(
+            "arrows/WASD lean (forward is up; release to level), q quits   command roll {:+.1} pitch {:+.1}",
+            status.command.0, status.command.1
+        ),
     ];
     for line in lines {
         queue!(out, style::Print(line), cursor::MoveToNextLine(1))?;
@@ -180,7 +186,12 @@ pub fn teleop(env_options: &Map<String, Value>, episodes: usize, seed: u64, out:
     // The view spans the bounding box, which the observation space declares for x.
     let irl_core::Space::Box { high, .. } = env.observation_space() else { bail!("{} observes a box", uav_landing::ID) };
     let half_width = high[0] as f64;
-    let mut demos = Demos { env_id: uav_landing::ID.into(), observation_space: env.observation_space().clone(), action_space: env.action_space().clone(), episodes: vec![] };
+    let mut demos = Demos {
+        env_id: uav_landing::ID.into(),
+        observation_space: env.observation_space().clone(),
+        action_space: env.action_space().clone(),
+        episodes: vec![],
+    };
     let mut obs = vec![0f32; env.observation_space().flat_dim()];
     let mut landed = 0;
     let mut last = String::from("-");

@@ -181,7 +181,13 @@ impl DynamicsModel {
         if self.observation_space.flat_dim() != sd {
             return bad(format!("observation space {} for {sd} state names", self.observation_space.describe()));
         }
-        for (name, v, n) in [("input_mean", &self.input_mean, input), ("input_std", &self.input_std, input), ("delta_mean", &self.delta_mean, sd), ("delta_std", &self.delta_std, sd), ("residual_std", &self.residual_std, sd)] {
+        for (name, v, n) in [
+            ("input_mean", &self.input_mean, input),
+            ("input_std", &self.input_std, input),
+            ("delta_mean", &self.delta_mean, sd),
+            ("delta_std", &self.delta_std, sd),
+            ("residual_std", &self.residual_std, sd),
+        ] {
             if v.len() != n || v.iter().any(|x| !x.is_finite()) {
                 return bad(format!("{name}: {} numbers, {n} finite ones expected", v.len()));
             }
@@ -216,7 +222,12 @@ impl DynamicsModel {
             .members
             .iter()
             .enumerate()
-            .flat_map(|(i, layers)| layers.iter().enumerate().map(move |(j, layer)| (format!("member{i}.layer{j}.weight"), format!("member{i}.layer{j}.bias"), layer)))
+            .flat_map(|(i, layers)| {
+                layers
+                    .iter()
+                    .enumerate()
+                    .map(move |(j, layer)| (format!("member{i}.layer{j}.weight"), format!("member{i}.layer{j}.bias"), layer))
+            })
             .collect();
         let horizons: Vec<i64> = self.horizons.iter().map(|&h| h as i64).collect();
         let mut arrays: Vec<(&str, Vec<usize>, Array<'_>)> = vec![
@@ -262,16 +273,22 @@ impl DynamicsModel {
             serde_json::from_str(file.metadata(key)?).map_err(|e| ModelError::Invalid(format!("metadata '{key}': {e}")))
         };
         let parse = |v: serde_json::Value, key: &str| ModelError::Invalid(format!("metadata '{key}': {v}"));
-        let state_names: Vec<String> = serde_json::from_value(json("state_names")?).map_err(|e| ModelError::Invalid(format!("state_names: {e}")))?;
-        let observation_space: Space = serde_json::from_value(json("observation_space")?).map_err(|e| ModelError::Invalid(format!("observation_space: {e}")))?;
-        let action_space: Space = serde_json::from_value(json("action_space")?).map_err(|e| ModelError::Invalid(format!("action_space: {e}")))?;
-        let activation: Activation = serde_json::from_value(json("activation")?).map_err(|e| ModelError::Invalid(format!("activation: {e}")))?;
+        let state_names: Vec<String> =
+            serde_json::from_value(json("state_names")?).map_err(|e| ModelError::Invalid(format!("state_names: {e}")))?;
+        let observation_space: Space =
+            serde_json::from_value(json("observation_space")?).map_err(|e| ModelError::Invalid(format!("observation_space: {e}")))?;
+        let action_space: Space =
+            serde_json::from_value(json("action_space")?).map_err(|e| ModelError::Invalid(format!("action_space: {e}")))?;
+        let activation: Activation =
+            serde_json::from_value(json("activation")?).map_err(|e| ModelError::Invalid(format!("activation: {e}")))?;
         let count = |key: &str| -> Result<usize, ModelError> {
             let v = json(key)?;
             v.as_u64().filter(|n| (1..=1000).contains(n)).map(|n| n as usize).ok_or_else(|| parse(v, key))
         };
         let (n_members, n_layers) = (count("members")?, count("layers")?);
-        let history = json("history")?.as_u64().filter(|h| *h <= 64).ok_or_else(|| ModelError::Invalid("metadata 'history': at most 64".into()))? as usize;
+        let history =
+            json("history")?.as_u64().filter(|h| *h <= 64).ok_or_else(|| ModelError::Invalid("metadata 'history': at most 64".into()))?
+                as usize;
         let vector = |name: &str| -> Result<Vec<f32>, ModelError> { Ok(file.f32(name)?.1) };
         let mut members = Vec::with_capacity(n_members);
         for i in 0..n_members {

@@ -130,7 +130,8 @@ impl Logs {
     /// action's, are the logged minimum and maximum of each number (a model
     /// knows nothing beyond them).
     pub fn to_demos(&self) -> Demos {
-        let states = self.episodes.iter().flat_map(|e| e.observations.chunks(self.state_dim).chain(std::iter::once(e.final_observation.as_slice())));
+        let states =
+            self.episodes.iter().flat_map(|e| e.observations.chunks(self.state_dim).chain(std::iter::once(e.final_observation.as_slice())));
         let (low, high) = logged_range(states, self.state_dim);
         let action_space = match &self.action_space {
             Space::Box { low, .. } => {
@@ -141,12 +142,7 @@ impl Logs {
             discrete => discrete.clone(),
         };
         let name = Path::new(&self.schema.path).file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
-        Demos {
-            env_id: format!("logs:{name}"),
-            observation_space: Space::Box { low, high },
-            action_space,
-            episodes: self.episodes.clone(),
-        }
+        Demos { env_id: format!("logs:{name}"), observation_space: Space::Box { low, high }, action_space, episodes: self.episodes.clone() }
     }
 
     pub fn num_transitions(&self) -> usize {
@@ -209,8 +205,11 @@ impl LogSchema {
     pub fn read_as(&self, path: &Path, format: LogFormat) -> Result<Logs, LogError> {
         self.validate_columns()?;
         let file = path.display().to_string();
-        let wanted: Vec<&str> =
-            std::iter::once(self.episode.as_str()).chain(self.states.iter().map(String::as_str)).chain(self.actions.iter().map(String::as_str)).chain(self.timestamp.as_deref()).collect();
+        let wanted: Vec<&str> = std::iter::once(self.episode.as_str())
+            .chain(self.states.iter().map(String::as_str))
+            .chain(self.actions.iter().map(String::as_str))
+            .chain(self.timestamp.as_deref())
+            .collect();
         let table = match format {
             LogFormat::Csv => read_csv(path, &wanted),
             LogFormat::JsonLines => read_jsonl(path, &wanted),
@@ -231,7 +230,8 @@ impl LogSchema {
     }
 
     fn episodes_of(&self, table: &Table, file: &str) -> Result<Logs, LogError> {
-        let cell_error = |row: usize, column: &str, message: String| LogError::Cell { file: file.into(), row: row + 1, column: column.into(), message };
+        let cell_error =
+            |row: usize, column: &str, message: String| LogError::Cell { file: file.into(), row: row + 1, column: column.into(), message };
         // Widths (numbers per column) are set by the first row.
         let mut widths: HashMap<String, usize> = HashMap::new();
         let mut numbers = Vec::new();
@@ -271,7 +271,10 @@ impl LogSchema {
                     return Err(cell_error(
                         row,
                         &self.episode,
-                        format!("episode '{id}' resumes here after another began (its rows start at row {}; rows of an episode must be contiguous)", first_row + 1),
+                        format!(
+                            "episode '{id}' resumes here after another began (its rows start at row {}; rows of an episode must be contiguous)",
+                            first_row + 1
+                        ),
                     ));
                 }
                 episodes.push((id, row, Vec::new()));
@@ -300,7 +303,11 @@ impl LogSchema {
         let mut segments = Vec::with_capacity(episodes.len());
         for (id, first_row, rows) in episodes {
             if rows.len() < 2 {
-                return Err(cell_error(first_row, &self.episode, format!("episode '{id}' has one row; an episode needs a step and the state after it")));
+                return Err(cell_error(
+                    first_row,
+                    &self.episode,
+                    format!("episode '{id}' has one row; an episode needs a step and the state after it"),
+                ));
             }
             let (steps, last) = rows.split_at(rows.len() - 1);
             let mut segment = Segment { starts_episode: true, truncated: true, ..Default::default() };
@@ -329,7 +336,10 @@ impl LogFormat {
             "csv" => Ok(LogFormat::Csv),
             "jsonl" | "ndjson" => Ok(LogFormat::JsonLines),
             "parquet" | "pq" => Ok(LogFormat::Parquet),
-            _ => Err(LogError::Schema { field: "path", message: format!("'{path}': the extension says the format: .csv, .jsonl, .ndjson or .parquet") }),
+            _ => Err(LogError::Schema {
+                field: "path",
+                message: format!("'{path}': the extension says the format: .csv, .jsonl, .ndjson or .parquet"),
+            }),
         }
     }
 }
@@ -342,7 +352,8 @@ fn new_table(wanted: &[&str], available: Vec<String>) -> Table {
 fn read_csv(path: &Path, wanted: &[&str]) -> Result<Table, String> {
     let mut reader = csv::ReaderBuilder::new().trim(csv::Trim::All).from_path(path).map_err(|e| format!("cannot read: {e}"))?;
     let header: Vec<String> = reader.headers().map_err(|e| format!("cannot read the header row: {e}"))?.iter().map(String::from).collect();
-    let index: Vec<(String, usize)> = wanted.iter().filter_map(|w| header.iter().position(|h| h == w).map(|i| (w.to_string(), i))).collect();
+    let index: Vec<(String, usize)> =
+        wanted.iter().filter_map(|w| header.iter().position(|h| h == w).map(|i| (w.to_string(), i))).collect();
     let mut table = new_table(wanted, header);
     for (row, record) in reader.records().enumerate() {
         let record = record.map_err(|e| format!("row {}: not a CSV row: {e}", row + 1))?;
@@ -418,7 +429,8 @@ fn read_parquet(path: &Path, wanted: &[&str]) -> Result<Table, String> {
     use parquet::file::reader::{FileReader, SerializedFileReader};
     let file = std::fs::File::open(path).map_err(|e| format!("cannot read: {e}"))?;
     let reader = SerializedFileReader::new(file).map_err(|e| format!("not a Parquet file: {e}"))?;
-    let available: Vec<String> = reader.metadata().file_metadata().schema_descr().root_schema().get_fields().iter().map(|f| f.name().to_string()).collect();
+    let available: Vec<String> =
+        reader.metadata().file_metadata().schema_descr().root_schema().get_fields().iter().map(|f| f.name().to_string()).collect();
     let mut table = new_table(wanted, available);
     let rows = reader.get_row_iter(None).map_err(|e| format!("cannot read rows: {e}"))?;
     for (row, record) in rows.enumerate() {
@@ -437,7 +449,13 @@ fn read_parquet(path: &Path, wanted: &[&str]) -> Result<Table, String> {
 /// episode began, `step_seconds` apart), the state columns, the action
 /// columns, one number each, in the format `path`'s extension says. Each
 /// episode's final state is its last row, its action repeated.
-pub fn write(path: &Path, state_names: &[String], action_names: &[String], step_seconds: f64, episodes: &[Segment]) -> Result<(), LogError> {
+pub fn write(
+    path: &Path,
+    state_names: &[String],
+    action_names: &[String],
+    step_seconds: f64,
+    episodes: &[Segment],
+) -> Result<(), LogError> {
     let file = path.display().to_string();
     let fail = |message: String| LogError::File { file: file.clone(), message };
     let (sd, ad) = (state_names.len(), action_names.len());
@@ -457,7 +475,8 @@ pub fn write(path: &Path, state_names: &[String], action_names: &[String], step_
             }
         }
     }
-    let names: Vec<&str> = ["time_s"].into_iter().chain(state_names.iter().map(String::as_str)).chain(action_names.iter().map(String::as_str)).collect();
+    let names: Vec<&str> =
+        ["time_s"].into_iter().chain(state_names.iter().map(String::as_str)).chain(action_names.iter().map(String::as_str)).collect();
     let bytes = match LogFormat::of(&file)? {
         LogFormat::Csv => {
             let mut out = csv::Writer::from_writer(Vec::new());
@@ -577,7 +596,14 @@ mod tests {
     #[test]
     fn jsonl_cells_may_hold_arrays() {
         let path = temp("arrays.jsonl", "{\"episode\": 1, \"s\": [1, 2], \"a\": [0.5]}\n{\"episode\": 1, \"s\": [3, 4], \"a\": [0.25]}\n");
-        let s = LogSchema { path: "arrays.jsonl".into(), episode: "episode".into(), states: vec!["s".into()], actions: vec!["a".into()], timestamp: None, discrete_actions: None };
+        let s = LogSchema {
+            path: "arrays.jsonl".into(),
+            episode: "episode".into(),
+            states: vec!["s".into()],
+            actions: vec!["a".into()],
+            timestamp: None,
+            discrete_actions: None,
+        };
         let logs = s.read(&path).unwrap();
         assert_eq!(logs.state_dim, 2);
         assert_eq!(logs.episodes[0].final_observation, vec![3.0, 4.0]);
@@ -586,7 +612,8 @@ mod tests {
         let demos = crate::demos::Demos::from_bytes(&logs.to_demos().to_bytes().unwrap()).unwrap();
         assert_eq!(demos.action_space, Space::Box { low: vec![0.5], high: vec![0.5] }, "the last row's action is unused");
         // A row whose action has another width is refused with row and column.
-        let bad = temp("bad-width.jsonl", "{\"episode\": 1, \"s\": [1, 2], \"a\": [0.5]}\n{\"episode\": 1, \"s\": [3, 4], \"a\": [0.25, 1]}\n");
+        let bad =
+            temp("bad-width.jsonl", "{\"episode\": 1, \"s\": [1, 2], \"a\": [0.5]}\n{\"episode\": 1, \"s\": [3, 4], \"a\": [0.25, 1]}\n");
         let e = s.read(&bad).unwrap_err().to_string();
         assert!(e.contains("row 2, column 'a'") && e.contains("mismatched dimension"), "{e}");
     }

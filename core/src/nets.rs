@@ -10,7 +10,7 @@ use std::collections::HashMap;
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64;
 use serde::{Deserialize, Serialize};
-use tch::{nn, nn::Module, Device, Kind, Tensor};
+use tch::{Device, Kind, Tensor, nn, nn::Module};
 
 use crate::rollout::ActionSource;
 use crate::safetensors_io::{self, Array, TensorFile, TensorFileError};
@@ -50,7 +50,11 @@ impl PolicyArch {
     /// same observation size, and the same kind and size of action.
     pub fn check_fits(&self, observation_space: &Space, action_space: &Space) -> Result<(), String> {
         if self.obs_dim != observation_space.flat_dim() {
-            return Err(format!("the policy takes {}-dim observations, the environment gives {}", self.obs_dim, observation_space.flat_dim()));
+            return Err(format!(
+                "the policy takes {}-dim observations, the environment gives {}",
+                self.obs_dim,
+                observation_space.flat_dim()
+            ));
         }
         let same_kind = self.action_space.is_discrete() == action_space.is_discrete();
         if !same_kind || self.action_space.encoded_dim() != action_space.encoded_dim() {
@@ -157,9 +161,7 @@ impl Dist {
     /// log pi(a|s) for flat actions `[n, flat_dim]`; returns `[n]`.
     pub fn log_prob(&self, actions: &Tensor) -> Tensor {
         match self {
-            Dist::Categorical { log_probs } => {
-                log_probs.gather(-1, &actions.view([-1, 1]).to_kind(Kind::Int64), false).squeeze_dim(-1)
-            }
+            Dist::Categorical { log_probs } => log_probs.gather(-1, &actions.view([-1, 1]).to_kind(Kind::Int64), false).squeeze_dim(-1),
             Dist::Gaussian { mean, log_std } => {
                 let z = (actions - mean) / log_std.exp();
                 (z.square() * -0.5 - log_std - LOG_SQRT_2PI).sum_dim_intlist(-1, false, Kind::Float)
@@ -490,7 +492,10 @@ mod tests {
 
     #[test]
     fn gaussian_log_prob_matches_formula() {
-        let dist = Dist::Gaussian { mean: Tensor::from_slice(&[1f32, 0.0]).view([1, 2]), log_std: Tensor::from_slice(&[0f32, (2f32).ln()]).view([1, 2]) };
+        let dist = Dist::Gaussian {
+            mean: Tensor::from_slice(&[1f32, 0.0]).view([1, 2]),
+            log_std: Tensor::from_slice(&[0f32, (2f32).ln()]).view([1, 2]),
+        };
         let lp = dist.log_prob(&Tensor::from_slice(&[2f32, 1.0]).view([1, 2])).double_value(&[0]);
         let want = (-0.5 - LOG_SQRT_2PI) + (-0.5 * 0.25 - 2f64.ln() - LOG_SQRT_2PI);
         assert!((lp - want).abs() < 1e-5, "{lp} vs {want}");

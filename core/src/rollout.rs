@@ -138,12 +138,9 @@ impl RandomPolicy {
             // Unbounded dimensions are sampled from the stand-in range
             // [-1, 1]; their density is then not well defined, so only
             // bounded dimensions enter the log-probability.
-            Space::Box { low, high } => low
-                .iter()
-                .zip(high)
-                .filter(|(l, h)| l.is_finite() && h.is_finite())
-                .map(|(l, h)| -(h - l).ln())
-                .sum(),
+            Space::Box { low, high } => {
+                low.iter().zip(high).filter(|(l, h)| l.is_finite() && h.is_finite()).map(|(l, h)| -(h - l).ln()).sum()
+            }
         };
         Self { space, rng: Pcg64::seed_from_u64(seed), log_prob }
     }

@@ -64,17 +64,11 @@ impl<'a> TensorFile<'a> {
     }
 
     pub fn metadata(&self, key: &str) -> Result<&str, TensorFileError> {
-        self.metadata
-            .get(key)
-            .map(String::as_str)
-            .ok_or_else(|| TensorFileError::Metadata { key: key.into(), message: "missing".into() })
+        self.metadata.get(key).map(String::as_str).ok_or_else(|| TensorFileError::Metadata { key: key.into(), message: "missing".into() })
     }
 
     fn view(&self, name: &str, dtype: Dtype) -> Result<TensorView<'a>, TensorFileError> {
-        let view = self
-            .tensors
-            .tensor(name)
-            .map_err(|_| TensorFileError::Tensor { name: name.into(), message: "missing".into() })?;
+        let view = self.tensors.tensor(name).map_err(|_| TensorFileError::Tensor { name: name.into(), message: "missing".into() })?;
         if view.dtype() != dtype {
             return Err(TensorFileError::Tensor { name: name.into(), message: format!("dtype {:?}, expected {:?}", view.dtype(), dtype) });
         }

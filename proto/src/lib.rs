@@ -28,7 +28,10 @@ pub mod auth {
         pub fn new(token: Option<&str>) -> Result<Self, String> {
             match token {
                 None => Ok(Self(None)),
-                Some(t) => format!("Bearer {}", t.trim()).parse().map(|v| Self(Some(v))).map_err(|_| "the token must be printable ASCII".to_string()),
+                Some(t) => format!("Bearer {}", t.trim())
+                    .parse()
+                    .map(|v| Self(Some(v)))
+                    .map_err(|_| "the token must be printable ASCII".to_string()),
             }
         }
     }

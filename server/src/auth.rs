@@ -27,7 +27,9 @@ impl Tokens {
     /// Both or neither: a server with one role open would be open.
     pub fn validate(&self) -> Result<(), String> {
         match (&self.client, &self.worker) {
-            (Some(c), Some(w)) if c == w => Err("the client and worker tokens must differ (a worker must not be able to submit jobs)".into()),
+            (Some(c), Some(w)) if c == w => {
+                Err("the client and worker tokens must differ (a worker must not be able to submit jobs)".into())
+            }
             (Some(c), Some(w)) if c.len() < 16 || w.len() < 16 => Err("tokens must be at least 16 characters".into()),
             (Some(_), None) | (None, Some(_)) => Err("set both the client and the worker token, or neither".into()),
             _ => Ok(()),
@@ -42,7 +44,9 @@ impl Tokens {
             Role::Worker => (worker, client, "worker"),
         };
         match token_of(request) {
-            None => Err(Status::unauthenticated(format!("missing token: this server needs a {what} token (authorization: Bearer <token>; irl --token / IRL_TOKEN, irl-worker --token-file)"))),
+            None => Err(Status::unauthenticated(format!(
+                "missing token: this server needs a {what} token (authorization: Bearer <token>; irl --token / IRL_TOKEN, irl-worker --token-file)"
+            ))),
             Some(t) if constant_time_eq(t.as_bytes(), wanted.as_bytes()) => Ok(()),
             Some(t) if constant_time_eq(t.as_bytes(), other.as_bytes()) => Err(Status::permission_denied(match role {
                 Role::Client => "this is a worker token: it can run rollouts, not submit or read jobs",

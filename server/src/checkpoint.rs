@@ -15,9 +15,9 @@ use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
 
 use irl_core::safetensors_io::{self, Array, TensorFile};
-use serde::de::DeserializeOwned;
 use serde::Serialize;
-use tch::{nn, Device, Kind, Tensor};
+use serde::de::DeserializeOwned;
+use tch::{Device, Kind, Tensor, nn};
 use tracing::warn;
 
 const MAGIC: &[u8; 8] = b"IRLCKPT1";
@@ -94,7 +94,11 @@ impl State {
     /// The file's bytes: header, then safetensors.
     pub fn to_bytes(&self) -> Vec<u8> {
         let names: Vec<String> = self.tensors.keys().map(|n| format!("t/{n}")).chain(self.blobs.keys().map(|n| format!("b/{n}"))).collect();
-        let data = self.tensors.values().map(|(s, v)| (s.clone(), Array::F32(v))).chain(self.blobs.values().map(|b| (vec![b.len()], Array::U8(b))));
+        let data = self
+            .tensors
+            .values()
+            .map(|(s, v)| (s.clone(), Array::F32(v)))
+            .chain(self.blobs.values().map(|b| (vec![b.len()], Array::U8(b))));
         let arrays: Vec<(&str, Vec<usize>, Array)> = names.iter().zip(data).map(|(n, (s, a))| (n.as_str(), s, a)).collect();
         let mut meta = HashMap::new();
         meta.insert("format".to_string(), "irl-checkpoint/1".to_string());
@@ -123,8 +127,8 @@ impl State {
             return Err("CRC-32 mismatch: the file is corrupt".into());
         }
         let file = TensorFile::parse(payload).map_err(|e| e.to_string())?;
-        let values: BTreeMap<String, String> =
-            serde_json::from_str(file.metadata("state").map_err(|e| e.to_string())?).map_err(|e| format!("its state is not a JSON object of texts: {e}"))?;
+        let values: BTreeMap<String, String> = serde_json::from_str(file.metadata("state").map_err(|e| e.to_string())?)
+            .map_err(|e| format!("its state is not a JSON object of texts: {e}"))?;
         let (mut tensors, mut blobs) = (BTreeMap::new(), BTreeMap::new());
         for name in file.names() {
             if let Some(tensor) = name.strip_prefix("t/") {

@@ -109,7 +109,8 @@ mod tests {
         let c_neg = canonicalize(&mut |r| base(r).into_iter().map(|v| -v).collect(), &cov, gamma);
         assert!((epic_from_canonical(&c_neg, &c_base).unwrap() - 1.0).abs() < 1e-9);
         // Raw Pearson, by contrast, is fooled by the shaping.
-        let raw_shaped: Vec<f64> = (0..5).map(|i| (obs[i] * actions[i] + actions[i] * actions[i]) as f64 + gamma * phi(next[i]) - phi(obs[i])).collect();
+        let raw_shaped: Vec<f64> =
+            (0..5).map(|i| (obs[i] * actions[i] + actions[i] * actions[i]) as f64 + gamma * phi(next[i]) - phi(obs[i])).collect();
         let raw: Vec<f64> = (0..5).map(|i| (obs[i] * actions[i] + actions[i] * actions[i]) as f64).collect();
         assert!(crate::algo::pearson(&raw, &raw_shaped) < 0.9);
     }

@@ -17,7 +17,7 @@ use dashmap::DashMap;
 use futures::Stream;
 use irl_core::{Segment, Space};
 use irl_proto::v1 as pb;
-use tokio::sync::{mpsc, Notify, OwnedSemaphorePermit, Semaphore};
+use tokio::sync::{Notify, OwnedSemaphorePermit, Semaphore, mpsc};
 use tokio_util::sync::CancellationToken;
 use tonic::{Request, Response, Status, Streaming};
 use tracing::{info, warn};
@@ -151,7 +151,14 @@ impl Hub {
         let n = tasks.len();
         for (index, mut task) in tasks.into_iter().enumerate() {
             task.task_id = self.next_task_id.fetch_add(1, Ordering::Relaxed) + 1;
-            self.queue.push_back(Queued { task, index, weights: weights.clone(), shape: shape.clone(), reply: reply.clone(), queued_at: std::time::Instant::now() });
+            self.queue.push_back(Queued {
+                task,
+                index,
+                weights: weights.clone(),
+                shape: shape.clone(),
+                reply: reply.clone(),
+                queued_at: std::time::Instant::now(),
+            });
         }
         drop(reply);
         let mut results: Vec<Option<TaskResult>> = (0..n).map(|_| None).collect();
@@ -253,7 +260,8 @@ impl Hub {
                 // worker cannot grow the server's memory past its tasks.
                 let task = &entry.queued.task;
                 let expected = entry.segments.len() as u32;
-                let max_segments = task.num_envs.saturating_mul(if task.episodes_per_env > 0 { task.episodes_per_env } else { task.steps_per_env });
+                let max_segments =
+                    task.num_envs.saturating_mul(if task.episodes_per_env > 0 { task.episodes_per_env } else { task.steps_per_env });
                 if expected >= max_segments {
                     return Err(format!("task {}: more segments than its {} envs can produce", t.task_id, task.num_envs));
                 }
@@ -271,7 +279,12 @@ impl Hub {
             Some(Msg::Done(done)) => {
                 let inflight = self.take_inflight(worker_id, done.task_id, "done")?;
                 if inflight.segments.len() as u32 != done.segments {
-                    return Err(format!("task {}: done says {} segments, {} arrived", done.task_id, done.segments, inflight.segments.len()));
+                    return Err(format!(
+                        "task {}: done says {} segments, {} arrived",
+                        done.task_id,
+                        done.segments,
+                        inflight.segments.len()
+                    ));
                 }
                 let steps: u64 = inflight.segments.iter().map(|s| s.len() as u64).sum();
                 if steps != done.env_steps {
@@ -404,7 +417,8 @@ impl pb::rollout_service_server::RolloutService for RolloutApi {
             hub.requeue_tasks_of(&worker_id);
             info!(worker_id, %reason, connected = hub.workers.len(), "worker disconnected");
         });
-        let stream = futures::StreamExt::take_until(tokio_stream::wrappers::ReceiverStream::new(rx), self.hub.closing.clone().cancelled_owned());
+        let stream =
+            futures::StreamExt::take_until(tokio_stream::wrappers::ReceiverStream::new(rx), self.hub.closing.clone().cancelled_owned());
         Ok(Response::new(Box::pin(stream)))
     }
 }

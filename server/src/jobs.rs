@@ -105,7 +105,13 @@ impl JobManager {
     /// ended; queued or running ones (interrupted by a shutdown or a crash)
     /// resume from their newest checkpoint, or with `resume` false are
     /// marked failed.
-    pub fn open(hub: Arc<Hub>, data_dir: PathBuf, runtime: tokio::runtime::Handle, limits: Limits, resume: bool) -> std::io::Result<Arc<Self>> {
+    pub fn open(
+        hub: Arc<Hub>,
+        data_dir: PathBuf,
+        runtime: tokio::runtime::Handle,
+        limits: Limits,
+        resume: bool,
+    ) -> std::io::Result<Arc<Self>> {
         let jobs_dir = data_dir.join("jobs");
         std::fs::create_dir_all(&jobs_dir)?;
         let store = Arc::new(Store::open(&data_dir).map_err(std::io::Error::other)?);
@@ -130,7 +136,12 @@ impl JobManager {
         for stored in store.jobs().map_err(std::io::Error::other)? {
             let id = stored.info.job_id.clone();
             let dir = manager.data_dir.join("jobs").join(&id);
-            let job = Arc::new(Job { id: id.clone(), dir, info: watch::Sender::new(stored.info.clone()), cancel: manager.shutdown.child_token() });
+            let job = Arc::new(Job {
+                id: id.clone(),
+                dir,
+                info: watch::Sender::new(stored.info.clone()),
+                cancel: manager.shutdown.child_token(),
+            });
             manager.jobs.insert(id.clone(), job.clone());
             if is_final(stored.info.state) {
                 continue;
@@ -139,7 +150,9 @@ impl JobManager {
             // spec and uploads, and resumed.
             let resumed = (|| -> Result<(), String> {
                 if !resume {
-                    return Err("this server was started without resuming jobs (irl run's embedded server never resumes; irl-server does)".into());
+                    return Err(
+                        "this server was started without resuming jobs (irl run's embedded server never resumes; irl-server does)".into()
+                    );
                 }
                 let spec = JobSpec::parse(&stored.info.spec_toml).map_err(|e| e.to_string())?;
                 let demo_bytes = stored.demos_sha256.as_deref().map(|d| store.blob(d)).transpose()?.unwrap_or_default();
@@ -197,7 +210,9 @@ impl JobManager {
         }
         let active = self.jobs.iter().filter(|j| !is_final(j.info().state)).count();
         if active >= limits.max_jobs {
-            return Err(SubmitError::Limit(format!("{active} jobs are queued or running, this server's limit (irl-server --max-jobs); cancel one or wait")));
+            return Err(SubmitError::Limit(format!(
+                "{active} jobs are queued or running, this server's limit (irl-server --max-jobs); cancel one or wait"
+            )));
         }
         let spec = JobSpec::parse(spec_toml)?;
         if spec.train.max_env_steps > limits.max_job_env_steps {
@@ -235,11 +250,19 @@ impl JobManager {
             job_id: id.clone(),
             name: spec.name.clone(),
             algo: spec.algo.name().into(),
-            env_id: if spec.algo == AlgoKind::Dynamics { spec.logs.as_ref().map(|l| format!("logs:{}", l.path)).unwrap_or_default() } else { spec.env.id.clone() },
+            env_id: if spec.algo == AlgoKind::Dynamics {
+                spec.logs.as_ref().map(|l| format!("logs:{}", l.path)).unwrap_or_default()
+            } else {
+                spec.env.id.clone()
+            },
             state: pb::JobState::Queued as i32,
             error: String::new(),
             spec_toml: resolved_toml,
-            progress: Some(pb::Progress { max_iterations: if spec.algo == AlgoKind::Dynamics { spec.dynamics.epochs as u64 } else { spec.train.max_iterations }, max_env_steps: spec.train.max_env_steps, ..Default::default() }),
+            progress: Some(pb::Progress {
+                max_iterations: if spec.algo == AlgoKind::Dynamics { spec.dynamics.epochs as u64 } else { spec.train.max_iterations },
+                max_env_steps: spec.train.max_env_steps,
+                ..Default::default()
+            }),
             created_unix_ms: created,
         };
         // Recorded before anything runs: from here on a crash resumes it.
@@ -341,7 +364,9 @@ impl JobManager {
             if handle.is_finished() {
                 let _ = handle.join();
             } else {
-                error!("a training thread did not stop within the shutdown grace period; its job resumes from its last periodic checkpoint");
+                error!(
+                    "a training thread did not stop within the shutdown grace period; its job resumes from its last periodic checkpoint"
+                );
             }
         }
     }
@@ -364,7 +389,9 @@ fn prepare(spec: &JobSpec, demo_bytes: &[u8], model_bytes: &[u8]) -> Result<Prep
             let model = DynamicsModel::from_bytes(model_bytes).map_err(|e| SpecError::new("env.id", e.to_string()))?;
             Some(Arc::new(model))
         }
-        (false, false) => return Err(SpecError::new("env.id", format!("a model was uploaded, but '{}' is not a learned: environment", spec.env.id))),
+        (false, false) => {
+            return Err(SpecError::new("env.id", format!("a model was uploaded, but '{}' is not a learned: environment", spec.env.id)));
+        }
         (_, true) => None,
     };
     let env = if spec.algo == AlgoKind::Dynamics { None } else { Some(spec.check_model(env_model.as_ref())?) };
@@ -381,7 +408,10 @@ fn prepare(spec: &JobSpec, demo_bytes: &[u8], model_bytes: &[u8]) -> Result<Prep
         spec.check_demos(&demos, env.as_deref().expect("built for every job but dynamics"))?;
         if let Some(n) = spec.demos.as_ref().and_then(|d| d.episodes) {
             if n == 0 || n > demos.episodes.len() {
-                return Err(SpecError::new("demos.episodes", format!("must be in 1..={} (episodes in the file), got {n}", demos.episodes.len())));
+                return Err(SpecError::new(
+                    "demos.episodes",
+                    format!("must be in 1..={} (episodes in the file), got {n}", demos.episodes.len()),
+                ));
             }
             demos.episodes.truncate(n);
         }
@@ -478,7 +508,9 @@ impl pb::job_service_server::JobService for JobApi {
             let path = dir.join(&name);
             let chunks: Vec<Result<pb::ArtifactChunk, Status>> = match std::fs::read(&path) {
                 Ok(bytes) if bytes.is_empty() => vec![Ok(pb::ArtifactChunk { file_name: name.clone(), data: vec![] })],
-                Ok(bytes) => bytes.chunks(CHUNK_BYTES).map(|c| Ok(pb::ArtifactChunk { file_name: name.clone(), data: c.to_vec() })).collect(),
+                Ok(bytes) => {
+                    bytes.chunks(CHUNK_BYTES).map(|c| Ok(pb::ArtifactChunk { file_name: name.clone(), data: c.to_vec() })).collect()
+                }
                 Err(e) => vec![Err(Status::internal(format!("{name}: {e}")))],
             };
             futures::stream::iter(chunks)

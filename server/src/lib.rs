@@ -28,9 +28,9 @@ use std::future::Future;
 use std::path::PathBuf;
 use std::sync::Arc;
 
+use irl_proto::MAX_MESSAGE_BYTES;
 use irl_proto::v1::job_service_server::JobServiceServer;
 use irl_proto::v1::rollout_service_server::RolloutServiceServer;
-use irl_proto::MAX_MESSAGE_BYTES;
 use tokio::net::TcpListener;
 
 pub use hub::Hub;
@@ -75,7 +75,10 @@ pub struct ServerTls {
 /// Never prints the private key.
 impl std::fmt::Debug for ServerTls {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("ServerTls").field("cert_bytes", &self.cert.len()).field("mutual_tls", &self.worker_ca.is_some()).finish_non_exhaustive()
+        f.debug_struct("ServerTls")
+            .field("cert_bytes", &self.cert.len())
+            .field("mutual_tls", &self.worker_ca.is_some())
+            .finish_non_exhaustive()
     }
 }
 
@@ -87,7 +90,12 @@ pub async fn serve(listener: TcpListener, data_dir: PathBuf, shutdown: impl Futu
 }
 
 /// [`serve`] with `irl-server`'s options.
-pub async fn serve_with_options(listener: TcpListener, data_dir: PathBuf, options: ServerOptions, shutdown: impl Future<Output = ()> + Send + 'static) -> anyhow::Result<()> {
+pub async fn serve_with_options(
+    listener: TcpListener,
+    data_dir: PathBuf,
+    options: ServerOptions,
+    shutdown: impl Future<Output = ()> + Send + 'static,
+) -> anyhow::Result<()> {
     options.tokens.validate().map_err(|e| anyhow::anyhow!(e))?;
     let hub = Hub::new();
     let jobs = JobManager::open(hub.clone(), data_dir, tokio::runtime::Handle::current(), options.limits, options.resume_jobs)?;
@@ -98,7 +106,17 @@ pub async fn serve_with_options(listener: TcpListener, data_dir: PathBuf, option
         let (hub, jobs) = (hub.clone(), jobs.clone());
         tokio::spawn(irl_proto::metrics_http::serve(listener, Arc::new(move || metrics::render(&hub, &jobs))));
     }
-    serve_with(listener, hub, jobs, options.tokens, heartbeat, options.max_message_bytes.unwrap_or(MAX_MESSAGE_BYTES), options.tls, shutdown).await
+    serve_with(
+        listener,
+        hub,
+        jobs,
+        options.tokens,
+        heartbeat,
+        options.max_message_bytes.unwrap_or(MAX_MESSAGE_BYTES),
+        options.tls,
+        shutdown,
+    )
+    .await
 }
 
 pub async fn serve_with(

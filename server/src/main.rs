@@ -90,7 +90,10 @@ async fn main() -> anyhow::Result<()> {
         let token = std::fs::read_to_string(path).with_context(|| format!("{flag}: cannot read {}", path.display()))?;
         Ok(Some(token.trim().to_string()))
     };
-    let tokens = irl_server::auth::Tokens { client: read(&args.client_token_file, "--client-token-file")?, worker: read(&args.worker_token_file, "--worker-token-file")? };
+    let tokens = irl_server::auth::Tokens {
+        client: read(&args.client_token_file, "--client-token-file")?,
+        worker: read(&args.worker_token_file, "--worker-token-file")?,
+    };
     tokens.validate().map_err(|e| anyhow::anyhow!("--client-token-file / --worker-token-file: {e}"))?;
     if !args.listen.ip().is_loopback() && !tokens.enabled() {
         anyhow::bail!(
@@ -143,6 +146,14 @@ async fn main() -> anyhow::Result<()> {
     if !args.listen.ip().is_loopback() && tls.is_none() {
         warn!(listen = %args.listen, "listening off loopback without TLS: tokens and trajectories cross the network in the clear (give --tls-cert and --tls-key)");
     }
-    let options = irl_server::ServerOptions { tokens, limits, heartbeat, max_message_bytes, tls, resume_jobs: true, metrics_listen: args.metrics_listen };
+    let options = irl_server::ServerOptions {
+        tokens,
+        limits,
+        heartbeat,
+        max_message_bytes,
+        tls,
+        resume_jobs: true,
+        metrics_listen: args.metrics_listen,
+    };
     irl_server::serve_with_options(listener, args.data_dir, options, shutdown).await
 }

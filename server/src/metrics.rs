@@ -52,7 +52,11 @@ pub static METRICS: LazyLock<ServerMetrics> = LazyLock::new(|| {
     let r = Registry::new();
     let jobs = IntGaugeVec::new(Opts::new("irl_jobs", "Jobs by state"), &["state"]).expect("valid metric");
     r.register(Box::new(jobs.clone())).expect("registered once");
-    let checkpoint_age = prometheus::Gauge::new("irl_checkpoint_age_seconds", "Seconds since the newest checkpoint of the running job that checkpointed longest ago (0: none running)").expect("valid metric");
+    let checkpoint_age = prometheus::Gauge::new(
+        "irl_checkpoint_age_seconds",
+        "Seconds since the newest checkpoint of the running job that checkpointed longest ago (0: none running)",
+    )
+    .expect("valid metric");
     r.register(Box::new(checkpoint_age.clone())).expect("registered once");
     let seconds = prometheus::exponential_buckets(0.001, 2.0, 16).expect("valid buckets");
     ServerMetrics {
@@ -64,7 +68,12 @@ pub static METRICS: LazyLock<ServerMetrics> = LazyLock::new(|| {
         tasks_reassigned: counter(&r, "irl_tasks_reassigned_total", "Tasks requeued because their worker went away"),
         trajectories: counter(&r, "irl_trajectories_total", "Trajectory segments accepted from workers"),
         env_steps: counter(&r, "irl_env_steps_total", "Environment steps received from workers (training and evaluation)"),
-        policy_age: histogram(&r, "irl_policy_age_seconds", "Seconds from a task's queueing (right after its policy version is published) to its completion: the age of the policy behind arriving trajectories", seconds.clone()),
+        policy_age: histogram(
+            &r,
+            "irl_policy_age_seconds",
+            "Seconds from a task's queueing (right after its policy version is published) to its completion: the age of the policy behind arriving trajectories",
+            seconds.clone(),
+        ),
         update_seconds: histogram(&r, "irl_learner_update_seconds", "Seconds of one learner update (reward and policy)", seconds),
         iterations: counter(&r, "irl_iterations_total", "Training iterations completed, over all jobs"),
         checkpoints: counter(&r, "irl_checkpoints_total", "Checkpoints written"),
@@ -108,7 +117,13 @@ pub fn render(hub: &crate::hub::Hub, jobs: &crate::jobs::JobManager) -> String {
     m.tasks_queued.set(queued as i64);
     m.tasks_in_flight.set(in_flight as i64);
     let list = jobs.list();
-    for state in [irl_proto::v1::JobState::Queued, irl_proto::v1::JobState::Running, irl_proto::v1::JobState::Succeeded, irl_proto::v1::JobState::Failed, irl_proto::v1::JobState::Cancelled] {
+    for state in [
+        irl_proto::v1::JobState::Queued,
+        irl_proto::v1::JobState::Running,
+        irl_proto::v1::JobState::Succeeded,
+        irl_proto::v1::JobState::Failed,
+        irl_proto::v1::JobState::Cancelled,
+    ] {
         let n = list.iter().filter(|j| j.state == state as i32).count();
         m.jobs.with_label_values(&[&state.as_str_name().trim_start_matches("JOB_STATE_").to_lowercase()]).set(n as i64);
     }

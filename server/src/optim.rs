@@ -4,7 +4,7 @@
 //! moments can be saved and restored, which checkpoints need and tch's
 //! `nn::Optimizer` does not offer.
 
-use tch::{nn, Tensor};
+use tch::{Tensor, nn};
 
 use crate::checkpoint::State;
 
@@ -155,7 +155,12 @@ mod tests {
     fn net(seed: i64) -> (nn::VarStore, nn::Sequential) {
         tch::manual_seed(seed);
         let vs = nn::VarStore::new(Device::Cpu);
-        let net = nn::seq().add(nn::linear(vs.root() / "l0", 3, 8, Default::default())).add_fn(|x| x.tanh()).add(nn::linear(vs.root() / "l1", 8, 1, Default::default()));
+        let net = nn::seq().add(nn::linear(vs.root() / "l0", 3, 8, Default::default())).add_fn(|x| x.tanh()).add(nn::linear(
+            vs.root() / "l1",
+            8,
+            1,
+            Default::default(),
+        ));
         (vs, net)
     }
 

@@ -6,6 +6,7 @@ use std::sync::Arc;
 
 use serde::{Deserialize, Serialize};
 
+use crate::algo::OptimizerKind;
 use crate::algo::a2c::A2cConfig;
 use crate::algo::airl::AirlConfig;
 use crate::algo::bc::BcConfig;
@@ -16,12 +17,11 @@ use crate::algo::maxent::MaxEntConfig;
 use crate::algo::ppo::PpoConfig;
 use crate::algo::reinforce::ReinforceConfig;
 use crate::algo::trpo::TrpoConfig;
-use crate::algo::OptimizerKind;
+use irl_core::Env;
 use irl_core::demos::Demos;
 use irl_core::dynamics::DynamicsModel;
 use irl_core::logs::LogSchema;
 use irl_core::nets::Activation;
-use irl_core::Env;
 
 /// An error in a job file, naming the field (`ppo.learning_rate`, `env.id`).
 #[derive(Clone, Debug, PartialEq, thiserror::Error)]
@@ -306,7 +306,9 @@ impl JobSpec {
         })?;
         if spec.name.is_empty() {
             let on = match &spec.logs {
-                Some(logs) if spec.algo == AlgoKind::Dynamics => Path::new(&logs.path).file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default(),
+                Some(logs) if spec.algo == AlgoKind::Dynamics => {
+                    Path::new(&logs.path).file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default()
+                }
                 _ => spec.env.id.rsplit(['/', ':']).next().unwrap_or_default().trim_end_matches(".safetensors").to_string(),
             };
             spec.name = format!("{}-{on}", spec.algo.name());
@@ -326,7 +328,10 @@ impl JobSpec {
             return self.validate_dynamics();
         }
         if self.env.id.is_empty() {
-            return Err(SpecError::new("env.id", "missing: every job but a dynamics fit acts in an environment ([env] id = \"CartPole-v1\")"));
+            return Err(SpecError::new(
+                "env.id",
+                "missing: every job but a dynamics fit acts in an environment ([env] id = \"CartPole-v1\")",
+            ));
         }
         if self.logs.is_some() {
             return Err(SpecError::new("logs", format!("only dynamics jobs read logs; '{}' learns from [demos]", self.algo.name())));
@@ -360,7 +365,9 @@ impl JobSpec {
         if self.train.checkpoints_kept == 0 {
             return Err(SpecError::new("train.checkpoints_kept", "must be at least 1 (the checkpoint a restarted server resumes from)"));
         }
-        for (field, value) in [("stop_at_normalized_return", self.train.stop_at_normalized_return), ("stop_at_return", self.train.stop_at_return)] {
+        for (field, value) in
+            [("stop_at_normalized_return", self.train.stop_at_normalized_return), ("stop_at_return", self.train.stop_at_return)]
+        {
             if let Some(t) = value {
                 if !t.is_finite() {
                     return Err(SpecError::new(format!("train.{field}"), format!("must be a finite number, got {t}")));
@@ -397,7 +404,10 @@ impl JobSpec {
             return Err(SpecError::new("bc.warm_start", "cloning needs demonstrations: add a [demos] table with a path"));
         }
         if self.algo.needs_demos() && self.demos.is_none() {
-            return Err(SpecError::new("demos", format!("algorithm '{}' learns from demonstrations: add a [demos] table with a path", self.algo.name())));
+            return Err(SpecError::new(
+                "demos",
+                format!("algorithm '{}' learns from demonstrations: add a [demos] table with a path", self.algo.name()),
+            ));
         }
         Ok(())
     }
@@ -452,7 +462,10 @@ impl JobSpec {
         if !self.env.is_unset() {
             return Err(SpecError::new("env", "a dynamics job fits logs, not an environment: remove [env]"));
         }
-        let logs = self.logs.as_ref().ok_or_else(|| SpecError::new("logs", "a dynamics job needs a [logs] table: path, states, actions (docs/LOGS.md)"))?;
+        let logs = self
+            .logs
+            .as_ref()
+            .ok_or_else(|| SpecError::new("logs", "a dynamics job needs a [logs] table: path, states, actions (docs/LOGS.md)"))?;
         logs.validate().map_err(|e| match e {
             irl_core::logs::LogError::Schema { field, message } => SpecError::new(format!("logs.{field}"), message),
             other => SpecError::new("logs", other.to_string()),
@@ -496,10 +509,17 @@ impl JobSpec {
                 format!("observation size {} does not match {}'s {}", demos.obs_dim(), self.env.id, obs_dim),
             ));
         }
-        if demos.action_space.encoded_dim() != env.action_space().encoded_dim() || demos.action_space.is_discrete() != env.action_space().is_discrete() {
+        if demos.action_space.encoded_dim() != env.action_space().encoded_dim()
+            || demos.action_space.is_discrete() != env.action_space().is_discrete()
+        {
             return Err(SpecError::new(
                 "demos",
-                format!("action space {} does not match {}'s {}", demos.action_space.describe(), self.env.id, env.action_space().describe()),
+                format!(
+                    "action space {} does not match {}'s {}",
+                    demos.action_space.describe(),
+                    self.env.id,
+                    env.action_space().describe()
+                ),
             ));
         }
         Ok(())
@@ -511,7 +531,10 @@ impl JobSpec {
 fn check_fits(train: &dyn Env, eval: &dyn Env, table: &str) -> Result<(), SpecError> {
     let (a, b) = (train.observation_space(), eval.observation_space());
     if a.flat_dim() != b.flat_dim() {
-        return Err(SpecError::new(table, format!("observes {} numbers where the training environment observes {}", b.flat_dim(), a.flat_dim())));
+        return Err(SpecError::new(
+            table,
+            format!("observes {} numbers where the training environment observes {}", b.flat_dim(), a.flat_dim()),
+        ));
     }
     let (a, b) = (train.action_space(), eval.action_space());
     if a.is_discrete() != b.is_discrete() || a.encoded_dim() != b.encoded_dim() {
@@ -568,9 +591,13 @@ path = "demos.safetensors"
         assert_eq!(err(&format!("{GOOD}[trpo]\nmax_kl = -0.01\n")).field, "trpo.max_kl");
         assert_eq!(err(&format!("{GOOD}[airl]\ngamma = 1.5\n")).field, "airl.gamma");
         assert_eq!(err(&format!("{GOOD}[reinforce]\nvalue_minibatch_size = 0\n")).field, "reinforce.value_minibatch_size");
-        let no_demos = GOOD.replace("algo = \"gail\"", "algo = \"ppo\"").replace("[demos]\npath = \"demos.safetensors\"", "[bc]\nwarm_start = true");
+        let no_demos =
+            GOOD.replace("algo = \"gail\"", "algo = \"ppo\"").replace("[demos]\npath = \"demos.safetensors\"", "[bc]\nwarm_start = true");
         assert_eq!(err(&no_demos).field, "bc.warm_start");
-        assert_eq!(err(&GOOD.replace("algo = \"gail\"", "algo = \"airl\"").replace("[demos]\npath = \"demos.safetensors\"", "")).field, "demos");
+        assert_eq!(
+            err(&GOOD.replace("algo = \"gail\"", "algo = \"airl\"").replace("[demos]\npath = \"demos.safetensors\"", "")).field,
+            "demos"
+        );
         let e = err(&GOOD.replace("learning_rate = 0.001", "learnin_rate = 0.001"));
         assert_eq!(e.field, "ppo.learnin_rate");
         assert!(e.message.contains("learnin_rate"), "{e}");

@@ -10,7 +10,7 @@ use std::path::{Path, PathBuf};
 use std::sync::Mutex;
 
 use irl_proto::v1 as pb;
-use rusqlite::{params, Connection, OptionalExtension};
+use rusqlite::{Connection, OptionalExtension, params};
 use sha2::{Digest, Sha256};
 
 const SCHEMA: &str = "
@@ -90,7 +90,9 @@ impl Store {
         if !path.exists() {
             irl_core::write_atomically(&path, bytes).map_err(|e| format!("{}: {e}", path.display()))?;
         }
-        self.db().execute("INSERT OR IGNORE INTO blobs (sha256, bytes) VALUES (?1, ?2)", params![digest, bytes.len() as i64]).map_err(db_err)?;
+        self.db()
+            .execute("INSERT OR IGNORE INTO blobs (sha256, bytes) VALUES (?1, ?2)", params![digest, bytes.len() as i64])
+            .map_err(db_err)?;
         Ok(digest)
     }
 
@@ -144,7 +146,8 @@ impl Store {
         let tx = db.transaction().map_err(db_err)?;
         tx.execute("DELETE FROM artifacts WHERE job_id = ?1", params![job_id]).map_err(db_err)?;
         for (name, bytes, digest) in rows {
-            tx.execute("INSERT INTO artifacts (job_id, name, bytes, sha256) VALUES (?1, ?2, ?3, ?4)", params![job_id, name, bytes, digest]).map_err(db_err)?;
+            tx.execute("INSERT INTO artifacts (job_id, name, bytes, sha256) VALUES (?1, ?2, ?3, ?4)", params![job_id, name, bytes, digest])
+                .map_err(db_err)?;
         }
         tx.commit().map_err(db_err)
     }
@@ -153,7 +156,11 @@ impl Store {
     pub fn artifacts(&self, job_id: &str) -> Result<Vec<String>> {
         let db = self.db();
         let mut stmt = db.prepare("SELECT name FROM artifacts WHERE job_id = ?1 ORDER BY name").map_err(db_err)?;
-        let names = stmt.query_map(params![job_id], |row| row.get(0)).map_err(db_err)?.collect::<rusqlite::Result<Vec<String>>>().map_err(db_err)?;
+        let names = stmt
+            .query_map(params![job_id], |row| row.get(0))
+            .map_err(db_err)?
+            .collect::<rusqlite::Result<Vec<String>>>()
+            .map_err(db_err)?;
         Ok(names)
     }
 
@@ -188,7 +195,8 @@ impl Store {
 
     /// The highest job number in the store (0 if none).
     pub fn highest_job_number(&self) -> Result<u64> {
-        let id: Option<String> = self.db().query_row("SELECT MAX(id) FROM jobs", [], |row| row.get(0)).optional().map_err(db_err)?.flatten();
+        let id: Option<String> =
+            self.db().query_row("SELECT MAX(id) FROM jobs", [], |row| row.get(0)).optional().map_err(db_err)?.flatten();
         Ok(id.and_then(|id| id.strip_prefix("job-")?.parse().ok()).unwrap_or(0))
     }
 }

@@ -11,19 +11,19 @@ use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
+use irl_core::Segment;
 use irl_core::demos::Demos;
 use irl_core::dynamics::DynamicsModel;
 use irl_core::nets::{self, PolicyArch, PolicyNet, ValueNet};
 use irl_core::trajectory::mean_episode_metrics;
-use irl_core::Segment;
 use irl_proto::v1 as pb;
 use serde::Serialize;
-use tch::{nn, Device};
+use tch::{Device, nn};
 use tokio_util::sync::CancellationToken;
 use tracing::info;
 
 use crate::algo::bc;
-use crate::algo::{build_optimizer, build_reward_learner, Batch};
+use crate::algo::{Batch, build_optimizer, build_reward_learner};
 use crate::checkpoint::{Checkpoints, State};
 use crate::hub::{Hub, RunError, TaskShape};
 use crate::spec::{AlgoKind, EnvSpec, JobSpec};
@@ -240,7 +240,8 @@ fn run_policy_job(ctx: &JobContext) -> Result<Summary, TrainError> {
         let policy_vs = nn::VarStore::new(device);
         let policy = PolicyNet::new(&policy_vs.root(), &arch);
         let value_vs = nn::VarStore::new(device);
-        let value = ValueNet::new(&value_vs.root(), obs_dim, &spec.policy.value_hidden, spec.policy.activation, spec.policy.normalize_observations);
+        let value =
+            ValueNet::new(&value_vs.root(), obs_dim, &spec.policy.value_hidden, spec.policy.activation, spec.policy.normalize_observations);
         let reward_learner =
             build_reward_learner(spec, obs_dim, &action_space, device, mix_seed(&[spec.seed, 2])).map_err(|e| fail("reward network", e))?;
         (policy_vs, policy, value_vs, value, reward_learner)
@@ -252,23 +253,26 @@ fn run_policy_job(ctx: &JobContext) -> Result<Summary, TrainError> {
     let checkpoint_clock = crate::metrics::CheckpointClock::start(&ctx.id);
     let resumed = if ctx.resume { checkpoints.load_latest(&ctx.id) } else { None };
     let metric_columns: String = episode_metric_names.iter().map(|name| format!(",eval_{name}")).collect();
-    let header = format!("iteration,env_steps,wall_seconds,train_seconds,eval_return_mean,eval_return_std,normalized_return,reward_loss,reward_accuracy,learned_reward_mean,policy_loss,value_loss,entropy,approx_kl,clip_fraction,episodes{metric_columns}");
-    let metrics = open_metrics(&ctx.dir.join("metrics.csv"), &header, resumed.as_ref().map(|(iteration, _)| *iteration)).map_err(|e| fail("metrics.csv", e))?;
+    let header = format!(
+        "iteration,env_steps,wall_seconds,train_seconds,eval_return_mean,eval_return_std,normalized_return,reward_loss,reward_accuracy,learned_reward_mean,policy_loss,value_loss,entropy,approx_kl,clip_fraction,episodes{metric_columns}"
+    );
+    let metrics = open_metrics(&ctx.dir.join("metrics.csv"), &header, resumed.as_ref().map(|(iteration, _)| *iteration))
+        .map_err(|e| fail("metrics.csv", e))?;
 
     let mut t = Trainer {
         ctx,
         spec,
-        shape: Arc::new(TaskShape { obs_dim, action_space: action_space.clone(), env_model: ctx.env_model.as_ref().map(|(_, wire)| wire.clone()) }),
+        shape: Arc::new(TaskShape {
+            obs_dim,
+            action_space: action_space.clone(),
+            env_model: ctx.env_model.as_ref().map(|(_, wire)| wire.clone()),
+        }),
         arch,
         policy_vs,
         policy,
         version: 0,
         published: None,
-        progress: pb::Progress {
-            max_iterations: spec.train.max_iterations,
-            max_env_steps: spec.train.max_env_steps,
-            ..Default::default()
-        },
+        progress: pb::Progress { max_iterations: spec.train.max_iterations, max_env_steps: spec.train.max_env_steps, ..Default::default() },
         started: Instant::now(),
         eval_time: Duration::ZERO,
         metrics,
@@ -338,7 +342,8 @@ fn run_policy_job(ctx: &JobContext) -> Result<Summary, TrainError> {
                 // Cloning sees only the demos: their statistics start the normalizer.
                 t.policy.update_normalizer(&demos.obs);
                 value.update_normalizer(&demos.obs);
-                let stats = bc::clone_demos(&spec.bc, &t.policy, &t.policy_vs, demos, mix_seed(&[spec.seed, 7])).map_err(TrainError::Failed)?;
+                let stats =
+                    bc::clone_demos(&spec.bc, &t.policy, &t.policy_vs, demos, mix_seed(&[spec.seed, 7])).map_err(TrainError::Failed)?;
                 t.published = None;
                 t.progress.policy_loss = stats.loss;
                 info!(job_id = %ctx.id, loss = stats.loss, accuracy = ?stats.accuracy, "cloned the demonstrations");
@@ -602,11 +607,8 @@ fn run_dynamics(ctx: &JobContext) -> Result<(), TrainError> {
     let logs = ctx.demos.as_ref().ok_or_else(|| TrainError::Failed("a dynamics job needs its logs".into()))?;
     let schema = spec.logs.as_ref().ok_or_else(|| TrainError::Failed("a dynamics job needs a [logs] table".into()))?;
     // Columns holding arrays are several state numbers: name them by index.
-    let names: Vec<String> = if schema.states.len() == logs.obs_dim() {
-        schema.states.clone()
-    } else {
-        (0..logs.obs_dim()).map(|k| format!("s{k}")).collect()
-    };
+    let names: Vec<String> =
+        if schema.states.len() == logs.obs_dim() { schema.states.clone() } else { (0..logs.obs_dim()).map(|k| format!("s{k}")).collect() };
     let started = Instant::now();
     let mut progress = pb::Progress { max_iterations: spec.dynamics.epochs as u64, ..Default::default() };
     let fit = crate::algo::dynamics::fit(
@@ -630,7 +632,8 @@ fn run_dynamics(ctx: &JobContext) -> Result<(), TrainError> {
     let bytes = fit.model.to_bytes().map_err(|e| fail("dynamics.safetensors", e))?;
     irl_core::write_atomically(&ctx.dir.join("dynamics.safetensors"), &bytes).map_err(|e| fail("dynamics.safetensors", e))?;
     crate::algo::dynamics::write_losses(&ctx.dir.join("metrics.csv"), &fit.losses).map_err(|e| fail("metrics.csv", e))?;
-    irl_core::write_atomically(&ctx.dir.join("dynamics_rollouts.csv"), fit.rollouts_csv.as_bytes()).map_err(|e| fail("dynamics_rollouts.csv", e))?;
+    irl_core::write_atomically(&ctx.dir.join("dynamics_rollouts.csv"), fit.rollouts_csv.as_bytes())
+        .map_err(|e| fail("dynamics_rollouts.csv", e))?;
     let json = serde_json::to_string_pretty(&fit.summary).expect("summary serializes");
     irl_core::write_atomically(&ctx.dir.join("summary.json"), json.as_bytes()).map_err(|e| fail("summary.json", e))?;
     info!(job_id = %ctx.id, epochs = fit.summary.epochs, one_step = ?fit.summary.one_step_rmse, rollout = ?fit.summary.rollout_rmse, "dynamics fitted");
@@ -649,7 +652,7 @@ fn epic_against_truth(
     action_space: &irl_core::Space,
     device: Device,
 ) -> Result<Option<f64>, TrainError> {
-    use crate::epic::{canonicalize, epic_from_canonical, Coverage, Rows};
+    use crate::epic::{Coverage, Rows, canonicalize, epic_from_canonical};
     use rand::{Rng, SeedableRng};
     // The true reward is the evaluation environment's (the held-out
     // transitions were sampled there); a learned environment has none.
@@ -668,7 +671,9 @@ fn epic_against_truth(
     let rows: Vec<usize> = (0..n).map(|i| i * stride).collect();
     let flat = |t: &tch::Tensor| crate::algo::to_vec(t);
     let (obs_all, act_all, next_all, done_all) = (flat(&all.obs), flat(&all.actions), flat(&all.next_obs), flat(&all.dones));
-    let pick = |data: &[f32], width: usize, idx: &[usize]| idx.iter().flat_map(|&i| data[i * width..(i + 1) * width].to_vec()).collect::<Vec<f32>>();
+    let pick = |data: &[f32], width: usize, idx: &[usize]| {
+        idx.iter().flat_map(|&i| data[i * width..(i + 1) * width].to_vec()).collect::<Vec<f32>>()
+    };
     let (obs, actions, next_obs) = (pick(&obs_all, obs_dim, &rows), pick(&act_all, act_dim, &rows), pick(&next_all, obs_dim, &rows));
     let dones: Vec<f32> = rows.iter().map(|&i| done_all[i]).collect();
     let coverage_rows: Vec<usize> = (0..16.min(n)).map(|i| rows[i * n / 16.min(n)]).collect();
@@ -680,15 +685,23 @@ fn epic_against_truth(
             (0..8).flat_map(|_| low.iter().zip(high).map(|(l, h)| rng.random_range(*l..=*h)).collect::<Vec<_>>()).collect()
         }
     };
-    let cov = Coverage { obs: &obs, actions: &actions, next_obs: &next_obs, dones: &dones, states: &states, action_samples: &action_samples, obs_dim, act_dim };
+    let cov = Coverage {
+        obs: &obs,
+        actions: &actions,
+        next_obs: &next_obs,
+        dones: &dones,
+        states: &states,
+        action_samples: &action_samples,
+        obs_dim,
+        act_dim,
+    };
     let gamma = spec.discount();
     let mut learned = |r: &Rows| {
         let batch = Batch::from_rows(&r.obs, &r.actions, obs_dim, action_space, device);
         learner.learned_reward(&batch).into_iter().map(f64::from).collect()
     };
-    let mut truth = |r: &Rows| {
-        r.obs.chunks(obs_dim).zip(r.actions.chunks(act_dim)).map(|(o, a)| env.reward_function(o, a).unwrap_or(0.0)).collect()
-    };
+    let mut truth =
+        |r: &Rows| r.obs.chunks(obs_dim).zip(r.actions.chunks(act_dim)).map(|(o, a)| env.reward_function(o, a).unwrap_or(0.0)).collect();
     let c_learned = canonicalize(&mut learned, &cov, gamma);
     let c_true = canonicalize(&mut truth, &cov, gamma);
     Ok(epic_from_canonical(&c_learned, &c_true))
@@ -796,7 +809,16 @@ impl Trainer<'_> {
     }
 
     #[allow(clippy::too_many_arguments)]
-    fn task(&self, env: &EnvSpec, seed: u64, num_envs: u32, steps_per_env: u32, episodes_per_env: u32, deterministic: bool, random_policy: bool) -> pb::RolloutTask {
+    fn task(
+        &self,
+        env: &EnvSpec,
+        seed: u64,
+        num_envs: u32,
+        steps_per_env: u32,
+        episodes_per_env: u32,
+        deterministic: bool,
+        random_policy: bool,
+    ) -> pb::RolloutTask {
         pb::RolloutTask {
             task_id: 0,
             job_id: self.ctx.id.clone(),
@@ -847,11 +869,20 @@ impl Trainer<'_> {
 
     /// One metrics.csv row; `episodes_ended` counts the episodes that ended
     /// in this iteration's rollouts.
-    fn write_metrics(&mut self, learned_reward_mean: f64, approx_kl: f64, clip_fraction: f64, episodes_ended: usize) -> Result<(), TrainError> {
+    fn write_metrics(
+        &mut self,
+        learned_reward_mean: f64,
+        approx_kl: f64,
+        clip_fraction: f64,
+        episodes_ended: usize,
+    ) -> Result<(), TrainError> {
         let p = &self.progress;
         let eval = |v: f64| if p.has_eval { format!("{v}") } else { String::new() };
-        let metric_cells: String =
-            self.episode_metric_names.iter().map(|name| format!(",{}", self.eval_episode_metrics.get(*name).map(|v| v.to_string()).unwrap_or_default())).collect();
+        let metric_cells: String = self
+            .episode_metric_names
+            .iter()
+            .map(|name| format!(",{}", self.eval_episode_metrics.get(*name).map(|v| v.to_string()).unwrap_or_default()))
+            .collect();
         writeln!(
             self.metrics,
             "{},{},{:.4},{:.4},{},{},{},{},{},{},{},{},{},{},{},{}{}",
@@ -892,7 +923,11 @@ impl Trainer<'_> {
                 ("iteration", p.iteration as f64),
             ];
             if p.has_eval {
-                scalars.extend([("eval/return_mean", p.eval_return_mean), ("eval/return_std", p.eval_return_std), ("eval/normalized_return", p.normalized_return)]);
+                scalars.extend([
+                    ("eval/return_mean", p.eval_return_mean),
+                    ("eval/return_std", p.eval_return_std),
+                    ("eval/normalized_return", p.normalized_return),
+                ]);
             }
             let metric_tags: Vec<(String, f64)> = self.eval_episode_metrics.iter().map(|(name, v)| (format!("eval/{name}"), *v)).collect();
             scalars.extend(metric_tags.iter().map(|(t, v)| (t.as_str(), *v)));

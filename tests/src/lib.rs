@@ -218,8 +218,20 @@ pub fn make_demos(server: &Server, dir: &Path, episodes: usize) -> PathBuf {
     let policy = expert_dir.join("policy.safetensors");
     ok(
         irl(&[
-            "demos", "record", "--policy", policy.to_str().unwrap(), "--env", "CartPole-v1", "--episodes", &episodes.to_string(),
-            "--min-return", "475", "--seed", "100", "--out", demos.to_str().unwrap(),
+            "demos",
+            "record",
+            "--policy",
+            policy.to_str().unwrap(),
+            "--env",
+            "CartPole-v1",
+            "--episodes",
+            &episodes.to_string(),
+            "--min-return",
+            "475",
+            "--seed",
+            "100",
+            "--out",
+            demos.to_str().unwrap(),
         ]),
         "record demos",
     );

@@ -178,11 +178,17 @@ minibatch_size = 256
     ok(irl(&["plot", "curves", out.to_str().unwrap(), "--out", curves.to_str().unwrap()]), "plot curves");
     assert_png(&curves, 10_000);
     let reward = tmp.path().join("reward.png");
-    ok(irl(&["plot", "reward", out.to_str().unwrap(), "--x", "theta", "--y", "s2", "--fix", "a0=0", "--out", reward.to_str().unwrap()]), "plot reward");
+    ok(
+        irl(&["plot", "reward", out.to_str().unwrap(), "--x", "theta", "--y", "s2", "--fix", "a0=0", "--out", reward.to_str().unwrap()]),
+        "plot reward",
+    );
     assert_png(&reward, 10_000);
     let stderr = fails(irl(&["plot", "reward", out.to_str().unwrap(), "--x", "s7", "--y", "s2"]), "bad dim");
     assert!(stderr.contains("--x s7") && !stderr.contains("panicked"), "{stderr}");
-    eprintln!("gail pendulum: normalized {normalized} (return {}) after {} env steps; reward correlation {}", summary["final_return_mean"], summary["env_steps"], summary["learned_reward_correlation"]);
+    eprintln!(
+        "gail pendulum: normalized {normalized} (return {}) after {} env steps; reward correlation {}",
+        summary["final_return_mean"], summary["env_steps"], summary["learned_reward_correlation"]
+    );
     assert!(normalized >= 0.9, "{summary}");
 }
 
@@ -263,7 +269,10 @@ episodes = 10
     let col = header.iter().position(|h| *h == "eval_return_mean").unwrap();
     let evals: Vec<f64> = lines.map(|l| l.split(',').nth(col).unwrap().parse().unwrap()).collect();
     let best_iteration = 1 + evals.iter().enumerate().fold(0, |best, (i, v)| if *v > evals[best] { i } else { best }) as u64;
-    eprintln!("keep_best: evaluations {evals:?}; kept iteration {}, final {}", summary["kept_best_iteration"], summary["final_return_mean"]);
+    eprintln!(
+        "keep_best: evaluations {evals:?}; kept iteration {}, final {}",
+        summary["kept_best_iteration"], summary["final_return_mean"]
+    );
     assert_eq!(summary["kept_best_iteration"].as_u64(), Some(best_iteration), "{summary}");
     assert_ne!(best_iteration, evals.len() as u64, "the test needs a run whose last evaluation is not its best: {evals:?}");
     let stopped_there = summary_of(&job(best_iteration, false), "keep-best-reference");

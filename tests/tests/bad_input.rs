@@ -32,7 +32,11 @@ fn bad_job_files_are_refused_with_the_field_named() {
 
     let cases: [(&str, String, &[&str]); 9] = [
         ("NaN learning rate", PPO_JOB.replace("learning_rate = 0.001", "learning_rate = nan"), &["ppo.learning_rate", "NaN"]),
-        ("infinite target", PPO_JOB.replace("max_iterations = 3", "max_iterations = 3\nstop_at_return = inf"), &["train.stop_at_return", "finite"]),
+        (
+            "infinite target",
+            PPO_JOB.replace("max_iterations = 3", "max_iterations = 3\nstop_at_return = inf"),
+            &["train.stop_at_return", "finite"],
+        ),
         ("absurd layer", PPO_JOB.replace("[ppo]", "[policy]\nhidden = [100000000]\n[ppo]"), &["policy.hidden", "4096"]),
         ("absurd evaluation", PPO_JOB.replace("episodes = 4\n", "episodes = 4000000000\n"), &["eval.episodes", "100000"]),
         ("unknown env", PPO_JOB.replace("CartPole-v1", "CartPole-v9"), &["env.id", "CartPole-v9", "available"]),
@@ -82,7 +86,11 @@ fn bad_job_files_are_refused_with_the_field_named() {
     for (what, bad, needle) in [("NaN demos", nan_demos, "finite"), ("zero-episode demos", empty_demos, "zero episodes")] {
         let path = tmp.path().join("bad.safetensors");
         std::fs::write(&path, bad.to_bytes().unwrap()).unwrap();
-        let job = write(tmp.path(), "gail.toml", &(PPO_JOB.replace("algo = \"ppo\"", "algo = \"gail\"") + &format!("[demos]\npath = \"{}\"\n", path.display())));
+        let job = write(
+            tmp.path(),
+            "gail.toml",
+            &(PPO_JOB.replace("algo = \"ppo\"", "algo = \"gail\"") + &format!("[demos]\npath = \"{}\"\n", path.display())),
+        );
         let stderr = fails(server.irl(&["submit", job.to_str().unwrap()]), what);
         assert!(stderr.contains("demos") && stderr.contains(needle), "{what}: {stderr}");
     }

@@ -43,7 +43,16 @@ fn kubernetes_manifests_validate_and_a_broken_one_does_not() {
     let (ok, report) = validate_k8s(&files);
     eprintln!("{report}");
     assert!(ok, "{report}");
-    for kind in ["namespace/irl", "secret/irl-tokens", "statefulset/irl-learner", "service/irl-learner", "deployment/irl-worker", "networkpolicy/irl-learner", "networkpolicy/irl-worker", "horizontalpodautoscaler/irl-worker"] {
+    for kind in [
+        "namespace/irl",
+        "secret/irl-tokens",
+        "statefulset/irl-learner",
+        "service/irl-learner",
+        "deployment/irl-worker",
+        "networkpolicy/irl-learner",
+        "networkpolicy/irl-worker",
+        "horizontalpodautoscaler/irl-worker",
+    ] {
         assert!(report.contains(&format!("passed for resource {kind}")), "{kind} not validated:\n{report}");
     }
     // The checker has teeth: a misspelled field fails under --strict.
@@ -62,7 +71,9 @@ fn kubernetes_manifests_validate_and_a_broken_one_does_not() {
 
 #[test]
 fn the_compose_file_validates_and_a_broken_one_does_not() {
-    let check = |path: &Path| Command::new(venv_tool("check-jsonschema")).args(["--builtin-schema", "vendor.compose-spec"]).arg(path).output().unwrap();
+    let check = |path: &Path| {
+        Command::new(venv_tool("check-jsonschema")).args(["--builtin-schema", "vendor.compose-spec"]).arg(path).output().unwrap()
+    };
     let out = check(&repo().join("deploy/compose.yaml"));
     assert!(out.status.success(), "{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
     let tmp = TempDir::new("compose-broken");
@@ -82,7 +93,11 @@ fn every_flag_the_deployment_passes_is_one_the_binary_takes() {
         let start = text.find(after).unwrap_or_else(|| panic!("'{after}' not found"));
         let section = &text[start..];
         let section = &section[..section.find(until).unwrap_or(section.len())];
-        section.split(|c: char| c.is_whitespace() || c == '"' || c == '=' || c == ',' || c == '[' || c == ']').filter(|w| w.starts_with("--")).map(String::from).collect()
+        section
+            .split(|c: char| c.is_whitespace() || c == '"' || c == '=' || c == ',' || c == '[' || c == ']')
+            .filter(|w| w.starts_with("--"))
+            .map(String::from)
+            .collect()
     };
     let compose = std::fs::read_to_string(repo().join("deploy/compose.yaml")).unwrap();
     let learner = std::fs::read_to_string(repo().join("deploy/k8s/learner.yaml")).unwrap();
@@ -96,7 +111,10 @@ fn every_flag_the_deployment_passes_is_one_the_binary_takes() {
     ] {
         assert!(flags.len() >= 3, "{what}: found only {flags:?}");
         for flag in flags {
-            assert!(help.contains(&format!("{flag} ")) || help.contains(&format!("{flag}\n")), "{what} passes {flag}, which --help does not list");
+            assert!(
+                help.contains(&format!("{flag} ")) || help.contains(&format!("{flag}\n")),
+                "{what} passes {flag}, which --help does not list"
+            );
             checked += 1;
         }
     }

@@ -34,7 +34,8 @@ fn gail_learns_cartpole_over_grpc_and_cancel_works() {
     let venv = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../.venv-test/bin/python");
     let python = std::env::var("IRL_TEST_PYTHON").unwrap_or_else(|_| venv.display().to_string());
     let script = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("python/read_artifacts.py");
-    let output = std::process::Command::new(&python).arg(&script).arg(&demos).arg(out.join("policy.safetensors")).output().expect("run python");
+    let output =
+        std::process::Command::new(&python).arg(&script).arg(&demos).arg(out.join("policy.safetensors")).output().expect("run python");
     let read: serde_json::Value = serde_json::from_str(&ok(output, "python reads the artifacts")).unwrap();
     eprintln!("python read: {read}");
     assert_eq!(read["format"], "irl-demos/1");
@@ -47,7 +48,10 @@ fn gail_learns_cartpole_over_grpc_and_cancel_works() {
     assert!(read["policy_tensors"].as_array().unwrap().iter().any(|t| t == "net.out.weight"), "{read}");
 
     // A second job, long enough to still be running when it is cancelled.
-    let long = GAIL_JOB.replace("DEMOS", demos.to_str().unwrap()).replace("stop_at_normalized_return = 0.99", "").replace("max_iterations = 150", "max_iterations = 100000");
+    let long = GAIL_JOB
+        .replace("DEMOS", demos.to_str().unwrap())
+        .replace("stop_at_normalized_return = 0.99", "")
+        .replace("max_iterations = 150", "max_iterations = 100000");
     let long_job = write(tmp.path(), "long.toml", &long);
     let long_id = ok(server.irl(&["submit", long_job.to_str().unwrap()]), "submit long job").trim().to_string();
     std::thread::sleep(std::time::Duration::from_secs(2));

@@ -17,11 +17,17 @@ fn trace_prints_reset_then_steps_and_stops_at_episode_end() {
     assert!(lines.len() > 5 && lines.len() < 200, "{} lines", lines.len());
     assert!(lines[1..lines.len() - 1].iter().all(|l| l["terminated"] == false && l["reward"] == 1.0));
 
-    let limited = ok(irl(&["env", "trace", "--env", "CartPole-v1", "--seed", "3", "--actions", actions.to_str().unwrap(), "--steps", "2"]), "trace --steps");
+    let limited = ok(
+        irl(&["env", "trace", "--env", "CartPole-v1", "--seed", "3", "--actions", actions.to_str().unwrap(), "--steps", "2"]),
+        "trace --steps",
+    );
     assert_eq!(limited.lines().count(), 3);
 
     let torques = write(tmp.path(), "torques.json", "[[0.5], [3.0]]");
-    let pendulum = ok(irl(&["env", "trace", "--env", "Pendulum-v1", "--option", "g=9.81", "--seed", "1", "--actions", torques.to_str().unwrap()]), "pendulum");
+    let pendulum = ok(
+        irl(&["env", "trace", "--env", "Pendulum-v1", "--option", "g=9.81", "--seed", "1", "--actions", torques.to_str().unwrap()]),
+        "pendulum",
+    );
     assert_eq!(pendulum.lines().count(), 3);
 }
 
@@ -40,14 +46,23 @@ fn bad_actions_and_options_are_named() {
         assert!(stderr.contains(needle) && !stderr.contains("panicked"), "{text}: {stderr}");
     }
     let actions = write(tmp.path(), "a.json", "[0]");
-    let stderr = fails(irl(&["env", "trace", "--env", "CartPole-v1", "--option", "gravity=1", "--actions", actions.to_str().unwrap()]), "bad option");
+    let stderr = fails(
+        irl(&["env", "trace", "--env", "CartPole-v1", "--option", "gravity=1", "--actions", actions.to_str().unwrap()]),
+        "bad option",
+    );
     assert!(stderr.contains("gravity") && stderr.contains("sutton_barto_reward"), "{stderr}");
     let stderr = fails(irl(&["env", "trace", "--env", "LunarLander-v9", "--actions", actions.to_str().unwrap()]), "unknown env");
     assert!(stderr.contains("CartPole-v1") && stderr.contains("LunarLander-v3"), "{stderr}");
     // gymnasium's range for the lander's gravity is (-12, 0).
-    let stderr = fails(irl(&["env", "trace", "--env", "LunarLander-v3", "--option", "gravity=-15", "--actions", actions.to_str().unwrap()]), "gravity");
+    let stderr = fails(
+        irl(&["env", "trace", "--env", "LunarLander-v3", "--option", "gravity=-15", "--actions", actions.to_str().unwrap()]),
+        "gravity",
+    );
     assert!(stderr.contains("gravity") && stderr.contains("-12"), "{stderr}");
-    let stderr = fails(irl(&["env", "trace", "--env", "LunarLander-v3", "--option", "gravity=1", "--actions", actions.to_str().unwrap()]), "gravity");
+    let stderr = fails(
+        irl(&["env", "trace", "--env", "LunarLander-v3", "--option", "gravity=1", "--actions", actions.to_str().unwrap()]),
+        "gravity",
+    );
     assert!(stderr.contains("gravity"), "{stderr}");
     let cases = [("[4]", "actions[0]"), ("[[1.0, 0.0]]", "actions[0]")];
     for (text, needle) in cases {
@@ -56,7 +71,8 @@ fn bad_actions_and_options_are_named() {
         assert!(stderr.contains(needle) && !stderr.contains("panicked"), "{text}: {stderr}");
     }
     let nan = write(tmp.path(), "a.json", "[[0.0, 0.0], [1e999, 0.0]]");
-    let stderr = fails(irl(&["env", "trace", "--env", "LunarLander-v3", "--option", "continuous=true", "--actions", nan.to_str().unwrap()]), "inf");
+    let stderr =
+        fails(irl(&["env", "trace", "--env", "LunarLander-v3", "--option", "continuous=true", "--actions", nan.to_str().unwrap()]), "inf");
     assert!(!stderr.contains("panicked"), "{stderr}");
 }
 
@@ -126,7 +142,18 @@ random_episodes = 4
     let policy = out_dir.join("policy.safetensors");
     let demos = tmp.path().join("demos.safetensors");
     let record = |extra: &[&str]| {
-        let mut args = vec!["demos", "record", "--policy", policy.to_str().unwrap(), "--env", "LunarLander-v3", "--episodes", "1", "--out", demos.to_str().unwrap()];
+        let mut args = vec![
+            "demos",
+            "record",
+            "--policy",
+            policy.to_str().unwrap(),
+            "--env",
+            "LunarLander-v3",
+            "--episodes",
+            "1",
+            "--out",
+            demos.to_str().unwrap(),
+        ];
         args.extend_from_slice(extra);
         irl(&args)
     };

@@ -67,7 +67,8 @@ pq.write_table(pa.table(rows), sys.argv[1] + "/nan.parquet")
         ("level.csv", csv.replace("1,30,120,1,2", "1,30,120,1,9"), "row 2, column 'cmd': 9 is not a level"),
         (
             "width.jsonl",
-            "{\"episode\":1,\"t\":0,\"voc\":100,\"fan\":0,\"cmd\":1}\n{\"episode\":1,\"t\":30,\"voc\":120,\"fan\":1,\"cmd\":[1,2]}\n".into(),
+            "{\"episode\":1,\"t\":0,\"voc\":100,\"fan\":0,\"cmd\":1}\n{\"episode\":1,\"t\":30,\"voc\":120,\"fan\":1,\"cmd\":[1,2]}\n"
+                .into(),
             "row 2, column 'cmd': 2 numbers where row 1 has 1 (mismatched dimension)",
         ),
     ];
@@ -78,7 +79,10 @@ pq.write_table(pa.table(rows), sys.argv[1] + "/nan.parquet")
         let job = dynamics_job(dir, name);
         let out = dir.join(format!("out-{name}"));
         let stderr = fails(irl(&["run", job.to_str().unwrap(), "--out", out.to_str().unwrap()]), name);
-        assert!(stderr.contains(&dir.join(name).display().to_string()) && stderr.contains(expected), "{name}: expected '{expected}' in:\n{stderr}");
+        assert!(
+            stderr.contains(&dir.join(name).display().to_string()) && stderr.contains(expected),
+            "{name}: expected '{expected}' in:\n{stderr}"
+        );
         assert!(!stderr.contains("panicked"), "{stderr}");
         assert!(!out.join("summary.json").exists());
     }
@@ -117,9 +121,44 @@ minibatch_size = 256
     ok(irl(&["run", path(&write(dir, "expert.toml", expert)), "--out", path(&dir.join("expert"))]), "expert");
     let policy = dir.join("expert/policy.safetensors");
     let logs = dir.join("logs.parquet");
-    ok(irl(&["logs", "record", "--env", "Pendulum-v1", "--controller", path(&policy), "--epsilon", "0.3", "--episodes", "50", "--seed", "0", "--out", path(&logs)]), "logs");
+    ok(
+        irl(&[
+            "logs",
+            "record",
+            "--env",
+            "Pendulum-v1",
+            "--controller",
+            path(&policy),
+            "--epsilon",
+            "0.3",
+            "--episodes",
+            "50",
+            "--seed",
+            "0",
+            "--out",
+            path(&logs),
+        ]),
+        "logs",
+    );
     let demos = dir.join("demos.safetensors");
-    ok(irl(&["demos", "record", "--policy", path(&policy), "--env", "Pendulum-v1", "--episodes", "25", "--seed", "5000", "--deterministic", "--out", path(&demos)]), "demos");
+    ok(
+        irl(&[
+            "demos",
+            "record",
+            "--policy",
+            path(&policy),
+            "--env",
+            "Pendulum-v1",
+            "--episodes",
+            "25",
+            "--seed",
+            "5000",
+            "--deterministic",
+            "--out",
+            path(&demos),
+        ]),
+        "demos",
+    );
 
     let dynamics = format!(
         r#"
@@ -189,7 +228,10 @@ fn controllers_learned_from_air_purifier_logs_beat_todays_controller() {
     let tmp = TempDir::new("air-purifier-from-logs");
     let dir = tmp.path();
     let logs = dir.join("logs.parquet");
-    ok(irl(&["logs", "record", "--env", "air-purifier", "--controller", "rule", "--episodes", "500", "--seed", "0", "--out", path(&logs)]), "logs");
+    ok(
+        irl(&["logs", "record", "--env", "air-purifier", "--controller", "rule", "--episodes", "500", "--seed", "0", "--out", path(&logs)]),
+        "logs",
+    );
     let dynamics = format!(
         r#"
 algo = "dynamics"
@@ -214,7 +256,24 @@ history = 2
     ok(irl(&["run", path(&write(dir, "expert.toml", &expert)), "--out", path(&dir.join("expert"))]), "expert");
     let policy = dir.join("expert/policy.safetensors");
     let demos = dir.join("demos.safetensors");
-    ok(irl(&["demos", "record", "--policy", path(&policy), "--env", "air-purifier", "--episodes", "50", "--seed", "12345", "--deterministic", "--out", path(&demos)]), "demos");
+    ok(
+        irl(&[
+            "demos",
+            "record",
+            "--policy",
+            path(&policy),
+            "--env",
+            "air-purifier",
+            "--episodes",
+            "50",
+            "--seed",
+            "12345",
+            "--deterministic",
+            "--out",
+            path(&demos),
+        ]),
+        "demos",
+    );
 
     // GCL, the steadier of the two in the learned environment (over three
     // seeds GCL 1.019-1.032 of the expert, GAIL 0.968-1.049: docs/RESULTS.md).
@@ -256,7 +315,9 @@ entropy_weight = 0.1
     let expert = true_return("air-purifier", path(&policy));
     let learned = true_return("air-purifier", path(&dir.join("gcl/policy.safetensors")));
     let normalized = (learned - random) / (expert - random);
-    eprintln!("air-purifier from logs: GCL {learned:.3}, rule {rule:.3}, expert {expert:.3}, random {random:.3} -> normalized {normalized:.3}");
+    eprintln!(
+        "air-purifier from logs: GCL {learned:.3}, rule {rule:.3}, expert {expert:.3}, random {random:.3} -> normalized {normalized:.3}"
+    );
     assert!(learned > rule, "GCL {learned:.3} does not beat today's controller {rule:.3}");
     assert!(normalized >= 0.9, "normalized {normalized:.3}");
 }

@@ -32,7 +32,12 @@ fn metrics_move_during_a_run_and_tensorboard_reads_the_event_file() {
     let tmp = TempDir::new("observability");
     let log = tmp.path().join("server.log");
     let (server_metrics, worker_metrics) = (format!("127.0.0.1:{}", free_port()), format!("127.0.0.1:{}", free_port()));
-    let server = Server::start_at(&tmp.path().join("data"), "127.0.0.1:0", &["--metrics-listen", &server_metrics, "--log-format", "json"], Some(&log));
+    let server = Server::start_at(
+        &tmp.path().join("data"),
+        "127.0.0.1:0",
+        &["--metrics-listen", &server_metrics, "--log-format", "json"],
+        Some(&log),
+    );
     let _worker = server.worker_with(2, &["--metrics-listen", &worker_metrics]);
     let job = write(tmp.path(), "job.toml", &EXPERT_JOB.replace("stop_at_return = 500", "stop_at_return = 1000\nmax_env_steps = 40000"));
     let id = ok(server.irl(&["submit", job.to_str().unwrap()]), "submit").trim().to_string();
@@ -68,7 +73,11 @@ fn metrics_move_during_a_run_and_tensorboard_reads_the_event_file() {
     // The event file travels with the export; TensorBoard reads it.
     let out = tmp.path().join("out");
     ok(server.irl(&["export", &id, "--out", out.to_str().unwrap()]), "export");
-    let events: Vec<_> = std::fs::read_dir(&out).unwrap().flatten().filter(|e| e.file_name().to_string_lossy().starts_with("events.out.tfevents.")).collect();
+    let events: Vec<_> = std::fs::read_dir(&out)
+        .unwrap()
+        .flatten()
+        .filter(|e| e.file_name().to_string_lossy().starts_with("events.out.tfevents."))
+        .collect();
     assert_eq!(events.len(), 1, "one event file in the export");
     let python = std::env::var("IRL_TEST_PYTHON").unwrap_or_else(|_| "python3".into());
     let check = std::process::Command::new(python).arg("-c").arg(READ_EVENTS).arg(&out).arg(events[0].path()).output().unwrap();
@@ -80,7 +89,8 @@ fn metrics_move_during_a_run_and_tensorboard_reads_the_event_file() {
 
     // JSON log lines, the job id a field of their own.
     let text = std::fs::read_to_string(&log).unwrap();
-    let lines: Vec<serde_json::Value> = text.lines().map(|l| serde_json::from_str(l).unwrap_or_else(|e| panic!("not JSON ({e}): {l}"))).collect();
+    let lines: Vec<serde_json::Value> =
+        text.lines().map(|l| serde_json::from_str(l).unwrap_or_else(|e| panic!("not JSON ({e}): {l}"))).collect();
     assert!(lines.iter().any(|l| l["message"] == "job submitted" && l["job_id"] == id.as_str()), "{text}");
     assert!(lines.iter().any(|l| l["message"] == "worker connected" && l["worker_id"].is_string()), "{text}");
 }

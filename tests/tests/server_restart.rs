@@ -33,7 +33,10 @@ fn wait_for_iteration(server: &Server, id: &str, n: u64) -> u64 {
     let started = Instant::now();
     loop {
         if let Some(i) = info(server, id) {
-            assert!(i.state == pb::JobState::Running as i32 || i.state == pb::JobState::Queued as i32, "job ended before iteration {n}: {i:?}");
+            assert!(
+                i.state == pb::JobState::Running as i32 || i.state == pb::JobState::Queued as i32,
+                "job ended before iteration {n}: {i:?}"
+            );
             if iteration(&i) >= n {
                 return iteration(&i);
             }
@@ -156,7 +159,8 @@ fn sigterm_checkpoints_and_a_corrupt_newest_checkpoint_falls_back_to_the_previou
     let ended = wait_until_final(&server, &id);
     assert_eq!(ended.state, pb::JobState::Succeeded as i32, "{ended:?}");
     let text = std::fs::read_to_string(&log).unwrap();
-    let warning = text.lines().find(|l| l.contains("falling back to the previous one")).unwrap_or_else(|| panic!("no fallback warning in:\n{text}"));
+    let warning =
+        text.lines().find(|l| l.contains("falling back to the previous one")).unwrap_or_else(|| panic!("no fallback warning in:\n{text}"));
     assert!(warning.contains(&format!("iter-{:06}.ckpt", both[1])) && warning.contains("CRC-32"), "{warning}");
     let summary = summary_of(&server, &id, &tmp.path().join("out"));
     // The second resume was from the checkpoint the corrupt one replaced.

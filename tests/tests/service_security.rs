@@ -42,7 +42,9 @@ fn tokens_are_checked_by_role_on_every_call() {
         }
         irl(&args)
     };
-    for (token, expected) in [(None, "missing token"), (Some("not-the-token-at-all"), "invalid client token"), (Some(WORKER), "worker token")] {
+    for (token, expected) in
+        [(None, "missing token"), (Some("not-the-token-at-all"), "invalid client token"), (Some(WORKER), "worker token")]
+    {
         let stderr = fails(jobs(token), &format!("jobs with {token:?}"));
         assert!(stderr.contains(expected), "{token:?}: expected '{expected}' in {stderr}");
         assert!(!stderr.contains("panicked"), "{stderr}");
@@ -83,22 +85,32 @@ fn the_server_listens_beyond_loopback_only_with_tokens() {
         .args(["--client-token-file", same.to_str().unwrap(), "--worker-token-file", same.to_str().unwrap()])
         .output()
         .unwrap();
-    assert!(!out.status.success() && String::from_utf8_lossy(&out.stderr).contains("must differ"), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        !out.status.success() && String::from_utf8_lossy(&out.stderr).contains("must differ"),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
 }
 
 #[test]
 fn limits_are_refused_naming_the_limit_and_health_is_served() {
     let tmp = TempDir::new("limits");
-    let server = Server::start_with(&tmp.path().join("data"), &["--max-jobs", "1", "--max-job-env-steps", "2000000", "--max-upload-mb", "1"]);
+    let server =
+        Server::start_with(&tmp.path().join("data"), &["--max-jobs", "1", "--max-job-env-steps", "2000000", "--max-upload-mb", "1"]);
     let health = ok(irl(&["health", "--server", &server.url]), "health");
     assert_eq!(health.trim(), "SERVING");
 
-    let over_steps = write(tmp.path(), "steps.toml", &TINY_JOB.replace("max_iterations = 2", "max_iterations = 2\nmax_env_steps = 3000000"));
+    let over_steps =
+        write(tmp.path(), "steps.toml", &TINY_JOB.replace("max_iterations = 2", "max_iterations = 2\nmax_env_steps = 3000000"));
     let stderr = fails(irl(&["submit", over_steps.to_str().unwrap(), "--server", &server.url]), "env steps over the limit");
     assert!(stderr.contains("train.max_env_steps") && stderr.contains("--max-job-env-steps"), "{stderr}");
 
     // A demo file over the upload limit (2 MB of episodes; the limit is 1 MB).
-    let big = write(tmp.path(), "big.toml", &format!("{}\n[demos]\npath = \"big.safetensors\"\n", TINY_JOB.replace("algo = \"ppo\"", "algo = \"bc\"")));
+    let big = write(
+        tmp.path(),
+        "big.toml",
+        &format!("{}\n[demos]\npath = \"big.safetensors\"\n", TINY_JOB.replace("algo = \"ppo\"", "algo = \"bc\"")),
+    );
     std::fs::write(tmp.path().join("big.safetensors"), vec![0u8; 2 << 20]).unwrap();
     let stderr = fails(irl(&["submit", big.to_str().unwrap(), "--server", &server.url]), "upload over the limit");
     assert!(stderr.contains("--max-upload-mb"), "{stderr}");
@@ -117,7 +129,9 @@ fn garbage_and_oversized_messages_are_refused_and_the_server_serves_on() {
     let server = Server::start_with(&tmp.path().join("data"), &["--max-message-mb", "1"]);
     let addr = server.url.strip_prefix("http://").unwrap();
     // Not HTTP/2 at all, then a valid preface followed by noise.
-    for bytes in [b"GET / HTTP/1.1\r\n\r\n\x00\xff garbage".to_vec(), [b"PRI * HTTP/2.0\r\n\r\nSM\r\n\r\n".to_vec(), vec![0xAB; 4096]].concat()] {
+    for bytes in
+        [b"GET / HTTP/1.1\r\n\r\n\x00\xff garbage".to_vec(), [b"PRI * HTTP/2.0\r\n\r\nSM\r\n\r\n".to_vec(), vec![0xAB; 4096]].concat()]
+    {
         let mut socket = std::net::TcpStream::connect(addr).unwrap();
         let _ = socket.write_all(&bytes);
         std::thread::sleep(Duration::from_millis(200));
@@ -125,7 +139,11 @@ fn garbage_and_oversized_messages_are_refused_and_the_server_serves_on() {
     assert_eq!(ok(irl(&["health", "--server", &server.url]), "health after garbage").trim(), "SERVING");
 
     // A 2 MB upload against a 1 MB message limit: refused with the limit named.
-    let job = write(tmp.path(), "big.toml", &format!("{}\n[demos]\npath = \"big.safetensors\"\n", TINY_JOB.replace("algo = \"ppo\"", "algo = \"bc\"")));
+    let job = write(
+        tmp.path(),
+        "big.toml",
+        &format!("{}\n[demos]\npath = \"big.safetensors\"\n", TINY_JOB.replace("algo = \"ppo\"", "algo = \"bc\"")),
+    );
     std::fs::write(tmp.path().join("big.safetensors"), vec![0u8; 2 << 20]).unwrap();
     let stderr = fails(irl(&["submit", job.to_str().unwrap(), "--server", &server.url]), "oversized message");
     assert!(stderr.contains("too large") && stderr.contains("--max-message-mb"), "{stderr}");
@@ -212,7 +230,8 @@ fn tls_with_mutual_tls_for_workers() {
 
     // A certificate from another CA fails the handshake.
     let rt = tokio::runtime::Runtime::new().unwrap();
-    let rogue = irl_proto::tls::ClientTls { ca: Some(pki.ca.clone()), cert: Some(pki.rogue_cert.clone()), key: Some(pki.rogue_key.clone()) };
+    let rogue =
+        irl_proto::tls::ClientTls { ca: Some(pki.ca.clone()), cert: Some(pki.rogue_cert.clone()), key: Some(pki.rogue_key.clone()) };
     let refused = rt.block_on(async {
         let channel = rogue.endpoint(&url).unwrap().connect().await?;
         let mut client = irl_proto::v1::rollout_service_client::RolloutServiceClient::new(channel);
@@ -224,7 +243,18 @@ fn tls_with_mutual_tls_for_workers() {
     // The real worker and a client trusting the CA run a job end to end.
     let _worker = Proc(
         Command::new(bin("irl-worker"))
-            .args(["--server", &url, "--slots", "2", "--tls-ca", &p(&pki.ca), "--tls-cert", &p(&pki.worker_cert), "--tls-key", &p(&pki.worker_key)])
+            .args([
+                "--server",
+                &url,
+                "--slots",
+                "2",
+                "--tls-ca",
+                &p(&pki.ca),
+                "--tls-cert",
+                &p(&pki.worker_cert),
+                "--tls-key",
+                &p(&pki.worker_key),
+            ])
             .env("RUST_LOG", "warn")
             .spawn()
             .unwrap(),

@@ -94,7 +94,8 @@ fn teleop_refuses_an_unclocked_simulator() {
     assert!(!out.exists());
 }
 
-const COLUMNS: &str = "episode,x,y,z,vx,vy,vz,roll,pitch,yaw,roll_rate,pitch_rate,yaw_rate,pad_dx,pad_dy,pad_radius,roll_rate_command,pitch_rate_command";
+const COLUMNS: &str =
+    "episode,x,y,z,vx,vy,vz,roll,pitch,yaw,roll_rate,pitch_rate,yaw_rate,pad_dx,pad_dy,pad_radius,roll_rate_command,pitch_rate_command";
 
 fn csv_row(episode: &str, k: usize) -> String {
     let z = 3.0 - 0.3 * k as f64;
@@ -122,13 +123,18 @@ fn csv_logs_import_and_bad_ones_are_refused_with_row_and_column() {
         lines[row] = cells.join(",");
         lines.join("\n") + "\n"
     };
-    let misnamed_vy = [COLUMNS.replace(",vy,", ",vy_typo,")].into_iter().chain(rows[1..].iter().cloned()).collect::<Vec<_>>().join("\n") + "\n";
+    let misnamed_vy =
+        [COLUMNS.replace(",vy,", ",vy_typo,")].into_iter().chain(rows[1..].iter().cloned()).collect::<Vec<_>>().join("\n") + "\n";
     let cases = [
         ("not-a-number", with(3, "vx", "fast"), vec!["row 3", "'vx'", "'fast'"]),
         ("nan", with(2, "pitch", "NaN"), vec!["row 2", "'pitch'", "finite"]),
         ("infinite", with(5, "roll_rate_command", "inf"), vec!["row 5", "'roll_rate_command'"]),
         ("missing-column", misnamed_vy, vec!["missing columns: vy"]),
-        ("resumed-episode", rows.iter().cloned().chain([csv_row("flight-1", 9)]).collect::<Vec<_>>().join("\n") + "\n", vec!["row 8", "'episode'", "flight-1"]),
+        (
+            "resumed-episode",
+            rows.iter().cloned().chain([csv_row("flight-1", 9)]).collect::<Vec<_>>().join("\n") + "\n",
+            vec!["row 8", "'episode'", "flight-1"],
+        ),
         ("empty-cell", with(1, "z", ""), vec!["row 1", "'z'"]),
     ];
     for (label, text, needles) in cases {
@@ -164,8 +170,14 @@ fn the_scripted_pilot_lands_most_of_100_and_cloning_it_lands_more() {
     let out_dir = tmp.path().join("bc-out");
     ok(irl(&["run", job.to_str().unwrap(), "--out", out_dir.to_str().unwrap()]), "bc run");
     let summary = read_json(&out_dir.join("summary.json"));
-    let (success, error) = (summary["final_episode_metrics"]["success"].as_f64().unwrap(), summary["final_episode_metrics"]["touchdown_error"].as_f64().unwrap());
-    let (pilot_success, pilot_error) = (summary["expert_episode_metrics"]["success"].as_f64().unwrap(), summary["expert_episode_metrics"]["touchdown_error"].as_f64().unwrap());
+    let (success, error) = (
+        summary["final_episode_metrics"]["success"].as_f64().unwrap(),
+        summary["final_episode_metrics"]["touchdown_error"].as_f64().unwrap(),
+    );
+    let (pilot_success, pilot_error) = (
+        summary["expert_episode_metrics"]["success"].as_f64().unwrap(),
+        summary["expert_episode_metrics"]["touchdown_error"].as_f64().unwrap(),
+    );
     assert!((pilot_success - 0.77).abs() < 1e-9, "{summary}");
     assert!(success > pilot_success && error < pilot_error, "clone {success} / {error} m against pilot {pilot_success} / {pilot_error} m");
 }

@@ -4,7 +4,7 @@
 //! matters: kill it at any moment and the server hands its tasks to others.
 
 use std::collections::HashMap;
-use std::sync::{mpsc as std_mpsc, Arc, Mutex};
+use std::sync::{Arc, Mutex, mpsc as std_mpsc};
 use std::time::Duration;
 
 use irl_core::dynamics::DynamicsModel;
@@ -17,7 +17,7 @@ use irl_proto::v1::rollout_service_client::RolloutServiceClient;
 use rand::Rng;
 use tokio::sync::mpsc;
 use tokio_util::sync::CancellationToken;
-use tracing::{info, warn, Instrument};
+use tracing::{Instrument, info, warn};
 
 #[derive(Clone, Debug)]
 pub struct WorkerConfig {
@@ -315,9 +315,17 @@ pub mod metrics {
         let tasks = IntCounter::new("irl_worker_tasks_total", "Rollout tasks completed").expect("valid metric");
         let env_steps = IntCounter::new("irl_worker_env_steps_total", "Environment steps simulated").expect("valid metric");
         let buckets = prometheus::exponential_buckets(0.001, 2.0, 16).expect("valid buckets");
-        let task_seconds = Histogram::with_opts(HistogramOpts::new("irl_worker_task_seconds", "Seconds from a task's start to its last trajectory").buckets(buckets)).expect("valid metric");
+        let task_seconds = Histogram::with_opts(
+            HistogramOpts::new("irl_worker_task_seconds", "Seconds from a task's start to its last trajectory").buckets(buckets),
+        )
+        .expect("valid metric");
         let connected = IntGauge::new("irl_worker_connected", "1 while a session with the server is open").expect("valid metric");
-        for m in [Box::new(tasks.clone()) as Box<dyn prometheus::core::Collector>, Box::new(env_steps.clone()), Box::new(task_seconds.clone()), Box::new(connected.clone())] {
+        for m in [
+            Box::new(tasks.clone()) as Box<dyn prometheus::core::Collector>,
+            Box::new(env_steps.clone()),
+            Box::new(task_seconds.clone()),
+            Box::new(connected.clone()),
+        ] {
             registry.register(m).expect("registered once");
         }
         WorkerMetrics { registry, tasks, env_steps, task_seconds, connected }

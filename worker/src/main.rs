@@ -54,7 +54,9 @@ async fn main() -> anyhow::Result<()> {
     // fastest and keeps slots from fighting over cores.
     tch::set_num_threads(1);
     let token = match &args.token_file {
-        Some(path) => Some(std::fs::read_to_string(path).map_err(|e| anyhow::anyhow!("--token-file {}: {e}", path.display()))?.trim().to_string()),
+        Some(path) => {
+            Some(std::fs::read_to_string(path).map_err(|e| anyhow::anyhow!("--token-file {}: {e}", path.display()))?.trim().to_string())
+        }
         None => None,
     };
     let config = irl_worker::WorkerConfig {

@@ -199,7 +199,8 @@ impl AirPurifier {
 
     fn write_obs(&mut self, obs: &mut [f32]) {
         let noise = self.options.sensor_noise;
-        let measured = self.voc * (1.0 + noise * self.rng.box_muller_normal()) + 0.1 * noise * self.params.background_ppb * self.rng.box_muller_normal();
+        let measured = self.voc * (1.0 + noise * self.rng.box_muller_normal())
+            + 0.1 * noise * self.params.background_ppb * self.rng.box_muller_normal();
         obs[0] = measured.max(0.0) as f32;
         obs[1] = self.fan as f32;
         obs[2] = (self.seconds / 60.0) as f32;
@@ -232,9 +233,7 @@ impl Env for AirPurifier {
     }
 
     fn step(&mut self, action: &[f32], obs: &mut [f32]) -> Result<StepOutcome, EnvError> {
-        self.action_space
-            .check_action(action)
-            .map_err(|message| EnvError::InvalidAction { env: ID.into(), message })?;
+        self.action_space.check_action(action).map_err(|message| EnvError::InvalidAction { env: ID.into(), message })?;
         self.fan = (action[0] as f64).clamp(0.0, MAX_FAN);
         let h = STEP_SECONDS / SUB_STEPS as f64;
         let mut exposure = 0.0;
@@ -274,7 +273,15 @@ pub struct RuleController {
 
 impl Default for RuleController {
     fn default() -> Self {
-        Self { thresholds_ppb: [250.0, 500.0, 900.0, 1400.0], lag_steps: 2, hysteresis: 0.3, min_dwell_steps: 2, readings: Default::default(), level: 0, dwell: 0 }
+        Self {
+            thresholds_ppb: [250.0, 500.0, 900.0, 1400.0],
+            lag_steps: 2,
+            hysteresis: 0.3,
+            min_dwell_steps: 2,
+            readings: Default::default(),
+            level: 0,
+            dwell: 0,
+        }
     }
 }
 

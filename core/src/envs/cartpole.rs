@@ -44,12 +44,7 @@ impl CartPole {
     pub fn new(sutton_barto_reward: bool) -> Self {
         // Observation bounds: twice the termination thresholds for x and theta,
         // unbounded velocities, as gymnasium declares them.
-        let high = [
-            (X_THRESHOLD * 2.0) as f32,
-            f32::MAX,
-            (THETA_THRESHOLD_RADIANS * 2.0) as f32,
-            f32::MAX,
-        ];
+        let high = [(X_THRESHOLD * 2.0) as f32, f32::MAX, (THETA_THRESHOLD_RADIANS * 2.0) as f32, f32::MAX];
         Self {
             state: [0.0; 4],
             rng: NpRandom::new(0),
@@ -95,9 +90,7 @@ impl Env for CartPole {
     }
 
     fn step(&mut self, action: &[f32], obs: &mut [f32]) -> Result<StepOutcome, EnvError> {
-        self.action_space
-            .check_action(action)
-            .map_err(|message| EnvError::InvalidAction { env: self.id().into(), message })?;
+        self.action_space.check_action(action).map_err(|message| EnvError::InvalidAction { env: self.id().into(), message })?;
         if self.terminated {
             return Err(EnvError::NeedsReset { env: self.id().into() });
         }
@@ -107,8 +100,8 @@ impl Env for CartPole {
         // Products grouped as gymnasium groups them (θ̇² and cos² first): the
         // same rounding, so long episodes stay identical.
         let temp = (force + POLE_MASS_LENGTH * (theta_dot * theta_dot) * sin_theta) / TOTAL_MASS;
-        let theta_acc = (GRAVITY * sin_theta - cos_theta * temp)
-            / (HALF_POLE_LENGTH * (4.0 / 3.0 - MASS_POLE * (cos_theta * cos_theta) / TOTAL_MASS));
+        let theta_acc =
+            (GRAVITY * sin_theta - cos_theta * temp) / (HALF_POLE_LENGTH * (4.0 / 3.0 - MASS_POLE * (cos_theta * cos_theta) / TOTAL_MASS));
         let x_acc = temp - POLE_MASS_LENGTH * theta_acc * cos_theta / TOTAL_MASS;
         // Explicit Euler, in gymnasium's order: positions use the old velocities.
         self.state = [x + TAU * x_dot, x_dot + TAU * x_acc, theta + TAU * theta_dot, theta_dot + TAU * theta_acc];

@@ -182,8 +182,7 @@ impl LunarLander {
         let bound = |v: f64| v as f32;
         let high = [2.5, 2.5, 10.0, 10.0, 2.0 * PI, 10.0, 1.0, 1.0].map(bound).to_vec();
         let low = [-2.5, -2.5, -10.0, -10.0, -2.0 * PI, -10.0, 0.0, 0.0].map(bound).to_vec();
-        let action_space =
-            if options.continuous { Space::uniform_box(2, -1.0, 1.0) } else { Space::Discrete { n: 4 } };
+        let action_space = if options.continuous { Space::uniform_box(2, -1.0, 1.0) } else { Space::Discrete { n: 4 } };
         Self {
             options,
             rng: NpRandom::new(0),
@@ -221,8 +220,7 @@ impl LunarLander {
             height[i] = self.helipad_y;
         }
         let at = |i: isize| height[i.rem_euclid(height.len() as isize) as usize];
-        let smooth_y: Vec<f64> =
-            (0..TERRAIN_CHUNKS as isize).map(|i| 0.33 * (at(i - 1) + at(i) + at(i + 1))).collect();
+        let smooth_y: Vec<f64> = (0..TERRAIN_CHUNKS as isize).map(|i| 0.33 * (at(i - 1) + at(i) + at(i + 1))).collect();
 
         let moon = world.create_body_with(&b2::BodyDef::new(), Part::Moon);
         {
@@ -320,8 +318,7 @@ impl LunarLander {
             let main = action[0].clamp(-1.0, 1.0) as f64;
             let lateral = action[1].clamp(-1.0, 1.0) as f64;
             let m_power = if main > 0.0 { (main.clamp(0.0, 1.0) + 1.0) * 0.5 } else { 0.0 };
-            let (s_power, direction) =
-                if lateral.abs() > 0.5 { (lateral.abs().clamp(0.5, 1.0), lateral.signum()) } else { (0.0, 0.0) };
+            let (s_power, direction) = if lateral.abs() > 0.5 { (lateral.abs().clamp(0.5, 1.0), lateral.signum()) } else { (0.0, 0.0) };
             (m_power, s_power, direction)
         } else {
             match action[0] as u8 {
@@ -432,9 +429,7 @@ impl Env for LunarLander {
     }
 
     fn step(&mut self, action: &[f32], obs: &mut [f32]) -> Result<StepOutcome, EnvError> {
-        self.action_space
-            .check_action(action)
-            .map_err(|message| EnvError::InvalidAction { env: self.id().into(), message })?;
+        self.action_space.check_action(action).map_err(|message| EnvError::InvalidAction { env: self.id().into(), message })?;
         if self.terminated {
             return Err(EnvError::NeedsReset { env: self.id().into() });
         }

@@ -74,7 +74,11 @@ pub fn make(id: &str, options: &Map<String, Value>) -> Result<Box<dyn Env>, EnvE
 
 /// [`make`], for ids that include `learned:<model>` ids, stepped by `model`
 /// (a fitted dynamics model: what the job file's model path held).
-pub fn make_with_model(id: &str, options: &Map<String, Value>, model: Option<&std::sync::Arc<crate::dynamics::DynamicsModel>>) -> Result<Box<dyn Env>, EnvError> {
+pub fn make_with_model(
+    id: &str,
+    options: &Map<String, Value>,
+    model: Option<&std::sync::Arc<crate::dynamics::DynamicsModel>>,
+) -> Result<Box<dyn Env>, EnvError> {
     if id.starts_with(learned::PREFIX) {
         return make_learned(id, options, model);
     }
@@ -154,10 +158,15 @@ pub fn make_with_model(id: &str, options: &Map<String, Value>, model: Option<&st
 
 const LEARNED_OPTIONS: &[&str] = &["disagreement_penalty", "member", "residual_noise"];
 
-fn make_learned(id: &str, options: &Map<String, Value>, model: Option<&std::sync::Arc<crate::dynamics::DynamicsModel>>) -> Result<Box<dyn Env>, EnvError> {
+fn make_learned(
+    id: &str,
+    options: &Map<String, Value>,
+    model: Option<&std::sync::Arc<crate::dynamics::DynamicsModel>>,
+) -> Result<Box<dyn Env>, EnvError> {
     let mut opts = Options { env: id, map: options };
     let Some(model) = model else {
-        return Err(opts.bad("id", "a learned environment needs its fitted model: `learned:<path to a dynamics job's dynamics.safetensors>`".into()));
+        return Err(opts
+            .bad("id", "a learned environment needs its fitted model: `learned:<path to a dynamics job's dynamics.safetensors>`".into()));
     };
     for key in options.keys() {
         if key != "max_episode_steps" && !LEARNED_OPTIONS.contains(&key.as_str()) {
@@ -176,7 +185,8 @@ fn make_learned(id: &str, options: &Map<String, Value>, model: Option<&std::sync
         Some(other) => return Err(opts.bad("member", format!("expected \"random\" or \"mean\", got {other}"))),
     };
     let residual_noise = opts.bool("residual_noise", d.residual_noise)?;
-    let env = learned::LearnedEnv::new(id, model.clone(), learned::LearnedOptions { disagreement_penalty: penalty, member, residual_noise });
+    let env =
+        learned::LearnedEnv::new(id, model.clone(), learned::LearnedOptions { disagreement_penalty: penalty, member, residual_noise });
     let steps = opts.max_steps(env.longest_horizon())?;
     Ok(Box::new(TimeLimit::new(env, steps)))
 }

@@ -119,7 +119,8 @@ impl QuadParams {
 
     /// One rotor's reaction torque at full signal: C_P ρ n² D⁵ / 2π (0.0556 N m).
     pub fn max_torque(&self) -> f64 {
-        self.power_coefficient * self.air_density * self.revolutions_per_second().powi(2) * self.propeller_diameter.powi(5) / (2.0 * std::f64::consts::PI)
+        self.power_coefficient * self.air_density * self.revolutions_per_second().powi(2) * self.propeller_diameter.powi(5)
+            / (2.0 * std::f64::consts::PI)
     }
 
     /// The motor signal at which four rotors carry the weight (0.587).
@@ -250,7 +251,8 @@ impl Quadrotor {
         }
         let (rotor_force, rotor_torque) = self.rotor_wrench();
         let (drag_force, drag_torque) = self.drag_wrench(wind);
-        let acceleration = self.attitude.transform_vector(&(rotor_force + drag_force)) / self.params.mass - Vector3::new(0.0, 0.0, self.params.gravity);
+        let acceleration =
+            self.attitude.transform_vector(&(rotor_force + drag_force)) / self.params.mass - Vector3::new(0.0, 0.0, self.params.gravity);
         let torque = rotor_torque + drag_torque;
         let w = self.body_rates;
         let angular_momentum = self.inertia.component_mul(&w);
@@ -435,20 +437,33 @@ impl Default for UavLandingOptions {
 impl UavLandingOptions {
     /// The first option out of range: (name, message).
     pub fn validate(&self) -> Result<(), (&'static str, String)> {
-        let positive = [("pad_radius", self.pad_radius), ("max_touchdown_speed", self.max_touchdown_speed), ("max_touchdown_tilt", self.max_touchdown_tilt), ("min_start_height", self.min_start_height)];
+        let positive = [
+            ("pad_radius", self.pad_radius),
+            ("max_touchdown_speed", self.max_touchdown_speed),
+            ("max_touchdown_tilt", self.max_touchdown_tilt),
+            ("min_start_height", self.min_start_height),
+        ];
         for (name, value) in positive {
             if value <= 0.0 {
                 return Err((name, format!("must be positive, got {value}")));
             }
         }
-        let non_negative = [("start_region", self.start_region), ("wind", self.wind), ("sensor_noise", self.sensor_noise), ("clock_speed", self.clock_speed)];
+        let non_negative = [
+            ("start_region", self.start_region),
+            ("wind", self.wind),
+            ("sensor_noise", self.sensor_noise),
+            ("clock_speed", self.clock_speed),
+        ];
         for (name, value) in non_negative {
             if value < 0.0 {
                 return Err((name, format!("must be >= 0, got {value}")));
             }
         }
         if self.max_start_height < self.min_start_height {
-            return Err(("max_start_height", format!("must be >= min_start_height ({}), got {}", self.min_start_height, self.max_start_height)));
+            return Err((
+                "max_start_height",
+                format!("must be >= min_start_height ({}), got {}", self.min_start_height, self.max_start_height),
+            ));
         }
         if self.max_start_height > 50.0 {
             return Err(("max_start_height", format!("at most 50 m, got {}", self.max_start_height)));
@@ -493,8 +508,40 @@ impl UavLanding {
         // Unbounded quantities as gymnasium declares them (CartPole's velocities):
         // float32 max, which JSON (demo files' metadata) can hold and infinity cannot.
         let big = f32::MAX;
-        let low = vec![-bound, -bound, 0.0, -big, -big, -big, -std::f32::consts::PI, -std::f32::consts::PI, -std::f32::consts::PI, -big, -big, -big, -2.0 * bound, -2.0 * bound, 0.0];
-        let high = vec![bound, bound, top, big, big, big, std::f32::consts::PI, std::f32::consts::PI, std::f32::consts::PI, big, big, big, 2.0 * bound, 2.0 * bound, big];
+        let low = vec![
+            -bound,
+            -bound,
+            0.0,
+            -big,
+            -big,
+            -big,
+            -std::f32::consts::PI,
+            -std::f32::consts::PI,
+            -std::f32::consts::PI,
+            -big,
+            -big,
+            -big,
+            -2.0 * bound,
+            -2.0 * bound,
+            0.0,
+        ];
+        let high = vec![
+            bound,
+            bound,
+            top,
+            big,
+            big,
+            big,
+            std::f32::consts::PI,
+            std::f32::consts::PI,
+            std::f32::consts::PI,
+            big,
+            big,
+            big,
+            2.0 * bound,
+            2.0 * bound,
+            big,
+        ];
         Self {
             quad: Quadrotor::new(QuadParams::generic()),
             controller: FlightController::new(ControllerParams::default()),
@@ -585,15 +632,17 @@ impl Env for UavLanding {
         quad.rotor_signals = [hover; 4];
         self.quad = quad;
         self.controller.reset(hover);
-        self.wind = if self.options.wind > 0.0 { Vector3::new(self.rng.box_muller_normal(), self.rng.box_muller_normal(), 0.0) * self.options.wind } else { Vector3::zeros() };
+        self.wind = if self.options.wind > 0.0 {
+            Vector3::new(self.rng.box_muller_normal(), self.rng.box_muller_normal(), 0.0) * self.options.wind
+        } else {
+            Vector3::zeros()
+        };
         self.outcome = Outcome::Flying;
         self.write_obs(obs);
     }
 
     fn step(&mut self, action: &[f32], obs: &mut [f32]) -> Result<StepOutcome, EnvError> {
-        self.action_space
-            .check_action(action)
-            .map_err(|message| EnvError::InvalidAction { env: ID.into(), message })?;
+        self.action_space.check_action(action).map_err(|message| EnvError::InvalidAction { env: ID.into(), message })?;
         if self.outcome != Outcome::Flying {
             return Err(EnvError::NeedsReset { env: ID.into() });
         }

@@ -8,10 +8,10 @@
 use crate::checkpoint::State;
 use crate::optim::Adam;
 use serde::{Deserialize, Serialize};
-use tch::{nn, Kind};
+use tch::{Kind, nn};
 
 use super::check::{FieldError, Table};
-use super::{approx_kl, batch_advantages, check_finite, whiten, Batch, PolicyOptimizer, PolicyStats, step_both};
+use super::{Batch, PolicyOptimizer, PolicyStats, approx_kl, batch_advantages, check_finite, step_both, whiten};
 use irl_core::nets::{PolicyNet, ValueNet};
 
 /// A2C hyperparameters (`[a2c]` in a job file).
@@ -65,11 +65,7 @@ pub struct A2c {
 
 impl A2c {
     pub fn new(config: A2cConfig, policy_vs: &nn::VarStore, value_vs: &nn::VarStore) -> Result<Self, tch::TchError> {
-        Ok(Self {
-            policy_opt: Adam::new(policy_vs, config.learning_rate),
-            value_opt: Adam::new(value_vs, config.learning_rate),
-            config,
-        })
+        Ok(Self { policy_opt: Adam::new(policy_vs, config.learning_rate), value_opt: Adam::new(value_vs, config.learning_rate), config })
     }
 }
 

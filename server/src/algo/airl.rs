@@ -18,13 +18,13 @@ use crate::optim::{Adam, AdamConfig};
 use rand::SeedableRng;
 use rand_pcg::Pcg64;
 use serde::{Deserialize, Serialize};
-use tch::{nn, Kind, Tensor};
+use tch::{Kind, Tensor, nn};
 
 use super::check::{FieldError, Table};
 use super::gail::discriminator_loss;
-use super::{check_finite, check_rewards_finite, discriminator_accuracy, sample_rows, to_vec, Batch, RewardLearner, RewardStats};
-use irl_core::nets::{self, Activation, PolicyNet, RunningNorm};
+use super::{Batch, RewardLearner, RewardStats, check_finite, check_rewards_finite, discriminator_accuracy, sample_rows, to_vec};
 use irl_core::Space;
+use irl_core::nets::{self, Activation, PolicyNet, RunningNorm};
 
 /// AIRL hyperparameters (`[airl]` in a job file).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -100,8 +100,18 @@ impl Airl {
         let obs_norm = RunningNorm::new(&(&root / "obs_norm"), obs_dim);
         let reward_net = nets::mlp(&(&root / "g"), reward_input, &config.reward_hidden, 1, config.activation, 1.0);
         let potential_net = nets::mlp(&(&root / "h"), obs_dim, &config.potential_hidden, 1, config.activation, 1.0);
-        let optimizer = Adam::with_config(&vs, config.learning_rate, AdamConfig { weight_decay: config.weight_decay, ..Default::default() });
-        Ok(Self { config, action_space: action_space.clone(), vs, obs_norm, reward_net, potential_net, optimizer, rng: Pcg64::seed_from_u64(seed) })
+        let optimizer =
+            Adam::with_config(&vs, config.learning_rate, AdamConfig { weight_decay: config.weight_decay, ..Default::default() });
+        Ok(Self {
+            config,
+            action_space: action_space.clone(),
+            vs,
+            obs_norm,
+            reward_net,
+            potential_net,
+            optimizer,
+            rng: Pcg64::seed_from_u64(seed),
+        })
     }
 
     /// The learned reward g(s) (or g(s, a)), `[n]`.
@@ -131,7 +141,6 @@ impl Airl {
             self.config.gamma,
         )
     }
-
 }
 
 impl RewardLearner for Airl {

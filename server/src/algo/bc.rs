@@ -5,14 +5,14 @@
 //! which rescues adversarial methods on hard tasks.
 
 use crate::optim::{Adam, AdamConfig};
-use rand::seq::SliceRandom;
 use rand::SeedableRng;
+use rand::seq::SliceRandom;
 use rand_pcg::Pcg64;
 use serde::{Deserialize, Serialize};
-use tch::{nn, Kind, Tensor};
+use tch::{Kind, Tensor, nn};
 
 use super::check::{FieldError, Table};
-use super::{check_finite, Batch};
+use super::{Batch, check_finite};
 use irl_core::nets::PolicyNet;
 
 /// Behavioural-cloning hyperparameters (`[bc]` in a job file).
@@ -60,7 +60,8 @@ pub struct BcStats {
 
 /// Fits `policy` (whose parameters live in `policy_vs`) to the demos.
 pub fn clone_demos(config: &BcConfig, policy: &PolicyNet, policy_vs: &nn::VarStore, demos: &Batch, seed: u64) -> Result<BcStats, String> {
-    let mut optimizer = Adam::with_config(policy_vs, config.learning_rate, AdamConfig { weight_decay: config.weight_decay, ..Default::default() });
+    let mut optimizer =
+        Adam::with_config(policy_vs, config.learning_rate, AdamConfig { weight_decay: config.weight_decay, ..Default::default() });
     let mut rng = Pcg64::seed_from_u64(seed);
     let mut order: Vec<i64> = (0..demos.len() as i64).collect();
     let mut stats = BcStats::default();

@@ -21,12 +21,12 @@ use rand::seq::SliceRandom;
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64;
 use serde::{Deserialize, Serialize};
-use tch::{nn, Device, Kind, Tensor};
+use tch::{Device, Kind, Tensor, nn};
 
+use irl_core::Segment;
 use irl_core::demos::Demos;
 use irl_core::dynamics::{Dense, DynamicsModel, Scratch};
 use irl_core::nets::Activation;
-use irl_core::Segment;
 
 /// `[dynamics]`: the ensemble and its training.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -168,7 +168,8 @@ fn history_before(ep: &Segment, t: usize, sd: usize, history: usize, out: &mut V
     out.clear();
     for back in 1..=history {
         if t >= back {
-            let (a, b) = (&ep.observations[(t - back) * sd..(t - back + 1) * sd], &ep.observations[(t - back + 1) * sd..(t - back + 2) * sd]);
+            let (a, b) =
+                (&ep.observations[(t - back) * sd..(t - back + 1) * sd], &ep.observations[(t - back + 1) * sd..(t - back + 2) * sd]);
             out.extend(b.iter().zip(a).map(|(b, a)| b - a));
         } else {
             out.extend(std::iter::repeat_n(0.0, sd));
@@ -418,7 +419,15 @@ struct HeldOutErrors {
 }
 
 /// The ensemble mean's next state.
-fn mean_prediction(model: &DynamicsModel, state: &[f32], history: &[f32], action: &[f32], scratch: &mut Scratch, members: &mut Vec<f32>, out: &mut [f32]) {
+fn mean_prediction(
+    model: &DynamicsModel,
+    state: &[f32],
+    history: &[f32],
+    action: &[f32],
+    scratch: &mut Scratch,
+    members: &mut Vec<f32>,
+    out: &mut [f32],
+) {
     model.predict(state, history, action, scratch, members);
     for (k, o) in out.iter_mut().enumerate() {
         *o = model.member_stats(members, k).0 as f32;
@@ -448,7 +457,11 @@ fn open_loop(model: &DynamicsModel, ep: &Segment, ad: usize, steps: usize) -> Ve
 fn step_means(episodes: &[&Segment], sd: usize, horizon: usize) -> Vec<Vec<f64>> {
     (0..=horizon)
         .map(|t| {
-            let rows: Vec<&[f32]> = episodes.iter().filter(|ep| ep.len() >= t).map(|ep| if t < ep.len() { &ep.observations[t * sd..(t + 1) * sd] } else { &ep.final_observation[..] }).collect();
+            let rows: Vec<&[f32]> = episodes
+                .iter()
+                .filter(|ep| ep.len() >= t)
+                .map(|ep| if t < ep.len() { &ep.observations[t * sd..(t + 1) * sd] } else { &ep.final_observation[..] })
+                .collect();
             (0..sd).map(|k| rows.iter().map(|r| r[k] as f64).sum::<f64>() / rows.len().max(1) as f64).collect()
         })
         .collect()
@@ -469,7 +482,15 @@ fn held_out_errors(model: &DynamicsModel, episodes: &[&Segment], training: &[&Se
         let truth: Vec<f32> = ep.observations.iter().chain(&ep.final_observation).copied().collect();
         for t in 0..ep.len() {
             history_before(ep, t, sd, model.history, &mut context);
-            mean_prediction(model, &truth[t * sd..(t + 1) * sd], &context, &ep.actions[t * ad..(t + 1) * ad], &mut scratch, &mut members, &mut next);
+            mean_prediction(
+                model,
+                &truth[t * sd..(t + 1) * sd],
+                &context,
+                &ep.actions[t * ad..(t + 1) * ad],
+                &mut scratch,
+                &mut members,
+                &mut next,
+            );
             for k in 0..sd {
                 let actual = truth[(t + 1) * sd + k] as f64;
                 one[k] += (next[k] as f64 - actual).powi(2);
@@ -555,7 +576,12 @@ mod tests {
             ep.final_observation = vec![x];
             episodes.push(ep);
         }
-        let demos = Demos { env_id: "logs:test".into(), observation_space: Space::Box { low: vec![-10.0], high: vec![10.0] }, action_space: Space::uniform_box(1, -1.0, 1.0), episodes };
+        let demos = Demos {
+            env_id: "logs:test".into(),
+            observation_space: Space::Box { low: vec![-10.0], high: vec![10.0] },
+            action_space: Space::uniform_box(1, -1.0, 1.0),
+            episodes,
+        };
         let cfg = DynamicsConfig { ensemble: 3, hidden: vec![32], epochs: 150, ..Default::default() };
         let fit = fit(&cfg, &demos, vec!["x".into()], 1, |_, _, _| {}, || false).unwrap().unwrap();
         let s = &fit.summary;

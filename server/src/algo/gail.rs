@@ -14,13 +14,13 @@ use crate::optim::{Adam, AdamConfig};
 use rand::SeedableRng;
 use rand_pcg::Pcg64;
 use serde::{Deserialize, Serialize};
-use tch::{nn, Reduction, Tensor};
+use tch::{Reduction, Tensor, nn};
 
 use super::check::{FieldError, Table};
-use super::{check_finite, check_rewards_finite, discriminator_accuracy, sample_rows, to_vec, Batch, RewardLearner, RewardStats};
+use super::{Batch, RewardLearner, RewardStats, check_finite, check_rewards_finite, discriminator_accuracy, sample_rows, to_vec};
+use irl_core::Space;
 use irl_core::nets::{self, PolicyNet};
 use irl_core::nets::{Activation, Discriminator};
-use irl_core::Space;
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -99,10 +99,10 @@ pub struct Gail {
 impl Gail {
     pub fn new(config: GailConfig, vs: nn::VarStore, obs_dim: usize, action_space: &Space, seed: u64) -> Result<Self, tch::TchError> {
         let discriminator = Discriminator::new(&vs.root(), obs_dim, action_space, &config.hidden, config.activation);
-        let optimizer = Adam::with_config(&vs, config.learning_rate, AdamConfig { weight_decay: config.weight_decay, ..Default::default() });
+        let optimizer =
+            Adam::with_config(&vs, config.learning_rate, AdamConfig { weight_decay: config.weight_decay, ..Default::default() });
         Ok(Self { config, vs, discriminator, optimizer, rng: Pcg64::seed_from_u64(seed) })
     }
-
 }
 
 impl RewardLearner for Gail {
@@ -127,7 +127,8 @@ impl RewardLearner for Gail {
             self.optimizer.step();
             stats.accuracy = discriminator_accuracy(&expert_logits, &policy_logits);
         }
-        let rewards = tch::no_grad(|| to_vec(&reward_from_logits(&self.discriminator.logits(&batch.obs, &batch.actions), self.config.reward)));
+        let rewards =
+            tch::no_grad(|| to_vec(&reward_from_logits(&self.discriminator.logits(&batch.obs, &batch.actions), self.config.reward)));
         check_rewards_finite("gail reward", &rewards)?;
         Ok((rewards, stats))
     }

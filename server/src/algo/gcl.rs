@@ -46,14 +46,14 @@ use crate::optim::{Adam, AdamConfig};
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64;
 use serde::{Deserialize, Serialize};
-use tch::{nn, Kind, Tensor};
+use tch::{Kind, Tensor, nn};
 
+use super::bc::{BcConfig, clone_demos};
 use super::check::{FieldError, Table};
-use super::bc::{clone_demos, BcConfig};
 use super::gail::discriminator_loss;
-use super::{check_finite, check_rewards_finite, sample_rows, to_vec, Batch, RewardLearner, RewardStats, SegmentSpan};
-use irl_core::nets::{self, Activation, PolicyArch, PolicyNet, RunningNorm};
+use super::{Batch, RewardLearner, RewardStats, SegmentSpan, check_finite, check_rewards_finite, sample_rows, to_vec};
 use irl_core::Space;
+use irl_core::nets::{self, Activation, PolicyArch, PolicyNet, RunningNorm};
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -139,9 +139,18 @@ impl GclConfig {
     pub fn validate(&self) -> Result<(), FieldError> {
         let t = Table("gcl");
         t.positive(&[("learning_rate", self.learning_rate)])?;
-        t.at_least_one(&[("batch_size", self.batch_size), ("updates_per_iteration", self.updates_per_iteration), ("demo_density_steps", self.demo_density_steps)])?;
+        t.at_least_one(&[
+            ("batch_size", self.batch_size),
+            ("updates_per_iteration", self.updates_per_iteration),
+            ("demo_density_steps", self.demo_density_steps),
+        ])?;
         t.widths(&[("hidden", &self.hidden)])?;
-        t.non_negative(&[("weight_decay", self.weight_decay), ("monotonic_coef", self.monotonic_coef), ("lcr_coef", self.lcr_coef), ("entropy_weight", self.entropy_weight)])?;
+        t.non_negative(&[
+            ("weight_decay", self.weight_decay),
+            ("monotonic_coef", self.monotonic_coef),
+            ("lcr_coef", self.lcr_coef),
+            ("entropy_weight", self.entropy_weight),
+        ])?;
         if !(0.0..1.0).contains(&self.gamma) {
             // The absorbing state's cost is discounted to c γ / (1 - γ).
             return Err(("gcl.gamma".into(), format!("must be in [0, 1), got {}", self.gamma)));
@@ -209,7 +218,8 @@ impl Gcl {
         let obs_norm = RunningNorm::new(&(&root / "obs_norm"), obs_dim);
         // Inputs: normalized s, encoded a, and the absorbing-state flag.
         let cost_net = nets::mlp(&(&root / "cost"), obs_dim + action_space.encoded_dim() + 1, &config.hidden, 1, config.activation, 1.0);
-        let optimizer = Adam::with_config(&vs, config.learning_rate, AdamConfig { weight_decay: config.weight_decay, ..Default::default() });
+        let optimizer =
+            Adam::with_config(&vs, config.learning_rate, AdamConfig { weight_decay: config.weight_decay, ..Default::default() });
         let demo_density_vs = nn::VarStore::new(vs.device());
         let density_arch = PolicyArch {
             obs_dim,
@@ -279,7 +289,9 @@ impl Gcl {
     fn fit_loss(&self, demo_costs: &Tensor, demo_log_q: &Tensor, policy_costs: &Tensor, policy_log_q: &Tensor) -> Tensor {
         match self.config.loss {
             // The sample set is the mixture: the policy's samples and the demos.
-            CostLoss::ImportanceSampling => gcl_loss(demo_costs, &Tensor::cat(&[policy_costs, demo_costs], 0), &Tensor::cat(&[policy_log_q, demo_log_q], 0)),
+            CostLoss::ImportanceSampling => {
+                gcl_loss(demo_costs, &Tensor::cat(&[policy_costs, demo_costs], 0), &Tensor::cat(&[policy_log_q, demo_log_q], 0))
+            }
             CostLoss::Discriminator => gan_gcl_loss(demo_costs, demo_log_q, policy_costs, policy_log_q),
         }
     }
@@ -297,9 +309,15 @@ impl Gcl {
         let policy_costs = Tensor::cat(&[self.cost(&p_obs, &p_act), self.absorbing_cost(p_abs, device)], 0);
         // Entering the absorbing state is the dynamics' doing, not an action: log q = 0.
         let e_log_pi = tch::no_grad(|| policy.dist(&e_obs).log_prob(&e_act));
-        let demo_log_q = Tensor::cat(&[mixture_log_density(&e_log_pi, &self.demo_log_prob(&e_obs, &e_act)), Tensor::zeros([e_abs], (Kind::Float, device))], 0);
+        let demo_log_q = Tensor::cat(
+            &[mixture_log_density(&e_log_pi, &self.demo_log_prob(&e_obs, &e_act)), Tensor::zeros([e_abs], (Kind::Float, device))],
+            0,
+        );
         let policy_log_q = Tensor::cat(
-            &[mixture_log_density(&samples.old_log_probs.index_select(0, &p), &self.demo_log_prob(&p_obs, &p_act)), Tensor::zeros([p_abs], (Kind::Float, device))],
+            &[
+                mixture_log_density(&samples.old_log_probs.index_select(0, &p), &self.demo_log_prob(&p_obs, &p_act)),
+                Tensor::zeros([p_abs], (Kind::Float, device)),
+            ],
             0,
         );
         self.fit_loss(&demo_costs, &demo_log_q, &policy_costs, &policy_log_q)

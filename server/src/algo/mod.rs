@@ -38,7 +38,7 @@ use crate::optim::Adam;
 use irl_core::nets::{PolicyNet, ValueNet};
 use irl_core::{Segment, Space};
 use serde::{Deserialize, Serialize};
-use tch::{nn, Device, Kind, Tensor};
+use tch::{Device, Kind, Tensor, nn};
 
 /// What one reward-model update did, for progress reports.
 #[derive(Clone, Copy, Debug, Default)]
@@ -205,7 +205,8 @@ pub fn sample_rows(rng: &mut rand_pcg::Pcg64, n: usize, k: usize, device: Device
 /// Fraction of expert logits above 0 and policy logits at or below 0.
 pub fn discriminator_accuracy(expert_logits: &Tensor, policy_logits: &Tensor) -> f64 {
     tch::no_grad(|| {
-        let right = expert_logits.gt(0.0).to_kind(Kind::Float).sum(Kind::Float) + policy_logits.le(0.0).to_kind(Kind::Float).sum(Kind::Float);
+        let right =
+            expert_logits.gt(0.0).to_kind(Kind::Float).sum(Kind::Float) + policy_logits.le(0.0).to_kind(Kind::Float).sum(Kind::Float);
         right.double_value(&[]) / (expert_logits.numel() + policy_logits.numel()).max(1) as f64
     })
 }

@@ -9,14 +9,14 @@
 
 use crate::checkpoint::State;
 use crate::optim::{Adam, AdamConfig};
-use rand::seq::SliceRandom;
 use rand::SeedableRng;
+use rand::seq::SliceRandom;
 use rand_pcg::Pcg64;
 use serde::{Deserialize, Serialize};
-use tch::{nn, Kind, Tensor};
+use tch::{Kind, Tensor, nn};
 
 use super::check::{FieldError, Table};
-use super::{batch_advantages, check_finite, whiten, Batch, PolicyOptimizer, PolicyStats, step_both};
+use super::{Batch, PolicyOptimizer, PolicyStats, batch_advantages, check_finite, step_both, whiten};
 use irl_core::nets::{PolicyNet, ValueNet};
 
 /// PPO hyperparameters (`[ppo]` in a job file).

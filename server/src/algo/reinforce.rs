@@ -11,10 +11,10 @@ use crate::optim::Adam;
 use rand::SeedableRng;
 use rand_pcg::Pcg64;
 use serde::{Deserialize, Serialize};
-use tch::{nn, Kind};
+use tch::{Kind, nn};
 
 use super::check::{FieldError, Table};
-use super::{approx_kl, batch_advantages, check_finite, fit_value, whiten, Batch, PolicyOptimizer, PolicyStats};
+use super::{Batch, PolicyOptimizer, PolicyStats, approx_kl, batch_advantages, check_finite, fit_value, whiten};
 use irl_core::nets::{PolicyNet, ValueNet};
 
 /// REINFORCE hyperparameters (`[reinforce]` in a job file).
@@ -56,7 +56,11 @@ impl Default for ReinforceConfig {
 impl ReinforceConfig {
     pub fn validate(&self) -> Result<(), FieldError> {
         let t = Table("reinforce");
-        t.positive(&[("learning_rate", self.learning_rate), ("value_learning_rate", self.value_learning_rate), ("max_grad_norm", self.max_grad_norm)])?;
+        t.positive(&[
+            ("learning_rate", self.learning_rate),
+            ("value_learning_rate", self.value_learning_rate),
+            ("max_grad_norm", self.max_grad_norm),
+        ])?;
         t.unit_interval(&[("gamma", self.gamma)])?;
         t.non_negative(&[("entropy_coef", self.entropy_coef)])?;
         t.at_least_one(&[("value_minibatch_size", self.value_minibatch_size)])

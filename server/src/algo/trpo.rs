@@ -15,10 +15,10 @@ use crate::optim::Adam;
 use rand::SeedableRng;
 use rand_pcg::Pcg64;
 use serde::{Deserialize, Serialize};
-use tch::{nn, Kind, Tensor};
+use tch::{Kind, Tensor, nn};
 
 use super::check::{FieldError, Table};
-use super::{batch_advantages, check_finite, fit_value, whiten, Batch, PolicyOptimizer, PolicyStats};
+use super::{Batch, PolicyOptimizer, PolicyStats, batch_advantages, check_finite, fit_value, whiten};
 use irl_core::nets::{Dist, PolicyNet, ValueNet};
 
 /// TRPO hyperparameters (`[trpo]` in a job file).
@@ -68,7 +68,11 @@ impl TrpoConfig {
         t.positive(&[("max_kl", self.max_kl), ("value_learning_rate", self.value_learning_rate)])?;
         t.non_negative(&[("cg_damping", self.cg_damping)])?;
         t.unit_interval(&[("gamma", self.gamma), ("gae_lambda", self.gae_lambda)])?;
-        t.at_least_one(&[("cg_iterations", self.cg_iterations), ("line_search_steps", self.line_search_steps), ("value_minibatch_size", self.value_minibatch_size)])
+        t.at_least_one(&[
+            ("cg_iterations", self.cg_iterations),
+            ("line_search_steps", self.line_search_steps),
+            ("value_minibatch_size", self.value_minibatch_size),
+        ])
     }
 }
 
@@ -185,7 +189,8 @@ impl PolicyOptimizer for Trpo {
             }
         }
 
-        let value_loss = fit_value(value, &mut self.value_opt, &batch.obs, &returns, cfg.value_epochs, cfg.value_minibatch_size, &mut self.rng)?;
+        let value_loss =
+            fit_value(value, &mut self.value_opt, &batch.obs, &returns, cfg.value_epochs, cfg.value_minibatch_size, &mut self.rng)?;
         Ok(PolicyStats { policy_loss: -after, value_loss, entropy, approx_kl: accepted_kl, clip_fraction: 0.0 })
     }
 
