@@ -36,7 +36,7 @@ ENV["RUST_LOG"] = "warn"
 
 JOB = """
 name = "soak"
-algo = "ppo"
+algo = "rl"
 seed = 1
 [env]
 id = "CartPole-v1"

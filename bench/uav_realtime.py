@@ -47,7 +47,7 @@ def job_toml(num_envs, envs_per_task, iterations, light_update):
     ppo = "[ppo]\nepochs = 1\nminibatch_size = 4096\n" if light_update else ""
     return f"""
 name = "uav-realtime-bench"
-algo = "ppo"
+algo = "rl"
 seed = 1
 [env]
 id = "uav-landing"

@@ -3,21 +3,43 @@
 use std::path::Path;
 
 use anyhow::{Context, anyhow, bail};
+use irl_core::arch::PolicyArch;
 use irl_core::demos::Demos;
-use irl_core::nets::{PolicyArch, TorchPolicy};
-use irl_core::rollout::{self, Budget};
+use irl_core::rollout::{self, ActionSource, Budget};
 use irl_core::safetensors_io::TensorFile;
 use serde_json::{Map, Value};
 
+/// A trained policy that acts: sampling seeded by `configure`, or its most
+/// likely action.
+pub trait Actor: ActionSource {
+    fn configure(&mut self, seed: u64, deterministic: bool);
+}
+
+#[cfg(feature = "embedded")]
+impl Actor for irl_core::nets::TorchPolicy {
+    fn configure(&mut self, seed: u64, deterministic: bool) {
+        irl_core::nets::TorchPolicy::configure(self, seed, deterministic)
+    }
+}
+
 /// Loads a `policy.safetensors` written by a job (its architecture is in the
 /// file's metadata).
-pub fn load_policy(path: &Path) -> anyhow::Result<(PolicyArch, TorchPolicy)> {
+pub fn load_policy(path: &Path) -> anyhow::Result<(PolicyArch, Box<dyn Actor>)> {
     let bytes = std::fs::read(path).with_context(|| format!("cannot read policy {}", path.display()))?;
     let file = TensorFile::parse(&bytes).map_err(|e| anyhow!("{}: {e}", path.display()))?;
     let arch: PolicyArch = serde_json::from_str(file.metadata("arch").map_err(|e| anyhow!("{}: {e}", path.display()))?)
         .map_err(|e| anyhow!("{}: metadata 'arch': {e}", path.display()))?;
-    let policy = TorchPolicy::from_weights(&arch, &bytes, tch::Device::Cpu).map_err(|e| anyhow!("{}: {e}", path.display()))?;
-    Ok((arch, policy))
+    Ok((arch.clone(), torch_policy(&arch, &bytes).map_err(|e| anyhow!("{}: {e}", path.display()))?))
+}
+
+#[cfg(feature = "embedded")]
+fn torch_policy(arch: &PolicyArch, bytes: &[u8]) -> anyhow::Result<Box<dyn Actor>> {
+    Ok(Box::new(irl_core::nets::TorchPolicy::from_weights(arch, bytes, tch::Device::Cpu)?))
+}
+
+#[cfg(not(feature = "embedded"))]
+fn torch_policy(_arch: &PolicyArch, _bytes: &[u8]) -> anyhow::Result<Box<dyn Actor>> {
+    Err(crate::without_libtorch("running a policy"))
 }
 
 pub struct RecordOptions<'a> {
@@ -87,7 +109,7 @@ pub fn record(policy_path: &Path, opts: &RecordOptions) -> anyhow::Result<(Demos
         let seed = opts.seed.wrapping_add(round * batch as u64);
         policy.configure(seed, opts.deterministic);
         let mut fresh = Vec::new();
-        rollout::run(&mut envs, seed, Budget::EpisodesPerEnv(1), &mut policy, &mut |s| fresh.push(s))?;
+        rollout::run(&mut envs, seed, Budget::EpisodesPerEnv(1), policy.as_mut(), &mut |s| fresh.push(s))?;
         fresh.sort_by_key(|s| s.env_index);
         for episode in fresh {
             attempts += 1;

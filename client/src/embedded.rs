@@ -4,8 +4,24 @@
 
 use std::path::PathBuf;
 
+#[cfg(feature = "embedded")]
 use tokio_util::sync::CancellationToken;
 
+#[cfg(not(feature = "embedded"))]
+pub struct Embedded {
+    pub url: String,
+}
+
+#[cfg(not(feature = "embedded"))]
+impl Embedded {
+    pub async fn start(_data_dir: PathBuf, _workers: usize, _slots: usize) -> anyhow::Result<Self> {
+        Err(crate::without_libtorch("an embedded server (irl run, irl study without --server)"))
+    }
+
+    pub async fn stop(self) {}
+}
+
+#[cfg(feature = "embedded")]
 pub struct Embedded {
     pub url: String,
     shutdown: CancellationToken,
@@ -13,6 +29,7 @@ pub struct Embedded {
     workers: Vec<tokio::task::JoinHandle<anyhow::Result<()>>>,
 }
 
+#[cfg(feature = "embedded")]
 impl Embedded {
     pub async fn start(data_dir: PathBuf, workers: usize, slots: usize) -> anyhow::Result<Self> {
         // Training and the policy copies share this process and its cores;

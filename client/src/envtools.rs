@@ -158,7 +158,7 @@ pub fn heuristic(env_id: &str, options: &Map<String, Value>, episodes: usize, se
         fly(env.as_mut(), episodes, seed, |obs, action, _| irl_core::envs::lunar_lander::heuristic(obs, continuous, action))?
     };
     let returns: Vec<f64> = flights.iter().map(|f| f.total).collect();
-    let (mean, std) = irl_server::trainer::mean_std(&returns);
+    let (mean, std) = irl_core::stats::mean_std(&returns);
     let mut report = if purifier {
         let means = irl_core::trajectory::mean_metrics(flights.iter().map(|f| f.metrics.as_slice()));
         json!({

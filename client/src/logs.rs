@@ -67,7 +67,7 @@ pub fn record(opts: &RecordLogs, out: &Path) -> anyhow::Result<(Value, LogSchema
 /// The mean and spread of the episodes' true returns and metrics.
 pub fn evaluation(opts: &RecordLogs, episodes: &[Segment]) -> Value {
     let returns: Vec<f64> = episodes.iter().map(Segment::env_return).collect();
-    let (mean, std) = irl_server::trainer::mean_std(&returns);
+    let (mean, std) = irl_core::stats::mean_std(&returns);
     json!({
         "env": opts.env_id, "episodes": episodes.len(), "seed": opts.seed, "epsilon": opts.epsilon,
         "mean_return": mean, "std_return": std,

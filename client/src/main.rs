@@ -50,7 +50,7 @@ struct ServerArg {
 }
 
 /// A JobService client that sends the token on every call.
-type Client = JobServiceClient<InterceptedService<Channel, irl_proto::auth::BearerToken>>;
+type Client = JobServiceClient<InterceptedService<Channel, irl_plumbing::auth::BearerToken>>;
 
 #[derive(Subcommand, Debug)]
 enum Command {
@@ -435,7 +435,7 @@ async fn dispatch(command: Command) -> anyhow::Result<()> {
         Command::Check { job } => {
             let run_file = RunFile::load(&job, None)?;
             print!("{}", run_file.spec.to_toml());
-            if let (Some(schema), Some(path)) = (&run_file.spec.logs, &run_file.logs_path) {
+            if let (Some(schema), Some(path)) = (run_file.spec.logs(), &run_file.logs_path) {
                 let logs = schema.read(path)?;
                 eprintln!(
                     "{}: ok; logs {}: {} episodes, {} transitions",
@@ -446,13 +446,14 @@ async fn dispatch(command: Command) -> anyhow::Result<()> {
                 );
                 return Ok(());
             }
-            let model = run_file.load_model()?;
-            let env = run_file.spec.check_model(model.as_ref()).map_err(|e| anyhow!("{}: {e}", job.display()))?;
-            if let Some(path) = run_file.demos_path.as_ref().filter(|p| p.is_file()) {
-                let demos = irl_core::demos::Demos::load(path)?;
-                run_file.spec.check_demos(&demos, env.as_ref()).map_err(|e| anyhow!("{}: {e}", job.display()))?;
+            if let Some(policy) = run_file.spec.policy() {
+                let model = run_file.load_model()?;
+                let env = policy.check_model(model.as_ref()).map_err(|e| anyhow!("{}: {e}", job.display()))?;
+                if let Some(path) = run_file.demos_path.as_ref().filter(|p| p.is_file()) {
+                    let demos = irl_core::demos::Demos::load(path)?;
+                    policy.check_demos(demos, env.as_ref()).map_err(|e| anyhow!("{}: {e}", job.display()))?;
+                }
             }
-            drop(env);
             if let Some(path) = &run_file.demos_path {
                 let made = match (&run_file.expert, &run_file.pilot) {
                     (Some(_), _) => " (made by [expert] when missing)",
@@ -473,7 +474,7 @@ async fn dispatch(command: Command) -> anyhow::Result<()> {
             Ok(())
         }
         Command::Health { server } => {
-            let tls = irl_proto::tls::ClientTls { ca: TLS_CA.get().cloned().flatten(), ..Default::default() };
+            let tls = irl_plumbing::tls::ClientTls { ca: TLS_CA.get().cloned().flatten(), ..Default::default() };
             let channel = tls
                 .endpoint(&server.server)
                 .map_err(|e| anyhow!("--server {}: {e}", server.server))?
@@ -674,7 +675,7 @@ async fn dispatch(command: Command) -> anyhow::Result<()> {
         }
         Command::Logs(LogsCommand::Info { job }) => {
             let run_file = RunFile::load(&job, None)?;
-            let (Some(schema), Some(path)) = (&run_file.spec.logs, &run_file.logs_path) else {
+            let (Some(schema), Some(path)) = (run_file.spec.logs(), &run_file.logs_path) else {
                 bail!("{}: no [logs] table", job.display());
             };
             println!("{}", logs::info(schema, path)?);
@@ -700,6 +701,15 @@ async fn dispatch(command: Command) -> anyhow::Result<()> {
 
 /// `--option KEY=VALUE` pairs as an options object; VALUE is JSON when it
 /// parses as JSON, a string otherwise.
+/// The error of a command this build cannot run: it was built without the
+/// `embedded` feature, which brings libtorch (and the embedded server).
+#[cfg(not(feature = "embedded"))]
+pub(crate) fn without_libtorch(what: &str) -> anyhow::Error {
+    anyhow!(
+        "this irl was built without libtorch (cargo feature `embedded`), and {what} needs it: use the irl of `cargo build --release` (default features)"
+    )
+}
+
 fn parse_options(pairs: &[String]) -> anyhow::Result<serde_json::Map<String, serde_json::Value>> {
     let mut map = serde_json::Map::new();
     for pair in pairs {
@@ -715,7 +725,7 @@ fn parse_options(pairs: &[String]) -> anyhow::Result<serde_json::Map<String, ser
 static TLS_CA: std::sync::OnceLock<Option<PathBuf>> = std::sync::OnceLock::new();
 
 async fn connect(url: &str, token: Option<&str>) -> anyhow::Result<Client> {
-    let tls = irl_proto::tls::ClientTls { ca: TLS_CA.get().cloned().flatten(), ..Default::default() };
+    let tls = irl_plumbing::tls::ClientTls { ca: TLS_CA.get().cloned().flatten(), ..Default::default() };
     let channel = tls
         .endpoint(url)
         .map_err(|e| anyhow!("--server {url}: {e}"))?
@@ -723,7 +733,7 @@ async fn connect(url: &str, token: Option<&str>) -> anyhow::Result<Client> {
         .connect()
         .await
         .with_context(|| format!("cannot reach irl-server at {url}"))?;
-    let token = irl_proto::auth::BearerToken::new(token).map_err(|e| anyhow!("--token: {e}"))?;
+    let token = irl_plumbing::auth::BearerToken::new(token).map_err(|e| anyhow!("--token: {e}"))?;
     Ok(JobServiceClient::with_interceptor(channel, token)
         .max_decoding_message_size(irl_proto::MAX_MESSAGE_BYTES)
         .max_encoding_message_size(irl_proto::MAX_MESSAGE_BYTES))
@@ -863,7 +873,7 @@ async fn run_pipeline(url: &str, token: Option<&str>, run_file: &RunFile, out: &
     let mut client = connect(url, token).await?;
     ensure_demos(&mut client, run_file, out, json).await?;
     let id = submit(&mut client, run_file).await?;
-    let info = watch(&mut client, &id, run_file.spec.algo.name(), json).await?;
+    let info = watch(&mut client, &id, run_file.spec.algo().name(), json).await?;
     finish_message(&info)?;
     export(&mut client, &id, out).await?;
     let summary = std::fs::read_to_string(out.join("summary.json")).unwrap_or_default();
@@ -904,7 +914,7 @@ async fn ensure_demos(client: &mut Client, run_file: &RunFile, out: &Path, json:
                 env_options: &demo_env.options,
                 episodes: cfg.episodes,
                 min_return: cfg.min_return,
-                seed: irl_server::trainer::mix_seed(&[run_file.spec.seed, 7]),
+                seed: irl_core::seed::SeedStream::DemoRecording.of(run_file.spec.seed),
                 deterministic: cfg.deterministic,
             };
             let (demos, attempts) = demos::record(&expert_dir.join("policy.safetensors"), &opts)?;

@@ -5,8 +5,7 @@ use std::path::Path;
 
 use anyhow::{Context, anyhow, bail};
 use irl_core::Space;
-use irl_server::algo::{Batch, build_reward_learner};
-use irl_server::spec::JobSpec;
+use irl_spec::{AlgoKind, JobSpec};
 use plotters::prelude::*;
 use plotters::style::colors::colormaps::ViridisRGB;
 
@@ -244,6 +243,22 @@ fn range_of(dim: Dim, obs_space: &Space, action_space: &Space) -> (f64, f64) {
     }
 }
 
+/// The learned reward in `weights` (reward.safetensors) of each (s, a) row.
+#[cfg(feature = "embedded")]
+fn learned_reward(weights: &[u8], obs: &[f32], actions: &[f32], obs_dim: usize) -> anyhow::Result<Vec<f64>> {
+    let (arch, model) = irl_core::nets::LearnedReward::from_bytes(weights, tch::Device::Cpu)?;
+    let act_dim = arch.action_space().flat_dim() as i64;
+    let obs = tch::Tensor::from_slice(obs).view([-1, obs_dim as i64]);
+    let actions = tch::Tensor::from_slice(actions).view([-1, act_dim]);
+    let values = Vec::<f32>::try_from(model.reward(&obs, &actions).contiguous().view([-1]))?;
+    Ok(values.into_iter().map(f64::from).collect())
+}
+
+#[cfg(not(feature = "embedded"))]
+fn learned_reward(_weights: &[u8], _obs: &[f32], _actions: &[f32], _obs_dim: usize) -> anyhow::Result<Vec<f64>> {
+    Err(crate::without_libtorch("evaluating a learned reward"))
+}
+
 /// Heatmaps of the learned reward (normalized to [0, 1]) over dims `x` and
 /// `y` with every other input fixed (`fix`: "s2=0", default 0), beside the
 /// true reward on the same grid where the environment defines one.
@@ -252,12 +267,16 @@ pub fn reward(dir: &Path, x: Option<&str>, y: Option<&str>, fix: &[String], out:
     let spec_text =
         std::fs::read_to_string(dir.join("spec.toml")).with_context(|| format!("cannot read {}", dir.join("spec.toml").display()))?;
     let spec = JobSpec::parse(&spec_text).map_err(|e| anyhow!("{}: {e}", dir.join("spec.toml").display()))?;
-    if spec.algo == irl_server::spec::AlgoKind::Maxent {
+    if spec.algo() == AlgoKind::Maxent {
         return gridworld_reward(dir, &spec, out);
     }
+    let learns_reward = spec.policy().and_then(|p| p.online()).is_some_and(|o| o.reward != irl_spec::Reward::Env);
+    let Some(policy) = spec.policy().filter(|_| learns_reward) else {
+        bail!("job algorithm '{}' learns no reward to plot", spec.algo().name());
+    };
     let (Some(x), Some(y)) = (x, y) else { bail!("--x and --y: which two input dimensions to draw (e.g. --x s0 --y s1)") };
     // The true reward is drawn beside where the (evaluation) environment has one.
-    let env_spec = spec.eval.env.as_ref().unwrap_or(&spec.env);
+    let env_spec = policy.eval_env();
     let model = match env_spec.is_learned() {
         true => Some(std::sync::Arc::new(irl_core::dynamics::DynamicsModel::load(&dir.join("env_model.safetensors"))?)),
         false => None,
@@ -265,12 +284,8 @@ pub fn reward(dir: &Path, x: Option<&str>, y: Option<&str>, fix: &[String], out:
     let env = env_spec.make("env", model.as_ref())?;
     let (obs_space, action_space) = (env.observation_space().clone(), env.action_space().clone());
     let (obs_dim, act_dim) = (obs_space.flat_dim(), action_space.flat_dim());
-    let device = tch::Device::Cpu;
-    let mut learner = build_reward_learner(&spec, obs_dim, &action_space, device, 0)?
-        .ok_or_else(|| anyhow!("job algorithm '{}' learns no reward to plot", spec.algo.name()))?;
     let weights = std::fs::read(dir.join("reward.safetensors"))
         .with_context(|| format!("cannot read {}", dir.join("reward.safetensors").display()))?;
-    learner.load(&weights).map_err(|e| anyhow!("reward.safetensors: {e}"))?;
 
     let (dx, dy) = (parse_dim(x, obs_dim, act_dim, "--x")?, parse_dim(y, obs_dim, act_dim, "--y")?);
     if dx == dy {
@@ -296,8 +311,7 @@ pub fn reward(dir: &Path, x: Option<&str>, y: Option<&str>, fix: &[String], out:
             grid_act.extend(a);
         }
     }
-    let batch = Batch::from_rows(&grid_obs, &grid_act, obs_dim, &action_space, device);
-    let learned: Vec<f64> = learner.learned_reward(&batch).into_iter().map(f64::from).collect();
+    let learned = learned_reward(&weights, &grid_obs, &grid_act, obs_dim).map_err(|e| anyhow!("reward.safetensors: {e}"))?;
     let truth: Option<Vec<f64>> = (0..CELLS * CELLS)
         .map(|k| env.reward_function(&grid_obs[k * obs_dim..(k + 1) * obs_dim], &grid_act[k * act_dim..(k + 1) * act_dim]))
         .collect();
@@ -305,7 +319,7 @@ pub fn reward(dir: &Path, x: Option<&str>, y: Option<&str>, fix: &[String], out:
     let panels: Vec<(&str, Vec<f64>)> = std::iter::once(("learned reward", learned)).chain(truth.map(|t| ("true reward", t))).collect();
     let root = BitMapBackend::new(out, (560 * panels.len() as u32, 560)).into_drawing_area();
     root.fill(&WHITE).map_err(plot_error)?;
-    let title = format!("{} on {}: reward over {x} and {y} (normalized to [0, 1])", spec.algo.name(), spec.env.id);
+    let title = format!("{} on {}: reward over {x} and {y} (normalized to [0, 1])", spec.algo().name(), policy.env.id);
     let root = root.titled(&title, ("sans-serif", 20)).map_err(plot_error)?;
     for (area, (name, values)) in root.split_evenly((1, panels.len())).iter().zip(&panels) {
         let color_of = unit_colors(values);
@@ -354,7 +368,7 @@ fn gridworld_reward(dir: &Path, spec: &JobSpec, out: &Path) -> anyhow::Result<()
     root.fill(&WHITE).map_err(plot_error)?;
     let title = format!(
         "maxent on {}: reward per cell (normalized to [0, 1]), correlation {:.3}",
-        spec.env.id,
+        spec.env_label(),
         result["correlation"].as_f64().unwrap_or(f64::NAN)
     );
     let root = root.titled(&title, ("sans-serif", 20)).map_err(plot_error)?;

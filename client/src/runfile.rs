@@ -1,5 +1,5 @@
 //! The file `irl run` and `irl submit` take: a job file (see
-//! irl_server::spec::JobSpec), optionally with an `[expert]` table that tells
+//! irl_spec::JobSpec), optionally with an `[expert]` table that tells
 //! the client how to make the demonstrations when the demo file does not
 //! exist yet: train a PPO expert on the true reward, then record episodes.
 //! Or, for uav-landing, a `[pilot]` table: fly the scripted pilot. Neither
@@ -8,8 +8,7 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, anyhow, bail};
-use irl_server::algo::ppo::PpoConfig;
-use irl_server::spec::{JobSpec, RolloutConfig, TrainConfig};
+use irl_spec::{EnvSpec, JobKind, JobSpec, Method, Online, Optimizer, PolicySpec, PpoConfig, Reward, RolloutConfig, TrainConfig};
 use serde::{Deserialize, Serialize};
 
 /// `[expert]`: how to make demonstrations when `demos.path` is missing.
@@ -81,9 +80,9 @@ impl RunFile {
         let spec_toml = toml::to_string(&table).expect("a parsed table serializes");
         let spec = JobSpec::parse(&spec_toml).map_err(|e| anyhow!("{}: {e}", path.display()))?;
         let base = path.parent().unwrap_or(Path::new("."));
-        let demos_path = spec.demos.as_ref().map(|d| base.join(&d.path));
-        let logs_path = spec.logs.as_ref().map(|l| base.join(&l.path));
-        let model_path = spec.env.model_path().map(|p| base.join(p));
+        let demos_path = spec.demos().map(|d| base.join(&d.path));
+        let logs_path = spec.logs().map(|l| base.join(&l.path));
+        let model_path = spec.env().and_then(EnvSpec::model_path).map(|p| base.join(p));
         Ok(Self { spec_toml, spec, expert, pilot, demos_path, logs_path, model_path })
     }
 
@@ -93,7 +92,7 @@ impl RunFile {
     pub fn uploads(&self) -> anyhow::Result<(Vec<u8>, Vec<u8>)> {
         let demos = match (&self.logs_path, &self.demos_path) {
             (Some(path), _) => {
-                let schema = self.spec.logs.as_ref().expect("logs_path implies [logs]");
+                let schema = self.spec.logs().expect("logs_path implies [logs]");
                 let logs = schema.read(path)?;
                 logs.to_demos().to_bytes()?
             }
@@ -115,11 +114,17 @@ impl RunFile {
         Ok(Some(std::sync::Arc::new(model)))
     }
 
+    /// The policy job this file describes, for the commands that need one.
+    pub fn policy(&self) -> anyhow::Result<&PolicySpec> {
+        self.spec.policy().ok_or_else(|| anyhow!("a {} job learns no policy", self.spec.algo().name()))
+    }
+
     /// The environment demonstrations are made in: the training one, or for
     /// a learned environment the real one it stands in for (`[eval.env]`).
-    pub fn demo_env(&self) -> anyhow::Result<&irl_server::spec::EnvSpec> {
-        match (&self.spec.eval.env, self.spec.env.is_learned()) {
-            (_, false) => Ok(&self.spec.env),
+    pub fn demo_env(&self) -> anyhow::Result<&EnvSpec> {
+        let policy = self.policy()?;
+        match (&policy.eval.env, policy.env.is_learned()) {
+            (_, false) => Ok(&policy.env),
             (Some(real), true) => Ok(real),
             (None, true) => {
                 bail!("[expert] and [pilot] make demonstrations in a real environment: give a learned environment's job an [eval.env]")
@@ -127,20 +132,21 @@ impl RunFile {
         }
     }
 
-    /// The PPO job that trains the expert for `[expert]`.
+    /// The RL job (PPO on the true reward) that trains the expert for `[expert]`.
     pub fn expert_spec(&self) -> Option<JobSpec> {
         let cfg = self.expert.as_ref()?;
-        let mut spec = self.spec.clone();
-        spec.env = self.demo_env().ok()?.clone();
-        spec.eval.env = None;
-        spec.name = format!("expert-{}", spec.env.id);
-        spec.algo = irl_server::spec::AlgoKind::Ppo;
-        spec.optimizer = irl_server::algo::OptimizerKind::Ppo;
-        spec.ppo = cfg.ppo.clone();
-        spec.train = cfg.train.clone();
-        spec.rollout = cfg.rollout.clone();
-        spec.demos = None;
-        Some(spec)
+        let policy = self.policy().ok()?;
+        let env = self.demo_env().ok()?.clone();
+        let online = Online {
+            train: cfg.train.clone(),
+            optimizer: Optimizer::Ppo(cfg.ppo.clone()),
+            reward: Reward::Env,
+            warm_start: None,
+        };
+        let mut eval = policy.eval.clone();
+        eval.env = None;
+        let expert = PolicySpec { env, rollout: cfg.rollout.clone(), eval, policy: policy.policy.clone(), demos: None, method: Method::Online(online) };
+        Some(JobSpec { name: format!("expert-{}", expert.env.id), seed: self.spec.seed, kind: JobKind::Policy(expert) })
     }
 }
 

@@ -13,7 +13,7 @@ use irl_proto::v1 as pb;
 use plotters::prelude::*;
 
 use crate::runfile::RunFile;
-use irl_server::trainer::mean_std;
+use irl_core::stats::mean_std;
 
 pub struct StudyArgs {
     pub job: PathBuf,
@@ -75,13 +75,17 @@ pub async fn study(url: &str, args: &StudyArgs) -> anyhow::Result<()> {
         bail!("--seeds: must be at least 1");
     }
     let mut run_file = RunFile::load(&args.job, None)?;
+    let job = args.job.display();
+    let mut policy = run_file.policy()?.clone();
     if let Some(algo) = &args.algo {
-        run_file.spec.algo = serde_json::from_value(serde_json::Value::String(algo.clone())).map_err(|e| anyhow!("--algo {algo}: {e}"))?;
+        let kind = irl_spec::AlgoKind::from_name(algo).ok_or_else(|| anyhow!("--algo {algo}: not an algorithm"))?;
+        policy = policy.with_algo(kind).map_err(|e| anyhow!("--algo {algo}: {e}"))?;
     }
     if let Some(env) = &args.env {
-        run_file.spec.env.id = env.clone();
+        policy.env.id = env.clone();
     }
-    run_file.spec.validate().map_err(|e| anyhow!("{}: {e}", args.job.display()))?;
+    policy.validate().map_err(|e| anyhow!("{job}: {e}"))?;
+    run_file.spec.kind = irl_spec::JobKind::Policy(policy);
     let demos_path = run_file.demos_path.clone().ok_or_else(|| anyhow!("{}: a study needs a [demos] table", args.job.display()))?;
 
     let mut client = crate::connect(url, args.token.as_deref()).await?;
@@ -94,7 +98,7 @@ pub async fn study(url: &str, args: &StudyArgs) -> anyhow::Result<()> {
         bail!("--demos: {most} requested, but {} holds {} episodes", demos_path.display(), all_demos.episodes.len());
     }
     // Every cell is normalized by the same expert: the mean of all demos.
-    let expert_return = run_file.spec.eval.expert_return.unwrap_or_else(|| all_demos.mean_return());
+    let expert_return = run_file.policy()?.eval.expert_return.unwrap_or_else(|| all_demos.mean_return());
 
     let mut jobs = Vec::new();
     for &n in &args.demos {
@@ -102,9 +106,10 @@ pub async fn study(url: &str, args: &StudyArgs) -> anyhow::Result<()> {
             let mut spec = run_file.spec.clone();
             let seed = run_file.spec.seed + s;
             spec.seed = seed;
-            spec.name = format!("study-{}-{}-demos{n}-seed{seed}", spec.algo.name(), spec.env.id);
-            spec.eval.expert_return = Some(expert_return);
-            if let Some(d) = spec.demos.as_mut() {
+            spec.name = format!("study-{}-{}-demos{n}-seed{seed}", spec.algo().name(), spec.env_label());
+            let policy = spec.policy_mut().expect("a policy job");
+            policy.eval.expert_return = Some(expert_return);
+            if let Some(d) = policy.demos.as_mut() {
                 d.episodes = Some(n);
             }
             let id = crate::submit_toml(&mut client, spec.to_toml(), demo_bytes.clone(), model_bytes.clone()).await?;
@@ -172,8 +177,8 @@ fn write_outputs(out: &Path, run_file: &RunFile, expert_return: f64, demo_counts
 
     let mut table = format!(
         "{} on {}, normalized by the expert's {expert_return:.1} (mean of all demos); {} seeds per row\n\n| demos | normalized return (mean ± std) | true return | env steps | reached target | median env steps to 90% | median train seconds to 90% |\n|---|---|---|---|---|---|---|\n",
-        spec.algo.name(),
-        spec.env.id,
+        spec.algo().name(),
+        spec.env_label(),
         cells.iter().filter(|c| c.demos == demo_counts[0]).count()
     );
     let mut points = Vec::new();
@@ -195,7 +200,7 @@ fn write_outputs(out: &Path, run_file: &RunFile, expert_return: f64, demo_counts
         points.push((n as f64, mean, std));
     }
     irl_core::write_atomically(&out.join("study.md"), table.as_bytes())?;
-    plot(&out.join("study.png"), &format!("{} on {}", spec.algo.name(), spec.env.id), &points)?;
+    plot(&out.join("study.png"), &format!("{} on {}", spec.algo().name(), spec.env_label()), &points)?;
     println!("{table}");
     eprintln!("study.md, study.csv, study.png and each job's artifacts in {}", out.display());
     Ok(())

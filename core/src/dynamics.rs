@@ -14,7 +14,7 @@
 
 use std::collections::HashMap;
 
-use crate::nets::Activation;
+use crate::arch::Activation;
 use crate::safetensors_io::{self, Array, TensorFile, TensorFileError};
 use crate::space::Space;
 

@@ -9,18 +9,25 @@
 //! - [`demos`]: the demonstration file format (safetensors).
 //! - [`dynamics`]: fitted dynamics ensembles, stepped in plain Rust by learned environments.
 //! - [`logs`]: logged product data (CSV, JSON Lines, Parquet) read by a schema.
-//! - [`nets`]: policy, value and discriminator networks (tch) and weight transfer.
+//! - [`arch`]: activations and the policy architecture (no tch).
+//! - [`nets`]: policy, value and discriminator networks (tch, the `torch`
+//!   feature) and weight transfer.
+//! - [`seed`]: the named random streams of a job; [`stats`]: mean, spread, correlation.
 
+pub mod arch;
 pub mod demos;
 pub mod dynamics;
 pub mod env;
 pub mod envs;
 pub mod logs;
+#[cfg(feature = "torch")]
 pub mod nets;
 pub mod np_random;
 pub mod rollout;
 pub mod safetensors_io;
+pub mod seed;
 pub mod space;
+pub mod stats;
 pub mod trajectory;
 
 pub use env::{Env, EnvError, StepOutcome};

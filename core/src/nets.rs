@@ -9,79 +9,56 @@ use std::collections::HashMap;
 
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64;
-use serde::{Deserialize, Serialize};
 use tch::{Device, Kind, Tensor, nn, nn::Module};
 
 use crate::rollout::ActionSource;
 use crate::safetensors_io::{self, Array, TensorFile, TensorFileError};
 use crate::space::Space;
 
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum Activation {
-    Tanh,
-    Relu,
-}
-
-/// Everything needed to build a policy network; travels to workers as JSON
-/// beside the weights.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct PolicyArch {
-    pub obs_dim: usize,
-    pub action_space: Space,
-    pub hidden: Vec<usize>,
-    pub activation: Activation,
-    /// Gaussian policies only: the log-std is a head of the network (true)
-    /// or one learned vector shared by all states (false).
-    #[serde(default)]
-    pub state_dependent_std: bool,
-    /// Gaussian policies only: initial log standard deviation.
-    #[serde(default)]
-    pub init_log_std: f64,
-    /// Inputs pass through running mean/variance statistics (stored with the
-    /// weights, so workers normalize as the learner does), for observations
-    /// far from unit scale (air-purifier's VOC in ppb).
-    #[serde(default)]
-    pub normalize_observations: bool,
-}
-
-impl PolicyArch {
-    /// Whether this policy can act in an environment with these spaces: the
-    /// same observation size, and the same kind and size of action.
-    pub fn check_fits(&self, observation_space: &Space, action_space: &Space) -> Result<(), String> {
-        if self.obs_dim != observation_space.flat_dim() {
-            return Err(format!(
-                "the policy takes {}-dim observations, the environment gives {}",
-                self.obs_dim,
-                observation_space.flat_dim()
-            ));
-        }
-        let same_kind = self.action_space.is_discrete() == action_space.is_discrete();
-        if !same_kind || self.action_space.encoded_dim() != action_space.encoded_dim() {
-            return Err(format!("the policy acts in {}, the environment in {}", self.action_space.describe(), action_space.describe()));
-        }
-        Ok(())
-    }
-}
+pub use crate::arch::{Activation, GailReward, PolicyArch, RewardArch};
 
 /// A multilayer perceptron: hidden layers with `activation`, linear output.
 /// Orthogonal initialization (gain sqrt 2 in hidden layers, `output_gain` on
 /// the last) as in the PPO implementation studies: a small policy output gain
-/// starts the policy near uniform.
-pub fn mlp(path: &nn::Path, input: usize, hidden: &[usize], output: usize, activation: Activation, output_gain: f64) -> nn::Sequential {
+/// starts the policy near uniform. The initial weights are drawn from `rng`,
+/// the job's own generator, never from torch's process-wide one: a job's
+/// networks then depend on its seed alone, whatever else the process runs.
+pub fn mlp(path: &nn::Path, input: usize, hidden: &[usize], output: usize, activation: Activation, output_gain: f64, rng: &mut Pcg64) -> nn::Sequential {
     let mut seq = nn::seq();
-    let mut width = input as i64;
+    let mut width = input;
     for (i, h) in hidden.iter().enumerate() {
-        let cfg = nn::LinearConfig { ws_init: nn::Init::Orthogonal { gain: 2f64.sqrt() }, bs_init: Some(nn::Init::Const(0.0)), bias: true };
-        seq = seq.add(nn::linear(path / format!("layer{i}"), width, *h as i64, cfg));
+        seq = seq.add(orthogonal_linear(&(path / format!("layer{i}")), width, *h, 2f64.sqrt(), rng));
         seq = match activation {
             Activation::Tanh => seq.add_fn(|x| x.tanh()),
             Activation::Relu => seq.add_fn(|x| x.relu()),
         };
-        width = *h as i64;
+        width = *h;
     }
-    let cfg = nn::LinearConfig { ws_init: nn::Init::Orthogonal { gain: output_gain }, bs_init: Some(nn::Init::Const(0.0)), bias: true };
-    seq.add(nn::linear(path / "out", width, output as i64, cfg))
+    seq.add(orthogonal_linear(&(path / "out"), width, output, output_gain, rng))
+}
+
+/// A linear layer with zero bias and an orthogonal weight matrix times `gain`.
+fn orthogonal_linear(path: &nn::Path, input: usize, output: usize, gain: f64, rng: &mut Pcg64) -> nn::Linear {
+    let config = nn::LinearConfig { ws_init: nn::Init::Const(0.0), bs_init: Some(nn::Init::Const(0.0)), bias: true };
+    let layer = nn::linear(path, input as i64, output as i64, config);
+    let weights = orthogonal(output, input, gain, rng).to_device(layer.ws.device());
+    tch::no_grad(|| layer.ws.shallow_clone().copy_(&weights));
+    layer
+}
+
+/// A `rows x cols` matrix with orthonormal rows or columns, times `gain`,
+/// as torch.nn.init.orthogonal_ makes it (QR of a standard normal matrix,
+/// signs fixed by R's diagonal), from `rng`.
+pub fn orthogonal(rows: usize, cols: usize, gain: f64, rng: &mut Pcg64) -> Tensor {
+    let normal: Vec<f32> = (0..rows * cols).map(|_| rng.sample(StandardNormal) as f32).collect();
+    let mut m = Tensor::from_slice(&normal).view([rows as i64, cols as i64]);
+    if rows < cols {
+        m = m.t_copy();
+    }
+    let (q, r) = Tensor::linalg_qr(&m, "reduced");
+    let q = q * r.diagonal(0, 0, 1).sign().unsqueeze(0);
+    let q = if rows < cols { q.t_copy() } else { q };
+    q * gain
 }
 
 /// Observations as a float tensor of shape `[n, obs_dim]` on `device`.
@@ -113,7 +90,7 @@ pub enum Dist {
 }
 
 impl PolicyNet {
-    pub fn new(path: &nn::Path, arch: &PolicyArch) -> Self {
+    pub fn new(path: &nn::Path, arch: &PolicyArch, rng: &mut Pcg64) -> Self {
         let (out, log_std) = match &arch.action_space {
             Space::Discrete { n } => (*n, None),
             Space::Box { low, .. } if arch.state_dependent_std => (2 * low.len(), None),
@@ -122,7 +99,7 @@ impl PolicyNet {
                 (low.len(), Some(path.var("log_std", &[d], nn::Init::Const(arch.init_log_std))))
             }
         };
-        let net = mlp(&(path / "net"), arch.obs_dim, &arch.hidden, out, arch.activation, 0.01);
+        let net = mlp(&(path / "net"), arch.obs_dim, &arch.hidden, out, arch.activation, 0.01, rng);
         let obs_norm = arch.normalize_observations.then(|| RunningNorm::new(&(path / "obs_norm"), arch.obs_dim));
         Self { arch: arch.clone(), net, log_std, obs_norm }
     }
@@ -210,9 +187,9 @@ pub struct ValueNet {
 }
 
 impl ValueNet {
-    pub fn new(path: &nn::Path, obs_dim: usize, hidden: &[usize], activation: Activation, normalize_observations: bool) -> Self {
+    pub fn new(path: &nn::Path, obs_dim: usize, hidden: &[usize], activation: Activation, normalize_observations: bool, rng: &mut Pcg64) -> Self {
         let obs_norm = normalize_observations.then(|| RunningNorm::new(&(path / "obs_norm"), obs_dim));
-        Self { net: mlp(path, obs_dim, hidden, 1, activation, 1.0), obs_norm }
+        Self { net: mlp(path, obs_dim, hidden, 1, activation, 1.0, rng), obs_norm }
     }
 
     /// As `PolicyNet::update_normalizer`.
@@ -291,12 +268,12 @@ pub struct Discriminator {
 }
 
 impl Discriminator {
-    pub fn new(path: &nn::Path, obs_dim: usize, action_space: &Space, hidden: &[usize], activation: Activation) -> Self {
+    pub fn new(path: &nn::Path, obs_dim: usize, action_space: &Space, hidden: &[usize], activation: Activation, rng: &mut Pcg64) -> Self {
         let input = obs_dim + action_space.encoded_dim();
         Self {
             action_space: action_space.clone(),
             obs_norm: RunningNorm::new(&(path / "obs_norm"), obs_dim),
-            net: mlp(&(path / "net"), input, hidden, 1, activation, 1.0),
+            net: mlp(&(path / "net"), input, hidden, 1, activation, 1.0, rng),
         }
     }
 
@@ -309,6 +286,155 @@ impl Discriminator {
         let input = Tensor::cat(&[self.obs_norm.normalize(obs), encode_actions(actions, &self.action_space)], -1);
         self.net.forward(&input).squeeze_dim(-1)
     }
+}
+
+/// The policy's reward for GAIL discriminator logits.
+pub fn gail_reward(logits: &Tensor, kind: GailReward) -> Tensor {
+    match kind {
+        GailReward::NegLogOneMinusD => logits.softplus(),
+        GailReward::LogD => -(-logits).softplus(),
+    }
+}
+
+/// AIRL's two networks: the reward g (of the state, or of state and action)
+/// and the potential h that absorbs the shaping, on normalized states.
+pub struct AirlNets {
+    action_space: Space,
+    state_only: bool,
+    pub obs_norm: RunningNorm,
+    g: nn::Sequential,
+    h: nn::Sequential,
+}
+
+impl AirlNets {
+    #[allow(clippy::too_many_arguments)]
+    pub fn new(
+        path: &nn::Path,
+        obs_dim: usize,
+        action_space: &Space,
+        state_only: bool,
+        reward_hidden: &[usize],
+        potential_hidden: &[usize],
+        activation: Activation,
+        rng: &mut Pcg64,
+    ) -> Self {
+        let reward_input = obs_dim + if state_only { 0 } else { action_space.encoded_dim() };
+        let obs_norm = RunningNorm::new(&(path / "obs_norm"), obs_dim);
+        let g = mlp(&(path / "g"), reward_input, reward_hidden, 1, activation, 1.0, rng);
+        let h = mlp(&(path / "h"), obs_dim, potential_hidden, 1, activation, 1.0, rng);
+        Self { action_space: action_space.clone(), state_only, obs_norm, g, h }
+    }
+
+    /// The learned reward g(s) (or g(s, a)), `[n]`.
+    pub fn reward(&self, obs: &Tensor, actions: &Tensor) -> Tensor {
+        let s = self.obs_norm.normalize(obs);
+        let input = if self.state_only { s } else { Tensor::cat(&[s, encode_actions(actions, &self.action_space)], 1) };
+        self.g.forward(&input).squeeze_dim(-1)
+    }
+
+    /// The potential h(s), `[n]`.
+    pub fn potential(&self, obs: &Tensor) -> Tensor {
+        self.h.forward(&self.obs_norm.normalize(obs)).squeeze_dim(-1)
+    }
+}
+
+/// GCL's cost c(s, a), on normalized states, one-hot actions and an
+/// absorbing-state flag (0 for real states).
+pub struct CostNet {
+    action_space: Space,
+    pub obs_norm: RunningNorm,
+    net: nn::Sequential,
+}
+
+impl CostNet {
+    pub fn new(path: &nn::Path, obs_dim: usize, action_space: &Space, hidden: &[usize], activation: Activation, rng: &mut Pcg64) -> Self {
+        let obs_norm = RunningNorm::new(&(path / "obs_norm"), obs_dim);
+        let net = mlp(&(path / "cost"), obs_dim + action_space.encoded_dim() + 1, hidden, 1, activation, 1.0, rng);
+        Self { action_space: action_space.clone(), obs_norm, net }
+    }
+
+    /// c(s, a) per row, `[n]`.
+    pub fn cost(&self, obs: &Tensor, actions: &Tensor) -> Tensor {
+        let flag = obs.zeros_like().narrow(1, 0, 1);
+        let input = Tensor::cat(&[self.obs_norm.normalize(obs), encode_actions(actions, &self.action_space), flag], 1);
+        self.net.forward(&input).squeeze_dim(-1)
+    }
+
+    /// c_abs, the cost of one step in the absorbing state, `[count]` copies.
+    pub fn absorbing_cost(&self, count: i64, device: Device) -> Tensor {
+        let width = self.obs_norm.dim() + self.action_space.encoded_dim();
+        let mut input = vec![0f32; width + 1];
+        input[width] = 1.0;
+        let row = Tensor::from_slice(&input).to_device(device).view([1, -1]);
+        self.net.forward(&row).view([1]).repeat([count])
+    }
+}
+
+/// A learned reward read back from reward.safetensors: its networks, built
+/// from the file's "arch" metadata.
+pub struct LearnedReward {
+    _vs: nn::VarStore,
+    net: RewardNet,
+}
+
+enum RewardNet {
+    Gail(Discriminator, GailReward),
+    Airl(AirlNets),
+    Gcl(CostNet),
+}
+
+/// reward.safetensors' metadata: "format" and the [`RewardArch`] as "arch".
+pub const REWARD_FORMAT: &str = "irl-reward/1";
+
+impl LearnedReward {
+    /// Builds the networks `arch` describes on `vs` (weights from `init`).
+    fn build(vs: &nn::VarStore, arch: &RewardArch, init: &mut Pcg64) -> RewardNet {
+        let root = vs.root();
+        match arch {
+            RewardArch::Gail { obs_dim, action_space, hidden, activation, reward } => {
+                RewardNet::Gail(Discriminator::new(&root, *obs_dim, action_space, hidden, *activation, init), *reward)
+            }
+            RewardArch::Airl { obs_dim, action_space, state_only, reward_hidden, potential_hidden, activation } => {
+                RewardNet::Airl(AirlNets::new(&root, *obs_dim, action_space, *state_only, reward_hidden, potential_hidden, *activation, init))
+            }
+            RewardArch::Gcl { obs_dim, action_space, hidden, activation } => {
+                RewardNet::Gcl(CostNet::new(&root, *obs_dim, action_space, hidden, *activation, init))
+            }
+        }
+    }
+
+    /// Reads a reward.safetensors file.
+    pub fn from_bytes(bytes: &[u8], device: Device) -> Result<(RewardArch, Self), WeightsError> {
+        let file = TensorFile::parse(bytes)?;
+        let format = file.metadata("format")?;
+        if format != REWARD_FORMAT {
+            return Err(WeightsError::Mismatch(format!("format '{format}', expected '{REWARD_FORMAT}'")));
+        }
+        let arch: RewardArch =
+            serde_json::from_str(file.metadata("arch")?).map_err(|e| WeightsError::Mismatch(format!("its 'arch' metadata: {e}")))?;
+        let mut vs = nn::VarStore::new(device);
+        let net = Self::build(&vs, &arch, &mut Pcg64::seed_from_u64(0));
+        load_vars(&mut vs, bytes)?;
+        Ok((arch, Self { _vs: vs, net }))
+    }
+
+    /// The learned reward of each (observation, flat action) row, `[n]`:
+    /// GAIL's function of D, AIRL's g, GCL's -c.
+    pub fn reward(&self, obs: &Tensor, actions: &Tensor) -> Tensor {
+        tch::no_grad(|| match &self.net {
+            RewardNet::Gail(d, kind) => gail_reward(&d.logits(obs, actions), *kind),
+            RewardNet::Airl(nets) => nets.reward(obs, actions),
+            RewardNet::Gcl(cost) => -cost.cost(obs, actions),
+        })
+    }
+}
+
+/// The metadata of a reward.safetensors file for `arch`.
+pub fn reward_metadata(arch: &RewardArch) -> HashMap<String, String> {
+    let mut meta = HashMap::new();
+    meta.insert("format".to_string(), REWARD_FORMAT.to_string());
+    meta.insert("arch".to_string(), serde_json::to_string(arch).expect("archs serialize"));
+    meta
 }
 
 // ------------------------------------------------------- weight transfer ----
@@ -387,7 +513,8 @@ pub struct TorchPolicy {
 impl TorchPolicy {
     pub fn from_weights(arch: &PolicyArch, weights: &[u8], device: Device) -> Result<Self, WeightsError> {
         let mut vs = nn::VarStore::new(device);
-        let net = PolicyNet::new(&vs.root(), arch);
+        // The initial weights are overwritten at once.
+        let net = PolicyNet::new(&vs.root(), arch, &mut Pcg64::seed_from_u64(0));
         load_vars(&mut vs, weights)?;
         Ok(Self { _vs: vs, net, device, rng: Pcg64::seed_from_u64(0), deterministic: false })
     }
@@ -472,6 +599,34 @@ mod tests {
     use super::*;
 
     #[test]
+    fn orthogonal_init_is_orthogonal_scaled_and_seeded() {
+        for (rows, cols) in [(8, 3), (3, 8), (5, 5)] {
+            let w = orthogonal(rows, cols, 2.0, &mut Pcg64::seed_from_u64(7));
+            assert_eq!(w.size(), [rows as i64, cols as i64]);
+            // W Wᵀ = 4 I for wide matrices, Wᵀ W = 4 I for tall ones.
+            let gram = if rows < cols { w.matmul(&w.t_copy()) } else { w.t_copy().matmul(&w) };
+            let n = rows.min(cols) as i64;
+            let off = (gram - Tensor::eye(n, (Kind::Float, Device::Cpu)) * 4.0).abs().max().double_value(&[]);
+            assert!(off < 1e-5, "{rows}x{cols}: {off}");
+        }
+        let a = orthogonal(4, 4, 1.0, &mut Pcg64::seed_from_u64(7));
+        let b = orthogonal(4, 4, 1.0, &mut Pcg64::seed_from_u64(7));
+        let c = orthogonal(4, 4, 1.0, &mut Pcg64::seed_from_u64(8));
+        assert_eq!(a.abs_diff(&b), 0.0);
+        assert!(a.abs_diff(&c) > 0.1);
+    }
+
+    trait AbsDiff {
+        fn abs_diff(&self, other: &Tensor) -> f64;
+    }
+
+    impl AbsDiff for Tensor {
+        fn abs_diff(&self, other: &Tensor) -> f64 {
+            (self - other).abs().max().double_value(&[])
+        }
+    }
+
+    #[test]
     fn one_hot_encoding_of_discrete_actions() {
         let a = Tensor::from_slice(&[2f32, 0.0, 1.0]).view([3, 1]);
         let enc = encode_actions(&a, &Space::Discrete { n: 3 });
@@ -539,7 +694,7 @@ mod tests {
             normalize_observations: false,
         };
         let vs = nn::VarStore::new(Device::Cpu);
-        let net = PolicyNet::new(&vs.root(), &arch);
+        let net = PolicyNet::new(&vs.root(), &arch, &mut Pcg64::seed_from_u64(1));
         let bytes = save_vars(&vs, HashMap::new()).unwrap();
         let mut policy = TorchPolicy::from_weights(&arch, &bytes, Device::Cpu).unwrap();
         let obs = [0.1f32, -0.2, 0.3, 0.0];

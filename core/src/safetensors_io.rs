@@ -43,7 +43,28 @@ pub fn encode(arrays: &[(&str, Vec<usize>, Array<'_>)], metadata: HashMap<String
         })
         .collect::<Result<Vec<_>, _>>()?;
     let metadata = if metadata.is_empty() { None } else { Some(metadata) };
-    safetensors::serialize(views, metadata).map_err(|e| TensorFileError::Format(e.to_string()))
+    let bytes = safetensors::serialize(views, metadata).map_err(|e| TensorFileError::Format(e.to_string()))?;
+    Ok(canonical_header(bytes))
+}
+
+/// The same file with its JSON header's keys in sorted order: the
+/// safetensors crate writes the metadata in a HashMap's (random) order, so
+/// two identical networks would otherwise give files with different bytes,
+/// and different SHA-256 in a job's artifact index.
+fn canonical_header(bytes: Vec<u8>) -> Vec<u8> {
+    let Some(len) = bytes.get(..8).map(|b| u64::from_le_bytes(b.try_into().expect("8 bytes")) as usize) else { return bytes };
+    let Some(header) = bytes.get(8..8 + len).and_then(|h| serde_json::from_slice::<serde_json::Value>(h).ok()) else { return bytes };
+    // serde_json's maps are sorted; the format pads the header with spaces
+    // to a multiple of 8 bytes.
+    let mut text = serde_json::to_string(&header).expect("JSON values serialize");
+    while text.len() % 8 != 0 {
+        text.push(' ');
+    }
+    let mut out = Vec::with_capacity(bytes.len() + 8);
+    out.extend_from_slice(&(text.len() as u64).to_le_bytes());
+    out.extend_from_slice(text.as_bytes());
+    out.extend_from_slice(&bytes[8 + len..]);
+    out
 }
 
 /// A parsed safetensors buffer with typed, checked accessors.
@@ -118,5 +139,21 @@ mod tests {
         assert!(file.f32("b").is_err());
         assert!(file.f32("c").unwrap_err().to_string().contains("'c'"));
         assert!(TensorFile::parse(b"garbage").is_err());
+    }
+
+    #[test]
+    fn the_same_contents_give_the_same_bytes() {
+        let f = [1.0f32, 2.0];
+        let encoded = |keys: &[&str]| {
+            let meta: HashMap<String, String> = keys.iter().map(|k| (k.to_string(), format!("value of {k}"))).collect();
+            encode(&[("w", vec![2], Array::F32(&f)), ("b", vec![2], Array::F32(&f))], meta).unwrap()
+        };
+        let first = encoded(&["format", "arch", "env_id", "x", "y", "z"]);
+        for _ in 0..20 {
+            assert_eq!(encoded(&["z", "y", "x", "env_id", "arch", "format"]), first, "whatever the HashMap's order");
+        }
+        let file = TensorFile::parse(&first).unwrap();
+        assert_eq!(file.metadata("arch").unwrap(), "value of arch");
+        assert_eq!(file.f32("b").unwrap(), (vec![2], f.to_vec()));
     }
 }

@@ -51,27 +51,27 @@ impl Space {
     /// range for discrete spaces, finite numbers of the right count for boxes
     /// (out-of-bound box actions are clipped by environments, as gymnasium's
     /// are, so they are not an error).
-    pub fn check_action(&self, action: &[f32]) -> Result<(), String> {
+    pub fn check_action(&self, action: &[f32]) -> Result<(), InvalidAction> {
         match self {
             Space::Discrete { n } => {
                 if action.len() != 1 {
-                    return Err(format!("expected 1 number for Discrete({n}), got {}", action.len()));
+                    return Err(InvalidAction(format!("expected 1 number for Discrete({n}), got {}", action.len())));
                 }
                 let a = action[0];
                 // `as usize` saturates (NaN becomes 0), so the round trip
                 // accepts exactly the integers 0..n, without a call to trunc.
                 let index = a as usize;
                 if !(index as f32 == a && index < *n) {
-                    return Err(format!("action {a} is not in Discrete({n}) (0..{n})"));
+                    return Err(InvalidAction(format!("action {a} is not in Discrete({n}) (0..{n})")));
                 }
                 Ok(())
             }
             Space::Box { low, .. } => {
                 if action.len() != low.len() {
-                    return Err(format!("expected {} numbers for Box({}), got {}", low.len(), low.len(), action.len()));
+                    return Err(InvalidAction(format!("expected {} numbers for Box({}), got {}", low.len(), low.len(), action.len())));
                 }
                 if let Some(i) = action.iter().position(|a| !a.is_finite()) {
-                    return Err(format!("action element {i} is {} (not finite)", action[i]));
+                    return Err(InvalidAction(format!("action element {i} is {} (not finite)", action[i])));
                 }
                 Ok(())
             }
@@ -105,3 +105,8 @@ mod tests {
         assert_eq!(Space::Discrete { n: 4 }.encoded_dim(), 4);
     }
 }
+
+/// An action that is not an element of its space, and why.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+#[error("{0}")]
+pub struct InvalidAction(pub String);

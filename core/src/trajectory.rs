@@ -96,7 +96,7 @@ impl Segment {
 
     /// Checks every array's length and that all numbers are finite. Used on
     /// everything that arrives from outside (workers, demo files).
-    pub fn validate(&self, obs_dim: usize, action_space: &Space) -> Result<(), String> {
+    pub fn validate(&self, obs_dim: usize, action_space: &Space) -> Result<(), InvalidSegment> {
         let n = self.len();
         let act_dim = action_space.flat_dim();
         let checks = [
@@ -107,14 +107,14 @@ impl Segment {
         ];
         for (name, got, want) in checks {
             if got != want {
-                return Err(format!("{name} has {got} numbers, expected {want} ({n} steps, obs_dim {obs_dim}, action dim {act_dim})"));
+                return Err(InvalidSegment(format!("{name} has {got} numbers, expected {want} ({n} steps, obs_dim {obs_dim}, action dim {act_dim})")));
             }
         }
         if n == 0 {
-            return Err("segment has no steps".into());
+            return Err(InvalidSegment("segment has no steps".into()));
         }
         if let Some((name, value)) = self.episode_metrics.iter().find(|(_, v)| !v.is_finite()) {
-            return Err(format!("episode_metrics[{name}] is {value}"));
+            return Err(InvalidSegment(format!("episode_metrics[{name}] is {value}")));
         }
         let arrays: [(&str, &[f32]); 5] = [
             ("observations", &self.observations),
@@ -125,15 +125,20 @@ impl Segment {
         ];
         for (name, values) in arrays {
             if let Some(i) = values.iter().position(|v| !v.is_finite()) {
-                return Err(format!("{name}[{i}] is {} (not finite)", values[i]));
+                return Err(InvalidSegment(format!("{name}[{i}] is {} (not finite)", values[i])));
             }
         }
         for t in 0..n {
-            action_space.check_action(&self.actions[t * act_dim..(t + 1) * act_dim]).map_err(|e| format!("actions[{t}]: {e}"))?;
+            action_space.check_action(&self.actions[t * act_dim..(t + 1) * act_dim]).map_err(|e| InvalidSegment(format!("actions[{t}]: {e}")))?;
         }
         Ok(())
     }
 }
+
+/// A segment whose arrays do not fit its spaces, or hold non-finite numbers.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+#[error("{0}")]
+pub struct InvalidSegment(pub String);
 
 #[cfg(test)]
 mod tests {
@@ -175,15 +180,15 @@ mod tests {
         assert!(segment().validate(2, &space).is_ok());
         let mut s = segment();
         s.observations.pop();
-        assert!(s.validate(2, &space).unwrap_err().contains("observations"));
+        assert!(s.validate(2, &space).unwrap_err().0.contains("observations"));
         let mut s = segment();
         s.actions[1] = 3.0;
-        assert!(s.validate(2, &space).unwrap_err().contains("actions[1]"));
+        assert!(s.validate(2, &space).unwrap_err().0.contains("actions[1]"));
         let mut s = segment();
         s.env_rewards[0] = f32::NAN;
-        assert!(s.validate(2, &space).unwrap_err().contains("env_rewards[0]"));
+        assert!(s.validate(2, &space).unwrap_err().0.contains("env_rewards[0]"));
         let mut s = segment();
         s.episode_metrics[0].1 = f64::INFINITY;
-        assert!(s.validate(2, &space).unwrap_err().contains("episode_metrics[success]"));
+        assert!(s.validate(2, &space).unwrap_err().0.contains("episode_metrics[success]"));
     }
 }

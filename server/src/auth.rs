@@ -4,7 +4,7 @@
 //! Without tokens the server serves anyone who can reach it, which is why
 //! `irl-server` listens on loopback unless tokens are configured.
 
-use irl_proto::auth::token_of;
+use irl_plumbing::auth::token_of;
 use tonic::{Request, Status};
 
 #[derive(Clone, Debug, Default)]
@@ -13,8 +13,19 @@ pub struct Tokens {
     pub worker: Option<String>,
 }
 
+/// Tokens that would leave the server open or confuse the roles.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, thiserror::Error)]
+pub enum TokenError {
+    #[error("the client and worker tokens must differ (a worker must not be able to submit jobs)")]
+    Same,
+    #[error("tokens must be at least 16 characters")]
+    Short,
+    #[error("set both the client and the worker token, or neither")]
+    OnlyOne,
+}
+
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Role {
+pub(crate) enum Role {
     Client,
     Worker,
 }
@@ -25,19 +36,17 @@ impl Tokens {
     }
 
     /// Both or neither: a server with one role open would be open.
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), TokenError> {
         match (&self.client, &self.worker) {
-            (Some(c), Some(w)) if c == w => {
-                Err("the client and worker tokens must differ (a worker must not be able to submit jobs)".into())
-            }
-            (Some(c), Some(w)) if c.len() < 16 || w.len() < 16 => Err("tokens must be at least 16 characters".into()),
-            (Some(_), None) | (None, Some(_)) => Err("set both the client and the worker token, or neither".into()),
+            (Some(c), Some(w)) if c == w => Err(TokenError::Same),
+            (Some(c), Some(w)) if c.len() < 16 || w.len() < 16 => Err(TokenError::Short),
+            (Some(_), None) | (None, Some(_)) => Err(TokenError::OnlyOne),
             _ => Ok(()),
         }
     }
 
     /// Admits `request` for `role`, or says why not.
-    pub fn check<T>(&self, request: &Request<T>, role: Role) -> Result<(), Status> {
+    pub(crate) fn check<T>(&self, request: &Request<T>, role: Role) -> Result<(), Status> {
         let (Some(client), Some(worker)) = (&self.client, &self.worker) else { return Ok(()) };
         let (wanted, other, what) = match role {
             Role::Client => (client, worker, "client"),

@@ -14,14 +14,14 @@
 
 /// Rows of (s, a, s') the reward is evaluated on, flattened.
 #[derive(Default)]
-pub struct Rows {
+pub(crate) struct Rows {
     pub obs: Vec<f32>,
     pub actions: Vec<f32>,
     pub next_obs: Vec<f32>,
 }
 
 /// Held-out transitions and the coverage samples of the expectations.
-pub struct Coverage<'a> {
+pub(crate) struct Coverage<'a> {
     pub obs: &'a [f32],
     pub actions: &'a [f32],
     pub next_obs: &'a [f32],
@@ -37,7 +37,7 @@ pub struct Coverage<'a> {
 
 /// The canonicalized reward of every held-out transition; `reward` evaluates
 /// R on rows.
-pub fn canonicalize(reward: &mut dyn FnMut(&Rows) -> Vec<f64>, cov: &Coverage, gamma: f64) -> Vec<f64> {
+pub(crate) fn canonicalize(reward: &mut dyn FnMut(&Rows) -> Vec<f64>, cov: &Coverage, gamma: f64) -> Vec<f64> {
     let (od, ad) = (cov.obs_dim, cov.act_dim);
     let n = cov.dones.len();
     let k = cov.states.len() / od;
@@ -68,8 +68,8 @@ pub fn canonicalize(reward: &mut dyn FnMut(&Rows) -> Vec<f64>, cov: &Coverage, g
 
 /// EPIC distance between two canonicalized rewards; None where one is
 /// constant (a constant reward carries no preference to compare).
-pub fn epic_from_canonical(a: &[f64], b: &[f64]) -> Option<f64> {
-    let rho = crate::algo::pearson(a, b);
+pub(crate) fn epic_from_canonical(a: &[f64], b: &[f64]) -> Option<f64> {
+    let rho = irl_core::stats::pearson(a, b);
     rho.is_finite().then(|| ((1.0 - rho) / 2.0).max(0.0).sqrt())
 }
 
@@ -112,6 +112,6 @@ mod tests {
         let raw_shaped: Vec<f64> =
             (0..5).map(|i| (obs[i] * actions[i] + actions[i] * actions[i]) as f64 + gamma * phi(next[i]) - phi(obs[i])).collect();
         let raw: Vec<f64> = (0..5).map(|i| (obs[i] * actions[i] + actions[i] * actions[i]) as f64).collect();
-        assert!(crate::algo::pearson(&raw, &raw_shaped) < 0.9);
+        assert!(irl_core::stats::pearson(&raw, &raw_shaped) < 0.9);
     }
 }

@@ -27,7 +27,7 @@ use crate::metrics::METRICS;
 /// What every trajectory of a task must look like, and what a worker needs
 /// besides the policy to run it.
 #[derive(Clone, Debug)]
-pub struct TaskShape {
+pub(crate) struct TaskShape {
     pub obs_dim: usize,
     pub action_space: Space,
     /// The dynamics model of a learned environment, sent to each worker
@@ -37,16 +37,15 @@ pub struct TaskShape {
 
 /// The result of one task, in the order the job listed its tasks.
 #[derive(Debug)]
-pub struct TaskResult {
+pub(crate) struct TaskResult {
     /// The task's id: with each segment's index, what makes delivery
     /// idempotent (a requeued task keeps it).
     pub task_id: u64,
     pub segments: Vec<Segment>,
-    pub env_steps: u64,
 }
 
 #[derive(Debug, thiserror::Error)]
-pub enum RunError {
+pub(crate) enum RunError {
     #[error("cancelled")]
     Cancelled,
     #[error("a worker could not run the task: {0}")]
@@ -77,9 +76,7 @@ struct Inflight {
 
 /// What `irl-server` knows about a connected worker.
 #[derive(Clone, Debug)]
-pub struct WorkerInfo {
-    pub id: String,
-    pub name: String,
+pub(crate) struct WorkerInfo {
     pub slots: u32,
 }
 
@@ -119,7 +116,7 @@ impl TaskQueue {
 }
 
 #[derive(Default)]
-pub struct Hub {
+pub(crate) struct Hub {
     workers: DashMap<String, WorkerInfo>,
     queue: TaskQueue,
     inflight: DashMap<u64, Inflight>,
@@ -134,13 +131,13 @@ pub struct Hub {
 }
 
 impl Hub {
-    pub fn new() -> Arc<Self> {
+    pub(crate) fn new() -> Arc<Self> {
         Arc::new(Self::default())
     }
 
     /// Runs `tasks` on whatever workers are connected (waiting for some if
     /// none are) and returns their results in order.
-    pub async fn run_tasks(
+    pub(crate) async fn run_tasks(
         &self,
         tasks: Vec<pb::RolloutTask>,
         weights: Arc<pb::PolicyWeights>,
@@ -182,18 +179,18 @@ impl Hub {
 
     /// (connected workers, their slots, tasks queued, tasks in flight), for
     /// the metrics.
-    pub fn load(&self) -> (usize, u64, usize, usize) {
+    pub(crate) fn load(&self) -> (usize, u64, usize, usize) {
         let slots = self.workers.iter().map(|w| w.slots as u64).sum();
         (self.workers.len(), slots, self.queue.items.lock().unwrap().len(), self.inflight.len())
     }
 
     /// Ends every worker session (server shutdown).
-    pub fn close_sessions(&self) {
+    pub(crate) fn close_sessions(&self) {
         self.closing.cancel();
     }
 
     /// Tasks of `job_id` requeued because their worker went away.
-    pub fn reassigned(&self, job_id: &str) -> u64 {
+    pub(crate) fn reassigned(&self, job_id: &str) -> u64 {
         self.reassigned.get(job_id).map(|n| *n).unwrap_or(0)
     }
 
@@ -246,15 +243,15 @@ impl Hub {
 
     /// Handles one message from a worker. An error is a protocol violation:
     /// the worker is disconnected with that reason.
-    fn on_worker_message(&self, worker_id: &str, msg: pb::WorkerMessage) -> Result<(), String> {
+    fn on_worker_message(&self, worker_id: &str, msg: pb::WorkerMessage) -> Result<(), Violation> {
         use pb::worker_message::Msg;
         match msg.msg {
-            None => Err("empty message".into()),
-            Some(Msg::Hello(_)) => Err("hello sent twice".into()),
+            None => Err(Violation("empty message".into())),
+            Some(Msg::Hello(_)) => Err(Violation("hello sent twice".into())),
             Some(Msg::Trajectory(t)) => {
-                let mut entry = self.inflight.get_mut(&t.task_id).ok_or_else(|| format!("trajectory for unknown task {}", t.task_id))?;
+                let mut entry = self.inflight.get_mut(&t.task_id).ok_or_else(|| Violation(format!("trajectory for unknown task {}", t.task_id)))?;
                 if entry.worker_id != worker_id {
-                    return Err(format!("trajectory for task {} of another worker", t.task_id));
+                    return Err(Violation(format!("trajectory for task {} of another worker", t.task_id)));
                 }
                 // A task's segments are bounded by what it asked for, so a
                 // worker cannot grow the server's memory past its tasks.
@@ -263,14 +260,14 @@ impl Hub {
                 let max_segments =
                     task.num_envs.saturating_mul(if task.episodes_per_env > 0 { task.episodes_per_env } else { task.steps_per_env });
                 if expected >= max_segments {
-                    return Err(format!("task {}: more segments than its {} envs can produce", t.task_id, task.num_envs));
+                    return Err(Violation(format!("task {}: more segments than its {} envs can produce", t.task_id, task.num_envs)));
                 }
                 let segment = decode_trajectory(t, task, &entry.queued.shape, expected)?;
                 if task.episodes_per_env == 0 {
                     let steps: usize = entry.segments.iter().map(Segment::len).sum::<usize>() + segment.len();
                     let budget = task.num_envs as usize * task.steps_per_env as usize;
                     if steps > budget {
-                        return Err(format!("task {}: {steps} env steps sent, the task asked for {budget}", task.task_id));
+                        return Err(Violation(format!("task {}: {steps} env steps sent, the task asked for {budget}", task.task_id)));
                     }
                 }
                 entry.segments.push(segment);
@@ -279,22 +276,22 @@ impl Hub {
             Some(Msg::Done(done)) => {
                 let inflight = self.take_inflight(worker_id, done.task_id, "done")?;
                 if inflight.segments.len() as u32 != done.segments {
-                    return Err(format!(
+                    return Err(Violation(format!(
                         "task {}: done says {} segments, {} arrived",
                         done.task_id,
                         done.segments,
                         inflight.segments.len()
-                    ));
+                    )));
                 }
                 let steps: u64 = inflight.segments.iter().map(|s| s.len() as u64).sum();
                 if steps != done.env_steps {
-                    return Err(format!("task {}: done says {} env steps, segments hold {steps}", done.task_id, done.env_steps));
+                    return Err(Violation(format!("task {}: done says {} env steps, segments hold {steps}", done.task_id, done.env_steps)));
                 }
                 METRICS.tasks_done.inc();
                 METRICS.trajectories.inc_by(inflight.segments.len() as u64);
                 METRICS.env_steps.inc_by(steps);
                 METRICS.policy_age.observe(inflight.queued.queued_at.elapsed().as_secs_f64());
-                let result = TaskResult { task_id: done.task_id, segments: inflight.segments, env_steps: steps };
+                let result = TaskResult { task_id: done.task_id, segments: inflight.segments };
                 let _ = inflight.queued.reply.send(Outcome::Done { index: inflight.queued.index, result });
                 Ok(())
             }
@@ -310,40 +307,40 @@ impl Hub {
 
 impl Hub {
     /// Removes task `task_id` from the in-flight table if this worker runs it.
-    fn take_inflight(&self, worker_id: &str, task_id: u64, what: &str) -> Result<Inflight, String> {
+    fn take_inflight(&self, worker_id: &str, task_id: u64, what: &str) -> Result<Inflight, Violation> {
         self.inflight
             .remove_if(&task_id, |_, inflight| inflight.worker_id == worker_id)
             .map(|(_, inflight)| inflight)
-            .ok_or_else(|| format!("{what} for task {task_id} that is not in flight on this worker"))
+            .ok_or_else(|| Violation(format!("{what} for task {task_id} that is not in flight on this worker")))
     }
 }
 
 /// Checks a trajectory against its task and turns it into a [`Segment`].
-fn decode_trajectory(t: pb::Trajectory, task: &pb::RolloutTask, shape: &TaskShape, expected_index: u32) -> Result<Segment, String> {
+fn decode_trajectory(t: pb::Trajectory, task: &pb::RolloutTask, shape: &TaskShape, expected_index: u32) -> Result<Segment, Violation> {
     let where_ = format!("task {} segment {}", t.task_id, t.segment_index);
     if t.policy_version != task.policy_version {
-        return Err(format!("{where_}: policy version {} but the task is for {}", t.policy_version, task.policy_version));
+        return Err(Violation(format!("{where_}: policy version {} but the task is for {}", t.policy_version, task.policy_version)));
     }
     if t.segment_index != expected_index {
-        return Err(format!("{where_}: expected segment {expected_index}"));
+        return Err(Violation(format!("{where_}: expected segment {expected_index}")));
     }
     if t.env_index >= task.num_envs {
-        return Err(format!("{where_}: env_index {} but the task has {} envs", t.env_index, task.num_envs));
+        return Err(Violation(format!("{where_}: env_index {} but the task has {} envs", t.env_index, task.num_envs)));
     }
     let n = t.length as usize;
     if t.log_probs.len() != n {
-        return Err(format!("{where_}: length {n} but {} log_probs", t.log_probs.len()));
+        return Err(Violation(format!("{where_}: length {n} but {} log_probs", t.log_probs.len())));
     }
     let actions = match &shape.action_space {
         Space::Discrete { .. } => {
             if !t.continuous_actions.is_empty() || t.discrete_actions.len() != n {
-                return Err(format!("{where_}: a discrete action space needs {n} discrete_actions and no continuous ones"));
+                return Err(Violation(format!("{where_}: a discrete action space needs {n} discrete_actions and no continuous ones")));
             }
             t.discrete_actions.iter().map(|a| *a as f32).collect()
         }
         Space::Box { .. } => {
             if !t.discrete_actions.is_empty() {
-                return Err(format!("{where_}: a continuous action space takes no discrete_actions"));
+                return Err(Violation(format!("{where_}: a continuous action space takes no discrete_actions")));
             }
             t.continuous_actions
         }
@@ -360,12 +357,17 @@ fn decode_trajectory(t: pb::Trajectory, task: &pb::RolloutTask, shape: &TaskShap
         starts_episode: t.starts_episode,
         episode_metrics: t.episode_metrics.into_iter().collect::<std::collections::BTreeMap<_, _>>().into_iter().collect(),
     };
-    segment.validate(shape.obs_dim, &shape.action_space).map_err(|e| format!("{where_}: {e}"))?;
+    segment.validate(shape.obs_dim, &shape.action_space).map_err(|e| Violation(format!("{where_}: {e}")))?;
     Ok(segment)
 }
 
+/// What a worker sent that breaks the protocol: its session is ended with this.
+#[derive(Debug, thiserror::Error)]
+#[error("{0}")]
+pub(crate) struct Violation(String);
+
 /// The gRPC face of the hub.
-pub struct RolloutApi {
+pub(crate) struct RolloutApi {
     pub hub: Arc<Hub>,
 }
 
@@ -386,7 +388,7 @@ impl pb::rollout_service_server::RolloutService for RolloutApi {
         }
         let hub = self.hub.clone();
         let worker_id = format!("w{}", hub.next_worker_id.fetch_add(1, Ordering::Relaxed) + 1);
-        let info = WorkerInfo { id: worker_id.clone(), name: hello.name.clone(), slots: hello.slots };
+        let info = WorkerInfo { slots: hello.slots };
         hub.workers.insert(worker_id.clone(), info);
         info!(worker_id, name = %hello.name, slots = hello.slots, connected = hub.workers.len(), "worker connected");
 
@@ -400,7 +402,7 @@ impl pb::rollout_service_server::RolloutService for RolloutApi {
             let reason = loop {
                 match inbound.message().await {
                     Ok(Some(msg)) => {
-                        if let Err(reason) = hub.on_worker_message(&worker_id, msg) {
+                        if let Err(Violation(reason)) = hub.on_worker_message(&worker_id, msg) {
                             warn!(worker_id, %reason, "disconnecting worker: protocol violation");
                             let _ = out.send(Err(Status::invalid_argument(reason.clone()))).await;
                             break reason;

@@ -13,31 +13,29 @@ use futures::{Stream, StreamExt};
 use irl_core::demos::Demos;
 use irl_core::dynamics::DynamicsModel;
 use irl_proto::v1 as pb;
+use irl_spec::{AlgoKind, JobKind, JobSpec, SpecError};
 use tokio::sync::watch;
 use tokio_util::sync::CancellationToken;
 use tonic::{Request, Response, Status};
 use tracing::{error, info};
 
 use crate::hub::Hub;
-use crate::spec::{AlgoKind, JobSpec, SpecError};
-use crate::store::Store;
-use crate::trainer::{self, JobContext, TrainError};
+use crate::record::{JobProgress, JobRecord, JobState};
+use crate::store::{Store, StoreError};
+use crate::training::rollouts::HubRollouts;
+use crate::training::{self, JobContext, TrainError};
 
-pub struct Job {
-    pub id: String,
-    pub dir: PathBuf,
-    info: watch::Sender<pb::JobInfo>,
+pub(crate) struct Job {
+    pub(crate) id: String,
+    pub(crate) dir: PathBuf,
+    info: watch::Sender<JobRecord>,
     cancel: CancellationToken,
 }
 
 impl Job {
-    pub fn info(&self) -> pb::JobInfo {
+    pub(crate) fn info(&self) -> JobRecord {
         self.info.borrow().clone()
     }
-}
-
-pub fn is_final(state: i32) -> bool {
-    [pb::JobState::Succeeded, pb::JobState::Failed, pb::JobState::Cancelled].iter().any(|s| *s as i32 == state)
 }
 
 /// What the server refuses to take on, each refusal naming its limit.
@@ -59,25 +57,33 @@ impl Default for Limits {
     }
 }
 
-/// Why a job was not taken: its spec, or a limit of this server.
+/// Why a job was not taken: its spec (the client's mistake), a limit of
+/// this server, or the server's own failure (its disk, its threads).
 #[derive(Debug, thiserror::Error)]
-pub enum SubmitError {
+pub(crate) enum SubmitError {
     #[error("{0}")]
     Spec(#[from] SpecError),
     #[error("{0}")]
     Limit(String),
+    #[error("the server cannot write {}: {source}", path.display())]
+    Io { path: PathBuf, source: std::io::Error },
+    #[error("the server's {0}")]
+    Store(#[from] StoreError),
+    #[error("the server cannot start the training thread: {0}")]
+    Thread(std::io::Error),
 }
 
 impl From<SubmitError> for Status {
     fn from(e: SubmitError) -> Self {
-        match e {
-            SubmitError::Spec(e) => Status::invalid_argument(e.to_string()),
-            SubmitError::Limit(m) => Status::resource_exhausted(m),
+        match &e {
+            SubmitError::Spec(_) => Status::invalid_argument(e.to_string()),
+            SubmitError::Limit(_) => Status::resource_exhausted(e.to_string()),
+            SubmitError::Io { .. } | SubmitError::Store(_) | SubmitError::Thread(_) => Status::internal(e.to_string()),
         }
     }
 }
 
-pub struct JobManager {
+pub(crate) struct JobManager {
     jobs: DashMap<String, Arc<Job>>,
     hub: Arc<Hub>,
     data_dir: PathBuf,
@@ -97,31 +103,29 @@ struct Prepared {
 }
 
 impl JobManager {
-    pub fn new(hub: Arc<Hub>, data_dir: PathBuf, runtime: tokio::runtime::Handle) -> std::io::Result<Arc<Self>> {
-        Self::open(hub, data_dir, runtime, Limits::default(), false)
-    }
-
     /// Opens the data directory's job store: finished jobs are listed as they
     /// ended; queued or running ones (interrupted by a shutdown or a crash)
     /// resume from their newest checkpoint, or with `resume` false are
     /// marked failed.
-    pub fn open(
+    pub(crate) fn open(
         hub: Arc<Hub>,
         data_dir: PathBuf,
         runtime: tokio::runtime::Handle,
         limits: Limits,
         resume: bool,
-    ) -> std::io::Result<Arc<Self>> {
+    ) -> Result<Arc<Self>, StoreError> {
         let jobs_dir = data_dir.join("jobs");
-        std::fs::create_dir_all(&jobs_dir)?;
-        let store = Arc::new(Store::open(&data_dir).map_err(std::io::Error::other)?);
+        let io = |source| StoreError::Io { path: jobs_dir.clone(), source };
+        std::fs::create_dir_all(&jobs_dir).map_err(io)?;
+        let store = Arc::new(Store::open(&data_dir)?);
         // Job ids continue after those already in the data directory, so a
         // restarted server never reuses an artifact directory.
-        let highest = std::fs::read_dir(&jobs_dir)?
+        let highest = std::fs::read_dir(&jobs_dir)
+            .map_err(io)?
             .filter_map(|e| e.ok()?.file_name().to_str()?.strip_prefix("job-")?.parse::<u64>().ok())
             .max()
             .unwrap_or(0)
-            .max(store.highest_job_number().map_err(std::io::Error::other)?);
+            .max(store.highest_job_number()?);
         let manager = Arc::new(Self {
             jobs: DashMap::new(),
             hub,
@@ -133,51 +137,52 @@ impl JobManager {
             shutdown: CancellationToken::new(),
             trainers: Mutex::new(Vec::new()),
         });
-        for stored in store.jobs().map_err(std::io::Error::other)? {
-            let id = stored.info.job_id.clone();
-            let dir = manager.data_dir.join("jobs").join(&id);
-            let job = Arc::new(Job {
-                id: id.clone(),
-                dir,
-                info: watch::Sender::new(stored.info.clone()),
-                cancel: manager.shutdown.child_token(),
-            });
-            manager.jobs.insert(id.clone(), job.clone());
-            if is_final(stored.info.state) {
-                continue;
-            }
-            // Interrupted by a shutdown or a crash: rebuilt from the stored
-            // spec and uploads, and resumed.
-            let resumed = (|| -> Result<(), String> {
-                if !resume {
-                    return Err(
-                        "this server was started without resuming jobs (irl run's embedded server never resumes; irl-server does)".into()
-                    );
-                }
-                let spec = JobSpec::parse(&stored.info.spec_toml).map_err(|e| e.to_string())?;
-                let demo_bytes = stored.demos_sha256.as_deref().map(|d| store.blob(d)).transpose()?.unwrap_or_default();
-                let model_bytes = stored.model_sha256.as_deref().map(|d| store.blob(d)).transpose()?.unwrap_or_default();
-                let prepared = prepare(&spec, &demo_bytes, &model_bytes).map_err(|e| e.to_string())?;
-                info!(job_id = %id, "resuming job after a restart");
-                manager.start_thread(job.clone(), spec, prepared, model_bytes, true).map_err(|e| e.to_string())
-            })();
-            if let Err(message) = resumed {
-                error!(job_id = %id, %message, "cannot resume job");
-                job.info.send_modify(|i| {
-                    i.state = pb::JobState::Failed as i32;
-                    i.error = format!("could not be resumed after a server restart: {message}");
-                });
-                record(&store, &job.info(), &job.dir, true);
-            }
+        for stored in store.jobs()? {
+            manager.reopen(stored, resume);
         }
         Ok(manager)
     }
 
-    pub fn get(&self, id: &str) -> Option<Arc<Job>> {
+    /// Lists a stored job; one that was interrupted (by a shutdown or a
+    /// crash) is rebuilt from its stored spec and uploads and resumed.
+    fn reopen(&self, stored: crate::store::StoredJob, resume: bool) {
+        let id = stored.record.job_id.clone();
+        let dir = self.data_dir.join("jobs").join(&id);
+        let job = Arc::new(Job { id: id.clone(), dir, info: watch::Sender::new(stored.record.clone()), cancel: self.shutdown.child_token() });
+        self.jobs.insert(id.clone(), job.clone());
+        if stored.record.state.is_final() {
+            return;
+        }
+        let resumed = if resume {
+            self.resume(&stored, job.clone())
+        } else {
+            Err("this server was started without resuming jobs (irl run's embedded server never resumes; irl-server does)".to_string())
+        };
+        if let Err(message) = resumed {
+            error!(job_id = %id, %message, "cannot resume job");
+            job.info.send_modify(|i| {
+                i.state = JobState::Failed;
+                i.error = format!("could not be resumed after a server restart: {message}");
+            });
+            record(&self.store, &job.info(), &job.dir, true);
+        }
+    }
+
+    fn resume(&self, stored: &crate::store::StoredJob, job: Arc<Job>) -> Result<(), String> {
+        let spec = JobSpec::parse(&stored.record.spec_toml).map_err(|e| format!("its spec: {e}"))?;
+        let blob = |digest: &Option<String>| digest.as_deref().map(|d| self.store.blob(d)).transpose().map(Option::unwrap_or_default);
+        let demo_bytes = blob(&stored.demos_sha256).map_err(|e| e.to_string())?;
+        let model_bytes = blob(&stored.model_sha256).map_err(|e| e.to_string())?;
+        let prepared = prepare(&spec, &demo_bytes, &model_bytes).map_err(|e| e.to_string())?;
+        info!(job_id = %job.id, "resuming job after a restart");
+        self.start_thread(job, spec, prepared, model_bytes, true).map_err(|e| e.to_string())
+    }
+
+    pub(crate) fn get(&self, id: &str) -> Option<Arc<Job>> {
         self.jobs.get(id).map(|j| j.value().clone())
     }
 
-    pub fn list(&self) -> Vec<pb::JobInfo> {
+    pub(crate) fn list(&self) -> Vec<JobRecord> {
         let mut jobs: Vec<_> = self.jobs.iter().map(|j| j.info()).collect();
         jobs.sort_by(|a, b| a.job_id.cmp(&b.job_id));
         jobs
@@ -185,7 +190,7 @@ impl JobManager {
 
     /// The artifact names of a finished job, from the store's index (or
     /// its directory, for a job that finished before there was one).
-    pub fn artifact_names(&self, job: &Job) -> Result<Vec<String>, String> {
+    pub(crate) fn artifact_names(&self, job: &Job) -> Result<Vec<String>, StoreError> {
         let indexed = self.store.artifacts(&job.id)?;
         if !indexed.is_empty() {
             return Ok(indexed);
@@ -194,101 +199,85 @@ impl JobManager {
     }
 
     /// Validates a job and starts its training thread.
-    pub fn submit(&self, spec_toml: &str, demo_bytes: &[u8], model_bytes: &[u8]) -> Result<String, SubmitError> {
+    pub(crate) fn submit(&self, spec_toml: &str, demo_bytes: &[u8], model_bytes: &[u8]) -> Result<String, SubmitError> {
         if self.shutdown.is_cancelled() {
             return Err(SubmitError::Limit("the server is shutting down; submit to its successor".into()));
         }
+        self.check_limits(demo_bytes.len() + model_bytes.len())?;
+        let spec = JobSpec::parse(spec_toml)?;
+        if spec.max_env_steps() > self.limits.max_job_env_steps {
+            return Err(SubmitError::Limit(format!(
+                "train.max_env_steps: {} is over this server's limit of {} (irl-server --max-job-env-steps)",
+                spec.max_env_steps(),
+                self.limits.max_job_env_steps
+            )));
+        }
+        let prepared = prepare(&spec, demo_bytes, model_bytes)?;
+        self.start(spec, prepared, demo_bytes, model_bytes)
+    }
+
+    /// The upload size and the number of active jobs this server takes.
+    fn check_limits(&self, upload: usize) -> Result<(), SubmitError> {
         let limits = &self.limits;
-        let upload = demo_bytes.len() + model_bytes.len();
         if upload > limits.max_upload_bytes {
             return Err(SubmitError::Limit(format!(
-                "the upload (demos {:.1} MB, model {:.1} MB) is over this server's limit of {:.1} MB (irl-server --max-upload-mb)",
-                mb(demo_bytes.len()),
-                mb(model_bytes.len()),
+                "the upload ({:.1} MB) is over this server's limit of {:.1} MB (irl-server --max-upload-mb)",
+                mb(upload),
                 mb(limits.max_upload_bytes)
             )));
         }
-        let active = self.jobs.iter().filter(|j| !is_final(j.info().state)).count();
+        let active = self.jobs.iter().filter(|j| !j.info().state.is_final()).count();
         if active >= limits.max_jobs {
             return Err(SubmitError::Limit(format!(
                 "{active} jobs are queued or running, this server's limit (irl-server --max-jobs); cancel one or wait"
             )));
         }
-        let spec = JobSpec::parse(spec_toml)?;
-        if spec.train.max_env_steps > limits.max_job_env_steps {
-            return Err(SubmitError::Limit(format!(
-                "train.max_env_steps: {} is over this server's limit of {} (irl-server --max-job-env-steps)",
-                spec.train.max_env_steps, limits.max_job_env_steps
-            )));
-        }
-        let prepared = prepare(&spec, demo_bytes, model_bytes)?;
-        Ok(self.start(spec, prepared, demo_bytes, model_bytes)?)
+        Ok(())
     }
 
     /// Writes the job directory and the store's record, then starts the
     /// training thread.
-    fn start(&self, spec: JobSpec, prepared: Prepared, demo_bytes: &[u8], model_bytes: &[u8]) -> Result<String, SpecError> {
+    fn start(&self, spec: JobSpec, prepared: Prepared, demo_bytes: &[u8], model_bytes: &[u8]) -> Result<String, SubmitError> {
         let resolved_toml = spec.to_toml();
         let id = format!("job-{:06}", self.next_id.fetch_add(1, Ordering::Relaxed) + 1);
         let dir = self.data_dir.join("jobs").join(&id);
-        let io = |e: std::io::Error| SpecError::new("(server)", format!("cannot write the job directory {}: {e}", dir.display()));
-        std::fs::create_dir_all(&dir).map_err(io)?;
-        irl_core::write_atomically(&dir.join("spec.toml"), resolved_toml.as_bytes()).map_err(io)?;
+        let write = |name: &str, bytes: &[u8]| {
+            let path = dir.join(name);
+            irl_core::write_atomically(&path, bytes).map_err(|source| SubmitError::Io { path, source })
+        };
+        std::fs::create_dir_all(&dir).map_err(|source| SubmitError::Io { path: dir.clone(), source })?;
+        write("spec.toml", resolved_toml.as_bytes())?;
         if let Some(d) = &prepared.demos {
-            let name = if spec.algo == AlgoKind::Dynamics { "logs.safetensors" } else { "demos.safetensors" };
-            d.save(&dir.join(name)).map_err(|e| SpecError::new("(server)", e.to_string()))?;
+            let name = if spec.algo() == AlgoKind::Dynamics { "logs.safetensors" } else { "demos.safetensors" };
+            write(name, &d.to_bytes().map_err(|e| SubmitError::Spec(SpecError::new("demos", e.to_string())))?)?;
         }
         if prepared.env_model.is_some() {
-            irl_core::write_atomically(&dir.join("env_model.safetensors"), model_bytes).map_err(io)?;
+            write("env_model.safetensors", model_bytes)?;
         }
-        let store = |e: String| SpecError::new("(server)", e);
-        let demos_sha256 = (!demo_bytes.is_empty()).then(|| self.store.put_blob(demo_bytes)).transpose().map_err(store)?;
-        let model_sha256 = (!model_bytes.is_empty()).then(|| self.store.put_blob(model_bytes)).transpose().map_err(store)?;
-
-        let created = SystemTime::now().duration_since(UNIX_EPOCH).map(|d| d.as_millis() as i64).unwrap_or(0);
-        let info = pb::JobInfo {
+        let demos_sha256 = (!demo_bytes.is_empty()).then(|| self.store.put_blob(demo_bytes)).transpose()?;
+        let model_sha256 = (!model_bytes.is_empty()).then(|| self.store.put_blob(model_bytes)).transpose()?;
+        let record = JobRecord {
             job_id: id.clone(),
             name: spec.name.clone(),
-            algo: spec.algo.name().into(),
-            env_id: if spec.algo == AlgoKind::Dynamics {
-                spec.logs.as_ref().map(|l| format!("logs:{}", l.path)).unwrap_or_default()
-            } else {
-                spec.env.id.clone()
-            },
-            state: pb::JobState::Queued as i32,
+            algo: spec.algo().name().into(),
+            env_id: spec.env_label(),
+            state: JobState::Queued,
             error: String::new(),
             spec_toml: resolved_toml,
-            progress: Some(pb::Progress {
-                max_iterations: if spec.algo == AlgoKind::Dynamics { spec.dynamics.epochs as u64 } else { spec.train.max_iterations },
-                max_env_steps: spec.train.max_env_steps,
-                ..Default::default()
-            }),
-            created_unix_ms: created,
+            progress: JobProgress { max_iterations: spec.max_iterations(), max_env_steps: spec.max_env_steps(), ..Default::default() },
+            created_unix_ms: SystemTime::now().duration_since(UNIX_EPOCH).map(|d| d.as_millis() as i64).unwrap_or(0),
         };
         // Recorded before anything runs: from here on a crash resumes it.
-        self.store.insert_job(&info, demos_sha256.as_deref(), model_sha256.as_deref()).map_err(store)?;
-        let job = Arc::new(Job { id: id.clone(), dir, info: watch::Sender::new(info), cancel: self.shutdown.child_token() });
+        self.store.insert_job(&record, demos_sha256.as_deref(), model_sha256.as_deref())?;
+        let job = Arc::new(Job { id: id.clone(), dir, info: watch::Sender::new(record), cancel: self.shutdown.child_token() });
         self.jobs.insert(id.clone(), job.clone());
-        info!(job_id = %id, name = %spec.name, algo = spec.algo.name(), env = %spec.env.id, "job submitted");
+        info!(job_id = %id, name = %spec.name, algo = spec.algo().name(), env = %spec.env_label(), "job submitted");
         self.start_thread(job, spec, prepared, model_bytes.to_vec(), false)?;
         Ok(id)
     }
 
-    fn start_thread(&self, job: Arc<Job>, spec: JobSpec, prepared: Prepared, model_bytes: Vec<u8>, resume: bool) -> Result<(), SpecError> {
+    fn start_thread(&self, job: Arc<Job>, spec: JobSpec, prepared: Prepared, model_bytes: Vec<u8>, resume: bool) -> Result<(), SubmitError> {
         let id = job.id.clone();
-        let reporter = job.clone();
-        let store = self.store.clone();
-        // Progress goes to watchers at once and to the store at most once a
-        // second (a restarted server shows it until the job reports again).
-        let last_stored = Mutex::new(std::time::Instant::now());
-        let report = move |p: &pb::Progress| {
-            reporter.info.send_modify(|i| i.progress = Some(p.clone()));
-            let mut last = last_stored.lock().unwrap_or_else(|e| e.into_inner());
-            if last.elapsed() >= std::time::Duration::from_secs(1) {
-                *last = std::time::Instant::now();
-                let _ = store.update_job(&reporter.info());
-            }
-        };
         let ctx = JobContext {
             id: id.clone(),
             spec,
@@ -296,55 +285,17 @@ impl JobManager {
             env_model: prepared.env_model.map(|model| (model, Arc::new(pb::EnvModel { job_id: id.clone(), safetensors: model_bytes }))),
             max_wall: self.limits.max_job_wall,
             dir: job.dir.clone(),
-            hub: self.hub.clone(),
-            runtime: self.runtime.clone(),
             cancel: job.cancel.clone(),
             shutdown: self.shutdown.clone(),
             resume,
-            report: Box::new(report),
+            report: reporter(job.clone(), self.store.clone()),
         };
-        let thread_job = job;
+        let rollouts = HubRollouts { hub: self.hub.clone(), runtime: self.runtime.clone() };
         let store = self.store.clone();
         let handle = std::thread::Builder::new()
             .name(format!("train-{id}"))
-            .spawn(move || {
-                thread_job.info.send_modify(|i| i.state = pb::JobState::Running as i32);
-                record(&store, &thread_job.info(), &thread_job.dir, false);
-                let outcome = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| trainer::run(&ctx)));
-                let (state, message) = match outcome {
-                    Ok(Ok(_)) => (pb::JobState::Succeeded, String::new()),
-                    Ok(Err(TrainError::Cancelled)) if ctx.shutdown.is_cancelled() => (pb::JobState::Running, String::new()),
-                    Ok(Err(TrainError::Interrupted)) => (pb::JobState::Running, String::new()),
-                    Ok(Err(TrainError::Cancelled)) => (pb::JobState::Cancelled, String::new()),
-                    Ok(Err(TrainError::Failed(m))) => (pb::JobState::Failed, m),
-                    Err(panic) => {
-                        let m = panic.downcast_ref::<String>().cloned().or_else(|| panic.downcast_ref::<&str>().map(|s| s.to_string()));
-                        (pb::JobState::Failed, format!("internal error: {}", m.unwrap_or_default()))
-                    }
-                };
-                if state == pb::JobState::Running {
-                    // Left running in the store: the next server resumes it.
-                    info!(job_id = %thread_job.id, "job interrupted by shutdown; it resumes when the server restarts");
-                    record(&store, &thread_job.info(), &thread_job.dir, false);
-                    return;
-                }
-                if !message.is_empty() {
-                    error!(job_id = %thread_job.id, %message, "job failed");
-                } else {
-                    info!(job_id = %thread_job.id, state = ?state, "job finished");
-                }
-                // The store first: a watcher told the job ended can rely on
-                // a restarted server saying so too.
-                let mut info = thread_job.info();
-                info.state = state as i32;
-                info.error = message.clone();
-                record(&store, &info, &thread_job.dir, true);
-                thread_job.info.send_modify(|i| {
-                    i.state = state as i32;
-                    i.error = message;
-                });
-            })
-            .map_err(|e| SpecError::new("(server)", format!("cannot start the training thread: {e}")))?;
+            .spawn(move || train(job, ctx, rollouts, store))
+            .map_err(SubmitError::Thread)?;
         let mut trainers = self.trainers.lock().unwrap_or_else(|e| e.into_inner());
         trainers.retain(|h| !h.is_finished());
         trainers.push(handle);
@@ -353,7 +304,7 @@ impl JobManager {
 
     /// Server shutdown: refuses new jobs, has every running job write its
     /// checkpoint and stop, and waits (up to `grace`) for them to.
-    pub fn shutdown(&self, grace: std::time::Duration) {
+    pub(crate) fn shutdown(&self, grace: std::time::Duration) {
         self.shutdown.cancel();
         let deadline = std::time::Instant::now() + grace;
         let handles: Vec<_> = std::mem::take(&mut *self.trainers.lock().unwrap_or_else(|e| e.into_inner()));
@@ -364,60 +315,104 @@ impl JobManager {
             if handle.is_finished() {
                 let _ = handle.join();
             } else {
-                error!(
-                    "a training thread did not stop within the shutdown grace period; its job resumes from its last periodic checkpoint"
-                );
+                error!("a training thread did not stop within the shutdown grace period; its job resumes from its last periodic checkpoint");
             }
         }
     }
 }
 
+/// Progress goes to watchers at once and to the store at most once a
+/// second (a restarted server shows it until the job reports again).
+fn reporter(job: Arc<Job>, store: Arc<Store>) -> Box<dyn Fn(&JobProgress) + Send> {
+    let last_stored = Mutex::new(std::time::Instant::now());
+    Box::new(move |p: &JobProgress| {
+        job.info.send_modify(|i| i.progress = *p);
+        let mut last = last_stored.lock().unwrap_or_else(|e| e.into_inner());
+        if last.elapsed() >= std::time::Duration::from_secs(1) {
+            *last = std::time::Instant::now();
+            let _ = store.update_job(&job.info());
+        }
+    })
+}
+
+/// A job's training thread: runs it, then records how it ended (the store
+/// first: a watcher told the job ended can rely on a restarted server
+/// saying so too).
+fn train(job: Arc<Job>, ctx: JobContext, rollouts: HubRollouts, store: Arc<Store>) {
+    job.info.send_modify(|i| i.state = JobState::Running);
+    record(&store, &job.info(), &job.dir, false);
+    let outcome = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| training::run(&ctx, &rollouts)));
+    let (state, message) = match outcome {
+        Ok(Ok(())) => (JobState::Succeeded, String::new()),
+        Ok(Err(TrainError::Cancelled)) if ctx.shutdown.is_cancelled() => (JobState::Running, String::new()),
+        Ok(Err(TrainError::Interrupted)) => (JobState::Running, String::new()),
+        Ok(Err(TrainError::Cancelled)) => (JobState::Cancelled, String::new()),
+        Ok(Err(e)) => (JobState::Failed, e.to_string()),
+        Err(panic) => {
+            let m = panic.downcast_ref::<String>().cloned().or_else(|| panic.downcast_ref::<&str>().map(|s| s.to_string()));
+            (JobState::Failed, format!("internal error: {}", m.unwrap_or_default()))
+        }
+    };
+    if state == JobState::Running {
+        // Left running in the store: the next server resumes it.
+        info!(job_id = %job.id, "job interrupted by shutdown; it resumes when the server restarts");
+        record(&store, &job.info(), &job.dir, false);
+        return;
+    }
+    if message.is_empty() {
+        info!(job_id = %job.id, state = ?state, "job finished");
+    } else {
+        error!(job_id = %job.id, %message, "job failed");
+    }
+    let mut info = job.info();
+    info.state = state;
+    info.error = message.clone();
+    record(&store, &info, &job.dir, true);
+    job.info.send_modify(|i| {
+        i.state = state;
+        i.error = message;
+    });
+}
+
 /// Saves a job's info in the store, and with `ended` indexes its artifacts;
 /// a store that cannot be written is logged, not fatal to the job.
-fn record(store: &Store, info: &pb::JobInfo, dir: &std::path::Path, ended: bool) {
+fn record(store: &Store, info: &JobRecord, dir: &std::path::Path, ended: bool) {
     let result = store.update_job(info).and_then(|_| if ended { store.index_artifacts(&info.job_id, dir) } else { Ok(()) });
-    if let Err(message) = result {
-        error!(job_id = %info.job_id, %message, "cannot record the job in the store");
+    if let Err(e) = result {
+        error!(job_id = %info.job_id, error = %e, "cannot record the job in the store");
     }
 }
 
 /// Parses a job's uploads and checks them against its spec (the model
 /// against `env`, the demos against the environment it builds).
 fn prepare(spec: &JobSpec, demo_bytes: &[u8], model_bytes: &[u8]) -> Result<Prepared, SpecError> {
-    let env_model = match (spec.env.is_learned(), model_bytes.is_empty()) {
-        (true, false) => {
-            let model = DynamicsModel::from_bytes(model_bytes).map_err(|e| SpecError::new("env.id", e.to_string()))?;
-            Some(Arc::new(model))
-        }
+    let learned = spec.env().is_some_and(|e| e.is_learned());
+    let env_model = match (learned, model_bytes.is_empty()) {
+        (true, false) => Some(Arc::new(DynamicsModel::from_bytes(model_bytes).map_err(|e| SpecError::new("env.id", e.to_string()))?)),
         (false, false) => {
-            return Err(SpecError::new("env.id", format!("a model was uploaded, but '{}' is not a learned: environment", spec.env.id)));
+            return Err(SpecError::new("env.id", format!("a model was uploaded, but '{}' is not a learned: environment", spec.env_label())));
         }
         (_, true) => None,
     };
-    let env = if spec.algo == AlgoKind::Dynamics { None } else { Some(spec.check_model(env_model.as_ref())?) };
-    let demos = if spec.algo == AlgoKind::Dynamics {
-        if demo_bytes.is_empty() {
-            return Err(SpecError::new("logs", "a dynamics job fits logged episodes, and none were uploaded"));
-        }
-        Some(Demos::from_bytes(demo_bytes).map_err(|e| SpecError::new("logs", e.to_string()))?)
-    } else if spec.algo.needs_demos() {
-        if demo_bytes.is_empty() {
-            return Err(SpecError::new("demos", "this algorithm needs demonstrations, and none were uploaded"));
-        }
-        let mut demos = Demos::from_bytes(demo_bytes).map_err(|e| SpecError::new("demos", e.to_string()))?;
-        spec.check_demos(&demos, env.as_deref().expect("built for every job but dynamics"))?;
-        if let Some(n) = spec.demos.as_ref().and_then(|d| d.episodes) {
-            if n == 0 || n > demos.episodes.len() {
-                return Err(SpecError::new(
-                    "demos.episodes",
-                    format!("must be in 1..={} (episodes in the file), got {n}", demos.episodes.len()),
-                ));
+    let demos = match &spec.kind {
+        JobKind::Dynamics(_) => {
+            if demo_bytes.is_empty() {
+                return Err(SpecError::new("logs", "a dynamics job fits logged episodes, and none were uploaded"));
             }
-            demos.episodes.truncate(n);
+            Some(Demos::from_bytes(demo_bytes).map_err(|e| SpecError::new("logs", e.to_string()))?)
         }
-        Some(demos)
-    } else {
-        None
+        JobKind::Policy(policy) => {
+            let env = policy.check_model(env_model.as_ref())?;
+            match (policy.demos.is_some(), demo_bytes.is_empty()) {
+                (true, true) => return Err(SpecError::new("demos", "this job learns from demonstrations, and none were uploaded")),
+                (true, false) => {
+                    let demos = Demos::from_bytes(demo_bytes).map_err(|e| SpecError::new("demos", e.to_string()))?;
+                    Some(policy.check_demos(demos, env.as_ref())?)
+                }
+                (false, _) => None,
+            }
+        }
+        JobKind::Maxent(_) => None,
     };
     Ok(Prepared { env_model, demos })
 }
@@ -427,8 +422,8 @@ fn mb(bytes: usize) -> f64 {
 }
 
 /// The gRPC face of the job manager.
-pub struct JobApi {
-    pub jobs: Arc<JobManager>,
+pub(crate) struct JobApi {
+    pub(crate) jobs: Arc<JobManager>,
 }
 
 impl JobApi {
@@ -461,11 +456,11 @@ impl pb::job_service_server::JobService for JobApi {
     }
 
     async fn get_job(&self, request: Request<pb::GetJobRequest>) -> Result<Response<pb::JobInfo>, Status> {
-        Ok(Response::new(self.job(&request.into_inner().job_id)?.info()))
+        Ok(Response::new(self.job(&request.into_inner().job_id)?.info().to_wire()))
     }
 
     async fn list_jobs(&self, _request: Request<pb::ListJobsRequest>) -> Result<Response<pb::ListJobsResponse>, Status> {
-        Ok(Response::new(pb::ListJobsResponse { jobs: self.jobs.list() }))
+        Ok(Response::new(pb::ListJobsResponse { jobs: self.jobs.list().iter().map(JobRecord::to_wire).collect() }))
     }
 
     type WatchJobStream = InfoStream;
@@ -479,8 +474,8 @@ impl pb::job_service_server::JobService for JobApi {
                 return None;
             }
             let info = rx.borrow_and_update().clone();
-            let ended = is_final(info.state);
-            Some((Ok(info), (rx, false, ended)))
+            let ended = info.state.is_final();
+            Some((Ok(info.to_wire()), (rx, false, ended)))
         })
         .boxed();
         Ok(Response::new(stream))
@@ -488,22 +483,22 @@ impl pb::job_service_server::JobService for JobApi {
 
     async fn cancel_job(&self, request: Request<pb::CancelJobRequest>) -> Result<Response<pb::JobInfo>, Status> {
         let job = self.job(&request.into_inner().job_id)?;
-        if !is_final(job.info().state) {
+        if !job.info().state.is_final() {
             info!(job_id = %job.id, "cancel requested");
             job.cancel.cancel();
         }
-        Ok(Response::new(job.info()))
+        Ok(Response::new(job.info().to_wire()))
     }
 
     type GetArtifactsStream = ChunkStream;
 
     async fn get_artifacts(&self, request: Request<pb::GetArtifactsRequest>) -> Result<Response<Self::GetArtifactsStream>, Status> {
         let job = self.job(&request.into_inner().job_id)?;
-        if !is_final(job.info().state) {
+        if !job.info().state.is_final() {
             return Err(Status::failed_precondition(format!("job_id: job '{}' has not finished yet", job.id)));
         }
         let dir = job.dir.clone();
-        let names = self.jobs.artifact_names(&job).map_err(Status::internal)?;
+        let names = self.jobs.artifact_names(&job).map_err(|e| Status::internal(e.to_string()))?;
         let stream = futures::stream::iter(names).flat_map(move |name| {
             let path = dir.join(&name);
             let chunks: Vec<Result<pb::ArtifactChunk, Status>> = match std::fs::read(&path) {

@@ -1,28 +1,31 @@
 //! irl-server: the learner. It owns the networks and the job state; rollout
 //! workers connect to it and run the tasks it hands out.
 //!
-//! - [`spec`]: the job file.
-//! - [`jobs`]: the job manager and JobService.
-//! - [`hub`]: the worker registry, the scheduler and RolloutService.
-//! - [`trainer`]: one job's training loop.
-//! - [`algo`]: the algorithms, and [`optim`] the Adam they share.
-//! - [`store`]: the durable job store (SQLite, content-addressed uploads).
-//! - [`checkpoint`]: a job's state between iterations, on disk.
-//! - [`auth`]: tokens by role; [`metrics`]: Prometheus; [`tensorboard`]:
-//!   event files.
+//! Its public surface is what its binary and the embedded mode of `irl run`
+//! need: [`serve`], [`serve_with_options`] and their options. Inside:
+//!
+//! - `jobs`: the job manager and JobService; `record`: a job's record and
+//!   progress in the server's own types.
+//! - `hub`: the worker registry, the scheduler and RolloutService.
+//! - `training`: one job's training, a struct of named phases.
+//! - `algo`: the algorithms, and `optim` the Adam they share.
+//! - `store`: the durable job store (SQLite, content-addressed uploads).
+//! - `checkpoint`: a job's state between iterations, on disk.
+//! - `auth`: tokens by role; `metrics`: Prometheus; `tensorboard`: event
+//!   files; `epic`: the EPIC distance between rewards.
 
-pub mod algo;
-pub mod auth;
-pub mod checkpoint;
-pub mod epic;
-pub mod hub;
-pub mod jobs;
-pub mod metrics;
-pub mod optim;
-pub mod spec;
-pub mod store;
-pub mod tensorboard;
-pub mod trainer;
+mod algo;
+mod auth;
+mod checkpoint;
+mod epic;
+mod hub;
+mod jobs;
+mod metrics;
+mod optim;
+mod record;
+mod store;
+mod tensorboard;
+mod training;
 
 use std::future::Future;
 use std::path::PathBuf;
@@ -33,11 +36,13 @@ use irl_proto::v1::job_service_server::JobServiceServer;
 use irl_proto::v1::rollout_service_server::RolloutServiceServer;
 use tokio::net::TcpListener;
 
-pub use hub::Hub;
+use hub::Hub;
 
 /// The names the health service reports on ("" is the whole server).
 pub const HEALTH_SERVICES: [&str; 3] = ["", "irl.v1.JobService", "irl.v1.RolloutService"];
-pub use jobs::JobManager;
+pub use auth::Tokens;
+use jobs::JobManager;
+pub use jobs::Limits;
 
 /// How long a shutdown waits for running jobs to write their checkpoints.
 const SHUTDOWN_GRACE: std::time::Duration = std::time::Duration::from_secs(20);
@@ -45,8 +50,8 @@ const SHUTDOWN_GRACE: std::time::Duration = std::time::Duration::from_secs(20);
 /// What `irl-server`'s flags set: who may call, and what it refuses.
 #[derive(Clone, Debug, Default)]
 pub struct ServerOptions {
-    pub tokens: auth::Tokens,
-    pub limits: jobs::Limits,
+    pub tokens: Tokens,
+    pub limits: Limits,
     /// Heartbeat interval (a silent peer is dropped after twice this);
     /// None: 10 s.
     pub heartbeat: Option<std::time::Duration>,
@@ -96,7 +101,7 @@ pub async fn serve_with_options(
     options: ServerOptions,
     shutdown: impl Future<Output = ()> + Send + 'static,
 ) -> anyhow::Result<()> {
-    options.tokens.validate().map_err(|e| anyhow::anyhow!(e))?;
+    options.tokens.validate()?;
     let hub = Hub::new();
     let jobs = JobManager::open(hub.clone(), data_dir, tokio::runtime::Handle::current(), options.limits, options.resume_jobs)?;
     let heartbeat = options.heartbeat.unwrap_or(std::time::Duration::from_secs(10));
@@ -104,7 +109,7 @@ pub async fn serve_with_options(
         let listener = TcpListener::bind(addr).await.map_err(|e| anyhow::anyhow!("--metrics-listen {addr}: {e}"))?;
         tracing::info!(addr = %listener.local_addr()?, "metrics at /metrics");
         let (hub, jobs) = (hub.clone(), jobs.clone());
-        tokio::spawn(irl_proto::metrics_http::serve(listener, Arc::new(move || metrics::render(&hub, &jobs))));
+        tokio::spawn(irl_plumbing::metrics_http::serve(listener, Arc::new(move || metrics::render(&hub, &jobs))));
     }
     serve_with(
         listener,
@@ -119,11 +124,12 @@ pub async fn serve_with_options(
     .await
 }
 
-pub async fn serve_with(
+#[allow(clippy::too_many_arguments)]
+async fn serve_with(
     listener: TcpListener,
     hub: Arc<Hub>,
     jobs: Arc<JobManager>,
-    tokens: auth::Tokens,
+    tokens: Tokens,
     heartbeat: std::time::Duration,
     max_message_bytes: usize,
     tls: Option<ServerTls>,

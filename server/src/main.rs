@@ -70,7 +70,7 @@ struct Args {
     /// Log lines as text or as JSON objects (one per line, fields such as
     /// job_id and worker_id at the top level).
     #[arg(long, value_enum, default_value = "text", env = "IRL_LOG_FORMAT")]
-    log_format: irl_proto::logging::LogFormat,
+    log_format: irl_plumbing::logging::LogFormat,
     /// libtorch intra-op threads for training. The networks are small and
     /// workers usually share the machine: more threads mostly spin.
     #[arg(long, default_value_t = 1)]
@@ -80,7 +80,7 @@ struct Args {
 #[tokio::main]
 async fn main() -> anyhow::Result<()> {
     let args = Args::parse();
-    irl_proto::logging::init(args.log_format, "info");
+    irl_plumbing::logging::init(args.log_format, "info");
     if args.torch_threads < 1 {
         anyhow::bail!("--torch-threads: must be at least 1");
     }
@@ -90,7 +90,7 @@ async fn main() -> anyhow::Result<()> {
         let token = std::fs::read_to_string(path).with_context(|| format!("{flag}: cannot read {}", path.display()))?;
         Ok(Some(token.trim().to_string()))
     };
-    let tokens = irl_server::auth::Tokens {
+    let tokens = irl_server::Tokens {
         client: read(&args.client_token_file, "--client-token-file")?,
         worker: read(&args.worker_token_file, "--worker-token-file")?,
     };
@@ -120,7 +120,7 @@ async fn main() -> anyhow::Result<()> {
     if args.max_jobs == 0 || args.max_upload_mb == 0 {
         anyhow::bail!("--max-jobs and --max-upload-mb: must be at least 1");
     }
-    let limits = irl_server::jobs::Limits {
+    let limits = irl_server::Limits {
         max_upload_bytes: args.max_upload_mb << 20,
         max_jobs: args.max_jobs,
         max_job_env_steps: args.max_job_env_steps,

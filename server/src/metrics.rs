@@ -7,7 +7,7 @@ use std::sync::LazyLock;
 
 use prometheus::{Histogram, HistogramOpts, IntCounter, IntGauge, IntGaugeVec, Opts, Registry};
 
-pub struct ServerMetrics {
+pub(crate) struct ServerMetrics {
     pub registry: Registry,
     pub jobs: IntGaugeVec,
     pub workers: IntGauge,
@@ -48,7 +48,7 @@ fn histogram(registry: &Registry, name: &str, help: &str, buckets: Vec<f64>) -> 
 
 /// The process-wide metrics (one server per process; tests that embed
 /// several share them, which only sums their counts).
-pub static METRICS: LazyLock<ServerMetrics> = LazyLock::new(|| {
+pub(crate) static METRICS: LazyLock<ServerMetrics> = LazyLock::new(|| {
     let r = Registry::new();
     let jobs = IntGaugeVec::new(Opts::new("irl_jobs", "Jobs by state"), &["state"]).expect("valid metric");
     r.register(Box::new(jobs.clone())).expect("registered once");
@@ -87,15 +87,15 @@ pub static METRICS: LazyLock<ServerMetrics> = LazyLock::new(|| {
 /// irl_checkpoint_age_seconds; the guard removes the job when it ends.
 static CHECKPOINTED: LazyLock<dashmap::DashMap<String, std::time::Instant>> = LazyLock::new(Default::default);
 
-pub struct CheckpointClock(String);
+pub(crate) struct CheckpointClock(String);
 
 impl CheckpointClock {
-    pub fn start(job_id: &str) -> Self {
+    pub(crate) fn start(job_id: &str) -> Self {
         CHECKPOINTED.insert(job_id.to_string(), std::time::Instant::now());
         Self(job_id.to_string())
     }
 
-    pub fn checkpointed(&self) {
+    pub(crate) fn checkpointed(&self) {
         METRICS.checkpoints.inc();
         CHECKPOINTED.insert(self.0.clone(), std::time::Instant::now());
     }
@@ -109,7 +109,7 @@ impl Drop for CheckpointClock {
 
 /// Sets the gauges read off the server's state, then renders every metric
 /// in the text exposition format.
-pub fn render(hub: &crate::hub::Hub, jobs: &crate::jobs::JobManager) -> String {
+pub(crate) fn render(hub: &crate::hub::Hub, jobs: &crate::jobs::JobManager) -> String {
     let m = &*METRICS;
     let (workers, slots, queued, in_flight) = hub.load();
     m.workers.set(workers as i64);
@@ -117,15 +117,16 @@ pub fn render(hub: &crate::hub::Hub, jobs: &crate::jobs::JobManager) -> String {
     m.tasks_queued.set(queued as i64);
     m.tasks_in_flight.set(in_flight as i64);
     let list = jobs.list();
-    for state in [
-        irl_proto::v1::JobState::Queued,
-        irl_proto::v1::JobState::Running,
-        irl_proto::v1::JobState::Succeeded,
-        irl_proto::v1::JobState::Failed,
-        irl_proto::v1::JobState::Cancelled,
+    use crate::record::JobState;
+    for (state, label) in [
+        (JobState::Queued, "queued"),
+        (JobState::Running, "running"),
+        (JobState::Succeeded, "succeeded"),
+        (JobState::Failed, "failed"),
+        (JobState::Cancelled, "cancelled"),
     ] {
-        let n = list.iter().filter(|j| j.state == state as i32).count();
-        m.jobs.with_label_values(&[&state.as_str_name().trim_start_matches("JOB_STATE_").to_lowercase()]).set(n as i64);
+        let n = list.iter().filter(|j| j.state == state).count();
+        m.jobs.with_label_values(&[label]).set(n as i64);
     }
     m.checkpoint_age.set(CHECKPOINTED.iter().map(|e| e.value().elapsed().as_secs_f64()).fold(0.0, f64::max));
     let mut out = String::new();

@@ -6,11 +6,11 @@
 
 use tch::{Tensor, nn};
 
-use crate::checkpoint::State;
+use crate::checkpoint::{CheckpointError, State};
 
 /// Adam's constants; the defaults are PyTorch's.
 #[derive(Clone, Copy, Debug)]
-pub struct AdamConfig {
+pub(crate) struct AdamConfig {
     pub beta1: f64,
     pub beta2: f64,
     pub eps: f64,
@@ -33,7 +33,7 @@ struct Param {
     steps: i64,
 }
 
-pub struct Adam {
+pub(crate) struct Adam {
     params: Vec<Param>,
     lr: f64,
     config: AdamConfig,
@@ -41,13 +41,13 @@ pub struct Adam {
 
 impl Adam {
     /// Adam with PyTorch's defaults.
-    pub fn new(vs: &nn::VarStore, lr: f64) -> Self {
+    pub(crate) fn new(vs: &nn::VarStore, lr: f64) -> Self {
         Self::with_config(vs, lr, AdamConfig::default())
     }
 
     /// Over every trainable variable of `vs` at this moment, in name order
     /// (so saved moments find their parameter again).
-    pub fn with_config(vs: &nn::VarStore, lr: f64, config: AdamConfig) -> Self {
+    pub(crate) fn with_config(vs: &nn::VarStore, lr: f64, config: AdamConfig) -> Self {
         let mut named: Vec<(String, Tensor)> = vs.variables().into_iter().filter(|(_, t)| t.requires_grad()).collect();
         named.sort_by(|a, b| a.0.cmp(&b.0));
         let params = named
@@ -57,11 +57,11 @@ impl Adam {
         Self { params, lr, config }
     }
 
-    pub fn set_lr(&mut self, lr: f64) {
+    pub(crate) fn set_lr(&mut self, lr: f64) {
         self.lr = lr;
     }
 
-    pub fn zero_grad(&mut self) {
+    pub(crate) fn zero_grad(&mut self) {
         for p in &self.params {
             let mut grad = p.value.grad();
             if grad.defined() {
@@ -72,7 +72,7 @@ impl Adam {
     }
 
     /// Scales all gradients together so their joint L2 norm is at most `max`.
-    pub fn clip_grad_norm(&mut self, max: f64) {
+    pub(crate) fn clip_grad_norm(&mut self, max: f64) {
         tch::no_grad(|| {
             let norms: Vec<Tensor> = self.params.iter().map(|p| p.value.grad()).filter(Tensor::defined).map(|g| g.norm()).collect();
             if norms.is_empty() {
@@ -92,13 +92,13 @@ impl Adam {
     }
 
     /// zero_grad, backward, step.
-    pub fn backward_step(&mut self, loss: &Tensor) {
+    pub(crate) fn backward_step(&mut self, loss: &Tensor) {
         self.zero_grad();
         loss.backward();
         self.step();
     }
 
-    pub fn step(&mut self) {
+    pub(crate) fn step(&mut self) {
         let AdamConfig { beta1, beta2, eps, weight_decay } = self.config;
         tch::no_grad(|| {
             for p in &mut self.params {
@@ -120,7 +120,7 @@ impl Adam {
     }
 
     /// The moments and step counts, under `prefix`.
-    pub fn save_state(&self, prefix: &str, state: &mut State) {
+    pub(crate) fn save_state(&self, prefix: &str, state: &mut State) {
         for p in &self.params {
             state.put_tensor(format!("{prefix}{}.exp_avg", p.name), &p.exp_avg);
             state.put_tensor(format!("{prefix}{}.exp_avg_sq", p.name), &p.exp_avg_sq);
@@ -130,10 +130,10 @@ impl Adam {
         state.put(format!("{prefix}lr"), &self.lr);
     }
 
-    pub fn load_state(&mut self, prefix: &str, state: &State) -> Result<(), String> {
+    pub(crate) fn load_state(&mut self, prefix: &str, state: &State) -> Result<(), CheckpointError> {
         let steps: Vec<(String, i64)> = state.get(&format!("{prefix}steps"))?;
         if steps.len() != self.params.len() || steps.iter().zip(&self.params).any(|((name, _), p)| *name != p.name) {
-            return Err(format!("{prefix}: the checkpoint's optimizer covers other parameters than the job's"));
+            return Err(CheckpointError::Payload(format!("{prefix}: the checkpoint's optimizer covers other parameters than the job's")));
         }
         for (p, (_, n)) in self.params.iter_mut().zip(steps) {
             state.copy_tensor(&format!("{prefix}{}.exp_avg", p.name), &p.exp_avg)?;
@@ -151,16 +151,13 @@ mod tests {
     use tch::nn::{Module, OptimizerConfig};
     use tch::{Device, Kind};
 
-    /// A small regression net, identically initialized for both optimizers.
-    fn net(seed: i64) -> (nn::VarStore, nn::Sequential) {
-        tch::manual_seed(seed);
+    /// A small regression net, identically initialized for both optimizers
+    /// (from its own generator, as every network of the server is).
+    fn net(seed: u64) -> (nn::VarStore, nn::Sequential) {
+        use rand::SeedableRng;
         let vs = nn::VarStore::new(Device::Cpu);
-        let net = nn::seq().add(nn::linear(vs.root() / "l0", 3, 8, Default::default())).add_fn(|x| x.tanh()).add(nn::linear(
-            vs.root() / "l1",
-            8,
-            1,
-            Default::default(),
-        ));
+        let mut rng = rand_pcg::Pcg64::seed_from_u64(seed);
+        let net = irl_core::nets::mlp(&vs.root(), 3, &[8], 1, irl_core::nets::Activation::Tanh, 1.0, &mut rng);
         (vs, net)
     }
 

@@ -9,7 +9,6 @@
 use std::path::{Path, PathBuf};
 use std::sync::Mutex;
 
-use irl_proto::v1 as pb;
 use rusqlite::{Connection, OptionalExtension, params};
 use sha2::{Digest, Sha256};
 
@@ -41,14 +40,34 @@ CREATE TABLE IF NOT EXISTS blobs (
 );
 ";
 
+use crate::record::{JobProgress, JobRecord, JobState};
+
 /// A job as the store keeps it.
-pub struct StoredJob {
-    pub info: pb::JobInfo,
-    pub demos_sha256: Option<String>,
-    pub model_sha256: Option<String>,
+pub(crate) struct StoredJob {
+    pub(crate) record: JobRecord,
+    pub(crate) demos_sha256: Option<String>,
+    pub(crate) model_sha256: Option<String>,
 }
 
-pub struct Store {
+/// Why the store could not be read or written.
+#[derive(Debug, thiserror::Error)]
+pub(crate) enum StoreError {
+    #[error("job store: {0}")]
+    Db(#[from] rusqlite::Error),
+    #[error("{}: {source}", path.display())]
+    Io { path: PathBuf, source: std::io::Error },
+    /// A stored upload whose bytes no longer match their digest.
+    #[error("{}: its contents no longer match their SHA-256", path.display())]
+    Corrupt { path: PathBuf },
+    #[error("job store: job {job_id} has state {state}, which no version of irl writes")]
+    BadState { job_id: String, state: i32 },
+}
+
+fn io_error(path: &Path) -> impl FnOnce(std::io::Error) -> StoreError + '_ {
+    move |source| StoreError::Io { path: path.to_path_buf(), source }
+}
+
+pub(crate) struct Store {
     db: Mutex<Connection>,
     blob_dir: PathBuf,
 }
@@ -57,24 +76,20 @@ fn now_ms() -> i64 {
     std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_millis() as i64).unwrap_or(0)
 }
 
-pub type Result<T> = std::result::Result<T, String>;
-
-fn db_err(e: rusqlite::Error) -> String {
-    format!("job store: {e}")
-}
+pub(crate) type Result<T> = std::result::Result<T, StoreError>;
 
 impl Store {
     /// Opens (creating if needed) the store of `data_dir`.
-    pub fn open(data_dir: &Path) -> Result<Self> {
+    pub(crate) fn open(data_dir: &Path) -> Result<Self> {
         let blob_dir = data_dir.join("blobs");
-        std::fs::create_dir_all(&blob_dir).map_err(|e| format!("{}: {e}", blob_dir.display()))?;
+        std::fs::create_dir_all(&blob_dir).map_err(io_error(&blob_dir))?;
         let path = data_dir.join("irl.sqlite");
-        let db = Connection::open(&path).map_err(|e| format!("{}: {e}", path.display()))?;
+        let db = Connection::open(&path)?;
         // WAL: readers never wait for the writer; FULL: a committed state
         // change survives a crash of the machine, not only of the process.
         db.execute_batch("PRAGMA journal_mode = WAL; PRAGMA synchronous = FULL; PRAGMA foreign_keys = ON; PRAGMA busy_timeout = 5000;")
-            .map_err(db_err)?;
-        db.execute_batch(SCHEMA).map_err(db_err)?;
+            ?;
+        db.execute_batch(SCHEMA)?;
         Ok(Self { db: Mutex::new(db), blob_dir })
     }
 
@@ -84,24 +99,24 @@ impl Store {
 
     /// Stores `bytes` once under their SHA-256 (written atomically, then
     /// indexed); returns the hex digest.
-    pub fn put_blob(&self, bytes: &[u8]) -> Result<String> {
+    pub(crate) fn put_blob(&self, bytes: &[u8]) -> Result<String> {
         let digest = hex(&Sha256::digest(bytes));
         let path = self.blob_path(&digest);
         if !path.exists() {
-            irl_core::write_atomically(&path, bytes).map_err(|e| format!("{}: {e}", path.display()))?;
+            irl_core::write_atomically(&path, bytes).map_err(io_error(&path))?;
         }
         self.db()
             .execute("INSERT OR IGNORE INTO blobs (sha256, bytes) VALUES (?1, ?2)", params![digest, bytes.len() as i64])
-            .map_err(db_err)?;
+            ?;
         Ok(digest)
     }
 
     /// The bytes stored under `digest`, checked against it.
-    pub fn blob(&self, digest: &str) -> Result<Vec<u8>> {
+    pub(crate) fn blob(&self, digest: &str) -> Result<Vec<u8>> {
         let path = self.blob_path(digest);
-        let bytes = std::fs::read(&path).map_err(|e| format!("{}: {e}", path.display()))?;
+        let bytes = std::fs::read(&path).map_err(io_error(&path))?;
         if hex(&Sha256::digest(&bytes)) != digest {
-            return Err(format!("{}: its contents no longer match their SHA-256", path.display()));
+            return Err(StoreError::Corrupt { path });
         }
         Ok(bytes)
     }
@@ -110,93 +125,109 @@ impl Store {
         self.blob_dir.join(&digest[..2.min(digest.len())]).join(digest)
     }
 
-    pub fn insert_job(&self, info: &pb::JobInfo, demos_sha256: Option<&str>, model_sha256: Option<&str>) -> Result<()> {
-        let progress = serde_json::to_string(&info.progress.clone().unwrap_or_default()).expect("progress serializes");
+    pub(crate) fn insert_job(&self, info: &JobRecord, demos_sha256: Option<&str>, model_sha256: Option<&str>) -> Result<()> {
+        let progress = serde_json::to_string(&info.progress).expect("progress serializes");
         self.db()
             .execute(
                 "INSERT INTO jobs (id, name, algo, env_id, state, error, spec_toml, demos_sha256, model_sha256, progress_json, created_unix_ms, updated_unix_ms)
                  VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12)",
-                params![info.job_id, info.name, info.algo, info.env_id, info.state, info.error, info.spec_toml, demos_sha256, model_sha256, progress, info.created_unix_ms, now_ms()],
+                params![
+                    info.job_id,
+                    info.name,
+                    info.algo,
+                    info.env_id,
+                    info.state.to_wire(),
+                    info.error,
+                    info.spec_toml,
+                    demos_sha256,
+                    model_sha256,
+                    progress,
+                    info.created_unix_ms,
+                    now_ms()
+                ],
             )
-            .map_err(db_err)?;
+            ?;
         Ok(())
     }
 
     /// Records a job's state, error and progress.
-    pub fn update_job(&self, info: &pb::JobInfo) -> Result<()> {
-        let progress = serde_json::to_string(&info.progress.clone().unwrap_or_default()).expect("progress serializes");
+    pub(crate) fn update_job(&self, info: &JobRecord) -> Result<()> {
+        let progress = serde_json::to_string(&info.progress).expect("progress serializes");
         self.db()
             .execute(
                 "UPDATE jobs SET state = ?2, error = ?3, progress_json = ?4, updated_unix_ms = ?5 WHERE id = ?1",
-                params![info.job_id, info.state, info.error, progress, now_ms()],
+                params![info.job_id, info.state.to_wire(), info.error, progress, now_ms()],
             )
-            .map_err(db_err)?;
+            ?;
         Ok(())
     }
 
     /// Indexes the files at the top of a finished job's directory (name,
     /// size, SHA-256), replacing any earlier index of the job.
-    pub fn index_artifacts(&self, job_id: &str, dir: &Path) -> Result<()> {
+    pub(crate) fn index_artifacts(&self, job_id: &str, dir: &Path) -> Result<()> {
         let mut rows = Vec::new();
         for name in artifact_files(dir)? {
-            let bytes = std::fs::read(dir.join(&name)).map_err(|e| format!("{name}: {e}"))?;
+            let path = dir.join(&name);
+            let bytes = std::fs::read(&path).map_err(io_error(&path))?;
             rows.push((name, bytes.len() as i64, hex(&Sha256::digest(&bytes))));
         }
         let mut db = self.db();
-        let tx = db.transaction().map_err(db_err)?;
-        tx.execute("DELETE FROM artifacts WHERE job_id = ?1", params![job_id]).map_err(db_err)?;
+        let tx = db.transaction()?;
+        tx.execute("DELETE FROM artifacts WHERE job_id = ?1", params![job_id])?;
         for (name, bytes, digest) in rows {
             tx.execute("INSERT INTO artifacts (job_id, name, bytes, sha256) VALUES (?1, ?2, ?3, ?4)", params![job_id, name, bytes, digest])
-                .map_err(db_err)?;
+                ?;
         }
-        tx.commit().map_err(db_err)
+        Ok(tx.commit()?)
     }
 
     /// A finished job's indexed artifact names, in order.
-    pub fn artifacts(&self, job_id: &str) -> Result<Vec<String>> {
+    pub(crate) fn artifacts(&self, job_id: &str) -> Result<Vec<String>> {
         let db = self.db();
-        let mut stmt = db.prepare("SELECT name FROM artifacts WHERE job_id = ?1 ORDER BY name").map_err(db_err)?;
+        let mut stmt = db.prepare("SELECT name FROM artifacts WHERE job_id = ?1 ORDER BY name")?;
         let names = stmt
             .query_map(params![job_id], |row| row.get(0))
-            .map_err(db_err)?
+            ?
             .collect::<rusqlite::Result<Vec<String>>>()
-            .map_err(db_err)?;
+            ?;
         Ok(names)
     }
 
     /// Every job, in id order.
-    pub fn jobs(&self) -> Result<Vec<StoredJob>> {
+    pub(crate) fn jobs(&self) -> Result<Vec<StoredJob>> {
         let db = self.db();
-        let mut stmt = db
-            .prepare("SELECT id, name, algo, env_id, state, error, spec_toml, progress_json, created_unix_ms, demos_sha256, model_sha256 FROM jobs ORDER BY id")
-            .map_err(db_err)?;
-        let rows = stmt
-            .query_map([], |row| {
-                let progress: String = row.get(7)?;
-                Ok(StoredJob {
-                    info: pb::JobInfo {
-                        job_id: row.get(0)?,
-                        name: row.get(1)?,
-                        algo: row.get(2)?,
-                        env_id: row.get(3)?,
-                        state: row.get(4)?,
-                        error: row.get(5)?,
-                        spec_toml: row.get(6)?,
-                        progress: Some(serde_json::from_str(&progress).unwrap_or_default()),
-                        created_unix_ms: row.get(8)?,
-                    },
-                    demos_sha256: row.get(9)?,
-                    model_sha256: row.get(10)?,
-                })
-            })
-            .map_err(db_err)?;
-        rows.collect::<rusqlite::Result<Vec<_>>>().map_err(db_err)
+        let mut stmt = db.prepare(
+            "SELECT id, name, algo, env_id, state, error, spec_toml, progress_json, created_unix_ms, demos_sha256, model_sha256 FROM jobs ORDER BY id",
+        )?;
+        let rows = stmt.query_map([], |row| {
+            let progress: String = row.get(7)?;
+            let state: i32 = row.get(4)?;
+            let record = JobRecord {
+                job_id: row.get(0)?,
+                name: row.get(1)?,
+                algo: row.get(2)?,
+                env_id: row.get(3)?,
+                state: JobState::Queued,
+                error: row.get(5)?,
+                spec_toml: row.get(6)?,
+                progress: serde_json::from_str::<JobProgress>(&progress).unwrap_or_default(),
+                created_unix_ms: row.get(8)?,
+            };
+            Ok((state, StoredJob { record, demos_sha256: row.get(9)?, model_sha256: row.get(10)? }))
+        })?;
+        let mut jobs = Vec::new();
+        for row in rows {
+            let (state, mut job) = row?;
+            job.record.state =
+                JobState::from_wire(state).ok_or_else(|| StoreError::BadState { job_id: job.record.job_id.clone(), state })?;
+            jobs.push(job);
+        }
+        Ok(jobs)
     }
 
     /// The highest job number in the store (0 if none).
-    pub fn highest_job_number(&self) -> Result<u64> {
-        let id: Option<String> =
-            self.db().query_row("SELECT MAX(id) FROM jobs", [], |row| row.get(0)).optional().map_err(db_err)?.flatten();
+    pub(crate) fn highest_job_number(&self) -> Result<u64> {
+        let id: Option<String> = self.db().query_row("SELECT MAX(id) FROM jobs", [], |row| row.get(0)).optional()?.flatten();
         Ok(id.and_then(|id| id.strip_prefix("job-")?.parse().ok()).unwrap_or(0))
     }
 }
@@ -204,9 +235,9 @@ impl Store {
 /// The files at the top of a job directory, sorted: its artifacts
 /// (checkpoints live in a subdirectory; half-written temporary files are
 /// left out).
-pub fn artifact_files(dir: &Path) -> Result<Vec<String>> {
+pub(crate) fn artifact_files(dir: &Path) -> Result<Vec<String>> {
     let mut names: Vec<String> = std::fs::read_dir(dir)
-        .map_err(|e| format!("{}: {e}", dir.display()))?
+        .map_err(io_error(dir))?
         .flatten()
         .filter(|e| e.file_type().map(|t| t.is_file()).unwrap_or(false))
         .filter_map(|e| e.file_name().into_string().ok())
@@ -235,17 +266,27 @@ mod tests {
             let digest = store.put_blob(b"demos").unwrap();
             assert_eq!(store.put_blob(b"demos").unwrap(), digest, "the same bytes are stored once");
             assert_eq!(digest, "03bf7ed2e567521c28537c6098fdc329de9be921551984e4724d0ffb0a5dcb77");
-            let mut info = pb::JobInfo { job_id: "job-000007".into(), name: "n".into(), state: 1, ..Default::default() };
+            let mut info = JobRecord {
+                job_id: "job-000007".into(),
+                name: "n".into(),
+                algo: "gail".into(),
+                env_id: "CartPole-v1".into(),
+                state: JobState::Queued,
+                error: String::new(),
+                spec_toml: String::new(),
+                progress: JobProgress::default(),
+                created_unix_ms: 0,
+            };
             store.insert_job(&info, Some(&digest), None).unwrap();
-            info.state = 3;
-            info.progress = Some(pb::Progress { iteration: 12, ..Default::default() });
+            info.state = JobState::Succeeded;
+            info.progress.iteration = 12;
             store.update_job(&info).unwrap();
             store.index_artifacts("job-000007", &dir.join("job")).unwrap();
         }
         let store = Store::open(&dir).unwrap();
         let jobs = store.jobs().unwrap();
         assert_eq!(jobs.len(), 1);
-        assert_eq!((jobs[0].info.state, jobs[0].info.progress.as_ref().unwrap().iteration), (3, 12));
+        assert_eq!((jobs[0].record.state, jobs[0].record.progress.iteration), (JobState::Succeeded, 12));
         assert_eq!(store.blob(jobs[0].demos_sha256.as_ref().unwrap()).unwrap(), b"demos");
         assert_eq!(store.artifacts("job-000007").unwrap(), vec!["summary.json".to_string()]);
         assert_eq!(store.highest_job_number().unwrap(), 7);

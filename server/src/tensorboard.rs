@@ -69,7 +69,7 @@ fn now() -> f64 {
 }
 
 /// One job's event file.
-pub struct EventWriter {
+pub(crate) struct EventWriter {
     file: std::fs::File,
     path: PathBuf,
 }
@@ -77,7 +77,7 @@ pub struct EventWriter {
 impl EventWriter {
     /// Creates `events.out.tfevents.<unix time>.<host>.<pid>` in `dir` (a
     /// resumed job starts a new file; TensorBoard reads all of them).
-    pub fn create(dir: &Path) -> std::io::Result<Self> {
+    pub(crate) fn create(dir: &Path) -> std::io::Result<Self> {
         let host = irl_core::host_name().unwrap_or_else(|| "irl".into());
         let path = dir.join(format!("events.out.tfevents.{}.{host}.{}", now() as u64, std::process::id()));
         let file = std::fs::OpenOptions::new().create(true).append(true).open(&path)?;
@@ -86,7 +86,7 @@ impl EventWriter {
         Ok(writer)
     }
 
-    pub fn path(&self) -> &Path {
+    pub(crate) fn path(&self) -> &Path {
         &self.path
     }
 
@@ -96,7 +96,7 @@ impl EventWriter {
 
     /// Scalars at `step`; non-finite values are left out (TensorBoard draws
     /// them as gaps anyway).
-    pub fn scalars(&mut self, step: u64, values: &[(&str, f64)]) -> std::io::Result<()> {
+    pub(crate) fn scalars(&mut self, step: u64, values: &[(&str, f64)]) -> std::io::Result<()> {
         let value = values
             .iter()
             .filter(|(_, v)| v.is_finite())

@@ -164,7 +164,7 @@ pub const WAIT: Duration = Duration::from_secs(120);
 /// A seeded PPO expert job on CartPole-v1, stopped at return 500.
 pub const EXPERT_JOB: &str = r#"
 name = "expert"
-algo = "ppo"
+algo = "rl"
 seed = 11
 [env]
 id = "CartPole-v1"

@@ -29,7 +29,7 @@ fn every_policy_optimizer_solves_cartpole() {
     for (optimizer, seed) in [("trpo", 1), ("a2c", 1), ("reinforce", 1)] {
         let job = format!(
             r#"
-algo = "ppo"
+algo = "rl"
 optimizer = "{optimizer}"
 seed = {seed}
 [env]
@@ -53,7 +53,13 @@ stop_at_return = 500
 
 /// An imitation job on CartPole-v1 from 10 demonstrations, which `irl run`
 /// makes first with the `[expert]` table (a PPO expert, episodes >= 475).
+/// BC takes no rollouts, so its job has no [train] or [ppo] table.
 fn imitation_job(algo: &str, seed: u64, demos: &std::path::Path) -> String {
+    let training = if algo == "bc" {
+        ""
+    } else {
+        "[train]\nmax_iterations = 150\nstop_at_normalized_return = 0.99\n[ppo]\nlearning_rate = 0.001\nminibatch_size = 256\n"
+    };
     format!(
         r#"
 algo = "{algo}"
@@ -66,13 +72,7 @@ path = "{demos}"
 num_envs = 8
 steps_per_env = 256
 envs_per_task = 4
-[train]
-max_iterations = 150
-stop_at_normalized_return = 0.99
-[ppo]
-learning_rate = 0.001
-minibatch_size = 256
-[expert]
+{training}[expert]
 episodes = 10
 min_return = 475
 [expert.train]
@@ -221,7 +221,7 @@ fn diverging_training_fails_naming_the_loss() {
     // A learning rate of 1e20 blows the policy up within an iteration or two:
     // the job must fail and say which loss diverged, not train a NaN policy.
     let job = r#"
-algo = "ppo"
+algo = "rl"
 seed = 1
 [env]
 id = "CartPole-v1"
@@ -246,7 +246,7 @@ fn keep_best_ends_with_the_best_evaluated_policy() {
     let job = |iterations: u64, keep_best: bool| {
         format!(
             r#"
-algo = "ppo"
+algo = "rl"
 seed = 3
 [env]
 id = "CartPole-v1"

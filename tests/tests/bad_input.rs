@@ -10,7 +10,7 @@ use irl_proto::v1 as pb;
 use irl_tests::*;
 
 const PPO_JOB: &str = r#"
-algo = "ppo"
+algo = "rl"
 seed = 1
 [env]
 id = "CartPole-v1"
@@ -41,7 +41,7 @@ fn bad_job_files_are_refused_with_the_field_named() {
         ("absurd evaluation", PPO_JOB.replace("episodes = 4\n", "episodes = 4000000000\n"), &["eval.episodes", "100000"]),
         ("unknown env", PPO_JOB.replace("CartPole-v1", "CartPole-v9"), &["env.id", "CartPole-v9", "available"]),
         ("mistyped field", PPO_JOB.replace("learning_rate = 0.001", "learnig_rate = 0.001"), &["ppo", "learnig_rate"]),
-        ("missing field", PPO_JOB.replace("algo = \"ppo\"", ""), &["algo"]),
+        ("missing field", PPO_JOB.replace("algo = \"rl\"", ""), &["algo"]),
         ("negative learning rate", PPO_JOB.replace("learning_rate = 0.001", "learning_rate = -0.001"), &["ppo.learning_rate", "positive"]),
         ("unknown env option", PPO_JOB.replace("id = \"CartPole-v1\"", "id = \"CartPole-v1\"\ngravity = 3.0"), &["env.gravity"]),
     ];
@@ -71,7 +71,7 @@ fn bad_job_files_are_refused_with_the_field_named() {
     };
     let demo_path = tmp.path().join("bad-demos.safetensors");
     demos.save(&demo_path).unwrap();
-    let gail = PPO_JOB.replace("algo = \"ppo\"", "algo = \"gail\"") + &format!("[demos]\npath = \"{}\"\n", demo_path.display());
+    let gail = PPO_JOB.replace("algo = \"rl\"", "algo = \"gail\"") + &format!("[demos]\npath = \"{}\"\n", demo_path.display());
     let job = write(tmp.path(), "gail.toml", &gail);
     let stderr = fails(server.irl(&["submit", job.to_str().unwrap()]), "mismatched demos");
     assert!(stderr.contains("demos") && stderr.contains("observation size 3") && stderr.contains("4"), "{stderr}");
@@ -89,7 +89,7 @@ fn bad_job_files_are_refused_with_the_field_named() {
         let job = write(
             tmp.path(),
             "gail.toml",
-            &(PPO_JOB.replace("algo = \"ppo\"", "algo = \"gail\"") + &format!("[demos]\npath = \"{}\"\n", path.display())),
+            &(PPO_JOB.replace("algo = \"rl\"", "algo = \"gail\"") + &format!("[demos]\npath = \"{}\"\n", path.display())),
         );
         let stderr = fails(server.irl(&["submit", job.to_str().unwrap()]), what);
         assert!(stderr.contains("demos") && stderr.contains(needle), "{what}: {stderr}");

@@ -110,7 +110,7 @@ fn workers_roll_out_the_continuous_lander() {
         tmp.path(),
         "job.toml",
         r#"
-algo = "ppo"
+algo = "rl"
 seed = 3
 [env]
 id = "LunarLander-v3"

@@ -103,7 +103,7 @@ fn gail_through_a_model_of_50_logged_pendulum_episodes_reaches_80_percent() {
     let tmp = TempDir::new("pendulum-from-logs");
     let dir = tmp.path();
     let expert = r#"
-algo = "ppo"
+algo = "rl"
 seed = 1
 [env]
 id = "Pendulum-v1"

@@ -10,7 +10,7 @@ const CLIENT: &str = "client-token-0123456789abcdef";
 const WORKER: &str = "worker-token-0123456789abcdef";
 
 const TINY_JOB: &str = r#"
-algo = "ppo"
+algo = "rl"
 seed = 1
 [env]
 id = "CartPole-v1"
@@ -109,7 +109,7 @@ fn limits_are_refused_naming_the_limit_and_health_is_served() {
     let big = write(
         tmp.path(),
         "big.toml",
-        &format!("{}\n[demos]\npath = \"big.safetensors\"\n", TINY_JOB.replace("algo = \"ppo\"", "algo = \"bc\"")),
+        &format!("{}\n[demos]\npath = \"big.safetensors\"\n", TINY_JOB.replace("algo = \"rl\"", "algo = \"gail\"")),
     );
     std::fs::write(tmp.path().join("big.safetensors"), vec![0u8; 2 << 20]).unwrap();
     let stderr = fails(irl(&["submit", big.to_str().unwrap(), "--server", &server.url]), "upload over the limit");
@@ -142,7 +142,7 @@ fn garbage_and_oversized_messages_are_refused_and_the_server_serves_on() {
     let job = write(
         tmp.path(),
         "big.toml",
-        &format!("{}\n[demos]\npath = \"big.safetensors\"\n", TINY_JOB.replace("algo = \"ppo\"", "algo = \"bc\"")),
+        &format!("{}\n[demos]\npath = \"big.safetensors\"\n", TINY_JOB.replace("algo = \"rl\"", "algo = \"gail\"")),
     );
     std::fs::write(tmp.path().join("big.safetensors"), vec![0u8; 2 << 20]).unwrap();
     let stderr = fails(irl(&["submit", job.to_str().unwrap(), "--server", &server.url]), "oversized message");
@@ -231,7 +231,7 @@ fn tls_with_mutual_tls_for_workers() {
     // A certificate from another CA fails the handshake.
     let rt = tokio::runtime::Runtime::new().unwrap();
     let rogue =
-        irl_proto::tls::ClientTls { ca: Some(pki.ca.clone()), cert: Some(pki.rogue_cert.clone()), key: Some(pki.rogue_key.clone()) };
+        irl_plumbing::tls::ClientTls { ca: Some(pki.ca.clone()), cert: Some(pki.rogue_cert.clone()), key: Some(pki.rogue_key.clone()) };
     let refused = rt.block_on(async {
         let channel = rogue.endpoint(&url).unwrap().connect().await?;
         let mut client = irl_proto::v1::rollout_service_client::RolloutServiceClient::new(channel);

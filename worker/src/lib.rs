@@ -31,7 +31,7 @@ pub struct WorkerConfig {
     pub token: Option<String>,
     /// TLS (an https:// server): its CA, and this worker's certificate for
     /// a server that requires mutual TLS.
-    pub tls: irl_proto::tls::ClientTls,
+    pub tls: irl_plumbing::tls::ClientTls,
 }
 
 /// Runs until `shutdown` is cancelled, reconnecting with jittered
@@ -88,7 +88,7 @@ async fn session(config: &WorkerConfig) -> Result<(), SessionError> {
     let endpoint = config
         .tls
         .endpoint(&config.server)
-        .map_err(SessionError::Forbidden)?
+        .map_err(|e| SessionError::Forbidden(e.to_string()))?
         .connect_timeout(Duration::from_secs(5))
         .tcp_nodelay(true)
         // Heartbeats to the server: a server that stops answering ends the
@@ -98,7 +98,7 @@ async fn session(config: &WorkerConfig) -> Result<(), SessionError> {
         .keep_alive_while_idle(true);
     let channel = endpoint.connect().await.map_err(|e| SessionError::Unreachable(e.to_string()))?;
     metrics::WORKER.connected.set(1);
-    let token = irl_proto::auth::BearerToken::new(config.token.as_deref()).map_err(SessionError::Unreachable)?;
+    let token = irl_plumbing::auth::BearerToken::new(config.token.as_deref()).map_err(|e| SessionError::Unreachable(e.to_string()))?;
     let mut client = RolloutServiceClient::with_interceptor(channel, token)
         .max_decoding_message_size(irl_proto::MAX_MESSAGE_BYTES)
         .max_encoding_message_size(irl_proto::MAX_MESSAGE_BYTES);
@@ -198,7 +198,7 @@ fn slot_loop(work: Arc<Mutex<std_mpsc::Receiver<Work>>>, out: mpsc::Sender<pb::W
                 metrics::WORKER.task_seconds.observe(started.elapsed().as_secs_f64());
                 pb::worker_message::Msg::Done(done)
             }
-            Err(reason) => {
+            Err(TaskError(reason)) => {
                 warn!(task_id, %reason, "task failed");
                 pb::worker_message::Msg::Failed(pb::TaskFailed { task_id, reason })
             }
@@ -208,6 +208,11 @@ fn slot_loop(work: Arc<Mutex<std_mpsc::Receiver<Work>>>, out: mpsc::Sender<pb::W
         }
     }
 }
+
+/// Why a task could not be run: sent to the server as TaskFailed's reason.
+#[derive(Debug, thiserror::Error)]
+#[error("{0}")]
+struct TaskError(String);
 
 /// Environments are kept between tasks by (id, options), and by job for
 /// learned ones (two jobs may name different models alike).
@@ -220,13 +225,13 @@ fn run_task(
     policy_cache: &mut Option<(String, u64, TorchPolicy)>,
     env_cache: &mut HashMap<EnvKey, Vec<Box<dyn Env>>>,
     out: &mpsc::Sender<pb::WorkerMessage>,
-) -> Result<pb::TaskDone, String> {
+) -> Result<pb::TaskDone, TaskError> {
     let options: serde_json::Map<String, serde_json::Value> =
-        serde_json::from_str(&task.env_options_json).map_err(|e| format!("env_options_json: {e}"))?;
+        serde_json::from_str(&task.env_options_json).map_err(|e| TaskError(format!("env_options_json: {e}")))?;
     let key = (task.env_id.clone(), task.env_options_json.clone(), model.map(|_| task.job_id.clone()));
     let envs = env_cache.entry(key).or_default();
     while envs.len() < task.num_envs as usize {
-        envs.push(irl_core::envs::make_with_model(&task.env_id, &options, model).map_err(|e| e.to_string())?);
+        envs.push(irl_core::envs::make_with_model(&task.env_id, &options, model).map_err(|e| TaskError(e.to_string()))?);
     }
     let envs = &mut envs[..task.num_envs as usize];
     let action_space: Space = envs[0].action_space().clone();
@@ -234,7 +239,7 @@ fn run_task(
     let budget = match (task.steps_per_env, task.episodes_per_env) {
         (s, 0) if s > 0 => Budget::StepsPerEnv(s),
         (0, e) if e > 0 => Budget::EpisodesPerEnv(e),
-        _ => return Err("exactly one of steps_per_env and episodes_per_env must be positive".into()),
+        _ => return Err(TaskError("exactly one of steps_per_env and episodes_per_env must be positive".into())),
     };
 
     let mut random;
@@ -244,14 +249,14 @@ fn run_task(
     } else {
         let fresh = !matches!(policy_cache, Some((job, version, _)) if *job == weights.job_id && *version == weights.version);
         if fresh {
-            let arch: PolicyArch = serde_json::from_str(&weights.arch_json).map_err(|e| format!("arch_json: {e}"))?;
-            let policy = TorchPolicy::from_weights(&arch, &weights.safetensors, tch::Device::Cpu).map_err(|e| e.to_string())?;
+            let arch: PolicyArch = serde_json::from_str(&weights.arch_json).map_err(|e| TaskError(format!("arch_json: {e}")))?;
+            let policy = TorchPolicy::from_weights(&arch, &weights.safetensors, tch::Device::Cpu).map_err(|e| TaskError(e.to_string()))?;
             *policy_cache = Some((weights.job_id.clone(), weights.version, policy));
         }
         let (_, _, policy) = policy_cache.as_mut().expect("filled above");
         // A policy for another environment would write past the action
         // buffers: refuse the task instead.
-        policy.arch().check_fits(envs[0].observation_space(), &action_space).map_err(|e| format!("task {}: {e}", task.task_id))?;
+        policy.arch().check_fits(envs[0].observation_space(), &action_space).map_err(|e| TaskError(format!("task {}: {e}", task.task_id)))?;
         policy.configure(task.seed, task.deterministic);
         policy
     };
@@ -262,10 +267,10 @@ fn run_task(
         let msg = encode_segment(segment, task, segments, &action_space);
         segments += 1;
         if send_error.is_none() && out.blocking_send(pb::WorkerMessage { msg: Some(pb::worker_message::Msg::Trajectory(msg)) }).is_err() {
-            send_error = Some("session closed".to_string());
+            send_error = Some(TaskError("session closed".to_string()));
         }
     })
-    .map_err(|e| e.to_string())?;
+    .map_err(|e| TaskError(e.to_string()))?;
     if let Some(e) = send_error {
         return Err(e);
     }

@@ -39,13 +39,13 @@ struct Args {
     metrics_listen: Option<std::net::SocketAddr>,
     /// Log lines as text or as JSON objects (one per line).
     #[arg(long, value_enum, default_value = "text", env = "IRL_LOG_FORMAT")]
-    log_format: irl_proto::logging::LogFormat,
+    log_format: irl_plumbing::logging::LogFormat,
 }
 
 #[tokio::main]
 async fn main() -> anyhow::Result<()> {
     let args = Args::parse();
-    irl_proto::logging::init(args.log_format, "info");
+    irl_plumbing::logging::init(args.log_format, "info");
     let slots = args.slots.unwrap_or_else(|| std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1));
     if slots == 0 {
         anyhow::bail!("--slots: must be at least 1");
@@ -64,11 +64,11 @@ async fn main() -> anyhow::Result<()> {
         slots,
         name: args.name.unwrap_or_else(default_name),
         token,
-        tls: irl_proto::tls::ClientTls { ca: args.tls_ca, cert: args.tls_cert, key: args.tls_key },
+        tls: irl_plumbing::tls::ClientTls { ca: args.tls_ca, cert: args.tls_cert, key: args.tls_key },
     };
     if let Some(addr) = args.metrics_listen {
         let listener = tokio::net::TcpListener::bind(addr).await.map_err(|e| anyhow::anyhow!("--metrics-listen {addr}: {e}"))?;
-        tokio::spawn(irl_proto::metrics_http::serve(listener, std::sync::Arc::new(irl_worker::metrics::render)));
+        tokio::spawn(irl_plumbing::metrics_http::serve(listener, std::sync::Arc::new(irl_worker::metrics::render)));
     }
     let shutdown = CancellationToken::new();
     let signal = shutdown.clone();

@@ -233,7 +233,7 @@ impl Env for AirPurifier {
     }
 
     fn step(&mut self, action: &[f32], obs: &mut [f32]) -> Result<StepOutcome, EnvError> {
-        self.action_space.check_action(action).map_err(|message| EnvError::InvalidAction { env: ID.into(), message })?;
+        self.action_space.check_action(action).map_err(|e| EnvError::InvalidAction { env: ID.into(), message: e.0 })?;
         self.fan = (action[0] as f64).clamp(0.0, MAX_FAN);
         let h = STEP_SECONDS / SUB_STEPS as f64;
         let mut exposure = 0.0;

@@ -137,7 +137,7 @@ impl Env for GridWorld {
     }
 
     fn step(&mut self, action: &[f32], obs: &mut [f32]) -> Result<StepOutcome, EnvError> {
-        self.action_space.check_action(action).map_err(|message| EnvError::InvalidAction { env: self.id().into(), message })?;
+        self.action_space.check_action(action).map_err(|e| EnvError::InvalidAction { env: self.id().into(), message: e.0 })?;
         let reward = self.reward[self.state];
         let intended = action[0] as usize;
         let direction = if self.rng.random() < self.grid.slip { ((self.rng.random() * 4.0) as usize).min(3) } else { intended };

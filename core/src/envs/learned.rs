@@ -130,7 +130,7 @@ impl Env for LearnedEnv {
         if self.steps >= self.horizon {
             return Err(EnvError::NeedsReset { env: self.id.clone() });
         }
-        self.action_space.check_action(action).map_err(|message| EnvError::InvalidAction { env: self.id.clone(), message })?;
+        self.action_space.check_action(action).map_err(|e| EnvError::InvalidAction { env: self.id.clone(), message: e.0 })?;
         let action: &[f32] = match &self.action_space {
             Space::Box { low, high } => {
                 self.clipped_action.clear();
@@ -183,7 +183,7 @@ impl Env for LearnedEnv {
 mod tests {
     use super::*;
     use crate::dynamics::Dense;
-    use crate::nets::Activation;
+    use crate::arch::Activation;
 
     /// Two members on one state: next = s + a - 0.5 and next = s + a + 0.5
     /// (a one-layer net of zero weight and bias -0.25 / +0.25, delta_std 2).

@@ -429,7 +429,7 @@ impl Env for LunarLander {
     }
 
     fn step(&mut self, action: &[f32], obs: &mut [f32]) -> Result<StepOutcome, EnvError> {
-        self.action_space.check_action(action).map_err(|message| EnvError::InvalidAction { env: self.id().into(), message })?;
+        self.action_space.check_action(action).map_err(|e| EnvError::InvalidAction { env: self.id().into(), message: e.0 })?;
         if self.terminated {
             return Err(EnvError::NeedsReset { env: self.id().into() });
         }

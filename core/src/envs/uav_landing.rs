@@ -642,7 +642,7 @@ impl Env for UavLanding {
     }
 
     fn step(&mut self, action: &[f32], obs: &mut [f32]) -> Result<StepOutcome, EnvError> {
-        self.action_space.check_action(action).map_err(|message| EnvError::InvalidAction { env: ID.into(), message })?;
+        self.action_space.check_action(action).map_err(|e| EnvError::InvalidAction { env: ID.into(), message: e.0 })?;
         if self.outcome != Outcome::Flying {
             return Err(EnvError::NeedsReset { env: ID.into() });
         }

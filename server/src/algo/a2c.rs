@@ -7,70 +7,28 @@
 
 use crate::checkpoint::State;
 use crate::optim::Adam;
-use serde::{Deserialize, Serialize};
 use tch::{Kind, nn};
 
-use super::check::{FieldError, Table};
-use super::{Batch, PolicyOptimizer, PolicyStats, approx_kl, batch_advantages, check_finite, step_both, whiten};
+use super::{PolicyOptimizer, PolicyStats, approx_kl, check_finite, step_both, AlgoError};
+use super::batch::{Batch};
+use super::advantage::{batch_advantages, whiten};
 use irl_core::nets::{PolicyNet, ValueNet};
+use irl_spec::A2cConfig;
 
-/// A2C hyperparameters (`[a2c]` in a job file).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct A2cConfig {
-    /// Adam step size for policy and value networks.
-    pub learning_rate: f64,
-    /// Discount factor γ.
-    pub gamma: f64,
-    /// GAE's λ: 1 is Monte Carlo, 0 is one-step TD.
-    pub gae_lambda: f64,
-    /// Weight of the value loss.
-    pub value_coef: f64,
-    /// Weight of the entropy bonus.
-    pub entropy_coef: f64,
-    /// Gradients are rescaled to at most this global norm.
-    pub max_grad_norm: f64,
-    /// Whiten advantages over the batch.
-    pub normalize_advantages: bool,
-}
-
-impl Default for A2cConfig {
-    fn default() -> Self {
-        Self {
-            learning_rate: 1e-3,
-            gamma: 0.99,
-            gae_lambda: 0.95,
-            value_coef: 0.5,
-            entropy_coef: 0.0,
-            max_grad_norm: 0.5,
-            normalize_advantages: true,
-        }
-    }
-}
-
-impl A2cConfig {
-    pub fn validate(&self) -> Result<(), FieldError> {
-        let t = Table("a2c");
-        t.positive(&[("learning_rate", self.learning_rate), ("max_grad_norm", self.max_grad_norm)])?;
-        t.unit_interval(&[("gamma", self.gamma), ("gae_lambda", self.gae_lambda)])?;
-        t.non_negative(&[("value_coef", self.value_coef), ("entropy_coef", self.entropy_coef)])
-    }
-}
-
-pub struct A2c {
+pub(crate) struct A2c {
     config: A2cConfig,
     policy_opt: Adam,
     value_opt: Adam,
 }
 
 impl A2c {
-    pub fn new(config: A2cConfig, policy_vs: &nn::VarStore, value_vs: &nn::VarStore) -> Result<Self, tch::TchError> {
-        Ok(Self { policy_opt: Adam::new(policy_vs, config.learning_rate), value_opt: Adam::new(value_vs, config.learning_rate), config })
+    pub(crate) fn new(config: A2cConfig, policy_vs: &nn::VarStore, value_vs: &nn::VarStore) -> Self {
+        Self { policy_opt: Adam::new(policy_vs, config.learning_rate), value_opt: Adam::new(value_vs, config.learning_rate), config }
     }
 }
 
 impl PolicyOptimizer for A2c {
-    fn update(&mut self, policy: &PolicyNet, value: &ValueNet, batch: &Batch, rewards: &[f32]) -> Result<PolicyStats, String> {
+    fn update(&mut self, policy: &PolicyNet, value: &ValueNet, batch: &Batch, rewards: &[f32]) -> Result<PolicyStats, AlgoError> {
         let (advantages, returns) = batch_advantages(value, batch, rewards, self.config.gamma, self.config.gae_lambda);
         let advantages = if self.config.normalize_advantages { whiten(&advantages) } else { advantages };
         let dist = policy.dist(&batch.obs);
@@ -96,7 +54,7 @@ impl PolicyOptimizer for A2c {
         self.value_opt.save_state("a2c.value_adam.", state);
     }
 
-    fn load_state(&mut self, state: &State) -> Result<(), String> {
+    fn load_state(&mut self, state: &State) -> Result<(), AlgoError> {
         self.policy_opt.load_state("a2c.policy_adam.", state)?;
         self.value_opt.load_state("a2c.value_adam.", state)?;
         Ok(())

@@ -8,8 +8,8 @@
 //! policy's reward is log D - log(1 - D) = f - log π: the shaped reward plus
 //! an entropy bonus. g is the learned reward: g(s, a) by default; with
 //! `state_only` it depends on s alone, the form the paper shows transfers to
-//! new dynamics — but on Pendulum the state-only form did not learn here
-//! (normalized 0.09 against 0.88 for g(s, a), 10 demos; docs/RESULTS.md).
+//! new dynamics (but see docs/RESULTS.md, "Defaults and why", for how it
+//! fared on Pendulum).
 //! h is a potential that absorbs the shaping. Observations are normalized by
 //! running statistics, and discrete actions one-hot encoded.
 
@@ -17,114 +17,53 @@ use crate::checkpoint::State;
 use crate::optim::{Adam, AdamConfig};
 use rand::SeedableRng;
 use rand_pcg::Pcg64;
-use serde::{Deserialize, Serialize};
 use tch::{Kind, Tensor, nn};
 
-use super::check::{FieldError, Table};
 use super::gail::discriminator_loss;
-use super::{Batch, RewardLearner, RewardStats, check_finite, check_rewards_finite, discriminator_accuracy, sample_rows, to_vec};
+use super::{RewardLearner, RewardStats, check_finite, check_rewards_finite, discriminator_accuracy, sample_rows, AlgoError};
+use super::batch::{Batch, to_vec};
 use irl_core::Space;
-use irl_core::nets::{self, Activation, PolicyNet, RunningNorm};
-
-/// AIRL hyperparameters (`[airl]` in a job file).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct AirlConfig {
-    /// Adam step size of g and h.
-    pub learning_rate: f64,
-    /// Discriminator gradient steps per iteration.
-    pub updates_per_iteration: usize,
-    /// Expert transitions and policy transitions per step (each).
-    pub batch_size: usize,
-    /// The reward g depends on the state only (else on state and action):
-    /// the paper's form for rewards that transfer across dynamics.
-    pub state_only: bool,
-    /// γ of the shaping term; match the policy optimizer's.
-    pub gamma: f64,
-    pub reward_hidden: Vec<usize>,
-    pub potential_hidden: Vec<usize>,
-    pub activation: Activation,
-    /// L2 penalty on g and h (Adam weight decay).
-    pub weight_decay: f64,
-}
-
-impl Default for AirlConfig {
-    fn default() -> Self {
-        Self {
-            learning_rate: 3e-4,
-            updates_per_iteration: 4,
-            batch_size: 256,
-            state_only: false,
-            gamma: 0.99,
-            reward_hidden: vec![64, 64],
-            potential_hidden: vec![64, 64],
-            activation: Activation::Relu,
-            weight_decay: 0.0,
-        }
-    }
-}
-
-impl AirlConfig {
-    pub fn validate(&self) -> Result<(), FieldError> {
-        let t = Table("airl");
-        t.positive(&[("learning_rate", self.learning_rate)])?;
-        t.at_least_one(&[("batch_size", self.batch_size)])?;
-        t.unit_interval(&[("gamma", self.gamma)])?;
-        t.widths(&[("reward_hidden", &self.reward_hidden), ("potential_hidden", &self.potential_hidden)])?;
-        t.non_negative(&[("weight_decay", self.weight_decay)])
-    }
-}
+use irl_core::nets::{self, AirlNets, PolicyNet, RewardArch};
+use irl_spec::AirlConfig;
 
 /// AIRL's discriminator logit from its parts: f - log π, with
 /// f = g + γ (1 - done) h' - h.
-pub fn airl_logit(g: &Tensor, h: &Tensor, h_next: &Tensor, dones: &Tensor, log_pi: &Tensor, gamma: f64) -> Tensor {
+pub(crate) fn airl_logit(g: &Tensor, h: &Tensor, h_next: &Tensor, dones: &Tensor, log_pi: &Tensor, gamma: f64) -> Tensor {
     let f = g + (1.0 - dones) * h_next * gamma - h;
     f - log_pi
 }
 
-pub struct Airl {
+pub(crate) struct Airl {
     config: AirlConfig,
-    action_space: Space,
+    arch: RewardArch,
     vs: nn::VarStore,
-    obs_norm: RunningNorm,
-    reward_net: nn::Sequential,
-    potential_net: nn::Sequential,
+    nets: AirlNets,
     optimizer: Adam,
     rng: Pcg64,
 }
 
 impl Airl {
-    pub fn new(config: AirlConfig, vs: nn::VarStore, obs_dim: usize, action_space: &Space, seed: u64) -> Result<Self, tch::TchError> {
-        let root = vs.root();
-        let reward_input = obs_dim + if config.state_only { 0 } else { action_space.encoded_dim() };
-        let obs_norm = RunningNorm::new(&(&root / "obs_norm"), obs_dim);
-        let reward_net = nets::mlp(&(&root / "g"), reward_input, &config.reward_hidden, 1, config.activation, 1.0);
-        let potential_net = nets::mlp(&(&root / "h"), obs_dim, &config.potential_hidden, 1, config.activation, 1.0);
-        let optimizer =
-            Adam::with_config(&vs, config.learning_rate, AdamConfig { weight_decay: config.weight_decay, ..Default::default() });
-        Ok(Self {
-            config,
+    pub(crate) fn new(config: AirlConfig, vs: nn::VarStore, obs_dim: usize, action_space: &Space, init: &mut Pcg64, seed: u64) -> Self {
+        let arch = RewardArch::Airl {
+            obs_dim,
             action_space: action_space.clone(),
-            vs,
-            obs_norm,
-            reward_net,
-            potential_net,
-            optimizer,
-            rng: Pcg64::seed_from_u64(seed),
-        })
-    }
-
-    /// The learned reward g(s) (or g(s, a)), `[n]`.
-    pub fn reward(&self, obs: &Tensor, actions: &Tensor) -> Tensor {
-        use tch::nn::Module;
-        let s = self.obs_norm.normalize(obs);
-        let input = if self.config.state_only { s } else { Tensor::cat(&[s, nets::encode_actions(actions, &self.action_space)], 1) };
-        self.reward_net.forward(&input).squeeze_dim(-1)
-    }
-
-    fn potential(&self, obs: &Tensor) -> Tensor {
-        use tch::nn::Module;
-        self.potential_net.forward(&self.obs_norm.normalize(obs)).squeeze_dim(-1)
+            state_only: config.state_only,
+            reward_hidden: config.reward_hidden.clone(),
+            potential_hidden: config.potential_hidden.clone(),
+            activation: config.activation,
+        };
+        let nets = AirlNets::new(
+            &vs.root(),
+            obs_dim,
+            action_space,
+            config.state_only,
+            &config.reward_hidden,
+            &config.potential_hidden,
+            config.activation,
+            init,
+        );
+        let optimizer = Adam::with_config(&vs, config.learning_rate, AdamConfig { weight_decay: config.weight_decay, ..Default::default() });
+        Self { config, arch, vs, nets, optimizer, rng: Pcg64::seed_from_u64(seed) }
     }
 
     /// Discriminator logits of the rows `idx` of `data`.
@@ -132,20 +71,21 @@ impl Airl {
         let obs = data.obs.index_select(0, idx);
         let actions = data.actions.index_select(0, idx);
         let log_pi = tch::no_grad(|| policy.dist(&obs).log_prob(&actions));
+        let gamma = self.config.gamma.expect("resolved to the optimizer's when the job file is read");
         airl_logit(
-            &self.reward(&obs, &actions),
-            &self.potential(&obs),
-            &self.potential(&data.next_obs.index_select(0, idx)),
+            &self.nets.reward(&obs, &actions),
+            &self.nets.potential(&obs),
+            &self.nets.potential(&data.next_obs.index_select(0, idx)),
             &data.dones.index_select(0, idx),
             &log_pi,
-            self.config.gamma,
+            gamma,
         )
     }
 }
 
 impl RewardLearner for Airl {
-    fn update(&mut self, expert: &Batch, samples: &Batch, policy: &PolicyNet) -> Result<(Vec<f32>, RewardStats), String> {
-        self.obs_norm.update(&Tensor::cat(&[&expert.obs, &samples.obs], 0));
+    fn update(&mut self, expert: &Batch, samples: &Batch, policy: &PolicyNet) -> Result<(Vec<f32>, RewardStats), AlgoError> {
+        self.nets.obs_norm.update(&Tensor::cat(&[&expert.obs, &samples.obs], 0));
         let device = samples.obs.device();
         let k = self.config.batch_size;
         let mut stats = RewardStats::default();
@@ -168,19 +108,11 @@ impl RewardLearner for Airl {
     }
 
     fn learned_reward(&self, batch: &Batch) -> Vec<f32> {
-        tch::no_grad(|| to_vec(&self.reward(&batch.obs, &batch.actions)))
+        tch::no_grad(|| to_vec(&self.nets.reward(&batch.obs, &batch.actions)))
     }
 
-    fn load(&mut self, bytes: &[u8]) -> Result<(), String> {
-        nets::load_vars(&mut self.vs, bytes).map_err(|e| e.to_string())
-    }
-
-    fn save(&self) -> Result<Vec<u8>, String> {
-        let mut meta = std::collections::HashMap::new();
-        meta.insert("format".to_string(), "irl-airl-reward/1".to_string());
-        meta.insert("state_only".to_string(), self.config.state_only.to_string());
-        meta.insert("gamma".to_string(), self.config.gamma.to_string());
-        nets::save_vars(&self.vs, meta).map_err(|e| e.to_string())
+    fn save(&self) -> Result<Vec<u8>, AlgoError> {
+        Ok(nets::save_vars(&self.vs, nets::reward_metadata(&self.arch))?)
     }
 
     fn save_state(&self, state: &mut State) {
@@ -189,7 +121,7 @@ impl RewardLearner for Airl {
         state.put("airl.rng", &self.rng);
     }
 
-    fn load_state(&mut self, state: &State) -> Result<(), String> {
+    fn load_state(&mut self, state: &State) -> Result<(), AlgoError> {
         state.load_vars("airl.", &self.vs)?;
         self.optimizer.load_state("airl.adam.", state)?;
         self.rng = state.get("airl.rng")?;

@@ -20,89 +20,20 @@ use std::io::Write;
 use rand::seq::SliceRandom;
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64;
-use serde::{Deserialize, Serialize};
+use serde::Serialize;
 use tch::{Device, Kind, Tensor, nn};
 
 use irl_core::Segment;
 use irl_core::demos::Demos;
 use irl_core::dynamics::{Dense, DynamicsModel, Scratch};
 use irl_core::nets::Activation;
+use irl_spec::DynamicsConfig;
 
-/// `[dynamics]`: the ensemble and its training.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct DynamicsConfig {
-    /// Members of the ensemble (their spread is the model's uncertainty).
-    pub ensemble: usize,
-    pub hidden: Vec<usize>,
-    pub activation: Activation,
-    /// Previous state changes the model sees besides the state, for logs
-    /// whose state is not Markov (a hidden cause shows in how the state
-    /// has been moving). 0: the state alone.
-    pub history: usize,
-    pub learning_rate: f64,
-    pub batch_size: usize,
-    /// Passes over the training transitions at most.
-    pub epochs: usize,
-    /// Stop after this many epochs without a better held-out error, keeping
-    /// the best weights.
-    pub patience: usize,
-    /// Fraction of the logged episodes held out (whole episodes, so that
-    /// the held-out error is that of unseen episodes, not unseen steps).
-    pub validation_fraction: f64,
-    /// Steps of the open-loop rollout error.
-    pub rollout_horizon: usize,
-    /// Held-out episodes whose logged and predicted states are written to
-    /// dynamics_rollouts.csv (`irl plot dynamics` draws them).
-    pub plot_episodes: usize,
-}
-
-impl Default for DynamicsConfig {
-    fn default() -> Self {
-        Self {
-            ensemble: 5,
-            hidden: vec![128, 128],
-            activation: Activation::Tanh,
-            history: 0,
-            learning_rate: 1e-3,
-            batch_size: 256,
-            epochs: 200,
-            patience: 15,
-            validation_fraction: 0.2,
-            rollout_horizon: 50,
-            plot_episodes: 4,
-        }
-    }
-}
-
-impl DynamicsConfig {
-    pub fn validate(&self) -> Result<(), (String, String)> {
-        let bad = |f: &str, m: &str| Err((format!("dynamics.{f}"), m.to_string()));
-        if !(1..=64).contains(&self.ensemble) {
-            return bad("ensemble", "must be from 1 to 64");
-        }
-        if self.hidden.is_empty() || self.hidden.iter().any(|h| *h == 0 || *h > 4096) {
-            return bad("hidden", "at least one layer, widths from 1 to 4096");
-        }
-        if !(self.learning_rate.is_finite() && self.learning_rate > 0.0 && self.learning_rate < 1.0) {
-            return bad("learning_rate", "must be in (0, 1)");
-        }
-        if self.history > 64 {
-            return bad("history", "at most 64");
-        }
-        if self.batch_size == 0 || self.epochs == 0 || self.patience == 0 || self.rollout_horizon == 0 {
-            return bad("epochs", "batch_size, epochs, patience and rollout_horizon must be at least 1");
-        }
-        if !(self.validation_fraction > 0.0 && self.validation_fraction < 1.0) {
-            return bad("validation_fraction", "must be in (0, 1)");
-        }
-        Ok(())
-    }
-}
+use super::AlgoError;
 
 /// What the fit measured, written to summary.json.
 #[derive(Clone, Debug, Serialize)]
-pub struct DynamicsSummary {
+pub(crate) struct DynamicsSummary {
     pub job_id: String,
     pub algo: &'static str,
     pub logs: String,
@@ -205,6 +136,14 @@ fn standardize(data: &[f32], mean: &[f32], std: &[f32]) -> Vec<f32> {
     data.iter().enumerate().map(|(i, x)| (x - mean[i % w]) / std[i % w]).collect()
 }
 
+/// A tensor of `shape` drawn from U(-bound, bound) by `rng`.
+fn uniform(shape: &[usize], bound: f64, rng: &mut Pcg64) -> Tensor {
+    let n: usize = shape.iter().product();
+    let values: Vec<f32> = (0..n).map(|_| rng.random_range(-bound..bound) as f32).collect();
+    let dims: Vec<i64> = shape.iter().map(|d| *d as i64).collect();
+    Tensor::from_slice(&values).view(dims.as_slice())
+}
+
 /// The ensemble as stacked weights: layer j is [E, in, out] and [E, 1, out],
 /// so one batched product runs every member.
 struct Ensemble {
@@ -213,18 +152,18 @@ struct Ensemble {
 }
 
 impl Ensemble {
-    fn new(root: &nn::Path, members: usize, input: usize, hidden: &[usize], output: usize, activation: Activation) -> Self {
+    fn new(root: &nn::Path, members: usize, input: usize, hidden: &[usize], output: usize, activation: Activation, init: &mut Pcg64) -> Self {
         let widths: Vec<usize> = std::iter::once(input).chain(hidden.iter().copied()).chain(std::iter::once(output)).collect();
         let layers = widths
             .windows(2)
             .enumerate()
             .map(|(j, w)| {
-                // torch.nn.Linear's default: U(-1/sqrt(in), 1/sqrt(in)).
+                // torch.nn.Linear's default, U(-1/sqrt(in), 1/sqrt(in)),
+                // drawn from the job's own generator.
                 let bound = 1.0 / (w[0] as f64).sqrt();
-                let init = nn::Init::Uniform { lo: -bound, up: bound };
                 let layer = root / format!("layer{j}");
-                let weight = layer.var("weight", &[members as i64, w[0] as i64, w[1] as i64], init);
-                let bias = layer.var("bias", &[members as i64, 1, w[1] as i64], init);
+                let weight = layer.var_copy("weight", &uniform(&[members, w[0], w[1]], bound, init));
+                let bias = layer.var_copy("bias", &uniform(&[members, 1, w[1]], bound, init));
                 (weight, bias)
             })
             .collect();
@@ -272,7 +211,7 @@ impl Ensemble {
 /// The fitted model, its measurements, the per-epoch losses (train,
 /// validation) and the logged-vs-predicted rollouts of `plot_episodes`
 /// held-out episodes (CSV text).
-pub struct Fit {
+pub(crate) struct Fit {
     pub model: DynamicsModel,
     pub summary: DynamicsSummary,
     pub losses: Vec<(f64, f64)>,
@@ -282,18 +221,18 @@ pub struct Fit {
 /// Fits the ensemble on `demos` (logged episodes, as the client uploads
 /// them), `state_names` naming the state numbers. `progress(epoch, train,
 /// validation)` after each epoch; `cancelled()` is polled between epochs.
-pub fn fit(
+pub(crate) fn fit(
     cfg: &DynamicsConfig,
     demos: &Demos,
     state_names: Vec<String>,
     seed: u64,
     mut progress: impl FnMut(usize, f64, f64),
     cancelled: impl Fn() -> bool,
-) -> Result<Option<Fit>, String> {
+) -> Result<Option<Fit>, AlgoError> {
     let started = std::time::Instant::now();
     let sd = demos.obs_dim();
     if demos.episodes.len() < 2 {
-        return Err("logs: at least 2 episodes are needed (one to fit, one to hold out)".into());
+        return Err(AlgoError::NoData("logs: at least 2 episodes are needed (one to fit, one to hold out)".into()));
     }
     let mut rng = Pcg64::seed_from_u64(seed);
     let mut order: Vec<usize> = (0..demos.episodes.len()).collect();
@@ -316,8 +255,8 @@ pub fn fit(
     let y_valid = to_tensor(standardize(&valid.deltas, &delta_mean, &delta_std), sd).unsqueeze(0);
 
     let vs = nn::VarStore::new(device);
-    tch::manual_seed(seed as i64);
-    let ensemble = Ensemble::new(&vs.root(), e, input_dim, &cfg.hidden, sd, cfg.activation);
+    let mut init = Pcg64::seed_from_u64(irl_core::seed::SeedStream::Dynamics.of(seed));
+    let ensemble = Ensemble::new(&vs.root(), e, input_dim, &cfg.hidden, sd, cfg.activation, &mut init);
     let mut opt = Adam::new(&vs, cfg.learning_rate);
     // Each member's bootstrap resample of the training transitions.
     let bootstraps: Vec<Vec<i64>> = (0..e).map(|_| (0..train.len).map(|_| rng.random_range(0..train.len) as i64).collect()).collect();
@@ -344,7 +283,7 @@ pub fn fit(
         }
         let valid_loss = tch::no_grad(|| (ensemble.forward(&x_valid) - &y_valid).square().mean(Kind::Float).double_value(&[]));
         if !train_loss.is_finite() {
-            return Err(format!("dynamics: the training loss diverged at epoch {epoch}; lower dynamics.learning_rate"));
+            return Err(AlgoError::NoData(format!("dynamics: the training loss diverged at epoch {epoch}; lower dynamics.learning_rate")));
         }
         losses.push((train_loss, valid_loss));
         progress(epoch, train_loss, valid_loss);
@@ -373,7 +312,7 @@ pub fn fit(
         residual_std: vec![0.0; sd],
         source: demos.env_id.clone(),
     };
-    model.validate().map_err(|e| e.to_string())?;
+    model.validate().map_err(|e| AlgoError::NoData(format!("the fitted model: {e}")))?;
 
     // Measurements on the held-out episodes, with the model as workers step it.
     let all_states: Vec<f32> = demos.episodes.iter().flat_map(|ep| ep.observations.iter().chain(&ep.final_observation).copied()).collect();
@@ -545,7 +484,7 @@ fn rollouts_csv(model: &DynamicsModel, episodes: &[&Segment], demos: &Demos) -> 
 }
 
 /// Writes metrics.csv (one row per epoch).
-pub fn write_losses(path: &std::path::Path, losses: &[(f64, f64)]) -> std::io::Result<()> {
+pub(crate) fn write_losses(path: &std::path::Path, losses: &[(f64, f64)]) -> std::io::Result<()> {
     let mut text = Vec::new();
     writeln!(text, "epoch,train_loss,validation_loss")?;
     for (i, (train, valid)) in losses.iter().enumerate() {

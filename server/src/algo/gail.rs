@@ -13,102 +13,55 @@ use crate::checkpoint::State;
 use crate::optim::{Adam, AdamConfig};
 use rand::SeedableRng;
 use rand_pcg::Pcg64;
-use serde::{Deserialize, Serialize};
 use tch::{Reduction, Tensor, nn};
 
-use super::check::{FieldError, Table};
-use super::{Batch, RewardLearner, RewardStats, check_finite, check_rewards_finite, discriminator_accuracy, sample_rows, to_vec};
+use super::{RewardLearner, RewardStats, check_finite, check_rewards_finite, discriminator_accuracy, sample_rows, AlgoError};
+use super::batch::{Batch, to_vec};
 use irl_core::Space;
 use irl_core::nets::{self, PolicyNet};
-use irl_core::nets::{Activation, Discriminator};
-
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum GailReward {
-    /// -log(1 - D(s, a)) = softplus(logit).
-    NegLogOneMinusD,
-    /// log D(s, a) = -softplus(-logit).
-    LogD,
-}
-
-/// GAIL hyperparameters (`[gail]` in a job file).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct GailConfig {
-    /// Adam step size of the discriminator.
-    pub learning_rate: f64,
-    /// Discriminator gradient steps per iteration.
-    pub updates_per_iteration: usize,
-    /// Expert pairs and policy pairs per discriminator step (each).
-    pub batch_size: usize,
-    pub hidden: Vec<usize>,
-    pub activation: Activation,
-    /// Which function of D the policy maximizes.
-    pub reward: GailReward,
-    /// L2 penalty on the discriminator's weights (Adam weight decay).
-    pub weight_decay: f64,
-}
-
-impl Default for GailConfig {
-    fn default() -> Self {
-        Self {
-            learning_rate: 3e-4,
-            updates_per_iteration: 4,
-            batch_size: 256,
-            hidden: vec![64, 64],
-            activation: Activation::Tanh,
-            reward: GailReward::NegLogOneMinusD,
-            weight_decay: 0.0,
-        }
-    }
-}
-
-impl GailConfig {
-    pub fn validate(&self) -> Result<(), FieldError> {
-        let t = Table("gail");
-        t.positive(&[("learning_rate", self.learning_rate)])?;
-        t.at_least_one(&[("batch_size", self.batch_size)])?;
-        t.widths(&[("hidden", &self.hidden)])?;
-        t.non_negative(&[("weight_decay", self.weight_decay)])
-    }
-}
+use irl_core::nets::{Discriminator, RewardArch};
+use irl_spec::GailConfig;
 
 /// Binary cross-entropy of the discriminator, experts labelled 1.
-pub fn discriminator_loss(expert_logits: &Tensor, policy_logits: &Tensor) -> Tensor {
+pub(crate) fn discriminator_loss(expert_logits: &Tensor, policy_logits: &Tensor) -> Tensor {
     let logits = Tensor::cat(&[expert_logits, policy_logits], 0);
     let labels = Tensor::cat(&[expert_logits.ones_like(), policy_logits.zeros_like()], 0);
     logits.binary_cross_entropy_with_logits::<Tensor>(&labels, None, None, Reduction::Mean)
 }
 
-/// The policy's reward for discriminator logits.
-pub fn reward_from_logits(logits: &Tensor, kind: GailReward) -> Tensor {
-    match kind {
-        GailReward::NegLogOneMinusD => logits.softplus(),
-        GailReward::LogD => -(-logits).softplus(),
-    }
-}
+/// The policy's reward for discriminator logits (the function lives with
+/// the networks, in irl-core, where reward.safetensors is read back).
+pub(crate) use irl_core::nets::gail_reward as reward_from_logits;
 
-pub struct Gail {
-    pub config: GailConfig,
+pub(crate) struct Gail {
+    config: GailConfig,
+    arch: RewardArch,
     vs: nn::VarStore,
-    pub discriminator: Discriminator,
+    discriminator: Discriminator,
     optimizer: Adam,
     rng: Pcg64,
 }
 
 impl Gail {
-    pub fn new(config: GailConfig, vs: nn::VarStore, obs_dim: usize, action_space: &Space, seed: u64) -> Result<Self, tch::TchError> {
-        let discriminator = Discriminator::new(&vs.root(), obs_dim, action_space, &config.hidden, config.activation);
+    pub(crate) fn new(config: GailConfig, vs: nn::VarStore, obs_dim: usize, action_space: &Space, init: &mut Pcg64, seed: u64) -> Self {
+        let discriminator = Discriminator::new(&vs.root(), obs_dim, action_space, &config.hidden, config.activation, init);
         let optimizer =
             Adam::with_config(&vs, config.learning_rate, AdamConfig { weight_decay: config.weight_decay, ..Default::default() });
-        Ok(Self { config, vs, discriminator, optimizer, rng: Pcg64::seed_from_u64(seed) })
+        let arch = RewardArch::Gail {
+            obs_dim,
+            action_space: action_space.clone(),
+            hidden: config.hidden.clone(),
+            activation: config.activation,
+            reward: config.reward,
+        };
+        Self { config, arch, vs, discriminator, optimizer, rng: Pcg64::seed_from_u64(seed) }
     }
 }
 
 impl RewardLearner for Gail {
     /// Trains the discriminator on the expert data against `batch`, then
     /// returns the policy's reward for every step of `batch`.
-    fn update(&mut self, expert: &Batch, batch: &Batch, _policy: &PolicyNet) -> Result<(Vec<f32>, RewardStats), String> {
+    fn update(&mut self, expert: &Batch, batch: &Batch, _policy: &PolicyNet) -> Result<(Vec<f32>, RewardStats), AlgoError> {
         let n_expert = expert.obs.size()[0] as usize;
         let n_policy = batch.len();
         self.discriminator.update_normalizer(&Tensor::cat(&[&expert.obs, &batch.obs], 0));
@@ -137,15 +90,8 @@ impl RewardLearner for Gail {
         tch::no_grad(|| to_vec(&reward_from_logits(&self.discriminator.logits(&batch.obs, &batch.actions), self.config.reward)))
     }
 
-    fn load(&mut self, bytes: &[u8]) -> Result<(), String> {
-        nets::load_vars(&mut self.vs, bytes).map_err(|e| e.to_string())
-    }
-
-    fn save(&self) -> Result<Vec<u8>, String> {
-        let mut meta = std::collections::HashMap::new();
-        meta.insert("format".to_string(), "irl-gail-discriminator/1".to_string());
-        meta.insert("reward".to_string(), serde_json::to_string(&self.config.reward).expect("serializes"));
-        nets::save_vars(&self.vs, meta).map_err(|e| e.to_string())
+    fn save(&self) -> Result<Vec<u8>, AlgoError> {
+        Ok(nets::save_vars(&self.vs, nets::reward_metadata(&self.arch))?)
     }
 
     fn save_state(&self, state: &mut State) {
@@ -154,7 +100,7 @@ impl RewardLearner for Gail {
         state.put("gail.rng", &self.rng);
     }
 
-    fn load_state(&mut self, state: &State) -> Result<(), String> {
+    fn load_state(&mut self, state: &State) -> Result<(), AlgoError> {
         state.load_vars("gail.", &self.vs)?;
         self.optimizer.load_state("gail.adam.", state)?;
         self.rng = state.get("gail.rng")?;
@@ -165,6 +111,7 @@ impl RewardLearner for Gail {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use irl_spec::GailReward;
 
     #[test]
     fn discriminator_loss_is_bce_with_experts_labelled_one() {

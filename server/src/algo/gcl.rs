@@ -45,146 +45,44 @@ use crate::checkpoint::State;
 use crate::optim::{Adam, AdamConfig};
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64;
-use serde::{Deserialize, Serialize};
 use tch::{Kind, Tensor, nn};
 
-use super::bc::{BcConfig, clone_demos};
-use super::check::{FieldError, Table};
+use super::bc::clone_demos;
 use super::gail::discriminator_loss;
-use super::{Batch, RewardLearner, RewardStats, SegmentSpan, check_finite, check_rewards_finite, sample_rows, to_vec};
+use super::{RewardLearner, RewardStats, check_finite, check_rewards_finite, sample_rows, AlgoError};
+use super::batch::{Batch, SegmentSpan, to_vec};
 use irl_core::Space;
-use irl_core::nets::{self, Activation, PolicyArch, PolicyNet, RunningNorm};
-
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum ImportanceWeights {
-    /// One weight per whole trajectory, as in the paper.
-    Trajectory,
-    /// One weight per (s, a) step.
-    PerStep,
-}
-
-/// How the cost is fitted to the sample set.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum CostLoss {
-    /// The paper's importance-sampled negative log-likelihood of the demos.
-    ImportanceSampling,
-    /// GAN-GCL (Finn, Christiano, Abbeel & Levine 2016): the same model as a
-    /// discriminator D = exp(-c) / (exp(-c) + q), fitted by cross-entropy
-    /// with demos labelled 1 and policy samples 0. Its optimum is the same
-    /// cost with the partition function learned into it; the cross-entropy
-    /// is bounded, so no single sample's weight dominates a step.
-    Discriminator,
-}
-
-/// GCL hyperparameters (`[gcl]` in a job file).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct GclConfig {
-    /// Adam step size of the cost network.
-    pub learning_rate: f64,
-    /// Cost gradient steps per iteration.
-    pub updates_per_iteration: usize,
-    /// Per-step weights: demo steps and sample steps per cost step (each).
-    /// Trajectory weights: demo and sample trajectories per cost step (each).
-    pub batch_size: usize,
-    pub importance: ImportanceWeights,
-    pub loss: CostLoss,
-    pub hidden: Vec<usize>,
-    pub activation: Activation,
-    /// L2 penalty on the cost network (Adam weight decay): without it the
-    /// cost runs away on the states the policy has not visited yet.
-    pub weight_decay: f64,
-    /// Weight of the monotonic regularizer.
-    pub monotonic_coef: f64,
-    /// Weight of the local-constant-rate regularizer.
-    pub lcr_coef: f64,
-    /// Cloning steps (as `[bc] gradient_steps`) for the demonstrations'
-    /// density model π_demo.
-    pub demo_density_steps: usize,
-    /// γ of the absorbing state's cost, which the terminal step carries as
-    /// c_abs γ / (1 - γ). Not necessarily the optimizer's: at 0.999 the
-    /// terminal step weighs 999 steps and an error in the one c_abs shared by
-    /// landings and crashes swamps the approach (LunarLander from scratch
-    /// landed on 1 seed in 3); 0.99 (99 steps) brought all 3 to 198-225.
-    pub gamma: f64,
-    /// α of the policy's reward -c(s, a) - α log π(a|s): the paper's policy
-    /// step minimizes E_q[c] - H(q), a maximum-entropy objective; without
-    /// the entropy term the policy can collapse onto the cost's minimum.
-    pub entropy_weight: f64,
-}
-
-impl Default for GclConfig {
-    fn default() -> Self {
-        Self {
-            learning_rate: 3e-4,
-            updates_per_iteration: 4,
-            batch_size: 256,
-            importance: ImportanceWeights::PerStep,
-            loss: CostLoss::ImportanceSampling,
-            hidden: vec![64, 64],
-            activation: Activation::Relu,
-            weight_decay: 1e-4,
-            monotonic_coef: 0.0,
-            lcr_coef: 0.0,
-            demo_density_steps: 10_000,
-            gamma: 0.99,
-            entropy_weight: 0.0,
-        }
-    }
-}
-
-impl GclConfig {
-    pub fn validate(&self) -> Result<(), FieldError> {
-        let t = Table("gcl");
-        t.positive(&[("learning_rate", self.learning_rate)])?;
-        t.at_least_one(&[
-            ("batch_size", self.batch_size),
-            ("updates_per_iteration", self.updates_per_iteration),
-            ("demo_density_steps", self.demo_density_steps),
-        ])?;
-        t.widths(&[("hidden", &self.hidden)])?;
-        t.non_negative(&[
-            ("weight_decay", self.weight_decay),
-            ("monotonic_coef", self.monotonic_coef),
-            ("lcr_coef", self.lcr_coef),
-            ("entropy_weight", self.entropy_weight),
-        ])?;
-        if !(0.0..1.0).contains(&self.gamma) {
-            // The absorbing state's cost is discounted to c γ / (1 - γ).
-            return Err(("gcl.gamma".into(), format!("must be in [0, 1), got {}", self.gamma)));
-        }
-        Ok(())
-    }
-}
+use irl_core::nets::{self, Activation, CostNet, PolicyArch, PolicyNet, RewardArch};
+use irl_spec::{BcConfig, CostLoss, GclConfig, ImportanceWeights};
 
 /// log(½ p + ½ p') from log p and log p', without leaving log space.
-pub fn mixture_log_density(log_p: &Tensor, log_p_other: &Tensor) -> Tensor {
+pub(crate) fn mixture_log_density(log_p: &Tensor, log_p_other: &Tensor) -> Tensor {
     Tensor::stack(&[log_p, log_p_other], 0).logsumexp([0], false) - std::f64::consts::LN_2
 }
 
 /// The GCL loss: mean demo cost plus the log of the importance-sampled
 /// partition function, log (1/M) Σ_j exp(-C_j - log q_j).
-pub fn gcl_loss(demo_costs: &Tensor, sample_costs: &Tensor, sample_log_q: &Tensor) -> Tensor {
+pub(crate) fn gcl_loss(demo_costs: &Tensor, sample_costs: &Tensor, sample_log_q: &Tensor) -> Tensor {
     let m = sample_costs.size()[0] as f64;
     demo_costs.mean(demo_costs.kind()) + (-sample_costs - sample_log_q).logsumexp([0], false) - m.ln()
 }
 
 /// The GAN-GCL loss: cross-entropy of D = exp(-c) / (exp(-c) + q), i.e.
 /// logit D = -c - log q, with demos labelled 1 and policy samples 0.
-pub fn gan_gcl_loss(demo_costs: &Tensor, demo_log_q: &Tensor, policy_costs: &Tensor, policy_log_q: &Tensor) -> Tensor {
+pub(crate) fn gan_gcl_loss(demo_costs: &Tensor, demo_log_q: &Tensor, policy_costs: &Tensor, policy_log_q: &Tensor) -> Tensor {
     discriminator_loss(&(-demo_costs - demo_log_q), &(-policy_costs - policy_log_q))
 }
 
-/// The normalized importance weights w_j ∝ exp(-C_j) / q_j of the samples.
-pub fn importance_weights(sample_costs: &Tensor, sample_log_q: &Tensor) -> Tensor {
+/// The normalized importance weights w_j ∝ exp(-C_j) / q_j of the samples:
+/// what `gcl_loss`'s gradient weighs each sample by (checked in the tests).
+#[cfg(test)]
+pub(crate) fn importance_weights(sample_costs: &Tensor, sample_log_q: &Tensor) -> Tensor {
     (-sample_costs - sample_log_q).softmax(0, sample_costs.kind())
 }
 
 /// The paper's regularizers over one trajectory's costs c_1..c_T: returns
 /// (monotonic, local constant rate).
-pub fn trajectory_regularizers(costs: &Tensor) -> (Tensor, Tensor) {
+pub(crate) fn trajectory_regularizers(costs: &Tensor) -> (Tensor, Tensor) {
     let n = costs.size()[0];
     let zero = costs.zeros_like().sum(costs.kind());
     if n < 2 {
@@ -196,12 +94,11 @@ pub fn trajectory_regularizers(costs: &Tensor) -> (Tensor, Tensor) {
     (monotonic, lcr)
 }
 
-pub struct Gcl {
+pub(crate) struct Gcl {
     config: GclConfig,
-    action_space: Space,
+    arch: RewardArch,
     vs: nn::VarStore,
-    obs_norm: RunningNorm,
-    cost_net: nn::Sequential,
+    cost_net: CostNet,
     optimizer: Adam,
     /// π_demo: its network is created (initialized) with the others, so that
     /// the job's seed fixes it; it is cloned from the demos on the first update.
@@ -213,13 +110,10 @@ pub struct Gcl {
 }
 
 impl Gcl {
-    pub fn new(config: GclConfig, vs: nn::VarStore, obs_dim: usize, action_space: &Space, seed: u64) -> Result<Self, tch::TchError> {
-        let root = vs.root();
-        let obs_norm = RunningNorm::new(&(&root / "obs_norm"), obs_dim);
-        // Inputs: normalized s, encoded a, and the absorbing-state flag.
-        let cost_net = nets::mlp(&(&root / "cost"), obs_dim + action_space.encoded_dim() + 1, &config.hidden, 1, config.activation, 1.0);
-        let optimizer =
-            Adam::with_config(&vs, config.learning_rate, AdamConfig { weight_decay: config.weight_decay, ..Default::default() });
+    pub(crate) fn new(config: GclConfig, vs: nn::VarStore, obs_dim: usize, action_space: &Space, init: &mut Pcg64, seed: u64) -> Self {
+        let cost_net = CostNet::new(&vs.root(), obs_dim, action_space, &config.hidden, config.activation, init);
+        let arch = RewardArch::Gcl { obs_dim, action_space: action_space.clone(), hidden: config.hidden.clone(), activation: config.activation };
+        let optimizer = Adam::with_config(&vs, config.learning_rate, AdamConfig { weight_decay: config.weight_decay, ..Default::default() });
         let demo_density_vs = nn::VarStore::new(vs.device());
         let density_arch = PolicyArch {
             obs_dim,
@@ -230,12 +124,11 @@ impl Gcl {
             init_log_std: 0.0,
             normalize_observations: false,
         };
-        let demo_density = PolicyNet::new(&demo_density_vs.root(), &density_arch);
-        Ok(Self {
+        let demo_density = PolicyNet::new(&demo_density_vs.root(), &density_arch, init);
+        Self {
             config,
-            action_space: action_space.clone(),
+            arch,
             vs,
-            obs_norm,
             cost_net,
             optimizer,
             demo_density_vs,
@@ -243,25 +136,17 @@ impl Gcl {
             demo_density_fitted: false,
             rng: Pcg64::seed_from_u64(seed),
             seed,
-        })
+        }
     }
 
     /// c(s, a) per row, `[n]`.
-    pub fn cost(&self, obs: &Tensor, actions: &Tensor) -> Tensor {
-        use tch::nn::Module;
-        let flag = obs.zeros_like().narrow(1, 0, 1);
-        let input = Tensor::cat(&[self.obs_norm.normalize(obs), nets::encode_actions(actions, &self.action_space), flag], 1);
-        self.cost_net.forward(&input).squeeze_dim(-1)
+    fn cost(&self, obs: &Tensor, actions: &Tensor) -> Tensor {
+        self.cost_net.cost(obs, actions)
     }
 
     /// c_abs, the cost of one step in the absorbing state, `[count]` copies.
     fn absorbing_cost(&self, count: i64, device: tch::Device) -> Tensor {
-        use tch::nn::Module;
-        let width = self.obs_norm.dim() + self.action_space.encoded_dim();
-        let mut input = vec![0f32; width + 1];
-        input[width] = 1.0;
-        let row = Tensor::from_slice(&input).to_device(device).view([1, -1]);
-        self.cost_net.forward(&row).view([1]).repeat([count])
+        self.cost_net.absorbing_cost(count, device)
     }
 
     /// Absorbing steps to add to `k` sampled steps of `data`: as many as its
@@ -271,7 +156,7 @@ impl Gcl {
         (k as f64 * terminated as f64 / data.len().max(1) as f64).round() as i64
     }
 
-    fn ensure_demo_density(&mut self, expert: &Batch) -> Result<(), String> {
+    fn ensure_demo_density(&mut self, expert: &Batch) -> Result<(), AlgoError> {
         if !self.demo_density_fitted {
             let bc = BcConfig { gradient_steps: self.config.demo_density_steps, ..Default::default() };
             clone_demos(&bc, &self.demo_density, &self.demo_density_vs, expert, self.seed ^ 0xD3E0)?;
@@ -348,10 +233,10 @@ impl Gcl {
     }
 
     /// One cost step with trajectory weights, over whole episodes only.
-    fn trajectory_loss(&mut self, expert: &Batch, samples: &Batch, policy: &PolicyNet) -> Result<Tensor, String> {
+    fn trajectory_loss(&mut self, expert: &Batch, samples: &Batch, policy: &PolicyNet) -> Result<Tensor, AlgoError> {
         let whole: Vec<SegmentSpan> = samples.spans.iter().copied().filter(|s| s.complete).collect();
         if whole.is_empty() {
-            return Err("gcl: trajectory weights need whole episodes; set rollout.episodes_per_env".into());
+            return Err(AlgoError::NoData("gcl: trajectory weights need whole episodes; set rollout.episodes_per_env".into()));
         }
         let pick = |rng: &mut Pcg64, spans: &[SegmentSpan], k: usize| -> Vec<SegmentSpan> {
             (0..k.min(spans.len()).max(1)).map(|_| spans[rng.random_range(0..spans.len())]).collect()
@@ -367,9 +252,9 @@ impl Gcl {
 }
 
 impl RewardLearner for Gcl {
-    fn update(&mut self, expert: &Batch, samples: &Batch, policy: &PolicyNet) -> Result<(Vec<f32>, RewardStats), String> {
+    fn update(&mut self, expert: &Batch, samples: &Batch, policy: &PolicyNet) -> Result<(Vec<f32>, RewardStats), AlgoError> {
         self.ensure_demo_density(expert)?;
-        self.obs_norm.update(&Tensor::cat(&[&expert.obs, &samples.obs], 0));
+        self.cost_net.obs_norm.update(&Tensor::cat(&[&expert.obs, &samples.obs], 0));
         let mut stats = RewardStats::default();
         for _ in 0..self.config.updates_per_iteration {
             let loss = match self.config.importance {
@@ -405,14 +290,8 @@ impl RewardLearner for Gcl {
         tch::no_grad(|| to_vec(&-self.cost(&batch.obs, &batch.actions)))
     }
 
-    fn load(&mut self, bytes: &[u8]) -> Result<(), String> {
-        nets::load_vars(&mut self.vs, bytes).map_err(|e| e.to_string())
-    }
-
-    fn save(&self) -> Result<Vec<u8>, String> {
-        let mut meta = std::collections::HashMap::new();
-        meta.insert("format".to_string(), "irl-gcl-cost/1".to_string());
-        nets::save_vars(&self.vs, meta).map_err(|e| e.to_string())
+    fn save(&self) -> Result<Vec<u8>, AlgoError> {
+        Ok(nets::save_vars(&self.vs, nets::reward_metadata(&self.arch))?)
     }
 
     fn save_state(&self, state: &mut State) {
@@ -425,7 +304,7 @@ impl RewardLearner for Gcl {
         }
     }
 
-    fn load_state(&mut self, state: &State) -> Result<(), String> {
+    fn load_state(&mut self, state: &State) -> Result<(), AlgoError> {
         state.load_vars("gcl.", &self.vs)?;
         self.optimizer.load_state("gcl.adam.", state)?;
         self.rng = state.get("gcl.rng")?;

@@ -18,44 +18,13 @@
 
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64;
-use serde::{Deserialize, Serialize};
+use serde::Serialize;
 
-use super::check::{FieldError, Table};
-use super::pearson;
-
-/// MaxEnt IRL hyperparameters (`[maxent]` in a job file).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct MaxEntConfig {
-    /// Demonstrations sampled from the soft-optimal expert.
-    pub demo_episodes: usize,
-    /// Gradient-ascent steps on θ.
-    pub iterations: usize,
-    pub learning_rate: f64,
-    /// L2 penalty on θ.
-    pub l2: f64,
-    /// Discount inside the horizon (1: undiscounted, as in Ziebart et al.).
-    pub gamma: f64,
-}
-
-impl Default for MaxEntConfig {
-    fn default() -> Self {
-        Self { demo_episodes: 1000, iterations: 300, learning_rate: 0.1, l2: 1e-3, gamma: 1.0 }
-    }
-}
-
-impl MaxEntConfig {
-    pub fn validate(&self) -> Result<(), FieldError> {
-        let t = Table("maxent");
-        t.at_least_one(&[("demo_episodes", self.demo_episodes), ("iterations", self.iterations)])?;
-        t.positive(&[("learning_rate", self.learning_rate)])?;
-        t.non_negative(&[("l2", self.l2)])?;
-        t.unit_interval(&[("gamma", self.gamma)])
-    }
-}
+use irl_core::stats::pearson;
+use irl_spec::MaxEntConfig;
 
 /// A tabular MDP: `p[s][a][s']`, a state reward, a start distribution.
-pub struct Mdp<'a> {
+pub(crate) struct Mdp<'a> {
     pub p: &'a [Vec<Vec<f64>>],
     pub start: &'a [f64],
 }
@@ -67,7 +36,7 @@ fn logsumexp(xs: &[f64]) -> f64 {
 
 /// Soft value iteration over `horizon` steps (backward from V_T = 0):
 /// returns the time-indexed soft-optimal policy `pi[t][s][a]` and V_0.
-pub fn soft_value_iteration(p: &[Vec<Vec<f64>>], reward: &[f64], gamma: f64, horizon: usize) -> (Vec<Vec<Vec<f64>>>, Vec<f64>) {
+pub(crate) fn soft_value_iteration(p: &[Vec<Vec<f64>>], reward: &[f64], gamma: f64, horizon: usize) -> (Vec<Vec<Vec<f64>>>, Vec<f64>) {
     let (ns, na) = (p.len(), p[0].len());
     let mut v = vec![0.0; ns];
     let mut policies = vec![vec![vec![0.0; na]; ns]; horizon];
@@ -86,7 +55,7 @@ pub fn soft_value_iteration(p: &[Vec<Vec<f64>>], reward: &[f64], gamma: f64, hor
 }
 
 /// Expected visitation counts Σ_t D_t(s) of a time-indexed policy.
-pub fn state_visitation(mdp: &Mdp, policies: &[Vec<Vec<f64>>]) -> Vec<f64> {
+pub(crate) fn state_visitation(mdp: &Mdp, policies: &[Vec<Vec<f64>>]) -> Vec<f64> {
     let ns = mdp.p.len();
     let mut d = mdp.start.to_vec();
     let mut total = vec![0.0; ns];
@@ -110,7 +79,7 @@ pub fn state_visitation(mdp: &Mdp, policies: &[Vec<Vec<f64>>]) -> Vec<f64> {
 
 /// What a MaxEnt run recovered.
 #[derive(Clone, Debug, Serialize)]
-pub struct MaxEntResult {
+pub(crate) struct MaxEntResult {
     pub learned_reward: Vec<f64>,
     pub true_reward: Vec<f64>,
     pub correlation: f64,
@@ -149,7 +118,7 @@ fn expected_return(visitation: &[f64], reward: &[f64]) -> f64 {
 }
 
 /// Runs MaxEnt IRL on a tabular MDP whose true reward is `true_reward`.
-pub fn run(config: &MaxEntConfig, p: &[Vec<Vec<f64>>], true_reward: &[f64], horizon: usize, seed: u64) -> MaxEntResult {
+pub(crate) fn run(config: &MaxEntConfig, p: &[Vec<Vec<f64>>], true_reward: &[f64], horizon: usize, seed: u64) -> MaxEntResult {
     let (ns, na) = (p.len(), p[0].len());
     let start = vec![1.0 / ns as f64; ns];
     let mdp = Mdp { p, start: &start };
@@ -190,7 +159,7 @@ pub fn run(config: &MaxEntConfig, p: &[Vec<Vec<f64>>], true_reward: &[f64], hori
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::algo::pearson;
+    use irl_core::stats::pearson;
 
     #[test]
     fn soft_value_iteration_on_a_two_state_mdp() {

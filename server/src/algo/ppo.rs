@@ -12,86 +12,23 @@ use crate::optim::{Adam, AdamConfig};
 use rand::SeedableRng;
 use rand::seq::SliceRandom;
 use rand_pcg::Pcg64;
-use serde::{Deserialize, Serialize};
 use tch::{Kind, Tensor, nn};
 
-use super::check::{FieldError, Table};
-use super::{Batch, PolicyOptimizer, PolicyStats, batch_advantages, check_finite, step_both, whiten};
+use super::{PolicyOptimizer, PolicyStats, check_finite, step_both, AlgoError};
+use super::batch::{Batch};
+use super::advantage::{batch_advantages, whiten};
 use irl_core::nets::{PolicyNet, ValueNet};
-
-/// PPO hyperparameters (`[ppo]` in a job file).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct PpoConfig {
-    /// Adam step size for policy and value networks.
-    pub learning_rate: f64,
-    /// Decay the learning rate linearly to 0 over the job's iterations.
-    pub anneal_learning_rate: bool,
-    /// Passes over each iteration's batch.
-    pub epochs: usize,
-    /// Transitions per gradient step.
-    pub minibatch_size: usize,
-    /// Discount factor γ.
-    pub gamma: f64,
-    /// GAE's λ: 1 is Monte Carlo, 0 is one-step TD.
-    pub gae_lambda: f64,
-    /// Clipping range ε of the probability ratio.
-    pub clip_range: f64,
-    /// Weight of the value loss.
-    pub value_coef: f64,
-    /// Weight of the entropy bonus.
-    pub entropy_coef: f64,
-    /// Gradients are rescaled to at most this global norm.
-    pub max_grad_norm: f64,
-    /// Whiten advantages (zero mean, unit variance) in each minibatch.
-    pub normalize_advantages: bool,
-    /// Stop the epochs early once the approximate KL to the old policy
-    /// exceeds this (none if absent).
-    pub target_kl: Option<f64>,
-}
-
-impl Default for PpoConfig {
-    fn default() -> Self {
-        Self {
-            learning_rate: 3e-4,
-            anneal_learning_rate: false,
-            epochs: 10,
-            minibatch_size: 64,
-            gamma: 0.99,
-            gae_lambda: 0.95,
-            clip_range: 0.2,
-            value_coef: 0.5,
-            entropy_coef: 0.0,
-            max_grad_norm: 0.5,
-            normalize_advantages: true,
-            target_kl: None,
-        }
-    }
-}
-
-impl PpoConfig {
-    pub fn validate(&self) -> Result<(), FieldError> {
-        let t = Table("ppo");
-        t.positive(&[("learning_rate", self.learning_rate), ("clip_range", self.clip_range), ("max_grad_norm", self.max_grad_norm)])?;
-        t.at_least_one(&[("epochs", self.epochs), ("minibatch_size", self.minibatch_size)])?;
-        t.unit_interval(&[("gamma", self.gamma), ("gae_lambda", self.gae_lambda)])?;
-        t.non_negative(&[("value_coef", self.value_coef), ("entropy_coef", self.entropy_coef)])?;
-        if let Some(kl) = self.target_kl {
-            t.positive(&[("target_kl", kl)])?;
-        }
-        Ok(())
-    }
-}
+use irl_spec::PpoConfig;
 
 /// The clipped surrogate objective, as a loss to minimize.
-pub fn clipped_surrogate_loss(ratio: &Tensor, advantages: &Tensor, clip_range: f64) -> Tensor {
+pub(crate) fn clipped_surrogate_loss(ratio: &Tensor, advantages: &Tensor, clip_range: f64) -> Tensor {
     let unclipped = ratio * advantages;
     let clipped = ratio.clamp(1.0 - clip_range, 1.0 + clip_range) * advantages;
     -unclipped.min_other(&clipped).mean(Kind::Float)
 }
 
 /// The policy and value networks with their optimizers.
-pub struct Ppo {
+pub(crate) struct Ppo {
     pub config: PpoConfig,
     policy_opt: Adam,
     value_opt: Adam,
@@ -99,14 +36,14 @@ pub struct Ppo {
 }
 
 impl Ppo {
-    pub fn new(config: PpoConfig, policy_vs: &nn::VarStore, value_vs: &nn::VarStore, seed: u64) -> Result<Self, tch::TchError> {
+    pub(crate) fn new(config: PpoConfig, policy_vs: &nn::VarStore, value_vs: &nn::VarStore, seed: u64) -> Self {
         let adam = AdamConfig { eps: 1e-5, ..Default::default() };
-        Ok(Self {
+        Self {
             policy_opt: Adam::with_config(policy_vs, config.learning_rate, adam),
             value_opt: Adam::with_config(value_vs, config.learning_rate, adam),
             config,
             rng: Pcg64::seed_from_u64(seed),
-        })
+        }
     }
 }
 
@@ -119,7 +56,7 @@ impl PolicyOptimizer for Ppo {
         }
     }
 
-    fn update(&mut self, policy: &PolicyNet, value: &ValueNet, batch: &Batch, rewards: &[f32]) -> Result<PolicyStats, String> {
+    fn update(&mut self, policy: &PolicyNet, value: &ValueNet, batch: &Batch, rewards: &[f32]) -> Result<PolicyStats, AlgoError> {
         let (advantages, returns) = batch_advantages(value, batch, rewards, self.config.gamma, self.config.gae_lambda);
         let n = batch.len();
         let mut order: Vec<i64> = (0..n as i64).collect();
@@ -185,7 +122,7 @@ impl PolicyOptimizer for Ppo {
         state.put("ppo.rng", &self.rng);
     }
 
-    fn load_state(&mut self, state: &State) -> Result<(), String> {
+    fn load_state(&mut self, state: &State) -> Result<(), AlgoError> {
         self.policy_opt.load_state("ppo.policy_adam.", state)?;
         self.value_opt.load_state("ppo.value_adam.", state)?;
         self.rng = state.get("ppo.rng")?;
@@ -196,27 +133,6 @@ impl PolicyOptimizer for Ppo {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    use crate::algo::gae;
-
-    #[test]
-    fn gae_on_a_three_step_trajectory() {
-        // r = (1, 2, 3), V = (0.5, 1.0, 1.5), bootstrap V(s_3) = 2, γ = 0.9, λ = 0.8.
-        // δ2 = 3 + 0.9*2 - 1.5 = 3.3
-        // δ1 = 2 + 0.9*1.5 - 1.0 = 2.35
-        // δ0 = 1 + 0.9*1.0 - 0.5 = 1.4
-        // A2 = 3.3; A1 = 2.35 + 0.72*3.3 = 4.726; A0 = 1.4 + 0.72*4.726 = 4.80272
-        let (a, r) = gae(&[1.0, 2.0, 3.0], &[0.5, 1.0, 1.5], 2.0, 0.9, 0.8);
-        for (got, want) in a.iter().zip([4.80272f32, 4.726, 3.3]) {
-            assert!((got - want).abs() < 1e-5, "{a:?}");
-        }
-        for (got, want) in r.iter().zip([5.30272f32, 5.726, 4.8]) {
-            assert!((got - want).abs() < 1e-5, "{r:?}");
-        }
-        // Terminated: no bootstrap, and λ = 1 gives discounted return minus V.
-        let (a, _) = gae(&[1.0, 1.0], &[0.0, 0.0], 0.0, 0.5, 1.0);
-        assert_eq!(a, vec![1.5, 1.0]);
-    }
 
     #[test]
     fn clipped_objective_takes_the_pessimistic_side() {
@@ -231,13 +147,5 @@ mod tests {
         // Ratio 1.5 with a negative advantage is not clipped (pessimistic): -1.5.
         let loss = clipped_surrogate_loss(&Tensor::from_slice(&[1.5f32]), &Tensor::from_slice(&[-1.0f32]), 0.2).double_value(&[]);
         assert!((loss - 1.5).abs() < 1e-6);
-    }
-
-    #[test]
-    fn negative_learning_rate_is_named() {
-        let cfg = PpoConfig { learning_rate: -1e-3, ..Default::default() };
-        let (field, msg) = cfg.validate().unwrap_err();
-        assert_eq!(field, "ppo.learning_rate");
-        assert!(msg.contains("-0.001"));
     }
 }

@@ -10,64 +10,15 @@ use crate::checkpoint::State;
 use crate::optim::Adam;
 use rand::SeedableRng;
 use rand_pcg::Pcg64;
-use serde::{Deserialize, Serialize};
 use tch::{Kind, nn};
 
-use super::check::{FieldError, Table};
-use super::{Batch, PolicyOptimizer, PolicyStats, approx_kl, batch_advantages, check_finite, fit_value, whiten};
+use super::{PolicyOptimizer, PolicyStats, approx_kl, check_finite, fit_value, AlgoError};
+use super::batch::{Batch};
+use super::advantage::{batch_advantages, whiten};
 use irl_core::nets::{PolicyNet, ValueNet};
+use irl_spec::ReinforceConfig;
 
-/// REINFORCE hyperparameters (`[reinforce]` in a job file).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct ReinforceConfig {
-    /// Adam step size for the policy.
-    pub learning_rate: f64,
-    /// Adam step size for the baseline.
-    pub value_learning_rate: f64,
-    /// Discount factor γ.
-    pub gamma: f64,
-    /// Whiten advantages (zero mean, unit variance) over the batch.
-    pub normalize_advantages: bool,
-    /// Weight of the entropy bonus.
-    pub entropy_coef: f64,
-    /// Gradients are rescaled to at most this global norm.
-    pub max_grad_norm: f64,
-    /// Passes of baseline regression per update.
-    pub value_epochs: usize,
-    pub value_minibatch_size: usize,
-}
-
-impl Default for ReinforceConfig {
-    fn default() -> Self {
-        Self {
-            learning_rate: 1e-3,
-            value_learning_rate: 1e-3,
-            gamma: 0.99,
-            normalize_advantages: true,
-            entropy_coef: 0.0,
-            max_grad_norm: 1.0,
-            value_epochs: 5,
-            value_minibatch_size: 256,
-        }
-    }
-}
-
-impl ReinforceConfig {
-    pub fn validate(&self) -> Result<(), FieldError> {
-        let t = Table("reinforce");
-        t.positive(&[
-            ("learning_rate", self.learning_rate),
-            ("value_learning_rate", self.value_learning_rate),
-            ("max_grad_norm", self.max_grad_norm),
-        ])?;
-        t.unit_interval(&[("gamma", self.gamma)])?;
-        t.non_negative(&[("entropy_coef", self.entropy_coef)])?;
-        t.at_least_one(&[("value_minibatch_size", self.value_minibatch_size)])
-    }
-}
-
-pub struct Reinforce {
+pub(crate) struct Reinforce {
     config: ReinforceConfig,
     policy_opt: Adam,
     value_opt: Adam,
@@ -75,18 +26,18 @@ pub struct Reinforce {
 }
 
 impl Reinforce {
-    pub fn new(config: ReinforceConfig, policy_vs: &nn::VarStore, value_vs: &nn::VarStore, seed: u64) -> Result<Self, tch::TchError> {
-        Ok(Self {
+    pub(crate) fn new(config: ReinforceConfig, policy_vs: &nn::VarStore, value_vs: &nn::VarStore, seed: u64) -> Self {
+        Self {
             policy_opt: Adam::new(policy_vs, config.learning_rate),
             value_opt: Adam::new(value_vs, config.value_learning_rate),
             config,
             rng: Pcg64::seed_from_u64(seed),
-        })
+        }
     }
 }
 
 impl PolicyOptimizer for Reinforce {
-    fn update(&mut self, policy: &PolicyNet, value: &ValueNet, batch: &Batch, rewards: &[f32]) -> Result<PolicyStats, String> {
+    fn update(&mut self, policy: &PolicyNet, value: &ValueNet, batch: &Batch, rewards: &[f32]) -> Result<PolicyStats, AlgoError> {
         // λ = 1: the advantages are G_t - V(s_t) and the targets G_t.
         let (advantages, returns) = batch_advantages(value, batch, rewards, self.config.gamma, 1.0);
         let advantages = if self.config.normalize_advantages { whiten(&advantages) } else { advantages };
@@ -124,7 +75,7 @@ impl PolicyOptimizer for Reinforce {
         state.put("reinforce.rng", &self.rng);
     }
 
-    fn load_state(&mut self, state: &State) -> Result<(), String> {
+    fn load_state(&mut self, state: &State) -> Result<(), AlgoError> {
         self.policy_opt.load_state("reinforce.policy_adam.", state)?;
         self.value_opt.load_state("reinforce.value_adam.", state)?;
         self.rng = state.get("reinforce.rng")?;

@@ -14,71 +14,17 @@ use crate::checkpoint::State;
 use crate::optim::Adam;
 use rand::SeedableRng;
 use rand_pcg::Pcg64;
-use serde::{Deserialize, Serialize};
 use tch::{Kind, Tensor, nn};
 
-use super::check::{FieldError, Table};
-use super::{Batch, PolicyOptimizer, PolicyStats, batch_advantages, check_finite, fit_value, whiten};
+use super::{PolicyOptimizer, PolicyStats, check_finite, fit_value, AlgoError};
+use super::batch::{Batch};
+use super::advantage::{batch_advantages, whiten};
 use irl_core::nets::{Dist, PolicyNet, ValueNet};
-
-/// TRPO hyperparameters (`[trpo]` in a job file).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct TrpoConfig {
-    /// The trust region δ: the largest mean KL(π_old || π_new) a step may take.
-    pub max_kl: f64,
-    /// Conjugate-gradient iterations for F⁻¹ g.
-    pub cg_iterations: usize,
-    /// Added to F's diagonal (F + λI): keeps the solve well-posed.
-    pub cg_damping: f64,
-    /// Halvings tried by the line search before the step is abandoned.
-    pub line_search_steps: usize,
-    /// Discount factor γ.
-    pub gamma: f64,
-    /// GAE's λ.
-    pub gae_lambda: f64,
-    /// Whiten advantages over the batch.
-    pub normalize_advantages: bool,
-    /// Adam step size for the value baseline.
-    pub value_learning_rate: f64,
-    pub value_epochs: usize,
-    pub value_minibatch_size: usize,
-}
-
-impl Default for TrpoConfig {
-    fn default() -> Self {
-        Self {
-            max_kl: 0.01,
-            cg_iterations: 10,
-            cg_damping: 0.1,
-            line_search_steps: 10,
-            gamma: 0.99,
-            gae_lambda: 0.97,
-            normalize_advantages: true,
-            value_learning_rate: 1e-3,
-            value_epochs: 5,
-            value_minibatch_size: 128,
-        }
-    }
-}
-
-impl TrpoConfig {
-    pub fn validate(&self) -> Result<(), FieldError> {
-        let t = Table("trpo");
-        t.positive(&[("max_kl", self.max_kl), ("value_learning_rate", self.value_learning_rate)])?;
-        t.non_negative(&[("cg_damping", self.cg_damping)])?;
-        t.unit_interval(&[("gamma", self.gamma), ("gae_lambda", self.gae_lambda)])?;
-        t.at_least_one(&[
-            ("cg_iterations", self.cg_iterations),
-            ("line_search_steps", self.line_search_steps),
-            ("value_minibatch_size", self.value_minibatch_size),
-        ])
-    }
-}
+use irl_spec::TrpoConfig;
 
 /// Solves A x = b for symmetric positive-definite A, given only `product(v)
 /// = A v`, in at most `iterations` conjugate-gradient steps.
-pub fn conjugate_gradient(mut product: impl FnMut(&Tensor) -> Tensor, b: &Tensor, iterations: usize) -> Tensor {
+pub(crate) fn conjugate_gradient(mut product: impl FnMut(&Tensor) -> Tensor, b: &Tensor, iterations: usize) -> Tensor {
     const RESIDUAL_TOLERANCE: f64 = 1e-10;
     let mut x = b.zeros_like();
     let mut r = b.copy();
@@ -103,7 +49,7 @@ fn flat(tensors: &[Tensor]) -> Tensor {
     Tensor::cat(&tensors.iter().map(|t| t.reshape([-1])).collect::<Vec<_>>(), 0)
 }
 
-pub struct Trpo {
+pub(crate) struct Trpo {
     config: TrpoConfig,
     /// The policy's parameters (sharing storage with its VarStore).
     params: Vec<Tensor>,
@@ -112,13 +58,13 @@ pub struct Trpo {
 }
 
 impl Trpo {
-    pub fn new(config: TrpoConfig, policy_vs: &nn::VarStore, value_vs: &nn::VarStore, seed: u64) -> Result<Self, tch::TchError> {
-        Ok(Self {
+    pub(crate) fn new(config: TrpoConfig, policy_vs: &nn::VarStore, value_vs: &nn::VarStore, seed: u64) -> Self {
+        Self {
             params: policy_vs.trainable_variables(),
             value_opt: Adam::new(value_vs, config.value_learning_rate),
             config,
             rng: Pcg64::seed_from_u64(seed),
-        })
+        }
     }
 
     fn set_params(&self, values: &Tensor) {
@@ -139,7 +85,7 @@ fn surrogate(dist: &Dist, batch: &Batch, old_log_probs: &Tensor, advantages: &Te
 }
 
 impl PolicyOptimizer for Trpo {
-    fn update(&mut self, policy: &PolicyNet, value: &ValueNet, batch: &Batch, rewards: &[f32]) -> Result<PolicyStats, String> {
+    fn update(&mut self, policy: &PolicyNet, value: &ValueNet, batch: &Batch, rewards: &[f32]) -> Result<PolicyStats, AlgoError> {
         let cfg = &self.config;
         let (advantages, returns) = batch_advantages(value, batch, rewards, cfg.gamma, cfg.gae_lambda);
         let advantages = if cfg.normalize_advantages { whiten(&advantages) } else { advantages };
@@ -199,7 +145,7 @@ impl PolicyOptimizer for Trpo {
         state.put("trpo.rng", &self.rng);
     }
 
-    fn load_state(&mut self, state: &State) -> Result<(), String> {
+    fn load_state(&mut self, state: &State) -> Result<(), AlgoError> {
         self.value_opt.load_state("trpo.value_adam.", state)?;
         self.rng = state.get("trpo.rng")?;
         Ok(())

@@ -1,0 +1,145 @@
+//! irl-plumbing: what the binaries share about being processes on a
+//! network, apart from the contract itself (irl-proto): bearer tokens on
+//! every call, TLS for clients and workers, the Prometheus scrape endpoint,
+//! and logging set-up.
+
+/// Bearer tokens on the wire: `authorization: Bearer <token>` on every call.
+pub mod auth {
+    use tonic::metadata::{Ascii, MetadataValue};
+    use tonic::{Request, Status};
+
+    /// Adds the token to every request of a client or worker (none: nothing
+    /// is added, for servers without auth).
+    #[derive(Clone, Debug, Default)]
+    pub struct BearerToken(Option<MetadataValue<Ascii>>);
+
+    impl BearerToken {
+        pub fn new(token: Option<&str>) -> Result<Self, TokenError> {
+            match token {
+                None => Ok(Self(None)),
+                Some(t) => format!("Bearer {}", t.trim()).parse().map(|v| Self(Some(v))).map_err(|_| TokenError),
+            }
+        }
+    }
+
+    /// A token that cannot travel in an HTTP/2 header.
+    #[derive(Clone, Copy, Debug, PartialEq, Eq, thiserror::Error)]
+    #[error("the token must be printable ASCII")]
+    pub struct TokenError;
+
+    impl tonic::service::Interceptor for BearerToken {
+        fn call(&mut self, mut request: Request<()>) -> Result<Request<()>, Status> {
+            if let Some(value) = &self.0 {
+                request.metadata_mut().insert("authorization", value.clone());
+            }
+            Ok(request)
+        }
+    }
+
+    /// The token a request carries, if any.
+    pub fn token_of<T>(request: &Request<T>) -> Option<&str> {
+        request.metadata().get("authorization")?.to_str().ok()?.strip_prefix("Bearer ")
+    }
+}
+
+/// TLS for the client and workers (rustls underneath): the CA that signed
+/// the server's certificate, and for mutual TLS the worker's own
+/// certificate and key, all PEM files.
+pub mod tls {
+    use std::path::{Path, PathBuf};
+    use tonic::transport::{Certificate, ClientTlsConfig, Endpoint, Identity};
+
+    #[derive(Clone, Debug, Default)]
+    pub struct ClientTls {
+        /// The CA certificate the server's certificate must chain to.
+        pub ca: Option<PathBuf>,
+        /// This end's certificate and key (mutual TLS).
+        pub cert: Option<PathBuf>,
+        pub key: Option<PathBuf>,
+    }
+
+    /// Why no endpoint could be made for a server URL.
+    #[derive(Debug, thiserror::Error)]
+    pub enum TlsError {
+        #[error("bad server URL '{url}': {source}")]
+        BadUrl { url: String, source: tonic::transport::Error },
+        #[error("{0}")]
+        Flags(String),
+        #[error("{flag} {}: {source}", path.display())]
+        Read { flag: &'static str, path: PathBuf, source: std::io::Error },
+        #[error("TLS: {0}")]
+        Config(tonic::transport::Error),
+    }
+
+    fn read(path: &Path, flag: &'static str) -> Result<Vec<u8>, TlsError> {
+        std::fs::read(path).map_err(|source| TlsError::Read { flag, path: path.to_path_buf(), source })
+    }
+
+    impl ClientTls {
+        /// An endpoint for `url`: `https://` needs `--tls-ca`; `http://` with
+        /// TLS flags is refused rather than silently sent in the clear.
+        pub fn endpoint(&self, url: &str) -> Result<Endpoint, TlsError> {
+            let endpoint = Endpoint::from_shared(url.to_string()).map_err(|source| TlsError::BadUrl { url: url.to_string(), source })?;
+            let https = url.starts_with("https://");
+            let configured = self.ca.is_some() || self.cert.is_some() || self.key.is_some();
+            if !https {
+                if configured {
+                    return Err(TlsError::Flags(format!("--tls-* flags given, but '{url}' is not an https:// URL")));
+                }
+                return Ok(endpoint);
+            }
+            let ca = self.ca.as_ref().ok_or_else(|| TlsError::Flags(format!("'{url}' is https://: give the server's CA certificate with --tls-ca")))?;
+            let mut config = ClientTlsConfig::new().ca_certificate(Certificate::from_pem(read(ca, "--tls-ca")?));
+            match (&self.cert, &self.key) {
+                (Some(cert), Some(key)) => config = config.identity(Identity::from_pem(read(cert, "--tls-cert")?, read(key, "--tls-key")?)),
+                (None, None) => {}
+                _ => return Err(TlsError::Flags("--tls-cert and --tls-key go together".into())),
+            }
+            endpoint.tls_config(config).map_err(TlsError::Config)
+        }
+    }
+}
+
+/// The Prometheus scrape endpoint of the server and the workers: `GET
+/// /metrics` answers the text exposition `render` returns at that moment.
+pub mod metrics_http {
+    use std::sync::Arc;
+
+    pub type Render = Arc<dyn Fn() -> String + Send + Sync>;
+
+    /// Serves until the process exits (or the listener fails).
+    pub async fn serve(listener: tokio::net::TcpListener, render: Render) -> std::io::Result<()> {
+        let app = axum::Router::new().route(
+            "/metrics",
+            axum::routing::get(move || {
+                let render = render.clone();
+                async move { ([(axum::http::header::CONTENT_TYPE, "text/plain; version=0.0.4")], render()) }
+            }),
+        );
+        axum::serve(listener, app).await
+    }
+}
+
+/// Logging set-up shared by the binaries: human-readable text (colored only
+/// on a terminal) or JSON lines, one object per event with its fields
+/// (job_id, worker_id, ...) at the top level, for log collectors.
+pub mod logging {
+    use std::io::IsTerminal;
+
+    #[derive(clap::ValueEnum, Clone, Copy, Debug, Default, PartialEq, Eq)]
+    pub enum LogFormat {
+        #[default]
+        Text,
+        Json,
+    }
+
+    /// Logs to stderr at `RUST_LOG`'s levels (default: `default_level`).
+    pub fn init(format: LogFormat, default_level: &str) {
+        let filter = tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| default_level.into());
+        let builder = tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr);
+        match format {
+            LogFormat::Text => builder.with_ansi(std::io::stderr().is_terminal()).init(),
+            LogFormat::Json => builder.json().flatten_event(true).with_current_span(true).with_span_list(false).init(),
+        }
+    }
+}

@@ -1,0 +1,101 @@
+//! One job's training, on its own OS thread (tch work is CPU-bound and must
+//! not stall the async runtime): [`policy_job`] for the jobs that learn a
+//! policy by acting (RL, GAIL, AIRL, GCL, BC), [`maxent`] and [`dynamics`]
+//! for the ones that run on the server alone.
+
+pub(crate) mod dynamics;
+pub(crate) mod log;
+pub(crate) mod maxent;
+pub(crate) mod networks;
+pub(crate) mod policy_job;
+pub(crate) mod rollouts;
+pub(crate) mod summary;
+#[cfg(test)]
+mod tests;
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::time::Duration;
+
+use irl_core::demos::Demos;
+use irl_core::dynamics::DynamicsModel;
+use irl_proto::v1 as pb;
+use irl_spec::{JobKind, JobSpec, SpecError};
+use tokio_util::sync::CancellationToken;
+
+use crate::algo::AlgoError;
+use crate::checkpoint::CheckpointError;
+use crate::record::JobProgress;
+pub(crate) use rollouts::Rollouts;
+
+/// Everything a training job gets from the job manager.
+pub(crate) struct JobContext {
+    pub(crate) id: String,
+    pub(crate) spec: JobSpec,
+    /// Demonstrations; for a dynamics job, the logged episodes.
+    pub(crate) demos: Option<Demos>,
+    /// A learned environment's model, parsed and as workers receive it.
+    pub(crate) env_model: Option<(Arc<DynamicsModel>, Arc<pb::EnvModel>)>,
+    /// The server's wall-time limit per job.
+    pub(crate) max_wall: Option<Duration>,
+    pub(crate) dir: PathBuf,
+    pub(crate) cancel: CancellationToken,
+    /// Cancelled when the server shuts down (`cancel` is its child): the
+    /// job checkpoints and stops, to resume on the next start.
+    pub(crate) shutdown: CancellationToken,
+    /// Continue from the newest readable checkpoint, if there is one.
+    pub(crate) resume: bool,
+    /// Called with every progress change.
+    pub(crate) report: Box<dyn Fn(&JobProgress) + Send>,
+}
+
+/// Why a job stopped before its end.
+#[derive(Debug, thiserror::Error)]
+pub(crate) enum TrainError {
+    #[error("cancelled")]
+    Cancelled,
+    /// The server is shutting down: the job's checkpoint is written and it
+    /// resumes when a server starts on the same data directory.
+    #[error("interrupted by server shutdown")]
+    Interrupted,
+    /// The learning itself failed: a diverging loss, data it cannot train on.
+    #[error("{0}")]
+    Algo(#[from] AlgoError),
+    /// The server could not write one of the job's files.
+    #[error("cannot write the {what} file {}: {source}", path.display())]
+    Write { what: &'static str, path: PathBuf, source: std::io::Error },
+    #[error("checkpoint: {0}")]
+    Checkpoint(#[from] CheckpointError),
+    #[error("resuming from the checkpoint of iteration {iteration}: {source}")]
+    Resume { iteration: u64, source: Box<TrainError> },
+    #[error("a worker could not run a task: {0}")]
+    Task(String),
+    /// The job's environment cannot be built (its spec was checked at
+    /// submission; this is a model or an environment that changed since).
+    #[error("{0}")]
+    Spec(#[from] SpecError),
+    #[error("stopped at iteration {iteration}: the job ran past this server's wall-time limit of {seconds} s (irl-server --max-job-seconds)")]
+    WallTime { iteration: u64, seconds: u64 },
+    #[error("{0}")]
+    Missing(&'static str),
+}
+
+/// Runs the job to its end.
+pub(crate) fn run(ctx: &JobContext, rollouts: &dyn Rollouts) -> Result<(), TrainError> {
+    match &ctx.spec.kind {
+        JobKind::Policy(spec) => policy_job::PolicyJob::new(ctx, spec, rollouts)?.run().map(drop),
+        JobKind::Maxent(spec) => maxent::run(ctx, spec),
+        JobKind::Dynamics(spec) => dynamics::run(ctx, spec),
+    }
+}
+
+/// Writes `bytes` to `dir/name` atomically.
+pub(crate) fn write_file(dir: &Path, name: &'static str, bytes: &[u8]) -> Result<(), TrainError> {
+    let path = dir.join(name);
+    irl_core::write_atomically(&path, bytes).map_err(|source| TrainError::Write { what: name, path, source })
+}
+
+/// summary.json.
+pub(crate) fn write_summary(dir: &Path, summary: &impl serde::Serialize) -> Result<(), TrainError> {
+    write_file(dir, "summary.json", serde_json::to_string_pretty(summary).expect("summaries serialize").as_bytes())
+}

@@ -1,0 +1,589 @@
+//! One policy-learning job (RL, GAIL, AIRL, GCL, BC) from start to summary,
+//! as a struct that owns all of the job's state and a loop of named phases:
+//!
+//! ```text
+//! restore, or begin (random-policy score, BC warm start)
+//! for each iteration:
+//!     check limits -> collect -> update reward -> update policy
+//!     -> evaluate (when due) -> record -> checkpoint (when due)
+//! final evaluation on unseen seeds -> finish (artifacts, summary)
+//! ```
+//!
+//! A server shutdown at any phase ends the job with
+//! [`TrainError::Interrupted`] after a checkpoint of the last iteration
+//! whose update is complete; the next server resumes from it.
+
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use irl_core::Segment;
+use irl_core::seed::SeedStream;
+use irl_core::stats::mean_std;
+use irl_core::trajectory::mean_episode_metrics;
+use irl_spec::{Online, PolicySpec};
+use serde::{Deserialize, Serialize};
+use tch::Device;
+use tracing::info;
+
+use super::log::{Evaluation, Extra, MetricsLog, MetricsRow};
+use super::networks::Networks;
+use super::rollouts::{Acting, Published, Rollouts, TaskLength, TaskRequest};
+use super::summary::{Summary, compare_rewards};
+use super::{JobContext, TrainError};
+use crate::algo::batch::Batch;
+use crate::algo::{PolicyOptimizer, PolicyStats, RewardLearner, RewardStats, Shapes, bc, build_optimizer, build_reward_learner};
+use crate::checkpoint::{Checkpoints, State};
+use crate::hub::{RunError, TaskShape};
+use crate::metrics::{CheckpointClock, METRICS};
+use crate::record::JobProgress;
+
+/// What a checkpoint holds besides the networks and optimizers: where the
+/// job is, and the figures its summary accumulates.
+#[derive(Clone, Debug, Default, Serialize, Deserialize)]
+struct Counters {
+    progress: JobProgress,
+    eval_seconds: f64,
+    /// The loop ended (limits or target reached); only the final evaluation is left.
+    training_done: bool,
+    /// Training trajectories accepted, and the distinct (task, env, segment)
+    /// keys among them: equal unless one was counted twice.
+    trajectories_accepted: u64,
+    trajectories_distinct: u64,
+    /// The kept policy's iteration and evaluation; its weights are the
+    /// checkpoint's "best_policy" bytes.
+    best: Option<(u64, f64)>,
+    resumed_from_iterations: Vec<u64>,
+}
+
+/// The best-evaluated policy so far (`train.keep_best`).
+struct BestPolicy {
+    iteration: u64,
+    eval_return: f64,
+    weights: Vec<u8>,
+}
+
+/// One iteration's experience.
+struct Collected {
+    batch: Batch,
+    episodes_ended: usize,
+}
+
+/// The rewards the policy is trained on, and what the reward update did.
+struct Learned {
+    rewards: Vec<f32>,
+    stats: RewardStats,
+    mean: f64,
+    std: f64,
+}
+
+pub(crate) struct PolicyJob<'a> {
+    ctx: &'a JobContext,
+    spec: &'a PolicySpec,
+    online: Option<&'a Online>,
+    rollouts: &'a dyn Rollouts,
+    shape: Arc<TaskShape>,
+    nets: Networks,
+    /// None for BC, which trains no policy by rollouts.
+    optimizer: Option<Box<dyn PolicyOptimizer>>,
+    reward: Option<Box<dyn RewardLearner>>,
+    expert: Option<Batch>,
+    expert_return: Option<f64>,
+    best: Option<BestPolicy>,
+    counters: Counters,
+    /// When training started, shifted back by the time a resumed job had
+    /// already trained; and the time spent evaluating.
+    started: Instant,
+    eval_time: Duration,
+    /// The environment's per-episode metric names (metrics.csv columns).
+    metric_names: Vec<String>,
+    log: Option<MetricsLog>,
+    checkpoints: Checkpoints,
+    checkpoint_clock: CheckpointClock,
+}
+
+impl<'a> PolicyJob<'a> {
+    /// Builds the job's environments (to size the networks), networks,
+    /// optimizer and learned reward; nothing runs yet.
+    pub(crate) fn new(ctx: &'a JobContext, spec: &'a PolicySpec, rollouts: &'a dyn Rollouts) -> Result<Self, TrainError> {
+        let device = Device::Cpu;
+        let env = spec.check_model(ctx.env_model.as_ref().map(|(model, _)| model))?;
+        let (obs_dim, action_space) = (env.observation_space().flat_dim(), env.action_space().clone());
+        let metric_names = match &spec.eval.env {
+            Some(eval_env) => eval_env.make("eval.env", None)?.episode_metrics(),
+            None => env.episode_metrics(),
+        };
+        let metric_names = metric_names.into_iter().map(|(name, _)| name.to_string()).collect();
+        let seed = ctx.spec.seed;
+        let nets = Networks::new(&spec.policy, obs_dim, &action_space, seed, device);
+        let online = spec.online();
+        let optimizer = online.map(|o| build_optimizer(&o.optimizer, &nets.policy_vs, &nets.value_vs, SeedStream::Optimizer.of(seed)));
+        let shapes = Shapes { obs_dim, action_space: &action_space, device };
+        let mut reward_init = rand::SeedableRng::seed_from_u64(SeedStream::RewardInit.of(seed));
+        let reward = match online {
+            Some(o) => build_reward_learner(&o.reward, &shapes, &mut reward_init, SeedStream::RewardLearner.of(seed))?,
+            None => None,
+        };
+        let expert = ctx.demos.as_ref().map(|d| Batch::from_segments(&d.episodes, obs_dim, &action_space, device));
+        let env_model = ctx.env_model.as_ref().map(|(_, wire)| wire.clone());
+        let keep = online.map(|o| o.train.checkpoints_kept).unwrap_or(1);
+        Ok(Self {
+            ctx,
+            spec,
+            online,
+            rollouts,
+            shape: Arc::new(TaskShape { obs_dim, action_space, env_model }),
+            nets,
+            optimizer,
+            reward,
+            expert,
+            expert_return: spec.eval.expert_return.or(ctx.demos.as_ref().map(|d| d.mean_return())),
+            best: None,
+            counters: Counters::default(),
+            started: Instant::now(),
+            eval_time: Duration::ZERO,
+            metric_names,
+            log: None,
+            checkpoints: Checkpoints::new(&ctx.dir, keep),
+            checkpoint_clock: CheckpointClock::start(&ctx.id),
+        })
+    }
+
+    /// Runs the job to its summary.
+    pub(crate) fn run(mut self) -> Result<Summary, TrainError> {
+        match self.train().and_then(|()| self.final_evaluation()) {
+            Ok(final_segments) => self.finish(&final_segments),
+            Err(TrainError::Interrupted) => {
+                self.checkpoint_completed()?;
+                Err(TrainError::Interrupted)
+            }
+            Err(e) => Err(e),
+        }
+    }
+
+    /// Every iteration, from the first one not done yet.
+    fn train(&mut self) -> Result<(), TrainError> {
+        let first = self.restore_or_begin()?;
+        for iteration in first..=self.last_iteration() {
+            self.check_limits(iteration)?;
+            let collected = self.collect(iteration)?;
+            let learned = self.update_reward(&collected.batch)?;
+            let update = self.update_policy(iteration, &collected.batch, &learned.rewards)?;
+            let evaluation = self.evaluate_if_due(iteration)?;
+            if self.record(iteration, &collected, &learned, &update, evaluation)? {
+                break;
+            }
+            self.checkpoint_if_due(iteration)?;
+        }
+        self.counters.training_done = true;
+        Ok(())
+    }
+
+    /// The last iteration to train: none for BC or for a resumed job whose
+    /// training was done.
+    fn last_iteration(&self) -> u64 {
+        match self.online {
+            Some(online) if !self.counters.training_done => online.train.max_iterations,
+            _ => 0,
+        }
+    }
+
+    /// Continues from the newest readable checkpoint, or starts afresh;
+    /// returns the first iteration to train.
+    fn restore_or_begin(&mut self) -> Result<u64, TrainError> {
+        let resumed = if self.ctx.resume { self.checkpoints.load_latest(&self.ctx.id)? } else { None };
+        let first = match resumed {
+            Some((iteration, state)) => {
+                self.restore(&state).map_err(|e| TrainError::Resume { iteration, source: Box::new(e) })?;
+                self.counters.resumed_from_iterations.push(iteration);
+                info!(job_id = %self.ctx.id, iteration, env_steps = self.counters.progress.env_steps, "resumed from checkpoint");
+                iteration + 1
+            }
+            None => {
+                if self.ctx.resume {
+                    info!(job_id = %self.ctx.id, "no checkpoint to resume from: the job starts over");
+                }
+                self.begin()?;
+                1
+            }
+        };
+        let resumed_at = (first > 1).then_some(first - 1);
+        let mut log = MetricsLog::open(&self.ctx.dir, &self.ctx.id, self.metric_names.clone(), resumed_at)?;
+        log.set_baseline(self.counters.progress.env_steps, self.counters.progress.train_seconds);
+        self.log = Some(log);
+        (self.ctx.report)(&self.counters.progress);
+        Ok(first)
+    }
+
+    /// A fresh start: the random policy's score (the 0 of the normalized
+    /// return), and cloning the demos if the job asks for it.
+    fn begin(&mut self) -> Result<(), TrainError> {
+        let p = &mut self.counters.progress;
+        (p.max_iterations, p.max_env_steps) = self.online.map(|o| (o.train.max_iterations, o.train.max_env_steps)).unwrap_or((0, 0));
+        let episodes = self.spec.eval.random_episodes.max(1);
+        let random = self.evaluate_episodes(episodes, SeedStream::RandomPolicyEpisodes.of(self.ctx.spec.seed), Acting::Random)?;
+        self.counters.progress.random_return = mean_std(&random.iter().map(Segment::env_return).collect::<Vec<_>>()).0;
+        self.counters.progress.expert_return = self.expert_return.unwrap_or(0.0);
+        info!(job_id = %self.ctx.id, random_return = self.counters.progress.random_return, expert_return = ?self.expert_return, "training starts");
+        if let Some(config) = self.spec.cloning() {
+            let demos = self.expert.as_ref().ok_or(TrainError::Missing("behavioural cloning needs demonstrations"))?;
+            // Cloning sees only the demos: their statistics start the normalizer.
+            self.nets.policy.update_normalizer(&demos.obs);
+            self.nets.value.update_normalizer(&demos.obs);
+            let seed = SeedStream::Cloning.of(self.ctx.spec.seed);
+            let stats = bc::clone_demos(config, &self.nets.policy, &self.nets.policy_vs, demos, seed)?;
+            self.nets.changed();
+            self.counters.progress.policy_loss = stats.loss;
+            info!(job_id = %self.ctx.id, loss = stats.loss, accuracy = ?stats.accuracy, "cloned the demonstrations");
+        }
+        Ok(())
+    }
+
+    /// Stops a job the server is leaving, the user cancelled or that ran
+    /// past the server's time limit.
+    fn check_limits(&self, iteration: u64) -> Result<(), TrainError> {
+        if self.ctx.shutdown.is_cancelled() {
+            return Err(TrainError::Interrupted);
+        }
+        if self.ctx.cancel.is_cancelled() {
+            return Err(TrainError::Cancelled);
+        }
+        match self.ctx.max_wall.filter(|limit| self.started.elapsed() > *limit) {
+            Some(limit) => Err(TrainError::WallTime { iteration, seconds: limit.as_secs() }),
+            None => Ok(()),
+        }
+    }
+
+    /// Rolls the current policy out on the workers: one iteration's tasks.
+    fn collect(&mut self, iteration: u64) -> Result<Collected, TrainError> {
+        let rollout = &self.spec.rollout;
+        let length = match rollout.episodes_per_env {
+            Some(episodes) => TaskLength::Episodes(episodes),
+            None => TaskLength::Steps(rollout.steps_per_env),
+        };
+        let tasks = (0..rollout.tasks_per_iteration())
+            .map(|j| TaskRequest {
+                env: self.spec.env.clone(),
+                seed: SeedStream::Rollouts.with(self.ctx.spec.seed, &[iteration, j as u64]),
+                num_envs: rollout.envs_per_task,
+                length,
+                acting: Acting::Sample,
+            })
+            .collect();
+        let results = self.run_tasks(tasks)?;
+        // Task ids are new every iteration, so the distinct keys are counted
+        // per iteration and memory stays flat over long jobs.
+        let mut keys = std::collections::HashSet::new();
+        for r in &results {
+            keys.extend(r.segments.iter().enumerate().map(|(k, s)| (r.task_id, s.env_index, k)));
+            self.counters.trajectories_accepted += r.segments.len() as u64;
+        }
+        self.counters.trajectories_distinct += keys.len() as u64;
+        let segments: Vec<Segment> = results.into_iter().flat_map(|r| r.segments).collect();
+        let episodes_ended = segments.iter().filter(|s| s.terminated || s.truncated).count();
+        let batch = Batch::from_segments(&segments, self.shape.obs_dim, &self.shape.action_space, Device::Cpu);
+        self.counters.progress.env_steps += batch.len() as u64;
+        self.counters.progress.iteration = iteration;
+        Ok(Collected { batch, episodes_ended })
+    }
+
+    /// Runs tasks with the current policy; a shutdown while they run is an
+    /// interruption, a user's cancel a cancellation.
+    fn run_tasks(&mut self, tasks: Vec<TaskRequest>) -> Result<Vec<crate::hub::TaskResult>, TrainError> {
+        let policy = Published { weights: self.nets.publish(&self.ctx.id)?, shape: self.shape.clone() };
+        match self.rollouts.run(tasks, &policy, &self.ctx.cancel) {
+            Ok(results) => Ok(results),
+            Err(RunError::Cancelled) if self.ctx.shutdown.is_cancelled() => Err(TrainError::Interrupted),
+            Err(RunError::Cancelled) => Err(TrainError::Cancelled),
+            Err(RunError::TaskFailed(reason)) => Err(TrainError::Task(reason)),
+        }
+    }
+
+    /// Fits the learned reward to the demos against this batch and
+    /// relabels the batch with it; RL keeps the environment's reward.
+    fn update_reward(&mut self, batch: &Batch) -> Result<Learned, TrainError> {
+        let (Some(learner), Some(expert)) = (self.reward.as_mut(), self.expert.as_ref()) else {
+            return Ok(Learned { rewards: batch.env_rewards.clone(), stats: RewardStats::default(), mean: 0.0, std: 0.0 });
+        };
+        let (mut rewards, stats) = learner.update(expert, batch, &self.nets.policy)?;
+        let values: Vec<f64> = rewards.iter().map(|r| *r as f64).collect();
+        let (mean, std) = mean_std(&values);
+        // A learned environment's own reward is its disagreement penalty:
+        // IRL's policy optimizes it besides the learned reward.
+        if self.spec.env.is_learned() {
+            rewards.iter_mut().zip(&batch.env_rewards).for_each(|(r, penalty)| *r += penalty);
+        }
+        self.counters.progress.reward_loss = stats.loss;
+        self.counters.progress.reward_accuracy = stats.accuracy;
+        Ok(Learned { rewards, stats, mean, std })
+    }
+
+    /// The policy optimizer's step on the batch and its rewards.
+    fn update_policy(&mut self, iteration: u64, batch: &Batch, rewards: &[f32]) -> Result<PolicyStats, TrainError> {
+        let (Some(optimizer), Some(online)) = (self.optimizer.as_mut(), self.online) else {
+            return Ok(PolicyStats::default());
+        };
+        let started = Instant::now();
+        optimizer.set_progress((iteration - 1) as f64 / online.train.max_iterations as f64);
+        let stats = optimizer.update(&self.nets.policy, &self.nets.value, batch, rewards)?;
+        // After the update, so that it saw the normalization its rollouts were sampled under.
+        self.nets.policy.update_normalizer(&batch.obs);
+        self.nets.value.update_normalizer(&batch.obs);
+        METRICS.update_seconds.observe(started.elapsed().as_secs_f64());
+        self.nets.changed();
+        let p = &mut self.counters.progress;
+        (p.policy_loss, p.value_loss, p.entropy) = (stats.policy_loss, stats.value_loss, stats.entropy);
+        Ok(stats)
+    }
+
+    /// The evaluation of this iteration, if one is due (`eval.every`); a
+    /// shutdown during it skips it (the iteration's update is done).
+    fn evaluate_if_due(&mut self, iteration: u64) -> Result<Option<Evaluation>, TrainError> {
+        let every = self.spec.eval.every;
+        if every == 0 || iteration % every != 0 {
+            return Ok(None);
+        }
+        let seed = SeedStream::Evaluation.of(self.ctx.spec.seed);
+        match self.evaluate_episodes(self.spec.eval.episodes, seed, self.eval_acting()) {
+            Ok(segments) => Ok(Some(self.score(&segments))),
+            Err(TrainError::Interrupted) => Ok(None),
+            Err(e) => Err(e),
+        }
+    }
+
+    fn eval_acting(&self) -> Acting {
+        if self.spec.eval.deterministic { Acting::Deterministic } else { Acting::Sample }
+    }
+
+    /// Whole episodes of the current policy (or the random one) in the
+    /// evaluation environment, episode k seeded with `seed + k`.
+    fn evaluate_episodes(&mut self, episodes: u32, seed: u64, acting: Acting) -> Result<Vec<Segment>, TrainError> {
+        let started = Instant::now();
+        let per_task = self.spec.rollout.envs_per_task.max(1);
+        let tasks = (0..episodes)
+            .step_by(per_task as usize)
+            .map(|first| TaskRequest {
+                env: self.spec.eval_env().clone(),
+                seed: seed.wrapping_add(first as u64),
+                num_envs: per_task.min(episodes - first),
+                length: TaskLength::Episodes(1),
+                acting,
+            })
+            .collect();
+        let results = self.run_tasks(tasks);
+        self.eval_time += started.elapsed();
+        Ok(results?.into_iter().flat_map(|r| r.segments).collect())
+    }
+
+    /// An evaluation's figures from its episodes.
+    fn score(&self, segments: &[Segment]) -> Evaluation {
+        let returns: Vec<f64> = segments.iter().map(Segment::env_return).collect();
+        let (return_mean, return_std) = mean_std(&returns);
+        Evaluation { return_mean, return_std, normalized_return: self.normalize(return_mean), episode_metrics: mean_episode_metrics(segments) }
+    }
+
+    /// (return - random) / (expert - random), when there is an expert.
+    fn normalize(&self, ret: f64) -> Option<f64> {
+        let random = self.counters.progress.random_return;
+        self.expert_return.map(|e| (ret - random) / (e - random).abs().max(1e-9))
+    }
+
+    /// Takes in the iteration's evaluation (best policy, target, progress),
+    /// writes its metrics row and reports; returns whether training stops.
+    fn record(&mut self, iteration: u64, c: &Collected, learned: &Learned, update: &PolicyStats, evaluation: Option<Evaluation>) -> Result<bool, TrainError> {
+        let online = self.online.expect("only online jobs iterate");
+        let mut reached = false;
+        if let Some(e) = &evaluation {
+            reached = self.take_evaluation(iteration, e, online)?;
+        }
+        let row = self.metrics_row(c, learned, update, evaluation.as_ref());
+        let extra = Extra { learned_reward_std: learned.std, evaluation: evaluation.as_ref() };
+        self.log.as_mut().expect("opened when training began").write(&row, extra)?;
+        METRICS.iterations.inc();
+        (self.ctx.report)(&self.counters.progress);
+        let last = iteration == online.train.max_iterations || self.counters.progress.env_steps >= online.train.max_env_steps;
+        Ok(reached || last)
+    }
+
+    /// An evaluation's effect on the job: its progress, the kept best
+    /// policy, and whether it reached the job's stopping target.
+    fn take_evaluation(&mut self, iteration: u64, e: &Evaluation, online: &Online) -> Result<bool, TrainError> {
+        let train_seconds = self.train_seconds();
+        let p = &mut self.counters.progress;
+        (p.has_eval, p.eval_return_mean, p.eval_return_std) = (true, e.return_mean, e.return_std);
+        let mut reached = online.train.stop_at_return.is_some_and(|target| e.return_mean >= target);
+        if let Some(norm) = e.normalized_return {
+            p.normalized_return = norm;
+            // When the target (95% if the job sets none) is first reached.
+            let target = online.train.stop_at_normalized_return.unwrap_or(0.95);
+            if norm >= target && p.target_reached_env_steps == 0 {
+                p.target_reached_env_steps = p.env_steps;
+                p.target_reached_train_seconds = train_seconds;
+            }
+            reached |= online.train.stop_at_normalized_return.is_some_and(|target| norm >= target);
+        }
+        if online.train.keep_best && self.best.as_ref().is_none_or(|b| e.return_mean > b.eval_return) {
+            self.best = Some(BestPolicy { iteration, eval_return: e.return_mean, weights: self.nets.policy_bytes()? });
+        }
+        Ok(reached)
+    }
+
+    fn metrics_row(&mut self, c: &Collected, learned: &Learned, update: &PolicyStats, evaluation: Option<&Evaluation>) -> MetricsRow {
+        self.tick();
+        let p = &self.counters.progress;
+        MetricsRow {
+            iteration: p.iteration,
+            env_steps: p.env_steps,
+            wall_seconds: p.wall_seconds,
+            train_seconds: p.train_seconds,
+            eval_return_mean: evaluation.map(|e| e.return_mean),
+            eval_return_std: evaluation.map(|e| e.return_std),
+            normalized_return: evaluation.and_then(|e| e.normalized_return),
+            reward_loss: learned.stats.loss,
+            reward_accuracy: learned.stats.accuracy,
+            learned_reward_mean: learned.mean,
+            policy_loss: update.policy_loss,
+            value_loss: update.value_loss,
+            entropy: update.entropy,
+            approx_kl: update.approx_kl,
+            clip_fraction: update.clip_fraction,
+            episodes: c.episodes_ended as u64,
+        }
+    }
+
+    fn train_seconds(&self) -> f64 {
+        self.started.elapsed().saturating_sub(self.eval_time).as_secs_f64()
+    }
+
+    fn tick(&mut self) {
+        self.counters.progress.wall_seconds = self.started.elapsed().as_secs_f64();
+        self.counters.progress.train_seconds = self.train_seconds();
+    }
+
+    fn checkpoint_if_due(&mut self, iteration: u64) -> Result<(), TrainError> {
+        let every = self.online.map(|o| o.train.checkpoint_every).unwrap_or(0);
+        if every > 0 && iteration % every == 0 {
+            self.checkpoint(iteration)?;
+        }
+        Ok(())
+    }
+
+    /// On shutdown: the checkpoint of the last iteration whose update is
+    /// done (none before the first).
+    fn checkpoint_completed(&mut self) -> Result<(), TrainError> {
+        match self.counters.progress.iteration {
+            0 => Ok(()),
+            iteration => self.checkpoint(iteration),
+        }
+    }
+
+    /// The whole state at the end of `iteration`, for a restarted server.
+    fn checkpoint(&mut self, iteration: u64) -> Result<(), TrainError> {
+        let mut state = State::new();
+        self.nets.save_state(&mut state);
+        state.put("policy.version", &self.nets.version);
+        if let Some(optimizer) = &self.optimizer {
+            optimizer.save_state(&mut state);
+        }
+        if let Some(learner) = &self.reward {
+            learner.save_state(&mut state);
+        }
+        if let Some(b) = &self.best {
+            state.put_bytes("best_policy", &b.weights);
+        }
+        self.tick();
+        self.counters.eval_seconds = self.eval_time.as_secs_f64();
+        self.counters.best = self.best.as_ref().map(|b| (b.iteration, b.eval_return));
+        state.put("counters", &self.counters);
+        if let Some(log) = &mut self.log {
+            log.sync()?;
+        }
+        let writing = Instant::now();
+        let path = self.checkpoints.save(iteration, &state)?;
+        self.checkpoint_clock.checkpointed();
+        info!(job_id = %self.ctx.id, iteration, file = %path.display(), ms = writing.elapsed().as_secs_f64() * 1e3, "checkpoint written");
+        Ok(())
+    }
+
+    /// Everything a checkpoint holds, back in place.
+    fn restore(&mut self, state: &State) -> Result<(), TrainError> {
+        self.nets.load_state(state)?;
+        self.nets.version = state.get("policy.version")?;
+        if let Some(optimizer) = self.optimizer.as_mut() {
+            optimizer.load_state(state)?;
+        }
+        if let Some(learner) = self.reward.as_mut() {
+            learner.load_state(state)?;
+        }
+        self.counters = state.get("counters")?;
+        if let Some((iteration, eval_return)) = self.counters.best {
+            self.best = Some(BestPolicy { iteration, eval_return, weights: state.bytes("best_policy")?.to_vec() });
+        }
+        self.eval_time = Duration::from_secs_f64(self.counters.eval_seconds);
+        let trained = Duration::from_secs_f64(self.counters.progress.wall_seconds);
+        self.started = Instant::now().checked_sub(trained).unwrap_or_else(Instant::now);
+        Ok(())
+    }
+
+    /// The final evaluation, of the kept best policy if the job keeps one,
+    /// on seeds never seen in training or evaluation.
+    fn final_evaluation(&mut self) -> Result<Vec<Segment>, TrainError> {
+        if let Some(b) = &self.best {
+            let weights = b.weights.clone();
+            self.nets.load_policy(&weights)?;
+        }
+        let seed = SeedStream::FinalEvaluation.of(self.ctx.spec.seed);
+        self.evaluate_episodes(self.spec.eval.final_episodes, seed, self.eval_acting())
+    }
+
+    /// The summary and the artifacts: weights, learned reward, summary.json.
+    fn finish(mut self, final_segments: &[Segment]) -> Result<Summary, TrainError> {
+        let evaluation = self.score(final_segments);
+        let (correlation, epic) = match &self.reward {
+            Some(learner) => {
+                let held_out = Batch::from_segments(final_segments, self.shape.obs_dim, &self.shape.action_space, Device::Cpu);
+                compare_rewards(self.spec, self.ctx.spec.seed, learner.as_ref(), &held_out, &self.shape.action_space)?
+            }
+            None => (None, None),
+        };
+        self.tick();
+        let summary = self.summary(evaluation, correlation, epic);
+        (self.ctx.report)(&self.counters.progress);
+        self.nets.write_artifacts(&self.ctx.dir, &self.spec.env.id)?;
+        if let Some(learner) = &self.reward {
+            super::write_file(&self.ctx.dir, "reward.safetensors", &learner.save()?)?;
+        }
+        super::write_summary(&self.ctx.dir, &summary)?;
+        info!(job_id = %self.ctx.id, final_return = summary.final_return_mean, normalized = ?summary.final_normalized_return, "training done");
+        Ok(summary)
+    }
+
+    fn summary(&self, evaluation: Evaluation, correlation: Option<f64>, epic: Option<f64>) -> Summary {
+        let p = &self.counters.progress;
+        let reached = p.target_reached_env_steps > 0;
+        Summary {
+            job_id: self.ctx.id.clone(),
+            algo: self.spec.algo().name().into(),
+            env_id: self.spec.env.id.clone(),
+            iterations: p.iteration,
+            env_steps: p.env_steps,
+            wall_seconds: p.wall_seconds,
+            train_seconds: p.train_seconds,
+            expert_return: self.expert_return,
+            random_return: p.random_return,
+            final_return_mean: evaluation.return_mean,
+            final_return_std: evaluation.return_std,
+            final_normalized_return: evaluation.normalized_return,
+            target_reached_env_steps: reached.then_some(p.target_reached_env_steps),
+            target_reached_train_seconds: reached.then_some(p.target_reached_train_seconds),
+            kept_best_iteration: self.best.as_ref().map(|b| b.iteration),
+            learned_reward_correlation: correlation,
+            epic_distance: epic,
+            trajectories_accepted: self.counters.trajectories_accepted,
+            trajectories_distinct: self.counters.trajectories_distinct,
+            tasks_reassigned: self.rollouts.reassigned(&self.ctx.id),
+            resumed_from_iterations: self.counters.resumed_from_iterations.clone(),
+            final_episode_metrics: evaluation.episode_metrics,
+            expert_episode_metrics: self.ctx.demos.as_ref().map(|d| mean_episode_metrics(&d.episodes)).unwrap_or_default(),
+        }
+    }
+}

@@ -1,0 +1,119 @@
+//! How a training job gets experience: it asks for rollout tasks, each a
+//! number of environments stepped with one published policy, and gets their
+//! segments back in order. The worker hub answers in the service; an
+//! in-process fake answers in the unit tests of the training loop.
+
+use std::sync::Arc;
+
+use irl_proto::v1 as pb;
+use irl_spec::EnvSpec;
+use tokio_util::sync::CancellationToken;
+
+use crate::hub::{Hub, RunError, TaskResult, TaskShape};
+
+/// How long a task runs each of its environments.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) enum TaskLength {
+    /// This many steps per environment; an episode cut at the end is sent
+    /// as a segment with neither flag set.
+    Steps(u32),
+    /// This many whole episodes per environment.
+    Episodes(u32),
+}
+
+/// How the task's actions are chosen.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) enum Acting {
+    /// Sampled from the policy (training rollouts).
+    Sample,
+    /// The policy's most likely action (evaluations).
+    Deterministic,
+    /// Uniformly at random, ignoring the policy (the baseline score).
+    Random,
+}
+
+/// One rollout task a job asks for.
+#[derive(Clone, Debug, PartialEq)]
+pub(crate) struct TaskRequest {
+    pub(crate) env: EnvSpec,
+    /// Environment i is reset with seed + i; the policy's sampling is seeded with it too.
+    pub(crate) seed: u64,
+    pub(crate) num_envs: u32,
+    pub(crate) length: TaskLength,
+    pub(crate) acting: Acting,
+}
+
+impl TaskRequest {
+    /// The task as the protocol carries it (the hub gives it its id).
+    pub(crate) fn to_wire(&self, job_id: &str, policy_version: u64) -> pb::RolloutTask {
+        let (steps_per_env, episodes_per_env) = match self.length {
+            TaskLength::Steps(n) => (n, 0),
+            TaskLength::Episodes(n) => (0, n),
+        };
+        pb::RolloutTask {
+            task_id: 0,
+            job_id: job_id.to_string(),
+            policy_version,
+            env_id: self.env.id.clone(),
+            env_options_json: serde_json::Value::Object(self.env.options.clone()).to_string(),
+            seed: self.seed,
+            num_envs: self.num_envs,
+            steps_per_env,
+            episodes_per_env,
+            deterministic: self.acting == Acting::Deterministic,
+            random_policy: self.acting == Acting::Random,
+        }
+    }
+}
+
+/// A published policy: its weights (with the job and the version) and what
+/// every trajectory of its tasks must look like.
+#[derive(Clone)]
+pub(crate) struct Published {
+    pub(crate) weights: Arc<pb::PolicyWeights>,
+    pub(crate) shape: Arc<TaskShape>,
+}
+
+/// Runs rollout tasks for a training job.
+pub(crate) trait Rollouts: Sync {
+    /// Runs `tasks` with `policy` and returns their results in the order
+    /// asked; `RunError::Cancelled` once `cancel` fires.
+    fn run(&self, tasks: Vec<TaskRequest>, policy: &Published, cancel: &CancellationToken) -> Result<Vec<TaskResult>, RunError>;
+
+    /// Tasks of `job_id` handed to another worker after theirs went away.
+    fn reassigned(&self, job_id: &str) -> u64;
+}
+
+/// The service's rollouts: the worker hub, from the job's own thread.
+pub(crate) struct HubRollouts {
+    pub(crate) hub: Arc<Hub>,
+    pub(crate) runtime: tokio::runtime::Handle,
+}
+
+impl Rollouts for HubRollouts {
+    fn run(&self, tasks: Vec<TaskRequest>, policy: &Published, cancel: &CancellationToken) -> Result<Vec<TaskResult>, RunError> {
+        let wire = tasks.iter().map(|t| t.to_wire(&policy.weights.job_id, policy.weights.version)).collect();
+        self.runtime.block_on(self.hub.run_tasks(wire, policy.weights.clone(), policy.shape.clone(), cancel))
+    }
+
+    fn reassigned(&self, job_id: &str) -> u64 {
+        self.hub.reassigned(job_id)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn requests_carry_their_length_and_acting_on_the_wire() {
+        let env = EnvSpec { id: "CartPole-v1".into(), options: serde_json::from_str(r#"{"max_episode_steps": 50}"#).unwrap() };
+        let eval = TaskRequest { env: env.clone(), seed: 9, num_envs: 4, length: TaskLength::Episodes(1), acting: Acting::Deterministic };
+        let wire = eval.to_wire("job-000001", 3);
+        assert_eq!((wire.steps_per_env, wire.episodes_per_env, wire.deterministic, wire.random_policy), (0, 1, true, false));
+        assert_eq!((wire.policy_version, wire.seed, wire.env_options_json.as_str()), (3, 9, r#"{"max_episode_steps":50}"#));
+        let train = TaskRequest { env, seed: 1, num_envs: 4, length: TaskLength::Steps(256), acting: Acting::Random };
+        let wire = train.to_wire("job-000001", 3);
+        assert_eq!((wire.steps_per_env, wire.episodes_per_env, wire.deterministic, wire.random_policy), (256, 0, false, true));
+    }
+}

@@ -1,0 +1,121 @@
+//! summary.json: a job's final figures, and how the learned reward compares
+//! with the true one (Pearson correlation; EPIC distance where the true
+//! reward is a function of (s, a)).
+
+use std::collections::BTreeMap;
+
+use irl_core::seed::SeedStream;
+use irl_core::{Env, Space};
+use irl_spec::PolicySpec;
+use rand::{Rng, SeedableRng};
+use serde::Serialize;
+use tch::Device;
+
+use crate::algo::RewardLearner;
+use crate::algo::batch::{Batch, to_vec};
+use crate::epic::{Coverage, Rows, canonicalize, epic_from_canonical};
+
+/// The job's final figures, written to summary.json.
+#[derive(Clone, Debug, Default, Serialize)]
+pub(crate) struct Summary {
+    pub(crate) job_id: String,
+    pub(crate) algo: String,
+    pub(crate) env_id: String,
+    pub(crate) iterations: u64,
+    pub(crate) env_steps: u64,
+    pub(crate) wall_seconds: f64,
+    pub(crate) train_seconds: f64,
+    pub(crate) expert_return: Option<f64>,
+    pub(crate) random_return: f64,
+    pub(crate) final_return_mean: f64,
+    pub(crate) final_return_std: f64,
+    pub(crate) final_normalized_return: Option<f64>,
+    pub(crate) target_reached_env_steps: Option<u64>,
+    pub(crate) target_reached_train_seconds: Option<f64>,
+    /// With `train.keep_best`: the iteration whose policy was kept.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub(crate) kept_best_iteration: Option<u64>,
+    /// Pearson correlation of the learned reward with the true one, where
+    /// it is measured.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub(crate) learned_reward_correlation: Option<f64>,
+    /// EPIC distance (0 = the same reward up to shaping and scale, 1 =
+    /// opposite) of the learned reward to the true one, where the
+    /// environment's reward is a function of (s, a).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub(crate) epic_distance: Option<f64>,
+    /// Training trajectories accepted, the distinct ones among them, and
+    /// the tasks requeued because a worker went away.
+    pub(crate) trajectories_accepted: u64,
+    pub(crate) trajectories_distinct: u64,
+    pub(crate) tasks_reassigned: u64,
+    /// The iterations of the checkpoints the job resumed from after server
+    /// restarts, in order (empty if it ran uninterrupted).
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub(crate) resumed_from_iterations: Vec<u64>,
+    /// The environment's per-episode metrics (uav-landing: success rate and
+    /// touchdown error), averaged over the final evaluation's episodes, and
+    /// over the demonstrations'.
+    #[serde(skip_serializing_if = "BTreeMap::is_empty")]
+    pub(crate) final_episode_metrics: BTreeMap<String, f64>,
+    #[serde(skip_serializing_if = "BTreeMap::is_empty")]
+    pub(crate) expert_episode_metrics: BTreeMap<String, f64>,
+}
+
+/// (correlation, EPIC distance) of the learned reward with the true one on
+/// `held_out`, transitions no update saw.
+pub(crate) fn compare_rewards(
+    spec: &PolicySpec,
+    seed: u64,
+    learner: &dyn RewardLearner,
+    held_out: &Batch,
+    action_space: &Space,
+) -> Result<(Option<f64>, Option<f64>), irl_spec::SpecError> {
+    let learned: Vec<f64> = learner.learned_reward(held_out).into_iter().map(f64::from).collect();
+    let truth: Vec<f64> = held_out.env_rewards.iter().map(|r| *r as f64).collect();
+    let correlation = Some(irl_core::stats::pearson(&learned, &truth)).filter(|c| c.is_finite());
+    // The true reward is the evaluation environment's (the held-out
+    // transitions were sampled there); a learned environment has none.
+    let truth_env = spec.eval_env();
+    if truth_env.is_learned() || held_out.is_empty() {
+        return Ok((correlation, None));
+    }
+    let env = truth_env.make("eval.env", None)?;
+    let epic = epic_against_truth(env.as_ref(), learner, held_out, action_space, spec.discount(), seed);
+    Ok((correlation, epic))
+}
+
+/// EPIC distance of the learned reward to `env`'s true reward on at most
+/// 500 of `all`'s transitions, with D_S 16 of their states and D_A every
+/// discrete action or 8 uniform continuous ones. None where the true reward
+/// is not a function of (s, a).
+fn epic_against_truth(env: &dyn Env, learner: &dyn RewardLearner, all: &Batch, action_space: &Space, gamma: f64, seed: u64) -> Option<f64> {
+    let obs_dim = env.observation_space().flat_dim();
+    let act_dim = action_space.flat_dim();
+    env.reward_function(&vec![0f32; obs_dim], &vec![0f32; act_dim])?;
+    let n = all.len().min(500);
+    let stride = (all.len() / n.max(1)).max(1);
+    let rows: Vec<usize> = (0..n).map(|i| i * stride).collect();
+    let (obs_all, act_all, next_all, done_all) = (to_vec(&all.obs), to_vec(&all.actions), to_vec(&all.next_obs), to_vec(&all.dones));
+    let pick = |data: &[f32], width: usize, idx: &[usize]| idx.iter().flat_map(|&i| data[i * width..(i + 1) * width].to_vec()).collect::<Vec<f32>>();
+    let (obs, actions, next_obs) = (pick(&obs_all, obs_dim, &rows), pick(&act_all, act_dim, &rows), pick(&next_all, obs_dim, &rows));
+    let dones: Vec<f32> = rows.iter().map(|&i| done_all[i]).collect();
+    let coverage_rows: Vec<usize> = (0..16.min(n)).map(|i| rows[i * n / 16.min(n)]).collect();
+    let states = pick(&obs_all, obs_dim, &coverage_rows);
+    let action_samples: Vec<f32> = match action_space {
+        Space::Discrete { n } => (0..*n).map(|a| a as f32).collect(),
+        Space::Box { low, high } => {
+            let mut rng = rand_pcg::Pcg64::seed_from_u64(SeedStream::EpicActions.of(seed));
+            (0..8).flat_map(|_| low.iter().zip(high).map(|(l, h)| rng.random_range(*l..=*h)).collect::<Vec<_>>()).collect()
+        }
+    };
+    let cov = Coverage { obs: &obs, actions: &actions, next_obs: &next_obs, dones: &dones, states: &states, action_samples: &action_samples, obs_dim, act_dim };
+    let mut learned = |r: &Rows| {
+        let batch = Batch::from_rows(&r.obs, &r.actions, obs_dim, action_space, Device::Cpu);
+        learner.learned_reward(&batch).into_iter().map(f64::from).collect()
+    };
+    let mut truth = |r: &Rows| r.obs.chunks(obs_dim).zip(r.actions.chunks(act_dim)).map(|(o, a)| env.reward_function(o, a).unwrap_or(0.0)).collect();
+    let c_learned = canonicalize(&mut learned, &cov, gamma);
+    let c_true = canonicalize(&mut truth, &cov, gamma);
+    epic_from_canonical(&c_learned, &c_true)
+}

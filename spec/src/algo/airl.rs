@@ -1,0 +1,67 @@
+//! `[airl]`: adversarial inverse reinforcement learning (Fu, Luo & Levine
+//! 2018); the algorithm is server/src/algo/airl.rs.
+
+use irl_core::arch::Activation;
+use serde::{Deserialize, Serialize};
+
+use crate::check::Table;
+use crate::SpecError;
+
+/// AIRL hyperparameters.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct AirlConfig {
+    /// Adam step size of g and h.
+    pub learning_rate: f64,
+    /// Discriminator gradient steps per iteration.
+    pub updates_per_iteration: usize,
+    /// Expert transitions and policy transitions per step (each).
+    pub batch_size: usize,
+    /// The reward g depends on the state only (else on state and action):
+    /// the paper's form for rewards that transfer across dynamics.
+    pub state_only: bool,
+    /// γ of the shaping term γ h(s') - h(s). It must be the policy
+    /// optimizer's (the shaping cancels only then), so it defaults to that
+    /// and a different value is refused.
+    pub gamma: Option<f64>,
+    pub reward_hidden: Vec<usize>,
+    pub potential_hidden: Vec<usize>,
+    pub activation: Activation,
+    /// L2 penalty on g and h (Adam weight decay).
+    pub weight_decay: f64,
+}
+
+impl Default for AirlConfig {
+    fn default() -> Self {
+        Self {
+            learning_rate: 3e-4,
+            updates_per_iteration: 4,
+            batch_size: 256,
+            state_only: false,
+            gamma: None,
+            reward_hidden: vec![64, 64],
+            potential_hidden: vec![64, 64],
+            activation: Activation::Relu,
+            weight_decay: 0.0,
+        }
+    }
+}
+
+impl AirlConfig {
+    pub fn validate(&self) -> Result<(), SpecError> {
+        let t = Table("airl");
+        t.positive(&[("learning_rate", self.learning_rate)])?;
+        t.at_least_one(&[("batch_size", self.batch_size as u64)])?;
+        t.at_most(&[("batch_size", self.batch_size as u64, 1_000_000), ("updates_per_iteration", self.updates_per_iteration as u64, 100_000)])?;
+        if let Some(gamma) = self.gamma {
+            t.unit_interval(&[("gamma", gamma)])?;
+        }
+        t.widths(&[("reward_hidden", &self.reward_hidden), ("potential_hidden", &self.potential_hidden)])?;
+        t.non_negative(&[("weight_decay", self.weight_decay)])
+    }
+
+    /// The shaping γ: the optimizer's unless set (and then checked to be it).
+    pub fn discount(&self, optimizer_gamma: f64) -> f64 {
+        self.gamma.unwrap_or(optimizer_gamma)
+    }
+}

@@ -1,0 +1,40 @@
+//! `[bc]`: behavioural cloning, as a job of its own (`algo = "bc"`) or as the
+//! warm start of another (`[bc] warm_start = true`); the algorithm is
+//! server/src/algo/bc.rs.
+
+use serde::{Deserialize, Serialize};
+
+use crate::check::Table;
+use crate::SpecError;
+
+/// Behavioural-cloning hyperparameters.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct BcConfig {
+    /// Adam steps on minibatches: a budget in steps rather than epochs, so
+    /// one demonstration is not cloned with 1/25th of the updates of 25
+    /// (docs/RESULTS.md, "Defaults and why").
+    pub gradient_steps: usize,
+    pub learning_rate: f64,
+    pub minibatch_size: usize,
+    /// Weight of the entropy bonus (keeps a little exploration for a warm start).
+    pub entropy_coef: f64,
+    /// L2 penalty on the policy's weights (Adam weight decay).
+    pub weight_decay: f64,
+}
+
+impl Default for BcConfig {
+    fn default() -> Self {
+        Self { gradient_steps: 10_000, learning_rate: 1e-3, minibatch_size: 64, entropy_coef: 1e-3, weight_decay: 0.0 }
+    }
+}
+
+impl BcConfig {
+    pub fn validate(&self) -> Result<(), SpecError> {
+        let t = Table("bc");
+        t.positive(&[("learning_rate", self.learning_rate)])?;
+        t.at_least_one(&[("gradient_steps", self.gradient_steps as u64), ("minibatch_size", self.minibatch_size as u64)])?;
+        t.at_most(&[("gradient_steps", self.gradient_steps as u64, 10_000_000), ("minibatch_size", self.minibatch_size as u64, 1_000_000)])?;
+        t.non_negative(&[("entropy_coef", self.entropy_coef), ("weight_decay", self.weight_decay)])
+    }
+}

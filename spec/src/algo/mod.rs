@@ -1,0 +1,14 @@
+//! The algorithms' tables: each one's hyperparameters with documented
+//! defaults and the checks of its own fields. The algorithms themselves are
+//! in the server (server/src/algo/), one file each under the same name.
+
+pub mod a2c;
+pub mod airl;
+pub mod bc;
+pub mod dynamics;
+pub mod gail;
+pub mod gcl;
+pub mod maxent;
+pub mod ppo;
+pub mod reinforce;
+pub mod trpo;

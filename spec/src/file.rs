@@ -1,0 +1,242 @@
+//! The TOML of a job file, read in two steps: the `algo` key says which
+//! kind of job it is, and that kind takes the tables it reads and refuses
+//! the rest (a `[gcl]` table in a GAIL job is a mistake worth naming, not a
+//! table to ignore). Written back with every default filled in, in the
+//! order a person would write it.
+
+use serde::de::DeserializeOwned;
+use serde::{Deserialize, Serialize};
+use toml::{Table, Value};
+
+use crate::policy::{Method, Online, Optimizer, OptimizerKind, PolicySpec, Reward};
+use crate::tables::{DemosConfig, EnvSpec, EvalConfig, PolicyConfig, RolloutConfig};
+use crate::{AlgoKind, JobKind, JobSpec, SpecError};
+
+pub(crate) fn parse(text: &str) -> Result<JobSpec, SpecError> {
+    let mut table: Table = text.parse().map_err(|e: toml::de::Error| SpecError::new("(file)", e.to_string().trim().to_string()))?;
+    let algo = take_algo(&mut table)?;
+    let name = take::<String>(&mut table, "name")?.unwrap_or_default();
+    let seed = take::<u64>(&mut table, "seed")?.unwrap_or(0);
+    refuse_foreign_tables(algo, &table)?;
+    let kind = match algo {
+        AlgoKind::Maxent => JobKind::Maxent(deserialize_at(Value::Table(table), "")?),
+        AlgoKind::Dynamics => JobKind::Dynamics(deserialize_at(Value::Table(table), "")?),
+        _ => JobKind::Policy(parse_policy(algo, table)?),
+    };
+    Ok(JobSpec { name, seed, kind })
+}
+
+fn take_algo(table: &mut Table) -> Result<AlgoKind, SpecError> {
+    let names = AlgoKind::ALL.map(AlgoKind::name).join(", ");
+    let value = table.remove("algo").ok_or_else(|| SpecError::new("algo", format!("missing: say what to learn, e.g. algo = \"gail\" (one of {names})")))?;
+    let Value::String(name) = value else {
+        return Err(SpecError::new("algo", format!("must be a string, one of {names}")));
+    };
+    if name == "ppo" {
+        // Before 0.2, "ppo" meant RL on the true reward with any optimizer.
+        return Err(SpecError::new(
+            "algo",
+            "\"ppo\" is now \"rl\": reinforcement learning on the environment's reward, with the optimizer of `optimizer = ...` (ppo, the default; trpo, a2c or reinforce)",
+        ));
+    }
+    AlgoKind::from_name(&name).ok_or_else(|| SpecError::new("algo", format!("unknown algorithm '{name}'; one of {names}")))
+}
+
+/// The policy-learning algorithms.
+const POLICY_ALGOS: [AlgoKind; 5] = [AlgoKind::Rl, AlgoKind::Gail, AlgoKind::Airl, AlgoKind::Gcl, AlgoKind::Bc];
+const ONLINE_ALGOS: [AlgoKind; 4] = [AlgoKind::Rl, AlgoKind::Gail, AlgoKind::Airl, AlgoKind::Gcl];
+
+/// Which algorithms read the top-level key `key`, and why another would not
+/// (None: not a key any job reads; serde names it as unknown).
+fn readers_of(key: &str) -> Option<(&'static [AlgoKind], &'static str)> {
+    Some(match key {
+        "gail" => (&[AlgoKind::Gail], "it configures algo = \"gail\""),
+        "airl" => (&[AlgoKind::Airl], "it configures algo = \"airl\""),
+        "gcl" => (&[AlgoKind::Gcl], "it configures algo = \"gcl\""),
+        "maxent" => (&[AlgoKind::Maxent], "it configures algo = \"maxent\""),
+        "dynamics" => (&[AlgoKind::Dynamics], "it configures algo = \"dynamics\""),
+        "logs" => (&[AlgoKind::Dynamics], "only dynamics jobs read logs; the others learn from [demos]"),
+        "env" => (&[AlgoKind::Rl, AlgoKind::Gail, AlgoKind::Airl, AlgoKind::Gcl, AlgoKind::Bc, AlgoKind::Maxent], "a dynamics fit reads logs, not an environment"),
+        "rollout" | "eval" | "policy" | "demos" => (&POLICY_ALGOS, "this job learns no policy by acting in an environment"),
+        "bc" => (&POLICY_ALGOS, "this job learns no policy to clone into"),
+        "train" | "optimizer" | "ppo" | "trpo" | "a2c" | "reinforce" => {
+            (&ONLINE_ALGOS, "this job takes no policy-optimizer steps (behavioural cloning trains on the demonstrations alone)")
+        }
+        _ => return None,
+    })
+}
+
+fn refuse_foreign_tables(algo: AlgoKind, table: &Table) -> Result<(), SpecError> {
+    for key in table.keys() {
+        if let Some((readers, why)) = readers_of(key) {
+            if !readers.contains(&algo) {
+                return Err(SpecError::new(key.as_str(), format!("a {} job has no [{key}]: {why}; remove it", algo.name())));
+            }
+        }
+    }
+    Ok(())
+}
+
+/// `[env]`, `[rollout]`, `[eval]`, `[policy]` and `[demos]`: what is left of
+/// a policy job once its algorithm took its own tables.
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct SharedTables {
+    #[serde(default)]
+    env: EnvSpec,
+    #[serde(default)]
+    rollout: RolloutConfig,
+    #[serde(default)]
+    eval: EvalConfig,
+    #[serde(default)]
+    policy: PolicyConfig,
+    #[serde(default)]
+    demos: Option<DemosConfig>,
+}
+
+fn parse_policy(algo: AlgoKind, mut table: Table) -> Result<PolicySpec, SpecError> {
+    let method = if algo == AlgoKind::Bc {
+        let bc = take_table(&mut table, "bc")?.unwrap_or_default();
+        if bc.contains_key("warm_start") {
+            return Err(SpecError::new("bc.warm_start", "a bc job is the cloning itself; remove warm_start"));
+        }
+        Method::Bc(deserialize_at(Value::Table(bc), "bc")?)
+    } else {
+        Method::Online(parse_online(algo, &mut table)?)
+    };
+    let shared: SharedTables = deserialize_at(Value::Table(table), "")?;
+    Ok(PolicySpec { env: shared.env, rollout: shared.rollout, eval: shared.eval, policy: shared.policy, demos: shared.demos, method })
+}
+
+fn parse_online(algo: AlgoKind, table: &mut Table) -> Result<Online, SpecError> {
+    let kind: OptimizerKind = take(table, "optimizer")?.unwrap_or_default();
+    for other in OptimizerKind::ALL.into_iter().filter(|k| *k != kind && table.contains_key(k.name())) {
+        let (o, k) = (other.name(), kind.name());
+        return Err(SpecError::new(o, format!("this job's optimizer is {k}: set optimizer = \"{o}\" to use [{o}], or remove the table")));
+    }
+    let optimizer = match kind {
+        OptimizerKind::Ppo => Optimizer::Ppo(take_or_default(table, "ppo")?),
+        OptimizerKind::Trpo => Optimizer::Trpo(take_or_default(table, "trpo")?),
+        OptimizerKind::A2c => Optimizer::A2c(take_or_default(table, "a2c")?),
+        OptimizerKind::Reinforce => Optimizer::Reinforce(take_or_default(table, "reinforce")?),
+    };
+    let reward = match algo {
+        AlgoKind::Gail => Reward::Gail(take_or_default(table, "gail")?),
+        AlgoKind::Airl => {
+            let mut airl: crate::AirlConfig = take_or_default(table, "airl")?;
+            // Resolved, so spec.toml shows the γ the shaping uses.
+            airl.gamma = Some(airl.discount(optimizer.gamma()));
+            Reward::Airl(airl)
+        }
+        AlgoKind::Gcl => Reward::Gcl(take_or_default(table, "gcl")?),
+        _ => Reward::Env,
+    };
+    let warm_start = match take_table(table, "bc")? {
+        None => None,
+        Some(mut bc) => {
+            let warm: bool = bc.remove("warm_start").map(|v| deserialize_at(v, "bc.warm_start")).transpose()?.unwrap_or(false);
+            if !warm {
+                return Err(SpecError::new("bc", format!("in a {} job [bc] is the warm start: set warm_start = true, or remove the table", algo.name())));
+            }
+            Some(deserialize_at(Value::Table(bc), "bc")?)
+        }
+    };
+    let train = take_or_default(table, "train")?;
+    Ok(Online { train, optimizer, reward, warm_start })
+}
+
+/// Removes `key` and reads it; errors name `key` (and the field inside).
+fn take<T: DeserializeOwned>(table: &mut Table, key: &str) -> Result<Option<T>, SpecError> {
+    table.remove(key).map(|v| deserialize_at(v, key)).transpose()
+}
+
+fn take_or_default<T: DeserializeOwned + Default>(table: &mut Table, key: &str) -> Result<T, SpecError> {
+    Ok(take(table, key)?.unwrap_or_default())
+}
+
+fn take_table(table: &mut Table, key: &str) -> Result<Option<Table>, SpecError> {
+    match table.remove(key) {
+        None => Ok(None),
+        Some(Value::Table(t)) => Ok(Some(t)),
+        Some(_) => Err(SpecError::new(key, format!("must be a table ([{key}])"))),
+    }
+}
+
+/// Deserializes `value`, found at `prefix` in the file, naming the field of
+/// the first error (`ppo.learning_rate`).
+fn deserialize_at<T: DeserializeOwned>(value: Value, prefix: &str) -> Result<T, SpecError> {
+    serde_path_to_error::deserialize(value).map_err(|e| {
+        let inner = e.path().to_string();
+        let field = match (prefix, inner.as_str()) {
+            ("", ".") => "(file)".to_string(),
+            ("", path) => path.to_string(),
+            (prefix, ".") => prefix.to_string(),
+            (prefix, path) => format!("{prefix}.{path}"),
+        };
+        SpecError::new(field, e.into_inner().to_string().trim().to_string())
+    })
+}
+
+pub(crate) fn to_toml(spec: &JobSpec) -> String {
+    let mut t = Table::new();
+    t.insert("algo".into(), spec.algo().name().into());
+    t.insert("name".into(), spec.name.clone().into());
+    t.insert("seed".into(), Value::Integer(spec.seed as i64));
+    match &spec.kind {
+        JobKind::Policy(p) => write_policy(&mut t, p),
+        JobKind::Maxent(m) => {
+            put(&mut t, "env", &m.env);
+            put(&mut t, "maxent", &m.maxent);
+        }
+        JobKind::Dynamics(d) => {
+            put(&mut t, "logs", &d.logs);
+            put(&mut t, "dynamics", &d.dynamics);
+        }
+    }
+    toml::to_string(&t).expect("job specs serialize")
+}
+
+fn write_policy(t: &mut Table, p: &PolicySpec) {
+    if let Method::Online(o) = &p.method {
+        t.insert("optimizer".into(), o.optimizer.kind().name().into());
+    }
+    put(t, "env", &p.env);
+    put(t, "rollout", &p.rollout);
+    if let Method::Online(o) = &p.method {
+        put(t, "train", &o.train);
+    }
+    put(t, "eval", &p.eval);
+    put(t, "policy", &p.policy);
+    match &p.method {
+        Method::Bc(bc) => put(t, "bc", bc),
+        Method::Online(o) => {
+            match &o.optimizer {
+                Optimizer::Ppo(c) => put(t, "ppo", c),
+                Optimizer::Trpo(c) => put(t, "trpo", c),
+                Optimizer::A2c(c) => put(t, "a2c", c),
+                Optimizer::Reinforce(c) => put(t, "reinforce", c),
+            }
+            match &o.reward {
+                Reward::Env => {}
+                Reward::Gail(c) => put(t, "gail", c),
+                Reward::Airl(c) => put(t, "airl", c),
+                Reward::Gcl(c) => put(t, "gcl", c),
+            }
+            if let Some(bc) = &o.warm_start {
+                let mut table = Table::new();
+                table.insert("warm_start".into(), true.into());
+                if let Ok(Value::Table(fields)) = Value::try_from(bc) {
+                    table.extend(fields);
+                }
+                t.insert("bc".into(), Value::Table(table));
+            }
+        }
+    }
+    if let Some(demos) = &p.demos {
+        put(t, "demos", demos);
+    }
+}
+
+fn put<T: Serialize>(t: &mut Table, key: &str, value: &T) {
+    t.insert(key.into(), Value::try_from(value).expect("job tables serialize to TOML"));
+}

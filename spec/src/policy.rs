@@ -1,0 +1,339 @@
+//! The jobs that learn a policy by acting in an environment: RL on the
+//! environment's reward, GAIL, AIRL and GCL on a learned one, and BC.
+
+use std::sync::Arc;
+
+use irl_core::demos::Demos;
+use irl_core::dynamics::DynamicsModel;
+use irl_core::Env;
+use serde::{Deserialize, Serialize};
+
+use crate::algo::gcl::ImportanceWeights;
+use crate::tables::{DemosConfig, EnvSpec, EvalConfig, PolicyConfig, RolloutConfig, TrainConfig};
+use crate::{A2cConfig, AirlConfig, AlgoKind, BcConfig, GailConfig, GclConfig, PpoConfig, ReinforceConfig, SpecError, TrpoConfig};
+
+/// A policy-learning job: where it acts, how it is scored, its networks, and
+/// how it learns.
+#[derive(Clone, Debug, PartialEq)]
+pub struct PolicySpec {
+    pub env: EnvSpec,
+    pub rollout: RolloutConfig,
+    pub eval: EvalConfig,
+    pub policy: PolicyConfig,
+    /// The demonstrations: required by BC and the learned rewards, and by a
+    /// BC warm start.
+    pub demos: Option<DemosConfig>,
+    pub method: Method,
+}
+
+/// How a policy job learns.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Method {
+    /// Behavioural cloning of the demonstrations; no training rollouts.
+    Bc(BcConfig),
+    /// Iterations of rollouts and policy-optimizer steps.
+    Online(Online),
+}
+
+/// A job that trains by rollouts: its stopping rules, its policy optimizer,
+/// the reward that optimizer maximizes, and an optional BC warm start.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Online {
+    pub train: TrainConfig,
+    pub optimizer: Optimizer,
+    pub reward: Reward,
+    /// Clone the demonstrations before the first iteration (`[bc]` with
+    /// `warm_start = true`).
+    pub warm_start: Option<BcConfig>,
+}
+
+/// The reward the policy optimizer maximizes.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Reward {
+    /// The environment's own (`algo = "rl"`).
+    Env,
+    Gail(GailConfig),
+    Airl(AirlConfig),
+    Gcl(GclConfig),
+}
+
+/// The policy optimizer and its table (`optimizer = "..."`, default PPO).
+#[derive(Clone, Debug, PartialEq)]
+pub enum Optimizer {
+    Ppo(PpoConfig),
+    Trpo(TrpoConfig),
+    A2c(A2cConfig),
+    Reinforce(ReinforceConfig),
+}
+
+/// The names of the policy optimizers, as `optimizer = "..."` spells them.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum OptimizerKind {
+    Reinforce,
+    A2c,
+    #[default]
+    Ppo,
+    Trpo,
+}
+
+impl OptimizerKind {
+    pub const ALL: [OptimizerKind; 4] = [Self::Ppo, Self::Trpo, Self::A2c, Self::Reinforce];
+
+    /// Its name, which is also the name of its table.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Reinforce => "reinforce",
+            Self::A2c => "a2c",
+            Self::Ppo => "ppo",
+            Self::Trpo => "trpo",
+        }
+    }
+}
+
+impl Optimizer {
+    pub fn kind(&self) -> OptimizerKind {
+        match self {
+            Self::Ppo(_) => OptimizerKind::Ppo,
+            Self::Trpo(_) => OptimizerKind::Trpo,
+            Self::A2c(_) => OptimizerKind::A2c,
+            Self::Reinforce(_) => OptimizerKind::Reinforce,
+        }
+    }
+
+    /// Its discount factor γ.
+    pub fn gamma(&self) -> f64 {
+        match self {
+            Self::Ppo(c) => c.gamma,
+            Self::Trpo(c) => c.gamma,
+            Self::A2c(c) => c.gamma,
+            Self::Reinforce(c) => c.gamma,
+        }
+    }
+
+    pub fn validate(&self) -> Result<(), SpecError> {
+        match self {
+            Self::Ppo(c) => c.validate(),
+            Self::Trpo(c) => c.validate(),
+            Self::A2c(c) => c.validate(),
+            Self::Reinforce(c) => c.validate(),
+        }
+    }
+}
+
+impl Default for Optimizer {
+    fn default() -> Self {
+        Self::Ppo(PpoConfig::default())
+    }
+}
+
+impl Reward {
+    fn algo(&self) -> AlgoKind {
+        match self {
+            Self::Env => AlgoKind::Rl,
+            Self::Gail(_) => AlgoKind::Gail,
+            Self::Airl(_) => AlgoKind::Airl,
+            Self::Gcl(_) => AlgoKind::Gcl,
+        }
+    }
+
+    /// The reward of `algo` with its default table.
+    fn default_of(algo: AlgoKind) -> Option<Self> {
+        Some(match algo {
+            AlgoKind::Rl => Self::Env,
+            AlgoKind::Gail => Self::Gail(GailConfig::default()),
+            AlgoKind::Airl => Self::Airl(AirlConfig::default()),
+            AlgoKind::Gcl => Self::Gcl(GclConfig::default()),
+            _ => return None,
+        })
+    }
+}
+
+impl PolicySpec {
+    pub fn algo(&self) -> AlgoKind {
+        match &self.method {
+            Method::Bc(_) => AlgoKind::Bc,
+            Method::Online(o) => o.reward.algo(),
+        }
+    }
+
+    /// The rollout-training part, for every algorithm but BC.
+    pub fn online(&self) -> Option<&Online> {
+        match &self.method {
+            Method::Online(o) => Some(o),
+            Method::Bc(_) => None,
+        }
+    }
+
+    pub fn online_mut(&mut self) -> Option<&mut Online> {
+        match &mut self.method {
+            Method::Online(o) => Some(o),
+            Method::Bc(_) => None,
+        }
+    }
+
+    /// The BC settings that clone the demos first: the whole of a BC job, or
+    /// another job's warm start.
+    pub fn cloning(&self) -> Option<&BcConfig> {
+        match &self.method {
+            Method::Bc(bc) => Some(bc),
+            Method::Online(o) => o.warm_start.as_ref(),
+        }
+    }
+
+    /// γ of the policy optimizer (0.99 for BC, which has none: the
+    /// discount the learned-reward measures use).
+    pub fn discount(&self) -> f64 {
+        self.online().map(|o| o.optimizer.gamma()).unwrap_or(0.99)
+    }
+
+    /// The environment evaluations run in: `[eval.env]`, else the training one.
+    pub fn eval_env(&self) -> &EnvSpec {
+        self.eval.env.as_ref().unwrap_or(&self.env)
+    }
+
+    /// The same job with another policy-learning algorithm (`irl study
+    /// --algo`): the environment, rollouts, evaluation, networks,
+    /// demonstrations, stopping rules and optimizer stay; the new
+    /// algorithm's table starts from its defaults.
+    pub fn with_algo(&self, algo: AlgoKind) -> Result<Self, SpecError> {
+        let mut spec = self.clone();
+        if algo == self.algo() {
+            return Ok(spec);
+        }
+        spec.method = match (algo, &self.method) {
+            (AlgoKind::Bc, Method::Bc(bc)) => Method::Bc(bc.clone()),
+            (AlgoKind::Bc, Method::Online(o)) => Method::Bc(o.warm_start.clone().unwrap_or_default()),
+            (_, method) => {
+                let reward = Reward::default_of(algo).ok_or_else(|| SpecError::new("algo", format!("'{}' does not learn a policy", algo.name())))?;
+                match method {
+                    Method::Online(o) => Method::Online(Online { reward, ..o.clone() }),
+                    Method::Bc(_) => Method::Online(Online { train: TrainConfig::default(), optimizer: Optimizer::default(), reward, warm_start: None }),
+                }
+            }
+        };
+        spec.validate()?;
+        Ok(spec)
+    }
+
+    /// Checks every table and the rules between them.
+    pub fn validate(&self) -> Result<(), SpecError> {
+        if self.env.id.is_empty() {
+            return Err(SpecError::new("env.id", "missing: every job but a dynamics fit acts in an environment ([env] id = \"CartPole-v1\")"));
+        }
+        self.rollout.validate()?;
+        self.eval.validate()?;
+        self.policy.validate()?;
+        if let Some(demos) = &self.demos {
+            demos.validate()?;
+        }
+        self.validate_method()?;
+        self.validate_envs()
+    }
+
+    fn validate_method(&self) -> Result<(), SpecError> {
+        let algo = self.algo();
+        if algo.needs_demos() && self.demos.is_none() {
+            return Err(SpecError::new("demos", format!("algorithm '{}' learns from demonstrations: add a [demos] table with a path", algo.name())));
+        }
+        let online = match &self.method {
+            Method::Bc(bc) => return bc.validate(),
+            Method::Online(online) => online,
+        };
+        online.train.validate()?;
+        online.optimizer.validate()?;
+        if let Some(bc) = &online.warm_start {
+            bc.validate()?;
+            if self.demos.is_none() {
+                return Err(SpecError::new("bc.warm_start", "cloning needs demonstrations: add a [demos] table with a path"));
+            }
+        }
+        match &online.reward {
+            Reward::Env => Ok(()),
+            Reward::Gail(gail) => gail.validate(),
+            Reward::Airl(airl) => {
+                airl.validate()?;
+                let (theirs, ours) = (online.optimizer.gamma(), airl.discount(online.optimizer.gamma()));
+                if theirs != ours {
+                    let opt = online.optimizer.kind().name();
+                    return Err(SpecError::new(
+                        "airl.gamma",
+                        format!("{ours} differs from {opt}.gamma = {theirs}: the shaping term cancels only with the optimizer's γ; remove airl.gamma"),
+                    ));
+                }
+                Ok(())
+            }
+            Reward::Gcl(gcl) => {
+                gcl.validate()?;
+                if gcl.importance == ImportanceWeights::Trajectory && self.rollout.episodes_per_env.is_none() {
+                    return Err(SpecError::new("gcl.importance", "trajectory weights need whole episodes: set rollout.episodes_per_env"));
+                }
+                Ok(())
+            }
+        }
+    }
+
+    /// Builds the training and evaluation environments (a `learned:` one
+    /// only once its model is uploaded: [`PolicySpec::check_model`]).
+    fn validate_envs(&self) -> Result<(), SpecError> {
+        let train_env = if self.env.is_learned() { None } else { Some(self.env.make("env", None)?) };
+        if let Some(eval_env) = &self.eval.env {
+            let eval = eval_env.make("eval.env", None)?;
+            if let Some(train) = &train_env {
+                check_fits(train.as_ref(), eval.as_ref(), "eval.env")?;
+            }
+        }
+        Ok(())
+    }
+
+    /// Builds the training environment with the uploaded model (for
+    /// `learned:` ids), checking it against the evaluation environment.
+    pub fn check_model(&self, model: Option<&Arc<DynamicsModel>>) -> Result<Box<dyn Env>, SpecError> {
+        if self.env.is_learned() && model.is_none() {
+            return Err(SpecError::new("env.id", format!("'{}': the model file was not uploaded with the job", self.env.id)));
+        }
+        let env = self.env.make("env", model)?;
+        if let Some(eval_env) = &self.eval.env {
+            check_fits(env.as_ref(), eval_env.make("eval.env", None)?.as_ref(), "eval.env")?;
+        }
+        Ok(env)
+    }
+
+    /// Checks that demonstrations fit this job's environment (as
+    /// [`PolicySpec::check_model`] built it) and takes the first
+    /// `demos.episodes` of them.
+    pub fn check_demos(&self, mut demos: Demos, env: &dyn Env) -> Result<Demos, SpecError> {
+        let obs_dim = env.observation_space().flat_dim();
+        if demos.obs_dim() != obs_dim {
+            return Err(SpecError::new("demos", format!("observation size {} does not match {}'s {}", demos.obs_dim(), self.env.id, obs_dim)));
+        }
+        let (theirs, ours) = (&demos.action_space, env.action_space());
+        if theirs.encoded_dim() != ours.encoded_dim() || theirs.is_discrete() != ours.is_discrete() {
+            return Err(SpecError::new(
+                "demos",
+                format!("action space {} does not match {}'s {}", theirs.describe(), self.env.id, ours.describe()),
+            ));
+        }
+        if let Some(n) = self.demos.as_ref().and_then(|d| d.episodes) {
+            if n > demos.episodes.len() {
+                return Err(SpecError::new("demos.episodes", format!("must be in 1..={} (episodes in the file), got {n}", demos.episodes.len())));
+            }
+            demos.episodes.truncate(n);
+        }
+        Ok(demos)
+    }
+}
+
+/// The policy trained in `train` must act in `eval`: the same observation
+/// size and the same kind and size of action.
+fn check_fits(train: &dyn Env, eval: &dyn Env, table: &str) -> Result<(), SpecError> {
+    let (a, b) = (train.observation_space(), eval.observation_space());
+    if a.flat_dim() != b.flat_dim() {
+        return Err(SpecError::new(table, format!("observes {} numbers where the training environment observes {}", b.flat_dim(), a.flat_dim())));
+    }
+    let (a, b) = (train.action_space(), eval.action_space());
+    if a.is_discrete() != b.is_discrete() || a.encoded_dim() != b.encoded_dim() {
+        return Err(SpecError::new(table, format!("acts in {} where the training environment acts in {}", b.describe(), a.describe())));
+    }
+    Ok(())
+}

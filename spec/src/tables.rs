@@ -1,0 +1,253 @@
+//! The tables every policy-learning job shares: `[env]`, `[rollout]`,
+//! `[train]`, `[eval]`, `[policy]` and `[demos]`.
+
+use std::sync::Arc;
+
+use irl_core::arch::Activation;
+use irl_core::dynamics::DynamicsModel;
+use irl_core::Env;
+use serde::{Deserialize, Serialize};
+
+use crate::check::Table;
+use crate::SpecError;
+
+/// `[env]`: a registered id and its keyword options, e.g.
+/// `id = "CartPole-v1"` and `max_episode_steps = 200`; or
+/// `id = "learned:<path>"`, an environment stepped by the dynamics model a
+/// dynamics job exported (the path relative to the job file; the client
+/// uploads the model with the job).
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct EnvSpec {
+    pub id: String,
+    #[serde(flatten)]
+    pub options: serde_json::Map<String, serde_json::Value>,
+}
+
+impl EnvSpec {
+    pub fn is_learned(&self) -> bool {
+        self.id.starts_with(irl_core::envs::learned::PREFIX)
+    }
+
+    /// The model file a `learned:<path>` id names.
+    pub fn model_path(&self) -> Option<&str> {
+        self.id.strip_prefix(irl_core::envs::learned::PREFIX)
+    }
+
+    /// Builds the environment; errors name `<table>.<option>` or `<table>.id`.
+    pub fn make(&self, table: &str, model: Option<&Arc<DynamicsModel>>) -> Result<Box<dyn Env>, SpecError> {
+        irl_core::envs::make_with_model(&self.id, &self.options, model).map_err(|e| match e {
+            irl_core::EnvError::BadOption { option, message, .. } => SpecError::new(format!("{table}.{option}"), message),
+            other => SpecError::new(format!("{table}.id"), other.to_string()),
+        })
+    }
+}
+
+/// `[rollout]`: how each iteration's experience is gathered.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RolloutConfig {
+    /// Environments stepped per iteration (over all workers).
+    pub num_envs: u32,
+    /// Steps each environment takes per iteration.
+    pub steps_per_env: u32,
+    /// Environments per rollout task: the unit of work handed to one worker
+    /// slot. Tasks are fixed by the job, not by the workers present, so a
+    /// seeded job gives the same result with one worker or ten.
+    pub envs_per_task: u32,
+    /// Whole episodes each environment runs per iteration, instead of
+    /// `steps_per_env` steps (GCL's trajectory-level weights need them).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub episodes_per_env: Option<u32>,
+}
+
+impl Default for RolloutConfig {
+    fn default() -> Self {
+        Self { num_envs: 8, steps_per_env: 256, envs_per_task: 4, episodes_per_env: None }
+    }
+}
+
+/// Steps one iteration may gather: what one update can hold.
+pub const MAX_STEPS_PER_ITERATION: u64 = 10_000_000;
+
+impl RolloutConfig {
+    pub fn validate(&self) -> Result<(), SpecError> {
+        let t = Table("rollout");
+        t.at_least_one(&[
+            ("num_envs", self.num_envs as u64),
+            ("steps_per_env", self.steps_per_env as u64),
+            ("envs_per_task", self.envs_per_task as u64),
+            ("episodes_per_env", self.episodes_per_env.unwrap_or(1) as u64),
+        ])?;
+        t.at_most(&[
+            ("num_envs", self.num_envs as u64, 4096),
+            ("steps_per_env", self.steps_per_env as u64, 1_000_000),
+            ("episodes_per_env", self.episodes_per_env.unwrap_or(1) as u64, 10_000),
+        ])?;
+        if self.num_envs % self.envs_per_task != 0 {
+            return Err(t.error("envs_per_task", format!("must divide rollout.num_envs ({})", self.num_envs)));
+        }
+        let per_iteration = self.num_envs as u64 * self.steps_per_env as u64;
+        if per_iteration > MAX_STEPS_PER_ITERATION {
+            return Err(t.error(
+                "steps_per_env",
+                format!("num_envs x steps_per_env = {per_iteration} steps per iteration; at most {MAX_STEPS_PER_ITERATION} fit in one update"),
+            ));
+        }
+        Ok(())
+    }
+
+    /// Rollout tasks per iteration.
+    pub fn tasks_per_iteration(&self) -> u32 {
+        self.num_envs / self.envs_per_task
+    }
+}
+
+/// `[train]`: when to stop, and how often to checkpoint.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TrainConfig {
+    pub max_iterations: u64,
+    /// Training env steps (evaluation excluded).
+    pub max_env_steps: u64,
+    /// Stop once an evaluation reaches this normalized return (none: run
+    /// to the limits above).
+    pub stop_at_normalized_return: Option<f64>,
+    /// Stop once an evaluation's mean true return reaches this (for RL jobs
+    /// such as expert training, which have no expert to normalize by).
+    pub stop_at_return: Option<f64>,
+    /// End with the policy of the best evaluation rather than the last one
+    /// (model selection on the evaluation seeds, as Stable-Baselines3's
+    /// EvalCallback keeps a best model); the final evaluation stays on
+    /// seeds no evaluation has seen. Adversarial training swings
+    /// (docs/RESULTS.md, "Defaults and why").
+    pub keep_best: bool,
+    /// Write a checkpoint (networks, optimizer moments, normalizers,
+    /// generators, counters) every this many iterations, and when the
+    /// server shuts down; a restarted server resumes from the newest. 0: only
+    /// on shutdown.
+    pub checkpoint_every: u64,
+    /// Checkpoint files kept (the newest ones): a corrupt newest one falls
+    /// back to the one before.
+    pub checkpoints_kept: usize,
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        Self {
+            max_iterations: 200,
+            max_env_steps: 1_000_000,
+            stop_at_normalized_return: None,
+            stop_at_return: None,
+            keep_best: false,
+            checkpoint_every: 10,
+            checkpoints_kept: 3,
+        }
+    }
+}
+
+impl TrainConfig {
+    pub fn validate(&self) -> Result<(), SpecError> {
+        let t = Table("train");
+        t.at_least_one(&[("max_iterations", self.max_iterations)])?;
+        if self.checkpoints_kept == 0 {
+            return Err(t.error("checkpoints_kept", "must be at least 1 (the checkpoint a restarted server resumes from)"));
+        }
+        t.at_most(&[("checkpoints_kept", self.checkpoints_kept as u64, 1_000)])?;
+        t.finite(&[("stop_at_normalized_return", self.stop_at_normalized_return), ("stop_at_return", self.stop_at_return)])
+    }
+}
+
+/// `[eval]`: how the policy is scored on the true reward.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct EvalConfig {
+    /// Episodes per evaluation during training.
+    pub episodes: u32,
+    /// Evaluate every this many iterations (0: only at the end).
+    pub every: u64,
+    /// Episodes of the final evaluation, on seeds never used before.
+    pub final_episodes: u32,
+    /// Act by the most likely action (true) or by sampling.
+    pub deterministic: bool,
+    /// Episodes of the uniformly random policy that set the 0 of the
+    /// normalized return.
+    pub random_episodes: u32,
+    /// The expert's return, the 1 of the normalized return. Defaults to the
+    /// mean return of the demonstrations; required for RL jobs that should
+    /// report a normalized return.
+    pub expert_return: Option<f64>,
+    /// Evaluate in this environment instead of the training one: the true
+    /// system a learned environment stands in for, where one exists to test
+    /// against (`[eval.env] id = "air-purifier"`). Its reward is the true
+    /// return; with `train.keep_best` it would also select on it.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub env: Option<EnvSpec>,
+}
+
+impl Default for EvalConfig {
+    fn default() -> Self {
+        Self { episodes: 20, every: 1, final_episodes: 20, deterministic: true, random_episodes: 100, expert_return: None, env: None }
+    }
+}
+
+impl EvalConfig {
+    pub fn validate(&self) -> Result<(), SpecError> {
+        let t = Table("eval");
+        t.at_least_one(&[("episodes", self.episodes as u64), ("final_episodes", self.final_episodes as u64)])?;
+        t.at_most(&[
+            ("episodes", self.episodes as u64, 100_000),
+            ("final_episodes", self.final_episodes as u64, 100_000),
+            ("random_episodes", self.random_episodes as u64, 100_000),
+        ])?;
+        t.finite(&[("expert_return", self.expert_return)])?;
+        if self.env.as_ref().is_some_and(EnvSpec::is_learned) {
+            return Err(t.error("env.id", "evaluate on a real environment, not a learned one"));
+        }
+        Ok(())
+    }
+}
+
+/// `[policy]`: the policy and value networks.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PolicyConfig {
+    pub hidden: Vec<usize>,
+    pub activation: Activation,
+    pub value_hidden: Vec<usize>,
+    /// Running mean/variance normalization of the policy's and value
+    /// network's inputs (as SB3's VecNormalize does for observations).
+    pub normalize_observations: bool,
+}
+
+impl Default for PolicyConfig {
+    fn default() -> Self {
+        Self { hidden: vec![64, 64], activation: Activation::Tanh, value_hidden: vec![64, 64], normalize_observations: false }
+    }
+}
+
+impl PolicyConfig {
+    pub fn validate(&self) -> Result<(), SpecError> {
+        Table("policy").widths(&[("hidden", &self.hidden), ("value_hidden", &self.value_hidden)])
+    }
+}
+
+/// `[demos]`: the demonstration file, read by the client and uploaded with
+/// the job.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DemosConfig {
+    /// Path of a demo file (docs/DEMOS.md), relative to the job file.
+    pub path: String,
+    /// Use only the first this many episodes (all if absent).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub episodes: Option<usize>,
+}
+
+impl DemosConfig {
+    pub fn validate(&self) -> Result<(), SpecError> {
+        if self.episodes == Some(0) {
+            return Err(SpecError::new("demos.episodes", "must be at least 1"));
+        }
+        Ok(())
+    }
+}

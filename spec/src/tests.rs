@@ -1,0 +1,182 @@
+use super::*;
+
+const GOOD: &str = r#"
+algo = "gail"
+seed = 3
+[env]
+id = "CartPole-v1"
+[ppo]
+learning_rate = 0.001
+[demos]
+path = "demos.safetensors"
+"#;
+
+fn err(text: &str) -> SpecError {
+    JobSpec::parse(text).unwrap_err()
+}
+
+fn online(spec: &JobSpec) -> &Online {
+    spec.policy().and_then(PolicySpec::online).expect("an online policy job")
+}
+
+#[test]
+fn parses_a_good_file_with_defaults() {
+    let spec = JobSpec::parse(GOOD).unwrap();
+    assert_eq!(spec.name, "gail-CartPole-v1");
+    assert_eq!(spec.algo(), AlgoKind::Gail);
+    let Optimizer::Ppo(ppo) = &online(&spec).optimizer else { panic!("ppo is the default optimizer") };
+    assert_eq!(ppo.learning_rate, 0.001);
+    assert_eq!(ppo.epochs, PpoConfig::default().epochs);
+    assert_eq!(JobSpec::parse(&spec.to_toml()).unwrap(), spec);
+}
+
+#[test]
+fn a_gail_job_holds_gail_and_its_optimizer_and_nothing_else() {
+    let toml = JobSpec::parse(GOOD).unwrap().to_toml();
+    for table in ["[gail]", "[ppo]", "[env]", "[rollout]", "[train]", "[eval]", "[policy]", "[demos]"] {
+        assert!(toml.contains(table), "{table} missing from\n{toml}");
+    }
+    for table in ["[trpo]", "[a2c]", "[reinforce]", "[airl]", "[gcl]", "[maxent]", "[dynamics]", "[bc]", "[logs]"] {
+        assert!(!toml.contains(table), "{table} in\n{toml}");
+    }
+    assert!(toml.starts_with("algo = \"gail\"\nname = \"gail-CartPole-v1\"\nseed = 3\noptimizer = \"ppo\"\n"), "{toml}");
+}
+
+#[test]
+fn errors_name_the_field() {
+    assert_eq!(err(&GOOD.replace("CartPole-v1", "CartPole-v7")).field, "env.id");
+    assert_eq!(err(&GOOD.replace("learning_rate = 0.001", "learning_rate = -0.001")).field, "ppo.learning_rate");
+    assert_eq!(err(&GOOD.replace("seed = 3", "seed = 3\noptimizer = \"sgd\"")).field, "optimizer");
+    let trpo = GOOD.replace("seed = 3", "seed = 3\noptimizer = \"trpo\"").replace("[ppo]\nlearning_rate = 0.001\n", "");
+    assert_eq!(err(&format!("{trpo}[trpo]\nmax_kl = -0.01\n")).field, "trpo.max_kl");
+    let airl = GOOD.replace("\"gail\"", "\"airl\"");
+    assert_eq!(err(&format!("{airl}[airl]\nlearning_rate = 0\n")).field, "airl.learning_rate");
+    let rl = GOOD.replace("\"gail\"", "\"rl\"").replace("seed = 3", "seed = 3\noptimizer = \"reinforce\"").replace("[ppo]\nlearning_rate = 0.001\n", "");
+    assert_eq!(err(&format!("{rl}[reinforce]\nvalue_minibatch_size = 0\n")).field, "reinforce.value_minibatch_size");
+    let no_demos = GOOD.replace("\"gail\"", "\"rl\"").replace("[demos]\npath = \"demos.safetensors\"", "[bc]\nwarm_start = true");
+    assert_eq!(err(&no_demos).field, "bc.warm_start");
+    assert_eq!(err(&GOOD.replace("\"gail\"", "\"airl\"").replace("[demos]\npath = \"demos.safetensors\"", "")).field, "demos");
+    let e = err(&GOOD.replace("learning_rate = 0.001", "learnin_rate = 0.001"));
+    assert_eq!(e.field, "ppo.learnin_rate");
+    assert!(e.message.contains("learnin_rate"), "{e}");
+    assert!(err(&GOOD.replace("algo = \"gail\"", "")).message.contains("algo"));
+    assert_eq!(err(&GOOD.replace("seed = 3", "seed = \"x\"")).field, "seed");
+    assert_eq!(err(&GOOD.replace("[demos]\npath = \"demos.safetensors\"", "")).field, "demos");
+    assert_eq!(err(&GOOD.replace("id = \"CartPole-v1\"", "id = \"CartPole-v1\"\ngravity = 1.0")).field, "env.gravity");
+    assert_eq!(err(&format!("{GOOD}[rollout]\nnum_envs = 9\n")).field, "rollout.envs_per_task");
+    assert_eq!(err(&format!("{GOOD}[policy]\nhidden = [64, 100000000]\n")).field, "policy.hidden");
+    assert_eq!(err(&format!("{GOOD}[eval]\nepisodes = 4000000000\n")).field, "eval.episodes");
+    assert_eq!(err(&format!("{GOOD}[gail]\nbatch_size = 100000000\n")).field, "gail.batch_size");
+    assert_eq!(err(&format!("{GOOD}[train]\nstop_at_return = inf\n")).field, "train.stop_at_return");
+    assert_eq!(err("algo = \"gail\"\n[env\n").field, "(file)");
+}
+
+#[test]
+fn tables_of_other_algorithms_are_refused_saying_whose_they_are() {
+    let e = err(&format!("{GOOD}[gcl]\nlearning_rate = 0.01\n"));
+    assert_eq!(e.field, "gcl");
+    assert!(e.message.contains("algo = \"gcl\""), "{e}");
+    let e = err(&format!("{GOOD}[trpo]\nmax_kl = 0.02\n"));
+    assert_eq!(e.field, "trpo");
+    assert!(e.message.contains("optimizer = \"trpo\""), "{e}");
+    let bc = GOOD.replace("\"gail\"", "\"bc\"");
+    assert_eq!(err(&bc).field, "ppo", "a bc job takes no optimizer table");
+    assert_eq!(err(&format!("{}[train]\nmax_iterations = 3\n", bc.replace("[ppo]\nlearning_rate = 0.001\n", ""))).field, "train");
+    assert_eq!(err(&format!("{GOOD}[bc]\ngradient_steps = 10\n")).field, "bc", "a warm start says warm_start = true");
+    assert_eq!(err(&format!("{GOOD}[maxent]\niterations = 3\n")).field, "maxent");
+    assert!(err(&format!("{GOOD}[colour]\nred = 1\n")).message.contains("unknown field"));
+}
+
+#[test]
+fn old_style_files_are_told_what_to_change() {
+    let e = err(&GOOD.replace("\"gail\"", "\"ppo\""));
+    assert_eq!(e.field, "algo");
+    assert!(e.message.contains("\"rl\""), "{e}");
+}
+
+#[test]
+fn airl_shapes_with_the_optimizers_discount() {
+    let airl = GOOD.replace("\"gail\"", "\"airl\"").replace("learning_rate = 0.001", "gamma = 0.9");
+    let spec = JobSpec::parse(&airl).unwrap();
+    let Reward::Airl(config) = &online(&spec).reward else { panic!("an AIRL job") };
+    assert_eq!(config.gamma, Some(0.9), "resolved to ppo.gamma");
+    assert!(spec.to_toml().contains("[airl]"));
+    assert_eq!(JobSpec::parse(&spec.to_toml()).unwrap(), spec);
+    let e = err(&format!("{airl}[airl]\ngamma = 0.99\n"));
+    assert_eq!(e.field, "airl.gamma");
+    assert!(e.message.contains("ppo.gamma = 0.9"), "{e}");
+    JobSpec::parse(&format!("{airl}[airl]\ngamma = 0.9\n")).unwrap();
+}
+
+#[test]
+fn every_kind_round_trips_through_its_resolved_file() {
+    let files = [
+        GOOD.to_string(),
+        format!("{GOOD}[bc]\nwarm_start = true\ngradient_steps = 50\n"),
+        GOOD.replace("\"gail\"", "\"bc\"").replace("[ppo]\nlearning_rate = 0.001\n", "[bc]\ngradient_steps = 7\n"),
+        GOOD.replace("\"gail\"", "\"gcl\"").replace("seed = 3", "seed = 3\noptimizer = \"a2c\"").replace("[ppo]", "[a2c]"),
+        "algo = \"rl\"\n[env]\nid = \"Pendulum-v1\"\n[train]\nstop_at_return = -200\n".to_string(),
+        "algo = \"maxent\"\nseed = 2\n[env]\nid = \"GridWorld-v0\"\nsize = 5\n".to_string(),
+        DYNAMICS.to_string(),
+    ];
+    for file in files {
+        let spec = JobSpec::parse(&file).unwrap_or_else(|e| panic!("{e}\n{file}"));
+        let again = JobSpec::parse(&spec.to_toml()).unwrap_or_else(|e| panic!("{e}\n{}", spec.to_toml()));
+        assert_eq!(again, spec, "{}", spec.to_toml());
+    }
+}
+
+#[test]
+fn switching_algorithms_keeps_the_shared_tables() {
+    let spec = JobSpec::parse(&format!("{GOOD}[train]\nmax_iterations = 7\n")).unwrap();
+    let p = spec.policy().unwrap();
+    let bc = p.with_algo(AlgoKind::Bc).unwrap();
+    assert_eq!((bc.algo(), &bc.env, &bc.demos), (AlgoKind::Bc, &p.env, &p.demos));
+    let airl = bc.with_algo(AlgoKind::Airl).unwrap();
+    assert!(matches!(&airl.online().unwrap().reward, Reward::Airl(_)));
+    let gcl = p.with_algo(AlgoKind::Gcl).unwrap();
+    assert_eq!(gcl.online().unwrap().train.max_iterations, 7);
+    assert!(p.with_algo(AlgoKind::Maxent).is_err());
+}
+
+const DYNAMICS: &str = r#"
+algo = "dynamics"
+[logs]
+path = "logs.parquet"
+states = ["voc", "fan"]
+actions = ["cmd"]
+discrete_actions = 5
+"#;
+
+#[test]
+fn dynamics_jobs_fit_logs_and_learned_envs_evaluate_on_real_ones() {
+    let spec = JobSpec::parse(DYNAMICS).unwrap();
+    assert_eq!(spec.name, "dynamics-logs");
+    assert!(spec.env().is_none());
+    assert_eq!(JobSpec::parse(&spec.to_toml()).unwrap(), spec);
+    assert_eq!(err(&DYNAMICS.replace("discrete_actions = 5", "discrete_actions = 1")).field, "logs.discrete_actions");
+    assert_eq!(err(&DYNAMICS.replace("logs.parquet", "logs.xlsx")).field, "logs.path");
+    assert_eq!(err(&format!("{DYNAMICS}[dynamics]\nensemble = 0\n")).field, "dynamics.ensemble");
+    assert_eq!(err(&format!("{DYNAMICS}[env]\nid = \"CartPole-v1\"\n")).field, "env");
+    assert_eq!(err(&DYNAMICS.replace("[logs]", "[logz]")).field, "logz");
+    assert_eq!(err(&format!("{GOOD}[logs]\npath = \"a.csv\"\nstates = [\"s\"]\nactions = [\"a\"]\n")).field, "logs");
+
+    // A learned environment parses without its model; building it needs one.
+    let learned = GOOD.replace("id = \"CartPole-v1\"", "id = \"learned:runs/d/dynamics.safetensors\"");
+    let spec = JobSpec::parse(&learned).unwrap();
+    assert_eq!(spec.name, "gail-dynamics");
+    let policy = spec.policy().unwrap();
+    assert_eq!(policy.env.model_path(), Some("runs/d/dynamics.safetensors"));
+    assert_eq!(policy.check_model(None).err().map(|e| e.field).as_deref(), Some("env.id"));
+    // The evaluation environment must be real and fit the training one.
+    assert_eq!(err(&format!("{GOOD}[eval.env]\nid = \"learned:x\"\n")).field, "eval.env.id");
+    assert_eq!(err(&format!("{GOOD}[eval.env]\nid = \"Pendulum-v1\"\n")).field, "eval.env");
+    assert_eq!(err(&format!("{GOOD}[eval.env]\nid = \"CartPole-v1\"\nwind = 1\n")).field, "eval.env.wind");
+    JobSpec::parse(&format!("{GOOD}[eval.env]\nid = \"CartPole-v1\"\nmax_episode_steps = 100\n")).unwrap();
+}
+
+#[test]
+fn maxent_needs_the_gridworld() {
+    assert_eq!(err("algo = \"maxent\"\n[env]\nid = \"CartPole-v1\"\n").field, "env.id");
+    assert_eq!(err("algo = \"maxent\"\n[env]\nid = \"GridWorld-v0\"\n[rollout]\nnum_envs = 2\n").field, "rollout");
+}
