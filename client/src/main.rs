@@ -499,7 +499,7 @@ async fn dispatch(command: Command) -> anyhow::Result<()> {
             let jobs = client.list_jobs(pb::ListJobsRequest {}).await?.into_inner().jobs;
             println!("{:<12} {:<10} {:<6} {:<16} {:>6} {:>10} {:>9}  NAME", "JOB", "STATE", "ALGO", "ENV", "ITER", "STEPS", "NORM");
             for j in jobs {
-                let p = j.progress.clone().unwrap_or_default();
+                let p = j.progress.unwrap_or_default();
                 let norm = if p.has_eval { format!("{:.3}", p.normalized_return) } else { "-".into() };
                 println!(
                     "{:<12} {:<10} {:<6} {:<16} {:>6} {:>10} {:>9}  {}",
@@ -790,7 +790,7 @@ async fn watch(client: &mut Client, job_id: &str, label: &str, json: bool) -> an
     let mut last = None;
     while let Some(info) = stream.next().await {
         let info = info.map_err(|s| anyhow!("watching {job_id}: {}", s.message()))?;
-        let p = info.progress.clone().unwrap_or_default();
+        let p = info.progress.unwrap_or_default();
         if json {
             let line = serde_json::json!({
                 "job_id": info.job_id, "state": state_name(info.state), "iteration": p.iteration, "env_steps": p.env_steps,
@@ -841,7 +841,6 @@ async fn export(client: &mut Client, job_id: &str, out: &Path) -> anyhow::Result
     Ok(files.into_iter().map(|(n, _)| n).collect())
 }
 
-/// `irl run`: the whole pipeline in one process.
 /// `irl run`: the pipeline on `server` if given, else on an embedded
 /// server with `workers` workers.
 #[allow(clippy::too_many_arguments)]
@@ -882,51 +881,56 @@ async fn run_pipeline(url: &str, token: Option<&str>, run_file: &RunFile, out: &
     Ok(())
 }
 
-/// Makes the job's demo file with its `[expert]` table if it does not exist
-/// yet (the expert's artifacts go to `out/expert`).
+/// Makes the job's demo file if it does not exist yet: with the scripted
+/// pilot (`[pilot]`), or by training an expert (`[expert]`, its artifacts
+/// in `out/expert`) and recording its episodes.
 async fn ensure_demos(client: &mut Client, run_file: &RunFile, out: &Path, json: bool) -> anyhow::Result<()> {
-    if let Some(demos_path) = &run_file.demos_path {
-        if !demos_path.exists() {
-            let demo_env = run_file.demo_env()?;
-            if let Some(pilot) = &run_file.pilot {
-                eprintln!("demos {} not found: flying {} episodes with the scripted pilot", demos_path.display(), pilot.episodes);
-                let mut options = demo_env.options.clone();
-                // The pilot needs no wall clock, whatever the job's.
-                options.insert("clock_speed".into(), 0.0.into());
-                let demos = demos::fly_scripted_pilot(&demo_env.id, &options, pilot.episodes, pilot.seed)?;
-                demos.save(demos_path)?;
-                let metrics = irl_core::trajectory::mean_episode_metrics(&demos.episodes);
-                eprintln!("pilot demos: {metrics:?}, mean return {:.2}, to {}", demos.mean_return(), demos_path.display());
-                return Ok(());
-            }
-            let Some(expert_spec) = run_file.expert_spec() else {
-                bail!("demos.path: {} does not exist, and the job file has no [expert] or [pilot] table to make it", demos_path.display());
-            };
-            let cfg = run_file.expert.as_ref().expect("expert_spec implies expert");
-            eprintln!("demos {} not found: training an expert with PPO on the true reward", demos_path.display());
-            let id = submit_toml(client, expert_spec.to_toml(), Vec::new(), Vec::new()).await?;
-            let info = watch(client, &id, "expert", json).await?;
-            finish_message(&info)?;
-            let expert_dir = out.join("expert");
-            export(client, &id, &expert_dir).await?;
-            let opts = demos::RecordOptions {
-                env_id: &demo_env.id,
-                env_options: &demo_env.options,
-                episodes: cfg.episodes,
-                min_return: cfg.min_return,
-                seed: irl_core::seed::SeedStream::DemoRecording.of(run_file.spec.seed),
-                deterministic: cfg.deterministic,
-            };
-            let (demos, attempts) = demos::record(&expert_dir.join("policy.safetensors"), &opts)?;
-            demos.save(demos_path)?;
-            eprintln!(
-                "recorded {} expert episodes ({} attempts), mean return {:.1}, to {}",
-                demos.episodes.len(),
-                attempts,
-                demos.mean_return(),
-                demos_path.display()
-            );
-        }
-    }
+    let Some(demos_path) = run_file.demos_path.as_ref().filter(|p| !p.exists()) else { return Ok(()) };
+    let demo_env = run_file.demo_env()?;
+    let demos = if let Some(pilot) = &run_file.pilot {
+        eprintln!("demos {} not found: flying {} episodes with the scripted pilot", demos_path.display(), pilot.episodes);
+        let mut options = demo_env.options.clone();
+        // The pilot needs no wall clock, whatever the job's.
+        options.insert("clock_speed".into(), 0.0.into());
+        let demos = demos::fly_scripted_pilot(&demo_env.id, &options, pilot.episodes, pilot.seed)?;
+        let metrics = irl_core::trajectory::mean_episode_metrics(&demos.episodes);
+        eprintln!("pilot demos: {metrics:?}, mean return {:.2}, to {}", demos.mean_return(), demos_path.display());
+        demos
+    } else {
+        record_expert(client, run_file, out, json).await?
+    };
+    demos.save(demos_path)?;
     Ok(())
+}
+
+/// Trains the `[expert]` on the true reward and records its episodes.
+async fn record_expert(client: &mut Client, run_file: &RunFile, out: &Path, json: bool) -> anyhow::Result<irl_core::demos::Demos> {
+    let demos_path = run_file.demos_path.as_ref().expect("called for a missing demo file");
+    let (Some(expert_spec), Some(cfg)) = (run_file.expert_spec(), run_file.expert.as_ref()) else {
+        bail!("demos.path: {} does not exist, and the job file has no [expert] or [pilot] table to make it", demos_path.display());
+    };
+    eprintln!("demos {} not found: training an expert with PPO on the true reward", demos_path.display());
+    let id = submit_toml(client, expert_spec.to_toml(), Vec::new(), Vec::new()).await?;
+    let info = watch(client, &id, "expert", json).await?;
+    finish_message(&info)?;
+    let expert_dir = out.join("expert");
+    export(client, &id, &expert_dir).await?;
+    let demo_env = run_file.demo_env()?;
+    let opts = demos::RecordOptions {
+        env_id: &demo_env.id,
+        env_options: &demo_env.options,
+        episodes: cfg.episodes,
+        min_return: cfg.min_return,
+        seed: irl_core::seed::SeedStream::DemoRecording.of(run_file.spec.seed),
+        deterministic: cfg.deterministic,
+    };
+    let (demos, attempts) = demos::record(&expert_dir.join("policy.safetensors"), &opts)?;
+    eprintln!(
+        "recorded {} expert episodes ({} attempts), mean return {:.1}, to {}",
+        demos.episodes.len(),
+        attempts,
+        demos.mean_return(),
+        demos_path.display()
+    );
+    Ok(demos)
 }

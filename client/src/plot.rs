@@ -9,6 +9,9 @@ use irl_spec::{AlgoKind, JobSpec};
 use plotters::prelude::*;
 use plotters::style::colors::colormaps::ViridisRGB;
 
+/// (step, value) points of one line.
+type Curve = Vec<(f64, f64)>;
+
 /// Text goes through the DejaVu font compiled into the binary: no system
 /// fonts needed.
 pub fn register_fonts() {
@@ -404,7 +407,7 @@ pub fn dynamics(dir: &Path, out: &Path) -> anyhow::Result<()> {
     let header: Vec<&str> = lines.next().ok_or_else(|| anyhow!("{}: empty", path.display()))?.split(',').collect();
     let names: Vec<&str> = header.iter().skip(3).copied().collect();
     // (episode, source) -> per state number, (step, value) points.
-    let mut series: std::collections::BTreeMap<(usize, bool), Vec<Vec<(f64, f64)>>> = Default::default();
+    let mut series: std::collections::BTreeMap<(usize, bool), Vec<Curve>> = Default::default();
     for (i, line) in lines.enumerate() {
         let cells: Vec<&str> = line.split(',').collect();
         let bad = || anyhow!("{}: row {}: not episode,step,source,<{} numbers>", path.display(), i + 1, names.len());

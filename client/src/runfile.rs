@@ -137,15 +137,17 @@ impl RunFile {
         let cfg = self.expert.as_ref()?;
         let policy = self.policy().ok()?;
         let env = self.demo_env().ok()?.clone();
-        let online = Online {
-            train: cfg.train.clone(),
-            optimizer: Optimizer::Ppo(cfg.ppo.clone()),
-            reward: Reward::Env,
-            warm_start: None,
-        };
+        let online = Online { train: cfg.train.clone(), optimizer: Optimizer::Ppo(cfg.ppo.clone()), reward: Reward::Env, warm_start: None };
         let mut eval = policy.eval.clone();
         eval.env = None;
-        let expert = PolicySpec { env, rollout: cfg.rollout.clone(), eval, policy: policy.policy.clone(), demos: None, method: Method::Online(online) };
+        let expert = PolicySpec {
+            env,
+            rollout: cfg.rollout.clone(),
+            eval,
+            policy: policy.policy.clone(),
+            demos: None,
+            method: Method::Online(online),
+        };
         Some(JobSpec { name: format!("expert-{}", expert.env.id), seed: self.spec.seed, kind: JobKind::Policy(expert) })
     }
 }

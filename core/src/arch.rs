@@ -85,7 +85,14 @@ pub enum RewardArch {
     Gail { obs_dim: usize, action_space: Space, hidden: Vec<usize>, activation: Activation, reward: GailReward },
     /// AIRL: the reward g(norm(s)) or g([norm(s), a]), and the potential
     /// h(norm(s)) that absorbed the shaping (not part of the reward).
-    Airl { obs_dim: usize, action_space: Space, state_only: bool, reward_hidden: Vec<usize>, potential_hidden: Vec<usize>, activation: Activation },
+    Airl {
+        obs_dim: usize,
+        action_space: Space,
+        state_only: bool,
+        reward_hidden: Vec<usize>,
+        potential_hidden: Vec<usize>,
+        activation: Activation,
+    },
     /// GCL: the cost c([norm(s), a, 0]) (the last input is the absorbing-
     /// state flag); the reward is -c.
     Gcl { obs_dim: usize, action_space: Space, hidden: Vec<usize>, activation: Activation },

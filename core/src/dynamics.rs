@@ -151,9 +151,8 @@ impl DynamicsModel {
                 }
                 std::mem::swap(&mut scratch.a, &mut scratch.b);
             }
-            for k in 0..sd {
-                out.push(state[k] + self.delta_mean[k] + self.delta_std[k] * scratch.a[k]);
-            }
+            let columns = state[..sd].iter().zip(&self.delta_mean).zip(&self.delta_std).zip(&scratch.a);
+            out.extend(columns.map(|(((s, mean), std), z)| s + mean + std * z));
         }
     }
 

@@ -5,7 +5,7 @@
 //! - [`env`]: the gymnasium-style [`env::Env`] trait and the TimeLimit wrapper.
 //! - [`envs`]: native environments and the registry that builds them by id.
 //! - [`rollout`]: stepping many environments with one policy into segments.
-//! - [`trajectory`]: segments of experience and the training batches built from them.
+//! - [`trajectory`]: segments of experience: what a rollout yields and a demo file holds.
 //! - [`demos`]: the demonstration file format (safetensors).
 //! - [`dynamics`]: fitted dynamics ensembles, stepped in plain Rust by learned environments.
 //! - [`logs`]: logged product data (CSV, JSON Lines, Parquet) read by a schema.

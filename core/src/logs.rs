@@ -71,15 +71,15 @@ enum Cell {
 
 impl Cell {
     /// The numbers this cell holds, or why it holds none.
-    fn numbers(&self, out: &mut Vec<f64>) -> Result<(), String> {
+    fn numbers(&self, out: &mut Vec<f64>) -> Result<(), Problem> {
         match self {
             Cell::Number(x) if x.is_finite() => out.push(*x),
-            Cell::Number(x) => return Err(format!("{x} is not a finite number")),
+            Cell::Number(x) => return Err(format!("{x} is not a finite number").into()),
             Cell::Text(t) if t.trim().is_empty() => return Err("empty".into()),
             Cell::Text(t) => match t.trim().parse::<f64>() {
                 Ok(x) if x.is_finite() => out.push(x),
-                Ok(_) => return Err(format!("'{t}' is not a finite number")),
-                Err(_) => return Err(format!("'{t}' is not a number")),
+                Ok(_) => return Err(format!("'{t}' is not a finite number").into()),
+                Err(_) => return Err(format!("'{t}' is not a number").into()),
             },
             Cell::Array(items) => {
                 for item in items {
@@ -94,15 +94,36 @@ impl Cell {
         Ok(())
     }
 
-    fn episode_key(&self) -> Result<String, String> {
+    fn episode_key(&self) -> Result<String, Problem> {
         match self {
             Cell::Number(x) if x.is_finite() => Ok(format!("{x}")),
             Cell::Text(t) if !t.trim().is_empty() => Ok(t.trim().to_string()),
             Cell::Missing | Cell::Text(_) => Err("empty".into()),
-            other => Err(format!("{other:?} is not an episode id")),
+            other => Err(format!("{other:?} is not an episode id").into()),
         }
     }
 }
+
+/// What is wrong with a cell or a file, before it is put in a [`LogError`]
+/// with the file, row and column.
+#[derive(Debug, thiserror::Error)]
+#[error("{0}")]
+struct Problem(String);
+
+impl From<String> for Problem {
+    fn from(message: String) -> Self {
+        Self(message)
+    }
+}
+
+impl From<&str> for Problem {
+    fn from(message: &str) -> Self {
+        Self(message.to_string())
+    }
+}
+
+/// One logged step: the state numbers and the action numbers.
+type StateAction = (Vec<f32>, Vec<f32>);
 
 /// A file read as named columns of cells (only the columns asked for).
 struct Table {
@@ -215,7 +236,7 @@ impl LogSchema {
             LogFormat::JsonLines => read_jsonl(path, &wanted),
             LogFormat::Parquet => read_parquet(path, &wanted),
         }
-        .map_err(|message| LogError::File { file: file.clone(), message })?;
+        .map_err(|Problem(message)| LogError::File { file: file.clone(), message })?;
         let missing: Vec<&str> = wanted.iter().copied().filter(|c| !table.columns.contains_key(*c)).collect();
         if !missing.is_empty() {
             return Err(LogError::File {
@@ -239,7 +260,7 @@ impl LogSchema {
             let mut values = Vec::new();
             for name in columns {
                 numbers.clear();
-                table.columns[name][row].numbers(&mut numbers).map_err(|m| cell_error(row, name, m))?;
+                table.columns[name][row].numbers(&mut numbers).map_err(|Problem(m)| cell_error(row, name, m))?;
                 let width = *widths.entry(name.clone()).or_insert(numbers.len());
                 if numbers.len() != width {
                     return Err(cell_error(row, name, format!("{} numbers where row 1 has {width} (mismatched dimension)", numbers.len())));
@@ -249,11 +270,12 @@ impl LogSchema {
             Ok(values)
         };
 
-        let mut episodes: Vec<(String, usize, Vec<(Vec<f32>, Vec<f32>)>)> = Vec::new();
+        // (episode id, first row, its (state, action) rows).
+        let mut episodes: Vec<(String, usize, Vec<StateAction>)> = Vec::new();
         let mut finished: HashMap<String, usize> = HashMap::new();
         let mut last_time: Option<f64> = None;
         for row in 0..table.rows {
-            let id = table.columns[&self.episode][row].episode_key().map_err(|m| cell_error(row, &self.episode, m))?;
+            let id = table.columns[&self.episode][row].episode_key().map_err(|Problem(m)| cell_error(row, &self.episode, m))?;
             let state = read_row(row, &self.states, &mut widths)?;
             let action = read_row(row, &self.actions, &mut widths)?;
             if let Some(n) = self.discrete_actions {
@@ -282,7 +304,7 @@ impl LogSchema {
             }
             if let Some(column) = &self.timestamp {
                 let mut t = Vec::new();
-                table.columns[column][row].numbers(&mut t).map_err(|m| cell_error(row, column, m))?;
+                table.columns[column][row].numbers(&mut t).map_err(|Problem(m)| cell_error(row, column, m))?;
                 if t.len() != 1 {
                     return Err(cell_error(row, column, "a timestamp is one number".into()));
                 }
@@ -349,7 +371,7 @@ fn new_table(wanted: &[&str], available: Vec<String>) -> Table {
     Table { rows: 0, columns, available }
 }
 
-fn read_csv(path: &Path, wanted: &[&str]) -> Result<Table, String> {
+fn read_csv(path: &Path, wanted: &[&str]) -> Result<Table, Problem> {
     let mut reader = csv::ReaderBuilder::new().trim(csv::Trim::All).from_path(path).map_err(|e| format!("cannot read: {e}"))?;
     let header: Vec<String> = reader.headers().map_err(|e| format!("cannot read the header row: {e}"))?.iter().map(String::from).collect();
     let index: Vec<(String, usize)> =
@@ -376,7 +398,7 @@ fn json_cell(value: &serde_json::Value) -> Cell {
     }
 }
 
-fn read_jsonl(path: &Path, wanted: &[&str]) -> Result<Table, String> {
+fn read_jsonl(path: &Path, wanted: &[&str]) -> Result<Table, Problem> {
     use std::io::BufRead;
     let file = std::fs::File::open(path).map_err(|e| format!("cannot read: {e}"))?;
     let mut available: Vec<String> = Vec::new();
@@ -388,7 +410,7 @@ fn read_jsonl(path: &Path, wanted: &[&str]) -> Result<Table, String> {
             continue;
         }
         let value: serde_json::Value = serde_json::from_str(&line).map_err(|e| format!("row {}: not JSON: {e}", rows + 1))?;
-        let serde_json::Value::Object(object) = value else { return Err(format!("row {}: not a JSON object", rows + 1)) };
+        let serde_json::Value::Object(object) = value else { return Err(format!("row {}: not a JSON object", rows + 1).into()) };
         for key in object.keys() {
             if !available.contains(key) {
                 available.push(key.clone());
@@ -425,7 +447,7 @@ fn parquet_cell(field: &parquet::record::Field) -> Cell {
     }
 }
 
-fn read_parquet(path: &Path, wanted: &[&str]) -> Result<Table, String> {
+fn read_parquet(path: &Path, wanted: &[&str]) -> Result<Table, Problem> {
     use parquet::file::reader::{FileReader, SerializedFileReader};
     let file = std::fs::File::open(path).map_err(|e| format!("cannot read: {e}"))?;
     let reader = SerializedFileReader::new(file).map_err(|e| format!("not a Parquet file: {e}"))?;

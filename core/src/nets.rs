@@ -23,7 +23,15 @@ pub use crate::arch::{Activation, GailReward, PolicyArch, RewardArch};
 /// starts the policy near uniform. The initial weights are drawn from `rng`,
 /// the job's own generator, never from torch's process-wide one: a job's
 /// networks then depend on its seed alone, whatever else the process runs.
-pub fn mlp(path: &nn::Path, input: usize, hidden: &[usize], output: usize, activation: Activation, output_gain: f64, rng: &mut Pcg64) -> nn::Sequential {
+pub fn mlp(
+    path: &nn::Path,
+    input: usize,
+    hidden: &[usize],
+    output: usize,
+    activation: Activation,
+    output_gain: f64,
+    rng: &mut Pcg64,
+) -> nn::Sequential {
     let mut seq = nn::seq();
     let mut width = input;
     for (i, h) in hidden.iter().enumerate() {
@@ -187,7 +195,14 @@ pub struct ValueNet {
 }
 
 impl ValueNet {
-    pub fn new(path: &nn::Path, obs_dim: usize, hidden: &[usize], activation: Activation, normalize_observations: bool, rng: &mut Pcg64) -> Self {
+    pub fn new(
+        path: &nn::Path,
+        obs_dim: usize,
+        hidden: &[usize],
+        activation: Activation,
+        normalize_observations: bool,
+        rng: &mut Pcg64,
+    ) -> Self {
         let obs_norm = normalize_observations.then(|| RunningNorm::new(&(path / "obs_norm"), obs_dim));
         Self { net: mlp(path, obs_dim, hidden, 1, activation, 1.0, rng), obs_norm }
     }
@@ -394,9 +409,9 @@ impl LearnedReward {
             RewardArch::Gail { obs_dim, action_space, hidden, activation, reward } => {
                 RewardNet::Gail(Discriminator::new(&root, *obs_dim, action_space, hidden, *activation, init), *reward)
             }
-            RewardArch::Airl { obs_dim, action_space, state_only, reward_hidden, potential_hidden, activation } => {
-                RewardNet::Airl(AirlNets::new(&root, *obs_dim, action_space, *state_only, reward_hidden, potential_hidden, *activation, init))
-            }
+            RewardArch::Airl { obs_dim, action_space, state_only, reward_hidden, potential_hidden, activation } => RewardNet::Airl(
+                AirlNets::new(&root, *obs_dim, action_space, *state_only, reward_hidden, potential_hidden, *activation, init),
+            ),
             RewardArch::Gcl { obs_dim, action_space, hidden, activation } => {
                 RewardNet::Gcl(CostNet::new(&root, *obs_dim, action_space, hidden, *activation, init))
             }
@@ -561,15 +576,14 @@ fn choose_actions(dist: &Dist, rng: &mut Pcg64, deterministic: bool, n: usize, a
             let d = mean.size()[1] as usize;
             let mean: Vec<f32> = Vec::try_from(mean.to_device(Device::Cpu).contiguous().view([-1])).expect("float mean");
             let log_std: Vec<f32> = Vec::try_from(log_std.to_device(Device::Cpu).contiguous().view([-1])).expect("float log-std");
-            for i in 0..n {
+            for (i, log_prob) in log_probs[..n].iter_mut().enumerate() {
                 let mut lp = 0f64;
-                for j in 0..d {
+                for idx in i * d..(i + 1) * d {
                     let z: f64 = if deterministic { 0.0 } else { rng.sample(StandardNormal) };
-                    let idx = i * d + j;
                     actions[idx] = mean[idx] + (z as f32) * log_std[idx].exp();
                     lp += -0.5 * z * z - log_std[idx] as f64 - LOG_SQRT_2PI;
                 }
-                log_probs[i] = lp as f32;
+                *log_prob = lp as f32;
             }
         }
     }

@@ -55,9 +55,9 @@ impl SeedSequence {
             }
         }
         for &word in entropy.iter().skip(POOL_SIZE) {
-            for dst in 0..POOL_SIZE {
+            for slot in pool.iter_mut() {
                 let hashed = hashmix(word, &mut hash_const);
-                pool[dst] = mix(pool[dst], hashed);
+                *slot = mix(*slot, hashed);
             }
         }
         Self { pool }

@@ -107,7 +107,9 @@ impl Segment {
         ];
         for (name, got, want) in checks {
             if got != want {
-                return Err(InvalidSegment(format!("{name} has {got} numbers, expected {want} ({n} steps, obs_dim {obs_dim}, action dim {act_dim})")));
+                return Err(InvalidSegment(format!(
+                    "{name} has {got} numbers, expected {want} ({n} steps, obs_dim {obs_dim}, action dim {act_dim})"
+                )));
             }
         }
         if n == 0 {
@@ -129,7 +131,9 @@ impl Segment {
             }
         }
         for t in 0..n {
-            action_space.check_action(&self.actions[t * act_dim..(t + 1) * act_dim]).map_err(|e| InvalidSegment(format!("actions[{t}]: {e}")))?;
+            action_space
+                .check_action(&self.actions[t * act_dim..(t + 1) * act_dim])
+                .map_err(|e| InvalidSegment(format!("actions[{t}]: {e}")))?;
         }
         Ok(())
     }

@@ -88,7 +88,10 @@ pub mod tls {
                 }
                 return Ok(endpoint);
             }
-            let ca = self.ca.as_ref().ok_or_else(|| TlsError::Flags(format!("'{url}' is https://: give the server's CA certificate with --tls-ca")))?;
+            let ca = self
+                .ca
+                .as_ref()
+                .ok_or_else(|| TlsError::Flags(format!("'{url}' is https://: give the server's CA certificate with --tls-ca")))?;
             let mut config = ClientTlsConfig::new().ca_certificate(Certificate::from_pem(read(ca, "--tls-ca")?));
             match (&self.cert, &self.key) {
                 (Some(cert), Some(key)) => config = config.identity(Identity::from_pem(read(cert, "--tls-cert")?, read(key, "--tls-key")?)),

@@ -14,4 +14,3 @@ pub use v1::*;
 /// small for policy weights of wider networks or long trajectories; both the
 /// server and its clients raise it to this value.
 pub const MAX_MESSAGE_BYTES: usize = 256 * 1024 * 1024;
-

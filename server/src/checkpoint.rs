@@ -92,7 +92,9 @@ impl State {
         }
         let dims: Vec<i64> = want.iter().map(|d| *d as i64).collect();
         let source = Tensor::from_slice(values).view(dims.as_slice()).to_device(target.device()).to_kind(target.kind());
-        tch::no_grad(|| target.shallow_clone().f_copy_(&source)).map(|_| ()).map_err(|source| CheckpointError::Torch { name: name.to_string(), source })
+        tch::no_grad(|| target.shallow_clone().f_copy_(&source))
+            .map(|_| ())
+            .map_err(|source| CheckpointError::Torch { name: name.to_string(), source })
     }
 
     /// Every variable of `vs` (weights and normalizer statistics), under `prefix`.

@@ -63,7 +63,7 @@ struct Queued {
     weights: Arc<pb::PolicyWeights>,
     shape: Arc<TaskShape>,
     reply: mpsc::UnboundedSender<Outcome>,
-    /// When the job queued it (for irl_task_seconds).
+    /// When the job queued it (irl_policy_age_seconds measures from here).
     queued_at: std::time::Instant,
 }
 
@@ -249,7 +249,8 @@ impl Hub {
             None => Err(Violation("empty message".into())),
             Some(Msg::Hello(_)) => Err(Violation("hello sent twice".into())),
             Some(Msg::Trajectory(t)) => {
-                let mut entry = self.inflight.get_mut(&t.task_id).ok_or_else(|| Violation(format!("trajectory for unknown task {}", t.task_id)))?;
+                let mut entry =
+                    self.inflight.get_mut(&t.task_id).ok_or_else(|| Violation(format!("trajectory for unknown task {}", t.task_id)))?;
                 if entry.worker_id != worker_id {
                     return Err(Violation(format!("trajectory for task {} of another worker", t.task_id)));
                 }

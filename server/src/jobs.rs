@@ -148,13 +148,14 @@ impl JobManager {
     fn reopen(&self, stored: crate::store::StoredJob, resume: bool) {
         let id = stored.record.job_id.clone();
         let dir = self.data_dir.join("jobs").join(&id);
-        let job = Arc::new(Job { id: id.clone(), dir, info: watch::Sender::new(stored.record.clone()), cancel: self.shutdown.child_token() });
+        let job =
+            Arc::new(Job { id: id.clone(), dir, info: watch::Sender::new(stored.record.clone()), cancel: self.shutdown.child_token() });
         self.jobs.insert(id.clone(), job.clone());
         if stored.record.state.is_final() {
             return;
         }
         let resumed = if resume {
-            self.resume(&stored, job.clone())
+            self.resume(&stored, job.clone()).map_err(|e| e.to_string())
         } else {
             Err("this server was started without resuming jobs (irl run's embedded server never resumes; irl-server does)".to_string())
         };
@@ -168,14 +169,14 @@ impl JobManager {
         }
     }
 
-    fn resume(&self, stored: &crate::store::StoredJob, job: Arc<Job>) -> Result<(), String> {
-        let spec = JobSpec::parse(&stored.record.spec_toml).map_err(|e| format!("its spec: {e}"))?;
+    fn resume(&self, stored: &crate::store::StoredJob, job: Arc<Job>) -> Result<(), SubmitError> {
+        let spec = JobSpec::parse(&stored.record.spec_toml)?;
         let blob = |digest: &Option<String>| digest.as_deref().map(|d| self.store.blob(d)).transpose().map(Option::unwrap_or_default);
-        let demo_bytes = blob(&stored.demos_sha256).map_err(|e| e.to_string())?;
-        let model_bytes = blob(&stored.model_sha256).map_err(|e| e.to_string())?;
-        let prepared = prepare(&spec, &demo_bytes, &model_bytes).map_err(|e| e.to_string())?;
+        let demo_bytes = blob(&stored.demos_sha256)?;
+        let model_bytes = blob(&stored.model_sha256)?;
+        let prepared = prepare(&spec, &demo_bytes, &model_bytes)?;
         info!(job_id = %job.id, "resuming job after a restart");
-        self.start_thread(job, spec, prepared, model_bytes, true).map_err(|e| e.to_string())
+        self.start_thread(job, spec, prepared, model_bytes, true)
     }
 
     pub(crate) fn get(&self, id: &str) -> Option<Arc<Job>> {
@@ -276,7 +277,14 @@ impl JobManager {
         Ok(id)
     }
 
-    fn start_thread(&self, job: Arc<Job>, spec: JobSpec, prepared: Prepared, model_bytes: Vec<u8>, resume: bool) -> Result<(), SubmitError> {
+    fn start_thread(
+        &self,
+        job: Arc<Job>,
+        spec: JobSpec,
+        prepared: Prepared,
+        model_bytes: Vec<u8>,
+        resume: bool,
+    ) -> Result<(), SubmitError> {
         let id = job.id.clone();
         let ctx = JobContext {
             id: id.clone(),
@@ -315,7 +323,9 @@ impl JobManager {
             if handle.is_finished() {
                 let _ = handle.join();
             } else {
-                error!("a training thread did not stop within the shutdown grace period; its job resumes from its last periodic checkpoint");
+                error!(
+                    "a training thread did not stop within the shutdown grace period; its job resumes from its last periodic checkpoint"
+                );
             }
         }
     }
@@ -390,7 +400,10 @@ fn prepare(spec: &JobSpec, demo_bytes: &[u8], model_bytes: &[u8]) -> Result<Prep
     let env_model = match (learned, model_bytes.is_empty()) {
         (true, false) => Some(Arc::new(DynamicsModel::from_bytes(model_bytes).map_err(|e| SpecError::new("env.id", e.to_string()))?)),
         (false, false) => {
-            return Err(SpecError::new("env.id", format!("a model was uploaded, but '{}' is not a learned: environment", spec.env_label())));
+            return Err(SpecError::new(
+                "env.id",
+                format!("a model was uploaded, but '{}' is not a learned: environment", spec.env_label()),
+            ));
         }
         (_, true) => None,
     };

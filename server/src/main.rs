@@ -85,22 +85,8 @@ async fn main() -> anyhow::Result<()> {
         anyhow::bail!("--torch-threads: must be at least 1");
     }
     tch::set_num_threads(args.torch_threads);
-    let read = |path: &Option<PathBuf>, flag: &str| -> anyhow::Result<Option<String>> {
-        let Some(path) = path else { return Ok(None) };
-        let token = std::fs::read_to_string(path).with_context(|| format!("{flag}: cannot read {}", path.display()))?;
-        Ok(Some(token.trim().to_string()))
-    };
-    let tokens = irl_server::Tokens {
-        client: read(&args.client_token_file, "--client-token-file")?,
-        worker: read(&args.worker_token_file, "--worker-token-file")?,
-    };
-    tokens.validate().map_err(|e| anyhow::anyhow!("--client-token-file / --worker-token-file: {e}"))?;
-    if !args.listen.ip().is_loopback() && !tokens.enabled() {
-        anyhow::bail!(
-            "--listen {}: not a loopback address, and no tokens are set: anyone who can reach it could submit jobs. Give --client-token-file and --worker-token-file (or listen on 127.0.0.1)",
-            args.listen
-        );
-    }
+    // Every flag is checked and every file read before the port is taken.
+    let options = options(&args)?;
     let listener = tokio::net::TcpListener::bind(args.listen).await.with_context(|| format!("cannot listen on {}", args.listen))?;
     let addr = listener.local_addr()?;
     info!(%addr, data_dir = %args.data_dir.display(), "irl-server listening");
@@ -117,6 +103,12 @@ async fn main() -> anyhow::Result<()> {
         }
         info!("shutting down");
     };
+    irl_server::serve_with_options(listener, args.data_dir, options, shutdown).await
+}
+
+/// The server's options from its flags, each checked, naming the flag.
+fn options(args: &Args) -> anyhow::Result<irl_server::ServerOptions> {
+    let tokens = tokens(args)?;
     if args.max_jobs == 0 || args.max_upload_mb == 0 {
         anyhow::bail!("--max-jobs and --max-upload-mb: must be at least 1");
     }
@@ -129,31 +121,52 @@ async fn main() -> anyhow::Result<()> {
     if args.heartbeat_seconds == 0 {
         anyhow::bail!("--heartbeat-seconds: must be at least 1");
     }
-    let heartbeat = Some(std::time::Duration::from_secs(args.heartbeat_seconds));
     if args.max_message_mb == 0 || args.max_message_mb > (irl_proto::MAX_MESSAGE_BYTES >> 20) as u64 {
         anyhow::bail!("--max-message-mb: from 1 to {}", irl_proto::MAX_MESSAGE_BYTES >> 20);
     }
-    let max_message_bytes = Some((args.max_message_mb as usize) << 20);
-    let pem = |path: &PathBuf, flag: &str| std::fs::read(path).with_context(|| format!("{flag}: cannot read {}", path.display()));
-    let tls = match (&args.tls_cert, &args.tls_key) {
-        (Some(cert), Some(key)) => Some(irl_server::ServerTls {
-            cert: pem(cert, "--tls-cert")?,
-            key: pem(key, "--tls-key")?,
-            worker_ca: args.tls_client_ca.as_ref().map(|ca| pem(ca, "--tls-client-ca")).transpose()?,
-        }),
-        _ => None,
-    };
+    let tls = tls(args)?;
     if !args.listen.ip().is_loopback() && tls.is_none() {
         warn!(listen = %args.listen, "listening off loopback without TLS: tokens and trajectories cross the network in the clear (give --tls-cert and --tls-key)");
     }
-    let options = irl_server::ServerOptions {
+    Ok(irl_server::ServerOptions {
         tokens,
         limits,
-        heartbeat,
-        max_message_bytes,
+        heartbeat: Some(std::time::Duration::from_secs(args.heartbeat_seconds)),
+        max_message_bytes: Some((args.max_message_mb as usize) << 20),
         tls,
         resume_jobs: true,
         metrics_listen: args.metrics_listen,
+    })
+}
+
+/// The two tokens, from their files; a non-loopback address needs them.
+fn tokens(args: &Args) -> anyhow::Result<irl_server::Tokens> {
+    let read = |path: &Option<PathBuf>, flag: &str| -> anyhow::Result<Option<String>> {
+        let Some(path) = path else { return Ok(None) };
+        let token = std::fs::read_to_string(path).with_context(|| format!("{flag}: cannot read {}", path.display()))?;
+        Ok(Some(token.trim().to_string()))
     };
-    irl_server::serve_with_options(listener, args.data_dir, options, shutdown).await
+    let tokens = irl_server::Tokens {
+        client: read(&args.client_token_file, "--client-token-file")?,
+        worker: read(&args.worker_token_file, "--worker-token-file")?,
+    };
+    tokens.validate().map_err(|e| anyhow::anyhow!("--client-token-file / --worker-token-file: {e}"))?;
+    if !args.listen.ip().is_loopback() && !tokens.enabled() {
+        anyhow::bail!(
+            "--listen {}: not a loopback address, and no tokens are set: anyone who can reach it could submit jobs. Give --client-token-file and --worker-token-file (or listen on 127.0.0.1)",
+            args.listen
+        );
+    }
+    Ok(tokens)
+}
+
+/// The TLS material of --tls-cert, --tls-key and --tls-client-ca.
+fn tls(args: &Args) -> anyhow::Result<Option<irl_server::ServerTls>> {
+    let pem = |path: &PathBuf, flag: &str| std::fs::read(path).with_context(|| format!("{flag}: cannot read {}", path.display()));
+    let (Some(cert), Some(key)) = (&args.tls_cert, &args.tls_key) else { return Ok(None) };
+    Ok(Some(irl_server::ServerTls {
+        cert: pem(cert, "--tls-cert")?,
+        key: pem(key, "--tls-key")?,
+        worker_ca: args.tls_client_ca.as_ref().map(|ca| pem(ca, "--tls-client-ca")).transpose()?,
+    }))
 }

@@ -87,8 +87,7 @@ impl Store {
         let db = Connection::open(&path)?;
         // WAL: readers never wait for the writer; FULL: a committed state
         // change survives a crash of the machine, not only of the process.
-        db.execute_batch("PRAGMA journal_mode = WAL; PRAGMA synchronous = FULL; PRAGMA foreign_keys = ON; PRAGMA busy_timeout = 5000;")
-            ?;
+        db.execute_batch("PRAGMA journal_mode = WAL; PRAGMA synchronous = FULL; PRAGMA foreign_keys = ON; PRAGMA busy_timeout = 5000;")?;
         db.execute_batch(SCHEMA)?;
         Ok(Self { db: Mutex::new(db), blob_dir })
     }
@@ -105,9 +104,7 @@ impl Store {
         if !path.exists() {
             irl_core::write_atomically(&path, bytes).map_err(io_error(&path))?;
         }
-        self.db()
-            .execute("INSERT OR IGNORE INTO blobs (sha256, bytes) VALUES (?1, ?2)", params![digest, bytes.len() as i64])
-            ?;
+        self.db().execute("INSERT OR IGNORE INTO blobs (sha256, bytes) VALUES (?1, ?2)", params![digest, bytes.len() as i64])?;
         Ok(digest)
     }
 
@@ -153,12 +150,10 @@ impl Store {
     /// Records a job's state, error and progress.
     pub(crate) fn update_job(&self, info: &JobRecord) -> Result<()> {
         let progress = serde_json::to_string(&info.progress).expect("progress serializes");
-        self.db()
-            .execute(
-                "UPDATE jobs SET state = ?2, error = ?3, progress_json = ?4, updated_unix_ms = ?5 WHERE id = ?1",
-                params![info.job_id, info.state.to_wire(), info.error, progress, now_ms()],
-            )
-            ?;
+        self.db().execute(
+            "UPDATE jobs SET state = ?2, error = ?3, progress_json = ?4, updated_unix_ms = ?5 WHERE id = ?1",
+            params![info.job_id, info.state.to_wire(), info.error, progress, now_ms()],
+        )?;
         Ok(())
     }
 
@@ -175,8 +170,10 @@ impl Store {
         let tx = db.transaction()?;
         tx.execute("DELETE FROM artifacts WHERE job_id = ?1", params![job_id])?;
         for (name, bytes, digest) in rows {
-            tx.execute("INSERT INTO artifacts (job_id, name, bytes, sha256) VALUES (?1, ?2, ?3, ?4)", params![job_id, name, bytes, digest])
-                ?;
+            tx.execute(
+                "INSERT INTO artifacts (job_id, name, bytes, sha256) VALUES (?1, ?2, ?3, ?4)",
+                params![job_id, name, bytes, digest],
+            )?;
         }
         Ok(tx.commit()?)
     }
@@ -185,11 +182,7 @@ impl Store {
     pub(crate) fn artifacts(&self, job_id: &str) -> Result<Vec<String>> {
         let db = self.db();
         let mut stmt = db.prepare("SELECT name FROM artifacts WHERE job_id = ?1 ORDER BY name")?;
-        let names = stmt
-            .query_map(params![job_id], |row| row.get(0))
-            ?
-            .collect::<rusqlite::Result<Vec<String>>>()
-            ?;
+        let names = stmt.query_map(params![job_id], |row| row.get(0))?.collect::<rusqlite::Result<Vec<String>>>()?;
         Ok(names)
     }
 

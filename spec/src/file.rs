@@ -28,7 +28,9 @@ pub(crate) fn parse(text: &str) -> Result<JobSpec, SpecError> {
 
 fn take_algo(table: &mut Table) -> Result<AlgoKind, SpecError> {
     let names = AlgoKind::ALL.map(AlgoKind::name).join(", ");
-    let value = table.remove("algo").ok_or_else(|| SpecError::new("algo", format!("missing: say what to learn, e.g. algo = \"gail\" (one of {names})")))?;
+    let value = table
+        .remove("algo")
+        .ok_or_else(|| SpecError::new("algo", format!("missing: say what to learn, e.g. algo = \"gail\" (one of {names})")))?;
     let Value::String(name) = value else {
         return Err(SpecError::new("algo", format!("must be a string, one of {names}")));
     };
@@ -56,7 +58,10 @@ fn readers_of(key: &str) -> Option<(&'static [AlgoKind], &'static str)> {
         "maxent" => (&[AlgoKind::Maxent], "it configures algo = \"maxent\""),
         "dynamics" => (&[AlgoKind::Dynamics], "it configures algo = \"dynamics\""),
         "logs" => (&[AlgoKind::Dynamics], "only dynamics jobs read logs; the others learn from [demos]"),
-        "env" => (&[AlgoKind::Rl, AlgoKind::Gail, AlgoKind::Airl, AlgoKind::Gcl, AlgoKind::Bc, AlgoKind::Maxent], "a dynamics fit reads logs, not an environment"),
+        "env" => (
+            &[AlgoKind::Rl, AlgoKind::Gail, AlgoKind::Airl, AlgoKind::Gcl, AlgoKind::Bc, AlgoKind::Maxent],
+            "a dynamics fit reads logs, not an environment",
+        ),
         "rollout" | "eval" | "policy" | "demos" => (&POLICY_ALGOS, "this job learns no policy by acting in an environment"),
         "bc" => (&POLICY_ALGOS, "this job learns no policy to clone into"),
         "train" | "optimizer" | "ppo" | "trpo" | "a2c" | "reinforce" => {
@@ -68,10 +73,10 @@ fn readers_of(key: &str) -> Option<(&'static [AlgoKind], &'static str)> {
 
 fn refuse_foreign_tables(algo: AlgoKind, table: &Table) -> Result<(), SpecError> {
     for key in table.keys() {
-        if let Some((readers, why)) = readers_of(key) {
-            if !readers.contains(&algo) {
-                return Err(SpecError::new(key.as_str(), format!("a {} job has no [{key}]: {why}; remove it", algo.name())));
-            }
+        if let Some((readers, why)) = readers_of(key)
+            && !readers.contains(&algo)
+        {
+            return Err(SpecError::new(key.as_str(), format!("a {} job has no [{key}]: {why}; remove it", algo.name())));
         }
     }
     Ok(())
@@ -110,7 +115,7 @@ fn parse_policy(algo: AlgoKind, mut table: Table) -> Result<PolicySpec, SpecErro
 
 fn parse_online(algo: AlgoKind, table: &mut Table) -> Result<Online, SpecError> {
     let kind: OptimizerKind = take(table, "optimizer")?.unwrap_or_default();
-    for other in OptimizerKind::ALL.into_iter().filter(|k| *k != kind && table.contains_key(k.name())) {
+    if let Some(other) = OptimizerKind::ALL.into_iter().find(|k| *k != kind && table.contains_key(k.name())) {
         let (o, k) = (other.name(), kind.name());
         return Err(SpecError::new(o, format!("this job's optimizer is {k}: set optimizer = \"{o}\" to use [{o}], or remove the table")));
     }
@@ -136,7 +141,10 @@ fn parse_online(algo: AlgoKind, table: &mut Table) -> Result<Online, SpecError> 
         Some(mut bc) => {
             let warm: bool = bc.remove("warm_start").map(|v| deserialize_at(v, "bc.warm_start")).transpose()?.unwrap_or(false);
             if !warm {
-                return Err(SpecError::new("bc", format!("in a {} job [bc] is the warm start: set warm_start = true, or remove the table", algo.name())));
+                return Err(SpecError::new(
+                    "bc",
+                    format!("in a {} job [bc] is the warm start: set warm_start = true, or remove the table", algo.name()),
+                ));
             }
             Some(deserialize_at(Value::Table(bc), "bc")?)
         }

@@ -113,6 +113,7 @@ pub struct JobSpec {
 
 /// What a job does, with exactly the tables that kind of job reads.
 #[derive(Clone, Debug, PartialEq)]
+#[allow(clippy::large_enum_variant)] // one per job: boxing would only add noise
 pub enum JobKind {
     /// Learns a policy by acting in an environment (RL, GAIL, AIRL, GCL, BC).
     Policy(PolicySpec),

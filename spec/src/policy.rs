@@ -3,9 +3,9 @@
 
 use std::sync::Arc;
 
+use irl_core::Env;
 use irl_core::demos::Demos;
 use irl_core::dynamics::DynamicsModel;
-use irl_core::Env;
 use serde::{Deserialize, Serialize};
 
 use crate::algo::gcl::ImportanceWeights;
@@ -28,6 +28,7 @@ pub struct PolicySpec {
 
 /// How a policy job learns.
 #[derive(Clone, Debug, PartialEq)]
+#[allow(clippy::large_enum_variant)] // one per job: boxing would only add noise
 pub enum Method {
     /// Behavioural cloning of the demonstrations; no training rollouts.
     Bc(BcConfig),
@@ -205,10 +206,13 @@ impl PolicySpec {
             (AlgoKind::Bc, Method::Bc(bc)) => Method::Bc(bc.clone()),
             (AlgoKind::Bc, Method::Online(o)) => Method::Bc(o.warm_start.clone().unwrap_or_default()),
             (_, method) => {
-                let reward = Reward::default_of(algo).ok_or_else(|| SpecError::new("algo", format!("'{}' does not learn a policy", algo.name())))?;
+                let reward =
+                    Reward::default_of(algo).ok_or_else(|| SpecError::new("algo", format!("'{}' does not learn a policy", algo.name())))?;
                 match method {
                     Method::Online(o) => Method::Online(Online { reward, ..o.clone() }),
-                    Method::Bc(_) => Method::Online(Online { train: TrainConfig::default(), optimizer: Optimizer::default(), reward, warm_start: None }),
+                    Method::Bc(_) => {
+                        Method::Online(Online { train: TrainConfig::default(), optimizer: Optimizer::default(), reward, warm_start: None })
+                    }
                 }
             }
         };
@@ -219,7 +223,10 @@ impl PolicySpec {
     /// Checks every table and the rules between them.
     pub fn validate(&self) -> Result<(), SpecError> {
         if self.env.id.is_empty() {
-            return Err(SpecError::new("env.id", "missing: every job but a dynamics fit acts in an environment ([env] id = \"CartPole-v1\")"));
+            return Err(SpecError::new(
+                "env.id",
+                "missing: every job but a dynamics fit acts in an environment ([env] id = \"CartPole-v1\")",
+            ));
         }
         self.rollout.validate()?;
         self.eval.validate()?;
@@ -234,7 +241,10 @@ impl PolicySpec {
     fn validate_method(&self) -> Result<(), SpecError> {
         let algo = self.algo();
         if algo.needs_demos() && self.demos.is_none() {
-            return Err(SpecError::new("demos", format!("algorithm '{}' learns from demonstrations: add a [demos] table with a path", algo.name())));
+            return Err(SpecError::new(
+                "demos",
+                format!("algorithm '{}' learns from demonstrations: add a [demos] table with a path", algo.name()),
+            ));
         }
         let online = match &self.method {
             Method::Bc(bc) => return bc.validate(),
@@ -258,7 +268,9 @@ impl PolicySpec {
                     let opt = online.optimizer.kind().name();
                     return Err(SpecError::new(
                         "airl.gamma",
-                        format!("{ours} differs from {opt}.gamma = {theirs}: the shaping term cancels only with the optimizer's γ; remove airl.gamma"),
+                        format!(
+                            "{ours} differs from {opt}.gamma = {theirs}: the shaping term cancels only with the optimizer's γ; remove airl.gamma"
+                        ),
                     ));
                 }
                 Ok(())
@@ -305,7 +317,10 @@ impl PolicySpec {
     pub fn check_demos(&self, mut demos: Demos, env: &dyn Env) -> Result<Demos, SpecError> {
         let obs_dim = env.observation_space().flat_dim();
         if demos.obs_dim() != obs_dim {
-            return Err(SpecError::new("demos", format!("observation size {} does not match {}'s {}", demos.obs_dim(), self.env.id, obs_dim)));
+            return Err(SpecError::new(
+                "demos",
+                format!("observation size {} does not match {}'s {}", demos.obs_dim(), self.env.id, obs_dim),
+            ));
         }
         let (theirs, ours) = (&demos.action_space, env.action_space());
         if theirs.encoded_dim() != ours.encoded_dim() || theirs.is_discrete() != ours.is_discrete() {
@@ -316,7 +331,10 @@ impl PolicySpec {
         }
         if let Some(n) = self.demos.as_ref().and_then(|d| d.episodes) {
             if n > demos.episodes.len() {
-                return Err(SpecError::new("demos.episodes", format!("must be in 1..={} (episodes in the file), got {n}", demos.episodes.len())));
+                return Err(SpecError::new(
+                    "demos.episodes",
+                    format!("must be in 1..={} (episodes in the file), got {n}", demos.episodes.len()),
+                ));
             }
             demos.episodes.truncate(n);
         }
@@ -329,7 +347,10 @@ impl PolicySpec {
 fn check_fits(train: &dyn Env, eval: &dyn Env, table: &str) -> Result<(), SpecError> {
     let (a, b) = (train.observation_space(), eval.observation_space());
     if a.flat_dim() != b.flat_dim() {
-        return Err(SpecError::new(table, format!("observes {} numbers where the training environment observes {}", b.flat_dim(), a.flat_dim())));
+        return Err(SpecError::new(
+            table,
+            format!("observes {} numbers where the training environment observes {}", b.flat_dim(), a.flat_dim()),
+        ));
     }
     let (a, b) = (train.action_space(), eval.action_space());
     if a.is_discrete() != b.is_discrete() || a.encoded_dim() != b.encoded_dim() {

@@ -3,13 +3,13 @@
 
 use std::sync::Arc;
 
+use irl_core::Env;
 use irl_core::arch::Activation;
 use irl_core::dynamics::DynamicsModel;
-use irl_core::Env;
 use serde::{Deserialize, Serialize};
 
-use crate::check::Table;
 use crate::SpecError;
+use crate::check::Table;
 
 /// `[env]`: a registered id and its keyword options, e.g.
 /// `id = "CartPole-v1"` and `max_episode_steps = 200`; or
@@ -83,14 +83,16 @@ impl RolloutConfig {
             ("steps_per_env", self.steps_per_env as u64, 1_000_000),
             ("episodes_per_env", self.episodes_per_env.unwrap_or(1) as u64, 10_000),
         ])?;
-        if self.num_envs % self.envs_per_task != 0 {
+        if !self.num_envs.is_multiple_of(self.envs_per_task) {
             return Err(t.error("envs_per_task", format!("must divide rollout.num_envs ({})", self.num_envs)));
         }
         let per_iteration = self.num_envs as u64 * self.steps_per_env as u64;
         if per_iteration > MAX_STEPS_PER_ITERATION {
             return Err(t.error(
                 "steps_per_env",
-                format!("num_envs x steps_per_env = {per_iteration} steps per iteration; at most {MAX_STEPS_PER_ITERATION} fit in one update"),
+                format!(
+                    "num_envs x steps_per_env = {per_iteration} steps per iteration; at most {MAX_STEPS_PER_ITERATION} fit in one update"
+                ),
             ));
         }
         Ok(())

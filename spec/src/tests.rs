@@ -51,7 +51,10 @@ fn errors_name_the_field() {
     assert_eq!(err(&format!("{trpo}[trpo]\nmax_kl = -0.01\n")).field, "trpo.max_kl");
     let airl = GOOD.replace("\"gail\"", "\"airl\"");
     assert_eq!(err(&format!("{airl}[airl]\nlearning_rate = 0\n")).field, "airl.learning_rate");
-    let rl = GOOD.replace("\"gail\"", "\"rl\"").replace("seed = 3", "seed = 3\noptimizer = \"reinforce\"").replace("[ppo]\nlearning_rate = 0.001\n", "");
+    let rl = GOOD
+        .replace("\"gail\"", "\"rl\"")
+        .replace("seed = 3", "seed = 3\noptimizer = \"reinforce\"")
+        .replace("[ppo]\nlearning_rate = 0.001\n", "");
     assert_eq!(err(&format!("{rl}[reinforce]\nvalue_minibatch_size = 0\n")).field, "reinforce.value_minibatch_size");
     let no_demos = GOOD.replace("\"gail\"", "\"rl\"").replace("[demos]\npath = \"demos.safetensors\"", "[bc]\nwarm_start = true");
     assert_eq!(err(&no_demos).field, "bc.warm_start");

@@ -49,10 +49,10 @@ fn wait_for_iteration(server: &Server, id: &str, n: u64) -> u64 {
 fn wait_until_final(server: &Server, id: &str) -> pb::JobInfo {
     let started = Instant::now();
     loop {
-        if let Some(i) = info(server, id) {
-            if [pb::JobState::Succeeded, pb::JobState::Failed, pb::JobState::Cancelled].iter().any(|s| *s as i32 == i.state) {
-                return i;
-            }
+        if let Some(i) = info(server, id)
+            && [pb::JobState::Succeeded, pb::JobState::Failed, pb::JobState::Cancelled].iter().any(|s| *s as i32 == i.state)
+        {
+            return i;
         }
         assert!(started.elapsed() < Duration::from_secs(600), "job {id} did not finish");
         std::thread::sleep(Duration::from_millis(200));

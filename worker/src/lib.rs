@@ -256,7 +256,10 @@ fn run_task(
         let (_, _, policy) = policy_cache.as_mut().expect("filled above");
         // A policy for another environment would write past the action
         // buffers: refuse the task instead.
-        policy.arch().check_fits(envs[0].observation_space(), &action_space).map_err(|e| TaskError(format!("task {}: {e}", task.task_id)))?;
+        policy
+            .arch()
+            .check_fits(envs[0].observation_space(), &action_space)
+            .map_err(|e| TaskError(format!("task {}: {e}", task.task_id)))?;
         policy.configure(task.seed, task.deterministic);
         policy
     };

@@ -182,8 +182,8 @@ impl Env for LearnedEnv {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::dynamics::Dense;
     use crate::arch::Activation;
+    use crate::dynamics::Dense;
 
     /// Two members on one state: next = s + a - 0.5 and next = s + a + 0.5
     /// (a one-layer net of zero weight and bias -0.25 / +0.25, delta_std 2).

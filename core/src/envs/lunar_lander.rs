@@ -216,9 +216,7 @@ impl LunarLander {
         let chunk_x: Vec<f64> = (0..TERRAIN_CHUNKS).map(|i| w / (TERRAIN_CHUNKS - 1) as f64 * i as f64).collect();
         self.helipad_y = h / 4.0;
         let mid = TERRAIN_CHUNKS / 2;
-        for i in mid - 2..=mid + 2 {
-            height[i] = self.helipad_y;
-        }
+        height[mid - 2..=mid + 2].fill(self.helipad_y);
         let at = |i: isize| height[i.rem_euclid(height.len() as isize) as usize];
         let smooth_y: Vec<f64> = (0..TERRAIN_CHUNKS as isize).map(|i| 0.33 * (at(i - 1) + at(i) + at(i + 1))).collect();
 

@@ -214,11 +214,11 @@ impl Quadrotor {
     fn rotor_wrench(&self) -> (Vector3<f64>, Vector3<f64>) {
         let mut force = Vector3::zeros();
         let mut torque = Vector3::zeros();
-        for i in 0..4 {
-            let thrust = Vector3::new(0.0, 0.0, self.rotor_signals[i] * self.max_thrust);
+        for ((signal, position), spin) in self.rotor_signals.iter().zip(&self.rotor_positions).zip(ROTOR_SPIN) {
+            let thrust = Vector3::new(0.0, 0.0, signal * self.max_thrust);
             force += thrust;
-            torque += self.rotor_positions[i].cross(&thrust);
-            torque.z += ROTOR_SPIN[i] * self.rotor_signals[i] * self.max_torque;
+            torque += position.cross(&thrust);
+            torque.z += spin * signal * self.max_torque;
         }
         (force, torque)
     }

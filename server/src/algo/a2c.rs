@@ -9,9 +9,9 @@ use crate::checkpoint::State;
 use crate::optim::Adam;
 use tch::{Kind, nn};
 
-use super::{PolicyOptimizer, PolicyStats, approx_kl, check_finite, step_both, AlgoError};
-use super::batch::{Batch};
 use super::advantage::{batch_advantages, whiten};
+use super::batch::Batch;
+use super::{AlgoError, PolicyOptimizer, PolicyStats, approx_kl, check_finite, step_both};
 use irl_core::nets::{PolicyNet, ValueNet};
 use irl_spec::A2cConfig;
 

@@ -19,9 +19,9 @@ use rand::SeedableRng;
 use rand_pcg::Pcg64;
 use tch::{Kind, Tensor, nn};
 
-use super::gail::discriminator_loss;
-use super::{RewardLearner, RewardStats, check_finite, check_rewards_finite, discriminator_accuracy, sample_rows, AlgoError};
 use super::batch::{Batch, to_vec};
+use super::gail::discriminator_loss;
+use super::{AlgoError, RewardLearner, RewardStats, check_finite, check_rewards_finite, discriminator_accuracy, sample_rows};
 use irl_core::Space;
 use irl_core::nets::{self, AirlNets, PolicyNet, RewardArch};
 use irl_spec::AirlConfig;
@@ -62,7 +62,8 @@ impl Airl {
             config.activation,
             init,
         );
-        let optimizer = Adam::with_config(&vs, config.learning_rate, AdamConfig { weight_decay: config.weight_decay, ..Default::default() });
+        let optimizer =
+            Adam::with_config(&vs, config.learning_rate, AdamConfig { weight_decay: config.weight_decay, ..Default::default() });
         Self { config, arch, vs, nets, optimizer, rng: Pcg64::seed_from_u64(seed) }
     }
 

@@ -104,8 +104,23 @@ mod tests {
     #[test]
     fn next_observations_and_terminal_flags_follow_the_segments() {
         // Two one-dimensional segments: a terminated 2-step episode and a cut 1-step piece.
-        let a = Segment { observations: vec![0.0, 1.0], actions: vec![0.0, 1.0], log_probs: vec![0.0; 2], env_rewards: vec![1.0; 2], final_observation: vec![2.0], terminated: true, ..Default::default() };
-        let b = Segment { observations: vec![5.0], actions: vec![1.0], log_probs: vec![0.0], env_rewards: vec![1.0], final_observation: vec![6.0], ..Default::default() };
+        let a = Segment {
+            observations: vec![0.0, 1.0],
+            actions: vec![0.0, 1.0],
+            log_probs: vec![0.0; 2],
+            env_rewards: vec![1.0; 2],
+            final_observation: vec![2.0],
+            terminated: true,
+            ..Default::default()
+        };
+        let b = Segment {
+            observations: vec![5.0],
+            actions: vec![1.0],
+            log_probs: vec![0.0],
+            env_rewards: vec![1.0],
+            final_observation: vec![6.0],
+            ..Default::default()
+        };
         let batch = Batch::from_segments(&[a, b], 1, &Space::Discrete { n: 2 }, Device::Cpu);
         assert_eq!(to_vec(&batch.next_obs), vec![1.0, 2.0, 6.0]);
         assert_eq!(to_vec(&batch.dones), vec![0.0, 1.0, 0.0]);

@@ -10,8 +10,8 @@ use rand::seq::SliceRandom;
 use rand_pcg::Pcg64;
 use tch::{Kind, Tensor, nn};
 
-use super::{check_finite, AlgoError};
-use super::batch::{Batch};
+use super::batch::Batch;
+use super::{AlgoError, check_finite};
 use irl_core::nets::PolicyNet;
 use irl_spec::BcConfig;
 
@@ -25,7 +25,13 @@ pub(crate) struct BcStats {
 }
 
 /// Fits `policy` (whose parameters live in `policy_vs`) to the demos.
-pub(crate) fn clone_demos(config: &BcConfig, policy: &PolicyNet, policy_vs: &nn::VarStore, demos: &Batch, seed: u64) -> Result<BcStats, AlgoError> {
+pub(crate) fn clone_demos(
+    config: &BcConfig,
+    policy: &PolicyNet,
+    policy_vs: &nn::VarStore,
+    demos: &Batch,
+    seed: u64,
+) -> Result<BcStats, AlgoError> {
     let mut optimizer =
         Adam::with_config(policy_vs, config.learning_rate, AdamConfig { weight_decay: config.weight_decay, ..Default::default() });
     let mut rng = Pcg64::seed_from_u64(seed);

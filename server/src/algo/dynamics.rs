@@ -152,7 +152,15 @@ struct Ensemble {
 }
 
 impl Ensemble {
-    fn new(root: &nn::Path, members: usize, input: usize, hidden: &[usize], output: usize, activation: Activation, init: &mut Pcg64) -> Self {
+    fn new(
+        root: &nn::Path,
+        members: usize,
+        input: usize,
+        hidden: &[usize],
+        output: usize,
+        activation: Activation,
+        init: &mut Pcg64,
+    ) -> Self {
         let widths: Vec<usize> = std::iter::once(input).chain(hidden.iter().copied()).chain(std::iter::once(output)).collect();
         let layers = widths
             .windows(2)
@@ -220,119 +228,204 @@ pub(crate) struct Fit {
 
 /// Fits the ensemble on `demos` (logged episodes, as the client uploads
 /// them), `state_names` naming the state numbers. `progress(epoch, train,
-/// validation)` after each epoch; `cancelled()` is polled between epochs.
+/// validation)` after each epoch; `cancelled()` is polled between epochs
+/// (None: cancelled).
 pub(crate) fn fit(
     cfg: &DynamicsConfig,
     demos: &Demos,
     state_names: Vec<String>,
     seed: u64,
-    mut progress: impl FnMut(usize, f64, f64),
+    progress: impl FnMut(usize, f64, f64),
     cancelled: impl Fn() -> bool,
 ) -> Result<Option<Fit>, AlgoError> {
     let started = std::time::Instant::now();
-    let sd = demos.obs_dim();
     if demos.episodes.len() < 2 {
         return Err(AlgoError::NoData("logs: at least 2 episodes are needed (one to fit, one to hold out)".into()));
     }
     let mut rng = Pcg64::seed_from_u64(seed);
-    let mut order: Vec<usize> = (0..demos.episodes.len()).collect();
-    order.shuffle(&mut rng);
-    let held = ((cfg.validation_fraction * order.len() as f64).round() as usize).clamp(1, order.len() - 1);
-    let validation: Vec<&Segment> = order[..held].iter().map(|&i| &demos.episodes[i]).collect();
-    let training: Vec<&Segment> = order[held..].iter().map(|&i| &demos.episodes[i]).collect();
-    let train = transitions(&training, demos, cfg.history);
-    let valid = transitions(&validation, demos, cfg.history);
-    let input_dim = sd * (1 + cfg.history) + demos.action_space.encoded_dim();
-    let (input_mean, input_std) = column_stats(&train.inputs, input_dim);
-    let (delta_mean, delta_std) = column_stats(&train.deltas, sd);
-
-    let device = Device::Cpu;
-    let to_tensor = |data: Vec<f32>, width: usize| Tensor::from_slice(&data).view([-1, width as i64]).to_device(device);
-    let x_train = to_tensor(standardize(&train.inputs, &input_mean, &input_std), input_dim);
-    let y_train = to_tensor(standardize(&train.deltas, &delta_mean, &delta_std), sd);
-    let e = cfg.ensemble;
-    let x_valid = to_tensor(standardize(&valid.inputs, &input_mean, &input_std), input_dim).unsqueeze(0).expand([e as i64, -1, -1], false);
-    let y_valid = to_tensor(standardize(&valid.deltas, &delta_mean, &delta_std), sd).unsqueeze(0);
-
-    let vs = nn::VarStore::new(device);
-    let mut init = Pcg64::seed_from_u64(irl_core::seed::SeedStream::Dynamics.of(seed));
-    let ensemble = Ensemble::new(&vs.root(), e, input_dim, &cfg.hidden, sd, cfg.activation, &mut init);
-    let mut opt = Adam::new(&vs, cfg.learning_rate);
-    // Each member's bootstrap resample of the training transitions.
-    let bootstraps: Vec<Vec<i64>> = (0..e).map(|_| (0..train.len).map(|_| rng.random_range(0..train.len) as i64).collect()).collect();
-    let batch = cfg.batch_size.min(train.len);
-    let batches = train.len / batch;
-
-    let mut best = (f64::INFINITY, 0usize, ensemble.snapshot());
-    let mut losses = Vec::new();
-    for epoch in 1..=cfg.epochs {
-        if cancelled() {
-            return Ok(None);
-        }
-        let mut shuffled = bootstraps.clone();
-        shuffled.iter_mut().for_each(|b| b.shuffle(&mut rng));
-        let mut train_loss = 0.0;
-        for k in 0..batches {
-            let index: Vec<i64> = shuffled.iter().flat_map(|b| b[k * batch..(k + 1) * batch].iter().copied()).collect();
-            let index = Tensor::from_slice(&index).to_device(device);
-            let x = x_train.index_select(0, &index).view([e as i64, batch as i64, input_dim as i64]);
-            let y = y_train.index_select(0, &index).view([e as i64, batch as i64, sd as i64]);
-            let loss = (ensemble.forward(&x) - y).square().mean(Kind::Float);
-            opt.backward_step(&loss);
-            train_loss += loss.double_value(&[]) / batches as f64;
-        }
-        let valid_loss = tch::no_grad(|| (ensemble.forward(&x_valid) - &y_valid).square().mean(Kind::Float).double_value(&[]));
-        if !train_loss.is_finite() {
-            return Err(AlgoError::NoData(format!("dynamics: the training loss diverged at epoch {epoch}; lower dynamics.learning_rate")));
-        }
-        losses.push((train_loss, valid_loss));
-        progress(epoch, train_loss, valid_loss);
-        if valid_loss < best.0 {
-            best = (valid_loss, epoch, ensemble.snapshot());
-        } else if epoch - best.1 >= cfg.patience {
-            break;
-        }
-    }
-
-    let start_states: Vec<f32> = demos.episodes.iter().flat_map(|ep| ep.observations[..sd].iter().copied()).collect();
-    let horizons: Vec<u32> = demos.episodes.iter().map(|ep| ep.len() as u32).collect();
+    let (training, validation) = split_episodes(demos, cfg.validation_fraction, &mut rng);
+    let data = Standardized::new(cfg, demos, &training, &validation);
+    let Some(trained) = train_ensemble(cfg, &data, seed, &mut rng, progress, cancelled)? else { return Ok(None) };
+    let sd = demos.obs_dim();
     let mut model = DynamicsModel {
         state_names: state_names.clone(),
         observation_space: demos.observation_space.clone(),
         action_space: demos.action_space.clone(),
         activation: cfg.activation,
         history: cfg.history,
-        input_mean,
-        input_std,
-        delta_mean,
-        delta_std,
-        members: Ensemble::export(&best.2, e),
-        start_states,
-        horizons,
+        input_mean: data.input_mean.clone(),
+        input_std: data.input_std.clone(),
+        delta_mean: data.delta_mean.clone(),
+        delta_std: data.delta_std.clone(),
+        members: Ensemble::export(&trained.weights, cfg.ensemble),
+        start_states: demos.episodes.iter().flat_map(|ep| ep.observations[..sd].iter().copied()).collect(),
+        horizons: demos.episodes.iter().map(|ep| ep.len() as u32).collect(),
         residual_std: vec![0.0; sd],
         source: demos.env_id.clone(),
     };
     model.validate().map_err(|e| AlgoError::NoData(format!("the fitted model: {e}")))?;
-
     // Measurements on the held-out episodes, with the model as workers step it.
-    let all_states: Vec<f32> = demos.episodes.iter().flat_map(|ep| ep.observations.iter().chain(&ep.final_observation).copied()).collect();
-    let (_, state_std) = column_stats(&all_states, sd);
     let errors = held_out_errors(&model, &validation, &training, demos, cfg.rollout_horizon);
     model.residual_std = errors.one_step.iter().map(|v| v.sqrt() as f32).collect();
+    let counts =
+        Counts { train_episodes: training.len(), validation_episodes: validation.len(), train: data.train_len, valid: data.valid_len };
+    let mut summary = summarize(cfg, demos, &state_names, &errors, &trained, counts);
+    summary.train_seconds = started.elapsed().as_secs_f64();
+    let rollouts_csv = rollouts_csv(&model, &validation[..cfg.plot_episodes.min(validation.len())], demos);
+    Ok(Some(Fit { model, summary, losses: trained.losses, rollouts_csv }))
+}
+
+/// Whole episodes held out for validation (a `fraction` of them, at least
+/// one each way), the rest for training.
+fn split_episodes<'a>(demos: &'a Demos, fraction: f64, rng: &mut Pcg64) -> (Vec<&'a Segment>, Vec<&'a Segment>) {
+    let mut order: Vec<usize> = (0..demos.episodes.len()).collect();
+    order.shuffle(rng);
+    let held = ((fraction * order.len() as f64).round() as usize).clamp(1, order.len() - 1);
+    let validation = order[..held].iter().map(|&i| &demos.episodes[i]).collect();
+    let training = order[held..].iter().map(|&i| &demos.episodes[i]).collect();
+    (training, validation)
+}
+
+/// The transitions as standardized tensors: inputs (state, history,
+/// action) and targets (change of state), by the training set's statistics.
+struct Standardized {
+    input_dim: usize,
+    state_dim: usize,
+    input_mean: Vec<f32>,
+    input_std: Vec<f32>,
+    delta_mean: Vec<f32>,
+    delta_std: Vec<f32>,
+    x_train: Tensor,
+    y_train: Tensor,
+    /// The validation inputs repeated for each member, `[E, n, in]`.
+    x_valid: Tensor,
+    y_valid: Tensor,
+    train_len: usize,
+    valid_len: usize,
+}
+
+impl Standardized {
+    fn new(cfg: &DynamicsConfig, demos: &Demos, training: &[&Segment], validation: &[&Segment]) -> Self {
+        let sd = demos.obs_dim();
+        let train = transitions(training, demos, cfg.history);
+        let valid = transitions(validation, demos, cfg.history);
+        let input_dim = sd * (1 + cfg.history) + demos.action_space.encoded_dim();
+        let (input_mean, input_std) = column_stats(&train.inputs, input_dim);
+        let (delta_mean, delta_std) = column_stats(&train.deltas, sd);
+        let to_tensor = |data: Vec<f32>, width: usize| Tensor::from_slice(&data).view([-1, width as i64]);
+        let x_valid = to_tensor(standardize(&valid.inputs, &input_mean, &input_std), input_dim);
+        Self {
+            input_dim,
+            state_dim: sd,
+            x_train: to_tensor(standardize(&train.inputs, &input_mean, &input_std), input_dim),
+            y_train: to_tensor(standardize(&train.deltas, &delta_mean, &delta_std), sd),
+            x_valid: x_valid.unsqueeze(0).expand([cfg.ensemble as i64, -1, -1], false),
+            y_valid: to_tensor(standardize(&valid.deltas, &delta_mean, &delta_std), sd).unsqueeze(0),
+            input_mean,
+            input_std,
+            delta_mean,
+            delta_std,
+            train_len: train.len,
+            valid_len: valid.len,
+        }
+    }
+}
+
+/// What training the ensemble gave: the best weights (by held-out loss),
+/// their epoch, and the losses (train, validation) of every epoch.
+struct Trained {
+    weights: Vec<(Tensor, Tensor)>,
+    best_epoch: usize,
+    losses: Vec<(f64, f64)>,
+}
+
+/// Epochs of minibatch steps, each member on its own bootstrap resample,
+/// stopped early after `patience` epochs without a better held-out loss.
+fn train_ensemble(
+    cfg: &DynamicsConfig,
+    data: &Standardized,
+    seed: u64,
+    rng: &mut Pcg64,
+    mut progress: impl FnMut(usize, f64, f64),
+    cancelled: impl Fn() -> bool,
+) -> Result<Option<Trained>, AlgoError> {
+    let (e, n) = (cfg.ensemble, data.train_len);
+    let vs = nn::VarStore::new(Device::Cpu);
+    let mut init = Pcg64::seed_from_u64(irl_core::seed::SeedStream::Dynamics.of(seed));
+    let ensemble = Ensemble::new(&vs.root(), e, data.input_dim, &cfg.hidden, data.state_dim, cfg.activation, &mut init);
+    let mut opt = Adam::new(&vs, cfg.learning_rate);
+    let bootstraps: Vec<Vec<i64>> = (0..e).map(|_| (0..n).map(|_| rng.random_range(0..n) as i64).collect()).collect();
+    let batch = cfg.batch_size.min(n);
+    let batches = n / batch;
+    let shape = |width: usize| [e as i64, batch as i64, width as i64];
+    let mut best = Trained { weights: ensemble.snapshot(), best_epoch: 0, losses: Vec::new() };
+    let mut best_loss = f64::INFINITY;
+    for epoch in 1..=cfg.epochs {
+        if cancelled() {
+            return Ok(None);
+        }
+        let mut shuffled = bootstraps.clone();
+        shuffled.iter_mut().for_each(|b| b.shuffle(rng));
+        let mut train_loss = 0.0;
+        for k in 0..batches {
+            let index: Vec<i64> = shuffled.iter().flat_map(|b| b[k * batch..(k + 1) * batch].iter().copied()).collect();
+            let index = Tensor::from_slice(&index);
+            let x = data.x_train.index_select(0, &index).view(shape(data.input_dim));
+            let y = data.y_train.index_select(0, &index).view(shape(data.state_dim));
+            let loss = (ensemble.forward(&x) - y).square().mean(Kind::Float);
+            opt.backward_step(&loss);
+            train_loss += loss.double_value(&[]) / batches as f64;
+        }
+        let valid_loss = tch::no_grad(|| (ensemble.forward(&data.x_valid) - &data.y_valid).square().mean(Kind::Float).double_value(&[]));
+        if !train_loss.is_finite() {
+            return Err(AlgoError::NoData(format!("dynamics: the training loss diverged at epoch {epoch}; lower dynamics.learning_rate")));
+        }
+        best.losses.push((train_loss, valid_loss));
+        progress(epoch, train_loss, valid_loss);
+        if valid_loss < best_loss {
+            (best_loss, best.best_epoch, best.weights) = (valid_loss, epoch, ensemble.snapshot());
+        } else if epoch - best.best_epoch >= cfg.patience {
+            break;
+        }
+    }
+    Ok(Some(best))
+}
+
+/// Episodes and transitions on each side of the split.
+struct Counts {
+    train_episodes: usize,
+    validation_episodes: usize,
+    train: usize,
+    valid: usize,
+}
+
+/// summary.json of a fit: held-out errors per named state number, against
+/// the baselines, raw and normalized by each state's spread.
+fn summarize(
+    cfg: &DynamicsConfig,
+    demos: &Demos,
+    names: &[String],
+    errors: &HeldOutErrors,
+    trained: &Trained,
+    counts: Counts,
+) -> DynamicsSummary {
+    let sd = demos.obs_dim();
+    let all_states: Vec<f32> = demos.episodes.iter().flat_map(|ep| ep.observations.iter().chain(&ep.final_observation).copied()).collect();
+    let (_, state_std) = column_stats(&all_states, sd);
     let by_name = |values: &[f64], scale: Option<&[f32]>| -> BTreeMap<String, f64> {
-        state_names.iter().enumerate().map(|(k, n)| (n.clone(), values[k].sqrt() / scale.map_or(1.0, |s| s[k] as f64))).collect()
+        names.iter().enumerate().map(|(k, n)| (n.clone(), values[k].sqrt() / scale.map_or(1.0, |s| s[k] as f64))).collect()
     };
-    let summary = DynamicsSummary {
+    DynamicsSummary {
         job_id: String::new(),
         algo: "dynamics",
         logs: demos.env_id.clone(),
-        train_episodes: training.len(),
-        validation_episodes: validation.len(),
-        train_transitions: train.len,
-        validation_transitions: valid.len,
-        epochs: losses.len(),
-        best_epoch: best.1,
-        train_seconds: started.elapsed().as_secs_f64(),
+        train_episodes: counts.train_episodes,
+        validation_episodes: counts.validation_episodes,
+        train_transitions: counts.train,
+        validation_transitions: counts.valid,
+        epochs: trained.losses.len(),
+        best_epoch: trained.best_epoch,
+        train_seconds: 0.0,
         one_step_rmse: by_name(&errors.one_step, None),
         one_step_rmse_persistence: by_name(&errors.one_step_persistence, None),
         one_step_nrmse: by_name(&errors.one_step, Some(&state_std)),
@@ -342,9 +435,7 @@ pub(crate) fn fit(
         rollout_rmse_persistence: by_name(&errors.rollout_persistence, None),
         rollout_rmse_step_mean: by_name(&errors.rollout_step_mean, None),
         rollout_nrmse: by_name(&errors.rollout, Some(&state_std)),
-    };
-    let rollouts_csv = rollouts_csv(&model, &validation[..cfg.plot_episodes.min(validation.len())], demos);
-    Ok(Some(Fit { model, summary, losses, rollouts_csv }))
+    }
 }
 
 /// Mean squared errors per state number (take the root for RMSE).

@@ -15,8 +15,8 @@ use rand::SeedableRng;
 use rand_pcg::Pcg64;
 use tch::{Reduction, Tensor, nn};
 
-use super::{RewardLearner, RewardStats, check_finite, check_rewards_finite, discriminator_accuracy, sample_rows, AlgoError};
 use super::batch::{Batch, to_vec};
+use super::{AlgoError, RewardLearner, RewardStats, check_finite, check_rewards_finite, discriminator_accuracy, sample_rows};
 use irl_core::Space;
 use irl_core::nets::{self, PolicyNet};
 use irl_core::nets::{Discriminator, RewardArch};

@@ -47,10 +47,10 @@ use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64;
 use tch::{Kind, Tensor, nn};
 
+use super::batch::{Batch, SegmentSpan, to_vec};
 use super::bc::clone_demos;
 use super::gail::discriminator_loss;
-use super::{RewardLearner, RewardStats, check_finite, check_rewards_finite, sample_rows, AlgoError};
-use super::batch::{Batch, SegmentSpan, to_vec};
+use super::{AlgoError, RewardLearner, RewardStats, check_finite, check_rewards_finite, sample_rows};
 use irl_core::Space;
 use irl_core::nets::{self, Activation, CostNet, PolicyArch, PolicyNet, RewardArch};
 use irl_spec::{BcConfig, CostLoss, GclConfig, ImportanceWeights};
@@ -112,8 +112,10 @@ pub(crate) struct Gcl {
 impl Gcl {
     pub(crate) fn new(config: GclConfig, vs: nn::VarStore, obs_dim: usize, action_space: &Space, init: &mut Pcg64, seed: u64) -> Self {
         let cost_net = CostNet::new(&vs.root(), obs_dim, action_space, &config.hidden, config.activation, init);
-        let arch = RewardArch::Gcl { obs_dim, action_space: action_space.clone(), hidden: config.hidden.clone(), activation: config.activation };
-        let optimizer = Adam::with_config(&vs, config.learning_rate, AdamConfig { weight_decay: config.weight_decay, ..Default::default() });
+        let arch =
+            RewardArch::Gcl { obs_dim, action_space: action_space.clone(), hidden: config.hidden.clone(), activation: config.activation };
+        let optimizer =
+            Adam::with_config(&vs, config.learning_rate, AdamConfig { weight_decay: config.weight_decay, ..Default::default() });
         let demo_density_vs = nn::VarStore::new(vs.device());
         let density_arch = PolicyArch {
             obs_dim,
@@ -209,7 +211,7 @@ impl Gcl {
     }
 
     /// C(τ), log π_behaviour(τ) and log π_demo(τ) for whole trajectories,
-    /// plus the regularizer sums; `log_pi_of` gives each row's behaviour
+    /// plus the regularizer sums; `log_pi` holds each row's behaviour
     /// log-probability.
     fn trajectories(&self, data: &Batch, spans: &[SegmentSpan], log_pi: &Tensor) -> (Tensor, Tensor, Tensor, Tensor) {
         let costs = self.cost(&data.obs, &data.actions);

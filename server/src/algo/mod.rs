@@ -142,7 +142,12 @@ pub(crate) trait PolicyOptimizer: Send {
 }
 
 /// Builds the job's policy optimizer over the policy and value networks.
-pub(crate) fn build_optimizer(optimizer: &Optimizer, policy_vs: &nn::VarStore, value_vs: &nn::VarStore, seed: u64) -> Box<dyn PolicyOptimizer> {
+pub(crate) fn build_optimizer(
+    optimizer: &Optimizer,
+    policy_vs: &nn::VarStore,
+    value_vs: &nn::VarStore,
+    seed: u64,
+) -> Box<dyn PolicyOptimizer> {
     match optimizer {
         Optimizer::Reinforce(c) => Box::new(reinforce::Reinforce::new(c.clone(), policy_vs, value_vs, seed)),
         Optimizer::A2c(c) => Box::new(a2c::A2c::new(c.clone(), policy_vs, value_vs)),
@@ -170,7 +175,8 @@ pub(crate) fn sample_rows(rng: &mut Pcg64, n: usize, k: usize, device: Device) -
 /// Fraction of expert logits above 0 and policy logits at or below 0.
 pub(crate) fn discriminator_accuracy(expert_logits: &Tensor, policy_logits: &Tensor) -> f64 {
     tch::no_grad(|| {
-        let right = expert_logits.gt(0.0).to_kind(Kind::Float).sum(Kind::Float) + policy_logits.le(0.0).to_kind(Kind::Float).sum(Kind::Float);
+        let right =
+            expert_logits.gt(0.0).to_kind(Kind::Float).sum(Kind::Float) + policy_logits.le(0.0).to_kind(Kind::Float).sum(Kind::Float);
         right.double_value(&[]) / (expert_logits.numel() + policy_logits.numel()).max(1) as f64
     })
 }

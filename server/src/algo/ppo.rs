@@ -14,9 +14,9 @@ use rand::seq::SliceRandom;
 use rand_pcg::Pcg64;
 use tch::{Kind, Tensor, nn};
 
-use super::{PolicyOptimizer, PolicyStats, check_finite, step_both, AlgoError};
-use super::batch::{Batch};
 use super::advantage::{batch_advantages, whiten};
+use super::batch::Batch;
+use super::{AlgoError, PolicyOptimizer, PolicyStats, check_finite, step_both};
 use irl_core::nets::{PolicyNet, ValueNet};
 use irl_spec::PpoConfig;
 
@@ -100,10 +100,10 @@ impl PolicyOptimizer for Ppo {
                 epoch_kl += kl;
                 epoch_steps += 1;
             }
-            if let Some(target) = self.config.target_kl {
-                if epoch_kl / epoch_steps.max(1) as f64 > target {
-                    break 'epochs;
-                }
+            if let Some(target) = self.config.target_kl
+                && epoch_kl / epoch_steps.max(1) as f64 > target
+            {
+                break 'epochs;
             }
         }
         let k = steps.max(1) as f64;

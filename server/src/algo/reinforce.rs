@@ -12,9 +12,9 @@ use rand::SeedableRng;
 use rand_pcg::Pcg64;
 use tch::{Kind, nn};
 
-use super::{PolicyOptimizer, PolicyStats, approx_kl, check_finite, fit_value, AlgoError};
-use super::batch::{Batch};
 use super::advantage::{batch_advantages, whiten};
+use super::batch::Batch;
+use super::{AlgoError, PolicyOptimizer, PolicyStats, approx_kl, check_finite, fit_value};
 use irl_core::nets::{PolicyNet, ValueNet};
 use irl_spec::ReinforceConfig;
 

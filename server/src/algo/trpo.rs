@@ -16,9 +16,9 @@ use rand::SeedableRng;
 use rand_pcg::Pcg64;
 use tch::{Kind, Tensor, nn};
 
-use super::{PolicyOptimizer, PolicyStats, check_finite, fit_value, AlgoError};
-use super::batch::{Batch};
 use super::advantage::{batch_advantages, whiten};
+use super::batch::Batch;
+use super::{AlgoError, PolicyOptimizer, PolicyStats, check_finite, fit_value};
 use irl_core::nets::{Dist, PolicyNet, ValueNet};
 use irl_spec::TrpoConfig;
 

@@ -33,7 +33,11 @@ pub(crate) fn run(ctx: &JobContext, spec: &DynamicsSpec) -> Result<(), TrainErro
     let model = fit.model.to_bytes().map_err(|e| TrainError::Algo(crate::algo::AlgoError::NoData(format!("dynamics.safetensors: {e}"))))?;
     write_file(&ctx.dir, "dynamics.safetensors", &model)?;
     let metrics = ctx.dir.join("metrics.csv");
-    crate::algo::dynamics::write_losses(&metrics, &fit.losses).map_err(|source| TrainError::Write { what: "metrics", path: metrics, source })?;
+    crate::algo::dynamics::write_losses(&metrics, &fit.losses).map_err(|source| TrainError::Write {
+        what: "metrics",
+        path: metrics,
+        source,
+    })?;
     write_file(&ctx.dir, "dynamics_rollouts.csv", fit.rollouts_csv.as_bytes())?;
     write_summary(&ctx.dir, &fit.summary)?;
     info!(job_id = %ctx.id, epochs = fit.summary.epochs, one_step = ?fit.summary.one_step_rmse, rollout = ?fit.summary.rollout_rmse, "dynamics fitted");

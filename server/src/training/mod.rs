@@ -74,7 +74,9 @@ pub(crate) enum TrainError {
     /// submission; this is a model or an environment that changed since).
     #[error("{0}")]
     Spec(#[from] SpecError),
-    #[error("stopped at iteration {iteration}: the job ran past this server's wall-time limit of {seconds} s (irl-server --max-job-seconds)")]
+    #[error(
+        "stopped at iteration {iteration}: the job ran past this server's wall-time limit of {seconds} s (irl-server --max-job-seconds)"
+    )]
     WallTime { iteration: u64, seconds: u64 },
     #[error("{0}")]
     Missing(&'static str),

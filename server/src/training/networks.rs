@@ -46,7 +46,14 @@ impl Networks {
         let policy = PolicyNet::new(&policy_vs.root(), &arch, &mut Pcg64::seed_from_u64(SeedStream::PolicyInit.of(seed)));
         let value_vs = nn::VarStore::new(device);
         let mut value_init = Pcg64::seed_from_u64(SeedStream::ValueInit.of(seed));
-        let value = ValueNet::new(&value_vs.root(), obs_dim, &config.value_hidden, config.activation, config.normalize_observations, &mut value_init);
+        let value = ValueNet::new(
+            &value_vs.root(),
+            obs_dim,
+            &config.value_hidden,
+            config.activation,
+            config.normalize_observations,
+            &mut value_init,
+        );
         Self { arch, policy_vs, policy, value_vs, value, version: 0, published: None }
     }
 

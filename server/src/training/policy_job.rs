@@ -339,7 +339,7 @@ impl<'a> PolicyJob<'a> {
     /// shutdown during it skips it (the iteration's update is done).
     fn evaluate_if_due(&mut self, iteration: u64) -> Result<Option<Evaluation>, TrainError> {
         let every = self.spec.eval.every;
-        if every == 0 || iteration % every != 0 {
+        if every == 0 || !iteration.is_multiple_of(every) {
             return Ok(None);
         }
         let seed = SeedStream::Evaluation.of(self.ctx.spec.seed);
@@ -378,7 +378,12 @@ impl<'a> PolicyJob<'a> {
     fn score(&self, segments: &[Segment]) -> Evaluation {
         let returns: Vec<f64> = segments.iter().map(Segment::env_return).collect();
         let (return_mean, return_std) = mean_std(&returns);
-        Evaluation { return_mean, return_std, normalized_return: self.normalize(return_mean), episode_metrics: mean_episode_metrics(segments) }
+        Evaluation {
+            return_mean,
+            return_std,
+            normalized_return: self.normalize(return_mean),
+            episode_metrics: mean_episode_metrics(segments),
+        }
     }
 
     /// (return - random) / (expert - random), when there is an expert.
@@ -389,7 +394,14 @@ impl<'a> PolicyJob<'a> {
 
     /// Takes in the iteration's evaluation (best policy, target, progress),
     /// writes its metrics row and reports; returns whether training stops.
-    fn record(&mut self, iteration: u64, c: &Collected, learned: &Learned, update: &PolicyStats, evaluation: Option<Evaluation>) -> Result<bool, TrainError> {
+    fn record(
+        &mut self,
+        iteration: u64,
+        c: &Collected,
+        learned: &Learned,
+        update: &PolicyStats,
+        evaluation: Option<Evaluation>,
+    ) -> Result<bool, TrainError> {
         let online = self.online.expect("only online jobs iterate");
         let mut reached = false;
         if let Some(e) = &evaluation {
@@ -461,7 +473,7 @@ impl<'a> PolicyJob<'a> {
 
     fn checkpoint_if_due(&mut self, iteration: u64) -> Result<(), TrainError> {
         let every = self.online.map(|o| o.train.checkpoint_every).unwrap_or(0);
-        if every > 0 && iteration % every == 0 {
+        if every > 0 && iteration.is_multiple_of(every) {
             self.checkpoint(iteration)?;
         }
         Ok(())

@@ -97,7 +97,9 @@ fn epic_against_truth(env: &dyn Env, learner: &dyn RewardLearner, all: &Batch, a
     let stride = (all.len() / n.max(1)).max(1);
     let rows: Vec<usize> = (0..n).map(|i| i * stride).collect();
     let (obs_all, act_all, next_all, done_all) = (to_vec(&all.obs), to_vec(&all.actions), to_vec(&all.next_obs), to_vec(&all.dones));
-    let pick = |data: &[f32], width: usize, idx: &[usize]| idx.iter().flat_map(|&i| data[i * width..(i + 1) * width].to_vec()).collect::<Vec<f32>>();
+    let pick = |data: &[f32], width: usize, idx: &[usize]| {
+        idx.iter().flat_map(|&i| data[i * width..(i + 1) * width].to_vec()).collect::<Vec<f32>>()
+    };
     let (obs, actions, next_obs) = (pick(&obs_all, obs_dim, &rows), pick(&act_all, act_dim, &rows), pick(&next_all, obs_dim, &rows));
     let dones: Vec<f32> = rows.iter().map(|&i| done_all[i]).collect();
     let coverage_rows: Vec<usize> = (0..16.min(n)).map(|i| rows[i * n / 16.min(n)]).collect();
@@ -109,12 +111,22 @@ fn epic_against_truth(env: &dyn Env, learner: &dyn RewardLearner, all: &Batch, a
             (0..8).flat_map(|_| low.iter().zip(high).map(|(l, h)| rng.random_range(*l..=*h)).collect::<Vec<_>>()).collect()
         }
     };
-    let cov = Coverage { obs: &obs, actions: &actions, next_obs: &next_obs, dones: &dones, states: &states, action_samples: &action_samples, obs_dim, act_dim };
+    let cov = Coverage {
+        obs: &obs,
+        actions: &actions,
+        next_obs: &next_obs,
+        dones: &dones,
+        states: &states,
+        action_samples: &action_samples,
+        obs_dim,
+        act_dim,
+    };
     let mut learned = |r: &Rows| {
         let batch = Batch::from_rows(&r.obs, &r.actions, obs_dim, action_space, Device::Cpu);
         learner.learned_reward(&batch).into_iter().map(f64::from).collect()
     };
-    let mut truth = |r: &Rows| r.obs.chunks(obs_dim).zip(r.actions.chunks(act_dim)).map(|(o, a)| env.reward_function(o, a).unwrap_or(0.0)).collect();
+    let mut truth =
+        |r: &Rows| r.obs.chunks(obs_dim).zip(r.actions.chunks(act_dim)).map(|(o, a)| env.reward_function(o, a).unwrap_or(0.0)).collect();
     let c_learned = canonicalize(&mut learned, &cov, gamma);
     let c_true = canonicalize(&mut truth, &cov, gamma);
     epic_from_canonical(&c_learned, &c_true)

@@ -91,7 +91,11 @@ impl Rollouts for FakeRollouts {
         }
         let arch: PolicyArch = serde_json::from_str(&policy.weights.arch_json).expect("arch JSON");
         let mut torch = TorchPolicy::from_weights(&arch, &policy.weights.safetensors, tch::Device::Cpu).expect("weights load");
-        Ok(tasks.iter().enumerate().map(|(i, t)| TaskResult { task_id: (n * 1000 + i) as u64, segments: self.run_task(t, &mut torch) }).collect())
+        Ok(tasks
+            .iter()
+            .enumerate()
+            .map(|(i, t)| TaskResult { task_id: (n * 1000 + i) as u64, segments: self.run_task(t, &mut torch) })
+            .collect())
     }
 
     fn reassigned(&self, _job_id: &str) -> u64 {
@@ -254,7 +258,11 @@ fn a_resumed_job_continues_exactly_where_the_interrupted_one_stopped() {
         assert_eq!(resumed.column(column), whole.column(column), "{column}");
     }
     let weights = |j: &Job| std::fs::read(j.dir.join("policy.safetensors")).unwrap();
-    assert!(weights(&resumed) == weights(&whole), "the same final policy, to the bit: {}", max_difference(&weights(&resumed), &weights(&whole)));
+    assert!(
+        weights(&resumed) == weights(&whole),
+        "the same final policy, to the bit: {}",
+        max_difference(&weights(&resumed), &weights(&whole))
+    );
 }
 
 #[test]
@@ -280,7 +288,7 @@ fn keep_best_ends_with_the_best_evaluated_policy() {
     let evaluations: Vec<&Call> = calls.iter().filter(|c| c.tasks[0].acting == Acting::Deterministic).collect();
     assert_eq!(evaluations.len(), 6 + 1);
     assert!(evaluations[6].weights == evaluations[best].weights, "final evaluation of iteration {}'s policy", best + 1);
-    assert_eq!(std::fs::read(job.dir.join("policy.safetensors")).map(|b| b.len() > 0).ok(), Some(true));
+    assert!(std::fs::read(job.dir.join("policy.safetensors")).is_ok_and(|b| !b.is_empty()));
 }
 
 #[test]

@@ -3,8 +3,8 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::check::Table;
 use crate::SpecError;
+use crate::check::Table;
 
 /// A2C hyperparameters.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -28,7 +28,15 @@ pub struct A2cConfig {
 
 impl Default for A2cConfig {
     fn default() -> Self {
-        Self { learning_rate: 1e-3, gamma: 0.99, gae_lambda: 0.95, value_coef: 0.5, entropy_coef: 0.0, max_grad_norm: 0.5, normalize_advantages: true }
+        Self {
+            learning_rate: 1e-3,
+            gamma: 0.99,
+            gae_lambda: 0.95,
+            value_coef: 0.5,
+            entropy_coef: 0.0,
+            max_grad_norm: 0.5,
+            normalize_advantages: true,
+        }
     }
 }
 

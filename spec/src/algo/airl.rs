@@ -4,8 +4,8 @@
 use irl_core::arch::Activation;
 use serde::{Deserialize, Serialize};
 
-use crate::check::Table;
 use crate::SpecError;
+use crate::check::Table;
 
 /// AIRL hyperparameters.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -52,7 +52,10 @@ impl AirlConfig {
         let t = Table("airl");
         t.positive(&[("learning_rate", self.learning_rate)])?;
         t.at_least_one(&[("batch_size", self.batch_size as u64)])?;
-        t.at_most(&[("batch_size", self.batch_size as u64, 1_000_000), ("updates_per_iteration", self.updates_per_iteration as u64, 100_000)])?;
+        t.at_most(&[
+            ("batch_size", self.batch_size as u64, 1_000_000),
+            ("updates_per_iteration", self.updates_per_iteration as u64, 100_000),
+        ])?;
         if let Some(gamma) = self.gamma {
             t.unit_interval(&[("gamma", gamma)])?;
         }

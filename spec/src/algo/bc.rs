@@ -4,8 +4,8 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::check::Table;
 use crate::SpecError;
+use crate::check::Table;
 
 /// Behavioural-cloning hyperparameters.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -34,7 +34,10 @@ impl BcConfig {
         let t = Table("bc");
         t.positive(&[("learning_rate", self.learning_rate)])?;
         t.at_least_one(&[("gradient_steps", self.gradient_steps as u64), ("minibatch_size", self.minibatch_size as u64)])?;
-        t.at_most(&[("gradient_steps", self.gradient_steps as u64, 10_000_000), ("minibatch_size", self.minibatch_size as u64, 1_000_000)])?;
+        t.at_most(&[
+            ("gradient_steps", self.gradient_steps as u64, 10_000_000),
+            ("minibatch_size", self.minibatch_size as u64, 1_000_000),
+        ])?;
         t.non_negative(&[("entropy_coef", self.entropy_coef), ("weight_decay", self.weight_decay)])
     }
 }

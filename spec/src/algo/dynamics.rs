@@ -4,8 +4,8 @@
 use irl_core::arch::Activation;
 use serde::{Deserialize, Serialize};
 
-use crate::check::Table;
 use crate::SpecError;
+use crate::check::Table;
 
 /// Dynamics-fitting hyperparameters.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]

@@ -4,8 +4,8 @@
 use irl_core::arch::Activation;
 use serde::{Deserialize, Serialize};
 
-use crate::check::Table;
 use crate::SpecError;
+use crate::check::Table;
 
 pub use irl_core::arch::GailReward;
 
@@ -46,7 +46,10 @@ impl GailConfig {
         let t = Table("gail");
         t.positive(&[("learning_rate", self.learning_rate)])?;
         t.at_least_one(&[("batch_size", self.batch_size as u64)])?;
-        t.at_most(&[("batch_size", self.batch_size as u64, 1_000_000), ("updates_per_iteration", self.updates_per_iteration as u64, 100_000)])?;
+        t.at_most(&[
+            ("batch_size", self.batch_size as u64, 1_000_000),
+            ("updates_per_iteration", self.updates_per_iteration as u64, 100_000),
+        ])?;
         t.widths(&[("hidden", &self.hidden)])?;
         t.non_negative(&[("weight_decay", self.weight_decay)])
     }

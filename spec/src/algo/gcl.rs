@@ -4,8 +4,8 @@
 use irl_core::arch::Activation;
 use serde::{Deserialize, Serialize};
 
-use crate::check::Table;
 use crate::SpecError;
+use crate::check::Table;
 
 /// How samples are weighted in the importance-sampled estimate of log Z.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]

@@ -3,8 +3,8 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::check::Table;
 use crate::SpecError;
+use crate::check::Table;
 
 /// PPO hyperparameters.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]

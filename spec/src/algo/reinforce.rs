@@ -3,8 +3,8 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::check::Table;
 use crate::SpecError;
+use crate::check::Table;
 
 /// REINFORCE hyperparameters.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -53,6 +53,9 @@ impl ReinforceConfig {
         t.unit_interval(&[("gamma", self.gamma)])?;
         t.non_negative(&[("entropy_coef", self.entropy_coef)])?;
         t.at_least_one(&[("value_minibatch_size", self.value_minibatch_size as u64)])?;
-        t.at_most(&[("value_epochs", self.value_epochs as u64, 10_000), ("value_minibatch_size", self.value_minibatch_size as u64, 1_000_000)])
+        t.at_most(&[
+            ("value_epochs", self.value_epochs as u64, 10_000),
+            ("value_minibatch_size", self.value_minibatch_size as u64, 1_000_000),
+        ])
     }
 }
