@@ -432,40 +432,7 @@ async fn dispatch(command: Command) -> anyhow::Result<()> {
         Command::Run { job, workers, slots, out, json, seed, server, token } => {
             run(&job, workers, slots, out, json, seed, server, token).await
         }
-        Command::Check { job } => {
-            let run_file = RunFile::load(&job, None)?;
-            print!("{}", run_file.spec.to_toml());
-            if let (Some(schema), Some(path)) = (run_file.spec.logs(), &run_file.logs_path) {
-                let logs = schema.read(path)?;
-                eprintln!(
-                    "{}: ok; logs {}: {} episodes, {} transitions",
-                    job.display(),
-                    path.display(),
-                    logs.episodes.len(),
-                    logs.num_transitions()
-                );
-                return Ok(());
-            }
-            if let Some(policy) = run_file.spec.policy() {
-                let model = run_file.load_model()?;
-                let env = policy.check_model(model.as_ref()).map_err(|e| anyhow!("{}: {e}", job.display()))?;
-                if let Some(path) = run_file.demos_path.as_ref().filter(|p| p.is_file()) {
-                    let demos = irl_core::demos::Demos::load(path)?;
-                    policy.check_demos(demos, env.as_ref()).map_err(|e| anyhow!("{}: {e}", job.display()))?;
-                }
-            }
-            if let Some(path) = &run_file.demos_path {
-                let made = match (&run_file.expert, &run_file.pilot) {
-                    (Some(_), _) => " (made by [expert] when missing)",
-                    (None, Some(_)) => " (made by [pilot] when missing)",
-                    (None, None) => "",
-                };
-                eprintln!("{}: ok; demos {}{made}", job.display(), path.display());
-            } else {
-                eprintln!("{}: ok", job.display());
-            }
-            Ok(())
-        }
+        Command::Check { job } => check(&job),
         Command::Submit { job, server, seed } => {
             let run_file = RunFile::load(&job, seed)?;
             let mut client = connect(&server.server, server.token.as_deref()).await?;
@@ -473,48 +440,8 @@ async fn dispatch(command: Command) -> anyhow::Result<()> {
             println!("{id}");
             Ok(())
         }
-        Command::Health { server } => {
-            let tls = irl_plumbing::tls::ClientTls { ca: TLS_CA.get().cloned().flatten(), ..Default::default() };
-            let channel = tls
-                .endpoint(&server.server)
-                .map_err(|e| anyhow!("--server {}: {e}", server.server))?
-                .connect_timeout(Duration::from_secs(5))
-                .connect()
-                .await
-                .with_context(|| format!("cannot reach irl-server at {}", server.server))?;
-            let mut health = tonic_health::pb::health_client::HealthClient::new(channel);
-            let reply = health
-                .check(tonic_health::pb::HealthCheckRequest { service: String::new() })
-                .await
-                .map_err(|s| anyhow!("health: {}", s.message()))?;
-            let status = tonic_health::pb::health_check_response::ServingStatus::try_from(reply.into_inner().status).unwrap_or_default();
-            println!("{}", status.as_str_name());
-            if status != tonic_health::pb::health_check_response::ServingStatus::Serving {
-                bail!("{} is not serving", server.server);
-            }
-            Ok(())
-        }
-        Command::Jobs { server } => {
-            let mut client = connect(&server.server, server.token.as_deref()).await?;
-            let jobs = client.list_jobs(pb::ListJobsRequest {}).await?.into_inner().jobs;
-            println!("{:<12} {:<10} {:<6} {:<16} {:>6} {:>10} {:>9}  NAME", "JOB", "STATE", "ALGO", "ENV", "ITER", "STEPS", "NORM");
-            for j in jobs {
-                let p = j.progress.unwrap_or_default();
-                let norm = if p.has_eval { format!("{:.3}", p.normalized_return) } else { "-".into() };
-                println!(
-                    "{:<12} {:<10} {:<6} {:<16} {:>6} {:>10} {:>9}  {}",
-                    j.job_id,
-                    state_name(j.state),
-                    j.algo,
-                    j.env_id,
-                    p.iteration,
-                    p.env_steps,
-                    norm,
-                    j.name
-                );
-            }
-            Ok(())
-        }
+        Command::Health { server } => health(&server).await,
+        Command::Jobs { server } => list_jobs(&server).await,
         Command::Watch { job_id, server, json } => {
             let mut client = connect(&server.server, server.token.as_deref()).await?;
             let info = watch(&mut client, &job_id, &job_id, json).await?;
@@ -534,7 +461,148 @@ async fn dispatch(command: Command) -> anyhow::Result<()> {
             println!("wrote {} files to {}", files.len(), out.display());
             Ok(())
         }
-        Command::Demos(DemosCommand::Record { policy, env, options, episodes, min_return, seed, deterministic, out }) => {
+        Command::Study { job, algo, env, demos, seeds, out, server, workers } => {
+            let args = study::StudyArgs { job, algo, env, demos, seeds, out: out.clone(), token: std::env::var("IRL_TOKEN").ok() };
+            match server {
+                Some(url) => study::study(&url, &args).await,
+                None => {
+                    let embedded = embedded::Embedded::start(out.join("server"), workers.max(1), 1).await?;
+                    let result = study::study(&embedded.url, &args).await;
+                    embedded.stop().await;
+                    result
+                }
+            }
+        }
+        Command::Plot(command) => plot_command(command).await,
+        Command::Eval { env, options, controller, sample, episodes, seed } => {
+            let options = parse_options(&options)?;
+            let policy_path = PathBuf::from(&controller);
+            let controller = logs::Controller::parse(&controller, &policy_path, !sample)?;
+            let opts = logs::RecordLogs { env_id: &env, env_options: &options, controller, epsilon: 0.0, episodes, seed };
+            let (episodes, _) = logs::run_episodes(&opts)?;
+            println!("{}", logs::evaluation(&opts, &episodes));
+            Ok(())
+        }
+        Command::Demos(command) => demos_command(command),
+        Command::Env(command) => env_command(command),
+        Command::Logs(command) => logs_command(command),
+    }
+}
+
+/// `irl check`: parses and checks a job file (and its logs, model and demos
+/// where they exist) and prints it with every default filled in.
+fn check(job: &Path) -> anyhow::Result<()> {
+    let run_file = RunFile::load(job, None)?;
+    print!("{}", run_file.spec.to_toml());
+    if let (Some(schema), Some(path)) = (run_file.spec.logs(), &run_file.logs_path) {
+        let logs = schema.read(path)?;
+        eprintln!(
+            "{}: ok; logs {}: {} episodes, {} transitions",
+            job.display(),
+            path.display(),
+            logs.episodes.len(),
+            logs.num_transitions()
+        );
+        return Ok(());
+    }
+    if let Some(policy) = run_file.spec.policy() {
+        let model = run_file.load_model()?;
+        let env = policy.check_model(model.as_ref()).map_err(|e| anyhow!("{}: {e}", job.display()))?;
+        if let Some(path) = run_file.demos_path.as_ref().filter(|p| p.is_file()) {
+            let demos = irl_core::demos::Demos::load(path)?;
+            policy.check_demos(demos, env.as_ref()).map_err(|e| anyhow!("{}: {e}", job.display()))?;
+        }
+    }
+    if let Some(path) = &run_file.demos_path {
+        let made = match (&run_file.expert, &run_file.pilot) {
+            (Some(_), _) => " (made by [expert] when missing)",
+            (None, Some(_)) => " (made by [pilot] when missing)",
+            (None, None) => "",
+        };
+        eprintln!("{}: ok; demos {}{made}", job.display(), path.display());
+    } else {
+        eprintln!("{}: ok", job.display());
+    }
+    Ok(())
+}
+
+/// `irl health`: the server's grpc.health.v1 status.
+async fn health(server: &ServerArg) -> anyhow::Result<()> {
+    let tls = irl_plumbing::tls::ClientTls { ca: TLS_CA.get().cloned().flatten(), ..Default::default() };
+    let channel = tls
+        .endpoint(&server.server)
+        .map_err(|e| anyhow!("--server {}: {e}", server.server))?
+        .connect_timeout(Duration::from_secs(5))
+        .connect()
+        .await
+        .with_context(|| format!("cannot reach irl-server at {}", server.server))?;
+    let mut health = tonic_health::pb::health_client::HealthClient::new(channel);
+    let reply = health
+        .check(tonic_health::pb::HealthCheckRequest { service: String::new() })
+        .await
+        .map_err(|s| anyhow!("health: {}", s.message()))?;
+    let status = tonic_health::pb::health_check_response::ServingStatus::try_from(reply.into_inner().status).unwrap_or_default();
+    println!("{}", status.as_str_name());
+    if status != tonic_health::pb::health_check_response::ServingStatus::Serving {
+        bail!("{} is not serving", server.server);
+    }
+    Ok(())
+}
+
+/// `irl jobs`: one line per job.
+async fn list_jobs(server: &ServerArg) -> anyhow::Result<()> {
+    let mut client = connect(&server.server, server.token.as_deref()).await?;
+    let jobs = client.list_jobs(pb::ListJobsRequest {}).await?.into_inner().jobs;
+    println!("{:<12} {:<10} {:<6} {:<16} {:>6} {:>10} {:>9}  NAME", "JOB", "STATE", "ALGO", "ENV", "ITER", "STEPS", "NORM");
+    for j in jobs {
+        let p = j.progress.unwrap_or_default();
+        let norm = if p.has_eval { format!("{:.3}", p.normalized_return) } else { "-".into() };
+        println!(
+            "{:<12} {:<10} {:<6} {:<16} {:>6} {:>10} {:>9}  {}",
+            j.job_id,
+            state_name(j.state),
+            j.algo,
+            j.env_id,
+            p.iteration,
+            p.env_steps,
+            norm,
+            j.name
+        );
+    }
+    Ok(())
+}
+
+/// `irl plot ...`: figures of an exported job directory, or of a job id
+/// exported first.
+async fn plot_command(command: PlotCommand) -> anyhow::Result<()> {
+    let (job, server, out) = match &command {
+        PlotCommand::Curves { job, server, out }
+        | PlotCommand::Dynamics { job, server, out }
+        | PlotCommand::Reward { job, server, out, .. } => (job.clone(), server, out.clone()),
+    };
+    // A directory is plotted as it is; anything else is a job id to export first.
+    let local = PathBuf::from(&job);
+    let dir = if local.is_dir() {
+        local
+    } else {
+        let mut client = connect(&server.server, server.token.as_deref()).await?;
+        let dir = std::env::temp_dir().join(format!("irl-plot-{job}-{}", std::process::id()));
+        export(&mut client, &job, &dir).await?;
+        dir
+    };
+    match &command {
+        PlotCommand::Curves { .. } => plot::curves(&dir, &out)?,
+        PlotCommand::Dynamics { .. } => plot::dynamics(&dir, &out)?,
+        PlotCommand::Reward { x, y, fix, .. } => plot::reward(&dir, x.as_deref(), y.as_deref(), fix, &out)?,
+    }
+    println!("{}", out.display());
+    Ok(())
+}
+
+/// `irl demos ...`: demonstration files.
+fn demos_command(command: DemosCommand) -> anyhow::Result<()> {
+    match command {
+        DemosCommand::Record { policy, env, options, episodes, min_return, seed, deterministic, out } => {
             let options = parse_options(&options)?;
             let opts = demos::RecordOptions { env_id: &env, env_options: &options, episodes, min_return, seed, deterministic };
             let (demos, attempts) = demos::record(&policy, &opts)?;
@@ -548,7 +616,7 @@ async fn dispatch(command: Command) -> anyhow::Result<()> {
             );
             Ok(())
         }
-        Command::Demos(DemosCommand::Info { file }) => {
+        DemosCommand::Info { file } => {
             let demos = irl_core::demos::Demos::load(&file)?;
             let returns = demos.returns();
             println!("env: {}", demos.env_id);
@@ -562,7 +630,7 @@ async fn dispatch(command: Command) -> anyhow::Result<()> {
             }
             Ok(())
         }
-        Command::Demos(DemosCommand::Teleop { env, options, episodes, seed, out }) => {
+        DemosCommand::Teleop { env, options, episodes, seed, out } => {
             if env != irl_core::envs::uav_landing::ID {
                 bail!("--env {env}: teleop flies {}", irl_core::envs::uav_landing::ID);
             }
@@ -574,7 +642,7 @@ async fn dispatch(command: Command) -> anyhow::Result<()> {
             }
             Ok(())
         }
-        Command::Demos(DemosCommand::Import { env, csv, out }) => {
+        DemosCommand::Import { env, csv, out } => {
             if env != irl_core::envs::uav_landing::ID {
                 bail!("--env {env}: CSV import reads {} logs", irl_core::envs::uav_landing::ID);
             }
@@ -589,7 +657,7 @@ async fn dispatch(command: Command) -> anyhow::Result<()> {
             );
             Ok(())
         }
-        Command::Demos(DemosCommand::Pilot { env, options, episodes, seed, out }) => {
+        DemosCommand::Pilot { env, options, episodes, seed, out } => {
             let mut options = parse_options(&options)?;
             options.entry("clock_speed").or_insert(0.0.into());
             let demos = demos::fly_scripted_pilot(&env, &options, episodes, seed)?;
@@ -605,83 +673,22 @@ async fn dispatch(command: Command) -> anyhow::Result<()> {
             );
             Ok(())
         }
-        Command::Env(EnvCommand::Trace { env, options, seed, actions, steps }) => {
-            envtools::trace(&env, &parse_options(&options)?, seed, &actions, steps)
-        }
-        Command::Env(EnvCommand::Bench { env, options, steps, threads }) => {
-            envtools::bench(&env, &parse_options(&options)?, steps, threads)
-        }
-        Command::Env(EnvCommand::Heuristic { env, continuous, options, episodes, seed, per_episode }) => {
+    }
+}
+
+/// `irl env ...`: the environments.
+fn env_command(command: EnvCommand) -> anyhow::Result<()> {
+    match command {
+        EnvCommand::Trace { env, options, seed, actions, steps } => envtools::trace(&env, &parse_options(&options)?, seed, &actions, steps),
+        EnvCommand::Bench { env, options, steps, threads } => envtools::bench(&env, &parse_options(&options)?, steps, threads),
+        EnvCommand::Heuristic { env, continuous, options, episodes, seed, per_episode } => {
             let mut options = parse_options(&options)?;
             if continuous {
                 options.insert("continuous".into(), true.into());
             }
             envtools::heuristic(&env, &options, episodes, seed, per_episode)
         }
-        Command::Study { job, algo, env, demos, seeds, out, server, workers } => {
-            let args = study::StudyArgs { job, algo, env, demos, seeds, out: out.clone(), token: std::env::var("IRL_TOKEN").ok() };
-            match server {
-                Some(url) => study::study(&url, &args).await,
-                None => {
-                    let embedded = embedded::Embedded::start(out.join("server"), workers.max(1), 1).await?;
-                    let result = study::study(&embedded.url, &args).await;
-                    embedded.stop().await;
-                    result
-                }
-            }
-        }
-        Command::Plot(command) => {
-            let (job, server, out) = match &command {
-                PlotCommand::Curves { job, server, out }
-                | PlotCommand::Dynamics { job, server, out }
-                | PlotCommand::Reward { job, server, out, .. } => (job.clone(), server, out.clone()),
-            };
-            // A directory is plotted as it is; anything else is a job id to export first.
-            let local = PathBuf::from(&job);
-            let dir = if local.is_dir() {
-                local
-            } else {
-                let mut client = connect(&server.server, server.token.as_deref()).await?;
-                let dir = std::env::temp_dir().join(format!("irl-plot-{job}-{}", std::process::id()));
-                export(&mut client, &job, &dir).await?;
-                dir
-            };
-            match &command {
-                PlotCommand::Curves { .. } => plot::curves(&dir, &out)?,
-                PlotCommand::Dynamics { .. } => plot::dynamics(&dir, &out)?,
-                PlotCommand::Reward { x, y, fix, .. } => plot::reward(&dir, x.as_deref(), y.as_deref(), fix, &out)?,
-            }
-            println!("{}", out.display());
-            Ok(())
-        }
-        Command::Eval { env, options, controller, sample, episodes, seed } => {
-            let options = parse_options(&options)?;
-            let policy_path = PathBuf::from(&controller);
-            let controller = logs::Controller::parse(&controller, &policy_path, !sample)?;
-            let opts = logs::RecordLogs { env_id: &env, env_options: &options, controller, epsilon: 0.0, episodes, seed };
-            let (episodes, _) = logs::run_episodes(&opts)?;
-            println!("{}", logs::evaluation(&opts, &episodes));
-            Ok(())
-        }
-        Command::Logs(LogsCommand::Record { env, options, controller, deterministic, epsilon, episodes, seed, out }) => {
-            let options = parse_options(&options)?;
-            let policy_path = PathBuf::from(&controller);
-            let controller = logs::Controller::parse(&controller, &policy_path, deterministic)?;
-            let opts = logs::RecordLogs { env_id: &env, env_options: &options, controller, epsilon, episodes, seed };
-            let (report, schema) = logs::record(&opts, &out)?;
-            println!("{report}");
-            eprintln!("a job reads it with:\n[logs]\n{}", toml::to_string(&schema).expect("schemas serialize"));
-            Ok(())
-        }
-        Command::Logs(LogsCommand::Info { job }) => {
-            let run_file = RunFile::load(&job, None)?;
-            let (Some(schema), Some(path)) = (run_file.spec.logs(), &run_file.logs_path) else {
-                bail!("{}: no [logs] table", job.display());
-            };
-            println!("{}", logs::info(schema, path)?);
-            Ok(())
-        }
-        Command::Env(EnvCommand::List) => {
+        EnvCommand::List => {
             println!("{:<16} {:<14} {:<12} {:>10}  OPTIONS", "ID", "OBSERVATION", "ACTION", "TIME LIMIT");
             for e in irl_core::envs::list() {
                 let limit = e.max_episode_steps.map(|s| s.to_string()).unwrap_or_else(|| "-".into());
@@ -694,6 +701,30 @@ async fn dispatch(command: Command) -> anyhow::Result<()> {
                     e.options.join(", ")
                 );
             }
+            Ok(())
+        }
+    }
+}
+
+/// `irl logs ...`: logged product data.
+fn logs_command(command: LogsCommand) -> anyhow::Result<()> {
+    match command {
+        LogsCommand::Record { env, options, controller, deterministic, epsilon, episodes, seed, out } => {
+            let options = parse_options(&options)?;
+            let policy_path = PathBuf::from(&controller);
+            let controller = logs::Controller::parse(&controller, &policy_path, deterministic)?;
+            let opts = logs::RecordLogs { env_id: &env, env_options: &options, controller, epsilon, episodes, seed };
+            let (report, schema) = logs::record(&opts, &out)?;
+            println!("{report}");
+            eprintln!("a job reads it with:\n[logs]\n{}", toml::to_string(&schema).expect("schemas serialize"));
+            Ok(())
+        }
+        LogsCommand::Info { job } => {
+            let run_file = RunFile::load(&job, None)?;
+            let (Some(schema), Some(path)) = (run_file.spec.logs(), &run_file.logs_path) else {
+                bail!("{}: no [logs] table", job.display());
+            };
+            println!("{}", logs::info(schema, path)?);
             Ok(())
         }
     }

@@ -292,6 +292,27 @@ mod tests {
     }
 
     #[test]
+    fn a_checkpoint_of_another_format_version_is_refused_naming_it() {
+        // What irl 0.1 wrote: the same framing, format irl-checkpoint/1.
+        let mut meta = HashMap::new();
+        meta.insert("format".to_string(), "irl-checkpoint/1".to_string());
+        meta.insert("state".to_string(), "{}".to_string());
+        let payload = safetensors_io::encode(&[("t/a", vec![1], Array::F32(&[1.0]))], meta).unwrap();
+        let mut bytes = MAGIC.to_vec();
+        bytes.extend_from_slice(&(payload.len() as u32).to_le_bytes());
+        bytes.extend_from_slice(&crc32fast::hash(&payload).to_le_bytes());
+        bytes.extend_from_slice(&payload);
+        assert!(matches!(State::from_bytes(&bytes), Err(CheckpointError::Version { ref found }) if found == "irl-checkpoint/1"));
+        let dir = std::env::temp_dir().join(format!("irl-ckpt-version-{}", std::process::id()));
+        let store = Checkpoints::new(&dir, 2);
+        store.save(3, &sample()).unwrap();
+        std::fs::write(store.path(5), &bytes).unwrap();
+        let message = store.load_latest("job").err().expect("refused, not skipped").to_string();
+        assert!(message.contains("iter-000005.ckpt") && message.contains("irl-checkpoint/1") && message.contains("resubmit"), "{message}");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
     fn keeps_the_newest_and_falls_back_past_a_corrupt_one() {
         let dir = std::env::temp_dir().join(format!("irl-ckpt-test-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&dir);

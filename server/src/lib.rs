@@ -36,13 +36,13 @@ use irl_proto::v1::job_service_server::JobServiceServer;
 use irl_proto::v1::rollout_service_server::RolloutServiceServer;
 use tokio::net::TcpListener;
 
+pub use auth::{TokenError, Tokens};
 use hub::Hub;
-
-/// The names the health service reports on ("" is the whole server).
-pub const HEALTH_SERVICES: [&str; 3] = ["", "irl.v1.JobService", "irl.v1.RolloutService"];
-pub use auth::Tokens;
 use jobs::JobManager;
 pub use jobs::Limits;
+
+/// The names the health service reports on ("" is the whole server).
+const HEALTH_SERVICES: [&str; 3] = ["", "irl.v1.JobService", "irl.v1.RolloutService"];
 
 /// How long a shutdown waits for running jobs to write their checkpoints.
 const SHUTDOWN_GRACE: std::time::Duration = std::time::Duration::from_secs(20);

@@ -216,6 +216,9 @@ impl PolicySpec {
                 }
             }
         };
+        if let Method::Online(Online { reward: Reward::Airl(airl), optimizer, .. }) = &mut spec.method {
+            airl.gamma = Some(airl.discount(optimizer.gamma()));
+        }
         spec.validate()?;
         Ok(spec)
     }

@@ -136,7 +136,7 @@ fn switching_algorithms_keeps_the_shared_tables() {
     let bc = p.with_algo(AlgoKind::Bc).unwrap();
     assert_eq!((bc.algo(), &bc.env, &bc.demos), (AlgoKind::Bc, &p.env, &p.demos));
     let airl = bc.with_algo(AlgoKind::Airl).unwrap();
-    assert!(matches!(&airl.online().unwrap().reward, Reward::Airl(_)));
+    assert!(matches!(&airl.online().unwrap().reward, Reward::Airl(a) if a.gamma == Some(0.99)), "the optimizer's γ");
     let gcl = p.with_algo(AlgoKind::Gcl).unwrap();
     assert_eq!(gcl.online().unwrap().train.max_iterations, 7);
     assert!(p.with_algo(AlgoKind::Maxent).is_err());

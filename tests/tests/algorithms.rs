@@ -141,13 +141,16 @@ envs_per_task = 4
 [train]
 max_iterations = 250
 stop_at_normalized_return = 0.95
-# Adversarial training swings: the policy of the best 20-episode evaluation
+# Adversarial training swings: the policy of the best 50-episode evaluation
 # is kept, and scored on 20 unseen episodes. (Without selection the seed-1
 # run ended at 0.56 after touching 0.9: any change to the arithmetic, such
-# as our own Adam, moves where a seeded GAIL run ends.)
+# as our own Adam, moves where a seeded GAIL run ends. With 20-episode
+# evaluations the selection was optimistic by about their standard error,
+# 0.03 normalized: seeds 1-6 ended at 0.78-0.98, two under 0.9; with 50,
+# seeds 1-3 at 0.93-0.94.)
 keep_best = true
 [eval]
-episodes = 20
+episodes = 50
 [ppo]
 learning_rate = 0.001
 gamma = 0.9

@@ -185,3 +185,29 @@ fn every_example_job_file_is_valid() {
     let stderr = fails(irl(&["check", bad.to_str().unwrap()]), "bad gcl.importance");
     assert!(stderr.contains("gcl.importance"), "{stderr}");
 }
+
+#[test]
+fn a_server_that_cannot_write_says_internal_naming_the_file() {
+    let tmp = TempDir::new("disk-fault");
+    let data = tmp.path().join("data");
+    let server = Server::start(&data);
+    // The fault: where job directories are made, a file (root is not held
+    // back by permissions, so a read-only directory would not do).
+    std::fs::remove_dir_all(data.join("jobs")).unwrap();
+    std::fs::write(data.join("jobs"), b"not a directory").unwrap();
+    let rt = tokio::runtime::Runtime::new().unwrap();
+    let status = rt.block_on(async {
+        let mut client = pb::job_service_client::JobServiceClient::connect(server.url.clone()).await.unwrap();
+        client.submit_job(pb::SubmitJobRequest { spec_toml: PPO_JOB.to_string(), demos: vec![], env_model: vec![] }).await.unwrap_err()
+    });
+    assert_eq!(status.code(), tonic::Code::Internal, "{}", status.message());
+    let dir = data.join("jobs").join("job-000001");
+    assert!(status.message().contains(&dir.display().to_string()), "names the file: {}", status.message());
+    // The client's own mistakes are still InvalidArgument.
+    let status = rt.block_on(async {
+        let mut client = pb::job_service_client::JobServiceClient::connect(server.url.clone()).await.unwrap();
+        let spec_toml = PPO_JOB.replace("CartPole-v1", "CartPole-v9");
+        client.submit_job(pb::SubmitJobRequest { spec_toml, demos: vec![], env_model: vec![] }).await.unwrap_err()
+    });
+    assert_eq!(status.code(), tonic::Code::InvalidArgument);
+}

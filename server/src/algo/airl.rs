@@ -35,6 +35,8 @@ pub(crate) fn airl_logit(g: &Tensor, h: &Tensor, h_next: &Tensor, dones: &Tensor
 
 pub(crate) struct Airl {
     config: AirlConfig,
+    /// γ of the shaping: the policy optimizer's.
+    gamma: f64,
     arch: RewardArch,
     vs: nn::VarStore,
     nets: AirlNets,
@@ -43,7 +45,15 @@ pub(crate) struct Airl {
 }
 
 impl Airl {
-    pub(crate) fn new(config: AirlConfig, vs: nn::VarStore, obs_dim: usize, action_space: &Space, init: &mut Pcg64, seed: u64) -> Self {
+    pub(crate) fn new(
+        config: AirlConfig,
+        vs: nn::VarStore,
+        obs_dim: usize,
+        action_space: &Space,
+        optimizer_gamma: f64,
+        init: &mut Pcg64,
+        seed: u64,
+    ) -> Self {
         let arch = RewardArch::Airl {
             obs_dim,
             action_space: action_space.clone(),
@@ -64,7 +74,8 @@ impl Airl {
         );
         let optimizer =
             Adam::with_config(&vs, config.learning_rate, AdamConfig { weight_decay: config.weight_decay, ..Default::default() });
-        Self { config, arch, vs, nets, optimizer, rng: Pcg64::seed_from_u64(seed) }
+        let gamma = config.discount(optimizer_gamma);
+        Self { config, gamma, arch, vs, nets, optimizer, rng: Pcg64::seed_from_u64(seed) }
     }
 
     /// Discriminator logits of the rows `idx` of `data`.
@@ -72,7 +83,7 @@ impl Airl {
         let obs = data.obs.index_select(0, idx);
         let actions = data.actions.index_select(0, idx);
         let log_pi = tch::no_grad(|| policy.dist(&obs).log_prob(&actions));
-        let gamma = self.config.gamma.expect("resolved to the optimizer's when the job file is read");
+        let gamma = self.gamma;
         airl_logit(
             &self.nets.reward(&obs, &actions),
             &self.nets.potential(&obs),

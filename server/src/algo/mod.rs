@@ -92,11 +92,13 @@ pub(crate) trait RewardLearner: Send {
     fn load_state(&mut self, state: &State) -> Result<(), AlgoError>;
 }
 
-/// The sizes a job's networks are built for.
+/// The sizes a job's networks are built for, and the discount its policy
+/// optimizer uses (AIRL's shaping must use the same).
 pub(crate) struct Shapes<'a> {
     pub(crate) obs_dim: usize,
     pub(crate) action_space: &'a Space,
     pub(crate) device: Device,
+    pub(crate) gamma: f64,
 }
 
 /// The job's learned reward, if it learns one (GAIL, AIRL, GCL), with
@@ -111,7 +113,7 @@ pub(crate) fn build_reward_learner(
     let (obs_dim, action_space) = (shapes.obs_dim, shapes.action_space);
     Ok(match reward {
         Reward::Gail(c) => Some(Box::new(gail::Gail::new(c.clone(), vs, obs_dim, action_space, init, seed))),
-        Reward::Airl(c) => Some(Box::new(airl::Airl::new(c.clone(), vs, obs_dim, action_space, init, seed))),
+        Reward::Airl(c) => Some(Box::new(airl::Airl::new(c.clone(), vs, obs_dim, action_space, shapes.gamma, init, seed))),
         Reward::Gcl(c) => Some(Box::new(gcl::Gcl::new(c.clone(), vs, obs_dim, action_space, init, seed))),
         Reward::Env => None,
     })

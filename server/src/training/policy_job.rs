@@ -117,7 +117,7 @@ impl<'a> PolicyJob<'a> {
         let nets = Networks::new(&spec.policy, obs_dim, &action_space, seed, device);
         let online = spec.online();
         let optimizer = online.map(|o| build_optimizer(&o.optimizer, &nets.policy_vs, &nets.value_vs, SeedStream::Optimizer.of(seed)));
-        let shapes = Shapes { obs_dim, action_space: &action_space, device };
+        let shapes = Shapes { obs_dim, action_space: &action_space, device, gamma: spec.discount() };
         let mut reward_init = rand::SeedableRng::seed_from_u64(SeedStream::RewardInit.of(seed));
         let reward = match online {
             Some(o) => build_reward_learner(&o.reward, &shapes, &mut reward_init, SeedStream::RewardLearner.of(seed))?,
