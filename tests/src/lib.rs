@@ -161,6 +161,24 @@ pub fn write(dir: &Path, name: &str, text: &str) -> PathBuf {
 
 pub const WAIT: Duration = Duration::from_secs(120);
 
+/// A PPO job on CartPole-v1 that takes a second: two iterations of 128 steps.
+pub const TINY_JOB: &str = r#"
+algo = "rl"
+seed = 1
+[env]
+id = "CartPole-v1"
+[rollout]
+num_envs = 4
+steps_per_env = 64
+envs_per_task = 2
+[train]
+max_iterations = 2
+[eval]
+episodes = 2
+final_episodes = 2
+random_episodes = 2
+"#;
+
 /// A seeded PPO expert job on CartPole-v1, stopped at return 500.
 pub const EXPERT_JOB: &str = r#"
 name = "expert"

@@ -191,6 +191,7 @@ fn a_server_that_cannot_write_says_internal_naming_the_file() {
     let tmp = TempDir::new("disk-fault");
     let data = tmp.path().join("data");
     let server = Server::start(&data);
+    ok(server.irl(&["health"]), "health: the server has opened its data directory");
     // The fault: where job directories are made, a file (root is not held
     // back by permissions, so a read-only directory would not do).
     std::fs::remove_dir_all(data.join("jobs")).unwrap();

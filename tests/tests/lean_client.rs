@@ -8,23 +8,6 @@ use std::process::{Command, Output};
 
 use irl_tests::*;
 
-const JOB: &str = r#"
-algo = "rl"
-seed = 2
-[env]
-id = "CartPole-v1"
-[rollout]
-num_envs = 2
-steps_per_env = 64
-envs_per_task = 2
-[train]
-max_iterations = 2
-[eval]
-episodes = 2
-final_episodes = 2
-random_episodes = 2
-"#;
-
 /// Runs the lean client with no LD_LIBRARY_PATH at all.
 fn lean(args: &[&str]) -> Output {
     Command::new(bin("irl-lean")).args(args).env_remove("LD_LIBRARY_PATH").env("RUST_LOG", "warn").output().expect("run irl-lean")
@@ -38,7 +21,7 @@ fn the_lean_client_runs_the_service_commands_without_libtorch() {
     let tmp = TempDir::new("lean");
     let server = Server::start(&tmp.path().join("data"));
     let _worker = server.worker(1);
-    let job = write(tmp.path(), "job.toml", JOB);
+    let job = write(tmp.path(), "job.toml", TINY_JOB);
     let checked = ok(lean(&["check", job.to_str().unwrap()]), "check");
     assert!(checked.contains("algo = \"rl\"") && checked.contains("[ppo]"), "{checked}");
     let id = ok(lean(&["submit", job.to_str().unwrap(), "--server", &server.url]), "submit").trim().to_string();

@@ -39,7 +39,10 @@ fn metrics_move_during_a_run_and_tensorboard_reads_the_event_file() {
         Some(&log),
     );
     let _worker = server.worker_with(2, &["--metrics-listen", &worker_metrics]);
-    let job = write(tmp.path(), "job.toml", &EXPERT_JOB.replace("stop_at_return = 500", "stop_at_return = 1000\nmax_env_steps = 40000"));
+    // An expert's return of 500 to normalize by: TensorBoard then has the
+    // normalized return too (a job with no expert has none to show).
+    let text = EXPERT_JOB.replace("stop_at_return = 500", "stop_at_return = 1000\nmax_env_steps = 40000") + "[eval]\nexpert_return = 500\n";
+    let job = write(tmp.path(), "job.toml", &text);
     let id = ok(server.irl(&["submit", job.to_str().unwrap()]), "submit").trim().to_string();
 
     // Two scrapes a second apart while it trains.

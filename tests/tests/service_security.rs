@@ -9,23 +9,6 @@ use irl_tests::*;
 const CLIENT: &str = "client-token-0123456789abcdef";
 const WORKER: &str = "worker-token-0123456789abcdef";
 
-const TINY_JOB: &str = r#"
-algo = "rl"
-seed = 1
-[env]
-id = "CartPole-v1"
-[rollout]
-num_envs = 4
-steps_per_env = 64
-envs_per_task = 2
-[train]
-max_iterations = 2
-[eval]
-episodes = 2
-final_episodes = 2
-random_episodes = 2
-"#;
-
 #[test]
 fn tokens_are_checked_by_role_on_every_call() {
     let tmp = TempDir::new("tokens");
