@@ -5,23 +5,23 @@ mod demos;
 mod embedded;
 mod envtools;
 mod logs;
+mod pipeline;
 mod plot;
+mod remote;
 mod runfile;
 mod study;
 mod teleop;
+mod watch;
 
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use anyhow::{Context, anyhow, bail};
 use clap::{Parser, Subcommand};
-use futures::StreamExt;
-use indicatif::{ProgressBar, ProgressStyle};
 use irl_proto::v1 as pb;
-use irl_proto::v1::job_service_client::JobServiceClient;
-use tonic::service::interceptor::InterceptedService;
-use tonic::transport::Channel;
 
+use crate::pipeline::{RunArgs, run};
+use crate::remote::{Remote, connect, export, finish_message, state_name, submit};
 use crate::runfile::RunFile;
 
 /// irl: learn reward functions and policies from demonstrations.
@@ -29,14 +29,10 @@ use crate::runfile::RunFile;
 /// `irl run JOB.toml` does everything in one process (server and workers
 /// embedded); the other commands talk to a running irl-server.
 #[derive(Parser, Debug)]
-#[command(version, propagate_version = true)]
+#[command(name = "irl", version, propagate_version = true)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
-    /// The CA certificate (PEM) that an https:// server's certificate
-    /// chains to.
-    #[arg(long, global = true, env = "IRL_TLS_CA")]
-    tls_ca: Option<PathBuf>,
 }
 
 #[derive(clap::Args, Debug, Clone)]
@@ -47,10 +43,17 @@ struct ServerArg {
     /// The server's client token, for servers that check one.
     #[arg(long, env = "IRL_TOKEN", hide_env_values = true)]
     token: Option<String>,
+    /// The CA certificate (PEM) that an https:// server's certificate
+    /// chains to.
+    #[arg(long, env = "IRL_TLS_CA")]
+    tls_ca: Option<PathBuf>,
 }
 
-/// A JobService client that sends the token on every call.
-type Client = JobServiceClient<InterceptedService<Channel, irl_plumbing::auth::BearerToken>>;
+impl ServerArg {
+    fn remote(&self) -> Remote {
+        Remote { url: self.server.clone(), token: self.token.clone(), tls_ca: self.tls_ca.clone() }
+    }
+}
 
 #[derive(Subcommand, Debug)]
 enum Command {
@@ -82,6 +85,9 @@ enum Command {
         /// The server's client token (with --server).
         #[arg(long, env = "IRL_TOKEN", hide_env_values = true)]
         token: Option<String>,
+        /// The CA of an https:// --server.
+        #[arg(long, env = "IRL_TLS_CA")]
+        tls_ca: Option<PathBuf>,
     },
     /// Check a job file without running it: parses, fills in the defaults
     /// and validates every field; prints the complete job.
@@ -186,6 +192,12 @@ enum Command {
         /// Use this server instead of an embedded one.
         #[arg(long)]
         server: Option<String>,
+        /// The server's client token (with --server).
+        #[arg(long, env = "IRL_TOKEN", hide_env_values = true)]
+        token: Option<String>,
+        /// The CA of an https:// --server.
+        #[arg(long, env = "IRL_TLS_CA")]
+        tls_ca: Option<PathBuf>,
         /// Embedded workers (without --server).
         #[arg(long, default_value_t = 2)]
         workers: usize,
@@ -420,7 +432,6 @@ async fn main() {
         .with_writer(std::io::stderr)
         .init();
     let cli = Cli::parse();
-    let _ = TLS_CA.set(cli.tls_ca.clone());
     if let Err(e) = dispatch(cli.command).await {
         eprintln!("error: {e:#}");
         std::process::exit(1);
@@ -429,13 +440,17 @@ async fn main() {
 
 async fn dispatch(command: Command) -> anyhow::Result<()> {
     match command {
-        Command::Run { job, workers, slots, out, json, seed, server, token } => {
-            run(&job, workers, slots, out, json, seed, server, token).await
+        Command::Run { job, workers, slots, out, json, seed, server, token, tls_ca } => {
+            let remote = server.map(|url| Remote { url, token, tls_ca });
+            run(RunArgs { job, workers, slots, out, json, seed, remote }).await
         }
         Command::Check { job } => check(&job),
         Command::Submit { job, server, seed } => {
             let run_file = RunFile::load(&job, seed)?;
-            let mut client = connect(&server.server, server.token.as_deref()).await?;
+            let mut client = connect(&server.remote()).await?;
+            // A missing demo file is made first, as `irl run` makes it (the
+            // expert's artifacts in runs/<job name>/expert).
+            pipeline::ensure_demos(&server.remote(), &run_file, &PathBuf::from("runs").join(&run_file.spec.name), false).await?;
             let id = submit(&mut client, &run_file).await?;
             println!("{id}");
             Ok(())
@@ -443,31 +458,23 @@ async fn dispatch(command: Command) -> anyhow::Result<()> {
         Command::Health { server } => health(&server).await,
         Command::Jobs { server } => list_jobs(&server).await,
         Command::Watch { job_id, server, json } => {
-            let mut client = connect(&server.server, server.token.as_deref()).await?;
-            let info = watch(&mut client, &job_id, &job_id, json).await?;
+            let info = watch::watch(&server.remote(), &job_id, "job", watch::Output::pick(json)).await?;
             finish_message(&info)
         }
-        Command::Cancel { job_id, server } => {
-            let mut client = connect(&server.server, server.token.as_deref()).await?;
-            client.cancel_job(pb::CancelJobRequest { job_id: job_id.clone() }).await?;
-            // Cancellation is asynchronous: wait for the training loop to stop.
-            let info = watch(&mut client, &job_id, &job_id, true).await?;
-            println!("{job_id}: {}", state_name(info.state));
-            Ok(())
-        }
+        Command::Cancel { job_id, server } => cancel(&server.remote(), &job_id).await,
         Command::Export { job_id, out, server } => {
-            let mut client = connect(&server.server, server.token.as_deref()).await?;
+            let mut client = connect(&server.remote()).await?;
             let files = export(&mut client, &job_id, &out).await?;
             println!("wrote {} files to {}", files.len(), out.display());
             Ok(())
         }
-        Command::Study { job, algo, env, demos, seeds, out, server, workers } => {
-            let args = study::StudyArgs { job, algo, env, demos, seeds, out: out.clone(), token: std::env::var("IRL_TOKEN").ok() };
+        Command::Study { job, algo, env, demos, seeds, out, server, token, tls_ca, workers } => {
+            let args = study::StudyArgs { job, algo, env, demos, seeds, out: out.clone() };
             match server {
-                Some(url) => study::study(&url, &args).await,
+                Some(url) => study::study(&Remote { url, token, tls_ca }, &args).await,
                 None => {
                     let embedded = embedded::Embedded::start(out.join("server"), workers.max(1), 1).await?;
-                    let result = study::study(&embedded.url, &args).await;
+                    let result = study::study(&Remote::embedded(&embedded.url), &args).await;
                     embedded.stop().await;
                     result
                 }
@@ -513,22 +520,43 @@ fn check(job: &Path) -> anyhow::Result<()> {
             policy.check_demos(demos, env.as_ref()).map_err(|e| anyhow!("{}: {e}", job.display()))?;
         }
     }
-    if let Some(path) = &run_file.demos_path {
-        let made = match (&run_file.expert, &run_file.pilot) {
-            (Some(_), _) => " (made by [expert] when missing)",
-            (None, Some(_)) => " (made by [pilot] when missing)",
-            (None, None) => "",
-        };
-        eprintln!("{}: ok; demos {}{made}", job.display(), path.display());
-    } else {
-        eprintln!("{}: ok", job.display());
+    match &run_file.demos_path {
+        Some(path) if path.is_file() => eprintln!("{}: ok; demos {}", job.display(), path.display()),
+        Some(path) if run_file.expert.is_some() => eprintln!("{}: ok; demos {} to be made by [expert]", job.display(), path.display()),
+        Some(path) if run_file.pilot.is_some() => eprintln!("{}: ok; demos {} to be made by [pilot]", job.display(), path.display()),
+        Some(path) => bail!(
+            "{}: demos.path: {} does not exist, and the job file has no [expert] or [pilot] table to make it",
+            job.display(),
+            path.display()
+        ),
+        None => eprintln!("{}: ok", job.display()),
     }
     Ok(())
 }
 
+/// `irl cancel`: asks for the cancel, then waits for the job to stop; a job
+/// that had already ended is not cancelled, and says so (exit 1).
+async fn cancel(remote: &Remote, job_id: &str) -> anyhow::Result<()> {
+    let mut client = connect(remote).await?;
+    let request = pb::CancelJobRequest { job_id: job_id.to_string() };
+    let before = client.cancel_job(request).await.map_err(|s| anyhow!("cancel {job_id}: {}", remote::describe(&s)))?.into_inner();
+    if watch::is_final(before.state) {
+        bail!("{job_id} had already ended ({}): nothing to cancel", state_name(before.state));
+    }
+    // Cancellation is asynchronous: wait for the training loop to stop.
+    let after = watch::watch(remote, job_id, "job", watch::Output::Quiet).await?;
+    match pb::JobState::try_from(after.state) {
+        Ok(pb::JobState::Cancelled) => {
+            println!("{job_id} cancelled");
+            Ok(())
+        }
+        _ => bail!("{job_id} ended {} before the cancel took effect", state_name(after.state)),
+    }
+}
+
 /// `irl health`: the server's grpc.health.v1 status.
 async fn health(server: &ServerArg) -> anyhow::Result<()> {
-    let tls = irl_plumbing::tls::ClientTls { ca: TLS_CA.get().cloned().flatten(), ..Default::default() };
+    let tls = irl_plumbing::tls::ClientTls { ca: server.tls_ca.clone(), ..Default::default() };
     let channel = tls
         .endpoint(&server.server)
         .map_err(|e| anyhow!("--server {}: {e}", server.server))?
@@ -551,25 +579,34 @@ async fn health(server: &ServerArg) -> anyhow::Result<()> {
 
 /// `irl jobs`: one line per job.
 async fn list_jobs(server: &ServerArg) -> anyhow::Result<()> {
-    let mut client = connect(&server.server, server.token.as_deref()).await?;
-    let jobs = client.list_jobs(pb::ListJobsRequest {}).await?.into_inner().jobs;
+    let mut client = connect(&server.remote()).await?;
+    let jobs = client.list_jobs(pb::ListJobsRequest {}).await.map_err(|s| anyhow!("jobs: {}", remote::describe(&s)))?.into_inner().jobs;
     println!("{:<12} {:<10} {:<6} {:<16} {:>6} {:>10} {:>9}  NAME", "JOB", "STATE", "ALGO", "ENV", "ITER", "STEPS", "NORM");
     for j in jobs {
         let p = j.progress.unwrap_or_default();
-        let norm = if p.has_eval { format!("{:.3}", p.normalized_return) } else { "-".into() };
+        // Only a job with an expert to normalize by has a normalized return.
+        let norm = if p.has_eval && p.has_normalized_return { format!("{:.3}", p.normalized_return) } else { String::new() };
+        let (state, note) =
+            if j.waiting_for.is_empty() { (state_name(j.state), String::new()) } else { ("waiting", format!("  ({})", j.waiting_for)) };
         println!(
-            "{:<12} {:<10} {:<6} {:<16} {:>6} {:>10} {:>9}  {}",
-            j.job_id,
-            state_name(j.state),
-            j.algo,
-            j.env_id,
+            "{:<12} {:<10} {:<6} {:<16} {:>6} {:>10} {:>9}  {}{note}",
+            printable(&j.job_id),
+            state,
+            printable(&j.algo),
+            printable(&j.env_id),
             p.iteration,
             p.env_steps,
             norm,
-            j.name
+            printable(&j.name)
         );
     }
     Ok(())
+}
+
+/// Text from a server, with control characters (a newline that would forge
+/// a row, an ANSI escape) shown as escapes.
+fn printable(text: &str) -> String {
+    text.chars().flat_map(|c| if c.is_control() { c.escape_default().collect::<Vec<_>>() } else { vec![c] }).collect()
 }
 
 /// `irl plot ...`: figures of an exported job directory, or of a job id
@@ -585,7 +622,7 @@ async fn plot_command(command: PlotCommand) -> anyhow::Result<()> {
     let dir = if local.is_dir() {
         local
     } else {
-        let mut client = connect(&server.server, server.token.as_deref()).await?;
+        let mut client = connect(&server.remote()).await?;
         let dir = std::env::temp_dir().join(format!("irl-plot-{job}-{}", std::process::id()));
         export(&mut client, &job, &dir).await?;
         dir
@@ -749,219 +786,4 @@ fn parse_options(pairs: &[String]) -> anyhow::Result<serde_json::Map<String, ser
         map.insert(key.to_string(), value);
     }
     Ok(map)
-}
-
-/// The CA of an https:// server, from --tls-ca (set once, before any
-/// connection).
-static TLS_CA: std::sync::OnceLock<Option<PathBuf>> = std::sync::OnceLock::new();
-
-async fn connect(url: &str, token: Option<&str>) -> anyhow::Result<Client> {
-    let tls = irl_plumbing::tls::ClientTls { ca: TLS_CA.get().cloned().flatten(), ..Default::default() };
-    let channel = tls
-        .endpoint(url)
-        .map_err(|e| anyhow!("--server {url}: {e}"))?
-        .connect_timeout(Duration::from_secs(5))
-        .connect()
-        .await
-        .with_context(|| format!("cannot reach irl-server at {url}"))?;
-    let token = irl_plumbing::auth::BearerToken::new(token).map_err(|e| anyhow!("--token: {e}"))?;
-    Ok(JobServiceClient::with_interceptor(channel, token)
-        .max_decoding_message_size(irl_proto::MAX_MESSAGE_BYTES)
-        .max_encoding_message_size(irl_proto::MAX_MESSAGE_BYTES))
-}
-
-/// Submits the job, uploading its demo file if it has one.
-async fn submit(client: &mut Client, run_file: &RunFile) -> anyhow::Result<String> {
-    let (demos, env_model) = run_file.uploads()?;
-    submit_toml(client, run_file.spec_toml.clone(), demos, env_model).await
-}
-
-async fn submit_toml(client: &mut Client, spec_toml: String, demos: Vec<u8>, env_model: Vec<u8>) -> anyhow::Result<String> {
-    let response = client.submit_job(pb::SubmitJobRequest { spec_toml, demos, env_model }).await.map_err(|s| {
-        let hint = if s.message().contains("message length too large") { " (the server's limit: irl-server --max-message-mb)" } else { "" };
-        anyhow!("job refused: {}{hint}", s.message())
-    })?;
-    Ok(response.into_inner().job_id)
-}
-
-fn state_name(state: i32) -> &'static str {
-    match pb::JobState::try_from(state).unwrap_or(pb::JobState::Unspecified) {
-        pb::JobState::Unspecified => "unknown",
-        pb::JobState::Queued => "queued",
-        pb::JobState::Running => "running",
-        pb::JobState::Succeeded => "succeeded",
-        pb::JobState::Failed => "failed",
-        pb::JobState::Cancelled => "cancelled",
-    }
-}
-
-fn progress_line(p: &pb::Progress) -> String {
-    // Jobs without an expert (plain RL) have no normalized return to show.
-    let has_expert = p.expert_return != 0.0 && p.expert_return != p.random_return;
-    let ret = match (p.has_eval, has_expert) {
-        (false, _) => "return -".to_string(),
-        (true, false) => format!("return {:.1}", p.eval_return_mean),
-        (true, true) => format!("return {:.1} ({:.0}% of expert)", p.eval_return_mean, 100.0 * p.normalized_return),
-    };
-    let disc = if p.reward_loss != 0.0 { format!(" | D loss {:.3} acc {:.2}", p.reward_loss, p.reward_accuracy) } else { String::new() };
-    format!("{} steps | {ret}{disc}", p.env_steps)
-}
-
-/// Follows a job to its end with a progress bar (or JSON lines).
-async fn watch(client: &mut Client, job_id: &str, label: &str, json: bool) -> anyhow::Result<pb::JobInfo> {
-    let mut stream =
-        client.watch_job(pb::WatchJobRequest { job_id: job_id.to_string() }).await.map_err(|s| anyhow!("{}", s.message()))?.into_inner();
-    let bar = if json { ProgressBar::hidden() } else { ProgressBar::new(0) };
-    bar.set_style(
-        ProgressStyle::with_template("{prefix:.bold} [{elapsed_precise}] {bar:30.cyan/blue} it {pos}/{len} {msg}")
-            .expect("valid template")
-            .progress_chars("=> "),
-    );
-    bar.set_prefix(label.to_string());
-    let mut last = None;
-    while let Some(info) = stream.next().await {
-        let info = info.map_err(|s| anyhow!("watching {job_id}: {}", s.message()))?;
-        let p = info.progress.unwrap_or_default();
-        if json {
-            let line = serde_json::json!({
-                "job_id": info.job_id, "state": state_name(info.state), "iteration": p.iteration, "env_steps": p.env_steps,
-                "eval_return_mean": p.eval_return_mean, "normalized_return": p.normalized_return,
-                "reward_loss": p.reward_loss, "reward_accuracy": p.reward_accuracy, "train_seconds": p.train_seconds,
-            });
-            println!("{line}");
-        }
-        bar.set_length(p.max_iterations);
-        bar.set_position(p.iteration);
-        bar.set_message(progress_line(&p));
-        last = Some(info);
-    }
-    bar.finish();
-    last.ok_or_else(|| anyhow!("watching {job_id}: the stream ended without any update"))
-}
-
-fn finish_message(info: &pb::JobInfo) -> anyhow::Result<()> {
-    match pb::JobState::try_from(info.state) {
-        Ok(pb::JobState::Succeeded) => Ok(()),
-        Ok(pb::JobState::Failed) => bail!("job {} failed: {}", info.job_id, info.error),
-        _ => bail!("job {} ended {}", info.job_id, state_name(info.state)),
-    }
-}
-
-/// Writes every artifact file of a finished job into `out`.
-async fn export(client: &mut Client, job_id: &str, out: &Path) -> anyhow::Result<Vec<String>> {
-    let mut stream = client
-        .get_artifacts(pb::GetArtifactsRequest { job_id: job_id.to_string() })
-        .await
-        .map_err(|s| anyhow!("export {job_id}: {}", s.message()))?
-        .into_inner();
-    let mut files: Vec<(String, Vec<u8>)> = Vec::new();
-    while let Some(chunk) = stream.next().await {
-        let chunk = chunk.map_err(|s| anyhow!("export {job_id}: {}", s.message()))?;
-        if chunk.file_name.contains('/') || chunk.file_name.contains("..") || chunk.file_name.is_empty() {
-            bail!("export {job_id}: the server sent a bad file name '{}'", chunk.file_name);
-        }
-        match files.last_mut() {
-            Some((name, data)) if *name == chunk.file_name => data.extend_from_slice(&chunk.data),
-            _ => files.push((chunk.file_name, chunk.data)),
-        }
-    }
-    std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
-    for (name, data) in &files {
-        irl_core::write_atomically(&out.join(name), data).with_context(|| format!("cannot write {}", out.join(name).display()))?;
-    }
-    Ok(files.into_iter().map(|(n, _)| n).collect())
-}
-
-/// `irl run`: the pipeline on `server` if given, else on an embedded
-/// server with `workers` workers.
-#[allow(clippy::too_many_arguments)]
-async fn run(
-    job: &Path,
-    workers: usize,
-    slots: usize,
-    out: Option<PathBuf>,
-    json: bool,
-    seed: Option<u64>,
-    server: Option<String>,
-    token: Option<String>,
-) -> anyhow::Result<()> {
-    if workers == 0 || slots == 0 {
-        bail!("--workers and --slots must be at least 1");
-    }
-    let run_file = RunFile::load(job, seed)?;
-    let out = out.unwrap_or_else(|| PathBuf::from("runs").join(&run_file.spec.name));
-    if let Some(url) = server {
-        return run_pipeline(&url, token.as_deref(), &run_file, &out, json).await;
-    }
-    let embedded = embedded::Embedded::start(out.join("server"), workers, slots).await?;
-    let result = run_pipeline(&embedded.url, None, &run_file, &out, json).await;
-    embedded.stop().await;
-    result
-}
-
-async fn run_pipeline(url: &str, token: Option<&str>, run_file: &RunFile, out: &Path, json: bool) -> anyhow::Result<()> {
-    let mut client = connect(url, token).await?;
-    ensure_demos(&mut client, run_file, out, json).await?;
-    let id = submit(&mut client, run_file).await?;
-    let info = watch(&mut client, &id, run_file.spec.algo().name(), json).await?;
-    finish_message(&info)?;
-    export(&mut client, &id, out).await?;
-    let summary = std::fs::read_to_string(out.join("summary.json")).unwrap_or_default();
-    println!("{summary}");
-    eprintln!("artifacts in {}", out.display());
-    Ok(())
-}
-
-/// Makes the job's demo file if it does not exist yet: with the scripted
-/// pilot (`[pilot]`), or by training an expert (`[expert]`, its artifacts
-/// in `out/expert`) and recording its episodes.
-async fn ensure_demos(client: &mut Client, run_file: &RunFile, out: &Path, json: bool) -> anyhow::Result<()> {
-    let Some(demos_path) = run_file.demos_path.as_ref().filter(|p| !p.exists()) else { return Ok(()) };
-    let demo_env = run_file.demo_env()?;
-    let demos = if let Some(pilot) = &run_file.pilot {
-        eprintln!("demos {} not found: flying {} episodes with the scripted pilot", demos_path.display(), pilot.episodes);
-        let mut options = demo_env.options.clone();
-        // The pilot needs no wall clock, whatever the job's.
-        options.insert("clock_speed".into(), 0.0.into());
-        let demos = demos::fly_scripted_pilot(&demo_env.id, &options, pilot.episodes, pilot.seed)?;
-        let metrics = irl_core::trajectory::mean_episode_metrics(&demos.episodes);
-        eprintln!("pilot demos: {metrics:?}, mean return {:.2}, to {}", demos.mean_return(), demos_path.display());
-        demos
-    } else {
-        record_expert(client, run_file, out, json).await?
-    };
-    demos.save(demos_path)?;
-    Ok(())
-}
-
-/// Trains the `[expert]` on the true reward and records its episodes.
-async fn record_expert(client: &mut Client, run_file: &RunFile, out: &Path, json: bool) -> anyhow::Result<irl_core::demos::Demos> {
-    let demos_path = run_file.demos_path.as_ref().expect("called for a missing demo file");
-    let (Some(expert_spec), Some(cfg)) = (run_file.expert_spec(), run_file.expert.as_ref()) else {
-        bail!("demos.path: {} does not exist, and the job file has no [expert] or [pilot] table to make it", demos_path.display());
-    };
-    eprintln!("demos {} not found: training an expert with PPO on the true reward", demos_path.display());
-    let id = submit_toml(client, expert_spec.to_toml(), Vec::new(), Vec::new()).await?;
-    let info = watch(client, &id, "expert", json).await?;
-    finish_message(&info)?;
-    let expert_dir = out.join("expert");
-    export(client, &id, &expert_dir).await?;
-    let demo_env = run_file.demo_env()?;
-    let opts = demos::RecordOptions {
-        env_id: &demo_env.id,
-        env_options: &demo_env.options,
-        episodes: cfg.episodes,
-        min_return: cfg.min_return,
-        seed: irl_core::seed::SeedStream::DemoRecording.of(run_file.spec.seed),
-        deterministic: cfg.deterministic,
-    };
-    let (demos, attempts) = demos::record(&expert_dir.join("policy.safetensors"), &opts)?;
-    eprintln!(
-        "recorded {} expert episodes ({} attempts), mean return {:.1}, to {}",
-        demos.episodes.len(),
-        attempts,
-        demos.mean_return(),
-        demos_path.display()
-    );
-    Ok(demos)
 }

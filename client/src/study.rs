@@ -22,8 +22,6 @@ pub struct StudyArgs {
     pub demos: Vec<usize>,
     pub seeds: u64,
     pub out: PathBuf,
-    /// The client token of a server that checks one.
-    pub token: Option<String>,
 }
 
 /// One cell of the grid, once its job has finished.
@@ -67,7 +65,7 @@ fn first_reaching(job_dir: &Path, level: f64, final_normalized: f64, train_secon
     Ok((metrics.rows.is_empty() && final_normalized >= level).then_some(Milestone { env_steps: 0, train_seconds }))
 }
 
-pub async fn study(url: &str, args: &StudyArgs) -> anyhow::Result<()> {
+pub async fn study(remote: &crate::Remote, args: &StudyArgs) -> anyhow::Result<()> {
     if args.demos.is_empty() || args.demos.contains(&0) {
         bail!("--demos: a list of positive episode counts, e.g. 1,4,10,25");
     }
@@ -88,8 +86,8 @@ pub async fn study(url: &str, args: &StudyArgs) -> anyhow::Result<()> {
     run_file.spec.kind = irl_spec::JobKind::Policy(policy);
     let demos_path = run_file.demos_path.clone().ok_or_else(|| anyhow!("{}: a study needs a [demos] table", args.job.display()))?;
 
-    let mut client = crate::connect(url, args.token.as_deref()).await?;
-    crate::ensure_demos(&mut client, &run_file, &args.out, true).await?;
+    let mut client = crate::connect(remote).await?;
+    crate::pipeline::ensure_demos(remote, &run_file, &args.out, false).await?;
     let demo_bytes = std::fs::read(&demos_path).with_context(|| format!("cannot read {}", demos_path.display()))?;
     let (_, model_bytes) = run_file.uploads()?;
     let all_demos = Demos::load(&demos_path)?;
@@ -112,7 +110,7 @@ pub async fn study(url: &str, args: &StudyArgs) -> anyhow::Result<()> {
             if let Some(d) = policy.demos.as_mut() {
                 d.episodes = Some(n);
             }
-            let id = crate::submit_toml(&mut client, spec.to_toml(), demo_bytes.clone(), model_bytes.clone()).await?;
+            let id = crate::remote::submit_toml(&mut client, spec.to_toml(), demo_bytes.clone(), model_bytes.clone()).await?;
             jobs.push((id, n, seed));
         }
     }

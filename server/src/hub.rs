@@ -184,6 +184,13 @@ impl Hub {
         (self.workers.len(), slots, self.queue.items.lock().unwrap().len(), self.inflight.len())
     }
 
+    /// Why `job_id` cannot progress right now, if it cannot: it has tasks
+    /// queued and no worker is connected to run them.
+    pub(crate) fn waiting_for(&self, job_id: &str) -> Option<String> {
+        let queued = self.queue.items.lock().unwrap().iter().any(|q| q.task.job_id == job_id);
+        (queued && self.workers.is_empty()).then(|| "waiting for workers: none is connected".to_string())
+    }
+
     /// Ends every worker session (server shutdown).
     pub(crate) fn close_sessions(&self) {
         self.closing.cancel();

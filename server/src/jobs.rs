@@ -189,6 +189,20 @@ impl JobManager {
         jobs
     }
 
+    /// A job as the wire has it, with what it waits for at this moment.
+    pub(crate) fn wire(&self, record: &JobRecord) -> pb::JobInfo {
+        let mut info = record.to_wire();
+        if record.state == JobState::Running {
+            info.waiting_for = self.hub.waiting_for(&record.job_id).unwrap_or_default();
+        }
+        info
+    }
+
+    /// Cancelled when the server shuts down.
+    pub(crate) fn closing(&self) -> CancellationToken {
+        self.shutdown.clone()
+    }
+
     /// The artifact names of a finished job, from the store's index (or
     /// its directory, for a job that finished before there was one).
     pub(crate) fn artifact_names(&self, job: &Job) -> Result<Vec<String>, StoreError> {
@@ -449,6 +463,44 @@ impl JobApi {
 }
 
 type InfoStream = Pin<Box<dyn Stream<Item = Result<pb::JobInfo, Status>> + Send>>;
+
+/// How often a watch looks at what its job waits for (that changes with the
+/// workers, not with the job's progress).
+const WAITING_CHECK: std::time::Duration = std::time::Duration::from_secs(1);
+
+/// A job's current state, then every change, up to and including its first
+/// final state; it ends early when the server shuts down (so that no
+/// watcher holds the shutdown open).
+fn watch_stream(jobs: Arc<JobManager>, job: Arc<Job>) -> InfoStream {
+    struct Watching {
+        rx: watch::Receiver<JobRecord>,
+        sent: Option<pb::JobInfo>,
+        ended: bool,
+    }
+    let closing = jobs.closing();
+    let start = Watching { rx: job.info.subscribe(), sent: None, ended: false };
+    let stream = futures::stream::unfold(start, move |mut w| {
+        let jobs = jobs.clone();
+        async move {
+            if w.ended {
+                return None;
+            }
+            loop {
+                let info = jobs.wire(&w.rx.borrow_and_update().clone());
+                if w.sent.as_ref() != Some(&info) {
+                    w.ended = JobState::from_wire(info.state).is_some_and(JobState::is_final);
+                    w.sent = Some(info.clone());
+                    return Some((Ok(info), w));
+                }
+                tokio::select! {
+                    changed = w.rx.changed() => if changed.is_err() { return None },
+                    _ = tokio::time::sleep(WAITING_CHECK) => {}
+                }
+            }
+        }
+    });
+    stream.take_until(closing.cancelled_owned()).boxed()
+}
 type ChunkStream = Pin<Box<dyn Stream<Item = Result<pb::ArtifactChunk, Status>> + Send>>;
 
 const CHUNK_BYTES: usize = 1 << 20;
@@ -469,29 +521,18 @@ impl pb::job_service_server::JobService for JobApi {
     }
 
     async fn get_job(&self, request: Request<pb::GetJobRequest>) -> Result<Response<pb::JobInfo>, Status> {
-        Ok(Response::new(self.job(&request.into_inner().job_id)?.info().to_wire()))
+        Ok(Response::new(self.jobs.wire(&self.job(&request.into_inner().job_id)?.info())))
     }
 
     async fn list_jobs(&self, _request: Request<pb::ListJobsRequest>) -> Result<Response<pb::ListJobsResponse>, Status> {
-        Ok(Response::new(pb::ListJobsResponse { jobs: self.jobs.list().iter().map(JobRecord::to_wire).collect() }))
+        Ok(Response::new(pb::ListJobsResponse { jobs: self.jobs.list().iter().map(|r| self.jobs.wire(r)).collect() }))
     }
 
     type WatchJobStream = InfoStream;
 
     async fn watch_job(&self, request: Request<pb::WatchJobRequest>) -> Result<Response<Self::WatchJobStream>, Status> {
         let job = self.job(&request.into_inner().job_id)?;
-        // The current state, then every change, up to and including the
-        // first final state.
-        let stream = futures::stream::unfold((job.info.subscribe(), true, false), |(mut rx, first, ended)| async move {
-            if ended || (!first && rx.changed().await.is_err()) {
-                return None;
-            }
-            let info = rx.borrow_and_update().clone();
-            let ended = info.state.is_final();
-            Some((Ok(info.to_wire()), (rx, false, ended)))
-        })
-        .boxed();
-        Ok(Response::new(stream))
+        Ok(Response::new(watch_stream(self.jobs.clone(), job)))
     }
 
     async fn cancel_job(&self, request: Request<pb::CancelJobRequest>) -> Result<Response<pb::JobInfo>, Status> {
@@ -500,7 +541,7 @@ impl pb::job_service_server::JobService for JobApi {
             info!(job_id = %job.id, "cancel requested");
             job.cancel.cancel();
         }
-        Ok(Response::new(job.info().to_wire()))
+        Ok(Response::new(self.jobs.wire(&job.info())))
     }
 
     type GetArtifactsStream = ChunkStream;

@@ -76,6 +76,8 @@ pub(crate) struct JobProgress {
     /// When the target was first reached (0 if not yet).
     pub(crate) target_reached_env_steps: u64,
     pub(crate) target_reached_train_seconds: f64,
+    /// There is an expert return to normalize by.
+    pub(crate) has_normalized_return: bool,
 }
 
 impl JobProgress {
@@ -100,6 +102,7 @@ impl JobProgress {
             train_seconds: self.train_seconds,
             target_reached_env_steps: self.target_reached_env_steps,
             target_reached_train_seconds: self.target_reached_train_seconds,
+            has_normalized_return: self.has_normalized_return,
         }
     }
 }
@@ -132,6 +135,7 @@ impl JobRecord {
             spec_toml: self.spec_toml.clone(),
             progress: Some(self.progress.to_wire()),
             created_unix_ms: self.created_unix_ms,
+            waiting_for: String::new(),
         }
     }
 }

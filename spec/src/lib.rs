@@ -230,6 +230,12 @@ impl JobSpec {
     /// environment can only be built with its model:
     /// [`PolicySpec::check_model`] does that once the model is at hand.
     pub fn validate(&self) -> Result<(), SpecError> {
+        if let Some(c) = self.name.chars().find(|c| c.is_control()) {
+            return Err(SpecError::new("name", format!("{:?} is a control character; names are shown in listings, one line each", c)));
+        }
+        if self.name.chars().count() > 200 {
+            return Err(SpecError::new("name", format!("{} characters; at most 200", self.name.chars().count())));
+        }
         match &self.kind {
             JobKind::Policy(p) => p.validate(),
             JobKind::Maxent(m) => {

@@ -72,6 +72,8 @@ fn errors_name_the_field() {
     assert_eq!(err(&format!("{GOOD}[gail]\nbatch_size = 100000000\n")).field, "gail.batch_size");
     assert_eq!(err(&format!("{GOOD}[train]\nstop_at_return = inf\n")).field, "train.stop_at_return");
     assert_eq!(err("algo = \"gail\"\n[env\n").field, "(file)");
+    let forged = err(&GOOD.replace("seed = 3", "seed = 3\nname = \"x\\njob-000009  succeeded\\u001b[31m\""));
+    assert_eq!(forged.field, "name", "{forged}");
 }
 
 #[test]

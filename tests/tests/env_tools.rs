@@ -162,3 +162,29 @@ random_episodes = 4
     ok(record(&["--option", "continuous=true", "--option", "enable_wind=true"]), "record on the continuous lander");
     assert!(demos.exists());
 }
+
+/// The binaries run from a shell with a clean environment (no
+/// LD_LIBRARY_PATH, nothing sourced): libtorch is found through their
+/// RUNPATH, and scripts/install.sh puts them on PATH.
+#[test]
+fn the_binaries_run_from_a_clean_shell_and_install_puts_them_on_path() {
+    let tmp = TempDir::new("install");
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let install = std::process::Command::new("bash")
+        .arg(root.join("scripts/install.sh"))
+        .args(["--no-build", "--prefix"])
+        .arg(tmp.path())
+        .env_clear()
+        .env("HOME", tmp.path())
+        .env("PATH", "/usr/bin:/bin")
+        .output()
+        .unwrap();
+    let said = ok(install, "install.sh");
+    assert!(said.contains("not on your PATH yet"), "{said}");
+    for bin in ["irl", "irl-server", "irl-worker"] {
+        let path = tmp.path().join("bin").join(bin);
+        let out = std::process::Command::new(&path).arg("--version").env_clear().output().unwrap();
+        let version = ok(out, bin);
+        assert_eq!(version.trim(), format!("{bin} {}", env!("CARGO_PKG_VERSION")), "{bin} --version");
+    }
+}

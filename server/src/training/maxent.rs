@@ -29,6 +29,7 @@ pub(crate) fn run(ctx: &JobContext, spec: &MaxentSpec) -> Result<(), TrainError>
         normalized_return: normalized,
         expert_return: result.expert_return,
         random_return: result.random_return,
+        has_normalized_return: true,
         wall_seconds: seconds,
         train_seconds: seconds,
         ..Default::default()

@@ -223,6 +223,7 @@ impl<'a> PolicyJob<'a> {
         let random = self.evaluate_episodes(episodes, SeedStream::RandomPolicyEpisodes.of(self.ctx.spec.seed), Acting::Random)?;
         self.counters.progress.random_return = mean_std(&random.iter().map(Segment::env_return).collect::<Vec<_>>()).0;
         self.counters.progress.expert_return = self.expert_return.unwrap_or(0.0);
+        self.counters.progress.has_normalized_return = self.expert_return.is_some();
         info!(job_id = %self.ctx.id, random_return = self.counters.progress.random_return, expert_return = ?self.expert_return, "training starts");
         if let Some(config) = self.spec.cloning() {
             let demos = self.expert.as_ref().ok_or(TrainError::Missing("behavioural cloning needs demonstrations"))?;

@@ -1,0 +1,112 @@
+//! Talking to an irl-server: connecting (with its token and TLS), submitting
+//! a job with its uploads, exporting a job's artifacts, and how a job ended.
+
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use anyhow::{Context, anyhow, bail};
+use futures::StreamExt;
+use irl_proto::v1 as pb;
+use irl_proto::v1::job_service_client::JobServiceClient;
+use tonic::service::interceptor::InterceptedService;
+use tonic::transport::Channel;
+
+use crate::runfile::RunFile;
+
+/// A server to talk to, and how.
+#[derive(Clone, Debug)]
+pub(crate) struct Remote {
+    pub(crate) url: String,
+    pub(crate) token: Option<String>,
+    pub(crate) tls_ca: Option<PathBuf>,
+}
+
+impl Remote {
+    /// A server of this process (the embedded mode): loopback, no token.
+    pub(crate) fn embedded(url: &str) -> Self {
+        Self { url: url.to_string(), token: None, tls_ca: None }
+    }
+}
+
+/// A status as people read it: the code's name and the server's message
+/// (`NotFound: job_id: no job 'job-000009'`).
+pub(crate) fn describe(status: &tonic::Status) -> String {
+    format!("{:?}: {}", status.code(), status.message())
+}
+
+/// A JobService client that sends the token on every call.
+pub(crate) type Client = JobServiceClient<InterceptedService<Channel, irl_plumbing::auth::BearerToken>>;
+
+pub(crate) async fn connect(remote: &Remote) -> anyhow::Result<Client> {
+    let (url, token) = (&remote.url, remote.token.as_deref());
+    let tls = irl_plumbing::tls::ClientTls { ca: remote.tls_ca.clone(), ..Default::default() };
+    let channel = tls
+        .endpoint(url)
+        .map_err(|e| anyhow!("--server {url}: {e}"))?
+        .connect_timeout(Duration::from_secs(5))
+        .connect()
+        .await
+        .with_context(|| format!("cannot reach irl-server at {url}"))?;
+    let token = irl_plumbing::auth::BearerToken::new(token).map_err(|e| anyhow!("--token: {e}"))?;
+    Ok(JobServiceClient::with_interceptor(channel, token)
+        .max_decoding_message_size(irl_proto::MAX_MESSAGE_BYTES)
+        .max_encoding_message_size(irl_proto::MAX_MESSAGE_BYTES))
+}
+
+/// Submits the job, uploading its demo file if it has one.
+pub(crate) async fn submit(client: &mut Client, run_file: &RunFile) -> anyhow::Result<String> {
+    let (demos, env_model) = run_file.uploads()?;
+    submit_toml(client, run_file.spec_toml.clone(), demos, env_model).await
+}
+
+pub(crate) async fn submit_toml(client: &mut Client, spec_toml: String, demos: Vec<u8>, env_model: Vec<u8>) -> anyhow::Result<String> {
+    let response = client.submit_job(pb::SubmitJobRequest { spec_toml, demos, env_model }).await.map_err(|s| {
+        let hint = if s.message().contains("message length too large") { " (the server's limit: irl-server --max-message-mb)" } else { "" };
+        anyhow!("job refused: {}{hint}", s.message())
+    })?;
+    Ok(response.into_inner().job_id)
+}
+
+pub(crate) fn state_name(state: i32) -> &'static str {
+    match pb::JobState::try_from(state).unwrap_or(pb::JobState::Unspecified) {
+        pb::JobState::Unspecified => "unknown",
+        pb::JobState::Queued => "queued",
+        pb::JobState::Running => "running",
+        pb::JobState::Succeeded => "succeeded",
+        pb::JobState::Failed => "failed",
+        pb::JobState::Cancelled => "cancelled",
+    }
+}
+
+pub(crate) fn finish_message(info: &pb::JobInfo) -> anyhow::Result<()> {
+    match pb::JobState::try_from(info.state) {
+        Ok(pb::JobState::Succeeded) => Ok(()),
+        Ok(pb::JobState::Failed) => bail!("job {} failed: {}", info.job_id, info.error),
+        _ => bail!("job {} ended {}", info.job_id, state_name(info.state)),
+    }
+}
+
+/// Writes every artifact file of a finished job into `out`.
+pub(crate) async fn export(client: &mut Client, job_id: &str, out: &Path) -> anyhow::Result<Vec<String>> {
+    let mut stream = client
+        .get_artifacts(pb::GetArtifactsRequest { job_id: job_id.to_string() })
+        .await
+        .map_err(|s| anyhow!("export {job_id}: {}", s.message()))?
+        .into_inner();
+    let mut files: Vec<(String, Vec<u8>)> = Vec::new();
+    while let Some(chunk) = stream.next().await {
+        let chunk = chunk.map_err(|s| anyhow!("export {job_id}: {}", s.message()))?;
+        if chunk.file_name.contains('/') || chunk.file_name.contains("..") || chunk.file_name.is_empty() {
+            bail!("export {job_id}: the server sent a bad file name '{}'", chunk.file_name);
+        }
+        match files.last_mut() {
+            Some((name, data)) if *name == chunk.file_name => data.extend_from_slice(&chunk.data),
+            _ => files.push((chunk.file_name, chunk.data)),
+        }
+    }
+    std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
+    for (name, data) in &files {
+        irl_core::write_atomically(&out.join(name), data).with_context(|| format!("cannot write {}", out.join(name).display()))?;
+    }
+    Ok(files.into_iter().map(|(n, _)| n).collect())
+}
