@@ -30,6 +30,11 @@ pub(crate) async fn run(args: RunArgs) -> anyhow::Result<()> {
     }
     let run_file = RunFile::load(&args.job, args.seed)?;
     let out = args.out.unwrap_or_else(|| PathBuf::from("runs").join(&run_file.spec.name));
+    if out.exists() && !out.is_dir() {
+        bail!("--out {}: exists and is not a directory", out.display());
+    }
+    // One run per output directory: a second one would overwrite the files.
+    let _lock = irl_plumbing::lock::DirLock::acquire(&out, "irl run").map_err(|e| anyhow::anyhow!("--out: {e}"))?;
     if let Some(remote) = &args.remote {
         return run_pipeline(remote, &run_file, &out, args.json).await;
     }

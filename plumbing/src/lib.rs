@@ -146,3 +146,70 @@ pub mod logging {
         }
     }
 }
+
+/// An exclusive lock on a directory (a server's data directory, an `irl
+/// run`'s output), held for the life of the process: a second process that
+/// would write the same files is refused, naming the holder's pid.
+pub mod lock {
+    use std::io::{Read, Seek, Write};
+    use std::path::{Path, PathBuf};
+
+    /// The held lock; dropping it (or exiting) releases it.
+    #[derive(Debug)]
+    pub struct DirLock {
+        _file: std::fs::File,
+        pub path: PathBuf,
+    }
+
+    #[derive(Debug, thiserror::Error)]
+    pub enum LockError {
+        #[error("{} is in use by another process (pid {pid}, {holder}); stop it, or use another directory", dir.display())]
+        Held { dir: PathBuf, pid: String, holder: String },
+        #[error("cannot lock {}: {source}", path.display())]
+        Io { path: PathBuf, source: std::io::Error },
+    }
+
+    impl DirLock {
+        /// Locks `dir` (created if missing) for `holder` ("irl-server",
+        /// "irl run"), through the file `dir/.irl.lock`, which then says who
+        /// holds it.
+        pub fn acquire(dir: &Path, holder: &str) -> Result<Self, LockError> {
+            let path = dir.join(".irl.lock");
+            let io = |source| LockError::Io { path: path.clone(), source };
+            std::fs::create_dir_all(dir).map_err(io)?;
+            let mut file = std::fs::OpenOptions::new().read(true).write(true).create(true).truncate(false).open(&path).map_err(io)?;
+            match file.try_lock() {
+                Ok(()) => {}
+                Err(std::fs::TryLockError::WouldBlock) => {
+                    let mut said = String::new();
+                    let _ = file.read_to_string(&mut said);
+                    let mut lines = said.lines();
+                    let pid = lines.next().unwrap_or("unknown").to_string();
+                    let holder = lines.next().unwrap_or("unknown").to_string();
+                    return Err(LockError::Held { dir: dir.to_path_buf(), pid, holder });
+                }
+                Err(std::fs::TryLockError::Error(e)) => return Err(io(e)),
+            }
+            file.set_len(0).map_err(io)?;
+            file.rewind().map_err(io)?;
+            writeln!(file, "{}\n{holder}", std::process::id()).map_err(io)?;
+            Ok(Self { _file: file, path })
+        }
+    }
+
+    #[cfg(test)]
+    mod tests {
+        use super::*;
+
+        #[test]
+        fn a_second_holder_is_refused_naming_the_first_and_a_released_lock_is_taken() {
+            let dir = std::env::temp_dir().join(format!("irl-lock-test-{}", std::process::id()));
+            let first = DirLock::acquire(&dir, "irl-server").unwrap();
+            let e = DirLock::acquire(&dir, "irl run").unwrap_err().to_string();
+            assert!(e.contains(&format!("pid {}", std::process::id())) && e.contains("irl-server"), "{e}");
+            drop(first);
+            DirLock::acquire(&dir, "irl run").unwrap();
+            std::fs::remove_dir_all(&dir).unwrap();
+        }
+    }
+}

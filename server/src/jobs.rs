@@ -94,6 +94,9 @@ pub(crate) struct JobManager {
     /// Cancelled on server shutdown; every job's `cancel` is its child.
     shutdown: CancellationToken,
     trainers: Mutex<Vec<std::thread::JoinHandle<()>>>,
+    /// This process's hold on the data directory: a second server (or
+    /// `irl run`) on it is refused.
+    _lock: irl_plumbing::lock::DirLock,
 }
 
 /// A job's uploads, parsed and checked against its spec.
@@ -114,6 +117,8 @@ impl JobManager {
         limits: Limits,
         resume: bool,
     ) -> Result<Arc<Self>, StoreError> {
+        let holder = std::env::args().next().map(|a| a.rsplit('/').next().unwrap_or_default().to_string()).unwrap_or_default();
+        let lock = irl_plumbing::lock::DirLock::acquire(&data_dir, &holder)?;
         let jobs_dir = data_dir.join("jobs");
         let io = |source| StoreError::Io { path: jobs_dir.clone(), source };
         std::fs::create_dir_all(&jobs_dir).map_err(io)?;
@@ -136,6 +141,7 @@ impl JobManager {
             limits,
             shutdown: CancellationToken::new(),
             trainers: Mutex::new(Vec::new()),
+            _lock: lock,
         });
         for stored in store.jobs()? {
             manager.reopen(stored, resume);

@@ -61,6 +61,8 @@ pub(crate) enum StoreError {
     Corrupt { path: PathBuf },
     #[error("job store: job {job_id} has state {state}, which no version of irl writes")]
     BadState { job_id: String, state: i32 },
+    #[error("--data-dir: {0}")]
+    Locked(#[from] irl_plumbing::lock::LockError),
 }
 
 fn io_error(path: &Path) -> impl FnOnce(std::io::Error) -> StoreError + '_ {

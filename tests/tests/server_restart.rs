@@ -167,3 +167,88 @@ fn sigterm_checkpoints_and_a_corrupt_newest_checkpoint_falls_back_to_the_previou
     assert_eq!(summary["resumed_from_iterations"], serde_json::json!([both[0]]), "{summary}");
     assert!(summary["final_return_mean"].as_f64().unwrap() >= 475.0, "{summary}");
 }
+
+#[test]
+fn sigterm_with_a_watch_connected_exits_promptly_and_the_watch_follows_the_restart() {
+    let tmp = TempDir::new("server-watch");
+    let data = tmp.path().join("data");
+    let addr = format!("127.0.0.1:{}", free_port());
+    let mut server = Server::start_at(&data, &addr, &[], None);
+    let _worker = server.worker(2);
+    let id = submit(&server, tmp.path(), 1000);
+    let mut watcher = Proc(
+        std::process::Command::new(bin("irl"))
+            .args(["watch", &id, "--server", &server.url])
+            .env("RUST_LOG", "warn")
+            .stdout(std::process::Stdio::piped())
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .unwrap(),
+    );
+    wait_for_iteration(&server, &id, 2);
+    // The watch stream must not hold the shutdown open.
+    let stopping = Instant::now();
+    terminate("irl-server", &mut server.proc.0);
+    let stopped = stopping.elapsed();
+    assert!(stopped < Duration::from_secs(10), "the server took {stopped:?} to stop with a watch connected");
+    assert!(watcher.0.try_wait().unwrap().is_none(), "irl watch gave up when the server went away");
+
+    // The next server resumes the job; the same watch follows it to its end.
+    let server = Server::start_at(&data, &addr, &[], None);
+    let ended = wait_until_final(&server, &id);
+    assert_eq!(ended.state, pb::JobState::Succeeded as i32, "{ended:?}");
+    let started = Instant::now();
+    let status = loop {
+        if let Some(status) = watcher.0.try_wait().unwrap() {
+            break status;
+        }
+        assert!(started.elapsed() < Duration::from_secs(30), "irl watch did not end with the job");
+        std::thread::sleep(Duration::from_millis(100));
+    };
+    let mut stderr = String::new();
+    std::io::Read::read_to_string(watcher.0.stderr.as_mut().unwrap(), &mut stderr).unwrap();
+    assert!(status.success(), "irl watch: {status}\n{stderr}");
+    assert!(stderr.contains("reconnecting") && stderr.contains("reconnected"), "{stderr}");
+    assert!(stderr.contains(&format!("{id} succeeded")), "a final line says how it ended:\n{stderr}");
+    assert!(!stderr.contains("h2 protocol error"), "{stderr}");
+}
+
+#[test]
+fn a_second_server_on_a_data_directory_or_run_on_an_output_is_refused_naming_the_holder() {
+    let tmp = TempDir::new("locks");
+    let data = tmp.path().join("data");
+    let first = Server::start(&data);
+    let second = std::process::Command::new(bin("irl-server"))
+        .args(["--listen", "127.0.0.1:0", "--data-dir"])
+        .arg(&data)
+        .env("RUST_LOG", "warn")
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&second.stderr);
+    assert!(!second.status.success(), "a second server started on the same data directory");
+    assert!(stderr.contains(&format!("pid {}", first.proc.0.id())) && stderr.contains("irl-server"), "{stderr}");
+
+    // Two `irl run`s on one output directory.
+    let out = tmp.path().join("out");
+    let job = write(tmp.path(), "job.toml", &EXPERT_JOB.replace("stop_at_return = 500", "stop_at_return = 100000"));
+    let running = Proc(
+        std::process::Command::new(bin("irl"))
+            .args(["run", job.to_str().unwrap(), "--out", out.to_str().unwrap(), "--json"])
+            .env("RUST_LOG", "warn")
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::null())
+            .spawn()
+            .unwrap(),
+    );
+    let started = Instant::now();
+    while !out.join(".irl.lock").exists() {
+        assert!(started.elapsed() < Duration::from_secs(30), "the first run never locked its output");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let stderr = fails(irl(&["run", job.to_str().unwrap(), "--out", out.to_str().unwrap()]), "a second run on the same --out");
+    assert!(stderr.contains("--out") && stderr.contains(&format!("pid {}", running.0.id())), "{stderr}");
+    // An output that is a file is named as one.
+    let file = write(tmp.path(), "a-file", "x");
+    let stderr = fails(irl(&["run", job.to_str().unwrap(), "--out", file.to_str().unwrap()]), "--out a file");
+    assert!(stderr.contains("is not a directory") && !stderr.contains("cannot reach"), "{stderr}");
+}
