@@ -14,7 +14,7 @@ pub struct Embedded {
 
 #[cfg(not(feature = "embedded"))]
 impl Embedded {
-    pub async fn start(_data_dir: PathBuf, _workers: usize, _slots: usize) -> anyhow::Result<Self> {
+    pub async fn start(_data_dir: PathBuf, _workers: usize, _slots: usize, _resume: bool) -> anyhow::Result<Self> {
         Err(crate::without_libtorch("an embedded server (irl run, irl study without --server)"))
     }
 
@@ -31,7 +31,10 @@ pub struct Embedded {
 
 #[cfg(feature = "embedded")]
 impl Embedded {
-    pub async fn start(data_dir: PathBuf, workers: usize, slots: usize) -> anyhow::Result<Self> {
+    /// A server on `data_dir` with `workers` workers of `slots` slots; with
+    /// `resume` it resumes the jobs an earlier run left unfinished (else it
+    /// marks them failed, saying so).
+    pub async fn start(data_dir: PathBuf, workers: usize, slots: usize, resume: bool) -> anyhow::Result<Self> {
         // Training and the policy copies share this process and its cores;
         // one intra-op thread each avoids OpenMP threads spinning against
         // one another (see irl-server --torch-threads).
@@ -39,7 +42,8 @@ impl Embedded {
         let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await?;
         let url = format!("http://{}", listener.local_addr()?);
         let shutdown = CancellationToken::new();
-        let server = tokio::spawn(irl_server::serve(listener, data_dir, shutdown.clone().cancelled_owned()));
+        let options = irl_server::ServerOptions { resume_jobs: resume, ..Default::default() };
+        let server = tokio::spawn(irl_server::serve_with_options(listener, data_dir, options, shutdown.clone().cancelled_owned()));
         let workers = (0..workers)
             .map(|i| {
                 let config = irl_worker::WorkerConfig {

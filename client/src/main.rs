@@ -60,6 +60,8 @@ enum Command {
     /// Run a job end to end in this process: an embedded server and
     /// workers, the expert and demonstrations if the job file asks for them,
     /// training with a progress bar, and the artifacts written to --out.
+    /// Ctrl-C checkpoints the job and leaves what it has in --out; --resume
+    /// continues it.
     Run {
         job: PathBuf,
         /// Rollout workers to start.
@@ -88,6 +90,10 @@ enum Command {
         /// The CA of an https:// --server.
         #[arg(long, env = "IRL_TLS_CA")]
         tls_ca: Option<PathBuf>,
+        /// Continue the run that Ctrl-C (or a crash) interrupted in --out,
+        /// from its checkpoint, instead of starting again.
+        #[arg(long)]
+        resume: bool,
     },
     /// Check a job file without running it: parses, fills in the defaults
     /// and validates every field; prints the complete job.
@@ -440,9 +446,9 @@ async fn main() {
 
 async fn dispatch(command: Command) -> anyhow::Result<()> {
     match command {
-        Command::Run { job, workers, slots, out, json, seed, server, token, tls_ca } => {
+        Command::Run { job, workers, slots, out, json, seed, server, token, tls_ca, resume } => {
             let remote = server.map(|url| Remote { url, token, tls_ca });
-            run(RunArgs { job, workers, slots, out, json, seed, remote }).await
+            run(RunArgs { job, workers, slots, out, json, seed, remote, resume }).await
         }
         Command::Check { job } => check(&job),
         Command::Submit { job, server, seed } => {
@@ -473,7 +479,7 @@ async fn dispatch(command: Command) -> anyhow::Result<()> {
             match server {
                 Some(url) => study::study(&Remote { url, token, tls_ca }, &args).await,
                 None => {
-                    let embedded = embedded::Embedded::start(out.join("server"), workers.max(1), 1).await?;
+                    let embedded = embedded::Embedded::start(out.join("server"), workers.max(1), 1, false).await?;
                     let result = study::study(&Remote::embedded(&embedded.url), &args).await;
                     embedded.stop().await;
                     result

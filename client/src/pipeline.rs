@@ -1,14 +1,20 @@
 //! `irl run`: the whole pipeline — the demonstrations if missing (the
 //! scripted pilot, or an expert trained and recorded), training, export —
 //! on an embedded server or a running one.
+//!
+//! Ctrl-C stops an embedded run gracefully: the server checkpoints the job,
+//! what it has (the policy so far, its curves) is copied to `--out`, and
+//! `irl run JOB --out OUT --resume` continues it from the checkpoint.
 
 use std::path::{Path, PathBuf};
+use std::sync::{Arc, Mutex};
 
-use anyhow::bail;
+use anyhow::{anyhow, bail};
+use irl_proto::v1 as pb;
 
-use crate::remote::{Remote, connect, export, finish_message, submit, submit_toml};
+use crate::remote::{Client, Remote, connect, export, finish_message, submit_toml};
 use crate::runfile::RunFile;
-use crate::watch::{Output, watch};
+use crate::watch::{Output, is_final, watch};
 use crate::{demos, embedded};
 
 /// What `irl run` was asked.
@@ -21,7 +27,14 @@ pub(crate) struct RunArgs {
     pub(crate) seed: Option<u64>,
     /// A running server to use instead of an embedded one.
     pub(crate) remote: Option<Remote>,
+    /// Continue the job an interrupted run left in `out` (embedded only).
+    pub(crate) resume: bool,
 }
+
+/// The job the pipeline is waiting for, and where its artifacts go: what
+/// Ctrl-C saves.
+type Current = Arc<Mutex<Option<(String, PathBuf)>>>;
+
 /// `irl run`: the pipeline on the remote server if given, else on an
 /// embedded server with its workers.
 pub(crate) async fn run(args: RunArgs) -> anyhow::Result<()> {
@@ -29,42 +42,148 @@ pub(crate) async fn run(args: RunArgs) -> anyhow::Result<()> {
         bail!("--workers and --slots must be at least 1");
     }
     let run_file = RunFile::load(&args.job, args.seed)?;
-    let out = args.out.unwrap_or_else(|| PathBuf::from("runs").join(&run_file.spec.name));
+    let out = args.out.clone().unwrap_or_else(|| PathBuf::from("runs").join(&run_file.spec.name));
     if out.exists() && !out.is_dir() {
         bail!("--out {}: exists and is not a directory", out.display());
     }
     // One run per output directory: a second one would overwrite the files.
-    let _lock = irl_plumbing::lock::DirLock::acquire(&out, "irl run").map_err(|e| anyhow::anyhow!("--out: {e}"))?;
+    let _lock = irl_plumbing::lock::DirLock::acquire(&out, "irl run").map_err(|e| anyhow!("--out: {e}"))?;
+    let pipeline = Pipeline { run_file: &run_file, out: &out, json: args.json, adopt: args.resume, current: Current::default() };
     if let Some(remote) = &args.remote {
-        return run_pipeline(remote, &run_file, &out, args.json).await;
+        if args.resume {
+            bail!("--resume continues an embedded run; on a server, the server resumes its jobs itself (irl watch follows one)");
+        }
+        return pipeline.run(remote).await;
     }
-    let embedded = embedded::Embedded::start(out.join("server"), args.workers, args.slots).await?;
-    let result = run_pipeline(&Remote::embedded(&embedded.url), &run_file, &out, args.json).await;
+    if args.resume && !out.join("server").join("irl.sqlite").is_file() {
+        bail!("--resume: {} holds no earlier run to continue", out.display());
+    }
+    let embedded = embedded::Embedded::start(out.join("server"), args.workers, args.slots, args.resume).await?;
+    let remote = Remote::embedded(&embedded.url);
+    let finished = tokio::select! {
+        result = pipeline.run(&remote) => Some(result),
+        _ = tokio::signal::ctrl_c() => None,
+    };
+    let Some(result) = finished else {
+        pipeline.interrupt(embedded, &args.job).await;
+        std::process::exit(130);
+    };
     embedded.stop().await;
     result
 }
-async fn run_pipeline(remote: &Remote, run_file: &RunFile, out: &Path, json: bool) -> anyhow::Result<()> {
-    let mut client = connect(remote).await?;
-    ensure_demos(remote, run_file, out, json).await?;
-    let id = submit(&mut client, run_file).await?;
-    let info = watch(remote, &id, run_file.spec.algo().name(), Output::pick(json)).await?;
-    finish_message(&info)?;
-    export(&mut client, &id, out).await?;
-    let summary = std::fs::read_to_string(out.join("summary.json")).unwrap_or_default();
-    if json {
-        // stdout stays JSON lines: the summary is one more.
-        let summary: serde_json::Value = serde_json::from_str(&summary).unwrap_or_default();
-        println!("{}", serde_json::json!({ "summary": summary }));
-    } else {
-        println!("{summary}");
-    }
-    eprintln!("artifacts in {}", out.display());
-    Ok(())
+
+/// One run of the pipeline.
+struct Pipeline<'a> {
+    run_file: &'a RunFile,
+    out: &'a Path,
+    json: bool,
+    /// Adopt an unfinished job of the same name instead of submitting anew
+    /// (`--resume`).
+    adopt: bool,
+    current: Current,
 }
+
+impl Pipeline<'_> {
+    async fn run(&self, remote: &Remote) -> anyhow::Result<()> {
+        self.ensure_demos(remote).await?;
+        let mut client = connect(remote).await?;
+        let (demos, env_model) = self.run_file.uploads()?;
+        let id = self.submit_or_adopt(&mut client, &self.run_file.spec_toml, &self.run_file.spec.name, demos, env_model).await?;
+        *self.current.lock().unwrap_or_else(|e| e.into_inner()) = Some((id.clone(), self.out.to_path_buf()));
+        let info = watch(remote, &id, self.run_file.spec.algo().name(), Output::pick(self.json)).await?;
+        finish_message(&info)?;
+        export(&mut client, &id, self.out).await?;
+        let summary = std::fs::read_to_string(self.out.join("summary.json")).unwrap_or_default();
+        if self.json {
+            // stdout stays JSON lines: the summary is one more.
+            let summary: serde_json::Value = serde_json::from_str(&summary).unwrap_or_default();
+            println!("{}", serde_json::json!({ "summary": summary }));
+        } else {
+            println!("{summary}");
+        }
+        eprintln!("artifacts in {}", self.out.display());
+        Ok(())
+    }
+
+    /// The job's id: the unfinished job of this name an interrupted run
+    /// left (with `--resume`), or a new one.
+    async fn submit_or_adopt(
+        &self,
+        client: &mut Client,
+        spec_toml: &str,
+        name: &str,
+        demos: Vec<u8>,
+        model: Vec<u8>,
+    ) -> anyhow::Result<String> {
+        if self.adopt {
+            let jobs = client.list_jobs(pb::ListJobsRequest {}).await.map_err(|s| anyhow!("{}", crate::remote::describe(&s)))?;
+            if let Some(job) = jobs.into_inner().jobs.into_iter().rev().find(|j| j.name == name && !is_final(j.state)) {
+                eprintln!("resuming {} ({name}) from its checkpoint", job.job_id);
+                return Ok(job.job_id);
+            }
+        }
+        submit_toml(client, spec_toml.to_string(), demos, model).await
+    }
+
+    /// Makes the job's demo file if it does not exist yet.
+    async fn ensure_demos(&self, remote: &Remote) -> anyhow::Result<()> {
+        ensure_demos_with(remote, self.run_file, self.out, self.json, Some(self)).await
+    }
+
+    /// Ctrl-C: the server checkpoints the job and stops; what the job has
+    /// is copied to its output; the way to go on is said.
+    async fn interrupt(&self, embedded: embedded::Embedded, job_file: &Path) {
+        eprintln!("\nCtrl-C: checkpointing the job and stopping (Ctrl-C again to quit at once)");
+        tokio::spawn(async {
+            let _ = tokio::signal::ctrl_c().await;
+            std::process::exit(130);
+        });
+        embedded.stop().await;
+        let current = self.current.lock().unwrap_or_else(|e| e.into_inner()).clone();
+        let job = job_file.display();
+        let Some((id, target)) = current else {
+            eprintln!("stopped before training began; `irl run {job} --out {} --resume` starts again", self.out.display());
+            return;
+        };
+        let dir = self.out.join("server").join("jobs").join(&id);
+        match copy_artifacts(&dir, &target) {
+            Ok(files) => eprintln!("{id} interrupted; what it has ({}) is in {}", files.join(", "), target.display()),
+            Err(e) => eprintln!("{id} interrupted; copying what it has from {} failed: {e}", dir.display()),
+        }
+        eprintln!("continue it with: irl run {job} --out {} --resume", self.out.display());
+    }
+}
+
+/// Copies the files at the top of an embedded job's directory (not its
+/// checkpoints) to `target`; returns their names.
+fn copy_artifacts(dir: &Path, target: &Path) -> std::io::Result<Vec<String>> {
+    std::fs::create_dir_all(target)?;
+    let mut copied = Vec::new();
+    for entry in std::fs::read_dir(dir)?.flatten() {
+        let name = entry.file_name().to_string_lossy().into_owned();
+        if entry.file_type()?.is_file() && !name.contains(".tmp.") && !name.starts_with('.') {
+            std::fs::copy(entry.path(), target.join(&name))?;
+            copied.push(name);
+        }
+    }
+    copied.sort();
+    Ok(copied)
+}
+
 /// Makes the job's demo file if it does not exist yet: with the scripted
 /// pilot (`[pilot]`), or by training an expert (`[expert]`, its artifacts
 /// in `out/expert`) and recording its episodes.
 pub(crate) async fn ensure_demos(remote: &Remote, run_file: &RunFile, out: &Path, json: bool) -> anyhow::Result<()> {
+    ensure_demos_with(remote, run_file, out, json, None).await
+}
+
+async fn ensure_demos_with(
+    remote: &Remote,
+    run_file: &RunFile,
+    out: &Path,
+    json: bool,
+    pipeline: Option<&Pipeline<'_>>,
+) -> anyhow::Result<()> {
     let Some(demos_path) = run_file.demos_path.as_ref().filter(|p| !p.exists()) else { return Ok(()) };
     let demo_env = run_file.demo_env()?;
     let demos = if let Some(pilot) = &run_file.pilot {
@@ -77,23 +196,37 @@ pub(crate) async fn ensure_demos(remote: &Remote, run_file: &RunFile, out: &Path
         eprintln!("pilot demos: {metrics:?}, mean return {:.2}, to {}", demos.mean_return(), demos_path.display());
         demos
     } else {
-        record_expert(remote, run_file, out, json).await?
+        record_expert(remote, run_file, out, json, pipeline).await?
     };
     demos.save(demos_path)?;
     Ok(())
 }
+
 /// Trains the `[expert]` on the true reward and records its episodes.
-async fn record_expert(remote: &Remote, run_file: &RunFile, out: &Path, json: bool) -> anyhow::Result<irl_core::demos::Demos> {
+async fn record_expert(
+    remote: &Remote,
+    run_file: &RunFile,
+    out: &Path,
+    json: bool,
+    pipeline: Option<&Pipeline<'_>>,
+) -> anyhow::Result<irl_core::demos::Demos> {
     let demos_path = run_file.demos_path.as_ref().expect("called for a missing demo file");
     let (Some(expert_spec), Some(cfg)) = (run_file.expert_spec(), run_file.expert.as_ref()) else {
         bail!("demos.path: {} does not exist, and the job file has no [expert] or [pilot] table to make it", demos_path.display());
     };
     eprintln!("demos {} not found: training an expert with PPO on the true reward", demos_path.display());
     let mut client = connect(remote).await?;
-    let id = submit_toml(&mut client, expert_spec.to_toml(), Vec::new(), Vec::new()).await?;
+    let expert_dir = out.join("expert");
+    let id = match pipeline {
+        Some(p) => {
+            let id = p.submit_or_adopt(&mut client, &expert_spec.to_toml(), &expert_spec.name, Vec::new(), Vec::new()).await?;
+            *p.current.lock().unwrap_or_else(|e| e.into_inner()) = Some((id.clone(), expert_dir.clone()));
+            id
+        }
+        None => submit_toml(&mut client, expert_spec.to_toml(), Vec::new(), Vec::new()).await?,
+    };
     let info = watch(remote, &id, "expert", Output::pick(json)).await?;
     finish_message(&info)?;
-    let expert_dir = out.join("expert");
     export(&mut client, &id, &expert_dir).await?;
     let demo_env = run_file.demo_env()?;
     let opts = demos::RecordOptions {

@@ -154,10 +154,34 @@ impl<'a> PolicyJob<'a> {
             Ok(final_segments) => self.finish(&final_segments),
             Err(TrainError::Interrupted) => {
                 self.checkpoint_completed()?;
+                self.write_partial_artifacts()?;
                 Err(TrainError::Interrupted)
+            }
+            Err(TrainError::Cancelled) => {
+                self.write_partial_artifacts()?;
+                Err(TrainError::Cancelled)
             }
             Err(e) => Err(e),
         }
+    }
+
+    /// A job stopped before its end (cancelled, or interrupted by a
+    /// shutdown) still leaves what it has: its policy (the kept best one if
+    /// the job keeps one), value network and learned reward, beside its
+    /// curves. A job that resumes and finishes overwrites them.
+    fn write_partial_artifacts(&mut self) -> Result<(), TrainError> {
+        if self.counters.progress.iteration == 0 && self.spec.cloning().is_none() {
+            return Ok(());
+        }
+        if let Some(b) = &self.best {
+            let weights = b.weights.clone();
+            self.nets.load_policy(&weights)?;
+        }
+        self.nets.write_artifacts(&self.ctx.dir, &self.spec.env.id)?;
+        if let Some(learner) = &self.reward {
+            super::write_file(&self.ctx.dir, "reward.safetensors", &learner.save()?)?;
+        }
+        Ok(())
     }
 
     /// Every iteration, from the first one not done yet.

@@ -250,6 +250,7 @@ fn a_resumed_job_continues_exactly_where_the_interrupted_one_stopped() {
     let shutdown = FakeRollouts::with(Faults { cancel_at_call: Some((7, cut.shutdown.clone())), ..Default::default() });
     assert!(matches!(cut.run(RL, false, &shutdown), Err(TrainError::Interrupted)));
     assert_eq!(cut.checkpoints(), ["iter-000002.ckpt", "iter-000003.ckpt"], "the last complete iteration is checkpointed");
+    assert!(cut.dir.join("policy.safetensors").is_file(), "the policy so far is left beside the curves");
     // The next server resumes it from iteration 3.
     let resumed = cut.restarted();
     resumed.run(RL, true, &FakeRollouts::default()).unwrap();
@@ -273,6 +274,8 @@ fn a_cancel_during_rollouts_stops_the_job_without_a_checkpoint() {
     assert_eq!(job.column("iteration"), ["1", "2"], "iteration 3's rollouts were cancelled");
     assert!(job.checkpoints().is_empty(), "a cancelled job leaves no checkpoint to resume");
     assert!(!job.dir.join("summary.json").exists());
+    // ... but it leaves the policy it had, to export.
+    assert!(job.dir.join("policy.safetensors").is_file() && job.dir.join("value.safetensors").is_file());
 }
 
 #[test]
