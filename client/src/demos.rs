@@ -100,10 +100,10 @@ pub fn record(policy_path: &Path, opts: &RecordOptions) -> anyhow::Result<(Demos
     while demos.episodes.len() < opts.episodes {
         if attempts >= 10 * opts.episodes {
             bail!(
-                "only {} of {} episodes reached the minimum return {:?} after {attempts} attempts",
+                "only {} of {} episodes reached the minimum return {} after {attempts} attempts",
                 demos.episodes.len(),
                 opts.episodes,
-                opts.min_return
+                opts.min_return.unwrap_or(f64::NEG_INFINITY)
             );
         }
         let seed = opts.seed.wrapping_add(round * batch as u64);

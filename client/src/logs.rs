@@ -33,7 +33,8 @@ impl<'a> Controller<'a> {
             "rule" => Ok(Controller::Rule),
             "random" => Ok(Controller::Random),
             _ if path.is_file() => Ok(Controller::Policy { path, deterministic }),
-            other => bail!("--controller: '{other}' is not rule, random, or a policy file"),
+            other if path.exists() => bail!("--controller: {other} is not a file (rule, random, or a policy file)"),
+            other => bail!("--controller: no such file: {other} (rule, random, or a policy file)"),
         }
     }
 }

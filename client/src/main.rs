@@ -436,10 +436,11 @@ async fn main() {
     tracing_subscriber::fmt()
         .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "warn".into()))
         .with_writer(std::io::stderr)
+        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
         .init();
     let cli = Cli::parse();
     if let Err(e) = dispatch(cli.command).await {
-        eprintln!("error: {e:#}");
+        eprintln!("error: {}", irl_plumbing::error_text(&*e));
         std::process::exit(1);
     }
 }
@@ -627,6 +628,8 @@ async fn plot_command(command: PlotCommand) -> anyhow::Result<()> {
     let local = PathBuf::from(&job);
     let dir = if local.is_dir() {
         local
+    } else if looks_like_a_path(&job) {
+        bail!("{job}: no such directory (give an exported job directory, or a job id such as job-000001)");
     } else {
         let mut client = connect(&server.remote()).await?;
         let dir = std::env::temp_dir().join(format!("irl-plot-{job}-{}", std::process::id()));
@@ -640,6 +643,12 @@ async fn plot_command(command: PlotCommand) -> anyhow::Result<()> {
     }
     println!("{}", out.display());
     Ok(())
+}
+
+/// Whether a job argument was meant as a directory (`runs/x`, `./x`, an
+/// existing file) rather than a job id, which never has a path separator.
+fn looks_like_a_path(job: &str) -> bool {
+    job.contains(std::path::MAIN_SEPARATOR) || job.starts_with('.') || Path::new(job).exists()
 }
 
 /// `irl demos ...`: demonstration files.

@@ -46,7 +46,7 @@ pub(crate) async fn connect(remote: &Remote) -> anyhow::Result<Client> {
         .connect_timeout(Duration::from_secs(5))
         .connect()
         .await
-        .with_context(|| format!("cannot reach irl-server at {url}"))?;
+        .map_err(|e| anyhow!("cannot reach irl-server at {url}: {}", irl_plumbing::root_cause(&e)))?;
     let token = irl_plumbing::auth::BearerToken::new(token).map_err(|e| anyhow!("--token: {e}"))?;
     Ok(JobServiceClient::with_interceptor(channel, token)
         .max_decoding_message_size(irl_proto::MAX_MESSAGE_BYTES)

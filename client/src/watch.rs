@@ -56,7 +56,14 @@ pub(crate) async fn watch(remote: &Remote, job_id: &str, label: &str, output: Ou
                 return Ok(info);
             }
             Ok(_) => view.note(&format!("{}: the server ended the watch (shutting down?); reconnecting", remote.url), &mut lost),
-            Err(Follow::Lost(why)) => view.note(&format!("lost the server at {}: {why}; reconnecting", remote.url), &mut lost),
+            // A server that was never reached is an error, not a restart.
+            Err(Follow::Lost(why)) if !view.seen_any() => {
+                view.abandon();
+                return Err(why);
+            }
+            Err(Follow::Lost(why)) => {
+                view.note(&format!("lost the server at {}: {}; reconnecting", remote.url, irl_plumbing::error_text(&*why)), &mut lost)
+            }
             Err(Follow::Refused(e)) => {
                 view.abandon();
                 return Err(e);
@@ -69,7 +76,7 @@ pub(crate) async fn watch(remote: &Remote, job_id: &str, label: &str, output: Ou
 
 enum Follow {
     /// The server is gone or the stream broke: try again.
-    Lost(String),
+    Lost(anyhow::Error),
     /// The server answered no (no such job, a bad token): give up.
     Refused(anyhow::Error),
 }
@@ -77,7 +84,7 @@ enum Follow {
 /// One connection's watch: feeds every update to `view` and returns the
 /// last one when the stream ends.
 async fn follow(remote: &Remote, job_id: &str, view: &mut View, lost: &mut bool) -> Result<pb::JobInfo, Follow> {
-    let mut client = connect(remote).await.map_err(|e| Follow::Lost(format!("{e:#}")))?;
+    let mut client = connect(remote).await.map_err(Follow::Lost)?;
     let request = pb::WatchJobRequest { job_id: job_id.to_string() };
     let mut stream = client.watch_job(request).await.map_err(classify)?.into_inner();
     if std::mem::take(lost) {
@@ -89,7 +96,7 @@ async fn follow(remote: &Remote, job_id: &str, view: &mut View, lost: &mut bool)
         view.update(&info);
         last = Some(info);
     }
-    last.ok_or_else(|| Follow::Lost("the watch ended before any update".into()))
+    last.ok_or_else(|| Follow::Lost(anyhow!("the watch ended before any update")))
 }
 
 /// Errors that mean the server is away (retry) from those that mean it
@@ -98,7 +105,7 @@ fn classify(status: tonic::Status) -> Follow {
     use tonic::Code;
     match status.code() {
         Code::Unavailable | Code::Unknown | Code::Internal | Code::Cancelled | Code::DeadlineExceeded | Code::Aborted => {
-            Follow::Lost(status.message().to_string())
+            Follow::Lost(anyhow!("{}", crate::remote::describe(&status)))
         }
         _ => Follow::Refused(anyhow!("{}", crate::remote::describe(&status))),
     }
@@ -132,6 +139,8 @@ struct View {
     sized: bool,
     started: Instant,
     last_line: Option<(Instant, String)>,
+    /// Whether any update arrived (from any connection).
+    updated: bool,
 }
 
 impl View {
@@ -140,10 +149,15 @@ impl View {
         bar.set_style(ProgressStyle::with_template("{prefix:.bold} [{elapsed_precise}] {spinner} {msg}").expect("valid template"));
         bar.set_prefix(label.to_string());
         bar.enable_steady_tick(Duration::from_millis(200));
-        Self { label: label.to_string(), output, bar, sized: false, started: Instant::now(), last_line: None }
+        Self { label: label.to_string(), output, bar, sized: false, started: Instant::now(), last_line: None, updated: false }
+    }
+
+    fn seen_any(&self) -> bool {
+        self.updated
     }
 
     fn update(&mut self, info: &pb::JobInfo) {
+        self.updated = true;
         let p = info.progress.unwrap_or_default();
         match self.output {
             Output::Bar => {

@@ -17,15 +17,29 @@ pub mod auth {
         pub fn new(token: Option<&str>) -> Result<Self, TokenError> {
             match token {
                 None => Ok(Self(None)),
-                Some(t) => format!("Bearer {}", t.trim()).parse().map(|v| Self(Some(v))).map_err(|_| TokenError),
+                Some(t) => {
+                    check_token(t.trim())?;
+                    format!("Bearer {}", t.trim()).parse().map(|v| Self(Some(v))).map_err(|_| TokenError)
+                }
             }
         }
     }
 
     /// A token that cannot travel in an HTTP/2 header.
     #[derive(Clone, Copy, Debug, PartialEq, Eq, thiserror::Error)]
-    #[error("the token must be printable ASCII")]
+    #[error("the token must be printable ASCII without spaces (characters '!' to '~')")]
     pub struct TokenError;
+
+    /// Whether `token` can be sent as `authorization: Bearer <token>` and
+    /// compared byte for byte: printable ASCII, no spaces or control
+    /// characters (a server must refuse at start a token no client could
+    /// ever present).
+    pub fn check_token(token: &str) -> Result<(), TokenError> {
+        match !token.is_empty() && token.bytes().all(|b| b.is_ascii_graphic()) {
+            true => Ok(()),
+            false => Err(TokenError),
+        }
+    }
 
     impl tonic::service::Interceptor for BearerToken {
         fn call(&mut self, mut request: Request<()>) -> Result<Request<()>, Status> {
@@ -42,6 +56,37 @@ pub mod auth {
     }
 }
 
+/// The innermost cause of an error ("Connection refused (os error 111)"):
+/// the one that says what is wrong, where a transport error's outer layers
+/// only say "transport error" and "tcp connect error".
+pub fn root_cause(e: &(dyn std::error::Error + 'static)) -> String {
+    let mut cause = e;
+    while let Some(source) = cause.source() {
+        cause = source;
+    }
+    cause.to_string()
+}
+
+/// An error and its causes in one line, each said once: a cause whose text
+/// is already there (io errors and tonic's transport errors repeat their
+/// sources in their own text) is left out. What the binaries print on exit.
+pub fn error_text(e: &(dyn std::error::Error + 'static)) -> String {
+    let mut text = String::new();
+    let mut cause = Some(e);
+    while let Some(error) = cause {
+        cause = error.source();
+        let said = error.to_string();
+        if said.is_empty() || text.contains(&said) {
+            continue;
+        }
+        if !text.is_empty() {
+            text.push_str(": ");
+        }
+        text.push_str(&said);
+    }
+    text
+}
+
 /// TLS for the client and workers (rustls underneath): the CA that signed
 /// the server's certificate, and for mutual TLS the worker's own
 /// certificate and key, all PEM files.
@@ -56,6 +101,12 @@ pub mod tls {
         /// This end's certificate and key (mutual TLS).
         pub cert: Option<PathBuf>,
         pub key: Option<PathBuf>,
+    }
+
+    /// A server address as people write it: `host:port` means
+    /// `http://host:port` (TLS needs `https://` spelled out).
+    pub fn with_scheme(url: &str) -> String {
+        if url.contains("://") { url.to_string() } else { format!("http://{url}") }
     }
 
     /// Why no endpoint could be made for a server URL.
@@ -79,6 +130,7 @@ pub mod tls {
         /// An endpoint for `url`: `https://` needs `--tls-ca`; `http://` with
         /// TLS flags is refused rather than silently sent in the clear.
         pub fn endpoint(&self, url: &str) -> Result<Endpoint, TlsError> {
+            let url = &with_scheme(url);
             let endpoint = Endpoint::from_shared(url.to_string()).map_err(|source| TlsError::BadUrl { url: url.to_string(), source })?;
             let https = url.starts_with("https://");
             let configured = self.ca.is_some() || self.cert.is_some() || self.key.is_some();

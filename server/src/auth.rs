@@ -22,6 +22,8 @@ pub enum TokenError {
     Short,
     #[error("set both the client and the worker token, or neither")]
     OnlyOne,
+    #[error("the {0} token: {1}")]
+    Unsendable(&'static str, irl_plumbing::auth::TokenError),
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -37,6 +39,11 @@ impl Tokens {
 
     /// Both or neither: a server with one role open would be open.
     pub fn validate(&self) -> Result<(), TokenError> {
+        for (token, role) in [(&self.client, "client"), (&self.worker, "worker")] {
+            if let Some(t) = token {
+                irl_plumbing::auth::check_token(t).map_err(|e| TokenError::Unsendable(role, e))?;
+            }
+        }
         match (&self.client, &self.worker) {
             (Some(c), Some(w)) if c == w => Err(TokenError::Same),
             (Some(c), Some(w)) if c.len() < 16 || w.len() < 16 => Err(TokenError::Short),

@@ -77,9 +77,17 @@ struct Args {
     torch_threads: i32,
 }
 
+/// An ordinary start-up error (a bad flag, a port in use) is one line on
+/// stderr and exit status 1, not a backtrace.
 #[tokio::main]
-async fn main() -> anyhow::Result<()> {
-    let args = Args::parse();
+async fn main() {
+    if let Err(e) = run(Args::parse()).await {
+        eprintln!("error: {}", irl_plumbing::error_text(&*e));
+        std::process::exit(1);
+    }
+}
+
+async fn run(args: Args) -> anyhow::Result<()> {
     irl_plumbing::logging::init(args.log_format, "info");
     if args.torch_threads < 1 {
         anyhow::bail!("--torch-threads: must be at least 1");

@@ -96,9 +96,10 @@ async fn session(config: &WorkerConfig) -> Result<(), SessionError> {
         .http2_keep_alive_interval(Duration::from_secs(10))
         .keep_alive_timeout(Duration::from_secs(20))
         .keep_alive_while_idle(true);
-    let channel = endpoint.connect().await.map_err(|e| SessionError::Unreachable(e.to_string()))?;
+    let channel = endpoint.connect().await.map_err(|e| SessionError::Unreachable(irl_plumbing::root_cause(&e)))?;
     metrics::WORKER.connected.set(1);
-    let token = irl_plumbing::auth::BearerToken::new(config.token.as_deref()).map_err(|e| SessionError::Unreachable(e.to_string()))?;
+    let token =
+        irl_plumbing::auth::BearerToken::new(config.token.as_deref()).map_err(|e| SessionError::Forbidden(format!("--token-file: {e}")))?;
     let mut client = RolloutServiceClient::with_interceptor(channel, token)
         .max_decoding_message_size(irl_proto::MAX_MESSAGE_BYTES)
         .max_encoding_message_size(irl_proto::MAX_MESSAGE_BYTES);

@@ -42,9 +42,17 @@ struct Args {
     log_format: irl_plumbing::logging::LogFormat,
 }
 
+/// An ordinary start-up error (a bad flag, a port in use) is one line on
+/// stderr and exit status 1, not a backtrace.
 #[tokio::main]
-async fn main() -> anyhow::Result<()> {
-    let args = Args::parse();
+async fn main() {
+    if let Err(e) = run(Args::parse()).await {
+        eprintln!("error: {}", irl_plumbing::error_text(&*e));
+        std::process::exit(1);
+    }
+}
+
+async fn run(args: Args) -> anyhow::Result<()> {
     irl_plumbing::logging::init(args.log_format, "info");
     let slots = args.slots.unwrap_or_else(|| std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1));
     if slots == 0 {
@@ -55,7 +63,9 @@ async fn main() -> anyhow::Result<()> {
     tch::set_num_threads(1);
     let token = match &args.token_file {
         Some(path) => {
-            Some(std::fs::read_to_string(path).map_err(|e| anyhow::anyhow!("--token-file {}: {e}", path.display()))?.trim().to_string())
+            let token = std::fs::read_to_string(path).map_err(|e| anyhow::anyhow!("--token-file {}: {e}", path.display()))?;
+            irl_plumbing::auth::check_token(token.trim()).map_err(|e| anyhow::anyhow!("--token-file {}: {e}", path.display()))?;
+            Some(token.trim().to_string())
         }
         None => None,
     };
