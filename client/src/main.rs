@@ -137,6 +137,9 @@ enum Command {
     /// (safetensors, loadable in PyTorch), the job spec, metrics.csv, summary.json.
     Export {
         job_id: String,
+        /// The folder to write them into: new, empty, or an earlier export
+        /// of the same job (another job's export there is refused, so two
+        /// jobs' files never mix).
         #[arg(long)]
         out: PathBuf,
         #[command(flatten)]
@@ -470,6 +473,7 @@ async fn dispatch(command: Command) -> anyhow::Result<()> {
         }
         Command::Cancel { job_id, server } => cancel(&server.remote(), &job_id).await,
         Command::Export { job_id, out, server } => {
+            remote::check_export_folder(&out, &job_id)?;
             let mut client = connect(&server.remote()).await?;
             let files = export(&mut client, &job_id, &out).await?;
             println!("wrote {} files to {}", files.len(), out.display());

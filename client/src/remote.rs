@@ -30,8 +30,14 @@ impl Remote {
 
 /// A status as people read it: the code's name and the server's message
 /// (`NotFound: job_id: no job 'job-000009'`).
+/// A plaintext client talking to a TLS server sees only its connection
+/// break (an HTTP/2 protocol error, or the call cancelled), so those say
+/// what usually causes them.
 pub(crate) fn describe(status: &tonic::Status) -> String {
-    format!("{:?}: {}", status.code(), status.message())
+    let broke = status.message().contains("h2 protocol error")
+        || (status.code() == tonic::Code::Cancelled && status.message().contains("operation was canceled"));
+    let hint = if broke { " (the connection broke: if the server serves TLS, use an https:// address and --tls-ca)" } else { "" };
+    format!("{:?}: {}{hint}", status.code(), status.message())
 }
 
 /// A JobService client that sends the token on every call.
@@ -86,27 +92,55 @@ pub(crate) fn finish_message(info: &pb::JobInfo) -> anyhow::Result<()> {
     }
 }
 
-/// Writes every artifact file of a finished job into `out`.
+/// `irl export --out DIR` takes a new or empty folder, or one holding an
+/// earlier export of the same job: another job's files there would mix
+/// with this one's (two TensorBoard runs read as one, a summary that is
+/// not the policy's).
+pub(crate) fn check_export_folder(out: &Path, job_id: &str) -> anyhow::Result<()> {
+    let Ok(entries) = std::fs::read_dir(out) else { return Ok(()) };
+    if entries.count() == 0 {
+        return Ok(());
+    }
+    let summary = std::fs::read(out.join("summary.json")).ok().and_then(|b| serde_json::from_slice::<serde_json::Value>(&b).ok());
+    match summary.as_ref().and_then(|s| s["job_id"].as_str()) {
+        Some(id) if id == job_id => Ok(()),
+        Some(other) => bail!("--out {}: it holds the export of {other}; export each job into its own folder", out.display()),
+        None => bail!("--out {}: it holds other files; export into a new or empty folder", out.display()),
+    }
+}
+
+/// Writes every artifact file of a finished job into `out`, each once it
+/// has arrived whole (a file the server finds damaged is never written).
 pub(crate) async fn export(client: &mut Client, job_id: &str, out: &Path) -> anyhow::Result<Vec<String>> {
     let mut stream = client
         .get_artifacts(pb::GetArtifactsRequest { job_id: job_id.to_string() })
         .await
-        .map_err(|s| anyhow!("export {job_id}: {}", s.message()))?
+        .map_err(|s| anyhow!("export {job_id}: {}", describe(&s)))?
         .into_inner();
-    let mut files: Vec<(String, Vec<u8>)> = Vec::new();
+    std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
+    let write = |name: &str, data: &[u8]| {
+        irl_core::write_atomically(&out.join(name), data).with_context(|| format!("cannot write {}", out.join(name).display()))
+    };
+    let mut written = Vec::new();
+    let mut current: Option<(String, Vec<u8>)> = None;
     while let Some(chunk) = stream.next().await {
-        let chunk = chunk.map_err(|s| anyhow!("export {job_id}: {}", s.message()))?;
+        let chunk = chunk.map_err(|s| anyhow!("export {job_id}: {}", describe(&s)))?;
         if chunk.file_name.contains('/') || chunk.file_name.contains("..") || chunk.file_name.is_empty() {
             bail!("export {job_id}: the server sent a bad file name '{}'", chunk.file_name);
         }
-        match files.last_mut() {
+        match &mut current {
             Some((name, data)) if *name == chunk.file_name => data.extend_from_slice(&chunk.data),
-            _ => files.push((chunk.file_name, chunk.data)),
+            _ => {
+                if let Some((name, data)) = current.replace((chunk.file_name, chunk.data)) {
+                    write(&name, &data)?;
+                    written.push(name);
+                }
+            }
         }
     }
-    std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
-    for (name, data) in &files {
-        irl_core::write_atomically(&out.join(name), data).with_context(|| format!("cannot write {}", out.join(name).display()))?;
+    if let Some((name, data)) = current {
+        write(&name, &data)?;
+        written.push(name);
     }
-    Ok(files.into_iter().map(|(n, _)| n).collect())
+    Ok(written)
 }

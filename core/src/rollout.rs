@@ -37,7 +37,25 @@ pub fn run(
     policy: &mut dyn ActionSource,
     sink: &mut dyn FnMut(Segment),
 ) -> Result<u64, EnvError> {
-    let Some(first) = envs.first() else { return Ok(0) };
+    run_until(envs, seed, budget, policy, sink, &|| false).map(|steps| steps.unwrap_or_default())
+}
+
+/// Longest sleep between two looks at `stop` while a real-time environment
+/// waits for its next step: a stopped task on a slow clock lets go within it.
+const STOP_POLL: std::time::Duration = std::time::Duration::from_millis(50);
+
+/// [`run`] that looks at `stop` before every batch step (and while waiting
+/// for a real-time step) and returns `Ok(None)` as soon as it is true:
+/// a worker's task that the server took back.
+pub fn run_until(
+    envs: &mut [Box<dyn Env>],
+    seed: u64,
+    budget: Budget,
+    policy: &mut dyn ActionSource,
+    sink: &mut dyn FnMut(Segment),
+    stop: &dyn Fn() -> bool,
+) -> Result<Option<u64>, EnvError> {
+    let Some(first) = envs.first() else { return Ok(Some(0)) };
     let obs_dim = first.observation_space().flat_dim();
     let act_dim = first.action_space().flat_dim();
     // Real-time simulators: every batch step is due `pace` after the last.
@@ -65,11 +83,17 @@ pub fn run(
     while !active.is_empty() {
         if let Some(pace) = pace {
             let due = started + pace * ticks;
-            let now = std::time::Instant::now();
-            if due > now {
-                std::thread::sleep(due - now);
+            loop {
+                let now = std::time::Instant::now();
+                if due <= now || stop() {
+                    break;
+                }
+                std::thread::sleep((due - now).min(STOP_POLL));
             }
             ticks += 1;
+        }
+        if stop() {
+            return Ok(None);
         }
         batch_obs.clear();
         for &i in &active {
@@ -119,7 +143,7 @@ pub fn run(
         }
         active = still_active;
     }
-    Ok(steps)
+    Ok(Some(steps))
 }
 
 /// Uniformly random actions: the baseline of normalized returns.
@@ -264,5 +288,21 @@ mod tests {
         assert!(one >= due, "1 env: {one} s, steps due over {due} s");
         // 32 simulators on the same thread take about the time of one.
         assert!(many >= due && many < 1.5 * one.max(due), "32 envs: {many} s against {one} s for 1");
+    }
+
+    #[test]
+    fn a_stopped_rollout_on_a_slow_clock_lets_go_within_a_poll() {
+        // clock_speed 0.01: one step is due every 9.9 s of wall time, and
+        // the task is stopped 100 ms in, while it waits for its second step.
+        let mut options = serde_json::Map::new();
+        options.insert("clock_speed".into(), 0.01.into());
+        let mut envs: Vec<Box<dyn Env>> = vec![envs::make("uav-landing", &options).unwrap()];
+        let mut policy = RandomPolicy::new(envs[0].action_space().clone(), 1);
+        let started = std::time::Instant::now();
+        let stop = || started.elapsed() > std::time::Duration::from_millis(100);
+        let steps = run_until(&mut envs, 0, Budget::StepsPerEnv(10), &mut policy, &mut |_| {}, &stop).unwrap();
+        assert_eq!(steps, None);
+        let took = started.elapsed().as_secs_f64();
+        assert!(took < 0.1 + 2.0 * STOP_POLL.as_secs_f64(), "stopped after {took} s");
     }
 }

@@ -233,8 +233,10 @@ impl Checkpoints {
 
     /// The newest checkpoint that reads back whole, with its iteration;
     /// each unreadable newer one is logged (naming the file and what is
-    /// wrong) and skipped. One of another format version is an error: the
-    /// job cannot resume from any of its checkpoints then.
+    /// wrong) and set aside as `iter-N.ckpt.corrupt`, out of the retention
+    /// count: the resumed run's own checkpoints are the ones kept. One of
+    /// another format version is an error: the job cannot resume from any
+    /// of its checkpoints then.
     pub(crate) fn load_latest(&self, job_id: &str) -> Result<Option<(u64, State)>, CheckpointError> {
         for iteration in self.iterations() {
             let path = self.path(iteration);
@@ -247,7 +249,11 @@ impl Checkpoints {
                         path.display()
                     )));
                 }
-                Err(reason) => warn!(job_id, file = %path.display(), %reason, "checkpoint unreadable; falling back to the previous one"),
+                Err(reason) => {
+                    warn!(job_id, file = %path.display(), %reason, "checkpoint unreadable; set aside, falling back to the previous one");
+                    let aside = path.with_extension("ckpt.corrupt");
+                    std::fs::rename(&path, &aside).map_err(|source| CheckpointError::Io { path: aside, source })?;
+                }
             }
         }
         Ok(None)
@@ -326,6 +332,13 @@ mod tests {
         std::fs::write(store.path(15), b"IRLCKPT1 garbage").unwrap();
         let (it, state) = store.load_latest("job").unwrap().unwrap();
         assert_eq!((it, state.get::<u64>("iteration").unwrap()), (10, 10));
+        // The corrupt one is set aside: the resumed run's checkpoints 11
+        // and 12 are the two kept, not 15 and 12.
+        assert!(dir.join("checkpoints/iter-000015.ckpt.corrupt").exists());
+        for it in [11, 12] {
+            store.save(it, &sample()).unwrap();
+        }
+        assert_eq!(store.iterations(), vec![12, 11]);
         std::fs::remove_dir_all(&dir).unwrap();
     }
 }

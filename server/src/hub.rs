@@ -7,11 +7,19 @@
 //! keeps the task in flight until its TaskDone arrives. A worker that
 //! disconnects has its in-flight tasks put back at the head of the queue, so
 //! another worker runs them: workers hold nothing that matters.
+//!
+//! Every bound a worker could otherwise break holds here: a task in flight
+//! past its deadline is taken back (CancelTask) and tried elsewhere; a task
+//! that fails, times out or loses its worker too often fails its job with
+//! the reason instead of going round for ever; a job that stops (cancelled,
+//! failed, out of time) takes its tasks back from the workers at once; and
+//! an answer that delivers less than its task asked for is a violation.
 
 use std::collections::{HashMap, VecDeque};
 use std::pin::Pin;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
 
 use dashmap::DashMap;
 use futures::Stream;
@@ -38,9 +46,6 @@ pub(crate) struct TaskShape {
 /// The result of one task, in the order the job listed its tasks.
 #[derive(Debug)]
 pub(crate) struct TaskResult {
-    /// The task's id: with each segment's index, what makes delivery
-    /// idempotent (a requeued task keeps it).
-    pub task_id: u64,
     pub segments: Vec<Segment>,
 }
 
@@ -48,8 +53,35 @@ pub(crate) struct TaskResult {
 pub(crate) enum RunError {
     #[error("cancelled")]
     Cancelled,
+    /// The job's wall-time deadline passed while its tasks ran.
+    #[error("past the job's deadline")]
+    PastDeadline,
     #[error("a worker could not run the task: {0}")]
     TaskFailed(String),
+}
+
+/// Tries of one task, by kind of miss, and how many of each its job
+/// tolerates: a TaskFailed or a missed deadline is likely the task's own
+/// fault and fails the job on the third; a worker that went away (killed,
+/// restarted) is not, and fails it only on the tenth.
+#[derive(Clone, Copy, Debug, Default)]
+struct Misses {
+    failed: u32,
+    lost: u32,
+}
+
+const MAX_FAILURES: u32 = 3;
+const MAX_LOSSES: u32 = 10;
+
+/// How often in-flight tasks are checked against their deadlines.
+const DEADLINE_CHECK: Duration = Duration::from_millis(250);
+
+/// One task a job asks for: what the worker gets, and how long it may take
+/// once a worker has it.
+#[derive(Clone, Debug)]
+pub(crate) struct HubTask {
+    pub(crate) wire: pb::RolloutTask,
+    pub(crate) timeout: Duration,
 }
 
 enum Outcome {
@@ -64,13 +96,61 @@ struct Queued {
     shape: Arc<TaskShape>,
     reply: mpsc::UnboundedSender<Outcome>,
     /// When the job queued it (irl_policy_age_seconds measures from here).
-    queued_at: std::time::Instant,
+    queued_at: Instant,
+    timeout: Duration,
+    misses: Misses,
 }
 
+/// A worker's session, as the hub talks to it.
+type SessionSender = mpsc::Sender<Result<pb::ServerMessage, Status>>;
+
 struct Inflight {
-    worker_id: String,
     queued: Queued,
     segments: Vec<Segment>,
+    held: Held,
+}
+
+/// Who holds an in-flight task, and until when.
+struct Held {
+    worker_id: String,
+    deadline: Instant,
+    session: SessionSender,
+    slot: OwnedSemaphorePermit,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Miss {
+    /// The worker said it failed, or did not finish in time.
+    Failed,
+    /// The worker went away.
+    Lost,
+}
+
+/// On the way out of [`Hub::run_tasks`], however it ends: the batch's
+/// tasks still queued are dropped and those in flight taken back, so a
+/// stopped job holds no worker's slot.
+struct TakeBack<'a> {
+    hub: &'a Hub,
+    reply: mpsc::UnboundedSender<Outcome>,
+}
+
+impl Drop for TakeBack<'_> {
+    fn drop(&mut self) {
+        self.hub.queue.items.lock().unwrap().retain(|q| !q.reply.same_channel(&self.reply));
+        let ours: Vec<u64> = self.hub.inflight.iter().filter(|e| e.queued.reply.same_channel(&self.reply)).map(|e| *e.key()).collect();
+        for id in ours {
+            if let Some((_, inflight)) = self.hub.inflight.remove(&id) {
+                self.hub.abandon(id, inflight.held);
+            }
+        }
+    }
+}
+
+/// A task taken back from the worker that ran it (its job stopped, or it
+/// ran past its deadline). Until the worker answers it, the slot it holds
+/// stays taken: a worker that never answers gets no more work on it.
+struct Abandoned {
+    worker_id: String,
     _slot: OwnedSemaphorePermit,
 }
 
@@ -120,6 +200,7 @@ pub(crate) struct Hub {
     workers: DashMap<String, WorkerInfo>,
     queue: TaskQueue,
     inflight: DashMap<u64, Inflight>,
+    abandoned: DashMap<u64, Abandoned>,
     next_task_id: AtomicU64,
     next_worker_id: AtomicU64,
     /// Tasks handed to another worker after theirs went away, per job.
@@ -136,33 +217,39 @@ impl Hub {
     }
 
     /// Runs `tasks` on whatever workers are connected (waiting for some if
-    /// none are) and returns their results in order.
+    /// none are) and returns their results in order. However it ends, no
+    /// task of these stays with a worker.
     pub(crate) async fn run_tasks(
         &self,
-        tasks: Vec<pb::RolloutTask>,
+        tasks: Vec<HubTask>,
         weights: Arc<pb::PolicyWeights>,
         shape: Arc<TaskShape>,
         cancel: &CancellationToken,
+        deadline: Option<Instant>,
     ) -> Result<Vec<TaskResult>, RunError> {
+        check_deliverable(&weights)?;
         let (reply, mut outcomes) = mpsc::unbounded_channel();
         let n = tasks.len();
-        for (index, mut task) in tasks.into_iter().enumerate() {
-            task.task_id = self.next_task_id.fetch_add(1, Ordering::Relaxed) + 1;
-            self.queue.push_back(Queued {
-                task,
-                index,
-                weights: weights.clone(),
-                shape: shape.clone(),
-                reply: reply.clone(),
-                queued_at: std::time::Instant::now(),
-            });
+        for (index, HubTask { mut wire, timeout }) in tasks.into_iter().enumerate() {
+            wire.task_id = self.new_task_id();
+            let (weights, shape, reply) = (weights.clone(), shape.clone(), reply.clone());
+            let queued_at = Instant::now();
+            self.queue.push_back(Queued { task: wire, index, weights, shape, reply, queued_at, timeout, misses: Misses::default() });
         }
-        drop(reply);
+        let _taken_back_on_exit = TakeBack { hub: self, reply };
+        let past_deadline = async {
+            match deadline {
+                Some(at) => tokio::time::sleep_until(at.into()).await,
+                None => std::future::pending().await,
+            }
+        };
+        tokio::pin!(past_deadline);
         let mut results: Vec<Option<TaskResult>> = (0..n).map(|_| None).collect();
         let mut remaining = n;
         while remaining > 0 {
             tokio::select! {
                 _ = cancel.cancelled() => return Err(RunError::Cancelled),
+                _ = &mut past_deadline => return Err(RunError::PastDeadline),
                 outcome = outcomes.recv() => match outcome {
                     Some(Outcome::Done { index, result }) => {
                         if results[index].replace(result).is_none() {
@@ -170,11 +257,70 @@ impl Hub {
                         }
                     }
                     Some(Outcome::Failed { reason }) => return Err(RunError::TaskFailed(reason)),
-                    None => unreachable!("queued tasks hold a reply sender until they are answered"),
+                    None => unreachable!("TakeBack holds a reply sender"),
                 }
             }
         }
         Ok(results.into_iter().map(|r| r.expect("all answered")).collect())
+    }
+
+    fn new_task_id(&self) -> u64 {
+        self.next_task_id.fetch_add(1, Ordering::Relaxed) + 1
+    }
+
+    /// Takes a task back from its worker: the worker is told to stop it,
+    /// and its late messages about it are ignored.
+    fn abandon(&self, task_id: u64, held: Held) {
+        let cancel = pb::ServerMessage { msg: Some(pb::server_message::Msg::Cancel(pb::CancelTask { task_id })) };
+        // A full or closed session: the worker is gone or will be dropped by
+        // its heartbeat; either way the task is no longer its.
+        let _ = held.session.try_send(Ok(cancel));
+        self.abandoned.insert(task_id, Abandoned { worker_id: held.worker_id, _slot: held.slot });
+    }
+
+    /// Puts a task that missed (`failed` or `lost`) back at the head of the
+    /// queue under a new id, or fails its job once it has missed too often.
+    fn retry(&self, mut queued: Queued, missed: Miss, reason: &str) {
+        let old_id = queued.task.task_id;
+        let (count, max, what) = match missed {
+            Miss::Failed => (&mut queued.misses.failed, MAX_FAILURES, "failed or timed out"),
+            Miss::Lost => (&mut queued.misses.lost, MAX_LOSSES, "lost its worker"),
+        };
+        *count += 1;
+        if *count >= max {
+            let reason = format!("task {old_id} {what} {max} times; the last time: {reason}");
+            let _ = queued.reply.send(Outcome::Failed { reason });
+            return;
+        }
+        if missed == Miss::Lost {
+            *self.reassigned.entry(queued.task.job_id.clone()).or_default() += 1;
+            METRICS.tasks_reassigned.inc();
+        }
+        queued.task.task_id = self.new_task_id();
+        self.queue.push_front(queued);
+    }
+
+    /// Takes back every in-flight task past its deadline and tries it
+    /// elsewhere; runs until the server shuts down.
+    pub(crate) async fn enforce_deadlines(self: Arc<Self>) {
+        let mut tick = tokio::time::interval(DEADLINE_CHECK);
+        loop {
+            tokio::select! {
+                _ = self.closing.cancelled() => return,
+                _ = tick.tick() => {}
+            }
+            let now = Instant::now();
+            let overdue: Vec<u64> = self.inflight.iter().filter(|e| e.held.deadline <= now).map(|e| *e.key()).collect();
+            for id in overdue {
+                let Some((_, Inflight { queued, held, .. })) = self.inflight.remove_if(&id, |_, i| i.held.deadline <= now) else {
+                    continue;
+                };
+                let reason = format!("worker {} did not finish it within {:.0} s", held.worker_id, queued.timeout.as_secs_f64());
+                warn!(task_id = id, worker_id = %held.worker_id, "task past its deadline: taken back");
+                self.abandon(id, held);
+                self.retry(queued, Miss::Failed, &reason);
+            }
+        }
     }
 
     /// (connected workers, their slots, tasks queued, tasks in flight), for
@@ -201,21 +347,21 @@ impl Hub {
         self.reassigned.get(job_id).map(|n| *n).unwrap_or(0)
     }
 
-    /// Puts a disconnected worker's in-flight tasks back on the queue.
-    fn requeue_tasks_of(&self, worker_id: &str) {
-        let ids: Vec<u64> = self.inflight.iter().filter(|e| e.value().worker_id == worker_id).map(|e| *e.key()).collect();
+    /// Puts a disconnected worker's in-flight tasks back on the queue, and
+    /// forgets the tasks it had been told to stop.
+    fn requeue_tasks_of(&self, worker_id: &str, why: &str) {
+        self.abandoned.retain(|_, a| a.worker_id != worker_id);
+        let ids: Vec<u64> = self.inflight.iter().filter(|e| e.held.worker_id == worker_id).map(|e| *e.key()).collect();
         for id in ids {
             if let Some((_, inflight)) = self.inflight.remove(&id) {
                 info!(task_id = id, worker_id, "requeueing task of a disconnected worker");
-                *self.reassigned.entry(inflight.queued.task.job_id.clone()).or_default() += 1;
-                METRICS.tasks_reassigned.inc();
-                self.queue.push_front(inflight.queued);
+                self.retry(inflight.queued, Miss::Lost, &format!("worker {worker_id}: {why}"));
             }
         }
     }
 
     /// Feeds the queue to one worker: one task per free slot.
-    async fn dispatch(self: Arc<Self>, worker_id: String, slots: Arc<Semaphore>, out: mpsc::Sender<Result<pb::ServerMessage, Status>>) {
+    async fn dispatch(self: Arc<Self>, worker_id: String, slots: Arc<Semaphore>, out: SessionSender) {
         let mut sent_versions: HashMap<String, u64> = HashMap::new();
         let mut sent_models: std::collections::HashSet<String> = Default::default();
         loop {
@@ -227,7 +373,8 @@ impl Hub {
             let queued_model = queued.shape.env_model.clone();
             let task = queued.task.clone();
             let task_id = task.task_id;
-            self.inflight.insert(task_id, Inflight { worker_id: worker_id.clone(), queued, segments: Vec::new(), _slot: slot });
+            let held = Held { worker_id: worker_id.clone(), deadline: Instant::now() + queued.timeout, session: out.clone(), slot };
+            self.inflight.insert(task_id, Inflight { queued, segments: Vec::new(), held });
             if let Some(model) = queued_model.filter(|_| !sent_models.contains(&job_id)) {
                 let msg = pb::ServerMessage { msg: Some(pb::server_message::Msg::EnvModel((*model).clone())) };
                 if out.send(Ok(msg)).await.is_err() {
@@ -255,10 +402,16 @@ impl Hub {
         match msg.msg {
             None => Err(Violation("empty message".into())),
             Some(Msg::Hello(_)) => Err(Violation("hello sent twice".into())),
+            Some(Msg::Trajectory(t)) if self.was_taken_from(worker_id, t.task_id) => Ok(()),
+            Some(Msg::Done(pb::TaskDone { task_id, .. }) | Msg::Failed(pb::TaskFailed { task_id, .. }))
+                if self.abandoned.remove_if(&task_id, |_, a| a.worker_id == worker_id).is_some() =>
+            {
+                Ok(())
+            }
             Some(Msg::Trajectory(t)) => {
                 let mut entry =
                     self.inflight.get_mut(&t.task_id).ok_or_else(|| Violation(format!("trajectory for unknown task {}", t.task_id)))?;
-                if entry.worker_id != worker_id {
+                if entry.held.worker_id != worker_id {
                     return Err(Violation(format!("trajectory for task {} of another worker", t.task_id)));
                 }
                 // A task's segments are bounded by what it asked for, so a
@@ -283,30 +436,25 @@ impl Hub {
             }
             Some(Msg::Done(done)) => {
                 let inflight = self.take_inflight(worker_id, done.task_id, "done")?;
-                if inflight.segments.len() as u32 != done.segments {
-                    return Err(Violation(format!(
-                        "task {}: done says {} segments, {} arrived",
-                        done.task_id,
-                        done.segments,
-                        inflight.segments.len()
-                    )));
+                // A refused answer ends the session; its task goes to
+                // another worker (a try that failed).
+                if let Err(Violation(reason)) = check_done(&done, &inflight) {
+                    self.retry(inflight.queued, Miss::Failed, &format!("worker {worker_id}: {reason}"));
+                    return Err(Violation(reason));
                 }
                 let steps: u64 = inflight.segments.iter().map(|s| s.len() as u64).sum();
-                if steps != done.env_steps {
-                    return Err(Violation(format!("task {}: done says {} env steps, segments hold {steps}", done.task_id, done.env_steps)));
-                }
                 METRICS.tasks_done.inc();
                 METRICS.trajectories.inc_by(inflight.segments.len() as u64);
                 METRICS.env_steps.inc_by(steps);
                 METRICS.policy_age.observe(inflight.queued.queued_at.elapsed().as_secs_f64());
-                let result = TaskResult { task_id: done.task_id, segments: inflight.segments };
+                let result = TaskResult { segments: inflight.segments };
                 let _ = inflight.queued.reply.send(Outcome::Done { index: inflight.queued.index, result });
                 Ok(())
             }
             Some(Msg::Failed(failed)) => {
                 let inflight = self.take_inflight(worker_id, failed.task_id, "failure")?;
                 warn!(task_id = failed.task_id, worker_id, reason = %failed.reason, "task failed on worker");
-                let _ = inflight.queued.reply.send(Outcome::Failed { reason: failed.reason });
+                self.retry(inflight.queued, Miss::Failed, &format!("worker {worker_id}: {}", failed.reason));
                 Ok(())
             }
         }
@@ -314,13 +462,64 @@ impl Hub {
 }
 
 impl Hub {
+    /// Whether `task_id` was taken back from this worker (its late
+    /// trajectories are dropped, not a violation).
+    fn was_taken_from(&self, worker_id: &str, task_id: u64) -> bool {
+        self.abandoned.get(&task_id).is_some_and(|a| a.worker_id == worker_id)
+    }
+
     /// Removes task `task_id` from the in-flight table if this worker runs it.
     fn take_inflight(&self, worker_id: &str, task_id: u64, what: &str) -> Result<Inflight, Violation> {
         self.inflight
-            .remove_if(&task_id, |_, inflight| inflight.worker_id == worker_id)
+            .remove_if(&task_id, |_, inflight| inflight.held.worker_id == worker_id)
             .map(|(_, inflight)| inflight)
             .ok_or_else(|| Violation(format!("{what} for task {task_id} that is not in flight on this worker")))
     }
+}
+
+/// A TaskDone must count what arrived, and deliver all its task asked for.
+fn check_done(done: &pb::TaskDone, inflight: &Inflight) -> Result<(), Violation> {
+    if inflight.segments.len() as u32 != done.segments {
+        return Err(Violation(format!("task {}: done says {} segments, {} arrived", done.task_id, done.segments, inflight.segments.len())));
+    }
+    let steps: u64 = inflight.segments.iter().map(|s| s.len() as u64).sum();
+    if steps != done.env_steps {
+        return Err(Violation(format!("task {}: done says {} env steps, segments hold {steps}", done.task_id, done.env_steps)));
+    }
+    check_complete(&inflight.queued.task, &inflight.segments)
+}
+
+/// A TaskDone must deliver all its task asked for: every step of a steps
+/// task, every episode of an episodes task. (A worker answering
+/// `TaskDone{segments: 0}` at once must not let a job "succeed" with
+/// nothing.)
+fn check_complete(task: &pb::RolloutTask, segments: &[Segment]) -> Result<(), Violation> {
+    let (delivered, asked, what) = if task.episodes_per_env > 0 {
+        let episodes = segments.iter().filter(|s| s.terminated || s.truncated).count() as u64;
+        (episodes, task.num_envs as u64 * task.episodes_per_env as u64, "episodes")
+    } else {
+        let steps = segments.iter().map(|s| s.len() as u64).sum();
+        (steps, task.num_envs as u64 * task.steps_per_env as u64, "env steps")
+    };
+    if delivered != asked {
+        return Err(Violation(format!("task {}: done after {delivered} {what}; the task asked for {asked}", task.task_id)));
+    }
+    Ok(())
+}
+
+/// Policy weights a worker could not receive fail the job at once, saying
+/// why, instead of dropping every worker that tries to take them.
+fn check_deliverable(weights: &pb::PolicyWeights) -> Result<(), RunError> {
+    use prost::Message;
+    let bytes = weights.encoded_len();
+    if bytes > irl_proto::MAX_MESSAGE_BYTES {
+        return Err(RunError::TaskFailed(format!(
+            "the policy's weights are {} MB, past the {} MB a message may carry to a worker: use a smaller policy ([policy] hidden)",
+            bytes >> 20,
+            irl_proto::MAX_MESSAGE_BYTES >> 20
+        )));
+    }
+    Ok(())
 }
 
 /// Checks a trajectory against its task and turns it into a [`Segment`].
@@ -424,7 +623,7 @@ impl pb::rollout_service_server::RolloutService for RolloutApi {
             let _ = dispatcher.await;
             slots.close();
             hub.workers.remove(&worker_id);
-            hub.requeue_tasks_of(&worker_id);
+            hub.requeue_tasks_of(&worker_id, &reason);
             info!(worker_id, %reason, connected = hub.workers.len(), "worker disconnected");
         });
         let stream =

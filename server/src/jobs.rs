@@ -4,7 +4,7 @@
 
 use std::path::PathBuf;
 use std::pin::Pin;
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{SystemTime, UNIX_EPOCH};
 
@@ -19,6 +19,7 @@ use tokio_util::sync::CancellationToken;
 use tonic::{Request, Response, Status};
 use tracing::{error, info};
 
+use crate::export::{Artifact, Exports};
 use crate::hub::Hub;
 use crate::record::{JobProgress, JobRecord, JobState};
 use crate::store::{Store, StoreError};
@@ -30,11 +31,29 @@ pub(crate) struct Job {
     pub(crate) dir: PathBuf,
     info: watch::Sender<JobRecord>,
     cancel: CancellationToken,
+    /// A client cancelled it (as opposed to the server shutting down): the
+    /// store says so at once, so a server that crashes before the job has
+    /// stopped does not resume it.
+    cancel_requested: AtomicBool,
 }
 
 impl Job {
+    fn new(id: String, dir: PathBuf, record: JobRecord, cancel: CancellationToken) -> Self {
+        Self { id, dir, info: watch::Sender::new(record), cancel, cancel_requested: AtomicBool::new(false) }
+    }
+
     pub(crate) fn info(&self) -> JobRecord {
         self.info.borrow().clone()
+    }
+
+    /// What the store keeps of it: its info, cancelled once a client has
+    /// cancelled it, whatever its training thread has got to.
+    fn stored(&self) -> JobRecord {
+        let mut record = self.info();
+        if self.cancel_requested.load(Ordering::SeqCst) && !record.state.is_final() {
+            record.state = JobState::Cancelled;
+        }
+        record
     }
 }
 
@@ -49,11 +68,25 @@ pub struct Limits {
     pub max_job_env_steps: u64,
     /// A job is stopped (failed) after this long.
     pub max_job_wall: Option<std::time::Duration>,
+    /// The largest gRPC message this server takes (irl-server
+    /// --max-message-mb): a job whose episodes make larger trajectory
+    /// messages is refused at submission, not when its workers send them.
+    pub max_message_bytes: usize,
+    /// Connections open at once (clients, workers, probes); lowered to
+    /// what the file-descriptor limit leaves room for.
+    pub max_connections: usize,
 }
 
 impl Default for Limits {
     fn default() -> Self {
-        Self { max_upload_bytes: 128 << 20, max_jobs: 16, max_job_env_steps: 1_000_000_000, max_job_wall: None }
+        Self {
+            max_upload_bytes: 128 << 20,
+            max_jobs: 16,
+            max_job_env_steps: 1_000_000_000,
+            max_job_wall: None,
+            max_message_bytes: irl_proto::MAX_MESSAGE_BYTES,
+            max_connections: 4096,
+        }
     }
 }
 
@@ -78,6 +111,8 @@ impl From<SubmitError> for Status {
         match &e {
             SubmitError::Spec(_) => Status::invalid_argument(e.to_string()),
             SubmitError::Limit(_) => Status::resource_exhausted(e.to_string()),
+            // A full disk is a resource this server ran out of, not a bug.
+            SubmitError::Io { source, .. } if source.kind() == std::io::ErrorKind::StorageFull => Status::resource_exhausted(e.to_string()),
             SubmitError::Io { .. } | SubmitError::Store(_) | SubmitError::Thread(_) => Status::internal(e.to_string()),
         }
     }
@@ -94,6 +129,10 @@ pub(crate) struct JobManager {
     /// Cancelled on server shutdown; every job's `cancel` is its child.
     shutdown: CancellationToken,
     trainers: Mutex<Vec<std::thread::JoinHandle<()>>>,
+    /// Submissions admitted under --max-jobs and not yet listed in `jobs`:
+    /// counted with the active jobs, so concurrent submits cannot all pass
+    /// the check before any of them is listed.
+    admitting: Mutex<usize>,
     /// This process's hold on the data directory: a second server (or
     /// `irl run`) on it is refused.
     _lock: irl_plumbing::lock::DirLock,
@@ -103,6 +142,8 @@ pub(crate) struct JobManager {
 struct Prepared {
     env_model: Option<Arc<DynamicsModel>>,
     demos: Option<Demos>,
+    /// The largest trajectory message its workers will send (0: none).
+    episode_message_bytes: u64,
 }
 
 impl JobManager {
@@ -122,6 +163,7 @@ impl JobManager {
         let jobs_dir = data_dir.join("jobs");
         let io = |source| StoreError::Io { path: jobs_dir.clone(), source };
         std::fs::create_dir_all(&jobs_dir).map_err(io)?;
+        remove_temporaries(&data_dir, 4);
         let store = Arc::new(Store::open(&data_dir)?);
         // Job ids continue after those already in the data directory, so a
         // restarted server never reuses an artifact directory.
@@ -141,6 +183,7 @@ impl JobManager {
             limits,
             shutdown: CancellationToken::new(),
             trainers: Mutex::new(Vec::new()),
+            admitting: Mutex::new(0),
             _lock: lock,
         });
         for stored in store.jobs()? {
@@ -154,8 +197,7 @@ impl JobManager {
     fn reopen(&self, stored: crate::store::StoredJob, resume: bool) {
         let id = stored.record.job_id.clone();
         let dir = self.data_dir.join("jobs").join(&id);
-        let job =
-            Arc::new(Job { id: id.clone(), dir, info: watch::Sender::new(stored.record.clone()), cancel: self.shutdown.child_token() });
+        let job = Arc::new(Job::new(id.clone(), dir, stored.record.clone(), self.shutdown.child_token()));
         self.jobs.insert(id.clone(), job.clone());
         if stored.record.state.is_final() {
             return;
@@ -209,14 +251,15 @@ impl JobManager {
         self.shutdown.clone()
     }
 
-    /// The artifact names of a finished job, from the store's index (or
-    /// its directory, for a job that finished before there was one).
-    pub(crate) fn artifact_names(&self, job: &Job) -> Result<Vec<String>, StoreError> {
+    /// The artifacts of a finished job, from the store's index with their
+    /// digests (or its directory, for a job the server did not see end:
+    /// cancelled just before a crash).
+    pub(crate) fn artifacts(&self, job: &Job) -> Result<Vec<Artifact>, StoreError> {
         let indexed = self.store.artifacts(&job.id)?;
         if !indexed.is_empty() {
-            return Ok(indexed);
+            return Ok(indexed.into_iter().map(|(name, sha256)| Artifact { name, sha256: Some(sha256) }).collect());
         }
-        crate::store::artifact_files(&job.dir)
+        Ok(crate::store::artifact_files(&job.dir)?.into_iter().map(|name| Artifact { name, sha256: None }).collect())
     }
 
     /// Validates a job and starts its training thread.
@@ -224,7 +267,7 @@ impl JobManager {
         if self.shutdown.is_cancelled() {
             return Err(SubmitError::Limit("the server is shutting down; submit to its successor".into()));
         }
-        self.check_limits(demo_bytes.len() + model_bytes.len())?;
+        let _admitted = self.admit(demo_bytes.len() + model_bytes.len())?;
         let spec = JobSpec::parse(spec_toml)?;
         if spec.max_env_steps() > self.limits.max_job_env_steps {
             return Err(SubmitError::Limit(format!(
@@ -234,11 +277,19 @@ impl JobManager {
             )));
         }
         let prepared = prepare(&spec, demo_bytes, model_bytes)?;
+        if prepared.episode_message_bytes > self.limits.max_message_bytes as u64 {
+            return Err(SubmitError::Limit(format!(
+                "env.max_episode_steps: an episode is a trajectory message of up to {:.1} MB, over this server's limit of {:.1} MB (irl-server --max-message-mb)",
+                prepared.episode_message_bytes as f64 / (1 << 20) as f64,
+                mb(self.limits.max_message_bytes)
+            )));
+        }
         self.start(spec, prepared, demo_bytes, model_bytes)
     }
 
-    /// The upload size and the number of active jobs this server takes.
-    fn check_limits(&self, upload: usize) -> Result<(), SubmitError> {
+    /// The upload size and the number of active jobs this server takes; an
+    /// admitted submission counts as active until it is listed (or refused).
+    fn admit(&self, upload: usize) -> Result<Admission<'_>, SubmitError> {
         let limits = &self.limits;
         if upload > limits.max_upload_bytes {
             return Err(SubmitError::Limit(format!(
@@ -247,13 +298,15 @@ impl JobManager {
                 mb(limits.max_upload_bytes)
             )));
         }
-        let active = self.jobs.iter().filter(|j| !j.info().state.is_final()).count();
+        let mut admitting = self.admitting.lock().unwrap_or_else(|e| e.into_inner());
+        let active = self.jobs.iter().filter(|j| !j.info().state.is_final()).count() + *admitting;
         if active >= limits.max_jobs {
             return Err(SubmitError::Limit(format!(
                 "{active} jobs are queued or running, this server's limit (irl-server --max-jobs); cancel one or wait"
             )));
         }
-        Ok(())
+        *admitting += 1;
+        Ok(Admission(&self.admitting))
     }
 
     /// Writes the job directory and the store's record, then starts the
@@ -290,7 +343,7 @@ impl JobManager {
         };
         // Recorded before anything runs: from here on a crash resumes it.
         self.store.insert_job(&record, demos_sha256.as_deref(), model_sha256.as_deref())?;
-        let job = Arc::new(Job { id: id.clone(), dir, info: watch::Sender::new(record), cancel: self.shutdown.child_token() });
+        let job = Arc::new(Job::new(id.clone(), dir, record, self.shutdown.child_token()));
         self.jobs.insert(id.clone(), job.clone());
         info!(job_id = %id, name = %spec.name, algo = spec.algo().name(), env = %spec.env_label(), "job submitted");
         self.start_thread(job, spec, prepared, model_bytes.to_vec(), false)?;
@@ -351,6 +404,33 @@ impl JobManager {
     }
 }
 
+/// Removes the temporary files of atomic writes a crash interrupted, down
+/// to `depth` levels (job directories, their checkpoints): with the data
+/// directory locked, no write is in progress, and after a full disk they
+/// would keep it full.
+fn remove_temporaries(dir: &std::path::Path, depth: usize) {
+    for entry in std::fs::read_dir(dir).into_iter().flatten().flatten() {
+        let path = entry.path();
+        match entry.file_type() {
+            Ok(t) if t.is_dir() && depth > 1 => remove_temporaries(&path, depth - 1),
+            Ok(t) if t.is_file() && entry.file_name().to_str().is_some_and(|n| n.contains(".tmp.")) => {
+                info!(file = %path.display(), "removing the temporary file of an interrupted write");
+                let _ = std::fs::remove_file(&path);
+            }
+            _ => {}
+        }
+    }
+}
+
+/// A submission counted against --max-jobs while it is being prepared.
+struct Admission<'a>(&'a Mutex<usize>);
+
+impl Drop for Admission<'_> {
+    fn drop(&mut self) {
+        *self.0.lock().unwrap_or_else(|e| e.into_inner()) -= 1;
+    }
+}
+
 /// Progress goes to watchers at once and to the store at most once a
 /// second (a restarted server shows it until the job reports again).
 fn reporter(job: Arc<Job>, store: Arc<Store>) -> Box<dyn Fn(&JobProgress) + Send> {
@@ -360,7 +440,7 @@ fn reporter(job: Arc<Job>, store: Arc<Store>) -> Box<dyn Fn(&JobProgress) + Send
         let mut last = last_stored.lock().unwrap_or_else(|e| e.into_inner());
         if last.elapsed() >= std::time::Duration::from_secs(1) {
             *last = std::time::Instant::now();
-            let _ = store.update_job(&job.info());
+            let _ = store.update_job(&job.stored());
         }
     })
 }
@@ -370,7 +450,7 @@ fn reporter(job: Arc<Job>, store: Arc<Store>) -> Box<dyn Fn(&JobProgress) + Send
 /// saying so too).
 fn train(job: Arc<Job>, ctx: JobContext, rollouts: HubRollouts, store: Arc<Store>) {
     job.info.send_modify(|i| i.state = JobState::Running);
-    record(&store, &job.info(), &job.dir, false);
+    record(&store, &job.stored(), &job.dir, false);
     let outcome = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| training::run(&ctx, &rollouts)));
     let (state, message) = match outcome {
         Ok(Ok(())) => (JobState::Succeeded, String::new()),
@@ -386,7 +466,7 @@ fn train(job: Arc<Job>, ctx: JobContext, rollouts: HubRollouts, store: Arc<Store
     if state == JobState::Running {
         // Left running in the store: the next server resumes it.
         info!(job_id = %job.id, "job interrupted by shutdown; it resumes when the server restarts");
-        record(&store, &job.info(), &job.dir, false);
+        record(&store, &job.stored(), &job.dir, false);
         return;
     }
     if message.is_empty() {
@@ -427,6 +507,7 @@ fn prepare(spec: &JobSpec, demo_bytes: &[u8], model_bytes: &[u8]) -> Result<Prep
         }
         (_, true) => None,
     };
+    let mut episode_message_bytes = 0;
     let demos = match &spec.kind {
         JobKind::Dynamics(_) => {
             if demo_bytes.is_empty() {
@@ -436,6 +517,12 @@ fn prepare(spec: &JobSpec, demo_bytes: &[u8], model_bytes: &[u8]) -> Result<Prep
         }
         JobKind::Policy(policy) => {
             let env = policy.check_model(env_model.as_ref())?;
+            let eval_env = policy.eval.env.as_ref().map(|e| e.make("eval.env", None)).transpose()?;
+            episode_message_bytes = std::iter::once(env.as_ref())
+                .chain(eval_env.as_deref())
+                .map(irl_spec::work::episode_message_bytes)
+                .max()
+                .unwrap_or_default();
             match (policy.demos.is_some(), demo_bytes.is_empty()) {
                 (true, true) => return Err(SpecError::new("demos", "this job learns from demonstrations, and none were uploaded")),
                 (true, false) => {
@@ -447,7 +534,7 @@ fn prepare(spec: &JobSpec, demo_bytes: &[u8], model_bytes: &[u8]) -> Result<Prep
         }
         JobKind::Maxent(_) => None,
     };
-    Ok(Prepared { env_model, demos })
+    Ok(Prepared { env_model, demos, episode_message_bytes })
 }
 
 fn mb(bytes: usize) -> f64 {
@@ -457,6 +544,7 @@ fn mb(bytes: usize) -> f64 {
 /// The gRPC face of the job manager.
 pub(crate) struct JobApi {
     pub(crate) jobs: Arc<JobManager>,
+    pub(crate) exports: Exports,
 }
 
 impl JobApi {
@@ -507,9 +595,6 @@ fn watch_stream(jobs: Arc<JobManager>, job: Arc<Job>) -> InfoStream {
     });
     stream.take_until(closing.cancelled_owned()).boxed()
 }
-type ChunkStream = Pin<Box<dyn Stream<Item = Result<pb::ArtifactChunk, Status>> + Send>>;
-
-const CHUNK_BYTES: usize = 1 << 20;
 
 #[tonic::async_trait]
 impl pb::job_service_server::JobService for JobApi {
@@ -545,31 +630,21 @@ impl pb::job_service_server::JobService for JobApi {
         let job = self.job(&request.into_inner().job_id)?;
         if !job.info().state.is_final() {
             info!(job_id = %job.id, "cancel requested");
+            job.cancel_requested.store(true, Ordering::SeqCst);
+            self.jobs.store.update_job(&job.stored()).map_err(|e| Status::internal(format!("cannot record the cancel: {e}")))?;
             job.cancel.cancel();
         }
         Ok(Response::new(self.jobs.wire(&job.info())))
     }
 
-    type GetArtifactsStream = ChunkStream;
+    type GetArtifactsStream = crate::export::ChunkStream;
 
     async fn get_artifacts(&self, request: Request<pb::GetArtifactsRequest>) -> Result<Response<Self::GetArtifactsStream>, Status> {
         let job = self.job(&request.into_inner().job_id)?;
         if !job.info().state.is_final() {
             return Err(Status::failed_precondition(format!("job_id: job '{}' has not finished yet", job.id)));
         }
-        let dir = job.dir.clone();
-        let names = self.jobs.artifact_names(&job).map_err(|e| Status::internal(e.to_string()))?;
-        let stream = futures::stream::iter(names).flat_map(move |name| {
-            let path = dir.join(&name);
-            let chunks: Vec<Result<pb::ArtifactChunk, Status>> = match std::fs::read(&path) {
-                Ok(bytes) if bytes.is_empty() => vec![Ok(pb::ArtifactChunk { file_name: name.clone(), data: vec![] })],
-                Ok(bytes) => {
-                    bytes.chunks(CHUNK_BYTES).map(|c| Ok(pb::ArtifactChunk { file_name: name.clone(), data: c.to_vec() })).collect()
-                }
-                Err(e) => vec![Err(Status::internal(format!("{name}: {e}")))],
-            };
-            futures::stream::iter(chunks)
-        });
-        Ok(Response::new(stream.boxed()))
+        let files = self.jobs.artifacts(&job).map_err(|e| Status::internal(e.to_string()))?;
+        Ok(Response::new(self.exports.stream(job.dir.clone(), files)?))
     }
 }

@@ -18,8 +18,10 @@ mod algo;
 mod auth;
 mod checkpoint;
 mod epic;
+mod export;
 mod hub;
 mod jobs;
+mod listener;
 mod metrics;
 mod optim;
 mod record;
@@ -103,7 +105,13 @@ pub async fn serve_with_options(
 ) -> anyhow::Result<()> {
     options.tokens.validate()?;
     let hub = Hub::new();
-    let jobs = JobManager::open(hub.clone(), data_dir, tokio::runtime::Handle::current(), options.limits, options.resume_jobs)?;
+    tokio::spawn(hub.clone().enforce_deadlines());
+    let limits = Limits { max_message_bytes: options.max_message_bytes.unwrap_or(MAX_MESSAGE_BYTES), ..options.limits };
+    let max_connections = listener::connection_limit(limits.max_connections);
+    if max_connections < limits.max_connections {
+        tracing::warn!(max_connections, "the file-descriptor limit (ulimit -n) lowers --max-connections");
+    }
+    let jobs = JobManager::open(hub.clone(), data_dir, tokio::runtime::Handle::current(), limits, options.resume_jobs)?;
     let heartbeat = options.heartbeat.unwrap_or(std::time::Duration::from_secs(10));
     if let Some(addr) = options.metrics_listen {
         let listener = TcpListener::bind(addr).await.map_err(|e| anyhow::anyhow!("--metrics-listen {addr}: {e}"))?;
@@ -112,7 +120,7 @@ pub async fn serve_with_options(
         tokio::spawn(irl_plumbing::metrics_http::serve(listener, Arc::new(move || metrics::render(&hub, &jobs))));
     }
     serve_with(
-        listener,
+        listener::incoming(listener, max_connections),
         hub,
         jobs,
         options.tokens,
@@ -126,7 +134,7 @@ pub async fn serve_with_options(
 
 #[allow(clippy::too_many_arguments)]
 async fn serve_with(
-    listener: TcpListener,
+    incoming: tokio_stream::wrappers::ReceiverStream<std::io::Result<listener::Bounded>>,
     hub: Arc<Hub>,
     jobs: Arc<JobManager>,
     tokens: Tokens,
@@ -139,7 +147,7 @@ async fn serve_with(
     let closing = hub.clone();
     let stopping = jobs.clone();
     let client_tokens = tokens.clone();
-    let job_api = JobServiceServer::new(jobs::JobApi { jobs })
+    let job_api = JobServiceServer::new(jobs::JobApi { jobs, exports: Default::default() })
         .max_decoding_message_size(max_message_bytes)
         .max_encoding_message_size(MAX_MESSAGE_BYTES);
     let job_api = tonic::service::interceptor::InterceptedService::new(job_api, move |r: tonic::Request<()>| {
@@ -193,7 +201,7 @@ async fn serve_with(
         .add_service(health_service)
         .add_service(job_api)
         .add_service(rollout_api)
-        .serve_with_incoming_shutdown(tokio_stream::wrappers::TcpListenerStream::new(listener), shutdown)
+        .serve_with_incoming_shutdown(incoming, shutdown)
         .await?;
     Ok(())
 }

@@ -51,6 +51,11 @@ struct Args {
     /// silent for twice this is dropped and its tasks reassigned.
     #[arg(long, default_value_t = 10)]
     heartbeat_seconds: u64,
+    /// Connections open at once (clients, workers, probes); further ones
+    /// wait to be accepted. Lowered to leave 128 of the process's
+    /// file-descriptor limit (ulimit -n) for its own files.
+    #[arg(long, default_value_t = 4096)]
+    max_connections: usize,
     /// TLS: the server's certificate chain (PEM). With --tls-key, the server
     /// speaks only TLS (clients and workers use https:// URLs and --tls-ca).
     #[arg(long, env = "IRL_TLS_CERT", requires = "tls_key")]
@@ -117,14 +122,16 @@ async fn run(args: Args) -> anyhow::Result<()> {
 /// The server's options from its flags, each checked, naming the flag.
 fn options(args: &Args) -> anyhow::Result<irl_server::ServerOptions> {
     let tokens = tokens(args)?;
-    if args.max_jobs == 0 || args.max_upload_mb == 0 {
-        anyhow::bail!("--max-jobs and --max-upload-mb: must be at least 1");
+    if args.max_jobs == 0 || args.max_upload_mb == 0 || args.max_connections == 0 {
+        anyhow::bail!("--max-jobs, --max-upload-mb and --max-connections: must be at least 1");
     }
     let limits = irl_server::Limits {
         max_upload_bytes: args.max_upload_mb << 20,
         max_jobs: args.max_jobs,
         max_job_env_steps: args.max_job_env_steps,
         max_job_wall: args.max_job_seconds.map(std::time::Duration::from_secs),
+        max_message_bytes: (args.max_message_mb << 20) as usize,
+        max_connections: args.max_connections,
     };
     if args.heartbeat_seconds == 0 {
         anyhow::bail!("--heartbeat-seconds: must be at least 1");

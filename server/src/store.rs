@@ -61,6 +61,13 @@ pub(crate) enum StoreError {
     Corrupt { path: PathBuf },
     #[error("job store: job {job_id} has state {state}, which no version of irl writes")]
     BadState { job_id: String, state: i32 },
+    #[error(
+        "{}: the job store is empty (0 bytes) while {jobs} job directories are in {}: it was truncated or lost; \
+         restore it from a backup, or move the jobs directory aside to start afresh",
+        path.display(),
+        jobs_dir.display()
+    )]
+    Lost { path: PathBuf, jobs_dir: PathBuf, jobs: usize },
     #[error("--data-dir: {0}")]
     Locked(#[from] irl_plumbing::lock::LockError),
 }
@@ -86,6 +93,20 @@ impl Store {
         let blob_dir = data_dir.join("blobs");
         std::fs::create_dir_all(&blob_dir).map_err(io_error(&blob_dir))?;
         let path = data_dir.join("irl.sqlite");
+        // SQLite takes a 0-byte file for a new, empty database: opened so,
+        // every job of the directory would silently vanish from the list.
+        if std::fs::metadata(&path).is_ok_and(|m| m.len() == 0) {
+            let jobs_dir = data_dir.join("jobs");
+            let jobs = std::fs::read_dir(&jobs_dir)
+                .into_iter()
+                .flatten()
+                .flatten()
+                .filter(|e| e.file_name().to_str().is_some_and(|n| n.starts_with("job-")))
+                .count();
+            if jobs > 0 {
+                return Err(StoreError::Lost { path, jobs_dir, jobs });
+            }
+        }
         let db = Connection::open(&path)?;
         // WAL: readers never wait for the writer; FULL: a committed state
         // change survives a crash of the machine, not only of the process.
@@ -99,11 +120,13 @@ impl Store {
     }
 
     /// Stores `bytes` once under their SHA-256 (written atomically, then
-    /// indexed); returns the hex digest.
+    /// indexed); returns the hex digest. A stored copy that no longer
+    /// matches its digest (a bit flipped on disk, a truncated file) is
+    /// written again: the job about to use it must resume from good bytes.
     pub(crate) fn put_blob(&self, bytes: &[u8]) -> Result<String> {
         let digest = hex(&Sha256::digest(bytes));
         let path = self.blob_path(&digest);
-        if !path.exists() {
+        if self.blob(&digest).is_err() {
             irl_core::write_atomically(&path, bytes).map_err(io_error(&path))?;
         }
         self.db().execute("INSERT OR IGNORE INTO blobs (sha256, bytes) VALUES (?1, ?2)", params![digest, bytes.len() as i64])?;
@@ -180,12 +203,12 @@ impl Store {
         Ok(tx.commit()?)
     }
 
-    /// A finished job's indexed artifact names, in order.
-    pub(crate) fn artifacts(&self, job_id: &str) -> Result<Vec<String>> {
+    /// A finished job's indexed artifacts (name, SHA-256), in name order.
+    pub(crate) fn artifacts(&self, job_id: &str) -> Result<Vec<(String, String)>> {
         let db = self.db();
-        let mut stmt = db.prepare("SELECT name FROM artifacts WHERE job_id = ?1 ORDER BY name")?;
-        let names = stmt.query_map(params![job_id], |row| row.get(0))?.collect::<rusqlite::Result<Vec<String>>>()?;
-        Ok(names)
+        let mut stmt = db.prepare("SELECT name, sha256 FROM artifacts WHERE job_id = ?1 ORDER BY name")?;
+        let rows = stmt.query_map(params![job_id], |row| Ok((row.get(0)?, row.get(1)?)))?;
+        Ok(rows.collect::<rusqlite::Result<Vec<(String, String)>>>()?)
     }
 
     /// Every job, in id order.
@@ -242,7 +265,7 @@ pub(crate) fn artifact_files(dir: &Path) -> Result<Vec<String>> {
     Ok(names)
 }
 
-fn hex(bytes: &[u8]) -> String {
+pub(crate) fn hex(bytes: &[u8]) -> String {
     bytes.iter().map(|b| format!("{b:02x}")).collect()
 }
 
@@ -283,8 +306,35 @@ mod tests {
         assert_eq!(jobs.len(), 1);
         assert_eq!((jobs[0].record.state, jobs[0].record.progress.iteration), (JobState::Succeeded, 12));
         assert_eq!(store.blob(jobs[0].demos_sha256.as_ref().unwrap()).unwrap(), b"demos");
-        assert_eq!(store.artifacts("job-000007").unwrap(), vec!["summary.json".to_string()]);
+        assert_eq!(store.artifacts("job-000007").unwrap(), vec![("summary.json".to_string(), hex(&Sha256::digest(b"{}")))]);
         assert_eq!(store.highest_job_number().unwrap(), 7);
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn a_damaged_blob_is_repaired_by_the_next_upload_of_its_bytes() {
+        let dir = std::env::temp_dir().join(format!("irl-store-repair-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let store = Store::open(&dir).unwrap();
+        let digest = store.put_blob(b"demos").unwrap();
+        std::fs::write(store.blob_path(&digest), b"demoz").unwrap();
+        assert!(matches!(store.blob(&digest), Err(StoreError::Corrupt { .. })));
+        assert_eq!(store.put_blob(b"demos").unwrap(), digest);
+        assert_eq!(store.blob(&digest).unwrap(), b"demos");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn an_empty_store_beside_job_directories_is_refused() {
+        let dir = std::env::temp_dir().join(format!("irl-store-lost-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(dir.join("jobs/job-000001")).unwrap();
+        std::fs::write(dir.join("irl.sqlite"), b"").unwrap();
+        let refused = Store::open(&dir).err().expect("refused").to_string();
+        assert!(refused.contains("irl.sqlite") && refused.contains("0 bytes") && refused.contains("1 job directories"), "{refused}");
+        // A new data directory (no jobs) starts with an empty file as well.
+        std::fs::remove_dir_all(dir.join("jobs")).unwrap();
+        assert!(Store::open(&dir).is_ok());
         std::fs::remove_dir_all(&dir).unwrap();
     }
 }

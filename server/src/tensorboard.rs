@@ -64,6 +64,54 @@ fn record(payload: &[u8]) -> Vec<u8> {
     out
 }
 
+/// The payloads of a file's records, up to the first torn or damaged one
+/// (a crash mid-write leaves at most one).
+fn payloads(bytes: &[u8]) -> Vec<&[u8]> {
+    let mut found = Vec::new();
+    let mut rest = bytes;
+    while rest.len() >= 12 {
+        let len = u64::from_le_bytes(rest[..8].try_into().expect("8 bytes"));
+        let Some(end) = usize::try_from(len).ok().and_then(|len| len.checked_add(16)).filter(|end| *end <= rest.len()) else { break };
+        let payload = &rest[12..end - 4];
+        if masked_crc(&rest[..8]).to_le_bytes() != rest[8..12] || masked_crc(payload).to_le_bytes() != rest[end - 4..end] {
+            break;
+        }
+        found.push(payload);
+        rest = &rest[end..];
+    }
+    found
+}
+
+/// A resumed job's event files cut back to the checkpoint it resumed
+/// from (`last_step` env steps), as metrics.csv is: the steps after it are
+/// trained again, and would otherwise be drawn twice.
+pub(crate) fn cut_back(dir: &Path, last_step: u64) -> std::io::Result<()> {
+    for entry in std::fs::read_dir(dir)?.flatten() {
+        let is_events = entry.file_name().to_str().is_some_and(|n| n.starts_with("events.out.tfevents.") && !n.contains(".tmp."));
+        if !is_events {
+            continue;
+        }
+        let bytes = std::fs::read(entry.path())?;
+        let mut kept = Vec::with_capacity(bytes.len());
+        for payload in payloads(&bytes) {
+            if Event::decode(payload).is_ok_and(|e| e.step as u64 <= last_step) {
+                kept.extend_from_slice(&record(payload));
+            }
+        }
+        if kept.len() != bytes.len() {
+            irl_core::write_atomically(&entry.path(), &kept)?;
+        }
+    }
+    Ok(())
+}
+
+/// The steps of every event in a file (for tests).
+#[cfg(test)]
+pub(crate) fn steps_in(path: &Path) -> Vec<i64> {
+    let bytes = std::fs::read(path).unwrap();
+    payloads(&bytes).iter().map(|p| Event::decode(*p).unwrap().step).collect()
+}
+
 fn now() -> f64 {
     std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_secs_f64()).unwrap_or(0.0)
 }
@@ -125,6 +173,26 @@ mod tests {
         assert_eq!(&r[8..12], &masked_crc(&3u64.to_le_bytes()).to_le_bytes());
         assert_eq!(&r[12..15], b"abc");
         assert_eq!(&r[15..], &masked_crc(b"abc").to_le_bytes());
+    }
+
+    #[test]
+    fn cutting_back_keeps_the_steps_up_to_the_checkpoint() {
+        let dir = std::env::temp_dir().join(format!("irl-tb-cut-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        let mut writer = EventWriter::create(&dir).unwrap();
+        for step in [100, 200, 300] {
+            writer.scalars(step, &[("return", step as f64)]).unwrap();
+        }
+        let path = writer.path().to_path_buf();
+        drop(writer);
+        // A torn last record, as a crash leaves it.
+        let mut torn = std::fs::read(&path).unwrap();
+        torn.extend_from_slice(&record(b"xyz")[..9]);
+        std::fs::write(&path, torn).unwrap();
+        cut_back(&dir, 200).unwrap();
+        assert_eq!(steps_in(&path), [0, 100, 200], "the file-version event, then the steps up to 200");
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 
     #[test]

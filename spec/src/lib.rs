@@ -19,6 +19,7 @@ pub mod check;
 mod file;
 pub mod policy;
 pub mod tables;
+pub mod work;
 
 use std::path::Path;
 

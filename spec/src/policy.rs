@@ -292,13 +292,14 @@ impl PolicySpec {
     /// only once its model is uploaded: [`PolicySpec::check_model`]).
     fn validate_envs(&self) -> Result<(), SpecError> {
         let train_env = if self.env.is_learned() { None } else { Some(self.env.make("env", None)?) };
-        if let Some(eval_env) = &self.eval.env {
-            let eval = eval_env.make("eval.env", None)?;
-            if let Some(train) = &train_env {
-                check_fits(train.as_ref(), eval.as_ref(), "eval.env")?;
-            }
+        let eval_env = self.eval.env.as_ref().map(|e| e.make("eval.env", None)).transpose()?;
+        if let (Some(train), Some(eval)) = (&train_env, &eval_env) {
+            check_fits(train.as_ref(), eval.as_ref(), "eval.env")?;
         }
-        Ok(())
+        match &train_env {
+            Some(train) => self.check_work(train.as_ref(), eval_env.as_deref()),
+            None => Ok(()),
+        }
     }
 
     /// Builds the training environment with the uploaded model (for
@@ -308,9 +309,11 @@ impl PolicySpec {
             return Err(SpecError::new("env.id", format!("'{}': the model file was not uploaded with the job", self.env.id)));
         }
         let env = self.env.make("env", model)?;
-        if let Some(eval_env) = &self.eval.env {
-            check_fits(env.as_ref(), eval_env.make("eval.env", None)?.as_ref(), "eval.env")?;
+        let eval_env = self.eval.env.as_ref().map(|e| e.make("eval.env", None)).transpose()?;
+        if let Some(eval) = &eval_env {
+            check_fits(env.as_ref(), eval.as_ref(), "eval.env")?;
         }
+        self.check_work(env.as_ref(), eval_env.as_deref())?;
         Ok(env)
     }
 

@@ -58,13 +58,21 @@ pub struct RolloutConfig {
     /// `steps_per_env` steps (GCL's trajectory-level weights need them).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub episodes_per_env: Option<u32>,
+    /// Seconds a worker may hold one task beyond the wall time a real-time
+    /// environment needs for it (twice that is allowed): past it the task
+    /// is taken back and run elsewhere, and after three misses the job
+    /// fails. Only a worker that hangs or is far too slow meets it.
+    pub task_timeout_seconds: f64,
 }
 
 impl Default for RolloutConfig {
     fn default() -> Self {
-        Self { num_envs: 8, steps_per_env: 256, envs_per_task: 4, episodes_per_env: None }
+        Self { num_envs: 8, steps_per_env: 256, envs_per_task: 4, episodes_per_env: None, task_timeout_seconds: 120.0 }
     }
 }
+
+/// A week: longer than any task should take, short enough to be a number.
+const MAX_TASK_TIMEOUT_SECONDS: f64 = 7.0 * 24.0 * 3600.0;
 
 /// Steps one iteration may gather: what one update can hold.
 pub const MAX_STEPS_PER_ITERATION: u64 = 10_000_000;
@@ -83,6 +91,12 @@ impl RolloutConfig {
             ("steps_per_env", self.steps_per_env as u64, 1_000_000),
             ("episodes_per_env", self.episodes_per_env.unwrap_or(1) as u64, 10_000),
         ])?;
+        t.positive(&[("task_timeout_seconds", self.task_timeout_seconds)])?;
+        if self.task_timeout_seconds > MAX_TASK_TIMEOUT_SECONDS {
+            return Err(
+                t.error("task_timeout_seconds", format!("at most {MAX_TASK_TIMEOUT_SECONDS} (a week), got {}", self.task_timeout_seconds))
+            );
+        }
         if !self.num_envs.is_multiple_of(self.envs_per_task) {
             return Err(t.error("envs_per_task", format!("must divide rollout.num_envs ({})", self.num_envs)));
         }

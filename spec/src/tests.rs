@@ -72,6 +72,15 @@ fn errors_name_the_field() {
     assert_eq!(err(&format!("{GOOD}[gail]\nbatch_size = 100000000\n")).field, "gail.batch_size");
     assert_eq!(err(&format!("{GOOD}[train]\nstop_at_return = inf\n")).field, "train.stop_at_return");
     assert_eq!(err("algo = \"gail\"\n[env\n").field, "(file)");
+    // Bounds on what the fields imply together (spec/src/work.rs).
+    assert_eq!(err(&format!("{GOOD}[policy]\nhidden = [4096, 4096, 4096, 4096, 4096, 4096]\n")).field, "policy.hidden");
+    assert_eq!(err(&format!("{GOOD}[gail]\nhidden = [4096, 4096, 4096]\n")).field, "gail.hidden");
+    let long = GOOD.replace("id = \"CartPole-v1\"", "id = \"CartPole-v1\"\nmax_episode_steps = 12000000");
+    assert_eq!(err(&long).field, "env.max_episode_steps");
+    let episodes = format!("{GOOD}[rollout]\nnum_envs = 4096\nenvs_per_task = 4\nepisodes_per_env = 10000\n");
+    assert_eq!(err(&episodes).field, "rollout.episodes_per_env");
+    let uav = GOOD.replace("id = \"CartPole-v1\"", "id = \"uav-landing\"\nclock_speed = 1e-300");
+    assert_eq!(err(&uav).field, "env.clock_speed");
     let forged = err(&GOOD.replace("seed = 3", "seed = 3\nname = \"x\\njob-000009  succeeded\\u001b[31m\""));
     assert_eq!(forged.field, "name", "{forged}");
 }

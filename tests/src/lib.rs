@@ -67,11 +67,23 @@ impl Server {
     /// Starts `irl-server` listening on `addr`; with `log`, its log (at info
     /// level) is appended to that file.
     pub fn start_at(data_dir: &Path, addr: &str, args: &[&str], log: Option<&Path>) -> Self {
+        Self::launch(Command::new(bin("irl-server")), data_dir, addr, args, log)
+    }
+
+    /// [`Server::start_with`] under a wrapper command (`prlimit --nofile=256`,
+    /// say), which is given irl-server's path and arguments.
+    pub fn start_under(wrapper: &[&str], data_dir: &Path, args: &[&str]) -> Self {
+        let mut command = Command::new(wrapper[0]);
+        command.args(&wrapper[1..]).arg(bin("irl-server"));
+        Self::launch(command, data_dir, "127.0.0.1:0", args, None)
+    }
+
+    fn launch(mut command: Command, data_dir: &Path, addr: &str, args: &[&str], log: Option<&Path>) -> Self {
         let stderr = match log {
             Some(path) => Stdio::from(std::fs::OpenOptions::new().create(true).append(true).open(path).expect("open the server log")),
             None => Stdio::inherit(),
         };
-        let mut child = Command::new(bin("irl-server"))
+        let mut child = command
             .args(["--listen", addr, "--print-address", "--data-dir"])
             .arg(data_dir)
             .args(args)
@@ -258,4 +270,76 @@ pub fn make_demos(server: &Server, dir: &Path, episodes: usize) -> PathBuf {
 
 pub fn read_json(path: &Path) -> serde_json::Value {
     serde_json::from_str(&std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()))).unwrap()
+}
+
+/// A worker played by the test, on the real protocol: it says hello and
+/// then does only what the test tells it, to play the workers an operator
+/// fears (silent, lying, failing).
+pub struct FakeWorker {
+    rt: tokio::runtime::Runtime,
+    out: tokio::sync::mpsc::Sender<irl_proto::v1::WorkerMessage>,
+    inbound: tonic::Streaming<irl_proto::v1::ServerMessage>,
+}
+
+/// What the server sent a [`FakeWorker`], weights and models left out.
+#[derive(Debug)]
+pub enum ToWorker {
+    Task(irl_proto::v1::RolloutTask),
+    Cancel(u64),
+    /// The server ended the session, with this status (`None`: cleanly).
+    Ended(Option<tonic::Status>),
+}
+
+impl FakeWorker {
+    pub fn connect(server: &Server, slots: u32) -> Self {
+        use irl_proto::v1 as pb;
+        let rt = tokio::runtime::Runtime::new().unwrap();
+        let (out, rx) = tokio::sync::mpsc::channel::<pb::WorkerMessage>(64);
+        let hello = pb::WorkerHello { name: "fake".into(), slots, env_ids: vec!["CartPole-v1".into()], version: "test".into() };
+        let url = server.url.clone();
+        let inbound = rt.block_on(async {
+            let mut client = pb::rollout_service_client::RolloutServiceClient::connect(url)
+                .await
+                .unwrap()
+                .max_decoding_message_size(irl_proto::MAX_MESSAGE_BYTES);
+            out.send(pb::WorkerMessage { msg: Some(pb::worker_message::Msg::Hello(hello)) }).await.unwrap();
+            client.session(tokio_stream::wrappers::ReceiverStream::new(rx)).await.unwrap().into_inner()
+        });
+        Self { rt, out, inbound }
+    }
+
+    /// The next task, cancel or end of session within `within`; `None` if
+    /// nothing came.
+    pub fn next(&mut self, within: Duration) -> Option<ToWorker> {
+        use irl_proto::v1::server_message::Msg;
+        let deadline = Instant::now() + within;
+        self.rt.block_on(async {
+            loop {
+                let left = deadline.saturating_duration_since(Instant::now());
+                let Ok(msg) = tokio::time::timeout(left, self.inbound.message()).await else { return None };
+                return Some(match msg {
+                    Ok(Some(m)) => match m.msg {
+                        Some(Msg::Task(task)) => ToWorker::Task(task),
+                        Some(Msg::Cancel(c)) => ToWorker::Cancel(c.task_id),
+                        _ => continue,
+                    },
+                    Ok(None) => ToWorker::Ended(None),
+                    Err(status) => ToWorker::Ended(Some(status)),
+                });
+            }
+        })
+    }
+
+    /// The next task within `within`, panicking on anything else.
+    pub fn task(&mut self, within: Duration) -> irl_proto::v1::RolloutTask {
+        match self.next(within) {
+            Some(ToWorker::Task(task)) => task,
+            other => panic!("expected a task within {within:?}, got {other:?}"),
+        }
+    }
+
+    pub fn send(&self, msg: irl_proto::v1::worker_message::Msg) {
+        let out = self.out.clone();
+        self.rt.block_on(async move { out.send(irl_proto::v1::WorkerMessage { msg: Some(msg) }).await.unwrap() });
+    }
 }

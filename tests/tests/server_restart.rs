@@ -104,7 +104,7 @@ fn a_server_killed_mid_job_resumes_it_from_its_checkpoint_and_the_workers_come_b
     eprintln!("summary: {summary}");
     assert_eq!(summary["resumed_from_iterations"], serde_json::json!([newest]), "{summary}");
     assert!(summary["final_return_mean"].as_f64().unwrap() >= 475.0, "{summary}");
-    assert_eq!(summary["trajectories_accepted"], summary["trajectories_distinct"], "{summary}");
+    assert_eq!(summary["env_steps"].as_u64().unwrap(), summary["iterations"].as_u64().unwrap() * 8 * 256, "{summary}");
     // metrics.csv has each iteration once: rows after the checkpoint were
     // cut when the job resumed, then trained again.
     let metrics = std::fs::read_to_string(tmp.path().join("out").join("metrics.csv")).unwrap();
@@ -251,4 +251,45 @@ fn a_second_server_on_a_data_directory_or_run_on_an_output_is_refused_naming_the
     let file = write(tmp.path(), "a-file", "x");
     let stderr = fails(irl(&["run", job.to_str().unwrap(), "--out", file.to_str().unwrap()]), "--out a file");
     assert!(stderr.contains("is not a directory") && !stderr.contains("cannot reach"), "{stderr}");
+}
+
+#[test]
+fn a_cancel_is_recorded_at_once_so_a_crash_right_after_it_does_not_resume_the_job() {
+    let tmp = TempDir::new("durable-cancel");
+    let data = tmp.path().join("data");
+    let mut server = Server::start(&data);
+    // A worker that takes the task and never answers holds the job in its
+    // first rollout; its policy (4096x2048, 8M parameters) makes the
+    // cancelled job's own record come long after the cancel is answered.
+    let _silent = FakeWorker::connect(&server, 1);
+    let big = TINY_JOB.replace("[train]", "[policy]\nhidden = [4096, 2048]\n[train]");
+    let id = ok(server.irl(&["submit", write(tmp.path(), "job.toml", &big).to_str().unwrap()]), "submit").trim().to_string();
+    wait_for_iteration(&server, &id, 0);
+    std::thread::sleep(Duration::from_millis(500));
+    ok(server.irl(&["cancel", &id]), "cancel");
+    kill9(&mut server);
+
+    let restarted = Server::start(&data);
+    let after = info(&restarted, &id).expect("the job is listed after the restart");
+    assert_eq!(after.state, pb::JobState::Cancelled as i32, "{after:?}");
+}
+
+#[test]
+fn concurrent_submits_never_pass_the_job_limit() {
+    let tmp = TempDir::new("max-jobs");
+    let server = Server::start_with(&tmp.path().join("data"), &["--max-jobs", "3"]);
+    let job = write(tmp.path(), "job.toml", TINY_JOB);
+    let submits: Vec<_> = (0..30)
+        .map(|_| {
+            let (url, job) = (server.url.clone(), job.clone());
+            std::thread::spawn(move || irl(&["submit", job.to_str().unwrap(), "--server", &url]))
+        })
+        .collect();
+    let outputs: Vec<_> = submits.into_iter().map(|t| t.join().unwrap()).collect();
+    let taken = outputs.iter().filter(|o| o.status.success()).count();
+    assert_eq!(taken, 3, "30 concurrent submits to a server of --max-jobs 3 took {taken}");
+    let refused = outputs.iter().find(|o| !o.status.success()).map(|o| String::from_utf8_lossy(&o.stderr).to_string()).unwrap();
+    assert!(refused.contains("--max-jobs"), "{refused}");
+    let jobs = ok(server.irl(&["jobs"]), "jobs");
+    assert_eq!(jobs.lines().filter(|l| l.starts_with("job-")).count(), 3, "{jobs}");
 }

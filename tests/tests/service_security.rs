@@ -131,6 +131,13 @@ fn garbage_and_oversized_messages_are_refused_and_the_server_serves_on() {
     let stderr = fails(irl(&["submit", job.to_str().unwrap(), "--server", &server.url]), "oversized message");
     assert!(stderr.contains("too large") && stderr.contains("--max-message-mb"), "{stderr}");
     assert_eq!(ok(irl(&["health", "--server", &server.url]), "health after the big message").trim(), "SERVING");
+
+    // CartPole episodes of up to 100000 steps, 32 bytes each: 3 MB
+    // trajectory messages, which its workers could not send to this server.
+    let long =
+        write(tmp.path(), "long.toml", &TINY_JOB.replace("id = \"CartPole-v1\"", "id = \"CartPole-v1\"\nmax_episode_steps = 100000"));
+    let stderr = fails(irl(&["submit", long.to_str().unwrap(), "--server", &server.url]), "episodes over the message limit");
+    assert!(stderr.contains("env.max_episode_steps") && stderr.contains("--max-message-mb"), "{stderr}");
 }
 
 /// A CA and PEM files for a server (SAN 127.0.0.1) and a worker it signed,
@@ -191,7 +198,7 @@ fn tls_with_mutual_tls_for_workers() {
 
     // Plaintext to a TLS server, and https without the CA, fail saying why.
     let plain = fails(irl(&["jobs", "--server", &server.url]), "plaintext to a TLS server");
-    assert!(plain.contains("transport error") || plain.contains("cannot reach"), "{plain}");
+    assert!(plain.contains("cannot reach") || plain.contains("https://"), "{plain}");
     let no_ca = fails(irl(&["jobs", "--server", &url]), "https without --tls-ca");
     assert!(no_ca.contains("--tls-ca"), "{no_ca}");
 
@@ -247,4 +254,40 @@ fn tls_with_mutual_tls_for_workers() {
     ok(irl(&["watch", &id, "--json", "--server", &url, "--tls-ca", &p(&pki.ca)]), "watch over TLS");
     let jobs = ok(irl(&["jobs", "--server", &url, "--tls-ca", &p(&pki.ca)]), "jobs over TLS");
     assert!(jobs.lines().any(|l| l.starts_with(&id) && l.contains("succeeded")), "{jobs}");
+}
+
+/// CPU seconds (user + system) a process has used, from /proc.
+fn cpu_seconds(pid: u32) -> f64 {
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).unwrap();
+    let fields: Vec<&str> = stat.rsplit_once(')').unwrap().1.split_whitespace().collect();
+    // utime and stime are fields 14 and 15 of stat, 12 and 13 after the name.
+    let ticks: f64 = fields[11].parse::<f64>().unwrap() + fields[12].parse::<f64>().unwrap();
+    ticks / 100.0
+}
+
+#[test]
+fn idle_sockets_past_the_descriptor_limit_neither_stop_nor_spin_the_server() {
+    let tmp = TempDir::new("idle-sockets");
+    // 256 descriptors: the server keeps 128 for itself and serves 128 connections.
+    let mut server = Server::start_under(&["prlimit", "--nofile=256:256"], &tmp.path().join("data"), &[]);
+    let pid = server.proc.0.id();
+    let addr = server.url.strip_prefix("http://").unwrap().to_string();
+    let idle: Vec<_> = (0..370).map(|_| std::net::TcpStream::connect(&addr).unwrap()).collect();
+    let (started, cpu_before) = (Instant::now(), cpu_seconds(pid));
+
+    // Idle connections are closed at their first-bytes deadline (10 s), so
+    // those waiting behind them are reached, and the probe behind all.
+    loop {
+        let health = irl(&["health", "--server", &server.url]);
+        if health.status.success() {
+            break;
+        }
+        assert!(server.proc.0.try_wait().unwrap().is_none(), "the server exited under 370 idle sockets");
+        assert!(started.elapsed() < Duration::from_secs(60), "health did not come back within 60 s");
+    }
+    let (took, cpu) = (started.elapsed().as_secs_f64(), cpu_seconds(pid) - cpu_before);
+    assert!(cpu < 0.25 * took, "the server used {cpu:.1} CPU seconds in {took:.1} s of idle sockets");
+    drop(idle);
+    assert_eq!(ok(irl(&["health", "--server", &server.url]), "health").trim(), "SERVING");
+    assert!(server.proc.0.try_wait().unwrap().is_none());
 }

@@ -38,7 +38,11 @@ fn wait_until_done(server: &Server, id: &str, mut between: impl FnMut()) {
 fn assert_undamaged(summary: &serde_json::Value) {
     eprintln!("summary: {summary}");
     assert!(summary["final_return_mean"].as_f64().unwrap() >= 475.0, "{summary}");
-    assert_eq!(summary["trajectories_accepted"], summary["trajectories_distinct"], "{summary}");
+    // Every iteration trained on exactly its 8 x 256 steps: a task's
+    // answer must deliver all it asked for (the hub refuses less and more),
+    // and a requeued task's earlier answer cannot mix in (a new task id).
+    let iterations = summary["iterations"].as_u64().unwrap();
+    assert_eq!(summary["env_steps"].as_u64().unwrap(), iterations * 8 * 256, "{summary}");
     assert!(summary["trajectories_accepted"].as_u64().unwrap() > 0);
 }
 
@@ -48,12 +52,13 @@ fn killing_a_worker_mid_job_again_and_again_loses_nothing() {
     let server = Server::start(&tmp.path().join("data"));
     let _steady = server.worker(1);
     // The victim has more slots, so it holds most of the in-flight tasks,
-    // and lives long enough (500 ms: libtorch loads, it connects) to get some.
+    // and lives long enough (900 ms: libtorch loads, it connects, on a
+    // loaded machine too) to get some.
     let mut victim = server.worker(4);
     let id = submit(&server, tmp.path());
     let mut kills = 0;
     wait_until_done(&server, &id, || {
-        std::thread::sleep(Duration::from_millis(500));
+        std::thread::sleep(Duration::from_millis(900));
         let _ = victim.0.kill(); // SIGKILL
         let _ = victim.0.wait();
         kills += 1;

@@ -4,6 +4,7 @@
 //! matters: kill it at any moment and the server hands its tasks to others.
 
 use std::collections::HashMap;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex, mpsc as std_mpsc};
 use std::time::Duration;
 
@@ -80,9 +81,48 @@ enum SessionError {
     Forbidden(String),
 }
 
-/// A task, the policy it runs, and the dynamics model of its environment
-/// if that is a learned one.
-type Work = (pb::RolloutTask, Arc<pb::PolicyWeights>, Option<Arc<DynamicsModel>>);
+/// A task, the policy it runs, the dynamics model of its environment if
+/// that is a learned one, and the flag that stops it.
+struct Work {
+    task: pb::RolloutTask,
+    weights: Arc<pb::PolicyWeights>,
+    model: Option<Arc<DynamicsModel>>,
+    stop: Arc<AtomicBool>,
+}
+
+/// The tasks this session has been given and not yet answered, each with
+/// the flag that stops it: set by the server's CancelTask (its job stopped,
+/// or the task ran past its deadline), and for all of them when the session
+/// ends, so slots let go at once instead of finishing work nobody reads.
+#[derive(Clone, Default)]
+struct Running(Arc<Mutex<HashMap<u64, Arc<AtomicBool>>>>);
+
+impl Running {
+    fn start(&self, task_id: u64) -> Arc<AtomicBool> {
+        let flag = Arc::new(AtomicBool::new(false));
+        self.0.lock().unwrap_or_else(|p| p.into_inner()).insert(task_id, flag.clone());
+        flag
+    }
+
+    fn finish(&self, task_id: u64) {
+        self.0.lock().unwrap_or_else(|p| p.into_inner()).remove(&task_id);
+    }
+
+    /// Stops one task; a task already answered is not here, and is ignored.
+    fn stop(&self, task_id: u64) {
+        if let Some(flag) = self.0.lock().unwrap_or_else(|p| p.into_inner()).get(&task_id) {
+            flag.store(true, Ordering::Relaxed);
+        }
+    }
+
+    fn stop_all(&self) {
+        self.0.lock().unwrap_or_else(|p| p.into_inner()).values().for_each(|f| f.store(true, Ordering::Relaxed));
+    }
+}
+
+/// What a task stopped by the server answers: the server ignores it, and
+/// it frees the slot the server keeps counted until the worker answers.
+const STOPPED: &str = "stopped: the server took the task back";
 
 async fn session(config: &WorkerConfig) -> Result<(), SessionError> {
     let endpoint = config
@@ -124,11 +164,11 @@ async fn session(config: &WorkerConfig) -> Result<(), SessionError> {
     // Slot threads share one work queue; each keeps its own policy copy.
     let (work_tx, work_rx) = std_mpsc::channel::<Work>();
     let work_rx = Arc::new(Mutex::new(work_rx));
+    let running = Running::default();
     let slots: Vec<_> = (0..config.slots)
         .map(|i| {
-            let rx = work_rx.clone();
-            let out = out.clone();
-            std::thread::Builder::new().name(format!("slot-{i}")).spawn(move || slot_loop(rx, out)).expect("spawn slot thread")
+            let (rx, out, running) = (work_rx.clone(), out.clone(), running.clone());
+            std::thread::Builder::new().name(format!("slot-{i}")).spawn(move || slot_loop(rx, out, running)).expect("spawn slot thread")
         })
         .collect();
 
@@ -142,6 +182,7 @@ async fn session(config: &WorkerConfig) -> Result<(), SessionError> {
                 pb::server_message::Msg::Weights(w) => {
                     weights.insert(w.job_id.clone(), Arc::new(w));
                 }
+                pb::server_message::Msg::Cancel(cancel) => running.stop(cancel.task_id),
                 pb::server_message::Msg::EnvModel(m) => {
                     let model = DynamicsModel::from_bytes(&m.safetensors).map(Arc::new).map_err(|e| e.to_string());
                     models.insert(m.job_id, model);
@@ -161,7 +202,8 @@ async fn session(config: &WorkerConfig) -> Result<(), SessionError> {
                         } else {
                             None
                         };
-                        work_tx.send((task, w.clone(), model)).expect("slot threads alive")
+                        let stop = running.start(task.task_id);
+                        work_tx.send(Work { task, weights: w.clone(), model, stop }).expect("slot threads alive")
                     }
                     None => {
                         let reason = format!("no weights for job {} version {}", task.job_id, task.policy_version);
@@ -175,6 +217,7 @@ async fn session(config: &WorkerConfig) -> Result<(), SessionError> {
             Err(status) => break Err(SessionError::Refused(status.message().to_string())),
         }
     };
+    running.stop_all();
     drop(work_tx);
     drop(out);
     // Slots finish their current task; its results go nowhere, which is fine:
@@ -183,25 +226,34 @@ async fn session(config: &WorkerConfig) -> Result<(), SessionError> {
     result
 }
 
-/// One slot: takes tasks one at a time and runs them to the end.
-fn slot_loop(work: Arc<Mutex<std_mpsc::Receiver<Work>>>, out: mpsc::Sender<pb::WorkerMessage>) {
+/// One slot: takes tasks one at a time and runs each until it is done or
+/// stopped. A task that panics fails alone: the slot clears what the task
+/// may have left half-built (its policy and environments) and goes on.
+fn slot_loop(work: Arc<Mutex<std_mpsc::Receiver<Work>>>, out: mpsc::Sender<pb::WorkerMessage>, running: Running) {
     let mut policy_cache: Option<(String, u64, TorchPolicy)> = None;
     let mut env_cache: HashMap<EnvKey, Vec<Box<dyn Env>>> = HashMap::new();
     loop {
         let next = work.lock().unwrap_or_else(|p| p.into_inner()).recv();
-        let Ok((task, weights, model)) = next else { return };
+        let Ok(Work { task, weights, model, stop }) = next else { return };
         let task_id = task.task_id;
         let started = std::time::Instant::now();
-        let msg = match run_task(&task, &weights, model.as_ref(), &mut policy_cache, &mut env_cache, &out) {
+        let ran = catch_panic(|| run_task(&task, &weights, model.as_ref(), &stop, &mut policy_cache, &mut env_cache, &out));
+        running.finish(task_id);
+        if let Err(TaskError::Panicked(_)) = &ran {
+            policy_cache = None;
+            env_cache.clear();
+        }
+        let msg = match ran {
             Ok(done) => {
                 metrics::WORKER.tasks.inc();
                 metrics::WORKER.env_steps.inc_by(done.env_steps);
                 metrics::WORKER.task_seconds.observe(started.elapsed().as_secs_f64());
                 pb::worker_message::Msg::Done(done)
             }
-            Err(TaskError(reason)) => {
-                warn!(task_id, %reason, "task failed");
-                pb::worker_message::Msg::Failed(pb::TaskFailed { task_id, reason })
+            Err(TaskError::Stopped) => pb::worker_message::Msg::Failed(pb::TaskFailed { task_id, reason: STOPPED.into() }),
+            Err(e) => {
+                warn!(task_id, reason = %e, "task failed");
+                pb::worker_message::Msg::Failed(pb::TaskFailed { task_id, reason: e.to_string() })
             }
         };
         if out.blocking_send(pb::WorkerMessage { msg: Some(msg) }).is_err() {
@@ -212,8 +264,28 @@ fn slot_loop(work: Arc<Mutex<std_mpsc::Receiver<Work>>>, out: mpsc::Sender<pb::W
 
 /// Why a task could not be run: sent to the server as TaskFailed's reason.
 #[derive(Debug, thiserror::Error)]
-#[error("{0}")]
-struct TaskError(String);
+enum TaskError {
+    #[error("{0}")]
+    Refused(String),
+    #[error("{STOPPED}")]
+    Stopped,
+    #[error("the worker panicked running this task: {0}")]
+    Panicked(String),
+}
+
+/// `run`, with a panic turned into [`TaskError::Panicked`] carrying its
+/// message (a bug in an environment must not take the other slots and the
+/// session down with it).
+fn catch_panic<T>(run: impl FnOnce() -> Result<T, TaskError>) -> Result<T, TaskError> {
+    std::panic::catch_unwind(std::panic::AssertUnwindSafe(run)).unwrap_or_else(|panic| {
+        let message = panic
+            .downcast_ref::<&str>()
+            .map(|s| s.to_string())
+            .or_else(|| panic.downcast_ref::<String>().cloned())
+            .unwrap_or_else(|| "a panic without a message".into());
+        Err(TaskError::Panicked(message))
+    })
+}
 
 /// Environments are kept between tasks by (id, options), and by job for
 /// learned ones (two jobs may name different models alike).
@@ -223,16 +295,17 @@ fn run_task(
     task: &pb::RolloutTask,
     weights: &pb::PolicyWeights,
     model: Option<&Arc<DynamicsModel>>,
+    stop: &AtomicBool,
     policy_cache: &mut Option<(String, u64, TorchPolicy)>,
     env_cache: &mut HashMap<EnvKey, Vec<Box<dyn Env>>>,
     out: &mpsc::Sender<pb::WorkerMessage>,
 ) -> Result<pb::TaskDone, TaskError> {
     let options: serde_json::Map<String, serde_json::Value> =
-        serde_json::from_str(&task.env_options_json).map_err(|e| TaskError(format!("env_options_json: {e}")))?;
+        serde_json::from_str(&task.env_options_json).map_err(|e| TaskError::Refused(format!("env_options_json: {e}")))?;
     let key = (task.env_id.clone(), task.env_options_json.clone(), model.map(|_| task.job_id.clone()));
     let envs = env_cache.entry(key).or_default();
     while envs.len() < task.num_envs as usize {
-        envs.push(irl_core::envs::make_with_model(&task.env_id, &options, model).map_err(|e| TaskError(e.to_string()))?);
+        envs.push(irl_core::envs::make_with_model(&task.env_id, &options, model).map_err(|e| TaskError::Refused(e.to_string()))?);
     }
     let envs = &mut envs[..task.num_envs as usize];
     let action_space: Space = envs[0].action_space().clone();
@@ -240,7 +313,7 @@ fn run_task(
     let budget = match (task.steps_per_env, task.episodes_per_env) {
         (s, 0) if s > 0 => Budget::StepsPerEnv(s),
         (0, e) if e > 0 => Budget::EpisodesPerEnv(e),
-        _ => return Err(TaskError("exactly one of steps_per_env and episodes_per_env must be positive".into())),
+        _ => return Err(TaskError::Refused("exactly one of steps_per_env and episodes_per_env must be positive".into())),
     };
 
     let mut random;
@@ -250,8 +323,9 @@ fn run_task(
     } else {
         let fresh = !matches!(policy_cache, Some((job, version, _)) if *job == weights.job_id && *version == weights.version);
         if fresh {
-            let arch: PolicyArch = serde_json::from_str(&weights.arch_json).map_err(|e| TaskError(format!("arch_json: {e}")))?;
-            let policy = TorchPolicy::from_weights(&arch, &weights.safetensors, tch::Device::Cpu).map_err(|e| TaskError(e.to_string()))?;
+            let arch: PolicyArch = serde_json::from_str(&weights.arch_json).map_err(|e| TaskError::Refused(format!("arch_json: {e}")))?;
+            let policy =
+                TorchPolicy::from_weights(&arch, &weights.safetensors, tch::Device::Cpu).map_err(|e| TaskError::Refused(e.to_string()))?;
             *policy_cache = Some((weights.job_id.clone(), weights.version, policy));
         }
         let (_, _, policy) = policy_cache.as_mut().expect("filled above");
@@ -260,25 +334,58 @@ fn run_task(
         policy
             .arch()
             .check_fits(envs[0].observation_space(), &action_space)
-            .map_err(|e| TaskError(format!("task {}: {e}", task.task_id)))?;
+            .map_err(|e| TaskError::Refused(format!("task {}: {e}", task.task_id)))?;
         policy.configure(task.seed, task.deterministic);
         policy
     };
 
     let mut segments = 0u32;
     let mut send_error = None;
-    let steps = rollout::run(envs, task.seed, budget, policy, &mut |segment| {
-        let msg = encode_segment(segment, task, segments, &action_space);
-        segments += 1;
-        if send_error.is_none() && out.blocking_send(pb::WorkerMessage { msg: Some(pb::worker_message::Msg::Trajectory(msg)) }).is_err() {
-            send_error = Some(TaskError("session closed".to_string()));
-        }
-    })
-    .map_err(|e| TaskError(e.to_string()))?;
-    if let Some(e) = send_error {
-        return Err(e);
+    let failed = std::cell::Cell::new(false);
+    let stopped = || failed.get() || stop.load(Ordering::Relaxed);
+    let steps = rollout::run_until(
+        envs,
+        task.seed,
+        budget,
+        policy,
+        &mut |segment| {
+            if failed.get() {
+                return;
+            }
+            let msg = pb::WorkerMessage {
+                msg: Some(pb::worker_message::Msg::Trajectory(encode_segment(segment, task, segments, &action_space))),
+            };
+            segments += 1;
+            let refused = check_sendable(&msg, segments).and_then(|()| out.blocking_send(msg).map_err(|_| TaskError::Stopped));
+            if let Err(e) = refused {
+                send_error = Some(e);
+                failed.set(true);
+            }
+        },
+        &stopped,
+    )
+    .map_err(|e| TaskError::Refused(e.to_string()))?;
+    match (send_error, steps) {
+        (Some(e), _) => Err(e),
+        (None, None) => Err(TaskError::Stopped),
+        (None, Some(steps)) => Ok(pb::TaskDone { task_id: task.task_id, segments, env_steps: steps }),
     }
-    Ok(pb::TaskDone { task_id: task.task_id, segments, env_steps: steps })
+}
+
+/// A trajectory too large for one gRPC message would end the session when
+/// sent (and the server would hand the task to the next worker, to end
+/// that one too): the task fails instead, saying so.
+fn check_sendable(msg: &pb::WorkerMessage, index: u32) -> Result<(), TaskError> {
+    use prost::Message;
+    let bytes = msg.encoded_len();
+    if bytes > irl_proto::MAX_MESSAGE_BYTES {
+        return Err(TaskError::Refused(format!(
+            "segment {index} is a {} MB message, over the {} MB limit: shorten the episodes (env max_episode_steps)",
+            bytes >> 20,
+            irl_proto::MAX_MESSAGE_BYTES >> 20
+        )));
+    }
+    Ok(())
 }
 
 fn encode_segment(s: Segment, task: &pb::RolloutTask, index: u32, action_space: &Space) -> pb::Trajectory {
@@ -344,5 +451,39 @@ pub mod metrics {
         let mut out = String::new();
         prometheus::TextEncoder::new().encode_utf8(&WORKER.registry.gather(), &mut out).expect("text encoding");
         out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_panicking_task_fails_with_its_message_and_the_slot_goes_on() {
+        let panicked = catch_panic::<()>(|| panic!("env exploded at step {}", 7));
+        assert!(matches!(&panicked, Err(TaskError::Panicked(m)) if m == "env exploded at step 7"), "{panicked:?}");
+        let text = panicked.unwrap_err().to_string();
+        assert_eq!(text, "the worker panicked running this task: env exploded at step 7");
+        assert_eq!(catch_panic(|| Ok(3)).unwrap(), 3);
+    }
+
+    #[test]
+    fn a_stop_reaches_only_a_task_still_running() {
+        let running = Running::default();
+        let (a, b) = (running.start(1), running.start(2));
+        running.stop(1);
+        running.stop(99);
+        assert!(a.load(Ordering::Relaxed) && !b.load(Ordering::Relaxed));
+        running.finish(2);
+        running.stop_all();
+        assert!(!b.load(Ordering::Relaxed), "a finished task is not stopped again");
+    }
+
+    #[test]
+    fn a_trajectory_over_the_message_limit_fails_its_task() {
+        let big = pb::Trajectory { observations: vec![0.0; irl_proto::MAX_MESSAGE_BYTES / 4 + 1], ..Default::default() };
+        let msg = pb::WorkerMessage { msg: Some(pb::worker_message::Msg::Trajectory(big)) };
+        let refused = check_sendable(&msg, 3).unwrap_err().to_string();
+        assert!(refused.contains("segment 3") && refused.contains("max_episode_steps"), "{refused}");
     }
 }

@@ -56,6 +56,12 @@ pub const PHYSICS_STEPS_PER_ACTION: u32 = 33;
 pub const MAX_RATE: f64 = 2.5;
 pub const GRAVITY: f64 = 9.80665;
 /// Simulated seconds per action.
+/// The range of a real-time clock's speed: from a hundred times slower
+/// than real time (a step of 10 s) to a thousand
+/// times faster.
+pub const MIN_CLOCK_SPEED: f64 = 0.01;
+pub const MAX_CLOCK_SPEED: f64 = 1000.0;
+
 pub const ACTION_SECONDS: f64 = PHYSICS_DT * PHYSICS_STEPS_PER_ACTION as f64;
 /// 300 actions, 29.7 s: longer than any descent from the start region.
 pub const MAX_EPISODE_STEPS: u32 = 300;
@@ -458,6 +464,14 @@ impl UavLandingOptions {
             if value < 0.0 {
                 return Err((name, format!("must be >= 0, got {value}")));
             }
+        }
+        // A step sleeps ACTION_SECONDS / clock_speed: 1e-300 would overflow
+        // the sleep, 1e-9 would sleep for years.
+        if self.clock_speed > 0.0 && !(MIN_CLOCK_SPEED..=MAX_CLOCK_SPEED).contains(&self.clock_speed) {
+            return Err((
+                "clock_speed",
+                format!("0 (no clock) or from {MIN_CLOCK_SPEED} to {MAX_CLOCK_SPEED} times real time, got {}", self.clock_speed),
+            ));
         }
         if self.max_start_height < self.min_start_height {
             return Err((

@@ -102,6 +102,7 @@ impl RewardLearner for Airl {
         let k = self.config.batch_size;
         let mut stats = RewardStats::default();
         for _ in 0..self.config.updates_per_iteration {
+            super::stop::check()?;
             let e = sample_rows(&mut self.rng, expert.len(), k, device);
             let p = sample_rows(&mut self.rng, samples.len(), k, device);
             let expert_logits = self.logits(expert, &e, policy);

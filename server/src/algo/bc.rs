@@ -45,6 +45,7 @@ pub(crate) fn clone_demos(
         order.shuffle(&mut rng);
         let (mut total, mut steps) = (0.0, 0usize);
         for chunk in order.chunks(config.minibatch_size).take(steps_left) {
+            super::stop::check()?;
             let idx = Tensor::from_slice(chunk).to_device(demos.obs.device());
             let dist = policy.dist(&demos.obs.index_select(0, &idx));
             let nll = -dist.log_prob(&demos.actions.index_select(0, &idx)).mean(Kind::Float);

@@ -69,6 +69,7 @@ impl RewardLearner for Gail {
         let k = self.config.batch_size;
         let device = batch.obs.device();
         for _ in 0..self.config.updates_per_iteration {
+            super::stop::check()?;
             let e = sample_rows(&mut self.rng, n_expert, k, device);
             let p = sample_rows(&mut self.rng, n_policy, k, device);
             let expert_logits = self.discriminator.logits(&expert.obs.index_select(0, &e), &expert.actions.index_select(0, &e));

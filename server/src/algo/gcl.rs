@@ -259,6 +259,7 @@ impl RewardLearner for Gcl {
         self.cost_net.obs_norm.update(&Tensor::cat(&[&expert.obs, &samples.obs], 0));
         let mut stats = RewardStats::default();
         for _ in 0..self.config.updates_per_iteration {
+            super::stop::check()?;
             let loss = match self.config.importance {
                 ImportanceWeights::PerStep => self.per_step_loss(expert, samples, policy),
                 ImportanceWeights::Trajectory => self.trajectory_loss(expert, samples, policy)?,

@@ -35,6 +35,7 @@ pub(crate) mod gcl;
 pub(crate) mod maxent;
 pub(crate) mod ppo;
 pub(crate) mod reinforce;
+pub(crate) mod stop;
 pub(crate) mod trpo;
 
 use irl_core::Space;
@@ -65,6 +66,9 @@ pub(crate) enum AlgoError {
     Weights(#[from] irl_core::nets::WeightsError),
     #[error("checkpoint: {0}")]
     Checkpoint(#[from] CheckpointError),
+    /// The job was cancelled or ran out of time mid-update ([`stop`]).
+    #[error("stopped")]
+    Stopped,
 }
 
 /// What one reward-model update did, for progress reports.
@@ -213,6 +217,7 @@ pub(crate) fn fit_value(
     for _ in 0..epochs {
         order.shuffle(rng);
         for chunk in order.chunks(minibatch_size.max(1)) {
+            stop::check()?;
             let idx = Tensor::from_slice(chunk).to_device(obs.device());
             let loss = (value.forward(&obs.index_select(0, &idx)) - targets.index_select(0, &idx)).square().mean(Kind::Float);
             total += check_finite("value loss", loss.double_value(&[]))?;

@@ -67,6 +67,7 @@ impl PolicyOptimizer for Ppo {
             let mut epoch_kl = 0.0;
             let mut epoch_steps = 0usize;
             for chunk in order.chunks(self.config.minibatch_size) {
+                super::stop::check()?;
                 let idx = Tensor::from_slice(chunk).to_device(batch.obs.device());
                 let obs = batch.obs.index_select(0, &idx);
                 let dist = policy.dist(&obs);

@@ -84,10 +84,17 @@ impl MetricsLog {
         let mut kept = header(&metric_names).join(",") + "\n";
         if let Some(iteration) = resumed_at {
             let old = std::fs::read_to_string(&path).unwrap_or_default();
+            let env_steps_column = header(&metric_names).iter().position(|c| c == "env_steps").expect("a column of every row");
+            let mut last_step = 0;
             for row in old.lines().skip(1) {
-                if row.split(',').next().and_then(|cell| cell.parse::<u64>().ok()).is_some_and(|i| i <= iteration) {
+                let cells: Vec<&str> = row.split(',').collect();
+                if cells[0].parse::<u64>().is_ok_and(|i| i <= iteration) {
                     kept.extend([row, "\n"]);
+                    last_step = cells.get(env_steps_column).and_then(|c| c.parse().ok()).unwrap_or(last_step);
                 }
+            }
+            if let Err(e) = crate::tensorboard::cut_back(dir, last_step) {
+                warn!(job_id, error = %e, "cannot cut the TensorBoard event files back to the checkpoint");
             }
         }
         irl_core::write_atomically(&path, kept.as_bytes()).map_err(write_error)?;
@@ -178,10 +185,14 @@ mod tests {
         let cell = |line: &str, name: &str| line.split(',').nth(lines[0].split(',').position(|c| c == name).unwrap()).unwrap().to_string();
         assert_eq!((cell(lines[1], "eval_return_mean"), cell(lines[1], "eval_success")), (String::new(), String::new()));
         assert_eq!((cell(lines[2], "eval_return_mean"), cell(lines[2], "eval_success")), ("5.0".into(), "0.5".into()));
-        // Resumed at iteration 1: row 2 is dropped, to be trained again.
+        // Resumed at iteration 1: row 2 is dropped, to be trained again,
+        // from metrics.csv and from the TensorBoard events (step 200).
         drop(log);
         MetricsLog::open(&dir, "job", vec!["success".into()], Some(1)).unwrap();
         assert_eq!(std::fs::read_to_string(dir.join("metrics.csv")).unwrap().lines().count(), 2);
+        let events = std::fs::read_dir(&dir).unwrap().flatten().filter(|e| e.file_name().to_string_lossy().starts_with("events."));
+        let steps: Vec<i64> = events.flat_map(|e| crate::tensorboard::steps_in(&e.path())).collect();
+        assert!(steps.contains(&100) && steps.iter().all(|s| *s <= 100), "{steps:?}");
         std::fs::remove_dir_all(&dir).unwrap();
     }
 }

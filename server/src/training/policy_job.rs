@@ -27,11 +27,11 @@ use tracing::info;
 
 use super::log::{Evaluation, Extra, MetricsLog, MetricsRow};
 use super::networks::Networks;
-use super::rollouts::{Acting, Published, Rollouts, TaskLength, TaskRequest};
+use super::rollouts::{Acting, EnvClock, Published, Rollouts, TaskLength, TaskRequest};
 use super::summary::{Summary, compare_rewards};
 use super::{JobContext, TrainError};
 use crate::algo::batch::Batch;
-use crate::algo::{PolicyOptimizer, PolicyStats, RewardLearner, RewardStats, Shapes, bc, build_optimizer, build_reward_learner};
+use crate::algo::{AlgoError, PolicyOptimizer, PolicyStats, RewardLearner, RewardStats, Shapes, bc, build_optimizer, build_reward_learner};
 use crate::checkpoint::{Checkpoints, State};
 use crate::hub::{RunError, TaskShape};
 use crate::metrics::{CheckpointClock, METRICS};
@@ -45,10 +45,8 @@ struct Counters {
     eval_seconds: f64,
     /// The loop ended (limits or target reached); only the final evaluation is left.
     training_done: bool,
-    /// Training trajectories accepted, and the distinct (task, env, segment)
-    /// keys among them: equal unless one was counted twice.
+    /// Training trajectories accepted.
     trajectories_accepted: u64,
-    trajectories_distinct: u64,
     /// The kept policy's iteration and evaluation; its weights are the
     /// checkpoint's "best_policy" bytes.
     best: Option<(u64, f64)>,
@@ -82,6 +80,8 @@ pub(crate) struct PolicyJob<'a> {
     online: Option<&'a Online>,
     rollouts: &'a dyn Rollouts,
     shape: Arc<TaskShape>,
+    /// The training and evaluation environments' clocks (task deadlines).
+    clocks: (EnvClock, EnvClock),
     nets: Networks,
     /// None for BC, which trains no policy by rollouts.
     optimizer: Option<Box<dyn PolicyOptimizer>>,
@@ -108,10 +108,10 @@ impl<'a> PolicyJob<'a> {
         let device = Device::Cpu;
         let env = spec.check_model(ctx.env_model.as_ref().map(|(model, _)| model))?;
         let (obs_dim, action_space) = (env.observation_space().flat_dim(), env.action_space().clone());
-        let metric_names = match &spec.eval.env {
-            Some(eval_env) => eval_env.make("eval.env", None)?.episode_metrics(),
-            None => env.episode_metrics(),
-        };
+        let eval_env = spec.eval.env.as_ref().map(|e| e.make("eval.env", None)).transpose()?;
+        let eval_env = eval_env.as_deref().unwrap_or(env.as_ref());
+        let clocks = (EnvClock::of(env.as_ref()), EnvClock::of(eval_env));
+        let metric_names = eval_env.episode_metrics();
         let metric_names = metric_names.into_iter().map(|(name, _)| name.to_string()).collect();
         let seed = ctx.spec.seed;
         let nets = Networks::new(&spec.policy, obs_dim, &action_space, seed, device);
@@ -132,6 +132,7 @@ impl<'a> PolicyJob<'a> {
             online,
             rollouts,
             shape: Arc::new(TaskShape { obs_dim, action_space, env_model }),
+            clocks,
             nets,
             optimizer,
             reward,
@@ -150,7 +151,10 @@ impl<'a> PolicyJob<'a> {
 
     /// Runs the job to its summary.
     pub(crate) fn run(mut self) -> Result<Summary, TrainError> {
-        match self.train().and_then(|()| self.final_evaluation()) {
+        let _scope = crate::algo::stop::Scope;
+        self.install_stop();
+        let outcome = self.train().and_then(|()| self.final_evaluation()).map_err(|e| self.stop_reason(e));
+        match outcome {
             Ok(final_segments) => self.finish(&final_segments),
             Err(TrainError::Interrupted) => {
                 self.checkpoint_completed()?;
@@ -188,7 +192,7 @@ impl<'a> PolicyJob<'a> {
     fn train(&mut self) -> Result<(), TrainError> {
         let first = self.restore_or_begin()?;
         for iteration in first..=self.last_iteration() {
-            self.check_limits(iteration)?;
+            self.check_limits()?;
             let collected = self.collect(iteration)?;
             let learned = self.update_reward(&collected.batch)?;
             let update = self.update_policy(iteration, &collected.batch, &learned.rewards)?;
@@ -230,6 +234,8 @@ impl<'a> PolicyJob<'a> {
                 1
             }
         };
+        // A resumed job's clock started earlier: its deadline moved.
+        self.install_stop();
         let resumed_at = (first > 1).then_some(first - 1);
         let mut log = MetricsLog::open(&self.ctx.dir, &self.ctx.id, self.metric_names.clone(), resumed_at)?;
         log.set_baseline(self.counters.progress.env_steps, self.counters.progress.train_seconds);
@@ -265,17 +271,55 @@ impl<'a> PolicyJob<'a> {
 
     /// Stops a job the server is leaving, the user cancelled or that ran
     /// past the server's time limit.
-    fn check_limits(&self, iteration: u64) -> Result<(), TrainError> {
+    fn check_limits(&self) -> Result<(), TrainError> {
         if self.ctx.shutdown.is_cancelled() {
             return Err(TrainError::Interrupted);
+        }
+        if self.past_deadline() {
+            return Err(self.wall_time());
         }
         if self.ctx.cancel.is_cancelled() {
             return Err(TrainError::Cancelled);
         }
-        match self.ctx.max_wall.filter(|limit| self.started.elapsed() > *limit) {
-            Some(limit) => Err(TrainError::WallTime { iteration, seconds: limit.as_secs() }),
-            None => Ok(()),
+        Ok(())
+    }
+
+    /// Lets a cancel or the time limit stop an update of this job's thread
+    /// within a gradient step ([`crate::algo::stop`]).
+    fn install_stop(&self) {
+        let (cancel, shutdown) = (self.ctx.cancel.clone(), self.ctx.shutdown.clone());
+        crate::algo::stop::install(crate::algo::stop::Stop { cancel, shutdown, deadline: self.deadline() })
+    }
+
+    /// An update stopped mid-way: why (a cancel, or the time limit).
+    fn stop_reason(&self, e: TrainError) -> TrainError {
+        match e {
+            TrainError::Algo(AlgoError::Stopped) => self.check_limits().err().unwrap_or(TrainError::Cancelled),
+            e => e,
         }
+    }
+
+    /// When the server's wall-time limit ends this job (`--max-job-seconds`),
+    /// counting the time a resumed job trained before.
+    fn deadline(&self) -> Option<Instant> {
+        self.ctx.max_wall.map(|limit| self.started + limit)
+    }
+
+    fn past_deadline(&self) -> bool {
+        self.deadline().is_some_and(|at| Instant::now() >= at)
+    }
+
+    fn wall_time(&self) -> TrainError {
+        let seconds = self.ctx.max_wall.map(|l| l.as_secs()).unwrap_or(0);
+        // The iteration it was in (the one about to start between two).
+        TrainError::WallTime { iteration: self.counters.progress.iteration + 1, seconds }
+    }
+
+    /// How long a worker may hold a task of `length` in the training
+    /// environment (`eval`: the evaluation one).
+    fn task_timeout(&self, length: TaskLength, eval: bool) -> Duration {
+        let clock = if eval { self.clocks.1 } else { self.clocks.0 };
+        clock.timeout(Duration::from_secs_f64(self.spec.rollout.task_timeout_seconds), length)
     }
 
     /// Rolls the current policy out on the workers: one iteration's tasks.
@@ -292,17 +336,11 @@ impl<'a> PolicyJob<'a> {
                 num_envs: rollout.envs_per_task,
                 length,
                 acting: Acting::Sample,
+                timeout: self.task_timeout(length, false),
             })
             .collect();
         let results = self.run_tasks(tasks)?;
-        // Task ids are new every iteration, so the distinct keys are counted
-        // per iteration and memory stays flat over long jobs.
-        let mut keys = std::collections::HashSet::new();
-        for r in &results {
-            keys.extend(r.segments.iter().enumerate().map(|(k, s)| (r.task_id, s.env_index, k)));
-            self.counters.trajectories_accepted += r.segments.len() as u64;
-        }
-        self.counters.trajectories_distinct += keys.len() as u64;
+        self.counters.trajectories_accepted += results.iter().map(|r| r.segments.len() as u64).sum::<u64>();
         let segments: Vec<Segment> = results.into_iter().flat_map(|r| r.segments).collect();
         let episodes_ended = segments.iter().filter(|s| s.terminated || s.truncated).count();
         let batch = Batch::from_segments(&segments, self.shape.obs_dim, &self.shape.action_space, Device::Cpu);
@@ -315,10 +353,11 @@ impl<'a> PolicyJob<'a> {
     /// interruption, a user's cancel a cancellation.
     fn run_tasks(&mut self, tasks: Vec<TaskRequest>) -> Result<Vec<crate::hub::TaskResult>, TrainError> {
         let policy = Published { weights: self.nets.publish(&self.ctx.id)?, shape: self.shape.clone() };
-        match self.rollouts.run(tasks, &policy, &self.ctx.cancel) {
+        match self.rollouts.run(tasks, &policy, &self.ctx.cancel, self.deadline()) {
             Ok(results) => Ok(results),
             Err(RunError::Cancelled) if self.ctx.shutdown.is_cancelled() => Err(TrainError::Interrupted),
             Err(RunError::Cancelled) => Err(TrainError::Cancelled),
+            Err(RunError::PastDeadline) => Err(self.wall_time()),
             Err(RunError::TaskFailed(reason)) => Err(TrainError::Task(reason)),
         }
     }
@@ -392,6 +431,7 @@ impl<'a> PolicyJob<'a> {
                 num_envs: per_task.min(episodes - first),
                 length: TaskLength::Episodes(1),
                 acting,
+                timeout: self.task_timeout(TaskLength::Episodes(1), true),
             })
             .collect();
         let results = self.run_tasks(tasks);
@@ -447,16 +487,15 @@ impl<'a> PolicyJob<'a> {
         let train_seconds = self.train_seconds();
         let p = &mut self.counters.progress;
         (p.has_eval, p.eval_return_mean, p.eval_return_std) = (true, e.return_mean, e.return_std);
-        let mut reached = online.train.stop_at_return.is_some_and(|target| e.return_mean >= target);
         if let Some(norm) = e.normalized_return {
             p.normalized_return = norm;
-            // When the target (95% if the job sets none) is first reached.
-            let target = online.train.stop_at_normalized_return.unwrap_or(0.95);
-            if norm >= target && p.target_reached_env_steps == 0 {
-                p.target_reached_env_steps = p.env_steps;
-                p.target_reached_train_seconds = train_seconds;
-            }
-            reached |= online.train.stop_at_normalized_return.is_some_and(|target| norm >= target);
+        }
+        let reached = reaches_target(&online.train, e);
+        // When the job's stopping target was first met: null in the
+        // summary of a job that sets none, or never met it.
+        if reached && p.target_reached_env_steps == 0 {
+            p.target_reached_env_steps = p.env_steps;
+            p.target_reached_train_seconds = train_seconds;
         }
         if online.train.keep_best && self.best.as_ref().is_none_or(|b| e.return_mean > b.eval_return) {
             self.best = Some(BestPolicy { iteration, eval_return: e.return_mean, weights: self.nets.policy_bytes()? });
@@ -616,11 +655,41 @@ impl<'a> PolicyJob<'a> {
             learned_reward_correlation: correlation,
             epic_distance: epic,
             trajectories_accepted: self.counters.trajectories_accepted,
-            trajectories_distinct: self.counters.trajectories_distinct,
             tasks_reassigned: self.rollouts.reassigned(&self.ctx.id),
             resumed_from_iterations: self.counters.resumed_from_iterations.clone(),
             final_episode_metrics: evaluation.episode_metrics,
             expert_episode_metrics: self.ctx.demos.as_ref().map(|d| mean_episode_metrics(&d.episodes)).unwrap_or_default(),
         }
+    }
+}
+
+/// Whether an evaluation meets the job's stopping target: its
+/// `train.stop_at_return`, or its `train.stop_at_normalized_return` (which
+/// needs an expert return to normalize by). A job that sets neither has no
+/// target, and never reaches it.
+fn reaches_target(train: &irl_spec::TrainConfig, e: &Evaluation) -> bool {
+    let by_return = train.stop_at_return.is_some_and(|target| e.return_mean >= target);
+    let by_normalized = matches!((train.stop_at_normalized_return, e.normalized_return), (Some(target), Some(n)) if n >= target);
+    by_return || by_normalized
+}
+
+#[cfg(test)]
+mod target_tests {
+    use super::*;
+
+    #[test]
+    fn the_target_is_the_jobs_own_stopping_rule_or_none() {
+        let e = |return_mean, normalized_return| Evaluation {
+            return_mean,
+            return_std: 0.0,
+            normalized_return,
+            episode_metrics: Default::default(),
+        };
+        let none = irl_spec::TrainConfig::default();
+        assert!(!reaches_target(&none, &e(500.0, Some(1.0))), "a job without a target never reaches one");
+        let by_return = irl_spec::TrainConfig { stop_at_return: Some(475.0), ..Default::default() };
+        assert!(reaches_target(&by_return, &e(475.0, None)) && !reaches_target(&by_return, &e(474.9, Some(1.0))));
+        let by_norm = irl_spec::TrainConfig { stop_at_normalized_return: Some(0.9), ..Default::default() };
+        assert!(reaches_target(&by_norm, &e(0.0, Some(0.9))) && !reaches_target(&by_norm, &e(500.0, None)));
     }
 }

@@ -4,12 +4,14 @@
 //! in-process fake answers in the unit tests of the training loop.
 
 use std::sync::Arc;
+use std::time::{Duration, Instant};
 
+use irl_core::Env;
 use irl_proto::v1 as pb;
 use irl_spec::EnvSpec;
 use tokio_util::sync::CancellationToken;
 
-use crate::hub::{Hub, RunError, TaskResult, TaskShape};
+use crate::hub::{Hub, HubTask, RunError, TaskResult, TaskShape};
 
 /// How long a task runs each of its environments.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -41,6 +43,35 @@ pub(crate) struct TaskRequest {
     pub(crate) num_envs: u32,
     pub(crate) length: TaskLength,
     pub(crate) acting: Acting,
+    /// How long a worker may hold it ([`EnvClock::timeout`]).
+    pub(crate) timeout: Duration,
+}
+
+/// What an environment's clock asks of a task's wall time.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) struct EnvClock {
+    /// Wall time per step of a real-time environment (none: as fast as the
+    /// CPU goes).
+    pub(crate) pace: Option<Duration>,
+    /// Steps an episode takes at most.
+    pub(crate) episode_steps: u32,
+}
+
+impl EnvClock {
+    pub(crate) fn of(env: &dyn Env) -> Self {
+        Self { pace: env.real_time_step(), episode_steps: env.max_episode_steps().unwrap_or(u32::MAX) }
+    }
+
+    /// `slack` beyond twice the wall time a task of `length` needs on this
+    /// clock (its environments step together, so one environment's steps).
+    pub(crate) fn timeout(&self, slack: Duration, length: TaskLength) -> Duration {
+        let steps = match length {
+            TaskLength::Steps(n) => n as u64,
+            TaskLength::Episodes(n) => n as u64 * self.episode_steps as u64,
+        };
+        let needed = self.pace.map(|p| p.as_secs_f64() * steps as f64).unwrap_or(0.0);
+        slack + Duration::try_from_secs_f64(2.0 * needed).unwrap_or(Duration::MAX / 4)
+    }
 }
 
 impl TaskRequest {
@@ -77,8 +108,15 @@ pub(crate) struct Published {
 /// Runs rollout tasks for a training job.
 pub(crate) trait Rollouts: Sync {
     /// Runs `tasks` with `policy` and returns their results in the order
-    /// asked; `RunError::Cancelled` once `cancel` fires.
-    fn run(&self, tasks: Vec<TaskRequest>, policy: &Published, cancel: &CancellationToken) -> Result<Vec<TaskResult>, RunError>;
+    /// asked; `RunError::Cancelled` once `cancel` fires, `PastDeadline` at
+    /// `deadline`.
+    fn run(
+        &self,
+        tasks: Vec<TaskRequest>,
+        policy: &Published,
+        cancel: &CancellationToken,
+        deadline: Option<Instant>,
+    ) -> Result<Vec<TaskResult>, RunError>;
 
     /// Tasks of `job_id` handed to another worker after theirs went away.
     fn reassigned(&self, job_id: &str) -> u64;
@@ -91,9 +129,16 @@ pub(crate) struct HubRollouts {
 }
 
 impl Rollouts for HubRollouts {
-    fn run(&self, tasks: Vec<TaskRequest>, policy: &Published, cancel: &CancellationToken) -> Result<Vec<TaskResult>, RunError> {
-        let wire = tasks.iter().map(|t| t.to_wire(&policy.weights.job_id, policy.weights.version)).collect();
-        self.runtime.block_on(self.hub.run_tasks(wire, policy.weights.clone(), policy.shape.clone(), cancel))
+    fn run(
+        &self,
+        tasks: Vec<TaskRequest>,
+        policy: &Published,
+        cancel: &CancellationToken,
+        deadline: Option<Instant>,
+    ) -> Result<Vec<TaskResult>, RunError> {
+        let wire =
+            tasks.iter().map(|t| HubTask { wire: t.to_wire(&policy.weights.job_id, policy.weights.version), timeout: t.timeout }).collect();
+        self.runtime.block_on(self.hub.run_tasks(wire, policy.weights.clone(), policy.shape.clone(), cancel, deadline))
     }
 
     fn reassigned(&self, job_id: &str) -> u64 {
@@ -108,12 +153,26 @@ mod tests {
     #[test]
     fn requests_carry_their_length_and_acting_on_the_wire() {
         let env = EnvSpec { id: "CartPole-v1".into(), options: serde_json::from_str(r#"{"max_episode_steps": 50}"#).unwrap() };
-        let eval = TaskRequest { env: env.clone(), seed: 9, num_envs: 4, length: TaskLength::Episodes(1), acting: Acting::Deterministic };
+        let timeout = Duration::from_secs(1);
+        let eval =
+            TaskRequest { env: env.clone(), seed: 9, num_envs: 4, length: TaskLength::Episodes(1), acting: Acting::Deterministic, timeout };
         let wire = eval.to_wire("job-000001", 3);
         assert_eq!((wire.steps_per_env, wire.episodes_per_env, wire.deterministic, wire.random_policy), (0, 1, true, false));
         assert_eq!((wire.policy_version, wire.seed, wire.env_options_json.as_str()), (3, 9, r#"{"max_episode_steps":50}"#));
-        let train = TaskRequest { env, seed: 1, num_envs: 4, length: TaskLength::Steps(256), acting: Acting::Random };
+        let train = TaskRequest { env, seed: 1, num_envs: 4, length: TaskLength::Steps(256), acting: Acting::Random, timeout };
         let wire = train.to_wire("job-000001", 3);
         assert_eq!((wire.steps_per_env, wire.episodes_per_env, wire.deterministic, wire.random_policy), (256, 0, false, true));
+    }
+
+    #[test]
+    fn a_real_time_task_may_take_twice_its_clock_plus_the_slack() {
+        let slack = Duration::from_secs(10);
+        let clock = EnvClock { pace: Some(Duration::from_millis(100)), episode_steps: 300 };
+        // 256 steps of 0.1 s: 25.6 s, twice that plus 10 s.
+        assert_eq!(clock.timeout(slack, TaskLength::Steps(256)).as_millis(), 61_200);
+        // Two episodes of up to 300 steps: 60 s, twice that plus 10 s.
+        assert_eq!(clock.timeout(slack, TaskLength::Episodes(2)).as_secs(), 130);
+        let simulator = EnvClock { pace: None, episode_steps: 500 };
+        assert_eq!(simulator.timeout(slack, TaskLength::Episodes(1000)), slack);
     }
 }

@@ -30,6 +30,9 @@ pub(crate) struct Summary {
     pub(crate) final_return_mean: f64,
     pub(crate) final_return_std: f64,
     pub(crate) final_normalized_return: Option<f64>,
+    /// When an evaluation first met the job's stopping target
+    /// (`train.stop_at_return` or `train.stop_at_normalized_return`);
+    /// None for a job that sets no target or never met it.
     pub(crate) target_reached_env_steps: Option<u64>,
     pub(crate) target_reached_train_seconds: Option<f64>,
     /// With `train.keep_best`: the iteration whose policy was kept.
@@ -44,10 +47,9 @@ pub(crate) struct Summary {
     /// environment's reward is a function of (s, a).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub(crate) epic_distance: Option<f64>,
-    /// Training trajectories accepted, the distinct ones among them, and
-    /// the tasks requeued because a worker went away.
+    /// Training trajectories accepted, and the tasks requeued because a
+    /// worker went away.
     pub(crate) trajectories_accepted: u64,
-    pub(crate) trajectories_distinct: u64,
     pub(crate) tasks_reassigned: u64,
     /// The iterations of the checkpoints the job resumed from after server
     /// restarts, in order (empty if it ran uninterrupted).

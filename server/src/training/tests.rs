@@ -74,7 +74,13 @@ impl FakeRollouts {
 }
 
 impl Rollouts for FakeRollouts {
-    fn run(&self, tasks: Vec<TaskRequest>, policy: &Published, cancel: &CancellationToken) -> Result<Vec<TaskResult>, RunError> {
+    fn run(
+        &self,
+        tasks: Vec<TaskRequest>,
+        policy: &Published,
+        cancel: &CancellationToken,
+        deadline: Option<std::time::Instant>,
+    ) -> Result<Vec<TaskResult>, RunError> {
         let n = {
             let mut calls = self.calls.lock().unwrap();
             calls.push(Call { tasks: tasks.clone(), weights: policy.weights.safetensors.clone() });
@@ -86,16 +92,15 @@ impl Rollouts for FakeRollouts {
         if cancel.is_cancelled() {
             return Err(RunError::Cancelled);
         }
+        if deadline.is_some_and(|at| std::time::Instant::now() >= at) {
+            return Err(RunError::PastDeadline);
+        }
         if self.faults.fail_at_call == Some(n) {
             return Err(RunError::TaskFailed("the simulator crashed".into()));
         }
         let arch: PolicyArch = serde_json::from_str(&policy.weights.arch_json).expect("arch JSON");
         let mut torch = TorchPolicy::from_weights(&arch, &policy.weights.safetensors, tch::Device::Cpu).expect("weights load");
-        Ok(tasks
-            .iter()
-            .enumerate()
-            .map(|(i, t)| TaskResult { task_id: (n * 1000 + i) as u64, segments: self.run_task(t, &mut torch) })
-            .collect())
+        Ok(tasks.iter().map(|t| TaskResult { segments: self.run_task(t, &mut torch) }).collect())
     }
 
     fn reassigned(&self, _job_id: &str) -> u64 {

@@ -1,0 +1,141 @@
+//! What a policy job makes the server and its workers do, bounded before it
+//! starts: the environment steps of one iteration and of one evaluation,
+//! the size of one trajectory message (an episode is one message), and the
+//! size of each network. Each table's own caps bound its fields one by one;
+//! these bound their products, which is what the work and the messages are
+//! (`num_envs = 4096, episodes_per_env = 10000` passes both caps and means
+//! 8e9 steps an iteration).
+
+use irl_core::{Env, Space};
+
+use crate::tables::MAX_STEPS_PER_ITERATION;
+use crate::{PolicySpec, Reward, SpecError};
+
+/// Largest trajectory message a job may imply: one episode (or one
+/// segment) of observations, actions, log-probabilities and rewards, as a
+/// worker sends it. A quarter of the gRPC limit, so a server can run with a
+/// smaller `--max-message-mb` and still take every job that fits it.
+pub const MAX_SEGMENT_BYTES: u64 = 64 << 20;
+
+/// Largest network a job may have, in parameters (f32): 64 MB of weights,
+/// three times that with Adam's moments. The policy's weights travel to
+/// every worker in one message.
+pub const MAX_NETWORK_PARAMETERS: u64 = 16_000_000;
+
+/// Bytes one step adds to a trajectory message: observation, action,
+/// log-probability and reward, four bytes each (a discrete action is an
+/// int64, counted as two).
+pub fn bytes_per_step(observation: &Space, action: &Space) -> u64 {
+    let action_words = if action.is_discrete() { 2 } else { action.flat_dim() };
+    4 * (observation.flat_dim() + action_words + 2) as u64
+}
+
+/// The largest trajectory message an episode of `env` makes (an episode
+/// is one message at most), with room for its fixed fields.
+pub fn episode_message_bytes(env: &dyn Env) -> u64 {
+    let episode = env.max_episode_steps().unwrap_or(u32::MAX) as u64;
+    let final_observation = 4 * env.observation_space().flat_dim() as u64;
+    episode.saturating_mul(bytes_per_step(env.observation_space(), env.action_space())).saturating_add(final_observation + 1024)
+}
+
+/// Parameters of an MLP `inputs -> widths... -> outputs` with biases.
+pub fn mlp_parameters(inputs: usize, widths: &[usize], outputs: usize) -> u64 {
+    let sizes: Vec<u64> = std::iter::once(inputs).chain(widths.iter().copied()).chain(std::iter::once(outputs)).map(|n| n as u64).collect();
+    sizes.windows(2).map(|w| w[0].saturating_mul(w[1]).saturating_add(w[1])).fold(0u64, u64::saturating_add)
+}
+
+impl PolicySpec {
+    /// The bounds above for this job in `env` (the training environment,
+    /// built) and its evaluation environment, if another.
+    pub fn check_work(&self, env: &dyn Env, eval_env: Option<&dyn Env>) -> Result<(), SpecError> {
+        self.check_steps(env, "env")?;
+        if let Some(eval) = eval_env {
+            self.check_steps(eval, "eval.env")?;
+        }
+        self.check_networks(env)
+    }
+
+    fn check_steps(&self, env: &dyn Env, table: &str) -> Result<(), SpecError> {
+        let episode = env.max_episode_steps().unwrap_or(u32::MAX) as u64;
+        let bytes = episode_message_bytes(env);
+        if bytes > MAX_SEGMENT_BYTES {
+            return Err(SpecError::new(
+                format!("{table}.max_episode_steps"),
+                format!(
+                    "an episode of {episode} steps is a {} MB message; at most {} MB: lower max_episode_steps",
+                    bytes >> 20,
+                    MAX_SEGMENT_BYTES >> 20
+                ),
+            ));
+        }
+        let mut counts = vec![
+            ("eval.episodes", self.eval.episodes as u64),
+            ("eval.final_episodes", self.eval.final_episodes as u64),
+            ("eval.random_episodes", self.eval.random_episodes as u64),
+        ];
+        if let Some(per_env) = self.rollout.episodes_per_env.filter(|_| self.online().is_some() && table == "env") {
+            counts.push(("rollout.episodes_per_env", self.rollout.num_envs as u64 * per_env as u64));
+        }
+        for (field, episodes) in counts {
+            let steps = episodes.saturating_mul(episode);
+            if steps > MAX_STEPS_PER_ITERATION {
+                return Err(SpecError::new(
+                    field,
+                    format!(
+                        "{episodes} episodes of up to {episode} steps ({table}'s limit) are up to {steps} steps at once; at most {MAX_STEPS_PER_ITERATION}"
+                    ),
+                ));
+            }
+        }
+        Ok(())
+    }
+
+    fn check_networks(&self, env: &dyn Env) -> Result<(), SpecError> {
+        let (obs, action) = (env.observation_space().flat_dim(), env.action_space());
+        let pairs = obs + action.encoded_dim();
+        let mut networks = vec![
+            ("policy.hidden", mlp_parameters(obs, &self.policy.hidden, action.encoded_dim())),
+            ("policy.value_hidden", mlp_parameters(obs, &self.policy.value_hidden, 1)),
+        ];
+        match self.online().map(|o| &o.reward) {
+            Some(Reward::Gail(gail)) => networks.push(("gail.hidden", mlp_parameters(pairs, &gail.hidden, 1))),
+            Some(Reward::Airl(airl)) => {
+                networks.push(("airl.reward_hidden", mlp_parameters(pairs, &airl.reward_hidden, 1)));
+                networks.push(("airl.potential_hidden", mlp_parameters(obs, &airl.potential_hidden, 1)));
+            }
+            Some(Reward::Gcl(gcl)) => networks.push(("gcl.hidden", mlp_parameters(pairs, &gcl.hidden, 1))),
+            Some(Reward::Env) | None => {}
+        }
+        for (field, parameters) in networks {
+            if parameters > MAX_NETWORK_PARAMETERS {
+                return Err(SpecError::new(
+                    field,
+                    format!("a network of {parameters} parameters; at most {MAX_NETWORK_PARAMETERS} (narrower or fewer layers)"),
+                ));
+            }
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn an_mlp_counts_weights_and_biases() {
+        // 4 -> 3 -> 2: 4*3 + 3 + 3*2 + 2 = 23.
+        assert_eq!(mlp_parameters(4, &[3], 2), 23);
+        assert_eq!(mlp_parameters(4, &[], 1), 5);
+        // Six layers of 4096: about 84M, far past the bound.
+        assert!(mlp_parameters(8, &[4096; 6], 4) > 80_000_000);
+    }
+
+    #[test]
+    fn a_step_counts_four_bytes_a_number() {
+        let obs = Space::Box { low: vec![0.0; 4], high: vec![1.0; 4] };
+        // 4 observation + 2 (discrete action) + log-prob + reward.
+        assert_eq!(bytes_per_step(&obs, &Space::Discrete { n: 2 }), 32);
+        assert_eq!(bytes_per_step(&obs, &Space::Box { low: vec![0.0; 3], high: vec![1.0; 3] }), 36);
+    }
+}

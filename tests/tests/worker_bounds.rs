@@ -1,0 +1,148 @@
+//! The bounds a worker cannot break: a worker that never answers loses its
+//! task at the task's deadline and gets no more work until it answers; an
+//! answer that delivers less than the task asked for is refused; a task
+//! that keeps failing fails its job saying why; a job that stops takes its
+//! tasks back from the workers at once; and a job's wall-time limit holds
+//! whatever its workers do.
+
+use std::time::{Duration, Instant};
+
+use irl_proto::v1 as pb;
+use irl_proto::v1::worker_message::Msg;
+use irl_tests::*;
+
+/// TINY_JOB whose tasks may take `seconds` beyond what their clock needs.
+fn job_with_task_timeout(seconds: f64) -> String {
+    TINY_JOB.replace("envs_per_task = 2\n", &format!("envs_per_task = 2\ntask_timeout_seconds = {seconds}\n"))
+}
+
+fn submit(server: &Server, dir: &std::path::Path, name: &str, toml: &str) -> String {
+    let job = write(dir, name, toml);
+    ok(server.irl(&["submit", job.to_str().unwrap()]), "submit").trim().to_string()
+}
+
+#[test]
+fn a_silent_worker_loses_its_task_at_the_deadline_and_a_good_worker_finishes_the_job() {
+    let tmp = TempDir::new("silent-worker");
+    let server = Server::start(&tmp.path().join("data"));
+    let mut silent = FakeWorker::connect(&server, 1);
+    let id = submit(&server, tmp.path(), "job.toml", &job_with_task_timeout(2.0));
+
+    let task = silent.task(Duration::from_secs(30));
+    let given = Instant::now();
+    match silent.next(Duration::from_secs(10)) {
+        Some(ToWorker::Cancel(cancelled)) => assert_eq!(cancelled, task.task_id),
+        other => panic!("expected the task taken back, got {other:?}"),
+    }
+    let after = given.elapsed().as_secs_f64();
+    assert!((1.9..4.0).contains(&after), "taken back after {after:.2} s, its deadline was 2 s");
+
+    let _good = server.worker(1);
+    ok(server.irl(&["watch", &id, "--json"]), "watch: the job completes on the good worker");
+    // The silent worker never answered, so its slot stayed taken: it got
+    // no other task while the job ran.
+    assert!(silent.next(Duration::from_millis(200)).is_none(), "a worker that never answered was given more work");
+}
+
+#[test]
+fn a_done_that_delivers_nothing_is_refused_and_the_job_goes_on() {
+    let tmp = TempDir::new("empty-done");
+    let server = Server::start(&tmp.path().join("data"));
+    let mut liar = FakeWorker::connect(&server, 1);
+    let id = submit(&server, tmp.path(), "job.toml", TINY_JOB);
+
+    let task = liar.task(Duration::from_secs(30));
+    liar.send(Msg::Done(pb::TaskDone { task_id: task.task_id, segments: 0, env_steps: 0 }));
+    match liar.next(Duration::from_secs(10)) {
+        Some(ToWorker::Ended(Some(status))) => {
+            assert_eq!(status.code(), tonic::Code::InvalidArgument);
+            // The first task is the random policy's evaluation: 2 episodes.
+            assert!(status.message().contains("done after 0 episodes; the task asked for 2"), "{}", status.message());
+        }
+        other => panic!("expected the session ended for the empty done, got {other:?}"),
+    }
+    let _good = server.worker(1);
+    let watched = ok(server.irl(&["watch", &id, "--json"]), "watch");
+    assert!(watched.contains("succeeded"), "{watched}");
+}
+
+#[test]
+fn a_task_that_keeps_failing_fails_its_job_on_the_third_try_saying_why() {
+    let tmp = TempDir::new("failing-worker");
+    let server = Server::start(&tmp.path().join("data"));
+    let mut failing = FakeWorker::connect(&server, 1);
+    let id = submit(&server, tmp.path(), "job.toml", TINY_JOB);
+
+    let mut ids = vec![];
+    for _ in 0..3 {
+        let task = failing.task(Duration::from_secs(30));
+        ids.push(task.task_id);
+        failing.send(Msg::Failed(pb::TaskFailed { task_id: task.task_id, reason: "simulator crashed".into() }));
+    }
+    // A task tried again is a new task id (late answers cannot mix in).
+    assert!(ids.windows(2).all(|w| w[0] != w[1]), "{ids:?}");
+    let failed = fails(server.irl(&["watch", &id, "--json"]), "watch of a job whose task failed 3 times");
+    assert!(failed.contains("failed or timed out 3 times") && failed.contains("simulator crashed"), "{failed}");
+}
+
+#[test]
+fn cancelling_a_job_takes_its_task_back_and_frees_the_slot() {
+    let tmp = TempDir::new("cancel-frees");
+    let server = Server::start(&tmp.path().join("data"));
+    let mut worker = FakeWorker::connect(&server, 1);
+    let first = submit(&server, tmp.path(), "first.toml", TINY_JOB);
+    let task = worker.task(Duration::from_secs(30));
+
+    ok(server.irl(&["cancel", &first]), "cancel");
+    match worker.next(Duration::from_secs(5)) {
+        Some(ToWorker::Cancel(cancelled)) => assert_eq!(cancelled, task.task_id),
+        other => panic!("expected the cancelled job's task taken back, got {other:?}"),
+    }
+    // Until the worker answers, its slot stays taken; answered, the next
+    // job's task comes to it.
+    let second = submit(&server, tmp.path(), "second.toml", TINY_JOB);
+    assert!(worker.next(Duration::from_millis(500)).is_none(), "a task was sent to a slot still busy");
+    worker.send(Msg::Failed(pb::TaskFailed { task_id: task.task_id, reason: "stopped: the server took the task back".into() }));
+    let next = worker.task(Duration::from_secs(10));
+    assert_eq!(next.job_id, second);
+}
+
+#[test]
+fn a_job_whose_worker_never_answers_fails_at_its_wall_time_limit() {
+    let tmp = TempDir::new("wall-time");
+    let server = Server::start_with(&tmp.path().join("data"), &["--max-job-seconds", "3"]);
+    let mut silent = FakeWorker::connect(&server, 1);
+    let started = Instant::now();
+    let id = submit(&server, tmp.path(), "job.toml", TINY_JOB);
+    let task = silent.task(Duration::from_secs(30));
+    let failed = fails(server.irl(&["watch", &id, "--json"]), "watch of a job past its wall time");
+    let took = started.elapsed().as_secs_f64();
+    assert!(failed.contains("wall"), "{failed}");
+    assert!(took < 8.0, "the job ended {took:.1} s after submission, its limit was 3 s");
+    match silent.next(Duration::from_secs(2)) {
+        Some(ToWorker::Cancel(cancelled)) => assert_eq!(cancelled, task.task_id),
+        other => panic!("expected the task taken back, got {other:?}"),
+    }
+}
+
+#[test]
+fn a_long_update_is_cancelled_within_seconds() {
+    let tmp = TempDir::new("long-update");
+    let server = Server::start(&tmp.path().join("data"));
+    let _worker = server.worker(2);
+    // 10000 epochs of 1-sample minibatches over 256 samples: hours of update.
+    let long = TINY_JOB.replace("[eval]", "[ppo]\nepochs = 10000\nminibatch_size = 1\n[eval]");
+    let id = submit(&server, tmp.path(), "job.toml", &long);
+    // The first rollout takes well under a second; then the update runs.
+    std::thread::sleep(Duration::from_secs(3));
+    let cancelled_at = Instant::now();
+    ok(server.irl(&["cancel", &id]), "cancel");
+    loop {
+        let jobs = ok(server.irl(&["jobs"]), "jobs");
+        if jobs.lines().any(|l| l.starts_with(&id) && l.contains("cancelled")) {
+            break;
+        }
+        assert!(cancelled_at.elapsed() < Duration::from_secs(5), "not cancelled 5 s after the cancel:\n{jobs}");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+}
