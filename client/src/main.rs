@@ -475,7 +475,7 @@ async fn dispatch(command: Command) -> anyhow::Result<()> {
         Command::Export { job_id, out, server } => {
             remote::check_export_folder(&out, &job_id)?;
             let mut client = connect(&server.remote()).await?;
-            let files = export(&mut client, &job_id, &out).await?;
+            let files = remote::export_marked(&mut client, &job_id, &out).await?;
             println!("wrote {} files to {}", files.len(), out.display());
             Ok(())
         }

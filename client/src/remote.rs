@@ -68,7 +68,7 @@ pub(crate) async fn submit(client: &mut Client, run_file: &RunFile) -> anyhow::R
 pub(crate) async fn submit_toml(client: &mut Client, spec_toml: String, demos: Vec<u8>, env_model: Vec<u8>) -> anyhow::Result<String> {
     let response = client.submit_job(pb::SubmitJobRequest { spec_toml, demos, env_model }).await.map_err(|s| {
         let hint = if s.message().contains("message length too large") { " (the server's limit: irl-server --max-message-mb)" } else { "" };
-        anyhow!("job refused: {}{hint}", s.message())
+        anyhow!("job refused: {}{hint}", describe(&s))
     })?;
     Ok(response.into_inner().job_id)
 }
@@ -101,12 +101,24 @@ pub(crate) fn check_export_folder(out: &Path, job_id: &str) -> anyhow::Result<()
     if entries.count() == 0 {
         return Ok(());
     }
-    let summary = std::fs::read(out.join("summary.json")).ok().and_then(|b| serde_json::from_slice::<serde_json::Value>(&b).ok());
-    match summary.as_ref().and_then(|s| s["job_id"].as_str()) {
+    let marked = std::fs::read_to_string(out.join(EXPORT_MARKER)).ok().map(|s| s.trim().to_string());
+    let summary = || std::fs::read(out.join("summary.json")).ok().and_then(|b| serde_json::from_slice::<serde_json::Value>(&b).ok());
+    let holder = marked.or_else(|| summary().and_then(|s| s["job_id"].as_str().map(str::to_string)));
+    match holder.as_deref() {
         Some(id) if id == job_id => Ok(()),
         Some(other) => bail!("--out {}: it holds the export of {other}; export each job into its own folder", out.display()),
         None => bail!("--out {}: it holds other files; export into a new or empty folder", out.display()),
     }
+}
+
+/// The file `irl export` leaves in its folder, naming the job exported.
+const EXPORT_MARKER: &str = ".irl-job";
+
+/// [`export`], then the folder marked as this job's.
+pub(crate) async fn export_marked(client: &mut Client, job_id: &str, out: &Path) -> anyhow::Result<Vec<String>> {
+    let files = export(client, job_id, out).await?;
+    std::fs::write(out.join(EXPORT_MARKER), format!("{job_id}\n")).with_context(|| format!("cannot write {}", out.display()))?;
+    Ok(files)
 }
 
 /// Writes every artifact file of a finished job into `out`, each once it

@@ -477,20 +477,45 @@ fn train(job: Arc<Job>, ctx: JobContext, rollouts: HubRollouts, store: Arc<Store
     let mut info = job.info();
     info.state = state;
     info.error = message.clone();
-    record(&store, &info, &job.dir, true);
+    let recorded = try_record(&store, &info, &job.dir, true);
     job.info.send_modify(|i| {
         i.state = state;
         i.error = message;
     });
+    if recorded.is_err() {
+        record_when_possible(&store, &info, &job.dir, &ctx.shutdown);
+    }
+}
+
+/// How often a job's end is tried again while the store cannot take it.
+const RECORD_RETRY: std::time::Duration = std::time::Duration::from_secs(2);
+
+/// Tries to record a job's end until the store takes it (a full disk
+/// freed) or the server shuts down: a failed job must not come back as
+/// running after a restart because its end was never written. (Watchers
+/// were told already.)
+fn record_when_possible(store: &Store, info: &JobRecord, dir: &std::path::Path, shutdown: &CancellationToken) {
+    while !shutdown.is_cancelled() {
+        std::thread::sleep(RECORD_RETRY);
+        if try_record(store, info, dir, true).is_ok() {
+            info!(job_id = %info.job_id, "recorded the job's end in the store after all");
+            return;
+        }
+    }
 }
 
 /// Saves a job's info in the store, and with `ended` indexes its artifacts;
 /// a store that cannot be written is logged, not fatal to the job.
 fn record(store: &Store, info: &JobRecord, dir: &std::path::Path, ended: bool) {
+    let _ = try_record(store, info, dir, ended);
+}
+
+fn try_record(store: &Store, info: &JobRecord, dir: &std::path::Path, ended: bool) -> Result<(), StoreError> {
     let result = store.update_job(info).and_then(|_| if ended { store.index_artifacts(&info.job_id, dir) } else { Ok(()) });
-    if let Err(e) = result {
+    if let Err(e) = &result {
         error!(job_id = %info.job_id, error = %e, "cannot record the job in the store");
     }
+    result
 }
 
 /// Parses a job's uploads and checks them against its spec (the model

@@ -60,4 +60,14 @@ fn gail_learns_cartpole_over_grpc_and_cancel_works() {
     let jobs = ok(server.irl(&["jobs"]), "jobs");
     let line = jobs.lines().find(|l| l.starts_with(&long_id)).unwrap_or_else(|| panic!("{long_id} not listed:\n{jobs}"));
     assert!(line.contains("cancelled"), "{line}");
+    // The cancelled job exports the policy it had, and its curves.
+    let cancelled_out = tmp.path().join("cancelled-out");
+    ok(server.irl(&["export", &long_id, "--out", cancelled_out.to_str().unwrap()]), "export of the cancelled job");
+    for file in ["policy.safetensors", "metrics.csv", "spec.toml"] {
+        assert!(cancelled_out.join(file).exists(), "the cancelled job's export has no {file}");
+    }
+    // Exporting it over another job's export is refused: the two would mix.
+    let mixed = fails(server.irl(&["export", &long_id, "--out", out.to_str().unwrap()]), "export over another job's");
+    assert!(mixed.contains(&format!("holds the export of {id}")), "{mixed}");
+    ok(server.irl(&["export", &id, "--out", out.to_str().unwrap()]), "exporting a job again into its own folder");
 }

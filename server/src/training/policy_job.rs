@@ -161,16 +161,16 @@ impl<'a> PolicyJob<'a> {
                 self.write_partial_artifacts()?;
                 Err(TrainError::Interrupted)
             }
-            Err(TrainError::Cancelled) => {
+            Err(e @ (TrainError::Cancelled | TrainError::WallTime { .. })) => {
                 self.write_partial_artifacts()?;
-                Err(TrainError::Cancelled)
+                Err(e)
             }
             Err(e) => Err(e),
         }
     }
 
-    /// A job stopped before its end (cancelled, or interrupted by a
-    /// shutdown) still leaves what it has: its policy (the kept best one if
+    /// A job stopped before its end (cancelled, out of wall time, or
+    /// interrupted by a shutdown) still leaves what it has: its policy (the kept best one if
     /// the job keeps one), value network and learned reward, beside its
     /// curves. A job that resumes and finishes overwrites them.
     fn write_partial_artifacts(&mut self) -> Result<(), TrainError> {

@@ -1,0 +1,103 @@
+//! The server's disk fills up: the job that was writing fails naming the
+//! full disk, a submission is refused as a resource the server ran out of
+//! (not as the client's mistake), no half-written temporary file is left
+//! to keep the disk full, and once space is back the failed job stays
+//! failed across a restart.
+//!
+//! The disk is a small tmpfs, which needs root (mount): where the test
+//! cannot mount one it says so and checks nothing.
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::time::{Duration, Instant};
+
+use irl_tests::*;
+
+/// A tmpfs of `size` mounted at `path`, unmounted on drop.
+struct Tmpfs(PathBuf);
+
+impl Tmpfs {
+    fn mount(path: &Path, size: &str) -> Option<Self> {
+        std::fs::create_dir_all(path).unwrap();
+        let mounted =
+            Command::new("mount").args(["-t", "tmpfs", "-o", &format!("size={size}"), "tmpfs"]).arg(path).output().ok()?.status.success();
+        mounted.then(|| Self(path.to_path_buf()))
+    }
+}
+
+impl Drop for Tmpfs {
+    fn drop(&mut self) {
+        let _ = Command::new("umount").arg("-l").arg(&self.0).status();
+    }
+}
+
+/// Writes `path` until the disk is full (down to single bytes).
+fn fill(path: &Path) {
+    let mut file = std::fs::File::create(path).unwrap();
+    for chunk in [1 << 20, 4096, 1] {
+        let bytes = vec![0xAAu8; chunk];
+        while file.write_all(&bytes).and_then(|()| file.sync_data()).is_ok() {}
+    }
+}
+
+fn temporaries(dir: &Path) -> Vec<PathBuf> {
+    let mut found = Vec::new();
+    for entry in std::fs::read_dir(dir).into_iter().flatten().flatten() {
+        let path = entry.path();
+        if path.is_dir() {
+            found.extend(temporaries(&path));
+        } else if entry.file_name().to_string_lossy().contains(".tmp.") {
+            found.push(path);
+        }
+    }
+    found
+}
+
+fn state_line(server: &Server, id: &str) -> String {
+    let jobs = ok(server.irl(&["jobs"]), "jobs");
+    jobs.lines().find(|l| l.starts_with(id)).unwrap_or_default().to_string()
+}
+
+#[test]
+fn a_full_disk_fails_the_writing_job_refuses_submissions_and_leaves_no_temporary_files() {
+    let tmp = TempDir::new("disk-full");
+    let Some(disk) = Tmpfs::mount(&tmp.path().join("disk"), "16m") else {
+        eprintln!("cannot mount a tmpfs here (not root?): the disk-full test checks nothing");
+        return;
+    };
+    let data = disk.0.join("data");
+    let mut server = Server::start(&data);
+    let _worker = server.worker(2);
+    // A job that writes every iteration (metrics, a checkpoint).
+    let long = TINY_JOB.replace("max_iterations = 2", "max_iterations = 100000\ncheckpoint_every = 1");
+    let id = ok(server.irl(&["submit", write(tmp.path(), "long.toml", &long).to_str().unwrap()]), "submit").trim().to_string();
+    let started = Instant::now();
+    while !std::fs::read_to_string(data.join("jobs").join(&id).join("metrics.csv")).is_ok_and(|m| m.lines().count() > 3) {
+        assert!(started.elapsed() < Duration::from_secs(60), "the job did not get going");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+
+    fill(&disk.0.join("filler"));
+    let started = Instant::now();
+    while !state_line(&server, &id).contains("failed") {
+        assert!(started.elapsed() < Duration::from_secs(60), "the job did not fail on the full disk: {}", state_line(&server, &id));
+        std::thread::sleep(Duration::from_millis(200));
+    }
+    let failed = fails(server.irl(&["watch", &id]), "watch of the failed job");
+    assert!(failed.contains("No space left"), "{failed}");
+    let refused = fails(server.irl(&["submit", write(tmp.path(), "tiny.toml", TINY_JOB).to_str().unwrap()]), "submit on a full disk");
+    assert!(refused.contains("ResourceExhausted") && refused.contains("No space left"), "{refused}");
+    assert_eq!(temporaries(&data), Vec::<PathBuf>::new(), "temporary files left on the full disk");
+    assert_eq!(ok(server.irl(&["health"]), "health on a full disk").trim(), "SERVING");
+
+    // Space comes back; the failed job's end reaches the store, and a
+    // restarted server lists it failed instead of resuming it.
+    std::fs::remove_file(disk.0.join("filler")).unwrap();
+    std::thread::sleep(Duration::from_secs(5));
+    let _ = server.proc.0.kill();
+    let _ = server.proc.0.wait();
+    let restarted = Server::start(&data);
+    let line = state_line(&restarted, &id);
+    assert!(line.contains("failed"), "after a restart: {line}");
+}
