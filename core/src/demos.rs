@@ -26,6 +26,11 @@ pub enum DemoError {
     Io { path: String, source: std::io::Error },
 }
 
+/// Episodes a demo file may hold: each is a segment of its own in memory
+/// (a few vectors: about 0.3 KB besides its numbers, measured in docs/DEMOS.md), so two million
+/// one-step episodes would cost 0.6 GB for a 100 MB file.
+pub const MAX_EPISODES: usize = 100_000;
+
 #[derive(Clone, Debug, PartialEq)]
 pub struct Demos {
     pub env_id: String,
@@ -136,6 +141,12 @@ impl Demos {
         }
         if terminated.len() != lengths.len() {
             return Err(DemoError::Invalid(format!("terminated has {} entries for {} episodes", terminated.len(), lengths.len())));
+        }
+        if lengths.len() > MAX_EPISODES {
+            return Err(DemoError::Invalid(format!(
+                "the file holds {} episodes; at most {MAX_EPISODES} (each costs the server about 0.3 KB beyond its numbers: join short ones)",
+                lengths.len()
+            )));
         }
         if let Some(i) = lengths.iter().position(|l| *l <= 0) {
             return Err(DemoError::Invalid(format!("episode {i} has length {}", lengths[i])));
@@ -263,5 +274,14 @@ mod tests {
         let err = Demos::from_bytes(&d.to_bytes().unwrap()).unwrap_err().to_string();
         assert!(err.contains("episode 1") && err.contains("observations[0]"), "{err}");
         assert!(Demos::from_bytes(b"\x08\0\0\0\0\0\0\0{}garbage").is_err());
+    }
+
+    #[test]
+    fn a_file_of_more_episodes_than_the_bound_is_refused_naming_the_count() {
+        let mut d = demos();
+        let one_step = Segment { observations: vec![0.0; 2], actions: vec![0.0], log_probs: vec![0.0], env_rewards: vec![1.0], ..d.episodes[0].clone() };
+        d.episodes = vec![one_step; MAX_EPISODES + 1];
+        let err = Demos::from_bytes(&d.to_bytes().unwrap()).unwrap_err().to_string();
+        assert!(err.contains(&format!("holds {} episodes; at most {MAX_EPISODES}", MAX_EPISODES + 1)), "{err}");
     }
 }

@@ -212,3 +212,23 @@ fn a_server_that_cannot_write_says_internal_naming_the_file() {
     });
     assert_eq!(status.code(), tonic::Code::InvalidArgument);
 }
+
+#[test]
+fn check_refuses_what_submit_would_refuse_about_the_demos() {
+    let tmp = TempDir::new("check-demos");
+    let gail = |demos: &str, extra: &str| {
+        format!("algo = \"gail\"\n[env]\nid = \"uav-landing\"\n[demos]\npath = \"{demos}\"\n{extra}[train]\nmax_iterations = 2\n")
+    };
+    // A demo file that is not there, and no [pilot] or [expert] to make it.
+    let missing = write(tmp.path(), "missing.toml", &gail("nothere.safetensors", ""));
+    let refused = fails(irl(&["check", missing.to_str().unwrap()]), "check with a missing demo file");
+    assert!(refused.contains("demos.path") && refused.contains("nothere.safetensors"), "{refused}");
+    // The same with a [pilot] table: irl run and irl submit make the file.
+    let makes = write(tmp.path(), "makes.toml", &gail("made.safetensors", "[pilot]\nepisodes = 20\n"));
+    ok(irl(&["check", makes.to_str().unwrap()]), "check of a job that makes its demos");
+    // More episodes asked for than the file holds.
+    ok(irl(&["demos", "pilot", "--episodes", "5", "--out", tmp.path().join("five.safetensors").to_str().unwrap()]), "pilot");
+    let beyond = write(tmp.path(), "beyond.toml", &gail("five.safetensors", "").replace("[demos]\n", "[demos]\nepisodes = 50\n"));
+    let refused = fails(irl(&["check", beyond.to_str().unwrap()]), "check of demos.episodes beyond the file");
+    assert!(refused.contains("demos.episodes") && refused.contains('5'), "{refused}");
+}
