@@ -279,7 +279,13 @@ mod tests {
     #[test]
     fn a_file_of_more_episodes_than_the_bound_is_refused_naming_the_count() {
         let mut d = demos();
-        let one_step = Segment { observations: vec![0.0; 2], actions: vec![0.0], log_probs: vec![0.0], env_rewards: vec![1.0], ..d.episodes[0].clone() };
+        let one_step = Segment {
+            observations: vec![0.0; 2],
+            actions: vec![0.0],
+            log_probs: vec![0.0],
+            env_rewards: vec![1.0],
+            ..d.episodes[0].clone()
+        };
         d.episodes = vec![one_step; MAX_EPISODES + 1];
         let err = Demos::from_bytes(&d.to_bytes().unwrap()).unwrap_err().to_string();
         assert!(err.contains(&format!("holds {} episodes; at most {MAX_EPISODES}", MAX_EPISODES + 1)), "{err}");

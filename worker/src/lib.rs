@@ -124,7 +124,11 @@ impl Running {
 /// it frees the slot the server keeps counted until the worker answers.
 const STOPPED: &str = "stopped: the server took the task back";
 
-async fn session(config: &WorkerConfig) -> Result<(), SessionError> {
+/// A client of the server's RolloutService, with the worker's token.
+type Client =
+    RolloutServiceClient<tonic::service::interceptor::InterceptedService<tonic::transport::Channel, irl_plumbing::auth::BearerToken>>;
+
+async fn connect(config: &WorkerConfig) -> Result<Client, SessionError> {
     let endpoint = config
         .tls
         .endpoint(&config.server)
@@ -140,10 +144,13 @@ async fn session(config: &WorkerConfig) -> Result<(), SessionError> {
     metrics::WORKER.connected.set(1);
     let token =
         irl_plumbing::auth::BearerToken::new(config.token.as_deref()).map_err(|e| SessionError::Forbidden(format!("--token-file: {e}")))?;
-    let mut client = RolloutServiceClient::with_interceptor(channel, token)
+    Ok(RolloutServiceClient::with_interceptor(channel, token)
         .max_decoding_message_size(irl_proto::MAX_MESSAGE_BYTES)
-        .max_encoding_message_size(irl_proto::MAX_MESSAGE_BYTES);
+        .max_encoding_message_size(irl_proto::MAX_MESSAGE_BYTES))
+}
 
+async fn session(config: &WorkerConfig) -> Result<(), SessionError> {
+    let mut client = connect(config).await?;
     let (out, out_rx) = mpsc::channel::<pb::WorkerMessage>(1024);
     let hello = pb::WorkerHello {
         name: config.name.clone(),
@@ -172,58 +179,74 @@ async fn session(config: &WorkerConfig) -> Result<(), SessionError> {
         })
         .collect();
 
-    let mut weights: HashMap<String, Arc<pb::PolicyWeights>> = HashMap::new();
-    // A bad model fails the job's tasks with the reason, not the session.
-    let mut models: HashMap<String, Result<Arc<DynamicsModel>, String>> = HashMap::new();
+    let mut received = Received { out, work: work_tx, running: running.clone(), weights: HashMap::new(), models: HashMap::new() };
     let result = loop {
         match inbound.message().await {
-            Ok(Some(pb::ServerMessage { msg: Some(msg) })) => match msg {
-                pb::server_message::Msg::Welcome(w) => info!(worker_id = %w.worker_id, slots = config.slots, "connected to the learner"),
-                pb::server_message::Msg::Weights(w) => {
-                    weights.insert(w.job_id.clone(), Arc::new(w));
-                }
-                pb::server_message::Msg::Cancel(cancel) => running.stop(cancel.task_id),
-                pb::server_message::Msg::EnvModel(m) => {
-                    let model = DynamicsModel::from_bytes(&m.safetensors).map(Arc::new).map_err(|e| e.to_string());
-                    models.insert(m.job_id, model);
-                }
-                pb::server_message::Msg::Task(task) => match weights.get(&task.job_id).filter(|w| w.version == task.policy_version) {
-                    Some(w) => {
-                        let model = if task.env_id.starts_with(irl_core::envs::learned::PREFIX) {
-                            match models.get(&task.job_id) {
-                                Some(Ok(model)) => Some(model.clone()),
-                                Some(Err(e)) => {
-                                    let failed = pb::TaskFailed { task_id: task.task_id, reason: e.clone() };
-                                    let _ = out.send(pb::WorkerMessage { msg: Some(pb::worker_message::Msg::Failed(failed)) }).await;
-                                    continue;
-                                }
-                                None => None,
-                            }
-                        } else {
-                            None
-                        };
-                        let stop = running.start(task.task_id);
-                        work_tx.send(Work { task, weights: w.clone(), model, stop }).expect("slot threads alive")
-                    }
-                    None => {
-                        let reason = format!("no weights for job {} version {}", task.job_id, task.policy_version);
-                        let failed = pb::TaskFailed { task_id: task.task_id, reason };
-                        let _ = out.send(pb::WorkerMessage { msg: Some(pb::worker_message::Msg::Failed(failed)) }).await;
-                    }
-                },
-            },
+            Ok(Some(pb::ServerMessage { msg: Some(msg) })) => received.take(msg, config.slots).await,
             Ok(Some(_)) => {}
             Ok(None) => break Ok(()),
             Err(status) => break Err(SessionError::Refused(status.message().to_string())),
         }
     };
     running.stop_all();
-    drop(work_tx);
-    drop(out);
-    // Slots finish their current task; its results go nowhere, which is fine:
-    // the server requeues whatever was in flight on this session.
+    drop(received);
+    // Slots let go of their stopped tasks; their answers go nowhere, which
+    // is fine: the server requeues whatever was in flight on this session.
     tokio::task::spawn_blocking(move || slots.into_iter().for_each(|s| drop(s.join()))).await.ok();
     result
+}
+
+/// What a session has received: the policy weights and dynamics models of
+/// its jobs, and where to send tasks.
+struct Received {
+    out: mpsc::Sender<pb::WorkerMessage>,
+    work: std_mpsc::Sender<Work>,
+    running: Running,
+    weights: HashMap<String, Arc<pb::PolicyWeights>>,
+    /// A bad model fails the job's tasks with the reason, not the session.
+    models: HashMap<String, Result<Arc<DynamicsModel>, String>>,
+}
+
+impl Received {
+    async fn take(&mut self, msg: pb::server_message::Msg, slots: usize) {
+        use pb::server_message::Msg;
+        match msg {
+            Msg::Welcome(w) => info!(worker_id = %w.worker_id, slots, "connected to the learner"),
+            Msg::Weights(w) => {
+                self.weights.insert(w.job_id.clone(), Arc::new(w));
+            }
+            Msg::Cancel(cancel) => self.running.stop(cancel.task_id),
+            Msg::EnvModel(m) => {
+                let model = DynamicsModel::from_bytes(&m.safetensors).map(Arc::new).map_err(|e| e.to_string());
+                self.models.insert(m.job_id, model);
+            }
+            Msg::Task(task) => {
+                let task_id = task.task_id;
+                if let Err(reason) = self.start(task) {
+                    let failed = pb::TaskFailed { task_id, reason };
+                    let _ = self.out.send(pb::WorkerMessage { msg: Some(pb::worker_message::Msg::Failed(failed)) }).await;
+                }
+            }
+        }
+    }
+
+    /// Hands a task to the slots, with its policy and model; or why not.
+    fn start(&mut self, task: pb::RolloutTask) -> Result<(), String> {
+        let weights = self
+            .weights
+            .get(&task.job_id)
+            .filter(|w| w.version == task.policy_version)
+            .ok_or_else(|| format!("no weights for job {} version {}", task.job_id, task.policy_version))?
+            .clone();
+        let model = match self.models.get(&task.job_id) {
+            Some(Ok(model)) if task.env_id.starts_with(irl_core::envs::learned::PREFIX) => Some(model.clone()),
+            Some(Err(e)) if task.env_id.starts_with(irl_core::envs::learned::PREFIX) => return Err(e.clone()),
+            _ => None,
+        };
+        let stop = self.running.start(task.task_id);
+        self.work.send(Work { task, weights, model, stop }).expect("slot threads alive");
+        Ok(())
+    }
 }
 
 /// One slot: takes tasks one at a time and runs each until it is done or
