@@ -173,11 +173,13 @@ fn write_outputs(out: &Path, run_file: &RunFile, expert_return: f64, demo_counts
     }
     irl_core::write_atomically(&out.join("study.csv"), csv.as_bytes())?;
 
+    let seeds = cells.iter().filter(|c| c.demos == demo_counts[0]).count();
+    let column = if seeds > 1 { "normalized return (mean ± std)" } else { "normalized return" };
     let mut table = format!(
-        "{} on {}, normalized by the expert's {expert_return:.1} (mean of all demos); {} seeds per row\n\n| demos | normalized return (mean ± std) | true return | env steps | reached target | median env steps to 90% | median train seconds to 90% |\n|---|---|---|---|---|---|---|\n",
+        "{} on {}, normalized by the expert's {expert_return:.1} (mean of all demos); {seeds} {} per row\n\n| demos | {column} | true return | env steps | reached target | median env steps to 90% | median train seconds to 90% |\n|---|---|---|---|---|---|---|\n",
         spec.algo().name(),
         spec.env_label(),
-        cells.iter().filter(|c| c.demos == demo_counts[0]).count()
+        if seeds == 1 { "seed" } else { "seeds" }
     );
     let mut points = Vec::new();
     for &n in demo_counts {
@@ -194,11 +196,15 @@ fn write_outputs(out: &Path, run_file: &RunFile, expert_return: f64, demo_counts
             let seconds = median(milestones.iter().map(|m| m.train_seconds).collect());
             (format!("{steps:.0} ({}/{})", milestones.len(), row.len()), format!("{seconds:.1}"))
         };
-        table += &format!("| {n} | {mean:.3} ± {std:.3} | {ret:.1} | {steps:.0} | {reached}/{} | {steps_90} | {seconds_90} |\n", row.len());
+        table += &format!(
+            "| {n} | {} | {ret:.1} | {steps:.0} | {reached}/{} | {steps_90} | {seconds_90} |\n",
+            mean_pm(mean, std, row.len()),
+            row.len()
+        );
         points.push((n as f64, mean, std));
     }
     irl_core::write_atomically(&out.join("study.md"), table.as_bytes())?;
-    plot(&out.join("study.png"), &format!("{} on {}", spec.algo().name(), spec.env_label()), &points)?;
+    plot(&out.join("study.png"), &format!("{} on {}", spec.algo().name(), spec.env_label()), &points, expert_return, seeds)?;
     println!("{table}");
     eprintln!("study.md, study.csv, study.png and each job's artifacts in {}", out.display());
     Ok(())
@@ -210,7 +216,16 @@ fn median(mut values: Vec<f64>) -> f64 {
     if values.len() % 2 == 1 { values[mid] } else { (values[mid - 1] + values[mid]) / 2.0 }
 }
 
-fn plot(path: &Path, title: &str, points: &[(f64, f64, f64)]) -> anyhow::Result<()> {
+/// A mean over seeds, with its spread only where there is one (a single
+/// seed has none to show).
+pub(crate) fn mean_pm(mean: f64, std: f64, seeds: usize) -> String {
+    if seeds > 1 { format!("{mean:.3} ± {std:.3}") } else { format!("{mean:.3}") }
+}
+
+/// Normalized return against the number of demonstrations, with the
+/// expert's level (1) labelled with its return, and error bars of the
+/// spread over seeds where there are several.
+fn plot(path: &Path, title: &str, points: &[(f64, f64, f64)], expert_return: f64, seeds: usize) -> anyhow::Result<()> {
     crate::plot::register_fonts();
     let err = |e: &dyn std::fmt::Display| anyhow!("drawing {}: {e}", path.display());
     let max_x = points.iter().map(|p| p.0).fold(1.0, f64::max);
@@ -218,23 +233,46 @@ fn plot(path: &Path, title: &str, points: &[(f64, f64, f64)]) -> anyhow::Result<
     let hi = points.iter().map(|p| p.1 + p.2).fold(1.1, f64::max);
     let root = BitMapBackend::new(path, (800, 560)).into_drawing_area();
     root.fill(&WHITE).map_err(|e| err(&e))?;
+    let right = (max_x * 1.05).max(max_x + 0.5);
     let mut chart = ChartBuilder::on(&root)
-        .caption(title, ("sans-serif", 24))
+        .caption(title, ("sans-serif", crate::plot::font_to_fit(title, 800, 24)))
         .margin(15)
         .x_label_area_size(45)
         .y_label_area_size(60)
-        .build_cartesian_2d(0f64..max_x * 1.05, lo..hi)
+        .build_cartesian_2d(0f64..right, lo..hi)
         .map_err(|e| err(&e))?;
     chart
         .configure_mesh()
+        .x_labels(crate::plot::integer_tick_count(0.0, right))
+        .x_label_formatter(&|v| crate::plot::integer_tick(*v))
         .x_desc("expert trajectories")
         .y_desc("normalized return (1 = expert, 0 = random)")
         .draw()
         .map_err(|e| err(&e))?;
-    chart.draw_series(LineSeries::new([(0.0, 1.0), (max_x * 1.05, 1.0)], GREEN.stroke_width(1))).map_err(|e| err(&e))?;
-    chart.draw_series(LineSeries::new(points.iter().map(|p| (p.0, p.1)), BLUE.stroke_width(2))).map_err(|e| err(&e))?;
-    chart.draw_series(points.iter().map(|&(x, y, s)| ErrorBar::new_vertical(x, y - s, y, y + s, BLUE.filled(), 8))).map_err(|e| err(&e))?;
+    chart
+        .draw_series(LineSeries::new([(0.0, 1.0), (right, 1.0)], GREEN.stroke_width(1)))
+        .map_err(|e| err(&e))?
+        .label(format!("expert (return {expert_return:.1})"))
+        .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], GREEN));
+    let policy = if seeds > 1 { format!("policy (mean ± std over {seeds} seeds)") } else { "policy (1 seed)".to_string() };
+    chart
+        .draw_series(LineSeries::new(points.iter().map(|p| (p.0, p.1)), BLUE.stroke_width(2)))
+        .map_err(|e| err(&e))?
+        .label(policy)
+        .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLUE));
+    if seeds > 1 {
+        chart
+            .draw_series(points.iter().map(|&(x, y, s)| ErrorBar::new_vertical(x, y - s, y, y + s, BLUE.filled(), 8)))
+            .map_err(|e| err(&e))?;
+    }
     chart.draw_series(points.iter().map(|&(x, y, _)| Circle::new((x, y), 4, BLUE.filled()))).map_err(|e| err(&e))?;
+    chart
+        .configure_series_labels()
+        .position(SeriesLabelPosition::LowerRight)
+        .background_style(WHITE.mix(0.8))
+        .border_style(BLACK)
+        .draw()
+        .map_err(|e| err(&e))?;
     root.present().map_err(|e| err(&e))?;
     Ok(())
 }

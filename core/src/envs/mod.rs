@@ -215,6 +215,44 @@ pub fn action_names(env: &dyn Env) -> Vec<String> {
     names_or_indexed(named, env.action_space().flat_dim(), "a")
 }
 
+/// Names of an environment's observation numbers as a figure's reader
+/// knows them (gymnasium's meanings, spaces and symbols where the log
+/// column names have underscores).
+pub fn observation_labels(env: &dyn Env) -> Vec<String> {
+    let named: &[&str] = match env.id() {
+        "CartPole-v1" => &["cart position", "cart velocity", "pole angle", "pole angular velocity"],
+        "Pendulum-v1" => &["cos θ", "sin θ", "angular velocity"],
+        id if id.starts_with("LunarLander") => {
+            &["x position", "y position", "x velocity", "y velocity", "angle", "angular velocity", "left leg contact", "right leg contact"]
+        }
+        _ => return observation_names(env).iter().map(|n| n.replace('_', " ")).collect(),
+    };
+    names_or_indexed(named, env.observation_space().flat_dim(), "s")
+}
+
+/// Names of an environment's action numbers as a figure's reader knows them.
+pub fn action_labels(env: &dyn Env) -> Vec<String> {
+    let named: &[&str] = match env.id() {
+        "CartPole-v1" => &["action"],
+        id if id.starts_with("LunarLander") && matches!(env.action_space(), Space::Discrete { .. }) => &["action"],
+        id if id.starts_with("LunarLander") => &["main engine", "lateral engines"],
+        _ => return action_names(env).iter().map(|n| n.replace('_', " ")).collect(),
+    };
+    names_or_indexed(named, env.action_space().flat_dim(), "a")
+}
+
+/// What each value of a discrete action does, in gymnasium's words (the
+/// bare numbers where the environment has no words for them).
+pub fn action_value_labels(env: &dyn Env) -> Vec<String> {
+    let Space::Discrete { n } = env.action_space() else { return Vec::new() };
+    let named: &[&str] = match env.id() {
+        "CartPole-v1" => &["push left", "push right"],
+        id if id.starts_with("LunarLander") => &["do nothing", "fire left engine", "fire main engine", "fire right engine"],
+        _ => &[],
+    };
+    (0..*n).map(|k| named.get(k).map_or(format!("{k}"), |w| format!("{k} ({w})"))).collect()
+}
+
 fn names_or_indexed(named: &[&str], dim: usize, prefix: &str) -> Vec<String> {
     if named.len() == dim { named.iter().map(|s| s.to_string()).collect() } else { (0..dim).map(|k| format!("{prefix}{k}")).collect() }
 }
