@@ -131,7 +131,14 @@ fn read_summary(dir: &Path) -> Option<serde_json::Value> {
 /// The files of a job directory, for messages about what it holds.
 fn holdings(dir: &Path) -> String {
     let mut names: Vec<String> = std::fs::read_dir(dir)
-        .map(|entries| entries.filter_map(|e| e.ok()).map(|e| e.file_name().to_string_lossy().into_owned()).collect())
+        .map(|entries| {
+            entries
+                .filter_map(|e| e.ok())
+                .map(|e| e.file_name().to_string_lossy().into_owned())
+                // Locks and the embedded server's state are no job output.
+                .filter(|name| !name.starts_with('.') && name != "server")
+                .collect()
+        })
         .unwrap_or_default();
     names.sort();
     if names.is_empty() { "no files".into() } else { names.join(", ") }
@@ -707,13 +714,13 @@ fn gridworld_reward(dir: &Path, spec: &JobSpec, out: &Path) -> anyhow::Result<()
             .margin(12)
             .x_label_area_size(45)
             .y_label_area_size(40)
-            .build_cartesian_2d(0f64..size as f64, size as f64..0f64)
+            .build_cartesian_2d(-0.5..size as f64 - 0.5, size as f64 - 0.5..-0.5)
             .map_err(plot_error)?;
         chart
             .configure_mesh()
             .disable_mesh()
-            .x_labels(integer_tick_count(0.0, size as f64))
-            .y_labels(integer_tick_count(0.0, size as f64))
+            .x_labels(integer_tick_count(0.0, size as f64 - 1.0))
+            .y_labels(integer_tick_count(0.0, size as f64 - 1.0))
             .x_label_formatter(&|v| integer_tick(*v))
             .y_label_formatter(&|v| integer_tick(*v))
             .x_desc("column")
@@ -723,7 +730,7 @@ fn gridworld_reward(dir: &Path, spec: &JobSpec, out: &Path) -> anyhow::Result<()
         chart
             .draw_series(values.iter().enumerate().map(|(k, v)| {
                 let (row, col) = ((k / size) as f64, (k % size) as f64);
-                Rectangle::new([(col, row), (col + 1.0, row + 1.0)], color_of(*v).filled())
+                Rectangle::new([(col - 0.5, row - 0.5), (col + 0.5, row + 0.5)], color_of(*v).filled())
             }))
             .map_err(plot_error)?;
         constant_label(&chart.plotting_area().strip_coord_spec(), values)?;

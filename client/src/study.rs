@@ -276,3 +276,27 @@ fn plot(path: &Path, title: &str, points: &[(f64, f64, f64)], expert_return: f64
     root.present().map_err(|e| err(&e))?;
     Ok(())
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn one_seed_shows_no_spread_and_several_do() {
+        assert_eq!(mean_pm(0.8, 0.0, 1), "0.800");
+        assert_eq!(mean_pm(0.8, 0.05, 3), "0.800 ± 0.050");
+    }
+
+    #[test]
+    fn the_study_plot_draws_for_one_seed_and_for_several() {
+        let dir = std::env::temp_dir().join(format!("irl-study-plot-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let points = [(1.0, 0.4, 0.0), (2.0, 0.9, 0.0)];
+        plot(&dir.join("one.png"), "gail on CartPole-v1", &points, 500.0, 1).unwrap();
+        plot(&dir.join("three.png"), "gail on CartPole-v1", &[(1.0, 0.4, 0.1), (4.0, 0.9, 0.05)], 500.0, 3).unwrap();
+        assert!(std::fs::metadata(dir.join("one.png")).unwrap().len() > 1000);
+        if std::env::var_os("IRL_KEEP_TEST_PLOTS").is_none() {
+            std::fs::remove_dir_all(&dir).unwrap();
+        }
+    }
+}
