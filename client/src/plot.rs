@@ -814,7 +814,7 @@ mod tests {
     use super::*;
 
     fn spec(text: &str) -> JobSpec {
-        JobSpec::parse(text).expect("a valid job")
+        JobSpec::parse(&format!("{text}[demos]\npath = \"demos.safetensors\"\n")).expect("a valid job")
     }
 
     fn names_of(job: &JobSpec) -> (Box<dyn irl_core::Env>, InputNames) {
