@@ -258,7 +258,9 @@ enum LogsCommand {
 #[derive(Subcommand, Debug)]
 enum PlotCommand {
     /// True return per evaluation (with the expert's and the random policy's)
-    /// and the reward model's loss, against iterations.
+    /// and the reward model's loss, against iterations; a dynamics job's
+    /// training and held-out loss per epoch. (A MaxEnt job has no curves:
+    /// `irl plot reward` draws its grid.)
     Curves {
         /// An exported job directory (`irl export`, `irl run --out`), or a job id on the server.
         job: String,
@@ -278,7 +280,9 @@ enum PlotCommand {
         server: ServerArg,
     },
     /// Heatmap of the learned reward over two input dimensions, the others
-    /// held fixed, beside the true reward where the environment defines it.
+    /// held fixed (their values under the title), beside the true reward
+    /// where the environment defines it, each with a colour bar; axes in the
+    /// environment's names, a discrete action as its values.
     Reward {
         /// An exported job directory, or a job id on the server.
         job: String,

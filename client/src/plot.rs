@@ -195,9 +195,31 @@ pub fn curves(dir: &Path, out: &Path) -> anyhow::Result<()> {
     let root = root.titled(&title, ("sans-serif", font_to_fit(&title, 1000, 26))).map_err(plot_error)?;
     let (top, rest) = root.split_vertically(480);
 
+    returns_panel(&top, &returns, expert, random, last)?;
+
+    let mut area = rest;
+    for (name, points) in &episode_metrics {
+        let (this, below) = area.split_vertically(panel);
+        let demos = summary["expert_episode_metrics"][name.as_str()].as_f64();
+        line_panel(&this, points, &format!("{name} (evaluation)"), demos, last)?;
+        area = below;
+    }
+    let (column, label) = if metrics.series("reward_loss").iter().any(|p| p.1 != 0.0) {
+        ("reward_loss", "reward model loss")
+    } else {
+        ("policy_loss", "policy loss")
+    };
+    line_panel(&area, &metrics.series(column), label, None, last)?;
+    root.present().map_err(plot_error)?;
+    Ok(())
+}
+
+/// The true return of every evaluation, with the expert's and the random
+/// policy's as reference lines.
+fn returns_panel(top: &Area, returns: &[(f64, f64)], expert: Option<f64>, random: Option<f64>, last: f64) -> anyhow::Result<()> {
     let refs: Vec<f64> = expert.into_iter().chain(random).collect();
-    let (lo, hi) = bounds(&returns, &refs);
-    let mut chart = ChartBuilder::on(&top)
+    let (lo, hi) = bounds(returns, &refs);
+    let mut chart = ChartBuilder::on(top)
         .margin(15)
         .x_label_area_size(40)
         .y_label_area_size(70)
@@ -228,21 +250,6 @@ pub fn curves(dir: &Path, out: &Path) -> anyhow::Result<()> {
         }
     }
     chart.configure_series_labels().background_style(WHITE.mix(0.8)).border_style(BLACK).draw().map_err(plot_error)?;
-
-    let mut area = rest;
-    for (name, points) in &episode_metrics {
-        let (this, below) = area.split_vertically(panel);
-        let demos = summary["expert_episode_metrics"][name.as_str()].as_f64();
-        line_panel(&this, points, &format!("{name} (evaluation)"), demos, last)?;
-        area = below;
-    }
-    let (column, label) = if metrics.series("reward_loss").iter().any(|p| p.1 != 0.0) {
-        ("reward_loss", "reward model loss")
-    } else {
-        ("policy_loss", "policy loss")
-    };
-    line_panel(&area, &metrics.series(column), label, None, last)?;
-    root.present().map_err(plot_error)?;
     Ok(())
 }
 
@@ -559,12 +566,7 @@ pub fn reward(dir: &Path, x: Option<&str>, y: Option<&str>, fix: &[String], out:
     if dx == dy {
         bail!("--x and --y must differ");
     }
-    let (mut base_obs, mut base_act) = (vec![0f32; obs_dim], vec![0f32; act_dim]);
-    for item in fix {
-        let (name, value) = item.split_once('=').ok_or_else(|| anyhow!("--fix {item}: expected DIM=VALUE"))?;
-        let value: f64 = value.parse().map_err(|_| anyhow!("--fix {item}: {value} is not a number"))?;
-        parse_dim(name, obs_dim, act_dim, "--fix")?.set(value, &mut base_obs, &mut base_act);
-    }
+    let (base_obs, base_act) = fixed_inputs(fix, obs_dim, &action_space)?;
     let names = InputNames {
         obs: irl_core::envs::observation_labels(env.as_ref()),
         act: irl_core::envs::action_labels(env.as_ref()),
@@ -588,48 +590,79 @@ pub fn reward(dir: &Path, x: Option<&str>, y: Option<&str>, fix: &[String], out:
         .collect();
 
     let panels: Vec<(&str, Vec<f64>)> = std::iter::once(("learned reward", learned)).chain(truth.map(|t| ("true reward", t))).collect();
+    let title = format!("{} on {}: reward over {} and {}", spec.algo().name(), policy.env.id, ax.label, ay.label);
+    draw_heatmaps(out, &title, &fixed_values([dx, dy], &base_obs, &base_act, &names), &panels, [&ax, &ay])
+}
+
+/// The inputs `--fix` sets (DIM=VALUE; every other one 0).
+fn fixed_inputs(fix: &[String], obs_dim: usize, action_space: &Space) -> anyhow::Result<(Vec<f32>, Vec<f32>)> {
+    let act_dim = action_space.flat_dim();
+    let (mut obs, mut act) = (vec![0f32; obs_dim], vec![0f32; act_dim]);
+    for item in fix {
+        let (name, value) = item.split_once('=').ok_or_else(|| anyhow!("--fix {item}: expected DIM=VALUE"))?;
+        let value: f64 = value.parse().map_err(|_| anyhow!("--fix {item}: {value} is not a number"))?;
+        let dim = parse_dim(name, obs_dim, act_dim, "--fix")?;
+        // A discrete action is one of its values, never a point between two.
+        if let (Dim::Act(_), Space::Discrete { n }) = (dim, action_space)
+            && (value.fract() != 0.0 || !(0.0..*n as f64).contains(&value))
+        {
+            bail!("--fix {item}: the action is discrete, one of 0..{}", n - 1);
+        }
+        dim.set(value, &mut obs, &mut act);
+    }
+    Ok((obs, act))
+}
+
+/// A row of heatmap panels over the axes `[x, y]`, under the title and
+/// the fixed inputs' values.
+fn draw_heatmaps(out: &Path, title: &str, fixed: &[String], panels: &[(&str, Vec<f64>)], [ax, ay]: [&Axis; 2]) -> anyhow::Result<()> {
     let width = PANEL_WIDTH * panels.len() as u32;
-    let fixed = wrap_fixed(&fixed_values([dx, dy], &base_obs, &base_act, &names), (width / 9) as usize);
+    let fixed = wrap_fixed(fixed, (width / 9) as usize);
     let root = BitMapBackend::new(out, (width, 600 + 20 * fixed.len() as u32)).into_drawing_area();
     root.fill(&WHITE).map_err(plot_error)?;
-    let title = format!("{} on {}: reward over {} and {}", spec.algo().name(), policy.env.id, ax.label, ay.label);
-    let root = root.titled(&title, ("sans-serif", font_to_fit(&title, width, 22))).map_err(plot_error)?;
+    let root = root.titled(title, ("sans-serif", font_to_fit(title, width, 22))).map_err(plot_error)?;
     let (notes, root) = root.split_vertically(20 * fixed.len() as u32 + 10);
     for (k, line) in fixed.iter().enumerate() {
         let style = ("sans-serif", 15).into_font().color(&BLACK).pos(Pos::new(HPos::Center, VPos::Top));
         notes.draw_text(line, &style, (width as i32 / 2, 20 * k as i32)).map_err(plot_error)?;
     }
-    for (area, (name, values)) in root.split_evenly((1, panels.len())).iter().zip(&panels) {
-        let (map, bar) = area.split_horizontally(PANEL_WIDTH - BAR_WIDTH);
-        let color_of = unit_colors(values);
-        let mut chart = ChartBuilder::on(&map)
-            .caption(*name, ("sans-serif", 18))
-            .margin(12)
-            .x_label_area_size(45)
-            .y_label_area_size(if ay.categories.is_empty() { 60 } else { 130 })
-            .build_cartesian_2d(ax.range(), ay.range())
-            .map_err(plot_error)?;
-        chart
-            .configure_mesh()
-            .disable_mesh()
-            .x_labels(ax.ticks())
-            .y_labels(ay.ticks())
-            .x_label_formatter(&|v| ax.tick(*v))
-            .y_label_formatter(&|v| ay.tick(*v))
-            .x_desc(&ax.label)
-            .y_desc(&ay.label)
-            .draw()
-            .map_err(plot_error)?;
-        chart
-            .draw_series(ay.points.iter().flat_map(|&cy| ax.points.iter().map(move |&cx| (cx, cy))).zip(values).map(|((cx, cy), v)| {
-                let (hx, hy) = (ax.width / 2.0, ay.width / 2.0);
-                Rectangle::new([(cx - hx, cy - hy), (cx + hx, cy + hy)], color_of(*v).filled())
-            }))
-            .map_err(plot_error)?;
-        constant_label(&chart.plotting_area().strip_coord_spec(), values)?;
-        colour_bar(&bar, values)?;
+    for (area, (name, values)) in root.split_evenly((1, panels.len())).iter().zip(panels) {
+        heatmap_panel(area, name, values, ax, ay)?;
     }
     root.present().map_err(plot_error)?;
+    Ok(())
+}
+
+/// One heatmap with its colour bar (and its note if it is constant).
+fn heatmap_panel(area: &Area, name: &str, values: &[f64], ax: &Axis, ay: &Axis) -> anyhow::Result<()> {
+    let (map, bar) = area.split_horizontally(PANEL_WIDTH - BAR_WIDTH);
+    let color_of = unit_colors(values);
+    let mut chart = ChartBuilder::on(&map)
+        .caption(name, ("sans-serif", 18))
+        .margin(12)
+        .x_label_area_size(45)
+        .y_label_area_size(if ay.categories.is_empty() { 60 } else { 130 })
+        .build_cartesian_2d(ax.range(), ay.range())
+        .map_err(plot_error)?;
+    chart
+        .configure_mesh()
+        .disable_mesh()
+        .x_labels(ax.ticks())
+        .y_labels(ay.ticks())
+        .x_label_formatter(&|v| ax.tick(*v))
+        .y_label_formatter(&|v| ay.tick(*v))
+        .x_desc(&ax.label)
+        .y_desc(&ay.label)
+        .draw()
+        .map_err(plot_error)?;
+    chart
+        .draw_series(ay.points.iter().flat_map(|&cy| ax.points.iter().map(move |&cx| (cx, cy))).zip(values).map(|((cx, cy), v)| {
+            let (hx, hy) = (ax.width / 2.0, ay.width / 2.0);
+            Rectangle::new([(cx - hx, cy - hy), (cx + hx, cy + hy)], color_of(*v).filled())
+        }))
+        .map_err(plot_error)?;
+    constant_label(&chart.plotting_area().strip_coord_spec(), values)?;
+    colour_bar(&bar, values)?;
     Ok(())
 }
 
