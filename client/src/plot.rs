@@ -77,7 +77,9 @@ fn bounds(points: &[(f64, f64)], extra: &[f64]) -> (f64, f64) {
     if !lo.is_finite() {
         return (0.0, 1.0);
     }
-    let pad = ((hi - lo) * 0.05).max(1e-6);
+    // A single point or a flat line gets 5% of its value either side: a
+    // pad of its zero span would print the same tick label ten times.
+    let pad = if hi - lo > 1e-9 { (hi - lo) * 0.05 } else { (hi.abs().max(lo.abs()) * 0.05).max(1e-3) };
     (lo - pad, hi + pad)
 }
 
@@ -899,6 +901,10 @@ mod tests {
         assert_eq!(names.obs.len(), 8);
         assert_eq!(names.obs[4], "angle");
         assert_eq!(names.action_values[2], "2 (fire main engine)");
+        let uav = spec("algo = \"gail\"\n[env]\nid = \"uav-landing\"\n");
+        let (_, names) = names_of(&uav);
+        assert_eq!((names.obs[9].as_str(), names.obs[12].as_str()), ("roll rate", "pad dx"));
+        assert_eq!(names.act, ["roll rate command", "pitch rate command"]);
     }
 
     #[test]
@@ -922,6 +928,12 @@ mod tests {
         let summary = serde_json::json!({"algo": "gail", "env_id": ""});
         assert_eq!(job_title(Some(&summary), Some(&job)), "gail on CartPole-v1");
         assert!(!job_title(Some(&serde_json::json!({})), None).contains('?'));
+    }
+
+    #[test]
+    fn a_single_point_gets_an_axis_with_room() {
+        let (lo, hi) = bounds(&[(1.0, 0.69)], &[]);
+        assert!(lo < 0.67 && hi > 0.71 && hi - lo < 0.1, "{lo}..{hi}");
     }
 
     #[test]
