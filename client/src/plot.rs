@@ -781,7 +781,15 @@ fn gridworld_reward(dir: &Path, spec: &JobSpec, out: &Path) -> anyhow::Result<()
 pub fn dynamics(dir: &Path, out: &Path) -> anyhow::Result<()> {
     register_fonts();
     let path = dir.join("dynamics_rollouts.csv");
-    let text = std::fs::read_to_string(&path).with_context(|| format!("cannot read {} (is this a dynamics job?)", path.display()))?;
+    if !path.exists() {
+        bail!(
+            "{}: no dynamics_rollouts.csv, so not a dynamics job (it holds {}); `irl plot curves {}` draws its learning curves",
+            dir.display(),
+            holdings(dir),
+            dir.display()
+        );
+    }
+    let text = std::fs::read_to_string(&path).with_context(|| format!("cannot read {}", path.display()))?;
     let mut lines = text.lines();
     let header: Vec<&str> = lines.next().ok_or_else(|| anyhow!("{}: empty", path.display()))?.split(',').collect();
     let names: Vec<&str> = header.iter().skip(3).copied().collect();

@@ -29,6 +29,9 @@ fn a_policy_job_plots_its_curves_finished_or_not_and_names_what_it_lacks() {
     let err = fails(irl(&["plot", "reward", path(&out), "--x", "s0", "--y", "s1", "--out", path(&dir.join("r.png"))]), "plot reward");
     assert!(err.contains(path(&out)) && err.contains("learns no reward") && err.contains("irl plot curves"), "{err}");
 
+    let err = fails(irl(&["plot", "dynamics", path(&out), "--out", path(&dir.join("d.png"))]), "plot dynamics of a policy job");
+    assert!(err.contains(path(&out)) && err.contains("not a dynamics job") && err.contains("irl plot curves"), "{err}");
+
     // A cancelled job leaves no summary.json; its curves are still drawn.
     std::fs::remove_file(out.join("summary.json")).unwrap();
     ok(irl(&["plot", "curves", path(&out), "--out", path(&dir.join("unfinished.png"))]), "plot unfinished curves");
