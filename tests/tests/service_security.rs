@@ -286,6 +286,7 @@ fn idle_sockets_past_the_descriptor_limit_neither_stop_nor_spin_the_server() {
         assert!(started.elapsed() < Duration::from_secs(60), "health did not come back within 60 s");
     }
     let (took, cpu) = (started.elapsed().as_secs_f64(), cpu_seconds(pid) - cpu_before);
+    eprintln!("health served after {took:.1} s of 370 idle sockets; the server used {cpu:.2} CPU seconds meanwhile");
     assert!(cpu < 0.25 * took, "the server used {cpu:.1} CPU seconds in {took:.1} s of idle sockets");
     drop(idle);
     assert_eq!(ok(irl(&["health", "--server", &server.url]), "health").trim(), "SERVING");
