@@ -117,8 +117,16 @@ fn expected_return(visitation: &[f64], reward: &[f64]) -> f64 {
     visitation.iter().zip(reward).map(|(d, r)| d * r).sum()
 }
 
-/// Runs MaxEnt IRL on a tabular MDP whose true reward is `true_reward`.
-pub(crate) fn run(config: &MaxEntConfig, p: &[Vec<Vec<f64>>], true_reward: &[f64], horizon: usize, seed: u64) -> MaxEntResult {
+/// Runs MaxEnt IRL on a tabular MDP whose true reward is `true_reward`;
+/// `None` if `stop` said so (it is asked before every gradient step).
+pub(crate) fn run(
+    config: &MaxEntConfig,
+    p: &[Vec<Vec<f64>>],
+    true_reward: &[f64],
+    horizon: usize,
+    seed: u64,
+    stop: &dyn Fn() -> bool,
+) -> Option<MaxEntResult> {
     let (ns, na) = (p.len(), p[0].len());
     let start = vec![1.0 / ns as f64; ns];
     let mdp = Mdp { p, start: &start };
@@ -136,6 +144,9 @@ pub(crate) fn run(config: &MaxEntConfig, p: &[Vec<Vec<f64>>], true_reward: &[f64
 
     let mut theta = vec![0.0; ns];
     for _ in 0..config.iterations {
+        if stop() {
+            return None;
+        }
         let (policies, _) = soft_value_iteration(p, &theta, config.gamma, horizon);
         let visits = state_visitation(&mdp, &policies);
         for s in 0..ns {
@@ -145,7 +156,7 @@ pub(crate) fn run(config: &MaxEntConfig, p: &[Vec<Vec<f64>>], true_reward: &[f64
 
     let (learned, _) = soft_value_iteration(p, &theta, config.gamma, horizon);
     let uniform = vec![vec![vec![1.0 / na as f64; na]; ns]; horizon];
-    MaxEntResult {
+    Some(MaxEntResult {
         correlation: pearson(&theta, true_reward),
         learned_policy_return: expected_return(&state_visitation(&mdp, &learned), true_reward),
         expert_return: expected_return(&state_visitation(&mdp, &expert), true_reward),
@@ -153,7 +164,7 @@ pub(crate) fn run(config: &MaxEntConfig, p: &[Vec<Vec<f64>>], true_reward: &[f64
         learned_reward: theta,
         true_reward: true_reward.to_vec(),
         demo_steps: config.demo_episodes * horizon,
-    }
+    })
 }
 
 #[cfg(test)]
@@ -190,5 +201,19 @@ mod tests {
         assert!((pearson(&[1.0, 2.0, 4.0], &[3.0, 5.0, 9.0]) - 1.0).abs() < 1e-12);
         assert!((pearson(&[1.0, 2.0, 4.0], &[-1.0, -2.0, -4.0]) + 1.0).abs() < 1e-12);
         assert!(pearson(&[1.0, 2.0], &[1.0, 1.0]).is_nan());
+    }
+
+    #[test]
+    fn a_stop_ends_the_fit_before_its_next_gradient_step() {
+        let p = vec![vec![vec![1.0, 0.0], vec![0.0, 1.0]], vec![vec![0.0, 1.0], vec![1.0, 0.0]]];
+        let config = MaxEntConfig { iterations: 1000, ..Default::default() };
+        let asked = std::cell::Cell::new(0);
+        let stop = || {
+            asked.set(asked.get() + 1);
+            asked.get() > 3
+        };
+        assert!(run(&config, &p, &[0.0, 1.0], 5, 0, &stop).is_none());
+        assert_eq!(asked.get(), 4, "asked before each of the 3 steps taken and the one not taken");
+        assert!(run(&config, &p, &[0.0, 1.0], 5, 0, &|| false).is_some());
     }
 }

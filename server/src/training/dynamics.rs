@@ -8,7 +8,7 @@ use std::time::Instant;
 use irl_spec::DynamicsSpec;
 use tracing::info;
 
-use super::{JobContext, TrainError, write_file, write_summary};
+use super::{JobContext, ServerSideStop, TrainError, write_file, write_summary};
 use crate::record::JobProgress;
 
 pub(crate) fn run(ctx: &JobContext, spec: &DynamicsSpec) -> Result<(), TrainError> {
@@ -27,18 +27,10 @@ pub(crate) fn run(ctx: &JobContext, spec: &DynamicsSpec) -> Result<(), TrainErro
         progress.train_seconds = progress.wall_seconds;
         (ctx.report)(&progress);
     };
-    let deadline = ctx.max_wall.map(|limit| started + limit);
-    let past_deadline = || deadline.is_some_and(|at| Instant::now() >= at);
-    let stop = || ctx.cancel.is_cancelled() || past_deadline();
-    let fit = crate::algo::dynamics::fit(&spec.dynamics, logs, names, ctx.spec.seed, report, stop)?;
+    let limits = ServerSideStop::start(ctx);
+    let fit = crate::algo::dynamics::fit(&spec.dynamics, logs, names, ctx.spec.seed, report, || limits.now())?;
     let Some(mut fit) = fit else {
-        return Err(match (ctx.shutdown.is_cancelled(), past_deadline()) {
-            (true, _) => TrainError::Interrupted,
-            (false, true) => {
-                TrainError::WallTime { iteration: progress.iteration + 1, seconds: ctx.max_wall.unwrap_or_default().as_secs() }
-            }
-            (false, false) => TrainError::Cancelled,
-        });
+        return Err(limits.reason(progress.iteration + 1));
     };
     fit.summary.job_id = ctx.id.clone();
     let model = fit.model.to_bytes().map_err(|e| TrainError::Algo(crate::algo::AlgoError::NoData(format!("dynamics.safetensors: {e}"))))?;

@@ -49,6 +49,39 @@ pub(crate) struct JobContext {
     pub(crate) report: Box<dyn Fn(&JobProgress) + Send>,
 }
 
+/// When a job that runs on the server alone (MaxEnt, dynamics) must stop,
+/// and why it did: those have no checkpoints, so a shutdown stops them too
+/// (they start over on the next server).
+pub(crate) struct ServerSideStop<'a> {
+    ctx: &'a JobContext,
+    deadline: Option<std::time::Instant>,
+}
+
+impl<'a> ServerSideStop<'a> {
+    /// The job's limits, its wall time counted from now.
+    pub(crate) fn start(ctx: &'a JobContext) -> Self {
+        Self { ctx, deadline: ctx.max_wall.map(|limit| std::time::Instant::now() + limit) }
+    }
+
+    fn past_deadline(&self) -> bool {
+        self.deadline.is_some_and(|at| std::time::Instant::now() >= at)
+    }
+
+    /// Whether the job should stop now (cancel, shutdown, time limit).
+    pub(crate) fn now(&self) -> bool {
+        self.ctx.cancel.is_cancelled() || self.past_deadline()
+    }
+
+    /// Why it stopped, in `iteration`.
+    pub(crate) fn reason(&self, iteration: u64) -> TrainError {
+        match (self.ctx.shutdown.is_cancelled(), self.past_deadline()) {
+            (true, _) => TrainError::Interrupted,
+            (false, true) => TrainError::WallTime { iteration, seconds: self.ctx.max_wall.unwrap_or_default().as_secs() },
+            (false, false) => TrainError::Cancelled,
+        }
+    }
+}
+
 /// Why a job stopped before its end.
 #[derive(Debug, thiserror::Error)]
 pub(crate) enum TrainError {
