@@ -50,12 +50,17 @@ fn assert_undamaged(summary: &serde_json::Value) {
 fn killing_a_worker_mid_job_again_and_again_loses_nothing() {
     let tmp = TempDir::new("kill-workers");
     let server = Server::start(&tmp.path().join("data"));
-    let _steady = server.worker(1);
-    // The victim has more slots, so it holds most of the in-flight tasks,
-    // and lives long enough (900 ms: libtorch loads, it connects, on a
-    // loaded machine too) to get some.
-    let mut victim = server.worker(4);
+    // A worker that goes away holding tasks, for certain: it takes the
+    // first ones and its connection drops, as a killed process's does.
+    let mut first_victim = FakeWorker::connect(&server, 4);
     let id = submit(&server, tmp.path());
+    first_victim.task(Duration::from_secs(30));
+    drop(first_victim);
+    let _steady = server.worker(1);
+    // Then real workers killed again and again (SIGKILL), wherever they are.
+    // The victim has more slots, so it holds most of the in-flight tasks
+    // when a kill lands during rollouts.
+    let mut victim = server.worker(4);
     let mut kills = 0;
     wait_until_done(&server, &id, || {
         std::thread::sleep(Duration::from_millis(900));
