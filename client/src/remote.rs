@@ -34,8 +34,12 @@ impl Remote {
 /// break (an HTTP/2 protocol error, or the call cancelled), so those say
 /// what usually causes them.
 pub(crate) fn describe(status: &tonic::Status) -> String {
-    let broke = status.message().contains("h2 protocol error")
-        || (status.code() == tonic::Code::Cancelled && status.message().contains("operation was canceled"));
+    // What the transport says when the connection breaks before an
+    // answer, depending on when the other end hung up.
+    const BROKE: [&str; 3] = ["h2 protocol error", "transport error", "operation was canceled"];
+    let transport =
+        matches!(status.code(), tonic::Code::Unknown | tonic::Code::Cancelled | tonic::Code::Internal | tonic::Code::Unavailable);
+    let broke = transport && BROKE.iter().any(|m| status.message().contains(m));
     let hint = if broke { " (the connection broke: if the server serves TLS, use an https:// address and --tls-ca)" } else { "" };
     format!("{:?}: {}{hint}", status.code(), status.message())
 }
@@ -155,4 +159,20 @@ pub(crate) async fn export(client: &mut Client, job_id: &str, out: &Path) -> any
         written.push(name);
     }
     Ok(written)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_broken_connection_says_what_usually_breaks_it_and_a_server_answer_does_not() {
+        let hinted = |code, message: &str| describe(&tonic::Status::new(code, message)).contains("use an https:// address and --tls-ca");
+        // The three ways a plaintext call to a TLS server has been seen to end.
+        assert!(hinted(tonic::Code::Unknown, "transport error"));
+        assert!(hinted(tonic::Code::Cancelled, "operation was canceled"));
+        assert!(hinted(tonic::Code::Internal, "h2 protocol error: http2 error"));
+        assert!(!hinted(tonic::Code::NotFound, "job_id: no job 'job-000009'"));
+        assert_eq!(describe(&tonic::Status::not_found("job_id: no job 'job-000009'")), "NotFound: job_id: no job 'job-000009'");
+    }
 }
