@@ -17,6 +17,11 @@ while [ $# -gt 0 ]; do
         *) echo "install.sh: unknown argument '$1' (try --help)" >&2; exit 2 ;;
     esac
 done
+built() { for bin in irl irl-server irl-worker; do [ -x "$ROOT/target/release/$bin" ] || return 1; done; }
+if [ "$BUILD" = 1 ] && ! command -v cargo >/dev/null 2>&1 && [ ! -x "$HOME/.cargo/bin/cargo" ] && built; then
+    echo "install.sh: cargo not found, so not rebuilding: linking the binaries already in target/release (they may be older than the source)" >&2
+    BUILD=0
+fi
 if [ "$BUILD" = 1 ]; then
     cd "$ROOT"
     bash scripts/setup.sh

@@ -12,6 +12,17 @@ CUDA_RT_VERSION=13.2.86   # libtorch_cpu.so links libcudart/libcupti even on CPU
 LIBTORCH_DIR="$ROOT/.libtorch"
 STAMP="$LIBTORCH_DIR/.irl-installed-$TORCH_VERSION"
 
+# Rust comes first (rustup.rs); a shell that has not sourced ~/.cargo/env
+# still finds it there, and env.sh puts it on the scripts' PATH.
+CARGO="$(command -v cargo || true)"
+if [ -z "$CARGO" ] && [ -x "$HOME/.cargo/bin/cargo" ]; then
+    CARGO="$HOME/.cargo/bin/cargo"
+fi
+if [ -z "$CARGO" ]; then
+    echo "setup: cargo not found (not on PATH, not in ~/.cargo/bin): install Rust first (https://rustup.rs), or put cargo on PATH" >&2
+    exit 1
+fi
+
 # pip and venv are part of most Python installs; Debian splits them out.
 if ! python3 -m pip --version >/dev/null 2>&1 || ! python3 -c "import venv, ensurepip" >/dev/null 2>&1; then
     echo "setup: installing python3-pip and python3-venv (Debian)" >&2
@@ -54,4 +65,5 @@ cat > "$ROOT/scripts/env.sh" <<ENV
 export LIBTORCH="$LIBTORCH_DIR/torch"
 export LIBTORCH_BYPASS_VERSION_CHECK=1
 export LD_LIBRARY_PATH="$LIBTORCH_DIR/torch/lib\${LD_LIBRARY_PATH:+:\$LD_LIBRARY_PATH}"
+export PATH="$(dirname "$CARGO"):\$PATH"
 ENV

@@ -477,9 +477,10 @@ async fn dispatch(command: Command) -> anyhow::Result<()> {
         }
         Command::Cancel { job_id, server } => cancel(&server.remote(), &job_id).await,
         Command::Export { job_id, out, server } => {
-            remote::check_export_folder(&out, &job_id)?;
-            let mut client = connect(&server.remote()).await?;
-            let files = remote::export_marked(&mut client, &job_id, &out).await?;
+            let remote = server.remote();
+            remote::check_export_folder(&out, &job_id, &remote.url)?;
+            let mut client = connect(&remote).await?;
+            let files = remote::export_marked(&mut client, &job_id, &remote.url, &out).await?;
             println!("wrote {} files to {}", files.len(), out.display());
             Ok(())
         }

@@ -99,17 +99,20 @@ pub(crate) fn finish_message(info: &pb::JobInfo) -> anyhow::Result<()> {
 /// `irl export --out DIR` takes a new or empty folder, or one holding an
 /// earlier export of the same job: another job's files there would mix
 /// with this one's (two TensorBoard runs read as one, a summary that is
-/// not the policy's).
-pub(crate) fn check_export_folder(out: &Path, job_id: &str) -> anyhow::Result<()> {
+/// not the policy's). Job ids restart with each data directory, so a job
+/// is its id and its server.
+pub(crate) fn check_export_folder(out: &Path, job_id: &str, server: &str) -> anyhow::Result<()> {
     let Ok(entries) = std::fs::read_dir(out) else { return Ok(()) };
     if entries.count() == 0 {
         return Ok(());
     }
+    let this = export_mark(job_id, server);
     let marked = std::fs::read_to_string(out.join(EXPORT_MARKER)).ok().map(|s| s.trim().to_string());
+    // Folders exported before the mark existed say their job in summary.json.
     let summary = || std::fs::read(out.join("summary.json")).ok().and_then(|b| serde_json::from_slice::<serde_json::Value>(&b).ok());
-    let holder = marked.or_else(|| summary().and_then(|s| s["job_id"].as_str().map(str::to_string)));
-    match holder.as_deref() {
-        Some(id) if id == job_id => Ok(()),
+    let unmarked = || summary().and_then(|s| s["job_id"].as_str().map(|id| if id == job_id { this.clone() } else { id.to_string() }));
+    match marked.or_else(unmarked) {
+        Some(holder) if holder == this => Ok(()),
         Some(other) => bail!("--out {}: it holds the export of {other}; export each job into its own folder", out.display()),
         None => bail!("--out {}: it holds other files; export into a new or empty folder", out.display()),
     }
@@ -118,10 +121,15 @@ pub(crate) fn check_export_folder(out: &Path, job_id: &str) -> anyhow::Result<()
 /// The file `irl export` leaves in its folder, naming the job exported.
 const EXPORT_MARKER: &str = ".irl-job";
 
+fn export_mark(job_id: &str, server: &str) -> String {
+    format!("{job_id} from {}", irl_plumbing::tls::with_scheme(server))
+}
+
 /// [`export`], then the folder marked as this job's.
-pub(crate) async fn export_marked(client: &mut Client, job_id: &str, out: &Path) -> anyhow::Result<Vec<String>> {
+pub(crate) async fn export_marked(client: &mut Client, job_id: &str, server: &str, out: &Path) -> anyhow::Result<Vec<String>> {
     let files = export(client, job_id, out).await?;
-    std::fs::write(out.join(EXPORT_MARKER), format!("{job_id}\n")).with_context(|| format!("cannot write {}", out.display()))?;
+    let mark = export_mark(job_id, server) + "\n";
+    std::fs::write(out.join(EXPORT_MARKER), mark).with_context(|| format!("cannot write {}", out.display()))?;
     Ok(files)
 }
 
@@ -164,6 +172,24 @@ pub(crate) async fn export(client: &mut Client, job_id: &str, out: &Path) -> any
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn an_export_folder_takes_only_the_same_job_of_the_same_server() {
+        let dir = std::env::temp_dir().join(format!("irl-export-folder-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        assert!(check_export_folder(&dir, "job-000001", "127.0.0.1:1").is_ok(), "a folder that is not there yet");
+        std::fs::create_dir_all(&dir).unwrap();
+        std::fs::write(dir.join(EXPORT_MARKER), export_mark("job-000001", "127.0.0.1:1") + "\n").unwrap();
+        assert!(check_export_folder(&dir, "job-000001", "http://127.0.0.1:1").is_ok(), "the same job again");
+        let other = check_export_folder(&dir, "job-000001", "http://127.0.0.1:2").unwrap_err().to_string();
+        assert!(other.contains("holds the export of job-000001 from http://127.0.0.1:1"), "{other}");
+        // A folder exported before the mark: its summary names the job.
+        std::fs::remove_file(dir.join(EXPORT_MARKER)).unwrap();
+        std::fs::write(dir.join("summary.json"), br#"{"job_id": "job-000007"}"#).unwrap();
+        assert!(check_export_folder(&dir, "job-000007", "x:1").is_ok());
+        assert!(check_export_folder(&dir, "job-000001", "x:1").unwrap_err().to_string().contains("holds the export of job-000007"));
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
 
     #[test]
     fn a_broken_connection_says_what_usually_breaks_it_and_a_server_answer_does_not() {
