@@ -14,3 +14,11 @@ pub use v1::*;
 /// small for policy weights of wider networks or long trajectories; both the
 /// server and its clients raise it to this value.
 pub const MAX_MESSAGE_BYTES: usize = 256 * 1024 * 1024;
+
+/// The size in MB of `msg` if it is too large for one gRPC message (more
+/// than [`MAX_MESSAGE_BYTES`]): what the server checks of the weights it
+/// sends, and a worker of the trajectories it sends, before sending them.
+pub fn oversized_mb(msg: &impl prost::Message) -> Option<usize> {
+    let bytes = msg.encoded_len();
+    (bytes > MAX_MESSAGE_BYTES).then_some(bytes >> 20)
+}

@@ -510,16 +510,13 @@ fn check_complete(task: &pb::RolloutTask, segments: &[Segment]) -> Result<(), Vi
 /// Policy weights a worker could not receive fail the job at once, saying
 /// why, instead of dropping every worker that tries to take them.
 fn check_deliverable(weights: &pb::PolicyWeights) -> Result<(), RunError> {
-    use prost::Message;
-    let bytes = weights.encoded_len();
-    if bytes > irl_proto::MAX_MESSAGE_BYTES {
-        return Err(RunError::TaskFailed(format!(
-            "the policy's weights are {} MB, past the {} MB a message may carry to a worker: use a smaller policy ([policy] hidden)",
-            bytes >> 20,
+    match irl_proto::oversized_mb(weights) {
+        Some(mb) => Err(RunError::TaskFailed(format!(
+            "the policy's weights are {mb} MB, past the {} MB a message may carry to a worker: use a smaller policy ([policy] hidden)",
             irl_proto::MAX_MESSAGE_BYTES >> 20
-        )));
+        ))),
+        None => Ok(()),
     }
-    Ok(())
 }
 
 /// Checks a trajectory against its task and turns it into a [`Segment`].

@@ -26,16 +26,20 @@ fn a_silent_worker_loses_its_task_at_the_deadline_and_a_good_worker_finishes_the
     let tmp = TempDir::new("silent-worker");
     let server = Server::start(&tmp.path().join("data"));
     let mut silent = FakeWorker::connect(&server, 1);
+    // The server may hand the task out while `irl submit` is still exiting,
+    // before this thread reads it: the deadline runs from some moment
+    // between the submission and the task's arrival here.
+    let submitted = Instant::now();
     let id = submit(&server, tmp.path(), "job.toml", &job_with_task_timeout(2.0));
 
     let task = silent.task(Duration::from_secs(30));
-    let given = Instant::now();
+    let arrived = Instant::now();
     match silent.next(Duration::from_secs(10)) {
         Some(ToWorker::Cancel(cancelled)) => assert_eq!(cancelled, task.task_id),
         other => panic!("expected the task taken back, got {other:?}"),
     }
-    let after = given.elapsed().as_secs_f64();
-    assert!((1.9..4.0).contains(&after), "taken back after {after:.2} s, its deadline was 2 s");
+    let (at_least, at_most) = (submitted.elapsed().as_secs_f64(), arrived.elapsed().as_secs_f64());
+    assert!(at_least >= 2.0 && at_most < 4.0, "taken back {at_most:.2}-{at_least:.2} s after it was given, its deadline was 2 s");
 
     let _good = server.worker(1);
     ok(server.irl(&["watch", &id, "--json"]), "watch: the job completes on the good worker");

@@ -399,16 +399,13 @@ fn run_task(
 /// sent (and the server would hand the task to the next worker, to end
 /// that one too): the task fails instead, saying so.
 fn check_sendable(msg: &pb::WorkerMessage, index: u32) -> Result<(), TaskError> {
-    use prost::Message;
-    let bytes = msg.encoded_len();
-    if bytes > irl_proto::MAX_MESSAGE_BYTES {
-        return Err(TaskError::Refused(format!(
-            "segment {index} is a {} MB message, over the {} MB limit: shorten the episodes (env max_episode_steps)",
-            bytes >> 20,
+    match irl_proto::oversized_mb(msg) {
+        Some(mb) => Err(TaskError::Refused(format!(
+            "segment {index} is a {mb} MB message, over the {} MB limit: shorten the episodes (env max_episode_steps)",
             irl_proto::MAX_MESSAGE_BYTES >> 20
-        )));
+        ))),
+        None => Ok(()),
     }
-    Ok(())
 }
 
 fn encode_segment(s: Segment, task: &pb::RolloutTask, index: u32, action_space: &Space) -> pb::Trajectory {
