@@ -11,7 +11,9 @@ use crate::space::Space;
 
 #[derive(Debug, thiserror::Error, Clone, PartialEq)]
 pub enum EnvError {
-    #[error("unknown environment '{id}'; available: {available}")]
+    #[error(
+        "unknown environment '{id}'; available: {available}; or your own simulator, served by your workers, as \"external:NAME\" with its spaces declared (docs/PROTOCOL.md)"
+    )]
     UnknownEnv { id: String, available: String },
     #[error("environment {env}: option '{option}': {message}")]
     BadOption { env: String, option: String, message: String },
@@ -19,6 +21,8 @@ pub enum EnvError {
     InvalidAction { env: String, message: String },
     #[error("environment {env}: step called after the episode ended; call reset first")]
     NeedsReset { env: String },
+    #[error("environment {env} is served by workers (docs/PROTOCOL.md): it cannot be stepped in this process")]
+    External { env: String },
 }
 
 #[derive(Clone, Copy, Debug, PartialEq)]

@@ -8,7 +8,51 @@ pub enum Space {
     /// Integers `0..n`. Actions of this space travel as one number.
     Discrete { n: usize },
     /// A box of real vectors with per-dimension bounds (possibly infinite).
-    Box { low: Vec<f32>, high: Vec<f32> },
+    /// JSON has no infinity: serde_json writes an infinite bound as `null`,
+    /// and a `null` reads back as -inf in `low` and +inf in `high`; the
+    /// strings "inf", "-inf", "+inf", "infinity" (any case) are read too.
+    Box {
+        #[serde(deserialize_with = "bounds::low")]
+        low: Vec<f32>,
+        #[serde(deserialize_with = "bounds::high")]
+        high: Vec<f32>,
+    },
+}
+
+/// Box bounds from numbers, `null` (unbounded on that side) or strings.
+mod bounds {
+    use serde::{Deserialize, Deserializer, de::Error};
+
+    #[derive(Deserialize)]
+    #[serde(untagged)]
+    enum Bound {
+        Number(f32),
+        Word(String),
+    }
+
+    fn read<'de, D: Deserializer<'de>>(d: D, unbounded: f32) -> Result<Vec<f32>, D::Error> {
+        let bounds: Vec<Option<Bound>> = Vec::deserialize(d)?;
+        bounds
+            .into_iter()
+            .map(|b| match b {
+                Some(Bound::Number(x)) => Ok(x),
+                None => Ok(unbounded),
+                Some(Bound::Word(w)) => match w.to_ascii_lowercase().as_str() {
+                    "inf" | "+inf" | "infinity" | "+infinity" => Ok(f32::INFINITY),
+                    "-inf" | "-infinity" => Ok(f32::NEG_INFINITY),
+                    _ => Err(D::Error::custom(format!("bound '{w}' is not a number, null, \"inf\" or \"-inf\""))),
+                },
+            })
+            .collect()
+    }
+
+    pub(super) fn low<'de, D: Deserializer<'de>>(d: D) -> Result<Vec<f32>, D::Error> {
+        read(d, f32::NEG_INFINITY)
+    }
+
+    pub(super) fn high<'de, D: Deserializer<'de>>(d: D) -> Result<Vec<f32>, D::Error> {
+        read(d, f32::INFINITY)
+    }
 }
 
 impl Space {
@@ -44,6 +88,28 @@ impl Space {
         match self {
             Space::Discrete { n } => format!("Discrete({n})"),
             Space::Box { low, .. } => format!("Box({})", low.len()),
+        }
+    }
+
+    /// Checks a space declared from outside (a job file, a demo file): at
+    /// least one and at most `max_dim` dimensions, bounds that are numbers
+    /// with low <= high.
+    pub fn validate(&self, max_dim: usize) -> Result<(), String> {
+        match self {
+            Space::Discrete { n } if *n == 0 || *n > max_dim => Err(format!("Discrete(n) needs n in 1..={max_dim}, got {n}")),
+            Space::Discrete { .. } => Ok(()),
+            Space::Box { low, high } => {
+                if low.len() != high.len() {
+                    return Err(format!("low has {} bounds and high {}", low.len(), high.len()));
+                }
+                if low.is_empty() || low.len() > max_dim {
+                    return Err(format!("a box needs 1..={max_dim} dimensions, got {}", low.len()));
+                }
+                match low.iter().zip(high).position(|(l, h)| l.is_nan() || h.is_nan() || l > h) {
+                    Some(i) => Err(format!("dimension {i}: low {} and high {} are not bounds with low <= high", low[i], high[i])),
+                    None => Ok(()),
+                }
+            }
         }
     }
 
@@ -103,6 +169,28 @@ mod tests {
         assert!(s.check_action(&[0.0]).is_err());
         assert_eq!(s.encoded_dim(), 2);
         assert_eq!(Space::Discrete { n: 4 }.encoded_dim(), 4);
+    }
+
+    #[test]
+    fn infinite_bounds_survive_json() {
+        let space = Space::Box { low: vec![f32::NEG_INFINITY, -1.0], high: vec![f32::INFINITY, 2.5] };
+        let json = serde_json::to_string(&space).unwrap();
+        assert_eq!(json, r#"{"type":"box","low":[null,-1.0],"high":[null,2.5]}"#);
+        assert_eq!(serde_json::from_str::<Space>(&json).unwrap(), space);
+        let words = r#"{"type":"box","low":["-inf",-1],"high":["Infinity",2.5]}"#;
+        assert_eq!(serde_json::from_str::<Space>(words).unwrap(), space);
+        let bad = serde_json::from_str::<Space>(r#"{"type":"box","low":["lots"],"high":[1]}"#).unwrap_err();
+        assert!(bad.to_string().contains("'lots'"), "{bad}");
+    }
+
+    #[test]
+    fn declared_spaces_are_checked() {
+        assert!(Space::uniform_box(3, f32::NEG_INFINITY, f32::INFINITY).validate(8).is_ok());
+        assert!(Space::Box { low: vec![1.0], high: vec![0.0] }.validate(8).unwrap_err().contains("low 1 and high 0"));
+        assert!(Space::Box { low: vec![0.0; 2], high: vec![1.0] }.validate(8).is_err());
+        assert!(Space::uniform_box(9, 0.0, 1.0).validate(8).is_err());
+        assert!(Space::Box { low: vec![f32::NAN], high: vec![1.0] }.validate(8).is_err());
+        assert!(Space::Discrete { n: 0 }.validate(8).is_err());
     }
 }
 

@@ -99,6 +99,8 @@ struct Queued {
     queued_at: Instant,
     timeout: Duration,
     misses: Misses,
+    /// Workers this task failed on: it goes to another worker first.
+    failed_on: Vec<String>,
 }
 
 /// A worker's session, as the hub talks to it.
@@ -154,10 +156,55 @@ struct Abandoned {
     _slot: OwnedSemaphorePermit,
 }
 
-/// What `irl-server` knows about a connected worker.
-#[derive(Clone, Debug)]
+/// What `irl-server` knows about a connected worker: what it serves, and
+/// what it said it cannot run.
+#[derive(Debug)]
 pub(crate) struct WorkerInfo {
     pub slots: u32,
+    serves: Vec<String>,
+    /// Spaces by env id, for the envs whose spaces the worker described.
+    spaces: HashMap<String, (Space, Space)>,
+    /// Reasons by [`env_key`], for the environments (with options) this
+    /// worker answered FAILURE_KIND_UNSUPPORTED.
+    cannot: Mutex<HashMap<String, String>>,
+}
+
+/// Why a worker does not take a task; None if it would.
+impl WorkerInfo {
+    fn refusal(&self, q: &Queued) -> Option<String> {
+        let env = q.task.env_id.as_str();
+        if !self.serves(env) {
+            return Some(format!("it serves {}", self.serves.join(", ")));
+        }
+        if let Some(reason) = self.cannot.lock().unwrap().get(&env_key(&q.task)) {
+            return Some(format!("it cannot: {reason}"));
+        }
+        if let Some((obs, act)) = self.spaces.get(env) {
+            let (want_obs, want_act) = (q.shape.obs_dim, &q.shape.action_space);
+            let same_act = act.is_discrete() == want_act.is_discrete() && act.encoded_dim() == want_act.encoded_dim();
+            if obs.flat_dim() != want_obs || !same_act {
+                return Some(format!(
+                    "it serves {env} with {}-number observations and {} actions, the job has {want_obs} and {}",
+                    obs.flat_dim(),
+                    act.describe(),
+                    want_act.describe()
+                ));
+            }
+        }
+        None
+    }
+
+    fn serves(&self, env: &str) -> bool {
+        self.serves.iter().any(|id| match id.strip_suffix('*') {
+            Some(prefix) => env.starts_with(prefix),
+            None => id == env,
+        })
+    }
+}
+
+/// A task's environment as a worker makes it: its id and options.
+fn env_key(task: &pb::RolloutTask) -> String {
+    format!("{} {}", task.env_id, task.env_options_json)
 }
 
 #[derive(Default)]
@@ -177,17 +224,17 @@ impl TaskQueue {
         self.changed.notify_waiters();
     }
 
-    /// The next task whose job still waits for it (a cancelled job's tasks
-    /// are dropped here).
-    async fn pop(&self) -> Queued {
+    /// The first task a worker `takes` whose job still waits for it (a
+    /// cancelled job's tasks are dropped here). Tasks it does not take stay
+    /// queued, in order, for other workers.
+    async fn pop(&self, takes: impl Fn(&Queued) -> bool) -> Queued {
         loop {
             let changed = self.changed.notified();
             {
                 let mut items = self.items.lock().unwrap();
-                while let Some(q) = items.pop_front() {
-                    if !q.reply.is_closed() {
-                        return q;
-                    }
+                items.retain(|q| !q.reply.is_closed());
+                if let Some(at) = items.iter().position(&takes) {
+                    return items.remove(at).expect("position is in range");
                 }
             }
             changed.await;
@@ -197,7 +244,7 @@ impl TaskQueue {
 
 #[derive(Default)]
 pub(crate) struct Hub {
-    workers: DashMap<String, WorkerInfo>,
+    workers: DashMap<String, Arc<WorkerInfo>>,
     queue: TaskQueue,
     inflight: DashMap<u64, Inflight>,
     abandoned: DashMap<u64, Abandoned>,
@@ -234,7 +281,17 @@ impl Hub {
             wire.task_id = self.new_task_id();
             let (weights, shape, reply) = (weights.clone(), shape.clone(), reply.clone());
             let queued_at = Instant::now();
-            self.queue.push_back(Queued { task: wire, index, weights, shape, reply, queued_at, timeout, misses: Misses::default() });
+            self.queue.push_back(Queued {
+                task: wire,
+                index,
+                weights,
+                shape,
+                reply,
+                queued_at,
+                timeout,
+                misses: Misses::default(),
+                failed_on: vec![],
+            });
         }
         let _taken_back_on_exit = TakeBack { hub: self, reply };
         let past_deadline = async {
@@ -278,10 +335,14 @@ impl Hub {
         self.abandoned.insert(task_id, Abandoned { worker_id: held.worker_id, _slot: held.slot });
     }
 
-    /// Puts a task that missed (`failed` or `lost`) back at the head of the
-    /// queue under a new id, or fails its job once it has missed too often.
-    fn retry(&self, mut queued: Queued, missed: Miss, reason: &str) {
+    /// Puts a task that missed (`failed` or `lost`) on `worker_id` back at
+    /// the head of the queue under a new id, or fails its job once it has
+    /// missed too often.
+    fn retry(&self, mut queued: Queued, missed: Miss, worker_id: &str, reason: &str) {
         let old_id = queued.task.task_id;
+        if missed == Miss::Failed {
+            queued.failed_on.push(worker_id.to_string());
+        }
         let (count, max, what) = match missed {
             Miss::Failed => (&mut queued.misses.failed, MAX_FAILURES, "failed or timed out"),
             Miss::Lost => (&mut queued.misses.lost, MAX_LOSSES, "lost its worker"),
@@ -296,6 +357,12 @@ impl Hub {
             *self.reassigned.entry(queued.task.job_id.clone()).or_default() += 1;
             METRICS.tasks_reassigned.inc();
         }
+        self.requeue(queued);
+    }
+
+    /// Puts a task back at the head of the queue under a new id (answers
+    /// about the old one are then not mistaken for it).
+    fn requeue(&self, mut queued: Queued) {
         queued.task.task_id = self.new_task_id();
         self.queue.push_front(queued);
     }
@@ -317,8 +384,9 @@ impl Hub {
                 };
                 let reason = format!("worker {} did not finish it within {:.0} s", held.worker_id, queued.timeout.as_secs_f64());
                 warn!(task_id = id, worker_id = %held.worker_id, "task past its deadline: taken back");
+                let worker_id = held.worker_id.clone();
                 self.abandon(id, held);
-                self.retry(queued, Miss::Failed, &reason);
+                self.retry(queued, Miss::Failed, &worker_id, &reason);
             }
         }
     }
@@ -331,10 +399,24 @@ impl Hub {
     }
 
     /// Why `job_id` cannot progress right now, if it cannot: it has tasks
-    /// queued and no worker is connected to run them.
+    /// queued and no connected worker would take them.
     pub(crate) fn waiting_for(&self, job_id: &str) -> Option<String> {
-        let queued = self.queue.items.lock().unwrap().iter().any(|q| q.task.job_id == job_id);
-        (queued && self.workers.is_empty()).then(|| "waiting for workers: none is connected".to_string())
+        let items = self.queue.items.lock().unwrap();
+        let queued = items.iter().find(|q| q.task.job_id == job_id && !q.reply.is_closed())?;
+        if self.workers.is_empty() {
+            return Some("waiting for workers: none is connected".to_string());
+        }
+        let mut refusals = Vec::new();
+        for worker in self.workers.iter() {
+            match worker.refusal(queued) {
+                None => return None,
+                Some(why) => refusals.push(format!("{}: {why}", worker.key())),
+            }
+        }
+        refusals.sort();
+        let env = &queued.task.env_id;
+        let what = if self.workers.iter().any(|w| w.serves(env)) { "can run" } else { "serves" };
+        Some(format!("waiting for a worker that {what} {env} (connected: {})", refusals.join("; ")))
     }
 
     /// Ends every worker session (server shutdown).
@@ -355,18 +437,28 @@ impl Hub {
         for id in ids {
             if let Some((_, inflight)) = self.inflight.remove(&id) {
                 info!(task_id = id, worker_id, "requeueing task of a disconnected worker");
-                self.retry(inflight.queued, Miss::Lost, &format!("worker {worker_id}: {why}"));
+                self.retry(inflight.queued, Miss::Lost, worker_id, &format!("worker {worker_id}: {why}"));
             }
         }
     }
 
+    /// Whether a worker takes a queued task: one it serves, and not one
+    /// that failed on it while another connected worker could take it.
+    fn takes(&self, worker_id: &str, worker: &WorkerInfo, q: &Queued) -> bool {
+        if worker.refusal(q).is_some() {
+            return false;
+        }
+        let failed_here = q.failed_on.iter().any(|w| w == worker_id);
+        !failed_here || !self.workers.iter().any(|w| !q.failed_on.contains(w.key()) && w.refusal(q).is_none())
+    }
+
     /// Feeds the queue to one worker: one task per free slot.
-    async fn dispatch(self: Arc<Self>, worker_id: String, slots: Arc<Semaphore>, out: SessionSender) {
+    async fn dispatch(self: Arc<Self>, worker_id: String, worker: Arc<WorkerInfo>, slots: Arc<Semaphore>, out: SessionSender) {
         let mut sent_versions: HashMap<String, u64> = HashMap::new();
         let mut sent_models: std::collections::HashSet<String> = Default::default();
         loop {
             let Ok(slot) = slots.clone().acquire_owned().await else { return };
-            let queued = self.queue.pop().await;
+            let queued = self.queue.pop(|q| self.takes(&worker_id, &worker, q)).await;
             let job_id = queued.task.job_id.clone();
             let needs_weights = sent_versions.get(&job_id) != Some(&queued.weights.version);
             let weights = queued.weights.clone();
@@ -439,7 +531,7 @@ impl Hub {
                 // A refused answer ends the session; its task goes to
                 // another worker (a try that failed).
                 if let Err(Violation(reason)) = check_done(&done, &inflight) {
-                    self.retry(inflight.queued, Miss::Failed, &format!("worker {worker_id}: {reason}"));
+                    self.retry(inflight.queued, Miss::Failed, worker_id, &format!("worker {worker_id}: {reason}"));
                     return Err(Violation(reason));
                 }
                 let steps: u64 = inflight.segments.iter().map(|s| s.len() as u64).sum();
@@ -453,8 +545,23 @@ impl Hub {
             }
             Some(Msg::Failed(failed)) => {
                 let inflight = self.take_inflight(worker_id, failed.task_id, "failure")?;
-                warn!(task_id = failed.task_id, worker_id, reason = %failed.reason, "task failed on worker");
-                self.retry(inflight.queued, Miss::Failed, &format!("worker {worker_id}: {}", failed.reason));
+                let reason = format!("worker {worker_id}: {}", failed.reason);
+                match failed.kind() {
+                    pb::FailureKind::Unsupported => {
+                        warn!(task_id = failed.task_id, worker_id, reason = %failed.reason, "worker cannot run this environment");
+                        if let Some(worker) = self.workers.get(worker_id) {
+                            worker.cannot.lock().unwrap().insert(env_key(&inflight.queued.task), failed.reason.clone());
+                        }
+                        self.requeue(inflight.queued);
+                    }
+                    // A worker that stops a task it was not told to stop is
+                    // going away (its own shutdown).
+                    pb::FailureKind::Stopped => self.retry(inflight.queued, Miss::Lost, worker_id, &reason),
+                    pb::FailureKind::Unspecified => {
+                        warn!(task_id = failed.task_id, worker_id, reason = %failed.reason, "task failed on worker");
+                        self.retry(inflight.queued, Miss::Failed, worker_id, &reason);
+                    }
+                }
                 Ok(())
             }
         }
@@ -565,6 +672,75 @@ fn decode_trajectory(t: pb::Trajectory, task: &pb::RolloutTask, shape: &TaskShap
     Ok(segment)
 }
 
+/// Bounds on a hello: what a worker may make the server hold for it.
+const MAX_SLOTS: u32 = 4096;
+const MAX_ENV_IDS: usize = 1024;
+const MAX_ID_CHARS: usize = 256;
+const MAX_DESCRIBED_DIM: usize = 4096;
+
+impl WorkerInfo {
+    /// A worker as its hello describes it, or why the hello is refused.
+    fn from_hello(hello: &pb::WorkerHello) -> Result<Self, Status> {
+        if hello.slots == 0 || hello.slots > MAX_SLOTS {
+            return Err(Status::invalid_argument(format!("hello.slots: must be in 1..={MAX_SLOTS}, got {}", hello.slots)));
+        }
+        check_version(&hello.version)?;
+        let ids = &hello.env_ids;
+        if ids.is_empty() || ids.len() > MAX_ENV_IDS {
+            return Err(Status::invalid_argument(format!(
+                "hello.env_ids: a worker serves 1..={MAX_ENV_IDS} environments, got {}",
+                ids.len()
+            )));
+        }
+        if let Some(bad) = ids.iter().find(|id| id.is_empty() || id.chars().count() > MAX_ID_CHARS) {
+            return Err(Status::invalid_argument(format!("hello.env_ids: '{bad}' is not an id of 1..={MAX_ID_CHARS} characters")));
+        }
+        if hello.envs.len() > ids.len() {
+            return Err(Status::invalid_argument("hello.envs: more descriptions than env_ids"));
+        }
+        let mut spaces = HashMap::new();
+        for (i, d) in hello.envs.iter().enumerate() {
+            let space = |s: &Option<pb::SpaceDescription>, what: &str| {
+                space_of(s.as_ref()).map_err(|e| Status::invalid_argument(format!("hello.envs[{i}].{what}: {e}")))
+            };
+            if !ids.contains(&d.env_id) {
+                return Err(Status::invalid_argument(format!("hello.envs[{i}]: '{}' is not one of env_ids", d.env_id)));
+            }
+            spaces.insert(d.env_id.clone(), (space(&d.observation_space, "observation_space")?, space(&d.action_space, "action_space")?));
+        }
+        Ok(Self { slots: hello.slots, serves: ids.clone(), spaces, cannot: Mutex::default() })
+    }
+}
+
+/// A space as a worker describes it.
+fn space_of(d: Option<&pb::SpaceDescription>) -> Result<Space, String> {
+    let d = d.ok_or("missing")?;
+    let space = match d.discrete_n {
+        0 => Space::Box { low: d.low.clone(), high: d.high.clone() },
+        n => Space::Discrete { n: n as usize },
+    };
+    space.validate(MAX_DESCRIBED_DIM)?;
+    Ok(space)
+}
+
+/// A worker of another major.minor release than the server's speaks
+/// another protocol revision: refused. A version that is not `x.y.z`
+/// (a test harness, a home-made worker) is let in.
+fn check_version(theirs: &str) -> Result<(), Status> {
+    let release = |v: &str| {
+        let mut parts = v.split('.').map(|p| p.parse::<u64>().ok());
+        Some((parts.next()??, parts.next()??))
+    };
+    let ours = env!("CARGO_PKG_VERSION");
+    match (release(theirs), release(ours)) {
+        (Some(a), Some(b)) if a != b => Err(Status::failed_precondition(format!(
+            "hello.version: this worker is irl {theirs} and the server irl {ours}: run a worker of the server's release ({}.{}.x)",
+            b.0, b.1
+        ))),
+        _ => Ok(()),
+    }
+}
+
 /// What a worker sent that breaks the protocol: its session is ended with this.
 #[derive(Debug, thiserror::Error)]
 #[error("{0}")]
@@ -587,20 +763,17 @@ impl pb::rollout_service_server::RolloutService for RolloutApi {
             Some(pb::WorkerMessage { msg: Some(pb::worker_message::Msg::Hello(h)) }) => h,
             _ => return Err(Status::invalid_argument("hello: the first message on the stream must be a WorkerHello")),
         };
-        if hello.slots == 0 || hello.slots > 4096 {
-            return Err(Status::invalid_argument(format!("hello.slots: must be in 1..=4096, got {}", hello.slots)));
-        }
+        let info = Arc::new(WorkerInfo::from_hello(&hello)?);
         let hub = self.hub.clone();
         let worker_id = format!("w{}", hub.next_worker_id.fetch_add(1, Ordering::Relaxed) + 1);
-        let info = WorkerInfo { slots: hello.slots };
-        hub.workers.insert(worker_id.clone(), info);
-        info!(worker_id, name = %hello.name, slots = hello.slots, connected = hub.workers.len(), "worker connected");
+        hub.workers.insert(worker_id.clone(), info.clone());
+        info!(worker_id, name = %hello.name, slots = hello.slots, version = %hello.version, serves = %info.serves.join(","), connected = hub.workers.len(), "worker connected");
 
         let (out, rx) = mpsc::channel::<Result<pb::ServerMessage, Status>>(64);
         let welcome = pb::ServerMessage { msg: Some(pb::server_message::Msg::Welcome(pb::Welcome { worker_id: worker_id.clone() })) };
         let _ = out.send(Ok(welcome)).await;
         let slots = Arc::new(Semaphore::new(hello.slots as usize));
-        let dispatcher = tokio::spawn(hub.clone().dispatch(worker_id.clone(), slots.clone(), out.clone()));
+        let dispatcher = tokio::spawn(hub.clone().dispatch(worker_id.clone(), info, slots.clone(), out.clone()));
 
         tokio::spawn(async move {
             let reason = loop {
@@ -626,5 +799,106 @@ impl pb::rollout_service_server::RolloutService for RolloutApi {
         let stream =
             futures::StreamExt::take_until(tokio_stream::wrappers::ReceiverStream::new(rx), self.hub.closing.clone().cancelled_owned());
         Ok(Response::new(Box::pin(stream)))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn hello(env_ids: &[&str], envs: Vec<pb::EnvDescription>) -> pb::WorkerHello {
+        let env_ids = env_ids.iter().map(|s| s.to_string()).collect();
+        pb::WorkerHello { name: "w".into(), slots: 2, env_ids, version: env!("CARGO_PKG_VERSION").into(), envs }
+    }
+
+    fn queued(env_id: &str, obs_dim: usize, action_space: Space) -> Queued {
+        let (reply, _) = mpsc::unbounded_channel();
+        let task = pb::RolloutTask { env_id: env_id.into(), env_options_json: "{}".into(), ..Default::default() };
+        Queued {
+            task,
+            index: 0,
+            weights: Arc::new(pb::PolicyWeights::default()),
+            shape: Arc::new(TaskShape { obs_dim, action_space, env_model: None }),
+            reply,
+            queued_at: Instant::now(),
+            timeout: Duration::from_secs(1),
+            misses: Misses::default(),
+            failed_on: vec![],
+        }
+    }
+
+    fn description(env_id: &str, obs_dim: usize, n: u32) -> pb::EnvDescription {
+        let obs = pb::SpaceDescription { discrete_n: 0, low: vec![f32::NEG_INFINITY; obs_dim], high: vec![f32::INFINITY; obs_dim] };
+        let act = pb::SpaceDescription { discrete_n: n, ..Default::default() };
+        pb::EnvDescription { env_id: env_id.into(), observation_space: Some(obs), action_space: Some(act) }
+    }
+
+    #[test]
+    fn a_worker_takes_only_the_envs_it_serves_with_the_sizes_it_described() {
+        let worker = WorkerInfo::from_hello(&hello(&["CartPole-v1", "learned:*"], vec![description("CartPole-v1", 4, 2)])).unwrap();
+        assert_eq!(worker.refusal(&queued("CartPole-v1", 4, Space::Discrete { n: 2 })), None);
+        assert_eq!(worker.refusal(&queued("learned:model.safetensors", 3, Space::Discrete { n: 2 })), None);
+        let lunar = worker.refusal(&queued("LunarLander-v3", 8, Space::Discrete { n: 4 })).unwrap();
+        assert_eq!(lunar, "it serves CartPole-v1, learned:*");
+        let sizes = worker.refusal(&queued("CartPole-v1", 5, Space::Discrete { n: 2 })).unwrap();
+        assert!(sizes.contains("4-number observations") && sizes.contains("the job has 5"), "{sizes}");
+
+        let task = queued("CartPole-v1", 4, Space::Discrete { n: 2 });
+        worker.cannot.lock().unwrap().insert(env_key(&task.task), "no such option".into());
+        assert_eq!(worker.refusal(&task).as_deref(), Some("it cannot: no such option"));
+    }
+
+    #[test]
+    fn hellos_are_bounded_and_versions_checked() {
+        let refused = |h: pb::WorkerHello| WorkerInfo::from_hello(&h).unwrap_err();
+        assert!(refused(hello(&[], vec![])).message().starts_with("hello.env_ids"));
+        let undeclared = refused(hello(&["CartPole-v1"], vec![description("Pendulum-v1", 3, 2)]));
+        assert!(undeclared.message().contains("'Pendulum-v1' is not one of env_ids"), "{}", undeclared.message());
+        let mut empty_box = description("CartPole-v1", 0, 2);
+        empty_box.observation_space.as_mut().unwrap().low.clear();
+        assert!(refused(hello(&["CartPole-v1"], vec![empty_box])).message().contains("observation_space"));
+
+        let mut old = hello(&["CartPole-v1"], vec![]);
+        old.version = "0.1.4".into();
+        let status = refused(old);
+        assert_eq!(status.code(), tonic::Code::FailedPrecondition);
+        assert!(status.message().contains("irl 0.1.4"), "{}", status.message());
+        let mut home_made = hello(&["CartPole-v1"], vec![]);
+        home_made.version = "my-worker".into();
+        assert!(WorkerInfo::from_hello(&home_made).is_ok());
+    }
+
+    #[test]
+    fn a_failed_task_goes_to_another_worker_first_and_back_to_its_own_if_none_can() {
+        let hub = Hub::default();
+        let info = |ids: &[&str]| Arc::new(WorkerInfo::from_hello(&hello(ids, vec![])).unwrap());
+        let (a, b) = (info(&["CartPole-v1"]), info(&["Pendulum-v1"]));
+        hub.workers.insert("a".into(), a.clone());
+        hub.workers.insert("b".into(), b.clone());
+        let mut task = queued("CartPole-v1", 4, Space::Discrete { n: 2 });
+        task.failed_on.push("a".into());
+        // b does not serve CartPole: a gets it again.
+        assert!(hub.takes("a", &a, &task));
+        let c = info(&["CartPole-v1"]);
+        hub.workers.insert("c".into(), c.clone());
+        assert!(!hub.takes("a", &a, &task) && hub.takes("c", &c, &task) && !hub.takes("b", &b, &task));
+    }
+
+    #[test]
+    fn a_job_says_which_worker_it_waits_for() {
+        let hub = Hub::default();
+        let task = queued("LunarLander-v3", 8, Space::Discrete { n: 4 });
+        let (reply, _keep) = mpsc::unbounded_channel();
+        let mut task = Queued { reply, ..task };
+        task.task.job_id = "job-1".into();
+        hub.queue.push_back(task);
+        assert_eq!(hub.waiting_for("job-1").as_deref(), Some("waiting for workers: none is connected"));
+        hub.workers.insert("w1".into(), Arc::new(WorkerInfo::from_hello(&hello(&["CartPole-v1"], vec![])).unwrap()));
+        assert_eq!(
+            hub.waiting_for("job-1").as_deref(),
+            Some("waiting for a worker that serves LunarLander-v3 (connected: w1: it serves CartPole-v1)")
+        );
+        hub.workers.insert("w2".into(), Arc::new(WorkerInfo::from_hello(&hello(&["LunarLander-v3"], vec![])).unwrap()));
+        assert_eq!(hub.waiting_for("job-1"), None);
     }
 }

@@ -3,9 +3,10 @@
 
 use std::sync::Arc;
 
-use irl_core::Env;
 use irl_core::arch::Activation;
 use irl_core::dynamics::DynamicsModel;
+use irl_core::envs::external::{Declaration, ExternalEnv};
+use irl_core::{Env, Space};
 use serde::{Deserialize, Serialize};
 
 use crate::SpecError;
@@ -15,13 +16,37 @@ use crate::check::Table;
 /// `id = "CartPole-v1"` and `max_episode_steps = 200`; or
 /// `id = "learned:<path>"`, an environment stepped by the dynamics model a
 /// dynamics job exported (the path relative to the job file; the client
-/// uploads the model with the job).
+/// uploads the model with the job); or `id = "external:NAME"`, a simulator
+/// the server does not have, stepped by workers that serve NAME, with its
+/// spaces and time limit declared here (the other keys are the keyword
+/// options its workers make it with).
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct EnvSpec {
     pub id: String,
+    /// External environments: the observation space, e.g.
+    /// `{ type = "box", low = [-inf, -inf], high = [inf, inf] }`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub observation_space: Option<Space>,
+    /// External environments: the action space, `{ type = "discrete", n = 2 }`
+    /// or a box.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub action_space: Option<Space>,
+    /// External environments on a real-time clock: seconds one step takes
+    /// (task deadlines allow for it).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub step_seconds: Option<f64>,
+    /// External environments: the per-episode measurements their workers
+    /// report (metrics.csv's eval_<name> columns, summary.json).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub episode_metrics: Vec<String>,
     #[serde(flatten)]
     pub options: serde_json::Map<String, serde_json::Value>,
 }
+
+/// Dimensions a declared space may have (the networks' widths are capped
+/// alike).
+const MAX_DECLARED_DIM: usize = 4096;
+const MAX_EPISODE_METRICS: usize = 32;
 
 impl EnvSpec {
     pub fn is_learned(&self) -> bool {
@@ -33,12 +58,98 @@ impl EnvSpec {
         self.id.strip_prefix(irl_core::envs::learned::PREFIX)
     }
 
+    /// NAME of an `external:NAME` id.
+    pub fn external_name(&self) -> Option<&str> {
+        self.id.strip_prefix(irl_core::envs::external::PREFIX)
+    }
+
+    /// The id workers serve this environment under: NAME for
+    /// `external:NAME`, the id itself otherwise.
+    pub fn served_id(&self) -> &str {
+        self.external_name().unwrap_or(&self.id)
+    }
+
     /// Builds the environment; errors name `<table>.<option>` or `<table>.id`.
     pub fn make(&self, table: &str, model: Option<&Arc<DynamicsModel>>) -> Result<Box<dyn Env>, SpecError> {
+        if let Some(name) = self.external_name() {
+            return Ok(Box::new(ExternalEnv::new(self.declaration(table, name)?)));
+        }
+        let declared = [
+            ("observation_space", self.observation_space.is_some()),
+            ("action_space", self.action_space.is_some()),
+            ("step_seconds", self.step_seconds.is_some()),
+            ("episode_metrics", !self.episode_metrics.is_empty()),
+        ];
+        if let Some((key, _)) = declared.iter().find(|(_, set)| *set) {
+            return Err(SpecError::new(
+                format!("{table}.{key}"),
+                format!("only external environments (id = \"external:NAME\") are declared; {} has its own", self.id),
+            ));
+        }
         irl_core::envs::make_with_model(&self.id, &self.options, model).map_err(|e| match e {
             irl_core::EnvError::BadOption { option, message, .. } => SpecError::new(format!("{table}.{option}"), message),
             other => SpecError::new(format!("{table}.id"), other.to_string()),
         })
+    }
+
+    /// What an `external:NAME` table declares, checked.
+    fn declaration(&self, table: &str, name: &str) -> Result<Declaration, SpecError> {
+        irl_core::envs::external::check_name(name).map_err(|e| SpecError::new(format!("{table}.id"), e))?;
+        let space = |key: &str, space: &Option<Space>, example: &str| -> Result<Space, SpecError> {
+            let field = format!("{table}.{key}");
+            let space = space.clone().ok_or_else(|| {
+                SpecError::new(&field, format!("missing: an external environment declares its spaces ({key} = {example})"))
+            })?;
+            space.validate(MAX_DECLARED_DIM).map_err(|e| SpecError::new(&field, e))?;
+            Ok(space)
+        };
+        let observation_space = space("observation_space", &self.observation_space, "{ type = \"box\", low = [...], high = [...] }")?;
+        if observation_space.is_discrete() {
+            return Err(SpecError::new(
+                format!("{table}.observation_space"),
+                "observations are boxes of numbers: declare a Discrete observation as a one-hot box",
+            ));
+        }
+        let action_space = space("action_space", &self.action_space, "{ type = \"discrete\", n = 2 }")?;
+        let max_episode_steps = match self.options.get("max_episode_steps") {
+            Some(v) => v.as_u64().filter(|n| (1..=u32::MAX as u64).contains(n)).ok_or_else(|| {
+                SpecError::new(format!("{table}.max_episode_steps"), format!("must be a whole number of steps, at least 1, got {v}"))
+            })? as u32,
+            None => {
+                return Err(SpecError::new(
+                    format!("{table}.max_episode_steps"),
+                    "missing: an external environment declares the time limit its workers apply",
+                ));
+            }
+        };
+        if let Some(s) = self.step_seconds.filter(|s| !(s.is_finite() && *s > 0.0 && *s <= 3600.0)) {
+            return Err(SpecError::new(format!("{table}.step_seconds"), format!("must be in (0, 3600], got {s}")));
+        }
+        self.check_metric_names(table)?;
+        Ok(Declaration { name: name.to_string(), observation_space, action_space, max_episode_steps, step_seconds: self.step_seconds })
+    }
+
+    fn check_metric_names(&self, table: &str) -> Result<(), SpecError> {
+        let field = format!("{table}.episode_metrics");
+        if self.episode_metrics.len() > MAX_EPISODE_METRICS {
+            return Err(SpecError::new(field, format!("at most {MAX_EPISODE_METRICS} names, got {}", self.episode_metrics.len())));
+        }
+        for name in &self.episode_metrics {
+            let fine = !name.is_empty() && name.len() <= 64 && name.chars().all(|c| c.is_ascii_alphanumeric() || c == '_');
+            if !fine {
+                return Err(SpecError::new(field, format!("'{name}': names are 1-64 letters, digits and underscores")));
+            }
+        }
+        Ok(())
+    }
+
+    /// The per-episode metric names of this environment: declared for an
+    /// external one, the environment's own otherwise.
+    pub fn metric_names(&self, env: &dyn Env) -> Vec<String> {
+        if self.external_name().is_some() {
+            return self.episode_metrics.clone();
+        }
+        env.episode_metrics().into_iter().map(|(name, _)| name.to_string()).collect()
     }
 }
 

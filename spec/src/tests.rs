@@ -194,3 +194,53 @@ fn maxent_needs_the_gridworld() {
     assert_eq!(err("algo = \"maxent\"\n[env]\nid = \"CartPole-v1\"\n").field, "env.id");
     assert_eq!(err("algo = \"maxent\"\n[env]\nid = \"GridWorld-v0\"\n[rollout]\nnum_envs = 2\n").field, "rollout");
 }
+
+const EXTERNAL: &str = r#"
+algo = "gail"
+[env]
+id = "external:AirSim-Quad-v0"
+max_episode_steps = 300
+step_seconds = 0.1
+observation_space = { type = "box", low = [-inf, -inf, 0], high = [inf, inf, 1] }
+action_space = { type = "box", low = [-1, -1], high = [1, 1] }
+episode_metrics = ["success", "touchdown_error"]
+clock_speed = 1.0
+[demos]
+path = "demos.safetensors"
+"#;
+
+#[test]
+fn an_external_env_is_declared_in_the_job_and_round_trips() {
+    let spec = JobSpec::parse(EXTERNAL).unwrap();
+    let policy = spec.policy().unwrap();
+    assert_eq!(policy.env.served_id(), "AirSim-Quad-v0");
+    let env = policy.check_model(None).unwrap();
+    assert_eq!((env.observation_space().flat_dim(), env.action_space().describe()), (3, "Box(2)".to_string()));
+    assert_eq!(env.max_episode_steps(), Some(300));
+    assert_eq!(policy.env.metric_names(env.as_ref()), ["success", "touchdown_error"]);
+    // The options its workers make it with: the time limit and the rest,
+    // not the declaration.
+    let keys: Vec<&String> = policy.env.options.keys().collect();
+    assert_eq!(keys, ["clock_speed", "max_episode_steps"]);
+    let toml = spec.to_toml();
+    assert!(toml.contains("-inf"), "{toml}");
+    assert_eq!(JobSpec::parse(&toml).unwrap(), spec);
+}
+
+#[test]
+fn an_external_env_needs_its_declaration_and_only_it_has_one() {
+    let without = |key: &str| {
+        let kept: Vec<&str> = EXTERNAL.lines().filter(|l| !l.starts_with(key)).collect();
+        err(&kept.join("\n")).field
+    };
+    assert_eq!(without("observation_space"), "env.observation_space");
+    assert_eq!(without("action_space"), "env.action_space");
+    assert_eq!(without("max_episode_steps"), "env.max_episode_steps");
+    assert_eq!(err(&EXTERNAL.replace("low = [-1, -1]", "low = [-1]")).field, "env.action_space");
+    assert_eq!(err(&EXTERNAL.replace("step_seconds = 0.1", "step_seconds = -1")).field, "env.step_seconds");
+    assert_eq!(err(&EXTERNAL.replace("\"success\"", "\"not ok\"")).field, "env.episode_metrics");
+    assert_eq!(err(&EXTERNAL.replace("external:AirSim-Quad-v0", "external:")).field, "env.id");
+    let declared_builtin = GOOD.replace("id = \"CartPole-v1\"", "id = \"CartPole-v1\"\naction_space = { type = \"discrete\", n = 2 }");
+    assert_eq!(err(&declared_builtin).field, "env.action_space");
+    assert!(err(&GOOD.replace("CartPole-v1", "AirSim-Quad-v0")).message.contains("external:NAME"));
+}

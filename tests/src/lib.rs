@@ -292,10 +292,16 @@ pub enum ToWorker {
 
 impl FakeWorker {
     pub fn connect(server: &Server, slots: u32) -> Self {
+        Self::serving(server, slots, &["CartPole-v1"])
+    }
+
+    /// A fake worker that says it serves `env_ids`.
+    pub fn serving(server: &Server, slots: u32, env_ids: &[&str]) -> Self {
         use irl_proto::v1 as pb;
         let rt = tokio::runtime::Runtime::new().unwrap();
         let (out, rx) = tokio::sync::mpsc::channel::<pb::WorkerMessage>(64);
-        let hello = pb::WorkerHello { name: "fake".into(), slots, env_ids: vec!["CartPole-v1".into()], version: "test".into() };
+        let env_ids = env_ids.iter().map(|id| id.to_string()).collect();
+        let hello = pb::WorkerHello { name: "fake".into(), slots, env_ids, version: "test".into(), envs: vec![] };
         let url = server.url.clone();
         let inbound = rt.block_on(async {
             let mut client = pb::rollout_service_client::RolloutServiceClient::connect(url)

@@ -81,7 +81,7 @@ fn a_task_that_keeps_failing_fails_its_job_on_the_third_try_saying_why() {
     for _ in 0..3 {
         let task = failing.task(Duration::from_secs(30));
         ids.push(task.task_id);
-        failing.send(Msg::Failed(pb::TaskFailed { task_id: task.task_id, reason: "simulator crashed".into() }));
+        failing.send(Msg::Failed(pb::TaskFailed { task_id: task.task_id, reason: "simulator crashed".into(), ..Default::default() }));
     }
     // A task tried again is a new task id (late answers cannot mix in).
     assert!(ids.windows(2).all(|w| w[0] != w[1]), "{ids:?}");
@@ -106,7 +106,11 @@ fn cancelling_a_job_takes_its_task_back_and_frees_the_slot() {
     // job's task comes to it.
     let second = submit(&server, tmp.path(), "second.toml", TINY_JOB);
     assert!(worker.next(Duration::from_millis(500)).is_none(), "a task was sent to a slot still busy");
-    worker.send(Msg::Failed(pb::TaskFailed { task_id: task.task_id, reason: "stopped: the server took the task back".into() }));
+    worker.send(Msg::Failed(pb::TaskFailed {
+        task_id: task.task_id,
+        reason: "stopped: the server took the task back".into(),
+        kind: pb::FailureKind::Stopped.into(),
+    }));
     let next = worker.task(Duration::from_secs(10));
     assert_eq!(next.job_id, second);
 }

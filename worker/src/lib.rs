@@ -149,14 +149,36 @@ async fn connect(config: &WorkerConfig) -> Result<Client, SessionError> {
         .max_encoding_message_size(irl_proto::MAX_MESSAGE_BYTES))
 }
 
+/// The registry's ids, and every learned environment (its model comes
+/// with the job).
+fn served_env_ids() -> Vec<String> {
+    let mut ids: Vec<String> = irl_core::envs::list().iter().map(|e| e.id.to_string()).collect();
+    ids.push(format!("{}*", irl_core::envs::learned::PREFIX));
+    ids
+}
+
+/// A registered environment's spaces as the hello describes them.
+fn describe_env(env: &irl_core::envs::EnvInfo) -> pb::EnvDescription {
+    let space = |s: &Space| match s {
+        Space::Discrete { n } => pb::SpaceDescription { discrete_n: *n as u32, ..Default::default() },
+        Space::Box { low, high } => pb::SpaceDescription { discrete_n: 0, low: low.clone(), high: high.clone() },
+    };
+    pb::EnvDescription {
+        env_id: env.id.to_string(),
+        observation_space: Some(space(&env.observation_space)),
+        action_space: Some(space(&env.action_space)),
+    }
+}
+
 async fn session(config: &WorkerConfig) -> Result<(), SessionError> {
     let mut client = connect(config).await?;
     let (out, out_rx) = mpsc::channel::<pb::WorkerMessage>(1024);
     let hello = pb::WorkerHello {
         name: config.name.clone(),
         slots: config.slots as u32,
-        env_ids: irl_core::envs::list().iter().map(|e| e.id.to_string()).collect(),
+        env_ids: served_env_ids(),
         version: env!("CARGO_PKG_VERSION").into(),
+        envs: irl_core::envs::list().iter().map(describe_env).collect(),
     };
     out.send(pb::WorkerMessage { msg: Some(pb::worker_message::Msg::Hello(hello)) }).await.expect("receiver alive");
     let mut inbound = client
@@ -223,7 +245,7 @@ impl Received {
             Msg::Task(task) => {
                 let task_id = task.task_id;
                 if let Err(reason) = self.start(task) {
-                    let failed = pb::TaskFailed { task_id, reason };
+                    let failed = pb::TaskFailed { task_id, reason, ..Default::default() };
                     let _ = self.out.send(pb::WorkerMessage { msg: Some(pb::worker_message::Msg::Failed(failed)) }).await;
                 }
             }
@@ -273,10 +295,11 @@ fn slot_loop(work: Arc<Mutex<std_mpsc::Receiver<Work>>>, out: mpsc::Sender<pb::W
                 metrics::WORKER.task_seconds.observe(started.elapsed().as_secs_f64());
                 pb::worker_message::Msg::Done(done)
             }
-            Err(TaskError::Stopped) => pb::worker_message::Msg::Failed(pb::TaskFailed { task_id, reason: STOPPED.into() }),
             Err(e) => {
-                warn!(task_id, reason = %e, "task failed");
-                pb::worker_message::Msg::Failed(pb::TaskFailed { task_id, reason: e.to_string() })
+                if !matches!(e, TaskError::Stopped) {
+                    warn!(task_id, reason = %e, "task failed");
+                }
+                pb::worker_message::Msg::Failed(pb::TaskFailed { task_id, reason: e.to_string(), kind: e.kind().into() })
             }
         };
         if out.blocking_send(pb::WorkerMessage { msg: Some(msg) }).is_err() {
@@ -288,12 +311,27 @@ fn slot_loop(work: Arc<Mutex<std_mpsc::Receiver<Work>>>, out: mpsc::Sender<pb::W
 /// Why a task could not be run: sent to the server as TaskFailed's reason.
 #[derive(Debug, thiserror::Error)]
 enum TaskError {
+    /// This worker cannot run the task at all (the environment with these
+    /// options, a policy that does not fit it): another worker should.
+    #[error("{0}")]
+    Unsupported(String),
+    /// Running it failed (the environment's error, a bad message).
     #[error("{0}")]
     Refused(String),
     #[error("{STOPPED}")]
     Stopped,
     #[error("the worker panicked running this task: {0}")]
     Panicked(String),
+}
+
+impl TaskError {
+    fn kind(&self) -> pb::FailureKind {
+        match self {
+            TaskError::Unsupported(_) => pb::FailureKind::Unsupported,
+            TaskError::Stopped => pb::FailureKind::Stopped,
+            TaskError::Refused(_) | TaskError::Panicked(_) => pb::FailureKind::Unspecified,
+        }
+    }
 }
 
 /// `run`, with a panic turned into [`TaskError::Panicked`] carrying its
@@ -324,11 +362,11 @@ fn run_task(
     out: &mpsc::Sender<pb::WorkerMessage>,
 ) -> Result<pb::TaskDone, TaskError> {
     let options: serde_json::Map<String, serde_json::Value> =
-        serde_json::from_str(&task.env_options_json).map_err(|e| TaskError::Refused(format!("env_options_json: {e}")))?;
+        serde_json::from_str(&task.env_options_json).map_err(|e| TaskError::Unsupported(format!("env_options_json: {e}")))?;
     let key = (task.env_id.clone(), task.env_options_json.clone(), model.map(|_| task.job_id.clone()));
     let envs = env_cache.entry(key).or_default();
     while envs.len() < task.num_envs as usize {
-        envs.push(irl_core::envs::make_with_model(&task.env_id, &options, model).map_err(|e| TaskError::Refused(e.to_string()))?);
+        envs.push(irl_core::envs::make_with_model(&task.env_id, &options, model).map_err(|e| TaskError::Unsupported(e.to_string()))?);
     }
     let envs = &mut envs[..task.num_envs as usize];
     let action_space: Space = envs[0].action_space().clone();
@@ -357,7 +395,7 @@ fn run_task(
         policy
             .arch()
             .check_fits(envs[0].observation_space(), &action_space)
-            .map_err(|e| TaskError::Refused(format!("task {}: {e}", task.task_id)))?;
+            .map_err(|e| TaskError::Unsupported(format!("task {}: {e}", task.task_id)))?;
         policy.configure(task.seed, task.deterministic);
         policy
     };

@@ -3,6 +3,7 @@
 
 pub mod air_purifier;
 pub mod cartpole;
+pub mod external;
 pub mod gridworld;
 pub mod learned;
 pub mod lunar_lander;

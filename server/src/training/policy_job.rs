@@ -28,7 +28,7 @@ use tracing::info;
 use super::log::{Evaluation, Extra, MetricsLog, MetricsRow};
 use super::networks::Networks;
 use super::rollouts::{Acting, EnvClock, Published, Rollouts, TaskLength, TaskRequest};
-use super::summary::{Summary, compare_rewards};
+use super::summary::{RewardComparison, Summary, compare_rewards};
 use super::{JobContext, TrainError};
 use crate::algo::batch::Batch;
 use crate::algo::{AlgoError, PolicyOptimizer, PolicyStats, RewardLearner, RewardStats, Shapes, bc, build_optimizer, build_reward_learner};
@@ -111,8 +111,7 @@ impl<'a> PolicyJob<'a> {
         let eval_env = spec.eval.env.as_ref().map(|e| e.make("eval.env", None)).transpose()?;
         let eval_env = eval_env.as_deref().unwrap_or(env.as_ref());
         let clocks = (EnvClock::of(env.as_ref()), EnvClock::of(eval_env));
-        let metric_names = eval_env.episode_metrics();
-        let metric_names = metric_names.into_iter().map(|(name, _)| name.to_string()).collect();
+        let metric_names = spec.eval_env().metric_names(eval_env);
         let seed = ctx.spec.seed;
         let nets = Networks::new(&spec.policy, obs_dim, &action_space, seed, device);
         let online = spec.online();
@@ -614,15 +613,15 @@ impl<'a> PolicyJob<'a> {
     /// The summary and the artifacts: weights, learned reward, summary.json.
     fn finish(mut self, final_segments: &[Segment]) -> Result<Summary, TrainError> {
         let evaluation = self.score(final_segments);
-        let (correlation, epic) = match &self.reward {
+        let comparison = match &self.reward {
             Some(learner) => {
                 let held_out = Batch::from_segments(final_segments, self.shape.obs_dim, &self.shape.action_space, Device::Cpu);
                 compare_rewards(self.spec, self.ctx.spec.seed, learner.as_ref(), &held_out, &self.shape.action_space)?
             }
-            None => (None, None),
+            None => RewardComparison::default(),
         };
         self.tick();
-        let summary = self.summary(evaluation, correlation, epic);
+        let summary = self.summary(evaluation, comparison);
         (self.ctx.report)(&self.counters.progress);
         self.nets.write_artifacts(&self.ctx.dir, &self.spec.env.id)?;
         if let Some(learner) = &self.reward {
@@ -633,7 +632,7 @@ impl<'a> PolicyJob<'a> {
         Ok(summary)
     }
 
-    fn summary(&self, evaluation: Evaluation, correlation: Option<f64>, epic: Option<f64>) -> Summary {
+    fn summary(&self, evaluation: Evaluation, comparison: RewardComparison) -> Summary {
         let p = &self.counters.progress;
         let reached = p.target_reached_env_steps > 0;
         Summary {
@@ -652,8 +651,9 @@ impl<'a> PolicyJob<'a> {
             target_reached_env_steps: reached.then_some(p.target_reached_env_steps),
             target_reached_train_seconds: reached.then_some(p.target_reached_train_seconds),
             kept_best_iteration: self.best.as_ref().map(|b| b.iteration),
-            learned_reward_correlation: correlation,
-            epic_distance: epic,
+            learned_reward_correlation: comparison.correlation,
+            epic_distance: comparison.epic.clone().and_then(Result::ok),
+            epic_not_measured: comparison.epic.and_then(Result::err),
             trajectories_accepted: self.counters.trajectories_accepted,
             tasks_reassigned: self.rollouts.reassigned(&self.ctx.id),
             resumed_from_iterations: self.counters.resumed_from_iterations.clone(),

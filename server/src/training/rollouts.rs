@@ -85,7 +85,7 @@ impl TaskRequest {
             task_id: 0,
             job_id: job_id.to_string(),
             policy_version,
-            env_id: self.env.id.clone(),
+            env_id: self.env.served_id().to_string(),
             env_options_json: serde_json::Value::Object(self.env.options.clone()).to_string(),
             seed: self.seed,
             num_envs: self.num_envs,
@@ -152,7 +152,8 @@ mod tests {
 
     #[test]
     fn requests_carry_their_length_and_acting_on_the_wire() {
-        let env = EnvSpec { id: "CartPole-v1".into(), options: serde_json::from_str(r#"{"max_episode_steps": 50}"#).unwrap() };
+        let options = serde_json::from_str(r#"{"max_episode_steps": 50}"#).unwrap();
+        let env = EnvSpec { id: "CartPole-v1".into(), options, ..Default::default() };
         let timeout = Duration::from_secs(1);
         let eval =
             TaskRequest { env: env.clone(), seed: 9, num_envs: 4, length: TaskLength::Episodes(1), acting: Acting::Deterministic, timeout };

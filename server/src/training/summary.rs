@@ -47,6 +47,9 @@ pub(crate) struct Summary {
     /// environment's reward is a function of (s, a).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub(crate) epic_distance: Option<f64>,
+    /// Why a job with a learned reward has no EPIC distance.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub(crate) epic_not_measured: Option<String>,
     /// Training trajectories accepted, and the tasks requeued because a
     /// worker went away.
     pub(crate) trajectories_accepted: u64,
@@ -64,7 +67,15 @@ pub(crate) struct Summary {
     pub(crate) expert_episode_metrics: BTreeMap<String, f64>,
 }
 
-/// (correlation, EPIC distance) of the learned reward with the true one on
+/// How the learned reward compares with the true one.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub(crate) struct RewardComparison {
+    pub(crate) correlation: Option<f64>,
+    /// The EPIC distance, or why it was not measured.
+    pub(crate) epic: Option<Result<f64, String>>,
+}
+
+/// Correlation and EPIC distance of the learned reward with the true one on
 /// `held_out`, transitions no update saw.
 pub(crate) fn compare_rewards(
     spec: &PolicySpec,
@@ -72,19 +83,30 @@ pub(crate) fn compare_rewards(
     learner: &dyn RewardLearner,
     held_out: &Batch,
     action_space: &Space,
-) -> Result<(Option<f64>, Option<f64>), irl_spec::SpecError> {
+) -> Result<RewardComparison, irl_spec::SpecError> {
     let learned: Vec<f64> = learner.learned_reward(held_out).into_iter().map(f64::from).collect();
     let truth: Vec<f64> = held_out.env_rewards.iter().map(|r| *r as f64).collect();
     let correlation = Some(irl_core::stats::pearson(&learned, &truth)).filter(|c| c.is_finite());
     // The true reward is the evaluation environment's (the held-out
-    // transitions were sampled there); a learned environment has none.
+    // transitions were sampled there); a learned or external one has none
+    // on the server.
     let truth_env = spec.eval_env();
-    if truth_env.is_learned() || held_out.is_empty() {
-        return Ok((correlation, None));
+    let not_measured = if truth_env.is_learned() {
+        Some(format!("{} is a learned model: it has no true reward function", truth_env.id))
+    } else if let Some(name) = truth_env.external_name() {
+        Some(format!("{name} is an external simulator: its true reward is only known to its workers, as the returns they report"))
+    } else if held_out.is_empty() {
+        Some("the final evaluation held no transitions".to_string())
+    } else {
+        None
+    };
+    if let Some(why) = not_measured {
+        return Ok(RewardComparison { correlation, epic: Some(Err(why)) });
     }
     let env = truth_env.make("eval.env", None)?;
-    let epic = epic_against_truth(env.as_ref(), learner, held_out, action_space, spec.discount(), seed);
-    Ok((correlation, epic))
+    let epic = epic_against_truth(env.as_ref(), learner, held_out, action_space, spec.discount(), seed)
+        .ok_or_else(|| format!("{}'s reward is not a function of (state, action) alone", truth_env.id));
+    Ok(RewardComparison { correlation, epic: Some(epic) })
 }
 
 /// EPIC distance of the learned reward to `env`'s true reward on at most
