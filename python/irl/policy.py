@@ -1,0 +1,242 @@
+"""Learned policies and rewards in numpy, computed as the Rust side does.
+
+policy.safetensors (an exported job's artifact; the same tensors travel to
+workers as PolicyWeights) holds a multilayer perceptron and its metadata:
+"format" = "irl-policy/1", "arch" = JSON of the architecture:
+
+    {"obs_dim": 4, "action_space": {...}, "hidden": [64, 64],
+     "activation": "tanh" | "relu", "state_dependent_std": false,
+     "init_log_std": 0.0, "normalize_observations": false}
+
+The network, tensor by tensor (weights are [out, in]: y = x W^T + b):
+
+    x  = clip((obs - obs_norm.mean) / sqrt(obs_norm.var + 1e-8), -10, 10)
+         when normalize_observations, else obs
+    h  = activation(x W_layer0^T + b_layer0), ... for net.layer0, net.layer1, ...
+    out = h W_out^T + b_out                                   (net.out)
+
+Discrete(n): out are logits; log pi(a|s) = log_softmax(out)[a]; the
+deterministic action is the argmax. Box(d): a Gaussian with mean out[:d]
+and log-std either the shared vector `log_std` or, with
+state_dependent_std, clip(out[d:] + init_log_std, -20, 2); log pi(a|s) =
+sum over d of -(a - mean)^2 / (2 std^2) - log std - log sqrt(2 pi); the
+deterministic action is the mean. Actions are not clipped here: the
+environment clips (and demo files and trajectories carry them unclipped).
+
+reward.safetensors: "format" = "irl-reward/1", "arch" = JSON with "kind":
+
+    gail: logit = net([norm(s), onehot(a)]); reward = softplus(logit)
+          ("neg_log_one_minus_d", -log(1 - D)) or -softplus(-logit) ("log_d", log D)
+    airl: reward = g(norm(s)) (state_only) or g([norm(s), onehot(a)]);
+          h, the shaping potential, is not part of the reward
+    gcl:  reward = -cost([norm(s), onehot(a), 0]) (the last input is the
+          absorbing-state flag, 0 for real states)
+
+where norm is the reward network's own obs_norm (always present) and
+onehot(a) is the action index one-hot for Discrete spaces, the action
+vector for boxes.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+from pathlib import Path
+from typing import Dict, Optional, Tuple, Union
+
+import numpy as np
+from safetensors import safe_open
+from safetensors.numpy import load as load_bytes
+
+from .spaces import Space
+
+POLICY_FORMAT = "irl-policy/1"
+REWARD_FORMAT = "irl-reward/1"
+LOG_SQRT_2PI = 0.5 * math.log(2.0 * math.pi)
+
+Source = Union[str, Path, bytes]
+
+
+def _read(source: Source) -> Tuple[Dict[str, np.ndarray], Dict[str, str]]:
+    """Tensors and metadata of a safetensors file (a path or its bytes)."""
+    if isinstance(source, (bytes, bytearray)):
+        tensors = load_bytes(bytes(source))
+        header_len = int.from_bytes(source[:8], "little")
+        metadata = json.loads(source[8 : 8 + header_len]).get("__metadata__", {}) or {}
+        return tensors, metadata
+    with safe_open(str(source), "np") as f:
+        return {k: f.get_tensor(k) for k in f.keys()}, f.metadata() or {}
+
+
+class Mlp:
+    """`prefix`.layer0, .layer1, ... with an activation, then `prefix`.out."""
+
+    def __init__(self, tensors: Dict[str, np.ndarray], prefix: str, activation: str):
+        pattern = re.compile(re.escape(prefix) + r"\.layer(\d+)\.weight$")
+        indices = sorted(int(m.group(1)) for k in tensors if (m := pattern.match(k)))
+        names = [f"{prefix}.layer{i}" for i in indices] + [f"{prefix}.out"]
+        try:
+            self.layers = [(tensors[f"{n}.weight"].astype(np.float64), tensors[f"{n}.bias"].astype(np.float64)) for n in names]
+        except KeyError as missing:
+            raise ValueError(f"the file has no tensor {missing}: not a network of this kind") from None
+        if activation not in ("tanh", "relu"):
+            raise ValueError(f"activation {activation!r}: expected 'tanh' or 'relu'")
+        self.activation = np.tanh if activation == "tanh" else (lambda x: np.maximum(x, 0.0))
+
+    @property
+    def input_dim(self) -> int:
+        return self.layers[0][0].shape[1]
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        for i, (w, b) in enumerate(self.layers):
+            x = x @ w.T + b
+            if i < len(self.layers) - 1:
+                x = self.activation(x)
+        return x
+
+
+class Normalizer:
+    """Running input statistics stored with the weights (prefix.mean, .var)."""
+
+    def __init__(self, tensors: Dict[str, np.ndarray], prefix: str):
+        self.mean = tensors[f"{prefix}.mean"].astype(np.float64)
+        self.var = tensors[f"{prefix}.var"].astype(np.float64)
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        return np.clip((x - self.mean) / np.sqrt(self.var + 1e-8), -10.0, 10.0)
+
+
+def _rows(x, width: int, what: str) -> np.ndarray:
+    x = np.asarray(x, dtype=np.float64)
+    if x.ndim == 1:
+        x = x.reshape(1, -1) if x.size == width else x.reshape(-1, 1)
+    if x.ndim != 2 or x.shape[1] != width:
+        raise ValueError(f"{what}: expected rows of {width} numbers, got shape {np.shape(x)}")
+    return x
+
+
+def encode_actions(actions, space: Space) -> np.ndarray:
+    """Network encoding of flat actions: one-hot for Discrete, as is for boxes."""
+    if space.is_discrete:
+        index = np.asarray(actions).reshape(-1).astype(np.int64)
+        if index.size and (index.min() < 0 or index.max() >= space.n):
+            raise ValueError(f"actions outside Discrete({space.n})")
+        return np.eye(space.n)[index]
+    return _rows(actions, space.flat_dim, "actions")
+
+
+class Policy:
+    """A policy read from policy.safetensors (or PolicyWeights' bytes)."""
+
+    def __init__(self, arch: dict, tensors: Dict[str, np.ndarray]):
+        self.arch = arch
+        self.obs_dim = int(arch["obs_dim"])
+        self.action_space = Space.from_json(arch["action_space"])
+        self.net = Mlp(tensors, "net", arch["activation"])
+        self.normalizer = Normalizer(tensors, "obs_norm") if arch.get("normalize_observations") else None
+        self.state_dependent_std = bool(arch.get("state_dependent_std", False))
+        self.init_log_std = float(arch.get("init_log_std", 0.0))
+        self.log_std = None
+        if not self.action_space.is_discrete and not self.state_dependent_std:
+            self.log_std = tensors["log_std"].astype(np.float64)
+        if self.net.input_dim != self.obs_dim:
+            raise ValueError(f"the network takes {self.net.input_dim} inputs, the arch says obs_dim {self.obs_dim}")
+
+    @staticmethod
+    def load(source: Source, arch_json: Optional[str] = None) -> "Policy":
+        """From a file or bytes; `arch_json` where the file has no "arch"
+        metadata (the weights a worker receives)."""
+        tensors, metadata = _read(source)
+        arch = arch_json or metadata.get("arch")
+        if arch is None:
+            raise ValueError("no architecture: the file has no 'arch' metadata and none was given")
+        if "format" in metadata and metadata["format"] != POLICY_FORMAT:
+            raise ValueError(f"format {metadata['format']!r} is not {POLICY_FORMAT}")
+        return Policy(json.loads(arch), tensors)
+
+    def distribution(self, observations) -> Tuple[np.ndarray, Optional[np.ndarray]]:
+        """(log-probabilities [n, k], None) for Discrete; (mean, log_std)
+        [n, d] each for boxes."""
+        x = _rows(observations, self.obs_dim, "observations")
+        if self.normalizer is not None:
+            x = self.normalizer(x)
+        out = self.net(x)
+        if self.action_space.is_discrete:
+            shifted = out - out.max(axis=1, keepdims=True)
+            return shifted - np.log(np.exp(shifted).sum(axis=1, keepdims=True)), None
+        d = self.action_space.flat_dim
+        if self.state_dependent_std:
+            return out[:, :d], np.clip(out[:, d:] + self.init_log_std, -20.0, 2.0)
+        return out, np.broadcast_to(self.log_std, out.shape)
+
+    def log_prob(self, observations, actions) -> np.ndarray:
+        """log pi(a|s) per row."""
+        first, log_std = self.distribution(observations)
+        if log_std is None:
+            index = np.asarray(actions).reshape(-1).astype(np.int64)
+            return first[np.arange(len(index)), index]
+        a = _rows(actions, self.action_space.flat_dim, "actions")
+        z = (a - first) / np.exp(log_std)
+        return (-0.5 * z * z - log_std - LOG_SQRT_2PI).sum(axis=1)
+
+    def act(self, observations, rng: np.random.Generator, deterministic: bool = False) -> Tuple[np.ndarray, np.ndarray]:
+        """Actions for a batch of observations and their log-probabilities:
+        int64 indices [n] for Discrete, float32 [n, d] for boxes."""
+        first, log_std = self.distribution(observations)
+        if log_std is None:
+            if deterministic:
+                index = first.argmax(axis=1)
+            else:
+                cumulative = np.exp(first).cumsum(axis=1)
+                u = rng.random((first.shape[0], 1)) * cumulative[:, -1:]
+                index = np.minimum((cumulative <= u).sum(axis=1), first.shape[1] - 1)
+            return index.astype(np.int64), first[np.arange(len(index)), index].astype(np.float32)
+        z = np.zeros_like(first) if deterministic else rng.standard_normal(first.shape)
+        actions = first + z * np.exp(log_std)
+        log_probs = (-0.5 * z * z - log_std - LOG_SQRT_2PI).sum(axis=1)
+        return actions.astype(np.float32), log_probs.astype(np.float32)
+
+
+class LearnedReward:
+    """A learned reward read from reward.safetensors."""
+
+    def __init__(self, arch: dict, tensors: Dict[str, np.ndarray]):
+        self.arch = arch
+        self.kind = arch["kind"]
+        self.obs_dim = int(arch["obs_dim"])
+        self.action_space = Space.from_json(arch["action_space"])
+        self.normalizer = Normalizer(tensors, "obs_norm")
+        activation = arch["activation"]
+        if self.kind == "gail":
+            self.net = Mlp(tensors, "net", activation)
+            if arch["reward"] not in ("neg_log_one_minus_d", "log_d"):
+                raise ValueError(f"gail reward {arch['reward']!r}")
+        elif self.kind == "airl":
+            self.net = Mlp(tensors, "g", activation)
+        elif self.kind == "gcl":
+            self.net = Mlp(tensors, "cost", activation)
+        else:
+            raise ValueError(f"reward kind {self.kind!r}: expected gail, airl or gcl")
+
+    @staticmethod
+    def load(source: Source) -> "LearnedReward":
+        tensors, metadata = _read(source)
+        if metadata.get("format") != REWARD_FORMAT:
+            raise ValueError(f"format {metadata.get('format')!r} is not {REWARD_FORMAT}")
+        return LearnedReward(json.loads(metadata["arch"]), tensors)
+
+    def __call__(self, observations, actions) -> np.ndarray:
+        """The learned reward of each (observation, action) row."""
+        s = self.normalizer(_rows(observations, self.obs_dim, "observations"))
+        a = encode_actions(actions, self.action_space)
+        if self.kind == "gail":
+            logit = self.net(np.concatenate([s, a], axis=1))[:, 0]
+            if self.arch["reward"] == "neg_log_one_minus_d":
+                return np.logaddexp(0.0, logit)
+            return -np.logaddexp(0.0, -logit)
+        if self.kind == "airl":
+            x = s if self.arch["state_only"] else np.concatenate([s, a], axis=1)
+            return self.net(x)[:, 0]
+        flag = np.zeros((s.shape[0], 1))
+        return -self.net(np.concatenate([s, a, flag], axis=1))[:, 0]

@@ -1,0 +1,447 @@
+"""A rollout worker for any gymnasium-API environment.
+
+    import gymnasium, irl.worker
+    irl.worker.serve("http://127.0.0.1:50051",
+                     envs={"CartPole-v1": lambda **opts: gymnasium.make("CartPole-v1", **opts)},
+                     slots=2)
+
+or from a shell: `python -m irl.worker --server URL --env CartPole-v1`.
+
+It speaks the protocol of docs/PROTOCOL.md as the Rust worker does: it
+says which envs it serves (and their spaces), runs each task's
+environments batched through the numpy policy (irl.policy), streams each
+segment as it ends, answers TaskDone, stops a task the server takes back,
+reconnects with backoff when the server goes away, pings every 10 s, and on
+SIGTERM/SIGINT stops its tasks and leaves.
+
+A job's environment options reach `make_env(**options)`; the option
+`max_episode_steps` is the job's time limit, which this worker applies
+itself (gymnasium's TimeLimit: truncated at that step), so it is not
+passed on. An environment reports per-episode measurements by putting a
+dict `info["episode_metrics"]` in the info of the step that ends an
+episode.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import queue
+import signal
+import socket
+import threading
+import time
+import traceback
+from dataclasses import dataclass
+from typing import Any, Callable, Dict, List, Optional, Tuple
+
+import grpc
+import numpy as np
+
+from . import __version__, _channel
+from .policy import Policy
+from .spaces import Space
+from .v1 import irl_pb2 as pb
+from .v1 import irl_pb2_grpc as rpc
+
+log = logging.getLogger("irl.worker")
+
+EnvFactory = Callable[..., Any]
+# Statuses after which reconnecting cannot help: the worker stops.
+FATAL = (grpc.StatusCode.UNAUTHENTICATED, grpc.StatusCode.PERMISSION_DENIED, grpc.StatusCode.FAILED_PRECONDITION, grpc.StatusCode.INVALID_ARGUMENT)
+
+
+class Unsupported(Exception):
+    """This worker cannot run the task (FAILURE_KIND_UNSUPPORTED)."""
+
+
+class Stopped(Exception):
+    """The task was taken back, or the worker is stopping."""
+
+
+def serve(
+    server: str,
+    envs: Dict[str, EnvFactory],
+    slots: int = 1,
+    token: Optional[str] = None,
+    token_file=None,
+    name: Optional[str] = None,
+    tls_ca=None,
+    tls_cert=None,
+    tls_key=None,
+    stop: Optional[threading.Event] = None,
+    handle_signals: bool = True,
+    describe: bool = True,
+) -> None:
+    """Serves `envs` (id -> a function making the environment from keyword
+    options) until `stop` is set or SIGTERM/SIGINT; reconnects whenever the
+    server goes away. Raises RuntimeError when the server refuses the
+    worker for good (a bad token, another release)."""
+    if not envs or slots < 1:
+        raise ValueError("serve needs at least one environment and one slot")
+    stop = stop or threading.Event()
+    if handle_signals and threading.current_thread() is threading.main_thread():
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            signal.signal(sig, lambda *_: stop.set())
+    worker = _Worker(envs, slots, name or f"{socket.gethostname()}-{os.getpid()}", describe)
+    creds = dict(tls_ca=tls_ca, tls_cert=tls_cert, tls_key=tls_key)
+    metadata = _channel.metadata(_channel.read_token(token, token_file))
+    backoff = 0.5
+    while not stop.is_set():
+        started = time.monotonic()
+        try:
+            worker.session(_channel.channel(server, **creds), metadata, stop)
+        except grpc.RpcError as e:
+            if e.code() in FATAL:
+                raise RuntimeError(f"the server refused this worker: {e.code().name}: {e.details()}") from None
+            log.warning("session ended: %s: %s", e.code().name, e.details())
+        if time.monotonic() - started > 10:
+            backoff = 0.5
+        if stop.wait(backoff):
+            break
+        backoff = min(backoff * 2, 10.0)
+    log.info("worker stopped")
+
+
+@dataclass
+class _Task:
+    task: pb.RolloutTask
+    weights: Optional[pb.PolicyWeights]
+    stop: threading.Event
+
+
+class _Worker:
+    def __init__(self, envs: Dict[str, EnvFactory], slots: int, name: str, describe: bool):
+        self.envs, self.slots, self.name = envs, slots, name
+        self.descriptions = [d for d in (self._describe(i) for i in envs) if d is not None] if describe else []
+
+    def _describe(self, env_id: str) -> Optional[pb.EnvDescription]:
+        """The spaces of env_id, from an instance made with no options."""
+        try:
+            env = self.envs[env_id]()
+            obs, act = Space.from_gymnasium(env.observation_space), Space.from_gymnasium(env.action_space)
+            env.close()
+        except Exception as e:  # a factory that needs options: no description
+            log.info("not describing %s: %s", env_id, e)
+            return None
+        return pb.EnvDescription(env_id=env_id, observation_space=obs.to_proto(pb), action_space=act.to_proto(pb))
+
+    def hello(self) -> pb.WorkerMessage:
+        h = pb.WorkerHello(name=self.name, slots=self.slots, env_ids=list(self.envs), version=__version__, envs=self.descriptions)
+        return pb.WorkerMessage(hello=h)
+
+    def session(self, channel: grpc.Channel, metadata, stop: threading.Event) -> None:
+        """One session: until the stream ends or `stop` is set."""
+        outbox: "queue.Queue[Optional[pb.WorkerMessage]]" = queue.Queue(maxsize=1024)
+        outbox.put(self.hello())
+        tasks: "queue.Queue[Optional[_Task]]" = queue.Queue()
+        running: Dict[int, threading.Event] = {}
+        weights: Dict[str, pb.PolicyWeights] = {}
+        session_over = threading.Event()
+        slots = [threading.Thread(target=_Slot(self.envs, outbox, running).loop, args=(tasks,), daemon=True) for _ in range(self.slots)]
+        for t in slots:
+            t.start()
+
+        def requests():
+            while True:
+                msg = outbox.get()
+                if msg is None:
+                    return
+                yield msg
+
+        call = rpc.RolloutServiceStub(channel).Session(requests(), metadata=metadata)
+
+        def on_stop():
+            stop.wait()
+            session_over.set()
+            for flag in list(running.values()):
+                flag.set()
+            # Let the slots send their TaskFailed(STOPPED) first.
+            deadline = time.monotonic() + 5
+            while running and time.monotonic() < deadline:
+                time.sleep(0.02)
+            outbox.put(None)
+
+        threading.Thread(target=on_stop, daemon=True).start()
+        try:
+            for msg in call:
+                kind = msg.WhichOneof("msg")
+                if kind == "welcome":
+                    log.info("connected as %s with %d slots", msg.welcome.worker_id, self.slots)
+                elif kind == "weights":
+                    weights[msg.weights.job_id] = msg.weights
+                elif kind == "task":
+                    flag = threading.Event()
+                    running[msg.task.task_id] = flag
+                    tasks.put(_Task(msg.task, weights.get(msg.task.job_id), flag))
+                elif kind == "cancel":
+                    flag = running.get(msg.cancel.task_id)
+                    if flag is not None:
+                        flag.set()
+                # env_model: learned environments are the Rust worker's.
+        except grpc.RpcError as e:
+            if not session_over.is_set():
+                raise
+            log.debug("stream closed on stop: %s", e.code())
+        finally:
+            session_over.set()
+            for flag in list(running.values()):
+                flag.set()
+            for _ in slots:
+                tasks.put(None)
+            outbox.put(None)
+            channel.close()
+
+
+class _Slot:
+    """Runs tasks one at a time, keeping environments and the policy between them."""
+
+    def __init__(self, factories: Dict[str, EnvFactory], outbox: queue.Queue, running: Dict[int, threading.Event]):
+        self.factories, self.outbox, self.running = factories, outbox, running
+        self.envs: Dict[Tuple[str, str], List[Any]] = {}
+        self.policy: Optional[Tuple[str, int, Policy]] = None
+
+    def loop(self, tasks: queue.Queue) -> None:
+        while True:
+            item = tasks.get()
+            if item is None:
+                return
+            task_id = item.task.task_id
+            try:
+                done = self.run(item)
+                msg = pb.WorkerMessage(done=done)
+            except Unsupported as e:
+                msg = _failed(task_id, str(e), pb.FAILURE_KIND_UNSUPPORTED)
+            except Stopped:
+                msg = _failed(task_id, "stopped: the server took the task back", pb.FAILURE_KIND_STOPPED)
+            except Exception as e:
+                log.warning("task %d failed: %s", task_id, e)
+                self.envs.clear()  # an environment that raised may be broken
+                msg = _failed(task_id, f"{type(e).__name__}: {e} ({_where(e)})", pb.FAILURE_KIND_UNSPECIFIED)
+            self.running.pop(task_id, None)
+            self.outbox.put(msg)
+
+    def _environments(self, task: pb.RolloutTask):
+        factory = self.factories.get(task.env_id)
+        if factory is None:
+            raise Unsupported(f"this worker serves {', '.join(self.factories)}, not {task.env_id}")
+        try:
+            options = json.loads(task.env_options_json or "{}")
+        except ValueError as e:
+            raise Unsupported(f"env_options_json: {e}") from None
+        max_steps = options.pop("max_episode_steps", None)
+        envs = self.envs.setdefault((task.env_id, task.env_options_json), [])
+        while len(envs) < task.num_envs:
+            try:
+                envs.append(factory(**options))
+            except Exception as e:
+                raise Unsupported(f"cannot make {task.env_id} with options {options}: {type(e).__name__}: {e}") from None
+        return envs[: task.num_envs], max_steps
+
+    def _actor(self, task: pb.RolloutTask, weights: Optional[pb.PolicyWeights], obs_space: Space, act_space: Space):
+        rng = np.random.default_rng(task.seed)
+        if task.random_policy:
+            return _RandomActor(act_space, rng)
+        if weights is None or weights.version != task.policy_version:
+            raise RuntimeError(f"no weights for job {task.job_id} version {task.policy_version}")
+        if self.policy is None or self.policy[:2] != (weights.job_id, weights.version):
+            self.policy = (weights.job_id, weights.version, Policy.load(weights.safetensors, weights.arch_json))
+        policy = self.policy[2]
+        fits = policy.obs_dim == obs_space.flat_dim and policy.action_space.is_discrete == act_space.is_discrete
+        if not fits or policy.action_space.encoded_dim != act_space.encoded_dim:
+            raise Unsupported(
+                f"the policy takes {policy.obs_dim} numbers and acts in {policy.action_space.describe()}; "
+                f"{task.env_id} here observes {obs_space.flat_dim} and acts in {act_space.describe()}"
+            )
+        return lambda obs: policy.act(obs, rng, deterministic=task.deterministic)
+
+    def run(self, item: _Task) -> pb.TaskDone:
+        task = item.task
+        envs, max_steps = self._environments(task)
+        obs_space = Space.from_gymnasium(envs[0].observation_space)
+        act_space = Space.from_gymnasium(envs[0].action_space)
+        act = self._actor(task, item.weights, obs_space, act_space)
+        budget = task.steps_per_env or task.episodes_per_env
+        if (task.steps_per_env > 0) == (task.episodes_per_env > 0):
+            raise RuntimeError("exactly one of steps_per_env and episodes_per_env must be positive")
+        rollout = _Rollout(task, envs, max_steps, obs_space, act_space, self._send, item.stop)
+        steps = rollout.run(act, budget, by_steps=task.steps_per_env > 0)
+        return pb.TaskDone(task_id=task.task_id, segments=rollout.sent, env_steps=steps)
+
+    def _send(self, trajectory: pb.Trajectory) -> None:
+        self.outbox.put(pb.WorkerMessage(trajectory=trajectory))
+
+
+class _RandomActor:
+    """Uniform actions, with the log-probability the Rust worker gives them:
+    -log n, or -sum log(high - low) over the bounded box dimensions
+    (unbounded ones are drawn from [-1, 1] and left out)."""
+
+    def __init__(self, space: Space, rng: np.random.Generator):
+        self.space, self.rng = space, rng
+        if space.is_discrete:
+            self.log_prob = -np.log(space.n)
+        else:
+            low, high = np.asarray(space.low), np.asarray(space.high)
+            bounded = np.isfinite(low) & np.isfinite(high)
+            self.low, self.high = np.where(bounded, low, -1.0), np.where(bounded, high, 1.0)
+            self.log_prob = -np.log(high[bounded] - low[bounded]).sum()
+
+    def __call__(self, obs: np.ndarray):
+        n = obs.shape[0]
+        lp = np.full(n, self.log_prob, dtype=np.float32)
+        if self.space.is_discrete:
+            return self.rng.integers(0, self.space.n, size=n), lp
+        return self.rng.uniform(self.low, self.high, size=(n, len(self.low))).astype(np.float32), lp
+
+
+class _Rollout:
+    """One task's environments stepped together, as core/src/rollout.rs does:
+    environment i is first reset with seed + i, later resets continue its
+    stream; each episode is a segment, and with a step budget the last,
+    unfinished piece of each environment's experience is one too."""
+
+    def __init__(self, task, envs, max_steps, obs_space: Space, act_space: Space, send, stop: threading.Event):
+        self.task, self.envs, self.max_steps, self.send, self.stop = task, envs, max_steps, send, stop
+        self.obs_dim, self.act_space = obs_space.flat_dim, act_space
+        self.sent = 0
+
+    def _observe(self, obs) -> np.ndarray:
+        flat = np.asarray(obs, dtype=np.float32).reshape(-1)
+        if flat.shape[0] != self.obs_dim or not np.all(np.isfinite(flat)):
+            raise RuntimeError(f"{self.task.env_id} gave an observation of {flat.shape[0]} numbers that are not all finite: {flat[:8]}")
+        return flat
+
+    def run(self, act, budget: int, by_steps: bool) -> int:
+        n = len(self.envs)
+        obs = [self._observe(env.reset(seed=self.task.seed + i)[0]) for i, env in enumerate(self.envs)]
+        segments = [_Segment(i, True) for i in range(n)]
+        left, elapsed, steps = [budget] * n, [0] * n, 0
+        active = list(range(n))
+        while active:
+            if self.stop.is_set():
+                raise Stopped()
+            actions, log_probs = act(np.stack([obs[i] for i in active]))
+            still = []
+            for j, i in enumerate(active):
+                action = actions[j]
+                segments[i].add(obs[i], action, log_probs[j])
+                step_action = int(action) if self.act_space.is_discrete else np.asarray(action, dtype=np.float32)
+                next_obs, reward, terminated, truncated, info = self.envs[i].step(step_action)
+                obs[i], steps, elapsed[i] = self._observe(next_obs), steps + 1, elapsed[i] + 1
+                segments[i].rewards.append(float(reward))
+                truncated = bool(truncated) or (self.max_steps is not None and elapsed[i] >= self.max_steps)
+                keep = True
+                if terminated or truncated:
+                    segments[i].end(obs[i], bool(terminated), truncated, info.get("episode_metrics", {}))
+                    self._emit(segments[i])
+                    segments[i] = _Segment(i, True)
+                    if not by_steps:
+                        left[i] -= 1
+                        keep = left[i] > 0
+                    if keep:
+                        obs[i], elapsed[i] = self._observe(self.envs[i].reset()[0]), 0
+                if by_steps:
+                    left[i] -= 1
+                    if left[i] == 0:
+                        keep = False
+                        if segments[i].observations:
+                            segments[i].final = obs[i]
+                            self._emit(segments[i])
+                if keep:
+                    still.append(i)
+            active = still
+        return steps
+
+    def _emit(self, segment: "_Segment") -> None:
+        self.send(segment.to_proto(self.task, self.sent, self.act_space))
+        self.sent += 1
+
+
+class _Segment:
+    def __init__(self, env_index: int, starts_episode: bool):
+        self.env_index, self.starts_episode = env_index, starts_episode
+        self.observations: List[np.ndarray] = []
+        self.actions: List[Any] = []
+        self.log_probs: List[float] = []
+        self.rewards: List[float] = []
+        self.final: Optional[np.ndarray] = None
+        self.terminated = self.truncated = False
+        self.metrics: Dict[str, float] = {}
+
+    def add(self, obs, action, log_prob) -> None:
+        self.observations.append(obs)
+        self.actions.append(action)
+        self.log_probs.append(float(log_prob))
+
+    def end(self, final, terminated: bool, truncated: bool, metrics: Dict[str, Any]) -> None:
+        self.final, self.terminated, self.truncated = final, terminated, truncated
+        self.metrics = {str(k): float(v) for k, v in metrics.items()}
+
+    def to_proto(self, task: pb.RolloutTask, index: int, space: Space) -> pb.Trajectory:
+        t = pb.Trajectory(
+            task_id=task.task_id,
+            policy_version=task.policy_version,
+            env_index=self.env_index,
+            segment_index=index,
+            length=len(self.rewards),
+            observations=np.concatenate(self.observations).tolist(),
+            log_probs=self.log_probs,
+            env_rewards=self.rewards,
+            final_observation=self.final.tolist(),
+            terminated=self.terminated,
+            truncated=self.truncated,
+            starts_episode=self.starts_episode,
+        )
+        if space.is_discrete:
+            t.discrete_actions.extend(int(a) for a in self.actions)
+        else:
+            t.continuous_actions.extend(np.concatenate([np.asarray(a, np.float32).reshape(-1) for a in self.actions]).tolist())
+        for k, v in self.metrics.items():
+            t.episode_metrics[k] = v
+        return t
+
+
+def _failed(task_id: int, reason: str, kind: int) -> pb.WorkerMessage:
+    return pb.WorkerMessage(failed=pb.TaskFailed(task_id=task_id, reason=reason[:2000], kind=kind))
+
+
+def _where(e: Exception) -> str:
+    frames = traceback.extract_tb(e.__traceback__)
+    return f"{frames[-1].filename}:{frames[-1].lineno}" if frames else "?"
+
+
+def main(argv=None) -> None:
+    p = argparse.ArgumentParser(prog="python -m irl.worker", description="Serve gymnasium environments to an irl server as a rollout worker.")
+    p.add_argument("--server", default=os.environ.get("IRL_SERVER", "http://127.0.0.1:50051"))
+    p.add_argument("--env", action="append", required=True, metavar="ID", help="a gymnasium id to serve (repeatable); ID=MODULE:FUNCTION serves what that function makes")
+    p.add_argument("--slots", type=int, default=1, help="tasks run at once (one thread each)")
+    p.add_argument("--token-file", help="the worker token (irl-server --worker-token-file)")
+    p.add_argument("--name", help="shown in the server's logs (default: host-pid)")
+    p.add_argument("--tls-ca", help="CA that signed the server's certificate (https:// servers)")
+    p.add_argument("--tls-cert", help="this worker's certificate, for mutual TLS")
+    p.add_argument("--tls-key", help="this worker's key, for mutual TLS")
+    p.add_argument("--log-level", default=os.environ.get("IRL_LOG", "info"))
+    args = p.parse_args(argv)
+    logging.basicConfig(level=args.log_level.upper(), format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    envs = dict(_factory(spec) for spec in args.env)
+    serve(args.server, envs, slots=args.slots, token_file=args.token_file, name=args.name, tls_ca=args.tls_ca, tls_cert=args.tls_cert, tls_key=args.tls_key)
+
+
+def _factory(spec: str) -> Tuple[str, EnvFactory]:
+    """ID (a gymnasium id) or ID=module:function."""
+    if "=" in spec:
+        env_id, target = spec.split("=", 1)
+        module, function = target.split(":", 1)
+        import importlib
+
+        return env_id, getattr(importlib.import_module(module), function)
+    import gymnasium
+
+    return spec, lambda **options: gymnasium.make(spec, **options)
+
+
+if __name__ == "__main__":
+    main()
