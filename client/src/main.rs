@@ -331,6 +331,18 @@ enum DemosCommand {
     },
     /// Summarize a demo file.
     Info { file: PathBuf },
+    /// The learned reward of every step of a demo file, as CSV (episode,
+    /// step, learned_reward, env_reward): what a job's reward.safetensors
+    /// says of these demonstrations.
+    Score {
+        file: PathBuf,
+        /// A reward.safetensors exported from a GAIL, AIRL or GCL job.
+        #[arg(long)]
+        reward: PathBuf,
+        /// Write the CSV here instead of standard output.
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
     /// Fly uav-landing yourself with the keyboard in this terminal (a
     /// top-down view of the craft and pad, altitude and speed readouts; the
     /// simulator on its clock, real time by default) and save the completed
@@ -677,6 +689,7 @@ fn demos_command(command: DemosCommand) -> anyhow::Result<()> {
             );
             Ok(())
         }
+        DemosCommand::Score { file, reward, out } => score_demos(&file, &reward, out.as_deref()),
         DemosCommand::Info { file } => {
             let demos = irl_core::demos::Demos::load(&file)?;
             let returns = demos.returns();
@@ -791,8 +804,31 @@ fn logs_command(command: LogsCommand) -> anyhow::Result<()> {
     }
 }
 
-/// `--option KEY=VALUE` pairs as an options object; VALUE is JSON when it
-/// parses as JSON, a string otherwise.
+/// `irl demos score`: the learned reward of each demonstrated step.
+fn score_demos(file: &Path, reward: &Path, out: Option<&Path>) -> anyhow::Result<()> {
+    let demos = irl_core::demos::Demos::load(file)?;
+    let weights = std::fs::read(reward).with_context(|| format!("cannot read {}", reward.display()))?;
+    let (obs, actions): (Vec<f32>, Vec<f32>) = (
+        demos.episodes.iter().flat_map(|e| e.observations.iter().copied()).collect(),
+        demos.episodes.iter().flat_map(|e| e.actions.iter().copied()).collect(),
+    );
+    let learned = plot::learned_reward(&weights, &obs, &actions, demos.obs_dim()).map_err(|e| anyhow!("{}: {e}", reward.display()))?;
+    let mut csv = csv::Writer::from_writer(Vec::new());
+    csv.write_record(["episode", "step", "learned_reward", "env_reward"])?;
+    let mut row = 0;
+    for (e, episode) in demos.episodes.iter().enumerate() {
+        for (t, env_reward) in episode.env_rewards.iter().enumerate() {
+            csv.write_record([e.to_string(), t.to_string(), format!("{:e}", learned[row]), env_reward.to_string()])?;
+            row += 1;
+        }
+    }
+    let text = csv.into_inner().map_err(|e| anyhow!("{e}"))?;
+    match out {
+        Some(path) => irl_core::write_atomically(path, &text).with_context(|| format!("cannot write {}", path.display())),
+        None => Ok(std::io::Write::write_all(&mut std::io::stdout(), &text)?),
+    }
+}
+
 /// The error of a command this build cannot run: it was built without the
 /// `embedded` feature, which brings libtorch (and the embedded server).
 #[cfg(not(feature = "embedded"))]
@@ -802,6 +838,8 @@ pub(crate) fn without_libtorch(what: &str) -> anyhow::Error {
     )
 }
 
+/// `--option KEY=VALUE` pairs as an options object; VALUE is JSON when it
+/// parses as JSON, a string otherwise.
 fn parse_options(pairs: &[String]) -> anyhow::Result<serde_json::Map<String, serde_json::Value>> {
     let mut map = serde_json::Map::new();
     for pair in pairs {

@@ -401,7 +401,7 @@ fn range_of(dim: Dim, obs_space: &Space, action_space: &Space) -> (f64, f64) {
 
 /// The learned reward in `weights` (reward.safetensors) of each (s, a) row.
 #[cfg(feature = "embedded")]
-fn learned_reward(weights: &[u8], obs: &[f32], actions: &[f32], obs_dim: usize) -> anyhow::Result<Vec<f64>> {
+pub(crate) fn learned_reward(weights: &[u8], obs: &[f32], actions: &[f32], obs_dim: usize) -> anyhow::Result<Vec<f64>> {
     let (arch, model) = irl_core::nets::LearnedReward::from_bytes(weights, tch::Device::Cpu)?;
     let act_dim = arch.action_space().flat_dim() as i64;
     let obs = tch::Tensor::from_slice(obs).view([-1, obs_dim as i64]);
@@ -411,7 +411,7 @@ fn learned_reward(weights: &[u8], obs: &[f32], actions: &[f32], obs_dim: usize) 
 }
 
 #[cfg(not(feature = "embedded"))]
-fn learned_reward(_weights: &[u8], _obs: &[f32], _actions: &[f32], _obs_dim: usize) -> anyhow::Result<Vec<f64>> {
+pub(crate) fn learned_reward(_weights: &[u8], _obs: &[f32], _actions: &[f32], _obs_dim: usize) -> anyhow::Result<Vec<f64>> {
     Err(crate::without_libtorch("evaluating a learned reward"))
 }
 

@@ -167,6 +167,8 @@ pub(crate) struct WorkerInfo {
     /// Reasons by [`env_key`], for the environments (with options) this
     /// worker answered FAILURE_KIND_UNSUPPORTED.
     cannot: Mutex<HashMap<String, String>>,
+    /// Tasks it answered with a TaskDone the hub accepted.
+    tasks_done: AtomicU64,
 }
 
 /// Why a worker does not take a task; None if it would.
@@ -536,6 +538,9 @@ impl Hub {
                 }
                 let steps: u64 = inflight.segments.iter().map(|s| s.len() as u64).sum();
                 METRICS.tasks_done.inc();
+                if let Some(worker) = self.workers.get(worker_id) {
+                    worker.tasks_done.fetch_add(1, Ordering::Relaxed);
+                }
                 METRICS.trajectories.inc_by(inflight.segments.len() as u64);
                 METRICS.env_steps.inc_by(steps);
                 METRICS.policy_age.observe(inflight.queued.queued_at.elapsed().as_secs_f64());
@@ -708,7 +713,7 @@ impl WorkerInfo {
             }
             spaces.insert(d.env_id.clone(), (space(&d.observation_space, "observation_space")?, space(&d.action_space, "action_space")?));
         }
-        Ok(Self { slots: hello.slots, serves: ids.clone(), spaces, cannot: Mutex::default() })
+        Ok(Self { slots: hello.slots, serves: ids.clone(), spaces, cannot: Mutex::default(), tasks_done: AtomicU64::new(0) })
     }
 }
 
@@ -792,9 +797,9 @@ impl pb::rollout_service_server::RolloutService for RolloutApi {
             dispatcher.abort();
             let _ = dispatcher.await;
             slots.close();
-            hub.workers.remove(&worker_id);
+            let tasks_done = hub.workers.remove(&worker_id).map(|(_, w)| w.tasks_done.load(Ordering::Relaxed)).unwrap_or(0);
             hub.requeue_tasks_of(&worker_id, &reason);
-            info!(worker_id, %reason, connected = hub.workers.len(), "worker disconnected");
+            info!(worker_id, %reason, tasks_done, connected = hub.workers.len(), "worker disconnected");
         });
         let stream =
             futures::StreamExt::take_until(tokio_stream::wrappers::ReceiverStream::new(rx), self.hub.closing.clone().cancelled_owned());

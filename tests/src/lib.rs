@@ -349,3 +349,28 @@ impl FakeWorker {
         self.rt.block_on(async move { out.send(irl_proto::v1::WorkerMessage { msg: Some(msg) }).await.unwrap() });
     }
 }
+
+/// The test venv's Python, with the irl package installed by
+/// scripts/setup.sh (IRL_TEST_PYTHON overrides it).
+pub fn python() -> String {
+    let venv = Path::new(env!("CARGO_MANIFEST_DIR")).join("../.venv-test/bin/python");
+    std::env::var("IRL_TEST_PYTHON").unwrap_or_else(|_| venv.display().to_string())
+}
+
+/// A script of tests/python/.
+pub fn python_script(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("python").join(name)
+}
+
+impl Server {
+    /// `python -m irl.worker` serving `envs` (gymnasium ids, or
+    /// ID=module:function) with `slots` slots.
+    pub fn python_worker(&self, slots: u32, envs: &[&str]) -> Proc {
+        let mut command = Command::new(python());
+        command.args(["-m", "irl.worker", "--server", &self.url, "--slots", &slots.to_string(), "--log-level", "warning"]);
+        for env in envs {
+            command.args(["--env", env]);
+        }
+        Proc(command.spawn().expect("start the Python worker"))
+    }
+}

@@ -1,0 +1,1 @@
+"""Environments for simulators outside irl (AirSim)."""

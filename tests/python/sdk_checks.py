@@ -1,0 +1,111 @@
+"""Checks of the irl Python package that need a running server or a job's
+artifacts; run by tests/tests/python_sdk.rs, which prepares both:
+
+    python sdk_checks.py client SERVER_URL WORKDIR
+    python sdk_checks.py policy POLICY.safetensors DEMOS.safetensors
+    python sdk_checks.py reward REWARD.safetensors SCORES.csv DEMOS.safetensors
+
+Each prints what it measured and exits non-zero on a failed check.
+"""
+
+import csv
+import sys
+from pathlib import Path
+
+import numpy as np
+
+import irl
+from irl.client import Client, IrlError, state_name
+from irl.demos import read
+from irl.policy import LearnedReward, Policy
+
+TINY = """
+algo = "rl"
+seed = 1
+[env]
+id = "CartPole-v1"
+[rollout]
+num_envs = 4
+steps_per_env = 64
+envs_per_task = 2
+[train]
+max_iterations = 2
+[eval]
+episodes = 2
+final_episodes = 2
+random_episodes = 2
+"""
+
+
+def check_client(server: str, workdir: str) -> None:
+    work = Path(workdir)
+    with Client(server) as client:
+        # A bad job file: the error names the field, as the CLI's does.
+        try:
+            client.submit(TINY.replace("num_envs = 4", "num_envs = 0"))
+            raise AssertionError("a job with num_envs = 0 was accepted")
+        except IrlError as e:
+            assert e.field == "rollout.num_envs", (e.field, e.message)
+            print("bad job refused:", e.message)
+        try:
+            client.submit(TINY + "[expert]\nepisodes = 10\n")
+            raise AssertionError("a job with an [expert] table was sent")
+        except IrlError as e:
+            assert e.field == "expert" and "irl run" in e.message, e.message
+        # A dict, a string and a file are the same job.
+        as_dict = {"algo": "rl", "seed": 1, "env": {"id": "CartPole-v1"}, "rollout": {"num_envs": 4, "steps_per_env": 64, "envs_per_task": 2},
+                   "train": {"max_iterations": 2}, "eval": {"episodes": 2, "final_episodes": 2, "random_episodes": 2}}
+        (work / "tiny.toml").write_text(TINY)
+        ids = [client.submit(as_dict), client.submit(TINY), client.submit(work / "tiny.toml")]
+        states = []
+        for job_id in ids:
+            events = list(client.watch(job_id))
+            states.append(state_name(events[-1].state))
+            assert events[-1].progress.iteration == 2, events[-1]
+        assert states == ["succeeded"] * 3, states
+        listed = [j.job_id for j in client.list()]
+        assert all(i in listed for i in ids), (ids, listed)
+        files = sorted(p.name for p in client.export(ids[0], work / "export"))
+        assert "policy.safetensors" in files and "summary.json" in files, files
+        policy = Policy.load(work / "export" / "policy.safetensors")
+        assert policy.obs_dim == 4 and policy.action_space.n == 2
+        try:
+            client.get("job-999999")
+            raise AssertionError("an unknown job was found")
+        except IrlError as e:
+            assert e.code.name == "NOT_FOUND", e
+        print(f"client: 3 jobs submitted as dict, text and file, watched to {states[0]}, exported {len(files)} files; irl {irl.__version__}")
+
+
+def check_policy(policy_path: str, demos_path: str) -> None:
+    """log pi(a|s) of the demos' actions, computed here, against the log-probs
+    the Rust policy recorded when it sampled them."""
+    policy = Policy.load(policy_path)
+    demos = read(demos_path)
+    obs = np.concatenate([e.observations for e in demos.episodes])
+    actions = np.concatenate([e.actions for e in demos.episodes])
+    recorded = np.concatenate([e.log_probs for e in demos.episodes])
+    ours = policy.log_prob(obs, actions)
+    worst = float(np.max(np.abs(ours - recorded)))
+    norm = "normalized" if policy.normalizer is not None else "raw"
+    print(f"policy {policy.action_space.describe()} {norm} observations: {len(ours)} steps, max |log-prob difference| {worst:.2e}")
+    assert worst < 1e-5, worst
+
+
+def check_reward(reward_path: str, scores_csv: str, demos_path: str) -> None:
+    """The learned reward computed here against `irl demos score`'s."""
+    reward = LearnedReward.load(reward_path)
+    demos = read(demos_path)
+    obs = np.concatenate([e.observations for e in demos.episodes])
+    actions = np.concatenate([e.actions for e in demos.episodes])
+    with open(scores_csv) as f:
+        theirs = np.array([float(row["learned_reward"]) for row in csv.DictReader(f)])
+    ours = reward(obs, actions)
+    worst = float(np.max(np.abs(ours - theirs)))
+    print(f"reward {reward.kind}: {len(ours)} steps, max |difference| {worst:.2e}, mean {ours.mean():.4f}")
+    assert len(ours) == len(theirs) and worst < 1e-5, worst
+
+
+if __name__ == "__main__":
+    command, args = sys.argv[1], sys.argv[2:]
+    {"client": check_client, "policy": check_policy, "reward": check_reward}[command](*args)

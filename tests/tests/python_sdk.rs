@@ -1,0 +1,136 @@
+//! The Python package (python/, installed into the test venv by
+//! scripts/setup.sh) against the real server: its worker stepping
+//! gymnasium's own environments, a mixed fleet, its client, and its numpy
+//! policy and reward runtime against the Rust side's numbers.
+
+use std::path::Path;
+use std::process::Command;
+
+use irl_tests::*;
+
+fn run_python(args: &[&str], what: &str) -> String {
+    let output = Command::new(python()).args(args).output().expect("run python");
+    let out = ok(output, what);
+    eprintln!("{out}");
+    out
+}
+
+fn submit(server: &Server, dir: &Path, name: &str, toml: &str) -> String {
+    let job = write(dir, name, toml);
+    ok(server.irl(&["submit", job.to_str().unwrap()]), "submit").trim().to_string()
+}
+
+fn export(server: &Server, id: &str, out: &Path) {
+    ok(server.irl(&["watch", id, "--json"]), "watch");
+    ok(server.irl(&["export", id, "--out", out.to_str().unwrap()]), "export");
+}
+
+const GYMNASIUM_CARTPOLE: &str = "id = \"external:CartPole-v1\"\nmax_episode_steps = 500\n\
+    observation_space = { type = \"box\", low = [-4.8, -inf, -0.42, -inf], high = [4.8, inf, 0.42, inf] }\n\
+    action_space = { type = \"discrete\", n = 2 }\n";
+
+#[test]
+fn gail_learns_gymnasium_cartpole_served_only_by_the_python_worker() {
+    let tmp = TempDir::new("py-gail");
+    let server = Server::start(&tmp.path().join("data"));
+    let demos = {
+        let _rust = server.worker(2);
+        make_demos(&server, tmp.path(), 10)
+    };
+    let _python = server.python_worker(2, &["CartPole-v1"]);
+    let job = GAIL_JOB.replace("DEMOS", demos.to_str().unwrap()).replace("id = \"CartPole-v1\"\n", GYMNASIUM_CARTPOLE);
+    let id = submit(&server, tmp.path(), "gail.toml", &job);
+    let out = tmp.path().join("out");
+    export(&server, &id, &out);
+    let summary = read_json(&out.join("summary.json"));
+    let normalized = summary["final_normalized_return"].as_f64().unwrap();
+    eprintln!(
+        "GAIL on gymnasium CartPole-v1 via the Python worker: final {:.1} ({normalized:.3} normalized) on unseen seeds, {} env steps, {:.1} s",
+        summary["final_return_mean"],
+        summary["env_steps"],
+        summary["wall_seconds"].as_f64().unwrap()
+    );
+    assert!(normalized >= 0.95, "{summary}");
+    assert!(summary["epic_not_measured"].as_str().unwrap().contains("external"), "{summary}");
+}
+
+#[test]
+fn a_mixed_fleet_of_a_rust_and_a_python_worker_runs_one_job() {
+    let tmp = TempDir::new("py-mixed");
+    let log = tmp.path().join("server.log");
+    let server = Server::start_at(&tmp.path().join("data"), "127.0.0.1:0", &[], Some(&log));
+    let rust = server.worker(1);
+    let python = server.python_worker(1, &["CartPole-v1"]);
+    let job = TINY_JOB.replace("max_iterations = 2", "max_iterations = 6").replace("envs_per_task = 2", "envs_per_task = 1");
+    let id = submit(&server, tmp.path(), "job.toml", &job);
+    let watched = ok(server.irl(&["watch", &id, "--json"]), "watch");
+    assert!(watched.contains("succeeded"), "{watched}");
+    for mut worker in [rust, python] {
+        let pid = worker.0.id().to_string();
+        Command::new("kill").args(["-TERM", &pid]).status().unwrap();
+        let _ = worker.0.wait();
+    }
+    std::thread::sleep(std::time::Duration::from_millis(300));
+    let text = std::fs::read_to_string(&log).unwrap();
+    let done: Vec<u64> = text
+        .lines()
+        .filter(|l| l.contains("worker disconnected"))
+        .filter_map(|l| l.split("tasks_done=").nth(1)?.split_whitespace().next()?.parse().ok())
+        .collect();
+    eprintln!("tasks done by the Rust and the Python worker: {done:?}");
+    assert_eq!(done.len(), 2, "{text}");
+    assert!(done.iter().all(|n| *n > 0), "a worker of the fleet did no task: {done:?}");
+}
+
+#[test]
+fn the_python_client_submits_watches_exports_and_names_bad_fields() {
+    let tmp = TempDir::new("py-client");
+    let server = Server::start(&tmp.path().join("data"));
+    let _worker = server.worker(2);
+    run_python(&[python_script("sdk_checks.py").to_str().unwrap(), "client", &server.url, tmp.path().to_str().unwrap()], "client checks");
+}
+
+/// A tiny job's policy, exported.
+fn trained_policy(server: &Server, dir: &Path, env: &str, normalize: bool) -> std::path::PathBuf {
+    let job = TINY_JOB.replace("CartPole-v1", env) + &format!("[policy]\nnormalize_observations = {normalize}\n");
+    let name = format!("{env}-{normalize}");
+    let id = submit(server, dir, &format!("{name}.toml"), &job);
+    let out = dir.join(&name);
+    export(server, &id, &out);
+    out.join("policy.safetensors")
+}
+
+fn record(policy: &Path, env: &str, out: &Path) {
+    let (policy, out) = (policy.to_str().unwrap(), out.to_str().unwrap());
+    ok(irl(&["demos", "record", "--policy", policy, "--env", env, "--episodes", "3", "--seed", "4", "--out", out]), "record");
+}
+
+#[test]
+fn the_numpy_runtime_computes_the_rust_policies_log_probs_and_learned_rewards() {
+    let tmp = TempDir::new("py-parity");
+    let server = Server::start(&tmp.path().join("data"));
+    let _worker = server.worker(2);
+    let checks = python_script("sdk_checks.py");
+    let checks = checks.to_str().unwrap();
+    for (env, normalize) in [("CartPole-v1", false), ("CartPole-v1", true), ("Pendulum-v1", false), ("Pendulum-v1", true)] {
+        let policy = trained_policy(&server, tmp.path(), env, normalize);
+        let demos = tmp.path().join(format!("{env}-{normalize}.safetensors"));
+        record(&policy, env, &demos);
+        run_python(&[checks, "policy", policy.to_str().unwrap(), demos.to_str().unwrap()], "policy parity");
+    }
+    // Learned rewards of each kind, on demos of a CartPole policy.
+    let demos = tmp.path().join("CartPole-v1-true.safetensors");
+    for (algo, extra) in [("gail", ""), ("airl", ""), ("airl", "[airl]\nstate_only = true\n"), ("gcl", "")] {
+        let job = TINY_JOB.replace("\"rl\"", &format!("\"{algo}\"")) + &format!("[demos]\npath = \"{}\"\n{extra}", demos.display());
+        let name = format!("{algo}-{}", extra.len());
+        let id = submit(&server, tmp.path(), &format!("{name}.toml"), &job);
+        let out = tmp.path().join(&name);
+        export(&server, &id, &out);
+        let (reward, scores) = (out.join("reward.safetensors"), out.join("scores.csv"));
+        ok(
+            irl(&["demos", "score", demos.to_str().unwrap(), "--reward", reward.to_str().unwrap(), "--out", scores.to_str().unwrap()]),
+            "score",
+        );
+        run_python(&[checks, "reward", reward.to_str().unwrap(), scores.to_str().unwrap(), demos.to_str().unwrap()], "reward parity");
+    }
+}
