@@ -134,3 +134,59 @@ fn the_numpy_runtime_computes_the_rust_policies_log_probs_and_learned_rewards() 
         run_python(&[checks, "reward", reward.to_str().unwrap(), scores.to_str().unwrap(), demos.to_str().unwrap()], "reward parity");
     }
 }
+
+#[test]
+fn a_job_flies_the_airsim_adapter_against_the_msgpack_rpc_stand_in() {
+    use std::io::BufRead;
+    let tmp = TempDir::new("py-airsim");
+    // The stand-in's clock runs 100 times faster than the wall, and the
+    // adapter steps it in lock-step: a step is 0.99 ms of wall time.
+    let mut standin = Proc(
+        Command::new(python())
+            .args([python_script("airsim_standin.py").to_str().unwrap(), "0", "--clock-speed", "100"])
+            .stdout(std::process::Stdio::piped())
+            .spawn()
+            .unwrap(),
+    );
+    let mut first = String::new();
+    std::io::BufReader::new(standin.0.stdout.as_mut().unwrap()).read_line(&mut first).unwrap();
+    let port: u16 = first.trim().strip_prefix("listening on ").and_then(|p| p.parse().ok()).unwrap_or_else(|| panic!("stand-in said {first:?}"));
+
+    let server = Server::start(&tmp.path().join("data"));
+    let _worker = server.python_worker(1, &["AirSim-Landing-v0=irl.envs.airsim:AirSimLanding"]);
+    let inf15 = ["inf"; 15].join(", ");
+    let job = format!(
+        "algo = \"rl\"\nseed = 1\n[env]\nid = \"external:AirSim-Landing-v0\"\nmax_episode_steps = 300\nstep_seconds = 0.00099\n\
+         observation_space = {{ type = \"box\", low = [{}], high = [{inf15}] }}\n\
+         action_space = {{ type = \"box\", low = [-1, -1], high = [1, 1] }}\n\
+         episode_metrics = [\"success\", \"touchdown_error\"]\nport = {port}\nlockstep = true\nclock_speed = 100.0\n\
+         [rollout]\nnum_envs = 1\nsteps_per_env = 64\nenvs_per_task = 1\n[train]\nmax_iterations = 2\n\
+         [eval]\nepisodes = 2\nfinal_episodes = 2\nrandom_episodes = 2\n",
+        ["-inf"; 15].join(", ")
+    );
+    let id = submit(&server, tmp.path(), "airsim.toml", &job);
+    let out = tmp.path().join("out");
+    export(&server, &id, &out);
+    let summary = read_json(&out.join("summary.json"));
+    eprintln!("AirSim adapter job: {summary}");
+    let metrics = &summary["final_episode_metrics"];
+    assert!(metrics["success"].is_number() && metrics["touchdown_error"].is_number(), "{summary}");
+    let csv = std::fs::read_to_string(out.join("metrics.csv")).unwrap();
+    assert!(csv.lines().next().unwrap().contains("eval_success"), "{csv}");
+}
+
+#[test]
+fn the_airsim_adapter_keeps_the_simulators_clock() {
+    run_python(&[python_script("test_airsim_adapter.py").to_str().unwrap()], "the AirSim adapter's checks");
+}
+
+#[test]
+fn the_protocol_page_examples_parse_and_its_job_table_checks() {
+    let doc = Path::new(env!("CARGO_MANIFEST_DIR")).join("../docs/PROTOCOL.md");
+    run_python(&[python_script("protocol_examples.py").to_str().unwrap(), doc.to_str().unwrap()], "PROTOCOL.md's examples");
+    let text = std::fs::read_to_string(&doc).unwrap();
+    let table = text.split("```toml\n").nth(1).and_then(|rest| rest.split("```").next()).expect("a TOML example");
+    let tmp = TempDir::new("protocol-toml");
+    let job = write(tmp.path(), "job.toml", &format!("algo = \"rl\"\n{table}"));
+    ok(irl(&["check", job.to_str().unwrap()]), "irl check of PROTOCOL.md's [env] example");
+}
