@@ -417,6 +417,7 @@ def main(argv=None) -> None:
     p = argparse.ArgumentParser(prog="python -m irl.worker", description="Serve gymnasium environments to an irl server as a rollout worker.")
     p.add_argument("--server", default=os.environ.get("IRL_SERVER", "http://127.0.0.1:50051"))
     p.add_argument("--env", action="append", required=True, metavar="ID", help="a gymnasium id to serve (repeatable); ID=MODULE:FUNCTION serves what that function makes")
+    p.add_argument("--option", action="append", default=[], metavar="KEY=VALUE", help="a keyword option of this worker's environments, over the job's (VALUE as JSON when it parses: port=41452); repeatable")
     p.add_argument("--slots", type=int, default=1, help="tasks run at once (one thread each)")
     p.add_argument("--token-file", help="the worker token (irl-server --worker-token-file)")
     p.add_argument("--name", help="shown in the server's logs (default: host-pid)")
@@ -426,8 +427,23 @@ def main(argv=None) -> None:
     p.add_argument("--log-level", default=os.environ.get("IRL_LOG", "info"))
     args = p.parse_args(argv)
     logging.basicConfig(level=args.log_level.upper(), format="%(asctime)s %(levelname)s %(name)s: %(message)s")
-    envs = dict(_factory(spec) for spec in args.env)
+    fixed = dict(_option(pair) for pair in args.option)
+    envs = {env_id: _with_options(make, fixed) for env_id, make in (_factory(spec) for spec in args.env)}
     serve(args.server, envs, slots=args.slots, token_file=args.token_file, name=args.name, tls_ca=args.tls_ca, tls_cert=args.tls_cert, tls_key=args.tls_key)
+
+
+def _option(pair: str) -> Tuple[str, Any]:
+    key, sep, value = pair.partition("=")
+    if not sep or not key:
+        raise SystemExit(f"--option {pair}: expected KEY=VALUE")
+    try:
+        return key, json.loads(value)
+    except ValueError:
+        return key, value
+
+
+def _with_options(make: EnvFactory, fixed: Dict[str, Any]) -> EnvFactory:
+    return (lambda **options: make(**{**options, **fixed})) if fixed else make
 
 
 def _factory(spec: str) -> Tuple[str, EnvFactory]:

@@ -366,8 +366,14 @@ impl Server {
     /// `python -m irl.worker` serving `envs` (gymnasium ids, or
     /// ID=module:function) with `slots` slots.
     pub fn python_worker(&self, slots: u32, envs: &[&str]) -> Proc {
+        self.python_worker_with(slots, envs, &[])
+    }
+
+    /// [`Server::python_worker`] with more command-line arguments.
+    pub fn python_worker_with(&self, slots: u32, envs: &[&str], args: &[&str]) -> Proc {
         let mut command = Command::new(python());
         command.args(["-m", "irl.worker", "--server", &self.url, "--slots", &slots.to_string(), "--log-level", "warning"]);
+        command.args(args);
         for env in envs {
             command.args(["--env", env]);
         }

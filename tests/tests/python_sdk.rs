@@ -150,16 +150,19 @@ fn a_job_flies_the_airsim_adapter_against_the_msgpack_rpc_stand_in() {
     );
     let mut first = String::new();
     std::io::BufReader::new(standin.0.stdout.as_mut().unwrap()).read_line(&mut first).unwrap();
-    let port: u16 = first.trim().strip_prefix("listening on ").and_then(|p| p.parse().ok()).unwrap_or_else(|| panic!("stand-in said {first:?}"));
+    let port: u16 =
+        first.trim().strip_prefix("listening on ").and_then(|p| p.parse().ok()).unwrap_or_else(|| panic!("stand-in said {first:?}"));
 
     let server = Server::start(&tmp.path().join("data"));
-    let _worker = server.python_worker(1, &["AirSim-Landing-v0=irl.envs.airsim:AirSimLanding"]);
+    // The worker fixes its simulator's port, as one worker per simulator does.
+    let port_option = format!("port={port}");
+    let _worker = server.python_worker_with(1, &["AirSim-Landing-v0=irl.envs.airsim:AirSimLanding"], &["--option", &port_option]);
     let inf15 = ["inf"; 15].join(", ");
     let job = format!(
         "algo = \"rl\"\nseed = 1\n[env]\nid = \"external:AirSim-Landing-v0\"\nmax_episode_steps = 300\nstep_seconds = 0.00099\n\
          observation_space = {{ type = \"box\", low = [{}], high = [{inf15}] }}\n\
          action_space = {{ type = \"box\", low = [-1, -1], high = [1, 1] }}\n\
-         episode_metrics = [\"success\", \"touchdown_error\"]\nport = {port}\nlockstep = true\nclock_speed = 100.0\n\
+         episode_metrics = [\"success\", \"touchdown_error\"]\nlockstep = true\nclock_speed = 100.0\n\
          [rollout]\nnum_envs = 1\nsteps_per_env = 64\nenvs_per_task = 1\n[train]\nmax_iterations = 2\n\
          [eval]\nepisodes = 2\nfinal_episodes = 2\nrandom_episodes = 2\n",
         ["-inf"; 15].join(", ")
