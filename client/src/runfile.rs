@@ -80,7 +80,12 @@ impl RunFile {
         let spec_toml = toml::to_string(&table).expect("a parsed table serializes");
         let spec = JobSpec::parse(&spec_toml).map_err(|e| anyhow!("{}: {e}", path.display()))?;
         let base = path.parent().unwrap_or(Path::new("."));
-        let demos_path = spec.demos().map(|d| base.join(&d.path));
+        let demos_path = match spec.demos() {
+            Some(d) => Some(base.join(d.path.as_deref().ok_or_else(|| {
+                anyhow!("{}: demos.path: missing: irl uploads the demonstrations from this file (relative to the job file)", path.display())
+            })?)),
+            None => None,
+        };
         let logs_path = spec.logs().map(|l| base.join(&l.path));
         let model_path = spec.env().and_then(EnvSpec::model_path).map(|p| base.join(p));
         Ok(Self { spec_toml, spec, expert, pilot, demos_path, logs_path, model_path })

@@ -358,13 +358,15 @@ impl PolicyConfig {
     }
 }
 
-/// `[demos]`: the demonstration file, read by the client and uploaded with
-/// the job.
+/// `[demos]`: the demonstrations, uploaded with the job: the CLI reads
+/// them from `path`; a client that uploads the bytes itself (the Python
+/// client's `demos=`) needs no path.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct DemosConfig {
     /// Path of a demo file (docs/DEMOS.md), relative to the job file.
-    pub path: String,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub path: Option<String>,
     /// Use only the first this many episodes (all if absent).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub episodes: Option<usize>,

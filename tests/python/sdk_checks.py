@@ -16,8 +16,9 @@ import numpy as np
 
 import irl
 from irl.client import Client, IrlError, state_name
-from irl.demos import read
+from irl.demos import Episode, read, write
 from irl.policy import LearnedReward, Policy
+from irl.spaces import Space
 
 TINY = """
 algo = "rl"
@@ -75,6 +76,39 @@ def check_client(server: str, workdir: str) -> None:
         except IrlError as e:
             assert e.code.name == "NOT_FOUND", e
         print(f"client: 3 jobs submitted as dict, text and file, watched to {states[0]}, exported {len(files)} files; irl {irl.__version__}")
+        check_demo_upload(client, work)
+
+
+def check_demo_upload(client: Client, work: Path) -> None:
+    """Demos recorded in gymnasium, written with irl.demos (infinite bounds
+    in the metadata), uploaded as bytes with a [demos] table that has no path."""
+    import gymnasium
+
+    env = gymnasium.make("CartPole-v1")
+    rng = np.random.default_rng(0)
+    episodes = []
+    for k in range(3):
+        obs, _ = env.reset(seed=k)
+        rows, actions, rewards = [], [], []
+        done = terminated = False
+        while not done:
+            action = int(rng.integers(2))
+            rows.append(obs)
+            actions.append(action)
+            obs, reward, terminated, truncated, _ = env.step(action)
+            rewards.append(reward)
+            done = terminated or truncated
+        episodes.append(Episode(np.array(rows), np.array(actions), np.array(rewards), obs, bool(terminated)))
+    unbounded = Space.box([-np.inf] * 4, [np.inf] * 4)
+    write(work / "random.safetensors", episodes, "CartPole-v1", unbounded, Space.discrete(2))
+    back = read(work / "random.safetensors")
+    assert back.observation_space == unbounded and len(back.episodes) == 3, back.observation_space
+    assert np.allclose(back.episodes[1].observations, episodes[1].observations)
+    gail = TINY.replace('"rl"', '"gail"') + "[demos]\nepisodes = 2\n"
+    job_id = client.submit(gail, demos=(work / "random.safetensors").read_bytes())
+    final = client.wait(job_id)
+    assert state_name(final.state) == "succeeded", final
+    print(f"demos: 3 gymnasium episodes written with infinite bounds, uploaded as bytes without a path: GAIL job {state_name(final.state)}")
 
 
 def check_policy(policy_path: str, demos_path: str) -> None:
