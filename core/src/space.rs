@@ -94,19 +94,21 @@ impl Space {
     /// Checks a space declared from outside (a job file, a demo file): at
     /// least one and at most `max_dim` dimensions, bounds that are numbers
     /// with low <= high.
-    pub fn validate(&self, max_dim: usize) -> Result<(), String> {
+    pub fn validate(&self, max_dim: usize) -> Result<(), InvalidSpace> {
         match self {
-            Space::Discrete { n } if *n == 0 || *n > max_dim => Err(format!("Discrete(n) needs n in 1..={max_dim}, got {n}")),
+            Space::Discrete { n } if *n == 0 || *n > max_dim => Err(InvalidSpace(format!("Discrete(n) needs n in 1..={max_dim}, got {n}"))),
             Space::Discrete { .. } => Ok(()),
             Space::Box { low, high } => {
                 if low.len() != high.len() {
-                    return Err(format!("low has {} bounds and high {}", low.len(), high.len()));
+                    return Err(InvalidSpace(format!("low has {} bounds and high {}", low.len(), high.len())));
                 }
                 if low.is_empty() || low.len() > max_dim {
-                    return Err(format!("a box needs 1..={max_dim} dimensions, got {}", low.len()));
+                    return Err(InvalidSpace(format!("a box needs 1..={max_dim} dimensions, got {}", low.len())));
                 }
                 match low.iter().zip(high).position(|(l, h)| l.is_nan() || h.is_nan() || l > h) {
-                    Some(i) => Err(format!("dimension {i}: low {} and high {} are not bounds with low <= high", low[i], high[i])),
+                    Some(i) => {
+                        Err(InvalidSpace(format!("dimension {i}: low {} and high {} are not bounds with low <= high", low[i], high[i])))
+                    }
                     None => Ok(()),
                 }
             }
@@ -186,13 +188,18 @@ mod tests {
     #[test]
     fn declared_spaces_are_checked() {
         assert!(Space::uniform_box(3, f32::NEG_INFINITY, f32::INFINITY).validate(8).is_ok());
-        assert!(Space::Box { low: vec![1.0], high: vec![0.0] }.validate(8).unwrap_err().contains("low 1 and high 0"));
+        assert!(Space::Box { low: vec![1.0], high: vec![0.0] }.validate(8).unwrap_err().0.contains("low 1 and high 0"));
         assert!(Space::Box { low: vec![0.0; 2], high: vec![1.0] }.validate(8).is_err());
         assert!(Space::uniform_box(9, 0.0, 1.0).validate(8).is_err());
         assert!(Space::Box { low: vec![f32::NAN], high: vec![1.0] }.validate(8).is_err());
         assert!(Space::Discrete { n: 0 }.validate(8).is_err());
     }
 }
+
+/// A declared space that is not one, and why.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+#[error("{0}")]
+pub struct InvalidSpace(pub String);
 
 /// An action that is not an element of its space, and why.
 #[derive(Clone, Debug, PartialEq, thiserror::Error)]

@@ -181,7 +181,10 @@ impl WorkerInfo {
         if let Some(reason) = self.cannot.lock().unwrap().get(&env_key(&q.task)) {
             return Some(format!("it cannot: {reason}"));
         }
-        if let Some((obs, act)) = self.spaces.get(env) {
+        // Described spaces are those of the environment made without
+        // options: a task with options (LunarLander's continuous = true)
+        // may have others, which the worker checks itself.
+        if let Some((obs, act)) = self.spaces.get(env).filter(|_| without_options(&q.task)) {
             let (want_obs, want_act) = (q.shape.obs_dim, &q.shape.action_space);
             let same_act = act.is_discrete() == want_act.is_discrete() && act.encoded_dim() == want_act.encoded_dim();
             if obs.flat_dim() != want_obs || !same_act {
@@ -201,6 +204,14 @@ impl WorkerInfo {
             Some(prefix) => env.starts_with(prefix),
             None => id == env,
         })
+    }
+}
+
+/// Whether a task makes its environment with no option but the time limit.
+fn without_options(task: &pb::RolloutTask) -> bool {
+    match serde_json::from_str::<serde_json::Map<String, serde_json::Value>>(&task.env_options_json) {
+        Ok(options) => options.keys().all(|k| k == "max_episode_steps"),
+        Err(_) => false,
     }
 }
 
@@ -548,32 +559,36 @@ impl Hub {
                 let _ = inflight.queued.reply.send(Outcome::Done { index: inflight.queued.index, result });
                 Ok(())
             }
-            Some(Msg::Failed(failed)) => {
-                let inflight = self.take_inflight(worker_id, failed.task_id, "failure")?;
-                let reason = format!("worker {worker_id}: {}", failed.reason);
-                match failed.kind() {
-                    pb::FailureKind::Unsupported => {
-                        warn!(task_id = failed.task_id, worker_id, reason = %failed.reason, "worker cannot run this environment");
-                        if let Some(worker) = self.workers.get(worker_id) {
-                            worker.cannot.lock().unwrap().insert(env_key(&inflight.queued.task), failed.reason.clone());
-                        }
-                        self.requeue(inflight.queued);
-                    }
-                    // A worker that stops a task it was not told to stop is
-                    // going away (its own shutdown).
-                    pb::FailureKind::Stopped => self.retry(inflight.queued, Miss::Lost, worker_id, &reason),
-                    pb::FailureKind::Unspecified => {
-                        warn!(task_id = failed.task_id, worker_id, reason = %failed.reason, "task failed on worker");
-                        self.retry(inflight.queued, Miss::Failed, worker_id, &reason);
-                    }
-                }
-                Ok(())
-            }
+            Some(Msg::Failed(failed)) => self.on_failed(worker_id, failed),
         }
     }
 }
 
 impl Hub {
+    /// A worker's TaskFailed: the task goes back on the queue, counted as
+    /// the kind of failure says.
+    fn on_failed(&self, worker_id: &str, failed: pb::TaskFailed) -> Result<(), Violation> {
+        let inflight = self.take_inflight(worker_id, failed.task_id, "failure")?;
+        let reason = format!("worker {worker_id}: {}", failed.reason);
+        match failed.kind() {
+            pb::FailureKind::Unsupported => {
+                warn!(task_id = failed.task_id, worker_id, reason = %failed.reason, "worker cannot run this environment");
+                if let Some(worker) = self.workers.get(worker_id) {
+                    worker.cannot.lock().unwrap().insert(env_key(&inflight.queued.task), failed.reason.clone());
+                }
+                self.requeue(inflight.queued);
+            }
+            // A worker that stops a task it was not told to stop is going
+            // away (its own shutdown).
+            pb::FailureKind::Stopped => self.retry(inflight.queued, Miss::Lost, worker_id, &reason),
+            pb::FailureKind::Unspecified => {
+                warn!(task_id = failed.task_id, worker_id, reason = %failed.reason, "task failed on worker");
+                self.retry(inflight.queued, Miss::Failed, worker_id, &reason);
+            }
+        }
+        Ok(())
+    }
+
     /// Whether `task_id` was taken back from this worker (its late
     /// trajectories are dropped, not a violation).
     fn was_taken_from(&self, worker_id: &str, task_id: u64) -> bool {
@@ -718,8 +733,8 @@ impl WorkerInfo {
 }
 
 /// A space as a worker describes it.
-fn space_of(d: Option<&pb::SpaceDescription>) -> Result<Space, String> {
-    let d = d.ok_or("missing")?;
+fn space_of(d: Option<&pb::SpaceDescription>) -> Result<Space, irl_core::space::InvalidSpace> {
+    let d = d.ok_or_else(|| irl_core::space::InvalidSpace("missing".into()))?;
     let space = match d.discrete_n {
         0 => Space::Box { low: d.low.clone(), high: d.high.clone() },
         n => Space::Discrete { n: n as usize },
@@ -799,6 +814,9 @@ impl pb::rollout_service_server::RolloutService for RolloutApi {
             slots.close();
             let tasks_done = hub.workers.remove(&worker_id).map(|(_, w)| w.tasks_done.load(Ordering::Relaxed)).unwrap_or(0);
             hub.requeue_tasks_of(&worker_id, &reason);
+            // A task held back from the worker it failed on, for this one,
+            // may now go back to it.
+            hub.queue.changed.notify_waiters();
             info!(worker_id, %reason, tasks_done, connected = hub.workers.len(), "worker disconnected");
         });
         let stream =
@@ -847,6 +865,11 @@ mod tests {
         assert_eq!(lunar, "it serves CartPole-v1, learned:*");
         let sizes = worker.refusal(&queued("CartPole-v1", 5, Space::Discrete { n: 2 })).unwrap();
         assert!(sizes.contains("4-number observations") && sizes.contains("the job has 5"), "{sizes}");
+        // Options may change the spaces (LunarLander's continuous = true):
+        // the worker, not its description, says whether it can.
+        let mut with_options = queued("CartPole-v1", 5, Space::Discrete { n: 2 });
+        with_options.task.env_options_json = r#"{"max_episode_steps":50,"sutton_barto_reward":true}"#.into();
+        assert_eq!(worker.refusal(&with_options), None);
 
         let task = queued("CartPole-v1", 4, Space::Discrete { n: 2 });
         worker.cannot.lock().unwrap().insert(env_key(&task.task), "no such option".into());

@@ -94,13 +94,13 @@ impl EnvSpec {
 
     /// What an `external:NAME` table declares, checked.
     fn declaration(&self, table: &str, name: &str) -> Result<Declaration, SpecError> {
-        irl_core::envs::external::check_name(name).map_err(|e| SpecError::new(format!("{table}.id"), e))?;
+        irl_core::envs::external::check_name(name).map_err(|e| SpecError::new(format!("{table}.id"), e.to_string()))?;
         let space = |key: &str, space: &Option<Space>, example: &str| -> Result<Space, SpecError> {
             let field = format!("{table}.{key}");
             let space = space.clone().ok_or_else(|| {
                 SpecError::new(&field, format!("missing: an external environment declares its spaces ({key} = {example})"))
             })?;
-            space.validate(MAX_DECLARED_DIM).map_err(|e| SpecError::new(&field, e))?;
+            space.validate(MAX_DECLARED_DIM).map_err(|e| SpecError::new(&field, e.to_string()))?;
             Ok(space)
         };
         let observation_space = space("observation_space", &self.observation_space, "{ type = \"box\", low = [...], high = [...] }")?;

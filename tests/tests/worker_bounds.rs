@@ -70,6 +70,62 @@ fn a_done_that_delivers_nothing_is_refused_and_the_job_goes_on() {
     assert!(watched.contains("succeeded"), "{watched}");
 }
 
+/// One valid one-step CartPole episode of `task`, as segment `index`.
+fn one_step_episode(task: &pb::RolloutTask, index: u32) -> Msg {
+    Msg::Trajectory(pb::Trajectory {
+        task_id: task.task_id,
+        policy_version: task.policy_version,
+        env_index: 0,
+        segment_index: index,
+        length: 1,
+        observations: vec![0.0; 4],
+        discrete_actions: vec![0],
+        log_probs: vec![-0.69],
+        env_rewards: vec![1.0],
+        final_observation: vec![0.0; 4],
+        terminated: true,
+        starts_episode: true,
+        ..Default::default()
+    })
+}
+
+/// The status a fake worker's session ended with.
+fn ended_with(worker: &mut FakeWorker) -> tonic::Status {
+    match worker.next(Duration::from_secs(10)) {
+        Some(ToWorker::Ended(Some(status))) => status,
+        other => panic!("expected the session ended, got {other:?}"),
+    }
+}
+
+#[test]
+fn a_done_that_miscounts_or_delivers_too_little_is_refused_naming_the_count_and_the_job_goes_on() {
+    let tmp = TempDir::new("miscounted-done");
+    let server = Server::start(&tmp.path().join("data"));
+    let id = submit(&server, tmp.path(), "job.toml", TINY_JOB);
+
+    // Done says 2 segments where 1 arrived (the old hub died on this).
+    let mut miscounting = FakeWorker::connect(&server, 1);
+    let task = miscounting.task(Duration::from_secs(30));
+    miscounting.send(one_step_episode(&task, 0));
+    miscounting.send(Msg::Done(pb::TaskDone { task_id: task.task_id, segments: 2, env_steps: 1 }));
+    let status = ended_with(&mut miscounting);
+    assert_eq!(status.code(), tonic::Code::InvalidArgument);
+    assert!(status.message().contains("done says 2 segments, 1 arrived"), "{}", status.message());
+
+    // One real episode of the two the task asked for.
+    let mut short = FakeWorker::connect(&server, 1);
+    let task = short.task(Duration::from_secs(30));
+    short.send(one_step_episode(&task, 0));
+    short.send(Msg::Done(pb::TaskDone { task_id: task.task_id, segments: 1, env_steps: 1 }));
+    let status = ended_with(&mut short);
+    assert_eq!(status.code(), tonic::Code::InvalidArgument);
+    assert!(status.message().contains("done after 1 episodes; the task asked for 2"), "{}", status.message());
+
+    let _good = server.worker(1);
+    let watched = ok(server.irl(&["watch", &id, "--json"]), "watch");
+    assert!(watched.contains("succeeded"), "{watched}");
+}
+
 #[test]
 fn a_task_that_keeps_failing_fails_its_job_on_the_third_try_saying_why() {
     let tmp = TempDir::new("failing-worker");

@@ -43,13 +43,18 @@ impl ExternalEnv {
     }
 }
 
+/// A name no worker can serve an environment under, and why.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+#[error("{0}")]
+pub struct InvalidName(String);
+
 /// Whether `name` can be served under: printable, no spaces, not too long.
-pub fn check_name(name: &str) -> Result<(), String> {
+pub fn check_name(name: &str) -> Result<(), InvalidName> {
     if name.is_empty() || name.chars().count() > MAX_NAME_CHARS {
-        return Err(format!("the name after '{PREFIX}' needs 1..={MAX_NAME_CHARS} characters"));
+        return Err(InvalidName(format!("the name after '{PREFIX}' needs 1..={MAX_NAME_CHARS} characters")));
     }
     if let Some(c) = name.chars().find(|c| c.is_whitespace() || c.is_control()) {
-        return Err(format!("the name after '{PREFIX}' may not hold {c:?}"));
+        return Err(InvalidName(format!("the name after '{PREFIX}' may not hold {c:?}")));
     }
     Ok(())
 }

@@ -28,7 +28,7 @@ use tracing::info;
 use super::log::{Evaluation, Extra, MetricsLog, MetricsRow};
 use super::networks::Networks;
 use super::rollouts::{Acting, EnvClock, Published, Rollouts, TaskLength, TaskRequest};
-use super::summary::{RewardComparison, Summary, compare_rewards};
+use super::summary::{Epic, RewardComparison, Summary, compare_rewards};
 use super::{JobContext, TrainError};
 use crate::algo::batch::Batch;
 use crate::algo::{AlgoError, PolicyOptimizer, PolicyStats, RewardLearner, RewardStats, Shapes, bc, build_optimizer, build_reward_learner};
@@ -652,8 +652,14 @@ impl<'a> PolicyJob<'a> {
             target_reached_train_seconds: reached.then_some(p.target_reached_train_seconds),
             kept_best_iteration: self.best.as_ref().map(|b| b.iteration),
             learned_reward_correlation: comparison.correlation,
-            epic_distance: comparison.epic.clone().and_then(Result::ok),
-            epic_not_measured: comparison.epic.and_then(Result::err),
+            epic_distance: match comparison.epic {
+                Epic::Distance(d) => Some(d),
+                _ => None,
+            },
+            epic_not_measured: match comparison.epic {
+                Epic::NotMeasured(why) => Some(why),
+                _ => None,
+            },
             trajectories_accepted: self.counters.trajectories_accepted,
             tasks_reassigned: self.rollouts.reassigned(&self.ctx.id),
             resumed_from_iterations: self.counters.resumed_from_iterations.clone(),

@@ -71,8 +71,17 @@ pub(crate) struct Summary {
 #[derive(Clone, Debug, Default, PartialEq)]
 pub(crate) struct RewardComparison {
     pub(crate) correlation: Option<f64>,
-    /// The EPIC distance, or why it was not measured.
-    pub(crate) epic: Option<Result<f64, String>>,
+    pub(crate) epic: Epic,
+}
+
+/// The EPIC distance, or why it was not measured.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub(crate) enum Epic {
+    /// The job learned no reward.
+    #[default]
+    NoReward,
+    Distance(f64),
+    NotMeasured(String),
 }
 
 /// Correlation and EPIC distance of the learned reward with the true one on
@@ -101,12 +110,14 @@ pub(crate) fn compare_rewards(
         None
     };
     if let Some(why) = not_measured {
-        return Ok(RewardComparison { correlation, epic: Some(Err(why)) });
+        return Ok(RewardComparison { correlation, epic: Epic::NotMeasured(why) });
     }
     let env = truth_env.make("eval.env", None)?;
-    let epic = epic_against_truth(env.as_ref(), learner, held_out, action_space, spec.discount(), seed)
-        .ok_or_else(|| format!("{}'s reward is not a function of (state, action) alone", truth_env.id));
-    Ok(RewardComparison { correlation, epic: Some(epic) })
+    let epic = match epic_against_truth(env.as_ref(), learner, held_out, action_space, spec.discount(), seed) {
+        Some(distance) => Epic::Distance(distance),
+        None => Epic::NotMeasured(format!("{}'s reward is not a function of (state, action) alone", truth_env.id)),
+    };
+    Ok(RewardComparison { correlation, epic })
 }
 
 /// EPIC distance of the learned reward to `env`'s true reward on at most
