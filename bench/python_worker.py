@@ -30,17 +30,18 @@ worker loading the weights and stepping 8 environments batched through the
 numpy policy, the trajectories' encoding, transfer and decoding, and
 building the batch.
 
-The worker's environment descriptions are made with no options, so a
-worker serving plain `LunarLander-v3` says Discrete(4) and the server never
-routes it a continuous job (the job waits for a worker forever); the
-worker's `--option continuous=true` fixes that.
+The worker describes its environments as made with no options, so a worker
+serving plain `LunarLander-v3` says Discrete(4); servers before fd51d39
+never routed it a continuous job (the job waited for a worker forever).
+The worker's `--option continuous=true` makes the description Box(2), so
+the benchmark runs against either server.
 
 The raw figures come in two: the plain loop above (the target's
 denominator), and step + reset alone (the same loop over actions sampled
 beforehand; gymnasium's Box.sample is a large part of a LunarLander step).
 
-When LunarLander's ratio is below 0.5 (with --profile: every environment
-whose worker is slower than raw), one more run has the worker under
+When LunarLander's ratio is below 0.5 (with --profile: for every
+environment), one more run has the worker under
 cProfile (its slot thread, where the rollouts run) and prints the top
 functions; the profiler slows Python calls, so read shares, not rates.
 """
@@ -280,7 +281,15 @@ def main():
     if args.repeats < 1 or args.iterations < 2:
         parser.error("needs --repeats >= 1 and --iterations >= 2")
     import gymnasium
+    import irl.worker
 
+    # The venv holds a copy of the package (pip install ./python), not the tree.
+    installed, tree = Path(irl.worker.__file__), ROOT / "python" / "irl" / "worker.py"
+    if installed.read_bytes() != tree.read_bytes():
+        print(f"WARNING: {installed} differs from {tree}: this measures the installed copy "
+              f"(reinstall with .venv-test/bin/pip install ./python)", flush=True)
+    commit = subprocess.run(["git", "describe", "--always", "--dirty"], cwd=ROOT, capture_output=True, text=True).stdout.strip()
+    print(f"commit {commit}; worker {installed}", flush=True)
     loads = [loadavg()]
     print(f"load average (1, 5, 15 min) at start: {loads[0]}; {os.cpu_count()} CPUs; gymnasium {gymnasium.__version__}; "
           f"{args.repeats} repeats, {args.iterations} iterations of 4096 steps per job", flush=True)
@@ -317,7 +326,7 @@ def main():
     lander = "LunarLander-v3 continuous"
     print(f"LunarLander's worker / raw ratio {ratios[lander]:.2f} {'is below' if ratios[lander] < 0.5 else 'meets'} the 0.5 target.")
     for label, (env_id, options, worker_args, *_) in results.items():
-        if (args.profile and ratios[label] < 1) or (label == lander and ratios[label] < 0.5):
+        if args.profile or (label == lander and ratios[label] < 0.5):
             profile(env_id, options, worker_args, args.iterations)
 
 
