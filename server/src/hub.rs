@@ -101,6 +101,27 @@ struct Queued {
     misses: Misses,
     /// Workers this task failed on: it goes to another worker first.
     failed_on: Vec<String>,
+    /// Its environment as workers make it ([`EnvOfTask`]), worked out once
+    /// for the scheduler's every look at the queue.
+    env: EnvOfTask,
+}
+
+/// A task's environment as a worker makes it.
+#[derive(Clone, Debug)]
+struct EnvOfTask {
+    /// Its id and options: what a worker that cannot run it is refused.
+    key: String,
+    /// Made with no option but the time limit: the spaces a worker
+    /// described (made without options) are the task's.
+    plain: bool,
+}
+
+impl EnvOfTask {
+    fn of(task: &pb::RolloutTask) -> Self {
+        let options = serde_json::from_str::<serde_json::Map<String, serde_json::Value>>(&task.env_options_json);
+        let plain = options.is_ok_and(|o| o.keys().all(|k| k == "max_episode_steps"));
+        Self { key: format!("{} {}", task.env_id, task.env_options_json), plain }
+    }
 }
 
 /// A worker's session, as the hub talks to it.
@@ -178,13 +199,13 @@ impl WorkerInfo {
         if !self.serves(env) {
             return Some(format!("it serves {}", self.serves.join(", ")));
         }
-        if let Some(reason) = self.cannot.lock().unwrap().get(&env_key(&q.task)) {
+        if let Some(reason) = self.cannot.lock().unwrap().get(&q.env.key) {
             return Some(format!("it cannot: {reason}"));
         }
         // Described spaces are those of the environment made without
         // options: a task with options (LunarLander's continuous = true)
         // may have others, which the worker checks itself.
-        if let Some((obs, act)) = self.spaces.get(env).filter(|_| without_options(&q.task)) {
+        if let Some((obs, act)) = self.spaces.get(env).filter(|_| q.env.plain) {
             let (want_obs, want_act) = (q.shape.obs_dim, &q.shape.action_space);
             let same_act = act.is_discrete() == want_act.is_discrete() && act.encoded_dim() == want_act.encoded_dim();
             if obs.flat_dim() != want_obs || !same_act {
@@ -205,19 +226,6 @@ impl WorkerInfo {
             None => id == env,
         })
     }
-}
-
-/// Whether a task makes its environment with no option but the time limit.
-fn without_options(task: &pb::RolloutTask) -> bool {
-    match serde_json::from_str::<serde_json::Map<String, serde_json::Value>>(&task.env_options_json) {
-        Ok(options) => options.keys().all(|k| k == "max_episode_steps"),
-        Err(_) => false,
-    }
-}
-
-/// A task's environment as a worker makes it: its id and options.
-fn env_key(task: &pb::RolloutTask) -> String {
-    format!("{} {}", task.env_id, task.env_options_json)
 }
 
 #[derive(Default)]
@@ -294,6 +302,7 @@ impl Hub {
             wire.task_id = self.new_task_id();
             let (weights, shape, reply) = (weights.clone(), shape.clone(), reply.clone());
             let queued_at = Instant::now();
+            let env = EnvOfTask::of(&wire);
             self.queue.push_back(Queued {
                 task: wire,
                 index,
@@ -304,6 +313,7 @@ impl Hub {
                 timeout,
                 misses: Misses::default(),
                 failed_on: vec![],
+                env,
             });
         }
         let _taken_back_on_exit = TakeBack { hub: self, reply };
@@ -574,7 +584,7 @@ impl Hub {
             pb::FailureKind::Unsupported => {
                 warn!(task_id = failed.task_id, worker_id, reason = %failed.reason, "worker cannot run this environment");
                 if let Some(worker) = self.workers.get(worker_id) {
-                    worker.cannot.lock().unwrap().insert(env_key(&inflight.queued.task), failed.reason.clone());
+                    worker.cannot.lock().unwrap().insert(inflight.queued.env.key.clone(), failed.reason.clone());
                 }
                 self.requeue(inflight.queued);
             }
@@ -837,6 +847,7 @@ mod tests {
     fn queued(env_id: &str, obs_dim: usize, action_space: Space) -> Queued {
         let (reply, _) = mpsc::unbounded_channel();
         let task = pb::RolloutTask { env_id: env_id.into(), env_options_json: "{}".into(), ..Default::default() };
+        let env = EnvOfTask::of(&task);
         Queued {
             task,
             index: 0,
@@ -847,6 +858,7 @@ mod tests {
             timeout: Duration::from_secs(1),
             misses: Misses::default(),
             failed_on: vec![],
+            env,
         }
     }
 
@@ -869,10 +881,11 @@ mod tests {
         // the worker, not its description, says whether it can.
         let mut with_options = queued("CartPole-v1", 5, Space::Discrete { n: 2 });
         with_options.task.env_options_json = r#"{"max_episode_steps":50,"sutton_barto_reward":true}"#.into();
+        with_options.env = EnvOfTask::of(&with_options.task);
         assert_eq!(worker.refusal(&with_options), None);
 
         let task = queued("CartPole-v1", 4, Space::Discrete { n: 2 });
-        worker.cannot.lock().unwrap().insert(env_key(&task.task), "no such option".into());
+        worker.cannot.lock().unwrap().insert(task.env.key.clone(), "no such option".into());
         assert_eq!(worker.refusal(&task).as_deref(), Some("it cannot: no such option"));
     }
 

@@ -9,7 +9,9 @@ Each prints what it measured and exits non-zero on a failed check.
 """
 
 import csv
+import os
 import sys
+import tomllib
 from pathlib import Path
 
 import numpy as np
@@ -20,22 +22,8 @@ from irl.demos import Episode, read, write
 from irl.policy import LearnedReward, Policy
 from irl.spaces import Space
 
-TINY = """
-algo = "rl"
-seed = 1
-[env]
-id = "CartPole-v1"
-[rollout]
-num_envs = 4
-steps_per_env = 64
-envs_per_task = 2
-[train]
-max_iterations = 2
-[eval]
-episodes = 2
-final_episodes = 2
-random_episodes = 2
-"""
+# tests/src/lib.rs's TINY_JOB, passed by the Rust side: a 2-iteration RL job.
+TINY = os.environ["IRL_TINY_JOB"]
 
 
 def check_client(server: str, workdir: str) -> None:
@@ -54,8 +42,7 @@ def check_client(server: str, workdir: str) -> None:
         except IrlError as e:
             assert e.field == "expert" and "irl run" in e.message, e.message
         # A dict, a string and a file are the same job.
-        as_dict = {"algo": "rl", "seed": 1, "env": {"id": "CartPole-v1"}, "rollout": {"num_envs": 4, "steps_per_env": 64, "envs_per_task": 2},
-                   "train": {"max_iterations": 2}, "eval": {"episodes": 2, "final_episodes": 2, "random_episodes": 2}}
+        as_dict = tomllib.loads(TINY)
         (work / "tiny.toml").write_text(TINY)
         ids = [client.submit(as_dict), client.submit(TINY), client.submit(work / "tiny.toml")]
         states = []

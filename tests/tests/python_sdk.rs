@@ -9,7 +9,7 @@ use std::process::Command;
 use irl_tests::*;
 
 fn run_python(args: &[&str], what: &str) -> String {
-    let output = Command::new(python()).args(args).output().expect("run python");
+    let output = Command::new(python()).args(args).env("IRL_TINY_JOB", TINY_JOB).output().expect("run python");
     let out = ok(output, what);
     eprintln!("{out}");
     out
