@@ -17,7 +17,9 @@ SIGTERM/SIGINT stops its tasks and leaves.
 A job's environment options reach `make_env(**options)`; the option
 `max_episode_steps` is the job's time limit, which this worker applies
 itself (gymnasium's TimeLimit: truncated at that step), so it is not
-passed on. An environment reports per-episode measurements by putting a
+passed on — except to a factory with `takes_time_limit = True` (the
+`--env ID` ones: gymnasium.make(ID, max_episode_steps=N), whose registered
+limit would otherwise end episodes first). An environment reports per-episode measurements by putting a
 dict `info["episode_metrics"]` in the info of the step that ends an
 episode.
 """
@@ -49,7 +51,9 @@ from .v1 import irl_pb2_grpc as rpc
 log = logging.getLogger("irl.worker")
 
 EnvFactory = Callable[..., Any]
-# Statuses after which reconnecting cannot help: the worker stops.
+# Statuses after which reconnecting cannot help: the worker stops. (Only
+# before the server's Welcome: after it, INVALID_ARGUMENT ends a session
+# over one bad message, and the next session goes on.)
 FATAL = (grpc.StatusCode.UNAUTHENTICATED, grpc.StatusCode.PERMISSION_DENIED, grpc.StatusCode.FAILED_PRECONDITION, grpc.StatusCode.INVALID_ARGUMENT)
 
 
@@ -94,7 +98,7 @@ def serve(
         try:
             worker.session(_channel.channel(server, **creds), metadata, stop)
         except grpc.RpcError as e:
-            if e.code() in FATAL:
+            if e.code() in FATAL and not worker.welcomed:
                 raise RuntimeError(f"the server refused this worker: {e.code().name}: {e.details()}") from None
             log.warning("session ended: %s: %s", e.code().name, e.details())
         if time.monotonic() - started > 10:
@@ -116,6 +120,7 @@ class _Worker:
     def __init__(self, envs: Dict[str, EnvFactory], slots: int, name: str, describe: bool):
         self.envs, self.slots, self.name = envs, slots, name
         self.descriptions = [d for d in (self._describe(i) for i in envs) if d is not None] if describe else []
+        self.welcomed = False
 
     def _describe(self, env_id: str) -> Optional[pb.EnvDescription]:
         """The spaces of env_id, from an instance made with no options."""
@@ -136,6 +141,7 @@ class _Worker:
         """One session: until the stream ends or `stop` is set."""
         outbox: "queue.Queue[Optional[pb.WorkerMessage]]" = queue.Queue(maxsize=1024)
         outbox.put(self.hello())
+        self.welcomed = False
         tasks: "queue.Queue[Optional[_Task]]" = queue.Queue()
         running: Dict[int, threading.Event] = {}
         weights: Dict[str, pb.PolicyWeights] = {}
@@ -169,6 +175,7 @@ class _Worker:
             for msg in call:
                 kind = msg.WhichOneof("msg")
                 if kind == "welcome":
+                    self.welcomed = True
                     log.info("connected as %s with %d slots", msg.welcome.worker_id, self.slots)
                 elif kind == "weights":
                     weights[msg.weights.job_id] = msg.weights
@@ -232,6 +239,10 @@ class _Slot:
         except ValueError as e:
             raise Unsupported(f"env_options_json: {e}") from None
         max_steps = options.pop("max_episode_steps", None)
+        if max_steps is not None and getattr(factory, "takes_time_limit", False):
+            # gymnasium.make's own TimeLimit would otherwise cut episodes at
+            # the registered limit, before the job's.
+            options["max_episode_steps"] = max_steps
         envs = self.envs.setdefault((task.env_id, task.env_options_json), [])
         while len(envs) < task.num_envs:
             try:
@@ -331,6 +342,8 @@ class _Rollout:
                 step_action = int(action) if self.act_space.is_discrete else np.asarray(action, dtype=np.float32)
                 next_obs, reward, terminated, truncated, info = self.envs[i].step(step_action)
                 obs[i], steps, elapsed[i] = self._observe(next_obs), steps + 1, elapsed[i] + 1
+                if not np.isfinite(reward):
+                    raise RuntimeError(f"{self.task.env_id} gave a reward of {reward}")
                 segments[i].rewards.append(float(reward))
                 truncated = bool(truncated) or (self.max_steps is not None and elapsed[i] >= self.max_steps)
                 keep = True
@@ -379,6 +392,8 @@ class _Segment:
     def end(self, final, terminated: bool, truncated: bool, metrics: Dict[str, Any]) -> None:
         self.final, self.terminated, self.truncated = final, terminated, truncated
         self.metrics = {str(k): float(v) for k, v in metrics.items()}
+        if not all(np.isfinite(v) for v in self.metrics.values()):
+            raise RuntimeError(f"episode_metrics hold a value that is not finite: {self.metrics}")
 
     def to_proto(self, task: pb.RolloutTask, index: int, space: Space) -> pb.Trajectory:
         t = pb.Trajectory(
@@ -456,7 +471,11 @@ def _factory(spec: str) -> Tuple[str, EnvFactory]:
         return env_id, getattr(importlib.import_module(module), function)
     import gymnasium
 
-    return spec, lambda **options: gymnasium.make(spec, **options)
+    def make(**options):
+        return gymnasium.make(spec, **options)
+
+    make.takes_time_limit = True
+    return spec, make
 
 
 if __name__ == "__main__":

@@ -193,3 +193,40 @@ fn the_protocol_page_examples_parse_and_its_job_table_checks() {
     let job = write(tmp.path(), "job.toml", &format!("algo = \"rl\"\n{table}"));
     ok(irl(&["check", job.to_str().unwrap()]), "irl check of PROTOCOL.md's [env] example");
 }
+
+#[test]
+fn a_simulator_that_gives_a_nan_reward_fails_its_task_and_the_python_worker_stays() {
+    let tmp = TempDir::new("py-nan");
+    let server = Server::start(&tmp.path().join("data"));
+    let mut worker = Proc(
+        Command::new(python())
+            .args(["-m", "irl.worker", "--server", &server.url, "--env", "CartPole-v1=odd_envs:NanReward", "--log-level", "error"])
+            .env("PYTHONPATH", python_script(""))
+            .spawn()
+            .unwrap(),
+    );
+    let id = submit(&server, tmp.path(), "job.toml", TINY_JOB);
+    let failed = fails(server.irl(&["watch", &id, "--json"]), "watch of a job whose simulator gives NaN rewards");
+    assert!(failed.contains("gave a reward of nan") && failed.contains("3 times"), "{failed}");
+    assert!(worker.0.try_wait().unwrap().is_none(), "the worker exited over one bad reward");
+}
+
+#[test]
+fn a_jobs_time_limit_holds_past_gymnasiums_registered_one() {
+    let tmp = TempDir::new("py-time-limit");
+    let server = Server::start(&tmp.path().join("data"));
+    let _worker = server.python_worker(1, &["Pendulum-v1"]);
+    // gymnasium registers Pendulum-v1 with 200 steps; the job asks for 300.
+    let declared = "id = \"external:Pendulum-v1\"\nmax_episode_steps = 300\n\
+        observation_space = { type = \"box\", low = [-1, -1, -8], high = [1, 1, 8] }\n\
+        action_space = { type = \"box\", low = [-2], high = [2] }\n";
+    let job = TINY_JOB
+        .replace("id = \"CartPole-v1\"\n", declared)
+        .replace("steps_per_env = 64", "episodes_per_env = 1")
+        .replace("max_iterations = 2", "max_iterations = 1");
+    let id = submit(&server, tmp.path(), "job.toml", &job);
+    let out = tmp.path().join("out");
+    export(&server, &id, &out);
+    let summary = read_json(&out.join("summary.json"));
+    assert_eq!(summary["env_steps"], 4 * 300, "{summary}");
+}
