@@ -825,7 +825,11 @@ fn score_demos(file: &Path, reward: &Path, out: Option<&Path>) -> anyhow::Result
     let text = csv.into_inner().map_err(|e| anyhow!("{e}"))?;
     match out {
         Some(path) => irl_core::write_atomically(path, &text).with_context(|| format!("cannot write {}", path.display())),
-        None => Ok(std::io::Write::write_all(&mut std::io::stdout(), &text)?),
+        // A reader that stops early (`| head`) is not an error.
+        None => match std::io::Write::write_all(&mut std::io::stdout(), &text) {
+            Err(e) if e.kind() != std::io::ErrorKind::BrokenPipe => Err(e.into()),
+            _ => Ok(()),
+        },
     }
 }
 

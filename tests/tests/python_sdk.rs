@@ -133,6 +133,17 @@ fn the_numpy_runtime_computes_the_rust_policies_log_probs_and_learned_rewards() 
         );
         run_python(&[checks, "reward", reward.to_str().unwrap(), scores.to_str().unwrap(), demos.to_str().unwrap()], "reward parity");
     }
+    // A reader that stops early (`irl demos score ... | head`) is no error.
+    let reward = tmp.path().join("gail-0").join("reward.safetensors");
+    let mut score = Command::new(bin("irl"))
+        .args(["demos", "score", demos.to_str().unwrap(), "--reward", reward.to_str().unwrap()])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    drop(score.stdout.take());
+    let output = score.wait_with_output().unwrap();
+    assert!(output.status.success(), "{}", String::from_utf8_lossy(&output.stderr));
 }
 
 #[test]
