@@ -553,7 +553,7 @@ impl Hub {
                 let inflight = self.take_inflight(worker_id, done.task_id, "done")?;
                 // A refused answer ends the session; its task goes to
                 // another worker (a try that failed).
-                if let Err(Violation(reason)) = check_done(&done, &inflight) {
+                if let Err(Violation(reason)) = check_done(&done, &inflight.queued.task, &inflight.segments) {
                     self.retry(inflight.queued, Miss::Failed, worker_id, &format!("worker {worker_id}: {reason}"));
                     return Err(Violation(reason));
                 }
@@ -615,15 +615,15 @@ impl Hub {
 }
 
 /// A TaskDone must count what arrived, and deliver all its task asked for.
-fn check_done(done: &pb::TaskDone, inflight: &Inflight) -> Result<(), Violation> {
-    if inflight.segments.len() as u32 != done.segments {
-        return Err(Violation(format!("task {}: done says {} segments, {} arrived", done.task_id, done.segments, inflight.segments.len())));
+fn check_done(done: &pb::TaskDone, task: &pb::RolloutTask, segments: &[Segment]) -> Result<(), Violation> {
+    if segments.len() as u32 != done.segments {
+        return Err(Violation(format!("task {}: done says {} segments, {} arrived", done.task_id, done.segments, segments.len())));
     }
-    let steps: u64 = inflight.segments.iter().map(|s| s.len() as u64).sum();
+    let steps: u64 = segments.iter().map(|s| s.len() as u64).sum();
     if steps != done.env_steps {
         return Err(Violation(format!("task {}: done says {} env steps, segments hold {steps}", done.task_id, done.env_steps)));
     }
-    check_complete(&inflight.queued.task, &inflight.segments)
+    check_complete(task, segments)
 }
 
 /// A TaskDone must deliver all its task asked for: every step of a steps
@@ -772,7 +772,7 @@ fn check_version(theirs: &str) -> Result<(), Status> {
 }
 
 /// What a worker sent that breaks the protocol: its session is ended with this.
-#[derive(Debug, thiserror::Error)]
+#[derive(Debug, PartialEq, thiserror::Error)]
 #[error("{0}")]
 pub(crate) struct Violation(String);
 
@@ -866,6 +866,36 @@ mod tests {
         let obs = pb::SpaceDescription { discrete_n: 0, low: vec![f32::NEG_INFINITY; obs_dim], high: vec![f32::INFINITY; obs_dim] };
         let act = pb::SpaceDescription { discrete_n: n, ..Default::default() };
         pb::EnvDescription { env_id: env_id.into(), observation_space: Some(obs), action_space: Some(act) }
+    }
+
+    /// A segment of `len` steps in env `env`, ending its episode or not.
+    fn segment(env: u32, len: usize, ends: bool) -> Segment {
+        Segment { env_index: env, log_probs: vec![0.0; len], terminated: ends, ..Default::default() }
+    }
+
+    #[test]
+    fn a_done_must_count_what_arrived_and_deliver_all_its_task_asked_for() {
+        let steps_task = pb::RolloutTask { task_id: 7, num_envs: 2, steps_per_env: 3, ..Default::default() };
+        let done = |segments, env_steps| pb::TaskDone { task_id: 7, segments, env_steps };
+        let full = [segment(0, 3, false), segment(1, 2, true), segment(1, 1, false)];
+        assert_eq!(check_done(&done(3, 6), &steps_task, &full), Ok(()));
+        // The old hub's unreachable!(): a done that miscounts its segments.
+        let miscounted = check_done(&done(4, 6), &steps_task, &full).unwrap_err().0;
+        assert_eq!(miscounted, "task 7: done says 4 segments, 3 arrived");
+        assert_eq!(check_done(&done(3, 5), &steps_task, &full).unwrap_err().0, "task 7: done says 5 env steps, segments hold 6");
+        let short = check_done(&done(2, 5), &steps_task, &full[..2]).unwrap_err().0;
+        assert_eq!(short, "task 7: done after 5 env steps; the task asked for 6");
+        assert_eq!(check_done(&done(0, 0), &steps_task, &[]).unwrap_err().0, "task 7: done after 0 env steps; the task asked for 6");
+
+        // Episodes: exactly one ending per env and episode asked for.
+        let episodes_task = pb::RolloutTask { task_id: 7, num_envs: 2, episodes_per_env: 1, ..Default::default() };
+        let both = [segment(0, 5, true), segment(1, 9, true)];
+        assert_eq!(check_done(&done(2, 14), &episodes_task, &both), Ok(()));
+        // A 2-env, 1-episode task answered with one 1-step episode.
+        let one = check_done(&done(1, 1), &episodes_task, &[segment(0, 1, true)]).unwrap_err().0;
+        assert_eq!(one, "task 7: done after 1 episodes; the task asked for 2");
+        let unfinished = [segment(0, 5, true), segment(1, 9, false)];
+        assert!(check_done(&done(2, 14), &episodes_task, &unfinished).is_err());
     }
 
     #[test]

@@ -380,3 +380,22 @@ impl Server {
         Proc(command.spawn().expect("start the Python worker"))
     }
 }
+
+/// GET http://addr/metrics, body only (None while nothing listens).
+pub fn scrape(addr: &str) -> Option<String> {
+    use std::io::{Read, Write};
+    let mut stream = std::net::TcpStream::connect(addr).ok()?;
+    stream.set_read_timeout(Some(Duration::from_secs(5))).ok()?;
+    write!(stream, "GET /metrics HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n\r\n").ok()?;
+    let mut response = String::new();
+    stream.read_to_string(&mut response).ok()?;
+    assert!(response.starts_with("HTTP/1.1 200"), "{response}");
+    Some(response.split_once("\r\n\r\n")?.1.to_string())
+}
+
+/// The value of an unlabelled sample (or one with exactly these labels).
+pub fn sample(text: &str, name: &str) -> f64 {
+    text.lines()
+        .find_map(|l| l.strip_prefix(name).and_then(|rest| rest.strip_prefix(' ')).and_then(|v| v.trim().parse().ok()))
+        .unwrap_or_else(|| panic!("no sample {name} in:\n{text}"))
+}

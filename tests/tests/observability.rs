@@ -4,28 +4,9 @@
 //! reader, every record's CRC checked), and JSON log lines with the job id
 //! as a field.
 
-use std::io::{Read, Write};
 use std::time::{Duration, Instant};
 
 use irl_tests::*;
-
-/// GET http://addr/metrics, body only (None while nothing listens).
-fn scrape(addr: &str) -> Option<String> {
-    let mut stream = std::net::TcpStream::connect(addr).ok()?;
-    stream.set_read_timeout(Some(Duration::from_secs(5))).ok()?;
-    write!(stream, "GET /metrics HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n\r\n").ok()?;
-    let mut response = String::new();
-    stream.read_to_string(&mut response).ok()?;
-    assert!(response.starts_with("HTTP/1.1 200"), "{response}");
-    Some(response.split_once("\r\n\r\n")?.1.to_string())
-}
-
-/// The value of an unlabelled sample (or one with exactly these labels).
-fn sample(text: &str, name: &str) -> f64 {
-    text.lines()
-        .find_map(|l| l.strip_prefix(name).and_then(|rest| rest.strip_prefix(' ')).and_then(|v| v.trim().parse().ok()))
-        .unwrap_or_else(|| panic!("no sample {name} in:\n{text}"))
-}
 
 #[test]
 fn metrics_move_during_a_run_and_tensorboard_reads_the_event_file() {

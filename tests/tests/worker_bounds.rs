@@ -1,9 +1,9 @@
 //! The bounds a worker cannot break: a worker that never answers loses its
-//! task at the task's deadline and gets no more work until it answers; an
-//! answer that delivers less than the task asked for is refused; a task
-//! that keeps failing fails its job saying why; a job that stops takes its
-//! tasks back from the workers at once; and a job's wall-time limit holds
-//! whatever its workers do.
+//! task at the task's deadline and gets no more work until it answers, and
+//! its late answer is not counted; an answer that delivers less than the
+//! task asked for is refused; a task that keeps failing fails its job
+//! saying why; a job that stops takes its tasks back from the workers at
+//! once; and a job's wall-time limit holds whatever its workers do.
 
 use std::time::{Duration, Instant};
 
@@ -49,6 +49,42 @@ fn a_silent_worker_loses_its_task_at_the_deadline_and_a_good_worker_finishes_the
 }
 
 #[test]
+fn a_hung_worker_s_late_answer_is_not_counted_and_the_job_succeeds() {
+    let tmp = TempDir::new("late-answer");
+    let (server_metrics, worker_metrics) = (format!("127.0.0.1:{}", free_port()), format!("127.0.0.1:{}", free_port()));
+    let server = Server::start_with(&tmp.path().join("data"), &["--metrics-listen", &server_metrics]);
+    let mut hung = FakeWorker::connect(&server, 1);
+    let id = submit(&server, tmp.path(), "job.toml", &job_with_task_timeout(2.0));
+    let task = hung.task(Duration::from_secs(30));
+    match hung.next(Duration::from_secs(10)) {
+        Some(ToWorker::Cancel(cancelled)) => assert_eq!(cancelled, task.task_id),
+        other => panic!("expected the task taken back, got {other:?}"),
+    }
+
+    // The simulator comes back and answers in full, too late.
+    for env in 0..task.num_envs {
+        hung.send(Msg::Trajectory(one_step_episode_of(&task, env, env)));
+    }
+    hung.send(Msg::Done(pb::TaskDone { task_id: task.task_id, segments: task.num_envs, env_steps: task.num_envs as u64 }));
+    std::thread::sleep(Duration::from_millis(300));
+    let after_late = scrape(&server_metrics).expect("server metrics");
+    assert_eq!(sample(&after_late, "irl_trajectories_total"), 0.0, "the late answer was counted:\n{after_late}");
+    assert_eq!(sample(&after_late, "irl_tasks_done_total"), 0.0, "the late answer was counted:\n{after_late}");
+    drop(hung);
+
+    let good = server.worker_with(1, &["--metrics-listen", &worker_metrics]);
+    let watched = ok(server.irl(&["watch", &id, "--json"]), "watch: the job completes on the good worker");
+    assert!(watched.contains("succeeded"), "{watched}");
+    // Accepted == what the good worker delivered: every task and step once.
+    let (served, simulated) = (scrape(&server_metrics).unwrap(), scrape(&worker_metrics).unwrap());
+    drop(good);
+    for (server_name, worker_name) in [("irl_tasks_done_total", "irl_worker_tasks_total"), ("irl_env_steps_total", "irl_worker_env_steps_total")] {
+        let (accepted, delivered) = (sample(&served, server_name), sample(&simulated, worker_name));
+        assert!(accepted > 0.0 && accepted == delivered, "{server_name} {accepted}, the good worker's {worker_name} {delivered}");
+    }
+}
+
+#[test]
 fn a_done_that_delivers_nothing_is_refused_and_the_job_goes_on() {
     let tmp = TempDir::new("empty-done");
     let server = Server::start(&tmp.path().join("data"));
@@ -72,10 +108,15 @@ fn a_done_that_delivers_nothing_is_refused_and_the_job_goes_on() {
 
 /// One valid one-step CartPole episode of `task`, as segment `index`.
 fn one_step_episode(task: &pb::RolloutTask, index: u32) -> Msg {
-    Msg::Trajectory(pb::Trajectory {
+    Msg::Trajectory(one_step_episode_of(task, 0, index))
+}
+
+/// One valid one-step CartPole episode of `task` in env `env`, as segment `index`.
+fn one_step_episode_of(task: &pb::RolloutTask, env: u32, index: u32) -> pb::Trajectory {
+    pb::Trajectory {
         task_id: task.task_id,
         policy_version: task.policy_version,
-        env_index: 0,
+        env_index: env,
         segment_index: index,
         length: 1,
         observations: vec![0.0; 4],
@@ -86,7 +127,7 @@ fn one_step_episode(task: &pb::RolloutTask, index: u32) -> Msg {
         terminated: true,
         starts_episode: true,
         ..Default::default()
-    })
+    }
 }
 
 /// The status a fake worker's session ended with.
