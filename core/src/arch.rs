@@ -34,6 +34,13 @@ pub struct PolicyArch {
     /// far from unit scale (air-purifier's VOC in ppb).
     #[serde(default)]
     pub normalize_observations: bool,
+    /// Box actions only: the Gaussian's draw u is squashed into the
+    /// action bounds, a = center + half_range * tanh(u) (SAC's policy, whose
+    /// entropy bonus would otherwise widen an unbounded Gaussian for ever);
+    /// the deterministic action is the squashed mean. Written only when set,
+    /// so the arch of an unsquashed policy reads as before.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub squash: bool,
 }
 
 /// A policy that cannot act in an environment: what differs.

@@ -89,13 +89,30 @@ pub struct PolicyNet {
     net: nn::Sequential,
     log_std: Option<Tensor>,
     obs_norm: Option<RunningNorm>,
+    /// Squashed policies: the bounds' centre and half range, `[d]`.
+    squash: Option<(Tensor, Tensor)>,
 }
 
 /// The action distribution of a batch of states.
 pub enum Dist {
-    Categorical { log_probs: Tensor },
-    Gaussian { mean: Tensor, log_std: Tensor },
+    Categorical {
+        log_probs: Tensor,
+    },
+    Gaussian {
+        mean: Tensor,
+        log_std: Tensor,
+    },
+    /// A Gaussian over u squashed into the bounds: a = center + half tanh(u).
+    Squashed {
+        mean: Tensor,
+        log_std: Tensor,
+        center: Tensor,
+        half: Tensor,
+    },
 }
+
+/// Keeps log(half (1 - tanh²)) finite where tanh saturates.
+const SQUASH_EPS: f64 = 1e-6;
 
 impl PolicyNet {
     pub fn new(path: &nn::Path, arch: &PolicyArch, rng: &mut Pcg64) -> Self {
@@ -109,7 +126,15 @@ impl PolicyNet {
         };
         let net = mlp(&(path / "net"), arch.obs_dim, &arch.hidden, out, arch.activation, 0.01, rng);
         let obs_norm = arch.normalize_observations.then(|| RunningNorm::new(&(path / "obs_norm"), arch.obs_dim));
-        Self { arch: arch.clone(), net, log_std, obs_norm }
+        let squash = match &arch.action_space {
+            Space::Box { low, high } if arch.squash => {
+                let center: Vec<f32> = low.iter().zip(high).map(|(l, h)| (l + h) / 2.0).collect();
+                let half: Vec<f32> = low.iter().zip(high).map(|(l, h)| (h - l) / 2.0).collect();
+                Some((Tensor::from_slice(&center).to_device(path.device()), Tensor::from_slice(&half).to_device(path.device())))
+            }
+            _ => None,
+        };
+        Self { arch: arch.clone(), net, log_std, obs_norm, squash }
     }
 
     /// Folds observations into the input statistics (no-op without them).
@@ -127,17 +152,27 @@ impl PolicyNet {
             Space::Discrete { .. } => Dist::Categorical { log_probs: out.log_softmax(-1, Kind::Float) },
             Space::Box { low, .. } => {
                 let d = low.len() as i64;
-                match &self.log_std {
-                    Some(log_std) => Dist::Gaussian { mean: out.shallow_clone(), log_std: log_std.expand_as(&out) },
-                    None => {
-                        let mean = out.narrow(-1, 0, d);
-                        let log_std = (out.narrow(-1, d, d) + self.arch.init_log_std).clamp(-20.0, 2.0);
-                        Dist::Gaussian { mean, log_std }
-                    }
+                let (mean, log_std) = match &self.log_std {
+                    Some(log_std) => (out.shallow_clone(), log_std.expand_as(&out)),
+                    None => (out.narrow(-1, 0, d), (out.narrow(-1, d, d) + self.arch.init_log_std).clamp(-20.0, 2.0)),
+                };
+                match &self.squash {
+                    Some((center, half)) => Dist::Squashed { mean, log_std, center: center.shallow_clone(), half: half.shallow_clone() },
+                    None => Dist::Gaussian { mean, log_std },
                 }
             }
         }
     }
+}
+
+/// log N(u; mean, std) summed over the last dimension, from z = (u - mean) / std.
+fn gaussian_log_prob(z: &Tensor, log_std: &Tensor) -> Tensor {
+    (z.square() * -0.5 - log_std - LOG_SQRT_2PI).sum_dim_intlist(-1, false, Kind::Float)
+}
+
+/// log |da/du| of a = center + half tanh(u), summed, from y = tanh(u).
+fn squash_log_det(y: &Tensor, half: &Tensor) -> Tensor {
+    ((-y.square() + 1.0) * half + SQUASH_EPS).log().sum_dim_intlist(-1, false, Kind::Float)
 }
 
 const LOG_SQRT_2PI: f64 = 0.918_938_533_204_672_8;
@@ -147,10 +182,35 @@ impl Dist {
     pub fn log_prob(&self, actions: &Tensor) -> Tensor {
         match self {
             Dist::Categorical { log_probs } => log_probs.gather(-1, &actions.view([-1, 1]).to_kind(Kind::Int64), false).squeeze_dim(-1),
-            Dist::Gaussian { mean, log_std } => {
-                let z = (actions - mean) / log_std.exp();
-                (z.square() * -0.5 - log_std - LOG_SQRT_2PI).sum_dim_intlist(-1, false, Kind::Float)
+            Dist::Gaussian { mean, log_std } => gaussian_log_prob(&((actions - mean) / log_std.exp()), log_std),
+            Dist::Squashed { mean, log_std, center, half } => {
+                let y = ((actions - center) / half).clamp(-1.0 + SQUASH_EPS, 1.0 - SQUASH_EPS);
+                gaussian_log_prob(&((y.atanh() - mean) / log_std.exp()), log_std) - squash_log_det(&y, half)
             }
+        }
+    }
+
+    /// A reparameterized draw (differentiable in the distribution's
+    /// parameters) from standard-normal `noise` of the actions' shape, and
+    /// its log-probability. Continuous distributions only: a categorical
+    /// one has no reparameterization (discrete SAC takes expectations).
+    pub fn rsample(&self, noise: &Tensor) -> (Tensor, Tensor) {
+        match self {
+            Dist::Gaussian { mean, log_std } => (mean + log_std.exp() * noise, gaussian_log_prob(noise, log_std)),
+            Dist::Squashed { mean, log_std, center, half } => {
+                let y = (mean + log_std.exp() * noise).tanh();
+                (center + half * &y, gaussian_log_prob(noise, log_std) - squash_log_det(&y, half))
+            }
+            Dist::Categorical { .. } => panic!("rsample of a categorical distribution"),
+        }
+    }
+
+    /// The most likely action (squashed policies: the squashed mean).
+    pub fn mode(&self) -> Tensor {
+        match self {
+            Dist::Categorical { log_probs } => log_probs.argmax(-1, false).to_kind(Kind::Float),
+            Dist::Gaussian { mean, .. } => mean.shallow_clone(),
+            Dist::Squashed { mean, center, half, .. } => center + half * mean.tanh(),
         }
     }
 
@@ -160,12 +220,30 @@ impl Dist {
         match self {
             Dist::Categorical { log_probs } => Dist::Categorical { log_probs: log_probs.detach() },
             Dist::Gaussian { mean, log_std } => Dist::Gaussian { mean: mean.detach(), log_std: log_std.detach() },
+            Dist::Squashed { mean, log_std, center, half } => Dist::Squashed {
+                mean: mean.detach(),
+                log_std: log_std.detach(),
+                center: center.shallow_clone(),
+                half: half.shallow_clone(),
+            },
         }
     }
 
-    /// KL(self || other) per state, `[n]`; both must be of the same kind.
+    /// The Gaussian before squashing (itself if it is not squashed), for
+    /// the closed forms of KL and entropy.
+    fn unsquashed(&self) -> Dist {
+        match self {
+            Dist::Squashed { mean, log_std, .. } => Dist::Gaussian { mean: mean.shallow_clone(), log_std: log_std.shallow_clone() },
+            Dist::Categorical { log_probs } => Dist::Categorical { log_probs: log_probs.shallow_clone() },
+            Dist::Gaussian { mean, log_std } => Dist::Gaussian { mean: mean.shallow_clone(), log_std: log_std.shallow_clone() },
+        }
+    }
+
+    /// KL(self || other) per state, `[n]`; both must be of the same kind
+    /// (squashed ones: of their Gaussians, the same KL, squashing being
+    /// one-to-one).
     pub fn kl(&self, other: &Dist) -> Tensor {
-        match (self, other) {
+        match (&self.unsquashed(), &other.unsquashed()) {
             (Dist::Categorical { log_probs: p }, Dist::Categorical { log_probs: q }) => {
                 (p.exp() * (p - q)).sum_dim_intlist(-1, false, Kind::Float)
             }
@@ -179,11 +257,15 @@ impl Dist {
         }
     }
 
-    /// Entropy per state, `[n]`.
+    /// Entropy per state, `[n]` (squashed: of the Gaussian before the
+    /// squash, which has no closed form after it; SAC estimates it from
+    /// samples instead).
     pub fn entropy(&self) -> Tensor {
         match self {
             Dist::Categorical { log_probs } => -(log_probs.exp() * log_probs).sum_dim_intlist(-1, false, Kind::Float),
-            Dist::Gaussian { log_std, .. } => (log_std + 0.5 + LOG_SQRT_2PI).sum_dim_intlist(-1, false, Kind::Float),
+            Dist::Gaussian { log_std, .. } | Dist::Squashed { log_std, .. } => {
+                (log_std + 0.5 + LOG_SQRT_2PI).sum_dim_intlist(-1, false, Kind::Float)
+            }
         }
     }
 }
@@ -572,20 +654,49 @@ fn choose_actions(dist: &Dist, rng: &mut Pcg64, deterministic: bool, n: usize, a
                 log_probs[i] = row[choice];
             }
         }
-        Dist::Gaussian { mean, log_std } => {
-            let d = mean.size()[1] as usize;
-            let mean: Vec<f32> = Vec::try_from(mean.to_device(Device::Cpu).contiguous().view([-1])).expect("float mean");
-            let log_std: Vec<f32> = Vec::try_from(log_std.to_device(Device::Cpu).contiguous().view([-1])).expect("float log-std");
-            for (i, log_prob) in log_probs[..n].iter_mut().enumerate() {
-                let mut lp = 0f64;
-                for idx in i * d..(i + 1) * d {
-                    let z: f64 = if deterministic { 0.0 } else { rng.sample(StandardNormal) };
-                    actions[idx] = mean[idx] + (z as f32) * log_std[idx].exp();
-                    lp += -0.5 * z * z - log_std[idx] as f64 - LOG_SQRT_2PI;
-                }
-                *log_prob = lp as f32;
-            }
+        Dist::Gaussian { mean, log_std } => choose_gaussian(mean, log_std, None, rng, deterministic, n, actions, log_probs),
+        Dist::Squashed { mean, log_std, center, half } => {
+            let squash = (floats(center), floats(half));
+            choose_gaussian(mean, log_std, Some(squash), rng, deterministic, n, actions, log_probs)
         }
+    }
+}
+
+fn floats(t: &Tensor) -> Vec<f32> {
+    Vec::try_from(t.to_device(Device::Cpu).contiguous().view([-1])).expect("float tensor")
+}
+
+/// Samples (or takes the mean of) a batch of Gaussians, squashed into
+/// `center ± half` when given.
+#[allow(clippy::too_many_arguments)]
+fn choose_gaussian(
+    mean: &Tensor,
+    log_std: &Tensor,
+    squash: Option<(Vec<f32>, Vec<f32>)>,
+    rng: &mut Pcg64,
+    deterministic: bool,
+    n: usize,
+    actions: &mut [f32],
+    log_probs: &mut [f32],
+) {
+    let d = mean.size()[1] as usize;
+    let (mean, log_std) = (floats(mean), floats(log_std));
+    for (i, log_prob) in log_probs[..n].iter_mut().enumerate() {
+        let mut lp = 0f64;
+        for idx in i * d..(i + 1) * d {
+            let z: f64 = if deterministic { 0.0 } else { rng.sample(StandardNormal) };
+            let u = mean[idx] as f64 + z * (log_std[idx] as f64).exp();
+            lp += -0.5 * z * z - log_std[idx] as f64 - LOG_SQRT_2PI;
+            actions[idx] = match &squash {
+                None => u as f32,
+                Some((center, half)) => {
+                    let (y, h) = (u.tanh(), half[idx % d] as f64);
+                    lp -= (h * (1.0 - y * y) + SQUASH_EPS).ln();
+                    (center[idx % d] as f64 + h * y) as f32
+                }
+            };
+        }
+        *log_prob = lp as f32;
     }
 }
 
@@ -697,6 +808,54 @@ mod tests {
     }
 
     #[test]
+    fn a_squashed_gaussian_has_the_change_of_variables_log_prob() {
+        // Bounds [0, 4]: center 2, half range 2; mean 0.5, std 0.5.
+        let t = |v: f32| Tensor::from_slice(&[v]).view([1, 1]);
+        let dist = Dist::Squashed { mean: t(0.5), log_std: t(0.5f32.ln()), center: t(2.0), half: t(2.0) };
+        // a = 3: y = 0.5, u = atanh(0.5) = 0.549306, z = 0.098612;
+        // log N = -z^2/2 - ln 0.5 - ln sqrt(2 pi) = -0.230654;
+        // log |da/du| = ln(2 (1 - 0.25)) = ln 1.5 = 0.405465.
+        let want = -0.230654 - 0.405465;
+        let log_prob = dist.log_prob(&t(3.0)).double_value(&[0]);
+        assert!((log_prob - want).abs() < 1e-5, "{log_prob} vs {want}");
+        let (action, sampled) = dist.rsample(&t(0.098612));
+        assert!((action.double_value(&[0, 0]) - 3.0).abs() < 1e-5);
+        assert!((sampled.double_value(&[0]) - want).abs() < 1e-5);
+        // The mode: 2 + 2 tanh(0.5).
+        assert!((dist.mode().double_value(&[0, 0]) - 2.924234).abs() < 1e-5);
+    }
+
+    #[test]
+    fn a_squashed_policy_acts_inside_its_bounds_with_the_log_prob_of_what_it_did() {
+        let arch = PolicyArch {
+            obs_dim: 2,
+            action_space: Space::Box { low: vec![-1.0, 0.0], high: vec![1.0, 10.0] },
+            hidden: vec![8],
+            activation: Activation::Tanh,
+            state_dependent_std: true,
+            init_log_std: 1.0,
+            normalize_observations: false,
+            squash: true,
+        };
+        let vs = nn::VarStore::new(Device::Cpu);
+        let net = PolicyNet::new(&vs.root(), &arch, &mut Pcg64::seed_from_u64(1));
+        let mut policy = TorchPolicy::from_weights(&arch, &save_vars(&vs, HashMap::new()).unwrap(), Device::Cpu).unwrap();
+        policy.configure(3, false);
+        let obs: Vec<f32> = (0..64).map(|i| (i as f32 * 0.37).sin()).collect();
+        let (mut actions, mut log_probs) = (vec![0f32; 64], vec![0f32; 32]);
+        policy.act(&obs, 32, &mut actions, &mut log_probs);
+        for a in actions.chunks(2) {
+            assert!(a[0].abs() <= 1.0 && (0.0..=10.0).contains(&a[1]), "{a:?}");
+        }
+        let recomputed = net.dist(&obs_tensor(&obs, 2, Device::Cpu)).log_prob(&Tensor::from_slice(&actions).view([32, 2]));
+        let recomputed: Vec<f32> = Vec::try_from(recomputed).unwrap();
+        for (sampled, again) in log_probs.iter().zip(&recomputed) {
+            // atanh near the bounds loses digits in f32.
+            assert!((sampled - again).abs() < 2e-3 * sampled.abs().max(1.0), "{sampled} vs {again}");
+        }
+    }
+
+    #[test]
     fn weights_round_trip_and_reject_wrong_shapes() {
         let arch = PolicyArch {
             obs_dim: 4,
@@ -706,6 +865,7 @@ mod tests {
             state_dependent_std: false,
             init_log_std: 0.0,
             normalize_observations: false,
+            squash: false,
         };
         let vs = nn::VarStore::new(Device::Cpu);
         let net = PolicyNet::new(&vs.root(), &arch, &mut Pcg64::seed_from_u64(1));

@@ -23,6 +23,12 @@ sum over d of -(a - mean)^2 / (2 std^2) - log std - log sqrt(2 pi); the
 deterministic action is the mean. Actions are not clipped here: the
 environment clips (and demo files and trajectories carry them unclipped).
 
+With "squash": true (SAC's policies), the Gaussian's draw u is squashed
+into the box: a = center + half * tanh(u), center = (low + high) / 2,
+half = (high - low) / 2; log pi(a|s) = log N(u) - sum over d of
+log(half (1 - tanh(u)^2) + 1e-6); the deterministic action is
+center + half * tanh(mean).
+
 reward.safetensors: "format" = "irl-reward/1", "arch" = JSON with "kind":
 
     gail: logit = net([norm(s), onehot(a)]); reward = softplus(logit)
@@ -54,6 +60,7 @@ from .spaces import Space
 POLICY_FORMAT = "irl-policy/1"
 REWARD_FORMAT = "irl-reward/1"
 LOG_SQRT_2PI = 0.5 * math.log(2.0 * math.pi)
+SQUASH_EPS = 1e-6
 
 Source = Union[str, Path, bytes]
 
@@ -138,6 +145,10 @@ class Policy:
         self.state_dependent_std = bool(arch.get("state_dependent_std", False))
         self.init_log_std = float(arch.get("init_log_std", 0.0))
         self.log_std = None
+        self.squash = None
+        if arch.get("squash"):
+            low, high = np.asarray(self.action_space.low, np.float64), np.asarray(self.action_space.high, np.float64)
+            self.squash = ((low + high) / 2.0, (high - low) / 2.0)
         if not self.action_space.is_discrete and not self.state_dependent_std:
             self.log_std = tensors["log_std"].astype(np.float64)
         if self.net.input_dim != self.obs_dim:
@@ -177,8 +188,13 @@ class Policy:
             index = np.asarray(actions).reshape(-1).astype(np.int64)
             return first[np.arange(len(index)), index]
         a = _rows(actions, self.action_space.flat_dim, "actions")
-        z = (a - first) / np.exp(log_std)
-        return (-0.5 * z * z - log_std - LOG_SQRT_2PI).sum(axis=1)
+        if self.squash is None:
+            z = (a - first) / np.exp(log_std)
+            return (-0.5 * z * z - log_std - LOG_SQRT_2PI).sum(axis=1)
+        center, half = self.squash
+        y = np.clip((a - center) / half, -1.0 + SQUASH_EPS, 1.0 - SQUASH_EPS)
+        z = (np.arctanh(y) - first) / np.exp(log_std)
+        return (-0.5 * z * z - log_std - LOG_SQRT_2PI).sum(axis=1) - _squash_log_det(y, half)
 
     def act(self, observations, rng: np.random.Generator, deterministic: bool = False) -> Tuple[np.ndarray, np.ndarray]:
         """Actions for a batch of observations and their log-probabilities:
@@ -195,7 +211,17 @@ class Policy:
         z = np.zeros_like(first) if deterministic else rng.standard_normal(first.shape)
         actions = first + z * np.exp(log_std)
         log_probs = (-0.5 * z * z - log_std - LOG_SQRT_2PI).sum(axis=1)
+        if self.squash is not None:
+            center, half = self.squash
+            y = np.tanh(actions)
+            actions = center + half * y
+            log_probs = log_probs - _squash_log_det(y, half)
         return actions.astype(np.float32), log_probs.astype(np.float32)
+
+
+def _squash_log_det(y: np.ndarray, half: np.ndarray) -> np.ndarray:
+    """log |da/du| of a = center + half tanh(u), summed, from y = tanh(u)."""
+    return np.log(half * (1.0 - y * y) + SQUASH_EPS).sum(axis=1)
 
 
 class LearnedReward:

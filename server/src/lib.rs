@@ -25,6 +25,9 @@ mod listener;
 mod metrics;
 mod optim;
 mod record;
+// The off-policy learner that uses it is being built (issue 19).
+#[allow(dead_code)]
+mod replay;
 mod store;
 mod tensorboard;
 mod training;

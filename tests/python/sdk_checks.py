@@ -14,6 +14,7 @@ import sys
 import tomllib
 from pathlib import Path
 
+import grpc
 import numpy as np
 
 import irl
@@ -127,6 +128,26 @@ def check_reward(reward_path: str, scores_csv: str, demos_path: str) -> None:
     assert len(ours) == len(theirs) and worst < 1e-5, worst
 
 
+def check_secure(server: str, tls_ca: str, client_token: str, worker_token: str) -> None:
+    """Against a server with tokens and TLS: the client token and the CA
+    run a job; no token, or the worker's, is refused saying why."""
+    refusals = [(None, grpc.StatusCode.UNAUTHENTICATED, "missing token"), (worker_token, grpc.StatusCode.PERMISSION_DENIED, "worker token")]
+    for token, code, expected in refusals:
+        with Client(server, token=token, tls_ca=tls_ca) as client:
+            try:
+                client.list()
+                raise AssertionError(f"listing with token {token!r} was allowed")
+            except IrlError as e:
+                assert e.code == code and expected in e.message, e.message
+                print(f"token {token!r} refused:", e.message)
+    with Client(server, token=client_token, tls_ca=tls_ca) as client:
+        job_id = client.submit(TINY)
+        last = client.wait(job_id)
+        assert state_name(last.state) == "succeeded", last
+        print(f"{job_id} {state_name(last.state)} over TLS with the client token")
+
+
 if __name__ == "__main__":
     command, args = sys.argv[1], sys.argv[2:]
-    {"client": check_client, "policy": check_policy, "reward": check_reward}[command](*args)
+    checks = {"client": check_client, "policy": check_policy, "reward": check_reward, "secure": check_secure}
+    checks[command](*args)

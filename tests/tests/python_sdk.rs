@@ -1,6 +1,7 @@
 //! The Python package (python/, installed into the test venv by
 //! scripts/setup.sh) against the real server: its worker stepping
-//! gymnasium's own environments, a mixed fleet, its client, and its numpy
+//! gymnasium's own environments, a mixed fleet, its client (with tokens and
+//! TLS too), and its numpy
 //! policy and reward runtime against the Rust side's numbers.
 
 use std::path::Path;
@@ -88,6 +89,53 @@ fn the_python_client_submits_watches_exports_and_names_bad_fields() {
     let server = Server::start(&tmp.path().join("data"));
     let _worker = server.worker(2);
     run_python(&[python_script("sdk_checks.py").to_str().unwrap(), "client", &server.url, tmp.path().to_str().unwrap()], "client checks");
+}
+
+#[test]
+fn the_python_client_and_worker_use_tokens_and_mutual_tls() {
+    let tmp = TempDir::new("py-secure");
+    let pki = make_pki(tmp.path());
+    let (client_token, worker_token) = ("client-token-0123456789abcdef", "worker-token-0123456789abcdef");
+    let client_file = write(tmp.path(), "client.token", client_token);
+    let worker_file = write(tmp.path(), "worker.token", worker_token);
+    let p = |path: &Path| path.to_str().unwrap().to_string();
+    let server = Server::start_with(
+        &tmp.path().join("data"),
+        &[
+            "--client-token-file",
+            &p(&client_file),
+            "--worker-token-file",
+            &p(&worker_file),
+            "--tls-cert",
+            &p(&pki.server_cert),
+            "--tls-key",
+            &p(&pki.server_key),
+            "--tls-client-ca",
+            &p(&pki.ca),
+        ],
+    );
+    let url = server.url.replace("http://", "https://");
+
+    // The worker with the client's token is refused for good: it exits.
+    let wrong = Command::new(python())
+        .args(["-m", "irl.worker", "--server", &url, "--env", "CartPole-v1", "--token-file", &p(&client_file)])
+        .args(["--tls-ca", &p(&pki.ca), "--tls-cert", &p(&pki.worker_cert), "--tls-key", &p(&pki.worker_key)])
+        .output()
+        .expect("run the Python worker");
+    let stderr = String::from_utf8_lossy(&wrong.stderr);
+    assert!(!wrong.status.success() && stderr.contains("client token"), "{stderr}");
+
+    let tls = ["--tls-ca", &p(&pki.ca), "--tls-cert", &p(&pki.worker_cert), "--tls-key", &p(&pki.worker_key)];
+    let _worker = Proc(
+        Command::new(python())
+            .args(["-m", "irl.worker", "--server", &url, "--env", "CartPole-v1", "--slots", "2", "--log-level", "warning"])
+            .args(["--token-file", &p(&worker_file)])
+            .args(tls)
+            .spawn()
+            .expect("start the Python worker"),
+    );
+    let script = python_script("sdk_checks.py");
+    run_python(&[script.to_str().unwrap(), "secure", &url, &p(&pki.ca), client_token, worker_token], "the client over TLS with tokens");
 }
 
 /// A tiny job's policy, exported.

@@ -140,51 +140,6 @@ fn garbage_and_oversized_messages_are_refused_and_the_server_serves_on() {
     assert!(stderr.contains("env.max_episode_steps") && stderr.contains("--max-message-mb"), "{stderr}");
 }
 
-/// A CA and PEM files for a server (SAN 127.0.0.1) and a worker it signed,
-/// plus a worker certificate from another CA.
-struct Pki {
-    ca: std::path::PathBuf,
-    server_cert: std::path::PathBuf,
-    server_key: std::path::PathBuf,
-    worker_cert: std::path::PathBuf,
-    worker_key: std::path::PathBuf,
-    rogue_cert: std::path::PathBuf,
-    rogue_key: std::path::PathBuf,
-}
-
-fn make_pki(dir: &std::path::Path) -> Pki {
-    use rcgen::{BasicConstraints, CertificateParams, ExtendedKeyUsagePurpose, IsCa, Issuer, KeyPair};
-    let authority = |name: &str| {
-        let mut params = CertificateParams::new(Vec::<String>::new()).unwrap();
-        params.is_ca = IsCa::Ca(BasicConstraints::Unconstrained);
-        params.distinguished_name.push(rcgen::DnType::CommonName, name);
-        let key = KeyPair::generate().unwrap();
-        let cert = params.self_signed(&key).unwrap();
-        (cert, Issuer::new(params, key))
-    };
-    let leaf = |names: Vec<String>, usage: ExtendedKeyUsagePurpose, issuer: &Issuer<'_, KeyPair>| {
-        let mut params = CertificateParams::new(names).unwrap();
-        params.extended_key_usages = vec![usage];
-        let key = KeyPair::generate().unwrap();
-        (params.signed_by(&key, issuer).unwrap().pem(), key.serialize_pem())
-    };
-    let (ca_cert, ca) = authority("irl test CA");
-    let (rogue_ca_cert, rogue_ca) = authority("someone else's CA");
-    let _ = rogue_ca_cert;
-    let (server_pem, server_key) = leaf(vec!["127.0.0.1".into(), "localhost".into()], ExtendedKeyUsagePurpose::ServerAuth, &ca);
-    let (worker_pem, worker_key) = leaf(vec!["worker-1".into()], ExtendedKeyUsagePurpose::ClientAuth, &ca);
-    let (rogue_pem, rogue_key) = leaf(vec!["worker-x".into()], ExtendedKeyUsagePurpose::ClientAuth, &rogue_ca);
-    Pki {
-        ca: write(dir, "ca.pem", &ca_cert.pem()),
-        server_cert: write(dir, "server.pem", &server_pem),
-        server_key: write(dir, "server.key", &server_key),
-        worker_cert: write(dir, "worker.pem", &worker_pem),
-        worker_key: write(dir, "worker.key", &worker_key),
-        rogue_cert: write(dir, "rogue.pem", &rogue_pem),
-        rogue_key: write(dir, "rogue.key", &rogue_key),
-    }
-}
-
 #[test]
 fn tls_with_mutual_tls_for_workers() {
     let tmp = TempDir::new("tls");

@@ -78,7 +78,9 @@ fn a_hung_worker_s_late_answer_is_not_counted_and_the_job_succeeds() {
     // Accepted == what the good worker delivered: every task and step once.
     let (served, simulated) = (scrape(&server_metrics).unwrap(), scrape(&worker_metrics).unwrap());
     drop(good);
-    for (server_name, worker_name) in [("irl_tasks_done_total", "irl_worker_tasks_total"), ("irl_env_steps_total", "irl_worker_env_steps_total")] {
+    for (server_name, worker_name) in
+        [("irl_tasks_done_total", "irl_worker_tasks_total"), ("irl_env_steps_total", "irl_worker_env_steps_total")]
+    {
         let (accepted, delivered) = (sample(&served, server_name), sample(&simulated, worker_name));
         assert!(accepted > 0.0 && accepted == delivered, "{server_name} {accepted}, the good worker's {worker_name} {delivered}");
     }

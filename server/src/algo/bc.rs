@@ -65,7 +65,7 @@ pub(crate) fn clone_demos(
                 let chosen = log_probs.argmax(-1, false).to_kind(Kind::Float);
                 chosen.eq_tensor(&demos.actions.view([-1])).to_kind(Kind::Float).mean(Kind::Float).double_value(&[])
             }
-            irl_core::nets::Dist::Gaussian { .. } => unreachable!("discrete policies are categorical"),
+            _ => unreachable!("discrete policies are categorical"),
         }));
     }
     Ok(stats)

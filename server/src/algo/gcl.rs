@@ -125,6 +125,7 @@ impl Gcl {
             state_dependent_std: false,
             init_log_std: 0.0,
             normalize_observations: false,
+            squash: false,
         };
         let demo_density = PolicyNet::new(&demo_density_vs.root(), &density_arch, init);
         Self {

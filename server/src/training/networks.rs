@@ -41,6 +41,7 @@ impl Networks {
             state_dependent_std: false,
             init_log_std: 0.0,
             normalize_observations: config.normalize_observations,
+            squash: false,
         };
         let policy_vs = nn::VarStore::new(device);
         let policy = PolicyNet::new(&policy_vs.root(), &arch, &mut Pcg64::seed_from_u64(SeedStream::PolicyInit.of(seed)));
