@@ -302,6 +302,43 @@ impl ValueNet {
     }
 }
 
+/// Soft Q-functions (SAC's critics): Q(s, a) with the action as an input
+/// for boxes; Q(s, ·), one output per action, for discrete spaces.
+pub struct QNet {
+    net: nn::Sequential,
+    action_space: Space,
+}
+
+impl QNet {
+    pub fn new(path: &nn::Path, obs_dim: usize, action_space: &Space, hidden: &[usize], activation: Activation, rng: &mut Pcg64) -> Self {
+        let (input, output) = match action_space {
+            Space::Discrete { n } => (obs_dim, *n),
+            Space::Box { low, .. } => (obs_dim + low.len(), 1),
+        };
+        Self { net: mlp(path, input, hidden, output, activation, 1.0, rng), action_space: action_space.clone() }
+    }
+
+    /// `[n]` values of the flat `actions` in `obs`.
+    pub fn q(&self, obs: &Tensor, actions: &Tensor) -> Tensor {
+        match &self.action_space {
+            Space::Discrete { .. } => self.all(obs).gather(-1, &actions.view([-1, 1]).to_kind(Kind::Int64), false).squeeze_dim(-1),
+            Space::Box { .. } => self.net.forward(&Tensor::cat(&[obs, &encode_actions(actions, &self.action_space)], 1)).squeeze_dim(-1),
+        }
+    }
+
+    /// `[n, k]` values of every action (discrete spaces only).
+    pub fn all(&self, obs: &Tensor) -> Tensor {
+        self.net.forward(obs)
+    }
+}
+
+/// `[rows, cols]` standard-normal draws from `rng` (not torch's global
+/// generator, so a job's updates depend on its seed alone).
+pub fn standard_normal(rng: &mut Pcg64, rows: usize, cols: usize, device: Device) -> Tensor {
+    let draws: Vec<f32> = (0..rows * cols).map(|_| rng.sample(StandardNormal) as f32).collect();
+    Tensor::from_slice(&draws).view([rows as i64, cols as i64]).to_device(device)
+}
+
 /// The network input: `obs` through the normalizer when there is one.
 fn normalized(norm: &Option<RunningNorm>, obs: &Tensor) -> Tensor {
     match norm {

@@ -36,6 +36,7 @@ pub use algo::{
     maxent::MaxEntConfig,
     ppo::PpoConfig,
     reinforce::ReinforceConfig,
+    sac::{ReplayConfig, SacConfig},
     trpo::TrpoConfig,
 };
 pub use policy::{Method, Online, Optimizer, OptimizerKind, PolicySpec, Reward};

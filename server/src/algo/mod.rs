@@ -35,6 +35,9 @@ pub(crate) mod gcl;
 pub(crate) mod maxent;
 pub(crate) mod ppo;
 pub(crate) mod reinforce;
+// The off-policy learner that drives it is being built (issue 19).
+#[allow(dead_code)]
+pub(crate) mod sac;
 pub(crate) mod stop;
 pub(crate) mod trpo;
 

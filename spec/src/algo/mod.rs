@@ -11,4 +11,5 @@ pub mod gcl;
 pub mod maxent;
 pub mod ppo;
 pub mod reinforce;
+pub mod sac;
 pub mod trpo;

@@ -1,0 +1,410 @@
+//! Soft actor-critic (Haarnoja et al. 2018, "Soft Actor-Critic Algorithms
+//! and Applications"), and its discrete-action form (Christodoulou 2019):
+//! the policy step of the off-policy jobs, over minibatches sampled from the
+//! replay buffer. Hyperparameters: `irl_spec::SacConfig` (`[sac]`).
+//!
+//! One update, on a minibatch (s, a, r, s', d), in this order:
+//!
+//! 1. Temperature (when tuned): loss -log α · (log π(ã|s) + H̄), ã ~ π(·|s),
+//!    the log-probability held fixed; discrete: E_π[log π] in its place.
+//!    The update uses α before this step.
+//! 2. Critics: y = r + γ (1 - d) V'(s'), with the soft value of the target
+//!    critics V'(s') = min_i Q'_i(s', a') - α log π(a'|s'), a' ~ π(·|s')
+//!    (discrete: Σ_a π(a|s') (min_i Q'_i(s', a) - α log π(a|s'))); loss
+//!    Σ_i mean (Q_i(s, a) - y)².
+//! 3. Actor: mean of α log π(ã|s) - min_i Q_i(s, ã), ã reparameterized
+//!    (discrete: Σ_a π(a|s) (α log π(a|s) - min_i Q_i(s, a))).
+//! 4. Targets: θ' ← τ θ + (1 - τ) θ' (Polyak).
+//!
+//! `r` is whatever the job's method says (the env's reward, DAC's
+//! discriminator, SQIL's labels); IQ-Learn replaces step 2's loss with its
+//! own ([`Sac::update_with_critic_loss`]).
+
+use irl_core::Space;
+use irl_core::nets::{Activation, Dist, PolicyNet, QNet, standard_normal};
+use irl_spec::SacConfig;
+use rand::SeedableRng;
+use rand_pcg::Pcg64;
+use tch::{Device, Kind, Tensor, nn};
+
+use super::{AlgoError, check_finite, stop};
+use crate::checkpoint::State;
+use crate::optim::Adam;
+
+/// A minibatch of transitions (s, a, r, s', d) as tensors.
+pub(crate) struct SacBatch {
+    /// `[n, obs_dim]`.
+    pub(crate) obs: Tensor,
+    /// `[n, flat action dim]` (discrete: the index as a float, `[n, 1]`).
+    pub(crate) actions: Tensor,
+    /// `[n]`: the reward the method trains on.
+    pub(crate) rewards: Tensor,
+    pub(crate) next_obs: Tensor,
+    /// `[n]`: 1 where s' is terminal (no bootstrap), else 0.
+    pub(crate) terminals: Tensor,
+}
+
+/// What one update did, for progress reports and metrics.
+#[derive(Clone, Copy, Debug, Default)]
+pub(crate) struct SacStats {
+    pub(crate) critic_loss: f64,
+    pub(crate) actor_loss: f64,
+    pub(crate) temperature: f64,
+    /// The policy's entropy on the batch (estimated from its samples).
+    pub(crate) entropy: f64,
+    pub(crate) q_mean: f64,
+}
+
+/// Twin critics; the smaller of their values is used everywhere.
+struct Critics {
+    q1: QNet,
+    q2: QNet,
+}
+
+impl Critics {
+    fn new(path: &nn::Path, obs_dim: usize, action_space: &Space, hidden: &[usize], init: &mut Pcg64) -> Self {
+        let q1 = QNet::new(&(path / "q1"), obs_dim, action_space, hidden, Activation::Relu, init);
+        let q2 = QNet::new(&(path / "q2"), obs_dim, action_space, hidden, Activation::Relu, init);
+        Self { q1, q2 }
+    }
+
+    fn min_q(&self, obs: &Tensor, actions: &Tensor) -> Tensor {
+        self.q1.q(obs, actions).minimum(&self.q2.q(obs, actions))
+    }
+
+    fn min_all(&self, obs: &Tensor) -> Tensor {
+        self.q1.all(obs).minimum(&self.q2.all(obs))
+    }
+}
+
+pub(crate) struct Sac {
+    config: SacConfig,
+    discrete: bool,
+    target_entropy: f64,
+    critic_vs: nn::VarStore,
+    critics: Critics,
+    target_vs: nn::VarStore,
+    targets: Critics,
+    alpha_vs: nn::VarStore,
+    log_alpha: Tensor,
+    actor_opt: Adam,
+    critic_opt: Adam,
+    alpha_opt: Adam,
+    rng: Pcg64,
+    updates: u64,
+}
+
+impl Sac {
+    /// SAC over the actor in `actor_vs`, its critics initialized from
+    /// `init` and its own draws seeded by `seed`.
+    pub(crate) fn new(
+        config: SacConfig,
+        actor_vs: &nn::VarStore,
+        obs_dim: usize,
+        action_space: &Space,
+        init: &mut Pcg64,
+        seed: u64,
+    ) -> Self {
+        let device = actor_vs.device();
+        let critic_vs = nn::VarStore::new(device);
+        let critics = Critics::new(&critic_vs.root(), obs_dim, action_space, &config.critic_hidden, init);
+        let mut target_vs = nn::VarStore::new(device);
+        let targets = Critics::new(&target_vs.root(), obs_dim, action_space, &config.critic_hidden, init);
+        target_vs.copy(&critic_vs).expect("the target critics have the critics' shapes");
+        target_vs.freeze();
+        let alpha_vs = nn::VarStore::new(device);
+        let log_alpha = alpha_vs.root().var("log_alpha", &[1], nn::Init::Const(config.initial_temperature.ln()));
+        let discrete_n = match action_space {
+            Space::Discrete { n } => Some(*n as usize),
+            Space::Box { .. } => None,
+        };
+        let target_entropy = config.target_entropy_for(action_space.flat_dim(), discrete_n);
+        Self {
+            actor_opt: Adam::new(actor_vs, config.learning_rate),
+            critic_opt: Adam::new(&critic_vs, config.learning_rate),
+            alpha_opt: Adam::new(&alpha_vs, config.learning_rate),
+            discrete: discrete_n.is_some(),
+            target_entropy,
+            critic_vs,
+            critics,
+            target_vs,
+            targets,
+            alpha_vs,
+            log_alpha,
+            rng: Pcg64::seed_from_u64(seed),
+            updates: 0,
+            config,
+        }
+    }
+
+    /// The temperature α now.
+    pub(crate) fn temperature(&self) -> f64 {
+        self.log_alpha.exp().double_value(&[0])
+    }
+
+    /// Gradient steps taken so far.
+    pub(crate) fn updates(&self) -> u64 {
+        self.updates
+    }
+
+    /// One SAC update on `batch`.
+    pub(crate) fn update(&mut self, actor: &PolicyNet, batch: &SacBatch) -> Result<SacStats, AlgoError> {
+        self.update_with_critic_loss(actor, batch, |sac, actor, batch, alpha| sac.soft_td_loss(actor, batch, alpha))
+    }
+
+    /// One update whose critic loss is `critic_loss(self, actor, batch, α)`
+    /// instead of the soft TD error (IQ-Learn's objective).
+    pub(crate) fn update_with_critic_loss(
+        &mut self,
+        actor: &PolicyNet,
+        batch: &SacBatch,
+        critic_loss: impl FnOnce(&mut Self, &PolicyNet, &SacBatch, f64) -> Tensor,
+    ) -> Result<SacStats, AlgoError> {
+        stop::check()?;
+        let alpha = self.temperature();
+        let mut stats = SacStats { temperature: alpha, ..Default::default() };
+        if self.config.tune_temperature {
+            let neg_entropy = tch::no_grad(|| self.policy_log_prob(actor, &batch.obs).0);
+            let loss = temperature_loss(&self.log_alpha, &neg_entropy, self.target_entropy);
+            self.alpha_opt.backward_step(&loss);
+        }
+        let loss = critic_loss(self, actor, batch, alpha);
+        stats.critic_loss = check_finite("sac critic loss", loss.double_value(&[]))?;
+        self.critic_opt.zero_grad();
+        loss.backward();
+        self.critic_opt.step();
+
+        let (log_prob, q) = self.policy_log_prob(actor, &batch.obs);
+        let actor_loss = (&log_prob * alpha - &q).mean(Kind::Float);
+        stats.actor_loss = check_finite("sac actor loss", actor_loss.double_value(&[]))?;
+        stats.entropy = -log_prob.mean(Kind::Float).double_value(&[]);
+        stats.q_mean = q.mean(Kind::Float).double_value(&[]);
+        self.actor_opt.zero_grad();
+        actor_loss.backward();
+        self.actor_opt.step();
+
+        polyak(&self.target_vs, &self.critic_vs, self.config.tau);
+        self.updates += 1;
+        Ok(stats)
+    }
+
+    /// Per state: (log π of a reparameterized draw, the twin critics' min
+    /// value of it); discrete: (E_π[log π], E_π[min Q]), exactly.
+    fn policy_log_prob(&mut self, actor: &PolicyNet, obs: &Tensor) -> (Tensor, Tensor) {
+        let dist = actor.dist(obs);
+        match &dist {
+            Dist::Categorical { log_probs } => {
+                let probs = log_probs.exp();
+                let q = self.critics.min_all(obs);
+                ((&probs * log_probs).sum_dim_intlist(-1, false, Kind::Float), (&probs * q).sum_dim_intlist(-1, false, Kind::Float))
+            }
+            _ => {
+                let (n, d) = (obs.size()[0] as usize, actor.arch.action_space.flat_dim());
+                let noise = standard_normal(&mut self.rng, n, d, obs.device());
+                let (actions, log_prob) = dist.rsample(&noise);
+                let q = self.critics.min_q(obs, &actions);
+                (log_prob, q)
+            }
+        }
+    }
+
+    /// Step 2's loss: Σ_i mean (Q_i(s, a) - y)², y from the target critics.
+    pub(crate) fn soft_td_loss(&mut self, actor: &PolicyNet, batch: &SacBatch, alpha: f64) -> Tensor {
+        let target = tch::no_grad(|| {
+            let next_value = self.soft_value(actor, &batch.next_obs, alpha, true);
+            soft_td_target(&batch.rewards, &batch.terminals, &next_value, self.config.gamma)
+        });
+        let q1 = self.critics.q1.q(&batch.obs, &batch.actions);
+        let q2 = self.critics.q2.q(&batch.obs, &batch.actions);
+        (q1 - &target).square().mean(Kind::Float) + (q2 - &target).square().mean(Kind::Float)
+    }
+
+    /// V(s) = E_{a~π}[min Q(s, a) - α log π(a|s)], from the target critics
+    /// (`target`) or the critics; one draw for boxes, exact for discrete.
+    pub(crate) fn soft_value(&mut self, actor: &PolicyNet, obs: &Tensor, alpha: f64, target: bool) -> Tensor {
+        let dist = actor.dist(obs);
+        let critics = if target { &self.targets } else { &self.critics };
+        match &dist {
+            Dist::Categorical { log_probs } => discrete_soft_value(log_probs, &critics.min_all(obs), alpha),
+            _ => {
+                let noise = standard_normal(&mut self.rng, obs.size()[0] as usize, actor.arch.action_space.flat_dim(), obs.device());
+                let (actions, log_prob) = dist.rsample(&noise);
+                critics.min_q(obs, &actions) - log_prob * alpha
+            }
+        }
+    }
+
+    /// The critics' min Q(s, a) (IQ-Learn reads it).
+    pub(crate) fn q(&self, obs: &Tensor, actions: &Tensor) -> Tensor {
+        self.critics.min_q(obs, actions)
+    }
+
+    pub(crate) fn gamma(&self) -> f64 {
+        self.config.gamma
+    }
+
+    pub(crate) fn device(&self) -> Device {
+        self.critic_vs.device()
+    }
+
+    pub(crate) fn save_state(&self, state: &mut State) {
+        state.put_vars("sac.critics.", &self.critic_vs);
+        state.put_vars("sac.targets.", &self.target_vs);
+        state.put_vars("sac.alpha.", &self.alpha_vs);
+        self.actor_opt.save_state("sac.actor_adam.", state);
+        self.critic_opt.save_state("sac.critic_adam.", state);
+        self.alpha_opt.save_state("sac.alpha_adam.", state);
+        state.put("sac.rng", &self.rng);
+        state.put("sac.updates", &self.updates);
+    }
+
+    pub(crate) fn load_state(&mut self, state: &State) -> Result<(), AlgoError> {
+        state.load_vars("sac.critics.", &self.critic_vs)?;
+        state.load_vars("sac.targets.", &self.target_vs)?;
+        state.load_vars("sac.alpha.", &self.alpha_vs)?;
+        self.actor_opt.load_state("sac.actor_adam.", state)?;
+        self.critic_opt.load_state("sac.critic_adam.", state)?;
+        self.alpha_opt.load_state("sac.alpha_adam.", state)?;
+        self.rng = state.get("sac.rng")?;
+        self.updates = state.get("sac.updates")?;
+        Ok(())
+    }
+}
+
+/// y = r + γ (1 - d) V'(s').
+pub(crate) fn soft_td_target(rewards: &Tensor, terminals: &Tensor, next_value: &Tensor, gamma: f64) -> Tensor {
+    rewards + (-terminals + 1.0) * next_value * gamma
+}
+
+/// Σ_a π(a|s) (Q(s, a) - α log π(a|s)) per state, from `[n, k]` log π and Q.
+pub(crate) fn discrete_soft_value(log_probs: &Tensor, q: &Tensor, alpha: f64) -> Tensor {
+    (log_probs.exp() * (q - log_probs * alpha)).sum_dim_intlist(-1, false, Kind::Float)
+}
+
+/// The temperature's loss -log α · (log π + H̄), mean over states, with the
+/// (negative) entropy estimate `neg_entropy` held fixed: its gradient
+/// raises α while the policy's entropy is below the target H̄.
+pub(crate) fn temperature_loss(log_alpha: &Tensor, neg_entropy: &Tensor, target_entropy: f64) -> Tensor {
+    -(log_alpha * (neg_entropy.detach() + target_entropy)).mean(Kind::Float)
+}
+
+/// θ' ← τ θ + (1 - τ) θ' for every variable of `target`, matched by name.
+pub(crate) fn polyak(target: &nn::VarStore, source: &nn::VarStore, tau: f64) {
+    let source = source.variables();
+    tch::no_grad(|| {
+        for (name, mut t) in target.variables() {
+            let s = &source[&name];
+            t.copy_(&(s * tau + &t * (1.0 - tau)));
+        }
+    });
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn t(values: &[f32]) -> Tensor {
+        Tensor::from_slice(values)
+    }
+
+    fn close(a: &Tensor, want: &[f32]) {
+        let got: Vec<f32> = Vec::try_from(a.contiguous().view([-1])).unwrap();
+        for (g, w) in got.iter().zip(want) {
+            assert!((g - w).abs() < 1e-5, "{got:?} vs {want:?}");
+        }
+        assert_eq!(got.len(), want.len());
+    }
+
+    #[test]
+    fn the_critic_target_bootstraps_the_soft_value_except_at_a_terminal() {
+        // min Q'(s', a') = 5, log π(a'|s') = -1.2, α = 0.5: V' = 5 + 0.6 = 5.6.
+        let next_value = t(&[5.0, 5.0]) - t(&[-1.2, -1.2]) * 0.5;
+        // r = 1, γ = 0.9: y = 1 + 0.9 · 5.6 = 6.04; at a terminal y = r = 1.
+        let y = soft_td_target(&t(&[1.0, 1.0]), &t(&[0.0, 1.0]), &next_value, 0.9);
+        close(&y, &[6.04, 1.0]);
+    }
+
+    #[test]
+    fn the_discrete_soft_value_is_the_expectation_over_the_policy() {
+        // π = (0.25, 0.75), Q = (1, 3), α = 0.1:
+        // 0.25 (1 - 0.1 ln 0.25) + 0.75 (3 - 0.1 ln 0.75)
+        // = 0.25 · 1.138629 + 0.75 · 3.028768 = 2.556233.
+        let log_probs = t(&[0.25f32.ln(), 0.75f32.ln()]).view([1, 2]);
+        let v = discrete_soft_value(&log_probs, &t(&[1.0, 3.0]).view([1, 2]), 0.1);
+        close(&v, &[2.556233]);
+    }
+
+    #[test]
+    fn the_temperature_rises_while_the_entropy_is_below_its_target() {
+        let vs = nn::VarStore::new(Device::Cpu);
+        let log_alpha = vs.root().var("log_alpha", &[1], nn::Init::Const(0.0));
+        // log π = -0.5 (entropy 0.5) against a target of 1.5:
+        // loss = -log α · (-0.5 + 1.5) = -log α, d loss / d log α = -1.
+        let loss = temperature_loss(&log_alpha, &t(&[-0.5, -0.5]), 1.5);
+        loss.backward();
+        close(&log_alpha.grad(), &[-1.0]);
+        // Above the target the gradient turns: entropy 2, target 1.5 → +0.5.
+        let mut grad = log_alpha.grad();
+        let _ = grad.zero_();
+        temperature_loss(&log_alpha, &t(&[-2.0]), 1.5).backward();
+        close(&log_alpha.grad(), &[0.5]);
+    }
+
+    #[test]
+    fn polyak_moves_the_target_by_tau() {
+        let source = nn::VarStore::new(Device::Cpu);
+        let target = nn::VarStore::new(Device::Cpu);
+        let _s = source.root().var("w", &[2], nn::Init::Const(1.0));
+        let w = target.root().var("w", &[2], nn::Init::Const(3.0));
+        polyak(&target, &source, 0.25);
+        // 0.25 · 1 + 0.75 · 3 = 2.5.
+        close(&w, &[2.5, 2.5]);
+    }
+
+    fn batch(n: usize) -> SacBatch {
+        let obs = Tensor::from_slice(&(0..n * 3).map(|i| (i as f32 * 0.1).sin()).collect::<Vec<_>>()).view([n as i64, 3]);
+        SacBatch {
+            next_obs: &obs * 0.9,
+            obs,
+            actions: Tensor::from_slice(&(0..n).map(|i| (i % 2) as f32).collect::<Vec<_>>()).view([n as i64, 1]),
+            rewards: Tensor::ones([n as i64], (Kind::Float, Device::Cpu)),
+            terminals: Tensor::zeros([n as i64], (Kind::Float, Device::Cpu)),
+        }
+    }
+
+    #[test]
+    fn updates_move_the_critics_towards_the_targets_and_are_seeded() {
+        use irl_core::nets::PolicyArch;
+        let arch = PolicyArch {
+            obs_dim: 3,
+            action_space: Space::Discrete { n: 2 },
+            hidden: vec![16],
+            activation: Activation::Tanh,
+            state_dependent_std: false,
+            init_log_std: 0.0,
+            normalize_observations: false,
+            squash: false,
+        };
+        let run = || {
+            let actor_vs = nn::VarStore::new(Device::Cpu);
+            let mut init = Pcg64::seed_from_u64(1);
+            let actor = PolicyNet::new(&actor_vs.root(), &arch, &mut init);
+            let config = SacConfig { critic_hidden: vec![16], learning_rate: 1e-2, ..Default::default() };
+            let mut sac = Sac::new(config, &actor_vs, 3, &arch.action_space, &mut init, 2);
+            let b = batch(32);
+            let first = sac.update(&actor, &b).unwrap();
+            let mut last = first;
+            for _ in 0..200 {
+                last = sac.update(&actor, &b).unwrap();
+            }
+            (first, last, sac.updates())
+        };
+        let (first, last, updates) = run();
+        assert_eq!(updates, 201);
+        // r = 1 every step: Q heads for 1 / (1 - γ) plus the entropy bonus,
+        // so it grows from ~0 while the loss stays finite.
+        assert!(last.q_mean > first.q_mean + 1.0, "{first:?} -> {last:?}");
+        let (again, _, _) = run();
+        assert_eq!(first.critic_loss, again.critic_loss, "the same seeds give the same update");
+    }
+}

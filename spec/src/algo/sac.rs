@@ -1,0 +1,146 @@
+//! `[sac]`: soft actor-critic (Haarnoja et al. 2018; discrete actions as
+//! Christodoulou 2019), the policy step of the off-policy jobs; the
+//! algorithm is server/src/algo/sac.rs. `[replay]`: where its transitions
+//! are kept.
+
+use serde::{Deserialize, Serialize};
+
+use crate::SpecError;
+use crate::check::Table;
+
+/// SAC hyperparameters. The actor is the job's `[policy]` network (a
+/// Gaussian squashed into the action bounds, or a categorical); the twin
+/// critics and their targets are sized here.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SacConfig {
+    /// Adam step size of the actor, the critics and the temperature.
+    pub learning_rate: f64,
+    /// Discount factor γ.
+    pub gamma: f64,
+    /// Polyak averaging of the target critics: θ' ← τ θ + (1 - τ) θ'.
+    pub tau: f64,
+    /// Transitions per gradient step.
+    pub batch_size: usize,
+    /// Hidden layers of each critic Q(s, a).
+    pub critic_hidden: Vec<usize>,
+    /// Gradient steps per env step received (the update-to-data ratio).
+    pub updates_per_step: f64,
+    /// Env steps of uniformly random actions before the first update.
+    pub learning_starts: u64,
+    /// The entropy temperature α at the start; it is then tuned to keep
+    /// the policy's entropy at `target_entropy` (unless `tune_temperature`
+    /// is false).
+    pub initial_temperature: f64,
+    pub tune_temperature: bool,
+    /// The entropy the temperature is tuned towards; default -dim(A) for
+    /// boxes, 0.98 · 0.5 · ln(n) for Discrete(n) (half Christodoulou's
+    /// maximum: a near-uniform target keeps CartPole's policy from
+    /// committing).
+    pub target_entropy: Option<f64>,
+    /// Publish the actor's weights to the workers every this many updates.
+    pub publish_every: u64,
+}
+
+impl Default for SacConfig {
+    fn default() -> Self {
+        Self {
+            learning_rate: 3e-4,
+            gamma: 0.99,
+            tau: 0.005,
+            batch_size: 256,
+            critic_hidden: vec![256, 256],
+            updates_per_step: 1.0,
+            learning_starts: 1_000,
+            initial_temperature: 1.0,
+            tune_temperature: true,
+            target_entropy: None,
+            publish_every: 16,
+        }
+    }
+}
+
+impl SacConfig {
+    pub fn validate(&self) -> Result<(), SpecError> {
+        let t = Table("sac");
+        t.positive(&[
+            ("learning_rate", self.learning_rate),
+            ("tau", self.tau),
+            ("updates_per_step", self.updates_per_step),
+            ("initial_temperature", self.initial_temperature),
+        ])?;
+        t.unit_interval(&[("gamma", self.gamma), ("tau", self.tau)])?;
+        t.at_least_one(&[("batch_size", self.batch_size as u64), ("publish_every", self.publish_every)])?;
+        t.at_most(&[("batch_size", self.batch_size as u64, 1_000_000), ("publish_every", self.publish_every, 1_000_000)])?;
+        if self.updates_per_step > 64.0 {
+            return Err(t.error("updates_per_step", format!("at most 64 gradient steps per env step, got {}", self.updates_per_step)));
+        }
+        t.widths(&[("critic_hidden", &self.critic_hidden)])?;
+        t.finite(&[("target_entropy", self.target_entropy)])
+    }
+
+    /// The entropy target for an action space of `dim` dimensions
+    /// (`discrete_n`: a Discrete one).
+    pub fn target_entropy_for(&self, dim: usize, discrete_n: Option<usize>) -> f64 {
+        self.target_entropy.unwrap_or_else(|| match discrete_n {
+            Some(n) => 0.98 * 0.5 * (n as f64).ln(),
+            None => -(dim as f64),
+        })
+    }
+}
+
+/// `[replay]`: the replay buffer and its log on disk.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ReplayConfig {
+    /// Transitions kept (the oldest drop out); the log on disk keeps about
+    /// as many.
+    pub capacity: u64,
+    /// The log is fsynced at least this often while transitions arrive: a
+    /// crash loses at most this much of them.
+    pub sync_seconds: f64,
+    /// The log is rotated into files of about this size, so old ones can be
+    /// deleted whole.
+    pub file_mb: u64,
+}
+
+impl Default for ReplayConfig {
+    fn default() -> Self {
+        Self { capacity: 1_000_000, sync_seconds: 1.0, file_mb: 64 }
+    }
+}
+
+impl ReplayConfig {
+    pub fn validate(&self) -> Result<(), SpecError> {
+        let t = Table("replay");
+        t.at_least_one(&[("capacity", self.capacity), ("file_mb", self.file_mb)])?;
+        t.at_most(&[("capacity", self.capacity, 100_000_000), ("file_mb", self.file_mb, 4096)])?;
+        t.positive(&[("sync_seconds", self.sync_seconds)])?;
+        if self.sync_seconds > 3600.0 {
+            return Err(t.error("sync_seconds", format!("at most an hour, got {}", self.sync_seconds)));
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn defaults_hold_and_bad_fields_are_named() {
+        SacConfig::default().validate().unwrap();
+        ReplayConfig::default().validate().unwrap();
+        assert_eq!(SacConfig { tau: 1.5, ..Default::default() }.validate().unwrap_err().field, "sac.tau");
+        assert_eq!(SacConfig { updates_per_step: 100.0, ..Default::default() }.validate().unwrap_err().field, "sac.updates_per_step");
+        assert_eq!(ReplayConfig { capacity: 0, ..Default::default() }.validate().unwrap_err().field, "replay.capacity");
+    }
+
+    #[test]
+    fn the_entropy_target_follows_the_action_space() {
+        let sac = SacConfig::default();
+        assert_eq!(sac.target_entropy_for(2, None), -2.0);
+        assert!((sac.target_entropy_for(1, Some(2)) - 0.98 * 0.5 * 2f64.ln()).abs() < 1e-12);
+        assert_eq!(SacConfig { target_entropy: Some(-0.5), ..Default::default() }.target_entropy_for(2, None), -0.5);
+    }
+}
