@@ -55,17 +55,57 @@ pub fn run_until(
     sink: &mut dyn FnMut(Segment),
     stop: &dyn Fn() -> bool,
 ) -> Result<Option<u64>, EnvError> {
+    let mut cursor = EnvCursor::reset(envs, seed);
+    continue_until(envs, &mut cursor, budget, policy, sink, stop)
+}
+
+/// Where a set of environments stands between two calls of
+/// [`continue_until`]: each one's observation now, whether its next step
+/// begins an episode, and whether it must be reset first (it ended its last
+/// episode of an episodes budget, and was left as it was).
+pub struct EnvCursor {
+    obs: Vec<f32>,
+    starts_episode: Vec<bool>,
+    needs_reset: Vec<bool>,
+}
+
+impl EnvCursor {
+    /// Resets environment i with `seed + i`.
+    pub fn reset(envs: &mut [Box<dyn Env>], seed: u64) -> Self {
+        let obs_dim = envs.first().map_or(0, |e| e.observation_space().flat_dim());
+        let mut obs = vec![0f32; envs.len() * obs_dim];
+        for (i, env) in envs.iter_mut().enumerate() {
+            env.reset(Some(seed.wrapping_add(i as u64)), &mut obs[i * obs_dim..(i + 1) * obs_dim]);
+        }
+        Self { obs, starts_episode: vec![true; envs.len()], needs_reset: vec![false; envs.len()] }
+    }
+}
+
+/// [`run_until`] from where `cursor` left the environments, without
+/// resetting them: an actor's next stretch of steps continues its episodes
+/// (their first segments then have `starts_episode` false).
+pub fn continue_until(
+    envs: &mut [Box<dyn Env>],
+    cursor: &mut EnvCursor,
+    budget: Budget,
+    policy: &mut dyn ActionSource,
+    sink: &mut dyn FnMut(Segment),
+    stop: &dyn Fn() -> bool,
+) -> Result<Option<u64>, EnvError> {
     let Some(first) = envs.first() else { return Ok(Some(0)) };
     let obs_dim = first.observation_space().flat_dim();
     let act_dim = first.action_space().flat_dim();
     // Real-time simulators: every batch step is due `pace` after the last.
     let pace = first.real_time_step();
     let n = envs.len();
-    let mut obs = vec![0f32; n * obs_dim];
+    let obs = &mut cursor.obs;
     let mut segments: Vec<Segment> = Vec::with_capacity(n);
     for (i, env) in envs.iter_mut().enumerate() {
-        env.reset(Some(seed.wrapping_add(i as u64)), &mut obs[i * obs_dim..(i + 1) * obs_dim]);
-        segments.push(Segment { env_index: i as u32, starts_episode: true, ..Default::default() });
+        if std::mem::take(&mut cursor.needs_reset[i]) {
+            env.reset(None, &mut obs[i * obs_dim..(i + 1) * obs_dim]);
+            cursor.starts_episode[i] = true;
+        }
+        segments.push(Segment { env_index: i as u32, starts_episode: cursor.starts_episode[i], ..Default::default() });
     }
     let quota = match budget {
         Budget::StepsPerEnv(s) => s,
@@ -125,7 +165,10 @@ pub fn run_until(
                 }
                 if keep_going {
                     envs[i].reset(None, env_obs);
+                } else {
+                    cursor.needs_reset[i] = true;
                 }
+                cursor.starts_episode[i] = true;
             }
             if let Budget::StepsPerEnv(_) = budget {
                 left[i] -= 1;
@@ -134,6 +177,7 @@ pub fn run_until(
                     if !segments[i].is_empty() {
                         segments[i].final_observation = env_obs.to_vec();
                         sink(std::mem::take(&mut segments[i]));
+                        cursor.starts_episode[i] = false;
                     }
                 }
             }
@@ -221,6 +265,43 @@ mod tests {
                 assert_eq!(s.final_observation.len(), 4);
             }
             assert!(mine[0].starts_episode);
+        }
+    }
+
+    #[test]
+    fn continuing_in_stretches_is_one_long_run_cut_where_the_stretches_end() {
+        let per_env = |segments: &[Segment], env: u32| -> Vec<f32> {
+            segments.iter().filter(|s| s.env_index == env).flat_map(|s| s.observations.clone()).collect()
+        };
+        let mut long = vec![];
+        let mut policy = RandomPolicy::new(Space::Discrete { n: 2 }, 3);
+        run(&mut cartpoles(2), 7, Budget::StepsPerEnv(60), &mut policy, &mut |s| long.push(s)).unwrap();
+
+        let mut envs = cartpoles(2);
+        let mut cursor = EnvCursor::reset(&mut envs, 7);
+        let mut policy = RandomPolicy::new(Space::Discrete { n: 2 }, 3);
+        let mut stretches = vec![];
+        for _ in 0..3 {
+            let mut stretch = vec![];
+            let steps = continue_until(&mut envs, &mut cursor, Budget::StepsPerEnv(20), &mut policy, &mut |s| stretch.push(s), &|| false);
+            assert_eq!(steps.unwrap(), Some(40));
+            stretches.push(stretch);
+        }
+        let joined: Vec<Segment> = stretches.concat();
+        for env in 0..2 {
+            assert_eq!(per_env(&joined, env), per_env(&long, env), "env {env}");
+        }
+        // A stretch's first segment of an env continues the episode the last
+        // stretch cut, unless that one ended exactly at the cut.
+        for (before, after) in stretches.iter().zip(&stretches[1..]) {
+            for env in 0..2 {
+                let last = before.iter().rfind(|s| s.env_index == env).unwrap();
+                let next = after.iter().find(|s| s.env_index == env).unwrap();
+                assert_eq!(next.starts_episode, last.terminated || last.truncated);
+                if !next.starts_episode {
+                    assert_eq!(next.observations[..4], last.final_observation[..]);
+                }
+            }
         }
     }
 
