@@ -32,6 +32,9 @@ use tracing::{info, warn};
 
 use crate::metrics::METRICS;
 
+mod actors;
+pub(crate) use actors::{ActorFleet, ActorSegment};
+
 /// What every trajectory of a task must look like, and what a worker needs
 /// besides the policy to run it.
 #[derive(Clone, Debug)]
@@ -104,6 +107,8 @@ struct Queued {
     /// Its environment as workers make it ([`EnvOfTask`]), worked out once
     /// for the scheduler's every look at the queue.
     env: EnvOfTask,
+    /// An actor's: where its segments go as they arrive ([`actors`]).
+    stream: Option<std::sync::mpsc::SyncSender<ActorSegment>>,
 }
 
 /// A task's environment as a worker makes it.
@@ -130,6 +135,8 @@ type SessionSender = mpsc::Sender<Result<pb::ServerMessage, Status>>;
 struct Inflight {
     queued: Queued,
     segments: Vec<Segment>,
+    /// An actor's segments passed on so far (it keeps none).
+    streamed: u32,
     held: Held,
 }
 
@@ -159,13 +166,7 @@ struct TakeBack<'a> {
 
 impl Drop for TakeBack<'_> {
     fn drop(&mut self) {
-        self.hub.queue.items.lock().unwrap().retain(|q| !q.reply.same_channel(&self.reply));
-        let ours: Vec<u64> = self.hub.inflight.iter().filter(|e| e.queued.reply.same_channel(&self.reply)).map(|e| *e.key()).collect();
-        for id in ours {
-            if let Some((_, inflight)) = self.hub.inflight.remove(&id) {
-                self.hub.abandon(id, inflight.held);
-            }
-        }
+        self.hub.take_back(&self.reply);
     }
 }
 
@@ -273,6 +274,8 @@ pub(crate) struct Hub {
     next_worker_id: AtomicU64,
     /// Tasks handed to another worker after theirs went away, per job.
     reassigned: DashMap<String, u64>,
+    /// The newest weights of each job that runs actors.
+    latest: DashMap<String, Arc<pb::PolicyWeights>>,
     /// Cancelled when the server shuts down: every session's stream to its
     /// worker ends, so workers let go (and reconnect to the next server)
     /// instead of holding the shutdown open.
@@ -314,6 +317,7 @@ impl Hub {
                 misses: Misses::default(),
                 failed_on: vec![],
                 env,
+                stream: None,
             });
         }
         let _taken_back_on_exit = TakeBack { hub: self, reply };
@@ -346,6 +350,18 @@ impl Hub {
 
     fn new_task_id(&self) -> u64 {
         self.next_task_id.fetch_add(1, Ordering::Relaxed) + 1
+    }
+
+    /// Drops the queued tasks answering to `reply` and takes back those in
+    /// flight.
+    fn take_back(&self, reply: &mpsc::UnboundedSender<Outcome>) {
+        self.queue.items.lock().unwrap().retain(|q| !q.reply.same_channel(reply));
+        let ours: Vec<u64> = self.inflight.iter().filter(|e| e.queued.reply.same_channel(reply)).map(|e| *e.key()).collect();
+        for id in ours {
+            if let Some((_, inflight)) = self.inflight.remove(&id) {
+                self.abandon(id, inflight.held);
+            }
+        }
     }
 
     /// Takes a task back from its worker: the worker is told to stop it,
@@ -481,7 +497,7 @@ impl Hub {
         let mut sent_models: std::collections::HashSet<String> = Default::default();
         loop {
             let Ok(slot) = slots.clone().acquire_owned().await else { return };
-            let queued = self.queue.pop(|q| self.takes(&worker_id, &worker, q)).await;
+            let queued = self.with_newest_weights(self.queue.pop(|q| self.takes(&worker_id, &worker, q)).await);
             let job_id = queued.task.job_id.clone();
             let needs_weights = sent_versions.get(&job_id) != Some(&queued.weights.version);
             let weights = queued.weights.clone();
@@ -489,7 +505,7 @@ impl Hub {
             let task = queued.task.clone();
             let task_id = task.task_id;
             let held = Held { worker_id: worker_id.clone(), deadline: Instant::now() + queued.timeout, session: out.clone(), slot };
-            self.inflight.insert(task_id, Inflight { queued, segments: Vec::new(), held });
+            self.inflight.insert(task_id, Inflight { queued, segments: Vec::new(), streamed: 0, held });
             if let Some(model) = queued_model.filter(|_| !sent_models.contains(&job_id)) {
                 let msg = pb::ServerMessage { msg: Some(pb::server_message::Msg::EnvModel((*model).clone())) };
                 if out.send(Ok(msg)).await.is_err() {
@@ -529,6 +545,9 @@ impl Hub {
                 if entry.held.worker_id != worker_id {
                     return Err(Violation(format!("trajectory for task {} of another worker", t.task_id)));
                 }
+                if entry.queued.stream.is_some() {
+                    return self.on_actor_trajectory(&mut entry, t);
+                }
                 // A task's segments are bounded by what it asked for, so a
                 // worker cannot grow the server's memory past its tasks.
                 let task = &entry.queued.task;
@@ -538,7 +557,7 @@ impl Hub {
                 if expected >= max_segments {
                     return Err(Violation(format!("task {}: more segments than its {} envs can produce", t.task_id, task.num_envs)));
                 }
-                let segment = decode_trajectory(t, task, &entry.queued.shape, expected)?;
+                let segment = decode_trajectory(t, task, &entry.queued.shape, expected, task.policy_version)?;
                 if task.episodes_per_env == 0 {
                     let steps: usize = entry.segments.iter().map(Segment::len).sum::<usize>() + segment.len();
                     let budget = task.num_envs as usize * task.steps_per_env as usize;
@@ -551,6 +570,11 @@ impl Hub {
             }
             Some(Msg::Done(done)) => {
                 let inflight = self.take_inflight(worker_id, done.task_id, "done")?;
+                if inflight.queued.stream.is_some() {
+                    let reason = format!("task {}: an actor task sends no TaskDone", done.task_id);
+                    self.retry(inflight.queued, Miss::Failed, worker_id, &format!("worker {worker_id}: {reason}"));
+                    return Err(Violation(reason));
+                }
                 // A refused answer ends the session; its task goes to
                 // another worker (a try that failed).
                 if let Err(Violation(reason)) = check_done(&done, &inflight.queued.task, &inflight.segments) {
@@ -656,11 +680,18 @@ fn check_deliverable(weights: &pb::PolicyWeights) -> Result<(), RunError> {
     }
 }
 
-/// Checks a trajectory against its task and turns it into a [`Segment`].
-fn decode_trajectory(t: pb::Trajectory, task: &pb::RolloutTask, shape: &TaskShape, expected_index: u32) -> Result<Segment, Violation> {
+/// Checks a trajectory against its task and turns it into a [`Segment`];
+/// `version` is the policy version it must carry.
+fn decode_trajectory(
+    t: pb::Trajectory,
+    task: &pb::RolloutTask,
+    shape: &TaskShape,
+    expected_index: u32,
+    version: u64,
+) -> Result<Segment, Violation> {
     let where_ = format!("task {} segment {}", t.task_id, t.segment_index);
-    if t.policy_version != task.policy_version {
-        return Err(Violation(format!("{where_}: policy version {} but the task is for {}", t.policy_version, task.policy_version)));
+    if t.policy_version != version {
+        return Err(Violation(format!("{where_}: policy version {} but the task is for {version}", t.policy_version)));
     }
     if t.segment_index != expected_index {
         return Err(Violation(format!("{where_}: expected segment {expected_index}")));
@@ -859,6 +890,7 @@ mod tests {
             misses: Misses::default(),
             failed_on: vec![],
             env,
+            stream: None,
         }
     }
 

@@ -17,9 +17,11 @@ pub(crate) struct ServerMetrics {
     pub tasks_done: IntCounter,
     pub tasks_reassigned: IntCounter,
     pub trajectories: IntCounter,
+    pub actor_segments_dropped: IntCounter,
     pub env_steps: IntCounter,
     /// Seconds from a policy's publication to a trajectory of it arriving.
     pub policy_age: Histogram,
+    pub policy_lag_versions: Histogram,
     /// Seconds of one learner update (reward and policy) per iteration.
     pub update_seconds: Histogram,
     pub iterations: IntCounter,
@@ -67,12 +69,23 @@ pub(crate) static METRICS: LazyLock<ServerMetrics> = LazyLock::new(|| {
         tasks_done: counter(&r, "irl_tasks_done_total", "Rollout tasks completed"),
         tasks_reassigned: counter(&r, "irl_tasks_reassigned_total", "Tasks requeued because their worker went away"),
         trajectories: counter(&r, "irl_trajectories_total", "Trajectory segments accepted from workers"),
+        actor_segments_dropped: counter(
+            &r,
+            "irl_actor_segments_dropped_total",
+            "Actor segments dropped because their job's stream was full (its learner fell behind)",
+        ),
         env_steps: counter(&r, "irl_env_steps_total", "Environment steps received from workers (training and evaluation)"),
         policy_age: histogram(
             &r,
             "irl_policy_age_seconds",
             "Seconds from a task's queueing (right after its policy version is published) to its completion: the age of the policy behind arriving trajectories",
             seconds.clone(),
+        ),
+        policy_lag_versions: histogram(
+            &r,
+            "irl_policy_lag_versions",
+            "Off-policy jobs: how many versions the policy behind an arriving actor segment was behind the learner's",
+            vec![0.0, 1.0, 2.0, 4.0, 8.0, 16.0, 32.0, 64.0, 128.0],
         ),
         update_seconds: histogram(&r, "irl_learner_update_seconds", "Seconds of one learner update (reward and policy)", seconds),
         iterations: counter(&r, "irl_iterations_total", "Training iterations completed, over all jobs"),

@@ -8,7 +8,7 @@ use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
 use toml::{Table, Value};
 
-use crate::policy::{Method, Online, Optimizer, OptimizerKind, PolicySpec, Reward};
+use crate::policy::{Method, OffPolicy, OffPolicyReward, Online, Optimizer, OptimizerKind, PolicySpec, Reward};
 use crate::tables::{DemosConfig, EnvSpec, EvalConfig, PolicyConfig, RolloutConfig};
 use crate::{AlgoKind, JobKind, JobSpec, SpecError};
 
@@ -64,6 +64,7 @@ fn readers_of(key: &str) -> Option<(&'static [AlgoKind], &'static str)> {
         ),
         "rollout" | "eval" | "policy" | "demos" => (&POLICY_ALGOS, "this job learns no policy by acting in an environment"),
         "bc" => (&POLICY_ALGOS, "this job learns no policy to clone into"),
+        "sac" | "replay" => (&[AlgoKind::Rl], "only off-policy jobs read it (algo = \"rl\" with optimizer = \"sac\")"),
         "train" | "optimizer" | "ppo" | "trpo" | "a2c" | "reinforce" => {
             (&ONLINE_ALGOS, "this job takes no policy-optimizer steps (behavioural cloning trains on the demonstrations alone)")
         }
@@ -106,6 +107,8 @@ fn parse_policy(algo: AlgoKind, mut table: Table) -> Result<PolicySpec, SpecErro
             return Err(SpecError::new("bc.warm_start", "a bc job is the cloning itself; remove warm_start"));
         }
         Method::Bc(deserialize_at(Value::Table(bc), "bc")?)
+    } else if table.get("optimizer").and_then(Value::as_str) == Some(SAC) {
+        Method::OffPolicy(parse_off_policy(algo, &mut table)?)
     } else {
         Method::Online(parse_online(algo, &mut table)?)
     };
@@ -113,7 +116,35 @@ fn parse_policy(algo: AlgoKind, mut table: Table) -> Result<PolicySpec, SpecErro
     Ok(PolicySpec { env: shared.env, rollout: shared.rollout, eval: shared.eval, policy: shared.policy, demos: shared.demos, method })
 }
 
+/// `optimizer = "sac"`: the off-policy learner.
+const SAC: &str = "sac";
+
+fn parse_off_policy(algo: AlgoKind, table: &mut Table) -> Result<OffPolicy, SpecError> {
+    table.remove("optimizer");
+    let reward = match algo {
+        AlgoKind::Rl => OffPolicyReward::Env,
+        other => {
+            return Err(SpecError::new(
+                "optimizer",
+                format!(
+                    "sac is the policy step of the off-policy jobs; a {} job is on-policy: use ppo, trpo, a2c or reinforce",
+                    other.name()
+                ),
+            ));
+        }
+    };
+    let foreign = OptimizerKind::ALL.map(OptimizerKind::name).into_iter().chain(["bc"]).find(|k| table.contains_key(*k));
+    if let Some(key) = foreign {
+        return Err(SpecError::new(key, format!("this job's optimizer is sac: remove [{key}]")));
+    }
+    let train = take_or_default(table, "train")?;
+    Ok(OffPolicy { train, sac: take_or_default(table, "sac")?, replay: take_or_default(table, "replay")?, reward })
+}
+
 fn parse_online(algo: AlgoKind, table: &mut Table) -> Result<Online, SpecError> {
+    if let Some(key) = ["sac", "replay"].into_iter().find(|k| table.contains_key(*k)) {
+        return Err(SpecError::new(key, format!("[{key}] belongs to off-policy jobs: set optimizer = \"sac\" to use it, or remove it")));
+    }
     let kind: OptimizerKind = take(table, "optimizer")?.unwrap_or_default();
     if let Some(other) = OptimizerKind::ALL.into_iter().find(|k| *k != kind && table.contains_key(k.name())) {
         let (o, k) = (other.name(), kind.name());
@@ -205,18 +236,24 @@ pub(crate) fn to_toml(spec: &JobSpec) -> String {
 }
 
 fn write_policy(t: &mut Table, p: &PolicySpec) {
-    if let Method::Online(o) = &p.method {
-        t.insert("optimizer".into(), o.optimizer.kind().name().into());
+    match &p.method {
+        Method::Online(o) => drop(t.insert("optimizer".into(), o.optimizer.kind().name().into())),
+        Method::OffPolicy(_) => drop(t.insert("optimizer".into(), SAC.into())),
+        Method::Bc(_) => {}
     }
     put(t, "env", &p.env);
     put(t, "rollout", &p.rollout);
-    if let Method::Online(o) = &p.method {
-        put(t, "train", &o.train);
+    if let Some(train) = p.train() {
+        put(t, "train", train);
     }
     put(t, "eval", &p.eval);
     put(t, "policy", &p.policy);
     match &p.method {
         Method::Bc(bc) => put(t, "bc", bc),
+        Method::OffPolicy(o) => {
+            put(t, "sac", &o.sac);
+            put(t, "replay", &o.replay);
+        }
         Method::Online(o) => {
             match &o.optimizer {
                 Optimizer::Ppo(c) => put(t, "ppo", c),

@@ -39,7 +39,7 @@ pub use algo::{
     sac::{ReplayConfig, SacConfig},
     trpo::TrpoConfig,
 };
-pub use policy::{Method, Online, Optimizer, OptimizerKind, PolicySpec, Reward};
+pub use policy::{Method, OffPolicy, OffPolicyReward, Online, Optimizer, OptimizerKind, PolicySpec, Reward};
 pub use tables::{DemosConfig, EnvSpec, EvalConfig, PolicyConfig, RolloutConfig, TrainConfig};
 
 /// An error in a job file, naming the field (`ppo.learning_rate`, `env.id`).
@@ -217,7 +217,7 @@ impl JobSpec {
     /// Iterations the job reports progress over (epochs for a dynamics fit).
     pub fn max_iterations(&self) -> u64 {
         match &self.kind {
-            JobKind::Policy(p) => p.online().map(|o| o.train.max_iterations).unwrap_or(0),
+            JobKind::Policy(p) => p.train().map(|t| t.max_iterations).unwrap_or(0),
             JobKind::Maxent(m) => m.maxent.iterations as u64,
             JobKind::Dynamics(d) => d.dynamics.epochs as u64,
         }

@@ -1,5 +1,6 @@
 //! The jobs that learn a policy by acting in an environment: RL on the
-//! environment's reward, GAIL, AIRL and GCL on a learned one, and BC.
+//! environment's reward, GAIL, AIRL and GCL on a learned one, and BC; and
+//! the off-policy ones (SAC over a replay buffer fed by actor tasks).
 
 use std::sync::Arc;
 
@@ -10,7 +11,10 @@ use serde::{Deserialize, Serialize};
 
 use crate::algo::gcl::ImportanceWeights;
 use crate::tables::{DemosConfig, EnvSpec, EvalConfig, PolicyConfig, RolloutConfig, TrainConfig};
-use crate::{A2cConfig, AirlConfig, AlgoKind, BcConfig, GailConfig, GclConfig, PpoConfig, ReinforceConfig, SpecError, TrpoConfig};
+use crate::{
+    A2cConfig, AirlConfig, AlgoKind, BcConfig, GailConfig, GclConfig, PpoConfig, ReinforceConfig, ReplayConfig, SacConfig, SpecError,
+    TrpoConfig,
+};
 
 /// A policy-learning job: where it acts, how it is scored, its networks, and
 /// how it learns.
@@ -34,6 +38,27 @@ pub enum Method {
     Bc(BcConfig),
     /// Iterations of rollouts and policy-optimizer steps.
     Online(Online),
+    /// Actors stream transitions into a replay buffer; SAC updates from it
+    /// as they arrive (`optimizer = "sac"`).
+    OffPolicy(OffPolicy),
+}
+
+/// An off-policy job: its stopping rules (an iteration is
+/// `rollout.num_envs x rollout.steps_per_env` env steps received), SAC, its
+/// replay buffer, and the reward SAC maximizes.
+#[derive(Clone, Debug, PartialEq)]
+pub struct OffPolicy {
+    pub train: TrainConfig,
+    pub sac: SacConfig,
+    pub replay: ReplayConfig,
+    pub reward: OffPolicyReward,
+}
+
+/// The reward of an off-policy job.
+#[derive(Clone, Debug, PartialEq)]
+pub enum OffPolicyReward {
+    /// The environment's own (`algo = "rl"`, `optimizer = "sac"`).
+    Env,
 }
 
 /// A job that trains by rollouts: its stopping rules, its policy optimizer,
@@ -155,6 +180,26 @@ impl PolicySpec {
         match &self.method {
             Method::Bc(_) => AlgoKind::Bc,
             Method::Online(o) => o.reward.algo(),
+            Method::OffPolicy(o) => match o.reward {
+                OffPolicyReward::Env => AlgoKind::Rl,
+            },
+        }
+    }
+
+    /// The off-policy part, for the jobs that have one.
+    pub fn off_policy(&self) -> Option<&OffPolicy> {
+        match &self.method {
+            Method::OffPolicy(o) => Some(o),
+            _ => None,
+        }
+    }
+
+    /// The stopping rules, for every job but BC.
+    pub fn train(&self) -> Option<&TrainConfig> {
+        match &self.method {
+            Method::Online(o) => Some(&o.train),
+            Method::OffPolicy(o) => Some(&o.train),
+            Method::Bc(_) => None,
         }
     }
 
@@ -162,14 +207,14 @@ impl PolicySpec {
     pub fn online(&self) -> Option<&Online> {
         match &self.method {
             Method::Online(o) => Some(o),
-            Method::Bc(_) => None,
+            _ => None,
         }
     }
 
     pub fn online_mut(&mut self) -> Option<&mut Online> {
         match &mut self.method {
             Method::Online(o) => Some(o),
-            Method::Bc(_) => None,
+            _ => None,
         }
     }
 
@@ -179,13 +224,18 @@ impl PolicySpec {
         match &self.method {
             Method::Bc(bc) => Some(bc),
             Method::Online(o) => o.warm_start.as_ref(),
+            Method::OffPolicy(_) => None,
         }
     }
 
     /// γ of the policy optimizer (0.99 for BC, which has none: the
     /// discount the learned-reward measures use).
     pub fn discount(&self) -> f64 {
-        self.online().map(|o| o.optimizer.gamma()).unwrap_or(0.99)
+        match &self.method {
+            Method::Online(o) => o.optimizer.gamma(),
+            Method::OffPolicy(o) => o.sac.gamma,
+            Method::Bc(_) => 0.99,
+        }
     }
 
     /// The environment evaluations run in: `[eval.env]`, else the training one.
@@ -205,11 +255,15 @@ impl PolicySpec {
         spec.method = match (algo, &self.method) {
             (AlgoKind::Bc, Method::Bc(bc)) => Method::Bc(bc.clone()),
             (AlgoKind::Bc, Method::Online(o)) => Method::Bc(o.warm_start.clone().unwrap_or_default()),
+            (_, Method::OffPolicy(_)) => {
+                return Err(SpecError::new("algo", "an off-policy job's algorithm cannot be swapped for another (irl study --algo)"));
+            }
             (_, method) => {
                 let reward =
                     Reward::default_of(algo).ok_or_else(|| SpecError::new("algo", format!("'{}' does not learn a policy", algo.name())))?;
                 match method {
                     Method::Online(o) => Method::Online(Online { reward, ..o.clone() }),
+                    Method::OffPolicy(_) => unreachable!("refused above"),
                     Method::Bc(_) => {
                         Method::Online(Online { train: TrainConfig::default(), optimizer: Optimizer::default(), reward, warm_start: None })
                     }
@@ -251,6 +305,7 @@ impl PolicySpec {
         }
         let online = match &self.method {
             Method::Bc(bc) => return bc.validate(),
+            Method::OffPolicy(off) => return self.validate_off_policy(off),
             Method::Online(online) => online,
         };
         online.train.validate()?;
@@ -286,6 +341,19 @@ impl PolicySpec {
                 Ok(())
             }
         }
+    }
+
+    fn validate_off_policy(&self, off: &OffPolicy) -> Result<(), SpecError> {
+        off.train.validate()?;
+        off.sac.validate()?;
+        off.replay.validate()?;
+        if self.rollout.episodes_per_env.is_some() {
+            return Err(SpecError::new(
+                "rollout.episodes_per_env",
+                "actors step until the job ends, in stretches of rollout.steps_per_env: remove episodes_per_env",
+            ));
+        }
+        Ok(())
     }
 
     /// Builds the training and evaluation environments (a `learned:` one

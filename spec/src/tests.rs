@@ -244,3 +244,45 @@ fn an_external_env_needs_its_declaration_and_only_it_has_one() {
     assert_eq!(err(&declared_builtin).field, "env.action_space");
     assert!(err(&GOOD.replace("CartPole-v1", "AirSim-Quad-v0")).message.contains("external:NAME"));
 }
+
+const SAC_JOB: &str = r#"
+algo = "rl"
+optimizer = "sac"
+[env]
+id = "Pendulum-v1"
+[sac]
+batch_size = 128
+[replay]
+capacity = 50000
+"#;
+
+#[test]
+fn an_off_policy_job_holds_sac_and_its_replay_and_round_trips() {
+    let spec = JobSpec::parse(SAC_JOB).unwrap();
+    assert_eq!(spec.algo(), AlgoKind::Rl);
+    let off = spec.policy().and_then(PolicySpec::off_policy).expect("an off-policy job");
+    assert_eq!((off.sac.batch_size, off.replay.capacity, off.reward.clone()), (128, 50_000, OffPolicyReward::Env));
+    let toml = spec.to_toml();
+    assert!(toml.contains("optimizer = \"sac\"") && toml.contains("[sac]") && toml.contains("[replay]"), "{toml}");
+    assert!(!toml.contains("[ppo]"), "{toml}");
+    assert_eq!(JobSpec::parse(&toml).unwrap(), spec);
+}
+
+#[test]
+fn off_policy_tables_go_with_optimizer_sac_only() {
+    let e = err(&SAC_JOB.replace("optimizer = \"sac\"\n", ""));
+    assert_eq!(e.field, "sac", "{e}");
+    assert!(e.message.contains("optimizer = \"sac\""), "{e}");
+    assert_eq!(err(&format!("{SAC_JOB}[ppo]\nepochs = 2\n")).field, "ppo");
+    let gail = "algo = \"gail\"\noptimizer = \"sac\"\n[env]\nid = \"Pendulum-v1\"\n[demos]\npath = \"d.safetensors\"\n";
+    assert_eq!(err(gail).field, "optimizer");
+    assert_eq!(err(&SAC_JOB.replace("algo = \"rl\"", "algo = \"gail\"")).field, "sac", "a gail job has no [sac]");
+    assert_eq!(err(&SAC_JOB.replace("[sac]", "[rollout]\nepisodes_per_env = 1\n[sac]")).field, "rollout.episodes_per_env");
+    // SAC squashes into the bounds: an unbounded action space cannot be.
+    let unbounded = SAC_JOB.replace(
+        "id = \"Pendulum-v1\"",
+        "id = \"external:Thing\"\nmax_episode_steps = 10\nobservation_space = { type = \"box\", low = [-1], high = [1] }\naction_space = { type = \"box\", low = [-inf], high = [inf] }",
+    );
+    let e = err(&unbounded);
+    assert!(e.field == "optimizer" && e.message.contains("infinite"), "{e}");
+}

@@ -106,6 +106,17 @@ impl PolicySpec {
             Some(Reward::Gcl(gcl)) => networks.push(("gcl.hidden", mlp_parameters(pairs, &gcl.hidden, 1))),
             Some(Reward::Env) | None => {}
         }
+        if let Some(off) = self.off_policy() {
+            networks.push(("sac.critic_hidden", mlp_parameters(pairs, &off.sac.critic_hidden, action.encoded_dim())));
+            if let Space::Box { low, high } = action
+                && low.iter().chain(high).any(|b| !b.is_finite())
+            {
+                return Err(SpecError::new(
+                    "optimizer",
+                    format!("SAC squashes its actions into the action bounds, and {} has infinite ones", self.env.id),
+                ));
+            }
+        }
         for (field, parameters) in networks {
             if parameters > MAX_NETWORK_PARAMETERS {
                 return Err(SpecError::new(

@@ -88,7 +88,13 @@ struct Work {
     weights: Arc<pb::PolicyWeights>,
     model: Option<Arc<DynamicsModel>>,
     stop: Arc<AtomicBool>,
+    /// The newest weights of every job, for actor tasks to switch to.
+    latest: LatestWeights,
 }
+
+/// The newest policy weights received for each job, and how many Weights
+/// messages of the job came so far (a waiting actor steps on at the next).
+type LatestWeights = Arc<Mutex<HashMap<String, (Arc<pb::PolicyWeights>, u64)>>>;
 
 /// The tasks this session has been given and not yet answered, each with
 /// the flag that stops it: set by the server's CancelTask (its job stopped,
@@ -201,7 +207,7 @@ async fn session(config: &WorkerConfig) -> Result<(), SessionError> {
         })
         .collect();
 
-    let mut received = Received { out, work: work_tx, running: running.clone(), weights: HashMap::new(), models: HashMap::new() };
+    let mut received = Received { out, work: work_tx, running: running.clone(), weights: LatestWeights::default(), models: HashMap::new() };
     let result = loop {
         match inbound.message().await {
             Ok(Some(pb::ServerMessage { msg: Some(msg) })) => received.take(msg, config.slots).await,
@@ -224,7 +230,7 @@ struct Received {
     out: mpsc::Sender<pb::WorkerMessage>,
     work: std_mpsc::Sender<Work>,
     running: Running,
-    weights: HashMap<String, Arc<pb::PolicyWeights>>,
+    weights: LatestWeights,
     /// A bad model fails the job's tasks with the reason, not the session.
     models: HashMap<String, Result<Arc<DynamicsModel>, String>>,
 }
@@ -235,7 +241,9 @@ impl Received {
         match msg {
             Msg::Welcome(w) => info!(worker_id = %w.worker_id, slots, "connected to the learner"),
             Msg::Weights(w) => {
-                self.weights.insert(w.job_id.clone(), Arc::new(w));
+                let mut latest = self.weights.lock().unwrap_or_else(|p| p.into_inner());
+                let received = latest.get(&w.job_id).map_or(0, |(_, n)| *n) + 1;
+                latest.insert(w.job_id.clone(), (Arc::new(w), received));
             }
             Msg::Cancel(cancel) => self.running.stop(cancel.task_id),
             Msg::EnvModel(m) => {
@@ -254,10 +262,14 @@ impl Received {
 
     /// Hands a task to the slots, with its policy and model; or why not.
     fn start(&mut self, task: pb::RolloutTask) -> Result<(), String> {
+        // An actor starts with its task's version or any newer one.
         let weights = self
             .weights
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
             .get(&task.job_id)
-            .filter(|w| w.version == task.policy_version)
+            .map(|(w, _)| w)
+            .filter(|w| w.version == task.policy_version || (task.actor && w.version > task.policy_version))
             .ok_or_else(|| format!("no weights for job {} version {}", task.job_id, task.policy_version))?
             .clone();
         let model = match self.models.get(&task.job_id) {
@@ -266,7 +278,7 @@ impl Received {
             _ => None,
         };
         let stop = self.running.start(task.task_id);
-        self.work.send(Work { task, weights, model, stop }).expect("slot threads alive");
+        self.work.send(Work { task, weights, model, stop, latest: self.weights.clone() }).expect("slot threads alive");
         Ok(())
     }
 }
@@ -279,10 +291,11 @@ fn slot_loop(work: Arc<Mutex<std_mpsc::Receiver<Work>>>, out: mpsc::Sender<pb::W
     let mut env_cache: HashMap<EnvKey, Vec<Box<dyn Env>>> = HashMap::new();
     loop {
         let next = work.lock().unwrap_or_else(|p| p.into_inner()).recv();
-        let Ok(Work { task, weights, model, stop }) = next else { return };
+        let Ok(Work { task, weights, model, stop, latest }) = next else { return };
         let task_id = task.task_id;
         let started = std::time::Instant::now();
-        let ran = catch_panic(|| run_task(&task, &weights, model.as_ref(), &stop, &mut policy_cache, &mut env_cache, &out));
+        let slot = Slot { policy_cache: &mut policy_cache, env_cache: &mut env_cache, out: &out };
+        let ran = catch_panic(|| run_task(&task, &weights, &latest, model.as_ref(), &stop, slot));
         running.finish(task_id);
         if let Err(TaskError::Panicked(_)) = &ran {
             policy_cache = None;
@@ -352,84 +365,181 @@ fn catch_panic<T>(run: impl FnOnce() -> Result<T, TaskError>) -> Result<T, TaskE
 /// learned ones (two jobs may name different models alike).
 type EnvKey = (String, String, Option<String>);
 
+/// What a slot keeps between tasks, and where it sends.
+struct Slot<'a> {
+    policy_cache: &'a mut Option<(String, u64, TorchPolicy)>,
+    env_cache: &'a mut HashMap<EnvKey, Vec<Box<dyn Env>>>,
+    out: &'a mpsc::Sender<pb::WorkerMessage>,
+}
+
 fn run_task(
     task: &pb::RolloutTask,
-    weights: &pb::PolicyWeights,
+    weights: &Arc<pb::PolicyWeights>,
+    latest: &LatestWeights,
     model: Option<&Arc<DynamicsModel>>,
     stop: &AtomicBool,
-    policy_cache: &mut Option<(String, u64, TorchPolicy)>,
-    env_cache: &mut HashMap<EnvKey, Vec<Box<dyn Env>>>,
-    out: &mpsc::Sender<pb::WorkerMessage>,
+    slot: Slot<'_>,
 ) -> Result<pb::TaskDone, TaskError> {
     let options: serde_json::Map<String, serde_json::Value> =
         serde_json::from_str(&task.env_options_json).map_err(|e| TaskError::Unsupported(format!("env_options_json: {e}")))?;
     let key = (task.env_id.clone(), task.env_options_json.clone(), model.map(|_| task.job_id.clone()));
-    let envs = env_cache.entry(key).or_default();
+    let envs = slot.env_cache.entry(key).or_default();
     while envs.len() < task.num_envs as usize {
         envs.push(irl_core::envs::make_with_model(&task.env_id, &options, model).map_err(|e| TaskError::Unsupported(e.to_string()))?);
     }
     let envs = &mut envs[..task.num_envs as usize];
-    let action_space: Space = envs[0].action_space().clone();
-
     let budget = match (task.steps_per_env, task.episodes_per_env) {
         (s, 0) if s > 0 => Budget::StepsPerEnv(s),
-        (0, e) if e > 0 => Budget::EpisodesPerEnv(e),
-        _ => return Err(TaskError::Refused("exactly one of steps_per_env and episodes_per_env must be positive".into())),
+        (0, e) if e > 0 && !task.actor => Budget::EpisodesPerEnv(e),
+        _ => return Err(TaskError::Refused("exactly one of steps_per_env and episodes_per_env must be positive (actors: steps)".into())),
     };
+    let mut sender = SegmentSender::new(task, slot.out, envs[0].action_space().clone());
+    if task.actor {
+        return run_actor(task, weights, latest, envs, stop, slot.policy_cache, &mut sender);
+    }
 
     let mut random;
     let policy: &mut dyn ActionSource = if task.random_policy {
-        random = RandomPolicy::new(action_space.clone(), task.seed);
+        random = RandomPolicy::new(envs[0].action_space().clone(), task.seed);
         &mut random
     } else {
-        let fresh = !matches!(policy_cache, Some((job, version, _)) if *job == weights.job_id && *version == weights.version);
-        if fresh {
-            let arch: PolicyArch = serde_json::from_str(&weights.arch_json).map_err(|e| TaskError::Refused(format!("arch_json: {e}")))?;
-            let policy =
-                TorchPolicy::from_weights(&arch, &weights.safetensors, tch::Device::Cpu).map_err(|e| TaskError::Refused(e.to_string()))?;
-            *policy_cache = Some((weights.job_id.clone(), weights.version, policy));
-        }
-        let (_, _, policy) = policy_cache.as_mut().expect("filled above");
-        // A policy for another environment would write past the action
-        // buffers: refuse the task instead.
-        policy
-            .arch()
-            .check_fits(envs[0].observation_space(), &action_space)
-            .map_err(|e| TaskError::Unsupported(format!("task {}: {e}", task.task_id)))?;
+        let policy = cached_policy(slot.policy_cache, weights, envs[0].as_ref(), task.task_id)?;
         policy.configure(task.seed, task.deterministic);
         policy
     };
-
-    let mut segments = 0u32;
-    let mut send_error = None;
-    let failed = std::cell::Cell::new(false);
+    let failed = sender.failed_flag();
     let stopped = || failed.get() || stop.load(Ordering::Relaxed);
-    let steps = rollout::run_until(
-        envs,
-        task.seed,
-        budget,
-        policy,
-        &mut |segment| {
-            if failed.get() {
-                return;
-            }
-            let msg = pb::WorkerMessage {
-                msg: Some(pb::worker_message::Msg::Trajectory(encode_segment(segment, task, segments, &action_space))),
-            };
-            segments += 1;
-            let refused = check_sendable(&msg, segments).and_then(|()| out.blocking_send(msg).map_err(|_| TaskError::Stopped));
-            if let Err(e) = refused {
-                send_error = Some(e);
-                failed.set(true);
-            }
-        },
-        &stopped,
-    )
-    .map_err(|e| TaskError::Refused(e.to_string()))?;
-    match (send_error, steps) {
-        (Some(e), _) => Err(e),
-        (None, None) => Err(TaskError::Stopped),
-        (None, Some(steps)) => Ok(pb::TaskDone { task_id: task.task_id, segments, env_steps: steps }),
+    let steps = rollout::run_until(envs, task.seed, budget, policy, &mut |segment| sender.send(segment, task.policy_version), &stopped)
+        .map_err(|e| TaskError::Refused(e.to_string()))?;
+    sender.finish(steps)
+}
+
+/// An actor task: stretches of `steps_per_env` steps that continue their
+/// episodes, each with the newest weights of the job received, until the
+/// server stops it.
+fn run_actor(
+    task: &pb::RolloutTask,
+    first: &Arc<pb::PolicyWeights>,
+    latest: &LatestWeights,
+    envs: &mut [Box<dyn Env>],
+    stop: &AtomicBool,
+    policy_cache: &mut Option<(String, u64, TorchPolicy)>,
+    sender: &mut SegmentSender<'_>,
+) -> Result<pb::TaskDone, TaskError> {
+    let mut cursor = rollout::EnvCursor::reset(envs, task.seed);
+    let mut weights = first.clone();
+    let mut configured = None;
+    let mut seen = received_weights(latest, &task.job_id).map_or(0, |(_, n)| n);
+    loop {
+        if let Some((newer, _)) = received_weights(latest, &task.job_id).filter(|(w, _)| w.version > weights.version) {
+            weights = newer;
+        }
+        let policy = cached_policy(policy_cache, &weights, envs[0].as_ref(), task.task_id)?;
+        if configured != Some(weights.version) {
+            // Each version samples its own stream (the same seed again
+            // would repeat the last version's noise).
+            policy.configure(task.seed ^ weights.version.wrapping_mul(0x9E37_79B9_7F4A_7C15), false);
+            configured = Some(weights.version);
+        }
+        let failed = sender.failed_flag();
+        let stopped = || failed.get() || stop.load(Ordering::Relaxed);
+        let budget = Budget::StepsPerEnv(task.steps_per_env);
+        let version = weights.version;
+        let ran = rollout::continue_until(envs, &mut cursor, budget, policy, &mut |segment| sender.send(segment, version), &stopped)
+            .map_err(|e| TaskError::Refused(e.to_string()))?;
+        match ran {
+            Some(steps) => metrics::WORKER.env_steps.inc_by(steps),
+            None => return sender.finish(None),
+        }
+        if task.actor_waits {
+            seen = wait_for_weights(latest, &task.job_id, seen, stop).ok_or(TaskError::Stopped)?;
+        }
+    }
+}
+
+fn received_weights(latest: &LatestWeights, job_id: &str) -> Option<(Arc<pb::PolicyWeights>, u64)> {
+    latest.lock().unwrap_or_else(|p| p.into_inner()).get(job_id).map(|(w, n)| (w.clone(), *n))
+}
+
+/// Waits until a Weights message of the job after the `seen`-th arrives;
+/// its count, or None if the task is stopped first.
+fn wait_for_weights(latest: &LatestWeights, job_id: &str, seen: u64, stop: &AtomicBool) -> Option<u64> {
+    loop {
+        if stop.load(Ordering::Relaxed) {
+            return None;
+        }
+        if let Some((_, n)) = received_weights(latest, job_id).filter(|(_, n)| *n > seen) {
+            return Some(n);
+        }
+        std::thread::sleep(Duration::from_millis(1));
+    }
+}
+
+/// The slot's policy for `weights`, built once per version, if it fits the
+/// environment (one for another would write past the action buffers).
+fn cached_policy<'a>(
+    cache: &'a mut Option<(String, u64, TorchPolicy)>,
+    weights: &pb::PolicyWeights,
+    env: &dyn Env,
+    task_id: u64,
+) -> Result<&'a mut TorchPolicy, TaskError> {
+    let fresh = !matches!(cache, Some((job, version, _)) if *job == weights.job_id && *version == weights.version);
+    if fresh {
+        let arch: PolicyArch = serde_json::from_str(&weights.arch_json).map_err(|e| TaskError::Refused(format!("arch_json: {e}")))?;
+        let policy =
+            TorchPolicy::from_weights(&arch, &weights.safetensors, tch::Device::Cpu).map_err(|e| TaskError::Refused(e.to_string()))?;
+        *cache = Some((weights.job_id.clone(), weights.version, policy));
+    }
+    let (_, _, policy) = cache.as_mut().expect("filled above");
+    policy
+        .arch()
+        .check_fits(env.observation_space(), env.action_space())
+        .map_err(|e| TaskError::Unsupported(format!("task {task_id}: {e}")))?;
+    Ok(policy)
+}
+
+/// Sends a task's segments as trajectories, numbered; the first that cannot
+/// be sent (too large, or the session is gone) stops the task.
+struct SegmentSender<'a> {
+    task: &'a pb::RolloutTask,
+    out: &'a mpsc::Sender<pb::WorkerMessage>,
+    action_space: Space,
+    segments: u32,
+    error: Option<TaskError>,
+    /// Set with `error`, for the rollout's stop check to read while the
+    /// sender is borrowed by its sink.
+    failed: std::rc::Rc<std::cell::Cell<bool>>,
+}
+
+impl<'a> SegmentSender<'a> {
+    fn new(task: &'a pb::RolloutTask, out: &'a mpsc::Sender<pb::WorkerMessage>, action_space: Space) -> Self {
+        Self { task, out, action_space, segments: 0, error: None, failed: Default::default() }
+    }
+
+    fn failed_flag(&self) -> std::rc::Rc<std::cell::Cell<bool>> {
+        self.failed.clone()
+    }
+
+    fn send(&mut self, segment: Segment, policy_version: u64) {
+        if self.failed.get() {
+            return;
+        }
+        let trajectory = encode_segment(segment, self.task, self.segments, policy_version, &self.action_space);
+        let msg = pb::WorkerMessage { msg: Some(pb::worker_message::Msg::Trajectory(trajectory)) };
+        self.segments += 1;
+        if let Err(e) = check_sendable(&msg, self.segments).and_then(|()| self.out.blocking_send(msg).map_err(|_| TaskError::Stopped)) {
+            self.error = Some(e);
+            self.failed.set(true);
+        }
+    }
+
+    /// The task's answer once its rollout returned `steps` (None: stopped).
+    fn finish(&mut self, steps: Option<u64>) -> Result<pb::TaskDone, TaskError> {
+        match (self.error.take(), steps) {
+            (Some(e), _) => Err(e),
+            (None, None) => Err(TaskError::Stopped),
+            (None, Some(steps)) => Ok(pb::TaskDone { task_id: self.task.task_id, segments: self.segments, env_steps: steps }),
+        }
     }
 }
 
@@ -446,14 +556,14 @@ fn check_sendable(msg: &pb::WorkerMessage, index: u32) -> Result<(), TaskError> 
     }
 }
 
-fn encode_segment(s: Segment, task: &pb::RolloutTask, index: u32, action_space: &Space) -> pb::Trajectory {
+fn encode_segment(s: Segment, task: &pb::RolloutTask, index: u32, policy_version: u64, action_space: &Space) -> pb::Trajectory {
     let (continuous_actions, discrete_actions) = match action_space {
         Space::Discrete { .. } => (vec![], s.actions.iter().map(|a| *a as i64).collect()),
         Space::Box { .. } => (s.actions, vec![]),
     };
     pb::Trajectory {
         task_id: task.task_id,
-        policy_version: task.policy_version,
+        policy_version,
         env_index: s.env_index,
         segment_index: index,
         length: s.log_probs.len() as u32,

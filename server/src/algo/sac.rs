@@ -115,7 +115,7 @@ impl Sac {
         let alpha_vs = nn::VarStore::new(device);
         let log_alpha = alpha_vs.root().var("log_alpha", &[1], nn::Init::Const(config.initial_temperature.ln()));
         let discrete_n = match action_space {
-            Space::Discrete { n } => Some(*n as usize),
+            Space::Discrete { n } => Some(*n),
             Space::Box { .. } => None,
         };
         let target_entropy = config.target_entropy_for(action_space.flat_dim(), discrete_n);

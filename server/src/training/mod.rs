@@ -7,6 +7,7 @@ pub(crate) mod dynamics;
 pub(crate) mod log;
 pub(crate) mod maxent;
 pub(crate) mod networks;
+pub(crate) mod off_policy;
 pub(crate) mod policy_job;
 pub(crate) mod rollouts;
 pub(crate) mod summary;
@@ -113,6 +114,8 @@ pub(crate) enum TrainError {
     WallTime { iteration: u64, seconds: u64 },
     #[error("{0}")]
     Missing(&'static str),
+    #[error("{0}")]
+    Replay(#[from] crate::replay::log::ReplayLogError),
 }
 
 /// Runs the job to its end.

@@ -32,16 +32,19 @@ pub(crate) struct Networks {
 
 impl Networks {
     /// Fresh networks, initialized from the job's own streams.
-    pub(crate) fn new(config: &PolicyConfig, obs_dim: usize, action_space: &Space, seed: u64, device: Device) -> Self {
+    /// `squashed`: a SAC actor, whose Gaussian (for boxes) has a
+    /// state-dependent std and is squashed into the bounds.
+    pub(crate) fn new(config: &PolicyConfig, obs_dim: usize, action_space: &Space, seed: u64, device: Device, squashed: bool) -> Self {
+        let squashed = squashed && !action_space.is_discrete();
         let arch = PolicyArch {
             obs_dim,
             action_space: action_space.clone(),
             hidden: config.hidden.clone(),
             activation: config.activation,
-            state_dependent_std: false,
+            state_dependent_std: squashed,
             init_log_std: 0.0,
             normalize_observations: config.normalize_observations,
-            squash: false,
+            squash: squashed,
         };
         let policy_vs = nn::VarStore::new(device);
         let policy = PolicyNet::new(&policy_vs.root(), &arch, &mut Pcg64::seed_from_u64(SeedStream::PolicyInit.of(seed)));

@@ -1,10 +1,12 @@
-//! One policy-learning job (RL, GAIL, AIRL, GCL, BC) from start to summary,
-//! as a struct that owns all of the job's state and a loop of named phases:
+//! One policy-learning job (RL, GAIL, AIRL, GCL, BC, and the off-policy
+//! ones) from start to summary, as a struct that owns all of the job's state
+//! and a loop of named phases:
 //!
 //! ```text
 //! restore, or begin (random-policy score, BC warm start)
 //! for each iteration:
 //!     check limits -> collect -> update reward -> update policy
+//!                  (off-policy: learn off policy, [`super::off_policy`])
 //!     -> evaluate (when due) -> record -> checkpoint (when due)
 //! final evaluation on unseen seeds -> finish (artifacts, summary)
 //! ```
@@ -20,13 +22,14 @@ use irl_core::Segment;
 use irl_core::seed::SeedStream;
 use irl_core::stats::mean_std;
 use irl_core::trajectory::mean_episode_metrics;
-use irl_spec::{Online, PolicySpec};
+use irl_spec::{Online, PolicySpec, TrainConfig};
 use serde::{Deserialize, Serialize};
 use tch::Device;
 use tracing::info;
 
 use super::log::{Evaluation, Extra, MetricsLog, MetricsRow};
 use super::networks::Networks;
+use super::off_policy::OffPolicyLearner;
 use super::rollouts::{Acting, EnvClock, Published, Rollouts, TaskLength, TaskRequest};
 use super::summary::{Epic, RewardComparison, Summary, compare_rewards};
 use super::{JobContext, TrainError};
@@ -86,6 +89,8 @@ pub(crate) struct PolicyJob<'a> {
     /// None for BC, which trains no policy by rollouts.
     optimizer: Option<Box<dyn PolicyOptimizer>>,
     reward: Option<Box<dyn RewardLearner>>,
+    /// Off-policy jobs: SAC, the replay and the actors.
+    off: Option<OffPolicyLearner>,
     expert: Option<Batch>,
     expert_return: Option<f64>,
     best: Option<BestPolicy>,
@@ -113,7 +118,11 @@ impl<'a> PolicyJob<'a> {
         let clocks = (EnvClock::of(env.as_ref()), EnvClock::of(eval_env));
         let metric_names = spec.eval_env().metric_names(eval_env);
         let seed = ctx.spec.seed;
-        let nets = Networks::new(&spec.policy, obs_dim, &action_space, seed, device);
+        let nets = Networks::new(&spec.policy, obs_dim, &action_space, seed, device, spec.off_policy().is_some());
+        let off = match spec.off_policy() {
+            Some(o) => Some(OffPolicyLearner::new(o, &nets.policy_vs, obs_dim, &action_space, &ctx.dir, seed)?),
+            None => None,
+        };
         let online = spec.online();
         let optimizer = online.map(|o| build_optimizer(&o.optimizer, &nets.policy_vs, &nets.value_vs, SeedStream::Optimizer.of(seed)));
         let shapes = Shapes { obs_dim, action_space: &action_space, device, gamma: spec.discount() };
@@ -124,7 +133,7 @@ impl<'a> PolicyJob<'a> {
         };
         let expert = ctx.demos.as_ref().map(|d| Batch::from_segments(&d.episodes, obs_dim, &action_space, device));
         let env_model = ctx.env_model.as_ref().map(|(_, wire)| wire.clone());
-        let keep = online.map(|o| o.train.checkpoints_kept).unwrap_or(1);
+        let keep = spec.train().map(|t| t.checkpoints_kept).unwrap_or(1);
         Ok(Self {
             ctx,
             spec,
@@ -135,6 +144,7 @@ impl<'a> PolicyJob<'a> {
             nets,
             optimizer,
             reward,
+            off,
             expert,
             expert_return: spec.eval.expert_return.or(ctx.demos.as_ref().map(|d| d.mean_return())),
             best: None,
@@ -192,9 +202,14 @@ impl<'a> PolicyJob<'a> {
         let first = self.restore_or_begin()?;
         for iteration in first..=self.last_iteration() {
             self.check_limits()?;
-            let collected = self.collect(iteration)?;
-            let learned = self.update_reward(&collected.batch)?;
-            let update = self.update_policy(iteration, &collected.batch, &learned.rewards)?;
+            let (collected, learned, update) = if self.off.is_some() {
+                self.learn_off_policy(iteration)?
+            } else {
+                let collected = self.collect(iteration)?;
+                let learned = self.update_reward(&collected.batch)?;
+                let update = self.update_policy(iteration, &collected.batch, &learned.rewards)?;
+                (collected, learned, update)
+            };
             let evaluation = self.evaluate_if_due(iteration)?;
             if self.record(iteration, &collected, &learned, &update, evaluation)? {
                 break;
@@ -208,8 +223,8 @@ impl<'a> PolicyJob<'a> {
     /// The last iteration to train: none for BC or for a resumed job whose
     /// training was done.
     fn last_iteration(&self) -> u64 {
-        match self.online {
-            Some(online) if !self.counters.training_done => online.train.max_iterations,
+        match self.spec.train() {
+            Some(train) if !self.counters.training_done => train.max_iterations,
             _ => 0,
         }
     }
@@ -247,7 +262,7 @@ impl<'a> PolicyJob<'a> {
     /// return), and cloning the demos if the job asks for it.
     fn begin(&mut self) -> Result<(), TrainError> {
         let p = &mut self.counters.progress;
-        (p.max_iterations, p.max_env_steps) = self.online.map(|o| (o.train.max_iterations, o.train.max_env_steps)).unwrap_or((0, 0));
+        (p.max_iterations, p.max_env_steps) = self.spec.train().map(|t| (t.max_iterations, t.max_env_steps)).unwrap_or((0, 0));
         let episodes = self.spec.eval.random_episodes.max(1);
         let random = self.evaluate_episodes(episodes, SeedStream::RandomPolicyEpisodes.of(self.ctx.spec.seed), Acting::Random)?;
         self.counters.progress.random_return = mean_std(&random.iter().map(Segment::env_return).collect::<Vec<_>>()).0;
@@ -271,16 +286,7 @@ impl<'a> PolicyJob<'a> {
     /// Stops a job the server is leaving, the user cancelled or that ran
     /// past the server's time limit.
     fn check_limits(&self) -> Result<(), TrainError> {
-        if self.ctx.shutdown.is_cancelled() {
-            return Err(TrainError::Interrupted);
-        }
-        if self.past_deadline() {
-            return Err(self.wall_time());
-        }
-        if self.ctx.cancel.is_cancelled() {
-            return Err(TrainError::Cancelled);
-        }
-        Ok(())
+        check_limits(self.ctx, self.deadline(), self.counters.progress.iteration)
     }
 
     /// Lets a cancel or the time limit stop an update of this job's thread
@@ -304,14 +310,8 @@ impl<'a> PolicyJob<'a> {
         self.ctx.max_wall.map(|limit| self.started + limit)
     }
 
-    fn past_deadline(&self) -> bool {
-        self.deadline().is_some_and(|at| Instant::now() >= at)
-    }
-
     fn wall_time(&self) -> TrainError {
-        let seconds = self.ctx.max_wall.map(|l| l.as_secs()).unwrap_or(0);
-        // The iteration it was in (the one about to start between two).
-        TrainError::WallTime { iteration: self.counters.progress.iteration + 1, seconds }
+        wall_time(self.ctx, self.counters.progress.iteration)
     }
 
     /// How long a worker may hold a task of `length` in the training
@@ -352,13 +352,70 @@ impl<'a> PolicyJob<'a> {
     /// interruption, a user's cancel a cancellation.
     fn run_tasks(&mut self, tasks: Vec<TaskRequest>) -> Result<Vec<crate::hub::TaskResult>, TrainError> {
         let policy = Published { weights: self.nets.publish(&self.ctx.id)?, shape: self.shape.clone() };
-        match self.rollouts.run(tasks, &policy, &self.ctx.cancel, self.deadline()) {
-            Ok(results) => Ok(results),
-            Err(RunError::Cancelled) if self.ctx.shutdown.is_cancelled() => Err(TrainError::Interrupted),
-            Err(RunError::Cancelled) => Err(TrainError::Cancelled),
-            Err(RunError::PastDeadline) => Err(self.wall_time()),
-            Err(RunError::TaskFailed(reason)) => Err(TrainError::Task(reason)),
+        self.rollouts.run(tasks, &policy, &self.ctx.cancel, self.deadline()).map_err(|e| run_error(self.ctx, e, self.wall_time()))
+    }
+
+    /// An off-policy iteration: actors stream in, SAC updates as the data
+    /// comes ([`OffPolicyLearner::iterate`]), until an iteration's env steps
+    /// have arrived.
+    fn learn_off_policy(&mut self, iteration: u64) -> Result<(Collected, Learned, PolicyStats), TrainError> {
+        self.start_actors_if_needed(iteration)?;
+        let rollout = &self.spec.rollout;
+        let steps = rollout.num_envs as u64 * rollout.steps_per_env as u64;
+        let started = Instant::now();
+        let (rollouts, job_id) = (self.rollouts, self.ctx.id.clone());
+        let mut publish = |nets: &mut Networks| -> Result<(), TrainError> {
+            rollouts.publish(nets.publish(&job_id)?);
+            Ok(())
+        };
+        let (ctx, deadline, done_iterations) = (self.ctx, self.deadline(), self.counters.progress.iteration);
+        let limits = || check_limits(ctx, deadline, done_iterations);
+        let off = self.off.as_mut().expect("an off-policy job");
+        let done = off.iterate(&mut self.nets, steps, &mut publish, &limits)?;
+        METRICS.update_seconds.observe(started.elapsed().as_secs_f64());
+        let batch = Batch::from_segments(&done.segments, self.shape.obs_dim, &self.shape.action_space, Device::Cpu);
+        let episodes_ended = done.segments.iter().filter(|s| s.terminated || s.truncated).count();
+        self.counters.trajectories_accepted += done.segments.len() as u64;
+        let p = &mut self.counters.progress;
+        (p.env_steps, p.iteration) = (off.received(), iteration);
+        (p.policy_loss, p.value_loss, p.entropy) = (done.stats.actor_loss, done.stats.critic_loss, done.stats.entropy);
+        let update = PolicyStats {
+            policy_loss: done.stats.actor_loss,
+            value_loss: done.stats.critic_loss,
+            entropy: done.stats.entropy,
+            ..Default::default()
+        };
+        let learned = Learned { rewards: vec![], stats: RewardStats::default(), mean: 0.0, std: 0.0 };
+        Ok((Collected { batch, episodes_ended }, learned, update))
+    }
+
+    /// The job's actors, on their first iteration here (a new job, or one
+    /// this server resumed).
+    fn start_actors_if_needed(&mut self, iteration: u64) -> Result<(), TrainError> {
+        if self.off.as_ref().is_none_or(OffPolicyLearner::has_actors) {
+            return Ok(());
         }
+        let rollout = &self.spec.rollout;
+        let length = TaskLength::Steps(rollout.steps_per_env);
+        let tasks = (0..rollout.tasks_per_iteration())
+            .map(|j| TaskRequest {
+                env: self.spec.env.clone(),
+                seed: SeedStream::Rollouts.with(self.ctx.spec.seed, &[iteration, j as u64]),
+                num_envs: rollout.envs_per_task,
+                length,
+                acting: Acting::Sample,
+                timeout: self.task_timeout(length, false),
+            })
+            .collect();
+        let policy = Published { weights: self.nets.publish(&self.ctx.id)?, shape: self.shape.clone() };
+        let wall_time = self.wall_time();
+        let off = self.off.as_mut().expect("checked above");
+        // Simulators that step as fast as they can wait for the learner;
+        // real-time ones never do.
+        let wait = self.clocks.0.pace.is_none();
+        let actors = self.rollouts.start_actors(tasks, &policy, off.stream(), wait).map_err(|e| run_error(self.ctx, e, wall_time))?;
+        off.set_actors(actors);
+        Ok(())
     }
 
     /// Fits the learned reward to the demos against this batch and
@@ -466,37 +523,37 @@ impl<'a> PolicyJob<'a> {
         update: &PolicyStats,
         evaluation: Option<Evaluation>,
     ) -> Result<bool, TrainError> {
-        let online = self.online.expect("only online jobs iterate");
+        let train = self.spec.train().expect("only jobs with a [train] table iterate");
         let mut reached = false;
         if let Some(e) = &evaluation {
-            reached = self.take_evaluation(iteration, e, online)?;
+            reached = self.take_evaluation(iteration, e, train)?;
         }
         let row = self.metrics_row(c, learned, update, evaluation.as_ref());
         let extra = Extra { learned_reward_std: learned.std, evaluation: evaluation.as_ref() };
         self.log.as_mut().expect("opened when training began").write(&row, extra)?;
         METRICS.iterations.inc();
         (self.ctx.report)(&self.counters.progress);
-        let last = iteration == online.train.max_iterations || self.counters.progress.env_steps >= online.train.max_env_steps;
+        let last = iteration == train.max_iterations || self.counters.progress.env_steps >= train.max_env_steps;
         Ok(reached || last)
     }
 
     /// An evaluation's effect on the job: its progress, the kept best
     /// policy, and whether it reached the job's stopping target.
-    fn take_evaluation(&mut self, iteration: u64, e: &Evaluation, online: &Online) -> Result<bool, TrainError> {
+    fn take_evaluation(&mut self, iteration: u64, e: &Evaluation, train: &TrainConfig) -> Result<bool, TrainError> {
         let train_seconds = self.train_seconds();
         let p = &mut self.counters.progress;
         (p.has_eval, p.eval_return_mean, p.eval_return_std) = (true, e.return_mean, e.return_std);
         if let Some(norm) = e.normalized_return {
             p.normalized_return = norm;
         }
-        let reached = reaches_target(&online.train, e);
+        let reached = reaches_target(train, e);
         // When the job's stopping target was first met: null in the
         // summary of a job that sets none, or never met it.
         if reached && p.target_reached_env_steps == 0 {
             p.target_reached_env_steps = p.env_steps;
             p.target_reached_train_seconds = train_seconds;
         }
-        if online.train.keep_best && self.best.as_ref().is_none_or(|b| e.return_mean > b.eval_return) {
+        if train.keep_best && self.best.as_ref().is_none_or(|b| e.return_mean > b.eval_return) {
             self.best = Some(BestPolicy { iteration, eval_return: e.return_mean, weights: self.nets.policy_bytes()? });
         }
         Ok(reached)
@@ -535,7 +592,7 @@ impl<'a> PolicyJob<'a> {
     }
 
     fn checkpoint_if_due(&mut self, iteration: u64) -> Result<(), TrainError> {
-        let every = self.online.map(|o| o.train.checkpoint_every).unwrap_or(0);
+        let every = self.spec.train().map(|t| t.checkpoint_every).unwrap_or(0);
         if every > 0 && iteration.is_multiple_of(every) {
             self.checkpoint(iteration)?;
         }
@@ -561,6 +618,12 @@ impl<'a> PolicyJob<'a> {
         }
         if let Some(learner) = &self.reward {
             learner.save_state(&mut state);
+        }
+        if let Some(off) = &mut self.off {
+            // Every transition the checkpoint counts is on disk first.
+            let position = off.sync()?;
+            state.put("replay.position", &position);
+            off.save_state(&mut state);
         }
         if let Some(b) = &self.best {
             state.put_bytes("best_policy", &b.weights);
@@ -590,6 +653,11 @@ impl<'a> PolicyJob<'a> {
             learner.load_state(state)?;
         }
         self.counters = state.get("counters")?;
+        if let Some(off) = self.off.as_mut() {
+            off.load_state(state)?;
+            // The log is the count: it holds what came after the checkpoint too.
+            self.counters.progress.env_steps = off.received();
+        }
         if let Some((iteration, eval_return)) = self.counters.best {
             self.best = Some(BestPolicy { iteration, eval_return, weights: state.bytes("best_policy")?.to_vec() });
         }
@@ -602,6 +670,11 @@ impl<'a> PolicyJob<'a> {
     /// The final evaluation, of the kept best policy if the job keeps one,
     /// on seeds never seen in training or evaluation.
     fn final_evaluation(&mut self) -> Result<Vec<Segment>, TrainError> {
+        // The actors' slots are the evaluation's now.
+        if let Some(off) = self.off.as_mut() {
+            off.stop_actors();
+            off.sync()?;
+        }
         if let Some(b) = &self.best {
             let weights = b.weights.clone();
             self.nets.load_policy(&weights)?;
@@ -663,9 +736,44 @@ impl<'a> PolicyJob<'a> {
             trajectories_accepted: self.counters.trajectories_accepted,
             tasks_reassigned: self.rollouts.reassigned(&self.ctx.id),
             resumed_from_iterations: self.counters.resumed_from_iterations.clone(),
+            replay_transitions: self.off.as_ref().map(OffPolicyLearner::received),
+            replay_recovered_transitions: self.off.as_ref().map(OffPolicyLearner::recovered),
             final_episode_metrics: evaluation.episode_metrics,
             expert_episode_metrics: self.ctx.demos.as_ref().map(|d| mean_episode_metrics(&d.episodes)).unwrap_or_default(),
         }
+    }
+}
+
+/// A job the server is leaving, the user cancelled or that ran past the
+/// server's time limit (`deadline`), as the error that stops it.
+fn check_limits(ctx: &JobContext, deadline: Option<Instant>, iteration: u64) -> Result<(), TrainError> {
+    if ctx.shutdown.is_cancelled() {
+        return Err(TrainError::Interrupted);
+    }
+    if deadline.is_some_and(|at| Instant::now() >= at) {
+        return Err(wall_time(ctx, iteration));
+    }
+    if ctx.cancel.is_cancelled() {
+        return Err(TrainError::Cancelled);
+    }
+    Ok(())
+}
+
+/// The wall-time error of a job that finished `iteration` iterations (it
+/// was in the next one).
+fn wall_time(ctx: &JobContext, iteration: u64) -> TrainError {
+    let seconds = ctx.max_wall.map(|l| l.as_secs()).unwrap_or(0);
+    TrainError::WallTime { iteration: iteration + 1, seconds }
+}
+
+/// Why the job's tasks did not run, as the job's error: a shutdown while
+/// they ran is an interruption, a user's cancel a cancellation.
+fn run_error(ctx: &JobContext, e: RunError, wall_time: TrainError) -> TrainError {
+    match e {
+        RunError::Cancelled if ctx.shutdown.is_cancelled() => TrainError::Interrupted,
+        RunError::Cancelled => TrainError::Cancelled,
+        RunError::PastDeadline => wall_time,
+        RunError::TaskFailed(reason) => TrainError::Task(reason),
     }
 }
 

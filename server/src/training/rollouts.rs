@@ -11,7 +11,7 @@ use irl_proto::v1 as pb;
 use irl_spec::EnvSpec;
 use tokio_util::sync::CancellationToken;
 
-use crate::hub::{Hub, HubTask, RunError, TaskResult, TaskShape};
+use crate::hub::{ActorFleet, ActorSegment, Hub, HubTask, RunError, TaskResult, TaskShape};
 
 /// How long a task runs each of its environments.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -93,6 +93,8 @@ impl TaskRequest {
             episodes_per_env,
             deterministic: self.acting == Acting::Deterministic,
             random_policy: self.acting == Acting::Random,
+            actor: false,
+            actor_waits: false,
         }
     }
 }
@@ -120,6 +122,23 @@ pub(crate) trait Rollouts: Sync {
 
     /// Tasks of `job_id` handed to another worker after theirs went away.
     fn reassigned(&self, job_id: &str) -> u64;
+
+    /// Starts `tasks` as actors of `policy` (off-policy jobs), their
+    /// segments streamed into `stream`; dropping the fleet stops them.
+    /// `wait`: they wait for the learner after each stretch
+    /// (`RolloutTask.actor_waits`).
+    fn start_actors(
+        &self,
+        _tasks: Vec<TaskRequest>,
+        _policy: &Published,
+        _stream: std::sync::mpsc::SyncSender<ActorSegment>,
+        _wait: bool,
+    ) -> Result<Box<dyn ActorFleet>, RunError> {
+        Err(RunError::TaskFailed("these rollouts run no actor tasks".into()))
+    }
+
+    /// New weights for the job's running actors.
+    fn publish(&self, _weights: Arc<pb::PolicyWeights>) {}
 }
 
 /// The service's rollouts: the worker hub, from the job's own thread.
@@ -143,6 +162,27 @@ impl Rollouts for HubRollouts {
 
     fn reassigned(&self, job_id: &str) -> u64 {
         self.hub.reassigned(job_id)
+    }
+
+    fn start_actors(
+        &self,
+        tasks: Vec<TaskRequest>,
+        policy: &Published,
+        stream: std::sync::mpsc::SyncSender<ActorSegment>,
+        wait: bool,
+    ) -> Result<Box<dyn ActorFleet>, RunError> {
+        let wire = tasks
+            .iter()
+            .map(|t| HubTask {
+                wire: pb::RolloutTask { actor_waits: wait, ..t.to_wire(&policy.weights.job_id, policy.weights.version) },
+                timeout: t.timeout,
+            })
+            .collect();
+        Ok(Box::new(self.hub.start_actors(wire, policy.weights.clone(), policy.shape.clone(), stream)?))
+    }
+
+    fn publish(&self, weights: Arc<pb::PolicyWeights>) {
+        self.hub.publish(weights);
     }
 }
 

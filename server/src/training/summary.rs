@@ -58,6 +58,12 @@ pub(crate) struct Summary {
     /// restarts, in order (empty if it ran uninterrupted).
     #[serde(skip_serializing_if = "Vec::is_empty")]
     pub(crate) resumed_from_iterations: Vec<u64>,
+    /// Off-policy jobs: transitions in the replay log at the end, and what
+    /// it held when this server opened it (a resumed job's, from disk).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub(crate) replay_transitions: Option<u64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub(crate) replay_recovered_transitions: Option<u64>,
     /// The environment's per-episode metrics (uav-landing: success rate and
     /// touchdown error), averaged over the final evaluation's episodes, and
     /// over the demonstrations'.

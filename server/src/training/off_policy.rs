@@ -1,0 +1,271 @@
+//! The asynchronous learner of the off-policy jobs: actor tasks on the
+//! workers step their environments without pause and stream segments in;
+//! this loop appends them to the replay log and buffer and takes SAC updates
+//! at the job's update-to-data ratio, publishing the actor's weights every
+//! `sac.publish_every` updates and whenever it has caught up with the data.
+//! Nothing waits for a round: a slow actor (a real-time simulator) delays
+//! no update, and the learner does not spin when no data arrives (it
+//! blocks on the stream). Actors of simulators without a real-time clock
+//! wait after each stretch for the learner's next publish
+//! (`RolloutTask.actor_waits`), so that a fast simulator cannot outrun the
+//! update-to-data ratio.
+//!
+//! An "iteration" of an off-policy job is `rollout.num_envs x
+//! rollout.steps_per_env` env steps received: the unit of its evaluations,
+//! metrics rows and checkpoints, as for the on-policy jobs.
+
+use std::collections::VecDeque;
+use std::path::Path;
+use std::sync::mpsc::{Receiver, RecvTimeoutError, SyncSender, sync_channel};
+use std::time::{Duration, Instant};
+
+use irl_core::Space;
+use irl_core::nets::PolicyNet;
+use irl_core::seed::SeedStream;
+use irl_core::trajectory::Segment;
+use irl_spec::OffPolicy;
+use rand::SeedableRng;
+use rand_pcg::Pcg64;
+use tch::{Device, Tensor};
+use tracing::info;
+
+use super::TrainError;
+use super::networks::Networks;
+use crate::algo::sac::{Sac, SacBatch, SacStats};
+use crate::checkpoint::State;
+use crate::metrics::METRICS;
+use crate::hub::{ActorFleet, ActorSegment};
+use crate::replay::log::{LogPosition, ReplayLog};
+use crate::replay::{ReplayBuffer, ReplaySegment};
+
+/// Segments the job's stream holds while its learner is busy (evaluating,
+/// checkpointing); more are dropped and counted by the hub.
+const STREAM_SEGMENTS: usize = 8192;
+/// How long the learner blocks on the stream before looking at its limits.
+const IDLE_POLL: Duration = Duration::from_millis(100);
+/// The replay log's files rotate at this size when the job says nothing.
+const MB: u64 = 1 << 20;
+
+/// What one off-policy iteration did.
+pub(crate) struct OffPolicyIteration {
+    pub(crate) segments: Vec<Segment>,
+    pub(crate) stats: SacStats,
+    pub(crate) updates: u64,
+}
+
+pub(crate) struct OffPolicyLearner {
+    config: OffPolicy,
+    sac: Sac,
+    buffer: ReplayBuffer,
+    log: ReplayLog,
+    stream_tx: SyncSender<ActorSegment>,
+    stream: Receiver<ActorSegment>,
+    actors: Option<Box<dyn ActorFleet>>,
+    obs_dim: usize,
+    action_dim: usize,
+    /// Env steps received, over the job's life (restored from the log).
+    received: u64,
+    /// What the log held when this server opened it.
+    recovered: u64,
+    /// When the recent versions were published, for the policy lag.
+    published: VecDeque<(u64, Instant)>,
+    last_sync: Instant,
+    sample_rng: Pcg64,
+    /// Data came since the weights were last published: waiting actors
+    /// step on at the next publish, due once the updates caught up.
+    unanswered: bool,
+}
+
+impl OffPolicyLearner {
+    /// SAC over `actor_vs`'s actor, and the replay buffer rebuilt from the
+    /// job's log in `dir` (empty for a new job).
+    pub(crate) fn new(
+        config: &OffPolicy,
+        actor_vs: &tch::nn::VarStore,
+        obs_dim: usize,
+        action_space: &Space,
+        dir: &Path,
+        seed: u64,
+    ) -> Result<Self, TrainError> {
+        let mut init = Pcg64::seed_from_u64(SeedStream::ValueInit.of(seed));
+        let sac = Sac::new(config.sac.clone(), actor_vs, obs_dim, action_space, &mut init, SeedStream::Optimizer.of(seed));
+        let action_dim = action_space.flat_dim();
+        let mut buffer = ReplayBuffer::new(config.replay.capacity as usize, obs_dim, action_dim);
+        let (log, recovered) = ReplayLog::open(&dir.join("replay"), config.replay.file_mb * MB)?;
+        for segment in &recovered.segments {
+            buffer.push(segment);
+        }
+        let received = log.transitions();
+        if received > 0 {
+            info!(transitions = received, kept = buffer.len(), torn_bytes = recovered.torn_bytes, "replay rebuilt from its log");
+        }
+        let (stream_tx, stream) = sync_channel(STREAM_SEGMENTS);
+        Ok(Self {
+            config: config.clone(),
+            sac,
+            buffer,
+            log,
+            stream_tx,
+            stream,
+            actors: None,
+            obs_dim,
+            action_dim,
+            received,
+            recovered: received,
+            published: VecDeque::new(),
+            last_sync: Instant::now(),
+            unanswered: false,
+            sample_rng: Pcg64::seed_from_u64(SeedStream::Rollouts.with(seed, &[u64::MAX, received])),
+        })
+    }
+
+    /// Env steps received so far.
+    pub(crate) fn received(&self) -> u64 {
+        self.received
+    }
+
+    /// Transitions the replay log held when this server opened it (a
+    /// resumed job's, recovered from disk).
+    pub(crate) fn recovered(&self) -> u64 {
+        self.recovered
+    }
+
+    pub(crate) fn has_actors(&self) -> bool {
+        self.actors.is_some()
+    }
+
+    /// Where the actors' segments go, to start them.
+    pub(crate) fn stream(&self) -> SyncSender<ActorSegment> {
+        self.stream_tx.clone()
+    }
+
+    pub(crate) fn set_actors(&mut self, actors: Box<dyn ActorFleet>) {
+        self.actors = Some(actors);
+    }
+
+    /// Stops the actors (the job is over, or leaving).
+    pub(crate) fn stop_actors(&mut self) {
+        self.actors = None;
+    }
+
+    /// Ingests and updates until `steps` more env steps have arrived.
+    /// `publish` is called every `publish_every` updates; `limits` before
+    /// each wait, to stop for a cancel, a shutdown or the time limit.
+    pub(crate) fn iterate(
+        &mut self,
+        nets: &mut Networks,
+        steps: u64,
+        publish: &mut dyn FnMut(&mut Networks) -> Result<(), TrainError>,
+        limits: &dyn Fn() -> Result<(), TrainError>,
+    ) -> Result<OffPolicyIteration, TrainError> {
+        let target = self.received + steps;
+        let mut out = OffPolicyIteration { segments: Vec::new(), stats: SacStats::default(), updates: 0 };
+        while self.received < target {
+            if let Some(reason) = self.actors.as_mut().and_then(|a| a.failure()) {
+                return Err(TrainError::Task(reason));
+            }
+            while let Ok(s) = self.stream.try_recv() {
+                self.ingest(s, nets.version, &mut out.segments)?;
+            }
+            self.sync_if_due()?;
+            if self.updates_owed() > 0 {
+                out.stats = self.update(&nets.policy)?;
+                out.updates += 1;
+                nets.changed();
+                if self.sac.updates().is_multiple_of(self.config.sac.publish_every) {
+                    publish(nets)?;
+                    self.note_published(nets.version);
+                }
+                continue;
+            }
+            if std::mem::take(&mut self.unanswered) {
+                publish(nets)?;
+                self.note_published(nets.version);
+            }
+            limits()?;
+            match self.stream.recv_timeout(IDLE_POLL) {
+                Ok(s) => self.ingest(s, nets.version, &mut out.segments)?,
+                Err(RecvTimeoutError::Timeout) => {}
+                Err(RecvTimeoutError::Disconnected) => unreachable!("the learner holds a sender"),
+            }
+        }
+        Ok(out)
+    }
+
+    fn note_published(&mut self, version: u64) {
+        if self.published.back().is_none_or(|(v, _)| *v != version) {
+            self.published.push_back((version, Instant::now()));
+            if self.published.len() > 1024 {
+                self.published.pop_front();
+            }
+        }
+    }
+
+    /// One accepted segment: to the log (buffered), the buffer, the counts,
+    /// and how far behind `current` its policy was.
+    fn ingest(&mut self, s: ActorSegment, current: u64, segments: &mut Vec<Segment>) -> Result<(), TrainError> {
+        METRICS.policy_lag_versions.observe(current.saturating_sub(s.policy_version) as f64);
+        if let Some((_, at)) = self.published.iter().find(|(v, _)| *v == s.policy_version) {
+            METRICS.policy_age.observe(s.received_at.saturating_duration_since(*at).as_secs_f64());
+        }
+        let mut stored = ReplaySegment::from_segment(&s.segment, s.policy_version, self.obs_dim, self.action_dim);
+        self.log.append(&mut stored)?;
+        self.buffer.push(&stored);
+        self.received += s.segment.len() as u64;
+        self.unanswered = true;
+        segments.push(s.segment);
+        Ok(())
+    }
+
+    fn sync_if_due(&mut self) -> Result<(), TrainError> {
+        if self.last_sync.elapsed().as_secs_f64() >= self.config.replay.sync_seconds {
+            self.sync()?;
+        }
+        Ok(())
+    }
+
+    /// Makes every transition received so far durable, and drops the log
+    /// files the buffer no longer needs.
+    pub(crate) fn sync(&mut self) -> Result<LogPosition, TrainError> {
+        let position = self.log.sync()?;
+        self.log.compact(self.buffer.oldest_seq())?;
+        self.last_sync = Instant::now();
+        Ok(position)
+    }
+
+    /// Updates due by now: `updates_per_step` per env step past
+    /// `learning_starts`, once the buffer holds a batch.
+    fn updates_owed(&self) -> u64 {
+        let sac = &self.config.sac;
+        if self.received < sac.learning_starts || self.buffer.len() < sac.batch_size {
+            return 0;
+        }
+        let due = ((self.received - sac.learning_starts) as f64 * sac.updates_per_step) as u64;
+        due.saturating_sub(self.sac.updates())
+    }
+
+    fn update(&mut self, actor: &PolicyNet) -> Result<SacStats, TrainError> {
+        let t = self.buffer.sample(&mut self.sample_rng, self.config.sac.batch_size);
+        let n = t.env_rewards.len() as i64;
+        let rows = |v: &[f32], width: usize| Tensor::from_slice(v).view([n, width as i64]).to_device(Device::Cpu);
+        let batch = SacBatch {
+            obs: rows(&t.obs, self.obs_dim),
+            actions: rows(&t.actions, self.action_dim),
+            rewards: Tensor::from_slice(&t.env_rewards),
+            next_obs: rows(&t.next_obs, self.obs_dim),
+            terminals: Tensor::from_slice(&t.terminals),
+        };
+        Ok(self.sac.update(actor, &batch)?)
+    }
+
+    pub(crate) fn save_state(&self, state: &mut State) {
+        self.sac.save_state(state);
+        state.put("replay.sample_rng", &self.sample_rng);
+    }
+
+    pub(crate) fn load_state(&mut self, state: &State) -> Result<(), TrainError> {
+        self.sac.load_state(state)?;
+        self.sample_rng = state.get("replay.sample_rng")?;
+        Ok(())
+    }
+}
