@@ -114,6 +114,36 @@ class _Task:
     task: pb.RolloutTask
     weights: Optional[pb.PolicyWeights]
     stop: threading.Event
+    latest: "_Weights"
+
+
+class _Weights:
+    """The newest PolicyWeights of each job, and how many came: an actor
+    switches to newer ones between stretches, and a waiting actor
+    (RolloutTask.actor_waits) steps on at the next message."""
+
+    def __init__(self):
+        self._changed = threading.Condition()
+        self._by_job: Dict[str, Tuple[pb.PolicyWeights, int]] = {}
+
+    def put(self, weights: pb.PolicyWeights) -> None:
+        with self._changed:
+            count = self._by_job.get(weights.job_id, (None, 0))[1] + 1
+            self._by_job[weights.job_id] = (weights, count)
+            self._changed.notify_all()
+
+    def get(self, job_id: str) -> Tuple[Optional[pb.PolicyWeights], int]:
+        with self._changed:
+            return self._by_job.get(job_id, (None, 0))
+
+    def wait_after(self, job_id: str, seen: int, stop: threading.Event) -> int:
+        """Blocks until a message of the job after the `seen`-th; its count."""
+        with self._changed:
+            while self._by_job.get(job_id, (None, 0))[1] <= seen:
+                if stop.is_set():
+                    raise Stopped()
+                self._changed.wait(0.05)
+            return self._by_job[job_id][1]
 
 
 class _Worker:
@@ -144,7 +174,7 @@ class _Worker:
         self.welcomed = False
         tasks: "queue.Queue[Optional[_Task]]" = queue.Queue()
         running: Dict[int, threading.Event] = {}
-        weights: Dict[str, pb.PolicyWeights] = {}
+        weights = _Weights()
         session_over = threading.Event()
         slots = [threading.Thread(target=_Slot(self.envs, outbox, running).loop, args=(tasks,), daemon=True) for _ in range(self.slots)]
         for t in slots:
@@ -178,11 +208,11 @@ class _Worker:
                     self.welcomed = True
                     log.info("connected as %s with %d slots", msg.welcome.worker_id, self.slots)
                 elif kind == "weights":
-                    weights[msg.weights.job_id] = msg.weights
+                    weights.put(msg.weights)
                 elif kind == "task":
                     flag = threading.Event()
                     running[msg.task.task_id] = flag
-                    tasks.put(_Task(msg.task, weights.get(msg.task.job_id), flag))
+                    tasks.put(_Task(msg.task, weights.get(msg.task.job_id)[0], flag, weights))
                 elif kind == "cancel":
                     flag = running.get(msg.cancel.task_id)
                     if flag is not None:
@@ -251,11 +281,12 @@ class _Slot:
                 raise Unsupported(f"cannot make {task.env_id} with options {options}: {type(e).__name__}: {e}") from None
         return envs[: task.num_envs], max_steps
 
-    def _actor(self, task: pb.RolloutTask, weights: Optional[pb.PolicyWeights], obs_space: Space, act_space: Space):
-        rng = np.random.default_rng(task.seed)
+    def _actor(self, task: pb.RolloutTask, weights: Optional[pb.PolicyWeights], obs_space: Space, act_space: Space, rng=None):
+        rng = rng if rng is not None else np.random.default_rng(task.seed)
         if task.random_policy:
             return _RandomActor(act_space, rng)
-        if weights is None or weights.version != task.policy_version:
+        usable = weights is not None and (weights.version == task.policy_version or (task.actor and weights.version > task.policy_version))
+        if not usable:
             raise RuntimeError(f"no weights for job {task.job_id} version {task.policy_version}")
         if self.policy is None or self.policy[:2] != (weights.job_id, weights.version):
             self.policy = (weights.job_id, weights.version, Policy.load(weights.safetensors, weights.arch_json))
@@ -273,13 +304,36 @@ class _Slot:
         envs, max_steps = self._environments(task)
         obs_space = Space.from_gymnasium(envs[0].observation_space)
         act_space = Space.from_gymnasium(envs[0].action_space)
+        if (task.steps_per_env > 0) == (task.episodes_per_env > 0) or (task.actor and task.episodes_per_env > 0):
+            raise RuntimeError("exactly one of steps_per_env and episodes_per_env must be positive (actors: steps)")
+        rollout = _Rollout(task, envs, max_steps, obs_space, act_space, self._send, item.stop)
+        rollout.begin()
+        if task.actor:
+            self._run_actor(item, rollout, obs_space, act_space)
         act = self._actor(task, item.weights, obs_space, act_space)
         budget = task.steps_per_env or task.episodes_per_env
-        if (task.steps_per_env > 0) == (task.episodes_per_env > 0):
-            raise RuntimeError("exactly one of steps_per_env and episodes_per_env must be positive")
-        rollout = _Rollout(task, envs, max_steps, obs_space, act_space, self._send, item.stop)
         steps = rollout.run(act, budget, by_steps=task.steps_per_env > 0)
         return pb.TaskDone(task_id=task.task_id, segments=rollout.sent, env_steps=steps)
+
+    def _run_actor(self, item: _Task, rollout: "_Rollout", obs_space: Space, act_space: Space) -> None:
+        """An actor task: stretches of steps_per_env steps that continue their
+        episodes, each with the newest weights received, until stopped
+        (which raises Stopped)."""
+        task, weights = item.task, item.weights
+        seen = item.latest.get(task.job_id)[1]
+        act, acting_version = None, None
+        while True:
+            newest = item.latest.get(task.job_id)[0]
+            if newest is not None and weights is not None and newest.version > weights.version:
+                weights = newest
+            if weights is not None and weights.version != acting_version:
+                # Each version samples its own stream, as the Rust worker's.
+                rng = np.random.default_rng([task.seed, weights.version])
+                act, acting_version = self._actor(task, weights, obs_space, act_space, rng), weights.version
+            rollout.version = acting_version
+            rollout.run(act, task.steps_per_env, by_steps=True)
+            if task.actor_waits:
+                seen = item.latest.wait_after(task.job_id, seen, item.stop)
 
     def _send(self, trajectory: pb.Trajectory) -> None:
         self.outbox.put(pb.WorkerMessage(trajectory=trajectory))
@@ -318,6 +372,8 @@ class _Rollout:
         self.task, self.envs, self.max_steps, self.send, self.stop = task, envs, max_steps, send, stop
         self.obs_dim, self.act_space = obs_space.flat_dim, act_space
         self.sent = 0
+        # The version its trajectories carry (an actor's changes).
+        self.version = task.policy_version
 
     def _observe(self, obs) -> np.ndarray:
         flat = np.asarray(obs, dtype=np.float32).reshape(-1)
@@ -325,11 +381,21 @@ class _Rollout:
             raise RuntimeError(f"{self.task.env_id} gave an observation of {flat.shape[0]} numbers that are not all finite: {flat[:8]}")
         return flat
 
-    def run(self, act, budget: int, by_steps: bool) -> int:
+    def begin(self) -> None:
+        """Resets environment i with seed + i."""
         n = len(self.envs)
-        obs = [self._observe(env.reset(seed=self.task.seed + i)[0]) for i, env in enumerate(self.envs)]
-        segments = [_Segment(i, True) for i in range(n)]
-        left, elapsed, steps = [budget] * n, [0] * n, 0
+        self.obs = [self._observe(env.reset(seed=self.task.seed + i)[0]) for i, env in enumerate(self.envs)]
+        self.elapsed, self.starts, self.needs_reset = [0] * n, [True] * n, [False] * n
+
+    def run(self, act, budget: int, by_steps: bool) -> int:
+        """Steps on from where the last run left the environments (a run
+        after `begin` starts their first episodes)."""
+        n, obs, elapsed = len(self.envs), self.obs, self.elapsed
+        for i in range(n):
+            if self.needs_reset[i]:
+                obs[i], elapsed[i], self.starts[i], self.needs_reset[i] = self._observe(self.envs[i].reset()[0]), 0, True, False
+        segments = [_Segment(i, self.starts[i]) for i in range(n)]
+        left, steps = [budget] * n, 0
         active = list(range(n))
         while active:
             if self.stop.is_set():
@@ -351,11 +417,14 @@ class _Rollout:
                     segments[i].end(obs[i], bool(terminated), truncated, info.get("episode_metrics", {}))
                     self._emit(segments[i])
                     segments[i] = _Segment(i, True)
+                    self.starts[i] = True
                     if not by_steps:
                         left[i] -= 1
                         keep = left[i] > 0
                     if keep:
                         obs[i], elapsed[i] = self._observe(self.envs[i].reset()[0]), 0
+                    else:
+                        self.needs_reset[i] = True
                 if by_steps:
                     left[i] -= 1
                     if left[i] == 0:
@@ -363,13 +432,14 @@ class _Rollout:
                         if segments[i].observations:
                             segments[i].final = obs[i]
                             self._emit(segments[i])
+                            self.starts[i] = False
                 if keep:
                     still.append(i)
             active = still
         return steps
 
     def _emit(self, segment: "_Segment") -> None:
-        self.send(segment.to_proto(self.task, self.sent, self.act_space))
+        self.send(segment.to_proto(self.task, self.sent, self.act_space, self.version))
         self.sent += 1
 
 
@@ -395,10 +465,10 @@ class _Segment:
         if not all(np.isfinite(v) for v in self.metrics.values()):
             raise RuntimeError(f"episode_metrics hold a value that is not finite: {self.metrics}")
 
-    def to_proto(self, task: pb.RolloutTask, index: int, space: Space) -> pb.Trajectory:
+    def to_proto(self, task: pb.RolloutTask, index: int, space: Space, version: int) -> pb.Trajectory:
         t = pb.Trajectory(
             task_id=task.task_id,
-            policy_version=task.policy_version,
+            policy_version=version,
             env_index=self.env_index,
             segment_index=index,
             length=len(self.rewards),

@@ -514,6 +514,9 @@ impl Hub {
                 sent_models.insert(job_id.clone());
             }
             if needs_weights {
+                // A worker's actors switch to any newer weights it gets
+                // (an evaluation's): their trajectories may carry them.
+                self.note_sent(&weights);
                 let msg = pb::ServerMessage { msg: Some(pb::server_message::Msg::Weights((*weights).clone())) };
                 if out.send(Ok(msg)).await.is_err() {
                     return;

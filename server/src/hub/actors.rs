@@ -122,6 +122,16 @@ impl Hub {
         }
     }
 
+    /// Weights sent to a worker for any task of a job that runs actors: the
+    /// newest its actors may act with.
+    pub(super) fn note_sent(&self, weights: &Arc<pb::PolicyWeights>) {
+        if let Some(mut newest) = self.latest.get_mut(&weights.job_id)
+            && newest.version < weights.version
+        {
+            *newest = weights.clone();
+        }
+    }
+
     /// An actor about to be dispatched starts with its job's newest weights.
     pub(super) fn with_newest_weights(&self, mut queued: Queued) -> Queued {
         if queued.stream.is_some()

@@ -33,8 +33,8 @@ use super::TrainError;
 use super::networks::Networks;
 use crate::algo::sac::{Sac, SacBatch, SacStats};
 use crate::checkpoint::State;
-use crate::metrics::METRICS;
 use crate::hub::{ActorFleet, ActorSegment};
+use crate::metrics::METRICS;
 use crate::replay::log::{LogPosition, ReplayLog};
 use crate::replay::{ReplayBuffer, ReplaySegment};
 
