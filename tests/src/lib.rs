@@ -444,3 +444,13 @@ pub fn make_pki(dir: &std::path::Path) -> Pki {
         rogue_key: write(dir, "rogue.key", &rogue_key),
     }
 }
+
+/// Waits (up to 60 s) until the server whose metrics are at `metrics`
+/// counts `n` connected workers.
+pub fn wait_for_workers(metrics: &str, n: usize) {
+    let started = Instant::now();
+    while scrape(metrics).is_none_or(|text| sample(&text, "irl_workers_connected") < n as f64) {
+        assert!(started.elapsed() < Duration::from_secs(60), "{n} workers did not connect within 60 s");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}

@@ -68,9 +68,13 @@ fn a_job_waits_for_a_worker_that_serves_its_env_and_never_reaches_another() {
 #[test]
 fn a_worker_that_fails_every_task_has_them_retried_elsewhere_and_the_job_succeeds() {
     let tmp = TempDir::new("failing-everything");
-    let server = Server::start(&tmp.path().join("data"));
+    let metrics = format!("127.0.0.1:{}", free_port());
+    let server = Server::start_with(&tmp.path().join("data"), &["--metrics-listen", &metrics]);
     let mut crashing = FakeWorker::connect(&server, 2);
     let _good = server.worker(1);
+    // Until the good worker is there, the crashing one is the only one
+    // that can retry a task: it would fail it three times at once.
+    wait_for_workers(&metrics, 2);
     let id = submit(&server, tmp.path(), TINY_JOB);
     let crash = |task_id| Msg::Failed(pb::TaskFailed { task_id, reason: "simulator crashed".into(), ..Default::default() });
     let (got, watched) = answer_until_done(&mut crashing, watch_in_background(&server, &id), crash);
