@@ -18,6 +18,7 @@ pub(crate) struct ServerMetrics {
     pub tasks_reassigned: IntCounter,
     pub trajectories: IntCounter,
     pub actor_segments_dropped: IntCounter,
+    pub replay_synced: IntCounter,
     pub env_steps: IntCounter,
     /// Seconds from a policy's publication to a trajectory of it arriving.
     pub policy_age: Histogram,
@@ -73,6 +74,11 @@ pub(crate) static METRICS: LazyLock<ServerMetrics> = LazyLock::new(|| {
             &r,
             "irl_actor_segments_dropped_total",
             "Actor segments dropped because their job's stream was full (its learner fell behind)",
+        ),
+        replay_synced: counter(
+            &r,
+            "irl_replay_synced_transitions_total",
+            "Off-policy transitions written to replay logs and fsynced by this server (durable from then on)",
         ),
         env_steps: counter(&r, "irl_env_steps_total", "Environment steps received from workers (training and evaluation)"),
         policy_age: histogram(

@@ -61,6 +61,8 @@ pub(crate) struct OffPolicyLearner {
     stream_tx: SyncSender<ActorSegment>,
     stream: Receiver<ActorSegment>,
     actors: Option<Box<dyn ActorFleet>>,
+    /// The actors wait for each publish (`RolloutTask.actor_waits`).
+    actors_wait: bool,
     obs_dim: usize,
     action_dim: usize,
     /// Env steps received, over the job's life (restored from the log).
@@ -108,6 +110,7 @@ impl OffPolicyLearner {
             stream_tx,
             stream,
             actors: None,
+            actors_wait: false,
             obs_dim,
             action_dim,
             received,
@@ -139,8 +142,10 @@ impl OffPolicyLearner {
         self.stream_tx.clone()
     }
 
-    pub(crate) fn set_actors(&mut self, actors: Box<dyn ActorFleet>) {
+    /// The running actors, and whether they wait for each publish.
+    pub(crate) fn set_actors(&mut self, actors: Box<dyn ActorFleet>, wait: bool) {
         self.actors = Some(actors);
+        self.actors_wait = wait;
     }
 
     /// Stops the actors (the job is over, or leaving).
@@ -172,7 +177,9 @@ impl OffPolicyLearner {
                 out.stats = self.update(&nets.policy)?;
                 out.updates += 1;
                 nets.changed();
-                if self.sac.updates().is_multiple_of(self.config.sac.publish_every) {
+                // Waiting actors step on at a publish: only once caught up,
+                // so that they keep the update-to-data ratio exactly.
+                if !self.actors_wait && self.sac.updates().is_multiple_of(self.config.sac.publish_every) {
                     publish(nets)?;
                     self.note_published(nets.version);
                 }
@@ -227,7 +234,9 @@ impl OffPolicyLearner {
     /// Makes every transition received so far durable, and drops the log
     /// files the buffer no longer needs.
     pub(crate) fn sync(&mut self) -> Result<LogPosition, TrainError> {
+        let before = self.log.synced().transitions;
         let position = self.log.sync()?;
+        METRICS.replay_synced.inc_by(position.transitions - before);
         self.log.compact(self.buffer.oldest_seq())?;
         self.last_sync = Instant::now();
         Ok(position)

@@ -414,7 +414,7 @@ impl<'a> PolicyJob<'a> {
         // real-time ones never do.
         let wait = self.clocks.0.pace.is_none();
         let actors = self.rollouts.start_actors(tasks, &policy, off.stream(), wait).map_err(|e| run_error(self.ctx, e, wall_time))?;
-        off.set_actors(actors);
+        off.set_actors(actors, wait);
         Ok(())
     }
 

@@ -38,7 +38,9 @@ pub struct SacConfig {
     /// maximum: a near-uniform target keeps CartPole's policy from
     /// committing).
     pub target_entropy: Option<f64>,
-    /// Publish the actor's weights to the workers every this many updates.
+    /// Publish the actor's weights to real-time actors every this many
+    /// updates (actors of simulators without a clock get them whenever the
+    /// learner has caught up with their data, and wait for them).
     pub publish_every: u64,
 }
 

@@ -1,0 +1,97 @@
+//! Off-policy jobs (`optimizer = "sac"`): actor tasks on a real worker
+//! stream their environments' steps into the learner, which trains SAC on
+//! the replay; SAC learns Pendulum from its true reward, and a server killed
+//! mid-job (kill -9) keeps every transition it had synced and finishes as
+//! well.
+
+use std::time::{Duration, Instant};
+
+use irl_tests::*;
+
+/// SAC on Pendulum-v1's true reward: about 10-16k env steps and 15-30 s
+/// here; stops at a 10-episode evaluation of -160.
+const SAC_PENDULUM: &str = r#"
+algo = "rl"
+optimizer = "sac"
+seed = 1
+[env]
+id = "Pendulum-v1"
+[rollout]
+num_envs = 1
+envs_per_task = 1
+steps_per_env = 50
+[train]
+max_iterations = 400
+stop_at_return = -160
+checkpoint_every = 10
+[eval]
+episodes = 10
+every = 20
+final_episodes = 20
+[policy]
+hidden = [64, 64]
+activation = "relu"
+[sac]
+learning_starts = 1000
+critic_hidden = [64, 64]
+batch_size = 128
+learning_rate = 0.001
+[replay]
+sync_seconds = 0.2
+"#;
+
+fn submit(server: &Server, dir: &std::path::Path) -> String {
+    let job = write(dir, "sac.toml", SAC_PENDULUM);
+    ok(server.irl(&["submit", job.to_str().unwrap()]), "submit").trim().to_string()
+}
+
+fn finish(server: &Server, id: &str, out: &std::path::Path) -> serde_json::Value {
+    ok(server.irl(&["watch", id, "--json"]), "watch");
+    ok(server.irl(&["export", id, "--out", out.to_str().unwrap()]), "export");
+    read_json(&out.join("summary.json"))
+}
+
+#[test]
+fn sac_learns_pendulum_on_its_true_reward() {
+    let tmp = TempDir::new("sac-pendulum");
+    let server = Server::start(&tmp.path().join("data"));
+    // One slot for the actor, one for the evaluations.
+    let _worker = server.worker(2);
+    let id = submit(&server, tmp.path());
+    let summary = finish(&server, &id, &tmp.path().join("out"));
+    eprintln!("SAC on Pendulum-v1: {summary}");
+    let final_return = summary["final_return_mean"].as_f64().unwrap();
+    assert!(final_return >= -200.0, "final return {final_return} on 20 unseen seeds: {summary}");
+    assert_eq!(summary["replay_transitions"], summary["env_steps"], "{summary}");
+}
+
+#[test]
+fn a_server_killed_mid_job_keeps_every_synced_transition_and_finishes_as_well() {
+    let tmp = TempDir::new("sac-kill9");
+    let (data, log) = (tmp.path().join("data"), tmp.path().join("server.log"));
+    let (addr, metrics) = (format!("127.0.0.1:{}", free_port()), format!("127.0.0.1:{}", free_port()));
+    let mut server = Server::start_at(&data, &addr, &["--metrics-listen", &metrics], Some(&log));
+    let _worker = server.worker(2);
+    let id = submit(&server, tmp.path());
+
+    let started = Instant::now();
+    let synced = loop {
+        let synced = scrape(&metrics).map_or(0.0, |t| sample(&t, "irl_replay_synced_transitions_total"));
+        if synced >= 4000.0 {
+            break synced as u64;
+        }
+        assert!(started.elapsed() < Duration::from_secs(300), "4000 transitions were not synced within 300 s");
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    let _ = server.proc.0.kill();
+    let _ = server.proc.0.wait();
+
+    let server = Server::start_at(&data, &addr, &[], Some(&log));
+    let summary = finish(&server, &id, &tmp.path().join("out"));
+    eprintln!("killed with {synced} transitions synced; after the restart: {summary}");
+    let recovered = summary["replay_recovered_transitions"].as_u64().unwrap();
+    assert!(recovered >= synced, "{recovered} transitions recovered of the {synced} synced before the kill");
+    assert!(!summary["resumed_from_iterations"].as_array().unwrap().is_empty(), "{summary}");
+    let final_return = summary["final_return_mean"].as_f64().unwrap();
+    assert!(final_return >= -200.0, "final return {final_return} on 20 unseen seeds after the restart: {summary}");
+}
