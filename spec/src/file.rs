@@ -45,8 +45,12 @@ fn take_algo(table: &mut Table) -> Result<AlgoKind, SpecError> {
 }
 
 /// The policy-learning algorithms.
-const POLICY_ALGOS: [AlgoKind; 5] = [AlgoKind::Rl, AlgoKind::Gail, AlgoKind::Airl, AlgoKind::Gcl, AlgoKind::Bc];
+const POLICY_ALGOS: [AlgoKind; 6] = [AlgoKind::Rl, AlgoKind::Gail, AlgoKind::Airl, AlgoKind::Gcl, AlgoKind::Bc, AlgoKind::Sqil];
 const ONLINE_ALGOS: [AlgoKind; 4] = [AlgoKind::Rl, AlgoKind::Gail, AlgoKind::Airl, AlgoKind::Gcl];
+/// The algorithms with stopping rules and an optimizer.
+const TRAINING_ALGOS: [AlgoKind; 5] = [AlgoKind::Rl, AlgoKind::Gail, AlgoKind::Airl, AlgoKind::Gcl, AlgoKind::Sqil];
+/// The algorithms that can be off-policy.
+const OFF_POLICY_ALGOS: [AlgoKind; 2] = [AlgoKind::Rl, AlgoKind::Sqil];
 
 /// Which algorithms read the top-level key `key`, and why another would not
 /// (None: not a key any job reads; serde names it as unknown).
@@ -59,13 +63,17 @@ fn readers_of(key: &str) -> Option<(&'static [AlgoKind], &'static str)> {
         "dynamics" => (&[AlgoKind::Dynamics], "it configures algo = \"dynamics\""),
         "logs" => (&[AlgoKind::Dynamics], "only dynamics jobs read logs; the others learn from [demos]"),
         "env" => (
-            &[AlgoKind::Rl, AlgoKind::Gail, AlgoKind::Airl, AlgoKind::Gcl, AlgoKind::Bc, AlgoKind::Maxent],
+            &[AlgoKind::Rl, AlgoKind::Gail, AlgoKind::Airl, AlgoKind::Gcl, AlgoKind::Bc, AlgoKind::Maxent, AlgoKind::Sqil],
             "a dynamics fit reads logs, not an environment",
         ),
         "rollout" | "eval" | "policy" | "demos" => (&POLICY_ALGOS, "this job learns no policy by acting in an environment"),
         "bc" => (&POLICY_ALGOS, "this job learns no policy to clone into"),
-        "sac" | "replay" => (&[AlgoKind::Rl], "only off-policy jobs read it (algo = \"rl\" with optimizer = \"sac\")"),
-        "train" | "optimizer" | "ppo" | "trpo" | "a2c" | "reinforce" => {
+        "sac" | "replay" => (&OFF_POLICY_ALGOS, "only off-policy jobs read it (algo = \"rl\" with optimizer = \"sac\", or \"sqil\")"),
+        "sqil" => (&[AlgoKind::Sqil], "it configures algo = \"sqil\""),
+        "train" | "optimizer" => {
+            (&TRAINING_ALGOS, "this job takes no policy-optimizer steps (behavioural cloning trains on the demonstrations alone)")
+        }
+        "ppo" | "trpo" | "a2c" | "reinforce" => {
             (&ONLINE_ALGOS, "this job takes no policy-optimizer steps (behavioural cloning trains on the demonstrations alone)")
         }
         _ => return None,
@@ -107,7 +115,7 @@ fn parse_policy(algo: AlgoKind, mut table: Table) -> Result<PolicySpec, SpecErro
             return Err(SpecError::new("bc.warm_start", "a bc job is the cloning itself; remove warm_start"));
         }
         Method::Bc(deserialize_at(Value::Table(bc), "bc")?)
-    } else if table.get("optimizer").and_then(Value::as_str) == Some(SAC) {
+    } else if algo == AlgoKind::Sqil || table.get("optimizer").and_then(Value::as_str) == Some(SAC) {
         Method::OffPolicy(parse_off_policy(algo, &mut table)?)
     } else {
         Method::Online(parse_online(algo, &mut table)?)
@@ -120,9 +128,14 @@ fn parse_policy(algo: AlgoKind, mut table: Table) -> Result<PolicySpec, SpecErro
 const SAC: &str = "sac";
 
 fn parse_off_policy(algo: AlgoKind, table: &mut Table) -> Result<OffPolicy, SpecError> {
-    table.remove("optimizer");
+    match table.remove("optimizer") {
+        Some(Value::String(name)) if name == SAC => {}
+        None => {}
+        Some(other) => return Err(SpecError::new("optimizer", format!("a {} job's optimizer is sac, not {other}", algo.name()))),
+    }
     let reward = match algo {
         AlgoKind::Rl => OffPolicyReward::Env,
+        AlgoKind::Sqil => OffPolicyReward::Sqil(take_or_default(table, "sqil")?),
         other => {
             return Err(SpecError::new(
                 "optimizer",
@@ -253,6 +266,9 @@ fn write_policy(t: &mut Table, p: &PolicySpec) {
         Method::OffPolicy(o) => {
             put(t, "sac", &o.sac);
             put(t, "replay", &o.replay);
+            if let OffPolicyReward::Sqil(c) = &o.reward {
+                put(t, "sqil", c);
+            }
         }
         Method::Online(o) => {
             match &o.optimizer {

@@ -37,6 +37,7 @@ pub use algo::{
     ppo::PpoConfig,
     reinforce::ReinforceConfig,
     sac::{ReplayConfig, SacConfig},
+    sqil::SqilConfig,
     trpo::TrpoConfig,
 };
 pub use policy::{Method, OffPolicy, OffPolicyReward, Online, Optimizer, OptimizerKind, PolicySpec, Reward};
@@ -76,10 +77,13 @@ pub enum AlgoKind {
     /// A dynamics ensemble fitted on logged data (`[logs]`), on the server
     /// alone: the model `learned:<model>` environments step.
     Dynamics,
+    /// SQIL: SAC on the demonstrations rewarded 1 and its own steps 0
+    /// (off-policy, actor tasks).
+    Sqil,
 }
 
 impl AlgoKind {
-    pub const ALL: [AlgoKind; 7] = [Self::Rl, Self::Gail, Self::Airl, Self::Gcl, Self::Bc, Self::Maxent, Self::Dynamics];
+    pub const ALL: [AlgoKind; 8] = [Self::Rl, Self::Gail, Self::Airl, Self::Gcl, Self::Bc, Self::Maxent, Self::Dynamics, Self::Sqil];
 
     pub fn name(self) -> &'static str {
         match self {
@@ -90,6 +94,7 @@ impl AlgoKind {
             Self::Bc => "bc",
             Self::Maxent => "maxent",
             Self::Dynamics => "dynamics",
+            Self::Sqil => "sqil",
         }
     }
 
@@ -99,7 +104,7 @@ impl AlgoKind {
 
     /// Whether the algorithm learns from demonstrations (`[demos]`).
     pub fn needs_demos(self) -> bool {
-        matches!(self, Self::Gail | Self::Airl | Self::Gcl | Self::Bc)
+        matches!(self, Self::Gail | Self::Airl | Self::Gcl | Self::Bc | Self::Sqil)
     }
 }
 

@@ -13,7 +13,7 @@ use crate::algo::gcl::ImportanceWeights;
 use crate::tables::{DemosConfig, EnvSpec, EvalConfig, PolicyConfig, RolloutConfig, TrainConfig};
 use crate::{
     A2cConfig, AirlConfig, AlgoKind, BcConfig, GailConfig, GclConfig, PpoConfig, ReinforceConfig, ReplayConfig, SacConfig, SpecError,
-    TrpoConfig,
+    SqilConfig, TrpoConfig,
 };
 
 /// A policy-learning job: where it acts, how it is scored, its networks, and
@@ -59,6 +59,8 @@ pub struct OffPolicy {
 pub enum OffPolicyReward {
     /// The environment's own (`algo = "rl"`, `optimizer = "sac"`).
     Env,
+    /// 1 on the demonstrations' steps, 0 on the replay's (`algo = "sqil"`).
+    Sqil(SqilConfig),
 }
 
 /// A job that trains by rollouts: its stopping rules, its policy optimizer,
@@ -182,6 +184,7 @@ impl PolicySpec {
             Method::Online(o) => o.reward.algo(),
             Method::OffPolicy(o) => match o.reward {
                 OffPolicyReward::Env => AlgoKind::Rl,
+                OffPolicyReward::Sqil(_) => AlgoKind::Sqil,
             },
         }
     }
@@ -347,6 +350,9 @@ impl PolicySpec {
         off.train.validate()?;
         off.sac.validate()?;
         off.replay.validate()?;
+        if let OffPolicyReward::Sqil(sqil) = &off.reward {
+            sqil.validate()?;
+        }
         if self.rollout.episodes_per_env.is_some() {
             return Err(SpecError::new(
                 "rollout.episodes_per_env",

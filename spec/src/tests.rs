@@ -286,3 +286,17 @@ fn off_policy_tables_go_with_optimizer_sac_only() {
     let e = err(&unbounded);
     assert!(e.field == "optimizer" && e.message.contains("infinite"), "{e}");
 }
+
+#[test]
+fn a_sqil_job_is_off_policy_needs_demos_and_round_trips() {
+    let text = "algo = \"sqil\"\n[env]\nid = \"CartPole-v1\"\n[demos]\npath = \"d.safetensors\"\n[sqil]\ndemo_fraction = 0.25\n";
+    let spec = JobSpec::parse(text).unwrap();
+    assert_eq!(spec.algo(), AlgoKind::Sqil);
+    let off = spec.policy().and_then(PolicySpec::off_policy).expect("an off-policy job");
+    assert_eq!(off.reward, OffPolicyReward::Sqil(SqilConfig { demo_fraction: 0.25 }));
+    assert_eq!(JobSpec::parse(&spec.to_toml()).unwrap(), spec);
+    assert_eq!(err("algo = \"sqil\"\n[env]\nid = \"CartPole-v1\"\n").field, "demos");
+    assert_eq!(err(&text.replace("[sqil]", "[ppo]\nepochs = 2\n[sqil]")).field, "ppo");
+    assert_eq!(err(&text.replace("algo = \"sqil\"", "algo = \"sqil\"\noptimizer = \"ppo\"")).field, "optimizer");
+    assert_eq!(err(&text.replace("algo = \"sqil\"", "algo = \"gail\"")).field, "sqil");
+}

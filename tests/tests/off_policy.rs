@@ -1,8 +1,8 @@
-//! Off-policy jobs (`optimizer = "sac"`): actor tasks on a real worker
-//! stream their environments' steps into the learner, which trains SAC on
-//! the replay; SAC learns Pendulum from its true reward, and a server killed
-//! mid-job (kill -9) keeps every transition it had synced and finishes as
-//! well.
+//! Off-policy jobs (`optimizer = "sac"`, `algo = "sqil"`): actor tasks on a
+//! real worker stream their environments' steps into the learner, which
+//! trains SAC on the replay; SAC learns Pendulum from its true reward, SQIL
+//! imitates CartPole from 10 demos, and a server killed mid-job (kill -9)
+//! keeps every transition it had synced and finishes as well.
 
 use std::time::{Duration, Instant};
 
@@ -39,6 +39,50 @@ learning_rate = 0.001
 [replay]
 sync_seconds = 0.2
 "#;
+
+/// SQIL on CartPole-v1 from 10 demos: 5,000 env steps (about 30 s here);
+/// the issue's goal is 0.95 normalized within 10,000.
+const SQIL_CARTPOLE: &str = r#"
+algo = "sqil"
+seed = 1
+[env]
+id = "CartPole-v1"
+[demos]
+path = "DEMOS"
+[rollout]
+num_envs = 1
+envs_per_task = 1
+steps_per_env = 50
+[train]
+max_iterations = 100
+[eval]
+episodes = 20
+every = 10
+final_episodes = 20
+[policy]
+hidden = [64, 64]
+activation = "relu"
+[sac]
+learning_starts = 500
+critic_hidden = [64, 64]
+batch_size = 128
+learning_rate = 0.001
+"#;
+
+#[test]
+fn sqil_imitates_cartpole_from_ten_demos_within_ten_thousand_env_steps() {
+    let tmp = TempDir::new("sqil-cartpole");
+    let server = Server::start(&tmp.path().join("data"));
+    let _worker = server.worker(2);
+    let demos = make_demos(&server, tmp.path(), 10);
+    let job = write(tmp.path(), "sqil.toml", &SQIL_CARTPOLE.replace("DEMOS", demos.to_str().unwrap()));
+    let id = ok(server.irl(&["submit", job.to_str().unwrap()]), "submit").trim().to_string();
+    let summary = finish(&server, &id, &tmp.path().join("out"));
+    eprintln!("SQIL on CartPole-v1: {summary}");
+    let normalized = summary["final_normalized_return"].as_f64().unwrap();
+    assert!(normalized >= 0.95, "{normalized} normalized on 20 unseen seeds: {summary}");
+    assert!(summary["env_steps"].as_u64().unwrap() <= 10_000, "{summary}");
+}
 
 fn submit(server: &Server, dir: &std::path::Path) -> String {
     let job = write(dir, "sac.toml", SAC_PENDULUM);

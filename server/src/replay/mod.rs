@@ -146,6 +146,18 @@ pub(crate) struct Transitions {
     pub(crate) policy_versions: Vec<u64>,
 }
 
+impl Transitions {
+    /// Appends `other`'s rows.
+    pub(crate) fn extend(&mut self, other: Transitions) {
+        self.obs.extend(other.obs);
+        self.actions.extend(other.actions);
+        self.env_rewards.extend(other.env_rewards);
+        self.next_obs.extend(other.next_obs);
+        self.terminals.extend(other.terminals);
+        self.policy_versions.extend(other.policy_versions);
+    }
+}
+
 impl ReplayBuffer {
     pub(crate) fn new(capacity: usize, obs_dim: usize, action_dim: usize) -> Self {
         let capacity = capacity.max(1);

@@ -20,10 +20,11 @@ use std::sync::mpsc::{Receiver, RecvTimeoutError, SyncSender, sync_channel};
 use std::time::{Duration, Instant};
 
 use irl_core::Space;
+use irl_core::demos::Demos;
 use irl_core::nets::PolicyNet;
 use irl_core::seed::SeedStream;
 use irl_core::trajectory::Segment;
-use irl_spec::OffPolicy;
+use irl_spec::{OffPolicy, OffPolicyReward};
 use rand::SeedableRng;
 use rand_pcg::Pcg64;
 use tch::{Device, Tensor};
@@ -57,6 +58,8 @@ pub(crate) struct OffPolicyLearner {
     config: OffPolicy,
     sac: Sac,
     buffer: ReplayBuffer,
+    /// SQIL: the demonstrations' transitions, rewarded 1.
+    demos: Option<ReplayBuffer>,
     log: ReplayLog,
     stream_tx: SyncSender<ActorSegment>,
     stream: Receiver<ActorSegment>,
@@ -84,10 +87,9 @@ impl OffPolicyLearner {
     pub(crate) fn new(
         config: &OffPolicy,
         actor_vs: &tch::nn::VarStore,
-        obs_dim: usize,
         action_space: &Space,
-        dir: &Path,
-        seed: u64,
+        demos: Option<&Demos>,
+        (obs_dim, dir, seed): (usize, &Path, u64),
     ) -> Result<Self, TrainError> {
         let mut init = Pcg64::seed_from_u64(SeedStream::ValueInit.of(seed));
         let sac = Sac::new(config.sac.clone(), actor_vs, obs_dim, action_space, &mut init, SeedStream::Optimizer.of(seed));
@@ -102,10 +104,16 @@ impl OffPolicyLearner {
             info!(transitions = received, kept = buffer.len(), torn_bytes = recovered.torn_bytes, "replay rebuilt from its log");
         }
         let (stream_tx, stream) = sync_channel(STREAM_SEGMENTS);
+        let demos = match (&config.reward, demos) {
+            (OffPolicyReward::Sqil(_), Some(d)) => Some(demo_buffer(d, obs_dim, action_dim)),
+            (OffPolicyReward::Sqil(_), None) => return Err(TrainError::Missing("SQIL learns from demonstrations: the job has none")),
+            (OffPolicyReward::Env, _) => None,
+        };
         Ok(Self {
             config: config.clone(),
             sac,
             buffer,
+            demos,
             log,
             stream_tx,
             stream,
@@ -253,8 +261,21 @@ impl OffPolicyLearner {
         due.saturating_sub(self.sac.updates())
     }
 
+    /// One SAC update on a minibatch of the replay (SQIL: and of the demos).
     fn update(&mut self, actor: &PolicyNet) -> Result<SacStats, TrainError> {
-        let t = self.buffer.sample(&mut self.sample_rng, self.config.sac.batch_size);
+        let batch = self.config.sac.batch_size;
+        let t = match (&self.config.reward, &self.demos) {
+            (OffPolicyReward::Sqil(sqil), Some(demos)) => {
+                let from_demos = sqil.demo_rows(batch);
+                let mut t = self.buffer.sample(&mut self.sample_rng, batch - from_demos);
+                t.env_rewards.iter_mut().for_each(|r| *r = 0.0);
+                let mut d = demos.sample(&mut self.sample_rng, from_demos);
+                d.env_rewards.iter_mut().for_each(|r| *r = 1.0);
+                t.extend(d);
+                t
+            }
+            _ => self.buffer.sample(&mut self.sample_rng, batch),
+        };
         let n = t.env_rewards.len() as i64;
         let rows = |v: &[f32], width: usize| Tensor::from_slice(v).view([n, width as i64]).to_device(Device::Cpu);
         let batch = SacBatch {
@@ -277,4 +298,19 @@ impl OffPolicyLearner {
         self.sample_rng = state.get("replay.sample_rng")?;
         Ok(())
     }
+}
+
+/// The demonstrations as replay transitions (their rewards are set per
+/// minibatch).
+fn demo_buffer(demos: &Demos, obs_dim: usize, action_dim: usize) -> ReplayBuffer {
+    let steps: usize = demos.episodes.iter().map(Segment::len).sum();
+    let mut buffer = ReplayBuffer::new(steps.max(1), obs_dim, action_dim);
+    let mut seq = 0;
+    for episode in &demos.episodes {
+        let mut segment = ReplaySegment::from_segment(episode, 0, obs_dim, action_dim);
+        segment.seq = seq;
+        seq += segment.len() as u64;
+        buffer.push(&segment);
+    }
+    buffer
 }

@@ -120,7 +120,7 @@ impl<'a> PolicyJob<'a> {
         let seed = ctx.spec.seed;
         let nets = Networks::new(&spec.policy, obs_dim, &action_space, seed, device, spec.off_policy().is_some());
         let off = match spec.off_policy() {
-            Some(o) => Some(OffPolicyLearner::new(o, &nets.policy_vs, obs_dim, &action_space, &ctx.dir, seed)?),
+            Some(o) => Some(OffPolicyLearner::new(o, &nets.policy_vs, &action_space, ctx.demos.as_ref(), (obs_dim, &ctx.dir, seed))?),
             None => None,
         };
         let online = spec.online();

@@ -12,4 +12,5 @@ pub mod maxent;
 pub mod ppo;
 pub mod reinforce;
 pub mod sac;
+pub mod sqil;
 pub mod trpo;
