@@ -35,8 +35,8 @@ pub struct SacConfig {
     pub tune_temperature: bool,
     /// The entropy the temperature is tuned towards; default -dim(A) for
     /// boxes, 0.98 · 0.5 · ln(n) for Discrete(n) (half Christodoulou's
-    /// maximum: a near-uniform target keeps CartPole's policy from
-    /// committing).
+    /// near-uniform 0.98 ln n, so the policy may become nearly
+    /// deterministic where the task needs it).
     pub target_entropy: Option<f64>,
     /// Publish the actor's weights to real-time actors every this many
     /// updates (actors of simulators without a clock get them whenever the
