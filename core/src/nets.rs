@@ -417,8 +417,13 @@ impl Discriminator {
 
     /// Logits `[n]` for observations `[n, obs_dim]` and flat actions.
     pub fn logits(&self, obs: &Tensor, actions: &Tensor) -> Tensor {
-        let input = Tensor::cat(&[self.obs_norm.normalize(obs), encode_actions(actions, &self.action_space)], -1);
-        self.net.forward(&input).squeeze_dim(-1)
+        self.logits_of_codes(obs, &encode_actions(actions, &self.action_space))
+    }
+
+    /// Logits for actions already encoded ([`encode_actions`]; a gradient
+    /// penalty mixes one-hot codes).
+    pub fn logits_of_codes(&self, obs: &Tensor, codes: &Tensor) -> Tensor {
+        self.net.forward(&Tensor::cat(&[self.obs_norm.normalize(obs), codes.shallow_clone()], -1)).squeeze_dim(-1)
     }
 }
 

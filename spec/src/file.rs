@@ -45,12 +45,15 @@ fn take_algo(table: &mut Table) -> Result<AlgoKind, SpecError> {
 }
 
 /// The policy-learning algorithms.
-const POLICY_ALGOS: [AlgoKind; 6] = [AlgoKind::Rl, AlgoKind::Gail, AlgoKind::Airl, AlgoKind::Gcl, AlgoKind::Bc, AlgoKind::Sqil];
+const POLICY_ALGOS: [AlgoKind; 7] =
+    [AlgoKind::Rl, AlgoKind::Gail, AlgoKind::Airl, AlgoKind::Gcl, AlgoKind::Bc, AlgoKind::Sqil, AlgoKind::Dac];
 const ONLINE_ALGOS: [AlgoKind; 4] = [AlgoKind::Rl, AlgoKind::Gail, AlgoKind::Airl, AlgoKind::Gcl];
 /// The algorithms with stopping rules and an optimizer.
-const TRAINING_ALGOS: [AlgoKind; 5] = [AlgoKind::Rl, AlgoKind::Gail, AlgoKind::Airl, AlgoKind::Gcl, AlgoKind::Sqil];
+const TRAINING_ALGOS: [AlgoKind; 6] = [AlgoKind::Rl, AlgoKind::Gail, AlgoKind::Airl, AlgoKind::Gcl, AlgoKind::Sqil, AlgoKind::Dac];
 /// The algorithms that can be off-policy.
-const OFF_POLICY_ALGOS: [AlgoKind; 2] = [AlgoKind::Rl, AlgoKind::Sqil];
+const OFF_POLICY_ALGOS: [AlgoKind; 3] = [AlgoKind::Rl, AlgoKind::Sqil, AlgoKind::Dac];
+/// The algorithms that are off-policy whatever `optimizer` says.
+const ALWAYS_OFF_POLICY: [AlgoKind; 2] = [AlgoKind::Sqil, AlgoKind::Dac];
 
 /// Which algorithms read the top-level key `key`, and why another would not
 /// (None: not a key any job reads; serde names it as unknown).
@@ -63,13 +66,14 @@ fn readers_of(key: &str) -> Option<(&'static [AlgoKind], &'static str)> {
         "dynamics" => (&[AlgoKind::Dynamics], "it configures algo = \"dynamics\""),
         "logs" => (&[AlgoKind::Dynamics], "only dynamics jobs read logs; the others learn from [demos]"),
         "env" => (
-            &[AlgoKind::Rl, AlgoKind::Gail, AlgoKind::Airl, AlgoKind::Gcl, AlgoKind::Bc, AlgoKind::Maxent, AlgoKind::Sqil],
+            &[AlgoKind::Rl, AlgoKind::Gail, AlgoKind::Airl, AlgoKind::Gcl, AlgoKind::Bc, AlgoKind::Maxent, AlgoKind::Sqil, AlgoKind::Dac],
             "a dynamics fit reads logs, not an environment",
         ),
         "rollout" | "eval" | "policy" | "demos" => (&POLICY_ALGOS, "this job learns no policy by acting in an environment"),
         "bc" => (&POLICY_ALGOS, "this job learns no policy to clone into"),
         "sac" | "replay" => (&OFF_POLICY_ALGOS, "only off-policy jobs read it (algo = \"rl\" with optimizer = \"sac\", or \"sqil\")"),
         "sqil" => (&[AlgoKind::Sqil], "it configures algo = \"sqil\""),
+        "dac" => (&[AlgoKind::Dac], "it configures algo = \"dac\""),
         "train" | "optimizer" => {
             (&TRAINING_ALGOS, "this job takes no policy-optimizer steps (behavioural cloning trains on the demonstrations alone)")
         }
@@ -115,7 +119,7 @@ fn parse_policy(algo: AlgoKind, mut table: Table) -> Result<PolicySpec, SpecErro
             return Err(SpecError::new("bc.warm_start", "a bc job is the cloning itself; remove warm_start"));
         }
         Method::Bc(deserialize_at(Value::Table(bc), "bc")?)
-    } else if algo == AlgoKind::Sqil || table.get("optimizer").and_then(Value::as_str) == Some(SAC) {
+    } else if ALWAYS_OFF_POLICY.contains(&algo) || table.get("optimizer").and_then(Value::as_str) == Some(SAC) {
         Method::OffPolicy(parse_off_policy(algo, &mut table)?)
     } else {
         Method::Online(parse_online(algo, &mut table)?)
@@ -136,6 +140,7 @@ fn parse_off_policy(algo: AlgoKind, table: &mut Table) -> Result<OffPolicy, Spec
     let reward = match algo {
         AlgoKind::Rl => OffPolicyReward::Env,
         AlgoKind::Sqil => OffPolicyReward::Sqil(take_or_default(table, "sqil")?),
+        AlgoKind::Dac => OffPolicyReward::Dac(take_or_default(table, "dac")?),
         other => {
             return Err(SpecError::new(
                 "optimizer",
@@ -266,8 +271,10 @@ fn write_policy(t: &mut Table, p: &PolicySpec) {
         Method::OffPolicy(o) => {
             put(t, "sac", &o.sac);
             put(t, "replay", &o.replay);
-            if let OffPolicyReward::Sqil(c) = &o.reward {
-                put(t, "sqil", c);
+            match &o.reward {
+                OffPolicyReward::Sqil(c) => put(t, "sqil", c),
+                OffPolicyReward::Dac(c) => put(t, "dac", c),
+                OffPolicyReward::Env => {}
             }
         }
         Method::Online(o) => {

@@ -30,6 +30,7 @@ pub use algo::{
     a2c::A2cConfig,
     airl::AirlConfig,
     bc::BcConfig,
+    dac::DacConfig,
     dynamics::DynamicsConfig,
     gail::{GailConfig, GailReward},
     gcl::{CostLoss, GclConfig, ImportanceWeights},
@@ -80,10 +81,14 @@ pub enum AlgoKind {
     /// SQIL: SAC on the demonstrations rewarded 1 and its own steps 0
     /// (off-policy, actor tasks).
     Sqil,
+    /// DAC: a discriminator trained off-policy with a gradient penalty,
+    /// SAC on its reward (off-policy, actor tasks).
+    Dac,
 }
 
 impl AlgoKind {
-    pub const ALL: [AlgoKind; 8] = [Self::Rl, Self::Gail, Self::Airl, Self::Gcl, Self::Bc, Self::Maxent, Self::Dynamics, Self::Sqil];
+    pub const ALL: [AlgoKind; 9] =
+        [Self::Rl, Self::Gail, Self::Airl, Self::Gcl, Self::Bc, Self::Maxent, Self::Dynamics, Self::Sqil, Self::Dac];
 
     pub fn name(self) -> &'static str {
         match self {
@@ -95,6 +100,7 @@ impl AlgoKind {
             Self::Maxent => "maxent",
             Self::Dynamics => "dynamics",
             Self::Sqil => "sqil",
+            Self::Dac => "dac",
         }
     }
 
@@ -104,7 +110,7 @@ impl AlgoKind {
 
     /// Whether the algorithm learns from demonstrations (`[demos]`).
     pub fn needs_demos(self) -> bool {
-        matches!(self, Self::Gail | Self::Airl | Self::Gcl | Self::Bc | Self::Sqil)
+        matches!(self, Self::Gail | Self::Airl | Self::Gcl | Self::Bc | Self::Sqil | Self::Dac)
     }
 }
 

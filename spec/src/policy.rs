@@ -12,8 +12,8 @@ use serde::{Deserialize, Serialize};
 use crate::algo::gcl::ImportanceWeights;
 use crate::tables::{DemosConfig, EnvSpec, EvalConfig, PolicyConfig, RolloutConfig, TrainConfig};
 use crate::{
-    A2cConfig, AirlConfig, AlgoKind, BcConfig, GailConfig, GclConfig, PpoConfig, ReinforceConfig, ReplayConfig, SacConfig, SpecError,
-    SqilConfig, TrpoConfig,
+    A2cConfig, AirlConfig, AlgoKind, BcConfig, DacConfig, GailConfig, GclConfig, PpoConfig, ReinforceConfig, ReplayConfig, SacConfig,
+    SpecError, SqilConfig, TrpoConfig,
 };
 
 /// A policy-learning job: where it acts, how it is scored, its networks, and
@@ -61,6 +61,8 @@ pub enum OffPolicyReward {
     Env,
     /// 1 on the demonstrations' steps, 0 on the replay's (`algo = "sqil"`).
     Sqil(SqilConfig),
+    /// A discriminator's logit (`algo = "dac"`).
+    Dac(DacConfig),
 }
 
 /// A job that trains by rollouts: its stopping rules, its policy optimizer,
@@ -185,6 +187,7 @@ impl PolicySpec {
             Method::OffPolicy(o) => match o.reward {
                 OffPolicyReward::Env => AlgoKind::Rl,
                 OffPolicyReward::Sqil(_) => AlgoKind::Sqil,
+                OffPolicyReward::Dac(_) => AlgoKind::Dac,
             },
         }
     }
@@ -350,8 +353,10 @@ impl PolicySpec {
         off.train.validate()?;
         off.sac.validate()?;
         off.replay.validate()?;
-        if let OffPolicyReward::Sqil(sqil) = &off.reward {
-            sqil.validate()?;
+        match &off.reward {
+            OffPolicyReward::Sqil(sqil) => sqil.validate()?,
+            OffPolicyReward::Dac(dac) => dac.validate()?,
+            OffPolicyReward::Env => {}
         }
         if self.rollout.episodes_per_env.is_some() {
             return Err(SpecError::new(

@@ -1,8 +1,9 @@
-//! Off-policy jobs (`optimizer = "sac"`, `algo = "sqil"`): actor tasks on a
-//! real worker stream their environments' steps into the learner, which
-//! trains SAC on the replay; SAC learns Pendulum from its true reward, SQIL
-//! imitates CartPole from 10 demos, and a server killed mid-job (kill -9)
-//! keeps every transition it had synced and finishes as well.
+//! Off-policy jobs (`optimizer = "sac"`, `algo = "sqil"`, `algo = "dac"`):
+//! actor tasks on a real worker stream their environments' steps into the
+//! learner, which trains SAC on the replay; SAC learns Pendulum from its
+//! true reward and DAC imitates it from 10 of its episodes, SQIL imitates
+//! CartPole from 10 demos, and a server killed mid-job (kill -9) keeps
+//! every transition it had synced and finishes as well.
 
 use std::time::{Duration, Instant};
 
@@ -95,18 +96,62 @@ fn finish(server: &Server, id: &str, out: &std::path::Path) -> serde_json::Value
     read_json(&out.join("summary.json"))
 }
 
+/// DAC on Pendulum-v1 from 10 demos: about 6,000 env steps to 0.95
+/// normalized (the issue's goal: 0.9 within 10,000; GAIL here: 61,440).
+const DAC_PENDULUM: &str = r#"
+algo = "dac"
+seed = 1
+[env]
+id = "Pendulum-v1"
+[demos]
+path = "DEMOS"
+[rollout]
+num_envs = 1
+envs_per_task = 1
+steps_per_env = 50
+[train]
+max_iterations = 200
+stop_at_normalized_return = 0.95
+[eval]
+episodes = 10
+every = 20
+final_episodes = 20
+[policy]
+hidden = [64, 64]
+activation = "relu"
+[sac]
+learning_starts = 1000
+critic_hidden = [64, 64]
+batch_size = 128
+learning_rate = 0.001
+"#;
+
 #[test]
-fn sac_learns_pendulum_on_its_true_reward() {
-    let tmp = TempDir::new("sac-pendulum");
+fn sac_learns_pendulum_and_dac_imitates_ten_of_its_episodes() {
+    let tmp = TempDir::new("sac-dac-pendulum");
     let server = Server::start(&tmp.path().join("data"));
     // One slot for the actor, one for the evaluations.
     let _worker = server.worker(2);
     let id = submit(&server, tmp.path());
-    let summary = finish(&server, &id, &tmp.path().join("out"));
+    let expert = tmp.path().join("expert");
+    let summary = finish(&server, &id, &expert);
     eprintln!("SAC on Pendulum-v1: {summary}");
     let final_return = summary["final_return_mean"].as_f64().unwrap();
     assert!(final_return >= -200.0, "final return {final_return} on 20 unseen seeds: {summary}");
     assert_eq!(summary["replay_transitions"], summary["env_steps"], "{summary}");
+
+    let demos = tmp.path().join("demos.safetensors");
+    let policy = expert.join("policy.safetensors");
+    let (policy, out) = (policy.to_str().unwrap(), demos.to_str().unwrap());
+    let record = ["demos", "record", "--policy", policy, "--env", "Pendulum-v1", "--episodes", "10", "--min-return=-250"];
+    ok(irl(&[&record[..], &["--seed", "100", "--deterministic", "--out", out]].concat()), "record demos");
+    let job = write(tmp.path(), "dac.toml", &DAC_PENDULUM.replace("DEMOS", out));
+    let id = ok(server.irl(&["submit", job.to_str().unwrap()]), "submit").trim().to_string();
+    let summary = finish(&server, &id, &tmp.path().join("dac"));
+    eprintln!("DAC on Pendulum-v1 from 10 demos: {summary}");
+    let normalized = summary["final_normalized_return"].as_f64().unwrap();
+    assert!(normalized >= 0.9, "{normalized} normalized on 20 unseen seeds: {summary}");
+    assert!(summary["env_steps"].as_u64().unwrap() <= 10_000, "{summary}");
 }
 
 #[test]

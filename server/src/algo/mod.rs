@@ -29,6 +29,7 @@ pub(crate) mod advantage;
 pub(crate) mod airl;
 pub(crate) mod batch;
 pub(crate) mod bc;
+pub(crate) mod dac;
 pub(crate) mod dynamics;
 pub(crate) mod gail;
 pub(crate) mod gcl;

@@ -32,12 +32,14 @@ use tracing::info;
 
 use super::TrainError;
 use super::networks::Networks;
+use crate::algo::RewardStats;
+use crate::algo::dac::Dac;
 use crate::algo::sac::{Sac, SacBatch, SacStats};
 use crate::checkpoint::State;
 use crate::hub::{ActorFleet, ActorSegment};
 use crate::metrics::METRICS;
 use crate::replay::log::{LogPosition, ReplayLog};
-use crate::replay::{ReplayBuffer, ReplaySegment};
+use crate::replay::{ReplayBuffer, ReplaySegment, Transitions};
 
 /// Segments the job's stream holds while its learner is busy (evaluating,
 /// checkpointing); more are dropped and counted by the hub.
@@ -58,8 +60,11 @@ pub(crate) struct OffPolicyLearner {
     config: OffPolicy,
     sac: Sac,
     buffer: ReplayBuffer,
-    /// SQIL: the demonstrations' transitions, rewarded 1.
+    /// SQIL and DAC: the demonstrations' transitions.
     demos: Option<ReplayBuffer>,
+    /// DAC's discriminator, and its last step's figures.
+    dac: Option<Dac>,
+    reward_stats: RewardStats,
     log: ReplayLog,
     stream_tx: SyncSender<ActorSegment>,
     stream: Receiver<ActorSegment>,
@@ -105,15 +110,24 @@ impl OffPolicyLearner {
         }
         let (stream_tx, stream) = sync_channel(STREAM_SEGMENTS);
         let demos = match (&config.reward, demos) {
-            (OffPolicyReward::Sqil(_), Some(d)) => Some(demo_buffer(d, obs_dim, action_dim)),
-            (OffPolicyReward::Sqil(_), None) => return Err(TrainError::Missing("SQIL learns from demonstrations: the job has none")),
             (OffPolicyReward::Env, _) => None,
+            (_, Some(d)) => Some(demo_buffer(d, obs_dim, action_dim)),
+            (_, None) => return Err(TrainError::Missing("this algorithm learns from demonstrations: the job has none")),
+        };
+        let dac = match &config.reward {
+            OffPolicyReward::Dac(c) => {
+                let mut init = Pcg64::seed_from_u64(SeedStream::RewardInit.of(seed));
+                Some(Dac::new(c.clone(), obs_dim, action_space, Device::Cpu, &mut init, SeedStream::RewardLearner.of(seed)))
+            }
+            _ => None,
         };
         Ok(Self {
             config: config.clone(),
             sac,
             buffer,
             demos,
+            dac,
+            reward_stats: RewardStats::default(),
             log,
             stream_tx,
             stream,
@@ -261,10 +275,12 @@ impl OffPolicyLearner {
         due.saturating_sub(self.sac.updates())
     }
 
-    /// One SAC update on a minibatch of the replay (SQIL: and of the demos).
+    /// One SAC update on a minibatch of the replay, with the job's reward:
+    /// the environment's, SQIL's labels (and demo rows), or DAC's
+    /// discriminator (after its own step on demo rows against these).
     fn update(&mut self, actor: &PolicyNet) -> Result<SacStats, TrainError> {
         let batch = self.config.sac.batch_size;
-        let t = match (&self.config.reward, &self.demos) {
+        let (t, rewards) = match (&self.config.reward, &self.demos) {
             (OffPolicyReward::Sqil(sqil), Some(demos)) => {
                 let from_demos = sqil.demo_rows(batch);
                 let mut t = self.buffer.sample(&mut self.sample_rng, batch - from_demos);
@@ -272,29 +288,63 @@ impl OffPolicyLearner {
                 let mut d = demos.sample(&mut self.sample_rng, from_demos);
                 d.env_rewards.iter_mut().for_each(|r| *r = 1.0);
                 t.extend(d);
-                t
+                let rewards = Tensor::from_slice(&t.env_rewards);
+                (self.tensors(&t), rewards)
             }
-            _ => self.buffer.sample(&mut self.sample_rng, batch),
+            (OffPolicyReward::Dac(dac_config), Some(demos)) => {
+                let sampled = self.buffer.sample(&mut self.sample_rng, batch);
+                let t = self.tensors(&sampled);
+                let dac = self.dac.as_mut().expect("a DAC job has its discriminator");
+                if self.sac.updates().is_multiple_of(dac_config.update_every) {
+                    let d = demos.sample(&mut self.sample_rng, batch);
+                    let n = d.env_rewards.len() as i64;
+                    let rows = |v: &[f32], width: usize| Tensor::from_slice(v).view([n, width as i64]);
+                    let (obs, actions) = (rows(&d.obs, self.obs_dim), rows(&d.actions, self.action_dim));
+                    self.reward_stats = dac.update((&obs, &actions), (&t.obs, &t.actions))?;
+                }
+                let rewards = dac.reward(&t.obs, &t.actions);
+                (t, rewards)
+            }
+            _ => {
+                let sampled = self.buffer.sample(&mut self.sample_rng, batch);
+                let rewards = Tensor::from_slice(&sampled.env_rewards);
+                (self.tensors(&sampled), rewards)
+            }
         };
+        let batch = SacBatch { obs: t.obs, actions: t.actions, rewards, next_obs: t.next_obs, terminals: t.terminals };
+        Ok(self.sac.update(actor, &batch)?)
+    }
+
+    /// Sampled rows as tensors (the rewards are the caller's).
+    fn tensors(&self, t: &Transitions) -> Rows {
         let n = t.env_rewards.len() as i64;
         let rows = |v: &[f32], width: usize| Tensor::from_slice(v).view([n, width as i64]).to_device(Device::Cpu);
-        let batch = SacBatch {
+        Rows {
             obs: rows(&t.obs, self.obs_dim),
             actions: rows(&t.actions, self.action_dim),
-            rewards: Tensor::from_slice(&t.env_rewards),
             next_obs: rows(&t.next_obs, self.obs_dim),
             terminals: Tensor::from_slice(&t.terminals),
-        };
-        Ok(self.sac.update(actor, &batch)?)
+        }
+    }
+
+    /// The discriminator's last step (DAC), for progress and metrics.
+    pub(crate) fn reward_stats(&self) -> RewardStats {
+        self.reward_stats
     }
 
     pub(crate) fn save_state(&self, state: &mut State) {
         self.sac.save_state(state);
+        if let Some(dac) = &self.dac {
+            dac.save_state(state);
+        }
         state.put("replay.sample_rng", &self.sample_rng);
     }
 
     pub(crate) fn load_state(&mut self, state: &State) -> Result<(), TrainError> {
         self.sac.load_state(state)?;
+        if let Some(dac) = self.dac.as_mut() {
+            dac.load_state(state)?;
+        }
         self.sample_rng = state.get("replay.sample_rng")?;
         Ok(())
     }
@@ -313,4 +363,12 @@ fn demo_buffer(demos: &Demos, obs_dim: usize, action_dim: usize) -> ReplayBuffer
         buffer.push(&segment);
     }
     buffer
+}
+
+/// Sampled transitions as tensors, without their rewards.
+struct Rows {
+    obs: Tensor,
+    actions: Tensor,
+    next_obs: Tensor,
+    terminals: Tensor,
 }

@@ -385,7 +385,9 @@ impl<'a> PolicyJob<'a> {
             entropy: done.stats.entropy,
             ..Default::default()
         };
-        let learned = Learned { rewards: vec![], stats: RewardStats::default(), mean: 0.0, std: 0.0 };
+        let stats = off.reward_stats();
+        (p.reward_loss, p.reward_accuracy) = (stats.loss, stats.accuracy);
+        let learned = Learned { rewards: vec![], stats, mean: 0.0, std: 0.0 };
         Ok((Collected { batch, episodes_ended }, learned, update))
     }
 

@@ -5,6 +5,7 @@
 pub mod a2c;
 pub mod airl;
 pub mod bc;
+pub mod dac;
 pub mod dynamics;
 pub mod gail;
 pub mod gcl;
