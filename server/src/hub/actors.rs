@@ -52,6 +52,7 @@ pub(crate) trait ActorFleet: Send {
 /// The hub's [`ActorFleet`].
 pub(crate) struct Actors {
     hub: Arc<Hub>,
+    job_id: String,
     reply: mpsc::UnboundedSender<Outcome>,
     outcomes: mpsc::UnboundedReceiver<Outcome>,
 }
@@ -68,6 +69,7 @@ impl ActorFleet for Actors {
 impl Drop for Actors {
     fn drop(&mut self) {
         self.hub.take_back(&self.reply);
+        self.hub.latest.remove(&self.job_id);
     }
 }
 
@@ -102,7 +104,7 @@ impl Hub {
                 stream: Some(stream.clone()),
             });
         }
-        Ok(Actors { hub: self.clone(), reply, outcomes })
+        Ok(Actors { hub: self.clone(), job_id: weights.job_id.clone(), reply, outcomes })
     }
 
     /// New weights for a job's actors (or the same again: waiting actors

@@ -323,12 +323,25 @@ impl<'a> PolicyJob<'a> {
 
     /// Rolls the current policy out on the workers: one iteration's tasks.
     fn collect(&mut self, iteration: u64) -> Result<Collected, TrainError> {
-        let rollout = &self.spec.rollout;
-        let length = match rollout.episodes_per_env {
+        let length = match self.spec.rollout.episodes_per_env {
             Some(episodes) => TaskLength::Episodes(episodes),
-            None => TaskLength::Steps(rollout.steps_per_env),
+            None => TaskLength::Steps(self.spec.rollout.steps_per_env),
         };
-        let tasks = (0..rollout.tasks_per_iteration())
+        let results = self.run_tasks(self.training_tasks(iteration, length))?;
+        self.counters.trajectories_accepted += results.iter().map(|r| r.segments.len() as u64).sum::<u64>();
+        let segments: Vec<Segment> = results.into_iter().flat_map(|r| r.segments).collect();
+        let episodes_ended = segments.iter().filter(|s| s.terminated || s.truncated).count();
+        let batch = Batch::from_segments(&segments, self.shape.obs_dim, &self.shape.action_space, Device::Cpu);
+        self.counters.progress.env_steps += batch.len() as u64;
+        self.counters.progress.iteration = iteration;
+        Ok(Collected { batch, episodes_ended })
+    }
+
+    /// An iteration's training tasks (or an off-policy job's actors, whose
+    /// stretches are `length`), seeded by the iteration and the task.
+    fn training_tasks(&self, iteration: u64, length: TaskLength) -> Vec<TaskRequest> {
+        let rollout = &self.spec.rollout;
+        (0..rollout.tasks_per_iteration())
             .map(|j| TaskRequest {
                 env: self.spec.env.clone(),
                 seed: SeedStream::Rollouts.with(self.ctx.spec.seed, &[iteration, j as u64]),
@@ -337,15 +350,7 @@ impl<'a> PolicyJob<'a> {
                 acting: Acting::Sample,
                 timeout: self.task_timeout(length, false),
             })
-            .collect();
-        let results = self.run_tasks(tasks)?;
-        self.counters.trajectories_accepted += results.iter().map(|r| r.segments.len() as u64).sum::<u64>();
-        let segments: Vec<Segment> = results.into_iter().flat_map(|r| r.segments).collect();
-        let episodes_ended = segments.iter().filter(|s| s.terminated || s.truncated).count();
-        let batch = Batch::from_segments(&segments, self.shape.obs_dim, &self.shape.action_space, Device::Cpu);
-        self.counters.progress.env_steps += batch.len() as u64;
-        self.counters.progress.iteration = iteration;
-        Ok(Collected { batch, episodes_ended })
+            .collect()
     }
 
     /// Runs tasks with the current policy; a shutdown while they run is an
@@ -397,18 +402,7 @@ impl<'a> PolicyJob<'a> {
         if self.off.as_ref().is_none_or(OffPolicyLearner::has_actors) {
             return Ok(());
         }
-        let rollout = &self.spec.rollout;
-        let length = TaskLength::Steps(rollout.steps_per_env);
-        let tasks = (0..rollout.tasks_per_iteration())
-            .map(|j| TaskRequest {
-                env: self.spec.env.clone(),
-                seed: SeedStream::Rollouts.with(self.ctx.spec.seed, &[iteration, j as u64]),
-                num_envs: rollout.envs_per_task,
-                length,
-                acting: Acting::Sample,
-                timeout: self.task_timeout(length, false),
-            })
-            .collect();
+        let tasks = self.training_tasks(iteration, TaskLength::Steps(self.spec.rollout.steps_per_env));
         let policy = Published { weights: self.nets.publish(&self.ctx.id)?, shape: self.shape.clone() };
         let wall_time = self.wall_time();
         let off = self.off.as_mut().expect("checked above");
