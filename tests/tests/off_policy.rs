@@ -1,9 +1,10 @@
 //! Off-policy jobs (`optimizer = "sac"`, `algo = "sqil"`, `algo = "dac"`):
 //! actor tasks on a real worker stream their environments' steps into the
 //! learner, which trains SAC on the replay; SAC learns Pendulum from its
-//! true reward and DAC imitates it from 10 of its episodes, SQIL imitates
-//! CartPole from 10 demos, and a server killed mid-job (kill -9) keeps
-//! every transition it had synced and finishes as well.
+//! true reward and DAC imitates it from 10 of its episodes on gymnasium's
+//! own Pendulum through the Python worker, SQIL imitates CartPole from 10
+//! demos, and a server killed mid-job (kill -9) keeps every transition it
+//! had synced and finishes as well.
 
 use std::time::{Duration, Instant};
 
@@ -96,13 +97,17 @@ fn finish(server: &Server, id: &str, out: &std::path::Path) -> serde_json::Value
     read_json(&out.join("summary.json"))
 }
 
-/// DAC on Pendulum-v1 from 10 demos: about 6,000 env steps to 0.95
-/// normalized (the issue's goal: 0.9 within 10,000; GAIL here: 61,440).
+/// DAC on gymnasium's own Pendulum-v1 (through the Python worker) from 10
+/// demos: about 7,000 env steps to 0.95 normalized (the issue's goal: 0.9
+/// within 10,000; GAIL here: 61,440).
 const DAC_PENDULUM: &str = r#"
 algo = "dac"
 seed = 1
 [env]
-id = "Pendulum-v1"
+id = "external:Pendulum-v1"
+max_episode_steps = 200
+observation_space = { type = "box", low = [-1, -1, -8], high = [1, 1, 8] }
+action_space = { type = "box", low = [-2], high = [2] }
 [demos]
 path = "DEMOS"
 [rollout]
@@ -127,11 +132,11 @@ learning_rate = 0.001
 "#;
 
 #[test]
-fn sac_learns_pendulum_and_dac_imitates_ten_of_its_episodes() {
+fn sac_learns_pendulum_and_dac_imitates_ten_of_its_episodes_through_the_python_worker() {
     let tmp = TempDir::new("sac-dac-pendulum");
     let server = Server::start(&tmp.path().join("data"));
     // One slot for the actor, one for the evaluations.
-    let _worker = server.worker(2);
+    let rust_worker = server.worker(2);
     let id = submit(&server, tmp.path());
     let expert = tmp.path().join("expert");
     let summary = finish(&server, &id, &expert);
@@ -145,10 +150,14 @@ fn sac_learns_pendulum_and_dac_imitates_ten_of_its_episodes() {
     let (policy, out) = (policy.to_str().unwrap(), demos.to_str().unwrap());
     let record = ["demos", "record", "--policy", policy, "--env", "Pendulum-v1", "--episodes", "10", "--min-return=-250"];
     ok(irl(&[&record[..], &["--seed", "100", "--deterministic", "--out", out]].concat()), "record demos");
+
+    // gymnasium's Pendulum, stepped by the Python worker's actors alone.
+    drop(rust_worker);
+    let _python = server.python_worker(2, &["Pendulum-v1"]);
     let job = write(tmp.path(), "dac.toml", &DAC_PENDULUM.replace("DEMOS", out));
     let id = ok(server.irl(&["submit", job.to_str().unwrap()]), "submit").trim().to_string();
     let summary = finish(&server, &id, &tmp.path().join("dac"));
-    eprintln!("DAC on Pendulum-v1 from 10 demos: {summary}");
+    eprintln!("DAC on gymnasium's Pendulum-v1 from 10 demos, through the Python worker: {summary}");
     let normalized = summary["final_normalized_return"].as_f64().unwrap();
     assert!(normalized >= 0.9, "{normalized} normalized on 20 unseen seeds: {summary}");
     assert!(summary["env_steps"].as_u64().unwrap() <= 10_000, "{summary}");
