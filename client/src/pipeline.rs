@@ -58,6 +58,7 @@ pub(crate) async fn run(args: RunArgs) -> anyhow::Result<()> {
     if args.resume && !out.join("server").join("irl.sqlite").is_file() {
         bail!("--resume: {} holds no earlier run to continue", out.display());
     }
+    check_slots(&run_file.spec, args.workers * args.slots)?;
     let embedded = embedded::Embedded::start(out.join("server"), args.workers, args.slots, args.resume).await?;
     let remote = Remote::embedded(&embedded.url);
     let finished = tokio::select! {
@@ -70,6 +71,21 @@ pub(crate) async fn run(args: RunArgs) -> anyhow::Result<()> {
     };
     embedded.stop().await;
     result
+}
+
+/// An off-policy job's actors hold their slots for the whole job: its
+/// evaluations need one more, or they would wait for ever.
+fn check_slots(spec: &irl_spec::JobSpec, slots: usize) -> anyhow::Result<()> {
+    let Some(policy) = spec.policy().filter(|p| p.off_policy().is_some()) else { return Ok(()) };
+    let actors = policy.rollout.tasks_per_iteration() as usize;
+    if slots <= actors {
+        bail!(
+            "this off-policy job runs {actors} actor task(s), which hold their slots while it trains, and evaluates on another: \
+             give it at least {} slots (--workers x --slots; now {slots})",
+            actors + 1
+        );
+    }
+    Ok(())
 }
 
 /// One run of the pipeline.

@@ -193,3 +193,12 @@ fn a_server_killed_mid_job_keeps_every_synced_transition_and_finishes_as_well() 
     let final_return = summary["final_return_mean"].as_f64().unwrap();
     assert!(final_return >= -200.0, "final return {final_return} on 20 unseen seeds after the restart: {summary}");
 }
+
+#[test]
+fn irl_run_refuses_an_off_policy_job_whose_actors_would_leave_no_slot_to_evaluate() {
+    let tmp = TempDir::new("sac-slots");
+    let job = write(tmp.path(), "sac.toml", SAC_PENDULUM);
+    let out = tmp.path().join("out");
+    let refused = fails(irl(&["run", job.to_str().unwrap(), "--workers", "1", "--out", out.to_str().unwrap()]), "irl run on one slot");
+    assert!(refused.contains("1 actor task(s)") && refused.contains("at least 2 slots"), "{refused}");
+}
