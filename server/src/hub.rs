@@ -446,11 +446,15 @@ impl Hub {
             return Some("waiting for workers: none is connected".to_string());
         }
         let mut refusals = Vec::new();
+        let mut takers = Vec::new();
         for worker in self.workers.iter() {
             match worker.refusal(queued) {
-                None => return None,
+                None => takers.push((worker.key().clone(), worker.slots)),
                 Some(why) => refusals.push(format!("{}: {why}", worker.key())),
             }
+        }
+        if !takers.is_empty() {
+            return self.held_by_own_actors(job_id, &takers);
         }
         refusals.sort();
         let env = &queued.task.env_id;
@@ -458,7 +462,29 @@ impl Hub {
         Some(format!("waiting for a worker that {what} {env} (connected: {})", refusals.join("; ")))
     }
 
-    /// Ends every worker session (server shutdown).
+    /// Why a job's task waits although workers would take it: every slot
+    /// of theirs is busy and the job's own actors hold some (an off-policy
+    /// job's evaluations need a slot beyond its actors). None otherwise:
+    /// the slots are busy with other work, which ends.
+    fn held_by_own_actors(&self, job_id: &str, takers: &[(String, u32)]) -> Option<String> {
+        let busy = |worker: &str| {
+            self.inflight.iter().filter(|e| e.held.worker_id == worker).count()
+                + self.abandoned.iter().filter(|a| a.worker_id == worker).count()
+        };
+        if takers.iter().any(|(worker, slots)| busy(worker) < *slots as usize) {
+            return None;
+        }
+        let actors = self.inflight.iter().filter(|e| e.queued.stream.is_some() && e.queued.task.job_id == job_id).count();
+        let slots: u32 = takers.iter().map(|(_, slots)| slots).sum();
+        (actors > 0).then(|| {
+            format!(
+                "waiting for a free slot: its {actors} actor task(s) run while all {slots} slot(s) of the workers that can run this \
+                 task are busy, and its evaluations need one more (connect a worker, or give one more --slots)"
+            )
+        })
+    }
+
+    /// Ends every worker session (server shutdown).    /// Ends every worker session (server shutdown).
     pub(crate) fn close_sessions(&self) {
         self.closing.cancel();
     }

@@ -202,3 +202,33 @@ fn irl_run_refuses_an_off_policy_job_whose_actors_would_leave_no_slot_to_evaluat
     let refused = fails(irl(&["run", job.to_str().unwrap(), "--workers", "1", "--out", out.to_str().unwrap()]), "irl run on one slot");
     assert!(refused.contains("1 actor task(s)") && refused.contains("at least 2 slots"), "{refused}");
 }
+
+#[test]
+fn a_service_with_no_slot_left_for_the_evaluations_says_so_and_goes_on_once_one_connects() {
+    let tmp = TempDir::new("sac-no-slot");
+    let server = Server::start(&tmp.path().join("data"));
+    let _actor_slot = server.worker(1);
+    let id = submit(&server, tmp.path());
+    // The random policy's evaluation comes first, then the actor starts and
+    // the first evaluation (iteration 20) finds no slot.
+    let started = Instant::now();
+    loop {
+        let jobs = ok(server.irl(&["jobs"]), "jobs");
+        if jobs.lines().any(|l| l.starts_with(&id) && l.contains("waiting for a free slot") && l.contains("actor task")) {
+            break;
+        }
+        assert!(started.elapsed() < Duration::from_secs(60), "no word of the missing slot within 60 s:\n{jobs}");
+        std::thread::sleep(Duration::from_millis(200));
+    }
+    let _evaluation_slot = server.worker(1);
+    let started = Instant::now();
+    loop {
+        let jobs = ok(server.irl(&["jobs"]), "jobs");
+        if jobs.lines().any(|l| l.starts_with(&id) && !l.contains("waiting")) {
+            break;
+        }
+        assert!(started.elapsed() < Duration::from_secs(60), "the job still waits with two slots:\n{jobs}");
+        std::thread::sleep(Duration::from_millis(200));
+    }
+    ok(server.irl(&["cancel", &id]), "cancel");
+}
