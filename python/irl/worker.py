@@ -12,7 +12,9 @@ says which envs it serves (and their spaces), runs each task's
 environments batched through the numpy policy (irl.policy), streams each
 segment as it ends, answers TaskDone, stops a task the server takes back,
 reconnects with backoff when the server goes away, pings every 10 s, and on
-SIGTERM/SIGINT stops its tasks and leaves.
+SIGTERM/SIGINT stops its tasks and leaves. Off-policy jobs' actor tasks
+(SAC, SQIL, DAC) run as stretches of steps that continue their episodes,
+each with the newest weights received (`_Slot._run_actor`).
 
 A job's environment options reach `make_env(**options)`; the option
 `max_episode_steps` is the job's time limit, which this worker applies
