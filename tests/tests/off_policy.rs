@@ -144,6 +144,12 @@ fn sac_learns_pendulum_and_dac_imitates_ten_of_its_episodes_through_the_python_w
     let final_return = summary["final_return_mean"].as_f64().unwrap();
     assert!(final_return >= -200.0, "final return {final_return} on 20 unseen seeds: {summary}");
     assert_eq!(summary["replay_transitions"], summary["env_steps"], "{summary}");
+    // The policy lag is a TensorBoard scalar (tags are stored as text).
+    let events = std::fs::read_dir(&expert).unwrap().flatten().find(|e| e.file_name().to_string_lossy().starts_with("events.out.tfevents"));
+    let events = std::fs::read(events.expect("an event file among the artifacts").path()).unwrap();
+    for tag in ["policy/lag_versions", "policy/lag_seconds"] {
+        assert!(events.windows(tag.len()).any(|w| w == tag.as_bytes()), "no {tag} in the event file");
+    }
 
     let demos = tmp.path().join("demos.safetensors");
     let policy = expert.join("policy.safetensors");

@@ -51,6 +51,10 @@ pub(crate) struct MetricsRow {
 pub(crate) struct Extra<'a> {
     pub(crate) learned_reward_std: f64,
     pub(crate) evaluation: Option<&'a Evaluation>,
+    /// Off-policy jobs: how far behind the learner's policy the one that
+    /// acted was, in versions and seconds, averaged over the iteration's
+    /// env steps.
+    pub(crate) policy_lag: Option<(f64, f64)>,
 }
 
 /// metrics.csv and the TensorBoard event file of one job.
@@ -142,6 +146,9 @@ impl MetricsLog {
         .into_iter()
         .map(|(tag, v)| (tag.to_string(), v))
         .collect();
+        if let Some((versions, seconds)) = extra.policy_lag {
+            scalars.extend([("policy/lag_versions".to_string(), versions), ("policy/lag_seconds".to_string(), seconds)]);
+        }
         if let Some(e) = extra.evaluation {
             scalars.extend([("eval/return_mean".to_string(), e.return_mean), ("eval/return_std".to_string(), e.return_std)]);
             scalars.extend(e.normalized_return.map(|n| ("eval/normalized_return".to_string(), n)));
@@ -173,9 +180,9 @@ mod tests {
         let mut log = MetricsLog::open(&dir, "job", vec!["success".into()], None).unwrap();
         let row = |i| MetricsRow { iteration: i, env_steps: 100 * i, ..Default::default() };
         let evaluation = Evaluation { return_mean: 5.0, episode_metrics: [("success".to_string(), 0.5)].into(), ..Default::default() };
-        log.write(&row(1), Extra { learned_reward_std: 0.0, evaluation: None }).unwrap();
+        log.write(&row(1), Extra { learned_reward_std: 0.0, evaluation: None, policy_lag: None }).unwrap();
         let evaluated = MetricsRow { eval_return_mean: Some(5.0), ..row(2) };
-        log.write(&evaluated, Extra { learned_reward_std: 0.0, evaluation: Some(&evaluation) }).unwrap();
+        log.write(&evaluated, Extra { learned_reward_std: 0.0, evaluation: Some(&evaluation), policy_lag: None }).unwrap();
         let text = std::fs::read_to_string(dir.join("metrics.csv")).unwrap();
         let lines: Vec<&str> = text.lines().collect();
         assert!(lines[0].starts_with("iteration,env_steps,wall_seconds,train_seconds,eval_return_mean,"), "{}", lines[0]);

@@ -54,6 +54,8 @@ pub(crate) struct OffPolicyIteration {
     pub(crate) segments: Vec<Segment>,
     pub(crate) stats: SacStats,
     pub(crate) updates: u64,
+    /// The policy lag, in versions and seconds, averaged over its env steps.
+    pub(crate) policy_lag: Option<(f64, f64)>,
 }
 
 pub(crate) struct OffPolicyLearner {
@@ -186,13 +188,14 @@ impl OffPolicyLearner {
         limits: &dyn Fn() -> Result<(), TrainError>,
     ) -> Result<OffPolicyIteration, TrainError> {
         let target = self.received + steps;
-        let mut out = OffPolicyIteration { segments: Vec::new(), stats: SacStats::default(), updates: 0 };
+        let mut out = OffPolicyIteration { segments: Vec::new(), stats: SacStats::default(), updates: 0, policy_lag: None };
+        let mut lag = Lag::default();
         while self.received < target {
             if let Some(reason) = self.actors.as_mut().and_then(|a| a.failure()) {
                 return Err(TrainError::Task(reason));
             }
             while let Ok(s) = self.stream.try_recv() {
-                self.ingest(s, nets.version, &mut out.segments)?;
+                lag.add(self.ingest(s, nets.version, &mut out.segments)?);
             }
             self.sync_if_due()?;
             if self.updates_owed() > 0 {
@@ -213,11 +216,12 @@ impl OffPolicyLearner {
             }
             limits()?;
             match self.stream.recv_timeout(IDLE_POLL) {
-                Ok(s) => self.ingest(s, nets.version, &mut out.segments)?,
+                Ok(s) => lag.add(self.ingest(s, nets.version, &mut out.segments)?),
                 Err(RecvTimeoutError::Timeout) => {}
                 Err(RecvTimeoutError::Disconnected) => unreachable!("the learner holds a sender"),
             }
         }
+        out.policy_lag = lag.mean();
         Ok(out)
     }
 
@@ -230,20 +234,25 @@ impl OffPolicyLearner {
         }
     }
 
-    /// One accepted segment: to the log (buffered), the buffer, the counts,
-    /// and how far behind `current` its policy was.
-    fn ingest(&mut self, s: ActorSegment, current: u64, segments: &mut Vec<Segment>) -> Result<(), TrainError> {
-        METRICS.policy_lag_versions.observe(current.saturating_sub(s.policy_version) as f64);
-        if let Some((_, at)) = self.published.iter().find(|(v, _)| *v == s.policy_version) {
-            METRICS.policy_age.observe(s.received_at.saturating_duration_since(*at).as_secs_f64());
-        }
+    /// One accepted segment: to the log (buffered), the buffer, the counts;
+    /// returns how far behind `current` its policy was (versions, seconds
+    /// since that version's publication) and its env steps.
+    fn ingest(&mut self, s: ActorSegment, current: u64, segments: &mut Vec<Segment>) -> Result<(f64, f64, usize), TrainError> {
+        let versions = current.saturating_sub(s.policy_version) as f64;
+        METRICS.policy_lag_versions.observe(versions);
+        let seconds = match self.published.iter().find(|(v, _)| *v == s.policy_version) {
+            Some((_, at)) => s.received_at.saturating_duration_since(*at).as_secs_f64(),
+            None => 0.0,
+        };
+        METRICS.policy_age.observe(seconds);
+        let steps = s.segment.len();
         let mut stored = ReplaySegment::from_segment(&s.segment, s.policy_version, self.obs_dim, self.action_dim);
         self.log.append(&mut stored)?;
         self.buffer.push(&stored);
         self.received += s.segment.len() as u64;
         self.unanswered = true;
         segments.push(s.segment);
-        Ok(())
+        Ok((versions, seconds, steps))
     }
 
     fn sync_if_due(&mut self) -> Result<(), TrainError> {
@@ -371,4 +380,24 @@ struct Rows {
     actions: Tensor,
     next_obs: Tensor,
     terminals: Tensor,
+}
+
+/// Policy lag summed over env steps, for its mean.
+#[derive(Default)]
+struct Lag {
+    versions: f64,
+    seconds: f64,
+    steps: usize,
+}
+
+impl Lag {
+    fn add(&mut self, (versions, seconds, steps): (f64, f64, usize)) {
+        self.versions += versions * steps as f64;
+        self.seconds += seconds * steps as f64;
+        self.steps += steps;
+    }
+
+    fn mean(&self) -> Option<(f64, f64)> {
+        (self.steps > 0).then(|| (self.versions / self.steps as f64, self.seconds / self.steps as f64))
+    }
 }

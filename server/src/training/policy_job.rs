@@ -67,6 +67,8 @@ struct BestPolicy {
 struct Collected {
     batch: Batch,
     episodes_ended: usize,
+    /// Off-policy jobs: the policy lag in versions and seconds ([`Extra`]).
+    policy_lag: Option<(f64, f64)>,
 }
 
 /// The rewards the policy is trained on, and what the reward update did.
@@ -334,7 +336,7 @@ impl<'a> PolicyJob<'a> {
         let batch = Batch::from_segments(&segments, self.shape.obs_dim, &self.shape.action_space, Device::Cpu);
         self.counters.progress.env_steps += batch.len() as u64;
         self.counters.progress.iteration = iteration;
-        Ok(Collected { batch, episodes_ended })
+        Ok(Collected { batch, episodes_ended, policy_lag: None })
     }
 
     /// An iteration's training tasks (or an off-policy job's actors, whose
@@ -393,7 +395,7 @@ impl<'a> PolicyJob<'a> {
         let stats = off.reward_stats();
         (p.reward_loss, p.reward_accuracy) = (stats.loss, stats.accuracy);
         let learned = Learned { rewards: vec![], stats, mean: 0.0, std: 0.0 };
-        Ok((Collected { batch, episodes_ended }, learned, update))
+        Ok((Collected { batch, episodes_ended, policy_lag: done.policy_lag }, learned, update))
     }
 
     /// The job's actors, on their first iteration here (a new job, or one
@@ -525,7 +527,7 @@ impl<'a> PolicyJob<'a> {
             reached = self.take_evaluation(iteration, e, train)?;
         }
         let row = self.metrics_row(c, learned, update, evaluation.as_ref());
-        let extra = Extra { learned_reward_std: learned.std, evaluation: evaluation.as_ref() };
+        let extra = Extra { learned_reward_std: learned.std, evaluation: evaluation.as_ref(), policy_lag: c.policy_lag };
         self.log.as_mut().expect("opened when training began").write(&row, extra)?;
         METRICS.iterations.inc();
         (self.ctx.report)(&self.counters.progress);
