@@ -303,15 +303,13 @@ impl OffPolicyLearner {
             (OffPolicyReward::Dac(dac_config), Some(demos)) => {
                 let sampled = self.buffer.sample(&mut self.sample_rng, batch);
                 let t = self.tensors(&sampled);
-                let dac = self.dac.as_mut().expect("a DAC job has its discriminator");
                 if self.sac.updates().is_multiple_of(dac_config.update_every) {
-                    let d = demos.sample(&mut self.sample_rng, batch);
-                    let n = d.env_rewards.len() as i64;
-                    let rows = |v: &[f32], width: usize| Tensor::from_slice(v).view([n, width as i64]);
-                    let (obs, actions) = (rows(&d.obs, self.obs_dim), rows(&d.actions, self.action_dim));
-                    self.reward_stats = dac.update((&obs, &actions), (&t.obs, &t.actions))?;
+                    let sampled = demos.sample(&mut self.sample_rng, batch);
+                    let d = self.tensors(&sampled);
+                    let dac = self.dac.as_mut().expect("a DAC job has its discriminator");
+                    self.reward_stats = dac.update((&d.obs, &d.actions), (&t.obs, &t.actions))?;
                 }
-                let rewards = dac.reward(&t.obs, &t.actions);
+                let rewards = self.dac.as_ref().expect("a DAC job has its discriminator").reward(&t.obs, &t.actions);
                 (t, rewards)
             }
             _ => {
