@@ -76,7 +76,7 @@ pub(crate) async fn run(args: RunArgs) -> anyhow::Result<()> {
 /// An off-policy job's actors hold their slots for the whole job: its
 /// evaluations need one more, or they would wait for ever.
 fn check_slots(spec: &irl_spec::JobSpec, slots: usize) -> anyhow::Result<()> {
-    let Some(policy) = spec.policy().filter(|p| p.off_policy().is_some()) else { return Ok(()) };
+    let Some(policy) = spec.policy().filter(|p| p.off_policy().is_some_and(irl_spec::OffPolicy::runs_actors)) else { return Ok(()) };
     let actors = policy.rollout.tasks_per_iteration() as usize;
     if slots <= actors {
         bail!(

@@ -549,8 +549,7 @@ pub fn reward(dir: &Path, x: Option<&str>, y: Option<&str>, fix: &[String], out:
     if spec.algo() == AlgoKind::Maxent {
         return gridworld_reward(dir, &spec, out);
     }
-    let learns_reward = spec.policy().and_then(|p| p.online()).is_some_and(|o| o.reward != irl_spec::Reward::Env);
-    let Some(policy) = spec.policy().filter(|_| learns_reward) else { return Err(no_reward(dir, &spec)) };
+    let Some(policy) = spec.policy().filter(|p| p.learns_reward()) else { return Err(no_reward(dir, &spec)) };
     let (Some(x), Some(y)) = (x, y) else { bail!("--x and --y: which two input dimensions to draw (e.g. --x s0 --y s1)") };
     // The true reward is drawn beside where the (evaluation) environment has one.
     let env_spec = policy.eval_env();
@@ -591,7 +590,10 @@ pub fn reward(dir: &Path, x: Option<&str>, y: Option<&str>, fix: &[String], out:
         .map(|k| env.reward_function(&grid_obs[k * obs_dim..(k + 1) * obs_dim], &grid_act[k * act_dim..(k + 1) * act_dim]))
         .collect();
 
-    let panels: Vec<(&str, Vec<f64>)> = std::iter::once(("learned reward", learned)).chain(truth.map(|t| ("true reward", t))).collect();
+    // IQ-Learn's reward Q(s, a) - γ V(s') needs a next state: a map has
+    // none, so it is drawn with s' = s.
+    let learned_label = if spec.algo() == AlgoKind::IqLearn { "learned reward (s' = s)" } else { "learned reward" };
+    let panels: Vec<(&str, Vec<f64>)> = std::iter::once((learned_label, learned)).chain(truth.map(|t| ("true reward", t))).collect();
     let title = format!("{} on {}: reward over {} and {}", spec.algo().name(), policy.env.id, ax.label, ay.label);
     draw_heatmaps(out, &title, &fixed_values([dx, dy], &base_obs, &base_act, &names), &panels, [&ax, &ay])
 }

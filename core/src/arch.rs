@@ -77,6 +77,9 @@ pub enum GailReward {
     /// log D(s, a) = -softplus(-logit): always negative, for tasks that end
     /// on success (landing), where a positive per-step reward teaches hovering.
     LogD,
+    /// log D - log(1 - D) = the logit: either sign, so neither surviving
+    /// nor ending pays by itself (AIRL's form, and DAC's reward).
+    Logit,
 }
 
 /// Everything needed to build a learned reward's networks and compute the
@@ -103,18 +106,26 @@ pub enum RewardArch {
     /// GCL: the cost c([norm(s), a, 0]) (the last input is the absorbing-
     /// state flag); the reward is -c.
     Gcl { obs_dim: usize, action_space: Space, hidden: Vec<usize>, activation: Activation },
+    /// IQ-Learn: twin soft critics Q1, Q2 (ReLU, on the raw observation)
+    /// and the policy π; the reward of a transition is
+    /// r(s, a, s') = min Q(s, a) - γ V(s') with
+    /// V(s) = E_π[min Q(s, a) - α log π(a|s)] ([`crate::nets::IqNets`]).
+    IqLearn { obs_dim: usize, action_space: Space, critic_hidden: Vec<usize>, policy: PolicyArch, gamma: f64, temperature: f64 },
 }
 
 impl RewardArch {
     pub fn obs_dim(&self) -> usize {
         match self {
-            Self::Gail { obs_dim, .. } | Self::Airl { obs_dim, .. } | Self::Gcl { obs_dim, .. } => *obs_dim,
+            Self::Gail { obs_dim, .. } | Self::Airl { obs_dim, .. } | Self::Gcl { obs_dim, .. } | Self::IqLearn { obs_dim, .. } => *obs_dim,
         }
     }
 
     pub fn action_space(&self) -> &Space {
         match self {
-            Self::Gail { action_space, .. } | Self::Airl { action_space, .. } | Self::Gcl { action_space, .. } => action_space,
+            Self::Gail { action_space, .. }
+            | Self::Airl { action_space, .. }
+            | Self::Gcl { action_space, .. }
+            | Self::IqLearn { action_space, .. } => action_space,
         }
     }
 }

@@ -432,6 +432,7 @@ pub fn gail_reward(logits: &Tensor, kind: GailReward) -> Tensor {
     match kind {
         GailReward::NegLogOneMinusD => logits.softplus(),
         GailReward::LogD => -(-logits).softplus(),
+        GailReward::Logit => logits.shallow_clone(),
     }
 }
 
@@ -520,6 +521,7 @@ enum RewardNet {
     Gail(Discriminator, GailReward),
     Airl(AirlNets),
     Gcl(CostNet),
+    IqLearn(Box<IqNets>),
 }
 
 /// reward.safetensors' metadata: "format" and the [`RewardArch`] as "arch".
@@ -539,6 +541,9 @@ impl LearnedReward {
             RewardArch::Gcl { obs_dim, action_space, hidden, activation } => {
                 RewardNet::Gcl(CostNet::new(&root, *obs_dim, action_space, hidden, *activation, init))
             }
+            RewardArch::IqLearn { obs_dim, action_space, critic_hidden, policy, gamma, temperature } => RewardNet::IqLearn(Box::new(
+                IqNets::new(&root, *obs_dim, action_space, critic_hidden, policy, (*gamma, *temperature), init),
+            )),
         }
     }
 
@@ -558,13 +563,102 @@ impl LearnedReward {
     }
 
     /// The learned reward of each (observation, flat action) row, `[n]`:
-    /// GAIL's function of D, AIRL's g, GCL's -c.
+    /// GAIL's function of D, AIRL's g, GCL's -c; IQ-Learn's with s' = s
+    /// (min Q(s, a) - γ V(s)), for maps of states that have no next state.
     pub fn reward(&self, obs: &Tensor, actions: &Tensor) -> Tensor {
         tch::no_grad(|| match &self.net {
             RewardNet::Gail(d, kind) => gail_reward(&d.logits(obs, actions), *kind),
             RewardNet::Airl(nets) => nets.reward(obs, actions),
             RewardNet::Gcl(cost) => -cost.cost(obs, actions),
+            RewardNet::IqLearn(iq) => iq.reward(obs, actions, obs, &obs.zeros_like().narrow(1, 0, 1).squeeze_dim(1)),
         })
+    }
+
+    /// The learned reward of each transition (s, a, s', done): IQ-Learn's
+    /// min Q(s, a) - γ (1 - done) V(s'); the others' [`Self::reward`].
+    pub fn transition_reward(&self, obs: &Tensor, actions: &Tensor, next_obs: &Tensor, dones: &Tensor) -> Tensor {
+        match &self.net {
+            RewardNet::IqLearn(iq) => tch::no_grad(|| iq.reward(obs, actions, next_obs, dones)),
+            _ => self.reward(obs, actions),
+        }
+    }
+
+    /// The (s, a) reward EPIC compares: IQ-Learn's r(s, a, s') is its soft
+    /// advantage min Q(s, a) - V(s) plus the shaping γ Φ(s') - Φ(s) with
+    /// Φ = -V, and EPIC does not see shaping; the others' [`Self::reward`].
+    pub fn epic_reward(&self, obs: &Tensor, actions: &Tensor) -> Tensor {
+        match &self.net {
+            RewardNet::IqLearn(iq) => tch::no_grad(|| iq.advantage(obs, actions)),
+            _ => self.reward(obs, actions),
+        }
+    }
+}
+
+/// IQ-Learn's networks, read back: the twin critics and the policy whose
+/// soft value V(s) = E_π[min Q(s, a) - α log π(a|s)] the reward uses.
+pub struct IqNets {
+    q1: QNet,
+    q2: QNet,
+    policy: PolicyNet,
+    gamma: f64,
+    temperature: f64,
+}
+
+/// Draws per state of a continuous policy's soft value (fixed, seeded, so
+/// that the exported reward is a function).
+const IQ_VALUE_DRAWS: usize = 16;
+
+impl IqNets {
+    /// Built as the server's SAC names them: `q1.*`, `q2.*`, `policy.*`.
+    pub fn new(
+        path: &nn::Path,
+        obs_dim: usize,
+        action_space: &Space,
+        critic_hidden: &[usize],
+        policy: &PolicyArch,
+        (gamma, temperature): (f64, f64),
+        rng: &mut Pcg64,
+    ) -> Self {
+        let q1 = QNet::new(&(path / "q1"), obs_dim, action_space, critic_hidden, Activation::Relu, rng);
+        let q2 = QNet::new(&(path / "q2"), obs_dim, action_space, critic_hidden, Activation::Relu, rng);
+        let policy = PolicyNet::new(&(path / "policy"), policy, rng);
+        Self { q1, q2, policy, gamma, temperature }
+    }
+
+    fn min_q(&self, obs: &Tensor, actions: &Tensor) -> Tensor {
+        self.q1.q(obs, actions).minimum(&self.q2.q(obs, actions))
+    }
+
+    /// V(s), `[n]`: exact for discrete actions, else the mean of
+    /// [`IQ_VALUE_DRAWS`] draws from a generator seeded 0.
+    pub fn soft_value(&self, obs: &Tensor) -> Tensor {
+        let alpha = self.temperature;
+        match self.policy.dist(obs) {
+            Dist::Categorical { log_probs } => {
+                let q = self.q1.all(obs).minimum(&self.q2.all(obs));
+                (log_probs.exp() * (q - &log_probs * alpha)).sum_dim_intlist(-1, false, Kind::Float)
+            }
+            dist => {
+                let mut rng = Pcg64::seed_from_u64(0);
+                let (n, d) = (obs.size()[0] as usize, self.policy.arch.action_space.flat_dim());
+                let mut total = obs.zeros_like().narrow(1, 0, 1).squeeze_dim(1);
+                for _ in 0..IQ_VALUE_DRAWS {
+                    let (actions, log_prob) = dist.rsample(&standard_normal(&mut rng, n, d, obs.device()));
+                    total += self.min_q(obs, &actions) - log_prob * alpha;
+                }
+                total / IQ_VALUE_DRAWS as f64
+            }
+        }
+    }
+
+    /// r(s, a, s') = min Q(s, a) - γ (1 - done) V(s'), `[n]`.
+    pub fn reward(&self, obs: &Tensor, actions: &Tensor, next_obs: &Tensor, dones: &Tensor) -> Tensor {
+        self.min_q(obs, actions) - (-dones + 1.0) * self.soft_value(next_obs) * self.gamma
+    }
+
+    /// min Q(s, a) - V(s), `[n]`.
+    pub fn advantage(&self, obs: &Tensor, actions: &Tensor) -> Tensor {
+        self.min_q(obs, actions) - self.soft_value(obs)
     }
 }
 
@@ -592,7 +686,12 @@ pub enum WeightsError {
 /// tch gives them (`net.layer0.weight`, ...), loadable by
 /// `safetensors.torch.load_file`.
 pub fn save_vars(vs: &nn::VarStore, metadata: HashMap<String, String>) -> Result<Vec<u8>, WeightsError> {
-    let vars = vs.variables();
+    save_tensors(&vs.variables(), metadata)
+}
+
+/// Named tensors as safetensors bytes, as [`save_vars`] writes them (to
+/// join several stores' variables in one file under prefixes).
+pub fn save_tensors(vars: &HashMap<String, Tensor>, metadata: HashMap<String, String>) -> Result<Vec<u8>, WeightsError> {
     let mut names: Vec<&String> = vars.keys().collect();
     names.sort();
     let mut data: Vec<(String, Vec<usize>, Vec<f32>)> = Vec::with_capacity(names.len());

@@ -32,11 +32,14 @@ center + half * tanh(mean).
 reward.safetensors: "format" = "irl-reward/1", "arch" = JSON with "kind":
 
     gail: logit = net([norm(s), onehot(a)]); reward = softplus(logit)
-          ("neg_log_one_minus_d", -log(1 - D)) or -softplus(-logit) ("log_d", log D)
+          ("neg_log_one_minus_d", -log(1 - D)), -softplus(-logit) ("log_d", log D)
+          or the logit itself ("logit", DAC's)
     airl: reward = g(norm(s)) (state_only) or g([norm(s), onehot(a)]);
           h, the shaping potential, is not part of the reward
     gcl:  reward = -cost([norm(s), onehot(a), 0]) (the last input is the
           absorbing-state flag, 0 for real states)
+    iq_learn: min Q(s, a) - gamma V(s'), from critics and a policy; read by
+          irl's Rust side (irl plot reward), not by this module yet
 
 where norm is the reward network's own obs_norm (always present) and
 onehot(a) is the action index one-hot for Discrete spaces, the action
@@ -230,13 +233,15 @@ class LearnedReward:
     def __init__(self, arch: dict, tensors: Dict[str, np.ndarray]):
         self.arch = arch
         self.kind = arch["kind"]
+        if self.kind == "iq_learn":
+            raise ValueError("an iq_learn reward (critics and a policy) is read by irl itself (irl plot reward), not by irl.policy yet")
         self.obs_dim = int(arch["obs_dim"])
         self.action_space = Space.from_json(arch["action_space"])
         self.normalizer = Normalizer(tensors, "obs_norm")
         activation = arch["activation"]
         if self.kind == "gail":
             self.net = Mlp(tensors, "net", activation)
-            if arch["reward"] not in ("neg_log_one_minus_d", "log_d"):
+            if arch["reward"] not in ("neg_log_one_minus_d", "log_d", "logit"):
                 raise ValueError(f"gail reward {arch['reward']!r}")
         elif self.kind == "airl":
             self.net = Mlp(tensors, "g", activation)
@@ -260,6 +265,8 @@ class LearnedReward:
             logit = self.net(np.concatenate([s, a], axis=1))[:, 0]
             if self.arch["reward"] == "neg_log_one_minus_d":
                 return np.logaddexp(0.0, logit)
+            if self.arch["reward"] == "logit":
+                return logit
             return -np.logaddexp(0.0, -logit)
         if self.kind == "airl":
             x = s if self.arch["state_only"] else np.concatenate([s, a], axis=1)

@@ -45,15 +45,16 @@ fn take_algo(table: &mut Table) -> Result<AlgoKind, SpecError> {
 }
 
 /// The policy-learning algorithms.
-const POLICY_ALGOS: [AlgoKind; 7] =
-    [AlgoKind::Rl, AlgoKind::Gail, AlgoKind::Airl, AlgoKind::Gcl, AlgoKind::Bc, AlgoKind::Sqil, AlgoKind::Dac];
+const POLICY_ALGOS: [AlgoKind; 8] =
+    [AlgoKind::Rl, AlgoKind::Gail, AlgoKind::Airl, AlgoKind::Gcl, AlgoKind::Bc, AlgoKind::Sqil, AlgoKind::Dac, AlgoKind::IqLearn];
 const ONLINE_ALGOS: [AlgoKind; 4] = [AlgoKind::Rl, AlgoKind::Gail, AlgoKind::Airl, AlgoKind::Gcl];
 /// The algorithms with stopping rules and an optimizer.
-const TRAINING_ALGOS: [AlgoKind; 6] = [AlgoKind::Rl, AlgoKind::Gail, AlgoKind::Airl, AlgoKind::Gcl, AlgoKind::Sqil, AlgoKind::Dac];
+const TRAINING_ALGOS: [AlgoKind; 7] =
+    [AlgoKind::Rl, AlgoKind::Gail, AlgoKind::Airl, AlgoKind::Gcl, AlgoKind::Sqil, AlgoKind::Dac, AlgoKind::IqLearn];
 /// The algorithms that can be off-policy.
-const OFF_POLICY_ALGOS: [AlgoKind; 3] = [AlgoKind::Rl, AlgoKind::Sqil, AlgoKind::Dac];
+const OFF_POLICY_ALGOS: [AlgoKind; 4] = [AlgoKind::Rl, AlgoKind::Sqil, AlgoKind::Dac, AlgoKind::IqLearn];
 /// The algorithms that are off-policy whatever `optimizer` says.
-const ALWAYS_OFF_POLICY: [AlgoKind; 2] = [AlgoKind::Sqil, AlgoKind::Dac];
+const ALWAYS_OFF_POLICY: [AlgoKind; 3] = [AlgoKind::Sqil, AlgoKind::Dac, AlgoKind::IqLearn];
 
 /// Which algorithms read the top-level key `key`, and why another would not
 /// (None: not a key any job reads; serde names it as unknown).
@@ -66,14 +67,27 @@ fn readers_of(key: &str) -> Option<(&'static [AlgoKind], &'static str)> {
         "dynamics" => (&[AlgoKind::Dynamics], "it configures algo = \"dynamics\""),
         "logs" => (&[AlgoKind::Dynamics], "only dynamics jobs read logs; the others learn from [demos]"),
         "env" => (
-            &[AlgoKind::Rl, AlgoKind::Gail, AlgoKind::Airl, AlgoKind::Gcl, AlgoKind::Bc, AlgoKind::Maxent, AlgoKind::Sqil, AlgoKind::Dac],
+            &[
+                AlgoKind::Rl,
+                AlgoKind::Gail,
+                AlgoKind::Airl,
+                AlgoKind::Gcl,
+                AlgoKind::Bc,
+                AlgoKind::Maxent,
+                AlgoKind::Sqil,
+                AlgoKind::Dac,
+                AlgoKind::IqLearn,
+            ],
             "a dynamics fit reads logs, not an environment",
         ),
         "rollout" | "eval" | "policy" | "demos" => (&POLICY_ALGOS, "this job learns no policy by acting in an environment"),
         "bc" => (&POLICY_ALGOS, "this job learns no policy to clone into"),
-        "sac" | "replay" => (&OFF_POLICY_ALGOS, "only off-policy jobs read it (algo = \"rl\" with optimizer = \"sac\", or \"sqil\")"),
+        "sac" | "replay" => {
+            (&OFF_POLICY_ALGOS, "only off-policy jobs read it (algo = \"rl\" with optimizer = \"sac\", sqil, dac or iq_learn)")
+        }
         "sqil" => (&[AlgoKind::Sqil], "it configures algo = \"sqil\""),
         "dac" => (&[AlgoKind::Dac], "it configures algo = \"dac\""),
+        "iq_learn" => (&[AlgoKind::IqLearn], "it configures algo = \"iq_learn\""),
         "train" | "optimizer" => {
             (&TRAINING_ALGOS, "this job takes no policy-optimizer steps (behavioural cloning trains on the demonstrations alone)")
         }
@@ -141,6 +155,7 @@ fn parse_off_policy(algo: AlgoKind, table: &mut Table) -> Result<OffPolicy, Spec
         AlgoKind::Rl => OffPolicyReward::Env,
         AlgoKind::Sqil => OffPolicyReward::Sqil(take_or_default(table, "sqil")?),
         AlgoKind::Dac => OffPolicyReward::Dac(take_or_default(table, "dac")?),
+        AlgoKind::IqLearn => OffPolicyReward::IqLearn(take_or_default(table, "iq_learn")?),
         other => {
             return Err(SpecError::new(
                 "optimizer",
@@ -274,6 +289,7 @@ fn write_policy(t: &mut Table, p: &PolicySpec) {
             match &o.reward {
                 OffPolicyReward::Sqil(c) => put(t, "sqil", c),
                 OffPolicyReward::Dac(c) => put(t, "dac", c),
+                OffPolicyReward::IqLearn(c) => put(t, "iq_learn", c),
                 OffPolicyReward::Env => {}
             }
         }

@@ -34,6 +34,7 @@ pub use algo::{
     dynamics::DynamicsConfig,
     gail::{GailConfig, GailReward},
     gcl::{CostLoss, GclConfig, ImportanceWeights},
+    iq_learn::{IqLearnConfig, IqMode},
     maxent::MaxEntConfig,
     ppo::PpoConfig,
     reinforce::ReinforceConfig,
@@ -84,11 +85,15 @@ pub enum AlgoKind {
     /// DAC: a discriminator trained off-policy with a gradient penalty,
     /// SAC on its reward (off-policy, actor tasks).
     Dac,
+    /// IQ-Learn: a soft Q function whose implied reward explains the
+    /// demonstrations, SAC's actor on it (off-policy; online with actor
+    /// tasks, or offline on the demonstrations alone).
+    IqLearn,
 }
 
 impl AlgoKind {
-    pub const ALL: [AlgoKind; 9] =
-        [Self::Rl, Self::Gail, Self::Airl, Self::Gcl, Self::Bc, Self::Maxent, Self::Dynamics, Self::Sqil, Self::Dac];
+    pub const ALL: [AlgoKind; 10] =
+        [Self::Rl, Self::Gail, Self::Airl, Self::Gcl, Self::Bc, Self::Maxent, Self::Dynamics, Self::Sqil, Self::Dac, Self::IqLearn];
 
     pub fn name(self) -> &'static str {
         match self {
@@ -101,6 +106,7 @@ impl AlgoKind {
             Self::Dynamics => "dynamics",
             Self::Sqil => "sqil",
             Self::Dac => "dac",
+            Self::IqLearn => "iq_learn",
         }
     }
 
@@ -110,7 +116,7 @@ impl AlgoKind {
 
     /// Whether the algorithm learns from demonstrations (`[demos]`).
     pub fn needs_demos(self) -> bool {
-        matches!(self, Self::Gail | Self::Airl | Self::Gcl | Self::Bc | Self::Sqil | Self::Dac)
+        matches!(self, Self::Gail | Self::Airl | Self::Gcl | Self::Bc | Self::Sqil | Self::Dac | Self::IqLearn)
     }
 }
 

@@ -12,8 +12,8 @@ use serde::{Deserialize, Serialize};
 use crate::algo::gcl::ImportanceWeights;
 use crate::tables::{DemosConfig, EnvSpec, EvalConfig, PolicyConfig, RolloutConfig, TrainConfig};
 use crate::{
-    A2cConfig, AirlConfig, AlgoKind, BcConfig, DacConfig, GailConfig, GclConfig, PpoConfig, ReinforceConfig, ReplayConfig, SacConfig,
-    SpecError, SqilConfig, TrpoConfig,
+    A2cConfig, AirlConfig, AlgoKind, BcConfig, DacConfig, GailConfig, GclConfig, IqLearnConfig, PpoConfig, ReinforceConfig, ReplayConfig,
+    SacConfig, SpecError, SqilConfig, TrpoConfig,
 };
 
 /// A policy-learning job: where it acts, how it is scored, its networks, and
@@ -54,6 +54,14 @@ pub struct OffPolicy {
     pub reward: OffPolicyReward,
 }
 
+impl OffPolicy {
+    /// Whether actor tasks step environments for it: all but offline
+    /// IQ-Learn, which learns from the demonstrations alone.
+    pub fn runs_actors(&self) -> bool {
+        !matches!(&self.reward, OffPolicyReward::IqLearn(iq) if iq.mode == crate::IqMode::Offline)
+    }
+}
+
 /// The reward of an off-policy job.
 #[derive(Clone, Debug, PartialEq)]
 pub enum OffPolicyReward {
@@ -63,6 +71,9 @@ pub enum OffPolicyReward {
     Sqil(SqilConfig),
     /// A discriminator's logit (`algo = "dac"`).
     Dac(DacConfig),
+    /// No reward: IQ-Learn's critic loss takes the TD loss's place
+    /// (`algo = "iq_learn"`).
+    IqLearn(IqLearnConfig),
 }
 
 /// A job that trains by rollouts: its stopping rules, its policy optimizer,
@@ -188,7 +199,18 @@ impl PolicySpec {
                 OffPolicyReward::Env => AlgoKind::Rl,
                 OffPolicyReward::Sqil(_) => AlgoKind::Sqil,
                 OffPolicyReward::Dac(_) => AlgoKind::Dac,
+                OffPolicyReward::IqLearn(_) => AlgoKind::IqLearn,
             },
+        }
+    }
+
+    /// Whether the job learns a reward (and writes reward.safetensors):
+    /// GAIL, AIRL, GCL, DAC and IQ-Learn.
+    pub fn learns_reward(&self) -> bool {
+        match &self.method {
+            Method::Bc(_) => false,
+            Method::Online(o) => o.reward != Reward::Env,
+            Method::OffPolicy(o) => matches!(o.reward, OffPolicyReward::Dac(_) | OffPolicyReward::IqLearn(_)),
         }
     }
 
@@ -356,6 +378,7 @@ impl PolicySpec {
         match &off.reward {
             OffPolicyReward::Sqil(sqil) => sqil.validate()?,
             OffPolicyReward::Dac(dac) => dac.validate()?,
+            OffPolicyReward::IqLearn(iq) => iq.validate()?,
             OffPolicyReward::Env => {}
         }
         if self.rollout.episodes_per_env.is_some() {

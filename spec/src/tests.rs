@@ -300,3 +300,20 @@ fn a_sqil_job_is_off_policy_needs_demos_and_round_trips() {
     assert_eq!(err(&text.replace("algo = \"sqil\"", "algo = \"sqil\"\noptimizer = \"ppo\"")).field, "optimizer");
     assert_eq!(err(&text.replace("algo = \"sqil\"", "algo = \"gail\"")).field, "sqil");
 }
+
+#[test]
+fn an_iq_learn_job_is_off_policy_online_or_offline_and_round_trips() {
+    let text = "algo = \"iq_learn\"\n[env]\nid = \"CartPole-v1\"\n[demos]\npath = \"d.safetensors\"\n[iq_learn]\nmode = \"offline\"\n";
+    let spec = JobSpec::parse(text).unwrap();
+    assert_eq!(spec.algo(), AlgoKind::IqLearn);
+    let off = spec.policy().and_then(PolicySpec::off_policy).expect("an off-policy job");
+    assert_eq!(off.reward, OffPolicyReward::IqLearn(IqLearnConfig { mode: IqMode::Offline, ..Default::default() }));
+    assert!(!off.runs_actors(), "offline: the demonstrations alone");
+    assert!(spec.policy().unwrap().learns_reward());
+    assert_eq!(JobSpec::parse(&spec.to_toml()).unwrap(), spec);
+    let online = JobSpec::parse(&text.replace("offline", "online")).unwrap();
+    assert!(online.policy().and_then(PolicySpec::off_policy).unwrap().runs_actors());
+    assert_eq!(err("algo = \"iq_learn\"\n[env]\nid = \"CartPole-v1\"\n").field, "demos");
+    assert_eq!(err(&text.replace("offline", "sideways")).field, "iq_learn.mode");
+    assert_eq!(err(&text.replace("algo = \"iq_learn\"", "algo = \"dac\"")).field, "iq_learn");
+}

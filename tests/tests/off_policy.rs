@@ -1,9 +1,9 @@
-//! Off-policy jobs (`optimizer = "sac"`, `algo = "sqil"`, `algo = "dac"`):
+//! Off-policy jobs (`optimizer = "sac"`, `algo = "sqil"`, `"dac"`, `"iq_learn"`):
 //! actor tasks on a real worker stream their environments' steps into the
 //! learner, which trains SAC on the replay; SAC learns Pendulum from its
 //! true reward and DAC imitates it from 10 of its episodes on gymnasium's
-//! own Pendulum through the Python worker, SQIL imitates CartPole from 10
-//! demos, and a server killed mid-job (kill -9) keeps every transition it
+//! own Pendulum through the Python worker, SQIL and IQ-Learn imitate
+//! CartPole from 10 demos, and a server killed mid-job (kill -9) keeps every transition it
 //! had synced and finishes as well.
 
 use std::time::{Duration, Instant};
@@ -71,19 +71,61 @@ batch_size = 128
 learning_rate = 0.001
 "#;
 
+/// IQ-Learn on CartPole-v1 from the same 10 demos, online: about 1,200 env
+/// steps to 500 here; 3,000 steps, about 20 s.
+const IQ_LEARN_CARTPOLE: &str = r#"
+algo = "iq_learn"
+seed = 1
+[env]
+id = "CartPole-v1"
+[demos]
+path = "DEMOS"
+[rollout]
+num_envs = 1
+envs_per_task = 1
+steps_per_env = 50
+[train]
+max_iterations = 60
+[eval]
+episodes = 20
+every = 10
+final_episodes = 20
+[policy]
+hidden = [64, 64]
+activation = "relu"
+[sac]
+learning_starts = 500
+critic_hidden = [64, 64]
+batch_size = 128
+learning_rate = 0.001
+tune_temperature = false
+initial_temperature = 0.01
+[iq_learn]
+mode = "online"
+"#;
+
 #[test]
-fn sqil_imitates_cartpole_from_ten_demos_within_ten_thousand_env_steps() {
+fn sqil_and_iq_learn_imitate_cartpole_from_ten_demos_within_ten_thousand_env_steps() {
     let tmp = TempDir::new("sqil-cartpole");
     let server = Server::start(&tmp.path().join("data"));
     let _worker = server.worker(2);
     let demos = make_demos(&server, tmp.path(), 10);
-    let job = write(tmp.path(), "sqil.toml", &SQIL_CARTPOLE.replace("DEMOS", demos.to_str().unwrap()));
-    let id = ok(server.irl(&["submit", job.to_str().unwrap()]), "submit").trim().to_string();
-    let summary = finish(&server, &id, &tmp.path().join("out"));
-    eprintln!("SQIL on CartPole-v1: {summary}");
-    let normalized = summary["final_normalized_return"].as_f64().unwrap();
-    assert!(normalized >= 0.95, "{normalized} normalized on 20 unseen seeds: {summary}");
-    assert!(summary["env_steps"].as_u64().unwrap() <= 10_000, "{summary}");
+    for (name, text) in [("SQIL", SQIL_CARTPOLE), ("IQ-Learn", IQ_LEARN_CARTPOLE)] {
+        let job = write(tmp.path(), "job.toml", &text.replace("DEMOS", demos.to_str().unwrap()));
+        let id = ok(server.irl(&["submit", job.to_str().unwrap()]), "submit").trim().to_string();
+        let out = tmp.path().join(name);
+        let summary = finish(&server, &id, &out);
+        eprintln!("{name} on CartPole-v1: {summary}");
+        let normalized = summary["final_normalized_return"].as_f64().unwrap();
+        assert!(normalized >= 0.95, "{name}: {normalized} normalized on 20 unseen seeds: {summary}");
+        assert!(summary["env_steps"].as_u64().unwrap() <= 10_000, "{name}: {summary}");
+    }
+    // IQ-Learn's reward (its critics and policy) is exported and drawn
+    // like the others'.
+    let png = tmp.path().join("iq-reward.png");
+    let dir = tmp.path().join("IQ-Learn");
+    ok(server.irl(&["plot", "reward", dir.to_str().unwrap(), "--x", "s2", "--y", "s3", "--out", png.to_str().unwrap()]), "plot reward");
+    assert!(std::fs::metadata(&png).unwrap().len() > 10_000);
 }
 
 fn submit(server: &Server, dir: &std::path::Path) -> String {
@@ -167,6 +209,12 @@ fn sac_learns_pendulum_and_dac_imitates_ten_of_its_episodes_through_the_python_w
     let normalized = summary["final_normalized_return"].as_f64().unwrap();
     assert!(normalized >= 0.9, "{normalized} normalized on 20 unseen seeds: {summary}");
     assert!(summary["env_steps"].as_u64().unwrap() <= 10_000, "{summary}");
+    // Its discriminator is exported as the learned reward, compared with
+    // the rewards the worker reported on the final evaluation.
+    assert!(tmp.path().join("dac").join("reward.safetensors").exists());
+    let correlation = summary["learned_reward_correlation"].as_f64().expect("a correlation");
+    eprintln!("DAC's reward against Pendulum's: correlation {correlation}");
+    assert!(correlation > 0.5, "0.82 here: {summary}");
 }
 
 #[test]

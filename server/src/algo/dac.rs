@@ -20,7 +20,7 @@
 //! is exact for tasks that only end at their time limit (Pendulum).
 
 use irl_core::Space;
-use irl_core::nets::{Discriminator, encode_actions};
+use irl_core::nets::{self, Discriminator, GailReward, RewardArch, encode_actions};
 use irl_spec::DacConfig;
 use rand::Rng;
 use rand::SeedableRng;
@@ -33,6 +33,7 @@ use crate::optim::Adam;
 
 pub(crate) struct Dac {
     config: DacConfig,
+    arch: RewardArch,
     vs: nn::VarStore,
     disc: Discriminator,
     optimizer: Adam,
@@ -43,9 +44,18 @@ pub(crate) struct Dac {
 impl Dac {
     pub(crate) fn new(config: DacConfig, obs_dim: usize, action_space: &Space, device: tch::Device, init: &mut Pcg64, seed: u64) -> Self {
         let vs = nn::VarStore::new(device);
-        let disc = Discriminator::new(&vs.root(), obs_dim, action_space, &config.hidden, irl_core::nets::Activation::Tanh, init);
+        let activation = nets::Activation::Tanh;
+        let disc = Discriminator::new(&vs.root(), obs_dim, action_space, &config.hidden, activation, init);
         let optimizer = Adam::new(&vs, config.learning_rate);
-        Self { config, vs, disc, optimizer, action_space: action_space.clone(), rng: Pcg64::seed_from_u64(seed) }
+        // Exported as GAIL's discriminator with the logit as its reward.
+        let arch = RewardArch::Gail {
+            obs_dim,
+            action_space: action_space.clone(),
+            hidden: config.hidden.clone(),
+            activation,
+            reward: GailReward::Logit,
+        };
+        Self { config, arch, vs, disc, optimizer, action_space: action_space.clone(), rng: Pcg64::seed_from_u64(seed) }
     }
 
     /// One discriminator step on demo rows (`expert_obs`, `expert_actions`)
@@ -88,6 +98,12 @@ impl Dac {
     /// The policy's reward logit(s, a) = log D - log(1 - D), per row.
     pub(crate) fn reward(&self, obs: &Tensor, actions: &Tensor) -> Tensor {
         tch::no_grad(|| self.disc.logits(obs, actions))
+    }
+
+    /// reward.safetensors: the discriminator, read back as GAIL's with the
+    /// logit reward.
+    pub(crate) fn save(&self) -> Result<Vec<u8>, AlgoError> {
+        Ok(nets::save_vars(&self.vs, nets::reward_metadata(&self.arch))?)
     }
 
     pub(crate) fn save_state(&self, state: &mut State) {

@@ -33,11 +33,10 @@ pub(crate) mod dac;
 pub(crate) mod dynamics;
 pub(crate) mod gail;
 pub(crate) mod gcl;
+pub(crate) mod iq_learn;
 pub(crate) mod maxent;
 pub(crate) mod ppo;
 pub(crate) mod reinforce;
-// The off-policy learner that drives it is being built (issue 19).
-#[allow(dead_code)]
 pub(crate) mod sac;
 pub(crate) mod stop;
 pub(crate) mod trpo;

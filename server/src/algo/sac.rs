@@ -25,7 +25,7 @@ use irl_core::nets::{Activation, Dist, PolicyNet, QNet, standard_normal};
 use irl_spec::SacConfig;
 use rand::SeedableRng;
 use rand_pcg::Pcg64;
-use tch::{Device, Kind, Tensor, nn};
+use tch::{Kind, Tensor, nn};
 
 use super::{AlgoError, check_finite, stop};
 use crate::checkpoint::State;
@@ -49,7 +49,6 @@ pub(crate) struct SacBatch {
 pub(crate) struct SacStats {
     pub(crate) critic_loss: f64,
     pub(crate) actor_loss: f64,
-    pub(crate) temperature: f64,
     /// The policy's entropy on the batch (estimated from its samples).
     pub(crate) entropy: f64,
     pub(crate) q_mean: f64,
@@ -79,7 +78,6 @@ impl Critics {
 
 pub(crate) struct Sac {
     config: SacConfig,
-    discrete: bool,
     target_entropy: f64,
     critic_vs: nn::VarStore,
     critics: Critics,
@@ -123,7 +121,6 @@ impl Sac {
             actor_opt: Adam::new(actor_vs, config.learning_rate),
             critic_opt: Adam::new(&critic_vs, config.learning_rate),
             alpha_opt: Adam::new(&alpha_vs, config.learning_rate),
-            discrete: discrete_n.is_some(),
             target_entropy,
             critic_vs,
             critics,
@@ -162,7 +159,7 @@ impl Sac {
     ) -> Result<SacStats, AlgoError> {
         stop::check()?;
         let alpha = self.temperature();
-        let mut stats = SacStats { temperature: alpha, ..Default::default() };
+        let mut stats = SacStats::default();
         if self.config.tune_temperature {
             let neg_entropy = tch::no_grad(|| self.policy_log_prob(actor, &batch.obs).0);
             let loss = temperature_loss(&self.log_alpha, &neg_entropy, self.target_entropy);
@@ -234,17 +231,28 @@ impl Sac {
         }
     }
 
-    /// The critics' min Q(s, a) (IQ-Learn reads it).
+    /// The critics' min Q(s, a).
+    #[cfg(test)]
     pub(crate) fn q(&self, obs: &Tensor, actions: &Tensor) -> Tensor {
         self.critics.min_q(obs, actions)
     }
 
-    pub(crate) fn gamma(&self) -> f64 {
-        self.config.gamma
+    /// The critics' variables (`q1.*`, `q2.*`), for IQ-Learn's reward file.
+    pub(crate) fn critic_variables(&self) -> std::collections::HashMap<String, Tensor> {
+        self.critic_vs.variables()
     }
 
-    pub(crate) fn device(&self) -> Device {
-        self.critic_vs.device()
+    pub(crate) fn critic_hidden(&self) -> &[usize] {
+        &self.config.critic_hidden
+    }
+
+    /// Each critic's Q(s, a) (IQ-Learn's loss takes them one by one).
+    pub(crate) fn twin_q(&self, obs: &Tensor, actions: &Tensor) -> (Tensor, Tensor) {
+        (self.critics.q1.q(obs, actions), self.critics.q2.q(obs, actions))
+    }
+
+    pub(crate) fn gamma(&self) -> f64 {
+        self.config.gamma
     }
 
     pub(crate) fn save_state(&self, state: &mut State) {
@@ -301,6 +309,8 @@ pub(crate) fn polyak(target: &nn::VarStore, source: &nn::VarStore, tau: f64) {
 
 #[cfg(test)]
 mod tests {
+    use tch::Device;
+
     use super::*;
 
     fn t(values: &[f32]) -> Tensor {

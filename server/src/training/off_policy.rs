@@ -21,10 +21,10 @@ use std::time::{Duration, Instant};
 
 use irl_core::Space;
 use irl_core::demos::Demos;
-use irl_core::nets::PolicyNet;
+use irl_core::nets::{PolicyNet, RewardArch};
 use irl_core::seed::SeedStream;
 use irl_core::trajectory::Segment;
-use irl_spec::{OffPolicy, OffPolicyReward};
+use irl_spec::{IqMode, OffPolicy, OffPolicyReward};
 use rand::SeedableRng;
 use rand_pcg::Pcg64;
 use tch::{Device, Tensor};
@@ -32,9 +32,10 @@ use tracing::info;
 
 use super::TrainError;
 use super::networks::Networks;
-use crate::algo::RewardStats;
 use crate::algo::dac::Dac;
+use crate::algo::iq_learn;
 use crate::algo::sac::{Sac, SacBatch, SacStats};
+use crate::algo::{AlgoError, RewardStats};
 use crate::checkpoint::State;
 use crate::hub::{ActorFleet, ActorSegment};
 use crate::metrics::METRICS;
@@ -225,6 +226,33 @@ impl OffPolicyLearner {
         Ok(out)
     }
 
+    /// Offline IQ-Learn's iteration: `updates` updates on the
+    /// demonstrations alone (no actor runs), `limits` checked between them.
+    pub(crate) fn iterate_offline(
+        &mut self,
+        nets: &mut Networks,
+        updates: u64,
+        limits: &dyn Fn() -> Result<(), TrainError>,
+    ) -> Result<OffPolicyIteration, TrainError> {
+        let mut out = OffPolicyIteration { segments: Vec::new(), stats: SacStats::default(), updates: 0, policy_lag: None };
+        for _ in 0..updates {
+            limits()?;
+            out.stats = self.update(&nets.policy)?;
+            out.updates += 1;
+        }
+        nets.changed();
+        Ok(out)
+    }
+
+    /// Whether the job learns from the demonstrations alone (offline
+    /// IQ-Learn): it starts no actors.
+    pub(crate) fn offline_updates(&self) -> Option<u64> {
+        match &self.config.reward {
+            OffPolicyReward::IqLearn(iq) if iq.mode == IqMode::Offline => Some(iq.offline_updates),
+            _ => None,
+        }
+    }
+
     fn note_published(&mut self, version: u64) {
         if self.published.back().is_none_or(|(v, _)| *v != version) {
             self.published.push_back((version, Instant::now()));
@@ -300,6 +328,27 @@ impl OffPolicyLearner {
                 let rewards = Tensor::from_slice(&t.env_rewards);
                 (self.tensors(&t), rewards)
             }
+            (OffPolicyReward::IqLearn(iq), Some(demos)) => {
+                let from_demos = iq.demo_rows(batch);
+                let mut t = self.buffer.sample(&mut self.sample_rng, batch - from_demos);
+                let replay_rows = t.env_rewards.len();
+                t.extend(demos.sample(&mut self.sample_rng, from_demos));
+                let mut expert = vec![0f32; replay_rows];
+                expert.resize(t.env_rewards.len(), 1.0);
+                let expert = Tensor::from_slice(&expert);
+                let rows = self.tensors(&t);
+                let batch = SacBatch {
+                    rewards: expert.zeros_like(),
+                    obs: rows.obs,
+                    actions: rows.actions,
+                    next_obs: rows.next_obs,
+                    terminals: rows.terminals,
+                };
+                let config = iq.clone();
+                return Ok(self.sac.update_with_critic_loss(actor, &batch, |sac, actor, b, alpha| {
+                    iq_learn::critic_loss(&config, sac, actor, b, &expert, alpha)
+                })?);
+            }
             (OffPolicyReward::Dac(dac_config), Some(demos)) => {
                 let sampled = self.buffer.sample(&mut self.sample_rng, batch);
                 let t = self.tensors(&sampled);
@@ -331,6 +380,30 @@ impl OffPolicyLearner {
             actions: rows(&t.actions, self.action_dim),
             next_obs: rows(&t.next_obs, self.obs_dim),
             terminals: Tensor::from_slice(&t.terminals),
+        }
+    }
+
+    /// reward.safetensors for the jobs that learn a reward: DAC's
+    /// discriminator, or IQ-Learn's critics with the policy (`policy.*`)
+    /// whose soft value its reward uses.
+    pub(crate) fn reward_file(&self, nets: &Networks) -> Result<Option<Vec<u8>>, TrainError> {
+        match &self.config.reward {
+            OffPolicyReward::Dac(_) => Ok(Some(self.dac.as_ref().expect("a DAC job has its discriminator").save()?)),
+            OffPolicyReward::IqLearn(_) => {
+                let arch = RewardArch::IqLearn {
+                    obs_dim: self.obs_dim,
+                    action_space: nets.arch.action_space.clone(),
+                    critic_hidden: self.sac.critic_hidden().to_vec(),
+                    policy: nets.arch.clone(),
+                    gamma: self.sac.gamma(),
+                    temperature: self.sac.temperature(),
+                };
+                let mut vars = self.sac.critic_variables();
+                vars.extend(nets.policy_vs.variables().into_iter().map(|(name, t)| (format!("policy.{name}"), t)));
+                let bytes = irl_core::nets::save_tensors(&vars, irl_core::nets::reward_metadata(&arch)).map_err(AlgoError::from)?;
+                Ok(Some(bytes))
+            }
+            OffPolicyReward::Env | OffPolicyReward::Sqil(_) => Ok(None),
         }
     }
 

@@ -19,6 +19,7 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use irl_core::Segment;
+use irl_core::nets::LearnedReward;
 use irl_core::seed::SeedStream;
 use irl_core::stats::mean_std;
 use irl_core::trajectory::mean_episode_metrics;
@@ -31,7 +32,7 @@ use super::log::{Evaluation, Extra, MetricsLog, MetricsRow};
 use super::networks::Networks;
 use super::off_policy::OffPolicyLearner;
 use super::rollouts::{Acting, EnvClock, Published, Rollouts, TaskLength, TaskRequest};
-use super::summary::{Epic, RewardComparison, Summary, compare_rewards};
+use super::summary::{Epic, ExportedReward, Learner, RewardComparison, Summary, compare_rewards};
 use super::{JobContext, TrainError};
 use crate::algo::batch::Batch;
 use crate::algo::{AlgoError, PolicyOptimizer, PolicyStats, RewardLearner, RewardStats, Shapes, bc, build_optimizer, build_reward_learner};
@@ -193,10 +194,19 @@ impl<'a> PolicyJob<'a> {
             self.nets.load_policy(&weights)?;
         }
         self.nets.write_artifacts(&self.ctx.dir, &self.spec.env.id)?;
-        if let Some(learner) = &self.reward {
-            super::write_file(&self.ctx.dir, "reward.safetensors", &learner.save()?)?;
+        if let Some(bytes) = self.reward_file()? {
+            super::write_file(&self.ctx.dir, "reward.safetensors", &bytes)?;
         }
         Ok(())
+    }
+
+    /// reward.safetensors, for the jobs that learn a reward.
+    fn reward_file(&self) -> Result<Option<Vec<u8>>, TrainError> {
+        match (&self.reward, &self.off) {
+            (Some(learner), _) => Ok(Some(learner.save()?)),
+            (None, Some(off)) => off.reward_file(&self.nets),
+            (None, None) => Ok(None),
+        }
     }
 
     /// Every iteration, from the first one not done yet.
@@ -378,7 +388,10 @@ impl<'a> PolicyJob<'a> {
         let (ctx, deadline, done_iterations) = (self.ctx, self.deadline(), self.counters.progress.iteration);
         let limits = || check_limits(ctx, deadline, done_iterations);
         let off = self.off.as_mut().expect("an off-policy job");
-        let done = off.iterate(&mut self.nets, steps, &mut publish, &limits)?;
+        let done = match off.offline_updates() {
+            Some(updates) => off.iterate_offline(&mut self.nets, updates, &limits)?,
+            None => off.iterate(&mut self.nets, steps, &mut publish, &limits)?,
+        };
         METRICS.update_seconds.observe(started.elapsed().as_secs_f64());
         let batch = Batch::from_segments(&done.segments, self.shape.obs_dim, &self.shape.action_space, Device::Cpu);
         let episodes_ended = done.segments.iter().filter(|s| s.terminated || s.truncated).count();
@@ -401,7 +414,7 @@ impl<'a> PolicyJob<'a> {
     /// The job's actors, on their first iteration here (a new job, or one
     /// this server resumed).
     fn start_actors_if_needed(&mut self, iteration: u64) -> Result<(), TrainError> {
-        if self.off.as_ref().is_none_or(OffPolicyLearner::has_actors) {
+        if self.off.as_ref().is_none_or(|off| off.has_actors() || off.offline_updates().is_some()) {
             return Ok(());
         }
         let tasks = self.training_tasks(iteration, TaskLength::Steps(self.spec.rollout.steps_per_env));
@@ -684,19 +697,23 @@ impl<'a> PolicyJob<'a> {
     /// The summary and the artifacts: weights, learned reward, summary.json.
     fn finish(mut self, final_segments: &[Segment]) -> Result<Summary, TrainError> {
         let evaluation = self.score(final_segments);
-        let comparison = match &self.reward {
-            Some(learner) => {
-                let held_out = Batch::from_segments(final_segments, self.shape.obs_dim, &self.shape.action_space, Device::Cpu);
-                compare_rewards(self.spec, self.ctx.spec.seed, learner.as_ref(), &held_out, &self.shape.action_space)?
+        let reward_file = self.reward_file()?;
+        let held_out = || Batch::from_segments(final_segments, self.shape.obs_dim, &self.shape.action_space, Device::Cpu);
+        let (seed, action_space) = (self.ctx.spec.seed, &self.shape.action_space);
+        let comparison = match (&self.reward, &reward_file) {
+            (Some(learner), _) => compare_rewards(self.spec, seed, &Learner(learner.as_ref()), &held_out(), action_space)?,
+            (None, Some(bytes)) => {
+                let (_, learned) = LearnedReward::from_bytes(bytes, Device::Cpu).map_err(AlgoError::from)?;
+                compare_rewards(self.spec, seed, &ExportedReward(learned), &held_out(), action_space)?
             }
-            None => RewardComparison::default(),
+            (None, None) => RewardComparison::default(),
         };
         self.tick();
         let summary = self.summary(evaluation, comparison);
         (self.ctx.report)(&self.counters.progress);
         self.nets.write_artifacts(&self.ctx.dir, &self.spec.env.id)?;
-        if let Some(learner) = &self.reward {
-            super::write_file(&self.ctx.dir, "reward.safetensors", &learner.save()?)?;
+        if let Some(bytes) = &reward_file {
+            super::write_file(&self.ctx.dir, "reward.safetensors", bytes)?;
         }
         super::write_summary(&self.ctx.dir, &summary)?;
         info!(job_id = %self.ctx.id, final_return = summary.final_return_mean, normalized = ?summary.final_normalized_return, "training done");

@@ -11,6 +11,8 @@ use rand::{Rng, SeedableRng};
 use serde::Serialize;
 use tch::Device;
 
+use irl_core::nets::LearnedReward;
+
 use crate::algo::RewardLearner;
 use crate::algo::batch::{Batch, to_vec};
 use crate::epic::{Coverage, Rows, canonicalize, epic_from_canonical};
@@ -90,12 +92,46 @@ pub(crate) enum Epic {
     NotMeasured(String),
 }
 
+/// A learned reward as the summary compares it with the true one.
+pub(crate) trait RewardView {
+    /// The learned reward of each transition of `batch`.
+    fn learned_reward(&self, batch: &Batch) -> Vec<f32>;
+    /// The (s, a) reward EPIC compares, equal to the learned one up to
+    /// shaping; `batch`'s next states are not set.
+    fn epic_reward(&self, batch: &Batch) -> Vec<f32> {
+        self.learned_reward(batch)
+    }
+}
+
+/// An on-policy job's reward learner, compared as it is.
+pub(crate) struct Learner<'a>(pub(crate) &'a dyn RewardLearner);
+
+impl RewardView for Learner<'_> {
+    fn learned_reward(&self, batch: &Batch) -> Vec<f32> {
+        self.0.learned_reward(batch)
+    }
+}
+
+/// A reward read back from the reward.safetensors a job wrote (the
+/// off-policy jobs': DAC's, IQ-Learn's).
+pub(crate) struct ExportedReward(pub(crate) LearnedReward);
+
+impl RewardView for ExportedReward {
+    fn learned_reward(&self, b: &Batch) -> Vec<f32> {
+        to_vec(&self.0.transition_reward(&b.obs, &b.actions, &b.next_obs, &b.dones))
+    }
+
+    fn epic_reward(&self, b: &Batch) -> Vec<f32> {
+        to_vec(&self.0.epic_reward(&b.obs, &b.actions))
+    }
+}
+
 /// Correlation and EPIC distance of the learned reward with the true one on
 /// `held_out`, transitions no update saw.
 pub(crate) fn compare_rewards(
     spec: &PolicySpec,
     seed: u64,
-    learner: &dyn RewardLearner,
+    learner: &dyn RewardView,
     held_out: &Batch,
     action_space: &Space,
 ) -> Result<RewardComparison, irl_spec::SpecError> {
@@ -130,7 +166,7 @@ pub(crate) fn compare_rewards(
 /// 500 of `all`'s transitions, with D_S 16 of their states and D_A every
 /// discrete action or 8 uniform continuous ones. None where the true reward
 /// is not a function of (s, a).
-fn epic_against_truth(env: &dyn Env, learner: &dyn RewardLearner, all: &Batch, action_space: &Space, gamma: f64, seed: u64) -> Option<f64> {
+fn epic_against_truth(env: &dyn Env, learner: &dyn RewardView, all: &Batch, action_space: &Space, gamma: f64, seed: u64) -> Option<f64> {
     let obs_dim = env.observation_space().flat_dim();
     let act_dim = action_space.flat_dim();
     env.reward_function(&vec![0f32; obs_dim], &vec![0f32; act_dim])?;
@@ -164,7 +200,7 @@ fn epic_against_truth(env: &dyn Env, learner: &dyn RewardLearner, all: &Batch, a
     };
     let mut learned = |r: &Rows| {
         let batch = Batch::from_rows(&r.obs, &r.actions, obs_dim, action_space, Device::Cpu);
-        learner.learned_reward(&batch).into_iter().map(f64::from).collect()
+        learner.epic_reward(&batch).into_iter().map(f64::from).collect()
     };
     let mut truth =
         |r: &Rows| r.obs.chunks(obs_dim).zip(r.actions.chunks(act_dim)).map(|(o, a)| env.reward_function(o, a).unwrap_or(0.0)).collect();

@@ -9,6 +9,7 @@ pub mod dac;
 pub mod dynamics;
 pub mod gail;
 pub mod gcl;
+pub mod iq_learn;
 pub mod maxent;
 pub mod ppo;
 pub mod reinforce;
