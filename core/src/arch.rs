@@ -90,9 +90,18 @@ pub enum GailReward {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "kind", rename_all = "snake_case")]
 pub enum RewardArch {
-    /// GAIL's discriminator: logit = net([norm(s), a]); the reward is
-    /// `reward` of the logit.
-    Gail { obs_dim: usize, action_space: Space, hidden: Vec<usize>, activation: Activation, reward: GailReward },
+    /// GAIL's discriminator: logit = net([norm(s), a]) (DAC's:
+    /// net([norm(s), a, 0]), the last input the absorbing-state flag); the
+    /// reward is `reward` of the logit.
+    Gail {
+        obs_dim: usize,
+        action_space: Space,
+        hidden: Vec<usize>,
+        activation: Activation,
+        reward: GailReward,
+        #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+        absorbing_flag: bool,
+    },
     /// AIRL: the reward g(norm(s)) or g([norm(s), a]), and the potential
     /// h(norm(s)) that absorbed the shaping (not part of the reward).
     Airl {

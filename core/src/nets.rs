@@ -399,15 +399,41 @@ pub struct Discriminator {
     action_space: Space,
     obs_norm: RunningNorm,
     net: nn::Sequential,
+    /// DAC's: a last input, 1 in the absorbing state (0 for real states).
+    absorbing_flag: bool,
 }
 
 impl Discriminator {
     pub fn new(path: &nn::Path, obs_dim: usize, action_space: &Space, hidden: &[usize], activation: Activation, rng: &mut Pcg64) -> Self {
-        let input = obs_dim + action_space.encoded_dim();
+        Self::build(path, obs_dim, action_space, (hidden, activation), false, rng)
+    }
+
+    /// One whose last input is the absorbing-state flag (DAC's).
+    pub fn with_absorbing_flag(
+        path: &nn::Path,
+        obs_dim: usize,
+        action_space: &Space,
+        hidden: &[usize],
+        activation: Activation,
+        rng: &mut Pcg64,
+    ) -> Self {
+        Self::build(path, obs_dim, action_space, (hidden, activation), true, rng)
+    }
+
+    fn build(
+        path: &nn::Path,
+        obs_dim: usize,
+        action_space: &Space,
+        (hidden, activation): (&[usize], Activation),
+        absorbing_flag: bool,
+        rng: &mut Pcg64,
+    ) -> Self {
+        let input = obs_dim + action_space.encoded_dim() + usize::from(absorbing_flag);
         Self {
             action_space: action_space.clone(),
             obs_norm: RunningNorm::new(&(path / "obs_norm"), obs_dim),
             net: mlp(&(path / "net"), input, hidden, 1, activation, 1.0, rng),
+            absorbing_flag,
         }
     }
 
@@ -415,15 +441,27 @@ impl Discriminator {
         self.obs_norm.update(obs)
     }
 
-    /// Logits `[n]` for observations `[n, obs_dim]` and flat actions.
+    /// Logits `[n]` for observations `[n, obs_dim]` and flat actions (of
+    /// real states).
     pub fn logits(&self, obs: &Tensor, actions: &Tensor) -> Tensor {
         self.logits_of_codes(obs, &encode_actions(actions, &self.action_space))
     }
 
     /// Logits for actions already encoded ([`encode_actions`]; a gradient
-    /// penalty mixes one-hot codes).
+    /// penalty mixes one-hot codes), of real states.
     pub fn logits_of_codes(&self, obs: &Tensor, codes: &Tensor) -> Tensor {
-        self.net.forward(&Tensor::cat(&[self.obs_norm.normalize(obs), codes.shallow_clone()], -1)).squeeze_dim(-1)
+        let flags = obs.zeros_like().narrow(1, 0, 1).squeeze_dim(1);
+        self.logits_flagged(obs, codes, &flags)
+    }
+
+    /// Logits with the absorbing-state flag of each row `[n]` (ignored by
+    /// a discriminator without that input).
+    pub fn logits_flagged(&self, obs: &Tensor, codes: &Tensor, flags: &Tensor) -> Tensor {
+        let mut input = vec![self.obs_norm.normalize(obs), codes.shallow_clone()];
+        if self.absorbing_flag {
+            input.push(flags.view([-1, 1]));
+        }
+        self.net.forward(&Tensor::cat(&input, -1)).squeeze_dim(-1)
     }
 }
 
@@ -532,8 +570,9 @@ impl LearnedReward {
     fn build(vs: &nn::VarStore, arch: &RewardArch, init: &mut Pcg64) -> RewardNet {
         let root = vs.root();
         match arch {
-            RewardArch::Gail { obs_dim, action_space, hidden, activation, reward } => {
-                RewardNet::Gail(Discriminator::new(&root, *obs_dim, action_space, hidden, *activation, init), *reward)
+            RewardArch::Gail { obs_dim, action_space, hidden, activation, reward, absorbing_flag } => {
+                let build = if *absorbing_flag { Discriminator::with_absorbing_flag } else { Discriminator::new };
+                RewardNet::Gail(build(&root, *obs_dim, action_space, hidden, *activation, init), *reward)
             }
             RewardArch::Airl { obs_dim, action_space, state_only, reward_hidden, potential_hidden, activation } => RewardNet::Airl(
                 AirlNets::new(&root, *obs_dim, action_space, *state_only, reward_hidden, potential_hidden, *activation, init),

@@ -33,7 +33,8 @@ reward.safetensors: "format" = "irl-reward/1", "arch" = JSON with "kind":
 
     gail: logit = net([norm(s), onehot(a)]); reward = softplus(logit)
           ("neg_log_one_minus_d", -log(1 - D)), -softplus(-logit) ("log_d", log D)
-          or the logit itself ("logit", DAC's)
+          or the logit itself ("logit", DAC's, whose net takes a last input,
+          the absorbing-state flag, 0 for real states: "absorbing_flag": true)
     airl: reward = g(norm(s)) (state_only) or g([norm(s), onehot(a)]);
           h, the shaping potential, is not part of the reward
     gcl:  reward = -cost([norm(s), onehot(a), 0]) (the last input is the
@@ -262,7 +263,9 @@ class LearnedReward:
         s = self.normalizer(_rows(observations, self.obs_dim, "observations"))
         a = encode_actions(actions, self.action_space)
         if self.kind == "gail":
-            logit = self.net(np.concatenate([s, a], axis=1))[:, 0]
+            # DAC's discriminator takes the absorbing-state flag last (0 here).
+            flag = [np.zeros((s.shape[0], 1))] if self.arch.get("absorbing_flag") else []
+            logit = self.net(np.concatenate([s, a, *flag], axis=1))[:, 0]
             if self.arch["reward"] == "neg_log_one_minus_d":
                 return np.logaddexp(0.0, logit)
             if self.arch["reward"] == "logit":

@@ -5,7 +5,7 @@
 //! Hyperparameters: `irl_spec::DacConfig` (`[dac]`).
 //!
 //! One discriminator step, on demo rows E and replay rows π (inputs x =
-//! (s, a), D = sigmoid(logit)):
+//! (s, a, flag), D = sigmoid(logit)):
 //!
 //!   loss = BCE(logit(E), 1) + BCE(logit(π), 0)
 //!        + λ · mean (‖∇_x̂ logit(x̂)‖₂ - 1)²,  x̂ = ε x_E + (1 - ε) x_π, ε ~ U(0, 1)
@@ -14,10 +14,18 @@
 //! choice: unbiased in sign, so neither survival nor ending early pays by
 //! itself).
 //!
-//! Not built yet: the paper's absorbing states for episodes that terminate
-//! (a terminal transition's next state replaced by a learned absorbing one);
-//! until then DAC treats terminal states as SAC does (no bootstrap), which
-//! is exact for tasks that only end at their time limit (Pendulum).
+//! Absorbing states (the paper's section 4.2): an episode that terminates
+//! does not stop there. Its last step leads to the absorbing state s_a,
+//! which then leads to itself for ever; both are ordinary transitions to
+//! the critics (they bootstrap, no `done` cut) and to the discriminator,
+//! which learns the reward of s_a like any other — so ending an episode is
+//! worth whatever the demos make it, not a fixed 0. The critics and the
+//! discriminator take a last input, the absorbing flag (1 in s_a, whose
+//! observation is all zeros); the actor does not (it never acts in s_a: its
+//! rows are left out of the actor's step). [`absorbing_rows`] builds them
+//! from sampled transitions: each terminal one's next state becomes s_a,
+//! and it adds one s_a -> s_a row (zero action), as the paper adds one per
+//! terminated episode to its buffer.
 
 use irl_core::Space;
 use irl_core::nets::{self, Discriminator, GailReward, RewardArch, encode_actions};
@@ -30,6 +38,54 @@ use tch::{Kind, Tensor, nn};
 use super::{AlgoError, RewardStats, check_finite, discriminator_accuracy};
 use crate::checkpoint::State;
 use crate::optim::Adam;
+use crate::replay::Transitions;
+
+/// Transitions with the absorbing state: observations carry the flag as a
+/// last column, no row is terminal.
+#[derive(Debug, PartialEq)]
+pub(crate) struct AbsorbingRows {
+    /// `n x (obs_dim + 1)`.
+    pub(crate) obs: Vec<f32>,
+    pub(crate) actions: Vec<f32>,
+    /// `n x (obs_dim + 1)`.
+    pub(crate) next_obs: Vec<f32>,
+    /// The rows of real states, in order (the actor's step and the
+    /// normalizer see only these).
+    pub(crate) real: Vec<i64>,
+}
+
+/// `t`'s rows with the flag 0 (a terminal row's next state s_a), then one
+/// s_a -> s_a row, action zero, per terminal row.
+pub(crate) fn absorbing_rows(t: &Transitions, obs_dim: usize, action_dim: usize) -> AbsorbingRows {
+    let n = t.terminals.len();
+    let mut absorbing = vec![0f32; obs_dim + 1];
+    absorbing[obs_dim] = 1.0;
+    let mut rows = AbsorbingRows { obs: Vec::new(), actions: t.actions.clone(), next_obs: Vec::new(), real: (0..n as i64).collect() };
+    for i in 0..n {
+        rows.obs.extend_from_slice(&t.obs[i * obs_dim..(i + 1) * obs_dim]);
+        rows.obs.push(0.0);
+        if t.terminals[i] > 0.5 {
+            rows.next_obs.extend_from_slice(&absorbing);
+        } else {
+            rows.next_obs.extend_from_slice(&t.next_obs[i * obs_dim..(i + 1) * obs_dim]);
+            rows.next_obs.push(0.0);
+        }
+    }
+    for _ in t.terminals.iter().filter(|d| **d > 0.5) {
+        rows.obs.extend_from_slice(&absorbing);
+        rows.next_obs.extend_from_slice(&absorbing);
+        rows.actions.extend(std::iter::repeat_n(0.0, action_dim));
+    }
+    rows
+}
+
+/// Rows as the discriminator takes them: flagged observations
+/// `[n, obs_dim + 1]`, flat actions, and the indices of the real rows.
+pub(crate) struct DacInput<'a> {
+    pub(crate) obs: &'a Tensor,
+    pub(crate) actions: &'a Tensor,
+    pub(crate) real: &'a Tensor,
+}
 
 pub(crate) struct Dac {
     config: DacConfig,
@@ -38,6 +94,7 @@ pub(crate) struct Dac {
     disc: Discriminator,
     optimizer: Adam,
     action_space: Space,
+    obs_dim: usize,
     rng: Pcg64,
 }
 
@@ -45,7 +102,7 @@ impl Dac {
     pub(crate) fn new(config: DacConfig, obs_dim: usize, action_space: &Space, device: tch::Device, init: &mut Pcg64, seed: u64) -> Self {
         let vs = nn::VarStore::new(device);
         let activation = nets::Activation::Tanh;
-        let disc = Discriminator::new(&vs.root(), obs_dim, action_space, &config.hidden, activation, init);
+        let disc = Discriminator::with_absorbing_flag(&vs.root(), obs_dim, action_space, &config.hidden, activation, init);
         let optimizer = Adam::new(&vs, config.learning_rate);
         // Exported as GAIL's discriminator with the logit as its reward.
         let arch = RewardArch::Gail {
@@ -54,50 +111,60 @@ impl Dac {
             hidden: config.hidden.clone(),
             activation,
             reward: GailReward::Logit,
+            absorbing_flag: true,
         };
-        Self { config, arch, vs, disc, optimizer, action_space: action_space.clone(), rng: Pcg64::seed_from_u64(seed) }
+        Self { config, arch, vs, disc, optimizer, action_space: action_space.clone(), obs_dim, rng: Pcg64::seed_from_u64(seed) }
     }
 
-    /// One discriminator step on demo rows (`expert_obs`, `expert_actions`)
-    /// against replay rows.
-    pub(crate) fn update(
-        &mut self,
-        (expert_obs, expert_actions): (&Tensor, &Tensor),
-        (policy_obs, policy_actions): (&Tensor, &Tensor),
-    ) -> Result<RewardStats, AlgoError> {
-        self.disc.update_normalizer(&Tensor::cat(&[expert_obs, policy_obs], 0));
-        let expert = self.disc.logits(expert_obs, expert_actions);
-        let policy = self.disc.logits(policy_obs, policy_actions);
-        let bce = expert.binary_cross_entropy_with_logits::<Tensor>(&expert.ones_like(), None, None, tch::Reduction::Mean)
-            + policy.binary_cross_entropy_with_logits::<Tensor>(&policy.zeros_like(), None, None, tch::Reduction::Mean);
-        let penalty = self.gradient_penalty((expert_obs, expert_actions), (policy_obs, policy_actions));
+    /// One discriminator step on demo rows against replay rows.
+    pub(crate) fn update(&mut self, expert: &DacInput, policy: &DacInput) -> Result<RewardStats, AlgoError> {
+        let real_obs = |x: &DacInput| self.split(x.obs).0.index_select(0, x.real);
+        self.disc.update_normalizer(&Tensor::cat(&[real_obs(expert), real_obs(policy)], 0));
+        let logits = |x: &DacInput| {
+            let (obs, flags) = self.split(x.obs);
+            self.disc.logits_flagged(&obs, &encode_actions(x.actions, &self.action_space), &flags)
+        };
+        let (e, p) = (logits(expert), logits(policy));
+        let bce = e.binary_cross_entropy_with_logits::<Tensor>(&e.ones_like(), None, None, tch::Reduction::Mean)
+            + p.binary_cross_entropy_with_logits::<Tensor>(&p.zeros_like(), None, None, tch::Reduction::Mean);
+        let penalty = self.gradient_penalty(expert, policy);
         let loss = bce + penalty * self.config.gradient_penalty;
         let value = check_finite("dac discriminator loss", loss.double_value(&[]))?;
         self.optimizer.backward_step(&loss);
-        Ok(RewardStats { loss: value, accuracy: discriminator_accuracy(&expert, &policy) })
+        Ok(RewardStats { loss: value, accuracy: discriminator_accuracy(&e, &p) })
     }
 
-    /// mean (‖∇ logit(x̂)‖ - 1)² on interpolates of the two batches' (s, a).
-    fn gradient_penalty(&mut self, (eo, ea): (&Tensor, &Tensor), (po, pa): (&Tensor, &Tensor)) -> Tensor {
-        let n = eo.size()[0].min(po.size()[0]);
+    /// A flagged observation batch as (observations, flags).
+    fn split(&self, flagged: &Tensor) -> (Tensor, Tensor) {
+        let d = self.obs_dim as i64;
+        (flagged.narrow(1, 0, d), flagged.select(1, d))
+    }
+
+    /// mean (‖∇ logit(x̂)‖ - 1)² on interpolates of the two batches' (s, a,
+    /// flag).
+    fn gradient_penalty(&mut self, expert: &DacInput, policy: &DacInput) -> Tensor {
+        let n = expert.obs.size()[0].min(policy.obs.size()[0]);
         let eps: Vec<f32> = (0..n).map(|_| self.rng.random::<f32>()).collect();
-        let eps = Tensor::from_slice(&eps).view([n, 1]).to_device(eo.device());
+        let eps = Tensor::from_slice(&eps).view([n, 1]).to_device(expert.obs.device());
         let mix = |e: &Tensor, p: &Tensor| (&eps * e.narrow(0, 0, n) + (-&eps + 1.0) * p.narrow(0, 0, n)).detach().set_requires_grad(true);
-        let obs = mix(eo, po);
+        let flagged = mix(expert.obs, policy.obs);
         // Discrete actions mix as their one-hot codes; the discriminator
         // takes codes, so it is given the mixed code directly.
-        let actions = mix(&encode_actions(ea, &self.action_space), &encode_actions(pa, &self.action_space));
-        let logits = self.disc.logits_of_codes(&obs, &actions);
-        let grads = Tensor::run_backward(&[logits.sum(Kind::Float)], &[&obs, &actions], true, true);
+        let codes = mix(&encode_actions(expert.actions, &self.action_space), &encode_actions(policy.actions, &self.action_space));
+        let (obs, flags) = self.split(&flagged);
+        let logits = self.disc.logits_flagged(&obs, &codes, &flags);
+        let grads = Tensor::run_backward(&[logits.sum(Kind::Float)], &[&flagged, &codes], true, true);
         let norm =
             (grads[0].square().sum_dim_intlist(-1, false, Kind::Float) + grads[1].square().sum_dim_intlist(-1, false, Kind::Float) + 1e-12)
                 .sqrt();
         (norm - 1.0).square().mean(Kind::Float)
     }
 
-    /// The policy's reward logit(s, a) = log D - log(1 - D), per row.
-    pub(crate) fn reward(&self, obs: &Tensor, actions: &Tensor) -> Tensor {
-        tch::no_grad(|| self.disc.logits(obs, actions))
+    /// The policy's reward logit(s, a) = log D - log(1 - D), per row of
+    /// flagged observations `[n, obs_dim + 1]`.
+    pub(crate) fn reward(&self, flagged_obs: &Tensor, actions: &Tensor) -> Tensor {
+        let (obs, flags) = self.split(flagged_obs);
+        tch::no_grad(|| self.disc.logits_flagged(&obs, &encode_actions(actions, &self.action_space), &flags))
     }
 
     /// reward.safetensors: the discriminator, read back as GAIL's with the
@@ -124,12 +191,13 @@ impl Dac {
 mod tests {
     use super::*;
 
-    /// The output layer's weights of a discriminator with no hidden layer.
-    fn set_weights(dac: &Dac, w: [f32; 2]) {
+    /// The output layer's weights of a discriminator with no hidden layer,
+    /// over (observation, action, absorbing flag).
+    fn set_weights(dac: &Dac, w: [f32; 3]) {
         tch::no_grad(|| {
             for (name, mut t) in dac.vs.variables() {
                 if name.ends_with("out.weight") {
-                    t.copy_(&Tensor::from_slice(&w).view([1, 2]));
+                    t.copy_(&Tensor::from_slice(&w).view([1, 3]));
                 }
             }
         })
@@ -143,12 +211,48 @@ mod tests {
         let config = DacConfig { hidden: vec![], ..Default::default() };
         let space = Space::Box { low: vec![-1.0], high: vec![1.0] };
         let mut dac = Dac::new(config, 1, &space, tch::Device::Cpu, &mut Pcg64::seed_from_u64(1), 2);
-        let rows = |v: f32| Tensor::from_slice(&[v, v + 0.5]).view([2, 1]);
-        set_weights(&dac, [0.6, 0.8]);
-        let penalty = dac.gradient_penalty((&rows(0.1), &rows(0.2)), (&rows(-0.3), &rows(0.4))).double_value(&[]);
-        assert!(penalty < 1e-6, "‖(0.6, 0.8)‖ = 1: {penalty}");
-        set_weights(&dac, [3.0, 4.0]);
-        let penalty = dac.gradient_penalty((&rows(0.1), &rows(0.2)), (&rows(-0.3), &rows(0.4))).double_value(&[]);
+        // Flagged observations (s, flag) and actions of two rows each.
+        let (eo, ea) = (Tensor::from_slice(&[0.1f32, 0.0, 0.6, 0.0]).view([2, 2]), Tensor::from_slice(&[0.2f32, 0.7]).view([2, 1]));
+        let (po, pa) = (Tensor::from_slice(&[-0.3f32, 0.0, 0.0, 1.0]).view([2, 2]), Tensor::from_slice(&[0.4f32, 0.0]).view([2, 1]));
+        let real = Tensor::from_slice(&[0i64, 1]);
+        let (expert, policy) = (DacInput { obs: &eo, actions: &ea, real: &real }, DacInput { obs: &po, actions: &pa, real: &real });
+        set_weights(&dac, [0.6, 0.8, 0.0]);
+        let penalty = dac.gradient_penalty(&expert, &policy).double_value(&[]);
+        assert!(penalty < 1e-6, "‖(0.6, 0.8, 0)‖ = 1: {penalty}");
+        set_weights(&dac, [3.0, 4.0, 0.0]);
+        let penalty = dac.gradient_penalty(&expert, &policy).double_value(&[]);
         assert!((penalty - 16.0).abs() < 1e-3, "(5 - 1)² = 16: {penalty}");
+        // The flag is an input: the absorbing row's logit moves by its weight.
+        set_weights(&dac, [0.0, 0.0, 2.5]);
+        let r = dac.reward(&po, &pa);
+        assert!((r.double_value(&[1]) - r.double_value(&[0]) - 2.5).abs() < 1e-5, "{r:?}");
+    }
+
+    #[test]
+    fn a_terminal_step_leads_to_the_absorbing_state_which_leads_to_itself() {
+        // Two rows of a 2-d observation, 1-d action; the second is terminal.
+        let t = Transitions {
+            obs: vec![1.0, 2.0, 3.0, 4.0],
+            actions: vec![0.5, -0.5],
+            env_rewards: vec![0.0, 0.0],
+            next_obs: vec![3.0, 4.0, 9.0, 9.0],
+            terminals: vec![0.0, 1.0],
+            policy_versions: vec![1, 1],
+        };
+        let rows = absorbing_rows(&t, 2, 1);
+        let want = AbsorbingRows {
+            // The real rows flagged 0, then s_a = (0, 0, flag 1).
+            obs: vec![1.0, 2.0, 0.0, 3.0, 4.0, 0.0, 0.0, 0.0, 1.0],
+            // s_a's action is zero.
+            actions: vec![0.5, -0.5, 0.0],
+            // The terminal step's next state is s_a (its own 9, 9 is dropped),
+            // and s_a leads to s_a.
+            next_obs: vec![3.0, 4.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 1.0],
+            real: vec![0, 1],
+        };
+        assert_eq!(rows, want);
+        // Without a terminal row nothing is added.
+        let cut = Transitions { terminals: vec![0.0, 0.0], ..t };
+        assert_eq!(absorbing_rows(&cut, 2, 1).obs.len(), 6);
     }
 }

@@ -53,6 +53,7 @@ impl Gail {
             hidden: config.hidden.clone(),
             activation: config.activation,
             reward: config.reward,
+            absorbing_flag: false,
         };
         Self { config, arch, vs, discriminator, optimizer, rng: Pcg64::seed_from_u64(seed) }
     }

@@ -147,6 +147,7 @@ mod tests {
             rewards: Tensor::zeros([n], (Kind::Float, Device::Cpu)),
             next_obs: t(&next_obs).view([n, 2]),
             terminals: Tensor::zeros([n], (Kind::Float, Device::Cpu)),
+            policy_rows: None,
         };
         (batch, t(&expert))
     }

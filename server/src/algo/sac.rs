@@ -42,6 +42,9 @@ pub(crate) struct SacBatch {
     pub(crate) next_obs: Tensor,
     /// `[n]`: 1 where s' is terminal (no bootstrap), else 0.
     pub(crate) terminals: Tensor,
+    /// The rows the actor and the temperature step on (None: all of them;
+    /// DAC leaves out its absorbing-state rows).
+    pub(crate) policy_rows: Option<Tensor>,
 }
 
 /// What one update did, for progress reports and metrics.
@@ -160,8 +163,12 @@ impl Sac {
         stop::check()?;
         let alpha = self.temperature();
         let mut stats = SacStats::default();
+        let policy_obs = match &batch.policy_rows {
+            Some(rows) => batch.obs.index_select(0, rows),
+            None => batch.obs.shallow_clone(),
+        };
         if self.config.tune_temperature {
-            let neg_entropy = tch::no_grad(|| self.policy_log_prob(actor, &batch.obs).0);
+            let neg_entropy = tch::no_grad(|| self.policy_log_prob(actor, &policy_obs).0);
             let loss = temperature_loss(&self.log_alpha, &neg_entropy, self.target_entropy);
             self.alpha_opt.backward_step(&loss);
         }
@@ -171,7 +178,7 @@ impl Sac {
         loss.backward();
         self.critic_opt.step();
 
-        let (log_prob, q) = self.policy_log_prob(actor, &batch.obs);
+        let (log_prob, q) = self.policy_log_prob(actor, &policy_obs);
         let actor_loss = (&log_prob * alpha - &q).mean(Kind::Float);
         stats.actor_loss = check_finite("sac actor loss", actor_loss.double_value(&[]))?;
         stats.entropy = -log_prob.mean(Kind::Float).double_value(&[]);
@@ -188,7 +195,7 @@ impl Sac {
     /// Per state: (log π of a reparameterized draw, the twin critics' min
     /// value of it); discrete: (E_π[log π], E_π[min Q]), exactly.
     fn policy_log_prob(&mut self, actor: &PolicyNet, obs: &Tensor) -> (Tensor, Tensor) {
-        let dist = actor.dist(obs);
+        let dist = actor.dist(&actor_view(actor, obs));
         match &dist {
             Dist::Categorical { log_probs } => {
                 let probs = log_probs.exp();
@@ -219,7 +226,7 @@ impl Sac {
     /// V(s) = E_{a~π}[min Q(s, a) - α log π(a|s)], from the target critics
     /// (`target`) or the critics; one draw for boxes, exact for discrete.
     pub(crate) fn soft_value(&mut self, actor: &PolicyNet, obs: &Tensor, alpha: f64, target: bool) -> Tensor {
-        let dist = actor.dist(obs);
+        let dist = actor.dist(&actor_view(actor, obs));
         let critics = if target { &self.targets } else { &self.critics };
         match &dist {
             Dist::Categorical { log_probs } => discrete_soft_value(log_probs, &critics.min_all(obs), alpha),
@@ -277,6 +284,12 @@ impl Sac {
         self.updates = state.get("sac.updates")?;
         Ok(())
     }
+}
+
+/// The actor's input: the critics' observation without the columns it
+/// does not take (DAC's absorbing flag, last).
+fn actor_view(actor: &PolicyNet, obs: &Tensor) -> Tensor {
+    obs.narrow(1, 0, actor.arch.obs_dim as i64)
 }
 
 /// y = r + γ (1 - d) V'(s').
@@ -379,6 +392,7 @@ mod tests {
             actions: Tensor::from_slice(&(0..n).map(|i| (i % 2) as f32).collect::<Vec<_>>()).view([n as i64, 1]),
             rewards: Tensor::ones([n as i64], (Kind::Float, Device::Cpu)),
             terminals: Tensor::zeros([n as i64], (Kind::Float, Device::Cpu)),
+            policy_rows: None,
         }
     }
 

@@ -32,7 +32,7 @@ use tracing::info;
 
 use super::TrainError;
 use super::networks::Networks;
-use crate::algo::dac::Dac;
+use crate::algo::dac::{AbsorbingRows, Dac, DacInput, absorbing_rows};
 use crate::algo::iq_learn;
 use crate::algo::sac::{Sac, SacBatch, SacStats};
 use crate::algo::{AlgoError, RewardStats};
@@ -100,7 +100,9 @@ impl OffPolicyLearner {
         (obs_dim, dir, seed): (usize, &Path, u64),
     ) -> Result<Self, TrainError> {
         let mut init = Pcg64::seed_from_u64(SeedStream::ValueInit.of(seed));
-        let sac = Sac::new(config.sac.clone(), actor_vs, obs_dim, action_space, &mut init, SeedStream::Optimizer.of(seed));
+        // DAC's critics take the absorbing-state flag as a last input.
+        let critic_obs_dim = obs_dim + usize::from(matches!(config.reward, OffPolicyReward::Dac(_)));
+        let sac = Sac::new(config.sac.clone(), actor_vs, critic_obs_dim, action_space, &mut init, SeedStream::Optimizer.of(seed));
         let action_dim = action_space.flat_dim();
         let mut buffer = ReplayBuffer::new(config.replay.capacity as usize, obs_dim, action_dim);
         let (log, recovered) = ReplayLog::open(&dir.join("replay"), config.replay.file_mb * MB)?;
@@ -317,7 +319,7 @@ impl OffPolicyLearner {
     /// discriminator (after its own step on demo rows against these).
     fn update(&mut self, actor: &PolicyNet) -> Result<SacStats, TrainError> {
         let batch = self.config.sac.batch_size;
-        let (t, rewards) = match (&self.config.reward, &self.demos) {
+        let batch = match (&self.config.reward, &self.demos) {
             (OffPolicyReward::Sqil(sqil), Some(demos)) => {
                 let from_demos = sqil.demo_rows(batch);
                 let mut t = self.buffer.sample(&mut self.sample_rng, batch - from_demos);
@@ -326,7 +328,7 @@ impl OffPolicyLearner {
                 d.env_rewards.iter_mut().for_each(|r| *r = 1.0);
                 t.extend(d);
                 let rewards = Tensor::from_slice(&t.env_rewards);
-                (self.tensors(&t), rewards)
+                self.tensors(&t).with_rewards(rewards)
             }
             (OffPolicyReward::IqLearn(iq), Some(demos)) => {
                 let from_demos = iq.demo_rows(batch);
@@ -336,38 +338,36 @@ impl OffPolicyLearner {
                 let mut expert = vec![0f32; replay_rows];
                 expert.resize(t.env_rewards.len(), 1.0);
                 let expert = Tensor::from_slice(&expert);
-                let rows = self.tensors(&t);
-                let batch = SacBatch {
-                    rewards: expert.zeros_like(),
-                    obs: rows.obs,
-                    actions: rows.actions,
-                    next_obs: rows.next_obs,
-                    terminals: rows.terminals,
-                };
+                let batch = self.tensors(&t).with_rewards(expert.zeros_like());
                 let config = iq.clone();
                 return Ok(self.sac.update_with_critic_loss(actor, &batch, |sac, actor, b, alpha| {
                     iq_learn::critic_loss(&config, sac, actor, b, &expert, alpha)
                 })?);
             }
             (OffPolicyReward::Dac(dac_config), Some(demos)) => {
-                let sampled = self.buffer.sample(&mut self.sample_rng, batch);
-                let t = self.tensors(&sampled);
+                let (obs_dim, action_dim) = (self.obs_dim, self.action_dim);
+                let t = flagged_tensors(&absorbing_rows(&self.buffer.sample(&mut self.sample_rng, batch), obs_dim, action_dim), action_dim);
+                let dac = self.dac.as_mut().expect("a DAC job has its discriminator");
                 if self.sac.updates().is_multiple_of(dac_config.update_every) {
-                    let sampled = demos.sample(&mut self.sample_rng, batch);
-                    let d = self.tensors(&sampled);
-                    let dac = self.dac.as_mut().expect("a DAC job has its discriminator");
-                    self.reward_stats = dac.update((&d.obs, &d.actions), (&t.obs, &t.actions))?;
+                    let d = flagged_tensors(&absorbing_rows(&demos.sample(&mut self.sample_rng, batch), obs_dim, action_dim), action_dim);
+                    self.reward_stats = dac.update(&d.input(), &t.input())?;
                 }
-                let rewards = self.dac.as_ref().expect("a DAC job has its discriminator").reward(&t.obs, &t.actions);
-                (t, rewards)
+                let rewards = dac.reward(&t.obs, &t.actions);
+                SacBatch {
+                    terminals: rewards.zeros_like(),
+                    rewards,
+                    obs: t.obs,
+                    actions: t.actions,
+                    next_obs: t.next_obs,
+                    policy_rows: Some(t.real),
+                }
             }
             _ => {
                 let sampled = self.buffer.sample(&mut self.sample_rng, batch);
                 let rewards = Tensor::from_slice(&sampled.env_rewards);
-                (self.tensors(&sampled), rewards)
+                self.tensors(&sampled).with_rewards(rewards)
             }
         };
-        let batch = SacBatch { obs: t.obs, actions: t.actions, rewards, next_obs: t.next_obs, terminals: t.terminals };
         Ok(self.sac.update(actor, &batch)?)
     }
 
@@ -451,6 +451,36 @@ struct Rows {
     actions: Tensor,
     next_obs: Tensor,
     terminals: Tensor,
+}
+
+impl Rows {
+    fn with_rewards(self, rewards: Tensor) -> SacBatch {
+        SacBatch { obs: self.obs, actions: self.actions, rewards, next_obs: self.next_obs, terminals: self.terminals, policy_rows: None }
+    }
+}
+
+/// DAC's rows with the absorbing flag, as tensors.
+struct FlaggedRows {
+    obs: Tensor,
+    actions: Tensor,
+    next_obs: Tensor,
+    real: Tensor,
+}
+
+impl FlaggedRows {
+    fn input(&self) -> DacInput<'_> {
+        DacInput { obs: &self.obs, actions: &self.actions, real: &self.real }
+    }
+}
+
+fn flagged_tensors(rows: &AbsorbingRows, action_dim: usize) -> FlaggedRows {
+    let n = (rows.actions.len() / action_dim.max(1)) as i64;
+    FlaggedRows {
+        obs: Tensor::from_slice(&rows.obs).view([n, -1]),
+        actions: Tensor::from_slice(&rows.actions).view([n, action_dim as i64]),
+        next_obs: Tensor::from_slice(&rows.next_obs).view([n, -1]),
+        real: Tensor::from_slice(&rows.real),
+    }
 }
 
 /// Policy lag summed over env steps, for its mean.
