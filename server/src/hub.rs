@@ -50,6 +50,8 @@ pub(crate) struct TaskShape {
 #[derive(Debug)]
 pub(crate) struct TaskResult {
     pub segments: Vec<Segment>,
+    /// Who ran it (a later task of its environment stream prefers it).
+    pub worker_id: String,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -85,7 +87,15 @@ const DEADLINE_CHECK: Duration = Duration::from_millis(250);
 pub(crate) struct HubTask {
     pub(crate) wire: pb::RolloutTask,
     pub(crate) timeout: Duration,
+    /// The worker to run it while that worker is connected (it holds the
+    /// task's environments, `RolloutTask.env_stream`); others take it only
+    /// after [`AFFINITY_WAIT`] in the queue.
+    pub(crate) prefer: Option<String>,
 }
+
+/// How long a task waits for its preferred worker's free slot before any
+/// worker may take it (its episodes then start anew there).
+const AFFINITY_WAIT: Duration = Duration::from_secs(2);
 
 enum Outcome {
     Done { index: usize, result: TaskResult },
@@ -109,6 +119,8 @@ struct Queued {
     env: EnvOfTask,
     /// An actor's: where its segments go as they arrive ([`actors`]).
     stream: Option<std::sync::mpsc::SyncSender<ActorSegment>>,
+    /// [`HubTask::prefer`].
+    prefer: Option<String>,
 }
 
 /// A task's environment as a worker makes it.
@@ -259,7 +271,9 @@ impl TaskQueue {
                     return items.remove(at).expect("position is in range");
                 }
             }
-            changed.await;
+            // A task waiting for its preferred worker is anyone's after
+            // AFFINITY_WAIT: look again then even if nothing changed.
+            let _ = tokio::time::timeout(AFFINITY_WAIT, changed).await;
         }
     }
 }
@@ -301,7 +315,7 @@ impl Hub {
         check_deliverable(&weights)?;
         let (reply, mut outcomes) = mpsc::unbounded_channel();
         let n = tasks.len();
-        for (index, HubTask { mut wire, timeout }) in tasks.into_iter().enumerate() {
+        for (index, HubTask { mut wire, timeout, prefer }) in tasks.into_iter().enumerate() {
             wire.task_id = self.new_task_id();
             let (weights, shape, reply) = (weights.clone(), shape.clone(), reply.clone());
             let queued_at = Instant::now();
@@ -318,6 +332,7 @@ impl Hub {
                 failed_on: vec![],
                 env,
                 stream: None,
+                prefer,
             });
         }
         let _taken_back_on_exit = TakeBack { hub: self, reply };
@@ -514,7 +529,12 @@ impl Hub {
             return false;
         }
         let failed_here = q.failed_on.iter().any(|w| w == worker_id);
-        !failed_here || !self.workers.iter().any(|w| !q.failed_on.contains(w.key()) && w.refusal(q).is_none())
+        if failed_here && self.workers.iter().any(|w| !q.failed_on.contains(w.key()) && w.refusal(q).is_none()) {
+            return false;
+        }
+        // Another worker holds its environments: it waits a while for that one.
+        let preferred_elsewhere = q.prefer.as_deref().is_some_and(|p| p != worker_id && self.workers.contains_key(p));
+        !preferred_elsewhere || q.queued_at.elapsed() >= AFFINITY_WAIT
     }
 
     /// Feeds the queue to one worker: one task per free slot.
@@ -618,7 +638,7 @@ impl Hub {
                 METRICS.trajectories.inc_by(inflight.segments.len() as u64);
                 METRICS.env_steps.inc_by(steps);
                 METRICS.policy_age.observe(inflight.queued.queued_at.elapsed().as_secs_f64());
-                let result = TaskResult { segments: inflight.segments };
+                let result = TaskResult { segments: inflight.segments, worker_id: worker_id.to_string() };
                 let _ = inflight.queued.reply.send(Outcome::Done { index: inflight.queued.index, result });
                 Ok(())
             }
@@ -920,6 +940,7 @@ mod tests {
             failed_on: vec![],
             env,
             stream: None,
+            prefer: None,
         }
     }
 
@@ -1014,6 +1035,25 @@ mod tests {
         let c = info(&["CartPole-v1"]);
         hub.workers.insert("c".into(), c.clone());
         assert!(!hub.takes("a", &a, &task) && hub.takes("c", &c, &task) && !hub.takes("b", &b, &task));
+    }
+
+    #[test]
+    fn a_task_waits_a_moment_for_the_worker_that_holds_its_environments() {
+        let hub = Hub::default();
+        let info = || Arc::new(WorkerInfo::from_hello(&hello(&["CartPole-v1"], vec![])).unwrap());
+        let (a, b) = (info(), info());
+        hub.workers.insert("a".into(), a.clone());
+        hub.workers.insert("b".into(), b.clone());
+        let mut task = queued("CartPole-v1", 4, Space::Discrete { n: 2 });
+        task.prefer = Some("a".into());
+        assert!(hub.takes("a", &a, &task) && !hub.takes("b", &b, &task), "a holds its stream: b waits");
+        // After AFFINITY_WAIT in the queue anyone may run it (from a reset).
+        task.queued_at = Instant::now() - AFFINITY_WAIT;
+        assert!(hub.takes("b", &b, &task));
+        // A preferred worker that went away holds nothing back.
+        task.queued_at = Instant::now();
+        hub.workers.remove("a");
+        assert!(hub.takes("b", &b, &task));
     }
 
     #[test]

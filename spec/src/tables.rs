@@ -174,11 +174,25 @@ pub struct RolloutConfig {
     /// is taken back and run elsewhere, and after three misses the job
     /// fails. Only a worker that hangs or is far too slow meets it.
     pub task_timeout_seconds: f64,
+    /// Worker affinity for on-policy jobs: each iteration's task j goes
+    /// back to the worker that ran task j before, which continues the same
+    /// environments where they were (episodes are cut by `steps_per_env`,
+    /// not restarted), so states late in long episodes are trained on too.
+    /// An episode is cut short only when its worker is lost (or busy for
+    /// longer than a moment). Off-policy actors always continue.
+    pub continue_episodes: bool,
 }
 
 impl Default for RolloutConfig {
     fn default() -> Self {
-        Self { num_envs: 8, steps_per_env: 256, envs_per_task: 4, episodes_per_env: None, task_timeout_seconds: 120.0 }
+        Self {
+            num_envs: 8,
+            steps_per_env: 256,
+            envs_per_task: 4,
+            episodes_per_env: None,
+            task_timeout_seconds: 120.0,
+            continue_episodes: false,
+        }
     }
 }
 
@@ -210,6 +224,9 @@ impl RolloutConfig {
         }
         if !self.num_envs.is_multiple_of(self.envs_per_task) {
             return Err(t.error("envs_per_task", format!("must divide rollout.num_envs ({})", self.num_envs)));
+        }
+        if self.continue_episodes && self.episodes_per_env.is_some() {
+            return Err(t.error("continue_episodes", "whole episodes (episodes_per_env) have nothing to continue: remove one of them"));
         }
         let per_iteration = self.num_envs as u64 * self.steps_per_env as u64;
         if per_iteration > MAX_STEPS_PER_ITERATION {

@@ -128,3 +128,38 @@ fn an_external_env_trains_on_workers_that_serve_its_name() {
     let spec = std::fs::read_to_string(out.join("spec.toml")).unwrap();
     assert!(spec.contains("-inf"), "{spec}");
 }
+
+/// CartPole in stretches of 5 steps: no episode of it is that short, so a
+/// task that resets its environments never sees one end.
+fn short_stretch_job(continue_episodes: bool) -> String {
+    TINY_JOB
+        .replace("steps_per_env = 64", &format!("steps_per_env = 5\ncontinue_episodes = {continue_episodes}"))
+        .replace("max_iterations = 2", "max_iterations = 12")
+}
+
+/// Episodes that ended in the job's training rollouts (metrics.csv's
+/// `episodes` column, summed).
+fn episodes_ended(server: &Server, dir: &std::path::Path, toml: &str) -> u64 {
+    let id = submit(server, dir, toml);
+    ok(server.irl(&["watch", &id, "--json"]), "watch");
+    let out = dir.join(&id);
+    ok(server.irl(&["export", &id, "--out", out.to_str().unwrap()]), "export");
+    let csv = std::fs::read_to_string(out.join("metrics.csv")).unwrap();
+    let mut lines = csv.lines();
+    let column = lines.next().unwrap().split(',').position(|c| c == "episodes").expect("an episodes column");
+    lines.map(|l| l.split(',').nth(column).unwrap().parse::<u64>().unwrap()).sum()
+}
+
+#[test]
+fn with_continue_episodes_each_task_goes_back_to_its_worker_and_its_episodes_go_on() {
+    let tmp = TempDir::new("affinity");
+    let server = Server::start(&tmp.path().join("data"));
+    // Two workers of one slot, two tasks an iteration (the hub's unit test
+    // checks that each goes back to its worker).
+    let _workers = [server.worker(1), server.worker(1)];
+    assert_eq!(episodes_ended(&server, tmp.path(), &short_stretch_job(false)), 0, "resetting tasks end no 5-step episode");
+    let ended = episodes_ended(&server, tmp.path(), &short_stretch_job(true));
+    // 12 iterations x 4 envs x 5 steps = 240 steps: CartPole's first
+    // episodes last about 10-40 steps.
+    assert!(ended >= 4, "continued episodes ended {ended} times");
+}

@@ -3,7 +3,7 @@
 //! per slot, and streams the trajectories back. It holds no state that
 //! matters: kill it at any moment and the server hands its tasks to others.
 
-use std::collections::HashMap;
+use std::collections::{HashMap, VecDeque};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex, mpsc as std_mpsc};
 use std::time::Duration;
@@ -11,7 +11,7 @@ use std::time::Duration;
 use irl_core::dynamics::DynamicsModel;
 use irl_core::env::Env;
 use irl_core::nets::{PolicyArch, TorchPolicy};
-use irl_core::rollout::{self, ActionSource, Budget, RandomPolicy};
+use irl_core::rollout::{self, ActionSource, Budget, EnvCursor, RandomPolicy};
 use irl_core::{Segment, Space};
 use irl_proto::v1 as pb;
 use irl_proto::v1::rollout_service_client::RolloutServiceClient;
@@ -200,10 +200,14 @@ async fn session(config: &WorkerConfig) -> Result<(), SessionError> {
     let (work_tx, work_rx) = std_mpsc::channel::<Work>();
     let work_rx = Arc::new(Mutex::new(work_rx));
     let running = Running::default();
+    let kept = KeptEnvs::default();
     let slots: Vec<_> = (0..config.slots)
         .map(|i| {
-            let (rx, out, running) = (work_rx.clone(), out.clone(), running.clone());
-            std::thread::Builder::new().name(format!("slot-{i}")).spawn(move || slot_loop(rx, out, running)).expect("spawn slot thread")
+            let (rx, out, running, kept) = (work_rx.clone(), out.clone(), running.clone(), kept.clone());
+            std::thread::Builder::new()
+                .name(format!("slot-{i}"))
+                .spawn(move || slot_loop(rx, out, running, kept))
+                .expect("spawn slot thread")
         })
         .collect();
 
@@ -286,7 +290,7 @@ impl Received {
 /// One slot: takes tasks one at a time and runs each until it is done or
 /// stopped. A task that panics fails alone: the slot clears what the task
 /// may have left half-built (its policy and environments) and goes on.
-fn slot_loop(work: Arc<Mutex<std_mpsc::Receiver<Work>>>, out: mpsc::Sender<pb::WorkerMessage>, running: Running) {
+fn slot_loop(work: Arc<Mutex<std_mpsc::Receiver<Work>>>, out: mpsc::Sender<pb::WorkerMessage>, running: Running, kept: KeptEnvs) {
     let mut policy_cache: Option<(String, u64, TorchPolicy)> = None;
     let mut env_cache: HashMap<EnvKey, Vec<Box<dyn Env>>> = HashMap::new();
     loop {
@@ -294,7 +298,7 @@ fn slot_loop(work: Arc<Mutex<std_mpsc::Receiver<Work>>>, out: mpsc::Sender<pb::W
         let Ok(Work { task, weights, model, stop, latest }) = next else { return };
         let task_id = task.task_id;
         let started = std::time::Instant::now();
-        let slot = Slot { policy_cache: &mut policy_cache, env_cache: &mut env_cache, out: &out };
+        let slot = Slot { policy_cache: &mut policy_cache, env_cache: &mut env_cache, kept: &kept, out: &out };
         let ran = catch_panic(|| run_task(&task, &weights, &latest, model.as_ref(), &stop, slot));
         running.finish(task_id);
         if let Err(TaskError::Panicked(_)) = &ran {
@@ -369,7 +373,47 @@ type EnvKey = (String, String, Option<String>);
 struct Slot<'a> {
     policy_cache: &'a mut Option<(String, u64, TorchPolicy)>,
     env_cache: &'a mut HashMap<EnvKey, Vec<Box<dyn Env>>>,
+    kept: &'a KeptEnvs,
     out: &'a mpsc::Sender<pb::WorkerMessage>,
+}
+
+/// An environment stream of a job (`RolloutTask.env_stream`), with the
+/// environments' identity.
+type StreamKey = (String, u64, EnvKey);
+
+/// Streams kept at most; the oldest goes first (its next task resets).
+const KEPT_STREAMS: usize = 64;
+
+/// The environments on-policy tasks left mid-episode, by stream, for the
+/// stream's next task on this worker (any slot). A session's own: a worker
+/// that reconnects starts its streams anew.
+#[derive(Clone, Default)]
+struct KeptEnvs(Arc<Mutex<KeptInner>>);
+
+type KeptSet = (Vec<Box<dyn Env>>, EnvCursor);
+
+#[derive(Default)]
+struct KeptInner {
+    order: VecDeque<StreamKey>,
+    sets: HashMap<StreamKey, KeptSet>,
+}
+
+impl KeptEnvs {
+    fn take(&self, key: &StreamKey) -> Option<KeptSet> {
+        let mut inner = self.0.lock().unwrap_or_else(|p| p.into_inner());
+        inner.order.retain(|k| k != key);
+        inner.sets.remove(key)
+    }
+
+    fn put(&self, key: StreamKey, set: KeptSet) {
+        let mut inner = self.0.lock().unwrap_or_else(|p| p.into_inner());
+        while inner.order.len() >= KEPT_STREAMS {
+            let Some(oldest) = inner.order.pop_front() else { break };
+            inner.sets.remove(&oldest);
+        }
+        inner.order.push_back(key.clone());
+        inner.sets.insert(key, set);
+    }
 }
 
 fn run_task(
@@ -383,6 +427,9 @@ fn run_task(
     let options: serde_json::Map<String, serde_json::Value> =
         serde_json::from_str(&task.env_options_json).map_err(|e| TaskError::Unsupported(format!("env_options_json: {e}")))?;
     let key = (task.env_id.clone(), task.env_options_json.clone(), model.map(|_| task.job_id.clone()));
+    if task.env_stream > 0 && !task.actor && task.episodes_per_env == 0 {
+        return run_continuing(task, weights, (key, &options, model), stop, slot);
+    }
     let envs = slot.env_cache.entry(key).or_default();
     while envs.len() < task.num_envs as usize {
         envs.push(irl_core::envs::make_with_model(&task.env_id, &options, model).map_err(|e| TaskError::Unsupported(e.to_string()))?);
@@ -411,6 +458,43 @@ fn run_task(
     let stopped = || failed.get() || stop.load(Ordering::Relaxed);
     let steps = rollout::run_until(envs, task.seed, budget, policy, &mut |segment| sender.send(segment, task.policy_version), &stopped)
         .map_err(|e| TaskError::Refused(e.to_string()))?;
+    sender.finish(steps)
+}
+
+/// An on-policy task of an environment stream: it continues the episodes
+/// the stream's last task on this worker left (or starts them, seeded, if
+/// this worker holds none), and keeps the environments for the next one.
+fn run_continuing(
+    task: &pb::RolloutTask,
+    weights: &Arc<pb::PolicyWeights>,
+    (env_key, options, model): (EnvKey, &serde_json::Map<String, serde_json::Value>, Option<&Arc<DynamicsModel>>),
+    stop: &AtomicBool,
+    slot: Slot<'_>,
+) -> Result<pb::TaskDone, TaskError> {
+    let key = (task.job_id.clone(), task.env_stream, env_key);
+    let (mut envs, mut cursor) = match slot.kept.take(&key).filter(|(envs, _)| envs.len() == task.num_envs as usize) {
+        Some(set) => set,
+        None => {
+            let mut envs = (0..task.num_envs)
+                .map(|_| irl_core::envs::make_with_model(&task.env_id, options, model).map_err(|e| TaskError::Unsupported(e.to_string())))
+                .collect::<Result<Vec<_>, _>>()?;
+            let cursor = EnvCursor::reset(&mut envs, task.seed);
+            (envs, cursor)
+        }
+    };
+    let Some(first) = envs.first() else { return Err(TaskError::Refused("num_envs must be positive".into())) };
+    let mut sender = SegmentSender::new(task, slot.out, first.action_space().clone());
+    let policy = cached_policy(slot.policy_cache, weights, first.as_ref(), task.task_id)?;
+    policy.configure(task.seed, task.deterministic);
+    let failed = sender.failed_flag();
+    let stopped = || failed.get() || stop.load(Ordering::Relaxed);
+    let budget = Budget::StepsPerEnv(task.steps_per_env);
+    let steps =
+        rollout::continue_until(&mut envs, &mut cursor, budget, policy, &mut |segment| sender.send(segment, task.policy_version), &stopped)
+            .map_err(|e| TaskError::Refused(e.to_string()))?;
+    if steps.is_some() {
+        slot.kept.put(key, (envs, cursor));
+    }
     sender.finish(steps)
 }
 

@@ -86,7 +86,7 @@ impl Hub {
         check_deliverable(&weights)?;
         self.latest.insert(weights.job_id.clone(), weights.clone());
         let (reply, outcomes) = mpsc::unbounded_channel();
-        for (index, HubTask { mut wire, timeout }) in tasks.into_iter().enumerate() {
+        for (index, HubTask { mut wire, timeout, .. }) in tasks.into_iter().enumerate() {
             wire.task_id = self.new_task_id();
             wire.actor = true;
             let env = EnvOfTask::of(&wire);
@@ -102,6 +102,7 @@ impl Hub {
                 failed_on: vec![],
                 env,
                 stream: Some(stream.clone()),
+                prefer: None,
             });
         }
         Ok(Actors { hub: self.clone(), job_id: weights.job_id.clone(), reply, outcomes })

@@ -31,7 +31,7 @@ use tracing::info;
 use super::log::{Evaluation, Extra, MetricsLog, MetricsRow};
 use super::networks::Networks;
 use super::off_policy::OffPolicyLearner;
-use super::rollouts::{Acting, EnvClock, Published, Rollouts, TaskLength, TaskRequest};
+use super::rollouts::{Acting, Continuation, EnvClock, Published, Rollouts, TaskLength, TaskRequest};
 use super::summary::{Epic, ExportedReward, Learner, RewardComparison, Summary, compare_rewards};
 use super::{JobContext, TrainError};
 use crate::algo::batch::Batch;
@@ -107,6 +107,9 @@ pub(crate) struct PolicyJob<'a> {
     log: Option<MetricsLog>,
     checkpoints: Checkpoints,
     checkpoint_clock: CheckpointClock,
+    /// Who ran each training task of the last iteration: its next one goes
+    /// there (`rollout.continue_episodes`).
+    stream_workers: Vec<Option<String>>,
 }
 
 impl<'a> PolicyJob<'a> {
@@ -158,6 +161,7 @@ impl<'a> PolicyJob<'a> {
             log: None,
             checkpoints: Checkpoints::new(&ctx.dir, keep),
             checkpoint_clock: CheckpointClock::start(&ctx.id),
+            stream_workers: Vec::new(),
         })
     }
 
@@ -340,6 +344,7 @@ impl<'a> PolicyJob<'a> {
             None => TaskLength::Steps(self.spec.rollout.steps_per_env),
         };
         let results = self.run_tasks(self.training_tasks(iteration, length))?;
+        self.stream_workers = results.iter().map(|r| Some(r.worker_id.clone())).collect();
         self.counters.trajectories_accepted += results.iter().map(|r| r.segments.len() as u64).sum::<u64>();
         let segments: Vec<Segment> = results.into_iter().flat_map(|r| r.segments).collect();
         let episodes_ended = segments.iter().filter(|s| s.terminated || s.truncated).count();
@@ -350,9 +355,12 @@ impl<'a> PolicyJob<'a> {
     }
 
     /// An iteration's training tasks (or an off-policy job's actors, whose
-    /// stretches are `length`), seeded by the iteration and the task.
+    /// stretches are `length`), seeded by the iteration and the task; with
+    /// `rollout.continue_episodes`, each continues its stream's episodes on
+    /// the worker that ran the stream last.
     fn training_tasks(&self, iteration: u64, length: TaskLength) -> Vec<TaskRequest> {
         let rollout = &self.spec.rollout;
+        let continues = rollout.continue_episodes && self.off.is_none();
         (0..rollout.tasks_per_iteration())
             .map(|j| TaskRequest {
                 env: self.spec.env.clone(),
@@ -361,6 +369,8 @@ impl<'a> PolicyJob<'a> {
                 length,
                 acting: Acting::Sample,
                 timeout: self.task_timeout(length, false),
+                continues: continues
+                    .then(|| Continuation { stream: j as u64 + 1, worker: self.stream_workers.get(j as usize).cloned().flatten() }),
             })
             .collect()
     }
@@ -499,6 +509,7 @@ impl<'a> PolicyJob<'a> {
                 length: TaskLength::Episodes(1),
                 acting,
                 timeout: self.task_timeout(TaskLength::Episodes(1), true),
+                continues: None,
             })
             .collect();
         let results = self.run_tasks(tasks);

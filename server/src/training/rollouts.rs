@@ -45,6 +45,18 @@ pub(crate) struct TaskRequest {
     pub(crate) acting: Acting,
     /// How long a worker may hold it ([`EnvClock::timeout`]).
     pub(crate) timeout: Duration,
+    /// Worker affinity (`rollout.continue_episodes`): the task's environment
+    /// stream, and the worker that ran its last task.
+    pub(crate) continues: Option<Continuation>,
+}
+
+/// An on-policy task that continues its stream's episodes where the worker
+/// that holds them left them (`RolloutTask.env_stream`).
+#[derive(Clone, Debug, PartialEq)]
+pub(crate) struct Continuation {
+    /// 1, 2, ...: the task's index in the iteration, plus one.
+    pub(crate) stream: u64,
+    pub(crate) worker: Option<String>,
 }
 
 /// What an environment's clock asks of a task's wall time.
@@ -95,6 +107,19 @@ impl TaskRequest {
             random_policy: self.acting == Acting::Random,
             actor: false,
             actor_waits: false,
+            env_stream: self.continues.as_ref().map_or(0, |c| c.stream),
+        }
+    }
+}
+
+impl TaskRequest {
+    /// The task as the hub queues it: on the wire, with its deadline and
+    /// its preferred worker.
+    fn to_hub(&self, weights: &pb::PolicyWeights) -> HubTask {
+        HubTask {
+            wire: self.to_wire(&weights.job_id, weights.version),
+            timeout: self.timeout,
+            prefer: self.continues.as_ref().and_then(|c| c.worker.clone()),
         }
     }
 }
@@ -155,8 +180,7 @@ impl Rollouts for HubRollouts {
         cancel: &CancellationToken,
         deadline: Option<Instant>,
     ) -> Result<Vec<TaskResult>, RunError> {
-        let wire =
-            tasks.iter().map(|t| HubTask { wire: t.to_wire(&policy.weights.job_id, policy.weights.version), timeout: t.timeout }).collect();
+        let wire = tasks.iter().map(|t| t.to_hub(&policy.weights)).collect();
         self.runtime.block_on(self.hub.run_tasks(wire, policy.weights.clone(), policy.shape.clone(), cancel, deadline))
     }
 
@@ -173,9 +197,9 @@ impl Rollouts for HubRollouts {
     ) -> Result<Box<dyn ActorFleet>, RunError> {
         let wire = tasks
             .iter()
-            .map(|t| HubTask {
-                wire: pb::RolloutTask { actor_waits: wait, ..t.to_wire(&policy.weights.job_id, policy.weights.version) },
-                timeout: t.timeout,
+            .map(|t| {
+                let task = t.to_hub(&policy.weights);
+                HubTask { wire: pb::RolloutTask { actor_waits: wait, ..task.wire }, ..task }
             })
             .collect();
         Ok(Box::new(self.hub.start_actors(wire, policy.weights.clone(), policy.shape.clone(), stream)?))
@@ -195,14 +219,27 @@ mod tests {
         let options = serde_json::from_str(r#"{"max_episode_steps": 50}"#).unwrap();
         let env = EnvSpec { id: "CartPole-v1".into(), options, ..Default::default() };
         let timeout = Duration::from_secs(1);
-        let eval =
-            TaskRequest { env: env.clone(), seed: 9, num_envs: 4, length: TaskLength::Episodes(1), acting: Acting::Deterministic, timeout };
+        let eval = TaskRequest {
+            env: env.clone(),
+            seed: 9,
+            num_envs: 4,
+            length: TaskLength::Episodes(1),
+            acting: Acting::Deterministic,
+            timeout,
+            continues: None,
+        };
         let wire = eval.to_wire("job-000001", 3);
         assert_eq!((wire.steps_per_env, wire.episodes_per_env, wire.deterministic, wire.random_policy), (0, 1, true, false));
         assert_eq!((wire.policy_version, wire.seed, wire.env_options_json.as_str()), (3, 9, r#"{"max_episode_steps":50}"#));
-        let train = TaskRequest { env, seed: 1, num_envs: 4, length: TaskLength::Steps(256), acting: Acting::Random, timeout };
+        let continues = Some(Continuation { stream: 2, worker: Some("w1".into()) });
+        let train = TaskRequest { env, seed: 1, num_envs: 4, length: TaskLength::Steps(256), acting: Acting::Random, timeout, continues };
         let wire = train.to_wire("job-000001", 3);
         assert_eq!((wire.steps_per_env, wire.episodes_per_env, wire.deterministic, wire.random_policy), (256, 0, false, true));
+        // A continuing task names its stream and prefers its stream's worker.
+        let weights = pb::PolicyWeights { job_id: "job-000001".into(), version: 3, ..Default::default() };
+        let hub = train.to_hub(&weights);
+        assert_eq!((hub.wire.env_stream, hub.prefer.as_deref()), (2, Some("w1")));
+        assert_eq!((eval.to_hub(&weights).wire.env_stream, eval.to_hub(&weights).prefer), (0, None));
     }
 
     #[test]

@@ -100,7 +100,7 @@ impl Rollouts for FakeRollouts {
         }
         let arch: PolicyArch = serde_json::from_str(&policy.weights.arch_json).expect("arch JSON");
         let mut torch = TorchPolicy::from_weights(&arch, &policy.weights.safetensors, tch::Device::Cpu).expect("weights load");
-        Ok(tasks.iter().map(|t| TaskResult { segments: self.run_task(t, &mut torch) }).collect())
+        Ok(tasks.iter().map(|t| TaskResult { segments: self.run_task(t, &mut torch), worker_id: "in-process".into() }).collect())
     }
 
     fn reassigned(&self, _job_id: &str) -> u64 {
