@@ -24,7 +24,7 @@ use irl_core::demos::Demos;
 use irl_core::nets::{PolicyNet, RewardArch};
 use irl_core::seed::SeedStream;
 use irl_core::trajectory::Segment;
-use irl_spec::{IqMode, OffPolicy, OffPolicyReward};
+use irl_spec::{IqLearnConfig, IqMode, OffPolicy, OffPolicyReward};
 use rand::SeedableRng;
 use rand_pcg::Pcg64;
 use tch::{Device, Tensor};
@@ -316,59 +316,80 @@ impl OffPolicyLearner {
 
     /// One SAC update on a minibatch of the replay, with the job's reward:
     /// the environment's, SQIL's labels (and demo rows), or DAC's
-    /// discriminator (after its own step on demo rows against these).
+    /// discriminator (after its own step on demo rows against these); or
+    /// IQ-Learn's update, whose critic loss replaces the TD loss.
     fn update(&mut self, actor: &PolicyNet) -> Result<SacStats, TrainError> {
-        let batch = self.config.sac.batch_size;
-        let batch = match (&self.config.reward, &self.demos) {
-            (OffPolicyReward::Sqil(sqil), Some(demos)) => {
-                let from_demos = sqil.demo_rows(batch);
-                let mut t = self.buffer.sample(&mut self.sample_rng, batch - from_demos);
-                t.env_rewards.iter_mut().for_each(|r| *r = 0.0);
-                let mut d = demos.sample(&mut self.sample_rng, from_demos);
-                d.env_rewards.iter_mut().for_each(|r| *r = 1.0);
-                t.extend(d);
-                let rewards = Tensor::from_slice(&t.env_rewards);
-                self.tensors(&t).with_rewards(rewards)
-            }
-            (OffPolicyReward::IqLearn(iq), Some(demos)) => {
-                let from_demos = iq.demo_rows(batch);
-                let mut t = self.buffer.sample(&mut self.sample_rng, batch - from_demos);
-                let replay_rows = t.env_rewards.len();
-                t.extend(demos.sample(&mut self.sample_rng, from_demos));
-                let mut expert = vec![0f32; replay_rows];
-                expert.resize(t.env_rewards.len(), 1.0);
-                let expert = Tensor::from_slice(&expert);
-                let batch = self.tensors(&t).with_rewards(expert.zeros_like());
-                let config = iq.clone();
-                return Ok(self.sac.update_with_critic_loss(actor, &batch, |sac, actor, b, alpha| {
-                    iq_learn::critic_loss(&config, sac, actor, b, &expert, alpha)
-                })?);
-            }
-            (OffPolicyReward::Dac(dac_config), Some(demos)) => {
-                let (obs_dim, action_dim) = (self.obs_dim, self.action_dim);
-                let t = flagged_tensors(&absorbing_rows(&self.buffer.sample(&mut self.sample_rng, batch), obs_dim, action_dim), action_dim);
-                let dac = self.dac.as_mut().expect("a DAC job has its discriminator");
-                if self.sac.updates().is_multiple_of(dac_config.update_every) {
-                    let d = flagged_tensors(&absorbing_rows(&demos.sample(&mut self.sample_rng, batch), obs_dim, action_dim), action_dim);
-                    self.reward_stats = dac.update(&d.input(), &t.input())?;
-                }
-                let rewards = dac.reward(&t.obs, &t.actions);
-                SacBatch {
-                    terminals: rewards.zeros_like(),
-                    rewards,
-                    obs: t.obs,
-                    actions: t.actions,
-                    next_obs: t.next_obs,
-                    policy_rows: Some(t.real),
-                }
-            }
-            _ => {
-                let sampled = self.buffer.sample(&mut self.sample_rng, batch);
-                let rewards = Tensor::from_slice(&sampled.env_rewards);
-                self.tensors(&sampled).with_rewards(rewards)
+        let batch = match &self.config.reward {
+            OffPolicyReward::Env => self.env_batch(),
+            OffPolicyReward::Sqil(sqil) => self.sqil_batch(sqil.demo_rows(self.config.sac.batch_size)),
+            OffPolicyReward::Dac(dac) => self.dac_batch(dac.update_every)?,
+            OffPolicyReward::IqLearn(iq) => {
+                let iq = iq.clone();
+                return self.iq_learn_update(actor, &iq);
             }
         };
         Ok(self.sac.update(actor, &batch)?)
+    }
+
+    /// `n` demonstration rows.
+    fn sample_demos(&mut self, n: usize) -> Transitions {
+        let demos = self.demos.as_ref().expect("a job that learns from demonstrations has them (checked in new)");
+        demos.sample(&mut self.sample_rng, n)
+    }
+
+    fn env_batch(&mut self) -> SacBatch {
+        let sampled = self.buffer.sample(&mut self.sample_rng, self.config.sac.batch_size);
+        let rewards = Tensor::from_slice(&sampled.env_rewards);
+        self.tensors(&sampled).with_rewards(rewards)
+    }
+
+    /// Replay rows rewarded 0 and `from_demos` demo rows rewarded 1.
+    fn sqil_batch(&mut self, from_demos: usize) -> SacBatch {
+        let mut t = self.buffer.sample(&mut self.sample_rng, self.config.sac.batch_size - from_demos);
+        t.env_rewards.iter_mut().for_each(|r| *r = 0.0);
+        let mut d = self.sample_demos(from_demos);
+        d.env_rewards.iter_mut().for_each(|r| *r = 1.0);
+        t.extend(d);
+        let rewards = Tensor::from_slice(&t.env_rewards);
+        self.tensors(&t).with_rewards(rewards)
+    }
+
+    /// Replay rows with the absorbing state, rewarded by the discriminator
+    /// after its step (every `update_every` updates) on demo rows against
+    /// them.
+    fn dac_batch(&mut self, update_every: u64) -> Result<SacBatch, TrainError> {
+        let (n, obs_dim, action_dim) = (self.config.sac.batch_size, self.obs_dim, self.action_dim);
+        let t = flagged_tensors(&absorbing_rows(&self.buffer.sample(&mut self.sample_rng, n), obs_dim, action_dim), action_dim);
+        if self.sac.updates().is_multiple_of(update_every) {
+            let sampled = self.sample_demos(n);
+            let d = flagged_tensors(&absorbing_rows(&sampled, obs_dim, action_dim), action_dim);
+            let dac = self.dac.as_mut().expect("a DAC job has its discriminator");
+            self.reward_stats = dac.update(&d.input(), &t.input())?;
+        }
+        let rewards = self.dac.as_ref().expect("a DAC job has its discriminator").reward(&t.obs, &t.actions);
+        Ok(SacBatch {
+            terminals: rewards.zeros_like(),
+            rewards,
+            obs: t.obs,
+            actions: t.actions,
+            next_obs: t.next_obs,
+            policy_rows: Some(t.real),
+        })
+    }
+
+    /// IQ-Learn's update on replay rows (online) and demo rows.
+    fn iq_learn_update(&mut self, actor: &PolicyNet, iq: &IqLearnConfig) -> Result<SacStats, TrainError> {
+        let n = self.config.sac.batch_size;
+        let from_demos = iq.demo_rows(n);
+        let mut t = self.buffer.sample(&mut self.sample_rng, n - from_demos);
+        let replay_rows = t.env_rewards.len();
+        t.extend(self.sample_demos(from_demos));
+        let mut expert = vec![0f32; replay_rows];
+        expert.resize(t.env_rewards.len(), 1.0);
+        let expert = Tensor::from_slice(&expert);
+        let batch = self.tensors(&t).with_rewards(expert.zeros_like());
+        let loss = |sac: &mut Sac, actor: &PolicyNet, b: &SacBatch, alpha: f64| iq_learn::critic_loss(iq, sac, actor, b, &expert, alpha);
+        Ok(self.sac.update_with_critic_loss(actor, &batch, loss)?)
     }
 
     /// Sampled rows as tensors (the rewards are the caller's).
