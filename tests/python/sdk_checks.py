@@ -110,7 +110,11 @@ def check_policy(policy_path: str, demos_path: str) -> None:
     ours = policy.log_prob(obs, actions)
     worst = float(np.max(np.abs(ours - recorded)))
     norm = "normalized" if policy.normalizer is not None else "raw"
-    print(f"policy {policy.action_space.describe()} {norm} observations: {len(ours)} steps, max |log-prob difference| {worst:.2e}")
+    squashed = ", squashed by tanh" if policy.squash is not None else ""
+    print(
+        f"policy {policy.action_space.describe()}{squashed}, {norm} observations: {len(ours)} steps, "
+        f"max |log-prob difference| {worst:.2e}"
+    )
     assert worst < 1e-5, worst
 
 

@@ -148,6 +148,16 @@ fn trained_policy(server: &Server, dir: &Path, env: &str, normalize: bool) -> st
     out.join("policy.safetensors")
 }
 
+/// A short off-policy job: one actor of 50-step stretches (a slot for it
+/// and one for the evaluations), 1,500 env steps, small networks.
+fn off_policy_job(algo: &str, env: &str, top: &str, tables: &str) -> String {
+    format!(
+        "algo = \"{algo}\"\n{top}seed = 1\n[env]\nid = \"{env}\"\n[rollout]\nnum_envs = 1\nenvs_per_task = 1\nsteps_per_env = 50\n\
+         [train]\nmax_iterations = 30\n[eval]\nepisodes = 2\nfinal_episodes = 2\nrandom_episodes = 2\n[policy]\nhidden = [16]\n\
+         [sac]\nlearning_starts = 500\ncritic_hidden = [16]\nbatch_size = 32\n{tables}"
+    )
+}
+
 fn record(policy: &Path, env: &str, out: &Path) {
     let (policy, out) = (policy.to_str().unwrap(), out.to_str().unwrap());
     ok(irl(&["demos", "record", "--policy", policy, "--env", env, "--episodes", "3", "--seed", "4", "--out", out]), "record");
@@ -166,10 +176,22 @@ fn the_numpy_runtime_computes_the_rust_policies_log_probs_and_learned_rewards() 
         record(&policy, env, &demos);
         run_python(&[checks, "policy", policy.to_str().unwrap(), demos.to_str().unwrap()], "policy parity");
     }
+    // A SAC policy: a Gaussian squashed into Pendulum's bounds by tanh.
+    let sac = submit(&server, tmp.path(), "sac.toml", &off_policy_job("rl", "Pendulum-v1", "optimizer = \"sac\"\n", ""));
+    let out = tmp.path().join("sac");
+    export(&server, &sac, &out);
+    let demos = tmp.path().join("sac-demos.safetensors");
+    record(&out.join("policy.safetensors"), "Pendulum-v1", &demos);
+    run_python(&[checks, "policy", out.join("policy.safetensors").to_str().unwrap(), demos.to_str().unwrap()], "squashed policy parity");
+
     // Learned rewards of each kind, on demos of a CartPole policy.
     let demos = tmp.path().join("CartPole-v1-true.safetensors");
-    for (algo, extra) in [("gail", ""), ("airl", ""), ("airl", "[airl]\nstate_only = true\n"), ("gcl", "")] {
-        let job = TINY_JOB.replace("\"rl\"", &format!("\"{algo}\"")) + &format!("[demos]\npath = \"{}\"\n{extra}", demos.display());
+    let dac = off_policy_job("dac", "CartPole-v1", "", &format!("[demos]\npath = \"{}\"\n", demos.display()));
+    for (algo, extra) in [("gail", ""), ("airl", ""), ("airl", "[airl]\nstate_only = true\n"), ("gcl", ""), ("dac", "")] {
+        let job = match algo {
+            "dac" => dac.clone(),
+            _ => TINY_JOB.replace("\"rl\"", &format!("\"{algo}\"")) + &format!("[demos]\npath = \"{}\"\n{extra}", demos.display()),
+        };
         let name = format!("{algo}-{}", extra.len());
         let id = submit(&server, tmp.path(), &format!("{name}.toml"), &job);
         let out = tmp.path().join(&name);
