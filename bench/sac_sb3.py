@@ -9,7 +9,7 @@ From a fresh shell, in the repository (the irl binaries built, e.g. by
 ./scripts/test.sh; --bin points elsewhere):
 
     python3 bench/sac_sb3.py                     # seeds 1 2 3, capped at 30,000 env steps
-    python3 bench/sac_sb3.py --update-rate       # SB3's updates/s (and where its time goes)
+    python3 bench/sac_sb3.py --update-rate       # SB3's updates/s and irl's (and where their time goes)
     python3 bench/sac_sb3.py --seeds 1 2 3 --cap 30000 --bin /tmp/bin --venv /tmp/venv-sb3
 
 The orchestrator needs only Python 3.11 (tomllib). SB3 runs in its own venv,
@@ -497,6 +497,20 @@ def to_target(args, py):
               f"{'no more' if fewer else 'MORE'} env steps -> {'met' if ratio >= 5 and fewer else 'NOT met'}")
 
 
+IRL_UPDATE_RATE = "cargo test --release -p irl-server --lib sac_update_rate -- --ignored --nocapture"
+
+
+def irl_update_rate():
+    """irl's side, right after SB3's: its ignored measurement test (256x256,
+    batch 256, one libtorch thread), whose output lines are returned."""
+    proc = subprocess.run(["bash", "-c", f"source scripts/env.sh >/dev/null && {IRL_UPDATE_RATE}"], cwd=ROOT,
+                          capture_output=True, text=True)
+    if proc.returncode != 0:
+        raise RuntimeError(f"irl's update-rate measurement failed: {proc.stderr[-3000:]}")
+    lines = [l for l in proc.stdout.splitlines() if l.startswith(("irl SAC update", "  critic step"))]
+    return [f"irl (`{IRL_UPDATE_RATE}`):"] + lines
+
+
 def update_rate(args, py):
     print(f"{os.cpu_count()} CPUs; load average at start {loadavg()}", flush=True)
     for hidden, batch in (("256x256", 256), ("64x64", 128)):
@@ -514,13 +528,21 @@ def update_rate(args, py):
         print(f"SB3: **{rate:,.0f} updates/s** (median of {args.repeats} x {args.updates:,}; "
               f"{', '.join(f'{x:,.0f}' for x in r['rates'])}) = {1e6 / rate:,.0f} µs per update")
         if hidden == "256x256":
-            print("irl: measured by <command to be added>")
+            for line in irl_update_rate():
+                print(line)
         print(f"\nwhere SB3's time goes (one more pass with timers, {r['timed_rate']:,.0f} updates/s under them):\n")
         print("| piece | µs per update | share |")
         print("|---|---|---|")
         total = sum(r["spent_per_update_us"].values())
         for k, v in sorted(r["spent_per_update_us"].items(), key=lambda kv: -kv[1]):
             print(f"| {k} | {v:,.0f} | {v / total:.1%} |")
+        kinds = (("backward", "backward passes"), ("Adam", "optimizers (Adam steps, zero_grad)"), ("zero_grad", "optimizers (Adam steps, zero_grad)"),
+                 ("forward", "forward passes"), ("replay sample", "replay sample"), ("Polyak", "Polyak"), ("", "other"))
+        by_kind = {}
+        for k, v in r["spent_per_update_us"].items():
+            kind = next(name for word, name in kinds if word in k)
+            by_kind[kind] = by_kind.get(kind, 0.0) + v
+        print("\nby kind: " + ", ".join(f"{g} {v / total:.0%}" for g, v in sorted(by_kind.items(), key=lambda kv: -kv[1])))
         if r["profile"]:
             print(f"\ntorch.profiler, top operators by self CPU time:\n\n```\n{r['profile']}\n```")
 

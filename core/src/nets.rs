@@ -455,11 +455,26 @@ impl Discriminator {
     }
 
     /// Logits with the absorbing-state flag of each row `[n]` (ignored by
-    /// a discriminator without that input).
+    /// a discriminator without that input). The absorbing state's
+    /// normalized observation is zero: its raw zeros would normalize to
+    /// -mean/std, huge in a dimension that barely varies.
     pub fn logits_flagged(&self, obs: &Tensor, codes: &Tensor, flags: &Tensor) -> Tensor {
-        let mut input = vec![self.obs_norm.normalize(obs), codes.shallow_clone()];
+        self.logits_of_normalized(&self.obs_norm.normalize(obs), codes, flags)
+    }
+
+    /// The observations as the network sees them (the running statistics'
+    /// normalization; a gradient penalty is taken there).
+    pub fn normalize(&self, obs: &Tensor) -> Tensor {
+        self.obs_norm.normalize(obs)
+    }
+
+    /// [`Self::logits_flagged`] of observations already normalized.
+    pub fn logits_of_normalized(&self, normalized_obs: &Tensor, codes: &Tensor, flags: &Tensor) -> Tensor {
+        let mut input = vec![normalized_obs.shallow_clone(), codes.shallow_clone()];
         if self.absorbing_flag {
-            input.push(flags.view([-1, 1]));
+            let flags = flags.view([-1, 1]);
+            input[0] = &input[0] * (-&flags + 1.0);
+            input.push(flags);
         }
         self.net.forward(&Tensor::cat(&input, -1)).squeeze_dim(-1)
     }

@@ -10,6 +10,9 @@
 //!   loss = BCE(logit(E), 1) + BCE(logit(π), 0)
 //!        + λ · mean (‖∇_x̂ logit(x̂)‖₂ - 1)²,  x̂ = ε x_E + (1 - ε) x_π, ε ~ U(0, 1)
 //!
+//! (the gradient with respect to the network's (normalized s, a); the flag
+//! is mixed but held).
+//!
 //! and the policy's reward is log D - log(1 - D) = logit(s, a) (the paper's
 //! choice: unbiased in sign, so neither survival nor ending early pays by
 //! itself).
@@ -140,20 +143,25 @@ impl Dac {
         (flagged.narrow(1, 0, d), flagged.select(1, d))
     }
 
-    /// mean (‖∇ logit(x̂)‖ - 1)² on interpolates of the two batches' (s, a,
-    /// flag).
+    /// mean (‖∇ logit(x̂)‖ - 1)² on interpolates x̂ of the two batches' (s,
+    /// a) as the network takes them (observations normalized: in raw units
+    /// a dimension that barely varies would make the gradient, and the
+    /// penalty, enormous); their absorbing flags are interpolated alike but
+    /// are no input of the gradient (an indicator has no slope to hold at 1).
     fn gradient_penalty(&mut self, expert: &DacInput, policy: &DacInput) -> Tensor {
         let n = expert.obs.size()[0].min(policy.obs.size()[0]);
         let eps: Vec<f32> = (0..n).map(|_| self.rng.random::<f32>()).collect();
         let eps = Tensor::from_slice(&eps).view([n, 1]).to_device(expert.obs.device());
-        let mix = |e: &Tensor, p: &Tensor| (&eps * e.narrow(0, 0, n) + (-&eps + 1.0) * p.narrow(0, 0, n)).detach().set_requires_grad(true);
-        let flagged = mix(expert.obs, policy.obs);
+        let mix = |e: &Tensor, p: &Tensor| (&eps * e.narrow(0, 0, n) + (-&eps + 1.0) * p.narrow(0, 0, n)).detach();
+        let ((eo, ef), (po, pf)) = (self.split(expert.obs), self.split(policy.obs));
+        let obs = tch::no_grad(|| mix(&self.disc.normalize(&eo), &self.disc.normalize(&po))).set_requires_grad(true);
+        let flags = mix(&ef.view([-1, 1]), &pf.view([-1, 1])).view([-1]);
         // Discrete actions mix as their one-hot codes; the discriminator
         // takes codes, so it is given the mixed code directly.
-        let codes = mix(&encode_actions(expert.actions, &self.action_space), &encode_actions(policy.actions, &self.action_space));
-        let (obs, flags) = self.split(&flagged);
-        let logits = self.disc.logits_flagged(&obs, &codes, &flags);
-        let grads = Tensor::run_backward(&[logits.sum(Kind::Float)], &[&flagged, &codes], true, true);
+        let codes = mix(&encode_actions(expert.actions, &self.action_space), &encode_actions(policy.actions, &self.action_space))
+            .set_requires_grad(true);
+        let logits = self.disc.logits_of_normalized(&obs, &codes, &flags);
+        let grads = Tensor::run_backward(&[logits.sum(Kind::Float)], &[&obs, &codes], true, true);
         let norm =
             (grads[0].square().sum_dim_intlist(-1, false, Kind::Float) + grads[1].square().sum_dim_intlist(-1, false, Kind::Float) + 1e-12)
                 .sqrt();
@@ -213,7 +221,7 @@ mod tests {
         let mut dac = Dac::new(config, 1, &space, tch::Device::Cpu, &mut Pcg64::seed_from_u64(1), 2);
         // Flagged observations (s, flag) and actions of two rows each.
         let (eo, ea) = (Tensor::from_slice(&[0.1f32, 0.0, 0.6, 0.0]).view([2, 2]), Tensor::from_slice(&[0.2f32, 0.7]).view([2, 1]));
-        let (po, pa) = (Tensor::from_slice(&[-0.3f32, 0.0, 0.0, 1.0]).view([2, 2]), Tensor::from_slice(&[0.4f32, 0.0]).view([2, 1]));
+        let (po, pa) = (Tensor::from_slice(&[-0.3f32, 0.0, 0.2, 0.0]).view([2, 2]), Tensor::from_slice(&[0.4f32, 0.0]).view([2, 1]));
         let real = Tensor::from_slice(&[0i64, 1]);
         let (expert, policy) = (DacInput { obs: &eo, actions: &ea, real: &real }, DacInput { obs: &po, actions: &pa, real: &real });
         set_weights(&dac, [0.6, 0.8, 0.0]);
@@ -224,8 +232,17 @@ mod tests {
         assert!((penalty - 16.0).abs() < 1e-3, "(5 - 1)² = 16: {penalty}");
         // The flag is an input: the absorbing row's logit moves by its weight.
         set_weights(&dac, [0.0, 0.0, 2.5]);
-        let r = dac.reward(&po, &pa);
+        let real_and_absorbing = Tensor::from_slice(&[-0.3f32, 0.0, 0.0, 1.0]).view([2, 2]);
+        let r = dac.reward(&real_and_absorbing, &pa);
         assert!((r.double_value(&[1]) - r.double_value(&[0]) - 2.5).abs() < 1e-5, "{r:?}");
+        // The absorbing state's observation counts as 0 after normalization,
+        // however the statistics stand: raw zeros would be (0 - 100) / 0.005
+        // = -20,000 standard deviations here.
+        dac.disc.update_normalizer(&Tensor::from_slice(&[99.995f32, 100.005]).view([2, 1]));
+        set_weights(&dac, [1.0, 0.0, 2.5]);
+        let at_mean = Tensor::from_slice(&[100.0f32, 0.0, 0.0, 1.0]).view([2, 2]);
+        let r = dac.reward(&at_mean, &Tensor::zeros([2, 1], (Kind::Float, tch::Device::Cpu)));
+        assert!((r.double_value(&[1]) - r.double_value(&[0]) - 2.5).abs() < 1e-4, "{r:?}");
     }
 
     #[test]

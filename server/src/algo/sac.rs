@@ -431,4 +431,80 @@ mod tests {
         let (again, _, _) = run();
         assert_eq!(first.critic_loss, again.critic_loss, "the same seeds give the same update");
     }
+
+    /// The learner's update rate (docs/BENCHMARKS.md; bench/sac_sb3.py
+    /// runs it beside SB3's): SAC updates per second with 256 x 256
+    /// networks and batches of 256 on Pendulum's sizes, one libtorch
+    /// thread, and where an update's time goes.
+    ///   cargo test --release -p irl-server --lib sac_update_rate -- --ignored --nocapture
+    #[test]
+    #[ignore = "a measurement, not a check: run it by name"]
+    fn sac_update_rate() {
+        use std::time::Instant;
+
+        use irl_core::nets::PolicyArch;
+        tch::set_num_threads(1);
+        let space = Space::Box { low: vec![-2.0], high: vec![2.0] };
+        let arch = PolicyArch {
+            obs_dim: 3,
+            action_space: space.clone(),
+            hidden: vec![256, 256],
+            activation: Activation::Relu,
+            state_dependent_std: true,
+            init_log_std: 0.0,
+            normalize_observations: false,
+            squash: true,
+        };
+        let actor_vs = nn::VarStore::new(Device::Cpu);
+        let mut init = Pcg64::seed_from_u64(1);
+        let actor = PolicyNet::new(&actor_vs.root(), &arch, &mut init);
+        let config = SacConfig { critic_hidden: vec![256, 256], batch_size: 256, ..Default::default() };
+        let mut sac = Sac::new(config, &actor_vs, 3, &space, &mut init, 2);
+        let mut b = batch(256);
+        b.actions = Tensor::rand([256, 1], (Kind::Float, Device::Cpu)) * 4.0 - 2.0;
+        let median = |mut v: Vec<f64>| {
+            v.sort_by(f64::total_cmp);
+            v[v.len() / 2]
+        };
+        let time = |n: usize, f: &mut dyn FnMut()| {
+            let started = Instant::now();
+            for _ in 0..n {
+                f();
+            }
+            started.elapsed().as_secs_f64() / n as f64 * 1e3
+        };
+        for _ in 0..50 {
+            sac.update(&actor, &b).unwrap();
+        }
+        let (mut whole, mut critic, mut policy, mut targets) = (vec![], vec![], vec![], vec![]);
+        for _ in 0..5 {
+            whole.push(time(300, &mut || {
+                sac.update(&actor, &b).unwrap();
+            }));
+            critic.push(time(300, &mut || {
+                let loss = sac.soft_td_loss(&actor, &b, 0.2);
+                sac.critic_opt.zero_grad();
+                loss.backward();
+                sac.critic_opt.step();
+            }));
+            policy.push(time(300, &mut || {
+                let (log_prob, q) = sac.policy_log_prob(&actor, &b.obs);
+                let loss = (log_prob * 0.2 - q).mean(Kind::Float);
+                sac.actor_opt.zero_grad();
+                loss.backward();
+                sac.actor_opt.step();
+            }));
+            targets.push(time(300, &mut || polyak(&sac.target_vs, &sac.critic_vs, 0.005)));
+        }
+        let ms = median(whole);
+        println!("irl SAC update, 256x256, batch 256, 1 thread: {ms:.2} ms median of 5 x 300 = {:.0} updates/s", 1e3 / ms);
+        println!(
+            "  critic step (soft TD target, twin loss, backward, Adam) {:.2} ms; actor step {:.2} ms; Polyak {:.2} ms; \
+             the rest (temperature, reading the losses) {:.2} ms",
+            median(critic.clone()),
+            median(policy.clone()),
+            median(targets.clone()),
+            ms - median(critic) - median(policy) - median(targets)
+        );
+    }
 }
