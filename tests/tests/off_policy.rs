@@ -71,38 +71,16 @@ batch_size = 128
 learning_rate = 0.001
 "#;
 
-/// IQ-Learn on CartPole-v1 from the same 10 demos, online: 1,100-1,200 env
-/// steps to 0.95 normalized here (seeds 1-3); 3,000 steps, about 20 s.
-const IQ_LEARN_CARTPOLE: &str = r#"
-algo = "iq_learn"
-seed = 1
-[env]
-id = "CartPole-v1"
-[demos]
-path = "DEMOS"
-[rollout]
-num_envs = 1
-envs_per_task = 1
-steps_per_env = 50
-[train]
-max_iterations = 60
-[eval]
-episodes = 20
-every = 10
-final_episodes = 20
-[policy]
-hidden = [64, 64]
-activation = "relu"
-[sac]
-learning_starts = 500
-critic_hidden = [64, 64]
-batch_size = 128
-learning_rate = 0.0003
-tune_temperature = false
-initial_temperature = 0.01
-[iq_learn]
-mode = "online"
-"#;
+/// IQ-Learn on CartPole-v1 from the same 10 demos, online, SQIL's job but
+/// for its learning rate and a fixed temperature: 1,100-1,200 env steps to
+/// 0.95 normalized here (seeds 1-3); 3,000 steps, about 20 s.
+fn iq_learn_cartpole() -> String {
+    let job = SQIL_CARTPOLE
+        .replace("algo = \"sqil\"", "algo = \"iq_learn\"")
+        .replace("max_iterations = 100", "max_iterations = 60")
+        .replace("learning_rate = 0.001", "learning_rate = 0.0003");
+    job + "tune_temperature = false\ninitial_temperature = 0.01\n[iq_learn]\nmode = \"online\"\n"
+}
 
 #[test]
 fn sqil_and_iq_learn_imitate_cartpole_from_ten_demos_within_ten_thousand_env_steps() {
@@ -110,7 +88,7 @@ fn sqil_and_iq_learn_imitate_cartpole_from_ten_demos_within_ten_thousand_env_ste
     let server = Server::start(&tmp.path().join("data"));
     let _worker = server.worker(2);
     let demos = make_demos(&server, tmp.path(), 10);
-    for (name, text) in [("SQIL", SQIL_CARTPOLE), ("IQ-Learn", IQ_LEARN_CARTPOLE)] {
+    for (name, text) in [("SQIL", SQIL_CARTPOLE.to_string()), ("IQ-Learn", iq_learn_cartpole())] {
         let job = write(tmp.path(), "job.toml", &text.replace("DEMOS", demos.to_str().unwrap()));
         let id = ok(server.irl(&["submit", job.to_str().unwrap()]), "submit").trim().to_string();
         let out = tmp.path().join(name);

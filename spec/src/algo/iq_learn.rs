@@ -59,7 +59,7 @@ impl IqLearnConfig {
     pub fn demo_rows(&self, batch: usize) -> usize {
         match self.mode {
             IqMode::Offline => batch,
-            IqMode::Online => ((batch as f64 * self.demo_fraction).round() as usize).clamp(1, batch.saturating_sub(1).max(1)),
+            IqMode::Online => super::sqil::demo_share(batch, self.demo_fraction),
         }
     }
 }

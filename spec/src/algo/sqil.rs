@@ -35,8 +35,14 @@ impl SqilConfig {
     /// How many of a minibatch of `batch` come from the demonstrations (at
     /// least one of each kind).
     pub fn demo_rows(&self, batch: usize) -> usize {
-        ((batch as f64 * self.demo_fraction).round() as usize).clamp(1, batch.saturating_sub(1).max(1))
+        demo_share(batch, self.demo_fraction)
     }
+}
+
+/// `fraction` of a minibatch of `batch`, rounded, and never all of it or
+/// none (SQIL's and online IQ-Learn's demo rows).
+pub(crate) fn demo_share(batch: usize, fraction: f64) -> usize {
+    ((batch as f64 * fraction).round() as usize).clamp(1, batch.saturating_sub(1).max(1))
 }
 
 #[cfg(test)]
