@@ -64,9 +64,10 @@ enum Command {
     /// continues it.
     Run {
         job: PathBuf,
-        /// Rollout workers to start.
-        #[arg(long, default_value_t = 2)]
-        workers: usize,
+        /// Rollout workers to start. Default: 2, or as many as an off-policy
+        /// job's actors and its evaluations need (they hold a slot each).
+        #[arg(long)]
+        workers: Option<usize>,
         /// Slots (parallel tasks) per worker.
         #[arg(long, default_value_t = 1)]
         slots: usize,

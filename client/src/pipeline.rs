@@ -20,7 +20,8 @@ use crate::{demos, embedded};
 /// What `irl run` was asked.
 pub(crate) struct RunArgs {
     pub(crate) job: PathBuf,
-    pub(crate) workers: usize,
+    /// None: [`default_workers`].
+    pub(crate) workers: Option<usize>,
     pub(crate) slots: usize,
     pub(crate) out: Option<PathBuf>,
     pub(crate) json: bool,
@@ -38,10 +39,11 @@ type Current = Arc<Mutex<Option<(String, PathBuf)>>>;
 /// `irl run`: the pipeline on the remote server if given, else on an
 /// embedded server with its workers.
 pub(crate) async fn run(args: RunArgs) -> anyhow::Result<()> {
-    if args.workers == 0 || args.slots == 0 {
+    if args.workers == Some(0) || args.slots == 0 {
         bail!("--workers and --slots must be at least 1");
     }
     let run_file = RunFile::load(&args.job, args.seed)?;
+    let workers = args.workers.unwrap_or_else(|| default_workers(&run_file.spec, args.slots));
     let out = args.out.clone().unwrap_or_else(|| PathBuf::from("runs").join(&run_file.spec.name));
     if out.exists() && !out.is_dir() {
         bail!("--out {}: exists and is not a directory", out.display());
@@ -58,8 +60,8 @@ pub(crate) async fn run(args: RunArgs) -> anyhow::Result<()> {
     if args.resume && !out.join("server").join("irl.sqlite").is_file() {
         bail!("--resume: {} holds no earlier run to continue", out.display());
     }
-    check_slots(&run_file.spec, args.workers * args.slots)?;
-    let embedded = embedded::Embedded::start(out.join("server"), args.workers, args.slots, args.resume).await?;
+    check_slots(&run_file.spec, workers * args.slots)?;
+    let embedded = embedded::Embedded::start(out.join("server"), workers, args.slots, args.resume).await?;
     let remote = Remote::embedded(&embedded.url);
     let finished = tokio::select! {
         result = pipeline.run(&remote) => Some(result),
@@ -73,11 +75,22 @@ pub(crate) async fn run(args: RunArgs) -> anyhow::Result<()> {
     result
 }
 
+/// Two workers, or enough of `slots` slots for an off-policy job's actors
+/// and one more for its evaluations.
+fn default_workers(spec: &irl_spec::JobSpec, slots: usize) -> usize {
+    actor_tasks(spec).map_or(2, |actors| (actors + 1).div_ceil(slots.max(1)).max(2))
+}
+
+/// The actor tasks an off-policy job runs (None for the other jobs).
+fn actor_tasks(spec: &irl_spec::JobSpec) -> Option<usize> {
+    let policy = spec.policy().filter(|p| p.off_policy().is_some_and(irl_spec::OffPolicy::runs_actors))?;
+    Some(policy.rollout.tasks_per_iteration() as usize)
+}
+
 /// An off-policy job's actors hold their slots for the whole job: its
 /// evaluations need one more, or they would wait for ever.
 fn check_slots(spec: &irl_spec::JobSpec, slots: usize) -> anyhow::Result<()> {
-    let Some(policy) = spec.policy().filter(|p| p.off_policy().is_some_and(irl_spec::OffPolicy::runs_actors)) else { return Ok(()) };
-    let actors = policy.rollout.tasks_per_iteration() as usize;
+    let Some(actors) = actor_tasks(spec) else { return Ok(()) };
     if slots <= actors {
         bail!(
             "this off-policy job runs {actors} actor task(s), which hold their slots while it trains, and evaluates on another: \
@@ -262,4 +275,27 @@ async fn record_expert(
         demos_path.display()
     );
     Ok(demos)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn irl_run_starts_enough_workers_for_an_off_policy_jobs_actors_and_evaluations() {
+        let job = |optimizer: &str, num_envs: u32| {
+            let text = format!(
+                "algo = \"rl\"\noptimizer = \"{optimizer}\"\n[env]\nid = \"Pendulum-v1\"\n[rollout]\nnum_envs = {num_envs}\nenvs_per_task = 1\n"
+            );
+            irl_spec::JobSpec::parse(&text).unwrap()
+        };
+        // On-policy: two workers, as ever; off-policy: one slot per actor
+        // and one for the evaluations, at least two workers.
+        assert_eq!(default_workers(&job("ppo", 4), 1), 2);
+        assert_eq!(default_workers(&job("sac", 1), 1), 2);
+        assert_eq!(default_workers(&job("sac", 2), 1), 3);
+        assert_eq!(default_workers(&job("sac", 2), 2), 2);
+        assert_eq!(default_workers(&job("sac", 5), 2), 3);
+        assert!(check_slots(&job("sac", 5), 3 * 2).is_ok() && check_slots(&job("sac", 5), 5).is_err());
+    }
 }
