@@ -60,6 +60,16 @@ impl Table {
         Ok(())
     }
 
+    /// Strictly between 0 and 1 (a share that must leave some of each kind).
+    pub fn open_unit_interval(&self, fields: &[(&str, f64)]) -> Result<(), SpecError> {
+        for &(field, v) in fields {
+            if !(v > 0.0 && v < 1.0) {
+                return self.fail(field, format!("must be between 0 and 1 (exclusive), got {v}"));
+            }
+        }
+        Ok(())
+    }
+
     /// Counts of at least 1.
     pub fn at_least_one(&self, fields: &[(&str, u64)]) -> Result<(), SpecError> {
         for &(field, v) in fields {

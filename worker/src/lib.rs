@@ -427,19 +427,19 @@ fn run_task(
     let options: serde_json::Map<String, serde_json::Value> =
         serde_json::from_str(&task.env_options_json).map_err(|e| TaskError::Unsupported(format!("env_options_json: {e}")))?;
     let key = (task.env_id.clone(), task.env_options_json.clone(), model.map(|_| task.job_id.clone()));
-    if task.env_stream > 0 && !task.actor && task.episodes_per_env == 0 {
-        return run_continuing(task, weights, (key, &options, model), stop, slot);
-    }
-    let envs = slot.env_cache.entry(key).or_default();
-    while envs.len() < task.num_envs as usize {
-        envs.push(irl_core::envs::make_with_model(&task.env_id, &options, model).map_err(|e| TaskError::Unsupported(e.to_string()))?);
-    }
-    let envs = &mut envs[..task.num_envs as usize];
     let budget = match (task.steps_per_env, task.episodes_per_env) {
         (s, 0) if s > 0 => Budget::StepsPerEnv(s),
         (0, e) if e > 0 && !task.actor => Budget::EpisodesPerEnv(e),
         _ => return Err(TaskError::Refused("exactly one of steps_per_env and episodes_per_env must be positive (actors: steps)".into())),
     };
+    if task.env_stream > 0 && !task.actor && matches!(budget, Budget::StepsPerEnv(_)) {
+        return run_continuing(task, weights, (key, &options, model), budget, stop, slot);
+    }
+    let envs = slot.env_cache.entry(key).or_default();
+    while envs.len() < task.num_envs as usize {
+        envs.push(make_env(task, &options, model)?);
+    }
+    let envs = &mut envs[..task.num_envs as usize];
     let mut sender = SegmentSender::new(task, slot.out, envs[0].action_space().clone());
     if task.actor {
         return run_actor(task, weights, latest, envs, stop, slot.policy_cache, &mut sender);
@@ -461,6 +461,16 @@ fn run_task(
     sender.finish(steps)
 }
 
+/// One environment of the task's id and options (a learned one steps
+/// `model`); one this worker cannot make fails the task as unsupported.
+fn make_env(
+    task: &pb::RolloutTask,
+    options: &serde_json::Map<String, serde_json::Value>,
+    model: Option<&Arc<DynamicsModel>>,
+) -> Result<Box<dyn Env>, TaskError> {
+    irl_core::envs::make_with_model(&task.env_id, options, model).map_err(|e| TaskError::Unsupported(e.to_string()))
+}
+
 /// An on-policy task of an environment stream: it continues the episodes
 /// the stream's last task on this worker left (or starts them, seeded, if
 /// this worker holds none), and keeps the environments for the next one.
@@ -468,6 +478,7 @@ fn run_continuing(
     task: &pb::RolloutTask,
     weights: &Arc<pb::PolicyWeights>,
     (env_key, options, model): (EnvKey, &serde_json::Map<String, serde_json::Value>, Option<&Arc<DynamicsModel>>),
+    budget: Budget,
     stop: &AtomicBool,
     slot: Slot<'_>,
 ) -> Result<pb::TaskDone, TaskError> {
@@ -475,9 +486,7 @@ fn run_continuing(
     let (mut envs, mut cursor) = match slot.kept.take(&key).filter(|(envs, _)| envs.len() == task.num_envs as usize) {
         Some(set) => set,
         None => {
-            let mut envs = (0..task.num_envs)
-                .map(|_| irl_core::envs::make_with_model(&task.env_id, options, model).map_err(|e| TaskError::Unsupported(e.to_string())))
-                .collect::<Result<Vec<_>, _>>()?;
+            let mut envs = (0..task.num_envs).map(|_| make_env(task, options, model)).collect::<Result<Vec<_>, _>>()?;
             let cursor = EnvCursor::reset(&mut envs, task.seed);
             (envs, cursor)
         }
@@ -488,7 +497,6 @@ fn run_continuing(
     policy.configure(task.seed, task.deterministic);
     let failed = sender.failed_flag();
     let stopped = || failed.get() || stop.load(Ordering::Relaxed);
-    let budget = Budget::StepsPerEnv(task.steps_per_env);
     let steps =
         rollout::continue_until(&mut envs, &mut cursor, budget, policy, &mut |segment| sender.send(segment, task.policy_version), &stopped)
             .map_err(|e| TaskError::Refused(e.to_string()))?;

@@ -110,9 +110,7 @@ impl TaskRequest {
             env_stream: self.continues.as_ref().map_or(0, |c| c.stream),
         }
     }
-}
 
-impl TaskRequest {
     /// The task as the hub queues it: on the wire, with its deadline and
     /// its preferred worker.
     fn to_hub(&self, weights: &pb::PolicyWeights) -> HubTask {

@@ -46,9 +46,7 @@ impl Default for IqLearnConfig {
 impl IqLearnConfig {
     pub fn validate(&self) -> Result<(), SpecError> {
         let t = Table("iq_learn");
-        if !(self.demo_fraction > 0.0 && self.demo_fraction < 1.0) {
-            return Err(t.error("demo_fraction", format!("must be between 0 and 1 (exclusive), got {}", self.demo_fraction)));
-        }
+        t.open_unit_interval(&[("demo_fraction", self.demo_fraction)])?;
         t.non_negative(&[("chi2_alpha", self.chi2_alpha)])?;
         t.at_least_one(&[("offline_updates", self.offline_updates)])?;
         t.at_most(&[("offline_updates", self.offline_updates, 1_000_000)])

@@ -26,10 +26,7 @@ impl Default for SqilConfig {
 impl SqilConfig {
     pub fn validate(&self) -> Result<(), SpecError> {
         let t = Table("sqil");
-        if !(self.demo_fraction > 0.0 && self.demo_fraction < 1.0) {
-            return Err(t.error("demo_fraction", format!("must be between 0 and 1 (exclusive), got {}", self.demo_fraction)));
-        }
-        Ok(())
+        t.open_unit_interval(&[("demo_fraction", self.demo_fraction)])
     }
 
     /// How many of a minibatch of `batch` come from the demonstrations (at
