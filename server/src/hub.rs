@@ -477,10 +477,10 @@ impl Hub {
         Some(format!("waiting for a worker that {what} {env} (connected: {})", refusals.join("; ")))
     }
 
-    /// Why a job's task waits although workers would take it: every slot
-    /// of theirs is busy and the job's own actors hold some (an off-policy
-    /// job's evaluations need a slot beyond its actors). None otherwise:
-    /// the slots are busy with other work, which ends.
+    /// Why a job's task waits although workers would take it: the job's own
+    /// actors hold every slot of theirs (an off-policy job's evaluations
+    /// need a slot beyond its actors). None otherwise: some slot runs other
+    /// work (another job's, or this job's own evaluation), which ends.
     fn held_by_own_actors(&self, job_id: &str, takers: &[(String, u32)]) -> Option<String> {
         let busy = |worker: &str| {
             self.inflight.iter().filter(|e| e.held.worker_id == worker).count()
@@ -491,7 +491,7 @@ impl Hub {
         }
         let actors = self.inflight.iter().filter(|e| e.queued.stream.is_some() && e.queued.task.job_id == job_id).count();
         let slots: u32 = takers.iter().map(|(_, slots)| slots).sum();
-        (actors > 0).then(|| {
+        (actors > 0 && actors >= slots as usize).then(|| {
             format!(
                 "waiting for a free slot: its {actors} actor task(s) run while all {slots} slot(s) of the workers that can run this \
                  task are busy, and its evaluations need one more (connect a worker, or give one more --slots)"
@@ -1035,6 +1035,42 @@ mod tests {
         let c = info(&["CartPole-v1"]);
         hub.workers.insert("c".into(), c.clone());
         assert!(!hub.takes("a", &a, &task) && hub.takes("c", &c, &task) && !hub.takes("b", &b, &task));
+    }
+
+    /// `task` in flight on `worker`, holding one of `slots`.
+    fn in_flight(hub: &Hub, worker: &str, task: Queued, slots: &Arc<tokio::sync::Semaphore>) {
+        let (session, _) = mpsc::channel(1);
+        let slot = slots.clone().try_acquire_owned().unwrap();
+        let held = Held { worker_id: worker.into(), deadline: Instant::now(), session, slot };
+        let id = hub.new_task_id();
+        hub.inflight.insert(id, Inflight { queued: task, segments: vec![], streamed: 0, held });
+    }
+
+    #[test]
+    fn a_job_blames_its_actors_only_when_they_hold_every_slot() {
+        let hub = Hub::default();
+        hub.workers.insert("w".into(), Arc::new(WorkerInfo::from_hello(&hello(&["Pendulum-v1"], vec![])).unwrap()));
+        let slots = Arc::new(tokio::sync::Semaphore::new(2));
+        // The job waits for its tasks' replies as long as it runs.
+        let (reply, _replies) = mpsc::unbounded_channel();
+        let job_task = || {
+            let mut q = Queued { reply: reply.clone(), ..queued("Pendulum-v1", 3, Space::Box { low: vec![-2.0], high: vec![2.0] }) };
+            q.task.job_id = "job-1".into();
+            q
+        };
+        let (stream, _rx) = std::sync::mpsc::sync_channel(1);
+        in_flight(&hub, "w", Queued { stream: Some(stream), ..job_task() }, &slots);
+        // The other slot runs one of the job's evaluation tasks: the next
+        // one waits for it, which ends; the job is not short of a slot.
+        in_flight(&hub, "w", job_task(), &slots);
+        hub.queue.push_back(job_task());
+        assert_eq!(hub.waiting_for("job-1"), None);
+        // With actors in both slots, nothing the job waits for ever ends.
+        hub.inflight.retain(|_, e| e.queued.stream.is_some());
+        let (stream, _rx) = std::sync::mpsc::sync_channel(1);
+        in_flight(&hub, "w", Queued { stream: Some(stream), ..job_task() }, &slots);
+        let said = hub.waiting_for("job-1").expect("a reason");
+        assert!(said.starts_with("waiting for a free slot: its 2 actor task(s)"), "{said}");
     }
 
     #[test]
