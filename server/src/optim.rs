@@ -3,6 +3,12 @@
 //! the gradient, bias corrections per parameter), with one difference: its
 //! moments can be saved and restored, which checkpoints need and tch's
 //! `nn::Optimizer` does not offer.
+//!
+//! The moments of all parameters live in one flat tensor each, so that a
+//! step in which every parameter has a gradient and the same step count
+//! (the usual case) is a dozen tensor operations over the whole network
+//! instead of a dozen per parameter: at SAC's 64 x 64 sizes the
+//! per-operation overhead, not the arithmetic, is what an update costs.
 
 use tch::{Tensor, nn};
 
@@ -27,6 +33,7 @@ impl Default for AdamConfig {
 struct Param {
     name: String,
     value: Tensor,
+    /// Views into [`Adam::exp_avg`] and [`Adam::exp_avg_sq`].
     exp_avg: Tensor,
     exp_avg_sq: Tensor,
     /// Steps taken on this parameter (it may have had no gradient in some).
@@ -35,6 +42,11 @@ struct Param {
 
 pub(crate) struct Adam {
     params: Vec<Param>,
+    /// Every parameter's first and second moments, flattened in order.
+    exp_avg: Tensor,
+    exp_avg_sq: Tensor,
+    /// Each parameter's element count, in order.
+    sizes: Vec<i64>,
     lr: f64,
     config: AdamConfig,
 }
@@ -50,11 +62,22 @@ impl Adam {
     pub(crate) fn with_config(vs: &nn::VarStore, lr: f64, config: AdamConfig) -> Self {
         let mut named: Vec<(String, Tensor)> = vs.variables().into_iter().filter(|(_, t)| t.requires_grad()).collect();
         named.sort_by(|a, b| a.0.cmp(&b.0));
+        let sizes: Vec<i64> = named.iter().map(|(_, t)| t.numel() as i64).collect();
+        let options = (tch::Kind::Float, vs.device());
+        let (exp_avg, exp_avg_sq) =
+            (Tensor::zeros([sizes.iter().sum::<i64>()], options), Tensor::zeros([sizes.iter().sum::<i64>()], options));
+        let mut offset = 0;
         let params = named
             .into_iter()
-            .map(|(name, value)| Param { exp_avg: value.zeros_like(), exp_avg_sq: value.zeros_like(), name, value, steps: 0 })
+            .map(|(name, value)| {
+                let (len, shape) = (value.numel() as i64, value.size());
+                let view = |flat: &Tensor| flat.narrow(0, offset, len).view(shape.as_slice());
+                let param = Param { exp_avg: view(&exp_avg), exp_avg_sq: view(&exp_avg_sq), name, value, steps: 0 };
+                offset += len;
+                param
+            })
             .collect();
-        Self { params, lr, config }
+        Self { params, exp_avg, exp_avg_sq, sizes, lr, config }
     }
 
     pub(crate) fn set_lr(&mut self, lr: f64) {
@@ -99,6 +122,39 @@ impl Adam {
     }
 
     pub(crate) fn step(&mut self) {
+        let grads: Vec<Tensor> = self.params.iter().map(|p| p.value.grad()).collect();
+        let in_step = |p: &Param| p.steps == self.params[0].steps;
+        if self.config.weight_decay == 0.0 && grads.iter().all(Tensor::defined) && self.params.iter().all(in_step) {
+            self.flat_step(&grads);
+        } else {
+            self.per_parameter_step();
+        }
+    }
+
+    /// One step over the flat moments, every parameter having a gradient.
+    fn flat_step(&mut self, grads: &[Tensor]) {
+        if grads.is_empty() {
+            return;
+        }
+        let AdamConfig { beta1, beta2, eps, .. } = self.config;
+        tch::no_grad(|| {
+            let grad = Tensor::cat(&grads.iter().map(|g| g.reshape([-1])).collect::<Vec<_>>(), 0);
+            let steps = self.params[0].steps + 1;
+            self.params.iter_mut().for_each(|p| p.steps = steps);
+            let _ = self.exp_avg.lerp_(&grad, 1.0 - beta1);
+            let _ = self.exp_avg_sq.g_mul_scalar_(beta2).addcmul_(&(&grad * (1.0 - beta2)), &grad);
+            let bias_correction1 = 1.0 - beta1.powf(steps as f64);
+            let bias_correction2 = 1.0 - beta2.powf(steps as f64);
+            let mut denom = self.exp_avg_sq.sqrt();
+            let _ = denom.g_div_scalar_(bias_correction2.sqrt()).g_add_scalar_(eps);
+            let step = (&self.exp_avg / denom) * (-self.lr / bias_correction1);
+            for (p, delta) in self.params.iter().zip(step.split_with_sizes(&self.sizes, 0)) {
+                let _ = p.value.shallow_clone().g_add_(&delta.view(p.value.size().as_slice()));
+            }
+        })
+    }
+
+    fn per_parameter_step(&mut self) {
         let AdamConfig { beta1, beta2, eps, weight_decay } = self.config;
         tch::no_grad(|| {
             for p in &mut self.params {
@@ -192,6 +248,46 @@ mod tests {
         let worst = flat(&vs_ref).iter().zip(flat(&vs)).map(|(a, b)| (a - b).abs()).fold(0f32, f32::max);
         assert!(worst < 1e-5, "largest difference {worst}");
         assert!(loss(&net_ours).double_value(&[]) < 0.05);
+    }
+
+    #[test]
+    fn the_flat_step_matches_libtorch_adam() {
+        let (vs_ref, net_ref) = net(4);
+        let (vs, net_ours) = net(4);
+        let mut reference = nn::Adam::default().build(&vs_ref, 0.01).unwrap();
+        let mut ours = Adam::new(&vs, 0.01);
+        for _ in 0..50 {
+            reference.backward_step(&loss(&net_ref));
+            ours.backward_step(&loss(&net_ours));
+        }
+        let worst = flat(&vs_ref).iter().zip(flat(&vs)).map(|(a, b)| (a - b).abs()).fold(0f32, f32::max);
+        assert!(worst < 1e-5, "largest difference {worst}");
+    }
+
+    #[test]
+    fn a_parameter_without_a_gradient_keeps_its_own_step_count() {
+        // The second layer is out of the loss for the first 5 steps: it
+        // must then start its bias corrections at step 1, as libtorch's do.
+        let vs = nn::VarStore::new(Device::Cpu);
+        let vs_ref = nn::VarStore::new(Device::Cpu);
+        let make = |vs: &nn::VarStore| {
+            let a = vs.root().var("a", &[2], nn::Init::Const(1.0));
+            let b = vs.root().var("b", &[2], nn::Init::Const(-1.0));
+            (a, b)
+        };
+        let ((a, b), (a_ref, b_ref)) = (make(&vs), make(&vs_ref));
+        let mut ours = Adam::new(&vs, 0.1);
+        let mut reference = nn::Adam::default().build(&vs_ref, 0.1).unwrap();
+        let loss = |a: &Tensor, b: &Tensor, both: bool| {
+            let l = (a * 3.0).square().sum(Kind::Float);
+            if both { l + (b * 2.0 - 1.0).square().sum(Kind::Float) } else { l }
+        };
+        for i in 0..10 {
+            ours.backward_step(&loss(&a, &b, i >= 5));
+            reference.backward_step(&loss(&a_ref, &b_ref, i >= 5));
+        }
+        let worst = flat(&vs_ref).iter().zip(flat(&vs)).map(|(x, y)| (x - y).abs()).fold(0f32, f32::max);
+        assert!(worst < 1e-6, "largest difference {worst}");
     }
 
     #[test]

@@ -106,8 +106,8 @@ fn sqil_and_iq_learn_imitate_cartpole_from_ten_demos_within_ten_thousand_env_ste
     assert!(std::fs::metadata(&png).unwrap().len() > 10_000);
 }
 
-fn submit(server: &Server, dir: &std::path::Path) -> String {
-    let job = write(dir, "sac.toml", SAC_PENDULUM);
+fn submit(server: &Server, dir: &std::path::Path, job: &str) -> String {
+    let job = write(dir, "sac.toml", job);
     ok(server.irl(&["submit", job.to_str().unwrap()]), "submit").trim().to_string()
 }
 
@@ -157,7 +157,7 @@ fn sac_learns_pendulum_and_dac_imitates_ten_of_its_episodes_through_the_python_w
     let server = Server::start(&tmp.path().join("data"));
     // One slot for the actor, one for the evaluations.
     let rust_worker = server.worker(2);
-    let id = submit(&server, tmp.path());
+    let id = submit(&server, tmp.path(), SAC_PENDULUM);
     let expert = tmp.path().join("expert");
     let summary = finish(&server, &id, &expert);
     eprintln!("SAC on Pendulum-v1: {summary}");
@@ -202,7 +202,13 @@ fn a_server_killed_mid_job_keeps_every_synced_transition_and_finishes_as_well() 
     let (addr, metrics) = (format!("127.0.0.1:{}", free_port()), format!("127.0.0.1:{}", free_port()));
     let mut server = Server::start_at(&data, &addr, &["--metrics-listen", &metrics], Some(&log));
     let _worker = server.worker(2);
-    let id = submit(&server, tmp.path());
+    // Where the kill falls moves the run's course, so it does not stop at
+    // the first evaluation over -160 (10 episodes; a lucky one has ended
+    // it with a policy that failed some of the 20 unseen seeds): it runs
+    // 8,000 env steps, against the 5,000-6,000 the uninterrupted job needs.
+    let job = SAC_PENDULUM.replace("max_iterations = 400\nstop_at_return = -160", "max_iterations = 160");
+    assert_ne!(job, SAC_PENDULUM);
+    let id = submit(&server, tmp.path(), &job);
 
     let started = Instant::now();
     let synced = loop {
@@ -240,7 +246,7 @@ fn a_service_with_no_slot_left_for_the_evaluations_says_so_and_goes_on_once_one_
     let tmp = TempDir::new("sac-no-slot");
     let server = Server::start(&tmp.path().join("data"));
     let _actor_slot = server.worker(1);
-    let id = submit(&server, tmp.path());
+    let id = submit(&server, tmp.path(), SAC_PENDULUM);
     // The random policy's evaluation comes first, then the actor starts and
     // the first evaluation (iteration 20) finds no slot.
     let started = Instant::now();

@@ -5,15 +5,19 @@
 //!
 //! One update, on a minibatch (s, a, r, s', d), in this order:
 //!
-//! 1. Temperature (when tuned): loss -log α · (log π(ã|s) + H̄), ã ~ π(·|s),
-//!    the log-probability held fixed; discrete: E_π[log π] in its place.
-//!    The update uses α before this step.
+//! 0. Draw ã ~ π(·|s), reparameterized, once: steps 1 and 3 share it (as
+//!    Stable-Baselines3 does), which saves a pass of the actor and critics.
+//! 1. Temperature (when tuned): loss -log α · (log π(ã|s) + H̄), the
+//!    log-probability held fixed; discrete: E_π[log π] in its place. The
+//!    update uses α before this step.
 //! 2. Critics: y = r + γ (1 - d) V'(s'), with the soft value of the target
 //!    critics V'(s') = min_i Q'_i(s', a') - α log π(a'|s'), a' ~ π(·|s')
 //!    (discrete: Σ_a π(a|s') (min_i Q'_i(s', a) - α log π(a|s'))); loss
 //!    Σ_i mean (Q_i(s, a) - y)².
-//! 3. Actor: mean of α log π(ã|s) - min_i Q_i(s, ã), ã reparameterized
-//!    (discrete: Σ_a π(a|s) (α log π(a|s) - min_i Q_i(s, a))).
+//! 3. Actor: mean of α log π(ã|s) - min_i Q_i(s, ã) with the critics
+//!    just updated (discrete: Σ_a π(a|s) (α log π(a|s) - min_i Q_i(s, a))).
+//!    The critics' weights take no gradient here (only ã does), which
+//!    saves their weight-gradient products.
 //! 4. Targets: θ' ← τ θ + (1 - τ) θ' (Polyak).
 //!
 //! `r` is whatever the job's method says (the env's reward, DAC's
@@ -54,7 +58,24 @@ pub(crate) struct SacStats {
     pub(crate) actor_loss: f64,
     /// The policy's entropy on the batch (estimated from its samples).
     pub(crate) entropy: f64,
-    pub(crate) q_mean: f64,
+}
+
+/// Step 0's draw from the policy on a batch's states, with its graph.
+pub(crate) enum PolicyDraw {
+    /// `[n, d]` reparameterized actions and their `[n]` log π.
+    Box { actions: Tensor, log_prob: Tensor },
+    /// `[n, k]` log π of every action.
+    Discrete { log_probs: Tensor },
+}
+
+impl PolicyDraw {
+    /// log π per state (discrete: E_π[log π]), the negative entropy.
+    fn neg_entropy(&self) -> Tensor {
+        match self {
+            Self::Box { log_prob, .. } => log_prob.shallow_clone(),
+            Self::Discrete { log_probs } => (log_probs.exp() * log_probs).sum_dim_intlist(-1, false, Kind::Float),
+        }
+    }
 }
 
 /// Twin critics; the smaller of their values is used everywhere.
@@ -91,6 +112,8 @@ pub(crate) struct Sac {
     actor_opt: Adam,
     critic_opt: Adam,
     alpha_opt: Adam,
+    /// (target, critic) variable pairs, matched by name once for Polyak.
+    target_pairs: Vec<(Tensor, Tensor)>,
     rng: Pcg64,
     updates: u64,
 }
@@ -120,6 +143,8 @@ impl Sac {
             Space::Box { .. } => None,
         };
         let target_entropy = config.target_entropy_for(action_space.flat_dim(), discrete_n);
+        let critic_vars = critic_vs.variables();
+        let target_pairs = target_vs.variables().into_iter().map(|(name, t)| (t, critic_vars[&name].shallow_clone())).collect();
         Self {
             actor_opt: Adam::new(actor_vs, config.learning_rate),
             critic_opt: Adam::new(&critic_vs, config.learning_rate),
@@ -131,6 +156,7 @@ impl Sac {
             targets,
             alpha_vs,
             log_alpha,
+            target_pairs,
             rng: Pcg64::seed_from_u64(seed),
             updates: 0,
             config,
@@ -162,54 +188,59 @@ impl Sac {
     ) -> Result<SacStats, AlgoError> {
         stop::check()?;
         let alpha = self.temperature();
-        let mut stats = SacStats::default();
         let policy_obs = match &batch.policy_rows {
             Some(rows) => batch.obs.index_select(0, rows),
             None => batch.obs.shallow_clone(),
         };
+        let draw = self.draw_actions(actor, &policy_obs);
+        let neg_entropy = draw.neg_entropy().detach();
         if self.config.tune_temperature {
-            let neg_entropy = tch::no_grad(|| self.policy_log_prob(actor, &policy_obs).0);
             let loss = temperature_loss(&self.log_alpha, &neg_entropy, self.target_entropy);
             self.alpha_opt.backward_step(&loss);
         }
         let loss = critic_loss(self, actor, batch, alpha);
-        stats.critic_loss = check_finite("sac critic loss", loss.double_value(&[]))?;
-        self.critic_opt.zero_grad();
-        loss.backward();
-        self.critic_opt.step();
+        let critic_loss = check_finite("sac critic loss", loss.double_value(&[]))?;
+        self.critic_opt.backward_step(&loss);
 
-        let (log_prob, q) = self.policy_log_prob(actor, &policy_obs);
-        let actor_loss = (&log_prob * alpha - &q).mean(Kind::Float);
-        stats.actor_loss = check_finite("sac actor loss", actor_loss.double_value(&[]))?;
-        stats.entropy = -log_prob.mean(Kind::Float).double_value(&[]);
-        stats.q_mean = q.mean(Kind::Float).double_value(&[]);
-        self.actor_opt.zero_grad();
-        actor_loss.backward();
-        self.actor_opt.step();
-
-        polyak(&self.target_vs, &self.critic_vs, self.config.tau);
+        let actor_loss = self.actor_loss(&policy_obs, &draw, alpha);
+        let stats = SacStats {
+            critic_loss,
+            actor_loss: check_finite("sac actor loss", actor_loss.double_value(&[]))?,
+            entropy: -neg_entropy.mean(Kind::Float).double_value(&[]),
+        };
+        self.actor_opt.backward_step(&actor_loss);
+        self.update_targets();
         self.updates += 1;
         Ok(stats)
     }
 
-    /// Per state: (log π of a reparameterized draw, the twin critics' min
-    /// value of it); discrete: (E_π[log π], E_π[min Q]), exactly.
-    fn policy_log_prob(&mut self, actor: &PolicyNet, obs: &Tensor) -> (Tensor, Tensor) {
-        let dist = actor.dist(&actor_view(actor, obs));
-        match &dist {
-            Dist::Categorical { log_probs } => {
-                let probs = log_probs.exp();
-                let q = self.critics.min_all(obs);
-                ((&probs * log_probs).sum_dim_intlist(-1, false, Kind::Float), (&probs * q).sum_dim_intlist(-1, false, Kind::Float))
-            }
-            _ => {
+    /// Step 0: ã ~ π(·|s) reparameterized, or π's whole distribution.
+    fn draw_actions(&mut self, actor: &PolicyNet, obs: &Tensor) -> PolicyDraw {
+        match actor.dist(&actor_view(actor, obs)) {
+            Dist::Categorical { log_probs } => PolicyDraw::Discrete { log_probs },
+            dist => {
                 let (n, d) = (obs.size()[0] as usize, actor.arch.action_space.flat_dim());
                 let noise = standard_normal(&mut self.rng, n, d, obs.device());
                 let (actions, log_prob) = dist.rsample(&noise);
-                let q = self.critics.min_q(obs, &actions);
-                (log_prob, q)
+                PolicyDraw::Box { actions, log_prob }
             }
         }
+    }
+
+    /// Step 3's loss, mean α log π(ã|s) - min_i Q_i(s, ã), its gradient
+    /// reaching the actor through ã and log π only.
+    fn actor_loss(&self, obs: &Tensor, draw: &PolicyDraw, alpha: f64) -> Tensor {
+        let critic_weights = self.critic_vs.trainable_variables();
+        let held = |requires_grad| critic_weights.iter().for_each(|w| _ = w.set_requires_grad(requires_grad));
+        held(false);
+        let per_state = match draw {
+            PolicyDraw::Box { actions, log_prob } => log_prob * alpha - self.critics.min_q(obs, actions),
+            PolicyDraw::Discrete { log_probs } => {
+                (log_probs.exp() * (log_probs * alpha - self.critics.min_all(obs))).sum_dim_intlist(-1, false, Kind::Float)
+            }
+        };
+        held(true);
+        per_state.mean(Kind::Float)
     }
 
     /// Step 2's loss: Σ_i mean (Q_i(s, a) - y)², y from the target critics.
@@ -225,17 +256,19 @@ impl Sac {
 
     /// V(s) = E_{a~π}[min Q(s, a) - α log π(a|s)], from the target critics
     /// (`target`) or the critics; one draw for boxes, exact for discrete.
+    /// Its gradient reaches the critics only: the policy is held fixed.
     pub(crate) fn soft_value(&mut self, actor: &PolicyNet, obs: &Tensor, alpha: f64, target: bool) -> Tensor {
-        let dist = actor.dist(&actor_view(actor, obs));
+        let draw = tch::no_grad(|| self.draw_actions(actor, obs));
         let critics = if target { &self.targets } else { &self.critics };
-        match &dist {
-            Dist::Categorical { log_probs } => discrete_soft_value(log_probs, &critics.min_all(obs), alpha),
-            _ => {
-                let noise = standard_normal(&mut self.rng, obs.size()[0] as usize, actor.arch.action_space.flat_dim(), obs.device());
-                let (actions, log_prob) = dist.rsample(&noise);
-                critics.min_q(obs, &actions) - log_prob * alpha
-            }
+        match &draw {
+            PolicyDraw::Discrete { log_probs } => discrete_soft_value(log_probs, &critics.min_all(obs), alpha),
+            PolicyDraw::Box { actions, log_prob } => critics.min_q(obs, actions) - log_prob * alpha,
         }
+    }
+
+    /// Step 4 on every target variable.
+    fn update_targets(&mut self) {
+        polyak(&mut self.target_pairs, self.config.tau);
     }
 
     /// The critics' min Q(s, a).
@@ -309,13 +342,11 @@ pub(crate) fn temperature_loss(log_alpha: &Tensor, neg_entropy: &Tensor, target_
     -(log_alpha * (neg_entropy.detach() + target_entropy)).mean(Kind::Float)
 }
 
-/// θ' ← τ θ + (1 - τ) θ' for every variable of `target`, matched by name.
-pub(crate) fn polyak(target: &nn::VarStore, source: &nn::VarStore, tau: f64) {
-    let source = source.variables();
+/// θ' ← τ θ + (1 - τ) θ' for every (θ', θ) pair.
+pub(crate) fn polyak(pairs: &mut [(Tensor, Tensor)], tau: f64) {
     tch::no_grad(|| {
-        for (name, mut t) in target.variables() {
-            let s = &source[&name];
-            t.copy_(&(s * tau + &t * (1.0 - tau)));
+        for (target, source) in pairs {
+            let _ = target.lerp_(source, tau);
         }
     });
 }
@@ -375,11 +406,8 @@ mod tests {
 
     #[test]
     fn polyak_moves_the_target_by_tau() {
-        let source = nn::VarStore::new(Device::Cpu);
-        let target = nn::VarStore::new(Device::Cpu);
-        let _s = source.root().var("w", &[2], nn::Init::Const(1.0));
-        let w = target.root().var("w", &[2], nn::Init::Const(3.0));
-        polyak(&target, &source, 0.25);
+        let w = t(&[3.0, 3.0]);
+        polyak(&mut [(w.shallow_clone(), t(&[1.0, 1.0]))], 0.25);
         // 0.25 · 1 + 0.75 · 3 = 2.5.
         close(&w, &[2.5, 2.5]);
     }
@@ -416,39 +444,47 @@ mod tests {
             let config = SacConfig { critic_hidden: vec![16], learning_rate: 1e-2, ..Default::default() };
             let mut sac = Sac::new(config, &actor_vs, 3, &arch.action_space, &mut init, 2);
             let b = batch(32);
+            let q_mean = |sac: &Sac| sac.q(&b.obs, &b.actions).mean(Kind::Float).double_value(&[]);
+            let q_before = q_mean(&sac);
             let first = sac.update(&actor, &b).unwrap();
-            let mut last = first;
             for _ in 0..200 {
-                last = sac.update(&actor, &b).unwrap();
+                sac.update(&actor, &b).unwrap();
             }
-            (first, last, sac.updates())
+            (first, q_before, q_mean(&sac), sac.updates())
         };
-        let (first, last, updates) = run();
+        let (first, q_before, q_after, updates) = run();
         assert_eq!(updates, 201);
         // r = 1 every step: Q heads for 1 / (1 - γ) plus the entropy bonus,
         // so it grows from ~0 while the loss stays finite.
-        assert!(last.q_mean > first.q_mean + 1.0, "{first:?} -> {last:?}");
-        let (again, _, _) = run();
+        assert!(q_after > q_before + 1.0, "{q_before} -> {q_after}");
+        let (again, ..) = run();
         assert_eq!(first.critic_loss, again.critic_loss, "the same seeds give the same update");
     }
 
     /// The learner's update rate (docs/BENCHMARKS.md; bench/sac_sb3.py
-    /// runs it beside SB3's): SAC updates per second with 256 x 256
-    /// networks and batches of 256 on Pendulum's sizes, one libtorch
-    /// thread, and where an update's time goes.
+    /// runs it beside SB3's): SAC updates per second on Pendulum's sizes,
+    /// one libtorch thread, and where an update's time goes; with the
+    /// issue's 256 x 256 networks and batches of 256, and with the SB3
+    /// comparison's 64 x 64 and 128.
     ///   cargo test --release -p irl-server --lib sac_update_rate -- --ignored --nocapture
     #[test]
     #[ignore = "a measurement, not a check: run it by name"]
     fn sac_update_rate() {
+        tch::set_num_threads(1);
+        for (hidden, batch_size) in [(256, 256), (64, 128)] {
+            measure_update_rate(hidden, batch_size);
+        }
+    }
+
+    fn measure_update_rate(hidden: usize, batch_size: usize) {
         use std::time::Instant;
 
         use irl_core::nets::PolicyArch;
-        tch::set_num_threads(1);
         let space = Space::Box { low: vec![-2.0], high: vec![2.0] };
         let arch = PolicyArch {
             obs_dim: 3,
             action_space: space.clone(),
-            hidden: vec![256, 256],
+            hidden: vec![hidden, hidden],
             activation: Activation::Relu,
             state_dependent_std: true,
             init_log_std: 0.0,
@@ -458,10 +494,10 @@ mod tests {
         let actor_vs = nn::VarStore::new(Device::Cpu);
         let mut init = Pcg64::seed_from_u64(1);
         let actor = PolicyNet::new(&actor_vs.root(), &arch, &mut init);
-        let config = SacConfig { critic_hidden: vec![256, 256], batch_size: 256, ..Default::default() };
+        let config = SacConfig { critic_hidden: vec![hidden, hidden], batch_size, ..Default::default() };
         let mut sac = Sac::new(config, &actor_vs, 3, &space, &mut init, 2);
-        let mut b = batch(256);
-        b.actions = Tensor::rand([256, 1], (Kind::Float, Device::Cpu)) * 4.0 - 2.0;
+        let mut b = batch(batch_size);
+        b.actions = Tensor::rand([batch_size as i64, 1], (Kind::Float, Device::Cpu)) * 4.0 - 2.0;
         let median = |mut v: Vec<f64>| {
             v.sort_by(f64::total_cmp);
             v[v.len() / 2]
@@ -483,24 +519,23 @@ mod tests {
             }));
             critic.push(time(300, &mut || {
                 let loss = sac.soft_td_loss(&actor, &b, 0.2);
-                sac.critic_opt.zero_grad();
-                loss.backward();
-                sac.critic_opt.step();
+                sac.critic_opt.backward_step(&loss);
             }));
             policy.push(time(300, &mut || {
-                let (log_prob, q) = sac.policy_log_prob(&actor, &b.obs);
-                let loss = (log_prob * 0.2 - q).mean(Kind::Float);
-                sac.actor_opt.zero_grad();
-                loss.backward();
-                sac.actor_opt.step();
+                let draw = sac.draw_actions(&actor, &b.obs);
+                let loss = sac.actor_loss(&b.obs, &draw, 0.2);
+                sac.actor_opt.backward_step(&loss);
             }));
-            targets.push(time(300, &mut || polyak(&sac.target_vs, &sac.critic_vs, 0.005)));
+            targets.push(time(300, &mut || sac.update_targets()));
         }
         let ms = median(whole);
-        println!("irl SAC update, 256x256, batch 256, 1 thread: {ms:.2} ms median of 5 x 300 = {:.0} updates/s", 1e3 / ms);
         println!(
-            "  critic step (soft TD target, twin loss, backward, Adam) {:.2} ms; actor step {:.2} ms; Polyak {:.2} ms; \
-             the rest (temperature, reading the losses) {:.2} ms",
+            "irl SAC update, {hidden}x{hidden}, batch {batch_size}, 1 thread: {ms:.2} ms median of 5 x 300 = {:.0} updates/s",
+            1e3 / ms
+        );
+        println!(
+            "  critic step (soft TD target, twin loss, backward, Adam) {:.2} ms; actor step (draw, loss, backward, Adam) \
+             {:.2} ms; Polyak {:.2} ms; the rest (temperature, reading the losses) {:.2} ms",
             median(critic.clone()),
             median(policy.clone()),
             median(targets.clone()),
