@@ -59,12 +59,13 @@ Per run the script also records the CPU seconds the run's processes used
 --update-rate: SB3's SAC.train(gradient_steps=N, batch_size=B) on a replay
 buffer filled with 10,000 random Pendulum-shaped transitions (obs 3, action
 1), torch.set_num_threads(1), after a warm-up; median over --repeats of N
-updates, for 256x256 (the issue's) and 64x64 networks at batch 128 (the
-job above). One more pass with timers around SB3's pieces (replay sample,
-actor forward, target, critic forward, the three backward passes, optimizer
-steps, Polyak) says where the time goes; --profile adds torch.profiler's
-top operators. irl has no standalone update-rate command yet: its line is
-a placeholder.
+updates, for 256x256 networks at batch 256 (the issue's) and 64x64 at 128
+(the job above). One more pass with timers around SB3's pieces (replay
+sample, actor forward, target, critic forward, the three backward passes,
+optimizer steps, Polyak) says where the time goes; --profile adds
+torch.profiler's top operators. irl's side is its ignored measurement test
+(IRL_UPDATE_RATE below: both sizes, its update's steps timed apart), run
+right after SB3's 256x256 measurement.
 """
 import argparse
 import json
@@ -501,18 +502,24 @@ IRL_UPDATE_RATE = "cargo test --release -p irl-server --lib sac_update_rate -- -
 
 
 def irl_update_rate():
-    """irl's side, right after SB3's: its ignored measurement test (256x256,
-    batch 256, one libtorch thread), whose output lines are returned."""
+    """irl's side, right after SB3's first size: its ignored measurement test
+    (256x256 at batch 256, then 64x64 at 128, one libtorch thread). Returns
+    {"256x256": [its two output lines], "64x64": [...]}."""
     proc = subprocess.run(["bash", "-c", f"source scripts/env.sh >/dev/null && {IRL_UPDATE_RATE}"], cwd=ROOT,
                           capture_output=True, text=True)
     if proc.returncode != 0:
         raise RuntimeError(f"irl's update-rate measurement failed: {proc.stderr[-3000:]}")
     lines = [l for l in proc.stdout.splitlines() if l.startswith(("irl SAC update", "  critic step"))]
-    return [f"irl (`{IRL_UPDATE_RATE}`):"] + lines
+    by_size = {}
+    for header, detail in zip(lines[::2], lines[1::2]):
+        size = header.split(",")[1].strip()
+        by_size[size] = [f"irl (`{IRL_UPDATE_RATE}`):", header, detail]
+    return by_size
 
 
 def update_rate(args, py):
     print(f"{os.cpu_count()} CPUs; load average at start {loadavg()}", flush=True)
+    irl_lines = None
     for hidden, batch in (("256x256", 256), ("64x64", 128)):
         load0 = loadavg()
         cmd = [str(py), str(Path(__file__).resolve()), "--sb3-child", "update-rate", "--hidden", hidden, "--batch", str(batch),
@@ -527,9 +534,10 @@ def update_rate(args, py):
               f"others' cores {busy - cpu / wall:.2f})\n")
         print(f"SB3: **{rate:,.0f} updates/s** (median of {args.repeats} x {args.updates:,}; "
               f"{', '.join(f'{x:,.0f}' for x in r['rates'])}) = {1e6 / rate:,.0f} µs per update")
-        if hidden == "256x256":
-            for line in irl_update_rate():
-                print(line)
+        if irl_lines is None:
+            irl_lines = irl_update_rate()
+        for line in irl_lines.get(hidden, [f"irl: no {hidden} line in its output"]):
+            print(line)
         print(f"\nwhere SB3's time goes (one more pass with timers, {r['timed_rate']:,.0f} updates/s under them):\n")
         print("| piece | µs per update | share |")
         print("|---|---|---|")

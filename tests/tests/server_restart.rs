@@ -185,6 +185,22 @@ fn sigterm_with_a_watch_connected_exits_promptly_and_the_watch_follows_the_resta
             .spawn()
             .unwrap(),
     );
+    // Its lines, as they come: the server must not stop before the watch
+    // has reached it (a cold start of `irl` on a fresh clone has taken
+    // longer than two iterations), or the watch rightly reports a server
+    // it never reached as an error instead of following a restart.
+    let stderr_lines = std::io::BufReader::new(watcher.0.stderr.take().unwrap());
+    let (line_tx, lines) = std::sync::mpsc::channel();
+    let reader = std::thread::spawn(move || {
+        let mut all = String::new();
+        for line in std::io::BufRead::lines(stderr_lines).map_while(Result::ok) {
+            let _ = line_tx.send(());
+            all.push_str(&line);
+            all.push('\n');
+        }
+        all
+    });
+    lines.recv_timeout(Duration::from_secs(60)).expect("irl watch printed nothing within 60 s");
     wait_for_iteration(&server, &id, 2);
     // The watch stream must not hold the shutdown open.
     let stopping = Instant::now();
@@ -205,8 +221,7 @@ fn sigterm_with_a_watch_connected_exits_promptly_and_the_watch_follows_the_resta
         assert!(started.elapsed() < Duration::from_secs(30), "irl watch did not end with the job");
         std::thread::sleep(Duration::from_millis(100));
     };
-    let mut stderr = String::new();
-    std::io::Read::read_to_string(watcher.0.stderr.as_mut().unwrap(), &mut stderr).unwrap();
+    let stderr = reader.join().unwrap();
     assert!(status.success(), "irl watch: {status}\n{stderr}");
     assert!(stderr.contains("reconnecting") && stderr.contains("reconnected"), "{stderr}");
     assert!(stderr.contains(&format!("{id} succeeded")), "a final line says how it ended:\n{stderr}");
