@@ -63,9 +63,8 @@ impl Adam {
         let mut named: Vec<(String, Tensor)> = vs.variables().into_iter().filter(|(_, t)| t.requires_grad()).collect();
         named.sort_by(|a, b| a.0.cmp(&b.0));
         let sizes: Vec<i64> = named.iter().map(|(_, t)| t.numel() as i64).collect();
-        let options = (tch::Kind::Float, vs.device());
-        let (exp_avg, exp_avg_sq) =
-            (Tensor::zeros([sizes.iter().sum::<i64>()], options), Tensor::zeros([sizes.iter().sum::<i64>()], options));
+        let flat = || Tensor::zeros([sizes.iter().sum::<i64>()], (tch::Kind::Float, vs.device()));
+        let (exp_avg, exp_avg_sq) = (flat(), flat());
         let mut offset = 0;
         let params = named
             .into_iter()
@@ -127,7 +126,7 @@ impl Adam {
         if self.config.weight_decay == 0.0 && grads.iter().all(Tensor::defined) && self.params.iter().all(in_step) {
             self.flat_step(&grads);
         } else {
-            self.per_parameter_step();
+            self.per_parameter_step(&grads);
         }
     }
 
@@ -136,43 +135,48 @@ impl Adam {
         if grads.is_empty() {
             return;
         }
-        let AdamConfig { beta1, beta2, eps, .. } = self.config;
         tch::no_grad(|| {
             let grad = Tensor::cat(&grads.iter().map(|g| g.reshape([-1])).collect::<Vec<_>>(), 0);
             let steps = self.params[0].steps + 1;
             self.params.iter_mut().for_each(|p| p.steps = steps);
-            let _ = self.exp_avg.lerp_(&grad, 1.0 - beta1);
-            let _ = self.exp_avg_sq.g_mul_scalar_(beta2).addcmul_(&(&grad * (1.0 - beta2)), &grad);
-            let bias_correction1 = 1.0 - beta1.powf(steps as f64);
-            let bias_correction2 = 1.0 - beta2.powf(steps as f64);
-            let mut denom = self.exp_avg_sq.sqrt();
-            let _ = denom.g_div_scalar_(bias_correction2.sqrt()).g_add_scalar_(eps);
-            let step = (&self.exp_avg / denom) * (-self.lr / bias_correction1);
+            let step = self.moments_step(&self.exp_avg, &self.exp_avg_sq, &grad, steps);
             for (p, delta) in self.params.iter().zip(step.split_with_sizes(&self.sizes, 0)) {
                 let _ = p.value.shallow_clone().g_add_(&delta.view(p.value.size().as_slice()));
             }
         })
     }
 
-    fn per_parameter_step(&mut self) {
-        let AdamConfig { beta1, beta2, eps, weight_decay } = self.config;
+    /// One step parameter by parameter: those without a gradient are left
+    /// as they are (their step counts too), and weight decay is added.
+    fn per_parameter_step(&mut self, grads: &[Tensor]) {
         tch::no_grad(|| {
-            for p in &mut self.params {
-                let grad = p.value.grad();
+            for (i, grad) in grads.iter().enumerate() {
                 if !grad.defined() {
                     continue;
                 }
-                let grad = if weight_decay != 0.0 { grad + &p.value * weight_decay } else { grad };
-                p.steps += 1;
-                let _ = p.exp_avg.g_mul_scalar_(beta1).g_add_(&(&grad * (1.0 - beta1)));
-                let _ = p.exp_avg_sq.g_mul_scalar_(beta2).addcmul_(&(&grad * (1.0 - beta2)), &grad);
-                let bias_correction1 = 1.0 - beta1.powf(p.steps as f64);
-                let bias_correction2 = 1.0 - beta2.powf(p.steps as f64);
-                let denom = (p.exp_avg_sq.sqrt() / bias_correction2.sqrt()) + eps;
-                let step_size = self.lr / bias_correction1;
-                let _ = p.value.shallow_clone().g_add_(&((&p.exp_avg / &denom) * -step_size));
+                let p = &self.params[i];
+                let weight_decay = self.config.weight_decay;
+                let grad = if weight_decay != 0.0 { grad + &p.value * weight_decay } else { grad.shallow_clone() };
+                let steps = p.steps + 1;
+                let step = self.moments_step(&p.exp_avg, &p.exp_avg_sq, &grad, steps);
+                let _ = p.value.shallow_clone().g_add_(&step);
+                self.params[i].steps = steps;
             }
         })
+    }
+
+    /// Adam's arithmetic, flat or for one parameter: updates the moments
+    /// in place with `grad` and returns the change to add to the values at
+    /// step `steps` (bias-corrected).
+    fn moments_step(&self, exp_avg: &Tensor, exp_avg_sq: &Tensor, grad: &Tensor, steps: i64) -> Tensor {
+        let AdamConfig { beta1, beta2, eps, .. } = self.config;
+        let _ = exp_avg.shallow_clone().lerp_(grad, 1.0 - beta1);
+        let _ = exp_avg_sq.shallow_clone().g_mul_scalar_(beta2).addcmul_(&(grad * (1.0 - beta2)), grad);
+        let bias_correction1 = 1.0 - beta1.powf(steps as f64);
+        let bias_correction2 = 1.0 - beta2.powf(steps as f64);
+        let mut denom = exp_avg_sq.sqrt();
+        let _ = denom.g_div_scalar_(bias_correction2.sqrt()).g_add_scalar_(eps);
+        (exp_avg / denom) * (-self.lr / bias_correction1)
     }
 
     /// The moments and step counts, under `prefix`.
