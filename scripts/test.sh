@@ -6,6 +6,12 @@
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 bash scripts/setup.sh
+# Headless Chromium and its WebDriver for the web console's browser test
+# (tests/tests/console.rs).
+if ! command -v chromium >/dev/null 2>&1 || ! command -v chromedriver >/dev/null 2>&1; then
+    echo "test: installing chromium and chromium-driver (Debian) for the console's browser test" >&2
+    apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium chromium-driver >/dev/null
+fi
 source scripts/env.sh
 export IRL_TEST_PYTHON="$PWD/.venv-test/bin/python"
 cargo fmt --all -- --check

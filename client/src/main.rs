@@ -6,7 +6,6 @@ mod embedded;
 mod envtools;
 mod logs;
 mod pipeline;
-mod plot;
 mod remote;
 mod runfile;
 mod study;
@@ -18,6 +17,7 @@ use std::time::Duration;
 
 use anyhow::{Context, anyhow, bail};
 use clap::{Parser, Subcommand};
+use irl_plot as plot;
 use irl_proto::v1 as pb;
 
 use crate::pipeline::{RunArgs, run};

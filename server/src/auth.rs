@@ -54,12 +54,17 @@ impl Tokens {
 
     /// Admits `request` for `role`, or says why not.
     pub(crate) fn check<T>(&self, request: &Request<T>, role: Role) -> Result<(), Status> {
+        self.check_token(token_of(request), role)
+    }
+
+    /// Admits `token` (as a request carries it, if it does) for `role`.
+    pub(crate) fn check_token(&self, token: Option<&str>, role: Role) -> Result<(), Status> {
         let (Some(client), Some(worker)) = (&self.client, &self.worker) else { return Ok(()) };
         let (wanted, other, what) = match role {
             Role::Client => (client, worker, "client"),
             Role::Worker => (worker, client, "worker"),
         };
-        match token_of(request) {
+        match token {
             None => Err(Status::unauthenticated(format!(
                 "missing token: this server needs a {what} token (authorization: Bearer <token>; irl --token / IRL_TOKEN, irl-worker --token-file)"
             ))),

@@ -31,6 +31,7 @@ pub(crate) struct Artifact {
 }
 
 /// The exports in progress.
+#[derive(Clone)]
 pub(crate) struct Exports(Arc<Semaphore>);
 
 impl Default for Exports {

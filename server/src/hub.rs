@@ -17,7 +17,7 @@
 
 use std::collections::{HashMap, VecDeque};
 use std::pin::Pin;
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::atomic::{AtomicI64, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
@@ -195,6 +195,12 @@ struct Abandoned {
 #[derive(Debug)]
 pub(crate) struct WorkerInfo {
     pub slots: u32,
+    /// The worker's own name and release, as its hello says.
+    name: String,
+    version: String,
+    connected_unix_ms: i64,
+    /// When it last sent a message.
+    last_seen_unix_ms: AtomicI64,
     serves: Vec<String>,
     /// Spaces by env id, for the envs whose spaces the worker described.
     spaces: HashMap<String, (Space, Space)>,
@@ -450,6 +456,38 @@ impl Hub {
     pub(crate) fn load(&self) -> (usize, u64, usize, usize) {
         let slots = self.workers.iter().map(|w| w.slots as u64).sum();
         (self.workers.len(), slots, self.queue.items.lock().unwrap().len(), self.inflight.len())
+    }
+
+    /// How many workers hold tasks of `job_id` now.
+    pub(crate) fn workers_running(&self, job_id: &str) -> u32 {
+        let holders: std::collections::HashSet<String> =
+            self.inflight.iter().filter(|t| t.queued.task.job_id == job_id).map(|t| t.held.worker_id.clone()).collect();
+        holders.len() as u32
+    }
+
+    /// The connected workers, in the order they connected (ListWorkers).
+    pub(crate) fn workers(&self) -> Vec<pb::WorkerStatus> {
+        let mut busy: HashMap<String, u32> = HashMap::new();
+        for task in self.inflight.iter() {
+            *busy.entry(task.held.worker_id.clone()).or_default() += 1;
+        }
+        let mut workers: Vec<pb::WorkerStatus> = self
+            .workers
+            .iter()
+            .map(|w| pb::WorkerStatus {
+                worker_id: w.key().clone(),
+                name: w.name.clone(),
+                version: w.version.clone(),
+                slots: w.slots,
+                busy_slots: busy.get(w.key()).copied().unwrap_or(0),
+                env_ids: w.serves.clone(),
+                tasks_done: w.tasks_done.load(Ordering::Relaxed),
+                connected_unix_ms: w.connected_unix_ms,
+                last_seen_unix_ms: w.last_seen_unix_ms.load(Ordering::Relaxed),
+            })
+            .collect();
+        workers.sort_by_key(|w| (w.connected_unix_ms, w.worker_id[1..].parse::<u64>().unwrap_or(0)));
+        workers
     }
 
     /// Why `job_id` cannot progress right now, if it cannot: it has tasks
@@ -818,8 +856,26 @@ impl WorkerInfo {
             }
             spaces.insert(d.env_id.clone(), (space(&d.observation_space, "observation_space")?, space(&d.action_space, "action_space")?));
         }
-        Ok(Self { slots: hello.slots, serves: ids.clone(), spaces, cannot: Mutex::default(), tasks_done: AtomicU64::new(0) })
+        let name: String = hello.name.chars().take(MAX_ID_CHARS).collect();
+        let version: String = hello.version.chars().take(MAX_ID_CHARS).collect();
+        let now = unix_ms();
+        Ok(Self {
+            slots: hello.slots,
+            name,
+            version,
+            connected_unix_ms: now,
+            last_seen_unix_ms: AtomicI64::new(now),
+            serves: ids.clone(),
+            spaces,
+            cannot: Mutex::default(),
+            tasks_done: AtomicU64::new(0),
+        })
     }
+}
+
+/// Milliseconds since the Unix epoch, now.
+pub(crate) fn unix_ms() -> i64 {
+    std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_millis() as i64).unwrap_or(0)
 }
 
 /// A space as a worker describes it.
@@ -883,12 +939,14 @@ impl pb::rollout_service_server::RolloutService for RolloutApi {
         let welcome = pb::ServerMessage { msg: Some(pb::server_message::Msg::Welcome(pb::Welcome { worker_id: worker_id.clone() })) };
         let _ = out.send(Ok(welcome)).await;
         let slots = Arc::new(Semaphore::new(hello.slots as usize));
+        let info_seen = info.clone();
         let dispatcher = tokio::spawn(hub.clone().dispatch(worker_id.clone(), info, slots.clone(), out.clone()));
 
         tokio::spawn(async move {
             let reason = loop {
                 match inbound.message().await {
                     Ok(Some(msg)) => {
+                        info_seen.last_seen_unix_ms.store(unix_ms(), Ordering::Relaxed);
                         if let Err(Violation(reason)) = hub.on_worker_message(&worker_id, msg) {
                             warn!(worker_id, %reason, "disconnecting worker: protocol violation");
                             let _ = out.send(Err(Status::invalid_argument(reason.clone()))).await;

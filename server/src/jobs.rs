@@ -6,7 +6,6 @@ use std::path::PathBuf;
 use std::pin::Pin;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
-use std::time::{SystemTime, UNIX_EPOCH};
 
 use dashmap::DashMap;
 use futures::{Stream, StreamExt};
@@ -242,6 +241,7 @@ impl JobManager {
         let mut info = record.to_wire();
         if record.state == JobState::Running {
             info.waiting_for = self.hub.waiting_for(&record.job_id).unwrap_or_default();
+            info.workers = self.hub.workers_running(&record.job_id);
         }
         info
     }
@@ -339,7 +339,7 @@ impl JobManager {
             error: String::new(),
             spec_toml: resolved_toml,
             progress: JobProgress { max_iterations: spec.max_iterations(), max_env_steps: spec.max_env_steps(), ..Default::default() },
-            created_unix_ms: SystemTime::now().duration_since(UNIX_EPOCH).map(|d| d.as_millis() as i64).unwrap_or(0),
+            created_unix_ms: crate::hub::unix_ms(),
         };
         // Recorded before anything runs: from here on a crash resumes it.
         self.store.insert_job(&record, demos_sha256.as_deref(), model_sha256.as_deref())?;
@@ -567,9 +567,11 @@ fn mb(bytes: usize) -> f64 {
 }
 
 /// The gRPC face of the job manager.
+#[derive(Clone)]
 pub(crate) struct JobApi {
     pub(crate) jobs: Arc<JobManager>,
     pub(crate) exports: Exports,
+    pub(crate) figures: Arc<crate::figures::Figures>,
 }
 
 impl JobApi {
@@ -671,5 +673,30 @@ impl pb::job_service_server::JobService for JobApi {
         }
         let files = self.jobs.artifacts(&job).map_err(|e| Status::internal(e.to_string()))?;
         Ok(Response::new(self.exports.stream(job.dir.clone(), files)?))
+    }
+
+    async fn get_metrics(&self, request: Request<pb::GetMetricsRequest>) -> Result<Response<pb::GetMetricsResponse>, Status> {
+        let request = request.into_inner();
+        let dir = self.job(&request.job_id)?.dir.clone();
+        let read = tokio::task::spawn_blocking(move || crate::figures::metrics_since(&dir, request.offset));
+        Ok(Response::new(read.await.map_err(|e| Status::internal(format!("GetMetrics: {e}")))??))
+    }
+
+    async fn render_plot(&self, request: Request<pb::RenderPlotRequest>) -> Result<Response<pb::RenderPlotResponse>, Status> {
+        let request = request.into_inner();
+        let job = self.job(&request.job_id)?;
+        let record = job.info();
+        let p = record.progress;
+        let live = irl_plot::Live {
+            state: serde_json::to_value(record.state).ok().and_then(|v| v.as_str().map(String::from)).unwrap_or_default(),
+            expert_return: p.has_normalized_return.then_some(p.expert_return),
+            random_return: p.has_eval.then_some(p.random_return),
+        };
+        let png = self.figures.render(job.dir.clone(), live, request).await?;
+        Ok(Response::new(pb::RenderPlotResponse { png: png.to_vec() }))
+    }
+
+    async fn list_workers(&self, _request: Request<pb::ListWorkersRequest>) -> Result<Response<pb::ListWorkersResponse>, Status> {
+        Ok(Response::new(pb::ListWorkersResponse { workers: self.jobs.hub.workers() }))
     }
 }

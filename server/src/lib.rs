@@ -17,8 +17,10 @@
 mod algo;
 mod auth;
 mod checkpoint;
+mod console;
 mod epic;
 mod export;
+mod figures;
 mod hub;
 mod jobs;
 mod listener;
@@ -69,6 +71,8 @@ pub struct ServerOptions {
     pub resume_jobs: bool,
     /// Where to serve Prometheus metrics (`GET /metrics`); None: nowhere.
     pub metrics_listen: Option<std::net::SocketAddr>,
+    /// Where to serve the web console; None: nowhere.
+    pub http_listen: Option<std::net::SocketAddr>,
 }
 
 /// The server's TLS material, PEM bytes.
@@ -114,7 +118,7 @@ pub async fn serve_with_options(
     if max_connections < limits.max_connections {
         tracing::warn!(max_connections, "the file-descriptor limit (ulimit -n) lowers --max-connections");
     }
-    let jobs = JobManager::open(hub.clone(), data_dir, tokio::runtime::Handle::current(), limits, options.resume_jobs)?;
+    let jobs = JobManager::open(hub.clone(), data_dir, tokio::runtime::Handle::current(), limits.clone(), options.resume_jobs)?;
     let heartbeat = options.heartbeat.unwrap_or(std::time::Duration::from_secs(10));
     if let Some(addr) = options.metrics_listen {
         let listener = TcpListener::bind(addr).await.map_err(|e| anyhow::anyhow!("--metrics-listen {addr}: {e}"))?;
@@ -122,10 +126,23 @@ pub async fn serve_with_options(
         let (hub, jobs) = (hub.clone(), jobs.clone());
         tokio::spawn(irl_plumbing::metrics_http::serve(listener, Arc::new(move || metrics::render(&hub, &jobs))));
     }
+    let job_api = jobs::JobApi { jobs: jobs.clone(), exports: Default::default(), figures: Default::default() };
+    if let Some(addr) = options.http_listen {
+        let listener = TcpListener::bind(addr).await.map_err(|e| anyhow::anyhow!("--http-listen {addr}: {e}"))?;
+        tracing::info!(addr = %listener.local_addr()?, "web console at /");
+        let console =
+            console::Console::new(job_api.clone(), options.tokens.clone(), options.tls.is_some(), jobs.closing(), limits.max_upload_bytes);
+        tokio::spawn(async move {
+            if let Err(e) = console::serve(listener, console).await {
+                tracing::error!(error = %e, "the web console stopped");
+            }
+        });
+    }
     serve_with(
         listener::incoming(listener, max_connections),
         hub,
         jobs,
+        job_api,
         options.tokens,
         heartbeat,
         options.max_message_bytes.unwrap_or(MAX_MESSAGE_BYTES),
@@ -140,6 +157,7 @@ async fn serve_with(
     incoming: tokio_stream::wrappers::ReceiverStream<std::io::Result<listener::Bounded>>,
     hub: Arc<Hub>,
     jobs: Arc<JobManager>,
+    job_api: jobs::JobApi,
     tokens: Tokens,
     heartbeat: std::time::Duration,
     max_message_bytes: usize,
@@ -150,9 +168,7 @@ async fn serve_with(
     let closing = hub.clone();
     let stopping = jobs.clone();
     let client_tokens = tokens.clone();
-    let job_api = JobServiceServer::new(jobs::JobApi { jobs, exports: Default::default() })
-        .max_decoding_message_size(max_message_bytes)
-        .max_encoding_message_size(MAX_MESSAGE_BYTES);
+    let job_api = JobServiceServer::new(job_api).max_decoding_message_size(max_message_bytes).max_encoding_message_size(MAX_MESSAGE_BYTES);
     let job_api = tonic::service::interceptor::InterceptedService::new(job_api, move |r: tonic::Request<()>| {
         client_tokens.check(&r, auth::Role::Client).map(|_| r)
     });

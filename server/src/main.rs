@@ -72,6 +72,12 @@ struct Args {
     /// depths, checkpoint age).
     #[arg(long, env = "IRL_METRICS_LISTEN")]
     metrics_listen: Option<SocketAddr>,
+    /// Serve the web console at http://ADDR/ (https:// with --tls-cert):
+    /// jobs, curves, reward maps, artifacts, cancel, submit, workers. A
+    /// non-loopback address needs the tokens; the console then asks for
+    /// the client token.
+    #[arg(long, env = "IRL_HTTP_LISTEN")]
+    http_listen: Option<SocketAddr>,
     /// Log lines as text or as JSON objects (one per line, fields such as
     /// job_id and worker_id at the top level).
     #[arg(long, value_enum, default_value = "text", env = "IRL_LOG_FORMAT")]
@@ -151,6 +157,7 @@ fn options(args: &Args) -> anyhow::Result<irl_server::ServerOptions> {
         tls,
         resume_jobs: true,
         metrics_listen: args.metrics_listen,
+        http_listen: args.http_listen,
     })
 }
 
@@ -170,6 +177,11 @@ fn tokens(args: &Args) -> anyhow::Result<irl_server::Tokens> {
         anyhow::bail!(
             "--listen {}: not a loopback address, and no tokens are set: anyone who can reach it could submit jobs. Give --client-token-file and --worker-token-file (or listen on 127.0.0.1)",
             args.listen
+        );
+    }
+    if let Some(addr) = args.http_listen.filter(|a| !a.ip().is_loopback() && !tokens.enabled()) {
+        anyhow::bail!(
+            "--http-listen {addr}: not a loopback address, and no tokens are set: anyone who can reach it could submit and cancel jobs. Give --client-token-file and --worker-token-file (or serve the console on 127.0.0.1)"
         );
     }
     Ok(tokens)

@@ -136,6 +136,7 @@ impl JobRecord {
             progress: Some(self.progress.to_wire()),
             created_unix_ms: self.created_unix_ms,
             waiting_for: String::new(),
+            workers: 0,
         }
     }
 }

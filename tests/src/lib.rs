@@ -2,6 +2,8 @@
 //! binaries (built beside the test executable) on ephemeral loopback ports,
 //! and kill them when the test ends.
 
+pub mod webdriver;
+
 use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};

@@ -485,7 +485,14 @@ impl<'a> PolicyJob<'a> {
         }
         let seed = SeedStream::Evaluation.of(self.ctx.spec.seed);
         match self.evaluate_episodes(self.spec.eval.episodes, seed, self.eval_acting()) {
-            Ok(segments) => Ok(Some(self.score(&segments))),
+            Ok(segments) => {
+                // The reward evaluated with this policy, beside the curves:
+                // a running job's reward map (RenderPlot) is drawn from it.
+                if let Some(bytes) = self.reward_file()? {
+                    super::write_file(&self.ctx.dir, "reward.safetensors", &bytes)?;
+                }
+                Ok(Some(self.score(&segments)))
+            }
             Err(TrainError::Interrupted) => Ok(None),
             Err(e) => Err(e),
         }

@@ -1,5 +1,7 @@
-//! `irl plot curves` and `irl plot reward`: PNG figures of an exported job
-//! (the directory `irl export` or `irl run --out` writes).
+//! PNG figures of a job directory (what `irl export` or `irl run --out`
+//! writes, or the server's own job directory): learning curves, the learned
+//! reward beside the true one, a dynamics model's fit. `irl plot` draws them
+//! into files; the server draws them for RenderPlot and its web console.
 
 use std::path::Path;
 
@@ -28,7 +30,7 @@ fn plot_error(e: impl std::fmt::Display) -> anyhow::Error {
 }
 
 /// metrics.csv as columns by name.
-pub(crate) struct Metrics {
+pub struct Metrics {
     header: Vec<String>,
     /// One row per iteration; empty cells (no evaluation that iteration) are None.
     pub rows: Vec<Vec<Option<f64>>>,
@@ -85,19 +87,19 @@ fn bounds(points: &[(f64, f64)], extra: &[f64]) -> (f64, f64) {
 
 /// Tick labels of an integer axis (iterations, epochs, demo counts): the
 /// integers only, so that a two-iteration run's axis never reads 1.2, 1.4.
-pub(crate) fn integer_tick(v: f64) -> String {
+pub fn integer_tick(v: f64) -> String {
     if (v - v.round()).abs() < 1e-6 { format!("{}", v.round() as i64) } else { String::new() }
 }
 
 /// How many ticks an integer axis over [lo, hi] asks for: one per integer,
 /// at most ten (plotters then picks round steps of them).
-pub(crate) fn integer_tick_count(lo: f64, hi: f64) -> usize {
+pub fn integer_tick_count(lo: f64, hi: f64) -> usize {
     ((hi.floor() - lo.ceil()).max(0.0) as usize + 1).clamp(2, 10)
 }
 
 /// A font size (pixels) at which `text` fits in `width` pixels, at most
 /// `largest`: DejaVu Sans averages about 0.6 of its size per character.
-pub(crate) fn font_to_fit(text: &str, width: u32, largest: u32) -> u32 {
+pub fn font_to_fit(text: &str, width: u32, largest: u32) -> u32 {
     let chars = text.chars().count().max(1) as f64;
     ((width.saturating_sub(20) as f64 / (0.6 * chars)).floor() as u32).clamp(10, largest)
 }
@@ -106,7 +108,20 @@ pub(crate) fn font_to_fit(text: &str, width: u32, largest: u32) -> u32 {
 /// else from spec.toml; a job without summary.json did not finish (it was
 /// cancelled, failed or interrupted), which the title says. What neither
 /// file tells is left out.
-pub(crate) fn job_title(summary: Option<&serde_json::Value>, spec: Option<&JobSpec>) -> String {
+pub fn job_title(summary: Option<&serde_json::Value>, spec: Option<&JobSpec>) -> String {
+    titled(summary, spec, None)
+}
+
+/// What a server knows of a job that has not written its summary.json yet.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Live {
+    /// "running", "queued", "cancelled", ...
+    pub state: String,
+    pub expert_return: Option<f64>,
+    pub random_return: Option<f64>,
+}
+
+fn titled(summary: Option<&serde_json::Value>, spec: Option<&JobSpec>, live: Option<&Live>) -> String {
     let known = |key: &str| summary.and_then(|s| s[key].as_str()).filter(|v| !v.is_empty()).map(String::from);
     let algo = known("algo").or_else(|| spec.map(|s| s.algo().name().to_string())).unwrap_or_else(|| "job".into());
     let env = known("env_id").or_else(|| spec.map(JobSpec::env_label)).filter(|e| !e.is_empty());
@@ -114,8 +129,10 @@ pub(crate) fn job_title(summary: Option<&serde_json::Value>, spec: Option<&JobSp
         Some(env) => format!("{algo} on {env}"),
         None => algo,
     };
-    if summary.is_none() {
-        title += " (unfinished: cancelled, failed or interrupted)";
+    match (summary, live) {
+        (Some(_), _) => {}
+        (None, Some(live)) => title += &format!(" ({})", live.state),
+        (None, None) => title += " (unfinished: cancelled, failed or interrupted)",
     }
     title
 }
@@ -152,6 +169,12 @@ fn holdings(dir: &Path) -> String {
 /// model's loss. A dynamics job gets its loss per epoch; a MaxEnt job,
 /// which has no iterations of rollouts, a message saying what to plot.
 pub fn curves(dir: &Path, out: &Path) -> anyhow::Result<()> {
+    curves_of(dir, out, None)
+}
+
+/// [`curves`] of a job that may still run: without summary.json, its title
+/// says `live.state` and its reference lines are `live`'s.
+pub fn curves_of(dir: &Path, out: &Path, live: Option<&Live>) -> anyhow::Result<()> {
     register_fonts();
     let spec = read_spec(dir).ok();
     if spec.as_ref().is_some_and(|s| s.algo() == AlgoKind::Maxent) {
@@ -176,10 +199,12 @@ pub fn curves(dir: &Path, out: &Path) -> anyhow::Result<()> {
     if returns.is_empty() {
         bail!("{}: no evaluations to plot yet (its metrics.csv has {} rows and no evaluation)", metrics_path.display(), metrics.rows.len());
     }
-    let title = job_title(summary.as_ref(), spec.as_ref());
+    let title = titled(summary.as_ref(), spec.as_ref(), live);
+    let (expert, random) = match (&summary, live) {
+        (None, Some(live)) => (live.expert_return, live.random_return),
+        _ => (summary.as_ref().and_then(|s| s["expert_return"].as_f64()), summary.as_ref().and_then(|s| s["random_return"].as_f64())),
+    };
     let summary = summary.unwrap_or_default();
-    let expert = summary["expert_return"].as_f64();
-    let random = summary["random_return"].as_f64();
     let last = metrics.rows.len().max(2) as f64;
 
     // One more panel per episode metric the environment reports (uav-landing's
@@ -400,8 +425,8 @@ fn range_of(dim: Dim, obs_space: &Space, action_space: &Space) -> (f64, f64) {
 }
 
 /// The learned reward in `weights` (reward.safetensors) of each (s, a) row.
-#[cfg(feature = "embedded")]
-pub(crate) fn learned_reward(weights: &[u8], obs: &[f32], actions: &[f32], obs_dim: usize) -> anyhow::Result<Vec<f64>> {
+#[cfg(feature = "torch")]
+pub fn learned_reward(weights: &[u8], obs: &[f32], actions: &[f32], obs_dim: usize) -> anyhow::Result<Vec<f64>> {
     let (arch, model) = irl_core::nets::LearnedReward::from_bytes(weights, tch::Device::Cpu)?;
     let act_dim = arch.action_space().flat_dim() as i64;
     let obs = tch::Tensor::from_slice(obs).view([-1, obs_dim as i64]);
@@ -410,15 +435,15 @@ pub(crate) fn learned_reward(weights: &[u8], obs: &[f32], actions: &[f32], obs_d
     Ok(values.into_iter().map(f64::from).collect())
 }
 
-#[cfg(not(feature = "embedded"))]
-pub(crate) fn learned_reward(_weights: &[u8], _obs: &[f32], _actions: &[f32], _obs_dim: usize) -> anyhow::Result<Vec<f64>> {
-    Err(crate::without_libtorch("evaluating a learned reward"))
+#[cfg(not(feature = "torch"))]
+pub fn learned_reward(_weights: &[u8], _obs: &[f32], _actions: &[f32], _obs_dim: usize) -> anyhow::Result<Vec<f64>> {
+    Err(anyhow!("evaluating a learned reward needs libtorch: this program was built without it (irl-plot's feature `torch`)"))
 }
 
 type Area<'a> = DrawingArea<BitMapBackend<'a>, plotters::coord::Shift>;
 
 /// A value as figures print it: three decimals at most, one at least.
-pub(crate) fn short_number(v: f64) -> String {
+pub fn short_number(v: f64) -> String {
     let text = format!("{v:.3}");
     let text = text.trim_end_matches('0');
     if text.ends_with('.') { format!("{text}0") } else { text.to_string() }
@@ -426,7 +451,7 @@ pub(crate) fn short_number(v: f64) -> String {
 
 /// The note a heatmap panel gets when all its values are the same (a solid
 /// panel would otherwise look like a drawing error).
-pub(crate) fn constant_note(values: &[f64]) -> Option<String> {
+pub fn constant_note(values: &[f64]) -> Option<String> {
     let (lo, hi) = min_max(values.iter().copied());
     (lo.is_finite() && hi - lo <= 1e-9 * hi.abs().max(1.0)).then(|| format!("constant: {} everywhere", short_number(lo)))
 }

@@ -1,0 +1,259 @@
+//! The console's JSON, PNG and event-stream calls: each one a JobService
+//! method, called in-process, with its answer as JSON.
+
+use std::collections::HashMap;
+use std::convert::Infallible;
+use std::time::Duration;
+
+use axum::Json;
+use axum::extract::{Path, Query, State};
+use axum::http::{StatusCode, header};
+use axum::response::sse::{Event, KeepAlive, Sse};
+use axum::response::{IntoResponse, Redirect, Response};
+use base64::Engine;
+use futures::{Stream, StreamExt};
+use irl_proto::v1 as pb;
+use irl_proto::v1::job_service_server::JobService;
+use serde_json::{Value, json};
+use tonic::{Code, Request};
+
+use super::{Console, TOKEN_COOKIE};
+use crate::auth::Role;
+
+/// How often the jobs-and-workers stream looks for changes.
+const EVENTS_EVERY: Duration = Duration::from_secs(1);
+
+/// `{"error": message}` with `status`.
+pub(super) fn error(status: StatusCode, message: &str) -> Response {
+    (status, Json(json!({ "error": message }))).into_response()
+}
+
+/// A JobService error as the HTTP status that means the same.
+fn failed(status: tonic::Status) -> Response {
+    let code = match status.code() {
+        Code::InvalidArgument => StatusCode::BAD_REQUEST,
+        Code::NotFound => StatusCode::NOT_FOUND,
+        Code::FailedPrecondition => StatusCode::CONFLICT,
+        Code::ResourceExhausted => StatusCode::TOO_MANY_REQUESTS,
+        Code::Unauthenticated => StatusCode::UNAUTHORIZED,
+        Code::PermissionDenied => StatusCode::FORBIDDEN,
+        _ => StatusCode::INTERNAL_SERVER_ERROR,
+    };
+    error(code, status.message())
+}
+
+type Answer = Result<Response, Response>;
+
+/// A job as the console's JSON has it.
+pub(super) fn job_json(info: &pb::JobInfo) -> Value {
+    let p = info.progress.unwrap_or_default();
+    let state = pb::JobState::try_from(info.state).unwrap_or(pb::JobState::Unspecified);
+    let state = state.as_str_name().trim_start_matches("JOB_STATE_").to_ascii_lowercase();
+    json!({
+        "job_id": info.job_id, "name": info.name, "algo": info.algo, "env_id": info.env_id, "state": state,
+        "error": info.error, "waiting_for": info.waiting_for, "workers": info.workers,
+        "created_unix_ms": info.created_unix_ms,
+        "progress": {
+            "iteration": p.iteration, "max_iterations": p.max_iterations,
+            "env_steps": p.env_steps, "max_env_steps": p.max_env_steps,
+            "eval_return_mean": p.has_eval.then_some(p.eval_return_mean),
+            "eval_return_std": p.has_eval.then_some(p.eval_return_std),
+            "normalized_return": (p.has_eval && p.has_normalized_return).then_some(p.normalized_return),
+            "expert_return": p.has_normalized_return.then_some(p.expert_return),
+            "random_return": p.has_eval.then_some(p.random_return),
+            "reward_loss": p.reward_loss, "reward_accuracy": p.reward_accuracy,
+            "policy_loss": p.policy_loss, "entropy": p.entropy,
+            "wall_seconds": p.wall_seconds, "train_seconds": p.train_seconds,
+            "target_reached_env_steps": (p.target_reached_env_steps > 0).then_some(p.target_reached_env_steps),
+        },
+    })
+}
+
+pub(super) fn worker_json(w: &pb::WorkerStatus) -> Value {
+    json!({
+        "worker_id": w.worker_id, "name": w.name, "version": w.version, "slots": w.slots, "busy_slots": w.busy_slots,
+        "env_ids": w.env_ids, "tasks_done": w.tasks_done,
+        "connected_unix_ms": w.connected_unix_ms, "last_seen_unix_ms": w.last_seen_unix_ms,
+    })
+}
+
+pub(super) async fn list_jobs(console: &Console) -> Result<Vec<pb::JobInfo>, tonic::Status> {
+    Ok(console.api.list_jobs(Request::new(pb::ListJobsRequest {})).await?.into_inner().jobs)
+}
+
+pub(super) async fn get_job(console: &Console, job_id: &str) -> Result<pb::JobInfo, tonic::Status> {
+    Ok(console.api.get_job(Request::new(pb::GetJobRequest { job_id: job_id.into() })).await?.into_inner())
+}
+
+pub(super) async fn list_workers(console: &Console) -> Result<Vec<pb::WorkerStatus>, tonic::Status> {
+    Ok(console.api.list_workers(Request::new(pb::ListWorkersRequest {})).await?.into_inner().workers)
+}
+
+pub(super) async fn jobs(State(console): State<Console>) -> Answer {
+    let jobs = list_jobs(&console).await.map_err(failed)?;
+    Ok(Json(jobs.iter().map(job_json).collect::<Vec<_>>()).into_response())
+}
+
+pub(super) async fn job(State(console): State<Console>, Path(id): Path<String>) -> Answer {
+    Ok(Json(job_json(&get_job(&console, &id).await.map_err(failed)?)).into_response())
+}
+
+pub(super) async fn workers(State(console): State<Console>) -> Answer {
+    let workers = list_workers(&console).await.map_err(failed)?;
+    Ok(Json(workers.iter().map(worker_json).collect::<Vec<_>>()).into_response())
+}
+
+#[derive(serde::Deserialize)]
+pub(super) struct Submission {
+    spec_toml: String,
+    /// The demo file, base64 (standard alphabet); absent or empty: none.
+    #[serde(default)]
+    demos_base64: String,
+}
+
+pub(super) async fn submit(State(console): State<Console>, Json(s): Json<Submission>) -> Answer {
+    let demos = base64::engine::general_purpose::STANDARD
+        .decode(s.demos_base64.trim())
+        .map_err(|e| error(StatusCode::BAD_REQUEST, &format!("demos_base64: not base64: {e}")))?;
+    let request = pb::SubmitJobRequest { spec_toml: s.spec_toml, demos, env_model: vec![] };
+    let job_id = console.api.submit_job(Request::new(request)).await.map_err(failed)?.into_inner().job_id;
+    Ok((StatusCode::CREATED, Json(json!({ "job_id": job_id }))).into_response())
+}
+
+pub(super) async fn cancel(State(console): State<Console>, Path(id): Path<String>) -> Answer {
+    let info = console.api.cancel_job(Request::new(pb::CancelJobRequest { job_id: id })).await.map_err(failed)?.into_inner();
+    Ok(Json(job_json(&info)).into_response())
+}
+
+#[derive(serde::Deserialize)]
+pub(super) struct Offset {
+    #[serde(default)]
+    offset: u64,
+}
+
+pub(super) async fn metrics(State(console): State<Console>, Path(id): Path<String>, Query(q): Query<Offset>) -> Answer {
+    let request = pb::GetMetricsRequest { job_id: id, offset: q.offset };
+    let m = console.api.get_metrics(Request::new(request)).await.map_err(failed)?.into_inner();
+    Ok(Json(json!({ "csv": m.csv, "next_offset": m.next_offset, "from_start": m.from_start })).into_response())
+}
+
+#[derive(serde::Deserialize)]
+pub(super) struct Axes {
+    #[serde(default)]
+    x: String,
+    #[serde(default)]
+    y: String,
+    /// Fixed values, comma-separated ("s2=0.5,a0=1").
+    #[serde(default)]
+    fix: String,
+}
+
+pub(super) async fn plot(State(console): State<Console>, Path((id, kind)): Path<(String, String)>, Query(axes): Query<Axes>) -> Answer {
+    let kind = match kind.as_str() {
+        "curves.png" => pb::PlotKind::Curves,
+        "reward.png" => pb::PlotKind::Reward,
+        other => return Err(error(StatusCode::NOT_FOUND, &format!("no figure '{other}': curves.png or reward.png"))),
+    };
+    let fix = axes.fix.split(',').map(str::trim).filter(|f| !f.is_empty()).map(String::from).collect();
+    let request = pb::RenderPlotRequest { job_id: id, kind: kind as i32, x: axes.x, y: axes.y, fix };
+    let png = console.api.render_plot(Request::new(request)).await.map_err(failed)?.into_inner().png;
+    Ok(([(header::CONTENT_TYPE, "image/png"), (header::CACHE_CONTROL, "no-store")], png).into_response())
+}
+
+/// GetArtifacts's chunks of the job's artifacts, one at a time.
+async fn artifact_chunks(console: &Console, job_id: String) -> Result<crate::export::ChunkStream, Response> {
+    Ok(console.api.get_artifacts(Request::new(pb::GetArtifactsRequest { job_id })).await.map_err(failed)?.into_inner())
+}
+
+pub(super) async fn artifacts(State(console): State<Console>, Path(id): Path<String>) -> Answer {
+    let mut sizes: Vec<(String, u64)> = Vec::new();
+    let mut stream = artifact_chunks(&console, id).await?;
+    while let Some(chunk) = stream.next().await {
+        let chunk = chunk.map_err(failed)?;
+        match sizes.last_mut() {
+            Some((name, size)) if *name == chunk.file_name => *size += chunk.data.len() as u64,
+            _ => sizes.push((chunk.file_name, chunk.data.len() as u64)),
+        }
+    }
+    Ok(Json(sizes.iter().map(|(name, bytes)| json!({ "name": name, "bytes": bytes })).collect::<Vec<_>>()).into_response())
+}
+
+pub(super) async fn artifact(State(console): State<Console>, Path((id, file)): Path<(String, String)>) -> Answer {
+    let mut stream = artifact_chunks(&console, id.clone()).await?;
+    let mut found: Option<Vec<u8>> = None;
+    while let Some(chunk) = stream.next().await {
+        let chunk = chunk.map_err(failed)?;
+        if chunk.file_name == file {
+            found.get_or_insert_with(Vec::new).extend(chunk.data);
+        }
+    }
+    let Some(data) = found else {
+        return Err(error(StatusCode::NOT_FOUND, &format!("job '{id}' has no artifact '{file}'")));
+    };
+    let disposition = format!("attachment; filename=\"{}-{}\"", id, file.replace('"', ""));
+    Ok(([(header::CONTENT_TYPE, "application/octet-stream".to_string()), (header::CONTENT_DISPOSITION, disposition)], data).into_response())
+}
+
+/// A slot for one more live stream, or 429.
+fn stream_slot(console: &Console) -> Result<tokio::sync::OwnedSemaphorePermit, Response> {
+    console
+        .streams
+        .clone()
+        .try_acquire_owned()
+        .map_err(|_| error(StatusCode::TOO_MANY_REQUESTS, &format!("{} live streams are open: close a console tab", super::MAX_STREAMS)))
+}
+
+type Events = Sse<axum::response::sse::KeepAliveStream<std::pin::Pin<Box<dyn Stream<Item = Result<Event, Infallible>> + Send>>>>;
+
+/// One job's changes as `job` events (WatchJob's stream), until it ends.
+pub(super) async fn job_events(State(console): State<Console>, Path(id): Path<String>) -> Result<Events, Response> {
+    let slot = stream_slot(&console)?;
+    let watch = console.api.watch_job(Request::new(pb::WatchJobRequest { job_id: id })).await.map_err(failed)?.into_inner();
+    let events = watch
+        .take_while(|info| std::future::ready(info.is_ok()))
+        .filter_map(|info| std::future::ready(info.ok()))
+        .map(move |info| {
+            let _held = &slot;
+            Ok(Event::default().event("job").data(job_json(&info).to_string()))
+        })
+        .take_until(console.closing.clone().cancelled_owned());
+    Ok(Sse::new(events.boxed()).keep_alive(KeepAlive::default()))
+}
+
+/// Every job and worker as one `jobs` event, again each time either changes.
+pub(super) async fn events(State(console): State<Console>) -> Result<Events, Response> {
+    let slot = stream_slot(&console)?;
+    let closing = console.closing.clone();
+    let start = (console, None::<String>, slot);
+    let events = futures::stream::unfold(start, |(console, sent, slot)| async move {
+        loop {
+            let (jobs, workers) = match (list_jobs(&console).await, list_workers(&console).await) {
+                (Ok(j), Ok(w)) => (j, w),
+                _ => return None,
+            };
+            let now = json!({
+                "jobs": jobs.iter().map(job_json).collect::<Vec<_>>(),
+                "workers": workers.iter().map(worker_json).collect::<Vec<_>>(),
+            })
+            .to_string();
+            if sent.as_deref() != Some(now.as_str()) {
+                let event = Event::default().event("jobs").data(now.clone());
+                return Some((Ok(event), (console, Some(now), slot)));
+            }
+            tokio::time::sleep(EVENTS_EVERY).await;
+        }
+    });
+    Ok(Sse::new(events.take_until(closing.cancelled_owned()).boxed()).keep_alive(KeepAlive::default()))
+}
+
+/// The login form's post: the token as a cookie, then the page it came from.
+pub(super) async fn login(State(console): State<Console>, axum::Form(form): axum::Form<HashMap<String, String>>) -> Response {
+    let token = form.get("token").map(|t| t.trim().to_string()).unwrap_or_default();
+    let next = form.get("next").filter(|n| n.starts_with('/') && !n.starts_with("//")).cloned().unwrap_or_else(|| "/".into());
+    if let Err(status) = console.tokens.check_token(Some(&token), Role::Client) {
+        return super::pages::login_failed(status.message(), &next);
+    }
+    let secure = if console.secure_cookie { "; Secure" } else { "" };
+    let cookie = format!("{TOKEN_COOKIE}={token}; HttpOnly; SameSite=Strict; Path=/{secure}");
+    ([(header::SET_COOKIE, cookie)], Redirect::to(&next)).into_response()
+}
