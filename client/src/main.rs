@@ -113,6 +113,12 @@ enum Command {
         #[command(flatten)]
         server: ServerArg,
     },
+    /// List the rollout workers connected to the server: slots (busy /
+    /// all), environments, tasks done, when each connected and was last heard.
+    Workers {
+        #[command(flatten)]
+        server: ServerArg,
+    },
     /// Follow a job's progress until it ends.
     Watch {
         job_id: String,
@@ -484,6 +490,7 @@ async fn dispatch(command: Command) -> anyhow::Result<()> {
         }
         Command::Health { server } => health(&server).await,
         Command::Jobs { server } => list_jobs(&server).await,
+        Command::Workers { server } => list_workers(&server).await,
         Command::Watch { job_id, server, json } => {
             let info = watch::watch(&server.remote(), &job_id, "job", watch::Output::pick(json)).await?;
             finish_message(&info)
@@ -627,6 +634,32 @@ async fn list_jobs(server: &ServerArg) -> anyhow::Result<()> {
             p.env_steps,
             norm,
             printable(&j.name)
+        );
+    }
+    Ok(())
+}
+
+async fn list_workers(server: &ServerArg) -> anyhow::Result<()> {
+    let mut client = connect(&server.remote()).await?;
+    let workers = client
+        .list_workers(pb::ListWorkersRequest {})
+        .await
+        .map_err(|s| anyhow!("workers: {}", remote::describe(&s)))?
+        .into_inner()
+        .workers;
+    let now = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_millis() as i64).unwrap_or(0);
+    let ago = |ms: i64| format!("{}s ago", (now - ms).max(0) / 1000);
+    println!("{:<8} {:<20} {:>9} {:>10} {:>12} {:>12}  ENVIRONMENTS", "WORKER", "NAME", "BUSY", "TASKS", "CONNECTED", "LAST SEEN");
+    for w in workers {
+        println!(
+            "{:<8} {:<20} {:>9} {:>10} {:>12} {:>12}  {}",
+            printable(&w.worker_id),
+            printable(&w.name),
+            format!("{}/{}", w.busy_slots, w.slots),
+            w.tasks_done,
+            ago(w.connected_unix_ms),
+            ago(w.last_seen_unix_ms),
+            printable(&w.env_ids.join(","))
         );
     }
     Ok(())

@@ -17,7 +17,7 @@ from __future__ import annotations
 import sys
 import time
 from pathlib import Path
-from typing import Any, Dict, Iterator, List, Optional, Union
+from typing import Any, Dict, Iterator, List, Optional, Sequence, Union
 
 import grpc
 
@@ -116,6 +116,25 @@ class Client:
 
     def list(self) -> List[pb.JobInfo]:
         return list(self._call(self._jobs.ListJobs, pb.ListJobsRequest()).jobs)
+
+    def workers(self) -> List[pb.WorkerStatus]:
+        """The rollout workers connected now."""
+        return list(self._call(self._jobs.ListWorkers, pb.ListWorkersRequest()).workers)
+
+    def metrics(self, job_id: str, offset: int = 0) -> pb.GetMetricsResponse:
+        """metrics.csv of a job as it grows: from `offset` (0: the header and
+        every row), whole lines; pass `next_offset` back for the rows since."""
+        return self._call(self._jobs.GetMetrics, pb.GetMetricsRequest(job_id=job_id, offset=offset))
+
+    def plot(self, job_id: str, kind: str = "curves", x: str = "", y: str = "", fix: Sequence[str] = ()) -> bytes:
+        """A PNG of a job, drawn by the server: kind "curves" or "reward"
+        (the learned reward over inputs x and y, the others fixed by `fix`,
+        "s2=0.5")."""
+        kinds = {"curves": pb.PLOT_KIND_CURVES, "reward": pb.PLOT_KIND_REWARD}
+        if kind not in kinds:
+            raise IrlError(f"kind: 'curves' or 'reward', not {kind!r}", field="kind")
+        request = pb.RenderPlotRequest(job_id=job_id, kind=kinds[kind], x=x, y=y, fix=list(fix))
+        return self._call(self._jobs.RenderPlot, request).png
 
     def cancel(self, job_id: str) -> pb.JobInfo:
         return self._call(self._jobs.CancelJob, pb.CancelJobRequest(job_id=job_id))

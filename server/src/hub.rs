@@ -93,6 +93,10 @@ pub(crate) struct HubTask {
     pub(crate) prefer: Option<String>,
 }
 
+/// A worker that sent a job a trajectory this recently counts as its
+/// (JobInfo.workers).
+const WORKED_RECENTLY: Duration = Duration::from_secs(10);
+
 /// How long a task waits for its preferred worker's free slot before any
 /// worker may take it (its episodes then start anew there).
 const AFFINITY_WAIT: Duration = Duration::from_secs(2);
@@ -296,6 +300,8 @@ pub(crate) struct Hub {
     reassigned: DashMap<String, u64>,
     /// The newest weights of each job that runs actors.
     latest: DashMap<String, Arc<pb::PolicyWeights>>,
+    /// When each worker last sent a job a trajectory, by (job, worker).
+    worked_for: DashMap<(String, String), Instant>,
     /// Cancelled when the server shuts down: every session's stream to its
     /// worker ends, so workers let go (and reconnect to the next server)
     /// instead of holding the shutdown open.
@@ -458,10 +464,15 @@ impl Hub {
         (self.workers.len(), slots, self.queue.items.lock().unwrap().len(), self.inflight.len())
     }
 
-    /// How many workers hold tasks of `job_id` now.
+    /// How many workers work for `job_id`: hold one of its tasks now, or
+    /// sent it a trajectory within WORKED_RECENTLY (a job between two
+    /// iterations holds no task, yet its workers are its).
     pub(crate) fn workers_running(&self, job_id: &str) -> u32 {
-        let holders: std::collections::HashSet<String> =
+        self.worked_for.retain(|_, at| at.elapsed() < WORKED_RECENTLY * 6);
+        let mut holders: std::collections::HashSet<String> =
             self.inflight.iter().filter(|t| t.queued.task.job_id == job_id).map(|t| t.held.worker_id.clone()).collect();
+        let recent = self.worked_for.iter().filter(|e| e.key().0 == job_id && e.value().elapsed() < WORKED_RECENTLY);
+        holders.extend(recent.filter(|e| self.workers.contains_key(&e.key().1)).map(|e| e.key().1.clone()));
         holders.len() as u32
     }
 
@@ -632,6 +643,7 @@ impl Hub {
                 if entry.held.worker_id != worker_id {
                     return Err(Violation(format!("trajectory for task {} of another worker", t.task_id)));
                 }
+                self.worked_for.insert((entry.queued.task.job_id.clone(), worker_id.to_string()), Instant::now());
                 if entry.queued.stream.is_some() {
                     return self.on_actor_trajectory(&mut entry, t);
                 }

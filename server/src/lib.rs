@@ -132,8 +132,9 @@ pub async fn serve_with_options(
         tracing::info!(addr = %listener.local_addr()?, "web console at /");
         let console =
             console::Console::new(job_api.clone(), options.tokens.clone(), options.tls.is_some(), jobs.closing(), limits.max_upload_bytes);
+        let tls = options.tls.clone();
         tokio::spawn(async move {
-            if let Err(e) = console::serve(listener, console).await {
+            if let Err(e) = console::serve(listener, console, tls.as_ref()).await {
                 tracing::error!(error = %e, "the web console stopped");
             }
         });

@@ -58,6 +58,14 @@ def check_client(server: str, workdir: str) -> None:
         assert "policy.safetensors" in files and "summary.json" in files, files
         policy = Policy.load(work / "export" / "policy.safetensors")
         assert policy.obs_dim == 4 and policy.action_space.n == 2
+        # What the web console shows comes through these too.
+        workers = client.workers()
+        assert workers and workers[0].slots >= 1 and "CartPole-v1" in workers[0].env_ids, workers
+        rows = client.metrics(ids[0])
+        assert rows.from_start and rows.csv.startswith("iteration,") and rows.csv.count("\n") == 3, rows.csv
+        assert client.metrics(ids[0], rows.next_offset).csv == ""
+        png = client.plot(ids[0], "curves")
+        assert png[:8] == b"\x89PNG\r\n\x1a\n", png[:8]
         try:
             client.get("job-999999")
             raise AssertionError("an unknown job was found")

@@ -103,7 +103,7 @@ fn the_console_shows_a_job_live_cancels_it_names_a_bad_field_and_needs_the_token
     ok(irl(&["demos", "pilot", "--episodes", "10", "--out", pilot.to_str().unwrap()]), "pilot demos");
     let job_file = write(tmp.path(), "job.toml", JOB);
 
-    let browser = Browser::start(1280, 1500);
+    let browser = Browser::start(1400, 1100);
     browser.goto(&format!("{base}/jobs"));
     browser.wait_for("the sign-in form", "return location.pathname === '/login'", Duration::from_secs(20));
     browser.type_into("input[name=token]", CLIENT);
@@ -174,4 +174,68 @@ fn the_console_shows_a_job_live_cancels_it_names_a_bad_field_and_needs_the_token
     );
     assert!(worker.as_str().unwrap().contains("uav-landing"), "{worker}");
     browser.screenshot(&screenshots().join("workers.png"));
+}
+
+/// With the server's TLS certificate the console speaks HTTPS only, and its
+/// sign-in cookie is Secure and HttpOnly.
+#[test]
+fn with_tls_the_console_is_https_and_its_cookie_is_secure() {
+    let tmp = TempDir::new("console-tls");
+    let pki = make_pki(tmp.path());
+    let client_file = write(tmp.path(), "client.token", CLIENT);
+    let worker_file = write(tmp.path(), "worker.token", WORKER);
+    let addr = format!("127.0.0.1:{}", free_port());
+    let _server = Server::start_with(
+        &tmp.path().join("data"),
+        &[
+            "--client-token-file",
+            client_file.to_str().unwrap(),
+            "--worker-token-file",
+            worker_file.to_str().unwrap(),
+            "--tls-cert",
+            pki.server_cert.to_str().unwrap(),
+            "--tls-key",
+            pki.server_key.to_str().unwrap(),
+            "--http-listen",
+            &addr,
+        ],
+    );
+    let deadline = std::time::Instant::now() + Duration::from_secs(20);
+    while std::net::TcpStream::connect(&addr).is_err() {
+        assert!(std::time::Instant::now() < deadline, "the console did not listen on {addr} within 20 s");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    // Python's own TLS client, trusting only the test CA.
+    let script = r#"
+import ssl, sys, urllib.request, urllib.error
+ca, base, token = sys.argv[1:]
+ctx = ssl.create_default_context(cafile=ca)
+def status(req):
+    try:
+        return urllib.request.urlopen(req, context=ctx).status
+    except urllib.error.HTTPError as e:
+        return e.code
+print(status(urllib.request.Request(base + "/api/jobs")))
+print(status(urllib.request.Request(base + "/api/jobs", headers={"authorization": "Bearer " + token})))
+class Keep(urllib.request.HTTPRedirectHandler):
+    def redirect_request(self, *a, **k):
+        return None
+opener = urllib.request.build_opener(Keep, urllib.request.HTTPSHandler(context=ctx))
+try:
+    opener.open(urllib.request.Request(base + "/login", data=("token=" + token + "&next=/").encode()))
+except urllib.error.HTTPError as e:
+    print(e.code, e.headers["set-cookie"])
+"#;
+    let out = std::process::Command::new("python3")
+        .args(["-c", script, pki.ca.to_str().unwrap(), &format!("https://{addr}"), CLIENT])
+        .output()
+        .expect("python3");
+    let text = String::from_utf8_lossy(&out.stdout);
+    let lines: Vec<&str> = text.lines().collect();
+    assert_eq!(lines.get(..2), Some(&["401", "200"][..]), "{text}{}", String::from_utf8_lossy(&out.stderr));
+    let cookie = lines.get(2).copied().unwrap_or_default();
+    assert!(cookie.starts_with("303 irl_token=") && cookie.contains("HttpOnly") && cookie.contains("Secure"), "{cookie}");
+    // Plain HTTP on the same port gets no page.
+    let (code, _) = get(&addr, "/api/jobs", &[]);
+    assert_eq!(code, 0, "plain HTTP answered on the TLS console");
 }

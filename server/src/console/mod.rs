@@ -25,6 +25,7 @@ use tokio::net::TcpListener;
 use tokio::sync::Semaphore;
 use tokio_util::sync::CancellationToken;
 
+use crate::ServerTls;
 use crate::auth::{Role, Tokens};
 use crate::jobs::JobApi;
 
@@ -84,10 +85,80 @@ async fn asset(content_type: &'static str, body: &'static str) -> impl IntoRespo
     ([(header::CONTENT_TYPE, content_type), (header::CACHE_CONTROL, "no-cache")], body)
 }
 
-/// Serves the console on `listener` until `closing` is cancelled.
-pub(crate) async fn serve(listener: TcpListener, console: Console) -> std::io::Result<()> {
+/// Connections open at once; one more is closed at once.
+const MAX_CONNECTIONS: usize = 256;
+
+/// A connection that has not sent a request's head within this is closed
+/// (and a TLS one that has not finished its handshake).
+const HEAD_TIMEOUT: std::time::Duration = std::time::Duration::from_secs(10);
+
+/// Serves the console on `listener` until `closing` is cancelled: HTTP/1.1,
+/// over TLS with `tls` (the gRPC port's certificate), at most
+/// MAX_CONNECTIONS at once.
+pub(crate) async fn serve(listener: TcpListener, console: Console, tls: Option<&ServerTls>) -> anyhow::Result<()> {
+    let acceptor = tls.map(tls_acceptor).transpose()?;
     let closing = console.closing.clone();
-    axum::serve(listener, console.router()).with_graceful_shutdown(closing.cancelled_owned()).await
+    let app = console.router();
+    let open = Arc::new(Semaphore::new(MAX_CONNECTIONS));
+    loop {
+        let (stream, peer) = tokio::select! {
+            _ = closing.cancelled() => return Ok(()),
+            accepted = listener.accept() => match accepted {
+                Ok(a) => a,
+                Err(e) => {
+                    tracing::warn!(error = %e, "console: accept failed");
+                    tokio::time::sleep(std::time::Duration::from_millis(100)).await;
+                    continue;
+                }
+            },
+        };
+        let Ok(permit) = open.clone().try_acquire_owned() else {
+            tracing::warn!(%peer, "console: {MAX_CONNECTIONS} connections open, one more closed");
+            continue;
+        };
+        let (app, acceptor) = (app.clone(), acceptor.clone());
+        tokio::spawn(async move {
+            let _permit = permit;
+            match acceptor {
+                Some(acceptor) => {
+                    if let Ok(Ok(tls)) = tokio::time::timeout(HEAD_TIMEOUT, acceptor.accept(stream)).await {
+                        serve_connection(tls, app).await;
+                    }
+                }
+                None => serve_connection(stream, app).await,
+            }
+        });
+    }
+}
+
+async fn serve_connection<S>(stream: S, app: Router)
+where
+    S: tokio::io::AsyncRead + tokio::io::AsyncWrite + Unpin + Send + 'static,
+{
+    let service = hyper_util::service::TowerToHyperService::new(app);
+    let _ = hyper::server::conn::http1::Builder::new()
+        .timer(hyper_util::rt::TokioTimer::new())
+        .header_read_timeout(HEAD_TIMEOUT)
+        .serve_connection(hyper_util::rt::TokioIo::new(stream), service)
+        .await;
+}
+
+/// The TLS side of the console: the server's certificate and key.
+fn tls_acceptor(tls: &ServerTls) -> anyhow::Result<tokio_rustls::TlsAcceptor> {
+    use rustls::pki_types::pem::PemObject;
+    use rustls::pki_types::{CertificateDer, PrivateKeyDer};
+    let certs = CertificateDer::pem_slice_iter(&tls.cert).collect::<Result<Vec<_>, _>>().map_err(|e| anyhow::anyhow!("--tls-cert: {e}"))?;
+    let key = PrivateKeyDer::from_pem_slice(&tls.key).map_err(|e| anyhow::anyhow!("--tls-key: {e}"))?;
+    // ring, as the gRPC port's TLS (tonic's tls-ring); rustls deprecates
+    // its provider for having no post-quantum key exchange.
+    #[allow(deprecated)]
+    let provider = rustls::crypto::ring::default_provider();
+    let config = rustls::ServerConfig::builder_with_provider(Arc::new(provider))
+        .with_safe_default_protocol_versions()?
+        .with_no_client_auth()
+        .with_single_cert(certs, key)
+        .map_err(|e| anyhow::anyhow!("--tls-cert / --tls-key: {e}"))?;
+    Ok(tokio_rustls::TlsAcceptor::from(Arc::new(config)))
 }
 
 /// The token a request carries: its bearer header, else the login cookie.

@@ -179,13 +179,16 @@ function jobPage() {
     const isFinal = FINAL.includes(j.state);
     document.getElementById("cancel").disabled = isFinal;
     const it = j.progress.iteration;
-    if (j.progress.eval_return_mean !== null && it !== shownIteration) {
-      shownIteration = it;
+    // Drawn again after each evaluation, and once more at the end (the
+    // figure's title says the state).
+    const drawn = `${it}-${isFinal}`;
+    if (j.progress.eval_return_mean !== null && drawn !== shownIteration) {
+      shownIteration = drawn;
       readMetrics();
-      showFigure(curves, document.getElementById("curves-note"), `${base}/plot/curves.png?v=${it}`, () => {
+      showFigure(curves, document.getElementById("curves-note"), `${base}/plot/curves.png?v=${drawn}`, () => {
         curves.dataset.iteration = it;
       });
-      drawReward(it);
+      drawReward(drawn);
     }
     if (isFinal && !finished) {
       finished = true;
