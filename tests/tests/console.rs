@@ -47,13 +47,17 @@ fn screenshots() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../target/console")
 }
 
-/// (status code, body) of a GET on the console, with these extra headers.
+/// (status code, body) of a GET on the console, with these extra headers;
+/// code 0 if it did not answer.
 fn get(addr: &str, path: &str, headers: &[(&str, &str)]) -> (u16, String) {
     let mut stream = std::net::TcpStream::connect(addr).expect("connect to the console");
     let extra: String = headers.iter().map(|(k, v)| format!("{k}: {v}\r\n")).collect();
-    write!(stream, "GET {path} HTTP/1.1\r\nHost: {addr}\r\n{extra}Connection: close\r\n\r\n").unwrap();
+    // A server that closes the connection (TLS refusing plain HTTP) may do
+    // so before the request is written: no answer, code 0.
     let mut text = String::new();
-    stream.read_to_string(&mut text).unwrap();
+    if write!(stream, "GET {path} HTTP/1.1\r\nHost: {addr}\r\n{extra}Connection: close\r\n\r\n").is_ok() {
+        let _ = stream.read_to_string(&mut text);
+    }
     let code = text.split(' ').nth(1).and_then(|c| c.parse().ok()).unwrap_or(0);
     (code, text.split_once("\r\n\r\n").map(|(_, b)| b.to_string()).unwrap_or_default())
 }
