@@ -5,6 +5,7 @@ mod demos;
 mod embedded;
 mod envtools;
 mod logs;
+mod pilot;
 mod pipeline;
 mod remote;
 mod runfile;
@@ -116,6 +117,15 @@ enum Command {
     /// List the rollout workers connected to the server: slots (busy /
     /// all), environments, tasks done, when each connected and was last heard.
     Workers {
+        #[command(flatten)]
+        server: ServerArg,
+    },
+    /// Fly a running job's policy live and take the controls when it goes
+    /// wrong (mixed-initiative training): what you fly joins the job's
+    /// expert data. `--scripted` flies as the scripted pilot of uav-landing.
+    Pilot {
+        #[command(flatten)]
+        pilot: pilot::PilotArgs,
         #[command(flatten)]
         server: ServerArg,
     },
@@ -491,6 +501,7 @@ async fn dispatch(command: Command) -> anyhow::Result<()> {
         Command::Health { server } => health(&server).await,
         Command::Jobs { server } => list_jobs(&server).await,
         Command::Workers { server } => list_workers(&server).await,
+        Command::Pilot { pilot, server } => pilot::run(&server.remote(), &pilot).await,
         Command::Watch { job_id, server, json } => {
             let info = watch::watch(&server.remote(), &job_id, "job", watch::Output::pick(json)).await?;
             finish_message(&info)

@@ -243,6 +243,9 @@ fn json_line(info: &pb::JobInfo) -> serde_json::Value {
         "normalized_return": (p.has_eval && p.has_normalized_return).then_some(p.normalized_return),
         "reward_loss": p.reward_loss, "reward_accuracy": p.reward_accuracy, "train_seconds": p.train_seconds,
     });
+    if p.intervention_steps > 0 {
+        line["intervention_steps"] = p.intervention_steps.into();
+    }
     if !info.waiting_for.is_empty() {
         line["waiting_for"] = info.waiting_for.clone().into();
     }

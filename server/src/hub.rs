@@ -33,6 +33,7 @@ use tracing::{info, warn};
 use crate::metrics::METRICS;
 
 mod actors;
+pub(crate) mod live;
 pub(crate) use actors::{ActorFleet, ActorSegment};
 
 /// What every trajectory of a task must look like, and what a worker needs
@@ -125,6 +126,8 @@ struct Queued {
     stream: Option<std::sync::mpsc::SyncSender<ActorSegment>>,
     /// [`HubTask::prefer`].
     prefer: Option<String>,
+    /// A live task's: where its frames go, and whose controls it obeys.
+    live: Option<live::LiveLink>,
 }
 
 /// A task's environment as a worker makes it.
@@ -302,6 +305,8 @@ pub(crate) struct Hub {
     latest: DashMap<String, Arc<pb::PolicyWeights>>,
     /// When each worker last sent a job a trajectory, by (job, worker).
     worked_for: DashMap<(String, String), Instant>,
+    /// The newest policy each job sent out, for its live episodes.
+    policies: DashMap<String, Arc<pb::PolicyWeights>>,
     /// Cancelled when the server shuts down: every session's stream to its
     /// worker ends, so workers let go (and reconnect to the next server)
     /// instead of holding the shutdown open.
@@ -324,6 +329,20 @@ impl Hub {
         cancel: &CancellationToken,
         deadline: Option<Instant>,
     ) -> Result<Vec<TaskResult>, RunError> {
+        self.note_policy(&weights);
+        self.run_queued(tasks, weights, shape, cancel, deadline, None).await
+    }
+
+    /// [`Hub::run_tasks`], each task sent its frames to `live` if given.
+    async fn run_queued(
+        &self,
+        tasks: Vec<HubTask>,
+        weights: Arc<pb::PolicyWeights>,
+        shape: Arc<TaskShape>,
+        cancel: &CancellationToken,
+        deadline: Option<Instant>,
+        live: Option<live::LiveLink>,
+    ) -> Result<Vec<TaskResult>, RunError> {
         check_deliverable(&weights)?;
         let (reply, mut outcomes) = mpsc::unbounded_channel();
         let n = tasks.len();
@@ -345,6 +364,7 @@ impl Hub {
                 env,
                 stream: None,
                 prefer,
+                live: live.clone(),
             });
         }
         let _taken_back_on_exit = TakeBack { hub: self, reply };
@@ -632,6 +652,8 @@ impl Hub {
             None => Err(Violation("empty message".into())),
             Some(Msg::Hello(_)) => Err(Violation("hello sent twice".into())),
             Some(Msg::Trajectory(t)) if self.was_taken_from(worker_id, t.task_id) => Ok(()),
+            Some(Msg::Frame(f)) if self.was_taken_from(worker_id, f.task_id) => Ok(()),
+            Some(Msg::Frame(frame)) => self.on_live_frame(worker_id, frame),
             Some(Msg::Done(pb::TaskDone { task_id, .. }) | Msg::Failed(pb::TaskFailed { task_id, .. }))
                 if self.abandoned.remove_if(&task_id, |_, a| a.worker_id == worker_id).is_some() =>
             {
@@ -1011,6 +1033,7 @@ mod tests {
             env,
             stream: None,
             prefer: None,
+            live: None,
         }
     }
 

@@ -15,11 +15,12 @@ use irl_proto::v1 as pb;
 use irl_spec::{AlgoKind, JobKind, JobSpec, SpecError};
 use tokio::sync::watch;
 use tokio_util::sync::CancellationToken;
-use tonic::{Request, Response, Status};
+use tonic::{Request, Response, Status, Streaming};
 use tracing::{error, info};
 
 use crate::export::{Artifact, Exports};
 use crate::hub::Hub;
+use crate::interventions::Interventions;
 use crate::record::{JobProgress, JobRecord, JobState};
 use crate::store::{Store, StoreError};
 use crate::training::rollouts::HubRollouts;
@@ -34,11 +35,19 @@ pub(crate) struct Job {
     /// store says so at once, so a server that crashes before the job has
     /// stopped does not resume it.
     cancel_requested: AtomicBool,
+    /// What people flew of it (Pilot), for the jobs that learn from it.
+    interventions: std::sync::OnceLock<Arc<Interventions>>,
 }
 
 impl Job {
     fn new(id: String, dir: PathBuf, record: JobRecord, cancel: CancellationToken) -> Self {
-        Self { id, dir, info: watch::Sender::new(record), cancel, cancel_requested: AtomicBool::new(false) }
+        let (info, cancel_requested) = (watch::Sender::new(record), AtomicBool::new(false));
+        Self { id, dir, info, cancel, cancel_requested, interventions: std::sync::OnceLock::new() }
+    }
+
+    /// Its interventions, if it is a job that learns from them.
+    pub(crate) fn interventions(&self) -> Option<Arc<Interventions>> {
+        self.interventions.get().cloned()
     }
 
     pub(crate) fn info(&self) -> JobRecord {
@@ -246,6 +255,10 @@ impl JobManager {
         info
     }
 
+    pub(crate) fn hub(&self) -> &Arc<Hub> {
+        &self.hub
+    }
+
     /// Cancelled when the server shuts down.
     pub(crate) fn closing(&self) -> CancellationToken {
         self.shutdown.clone()
@@ -359,6 +372,10 @@ impl JobManager {
         resume: bool,
     ) -> Result<(), SubmitError> {
         let id = job.id.clone();
+        let interventions = open_interventions(&spec, &job.dir)?;
+        if let Some(i) = &interventions {
+            let _ = job.interventions.set(i.clone());
+        }
         let ctx = JobContext {
             id: id.clone(),
             spec,
@@ -370,6 +387,7 @@ impl JobManager {
             shutdown: self.shutdown.clone(),
             resume,
             report: reporter(job.clone(), self.store.clone()),
+            interventions,
         };
         let rollouts = HubRollouts { hub: self.hub.clone(), runtime: self.runtime.clone() };
         let store = self.store.clone();
@@ -452,6 +470,7 @@ fn train(job: Arc<Job>, ctx: JobContext, rollouts: HubRollouts, store: Arc<Store
     job.info.send_modify(|i| i.state = JobState::Running);
     record(&store, &job.stored(), &job.dir, false);
     let outcome = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| training::run(&ctx, &rollouts)));
+    rollouts.hub.forget_policy(&job.id);
     let (state, message) = match outcome {
         Ok(Ok(())) => (JobState::Succeeded, String::new()),
         Ok(Err(TrainError::Cancelled)) if ctx.shutdown.is_cancelled() => (JobState::Running, String::new()),
@@ -562,6 +581,20 @@ fn prepare(spec: &JobSpec, demo_bytes: &[u8], model_bytes: &[u8]) -> Result<Prep
     Ok(Prepared { env_model, demos, episode_message_bytes })
 }
 
+/// The interventions of an on-policy adversarial job (GAIL, AIRL: their
+/// discriminators take any transitions; GCL's importance weights need whole
+/// episodes): the ones stored in its directory, if any.
+fn open_interventions(spec: &JobSpec, dir: &std::path::Path) -> Result<Option<Arc<Interventions>>, SubmitError> {
+    let adversarial =
+        |p: &&irl_spec::PolicySpec| p.online().is_some_and(|o| matches!(o.reward, irl_spec::Reward::Gail(_) | irl_spec::Reward::Airl(_)));
+    let Some(policy) = spec.policy().filter(adversarial) else { return Ok(None) };
+    let env = policy.env.make("env", None)?;
+    let spaces = (env.observation_space().clone(), env.action_space().clone());
+    let opened =
+        Interventions::open(dir, &policy.env.id, spaces).map_err(|e| SubmitError::Spec(SpecError::new("interventions", e.to_string())))?;
+    Ok(Some(Arc::new(opened)))
+}
+
 fn mb(bytes: usize) -> f64 {
     bytes as f64 / (1 << 20) as f64
 }
@@ -572,6 +605,7 @@ pub(crate) struct JobApi {
     pub(crate) jobs: Arc<JobManager>,
     pub(crate) exports: Exports,
     pub(crate) figures: Arc<crate::figures::Figures>,
+    pub(crate) pilots: Arc<crate::pilot::Sessions>,
 }
 
 impl JobApi {
@@ -694,6 +728,12 @@ impl pb::job_service_server::JobService for JobApi {
         };
         let png = self.figures.render(job.dir.clone(), live, request).await?;
         Ok(Response::new(pb::RenderPlotResponse { png: png.to_vec() }))
+    }
+
+    type PilotStream = crate::pilot::FrameStream;
+
+    async fn pilot(&self, request: Request<Streaming<pb::PilotInput>>) -> Result<Response<Self::PilotStream>, Status> {
+        Ok(Response::new(crate::pilot::open(self.jobs.clone(), &self.pilots, request.into_inner()).await?))
     }
 
     async fn list_workers(&self, _request: Request<pb::ListWorkersRequest>) -> Result<Response<pb::ListWorkersResponse>, Status> {

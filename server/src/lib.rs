@@ -22,10 +22,12 @@ mod epic;
 mod export;
 mod figures;
 mod hub;
+mod interventions;
 mod jobs;
 mod listener;
 mod metrics;
 mod optim;
+mod pilot;
 mod record;
 // The off-policy learner that uses it is being built (issue 19).
 #[allow(dead_code)]
@@ -126,7 +128,7 @@ pub async fn serve_with_options(
         let (hub, jobs) = (hub.clone(), jobs.clone());
         tokio::spawn(irl_plumbing::metrics_http::serve(listener, Arc::new(move || metrics::render(&hub, &jobs))));
     }
-    let job_api = jobs::JobApi { jobs: jobs.clone(), exports: Default::default(), figures: Default::default() };
+    let job_api = jobs::JobApi { jobs: jobs.clone(), exports: Default::default(), figures: Default::default(), pilots: Default::default() };
     if let Some(addr) = options.http_listen {
         let listener = TcpListener::bind(addr).await.map_err(|e| anyhow::anyhow!("--http-listen {addr}: {e}"))?;
         tracing::info!(addr = %listener.local_addr()?, "web console at /");

@@ -78,6 +78,8 @@ pub(crate) struct JobProgress {
     pub(crate) target_reached_train_seconds: f64,
     /// There is an expert return to normalize by.
     pub(crate) has_normalized_return: bool,
+    /// Intervention steps among the expert data the job learns from now.
+    pub(crate) intervention_steps: u64,
 }
 
 impl JobProgress {
@@ -103,6 +105,7 @@ impl JobProgress {
             target_reached_env_steps: self.target_reached_env_steps,
             target_reached_train_seconds: self.target_reached_train_seconds,
             has_normalized_return: self.has_normalized_return,
+            intervention_steps: self.intervention_steps,
         }
     }
 }

@@ -90,7 +90,16 @@ struct Work {
     stop: Arc<AtomicBool>,
     /// The newest weights of every job, for actor tasks to switch to.
     latest: LatestWeights,
+    /// A live task's controls: the person's action while they hold them.
+    control: Option<Control>,
 }
+
+/// A slot's policy copy: the job and version it holds.
+type PolicyCache = Option<(String, u64, TorchPolicy)>;
+
+/// The action of a live task's newest LiveControl that says take; None
+/// while the policy flies.
+type Control = Arc<Mutex<Option<Vec<f32>>>>;
 
 /// The newest policy weights received for each job, and how many Weights
 /// messages of the job came so far (a waiting actor steps on at the next).
@@ -119,6 +128,10 @@ impl Running {
         if let Some(flag) = self.0.lock().unwrap_or_else(|p| p.into_inner()).get(&task_id) {
             flag.store(true, Ordering::Relaxed);
         }
+    }
+
+    fn is_running(&self, task_id: u64) -> bool {
+        self.0.lock().unwrap_or_else(|p| p.into_inner()).contains_key(&task_id)
     }
 
     fn stop_all(&self) {
@@ -211,7 +224,14 @@ async fn session(config: &WorkerConfig) -> Result<(), SessionError> {
         })
         .collect();
 
-    let mut received = Received { out, work: work_tx, running: running.clone(), weights: LatestWeights::default(), models: HashMap::new() };
+    let mut received = Received {
+        out,
+        work: work_tx,
+        running: running.clone(),
+        weights: LatestWeights::default(),
+        models: HashMap::new(),
+        controls: HashMap::new(),
+    };
     let result = loop {
         match inbound.message().await {
             Ok(Some(pb::ServerMessage { msg: Some(msg) })) => received.take(msg, config.slots).await,
@@ -237,6 +257,8 @@ struct Received {
     weights: LatestWeights,
     /// A bad model fails the job's tasks with the reason, not the session.
     models: HashMap<String, Result<Arc<DynamicsModel>, String>>,
+    /// The controls of the live tasks running, by task id.
+    controls: HashMap<u64, Control>,
 }
 
 impl Received {
@@ -249,7 +271,15 @@ impl Received {
                 let received = latest.get(&w.job_id).map_or(0, |(_, n)| *n) + 1;
                 latest.insert(w.job_id.clone(), (Arc::new(w), received));
             }
-            Msg::Cancel(cancel) => self.running.stop(cancel.task_id),
+            Msg::Cancel(cancel) => {
+                self.running.stop(cancel.task_id);
+                self.controls.remove(&cancel.task_id);
+            }
+            Msg::Control(c) => {
+                if let Some(control) = self.controls.get(&c.task_id) {
+                    *control.lock().unwrap_or_else(|p| p.into_inner()) = c.take.then_some(c.action);
+                }
+            }
             Msg::EnvModel(m) => {
                 let model = DynamicsModel::from_bytes(&m.safetensors).map(Arc::new).map_err(|e| e.to_string());
                 self.models.insert(m.job_id, model);
@@ -282,7 +312,10 @@ impl Received {
             _ => None,
         };
         let stop = self.running.start(task.task_id);
-        self.work.send(Work { task, weights, model, stop, latest: self.weights.clone() }).expect("slot threads alive");
+        // Controls of live tasks that ended are dropped with the next one.
+        self.controls.retain(|id, _| self.running.is_running(*id));
+        let control = task.live.then(|| self.controls.entry(task.task_id).or_default().clone());
+        self.work.send(Work { task, weights, model, stop, latest: self.weights.clone(), control }).expect("slot threads alive");
         Ok(())
     }
 }
@@ -295,11 +328,11 @@ fn slot_loop(work: Arc<Mutex<std_mpsc::Receiver<Work>>>, out: mpsc::Sender<pb::W
     let mut env_cache: HashMap<EnvKey, Vec<Box<dyn Env>>> = HashMap::new();
     loop {
         let next = work.lock().unwrap_or_else(|p| p.into_inner()).recv();
-        let Ok(Work { task, weights, model, stop, latest }) = next else { return };
+        let Ok(Work { task, weights, model, stop, latest, control }) = next else { return };
         let task_id = task.task_id;
         let started = std::time::Instant::now();
         let slot = Slot { policy_cache: &mut policy_cache, env_cache: &mut env_cache, kept: &kept, out: &out };
-        let ran = catch_panic(|| run_task(&task, &weights, &latest, model.as_ref(), &stop, slot));
+        let ran = catch_panic(|| run_task(&task, &weights, (&latest, control.as_ref()), model.as_ref(), &stop, slot));
         running.finish(task_id);
         if let Err(TaskError::Panicked(_)) = &ran {
             policy_cache = None;
@@ -419,7 +452,7 @@ impl KeptEnvs {
 fn run_task(
     task: &pb::RolloutTask,
     weights: &Arc<pb::PolicyWeights>,
-    latest: &LatestWeights,
+    (latest, control): (&LatestWeights, Option<&Control>),
     model: Option<&Arc<DynamicsModel>>,
     stop: &AtomicBool,
     slot: Slot<'_>,
@@ -443,6 +476,9 @@ fn run_task(
     let mut sender = SegmentSender::new(task, slot.out, envs[0].action_space().clone());
     if task.actor {
         return run_actor(task, weights, latest, envs, stop, slot.policy_cache, &mut sender);
+    }
+    if let Some(control) = control.filter(|_| task.live) {
+        return run_live(task, weights, envs, stop, (slot.policy_cache, control, slot.out), &mut sender);
     }
 
     let mut random;
@@ -546,6 +582,100 @@ fn run_actor(
         if task.actor_waits {
             seen = wait_for_weights(latest, &task.job_id, seen, stop).ok_or(TaskError::Stopped)?;
         }
+    }
+}
+
+/// A live task: one episode of one environment, paced by its clock (or by
+/// `live_step_seconds`), with a LiveFrame before every step and the
+/// person's action at the steps they hold the controls.
+fn run_live(
+    task: &pb::RolloutTask,
+    weights: &Arc<pb::PolicyWeights>,
+    envs: &mut [Box<dyn Env>],
+    stop: &AtomicBool,
+    (policy_cache, control, out): (&mut PolicyCache, &Control, &mpsc::Sender<pb::WorkerMessage>),
+    sender: &mut SegmentSender<'_>,
+) -> Result<pb::TaskDone, TaskError> {
+    if task.num_envs != 1 || task.episodes_per_env != 1 {
+        return Err(TaskError::Refused("a live task runs one environment for one episode".into()));
+    }
+    let action_space = envs[0].action_space().clone();
+    let policy = cached_policy(policy_cache, weights, envs[0].as_ref(), task.task_id)?;
+    policy.configure(task.seed, task.deterministic);
+    let pace = (task.live_step_seconds > 0.0).then(|| Duration::from_secs_f64(task.live_step_seconds.min(10.0)));
+    let mut live = LiveSource { policy, control, out, task_id: task.task_id, action_space, step: 0, pace, due: None, stop };
+    let failed = sender.failed_flag();
+    let stopped = || failed.get() || stop.load(Ordering::Relaxed);
+    let steps = rollout::run_until(
+        envs,
+        task.seed,
+        Budget::EpisodesPerEnv(1),
+        &mut live,
+        &mut |segment| sender.send(segment, task.policy_version),
+        &stopped,
+    )
+    .map_err(|e| TaskError::Refused(e.to_string()))?;
+    sender.finish(steps)
+}
+
+/// The policy of a live task, overridden by the person while they hold the
+/// controls; it reports every step to the server before it is taken.
+struct LiveSource<'a> {
+    policy: &'a mut TorchPolicy,
+    control: &'a Control,
+    out: &'a mpsc::Sender<pb::WorkerMessage>,
+    task_id: u64,
+    action_space: Space,
+    step: u32,
+    /// Pacing of an environment without a clock: each step due `pace`
+    /// after the last.
+    pace: Option<Duration>,
+    due: Option<std::time::Instant>,
+    stop: &'a AtomicBool,
+}
+
+impl LiveSource<'_> {
+    fn wait_for_the_step(&mut self) {
+        let Some(pace) = self.pace else { return };
+        let due = *self.due.get_or_insert_with(std::time::Instant::now);
+        while !self.stop.load(Ordering::Relaxed) {
+            let now = std::time::Instant::now();
+            if now >= due {
+                break;
+            }
+            std::thread::sleep((due - now).min(Duration::from_millis(50)));
+        }
+        self.due = Some(due.max(std::time::Instant::now() - pace) + pace);
+    }
+
+    /// The person's action, if they hold the controls and it fits the space.
+    fn held(&self, act_dim: usize) -> Option<Vec<f32>> {
+        let held = self.control.lock().unwrap_or_else(|p| p.into_inner()).clone()?;
+        let fits = held.len() == act_dim
+            && match &self.action_space {
+                Space::Discrete { n } => held[0].fract() == 0.0 && held[0] >= 0.0 && (held[0] as usize) < *n,
+                Space::Box { .. } => held.iter().all(|v| v.is_finite()),
+            };
+        fits.then_some(held)
+    }
+}
+
+impl ActionSource for LiveSource<'_> {
+    fn act(&mut self, observations: &[f32], n: usize, actions: &mut [f32], log_probs: &mut [f32]) {
+        self.wait_for_the_step();
+        self.policy.act(observations, n, actions, log_probs);
+        let human = match self.held(actions.len()) {
+            Some(held) => {
+                actions.copy_from_slice(&held);
+                true
+            }
+            None => false,
+        };
+        let frame =
+            pb::LiveFrame { task_id: self.task_id, step: self.step, observation: observations.to_vec(), action: actions.to_vec(), human };
+        // A session that has gone away stops the task by itself.
+        let _ = self.out.blocking_send(pb::WorkerMessage { msg: Some(pb::worker_message::Msg::Frame(frame)) });
+        self.step += 1;
     }
 }
 

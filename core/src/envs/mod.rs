@@ -216,6 +216,19 @@ pub fn action_names(env: &dyn Env) -> Vec<String> {
     names_or_indexed(named, env.action_space().flat_dim(), "a")
 }
 
+/// The simulated seconds one step of an environment stands for (its
+/// physics' time step times its frame skip, gymnasium's `1 / render_fps`),
+/// for pacing a person's live view of one that has no real-time clock.
+pub fn simulated_step_seconds(id: &str) -> Option<f64> {
+    match id {
+        "CartPole-v1" => Some(0.02),
+        "Pendulum-v1" => Some(0.05),
+        id if id.starts_with("LunarLander") => Some(0.02),
+        "uav-landing" => Some(0.1),
+        _ => None,
+    }
+}
+
 /// Names of an environment's observation numbers as a figure's reader
 /// knows them (gymnasium's meanings, spaces and symbols where the log
 /// column names have underscores).

@@ -167,3 +167,83 @@ mod tests {
         assert!((0.1..1.0).contains(&error), "touchdown error {error}");
     }
 }
+
+/// When a watching pilot takes the controls of uav-landing and gives them
+/// back (mixed-initiative training): it takes over when the craft has
+/// drifted more than `take_over_at` metres from the pad track (the
+/// straight line, seen from above, from where the episode started to the
+/// pad), and hands back once it is within `hand_back_at` again.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Intervener {
+    pub take_over_at: f64,
+    pub hand_back_at: f64,
+    start: Option<(f64, f64)>,
+    holding: bool,
+}
+
+impl Intervener {
+    pub fn new(take_over_at: f64, hand_back_at: f64) -> Self {
+        Self { take_over_at, hand_back_at, start: None, holding: false }
+    }
+
+    /// A new episode: its first observation sets the track.
+    pub fn start_episode(&mut self) {
+        self.start = None;
+        self.holding = false;
+    }
+
+    /// The horizontal distance (m) from the craft to the pad track.
+    pub fn track_error(&mut self, obs: &[f32]) -> f64 {
+        let (x, y) = (obs[0] as f64, obs[1] as f64);
+        let (pad_x, pad_y) = (x + obs[12] as f64, y + obs[13] as f64);
+        let (sx, sy) = *self.start.get_or_insert((x, y));
+        let (tx, ty) = (pad_x - sx, pad_y - sy);
+        let length2 = tx * tx + ty * ty;
+        // The nearest point of the segment start -> pad.
+        let along = if length2 > 1e-12 { (((x - sx) * tx + (y - sy) * ty) / length2).clamp(0.0, 1.0) } else { 1.0 };
+        let (nx, ny) = (sx + along * tx, sy + along * ty);
+        ((x - nx).powi(2) + (y - ny).powi(2)).sqrt()
+    }
+
+    /// Whether the pilot holds the controls at the step of `obs`.
+    pub fn holds(&mut self, obs: &[f32]) -> bool {
+        let error = self.track_error(obs);
+        self.holding = if self.holding { error > self.hand_back_at } else { error > self.take_over_at };
+        self.holding
+    }
+}
+
+#[cfg(test)]
+mod intervener_tests {
+    use super::*;
+
+    /// An observation of a craft at (x, y) with the pad at (pad_x, pad_y).
+    fn at(x: f32, y: f32, pad: (f32, f32)) -> Vec<f32> {
+        let mut obs = vec![0f32; OBS_DIM];
+        (obs[0], obs[1], obs[12], obs[13]) = (x, y, pad.0 - x, pad.1 - y);
+        obs
+    }
+
+    #[test]
+    fn the_pilot_takes_over_off_the_track_and_hands_back_on_it() {
+        let pad = (0.0, 0.0);
+        let mut pilot = Intervener::new(1.0, 0.3);
+        pilot.start_episode();
+        // The track runs from (4, 0) to the pad along the x axis.
+        assert!(!pilot.holds(&at(4.0, 0.0, pad)));
+        assert!((pilot.track_error(&at(2.0, 0.5, pad)) - 0.5).abs() < 1e-9);
+        assert!(!pilot.holds(&at(2.0, 0.9, pad)));
+        assert!(pilot.holds(&at(2.0, 1.2, pad)), "1.2 m off the track");
+        // Between the two thresholds it keeps the controls (hysteresis).
+        assert!(pilot.holds(&at(1.5, 0.5, pad)));
+        assert!(!pilot.holds(&at(1.0, 0.2, pad)), "back within 0.3 m");
+        // Past the pad the track ends: the distance is to the pad itself.
+        assert!((pilot.track_error(&at(-3.0, 4.0, pad)) - 5.0).abs() < 1e-9);
+        // Behind the start likewise, to the start.
+        assert!((pilot.track_error(&at(7.0, 4.0, pad)) - 5.0).abs() < 1e-9);
+        // A new episode sets a new track.
+        pilot.start_episode();
+        assert!(!pilot.holds(&at(0.0, 4.0, pad)));
+        assert!((pilot.track_error(&at(0.0, 2.0, pad))).abs() < 1e-9);
+    }
+}

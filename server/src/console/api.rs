@@ -65,6 +65,7 @@ pub(super) fn job_json(info: &pb::JobInfo) -> Value {
             "policy_loss": p.policy_loss, "entropy": p.entropy,
             "wall_seconds": p.wall_seconds, "train_seconds": p.train_seconds,
             "target_reached_env_steps": (p.target_reached_env_steps > 0).then_some(p.target_reached_env_steps),
+            "intervention_steps": p.intervention_steps,
         },
     })
 }

@@ -103,6 +103,7 @@ impl Hub {
                 env,
                 stream: Some(stream.clone()),
                 prefer: None,
+                live: None,
             });
         }
         Ok(Actors { hub: self.clone(), job_id: weights.job_id.clone(), reply, outcomes })

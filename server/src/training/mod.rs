@@ -48,6 +48,8 @@ pub(crate) struct JobContext {
     pub(crate) resume: bool,
     /// Called with every progress change.
     pub(crate) report: Box<dyn Fn(&JobProgress) + Send>,
+    /// What people flew of it (Pilot): joins the expert data as it grows.
+    pub(crate) interventions: Option<Arc<crate::interventions::Interventions>>,
 }
 
 /// When a job that runs on the server alone (MaxEnt, dynamics) must stop,

@@ -95,6 +95,8 @@ pub(crate) struct PolicyJob<'a> {
     /// Off-policy jobs: SAC, the replay and the actors.
     off: Option<OffPolicyLearner>,
     expert: Option<Batch>,
+    /// Interventions (Pilot) among `expert`: how many stretches.
+    joined_interventions: u64,
     expert_return: Option<f64>,
     best: Option<BestPolicy>,
     counters: Counters,
@@ -152,6 +154,7 @@ impl<'a> PolicyJob<'a> {
             reward,
             off,
             expert,
+            joined_interventions: 0,
             expert_return: spec.eval.expert_return.or(ctx.demos.as_ref().map(|d| d.mean_return())),
             best: None,
             counters: Counters::default(),
@@ -442,6 +445,7 @@ impl<'a> PolicyJob<'a> {
     /// Fits the learned reward to the demos against this batch and
     /// relabels the batch with it; RL keeps the environment's reward.
     fn update_reward(&mut self, batch: &Batch) -> Result<Learned, TrainError> {
+        self.join_interventions();
         let (Some(learner), Some(expert)) = (self.reward.as_mut(), self.expert.as_ref()) else {
             return Ok(Learned { rewards: batch.env_rewards.clone(), stats: RewardStats::default(), mean: 0.0, std: 0.0 });
         };
@@ -456,6 +460,24 @@ impl<'a> PolicyJob<'a> {
         self.counters.progress.reward_loss = stats.loss;
         self.counters.progress.reward_accuracy = stats.accuracy;
         Ok(Learned { rewards, stats, mean, std })
+    }
+
+    /// Interventions stored since the last iteration join the expert data:
+    /// the demos' transitions and theirs, drawn alike (docs/ALGORITHMS.md).
+    fn join_interventions(&mut self) {
+        let Some(interventions) = &self.ctx.interventions else { return };
+        let count = interventions.count();
+        if count == self.joined_interventions {
+            return;
+        }
+        let stretches = interventions.stretches();
+        let steps: usize = stretches.iter().map(irl_core::Segment::len).sum();
+        let mut segments = self.ctx.demos.as_ref().map(|d| d.episodes.clone()).unwrap_or_default();
+        segments.extend(stretches);
+        self.expert = Some(Batch::from_segments(&segments, self.shape.obs_dim, &self.shape.action_space, Device::Cpu));
+        self.joined_interventions = count;
+        self.counters.progress.intervention_steps = steps as u64;
+        info!(job_id = %self.ctx.id, stretches = count, steps, "interventions joined the expert data");
     }
 
     /// The policy optimizer's step on the batch and its rewards.

@@ -108,6 +108,8 @@ impl TaskRequest {
             actor: false,
             actor_waits: false,
             env_stream: self.continues.as_ref().map_or(0, |c| c.stream),
+            live: false,
+            live_step_seconds: 0.0,
         }
     }
 

@@ -170,6 +170,7 @@ impl Job {
             shutdown: self.shutdown.clone(),
             resume,
             report: Box::new(move |p| progress.lock().unwrap().push(*p)),
+            interventions: None,
         }
     }
 
