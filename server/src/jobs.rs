@@ -733,7 +733,7 @@ impl pb::job_service_server::JobService for JobApi {
     type PilotStream = crate::pilot::FrameStream;
 
     async fn pilot(&self, request: Request<Streaming<pb::PilotInput>>) -> Result<Response<Self::PilotStream>, Status> {
-        Ok(Response::new(crate::pilot::open(self.jobs.clone(), &self.pilots, request.into_inner()).await?))
+        Ok(Response::new(crate::pilot::open_stream(self.jobs.clone(), &self.pilots, request.into_inner()).await?))
     }
 
     async fn list_workers(&self, _request: Request<pb::ListWorkersRequest>) -> Result<Response<pb::ListWorkersResponse>, Status> {

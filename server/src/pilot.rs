@@ -60,8 +60,9 @@ struct Flight {
     start: pb::PilotStart,
 }
 
-/// Checks the session's start and begins flying.
-pub(crate) async fn open(
+/// A gRPC Pilot stream: its first message starts the session, the others
+/// are its controls.
+pub(crate) async fn open_stream(
     jobs: Arc<JobManager>,
     sessions: &Sessions,
     mut inbound: Streaming<pb::PilotInput>,
@@ -70,6 +71,31 @@ pub(crate) async fn open(
         Some(pb::PilotInput { msg: Some(pb::pilot_input::Msg::Start(start)) }) => start,
         _ => return Err(Status::invalid_argument("start: the first message of a Pilot stream must be a PilotStart")),
     };
+    let (controls_tx, controls) = mpsc::channel(64);
+    let (_, frames) = open(jobs, sessions, start, controls).await?;
+    // The caller's messages, read on their own so that none is lost while
+    // the session waits on something else.
+    tokio::spawn(async move {
+        while let Ok(Some(input)) = inbound.message().await {
+            if let Some(pb::pilot_input::Msg::Control(control)) = input.msg
+                && controls_tx.send(control).await.is_err()
+            {
+                break;
+            }
+        }
+    });
+    Ok(frames)
+}
+
+/// Checks `start` and begins flying, taking the controls from `controls`
+/// (the gRPC stream's, or the web console's); the session's number and its
+/// frames. The session ends when `controls` closes.
+pub(crate) async fn open(
+    jobs: Arc<JobManager>,
+    sessions: &Sessions,
+    start: pb::PilotStart,
+    controls: mpsc::Receiver<pb::PilotControl>,
+) -> Result<(u64, FrameStream), Status> {
     if start.job_id.is_empty() {
         return Err(Status::invalid_argument("start.job_id: must not be empty"));
     }
@@ -80,19 +106,7 @@ pub(crate) async fn open(
     })?;
     let session = sessions.next.fetch_add(1, Ordering::Relaxed) + 1;
     let (out, frames) = mpsc::channel(256);
-    let (controls_tx, controls) = mpsc::channel(64);
-    // The caller's messages, read on their own so that none is lost while
-    // the session waits on something else.
     let closing = jobs.closing();
-    tokio::spawn(async move {
-        while let Ok(Some(input)) = inbound.message().await {
-            if let Some(pb::pilot_input::Msg::Control(control)) = input.msg
-                && controls_tx.send(control).await.is_err()
-            {
-                break;
-            }
-        }
-    });
     tokio::spawn(async move {
         let _permit = permit;
         let who = flight.start.who.clone();
@@ -100,7 +114,7 @@ pub(crate) async fn open(
         let why = fly(jobs, &flight, session, controls, &out, closing).await;
         info!(job_id = %flight.job.id, session, %who, why, "pilot session ended");
     });
-    Ok(Box::pin(tokio_stream::wrappers::ReceiverStream::new(frames)))
+    Ok((session, Box::pin(tokio_stream::wrappers::ReceiverStream::new(frames))))
 }
 
 /// The session's flight plan, or why the job cannot be flown.

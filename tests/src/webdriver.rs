@@ -142,6 +142,15 @@ impl Browser {
         self.call("POST", &format!("/element/{id}/value"), Some(json!({ "text": text })));
     }
 
+    /// Presses (true) and releases (false) keys in this order, as a
+    /// keyboard does: real key-down and key-up events ("t", or WebDriver's
+    /// codes such as "\u{E013}" for the up arrow).
+    pub fn keys(&self, strokes: &[(bool, &str)]) {
+        let actions: Vec<Value> =
+            strokes.iter().map(|(down, key)| json!({ "type": if *down { "keyDown" } else { "keyUp" }, "value": key })).collect();
+        self.call("POST", "/actions", Some(json!({ "actions": [{ "type": "key", "id": "keyboard", "actions": actions }] })));
+    }
+
     /// Waits until `script` returns a truthy value; returns it.
     pub fn wait_for(&self, what: &str, script: &str, within: Duration) -> Value {
         let deadline = Instant::now() + within;

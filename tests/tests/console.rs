@@ -87,7 +87,7 @@ fn the_console_shows_a_job_live_cancels_it_names_a_bad_field_and_needs_the_token
             &addr,
         ],
     );
-    let _worker = server.worker_with(2, &["--token-file", worker_file.to_str().unwrap()]);
+    let _worker = server.worker_with(3, &["--token-file", worker_file.to_str().unwrap()]);
     let base = format!("http://{addr}");
     // The console's port is bound once the server has opened its store.
     let deadline = std::time::Instant::now() + Duration::from_secs(20);
@@ -143,6 +143,36 @@ fn the_console_shows_a_job_live_cancels_it_names_a_bad_field_and_needs_the_token
         Duration::from_secs(60),
     );
     browser.screenshot(&screenshots().join("job.png"));
+
+    // The live view: the policy flies; the person takes the controls with
+    // T, holds the up arrow (a real key-down, then key-up), and gives them back.
+    browser.click("#live-link");
+    browser.wait_for("the live page", "return document.body.dataset.page === 'live'", Duration::from_secs(20));
+    browser.eval("document.getElementById('clock').value = '4';", json!([]));
+    browser.click("#start");
+    browser.wait_for(
+        "the policy flying",
+        "return document.getElementById('who-flies').textContent === 'the policy flies'",
+        Duration::from_secs(60),
+    );
+    browser.keys(&[(true, "t"), (false, "t"), (true, "\u{E013}")]);
+    browser.wait_for("the person flying", "return document.getElementById('who-flies').textContent === 'you fly'", Duration::from_secs(20));
+    browser.screenshot(&screenshots().join("live.png"));
+    std::thread::sleep(Duration::from_millis(500));
+    browser.keys(&[(false, "\u{E013}"), (true, "t"), (false, "t")]);
+    browser.wait_for(
+        "the policy flying again",
+        "return document.getElementById('who-flies').textContent === 'the policy flies'",
+        Duration::from_secs(20),
+    );
+    let flown = browser.wait_for(
+        "an episode with the person's steps stored",
+        "const r = document.querySelector('#episodes tbody tr'); return r && Number(document.getElementById('stored').textContent) > 0 && Number(r.children[2].textContent);",
+        Duration::from_secs(60),
+    );
+    assert!(int(flown.clone()) > 0, "{flown}");
+    browser.goto(&format!("{base}/jobs/{id}"));
+    browser.wait_for("the job page again", "return document.body.dataset.page === 'job'", Duration::from_secs(20));
 
     browser.click("#cancel");
     browser.wait_for(

@@ -204,7 +204,7 @@ fn stream_slot(console: &Console) -> Result<tokio::sync::OwnedSemaphorePermit, R
         .map_err(|_| error(StatusCode::TOO_MANY_REQUESTS, &format!("{} live streams are open: close a console tab", super::MAX_STREAMS)))
 }
 
-type Events = Sse<axum::response::sse::KeepAliveStream<std::pin::Pin<Box<dyn Stream<Item = Result<Event, Infallible>> + Send>>>>;
+pub(super) type Events = Sse<axum::response::sse::KeepAliveStream<std::pin::Pin<Box<dyn Stream<Item = Result<Event, Infallible>> + Send>>>>;
 
 /// One job's changes as `job` events (WatchJob's stream), until it ends.
 pub(super) async fn job_events(State(console): State<Console>, Path(id): Path<String>) -> Result<Events, Response> {

@@ -11,6 +11,7 @@
 //! `x-irl-console`, which a page of another site cannot send.
 
 mod api;
+mod live;
 mod pages;
 
 use std::sync::Arc;
@@ -46,11 +47,13 @@ pub(crate) struct Console {
     /// Ends every live stream when the server shuts down.
     closing: CancellationToken,
     max_upload_bytes: usize,
+    live: live::LiveSessions,
 }
 
 impl Console {
     pub(crate) fn new(api: JobApi, tokens: Tokens, secure_cookie: bool, closing: CancellationToken, max_upload_bytes: usize) -> Self {
-        Self { api, tokens, secure_cookie, streams: Arc::new(Semaphore::new(MAX_STREAMS)), closing, max_upload_bytes }
+        let streams = Arc::new(Semaphore::new(MAX_STREAMS));
+        Self { api, tokens, secure_cookie, streams, closing, max_upload_bytes, live: Default::default() }
     }
 
     fn router(self) -> Router {
@@ -60,6 +63,7 @@ impl Console {
             .route("/", get(pages::jobs))
             .route("/jobs", get(pages::jobs))
             .route("/jobs/{id}", get(pages::job))
+            .route("/jobs/{id}/live", get(pages::live))
             .route("/workers", get(pages::workers))
             .route("/submit", get(pages::submit))
             .route("/login", get(pages::login).post(api::login))
@@ -74,6 +78,8 @@ impl Console {
             .route("/api/jobs/{id}/artifacts/{file}", get(api::artifact))
             .route("/api/jobs/{id}/events", get(api::job_events))
             .route("/api/events", get(api::events))
+            .route("/api/jobs/{id}/live", get(live::open))
+            .route("/api/live/{key}/control", post(live::control))
             .route("/api/workers", get(api::workers))
             .layer(axum::middleware::from_fn_with_state(self.clone(), authorize))
             .layer(axum::extract::DefaultBodyLimit::max(body_limit))

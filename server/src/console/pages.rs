@@ -113,7 +113,7 @@ fixed <input name="fix" placeholder="s2=0, a0=0.5" size="24"> <button type="subm
     let body = format!(
         r#"<h1><span id="job-name">{name}</span> <small>{id}</small></h1>
 <p><span id="job-state" class="state {state}">{state}</span> <span id="job-algo">{algo}</span> on <span id="job-env">{env}</span>
-<button id="cancel" class="danger">Cancel</button></p>
+<button id="cancel" class="danger">Cancel</button> <a id="live-link" href="/jobs/{id}/live">Live view</a></p>
 <p id="job-error" class="error" hidden></p><p id="job-waiting" class="hint" hidden></p>
 <dl id="progress" class="progress"></dl>
 <div class="figures"><section><h2>Learning curves</h2><img id="curves" alt="learning curves" data-iteration="0"><p id="curves-note" class="hint">No evaluation yet.</p></section>
@@ -129,6 +129,36 @@ fixed <input name="fix" placeholder="s2=0, a0=0.5" size="24"> <button type="subm
         spec = escape(&info.spec_toml),
     );
     layout(&format!("{} {}", info.name, info.job_id), "job", &format!("data-job=\"{}\"", escape(&info.job_id)), &body).into_response()
+}
+
+pub(super) async fn live(State(console): State<Console>, Path(id): Path<String>) -> Response {
+    let info = match get_job(&console, &id).await {
+        Ok(info) => info,
+        Err(status) => return unavailable(status),
+    };
+    let body = format!(
+        r#"<h1>Live: <a href="/jobs/{id}">{name}</a> <small>{id}</small></h1>
+<p>The job's newest policy flies {env} here, one episode after the other, on the simulator's clock. Take the controls at any moment:
+what you fly is stored with the job and joins its demonstrations from its next iteration.</p>
+<p class="controls"><label>clock <select id="clock"><option value="1">real time</option><option value="0.5">half speed</option><option value="0.25">quarter speed</option><option value="2">twice real time</option><option value="4">four times real time</option></select></label>
+<button id="start">Start</button> <button id="take" disabled>Take the controls (T)</button>
+<span id="who-flies" class="state">not flying</span></p>
+<p class="hint" id="keys">Keys while you hold the controls: arrows or WASD (uav-landing: lean forward, back, left, right; LunarLander: main engine up, side engines left and right). Release a key to let go of it. T gives the controls back.</p>
+<div class="live"><canvas id="top" width="420" height="420"></canvas><canvas id="side" width="420" height="420"></canvas>
+<dl id="readout" class="progress"></dl></div>
+<table id="episodes"><thead><tr><th>episode</th><th>steps</th><th>flown by you</th><th>return</th><th>metrics</th><th>policy version</th></tr></thead><tbody></tbody></table>
+<p class="hint">The job now holds <span id="stored">0</span> intervention steps.</p><p id="live-error" class="error" hidden></p>"#,
+        id = escape(&info.job_id),
+        name = escape(&info.name),
+        env = escape(&info.env_id),
+    );
+    layout(
+        &format!("Live {}", info.job_id),
+        "live",
+        &format!("data-job=\"{}\" data-env=\"{}\"", escape(&info.job_id), escape(&info.env_id)),
+        &body,
+    )
+    .into_response()
 }
 
 pub(super) async fn workers(State(console): State<Console>) -> Response {

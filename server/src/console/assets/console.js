@@ -241,4 +241,135 @@ function submitPage() {
   });
 }
 
-({ jobs: jobsPage, job: jobPage, workers: workersPage, submit: submitPage })[page]?.();
+// What the keys held command, per environment: uav-landing's roll and pitch
+// rate commands, LunarLander's engines. Returns null for an environment
+// without a keyboard mapping.
+function keyAction(env, actionLength, held) {
+  const on = (...keys) => keys.some((k) => held.has(k));
+  const axis = (plus, minus, size) => (on(...plus) ? size : 0) - (on(...minus) ? size : 0);
+  const up = ["ArrowUp", "w"], down = ["ArrowDown", "s"], left = ["ArrowLeft", "a"], right = ["ArrowRight", "d"];
+  if (env === "uav-landing") return [axis(right, left, 0.6), axis(up, down, 0.6)];
+  if (env.startsWith("LunarLander") && actionLength === 2) return [on(...up) ? 1 : -1, axis(right, left, 1)];
+  if (env.startsWith("LunarLander")) return [on(...up) ? 2 : on(...left) ? 3 : on(...right) ? 1 : 0];
+  return null;
+}
+
+// Top-down and side views of the frame's craft: uav-landing's position and
+// pad (from the observation), LunarLander's lander over its pad at 0.
+function drawViews(env, obs, action, human) {
+  const top = document.getElementById("top").getContext("2d");
+  const side = document.getElementById("side").getContext("2d");
+  for (const c of [top, side]) {
+    c.clearRect(0, 0, 420, 420);
+    c.font = "13px sans-serif";
+    c.fillStyle = "#6b7785";
+  }
+  const craft = human ? "#c0262d" : "#1769c2";
+  if (env === "uav-landing") {
+    const [x, y, z, , , , roll, pitch] = obs;
+    const [padX, padY, radius] = [x + obs[12], y + obs[13], obs[14]];
+    const m = 420 / 16; // 16 m across, x forward up the page, y left
+    const px = (wx, wy) => [210 - (wy - padY) * m, 210 - (wx - padX) * m];
+    top.fillText("from above (x forward, y left), 16 m across", 8, 16);
+    top.beginPath(); top.arc(210, 210, radius * m, 0, 2 * Math.PI); top.fillStyle = "#dfe7d6"; top.fill();
+    const [cx, cy] = px(x, y);
+    top.fillStyle = craft; top.beginPath(); top.arc(cx, cy, 6, 0, 2 * Math.PI); top.fill();
+    side.fillText("from the side (x, height), 16 m across", 8, 16);
+    side.fillStyle = "#8a6d00"; side.fillRect(0, 380, 420, 2);
+    side.fillStyle = "#3a7d2c"; side.fillRect(210 - radius * m, 376, 2 * radius * m, 4);
+    const sx = 210 + (x - padX) * m, sy = 380 - z * m;
+    side.save(); side.translate(sx, sy); side.rotate(pitch); side.fillStyle = craft; side.fillRect(-14, -3, 28, 6); side.restore();
+    top.fillStyle = "#1d2228";
+    top.fillText(`roll ${roll.toFixed(2)} pitch ${pitch.toFixed(2)}`, 8, 410);
+  } else if (env.startsWith("LunarLander")) {
+    const [x, y, , , angle] = obs;
+    side.fillText("the lander over its pad", 8, 16);
+    side.fillStyle = "#8a6d00"; side.fillRect(0, 380, 420, 2);
+    side.fillStyle = "#3a7d2c"; side.fillRect(170, 376, 80, 4);
+    side.save(); side.translate(210 + x * 200, 380 - y * 250); side.rotate(-angle); side.fillStyle = craft; side.fillRect(-12, -10, 24, 20); side.restore();
+    top.fillText("(no top-down view of a 2-D lander)", 8, 16);
+  }
+  return action;
+}
+
+function livePage() {
+  const id = document.body.dataset.job;
+  const env = document.body.dataset.env;
+  const take = document.getElementById("take");
+  const who = document.getElementById("who-flies");
+  const shown = document.getElementById("live-error");
+  const held = new Set();
+  let key = null;
+  let source = null;
+  let holding = false;
+  let actionLength = 0;
+  let labels = [[], []];
+
+  async function sendControl() {
+    if (!key) return;
+    const action = holding ? keyAction(env, actionLength, held) : [];
+    await post(`/api/live/${key}/control`, { take: holding, action: action || [] });
+  }
+
+  function setHolding(on) {
+    if (on && keyAction(env, actionLength || 2, held) === null) {
+      shown.textContent = `No keyboard mapping for ${env}: use the gRPC Pilot API.`;
+      shown.hidden = false;
+      return;
+    }
+    holding = on;
+    take.textContent = on ? "Give the controls back (T)" : "Take the controls (T)";
+    sendControl();
+  }
+
+  function onFrame(f) {
+    if (f.episode_end) {
+      const metrics = Object.entries(f.episode_metrics).map(([k, v]) => `${k} ${Number(v).toFixed(3)}`).join(", ");
+      document.querySelector("#episodes tbody").insertAdjacentHTML("afterbegin",
+        `<tr><td class="num">${f.episode}</td><td class="num">${f.step}</td><td class="num">${f.human_steps}</td>` +
+        `<td class="num">${fmt(f.episode_return, 2)}</td><td>${esc(metrics)}</td><td class="num">${f.policy_version}</td></tr>`);
+      document.getElementById("stored").textContent = f.intervention_steps;
+      return;
+    }
+    if (f.observation_labels.length) labels = [f.observation_labels, f.action_labels];
+    actionLength = f.action.length;
+    who.textContent = f.human ? "you fly" : "the policy flies";
+    who.className = `state ${f.human ? "human" : "policy"}`;
+    drawViews(env, f.observation, f.action, f.human);
+    const rows = f.observation.map((v, i) => [labels[0][i] || `s${i}`, v]).concat(f.action.map((v, i) => [`command: ${labels[1][i] || `a${i}`}`, v]));
+    document.getElementById("readout").innerHTML =
+      `<dt>episode, step</dt><dd>${f.episode}, ${f.step}</dd>` + rows.map(([k, v]) => `<dt>${esc(k)}</dt><dd>${Number(v).toFixed(3)}</dd>`).join("");
+  }
+
+  document.getElementById("start").addEventListener("click", () => {
+    if (source) source.close();
+    const clock = document.getElementById("clock").value;
+    source = new EventSource(`/api/jobs/${encodeURIComponent(id)}/live?clock_speed=${clock}`);
+    source.addEventListener("session", (e) => {
+      key = JSON.parse(e.data).key;
+      take.disabled = false;
+      live.classList.add("on");
+    });
+    source.addEventListener("frame", (e) => onFrame(JSON.parse(e.data)));
+    source.addEventListener("failed", (e) => {
+      shown.textContent = JSON.parse(e.data).error;
+      shown.hidden = false;
+    });
+    source.onerror = () => live.classList.remove("on");
+  });
+  take.addEventListener("click", () => setHolding(!holding));
+  // Real key-down and key-up events: a released key stops commanding.
+  document.addEventListener("keydown", (e) => {
+    if (e.repeat) return;
+    if (e.key === "t" || e.key === "T") return setHolding(!holding);
+    held.add(e.key.length === 1 ? e.key.toLowerCase() : e.key);
+    if (holding) { e.preventDefault(); sendControl(); }
+  });
+  document.addEventListener("keyup", (e) => {
+    held.delete(e.key.length === 1 ? e.key.toLowerCase() : e.key);
+    if (holding) sendControl();
+  });
+  window.addEventListener("blur", () => { held.clear(); if (holding) sendControl(); });
+}
+
+({ jobs: jobsPage, job: jobPage, workers: workersPage, submit: submitPage, live: livePage })[page]?.();
