@@ -263,6 +263,10 @@ class _Slot:
             self.outbox.put(msg)
 
     def _environments(self, task: pb.RolloutTask):
+        if task.live:
+            # Live tasks (a person watching, JobService.Pilot) stream a
+            # LiveFrame per step; this SDK does not yet: another worker runs them.
+            raise Unsupported("this worker does not run live tasks (the Python SDK streams no LiveFrame yet)")
         factory = self.factories.get(task.env_id)
         if factory is None:
             raise Unsupported(f"this worker serves {', '.join(self.factories)}, not {task.env_id}")

@@ -144,7 +144,10 @@ impl EnvOfTask {
     fn of(task: &pb::RolloutTask) -> Self {
         let options = serde_json::from_str::<serde_json::Map<String, serde_json::Value>>(&task.env_options_json);
         let plain = options.is_ok_and(|o| o.keys().all(|k| k == "max_episode_steps"));
-        Self { key: format!("{} {}", task.env_id, task.env_options_json), plain }
+        // A live task is its own kind: a worker that cannot run one (the
+        // Python SDK's) still runs the job's other tasks.
+        let live = if task.live { " (live)" } else { "" };
+        Self { key: format!("{} {}{live}", task.env_id, task.env_options_json), plain }
     }
 }
 
