@@ -124,6 +124,16 @@ impl Server {
     }
 }
 
+/// Waits (up to 20 s) until something listens on `addr` (a port a server
+/// binds after it has printed its address, such as the console's).
+pub fn wait_listening(addr: &str) {
+    let deadline = Instant::now() + Duration::from_secs(20);
+    while std::net::TcpStream::connect(addr).is_err() {
+        assert!(Instant::now() < deadline, "nothing listened on {addr} within 20 s");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+}
+
 /// Sends SIGTERM and waits (at most 20 s) for a clean exit.
 pub fn terminate(name: &str, child: &mut Child) {
     assert!(Command::new("kill").args(["-TERM", &child.id().to_string()]).status().unwrap().success());

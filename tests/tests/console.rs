@@ -90,11 +90,7 @@ fn the_console_shows_a_job_live_cancels_it_names_a_bad_field_and_needs_the_token
     let _worker = server.worker_with(3, &["--token-file", worker_file.to_str().unwrap()]);
     let base = format!("http://{addr}");
     // The console's port is bound once the server has opened its store.
-    let deadline = std::time::Instant::now() + Duration::from_secs(20);
-    while std::net::TcpStream::connect(&addr).is_err() {
-        assert!(std::time::Instant::now() < deadline, "the console did not listen on {addr} within 20 s");
-        std::thread::sleep(Duration::from_millis(100));
-    }
+    wait_listening(&addr);
 
     // Without the client token: the API refuses, pages go to the sign-in form.
     assert_eq!(get(&addr, "/api/jobs", &[]).0, 401);
@@ -234,11 +230,7 @@ fn with_tls_the_console_is_https_and_its_cookie_is_secure() {
             &addr,
         ],
     );
-    let deadline = std::time::Instant::now() + Duration::from_secs(20);
-    while std::net::TcpStream::connect(&addr).is_err() {
-        assert!(std::time::Instant::now() < deadline, "the console did not listen on {addr} within 20 s");
-        std::thread::sleep(Duration::from_millis(100));
-    }
+    wait_listening(&addr);
     // Python's own TLS client, trusting only the test CA.
     let script = r#"
 import ssl, sys, urllib.request, urllib.error
