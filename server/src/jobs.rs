@@ -372,7 +372,7 @@ impl JobManager {
         resume: bool,
     ) -> Result<(), SubmitError> {
         let id = job.id.clone();
-        let interventions = open_interventions(&spec, &job.dir)?;
+        let interventions = open_interventions(&spec, &job.dir, prepared.env_model.as_ref())?;
         if let Some(i) = &interventions {
             let _ = job.interventions.set(i.clone());
         }
@@ -584,11 +584,16 @@ fn prepare(spec: &JobSpec, demo_bytes: &[u8], model_bytes: &[u8]) -> Result<Prep
 /// The interventions of an on-policy adversarial job (GAIL, AIRL: their
 /// discriminators take any transitions; GCL's importance weights need whole
 /// episodes): the ones stored in its directory, if any.
-fn open_interventions(spec: &JobSpec, dir: &std::path::Path) -> Result<Option<Arc<Interventions>>, SubmitError> {
+fn open_interventions(
+    spec: &JobSpec,
+    dir: &std::path::Path,
+    model: Option<&Arc<DynamicsModel>>,
+) -> Result<Option<Arc<Interventions>>, SubmitError> {
     let adversarial =
         |p: &&irl_spec::PolicySpec| p.online().is_some_and(|o| matches!(o.reward, irl_spec::Reward::Gail(_) | irl_spec::Reward::Airl(_)));
     let Some(policy) = spec.policy().filter(adversarial) else { return Ok(None) };
-    let env = policy.env.make("env", None)?;
+    // A learned environment is made from its model.
+    let env = policy.env.make("env", model)?;
     let spaces = (env.observation_space().clone(), env.action_space().clone());
     let opened =
         Interventions::open(dir, &policy.env.id, spaces).map_err(|e| SubmitError::Spec(SpecError::new("interventions", e.to_string())))?;

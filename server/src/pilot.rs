@@ -146,6 +146,11 @@ fn flight(job: Arc<Job>, mut start: pb::PilotStart) -> Result<Flight, Status> {
     // The environment's own clock where it has one; else the worker paces
     // the steps at the simulated time each one stands for.
     let mut env = policy.eval_env().clone();
+    if env.is_learned() {
+        return Err(Status::failed_precondition(
+            "start.job_id: the job trains in a learned model, which has no live view: fly the real one",
+        ));
+    }
     env.options.insert("clock_speed".into(), start.clock_speed.into());
     let (made, live_step_seconds) = match env.make("env", None) {
         Ok(made) if made.real_time_step().is_some() => (made, 0.0),
