@@ -80,7 +80,8 @@ pub(crate) async fn run(remote: &Remote, args: &PilotArgs) -> anyhow::Result<()>
         let command = pilot.act(&frame.observation);
         let holds = watcher.holds(&frame.observation);
         if holds || holding {
-            let control = pb::PilotControl { take: holds, action: if holds { command.to_vec() } else { vec![] } };
+            let action = if holds { command.to_vec() } else { vec![] };
+            let control = pb::PilotControl { take: holds, action, episode: frame.episode };
             inputs.send(pb::PilotInput { msg: Some(pb::pilot_input::Msg::Control(control)) }).await?;
         }
         holding = holds;

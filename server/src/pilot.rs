@@ -230,6 +230,9 @@ async fn fly_episode(
     closing: &CancellationToken,
 ) -> Result<bool, Status> {
     let hub = jobs.hub();
+    // Every episode starts with the policy flying (controls still on their
+    // way for the last one name it, and are ignored).
+    *holding = None;
     let seed = flight.start.seed.wrapping_add(episode as u64);
     let wire = pb::RolloutTask {
         job_id: flight.job.id.clone(),
@@ -262,6 +265,7 @@ async fn fly_episode(
                 }
             }
             control = controls.recv() => match control {
+                Some(control) if control.episode != episode => {}
                 Some(control) => {
                     *holding = checked_control(control, &flight.shape.action_space)?;
                     hub.control(session, holding.is_some(), holding.as_deref().unwrap_or_default());

@@ -83,6 +83,9 @@ pub(super) struct Control {
     take: bool,
     #[serde(default)]
     action: Vec<f32>,
+    /// The episode the browser shows (PilotControl.episode).
+    #[serde(default)]
+    episode: u32,
 }
 
 /// Takes or gives back the controls of the session `key`.
@@ -93,7 +96,7 @@ pub(super) async fn control(State(console): State<Console>, Path(key): Path<Stri
     if c.action.len() > 4096 {
         return error(StatusCode::BAD_REQUEST, "action: too long");
     }
-    match session.try_send(pb::PilotControl { take: c.take, action: c.action }) {
+    match session.try_send(pb::PilotControl { take: c.take, action: c.action, episode: c.episode }) {
         Ok(()) => StatusCode::NO_CONTENT.into_response(),
         Err(mpsc::error::TrySendError::Full(_)) => error(StatusCode::TOO_MANY_REQUESTS, "controls sent faster than the session takes them"),
         Err(mpsc::error::TrySendError::Closed(_)) => error(StatusCode::NOT_FOUND, "the live session ended"),

@@ -304,11 +304,13 @@ function livePage() {
   let holding = false;
   let actionLength = 0;
   let labels = [[], []];
+  let lastAsserted = 0;
+  let episode = 0;
 
   async function sendControl() {
     if (!key) return;
     const action = holding ? keyAction(env, actionLength, held) : [];
-    await post(`/api/live/${key}/control`, { take: holding, action: action || [] });
+    await post(`/api/live/${key}/control`, { take: holding, action: action || [], episode });
   }
 
   function setHolding(on) {
@@ -332,7 +334,14 @@ function livePage() {
       return;
     }
     if (f.observation_labels.length) labels = [f.observation_labels, f.action_labels];
+    episode = f.episode;
     actionLength = f.action.length;
+    // Each episode starts with the policy flying: a person still holding
+    // the controls takes them again.
+    if (holding && !f.human && f.step > 0 && Date.now() - lastAsserted > 200) {
+      lastAsserted = Date.now();
+      sendControl();
+    }
     who.textContent = f.human ? "you fly" : "the policy flies";
     who.className = `state ${f.human ? "human" : "policy"}`;
     drawViews(env, f.observation, f.action, f.human);
