@@ -106,6 +106,7 @@ fn the_console_shows_a_job_live_cancels_it_names_a_bad_field_and_needs_the_token
     let browser = Browser::start(1400, 1100);
     browser.goto(&format!("{base}/jobs"));
     browser.wait_for("the sign-in form", "return location.pathname === '/login'", Duration::from_secs(20));
+    browser.screenshot(&screenshots().join("login.png"));
     browser.type_into("input[name=token]", CLIENT);
     browser.click("form button[type=submit]");
     browser.wait_for("the jobs page after signing in", "return document.body.dataset.page === 'jobs'", Duration::from_secs(20));
