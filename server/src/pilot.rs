@@ -385,3 +385,28 @@ fn keep_interventions(flight: &Flight, episode: &irl_core::Segment, human: &[boo
     }
     Ok(kept)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn take(action: Vec<f32>) -> pb::PilotControl {
+        pb::PilotControl { take: true, action, episode: 0 }
+    }
+
+    #[test]
+    fn a_control_is_checked_against_the_action_space_and_a_box_action_clipped() {
+        let discrete = irl_core::Space::Discrete { n: 4 };
+        assert_eq!(checked_control(take(vec![2.0]), &discrete).unwrap(), Some(vec![2.0]));
+        for bad in [vec![4.0], vec![1.5], vec![-1.0], vec![1.0, 2.0]] {
+            let e = checked_control(take(bad.clone()), &discrete).unwrap_err();
+            assert!(e.code() == tonic::Code::InvalidArgument && e.message().starts_with("control.action"), "{bad:?}: {e}");
+        }
+        let lean = irl_core::Space::Box { low: vec![-1.0, -1.0], high: vec![1.0, 1.0] };
+        assert_eq!(checked_control(take(vec![0.6, -3.0]), &lean).unwrap(), Some(vec![0.6, -1.0]));
+        assert!(checked_control(take(vec![f32::NAN, 0.0]), &lean).is_err());
+        assert!(checked_control(take(vec![0.5]), &lean).is_err());
+        // Giving the controls back needs no action.
+        assert_eq!(checked_control(pb::PilotControl { take: false, action: vec![9.0; 7], episode: 0 }, &lean).unwrap(), None);
+    }
+}
