@@ -247,14 +247,34 @@ pub(super) async fn events(State(console): State<Console>) -> Result<Events, Res
     Ok(Sse::new(events.take_until(closing.cancelled_owned()).boxed()).keep_alive(KeepAlive::default()))
 }
 
+/// Where the sign-in form may send the browser next: a path of this site
+/// only, not "//host" nor "/\host" (which browsers take for another site).
+fn same_site(next: &str) -> String {
+    let ours = next.starts_with('/') && !next.starts_with("//") && !next.contains('\\');
+    if ours { next.to_string() } else { "/".to_string() }
+}
+
 /// The login form's post: the token as a cookie, then the page it came from.
 pub(super) async fn login(State(console): State<Console>, axum::Form(form): axum::Form<HashMap<String, String>>) -> Response {
     let token = form.get("token").map(|t| t.trim().to_string()).unwrap_or_default();
-    let next = form.get("next").filter(|n| n.starts_with('/') && !n.starts_with("//")).cloned().unwrap_or_else(|| "/".into());
+    let next = same_site(form.get("next").map(String::as_str).unwrap_or_default());
     if let Err(status) = console.tokens.check_token(Some(&token), Role::Client) {
         return super::pages::login_failed(status.message(), &next);
     }
     let secure = if console.secure_cookie { "; Secure" } else { "" };
     let cookie = format!("{TOKEN_COOKIE}={token}; HttpOnly; SameSite=Strict; Path=/{secure}");
     ([(header::SET_COOKIE, cookie)], Redirect::to(&next)).into_response()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn sign_in_sends_the_browser_on_to_paths_of_this_site_only() {
+        assert_eq!(same_site("/jobs/job-000001"), "/jobs/job-000001");
+        for elsewhere in ["//evil.example/x", "/\\evil.example", "https://evil.example/", "jobs", ""] {
+            assert_eq!(same_site(elsewhere), "/", "{elsewhere}");
+        }
+    }
 }
