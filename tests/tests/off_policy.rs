@@ -73,12 +73,14 @@ learning_rate = 0.001
 
 /// IQ-Learn on CartPole-v1 from the same 10 demos, online, SQIL's job but
 /// for its learning rate and a fixed temperature: 1,100-1,200 env steps to
-/// 0.95 normalized here (seeds 1-3); 3,000 steps, about 20 s.
+/// 0.95 normalized here (seeds 1-3); 5,000 steps, about 30 s, keeping the
+/// best-evaluated policy. (The last policy after 3,000 steps failed some
+/// unseen episodes in 2-3 runs of 7: the online learner's timing varies.)
 fn iq_learn_cartpole() -> String {
     let job = SQIL_CARTPOLE
         .replace("algo = \"sqil\"", "algo = \"iq_learn\"")
-        .replace("max_iterations = 100", "max_iterations = 60")
-        .replace("learning_rate = 0.001", "learning_rate = 0.0003");
+        .replace("learning_rate = 0.001", "learning_rate = 0.0003")
+        .replace("[train]\n", "[train]\nkeep_best = true\n");
     job + "tune_temperature = false\ninitial_temperature = 0.01\n[iq_learn]\nmode = \"online\"\n"
 }
 
