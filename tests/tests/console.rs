@@ -62,6 +62,19 @@ fn get(addr: &str, path: &str, headers: &[(&str, &str)]) -> (u16, String) {
     (code, text.split_once("\r\n\r\n").map(|(_, b)| b.to_string()).unwrap_or_default())
 }
 
+/// A server in `dir` with both tokens and the console on a free port, plus
+/// `extra` flags: the server, the console's address, the worker token file.
+fn console_server(dir: &std::path::Path, extra: &[&str]) -> (Server, String, std::path::PathBuf) {
+    let client_file = write(dir, "client.token", CLIENT);
+    let worker_file = write(dir, "worker.token", WORKER);
+    let addr = format!("127.0.0.1:{}", free_port());
+    let mut args = vec!["--client-token-file", client_file.to_str().unwrap(), "--worker-token-file", worker_file.to_str().unwrap()];
+    args.extend(["--http-listen", addr.as_str()]);
+    args.extend(extra);
+    let server = Server::start_with(&dir.join("data"), &args);
+    (server, addr, worker_file)
+}
+
 fn int(value: serde_json::Value) -> i64 {
     value.as_i64().or_else(|| value.as_str().and_then(|s| s.parse().ok())).unwrap_or(0)
 }
@@ -73,20 +86,7 @@ fn the_console_shows_a_job_live_cancels_it_names_a_bad_field_and_needs_the_token
         "chromium and chromedriver are not installed: scripts/test.sh installs them (Debian chromium, chromium-driver)"
     );
     let tmp = TempDir::new("console");
-    let client_file = write(tmp.path(), "client.token", CLIENT);
-    let worker_file = write(tmp.path(), "worker.token", WORKER);
-    let addr = format!("127.0.0.1:{}", free_port());
-    let server = Server::start_with(
-        &tmp.path().join("data"),
-        &[
-            "--client-token-file",
-            client_file.to_str().unwrap(),
-            "--worker-token-file",
-            worker_file.to_str().unwrap(),
-            "--http-listen",
-            &addr,
-        ],
-    );
+    let (server, addr, worker_file) = console_server(tmp.path(), &[]);
     let _worker = server.worker_with(3, &["--token-file", worker_file.to_str().unwrap()]);
     let base = format!("http://{addr}");
     // The console's port is bound once the server has opened its store.
@@ -213,24 +213,8 @@ fn the_console_shows_a_job_live_cancels_it_names_a_bad_field_and_needs_the_token
 fn with_tls_the_console_is_https_and_its_cookie_is_secure() {
     let tmp = TempDir::new("console-tls");
     let pki = make_pki(tmp.path());
-    let client_file = write(tmp.path(), "client.token", CLIENT);
-    let worker_file = write(tmp.path(), "worker.token", WORKER);
-    let addr = format!("127.0.0.1:{}", free_port());
-    let _server = Server::start_with(
-        &tmp.path().join("data"),
-        &[
-            "--client-token-file",
-            client_file.to_str().unwrap(),
-            "--worker-token-file",
-            worker_file.to_str().unwrap(),
-            "--tls-cert",
-            pki.server_cert.to_str().unwrap(),
-            "--tls-key",
-            pki.server_key.to_str().unwrap(),
-            "--http-listen",
-            &addr,
-        ],
-    );
+    let tls = ["--tls-cert", pki.server_cert.to_str().unwrap(), "--tls-key", pki.server_key.to_str().unwrap()];
+    let (_server, addr, _) = console_server(tmp.path(), &tls);
     wait_listening(&addr);
     // Python's own TLS client, trusting only the test CA.
     let script = r#"
