@@ -1,24 +1,23 @@
-//! The job manager and the JobService: submission and validation, one
-//! training thread per job, progress fan-out to watchers, cancellation, and
-//! the artifact directory of every job (`<data-dir>/jobs/<id>/`).
+//! The job manager: submission and validation, one training thread per
+//! job, progress fan-out to watchers, cancellation, and the artifact
+//! directory of every job (`<data-dir>/jobs/<id>/`). Its gRPC face,
+//! JobService, is `services::job_api`.
 
 use std::path::PathBuf;
-use std::pin::Pin;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 
 use dashmap::DashMap;
-use futures::{Stream, StreamExt};
 use irl_core::demos::Demos;
 use irl_core::dynamics::DynamicsModel;
 use irl_proto::v1 as pb;
 use irl_spec::{AlgoKind, JobKind, JobSpec, SpecError};
 use tokio::sync::watch;
 use tokio_util::sync::CancellationToken;
-use tonic::{Request, Response, Status, Streaming};
+use tonic::Status;
 use tracing::{error, info};
 
-use crate::export::{Artifact, Exports};
+use crate::export::Artifact;
 use crate::hub::Hub;
 use crate::interventions::Interventions;
 use crate::record::{JobProgress, JobRecord, JobState};
@@ -52,6 +51,11 @@ impl Job {
 
     pub(crate) fn info(&self) -> JobRecord {
         self.info.borrow().clone()
+    }
+
+    /// Its info now, and every change from here on.
+    pub(crate) fn subscribe(&self) -> watch::Receiver<JobRecord> {
+        self.info.subscribe()
     }
 
     /// What the store keeps of it: its info, cancelled once a client has
@@ -255,6 +259,19 @@ impl JobManager {
         info
     }
 
+    /// Cancels a job that has not ended (the store says so first: a server
+    /// that crashes before the job has stopped does not resume it); one
+    /// that has ended is left as it is.
+    pub(crate) fn cancel(&self, job: &Job) -> Result<(), StoreError> {
+        if !job.info().state.is_final() {
+            info!(job_id = %job.id, "cancel requested");
+            job.cancel_requested.store(true, Ordering::SeqCst);
+            self.store.update_job(&job.stored())?;
+            job.cancel.cancel();
+        }
+        Ok(())
+    }
+
     pub(crate) fn hub(&self) -> &Arc<Hub> {
         &self.hub
     }
@@ -352,7 +369,7 @@ impl JobManager {
             error: String::new(),
             spec_toml: resolved_toml,
             progress: JobProgress { max_iterations: spec.max_iterations(), max_env_steps: spec.max_env_steps(), ..Default::default() },
-            created_unix_ms: crate::hub::unix_ms(),
+            created_unix_ms: crate::tasks::unix_ms(),
         };
         // Recorded before anything runs: from here on a crash resumes it.
         self.store.insert_job(&record, demos_sha256.as_deref(), model_sha256.as_deref())?;
@@ -470,7 +487,7 @@ fn train(job: Arc<Job>, ctx: JobContext, rollouts: HubRollouts, store: Arc<Store
     job.info.send_modify(|i| i.state = JobState::Running);
     record(&store, &job.stored(), &job.dir, false);
     let outcome = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| training::run(&ctx, &rollouts)));
-    rollouts.hub.forget_policy(&job.id);
+    rollouts.hub.forget_job(&job.id);
     let (state, message) = match outcome {
         Ok(Ok(())) => (JobState::Succeeded, String::new()),
         Ok(Err(TrainError::Cancelled)) if ctx.shutdown.is_cancelled() => (JobState::Running, String::new()),
@@ -602,146 +619,4 @@ fn open_interventions(
 
 fn mb(bytes: usize) -> f64 {
     bytes as f64 / (1 << 20) as f64
-}
-
-/// The gRPC face of the job manager.
-#[derive(Clone)]
-pub(crate) struct JobApi {
-    pub(crate) jobs: Arc<JobManager>,
-    pub(crate) exports: Exports,
-    pub(crate) figures: Arc<crate::figures::Figures>,
-    pub(crate) pilots: Arc<crate::pilot::Sessions>,
-}
-
-impl JobApi {
-    fn job(&self, id: &str) -> Result<Arc<Job>, Status> {
-        if id.is_empty() {
-            return Err(Status::invalid_argument("job_id: must not be empty"));
-        }
-        self.jobs.get(id).ok_or_else(|| Status::not_found(format!("job_id: no job '{id}'")))
-    }
-}
-
-type InfoStream = Pin<Box<dyn Stream<Item = Result<pb::JobInfo, Status>> + Send>>;
-
-/// How often a watch looks at what its job waits for (that changes with the
-/// workers, not with the job's progress).
-const WAITING_CHECK: std::time::Duration = std::time::Duration::from_secs(1);
-
-/// A job's current state, then every change, up to and including its first
-/// final state; it ends early when the server shuts down (so that no
-/// watcher holds the shutdown open).
-fn watch_stream(jobs: Arc<JobManager>, job: Arc<Job>) -> InfoStream {
-    struct Watching {
-        rx: watch::Receiver<JobRecord>,
-        sent: Option<pb::JobInfo>,
-        ended: bool,
-    }
-    let closing = jobs.closing();
-    let start = Watching { rx: job.info.subscribe(), sent: None, ended: false };
-    let stream = futures::stream::unfold(start, move |mut w| {
-        let jobs = jobs.clone();
-        async move {
-            if w.ended {
-                return None;
-            }
-            loop {
-                let info = jobs.wire(&w.rx.borrow_and_update().clone());
-                if w.sent.as_ref() != Some(&info) {
-                    w.ended = JobState::from_wire(info.state).is_some_and(JobState::is_final);
-                    w.sent = Some(info.clone());
-                    return Some((Ok(info), w));
-                }
-                tokio::select! {
-                    changed = w.rx.changed() => if changed.is_err() { return None },
-                    _ = tokio::time::sleep(WAITING_CHECK) => {}
-                }
-            }
-        }
-    });
-    stream.take_until(closing.cancelled_owned()).boxed()
-}
-
-#[tonic::async_trait]
-impl pb::job_service_server::JobService for JobApi {
-    async fn submit_job(&self, request: Request<pb::SubmitJobRequest>) -> Result<Response<pb::SubmitJobResponse>, Status> {
-        let req = request.into_inner();
-        let jobs = self.jobs.clone();
-        // Parsing demos and writing the job directory is blocking work.
-        let result = tokio::task::spawn_blocking(move || jobs.submit(&req.spec_toml, &req.demos, &req.env_model))
-            .await
-            .map_err(|e| Status::internal(format!("submit: {e}")))?;
-        match result {
-            Ok(job_id) => Ok(Response::new(pb::SubmitJobResponse { job_id })),
-            Err(e) => Err(e.into()),
-        }
-    }
-
-    async fn get_job(&self, request: Request<pb::GetJobRequest>) -> Result<Response<pb::JobInfo>, Status> {
-        Ok(Response::new(self.jobs.wire(&self.job(&request.into_inner().job_id)?.info())))
-    }
-
-    async fn list_jobs(&self, _request: Request<pb::ListJobsRequest>) -> Result<Response<pb::ListJobsResponse>, Status> {
-        Ok(Response::new(pb::ListJobsResponse { jobs: self.jobs.list().iter().map(|r| self.jobs.wire(r)).collect() }))
-    }
-
-    type WatchJobStream = InfoStream;
-
-    async fn watch_job(&self, request: Request<pb::WatchJobRequest>) -> Result<Response<Self::WatchJobStream>, Status> {
-        let job = self.job(&request.into_inner().job_id)?;
-        Ok(Response::new(watch_stream(self.jobs.clone(), job)))
-    }
-
-    async fn cancel_job(&self, request: Request<pb::CancelJobRequest>) -> Result<Response<pb::JobInfo>, Status> {
-        let job = self.job(&request.into_inner().job_id)?;
-        if !job.info().state.is_final() {
-            info!(job_id = %job.id, "cancel requested");
-            job.cancel_requested.store(true, Ordering::SeqCst);
-            self.jobs.store.update_job(&job.stored()).map_err(|e| Status::internal(format!("cannot record the cancel: {e}")))?;
-            job.cancel.cancel();
-        }
-        Ok(Response::new(self.jobs.wire(&job.info())))
-    }
-
-    type GetArtifactsStream = crate::export::ChunkStream;
-
-    async fn get_artifacts(&self, request: Request<pb::GetArtifactsRequest>) -> Result<Response<Self::GetArtifactsStream>, Status> {
-        let job = self.job(&request.into_inner().job_id)?;
-        if !job.info().state.is_final() {
-            return Err(Status::failed_precondition(format!("job_id: job '{}' has not finished yet", job.id)));
-        }
-        let files = self.jobs.artifacts(&job).map_err(|e| Status::internal(e.to_string()))?;
-        Ok(Response::new(self.exports.stream(job.dir.clone(), files)?))
-    }
-
-    async fn get_metrics(&self, request: Request<pb::GetMetricsRequest>) -> Result<Response<pb::GetMetricsResponse>, Status> {
-        let request = request.into_inner();
-        let dir = self.job(&request.job_id)?.dir.clone();
-        let read = tokio::task::spawn_blocking(move || crate::figures::metrics_since(&dir, request.offset));
-        Ok(Response::new(read.await.map_err(|e| Status::internal(format!("GetMetrics: {e}")))??))
-    }
-
-    async fn render_plot(&self, request: Request<pb::RenderPlotRequest>) -> Result<Response<pb::RenderPlotResponse>, Status> {
-        let request = request.into_inner();
-        let job = self.job(&request.job_id)?;
-        let record = job.info();
-        let p = record.progress;
-        let live = irl_plot::Live {
-            state: serde_json::to_value(record.state).ok().and_then(|v| v.as_str().map(String::from)).unwrap_or_default(),
-            expert_return: p.has_normalized_return.then_some(p.expert_return),
-            random_return: p.has_eval.then_some(p.random_return),
-        };
-        let png = self.figures.render(job.dir.clone(), live, request).await?;
-        Ok(Response::new(pb::RenderPlotResponse { png: png.to_vec() }))
-    }
-
-    type PilotStream = crate::pilot::FrameStream;
-
-    async fn pilot(&self, request: Request<Streaming<pb::PilotInput>>) -> Result<Response<Self::PilotStream>, Status> {
-        Ok(Response::new(crate::pilot::open_stream(self.jobs.clone(), &self.pilots, request.into_inner()).await?))
-    }
-
-    async fn list_workers(&self, _request: Request<pb::ListWorkersRequest>) -> Result<Response<pb::ListWorkersResponse>, Status> {
-        Ok(Response::new(pb::ListWorkersResponse { workers: self.jobs.hub.workers() }))
-    }
 }

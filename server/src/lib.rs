@@ -2,17 +2,26 @@
 //! workers connect to it and run the tasks it hands out.
 //!
 //! Its public surface is what its binary and the embedded mode of `irl run`
-//! need: [`serve`], [`serve_with_options`] and their options. Inside:
+//! need: [`serve`], [`serve_with_options`] and their options (and, hidden,
+//! the entry points of the fuzz targets). Inside, in layers from the bottom
+//! up (no module imports one above it; `tests/layering.rs` checks it):
 //!
-//! - `jobs`: the job manager and JobService; `record`: a job's record and
-//!   progress in the server's own types.
-//! - `hub`: the worker registry, the scheduler and RolloutService.
-//! - `training`: one job's training, a struct of named phases.
-//! - `algo`: the algorithms, and `optim` the Adam they share.
-//! - `store`: the durable job store (SQLite, content-addressed uploads).
-//! - `checkpoint`: a job's state between iterations, on disk.
-//! - `auth`: tokens by role; `metrics`: Prometheus; `tensorboard`: event
-//!   files; `epic`: the EPIC distance between rewards.
+//! 1. The vocabulary: `tasks` (what a job asks of the workers and what comes
+//!    back), `record` (a job's record and progress), `checkpoint` (a job's
+//!    state between iterations, on disk), `store` (the durable job store:
+//!    SQLite, content-addressed uploads), `replay` (the off-policy replay
+//!    buffer and its log), `metrics` (the Prometheus registry),
+//!    `interventions` (what people flew of a job), `tensorboard` (event
+//!    files), `epic` (the EPIC distance between rewards), `export` and
+//!    `figures` (a job's artifacts and plots, read back).
+//! 2. `algo`: the algorithms, and `optim` the Adam they share.
+//! 3. Side by side: `hub` (the worker registry, the scheduler and
+//!    RolloutService) and `training` (one job's training, a struct of named
+//!    phases, which asks for rollouts through `training::rollouts::Rollouts`).
+//! 4. `jobs`: the job manager.
+//! 5. The faces: `services` (JobService, the Prometheus page), `pilot`
+//!    (JobService.Pilot sessions), `console` (the web console), `auth`
+//!    (tokens by role), `listener` (bounded connections), and this file.
 
 mod algo;
 mod auth;
@@ -29,12 +38,34 @@ mod metrics;
 mod optim;
 mod pilot;
 mod record;
-// The off-policy learner that uses it is being built (issue 19).
+// Dead code the off-policy learner does not use (replay/log.rs
+// `disk_bytes`); its removal is the training loop's to make.
 #[allow(dead_code)]
 mod replay;
+mod services;
 mod store;
+mod tasks;
 mod tensorboard;
 mod training;
+
+/// Entry points of the fuzz targets (`tests/fuzz`); not an API.
+#[doc(hidden)]
+pub mod fuzz {
+    /// Any bytes as a task and a worker's trajectory for it, through the
+    /// hub's validators: refused or accepted, never a panic.
+    pub fn hub_messages(data: &[u8]) {
+        crate::hub::fuzz_one(data)
+    }
+
+    /// Any bytes as a checkpoint: refused or read, never a panic; one
+    /// read writes back to the same bytes.
+    pub fn checkpoint(data: &[u8]) {
+        if let Ok(state) = crate::checkpoint::State::from_bytes(data) {
+            let again = crate::checkpoint::State::from_bytes(&state.to_bytes()).expect("a read checkpoint writes and reads again");
+            assert_eq!(again.to_bytes(), state.to_bytes());
+        }
+    }
+}
 
 use std::future::Future;
 use std::path::PathBuf;
@@ -126,9 +157,10 @@ pub async fn serve_with_options(
         let listener = TcpListener::bind(addr).await.map_err(|e| anyhow::anyhow!("--metrics-listen {addr}: {e}"))?;
         tracing::info!(addr = %listener.local_addr()?, "metrics at /metrics");
         let (hub, jobs) = (hub.clone(), jobs.clone());
-        tokio::spawn(irl_plumbing::metrics_http::serve(listener, Arc::new(move || metrics::render(&hub, &jobs))));
+        tokio::spawn(irl_plumbing::metrics_http::serve(listener, Arc::new(move || services::prometheus::render(&hub, &jobs))));
     }
-    let job_api = jobs::JobApi { jobs: jobs.clone(), exports: Default::default(), figures: Default::default(), pilots: Default::default() };
+    let job_api =
+        services::JobApi { jobs: jobs.clone(), exports: Default::default(), figures: Default::default(), pilots: Default::default() };
     if let Some(addr) = options.http_listen {
         let listener = TcpListener::bind(addr).await.map_err(|e| anyhow::anyhow!("--http-listen {addr}: {e}"))?;
         tracing::info!(addr = %listener.local_addr()?, "web console at /");
@@ -160,7 +192,7 @@ async fn serve_with(
     incoming: tokio_stream::wrappers::ReceiverStream<std::io::Result<listener::Bounded>>,
     hub: Arc<Hub>,
     jobs: Arc<JobManager>,
-    job_api: jobs::JobApi,
+    job_api: services::JobApi,
     tokens: Tokens,
     heartbeat: std::time::Duration,
     max_message_bytes: usize,

@@ -1,7 +1,10 @@
-//! The server's Prometheus metrics (`irl-server --metrics-listen ADDR`,
-//! text format at `/metrics`). Counters and histograms are updated where
-//! things happen (the hub, the training loops); gauges of state (jobs by
-//! state, workers, queue depths, checkpoint age) are read at scrape time.
+//! The registry of the server's Prometheus metrics (`irl-server
+//! --metrics-listen ADDR`, text format at `/metrics`). Counters and
+//! histograms are updated where things happen (the hub, the training
+//! loops); gauges of state (jobs by state, workers, queue depths,
+//! checkpoint age) are set at scrape time by `services::prometheus`, which
+//! reads the hub and the jobs: this module reads neither, so every layer
+//! may count here.
 
 use std::sync::LazyLock;
 
@@ -126,29 +129,8 @@ impl Drop for CheckpointClock {
     }
 }
 
-/// Sets the gauges read off the server's state, then renders every metric
-/// in the text exposition format.
-pub(crate) fn render(hub: &crate::hub::Hub, jobs: &crate::jobs::JobManager) -> String {
-    let m = &*METRICS;
-    let (workers, slots, queued, in_flight) = hub.load();
-    m.workers.set(workers as i64);
-    m.worker_slots.set(slots as i64);
-    m.tasks_queued.set(queued as i64);
-    m.tasks_in_flight.set(in_flight as i64);
-    let list = jobs.list();
-    use crate::record::JobState;
-    for (state, label) in [
-        (JobState::Queued, "queued"),
-        (JobState::Running, "running"),
-        (JobState::Succeeded, "succeeded"),
-        (JobState::Failed, "failed"),
-        (JobState::Cancelled, "cancelled"),
-    ] {
-        let n = list.iter().filter(|j| j.state == state).count();
-        m.jobs.with_label_values(&[label]).set(n as i64);
-    }
-    m.checkpoint_age.set(CHECKPOINTED.iter().map(|e| e.value().elapsed().as_secs_f64()).fold(0.0, f64::max));
-    let mut out = String::new();
-    prometheus::TextEncoder::new().encode_utf8(&METRICS.registry.gather(), &mut out).expect("text encoding");
-    out
+/// Seconds since the newest checkpoint of the running job that
+/// checkpointed longest ago (0: none running), for irl_checkpoint_age_seconds.
+pub(crate) fn oldest_checkpoint_age() -> f64 {
+    CHECKPOINTED.iter().map(|e| e.value().elapsed().as_secs_f64()).fold(0.0, f64::max)
 }

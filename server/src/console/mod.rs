@@ -28,7 +28,7 @@ use tokio_util::sync::CancellationToken;
 
 use crate::ServerTls;
 use crate::auth::{Role, Tokens};
-use crate::jobs::JobApi;
+use crate::services::JobApi;
 
 /// The cookie the login form sets.
 const TOKEN_COOKIE: &str = "irl_token";

@@ -20,34 +20,18 @@
 
 use std::sync::Arc;
 use std::sync::mpsc::{SyncSender, TrySendError};
-use std::time::Instant;
 
-use irl_core::Segment;
 use irl_proto::v1 as pb;
 use tokio::sync::mpsc;
+use tokio::time::Instant;
 use tracing::warn;
 
-use super::{
-    EnvOfTask, Hub, HubTask, Inflight, Misses, Outcome, Queued, RunError, TaskShape, Violation, check_deliverable, decode_trajectory,
-};
+use super::Hub;
+use super::dispatch::{Inflight, Outcome};
+use super::queue::Queued;
+use super::validate::{Violation, check_deliverable, decode_trajectory};
 use crate::metrics::METRICS;
-
-/// One segment of an actor, as its job receives it.
-#[derive(Debug)]
-pub(crate) struct ActorSegment {
-    pub(crate) segment: Segment,
-    /// The policy version that chose its actions.
-    pub(crate) policy_version: u64,
-    pub(crate) received_at: Instant,
-}
-
-/// A job's actors as its training loop sees them; dropping it takes them all
-/// back from their workers (and drops those still queued).
-pub(crate) trait ActorFleet: Send {
-    /// Why an actor gave up (it failed or lost its worker too often), if
-    /// one did: the job fails with it.
-    fn failure(&mut self) -> Option<String>;
-}
+use crate::tasks::{ActorFleet, ActorSegment, HubTask, RunError, TaskShape};
 
 /// The hub's [`ActorFleet`].
 pub(crate) struct Actors {
@@ -89,22 +73,8 @@ impl Hub {
         for (index, HubTask { mut wire, timeout, .. }) in tasks.into_iter().enumerate() {
             wire.task_id = self.new_task_id();
             wire.actor = true;
-            let env = EnvOfTask::of(&wire);
-            self.queue.push_back(Queued {
-                task: wire,
-                index,
-                weights: weights.clone(),
-                shape: shape.clone(),
-                reply: reply.clone(),
-                queued_at: Instant::now(),
-                timeout,
-                misses: Misses::default(),
-                failed_on: vec![],
-                env,
-                stream: Some(stream.clone()),
-                prefer: None,
-                live: None,
-            });
+            let queued = Queued::new(wire, index, (&weights, &shape), &reply, timeout);
+            self.queue.push_back(Queued { stream: Some(stream.clone()), ..queued });
         }
         Ok(Actors { hub: self.clone(), job_id: weights.job_id.clone(), reply, outcomes })
     }
@@ -170,7 +140,7 @@ impl Hub {
         METRICS.trajectories.inc();
         METRICS.env_steps.inc_by(segment.len() as u64);
         let stream = entry.queued.stream.as_ref().expect("an actor has a stream");
-        let streamed = ActorSegment { segment, policy_version: version, received_at: Instant::now() };
+        let streamed = ActorSegment { segment, policy_version: version, received_at: std::time::Instant::now() };
         match stream.try_send(streamed) {
             Ok(()) => {}
             Err(TrySendError::Full(_)) => {

@@ -5,14 +5,16 @@
 //! deadline with it, and sends that session's controls to the worker.
 
 use std::sync::Arc;
-use std::time::Instant;
 
 use irl_proto::v1 as pb;
 use tokio::sync::mpsc;
 use tokio::sync::mpsc::error::TrySendError;
+use tokio::time::Instant;
 use tokio_util::sync::CancellationToken;
 
-use super::{Hub, HubTask, RunError, TaskResult, TaskShape, Violation};
+use super::Hub;
+use super::validate::Violation;
+use crate::tasks::{HubTask, RunError, TaskResult, TaskShape};
 
 /// Where a live task's frames go, and the Pilot session it belongs to.
 #[derive(Clone, Debug)]
@@ -47,11 +49,6 @@ impl Hub {
         if weights.version > entry.version {
             *entry = weights.clone();
         }
-    }
-
-    /// Forgets a job's policy (it ended).
-    pub(crate) fn forget_policy(&self, job_id: &str) {
-        self.policies.remove(job_id);
     }
 
     /// Sends a Pilot session's controls to the worker running its live

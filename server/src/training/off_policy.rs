@@ -37,10 +37,10 @@ use crate::algo::iq_learn;
 use crate::algo::sac::{Sac, SacBatch, SacStats};
 use crate::algo::{AlgoError, RewardStats};
 use crate::checkpoint::State;
-use crate::hub::{ActorFleet, ActorSegment};
 use crate::metrics::METRICS;
 use crate::replay::log::{LogPosition, ReplayLog};
 use crate::replay::{ReplayBuffer, ReplaySegment, Transitions};
+use crate::tasks::{ActorFleet, ActorSegment};
 
 /// Segments the job's stream holds while its learner is busy (evaluating,
 /// checkpointing); more are dropped and counted by the hub.

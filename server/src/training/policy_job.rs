@@ -37,9 +37,9 @@ use super::{JobContext, TrainError};
 use crate::algo::batch::Batch;
 use crate::algo::{AlgoError, PolicyOptimizer, PolicyStats, RewardLearner, RewardStats, Shapes, bc, build_optimizer, build_reward_learner};
 use crate::checkpoint::{Checkpoints, State};
-use crate::hub::{RunError, TaskShape};
 use crate::metrics::{CheckpointClock, METRICS};
 use crate::record::JobProgress;
+use crate::tasks::{RunError, TaskShape};
 
 /// What a checkpoint holds besides the networks and optimizers: where the
 /// job is, and the figures its summary accumulates.
@@ -380,7 +380,7 @@ impl<'a> PolicyJob<'a> {
 
     /// Runs tasks with the current policy; a shutdown while they run is an
     /// interruption, a user's cancel a cancellation.
-    fn run_tasks(&mut self, tasks: Vec<TaskRequest>) -> Result<Vec<crate::hub::TaskResult>, TrainError> {
+    fn run_tasks(&mut self, tasks: Vec<TaskRequest>) -> Result<Vec<crate::tasks::TaskResult>, TrainError> {
         let policy = Published { weights: self.nets.publish(&self.ctx.id)?, shape: self.shape.clone() };
         self.rollouts.run(tasks, &policy, &self.ctx.cancel, self.deadline()).map_err(|e| run_error(self.ctx, e, self.wall_time()))
     }

@@ -11,7 +11,8 @@ use irl_proto::v1 as pb;
 use irl_spec::EnvSpec;
 use tokio_util::sync::CancellationToken;
 
-use crate::hub::{ActorFleet, ActorSegment, Hub, HubTask, RunError, TaskResult, TaskShape};
+use crate::hub::Hub;
+use crate::tasks::{ActorFleet, ActorSegment, HubTask, RunError, TaskResult, TaskShape};
 
 /// How long a task runs each of its environments.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]

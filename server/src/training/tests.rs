@@ -14,8 +14,8 @@ use tokio_util::sync::CancellationToken;
 use super::rollouts::{Acting, Published, Rollouts, TaskLength, TaskRequest};
 use super::{JobContext, TrainError};
 use crate::algo::AlgoError;
-use crate::hub::{RunError, TaskResult};
 use crate::record::JobProgress;
+use crate::tasks::{RunError, TaskResult};
 
 /// What the fake does at one call (0-based) of `run`.
 #[derive(Default)]

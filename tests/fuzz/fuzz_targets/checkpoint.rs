@@ -3,17 +3,13 @@
 //! a valid header first, to reach the parser behind it.
 #![no_main]
 
-use irl_server::checkpoint::State;
 use libfuzzer_sys::fuzz_target;
 
 fuzz_target!(|data: &[u8]| {
-    let _ = State::from_bytes(data);
+    irl_server::fuzz::checkpoint(data);
     let mut wrapped = b"IRLCKPT1".to_vec();
     wrapped.extend_from_slice(&(data.len() as u32).to_le_bytes());
     wrapped.extend_from_slice(&crc32fast::hash(data).to_le_bytes());
     wrapped.extend_from_slice(data);
-    if let Ok(state) = State::from_bytes(&wrapped) {
-        let again = State::from_bytes(&state.to_bytes()).expect("a read checkpoint writes and reads again");
-        assert_eq!(again.to_bytes(), state.to_bytes());
-    }
+    irl_server::fuzz::checkpoint(&wrapped);
 });
