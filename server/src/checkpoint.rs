@@ -112,6 +112,12 @@ impl State {
         Ok(())
     }
 
+    /// The stored tensors whose names start with `prefix`, flat, by name.
+    #[cfg(test)]
+    pub(crate) fn tensors_under(&self, prefix: &str) -> Vec<(String, Vec<f32>)> {
+        self.tensors.iter().filter(|(name, _)| name.starts_with(prefix)).map(|(name, (_, values))| (name.clone(), values.clone())).collect()
+    }
+
     /// Stores opaque bytes (a weights file, say).
     pub(crate) fn put_bytes(&mut self, name: impl Into<String>, bytes: &[u8]) {
         self.blobs.insert(name.into(), bytes.to_vec());

@@ -80,6 +80,22 @@ pub(crate) struct JobProgress {
     pub(crate) has_normalized_return: bool,
     /// Intervention steps among the expert data the job learns from now.
     pub(crate) intervention_steps: u64,
+    /// Where the last iteration's time went.
+    pub(crate) phases: PhaseSeconds,
+}
+
+/// Seconds of one iteration by phase (metrics.csv's `*_seconds` columns,
+/// `Progress`'s fields of the same names; docs/ALGORITHMS.md says what each
+/// one counts).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub(crate) struct PhaseSeconds {
+    pub(crate) collect: f64,
+    pub(crate) reward_update: f64,
+    pub(crate) policy_update: f64,
+    pub(crate) evaluation: f64,
+    pub(crate) checkpoint: f64,
+    pub(crate) waiting_for_workers: f64,
 }
 
 impl JobProgress {
@@ -106,6 +122,12 @@ impl JobProgress {
             target_reached_train_seconds: self.target_reached_train_seconds,
             has_normalized_return: self.has_normalized_return,
             intervention_steps: self.intervention_steps,
+            collect_seconds: self.phases.collect,
+            reward_update_seconds: self.phases.reward_update,
+            policy_update_seconds: self.phases.policy_update,
+            evaluation_seconds: self.phases.evaluation,
+            checkpoint_seconds: self.phases.checkpoint,
+            waiting_for_workers_seconds: self.phases.waiting_for_workers,
         }
     }
 }

@@ -317,3 +317,18 @@ fn an_iq_learn_job_is_off_policy_online_or_offline_and_round_trips() {
     assert_eq!(err(&text.replace("offline", "sideways")).field, "iq_learn.mode");
     assert_eq!(err(&text.replace("algo = \"iq_learn\"", "algo = \"dac\"")).field, "iq_learn");
 }
+
+#[test]
+fn an_update_of_too_many_gradient_steps_is_refused_naming_its_fields() {
+    // 10000 epochs of 1-step minibatches over 2,048 steps: 20M steps.
+    let ppo = GOOD.replace("[ppo]\n", "[ppo]\nepochs = 10000\nminibatch_size = 1\n");
+    let e = err(&ppo);
+    assert_eq!(e.field, "ppo.epochs");
+    assert!(e.to_string().contains("ppo.minibatch_size = 1") && e.to_string().contains("20480000 gradient steps"), "{e}");
+    assert!(e.to_string().contains(&crate::work::MAX_SGD_STEPS_PER_ITERATION.to_string()), "{e}");
+    // The same epochs on larger minibatches are a long update, not an absurd one.
+    assert!(JobSpec::parse(&GOOD.replace("[ppo]\n", "[ppo]\nepochs = 100\nminibatch_size = 64\n")).is_ok());
+    // TRPO's value fit counts too.
+    let trpo = GOOD.replace("[ppo]\nlearning_rate = 0.001\n", "[trpo]\nvalue_epochs = 10000\nvalue_minibatch_size = 1\n");
+    assert_eq!(err(&trpo.replace("seed = 3", "seed = 3\noptimizer = \"trpo\"")).field, "trpo.value_epochs");
+}

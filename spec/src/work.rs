@@ -1,7 +1,7 @@
 //! What a policy job makes the server and its workers do, bounded before it
 //! starts: the environment steps of one iteration and of one evaluation,
-//! the size of one trajectory message (an episode is one message), and the
-//! size of each network. Each table's own caps bound its fields one by one;
+//! the size of one trajectory message (an episode is one message), the
+//! gradient steps of one policy update, and the size of each network. Each table's own caps bound its fields one by one;
 //! these bound their products, which is what the work and the messages are
 //! (`num_envs = 4096, episodes_per_env = 10000` passes both caps and means
 //! 8e9 steps an iteration).
@@ -9,7 +9,14 @@
 use irl_core::{Env, Space};
 
 use crate::tables::MAX_STEPS_PER_ITERATION;
-use crate::{PolicySpec, Reward, SpecError};
+use crate::{Optimizer, PolicySpec, Reward, SpecError};
+
+/// Most gradient steps one iteration's policy update may take (PPO's
+/// epochs x minibatches; REINFORCE's and TRPO's value fit): each one can
+/// be stopped by a cancel, but the job would still do nothing else for
+/// hours (`epochs = 10000, minibatch_size = 1` is 20M steps of a 2,048-step
+/// batch).
+pub const MAX_SGD_STEPS_PER_ITERATION: u64 = 1_000_000;
 
 /// Largest trajectory message a job may imply: one episode (or one
 /// segment) of observations, actions, log-probabilities and rewards, as a
@@ -52,7 +59,38 @@ impl PolicySpec {
         if let Some(eval) = eval_env {
             self.check_steps(eval, "eval.env")?;
         }
+        self.check_sgd_steps(env)?;
         self.check_networks(env)
+    }
+
+    /// epochs x ceil(batch / minibatch) of the policy optimizer, the batch
+    /// being an iteration's env steps at most.
+    fn check_sgd_steps(&self, env: &dyn Env) -> Result<(), SpecError> {
+        let Some(online) = self.online() else { return Ok(()) };
+        let (table, epochs, minibatch) = match &online.optimizer {
+            Optimizer::Ppo(c) => ("ppo", ("epochs", c.epochs), ("minibatch_size", c.minibatch_size)),
+            Optimizer::Reinforce(c) => ("reinforce", ("value_epochs", c.value_epochs), ("value_minibatch_size", c.value_minibatch_size)),
+            Optimizer::Trpo(c) => ("trpo", ("value_epochs", c.value_epochs), ("value_minibatch_size", c.value_minibatch_size)),
+            Optimizer::A2c(_) => return Ok(()),
+        };
+        let rollout = &self.rollout;
+        let batch = match rollout.episodes_per_env {
+            Some(episodes) => {
+                (rollout.num_envs as u64 * episodes as u64).saturating_mul(env.max_episode_steps().unwrap_or(u32::MAX) as u64)
+            }
+            None => rollout.num_envs as u64 * rollout.steps_per_env as u64,
+        };
+        let steps = (epochs.1 as u64).saturating_mul(batch.div_ceil(minibatch.1.max(1) as u64));
+        if steps <= MAX_SGD_STEPS_PER_ITERATION {
+            return Ok(());
+        }
+        Err(SpecError::new(
+            format!("{table}.{}", epochs.0),
+            format!(
+                "{table}.{} = {} passes of minibatches of {table}.{} = {} over up to {batch} steps an iteration are {steps} gradient steps per iteration; at most {MAX_SGD_STEPS_PER_ITERATION}: fewer epochs or larger minibatches",
+                epochs.0, epochs.1, minibatch.0, minibatch.1
+            ),
+        ))
     }
 
     fn check_steps(&self, env: &dyn Env, table: &str) -> Result<(), SpecError> {

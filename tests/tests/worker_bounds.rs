@@ -237,8 +237,9 @@ fn a_long_update_is_cancelled_within_seconds() {
     let tmp = TempDir::new("long-update");
     let server = Server::start(&tmp.path().join("data"));
     let _worker = server.worker(2);
-    // 10000 epochs of 1-sample minibatches over 256 samples: hours of update.
-    let long = TINY_JOB.replace("[eval]", "[ppo]\nepochs = 10000\nminibatch_size = 1\n[eval]");
+    // 3000 epochs of 1-sample minibatches over 256 samples (768k gradient
+    // steps, under the per-iteration bound): minutes of update.
+    let long = TINY_JOB.replace("[eval]", "[ppo]\nepochs = 3000\nminibatch_size = 1\n[eval]");
     let id = submit(&server, tmp.path(), "job.toml", &long);
     // The first rollout takes well under a second; then the update runs.
     std::thread::sleep(Duration::from_secs(3));

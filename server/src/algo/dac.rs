@@ -31,17 +31,103 @@
 //! terminated episode to its buffer.
 
 use irl_core::Space;
-use irl_core::nets::{self, Discriminator, GailReward, RewardArch, encode_actions};
+use irl_core::arch::PolicyArch;
+use irl_core::nets::{self, Discriminator, GailReward, PolicyNet, RewardArch, encode_actions};
 use irl_spec::DacConfig;
 use rand::Rng;
 use rand::SeedableRng;
 use rand_pcg::Pcg64;
 use tch::{Kind, Tensor, nn};
 
-use super::{AlgoError, RewardStats, check_finite, discriminator_accuracy};
+use super::sac::{Sac, SacBatch, SacStats};
+use super::{AlgoError, OffPolicyObjective, Replay, RewardStats, check_finite, discriminator_accuracy};
 use crate::checkpoint::State;
 use crate::optim::Adam;
-use crate::replay::Transitions;
+use crate::replay::{ReplayBuffer, Transitions};
+
+/// DAC as an off-policy job's objective: the discriminator, the
+/// demonstrations it learns from, and its last step's figures.
+pub(crate) struct DacObjective {
+    dac: Dac,
+    demos: ReplayBuffer,
+    stats: RewardStats,
+}
+
+impl DacObjective {
+    pub(crate) fn new(dac: Dac, demos: ReplayBuffer) -> Self {
+        Self { dac, demos, stats: RewardStats::default() }
+    }
+}
+
+impl OffPolicyObjective for DacObjective {
+    /// Replay rows with the absorbing state, rewarded by the discriminator
+    /// after its step (every `dac.update_every` updates) on as many demo
+    /// rows against them.
+    fn update(&mut self, sac: &mut Sac, actor: &PolicyNet, replay: Replay) -> Result<SacStats, AlgoError> {
+        let (n, obs_dim, action_dim) = (replay.batch_size, replay.obs_dim, replay.action_dim);
+        let t = FlaggedRows::of(&absorbing_rows(&replay.buffer.sample(replay.rng, n), obs_dim, action_dim), action_dim);
+        if sac.updates().is_multiple_of(self.dac.config.update_every) {
+            let d = FlaggedRows::of(&absorbing_rows(&self.demos.sample(replay.rng, n), obs_dim, action_dim), action_dim);
+            self.stats = self.dac.update(&d.input(), &t.input())?;
+        }
+        let rewards = self.dac.reward(&t.obs, &t.actions);
+        // No row is terminal: an episode's end leads to the absorbing state.
+        let batch = SacBatch {
+            terminals: rewards.zeros_like(),
+            rewards,
+            obs: t.obs,
+            actions: t.actions,
+            next_obs: t.next_obs,
+            policy_rows: Some(t.real),
+        };
+        sac.update(actor, &batch)
+    }
+
+    /// The critics take the absorbing flag as a last input.
+    fn critic_obs_dim(&self, obs_dim: usize) -> usize {
+        obs_dim + 1
+    }
+
+    fn reward_stats(&self) -> RewardStats {
+        self.stats
+    }
+
+    fn reward_file(&self, _sac: &Sac, _actor: (&PolicyArch, &nn::VarStore)) -> Result<Option<Vec<u8>>, AlgoError> {
+        Ok(Some(self.dac.save()?))
+    }
+
+    fn save_state(&self, state: &mut State) {
+        self.dac.save_state(state);
+    }
+
+    fn load_state(&mut self, state: &State) -> Result<(), AlgoError> {
+        self.dac.load_state(state)
+    }
+}
+
+/// DAC's rows with the absorbing flag, as tensors.
+struct FlaggedRows {
+    obs: Tensor,
+    actions: Tensor,
+    next_obs: Tensor,
+    real: Tensor,
+}
+
+impl FlaggedRows {
+    fn of(rows: &AbsorbingRows, action_dim: usize) -> Self {
+        let n = (rows.actions.len() / action_dim.max(1)) as i64;
+        Self {
+            obs: Tensor::from_slice(&rows.obs).view([n, -1]),
+            actions: Tensor::from_slice(&rows.actions).view([n, action_dim as i64]),
+            next_obs: Tensor::from_slice(&rows.next_obs).view([n, -1]),
+            real: Tensor::from_slice(&rows.real),
+        }
+    }
+
+    fn input(&self) -> DacInput<'_> {
+        DacInput { obs: &self.obs, actions: &self.actions, real: &self.real }
+    }
+}
 
 /// Transitions with the absorbing state: observations carry the flag as a
 /// last column, no row is terminal.

@@ -21,11 +21,62 @@
 //! with the regularizer on them); the critic loss is the mean over the two
 //! critics. The actor then follows SAC's soft policy step on the new Q.
 
-use irl_core::nets::PolicyNet;
+use irl_core::arch::PolicyArch;
+use irl_core::nets::{PolicyNet, RewardArch};
 use irl_spec::{IqLearnConfig, IqMode};
-use tch::{Kind, Tensor};
+use tch::{Kind, Tensor, nn};
 
-use super::sac::{Sac, SacBatch};
+use super::sac::{Sac, SacBatch, SacStats};
+use super::{AlgoError, OffPolicyObjective, Replay};
+use crate::replay::ReplayBuffer;
+
+/// IQ-Learn as an off-policy job's objective: its settings and the
+/// demonstrations.
+pub(crate) struct IqLearn {
+    config: IqLearnConfig,
+    demos: ReplayBuffer,
+}
+
+impl IqLearn {
+    pub(crate) fn new(config: IqLearnConfig, demos: ReplayBuffer) -> Self {
+        Self { config, demos }
+    }
+}
+
+impl OffPolicyObjective for IqLearn {
+    /// Replay rows (online; none offline) and `iq_learn.demo_fraction` of
+    /// the minibatch from the demonstrations, under [`critic_loss`].
+    fn update(&mut self, sac: &mut Sac, actor: &PolicyNet, replay: Replay) -> Result<SacStats, AlgoError> {
+        let n = replay.batch_size;
+        let from_demos = self.config.demo_rows(n);
+        let mut rows = replay.buffer.sample(replay.rng, n - from_demos);
+        let replay_rows = rows.env_rewards.len();
+        rows.extend(self.demos.sample(replay.rng, from_demos));
+        let mut expert = vec![0f32; replay_rows];
+        expert.resize(rows.env_rewards.len(), 1.0);
+        // No reward: the critic loss below takes the TD loss's place.
+        let batch = SacBatch::of(&rows, (replay.obs_dim, replay.action_dim), &vec![0f32; expert.len()]);
+        let expert = Tensor::from_slice(&expert);
+        let config = &self.config;
+        sac.update_with_critic_loss(actor, &batch, |sac, actor, b, alpha| critic_loss(config, sac, actor, b, &expert, alpha))
+    }
+
+    /// The critics, with the policy (`policy.*`) whose soft value the
+    /// reward r = Q(s, a) - γ V(s') uses.
+    fn reward_file(&self, sac: &Sac, (arch, policy_vs): (&PolicyArch, &nn::VarStore)) -> Result<Option<Vec<u8>>, AlgoError> {
+        let reward = RewardArch::IqLearn {
+            obs_dim: arch.obs_dim,
+            action_space: arch.action_space.clone(),
+            critic_hidden: sac.critic_hidden().to_vec(),
+            policy: arch.clone(),
+            gamma: sac.gamma(),
+            temperature: sac.temperature(),
+        };
+        let mut vars = sac.critic_variables();
+        vars.extend(policy_vs.variables().into_iter().map(|(name, t)| (format!("policy.{name}"), t)));
+        Ok(Some(irl_core::nets::save_tensors(&vars, irl_core::nets::reward_metadata(&reward))?))
+    }
+}
 
 /// The critic loss of one update. `expert` is `[n]`, 1 on demo rows.
 pub(crate) fn critic_loss(

@@ -16,13 +16,22 @@
 //! - [`airl`]: adversarial inverse RL, a discriminator shaped as
 //!   f = g(s) + γ h(s') - h(s) against the policy's own log-probabilities.
 //!
+//! The off-policy step, [`sac`] (soft actor-critic, continuous and
+//! discrete), and what it optimizes, behind [`OffPolicyObjective`] (how a
+//! minibatch is drawn from the replay and the demonstrations, and rewarded):
+//! - [`sac::EnvReward`]: the environment's reward (`algo = "rl"` with SAC).
+//! - [`sqil`]: demonstrations rewarded 1, the replay 0.
+//! - [`dac`]: a discriminator trained off-policy, with absorbing states.
+//! - [`iq_learn`]: no reward; a critic loss that takes the TD loss's place.
+//!
 //! And [`bc`], behavioural cloning, alone or as a warm start; [`maxent`],
 //! MaxEnt IRL with known dynamics on a tabular MDP, solved exactly;
-//! [`dynamics`], an ensemble fitted on logged transitions.
+//! [`dynamics`], an ensemble fitted on logged transitions; [`stop`], how a
+//! long update notices that its job must stop.
 //!
-//! They work on a [`batch::Batch`]: the segments of one iteration's
-//! rollouts laid out as tensors; [`advantage`] turns rewards into
-//! advantages.
+//! The on-policy ones work on a [`batch::Batch`]: the segments of one
+//! iteration's rollouts laid out as tensors; [`advantage`] turns rewards
+//! into advantages.
 
 pub(crate) mod a2c;
 pub(crate) mod advantage;
@@ -38,18 +47,25 @@ pub(crate) mod maxent;
 pub(crate) mod ppo;
 pub(crate) mod reinforce;
 pub(crate) mod sac;
+pub(crate) mod sqil;
 pub(crate) mod stop;
 pub(crate) mod trpo;
 
 use irl_core::Space;
+use irl_core::arch::PolicyArch;
+use irl_core::demos::Demos;
 use irl_core::nets::{PolicyNet, ValueNet};
-use irl_spec::{Optimizer, Reward};
+use irl_core::seed::SeedStream;
+use irl_spec::{OffPolicyReward, Optimizer, Reward};
+use rand::SeedableRng;
 use rand_pcg::Pcg64;
 use tch::{Device, Kind, Tensor, nn};
 
 use crate::checkpoint::{CheckpointError, State};
 use crate::optim::Adam;
+use crate::replay::{ReplayBuffer, ReplaySegment};
 use batch::Batch;
+use sac::{Sac, SacStats};
 
 /// Why an update could not be made.
 #[derive(Debug, thiserror::Error)]
@@ -124,6 +140,91 @@ pub(crate) fn build_reward_learner(
         Reward::Gcl(c) => Some(Box::new(gcl::Gcl::new(c.clone(), vs, obs_dim, action_space, init, seed))),
         Reward::Env => None,
     })
+}
+
+/// Where one off-policy update draws its replay rows from.
+pub(crate) struct Replay<'a> {
+    pub(crate) buffer: &'a ReplayBuffer,
+    /// The job's sampling generator (checkpointed with the replay): the
+    /// demonstrations' rows are drawn from it too.
+    pub(crate) rng: &'a mut Pcg64,
+    /// `sac.batch_size`: rows per minibatch.
+    pub(crate) batch_size: usize,
+    pub(crate) obs_dim: usize,
+    pub(crate) action_dim: usize,
+}
+
+/// What an off-policy job's SAC optimizes: how each update's minibatch is
+/// drawn from the replay (and the demonstrations) and rewarded, or which
+/// critic loss replaces the TD loss. One implementation per algorithm,
+/// each in its own file: [`sac::EnvReward`], [`sqil::Sqil`], [`dac::DacObjective`],
+/// [`iq_learn::IqLearn`].
+pub(crate) trait OffPolicyObjective: Send {
+    /// One update of `sac` (and its `actor`) on a minibatch from `replay`.
+    fn update(&mut self, sac: &mut Sac, actor: &PolicyNet, replay: Replay) -> Result<SacStats, AlgoError>;
+    /// Inputs of the critics' observation: `obs_dim`, or more (DAC's
+    /// absorbing flag).
+    fn critic_obs_dim(&self, obs_dim: usize) -> usize {
+        obs_dim
+    }
+    /// What the last step of its learned reward did (DAC's discriminator).
+    fn reward_stats(&self) -> RewardStats {
+        RewardStats::default()
+    }
+    /// reward.safetensors, for the algorithms that learn a reward; `actor`
+    /// is the policy's architecture and weights (IQ-Learn's reward is its
+    /// critics with the policy's soft value).
+    fn reward_file(&self, _sac: &Sac, _actor: (&PolicyArch, &nn::VarStore)) -> Result<Option<Vec<u8>>, AlgoError> {
+        Ok(None)
+    }
+    /// Its own networks and generators, for a checkpoint.
+    fn save_state(&self, _state: &mut State) {}
+    /// Restores what `save_state` wrote.
+    fn load_state(&mut self, _state: &State) -> Result<(), AlgoError> {
+        Ok(())
+    }
+}
+
+/// The job's off-policy objective, with its own networks seeded from the
+/// job's `seed`; the imitation ones need `demos`.
+pub(crate) fn build_off_policy_objective(
+    reward: &OffPolicyReward,
+    demos: Option<&Demos>,
+    shapes: &Shapes,
+    seed: u64,
+) -> Result<Box<dyn OffPolicyObjective>, AlgoError> {
+    let action_dim = shapes.action_space.flat_dim();
+    let demos = || {
+        demos
+            .map(|d| demo_buffer(d, shapes.obs_dim, action_dim))
+            .ok_or_else(|| AlgoError::NoData("this algorithm learns from demonstrations: the job has none".into()))
+    };
+    Ok(match reward {
+        OffPolicyReward::Env => Box::new(sac::EnvReward),
+        OffPolicyReward::Sqil(c) => Box::new(sqil::Sqil::new(c.clone(), demos()?)),
+        OffPolicyReward::Dac(c) => {
+            let mut init = Pcg64::seed_from_u64(SeedStream::RewardInit.of(seed));
+            let dac =
+                dac::Dac::new(c.clone(), shapes.obs_dim, shapes.action_space, shapes.device, &mut init, SeedStream::RewardLearner.of(seed));
+            Box::new(dac::DacObjective::new(dac, demos()?))
+        }
+        OffPolicyReward::IqLearn(c) => Box::new(iq_learn::IqLearn::new(c.clone(), demos()?)),
+    })
+}
+
+/// The demonstrations as replay transitions (their rewards are set per
+/// minibatch).
+fn demo_buffer(demos: &Demos, obs_dim: usize, action_dim: usize) -> ReplayBuffer {
+    let steps: usize = demos.episodes.iter().map(irl_core::Segment::len).sum();
+    let mut buffer = ReplayBuffer::new(steps.max(1), obs_dim, action_dim);
+    let mut seq = 0;
+    for episode in &demos.episodes {
+        let mut segment = ReplaySegment::from_segment(episode, 0, obs_dim, action_dim);
+        segment.seq = seq;
+        seq += segment.len() as u64;
+        buffer.push(&segment);
+    }
+    buffer
 }
 
 /// What one policy update did, for progress reports and metrics.csv.

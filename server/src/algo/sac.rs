@@ -31,9 +31,10 @@ use rand::SeedableRng;
 use rand_pcg::Pcg64;
 use tch::{Kind, Tensor, nn};
 
-use super::{AlgoError, check_finite, stop};
+use super::{AlgoError, OffPolicyObjective, Replay, check_finite, stop};
 use crate::checkpoint::State;
 use crate::optim::Adam;
+use crate::replay::Transitions;
 
 /// A minibatch of transitions (s, a, r, s', d) as tensors.
 pub(crate) struct SacBatch {
@@ -49,6 +50,33 @@ pub(crate) struct SacBatch {
     /// The rows the actor and the temperature step on (None: all of them;
     /// DAC leaves out its absorbing-state rows).
     pub(crate) policy_rows: Option<Tensor>,
+}
+
+impl SacBatch {
+    /// Sampled transitions as tensors, with `rewards` (one per row; the
+    /// method's, not necessarily the environment's).
+    pub(crate) fn of(t: &Transitions, (obs_dim, action_dim): (usize, usize), rewards: &[f32]) -> Self {
+        let n = t.env_rewards.len() as i64;
+        let rows = |v: &[f32], width: usize| Tensor::from_slice(v).view([n, width as i64]);
+        Self {
+            obs: rows(&t.obs, obs_dim),
+            actions: rows(&t.actions, action_dim),
+            rewards: Tensor::from_slice(rewards),
+            next_obs: rows(&t.next_obs, obs_dim),
+            terminals: Tensor::from_slice(&t.terminals),
+            policy_rows: None,
+        }
+    }
+}
+
+/// SAC on the environment's own reward (`algo = "rl"`, `optimizer = "sac"`).
+pub(crate) struct EnvReward;
+
+impl OffPolicyObjective for EnvReward {
+    fn update(&mut self, sac: &mut Sac, actor: &PolicyNet, replay: Replay) -> Result<SacStats, AlgoError> {
+        let sampled = replay.buffer.sample(replay.rng, replay.batch_size);
+        sac.update(actor, &SacBatch::of(&sampled, (replay.obs_dim, replay.action_dim), &sampled.env_rewards))
+    }
 }
 
 /// What one update did, for progress reports and metrics.

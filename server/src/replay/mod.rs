@@ -1,8 +1,9 @@
 //! The replay of an off-policy job: the transitions its actors streamed,
 //! kept in memory for sampling ([`ReplayBuffer`], a ring of the newest
-//! `capacity`) and on disk so none is lost in a crash ([`log`]).
+//! `capacity`) and on disk so none is lost in a crash ([`wal`], its
+//! write-ahead log).
 
-pub(crate) mod log;
+pub(crate) mod wal;
 
 use irl_core::trajectory::Segment;
 use rand::Rng;

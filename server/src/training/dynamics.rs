@@ -8,7 +8,8 @@ use std::time::Instant;
 use irl_spec::DynamicsSpec;
 use tracing::info;
 
-use super::{JobContext, ServerSideStop, TrainError, write_file, write_summary};
+use super::{JobContext, TrainError, write_file, write_summary};
+use crate::algo::stop::StopReason;
 use crate::record::JobProgress;
 
 pub(crate) fn run(ctx: &JobContext, spec: &DynamicsSpec) -> Result<(), TrainError> {
@@ -27,10 +28,10 @@ pub(crate) fn run(ctx: &JobContext, spec: &DynamicsSpec) -> Result<(), TrainErro
         progress.train_seconds = progress.wall_seconds;
         (ctx.report)(&progress);
     };
-    let limits = ServerSideStop::start(ctx);
-    let fit = crate::algo::dynamics::fit(&spec.dynamics, logs, names, ctx.spec.seed, report, || limits.now())?;
+    let limits = ctx.stop(std::time::Instant::now());
+    let fit = crate::algo::dynamics::fit(&spec.dynamics, logs, names, ctx.spec.seed, report, || limits.reason().is_some())?;
     let Some(mut fit) = fit else {
-        return Err(limits.reason(progress.iteration + 1));
+        return Err(ctx.stopped(limits.reason().unwrap_or(StopReason::Cancelled), progress.iteration + 1));
     };
     fit.summary.job_id = ctx.id.clone();
     let model = fit.model.to_bytes().map_err(|e| TrainError::Algo(crate::algo::AlgoError::NoData(format!("dynamics.safetensors: {e}"))))?;

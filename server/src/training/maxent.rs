@@ -8,7 +8,8 @@ use irl_spec::MaxentSpec;
 use tracing::info;
 
 use super::summary::Summary;
-use super::{JobContext, ServerSideStop, TrainError, write_file, write_summary};
+use super::{JobContext, TrainError, write_file, write_summary};
+use crate::algo::stop::StopReason;
 use crate::record::JobProgress;
 
 pub(crate) fn run(ctx: &JobContext, spec: &MaxentSpec) -> Result<(), TrainError> {
@@ -17,11 +18,11 @@ pub(crate) fn run(ctx: &JobContext, spec: &MaxentSpec) -> Result<(), TrainError>
     // The horizon is the env's TimeLimit, as the registry sets it.
     let env = spec.env.make("env", None)?;
     let horizon = env.max_episode_steps().unwrap_or(irl_core::envs::gridworld::MAX_EPISODE_STEPS) as usize;
-    let limits = ServerSideStop::start(ctx);
-    let stop = || limits.now();
+    let limits = ctx.stop(std::time::Instant::now());
+    let stop = || limits.reason().is_some();
     let Some(result) = crate::algo::maxent::run(&spec.maxent, &grid.transitions(), &grid.true_reward(), horizon, ctx.spec.seed, &stop)
     else {
-        return Err(limits.reason(1));
+        return Err(ctx.stopped(limits.reason().unwrap_or(StopReason::Cancelled), 1));
     };
     let normalized = (result.learned_policy_return - result.random_return) / (result.expert_return - result.random_return).abs().max(1e-9);
     let seconds = started.elapsed().as_secs_f64();

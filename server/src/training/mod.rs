@@ -1,13 +1,24 @@
 //! One job's training, on its own OS thread (tch work is CPU-bound and must
-//! not stall the async runtime): [`policy_job`] for the jobs that learn a
-//! policy by acting (RL, GAIL, AIRL, GCL, BC), [`maxent`] and [`dynamics`]
-//! for the ones that run on the server alone.
+//! not stall the async runtime):
+//!
+//! - [`policy_job`]: the jobs that learn a policy (RL, GAIL, AIRL, GCL, BC,
+//!   SQIL, DAC, IQ-Learn), a loop of named phases whose learning step is
+//!   its mode's: [`on_policy`] (rounds of rollouts, each trained on once)
+//!   or [`off_policy`] (actors streaming into a replay, SAC updating as the
+//!   data comes); BC clones the demonstrations and trains no iteration.
+//! - [`networks`]: a policy job's policy and value networks and their
+//!   published copies; [`rollouts`]: how it gets experience (the
+//!   [`Rollouts`] seam, the hub's or a test's); [`metrics_csv`]: its curves
+//!   (metrics.csv and TensorBoard); [`summary`]: summary.json and the
+//!   learned reward's comparison with the true one.
+//! - [`maxent`] and [`dynamics`]: the jobs that run on the server alone.
 
 pub(crate) mod dynamics;
-pub(crate) mod log;
 pub(crate) mod maxent;
+pub(crate) mod metrics_csv;
 pub(crate) mod networks;
 pub(crate) mod off_policy;
+pub(crate) mod on_policy;
 pub(crate) mod policy_job;
 pub(crate) mod rollouts;
 pub(crate) mod summary;
@@ -25,6 +36,7 @@ use irl_spec::{JobKind, JobSpec, SpecError};
 use tokio_util::sync::CancellationToken;
 
 use crate::algo::AlgoError;
+use crate::algo::stop::{Stop, StopReason};
 use crate::checkpoint::CheckpointError;
 use crate::record::JobProgress;
 pub(crate) use rollouts::Rollouts;
@@ -52,35 +64,19 @@ pub(crate) struct JobContext {
     pub(crate) interventions: Option<Arc<crate::interventions::Interventions>>,
 }
 
-/// When a job that runs on the server alone (MaxEnt, dynamics) must stop,
-/// and why it did: those have no checkpoints, so a shutdown stops them too
-/// (they start over on the next server).
-pub(crate) struct ServerSideStop<'a> {
-    ctx: &'a JobContext,
-    deadline: Option<std::time::Instant>,
-}
-
-impl<'a> ServerSideStop<'a> {
-    /// The job's limits, its wall time counted from now.
-    pub(crate) fn start(ctx: &'a JobContext) -> Self {
-        Self { ctx, deadline: ctx.max_wall.map(|limit| std::time::Instant::now() + limit) }
+impl JobContext {
+    /// The job's [`Stop`], its wall-time limit counted from `started`
+    /// (a resumed job's clock started before this server's).
+    pub(crate) fn stop(&self, started: std::time::Instant) -> Stop {
+        Stop { cancel: self.cancel.clone(), shutdown: self.shutdown.clone(), deadline: self.max_wall.map(|limit| started + limit) }
     }
 
-    fn past_deadline(&self) -> bool {
-        self.deadline.is_some_and(|at| std::time::Instant::now() >= at)
-    }
-
-    /// Whether the job should stop now (cancel, shutdown, time limit).
-    pub(crate) fn now(&self) -> bool {
-        self.ctx.cancel.is_cancelled() || self.past_deadline()
-    }
-
-    /// Why it stopped, in `iteration`.
-    pub(crate) fn reason(&self, iteration: u64) -> TrainError {
-        match (self.ctx.shutdown.is_cancelled(), self.past_deadline()) {
-            (true, _) => TrainError::Interrupted,
-            (false, true) => TrainError::WallTime { iteration, seconds: self.ctx.max_wall.unwrap_or_default().as_secs() },
-            (false, false) => TrainError::Cancelled,
+    /// The error a job stopped for `reason` in `iteration` ends with.
+    pub(crate) fn stopped(&self, reason: StopReason, iteration: u64) -> TrainError {
+        match reason {
+            StopReason::Shutdown => TrainError::Interrupted,
+            StopReason::WallTime => TrainError::WallTime { iteration, seconds: self.max_wall.unwrap_or_default().as_secs() },
+            StopReason::Cancelled => TrainError::Cancelled,
         }
     }
 }
@@ -117,7 +113,7 @@ pub(crate) enum TrainError {
     #[error("{0}")]
     Missing(&'static str),
     #[error("{0}")]
-    Replay(#[from] crate::replay::log::ReplayLogError),
+    Replay(#[from] crate::replay::wal::ReplayLogError),
 }
 
 /// Runs the job to its end.

@@ -12,35 +12,40 @@
 //!
 //! An "iteration" of an off-policy job is `rollout.num_envs x
 //! rollout.steps_per_env` env steps received: the unit of its evaluations,
-//! metrics rows and checkpoints, as for the on-policy jobs.
+//! metrics rows and checkpoints, as for the on-policy jobs. This is
+//! Stable-Baselines3's `OffPolicyAlgorithm` made asynchronous; what each
+//! update optimizes (the environment's reward, SQIL's, DAC's, IQ-Learn's
+//! critic loss) is the job's [`OffPolicyObjective`], each in its own file
+//! of algo/.
 
 use std::collections::VecDeque;
 use std::path::Path;
 use std::sync::mpsc::{Receiver, RecvTimeoutError, SyncSender, sync_channel};
 use std::time::{Duration, Instant};
 
-use irl_core::Space;
 use irl_core::demos::Demos;
-use irl_core::nets::{PolicyNet, RewardArch};
+use irl_core::nets::PolicyNet;
 use irl_core::seed::SeedStream;
 use irl_core::trajectory::Segment;
-use irl_spec::{IqLearnConfig, IqMode, OffPolicy, OffPolicyReward};
+use irl_spec::{IqMode, OffPolicy, OffPolicyReward};
 use rand::SeedableRng;
 use rand_pcg::Pcg64;
-use tch::{Device, Tensor};
+use tch::Device;
 use tracing::info;
 
 use super::TrainError;
 use super::networks::Networks;
-use crate::algo::dac::{AbsorbingRows, Dac, DacInput, absorbing_rows};
-use crate::algo::iq_learn;
-use crate::algo::sac::{Sac, SacBatch, SacStats};
-use crate::algo::{AlgoError, RewardStats};
+use super::policy_job::{Collected, Iteration, JobCore, Learned};
+use super::rollouts::TaskLength;
+use crate::algo::batch::Batch;
+use crate::algo::sac::{Sac, SacStats};
+use crate::algo::{OffPolicyObjective, PolicyStats, Replay, Shapes, build_off_policy_objective};
 use crate::checkpoint::State;
 use crate::hub::{ActorFleet, ActorSegment};
 use crate::metrics::METRICS;
-use crate::replay::log::{LogPosition, ReplayLog};
-use crate::replay::{ReplayBuffer, ReplaySegment, Transitions};
+use crate::record::PhaseSeconds;
+use crate::replay::wal::{LogPosition, ReplayLog};
+use crate::replay::{ReplayBuffer, ReplaySegment};
 
 /// Segments the job's stream holds while its learner is busy (evaluating,
 /// checkpointing); more are dropped and counted by the hub.
@@ -50,24 +55,23 @@ const IDLE_POLL: Duration = Duration::from_millis(100);
 /// The replay log's files rotate at this size when the job says nothing.
 const MB: u64 = 1 << 20;
 
-/// What one off-policy iteration did.
+/// What one off-policy iteration's learning did.
 pub(crate) struct OffPolicyIteration {
     pub(crate) segments: Vec<Segment>,
     pub(crate) stats: SacStats,
     pub(crate) updates: u64,
     /// The policy lag, in versions and seconds, averaged over its env steps.
     pub(crate) policy_lag: Option<(f64, f64)>,
+    /// Where its time went: taking in segments, updating, waiting for data.
+    pub(crate) phases: PhaseSeconds,
 }
 
 pub(crate) struct OffPolicyLearner {
     config: OffPolicy,
     sac: Sac,
+    /// What each SAC update optimizes (the job's algorithm).
+    objective: Box<dyn OffPolicyObjective>,
     buffer: ReplayBuffer,
-    /// SQIL and DAC: the demonstrations' transitions.
-    demos: Option<ReplayBuffer>,
-    /// DAC's discriminator, and its last step's figures.
-    dac: Option<Dac>,
-    reward_stats: RewardStats,
     log: ReplayLog,
     stream_tx: SyncSender<ActorSegment>,
     stream: Receiver<ActorSegment>,
@@ -90,22 +94,23 @@ pub(crate) struct OffPolicyLearner {
 }
 
 impl OffPolicyLearner {
-    /// SAC over `actor_vs`'s actor, and the replay buffer rebuilt from the
-    /// job's log in `dir` (empty for a new job).
+    /// SAC over `actor_vs`'s actor with the job's objective, and the replay
+    /// buffer rebuilt from the job's log in `dir` (empty for a new job).
     pub(crate) fn new(
         config: &OffPolicy,
         actor_vs: &tch::nn::VarStore,
-        action_space: &Space,
+        shapes: &Shapes,
         demos: Option<&Demos>,
-        (obs_dim, dir, seed): (usize, &Path, u64),
+        (dir, seed): (&Path, u64),
     ) -> Result<Self, TrainError> {
+        let (obs_dim, action_space) = (shapes.obs_dim, shapes.action_space);
+        let objective = build_off_policy_objective(&config.reward, demos, shapes, seed)?;
         let mut init = Pcg64::seed_from_u64(SeedStream::ValueInit.of(seed));
-        // DAC's critics take the absorbing-state flag as a last input.
-        let critic_obs_dim = obs_dim + usize::from(matches!(config.reward, OffPolicyReward::Dac(_)));
+        let critic_obs_dim = objective.critic_obs_dim(obs_dim);
         let sac = Sac::new(config.sac.clone(), actor_vs, critic_obs_dim, action_space, &mut init, SeedStream::Optimizer.of(seed));
         let action_dim = action_space.flat_dim();
         let mut buffer = ReplayBuffer::new(config.replay.capacity as usize, obs_dim, action_dim);
-        let (log, recovered) = ReplayLog::open(&dir.join("replay"), config.replay.file_mb * MB)?;
+        let (log, recovered) = ReplayLog::open(&dir.join("replay"), config.replay.file_mb * MB, (obs_dim, action_dim))?;
         for segment in &recovered.segments {
             buffer.push(segment);
         }
@@ -114,25 +119,11 @@ impl OffPolicyLearner {
             info!(transitions = received, kept = buffer.len(), torn_bytes = recovered.torn_bytes, "replay rebuilt from its log");
         }
         let (stream_tx, stream) = sync_channel(STREAM_SEGMENTS);
-        let demos = match (&config.reward, demos) {
-            (OffPolicyReward::Env, _) => None,
-            (_, Some(d)) => Some(demo_buffer(d, obs_dim, action_dim)),
-            (_, None) => return Err(TrainError::Missing("this algorithm learns from demonstrations: the job has none")),
-        };
-        let dac = match &config.reward {
-            OffPolicyReward::Dac(c) => {
-                let mut init = Pcg64::seed_from_u64(SeedStream::RewardInit.of(seed));
-                Some(Dac::new(c.clone(), obs_dim, action_space, Device::Cpu, &mut init, SeedStream::RewardLearner.of(seed)))
-            }
-            _ => None,
-        };
         Ok(Self {
             config: config.clone(),
             sac,
+            objective,
             buffer,
-            demos,
-            dac,
-            reward_stats: RewardStats::default(),
             log,
             stream_tx,
             stream,
@@ -160,30 +151,77 @@ impl OffPolicyLearner {
         self.recovered
     }
 
-    pub(crate) fn has_actors(&self) -> bool {
-        self.actors.is_some()
-    }
-
-    /// Where the actors' segments go, to start them.
-    pub(crate) fn stream(&self) -> SyncSender<ActorSegment> {
-        self.stream_tx.clone()
-    }
-
-    /// The running actors, and whether they wait for each publish.
-    pub(crate) fn set_actors(&mut self, actors: Box<dyn ActorFleet>, wait: bool) {
-        self.actors = Some(actors);
-        self.actors_wait = wait;
-    }
-
     /// Stops the actors (the job is over, or leaving).
     pub(crate) fn stop_actors(&mut self) {
         self.actors = None;
     }
 
+    /// One iteration of the job: its actors stream in and SAC updates as
+    /// the data comes ([`learn`](Self::learn)), until an iteration's env
+    /// steps have arrived; offline IQ-Learn takes its updates on the
+    /// demonstrations alone.
+    pub(super) fn iterate(&mut self, job: &mut JobCore, iteration: u64) -> Result<Iteration, TrainError> {
+        self.start_actors_if_needed(job, iteration)?;
+        let rollout = &job.spec.rollout;
+        let steps = rollout.num_envs as u64 * rollout.steps_per_env as u64;
+        let started = Instant::now();
+        let (rollouts, job_id) = (job.rollouts, job.ctx.id.clone());
+        let mut publish = |nets: &mut Networks| -> Result<(), TrainError> {
+            rollouts.publish(nets.publish(&job_id)?);
+            Ok(())
+        };
+        let (stop, ctx, next_iteration) = (job.stop(), job.ctx, job.counters.progress.iteration + 1);
+        let limits = || stop.reason().map_or(Ok(()), |reason| Err(ctx.stopped(reason, next_iteration)));
+        let done = match self.offline_updates() {
+            Some(updates) => self.learn_offline(&mut job.nets, updates, &limits)?,
+            None => self.learn(&mut job.nets, steps, &mut publish, &limits)?,
+        };
+        METRICS.update_seconds.observe(started.elapsed().as_secs_f64());
+        Ok(self.took(job, iteration, done))
+    }
+
+    /// An iteration's learning, taken into the job's counters and progress.
+    fn took(&self, job: &mut JobCore, iteration: u64, done: OffPolicyIteration) -> Iteration {
+        job.phases = PhaseSeconds { evaluation: 0.0, checkpoint: job.phases.checkpoint, ..done.phases };
+        let batch = Batch::from_segments(&done.segments, job.shape.obs_dim, &job.shape.action_space, Device::Cpu);
+        let episodes_ended = done.segments.iter().filter(|s| s.terminated || s.truncated).count();
+        job.counters.trajectories_accepted += done.segments.len() as u64;
+        let p = &mut job.counters.progress;
+        (p.env_steps, p.iteration) = (self.received, iteration);
+        (p.policy_loss, p.value_loss, p.entropy) = (done.stats.actor_loss, done.stats.critic_loss, done.stats.entropy);
+        let update = PolicyStats {
+            policy_loss: done.stats.actor_loss,
+            value_loss: done.stats.critic_loss,
+            entropy: done.stats.entropy,
+            ..Default::default()
+        };
+        let stats = self.objective.reward_stats();
+        (p.reward_loss, p.reward_accuracy) = (stats.loss, stats.accuracy);
+        let collected = Collected { batch, episodes_ended, policy_lag: done.policy_lag };
+        Iteration { collected, learned: Learned::env(vec![], stats), update }
+    }
+
+    /// The job's actors, on their first iteration here (a new job, or one
+    /// this server resumed).
+    fn start_actors_if_needed(&mut self, job: &mut JobCore, iteration: u64) -> Result<(), TrainError> {
+        if self.actors.is_some() || self.offline_updates().is_some() {
+            return Ok(());
+        }
+        let tasks = job.training_tasks(iteration, TaskLength::Steps(job.spec.rollout.steps_per_env), false);
+        let policy = job.published()?;
+        // Simulators that step as fast as they can wait for the learner;
+        // real-time ones never do.
+        let wait = job.clocks.0.pace.is_none();
+        let actors = job.rollouts.start_actors(tasks, &policy, self.stream_tx.clone(), wait).map_err(|e| job.run_error(e))?;
+        self.actors = Some(actors);
+        self.actors_wait = wait;
+        Ok(())
+    }
+
     /// Ingests and updates until `steps` more env steps have arrived.
     /// `publish` is called every `publish_every` updates; `limits` before
     /// each wait, to stop for a cancel, a shutdown or the time limit.
-    pub(crate) fn iterate(
+    pub(crate) fn learn(
         &mut self,
         nets: &mut Networks,
         steps: u64,
@@ -191,8 +229,9 @@ impl OffPolicyLearner {
         limits: &dyn Fn() -> Result<(), TrainError>,
     ) -> Result<OffPolicyIteration, TrainError> {
         let target = self.received + steps;
-        let mut out = OffPolicyIteration { segments: Vec::new(), stats: SacStats::default(), updates: 0, policy_lag: None };
+        let mut out = OffPolicyIteration::default();
         let mut lag = Lag::default();
+        let mut clock = PhaseClock::start();
         while self.received < target {
             if let Some(reason) = self.actors.as_mut().and_then(|a| a.failure()) {
                 return Err(TrainError::Task(reason));
@@ -201,6 +240,7 @@ impl OffPolicyLearner {
                 lag.add(self.ingest(s, nets.version, &mut out.segments)?);
             }
             self.sync_if_due()?;
+            out.phases.collect += clock.lap();
             if self.updates_owed() > 0 {
                 out.stats = self.update(&nets.policy)?;
                 out.updates += 1;
@@ -211,18 +251,23 @@ impl OffPolicyLearner {
                     publish(nets)?;
                     self.note_published(nets.version);
                 }
+                out.phases.policy_update += clock.lap();
                 continue;
             }
             if std::mem::take(&mut self.unanswered) {
                 publish(nets)?;
                 self.note_published(nets.version);
             }
+            out.phases.policy_update += clock.lap();
             limits()?;
-            match self.stream.recv_timeout(IDLE_POLL) {
+            let next = self.stream.recv_timeout(IDLE_POLL);
+            out.phases.waiting_for_workers += clock.lap();
+            match next {
                 Ok(s) => lag.add(self.ingest(s, nets.version, &mut out.segments)?),
                 Err(RecvTimeoutError::Timeout) => {}
                 Err(RecvTimeoutError::Disconnected) => unreachable!("the learner holds a sender"),
             }
+            out.phases.collect += clock.lap();
         }
         out.policy_lag = lag.mean();
         Ok(out)
@@ -230,19 +275,21 @@ impl OffPolicyLearner {
 
     /// Offline IQ-Learn's iteration: `updates` updates on the
     /// demonstrations alone (no actor runs), `limits` checked between them.
-    pub(crate) fn iterate_offline(
+    pub(crate) fn learn_offline(
         &mut self,
         nets: &mut Networks,
         updates: u64,
         limits: &dyn Fn() -> Result<(), TrainError>,
     ) -> Result<OffPolicyIteration, TrainError> {
-        let mut out = OffPolicyIteration { segments: Vec::new(), stats: SacStats::default(), updates: 0, policy_lag: None };
+        let mut out = OffPolicyIteration::default();
+        let started = Instant::now();
         for _ in 0..updates {
             limits()?;
             out.stats = self.update(&nets.policy)?;
             out.updates += 1;
         }
         nets.changed();
+        out.phases.policy_update = started.elapsed().as_secs_f64();
         Ok(out)
     }
 
@@ -314,193 +361,64 @@ impl OffPolicyLearner {
         due.saturating_sub(self.sac.updates())
     }
 
-    /// One SAC update on a minibatch of the replay, with the job's reward:
-    /// the environment's, SQIL's labels (and demo rows), or DAC's
-    /// discriminator (after its own step on demo rows against these); or
-    /// IQ-Learn's update, whose critic loss replaces the TD loss.
+    /// One SAC update on a minibatch of the replay, as the job's objective
+    /// draws and rewards it.
     fn update(&mut self, actor: &PolicyNet) -> Result<SacStats, TrainError> {
-        let batch = match &self.config.reward {
-            OffPolicyReward::Env => self.env_batch(),
-            OffPolicyReward::Sqil(sqil) => self.sqil_batch(sqil.demo_rows(self.config.sac.batch_size)),
-            OffPolicyReward::Dac(dac) => self.dac_batch(dac.update_every)?,
-            OffPolicyReward::IqLearn(iq) => {
-                let iq = iq.clone();
-                return self.iq_learn_update(actor, &iq);
-            }
+        let replay = Replay {
+            buffer: &self.buffer,
+            rng: &mut self.sample_rng,
+            batch_size: self.config.sac.batch_size,
+            obs_dim: self.obs_dim,
+            action_dim: self.action_dim,
         };
-        Ok(self.sac.update(actor, &batch)?)
+        Ok(self.objective.update(&mut self.sac, actor, replay)?)
     }
 
-    /// `n` demonstration rows.
-    fn sample_demos(&mut self, n: usize) -> Transitions {
-        let demos = self.demos.as_ref().expect("a job that learns from demonstrations has them (checked in new)");
-        demos.sample(&mut self.sample_rng, n)
-    }
-
-    fn env_batch(&mut self) -> SacBatch {
-        let sampled = self.buffer.sample(&mut self.sample_rng, self.config.sac.batch_size);
-        let rewards = Tensor::from_slice(&sampled.env_rewards);
-        self.tensors(&sampled).with_rewards(rewards)
-    }
-
-    /// Replay rows rewarded 0 and `from_demos` demo rows rewarded 1.
-    fn sqil_batch(&mut self, from_demos: usize) -> SacBatch {
-        let mut t = self.buffer.sample(&mut self.sample_rng, self.config.sac.batch_size - from_demos);
-        t.env_rewards.iter_mut().for_each(|r| *r = 0.0);
-        let mut d = self.sample_demos(from_demos);
-        d.env_rewards.iter_mut().for_each(|r| *r = 1.0);
-        t.extend(d);
-        let rewards = Tensor::from_slice(&t.env_rewards);
-        self.tensors(&t).with_rewards(rewards)
-    }
-
-    /// Replay rows with the absorbing state, rewarded by the discriminator
-    /// after its step (every `update_every` updates) on demo rows against
-    /// them.
-    fn dac_batch(&mut self, update_every: u64) -> Result<SacBatch, TrainError> {
-        let (n, obs_dim, action_dim) = (self.config.sac.batch_size, self.obs_dim, self.action_dim);
-        let t = flagged_tensors(&absorbing_rows(&self.buffer.sample(&mut self.sample_rng, n), obs_dim, action_dim), action_dim);
-        if self.sac.updates().is_multiple_of(update_every) {
-            let sampled = self.sample_demos(n);
-            let d = flagged_tensors(&absorbing_rows(&sampled, obs_dim, action_dim), action_dim);
-            let dac = self.dac.as_mut().expect("a DAC job has its discriminator");
-            self.reward_stats = dac.update(&d.input(), &t.input())?;
-        }
-        let rewards = self.dac.as_ref().expect("a DAC job has its discriminator").reward(&t.obs, &t.actions);
-        Ok(SacBatch {
-            terminals: rewards.zeros_like(),
-            rewards,
-            obs: t.obs,
-            actions: t.actions,
-            next_obs: t.next_obs,
-            policy_rows: Some(t.real),
-        })
-    }
-
-    /// IQ-Learn's update on replay rows (online) and demo rows.
-    fn iq_learn_update(&mut self, actor: &PolicyNet, iq: &IqLearnConfig) -> Result<SacStats, TrainError> {
-        let n = self.config.sac.batch_size;
-        let from_demos = iq.demo_rows(n);
-        let mut t = self.buffer.sample(&mut self.sample_rng, n - from_demos);
-        let replay_rows = t.env_rewards.len();
-        t.extend(self.sample_demos(from_demos));
-        let mut expert = vec![0f32; replay_rows];
-        expert.resize(t.env_rewards.len(), 1.0);
-        let expert = Tensor::from_slice(&expert);
-        let batch = self.tensors(&t).with_rewards(expert.zeros_like());
-        let loss = |sac: &mut Sac, actor: &PolicyNet, b: &SacBatch, alpha: f64| iq_learn::critic_loss(iq, sac, actor, b, &expert, alpha);
-        Ok(self.sac.update_with_critic_loss(actor, &batch, loss)?)
-    }
-
-    /// Sampled rows as tensors (the rewards are the caller's).
-    fn tensors(&self, t: &Transitions) -> Rows {
-        let n = t.env_rewards.len() as i64;
-        let rows = |v: &[f32], width: usize| Tensor::from_slice(v).view([n, width as i64]).to_device(Device::Cpu);
-        Rows {
-            obs: rows(&t.obs, self.obs_dim),
-            actions: rows(&t.actions, self.action_dim),
-            next_obs: rows(&t.next_obs, self.obs_dim),
-            terminals: Tensor::from_slice(&t.terminals),
-        }
-    }
-
-    /// reward.safetensors for the jobs that learn a reward: DAC's
-    /// discriminator, or IQ-Learn's critics with the policy (`policy.*`)
-    /// whose soft value its reward uses.
+    /// reward.safetensors for the jobs that learn a reward (DAC's
+    /// discriminator, IQ-Learn's critics with the policy).
     pub(crate) fn reward_file(&self, nets: &Networks) -> Result<Option<Vec<u8>>, TrainError> {
-        match &self.config.reward {
-            OffPolicyReward::Dac(_) => Ok(Some(self.dac.as_ref().expect("a DAC job has its discriminator").save()?)),
-            OffPolicyReward::IqLearn(_) => {
-                let arch = RewardArch::IqLearn {
-                    obs_dim: self.obs_dim,
-                    action_space: nets.arch.action_space.clone(),
-                    critic_hidden: self.sac.critic_hidden().to_vec(),
-                    policy: nets.arch.clone(),
-                    gamma: self.sac.gamma(),
-                    temperature: self.sac.temperature(),
-                };
-                let mut vars = self.sac.critic_variables();
-                vars.extend(nets.policy_vs.variables().into_iter().map(|(name, t)| (format!("policy.{name}"), t)));
-                let bytes = irl_core::nets::save_tensors(&vars, irl_core::nets::reward_metadata(&arch)).map_err(AlgoError::from)?;
-                Ok(Some(bytes))
-            }
-            OffPolicyReward::Env | OffPolicyReward::Sqil(_) => Ok(None),
-        }
+        Ok(self.objective.reward_file(&self.sac, (&nets.arch, &nets.policy_vs))?)
     }
 
-    /// The discriminator's last step (DAC), for progress and metrics.
-    pub(crate) fn reward_stats(&self) -> RewardStats {
-        self.reward_stats
-    }
-
-    pub(crate) fn save_state(&self, state: &mut State) {
+    /// Its state for a checkpoint, every transition the checkpoint counts
+    /// on disk first.
+    pub(crate) fn save_state(&mut self, state: &mut State) -> Result<(), TrainError> {
+        let position = self.sync()?;
+        state.put("replay.position", &position);
         self.sac.save_state(state);
-        if let Some(dac) = &self.dac {
-            dac.save_state(state);
-        }
+        self.objective.save_state(state);
         state.put("replay.sample_rng", &self.sample_rng);
+        Ok(())
     }
 
     pub(crate) fn load_state(&mut self, state: &State) -> Result<(), TrainError> {
         self.sac.load_state(state)?;
-        if let Some(dac) = self.dac.as_mut() {
-            dac.load_state(state)?;
-        }
+        self.objective.load_state(state)?;
         self.sample_rng = state.get("replay.sample_rng")?;
         Ok(())
     }
 }
 
-/// The demonstrations as replay transitions (their rewards are set per
-/// minibatch).
-fn demo_buffer(demos: &Demos, obs_dim: usize, action_dim: usize) -> ReplayBuffer {
-    let steps: usize = demos.episodes.iter().map(Segment::len).sum();
-    let mut buffer = ReplayBuffer::new(steps.max(1), obs_dim, action_dim);
-    let mut seq = 0;
-    for episode in &demos.episodes {
-        let mut segment = ReplaySegment::from_segment(episode, 0, obs_dim, action_dim);
-        segment.seq = seq;
-        seq += segment.len() as u64;
-        buffer.push(&segment);
-    }
-    buffer
-}
-
-/// Sampled transitions as tensors, without their rewards.
-struct Rows {
-    obs: Tensor,
-    actions: Tensor,
-    next_obs: Tensor,
-    terminals: Tensor,
-}
-
-impl Rows {
-    fn with_rewards(self, rewards: Tensor) -> SacBatch {
-        SacBatch { obs: self.obs, actions: self.actions, rewards, next_obs: self.next_obs, terminals: self.terminals, policy_rows: None }
+impl Default for OffPolicyIteration {
+    fn default() -> Self {
+        Self { segments: Vec::new(), stats: SacStats::default(), updates: 0, policy_lag: None, phases: PhaseSeconds::default() }
     }
 }
 
-/// DAC's rows with the absorbing flag, as tensors.
-struct FlaggedRows {
-    obs: Tensor,
-    actions: Tensor,
-    next_obs: Tensor,
-    real: Tensor,
-}
+/// Seconds since the last lap: the learner's loop charges each stretch of
+/// its time to one phase.
+struct PhaseClock(Instant);
 
-impl FlaggedRows {
-    fn input(&self) -> DacInput<'_> {
-        DacInput { obs: &self.obs, actions: &self.actions, real: &self.real }
+impl PhaseClock {
+    fn start() -> Self {
+        Self(Instant::now())
     }
-}
 
-fn flagged_tensors(rows: &AbsorbingRows, action_dim: usize) -> FlaggedRows {
-    let n = (rows.actions.len() / action_dim.max(1)) as i64;
-    FlaggedRows {
-        obs: Tensor::from_slice(&rows.obs).view([n, -1]),
-        actions: Tensor::from_slice(&rows.actions).view([n, action_dim as i64]),
-        next_obs: Tensor::from_slice(&rows.next_obs).view([n, -1]),
-        real: Tensor::from_slice(&rows.real),
+    fn lap(&mut self) -> f64 {
+        let now = Instant::now();
+        let seconds = now.duration_since(self.0).as_secs_f64();
+        self.0 = now;
+        seconds
     }
 }
 

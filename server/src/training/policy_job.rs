@@ -1,16 +1,20 @@
 //! One policy-learning job (RL, GAIL, AIRL, GCL, BC, and the off-policy
-//! ones) from start to summary, as a struct that owns all of the job's state
-//! and a loop of named phases:
+//! ones) from start to summary: [`PolicyJob`] is the job's [`Mode`] (how it
+//! learns, each mode holding what it needs) beside its [`JobCore`] (what
+//! every mode shares: networks, counters, evaluations, curves), and a loop
+//! of named phases:
 //!
 //! ```text
 //! restore, or begin (random-policy score, BC warm start)
 //! for each iteration:
-//!     check limits -> collect -> update reward -> update policy
-//!                  (off-policy: learn off policy, [`super::off_policy`])
+//!     check limits -> learn (the mode's: on-policy collect -> update reward
+//!                    -> update policy, [`super::on_policy`]; off-policy
+//!                    actors -> replay -> SAC, [`super::off_policy`])
 //!     -> evaluate (when due) -> record -> checkpoint (when due)
 //! final evaluation on unseen seeds -> finish (artifacts, summary)
 //! ```
 //!
+//! A BC job has no iteration: it clones the demonstrations when it begins.
 //! A server shutdown at any phase ends the job with
 //! [`TrainError::Interrupted`] after a checkpoint of the last iteration
 //! whose update is complete; the next server resumes from it.
@@ -23,34 +27,36 @@ use irl_core::nets::LearnedReward;
 use irl_core::seed::SeedStream;
 use irl_core::stats::mean_std;
 use irl_core::trajectory::mean_episode_metrics;
-use irl_spec::{Online, PolicySpec, TrainConfig};
+use irl_spec::{Method, PolicySpec, TrainConfig};
 use serde::{Deserialize, Serialize};
 use tch::Device;
 use tracing::info;
 
-use super::log::{Evaluation, Extra, MetricsLog, MetricsRow};
+use super::metrics_csv::{Evaluation, Extra, MetricsLog, MetricsRow};
 use super::networks::Networks;
 use super::off_policy::OffPolicyLearner;
+use super::on_policy::OnPolicy;
 use super::rollouts::{Acting, Continuation, EnvClock, Published, Rollouts, TaskLength, TaskRequest};
 use super::summary::{Epic, ExportedReward, Learner, RewardComparison, Summary, compare_rewards};
 use super::{JobContext, TrainError};
 use crate::algo::batch::Batch;
-use crate::algo::{AlgoError, PolicyOptimizer, PolicyStats, RewardLearner, RewardStats, Shapes, bc, build_optimizer, build_reward_learner};
+use crate::algo::stop::{Stop, StopReason};
+use crate::algo::{AlgoError, PolicyStats, RewardLearner, RewardStats, Shapes, bc};
 use crate::checkpoint::{Checkpoints, State};
 use crate::hub::{RunError, TaskShape};
 use crate::metrics::{CheckpointClock, METRICS};
-use crate::record::JobProgress;
+use crate::record::{JobProgress, PhaseSeconds};
 
 /// What a checkpoint holds besides the networks and optimizers: where the
 /// job is, and the figures its summary accumulates.
 #[derive(Clone, Debug, Default, Serialize, Deserialize)]
-struct Counters {
-    progress: JobProgress,
+pub(super) struct Counters {
+    pub(super) progress: JobProgress,
     eval_seconds: f64,
     /// The loop ended (limits or target reached); only the final evaluation is left.
     training_done: bool,
     /// Training trajectories accepted.
-    trajectories_accepted: u64,
+    pub(super) trajectories_accepted: u64,
     /// The kept policy's iteration and evaluation; its weights are the
     /// checkpoint's "best_policy" bytes.
     best: Option<(u64, f64)>,
@@ -65,45 +71,126 @@ struct BestPolicy {
 }
 
 /// One iteration's experience.
-struct Collected {
-    batch: Batch,
-    episodes_ended: usize,
+pub(super) struct Collected {
+    pub(super) batch: Batch,
+    pub(super) episodes_ended: usize,
     /// Off-policy jobs: the policy lag in versions and seconds ([`Extra`]).
-    policy_lag: Option<(f64, f64)>,
+    pub(super) policy_lag: Option<(f64, f64)>,
 }
 
 /// The rewards the policy is trained on, and what the reward update did.
-struct Learned {
-    rewards: Vec<f32>,
-    stats: RewardStats,
-    mean: f64,
-    std: f64,
+pub(super) struct Learned {
+    pub(super) rewards: Vec<f32>,
+    pub(super) stats: RewardStats,
+    pub(super) mean: f64,
+    pub(super) std: f64,
 }
 
-pub(crate) struct PolicyJob<'a> {
-    ctx: &'a JobContext,
-    spec: &'a PolicySpec,
-    online: Option<&'a Online>,
-    rollouts: &'a dyn Rollouts,
-    shape: Arc<TaskShape>,
+impl Learned {
+    /// The environment's rewards, nothing learned.
+    pub(super) fn env(rewards: Vec<f32>, stats: RewardStats) -> Self {
+        Self { rewards, stats, mean: 0.0, std: 0.0 }
+    }
+}
+
+/// What one iteration's learning did, whatever the mode.
+pub(super) struct Iteration {
+    pub(super) collected: Collected,
+    pub(super) learned: Learned,
+    pub(super) update: PolicyStats,
+}
+
+/// How the job learns: each mode holds what it needs and nothing else.
+pub(super) enum Mode {
+    /// Behavioural cloning: the demonstrations are cloned when the job
+    /// begins ([`JobCore::begin`]); no iteration follows.
+    Cloning,
+    /// Rounds of rollouts, each trained on once ([`OnPolicy`]).
+    OnPolicy(OnPolicy),
+    /// Actors streaming into a replay, SAC updating as the data comes
+    /// ([`OffPolicyLearner`]).
+    OffPolicy(Box<OffPolicyLearner>),
+}
+
+impl Mode {
+    fn new(ctx: &JobContext, spec: &PolicySpec, nets: &Networks, shapes: &Shapes) -> Result<Self, TrainError> {
+        let seed = ctx.spec.seed;
+        Ok(match &spec.method {
+            Method::Bc(_) => Mode::Cloning,
+            Method::Online(online) => Mode::OnPolicy(OnPolicy::new(online, nets, shapes, seed)?),
+            Method::OffPolicy(off) => {
+                let learner = OffPolicyLearner::new(off, &nets.policy_vs, shapes, ctx.demos.as_ref(), (&ctx.dir, seed))?;
+                Mode::OffPolicy(Box::new(learner))
+            }
+        })
+    }
+
+    /// Its learners' state, for a checkpoint (an off-policy job's replay
+    /// is made durable first).
+    fn save_state(&mut self, state: &mut State) -> Result<(), TrainError> {
+        match self {
+            Mode::Cloning => Ok(()),
+            Mode::OnPolicy(on) => {
+                on.save_state(state);
+                Ok(())
+            }
+            Mode::OffPolicy(off) => off.save_state(state),
+        }
+    }
+
+    fn load_state(&mut self, state: &State, counters: &mut Counters) -> Result<(), TrainError> {
+        match self {
+            Mode::Cloning => Ok(()),
+            Mode::OnPolicy(on) => on.load_state(state),
+            Mode::OffPolicy(off) => {
+                off.load_state(state)?;
+                // The log is the count: it holds what came after the checkpoint too.
+                counters.progress.env_steps = off.received();
+                Ok(())
+            }
+        }
+    }
+
+    /// reward.safetensors, for the jobs that learn a reward.
+    fn reward_file(&self, nets: &Networks) -> Result<Option<Vec<u8>>, TrainError> {
+        match self {
+            Mode::Cloning => Ok(None),
+            Mode::OnPolicy(on) => on.reward_file(),
+            Mode::OffPolicy(off) => off.reward_file(nets),
+        }
+    }
+
+    /// The learned reward itself, where the job has one to ask.
+    fn reward_learner(&self) -> Option<&dyn RewardLearner> {
+        match self {
+            Mode::OnPolicy(on) => on.reward_learner(),
+            Mode::Cloning | Mode::OffPolicy(_) => None,
+        }
+    }
+}
+
+/// What every mode shares: the job's context, environments, networks,
+/// counters, evaluations, curves and checkpoints.
+pub(super) struct JobCore<'a> {
+    pub(super) ctx: &'a JobContext,
+    pub(super) spec: &'a PolicySpec,
+    pub(super) rollouts: &'a dyn Rollouts,
+    pub(super) shape: Arc<TaskShape>,
     /// The training and evaluation environments' clocks (task deadlines).
-    clocks: (EnvClock, EnvClock),
-    nets: Networks,
-    /// None for BC, which trains no policy by rollouts.
-    optimizer: Option<Box<dyn PolicyOptimizer>>,
-    reward: Option<Box<dyn RewardLearner>>,
-    /// Off-policy jobs: SAC, the replay and the actors.
-    off: Option<OffPolicyLearner>,
-    expert: Option<Batch>,
-    /// Interventions (Pilot) among `expert`: how many stretches.
-    joined_interventions: u64,
+    pub(super) clocks: (EnvClock, EnvClock),
+    pub(super) nets: Networks,
+    /// The demonstrations (with the interventions joined so far), as the
+    /// on-policy rewards and cloning take them.
+    pub(super) expert: Option<Batch>,
     expert_return: Option<f64>,
     best: Option<BestPolicy>,
-    counters: Counters,
+    pub(super) counters: Counters,
     /// When training started, shifted back by the time a resumed job had
     /// already trained; and the time spent evaluating.
     started: Instant,
     eval_time: Duration,
+    /// Where this iteration's time went so far (its row's `*_seconds`).
+    pub(super) phases: PhaseSeconds,
     /// The environment's per-episode metric names (metrics.csv columns).
     metric_names: Vec<String>,
     log: Option<MetricsLog>,
@@ -111,12 +198,17 @@ pub(crate) struct PolicyJob<'a> {
     checkpoint_clock: CheckpointClock,
     /// Who ran each training task of the last iteration: its next one goes
     /// there (`rollout.continue_episodes`).
-    stream_workers: Vec<Option<String>>,
+    pub(super) stream_workers: Vec<Option<String>>,
+}
+
+pub(crate) struct PolicyJob<'a> {
+    mode: Mode,
+    job: JobCore<'a>,
 }
 
 impl<'a> PolicyJob<'a> {
-    /// Builds the job's environments (to size the networks), networks,
-    /// optimizer and learned reward; nothing runs yet.
+    /// Builds the job's environments (to size the networks), networks and
+    /// mode; nothing runs yet.
     pub(crate) fn new(ctx: &'a JobContext, spec: &'a PolicySpec, rollouts: &'a dyn Rollouts) -> Result<Self, TrainError> {
         let device = Device::Cpu;
         let env = spec.check_model(ctx.env_model.as_ref().map(|(model, _)| model))?;
@@ -125,54 +217,40 @@ impl<'a> PolicyJob<'a> {
         let eval_env = eval_env.as_deref().unwrap_or(env.as_ref());
         let clocks = (EnvClock::of(env.as_ref()), EnvClock::of(eval_env));
         let metric_names = spec.eval_env().metric_names(eval_env);
-        let seed = ctx.spec.seed;
-        let nets = Networks::new(&spec.policy, obs_dim, &action_space, seed, device, spec.off_policy().is_some());
-        let off = match spec.off_policy() {
-            Some(o) => Some(OffPolicyLearner::new(o, &nets.policy_vs, &action_space, ctx.demos.as_ref(), (obs_dim, &ctx.dir, seed))?),
-            None => None,
-        };
-        let online = spec.online();
-        let optimizer = online.map(|o| build_optimizer(&o.optimizer, &nets.policy_vs, &nets.value_vs, SeedStream::Optimizer.of(seed)));
+        let nets = Networks::new(&spec.policy, obs_dim, &action_space, ctx.spec.seed, device, spec.off_policy().is_some());
         let shapes = Shapes { obs_dim, action_space: &action_space, device, gamma: spec.discount() };
-        let mut reward_init = rand::SeedableRng::seed_from_u64(SeedStream::RewardInit.of(seed));
-        let reward = match online {
-            Some(o) => build_reward_learner(&o.reward, &shapes, &mut reward_init, SeedStream::RewardLearner.of(seed))?,
-            None => None,
-        };
+        let mode = Mode::new(ctx, spec, &nets, &shapes)?;
         let expert = ctx.demos.as_ref().map(|d| Batch::from_segments(&d.episodes, obs_dim, &action_space, device));
         let env_model = ctx.env_model.as_ref().map(|(_, wire)| wire.clone());
         let keep = spec.train().map(|t| t.checkpoints_kept).unwrap_or(1);
-        Ok(Self {
+        let job = JobCore {
             ctx,
             spec,
-            online,
             rollouts,
             shape: Arc::new(TaskShape { obs_dim, action_space, env_model }),
             clocks,
             nets,
-            optimizer,
-            reward,
-            off,
             expert,
-            joined_interventions: 0,
             expert_return: spec.eval.expert_return.or(ctx.demos.as_ref().map(|d| d.mean_return())),
             best: None,
             counters: Counters::default(),
             started: Instant::now(),
             eval_time: Duration::ZERO,
+            phases: PhaseSeconds::default(),
             metric_names,
             log: None,
             checkpoints: Checkpoints::new(&ctx.dir, keep),
             checkpoint_clock: CheckpointClock::start(&ctx.id),
             stream_workers: Vec::new(),
-        })
+        };
+        Ok(Self { mode, job })
     }
 
     /// Runs the job to its summary.
     pub(crate) fn run(mut self) -> Result<Summary, TrainError> {
         let _scope = crate::algo::stop::Scope;
-        self.install_stop();
-        let outcome = self.train().and_then(|()| self.final_evaluation()).map_err(|e| self.stop_reason(e));
+        self.job.install_stop();
+        let outcome = self.train().and_then(|()| self.final_evaluation()).map_err(|e| self.job.stop_reason(e));
         match outcome {
             Ok(final_segments) => self.finish(&final_segments),
             Err(TrainError::Interrupted) => {
@@ -193,52 +271,213 @@ impl<'a> PolicyJob<'a> {
     /// the job keeps one), value network and learned reward, beside its
     /// curves. A job that resumes and finishes overwrites them.
     fn write_partial_artifacts(&mut self) -> Result<(), TrainError> {
-        if self.counters.progress.iteration == 0 && self.spec.cloning().is_none() {
+        let job = &mut self.job;
+        if job.counters.progress.iteration == 0 && job.spec.cloning().is_none() {
             return Ok(());
         }
-        if let Some(b) = &self.best {
+        if let Some(b) = &job.best {
             let weights = b.weights.clone();
-            self.nets.load_policy(&weights)?;
+            job.nets.load_policy(&weights)?;
         }
-        self.nets.write_artifacts(&self.ctx.dir, &self.spec.env.id)?;
-        if let Some(bytes) = self.reward_file()? {
-            super::write_file(&self.ctx.dir, "reward.safetensors", &bytes)?;
+        job.nets.write_artifacts(&job.ctx.dir, &job.spec.env.id)?;
+        if let Some(bytes) = self.mode.reward_file(&job.nets)? {
+            super::write_file(&job.ctx.dir, "reward.safetensors", &bytes)?;
         }
         Ok(())
-    }
-
-    /// reward.safetensors, for the jobs that learn a reward.
-    fn reward_file(&self) -> Result<Option<Vec<u8>>, TrainError> {
-        match (&self.reward, &self.off) {
-            (Some(learner), _) => Ok(Some(learner.save()?)),
-            (None, Some(off)) => off.reward_file(&self.nets),
-            (None, None) => Ok(None),
-        }
     }
 
     /// Every iteration, from the first one not done yet.
     fn train(&mut self) -> Result<(), TrainError> {
         let first = self.restore_or_begin()?;
-        for iteration in first..=self.last_iteration() {
-            self.check_limits()?;
-            let (collected, learned, update) = if self.off.is_some() {
-                self.learn_off_policy(iteration)?
-            } else {
-                let collected = self.collect(iteration)?;
-                let learned = self.update_reward(&collected.batch)?;
-                let update = self.update_policy(iteration, &collected.batch, &learned.rewards)?;
-                (collected, learned, update)
+        for iteration in first..=self.job.last_iteration() {
+            self.job.check_limits()?;
+            let before = self.state_before_update();
+            let done = match &mut self.mode {
+                Mode::OnPolicy(on) => on.iterate(&mut self.job, iteration),
+                Mode::OffPolicy(off) => off.iterate(&mut self.job, iteration),
+                // No iteration: a BC job's last_iteration is 0.
+                Mode::Cloning => break,
+            };
+            let done = match done {
+                Ok(done) => done,
+                Err(e) => return Err(self.put_back_if_cut_short(e, before)?),
             };
             let evaluation = self.evaluate_if_due(iteration)?;
-            if self.record(iteration, &collected, &learned, &update, evaluation)? {
+            if self.job.record(iteration, &done, evaluation)? {
                 break;
             }
             self.checkpoint_if_due(iteration)?;
         }
-        self.counters.training_done = true;
+        self.job.counters.training_done = true;
         Ok(())
     }
 
+    /// What an on-policy iteration's update starts from (its networks, its
+    /// learners, the counters): a shutdown that cuts the update short puts
+    /// it back, so that the checkpoint it writes is the last whole
+    /// iteration's. Off-policy updates stop between minibatches, BC has no
+    /// iteration: none.
+    fn state_before_update(&mut self) -> Option<(State, Counters)> {
+        let Mode::OnPolicy(on) = &self.mode else { return None };
+        let mut state = State::new();
+        self.job.nets.save_state(&mut state);
+        on.save_state(&mut state);
+        Some((state, self.job.counters.clone()))
+    }
+
+    /// `e` stopped the iteration; if it was a shutdown in the middle of an
+    /// update, the state from before it is back in place.
+    fn put_back_if_cut_short(&mut self, e: TrainError, before: Option<(State, Counters)>) -> Result<TrainError, TrainError> {
+        let cut_short = matches!(e, TrainError::Algo(AlgoError::Stopped)) && self.job.ctx.shutdown.is_cancelled();
+        if let (true, Some((state, mut counters))) = (cut_short, before) {
+            // The published versions only ever increase: the weights put
+            // back are republished under a new one.
+            self.job.nets.load_state(&state)?;
+            self.mode.load_state(&state, &mut counters)?;
+            self.job.counters = counters;
+            info!(job_id = %self.job.ctx.id, iteration = self.job.counters.progress.iteration, "a shutdown stopped the update: back to the last whole iteration");
+        }
+        Ok(e)
+    }
+
+    /// Continues from the newest readable checkpoint, or starts afresh;
+    /// returns the first iteration to train.
+    fn restore_or_begin(&mut self) -> Result<u64, TrainError> {
+        let (ctx, checkpoints) = (self.job.ctx, &self.job.checkpoints);
+        let resumed = if ctx.resume { checkpoints.load_latest(&ctx.id)? } else { None };
+        let first = match resumed {
+            Some((iteration, state)) => {
+                self.restore(&state).map_err(|e| TrainError::Resume { iteration, source: Box::new(e) })?;
+                self.job.counters.resumed_from_iterations.push(iteration);
+                info!(job_id = %ctx.id, iteration, env_steps = self.job.counters.progress.env_steps, "resumed from checkpoint");
+                iteration + 1
+            }
+            None => {
+                if ctx.resume {
+                    info!(job_id = %ctx.id, "no checkpoint to resume from: the job starts over");
+                }
+                self.job.begin()?;
+                1
+            }
+        };
+        self.job.open_metrics(first)?;
+        Ok(first)
+    }
+
+    /// The evaluation of this iteration, if one is due (`eval.every`), with
+    /// the reward it was evaluated with beside the curves: a running job's
+    /// reward map (RenderPlot) is drawn from it.
+    fn evaluate_if_due(&mut self, iteration: u64) -> Result<Option<Evaluation>, TrainError> {
+        if !self.job.evaluation_due(iteration) {
+            return Ok(None);
+        }
+        let started = Instant::now();
+        let evaluation = self.job.evaluate()?;
+        if evaluation.is_some()
+            && let Some(bytes) = self.mode.reward_file(&self.job.nets)?
+        {
+            super::write_file(&self.job.ctx.dir, "reward.safetensors", &bytes)?;
+        }
+        self.job.phases.evaluation = started.elapsed().as_secs_f64();
+        Ok(evaluation)
+    }
+
+    fn checkpoint_if_due(&mut self, iteration: u64) -> Result<(), TrainError> {
+        let every = self.job.spec.train().map(|t| t.checkpoint_every).unwrap_or(0);
+        if every > 0 && iteration.is_multiple_of(every) {
+            let started = Instant::now();
+            self.checkpoint(iteration)?;
+            // The next iteration's row counts it: this one's is written.
+            self.job.phases.checkpoint = started.elapsed().as_secs_f64();
+        }
+        Ok(())
+    }
+
+    /// On shutdown: the checkpoint of the last iteration whose update is
+    /// done (none before the first).
+    fn checkpoint_completed(&mut self) -> Result<(), TrainError> {
+        match self.job.counters.progress.iteration {
+            0 => Ok(()),
+            iteration => self.checkpoint(iteration),
+        }
+    }
+
+    /// The whole state at the end of `iteration`, for a restarted server.
+    fn checkpoint(&mut self, iteration: u64) -> Result<(), TrainError> {
+        let mut state = State::new();
+        self.job.nets.save_state(&mut state);
+        state.put("policy.version", &self.job.nets.version);
+        self.mode.save_state(&mut state)?;
+        self.job.checkpoint(iteration, state)
+    }
+
+    /// Everything a checkpoint holds, back in place.
+    fn restore(&mut self, state: &State) -> Result<(), TrainError> {
+        self.job.nets.load_state(state)?;
+        self.job.nets.version = state.get("policy.version")?;
+        let mut counters: Counters = state.get("counters")?;
+        self.mode.load_state(state, &mut counters)?;
+        self.job.restore(state, counters)
+    }
+
+    /// The final evaluation, of the kept best policy if the job keeps one,
+    /// on seeds never seen in training or evaluation.
+    fn final_evaluation(&mut self) -> Result<Vec<Segment>, TrainError> {
+        // The actors' slots are the evaluation's now.
+        if let Mode::OffPolicy(off) = &mut self.mode {
+            off.stop_actors();
+            off.sync()?;
+        }
+        let job = &mut self.job;
+        if let Some(b) = &job.best {
+            let weights = b.weights.clone();
+            job.nets.load_policy(&weights)?;
+        }
+        let seed = SeedStream::FinalEvaluation.of(job.ctx.spec.seed);
+        job.evaluate_episodes(job.spec.eval.final_episodes, seed, job.eval_acting())
+    }
+
+    /// The summary and the artifacts: weights, learned reward, summary.json.
+    fn finish(mut self, final_segments: &[Segment]) -> Result<Summary, TrainError> {
+        let evaluation = self.job.score(final_segments);
+        let reward_file = self.mode.reward_file(&self.job.nets)?;
+        let comparison = self.compare_rewards(final_segments, reward_file.as_deref())?;
+        let job = &mut self.job;
+        job.tick();
+        let replay = match &self.mode {
+            Mode::OffPolicy(off) => Some((off.received(), off.recovered())),
+            _ => None,
+        };
+        let summary = job.summary(evaluation, comparison, replay);
+        (job.ctx.report)(&job.counters.progress);
+        job.nets.write_artifacts(&job.ctx.dir, &job.spec.env.id)?;
+        if let Some(bytes) = &reward_file {
+            super::write_file(&job.ctx.dir, "reward.safetensors", bytes)?;
+        }
+        super::write_summary(&job.ctx.dir, &summary)?;
+        info!(job_id = %job.ctx.id, final_return = summary.final_return_mean, normalized = ?summary.final_normalized_return, "training done");
+        Ok(summary)
+    }
+
+    /// The learned reward against the true one on the final evaluation's
+    /// episodes (held out from training): the learner itself, or the
+    /// reward file it exports.
+    fn compare_rewards(&self, final_segments: &[Segment], reward_file: Option<&[u8]>) -> Result<RewardComparison, TrainError> {
+        let job = &self.job;
+        let held_out = || Batch::from_segments(final_segments, job.shape.obs_dim, &job.shape.action_space, Device::Cpu);
+        let (spec, seed, action_space) = (job.spec, job.ctx.spec.seed, &job.shape.action_space);
+        Ok(match (self.mode.reward_learner(), reward_file) {
+            (Some(learner), _) => compare_rewards(spec, seed, &Learner(learner), &held_out(), action_space)?,
+            (None, Some(bytes)) => {
+                let (_, learned) = LearnedReward::from_bytes(bytes, Device::Cpu).map_err(AlgoError::from)?;
+                compare_rewards(spec, seed, &ExportedReward(learned), &held_out(), action_space)?
+            }
+            (None, None) => RewardComparison::default(),
+        })
+    }
+}
+
+impl JobCore<'_> {
     /// The last iteration to train: none for BC or for a resumed job whose
     /// training was done.
     fn last_iteration(&self) -> u64 {
@@ -248,25 +487,9 @@ impl<'a> PolicyJob<'a> {
         }
     }
 
-    /// Continues from the newest readable checkpoint, or starts afresh;
-    /// returns the first iteration to train.
-    fn restore_or_begin(&mut self) -> Result<u64, TrainError> {
-        let resumed = if self.ctx.resume { self.checkpoints.load_latest(&self.ctx.id)? } else { None };
-        let first = match resumed {
-            Some((iteration, state)) => {
-                self.restore(&state).map_err(|e| TrainError::Resume { iteration, source: Box::new(e) })?;
-                self.counters.resumed_from_iterations.push(iteration);
-                info!(job_id = %self.ctx.id, iteration, env_steps = self.counters.progress.env_steps, "resumed from checkpoint");
-                iteration + 1
-            }
-            None => {
-                if self.ctx.resume {
-                    info!(job_id = %self.ctx.id, "no checkpoint to resume from: the job starts over");
-                }
-                self.begin()?;
-                1
-            }
-        };
+    /// metrics.csv from `first` on (a resumed job's, cut back to its
+    /// checkpoint), and the first report.
+    fn open_metrics(&mut self, first: u64) -> Result<(), TrainError> {
         // A resumed job's clock started earlier: its deadline moved.
         self.install_stop();
         let resumed_at = (first > 1).then_some(first - 1);
@@ -274,7 +497,7 @@ impl<'a> PolicyJob<'a> {
         log.set_baseline(self.counters.progress.env_steps, self.counters.progress.train_seconds);
         self.log = Some(log);
         (self.ctx.report)(&self.counters.progress);
-        Ok(first)
+        Ok(())
     }
 
     /// A fresh start: the random policy's score (the 0 of the normalized
@@ -302,35 +525,49 @@ impl<'a> PolicyJob<'a> {
         Ok(())
     }
 
+    /// When and why this job must stop (cancel, shutdown, the server's
+    /// wall-time limit counting the time a resumed job trained before).
+    pub(super) fn stop(&self) -> Stop {
+        self.ctx.stop(self.started)
+    }
+
     /// Stops a job the server is leaving, the user cancelled or that ran
-    /// past the server's time limit.
-    fn check_limits(&self) -> Result<(), TrainError> {
-        check_limits(self.ctx, self.deadline(), self.counters.progress.iteration)
+    /// past the server's time limit: the error it ends with, in the
+    /// iteration after the last one done.
+    pub(super) fn check_limits(&self) -> Result<(), TrainError> {
+        match self.stop().reason() {
+            Some(reason) => Err(self.stopped(reason)),
+            None => Ok(()),
+        }
+    }
+
+    fn stopped(&self, reason: StopReason) -> TrainError {
+        self.ctx.stopped(reason, self.counters.progress.iteration + 1)
     }
 
     /// Lets a cancel or the time limit stop an update of this job's thread
     /// within a gradient step ([`crate::algo::stop`]).
     fn install_stop(&self) {
-        let (cancel, shutdown) = (self.ctx.cancel.clone(), self.ctx.shutdown.clone());
-        crate::algo::stop::install(crate::algo::stop::Stop { cancel, shutdown, deadline: self.deadline() })
+        crate::algo::stop::install(self.stop())
     }
 
     /// An update stopped mid-way: why (a cancel, or the time limit).
     fn stop_reason(&self, e: TrainError) -> TrainError {
         match e {
-            TrainError::Algo(AlgoError::Stopped) => self.check_limits().err().unwrap_or(TrainError::Cancelled),
+            TrainError::Algo(AlgoError::Stopped) => self.stopped(self.stop().reason().unwrap_or(StopReason::Cancelled)),
             e => e,
         }
     }
 
-    /// When the server's wall-time limit ends this job (`--max-job-seconds`),
-    /// counting the time a resumed job trained before.
-    fn deadline(&self) -> Option<Instant> {
-        self.ctx.max_wall.map(|limit| self.started + limit)
-    }
-
-    fn wall_time(&self) -> TrainError {
-        wall_time(self.ctx, self.counters.progress.iteration)
+    /// Why the job's tasks did not run, as the job's error: a shutdown while
+    /// they ran is an interruption, a user's cancel a cancellation.
+    pub(super) fn run_error(&self, e: RunError) -> TrainError {
+        match e {
+            RunError::Cancelled if self.ctx.shutdown.is_cancelled() => self.stopped(StopReason::Shutdown),
+            RunError::Cancelled => self.stopped(StopReason::Cancelled),
+            RunError::PastDeadline => self.stopped(StopReason::WallTime),
+            RunError::TaskFailed(reason) => TrainError::Task(reason),
+        }
     }
 
     /// How long a worker may hold a task of `length` in the training
@@ -340,30 +577,12 @@ impl<'a> PolicyJob<'a> {
         clock.timeout(Duration::from_secs_f64(self.spec.rollout.task_timeout_seconds), length)
     }
 
-    /// Rolls the current policy out on the workers: one iteration's tasks.
-    fn collect(&mut self, iteration: u64) -> Result<Collected, TrainError> {
-        let length = match self.spec.rollout.episodes_per_env {
-            Some(episodes) => TaskLength::Episodes(episodes),
-            None => TaskLength::Steps(self.spec.rollout.steps_per_env),
-        };
-        let results = self.run_tasks(self.training_tasks(iteration, length))?;
-        self.stream_workers = results.iter().map(|r| Some(r.worker_id.clone())).collect();
-        self.counters.trajectories_accepted += results.iter().map(|r| r.segments.len() as u64).sum::<u64>();
-        let segments: Vec<Segment> = results.into_iter().flat_map(|r| r.segments).collect();
-        let episodes_ended = segments.iter().filter(|s| s.terminated || s.truncated).count();
-        let batch = Batch::from_segments(&segments, self.shape.obs_dim, &self.shape.action_space, Device::Cpu);
-        self.counters.progress.env_steps += batch.len() as u64;
-        self.counters.progress.iteration = iteration;
-        Ok(Collected { batch, episodes_ended, policy_lag: None })
-    }
-
     /// An iteration's training tasks (or an off-policy job's actors, whose
     /// stretches are `length`), seeded by the iteration and the task; with
-    /// `rollout.continue_episodes`, each continues its stream's episodes on
-    /// the worker that ran the stream last.
-    fn training_tasks(&self, iteration: u64, length: TaskLength) -> Vec<TaskRequest> {
+    /// `continues`, each continues its stream's episodes on the worker that
+    /// ran the stream last.
+    pub(super) fn training_tasks(&self, iteration: u64, length: TaskLength, continues: bool) -> Vec<TaskRequest> {
         let rollout = &self.spec.rollout;
-        let continues = rollout.continue_episodes && self.off.is_none();
         (0..rollout.tasks_per_iteration())
             .map(|j| TaskRequest {
                 env: self.spec.env.clone(),
@@ -378,143 +597,31 @@ impl<'a> PolicyJob<'a> {
             .collect()
     }
 
+    /// The current policy as workers get it.
+    pub(super) fn published(&mut self) -> Result<Published, TrainError> {
+        Ok(Published { weights: self.nets.publish(&self.ctx.id)?, shape: self.shape.clone() })
+    }
+
     /// Runs tasks with the current policy; a shutdown while they run is an
     /// interruption, a user's cancel a cancellation.
-    fn run_tasks(&mut self, tasks: Vec<TaskRequest>) -> Result<Vec<crate::hub::TaskResult>, TrainError> {
-        let policy = Published { weights: self.nets.publish(&self.ctx.id)?, shape: self.shape.clone() };
-        self.rollouts.run(tasks, &policy, &self.ctx.cancel, self.deadline()).map_err(|e| run_error(self.ctx, e, self.wall_time()))
+    pub(super) fn run_tasks(&mut self, tasks: Vec<TaskRequest>) -> Result<Vec<crate::hub::TaskResult>, TrainError> {
+        let policy = self.published()?;
+        let deadline = self.stop().deadline;
+        self.rollouts.run(tasks, &policy, &self.ctx.cancel, deadline).map_err(|e| self.run_error(e))
     }
 
-    /// An off-policy iteration: actors stream in, SAC updates as the data
-    /// comes ([`OffPolicyLearner::iterate`]), until an iteration's env steps
-    /// have arrived.
-    fn learn_off_policy(&mut self, iteration: u64) -> Result<(Collected, Learned, PolicyStats), TrainError> {
-        self.start_actors_if_needed(iteration)?;
-        let rollout = &self.spec.rollout;
-        let steps = rollout.num_envs as u64 * rollout.steps_per_env as u64;
-        let started = Instant::now();
-        let (rollouts, job_id) = (self.rollouts, self.ctx.id.clone());
-        let mut publish = |nets: &mut Networks| -> Result<(), TrainError> {
-            rollouts.publish(nets.publish(&job_id)?);
-            Ok(())
-        };
-        let (ctx, deadline, done_iterations) = (self.ctx, self.deadline(), self.counters.progress.iteration);
-        let limits = || check_limits(ctx, deadline, done_iterations);
-        let off = self.off.as_mut().expect("an off-policy job");
-        let done = match off.offline_updates() {
-            Some(updates) => off.iterate_offline(&mut self.nets, updates, &limits)?,
-            None => off.iterate(&mut self.nets, steps, &mut publish, &limits)?,
-        };
-        METRICS.update_seconds.observe(started.elapsed().as_secs_f64());
-        let batch = Batch::from_segments(&done.segments, self.shape.obs_dim, &self.shape.action_space, Device::Cpu);
-        let episodes_ended = done.segments.iter().filter(|s| s.terminated || s.truncated).count();
-        self.counters.trajectories_accepted += done.segments.len() as u64;
-        let p = &mut self.counters.progress;
-        (p.env_steps, p.iteration) = (off.received(), iteration);
-        (p.policy_loss, p.value_loss, p.entropy) = (done.stats.actor_loss, done.stats.critic_loss, done.stats.entropy);
-        let update = PolicyStats {
-            policy_loss: done.stats.actor_loss,
-            value_loss: done.stats.critic_loss,
-            entropy: done.stats.entropy,
-            ..Default::default()
-        };
-        let stats = off.reward_stats();
-        (p.reward_loss, p.reward_accuracy) = (stats.loss, stats.accuracy);
-        let learned = Learned { rewards: vec![], stats, mean: 0.0, std: 0.0 };
-        Ok((Collected { batch, episodes_ended, policy_lag: done.policy_lag }, learned, update))
-    }
-
-    /// The job's actors, on their first iteration here (a new job, or one
-    /// this server resumed).
-    fn start_actors_if_needed(&mut self, iteration: u64) -> Result<(), TrainError> {
-        if self.off.as_ref().is_none_or(|off| off.has_actors() || off.offline_updates().is_some()) {
-            return Ok(());
-        }
-        let tasks = self.training_tasks(iteration, TaskLength::Steps(self.spec.rollout.steps_per_env));
-        let policy = Published { weights: self.nets.publish(&self.ctx.id)?, shape: self.shape.clone() };
-        let wall_time = self.wall_time();
-        let off = self.off.as_mut().expect("checked above");
-        // Simulators that step as fast as they can wait for the learner;
-        // real-time ones never do.
-        let wait = self.clocks.0.pace.is_none();
-        let actors = self.rollouts.start_actors(tasks, &policy, off.stream(), wait).map_err(|e| run_error(self.ctx, e, wall_time))?;
-        off.set_actors(actors, wait);
-        Ok(())
-    }
-
-    /// Fits the learned reward to the demos against this batch and
-    /// relabels the batch with it; RL keeps the environment's reward.
-    fn update_reward(&mut self, batch: &Batch) -> Result<Learned, TrainError> {
-        self.join_interventions();
-        let (Some(learner), Some(expert)) = (self.reward.as_mut(), self.expert.as_ref()) else {
-            return Ok(Learned { rewards: batch.env_rewards.clone(), stats: RewardStats::default(), mean: 0.0, std: 0.0 });
-        };
-        let (mut rewards, stats) = learner.update(expert, batch, &self.nets.policy)?;
-        let values: Vec<f64> = rewards.iter().map(|r| *r as f64).collect();
-        let (mean, std) = mean_std(&values);
-        // A learned environment's own reward is its disagreement penalty:
-        // IRL's policy optimizes it besides the learned reward.
-        if self.spec.env.is_learned() {
-            rewards.iter_mut().zip(&batch.env_rewards).for_each(|(r, penalty)| *r += penalty);
-        }
-        self.counters.progress.reward_loss = stats.loss;
-        self.counters.progress.reward_accuracy = stats.accuracy;
-        Ok(Learned { rewards, stats, mean, std })
-    }
-
-    /// Interventions stored since the last iteration join the expert data:
-    /// the demos' transitions and theirs, drawn alike (docs/ALGORITHMS.md).
-    fn join_interventions(&mut self) {
-        let Some(interventions) = &self.ctx.interventions else { return };
-        let count = interventions.count();
-        if count == self.joined_interventions {
-            return;
-        }
-        let stretches = interventions.stretches();
-        let steps: usize = stretches.iter().map(irl_core::Segment::len).sum();
-        let mut segments = self.ctx.demos.as_ref().map(|d| d.episodes.clone()).unwrap_or_default();
-        segments.extend(stretches);
-        self.expert = Some(Batch::from_segments(&segments, self.shape.obs_dim, &self.shape.action_space, Device::Cpu));
-        self.joined_interventions = count;
-        self.counters.progress.intervention_steps = steps as u64;
-        info!(job_id = %self.ctx.id, stretches = count, steps, "interventions joined the expert data");
-    }
-
-    /// The policy optimizer's step on the batch and its rewards.
-    fn update_policy(&mut self, iteration: u64, batch: &Batch, rewards: &[f32]) -> Result<PolicyStats, TrainError> {
-        let (Some(optimizer), Some(online)) = (self.optimizer.as_mut(), self.online) else {
-            return Ok(PolicyStats::default());
-        };
-        let started = Instant::now();
-        optimizer.set_progress((iteration - 1) as f64 / online.train.max_iterations as f64);
-        let stats = optimizer.update(&self.nets.policy, &self.nets.value, batch, rewards)?;
-        // After the update, so that it saw the normalization its rollouts were sampled under.
-        self.nets.policy.update_normalizer(&batch.obs);
-        self.nets.value.update_normalizer(&batch.obs);
-        METRICS.update_seconds.observe(started.elapsed().as_secs_f64());
-        self.nets.changed();
-        let p = &mut self.counters.progress;
-        (p.policy_loss, p.value_loss, p.entropy) = (stats.policy_loss, stats.value_loss, stats.entropy);
-        Ok(stats)
-    }
-
-    /// The evaluation of this iteration, if one is due (`eval.every`); a
-    /// shutdown during it skips it (the iteration's update is done).
-    fn evaluate_if_due(&mut self, iteration: u64) -> Result<Option<Evaluation>, TrainError> {
+    /// Whether `iteration` evaluates (`eval.every`).
+    fn evaluation_due(&self, iteration: u64) -> bool {
         let every = self.spec.eval.every;
-        if every == 0 || !iteration.is_multiple_of(every) {
-            return Ok(None);
-        }
+        every > 0 && iteration.is_multiple_of(every)
+    }
+
+    /// The evaluation of this iteration; a shutdown during it skips it
+    /// (the iteration's update is done).
+    fn evaluate(&mut self) -> Result<Option<Evaluation>, TrainError> {
         let seed = SeedStream::Evaluation.of(self.ctx.spec.seed);
         match self.evaluate_episodes(self.spec.eval.episodes, seed, self.eval_acting()) {
-            Ok(segments) => {
-                // The reward evaluated with this policy, beside the curves:
-                // a running job's reward map (RenderPlot) is drawn from it.
-                if let Some(bytes) = self.reward_file()? {
-                    super::write_file(&self.ctx.dir, "reward.safetensors", &bytes)?;
-                }
-                Ok(Some(self.score(&segments)))
-            }
+            Ok(segments) => Ok(Some(self.score(&segments))),
             Err(TrainError::Interrupted) => Ok(None),
             Err(e) => Err(e),
         }
@@ -566,22 +673,18 @@ impl<'a> PolicyJob<'a> {
 
     /// Takes in the iteration's evaluation (best policy, target, progress),
     /// writes its metrics row and reports; returns whether training stops.
-    fn record(
-        &mut self,
-        iteration: u64,
-        c: &Collected,
-        learned: &Learned,
-        update: &PolicyStats,
-        evaluation: Option<Evaluation>,
-    ) -> Result<bool, TrainError> {
-        let train = self.spec.train().expect("only jobs with a [train] table iterate");
+    fn record(&mut self, iteration: u64, done: &Iteration, evaluation: Option<Evaluation>) -> Result<bool, TrainError> {
+        let Some(train) = self.spec.train() else { return Ok(true) };
         let mut reached = false;
         if let Some(e) = &evaluation {
             reached = self.take_evaluation(iteration, e, train)?;
         }
-        let row = self.metrics_row(c, learned, update, evaluation.as_ref());
-        let extra = Extra { learned_reward_std: learned.std, evaluation: evaluation.as_ref(), policy_lag: c.policy_lag };
-        self.log.as_mut().expect("opened when training began").write(&row, extra)?;
+        self.counters.progress.phases = std::mem::take(&mut self.phases);
+        let row = self.metrics_row(done, evaluation.as_ref());
+        let extra = Extra { learned_reward_std: done.learned.std, evaluation: evaluation.as_ref(), policy_lag: done.collected.policy_lag };
+        if let Some(log) = &mut self.log {
+            log.write(&row, extra)?;
+        }
         METRICS.iterations.inc();
         (self.ctx.report)(&self.counters.progress);
         let last = iteration == train.max_iterations || self.counters.progress.env_steps >= train.max_env_steps;
@@ -610,9 +713,9 @@ impl<'a> PolicyJob<'a> {
         Ok(reached)
     }
 
-    fn metrics_row(&mut self, c: &Collected, learned: &Learned, update: &PolicyStats, evaluation: Option<&Evaluation>) -> MetricsRow {
+    fn metrics_row(&mut self, done: &Iteration, evaluation: Option<&Evaluation>) -> MetricsRow {
         self.tick();
-        let p = &self.counters.progress;
+        let (p, learned, update) = (&self.counters.progress, &done.learned, &done.update);
         MetricsRow {
             iteration: p.iteration,
             env_steps: p.env_steps,
@@ -629,7 +732,13 @@ impl<'a> PolicyJob<'a> {
             entropy: update.entropy,
             approx_kl: update.approx_kl,
             clip_fraction: update.clip_fraction,
-            episodes: c.episodes_ended as u64,
+            episodes: done.collected.episodes_ended as u64,
+            collect_seconds: p.phases.collect,
+            reward_update_seconds: p.phases.reward_update,
+            policy_update_seconds: p.phases.policy_update,
+            evaluation_seconds: p.phases.evaluation,
+            checkpoint_seconds: p.phases.checkpoint,
+            waiting_for_workers_seconds: p.phases.waiting_for_workers,
         }
     }
 
@@ -642,40 +751,9 @@ impl<'a> PolicyJob<'a> {
         self.counters.progress.train_seconds = self.train_seconds();
     }
 
-    fn checkpoint_if_due(&mut self, iteration: u64) -> Result<(), TrainError> {
-        let every = self.spec.train().map(|t| t.checkpoint_every).unwrap_or(0);
-        if every > 0 && iteration.is_multiple_of(every) {
-            self.checkpoint(iteration)?;
-        }
-        Ok(())
-    }
-
-    /// On shutdown: the checkpoint of the last iteration whose update is
-    /// done (none before the first).
-    fn checkpoint_completed(&mut self) -> Result<(), TrainError> {
-        match self.counters.progress.iteration {
-            0 => Ok(()),
-            iteration => self.checkpoint(iteration),
-        }
-    }
-
-    /// The whole state at the end of `iteration`, for a restarted server.
-    fn checkpoint(&mut self, iteration: u64) -> Result<(), TrainError> {
-        let mut state = State::new();
-        self.nets.save_state(&mut state);
-        state.put("policy.version", &self.nets.version);
-        if let Some(optimizer) = &self.optimizer {
-            optimizer.save_state(&mut state);
-        }
-        if let Some(learner) = &self.reward {
-            learner.save_state(&mut state);
-        }
-        if let Some(off) = &mut self.off {
-            // Every transition the checkpoint counts is on disk first.
-            let position = off.sync()?;
-            state.put("replay.position", &position);
-            off.save_state(&mut state);
-        }
+    /// Writes `state` (the networks' and the mode's) with the job's own
+    /// counters and kept policy as the checkpoint of `iteration`.
+    fn checkpoint(&mut self, iteration: u64, mut state: State) -> Result<(), TrainError> {
         if let Some(b) = &self.best {
             state.put_bytes("best_policy", &b.weights);
         }
@@ -693,22 +771,9 @@ impl<'a> PolicyJob<'a> {
         Ok(())
     }
 
-    /// Everything a checkpoint holds, back in place.
-    fn restore(&mut self, state: &State) -> Result<(), TrainError> {
-        self.nets.load_state(state)?;
-        self.nets.version = state.get("policy.version")?;
-        if let Some(optimizer) = self.optimizer.as_mut() {
-            optimizer.load_state(state)?;
-        }
-        if let Some(learner) = self.reward.as_mut() {
-            learner.load_state(state)?;
-        }
-        self.counters = state.get("counters")?;
-        if let Some(off) = self.off.as_mut() {
-            off.load_state(state)?;
-            // The log is the count: it holds what came after the checkpoint too.
-            self.counters.progress.env_steps = off.received();
-        }
+    /// The job's own part of a checkpoint, back in place.
+    fn restore(&mut self, state: &State, counters: Counters) -> Result<(), TrainError> {
+        self.counters = counters;
         if let Some((iteration, eval_return)) = self.counters.best {
             self.best = Some(BestPolicy { iteration, eval_return, weights: state.bytes("best_policy")?.to_vec() });
         }
@@ -718,49 +783,9 @@ impl<'a> PolicyJob<'a> {
         Ok(())
     }
 
-    /// The final evaluation, of the kept best policy if the job keeps one,
-    /// on seeds never seen in training or evaluation.
-    fn final_evaluation(&mut self) -> Result<Vec<Segment>, TrainError> {
-        // The actors' slots are the evaluation's now.
-        if let Some(off) = self.off.as_mut() {
-            off.stop_actors();
-            off.sync()?;
-        }
-        if let Some(b) = &self.best {
-            let weights = b.weights.clone();
-            self.nets.load_policy(&weights)?;
-        }
-        let seed = SeedStream::FinalEvaluation.of(self.ctx.spec.seed);
-        self.evaluate_episodes(self.spec.eval.final_episodes, seed, self.eval_acting())
-    }
-
-    /// The summary and the artifacts: weights, learned reward, summary.json.
-    fn finish(mut self, final_segments: &[Segment]) -> Result<Summary, TrainError> {
-        let evaluation = self.score(final_segments);
-        let reward_file = self.reward_file()?;
-        let held_out = || Batch::from_segments(final_segments, self.shape.obs_dim, &self.shape.action_space, Device::Cpu);
-        let (seed, action_space) = (self.ctx.spec.seed, &self.shape.action_space);
-        let comparison = match (&self.reward, &reward_file) {
-            (Some(learner), _) => compare_rewards(self.spec, seed, &Learner(learner.as_ref()), &held_out(), action_space)?,
-            (None, Some(bytes)) => {
-                let (_, learned) = LearnedReward::from_bytes(bytes, Device::Cpu).map_err(AlgoError::from)?;
-                compare_rewards(self.spec, seed, &ExportedReward(learned), &held_out(), action_space)?
-            }
-            (None, None) => RewardComparison::default(),
-        };
-        self.tick();
-        let summary = self.summary(evaluation, comparison);
-        (self.ctx.report)(&self.counters.progress);
-        self.nets.write_artifacts(&self.ctx.dir, &self.spec.env.id)?;
-        if let Some(bytes) = &reward_file {
-            super::write_file(&self.ctx.dir, "reward.safetensors", bytes)?;
-        }
-        super::write_summary(&self.ctx.dir, &summary)?;
-        info!(job_id = %self.ctx.id, final_return = summary.final_return_mean, normalized = ?summary.final_normalized_return, "training done");
-        Ok(summary)
-    }
-
-    fn summary(&self, evaluation: Evaluation, comparison: RewardComparison) -> Summary {
+    /// summary.json's figures; `replay`: an off-policy job's transitions
+    /// received and recovered from its log.
+    fn summary(&self, evaluation: Evaluation, comparison: RewardComparison, replay: Option<(u64, u64)>) -> Summary {
         let p = &self.counters.progress;
         let reached = p.target_reached_env_steps > 0;
         Summary {
@@ -791,44 +816,11 @@ impl<'a> PolicyJob<'a> {
             trajectories_accepted: self.counters.trajectories_accepted,
             tasks_reassigned: self.rollouts.reassigned(&self.ctx.id),
             resumed_from_iterations: self.counters.resumed_from_iterations.clone(),
-            replay_transitions: self.off.as_ref().map(OffPolicyLearner::received),
-            replay_recovered_transitions: self.off.as_ref().map(OffPolicyLearner::recovered),
+            replay_transitions: replay.map(|(received, _)| received),
+            replay_recovered_transitions: replay.map(|(_, recovered)| recovered),
             final_episode_metrics: evaluation.episode_metrics,
             expert_episode_metrics: self.ctx.demos.as_ref().map(|d| mean_episode_metrics(&d.episodes)).unwrap_or_default(),
         }
-    }
-}
-
-/// A job the server is leaving, the user cancelled or that ran past the
-/// server's time limit (`deadline`), as the error that stops it.
-fn check_limits(ctx: &JobContext, deadline: Option<Instant>, iteration: u64) -> Result<(), TrainError> {
-    if ctx.shutdown.is_cancelled() {
-        return Err(TrainError::Interrupted);
-    }
-    if deadline.is_some_and(|at| Instant::now() >= at) {
-        return Err(wall_time(ctx, iteration));
-    }
-    if ctx.cancel.is_cancelled() {
-        return Err(TrainError::Cancelled);
-    }
-    Ok(())
-}
-
-/// The wall-time error of a job that finished `iteration` iterations (it
-/// was in the next one).
-fn wall_time(ctx: &JobContext, iteration: u64) -> TrainError {
-    let seconds = ctx.max_wall.map(|l| l.as_secs()).unwrap_or(0);
-    TrainError::WallTime { iteration: iteration + 1, seconds }
-}
-
-/// Why the job's tasks did not run, as the job's error: a shutdown while
-/// they ran is an interruption, a user's cancel a cancellation.
-fn run_error(ctx: &JobContext, e: RunError, wall_time: TrainError) -> TrainError {
-    match e {
-        RunError::Cancelled if ctx.shutdown.is_cancelled() => TrainError::Interrupted,
-        RunError::Cancelled => TrainError::Cancelled,
-        RunError::PastDeadline => wall_time,
-        RunError::TaskFailed(reason) => TrainError::Task(reason),
     }
 }
 

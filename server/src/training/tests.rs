@@ -3,18 +3,22 @@
 //! server or a network, and with faults to inject.
 
 use std::path::{Path, PathBuf};
-use std::sync::Mutex;
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::mpsc::{SyncSender, TrySendError};
+use std::sync::{Arc, Condvar, Mutex};
+use std::time::{Duration, Instant};
 
 use irl_core::arch::PolicyArch;
 use irl_core::nets::TorchPolicy;
 use irl_core::rollout::{self, ActionSource, Budget, RandomPolicy};
+use irl_proto::v1 as pb;
 use irl_spec::JobSpec;
 use tokio_util::sync::CancellationToken;
 
 use super::rollouts::{Acting, Published, Rollouts, TaskLength, TaskRequest};
 use super::{JobContext, TrainError};
 use crate::algo::AlgoError;
-use crate::hub::{RunError, TaskResult};
+use crate::hub::{ActorFleet, ActorSegment, RunError, TaskResult};
 use crate::record::JobProgress;
 
 /// What the fake does at one call (0-based) of `run`.
@@ -27,6 +31,12 @@ struct Faults {
     fail_at_call: Option<usize>,
     /// Multiply every environment reward by this (1 if 0).
     reward_scale: f32,
+    /// Cancel this token this long after the call of this number started
+    /// (a shutdown arriving during the update that follows it).
+    cancel_after_call: Option<(usize, Duration, CancellationToken)>,
+    /// Cancel this token once the actors have streamed this many segments
+    /// (a cancel, or a shutdown, arriving while an off-policy job learns).
+    cancel_after_segments: Option<(usize, CancellationToken)>,
 }
 
 /// One call of `run`: what was asked, with which policy weights.
@@ -39,32 +49,130 @@ struct Call {
 struct FakeRollouts {
     faults: Faults,
     calls: Mutex<Vec<Call>>,
+    /// The newest weights published to the actors, and who waits for them.
+    published: Arc<(Mutex<Option<Arc<pb::PolicyWeights>>>, Condvar)>,
+    /// Segments the actors streamed.
+    streamed: Arc<AtomicUsize>,
+    /// How many times actors were started.
+    fleets: AtomicUsize,
+}
+
+/// One task's segments, its environments stepped by `policy` (or at random).
+fn run_task(task: &TaskRequest, policy: &mut TorchPolicy, reward_scale: f32) -> Vec<irl_core::Segment> {
+    let mut envs: Vec<_> = (0..task.num_envs).map(|_| task.env.make("env", None).expect("the spec's env builds")).collect();
+    let budget = match task.length {
+        TaskLength::Steps(n) => Budget::StepsPerEnv(n),
+        TaskLength::Episodes(n) => Budget::EpisodesPerEnv(n),
+    };
+    let mut random = RandomPolicy::new(envs[0].action_space().clone(), task.seed);
+    let actor: &mut dyn ActionSource = match task.acting {
+        Acting::Random => &mut random,
+        acting => {
+            policy.configure(task.seed, acting == Acting::Deterministic);
+            policy
+        }
+    };
+    let mut segments = Vec::new();
+    rollout::run(&mut envs, task.seed, budget, actor, &mut |s| segments.push(s)).expect("rollouts run");
+    let scale = if reward_scale == 0.0 { 1.0 } else { reward_scale };
+    segments.iter_mut().for_each(|s| s.env_rewards.iter_mut().for_each(|r| *r *= scale));
+    segments
+}
+
+fn torch_policy(weights: &pb::PolicyWeights) -> TorchPolicy {
+    let arch: PolicyArch = serde_json::from_str(&weights.arch_json).expect("arch JSON");
+    TorchPolicy::from_weights(&arch, &weights.safetensors, tch::Device::Cpu).expect("weights load")
+}
+
+/// An off-policy job's actors, in one thread: each round runs every task
+/// once with the newest weights (seeded by the task and the round) and
+/// streams its segments; actors that wait do so until the next publish.
+struct FakeActors {
+    stop: Arc<AtomicBool>,
+    thread: Option<std::thread::JoinHandle<()>>,
+}
+
+impl ActorFleet for FakeActors {
+    fn failure(&mut self) -> Option<String> {
+        None
+    }
+}
+
+impl Drop for FakeActors {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::SeqCst);
+        self.thread.take().map(|t| t.join());
+    }
+}
+
+/// What an actor thread needs from its [`FakeRollouts`].
+struct ActorLoop {
+    tasks: Vec<TaskRequest>,
+    weights: Arc<pb::PolicyWeights>,
+    stream: SyncSender<ActorSegment>,
+    wait: bool,
+    stop: Arc<AtomicBool>,
+    published: Arc<(Mutex<Option<Arc<pb::PolicyWeights>>>, Condvar)>,
+    streamed: Arc<AtomicUsize>,
+    cancel_after: Option<(usize, CancellationToken)>,
+    reward_scale: f32,
+}
+
+impl ActorLoop {
+    fn run(mut self) {
+        let mut policy = torch_policy(&self.weights);
+        for round in 0u64.. {
+            for task in &self.tasks {
+                let task = TaskRequest { seed: task.seed.wrapping_add(round), ..task.clone() };
+                for segment in run_task(&task, &mut policy, self.reward_scale) {
+                    if self.stop.load(Ordering::SeqCst) {
+                        return;
+                    }
+                    let sent = ActorSegment { segment, policy_version: self.weights.version, received_at: Instant::now() };
+                    if let Err(TrySendError::Disconnected(_)) = self.stream.try_send(sent) {
+                        return;
+                    }
+                    let streamed = self.streamed.fetch_add(1, Ordering::SeqCst) + 1;
+                    if let Some((_, token)) = self.cancel_after.as_ref().filter(|(after, _)| streamed >= *after) {
+                        token.cancel();
+                    }
+                }
+            }
+            if !self.newer_weights() {
+                return;
+            }
+            policy = torch_policy(&self.weights);
+        }
+    }
+
+    /// Takes the newest published weights (waiting for new ones if the
+    /// actors wait); false once the fleet is stopped.
+    fn newer_weights(&mut self) -> bool {
+        let (lock, published) = &*self.published;
+        let mut latest = lock.lock().unwrap();
+        loop {
+            if self.stop.load(Ordering::SeqCst) {
+                return false;
+            }
+            match latest.as_ref() {
+                Some(w) if w.version > self.weights.version => {
+                    self.weights = w.clone();
+                    return true;
+                }
+                _ if !self.wait => return true,
+                _ => latest = published.wait_timeout(latest, Duration::from_millis(20)).unwrap().0,
+            }
+        }
+    }
 }
 
 impl FakeRollouts {
     fn with(faults: Faults) -> Self {
-        Self { faults, calls: Mutex::default() }
+        Self { faults, ..Default::default() }
     }
 
     fn run_task(&self, task: &TaskRequest, policy: &mut TorchPolicy) -> Vec<irl_core::Segment> {
-        let mut envs: Vec<_> = (0..task.num_envs).map(|_| task.env.make("env", None).expect("the spec's env builds")).collect();
-        let budget = match task.length {
-            TaskLength::Steps(n) => Budget::StepsPerEnv(n),
-            TaskLength::Episodes(n) => Budget::EpisodesPerEnv(n),
-        };
-        let mut random = RandomPolicy::new(envs[0].action_space().clone(), task.seed);
-        let actor: &mut dyn ActionSource = match task.acting {
-            Acting::Random => &mut random,
-            acting => {
-                policy.configure(task.seed, acting == Acting::Deterministic);
-                policy
-            }
-        };
-        let mut segments = Vec::new();
-        rollout::run(&mut envs, task.seed, budget, actor, &mut |s| segments.push(s)).expect("rollouts run");
-        let scale = if self.faults.reward_scale == 0.0 { 1.0 } else { self.faults.reward_scale };
-        segments.iter_mut().for_each(|s| s.env_rewards.iter_mut().for_each(|r| *r *= scale));
-        segments
+        run_task(task, policy, self.faults.reward_scale)
     }
 
     /// The calls that were training rollouts (sampled actions).
@@ -89,6 +197,12 @@ impl Rollouts for FakeRollouts {
         if let Some((_, token)) = self.faults.cancel_at_call.as_ref().filter(|(at, _)| *at == n) {
             token.cancel();
         }
+        if let Some((_, after, token)) = self.faults.cancel_after_call.clone().filter(|(at, _, _)| *at == n) {
+            std::thread::spawn(move || {
+                std::thread::sleep(after);
+                token.cancel();
+            });
+        }
         if cancel.is_cancelled() {
             return Err(RunError::Cancelled);
         }
@@ -98,13 +212,41 @@ impl Rollouts for FakeRollouts {
         if self.faults.fail_at_call == Some(n) {
             return Err(RunError::TaskFailed("the simulator crashed".into()));
         }
-        let arch: PolicyArch = serde_json::from_str(&policy.weights.arch_json).expect("arch JSON");
-        let mut torch = TorchPolicy::from_weights(&arch, &policy.weights.safetensors, tch::Device::Cpu).expect("weights load");
+        let mut torch = torch_policy(&policy.weights);
         Ok(tasks.iter().map(|t| TaskResult { segments: self.run_task(t, &mut torch), worker_id: "in-process".into() }).collect())
     }
 
     fn reassigned(&self, _job_id: &str) -> u64 {
         0
+    }
+
+    fn start_actors(
+        &self,
+        tasks: Vec<TaskRequest>,
+        policy: &Published,
+        stream: SyncSender<ActorSegment>,
+        wait: bool,
+    ) -> Result<Box<dyn ActorFleet>, RunError> {
+        self.fleets.fetch_add(1, Ordering::SeqCst);
+        let stop = Arc::new(AtomicBool::new(false));
+        let actors = ActorLoop {
+            tasks,
+            weights: policy.weights.clone(),
+            stream,
+            wait,
+            stop: stop.clone(),
+            published: self.published.clone(),
+            streamed: self.streamed.clone(),
+            cancel_after: self.faults.cancel_after_segments.clone(),
+            reward_scale: self.faults.reward_scale,
+        };
+        Ok(Box::new(FakeActors { stop, thread: Some(std::thread::spawn(move || actors.run())) }))
+    }
+
+    fn publish(&self, weights: Arc<pb::PolicyWeights>) {
+        let (lock, published) = &*self.published;
+        *lock.lock().unwrap() = Some(weights);
+        published.notify_all();
     }
 }
 
@@ -322,4 +464,211 @@ fn a_failed_task_and_the_time_limit_fail_the_job_saying_why() {
     let e = super::run(&ctx, &FakeRollouts::default()).unwrap_err();
     assert!(matches!(e, TrainError::WallTime { iteration: 1, seconds: 0 }), "{e}");
     assert!(e.to_string().contains("irl-server --max-job-seconds"), "{e}");
+}
+
+/// Each metrics.csv row's phase seconds, and the wall time since the row before.
+fn phases_and_wall(job: &Job) -> Vec<([f64; 6], f64)> {
+    let number = |column: &str| -> Vec<f64> { job.column(column).iter().map(|c| c.parse().unwrap()).collect() };
+    let names = [
+        "collect_seconds",
+        "reward_update_seconds",
+        "policy_update_seconds",
+        "evaluation_seconds",
+        "checkpoint_seconds",
+        "waiting_for_workers_seconds",
+    ];
+    let columns: Vec<Vec<f64>> = names.iter().map(|n| number(n)).collect();
+    let wall = number("wall_seconds");
+    (0..wall.len())
+        .map(|i| {
+            let phases = std::array::from_fn(|k| columns[k][i]);
+            (phases, wall[i] - if i == 0 { 0.0 } else { wall[i - 1] })
+        })
+        .collect()
+}
+
+#[test]
+fn each_row_says_where_its_iterations_time_went_and_no_more_than_it_took() {
+    let job = Job::new("phases");
+    job.run(&RL.replace("every = 1", "every = 2"), false, &FakeRollouts::default()).unwrap();
+    let rows = phases_and_wall(&job);
+    assert_eq!(rows.len(), 6);
+    for (i, ([collect, reward, policy, evaluation, checkpoint, waiting], wall)) in rows.iter().copied().enumerate() {
+        let iteration = i + 1;
+        assert!(collect > 0.0 && policy > 0.0, "iteration {iteration}: {:?}", rows[i]);
+        assert!(reward < policy, "RL learns no reward, it copies the env's: {reward}");
+        assert_eq!(waiting, 0.0, "an on-policy job's rollouts are its collect");
+        assert_eq!(evaluation > 0.0, iteration % 2 == 0, "evaluated every 2: iteration {iteration}");
+        // Checkpoints after iterations 2 and 4 are counted in the next row.
+        assert_eq!(checkpoint > 0.0, iteration == 3 || iteration == 5, "iteration {iteration}: {checkpoint}");
+        let sum = collect + reward + policy + evaluation + checkpoint + waiting;
+        assert!(sum <= wall + 1e-6, "iteration {iteration}: phases {sum} s of {wall} s");
+    }
+    // The progress report carries the last row's.
+    let last = *job.progress.lock().unwrap().last().unwrap();
+    assert_eq!(last.phases.collect.to_string(), job.column("collect_seconds")[5]);
+    assert_eq!(last.to_wire().policy_update_seconds.to_string(), job.column("policy_update_seconds")[5]);
+}
+
+/// SAC on CartPole's true reward: actors stream 200 env steps an iteration.
+const SAC: &str = r#"
+algo = "rl"
+optimizer = "sac"
+seed = 2
+[env]
+id = "CartPole-v1"
+[rollout]
+num_envs = 2
+envs_per_task = 1
+steps_per_env = 100
+[train]
+max_iterations = 5
+checkpoint_every = 1
+checkpoints_kept = 10
+[eval]
+episodes = 2
+every = 1
+final_episodes = 2
+random_episodes = 2
+[sac]
+learning_starts = 100
+batch_size = 32
+critic_hidden = [32]
+updates_per_step = 0.5
+[replay]
+sync_seconds = 0.05
+"#;
+
+/// What a checkpoint of an off-policy job says of its replay and SAC.
+fn replay_and_updates(job: &Job, iteration: u64) -> (u64, u64) {
+    let state = crate::checkpoint::Checkpoints::new(&job.dir, 10).load_latest("job-test").unwrap().unwrap();
+    assert_eq!(state.0, iteration, "the newest checkpoint");
+    let position: crate::replay::wal::LogPosition = state.1.get("replay.position").unwrap();
+    (position.transitions, state.1.get("sac.updates").unwrap())
+}
+
+#[test]
+fn an_off_policy_job_resumes_mid_job_with_its_replay_and_its_updates() {
+    // The server shuts down during iteration 3's evaluation (calls: the
+    // random score, then one evaluation an iteration).
+    let cut = Job::new("off-cut");
+    let shutdown = FakeRollouts::with(Faults { cancel_at_call: Some((3, cut.shutdown.clone())), ..Default::default() });
+    assert!(matches!(cut.run(SAC, false, &shutdown), Err(TrainError::Interrupted)));
+    assert_eq!(cut.column("iteration"), ["1", "2", "3"]);
+    let (transitions, updates) = replay_and_updates(&cut, 3);
+    assert!(transitions >= 600 && updates > 0, "{transitions} transitions, {updates} updates");
+    // A sound record of another job's width at the log's end: the next
+    // server cuts it off as a torn tail instead of panicking on it.
+    append_foreign_record(&cut.dir.join("replay"));
+    let resumed = cut.restarted();
+    let rollouts = FakeRollouts::default();
+    resumed.run(SAC, true, &rollouts).unwrap();
+    let summary = resumed.summary();
+    assert_eq!(summary["resumed_from_iterations"], serde_json::json!([3]));
+    assert_eq!(summary["replay_recovered_transitions"].as_u64(), Some(transitions), "every synced transition, none foreign");
+    assert_eq!(resumed.column("iteration"), ["1", "2", "3", "4", "5"]);
+    let steps: Vec<u64> = resumed.column("env_steps").iter().map(|c| c.parse().unwrap()).collect();
+    assert!(steps[3] >= transitions + 200 && steps[4] >= steps[3] + 200, "the replay's count goes on: {steps:?} from {transitions}");
+    // Iteration 4's checkpoint: SAC's update count went on from iteration 3's.
+    let (after, updates_after) = replay_and_updates(&resumed, 4);
+    assert!(after >= transitions + 200, "{after}");
+    assert!(updates_after > updates && updates_after <= updates + (after - transitions) / 2 + 1, "{updates} -> {updates_after}");
+    assert_eq!(rollouts.fleets.load(Ordering::SeqCst), 1, "the resumed job started its actors once");
+}
+
+/// A CRC-valid replay record whose observations are one wider than the job's.
+fn append_foreign_record(replay_dir: &Path) {
+    let newest = std::fs::read_dir(replay_dir).unwrap().flatten().map(|e| e.path()).max().unwrap();
+    let (obs_dim, len) = (5usize, 2usize);
+    let segment = crate::replay::ReplaySegment {
+        seq: 1 << 40,
+        obs_dim: obs_dim as u32,
+        action_dim: 1,
+        observations: vec![0.0; obs_dim * len],
+        final_observation: vec![0.0; obs_dim],
+        actions: vec![0.0; len],
+        env_rewards: vec![1.0; len],
+        ..Default::default()
+    };
+    let payload = segment.encode();
+    let mut record = (payload.len() as u32).to_le_bytes().to_vec();
+    record.extend_from_slice(&crc32c::crc32c(&payload).to_le_bytes());
+    record.extend_from_slice(&payload);
+    use std::io::Write;
+    std::fs::OpenOptions::new().append(true).open(newest).unwrap().write_all(&record).unwrap();
+}
+
+#[test]
+fn a_cancel_while_an_off_policy_job_learns_stops_it_and_its_actors() {
+    let job = Job::new("off-cancel");
+    let rollouts = FakeRollouts::with(Faults { cancel_after_segments: Some((20, job.cancel.clone())), ..Default::default() });
+    let started = Instant::now();
+    assert!(matches!(job.run(SAC, false, &rollouts), Err(TrainError::Cancelled)));
+    let rows = job.column("iteration").len();
+    assert!(rows < 5, "it stopped before its end: {rows} rows in {:?}", started.elapsed());
+    assert!(job.checkpoints().len() <= rows, "no checkpoint after the cancel");
+    assert!(!job.dir.join("summary.json").exists());
+    // Its actors were taken back: nothing streams any more.
+    let streamed = rollouts.streamed.load(Ordering::SeqCst);
+    std::thread::sleep(Duration::from_millis(200));
+    assert_eq!(rollouts.streamed.load(Ordering::SeqCst), streamed);
+}
+
+#[test]
+fn an_off_policy_job_that_keeps_its_best_ends_with_the_best_evaluated_policy() {
+    let job = Job::new("off-best");
+    let rollouts = FakeRollouts::default();
+    job.run(&SAC.replace("[train]", "[train]\nkeep_best = true"), false, &rollouts).unwrap();
+    let returns: Vec<f64> = job.column("eval_return_mean").iter().map(|c| c.parse().unwrap()).collect();
+    let best = (0..returns.len()).fold(0, |b, i| if returns[i] > returns[b] { i } else { b });
+    assert_eq!(job.summary()["kept_best_iteration"].as_u64(), Some(best as u64 + 1), "{returns:?}");
+    let calls = rollouts.calls.lock().unwrap();
+    let evaluations: Vec<&Call> = calls.iter().filter(|c| c.tasks[0].acting == Acting::Deterministic).collect();
+    assert_eq!(evaluations.len(), 5 + 1);
+    assert!(evaluations[5].weights == evaluations[best].weights, "final evaluation of iteration {}'s policy", best + 1);
+    // The learner's time: taking in data, updating, and waiting for the actors.
+    for ([collect, reward, policy, evaluation, checkpoint, waiting], wall) in phases_and_wall(&job) {
+        assert!(collect > 0.0 && policy > 0.0 && evaluation > 0.0 && reward == 0.0, "{collect} {policy} {evaluation}");
+        assert!(collect + policy + evaluation + checkpoint + waiting <= wall + 1e-6);
+    }
+}
+
+/// The policy's weights in the newest checkpoint, and its iteration.
+fn checkpointed_policy(dir: &Path) -> (u64, Vec<(String, Vec<f32>)>) {
+    let (iteration, state) = crate::checkpoint::Checkpoints::new(dir, 10).load_latest("job-test").unwrap().unwrap();
+    (iteration, state.tensors_under("policy."))
+}
+
+#[test]
+fn a_shutdown_stops_a_long_update_and_checkpoints_the_last_whole_iteration() {
+    // Two iterations, checkpointed; the server shuts down in iteration 3's rollouts.
+    let job = Job::new("shutdown-update");
+    let spec = RL.replace("checkpoint_every = 2", "checkpoint_every = 1");
+    let shutdown = FakeRollouts::with(Faults { cancel_at_call: Some((5, job.shutdown.clone())), ..Default::default() });
+    assert!(matches!(job.run(&spec, false, &shutdown), Err(TrainError::Interrupted)));
+    let (iteration, policy) = checkpointed_policy(&job.dir);
+    assert_eq!(iteration, 2);
+    // The next server resumes it with an update of ~1M gradient steps
+    // (minutes), and shuts down half a second into it (call 0: iteration
+    // 3's rollouts).
+    let long = spec.replace("epochs = 4\nminibatch_size = 128", "epochs = 1950\nminibatch_size = 1");
+    let resumed = job.restarted();
+    let rollouts = FakeRollouts::with(Faults {
+        cancel_after_call: Some((0, Duration::from_millis(500), resumed.shutdown.clone())),
+        ..Default::default()
+    });
+    let started = Instant::now();
+    let outcome = resumed.run(&long, true, &rollouts);
+    let took = started.elapsed();
+    assert!(matches!(outcome, Err(TrainError::Interrupted)), "resumable, not cancelled: {outcome:?}");
+    assert!(took < Duration::from_secs(30), "the update stopped at the shutdown: {took:?}");
+    // The checkpoint it wrote is iteration 2's, whole: not half an update.
+    let (after, weights) = checkpointed_policy(&resumed.dir);
+    assert_eq!(after, 2);
+    assert!(weights == policy, "the policy of the last whole iteration");
+    assert_eq!(resumed.column("iteration"), ["1", "2"]);
+    // A third server finishes it.
+    let last = resumed.restarted();
+    last.run(&spec, true, &FakeRollouts::default()).unwrap();
+    assert_eq!(last.summary()["resumed_from_iterations"], serde_json::json!([2, 2]));
 }

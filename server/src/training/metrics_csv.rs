@@ -45,6 +45,17 @@ pub(crate) struct MetricsRow {
     pub(crate) clip_fraction: f64,
     /// Episodes that ended in this iteration's rollouts.
     pub(crate) episodes: u64,
+    /// Where the iteration's time went ([`crate::record::PhaseSeconds`];
+    /// docs/ALGORITHMS.md, "metrics.csv"). Their sum is at most the
+    /// difference of two rows' `wall_seconds`.
+    pub(crate) collect_seconds: f64,
+    pub(crate) reward_update_seconds: f64,
+    pub(crate) policy_update_seconds: f64,
+    pub(crate) evaluation_seconds: f64,
+    /// The checkpoint written after the previous iteration (its row was
+    /// written before it).
+    pub(crate) checkpoint_seconds: f64,
+    pub(crate) waiting_for_workers_seconds: f64,
 }
 
 /// The part of a row TensorBoard has and the CSV does not.
@@ -175,7 +186,7 @@ mod tests {
 
     #[test]
     fn header_and_rows_have_the_same_columns_and_evaluations_only_where_they_happened() {
-        let dir = std::env::temp_dir().join(format!("irl-log-test-{}", std::process::id()));
+        let dir = std::env::temp_dir().join(format!("irl-metrics-csv-test-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         let mut log = MetricsLog::open(&dir, "job", vec!["success".into()], None).unwrap();
         let row = |i| MetricsRow { iteration: i, env_steps: 100 * i, ..Default::default() };
@@ -186,7 +197,7 @@ mod tests {
         let text = std::fs::read_to_string(dir.join("metrics.csv")).unwrap();
         let lines: Vec<&str> = text.lines().collect();
         assert!(lines[0].starts_with("iteration,env_steps,wall_seconds,train_seconds,eval_return_mean,"), "{}", lines[0]);
-        assert!(lines[0].ends_with(",episodes,eval_success"), "{}", lines[0]);
+        assert!(lines[0].ends_with(",episodes,collect_seconds,reward_update_seconds,policy_update_seconds,evaluation_seconds,checkpoint_seconds,waiting_for_workers_seconds,eval_success"), "{}", lines[0]);
         let columns = lines[0].split(',').count();
         assert!(lines[1..].iter().all(|l| l.split(',').count() == columns), "{text}");
         let cell = |line: &str, name: &str| line.split(',').nth(lines[0].split(',').position(|c| c == name).unwrap()).unwrap().to_string();

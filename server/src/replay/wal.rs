@@ -1,4 +1,4 @@
-//! The replay log: every transition an off-policy job accepted, appended to
+//! The replay's write-ahead log: every transition an off-policy job accepted, appended to
 //! disk as it arrives, so a restarted server rebuilds the replay buffer
 //! instead of losing env steps that cost real time.
 //!
@@ -19,7 +19,10 @@
 //! short or fails its CRC at the end of the newest file is a torn tail (the
 //! crash happened while it was written): the file is truncated there and
 //! appends continue. The same in an older file is corruption: the rest of
-//! that file is skipped, with a warning, and the count reported.
+//! that file is skipped, with a warning, and the count reported. A record
+//! whose CRC holds but whose observation or action width is not the job's
+//! (a file from another job, or written by a bug) is bad the same way: it
+//! is no transition of this job, and the buffer could not hold it.
 //!
 //! Disk use is bounded by [`ReplayLog::compact`]: whole files whose every
 //! transition is older than what the buffer keeps are deleted.
@@ -42,6 +45,23 @@ const MAX_RECORD_BYTES: usize = 256 << 20;
 pub(crate) enum ReplayLogError {
     #[error("replay log {}: {source}", path.display())]
     Io { path: PathBuf, source: std::io::Error },
+}
+
+/// Why the bytes at some offset of a log file are no record of this job.
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub(crate) enum BadRecord {
+    #[error("{0} bytes, short of a header")]
+    ShortHeader(usize),
+    #[error("length {0} past the {MAX_RECORD_BYTES}-byte limit")]
+    TooLong(usize),
+    #[error("payload cut short: {got} of {len} bytes")]
+    ShortPayload { got: usize, len: usize },
+    #[error("CRC mismatch")]
+    Crc,
+    #[error("undecodable: {0}")]
+    Undecodable(#[from] super::DecodeError),
+    #[error("a record of {obs_dim}-wide observations and {action_dim}-wide actions, where the job's are {want:?}")]
+    Dimensions { obs_dim: u32, action_dim: u32, want: (usize, usize) },
 }
 
 /// One log file: its number and the first transition it holds.
@@ -73,6 +93,8 @@ pub(crate) struct Recovered {
 
 pub(crate) struct ReplayLog {
     dir: PathBuf,
+    /// The job's observation and action widths: every record has them.
+    dims: (usize, usize),
     file_bytes: u64,
     files: VecDeque<LogFile>,
     writer: BufWriter<File>,
@@ -84,8 +106,9 @@ pub(crate) struct ReplayLog {
 }
 
 impl ReplayLog {
-    /// Opens (or creates) the log in `dir` and reads back what it holds.
-    pub(crate) fn open(dir: &Path, file_bytes: u64) -> Result<(Self, Recovered), ReplayLogError> {
+    /// Opens (or creates) the log in `dir` and reads back what it holds of
+    /// a job whose observations and actions are `dims` wide.
+    pub(crate) fn open(dir: &Path, file_bytes: u64, dims: (usize, usize)) -> Result<(Self, Recovered), ReplayLogError> {
         std::fs::create_dir_all(dir).map_err(|source| ReplayLogError::Io { path: dir.to_path_buf(), source })?;
         let numbers = file_numbers(dir)?;
         let mut recovered = Recovered::default();
@@ -94,7 +117,7 @@ impl ReplayLog {
         for (i, &number) in numbers.iter().enumerate() {
             let path = file_path(dir, number);
             let newest = i + 1 == numbers.len();
-            let read = read_file(&path)?;
+            let read = read_file(&path, dims)?;
             if let Some(bad) = &read.bad {
                 if newest {
                     recovered.torn_bytes = read.file_len - read.good_bytes;
@@ -120,7 +143,7 @@ impl ReplayLog {
         };
         let writer = BufWriter::new(open_append(&file_path(dir, number))?);
         let synced = LogPosition { transitions: seq, file: number, offset: end_of_last };
-        let log = Self { dir: dir.to_path_buf(), file_bytes, files, writer, written: end_of_last, next_seq: seq, synced };
+        let log = Self { dir: dir.to_path_buf(), dims, file_bytes, files, writer, written: end_of_last, next_seq: seq, synced };
         Ok((log, recovered))
     }
 
@@ -180,11 +203,6 @@ impl ReplayLog {
         Ok(removed)
     }
 
-    /// Bytes the log's files hold on disk (buffered appends not counted).
-    pub(crate) fn disk_bytes(&self) -> u64 {
-        self.files.iter().filter_map(|f| std::fs::metadata(file_path(&self.dir, f.number)).ok()).map(|m| m.len()).sum()
-    }
-
     fn start_file(&mut self) -> Result<(), ReplayLogError> {
         self.sync()?;
         let number = self.files.back().map_or(1, |f| f.number + 1);
@@ -232,17 +250,17 @@ struct FileRead {
     segments: Vec<ReplaySegment>,
     good_bytes: u64,
     file_len: u64,
-    bad: Option<String>,
+    bad: Option<BadRecord>,
 }
 
-fn read_file(path: &Path) -> Result<FileRead, ReplayLogError> {
+fn read_file(path: &Path, dims: (usize, usize)) -> Result<FileRead, ReplayLogError> {
     let mut bytes = Vec::new();
     File::open(path)
         .and_then(|mut f| f.read_to_end(&mut bytes))
         .map_err(|source| ReplayLogError::Io { path: path.to_path_buf(), source })?;
     let (mut segments, mut at, mut bad) = (Vec::new(), 0usize, None);
     while at < bytes.len() {
-        match read_record(&bytes[at..]) {
+        match read_record(&bytes[at..], dims) {
             Ok((segment, used)) => {
                 segments.push(segment);
                 at += used;
@@ -256,29 +274,40 @@ fn read_file(path: &Path) -> Result<FileRead, ReplayLogError> {
     Ok(FileRead { segments, good_bytes: at as u64, file_len: bytes.len() as u64, bad })
 }
 
-/// Decodes the record at the start of `bytes`: the segment and the bytes used.
-fn read_record(bytes: &[u8]) -> Result<(ReplaySegment, usize), String> {
-    if bytes.len() < HEADER {
-        return Err(format!("{} bytes, short of a header", bytes.len()));
-    }
-    let len = u32::from_le_bytes(bytes[0..4].try_into().expect("4 bytes")) as usize;
-    let crc = u32::from_le_bytes(bytes[4..8].try_into().expect("4 bytes"));
+/// Decodes the record at the start of `bytes`, of a job whose observations
+/// and actions are `dims` wide: the segment and the bytes used.
+fn read_record(bytes: &[u8], dims: (usize, usize)) -> Result<(ReplaySegment, usize), BadRecord> {
+    let (Some(len), Some(crc)) = (u32_at(bytes, 0), u32_at(bytes, 4)) else {
+        return Err(BadRecord::ShortHeader(bytes.len()));
+    };
+    let len = len as usize;
     if len > MAX_RECORD_BYTES {
-        return Err(format!("length {len} past the {MAX_RECORD_BYTES}-byte limit"));
+        return Err(BadRecord::TooLong(len));
     }
     let Some(payload) = bytes.get(HEADER..HEADER + len) else {
-        return Err(format!("payload cut short: {} of {len} bytes", bytes.len() - HEADER));
+        return Err(BadRecord::ShortPayload { got: bytes.len() - HEADER, len });
     };
     if crc32c::crc32c(payload) != crc {
-        return Err("CRC mismatch".into());
+        return Err(BadRecord::Crc);
     }
-    let segment = ReplaySegment::decode(payload).map_err(|e| format!("undecodable: {e}"))?;
+    let segment = ReplaySegment::decode(payload)?;
+    if (segment.obs_dim as usize, segment.action_dim as usize) != dims {
+        return Err(BadRecord::Dimensions { obs_dim: segment.obs_dim, action_dim: segment.action_dim, want: dims });
+    }
     Ok((segment, HEADER + len))
+}
+
+/// The little-endian u32 at `at`, if `bytes` reach that far.
+fn u32_at(bytes: &[u8], at: usize) -> Option<u32> {
+    Some(u32::from_le_bytes(bytes.get(at..at + 4)?.try_into().ok()?))
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The test segments' observation and action widths.
+    const DIMS: (usize, usize) = (2, 1);
 
     fn segment(len: usize, marker: f32) -> ReplaySegment {
         ReplaySegment {
@@ -305,7 +334,7 @@ mod tests {
     #[test]
     fn a_record_is_length_crc_payload() {
         let dir = tempdir("framing");
-        let (mut log, recovered) = ReplayLog::open(&dir, 1 << 20).unwrap();
+        let (mut log, recovered) = ReplayLog::open(&dir, 1 << 20, DIMS).unwrap();
         assert!(recovered.segments.is_empty());
         let mut s = segment(3, 1.0);
         assert_eq!(log.append(&mut s).unwrap(), 0);
@@ -322,13 +351,13 @@ mod tests {
     #[test]
     fn a_reopened_log_holds_what_was_synced_and_numbers_on() {
         let dir = tempdir("reopen");
-        let (mut log, _) = ReplayLog::open(&dir, 1 << 20).unwrap();
+        let (mut log, _) = ReplayLog::open(&dir, 1 << 20, DIMS).unwrap();
         for marker in [1.0, 2.0] {
             log.append(&mut segment(4, marker)).unwrap();
         }
         assert_eq!(log.sync().unwrap(), LogPosition { transitions: 8, file: 1, offset: log.written });
         drop(log);
-        let (mut log, recovered) = ReplayLog::open(&dir, 1 << 20).unwrap();
+        let (mut log, recovered) = ReplayLog::open(&dir, 1 << 20, DIMS).unwrap();
         assert_eq!(recovered.segments.iter().map(|s| s.seq).collect::<Vec<_>>(), vec![0, 4]);
         assert_eq!(recovered.segments[1], ReplaySegment { seq: 4, ..segment(4, 2.0) });
         assert_eq!(log.append(&mut segment(2, 1.0)).unwrap(), 8);
@@ -338,7 +367,7 @@ mod tests {
     #[test]
     fn a_torn_tail_is_cut_off_and_appends_go_on_after_the_last_whole_record() {
         let dir = tempdir("torn");
-        let (mut log, _) = ReplayLog::open(&dir, 1 << 20).unwrap();
+        let (mut log, _) = ReplayLog::open(&dir, 1 << 20, DIMS).unwrap();
         log.append(&mut segment(4, 1.0)).unwrap();
         log.append(&mut segment(4, 2.0)).unwrap();
         log.sync().unwrap();
@@ -349,21 +378,21 @@ mod tests {
         let first = (8 + segment(4, 1.0).encode().len()) as u64;
         OpenOptions::new().write(true).open(&path).unwrap().set_len(len - 5).unwrap();
 
-        let (mut log, recovered) = ReplayLog::open(&dir, 1 << 20).unwrap();
+        let (mut log, recovered) = ReplayLog::open(&dir, 1 << 20, DIMS).unwrap();
         assert_eq!(recovered.segments.len(), 1);
         assert_eq!(recovered.torn_bytes, len - 5 - first);
         assert_eq!(std::fs::metadata(&path).unwrap().len(), first);
         assert_eq!(log.append(&mut segment(1, 3.0)).unwrap(), 4);
         log.sync().unwrap();
         drop(log);
-        let (_, recovered) = ReplayLog::open(&dir, 1 << 20).unwrap();
+        let (_, recovered) = ReplayLog::open(&dir, 1 << 20, DIMS).unwrap();
         assert_eq!(recovered.segments.iter().map(|s| (s.seq, s.len())).collect::<Vec<_>>(), vec![(0, 4), (4, 1)]);
     }
 
     #[test]
     fn a_flipped_bit_fails_the_crc() {
         let dir = tempdir("bitflip");
-        let (mut log, _) = ReplayLog::open(&dir, 1 << 20).unwrap();
+        let (mut log, _) = ReplayLog::open(&dir, 1 << 20, DIMS).unwrap();
         log.append(&mut segment(4, 1.0)).unwrap();
         log.sync().unwrap();
         drop(log);
@@ -371,8 +400,8 @@ mod tests {
         let mut bytes = std::fs::read(&path).unwrap();
         bytes[20] ^= 0x10;
         std::fs::write(&path, &bytes).unwrap();
-        assert_eq!(read_record(&bytes).unwrap_err(), "CRC mismatch");
-        let (_, recovered) = ReplayLog::open(&dir, 1 << 20).unwrap();
+        assert_eq!(read_record(&bytes, DIMS).unwrap_err(), BadRecord::Crc);
+        let (_, recovered) = ReplayLog::open(&dir, 1 << 20, DIMS).unwrap();
         assert!(recovered.segments.is_empty());
         assert_eq!(recovered.torn_bytes, bytes.len() as u64);
     }
@@ -382,7 +411,7 @@ mod tests {
         let dir = tempdir("rotate");
         let record = (8 + segment(10, 1.0).encode().len()) as u64;
         // Two records per file.
-        let (mut log, _) = ReplayLog::open(&dir, 2 * record).unwrap();
+        let (mut log, _) = ReplayLog::open(&dir, 2 * record, DIMS).unwrap();
         for _ in 0..7 {
             log.append(&mut segment(10, 1.0)).unwrap();
         }
@@ -394,7 +423,7 @@ mod tests {
         assert_eq!(file_numbers(&dir).unwrap(), vec![2, 3, 4]);
         assert_eq!(log.compact(1_000).unwrap(), 2, "the current file always stays");
         drop(log);
-        let (log, recovered) = ReplayLog::open(&dir, 2 * record).unwrap();
+        let (log, recovered) = ReplayLog::open(&dir, 2 * record, DIMS).unwrap();
         assert_eq!(recovered.segments.iter().map(|s| s.seq).collect::<Vec<_>>(), vec![60]);
         assert_eq!(log.transitions(), 70);
     }
@@ -403,7 +432,7 @@ mod tests {
     fn a_corrupt_record_in_an_older_file_skips_the_rest_of_that_file_only() {
         let dir = tempdir("corrupt");
         let record = (8 + segment(10, 1.0).encode().len()) as u64;
-        let (mut log, _) = ReplayLog::open(&dir, 2 * record).unwrap();
+        let (mut log, _) = ReplayLog::open(&dir, 2 * record, DIMS).unwrap();
         for _ in 0..4 {
             log.append(&mut segment(10, 1.0)).unwrap();
         }
@@ -414,9 +443,36 @@ mod tests {
         let at = record as usize + 12;
         bytes[at] ^= 1;
         std::fs::write(&path, &bytes).unwrap();
-        let (_, recovered) = ReplayLog::open(&dir, 2 * record).unwrap();
+        let (_, recovered) = ReplayLog::open(&dir, 2 * record, DIMS).unwrap();
         assert_eq!(recovered.segments.iter().map(|s| s.seq).collect::<Vec<_>>(), vec![0, 20, 30]);
         assert_eq!(recovered.corrupt_records, 1);
         assert_eq!(std::fs::metadata(&path).unwrap().len(), bytes.len() as u64, "an older file is not truncated");
+    }
+
+    #[test]
+    fn a_sound_record_of_another_jobs_dimensions_is_bad_as_a_corrupt_one_is() {
+        let dir = tempdir("dimensions");
+        let (mut log, _) = ReplayLog::open(&dir, 1 << 20, DIMS).unwrap();
+        log.append(&mut segment(4, 1.0)).unwrap();
+        // CRC-valid, and decodable, but 3-wide observations: not this job's.
+        let mut wide = ReplaySegment { obs_dim: 3, observations: vec![0.5; 12], final_observation: vec![0.5; 3], ..segment(4, 2.0) };
+        log.append(&mut wide).unwrap();
+        log.append(&mut segment(2, 1.0)).unwrap();
+        log.sync().unwrap();
+        drop(log);
+        let path = dir.join("000001.log");
+        let bytes = std::fs::read(&path).unwrap();
+        let first = 8 + segment(4, 1.0).encode().len();
+        let e = read_record(&bytes[first..], DIMS).unwrap_err();
+        assert_eq!(e, BadRecord::Dimensions { obs_dim: 3, action_dim: 1, want: DIMS });
+        // In the newest file, as a torn tail: cut there, appends go on.
+        let (mut log, recovered) = ReplayLog::open(&dir, 1 << 20, DIMS).unwrap();
+        assert_eq!(recovered.segments.iter().map(|s| (s.seq, s.len())).collect::<Vec<_>>(), vec![(0, 4)]);
+        assert_eq!(std::fs::metadata(&path).unwrap().len(), first as u64);
+        assert_eq!(log.append(&mut segment(1, 3.0)).unwrap(), 4);
+        // And the buffer takes every recovered segment without a panic.
+        let mut buffer = super::super::ReplayBuffer::new(16, DIMS.0, DIMS.1);
+        recovered.segments.iter().for_each(|s| buffer.push(s));
+        assert_eq!(buffer.len(), 4);
     }
 }
