@@ -18,6 +18,7 @@ pub(crate) fn parse(text: &str) -> Result<JobSpec, SpecError> {
     let name = take::<String>(&mut table, "name")?.unwrap_or_default();
     let seed = take::<u64>(&mut table, "seed")?.unwrap_or(0);
     refuse_foreign_tables(algo, &table)?;
+    refuse_unknown_keys(algo, &table)?;
     let kind = match algo {
         AlgoKind::Maxent => JobKind::Maxent(deserialize_at(Value::Table(table), "")?),
         AlgoKind::Dynamics => JobKind::Dynamics(deserialize_at(Value::Table(table), "")?),
@@ -107,6 +108,85 @@ fn refuse_foreign_tables(algo: AlgoKind, table: &Table) -> Result<(), SpecError>
         }
     }
     Ok(())
+}
+
+/// Every top-level key a job file can have (besides `algo`), in the order
+/// a person writes them: the scalars, then the tables.
+const TOP_LEVEL_KEYS: [&str; 25] = [
+    "name",
+    "seed",
+    "optimizer",
+    "env",
+    "logs",
+    "rollout",
+    "train",
+    "eval",
+    "policy",
+    "demos",
+    "bc",
+    "ppo",
+    "trpo",
+    "a2c",
+    "reinforce",
+    "sac",
+    "replay",
+    "gail",
+    "airl",
+    "gcl",
+    "sqil",
+    "dac",
+    "iq_learn",
+    "maxent",
+    "dynamics",
+];
+
+/// The top-level keys a job of `algo` reads.
+fn keys_of(algo: AlgoKind) -> Vec<&'static str> {
+    let reads = |key: &&str| readers_of(key).is_none_or(|(readers, _)| readers.contains(&algo));
+    std::iter::once("algo").chain(TOP_LEVEL_KEYS.into_iter().filter(reads)).collect()
+}
+
+/// A key no job reads (`[trian]`, `sed = 1`) is refused naming the keys
+/// this job reads, and the nearest key if it looks like a typo.
+fn refuse_unknown_keys(algo: AlgoKind, table: &Table) -> Result<(), SpecError> {
+    let Some(key) = table.keys().find(|k| !TOP_LEVEL_KEYS.contains(&k.as_str())) else { return Ok(()) };
+    let keys = keys_of(algo);
+    let guess = nearest(key, &keys).map(|g| format!(" (did you mean \"{g}\"?)")).unwrap_or_default();
+    Err(SpecError::new(key.as_str(), format!("unknown field{guess}; a {} job reads {}", algo.name(), keys.join(", "))))
+}
+
+/// The key a typo of `word` most likely meant: the closest within two
+/// edits (a swap of neighbours is one) and fewer than `word` has letters,
+/// one this job reads (`readable`) before one it does not.
+fn nearest(word: &str, readable: &[&'static str]) -> Option<&'static str> {
+    let limit = 2.min(word.chars().count().saturating_sub(1));
+    let all = std::iter::once("algo").chain(TOP_LEVEL_KEYS);
+    let scored = all.map(|key| (edit_distance(word, key), !readable.contains(&key), key));
+    scored.filter(|(d, _, _)| *d <= limit).min_by_key(|(d, unread, _)| (*d, *unread)).map(|(_, _, key)| key)
+}
+
+/// Edits (insertions, deletions, substitutions, swaps of neighbours) that
+/// turn `a` into `b`: the optimal string alignment distance.
+fn edit_distance(a: &str, b: &str) -> usize {
+    let (a, b): (Vec<char>, Vec<char>) = (a.chars().collect(), b.chars().collect());
+    let mut rows = vec![vec![0usize; b.len() + 1]; a.len() + 1];
+    for (i, row) in rows.iter_mut().enumerate() {
+        row[0] = i;
+    }
+    for (j, cell) in rows[0].iter_mut().enumerate() {
+        *cell = j;
+    }
+    for i in 1..=a.len() {
+        for j in 1..=b.len() {
+            let cost = usize::from(a[i - 1] != b[j - 1]);
+            let mut best = (rows[i - 1][j] + 1).min(rows[i][j - 1] + 1).min(rows[i - 1][j - 1] + cost);
+            if i > 1 && j > 1 && a[i - 1] == b[j - 2] && a[i - 2] == b[j - 1] {
+                best = best.min(rows[i - 2][j - 2] + 1);
+            }
+            rows[i][j] = best;
+        }
+    }
+    rows[a.len()][b.len()]
 }
 
 /// `[env]`, `[rollout]`, `[eval]`, `[policy]` and `[demos]`: what is left of
@@ -245,7 +325,8 @@ fn deserialize_at<T: DeserializeOwned>(value: Value, prefix: &str) -> Result<T, 
             (prefix, ".") => prefix.to_string(),
             (prefix, path) => format!("{prefix}.{path}"),
         };
-        SpecError::new(field, e.into_inner().to_string().trim().to_string())
+        // The message alone: its own "in `key`" trailer would repeat the field.
+        SpecError::new(field, e.into_inner().message().trim().to_string())
     })
 }
 

@@ -102,6 +102,37 @@ fn tables_of_other_algorithms_are_refused_saying_whose_they_are() {
 }
 
 #[test]
+fn a_mistyped_top_level_key_names_every_key_the_job_reads_and_the_nearest() {
+    let every = "algo, name, seed, optimizer, env, rollout, train, eval, policy, demos, bc, ppo, trpo, a2c, reinforce, gail";
+    for (text, typo, meant) in [
+        (format!("{GOOD}[trian]\nmax_iterations = 3\n"), "trian", "train"),
+        (format!("sed = 1\n{GOOD}"), "sed", "seed"),
+        (format!("{GOOD}[gial]\nlearning_rate = 0.001\n"), "gial", "gail"),
+    ] {
+        let e = err(&text);
+        assert_eq!(e.field, typo);
+        assert!(e.message.contains(&format!("did you mean \"{meant}\"?")), "{e}");
+        assert!(e.message.contains(&format!("a gail job reads {every}")), "{e}");
+    }
+    // Nothing near: no guess, the list all the same.
+    let e = err(&format!("{GOOD}[colour]\nred = 1\n"));
+    assert!(!e.message.contains("did you mean") && e.message.contains(every), "{e}");
+    // Another kind of job reads other keys.
+    let e = err("algo = \"maxent\"\nsede = 1\n[env]\nid = \"GridWorld-v0\"\n");
+    assert!(e.message.contains("(did you mean \"seed\"?); a maxent job reads algo, name, seed, env, maxent"), "{e}");
+    // A typo of a table this kind of job does not read is still guessed.
+    let rl = "algo = \"rl\"\n[env]\nid = \"CartPole-v1\"\n[gial]\nx = 1\n";
+    assert!(err(rl).message.contains("did you mean \"gail\"?"), "{}", err(rl));
+}
+
+#[test]
+fn a_bad_value_names_its_field_once() {
+    let e = err(&format!("{GOOD}[train]\nmax_iterations = \"x\"\n"));
+    assert_eq!(e.field, "train.max_iterations");
+    assert!(!e.message.contains("in `") && !e.message.contains('\n'), "{e:?}");
+}
+
+#[test]
 fn old_style_files_are_told_what_to_change() {
     let e = err(&GOOD.replace("\"gail\"", "\"ppo\""));
     assert_eq!(e.field, "algo");
