@@ -205,7 +205,15 @@ impl JobManager {
     fn reopen(&self, stored: crate::store::StoredJob, resume: bool) {
         let id = stored.record.job_id.clone();
         let dir = self.data_dir.join("jobs").join(&id);
-        let job = Arc::new(Job::new(id.clone(), dir, stored.record.clone(), self.shutdown.child_token()));
+        let mut listed = stored.record.clone();
+        if listed.state == JobState::Succeeded && !listed.progress.eval_is_final {
+            // Ended under a server that showed the last periodic evaluation.
+            let summary = std::fs::read(dir.join("summary.json")).ok().and_then(|b| serde_json::from_slice(&b).ok());
+            if let Some(summary) = summary {
+                listed.progress = listed.progress.with_final_evaluation(&summary);
+            }
+        }
+        let job = Arc::new(Job::new(id.clone(), dir, listed, self.shutdown.child_token()));
         self.jobs.insert(id.clone(), job.clone());
         if stored.record.state.is_final() {
             return;
@@ -495,14 +503,33 @@ fn train(job: Arc<Job>, ctx: JobContext, rollouts: HubRollouts, store: Arc<Store
     }
     let mut info = job.info();
     info.state = state;
-    info.error = message.clone();
+    info.error = message;
+    settle(&job.dir, &mut info);
     let recorded = try_record(&store, &info, &job.dir, true);
     job.info.send_modify(|i| {
         i.state = state;
-        i.error = message;
+        i.error = info.error.clone();
+        i.progress = info.progress;
     });
     if recorded.is_err() {
         record_when_possible(&store, &info, &job.dir, &ctx.shutdown);
+    }
+}
+
+/// What an ended job leaves for every view (JobInfo.progress, the store,
+/// the export): with a summary.json, its final evaluation in place of the
+/// last periodic one; without one (cancelled, failed), a summary.json of
+/// what is known, so that an export has one.
+fn settle(dir: &std::path::Path, info: &mut JobRecord) {
+    let path = dir.join("summary.json");
+    match std::fs::read(&path).ok().and_then(|bytes| serde_json::from_slice::<serde_json::Value>(&bytes).ok()) {
+        Some(summary) => info.progress = info.progress.with_final_evaluation(&summary),
+        None => {
+            let text = serde_json::to_string_pretty(&info.ended_summary()).unwrap_or_default();
+            if let Err(e) = irl_core::write_atomically(&path, text.as_bytes()) {
+                error!(job_id = %info.job_id, error = %e, "cannot write the summary of the ended job");
+            }
+        }
     }
 }
 
@@ -557,7 +584,7 @@ fn prepare(spec: &JobSpec, demo_bytes: &[u8], model_bytes: &[u8]) -> Result<Prep
             if demo_bytes.is_empty() {
                 return Err(SpecError::new("logs", "a dynamics job fits logged episodes, and none were uploaded"));
             }
-            Some(Demos::from_bytes(demo_bytes).map_err(|e| SpecError::new("logs", e.to_string()))?)
+            Some(Demos::from_bytes(demo_bytes).map_err(|e| demo_file_error("logs", &e))?)
         }
         JobKind::Policy(policy) => {
             let env = policy.check_model(env_model.as_ref())?;
@@ -570,7 +597,7 @@ fn prepare(spec: &JobSpec, demo_bytes: &[u8], model_bytes: &[u8]) -> Result<Prep
             match (policy.demos.is_some(), demo_bytes.is_empty()) {
                 (true, true) => return Err(SpecError::new("demos", "this job learns from demonstrations, and none were uploaded")),
                 (true, false) => {
-                    let demos = Demos::from_bytes(demo_bytes).map_err(|e| SpecError::new("demos", e.to_string()))?;
+                    let demos = Demos::from_bytes(demo_bytes).map_err(|e| demo_file_error("demos", &e))?;
                     Some(policy.check_demos(demos, env.as_ref())?)
                 }
                 (false, _) => None,
@@ -579,6 +606,13 @@ fn prepare(spec: &JobSpec, demo_bytes: &[u8], model_bytes: &[u8]) -> Result<Prep
         JobKind::Maxent(_) => None,
     };
     Ok(Prepared { env_model, demos, episode_message_bytes })
+}
+
+/// An uploaded demo file's error as the error of `field` (a DemoError's
+/// text begins with "demos: " already, which would say it twice).
+fn demo_file_error(field: &str, e: &irl_core::demos::DemoError) -> SpecError {
+    let text = e.to_string();
+    SpecError::new(field, text.strip_prefix("demos: ").unwrap_or(&text))
 }
 
 /// The interventions of an on-policy adversarial job (GAIL, AIRL: their

@@ -80,6 +80,9 @@ pub(crate) struct JobProgress {
     pub(crate) has_normalized_return: bool,
     /// Intervention steps among the expert data the job learns from now.
     pub(crate) intervention_steps: u64,
+    /// The evaluation fields hold the final evaluation (summary.json's, of
+    /// the policy the job kept), not the last periodic one.
+    pub(crate) eval_is_final: bool,
 }
 
 impl JobProgress {
@@ -106,7 +109,24 @@ impl JobProgress {
             target_reached_train_seconds: self.target_reached_train_seconds,
             has_normalized_return: self.has_normalized_return,
             intervention_steps: self.intervention_steps,
+            eval_is_final: self.eval_is_final,
         }
+    }
+
+    /// The progress with the job's final evaluation, from its summary.json,
+    /// in place of the last periodic one: what every view shows once the
+    /// job has one. A summary without one (a dynamics fit's) changes nothing.
+    pub(crate) fn with_final_evaluation(mut self, summary: &serde_json::Value) -> Self {
+        let Some(mean) = summary["final_return_mean"].as_f64() else { return self };
+        self.has_eval = true;
+        self.eval_is_final = true;
+        self.eval_return_mean = mean;
+        self.eval_return_std = summary["final_return_std"].as_f64().unwrap_or(0.0);
+        if let Some(normalized) = summary["final_normalized_return"].as_f64() {
+            self.normalized_return = normalized;
+            self.has_normalized_return = true;
+        }
+        self
     }
 }
 
@@ -127,6 +147,30 @@ pub(crate) struct JobRecord {
 }
 
 impl JobRecord {
+    /// summary.json of a job that ended without writing one (cancelled, or
+    /// failed): what is known of it, its last periodic evaluation named as
+    /// such (it is not a final evaluation on unseen seeds).
+    pub(crate) fn ended_summary(&self) -> serde_json::Value {
+        let p = &self.progress;
+        let mut summary = serde_json::json!({
+            "job_id": self.job_id, "algo": self.algo, "env_id": self.env_id, "state": self.state,
+            "iterations": p.iteration, "env_steps": p.env_steps, "wall_seconds": p.wall_seconds, "train_seconds": p.train_seconds,
+        });
+        if !self.error.is_empty() {
+            summary["error"] = self.error.clone().into();
+        }
+        if p.has_eval {
+            summary["last_eval_return_mean"] = p.eval_return_mean.into();
+            summary["last_eval_return_std"] = p.eval_return_std.into();
+            summary["random_return"] = p.random_return.into();
+        }
+        if p.has_eval && p.has_normalized_return {
+            summary["last_eval_normalized_return"] = p.normalized_return.into();
+            summary["expert_return"] = p.expert_return.into();
+        }
+        summary
+    }
+
     pub(crate) fn to_wire(&self) -> pb::JobInfo {
         pb::JobInfo {
             job_id: self.job_id.clone(),
@@ -164,5 +208,46 @@ mod tests {
         let p: JobProgress = serde_json::from_str(old).unwrap();
         assert_eq!((p.iteration, p.env_steps, p.has_eval, p.eval_return_mean), (12, 24576, true, 487.5));
         assert_eq!(p.to_wire().max_iterations, 150);
+    }
+
+    #[test]
+    fn the_final_evaluation_replaces_the_last_periodic_one_and_says_so() {
+        let periodic = JobProgress {
+            has_eval: true,
+            eval_return_mean: -0.5,
+            normalized_return: -0.001,
+            has_normalized_return: true,
+            ..Default::default()
+        };
+        let summary = serde_json::json!({"final_return_mean": 450.0, "final_return_std": 3.0, "final_normalized_return": 0.882});
+        let last = periodic.with_final_evaluation(&summary);
+        assert!(last.eval_is_final && last.to_wire().eval_is_final);
+        assert_eq!((last.eval_return_mean, last.eval_return_std, last.normalized_return), (450.0, 3.0, 0.882));
+        // BC has no periodic evaluation; its final one shows all the same.
+        let bc =
+            JobProgress::default().with_final_evaluation(&serde_json::json!({"final_return_mean": 500.0, "final_normalized_return": null}));
+        assert!(bc.has_eval && bc.eval_is_final && !bc.has_normalized_return);
+        // A dynamics fit's summary has no evaluation: nothing changes.
+        assert_eq!(periodic.with_final_evaluation(&serde_json::json!({"held_out_mse": 0.1})), periodic);
+    }
+
+    #[test]
+    fn an_ended_jobs_summary_says_its_state_and_its_last_evaluation_as_such() {
+        let record = JobRecord {
+            job_id: "job-000004".into(),
+            name: "n".into(),
+            algo: "sqil".into(),
+            env_id: "CartPole-v1".into(),
+            state: JobState::Cancelled,
+            error: String::new(),
+            spec_toml: String::new(),
+            progress: JobProgress { iteration: 7, has_eval: true, eval_return_mean: 120.0, ..Default::default() },
+            created_unix_ms: 0,
+        };
+        let summary = record.ended_summary();
+        assert_eq!(summary["state"], "cancelled");
+        assert_eq!(summary["iterations"], 7);
+        assert_eq!(summary["last_eval_return_mean"], 120.0);
+        assert!(summary.get("final_return_mean").is_none() && summary.get("error").is_none(), "{summary}");
     }
 }
