@@ -1,6 +1,11 @@
-//! Recording demonstrations with a trained policy, in this process.
+//! `irl demos ...`: demonstration files: recorded with a trained policy
+//! (in this process) or the scripted pilot, flown by hand, imported from
+//! CSV, summarized and scored with a learned reward.
 
 use std::path::Path;
+
+use crate::cli::{DemosCommand, parse_options};
+use crate::{csv_import, teleop};
 
 use anyhow::{Context, anyhow, bail};
 use irl_core::arch::PolicyArch;
@@ -8,6 +13,111 @@ use irl_core::demos::Demos;
 use irl_core::rollout::{self, ActionSource, Budget};
 use irl_core::safetensors_io::TensorFile;
 use serde_json::{Map, Value};
+
+pub(crate) fn command(command: DemosCommand) -> anyhow::Result<()> {
+    match command {
+        DemosCommand::Record { policy, env, options, episodes, min_return, seed, deterministic, out } => {
+            let options = parse_options(&options)?;
+            let opts = RecordOptions { env_id: &env, env_options: &options, episodes, min_return, seed, deterministic };
+            let (demos, attempts) = record(&policy, &opts)?;
+            demos.save(&out)?;
+            let (kept, mean) = (demos.episodes.len(), demos.mean_return());
+            println!("recorded {kept} episodes ({attempts} attempts), mean return {mean:.2}, to {}", out.display());
+            Ok(())
+        }
+        DemosCommand::Score { file, reward, out } => score(&file, &reward, out.as_deref()),
+        DemosCommand::Info { file } => info(&file),
+        DemosCommand::Teleop { env, options, episodes, seed, out } => {
+            only_uav_landing(&env, "teleop flies")?;
+            let kept = teleop::teleop(&parse_options(&options)?, episodes, seed, &out)?;
+            if kept == 0 {
+                println!("no episode completed; nothing saved");
+            } else {
+                println!("kept {kept} completed episodes in {}", out.display());
+            }
+            Ok(())
+        }
+        DemosCommand::Import { env, csv, out } => {
+            only_uav_landing(&env, "CSV import reads logs of")?;
+            let demos = csv_import::read_uav_log(&csv)?;
+            demos.save(&out)?;
+            let (episodes, steps) = (demos.episodes.len(), demos.num_steps());
+            println!("imported {episodes} episodes ({steps} steps) from {} to {}", csv.display(), out.display());
+            Ok(())
+        }
+        DemosCommand::Pilot { env, options, episodes, seed, out } => pilot(&env, &options, episodes, seed, &out),
+    }
+}
+
+fn only_uav_landing(env: &str, what: &str) -> anyhow::Result<()> {
+    if env != irl_core::envs::uav_landing::ID {
+        bail!("--env {env}: {what} {}", irl_core::envs::uav_landing::ID);
+    }
+    Ok(())
+}
+
+/// `irl demos info`.
+fn info(file: &Path) -> anyhow::Result<()> {
+    let demos = Demos::load(file)?;
+    let returns = demos.returns();
+    println!("env: {}", demos.env_id);
+    println!("observation space: {}, action space: {}", demos.observation_space.describe(), demos.action_space.describe());
+    println!("episodes: {}, steps: {}", demos.episodes.len(), demos.num_steps());
+    let min = returns.iter().cloned().fold(f64::INFINITY, f64::min);
+    let max = returns.iter().cloned().fold(f64::NEG_INFINITY, f64::max);
+    println!("return: mean {:.2}, min {:.2}, max {:.2}", demos.mean_return(), min, max);
+    for (name, mean) in irl_core::trajectory::mean_episode_metrics(&demos.episodes) {
+        println!("{name}: mean {mean:.4}");
+    }
+    Ok(())
+}
+
+/// `irl demos pilot`: the scripted pilot's landings, saved.
+fn pilot(env: &str, options: &[String], episodes: usize, seed: u64, out: &Path) -> anyhow::Result<()> {
+    let mut options = parse_options(options)?;
+    options.entry("clock_speed").or_insert(0.0.into());
+    let demos = fly_scripted_pilot(env, &options, episodes, seed)?;
+    demos.save(out)?;
+    let metrics = irl_core::trajectory::mean_episode_metrics(&demos.episodes);
+    println!(
+        "flew {} episodes: success rate {:.3}, mean touchdown error {:.3} m, mean return {:.2}; saved to {}",
+        demos.episodes.len(),
+        metrics.get("success").copied().unwrap_or(f64::NAN),
+        metrics.get("touchdown_error").copied().unwrap_or(f64::NAN),
+        demos.mean_return(),
+        out.display()
+    );
+    Ok(())
+}
+
+/// `irl demos score`: the learned reward of each demonstrated step.
+fn score(file: &Path, reward: &Path, out: Option<&Path>) -> anyhow::Result<()> {
+    let demos = Demos::load(file)?;
+    let weights = std::fs::read(reward).with_context(|| format!("cannot read {}", reward.display()))?;
+    let (obs, actions): (Vec<f32>, Vec<f32>) = (
+        demos.episodes.iter().flat_map(|e| e.observations.iter().copied()).collect(),
+        demos.episodes.iter().flat_map(|e| e.actions.iter().copied()).collect(),
+    );
+    let learned = irl_plot::learned_reward(&weights, &obs, &actions, demos.obs_dim()).map_err(|e| anyhow!("{}: {e}", reward.display()))?;
+    let mut csv = csv::Writer::from_writer(Vec::new());
+    csv.write_record(["episode", "step", "learned_reward", "env_reward"])?;
+    let mut row = 0;
+    for (e, episode) in demos.episodes.iter().enumerate() {
+        for (t, env_reward) in episode.env_rewards.iter().enumerate() {
+            csv.write_record([e.to_string(), t.to_string(), format!("{:e}", learned[row]), env_reward.to_string()])?;
+            row += 1;
+        }
+    }
+    let text = csv.into_inner().map_err(|e| anyhow!("{e}"))?;
+    match out {
+        Some(path) => irl_core::write_atomically(path, &text).with_context(|| format!("cannot write {}", path.display())),
+        // A reader that stops early (`| head`) is not an error.
+        None => match std::io::Write::write_all(&mut std::io::stdout(), &text) {
+            Err(e) if e.kind() != std::io::ErrorKind::BrokenPipe => Err(e.into()),
+            _ => Ok(()),
+        },
+    }
+}
 
 /// A trained policy that acts: sampling seeded by `configure`, or its most
 /// likely action.
@@ -39,7 +149,7 @@ fn torch_policy(arch: &PolicyArch, bytes: &[u8]) -> anyhow::Result<Box<dyn Actor
 
 #[cfg(not(feature = "embedded"))]
 fn torch_policy(_arch: &PolicyArch, _bytes: &[u8]) -> anyhow::Result<Box<dyn Actor>> {
-    Err(crate::without_libtorch("running a policy"))
+    Err(crate::embedded::without_libtorch("running a policy"))
 }
 
 pub struct RecordOptions<'a> {

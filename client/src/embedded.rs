@@ -7,6 +7,15 @@ use std::path::PathBuf;
 #[cfg(feature = "embedded")]
 use tokio_util::sync::CancellationToken;
 
+/// The error of a command this build cannot run: it was built without the
+/// `embedded` feature, which brings libtorch (and the embedded server).
+#[cfg(not(feature = "embedded"))]
+pub(crate) fn without_libtorch(what: &str) -> anyhow::Error {
+    anyhow::anyhow!(
+        "this irl was built without libtorch (cargo feature `embedded`), and {what} needs it: use the irl of `cargo build --release` (default features)"
+    )
+}
+
 #[cfg(not(feature = "embedded"))]
 pub struct Embedded {
     pub url: String,
@@ -15,7 +24,7 @@ pub struct Embedded {
 #[cfg(not(feature = "embedded"))]
 impl Embedded {
     pub async fn start(_data_dir: PathBuf, _workers: usize, _slots: usize, _resume: bool) -> anyhow::Result<Self> {
-        Err(crate::without_libtorch("an embedded server (irl run, irl study without --server)"))
+        Err(without_libtorch("an embedded server (irl run, irl study without --server)"))
     }
 
     pub async fn stop(self) {}

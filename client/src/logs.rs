@@ -13,6 +13,34 @@ use irl_core::logs::LogSchema;
 use irl_core::rollout::{ActionSource, RandomPolicy};
 use serde_json::{Map, Value, json};
 
+use crate::cli::{LogsCommand, parse_options};
+use crate::runfile::RunFile;
+
+/// `irl logs record` and `irl logs info`.
+pub(crate) fn command(command: LogsCommand) -> anyhow::Result<()> {
+    match command {
+        LogsCommand::Record { env, options, controller, deterministic, epsilon, episodes, seed, out } => {
+            let options = parse_options(&options)?;
+            let policy_path = std::path::PathBuf::from(&controller);
+            let controller = Controller::parse(&controller, &policy_path, deterministic)?;
+            let opts = RecordLogs { env_id: &env, env_options: &options, controller, epsilon, episodes, seed };
+            let (report, schema) = record(&opts, &out)?;
+            println!("{report}");
+            let table = toml::to_string(&schema).map_err(|e| anyhow!("the [logs] table: {e}"))?;
+            eprintln!("a job reads it with:\n[logs]\n{table}");
+            Ok(())
+        }
+        LogsCommand::Info { job } => {
+            let run_file = RunFile::load(&job, None)?;
+            let (Some(schema), Some(path)) = (run_file.spec.logs(), &run_file.logs_path) else {
+                bail!("{}: no [logs] table", job.display());
+            };
+            println!("{}", info(schema, path)?);
+            Ok(())
+        }
+    }
+}
+
 /// Who acts in the logged episodes.
 pub enum Controller<'a> {
     /// air-purifier's RuleController, today's "auto sense".

@@ -9,42 +9,14 @@ use irl_core::envs::uav_pilot::{Intervener, PilotParams, ScriptedPilot};
 use irl_proto::v1 as pb;
 use tokio::sync::mpsc;
 
+use crate::cli::Pilot;
 use crate::remote::{Remote, connect, describe};
-
-#[derive(clap::Args, Debug)]
-pub(crate) struct PilotArgs {
-    /// The running job (GAIL or AIRL on uav-landing) to fly.
-    pub job_id: String,
-    /// Fly as the scripted pilot (`irl demos pilot`'s), which watches and
-    /// intervenes by the thresholds below. (A person flies in the web
-    /// console's live view.)
-    #[arg(long, required = true)]
-    pub scripted: bool,
-    /// Take the controls when the craft is this far (m, seen from above)
-    /// from the straight line from its start to the pad.
-    #[arg(long, default_value_t = 1.0)]
-    pub take_over_at: f64,
-    /// Give them back once it is within this again.
-    #[arg(long, default_value_t = 0.3)]
-    pub hand_back_at: f64,
-    /// Episodes to fly (0: until interrupted).
-    #[arg(long, default_value_t = 10)]
-    pub episodes: u32,
-    /// Simulated seconds per second (1: real time).
-    #[arg(long, default_value_t = 1.0)]
-    pub clock_speed: f64,
-    /// Episode k is reset with seed + k; the pilot's habits with seed.
-    #[arg(long, default_value_t = 0)]
-    pub seed: u64,
-    /// Print one JSON object per episode instead of a line of text.
-    #[arg(long)]
-    pub json: bool,
-}
 
 /// The seconds one uav-landing step stands for.
 const STEP_SECONDS: f64 = 0.1;
 
-pub(crate) async fn run(remote: &Remote, args: &PilotArgs) -> anyhow::Result<()> {
+/// `irl pilot`.
+pub(crate) async fn command(args: &Pilot, remote: &Remote) -> anyhow::Result<()> {
     let mut client = connect(remote).await?;
     let (inputs, rx) = mpsc::channel(64);
     let start = pb::PilotStart {

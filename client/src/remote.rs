@@ -1,11 +1,12 @@
-//! Talking to an irl-server: connecting (with its token and TLS), submitting
-//! a job with its uploads, exporting a job's artifacts, and how a job ended.
+//! Talking to an irl-server: connecting (with its token and TLS), calls
+//! whose failures say what usually causes them, submitting a job with its
+//! uploads, and how a job ended.
 
-use std::path::{Path, PathBuf};
+use std::future::Future;
+use std::path::PathBuf;
 use std::time::Duration;
 
-use anyhow::{Context, anyhow, bail};
-use futures::StreamExt;
+use anyhow::{anyhow, bail};
 use irl_proto::v1 as pb;
 use irl_proto::v1::job_service_client::JobServiceClient;
 use tonic::service::interceptor::InterceptedService;
@@ -34,47 +35,128 @@ impl Remote {
 /// break (an HTTP/2 protocol error, or the call cancelled), so those say
 /// what usually causes them.
 pub(crate) fn describe(status: &tonic::Status) -> String {
-    // What the transport says when the connection breaks before an
-    // answer, depending on when the other end hung up.
+    let hint = if broke(status) { " (the connection broke: if the server serves TLS, use an https:// address and --tls-ca)" } else { "" };
+    format!("{:?}: {}{hint}", status.code(), status.message())
+}
+
+/// Whether the connection broke before an answer (what the transport says
+/// depends on when the other end hung up).
+fn broke(status: &tonic::Status) -> bool {
     const BROKE: [&str; 3] = ["h2 protocol error", "transport error", "operation was canceled"];
     let transport =
         matches!(status.code(), tonic::Code::Unknown | tonic::Code::Cancelled | tonic::Code::Internal | tonic::Code::Unavailable);
-    let broke = transport && BROKE.iter().any(|m| status.message().contains(m));
-    let hint = if broke { " (the connection broke: if the server serves TLS, use an https:// address and --tls-ca)" } else { "" };
-    format!("{:?}: {}{hint}", status.code(), status.message())
+    transport && BROKE.iter().any(|m| status.message().contains(m))
 }
 
 /// A JobService client that sends the token on every call.
 pub(crate) type Client = JobServiceClient<InterceptedService<Channel, irl_plumbing::auth::BearerToken>>;
 
 pub(crate) async fn connect(remote: &Remote) -> anyhow::Result<Client> {
-    let (url, token) = (&remote.url, remote.token.as_deref());
-    let tls = irl_plumbing::tls::ClientTls { ca: remote.tls_ca.clone(), ..Default::default() };
-    let channel = tls
-        .endpoint(url)
-        .map_err(|e| anyhow!("--server {url}: {e}"))?
-        .connect_timeout(Duration::from_secs(5))
-        .connect()
-        .await
-        .map_err(|e| anyhow!("cannot reach irl-server at {url}: {}", irl_plumbing::root_cause(&e)))?;
-    let token = irl_plumbing::auth::BearerToken::new(token).map_err(|e| anyhow!("--token: {e}"))?;
+    let channel = channel(remote).await?;
+    let token = irl_plumbing::auth::BearerToken::new(remote.token.as_deref()).map_err(|e| anyhow!("--token: {e}"))?;
     Ok(JobServiceClient::with_interceptor(channel, token)
         .max_decoding_message_size(irl_proto::MAX_MESSAGE_BYTES)
         .max_encoding_message_size(irl_proto::MAX_MESSAGE_BYTES))
 }
 
-/// Submits the job, uploading its demo file if it has one.
-pub(crate) async fn submit(client: &mut Client, run_file: &RunFile) -> anyhow::Result<String> {
-    let (demos, env_model) = run_file.uploads()?;
-    submit_toml(client, run_file.spec_toml.clone(), demos, env_model).await
+/// A connection to the server (its TLS from --tls-ca); a server that is
+/// not there says so in one line.
+pub(crate) async fn channel(remote: &Remote) -> anyhow::Result<Channel> {
+    let url = &remote.url;
+    let tls = irl_plumbing::tls::ClientTls { ca: remote.tls_ca.clone(), ..Default::default() };
+    let endpoint = tls.endpoint(url).map_err(|e| anyhow!("--server {url}: {e}"))?;
+    match endpoint.connect_timeout(Duration::from_secs(5)).connect().await {
+        Ok(channel) => Ok(channel),
+        Err(e) => {
+            let cause = irl_plumbing::root_cause(&e);
+            let cause = cause.split(" (os error").next().unwrap_or_default();
+            if cause == "Connection refused" {
+                bail!("cannot reach irl-server at {url}: {cause}; is irl-server running there?");
+            }
+            if speaks_http1(url).await {
+                bail!("{}", console_port(url));
+            }
+            bail!("cannot reach irl-server at {url}: {cause}")
+        }
+    }
 }
 
-pub(crate) async fn submit_toml(client: &mut Client, spec_toml: String, demos: Vec<u8>, env_model: Vec<u8>) -> anyhow::Result<String> {
-    let response = client.submit_job(pb::SubmitJobRequest { spec_toml, demos, env_model }).await.map_err(|s| {
-        let hint = if s.message().contains("message length too large") { " (the server's limit: irl-server --max-message-mb)" } else { "" };
-        anyhow!("job refused: {}{hint}", describe(&s))
-    })?;
-    Ok(response.into_inner().job_id)
+/// What a client told to use the web console's port hears.
+fn console_port(url: &str) -> String {
+    format!(
+        "{url} answers HTTP/1.1: this is the web console's port (HTTP, for a browser), not the gRPC one; give --server the address of irl-server --listen"
+    )
+}
+
+/// The answer of a call to `remote`, or an error that begins with `what`
+/// and says what the status means (with [`explain`]).
+pub(crate) async fn answer<T>(
+    remote: &Remote,
+    what: &str,
+    call: impl Future<Output = Result<tonic::Response<T>, tonic::Status>>,
+) -> anyhow::Result<T> {
+    match call.await {
+        Ok(response) => Ok(response.into_inner()),
+        Err(status) => Err(anyhow!("{what}: {}", explain(remote, &status).await)),
+    }
+}
+
+/// [`describe`], except that a connection that broke before any answer is
+/// looked into: an HTTP/1.1 server on that port is the web console's
+/// (irl-server --http-listen), not the gRPC one.
+pub(crate) async fn explain(remote: &Remote, status: &tonic::Status) -> String {
+    if broke(status) && speaks_http1(&remote.url).await {
+        return console_port(&remote.url);
+    }
+    describe(status)
+}
+
+/// Whether a plaintext (http://) server at `url` answers a plain HTTP/1.1
+/// request as an HTTP/1 server does. (A gRPC server answers with an
+/// HTTP/2 frame, a TLS one with a TLS record or nothing.)
+pub(crate) async fn speaks_http1(url: &str) -> bool {
+    use tokio::io::{AsyncReadExt, AsyncWriteExt};
+    let Ok(uri) = irl_plumbing::tls::with_scheme(url).parse::<tonic::codegen::http::Uri>() else { return false };
+    let (Some(host), Some("http")) = (uri.host(), uri.scheme_str()) else { return false };
+    let address = format!("{host}:{}", uri.port_u16().unwrap_or(80));
+    let probe = async {
+        let mut stream = tokio::net::TcpStream::connect(&address).await.ok()?;
+        let request = format!("GET / HTTP/1.1\r\nHost: {address}\r\nConnection: close\r\n\r\n");
+        stream.write_all(request.as_bytes()).await.ok()?;
+        let mut head = [0u8; 7];
+        stream.read_exact(&mut head).await.ok()?;
+        Some(&head == b"HTTP/1.")
+    };
+    tokio::time::timeout(Duration::from_secs(3), probe).await.ok().flatten().unwrap_or(false)
+}
+
+/// Submits the job, uploading its demo file if it has one.
+pub(crate) async fn submit(client: &mut Client, remote: &Remote, run_file: &RunFile) -> anyhow::Result<String> {
+    let (demos, env_model) = run_file.uploads()?;
+    submit_toml(client, remote, run_file.spec_toml.clone(), demos, env_model).await
+}
+
+pub(crate) async fn submit_toml(
+    client: &mut Client,
+    remote: &Remote,
+    spec_toml: String,
+    demos: Vec<u8>,
+    env_model: Vec<u8>,
+) -> anyhow::Result<String> {
+    match client.submit_job(pb::SubmitJobRequest { spec_toml, demos, env_model }).await {
+        Ok(response) => Ok(response.into_inner().job_id),
+        Err(s) => {
+            let hint =
+                if s.message().contains("message length too large") { " (the server's limit: irl-server --max-message-mb)" } else { "" };
+            bail!("job refused: {}{hint}", explain(remote, &s).await)
+        }
+    }
+}
+
+/// Text from a server, with control characters (a newline that would forge
+/// a row, an ANSI escape) shown as escapes.
+pub(crate) fn printable(text: &str) -> String {
+    text.chars().flat_map(|c| if c.is_control() { c.escape_default().collect::<Vec<_>>() } else { vec![c] }).collect()
 }
 
 pub(crate) fn state_name(state: i32) -> &'static str {
@@ -96,100 +178,9 @@ pub(crate) fn finish_message(info: &pb::JobInfo) -> anyhow::Result<()> {
     }
 }
 
-/// `irl export --out DIR` takes a new or empty folder, or one holding an
-/// earlier export of the same job: another job's files there would mix
-/// with this one's (two TensorBoard runs read as one, a summary that is
-/// not the policy's). Job ids restart with each data directory, so a job
-/// is its id and its server.
-pub(crate) fn check_export_folder(out: &Path, job_id: &str, server: &str) -> anyhow::Result<()> {
-    let Ok(entries) = std::fs::read_dir(out) else { return Ok(()) };
-    if entries.count() == 0 {
-        return Ok(());
-    }
-    let this = export_mark(job_id, server);
-    let marked = std::fs::read_to_string(out.join(EXPORT_MARKER)).ok().map(|s| s.trim().to_string());
-    // Folders exported before the mark existed say their job in summary.json.
-    let summary = || std::fs::read(out.join("summary.json")).ok().and_then(|b| serde_json::from_slice::<serde_json::Value>(&b).ok());
-    let unmarked = || summary().and_then(|s| s["job_id"].as_str().map(|id| if id == job_id { this.clone() } else { id.to_string() }));
-    match marked.or_else(unmarked) {
-        Some(holder) if holder == this => Ok(()),
-        Some(other) => bail!("--out {}: it holds the export of {other}; export each job into its own folder", out.display()),
-        None => bail!("--out {}: it holds other files; export into a new or empty folder", out.display()),
-    }
-}
-
-/// The file `irl export` leaves in its folder, naming the job exported.
-const EXPORT_MARKER: &str = ".irl-job";
-
-fn export_mark(job_id: &str, server: &str) -> String {
-    format!("{job_id} from {}", irl_plumbing::tls::with_scheme(server))
-}
-
-/// [`export`], then the folder marked as this job's.
-pub(crate) async fn export_marked(client: &mut Client, job_id: &str, server: &str, out: &Path) -> anyhow::Result<Vec<String>> {
-    let files = export(client, job_id, out).await?;
-    let mark = export_mark(job_id, server) + "\n";
-    std::fs::write(out.join(EXPORT_MARKER), mark).with_context(|| format!("cannot write {}", out.display()))?;
-    Ok(files)
-}
-
-/// Writes every artifact file of a finished job into `out`, each once it
-/// has arrived whole (a file the server finds damaged is never written).
-pub(crate) async fn export(client: &mut Client, job_id: &str, out: &Path) -> anyhow::Result<Vec<String>> {
-    let mut stream = client
-        .get_artifacts(pb::GetArtifactsRequest { job_id: job_id.to_string() })
-        .await
-        .map_err(|s| anyhow!("export {job_id}: {}", describe(&s)))?
-        .into_inner();
-    std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
-    let write = |name: &str, data: &[u8]| {
-        irl_core::write_atomically(&out.join(name), data).with_context(|| format!("cannot write {}", out.join(name).display()))
-    };
-    let mut written = Vec::new();
-    let mut current: Option<(String, Vec<u8>)> = None;
-    while let Some(chunk) = stream.next().await {
-        let chunk = chunk.map_err(|s| anyhow!("export {job_id}: {}", describe(&s)))?;
-        if chunk.file_name.contains('/') || chunk.file_name.contains("..") || chunk.file_name.is_empty() {
-            bail!("export {job_id}: the server sent a bad file name '{}'", chunk.file_name);
-        }
-        match &mut current {
-            Some((name, data)) if *name == chunk.file_name => data.extend_from_slice(&chunk.data),
-            _ => {
-                if let Some((name, data)) = current.replace((chunk.file_name, chunk.data)) {
-                    write(&name, &data)?;
-                    written.push(name);
-                }
-            }
-        }
-    }
-    if let Some((name, data)) = current {
-        write(&name, &data)?;
-        written.push(name);
-    }
-    Ok(written)
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn an_export_folder_takes_only_the_same_job_of_the_same_server() {
-        let dir = std::env::temp_dir().join(format!("irl-export-folder-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&dir);
-        assert!(check_export_folder(&dir, "job-000001", "127.0.0.1:1").is_ok(), "a folder that is not there yet");
-        std::fs::create_dir_all(&dir).unwrap();
-        std::fs::write(dir.join(EXPORT_MARKER), export_mark("job-000001", "127.0.0.1:1") + "\n").unwrap();
-        assert!(check_export_folder(&dir, "job-000001", "http://127.0.0.1:1").is_ok(), "the same job again");
-        let other = check_export_folder(&dir, "job-000001", "http://127.0.0.1:2").unwrap_err().to_string();
-        assert!(other.contains("holds the export of job-000001 from http://127.0.0.1:1"), "{other}");
-        // A folder exported before the mark: its summary names the job.
-        std::fs::remove_file(dir.join(EXPORT_MARKER)).unwrap();
-        std::fs::write(dir.join("summary.json"), br#"{"job_id": "job-000007"}"#).unwrap();
-        assert!(check_export_folder(&dir, "job-000007", "x:1").is_ok());
-        assert!(check_export_folder(&dir, "job-000001", "x:1").unwrap_err().to_string().contains("holds the export of job-000007"));
-        std::fs::remove_dir_all(&dir).unwrap();
-    }
 
     #[test]
     fn a_broken_connection_says_what_usually_breaks_it_and_a_server_answer_does_not() {

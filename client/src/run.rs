@@ -12,33 +12,20 @@ use std::sync::{Arc, Mutex};
 use anyhow::{anyhow, bail};
 use irl_proto::v1 as pb;
 
-use crate::remote::{Client, Remote, connect, export, finish_message, submit_toml};
+use crate::cli::Run;
+use crate::export::export;
+use crate::remote::{Client, Remote, answer, connect, finish_message, submit_toml};
 use crate::runfile::RunFile;
 use crate::watch::{Output, is_final, watch};
 use crate::{demos, embedded};
-
-/// What `irl run` was asked.
-pub(crate) struct RunArgs {
-    pub(crate) job: PathBuf,
-    /// None: [`default_workers`].
-    pub(crate) workers: Option<usize>,
-    pub(crate) slots: usize,
-    pub(crate) out: Option<PathBuf>,
-    pub(crate) json: bool,
-    pub(crate) seed: Option<u64>,
-    /// A running server to use instead of an embedded one.
-    pub(crate) remote: Option<Remote>,
-    /// Continue the job an interrupted run left in `out` (embedded only).
-    pub(crate) resume: bool,
-}
 
 /// The job the pipeline is waiting for, and where its artifacts go: what
 /// Ctrl-C saves.
 type Current = Arc<Mutex<Option<(String, PathBuf)>>>;
 
-/// `irl run`: the pipeline on the remote server if given, else on an
+/// `irl run`: the pipeline on `remote` if given (--server), else on an
 /// embedded server with its workers.
-pub(crate) async fn run(args: RunArgs) -> anyhow::Result<()> {
+pub(crate) async fn command(args: Run, remote: Option<Remote>) -> anyhow::Result<()> {
     if args.workers == Some(0) || args.slots == 0 {
         bail!("--workers and --slots must be at least 1");
     }
@@ -51,7 +38,7 @@ pub(crate) async fn run(args: RunArgs) -> anyhow::Result<()> {
     // One run per output directory: a second one would overwrite the files.
     let _lock = irl_plumbing::lock::DirLock::acquire(&out, "irl run").map_err(|e| anyhow!("--out: {e}"))?;
     let pipeline = Pipeline { run_file: &run_file, out: &out, json: args.json, adopt: args.resume, current: Current::default() };
-    if let Some(remote) = &args.remote {
+    if let Some(remote) = &remote {
         if args.resume {
             bail!("--resume continues an embedded run; on a server, the server resumes its jobs itself (irl watch follows one)");
         }
@@ -117,11 +104,11 @@ impl Pipeline<'_> {
         self.ensure_demos(remote).await?;
         let mut client = connect(remote).await?;
         let (demos, env_model) = self.run_file.uploads()?;
-        let id = self.submit_or_adopt(&mut client, &self.run_file.spec_toml, &self.run_file.spec.name, demos, env_model).await?;
+        let id = self.submit_or_adopt(&mut client, remote, &self.run_file.spec_toml, &self.run_file.spec.name, demos, env_model).await?;
         *self.current.lock().unwrap_or_else(|e| e.into_inner()) = Some((id.clone(), self.out.to_path_buf()));
         let info = watch(remote, &id, self.run_file.spec.algo().name(), Output::pick(self.json)).await?;
         finish_message(&info)?;
-        export(&mut client, &id, self.out).await?;
+        export(&mut client, remote, &id, self.out).await?;
         let summary = std::fs::read_to_string(self.out.join("summary.json")).unwrap_or_default();
         if self.json {
             // stdout stays JSON lines: the summary is one more.
@@ -139,19 +126,20 @@ impl Pipeline<'_> {
     async fn submit_or_adopt(
         &self,
         client: &mut Client,
+        remote: &Remote,
         spec_toml: &str,
         name: &str,
         demos: Vec<u8>,
         model: Vec<u8>,
     ) -> anyhow::Result<String> {
         if self.adopt {
-            let jobs = client.list_jobs(pb::ListJobsRequest {}).await.map_err(|s| anyhow!("{}", crate::remote::describe(&s)))?;
-            if let Some(job) = jobs.into_inner().jobs.into_iter().rev().find(|j| j.name == name && !is_final(j.state)) {
+            let jobs = answer(remote, "jobs", client.list_jobs(pb::ListJobsRequest {})).await?;
+            if let Some(job) = jobs.jobs.into_iter().rev().find(|j| j.name == name && !is_final(j.state)) {
                 eprintln!("resuming {} ({name}) from its checkpoint", job.job_id);
                 return Ok(job.job_id);
             }
         }
-        submit_toml(client, spec_toml.to_string(), demos, model).await
+        submit_toml(client, remote, spec_toml.to_string(), demos, model).await
     }
 
     /// Makes the job's demo file if it does not exist yet.
@@ -248,15 +236,15 @@ async fn record_expert(
     let expert_dir = out.join("expert");
     let id = match pipeline {
         Some(p) => {
-            let id = p.submit_or_adopt(&mut client, &expert_spec.to_toml(), &expert_spec.name, Vec::new(), Vec::new()).await?;
+            let id = p.submit_or_adopt(&mut client, remote, &expert_spec.to_toml(), &expert_spec.name, Vec::new(), Vec::new()).await?;
             *p.current.lock().unwrap_or_else(|e| e.into_inner()) = Some((id.clone(), expert_dir.clone()));
             id
         }
-        None => submit_toml(&mut client, expert_spec.to_toml(), Vec::new(), Vec::new()).await?,
+        None => submit_toml(&mut client, remote, expert_spec.to_toml(), Vec::new(), Vec::new()).await?,
     };
     let info = watch(remote, &id, "expert", Output::pick(json)).await?;
     finish_message(&info)?;
-    export(&mut client, &id, &expert_dir).await?;
+    export(&mut client, remote, &id, &expert_dir).await?;
     let demo_env = run_file.demo_env()?;
     let opts = demos::RecordOptions {
         env_id: &demo_env.id,

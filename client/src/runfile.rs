@@ -157,11 +157,21 @@ impl RunFile {
     }
 }
 
+/// A table of the job file that does not read: the field inside it (None:
+/// the table itself) and what is wrong.
+#[derive(Debug, thiserror::Error)]
+#[error("{}{message}", .field.as_deref().map(|f| format!("{f}: ")).unwrap_or_default())]
+pub struct TableError {
+    pub field: Option<String>,
+    pub message: String,
+}
+
 /// Deserializes a TOML value, naming the field path of the first error.
-fn serde_path_to_error_free<T: serde::de::DeserializeOwned>(value: toml::Value) -> Result<T, String> {
+fn serde_path_to_error_free<T: serde::de::DeserializeOwned>(value: toml::Value) -> Result<T, TableError> {
     serde_path_to_error::deserialize(value).map_err(|e| {
         let path = e.path().to_string();
-        let message = e.into_inner().to_string();
-        if path == "." { message } else { format!("{path}: {message}") }
+        // The message alone: its own "in `key`" trailer would repeat the field.
+        let message = e.into_inner().message().trim().to_string();
+        TableError { field: (path != ".").then_some(path), message }
     })
 }

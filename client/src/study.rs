@@ -3,7 +3,7 @@
 //! service runs them in parallel over its workers; then a table and a PNG of
 //! normalized return against the number of expert trajectories.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::time::Duration;
 
 use anyhow::{Context, anyhow, bail};
@@ -12,16 +12,21 @@ use irl_core::demos::Demos;
 use irl_proto::v1 as pb;
 use plotters::prelude::*;
 
+use crate::cli::Study;
+use crate::remote::{Client, Remote, connect, finish_message, submit_toml};
 use crate::runfile::RunFile;
 use irl_core::stats::mean_std;
 
-pub struct StudyArgs {
-    pub job: PathBuf,
-    pub algo: Option<String>,
-    pub env: Option<String>,
-    pub demos: Vec<usize>,
-    pub seeds: u64,
-    pub out: PathBuf,
+/// `irl study`: on `remote` if given (--server), else on an embedded
+/// server with `--workers` workers.
+pub(crate) async fn command(args: Study, remote: Option<Remote>) -> anyhow::Result<()> {
+    if let Some(remote) = remote {
+        return study(&remote, &args).await;
+    }
+    let embedded = crate::embedded::Embedded::start(args.out.join("server"), args.workers.max(1), 1, false).await?;
+    let result = study(&Remote::embedded(&embedded.url), &args).await;
+    embedded.stop().await;
+    result
 }
 
 /// One cell of the grid, once its job has finished.
@@ -50,7 +55,7 @@ struct Milestone {
 /// return is.
 fn first_reaching(job_dir: &Path, level: f64, final_normalized: f64, train_seconds: f64) -> anyhow::Result<Option<Milestone>> {
     let path = job_dir.join("metrics.csv");
-    let metrics = crate::plot::Metrics::read(&path)?;
+    let metrics = irl_plot::Metrics::read(&path)?;
     let column = |name: &str| metrics.column(name).ok_or_else(|| anyhow!("{} has no {name} column", path.display()));
     let (steps_col, seconds_col, norm_col) = (column("env_steps")?, column("train_seconds")?, column("normalized_return")?);
     for row in &metrics.rows {
@@ -65,15 +70,41 @@ fn first_reaching(job_dir: &Path, level: f64, final_normalized: f64, train_secon
     Ok((metrics.rows.is_empty() && final_normalized >= level).then_some(Milestone { env_steps: 0, train_seconds }))
 }
 
-pub async fn study(remote: &crate::Remote, args: &StudyArgs) -> anyhow::Result<()> {
+async fn study(remote: &Remote, args: &Study) -> anyhow::Result<()> {
     if args.demos.is_empty() || args.demos.contains(&0) {
         bail!("--demos: a list of positive episode counts, e.g. 1,4,10,25");
     }
     if args.seeds == 0 {
         bail!("--seeds: must be at least 1");
     }
+    let run_file = study_job(args)?;
+    let demos_path = run_file.demos_path.clone().ok_or_else(|| anyhow!("{}: a study needs a [demos] table", args.job.display()))?;
+
+    let mut client = connect(remote).await?;
+    crate::run::ensure_demos(remote, &run_file, &args.out, false).await?;
+    let all_demos = Demos::load(&demos_path)?;
+    let most = *args.demos.iter().max().expect("non-empty");
+    if all_demos.episodes.len() < most {
+        bail!("--demos: {most} requested, but {} holds {} episodes", demos_path.display(), all_demos.episodes.len());
+    }
+    // Every cell is normalized by the same expert: the mean of all demos.
+    let expert_return = run_file.policy()?.eval.expert_return.unwrap_or_else(|| all_demos.mean_return());
+    let grid = Grid { run_file: &run_file, demos_path: &demos_path, expert_return };
+    let jobs = grid.submit(&mut client, remote, args).await?;
+    let finished = wait_for_all(&mut client, &jobs).await?;
+    let mut cells = Vec::new();
+    for ((id, n, seed), info) in jobs.iter().zip(finished) {
+        finish_message(&info)?;
+        let dir = args.out.join("jobs").join(format!("demos{n}-seed{seed}"));
+        crate::export::export(&mut client, remote, id, &dir).await?;
+        cells.push(cell(&dir, *n, *seed)?);
+    }
+    write_outputs(&args.out, &run_file, expert_return, &args.demos, &cells)
+}
+
+/// The job file with --algo and --env applied, checked.
+fn study_job(args: &Study) -> anyhow::Result<RunFile> {
     let mut run_file = RunFile::load(&args.job, None)?;
-    let job = args.job.display();
     let mut policy = run_file.policy()?.clone();
     if let Some(algo) = &args.algo {
         let kind = irl_spec::AlgoKind::from_name(algo).ok_or_else(|| anyhow!("--algo {algo}: not an algorithm"))?;
@@ -82,51 +113,56 @@ pub async fn study(remote: &crate::Remote, args: &StudyArgs) -> anyhow::Result<(
     if let Some(env) = &args.env {
         policy.env.id = env.clone();
     }
-    policy.validate().map_err(|e| anyhow!("{job}: {e}"))?;
+    policy.validate().map_err(|e| anyhow!("{}: {e}", args.job.display()))?;
     run_file.spec.kind = irl_spec::JobKind::Policy(policy);
-    let demos_path = run_file.demos_path.clone().ok_or_else(|| anyhow!("{}: a study needs a [demos] table", args.job.display()))?;
+    Ok(run_file)
+}
 
-    let mut client = crate::connect(remote).await?;
-    crate::pipeline::ensure_demos(remote, &run_file, &args.out, false).await?;
-    let demo_bytes = std::fs::read(&demos_path).with_context(|| format!("cannot read {}", demos_path.display()))?;
-    let (_, model_bytes) = run_file.uploads()?;
-    let all_demos = Demos::load(&demos_path)?;
-    let most = *args.demos.iter().max().expect("non-empty");
-    if all_demos.episodes.len() < most {
-        bail!("--demos: {most} requested, but {} holds {} episodes", demos_path.display(), all_demos.episodes.len());
-    }
-    // Every cell is normalized by the same expert: the mean of all demos.
-    let expert_return = run_file.policy()?.eval.expert_return.unwrap_or_else(|| all_demos.mean_return());
+/// What every job of the grid shares.
+struct Grid<'a> {
+    run_file: &'a RunFile,
+    demos_path: &'a Path,
+    expert_return: f64,
+}
 
-    let mut jobs = Vec::new();
-    for &n in &args.demos {
-        for s in 0..args.seeds {
-            let mut spec = run_file.spec.clone();
-            let seed = run_file.spec.seed + s;
-            spec.seed = seed;
-            spec.name = format!("study-{}-{}-demos{n}-seed{seed}", spec.algo().name(), spec.env_label());
-            let policy = spec.policy_mut().expect("a policy job");
-            policy.eval.expert_return = Some(expert_return);
-            if let Some(d) = policy.demos.as_mut() {
-                d.episodes = Some(n);
+impl Grid<'_> {
+    /// Submits one job per (number of demos, seed): (id, demos, seed).
+    async fn submit(&self, client: &mut Client, remote: &Remote, args: &Study) -> anyhow::Result<Vec<(String, usize, u64)>> {
+        let demo_bytes = std::fs::read(self.demos_path).with_context(|| format!("cannot read {}", self.demos_path.display()))?;
+        let (_, model_bytes) = self.run_file.uploads()?;
+        let mut jobs = Vec::new();
+        for &n in &args.demos {
+            for s in 0..args.seeds {
+                let mut spec = self.run_file.spec.clone();
+                let seed = self.run_file.spec.seed + s;
+                spec.seed = seed;
+                spec.name = format!("study-{}-{}-demos{n}-seed{seed}", spec.algo().name(), spec.env_label());
+                let policy = spec.policy_mut().expect("a policy job");
+                policy.eval.expert_return = Some(self.expert_return);
+                if let Some(d) = policy.demos.as_mut() {
+                    d.episodes = Some(n);
+                }
+                let id = submit_toml(client, remote, spec.to_toml(), demo_bytes.clone(), model_bytes.clone()).await?;
+                jobs.push((id, n, seed));
             }
-            let id = crate::remote::submit_toml(&mut client, spec.to_toml(), demo_bytes.clone(), model_bytes.clone()).await?;
-            jobs.push((id, n, seed));
         }
+        Ok(jobs)
     }
+}
 
+/// Polls the jobs until every one has ended, with a bar of how many have.
+async fn wait_for_all(client: &mut Client, jobs: &[(String, usize, u64)]) -> anyhow::Result<Vec<pb::JobInfo>> {
     let bar = ProgressBar::new(jobs.len() as u64);
     bar.set_style(ProgressStyle::with_template("{bar:40} {pos}/{len} jobs done, {elapsed} {msg}").expect("valid template"));
     let mut finished: Vec<Option<pb::JobInfo>> = vec![None; jobs.len()];
     while finished.iter().any(Option::is_none) {
-        for (slot, (id, _, _)) in finished.iter_mut().zip(&jobs) {
+        for (slot, (id, _, _)) in finished.iter_mut().zip(jobs) {
             if slot.is_some() {
                 continue;
             }
             let info =
                 client.get_job(pb::GetJobRequest { job_id: id.clone() }).await.map_err(|s| anyhow!("{id}: {}", s.message()))?.into_inner();
-            let state = pb::JobState::try_from(info.state).unwrap_or(pb::JobState::Unspecified);
-            if matches!(state, pb::JobState::Succeeded | pb::JobState::Failed | pb::JobState::Cancelled) {
+            if crate::watch::is_final(info.state) {
                 bar.inc(1);
                 *slot = Some(info);
             }
@@ -134,26 +170,23 @@ pub async fn study(remote: &crate::Remote, args: &StudyArgs) -> anyhow::Result<(
         tokio::time::sleep(Duration::from_millis(300)).await;
     }
     bar.finish_and_clear();
+    Ok(finished.into_iter().flatten().collect())
+}
 
-    let mut cells = Vec::new();
-    for ((id, n, seed), info) in jobs.iter().zip(finished) {
-        crate::finish_message(&info.expect("every job finished"))?;
-        let dir = args.out.join("jobs").join(format!("demos{n}-seed{seed}"));
-        crate::export(&mut client, id, &dir).await?;
-        let summary: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json"))?)?;
-        let normalized = summary["final_normalized_return"].as_f64().unwrap_or(f64::NAN);
-        cells.push(Cell {
-            demos: *n,
-            seed: *seed,
-            normalized,
-            to_90: first_reaching(&dir, 0.9, normalized, summary["train_seconds"].as_f64().unwrap_or(0.0))?,
-            final_return: summary["final_return_mean"].as_f64().unwrap_or(f64::NAN),
-            env_steps: summary["env_steps"].as_u64().unwrap_or(0),
-            steps_to_target: summary["target_reached_env_steps"].as_u64(),
-            seconds_to_target: summary["target_reached_train_seconds"].as_f64(),
-        });
-    }
-    write_outputs(&args.out, &run_file, expert_return, &args.demos, &cells)
+/// A finished job's cell, from its exported summary and metrics.
+fn cell(dir: &Path, demos: usize, seed: u64) -> anyhow::Result<Cell> {
+    let summary: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json"))?)?;
+    let normalized = summary["final_normalized_return"].as_f64().unwrap_or(f64::NAN);
+    Ok(Cell {
+        demos,
+        seed,
+        normalized,
+        to_90: first_reaching(dir, 0.9, normalized, summary["train_seconds"].as_f64().unwrap_or(0.0))?,
+        final_return: summary["final_return_mean"].as_f64().unwrap_or(f64::NAN),
+        env_steps: summary["env_steps"].as_u64().unwrap_or(0),
+        steps_to_target: summary["target_reached_env_steps"].as_u64(),
+        seconds_to_target: summary["target_reached_train_seconds"].as_f64(),
+    })
 }
 
 fn write_outputs(out: &Path, run_file: &RunFile, expert_return: f64, demo_counts: &[usize], cells: &[Cell]) -> anyhow::Result<()> {
@@ -226,7 +259,7 @@ pub(crate) fn mean_pm(mean: f64, std: f64, seeds: usize) -> String {
 /// expert's level (1) labelled with its return, and error bars of the
 /// spread over seeds where there are several.
 fn plot(path: &Path, title: &str, points: &[(f64, f64, f64)], expert_return: f64, seeds: usize) -> anyhow::Result<()> {
-    crate::plot::register_fonts();
+    irl_plot::register_fonts();
     let err = |e: &dyn std::fmt::Display| anyhow!("drawing {}: {e}", path.display());
     let max_x = points.iter().map(|p| p.0).fold(1.0, f64::max);
     let lo = points.iter().map(|p| p.1 - p.2).fold(0.0, f64::min).min(0.0);
@@ -235,7 +268,7 @@ fn plot(path: &Path, title: &str, points: &[(f64, f64, f64)], expert_return: f64
     root.fill(&WHITE).map_err(|e| err(&e))?;
     let right = (max_x * 1.05).max(max_x + 0.5);
     let mut chart = ChartBuilder::on(&root)
-        .caption(title, ("sans-serif", crate::plot::font_to_fit(title, 800, 24)))
+        .caption(title, ("sans-serif", irl_plot::font_to_fit(title, 800, 24)))
         .margin(15)
         .x_label_area_size(45)
         .y_label_area_size(60)
@@ -243,8 +276,8 @@ fn plot(path: &Path, title: &str, points: &[(f64, f64, f64)], expert_return: f64
         .map_err(|e| err(&e))?;
     chart
         .configure_mesh()
-        .x_labels(crate::plot::integer_tick_count(0.0, right))
-        .x_label_formatter(&|v| crate::plot::integer_tick(*v))
+        .x_labels(irl_plot::integer_tick_count(0.0, right))
+        .x_label_formatter(&|v| irl_plot::integer_tick(*v))
         .x_desc("expert trajectories")
         .y_desc("normalized return (1 = expert, 0 = random)")
         .draw()

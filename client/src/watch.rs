@@ -1,6 +1,7 @@
 //! Following a job to its end: a progress bar on a terminal, a plain line
-//! every few seconds anywhere else (a CI log, a pipe), or JSON lines on
-//! stdout with `--json`. A server that goes away (a restart, a SIGTERM) does
+//! every few seconds anywhere else (a CI log, a pipe), both on stderr, or
+//! JSON lines on stdout with `--json`; how it ended is the caller's to say
+//! (`irl watch` says it on stdout). A server that goes away (a restart, a SIGTERM) does
 //! not end the watch: it says so, reconnects with backoff and goes on, as
 //! the restarted server resumes its jobs.
 
@@ -12,6 +13,7 @@ use futures::StreamExt;
 use indicatif::{ProgressBar, ProgressStyle};
 use irl_proto::v1 as pb;
 
+use crate::cli::Watch;
 use crate::remote::{Remote, connect, state_name};
 
 /// How progress is shown.
@@ -43,10 +45,38 @@ const LINE_EVERY: Duration = Duration::from_secs(5);
 /// Longest wait between reconnection attempts.
 const MAX_BACKOFF: Duration = Duration::from_secs(5);
 
+/// `irl watch`: progress on stderr (or JSON lines on stdout) until the job
+/// ends, then how it ended on stdout. Ctrl-C stops the watch, not the job.
+pub(crate) async fn command(args: &Watch, remote: &Remote) -> anyhow::Result<()> {
+    let output = Output::pick(args.json);
+    let view = View::new("job", output);
+    let bar = view.bar.clone();
+    let info = tokio::select! {
+        info = follow_to_end(remote, &args.job_id, view) => info?,
+        _ = tokio::signal::ctrl_c() => {
+            bar.finish_and_clear();
+            eprintln!("stopped watching; job {} goes on on the server", args.job_id);
+            std::process::exit(130);
+        }
+    };
+    if output != Output::Json {
+        println!("{}", final_line("job", &info));
+    }
+    crate::remote::finish_message(&info)
+}
+
 /// Follows `job_id` until it ends (whatever the state it ends in) and
-/// returns its last info.
+/// returns its last info. A bar or plain lines say how it ended (on stderr).
 pub(crate) async fn watch(remote: &Remote, job_id: &str, label: &str, output: Output) -> anyhow::Result<pb::JobInfo> {
-    let mut view = View::new(label, output);
+    let info = follow_to_end(remote, job_id, View::new(label, output)).await?;
+    if matches!(output, Output::Bar | Output::Lines) {
+        eprintln!("{}", final_line(label, &info));
+    }
+    Ok(info)
+}
+
+/// The watch of [`watch`], through `view`, until the job ends.
+async fn follow_to_end(remote: &Remote, job_id: &str, mut view: View) -> anyhow::Result<pb::JobInfo> {
     let mut backoff = Duration::from_millis(100);
     let mut lost = false;
     loop {
@@ -60,6 +90,13 @@ pub(crate) async fn watch(remote: &Remote, job_id: &str, label: &str, output: Ou
             Err(Follow::Lost(why)) if !view.seen_any() => {
                 view.abandon();
                 return Err(why);
+            }
+            Err(Follow::Broke(status)) if !view.seen_any() => {
+                view.abandon();
+                return Err(anyhow!("{}", crate::remote::explain(remote, &status).await));
+            }
+            Err(Follow::Broke(status)) => {
+                view.note(&format!("lost the server at {}: {}; reconnecting", remote.url, crate::remote::describe(&status)), &mut lost)
             }
             Err(Follow::Lost(why)) => {
                 view.note(&format!("lost the server at {}: {}; reconnecting", remote.url, irl_plumbing::error_text(&*why)), &mut lost)
@@ -77,6 +114,9 @@ pub(crate) async fn watch(remote: &Remote, job_id: &str, label: &str, output: Ou
 enum Follow {
     /// The server is gone or the stream broke: try again.
     Lost(anyhow::Error),
+    /// A call broke with this status: try again (or, before any answer,
+    /// look into what listens there).
+    Broke(tonic::Status),
     /// The server answered no (no such job, a bad token): give up.
     Refused(anyhow::Error),
 }
@@ -105,7 +145,7 @@ fn classify(status: tonic::Status) -> Follow {
     use tonic::Code;
     match status.code() {
         Code::Unavailable | Code::Unknown | Code::Internal | Code::Cancelled | Code::DeadlineExceeded | Code::Aborted => {
-            Follow::Lost(anyhow!("{}", crate::remote::describe(&status)))
+            Follow::Broke(status)
         }
         _ => Follow::Refused(anyhow!("{}", crate::remote::describe(&status))),
     }
@@ -115,19 +155,26 @@ pub(crate) fn is_final(state: i32) -> bool {
     matches!(pb::JobState::try_from(state), Ok(pb::JobState::Succeeded | pb::JobState::Failed | pb::JobState::Cancelled))
 }
 
-/// The job's progress in one line: iteration, steps, return, reward loss.
+/// The job's progress in one line: steps, its result so far, reward loss;
+/// or what it waits for.
 pub(crate) fn progress_line(info: &pb::JobInfo) -> String {
     let p = info.progress.unwrap_or_default();
     if !info.waiting_for.is_empty() {
         return info.waiting_for.clone();
     }
-    let ret = match (p.has_eval, p.has_normalized_return) {
-        (false, _) => "return -".to_string(),
-        (true, false) => format!("return {:.1}", p.eval_return_mean),
-        (true, true) => format!("return {:.1} ({:.0}% of expert)", p.eval_return_mean, 100.0 * p.normalized_return),
-    };
     let disc = if p.reward_loss != 0.0 { format!(" | D loss {:.3} acc {:.2}", p.reward_loss, p.reward_accuracy) } else { String::new() };
-    format!("{} steps | {ret}{disc}", p.env_steps)
+    format!("{} steps | {}{disc}", p.env_steps, result(&p))
+}
+
+/// The job's result as far as it goes: the final evaluation once there is
+/// one, else the last periodic one, each labelled as what it is.
+pub(crate) fn result(p: &pb::Progress) -> String {
+    let label = if p.eval_is_final { "final return" } else { "eval return" };
+    match (p.has_eval, p.has_normalized_return) {
+        (false, _) => "eval return -".to_string(),
+        (true, false) => format!("{label} {:.1}", p.eval_return_mean),
+        (true, true) => format!("{label} {:.1} ({:.0}% of expert)", p.eval_return_mean, 100.0 * p.normalized_return),
+    }
 }
 
 /// Where the watch's output goes.
@@ -139,6 +186,9 @@ struct View {
     sized: bool,
     started: Instant,
     last_line: Option<(Instant, String)>,
+    /// The last JSON line printed (an update that changes nothing it shows
+    /// prints none).
+    last_json: Option<String>,
     /// Whether any update arrived (from any connection).
     updated: bool,
 }
@@ -149,7 +199,16 @@ impl View {
         bar.set_style(ProgressStyle::with_template("{prefix:.bold} [{elapsed_precise}] {spinner} {msg}").expect("valid template"));
         bar.set_prefix(label.to_string());
         bar.enable_steady_tick(Duration::from_millis(200));
-        Self { label: label.to_string(), output, bar, sized: false, started: Instant::now(), last_line: None, updated: false }
+        Self {
+            label: label.to_string(),
+            output,
+            bar,
+            sized: false,
+            started: Instant::now(),
+            last_line: None,
+            last_json: None,
+            updated: false,
+        }
     }
 
     fn seen_any(&self) -> bool {
@@ -171,7 +230,7 @@ impl View {
                 self.bar.set_message(progress_line(info));
             }
             Output::Lines => self.line(info),
-            Output::Json => println!("{}", json_line(info)),
+            Output::Json => self.json(info),
             Output::Quiet => {}
         }
     }
@@ -180,7 +239,7 @@ impl View {
     /// every few seconds.
     fn line(&mut self, info: &pb::JobInfo) {
         let p = info.progress.unwrap_or_default();
-        let state = if info.waiting_for.is_empty() { state_name(info.state) } else { "waiting" };
+        let state = state_name(info.state);
         let key = format!("{state}|{}", info.waiting_for);
         let due = self.last_line.as_ref().is_none_or(|(at, last)| *last != key || at.elapsed() >= LINE_EVERY);
         if due {
@@ -193,6 +252,15 @@ impl View {
                 progress_line(info)
             );
             self.last_line = Some((Instant::now(), key));
+        }
+    }
+
+    /// A JSON line, unless it says what the last one said.
+    fn json(&mut self, info: &pb::JobInfo) {
+        let line = json_line(info).to_string();
+        if self.last_json.as_ref() != Some(&line) {
+            println!("{line}");
+            self.last_json = Some(line);
         }
     }
 
@@ -210,13 +278,12 @@ impl View {
         }
     }
 
-    /// The job ended: the bar goes, a line says how.
-    fn finish(&self, info: &pb::JobInfo) {
+    /// The job ended: the bar goes; JSON lines end with the final state
+    /// (once: the last update may have been it).
+    fn finish(&mut self, info: &pb::JobInfo) {
         self.bar.finish_and_clear();
-        match self.output {
-            Output::Json => println!("{}", json_line(info)),
-            Output::Quiet => {}
-            Output::Bar | Output::Lines => eprintln!("{}", final_line(&self.label, info)),
+        if self.output == Output::Json {
+            self.json(info);
         }
     }
 
@@ -232,7 +299,7 @@ pub(crate) fn final_line(label: &str, info: &pb::JobInfo) -> String {
         Ok(pb::JobState::Failed) => format!("failed: {}", info.error),
         _ => state_name(info.state).to_string(),
     };
-    format!("{label} {} {how} after {} iterations, {} env steps | {}", info.job_id, p.iteration, p.env_steps, progress_line(info))
+    format!("{label} {} {how} after {} iterations, {} env steps | {}", info.job_id, p.iteration, p.env_steps, result(&p))
 }
 
 fn json_line(info: &pb::JobInfo) -> serde_json::Value {
@@ -243,6 +310,9 @@ fn json_line(info: &pb::JobInfo) -> serde_json::Value {
         "normalized_return": (p.has_eval && p.has_normalized_return).then_some(p.normalized_return),
         "reward_loss": p.reward_loss, "reward_accuracy": p.reward_accuracy, "train_seconds": p.train_seconds,
     });
+    if p.has_eval {
+        line["eval_is_final"] = p.eval_is_final.into();
+    }
     if p.intervention_steps > 0 {
         line["intervention_steps"] = p.intervention_steps.into();
     }
