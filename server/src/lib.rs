@@ -131,7 +131,8 @@ pub async fn serve_with_options(
     let job_api = jobs::JobApi { jobs: jobs.clone(), exports: Default::default(), figures: Default::default(), pilots: Default::default() };
     if let Some(addr) = options.http_listen {
         let listener = TcpListener::bind(addr).await.map_err(|e| anyhow::anyhow!("--http-listen {addr}: {e}"))?;
-        tracing::info!(addr = %listener.local_addr()?, "web console at /");
+        let scheme = if options.tls.is_some() { "https" } else { "http" };
+        tracing::info!("web console at {scheme}://{}/", listener.local_addr()?);
         let console =
             console::Console::new(job_api.clone(), options.tokens.clone(), options.tls.is_some(), jobs.closing(), limits.max_upload_bytes);
         let tls = options.tls.clone();

@@ -14,7 +14,7 @@ use tracing::{info, warn};
 struct Args {
     /// Address to listen on. Loopback by default; any other address needs
     /// the two tokens below.
-    #[arg(long, default_value = "127.0.0.1:50051")]
+    #[arg(long, default_value = "127.0.0.1:50051", value_parser = socket_address)]
     listen: SocketAddr,
     /// A file holding the token clients (irl) must present (at least 16
     /// characters; a Kubernetes Secret mounted as a file, say).
@@ -70,13 +70,13 @@ struct Args {
     /// Serve Prometheus metrics at http://ADDR/metrics (jobs by state,
     /// workers and slots, trajectories and env steps, update times, queue
     /// depths, checkpoint age).
-    #[arg(long, env = "IRL_METRICS_LISTEN")]
+    #[arg(long, env = "IRL_METRICS_LISTEN", value_parser = socket_address)]
     metrics_listen: Option<SocketAddr>,
     /// Serve the web console at http://ADDR/ (https:// with --tls-cert):
     /// jobs, curves, reward maps, artifacts, cancel, submit, workers. A
     /// non-loopback address needs the tokens; the console then asks for
     /// the client token.
-    #[arg(long, env = "IRL_HTTP_LISTEN")]
+    #[arg(long, env = "IRL_HTTP_LISTEN", value_parser = socket_address)]
     http_listen: Option<SocketAddr>,
     /// Log lines as text or as JSON objects (one per line, fields such as
     /// job_id and worker_id at the top level).
@@ -104,8 +104,10 @@ async fn run(args: Args) -> anyhow::Result<()> {
         anyhow::bail!("--torch-threads: must be at least 1");
     }
     tch::set_num_threads(args.torch_threads);
-    // Every flag is checked and every file read before the port is taken.
+    // Every flag is checked, every file read and the data directory found
+    // free before the port is taken (and `listening` printed).
     let options = options(&args)?;
+    drop(irl_plumbing::lock::DirLock::acquire(&args.data_dir, "irl-server").map_err(|e| anyhow::anyhow!("--data-dir: {e}"))?);
     let listener = tokio::net::TcpListener::bind(args.listen).await.with_context(|| format!("cannot listen on {}", args.listen))?;
     let addr = listener.local_addr()?;
     info!(%addr, data_dir = %args.data_dir.display(), "irl-server listening");
@@ -123,6 +125,28 @@ async fn run(args: Args) -> anyhow::Result<()> {
         info!("shutting down");
     };
     irl_server::serve_with_options(listener, args.data_dir, options, shutdown).await
+}
+
+/// Why a --listen address is not one.
+#[derive(Debug, thiserror::Error)]
+enum AddressError {
+    #[error("'{0}' is not an address: give an IP address and port such as 127.0.0.1:50051")]
+    Syntax(String),
+    #[error("'{0}': the host name resolves to no address: give an IP address and port such as 127.0.0.1:50051")]
+    Unresolved(String),
+}
+
+/// A socket address, or a host name and port (`localhost:50051`) resolved
+/// to its first address.
+fn socket_address(text: &str) -> Result<SocketAddr, AddressError> {
+    if let Ok(addr) = text.parse() {
+        return Ok(addr);
+    }
+    if text.rsplit_once(':').is_none_or(|(host, port)| host.is_empty() || port.parse::<u16>().is_err()) {
+        return Err(AddressError::Syntax(text.to_string()));
+    }
+    let mut addrs = std::net::ToSocketAddrs::to_socket_addrs(text).map_err(|_| AddressError::Unresolved(text.to_string()))?;
+    addrs.next().ok_or_else(|| AddressError::Unresolved(text.to_string()))
 }
 
 /// The server's options from its flags, each checked, naming the flag.

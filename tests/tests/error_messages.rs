@@ -1,7 +1,9 @@
-//! Errors as a person reads them (issue 17, item 6): a status code by the
-//! name the README uses, every cause said once, no `Some(..)`, no ANSI
-//! escapes off a terminal, no backtrace for an ordinary start-up error, a
-//! server address without a scheme accepted, and the file or flag named.
+//! Errors as a person reads them (issue 17, item 6; issue 27): a status
+//! code by the name the README uses, every cause said once, no `Some(..)`,
+//! no ANSI escapes off a terminal, no backtrace for an ordinary start-up
+//! error, a server address without a scheme accepted, the file or flag
+//! named, the console's port told from the gRPC one, and a failed check
+//! that prints only its error.
 
 use std::process::Command;
 
@@ -37,14 +39,32 @@ fn client_errors_name_the_code_and_say_each_cause_once() {
 
     // Nobody there: one line, the innermost cause once.
     let port = irl_tests::free_port();
-    for args in [vec!["jobs", "--server"], vec!["watch", "job-000001", "--server"]] {
+    for args in [vec!["jobs", "--server"], vec!["watch", "job-000001", "--server"], vec!["health", "--server"]] {
         let mut args = args.clone();
         let url = format!("127.0.0.1:{port}");
         args.push(&url);
         let e = fails(irl(&args), "nobody listening");
-        assert!(e.contains(&format!("cannot reach irl-server at 127.0.0.1:{port}: Connection refused")), "{e}");
+        assert!(
+            e.contains(&format!("cannot reach irl-server at 127.0.0.1:{port}: Connection refused; is irl-server running there?")),
+            "{e}"
+        );
+        assert!(!e.contains("transport error"), "{e}");
         assert_reads_well(&e, "nobody listening");
     }
+
+    // A demo file that is not one: its error said once.
+    let garbage = write(tmp.path(), "garbage.safetensors", "not a tensor file");
+    let gail = irl_tests::TINY_JOB.replace("algo = \"rl\"", "algo = \"gail\"") + &format!("[demos]\npath = \"{}\"\n", garbage.display());
+    let e = fails(server.irl(&["submit", write(tmp.path(), "gail.toml", &gail).to_str().unwrap()]), "garbage demos");
+    assert!(e.contains("demos: not a safetensors file") && !e.contains("demos: demos:"), "{e}");
+
+    // A check that fails prints the error alone, not the job before it.
+    let missing = irl_tests::TINY_JOB.replace("algo = \"rl\"", "algo = \"gail\"") + "[demos]\npath = \"nothere.safetensors\"\n";
+    let checked = irl(&["check", write(tmp.path(), "missing.toml", &missing).to_str().unwrap()]);
+    assert!(checked.stdout.is_empty(), "printed before the error: {}", String::from_utf8_lossy(&checked.stdout));
+    let e = fails(checked, "check with missing demos");
+    assert!(e.contains("demos.path") && e.contains("does not exist"), "{e}");
+    assert_reads_well(&e, "check with missing demos");
 
     // Files: named, the OS's cause once.
     let e = fails(irl(&["check", tmp.path().join("nothere.toml").to_str().unwrap()]), "check of a missing file");
@@ -62,6 +82,28 @@ fn client_errors_name_the_code_and_say_each_cause_once() {
     let e = fails(irl(&["run", job.to_str().unwrap(), "--out", file.to_str().unwrap()]), "run --out FILE");
     assert!(e.contains("exists and is not a directory"), "{e}");
     assert_reads_well(&e, "run --out FILE");
+}
+
+#[test]
+fn the_web_consoles_port_is_told_from_the_grpc_one() {
+    let tmp = TempDir::new("errors-console-port");
+    let console = format!("127.0.0.1:{}", irl_tests::free_port());
+    let log = tmp.path().join("server.log");
+    let server = Server::start_at(&tmp.path().join("data"), "127.0.0.1:0", &["--http-listen", &console], Some(&log));
+    irl_tests::wait_listening(&console);
+    for args in [vec!["jobs"], vec!["watch", "job-000001"], vec!["cancel", "job-000001"]] {
+        let mut args = args.clone();
+        let url = format!("http://{console}");
+        args.extend(["--server", &url]);
+        let e = fails(irl(&args), "the console's port");
+        assert!(e.contains("this is the web console's port (HTTP, for a browser), not the gRPC one"), "{args:?}: {e}");
+        assert!(!e.contains("TLS"), "{e}");
+        assert_reads_well(&e, "the console's port");
+    }
+    ok(server.irl(&["jobs"]), "the gRPC port still serves");
+    // The server's log gives the console's address as a URL.
+    let text = std::fs::read_to_string(&log).unwrap();
+    assert!(text.contains(&format!("web console at http://{console}/")), "{text}");
 }
 
 #[test]
@@ -120,4 +162,26 @@ fn start_up_errors_are_one_line_without_a_backtrace() {
     let e = run("irl-worker", &["--server", "127.0.0.1:9", "--token-file", accented.to_str().unwrap()]);
     assert!(e.contains("--token-file") && e.contains("printable ASCII"), "{e}");
     assert_reads_well(&e, "irl-worker --token-file");
+
+    // A data directory in use is found before the port is taken.
+    let first = Server::start(&tmp.path().join("busy"));
+    let busy = tmp.path().join("busy");
+    let second = Command::new(bin("irl-server"))
+        .args(["--listen", "127.0.0.1:0", "--print-address", "--data-dir", busy.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert_eq!(second.status.code(), Some(1));
+    assert!(second.stdout.is_empty(), "printed before failing: {}", String::from_utf8_lossy(&second.stdout));
+    let e = String::from_utf8(second.stderr).unwrap();
+    assert!(e.contains("--data-dir") && e.contains("in use by another process"), "{e}");
+    assert!(!e.contains("listening"), "{e}");
+    drop(first);
+
+    // --listen takes a host name, and says what it wants when it gets none.
+    let named = Server::start_at(&tmp.path().join("named"), "localhost:0", &[], None);
+    ok(named.irl(&["jobs"]), "a server listening on localhost:0");
+    let refused = Command::new(bin("irl-server")).args(["--data-dir", data, "--listen", "127.0.0.1"]).output().unwrap();
+    assert!(!refused.status.success());
+    let e = String::from_utf8(refused.stderr).unwrap();
+    assert!(e.contains("'127.0.0.1' is not an address: give an IP address and port such as 127.0.0.1:50051"), "{e}");
 }
