@@ -120,92 +120,24 @@ impl Demos {
     /// episode, no empty episode.
     pub fn from_bytes(bytes: &[u8]) -> Result<Self, DemoError> {
         let file = TensorFile::parse(bytes)?;
-        let format = file.metadata("format")?;
-        if format != FORMAT {
-            return Err(DemoError::Invalid(format!("format '{format}' is not {FORMAT}")));
-        }
-        let parse_space = |key: &str| -> Result<Space, DemoError> {
-            serde_json::from_str(file.metadata(key)?).map_err(|e| DemoError::Invalid(format!("metadata '{key}': {e}")))
-        };
-        let observation_space = parse_space("observation_space")?;
-        let action_space = parse_space("action_space")?;
-        let env_id = file.metadata("env_id")?.to_string();
+        let (env_id, observation_space, action_space) = read_metadata(&file)?;
+        let (lengths, terminated) = read_episode_table(&file)?;
+        let n = total_steps(&lengths)?;
+        let steps = Steps::read(&file, n, observation_space.flat_dim(), &action_space)?;
+        let metrics = read_metrics(&file, lengths.len())?;
         let obs_dim = observation_space.flat_dim();
-        let act_dim = action_space.flat_dim();
-
-        let (obs_shape, observations) = file.f32("observations")?;
-        let (_, lengths) = file.i64("episode_lengths")?;
-        let (_, terminated) = file.u8("terminated")?;
-        if lengths.is_empty() {
-            return Err(DemoError::Invalid("the file holds zero episodes".into()));
-        }
-        if terminated.len() != lengths.len() {
-            return Err(DemoError::Invalid(format!("terminated has {} entries for {} episodes", terminated.len(), lengths.len())));
-        }
-        if lengths.len() > MAX_EPISODES {
-            return Err(DemoError::Invalid(format!(
-                "the file holds {} episodes; at most {MAX_EPISODES} (each costs the server about 0.3 KB beyond its numbers: join short ones)",
-                lengths.len()
-            )));
-        }
-        if let Some(i) = lengths.iter().position(|l| *l <= 0) {
-            return Err(DemoError::Invalid(format!("episode {i} has length {}", lengths[i])));
-        }
-        let n: usize = lengths.iter().map(|l| *l as usize).sum();
-        if obs_shape != [n, obs_dim] {
-            return Err(DemoError::Invalid(format!(
-                "observations have shape {obs_shape:?}, expected [{n}, {obs_dim}] ({n} steps of the {obs_dim}-dim observation space)"
-            )));
-        }
-        let expect = |name: &str, shape: &[usize], want: &[usize]| -> Result<(), DemoError> {
-            if shape != want {
-                return Err(DemoError::Invalid(format!("{name} have shape {shape:?}, expected {want:?}")));
-            }
-            Ok(())
-        };
-        let actions: Vec<f32> = match action_space {
-            Space::Discrete { .. } => {
-                let (shape, a) = file.i64("actions")?;
-                expect("actions", &shape, &[n])?;
-                a.into_iter().map(|x| x as f32).collect()
-            }
-            Space::Box { .. } => {
-                let (shape, a) = file.f32("actions")?;
-                expect("actions", &shape, &[n, act_dim])?;
-                a
-            }
-        };
-        let (shape, next_observations) = file.f32("next_observations")?;
-        expect("next_observations", &shape, &[n, obs_dim])?;
-        let (shape, rewards) = file.f32("rewards")?;
-        expect("rewards", &shape, &[n])?;
-        let log_probs = match file.f32("log_probs") {
-            Ok((shape, lp)) => {
-                expect("log_probs", &shape, &[n])?;
-                lp
-            }
-            Err(_) => vec![0.0; n],
-        };
-
-        let mut metrics: Vec<(String, Vec<f32>)> = Vec::new();
-        for name in file.names().into_iter().filter(|n| n.starts_with(METRIC_PREFIX)) {
-            let (shape, values) = file.f32(&name)?;
-            expect(&name, &shape, &[lengths.len()])?;
-            metrics.push((name[METRIC_PREFIX.len()..].to_string(), values));
-        }
-        metrics.sort_by(|a, b| a.0.cmp(&b.0));
         let mut episodes = Vec::with_capacity(lengths.len());
         let mut start = 0usize;
         for (i, len) in lengths.iter().enumerate() {
-            let len = *len as usize;
+            // In bounds: the lengths sum to n, the arrays' first dimension.
             let end = start + len;
             let episode = Segment {
                 env_index: 0,
-                observations: observations[start * obs_dim..end * obs_dim].to_vec(),
-                actions: actions[start * act_dim..end * act_dim].to_vec(),
-                log_probs: log_probs[start..end].to_vec(),
-                env_rewards: rewards[start..end].to_vec(),
-                final_observation: next_observations[(end - 1) * obs_dim..end * obs_dim].to_vec(),
+                observations: steps.observations.rows(start, end),
+                actions: steps.actions.rows(start, end),
+                log_probs: steps.log_probs.rows(start, end),
+                env_rewards: steps.rewards.rows(start, end),
+                final_observation: steps.next_observations.rows(end - 1, end),
                 terminated: terminated[i] != 0,
                 truncated: terminated[i] == 0,
                 starts_episode: true,
@@ -229,6 +161,152 @@ impl Demos {
         let bytes = self.to_bytes()?;
         crate::write_atomically(path, &bytes).map_err(|source| DemoError::Io { path: path.display().to_string(), source })
     }
+}
+
+/// The file's format check, then its environment id and spaces.
+fn read_metadata(file: &TensorFile<'_>) -> Result<(String, Space, Space), DemoError> {
+    let format = file.metadata("format")?;
+    if format != FORMAT {
+        return Err(DemoError::Invalid(format!("format '{format}' is not {FORMAT}")));
+    }
+    let parse_space = |key: &str| -> Result<Space, DemoError> {
+        serde_json::from_str(file.metadata(key)?).map_err(|e| DemoError::Invalid(format!("metadata '{key}': {e}")))
+    };
+    Ok((file.metadata("env_id")?.to_string(), parse_space("observation_space")?, parse_space("action_space")?))
+}
+
+/// `episode_lengths` (each at least 1) and `terminated`, one per episode.
+fn read_episode_table(file: &TensorFile<'_>) -> Result<(Vec<usize>, Vec<u8>), DemoError> {
+    let (_, lengths) = file.i64("episode_lengths")?;
+    let (_, terminated) = file.u8("terminated")?;
+    if lengths.is_empty() {
+        return Err(DemoError::Invalid("the file holds zero episodes".into()));
+    }
+    if terminated.len() != lengths.len() {
+        return Err(DemoError::Invalid(format!("terminated has {} entries for {} episodes", terminated.len(), lengths.len())));
+    }
+    if lengths.len() > MAX_EPISODES {
+        return Err(DemoError::Invalid(format!(
+            "the file holds {} episodes; at most {MAX_EPISODES} (each costs the server about 0.3 KB beyond its numbers: join short ones)",
+            lengths.len()
+        )));
+    }
+    let lengths = lengths
+        .iter()
+        .enumerate()
+        .map(|(i, &l)| match usize::try_from(l) {
+            Ok(l) if l > 0 => Ok(l),
+            _ => Err(DemoError::Invalid(format!("episode_lengths[{i}]: {l} (an episode has at least one step)"))),
+        })
+        .collect::<Result<Vec<_>, _>>()?;
+    Ok((lengths, terminated))
+}
+
+/// The steps of all episodes together; refused if they overflow (a
+/// crafted file's lengths could wrap around to match small arrays).
+fn total_steps(lengths: &[usize]) -> Result<usize, DemoError> {
+    lengths.iter().try_fold(0usize, |sum, &l| sum.checked_add(l)).ok_or_else(|| {
+        DemoError::Invalid(format!("episode_lengths: the {} episodes' lengths add up to more than {} steps", lengths.len(), usize::MAX))
+    })
+}
+
+/// A per-step array of the file, read episode by episode from its bytes
+/// (the whole array is never copied out: the episodes are the one copy).
+#[derive(Clone, Copy)]
+enum Column<'a> {
+    F32 {
+        bytes: &'a [u8],
+        width: usize,
+    },
+    /// Discrete actions, stored as i64 indices.
+    I64(&'a [u8]),
+    /// An optional array the file leaves out (`log_probs`).
+    Zeros,
+}
+
+impl Column<'_> {
+    /// Rows `start..end`, as f32.
+    fn rows(&self, start: usize, end: usize) -> Vec<f32> {
+        match *self {
+            Column::F32 { bytes, width } => {
+                bytes[start * width * 4..end * width * 4].chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect()
+            }
+            Column::I64(bytes) => bytes[start * 8..end * 8]
+                .chunks_exact(8)
+                .map(|c| i64::from_le_bytes([c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7]]) as f32)
+                .collect(),
+            Column::Zeros => vec![0.0; end - start],
+        }
+    }
+}
+
+/// The per-step arrays, each checked to hold `n` steps.
+struct Steps<'a> {
+    observations: Column<'a>,
+    actions: Column<'a>,
+    next_observations: Column<'a>,
+    rewards: Column<'a>,
+    log_probs: Column<'a>,
+}
+
+impl<'a> Steps<'a> {
+    fn read(file: &TensorFile<'a>, n: usize, obs_dim: usize, action_space: &Space) -> Result<Self, DemoError> {
+        let (obs_shape, observations) = file.f32_bytes("observations")?;
+        if obs_shape != [n, obs_dim] {
+            return Err(DemoError::Invalid(format!(
+                "observations have shape {obs_shape:?}, expected [{n}, {obs_dim}] ({n} steps of the {obs_dim}-dim observation space)"
+            )));
+        }
+        let actions = match action_space {
+            Space::Discrete { .. } => {
+                let (shape, a) = file.i64_bytes("actions")?;
+                expect_shape("actions", &shape, &[n])?;
+                Column::I64(a)
+            }
+            Space::Box { .. } => {
+                let (shape, a) = file.f32_bytes("actions")?;
+                expect_shape("actions", &shape, &[n, action_space.flat_dim()])?;
+                Column::F32 { bytes: a, width: action_space.flat_dim() }
+            }
+        };
+        let (shape, next_observations) = file.f32_bytes("next_observations")?;
+        expect_shape("next_observations", &shape, &[n, obs_dim])?;
+        let (shape, rewards) = file.f32_bytes("rewards")?;
+        expect_shape("rewards", &shape, &[n])?;
+        let log_probs = match file.f32_bytes("log_probs") {
+            Ok((shape, lp)) => {
+                expect_shape("log_probs", &shape, &[n])?;
+                Column::F32 { bytes: lp, width: 1 }
+            }
+            Err(_) => Column::Zeros,
+        };
+        Ok(Self {
+            observations: Column::F32 { bytes: observations, width: obs_dim },
+            actions,
+            next_observations: Column::F32 { bytes: next_observations, width: obs_dim },
+            rewards: Column::F32 { bytes: rewards, width: 1 },
+            log_probs,
+        })
+    }
+}
+
+fn expect_shape(name: &str, shape: &[usize], want: &[usize]) -> Result<(), DemoError> {
+    if shape != want {
+        return Err(DemoError::Invalid(format!("{name} have shape {shape:?}, expected {want:?}")));
+    }
+    Ok(())
+}
+
+/// The `episode_metric.<name>` arrays, one value per episode, by name.
+fn read_metrics(file: &TensorFile<'_>, episodes: usize) -> Result<Vec<(String, Vec<f32>)>, DemoError> {
+    let mut metrics: Vec<(String, Vec<f32>)> = Vec::new();
+    for name in file.names().into_iter().filter(|n| n.starts_with(METRIC_PREFIX)) {
+        let (shape, values) = file.f32(&name)?;
+        expect_shape(&name, &shape, &[episodes])?;
+        metrics.push((name[METRIC_PREFIX.len()..].to_string(), values));
+    }
+    metrics.sort_by(|a, b| a.0.cmp(&b.0));
+    Ok(metrics)
 }
 
 #[cfg(test)]
@@ -289,5 +367,51 @@ mod tests {
         d.episodes = vec![one_step; MAX_EPISODES + 1];
         let err = Demos::from_bytes(&d.to_bytes().unwrap()).unwrap_err().to_string();
         assert!(err.contains(&format!("holds {} episodes; at most {MAX_EPISODES}", MAX_EPISODES + 1)), "{err}");
+    }
+
+    /// A file whose lengths wrap around to the steps its arrays hold
+    /// (4 x 2^62 + 1 = 1 modulo 2^64) and whose arrays hold one step.
+    pub(crate) fn overflowing_lengths_file() -> Vec<u8> {
+        let big = 1i64 << 62;
+        let lengths = [big, big, big, big + 1];
+        let mut meta = HashMap::new();
+        meta.insert("format".to_string(), FORMAT.to_string());
+        meta.insert("env_id".to_string(), "CartPole-v1".to_string());
+        meta.insert("observation_space".to_string(), serde_json::to_string(&Space::uniform_box(2, -1e3, 1e3)).unwrap());
+        meta.insert("action_space".to_string(), serde_json::to_string(&Space::Discrete { n: 2 }).unwrap());
+        let arrays = [
+            ("observations", vec![1, 2], Array::F32(&[0.0, 0.0])),
+            ("actions", vec![1], Array::I64(&[0])),
+            ("next_observations", vec![1, 2], Array::F32(&[0.0, 0.0])),
+            ("rewards", vec![1], Array::F32(&[1.0])),
+            ("episode_lengths", vec![4], Array::I64(&lengths)),
+            ("terminated", vec![4], Array::U8(&[0, 0, 0, 1])),
+        ];
+        safetensors_io::encode(&arrays, meta).unwrap()
+    }
+
+    #[test]
+    fn episode_lengths_that_overflow_are_refused_naming_the_field() {
+        let err = Demos::from_bytes(&overflowing_lengths_file()).unwrap_err().to_string();
+        assert!(err.contains("episode_lengths") && err.contains("add up to more than"), "{err}");
+    }
+
+    #[test]
+    fn the_overflow_regression_seed_is_the_file_the_test_builds() {
+        let seed = concat!(env!("CARGO_MANIFEST_DIR"), "/../tests/fuzz/regressions/demo_file/episode-lengths-overflow.safetensors");
+        let bytes = std::fs::read(seed).unwrap_or_default();
+        assert!(Demos::from_bytes(&bytes).unwrap_err().to_string().contains("episode_lengths"), "{seed}");
+    }
+
+    #[test]
+    fn a_negative_or_zero_episode_length_is_refused_naming_its_index() {
+        let mut d = demos();
+        d.episodes[1].observations.clear();
+        d.episodes[1].actions.clear();
+        d.episodes[1].log_probs.clear();
+        d.episodes[1].env_rewards.clear();
+        d.episodes[1].final_observation.clear();
+        let err = Demos::from_bytes(&d.to_bytes().unwrap()).unwrap_err().to_string();
+        assert!(err.contains("episode_lengths[1]: 0"), "{err}");
     }
 }

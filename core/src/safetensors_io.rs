@@ -103,6 +103,19 @@ impl<'a> TensorFile<'a> {
             .map_err(|_| TensorFileError::Tensor { name: name.into(), message: "missing".into() })
     }
 
+    /// An f32 array's shape and its little-endian bytes, not copied (a
+    /// reader that splits a large array need not hold it twice).
+    pub fn f32_bytes(&self, name: &str) -> Result<(Vec<usize>, &'a [u8]), TensorFileError> {
+        let v = self.view(name, Dtype::F32)?;
+        Ok((v.shape().to_vec(), v.data()))
+    }
+
+    /// [`TensorFile::f32_bytes`] of an i64 array.
+    pub fn i64_bytes(&self, name: &str) -> Result<(Vec<usize>, &'a [u8]), TensorFileError> {
+        let v = self.view(name, Dtype::I64)?;
+        Ok((v.shape().to_vec(), v.data()))
+    }
+
     pub fn f32(&self, name: &str) -> Result<(Vec<usize>, Vec<f32>), TensorFileError> {
         let v = self.view(name, Dtype::F32)?;
         let data = v.data().chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().unwrap())).collect();
