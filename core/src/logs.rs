@@ -251,8 +251,7 @@ impl LogSchema {
     }
 
     fn episodes_of(&self, table: &Table, file: &str) -> Result<Logs, LogError> {
-        let cell_error =
-            |row: usize, column: &str, message: String| LogError::Cell { file: file.into(), row: row + 1, column: column.into(), message };
+        let cell_error = |row: usize, column: &str, message: String| log_cell_error(file, row, column, message);
         // Widths (numbers per column) are set by the first row.
         let mut widths: HashMap<String, usize> = HashMap::new();
         let mut numbers = Vec::new();
@@ -290,28 +289,17 @@ impl LogSchema {
                     finished.insert(previous.clone(), *first_row);
                 }
                 if let Some(first_row) = finished.get(&id) {
-                    return Err(cell_error(
-                        row,
-                        &self.episode,
-                        format!(
-                            "episode '{id}' resumes here after another began (its rows start at row {}; rows of an episode must be contiguous)",
-                            first_row + 1
-                        ),
-                    ));
+                    let why = format!(
+                        "episode '{id}' resumes here after another began (its rows start at row {}; rows of an episode must be contiguous)",
+                        first_row + 1
+                    );
+                    return Err(cell_error(row, &self.episode, why));
                 }
                 episodes.push((id, row, Vec::new()));
                 last_time = None;
             }
             if let Some(column) = &self.timestamp {
-                let mut t = Vec::new();
-                table.columns[column][row].numbers(&mut t).map_err(|Problem(m)| cell_error(row, column, m))?;
-                if t.len() != 1 {
-                    return Err(cell_error(row, column, "a timestamp is one number".into()));
-                }
-                if last_time.is_some_and(|last| t[0] <= last) {
-                    return Err(cell_error(row, column, format!("time {} does not increase within the episode", t[0])));
-                }
-                last_time = Some(t[0]);
+                last_time = Some(next_time(table, column, row, last_time).map_err(|m| cell_error(row, column, m))?);
             }
             episodes.last_mut().expect("pushed above").2.push((state, action));
         }
@@ -322,25 +310,53 @@ impl LogSchema {
             Some(n) => Space::Discrete { n },
             None => Space::Box { low: vec![f32::NEG_INFINITY; action_dim], high: vec![f32::INFINITY; action_dim] },
         };
-        let mut segments = Vec::with_capacity(episodes.len());
-        for (id, first_row, rows) in episodes {
-            if rows.len() < 2 {
-                return Err(cell_error(
-                    first_row,
-                    &self.episode,
-                    format!("episode '{id}' has one row; an episode needs a step and the state after it"),
-                ));
-            }
-            let (steps, last) = rows.split_at(rows.len() - 1);
-            let mut segment = Segment { starts_episode: true, truncated: true, ..Default::default() };
-            for (state, action) in steps {
-                segment.push_step(state, action, 0.0, 0.0);
-            }
-            segment.final_observation = last[0].0.clone();
-            segments.push(segment);
-        }
+        let segments = episodes
+            .into_iter()
+            .map(|(id, first_row, rows)| {
+                segment_of(rows).ok_or_else(|| {
+                    cell_error(
+                        first_row,
+                        &self.episode,
+                        format!("episode '{id}' has one row; an episode needs a step and the state after it"),
+                    )
+                })
+            })
+            .collect::<Result<Vec<_>, _>>()?;
         Ok(Logs { schema: self.clone(), state_dim, action_space, episodes: segments })
     }
+}
+
+fn log_cell_error(file: &str, row: usize, column: &str, message: String) -> LogError {
+    LogError::Cell { file: file.into(), row: row + 1, column: column.into(), message }
+}
+
+/// The timestamp of `row`, which must be one number later than the
+/// episode's `last` one.
+fn next_time(table: &Table, column: &str, row: usize, last: Option<f64>) -> Result<f64, String> {
+    let mut t = Vec::new();
+    table.columns[column][row].numbers(&mut t).map_err(|Problem(m)| m)?;
+    if t.len() != 1 {
+        return Err("a timestamp is one number".into());
+    }
+    if last.is_some_and(|last| t[0] <= last) {
+        return Err(format!("time {} does not increase within the episode", t[0]));
+    }
+    Ok(t[0])
+}
+
+/// An episode's rows as a segment: each row's state and action a step, the
+/// last row's state the final observation; None for a single row.
+fn segment_of(rows: Vec<StateAction>) -> Option<Segment> {
+    let (steps, last) = rows.split_at_checked(rows.len().checked_sub(1)?)?;
+    if steps.is_empty() {
+        return None;
+    }
+    let mut segment = Segment { starts_episode: true, truncated: true, ..Default::default() };
+    for (state, action) in steps {
+        segment.push_step(state, action, 0.0, 0.0);
+    }
+    segment.final_observation = last[0].0.clone();
+    Some(segment)
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]

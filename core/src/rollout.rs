@@ -95,18 +95,10 @@ pub fn continue_until(
     let Some(first) = envs.first() else { return Ok(Some(0)) };
     let obs_dim = first.observation_space().flat_dim();
     let act_dim = first.action_space().flat_dim();
-    // Real-time simulators: every batch step is due `pace` after the last.
-    let pace = first.real_time_step();
+    let mut pacer = Pacer::new(first.real_time_step());
     let n = envs.len();
+    let mut segments = open_segments(envs, cursor, obs_dim);
     let obs = &mut cursor.obs;
-    let mut segments: Vec<Segment> = Vec::with_capacity(n);
-    for (i, env) in envs.iter_mut().enumerate() {
-        if std::mem::take(&mut cursor.needs_reset[i]) {
-            env.reset(None, &mut obs[i * obs_dim..(i + 1) * obs_dim]);
-            cursor.starts_episode[i] = true;
-        }
-        segments.push(Segment { env_index: i as u32, starts_episode: cursor.starts_episode[i], ..Default::default() });
-    }
     let quota = match budget {
         Budget::StepsPerEnv(s) => s,
         Budget::EpisodesPerEnv(e) => e,
@@ -117,21 +109,9 @@ pub fn continue_until(
     let mut batch_actions = vec![0f32; n * act_dim];
     let mut batch_log_probs = vec![0f32; n];
     let mut steps = 0u64;
-    let started = std::time::Instant::now();
-    let mut ticks = 0u32;
 
     while !active.is_empty() {
-        if let Some(pace) = pace {
-            let due = started + pace * ticks;
-            loop {
-                let now = std::time::Instant::now();
-                if due <= now || stop() {
-                    break;
-                }
-                std::thread::sleep((due - now).min(STOP_POLL));
-            }
-            ticks += 1;
-        }
+        pacer.wait(stop);
         if stop() {
             return Ok(None);
         }
@@ -156,18 +136,9 @@ pub fn continue_until(
 
             let mut keep_going = true;
             if out.done() {
-                segment.end_episode(env_obs, &out, envs[i].as_ref());
-                let fresh = Segment { env_index: i as u32, starts_episode: true, ..Default::default() };
-                sink(std::mem::replace(segment, fresh));
-                if let Budget::EpisodesPerEnv(_) = budget {
-                    left[i] -= 1;
-                    keep_going = left[i] > 0;
-                }
-                if keep_going {
-                    envs[i].reset(None, env_obs);
-                } else {
-                    cursor.needs_reset[i] = true;
-                }
+                let episodes_left = matches!(budget, Budget::EpisodesPerEnv(_)).then_some(&mut left[i]);
+                keep_going = finish_episode(envs[i].as_mut(), segment, env_obs, &out, episodes_left, sink);
+                cursor.needs_reset[i] = !keep_going;
                 cursor.starts_episode[i] = true;
             }
             if let Budget::StepsPerEnv(_) = budget {
@@ -188,6 +159,74 @@ pub fn continue_until(
         active = still_active;
     }
     Ok(Some(steps))
+}
+
+/// A fresh segment per environment, resetting first those `cursor` says
+/// must be.
+fn open_segments(envs: &mut [Box<dyn Env>], cursor: &mut EnvCursor, obs_dim: usize) -> Vec<Segment> {
+    let mut segments = Vec::with_capacity(envs.len());
+    for (i, env) in envs.iter_mut().enumerate() {
+        if std::mem::take(&mut cursor.needs_reset[i]) {
+            env.reset(None, &mut cursor.obs[i * obs_dim..(i + 1) * obs_dim]);
+            cursor.starts_episode[i] = true;
+        }
+        segments.push(Segment { env_index: i as u32, starts_episode: cursor.starts_episode[i], ..Default::default() });
+    }
+    segments
+}
+
+/// Closes the episode an environment has just ended and hands it to
+/// `sink`; with an episodes budget (`episodes_left`), counts it. Resets the
+/// environment if it steps on; whether it does.
+fn finish_episode(
+    env: &mut dyn Env,
+    segment: &mut Segment,
+    env_obs: &mut [f32],
+    out: &crate::env::StepOutcome,
+    episodes_left: Option<&mut u32>,
+    sink: &mut dyn FnMut(Segment),
+) -> bool {
+    segment.end_episode(env_obs, out, env);
+    let fresh = Segment { env_index: segment.env_index, starts_episode: true, ..Default::default() };
+    sink(std::mem::replace(segment, fresh));
+    let keep_going = match episodes_left {
+        Some(left) => {
+            *left -= 1;
+            *left > 0
+        }
+        None => true,
+    };
+    if keep_going {
+        env.reset(None, env_obs);
+    }
+    keep_going
+}
+
+/// Real-time simulators: every batch step is due `pace` after the last.
+struct Pacer {
+    pace: Option<std::time::Duration>,
+    started: std::time::Instant,
+    ticks: u32,
+}
+
+impl Pacer {
+    fn new(pace: Option<std::time::Duration>) -> Self {
+        Self { pace, started: std::time::Instant::now(), ticks: 0 }
+    }
+
+    /// Sleeps until the next step is due, or until `stop`.
+    fn wait(&mut self, stop: &dyn Fn() -> bool) {
+        let Some(pace) = self.pace else { return };
+        let due = self.started + pace * self.ticks;
+        loop {
+            let now = std::time::Instant::now();
+            if due <= now || stop() {
+                break;
+            }
+            std::thread::sleep((due - now).min(STOP_POLL));
+        }
+        self.ticks += 1;
+    }
 }
 
 /// Uniformly random actions: the baseline of normalized returns.

@@ -325,14 +325,35 @@ impl JobManager {
     /// Writes the job directory and the store's record, then starts the
     /// training thread.
     fn start(&self, spec: JobSpec, prepared: Prepared, demo_bytes: &[u8], model_bytes: &[u8]) -> Result<String, SubmitError> {
-        let resolved_toml = spec.to_toml();
         let id = format!("job-{:06}", self.next_id.fetch_add(1, Ordering::Relaxed) + 1);
         let dir = self.data_dir.join("jobs").join(&id);
+        // A submission refused half-way (a full disk) leaves no directory.
+        let record = self.write_job(&id, &dir, &spec, &prepared, (demo_bytes, model_bytes)).inspect_err(|_| {
+            let _ = std::fs::remove_dir_all(&dir);
+        })?;
+        let job = Arc::new(Job::new(id.clone(), dir, record, self.shutdown.child_token()));
+        self.jobs.insert(id.clone(), job.clone());
+        info!(job_id = %id, name = %spec.name, algo = spec.algo().name(), env = %spec.env_label(), "job submitted");
+        self.start_thread(job, spec, prepared, model_bytes.to_vec(), false)?;
+        Ok(id)
+    }
+
+    /// The job's directory (its resolved job file and uploads) and its
+    /// record in the store.
+    fn write_job(
+        &self,
+        id: &str,
+        dir: &std::path::Path,
+        spec: &JobSpec,
+        prepared: &Prepared,
+        (demo_bytes, model_bytes): (&[u8], &[u8]),
+    ) -> Result<JobRecord, SubmitError> {
+        let resolved_toml = spec.to_toml();
         let write = |name: &str, bytes: &[u8]| {
             let path = dir.join(name);
             irl_core::write_atomically(&path, bytes).map_err(|source| SubmitError::Io { path, source })
         };
-        std::fs::create_dir_all(&dir).map_err(|source| SubmitError::Io { path: dir.clone(), source })?;
+        std::fs::create_dir_all(dir).map_err(|source| SubmitError::Io { path: dir.to_path_buf(), source })?;
         write("spec.toml", resolved_toml.as_bytes())?;
         if let Some(d) = &prepared.demos {
             let name = if spec.algo() == AlgoKind::Dynamics { "logs.safetensors" } else { "demos.safetensors" };
@@ -344,7 +365,7 @@ impl JobManager {
         let demos_sha256 = (!demo_bytes.is_empty()).then(|| self.store.put_blob(demo_bytes)).transpose()?;
         let model_sha256 = (!model_bytes.is_empty()).then(|| self.store.put_blob(model_bytes)).transpose()?;
         let record = JobRecord {
-            job_id: id.clone(),
+            job_id: id.to_string(),
             name: spec.name.clone(),
             algo: spec.algo().name().into(),
             env_id: spec.env_label(),
@@ -356,11 +377,7 @@ impl JobManager {
         };
         // Recorded before anything runs: from here on a crash resumes it.
         self.store.insert_job(&record, demos_sha256.as_deref(), model_sha256.as_deref())?;
-        let job = Arc::new(Job::new(id.clone(), dir, record, self.shutdown.child_token()));
-        self.jobs.insert(id.clone(), job.clone());
-        info!(job_id = %id, name = %spec.name, algo = spec.algo().name(), env = %spec.env_label(), "job submitted");
-        self.start_thread(job, spec, prepared, model_bytes.to_vec(), false)?;
-        Ok(id)
+        Ok(record)
     }
 
     fn start_thread(
@@ -496,31 +513,37 @@ fn train(job: Arc<Job>, ctx: JobContext, rollouts: HubRollouts, store: Arc<Store
     let mut info = job.info();
     info.state = state;
     info.error = message.clone();
-    let recorded = try_record(&store, &info, &job.dir, true);
+    // Clients hear of the end only once the store holds it: a job shown as
+    // failed must not be running again after a restart.
+    if let Err(e) = try_record(&store, &info, &job.dir, true) {
+        let ended = format!("{state:?}").to_lowercase();
+        let waiting = format!("the job has ended ({ended}), but the store cannot record that yet ({e}); retrying");
+        job.info.send_modify(|i| i.error = waiting);
+        if !record_when_possible(&store, &info, &job.dir, &ctx.shutdown) {
+            return;
+        }
+    }
     job.info.send_modify(|i| {
         i.state = state;
         i.error = message;
     });
-    if recorded.is_err() {
-        record_when_possible(&store, &info, &job.dir, &ctx.shutdown);
-    }
 }
 
 /// How often a job's end is tried again while the store cannot take it.
 const RECORD_RETRY: std::time::Duration = std::time::Duration::from_secs(2);
 
 /// Tries to record a job's end until the store takes it (a full disk
-/// freed) or the server shuts down: a failed job must not come back as
-/// running after a restart because its end was never written. (Watchers
-/// were told already.)
-fn record_when_possible(store: &Store, info: &JobRecord, dir: &std::path::Path, shutdown: &CancellationToken) {
+/// freed), true then; false if the server shuts down first (the job then
+/// resumes when it restarts, as the store says it still runs).
+fn record_when_possible(store: &Store, info: &JobRecord, dir: &std::path::Path, shutdown: &CancellationToken) -> bool {
     while !shutdown.is_cancelled() {
         std::thread::sleep(RECORD_RETRY);
         if try_record(store, info, dir, true).is_ok() {
             info!(job_id = %info.job_id, "recorded the job's end in the store after all");
-            return;
+            return true;
         }
     }
+    false
 }
 
 /// Saves a job's info in the store, and with `ended` indexes its artifacts;

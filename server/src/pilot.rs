@@ -4,9 +4,10 @@
 //! caller's controls on; the stretches the caller flew are stored with the
 //! job (`interventions`) and join its expert data from its next iteration.
 
+use std::collections::HashMap;
 use std::pin::Pin;
-use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 use futures::Stream;
@@ -33,17 +34,123 @@ const CLOCK_SPEEDS: std::ops::RangeInclusive<f64> = 0.05..=100.0;
 /// How long a session waits for its job's first policy to fly.
 const FIRST_POLICY_WAIT: Duration = Duration::from_secs(120);
 
+/// A session whose caller sends no control for this long is taken for gone
+/// and ends (docs/CONSOLE.md): an idle session would hold a worker slot for
+/// ever. A caller that only watches sends a give-back control (`take =
+/// false`) now and then; the console's live page does while it is shown.
+pub(crate) const IDLE_LIMIT: Duration = Duration::from_secs(60);
+
 pub(crate) type FrameStream = Pin<Box<dyn Stream<Item = Result<pb::PilotFrame, Status>> + Send>>;
 
 /// The sessions open.
 pub(crate) struct Sessions {
     open: Arc<Semaphore>,
     next: AtomicU64,
+    /// Sessions open, by job.
+    per_job: Arc<Mutex<HashMap<String, usize>>>,
+    idle_limit: Duration,
 }
 
 impl Default for Sessions {
     fn default() -> Self {
-        Self { open: Arc::new(Semaphore::new(MAX_SESSIONS)), next: AtomicU64::new(0) }
+        Self { open: Arc::new(Semaphore::new(MAX_SESSIONS)), next: AtomicU64::new(0), per_job: Default::default(), idle_limit: IDLE_LIMIT }
+    }
+}
+
+/// How many sessions a job may have open when the workers that can run its
+/// tasks have `slots` slots: at most half of them, so that training keeps
+/// the rest (at least one); one while no such worker is connected (the
+/// session then waits, as the job does).
+fn sessions_allowed(slots: u32) -> usize {
+    if slots == 0 { 1 } else { (slots / 2) as usize }
+}
+
+/// A job's seat for one session, given back when the session ends.
+struct Seat {
+    job_id: String,
+    per_job: Arc<Mutex<HashMap<String, usize>>>,
+}
+
+impl Sessions {
+    /// A seat for one more session of `job_id`, or why not.
+    fn seat(&self, job_id: &str, allowed: usize, slots: u32) -> Result<Seat, Status> {
+        let mut open = self.per_job.lock().unwrap_or_else(|e| e.into_inner());
+        let count = open.entry(job_id.to_string()).or_default();
+        if *count >= allowed {
+            return Err(Status::resource_exhausted(format!(
+                "Pilot: job '{job_id}' has {count} session(s) open, and live episodes may hold at most half of the {slots} slot(s) \
+                 of the workers that can run it (training keeps the rest): close one, or connect a worker"
+            )));
+        }
+        *count += 1;
+        Ok(Seat { job_id: job_id.to_string(), per_job: self.per_job.clone() })
+    }
+}
+
+impl Drop for Seat {
+    fn drop(&mut self) {
+        let mut open = self.per_job.lock().unwrap_or_else(|e| e.into_inner());
+        if let Some(count) = open.get_mut(&self.job_id) {
+            *count = count.saturating_sub(1);
+            if *count == 0 {
+                open.remove(&self.job_id);
+            }
+        }
+    }
+}
+
+/// The slots of the connected workers that serve `env` (an id, or a
+/// prefix ending in `*`, as a worker's hello lists them).
+fn slots_serving(workers: &[pb::WorkerStatus], env: &str) -> u32 {
+    let serves = |id: &String| match id.strip_suffix('*') {
+        Some(prefix) => env.starts_with(prefix),
+        None => id == env,
+    };
+    workers.iter().filter(|w| w.env_ids.iter().any(serves)).map(|w| w.slots).sum()
+}
+
+/// The caller's controls, and when the session ends for want of one.
+struct Controls {
+    inbound: mpsc::Receiver<pb::PilotControl>,
+    idle_limit: Duration,
+    idle_at: tokio::time::Instant,
+}
+
+/// What a session heard from its caller.
+enum Heard {
+    Control(pb::PilotControl),
+    /// The caller closed its stream.
+    Gone,
+    /// No control within the idle limit.
+    Idle,
+}
+
+impl Controls {
+    fn new(inbound: mpsc::Receiver<pb::PilotControl>, idle_limit: Duration) -> Self {
+        Self { inbound, idle_limit, idle_at: tokio::time::Instant::now() + idle_limit }
+    }
+
+    /// The next control, or why none comes (cancel-safe).
+    async fn next(&mut self) -> Heard {
+        tokio::select! {
+            // A control (or the end) already there counts, however late.
+            biased;
+            control = self.inbound.recv() => match control {
+                Some(control) => {
+                    self.idle_at = tokio::time::Instant::now() + self.idle_limit;
+                    Heard::Control(control)
+                }
+                None => Heard::Gone,
+            },
+            _ = tokio::time::sleep_until(self.idle_at) => Heard::Idle,
+        }
+    }
+
+    fn idle_error(&self) -> Status {
+        Status::deadline_exceeded(format!(
+            "no control for {} s: the session ended (a caller that only watches sends a give-back control, take = false, now and then)",
+            self.idle_limit.as_secs()
+        ))
     }
 }
 
@@ -89,7 +196,8 @@ pub(crate) async fn open_stream(
 
 /// Checks `start` and begins flying, taking the controls from `controls`
 /// (the gRPC stream's, or the web console's); the session's number and its
-/// frames. The session ends when `controls` closes.
+/// frames. The session ends when `controls` closes, or sends nothing
+/// for the idle limit.
 pub(crate) async fn open(
     jobs: Arc<JobManager>,
     sessions: &Sessions,
@@ -101,14 +209,17 @@ pub(crate) async fn open(
     }
     let job = jobs.get(&start.job_id).ok_or_else(|| Status::not_found(format!("start.job_id: no job '{}'", start.job_id)))?;
     let flight = flight(job, start)?;
+    let slots = slots_serving(&jobs.hub().workers(), flight.env.served_id());
+    let seat = sessions.seat(&flight.job.id, sessions_allowed(slots), slots)?;
     let permit = sessions.open.clone().try_acquire_owned().map_err(|_| {
         Status::resource_exhausted(format!("Pilot: {MAX_SESSIONS} sessions are open (each holds a worker slot); try again later"))
     })?;
+    let controls = Controls::new(controls, sessions.idle_limit);
     let session = sessions.next.fetch_add(1, Ordering::Relaxed) + 1;
     let (out, frames) = mpsc::channel(256);
     let closing = jobs.closing();
     tokio::spawn(async move {
-        let _permit = permit;
+        let (_permit, _seat) = (permit, seat);
         let who = flight.start.who.clone();
         info!(job_id = %flight.job.id, session, %who, "pilot session opened");
         let why = fly(jobs, &flight, session, controls, &out, closing).await;
@@ -176,7 +287,7 @@ async fn fly(
     jobs: Arc<JobManager>,
     flight: &Flight,
     session: u64,
-    mut controls: mpsc::Receiver<pb::PilotControl>,
+    mut controls: Controls,
     out: &mpsc::Sender<Result<pb::PilotFrame, Status>>,
     closing: CancellationToken,
 ) -> String {
@@ -225,7 +336,7 @@ async fn fly_episode(
     flight: &Flight,
     (session, episode): (u64, u32),
     weights: Arc<pb::PolicyWeights>,
-    (controls, holding): (&mut mpsc::Receiver<pb::PilotControl>, &mut Option<Vec<f32>>),
+    (controls, holding): (&mut Controls, &mut Option<Vec<f32>>),
     out: &mpsc::Sender<Result<pb::PilotFrame, Status>>,
     closing: &CancellationToken,
 ) -> Result<bool, Status> {
@@ -264,13 +375,14 @@ async fn fly_episode(
                     return Ok(false);
                 }
             }
-            control = controls.recv() => match control {
-                Some(control) if control.episode != episode => {}
-                Some(control) => {
+            heard = controls.next() => match heard {
+                Heard::Control(control) if control.episode != episode => {}
+                Heard::Control(control) => {
                     *holding = checked_control(control, &flight.shape.action_space)?;
                     hub.control(session, holding.is_some(), holding.as_deref().unwrap_or_default());
                 }
-                None => return Ok(false),
+                Heard::Gone => return Ok(false),
+                Heard::Idle => return Err(controls.idle_error()),
             },
         }
     };
@@ -408,5 +520,51 @@ mod tests {
         assert!(checked_control(take(vec![0.5]), &lean).is_err());
         // Giving the controls back needs no action.
         assert_eq!(checked_control(pb::PilotControl { take: false, action: vec![9.0; 7], episode: 0 }, &lean).unwrap(), None);
+    }
+
+    #[tokio::test]
+    async fn a_session_whose_caller_sends_no_control_within_the_idle_limit_ends() {
+        let limit = Duration::from_millis(300);
+        let (tx, rx) = mpsc::channel(4);
+        let mut controls = Controls::new(rx, limit);
+        let started = std::time::Instant::now();
+        tx.send(take(vec![1.0])).await.unwrap();
+        assert!(matches!(controls.next().await, Heard::Control(_)));
+        // Each control moves the limit on: this one comes after most of it.
+        tokio::time::sleep(limit * 2 / 3).await;
+        tx.send(take(vec![0.0])).await.unwrap();
+        assert!(matches!(controls.next().await, Heard::Control(_)));
+        let last = std::time::Instant::now();
+        assert!(matches!(controls.next().await, Heard::Idle));
+        assert!(last.elapsed() >= limit && started.elapsed() >= limit * 5 / 3, "ended {:?} after the last control", last.elapsed());
+        assert!(controls.idle_error().message().starts_with("no control for"));
+        drop(tx);
+        assert!(matches!(controls.next().await, Heard::Gone));
+        assert_eq!(IDLE_LIMIT, Duration::from_secs(60), "docs/CONSOLE.md names it");
+    }
+
+    #[test]
+    fn live_sessions_hold_at_most_half_of_a_jobs_slots_and_training_keeps_one() {
+        for (slots, allowed) in [(0, 1), (1, 0), (2, 1), (3, 1), (8, 4), (9, 4)] {
+            assert_eq!(sessions_allowed(slots), allowed, "{slots} slots");
+        }
+        let worker = |slots, env_ids: &[&str]| pb::WorkerStatus {
+            slots,
+            env_ids: env_ids.iter().map(|s| s.to_string()).collect(),
+            ..Default::default()
+        };
+        let workers = [worker(3, &["uav-landing"]), worker(2, &["CartPole-v1"]), worker(4, &["uav-*"])];
+        assert_eq!(slots_serving(&workers, "uav-landing"), 7);
+        assert_eq!(slots_serving(&workers, "Pendulum-v1"), 0);
+
+        let sessions = Sessions::default();
+        let first = sessions.seat("job-1", 2, 4).unwrap();
+        let _second = sessions.seat("job-1", 2, 4).unwrap();
+        let refused = sessions.seat("job-1", 2, 4).err().unwrap();
+        assert_eq!(refused.code(), tonic::Code::ResourceExhausted);
+        assert!(refused.message().contains("half of the 4 slot(s)"), "{}", refused.message());
+        let _other_job = sessions.seat("job-2", 2, 4).unwrap();
+        drop(first);
+        assert!(sessions.seat("job-1", 2, 4).is_ok(), "a session that ended gives its seat back");
     }
 }

@@ -13,9 +13,11 @@
 //! - [`algo`]: one table per algorithm and policy optimizer.
 //! - [`policy`]: the jobs that learn a policy (RL, GAIL, AIRL, GCL, BC).
 //! - [`file`]: reading and writing the TOML.
+//! - [`client_tables`]: the tables only the CLI reads (`[expert]`, `[pilot]`).
 
 pub mod algo;
 pub mod check;
+pub mod client_tables;
 mod file;
 pub mod policy;
 pub mod tables;

@@ -250,3 +250,186 @@ except urllib.error.HTTPError as e:
     let (code, _) = get(&addr, "/api/jobs", &[]);
     assert_eq!(code, 0, "plain HTTP answered on the TLS console");
 }
+
+/// One raw HTTP/1.1 request: (status code, head, body). `headers` may name
+/// the Host (else the console's address); a chunked body is joined.
+fn http(addr: &str, method: &str, path: &str, headers: &[(&str, &str)], body: &str) -> (u16, String, String) {
+    let mut stream = std::net::TcpStream::connect(addr).expect("connect to the console");
+    let mut head = String::new();
+    if !headers.iter().any(|(k, _)| k.eq_ignore_ascii_case("host")) {
+        head.push_str(&format!("Host: {addr}\r\n"));
+    }
+    for (k, v) in headers {
+        head.push_str(&format!("{k}: {v}\r\n"));
+    }
+    let request = format!("{method} {path} HTTP/1.1\r\n{head}Content-Length: {}\r\nConnection: close\r\n\r\n{body}", body.len());
+    let mut raw = Vec::new();
+    if stream.write_all(request.as_bytes()).is_ok() {
+        let _ = stream.read_to_end(&mut raw);
+    }
+    let text = String::from_utf8_lossy(&raw).to_string();
+    let code = text.split(' ').nth(1).and_then(|c| c.parse().ok()).unwrap_or(0);
+    let (head, body) = text.split_once("\r\n\r\n").map(|(h, b)| (h.to_string(), b.to_string())).unwrap_or_default();
+    let body = if head.to_ascii_lowercase().contains("transfer-encoding: chunked") { dechunk(&body) } else { body };
+    (code, head, body)
+}
+
+/// A chunked body's data.
+fn dechunk(mut body: &str) -> String {
+    let mut out = String::new();
+    while let Some((size, rest)) = body.split_once("\r\n") {
+        let Ok(size) = usize::from_str_radix(size.trim(), 16) else { break };
+        if size == 0 || rest.len() < size {
+            break;
+        }
+        out.push_str(&rest[..size]);
+        body = rest[size..].strip_prefix("\r\n").unwrap_or(&rest[size..]);
+    }
+    out
+}
+
+fn state_of(addr: &str, id: &str) -> String {
+    let (_, _, body) = http(addr, "GET", &format!("/api/jobs/{id}"), &[], "");
+    serde_json::from_str::<serde_json::Value>(&body).map(|j| j["state"].as_str().unwrap_or_default().to_string()).unwrap_or_default()
+}
+
+/// A server without tokens, its console on a free loopback port.
+fn tokenless_console(dir: &std::path::Path) -> (Server, String) {
+    let addr = format!("127.0.0.1:{}", free_port());
+    let server = Server::start_with(&dir.join("data"), &["--http-listen", addr.as_str()]);
+    wait_listening(&addr);
+    (server, addr)
+}
+
+/// A page of another site that the browser was made to send to 127.0.0.1
+/// (DNS rebinding: its own name in Host) changes nothing; nor does one that
+/// names this console but comes from another origin.
+#[test]
+fn a_console_without_tokens_answers_only_to_its_own_name_and_pages() {
+    let tmp = TempDir::new("console-host");
+    let (server, addr) = tokenless_console(tmp.path());
+    let job_file = write(tmp.path(), "job.toml", TINY_JOB);
+    // No worker: the job stays running.
+    let id = ok(server.irl(&["submit", job_file.to_str().unwrap()]), "submit").trim().to_string();
+    let evil = ("Host", "evil.example");
+    let ours = ("x-irl-console", "1");
+
+    let (code, _, body) = http(&addr, "GET", "/api/jobs", &[evil], "");
+    assert_eq!(code, 403, "{body}");
+    assert!(body.contains("evil.example"), "{body}");
+    for host in [addr.clone(), addr.replace("127.0.0.1", "localhost")] {
+        assert_eq!(http(&addr, "GET", "/api/jobs", &[("Host", &host)], "").0, 200, "{host}");
+    }
+    assert_eq!(http(&addr, "POST", &format!("/api/jobs/{id}/cancel"), &[evil, ours], "{}").0, 403);
+    let submission = json!({ "spec_toml": TINY_JOB }).to_string();
+    assert_eq!(http(&addr, "POST", "/api/jobs", &[evil, ours, ("content-type", "application/json")], &submission).0, 403);
+    let origin = ("Origin", "http://evil.example");
+    assert_eq!(http(&addr, "POST", &format!("/api/jobs/{id}/cancel"), &[origin, ours], "{}").0, 403);
+    // The GET that opens a live session, from another site: refused before
+    // Pilot is asked (which would refuse an rl job with 409).
+    let live = format!("/api/jobs/{id}/live");
+    assert_eq!(http(&addr, "GET", &live, &[("Sec-Fetch-Site", "cross-site")], "").0, 403);
+    assert_eq!(http(&addr, "GET", &live, &[origin], "").0, 403);
+    assert_eq!(http(&addr, "GET", &live, &[("Sec-Fetch-Site", "same-origin")], "").0, 409);
+    let (_, _, jobs) = http(&addr, "GET", "/api/jobs", &[], "");
+    assert_eq!(serde_json::from_str::<serde_json::Value>(&jobs).unwrap().as_array().unwrap().len(), 1, "{jobs}");
+    assert_eq!(state_of(&addr, &id), "running");
+
+    // From the console's own page: cancelled.
+    let own = format!("http://{addr}");
+    assert_eq!(http(&addr, "POST", &format!("/api/jobs/{id}/cancel"), &[("Origin", &own), ours], "{}").0, 200);
+    let deadline = std::time::Instant::now() + Duration::from_secs(60);
+    while state_of(&addr, &id) != "cancelled" {
+        assert!(std::time::Instant::now() < deadline, "the job was not cancelled within 60 s");
+        std::thread::sleep(Duration::from_millis(200));
+    }
+}
+
+/// The console's answers a new user and an operator found wrong: an ended
+/// job's cancel, `[expert]`, a demo file whose lengths overflow, the job
+/// page's order and links, and an artifact download that is streamed.
+#[test]
+fn the_console_explains_refusals_and_streams_artifacts() {
+    let tmp = TempDir::new("console-answers");
+    let (server, addr) = tokenless_console(tmp.path());
+    let ours = ("x-irl-console", "1");
+    let as_json = ("content-type", "application/json");
+
+    // [expert] is the CLI's: said so, as the CLI and the Python client do.
+    let expert = json!({ "spec_toml": format!("{TINY_JOB}\n[expert]\nepisodes = 10\n") }).to_string();
+    let (code, _, body) = http(&addr, "POST", "/api/jobs", &[ours, as_json], &expert);
+    assert_eq!(code, 400, "{body}");
+    assert!(body.contains("expert: the [expert] table tells the irl CLI") && body.contains("record the demos first"), "{body}");
+
+    // A demo file whose episode lengths wrap around: 400 naming the field,
+    // not a panic (500).
+    let overflow =
+        std::fs::read(PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("fuzz/regressions/demo_file/episode-lengths-overflow.safetensors"))
+            .unwrap();
+    use base64::Engine;
+    let gail = "algo = \"gail\"\n[env]\nid = \"CartPole-v1\"\n[demos]\npath = \"d.safetensors\"\n";
+    let upload = json!({ "spec_toml": gail, "demos_base64": base64::engine::general_purpose::STANDARD.encode(&overflow) }).to_string();
+    let (code, _, body) = http(&addr, "POST", "/api/jobs", &[ours, as_json], &upload);
+    assert_eq!(code, 400, "{body}");
+    assert!(body.contains("episode_lengths"), "{body}");
+
+    let job_file = write(tmp.path(), "job.toml", TINY_JOB);
+    let id = ok(server.irl(&["submit", job_file.to_str().unwrap()]), "submit").trim().to_string();
+    let (_, _, page) = http(&addr, "GET", &format!("/jobs/{id}"), &[], "");
+    let at = |needle: &str| page.find(needle).unwrap_or_else(|| panic!("no {needle} in the job page"));
+    assert!(at("id=\"finished\"") < at("id=\"evals\""), "the summary and artifacts come before the evaluations table");
+    assert!(!page.contains("live-link"), "an rl job has no live view");
+
+    assert_eq!(http(&addr, "POST", &format!("/api/jobs/{id}/cancel"), &[ours], "{}").0, 200);
+    let deadline = std::time::Instant::now() + Duration::from_secs(60);
+    while state_of(&addr, &id) != "cancelled" {
+        assert!(std::time::Instant::now() < deadline, "the job was not cancelled within 60 s");
+        std::thread::sleep(Duration::from_millis(200));
+    }
+    let (code, _, body) = http(&addr, "POST", &format!("/api/jobs/{id}/cancel"), &[ours], "{}");
+    assert_eq!(code, 200, "{body}");
+    let answer: serde_json::Value = serde_json::from_str(&body).unwrap();
+    assert_eq!(answer["message"], format!("job {id} had already ended (cancelled); nothing to cancel"));
+    assert_eq!(answer["state"], "cancelled");
+
+    // The job file, downloaded: the same bytes, sent as a stream (chunked),
+    // not a buffer of the whole file (which would carry a content-length).
+    let (_, _, list) = http(&addr, "GET", &format!("/api/jobs/{id}/artifacts"), &[], "");
+    let list: serde_json::Value = serde_json::from_str(&list).unwrap();
+    let file = list.as_array().unwrap().iter().find(|f| f["bytes"].as_u64() > Some(0)).expect("an artifact that is not empty");
+    let name = file["name"].as_str().unwrap();
+    let (code, head, body) = http(&addr, "GET", &format!("/api/jobs/{id}/artifacts/{name}"), &[], "");
+    assert_eq!(code, 200, "{head}");
+    assert!(head.to_ascii_lowercase().contains("transfer-encoding: chunked"), "{head}");
+    assert_eq!(body.len() as u64, file["bytes"].as_u64().unwrap(), "{name}");
+    assert_eq!(http(&addr, "GET", &format!("/api/jobs/{id}/artifacts/nothing.bin"), &[], "").0, 404);
+}
+
+/// Live views beyond a job's share of its workers' slots are refused with
+/// 429 (as docs/CONSOLE.md says), so that training keeps its slots.
+#[test]
+fn a_live_view_beyond_the_jobs_share_of_slots_is_429() {
+    let tmp = TempDir::new("console-live-share");
+    let (server, addr) = tokenless_console(tmp.path());
+    let _worker = server.worker(2);
+    let pilot = tmp.path().join("pilot.safetensors");
+    ok(irl(&["demos", "pilot", "--episodes", "10", "--out", pilot.to_str().unwrap()]), "pilot demos");
+    let job_file = write(tmp.path(), "job.toml", JOB);
+    let id = ok(server.irl(&["submit", job_file.to_str().unwrap()]), "submit").trim().to_string();
+    let deadline = std::time::Instant::now() + Duration::from_secs(60);
+    while !http(&addr, "GET", "/api/workers", &[], "").2.contains("uav-landing") {
+        assert!(std::time::Instant::now() < deadline, "the worker did not connect within 60 s");
+        std::thread::sleep(Duration::from_millis(200));
+    }
+    // The first view's stream stays open; of 2 slots it may hold one.
+    let path = format!("/api/jobs/{id}/live?clock_speed=4");
+    let mut first = std::net::TcpStream::connect(&addr).unwrap();
+    write!(first, "GET {path} HTTP/1.1\r\nHost: {addr}\r\n\r\n").unwrap();
+    let mut head = [0u8; 12];
+    first.read_exact(&mut head).unwrap();
+    assert_eq!(&head, b"HTTP/1.1 200", "{}", String::from_utf8_lossy(&head));
+    let (code, _, body) = http(&addr, "GET", &path, &[], "");
+    assert_eq!(code, 429, "{body}");
+    assert!(body.contains("at most half of the 2 slot(s)"), "{body}");
+    drop(first);
+}

@@ -150,6 +150,43 @@ struct Physics {
     contacts: Rc<ContactFlags>,
 }
 
+/// Where the lander starts: the top centre of the viewport.
+const INITIAL_X: f64 = VIEWPORT_W / SCALE / 2.0;
+const INITIAL_Y: f64 = VIEWPORT_H / SCALE;
+
+/// One leg (`side` -1 left, 1 right), sprung to the lander by a motor.
+fn add_leg(world: &mut b2::World<Tags>, lander: b2::BodyHandle, index: usize, side: f64) {
+    let mut leg_def = b2::BodyDef::new();
+    leg_def.body_type = b2::BodyType::Dynamic;
+    leg_def.position = vec2(INITIAL_X - side * LEG_AWAY / SCALE, INITIAL_Y);
+    leg_def.angle = (side * 0.05) as f32;
+    let leg = world.create_body_with(&leg_def, Part::Leg(index));
+    {
+        let mut body = world.body_mut(leg);
+        let mut def = b2::FixtureDef::new();
+        def.density = 1.0;
+        def.restitution = 0.0;
+        def.filter.category_bits = 0x0020;
+        def.filter.mask_bits = 0x0001;
+        body.create_fixture(&b2::PolygonShape::new_box((LEG_W / SCALE) as f32, (LEG_H / SCALE) as f32), &mut def);
+    }
+    let mut joint = b2::RevoluteJointDef::new(lander, leg);
+    joint.local_anchor_a = vec2(0.0, 0.0);
+    joint.local_anchor_b = vec2(side * LEG_AWAY / SCALE, LEG_DOWN / SCALE);
+    // pybox2d's revoluteJointDef sets the reference angle to the
+    // bodies' relative angle at creation; the lander starts level.
+    joint.reference_angle = leg_def.angle;
+    joint.enable_motor = true;
+    joint.enable_limit = true;
+    joint.max_motor_torque = LEG_SPRING_TORQUE as f32;
+    joint.motor_speed = (0.3 * side) as f32; // low enough not to jump back into the sky
+    // The legs swing within these angles (gymnasium's "esoteric numbers").
+    let (lower, upper) = if index == 0 { (0.9 - 0.5, 0.9) } else { (-0.9, -0.9 + 0.5) };
+    joint.lower_angle = lower as f32;
+    joint.upper_angle = upper as f32;
+    world.create_joint(&joint);
+}
+
 fn vec2(x: f64, y: f64) -> b2::Vec2 {
     // pybox2d rounds every Python float to float32 on the way into Box2D.
     b2::Vec2 { x: x as f32, y: y as f32 }
@@ -197,21 +234,30 @@ impl LunarLander {
         }
     }
 
-    pub fn is_continuous(&self) -> bool {
-        self.options.continuous
-    }
-
     /// Builds the world for a new episode, drawing terrain and the initial
-    /// push from the environment's generator.
+    /// push from the environment's generator (in gymnasium's order: the
+    /// terrain, the push, then the wind's phases).
     fn build_world(&mut self) -> Physics {
-        let w = VIEWPORT_W / SCALE;
-        let h = VIEWPORT_H / SCALE;
         let mut world = b2::World::<Tags>::new(&vec2(0.0, self.options.gravity));
         let contacts = Rc::new(ContactFlags::default());
         world.set_contact_listener(Box::new(ContactDetector(contacts.clone())));
+        self.add_terrain(&mut world);
+        let lander = self.add_lander(&mut world);
+        if self.options.enable_wind {
+            self.wind_idx = self.rng.integers(-9999, 9999);
+            self.torque_idx = self.rng.integers(-9999, 9999);
+        }
+        for (index, side) in [-1.0f64, 1.0].into_iter().enumerate() {
+            add_leg(&mut world, lander, index, side);
+        }
+        Physics { world, lander, contacts }
+    }
 
-        // Terrain: 12 random heights, flattened around the helipad, smoothed
-        // over neighbours (index -1 wraps to the last height, as in Python).
+    /// The moon: 12 random heights, flattened around the helipad, smoothed
+    /// over neighbours (index -1 wraps to the last height, as in Python).
+    fn add_terrain(&mut self, world: &mut b2::World<Tags>) {
+        let w = VIEWPORT_W / SCALE;
+        let h = VIEWPORT_H / SCALE;
         let mut height: Vec<f64> = (0..=TERRAIN_CHUNKS).map(|_| self.rng.uniform(0.0, h / 2.0)).collect();
         let chunk_x: Vec<f64> = (0..TERRAIN_CHUNKS).map(|i| w / (TERRAIN_CHUNKS - 1) as f64 * i as f64).collect();
         self.helipad_y = h / 4.0;
@@ -221,76 +267,37 @@ impl LunarLander {
         let smooth_y: Vec<f64> = (0..TERRAIN_CHUNKS as isize).map(|i| 0.33 * (at(i - 1) + at(i) + at(i + 1))).collect();
 
         let moon = world.create_body_with(&b2::BodyDef::new(), Part::Moon);
-        {
-            let mut moon = world.body_mut(moon);
-            // pybox2d's `shapes=` fixture: default density 0, friction 0.2.
-            moon.create_fixture(&b2::EdgeShape::new_with(&vec2(0.0, 0.0), &vec2(w, 0.0)), &mut b2::FixtureDef::new());
-            for i in 0..TERRAIN_CHUNKS - 1 {
-                let edge = b2::EdgeShape::new_with(&vec2(chunk_x[i], smooth_y[i]), &vec2(chunk_x[i + 1], smooth_y[i + 1]));
-                let mut def = b2::FixtureDef::new();
-                def.density = 0.0;
-                def.friction = 0.1;
-                moon.create_fixture(&edge, &mut def);
-            }
+        let mut moon = world.body_mut(moon);
+        // pybox2d's `shapes=` fixture: default density 0, friction 0.2.
+        moon.create_fixture(&b2::EdgeShape::new_with(&vec2(0.0, 0.0), &vec2(w, 0.0)), &mut b2::FixtureDef::new());
+        for i in 0..TERRAIN_CHUNKS - 1 {
+            let edge = b2::EdgeShape::new_with(&vec2(chunk_x[i], smooth_y[i]), &vec2(chunk_x[i + 1], smooth_y[i + 1]));
+            let mut def = b2::FixtureDef::new();
+            def.density = 0.0;
+            def.friction = 0.1;
+            moon.create_fixture(&edge, &mut def);
         }
+    }
 
-        let initial_x = VIEWPORT_W / SCALE / 2.0;
-        let initial_y = VIEWPORT_H / SCALE;
+    /// The lander at the top centre, given its random initial push.
+    fn add_lander(&mut self, world: &mut b2::World<Tags>) -> b2::BodyHandle {
         let mut lander_def = b2::BodyDef::new();
         lander_def.body_type = b2::BodyType::Dynamic;
-        lander_def.position = vec2(initial_x, initial_y);
+        lander_def.position = vec2(INITIAL_X, INITIAL_Y);
         let lander = world.create_body_with(&lander_def, Part::Lander);
-        {
-            let mut body = world.body_mut(lander);
-            let points: Vec<b2::Vec2> = LANDER_POLY.iter().map(|&(x, y)| vec2(x / SCALE, y / SCALE)).collect();
-            let mut def = b2::FixtureDef::new();
-            def.density = 5.0;
-            def.friction = 0.1;
-            def.restitution = 0.0;
-            def.filter.category_bits = 0x0010;
-            def.filter.mask_bits = 0x0001; // collide only with the ground
-            body.create_fixture(&b2::PolygonShape::new_with(&points), &mut def);
-            let fx = self.rng.uniform(-INITIAL_RANDOM, INITIAL_RANDOM);
-            let fy = self.rng.uniform(-INITIAL_RANDOM, INITIAL_RANDOM);
-            body.apply_force_to_center(&vec2(fx, fy), true);
-        }
-        if self.options.enable_wind {
-            self.wind_idx = self.rng.integers(-9999, 9999);
-            self.torque_idx = self.rng.integers(-9999, 9999);
-        }
-
-        for (index, side) in [-1.0f64, 1.0].into_iter().enumerate() {
-            let mut leg_def = b2::BodyDef::new();
-            leg_def.body_type = b2::BodyType::Dynamic;
-            leg_def.position = vec2(initial_x - side * LEG_AWAY / SCALE, initial_y);
-            leg_def.angle = (side * 0.05) as f32;
-            let leg = world.create_body_with(&leg_def, Part::Leg(index));
-            {
-                let mut body = world.body_mut(leg);
-                let mut def = b2::FixtureDef::new();
-                def.density = 1.0;
-                def.restitution = 0.0;
-                def.filter.category_bits = 0x0020;
-                def.filter.mask_bits = 0x0001;
-                body.create_fixture(&b2::PolygonShape::new_box((LEG_W / SCALE) as f32, (LEG_H / SCALE) as f32), &mut def);
-            }
-            let mut joint = b2::RevoluteJointDef::new(lander, leg);
-            joint.local_anchor_a = vec2(0.0, 0.0);
-            joint.local_anchor_b = vec2(side * LEG_AWAY / SCALE, LEG_DOWN / SCALE);
-            // pybox2d's revoluteJointDef sets the reference angle to the
-            // bodies' relative angle at creation; the lander starts level.
-            joint.reference_angle = leg_def.angle;
-            joint.enable_motor = true;
-            joint.enable_limit = true;
-            joint.max_motor_torque = LEG_SPRING_TORQUE as f32;
-            joint.motor_speed = (0.3 * side) as f32; // low enough not to jump back into the sky
-            // The legs swing within these angles (gymnasium's "esoteric numbers").
-            let (lower, upper) = if index == 0 { (0.9 - 0.5, 0.9) } else { (-0.9, -0.9 + 0.5) };
-            joint.lower_angle = lower as f32;
-            joint.upper_angle = upper as f32;
-            world.create_joint(&joint);
-        }
-        Physics { world, lander, contacts }
+        let mut body = world.body_mut(lander);
+        let points: Vec<b2::Vec2> = LANDER_POLY.iter().map(|&(x, y)| vec2(x / SCALE, y / SCALE)).collect();
+        let mut def = b2::FixtureDef::new();
+        def.density = 5.0;
+        def.friction = 0.1;
+        def.restitution = 0.0;
+        def.filter.category_bits = 0x0010;
+        def.filter.mask_bits = 0x0001; // collide only with the ground
+        body.create_fixture(&b2::PolygonShape::new_with(&points), &mut def);
+        let fx = self.rng.uniform(-INITIAL_RANDOM, INITIAL_RANDOM);
+        let fy = self.rng.uniform(-INITIAL_RANDOM, INITIAL_RANDOM);
+        body.apply_force_to_center(&vec2(fx, fy), true);
+        lander
     }
 
     fn apply_wind(&mut self, physics: &mut Physics) {

@@ -104,57 +104,63 @@ pub fn make_with_model(
             let steps = opts.max_steps(pendulum::MAX_EPISODE_STEPS)?;
             Ok(Box::new(TimeLimit::new(pendulum::Pendulum::new(g), steps)))
         }
-        "LunarLander-v3" => {
-            let defaults = lunar_lander::LunarLanderOptions::default();
-            let options = lunar_lander::LunarLanderOptions {
-                continuous: opts.bool("continuous", defaults.continuous)?,
-                gravity: opts.number("gravity", defaults.gravity)?,
-                enable_wind: opts.bool("enable_wind", defaults.enable_wind)?,
-                wind_power: opts.number("wind_power", defaults.wind_power)?,
-                turbulence_power: opts.number("turbulence_power", defaults.turbulence_power)?,
-            };
-            for warning in options.validate().map_err(|(option, message)| opts.bad(option, message))? {
-                tracing::warn!(env = id, "{warning}");
-            }
-            let steps = opts.max_steps(lunar_lander::MAX_EPISODE_STEPS)?;
-            Ok(Box::new(TimeLimit::new(lunar_lander::LunarLander::new(options), steps)))
-        }
+        "LunarLander-v3" => make_lunar_lander(&mut opts),
         "GridWorld-v0" => {
             let grid = gridworld_grid(options)?;
             let steps = opts.max_steps(gridworld::MAX_EPISODE_STEPS)?;
             Ok(Box::new(TimeLimit::new(gridworld::GridWorld::new(grid), steps)))
         }
-        uav_landing::ID => {
-            let d = uav_landing::UavLandingOptions::default();
-            let options = uav_landing::UavLandingOptions {
-                pad_radius: opts.number("pad_radius", d.pad_radius)?,
-                start_region: opts.number("start_region", d.start_region)?,
-                min_start_height: opts.number("min_start_height", d.min_start_height)?,
-                max_start_height: opts.number("max_start_height", d.max_start_height)?,
-                wind: opts.number("wind", d.wind)?,
-                sensor_noise: opts.number("sensor_noise", d.sensor_noise)?,
-                clock_speed: opts.number("clock_speed", d.clock_speed)?,
-                max_touchdown_speed: opts.number("max_touchdown_speed", d.max_touchdown_speed)?,
-                max_touchdown_tilt: opts.number("max_touchdown_tilt", d.max_touchdown_tilt)?,
-            };
-            options.validate().map_err(|(option, message)| opts.bad(option, message))?;
-            let steps = opts.max_steps(uav_landing::MAX_EPISODE_STEPS)?;
-            Ok(Box::new(TimeLimit::new(uav_landing::UavLanding::new(options), steps)))
-        }
-        air_purifier::ID => {
-            let d = air_purifier::AirPurifierOptions::default();
-            let options = air_purifier::AirPurifierOptions {
-                continuous: opts.bool("continuous", d.continuous)?,
-                comfort_ppb: opts.number("comfort_ppb", d.comfort_ppb)?,
-                power_weight: opts.number("power_weight", d.power_weight)?,
-                sensor_noise: opts.number("sensor_noise", d.sensor_noise)?,
-            };
-            options.validate().map_err(|(option, message)| opts.bad(option, message))?;
-            let steps = opts.max_steps(air_purifier::MAX_EPISODE_STEPS)?;
-            Ok(Box::new(TimeLimit::new(air_purifier::AirPurifier::new(options), steps)))
-        }
+        uav_landing::ID => make_uav_landing(&mut opts),
+        air_purifier::ID => make_air_purifier(&mut opts),
         _ => unreachable!("id checked against IDS above"),
     }
+}
+
+fn make_lunar_lander(opts: &mut Options<'_>) -> Result<Box<dyn Env>, EnvError> {
+    let defaults = lunar_lander::LunarLanderOptions::default();
+    let options = lunar_lander::LunarLanderOptions {
+        continuous: opts.bool("continuous", defaults.continuous)?,
+        gravity: opts.number("gravity", defaults.gravity)?,
+        enable_wind: opts.bool("enable_wind", defaults.enable_wind)?,
+        wind_power: opts.number("wind_power", defaults.wind_power)?,
+        turbulence_power: opts.number("turbulence_power", defaults.turbulence_power)?,
+    };
+    for warning in options.validate().map_err(|(option, message)| opts.bad(option, message))? {
+        tracing::warn!(env = opts.env, "{warning}");
+    }
+    let steps = opts.max_steps(lunar_lander::MAX_EPISODE_STEPS)?;
+    Ok(Box::new(TimeLimit::new(lunar_lander::LunarLander::new(options), steps)))
+}
+
+fn make_uav_landing(opts: &mut Options<'_>) -> Result<Box<dyn Env>, EnvError> {
+    let d = uav_landing::UavLandingOptions::default();
+    let options = uav_landing::UavLandingOptions {
+        pad_radius: opts.number("pad_radius", d.pad_radius)?,
+        start_region: opts.number("start_region", d.start_region)?,
+        min_start_height: opts.number("min_start_height", d.min_start_height)?,
+        max_start_height: opts.number("max_start_height", d.max_start_height)?,
+        wind: opts.number("wind", d.wind)?,
+        sensor_noise: opts.number("sensor_noise", d.sensor_noise)?,
+        clock_speed: opts.number("clock_speed", d.clock_speed)?,
+        max_touchdown_speed: opts.number("max_touchdown_speed", d.max_touchdown_speed)?,
+        max_touchdown_tilt: opts.number("max_touchdown_tilt", d.max_touchdown_tilt)?,
+    };
+    options.validate().map_err(|(option, message)| opts.bad(option, message))?;
+    let steps = opts.max_steps(uav_landing::MAX_EPISODE_STEPS)?;
+    Ok(Box::new(TimeLimit::new(uav_landing::UavLanding::new(options), steps)))
+}
+
+fn make_air_purifier(opts: &mut Options<'_>) -> Result<Box<dyn Env>, EnvError> {
+    let d = air_purifier::AirPurifierOptions::default();
+    let options = air_purifier::AirPurifierOptions {
+        continuous: opts.bool("continuous", d.continuous)?,
+        comfort_ppb: opts.number("comfort_ppb", d.comfort_ppb)?,
+        power_weight: opts.number("power_weight", d.power_weight)?,
+        sensor_noise: opts.number("sensor_noise", d.sensor_noise)?,
+    };
+    options.validate().map_err(|(option, message)| opts.bad(option, message))?;
+    let steps = opts.max_steps(air_purifier::MAX_EPISODE_STEPS)?;
+    Ok(Box::new(TimeLimit::new(air_purifier::AirPurifier::new(options), steps)))
 }
 
 const LEARNED_OPTIONS: &[&str] = &["disagreement_penalty", "member", "residual_noise"];

@@ -29,7 +29,7 @@ pub(super) fn error(status: StatusCode, message: &str) -> Response {
 }
 
 /// A JobService error as the HTTP status that means the same.
-fn failed(status: tonic::Status) -> Response {
+pub(super) fn failed(status: tonic::Status) -> Response {
     let code = match status.code() {
         Code::InvalidArgument => StatusCode::BAD_REQUEST,
         Code::NotFound => StatusCode::NOT_FOUND,
@@ -105,25 +105,52 @@ pub(super) async fn workers(State(console): State<Console>) -> Answer {
 }
 
 #[derive(serde::Deserialize)]
-pub(super) struct Submission {
+pub(super) struct Submission<'a> {
     spec_toml: String,
     /// The demo file, base64 (standard alphabet); absent or empty: none.
-    #[serde(default)]
-    demos_base64: String,
+    /// Borrowed from the request's body, not copied.
+    #[serde(default, borrow)]
+    demos_base64: std::borrow::Cow<'a, str>,
 }
 
-pub(super) async fn submit(State(console): State<Console>, Json(s): Json<Submission>) -> Answer {
-    let demos = base64::engine::general_purpose::STANDARD
-        .decode(s.demos_base64.trim())
-        .map_err(|e| error(StatusCode::BAD_REQUEST, &format!("demos_base64: not base64: {e}")))?;
-    let request = pb::SubmitJobRequest { spec_toml: s.spec_toml, demos, env_model: vec![] };
+/// A job file and its demos. The body is read as bytes and its demos
+/// decoded straight from them; then the body goes, before the server parses
+/// the demos: an upload is held as its body, then as its bytes, never as
+/// both and a copy of its text besides.
+pub(super) async fn submit(State(console): State<Console>, body: axum::body::Bytes) -> Answer {
+    let (spec_toml, demos) = {
+        let s: Submission<'_> =
+            serde_json::from_slice(&body).map_err(|e| error(StatusCode::BAD_REQUEST, &format!("not a submission: {e}")))?;
+        // The service would call `[expert]` an unknown field; say what it is for.
+        if let Some(e) = irl_spec::client_tables::client_only_table(&s.spec_toml) {
+            return Err(error(StatusCode::BAD_REQUEST, &e.to_string()));
+        }
+        let demos = base64::engine::general_purpose::STANDARD
+            .decode(s.demos_base64.trim())
+            .map_err(|e| error(StatusCode::BAD_REQUEST, &format!("demos_base64: not base64: {e}")))?;
+        (s.spec_toml, demos)
+    };
+    drop(body);
+    let request = pb::SubmitJobRequest { spec_toml, demos, env_model: vec![] };
     let job_id = console.api.submit_job(Request::new(request)).await.map_err(failed)?.into_inner().job_id;
     Ok((StatusCode::CREATED, Json(json!({ "job_id": job_id }))).into_response())
 }
 
+/// Cancels a job; one that had already ended is left as it is, and the
+/// answer says so (`message`), as `irl cancel` does.
 pub(super) async fn cancel(State(console): State<Console>, Path(id): Path<String>) -> Answer {
+    let before = get_job(&console, &id).await.map_err(failed)?;
     let info = console.api.cancel_job(Request::new(pb::CancelJobRequest { job_id: id })).await.map_err(failed)?.into_inner();
-    Ok(Json(job_json(&info)).into_response())
+    let mut answer = job_json(&info);
+    if is_final(&before) {
+        answer["message"] =
+            json!(format!("job {} had already ended ({}); nothing to cancel", info.job_id, answer["state"].as_str().unwrap_or("ended")));
+    }
+    Ok(Json(answer).into_response())
+}
+
+pub(super) fn is_final(info: &pb::JobInfo) -> bool {
+    matches!(pb::JobState::try_from(info.state), Ok(pb::JobState::Succeeded | pb::JobState::Failed | pb::JobState::Cancelled))
 }
 
 #[derive(serde::Deserialize)]
@@ -179,20 +206,36 @@ pub(super) async fn artifacts(State(console): State<Console>, Path(id): Path<Str
     Ok(Json(sizes.iter().map(|(name, bytes)| json!({ "name": name, "bytes": bytes })).collect::<Vec<_>>()).into_response())
 }
 
+/// One artifact, streamed chunk by chunk as GetArtifacts reads it (a
+/// download holds one chunk in memory, not the file). A file whose bytes
+/// turn out not to match their recorded digest ends the download broken
+/// rather than complete.
 pub(super) async fn artifact(State(console): State<Console>, Path((id, file)): Path<(String, String)>) -> Answer {
     let mut stream = artifact_chunks(&console, id.clone()).await?;
-    let mut found: Option<Vec<u8>> = None;
-    while let Some(chunk) = stream.next().await {
-        let chunk = chunk.map_err(failed)?;
-        if chunk.file_name == file {
-            found.get_or_insert_with(Vec::new).extend(chunk.data);
+    let first = loop {
+        match stream.next().await {
+            Some(chunk) => {
+                let chunk = chunk.map_err(failed)?;
+                if chunk.file_name == file {
+                    break chunk;
+                }
+            }
+            None => return Err(error(StatusCode::NOT_FOUND, &format!("job '{id}' has no artifact '{file}'"))),
         }
-    }
-    let Some(data) = found else {
-        return Err(error(StatusCode::NOT_FOUND, &format!("job '{id}' has no artifact '{file}'")));
     };
+    // Its chunks come one after the other; its errors name it.
+    let name = file.clone();
+    let ours = move |chunk: &Result<pb::ArtifactChunk, tonic::Status>| match chunk {
+        Ok(chunk) => chunk.file_name == name,
+        Err(status) => status.message().starts_with(&format!("{name}: ")),
+    };
+    let rest = stream.take_while(move |chunk| std::future::ready(ours(chunk)));
+    let bytes = futures::stream::once(std::future::ready(Ok(first)))
+        .chain(rest)
+        .map(|chunk| chunk.map(|c| axum::body::Bytes::from(c.data)).map_err(|status| std::io::Error::other(status.message().to_string())));
     let disposition = format!("attachment; filename=\"{}-{}\"", id, file.replace('"', ""));
-    Ok(([(header::CONTENT_TYPE, "application/octet-stream".to_string()), (header::CONTENT_DISPOSITION, disposition)], data).into_response())
+    let headers = [(header::CONTENT_TYPE, "application/octet-stream".to_string()), (header::CONTENT_DISPOSITION, disposition)];
+    Ok((headers, axum::body::Body::from_stream(bytes)).into_response())
 }
 
 /// A slot for one more live stream, or 429.
@@ -247,10 +290,13 @@ pub(super) async fn events(State(console): State<Console>) -> Result<Events, Res
     Ok(Sse::new(events.take_until(closing.cancelled_owned()).boxed()).keep_alive(KeepAlive::default()))
 }
 
-/// Where the sign-in form may send the browser next: a path of this site
-/// only, not "//host" nor "/\host" (which browsers take for another site).
-fn same_site(next: &str) -> String {
-    let ours = next.starts_with('/') && !next.starts_with("//") && !next.contains('\\');
+/// Where the sign-in form may send the browser next: a plain path of this
+/// site only. Not "//host" nor "/\\host" (which browsers take for another
+/// site), and nothing but printable ASCII: browsers drop tabs and newlines
+/// from a URL, so "/\t/host" would become "//host".
+pub(super) fn same_site(next: &str) -> String {
+    let printable = next.bytes().all(|b| b.is_ascii_graphic());
+    let ours = printable && next.starts_with('/') && !next.starts_with("//") && !next.contains('\\');
     if ours { next.to_string() } else { "/".to_string() }
 }
 
@@ -273,7 +319,20 @@ mod tests {
     #[test]
     fn sign_in_sends_the_browser_on_to_paths_of_this_site_only() {
         assert_eq!(same_site("/jobs/job-000001"), "/jobs/job-000001");
-        for elsewhere in ["//evil.example/x", "/\\evil.example", "https://evil.example/", "jobs", ""] {
+        for elsewhere in [
+            "//evil.example/x",
+            "/\\evil.example",
+            "https://evil.example/",
+            "jobs",
+            "",
+            "/\t/evil.example:8080/x",
+            "/\n/evil.example",
+            "/\r/evil.example",
+            "/\u{0}/evil.example",
+            "/ /evil.example",
+            "/\u{7f}/evil.example",
+            "/\u{2028}/evil.example",
+        ] {
             assert_eq!(same_site(elsewhere), "/", "{elsewhere}");
         }
     }

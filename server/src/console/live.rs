@@ -17,7 +17,7 @@ use serde_json::json;
 use tokio::sync::mpsc;
 
 use super::Console;
-use super::api::{Events, error};
+use super::api::{Events, error, failed};
 
 /// The live sessions of this console, by key: where their controls go.
 pub(super) type LiveSessions = Arc<DashMap<String, mpsc::Sender<pb::PilotControl>>>;
@@ -60,9 +60,7 @@ pub(super) async fn open(
         episodes: 0,
     };
     let (controls_tx, controls) = mpsc::channel(64);
-    let (_, frames) = crate::pilot::open(console.api.jobs.clone(), &console.api.pilots, start, controls)
-        .await
-        .map_err(|status| error(StatusCode::CONFLICT, status.message()))?;
+    let (_, frames) = crate::pilot::open(console.api.jobs.clone(), &console.api.pilots, start, controls).await.map_err(failed)?;
     let key = format!("{:032x}", rand::random::<u128>());
     console.live.insert(key.clone(), controls_tx);
     let registered = Registered { key: key.clone(), sessions: console.live.clone() };

@@ -9,6 +9,13 @@
 //! `authorization: Bearer` header, or the HttpOnly cookie the login form
 //! sets. Calls that change something (POST) also need the header
 //! `x-irl-console`, which a page of another site cannot send.
+//!
+//! Without tokens (a loopback console), a request must name this console in
+//! its `Host` (127.0.0.1:PORT, localhost:PORT, [::1]:PORT): a page whose
+//! name an attacker re-points at 127.0.0.1 (DNS rebinding) sends its own.
+//! A POST, and the GET that opens a live session, must besides come from
+//! a page of this console (`Origin`, `Sec-Fetch-Site`) when the browser
+//! says where it comes from.
 
 mod api;
 mod live;
@@ -48,12 +55,15 @@ pub(crate) struct Console {
     closing: CancellationToken,
     max_upload_bytes: usize,
     live: live::LiveSessions,
+    /// The port the console listens on (set by `serve`): the one port a
+    /// tokenless console's `Host` may name.
+    port: u16,
 }
 
 impl Console {
     pub(crate) fn new(api: JobApi, tokens: Tokens, secure_cookie: bool, closing: CancellationToken, max_upload_bytes: usize) -> Self {
         let streams = Arc::new(Semaphore::new(MAX_STREAMS));
-        Self { api, tokens, secure_cookie, streams, closing, max_upload_bytes, live: Default::default() }
+        Self { api, tokens, secure_cookie, streams, closing, max_upload_bytes, live: Default::default(), port: 0 }
     }
 
     fn router(self) -> Router {
@@ -101,7 +111,8 @@ const HEAD_TIMEOUT: std::time::Duration = std::time::Duration::from_secs(10);
 /// Serves the console on `listener` until `closing` is cancelled: HTTP/1.1,
 /// over TLS with `tls` (the gRPC port's certificate), at most
 /// MAX_CONNECTIONS at once.
-pub(crate) async fn serve(listener: TcpListener, console: Console, tls: Option<&ServerTls>) -> anyhow::Result<()> {
+pub(crate) async fn serve(listener: TcpListener, mut console: Console, tls: Option<&ServerTls>) -> anyhow::Result<()> {
+    console.port = listener.local_addr()?.port();
     let acceptor = tls.map(tls_acceptor).transpose()?;
     let closing = console.closing.clone();
     let app = console.router();
@@ -192,7 +203,13 @@ async fn authorize(State(console): State<Console>, request: Request, next: Next)
     if request.method() == axum::http::Method::POST && path.starts_with("/api/") && !request.headers().contains_key("x-irl-console") {
         return api::error(StatusCode::FORBIDDEN, "this call needs the header x-irl-console: 1 (pages of other sites cannot send it)");
     }
-    if open || !console.tokens.enabled() {
+    if !console.tokens.enabled() {
+        if let Err(why) = local_request(&request, console.port) {
+            return api::error(StatusCode::FORBIDDEN, &why);
+        }
+        return next.run(request).await;
+    }
+    if open {
         return next.run(request).await;
     }
     match console.tokens.check_token(token_of(request.headers()).as_deref(), Role::Client) {
@@ -202,5 +219,101 @@ async fn authorize(State(console): State<Console>, request: Request, next: Next)
             api::error(code, status.message())
         }
         Err(_) => Redirect::to(&format!("/login?next={}", pages::url_encode(&path))).into_response(),
+    }
+}
+
+/// Whether `authority` (a Host header, or an Origin without its scheme)
+/// names this loopback console: a loopback name or address, and `port`.
+fn names_this_console(authority: &str, port: u16) -> bool {
+    let (host, given_port) = match authority.rsplit_once(':') {
+        Some((host, p)) if !host.is_empty() && !p.contains(']') => (host, p.parse::<u16>().ok()),
+        _ => (authority, None),
+    };
+    let port_ok = given_port == Some(port) || (given_port.is_none() && port == 80);
+    let loopback = host.eq_ignore_ascii_case("localhost")
+        || host.trim_start_matches('[').trim_end_matches(']').parse::<std::net::IpAddr>().is_ok_and(|ip| ip.is_loopback());
+    port_ok && loopback
+}
+
+/// Checks a request to a tokenless console: its Host names this console,
+/// and a request with a side effect comes from one of its pages when the
+/// browser says where it comes from. Why not, otherwise.
+fn local_request(request: &Request, port: u16) -> Result<(), String> {
+    let headers = request.headers();
+    let host = headers.get(header::HOST).and_then(|h| h.to_str().ok()).unwrap_or_default();
+    if !names_this_console(host, port) {
+        return Err(format!(
+            "Host '{host}' is not this console (a console without tokens answers only to 127.0.0.1:{port}, localhost:{port} or [::1]:{port})"
+        ));
+    }
+    let path = request.uri().path();
+    let opens_a_session = path.starts_with("/api/jobs/") && path.ends_with("/live");
+    let changes_something = request.method() != axum::http::Method::GET && request.method() != axum::http::Method::HEAD;
+    if !(changes_something || opens_a_session) {
+        return Ok(());
+    }
+    if let Some(origin) = headers.get(header::ORIGIN) {
+        let origin = origin.to_str().unwrap_or_default();
+        let authority = origin.strip_prefix("http://").or_else(|| origin.strip_prefix("https://"));
+        if !authority.is_some_and(|a| a.eq_ignore_ascii_case(host)) {
+            return Err(format!("Origin '{origin}' is not this console: only its own pages may call this"));
+        }
+    }
+    let site = headers.get("sec-fetch-site").and_then(|v| v.to_str().ok());
+    if let Some(site) = site.filter(|s| !matches!(*s, "same-origin" | "none")) {
+        return Err(format!("a request from another site (Sec-Fetch-Site: {site}): only this console's own pages may call this"));
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_tokenless_console_answers_to_its_loopback_names_and_port_only() {
+        for ours in ["127.0.0.1:8080", "localhost:8080", "LOCALHOST:8080", "[::1]:8080", "127.0.0.2:8080"] {
+            assert!(names_this_console(ours, 8080), "{ours}");
+        }
+        for theirs in [
+            "evil.example:8080",
+            "evil.example",
+            "127.0.0.1:8081",
+            "127.0.0.1",
+            "",
+            "[::1]",
+            "localhost.evil.example:8080",
+            "10.0.0.1:8080",
+        ] {
+            assert!(!names_this_console(theirs, 8080), "{theirs}");
+        }
+        assert!(names_this_console("localhost", 80));
+    }
+
+    fn request(method: &str, path: &str, headers: &[(&str, &str)]) -> Request {
+        let mut builder = axum::http::Request::builder().method(method).uri(path);
+        for (k, v) in headers {
+            builder = builder.header(*k, *v);
+        }
+        builder.body(axum::body::Body::empty()).unwrap()
+    }
+
+    #[test]
+    fn side_effects_need_a_page_of_this_console_when_the_browser_names_one() {
+        let ok = |method, path, headers: &[(&str, &str)]| local_request(&request(method, path, headers), 8080);
+        let host = ("host", "127.0.0.1:8080");
+        assert!(ok("GET", "/api/jobs", &[host]).is_ok());
+        assert!(ok("GET", "/api/jobs", &[("host", "evil.example")]).unwrap_err().contains("Host 'evil.example'"));
+        assert!(ok("GET", "/api/jobs", &[]).is_err(), "no Host at all");
+        // A plain GET from another site may read nothing it could use; one
+        // that opens a live session may not.
+        assert!(ok("GET", "/jobs", &[host, ("sec-fetch-site", "cross-site")]).is_ok());
+        assert!(ok("GET", "/api/jobs/job-1/live", &[host, ("sec-fetch-site", "cross-site")]).is_err());
+        assert!(ok("GET", "/api/jobs/job-1/live", &[host, ("origin", "http://evil.example")]).is_err());
+        assert!(ok("GET", "/api/jobs/job-1/live", &[host, ("origin", "http://127.0.0.1:8080"), ("sec-fetch-site", "same-origin")]).is_ok());
+        assert!(ok("POST", "/api/jobs/job-1/cancel", &[host, ("origin", "http://evil.example")]).is_err());
+        assert!(ok("POST", "/api/jobs/job-1/cancel", &[host, ("origin", "null")]).is_err());
+        assert!(ok("POST", "/api/jobs/job-1/cancel", &[host, ("origin", "http://127.0.0.1:8080")]).is_ok());
+        assert!(ok("POST", "/api/jobs/job-1/cancel", &[host]).is_ok(), "a script (curl) sends no Origin");
     }
 }

@@ -7,7 +7,7 @@ use axum::response::{Html, IntoResponse, Response};
 use irl_proto::v1 as pb;
 
 use super::Console;
-use super::api::{get_job, list_jobs, list_workers};
+use super::api::{get_job, is_final, list_jobs, list_workers};
 
 /// `text` safe inside HTML text and attribute values.
 pub(super) fn escape(text: &str) -> String {
@@ -101,6 +101,10 @@ pub(super) async fn job(State(console): State<Console>, Path(id): Path<String>) 
         Err(status) => return unavailable(status),
     };
     let learns_reward = !matches!(info.algo.as_str(), "rl" | "bc" | "dynamics" | "sqil");
+    // A live view flies a running on-policy GAIL or AIRL job (Pilot's rule).
+    let flyable = !is_final(&info) && console.api.jobs.get(&info.job_id).is_some_and(|job| job.interventions().is_some());
+    let live_link =
+        if flyable { format!(r#" <a id="live-link" href="/jobs/{}/live">Live view</a>"#, escape(&info.job_id)) } else { String::new() };
     let reward = if learns_reward {
         r#"<section><h2>Learned reward</h2>
 <form id="reward-axes" class="axes">x <input name="x" value="s0" size="10"> y <input name="y" value="s1" size="10">
@@ -113,13 +117,13 @@ fixed <input name="fix" placeholder="s2=0, a0=0.5" size="24"> <button type="subm
     let body = format!(
         r#"<h1><span id="job-name">{name}</span> <small>{id}</small></h1>
 <p><span id="job-state" class="state {state}">{state}</span> <span id="job-algo">{algo}</span> on <span id="job-env">{env}</span>
-<button id="cancel" class="danger">Cancel</button> <a id="live-link" href="/jobs/{id}/live">Live view</a></p>
-<p id="job-error" class="error" hidden></p><p id="job-waiting" class="hint" hidden></p>
+<button id="cancel" class="danger">Cancel</button>{live_link}</p>
+<p id="job-error" class="error" hidden></p><p id="job-waiting" class="hint" hidden></p><p id="job-message" class="hint" hidden></p>
 <dl id="progress" class="progress"></dl>
+<section id="finished" hidden><h2 id="summary-heading" hidden>Summary</h2><dl id="summary" class="progress"></dl><h2>Artifacts</h2><ul id="artifacts"></ul></section>
 <div class="figures"><section><h2>Learning curves</h2><img id="curves" alt="learning curves" data-iteration="0"><p id="curves-note" class="hint">No evaluation yet.</p></section>
 {reward}</div>
 <section><h2>Evaluations</h2><table id="evals"><thead><tr><th>iteration</th><th>env steps</th><th>return</th><th>±</th><th>normalized</th><th>reward loss</th><th>reward accuracy</th></tr></thead><tbody></tbody></table></section>
-<section id="finished" hidden><h2>Summary</h2><dl id="summary" class="progress"></dl><h2>Artifacts</h2><ul id="artifacts"></ul></section>
 <section><h2>Job file</h2><pre id="spec">{spec}</pre></section>"#,
         name = escape(&info.name),
         id = escape(&info.job_id),
@@ -128,7 +132,8 @@ fixed <input name="fix" placeholder="s2=0, a0=0.5" size="24"> <button type="subm
         env = escape(&info.env_id),
         spec = escape(&info.spec_toml),
     );
-    layout(&format!("{} {}", info.name, info.job_id), "job", &format!("data-job=\"{}\"", escape(&info.job_id)), &body).into_response()
+    let data = format!("data-job=\"{}\" data-learns-reward=\"{learns_reward}\"", escape(&info.job_id));
+    layout(&format!("{} {}", info.name, info.job_id), "job", &data, &body).into_response()
 }
 
 pub(super) async fn live(State(console): State<Console>, Path(id): Path<String>) -> Response {
@@ -222,7 +227,7 @@ fn login_form(message: &str, next: &str) -> Html<String> {
 }
 
 pub(super) async fn login(Query(q): Query<Next>) -> Response {
-    login_form("", if q.next.is_empty() { "/" } else { &q.next }).into_response()
+    login_form("", &super::api::same_site(&q.next)).into_response()
 }
 
 pub(super) fn login_failed(message: &str, next: &str) -> Response {

@@ -93,6 +93,52 @@ function showFigure(img, note, url, onShown) {
   probe.src = url;
 }
 
+// summary.json's fields as people read them (the job's id, algorithm and
+// environment are in the page's heading).
+const SUMMARY_LABELS = {
+  final_return_mean: "final return (unseen seeds)",
+  final_return_std: "final return ±",
+  final_normalized_return: "final normalized return",
+  kept_best_iteration: "policy kept from iteration",
+  iterations: "iterations",
+  env_steps: "env steps",
+  wall_seconds: "wall seconds",
+  train_seconds: "train seconds",
+  expert_return: "expert's return",
+  random_return: "random policy's return",
+  target_reached_env_steps: "target reached at env step",
+  target_reached_train_seconds: "target reached at train second",
+  learned_reward_correlation: "learned reward's correlation with the true one",
+  epic_distance: "EPIC distance to the true reward",
+  epic_not_measured: "EPIC distance not measured",
+  trajectories_accepted: "trajectories accepted",
+  tasks_reassigned: "tasks reassigned",
+  replay_transitions: "replay transitions",
+  replay_recovered_transitions: "replay transitions recovered",
+};
+const SUMMARY_SKIPPED = ["job_id", "algo", "env_id"];
+
+// [label, value] rows of a summary: the known fields first, in the order
+// above, then any others; episode metrics one per row.
+function summaryRows(summary) {
+  const known = Object.keys(SUMMARY_LABELS).filter((k) => k in summary);
+  const others = Object.keys(summary).filter((k) => !(k in SUMMARY_LABELS) && !SUMMARY_SKIPPED.includes(k)).sort();
+  const rows = [];
+  for (const k of known.concat(others)) {
+    const v = summary[k];
+    if (v === null || v === undefined) continue;
+    if (k === "final_episode_metrics" || k === "expert_episode_metrics") {
+      const who = k === "final_episode_metrics" ? "final" : "expert's";
+      for (const [name, x] of Object.entries(v)) rows.push([`${who} ${name.replace(/_/g, " ")}`, x]);
+    } else if (Array.isArray(v)) {
+      if (v.length) rows.push([SUMMARY_LABELS[k] || k.replace(/_/g, " "), v.join(", ")]);
+    } else if (typeof v !== "object") {
+      rows.push([SUMMARY_LABELS[k] || k.replace(/_/g, " "), v]);
+    }
+  }
+  return rows;
+}
+
 function jobPage() {
   const id = document.body.dataset.job;
   const base = `/api/jobs/${encodeURIComponent(id)}`;
@@ -135,18 +181,23 @@ function jobPage() {
     showFigure(reward, document.getElementById("reward-error"), `${base}/plot/reward.png?${q}`);
   }
 
+  const learnsReward = document.body.dataset.learnsReward === "true";
+
   function progressList(j) {
     const p = j.progress;
+    // Losses exist once an iteration has run; before, a dash, not 0.000.
+    const trained = p.iteration > 0;
     const items = [
       ["iteration", `${p.iteration} / ${p.max_iterations}`],
       ["env steps", `${p.env_steps} / ${p.max_env_steps}`],
       ["return", p.eval_return_mean === null ? "–" : `${fmt(p.eval_return_mean, 1)} ± ${fmt(p.eval_return_std, 1)}`],
       ["normalized", fmt(p.normalized_return, 3)],
       ["expert / random", `${fmt(p.expert_return, 1)} / ${fmt(p.random_return, 1)}`],
-      ["reward loss / accuracy", `${fmt(p.reward_loss, 3)} / ${fmt(p.reward_accuracy, 3)}`],
-      ["train seconds", fmt(p.train_seconds, 0)],
-      ["workers running its tasks", j.workers],
     ];
+    if (learnsReward) {
+      items.push(["reward loss / accuracy", trained ? `${fmt(p.reward_loss, 3)} / ${fmt(p.reward_accuracy, 3)}` : "–"]);
+    }
+    items.push(["train seconds", fmt(p.train_seconds, 0)], ["workers running its tasks", j.workers]);
     return items.map(([k, v]) => `<dt>${esc(k)}</dt><dd>${esc(v)}</dd>`).join("");
   }
 
@@ -158,10 +209,11 @@ function jobPage() {
     document.getElementById("artifacts").innerHTML = files
       .map((f) => `<li><a href="${base}/artifacts/${encodeURIComponent(f.name)}">${esc(f.name)}</a> (${f.bytes} bytes)</li>`).join("");
     if (files.some((f) => f.name === "summary.json")) {
-      const summary = await (await fetch(`${base}/artifacts/summary.json`)).json();
-      document.getElementById("summary").innerHTML = Object.entries(summary)
-        .filter(([, v]) => v !== null && typeof v !== "object")
+      const rows = summaryRows(await (await fetch(`${base}/artifacts/summary.json`)).json());
+      document.getElementById("summary").innerHTML = rows
         .map(([k, v]) => `<dt>${esc(k)}</dt><dd>${esc(typeof v === "number" && !Number.isInteger(v) ? v.toFixed(3) : v)}</dd>`).join("");
+      // A job that ended without a summary (cancelled) shows no heading.
+      document.getElementById("summary-heading").hidden = rows.length === 0;
     }
   }
 
@@ -178,6 +230,8 @@ function jobPage() {
     document.getElementById("progress").innerHTML = progressList(j);
     const isFinal = FINAL.includes(j.state);
     document.getElementById("cancel").disabled = isFinal;
+    const liveLink = document.getElementById("live-link");
+    if (liveLink) liveLink.hidden = isFinal;
     const it = j.progress.iteration;
     // Drawn again after each evaluation, and once more at the end (the
     // figure's title says the state).
@@ -198,7 +252,16 @@ function jobPage() {
 
   document.getElementById("cancel").addEventListener("click", async () => {
     const response = await post(`${base}/cancel`);
-    if (response.ok) update(await response.json());
+    const message = document.getElementById("job-message");
+    if (!response.ok) {
+      message.textContent = await errorText(response);
+      message.hidden = false;
+      return;
+    }
+    const j = await response.json();
+    message.textContent = j.message || "";
+    message.hidden = !j.message;
+    update(j);
   });
   const axes = document.getElementById("reward-axes");
   if (axes) {
@@ -363,9 +426,18 @@ function livePage() {
     source.addEventListener("failed", (e) => {
       shown.textContent = JSON.parse(e.data).error;
       shown.hidden = false;
+      // An ended session stays ended (EventSource would open another).
+      source.close();
+      key = null;
+      take.disabled = true;
     });
     source.onerror = () => live.classList.remove("on");
   });
+  // A session that hears no control for a minute ends (it would hold a
+  // worker slot): while this page is shown, a person watching says so.
+  setInterval(() => {
+    if (key && !holding && document.visibilityState === "visible") sendControl();
+  }, 20000);
   take.addEventListener("click", () => setHolding(!holding));
   // Real key-down and key-up events: a released key stops commanding.
   document.addEventListener("keydown", (e) => {
