@@ -1,19 +1,46 @@
 """A Python client of the irl service: what the `irl` CLI's submit, jobs,
-watch, cancel and export do.
+watch, cancel and export do. A two-iteration PPO job on CartPole, watched
+to its end and exported (the examples of irl's docstrings run in its test
+suite, against a server and a worker of its own):
 
-    from irl.client import Client
-    client = Client("http://127.0.0.1:50051", token=None)
-    job_id = client.submit("examples/gail-cartpole.toml")     # demos from [demos] path
-    for info in client.watch(job_id):
-        print(info.state_name, info.progress.iteration, info.progress.normalized_return)
-    client.export(job_id, "out/")
+    >>> from irl import Client, IrlError, state_name
+    >>> client = Client()  # the server of $IRL_SERVER, else http://127.0.0.1:50051
+    >>> job = {"algo": "rl", "seed": 1, "env": {"id": "CartPole-v1"},
+    ...        "rollout": {"num_envs": 2, "steps_per_env": 64, "envs_per_task": 2},
+    ...        "train": {"max_iterations": 2},
+    ...        "eval": {"episodes": 2, "final_episodes": 2, "random_episodes": 2}}
+    >>> job_id = client.submit(job)  # a dict of the tables, a job file's path, or TOML text
+    >>> for info in client.watch(job_id):  # the job now, then each change until it ends
+    ...     last = info
+    >>> state_name(last.state), last.progress.iteration
+    ('succeeded', 2)
+    >>> files = client.export(job_id, "ppo-cartpole")  # into a new folder, or one of this job's
+    >>> "policy.safetensors" in [f.name for f in files]
+    True
+    >>> state_name(client.cancel(job_id).state)  # it had ended: nothing to cancel
+    'succeeded'
 
 Errors are `IrlError`s carrying the gRPC status code and, for a refused job
-file, the field the server named (`err.field == "ppo.learning_rate"`).
+file, the field the server named:
+
+    >>> try:
+    ...     client.submit(dict(job, rollout={"num_envs": 0}))
+    ... except IrlError as e:
+    ...     print(e.code.name, e.field)
+    INVALID_ARGUMENT rollout.num_envs
+
+A job file with an `[expert]` table (examples/gail-cartpole.toml) is for
+`irl run`, which trains the expert and records the demos first; this
+client refuses it, naming the table. Submit an imitation job with the
+demos it learns from instead: `submit(job, demos="demos.safetensors")`
+(irl.demos writes them from numpy arrays), or let a job file's
+`[demos] path` name them.
 """
 
 from __future__ import annotations
 
+import json
+import os
 import sys
 import time
 from pathlib import Path
@@ -67,9 +94,17 @@ def state_name(state: int) -> str:
 Job = Union[str, Path, Dict[str, Any]]
 
 
+DEFAULT_SERVER = "http://127.0.0.1:50051"
+
+
 class Client:
-    def __init__(self, server: str = "http://127.0.0.1:50051", token: Optional[str] = None, token_file=None, tls_ca=None):
-        self.server = server
+    """A connection to an irl server: `server` is an http:// or https://
+    URL (None: $IRL_SERVER, as the CLI reads it, else DEFAULT_SERVER);
+    `token` or `token_file` the client token of a server that wants one;
+    `tls_ca` the CA file that signed an https:// server's certificate."""
+
+    def __init__(self, server: Optional[str] = None, token: Optional[str] = None, token_file=None, tls_ca=None):
+        self.server = server or os.environ.get("IRL_SERVER") or DEFAULT_SERVER
         self._metadata = _channel.metadata(_channel.read_token(token, token_file))
         self._channel = _channel.channel(server, tls_ca=tls_ca)
         self._jobs = rpc.JobServiceStub(self._channel)
@@ -137,22 +172,34 @@ class Client:
         return self._call(self._jobs.RenderPlot, request).png
 
     def cancel(self, job_id: str) -> pb.JobInfo:
+        """Asks the server to stop a job; returns the job as the server then
+        has it (a running job's state turns to cancelled once its training
+        stops: `wait` for it). A job that had already ended is no error:
+        nothing changes and the JobInfo returned says its final state
+        (succeeded, failed or cancelled), as `irl cancel` says "had already
+        ended"."""
         return self._call(self._jobs.CancelJob, pb.CancelJobRequest(job_id=job_id))
 
     def watch(self, job_id: str, reconnect_seconds: float = 60.0) -> Iterator[pb.JobInfo]:
-        """The job now, then each change until it ends. A server that goes
-        away (a restart) is waited for up to `reconnect_seconds`."""
-        lost_at = None
+        """The job now, then each change until it ends (each update once).
+        A server that goes away (a restart) is waited for up to
+        `reconnect_seconds`."""
+        lost_at, last = None, None
         while True:
             try:
+                # A new stream starts with the job as it is, which is the
+                # last update yielded when nothing changed while it was away.
                 for info in self._jobs.WatchJob(pb.WatchJobRequest(job_id=job_id), metadata=self._metadata):
                     lost_at = None
-                    yield info
+                    if info != last:
+                        last = info
+                        yield info
                     if info.state in FINAL_STATES:
                         return
                 info = self.get(job_id)
                 if info.state in FINAL_STATES:
-                    yield info
+                    if info != last:
+                        yield info
                     return
             except grpc.RpcError as e:
                 if e.code() != grpc.StatusCode.UNAVAILABLE:
@@ -171,8 +218,13 @@ class Client:
 
     def export(self, job_id: str, out: Union[str, Path]) -> List[Path]:
         """Writes a job's artifacts (policy, reward, summary, metrics, spec)
-        into the folder `out`; returns the files written."""
+        into the folder `out`; returns the files written. As `irl export`,
+        it marks the folder as this job's (a `.irl-job` file naming the job
+        and its server) and refuses a folder that holds anything else (the
+        export of another job, whose files would mix with this one's, or
+        other files): export each job into its own folder."""
         out = Path(out)
+        _check_export_folder(out, job_id, self.server)
         out.mkdir(parents=True, exist_ok=True)
         files: Dict[str, Any] = {}
         try:
@@ -192,7 +244,49 @@ class Client:
         for name in files:
             (out / (name + ".part")).replace(out / name)
             written.append(out / name)
+        (out / EXPORT_MARKER).write_text(_export_mark(job_id, self.server) + "\n")
         return written
+
+
+# The file an export leaves in its folder, naming the job exported (as
+# client/src/remote.rs's EXPORT_MARKER).
+EXPORT_MARKER = ".irl-job"
+
+
+def _export_mark(job_id: str, server: str) -> str:
+    # Job ids restart with each data directory: a job is its id and its server.
+    return f"{job_id} from {server if '://' in server else 'http://' + server}"
+
+
+def _check_export_folder(out: Path, job_id: str, server: str) -> None:
+    """The rule of `irl export --out` (client/src/remote.rs
+    check_export_folder): a folder that is not there, is empty, or holds an
+    earlier export of the same job of the same server."""
+    try:
+        if not any(out.iterdir()):
+            return
+    except (FileNotFoundError, NotADirectoryError):
+        return
+    this = _export_mark(job_id, server)
+    try:
+        holder = (out / EXPORT_MARKER).read_text().strip()
+    except OSError:
+        holder = _summary_job(out)
+        # Folders exported before the mark existed say their job in summary.json.
+        holder = this if holder == job_id else holder
+    if holder == this:
+        return
+    if holder is not None:
+        raise IrlError(f"out {out}: it holds the export of {holder}; export each job into its own folder", field="out")
+    raise IrlError(f"out {out}: it holds other files; export into a new or empty folder", field="out")
+
+
+def _summary_job(out: Path) -> Optional[str]:
+    try:
+        job = json.loads((out / "summary.json").read_bytes()).get("job_id")
+    except (OSError, ValueError, AttributeError):
+        return None
+    return job if isinstance(job, str) else None
 
 
 def _job_text(job: Job):

@@ -1,13 +1,40 @@
 """Demo files (docs/DEMOS.md, format irl-demos/1) from and to numpy arrays.
 
 Record demonstrations in your own simulator, write them with `write`, and
-submit them with a job (irl.client.Client.submit(demos=...)):
+submit them with a job (irl.client.Client.submit(demos=...)); here three
+episodes of random play in gymnasium's CartPole, which a behavioural
+cloning job then learns from:
 
-    episodes = [irl.demos.Episode(observations=obs, actions=acts, rewards=rews,
-                                  final_observation=last_obs, terminated=True)]
-    irl.demos.write("pilot.safetensors", episodes, env_id="external:AirSim-Quad-v0",
-                    observation_space=Space.from_gymnasium(env.observation_space),
-                    action_space=Space.from_gymnasium(env.action_space))
+    >>> import gymnasium, numpy as np
+    >>> from irl import Client, state_name
+    >>> from irl.demos import Episode, read, write
+    >>> from irl.spaces import Space
+    >>> env, rng = gymnasium.make("CartPole-v1"), np.random.default_rng(0)
+    >>> episodes = []
+    >>> for seed in range(3):  # your simulator and demonstrator here
+    ...     obs, _ = env.reset(seed=seed)
+    ...     rows, actions, rewards, done = [], [], [], False
+    ...     while not done:
+    ...         action = int(rng.integers(2))
+    ...         rows.append(obs)
+    ...         actions.append(action)
+    ...         obs, reward, terminated, truncated, _ = env.step(action)
+    ...         rewards.append(reward)
+    ...         done = terminated or truncated
+    ...     episodes.append(Episode(observations=np.array(rows), actions=np.array(actions),
+    ...                             rewards=np.array(rewards), final_observation=obs, terminated=terminated))
+    >>> write("cartpole-random.safetensors", episodes, env_id="CartPole-v1",
+    ...       observation_space=Space.from_gymnasium(env.observation_space),
+    ...       action_space=Space.from_gymnasium(env.action_space))
+    >>> demos = read("cartpole-random.safetensors")
+    >>> len(demos.episodes), demos.action_space
+    (3, Space(n=2, low=(), high=()))
+    >>> job = {"algo": "bc", "seed": 1, "env": {"id": "CartPole-v1"},
+    ...        "eval": {"episodes": 2, "final_episodes": 2, "random_episodes": 2}}
+    >>> client = Client()
+    >>> job_id = client.submit(job, demos="cartpole-random.safetensors")
+    >>> state_name(client.wait(job_id).state)
+    'succeeded'
 
 Infinite space bounds are written as JSON null (JSON has no infinity) and
 read back as -inf (low) and +inf (high). Every number in the arrays must be

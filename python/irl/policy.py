@@ -39,8 +39,14 @@ reward.safetensors: "format" = "irl-reward/1", "arch" = JSON with "kind":
           h, the shaping potential, is not part of the reward
     gcl:  reward = -cost([norm(s), onehot(a), 0]) (the last input is the
           absorbing-state flag, 0 for real states)
-    iq_learn: min Q(s, a) - gamma V(s'), from critics and a policy; read by
-          irl's Rust side (irl plot reward), not by this module yet
+    iq_learn: r(s, a, s') = min Q(s, a) - gamma (1 - done) V(s') from the twin
+          critics q1, q2 (ReLU networks on the raw observation, one output
+          per action) and the policy (its tensors under "policy."), with
+          V(s) = sum over a of pi(a|s) (min Q(s, a) - temperature log pi(a|s));
+          the reward of a lone (s, a) takes s' = s, done = 0, as `irl demos
+          score` does (LearnedReward.transition for real transitions).
+          Discrete actions only: a continuous policy's V(s) is an average
+          over draws of irl's Rust generator, which numpy does not reproduce
 
 where norm is the reward network's own obs_norm (always present) and
 onehot(a) is the action index one-hot for Discrete spaces, the action
@@ -234,10 +240,11 @@ class LearnedReward:
     def __init__(self, arch: dict, tensors: Dict[str, np.ndarray]):
         self.arch = arch
         self.kind = arch["kind"]
-        if self.kind == "iq_learn":
-            raise ValueError("an iq_learn reward (critics and a policy) is read by irl itself (irl plot reward), not by irl.policy yet")
         self.obs_dim = int(arch["obs_dim"])
         self.action_space = Space.from_json(arch["action_space"])
+        if self.kind == "iq_learn":
+            self.iq = _IqLearnReward(arch, tensors, self.action_space)
+            return
         self.normalizer = Normalizer(tensors, "obs_norm")
         activation = arch["activation"]
         if self.kind == "gail":
@@ -249,7 +256,7 @@ class LearnedReward:
         elif self.kind == "gcl":
             self.net = Mlp(tensors, "cost", activation)
         else:
-            raise ValueError(f"reward kind {self.kind!r}: expected gail, airl or gcl")
+            raise ValueError(f"reward kind {self.kind!r}: expected gail, airl, gcl or iq_learn")
 
     @staticmethod
     def load(source: Source) -> "LearnedReward":
@@ -260,6 +267,9 @@ class LearnedReward:
 
     def __call__(self, observations, actions) -> np.ndarray:
         """The learned reward of each (observation, action) row."""
+        if self.kind == "iq_learn":
+            obs = _rows(observations, self.obs_dim, "observations")
+            return self.iq.reward(obs, actions, obs, np.zeros(obs.shape[0]))
         s = self.normalizer(_rows(observations, self.obs_dim, "observations"))
         a = encode_actions(actions, self.action_space)
         if self.kind == "gail":
@@ -276,3 +286,40 @@ class LearnedReward:
             return self.net(x)[:, 0]
         flag = np.zeros((s.shape[0], 1))
         return -self.net(np.concatenate([s, a, flag], axis=1))[:, 0]
+
+    def transition(self, observations, actions, next_observations, dones) -> np.ndarray:
+        """The learned reward of each transition (s, a, s', done): IQ-Learn's
+        min Q(s, a) - gamma (1 - done) V(s'); the others' (s, a) reward."""
+        if self.kind != "iq_learn":
+            return self(observations, actions)
+        obs = _rows(observations, self.obs_dim, "observations")
+        next_obs = _rows(next_observations, self.obs_dim, "next_observations")
+        return self.iq.reward(obs, actions, next_obs, np.asarray(dones, dtype=np.float64).reshape(-1))
+
+
+class _IqLearnReward:
+    """IQ-Learn's reward from its critics and policy (core/src/nets.rs IqNets)."""
+
+    def __init__(self, arch: dict, tensors: Dict[str, np.ndarray], space: Space):
+        if not space.is_discrete:
+            raise ValueError(
+                "an iq_learn reward of continuous actions: its V(s) averages draws of irl's Rust generator, "
+                "which numpy does not reproduce; irl reads it (irl demos score, irl plot reward)"
+            )
+        self.space, self.gamma, self.temperature = space, float(arch["gamma"]), float(arch["temperature"])
+        self.q1, self.q2 = Mlp(tensors, "q1", "relu"), Mlp(tensors, "q2", "relu")
+        prefix = "policy."
+        self.policy = Policy(arch["policy"], {k[len(prefix) :]: v for k, v in tensors.items() if k.startswith(prefix)})
+
+    def _min_q(self, obs: np.ndarray) -> np.ndarray:
+        return np.minimum(self.q1(obs), self.q2(obs))
+
+    def soft_value(self, obs: np.ndarray) -> np.ndarray:
+        """V(s) = E_pi[min Q(s, a) - temperature log pi(a|s)], exact over the actions."""
+        log_pi, _ = self.policy.distribution(obs)
+        return (np.exp(log_pi) * (self._min_q(obs) - self.temperature * log_pi)).sum(axis=1)
+
+    def reward(self, obs: np.ndarray, actions, next_obs: np.ndarray, dones: np.ndarray) -> np.ndarray:
+        index = np.argmax(encode_actions(actions, self.space), axis=1)
+        q = self._min_q(obs)[np.arange(obs.shape[0]), index]
+        return q - (1.0 - dones) * self.gamma * self.soft_value(next_obs)

@@ -1,11 +1,23 @@
-"""A rollout worker for any gymnasium-API environment.
+"""A rollout worker for any gymnasium-API environment: from a shell,
+`python -m irl.worker --server URL --env CartPole-v1` (an env id it cannot
+make is an error naming it, before it connects), or from Python, here in a
+thread of a notebook that stops it when it is done:
 
-    import gymnasium, irl.worker
-    irl.worker.serve("http://127.0.0.1:50051",
-                     envs={"CartPole-v1": lambda **opts: gymnasium.make("CartPole-v1", **opts)},
-                     slots=2)
-
-or from a shell: `python -m irl.worker --server URL --env CartPole-v1`.
+    >>> import threading, time, gymnasium, irl.worker
+    >>> from irl import Client
+    >>> envs = {"CartPole-v1": lambda **options: gymnasium.make("CartPole-v1", **options)}
+    >>> stop = threading.Event()  # serve() returns once it is set (or on SIGTERM/SIGINT)
+    >>> worker = threading.Thread(target=irl.worker.serve,  # server: $IRL_SERVER, else the default
+    ...                           kwargs=dict(envs=envs, slots=2, name="notebook", stop=stop))
+    >>> worker.start()
+    >>> client = Client()
+    >>> for _ in range(600):  # until the server lists it (a minute at most)
+    ...     if any(w.name == "notebook" for w in client.workers()):
+    ...         break
+    ...     time.sleep(0.1)
+    >>> [w.slots for w in client.workers() if w.name == "notebook"]
+    [2]
+    >>> stop.set(); worker.join()
 
 It speaks the protocol of docs/PROTOCOL.md as the Rust worker does: it
 says which envs it serves (and their spaces), runs each task's
@@ -15,6 +27,16 @@ reconnects with backoff when the server goes away, pings every 10 s, and on
 SIGTERM/SIGINT stops its tasks and leaves. Off-policy jobs' actor tasks
 (SAC, SQIL, DAC) run as stretches of steps that continue their episodes,
 each with the newest weights received (`_Slot._run_actor`).
+
+Actions. A Box action is clipped to the environment's action_space bounds
+(its finite ones) before env.step, as an unsquashed Gaussian policy's
+draws fall outside them and not every simulator clips (gymnasium's Box2D
+and classic-control envs do, PyFlyt does not; SB3 clips too). The
+trajectory sent to the server carries the policy's action unclipped, the
+one whose log-probability the learner uses. This is what the Rust worker
+does: its environments clip each action to their bounds when they step
+(core/src/envs), and core/src/rollout.rs records the action as the policy
+gave it.
 
 A job's environment options reach `make_env(**options)`; the option
 `max_episode_steps` is the job's time limit, which this worker applies
@@ -67,9 +89,12 @@ class Stopped(Exception):
     """The task was taken back, or the worker is stopping."""
 
 
+DEFAULT_SERVER = "http://127.0.0.1:50051"
+
+
 def serve(
-    server: str,
-    envs: Dict[str, EnvFactory],
+    server: Optional[str] = None,
+    envs: Optional[Dict[str, EnvFactory]] = None,
     slots: int = 1,
     token: Optional[str] = None,
     token_file=None,
@@ -82,9 +107,12 @@ def serve(
     describe: bool = True,
 ) -> None:
     """Serves `envs` (id -> a function making the environment from keyword
-    options) until `stop` is set or SIGTERM/SIGINT; reconnects whenever the
-    server goes away. Raises RuntimeError when the server refuses the
-    worker for good (a bad token, another release)."""
+    options) to `server` (None: $IRL_SERVER, else DEFAULT_SERVER) until
+    `stop` is set or SIGTERM/SIGINT (signals only when called from the main
+    thread); reconnects whenever the server goes away. Raises RuntimeError
+    when the server refuses the worker for good (a bad token, another
+    release)."""
+    server = server or os.environ.get("IRL_SERVER") or DEFAULT_SERVER
     if not envs or slots < 1:
         raise ValueError("serve needs at least one environment and one slot")
     stop = stop or threading.Event()
@@ -377,6 +405,9 @@ class _Rollout:
     def __init__(self, task, envs, max_steps, obs_space: Space, act_space: Space, send, stop: threading.Event):
         self.task, self.envs, self.max_steps, self.send, self.stop = task, envs, max_steps, send, stop
         self.obs_dim, self.act_space = obs_space.flat_dim, act_space
+        # Box actions are clipped to these before env.step (module docstring).
+        if not act_space.is_discrete:
+            self.act_low, self.act_high = np.asarray(act_space.low, np.float32), np.asarray(act_space.high, np.float32)
         self.sent = 0
         # The version its trajectories carry (an actor's changes).
         self.version = task.policy_version
@@ -411,7 +442,7 @@ class _Rollout:
             for j, i in enumerate(active):
                 action = actions[j]
                 segments[i].add(obs[i], action, log_probs[j])
-                step_action = int(action) if self.act_space.is_discrete else np.asarray(action, dtype=np.float32)
+                step_action = int(action) if self.act_space.is_discrete else self._clipped(action)
                 next_obs, reward, terminated, truncated, info = self.envs[i].step(step_action)
                 obs[i], steps, elapsed[i] = self._observe(next_obs), steps + 1, elapsed[i] + 1
                 if not np.isfinite(reward):
@@ -443,6 +474,10 @@ class _Rollout:
                     still.append(i)
             active = still
         return steps
+
+    def _clipped(self, action) -> np.ndarray:
+        """The action the environment steps with; the segment keeps `action`."""
+        return np.clip(np.asarray(action, dtype=np.float32), self.act_low, self.act_high)
 
     def _emit(self, segment: "_Segment") -> None:
         self.send(segment.to_proto(self.task, self.sent, self.act_space, self.version))
@@ -538,20 +573,45 @@ def _with_options(make: EnvFactory, fixed: Dict[str, Any]) -> EnvFactory:
 
 
 def _factory(spec: str) -> Tuple[str, EnvFactory]:
-    """ID (a gymnasium id) or ID=module:function."""
+    """ID (a gymnasium id) or ID=module:function; SystemExit naming the
+    --env when it cannot be made (a worker serving nothing would leave its
+    jobs waiting for ever)."""
     if "=" in spec:
         env_id, target = spec.split("=", 1)
-        module, function = target.split(":", 1)
+        module, sep, function = target.partition(":")
+        if not (env_id and module and sep and function):
+            raise SystemExit(f"--env {spec}: expected a gymnasium id, or ID=MODULE:FUNCTION")
         import importlib
 
-        return env_id, getattr(importlib.import_module(module), function)
+        try:
+            return env_id, getattr(importlib.import_module(module), function)
+        except (ImportError, AttributeError) as e:
+            raise SystemExit(f"--env {spec}: cannot load {target}: {type(e).__name__}: {e}") from None
     import gymnasium
 
     def make(**options):
         return gymnasium.make(spec, **options)
 
+    try:
+        make().close()
+    except Exception as e:  # a typo, a missing extra (box2d, mujoco), a broken install
+        raise SystemExit(f"--env {spec}: {_unknown_id(spec) or 'gymnasium cannot make it'}: {type(e).__name__}: {e}") from None
     make.takes_time_limit = True
     return spec, make
+
+
+def _unknown_id(spec: str) -> Optional[str]:
+    """What to say of an id gymnasium has not registered (the nearest one it
+    has), else None."""
+    import difflib
+
+    import gymnasium
+
+    env_id = spec.rpartition(":")[2]  # gymnasium.make takes MODULE:ID too
+    if env_id in gymnasium.envs.registry:
+        return None
+    near = difflib.get_close_matches(env_id, list(gymnasium.envs.registry), n=1)
+    return f"gymnasium has no environment {env_id}" + (f" (did you mean {near[0]}?)" if near else "")
 
 
 if __name__ == "__main__":

@@ -56,6 +56,10 @@ def check_client(server: str, workdir: str) -> None:
         assert all(i in listed for i in ids), (ids, listed)
         files = sorted(p.name for p in client.export(ids[0], work / "export"))
         assert "policy.safetensors" in files and "summary.json" in files, files
+        check_export_folders(client, server, ids, work)
+        # Cancelling an ended job is no error: it says the job's final state.
+        after = client.cancel(ids[0])
+        assert state_name(after.state) == "succeeded" and state_name(client.get(ids[0]).state) == "succeeded", after
         policy = Policy.load(work / "export" / "policy.safetensors")
         assert policy.obs_dim == 4 and policy.action_space.n == 2
         # What the web console shows comes through these too.
@@ -73,6 +77,38 @@ def check_client(server: str, workdir: str) -> None:
             assert e.code.name == "NOT_FOUND", e
         print(f"client: 3 jobs submitted as dict, text and file, watched to {states[0]}, exported {len(files)} files; irl {irl.__version__}")
         check_demo_upload(client, work)
+
+
+def check_export_folders(client: Client, server: str, ids, work: Path) -> None:
+    """As `irl export --out`: a folder takes one job's export; another
+    job's, or other files, are refused before anything is written."""
+    folder = work / "export"
+    before = sorted(p.name for p in folder.iterdir())
+    assert (folder / ".irl-job").read_text() == f"{ids[0]} from {server}\n", (folder / ".irl-job").read_text()
+    try:
+        client.export(ids[1], folder)
+        raise AssertionError("another job's export went into the folder of the first")
+    except IrlError as e:
+        assert e.field == "out" and f"holds the export of {ids[0]} from {server}" in e.message, e.message
+    assert sorted(p.name for p in folder.iterdir()) == before, "the refused export changed the folder"
+    client.export(ids[0], folder)  # the same job again: its files are replaced
+    other = work / "other-files"
+    other.mkdir()
+    (other / "notes.txt").write_text("mine")
+    try:
+        client.export(ids[0], other)
+        raise AssertionError("an export went into a folder of other files")
+    except IrlError as e:
+        assert "holds other files" in e.message, e.message
+    # A folder exported before the mark: its summary.json names the job.
+    (folder / ".irl-job").unlink()
+    try:
+        client.export(ids[1], folder)
+        raise AssertionError("another job's export went into an unmarked export folder")
+    except IrlError as e:
+        assert f"holds the export of {ids[0]};" in e.message, e.message
+    client.export(ids[0], folder)
+    print(f"export: {ids[1]} refused in the folder of {ids[0]}, and in a folder of other files")
 
 
 def check_demo_upload(client: Client, work: Path) -> None:
@@ -135,9 +171,27 @@ def check_reward(reward_path: str, scores_csv: str, demos_path: str) -> None:
     with open(scores_csv) as f:
         theirs = np.array([float(row["learned_reward"]) for row in csv.DictReader(f)])
     ours = reward(obs, actions)
-    worst = float(np.max(np.abs(ours - theirs)))
-    print(f"reward {reward.kind}: {len(ours)} steps, max |difference| {worst:.2e}, mean {ours.mean():.4f}")
+    # Relative beyond 1: the Rust side computes in f32, and IQ-Learn's soft
+    # Q values run to tens.
+    worst = float(np.max(np.abs(ours - theirs) / np.maximum(1.0, np.abs(theirs))))
+    print(f"reward {reward.kind}: {len(ours)} steps, max |difference| {worst:.2e} (relative beyond 1), mean {ours.mean():.4f}")
     assert len(ours) == len(theirs) and worst < 1e-5, worst
+    if reward.kind == "iq_learn":
+        check_iq_learn_transitions(reward, demos)
+
+
+def check_iq_learn_transitions(reward: LearnedReward, demos) -> None:
+    """r(s, a, s') = min Q(s, a) - gamma (1 - done) V(s'): the lone (s, a)
+    reward is the transition to s itself, and a terminal step's is min Q."""
+    first = demos.episodes[0]
+    obs, actions = first.observations, first.actions
+    next_obs = np.concatenate([obs[1:], first.final_observation[None, :]])
+    same = reward.transition(obs, actions, obs, np.zeros(len(obs)))
+    assert np.allclose(same, reward(obs, actions)), "transition to s itself differs from the (s, a) reward"
+    ended = reward.transition(obs, actions, next_obs, np.ones(len(obs)))
+    q = reward.iq._min_q(np.asarray(obs, np.float64))[np.arange(len(obs)), np.asarray(actions, np.int64)]
+    assert np.allclose(ended, q), "a terminal transition's reward is not min Q(s, a)"
+    print(f"iq_learn transitions: {len(obs)} steps, mean r(s, a, s') {reward.transition(obs, actions, next_obs, np.zeros(len(obs))).mean():.4f}")
 
 
 def check_secure(server: str, tls_ca: str, client_token: str, worker_token: str) -> None:
@@ -159,7 +213,62 @@ def check_secure(server: str, tls_ca: str, client_token: str, worker_token: str)
         print(f"{job_id} {state_name(last.state)} over TLS with the client token")
 
 
+def check_clipping() -> None:
+    """The Python worker steps a Box environment with the action clipped to
+    its bounds and sends the policy's action, unclipped (as the Rust worker:
+    its environments clip, its trajectories carry what the policy drew)."""
+    import threading
+
+    import gymnasium
+
+    from irl.v1 import irl_pb2 as pb
+    from irl.worker import _Rollout
+
+    class RecordingEnv:
+        """Thrust in [0, 0.8], a tilt in [-1, 1], a third dimension unbounded above."""
+
+        observation_space = gymnasium.spaces.Box(-np.inf, np.inf, shape=(2,), dtype=np.float32)
+        action_space = gymnasium.spaces.Box(np.array([0.0, -1.0, 0.0], np.float32), np.array([0.8, 1.0, np.inf], np.float32))
+
+        def __init__(self):
+            self.received = []
+
+        def reset(self, seed=None):
+            return np.zeros(2, np.float32), {}
+
+        def step(self, action):
+            self.received.append(np.array(action, copy=True))
+            return np.zeros(2, np.float32), 0.0, False, False, {}
+
+    drawn = np.array([[1.5, -3.0, 7.0], [-0.2, 0.5, -1.0], [0.4, 2.0, 1e6]], np.float32)
+    draws = iter(drawn)
+
+    def act(obs):
+        return next(draws)[None, :], np.zeros(1, np.float32)
+
+    env, sent = RecordingEnv(), []
+    task = pb.RolloutTask(task_id=1, job_id="job", env_id="Recording", seed=0, num_envs=1, steps_per_env=3)
+    obs_space, act_space = Space.from_gymnasium(env.observation_space), Space.from_gymnasium(env.action_space)
+    rollout = _Rollout(task, [env], None, obs_space, act_space, sent.append, threading.Event())
+    rollout.begin()
+    rollout.run(act, 3, by_steps=True)
+    expected = np.array([[0.8, -1.0, 7.0], [0.0, 0.5, 0.0], [0.4, 1.0, 1e6]], np.float32)
+    assert np.array_equal(np.array(env.received), expected), f"the environment got {env.received}"
+    recorded = np.array([a for t in sent for a in t.continuous_actions], np.float32).reshape(-1, 3)
+    assert np.array_equal(recorded, drawn), f"the trajectory carries {recorded}, the policy drew {drawn}"
+    print(f"clipping: {len(env.received)} steps stepped within the bounds, sent unclipped")
+
+
+def watch_lines(server: str, job_id: str) -> None:
+    """Prints each update watch() yields, one line each (read by the Rust side)."""
+    from google.protobuf import text_format
+
+    for info in Client(server).watch(job_id, reconnect_seconds=120):
+        print(text_format.MessageToString(info, as_one_line=True), flush=True)
+
+
 if __name__ == "__main__":
     command, args = sys.argv[1], sys.argv[2:]
     checks = {"client": check_client, "policy": check_policy, "reward": check_reward, "secure": check_secure}
+    checks.update({"clipping": check_clipping, "watch": watch_lines})
     checks[command](*args)

@@ -11,6 +11,7 @@ fails, also when an installed irl lacks it).
 from __future__ import annotations
 
 import math
+import os
 import subprocess
 import sys
 import threading
@@ -204,24 +205,61 @@ def test_clock_speed_mismatch(port: int) -> str:
     return "clock speed: clock_speed 1 against ClockSpeed 10 is refused"
 
 
-def test_free_running(port: int) -> str:
-    """Without lockstep, steps are paced by the wall clock at the sim's speed."""
-    env = AirSimLanding(port=port, lockstep=False, clock_speed=CLOCK_SPEED)
-    steps = 30
+def run_delay_seconds(pids) -> float:
+    """Seconds the threads of these processes have waited, runnable, for a
+    CPU (Linux's /proc/PID/task/TID/schedstat, second field); 0 where the
+    kernel does not say."""
+    total = 0
+    for pid in pids:
+        for stat in Path(f"/proc/{pid}/task").glob("*/schedstat"):
+            try:
+                total += int(stat.read_text().split()[1])
+            except (OSError, IndexError, ValueError):
+                pass  # a thread that ended meanwhile
+    return total / 1e9
+
+
+def test_free_running() -> str:
+    """Without lockstep, steps are paced by the wall clock at the sim's
+    speed. On a busy machine a step wakes late by however long this process
+    (or the stand-in answering it) waited for a CPU: that wait, measured
+    from the kernel's own count, is allowed on top of the pacing's margin,
+    so the bound holds at any load and still fails a pacing that sleeps
+    too long (or too little) by itself."""
+    # A stand-in of its own at clock speed 1: at 10 its physics (3 ms steps
+    # in Python, caught up on each call) needs more CPU than a loaded
+    # machine gives it, and falls ever further behind.
+    clock_speed, steps = 1.0, 20
+    proc, port = start_standin(clock_speed)
+    pids = (os.getpid(), proc.pid)
+    # Zero commands (a steering loop whose steps the machine stretches can
+    # tip the craft over) from 50-60 m, descending at most 1 m/s: no episode
+    # ends within the steps even when they take several times as long.
+    env = AirSimLanding(port=port, lockstep=False, clock_speed=clock_speed, min_start_height=50.0, max_start_height=60.0)
     try:
         obs, _ = env.reset(seed=3)
-        sim0, wall0 = sim_time(env), time.monotonic()
+        sim0, wall0, delay0 = sim_time(env), time.monotonic(), run_delay_seconds(pids)
         for _ in range(steps):
-            obs, _, terminated, truncated, _ = env.step(steer(obs))
+            obs, _, terminated, truncated, info = env.step(np.zeros(2, dtype=np.float32))
             check_obs(env, obs)
-            assert not (terminated or truncated), "a free-running episode ended within 30 steps"
+            assert not (terminated or truncated), f"a free-running episode ended within {steps} steps: {info} at {obs}"
         wall, sim_seconds = time.monotonic() - wall0, sim_time(env) - sim0
+        delayed = run_delay_seconds(pids) - delay0
     finally:
         env.close()
-    expected = steps * ACTION_SECONDS / CLOCK_SPEED
-    assert 0.9 * expected <= wall <= 1.5 * expected + 0.05, f"{steps} steps took {wall:.3f} s wall, expected about {expected:.3f} s"
-    assert 0.8 * steps * ACTION_SECONDS <= sim_seconds <= 1.6 * steps * ACTION_SECONDS, f"{steps} steps took {sim_seconds:.3f} s sim"
-    return f"free-running at clock speed {CLOCK_SPEED:g}: {steps} steps in {wall:.3f} s wall (expected {expected:.3f}), {sim_seconds:.3f} s sim"
+        stop_standin(proc)
+    expected = steps * ACTION_SECONDS / clock_speed
+    said = f"{steps} steps took {wall:.3f} s wall and {sim_seconds:.3f} s sim, expected about {expected:.3f} s wall; waits for a CPU {delayed:.3f} s"
+    assert 0.9 * expected <= wall <= 1.2 * expected + 0.05 + delayed, said
+    sim_expected = steps * ACTION_SECONDS
+    assert 0.8 * sim_expected <= sim_seconds <= 1.2 * sim_expected + clock_speed * (0.05 + delayed), said
+    return f"free-running at clock speed {clock_speed:g}: {said}"
+
+
+def stop_standin(proc) -> None:
+    proc.terminate()
+    proc.wait(timeout=10)
+    proc.stdout.close()
 
 
 def main() -> None:
@@ -229,12 +267,11 @@ def main() -> None:
     try:
         # One stand-in, a client per test, one after another.
         tests = (test_lockstep, test_truncation, test_off_pad, test_steering, test_rpc_errors,
-                 test_clock_speed_mismatch, test_free_running)  # fmt: skip
+                 test_clock_speed_mismatch)  # fmt: skip
         summary = [test(port) for test in tests]
     finally:
-        proc.terminate()
-        proc.wait(timeout=10)
-        proc.stdout.close()
+        stop_standin(proc)
+    summary.append(test_free_running())
     print("\n".join(summary))
     print("ok")
 

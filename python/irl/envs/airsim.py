@@ -1,10 +1,13 @@
 """AirSimLanding: irl's uav-landing task (core/src/envs/uav_landing.rs)
 flown in AirSim, as a gymnasium environment.
 
-    from irl.envs.airsim import AirSimLanding
-    env = AirSimLanding(port=41451, lockstep=True)
-    obs, info = env.reset(seed=0)
-    obs, reward, terminated, truncated, info = env.step(env.action_space.sample())
+    >>> from irl.envs.airsim import AirSimLanding
+    >>> env = AirSimLanding(port=41451, lockstep=True)  # AirSim's own port
+    >>> obs, info = env.reset(seed=0)
+    >>> obs.shape
+    (15,)
+    >>> obs, reward, terminated, truncated, info = env.step(env.action_space.sample())
+    >>> env.close()
 
 It talks to AirSim's multirotor API (SimMode "Multirotor", SimpleFlight)
 through irl.envs.airsim_rpc, a msgpack-RPC client that needs only

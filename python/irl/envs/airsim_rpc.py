@@ -8,9 +8,14 @@ and msgpack-rpc-python before they are there. Installed by hand first,
 msgpack-rpc-python brings tornado 4 and the old `msgpack-python`, whose
 `msgpack` module replaces msgpack 1.x's. This client needs only msgpack.
 
-    rpc = RpcClient("127.0.0.1", 41451)
-    rpc.call("ping")                                  # True
-    state = rpc.call("getMultirotorState", "")        # a dict, as AirSim sends it
+    >>> from irl.envs.airsim_rpc import RpcClient
+    >>> rpc = RpcClient("127.0.0.1", 41451)
+    >>> rpc.call("ping")
+    True
+    >>> state = rpc.call("getMultirotorState", "")  # a dict, as AirSim sends it
+    >>> sorted(state["kinematics_estimated"]["position"])
+    ['x_val', 'y_val', 'z_val']
+    >>> rpc.close()
 
 Structs travel as msgpack maps with AirSim's field names, e.g. a Vector3r
 is `{"x_val": ..., "y_val": ..., "z_val": ...}` and a Pose
