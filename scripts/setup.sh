@@ -66,7 +66,9 @@ fi
 SDK_HASH="$(cat python/pyproject.toml python/setup.py proto/irl/v1/irl.proto $(find python/irl -name '*.py' | sort) | sha256sum | cut -c1-16)"
 SDK_STAMP="$TEST_VENV/.irl-sdk-$SDK_HASH"
 if [ ! -f "$SDK_STAMP" ]; then
-    echo "setup: installing the irl Python package (./python[gymnasium,airsim]) into .venv-test" >&2
+    echo "setup: installing the irl Python package (./python[gymnasium,airsim], distribution irl-service) into .venv-test" >&2
+    # Installed before its rename as the distribution `irl`: that one goes first.
+    "$TEST_VENV/bin/python" -m pip uninstall --quiet --yes irl >/dev/null 2>&1 || true
     "$TEST_VENV/bin/python" -m pip install --quiet --disable-pip-version-check --force-reinstall --no-deps ./python
     "$TEST_VENV/bin/python" -m pip install --quiet --disable-pip-version-check "./python[gymnasium,airsim]"
     rm -f "$TEST_VENV"/.irl-sdk-*
