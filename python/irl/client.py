@@ -106,7 +106,7 @@ class Client:
     def __init__(self, server: Optional[str] = None, token: Optional[str] = None, token_file=None, tls_ca=None):
         self.server = server or os.environ.get("IRL_SERVER") or DEFAULT_SERVER
         self._metadata = _channel.metadata(_channel.read_token(token, token_file))
-        self._channel = _channel.channel(server, tls_ca=tls_ca)
+        self._channel = _channel.channel(self.server, tls_ca=tls_ca)
         self._jobs = rpc.JobServiceStub(self._channel)
 
     def close(self) -> None:

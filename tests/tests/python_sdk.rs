@@ -186,10 +186,15 @@ fn the_numpy_runtime_computes_the_rust_policies_log_probs_and_learned_rewards() 
 
     // Learned rewards of each kind, on demos of a CartPole policy.
     let demos = tmp.path().join("CartPole-v1-true.safetensors");
-    let dac = off_policy_job("dac", "CartPole-v1", "", &format!("[demos]\npath = \"{}\"\n", demos.display()));
-    for (algo, extra) in [("gail", ""), ("airl", ""), ("airl", "[airl]\nstate_only = true\n"), ("gcl", ""), ("dac", "")] {
+    let demos_table = format!("[demos]\npath = \"{}\"\n", demos.display());
+    let dac = off_policy_job("dac", "CartPole-v1", "", &demos_table);
+    // IQ-Learn's reward is its critics and policy (reward.safetensors as the server writes it).
+    let iq_learn = off_policy_job("iq_learn", "CartPole-v1", "", &format!("{demos_table}[iq_learn]\nmode = \"online\"\n"));
+    let kinds = [("gail", ""), ("airl", ""), ("airl", "[airl]\nstate_only = true\n"), ("gcl", ""), ("dac", ""), ("iq_learn", "")];
+    for (algo, extra) in kinds {
         let job = match algo {
             "dac" => dac.clone(),
+            "iq_learn" => iq_learn.clone(),
             _ => TINY_JOB.replace("\"rl\"", &format!("\"{algo}\"")) + &format!("[demos]\npath = \"{}\"\n{extra}", demos.display()),
         };
         let name = format!("{algo}-{}", extra.len());
@@ -310,4 +315,70 @@ fn a_jobs_time_limit_holds_past_gymnasiums_registered_one() {
     export(&server, &id, &out);
     let summary = read_json(&out.join("summary.json"));
     assert_eq!(summary["env_steps"], 4 * 300, "{summary}");
+}
+
+#[test]
+fn the_python_worker_clips_box_actions_to_the_bounds_and_sends_them_unclipped() {
+    run_python(&[python_script("sdk_checks.py").to_str().unwrap(), "clipping"], "the worker's action clipping");
+}
+
+#[test]
+fn the_python_worker_exits_naming_an_env_it_cannot_make() {
+    let tmp = TempDir::new("py-bad-env");
+    let server = Server::start(&tmp.path().join("data"));
+    // A typo of a gymnasium id, and a module that is not there.
+    for (env, says) in [("CartPol-v1", "did you mean CartPole-v1?"), ("Mine-v0=no_such_module:make", "No module named 'no_such_module'")] {
+        let mut worker = Command::new(python())
+            .args(["-m", "irl.worker", "--server", &server.url, "--env", env])
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .expect("start the Python worker");
+        // Before, it connected and served nothing: it must end by itself.
+        let deadline = std::time::Instant::now() + WAIT;
+        while worker.try_wait().unwrap().is_none() {
+            if std::time::Instant::now() > deadline {
+                let _ = worker.kill();
+                panic!("the worker given --env {env} is still running after {WAIT:?}");
+            }
+            std::thread::sleep(std::time::Duration::from_millis(100));
+        }
+        let output = worker.wait_with_output().unwrap();
+        let stderr = String::from_utf8_lossy(&output.stderr);
+        eprintln!("--env {env}: {stderr}");
+        assert!(!output.status.success() && stderr.contains(&format!("--env {env}")) && stderr.contains(says), "{stderr}");
+    }
+    let workers = ok(server.irl(&["workers"]), "workers");
+    assert!(!workers.contains("CartPol"), "{workers}");
+}
+
+#[test]
+fn the_python_watch_yields_each_update_once_across_a_server_restart() {
+    use std::io::BufRead;
+    let tmp = TempDir::new("py-watch");
+    let (data, addr) = (tmp.path().join("data"), format!("127.0.0.1:{}", free_port()));
+    let mut server = Server::start_at(&data, &addr, &[], None);
+    // No worker: the job waits, unchanged, while the server restarts.
+    let id = submit(&server, tmp.path(), "job.toml", TINY_JOB);
+    let mut watch = Proc(
+        Command::new(python())
+            .args([python_script("sdk_checks.py").to_str().unwrap(), "watch", &server.url, &id])
+            .env("IRL_TINY_JOB", TINY_JOB)
+            .stdout(std::process::Stdio::piped())
+            .spawn()
+            .unwrap(),
+    );
+    let mut lines = std::io::BufReader::new(watch.0.stdout.take().unwrap()).lines();
+    let first = lines.next().expect("a first update").unwrap();
+    terminate("irl-server", &mut server.proc.0);
+    let server = Server::start_at(&data, &addr, &[], None);
+    // Give the watch time to reconnect to the job as it was, then let it run.
+    std::thread::sleep(std::time::Duration::from_secs(3));
+    let _worker = server.worker(2);
+    let mut updates = vec![first];
+    updates.extend(lines.map(Result::unwrap));
+    assert!(watch.0.wait().unwrap().success(), "the watch failed");
+    eprintln!("{} updates:\n{}", updates.len(), updates.join("\n"));
+    assert!(updates.last().unwrap().contains("JOB_STATE_SUCCEEDED"), "{updates:?}");
+    let repeated = updates.windows(2).filter(|w| w[0] == w[1]).count();
+    assert_eq!(repeated, 0, "watch() yielded an update twice in a row:\n{}", updates.join("\n"));
 }
