@@ -20,8 +20,9 @@ deterministic action is the argmax. Box(d): a Gaussian with mean out[:d]
 and log-std either the shared vector `log_std` or, with
 state_dependent_std, clip(out[d:] + init_log_std, -20, 2); log pi(a|s) =
 sum over d of -(a - mean)^2 / (2 std^2) - log std - log sqrt(2 pi); the
-deterministic action is the mean. Actions are not clipped here: the
-environment clips (and demo files and trajectories carry them unclipped).
+deterministic action is the mean. Actions are not clipped here: irl.worker
+clips them to the Box before stepping an environment (as irl's own
+environments clip), and demo files and trajectories carry them unclipped.
 
 With "squash": true (SAC's policies), the Gaussian's draw u is squashed
 into the box: a = center + half * tanh(u), center = (low + high) / 2,
