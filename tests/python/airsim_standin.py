@@ -21,7 +21,9 @@ tilted by more than 1 rad is a collision. Frames are AirSim's: NED world,
 FRD body, body-to-world quaternions.
 
 The sim clock runs at --clock-speed times wall time when not paused (the
-physics, in fixed 3 ms steps, is caught up whenever a call comes).
+physics, in fixed 3 ms steps, is caught up whenever a call comes, and
+every 10 ms; on a machine too busy for that speed the clock slips behind,
+as AirSim's does).
 simContinueForTime(seconds) unpauses for `seconds` of wall time, as AirSim's
 multirotor mode does, i.e. exactly seconds x clock speed of simulated time
 (AirSim: to within a physics step), then pauses.
@@ -44,6 +46,9 @@ import msgpack
 import numpy as np
 
 STEP_NS = 3_000_000  # AirSim's physics step
+# Physics steps one catch-up runs (about 50 ms of Python): 6 s of sim time
+# at clock speed 1, 60 ms at 100.
+MAX_CATCH_UP_STEPS = 2000
 GRAVITY = 9.80665
 MASS = 1.0
 MAX_THRUST = 2.5 * MASS * GRAVITY
@@ -185,15 +190,24 @@ class Sim:
         self.wall_anchor, self.sim_anchor = time.monotonic(), self.now_ns
 
     def catch_up(self) -> None:
-        """Runs the physics up to where the clock has got to."""
+        """Runs the physics up to where the clock has got to, at most
+        MAX_CATCH_UP_STEPS at a time: on a machine too busy to keep up, the
+        sim clock slips behind the wall (as AirSim's does when its physics
+        cannot keep the ClockSpeed), where catching up whole would take ever
+        longer and leave calls unanswered. A simContinueForTime still runs
+        exactly its sim time, in more wall time."""
         if self.paused:
             return
         target = self.sim_anchor + int((time.monotonic() - self.wall_anchor) * self.clock_speed * 1e9)
+        slipped = target > self.now_ns + MAX_CATCH_UP_STEPS * STEP_NS
+        target = min(target, self.now_ns + MAX_CATCH_UP_STEPS * STEP_NS)
         if self.until_ns is not None and target >= self.until_ns:
             self.run_to(self.until_ns)
             self.paused, self.until_ns = True, None
         else:
             self.run_to(target)
+            if slipped:
+                self._anchor()
 
     def run_to(self, target_ns: int) -> None:
         # Physics steps on a fixed 3 ms grid, as AirSim's: how often the
