@@ -554,7 +554,7 @@ def main(argv=None) -> None:
     args = p.parse_args(argv)
     logging.basicConfig(level=args.log_level.upper(), format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     fixed = dict(_option(pair) for pair in args.option)
-    envs = {env_id: _with_options(make, fixed) for env_id, make in (_factory(spec) for spec in args.env)}
+    envs = {env_id: _with_options(make, fixed) for env_id, make in (_factory(spec, fixed) for spec in args.env)}
     serve(args.server, envs, slots=args.slots, token_file=args.token_file, name=args.name, tls_ca=args.tls_ca, tls_cert=args.tls_cert, tls_key=args.tls_key)
 
 
@@ -572,10 +572,10 @@ def _with_options(make: EnvFactory, fixed: Dict[str, Any]) -> EnvFactory:
     return (lambda **options: make(**{**options, **fixed})) if fixed else make
 
 
-def _factory(spec: str) -> Tuple[str, EnvFactory]:
+def _factory(spec: str, fixed: Dict[str, Any]) -> Tuple[str, EnvFactory]:
     """ID (a gymnasium id) or ID=module:function; SystemExit naming the
-    --env when it cannot be made (a worker serving nothing would leave its
-    jobs waiting for ever)."""
+    --env when it cannot be made (with the --option values `fixed`): a
+    worker serving nothing would leave its jobs waiting for ever."""
     if "=" in spec:
         env_id, target = spec.split("=", 1)
         module, sep, function = target.partition(":")
@@ -593,7 +593,7 @@ def _factory(spec: str) -> Tuple[str, EnvFactory]:
         return gymnasium.make(spec, **options)
 
     try:
-        make().close()
+        make(**fixed).close()
     except Exception as e:  # a typo, a missing extra (box2d, mujoco), a broken install
         raise SystemExit(f"--env {spec}: {_unknown_id(spec) or 'gymnasium cannot make it'}: {type(e).__name__}: {e}") from None
     make.takes_time_limit = True
