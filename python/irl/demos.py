@@ -31,6 +31,7 @@ cloning job then learns from:
     (3, Space(n=2, low=(), high=()))
     >>> job = {"algo": "bc", "seed": 1, "env": {"id": "CartPole-v1"},
     ...        "demos": {"episodes": 3},  # no path: the demos go with the job
+    ...        "bc": {"gradient_steps": 200},  # a quick clone; the default takes a minute
     ...        "eval": {"episodes": 2, "final_episodes": 2, "random_episodes": 2}}
     >>> client = Client()
     >>> job_id = client.submit(job, demos="cartpole-random.safetensors")

@@ -18,6 +18,7 @@ import inspect
 import pkgutil
 import re
 import sys
+import time
 import traceback
 from pathlib import Path
 
@@ -58,8 +59,9 @@ def run_doctests() -> int:
                 print(f"FAIL {where}: its docstring shows code that doctest does not run (write it as >>> lines)")
                 failed += 1
         flags = doctest.ELLIPSIS | doctest.NORMALIZE_WHITESPACE | doctest.REPORT_ONLY_FIRST_FAILURE
+        started = time.monotonic()
         result = doctest.testmod(module, optionflags=flags, report=True)
-        print(f"doctest {module.__name__}: {result.attempted} examples, {result.failed} failed")
+        print(f"doctest {module.__name__}: {result.attempted} examples, {result.failed} failed ({time.monotonic() - started:.1f} s)")
         failed += result.failed
     return failed
 

@@ -59,7 +59,7 @@ fn the_python_docstring_and_docs_examples_run_as_written() {
     // Each module that shows code ran its examples.
     for module in ["irl.client", "irl.worker", "irl.demos", "irl.envs.airsim", "irl.envs.airsim_rpc"] {
         let line = out.lines().find(|l| l.starts_with(&format!("doctest {module}:"))).unwrap_or_else(|| panic!("{module} not run:\n{out}"));
-        assert!(!line.contains(": 0 examples") && line.ends_with(" 0 failed"), "{line}");
+        assert!(!line.contains(": 0 examples") && line.contains(" examples, 0 failed"), "{line}");
     }
     assert!(out.contains("ran docs/DEMOS.md python block 1"), "{out}");
 }
