@@ -36,7 +36,7 @@ evaluations and a final 20-episode evaluation included); plus the process's
 own wall time (server start, exports).
 
 SB3's side is built from the spec.toml that irl's run wrote (the job with
-every default filled in, i.e. [sac]'s defaults from spec/src/algo/sac.rs),
+every default filled in, i.e. [sac]'s defaults from jobfile/src/algo/sac.rs),
 and refuses to run if the job asks for something it does not map:
 SAC("MlpPolicy", gymnasium.make("Pendulum-v1"), policy_kwargs=net_arch
 {pi: [policy] hidden, qf: [sac] critic_hidden}, ReLU, batch_size,

@@ -64,19 +64,19 @@ pub(crate) async fn command(args: Run, remote: Option<Remote>) -> anyhow::Result
 
 /// Two workers, or enough of `slots` slots for an off-policy job's actors
 /// and one more for its evaluations.
-fn default_workers(spec: &irl_spec::JobSpec, slots: usize) -> usize {
+fn default_workers(spec: &irl_jobfile::JobSpec, slots: usize) -> usize {
     actor_tasks(spec).map_or(2, |actors| (actors + 1).div_ceil(slots.max(1)).max(2))
 }
 
 /// The actor tasks an off-policy job runs (None for the other jobs).
-fn actor_tasks(spec: &irl_spec::JobSpec) -> Option<usize> {
-    let policy = spec.policy().filter(|p| p.off_policy().is_some_and(irl_spec::OffPolicy::runs_actors))?;
+fn actor_tasks(spec: &irl_jobfile::JobSpec) -> Option<usize> {
+    let policy = spec.policy().filter(|p| p.off_policy().is_some_and(irl_jobfile::OffPolicy::runs_actors))?;
     Some(policy.rollout.tasks_per_iteration() as usize)
 }
 
 /// An off-policy job's actors hold their slots for the whole job: its
 /// evaluations need one more, or they would wait for ever.
-fn check_slots(spec: &irl_spec::JobSpec, slots: usize) -> anyhow::Result<()> {
+fn check_slots(spec: &irl_jobfile::JobSpec, slots: usize) -> anyhow::Result<()> {
     let Some(actors) = actor_tasks(spec) else { return Ok(()) };
     if slots <= actors {
         bail!(
@@ -275,7 +275,7 @@ mod tests {
             let text = format!(
                 "algo = \"rl\"\noptimizer = \"{optimizer}\"\n[env]\nid = \"Pendulum-v1\"\n[rollout]\nnum_envs = {num_envs}\nenvs_per_task = 1\n"
             );
-            irl_spec::JobSpec::parse(&text).unwrap()
+            irl_jobfile::JobSpec::parse(&text).unwrap()
         };
         // On-policy: two workers, as ever; off-policy: one slot per actor
         // and one for the evaluations, at least two workers.

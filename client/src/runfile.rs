@@ -1,5 +1,5 @@
 //! The file `irl run` and `irl submit` take: a job file (see
-//! irl_spec::JobSpec), optionally with an `[expert]` table that tells
+//! irl_jobfile::JobSpec), optionally with an `[expert]` table that tells
 //! the client how to make the demonstrations when the demo file does not
 //! exist yet: train a PPO expert on the true reward, then record episodes.
 //! Or, for uav-landing, a `[pilot]` table: fly the scripted pilot. Neither
@@ -8,7 +8,7 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, anyhow, bail};
-use irl_spec::{EnvSpec, JobKind, JobSpec, Method, Online, Optimizer, PolicySpec, PpoConfig, Reward, RolloutConfig, TrainConfig};
+use irl_jobfile::{EnvSpec, JobKind, JobSpec, Method, Online, Optimizer, PolicySpec, PpoConfig, Reward, RolloutConfig, TrainConfig};
 use serde::{Deserialize, Serialize};
 
 /// `[expert]`: how to make demonstrations when `demos.path` is missing.

@@ -107,14 +107,14 @@ fn study_job(args: &Study) -> anyhow::Result<RunFile> {
     let mut run_file = RunFile::load(&args.job, None)?;
     let mut policy = run_file.policy()?.clone();
     if let Some(algo) = &args.algo {
-        let kind = irl_spec::AlgoKind::from_name(algo).ok_or_else(|| anyhow!("--algo {algo}: not an algorithm"))?;
+        let kind = irl_jobfile::AlgoKind::from_name(algo).ok_or_else(|| anyhow!("--algo {algo}: not an algorithm"))?;
         policy = policy.with_algo(kind).map_err(|e| anyhow!("--algo {algo}: {e}"))?;
     }
     if let Some(env) = &args.env {
         policy.env.id = env.clone();
     }
     policy.validate().map_err(|e| anyhow!("{}: {e}", args.job.display()))?;
-    run_file.spec.kind = irl_spec::JobKind::Policy(policy);
+    run_file.spec.kind = irl_jobfile::JobKind::Policy(policy);
     Ok(run_file)
 }
 

@@ -7,7 +7,7 @@ use std::path::Path;
 
 use anyhow::{Context, anyhow, bail};
 use irl_core::Space;
-use irl_spec::{AlgoKind, JobSpec};
+use irl_jobfile::{AlgoKind, JobSpec};
 use plotters::prelude::*;
 use plotters::style::colors::colormaps::ViridisRGB;
 use plotters::style::text_anchor::{HPos, Pos, VPos};

@@ -11,7 +11,7 @@ use dashmap::DashMap;
 use irl_core::demos::Demos;
 use irl_core::dynamics::DynamicsModel;
 use irl_proto::v1 as pb;
-use irl_spec::{AlgoKind, JobKind, JobSpec, SpecError};
+use irl_jobfile::{AlgoKind, JobKind, JobSpec, SpecError};
 use tokio::sync::watch;
 use tokio_util::sync::CancellationToken;
 use tonic::Status;
@@ -22,8 +22,10 @@ use crate::hub::Hub;
 use crate::interventions::Interventions;
 use crate::record::{JobProgress, JobRecord, JobState};
 use crate::store::{Store, StoreError};
-use crate::training::rollouts::HubRollouts;
+use self::hub_rollouts::HubRollouts;
 use crate::training::{self, JobContext, TrainError};
+
+mod hub_rollouts;
 
 pub(crate) struct Job {
     pub(crate) id: String,
@@ -631,7 +633,7 @@ fn prepare(spec: &JobSpec, demo_bytes: &[u8], model_bytes: &[u8]) -> Result<Prep
             let eval_env = policy.eval.env.as_ref().map(|e| e.make("eval.env", None)).transpose()?;
             episode_message_bytes = std::iter::once(env.as_ref())
                 .chain(eval_env.as_deref())
-                .map(irl_spec::work::episode_message_bytes)
+                .map(irl_jobfile::work::episode_message_bytes)
                 .max()
                 .unwrap_or_default();
             match (policy.demos.is_some(), demo_bytes.is_empty()) {
@@ -664,7 +666,7 @@ fn open_interventions(
     model: Option<&Arc<DynamicsModel>>,
 ) -> Result<Option<Arc<Interventions>>, SubmitError> {
     let adversarial =
-        |p: &&irl_spec::PolicySpec| p.online().is_some_and(|o| matches!(o.reward, irl_spec::Reward::Gail(_) | irl_spec::Reward::Airl(_)));
+        |p: &&irl_jobfile::PolicySpec| p.online().is_some_and(|o| matches!(o.reward, irl_jobfile::Reward::Gail(_) | irl_jobfile::Reward::Airl(_)));
     let Some(policy) = spec.policy().filter(adversarial) else { return Ok(None) };
     // A learned environment is made from its model.
     let env = policy.env.make("env", model)?;

@@ -38,9 +38,6 @@ mod metrics;
 mod optim;
 mod pilot;
 mod record;
-// Dead code the off-policy learner does not use (replay/log.rs
-// `disk_bytes`); its removal is the training loop's to make.
-#[allow(dead_code)]
 mod replay;
 mod services;
 mod store;

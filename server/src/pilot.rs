@@ -12,7 +12,7 @@ use std::time::Duration;
 
 use futures::Stream;
 use irl_proto::v1 as pb;
-use irl_spec::JobSpec;
+use irl_jobfile::JobSpec;
 use tokio::sync::{Semaphore, mpsc};
 use tokio_util::sync::CancellationToken;
 use tonic::{Status, Streaming};
@@ -158,7 +158,7 @@ impl Controls {
 struct Flight {
     job: Arc<Job>,
     interventions: Arc<Interventions>,
-    env: irl_spec::EnvSpec,
+    env: irl_jobfile::EnvSpec,
     shape: Arc<TaskShape>,
     /// Pacing for an environment without a clock option (0: its own clock).
     live_step_seconds: f64,

@@ -50,13 +50,9 @@ const LAYERS: &[Layer] = &[
 ];
 
 /// Imports across side-by-side rows that are allowed, each with its reason:
-/// (file, module imported).
-const SIDEWAYS: &[(&str, &str)] = &[
-    // `HubRollouts`: the training loop's Rollouts trait implemented on the
-    // hub, for the job manager to hand in. (It could move up to the jobs
-    // layer, which builds it.)
-    ("training/rollouts.rs", "hub"),
-];
+/// (file, module imported). None: the training loop meets the hub only in
+/// the jobs layer (jobs/hub_rollouts.rs).
+const SIDEWAYS: &[(&str, &str)] = &[];
 
 /// One import of a module of the crate by a file.
 #[derive(Clone, Debug, PartialEq, Eq, PartialOrd, Ord)]

@@ -13,7 +13,7 @@ use super::advantage::{batch_advantages, whiten};
 use super::batch::Batch;
 use super::{AlgoError, PolicyOptimizer, PolicyStats, approx_kl, check_finite, step_both};
 use irl_core::nets::{PolicyNet, ValueNet};
-use irl_spec::A2cConfig;
+use irl_jobfile::A2cConfig;
 
 pub(crate) struct A2c {
     config: A2cConfig,

@@ -24,7 +24,7 @@ use super::gail::discriminator_loss;
 use super::{AlgoError, RewardLearner, RewardStats, check_finite, check_rewards_finite, discriminator_accuracy, sample_rows};
 use irl_core::Space;
 use irl_core::nets::{self, AirlNets, PolicyNet, RewardArch};
-use irl_spec::AirlConfig;
+use irl_jobfile::AirlConfig;
 
 /// AIRL's discriminator logit from its parts: f - log π, with
 /// f = g + γ (1 - done) h' - h.

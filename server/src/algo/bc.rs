@@ -13,7 +13,7 @@ use tch::{Kind, Tensor, nn};
 use super::batch::Batch;
 use super::{AlgoError, check_finite};
 use irl_core::nets::PolicyNet;
-use irl_spec::BcConfig;
+use irl_jobfile::BcConfig;
 
 /// What cloning reached.
 #[derive(Clone, Copy, Debug, Default)]

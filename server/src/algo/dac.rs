@@ -2,7 +2,7 @@
 //! trained off-policy, on replay samples against the demonstrations, with a
 //! gradient penalty; SAC (algo/sac.rs) is the policy step, its reward
 //! re-computed from the discriminator on every sampled minibatch.
-//! Hyperparameters: `irl_spec::DacConfig` (`[dac]`).
+//! Hyperparameters: `irl_jobfile::DacConfig` (`[dac]`).
 //!
 //! One discriminator step, on demo rows E and replay rows π (inputs x =
 //! (s, a, flag), D = sigmoid(logit)):
@@ -33,7 +33,7 @@
 use irl_core::Space;
 use irl_core::arch::PolicyArch;
 use irl_core::nets::{self, Discriminator, GailReward, PolicyNet, RewardArch, encode_actions};
-use irl_spec::DacConfig;
+use irl_jobfile::DacConfig;
 use rand::Rng;
 use rand::SeedableRng;
 use rand_pcg::Pcg64;

@@ -27,7 +27,7 @@ use irl_core::Segment;
 use irl_core::demos::Demos;
 use irl_core::dynamics::{Dense, DynamicsModel, Scratch};
 use irl_core::nets::Activation;
-use irl_spec::DynamicsConfig;
+use irl_jobfile::DynamicsConfig;
 
 use super::AlgoError;
 

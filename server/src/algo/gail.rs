@@ -20,7 +20,7 @@ use super::{AlgoError, RewardLearner, RewardStats, check_finite, check_rewards_f
 use irl_core::Space;
 use irl_core::nets::{self, PolicyNet};
 use irl_core::nets::{Discriminator, RewardArch};
-use irl_spec::GailConfig;
+use irl_jobfile::GailConfig;
 
 /// Binary cross-entropy of the discriminator, experts labelled 1.
 pub(crate) fn discriminator_loss(expert_logits: &Tensor, policy_logits: &Tensor) -> Tensor {
@@ -113,7 +113,7 @@ impl RewardLearner for Gail {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use irl_spec::GailReward;
+    use irl_jobfile::GailReward;
 
     #[test]
     fn discriminator_loss_is_bce_with_experts_labelled_one() {

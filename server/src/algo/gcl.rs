@@ -53,7 +53,7 @@ use super::gail::discriminator_loss;
 use super::{AlgoError, RewardLearner, RewardStats, check_finite, check_rewards_finite, sample_rows};
 use irl_core::Space;
 use irl_core::nets::{self, Activation, CostNet, PolicyArch, PolicyNet, RewardArch};
-use irl_spec::{BcConfig, CostLoss, GclConfig, ImportanceWeights};
+use irl_jobfile::{BcConfig, CostLoss, GclConfig, ImportanceWeights};
 
 /// log(½ p + ½ p') from log p and log p', without leaving log space.
 pub(crate) fn mixture_log_density(log_p: &Tensor, log_p_other: &Tensor) -> Tensor {

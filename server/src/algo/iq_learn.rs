@@ -5,7 +5,7 @@
 //! maximizes the expert's implied reward against the value the policy
 //! gets, under a χ² regularizer. SAC (algo/sac.rs) supplies the actor, the
 //! twin critics and the temperature; this file is the critic's loss, which
-//! takes the place of the TD loss. Hyperparameters: `irl_spec::IqLearnConfig`
+//! takes the place of the TD loss. Hyperparameters: `irl_jobfile::IqLearnConfig`
 //! (`[iq_learn]`, with `[sac]`).
 //!
 //! On a minibatch whose rows are demonstrations (E) or replay (ρ; online
@@ -23,7 +23,7 @@
 
 use irl_core::arch::PolicyArch;
 use irl_core::nets::{PolicyNet, RewardArch};
-use irl_spec::{IqLearnConfig, IqMode};
+use irl_jobfile::{IqLearnConfig, IqMode};
 use tch::{Kind, Tensor, nn};
 
 use super::sac::{Sac, SacBatch, SacStats};
@@ -138,7 +138,7 @@ fn masked_mean(values: &Tensor, mask: &Tensor) -> Tensor {
 mod tests {
     use irl_core::Space;
     use irl_core::nets::{Activation, PolicyArch};
-    use irl_spec::SacConfig;
+    use irl_jobfile::SacConfig;
     use rand::SeedableRng;
     use rand_pcg::Pcg64;
     use tch::{Device, nn};

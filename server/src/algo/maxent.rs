@@ -21,7 +21,7 @@ use rand_pcg::Pcg64;
 use serde::Serialize;
 
 use irl_core::stats::pearson;
-use irl_spec::MaxEntConfig;
+use irl_jobfile::MaxEntConfig;
 
 /// A tabular MDP: `p[s][a][s']`, a state reward, a start distribution.
 pub(crate) struct Mdp<'a> {

@@ -1,5 +1,5 @@
 //! The learning algorithms. Each one is one file, readable top to bottom;
-//! its hyperparameters are one documented serde struct in irl-spec (the
+//! its hyperparameters are one documented serde struct in irl-jobfile (the
 //! table of the same name in a job file).
 //!
 //! Policy optimizers (the RL step inside IRL), behind [`PolicyOptimizer`]:
@@ -56,7 +56,7 @@ use irl_core::arch::PolicyArch;
 use irl_core::demos::Demos;
 use irl_core::nets::{PolicyNet, ValueNet};
 use irl_core::seed::SeedStream;
-use irl_spec::{OffPolicyReward, Optimizer, Reward};
+use irl_jobfile::{OffPolicyReward, Optimizer, Reward};
 use rand::SeedableRng;
 use rand_pcg::Pcg64;
 use tch::{Device, Kind, Tensor, nn};

@@ -18,7 +18,7 @@ use super::advantage::{batch_advantages, whiten};
 use super::batch::Batch;
 use super::{AlgoError, PolicyOptimizer, PolicyStats, check_finite, step_both};
 use irl_core::nets::{PolicyNet, ValueNet};
-use irl_spec::PpoConfig;
+use irl_jobfile::PpoConfig;
 
 /// The clipped surrogate objective, as a loss to minimize.
 pub(crate) fn clipped_surrogate_loss(ratio: &Tensor, advantages: &Tensor, clip_range: f64) -> Tensor {

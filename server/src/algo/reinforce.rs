@@ -16,7 +16,7 @@ use super::advantage::{batch_advantages, whiten};
 use super::batch::Batch;
 use super::{AlgoError, PolicyOptimizer, PolicyStats, approx_kl, check_finite, fit_value};
 use irl_core::nets::{PolicyNet, ValueNet};
-use irl_spec::ReinforceConfig;
+use irl_jobfile::ReinforceConfig;
 
 pub(crate) struct Reinforce {
     config: ReinforceConfig,

@@ -1,7 +1,7 @@
 //! Soft actor-critic (Haarnoja et al. 2018, "Soft Actor-Critic Algorithms
 //! and Applications"), and its discrete-action form (Christodoulou 2019):
 //! the policy step of the off-policy jobs, over minibatches sampled from the
-//! replay buffer. Hyperparameters: `irl_spec::SacConfig` (`[sac]`).
+//! replay buffer. Hyperparameters: `irl_jobfile::SacConfig` (`[sac]`).
 //!
 //! One update, on a minibatch (s, a, r, s', d), in this order:
 //!
@@ -26,7 +26,7 @@
 
 use irl_core::Space;
 use irl_core::nets::{Activation, Dist, PolicyNet, QNet, standard_normal};
-use irl_spec::SacConfig;
+use irl_jobfile::SacConfig;
 use rand::SeedableRng;
 use rand_pcg::Pcg64;
 use tch::{Kind, Tensor, nn};

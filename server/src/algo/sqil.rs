@@ -3,10 +3,10 @@
 //! minibatches that mix demonstration rows, rewarded 1, with replay rows,
 //! rewarded 0, whatever the environment paid. No reward is learned; the
 //! constant labels make the critic value staying on the demonstrations'
-//! states. Hyperparameters: `irl_spec::SqilConfig` (`[sqil]`, with `[sac]`).
+//! states. Hyperparameters: `irl_jobfile::SqilConfig` (`[sqil]`, with `[sac]`).
 
 use irl_core::nets::PolicyNet;
-use irl_spec::SqilConfig;
+use irl_jobfile::SqilConfig;
 
 use super::sac::{Sac, SacBatch, SacStats};
 use super::{AlgoError, OffPolicyObjective, Replay};

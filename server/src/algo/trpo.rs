@@ -20,7 +20,7 @@ use super::advantage::{batch_advantages, whiten};
 use super::batch::Batch;
 use super::{AlgoError, PolicyOptimizer, PolicyStats, check_finite, fit_value};
 use irl_core::nets::{Dist, PolicyNet, ValueNet};
-use irl_spec::TrpoConfig;
+use irl_jobfile::TrpoConfig;
 
 /// Solves A x = b for symmetric positive-definite A, given only `product(v)
 /// = A v`, in at most `iterations` conjugate-gradient steps.

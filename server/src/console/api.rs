@@ -122,7 +122,7 @@ pub(super) async fn submit(State(console): State<Console>, body: axum::body::Byt
         let s: Submission<'_> =
             serde_json::from_slice(&body).map_err(|e| error(StatusCode::BAD_REQUEST, &format!("not a submission: {e}")))?;
         // The service would call `[expert]` an unknown field; say what it is for.
-        if let Some(e) = irl_spec::client_tables::client_only_table(&s.spec_toml) {
+        if let Some(e) = irl_jobfile::client_tables::client_only_table(&s.spec_toml) {
             return Err(error(StatusCode::BAD_REQUEST, &e.to_string()));
         }
         let demos = base64::engine::general_purpose::STANDARD

@@ -5,7 +5,7 @@
 
 use std::time::Instant;
 
-use irl_spec::DynamicsSpec;
+use irl_jobfile::DynamicsSpec;
 use tracing::info;
 
 use super::{JobContext, TrainError, write_file, write_summary};

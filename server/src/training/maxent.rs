@@ -4,7 +4,7 @@
 
 use std::time::Instant;
 
-use irl_spec::MaxentSpec;
+use irl_jobfile::MaxentSpec;
 use tracing::info;
 
 use super::summary::Summary;
@@ -14,7 +14,7 @@ use crate::record::JobProgress;
 
 pub(crate) fn run(ctx: &JobContext, spec: &MaxentSpec) -> Result<(), TrainError> {
     let started = Instant::now();
-    let grid = irl_core::envs::gridworld_grid(&spec.env.options).map_err(|e| irl_spec::SpecError::new("env", e.to_string()))?;
+    let grid = irl_core::envs::gridworld_grid(&spec.env.options).map_err(|e| irl_jobfile::SpecError::new("env", e.to_string()))?;
     // The horizon is the env's TimeLimit, as the registry sets it.
     let env = spec.env.make("env", None)?;
     let horizon = env.max_episode_steps().unwrap_or(irl_core::envs::gridworld::MAX_EPISODE_STEPS) as usize;

@@ -9,7 +9,7 @@ use irl_core::Space;
 use irl_core::nets::{self, PolicyArch, PolicyNet, ValueNet};
 use irl_core::seed::SeedStream;
 use irl_proto::v1 as pb;
-use irl_spec::PolicyConfig;
+use irl_jobfile::PolicyConfig;
 use rand::SeedableRng;
 use rand_pcg::Pcg64;
 use tch::{Device, nn};

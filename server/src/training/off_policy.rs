@@ -27,7 +27,7 @@ use irl_core::demos::Demos;
 use irl_core::nets::PolicyNet;
 use irl_core::seed::SeedStream;
 use irl_core::trajectory::Segment;
-use irl_spec::{IqMode, OffPolicy, OffPolicyReward};
+use irl_jobfile::{IqMode, OffPolicy, OffPolicyReward};
 use rand::SeedableRng;
 use rand_pcg::Pcg64;
 use tch::Device;

@@ -14,7 +14,7 @@ use std::time::Instant;
 use irl_core::Segment;
 use irl_core::seed::SeedStream;
 use irl_core::stats::mean_std;
-use irl_spec::Online;
+use irl_jobfile::Online;
 use tch::Device;
 use tracing::info;
 

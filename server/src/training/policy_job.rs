@@ -27,7 +27,7 @@ use irl_core::nets::LearnedReward;
 use irl_core::seed::SeedStream;
 use irl_core::stats::mean_std;
 use irl_core::trajectory::mean_episode_metrics;
-use irl_spec::{Method, PolicySpec, TrainConfig};
+use irl_jobfile::{Method, PolicySpec, TrainConfig};
 use serde::{Deserialize, Serialize};
 use tch::Device;
 use tracing::info;
@@ -828,7 +828,7 @@ impl JobCore<'_> {
 /// `train.stop_at_return`, or its `train.stop_at_normalized_return` (which
 /// needs an expert return to normalize by). A job that sets neither has no
 /// target, and never reaches it.
-fn reaches_target(train: &irl_spec::TrainConfig, e: &Evaluation) -> bool {
+fn reaches_target(train: &irl_jobfile::TrainConfig, e: &Evaluation) -> bool {
     let by_return = train.stop_at_return.is_some_and(|target| e.return_mean >= target);
     let by_normalized = matches!((train.stop_at_normalized_return, e.normalized_return), (Some(target), Some(n)) if n >= target);
     by_return || by_normalized
@@ -846,11 +846,11 @@ mod target_tests {
             normalized_return,
             episode_metrics: Default::default(),
         };
-        let none = irl_spec::TrainConfig::default();
+        let none = irl_jobfile::TrainConfig::default();
         assert!(!reaches_target(&none, &e(500.0, Some(1.0))), "a job without a target never reaches one");
-        let by_return = irl_spec::TrainConfig { stop_at_return: Some(475.0), ..Default::default() };
+        let by_return = irl_jobfile::TrainConfig { stop_at_return: Some(475.0), ..Default::default() };
         assert!(reaches_target(&by_return, &e(475.0, None)) && !reaches_target(&by_return, &e(474.9, Some(1.0))));
-        let by_norm = irl_spec::TrainConfig { stop_at_normalized_return: Some(0.9), ..Default::default() };
+        let by_norm = irl_jobfile::TrainConfig { stop_at_normalized_return: Some(0.9), ..Default::default() };
         assert!(reaches_target(&by_norm, &e(0.0, Some(0.9))) && !reaches_target(&by_norm, &e(500.0, None)));
     }
 }

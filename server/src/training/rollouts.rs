@@ -8,11 +8,10 @@ use std::time::{Duration, Instant};
 
 use irl_core::Env;
 use irl_proto::v1 as pb;
-use irl_spec::EnvSpec;
+use irl_jobfile::EnvSpec;
 use tokio_util::sync::CancellationToken;
 
-use crate::hub::Hub;
-use crate::tasks::{ActorFleet, ActorSegment, HubTask, RunError, TaskResult, TaskShape};
+use crate::tasks::{ActorFleet, ActorSegment, RunError, TaskResult, TaskShape};
 
 /// How long a task runs each of its environments.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -113,16 +112,6 @@ impl TaskRequest {
             live_step_seconds: 0.0,
         }
     }
-
-    /// The task as the hub queues it: on the wire, with its deadline and
-    /// its preferred worker.
-    fn to_hub(&self, weights: &pb::PolicyWeights) -> HubTask {
-        HubTask {
-            wire: self.to_wire(&weights.job_id, weights.version),
-            timeout: self.timeout,
-            prefer: self.continues.as_ref().and_then(|c| c.worker.clone()),
-        }
-    }
 }
 
 /// A published policy: its weights (with the job and the version) and what
@@ -167,50 +156,6 @@ pub(crate) trait Rollouts: Sync {
     fn publish(&self, _weights: Arc<pb::PolicyWeights>) {}
 }
 
-/// The service's rollouts: the worker hub, from the job's own thread.
-pub(crate) struct HubRollouts {
-    pub(crate) hub: Arc<Hub>,
-    pub(crate) runtime: tokio::runtime::Handle,
-}
-
-impl Rollouts for HubRollouts {
-    fn run(
-        &self,
-        tasks: Vec<TaskRequest>,
-        policy: &Published,
-        cancel: &CancellationToken,
-        deadline: Option<Instant>,
-    ) -> Result<Vec<TaskResult>, RunError> {
-        let wire = tasks.iter().map(|t| t.to_hub(&policy.weights)).collect();
-        self.runtime.block_on(self.hub.run_tasks(wire, policy.weights.clone(), policy.shape.clone(), cancel, deadline))
-    }
-
-    fn reassigned(&self, job_id: &str) -> u64 {
-        self.hub.reassigned(job_id)
-    }
-
-    fn start_actors(
-        &self,
-        tasks: Vec<TaskRequest>,
-        policy: &Published,
-        stream: std::sync::mpsc::SyncSender<ActorSegment>,
-        wait: bool,
-    ) -> Result<Box<dyn ActorFleet>, RunError> {
-        let wire = tasks
-            .iter()
-            .map(|t| {
-                let task = t.to_hub(&policy.weights);
-                HubTask { wire: pb::RolloutTask { actor_waits: wait, ..task.wire }, ..task }
-            })
-            .collect();
-        Ok(Box::new(self.hub.start_actors(wire, policy.weights.clone(), policy.shape.clone(), stream)?))
-    }
-
-    fn publish(&self, weights: Arc<pb::PolicyWeights>) {
-        self.hub.publish(weights);
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -236,11 +181,7 @@ mod tests {
         let train = TaskRequest { env, seed: 1, num_envs: 4, length: TaskLength::Steps(256), acting: Acting::Random, timeout, continues };
         let wire = train.to_wire("job-000001", 3);
         assert_eq!((wire.steps_per_env, wire.episodes_per_env, wire.deterministic, wire.random_policy), (256, 0, false, true));
-        // A continuing task names its stream and prefers its stream's worker.
-        let weights = pb::PolicyWeights { job_id: "job-000001".into(), version: 3, ..Default::default() };
-        let hub = train.to_hub(&weights);
-        assert_eq!((hub.wire.env_stream, hub.prefer.as_deref()), (2, Some("w1")));
-        assert_eq!((eval.to_hub(&weights).wire.env_stream, eval.to_hub(&weights).prefer), (0, None));
+        assert_eq!(wire.env_stream, 2, "a continuing task names its stream");
     }
 
     #[test]

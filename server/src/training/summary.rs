@@ -6,7 +6,7 @@ use std::collections::BTreeMap;
 
 use irl_core::seed::SeedStream;
 use irl_core::{Env, Space};
-use irl_spec::PolicySpec;
+use irl_jobfile::PolicySpec;
 use rand::{Rng, SeedableRng};
 use serde::Serialize;
 use tch::Device;
@@ -134,7 +134,7 @@ pub(crate) fn compare_rewards(
     learner: &dyn RewardView,
     held_out: &Batch,
     action_space: &Space,
-) -> Result<RewardComparison, irl_spec::SpecError> {
+) -> Result<RewardComparison, irl_jobfile::SpecError> {
     let learned: Vec<f64> = learner.learned_reward(held_out).into_iter().map(f64::from).collect();
     let truth: Vec<f64> = held_out.env_rewards.iter().map(|r| *r as f64).collect();
     let correlation = Some(irl_core::stats::pearson(&learned, &truth)).filter(|c| c.is_finite());

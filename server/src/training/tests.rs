@@ -12,7 +12,7 @@ use irl_core::arch::PolicyArch;
 use irl_core::nets::TorchPolicy;
 use irl_core::rollout::{self, ActionSource, Budget, RandomPolicy};
 use irl_proto::v1 as pb;
-use irl_spec::JobSpec;
+use irl_jobfile::JobSpec;
 use tokio_util::sync::CancellationToken;
 
 use super::rollouts::{Acting, Published, Rollouts, TaskLength, TaskRequest};

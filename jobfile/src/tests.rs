@@ -72,7 +72,7 @@ fn errors_name_the_field() {
     assert_eq!(err(&format!("{GOOD}[gail]\nbatch_size = 100000000\n")).field, "gail.batch_size");
     assert_eq!(err(&format!("{GOOD}[train]\nstop_at_return = inf\n")).field, "train.stop_at_return");
     assert_eq!(err("algo = \"gail\"\n[env\n").field, "(file)");
-    // Bounds on what the fields imply together (spec/src/work.rs).
+    // Bounds on what the fields imply together (jobfile/src/work.rs).
     assert_eq!(err(&format!("{GOOD}[policy]\nhidden = [4096, 4096, 4096, 4096, 4096, 4096]\n")).field, "policy.hidden");
     assert_eq!(err(&format!("{GOOD}[gail]\nhidden = [4096, 4096, 4096]\n")).field, "gail.hidden");
     let long = GOOD.replace("id = \"CartPole-v1\"", "id = \"CartPole-v1\"\nmax_episode_steps = 12000000");

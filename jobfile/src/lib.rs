@@ -1,4 +1,4 @@
-//! irl-spec: the job file as a type. TOML in, a [`JobSpec`] out whose shape
+//! irl-jobfile: the job file as a type. TOML in, a [`JobSpec`] out whose shape
 //! says what the job is: a GAIL job holds GAIL's table and its policy
 //! optimizer's, and nothing else. Every field is documented, unknown fields
 //! are refused, every error names its field (`ppo.learning_rate`), and each

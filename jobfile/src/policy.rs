@@ -239,13 +239,6 @@ impl PolicySpec {
         }
     }
 
-    pub fn online_mut(&mut self) -> Option<&mut Online> {
-        match &mut self.method {
-            Method::Online(o) => Some(o),
-            _ => None,
-        }
-    }
-
     /// The BC settings that clone the demos first: the whole of a BC job, or
     /// another job's warm start.
     pub fn cloning(&self) -> Option<&BcConfig> {
