@@ -34,7 +34,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 RECORDED = Path(__file__).resolve().parent / "iteration_cost.json"
-PHASES = ["collect", "reward_update", "policy_update", "evaluation", "checkpoint", "waiting"]
+PHASES = ["collect", "reward_update", "policy_update", "evaluation", "checkpoint", "waiting_for_workers"]
 
 
 def children_cpu_seconds() -> float:

@@ -53,10 +53,6 @@ mod validate;
 mod workers;
 
 pub(crate) use service::RolloutApi;
-// The task vocabulary lives in `crate::tasks`; these paths stay for the
-// branches that still import it from here (until they are merged).
-#[allow(unused_imports)]
-pub(crate) use crate::tasks::{ActorFleet, ActorSegment, HubTask, RunError, TaskResult, TaskShape, unix_ms};
 pub(crate) use validate::fuzz_one;
 
 use dispatch::{Abandoned, Inflight};

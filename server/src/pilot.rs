@@ -19,7 +19,7 @@ use tonic::{Status, Streaming};
 use tracing::{info, warn};
 
 use crate::hub::live::LiveLink;
-use crate::hub::{HubTask, TaskShape};
+use crate::tasks::{HubTask, TaskShape};
 use crate::interventions::{Interventions, Record, stretches_of};
 use crate::jobs::{Job, JobManager};
 
@@ -395,7 +395,7 @@ async fn fly_episode(
     let segment = match result {
         Ok(mut task) if !task.segments.is_empty() => task.segments.remove(0),
         Ok(_) => return Err(Status::internal("the live episode came back empty")),
-        Err(crate::hub::RunError::Cancelled) => return Ok(false),
+        Err(crate::tasks::RunError::Cancelled) => return Ok(false),
         Err(e) => return Err(Status::unavailable(format!("the live episode: {e}"))),
     };
     let human_steps = keep_interventions(flight, &segment, &human, seed)?;
@@ -485,7 +485,7 @@ fn keep_interventions(flight: &Flight, episode: &irl_core::Segment, human: &[boo
     let mut kept = 0;
     for (first_step, stretch) in stretches_of(episode, human, obs_dim, act_dim) {
         let record =
-            Record { who: flight.start.who.clone(), unix_ms: crate::hub::unix_ms(), steps: stretch.len(), episode_seed: seed, first_step };
+            Record { who: flight.start.who.clone(), unix_ms: crate::tasks::unix_ms(), steps: stretch.len(), episode_seed: seed, first_step };
         kept += stretch.len();
         match flight.interventions.add(stretch, record) {
             Ok(total) => info!(job_id = %flight.job.id, steps = kept, total, "intervention stored"),

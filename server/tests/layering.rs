@@ -337,7 +337,8 @@ fn the_check_finds_an_upward_import_in_every_form_it_can_take() {
 fn the_check_finds_sideways_imports_unknown_modules_and_circles() {
     let sideways = synthetic(&[("hub/queue.rs", "use crate::training::TrainError;")]);
     assert_eq!(sideways, ["hub/queue.rs: imports `crate::training::TrainError` sideways, from hub to training, which stand side by side"]);
-    assert!(synthetic(&[("training/rollouts.rs", "use crate::hub::Hub;")]).is_empty(), "the one allowed sideways import");
+    let rollouts = synthetic(&[("training/rollouts.rs", "use crate::hub::Hub;")]);
+    assert_eq!(rollouts.len(), 1, "the training loop meets the hub only in the jobs layer: {rollouts:?}");
     let unknown = synthetic(&[("newthing.rs", "use crate::tasks::TaskShape;"), ("jobs.rs", "use crate::newthing::X;")]);
     assert_eq!(unknown.len(), 2, "{unknown:?}");
     assert!(unknown.iter().all(|u| u.contains("in no layer")), "{unknown:?}");

@@ -93,8 +93,6 @@ pub(crate) struct Recovered {
 
 pub(crate) struct ReplayLog {
     dir: PathBuf,
-    /// The job's observation and action widths: every record has them.
-    dims: (usize, usize),
     file_bytes: u64,
     files: VecDeque<LogFile>,
     writer: BufWriter<File>,
@@ -143,7 +141,7 @@ impl ReplayLog {
         };
         let writer = BufWriter::new(open_append(&file_path(dir, number))?);
         let synced = LogPosition { transitions: seq, file: number, offset: end_of_last };
-        let log = Self { dir: dir.to_path_buf(), dims, file_bytes, files, writer, written: end_of_last, next_seq: seq, synced };
+        let log = Self { dir: dir.to_path_buf(), file_bytes, files, writer, written: end_of_last, next_seq: seq, synced };
         Ok((log, recovered))
     }
 

@@ -6,8 +6,8 @@ use libfuzzer_sys::fuzz_target;
 
 fuzz_target!(|data: &[u8]| {
     let Ok(text) = std::str::from_utf8(data) else { return };
-    if let Ok(spec) = irl_server::spec::JobSpec::parse(text) {
-        let again = irl_server::spec::JobSpec::parse(&spec.to_toml()).expect("a parsed spec prints to a valid file");
+    if let Ok(spec) = irl_jobfile::JobSpec::parse(text) {
+        let again = irl_jobfile::JobSpec::parse(&spec.to_toml()).expect("a parsed spec prints to a valid file");
         assert_eq!(again.to_toml(), spec.to_toml());
     }
 });
