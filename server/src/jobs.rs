@@ -10,19 +10,19 @@ use std::sync::{Arc, Mutex};
 use dashmap::DashMap;
 use irl_core::demos::Demos;
 use irl_core::dynamics::DynamicsModel;
-use irl_proto::v1 as pb;
 use irl_jobfile::{AlgoKind, JobKind, JobSpec, SpecError};
+use irl_proto::v1 as pb;
 use tokio::sync::watch;
 use tokio_util::sync::CancellationToken;
 use tonic::Status;
 use tracing::{error, info};
 
+use self::hub_rollouts::HubRollouts;
 use crate::export::Artifact;
 use crate::hub::Hub;
 use crate::interventions::Interventions;
 use crate::record::{JobProgress, JobRecord, JobState};
 use crate::store::{Store, StoreError};
-use self::hub_rollouts::HubRollouts;
 use crate::training::{self, JobContext, TrainError};
 
 mod hub_rollouts;
@@ -665,8 +665,9 @@ fn open_interventions(
     dir: &std::path::Path,
     model: Option<&Arc<DynamicsModel>>,
 ) -> Result<Option<Arc<Interventions>>, SubmitError> {
-    let adversarial =
-        |p: &&irl_jobfile::PolicySpec| p.online().is_some_and(|o| matches!(o.reward, irl_jobfile::Reward::Gail(_) | irl_jobfile::Reward::Airl(_)));
+    let adversarial = |p: &&irl_jobfile::PolicySpec| {
+        p.online().is_some_and(|o| matches!(o.reward, irl_jobfile::Reward::Gail(_) | irl_jobfile::Reward::Airl(_)))
+    };
     let Some(policy) = spec.policy().filter(adversarial) else { return Ok(None) };
     // A learned environment is made from its model.
     let env = policy.env.make("env", model)?;

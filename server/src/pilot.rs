@@ -11,17 +11,17 @@ use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 use futures::Stream;
-use irl_proto::v1 as pb;
 use irl_jobfile::JobSpec;
+use irl_proto::v1 as pb;
 use tokio::sync::{Semaphore, mpsc};
 use tokio_util::sync::CancellationToken;
 use tonic::{Status, Streaming};
 use tracing::{info, warn};
 
 use crate::hub::live::LiveLink;
-use crate::tasks::{HubTask, TaskShape};
 use crate::interventions::{Interventions, Record, stretches_of};
 use crate::jobs::{Job, JobManager};
+use crate::tasks::{HubTask, TaskShape};
 
 /// Pilot sessions at once (each holds a worker slot); one more is
 /// ResourceExhausted.
@@ -484,8 +484,13 @@ fn keep_interventions(flight: &Flight, episode: &irl_core::Segment, human: &[boo
     let (obs_dim, act_dim) = (flight.shape.obs_dim, flight.shape.action_space.flat_dim());
     let mut kept = 0;
     for (first_step, stretch) in stretches_of(episode, human, obs_dim, act_dim) {
-        let record =
-            Record { who: flight.start.who.clone(), unix_ms: crate::tasks::unix_ms(), steps: stretch.len(), episode_seed: seed, first_step };
+        let record = Record {
+            who: flight.start.who.clone(),
+            unix_ms: crate::tasks::unix_ms(),
+            steps: stretch.len(),
+            episode_seed: seed,
+            first_step,
+        };
         kept += stretch.len();
         match flight.interventions.add(stretch, record) {
             Ok(total) => info!(job_id = %flight.job.id, steps = kept, total, "intervention stored"),

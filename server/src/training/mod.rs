@@ -31,8 +31,8 @@ use std::time::Duration;
 
 use irl_core::demos::Demos;
 use irl_core::dynamics::DynamicsModel;
-use irl_proto::v1 as pb;
 use irl_jobfile::{JobKind, JobSpec, SpecError};
+use irl_proto::v1 as pb;
 use tokio_util::sync::CancellationToken;
 
 use crate::algo::AlgoError;

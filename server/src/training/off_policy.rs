@@ -42,10 +42,10 @@ use crate::algo::sac::{Sac, SacStats};
 use crate::algo::{OffPolicyObjective, PolicyStats, Replay, Shapes, build_off_policy_objective};
 use crate::checkpoint::State;
 use crate::metrics::METRICS;
-use crate::tasks::{ActorFleet, ActorSegment};
 use crate::record::PhaseSeconds;
 use crate::replay::wal::{LogPosition, ReplayLog};
 use crate::replay::{ReplayBuffer, ReplaySegment};
+use crate::tasks::{ActorFleet, ActorSegment};
 
 /// Segments the job's stream holds while its learner is busy (evaluating,
 /// checkpointing); more are dropped and counted by the hub.
@@ -56,6 +56,7 @@ const IDLE_POLL: Duration = Duration::from_millis(100);
 const MB: u64 = 1 << 20;
 
 /// What one off-policy iteration's learning did.
+#[derive(Default)]
 pub(crate) struct OffPolicyIteration {
     pub(crate) segments: Vec<Segment>,
     pub(crate) stats: SacStats,
@@ -396,12 +397,6 @@ impl OffPolicyLearner {
         self.objective.load_state(state)?;
         self.sample_rng = state.get("replay.sample_rng")?;
         Ok(())
-    }
-}
-
-impl Default for OffPolicyIteration {
-    fn default() -> Self {
-        Self { segments: Vec::new(), stats: SacStats::default(), updates: 0, policy_lag: None, phases: PhaseSeconds::default() }
     }
 }
 

@@ -7,8 +7,8 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use irl_core::Env;
-use irl_proto::v1 as pb;
 use irl_jobfile::EnvSpec;
+use irl_proto::v1 as pb;
 use tokio_util::sync::CancellationToken;
 
 use crate::tasks::{ActorFleet, ActorSegment, RunError, TaskResult, TaskShape};

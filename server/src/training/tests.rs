@@ -11,15 +11,15 @@ use std::time::{Duration, Instant};
 use irl_core::arch::PolicyArch;
 use irl_core::nets::TorchPolicy;
 use irl_core::rollout::{self, ActionSource, Budget, RandomPolicy};
-use irl_proto::v1 as pb;
 use irl_jobfile::JobSpec;
+use irl_proto::v1 as pb;
 use tokio_util::sync::CancellationToken;
 
 use super::rollouts::{Acting, Published, Rollouts, TaskLength, TaskRequest};
 use super::{JobContext, TrainError};
 use crate::algo::AlgoError;
-use crate::tasks::{ActorFleet, ActorSegment, RunError, TaskResult};
 use crate::record::JobProgress;
+use crate::tasks::{ActorFleet, ActorSegment, RunError, TaskResult};
 
 /// What the fake does at one call (0-based) of `run`.
 #[derive(Default)]
