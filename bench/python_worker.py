@@ -67,6 +67,15 @@ ENV = dict(os.environ)
 ENV["LD_LIBRARY_PATH"] = f"{ROOT}/.libtorch/torch/lib:" + ENV.get("LD_LIBRARY_PATH", "")
 ENV["RUST_LOG"] = "warn"
 
+# What a job says of the Python worker's simulators (their ids are
+# external:ID, apart from irl's built-in environments of the same names).
+DECLARED = {
+    "CartPole-v1": 'max_episode_steps = 500\nobservation_space = { type = "box", low = [-4.8, -inf, -0.42, -inf], '
+                   'high = [4.8, inf, 0.42, inf] }\naction_space = { type = "discrete", n = 2 }',
+    "LunarLander-v3": 'max_episode_steps = 1000\nobservation_space = { type = "box", low = [-inf, -inf, -inf, -inf, -inf, -inf, 0, 0], '
+                      'high = [inf, inf, inf, inf, inf, inf, 1, 1] }\naction_space = { type = "box", low = [-1, -1], high = [1, 1] }',
+}
+
 # (label, gymnasium id, options, worker arguments, raw steps per run)
 CASES = [
     ("CartPole-v1", "CartPole-v1", {}, [], 200_000),
@@ -99,8 +108,9 @@ name = "python-worker-bench"
 algo = "rl"
 seed = {seed}
 [env]
-id = "{env_id}"
+id = "external:{env_id}"
 {env_options}
+{declared}
 [rollout]
 num_envs = 8
 steps_per_env = 512
@@ -219,7 +229,7 @@ def worker_run(env_id, options, worker_args, iterations, seed, profile_to=None):
                     raise RuntimeError(f"the worker did not connect: {(tmp / 'worker.log').read_text()}")
                 time.sleep(0.1)
             env_options = "\n".join(f"{k} = {json.dumps(v)}" for k, v in options.items())
-            (tmp / "job.toml").write_text(JOB.format(seed=seed, env_id=env_id, env_options=env_options, iterations=iterations))
+            (tmp / "job.toml").write_text(JOB.format(seed=seed, env_id=env_id, env_options=env_options, declared=DECLARED[env_id], iterations=iterations))
             job_id = irl("submit", str(tmp / "job.toml"), "--server", url).strip()
             watched = irl("watch", job_id, "--json", "--server", url, timeout=900).strip().splitlines()
             last = json.loads(watched[-1])

@@ -63,10 +63,13 @@ impl EnvSpec {
         self.id.strip_prefix(irl_core::envs::external::PREFIX)
     }
 
-    /// The id workers serve this environment under: NAME for
-    /// `external:NAME`, the id itself otherwise.
+    /// The id workers serve this environment under: the id itself, prefix
+    /// and all. An `external:NAME` is served only by workers that say
+    /// `external:NAME` (the Python worker, for its simulators), a built-in
+    /// id only by workers of the built-in environments: the two namespaces
+    /// never meet (docs/PROTOCOL.md).
     pub fn served_id(&self) -> &str {
-        self.external_name().unwrap_or(&self.id)
+        &self.id
     }
 
     /// Builds the environment; errors name `<table>.<option>` or `<table>.id`.

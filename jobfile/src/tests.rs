@@ -244,7 +244,8 @@ path = "demos.safetensors"
 fn an_external_env_is_declared_in_the_job_and_round_trips() {
     let spec = JobSpec::parse(EXTERNAL).unwrap();
     let policy = spec.policy().unwrap();
-    assert_eq!(policy.env.served_id(), "AirSim-Quad-v0");
+    assert_eq!(policy.env.served_id(), "external:AirSim-Quad-v0", "the namespace goes on the wire");
+    assert_eq!(policy.env.external_name(), Some("AirSim-Quad-v0"));
     let env = policy.check_model(None).unwrap();
     assert_eq!((env.observation_space().flat_dim(), env.action_space().describe()), (3, "Box(2)".to_string()));
     assert_eq!(env.max_episode_steps(), Some(300));

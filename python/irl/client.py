@@ -196,7 +196,11 @@ class Client:
                         yield info
                     if info.state in FINAL_STATES:
                         return
-                info = self.get(job_id)
+                # The stream ended without a final state: a server shutting
+                # down ends its streams cleanly. Asked raw (not through
+                # get(), which raises IrlError), a server already gone is
+                # UNAVAILABLE and waited for below.
+                info = self._jobs.GetJob(pb.GetJobRequest(job_id=job_id), metadata=self._metadata)
                 if info.state in FINAL_STATES:
                     if info != last:
                         yield info

@@ -19,6 +19,11 @@ thread of a notebook that stops it when it is done:
     [2]
     >>> stop.set(); worker.join()
 
+Jobs name what it serves `external:ID` (`[env] id = "external:CartPole-v1"`,
+with the spaces declared): its ids live apart from irl's built-in
+environments, which the Rust workers serve under the bare ids, so that a
+job never runs on a simulator it did not name.
+
 It speaks the protocol of docs/PROTOCOL.md as the Rust worker does: it
 says which envs it serves (and their spaces), runs each task's
 environments batched through the numpy policy (irl.policy), streams each
@@ -92,6 +97,20 @@ class Stopped(Exception):
 DEFAULT_SERVER = "http://127.0.0.1:50051"
 
 
+EXTERNAL = "external:"
+
+
+def external_id(env_id: str) -> str:
+    """The id a simulator served by this worker goes by on the wire:
+    `external:` and its name (jobs name it so; irl's built-in environments
+    have the bare ids, and the two never meet).
+
+    >>> external_id("CartPole-v1"), external_id("external:CartPole-v1")
+    ('external:CartPole-v1', 'external:CartPole-v1')
+    """
+    return env_id if env_id.startswith(EXTERNAL) else EXTERNAL + env_id
+
+
 def serve(
     server: Optional[str] = None,
     envs: Optional[Dict[str, EnvFactory]] = None,
@@ -111,7 +130,13 @@ def serve(
     `stop` is set or SIGTERM/SIGINT (signals only when called from the main
     thread); reconnects whenever the server goes away. Raises RuntimeError
     when the server refuses the worker for good (a bad token, another
-    release)."""
+    release).
+
+    Each id is served as `external:ID` (an id given with the prefix keeps
+    it): the jobs it runs say `[env] id = "external:ID"` and declare the
+    spaces, and a job of irl's built-in environment of the same name
+    (`id = "CartPole-v1"`) runs on the Rust workers only (docs/PROTOCOL.md,
+    "Two namespaces")."""
     server = server or os.environ.get("IRL_SERVER") or DEFAULT_SERVER
     if not envs or slots < 1:
         raise ValueError("serve needs at least one environment and one slot")
@@ -119,6 +144,7 @@ def serve(
     if handle_signals and threading.current_thread() is threading.main_thread():
         for sig in (signal.SIGTERM, signal.SIGINT):
             signal.signal(sig, lambda *_: stop.set())
+    envs = {external_id(env_id): make for env_id, make in envs.items()}
     worker = _Worker(envs, slots, name or f"{socket.gethostname()}-{os.getpid()}", describe)
     creds = dict(tls_ca=tls_ca, tls_cert=tls_cert, tls_key=tls_key)
     metadata = _channel.metadata(_channel.read_token(token, token_file))
@@ -297,7 +323,8 @@ class _Slot:
             raise Unsupported("this worker does not run live tasks (the Python SDK streams no LiveFrame yet)")
         factory = self.factories.get(task.env_id)
         if factory is None:
-            raise Unsupported(f"this worker serves {', '.join(self.factories)}, not {task.env_id}")
+            builtin = "" if task.env_id.startswith(EXTERNAL) else " (irl's built-in environment: the Rust workers serve it)"
+            raise Unsupported(f"this worker serves {', '.join(self.factories)}, not {task.env_id}{builtin}")
         try:
             options = json.loads(task.env_options_json or "{}")
         except ValueError as e:
@@ -542,7 +569,7 @@ def _where(e: Exception) -> str:
 def main(argv=None) -> None:
     p = argparse.ArgumentParser(prog="python -m irl.worker", description="Serve gymnasium environments to an irl server as a rollout worker.")
     p.add_argument("--server", default=os.environ.get("IRL_SERVER", "http://127.0.0.1:50051"))
-    p.add_argument("--env", action="append", required=True, metavar="ID", help="a gymnasium id to serve (repeatable); ID=MODULE:FUNCTION serves what that function makes")
+    p.add_argument("--env", action="append", required=True, metavar="ID", help="a gymnasium id to serve, as external:ID (repeatable); ID=MODULE:FUNCTION serves what that function makes")
     p.add_argument("--option", action="append", default=[], metavar="KEY=VALUE", help="a keyword option of this worker's environments, over the job's (VALUE as JSON when it parses: port=41452); repeatable")
     p.add_argument("--slots", type=int, default=1, help="tasks run at once (one thread each)")
     p.add_argument("--token-file", help="the worker token (irl-server --worker-token-file)")

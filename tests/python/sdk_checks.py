@@ -64,7 +64,8 @@ def check_client(server: str, workdir: str) -> None:
         assert policy.obs_dim == 4 and policy.action_space.n == 2
         # What the web console shows comes through these too.
         workers = client.workers()
-        assert workers and workers[0].slots >= 1 and "CartPole-v1" in workers[0].env_ids, workers
+        env_id = tomllib.loads(TINY)["env"]["id"]  # CartPole-v1, or external:CartPole-v1 for the Python worker's
+        assert workers and workers[0].slots >= 1 and env_id in workers[0].env_ids, workers
         rows = client.metrics(ids[0])
         assert rows.from_start and rows.csv.startswith("iteration,") and rows.csv.count("\n") == 3, rows.csv
         assert client.metrics(ids[0], rows.next_offset).csv == ""

@@ -1,6 +1,7 @@
 //! The Python package (python/, installed into the test venv by
 //! scripts/setup.sh) against the real server: its worker stepping
-//! gymnasium's own environments, a mixed fleet, its client (with tokens and
+//! gymnasium's own environments, a fleet of both workers (each running the
+//! jobs of its own namespace), its client (with tokens and
 //! TLS too), and its numpy
 //! policy and reward runtime against the Rust side's numbers.
 
@@ -10,7 +11,13 @@ use std::process::Command;
 use irl_tests::*;
 
 fn run_python(args: &[&str], what: &str) -> String {
-    let output = Command::new(python()).args(args).env("IRL_TINY_JOB", TINY_JOB).output().expect("run python");
+    run_python_on(args, what, TINY_JOB)
+}
+
+/// `run_python` whose tiny job (sdk_checks.py's TINY) is `tiny`: the
+/// external CartPole where only the Python worker serves it.
+fn run_python_on(args: &[&str], what: &str, tiny: &str) -> String {
+    let output = Command::new(python()).args(args).env("IRL_TINY_JOB", tiny).output().expect("run python");
     let out = ok(output, what);
     eprintln!("{out}");
     out
@@ -56,16 +63,33 @@ fn gail_learns_gymnasium_cartpole_served_only_by_the_python_worker() {
 }
 
 #[test]
-fn a_mixed_fleet_of_a_rust_and_a_python_worker_runs_one_job() {
+fn a_rust_and_a_python_worker_each_run_the_jobs_of_their_own_namespace() {
     let tmp = TempDir::new("py-mixed");
     let log = tmp.path().join("server.log");
     let server = Server::start_at(&tmp.path().join("data"), "127.0.0.1:0", &[], Some(&log));
-    let rust = server.worker(1);
+    // The Python worker serves gymnasium's CartPole-v1 as
+    // external:CartPole-v1: a job of the built-in CartPole-v1 waits for a
+    // Rust worker rather than run on it.
     let python = server.python_worker(1, &["CartPole-v1"]);
     let job = TINY_JOB.replace("max_iterations = 2", "max_iterations = 6").replace("envs_per_task = 2", "envs_per_task = 1");
-    let id = submit(&server, tmp.path(), "job.toml", &job);
-    let watched = ok(server.irl(&["watch", &id, "--json"]), "watch");
-    assert!(watched.contains("succeeded"), "{watched}");
+    let builtin = submit(&server, tmp.path(), "job.toml", &job);
+    let started = std::time::Instant::now();
+    loop {
+        let listed = ok(server.irl(&["jobs"]), "jobs");
+        let line = listed.lines().find(|l| l.starts_with(&builtin)).unwrap_or_default().to_string();
+        if line.contains("waiting for a worker that serves CartPole-v1") {
+            break;
+        }
+        assert!(started.elapsed() < std::time::Duration::from_secs(30), "never said it waits for a Rust worker: {line}");
+        std::thread::sleep(std::time::Duration::from_millis(200));
+    }
+    // A Rust worker comes: each job runs on the fleet that serves its name.
+    let rust = server.worker(1);
+    let external = submit(&server, tmp.path(), "external.toml", &job.replace("id = \"CartPole-v1\"\n", GYMNASIUM_CARTPOLE));
+    for id in [&builtin, &external] {
+        let watched = ok(server.irl(&["watch", id, "--json"]), "watch");
+        assert!(watched.contains("succeeded"), "{watched}");
+    }
     for mut worker in [rust, python] {
         let pid = worker.0.id().to_string();
         Command::new("kill").args(["-TERM", &pid]).status().unwrap();
@@ -135,7 +159,13 @@ fn the_python_client_and_worker_use_tokens_and_mutual_tls() {
             .expect("start the Python worker"),
     );
     let script = python_script("sdk_checks.py");
-    run_python(&[script.to_str().unwrap(), "secure", &url, &p(&pki.ca), client_token, worker_token], "the client over TLS with tokens");
+    // Only the Python worker runs here: the job names its CartPole.
+    let tiny = TINY_JOB.replace("id = \"CartPole-v1\"\n", GYMNASIUM_CARTPOLE);
+    run_python_on(
+        &[script.to_str().unwrap(), "secure", &url, &p(&pki.ca), client_token, worker_token],
+        "the client over TLS with tokens",
+        &tiny,
+    );
 }
 
 /// A tiny job's policy, exported.
@@ -291,7 +321,7 @@ fn a_simulator_that_gives_a_nan_reward_fails_its_task_and_the_python_worker_stay
             .spawn()
             .unwrap(),
     );
-    let id = submit(&server, tmp.path(), "job.toml", TINY_JOB);
+    let id = submit(&server, tmp.path(), "job.toml", &TINY_JOB.replace("id = \"CartPole-v1\"\n", GYMNASIUM_CARTPOLE));
     let failed = fails(server.irl(&["watch", &id, "--json"]), "watch of a job whose simulator gives NaN rewards");
     assert!(failed.contains("gave a reward of nan") && failed.contains("3 times"), "{failed}");
     assert!(worker.0.try_wait().unwrap().is_none(), "the worker exited over one bad reward");

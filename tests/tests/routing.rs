@@ -109,24 +109,32 @@ fn a_worker_that_cannot_run_an_env_gets_no_more_of_it_and_no_try_is_counted() {
 }
 
 #[test]
-fn an_external_env_trains_on_workers_that_serve_its_name() {
+fn an_external_env_never_runs_on_the_built_in_environment_of_its_name() {
     let tmp = TempDir::new("external");
     let server = Server::start(&tmp.path().join("data"));
-    // The Rust worker serves CartPole-v1 with these sizes, so it may serve
-    // the external name too; a worker that described other sizes would not.
+    // The Rust worker's CartPole-v1 has these very spaces, but the job names
+    // a simulator of its own (a Python worker's gymnasium CartPole-v1):
+    // only a worker that serves external:CartPole-v1 may run it.
     let declared = "id = \"external:CartPole-v1\"\nmax_episode_steps = 500\n\
         observation_space = { type = \"box\", low = [-4.8, -inf, -0.42, -inf], high = [4.8, inf, 0.42, inf] }\n\
         action_space = { type = \"discrete\", n = 2 }\n";
     let job = TINY_JOB.replace("id = \"CartPole-v1\"\n", declared);
     let id = submit(&server, tmp.path(), &job);
     let _worker = server.worker(2);
-    ok(server.irl(&["watch", &id, "--json"]), "watch");
-    let out = tmp.path().join("export");
-    ok(server.irl(&["export", &id, "--out", out.to_str().unwrap()]), "export");
-    let summary = std::fs::read_to_string(out.join("summary.json")).unwrap();
-    assert!(summary.contains("\"env_id\": \"external:CartPole-v1\""), "{summary}");
-    let spec = std::fs::read_to_string(out.join("spec.toml")).unwrap();
-    assert!(spec.contains("-inf"), "{spec}");
+    let started = std::time::Instant::now();
+    let line = loop {
+        let listed = ok(server.irl(&["jobs"]), "jobs");
+        let line = listed.lines().find(|l| l.starts_with(&id)).unwrap_or_default().to_string();
+        if line.contains("waiting for a worker that serves external:CartPole-v1") {
+            break line;
+        }
+        assert!(started.elapsed() < Duration::from_secs(20), "never said what it waits for: {line}");
+        std::thread::sleep(Duration::from_millis(200));
+    };
+    assert!(line.contains("running"), "{line}");
+    let workers: serde_json::Value = serde_json::from_str(&ok(server.irl(&["workers", "--json"]), "workers --json")).unwrap();
+    assert_eq!(workers[0]["tasks_done"], 0, "the built-in CartPole ran the external job's tasks: {workers}");
+    assert!(workers[0]["busy_slots"] == 0, "{workers}");
 }
 
 /// CartPole in stretches of 5 steps: no episode of it is that short, so a

@@ -151,6 +151,28 @@ fn a_worker_takes_only_the_envs_it_serves_with_the_sizes_it_described() {
 }
 
 #[test]
+fn only_an_external_envs_declared_bounds_are_checked_against_the_workers() {
+    let box_of = |low: f32, high: f32| Space::Box { low: vec![low], high: vec![high] };
+    let torque = |env_id: &str| pb::EnvDescription {
+        env_id: env_id.into(),
+        observation_space: Some(pb::SpaceDescription { discrete_n: 0, low: vec![-1.0, -1.0, -8.0], high: vec![1.0, 1.0, 8.0] }),
+        action_space: Some(pb::SpaceDescription { discrete_n: 0, low: vec![-2.0], high: vec![2.0] }),
+    };
+    let worker = WorkerInfo::from_hello(&hello(
+        &["Pendulum-v1", "external:Pendulum-v1"],
+        vec![torque("Pendulum-v1"), torque("external:Pendulum-v1")],
+    ))
+    .unwrap();
+    // A job trained in a model of logged torques, evaluated in the built-in
+    // Pendulum: its bounds are the logs', and the worker clips to its own.
+    assert_eq!(worker.mismatch("w1", &queued("Pendulum-v1", 3, box_of(-4.26, 4.52))), None);
+    // A job that declares an external simulator's bounds wider than it serves.
+    let external = worker.mismatch("w1", &queued("external:Pendulum-v1", 3, box_of(-4.0, 4.0)));
+    assert_eq!(external.as_deref(), Some("action[0]: the job declares [-4, 4], worker w1 serves [-2, 2]"));
+    assert_eq!(worker.mismatch("w1", &queued("external:Pendulum-v1", 3, box_of(-2.0, 2.0))), None);
+}
+
+#[test]
 fn hellos_are_bounded_and_versions_checked() {
     let refused = |h: pb::WorkerHello| WorkerInfo::from_hello(&h).unwrap_err();
     assert!(refused(hello(&[], vec![])).message().starts_with("hello.env_ids"));

@@ -109,7 +109,11 @@ impl WorkerInfo {
                 want_act.describe()
             ));
         }
-        bounds_mismatch(worker_id, act, want_act)
+        // Only an external environment's bounds are the job's word: a
+        // built-in's come from the environment itself, and a learned
+        // model's (a job trained in a model, evaluated in the real
+        // environment) from its logs, which the worker's clipping governs.
+        if env.starts_with(irl_core::envs::external::PREFIX) { bounds_mismatch(worker_id, act, want_act) } else { None }
     }
 
     pub(super) fn serves(&self, env: &str) -> bool {

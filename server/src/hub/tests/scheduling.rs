@@ -191,8 +191,8 @@ async fn a_worker_serving_narrower_action_bounds_than_the_job_declares_is_refuse
     let hub = Hub::new();
     let thrust = pb::SpaceDescription { discrete_n: 0, low: vec![-1.0, -1.0, -1.0, 0.0], high: vec![1.0, 1.0, 1.0, 0.8] };
     let obs = pb::SpaceDescription { discrete_n: 0, low: vec![f32::NEG_INFINITY; 3], high: vec![f32::INFINITY; 3] };
-    let quad = pb::EnvDescription { env_id: "Quad-v0".into(), observation_space: Some(obs), action_space: Some(thrust) };
-    let info = Arc::new(WorkerInfo::from_hello(&pb::WorkerHello { slots: 1, ..hello(&["Quad-v0"], vec![quad]) }).unwrap());
+    let quad = pb::EnvDescription { env_id: "external:Quad-v0".into(), observation_space: Some(obs), action_space: Some(thrust) };
+    let info = Arc::new(WorkerInfo::from_hello(&pb::WorkerHello { slots: 1, ..hello(&["external:Quad-v0"], vec![quad]) }).unwrap());
     hub.workers.insert("w1".into(), info.clone());
     let (out, mut inbox) = mpsc::channel(64);
     tokio::spawn(hub.clone().dispatch("w1".into(), info.clone(), Arc::new(Semaphore::new(1)), out));
@@ -201,7 +201,7 @@ async fn a_worker_serving_narrower_action_bounds_than_the_job_declares_is_refuse
     let weights = Arc::new(pb::PolicyWeights { job_id: "job-1".into(), version: 1, ..Default::default() });
     let wire = pb::RolloutTask {
         job_id: "job-1".into(),
-        env_id: "Quad-v0".into(),
+        env_id: "external:Quad-v0".into(),
         env_options_json: "{}".into(),
         num_envs: 1,
         episodes_per_env: 1,
