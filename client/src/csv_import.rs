@@ -25,7 +25,7 @@ use irl_core::envs::uav_landing::{self, ACTION_NAMES, ACTION_SECONDS, OBS_DIM, O
 use irl_core::logs::{LogFormat, LogSchema};
 
 /// Reads and validates `csv_path`; returns the demos (nothing is written).
-pub fn read_uav_log(csv_path: &Path) -> anyhow::Result<Demos> {
+pub(crate) fn read_uav_log(csv_path: &Path) -> anyhow::Result<Demos> {
     let schema = LogSchema {
         path: csv_path.display().to_string(),
         episode: "episode".into(),

@@ -121,7 +121,7 @@ fn score(file: &Path, reward: &Path, out: Option<&Path>) -> anyhow::Result<()> {
 
 /// A trained policy that acts: sampling seeded by `configure`, or its most
 /// likely action.
-pub trait Actor: ActionSource {
+pub(crate) trait Actor: ActionSource {
     fn configure(&mut self, seed: u64, deterministic: bool);
 }
 
@@ -134,7 +134,7 @@ impl Actor for irl_core::nets::TorchPolicy {
 
 /// Loads a `policy.safetensors` written by a job (its architecture is in the
 /// file's metadata).
-pub fn load_policy(path: &Path) -> anyhow::Result<(PolicyArch, Box<dyn Actor>)> {
+pub(crate) fn load_policy(path: &Path) -> anyhow::Result<(PolicyArch, Box<dyn Actor>)> {
     let bytes = std::fs::read(path).with_context(|| format!("cannot read policy {}", path.display()))?;
     let file = TensorFile::parse(&bytes).map_err(|e| anyhow!("{}: {e}", path.display()))?;
     let arch: PolicyArch = serde_json::from_str(file.metadata("arch").map_err(|e| anyhow!("{}: {e}", path.display()))?)
@@ -152,7 +152,7 @@ fn torch_policy(_arch: &PolicyArch, _bytes: &[u8]) -> anyhow::Result<Box<dyn Act
     Err(crate::embedded::without_libtorch("running a policy"))
 }
 
-pub struct RecordOptions<'a> {
+pub(crate) struct RecordOptions<'a> {
     pub env_id: &'a str,
     pub env_options: &'a Map<String, Value>,
     pub episodes: usize,
@@ -163,7 +163,7 @@ pub struct RecordOptions<'a> {
 
 /// `episodes` uav-landing episodes flown by the scripted pilot, with a
 /// progress bar (at clock speed 1 they take real time).
-pub fn fly_scripted_pilot(env_id: &str, env_options: &Map<String, Value>, episodes: usize, seed: u64) -> anyhow::Result<Demos> {
+pub(crate) fn fly_scripted_pilot(env_id: &str, env_options: &Map<String, Value>, episodes: usize, seed: u64) -> anyhow::Result<Demos> {
     use irl_core::envs::{uav_landing, uav_pilot};
     if env_id != uav_landing::ID {
         bail!("--env {env_id}: the scripted pilot flies {}", uav_landing::ID);
@@ -192,7 +192,7 @@ pub fn fly_scripted_pilot(env_id: &str, env_options: &Map<String, Value>, episod
 
 /// Records `episodes` whole episodes, dropping those under `min_return`.
 /// Gives up after ten times as many attempts.
-pub fn record(policy_path: &Path, opts: &RecordOptions) -> anyhow::Result<(Demos, usize)> {
+pub(crate) fn record(policy_path: &Path, opts: &RecordOptions) -> anyhow::Result<(Demos, usize)> {
     let (arch, mut policy) = load_policy(policy_path)?;
     let probe = irl_core::envs::make(opts.env_id, opts.env_options)?;
     arch.check_fits(probe.observation_space(), probe.action_space())

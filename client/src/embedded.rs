@@ -31,7 +31,7 @@ impl Embedded {
 }
 
 #[cfg(feature = "embedded")]
-pub struct Embedded {
+pub(crate) struct Embedded {
     pub url: String,
     shutdown: CancellationToken,
     server: tokio::task::JoinHandle<anyhow::Result<()>>,
@@ -43,7 +43,7 @@ impl Embedded {
     /// A server on `data_dir` with `workers` workers of `slots` slots; with
     /// `resume` it resumes the jobs an earlier run left unfinished (else it
     /// marks them failed, saying so).
-    pub async fn start(data_dir: PathBuf, workers: usize, slots: usize, resume: bool) -> anyhow::Result<Self> {
+    pub(crate) async fn start(data_dir: PathBuf, workers: usize, slots: usize, resume: bool) -> anyhow::Result<Self> {
         // Training and the policy copies share this process and its cores;
         // one intra-op thread each avoids OpenMP threads spinning against
         // one another (see irl-server --torch-threads).
@@ -68,7 +68,7 @@ impl Embedded {
         Ok(Self { url, shutdown, server, workers })
     }
 
-    pub async fn stop(self) {
+    pub(crate) async fn stop(self) {
         self.shutdown.cancel();
         for w in self.workers {
             let _ = w.await;

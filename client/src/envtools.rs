@@ -23,7 +23,7 @@ fn parse_action(value: &Value, space: &Space, index: usize) -> anyhow::Result<Ve
     Ok(action)
 }
 
-pub fn trace(env_id: &str, options: &Map<String, Value>, seed: u64, actions: &Path, steps: Option<usize>) -> anyhow::Result<()> {
+pub(crate) fn trace(env_id: &str, options: &Map<String, Value>, seed: u64, actions: &Path, steps: Option<usize>) -> anyhow::Result<()> {
     let mut env = make_env(env_id, options)?;
     let text = std::fs::read_to_string(actions).with_context(|| format!("--actions: cannot read {}", actions.display()))?;
     let list: Vec<Value> = serde_json::from_str(&text).map_err(|e| anyhow!("--actions {}: not a JSON array: {e}", actions.display()))?;
@@ -43,7 +43,7 @@ pub fn trace(env_id: &str, options: &Map<String, Value>, seed: u64, actions: &Pa
 }
 
 /// Builds an environment by id; `learned:<path>` reads the model file.
-pub fn make_env(env_id: &str, options: &Map<String, Value>) -> anyhow::Result<Box<dyn irl_core::env::Env>> {
+pub(crate) fn make_env(env_id: &str, options: &Map<String, Value>) -> anyhow::Result<Box<dyn irl_core::env::Env>> {
     let model = match env_id.strip_prefix(irl_core::envs::learned::PREFIX) {
         Some(path) => {
             Some(std::sync::Arc::new(irl_core::dynamics::DynamicsModel::load(path.as_ref()).map_err(|e| anyhow!("--env {env_id}: {e}"))?))
@@ -53,7 +53,7 @@ pub fn make_env(env_id: &str, options: &Map<String, Value>) -> anyhow::Result<Bo
     Ok(irl_core::envs::make_with_model(env_id, options, model.as_ref())?)
 }
 
-pub fn bench(env_id: &str, options: &Map<String, Value>, steps: u64, threads: usize) -> anyhow::Result<()> {
+pub(crate) fn bench(env_id: &str, options: &Map<String, Value>, steps: u64, threads: usize) -> anyhow::Result<()> {
     if threads == 0 {
         bail!("--threads: must be at least 1");
     }
@@ -133,7 +133,7 @@ fn fly(
 /// A hand-written controller over `episodes` seeded episodes (seed, seed+1,
 /// ...): gymnasium's heuristic lander for LunarLander-v3, today's rule-based
 /// controller for air-purifier.
-pub fn heuristic(env_id: &str, options: &Map<String, Value>, episodes: usize, seed: u64, per_episode: bool) -> anyhow::Result<()> {
+pub(crate) fn heuristic(env_id: &str, options: &Map<String, Value>, episodes: usize, seed: u64, per_episode: bool) -> anyhow::Result<()> {
     let purifier = env_id == irl_core::envs::air_purifier::ID;
     if !purifier && !env_id.starts_with("LunarLander") {
         bail!(

@@ -42,7 +42,7 @@ pub(crate) fn command(command: LogsCommand) -> anyhow::Result<()> {
 }
 
 /// Who acts in the logged episodes.
-pub enum Controller<'a> {
+pub(crate) enum Controller<'a> {
     /// air-purifier's RuleController, today's "auto sense".
     Rule,
     Random,
@@ -56,7 +56,7 @@ pub enum Controller<'a> {
 
 impl<'a> Controller<'a> {
     /// `rule`, `random`, or the path of a policy file.
-    pub fn parse(text: &str, path: &'a Path, deterministic: bool) -> anyhow::Result<Self> {
+    pub(crate) fn parse(text: &str, path: &'a Path, deterministic: bool) -> anyhow::Result<Self> {
         match text {
             "rule" => Ok(Controller::Rule),
             "random" => Ok(Controller::Random),
@@ -67,7 +67,7 @@ impl<'a> Controller<'a> {
     }
 }
 
-pub struct RecordLogs<'a> {
+pub(crate) struct RecordLogs<'a> {
     pub env_id: &'a str,
     pub env_options: &'a Map<String, Value>,
     pub controller: Controller<'a>,
@@ -79,7 +79,7 @@ pub struct RecordLogs<'a> {
 
 /// Runs the episodes (episode k reset with seed + k) and writes the log;
 /// returns its summary as JSON, and the `[logs]` table that reads it.
-pub fn record(opts: &RecordLogs, out: &Path) -> anyhow::Result<(Value, LogSchema)> {
+pub(crate) fn record(opts: &RecordLogs, out: &Path) -> anyhow::Result<(Value, LogSchema)> {
     irl_core::logs::LogFormat::of(&out.display().to_string()).map_err(|e| anyhow!("--out: {e}"))?;
     let (episodes, env) = run_episodes(opts)?;
     let state_names = irl_core::envs::observation_names(env.as_ref());
@@ -94,7 +94,7 @@ pub fn record(opts: &RecordLogs, out: &Path) -> anyhow::Result<(Value, LogSchema
 }
 
 /// The mean and spread of the episodes' true returns and metrics.
-pub fn evaluation(opts: &RecordLogs, episodes: &[Segment]) -> Value {
+pub(crate) fn evaluation(opts: &RecordLogs, episodes: &[Segment]) -> Value {
     let returns: Vec<f64> = episodes.iter().map(Segment::env_return).collect();
     let (mean, std) = irl_core::stats::mean_std(&returns);
     json!({
@@ -106,7 +106,7 @@ pub fn evaluation(opts: &RecordLogs, episodes: &[Segment]) -> Value {
 
 /// The controller's episodes, episode k reset with seed + k, and the
 /// environment they ran in.
-pub fn run_episodes(opts: &RecordLogs) -> anyhow::Result<(Vec<Segment>, Box<dyn Env>)> {
+pub(crate) fn run_episodes(opts: &RecordLogs) -> anyhow::Result<(Vec<Segment>, Box<dyn Env>)> {
     if opts.episodes == 0 {
         bail!("--episodes: must be at least 1");
     }
@@ -167,7 +167,7 @@ pub fn run_episodes(opts: &RecordLogs) -> anyhow::Result<(Vec<Segment>, Box<dyn 
 }
 
 /// Reads a log by a schema and summarizes it (or names its first bad cell).
-pub fn info(schema: &LogSchema, path: &Path) -> anyhow::Result<Value> {
+pub(crate) fn info(schema: &LogSchema, path: &Path) -> anyhow::Result<Value> {
     let logs = schema.read(path)?;
     let demos = logs.to_demos();
     let lengths: Vec<usize> = logs.episodes.iter().map(Segment::len).collect();

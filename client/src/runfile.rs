@@ -14,7 +14,7 @@ use serde::{Deserialize, Serialize};
 /// `[expert]`: how to make demonstrations when `demos.path` is missing.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
-pub struct ExpertConfig {
+pub(crate) struct ExpertConfig {
     /// Episodes to record.
     pub episodes: usize,
     /// Recorded episodes below this true return are dropped (and more are
@@ -36,14 +36,14 @@ pub struct ExpertConfig {
 /// `[pilot]`: make uav-landing demonstrations with the scripted pilot.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
-pub struct PilotConfig {
+pub(crate) struct PilotConfig {
     pub episodes: usize,
     /// Episode k is seeded with seed + k.
     #[serde(default)]
     pub seed: u64,
 }
 
-pub struct RunFile {
+pub(crate) struct RunFile {
     /// The job spec exactly as the server will see it.
     pub spec_toml: String,
     pub spec: JobSpec,
@@ -59,7 +59,7 @@ pub struct RunFile {
 
 impl RunFile {
     /// Reads a job file; `seed` overrides its `seed` field.
-    pub fn load(path: &Path, seed: Option<u64>) -> anyhow::Result<Self> {
+    pub(crate) fn load(path: &Path, seed: Option<u64>) -> anyhow::Result<Self> {
         let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
         let mut table: toml::Table = text.parse().map_err(|e: toml::de::Error| anyhow!("{}: {}", path.display(), e.to_string().trim()))?;
         let expert = match table.remove("expert") {
@@ -79,6 +79,10 @@ impl RunFile {
         }
         let spec_toml = toml::to_string(&table).expect("a parsed table serializes");
         let spec = JobSpec::parse(&spec_toml).map_err(|e| anyhow!("{}: {e}", path.display()))?;
+        // irl check, submit and run all read the file here.
+        for warning in spec.warnings() {
+            eprintln!("warning: {}: {warning}", path.display());
+        }
         let base = path.parent().unwrap_or(Path::new("."));
         let demos_path = match spec.demos() {
             Some(d) => Some(base.join(d.path.as_deref().ok_or_else(|| {
@@ -94,7 +98,7 @@ impl RunFile {
     /// What `irl submit` uploads with the job: the demo file (for a dynamics
     /// job, the logs read by the schema, every cell checked) and the model
     /// of a learned environment.
-    pub fn uploads(&self) -> anyhow::Result<(Vec<u8>, Vec<u8>)> {
+    pub(crate) fn uploads(&self) -> anyhow::Result<(Vec<u8>, Vec<u8>)> {
         let demos = match (&self.logs_path, &self.demos_path) {
             (Some(path), _) => {
                 let schema = self.spec.logs().expect("logs_path implies [logs]");
@@ -113,20 +117,20 @@ impl RunFile {
     }
 
     /// The learned environment's model, parsed.
-    pub fn load_model(&self) -> anyhow::Result<Option<std::sync::Arc<irl_core::dynamics::DynamicsModel>>> {
+    pub(crate) fn load_model(&self) -> anyhow::Result<Option<std::sync::Arc<irl_core::dynamics::DynamicsModel>>> {
         let Some(path) = &self.model_path else { return Ok(None) };
         let model = irl_core::dynamics::DynamicsModel::load(path).map_err(|e| anyhow!("env.id: {e}"))?;
         Ok(Some(std::sync::Arc::new(model)))
     }
 
     /// The policy job this file describes, for the commands that need one.
-    pub fn policy(&self) -> anyhow::Result<&PolicySpec> {
+    pub(crate) fn policy(&self) -> anyhow::Result<&PolicySpec> {
         self.spec.policy().ok_or_else(|| anyhow!("a {} job learns no policy", self.spec.algo().name()))
     }
 
     /// The environment demonstrations are made in: the training one, or for
     /// a learned environment the real one it stands in for (`[eval.env]`).
-    pub fn demo_env(&self) -> anyhow::Result<&EnvSpec> {
+    pub(crate) fn demo_env(&self) -> anyhow::Result<&EnvSpec> {
         let policy = self.policy()?;
         match (&policy.eval.env, policy.env.is_learned()) {
             (_, false) => Ok(&policy.env),
@@ -138,7 +142,7 @@ impl RunFile {
     }
 
     /// The RL job (PPO on the true reward) that trains the expert for `[expert]`.
-    pub fn expert_spec(&self) -> Option<JobSpec> {
+    pub(crate) fn expert_spec(&self) -> Option<JobSpec> {
         let cfg = self.expert.as_ref()?;
         let policy = self.policy().ok()?;
         let env = self.demo_env().ok()?.clone();
@@ -161,7 +165,7 @@ impl RunFile {
 /// the table itself) and what is wrong.
 #[derive(Debug, thiserror::Error)]
 #[error("{}{message}", .field.as_deref().map(|f| format!("{f}: ")).unwrap_or_default())]
-pub struct TableError {
+pub(crate) struct TableError {
     pub field: Option<String>,
     pub message: String,
 }

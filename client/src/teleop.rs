@@ -175,7 +175,7 @@ fn draw(obs: &[f32], half_width: f64, status: &Status) -> anyhow::Result<()> {
 
 /// Flies up to `episodes` episodes with the keyboard and keeps the completed
 /// ones in `out` (rewritten after each). Returns how many were kept.
-pub fn teleop(env_options: &Map<String, Value>, episodes: usize, seed: u64, out: &Path) -> anyhow::Result<usize> {
+pub(crate) fn teleop(env_options: &Map<String, Value>, episodes: usize, seed: u64, out: &Path) -> anyhow::Result<usize> {
     if episodes == 0 {
         bail!("--episodes: must be at least 1");
     }

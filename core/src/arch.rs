@@ -7,10 +7,15 @@ use serde::{Deserialize, Serialize};
 
 use crate::space::Space;
 
+/// The nonlinearity after each hidden layer of a network (never after its
+/// output layer), policies', rewards' and dynamics models' alike; job files
+/// and JSON name it `"tanh"` or `"relu"`.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Activation {
+    /// tanh(x), in (-1, 1).
     Tanh,
+    /// max(0, x).
     Relu,
 }
 
@@ -18,9 +23,16 @@ pub enum Activation {
 /// beside the weights.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct PolicyArch {
+    /// Width of the flat observation (the observation space's `flat_dim`):
+    /// the network's input.
     pub obs_dim: usize,
+    /// The space the policy acts in: a categorical distribution over the
+    /// `n` actions of a `Discrete` space, a Gaussian per dimension of a `Box`.
     pub action_space: Space,
+    /// Widths of the hidden layers, input side first; empty for a linear
+    /// policy.
     pub hidden: Vec<usize>,
+    /// The nonlinearity after each hidden layer.
     pub activation: Activation,
     /// Gaussian policies only: the log-std is a head of the network (true)
     /// or one learned vector shared by all states (false).
@@ -46,10 +58,24 @@ pub struct PolicyArch {
 /// A policy that cannot act in an environment: what differs.
 #[derive(Clone, Debug, PartialEq, thiserror::Error)]
 pub enum FitError {
+    /// The observations differ in width.
     #[error("the policy takes {policy}-dim observations, the environment gives {env}")]
-    Observations { policy: usize, env: usize },
+    Observations {
+        /// The policy's `obs_dim`.
+        policy: usize,
+        /// The `flat_dim` of the environment's observation space.
+        env: usize,
+    },
+    /// The action spaces differ in kind (discrete or box) or in encoded
+    /// width; box bounds are not compared.
     #[error("the policy acts in {policy}, the environment in {env}")]
-    Actions { policy: String, env: String },
+    Actions {
+        /// The policy's action space, as [`Space::describe`] writes it
+        /// (`Discrete(2)`, `Box(4)`).
+        policy: String,
+        /// The environment's action space, in the same form.
+        env: String,
+    },
 }
 
 impl PolicyArch {
@@ -94,41 +120,81 @@ pub enum RewardArch {
     /// net([norm(s), a, 0]), the last input the absorbing-state flag); the
     /// reward is `reward` of the logit.
     Gail {
+        /// Width of the flat observation (the observation space's `flat_dim`).
         obs_dim: usize,
+        /// The action space (a discrete action enters the network one-hot).
         action_space: Space,
+        /// Widths of the discriminator's hidden layers, input side first.
         hidden: Vec<usize>,
+        /// The nonlinearity after each hidden layer.
         activation: Activation,
+        /// Which function of D(s, a) the reward is.
         reward: GailReward,
+        /// DAC's discriminator: the network has the absorbing-state flag as
+        /// a last input. False when absent, and written only when true.
         #[serde(default, skip_serializing_if = "std::ops::Not::not")]
         absorbing_flag: bool,
     },
     /// AIRL: the reward g(norm(s)) or g([norm(s), a]), and the potential
     /// h(norm(s)) that absorbed the shaping (not part of the reward).
     Airl {
+        /// Width of the flat observation (the observation space's `flat_dim`).
         obs_dim: usize,
+        /// The action space (a discrete action enters g one-hot).
         action_space: Space,
+        /// The reward is g(norm(s)) (true) or g([norm(s), a]) (false).
         state_only: bool,
+        /// Widths of g's hidden layers, input side first.
         reward_hidden: Vec<usize>,
+        /// Widths of h's hidden layers, input side first.
         potential_hidden: Vec<usize>,
+        /// The nonlinearity after each hidden layer of g and of h.
         activation: Activation,
     },
     /// GCL: the cost c([norm(s), a, 0]) (the last input is the absorbing-
     /// state flag); the reward is -c.
-    Gcl { obs_dim: usize, action_space: Space, hidden: Vec<usize>, activation: Activation },
+    Gcl {
+        /// Width of the flat observation (the observation space's `flat_dim`).
+        obs_dim: usize,
+        /// The action space (a discrete action enters c one-hot).
+        action_space: Space,
+        /// Widths of c's hidden layers, input side first.
+        hidden: Vec<usize>,
+        /// The nonlinearity after each hidden layer.
+        activation: Activation,
+    },
     /// IQ-Learn: twin soft critics Q1, Q2 (ReLU, on the raw observation)
     /// and the policy π; the reward of a transition is
     /// r(s, a, s') = min Q(s, a) - γ V(s') with
     /// V(s) = E_π[min Q(s, a) - α log π(a|s)] ([`crate::nets::IqNets`]).
-    IqLearn { obs_dim: usize, action_space: Space, critic_hidden: Vec<usize>, policy: PolicyArch, gamma: f64, temperature: f64 },
+    IqLearn {
+        /// Width of the flat observation (the observation space's `flat_dim`).
+        obs_dim: usize,
+        /// The action space: each critic takes a box action as an input, and
+        /// has one output per action of a discrete space.
+        action_space: Space,
+        /// Widths of each critic's hidden layers, input side first (ReLU).
+        critic_hidden: Vec<usize>,
+        /// The policy π whose soft value V the reward subtracts.
+        policy: PolicyArch,
+        /// The discount γ of V(s') in the reward.
+        gamma: f64,
+        /// The entropy temperature α in V, as SAC had it when the reward was
+        /// exported.
+        temperature: f64,
+    },
 }
 
 impl RewardArch {
+    /// Width of the flat observation the reward's networks take, whatever
+    /// the kind.
     pub fn obs_dim(&self) -> usize {
         match self {
             Self::Gail { obs_dim, .. } | Self::Airl { obs_dim, .. } | Self::Gcl { obs_dim, .. } | Self::IqLearn { obs_dim, .. } => *obs_dim,
         }
     }
 
+    /// The action space the reward's networks take, whatever the kind.
     pub fn action_space(&self) -> &Space {
         match self {
             Self::Gail { action_space, .. }

@@ -12,18 +12,34 @@ use crate::safetensors_io::{self, Array, TensorFile, TensorFileError};
 use crate::space::Space;
 use crate::trajectory::Segment;
 
+/// The `format` metadata of the demo files this code writes and reads; a
+/// file with any other is refused.
 pub const FORMAT: &str = "irl-demos/1";
 /// Per-episode metric arrays are named `episode_metric.<name>`.
 pub const METRIC_PREFIX: &str = "episode_metric.";
 
+/// Why a demo file cannot be read or written.
 #[derive(Debug, thiserror::Error)]
 pub enum DemoError {
+    /// The safetensors layer failed: not a safetensors file, an array or
+    /// metadata entry missing or of another dtype, or (writing) an array
+    /// whose length does not fit its shape.
     #[error("demos: {0}")]
     File(#[from] TensorFileError),
+    /// A safetensors file whose contents break the format: another
+    /// `format`, unreadable spaces, inconsistent shapes, non-finite numbers,
+    /// actions outside the action space, no episode, an empty one, or more
+    /// than [`MAX_EPISODES`].
     #[error("demos: {0}")]
     Invalid(String),
+    /// Reading or writing the file failed.
     #[error("demos: {path}: {source}")]
-    Io { path: String, source: std::io::Error },
+    Io {
+        /// The file, as given.
+        path: String,
+        /// What the operating system reported.
+        source: std::io::Error,
+    },
 }
 
 /// Episodes a demo file may hold: each is a segment of its own in memory
@@ -31,10 +47,18 @@ pub enum DemoError {
 /// one-step episodes would cost 0.6 GB for a 100 MB file.
 pub const MAX_EPISODES: usize = 100_000;
 
+/// Demonstrations in memory: whole episodes in one environment, with its
+/// id and spaces, as a demo file holds them.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Demos {
+    /// The environment the episodes come from (metadata `env_id`), e.g.
+    /// `CartPole-v1`; `logs:<file name>` for logs turned into demos
+    /// ([`crate::logs::Logs::to_demos`]).
     pub env_id: String,
+    /// The space of the episodes' observations (metadata, as JSON).
     pub observation_space: Space,
+    /// The space of the episodes' actions (metadata, as JSON); reading
+    /// checks every action against it.
     pub action_space: Space,
     /// Whole episodes; `log_probs` are those of the demonstrator when known,
     /// zeros otherwise.
@@ -42,23 +66,35 @@ pub struct Demos {
 }
 
 impl Demos {
+    /// Numbers per observation: the observation space's `flat_dim`.
     pub fn obs_dim(&self) -> usize {
         self.observation_space.flat_dim()
     }
 
+    /// Steps over all episodes.
     pub fn num_steps(&self) -> usize {
         self.episodes.iter().map(Segment::len).sum()
     }
 
+    /// Each episode's undiscounted environment return, in episode order.
     pub fn returns(&self) -> Vec<f64> {
         self.episodes.iter().map(Segment::env_return).collect()
     }
 
+    /// The mean of [`Demos::returns`]; 0 when there are no episodes.
     pub fn mean_return(&self) -> f64 {
         let r = self.returns();
         r.iter().sum::<f64>() / r.len().max(1) as f64
     }
 
+    /// The demo file's bytes (docs/DEMOS.md): the per-step arrays
+    /// concatenated over episodes (discrete actions as i64 indices),
+    /// `episode_lengths` and `terminated` (an episode that did not terminate
+    /// reads back as truncated), an `episode_metric.<name>` array for each
+    /// metric of the first episode that every episode has, and the env id
+    /// and spaces as metadata. Nothing is validated: zero episodes are
+    /// written (and refused on reading); arrays that do not fit the spaces'
+    /// shapes give [`DemoError::File`].
     pub fn to_bytes(&self) -> Result<Vec<u8>, DemoError> {
         let obs_dim = self.obs_dim();
         let act_dim = self.action_space.flat_dim();
@@ -150,6 +186,8 @@ impl Demos {
         Ok(Self { env_id, observation_space, action_space, episodes })
     }
 
+    /// Reads the demo file at `path` and validates it as
+    /// [`Demos::from_bytes`] does; [`DemoError::Io`] if it cannot be read.
     pub fn load(path: &Path) -> Result<Self, DemoError> {
         let bytes = std::fs::read(path).map_err(|source| DemoError::Io { path: path.display().to_string(), source })?;
         Self::from_bytes(&bytes)

@@ -18,24 +18,44 @@ use crate::arch::Activation;
 use crate::safetensors_io::{self, Array, TensorFile, TensorFileError};
 use crate::space::Space;
 
+/// The `format` metadata of the model files this code writes and reads; a
+/// file with any other is refused.
 pub const FORMAT: &str = "irl-dynamics-v1";
 
+/// Why a dynamics model cannot be read or written.
 #[derive(Debug, thiserror::Error)]
 pub enum ModelError {
+    /// The safetensors layer failed: not a safetensors file, an array or
+    /// metadata entry missing or of another dtype, or (writing) an array
+    /// whose length does not fit its shape.
     #[error("dynamics model: {0}")]
     File(#[from] TensorFileError),
+    /// A file or model that breaks the format: another `format`, bad
+    /// metadata, sizes that do not chain, non-finite numbers, horizons that
+    /// are not positive. [`DynamicsModel::load`] reports every parse error
+    /// as this, prefixed with the path.
     #[error("dynamics model: {0}")]
     Invalid(String),
+    /// Reading the file failed.
     #[error("dynamics model {path}: {source}")]
-    Io { path: String, source: std::io::Error },
+    Io {
+        /// The file, as given.
+        path: String,
+        /// What the operating system reported.
+        source: std::io::Error,
+    },
 }
 
 /// One linear layer, `weight` row-major [outputs, inputs].
 #[derive(Clone, Debug, PartialEq)]
 pub struct Dense {
+    /// Width of the layer's input.
     pub inputs: usize,
+    /// Width of the layer's output: the rows of `weight`.
     pub outputs: usize,
+    /// `outputs * inputs` numbers; row o holds the weights into output o.
     pub weight: Vec<f32>,
+    /// `outputs` numbers, added to the product.
     pub bias: Vec<f32>,
 }
 
@@ -65,6 +85,11 @@ fn dot(a: &[f32], b: &[f32]) -> f32 {
     sums.iter().sum::<f32>() + tail
 }
 
+/// A fitted dynamics ensemble and what a learned environment needs besides.
+/// Each member maps the normalized input [state, history, encoded action] to
+/// a normalized state change z; its prediction of the next state is
+/// state + delta_mean + delta_std * z. [`DynamicsModel::validate`] checks
+/// that the parts' sizes agree.
 #[derive(Clone, Debug, PartialEq)]
 pub struct DynamicsModel {
     /// Names of the state numbers (the log's state columns).
@@ -72,7 +97,12 @@ pub struct DynamicsModel {
     /// The state's logged range: what a learned environment observes in,
     /// and (widened) clamps its states to.
     pub observation_space: Space,
+    /// The actions the model was fitted on: a discrete action enters the
+    /// input one-hot, a box action as is (learned environments first clip
+    /// it to these bounds).
     pub action_space: Space,
+    /// The nonlinearity after each hidden layer of every member (none after
+    /// the last layer).
     pub activation: Activation,
     /// Previous state changes the model sees besides the state (most recent
     /// first; zeros before an episode's first step).
@@ -80,8 +110,15 @@ pub struct DynamicsModel {
     /// Normalizers of the input [state, history, encoded action] and of the output
     /// (the state change), from the training transitions.
     pub input_mean: Vec<f32>,
+    /// Standard deviation of each input number, which divides it once
+    /// `input_mean` is subtracted (all positive).
     pub input_std: Vec<f32>,
+    /// Mean state change per state number (state units), added back to
+    /// every member's output.
     pub delta_mean: Vec<f32>,
+    /// Standard deviation of the state change per state number (state
+    /// units, all positive): scales the members' outputs back to state
+    /// units, and is the unit of a learned environment's disagreement.
     pub delta_std: Vec<f32>,
     /// The ensemble: each member its layers, hidden ones followed by the
     /// activation.
@@ -89,6 +126,10 @@ pub struct DynamicsModel {
     /// First states of the logged episodes (row-major) and their lengths in
     /// steps: where learned episodes start and when they end.
     pub start_states: Vec<f32>,
+    /// Steps of each logged episode, one per start state, each at least 1:
+    /// a learned episode begun from start state k is truncated after
+    /// `horizons[k]` steps, and the longest is the environment's default
+    /// TimeLimit.
     pub horizons: Vec<u32>,
     /// Held-out one-step error of the ensemble mean, per state number (state
     /// units): the noise a learned environment can add back.
@@ -106,14 +147,18 @@ pub struct Scratch {
 }
 
 impl DynamicsModel {
+    /// Numbers per state: one per state name.
     pub fn state_dim(&self) -> usize {
         self.state_names.len()
     }
 
+    /// Members in the ensemble.
     pub fn num_members(&self) -> usize {
         self.members.len()
     }
 
+    /// Width of each member's input: the state, the `history` previous
+    /// state changes, and the encoded action (one-hot for a discrete space).
     pub fn input_dim(&self) -> usize {
         self.state_dim() * (1 + self.history) + self.action_space.encoded_dim()
     }
@@ -215,6 +260,10 @@ impl DynamicsModel {
         Ok(())
     }
 
+    /// The model as safetensors bytes, laid out as the module documentation
+    /// says; [`DynamicsModel::from_bytes`] reads them back. The model is not
+    /// validated first: a model without members panics here, and the first
+    /// member's layer count is written as every member's.
     pub fn to_bytes(&self) -> Result<Vec<u8>, ModelError> {
         let sd = self.state_dim();
         let layers: Vec<(String, String, &Dense)> = self

@@ -9,39 +9,90 @@
 
 use crate::space::Space;
 
+/// Why an environment cannot be made or stepped.
 #[derive(Debug, thiserror::Error, Clone, PartialEq)]
 pub enum EnvError {
+    /// The registry does not know the id it was asked to make.
     #[error(
         "unknown environment '{id}'; available: {available}; or your own simulator, served by your workers, as \"external:NAME\" with its spaces declared (docs/PROTOCOL.md)"
     )]
-    UnknownEnv { id: String, available: String },
+    UnknownEnv {
+        /// The id asked for.
+        id: String,
+        /// The registered ids, comma-separated.
+        available: String,
+    },
+    /// An option of the `[env]` table is unknown or has a bad value (a
+    /// learned environment made without its model names the option `id`).
     #[error("environment {env}: option '{option}': {message}")]
-    BadOption { env: String, option: String, message: String },
+    BadOption {
+        /// The environment's id.
+        env: String,
+        /// The option's key.
+        option: String,
+        /// What is wrong with it, and what is accepted.
+        message: String,
+    },
+    /// An action that is not an element of the action space
+    /// ([`Space::check_action`]).
     #[error("environment {env}: invalid action: {message}")]
-    InvalidAction { env: String, message: String },
+    InvalidAction {
+        /// The environment's id.
+        env: String,
+        /// What is wrong with the action.
+        message: String,
+    },
+    /// `step` with no episode running: the last one ended (terminated, or a
+    /// learned environment's horizon reached) or, in environments that track
+    /// it, none was begun; `reset` first. A TimeLimit truncation alone does
+    /// not cause it.
     #[error("environment {env}: step called after the episode ended; call reset first")]
-    NeedsReset { env: String },
+    NeedsReset {
+        /// The environment's id.
+        env: String,
+    },
+    /// `step` of an `external:NAME` environment, which only the user's own
+    /// workers can step.
     #[error("environment {env} is served by workers (docs/PROTOCOL.md): it cannot be stepped in this process")]
-    External { env: String },
+    External {
+        /// The environment's id, `external:NAME`.
+        env: String,
+    },
 }
 
+/// What one step gives besides the observation (which it writes into the
+/// caller's buffer).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct StepOutcome {
+    /// The environment's own reward for the step.
     pub reward: f64,
+    /// The MDP reached a terminal state: do not bootstrap from the next
+    /// observation.
     pub terminated: bool,
+    /// The episode was cut short by a time limit, not by the MDP: bootstrap
+    /// from the next observation (unless `terminated` is set too, as
+    /// TimeLimit sets this even on a terminal step).
     pub truncated: bool,
 }
 
 impl StepOutcome {
+    /// Whether the episode ended, terminated or truncated: the caller resets
+    /// before it steps again.
     pub fn done(&self) -> bool {
         self.terminated || self.truncated
     }
 }
 
+/// An environment with gymnasium's semantics (see the module
+/// documentation); `Send`, so that it can move to the thread that steps it.
 pub trait Env: Send {
     /// The gymnasium id this environment was made from.
     fn id(&self) -> &str;
+    /// What `reset` and `step` write into `obs`: a buffer of its `flat_dim`
+    /// numbers.
     fn observation_space(&self) -> &Space;
+    /// What `step` accepts ([`Space::check_action`]; a box action out of
+    /// bounds is not refused: the native environments clip it).
     fn action_space(&self) -> &Space;
     /// Starts an episode. `Some(seed)` re-seeds the environment's random
     /// stream; `None` continues it (as gymnasium does).
@@ -84,6 +135,8 @@ pub struct TimeLimit<E> {
 }
 
 impl<E: Env> TimeLimit<E> {
+    /// `inner`, its episodes truncated after `max_steps` steps (counted
+    /// from each `reset`).
     pub fn new(inner: E, max_steps: u32) -> Self {
         Self { inner, max_steps, elapsed: 0 }
     }

@@ -14,6 +14,8 @@
 //!   feature) and weight transfer.
 //! - [`seed`]: the named random streams of a job; [`stats`]: mean, spread, correlation.
 
+#![warn(missing_docs)]
+
 pub mod arch;
 pub mod demos;
 pub mod dynamics;

@@ -50,14 +50,42 @@ fn default_episode_column() -> String {
     "episode".into()
 }
 
+/// A log that cannot be read or written, or a schema that cannot read one:
+/// what is wrong, and where.
 #[derive(Debug, thiserror::Error, PartialEq)]
 pub enum LogError {
+    /// The file as a whole: unreadable, not in its format, without a column
+    /// the schema names, without rows, or (writing) not writable.
     #[error("{file}: {message}")]
-    File { file: String, message: String },
+    File {
+        /// The file's path, as given.
+        file: String,
+        /// What is wrong with it.
+        message: String,
+    },
+    /// One cell: not a finite number, of another width than row 1's, not a
+    /// level of the discrete control, a timestamp that does not increase,
+    /// or the episode id of an episode that is not contiguous or has one row.
     #[error("{file}: row {row}, column '{column}': {message}")]
-    Cell { file: String, row: usize, column: String, message: String },
+    Cell {
+        /// The file's path, as given.
+        file: String,
+        /// The data row, 1 for the first (a CSV header row not counted).
+        row: usize,
+        /// The column's name.
+        column: String,
+        /// What is wrong with the cell.
+        message: String,
+    },
+    /// The schema itself (`[logs]` in a job file).
     #[error("logs.{field}: {message}")]
-    Schema { field: &'static str, message: String },
+    Schema {
+        /// The schema field at fault: `path`, `states`, `actions` or
+        /// `discrete_actions`.
+        field: &'static str,
+        /// What is wrong, and what is accepted.
+        message: String,
+    },
 }
 
 /// One cell as read, before it is checked.
@@ -136,9 +164,13 @@ struct Table {
 /// Logged episodes and what the schema says of them.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Logs {
+    /// The schema they were read by.
     pub schema: LogSchema,
     /// Numbers per state (a column holding arrays counts as several).
     pub state_dim: usize,
+    /// `Discrete { n }` for a schema with `discrete_actions = n`; otherwise
+    /// an unbounded box as wide as the action columns' numbers
+    /// ([`Logs::to_demos`] bounds it by the logged range).
     pub action_space: Space,
     /// Whole episodes; rewards are zeros (logs have none), `truncated` set:
     /// an episode ends where its log ends.
@@ -166,6 +198,7 @@ impl Logs {
         Demos { env_id: format!("logs:{name}"), observation_space: Space::Box { low, high }, action_space, episodes: self.episodes.clone() }
     }
 
+    /// Transitions over all episodes: each episode's rows but its last.
     pub fn num_transitions(&self) -> usize {
         self.episodes.iter().map(Segment::len).sum()
     }
@@ -185,6 +218,10 @@ fn logged_range<'a>(rows: impl Iterator<Item = &'a [f32]>, dim: usize) -> (Vec<f
 }
 
 impl LogSchema {
+    /// Checks the schema without reading the file: at least one state and
+    /// one action column, a single action column of at least 2 levels for
+    /// discrete actions, no column named twice, and a path whose extension
+    /// names a format.
     pub fn validate(&self) -> Result<(), LogError> {
         self.validate_columns()?;
         LogFormat::of(&self.path).map(|_| ())
@@ -359,10 +396,17 @@ fn segment_of(rows: Vec<StateAction>) -> Option<Segment> {
     Some(segment)
 }
 
+/// The file formats logs are read from and written in.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum LogFormat {
+    /// Comma-separated text with a header row of column names (`.csv`):
+    /// cells are trimmed, and hold one value each.
     Csv,
+    /// One JSON object per line, its keys the columns (`.jsonl`, `.ndjson`);
+    /// blank lines are skipped.
     JsonLines,
+    /// Apache Parquet (`.parquet`, `.pq`): the columns are the top-level
+    /// fields of the file's schema; written Snappy-compressed.
     Parquet,
 }
 

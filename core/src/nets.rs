@@ -84,7 +84,13 @@ pub fn encode_actions(actions: &Tensor, space: &Space) -> Tensor {
     }
 }
 
+/// The policy π(a|s): an MLP from the observation (through running
+/// statistics when the arch normalizes) to the action distribution's
+/// parameters. Its variables are `net.*`, `log_std` (a state-independent
+/// log-std) and `obs_norm.*` under the path it was built on.
 pub struct PolicyNet {
+    /// The architecture it was built from; workers rebuild the same network
+    /// from it.
     pub arch: PolicyArch,
     net: nn::Sequential,
     log_std: Option<Tensor>,
@@ -95,18 +101,28 @@ pub struct PolicyNet {
 
 /// The action distribution of a batch of states.
 pub enum Dist {
+    /// Discrete actions: one categorical distribution per state.
     Categorical {
+        /// Log-probabilities of every action, `[n, k]` (a log-softmax).
         log_probs: Tensor,
     },
+    /// Box actions of an unsquashed policy: independent Gaussians per
+    /// dimension, unbounded (environments clip actions to their bounds).
     Gaussian {
+        /// Means, `[n, d]`.
         mean: Tensor,
+        /// Log standard deviations, `[n, d]`.
         log_std: Tensor,
     },
     /// A Gaussian over u squashed into the bounds: a = center + half tanh(u).
     Squashed {
+        /// Means of u, `[n, d]`.
         mean: Tensor,
+        /// Log standard deviations of u, `[n, d]`.
         log_std: Tensor,
+        /// The bounds' centre, (low + high) / 2, `[d]`.
         center: Tensor,
+        /// The bounds' half range, (high - low) / 2, `[d]`.
         half: Tensor,
     },
 }
@@ -115,6 +131,10 @@ pub enum Dist {
 const SQUASH_EPS: f64 = 1e-6;
 
 impl PolicyNet {
+    /// Builds the network `arch` describes under `path`, its initial weights
+    /// drawn from `rng`: output gain 0.01, so the policy starts near uniform
+    /// (near-zero means); a state-independent log-std starts at
+    /// `arch.init_log_std`.
     pub fn new(path: &nn::Path, arch: &PolicyArch, rng: &mut Pcg64) -> Self {
         let (out, log_std) = match &arch.action_space {
             Space::Discrete { n } => (*n, None),
@@ -146,6 +166,9 @@ impl PolicyNet {
         }
     }
 
+    /// The action distribution of each of the observations `[n, obs_dim]`.
+    /// A state-dependent log-std is its head's output plus `init_log_std`,
+    /// clamped to [-20, 2]; a state-independent one is not clamped.
     pub fn dist(&self, obs: &Tensor) -> Dist {
         let out = self.net.forward(&normalized(&self.obs_norm, obs));
         match &self.arch.action_space {
@@ -277,6 +300,9 @@ pub struct ValueNet {
 }
 
 impl ValueNet {
+    /// An MLP V(s) under `path` (linear output, gain 1), with running
+    /// observation statistics (`obs_norm.*`) when `normalize_observations`;
+    /// initial weights drawn from `rng`.
     pub fn new(
         path: &nn::Path,
         obs_dim: usize,
@@ -310,6 +336,9 @@ pub struct QNet {
 }
 
 impl QNet {
+    /// Builds Q under `path`, initial weights drawn from `rng`: the input is
+    /// the raw observation (and the action, for a box space); one output,
+    /// or one per action of a discrete space.
     pub fn new(path: &nn::Path, obs_dim: usize, action_space: &Space, hidden: &[usize], activation: Activation, rng: &mut Pcg64) -> Self {
         let (input, output) = match action_space {
             Space::Discrete { n } => (obs_dim, *n),
@@ -356,6 +385,9 @@ pub struct RunningNorm {
 }
 
 impl RunningNorm {
+    /// Statistics of `dim`-wide inputs, as the non-trainable variables
+    /// `mean`, `var` and `count` under `path`: mean 0, variance 1 and count
+    /// 0 until the first update, so that normalizing only clips until then.
     pub fn new(path: &nn::Path, dim: usize) -> Self {
         let d = dim as i64;
         Self { mean: path.zeros_no_train("mean", &[d]), var: path.ones_no_train("var", &[d]), count: path.zeros_no_train("count", &[1]) }
@@ -404,6 +436,8 @@ pub struct Discriminator {
 }
 
 impl Discriminator {
+    /// One without the absorbing-state flag (GAIL's), under `path`
+    /// (`obs_norm.*`, `net.*`), initial weights drawn from `rng`.
     pub fn new(path: &nn::Path, obs_dim: usize, action_space: &Space, hidden: &[usize], activation: Activation, rng: &mut Pcg64) -> Self {
         Self::build(path, obs_dim, action_space, (hidden, activation), false, rng)
     }
@@ -437,6 +471,8 @@ impl Discriminator {
         }
     }
 
+    /// Folds observations `[n, obs_dim]` into the running statistics (the
+    /// trainers pass expert and policy observations together).
     pub fn update_normalizer(&mut self, obs: &Tensor) {
         self.obs_norm.update(obs)
     }
@@ -494,12 +530,18 @@ pub fn gail_reward(logits: &Tensor, kind: GailReward) -> Tensor {
 pub struct AirlNets {
     action_space: Space,
     state_only: bool,
+    /// The running statistics g and h normalize states with; public so that
+    /// the trainer can fold its batches into them.
     pub obs_norm: RunningNorm,
     g: nn::Sequential,
     h: nn::Sequential,
 }
 
 impl AirlNets {
+    /// Builds g (`g.*`: input the normalized state, and the encoded action
+    /// unless `state_only`), h (`h.*`: input the normalized state) and their
+    /// statistics (`obs_norm.*`) under `path`, initial weights drawn from
+    /// `rng`.
     #[allow(clippy::too_many_arguments)]
     pub fn new(
         path: &nn::Path,
@@ -535,11 +577,16 @@ impl AirlNets {
 /// absorbing-state flag (0 for real states).
 pub struct CostNet {
     action_space: Space,
+    /// The running statistics c normalizes states with; public so that the
+    /// trainer can fold its batches into them.
     pub obs_norm: RunningNorm,
     net: nn::Sequential,
 }
 
 impl CostNet {
+    /// Builds c under `path` (`cost.*`: input the normalized state, the
+    /// encoded action and the absorbing flag) with its statistics
+    /// (`obs_norm.*`), initial weights drawn from `rng`.
     pub fn new(path: &nn::Path, obs_dim: usize, action_space: &Space, hidden: &[usize], activation: Activation, rng: &mut Pcg64) -> Self {
         let obs_norm = RunningNorm::new(&(path / "obs_norm"), obs_dim);
         let net = mlp(&(path / "cost"), obs_dim + action_space.encoded_dim() + 1, hidden, 1, activation, 1.0, rng);
@@ -726,12 +773,18 @@ pub fn reward_metadata(arch: &RewardArch) -> HashMap<String, String> {
 
 // ------------------------------------------------------- weight transfer ----
 
+/// Weights that cannot be written, read, or loaded into a network.
 #[derive(Debug, thiserror::Error)]
 pub enum WeightsError {
+    /// The safetensors layer failed: not a safetensors file, a metadata
+    /// entry missing, or a tensor of another dtype than f32.
     #[error(transparent)]
     File(#[from] TensorFileError),
+    /// A file that does not fit the network: another format or arch, other
+    /// tensor names, count or shapes, or non-finite values.
     #[error("weights do not fit the network: {0}")]
     Mismatch(String),
+    /// libtorch failed.
     #[error("torch: {0}")]
     Torch(#[from] tch::TchError),
 }
@@ -803,6 +856,9 @@ pub struct TorchPolicy {
 }
 
 impl TorchPolicy {
+    /// The policy `arch` describes, on `device`, with the weights
+    /// [`save_vars`] wrote (which must match as [`load_vars`] says). It
+    /// samples, from a stream seeded 0, until [`TorchPolicy::configure`].
     pub fn from_weights(arch: &PolicyArch, weights: &[u8], device: Device) -> Result<Self, WeightsError> {
         let mut vs = nn::VarStore::new(device);
         // The initial weights are overwritten at once.
@@ -816,6 +872,10 @@ impl TorchPolicy {
         &self.net.arch
     }
 
+    /// Re-seeds the sampling stream with `seed` and chooses, for the
+    /// following `act` calls, sampling (false) or the distribution's mode
+    /// (true); either way the log-probabilities are those of the actions
+    /// taken.
     pub fn configure(&mut self, seed: u64, deterministic: bool) {
         self.rng = Pcg64::seed_from_u64(seed);
         self.deterministic = deterministic;

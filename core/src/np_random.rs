@@ -38,6 +38,8 @@ fn mix(x: u32, y: u32) -> u32 {
 }
 
 impl SeedSequence {
+    /// The entropy pool `np.random.SeedSequence(seed)` computes (from the
+    /// seed as one 32-bit word, or two above 2^32 - 1).
     pub fn new(seed: u64) -> Self {
         // The integer as little-endian 32-bit words, at least one.
         let entropy: Vec<u32> = if seed >> 32 == 0 { vec![seed as u32] } else { vec![seed as u32, (seed >> 32) as u32] };
@@ -90,6 +92,8 @@ pub struct Pcg64 {
 }
 
 impl Pcg64 {
+    /// Seeded as `np.random.PCG64(seq)` seeds itself: from four 64-bit
+    /// words of `seq`'s state, two for the initial state, two for the stream.
     pub fn from_seed_sequence(seq: &SeedSequence) -> Self {
         let words = seq.generate_state_u64(4);
         // numpy passes words 0-1 as the initial state and 2-3 as the stream,
@@ -107,6 +111,8 @@ impl Pcg64 {
         self.state = self.state.wrapping_mul(PCG_MULTIPLIER).wrapping_add(self.increment);
     }
 
+    /// Advances the LCG one step and returns its 64-bit output (numpy's
+    /// `random_raw()`).
     pub fn next_u64(&mut self) -> u64 {
         self.step();
         let rotation = (self.state >> 122) as u32;
@@ -126,6 +132,8 @@ pub struct NpRandom {
 }
 
 impl NpRandom {
+    /// `np.random.Generator(np.random.PCG64(np.random.SeedSequence(seed)))`:
+    /// the generator gymnasium seeds an environment with for `reset(seed)`.
     pub fn new(seed: u64) -> Self {
         Self { bits: Pcg64::from_seed_sequence(&SeedSequence::new(seed)), spare_u32: None }
     }

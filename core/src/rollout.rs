@@ -239,6 +239,9 @@ pub struct RandomPolicy {
 }
 
 impl RandomPolicy {
+    /// Actions uniform over `space`, from a generator seeded with `seed`:
+    /// indices 0..n of a discrete space; numbers within a box's bounds, or
+    /// within [-1, 1] in a dimension with an infinite bound.
     pub fn new(space: Space, seed: u64) -> Self {
         let log_prob = match &space {
             Space::Discrete { n } => -(*n as f32).ln(),

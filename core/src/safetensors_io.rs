@@ -6,20 +6,40 @@ use std::collections::HashMap;
 
 use safetensors::tensor::{Dtype, SafeTensors, TensorView};
 
+/// A safetensors buffer that cannot be parsed or written, or an array or
+/// metadata entry that is not there as asked.
 #[derive(Debug, thiserror::Error)]
 pub enum TensorFileError {
+    /// The bytes are not a valid safetensors file (or could not be
+    /// serialized into one), as the safetensors crate says.
     #[error("not a safetensors file: {0}")]
     Format(String),
+    /// An array is missing or of another dtype (reading), or its data does
+    /// not fit its shape (writing).
     #[error("tensor '{name}': {message}")]
-    Tensor { name: String, message: String },
+    Tensor {
+        /// The array's name.
+        name: String,
+        /// What is wrong with it.
+        message: String,
+    },
+    /// A metadata entry is missing.
     #[error("metadata '{key}': {message}")]
-    Metadata { key: String, message: String },
+    Metadata {
+        /// The entry's key.
+        key: String,
+        /// What is wrong with it (`missing`).
+        message: String,
+    },
 }
 
 /// One named array to write.
 pub enum Array<'a> {
+    /// Written with dtype F32 (little-endian).
     F32(&'a [f32]),
+    /// Written with dtype I64 (little-endian): indices and counts.
     I64(&'a [i64]),
+    /// Written with dtype U8: flags.
     U8(&'a [u8]),
 }
 
@@ -74,16 +94,21 @@ pub struct TensorFile<'a> {
 }
 
 impl<'a> TensorFile<'a> {
+    /// Parses `bytes` as a safetensors file ([`TensorFileError::Format`] if
+    /// they are not one); arrays are read from `bytes` when asked for.
     pub fn parse(bytes: &'a [u8]) -> Result<Self, TensorFileError> {
         let tensors = SafeTensors::deserialize(bytes).map_err(|e| TensorFileError::Format(e.to_string()))?;
         let (_, meta) = SafeTensors::read_metadata(bytes).map_err(|e| TensorFileError::Format(e.to_string()))?;
         Ok(Self { tensors, metadata: meta.metadata().clone().unwrap_or_default() })
     }
 
+    /// The names of all arrays, in no particular order.
     pub fn names(&self) -> Vec<String> {
         self.tensors.names().into_iter().map(String::from).collect()
     }
 
+    /// The metadata string under `key`; [`TensorFileError::Metadata`] if
+    /// the file has none.
     pub fn metadata(&self, key: &str) -> Result<&str, TensorFileError> {
         self.metadata.get(key).map(String::as_str).ok_or_else(|| TensorFileError::Metadata { key: key.into(), message: "missing".into() })
     }
@@ -96,6 +121,7 @@ impl<'a> TensorFile<'a> {
         Ok(view)
     }
 
+    /// The shape of array `name`, whatever its dtype.
     pub fn shape(&self, name: &str) -> Result<Vec<usize>, TensorFileError> {
         self.tensors
             .tensor(name)
@@ -116,18 +142,22 @@ impl<'a> TensorFile<'a> {
         Ok((v.shape().to_vec(), v.data()))
     }
 
+    /// An f32 array's shape and values (copied); an error if it is missing
+    /// or of another dtype.
     pub fn f32(&self, name: &str) -> Result<(Vec<usize>, Vec<f32>), TensorFileError> {
         let v = self.view(name, Dtype::F32)?;
-        let data = v.data().chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().unwrap())).collect();
+        let data = v.data().chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().expect("chunks_exact(4) gives 4 bytes"))).collect();
         Ok((v.shape().to_vec(), data))
     }
 
+    /// [`TensorFile::f32`] of an i64 array.
     pub fn i64(&self, name: &str) -> Result<(Vec<usize>, Vec<i64>), TensorFileError> {
         let v = self.view(name, Dtype::I64)?;
-        let data = v.data().chunks_exact(8).map(|c| i64::from_le_bytes(c.try_into().unwrap())).collect();
+        let data = v.data().chunks_exact(8).map(|c| i64::from_le_bytes(c.try_into().expect("chunks_exact(8) gives 8 bytes"))).collect();
         Ok((v.shape().to_vec(), data))
     }
 
+    /// [`TensorFile::f32`] of a u8 array.
     pub fn u8(&self, name: &str) -> Result<(Vec<usize>, Vec<u8>), TensorFileError> {
         let v = self.view(name, Dtype::U8)?;
         Ok((v.shape().to_vec(), v.data().to_vec()))

@@ -2,18 +2,27 @@
 
 use serde::{Deserialize, Serialize};
 
+/// An observation or action space, as gymnasium's; JSON tags it by `type`:
+/// `{"type":"discrete","n":2}`, `{"type":"box","low":[...],"high":[...]}`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "type", rename_all = "snake_case")]
 pub enum Space {
     /// Integers `0..n`. Actions of this space travel as one number.
-    Discrete { n: usize },
+    Discrete {
+        /// How many integers: at least 1 in a valid space ([`Space::validate`]).
+        n: usize,
+    },
     /// A box of real vectors with per-dimension bounds (possibly infinite).
     /// JSON has no infinity: serde_json writes an infinite bound as `null`,
     /// and a `null` reads back as -inf in `low` and +inf in `high`; the
     /// strings "inf", "-inf", "+inf", "infinity" (any case) are read too.
     Box {
+        /// Lower bound of each dimension (-inf: unbounded below); its length
+        /// is the box's dimension.
         #[serde(deserialize_with = "bounds::low")]
         low: Vec<f32>,
+        /// Upper bound of each dimension (+inf: unbounded above), as many as
+        /// `low`'s.
         #[serde(deserialize_with = "bounds::high")]
         high: Vec<f32>,
     },
@@ -79,6 +88,8 @@ impl Space {
         }
     }
 
+    /// Whether this is a `Discrete` space (its elements are indices, which
+    /// networks see one-hot).
     pub fn is_discrete(&self) -> bool {
         matches!(self, Space::Discrete { .. })
     }

@@ -28,6 +28,8 @@ pub fn mean_metrics<'a, N: AsRef<str> + 'a>(lists: impl IntoIterator<Item = &'a 
 /// the raw index: they one-hot encode it (see `nets::encode_actions`).
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct Segment {
+    /// Which of the rollout's environments this came from (0-based, below
+    /// the task's number of environments); 0 in demo files.
     pub env_index: u32,
     /// `len * obs_dim`: the observation each action was taken in.
     pub observations: Vec<f32>,
@@ -39,7 +41,12 @@ pub struct Segment {
     pub env_rewards: Vec<f32>,
     /// The observation after the last action.
     pub final_observation: Vec<f32>,
+    /// The last step reached a terminal state (gymnasium's `terminated`):
+    /// do not bootstrap from `final_observation`.
     pub terminated: bool,
+    /// The last step was cut by a time limit (gymnasium's `truncated`):
+    /// bootstrap from `final_observation`; may be set with `terminated`. A
+    /// segment a step budget cut mid-episode has neither flag.
     pub truncated: bool,
     /// The segment begins at a reset.
     pub starts_episode: bool,
@@ -67,10 +74,12 @@ impl Segment {
         self.episode_metrics = env.episode_metrics().into_iter().map(|(k, v)| (k.to_string(), v)).collect();
     }
 
+    /// Steps in the segment.
     pub fn len(&self) -> usize {
         self.log_probs.len()
     }
 
+    /// Whether the segment has no steps.
     pub fn is_empty(&self) -> bool {
         self.log_probs.is_empty()
     }
@@ -80,6 +89,7 @@ impl Segment {
         self.starts_episode && (self.terminated || self.truncated)
     }
 
+    /// The undiscounted sum of the environment's rewards over the segment.
     pub fn env_return(&self) -> f64 {
         self.env_rewards.iter().map(|r| *r as f64).sum()
     }

@@ -1,6 +1,7 @@
 //! Replays traces recorded from gymnasium 1.4.0 (tests/fixtures/
 //! record_gymnasium.py) through the native environments: same seed, same
 //! actions, the same observations, rewards and flags on every step.
+#![allow(clippy::unwrap_used)] // a test: a panic is its failure
 
 use std::path::Path;
 

@@ -6,12 +6,15 @@ use crate::SpecError;
 /// Hidden layers a network may have, and units a layer may have: beyond
 /// these the weights alone outgrow what a server should hold for one job.
 pub const MAX_LAYERS: usize = 16;
+/// Units one hidden layer may have at most.
 pub const MAX_LAYER_WIDTH: usize = 4096;
 
 /// The checks of one table, e.g. `Table("ppo")`.
 pub struct Table(pub &'static str);
 
 impl Table {
+    /// An error of this table's `field`, named `<table>.<field>`
+    /// (`dynamics.ensemble`): for the checks the helpers below do not cover.
     pub fn error(&self, field: &str, message: impl Into<String>) -> SpecError {
         SpecError::new(format!("{}.{field}", self.0), message)
     }

@@ -15,6 +15,8 @@
 //! - [`file`]: reading and writing the TOML.
 //! - [`client_tables`]: the tables only the CLI reads (`[expert]`, `[pilot]`).
 
+#![warn(missing_docs)]
+
 pub mod algo;
 pub mod check;
 pub mod client_tables;
@@ -44,6 +46,7 @@ pub use algo::{
     sqil::SqilConfig,
     trpo::TrpoConfig,
 };
+pub use irl_core::envs::Termination;
 pub use policy::{Method, OffPolicy, OffPolicyReward, Online, Optimizer, OptimizerKind, PolicySpec, Reward};
 pub use tables::{DemosConfig, EnvSpec, EvalConfig, PolicyConfig, RolloutConfig, TrainConfig};
 
@@ -51,11 +54,16 @@ pub use tables::{DemosConfig, EnvSpec, EvalConfig, PolicyConfig, RolloutConfig, 
 #[derive(Clone, Debug, PartialEq, thiserror::Error)]
 #[error("{field}: {message}")]
 pub struct SpecError {
+    /// The field at fault, dotted from the top of the file
+    /// (`ppo.learning_rate`, `env.id`); `(file)` when the text is not TOML at
+    /// all.
     pub field: String,
+    /// What is wrong with its value, often with what would be accepted.
     pub message: String,
 }
 
 impl SpecError {
+    /// An error of `field` (dotted: `env.id`) saying `message`.
     pub fn new(field: impl Into<String>, message: impl Into<String>) -> Self {
         Self { field: field.into(), message: message.into() }
     }
@@ -94,9 +102,12 @@ pub enum AlgoKind {
 }
 
 impl AlgoKind {
+    /// Every algorithm, in the order a bad `algo` error lists them.
     pub const ALL: [AlgoKind; 10] =
         [Self::Rl, Self::Gail, Self::Airl, Self::Gcl, Self::Bc, Self::Maxent, Self::Dynamics, Self::Sqil, Self::Dac, Self::IqLearn];
 
+    /// The `algo` value of a job file that names it (`iq_learn` for
+    /// `IqLearn`), the same as its serde name.
     pub fn name(self) -> &'static str {
         match self {
             Self::Rl => "rl",
@@ -112,6 +123,8 @@ impl AlgoKind {
         }
     }
 
+    /// The algorithm whose [`name`](Self::name) is `name`; None for any other
+    /// string.
     pub fn from_name(name: &str) -> Option<Self> {
         Self::ALL.into_iter().find(|a| a.name() == name)
     }
@@ -129,6 +142,7 @@ pub struct JobSpec {
     pub name: String,
     /// Seeds everything: rollouts, minibatch order, network initialization.
     pub seed: u64,
+    /// What the job does, holding exactly the tables its kind reads.
     pub kind: JobKind,
 }
 
@@ -148,7 +162,11 @@ pub enum JobKind {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct MaxentSpec {
+    /// `[env]`: the tabular environment whose dynamics are known; only
+    /// GridWorld-v0 passes validation.
     pub env: EnvSpec,
+    /// `[maxent]`: the solver's settings; every default when the table is
+    /// absent.
     #[serde(default)]
     pub maxent: MaxEntConfig,
 }
@@ -158,7 +176,11 @@ pub struct MaxentSpec {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct DynamicsSpec {
+    /// `[logs]`: the log file and which of its columns are episode ids, states
+    /// and actions.
     pub logs: LogSchema,
+    /// `[dynamics]`: the ensemble and its training; every default when the
+    /// table is absent.
     #[serde(default)]
     pub dynamics: DynamicsConfig,
 }
@@ -170,8 +192,17 @@ impl JobSpec {
         if spec.name.is_empty() {
             spec.name = spec.default_name();
         }
+        if let JobKind::Policy(policy) = &mut spec.kind {
+            policy.resolve();
+        }
         spec.validate()?;
         Ok(spec)
+    }
+
+    /// What looks wrong in the job though it runs, each naming its field
+    /// (GAIL's reward sign against how the episodes end).
+    pub fn warnings(&self) -> Vec<String> {
+        self.policy().map(PolicySpec::warnings).unwrap_or_default()
     }
 
     /// The job file with every default filled in; parses back to `self`.
@@ -179,6 +210,7 @@ impl JobSpec {
         file::to_toml(self)
     }
 
+    /// The job's algorithm: the `algo` of its file.
     pub fn algo(&self) -> AlgoKind {
         match &self.kind {
             JobKind::Policy(p) => p.algo(),
@@ -195,6 +227,8 @@ impl JobSpec {
         }
     }
 
+    /// The policy job, if this is one, to change in place (a study sets each
+    /// trial's demo count and expert return on it).
     pub fn policy_mut(&mut self) -> Option<&mut PolicySpec> {
         match &mut self.kind {
             JobKind::Policy(p) => Some(p),

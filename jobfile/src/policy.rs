@@ -20,13 +20,21 @@ use crate::{
 /// how it learns.
 #[derive(Clone, Debug, PartialEq)]
 pub struct PolicySpec {
+    /// `[env]`: the environment the policy is trained in.
     pub env: EnvSpec,
+    /// `[rollout]`: how experience is gathered (off-policy jobs: how many
+    /// environments the actors step, in stretches of `steps_per_env`).
     pub rollout: RolloutConfig,
+    /// `[eval]`: how, and in which environment, the policy is scored on the
+    /// true reward.
     pub eval: EvalConfig,
+    /// `[policy]`: the policy and value networks.
     pub policy: PolicyConfig,
     /// The demonstrations: required by BC and the learned rewards, and by a
     /// BC warm start.
     pub demos: Option<DemosConfig>,
+    /// How the job learns, as `algo` and `optimizer` choose, with that
+    /// method's tables.
     pub method: Method,
 }
 
@@ -48,9 +56,13 @@ pub enum Method {
 /// replay buffer, and the reward SAC maximizes.
 #[derive(Clone, Debug, PartialEq)]
 pub struct OffPolicy {
+    /// `[train]`: the stopping rules and checkpoints.
     pub train: TrainConfig,
+    /// `[sac]`: the actor-critic update.
     pub sac: SacConfig,
+    /// `[replay]`: the replay buffer and its log on disk.
     pub replay: ReplayConfig,
+    /// What SAC maximizes, set by `algo`, with its table.
     pub reward: OffPolicyReward,
 }
 
@@ -80,8 +92,11 @@ pub enum OffPolicyReward {
 /// the reward that optimizer maximizes, and an optional BC warm start.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Online {
+    /// `[train]`: the stopping rules and checkpoints.
     pub train: TrainConfig,
+    /// The policy optimizer with its table (`optimizer`, default ppo).
     pub optimizer: Optimizer,
+    /// The reward the optimizer maximizes, set by `algo`, with its table.
     pub reward: Reward,
     /// Clone the demonstrations before the first iteration (`[bc]` with
     /// `warm_start = true`).
@@ -93,17 +108,25 @@ pub struct Online {
 pub enum Reward {
     /// The environment's own (`algo = "rl"`).
     Env,
+    /// A GAIL discriminator's, `-log(1 - D)` or `log D` (`algo = "gail"`).
     Gail(GailConfig),
+    /// AIRL's f(s, a, s') - log π(a|s), whose g is the recovered reward
+    /// (`algo = "airl"`).
     Airl(AirlConfig),
+    /// GCL's -c(s, a) - α log π(a|s), α its `entropy_weight` (`algo = "gcl"`).
     Gcl(GclConfig),
 }
 
 /// The policy optimizer and its table (`optimizer = "..."`, default PPO).
 #[derive(Clone, Debug, PartialEq)]
 pub enum Optimizer {
+    /// PPO, `[ppo]` (the default).
     Ppo(PpoConfig),
+    /// TRPO, `[trpo]`.
     Trpo(TrpoConfig),
+    /// Synchronous advantage actor-critic, `[a2c]`.
     A2c(A2cConfig),
+    /// REINFORCE with a learned baseline, `[reinforce]`.
     Reinforce(ReinforceConfig),
 }
 
@@ -111,14 +134,20 @@ pub enum Optimizer {
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum OptimizerKind {
+    /// `reinforce`: REINFORCE with a learned baseline.
     Reinforce,
+    /// `a2c`: synchronous advantage actor-critic.
     A2c,
+    /// `ppo`: proximal policy optimization, the default.
     #[default]
     Ppo,
+    /// `trpo`: trust region policy optimization.
     Trpo,
 }
 
 impl OptimizerKind {
+    /// Every on-policy optimizer, whose tables a job of another optimizer must
+    /// not hold (SAC, the off-policy jobs' `optimizer = "sac"`, is not one).
     pub const ALL: [OptimizerKind; 4] = [Self::Ppo, Self::Trpo, Self::A2c, Self::Reinforce];
 
     /// Its name, which is also the name of its table.
@@ -133,6 +162,7 @@ impl OptimizerKind {
 }
 
 impl Optimizer {
+    /// Which optimizer this is, without its table.
     pub fn kind(&self) -> OptimizerKind {
         match self {
             Self::Ppo(_) => OptimizerKind::Ppo,
@@ -152,6 +182,8 @@ impl Optimizer {
         }
     }
 
+    /// Checks the optimizer's table; the error names the first field out of
+    /// range (`ppo.learning_rate`).
     pub fn validate(&self) -> Result<(), SpecError> {
         match self {
             Self::Ppo(c) => c.validate(),
@@ -191,6 +223,28 @@ impl Reward {
 }
 
 impl PolicySpec {
+    /// Fills in what the file left to the environment: GAIL's reward
+    /// follows how the episodes end ([`GailConfig::default_reward`]).
+    pub(crate) fn resolve(&mut self) {
+        let termination = self.env.termination();
+        if let Method::Online(Online { reward: Reward::Gail(gail), .. }) = &mut self.method {
+            gail.reward.get_or_insert(GailConfig::default_reward(termination));
+        }
+    }
+
+    /// What looks wrong in the job though it runs (each names its field):
+    /// `irl check`, `irl submit` and `irl run` print them, and the server
+    /// logs them at submit.
+    pub fn warnings(&self) -> Vec<String> {
+        let mut warnings = Vec::new();
+        if let Method::Online(Online { reward: Reward::Gail(gail), .. }) = &self.method {
+            warnings.extend(gail.sign_warning(&self.env.id, self.env.termination()));
+        }
+        warnings
+    }
+
+    /// The job's algorithm, as its method and reward say (RL for the
+    /// environment's reward, on- or off-policy).
     pub fn algo(&self) -> AlgoKind {
         match &self.method {
             Method::Bc(_) => AlgoKind::Bc,

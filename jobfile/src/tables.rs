@@ -5,6 +5,7 @@ use std::sync::Arc;
 
 use irl_core::arch::Activation;
 use irl_core::dynamics::DynamicsModel;
+use irl_core::envs::Termination;
 use irl_core::envs::external::{Declaration, ExternalEnv};
 use irl_core::{Env, Space};
 use serde::{Deserialize, Serialize};
@@ -22,6 +23,8 @@ use crate::check::Table;
 /// options its workers make it with).
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct EnvSpec {
+    /// Which environment: a registered id (`CartPole-v1`), `learned:<path>`
+    /// or `external:NAME`; required (a policy job without one is refused).
     pub id: String,
     /// External environments: the observation space, e.g.
     /// `{ type = "box", low = [-inf, -inf], high = [inf, inf] }`.
@@ -39,6 +42,16 @@ pub struct EnvSpec {
     /// report (metrics.csv's eval_<name> columns, summary.json).
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub episode_metrics: Vec<String>,
+    /// External environments: how their episodes end before the time limit,
+    /// `"success"`, `"failure"`, `"either"` or `"never"` (unsaid: not
+    /// known). GAIL's default reward follows it (a built-in environment's
+    /// is its own: [`EnvSpec::termination`]).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub termination: Option<Termination>,
+    /// Every other key of the table: the environment's keyword options
+    /// (`max_episode_steps = 200`). A built-in environment refuses an option it
+    /// does not know, naming it; an external one requires `max_episode_steps`,
+    /// and its workers make it with the rest.
     #[serde(flatten)]
     pub options: serde_json::Map<String, serde_json::Value>,
 }
@@ -49,6 +62,8 @@ const MAX_DECLARED_DIM: usize = 4096;
 const MAX_EPISODE_METRICS: usize = 32;
 
 impl EnvSpec {
+    /// Whether the id is `learned:<path>`: an environment that can only be
+    /// built with the model uploaded with the job.
     pub fn is_learned(&self) -> bool {
         self.id.starts_with(irl_core::envs::learned::PREFIX)
     }
@@ -82,6 +97,7 @@ impl EnvSpec {
             ("action_space", self.action_space.is_some()),
             ("step_seconds", self.step_seconds.is_some()),
             ("episode_metrics", !self.episode_metrics.is_empty()),
+            ("termination", self.termination.is_some()),
         ];
         if let Some((key, _)) = declared.iter().find(|(_, set)| *set) {
             return Err(SpecError::new(
@@ -146,6 +162,16 @@ impl EnvSpec {
         Ok(())
     }
 
+    /// How this environment's episodes end before the time limit: declared
+    /// for an external one, the environment's own for a built-in, None when
+    /// nobody said (an external one without `termination`, a learned one).
+    pub fn termination(&self) -> Option<Termination> {
+        match self.external_name() {
+            Some(_) => self.termination,
+            None => irl_core::envs::termination_of(&self.id),
+        }
+    }
+
     /// The per-episode metric names of this environment: declared for an
     /// external one, the environment's own otherwise.
     pub fn metric_names(&self, env: &dyn Env) -> Vec<String> {
@@ -206,6 +232,12 @@ const MAX_TASK_TIMEOUT_SECONDS: f64 = 7.0 * 24.0 * 3600.0;
 pub const MAX_STEPS_PER_ITERATION: u64 = 10_000_000;
 
 impl RolloutConfig {
+    /// Checks the ranges: `num_envs` from 1 to 4096, `envs_per_task` at least
+    /// 1 and a divisor of `num_envs`, `steps_per_env` from 1 to 1,000,000,
+    /// `episodes_per_env` from 1 to 10,000 if set (and then no
+    /// `continue_episodes`), `task_timeout_seconds` in (0, a week], and at most
+    /// [`MAX_STEPS_PER_ITERATION`] steps per iteration. The error names the
+    /// field (`rollout.envs_per_task`).
     pub fn validate(&self) -> Result<(), SpecError> {
         let t = Table("rollout");
         t.at_least_one(&[
@@ -253,6 +285,8 @@ impl RolloutConfig {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct TrainConfig {
+    /// Iterations at most (default 200, at least 1): the job stops at this or
+    /// at `max_env_steps`, whichever it reaches first.
     pub max_iterations: u64,
     /// Training env steps (evaluation excluded).
     pub max_env_steps: u64,
@@ -293,6 +327,9 @@ impl Default for TrainConfig {
 }
 
 impl TrainConfig {
+    /// Checks that `max_iterations` is at least 1, `checkpoints_kept` from 1 to
+    /// 1,000, and the return targets finite if set. The error names the field
+    /// (`train.checkpoints_kept`).
     pub fn validate(&self) -> Result<(), SpecError> {
         let t = Table("train");
         t.at_least_one(&[("max_iterations", self.max_iterations)])?;
@@ -338,6 +375,11 @@ impl Default for EvalConfig {
 }
 
 impl EvalConfig {
+    /// Checks `episodes` and `final_episodes` from 1 to 100,000,
+    /// `random_episodes` at most 100,000, `expert_return` finite if set, and
+    /// that `[eval.env]` is not a `learned:` environment. Whether `[eval.env]`
+    /// can be built and fits the training environment is
+    /// [`PolicySpec::validate`](crate::PolicySpec::validate)'s to check.
     pub fn validate(&self) -> Result<(), SpecError> {
         let t = Table("eval");
         t.at_least_one(&[("episodes", self.episodes as u64), ("final_episodes", self.final_episodes as u64)])?;
@@ -358,8 +400,15 @@ impl EvalConfig {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct PolicyConfig {
+    /// Hidden-layer widths of the policy network, SAC's actor included (default
+    /// [64, 64]; empty: a linear policy).
     pub hidden: Vec<usize>,
+    /// Activation of the hidden layers of both the policy and the value network
+    /// (default tanh).
     pub activation: Activation,
+    /// Hidden-layer widths of the value network V(s), the baseline or critic of
+    /// the on-policy optimizers (default [64, 64]; SAC's critics are
+    /// `sac.critic_hidden`).
     pub value_hidden: Vec<usize>,
     /// Running mean/variance normalization of the policy's and value
     /// network's inputs (as SB3's VecNormalize does for observations).
@@ -373,6 +422,10 @@ impl Default for PolicyConfig {
 }
 
 impl PolicyConfig {
+    /// Checks both width lists: each layer from 1 to
+    /// [`MAX_LAYER_WIDTH`](crate::check::MAX_LAYER_WIDTH) units, at most
+    /// [`MAX_LAYERS`](crate::check::MAX_LAYERS) layers. The error names the
+    /// list (`policy.hidden`).
     pub fn validate(&self) -> Result<(), SpecError> {
         Table("policy").widths(&[("hidden", &self.hidden), ("value_hidden", &self.value_hidden)])
     }
@@ -393,6 +446,9 @@ pub struct DemosConfig {
 }
 
 impl DemosConfig {
+    /// Checks that `episodes`, if given, is at least 1 (whether the file holds
+    /// that many is checked once it is read, by
+    /// [`crate::PolicySpec::check_demos`]).
     pub fn validate(&self) -> Result<(), SpecError> {
         if self.episodes == Some(0) {
             return Err(SpecError::new("demos.episodes", "must be at least 1"));

@@ -364,3 +364,39 @@ fn an_update_of_too_many_gradient_steps_is_refused_naming_its_fields() {
     let trpo = GOOD.replace("[ppo]\nlearning_rate = 0.001\n", "[trpo]\nvalue_epochs = 10000\nvalue_minibatch_size = 1\n");
     assert_eq!(err(&trpo.replace("seed = 3", "seed = 3\noptimizer = \"trpo\"")).field, "trpo.value_epochs");
 }
+
+/// GAIL's reward in a job of `env` (TOML lines of `[env]`) with `gail`
+/// (lines of `[gail]`), and the job's warnings.
+fn gail_reward_of(env: &str, gail: &str) -> (GailReward, Vec<String>) {
+    let text = format!("algo = \"gail\"\n[env]\n{env}\n[gail]\n{gail}\n[demos]\npath = \"demos.safetensors\"\n");
+    let spec = JobSpec::parse(&text).unwrap();
+    let Some(Method::Online(Online { reward: Reward::Gail(gail), .. })) = spec.policy().map(|p| &p.method) else { panic!("a gail job") };
+    let again = JobSpec::parse(&spec.to_toml()).unwrap();
+    assert_eq!(again, spec, "the choice is in spec.toml");
+    (gail.reward(), spec.warnings())
+}
+
+#[test]
+fn gails_default_reward_follows_how_the_episodes_end_and_a_wrong_sign_is_warned_of() {
+    let acrobot = "id = \"external:Acrobot-v1\"\nmax_episode_steps = 500\n\
+        observation_space = { type = \"box\", low = [-1, -1, -1, -1, -13, -29], high = [1, 1, 1, 1, 13, 29] }\n\
+        action_space = { type = \"discrete\", n = 3 }";
+    // Acrobot ends only on success: -log(1-D) would pay it to keep away.
+    let success = format!("{acrobot}\ntermination = \"success\"");
+    assert_eq!(gail_reward_of(&success, ""), (GailReward::LogD, vec![]));
+    let (reward, warnings) = gail_reward_of(&success, "reward = \"neg_log_one_minus_d\"");
+    assert_eq!(reward, GailReward::NegLogOneMinusD, "the file's choice stands");
+    assert_eq!(warnings.len(), 1, "{warnings:?}");
+    assert!(warnings[0].starts_with("gail.reward:") && warnings[0].contains("end only on success"), "{warnings:?}");
+    // Unsaid, nothing is known: the survival bonus, and no warning.
+    assert_eq!(gail_reward_of(acrobot, ""), (GailReward::NegLogOneMinusD, vec![]));
+    // CartPole ends only on failure: log D would teach it to fall.
+    assert_eq!(gail_reward_of("id = \"CartPole-v1\"", ""), (GailReward::NegLogOneMinusD, vec![]));
+    let (_, warnings) = gail_reward_of("id = \"CartPole-v1\"", "reward = \"log_d\"");
+    assert!(warnings.len() == 1 && warnings[0].contains("CartPole-v1's episodes end only on failure"), "{warnings:?}");
+    assert_eq!(gail_reward_of("id = \"LunarLander-v3\"", "reward = \"log_d\""), (GailReward::LogD, vec![]));
+    // A built-in environment's terminations are its own.
+    let e = JobSpec::parse("algo = \"gail\"\n[env]\nid = \"CartPole-v1\"\ntermination = \"success\"\n[demos]\npath = \"d.safetensors\"\n")
+        .unwrap_err();
+    assert_eq!(e.field, "env.termination", "{e}");
+}

@@ -3,6 +3,8 @@
 //! reward beside the true one, a dynamics model's fit. `irl plot` draws them
 //! into files; the server draws them for RenderPlot and its web console.
 
+#![warn(missing_docs)]
+
 use std::path::Path;
 
 use anyhow::{Context, anyhow, bail};
@@ -37,6 +39,9 @@ pub struct Metrics {
 }
 
 impl Metrics {
+    /// Reads a metrics.csv: the first line names the columns, every further
+    /// line is a row, each cell parsed as a number (an empty or unparsable cell
+    /// is None). Fails if the file cannot be read or is empty.
     pub fn read(path: &Path) -> anyhow::Result<Self> {
         let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
         let mut lines = text.lines();
@@ -117,7 +122,11 @@ pub fn job_title(summary: Option<&serde_json::Value>, spec: Option<&JobSpec>) ->
 pub struct Live {
     /// "running", "queued", "cancelled", ...
     pub state: String,
+    /// The expert's return (the 1 of the normalized return), drawn as a
+    /// reference line; None while the job has none.
     pub expert_return: Option<f64>,
+    /// The random policy's return (the 0 of the normalized return), drawn as a
+    /// reference line; None before the job's first evaluation.
     pub random_return: Option<f64>,
 }
 

@@ -3,6 +3,8 @@
 //! every call, TLS for clients and workers, the Prometheus scrape endpoint,
 //! and logging set-up.
 
+#![warn(missing_docs)]
+
 /// Bearer tokens on the wire: `authorization: Bearer <token>` on every call.
 pub mod auth {
     use tonic::metadata::{Ascii, MetadataValue};
@@ -14,6 +16,10 @@ pub mod auth {
     pub struct BearerToken(Option<MetadataValue<Ascii>>);
 
     impl BearerToken {
+        /// The interceptor for `token`, trimmed of surrounding whitespace (a
+        /// token file's newline), or one that adds nothing for `None`. A token
+        /// `check_token` refuses once trimmed (empty, spaces inside, not
+        /// printable ASCII) is a `TokenError`.
         pub fn new(token: Option<&str>) -> Result<Self, TokenError> {
             match token {
                 None => Ok(Self(None)),
@@ -94,12 +100,15 @@ pub mod tls {
     use std::path::{Path, PathBuf};
     use tonic::transport::{Certificate, ClientTlsConfig, Endpoint, Identity};
 
+    /// Where the TLS files of a client or worker are (`--tls-ca`, `--tls-cert`,
+    /// `--tls-key`); all unset (the default) allows only `http://` servers.
     #[derive(Clone, Debug, Default)]
     pub struct ClientTls {
         /// The CA certificate the server's certificate must chain to.
         pub ca: Option<PathBuf>,
         /// This end's certificate and key (mutual TLS).
         pub cert: Option<PathBuf>,
+        /// The private key of `cert`: given with it, or not at all.
         pub key: Option<PathBuf>,
     }
 
@@ -112,12 +121,32 @@ pub mod tls {
     /// Why no endpoint could be made for a server URL.
     #[derive(Debug, thiserror::Error)]
     pub enum TlsError {
+        /// The URL, once given a scheme, is not a URI tonic accepts.
         #[error("bad server URL '{url}': {source}")]
-        BadUrl { url: String, source: tonic::transport::Error },
+        BadUrl {
+            /// The URL with its scheme (`http://` added when it had none).
+            url: String,
+            /// Why tonic refused it.
+            source: tonic::transport::Error,
+        },
+        /// The TLS flags do not fit the URL (flags for an `http://` URL,
+        /// `https://` without `--tls-ca`, `--tls-cert` without `--tls-key` or
+        /// the reverse); the text says which.
         #[error("{0}")]
         Flags(String),
+        /// A PEM file named by a flag could not be read.
         #[error("{flag} {}: {source}", path.display())]
-        Read { flag: &'static str, path: PathBuf, source: std::io::Error },
+        Read {
+            /// The flag that named the file: `--tls-ca`, `--tls-cert` or
+            /// `--tls-key`.
+            flag: &'static str,
+            /// The file, as given.
+            path: PathBuf,
+            /// Why it could not be read.
+            source: std::io::Error,
+        },
+        /// tonic could not make a TLS configuration of the files read (they
+        /// hold no valid PEM certificate or key, say).
         #[error("TLS: {0}")]
         Config(tonic::transport::Error),
     }
@@ -160,6 +189,8 @@ pub mod tls {
 pub mod metrics_http {
     use std::sync::Arc;
 
+    /// What `serve` answers a scrape with: called on every `GET /metrics`, it
+    /// returns the Prometheus text exposition of that moment.
     pub type Render = Arc<dyn Fn() -> String + Send + Sync>;
 
     /// Serves until the process exits (or the listener fails).
@@ -181,10 +212,14 @@ pub mod metrics_http {
 pub mod logging {
     use std::io::IsTerminal;
 
+    /// How the binaries write their log lines (their `--log-format`).
     #[derive(clap::ValueEnum, Clone, Copy, Debug, Default, PartialEq, Eq)]
     pub enum LogFormat {
+        /// Human-readable lines, colored only when stderr is a terminal.
         #[default]
         Text,
+        /// One JSON object a line per event, its fields at the top level, with
+        /// the current span.
         Json,
     }
 
@@ -210,15 +245,35 @@ pub mod lock {
     #[derive(Debug)]
     pub struct DirLock {
         _file: std::fs::File,
+        /// The lock file, `dir/.irl.lock`.
         pub path: PathBuf,
     }
 
+    /// Why a directory could not be locked.
     #[derive(Debug, thiserror::Error)]
     pub enum LockError {
+        /// Another process holds the lock; its pid and name are read from the
+        /// lock file (`unknown` for what it does not say).
         #[error("{} is in use by another process (pid {pid}, {holder}); stop it, or use another directory", dir.display())]
-        Held { dir: PathBuf, pid: String, holder: String },
+        Held {
+            /// The directory asked for.
+            dir: PathBuf,
+            /// The holder's process id.
+            pid: String,
+            /// What the holder is, as it said when locking (`irl-server`,
+            /// `irl run`).
+            holder: String,
+        },
+        /// The directory or its lock file could not be created, opened, locked
+        /// or written.
         #[error("cannot lock {}: {source}", path.display())]
-        Io { path: PathBuf, source: std::io::Error },
+        Io {
+            /// The lock file, `dir/.irl.lock` (also when it is the directory
+            /// that could not be created).
+            path: PathBuf,
+            /// What the operating system said.
+            source: std::io::Error,
+        },
     }
 
     impl DirLock {

@@ -3,7 +3,11 @@
 //! deliberately knows nothing about tensors, environments or how
 //! processes connect (that is irl-plumbing).
 
-#[allow(clippy::all)]
+#![warn(missing_docs)]
+
+/// The `irl.v1` package, as tonic generates it (its messages are
+/// documented in the .proto file; rustdoc shows those comments).
+#[allow(clippy::all, clippy::too_many_lines, missing_docs, unreachable_pub)]
 pub mod v1 {
     tonic::include_proto!("irl.v1");
 }

@@ -7,21 +7,33 @@
 use irl_plumbing::auth::token_of;
 use tonic::{Request, Status};
 
+/// The server's bearer tokens, one for each role: both set (checked on every
+/// call), or neither (an open server). `validate` refuses any other combination
+/// before serving.
 #[derive(Clone, Debug, Default)]
 pub struct Tokens {
+    /// The token JobService callers (irl, the web console) must present.
     pub client: Option<String>,
+    /// The token RolloutService callers (irl-worker) must present; never the
+    /// client token.
     pub worker: Option<String>,
 }
 
 /// Tokens that would leave the server open or confuse the roles.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, thiserror::Error)]
 pub enum TokenError {
+    /// Both roles have the same token, so a worker could submit and read jobs.
     #[error("the client and worker tokens must differ (a worker must not be able to submit jobs)")]
     Same,
+    /// A token is shorter than 16 characters.
     #[error("tokens must be at least 16 characters")]
     Short,
+    /// One token without the other: the server checks tokens only when it has
+    /// both, so this one would guard nothing.
     #[error("set both the client and the worker token, or neither")]
     OnlyOne,
+    /// The named role's token (`client` or `worker`) could not travel in an
+    /// `authorization` header, so no caller could ever present it.
     #[error("the {0} token: {1}")]
     Unsendable(&'static str, irl_plumbing::auth::TokenError),
 }
@@ -33,6 +45,10 @@ pub(crate) enum Role {
 }
 
 impl Tokens {
+    /// Whether any token is set (after `validate`: both). Without tokens anyone
+    /// who reaches the server is admitted, which is why irl-server refuses a
+    /// non-loopback `--listen` or `--http-listen` then, and the web console
+    /// checks the Host of each request instead.
     pub fn enabled(&self) -> bool {
         self.client.is_some() || self.worker.is_some()
     }

@@ -309,6 +309,9 @@ impl JobManager {
         }
         let _admitted = self.admit(demo_bytes.len() + model_bytes.len())?;
         let spec = JobSpec::parse(spec_toml)?;
+        for warning in spec.warnings() {
+            tracing::warn!(job_name = %spec.name, %warning, "a submitted job file looks wrong");
+        }
         if spec.max_env_steps() > self.limits.max_job_env_steps {
             return Err(SubmitError::Limit(format!(
                 "train.max_env_steps: {} is over this server's limit of {} (irl-server --max-job-env-steps)",

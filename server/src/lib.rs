@@ -23,6 +23,8 @@
 //!    (JobService.Pilot sessions), `console` (the web console), `auth`
 //!    (tokens by role), `listener` (bounded connections), and this file.
 
+#![warn(missing_docs)]
+
 mod algo;
 mod auth;
 mod checkpoint;
@@ -87,7 +89,11 @@ const SHUTDOWN_GRACE: std::time::Duration = std::time::Duration::from_secs(20);
 /// What `irl-server`'s flags set: who may call, and what it refuses.
 #[derive(Clone, Debug, Default)]
 pub struct ServerOptions {
+    /// Who may call: the client and worker tokens (default: none, an open
+    /// server).
     pub tokens: Tokens,
+    /// What the server refuses to take on; its `max_message_bytes` is
+    /// ignored, replaced by `max_message_bytes` below (or its default).
     pub limits: Limits,
     /// Heartbeat interval (a silent peer is dropped after twice this);
     /// None: 10 s.
@@ -108,7 +114,10 @@ pub struct ServerOptions {
 /// The server's TLS material, PEM bytes.
 #[derive(Clone)]
 pub struct ServerTls {
+    /// The server's certificate chain, shown to clients, workers and the web
+    /// console.
     pub cert: Vec<u8>,
+    /// The private key of `cert`.
     pub key: Vec<u8>,
     /// Mutual TLS for workers: RolloutService calls must come with a
     /// client certificate signed by this CA (clients of JobService may

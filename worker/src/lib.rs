@@ -3,6 +3,8 @@
 //! per slot, and streams the trajectories back. It holds no state that
 //! matters: kill it at any moment and the server hands its tasks to others.
 
+#![warn(missing_docs)]
+
 use std::collections::{HashMap, VecDeque};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex, mpsc as std_mpsc};
@@ -20,6 +22,8 @@ use tokio::sync::mpsc;
 use tokio_util::sync::CancellationToken;
 use tracing::{Instrument, info, warn};
 
+/// How a worker reaches its learner and how many tasks it runs at once: what
+/// `run` takes, from irl-worker's flags or from `irl run`'s embedded workers.
 #[derive(Clone, Debug)]
 pub struct WorkerConfig {
     /// The learner's URL, e.g. `http://127.0.0.1:50051`.
@@ -808,14 +812,26 @@ pub mod metrics {
 
     use prometheus::{Histogram, HistogramOpts, IntCounter, IntGauge, Registry};
 
+    /// The worker's metrics, `irl_worker_*`, in a registry of their own:
+    /// process-wide, so the workers `irl run` embeds all count into one set.
     pub struct WorkerMetrics {
         registry: Registry,
+        /// `irl_worker_tasks_total`: rollout tasks completed (failed and
+        /// stopped ones are not counted).
         pub tasks: IntCounter,
+        /// `irl_worker_env_steps_total`: environment steps of the tasks
+        /// completed, and of each stretch an actor task completes.
         pub env_steps: IntCounter,
+        /// `irl_worker_task_seconds`: seconds from a slot taking a task to its
+        /// completion; buckets from 1 ms, doubling to about 33 s.
         pub task_seconds: Histogram,
+        /// `irl_worker_connected`: 1 from the moment the channel to the server
+        /// connects until the session ends, 0 otherwise.
         pub connected: IntGauge,
     }
 
+    /// The process's one set of worker metrics, made and registered on first
+    /// use.
     pub static WORKER: LazyLock<WorkerMetrics> = LazyLock::new(|| {
         let registry = Registry::new();
         let tasks = IntCounter::new("irl_worker_tasks_total", "Rollout tasks completed").expect("valid metric");
@@ -837,6 +853,8 @@ pub mod metrics {
         WorkerMetrics { registry, tasks, env_steps, task_seconds, connected }
     });
 
+    /// The metrics as they stand, in Prometheus' text exposition format: what
+    /// `GET /metrics` answers.
     pub fn render() -> String {
         let mut out = String::new();
         prometheus::TextEncoder::new().encode_utf8(&WORKER.registry.gather(), &mut out).expect("text encoding");

@@ -27,24 +27,32 @@ use crate::env::{Env, EnvError, StepOutcome};
 use crate::np_random::NpRandom;
 use crate::space::Space;
 
+/// The gymnasium id this environment is registered under.
 pub const ID: &str = "air-purifier";
+/// Observation length: measured VOC (ppb), fan speed (0-4), minutes since the session began.
 pub const OBS_DIM: usize = 3;
 /// Seconds per step, and the sub-step the dynamics are solved on.
 pub const STEP_SECONDS: f64 = 30.0;
 const SUB_STEPS: usize = 10;
 /// 40 minutes of cooking and clearing.
 pub const MAX_EPISODE_STEPS: u32 = 80;
+/// The top fan speed: actions are speeds 0-4, and the fan law's removal and
+/// power scale with `u / MAX_FAN`.
 pub const MAX_FAN: f64 = 4.0;
 
 /// The kitchen and the purifier.
 #[derive(Clone, Debug, PartialEq)]
 pub struct PurifierParams {
+    /// The VOC level (ppb) the kitchen decays to with no cooking; an episode
+    /// starts at 0.8-1.5 times it. Default 100.
     pub background_ppb: f64,
     /// Removal rate at full fan, 1/s (a 400 m³/h purifier in a 35 m³ kitchen).
     pub fan_removal_rate: f64,
     /// Natural ventilation, 1/s (about 0.7 air changes an hour).
     pub ventilation_rate: f64,
+    /// Power drawn with the fan off, W (default 1).
     pub standby_watts: f64,
+    /// Power the fan adds at full speed, W (default 45, so 46 W in all).
     pub max_fan_watts: f64,
 }
 
@@ -69,19 +77,31 @@ impl PurifierParams {
     }
 }
 
+/// The kind of cooking session, drawn uniformly at reset; it sets the ranges
+/// the emission profile is drawn from.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Dish {
+    /// Moderate (0.8-1.5 ppb/s) and long (15-25 min), onset 0-3 min; lid lifts
+    /// about every 6 min at 1.5 times the rate.
     Boiling,
+    /// Strong (2-4 ppb/s) and short (8-15 min), onset 1-4 min; oil spitting about
+    /// every 2 min at 3 times the rate.
     Frying,
+    /// Weak (0.5-1 ppb/s) and longest (25-32 min), onset 0-2 min, reaching full
+    /// rate over a 10 min ramp; door openings about every 8 min at twice the rate.
     Oven,
 }
 
 /// One cooking session's emissions (ppb/s over time), drawn at reset.
 #[derive(Clone, Debug, PartialEq)]
 pub struct EmissionProfile {
+    /// Which kind of session this is.
     pub dish: Dish,
+    /// When cooking starts, s after the session began; no emission before.
     pub onset_s: f64,
+    /// How long cooking emits, s from the onset; no emission after.
     pub duration_s: f64,
+    /// Emission during cooking before the ramp and bursts, ppb/s.
     pub base_rate: f64,
     /// (start s, length s, factor) of bursts: lids lifted, oil spitting, doors opened.
     pub bursts: Vec<(f64, f64, f64)>,
@@ -90,6 +110,9 @@ pub struct EmissionProfile {
 }
 
 impl EmissionProfile {
+    /// Draws a session from `rng`: a dish uniformly, then its onset, duration and
+    /// rate from the dish's ranges, bursts of 30-60 s as a Poisson process over
+    /// the cooking, and the oven's ramp.
     pub fn draw(rng: &mut NpRandom) -> Self {
         let dish = match rng.integers(0, 3) {
             0 => Dish::Boiling,
@@ -130,6 +153,8 @@ impl EmissionProfile {
 /// `[env]` options of air-purifier.
 #[derive(Clone, Debug, PartialEq)]
 pub struct AirPurifierOptions {
+    /// A Box(1) action, the fan speed in [0, 4], instead of Discrete(5)
+    /// (default false).
     pub continuous: bool,
     /// Exposure counts above this level, ppb.
     pub comfort_ppb: f64,
@@ -147,6 +172,8 @@ impl Default for AirPurifierOptions {
 }
 
 impl AirPurifierOptions {
+    /// Checks the ranges: `comfort_ppb` and `power_weight` at least 0,
+    /// `sensor_noise` in [0, 1]. The error names the option and says why.
     pub fn validate(&self) -> Result<(), (&'static str, String)> {
         if self.comfort_ppb < 0.0 {
             return Err(("comfort_ppb", format!("must be >= 0, got {}", self.comfort_ppb)));
@@ -161,12 +188,20 @@ impl AirPurifierOptions {
     }
 }
 
+/// The air-purifier environment (see the module doc), without its TimeLimit:
+/// `make` adds the 80-step one.
 pub struct AirPurifier {
+    /// The options it was made with.
     pub options: AirPurifierOptions,
+    /// The kitchen and purifier constants (always the defaults when built by `new`).
     pub params: PurifierParams,
+    /// The true VOC level, ppb, before sensor noise.
     pub voc: f64,
+    /// The current fan speed in [0, 4]: the last action, 0 after reset.
     pub fan: f64,
+    /// Simulated seconds since the session began (reset).
     pub seconds: f64,
+    /// This episode's emissions, drawn at reset and never observed.
     pub profile: EmissionProfile,
     rng: NpRandom,
     exposure_ppm_min: f64,
@@ -177,6 +212,8 @@ pub struct AirPurifier {
 }
 
 impl AirPurifier {
+    /// An environment with `options` and the default kitchen. Call `reset`
+    /// before stepping: until then the VOC level is 0 ppb, below background.
     pub fn new(options: AirPurifierOptions) -> Self {
         let action_space = if options.continuous { Space::uniform_box(1, 0.0, MAX_FAN as f32) } else { Space::Discrete { n: 5 } };
         let mut rng = NpRandom::new(0);
@@ -262,9 +299,15 @@ impl Env for AirPurifier {
 /// least a minute.
 #[derive(Clone, Debug)]
 pub struct RuleController {
+    /// Readings (ppb) above which fan levels 1 to 4 switch on, ascending
+    /// (default 250, 500, 900, 1400).
     pub thresholds_ppb: [f64; 4],
+    /// How many steps old the reading it acts on is (default 2, a minute).
     pub lag_steps: usize,
+    /// How far, as a fraction, the reading must fall below the current level's
+    /// threshold before stepping down one level (default 0.3).
     pub hysteresis: f64,
+    /// Steps each level is held at least (default 2, a minute).
     pub min_dwell_steps: usize,
     readings: std::collections::VecDeque<f64>,
     level: usize,
@@ -286,6 +329,7 @@ impl Default for RuleController {
 }
 
 impl RuleController {
+    /// Forgets past readings and returns to level 0, for a new episode.
     pub fn reset(&mut self) {
         self.readings.clear();
         self.level = 0;

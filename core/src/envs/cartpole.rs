@@ -25,8 +25,13 @@ const X_THRESHOLD: f64 = 2.4;
 /// Reset draws every state component uniformly from [-0.05, 0.05].
 const RESET_BOUND: f64 = 0.05;
 
+/// gymnasium's TimeLimit for CartPole-v1, in steps (10 s of simulated time).
 pub const MAX_EPISODE_STEPS: u32 = 500;
 
+/// CartPole-v1 without its TimeLimit (`make` adds it). Observation: cart
+/// position (m), cart velocity (m/s), pole angle (rad, 0 upright), pole angular
+/// velocity (rad/s). Action: Discrete(2), 0 pushes the cart left, 1 right, with
+/// 10 N. Terminates when the cart leaves ±2.4 m or the pole tilts past ±12°.
 pub struct CartPole {
     state: [f64; 4],
     /// numpy's generator, seeded as gymnasium seeds it: same seed, same episode.
@@ -41,6 +46,9 @@ pub struct CartPole {
 }
 
 impl CartPole {
+    /// An environment with gymnasium's `sutton_barto_reward` option (0 per step,
+    /// -1 on failure, instead of 1 per step). It must be reset before the first
+    /// step: until then `step` returns `NeedsReset`.
     pub fn new(sutton_barto_reward: bool) -> Self {
         // Observation bounds: twice the termination thresholds for x and theta,
         // unbounded velocities, as gymnasium declares them.

@@ -22,7 +22,10 @@ pub const MAX_NAME_CHARS: usize = 128;
 pub struct Declaration {
     /// The id the workers serve (what follows `external:`).
     pub name: String,
+    /// The observation space the workers' environment has (always a box; the job
+    /// file rejects a Discrete one).
     pub observation_space: Space,
+    /// The action space the workers' environment takes, Discrete or a box.
     pub action_space: Space,
     /// The time limit the workers apply (gymnasium's TimeLimit).
     pub max_episode_steps: u32,
@@ -38,6 +41,8 @@ pub struct ExternalEnv {
 }
 
 impl ExternalEnv {
+    /// The environment `external:<declared.name>`. Its `reset` writes zeros and
+    /// its `step` always fails with `EnvError::External`: workers step it.
     pub fn new(declared: Declaration) -> Self {
         Self { id: format!("{PREFIX}{}", declared.name), declared }
     }

@@ -15,8 +15,11 @@ use crate::env::{Env, EnvError, StepOutcome};
 use crate::np_random::NpRandom;
 use crate::space::Space;
 
+/// GridWorld-v0's default TimeLimit, in steps (the `max_episode_steps` option overrides it).
 pub const MAX_EPISODE_STEPS: u32 = 20;
+/// Default `size` option: the grid's side in cells (5 × 5 = 25 states).
 pub const DEFAULT_SIZE: usize = 5;
+/// Default `slip` option: the probability that a move goes in a random direction.
 pub const DEFAULT_SLIP: f64 = 0.1;
 
 /// (row, column) moves of actions 0-3: up, down, left, right.
@@ -26,15 +29,21 @@ const MOVES: [(i64, i64); 4] = [(-1, 0), (1, 0), (0, -1), (0, 1)];
 /// dynamic-programming code that knows them.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Grid {
+    /// Side of the square grid, in cells (the `size` option, 2 to 30). Cell
+    /// (row, column) is state `row * size + column`, its one-hot index.
     pub size: usize,
+    /// Probability in [0, 1] that a move goes in a direction drawn uniformly
+    /// from all four (the intended one included) instead.
     pub slip: f64,
 }
 
 impl Grid {
+    /// Number of cells, `size²`: the states, and the length of the one-hot observation.
     pub fn num_states(&self) -> usize {
         self.size * self.size
     }
 
+    /// Number of actions: 4 (up, down, left, right).
     pub fn num_actions(&self) -> usize {
         MOVES.len()
     }
@@ -84,6 +93,7 @@ impl Grid {
     }
 }
 
+/// GridWorld-v0 on a [`Grid`] (see the module doc), without its TimeLimit: `make` adds it.
 pub struct GridWorld {
     grid: Grid,
     reward: Vec<f64>,
@@ -94,6 +104,8 @@ pub struct GridWorld {
 }
 
 impl GridWorld {
+    /// An environment on `grid`, rewarded by [`Grid::true_reward`]. Call `reset`
+    /// before stepping: until then the agent stands in cell 0.
     pub fn new(grid: Grid) -> Self {
         let ns = grid.num_states();
         Self {

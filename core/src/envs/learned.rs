@@ -23,17 +23,28 @@ use crate::env::{Env, EnvError, StepOutcome};
 use crate::np_random::NpRandom;
 use crate::space::Space;
 
+/// Ids of learned environments start with this; the rest is the path of the
+/// dynamics model that steps them (a dynamics job's dynamics.safetensors).
 pub const PREFIX: &str = "learned:";
 
+/// Which of the ensemble's predictions a step moves to: the `member` option.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum MemberChoice {
+    /// A member drawn uniformly at each step (`"random"`, the default, as MBPO
+    /// does): the members' spread becomes the environment's stochasticity.
     Random,
+    /// The members' mean (`"mean"`): deterministic, unless `residual_noise`
+    /// adds noise.
     Mean,
 }
 
+/// `[env]` options of a `learned:<model>` environment.
 #[derive(Clone, Debug, PartialEq)]
 pub struct LearnedOptions {
+    /// The reward per step is minus this times the members' disagreement (MOPO's
+    /// penalty for going where the model is unsure); at least 0, default 1.
     pub disagreement_penalty: f64,
+    /// Which prediction each step moves to (default `Random`).
     pub member: MemberChoice,
     /// Add Gaussian noise of the held-out one-step error to each state (the
     /// sensor noise and unobserved causes the model averaged away).
@@ -48,6 +59,9 @@ impl Default for LearnedOptions {
     }
 }
 
+/// An environment stepped by a fitted dynamics model (see the module doc),
+/// with the model's spaces. It truncates each episode at the drawn logged
+/// episode's length itself; `make` adds a TimeLimit, by default at the longest.
 pub struct LearnedEnv {
     id: String,
     model: Arc<DynamicsModel>,
@@ -69,6 +83,10 @@ pub struct LearnedEnv {
 }
 
 impl LearnedEnv {
+    /// An environment reporting `id` (`learned:<path>`), stepped by `model` with
+    /// `options`. Call `reset` before stepping: it draws the start state and the
+    /// horizon. Panics on a model whose state space is Discrete, which model
+    /// validation rules out.
     pub fn new(id: &str, model: Arc<DynamicsModel>, options: LearnedOptions) -> Self {
         let (low, high) = match &model.observation_space {
             Space::Box { low, high } => (low.clone(), high.clone()),

@@ -53,14 +53,22 @@ const TERRAIN_CHUNKS: usize = 11;
 const VELOCITY_ITERATIONS: i32 = 6 * 30;
 const POSITION_ITERATIONS: i32 = 2 * 30;
 
+/// gymnasium's TimeLimit for LunarLander-v3, in steps (20 s at 50 steps a second).
 pub const MAX_EPISODE_STEPS: u32 = 1000;
 
 /// gymnasium's keyword options for `LunarLander-v3`.
 #[derive(Clone, Debug, PartialEq)]
 pub struct LunarLanderOptions {
+    /// A Box(2) action in [-1, 1], (main, lateral) throttle, instead of
+    /// Discrete(4): the main engine is off up to 0 and runs at 50-100% from 0 to 1;
+    /// the left (below -0.5) or right (above 0.5) engine fires at 50-100%, none
+    /// between. Default false.
     pub continuous: bool,
     /// Must lie in (-12, 0), as gymnasium asserts.
     pub gravity: f64,
+    /// Wind and turbulence: while neither leg touches the ground, a horizontal
+    /// force up to `wind_power` and a torque up to `turbulence_power` follow a
+    /// non-periodic curve from phases drawn at reset. Default false.
     pub enable_wind: bool,
     /// Maximum horizontal wind force; gymnasium recommends [0, 20].
     pub wind_power: f64,
@@ -192,6 +200,13 @@ fn vec2(x: f64, y: f64) -> b2::Vec2 {
     b2::Vec2 { x: x as f32, y: y as f32 }
 }
 
+/// LunarLander-v3 without its TimeLimit (`make` adds it). Observation (8):
+/// position relative to the pad in half-viewport units, velocities and angular
+/// velocity scaled as gymnasium scales them, angle (rad), and a 0/1 contact
+/// flag per leg. Action: Discrete(4) (nothing, left engine, main engine, right
+/// engine), or a Box(2) with `continuous`. Terminates with -100 when the body
+/// (not a leg) touches the ground or the lander leaves the viewport sideways,
+/// with +100 once it comes to rest (Box2D puts it to sleep).
 pub struct LunarLander {
     options: LunarLanderOptions,
     rng: NpRandom,

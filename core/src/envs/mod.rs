@@ -11,6 +11,7 @@ pub mod pendulum;
 pub mod uav_landing;
 pub mod uav_pilot;
 
+use serde::{Deserialize, Serialize};
 use serde_json::{Map, Value};
 
 use crate::env::{Env, EnvError, TimeLimit};
@@ -19,12 +20,45 @@ use crate::space::Space;
 /// What `irl env list` shows about one registered environment.
 #[derive(Clone, Debug)]
 pub struct EnvInfo {
+    /// The gymnasium id `make` takes, e.g. `CartPole-v1`.
     pub id: &'static str,
+    /// What `reset` and `step` write, with default options.
     pub observation_space: Space,
+    /// What `step` accepts, with default options.
     pub action_space: Space,
+    /// The default TimeLimit, in steps (`make` gives every registered environment one).
     pub max_episode_steps: Option<u32>,
     /// Keyword options `make` accepts, besides `max_episode_steps`.
     pub options: &'static [&'static str],
+}
+
+/// How an environment's episodes end before their time limit. GAIL's reward
+/// sign hangs on it: `-log(1-D)` is positive, a bonus for every step the
+/// policy survives, which pays it to put off an end that means success;
+/// `log D` is negative, a cost per step, which pays it to reach any end
+/// soon, a failure too (docs/ALGORITHMS.md, "GAIL's reward sign").
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Termination {
+    /// Only on success: the goal reached (gymnasium's Acrobot, MountainCar).
+    Success,
+    /// Only on failure (CartPole's pole falls).
+    Failure,
+    /// On success or failure (LunarLander lands or crashes).
+    Either,
+    /// Never: only the time limit ends an episode (Pendulum).
+    Never,
+}
+
+/// How a registered environment's episodes end; None for an id that is not
+/// registered (a learned or an external one).
+pub fn termination_of(id: &str) -> Option<Termination> {
+    Some(match id {
+        "CartPole-v1" => Termination::Failure,
+        "LunarLander-v3" | uav_landing::ID => Termination::Either,
+        "Pendulum-v1" | "GridWorld-v0" | air_purifier::ID => Termination::Never,
+        _ => return None,
+    })
 }
 
 const IDS: &[&str] = &["CartPole-v1", "Pendulum-v1", "LunarLander-v3", "GridWorld-v0", uav_landing::ID, air_purifier::ID];
@@ -345,6 +379,15 @@ impl Options<'_> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn every_registered_environment_says_how_its_episodes_end() {
+        for id in IDS {
+            assert!(termination_of(id).is_some(), "{id}");
+        }
+        assert_eq!(termination_of("CartPole-v1"), Some(Termination::Failure));
+        assert_eq!(termination_of("learned:model.safetensors"), None);
+    }
 
     #[test]
     fn unknown_ids_and_options_are_named() {

@@ -13,6 +13,7 @@ use crate::space::Space;
 
 const MAX_SPEED: f64 = 8.0;
 const MAX_TORQUE: f32 = 2.0;
+/// Seconds per step (gymnasium's `dt`): θ̇ advances by it, then θ by the new θ̇ (semi-implicit Euler).
 pub const DT: f64 = 0.05;
 const MASS: f64 = 1.0;
 const LENGTH: f64 = 1.0;
@@ -20,9 +21,14 @@ const LENGTH: f64 = 1.0;
 const RESET_THETA: f64 = PI;
 const RESET_THETA_DOT: f64 = 1.0;
 
+/// gymnasium's TimeLimit for Pendulum-v1, in steps (10 s of simulated time).
 pub const MAX_EPISODE_STEPS: u32 = 200;
+/// Default of the `g` option, m/s², as in gymnasium.
 pub const DEFAULT_GRAVITY: f64 = 10.0;
 
+/// Pendulum-v1 without its TimeLimit (`make` adds it). θ is 0 upright, in
+/// radians; θ̇ is clipped to ±8 rad/s. The action is a Box(1) torque, N·m, in
+/// [-2, 2]: any finite number is accepted and clipped to that range.
 pub struct Pendulum {
     theta: f64,
     theta_dot: f64,
@@ -38,6 +44,8 @@ fn angle_normalize(x: f64) -> f64 {
 }
 
 impl Pendulum {
+    /// A pendulum under `gravity`, m/s² (the `g` option). Call `reset` before
+    /// stepping: until then it stands upright and still.
     pub fn new(gravity: f64) -> Self {
         Self {
             theta: 0.0,

@@ -41,7 +41,9 @@ use crate::env::{Env, EnvError, StepOutcome};
 use crate::np_random::NpRandom;
 use crate::space::Space;
 
+/// The id this environment is registered under (job files' `[env] id`).
 pub const ID: &str = "uav-landing";
+/// Observation length; the components are [`OBSERVATION_NAMES`].
 pub const OBS_DIM: usize = 15;
 /// The observation's components, in order (also the CSV log columns).
 pub const OBSERVATION_NAMES: [&str; OBS_DIM] =
@@ -54,14 +56,17 @@ pub const PHYSICS_DT: f64 = 0.003;
 pub const PHYSICS_STEPS_PER_ACTION: u32 = 33;
 /// The rate loop's limit (SimpleFlight's), rad/s: a command of 1 asks for it.
 pub const MAX_RATE: f64 = 2.5;
+/// Standard gravity, m/s² (AirSim's): the generic quad's `gravity`, and what the pilot leans against.
 pub const GRAVITY: f64 = 9.80665;
 /// Simulated seconds per action.
 /// The range of a real-time clock's speed: from a hundred times slower
 /// than real time (a step of 10 s) to a thousand
 /// times faster.
 pub const MIN_CLOCK_SPEED: f64 = 0.01;
+/// The fastest `clock_speed` accepted: a thousand times real time (a step every 99 µs).
 pub const MAX_CLOCK_SPEED: f64 = 1000.0;
 
+/// Simulated seconds per action: 33 physics steps of 3 ms, 0.099 s.
 pub const ACTION_SECONDS: f64 = PHYSICS_DT * PHYSICS_STEPS_PER_ACTION as f64;
 /// 300 actions, 29.7 s: longer than any descent from the start region.
 pub const MAX_EPISODE_STEPS: u32 = 300;
@@ -82,19 +87,27 @@ pub struct QuadParams {
     pub body_box: [f64; 3],
     /// Rotor thrust and power coefficients (GWS 9x5 propeller).
     pub thrust_coefficient: f64,
+    /// C_P of the rotors: a rotor's reaction torque is C_P ρ n² D⁵ / 2π (see [`QuadParams::max_torque`]).
     pub power_coefficient: f64,
+    /// Air density ρ, kg/m³ (1.225, sea level): it scales rotor thrust and torque and the body's drag.
     pub air_density: f64,
+    /// Rotor speed at full signal, revolutions per minute.
     pub max_rpm: f64,
+    /// Propeller diameter D, m (9 in): in the thrust and torque laws, and the discs' drag area.
     pub propeller_diameter: f64,
+    /// Propeller thickness h, m: each propeller edge's sideways drag area is π D h.
     pub propeller_height: f64,
     /// Motor lag, s: the signal reaches the rotor through a first-order filter.
     pub motor_time_constant: f64,
     /// Scales the drag of every face; 0 turns drag off.
     pub linear_drag_coefficient: f64,
+    /// Gravitational acceleration, m/s², along world -z.
     pub gravity: f64,
 }
 
 impl QuadParams {
+    /// AirSim's generic quad: 1 kg on an F450 frame, GWS 9x5 propellers,
+    /// hovering at a motor signal of 0.587.
     pub fn generic() -> Self {
         Self {
             mass: 1.0,
@@ -183,8 +196,13 @@ const DRAG_MIN_SPEED: f64 = 0.1;
 /// The rigid body and its rotors.
 #[derive(Clone, Debug)]
 pub struct Quadrotor {
+    /// The airframe. `new` derives the inertia, rotor layout, drag faces and
+    /// full-signal thrust and torque from it: a change reaches those only through
+    /// a new `Quadrotor`, as each `UavLanding` reset builds.
     pub params: QuadParams,
+    /// World frame, m: z is the height above the ground (touchdown at 0).
     pub position: Vector3<f64>,
+    /// World frame, m/s.
     pub velocity: Vector3<f64>,
     /// Body to world.
     pub attitude: UnitQuaternion<f64>,
@@ -200,6 +218,7 @@ pub struct Quadrotor {
 }
 
 impl Quadrotor {
+    /// The craft `params` describe, at rest and level at the origin with its rotors stopped.
     pub fn new(params: QuadParams) -> Self {
         Self {
             inertia: params.inertia(),
@@ -295,13 +314,18 @@ pub struct ControllerParams {
     pub angle_p: f64,
     /// PI gains of the vertical-speed loop.
     pub climb_p: f64,
+    /// I gain of the vertical-speed loop (integral per m/s of error per second);
+    /// the integral, clamped to [-1, 1], carries the hover throttle (default 2).
     pub climb_i: f64,
     /// Throttle floor (SimpleFlight's min_throttle).
     pub min_throttle: f64,
     /// Descent speed goal: `descent_rate_per_metre` times the height, kept
     /// within [min_descent_speed, max_descent_speed] m/s.
     pub descent_rate_per_metre: f64,
+    /// The slowest descent asked for, m/s (default 0.3): the goal below 1 m, so the
+    /// touchdown speed the controller aims for.
     pub min_descent_speed: f64,
+    /// The fastest descent asked for, m/s (default 1).
     pub max_descent_speed: f64,
     /// Below this throttle the mixer gives every motor the throttle alone.
     pub min_angling_throttle: f64,
@@ -328,12 +352,16 @@ impl Default for ControllerParams {
 /// The cascaded controller's state.
 #[derive(Clone, Debug)]
 pub struct FlightController {
+    /// The limits and gains it flies with.
     pub params: ControllerParams,
     /// The vertical-speed loop's integral.
     climb_integral: f64,
 }
 
 impl FlightController {
+    /// A controller flying by `params`. Call `reset` before the first step: until
+    /// then the vertical-speed integral is 0 instead of the hover throttle, and
+    /// the craft sags at first.
     pub fn new(params: ControllerParams) -> Self {
         Self { params, climb_integral: 0.0 }
     }
@@ -409,6 +437,8 @@ pub struct UavLandingOptions {
     pub start_region: f64,
     /// Start height range, m.
     pub min_start_height: f64,
+    /// Top of the start height range, m: at least `min_start_height`, at most 50
+    /// (default 5). The bounding box's ceiling is 5 m above it.
     pub max_start_height: f64,
     /// Wind gusts: the wind is an Ornstein-Uhlenbeck process per horizontal
     /// axis with this standard deviation (m/s) and a 2 s correlation time.
@@ -421,6 +451,7 @@ pub struct UavLandingOptions {
     pub clock_speed: f64,
     /// Touchdown limits for a success.
     pub max_touchdown_speed: f64,
+    /// Largest tilt from vertical at a successful touchdown, rad (default 0.35, about 20°).
     pub max_touchdown_tilt: f64,
 }
 
@@ -489,13 +520,19 @@ impl UavLandingOptions {
 /// How an episode ended, for the metrics.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum Outcome {
+    /// The episode is still running.
     Flying,
+    /// Touched down on the pad, below the speed and tilt limits: a success.
     Landed,
+    /// Touched down too fast, too tilted, or off the pad.
     Crashed,
+    /// Left the bounding box around the pad and the starts before touching down.
     OutOfBounds,
 }
 
+/// Reward added on the step that ends in [`Outcome::Landed`].
 pub const SUCCESS_BONUS: f64 = 10.0;
+/// Reward subtracted on the step that ends in a crash or out of bounds.
 pub const CRASH_PENALTY: f64 = 10.0;
 /// The box is the start region plus this margin (m) around the pad, and
 /// this much above the highest start.
@@ -503,9 +540,14 @@ const BOUNDS_MARGIN: f64 = 5.0;
 /// Wind gusts' correlation time, s.
 const GUST_TIME: f64 = 2.0;
 
+/// The uav-landing environment (see the module doc), without its TimeLimit:
+/// `make` adds the 300-step one.
 pub struct UavLanding {
+    /// The options it was made with.
     pub options: UavLandingOptions,
+    /// The craft being flown; `reset` rebuilds it from its params.
     pub quad: Quadrotor,
+    /// The firmware turning the agent's rate commands into motor signals, with the descent flown for it.
     pub controller: FlightController,
     pad: Vector3<f64>,
     wind: Vector3<f64>,
@@ -516,6 +558,10 @@ pub struct UavLanding {
 }
 
 impl UavLanding {
+    /// An environment with `options` (which must have passed
+    /// [`UavLandingOptions::validate`]), AirSim's generic quad, SimpleFlight's
+    /// default gains and the pad at the origin. The observation bounds follow the
+    /// options. Call `reset` before stepping.
     pub fn new(options: UavLandingOptions) -> Self {
         let bound = (options.start_region + BOUNDS_MARGIN) as f32;
         let top = (options.max_start_height + BOUNDS_MARGIN) as f32;
@@ -569,6 +615,8 @@ impl UavLanding {
         }
     }
 
+    /// How the current episode stands: `Flying` until a step ends it, then how
+    /// it ended, until the next reset.
     pub fn outcome(&self) -> Outcome {
         self.outcome
     }

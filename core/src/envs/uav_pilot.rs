@@ -25,9 +25,11 @@ use super::uav_landing::{GRAVITY, MAX_RATE, OBS_DIM};
 pub struct PilotParams {
     /// Reaction delay, in steps, drawn uniformly per episode (inclusive).
     pub min_delay_steps: usize,
+    /// The longest reaction delay, steps (default 3; at least `min_delay_steps`).
     pub max_delay_steps: usize,
     /// Wanted drift speed per metre to the pad (1/s), and its cap (m/s).
     pub drift_gain: f64,
+    /// The fastest drift toward the pad it wants, m/s (default 1).
     pub max_drift_speed: f64,
     /// Lean per m/s² of wanted acceleration is 1/g; this many 1/s of
     /// acceleration per m/s of drift error.
@@ -40,10 +42,12 @@ pub struct PilotParams {
     pub command_noise: f64,
     /// Commands saturate here, and are dropped below the dead zone.
     pub max_command: f64,
+    /// Commands smaller in magnitude than this, noise included, are dropped to 0 (default 0.05).
     pub dead_zone: f64,
     /// Chance that an episode is flown over-eagerly, and the drift gain's
     /// factor when it is.
     pub overshoot_chance: f64,
+    /// The drift gain's factor in an over-eager episode (default 2).
     pub overshoot_factor: f64,
 }
 
@@ -66,7 +70,10 @@ impl Default for PilotParams {
     }
 }
 
+/// A scripted pilot with its own seeded stream (see the module doc): call
+/// `start_episode` at each reset, then `act` on every observation.
 pub struct ScriptedPilot {
+    /// Its habits; the per-episode delay and temperament are drawn from them at `start_episode`.
     pub params: PilotParams,
     rng: NpRandom,
     seen: VecDeque<[f32; OBS_DIM]>,
@@ -75,6 +82,9 @@ pub struct ScriptedPilot {
 }
 
 impl ScriptedPilot {
+    /// A pilot with `params`, drawing its imperfections from a stream seeded with
+    /// `seed`. Call `start_episode` before its first `act`: until then it reacts
+    /// with no delay and the plain drift gain.
     pub fn new(params: PilotParams, seed: u64) -> Self {
         Self { drift_gain: params.drift_gain, params, rng: NpRandom::new(seed), seen: VecDeque::new(), delay: 0 }
     }
@@ -175,13 +185,18 @@ mod tests {
 /// pad), and hands back once it is within `hand_back_at` again.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Intervener {
+    /// Distance from the track, m, beyond which it takes the controls.
     pub take_over_at: f64,
+    /// Distance from the track, m, within which it gives them back (meant to be
+    /// below `take_over_at`: the gap between them is the hysteresis).
     pub hand_back_at: f64,
     start: Option<(f64, f64)>,
     holding: bool,
 }
 
 impl Intervener {
+    /// A watcher with these thresholds, in metres, not holding the controls; its
+    /// first observation sets the track.
     pub fn new(take_over_at: f64, hand_back_at: f64) -> Self {
         Self { take_over_at, hand_back_at, start: None, holding: false }
     }

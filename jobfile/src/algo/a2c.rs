@@ -41,6 +41,10 @@ impl Default for A2cConfig {
 }
 
 impl A2cConfig {
+    /// Checks the ranges: `learning_rate` and `max_grad_norm` positive, `gamma`
+    /// and `gae_lambda` in [0, 1], `value_coef` and `entropy_coef`
+    /// non-negative. The error names the first field out of range
+    /// (`a2c.gamma`).
     pub fn validate(&self) -> Result<(), SpecError> {
         let t = Table("a2c");
         t.positive(&[("learning_rate", self.learning_rate), ("max_grad_norm", self.max_grad_norm)])?;

@@ -24,8 +24,12 @@ pub struct AirlConfig {
     /// optimizer's (the shaping cancels only then), so it defaults to that
     /// and a different value is refused.
     pub gamma: Option<f64>,
+    /// Hidden-layer widths of the reward network g (default [64, 64]).
     pub reward_hidden: Vec<usize>,
+    /// Hidden-layer widths of the shaping term's potential h (default
+    /// [64, 64]).
     pub potential_hidden: Vec<usize>,
+    /// Activation of the hidden layers of g and h (default relu).
     pub activation: Activation,
     /// L2 penalty on g and h (Adam weight decay).
     pub weight_decay: f64,
@@ -48,6 +52,11 @@ impl Default for AirlConfig {
 }
 
 impl AirlConfig {
+    /// Checks the ranges: `learning_rate` positive, `batch_size` from 1 to
+    /// 1,000,000, `updates_per_iteration` at most 100,000, `gamma` in [0, 1] if
+    /// set, the widths of g and h, `weight_decay` non-negative. That `gamma` is
+    /// the optimizer's is checked with the optimizer's table, by
+    /// [`crate::PolicySpec::validate`].
     pub fn validate(&self) -> Result<(), SpecError> {
         let t = Table("airl");
         t.positive(&[("learning_rate", self.learning_rate)])?;

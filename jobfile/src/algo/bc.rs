@@ -15,7 +15,9 @@ pub struct BcConfig {
     /// one demonstration is not cloned with 1/25th of the updates of 25
     /// (docs/RESULTS.md, "Defaults and why").
     pub gradient_steps: usize,
+    /// Adam step size of the policy (default 1e-3).
     pub learning_rate: f64,
+    /// Demonstration steps per gradient step (default 64).
     pub minibatch_size: usize,
     /// Weight of the entropy bonus (keeps a little exploration for a warm start).
     pub entropy_coef: f64,
@@ -30,6 +32,10 @@ impl Default for BcConfig {
 }
 
 impl BcConfig {
+    /// Checks the ranges: `learning_rate` positive, `gradient_steps` from 1 to
+    /// 10,000,000, `minibatch_size` from 1 to 1,000,000, `entropy_coef` and
+    /// `weight_decay` non-negative. The error names the first field out of
+    /// range (`bc.learning_rate`).
     pub fn validate(&self) -> Result<(), SpecError> {
         let t = Table("bc");
         t.positive(&[("learning_rate", self.learning_rate)])?;

@@ -29,6 +29,9 @@ impl Default for DacConfig {
 }
 
 impl DacConfig {
+    /// Checks the ranges: `learning_rate` positive, `gradient_penalty`
+    /// non-negative, `update_every` from 1 to 1,000,000, the `hidden` widths.
+    /// The error names the first field out of range (`dac.update_every`).
     pub fn validate(&self) -> Result<(), SpecError> {
         let t = Table("dac");
         t.positive(&[("learning_rate", self.learning_rate)])?;

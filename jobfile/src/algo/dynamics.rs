@@ -13,13 +13,19 @@ use crate::check::Table;
 pub struct DynamicsConfig {
     /// Members of the ensemble (their spread is the model's uncertainty).
     pub ensemble: usize,
+    /// Hidden-layer widths of each member's MLP (default [128, 128]; at least
+    /// one layer).
     pub hidden: Vec<usize>,
+    /// Activation of the members' hidden layers (default tanh).
     pub activation: Activation,
     /// Previous state changes the model sees besides the state, for logs
     /// whose state is not Markov (a hidden cause shows in how the state
     /// has been moving). 0: the state alone.
     pub history: usize,
+    /// Adam step size of the ensemble, in (0, 1) (default 1e-3).
     pub learning_rate: f64,
+    /// Transitions per minibatch step, for each member from its own bootstrap
+    /// resample (default 256; capped at the number of training transitions).
     pub batch_size: usize,
     /// Passes over the training transitions at most.
     pub epochs: usize,
@@ -55,6 +61,11 @@ impl Default for DynamicsConfig {
 }
 
 impl DynamicsConfig {
+    /// Checks the ranges: `ensemble` from 1 to 64, at least one hidden layer
+    /// and valid widths, `learning_rate` and `validation_fraction` in (0, 1),
+    /// `batch_size`, `epochs`, `patience` and `rollout_horizon` at least 1, and
+    /// the counts at most what one server holds. The error names the first
+    /// field out of range (`dynamics.ensemble`).
     pub fn validate(&self) -> Result<(), SpecError> {
         let t = Table("dynamics");
         if !(1..=64).contains(&self.ensemble) {

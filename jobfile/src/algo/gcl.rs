@@ -43,9 +43,15 @@ pub struct GclConfig {
     /// Per-step weights: demo steps and sample steps per cost step (each).
     /// Trajectory weights: demo and sample trajectories per cost step (each).
     pub batch_size: usize,
+    /// How samples are weighted in the estimate of log Z (default `per_step`;
+    /// `trajectory` needs `rollout.episodes_per_env`).
     pub importance: ImportanceWeights,
+    /// How the cost is fitted (default `importance_sampling`; `discriminator`
+    /// is GAN-GCL).
     pub loss: CostLoss,
+    /// Hidden-layer widths of the cost network c(s, a) (default [64, 64]).
     pub hidden: Vec<usize>,
+    /// Activation of the cost network's hidden layers (default relu).
     pub activation: Activation,
     /// L2 penalty on the cost network (Adam weight decay): without it the
     /// cost runs away on the states the policy has not visited yet.
@@ -90,6 +96,12 @@ impl Default for GclConfig {
 }
 
 impl GclConfig {
+    /// Checks the ranges: `learning_rate` positive, `batch_size`,
+    /// `updates_per_iteration` and `demo_density_steps` at least 1 and at most
+    /// what one server holds, the `hidden` widths, `weight_decay`,
+    /// `monotonic_coef`, `lcr_coef` and `entropy_weight` non-negative, `gamma`
+    /// in [0, 1). That trajectory weights get whole episodes is checked with
+    /// `[rollout]`, by [`crate::PolicySpec::validate`].
     pub fn validate(&self) -> Result<(), SpecError> {
         let t = Table("gcl");
         t.positive(&[("learning_rate", self.learning_rate)])?;

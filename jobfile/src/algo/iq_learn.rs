@@ -24,6 +24,9 @@ pub enum IqMode {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct IqLearnConfig {
+    /// `online` (the default): actors' steps fill a replay buffer that each
+    /// minibatch mixes with the demonstrations; `offline`: the
+    /// demonstrations alone, no actors.
     pub mode: IqMode,
     /// The share of each minibatch drawn from the demonstrations (online);
     /// the rest comes from the replay. The paper's: 0.5.
@@ -44,6 +47,10 @@ impl Default for IqLearnConfig {
 }
 
 impl IqLearnConfig {
+    /// Checks the ranges: `demo_fraction` strictly between 0 and 1,
+    /// `chi2_alpha` non-negative, `offline_updates` from 1 to 1,000,000 (in
+    /// either mode). The error names the first field out of range
+    /// (`iq_learn.demo_fraction`).
     pub fn validate(&self) -> Result<(), SpecError> {
         let t = Table("iq_learn");
         t.open_unit_interval(&[("demo_fraction", self.demo_fraction)])?;

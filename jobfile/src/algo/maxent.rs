@@ -14,6 +14,8 @@ pub struct MaxEntConfig {
     pub demo_episodes: usize,
     /// Gradient-ascent steps on θ.
     pub iterations: usize,
+    /// Step size of the gradient ascent on θ, the reward of each state (default
+    /// 0.1).
     pub learning_rate: f64,
     /// L2 penalty on θ.
     pub l2: f64,
@@ -28,6 +30,9 @@ impl Default for MaxEntConfig {
 }
 
 impl MaxEntConfig {
+    /// Checks the ranges: `demo_episodes` and `iterations` from 1 to 1,000,000,
+    /// `learning_rate` positive, `l2` non-negative, `gamma` in [0, 1]. The
+    /// error names the first field out of range (`maxent.gamma`).
     pub fn validate(&self) -> Result<(), SpecError> {
         let t = Table("maxent");
         t.at_least_one(&[("demo_episodes", self.demo_episodes as u64), ("iterations", self.iterations as u64)])?;

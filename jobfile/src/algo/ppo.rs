@@ -57,6 +57,11 @@ impl Default for PpoConfig {
 }
 
 impl PpoConfig {
+    /// Checks the ranges: `learning_rate`, `clip_range` and `max_grad_norm`
+    /// positive, `epochs` from 1 to 10,000, `minibatch_size` from 1 to
+    /// 1,000,000, `gamma` and `gae_lambda` in [0, 1], `value_coef` and
+    /// `entropy_coef` non-negative, `target_kl` positive if set. The error
+    /// names the first field out of range (`ppo.learning_rate`).
     pub fn validate(&self) -> Result<(), SpecError> {
         let t = Table("ppo");
         t.positive(&[("learning_rate", self.learning_rate), ("clip_range", self.clip_range), ("max_grad_norm", self.max_grad_norm)])?;

@@ -24,6 +24,8 @@ pub struct ReinforceConfig {
     pub max_grad_norm: f64,
     /// Passes of baseline regression per update.
     pub value_epochs: usize,
+    /// Steps per gradient step of the baseline's regression onto the returns
+    /// (default 256).
     pub value_minibatch_size: usize,
 }
 
@@ -43,6 +45,11 @@ impl Default for ReinforceConfig {
 }
 
 impl ReinforceConfig {
+    /// Checks the ranges: `learning_rate`, `value_learning_rate` and
+    /// `max_grad_norm` positive, `gamma` in [0, 1], `entropy_coef`
+    /// non-negative, `value_epochs` at most 10,000 (0: the baseline is never
+    /// fitted), `value_minibatch_size` from 1 to 1,000,000. The error names the
+    /// first field out of range (`reinforce.gamma`).
     pub fn validate(&self) -> Result<(), SpecError> {
         let t = Table("reinforce");
         t.positive(&[

@@ -32,6 +32,8 @@ pub struct SacConfig {
     /// the policy's entropy at `target_entropy` (unless `tune_temperature`
     /// is false).
     pub initial_temperature: f64,
+    /// Tune α by gradient steps towards `target_entropy` (default true); false
+    /// keeps `initial_temperature` throughout.
     pub tune_temperature: bool,
     /// The entropy the temperature is tuned towards; default -dim(A) for
     /// boxes, 0.98 · 0.5 · ln(n) for Discrete(n) (half Christodoulou's
@@ -63,6 +65,11 @@ impl Default for SacConfig {
 }
 
 impl SacConfig {
+    /// Checks the ranges: `learning_rate` and `initial_temperature` positive,
+    /// `updates_per_step` in (0, 64], `gamma` in [0, 1], `tau` in (0, 1],
+    /// `batch_size` and `publish_every` from 1 to 1,000,000, the
+    /// `critic_hidden` widths, `target_entropy` finite if set. The error names
+    /// the first field out of range (`sac.tau`).
     pub fn validate(&self) -> Result<(), SpecError> {
         let t = Table("sac");
         t.positive(&[
@@ -113,6 +120,9 @@ impl Default for ReplayConfig {
 }
 
 impl ReplayConfig {
+    /// Checks the ranges: `capacity` from 1 to 100,000,000, `file_mb` from 1 to
+    /// 4096, `sync_seconds` in (0, 3600]. The error names the first field out
+    /// of range (`replay.capacity`).
     pub fn validate(&self) -> Result<(), SpecError> {
         let t = Table("replay");
         t.at_least_one(&[("capacity", self.capacity), ("file_mb", self.file_mb)])?;

@@ -24,6 +24,8 @@ impl Default for SqilConfig {
 }
 
 impl SqilConfig {
+    /// Checks that `demo_fraction` is strictly between 0 and 1 (each minibatch
+    /// needs rows of both kinds); the error names `sqil.demo_fraction`.
     pub fn validate(&self) -> Result<(), SpecError> {
         let t = Table("sqil");
         t.open_unit_interval(&[("demo_fraction", self.demo_fraction)])

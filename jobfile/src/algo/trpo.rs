@@ -28,6 +28,8 @@ pub struct TrpoConfig {
     pub value_learning_rate: f64,
     /// Passes of baseline regression per update.
     pub value_epochs: usize,
+    /// Steps per gradient step of the baseline's regression onto the returns
+    /// (default 128).
     pub value_minibatch_size: usize,
 }
 
@@ -49,6 +51,12 @@ impl Default for TrpoConfig {
 }
 
 impl TrpoConfig {
+    /// Checks the ranges: `max_kl` and `value_learning_rate` positive,
+    /// `cg_damping` non-negative, `gamma` and `gae_lambda` in [0, 1],
+    /// `cg_iterations` from 1 to 1,000, `line_search_steps` from 1 to 100,
+    /// `value_epochs` at most 10,000 (0: the baseline is never fitted),
+    /// `value_minibatch_size` from 1 to 1,000,000. The error names the first
+    /// field out of range (`trpo.max_kl`).
     pub fn validate(&self) -> Result<(), SpecError> {
         let t = Table("trpo");
         t.positive(&[("max_kl", self.max_kl), ("value_learning_rate", self.value_learning_rate)])?;

@@ -52,7 +52,7 @@ impl Gail {
             action_space: action_space.clone(),
             hidden: config.hidden.clone(),
             activation: config.activation,
-            reward: config.reward,
+            reward: config.reward(),
             absorbing_flag: false,
         };
         Self { config, arch, vs, discriminator, optimizer, rng: Pcg64::seed_from_u64(seed) }
@@ -83,13 +83,13 @@ impl RewardLearner for Gail {
             stats.accuracy = discriminator_accuracy(&expert_logits, &policy_logits);
         }
         let rewards =
-            tch::no_grad(|| to_vec(&reward_from_logits(&self.discriminator.logits(&batch.obs, &batch.actions), self.config.reward)));
+            tch::no_grad(|| to_vec(&reward_from_logits(&self.discriminator.logits(&batch.obs, &batch.actions), self.config.reward())));
         check_rewards_finite("gail reward", &rewards)?;
         Ok((rewards, stats))
     }
 
     fn learned_reward(&self, batch: &Batch) -> Vec<f32> {
-        tch::no_grad(|| to_vec(&reward_from_logits(&self.discriminator.logits(&batch.obs, &batch.actions), self.config.reward)))
+        tch::no_grad(|| to_vec(&reward_from_logits(&self.discriminator.logits(&batch.obs, &batch.actions), self.config.reward())))
     }
 
     fn save(&self) -> Result<Vec<u8>, AlgoError> {

@@ -205,7 +205,7 @@ async fn authorize(State(console): State<Console>, request: Request, next: Next)
     }
     if !console.tokens.enabled() {
         if let Err(why) = local_request(&request, console.port) {
-            return api::error(StatusCode::FORBIDDEN, &why);
+            return api::error(StatusCode::FORBIDDEN, &why.to_string());
         }
         return next.run(request).await;
     }
@@ -235,16 +235,28 @@ fn names_this_console(authority: &str, port: u16) -> bool {
     port_ok && loopback
 }
 
+/// Why a tokenless console refuses a request: it is not addressed to this
+/// console, or it comes from a page of another site.
+#[derive(Debug, thiserror::Error)]
+enum NotLocal {
+    #[error(
+        "Host '{host}' is not this console (a console without tokens answers only to 127.0.0.1:{port}, localhost:{port} or [::1]:{port})"
+    )]
+    Host { host: String, port: u16 },
+    #[error("Origin '{0}' is not this console: only its own pages may call this")]
+    Origin(String),
+    #[error("a request from another site (Sec-Fetch-Site: {0}): only this console's own pages may call this")]
+    Site(String),
+}
+
 /// Checks a request to a tokenless console: its Host names this console,
 /// and a request with a side effect comes from one of its pages when the
 /// browser says where it comes from. Why not, otherwise.
-fn local_request(request: &Request, port: u16) -> Result<(), String> {
+fn local_request(request: &Request, port: u16) -> Result<(), NotLocal> {
     let headers = request.headers();
     let host = headers.get(header::HOST).and_then(|h| h.to_str().ok()).unwrap_or_default();
     if !names_this_console(host, port) {
-        return Err(format!(
-            "Host '{host}' is not this console (a console without tokens answers only to 127.0.0.1:{port}, localhost:{port} or [::1]:{port})"
-        ));
+        return Err(NotLocal::Host { host: host.to_string(), port });
     }
     let path = request.uri().path();
     let opens_a_session = path.starts_with("/api/jobs/") && path.ends_with("/live");
@@ -256,12 +268,12 @@ fn local_request(request: &Request, port: u16) -> Result<(), String> {
         let origin = origin.to_str().unwrap_or_default();
         let authority = origin.strip_prefix("http://").or_else(|| origin.strip_prefix("https://"));
         if !authority.is_some_and(|a| a.eq_ignore_ascii_case(host)) {
-            return Err(format!("Origin '{origin}' is not this console: only its own pages may call this"));
+            return Err(NotLocal::Origin(origin.to_string()));
         }
     }
     let site = headers.get("sec-fetch-site").and_then(|v| v.to_str().ok());
     if let Some(site) = site.filter(|s| !matches!(*s, "same-origin" | "none")) {
-        return Err(format!("a request from another site (Sec-Fetch-Site: {site}): only this console's own pages may call this"));
+        return Err(NotLocal::Site(site.to_string()));
     }
     Ok(())
 }
@@ -303,7 +315,7 @@ mod tests {
         let ok = |method, path, headers: &[(&str, &str)]| local_request(&request(method, path, headers), 8080);
         let host = ("host", "127.0.0.1:8080");
         assert!(ok("GET", "/api/jobs", &[host]).is_ok());
-        assert!(ok("GET", "/api/jobs", &[("host", "evil.example")]).unwrap_err().contains("Host 'evil.example'"));
+        assert!(ok("GET", "/api/jobs", &[("host", "evil.example")]).unwrap_err().to_string().contains("Host 'evil.example'"));
         assert!(ok("GET", "/api/jobs", &[]).is_err(), "no Host at all");
         // A plain GET from another site may read nothing it could use; one
         // that opens a live session may not.
