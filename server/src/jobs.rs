@@ -435,6 +435,7 @@ impl JobManager {
             resume,
             report: reporter(job.clone(), self.store.clone()),
             interventions,
+            baselines: Some(training::baselines::Baselines::new(self.data_dir.join("baselines"))),
         };
         let rollouts = HubRollouts { hub: self.hub.clone(), runtime: self.runtime.clone() };
         let store = self.store.clone();

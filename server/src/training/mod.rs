@@ -13,6 +13,7 @@
 //!   learned reward's comparison with the true one.
 //! - [`maxent`] and [`dynamics`]: the jobs that run on the server alone.
 
+pub(crate) mod baselines;
 pub(crate) mod dynamics;
 pub(crate) mod maxent;
 pub(crate) mod metrics_csv;
@@ -62,6 +63,9 @@ pub(crate) struct JobContext {
     pub(crate) report: Box<dyn Fn(&JobProgress) + Send>,
     /// What people flew of it (Pilot): joins the expert data as it grows.
     pub(crate) interventions: Option<Arc<crate::interventions::Interventions>>,
+    /// The server's random-policy scores, measured once per environment,
+    /// episodes and seed (None: measured by every job).
+    pub(crate) baselines: Option<baselines::Baselines>,
 }
 
 impl JobContext {

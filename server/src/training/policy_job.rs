@@ -505,9 +505,7 @@ impl JobCore<'_> {
     fn begin(&mut self) -> Result<(), TrainError> {
         let p = &mut self.counters.progress;
         (p.max_iterations, p.max_env_steps) = self.spec.train().map(|t| (t.max_iterations, t.max_env_steps)).unwrap_or((0, 0));
-        let episodes = self.spec.eval.random_episodes.max(1);
-        let random = self.evaluate_episodes(episodes, SeedStream::RandomPolicyEpisodes.of(self.ctx.spec.seed), Acting::Random)?;
-        self.counters.progress.random_return = mean_std(&random.iter().map(Segment::env_return).collect::<Vec<_>>()).0;
+        self.counters.progress.random_return = self.random_return()?;
         self.counters.progress.expert_return = self.expert_return.unwrap_or(0.0);
         self.counters.progress.has_normalized_return = self.expert_return.is_some();
         info!(job_id = %self.ctx.id, random_return = self.counters.progress.random_return, expert_return = ?self.expert_return, "training starts");
@@ -523,6 +521,25 @@ impl JobCore<'_> {
             info!(job_id = %self.ctx.id, loss = stats.loss, accuracy = ?stats.accuracy, "cloned the demonstrations");
         }
         Ok(())
+    }
+
+    /// The random policy's mean return on the evaluation environment: kept
+    /// by the server once measured for this environment, episode count and
+    /// seed (training/baselines.rs), measured otherwise.
+    fn random_return(&mut self) -> Result<f64, TrainError> {
+        let episodes = self.spec.eval.random_episodes.max(1);
+        let seed = SeedStream::RandomPolicyEpisodes.of(self.ctx.spec.seed);
+        let env = self.spec.eval_env().clone();
+        if let Some(kept) = self.ctx.baselines.as_ref().and_then(|b| b.get(&env, episodes, seed)) {
+            info!(job_id = %self.ctx.id, random_return = kept, episodes, "the random policy's score, measured before on this server");
+            return Ok(kept);
+        }
+        let random = self.evaluate_episodes(episodes, seed, Acting::Random)?;
+        let measured = mean_std(&random.iter().map(Segment::env_return).collect::<Vec<_>>()).0;
+        if let Some(baselines) = &self.ctx.baselines {
+            baselines.put(&env, episodes, seed, measured);
+        }
+        Ok(measured)
     }
 
     /// When and why this job must stop (cancel, shutdown, the server's

@@ -313,11 +313,18 @@ impl Job {
             resume,
             report: Box::new(move |p| progress.lock().unwrap().push(*p)),
             interventions: None,
+            baselines: None,
         }
     }
 
     fn run(&self, spec: &str, resume: bool, rollouts: &FakeRollouts) -> Result<(), TrainError> {
         super::run(&self.context(spec, resume), rollouts)
+    }
+
+    /// `run` of a fresh job on a server whose random-policy scores are kept in `cache`.
+    fn run_cached(&self, spec: &str, cache: &std::path::Path, rollouts: &FakeRollouts) -> Result<(), TrainError> {
+        let ctx = JobContext { baselines: Some(super::baselines::Baselines::new(cache.to_path_buf())), ..self.context(spec, false) };
+        super::run(&ctx, rollouts)
     }
 
     /// A column of metrics.csv, row by row.
@@ -385,6 +392,25 @@ fn trains_and_evaluates_at_the_configured_cadence() {
     assert!(summary["final_return_mean"].as_f64().unwrap() > summary["random_return"].as_f64().unwrap(), "{summary}");
     assert_eq!(job.checkpoints(), ["iter-000002.ckpt", "iter-000004.ckpt"], "every 2 iterations but the last");
     assert!(job.dir.join("policy.safetensors").is_file() && job.dir.join("value.safetensors").is_file());
+}
+
+#[test]
+fn the_random_policys_score_is_measured_once_per_env_episodes_and_seed() {
+    let cache = Job::new("baselines");
+    let one_iteration = RL.replace("max_iterations = 6", "max_iterations = 1");
+    let random_calls = |rollouts: &FakeRollouts| {
+        rollouts.calls.lock().unwrap().iter().filter(|c| c.tasks.iter().all(|t| t.acting == Acting::Random)).count()
+    };
+    let (first, measured) = (Job::new("baseline-first"), FakeRollouts::default());
+    first.run_cached(&one_iteration, &cache.dir, &measured).unwrap();
+    assert_eq!(random_calls(&measured), 1);
+    let (second, kept) = (Job::new("baseline-second"), FakeRollouts::default());
+    second.run_cached(&one_iteration, &cache.dir, &kept).unwrap();
+    assert_eq!(random_calls(&kept), 0, "the second job of that env and seed measured it again");
+    assert_eq!(first.summary()["random_return"], second.summary()["random_return"]);
+    let (other, reseeded) = (Job::new("baseline-seed"), FakeRollouts::default());
+    other.run_cached(&one_iteration.replace("seed = 4", "seed = 5"), &cache.dir, &reseeded).unwrap();
+    assert_eq!(random_calls(&reseeded), 1, "another seed gets other episodes");
 }
 
 #[test]
