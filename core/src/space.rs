@@ -19,18 +19,18 @@ pub enum Space {
     Box {
         /// Lower bound of each dimension (-inf: unbounded below); its length
         /// is the box's dimension.
-        #[serde(deserialize_with = "bounds::low")]
+        #[serde(deserialize_with = "bounds::low", serialize_with = "bounds::write")]
         low: Vec<f32>,
         /// Upper bound of each dimension (+inf: unbounded above), as many as
         /// `low`'s.
-        #[serde(deserialize_with = "bounds::high")]
+        #[serde(deserialize_with = "bounds::high", serialize_with = "bounds::write")]
         high: Vec<f32>,
     },
 }
 
 /// Box bounds from numbers, `null` (unbounded on that side) or strings.
 mod bounds {
-    use serde::{Deserialize, Deserializer, de::Error};
+    use serde::{Deserialize, Deserializer, Serializer, de::Error};
 
     #[derive(Deserialize)]
     #[serde(untagged)]
@@ -53,6 +53,14 @@ mod bounds {
                 },
             })
             .collect()
+    }
+
+    /// Writes each bound as the shortest decimal that reads back to its f32
+    /// (π, stored as 3.1415927f32, is written 3.1415927): a format that
+    /// widens an f32 to f64 first (TOML's) would write 3.1415927410125732,
+    /// digits the job file never said.
+    pub(super) fn write<S: Serializer>(bounds: &[f32], s: S) -> Result<S::Ok, S::Error> {
+        s.collect_seq(bounds.iter().map(|x| x.to_string().parse::<f64>().unwrap_or(f64::from(*x))))
     }
 
     pub(super) fn low<'de, D: Deserializer<'de>>(d: D) -> Result<Vec<f32>, D::Error> {
@@ -182,6 +190,16 @@ mod tests {
         assert!(s.check_action(&[0.0]).is_err());
         assert_eq!(s.encoded_dim(), 2);
         assert_eq!(Space::Discrete { n: 4 }.encoded_dim(), 4);
+    }
+
+    #[test]
+    fn bounds_are_written_as_the_decimals_their_f32_holds() {
+        let space = Space::Box { low: vec![-std::f32::consts::PI, f32::NEG_INFINITY], high: vec![std::f32::consts::PI, 0.1] };
+        let toml = toml::to_string(&space).unwrap();
+        assert!(toml.contains("low = [-3.1415927, -inf]") && toml.contains("high = [3.1415927, 0.1]"), "{toml}");
+        assert_eq!(toml::from_str::<Space>(&toml).unwrap(), space);
+        let json = serde_json::to_string(&space).unwrap();
+        assert_eq!(json, r#"{"type":"box","low":[-3.1415927,null],"high":[3.1415927,0.1]}"#);
     }
 
     #[test]
