@@ -244,8 +244,9 @@ impl View {
         let due = self.last_line.as_ref().is_none_or(|(at, last)| *last != key || at.elapsed() >= LINE_EVERY);
         if due {
             let its = if p.max_iterations > 0 { format!("it {}/{}", p.iteration, p.max_iterations) } else { format!("it {}", p.iteration) };
+            let phases = phase_seconds(&p).map(|s| format!(" | {s}")).unwrap_or_default();
             eprintln!(
-                "[{:>5.0}s] {} {} {state}: {its} | {}",
+                "[{:>5.0}s] {} {} {state}: {its} | {}{phases}",
                 self.started.elapsed().as_secs_f64(),
                 self.label,
                 info.job_id,
@@ -292,6 +293,28 @@ impl View {
     }
 }
 
+/// Where the last iteration's time went (Progress's per-phase seconds, as
+/// metrics.csv's columns): "s/it collect 0.005 reward 0.005 policy 0.062
+/// eval 0.016 ckpt 0.000 wait 0.000"; None before the first iteration.
+fn phase_seconds(p: &pb::Progress) -> Option<String> {
+    (p.iteration > 0).then(|| {
+        let phases = phases_of(p).map(|(name, seconds)| format!("{name} {seconds:.3}")).join(" ");
+        format!("s/it {phases}")
+    })
+}
+
+/// The last iteration's seconds by phase, short names first.
+fn phases_of(p: &pb::Progress) -> [(&'static str, f64); 6] {
+    [
+        ("collect", p.collect_seconds),
+        ("reward", p.reward_update_seconds),
+        ("policy", p.policy_update_seconds),
+        ("eval", p.evaluation_seconds),
+        ("ckpt", p.checkpoint_seconds),
+        ("wait", p.waiting_for_workers_seconds),
+    ]
+}
+
 /// How a job ended, in one line.
 pub(crate) fn final_line(label: &str, info: &pb::JobInfo) -> String {
     let p = info.progress.unwrap_or_default();
@@ -315,6 +338,13 @@ fn json_line(info: &pb::JobInfo) -> serde_json::Value {
     }
     if p.intervention_steps > 0 {
         line["intervention_steps"] = p.intervention_steps.into();
+    }
+    if p.iteration > 0 {
+        // The last iteration's, named as metrics.csv's *_seconds columns.
+        line["seconds"] = serde_json::json!({
+            "collect": p.collect_seconds, "reward_update": p.reward_update_seconds, "policy_update": p.policy_update_seconds,
+            "evaluation": p.evaluation_seconds, "checkpoint": p.checkpoint_seconds, "waiting_for_workers": p.waiting_for_workers_seconds,
+        });
     }
     if !info.waiting_for.is_empty() {
         line["waiting_for"] = info.waiting_for.clone().into();

@@ -24,6 +24,9 @@ fn irl_run_off_a_terminal_prints_progress_lines_and_how_it_ended_and_json_lines_
     assert!(!progress.is_empty(), "no progress line off a terminal:\n{stderr}");
     assert!(progress.iter().all(|l| !l.contains("it 0/0")), "{stderr}");
     assert!(stderr.lines().any(|l| l.contains("succeeded after 2 iterations")), "no final line:\n{stderr}");
+    // After an iteration, where its time went.
+    let timed = progress.iter().find(|l| l.contains("it 1/2") || l.contains("it 2/2"));
+    assert!(timed.is_none_or(|l| l.contains("| s/it collect ") && l.contains(" policy ") && l.contains(" wait ")), "{stderr}");
 
     let json = irl(&["run", job.to_str().unwrap(), "--out", tmp.path().join("json").to_str().unwrap(), "--json"]);
     assert!(json.status.success(), "{}", String::from_utf8_lossy(&json.stderr));
@@ -33,6 +36,15 @@ fn irl_run_off_a_terminal_prints_progress_lines_and_how_it_ended_and_json_lines_
         assert!(serde_json::from_str::<serde_json::Value>(line).is_ok_and(|v| v.is_object()), "not a JSON line: {line:?}");
     }
     assert_each_line_once(&stdout);
+    // The last progress line (`irl run` ends with the summary's).
+    let progress: Vec<serde_json::Value> =
+        stdout.lines().map(|l| serde_json::from_str(l).unwrap()).filter(|v: &serde_json::Value| v.get("iteration").is_some()).collect();
+    let last = progress.last().expect("progress lines");
+    let seconds = &last["seconds"];
+    for phase in ["collect", "reward_update", "policy_update", "evaluation", "checkpoint", "waiting_for_workers"] {
+        assert!(seconds[phase].as_f64().is_some_and(|s| s >= 0.0), "{phase} missing from {last}");
+    }
+    assert!(seconds["policy_update"].as_f64().unwrap() > 0.0, "an iteration updates its policy: {last}");
 }
 
 /// No JSON line says again what the line before it said.
