@@ -191,6 +191,10 @@ pub(super) struct JobCore<'a> {
     eval_time: Duration,
     /// Where this iteration's time went so far (its row's `*_seconds`).
     pub(super) phases: PhaseSeconds,
+    /// The last iteration whose row is written (the one clients were told
+    /// of): a stop names the iteration after it, the one it cut short,
+    /// whatever the counters of that iteration already say.
+    recorded: u64,
     /// The environment's per-episode metric names (metrics.csv columns).
     metric_names: Vec<String>,
     log: Option<MetricsLog>,
@@ -237,6 +241,7 @@ impl<'a> PolicyJob<'a> {
             started: Instant::now(),
             eval_time: Duration::ZERO,
             phases: PhaseSeconds::default(),
+            recorded: 0,
             metric_names,
             log: None,
             checkpoints: Checkpoints::new(&ctx.dir, keep),
@@ -360,6 +365,7 @@ impl<'a> PolicyJob<'a> {
                 1
             }
         };
+        self.job.recorded = first - 1;
         self.job.open_metrics(first)?;
         Ok(first)
     }
@@ -559,7 +565,7 @@ impl JobCore<'_> {
     }
 
     fn stopped(&self, reason: StopReason) -> TrainError {
-        self.ctx.stopped(reason, self.counters.progress.iteration + 1)
+        self.ctx.stopped(reason, self.recorded + 1)
     }
 
     /// Lets a cancel or the time limit stop an update of this job's thread
@@ -697,6 +703,7 @@ impl JobCore<'_> {
             reached = self.take_evaluation(iteration, e, train)?;
         }
         self.counters.progress.phases = std::mem::take(&mut self.phases);
+        self.recorded = iteration;
         let row = self.metrics_row(done, evaluation.as_ref());
         let extra = Extra { learned_reward_std: done.learned.std, evaluation: evaluation.as_ref(), policy_lag: done.collected.policy_lag };
         if let Some(log) = &mut self.log {

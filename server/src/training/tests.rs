@@ -37,6 +37,9 @@ struct Faults {
     /// Cancel this token once the actors have streamed this many segments
     /// (a cancel, or a shutdown, arriving while an off-policy job learns).
     cancel_after_segments: Option<(usize, CancellationToken)>,
+    /// The call of this number takes this long after its deadline check
+    /// (rollouts that end past the job's time limit).
+    slow_call: Option<(usize, Duration)>,
 }
 
 /// One call of `run`: what was asked, with which policy weights.
@@ -211,6 +214,9 @@ impl Rollouts for FakeRollouts {
         }
         if self.faults.fail_at_call == Some(n) {
             return Err(RunError::TaskFailed("the simulator crashed".into()));
+        }
+        if let Some((_, slow)) = self.faults.slow_call.filter(|(at, _)| *at == n) {
+            std::thread::sleep(slow);
         }
         let mut torch = torch_policy(&policy.weights);
         Ok(tasks.iter().map(|t| TaskResult { segments: self.run_task(t, &mut torch), worker_id: "in-process".into() }).collect())
@@ -490,6 +496,16 @@ fn a_failed_task_and_the_time_limit_fail_the_job_saying_why() {
     let e = super::run(&ctx, &FakeRollouts::default()).unwrap_err();
     assert!(matches!(e, TrainError::WallTime { iteration: 1, seconds: 0 }), "{e}");
     assert!(e.to_string().contains("irl-server --max-job-seconds"), "{e}");
+    // The limit passes while iteration 1's rollouts run (call 1; call 0 is
+    // the random policy's score): its update stops, and the message names
+    // iteration 1, the one cut short, as the progress (0 done) implies.
+    let job = Job::new("wall-update");
+    let mut ctx = job.context(RL, false);
+    ctx.max_wall = Some(Duration::from_millis(300));
+    let slow = FakeRollouts::with(Faults { slow_call: Some((1, Duration::from_millis(400))), ..Default::default() });
+    let e = super::run(&ctx, &slow).unwrap_err();
+    assert!(matches!(e, TrainError::WallTime { iteration: 1, .. }), "{e}");
+    assert!(job.progress.lock().unwrap().iter().all(|p| p.iteration == 0), "no iteration was reported done");
 }
 
 /// Each metrics.csv row's phase seconds, and the wall time since the row before.
