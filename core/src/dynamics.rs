@@ -94,8 +94,8 @@ fn dot(a: &[f32], b: &[f32]) -> f32 {
 pub struct DynamicsModel {
     /// Names of the state numbers (the log's state columns).
     pub state_names: Vec<String>,
-    /// The state's logged range: what a learned environment observes in,
-    /// and (widened) clamps its states to.
+    /// The state's logged range (the logs' minimum and maximum): what a
+    /// learned environment observes in and clamps its states to.
     pub observation_space: Space,
     /// The actions the model was fitted on: a discrete action enters the
     /// input one-hot, a box action as is (learned environments first clip

@@ -867,7 +867,7 @@ impl TorchPolicy {
         Ok(Self { _vs: vs, net, device, rng: Pcg64::seed_from_u64(0), deterministic: false })
     }
 
-    /// Re-seeds the sampling stream and chooses sampling or the mode.
+    /// The architecture the policy was built from.
     pub fn arch(&self) -> &PolicyArch {
         &self.net.arch
     }

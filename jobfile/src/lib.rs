@@ -138,7 +138,9 @@ impl AlgoKind {
 /// A job: its name and seed, and what it does.
 #[derive(Clone, Debug, PartialEq)]
 pub struct JobSpec {
-    /// Shown in listings; defaults to "<algo>-<env id>".
+    /// Shown in listings; defaults to "<algo>-<env>", the env id after
+    /// its last `/` or `:` (without `.safetensors`), or for a dynamics job
+    /// the log file's stem.
     pub name: String,
     /// Seeds everything: rollouts, minibatch order, network initialization.
     pub seed: u64,

@@ -285,7 +285,8 @@ impl PolicySpec {
         }
     }
 
-    /// The rollout-training part, for every algorithm but BC.
+    /// The on-policy rollout-training part: None for BC and for the
+    /// off-policy jobs (`optimizer = "sac"`: [`PolicySpec::off_policy`]).
     pub fn online(&self) -> Option<&Online> {
         match &self.method {
             Method::Online(o) => Some(o),

@@ -31,7 +31,8 @@ use crate::space::Space;
 pub const ID: &str = "air-purifier";
 /// Observation length: measured VOC (ppb), fan speed (0-4), minutes since the session began.
 pub const OBS_DIM: usize = 3;
-/// Seconds per step, and the sub-step the dynamics are solved on.
+/// Seconds per step; the dynamics are solved in `SUB_STEPS` sub-steps of
+/// `STEP_SECONDS / SUB_STEPS` (3 s).
 pub const STEP_SECONDS: f64 = 30.0;
 const SUB_STEPS: usize = 10;
 /// 40 minutes of cooking and clearing.

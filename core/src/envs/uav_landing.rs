@@ -58,7 +58,6 @@ pub const PHYSICS_STEPS_PER_ACTION: u32 = 33;
 pub const MAX_RATE: f64 = 2.5;
 /// Standard gravity, m/s² (AirSim's): the generic quad's `gravity`, and what the pilot leans against.
 pub const GRAVITY: f64 = 9.80665;
-/// Simulated seconds per action.
 /// The range of a real-time clock's speed: from a hundred times slower
 /// than real time (a step of 10 s) to a thousand
 /// times faster.
