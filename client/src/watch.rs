@@ -298,20 +298,22 @@ impl View {
 /// eval 0.016 ckpt 0.000 wait 0.000"; None before the first iteration.
 fn phase_seconds(p: &pb::Progress) -> Option<String> {
     (p.iteration > 0).then(|| {
-        let phases = phases_of(p).map(|(name, seconds)| format!("{name} {seconds:.3}")).join(" ");
+        let phases = phases_of(p).map(|(short, _, seconds)| format!("{short} {seconds:.3}")).join(" ");
         format!("s/it {phases}")
     })
 }
 
-/// The last iteration's seconds by phase, short names first.
-fn phases_of(p: &pb::Progress) -> [(&'static str, f64); 6] {
+/// The last iteration's seconds by phase: the short name a progress line
+/// shows, the name of metrics.csv's column without `_seconds` (the JSON
+/// lines'), and the seconds.
+fn phases_of(p: &pb::Progress) -> [(&'static str, &'static str, f64); 6] {
     [
-        ("collect", p.collect_seconds),
-        ("reward", p.reward_update_seconds),
-        ("policy", p.policy_update_seconds),
-        ("eval", p.evaluation_seconds),
-        ("ckpt", p.checkpoint_seconds),
-        ("wait", p.waiting_for_workers_seconds),
+        ("collect", "collect", p.collect_seconds),
+        ("reward", "reward_update", p.reward_update_seconds),
+        ("policy", "policy_update", p.policy_update_seconds),
+        ("eval", "evaluation", p.evaluation_seconds),
+        ("ckpt", "checkpoint", p.checkpoint_seconds),
+        ("wait", "waiting_for_workers", p.waiting_for_workers_seconds),
     ]
 }
 
@@ -341,10 +343,8 @@ fn json_line(info: &pb::JobInfo) -> serde_json::Value {
     }
     if p.iteration > 0 {
         // The last iteration's, named as metrics.csv's *_seconds columns.
-        line["seconds"] = serde_json::json!({
-            "collect": p.collect_seconds, "reward_update": p.reward_update_seconds, "policy_update": p.policy_update_seconds,
-            "evaluation": p.evaluation_seconds, "checkpoint": p.checkpoint_seconds, "waiting_for_workers": p.waiting_for_workers_seconds,
-        });
+        line["seconds"] =
+            phases_of(&p).into_iter().map(|(_, name, seconds)| (name.to_string(), serde_json::Value::from(seconds))).collect();
     }
     if !info.waiting_for.is_empty() {
         line["waiting_for"] = info.waiting_for.clone().into();

@@ -122,6 +122,21 @@ impl Server {
         all.extend(["--server", &self.url]);
         irl(&all)
     }
+
+    /// Job `id`'s row of `irl jobs` once it says `says` (polled every
+    /// 200 ms); fails after `within`.
+    pub fn jobs_line_saying(&self, id: &str, says: &str, within: Duration) -> String {
+        let started = Instant::now();
+        loop {
+            let jobs = ok(self.irl(&["jobs"]), "jobs");
+            let line = jobs.lines().find(|l| l.starts_with(id)).unwrap_or_default().to_string();
+            if line.contains(says) {
+                return line;
+            }
+            assert!(started.elapsed() < within, "job {id} never said \"{says}\": {line}");
+            std::thread::sleep(Duration::from_millis(200));
+        }
+    }
 }
 
 /// Waits (up to 20 s) until something listens on `addr` (a port a server

@@ -9,7 +9,7 @@
 
 use std::io::{BufRead, BufReader};
 use std::process::{Command, Stdio};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use irl_tests::*;
 
@@ -64,16 +64,7 @@ fn watch_cancel_and_jobs_say_what_happened() {
     // No worker yet: the job waits for one; it is running, and the table
     // says what it waits for.
     let id = submit("job.toml", TINY_JOB).trim().to_string();
-    let started = Instant::now();
-    let line = loop {
-        let jobs = ok(server.irl(&["jobs"]), "jobs");
-        let line = jobs.lines().find(|l| l.starts_with(&id)).unwrap_or_default().to_string();
-        if line.contains("waiting for workers: none is connected") {
-            break line;
-        }
-        assert!(started.elapsed() < Duration::from_secs(20), "never said it waits for workers: {line}");
-        std::thread::sleep(Duration::from_millis(200));
-    };
+    let line = server.jobs_line_saying(&id, "waiting for workers: none is connected", Duration::from_secs(20));
     assert_eq!(line.split_whitespace().nth(1), Some("running"), "one state everywhere: {line}");
     let listed: serde_json::Value = serde_json::from_str(&ok(server.irl(&["jobs", "--json"]), "jobs --json")).unwrap();
     assert_eq!(listed[0]["state"], "running", "{listed}");

@@ -73,16 +73,7 @@ fn a_rust_and_a_python_worker_each_run_the_jobs_of_their_own_namespace() {
     let python = server.python_worker(1, &["CartPole-v1"]);
     let job = TINY_JOB.replace("max_iterations = 2", "max_iterations = 6").replace("envs_per_task = 2", "envs_per_task = 1");
     let builtin = submit(&server, tmp.path(), "job.toml", &job);
-    let started = std::time::Instant::now();
-    loop {
-        let listed = ok(server.irl(&["jobs"]), "jobs");
-        let line = listed.lines().find(|l| l.starts_with(&builtin)).unwrap_or_default().to_string();
-        if line.contains("waiting for a worker that serves CartPole-v1") {
-            break;
-        }
-        assert!(started.elapsed() < std::time::Duration::from_secs(30), "never said it waits for a Rust worker: {line}");
-        std::thread::sleep(std::time::Duration::from_millis(200));
-    }
+    server.jobs_line_saying(&builtin, "waiting for a worker that serves CartPole-v1", std::time::Duration::from_secs(30));
     // A Rust worker comes: each job runs on the fleet that serves its name.
     let rust = server.worker(1);
     let external = submit(&server, tmp.path(), "external.toml", &job.replace("id = \"CartPole-v1\"\n", GYMNASIUM_CARTPOLE));

@@ -121,16 +121,7 @@ fn an_external_env_never_runs_on_the_built_in_environment_of_its_name() {
     let job = TINY_JOB.replace("id = \"CartPole-v1\"\n", declared);
     let id = submit(&server, tmp.path(), &job);
     let _worker = server.worker(2);
-    let started = std::time::Instant::now();
-    let line = loop {
-        let listed = ok(server.irl(&["jobs"]), "jobs");
-        let line = listed.lines().find(|l| l.starts_with(&id)).unwrap_or_default().to_string();
-        if line.contains("waiting for a worker that serves external:CartPole-v1") {
-            break line;
-        }
-        assert!(started.elapsed() < Duration::from_secs(20), "never said what it waits for: {line}");
-        std::thread::sleep(Duration::from_millis(200));
-    };
+    let line = server.jobs_line_saying(&id, "waiting for a worker that serves external:CartPole-v1", Duration::from_secs(20));
     assert!(line.contains("running"), "{line}");
     let workers: serde_json::Value = serde_json::from_str(&ok(server.irl(&["workers", "--json"]), "workers --json")).unwrap();
     assert_eq!(workers[0]["tasks_done"], 0, "the built-in CartPole ran the external job's tasks: {workers}");
