@@ -16,18 +16,20 @@ pub(crate) fn without_libtorch(what: &str) -> anyhow::Error {
     )
 }
 
+/// Stands in for the embedded server in a build without it: starting one
+/// says why it cannot.
 #[cfg(not(feature = "embedded"))]
-pub struct Embedded {
-    pub url: String,
+pub(crate) struct Embedded {
+    pub(crate) url: String,
 }
 
 #[cfg(not(feature = "embedded"))]
 impl Embedded {
-    pub async fn start(_data_dir: PathBuf, _workers: usize, _slots: usize, _resume: bool) -> anyhow::Result<Self> {
+    pub(crate) async fn start(_data_dir: PathBuf, _workers: usize, _slots: usize, _resume: bool) -> anyhow::Result<Self> {
         Err(without_libtorch("an embedded server (irl run, irl study without --server)"))
     }
 
-    pub async fn stop(self) {}
+    pub(crate) async fn stop(self) {}
 }
 
 #[cfg(feature = "embedded")]

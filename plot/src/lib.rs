@@ -444,6 +444,8 @@ pub fn learned_reward(weights: &[u8], obs: &[f32], actions: &[f32], obs_dim: usi
     Ok(values.into_iter().map(f64::from).collect())
 }
 
+/// Without libtorch (irl-plot's feature `torch` off) a learned reward cannot
+/// be evaluated: this says so.
 #[cfg(not(feature = "torch"))]
 pub fn learned_reward(_weights: &[u8], _obs: &[f32], _actions: &[f32], _obs_dim: usize) -> anyhow::Result<Vec<f64>> {
     Err(anyhow!("evaluating a learned reward needs libtorch: this program was built without it (irl-plot's feature `torch`)"))
