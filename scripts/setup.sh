@@ -51,13 +51,14 @@ fi
 
 # A small venv for the tests that read our files back from Python the way
 # users will (numpy + safetensors; TensorBoard's own event reader), write
-# logs as they would (pyarrow's Parquet), and check the deployment
-# manifests against the Kubernetes and Compose schemas, offline.
+# logs as they would (pyarrow's Parquet), check the deployment manifests
+# against the Kubernetes and Compose schemas, offline, and run exported
+# ONNX policies (onnx's checker, onnxruntime).
 TEST_VENV="$ROOT/.venv-test"
-if [ ! -x "$TEST_VENV/bin/python" ] || ! "$TEST_VENV/bin/python" -c "import numpy, safetensors, pyarrow, tensorboard, kubernetes_validate, check_jsonschema" >/dev/null 2>&1; then
-    echo "setup: creating .venv-test with numpy, safetensors, pyarrow, tensorboard, kubernetes-validate and check-jsonschema" >&2
+if [ ! -x "$TEST_VENV/bin/python" ] || ! "$TEST_VENV/bin/python" -c "import numpy, safetensors, pyarrow, tensorboard, kubernetes_validate, check_jsonschema, onnx, onnxruntime" >/dev/null 2>&1; then
+    echo "setup: creating .venv-test with numpy, safetensors, pyarrow, tensorboard, kubernetes-validate, check-jsonschema, onnx and onnxruntime" >&2
     python3 -m venv "$TEST_VENV"
-    "$TEST_VENV/bin/python" -m pip install --quiet --disable-pip-version-check "numpy==2.*" "safetensors==0.*" "pyarrow>=20" "tensorboard==2.*" "kubernetes-validate==1.*" "check-jsonschema==0.*"
+    "$TEST_VENV/bin/python" -m pip install --quiet --disable-pip-version-check "numpy==2.*" "safetensors==0.*" "pyarrow>=20" "tensorboard==2.*" "kubernetes-validate==1.*" "check-jsonschema==0.*" "onnx==1.*" "onnxruntime==1.*"
 fi
 
 # The Python SDK (python/, with gymnasium and the AirSim adapter's msgpack),

@@ -191,6 +191,13 @@ pub(crate) struct Export {
     /// jobs' files never mix).
     #[arg(long)]
     pub(crate) out: PathBuf,
+    /// Also write the policy as policy.onnx, for onnxruntime: input
+    /// `observation` [batch, obs_dim]; outputs `action` (deterministic:
+    /// argmax, or the mean clipped to the bounds, or a squashed policy's
+    /// squashed mean) and the distribution (`log_probs`, or `mean` and
+    /// `log_std`). docs/ONNX.md says how to run it.
+    #[arg(long)]
+    pub(crate) onnx: bool,
 }
 
 #[derive(clap::Args, Debug)]

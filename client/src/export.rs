@@ -14,9 +14,24 @@ use crate::remote::{Client, Remote, connect};
 pub(crate) async fn command(args: &Export, remote: &Remote) -> anyhow::Result<()> {
     check_export_folder(&args.out, &args.job_id, &remote.url)?;
     let mut client = connect(remote).await?;
-    let files = export_marked(&mut client, remote, &args.job_id, &args.out).await?;
+    let mut files = export_marked(&mut client, remote, &args.job_id, &args.out).await?;
+    if args.onnx {
+        files.push(write_policy_onnx(&args.out, &args.job_id)?);
+    }
     println!("wrote {} files to {}", files.len(), args.out.display());
     Ok(())
+}
+
+/// policy.onnx beside the exported policy.safetensors.
+fn write_policy_onnx(out: &Path, job_id: &str) -> anyhow::Result<String> {
+    let policy = out.join("policy.safetensors");
+    let Ok(bytes) = std::fs::read(&policy) else {
+        bail!("--onnx: {job_id} has no policy (no policy.safetensors among its artifacts), so there is nothing to write as ONNX");
+    };
+    let model = irl_core::onnx::policy_graph(&bytes).with_context(|| format!("--onnx: {}", policy.display()))?;
+    let name = "policy.onnx";
+    irl_core::write_atomically(&out.join(name), &model).with_context(|| format!("cannot write {}", out.join(name).display()))?;
+    Ok(name.to_string())
 }
 
 /// `irl export --out DIR` takes a new or empty folder, or one holding an
@@ -108,6 +123,18 @@ mod tests {
         std::fs::write(dir.join("summary.json"), br#"{"job_id": "job-000007"}"#).unwrap();
         assert!(check_export_folder(&dir, "job-000007", "x:1").is_ok());
         assert!(check_export_folder(&dir, "job-000001", "x:1").unwrap_err().to_string().contains("holds the export of job-000007"));
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn onnx_of_an_export_without_a_policy_names_the_job() {
+        let dir = std::env::temp_dir().join(format!("irl-onnx-none-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let error = write_policy_onnx(&dir, "job-000007").unwrap_err().to_string();
+        assert!(error.contains("job-000007 has no policy"), "{error}");
+        std::fs::write(dir.join("policy.safetensors"), b"not safetensors").unwrap();
+        let error = format!("{:#}", write_policy_onnx(&dir, "job-000007").unwrap_err());
+        assert!(error.contains("policy.safetensors") && error.contains("not a safetensors file"), "{error}");
         std::fs::remove_dir_all(&dir).unwrap();
     }
 }

@@ -12,6 +12,7 @@
 //! - [`arch`]: activations and the policy architecture (no tch).
 //! - [`nets`]: policy, value and discriminator networks (tch, the `torch`
 //!   feature) and weight transfer.
+//! - [`onnx`]: a policy file as an ONNX graph (no tch).
 //! - [`seed`]: the named random streams of a job; [`stats`]: mean, spread, correlation.
 
 #![warn(missing_docs)]
@@ -25,6 +26,7 @@ pub mod logs;
 #[cfg(feature = "torch")]
 pub mod nets;
 pub mod np_random;
+pub mod onnx;
 pub mod rollout;
 pub mod safetensors_io;
 pub mod seed;

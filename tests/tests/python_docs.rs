@@ -13,13 +13,14 @@ use irl_tests::*;
 const AIRSIM_PORT: u16 = 41451;
 
 /// docs/DEMOS.md reads `cartpole-expert-10.safetensors`: ten episodes of a
-/// (briefly) trained CartPole policy, recorded by `irl demos record`.
+/// (briefly) trained CartPole policy, recorded by `irl demos record`;
+/// docs/ONNX.md runs that policy's `tiny-export/policy.onnx`.
 fn record_the_demos_docs_read(server: &Server, work: &Path) {
     let job = write(work, "tiny.toml", TINY_JOB);
     let id = ok(server.irl(&["submit", job.to_str().unwrap()]), "submit").trim().to_string();
     ok(server.irl(&["watch", &id, "--json"]), "watch");
     let out = work.join("tiny-export");
-    ok(server.irl(&["export", &id, "--out", out.to_str().unwrap()]), "export");
+    ok(server.irl(&["export", &id, "--out", out.to_str().unwrap(), "--onnx"]), "export");
     let policy = out.join("policy.safetensors");
     let demos = work.join("cartpole-expert-10.safetensors");
     let args = ["demos", "record", "--policy", policy.to_str().unwrap(), "--env", "CartPole-v1", "--episodes", "10"];
@@ -62,6 +63,7 @@ fn the_python_docstring_and_docs_examples_run_as_written() {
         assert!(!line.contains(": 0 examples") && line.contains(" examples, 0 failed"), "{line}");
     }
     assert!(out.contains("ran docs/DEMOS.md python block 1"), "{out}");
+    assert!(out.contains("ran docs/ONNX.md python block 1"), "{out}");
 }
 
 #[test]

@@ -1,0 +1,104 @@
+//! `irl export --onnx`: a trained policy as policy.onnx, run by onnxruntime
+//! (tests/python/onnx_check.py) on the observations of episodes irl itself
+//! recorded with that policy, deterministic: the graph's action equals the
+//! action irl took, and its distribution irl's numpy runtime's, to 1e-5,
+//! for a Discrete policy, a Box policy with one log-std vector and input
+//! normalization, and SAC's squashed policy with a log-std head.
+
+use std::process::Command;
+
+use irl_tests::*;
+
+/// PPO on Pendulum with normalized observations: a Box policy, unsquashed.
+const PPO_PENDULUM: &str = r#"
+algo = "rl"
+seed = 2
+[env]
+id = "Pendulum-v1"
+[rollout]
+num_envs = 2
+steps_per_env = 100
+envs_per_task = 1
+[train]
+max_iterations = 2
+[eval]
+episodes = 1
+final_episodes = 1
+random_episodes = 1
+[policy]
+normalize_observations = true
+"#;
+
+/// SAC on Pendulum: the squashed Gaussian with a state-dependent log-std.
+const SAC_PENDULUM: &str = r#"
+algo = "rl"
+optimizer = "sac"
+seed = 3
+[env]
+id = "Pendulum-v1"
+[rollout]
+num_envs = 1
+envs_per_task = 1
+steps_per_env = 50
+[train]
+max_iterations = 6
+[eval]
+episodes = 1
+final_episodes = 1
+random_episodes = 1
+[sac]
+learning_starts = 100
+batch_size = 32
+"#;
+
+#[test]
+fn an_exported_onnx_policy_acts_as_irl_does() {
+    let tmp = TempDir::new("onnx");
+    let server = Server::start(&tmp.path().join("data"));
+    let _worker = server.worker(2);
+    for (name, job, env) in [
+        ("cartpole", TINY_JOB, "CartPole-v1"),
+        ("ppo-pendulum", PPO_PENDULUM, "Pendulum-v1"),
+        ("sac-pendulum", SAC_PENDULUM, "Pendulum-v1"),
+    ] {
+        let file = write(tmp.path(), &format!("{name}.toml"), job);
+        let id = ok(server.irl(&["submit", file.to_str().unwrap()]), "submit").trim().to_string();
+        ok(server.irl(&["watch", &id]), "watch");
+        let out = tmp.path().join(name);
+        ok(server.irl(&["export", &id, "--out", out.to_str().unwrap(), "--onnx"]), "export --onnx");
+        let (policy, demos) = (out.join("policy.safetensors"), tmp.path().join(format!("{name}-demos.safetensors")));
+        let args = [
+            "demos",
+            "record",
+            "--policy",
+            policy.to_str().unwrap(),
+            "--env",
+            env,
+            "--episodes",
+            "2",
+            "--deterministic",
+            "--out",
+            demos.to_str().unwrap(),
+        ];
+        ok(irl(&args), "demos record");
+        let check = Command::new(python())
+            .arg(python_script("onnx_check.py"))
+            .args([out.join("policy.onnx"), policy, demos])
+            .output()
+            .expect("run onnx_check.py");
+        let report: serde_json::Value = serde_json::from_str(&ok(check, "onnx_check.py")).unwrap();
+        eprintln!("{name}: {report}");
+        assert!(report["rows"].as_u64().unwrap() >= 2, "{name}: {report}");
+        if env == "CartPole-v1" {
+            assert_eq!(report["outputs"], serde_json::json!(["action", "log_probs"]), "{name}: {report}");
+            assert_eq!(report["action_mismatches"], 0, "{name}: {report}");
+            assert_eq!(report["action_dtype"], "int64", "{name}: {report}");
+            assert!(report["log_probs_error"].as_f64().unwrap() < 1e-5, "{name}: {report}");
+        } else {
+            assert_eq!(report["outputs"], serde_json::json!(["action", "log_std", "mean"]), "{name}: {report}");
+            for key in ["action_error", "mean_error", "log_std_error"] {
+                assert!(report[key].as_f64().unwrap() < 1e-5, "{name}: {key}: {report}");
+            }
+        }
+    }
+}
