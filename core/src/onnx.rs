@@ -16,12 +16,18 @@
 //! - for `Box` actions, `action` [batch, d] (the mean clipped to the bounds;
 //!   a squashed policy's center + half tanh(mean)), `mean` and `log_std`
 //!   [batch, d] of the Gaussian (before the squash, for a squashed policy).
+//!
+//! [`reward_graph`] computes a learned reward (python/irl/policy.py's
+//! `LearnedReward`): inputs `observation` and `action` (int64 [batch] for a
+//! `Discrete` space, float32 [batch, d] for a `Box`), and for IQ-Learn's
+//! r(s, a, s') also `next_observation` and `done` (float32 [batch], 1 where
+//! the episode terminated); output `reward` float32 [batch].
 
 use std::collections::HashMap;
 
 use prost::Message;
 
-use crate::arch::{Activation, PolicyArch};
+use crate::arch::{Activation, GailReward, PolicyArch, RewardArch};
 use crate::safetensors_io::{TensorFile, TensorFileError};
 use crate::space::Space;
 
@@ -58,19 +64,7 @@ pub fn policy_graph(policy_file: &[u8]) -> Result<Vec<u8>, OnnxError> {
     let arch_json = file.metadata("arch")?;
     let arch: PolicyArch = serde_json::from_str(arch_json).map_err(|e| OnnxError::NotAPolicy(format!("its 'arch' metadata: {e}")))?;
     let mut graph = GraphBuilder::default();
-    let mut x = "observation".to_string();
-    if arch.normalize_observations {
-        x = graph.normalized(&file, &x, arch.obs_dim)?;
-    }
-    let (out, width) = graph.mlp(&file, "net", (x, arch.obs_dim), arch.activation)?;
-    let heads = match &arch.action_space {
-        Space::Discrete { n } => *n,
-        Space::Box { low, .. } if arch.state_dependent_std => 2 * low.len(),
-        Space::Box { low, .. } => low.len(),
-    };
-    if width != heads {
-        return Err(OnnxError::NotAPolicy(format!("tensor 'net.out.weight' has {width} outputs, the arch's action space needs {heads}")));
-    }
+    let out = graph.policy_head(&file, "", &arch, "observation")?;
     let outputs = match &arch.action_space {
         Space::Discrete { n } => graph.categorical(&out, *n),
         Space::Box { low, high } => graph.gaussian(&file, &arch, &out, (low, high))?,
@@ -78,6 +72,60 @@ pub fn policy_graph(policy_file: &[u8]) -> Result<Vec<u8>, OnnxError> {
     let inputs = vec![value_info("observation", FLOAT, arch.obs_dim)];
     let metadata = HashMap::from([("arch".to_string(), arch_json.to_string()), ("format".to_string(), format.to_string())]);
     Ok(graph.model("irl policy", inputs, outputs, metadata).encode_to_vec())
+}
+
+/// `reward.safetensors` (the reward's networks and its "arch" metadata) as
+/// the bytes of an ONNX model; inputs and output as the module says.
+/// IQ-Learn's reward of continuous actions is refused: its soft value is an
+/// average over random draws, not a function a graph can hold.
+pub fn reward_graph(reward_file: &[u8]) -> Result<Vec<u8>, OnnxError> {
+    let file = TensorFile::parse(reward_file)?;
+    let format = file.metadata("format")?;
+    if format != "irl-reward/1" {
+        return Err(OnnxError::NotAPolicy(format!("format '{format}': not a reward file (irl-reward/1)")));
+    }
+    let arch_json = file.metadata("arch")?;
+    let arch: RewardArch = serde_json::from_str(arch_json).map_err(|e| OnnxError::NotAPolicy(format!("its 'arch' metadata: {e}")))?;
+    let (obs_dim, space) = (arch.obs_dim(), arch.action_space().clone());
+    let mut graph = GraphBuilder::default();
+    let mut inputs = vec![value_info("observation", FLOAT, obs_dim), action_input(&space)];
+    let code = graph.action_code(&space);
+    let reward = match &arch {
+        RewardArch::Gail { activation, reward, absorbing_flag, .. } => {
+            // DAC's flag input is 0 in every real state: its weights drop out.
+            let logit = graph.reward_net(&file, "net", (&code, &space, obs_dim), usize::from(*absorbing_flag), *activation)?;
+            graph.gail_reward(&logit, *reward)
+        }
+        RewardArch::Airl { state_only, activation, .. } => {
+            let code = if *state_only { None } else { Some((code.as_str(), &space)) };
+            graph.airl_reward(&file, code, obs_dim, *activation)?
+        }
+        RewardArch::Gcl { activation, .. } => {
+            let cost = graph.reward_net(&file, "cost", (&code, &space, obs_dim), 1, *activation)?;
+            graph.node("Neg", &[&cost], vec![], "")
+        }
+        RewardArch::IqLearn { action_space: Space::Box { .. }, .. } => {
+            return Err(OnnxError::NotAPolicy(
+                "an iq_learn reward of continuous actions: its V(s) is an average over random draws of the policy, not a fixed function of the state, so it has no ONNX graph".into(),
+            ));
+        }
+        RewardArch::IqLearn { policy, gamma, temperature, .. } => {
+            inputs.extend([value_info("next_observation", FLOAT, obs_dim), value_info_batch("done", FLOAT, None)]);
+            graph.iq_learn_reward(&file, policy, &code, (*gamma, *temperature))?
+        }
+    };
+    graph.node("Identity", &[&reward], vec![], "reward");
+    let outputs = vec![value_info_batch("reward", FLOAT, None)];
+    let metadata = HashMap::from([("arch".to_string(), arch_json.to_string()), ("format".to_string(), format.to_string())]);
+    Ok(graph.model("irl reward", inputs, outputs, metadata).encode_to_vec())
+}
+
+/// The `action` input: int64 indices of a Discrete space, float32 rows of a Box.
+fn action_input(space: &Space) -> ValueInfoProto {
+    match space {
+        Space::Discrete { .. } => value_info_batch("action", INT64, None),
+        Space::Box { low, .. } => value_info("action", FLOAT, low.len()),
+    }
 }
 
 /// Nodes and initializers, named as they are added.
@@ -125,37 +173,180 @@ impl GraphBuilder {
 
     /// clip((x - mean) / sqrt(var + 1e-8), -10, 10), as `RunningNorm`
     /// normalizes (the square root taken in f32, as libtorch takes it).
-    fn normalized(&mut self, file: &TensorFile<'_>, x: &str, obs_dim: usize) -> Result<String, OnnxError> {
-        let mean = tensor_of(file, "obs_norm.mean", &[obs_dim])?;
-        let std = tensor_of(file, "obs_norm.var", &[obs_dim])?.into_iter().map(|v| (v + 1e-8).sqrt()).collect();
+    /// The statistics are `{prefix}obs_norm.mean` and `.var`.
+    fn normalized(&mut self, file: &TensorFile<'_>, prefix: &str, x: &str, obs_dim: usize) -> Result<String, OnnxError> {
+        let mean = tensor_of(file, &format!("{prefix}obs_norm.mean"), &[obs_dim])?;
+        let std = tensor_of(file, &format!("{prefix}obs_norm.var"), &[obs_dim])?.into_iter().map(|v| (v + 1e-8).sqrt()).collect();
         let mean = self.constant("obs_norm.mean", &[obs_dim], mean);
         let std = self.constant("obs_norm.std", &[obs_dim], std);
         let centered = self.node("Sub", &[x, &mean], vec![], "");
         let scaled = self.node("Div", &[&centered, &std], vec![], "");
         let (low, high) = (self.constant("clip_low", &[], vec![-10.0]), self.constant("clip_high", &[], vec![10.0]));
-        Ok(self.node("Clip", &[&scaled, &low, &high], vec![], "normalized_observation"))
+        Ok(self.node("Clip", &[&scaled, &low, &high], vec![], ""))
+    }
+
+    /// The policy network's output on `x`: its normalization when it has
+    /// one, then `{prefix}net`; checked against the arch's widths.
+    fn policy_head(&mut self, file: &TensorFile<'_>, prefix: &str, arch: &PolicyArch, x: &str) -> Result<String, OnnxError> {
+        let mut x = x.to_string();
+        if arch.normalize_observations {
+            x = self.normalized(file, prefix, &x, arch.obs_dim)?;
+        }
+        let net = format!("{prefix}net");
+        let (out, width) = self.mlp(file, &net, (x, arch.obs_dim), 0, arch.activation)?;
+        let heads = match &arch.action_space {
+            Space::Discrete { n } => *n,
+            Space::Box { low, .. } if arch.state_dependent_std => 2 * low.len(),
+            Space::Box { low, .. } => low.len(),
+        };
+        if width != heads {
+            return Err(OnnxError::NotAPolicy(format!(
+                "tensor '{net}.out.weight' has {width} outputs, the arch's action space needs {heads}"
+            )));
+        }
+        Ok(out)
+    }
+
+    /// The network's encoding of `action`: one-hot float rows for a
+    /// Discrete space (as `encode_actions`), the rows themselves for a Box.
+    fn action_code(&mut self, space: &Space) -> String {
+        match space {
+            Space::Discrete { n } => {
+                let depth = self.constant_i64("depth", vec![*n as i64]);
+                let values = self.constant("one_hot_values", &[2], vec![0.0, 1.0]);
+                self.node("OneHot", &["action", &depth, &values], vec![int_attribute("axis", -1)], "")
+            }
+            Space::Box { .. } => "action".to_string(),
+        }
+    }
+
+    /// A network of [normalized observation, action code] (GAIL's
+    /// discriminator, GCL's cost), with `flag_inputs` inputs after those
+    /// that are 0 for real states; its output as [batch].
+    fn reward_net(
+        &mut self,
+        file: &TensorFile<'_>,
+        net: &str,
+        (code, space, obs_dim): (&str, &Space, usize),
+        flag_inputs: usize,
+        activation: Activation,
+    ) -> Result<String, OnnxError> {
+        let s = self.normalized(file, "", "observation", obs_dim)?;
+        let x = self.node("Concat", &[&s, code], vec![int_attribute("axis", 1)], "");
+        let (out, _) = self.mlp(file, net, (x, obs_dim + space.encoded_dim()), flag_inputs, activation)?;
+        Ok(self.flat(&out))
+    }
+
+    /// GAIL's reward of the logit: softplus (-log(1 - D)), -softplus(-x)
+    /// (log D), or the logit.
+    fn gail_reward(&mut self, logit: &str, kind: GailReward) -> String {
+        match kind {
+            GailReward::NegLogOneMinusD => self.node("Softplus", &[logit], vec![], ""),
+            GailReward::LogD => {
+                let negated = self.node("Neg", &[logit], vec![], "");
+                let softplus = self.node("Softplus", &[&negated], vec![], "");
+                self.node("Neg", &[&softplus], vec![], "")
+            }
+            GailReward::Logit => logit.to_string(),
+        }
+    }
+
+    /// AIRL's g(norm(s)), or g([norm(s), code]) when given the action code.
+    fn airl_reward(
+        &mut self,
+        file: &TensorFile<'_>,
+        code: Option<(&str, &Space)>,
+        obs_dim: usize,
+        activation: Activation,
+    ) -> Result<String, OnnxError> {
+        let s = self.normalized(file, "", "observation", obs_dim)?;
+        let (x, width) = match code {
+            Some((code, space)) => (self.node("Concat", &[&s, code], vec![int_attribute("axis", 1)], ""), obs_dim + space.encoded_dim()),
+            None => (s, obs_dim),
+        };
+        let (out, _) = self.mlp(file, "g", (x, width), 0, activation)?;
+        Ok(self.flat(&out))
+    }
+
+    /// IQ-Learn's r(s, a, s') = min Q(s, a) - γ (1 - done) V(s'), with
+    /// V(s) = Σ_a π(a|s) (min Q(s, a) - α log π(a|s)), discrete actions.
+    fn iq_learn_reward(
+        &mut self,
+        file: &TensorFile<'_>,
+        policy: &PolicyArch,
+        code: &str,
+        (gamma, alpha): (f64, f64),
+    ) -> Result<String, OnnxError> {
+        let obs_dim = policy.obs_dim;
+        let q = self.min_q(file, "observation", obs_dim)?;
+        let chosen = self.node("Mul", &[&q, code], vec![], "");
+        let q_sa = self.row_sum(&chosen);
+        let next_q = self.min_q(file, "next_observation", obs_dim)?;
+        let logits = self.policy_head(file, "policy.", policy, "next_observation")?;
+        let log_pi = self.node("LogSoftmax", &[&logits], vec![int_attribute("axis", 1)], "");
+        let pi = self.node("Exp", &[&log_pi], vec![], "");
+        let alpha = self.constant("temperature", &[], vec![alpha as f32]);
+        let entropy_term = self.node("Mul", &[&alpha, &log_pi], vec![], "");
+        let soft = self.node("Sub", &[&next_q, &entropy_term], vec![], "");
+        let weighted = self.node("Mul", &[&pi, &soft], vec![], "");
+        let value = self.row_sum(&weighted);
+        let one = self.constant("one", &[], vec![1.0]);
+        let alive = self.node("Sub", &[&one, "done"], vec![], "");
+        let gamma = self.constant("gamma", &[], vec![gamma as f32]);
+        let discount = self.node("Mul", &[&alive, &gamma], vec![], "");
+        let future = self.node("Mul", &[&discount, &value], vec![], "");
+        Ok(self.node("Sub", &[&q_sa, &future], vec![], ""))
+    }
+
+    /// min(Q1, Q2) of every action, [batch, n]: the critics `q1`, `q2` on
+    /// the raw observation `x`.
+    fn min_q(&mut self, file: &TensorFile<'_>, x: &str, obs_dim: usize) -> Result<String, OnnxError> {
+        let (q1, _) = self.mlp(file, "q1", (x.to_string(), obs_dim), 0, Activation::Relu)?;
+        let (q2, _) = self.mlp(file, "q2", (x.to_string(), obs_dim), 0, Activation::Relu)?;
+        Ok(self.node("Min", &[&q1, &q2], vec![], ""))
+    }
+
+    /// The sum of each row of a [batch, k] tensor, [batch].
+    fn row_sum(&mut self, x: &str) -> String {
+        let axes = self.constant_i64("axes", vec![1]);
+        self.node("ReduceSum", &[x, &axes], vec![int_attribute("keepdims", 0)], "")
+    }
+
+    /// A [batch, 1] tensor as [batch].
+    fn flat(&mut self, x: &str) -> String {
+        let shape = self.constant_i64("shape", vec![-1]);
+        self.node("Reshape", &[x, &shape], vec![], "")
     }
 
     /// `prefix`.layer0, .layer1, ... each followed by the activation, then
     /// `prefix`.out: Gemm with the weights [out, in] transposed, as
-    /// nn::Linear stores them. Takes `x` of `width` columns; gives the
-    /// output and its width.
+    /// nn::Linear stores them. Takes `x` of `width` columns, and leaves out
+    /// the first layer's last `flag_inputs` columns (inputs that are 0 for
+    /// real states: an absorbing-state flag); gives the output and its width.
     fn mlp(
         &mut self,
         file: &TensorFile<'_>,
         prefix: &str,
         (mut x, mut width): (String, usize),
+        mut flag_inputs: usize,
         activation: Activation,
     ) -> Result<(String, usize), OnnxError> {
         let names = file.names();
         let layers = (0..).map(|i| format!("{prefix}.layer{i}")).take_while(|l| names.contains(&format!("{l}.weight")));
         for layer in layers.chain([format!("{prefix}.out")]).collect::<Vec<_>>() {
-            let (shape, weight) = file.f32(&format!("{layer}.weight"))?;
-            let [rows, cols] = shape[..] else {
+            let (shape, mut weight) = file.f32(&format!("{layer}.weight"))?;
+            let [rows, mut cols] = shape[..] else {
                 return Err(OnnxError::NotAPolicy(format!("tensor '{layer}.weight' has shape {shape:?}, not [out, in]")));
             };
-            if cols != width {
-                return Err(OnnxError::NotAPolicy(format!("tensor '{layer}.weight' takes {cols} inputs where {width} arrive")));
+            if cols != width + flag_inputs {
+                return Err(OnnxError::NotAPolicy(format!(
+                    "tensor '{layer}.weight' takes {cols} inputs where {} arrive",
+                    width + flag_inputs
+                )));
+            }
+            if flag_inputs > 0 {
+                weight = weight.chunks(cols).flat_map(|row| row[..width].iter().copied()).collect();
+                (cols, flag_inputs) = (width, 0);
             }
             width = rows;
             let bias = tensor_of(file, &format!("{layer}.bias"), &[rows])?;
