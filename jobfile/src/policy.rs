@@ -223,12 +223,19 @@ impl Reward {
 }
 
 impl PolicySpec {
-    /// Fills in what the file left to the environment: GAIL's reward
-    /// follows how the episodes end ([`GailConfig::default_reward`]).
+    /// Fills in what the file left to the environment: GAIL's reward and
+    /// SQIL's absorbing state follow how the episodes end
+    /// ([`GailConfig::default_reward`], [`SqilConfig::default_absorbing`]).
     pub(crate) fn resolve(&mut self) {
         let termination = self.env.termination();
-        if let Method::Online(Online { reward: Reward::Gail(gail), .. }) = &mut self.method {
-            gail.reward.get_or_insert(GailConfig::default_reward(termination));
+        match &mut self.method {
+            Method::Online(Online { reward: Reward::Gail(gail), .. }) => {
+                gail.reward.get_or_insert(GailConfig::default_reward(termination));
+            }
+            Method::OffPolicy(OffPolicy { reward: OffPolicyReward::Sqil(sqil), .. }) => {
+                sqil.absorbing.get_or_insert(SqilConfig::default_absorbing(termination));
+            }
+            _ => {}
         }
     }
 
@@ -237,8 +244,14 @@ impl PolicySpec {
     /// logs them at submit.
     pub fn warnings(&self) -> Vec<String> {
         let mut warnings = Vec::new();
-        if let Method::Online(Online { reward: Reward::Gail(gail), .. }) = &self.method {
-            warnings.extend(gail.sign_warning(&self.env.id, self.env.termination()));
+        match &self.method {
+            Method::Online(Online { reward: Reward::Gail(gail), .. }) => {
+                warnings.extend(gail.sign_warning(&self.env.id, self.env.termination()));
+            }
+            Method::OffPolicy(OffPolicy { reward: OffPolicyReward::Sqil(sqil), .. }) => {
+                warnings.extend(sqil.absorbing_warning(&self.env.id, self.env.termination()));
+            }
+            _ => {}
         }
         warnings
     }

@@ -325,7 +325,8 @@ fn a_sqil_job_is_off_policy_needs_demos_and_round_trips() {
     let spec = JobSpec::parse(text).unwrap();
     assert_eq!(spec.algo(), AlgoKind::Sqil);
     let off = spec.policy().and_then(PolicySpec::off_policy).expect("an off-policy job");
-    assert_eq!(off.reward, OffPolicyReward::Sqil(SqilConfig { demo_fraction: 0.25 }));
+    // CartPole ends only on failure: the terminal cut, written into the job.
+    assert_eq!(off.reward, OffPolicyReward::Sqil(SqilConfig { demo_fraction: 0.25, absorbing: Some(false) }));
     assert_eq!(JobSpec::parse(&spec.to_toml()).unwrap(), spec);
     assert_eq!(err("algo = \"sqil\"\n[env]\nid = \"CartPole-v1\"\n").field, "demos");
     assert_eq!(err(&text.replace("[sqil]", "[ppo]\nepochs = 2\n[sqil]")).field, "ppo");
@@ -367,6 +368,34 @@ fn an_update_of_too_many_gradient_steps_is_refused_naming_its_fields() {
 
 /// GAIL's reward in a job of `env` (TOML lines of `[env]`) with `gail`
 /// (lines of `[gail]`), and the job's warnings.
+fn sqil_absorbing_of(env: &str, sqil: &str) -> (bool, Vec<String>) {
+    let text = format!("algo = \"sqil\"\n[env]\n{env}\n[sqil]\n{sqil}\n[demos]\npath = \"demos.safetensors\"\n");
+    let spec = JobSpec::parse(&text).unwrap();
+    let Some(OffPolicyReward::Sqil(sqil)) = spec.policy().and_then(PolicySpec::off_policy).map(|o| &o.reward) else { panic!("a sqil job") };
+    assert!(sqil.absorbing.is_some(), "the choice is made at parse");
+    assert_eq!(JobSpec::parse(&spec.to_toml()).unwrap(), spec, "the choice is in spec.toml");
+    (sqil.absorbing(), spec.warnings())
+}
+
+#[test]
+fn sqils_absorbing_state_follows_how_the_episodes_end_and_a_cut_at_the_goal_is_warned_of() {
+    let acrobot = "id = \"external:Acrobot-v1\"\nmax_episode_steps = 500\n\
+        observation_space = { type = \"box\", low = [-1, -1, -1, -1, -13, -29], high = [1, 1, 1, 1, 13, 29] }\n\
+        action_space = { type = \"discrete\", n = 3 }";
+    let success = format!("{acrobot}\ntermination = \"success\"");
+    assert_eq!(sqil_absorbing_of(&success, ""), (true, vec![]));
+    let (absorbing, warnings) = sqil_absorbing_of(&success, "absorbing = false");
+    assert!(!absorbing, "the file's choice stands");
+    assert!(warnings.len() == 1 && warnings[0].starts_with("sqil.absorbing:") && warnings[0].contains("only on success"), "{warnings:?}");
+    // Unsaid, an end may be the goal: absorbing.
+    assert_eq!(sqil_absorbing_of(acrobot, ""), (true, vec![]));
+    assert_eq!(sqil_absorbing_of("id = \"LunarLander-v3\"", ""), (true, vec![]));
+    // Only failure, or no end at all: the terminal cut (CartPole's measured runs).
+    assert_eq!(sqil_absorbing_of("id = \"CartPole-v1\"", ""), (false, vec![]));
+    assert_eq!(sqil_absorbing_of("id = \"Pendulum-v1\"", ""), (false, vec![]));
+    assert_eq!(sqil_absorbing_of("id = \"CartPole-v1\"", "absorbing = true"), (true, vec![]));
+}
+
 fn gail_reward_of(env: &str, gail: &str) -> (GailReward, Vec<String>) {
     let text = format!("algo = \"gail\"\n[env]\n{env}\n[gail]\n{gail}\n[demos]\npath = \"demos.safetensors\"\n");
     let spec = JobSpec::parse(&text).unwrap();

@@ -17,18 +17,13 @@
 //! choice: unbiased in sign, so neither survival nor ending early pays by
 //! itself).
 //!
-//! Absorbing states (the paper's section 4.2): an episode that terminates
-//! does not stop there. Its last step leads to the absorbing state s_a,
-//! which then leads to itself for ever; both are ordinary transitions to
-//! the critics (they bootstrap, no `done` cut) and to the discriminator,
-//! which learns the reward of s_a like any other — so ending an episode is
-//! worth whatever the demos make it, not a fixed 0. The critics and the
-//! discriminator take a last input, the absorbing flag (1 in s_a, whose
-//! observation is all zeros); the actor does not (it never acts in s_a: its
-//! rows are left out of the actor's step). [`absorbing_rows`] builds them
-//! from sampled transitions: each terminal one's next state becomes s_a,
-//! and it adds one s_a -> s_a row (zero action), as the paper adds one per
-//! terminated episode to its buffer.
+//! Absorbing states (the paper's section 4.2, algo/absorbing.rs): an
+//! episode that terminates leads to the absorbing state s_a, which leads to
+//! itself for ever; the critics bootstrap through it (no `done` cut) and the
+//! discriminator learns the reward of s_a like any other state's — so
+//! ending an episode is worth whatever the demos make it, not a fixed 0.
+//! The critics and the discriminator take the absorbing flag as a last
+//! input; the actor does not.
 
 use irl_core::Space;
 use irl_core::arch::PolicyArch;
@@ -39,11 +34,12 @@ use rand::SeedableRng;
 use rand_pcg::Pcg64;
 use tch::{Kind, Tensor, nn};
 
-use super::sac::{Sac, SacBatch, SacStats};
+use super::absorbing::{FlaggedRows, absorbing_rows};
+use super::sac::{Sac, SacStats};
 use super::{AlgoError, OffPolicyObjective, Replay, RewardStats, check_finite, discriminator_accuracy};
 use crate::checkpoint::State;
 use crate::optim::Adam;
-use crate::replay::{ReplayBuffer, Transitions};
+use crate::replay::ReplayBuffer;
 
 /// DAC as an off-policy job's objective: the discriminator, the
 /// demonstrations it learns from, and its last step's figures.
@@ -68,19 +64,10 @@ impl OffPolicyObjective for DacObjective {
         let t = FlaggedRows::of(&absorbing_rows(&replay.buffer.sample(replay.rng, n), obs_dim, action_dim), action_dim);
         if sac.updates().is_multiple_of(self.dac.config.update_every) {
             let d = FlaggedRows::of(&absorbing_rows(&self.demos.sample(replay.rng, n), obs_dim, action_dim), action_dim);
-            self.stats = self.dac.update(&d.input(), &t.input())?;
+            self.stats = self.dac.update(&input(&d), &input(&t))?;
         }
         let rewards = self.dac.reward(&t.obs, &t.actions);
-        // No row is terminal: an episode's end leads to the absorbing state.
-        let batch = SacBatch {
-            terminals: rewards.zeros_like(),
-            rewards,
-            obs: t.obs,
-            actions: t.actions,
-            next_obs: t.next_obs,
-            policy_rows: Some(t.real),
-        };
-        sac.update(actor, &batch)
+        sac.update(actor, &t.into_batch(rewards))
     }
 
     /// The critics take the absorbing flag as a last input.
@@ -105,67 +92,9 @@ impl OffPolicyObjective for DacObjective {
     }
 }
 
-/// DAC's rows with the absorbing flag, as tensors.
-struct FlaggedRows {
-    obs: Tensor,
-    actions: Tensor,
-    next_obs: Tensor,
-    real: Tensor,
-}
-
-impl FlaggedRows {
-    fn of(rows: &AbsorbingRows, action_dim: usize) -> Self {
-        let n = (rows.actions.len() / action_dim.max(1)) as i64;
-        Self {
-            obs: Tensor::from_slice(&rows.obs).view([n, -1]),
-            actions: Tensor::from_slice(&rows.actions).view([n, action_dim as i64]),
-            next_obs: Tensor::from_slice(&rows.next_obs).view([n, -1]),
-            real: Tensor::from_slice(&rows.real),
-        }
-    }
-
-    fn input(&self) -> DacInput<'_> {
-        DacInput { obs: &self.obs, actions: &self.actions, real: &self.real }
-    }
-}
-
-/// Transitions with the absorbing state: observations carry the flag as a
-/// last column, no row is terminal.
-#[derive(Debug, PartialEq)]
-pub(crate) struct AbsorbingRows {
-    /// `n x (obs_dim + 1)`.
-    pub(crate) obs: Vec<f32>,
-    pub(crate) actions: Vec<f32>,
-    /// `n x (obs_dim + 1)`.
-    pub(crate) next_obs: Vec<f32>,
-    /// The rows of real states, in order (the actor's step and the
-    /// normalizer see only these).
-    pub(crate) real: Vec<i64>,
-}
-
-/// `t`'s rows with the flag 0 (a terminal row's next state s_a), then one
-/// s_a -> s_a row, action zero, per terminal row.
-pub(crate) fn absorbing_rows(t: &Transitions, obs_dim: usize, action_dim: usize) -> AbsorbingRows {
-    let n = t.terminals.len();
-    let mut absorbing = vec![0f32; obs_dim + 1];
-    absorbing[obs_dim] = 1.0;
-    let mut rows = AbsorbingRows { obs: Vec::new(), actions: t.actions.clone(), next_obs: Vec::new(), real: (0..n as i64).collect() };
-    for i in 0..n {
-        rows.obs.extend_from_slice(&t.obs[i * obs_dim..(i + 1) * obs_dim]);
-        rows.obs.push(0.0);
-        if t.terminals[i] > 0.5 {
-            rows.next_obs.extend_from_slice(&absorbing);
-        } else {
-            rows.next_obs.extend_from_slice(&t.next_obs[i * obs_dim..(i + 1) * obs_dim]);
-            rows.next_obs.push(0.0);
-        }
-    }
-    for _ in t.terminals.iter().filter(|d| **d > 0.5) {
-        rows.obs.extend_from_slice(&absorbing);
-        rows.next_obs.extend_from_slice(&absorbing);
-        rows.actions.extend(std::iter::repeat_n(0.0, action_dim));
-    }
-    rows
+/// Flagged rows as the discriminator takes them.
+fn input(rows: &FlaggedRows) -> DacInput<'_> {
+    DacInput { obs: &rows.obs, actions: &rows.actions, real: &rows.real }
 }
 
 /// Rows as the discriminator takes them: flagged observations
@@ -329,33 +258,5 @@ mod tests {
         let at_mean = Tensor::from_slice(&[100.0f32, 0.0, 0.0, 1.0]).view([2, 2]);
         let r = dac.reward(&at_mean, &Tensor::zeros([2, 1], (Kind::Float, tch::Device::Cpu)));
         assert!((r.double_value(&[1]) - r.double_value(&[0]) - 2.5).abs() < 1e-4, "{r:?}");
-    }
-
-    #[test]
-    fn a_terminal_step_leads_to_the_absorbing_state_which_leads_to_itself() {
-        // Two rows of a 2-d observation, 1-d action; the second is terminal.
-        let t = Transitions {
-            obs: vec![1.0, 2.0, 3.0, 4.0],
-            actions: vec![0.5, -0.5],
-            env_rewards: vec![0.0, 0.0],
-            next_obs: vec![3.0, 4.0, 9.0, 9.0],
-            terminals: vec![0.0, 1.0],
-            policy_versions: vec![1, 1],
-        };
-        let rows = absorbing_rows(&t, 2, 1);
-        let want = AbsorbingRows {
-            // The real rows flagged 0, then s_a = (0, 0, flag 1).
-            obs: vec![1.0, 2.0, 0.0, 3.0, 4.0, 0.0, 0.0, 0.0, 1.0],
-            // s_a's action is zero.
-            actions: vec![0.5, -0.5, 0.0],
-            // The terminal step's next state is s_a (its own 9, 9 is dropped),
-            // and s_a leads to s_a.
-            next_obs: vec![3.0, 4.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 1.0],
-            real: vec![0, 1],
-        };
-        assert_eq!(rows, want);
-        // Without a terminal row nothing is added.
-        let cut = Transitions { terminals: vec![0.0, 0.0], ..t };
-        assert_eq!(absorbing_rows(&cut, 2, 1).obs.len(), 6);
     }
 }

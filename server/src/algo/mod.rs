@@ -22,6 +22,9 @@
 //! - [`sac::EnvReward`]: the environment's reward (`algo = "rl"` with SAC).
 //! - [`sqil`]: demonstrations rewarded 1, the replay 0.
 //! - [`dac`]: a discriminator trained off-policy, with absorbing states.
+//!
+//! [`absorbing`]: the absorbing state that DAC's and SQIL's episodes end
+//! in, so that an end is worth what the demonstrations make it.
 //! - [`iq_learn`]: no reward; a critic loss that takes the TD loss's place.
 //!
 //! And [`bc`], behavioural cloning, alone or as a warm start; [`maxent`],
@@ -34,6 +37,7 @@
 //! into advantages.
 
 pub(crate) mod a2c;
+pub(crate) mod absorbing;
 pub(crate) mod advantage;
 pub(crate) mod airl;
 pub(crate) mod batch;

@@ -1,0 +1,173 @@
+//! Absorbing states (Kostrikov et al. 2019, section 4.2), for the
+//! off-policy imitation objectives whose rewards would otherwise be biased
+//! by how episodes end: DAC (dac.rs) and SQIL (sqil.rs).
+//!
+//! With the usual terminal cut (y = r, no bootstrap, on a terminal step),
+//! an episode's end is worth exactly 0 whatever the demonstrations did
+//! there. A method that pays a positive reward per step (SQIL's label 1,
+//! `-log(1 - D)`) then pays the policy to put off any end, the goal
+//! included; one that pays a negative one pays it to end early. Instead,
+//! a terminal step leads to the absorbing state s_a, which leads to itself
+//! for ever: both are ordinary transitions (they bootstrap, no row is
+//! terminal), so the critics learn s_a's worth from the rewards its rows
+//! get, like any other state's. s_a is the all-zero observation with a
+//! last input, the absorbing flag, set to 1 (real states: 0); the critics
+//! take the flag, the actor does not (it never acts in s_a: s_a's rows are
+//! left out of its step, [`SacBatch::policy_rows`]).
+//!
+//! [`absorbing_rows`] builds them from sampled transitions: each terminal
+//! one's next state becomes s_a, and one s_a -> s_a row (zero action) is
+//! added per terminal row, as the paper adds one per terminated episode to
+//! its buffer.
+
+use tch::Tensor;
+
+use super::sac::SacBatch;
+use crate::replay::Transitions;
+
+/// Transitions with the absorbing state: observations carry the flag as a
+/// last column, no row is terminal.
+#[derive(Debug, PartialEq)]
+pub(crate) struct AbsorbingRows {
+    /// `n x (obs_dim + 1)`.
+    pub(crate) obs: Vec<f32>,
+    pub(crate) actions: Vec<f32>,
+    /// `n x (obs_dim + 1)`.
+    pub(crate) next_obs: Vec<f32>,
+    /// The rows of real states, in order (the actor's step and the
+    /// normalizer see only these).
+    pub(crate) real: Vec<i64>,
+}
+
+impl AbsorbingRows {
+    /// `other`'s rows after these (its real rows renumbered after them);
+    /// `action_dim` is the flat width of an action.
+    pub(crate) fn append(&mut self, other: AbsorbingRows, action_dim: usize) {
+        let offset = (self.actions.len() / action_dim.max(1)) as i64;
+        self.obs.extend(other.obs);
+        self.actions.extend(other.actions);
+        self.next_obs.extend(other.next_obs);
+        self.real.extend(other.real.into_iter().map(|i| i + offset));
+    }
+
+    /// How many rows there are.
+    pub(crate) fn len(&self, action_dim: usize) -> usize {
+        self.actions.len() / action_dim.max(1)
+    }
+}
+
+/// `t`'s rows with the flag 0 (a terminal row's next state s_a), then one
+/// s_a -> s_a row, action zero, per terminal row.
+pub(crate) fn absorbing_rows(t: &Transitions, obs_dim: usize, action_dim: usize) -> AbsorbingRows {
+    let n = t.terminals.len();
+    let mut absorbing = vec![0f32; obs_dim + 1];
+    absorbing[obs_dim] = 1.0;
+    let mut rows = AbsorbingRows { obs: Vec::new(), actions: t.actions.clone(), next_obs: Vec::new(), real: (0..n as i64).collect() };
+    for i in 0..n {
+        rows.obs.extend_from_slice(&t.obs[i * obs_dim..(i + 1) * obs_dim]);
+        rows.obs.push(0.0);
+        if t.terminals[i] > 0.5 {
+            rows.next_obs.extend_from_slice(&absorbing);
+        } else {
+            rows.next_obs.extend_from_slice(&t.next_obs[i * obs_dim..(i + 1) * obs_dim]);
+            rows.next_obs.push(0.0);
+        }
+    }
+    for _ in t.terminals.iter().filter(|d| **d > 0.5) {
+        rows.obs.extend_from_slice(&absorbing);
+        rows.next_obs.extend_from_slice(&absorbing);
+        rows.actions.extend(std::iter::repeat_n(0.0, action_dim));
+    }
+    rows
+}
+
+/// [`AbsorbingRows`] as tensors.
+pub(crate) struct FlaggedRows {
+    /// `[n, obs_dim + 1]`.
+    pub(crate) obs: Tensor,
+    /// `[n, action_dim]`.
+    pub(crate) actions: Tensor,
+    /// `[n, obs_dim + 1]`.
+    pub(crate) next_obs: Tensor,
+    /// `[k]`: the indices of the real rows.
+    pub(crate) real: Tensor,
+}
+
+impl FlaggedRows {
+    pub(crate) fn of(rows: &AbsorbingRows, action_dim: usize) -> Self {
+        let n = rows.len(action_dim) as i64;
+        Self {
+            obs: Tensor::from_slice(&rows.obs).view([n, -1]),
+            actions: Tensor::from_slice(&rows.actions).view([n, action_dim as i64]),
+            next_obs: Tensor::from_slice(&rows.next_obs).view([n, -1]),
+            real: Tensor::from_slice(&rows.real),
+        }
+    }
+
+    /// SAC's minibatch of these rows with `rewards` (`[n]`): no row is
+    /// terminal (an episode's end leads to s_a), and the actor steps on the
+    /// real rows only.
+    pub(crate) fn into_batch(self, rewards: Tensor) -> SacBatch {
+        SacBatch {
+            terminals: rewards.zeros_like(),
+            rewards,
+            obs: self.obs,
+            actions: self.actions,
+            next_obs: self.next_obs,
+            policy_rows: Some(self.real),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_terminal_step_leads_to_the_absorbing_state_which_leads_to_itself() {
+        // Two rows of a 2-d observation, 1-d action; the second is terminal.
+        let t = Transitions {
+            obs: vec![1.0, 2.0, 3.0, 4.0],
+            actions: vec![0.5, -0.5],
+            env_rewards: vec![0.0, 0.0],
+            next_obs: vec![3.0, 4.0, 9.0, 9.0],
+            terminals: vec![0.0, 1.0],
+            policy_versions: vec![1, 1],
+        };
+        let rows = absorbing_rows(&t, 2, 1);
+        let want = AbsorbingRows {
+            // The real rows flagged 0, then s_a = (0, 0, flag 1).
+            obs: vec![1.0, 2.0, 0.0, 3.0, 4.0, 0.0, 0.0, 0.0, 1.0],
+            // s_a's action is zero.
+            actions: vec![0.5, -0.5, 0.0],
+            // The terminal step's next state is s_a (its own 9, 9 is dropped),
+            // and s_a leads to s_a.
+            next_obs: vec![3.0, 4.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 1.0],
+            real: vec![0, 1],
+        };
+        assert_eq!(rows, want);
+        // Without a terminal row nothing is added.
+        let cut = Transitions { terminals: vec![0.0, 0.0], ..t };
+        assert_eq!(absorbing_rows(&cut, 2, 1).obs.len(), 6);
+    }
+
+    #[test]
+    fn appended_rows_keep_their_order_and_their_real_rows_are_renumbered() {
+        let t = |obs: f32, terminal: f32| Transitions {
+            obs: vec![obs],
+            actions: vec![obs],
+            env_rewards: vec![0.0],
+            next_obs: vec![obs + 1.0],
+            terminals: vec![terminal],
+            policy_versions: vec![0],
+        };
+        // Two rows (a terminal one and its s_a loop), then one.
+        let mut rows = absorbing_rows(&t(1.0, 1.0), 1, 1);
+        rows.append(absorbing_rows(&t(5.0, 0.0), 1, 1), 1);
+        assert_eq!(rows.obs, vec![1.0, 0.0, 0.0, 1.0, 5.0, 0.0]);
+        assert_eq!(rows.actions, vec![1.0, 0.0, 5.0]);
+        assert_eq!(rows.next_obs, vec![0.0, 1.0, 0.0, 1.0, 6.0, 0.0]);
+        assert_eq!(rows.real, vec![0, 2]);
+        assert_eq!(rows.len(1), 3);
+    }
+}
