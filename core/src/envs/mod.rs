@@ -36,7 +36,10 @@ pub struct EnvInfo {
 /// sign hangs on it: `-log(1-D)` is positive, a bonus for every step the
 /// policy survives, which pays it to put off an end that means success;
 /// `log D` is negative, a cost per step, which pays it to reach any end
-/// soon, a failure too (docs/ALGORITHMS.md, "GAIL's reward sign").
+/// soon, a failure too (docs/ALGORITHMS.md, "GAIL's reward on tasks that
+/// end on success"). So does SQIL's absorbing state: on unless episodes
+/// end only on failure or never (docs/ALGORITHMS.md, "SQIL's absorbing
+/// state").
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Termination {

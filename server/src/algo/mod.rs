@@ -20,12 +20,12 @@
 //! discrete), and what it optimizes, behind [`OffPolicyObjective`] (how a
 //! minibatch is drawn from the replay and the demonstrations, and rewarded):
 //! - [`sac::EnvReward`]: the environment's reward (`algo = "rl"` with SAC).
-//! - [`sqil`]: demonstrations rewarded 1, the replay 0.
+//! - [`sqil`]: demonstrations rewarded 1, the replay 0, with absorbing states.
 //! - [`dac`]: a discriminator trained off-policy, with absorbing states.
-//!
-//! [`absorbing`]: the absorbing state that DAC's and SQIL's episodes end
-//! in, so that an end is worth what the demonstrations make it.
 //! - [`iq_learn`]: no reward; a critic loss that takes the TD loss's place.
+//!
+//! [`absorbing`] holds the absorbing state that DAC's and SQIL's episodes
+//! end in, so that an end is worth what the demonstrations make it.
 //!
 //! And [`bc`], behavioural cloning, alone or as a warm start; [`maxent`],
 //! MaxEnt IRL with known dynamics on a tabular MDP, solved exactly;
