@@ -81,6 +81,26 @@ pub(crate) fn absorbing_rows(t: &Transitions, obs_dim: usize, action_dim: usize)
     rows
 }
 
+/// `rows` (as [`absorbing_rows`] made them) with each s_a -> s_a row
+/// repeated for every action of a discrete space of `n` (1, 2, ... after
+/// the row's 0). The critics' target in s_a, V(s_a) = Σ_a π(a|s_a) Q(s_a,
+/// a) - α log π, weighs every action's Q by a policy that is never trained
+/// there; with action 0's rows alone the other actions' Q in s_a are
+/// whatever the network extrapolates, and V(s_a) drifts with them.
+pub(crate) fn loop_every_action(mut rows: AbsorbingRows, n: usize, obs_dim: usize) -> AbsorbingRows {
+    let loops = rows.len(1) - rows.real.len();
+    let mut absorbing = vec![0f32; obs_dim + 1];
+    absorbing[obs_dim] = 1.0;
+    for _ in 0..loops {
+        for action in 1..n {
+            rows.obs.extend_from_slice(&absorbing);
+            rows.next_obs.extend_from_slice(&absorbing);
+            rows.actions.push(action as f32);
+        }
+    }
+    rows
+}
+
 /// [`AbsorbingRows`] as tensors.
 pub(crate) struct FlaggedRows {
     /// `[n, obs_dim + 1]`.
@@ -149,6 +169,27 @@ mod tests {
         // Without a terminal row nothing is added.
         let cut = Transitions { terminals: vec![0.0, 0.0], ..t };
         assert_eq!(absorbing_rows(&cut, 2, 1).obs.len(), 6);
+    }
+
+    #[test]
+    fn with_discrete_actions_the_absorbing_state_loops_under_every_action() {
+        let t = Transitions {
+            obs: vec![1.0, 2.0],
+            actions: vec![1.0, 2.0],
+            env_rewards: vec![0.0, 0.0],
+            next_obs: vec![3.0, 4.0],
+            terminals: vec![1.0, 0.0],
+            policy_versions: vec![0, 0],
+        };
+        // Three actions: s_a -> s_a under 0 (absorbing_rows'), then 1 and 2.
+        let rows = loop_every_action(absorbing_rows(&t, 1, 1), 3, 1);
+        assert_eq!(rows.obs, vec![1.0, 0.0, 2.0, 0.0, 0.0, 1.0, 0.0, 1.0, 0.0, 1.0]);
+        assert_eq!(rows.actions, vec![1.0, 2.0, 0.0, 1.0, 2.0]);
+        assert_eq!(rows.next_obs, vec![0.0, 1.0, 4.0, 0.0, 0.0, 1.0, 0.0, 1.0, 0.0, 1.0]);
+        assert_eq!(rows.real, vec![0, 1]);
+        // No terminal row, no loop to repeat.
+        let cut = Transitions { terminals: vec![0.0, 0.0], ..t };
+        assert_eq!(loop_every_action(absorbing_rows(&cut, 1, 1), 3, 1).actions, vec![1.0, 2.0]);
     }
 
     #[test]

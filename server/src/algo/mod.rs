@@ -205,7 +205,7 @@ pub(crate) fn build_off_policy_objective(
     };
     Ok(match reward {
         OffPolicyReward::Env => Box::new(sac::EnvReward),
-        OffPolicyReward::Sqil(c) => Box::new(sqil::Sqil::new(c.clone(), demos()?)),
+        OffPolicyReward::Sqil(c) => Box::new(sqil::Sqil::new(c.clone(), demos()?, shapes.action_space)),
         OffPolicyReward::Dac(c) => {
             let mut init = Pcg64::seed_from_u64(SeedStream::RewardInit.of(seed));
             let dac =

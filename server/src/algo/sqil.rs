@@ -16,12 +16,15 @@
 //! are labelled as their source is: 1 from the demonstrations, 0 from the
 //! replay. The critics bootstrap through s_a (no row is terminal), so
 //! ending where the expert ended is worth what staying on its states is.
+//! With discrete actions s_a's loop is a row under every action (the
+//! critics' V(s_a) weighs them all; algo/absorbing.rs, `loop_every_action`).
 
+use irl_core::Space;
 use irl_core::nets::PolicyNet;
 use irl_jobfile::SqilConfig;
 use tch::Tensor;
 
-use super::absorbing::{AbsorbingRows, FlaggedRows, absorbing_rows};
+use super::absorbing::{AbsorbingRows, FlaggedRows, absorbing_rows, loop_every_action};
 use super::sac::{Sac, SacBatch, SacStats};
 use super::{AlgoError, OffPolicyObjective, Replay};
 use crate::replay::{ReplayBuffer, Transitions};
@@ -30,11 +33,17 @@ pub(crate) struct Sqil {
     config: SqilConfig,
     /// The demonstrations' transitions.
     demos: ReplayBuffer,
+    /// How many actions, for a discrete action space (None: a box).
+    discrete: Option<usize>,
 }
 
 impl Sqil {
-    pub(crate) fn new(config: SqilConfig, demos: ReplayBuffer) -> Self {
-        Self { config, demos }
+    pub(crate) fn new(config: SqilConfig, demos: ReplayBuffer, action_space: &Space) -> Self {
+        let discrete = match action_space {
+            Space::Discrete { n } => Some(*n),
+            Space::Box { .. } => None,
+        };
+        Self { config, demos, discrete }
     }
 }
 
@@ -48,7 +57,7 @@ impl OffPolicyObjective for Sqil {
         let demo_rows = self.demos.sample(replay.rng, from_demos);
         let dims = (replay.obs_dim, replay.action_dim);
         let batch = if self.config.absorbing() {
-            let (rows, rewards) = absorbing_minibatch(&replay_rows, &demo_rows, dims);
+            let (rows, rewards) = absorbing_minibatch(&replay_rows, &demo_rows, dims, self.discrete);
             FlaggedRows::of(&rows, replay.action_dim).into_batch(Tensor::from_slice(&rewards))
         } else {
             let (from_replay, mut rows) = (replay_rows.env_rewards.len(), replay_rows);
@@ -72,12 +81,25 @@ fn labels(replay_rows: usize, rows: usize) -> Vec<f32> {
 }
 
 /// The replay's rows with their absorbing rows, then the demonstrations'
-/// with theirs, and the labels: 0 on every replay row (s_a's included), 1
-/// on every demonstration row.
-fn absorbing_minibatch(replay: &Transitions, demos: &Transitions, (obs_dim, action_dim): (usize, usize)) -> (AbsorbingRows, Vec<f32>) {
-    let mut rows = absorbing_rows(replay, obs_dim, action_dim);
+/// with theirs (s_a's loop under each of `discrete` actions), and the
+/// labels: 0 on every replay row (s_a's included), 1 on every
+/// demonstration row.
+fn absorbing_minibatch(
+    replay: &Transitions,
+    demos: &Transitions,
+    (obs_dim, action_dim): (usize, usize),
+    discrete: Option<usize>,
+) -> (AbsorbingRows, Vec<f32>) {
+    let flagged = |t: &Transitions| {
+        let rows = absorbing_rows(t, obs_dim, action_dim);
+        match discrete {
+            Some(n) => loop_every_action(rows, n, obs_dim),
+            None => rows,
+        }
+    };
+    let mut rows = flagged(replay);
     let from_replay = rows.len(action_dim);
-    rows.append(absorbing_rows(demos, obs_dim, action_dim), action_dim);
+    rows.append(flagged(demos), action_dim);
     let rewards = labels(from_replay, rows.len(action_dim));
     (rows, rewards)
 }
@@ -110,7 +132,7 @@ mod tests {
         };
         let (replay, demos) = (buffer(7.0, 1.0), buffer(-2.0, 2.0));
         let mut rng = Pcg64::seed_from_u64(1);
-        let sqil = Sqil::new(SqilConfig { demo_fraction: 0.25, absorbing: Some(false) }, demos);
+        let sqil = Sqil::new(SqilConfig { demo_fraction: 0.25, absorbing: Some(false) }, demos, &Space::Discrete { n: 2 });
         let from_demos = sqil.config.demo_rows(8);
         let mut rows = replay.sample(&mut rng, 8 - from_demos);
         rows.extend(sqil.demos.sample(&mut rng, from_demos));
@@ -139,7 +161,7 @@ mod tests {
         // (3 -> terminal); the demos: one terminal step (5 -> terminal).
         let replay = transitions(&[(1.0, 2.0, false), (3.0, 9.0, true)]);
         let demos = transitions(&[(5.0, 9.0, true)]);
-        let (rows, rewards) = absorbing_minibatch(&replay, &demos, (1, 1));
+        let (rows, rewards) = absorbing_minibatch(&replay, &demos, (1, 1), None);
         // Rows: replay 1 -> 2, replay 3 -> s_a, replay s_a -> s_a, demo 5 ->
         // s_a, demo s_a -> s_a; s_a = (0, flag 1), real states flagged 0.
         assert_eq!(rows.obs, vec![1.0, 0.0, 3.0, 0.0, 0.0, 1.0, 5.0, 0.0, 0.0, 1.0]);
@@ -159,13 +181,26 @@ mod tests {
         assert_eq!(policy_rows, vec![0, 1, 3]);
 
         // Without a terminal row nothing is added: labels as before, flag 0.
-        let (rows, rewards) = absorbing_minibatch(&transitions(&[(1.0, 2.0, false)]), &transitions(&[(5.0, 6.0, false)]), (1, 1));
+        let (rows, rewards) =
+            absorbing_minibatch(&transitions(&[(1.0, 2.0, false)]), &transitions(&[(5.0, 6.0, false)]), (1, 1), Some(2));
         assert_eq!((rows.obs, rows.real, rewards), (vec![1.0, 0.0, 5.0, 0.0], vec![0, 1], vec![0.0, 1.0]));
+
+        // Two discrete actions: each s_a loop also under action 1, labelled
+        // as its source (the demos' actions here are indices 0 and 1).
+        let replay = transitions(&[(3.0, 9.0, true)]);
+        let demos = Transitions { actions: vec![1.0], ..transitions(&[(5.0, 9.0, true)]) };
+        let (rows, rewards) = absorbing_minibatch(&replay, &demos, (1, 1), Some(2));
+        assert_eq!(rows.actions, vec![0.3, 0.0, 1.0, 1.0, 0.0, 1.0]);
+        assert_eq!(rows.real, vec![0, 3]);
+        assert_eq!(rewards, vec![0.0, 0.0, 0.0, 1.0, 1.0, 1.0]);
     }
 
     #[test]
     fn the_critics_take_the_flag_only_with_the_absorbing_state() {
-        let sqil = |absorbing| Sqil::new(SqilConfig { absorbing: Some(absorbing), ..Default::default() }, ReplayBuffer::new(1, 3, 1));
+        let sqil = |absorbing| {
+            let config = SqilConfig { absorbing: Some(absorbing), ..Default::default() };
+            Sqil::new(config, ReplayBuffer::new(1, 3, 1), &Space::Discrete { n: 2 })
+        };
         assert_eq!(sqil(true).critic_obs_dim(3), 4);
         assert_eq!(sqil(false).critic_obs_dim(3), 3);
     }
