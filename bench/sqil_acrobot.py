@@ -4,11 +4,11 @@ the bar; else at 500 steps) through the Python worker, with and without
 the absorbing state (issue 27, Python user's defect 4), per seed; the
 evaluations' returns as the job went (metrics.csv) and summary.json.
 
-    .venv-test/bin/python bench/sqil_acrobot.py [--seeds 1 2 3] [--iterations 400] [--absorbing true false]
+    .venv-test/bin/python bench/sqil_acrobot.py [--seeds 1 2 3] [--iterations 400] [--absorbing false true]
 
 Demos: 10 episodes (seeds 100-109) of a heuristic expert, the torque
 following the second joint's velocity (tests/python/success_envs.py:
--72 to -138, mean about -78; random: -500). Each run: a fresh irl-server
+-72 to -138, mean -93.7; random: -500). Each run: a fresh irl-server
 on a free loopback port, one `python -m irl.worker --slots 2` serving
 Acrobot-v1, and one SQIL job, the CartPole example's SAC settings
 (examples/sqil-cartpole.toml), 50 env steps an iteration, an evaluation
@@ -62,8 +62,7 @@ absorbing = {absorbing}
 """
 
 
-def run(seed, absorbing, iterations, demos, tmp):
-    out = tmp / f"seed{seed}-{absorbing}"
+def run(seed, absorbing, iterations, demos, out):
     server = subprocess.Popen([BIN / "irl-server", "--listen", "127.0.0.1:0", "--print-address", "--data-dir", out / "data"],
                               stdout=subprocess.PIPE, text=True, env=ENV)
     url = "http://" + server.stdout.readline().split()[-1]
@@ -103,9 +102,9 @@ def main():
         made = subprocess.run([PY, ROOT / "tests" / "python" / "success_envs.py", "acrobot-demos", demos, "10"],
                               check=True, capture_output=True, text=True, env=ENV)
         print(f"demos: {made.stdout.strip()}")
-        for seed in args.seeds:
+        for i, seed in enumerate(args.seeds):  # a seed may repeat: the learner's timing varies
             for absorbing in args.absorbing:
-                run(seed, absorbing, args.iterations, demos, tmp)
+                run(seed, absorbing, args.iterations, demos, tmp / f"{i}-seed{seed}-{absorbing}")
 
 
 if __name__ == "__main__":

@@ -6,7 +6,10 @@
 //! episode, while SQIL with the terminal cut and GAIL with `-log(1 - D)`,
 //! both paid for every step on the demos' states and nothing for the
 //! goal, learn to keep away from it (docs/ALGORITHMS.md). Each job takes
-//! 5-10 s here.
+//! 5-10 s here. The report's task, gymnasium's Acrobot-v1, is measured in
+//! bench/sqil_acrobot.py: its 20,000 env steps take 30 s, and how the
+//! asynchronous learner's timing falls moves its result too much for a
+//! test (-74 to -250 for one seed, -500 before).
 
 use std::path::Path;
 use std::process::Command;

@@ -181,8 +181,7 @@ mod tests {
         assert_eq!(policy_rows, vec![0, 1, 3]);
 
         // Without a terminal row nothing is added: labels as before, flag 0.
-        let (rows, rewards) =
-            absorbing_minibatch(&transitions(&[(1.0, 2.0, false)]), &transitions(&[(5.0, 6.0, false)]), (1, 1), Some(2));
+        let (rows, rewards) = absorbing_minibatch(&transitions(&[(1.0, 2.0, false)]), &transitions(&[(5.0, 6.0, false)]), (1, 1), Some(2));
         assert_eq!((rows.obs, rows.real, rewards), (vec![1.0, 0.0, 5.0, 0.0], vec![0, 1], vec![0.0, 1.0]));
 
         // Two discrete actions: each s_a loop also under action 1, labelled
