@@ -8,6 +8,12 @@
 //! success, like landing, where a positive per-step reward would teach the
 //! agent to hover). Observations are normalized by running statistics and
 //! discrete actions one-hot encoded inside the discriminator.
+//!
+//! No absorbing state (SQIL and DAC have one, algo/absorbing.rs): the
+//! terminal cut values an end at 0, the best any state is worth under
+//! `log D` and the worst under `-log(1 - D)`, and the default sign follows
+//! how the episodes end (`irl_core::envs::Termination`), so the cut's bias
+//! points the task's way (docs/ALGORITHMS.md, "SQIL's absorbing state").
 
 use crate::checkpoint::State;
 use crate::optim::{Adam, AdamConfig};
