@@ -20,9 +20,12 @@
 //! discrete), and what it optimizes, behind [`OffPolicyObjective`] (how a
 //! minibatch is drawn from the replay and the demonstrations, and rewarded):
 //! - [`sac::EnvReward`]: the environment's reward (`algo = "rl"` with SAC).
-//! - [`sqil`]: demonstrations rewarded 1, the replay 0.
+//! - [`sqil`]: demonstrations rewarded 1, the replay 0, with absorbing states.
 //! - [`dac`]: a discriminator trained off-policy, with absorbing states.
 //! - [`iq_learn`]: no reward; a critic loss that takes the TD loss's place.
+//!
+//! [`absorbing`] holds the absorbing state that DAC's and SQIL's episodes
+//! end in, so that an end is worth what the demonstrations make it.
 //!
 //! And [`bc`], behavioural cloning, alone or as a warm start; [`maxent`],
 //! MaxEnt IRL with known dynamics on a tabular MDP, solved exactly;
@@ -34,6 +37,7 @@
 //! into advantages.
 
 pub(crate) mod a2c;
+pub(crate) mod absorbing;
 pub(crate) mod advantage;
 pub(crate) mod airl;
 pub(crate) mod batch;
@@ -201,7 +205,7 @@ pub(crate) fn build_off_policy_objective(
     };
     Ok(match reward {
         OffPolicyReward::Env => Box::new(sac::EnvReward),
-        OffPolicyReward::Sqil(c) => Box::new(sqil::Sqil::new(c.clone(), demos()?)),
+        OffPolicyReward::Sqil(c) => Box::new(sqil::Sqil::new(c.clone(), demos()?, shapes.action_space)),
         OffPolicyReward::Dac(c) => {
             let mut init = Pcg64::seed_from_u64(SeedStream::RewardInit.of(seed));
             let dac =
