@@ -195,7 +195,9 @@ pub(crate) struct Export {
     /// `observation` [batch, obs_dim]; outputs `action` (deterministic:
     /// argmax, or the mean clipped to the bounds, or a squashed policy's
     /// squashed mean) and the distribution (`log_probs`, or `mean` and
-    /// `log_std`). docs/ONNX.md says how to run it.
+    /// `log_std`); and a learned reward as reward.onnx (inputs
+    /// `observation`, `action`, for IQ-Learn also `next_observation` and
+    /// `done`; output `reward`). docs/ONNX.md says how to run them.
     #[arg(long)]
     pub(crate) onnx: bool,
 }

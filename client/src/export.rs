@@ -17,9 +17,27 @@ pub(crate) async fn command(args: &Export, remote: &Remote) -> anyhow::Result<()
     let mut files = export_marked(&mut client, remote, &args.job_id, &args.out).await?;
     if args.onnx {
         files.push(write_policy_onnx(&args.out, &args.job_id)?);
+        files.extend(write_reward_onnx(&args.out)?);
     }
     println!("wrote {} files to {}", files.len(), args.out.display());
     Ok(())
+}
+
+/// reward.onnx beside an exported reward.safetensors, when the job learned
+/// a reward and it has a graph (an IQ-Learn reward of continuous actions
+/// has none: said on stderr, the export goes on).
+fn write_reward_onnx(out: &Path) -> anyhow::Result<Option<String>> {
+    let Ok(bytes) = std::fs::read(out.join("reward.safetensors")) else { return Ok(None) };
+    let model = match irl_core::onnx::reward_graph(&bytes) {
+        Ok(model) => model,
+        Err(e) => {
+            eprintln!("reward.onnx not written: {e}");
+            return Ok(None);
+        }
+    };
+    let name = "reward.onnx";
+    irl_core::write_atomically(&out.join(name), &model).with_context(|| format!("cannot write {}", out.join(name).display()))?;
+    Ok(Some(name.to_string()))
 }
 
 /// policy.onnx beside the exported policy.safetensors.

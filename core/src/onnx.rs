@@ -644,5 +644,35 @@ mod tests {
         let outputs = policy_graph(&policy_file("irl-policy/1", [3, 4])).unwrap_err().to_string();
         assert!(outputs.contains("has 3 outputs, the arch's action space needs 2"), "{outputs}");
         assert!(policy_graph(b"not a file").unwrap_err().to_string().contains("not a safetensors file"));
+        assert!(reward_graph(&policy_file("irl-policy/1", [2, 4])).unwrap_err().to_string().contains("not a reward file"));
+    }
+
+    #[test]
+    fn an_iq_learn_reward_of_continuous_actions_has_no_graph_and_says_why() {
+        let policy = PolicyArch {
+            obs_dim: 3,
+            action_space: Space::uniform_box(1, -2.0, 2.0),
+            hidden: vec![],
+            activation: Activation::Relu,
+            state_dependent_std: true,
+            init_log_std: 0.0,
+            normalize_observations: false,
+            squash: true,
+        };
+        let arch = RewardArch::IqLearn {
+            obs_dim: 3,
+            action_space: policy.action_space.clone(),
+            critic_hidden: vec![],
+            policy,
+            gamma: 0.99,
+            temperature: 0.1,
+        };
+        let metadata = HashMap::from([
+            ("format".to_string(), "irl-reward/1".to_string()),
+            ("arch".to_string(), serde_json::to_string(&arch).unwrap()),
+        ]);
+        let file = encode(&[("q1.out.bias", vec![1], Array::F32(&[0.0]))], metadata).unwrap();
+        let error = reward_graph(&file).unwrap_err().to_string();
+        assert!(error.contains("iq_learn reward of continuous actions") && error.contains("random draws"), "{error}");
     }
 }

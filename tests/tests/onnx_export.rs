@@ -3,7 +3,9 @@
 //! recorded with that policy, deterministic: the graph's action equals the
 //! action irl took, and its distribution irl's numpy runtime's, to 1e-5,
 //! for a Discrete policy, a Box policy with one log-std vector and input
-//! normalization, and SAC's squashed policy with a log-std head.
+//! normalization, and SAC's squashed policy with a log-std head; and
+//! reward.onnx (tests/python/onnx_reward_check.py) gives `irl demos
+//! score`'s reward to 1e-5 for every kind of learned reward.
 
 use std::process::Command;
 
@@ -100,5 +102,89 @@ fn an_exported_onnx_policy_acts_as_irl_does() {
                 assert!(report[key].as_f64().unwrap() < 1e-5, "{name}: {key}: {report}");
             }
         }
+    }
+}
+
+/// A short job of `algo` on `env` learning from `demos`: long enough to
+/// write its reward, not to learn it (the graph is checked, not the reward).
+fn reward_job(algo: &str, env: &str, demos: &std::path::Path, table: &str) -> String {
+    let rollout = if matches!(algo, "dac" | "iq_learn") {
+        "[rollout]\nnum_envs = 1\nenvs_per_task = 1\nsteps_per_env = 50\n[train]\nmax_iterations = 4\n[sac]\nlearning_starts = 100\nbatch_size = 32\n"
+    } else {
+        "[rollout]\nnum_envs = 2\nenvs_per_task = 1\nsteps_per_env = 64\n[train]\nmax_iterations = 1\n"
+    };
+    format!(
+        "algo = \"{algo}\"\nseed = 4\n[env]\nid = \"{env}\"\n[demos]\npath = \"{}\"\n{rollout}[eval]\nepisodes = 1\nfinal_episodes = 1\nrandom_episodes = 1\n{table}",
+        demos.display()
+    )
+}
+
+/// Demos of a briefly trained policy of `job` on `env`.
+fn demos_of(server: &Server, dir: &std::path::Path, job: &str, env: &str) -> std::path::PathBuf {
+    let file = write(dir, &format!("{env}-policy.toml"), job);
+    let id = ok(server.irl(&["submit", file.to_str().unwrap()]), "submit").trim().to_string();
+    ok(server.irl(&["watch", &id]), "watch");
+    let out = dir.join(format!("{env}-policy"));
+    ok(server.irl(&["export", &id, "--out", out.to_str().unwrap()]), "export");
+    let demos = dir.join(format!("{env}-demos.safetensors"));
+    let policy = out.join("policy.safetensors");
+    let args = [
+        "demos",
+        "record",
+        "--policy",
+        policy.to_str().unwrap(),
+        "--env",
+        env,
+        "--episodes",
+        "3",
+        "--seed",
+        "9",
+        "--out",
+        demos.to_str().unwrap(),
+    ];
+    ok(irl(&args), "demos record");
+    demos
+}
+
+#[test]
+fn every_learned_reward_as_onnx_gives_irls_reward() {
+    let tmp = TempDir::new("onnx-reward");
+    let server = Server::start(&tmp.path().join("data"));
+    let _worker = server.worker(2);
+    let cartpole = demos_of(&server, tmp.path(), TINY_JOB, "CartPole-v1");
+    let pendulum = demos_of(&server, tmp.path(), PPO_PENDULUM, "Pendulum-v1");
+    let cases = [
+        ("gail", "CartPole-v1", ""),
+        ("gail", "CartPole-v1", "[gail]\nreward = \"log_d\"\n"),
+        ("gail", "Pendulum-v1", "[gail]\nreward = \"logit\"\n"),
+        ("airl", "CartPole-v1", "[airl]\nstate_only = false\n"),
+        ("airl", "Pendulum-v1", "[airl]\nstate_only = true\n"),
+        ("gcl", "Pendulum-v1", ""),
+        ("gcl", "CartPole-v1", ""),
+        ("dac", "CartPole-v1", ""),
+        ("iq_learn", "CartPole-v1", ""),
+    ];
+    for (k, (algo, env, table)) in cases.into_iter().enumerate() {
+        let demos = if env == "CartPole-v1" { &cartpole } else { &pendulum };
+        let name = format!("{algo} {env} {}", table.replace('\n', " "));
+        let file = write(tmp.path(), &format!("reward-{k}.toml"), &reward_job(algo, env, demos, table));
+        let id = ok(server.irl(&["submit", file.to_str().unwrap()]), "submit").trim().to_string();
+        ok(server.irl(&["watch", &id]), "watch");
+        let out = tmp.path().join(format!("reward-{k}"));
+        ok(server.irl(&["export", &id, "--out", out.to_str().unwrap(), "--onnx"]), "export --onnx");
+        let scores = tmp.path().join(format!("scores-{k}.csv"));
+        let reward = out.join("reward.safetensors");
+        let args = ["demos", "score", demos.to_str().unwrap(), "--reward", reward.to_str().unwrap(), "--out", scores.to_str().unwrap()];
+        ok(irl(&args), "demos score");
+        let check = Command::new(python())
+            .arg(python_script("onnx_reward_check.py"))
+            .args([out.join("reward.onnx"), demos.clone(), scores])
+            .output()
+            .expect("run onnx_reward_check.py");
+        let report: serde_json::Value = serde_json::from_str(&ok(check, "onnx_reward_check.py")).unwrap();
+        eprintln!("{name}: {report}");
+        assert!(report["error"].as_f64().unwrap() < 1e-5, "{name}: {report}");
+        // Not a constant: the graph's inputs reach the reward.
+        assert!(report["spread"].as_f64().unwrap() > 1e-4, "{name}: {report}");
     }
 }
