@@ -55,18 +55,45 @@ pub struct PurifierParams {
     pub standby_watts: f64,
     /// Power the fan adds at full speed, W (default 45, so 46 W in all).
     pub max_fan_watts: f64,
+    /// The power curve's exponent: the fan adds max_fan_watts (u/4)^exponent
+    /// (default 3, the fan affinity law; a motor with other losses bends it).
+    pub fan_power_exponent: f64,
 }
+
+/// The default purifier's flow at full fan, m³/h, for which
+/// `fan_removal_rate` is 0.0035/s.
+pub const DEFAULT_FAN_FLOW: f64 = 400.0;
 
 impl Default for PurifierParams {
     fn default() -> Self {
-        Self { background_ppb: 100.0, fan_removal_rate: 0.0035, ventilation_rate: 0.0002, standby_watts: 1.0, max_fan_watts: 45.0 }
+        Self {
+            background_ppb: 100.0,
+            fan_removal_rate: 0.0035,
+            ventilation_rate: 0.0002,
+            standby_watts: 1.0,
+            max_fan_watts: 45.0,
+            fan_power_exponent: 3.0,
+        }
     }
 }
 
 impl PurifierParams {
-    /// Watts at fan speed u in [0, 4]: the fan law, power with the cube of speed.
+    /// The default kitchen with the fan of `options` (its flow, power and
+    /// power curve): removal scales with the flow.
+    pub fn with_fan(options: &AirPurifierOptions) -> Self {
+        let d = Self::default();
+        Self {
+            fan_removal_rate: d.fan_removal_rate * options.fan_max_flow / DEFAULT_FAN_FLOW,
+            max_fan_watts: options.fan_max_watts,
+            fan_power_exponent: options.fan_power_exponent,
+            ..d
+        }
+    }
+
+    /// Watts at fan speed u in [0, 4]: the fan law, by default power with
+    /// the cube of speed.
     pub fn power(&self, u: f64) -> f64 {
-        self.standby_watts + self.max_fan_watts * (u / MAX_FAN).powi(3)
+        self.standby_watts + self.max_fan_watts * (u / MAX_FAN).powf(self.fan_power_exponent)
     }
 
     /// V after `seconds` at fan speed u under constant emission e (ppb/s):
@@ -164,11 +191,27 @@ pub struct AirPurifierOptions {
     /// The sensor's relative noise (standard deviation); 10% of it in ppb
     /// is added on top.
     pub sensor_noise: f64,
+    /// Another fan, a changed world to transfer a learned reward to: its
+    /// flow at full speed, m³/h (default 400; removal scales with it, in
+    /// (0, 2000]), ...
+    pub fan_max_flow: f64,
+    /// ... the power it adds at full speed, W (default 45, in [0, 500]), ...
+    pub fan_max_watts: f64,
+    /// ... and its power curve's exponent (default 3, in [1, 4]).
+    pub fan_power_exponent: f64,
 }
 
 impl Default for AirPurifierOptions {
     fn default() -> Self {
-        Self { continuous: false, comfort_ppb: 400.0, power_weight: 0.3, sensor_noise: 0.05 }
+        Self {
+            continuous: false,
+            comfort_ppb: 400.0,
+            power_weight: 0.3,
+            sensor_noise: 0.05,
+            fan_max_flow: DEFAULT_FAN_FLOW,
+            fan_max_watts: 45.0,
+            fan_power_exponent: 3.0,
+        }
     }
 }
 
@@ -185,6 +228,15 @@ impl AirPurifierOptions {
         if !(0.0..=1.0).contains(&self.sensor_noise) {
             return Err(("sensor_noise", format!("must be in [0, 1], got {}", self.sensor_noise)));
         }
+        if !(self.fan_max_flow > 0.0 && self.fan_max_flow <= 2000.0) {
+            return Err(("fan_max_flow", format!("must be in (0, 2000] m³/h, got {}", self.fan_max_flow)));
+        }
+        if !(0.0..=500.0).contains(&self.fan_max_watts) {
+            return Err(("fan_max_watts", format!("must be in [0, 500] W, got {}", self.fan_max_watts)));
+        }
+        if !(1.0..=4.0).contains(&self.fan_power_exponent) {
+            return Err(("fan_power_exponent", format!("must be in [1, 4], got {}", self.fan_power_exponent)));
+        }
         Ok(())
     }
 }
@@ -194,7 +246,8 @@ impl AirPurifierOptions {
 pub struct AirPurifier {
     /// The options it was made with.
     pub options: AirPurifierOptions,
-    /// The kitchen and purifier constants (always the defaults when built by `new`).
+    /// The kitchen and purifier constants: the default kitchen with the
+    /// options' fan when built by `new`.
     pub params: PurifierParams,
     /// The true VOC level, ppb, before sensor noise.
     pub voc: f64,
@@ -213,14 +266,15 @@ pub struct AirPurifier {
 }
 
 impl AirPurifier {
-    /// An environment with `options` and the default kitchen. Call `reset`
+    /// An environment with `options`, the default kitchen and the options'
+    /// fan. Call `reset`
     /// before stepping: until then the VOC level is 0 ppb, below background.
     pub fn new(options: AirPurifierOptions) -> Self {
         let action_space = if options.continuous { Space::uniform_box(1, 0.0, MAX_FAN as f32) } else { Space::Discrete { n: 5 } };
         let mut rng = NpRandom::new(0);
         let profile = EmissionProfile::draw(&mut rng);
         Self {
-            params: PurifierParams::default(),
+            params: PurifierParams::with_fan(&options),
             voc: 0.0,
             fan: 0.0,
             seconds: 0.0,
@@ -444,5 +498,51 @@ mod tests {
         continuous.reset(Some(0), &mut obs);
         assert!(continuous.step(&[2.5], &mut obs).is_ok() && obs[1] == 2.5);
         assert!(continuous.step(&[f32::NAN], &mut obs).is_err());
+    }
+
+    /// (measured VOC, energy Wh) after each of 80 steps at the fan speeds
+    /// `fan(t)`, from seed 3's session.
+    fn session(options: AirPurifierOptions, fan: impl Fn(usize) -> f32) -> Vec<(f32, f64)> {
+        let mut env = AirPurifier::new(options);
+        let mut obs = [0f32; OBS_DIM];
+        env.reset(Some(3), &mut obs);
+        (0..80)
+            .map(|t| {
+                env.step(&[fan(t)], &mut obs).unwrap();
+                (obs[0], env.energy_wh)
+            })
+            .collect()
+    }
+
+    #[test]
+    fn another_fan_changes_the_removal_and_the_power_and_nothing_else() {
+        let stronger = AirPurifierOptions { fan_max_flow: 800.0, ..Default::default() };
+        let hungrier = AirPurifierOptions { fan_max_watts: 90.0, fan_power_exponent: 2.0, ..Default::default() };
+        let off = |_| 0.0;
+        // With the fan off, every fan is the same kitchen: same readings, same standby energy.
+        let base = session(AirPurifierOptions::default(), off);
+        assert_eq!(session(stronger.clone(), off), base);
+        assert_eq!(session(hungrier.clone(), off), base);
+        // Switched on from step 40: equal until then, then twice the flow removes more...
+        let later = |t: usize| if t < 40 { 0.0 } else { 2.0 };
+        let (base, strong) = (session(AirPurifierOptions::default(), later), session(stronger, later));
+        assert_eq!(base[..40], strong[..40]);
+        assert!(strong[60].0 < base[60].0, "VOC 10 minutes on: {} ppb with 800 m³/h, {} with 400", strong[60].0, base[60].0);
+        assert_eq!(base[79].1, strong[79].1, "the same fan power");
+        // ... and another motor draws what its curve says: 1 W + 90 W (2/4)^2 = 23.5 W at speed 2.
+        let hungry = session(hungrier.clone(), later);
+        assert_eq!(hungry[..40], base[..40]);
+        assert_eq!(hungry[79].0, base[79].0, "the same removal");
+        let minutes = 40.0 * STEP_SECONDS / 60.0;
+        let extra_wh = (hungry[79].1 - base[79].1) - (23.5 - (1.0 + 45.0 / 8.0)) * minutes / 60.0;
+        assert!(extra_wh.abs() < 1e-9, "{extra_wh}");
+        assert!((PurifierParams::with_fan(&hungrier).power(2.0) - 23.5).abs() < 1e-12);
+        for (option, bad) in [
+            ("fan_max_flow", AirPurifierOptions { fan_max_flow: 0.0, ..Default::default() }),
+            ("fan_max_watts", AirPurifierOptions { fan_max_watts: -1.0, ..Default::default() }),
+            ("fan_power_exponent", AirPurifierOptions { fan_power_exponent: 0.5, ..Default::default() }),
+        ] {
+            assert_eq!(bad.validate().unwrap_err().0, option);
+        }
     }
 }

@@ -526,6 +526,42 @@ mod tests {
         assert_eq!(run_heuristic(false, 7), run_heuristic(false, 7));
     }
 
+    /// (the moon's helipad height, observations) of 40 no-op steps from seed 5.
+    fn falling(options: LunarLanderOptions) -> (f64, Vec<[f32; 8]>) {
+        let mut env = LunarLander::new(options);
+        let mut obs = [0f32; 8];
+        env.reset(Some(5), &mut obs);
+        let mut seen = vec![obs];
+        for _ in 0..40 {
+            env.step(&[0.0], &mut obs).unwrap();
+            seen.push(obs);
+        }
+        (env.helipad_y, seen)
+    }
+
+    #[test]
+    fn another_gravity_and_wind_change_the_fall_and_nothing_else() {
+        let (moon, calm) = falling(LunarLanderOptions::default());
+        let (weak_moon, weak) = falling(LunarLanderOptions { gravity: -5.0, ..Default::default() });
+        let (windy_moon, windy) =
+            falling(LunarLanderOptions { enable_wind: true, wind_power: 20.0, turbulence_power: 0.0, ..Default::default() });
+        // The same terrain and the same push at the start (the wind's phases are drawn after both).
+        assert_eq!((moon, moon), (weak_moon, windy_moon));
+        assert!(
+            (calm[0][0] - weak[0][0]).abs() < 1e-3 && (calm[0][0] - windy[0][0]).abs() < 1e-2,
+            "{:?} {:?} {:?}",
+            calm[0],
+            weak[0],
+            windy[0]
+        );
+        // Half the gravity: it falls slower; the sideways motion is the push's alone.
+        assert!(weak[40][3] > calm[40][3] + 0.1, "vertical speed after 40 steps: {} at g -5, {} at g -10", weak[40][3], calm[40][3]);
+        assert!((weak[40][2] - calm[40][2]).abs() < 1e-3, "horizontal speed {} and {}", weak[40][2], calm[40][2]);
+        // The wind (a steady gust here, no turbulence) pushes it sideways, not up or down.
+        assert!((windy[40][2] - calm[40][2]).abs() > 0.05, "horizontal speed {} in wind, {} calm", windy[40][2], calm[40][2]);
+        assert!((windy[40][3] - calm[40][3]).abs() < 1e-3, "vertical speed {} in wind, {} calm", windy[40][3], calm[40][3]);
+    }
+
     #[test]
     fn doing_nothing_crashes_with_minus_100() {
         let mut env = LunarLander::new(LunarLanderOptions::default());

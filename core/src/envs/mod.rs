@@ -88,13 +88,17 @@ fn options_of(id: &str) -> &'static [&'static str] {
         "Pendulum-v1" => &["g"],
         "LunarLander-v3" => &["continuous", "gravity", "enable_wind", "wind_power", "turbulence_power"],
         "GridWorld-v0" => &["size", "slip"],
-        air_purifier::ID => &["continuous", "comfort_ppb", "power_weight", "sensor_noise"],
+        air_purifier::ID => {
+            &["continuous", "comfort_ppb", "power_weight", "sensor_noise", "fan_max_flow", "fan_max_watts", "fan_power_exponent"]
+        }
         uav_landing::ID => &[
             "pad_radius",
             "start_region",
             "min_start_height",
             "max_start_height",
             "wind",
+            "steady_wind",
+            "payload",
             "sensor_noise",
             "clock_speed",
             "max_touchdown_speed",
@@ -177,6 +181,8 @@ fn make_uav_landing(opts: &mut Options<'_>) -> Result<Box<dyn Env>, EnvError> {
         min_start_height: opts.number("min_start_height", d.min_start_height)?,
         max_start_height: opts.number("max_start_height", d.max_start_height)?,
         wind: opts.number("wind", d.wind)?,
+        steady_wind: opts.pair("steady_wind", d.steady_wind)?,
+        payload: opts.number("payload", d.payload)?,
         sensor_noise: opts.number("sensor_noise", d.sensor_noise)?,
         clock_speed: opts.number("clock_speed", d.clock_speed)?,
         max_touchdown_speed: opts.number("max_touchdown_speed", d.max_touchdown_speed)?,
@@ -194,6 +200,9 @@ fn make_air_purifier(opts: &mut Options<'_>) -> Result<Box<dyn Env>, EnvError> {
         comfort_ppb: opts.number("comfort_ppb", d.comfort_ppb)?,
         power_weight: opts.number("power_weight", d.power_weight)?,
         sensor_noise: opts.number("sensor_noise", d.sensor_noise)?,
+        fan_max_flow: opts.number("fan_max_flow", d.fan_max_flow)?,
+        fan_max_watts: opts.number("fan_max_watts", d.fan_max_watts)?,
+        fan_power_exponent: opts.number("fan_power_exponent", d.fan_power_exponent)?,
     };
     options.validate().map_err(|(option, message)| opts.bad(option, message))?;
     let steps = opts.max_steps(air_purifier::MAX_EPISODE_STEPS)?;
@@ -364,6 +373,17 @@ impl Options<'_> {
             Some(v) => match v.as_f64() {
                 Some(x) if x.is_finite() => Ok(x),
                 _ => Err(self.bad(key, format!("expected a finite number, got {v}"))),
+            },
+        }
+    }
+
+    /// Two finite numbers, `[x, y]`.
+    fn pair(&mut self, key: &str, default: [f64; 2]) -> Result<[f64; 2], EnvError> {
+        match self.map.get(key) {
+            None => Ok(default),
+            Some(v) => match v.as_array().map(|a| a.iter().map(Value::as_f64).collect::<Vec<_>>()).as_deref() {
+                Some(&[Some(x), Some(y)]) if x.is_finite() && y.is_finite() => Ok([x, y]),
+                _ => Err(self.bad(key, format!("expected two finite numbers, [x, y], got {v}"))),
             },
         }
     }

@@ -442,6 +442,17 @@ pub struct UavLandingOptions {
     /// Wind gusts: the wind is an Ornstein-Uhlenbeck process per horizontal
     /// axis with this standard deviation (m/s) and a 2 s correlation time.
     pub wind: f64,
+    /// A steady wind, m/s along x (forward) and y (left) in the world frame,
+    /// blowing under the gusts (default 0, 0; each at most 10 in size): a
+    /// changed world to transfer a learned reward to. It draws no random
+    /// numbers, so an episode's start is the same with or without it.
+    pub steady_wind: [f64; 2],
+    /// A payload carried in the central box, kg (default 0, at most
+    /// [`MAX_PAYLOAD`]): the mass and the box's inertia grow, and the flight
+    /// controller is not told (its hover thrust stays the empty craft's, as
+    /// firmware tuned for the airframe would; its climb loop makes up the
+    /// rest).
+    pub payload: f64,
     /// Standard deviation of Gaussian noise on every observed quantity but
     /// the pad radius (metres, m/s, rad, rad/s alike).
     pub sensor_noise: f64,
@@ -462,6 +473,8 @@ impl Default for UavLandingOptions {
             min_start_height: 3.0,
             max_start_height: 5.0,
             wind: 0.0,
+            steady_wind: [0.0, 0.0],
+            payload: 0.0,
             sensor_noise: 0.0,
             clock_speed: 1.0,
             max_touchdown_speed: 1.0,
@@ -487,6 +500,7 @@ impl UavLandingOptions {
         let non_negative = [
             ("start_region", self.start_region),
             ("wind", self.wind),
+            ("payload", self.payload),
             ("sensor_noise", self.sensor_noise),
             ("clock_speed", self.clock_speed),
         ];
@@ -511,6 +525,15 @@ impl UavLandingOptions {
         }
         if self.max_start_height > 50.0 {
             return Err(("max_start_height", format!("at most 50 m, got {}", self.max_start_height)));
+        }
+        if !(0.0..=MAX_PAYLOAD).contains(&self.payload) {
+            return Err((
+                "payload",
+                format!("at most {MAX_PAYLOAD} kg (the rotors' thrust must keep a margin over its weight), got {}", self.payload),
+            ));
+        }
+        if self.steady_wind.iter().any(|w| !(-MAX_STEADY_WIND..=MAX_STEADY_WIND).contains(w)) {
+            return Err(("steady_wind", format!("each component at most {MAX_STEADY_WIND} m/s in size, got {:?}", self.steady_wind)));
         }
         Ok(())
     }
@@ -538,6 +561,11 @@ pub const CRASH_PENALTY: f64 = 10.0;
 const BOUNDS_MARGIN: f64 = 5.0;
 /// Wind gusts' correlation time, s.
 const GUST_TIME: f64 = 2.0;
+/// The heaviest payload, kg: with it the generic quad hovers at about 0.8
+/// of its rotors' full thrust.
+pub const MAX_PAYLOAD: f64 = 1.0;
+/// The strongest steady wind component, m/s.
+pub const MAX_STEADY_WIND: f64 = 10.0;
 
 /// The uav-landing environment (see the module doc), without its TimeLimit:
 /// `make` adds the 300-step one.
@@ -549,6 +577,7 @@ pub struct UavLanding {
     /// The firmware turning the agent's rate commands into motor signals, with the descent flown for it.
     pub controller: FlightController,
     pad: Vector3<f64>,
+    /// The gusts' part of the wind (the steady part is the options').
     wind: Vector3<f64>,
     rng: NpRandom,
     outcome: Outcome,
@@ -601,8 +630,10 @@ impl UavLanding {
             2.0 * bound,
             big,
         ];
+        let mut airframe = QuadParams::generic();
+        airframe.mass += options.payload;
         Self {
-            quad: Quadrotor::new(QuadParams::generic()),
+            quad: Quadrotor::new(airframe),
             controller: FlightController::new(ControllerParams::default()),
             pad: Vector3::zeros(),
             wind: Vector3::zeros(),
@@ -689,7 +720,9 @@ impl Env for UavLanding {
         let mut quad = Quadrotor::new(self.quad.params.clone());
         quad.position = Vector3::new(self.rng.uniform(-region, region), self.rng.uniform(-region, region), self.rng.uniform(low, high));
         quad.velocity = Vector3::new(self.rng.uniform(-0.5, 0.5), self.rng.uniform(-0.5, 0.5), 0.0);
-        let hover = quad.params.hover_signal();
+        // The firmware's hover thrust is the empty craft's: a payload is not
+        // something it was told of.
+        let hover = QuadParams::generic().hover_signal();
         quad.rotor_signals = [hover; 4];
         self.quad = quad;
         self.controller.reset(hover);
@@ -709,10 +742,12 @@ impl Env for UavLanding {
         }
         let (roll_command, pitch_command) = (action[0] as f64, action[1] as f64);
         self.advance_wind(ACTION_SECONDS);
+        let [steady_x, steady_y] = self.options.steady_wind;
+        let wind = self.wind + Vector3::new(steady_x, steady_y, 0.0);
         let mut reward = 0.0;
         for _ in 0..PHYSICS_STEPS_PER_ACTION {
             let commands = self.controller.motor_commands(&self.quad, roll_command, pitch_command, PHYSICS_DT);
-            self.quad.step(&commands, &self.wind, PHYSICS_DT);
+            self.quad.step(&commands, &wind, PHYSICS_DT);
             reward -= self.pad_distance() * PHYSICS_DT;
             if self.quad.position.z <= 0.0 {
                 let v = self.quad.velocity;
@@ -957,5 +992,42 @@ mod tests {
         // Options out of range name themselves.
         assert_eq!(UavLandingOptions { pad_radius: 0.0, ..Default::default() }.validate().unwrap_err().0, "pad_radius");
         assert_eq!(UavLandingOptions { clock_speed: -1.0, ..Default::default() }.validate().unwrap_err().0, "clock_speed");
+    }
+
+    /// Observations of 30 steps with no rate commands from seed 7's start.
+    fn flight(options: UavLandingOptions) -> Vec<[f32; OBS_DIM]> {
+        let mut env = UavLanding::new(UavLandingOptions { clock_speed: 0.0, ..options });
+        let mut obs = [0f32; OBS_DIM];
+        env.reset(Some(7), &mut obs);
+        let mut seen = vec![obs];
+        for _ in 0..30 {
+            env.step(&[0.0, 0.0], &mut obs).unwrap();
+            seen.push(obs);
+        }
+        seen
+    }
+
+    #[test]
+    fn a_payload_and_a_steady_wind_change_the_flight_and_nothing_else() {
+        let calm = flight(UavLandingOptions::default());
+        let loaded = flight(UavLandingOptions { payload: 0.5, ..Default::default() });
+        let windy = flight(UavLandingOptions { steady_wind: [2.0, 0.0], ..Default::default() });
+        // The same start (no option draws a random number), the same pad.
+        assert_eq!(calm[0], loaded[0]);
+        assert_eq!(calm[0], windy[0]);
+        let pad = |o: &[f32; OBS_DIM]| (o[0] + o[12], o[1] + o[13]);
+        assert!([&loaded, &windy].iter().all(|f| f.iter().zip(&calm).all(|(a, b)| pad(a) == pad(b) && a[14] == b[14])));
+        // 0.5 kg more, and a controller that was not told: it sinks faster.
+        assert!(loaded[5][5] < calm[5][5] - 0.1, "vertical speed after 0.5 s: {} loaded, {} empty", loaded[5][5], calm[5][5]);
+        assert!(loaded[10][2] < calm[10][2], "height after 1 s: {} loaded, {} empty", loaded[10][2], calm[10][2]);
+        // Level flight's horizontal drift barely changes with the load.
+        assert!((loaded[30][0] - calm[30][0]).abs() < 0.05 && (loaded[30][1] - calm[30][1]).abs() < 0.05);
+        // A steady 2 m/s along x pushes it along x, not along y.
+        let (dx, dy) = (windy[30][0] - calm[30][0], windy[30][1] - calm[30][1]);
+        assert!(dx > 0.1 && dy.abs() < 0.01, "3 s of a 2 m/s wind along x moved it {dx} m along x, {dy} m along y");
+        // Out of range, named.
+        assert_eq!(UavLandingOptions { payload: 1.5, ..Default::default() }.validate().unwrap_err().0, "payload");
+        assert_eq!(UavLandingOptions { payload: -0.1, ..Default::default() }.validate().unwrap_err().0, "payload");
+        assert_eq!(UavLandingOptions { steady_wind: [0.0, f64::NAN], ..Default::default() }.validate().unwrap_err().0, "steady_wind");
     }
 }
