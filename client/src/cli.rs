@@ -117,6 +117,37 @@ pub(crate) enum Command {
     /// PNG figures of a job: learning curves, the learned reward.
     #[command(subcommand)]
     Plot(PlotCommand),
+    /// Learned rewards (a job's reward.safetensors).
+    #[command(subcommand)]
+    Reward(RewardCommand),
+}
+
+#[derive(Subcommand, Debug)]
+pub(crate) enum RewardCommand {
+    /// How a learned reward agrees with an environment's true reward on the
+    /// steps of a demo file, as JSON: the Pearson correlation with the
+    /// rewards the file recorded, and the EPIC distance (0 to 1, blind to
+    /// shaping and scale) to the environment's reward function.
+    Score {
+        /// A reward.safetensors exported from a GAIL, AIRL, GCL, DAC or IQ-Learn job.
+        reward: PathBuf,
+        /// The demo file (safetensors) whose steps it is scored on.
+        #[arg(long)]
+        demos: PathBuf,
+        /// The environment whose reward EPIC compares with: by default the
+        /// demo file's (a changed world's id and options to compare there).
+        #[arg(long)]
+        env: Option<String>,
+        /// Environment option, KEY=VALUE (VALUE as JSON); repeatable.
+        #[arg(long = "option", value_name = "KEY=VALUE")]
+        options: Vec<String>,
+        /// The discount EPIC's canonicalization uses.
+        #[arg(long, default_value_t = 0.99)]
+        gamma: f64,
+        /// Seeds EPIC's sample of continuous actions.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+    },
 }
 
 #[derive(clap::Args, Debug)]

@@ -18,6 +18,7 @@ mod logs;
 mod pilot;
 mod plot;
 mod remote;
+mod reward;
 mod run;
 mod runfile;
 mod study;
@@ -62,5 +63,6 @@ async fn dispatch(command: Command, server: &ServerArgs) -> anyhow::Result<()> {
         Command::Demos(command) => demos::command(command),
         Command::Env(command) => env::command(command),
         Command::Logs(command) => logs::command(command),
+        Command::Reward(command) => reward::command(command),
     }
 }

@@ -22,6 +22,7 @@ pub mod demos;
 pub mod dynamics;
 pub mod env;
 pub mod envs;
+pub mod epic;
 pub mod logs;
 #[cfg(feature = "torch")]
 pub mod nets;

@@ -12,8 +12,7 @@
 //!    SQLite, content-addressed uploads), `replay` (the off-policy replay
 //!    buffer and its log), `metrics` (the Prometheus registry),
 //!    `interventions` (what people flew of a job), `tensorboard` (event
-//!    files), `epic` (the EPIC distance between rewards), `export` and
-//!    `figures` (a job's artifacts and plots, read back).
+//!    files), `export` and `figures` (a job's artifacts and plots, read back).
 //! 2. `algo`: the algorithms, and `optim` the Adam they share.
 //! 3. Side by side: `hub` (the worker registry, the scheduler and
 //!    RolloutService) and `training` (one job's training, a struct of named
@@ -29,7 +28,6 @@ mod algo;
 mod auth;
 mod checkpoint;
 mod console;
-mod epic;
 mod export;
 mod figures;
 mod hub;

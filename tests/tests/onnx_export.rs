@@ -186,5 +186,48 @@ fn every_learned_reward_as_onnx_gives_irls_reward() {
         assert!(report["error"].as_f64().unwrap() < 1e-5, "{name}: {report}");
         // Not a constant: the graph's inputs reach the reward.
         assert!(report["spread"].as_f64().unwrap() > 1e-4, "{name}: {report}");
+        check_reward_score(&name, &reward, demos, &scores_of(&tmp.path().join(format!("scores-{k}.csv"))), algo == "iq_learn");
     }
+    // Nine jobs came and went, DAC's and IQ-Learn's with actors the hub
+    // took back as each ended: the worker answered each Cancel at once and
+    // was never disconnected for it (it was, before the hub recorded a task
+    // as taken back ahead of telling the worker).
+    let workers: serde_json::Value = serde_json::from_str(&ok(server.irl(&["workers", "--json"]), "workers")).unwrap();
+    assert_eq!(workers[0]["worker_id"], "w1", "the worker reconnected: {workers}");
+    // A reward of another env's spaces is refused, naming both.
+    let cartpole_reward = tmp.path().join("reward-0").join("reward.safetensors");
+    let refused =
+        fails(irl(&["reward", "score", cartpole_reward.to_str().unwrap(), "--demos", pendulum.to_str().unwrap()]), "reward score");
+    assert!(refused.contains("takes 4-dim observations") && refused.contains("3-dim"), "{refused}");
+}
+
+/// (learned, recorded) reward of every step of `irl demos score`'s CSV.
+fn scores_of(csv: &std::path::Path) -> Vec<(f64, f64)> {
+    let text = std::fs::read_to_string(csv).unwrap();
+    text.lines().skip(1).map(|l| l.split(',').collect::<Vec<_>>()).map(|f| (f[2].parse().unwrap(), f[3].parse().unwrap())).collect()
+}
+
+/// `irl reward score` on the demos: its Pearson correlation is the one of
+/// `irl demos score`'s columns (IQ-Learn's, which scores r(s, a, s') there
+/// with s' = s, only in range), and its EPIC a distance in [0, 1].
+fn check_reward_score(name: &str, reward: &std::path::Path, demos: &std::path::Path, scores: &[(f64, f64)], iq_learn: bool) {
+    let out = ok(irl(&["reward", "score", reward.to_str().unwrap(), "--demos", demos.to_str().unwrap()]), "reward score");
+    let score: serde_json::Value = serde_json::from_str(&out).unwrap();
+    eprintln!("{name}: reward score {score}");
+    assert_eq!(score["steps"].as_u64().unwrap() as usize, scores.len(), "{name}: {score}");
+    let (learned, recorded): (Vec<f64>, Vec<f64>) = scores.iter().copied().unzip();
+    if recorded.iter().all(|r| *r == recorded[0]) {
+        // CartPole pays a constant: no correlation (its EPIC sees the ends).
+        assert!(score["pearson"].is_null(), "{name}: {score}");
+        assert!(score["epic"].as_f64().is_some_and(|e| (0.0..=1.0).contains(&e)), "{name}: {score}");
+        return;
+    }
+    let pearson = score["pearson"].as_f64().unwrap();
+    let expected = irl_core::stats::pearson(&learned, &recorded);
+    assert!((-1.0..=1.0).contains(&pearson), "{name}: {score}");
+    if !iq_learn {
+        assert!((pearson - expected).abs() < 1e-4, "{name}: pearson {pearson}, from demos score's columns {expected}");
+    }
+    let epic = score["epic"].as_f64().unwrap_or_else(|| panic!("{name}: no EPIC on Pendulum: {score}"));
+    assert!((0.0..=1.0).contains(&epic), "{name}: {score}");
 }

@@ -195,10 +195,15 @@ impl Hub {
     /// and its late messages about it are ignored.
     pub(super) fn abandon(&self, task_id: u64, held: Held) {
         let cancel = pb::ServerMessage { msg: Some(pb::server_message::Msg::Cancel(pb::CancelTask { task_id })) };
+        // Known as taken back before the worker is told: a worker that
+        // answers the Cancel at once (its TaskFailed can arrive before this
+        // thread runs on) must find it here, or its answer would be a
+        // violation that ends its session.
+        let session = held.session.clone();
+        self.abandoned.insert(task_id, Abandoned { worker_id: held.worker_id, _slot: held.slot });
         // A full or closed session: the worker is gone or will be dropped by
         // its heartbeat; either way the task is no longer its.
-        let _ = held.session.try_send(Ok(cancel));
-        self.abandoned.insert(task_id, Abandoned { worker_id: held.worker_id, _slot: held.slot });
+        let _ = session.try_send(Ok(cancel));
     }
 
     /// Puts a task that missed (`failed` or `lost`) on `worker_id` back at

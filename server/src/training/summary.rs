@@ -4,10 +4,8 @@
 
 use std::collections::BTreeMap;
 
-use irl_core::seed::SeedStream;
 use irl_core::{Env, Space};
 use irl_jobfile::PolicySpec;
-use rand::{Rng, SeedableRng};
 use serde::Serialize;
 use tch::Device;
 
@@ -15,7 +13,7 @@ use irl_core::nets::LearnedReward;
 
 use crate::algo::RewardLearner;
 use crate::algo::batch::{Batch, to_vec};
-use crate::epic::{Coverage, Rows, canonicalize, epic_from_canonical};
+use irl_core::epic::{Rows, Transitions};
 
 /// The job's final figures, written to summary.json.
 #[derive(Clone, Debug, Default, Serialize)]
@@ -162,49 +160,18 @@ pub(crate) fn compare_rewards(
     Ok(RewardComparison { correlation, epic })
 }
 
-/// EPIC distance of the learned reward to `env`'s true reward on at most
-/// 500 of `all`'s transitions, with D_S 16 of their states and D_A every
-/// discrete action or 8 uniform continuous ones. None where the true reward
-/// is not a function of (s, a).
+/// EPIC distance of the learned reward to `env`'s true reward on `all`'s
+/// transitions ([`irl_core::epic::against_truth`]). None where the true
+/// reward is not a function of (s, a).
 fn epic_against_truth(env: &dyn Env, learner: &dyn RewardView, all: &Batch, action_space: &Space, gamma: f64, seed: u64) -> Option<f64> {
     let obs_dim = env.observation_space().flat_dim();
-    let act_dim = action_space.flat_dim();
-    env.reward_function(&vec![0f32; obs_dim], &vec![0f32; act_dim])?;
-    let n = all.len().min(500);
-    let stride = (all.len() / n.max(1)).max(1);
-    let rows: Vec<usize> = (0..n).map(|i| i * stride).collect();
-    let (obs_all, act_all, next_all, done_all) = (to_vec(&all.obs), to_vec(&all.actions), to_vec(&all.next_obs), to_vec(&all.dones));
-    let pick = |data: &[f32], width: usize, idx: &[usize]| {
-        idx.iter().flat_map(|&i| data[i * width..(i + 1) * width].to_vec()).collect::<Vec<f32>>()
-    };
-    let (obs, actions, next_obs) = (pick(&obs_all, obs_dim, &rows), pick(&act_all, act_dim, &rows), pick(&next_all, obs_dim, &rows));
-    let dones: Vec<f32> = rows.iter().map(|&i| done_all[i]).collect();
-    let coverage_rows: Vec<usize> = (0..16.min(n)).map(|i| rows[i * n / 16.min(n)]).collect();
-    let states = pick(&obs_all, obs_dim, &coverage_rows);
-    let action_samples: Vec<f32> = match action_space {
-        Space::Discrete { n } => (0..*n).map(|a| a as f32).collect(),
-        Space::Box { low, high } => {
-            let mut rng = rand_pcg::Pcg64::seed_from_u64(SeedStream::EpicActions.of(seed));
-            (0..8).flat_map(|_| low.iter().zip(high).map(|(l, h)| rng.random_range(*l..=*h)).collect::<Vec<_>>()).collect()
-        }
-    };
-    let cov = Coverage {
-        obs: &obs,
-        actions: &actions,
-        next_obs: &next_obs,
-        dones: &dones,
-        states: &states,
-        action_samples: &action_samples,
-        obs_dim,
-        act_dim,
-    };
+    env.reward_function(&vec![0f32; obs_dim], &vec![0f32; action_space.flat_dim()])?;
+    let (obs, actions, next_obs, dones) = (to_vec(&all.obs), to_vec(&all.actions), to_vec(&all.next_obs), to_vec(&all.dones));
+    let transitions = Transitions { obs: &obs, actions: &actions, next_obs: &next_obs, dones: &dones, obs_dim };
     let mut learned = |r: &Rows| {
         let batch = Batch::from_rows(&r.obs, &r.actions, obs_dim, action_space, Device::Cpu);
         learner.epic_reward(&batch).into_iter().map(f64::from).collect()
     };
-    let mut truth =
-        |r: &Rows| r.obs.chunks(obs_dim).zip(r.actions.chunks(act_dim)).map(|(o, a)| env.reward_function(o, a).unwrap_or(0.0)).collect();
-    let c_learned = canonicalize(&mut learned, &cov, gamma);
-    let c_true = canonicalize(&mut truth, &cov, gamma);
-    epic_from_canonical(&c_learned, &c_true)
+    let truth = |o: &[f32], a: &[f32]| env.reward_function(o, a).unwrap_or(0.0);
+    irl_core::epic::against_truth(&transitions, action_space, &mut learned, &truth, gamma, seed)
 }

@@ -12,18 +12,29 @@
 //! ρ the Pearson correlation over the held-out transitions. Using the same
 //! state sample for S and S' makes the estimate blind to shaping exactly.
 
+use rand::{Rng, SeedableRng};
+
+use crate::seed::SeedStream;
+use crate::space::Space;
+
 /// Rows of (s, a, s') the reward is evaluated on, flattened.
 #[derive(Default)]
-pub(crate) struct Rows {
+pub struct Rows {
+    /// Observations, `[n, obs_dim]` flattened.
     pub obs: Vec<f32>,
+    /// Flat actions, `[n, act_dim]` flattened.
     pub actions: Vec<f32>,
+    /// Next observations, `[n, obs_dim]` flattened.
     pub next_obs: Vec<f32>,
 }
 
 /// Held-out transitions and the coverage samples of the expectations.
-pub(crate) struct Coverage<'a> {
+pub struct Coverage<'a> {
+    /// The held-out transitions' observations, `[n, obs_dim]` flattened.
     pub obs: &'a [f32],
+    /// Their flat actions, `[n, act_dim]` flattened.
     pub actions: &'a [f32],
+    /// Their next observations, `[n, obs_dim]` flattened.
     pub next_obs: &'a [f32],
     /// 1 where the transition ended the episode in a terminal state.
     pub dones: &'a [f32],
@@ -31,13 +42,15 @@ pub(crate) struct Coverage<'a> {
     pub states: &'a [f32],
     /// D_A: actions, `[m, act_dim]` flattened.
     pub action_samples: &'a [f32],
+    /// Width of an observation.
     pub obs_dim: usize,
+    /// Width of a flat action.
     pub act_dim: usize,
 }
 
 /// The canonicalized reward of every held-out transition; `reward` evaluates
 /// R on rows.
-pub(crate) fn canonicalize(reward: &mut dyn FnMut(&Rows) -> Vec<f64>, cov: &Coverage, gamma: f64) -> Vec<f64> {
+pub fn canonicalize(reward: &mut dyn FnMut(&Rows) -> Vec<f64>, cov: &Coverage, gamma: f64) -> Vec<f64> {
     let (od, ad) = (cov.obs_dim, cov.act_dim);
     let n = cov.dones.len();
     let k = cov.states.len() / od;
@@ -68,9 +81,69 @@ pub(crate) fn canonicalize(reward: &mut dyn FnMut(&Rows) -> Vec<f64>, cov: &Cove
 
 /// EPIC distance between two canonicalized rewards; None where one is
 /// constant (a constant reward carries no preference to compare).
-pub(crate) fn epic_from_canonical(a: &[f64], b: &[f64]) -> Option<f64> {
-    let rho = irl_core::stats::pearson(a, b);
+pub fn epic_from_canonical(a: &[f64], b: &[f64]) -> Option<f64> {
+    let rho = crate::stats::pearson(a, b);
     rho.is_finite().then(|| ((1.0 - rho) / 2.0).max(0.0).sqrt())
+}
+
+/// Transitions a reward is compared on: `[n, obs_dim]`, `[n, act_dim]`,
+/// `[n, obs_dim]` and `[n]`, flattened.
+pub struct Transitions<'a> {
+    /// Observations.
+    pub obs: &'a [f32],
+    /// Flat actions (a discrete action as its index).
+    pub actions: &'a [f32],
+    /// Next observations.
+    pub next_obs: &'a [f32],
+    /// 1 where the transition ended the episode in a terminal state.
+    pub dones: &'a [f32],
+    /// Width of an observation.
+    pub obs_dim: usize,
+}
+
+/// EPIC distance of `learned` to the true reward `truth(s, a)` on at most
+/// 500 of `all`'s transitions (evenly spaced), with D_S 16 of their states
+/// and D_A every discrete action or 8 uniform continuous ones drawn from
+/// `seed`. None where a reward is constant on them.
+pub fn against_truth(
+    all: &Transitions<'_>,
+    action_space: &Space,
+    learned: &mut dyn FnMut(&Rows) -> Vec<f64>,
+    truth: &dyn Fn(&[f32], &[f32]) -> f64,
+    gamma: f64,
+    seed: u64,
+) -> Option<f64> {
+    let (obs_dim, act_dim) = (all.obs_dim, action_space.flat_dim());
+    let len = all.dones.len();
+    let n = len.min(500);
+    let stride = (len / n.max(1)).max(1);
+    let rows: Vec<usize> = (0..n).map(|i| i * stride).collect();
+    let pick = |data: &[f32], width: usize, idx: &[usize]| {
+        idx.iter().flat_map(|&i| data[i * width..(i + 1) * width].to_vec()).collect::<Vec<f32>>()
+    };
+    let (obs, actions, next_obs) = (pick(all.obs, obs_dim, &rows), pick(all.actions, act_dim, &rows), pick(all.next_obs, obs_dim, &rows));
+    let dones: Vec<f32> = rows.iter().map(|&i| all.dones[i]).collect();
+    let coverage_rows: Vec<usize> = (0..16.min(n)).map(|i| rows[i * n / 16.min(n)]).collect();
+    let states = pick(all.obs, obs_dim, &coverage_rows);
+    let action_samples: Vec<f32> = match action_space {
+        Space::Discrete { n } => (0..*n).map(|a| a as f32).collect(),
+        Space::Box { low, high } => {
+            let mut rng = rand_pcg::Pcg64::seed_from_u64(SeedStream::EpicActions.of(seed));
+            (0..8).flat_map(|_| low.iter().zip(high).map(|(l, h)| rng.random_range(*l..=*h)).collect::<Vec<_>>()).collect()
+        }
+    };
+    let cov = Coverage {
+        obs: &obs,
+        actions: &actions,
+        next_obs: &next_obs,
+        dones: &dones,
+        states: &states,
+        action_samples: &action_samples,
+        obs_dim,
+        act_dim,
+    };
+    let mut true_rows = |r: &Rows| r.obs.chunks(obs_dim).zip(r.actions.chunks(act_dim)).map(|(o, a)| truth(o, a)).collect();
+    epic_from_canonical(&canonicalize(learned, &cov, gamma), &canonicalize(&mut true_rows, &cov, gamma))
 }
 
 #[cfg(test)]
@@ -112,6 +185,6 @@ mod tests {
         let raw_shaped: Vec<f64> =
             (0..5).map(|i| (obs[i] * actions[i] + actions[i] * actions[i]) as f64 + gamma * phi(next[i]) - phi(obs[i])).collect();
         let raw: Vec<f64> = (0..5).map(|i| (obs[i] * actions[i] + actions[i] * actions[i]) as f64).collect();
-        assert!(irl_core::stats::pearson(&raw, &raw_shaped) < 0.9);
+        assert!(crate::stats::pearson(&raw, &raw_shaped) < 0.9);
     }
 }
