@@ -89,6 +89,7 @@ fn readers_of(key: &str) -> Option<(&'static [AlgoKind], &'static str)> {
         "sqil" => (&[AlgoKind::Sqil], "it configures algo = \"sqil\""),
         "dac" => (&[AlgoKind::Dac], "it configures algo = \"dac\""),
         "iq_learn" => (&[AlgoKind::IqLearn], "it configures algo = \"iq_learn\""),
+        "reward" => (&[AlgoKind::Rl], "a learned reward to train on belongs to algo = \"rl\"; this job learns its own"),
         "train" | "optimizer" => {
             (&TRAINING_ALGOS, "this job takes no policy-optimizer steps (behavioural cloning trains on the demonstrations alone)")
         }
@@ -112,7 +113,7 @@ fn refuse_foreign_tables(algo: AlgoKind, table: &Table) -> Result<(), SpecError>
 
 /// Every top-level key a job file can have (besides `algo`), in the order
 /// a person writes them: the scalars, then the tables.
-const TOP_LEVEL_KEYS: [&str; 25] = [
+const TOP_LEVEL_KEYS: [&str; 26] = [
     "name",
     "seed",
     "optimizer",
@@ -136,6 +137,7 @@ const TOP_LEVEL_KEYS: [&str; 25] = [
     "sqil",
     "dac",
     "iq_learn",
+    "reward",
     "maxent",
     "dynamics",
 ];
@@ -232,7 +234,10 @@ fn parse_off_policy(algo: AlgoKind, table: &mut Table) -> Result<OffPolicy, Spec
         Some(other) => return Err(SpecError::new("optimizer", format!("a {} job's optimizer is sac, not {other}", algo.name()))),
     }
     let reward = match algo {
-        AlgoKind::Rl => OffPolicyReward::Env,
+        AlgoKind::Rl => match take_table(table, "reward")? {
+            Some(from) => OffPolicyReward::Transferred(deserialize_at(Value::Table(from), "reward")?),
+            None => OffPolicyReward::Env,
+        },
         AlgoKind::Sqil => OffPolicyReward::Sqil(take_or_default(table, "sqil")?),
         AlgoKind::Dac => OffPolicyReward::Dac(take_or_default(table, "dac")?),
         AlgoKind::IqLearn => OffPolicyReward::IqLearn(take_or_default(table, "iq_learn")?),
@@ -278,7 +283,10 @@ fn parse_online(algo: AlgoKind, table: &mut Table) -> Result<Online, SpecError> 
             Reward::Airl(airl)
         }
         AlgoKind::Gcl => Reward::Gcl(take_or_default(table, "gcl")?),
-        _ => Reward::Env,
+        _ => match take_table(table, "reward")? {
+            Some(from) => Reward::Transferred(deserialize_at(Value::Table(from), "reward")?),
+            None => Reward::Env,
+        },
     };
     let warm_start = match take_table(table, "bc")? {
         None => None,
@@ -371,6 +379,7 @@ fn write_policy(t: &mut Table, p: &PolicySpec) {
                 OffPolicyReward::Sqil(c) => put(t, "sqil", c),
                 OffPolicyReward::Dac(c) => put(t, "dac", c),
                 OffPolicyReward::IqLearn(c) => put(t, "iq_learn", c),
+                OffPolicyReward::Transferred(c) => put(t, "reward", c),
                 OffPolicyReward::Env => {}
             }
         }
@@ -383,6 +392,7 @@ fn write_policy(t: &mut Table, p: &PolicySpec) {
             }
             match &o.reward {
                 Reward::Env => {}
+                Reward::Transferred(c) => put(t, "reward", c),
                 Reward::Gail(c) => put(t, "gail", c),
                 Reward::Airl(c) => put(t, "airl", c),
                 Reward::Gcl(c) => put(t, "gcl", c),

@@ -42,6 +42,7 @@ pub use algo::{
     maxent::MaxEntConfig,
     ppo::PpoConfig,
     reinforce::ReinforceConfig,
+    reward::RewardFrom,
     sac::{ReplayConfig, SacConfig},
     sqil::SqilConfig,
     trpo::TrpoConfig,

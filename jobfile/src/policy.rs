@@ -13,7 +13,7 @@ use crate::algo::gcl::ImportanceWeights;
 use crate::tables::{DemosConfig, EnvSpec, EvalConfig, PolicyConfig, RolloutConfig, TrainConfig};
 use crate::{
     A2cConfig, AirlConfig, AlgoKind, BcConfig, DacConfig, GailConfig, GclConfig, IqLearnConfig, PpoConfig, ReinforceConfig, ReplayConfig,
-    SacConfig, SpecError, SqilConfig, TrpoConfig,
+    RewardFrom, SacConfig, SpecError, SqilConfig, TrpoConfig,
 };
 
 /// A policy-learning job: where it acts, how it is scored, its networks, and
@@ -79,6 +79,8 @@ impl OffPolicy {
 pub enum OffPolicyReward {
     /// The environment's own (`algo = "rl"`, `optimizer = "sac"`).
     Env,
+    /// Another job's learned reward (`algo = "rl"` with `[reward]`).
+    Transferred(RewardFrom),
     /// 1 on the demonstrations' steps, 0 on the replay's (`algo = "sqil"`).
     Sqil(SqilConfig),
     /// A discriminator's logit (`algo = "dac"`).
@@ -108,6 +110,8 @@ pub struct Online {
 pub enum Reward {
     /// The environment's own (`algo = "rl"`).
     Env,
+    /// Another job's learned reward, fixed (`algo = "rl"` with `[reward]`).
+    Transferred(RewardFrom),
     /// A GAIL discriminator's, `-log(1 - D)` or `log D` (`algo = "gail"`).
     Gail(GailConfig),
     /// AIRL's f(s, a, s') - log π(a|s), whose g is the recovered reward
@@ -203,7 +207,7 @@ impl Default for Optimizer {
 impl Reward {
     fn algo(&self) -> AlgoKind {
         match self {
-            Self::Env => AlgoKind::Rl,
+            Self::Env | Self::Transferred(_) => AlgoKind::Rl,
             Self::Gail(_) => AlgoKind::Gail,
             Self::Airl(_) => AlgoKind::Airl,
             Self::Gcl(_) => AlgoKind::Gcl,
@@ -263,11 +267,20 @@ impl PolicySpec {
             Method::Bc(_) => AlgoKind::Bc,
             Method::Online(o) => o.reward.algo(),
             Method::OffPolicy(o) => match o.reward {
-                OffPolicyReward::Env => AlgoKind::Rl,
+                OffPolicyReward::Env | OffPolicyReward::Transferred(_) => AlgoKind::Rl,
                 OffPolicyReward::Sqil(_) => AlgoKind::Sqil,
                 OffPolicyReward::Dac(_) => AlgoKind::Dac,
                 OffPolicyReward::IqLearn(_) => AlgoKind::IqLearn,
             },
+        }
+    }
+
+    /// `[reward]`: the other job's reward this `algo = "rl"` job trains on.
+    pub fn transferred_reward(&self) -> Option<&RewardFrom> {
+        match &self.method {
+            Method::Online(Online { reward: Reward::Transferred(from), .. }) => Some(from),
+            Method::OffPolicy(OffPolicy { reward: OffPolicyReward::Transferred(from), .. }) => Some(from),
+            _ => None,
         }
     }
 
@@ -276,7 +289,7 @@ impl PolicySpec {
     pub fn learns_reward(&self) -> bool {
         match &self.method {
             Method::Bc(_) => false,
-            Method::Online(o) => o.reward != Reward::Env,
+            Method::Online(o) => !matches!(o.reward, Reward::Env | Reward::Transferred(_)),
             Method::OffPolicy(o) => matches!(o.reward, OffPolicyReward::Dac(_) | OffPolicyReward::IqLearn(_)),
         }
     }
@@ -407,6 +420,7 @@ impl PolicySpec {
         }
         match &online.reward {
             Reward::Env => Ok(()),
+            Reward::Transferred(from) => from.validate(),
             Reward::Gail(gail) => gail.validate(),
             Reward::Airl(airl) => {
                 airl.validate()?;
@@ -440,6 +454,7 @@ impl PolicySpec {
             OffPolicyReward::Sqil(sqil) => sqil.validate()?,
             OffPolicyReward::Dac(dac) => dac.validate()?,
             OffPolicyReward::IqLearn(iq) => iq.validate()?,
+            OffPolicyReward::Transferred(from) => from.validate()?,
             OffPolicyReward::Env => {}
         }
         if self.rollout.episodes_per_env.is_some() {

@@ -429,3 +429,24 @@ fn gails_default_reward_follows_how_the_episodes_end_and_a_wrong_sign_is_warned_
         .unwrap_err();
     assert_eq!(e.field, "env.termination", "{e}");
 }
+
+#[test]
+fn an_rl_job_trains_on_another_jobs_reward_on_policy_or_with_sac() {
+    let on = JobSpec::parse("algo = \"rl\"\n[env]\nid = \"Pendulum-v1\"\n[reward]\nfrom = \"job-000003\"\n").unwrap();
+    assert_eq!(on.algo(), AlgoKind::Rl);
+    assert_eq!(online(&on).reward, Reward::Transferred(RewardFrom { from: "job-000003".into() }));
+    assert!(!on.policy().unwrap().learns_reward(), "it trains on a reward, it learns none");
+    assert_eq!(JobSpec::parse(&on.to_toml()).unwrap(), on);
+    let sac = JobSpec::parse("algo = \"rl\"\noptimizer = \"sac\"\n[env]\nid = \"Pendulum-v1\"\n[reward]\nfrom = \"job-000004\"\n").unwrap();
+    let off = sac.policy().and_then(PolicySpec::off_policy).expect("an off-policy job");
+    assert_eq!(off.reward, OffPolicyReward::Transferred(RewardFrom { from: "job-000004".into() }));
+    assert_eq!(JobSpec::parse(&sac.to_toml()).unwrap(), sac);
+    // Refused, naming the field.
+    let gail = err("algo = \"gail\"\n[env]\nid = \"CartPole-v1\"\n[demos]\npath = \"d\"\n[reward]\nfrom = \"job-000003\"\n");
+    assert_eq!(gail.field, "reward");
+    assert!(gail.message.contains("belongs to algo = \"rl\""), "{gail}");
+    let bad = err("algo = \"rl\"\n[env]\nid = \"CartPole-v1\"\n[reward]\nfrom = \"3\"\n");
+    assert_eq!(bad.field, "reward.from");
+    let unknown = err("algo = \"rl\"\n[env]\nid = \"CartPole-v1\"\n[reward]\nfrom = \"job-000003\"\npath = \"r.safetensors\"\n");
+    assert!(unknown.field.starts_with("reward"), "{unknown}");
+}

@@ -142,7 +142,7 @@ impl PolicySpec {
                 networks.push(("airl.potential_hidden", mlp_parameters(obs, &airl.potential_hidden, 1)));
             }
             Some(Reward::Gcl(gcl)) => networks.push(("gcl.hidden", mlp_parameters(pairs, &gcl.hidden, 1))),
-            Some(Reward::Env) | None => {}
+            Some(Reward::Env | Reward::Transferred(_)) | None => {}
         }
         if let Some(off) = self.off_policy() {
             networks.push(("sac.critic_hidden", mlp_parameters(pairs, &off.sac.critic_hidden, action.encoded_dim())));

@@ -156,6 +156,9 @@ pub(crate) struct JobManager {
 struct Prepared {
     env_model: Option<Arc<DynamicsModel>>,
     demos: Option<Demos>,
+    /// `[reward] from`: the other job's reward.safetensors, which this job
+    /// keeps as its own and trains on.
+    transferred_reward: Option<Vec<u8>>,
     /// The largest trajectory message its workers will send (0: none).
     episode_message_bytes: u64,
 }
@@ -319,7 +322,8 @@ impl JobManager {
                 self.limits.max_job_env_steps
             )));
         }
-        let prepared = prepare(&spec, demo_bytes, model_bytes)?;
+        let mut prepared = prepare(&spec, demo_bytes, model_bytes)?;
+        prepared.transferred_reward = self.transferred_reward(&spec)?;
         if prepared.episode_message_bytes > self.limits.max_message_bytes as u64 {
             return Err(SubmitError::Limit(format!(
                 "env.max_episode_steps: an episode is a trajectory message of up to {:.1} MB, over this server's limit of {:.1} MB (irl-server --max-message-mb)",
@@ -328,6 +332,39 @@ impl JobManager {
             )));
         }
         self.start(spec, prepared, demo_bytes, model_bytes)
+    }
+
+    /// `[reward] from = "job-..."`: that job's reward.safetensors, once it
+    /// has ended, if its spaces are this job's.
+    fn transferred_reward(&self, spec: &JobSpec) -> Result<Option<Vec<u8>>, SubmitError> {
+        let Some((from, policy)) = spec.policy().and_then(|p| p.transferred_reward().map(|f| (f, p))) else { return Ok(None) };
+        let refuse = |message: String| SubmitError::Spec(SpecError::new("reward.from", message));
+        let Some(source) = self.jobs.get(&from.from).map(|j| j.clone()) else {
+            return Err(refuse(format!("no job {} on this server (irl jobs lists them)", from.from)));
+        };
+        let info = source.info();
+        if !info.state.is_final() {
+            return Err(refuse(
+                format!("{} is still {:?}: its reward is not final; submit once it has ended", from.from, info.state).to_lowercase(),
+            ));
+        }
+        let path = source.dir.join("reward.safetensors");
+        let Ok(file) = std::fs::read(&path) else {
+            return Err(refuse(format!(
+                "{} ({}) has no reward.safetensors: gail, airl, gcl, dac and iq_learn jobs learn one",
+                from.from, info.algo
+            )));
+        };
+        let arch = irl_core::safetensors_io::TensorFile::parse(&file)
+            .ok()
+            .and_then(|f| f.metadata("arch").ok().and_then(|a| serde_json::from_str::<irl_core::arch::RewardArch>(a).ok()))
+            .ok_or_else(|| refuse(format!("{}'s reward.safetensors has no readable reward architecture", from.from)))?;
+        let env = policy.env.make("env", None)?;
+        let (obs_dim, action_space) = (env.observation_space().flat_dim(), env.action_space().clone());
+        if let Some(why) = crate::algo::transferred::misfit(&arch, obs_dim, &action_space) {
+            return Err(refuse(format!("{}'s reward does not fit {}: {why}", from.from, spec.env_label())));
+        }
+        Ok(Some(file))
     }
 
     /// The upload size and the number of active jobs this server takes; an
@@ -391,6 +428,9 @@ impl JobManager {
         }
         if prepared.env_model.is_some() {
             write("env_model.safetensors", model_bytes)?;
+        }
+        if let Some(reward) = &prepared.transferred_reward {
+            write(crate::training::TRANSFERRED_REWARD_FILE, reward)?;
         }
         let demos_sha256 = (!demo_bytes.is_empty()).then(|| self.store.put_blob(demo_bytes)).transpose()?;
         let model_sha256 = (!model_bytes.is_empty()).then(|| self.store.put_blob(model_bytes)).transpose()?;
@@ -651,7 +691,7 @@ fn prepare(spec: &JobSpec, demo_bytes: &[u8], model_bytes: &[u8]) -> Result<Prep
         }
         JobKind::Maxent(_) => None,
     };
-    Ok(Prepared { env_model, demos, episode_message_bytes })
+    Ok(Prepared { env_model, demos, transferred_reward: None, episode_message_bytes })
 }
 
 /// An uploaded demo file's error as the error of `field` (a DemoError's

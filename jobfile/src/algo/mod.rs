@@ -13,6 +13,7 @@ pub mod iq_learn;
 pub mod maxent;
 pub mod ppo;
 pub mod reinforce;
+pub mod reward;
 pub mod sac;
 pub mod sqil;
 pub mod trpo;

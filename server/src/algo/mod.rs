@@ -53,6 +53,7 @@ pub(crate) mod reinforce;
 pub(crate) mod sac;
 pub(crate) mod sqil;
 pub(crate) mod stop;
+pub(crate) mod transferred;
 pub(crate) mod trpo;
 
 use irl_core::Space;
@@ -107,6 +108,11 @@ pub(crate) struct RewardStats {
 /// the policy's reward on every step of those samples.
 pub(crate) trait RewardLearner: Send {
     fn update(&mut self, expert: &Batch, samples: &Batch, policy: &PolicyNet) -> Result<(Vec<f32>, RewardStats), AlgoError>;
+    /// Whether it learns from demonstrations (all but a transferred reward,
+    /// which is fixed and needs none).
+    fn learns(&self) -> bool {
+        true
+    }
     /// reward.safetensors: the weights, with a "format" metadata entry.
     fn save(&self) -> Result<Vec<u8>, AlgoError>;
     /// The learned reward of every step of `batch`, as the algorithm defines
@@ -129,12 +135,14 @@ pub(crate) struct Shapes<'a> {
 }
 
 /// The job's learned reward, if it learns one (GAIL, AIRL, GCL), with
-/// networks initialized from `init` and its own draws seeded by `seed`.
+/// networks initialized from `init` and its own draws seeded by `seed`; or
+/// the reward another job learned (`transferred`, read from this job's
+/// directory), which it trains on.
 pub(crate) fn build_reward_learner(
     reward: &Reward,
     shapes: &Shapes,
-    init: &mut Pcg64,
-    seed: u64,
+    (init, seed): (&mut Pcg64, u64),
+    transferred: Option<transferred::Transferred>,
 ) -> Result<Option<Box<dyn RewardLearner>>, AlgoError> {
     let vs = nn::VarStore::new(shapes.device);
     let (obs_dim, action_space) = (shapes.obs_dim, shapes.action_space);
@@ -142,8 +150,13 @@ pub(crate) fn build_reward_learner(
         Reward::Gail(c) => Some(Box::new(gail::Gail::new(c.clone(), vs, obs_dim, action_space, init, seed))),
         Reward::Airl(c) => Some(Box::new(airl::Airl::new(c.clone(), vs, obs_dim, action_space, shapes.gamma, init, seed))),
         Reward::Gcl(c) => Some(Box::new(gcl::Gcl::new(c.clone(), vs, obs_dim, action_space, init, seed))),
+        Reward::Transferred(_) => Some(Box::new(transferred.ok_or_else(no_transferred_reward)?)),
         Reward::Env => None,
     })
+}
+
+fn no_transferred_reward() -> AlgoError {
+    AlgoError::NoData("[reward] from: the job's directory holds no reward.safetensors to train on".into())
 }
 
 /// Where one off-policy update draws its replay rows from.
@@ -193,7 +206,7 @@ pub(crate) trait OffPolicyObjective: Send {
 /// job's `seed`; the imitation ones need `demos`.
 pub(crate) fn build_off_policy_objective(
     reward: &OffPolicyReward,
-    demos: Option<&Demos>,
+    (demos, transferred): (Option<&Demos>, Option<transferred::Transferred>),
     shapes: &Shapes,
     seed: u64,
 ) -> Result<Box<dyn OffPolicyObjective>, AlgoError> {
@@ -205,6 +218,7 @@ pub(crate) fn build_off_policy_objective(
     };
     Ok(match reward {
         OffPolicyReward::Env => Box::new(sac::EnvReward),
+        OffPolicyReward::Transferred(_) => Box::new(transferred::TransferredSac(transferred.ok_or_else(no_transferred_reward)?)),
         OffPolicyReward::Sqil(c) => Box::new(sqil::Sqil::new(c.clone(), demos()?, shapes.action_space)),
         OffPolicyReward::Dac(c) => {
             let mut init = Pcg64::seed_from_u64(SeedStream::RewardInit.of(seed));

@@ -40,6 +40,7 @@ use crate::algo::AlgoError;
 use crate::algo::stop::{Stop, StopReason};
 use crate::checkpoint::CheckpointError;
 use crate::record::JobProgress;
+pub(crate) use policy_job::TRANSFERRED_REWARD_FILE;
 pub(crate) use rollouts::Rollouts;
 
 /// Everything a training job gets from the job manager.

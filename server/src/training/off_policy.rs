@@ -39,6 +39,7 @@ use super::policy_job::{Collected, Iteration, JobCore, Learned};
 use super::rollouts::TaskLength;
 use crate::algo::batch::Batch;
 use crate::algo::sac::{Sac, SacStats};
+use crate::algo::transferred::Transferred;
 use crate::algo::{OffPolicyObjective, PolicyStats, Replay, Shapes, build_off_policy_objective};
 use crate::checkpoint::State;
 use crate::metrics::METRICS;
@@ -101,11 +102,11 @@ impl OffPolicyLearner {
         config: &OffPolicy,
         actor_vs: &tch::nn::VarStore,
         shapes: &Shapes,
-        demos: Option<&Demos>,
+        (demos, transferred): (Option<&Demos>, Option<Transferred>),
         (dir, seed): (&Path, u64),
     ) -> Result<Self, TrainError> {
         let (obs_dim, action_space) = (shapes.obs_dim, shapes.action_space);
-        let objective = build_off_policy_objective(&config.reward, demos, shapes, seed)?;
+        let objective = build_off_policy_objective(&config.reward, (demos, transferred), shapes, seed)?;
         let mut init = Pcg64::seed_from_u64(SeedStream::ValueInit.of(seed));
         let critic_obs_dim = objective.critic_obs_dim(obs_dim);
         let sac = Sac::new(config.sac.clone(), actor_vs, critic_obs_dim, action_space, &mut init, SeedStream::Optimizer.of(seed));

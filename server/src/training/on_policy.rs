@@ -23,6 +23,7 @@ use super::networks::Networks;
 use super::policy_job::{Collected, Iteration, JobCore, Learned};
 use super::rollouts::TaskLength;
 use crate::algo::batch::Batch;
+use crate::algo::transferred::Transferred;
 use crate::algo::{PolicyOptimizer, PolicyStats, RewardLearner, RewardStats, Shapes, build_optimizer, build_reward_learner};
 use crate::checkpoint::State;
 use crate::metrics::METRICS;
@@ -41,10 +42,15 @@ pub(crate) struct OnPolicy {
 impl OnPolicy {
     /// The job's policy optimizer over `nets` and its learned reward, if
     /// it learns one, each from its own seed stream of `seed`.
-    pub(crate) fn new(online: &Online, nets: &Networks, shapes: &Shapes, seed: u64) -> Result<Self, TrainError> {
+    pub(crate) fn new(
+        online: &Online,
+        nets: &Networks,
+        shapes: &Shapes,
+        (seed, transferred): (u64, Option<Transferred>),
+    ) -> Result<Self, TrainError> {
         let optimizer = build_optimizer(&online.optimizer, &nets.policy_vs, &nets.value_vs, SeedStream::Optimizer.of(seed));
         let mut reward_init = rand::SeedableRng::seed_from_u64(SeedStream::RewardInit.of(seed));
-        let reward = build_reward_learner(&online.reward, shapes, &mut reward_init, SeedStream::RewardLearner.of(seed))?;
+        let reward = build_reward_learner(&online.reward, shapes, (&mut reward_init, SeedStream::RewardLearner.of(seed)), transferred)?;
         Ok(Self { optimizer, reward, max_iterations: online.train.max_iterations, joined_interventions: 0 })
     }
 
@@ -67,6 +73,12 @@ impl OnPolicy {
     /// relabels the batch with it; RL keeps the environment's reward.
     fn update_reward(&mut self, job: &mut JobCore, batch: &Batch) -> Result<Learned, TrainError> {
         self.join_interventions(job);
+        // A transferred reward learns nothing and needs no demonstrations.
+        if let Some(fixed) = self.reward.as_ref().filter(|r| !r.learns()) {
+            let rewards = fixed.learned_reward(batch);
+            let (mean, std) = mean_std(&rewards.iter().map(|r| *r as f64).collect::<Vec<_>>());
+            return Ok(Learned { rewards, stats: RewardStats::default(), mean, std });
+        }
         let (Some(learner), Some(expert)) = (self.reward.as_mut(), job.expert.as_ref()) else {
             return Ok(Learned::env(batch.env_rewards.clone(), RewardStats::default()));
         };

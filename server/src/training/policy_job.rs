@@ -41,6 +41,7 @@ use super::summary::{Epic, ExportedReward, Learner, RewardComparison, Summary, c
 use super::{JobContext, TrainError};
 use crate::algo::batch::Batch;
 use crate::algo::stop::{Stop, StopReason};
+use crate::algo::transferred::Transferred;
 use crate::algo::{AlgoError, PolicyStats, RewardLearner, RewardStats, Shapes, bc};
 use crate::checkpoint::{Checkpoints, State};
 use crate::metrics::{CheckpointClock, METRICS};
@@ -112,14 +113,36 @@ pub(super) enum Mode {
     OffPolicy(Box<OffPolicyLearner>),
 }
 
+/// The reward an `algo = "rl"` job with `[reward] from` trains on: the
+/// other job's reward.safetensors, which the job manager copied into this
+/// job's directory as its own reward.safetensors at submit (so a resumed
+/// job reads the same file, and its export holds the reward it trained on).
+fn transferred_reward(ctx: &JobContext, spec: &PolicySpec, shapes: &Shapes) -> Result<Option<Transferred>, TrainError> {
+    let transfers = match &spec.method {
+        Method::Online(o) => matches!(o.reward, irl_jobfile::Reward::Transferred(_)),
+        Method::OffPolicy(o) => matches!(o.reward, irl_jobfile::OffPolicyReward::Transferred(_)),
+        Method::Bc(_) => false,
+    };
+    if !transfers {
+        return Ok(None);
+    }
+    let path = ctx.dir.join(TRANSFERRED_REWARD_FILE);
+    let file = std::fs::read(&path).map_err(|e| AlgoError::NoData(format!("[reward] from: cannot read {}: {e}", path.display())))?;
+    Ok(Some(Transferred::new(file, shapes.obs_dim, shapes.action_space, shapes.device)?))
+}
+
+/// Where a job with `[reward] from` keeps the reward it trains on.
+pub(crate) const TRANSFERRED_REWARD_FILE: &str = "reward.safetensors";
+
 impl Mode {
     fn new(ctx: &JobContext, spec: &PolicySpec, nets: &Networks, shapes: &Shapes) -> Result<Self, TrainError> {
         let seed = ctx.spec.seed;
+        let transferred = transferred_reward(ctx, spec, shapes)?;
         Ok(match &spec.method {
             Method::Bc(_) => Mode::Cloning,
-            Method::Online(online) => Mode::OnPolicy(OnPolicy::new(online, nets, shapes, seed)?),
+            Method::Online(online) => Mode::OnPolicy(OnPolicy::new(online, nets, shapes, (seed, transferred))?),
             Method::OffPolicy(off) => {
-                let learner = OffPolicyLearner::new(off, &nets.policy_vs, shapes, ctx.demos.as_ref(), (&ctx.dir, seed))?;
+                let learner = OffPolicyLearner::new(off, &nets.policy_vs, shapes, (ctx.demos.as_ref(), transferred), (&ctx.dir, seed))?;
                 Mode::OffPolicy(Box::new(learner))
             }
         })
@@ -828,6 +851,7 @@ impl JobCore<'_> {
             target_reached_env_steps: reached.then_some(p.target_reached_env_steps),
             target_reached_train_seconds: reached.then_some(p.target_reached_train_seconds),
             kept_best_iteration: self.best.as_ref().map(|b| b.iteration),
+            reward_from: self.spec.transferred_reward().map(|from| from.from.clone()),
             learned_reward_correlation: comparison.correlation,
             epic_distance: match comparison.epic {
                 Epic::Distance(d) => Some(d),

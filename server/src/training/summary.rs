@@ -38,6 +38,11 @@ pub(crate) struct Summary {
     /// With `train.keep_best`: the iteration whose policy was kept.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub(crate) kept_best_iteration: Option<u64>,
+    /// `[reward] from`: the job whose learned reward this `rl` job trained
+    /// on (the correlation and EPIC below are then that reward's, measured
+    /// in this job's environment).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub(crate) reward_from: Option<String>,
     /// Pearson correlation of the learned reward with the true one, where
     /// it is measured.
     #[serde(skip_serializing_if = "Option::is_none")]

@@ -1,0 +1,71 @@
+//! `algo = "rl"` with `[reward] from = "job-..."`: a fresh policy trained on
+//! the reward another job learned, in a changed world (LunarLander with
+//! wind), its summary naming the reward's source; and the submissions that
+//! cannot be, refused naming `reward.from` and why.
+
+use irl_tests::*;
+
+/// PPO, briefly, on `env` with its true reward: the policy that records
+/// the demos (their quality is not what this test is about).
+fn ppo(env: &str, options: &str) -> String {
+    format!(
+        "algo = \"rl\"\nseed = 2\n[env]\nid = \"{env}\"\n{options}\n[rollout]\nnum_envs = 2\nsteps_per_env = 128\nenvs_per_task = 1\n[train]\nmax_iterations = 2\n[eval]\nepisodes = 1\nfinal_episodes = 2\nrandom_episodes = 1\n"
+    )
+}
+
+fn finished(server: &Server, dir: &std::path::Path, name: &str, job: &str) -> (String, std::path::PathBuf) {
+    let file = write(dir, &format!("{name}.toml"), job);
+    let id = ok(server.irl(&["submit", file.to_str().unwrap()]), "submit").trim().to_string();
+    ok(server.irl(&["watch", &id]), "watch");
+    let out = dir.join(name);
+    ok(server.irl(&["export", &id, "--out", out.to_str().unwrap()]), "export");
+    (id, out)
+}
+
+#[test]
+fn an_rl_job_trains_on_an_airl_reward_in_a_windy_world_and_names_it() {
+    let tmp = TempDir::new("reward-transfer");
+    let server = Server::start(&tmp.path().join("data"));
+    let _worker = server.worker(2);
+    let (ppo_id, expert) = finished(&server, tmp.path(), "expert", &ppo("LunarLander-v3", ""));
+    let demos = tmp.path().join("demos.safetensors");
+    let policy = expert.join("policy.safetensors");
+    let record = ["demos", "record", "--policy", policy.to_str().unwrap(), "--env", "LunarLander-v3", "--episodes", "3"];
+    ok(irl(&[&record[..], &["--out", demos.to_str().unwrap()]].concat()), "record");
+    let airl = format!(
+        "algo = \"airl\"\nseed = 3\n[env]\nid = \"LunarLander-v3\"\n[demos]\npath = \"{}\"\n[rollout]\nnum_envs = 2\nsteps_per_env = 128\nenvs_per_task = 1\n[train]\nmax_iterations = 2\n[eval]\nepisodes = 1\nfinal_episodes = 2\nrandom_episodes = 1\n[airl]\nstate_only = true\n",
+        demos.display()
+    );
+    let (airl_id, _) = finished(&server, tmp.path(), "airl", &airl);
+
+    // The changed world: gymnasium's wind and turbulence.
+    let windy = "enable_wind = true\nwind_power = 10.0\nturbulence_power = 1.0";
+    let transfer = format!("{}[reward]\nfrom = \"{airl_id}\"\n", ppo("LunarLander-v3", windy));
+    let (_, out) = finished(&server, tmp.path(), "transfer", &transfer);
+    let summary = read_json(&out.join("summary.json"));
+    assert_eq!(summary["algo"], "rl", "{summary}");
+    assert_eq!(summary["reward_from"], airl_id.as_str(), "{summary}");
+    // The reward it trained on is its own reward.safetensors, and is
+    // compared with the windy world's true reward like a learned one.
+    assert_eq!(
+        std::fs::read(out.join("reward.safetensors")).unwrap(),
+        std::fs::read(tmp.path().join("airl").join("reward.safetensors")).unwrap()
+    );
+    assert!(summary["learned_reward_correlation"].as_f64().is_some_and(|c| (-1.0..=1.0).contains(&c)), "{summary}");
+    // Its policy updates saw AIRL's g, not the environment's reward.
+    let metrics = std::fs::read_to_string(out.join("metrics.csv")).unwrap();
+    let header: Vec<&str> = metrics.lines().next().unwrap().split(',').collect();
+    let column = header.iter().position(|c| *c == "learned_reward_mean").expect("a learned_reward_mean column");
+    let means: Vec<f64> = metrics.lines().skip(1).map(|l| l.split(',').nth(column).unwrap().parse().unwrap()).collect();
+    assert!(means.iter().all(|m| *m != 0.0), "learned reward means {means:?}");
+
+    // Refused at submit, naming reward.from and why.
+    let refused = |from: &str, env: &str, what: &str| {
+        let job = write(tmp.path(), "refused.toml", &format!("{}[reward]\nfrom = \"{from}\"\n", ppo(env, "")));
+        let stderr = fails(server.irl(&["submit", job.to_str().unwrap()]), "submit");
+        assert!(stderr.contains("reward.from") && stderr.contains(what), "{from} on {env}: {stderr}");
+    };
+    refused("job-000099", "LunarLander-v3", "no job job-000099 on this server");
+    refused(&ppo_id, "LunarLander-v3", "has no reward.safetensors");
+    refused(&airl_id, "CartPole-v1", "the reward takes 8-dim observations, this job's environment gives 4");
+}
