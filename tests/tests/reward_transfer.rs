@@ -59,6 +59,15 @@ fn an_rl_job_trains_on_an_airl_reward_in_a_windy_world_and_names_it() {
     let means: Vec<f64> = metrics.lines().skip(1).map(|l| l.split(',').nth(column).unwrap().parse().unwrap()).collect();
     assert!(means.iter().all(|m| *m != 0.0), "learned reward means {means:?}");
 
+    // SAC takes it too, on each minibatch it draws from the replay.
+    let sac = format!(
+        "algo = \"rl\"\noptimizer = \"sac\"\nseed = 5\n[env]\nid = \"LunarLander-v3\"\n{windy}\n[rollout]\nnum_envs = 1\nenvs_per_task = 1\nsteps_per_env = 50\n[train]\nmax_iterations = 6\n[sac]\nlearning_starts = 100\nbatch_size = 32\n[eval]\nepisodes = 1\nfinal_episodes = 1\nrandom_episodes = 1\n[reward]\nfrom = \"{airl_id}\"\n"
+    );
+    let (_, sac_out) = finished(&server, tmp.path(), "transfer-sac", &sac);
+    let sac_summary = read_json(&sac_out.join("summary.json"));
+    assert_eq!(sac_summary["reward_from"], airl_id.as_str(), "{sac_summary}");
+    assert!(sac_summary["env_steps"].as_u64().unwrap() >= 300, "{sac_summary}");
+
     // Refused at submit, naming reward.from and why.
     let refused = |from: &str, env: &str, what: &str| {
         let job = write(tmp.path(), "refused.toml", &format!("{}[reward]\nfrom = \"{from}\"\n", ppo(env, "")));
