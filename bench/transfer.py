@@ -1,0 +1,207 @@
+#!/usr/bin/env python3
+"""AIRL's transfer protocol (issue 28): rewards learned in one world train a
+fresh policy in a changed one, against the policies learned in the first
+world carried over, RL on the changed world's true reward, and random.
+
+    python3 bench/transfer.py --pair lunarlander-wind [--seeds 1 2 3] [--steps 1000000] [--demos 10]
+
+For each seed, on one irl-server with two Rust workers (a fresh data
+directory per pair):
+  (a) BC, GAIL and DAC trained in the train world; their policies scored in
+      the test world (`irl eval`, deterministic, 20 episodes from seed 10000);
+  (b) AIRL (state-only), AIRL, GAIL (its discriminator), GCL and IQ-Learn
+      trained in the train world; then an `algo = "rl"` PPO job in the test
+      world with `[reward] from` each of them, scored by its own final
+      evaluation there (20 unseen seeds, the true reward);
+  (c) PPO on the test world's true reward (the ceiling);
+  (d) random, the random policy's return in the test world (c's summary).
+Every on-policy job trains for the same env-step budget (--steps; DAC and
+IQ-Learn, one SAC update per step, for --off-policy-steps), with no stopping
+rule on the true return and no keep-best, so no cell peeks at the truth.
+Cells are normalized against (c) and (d): (x - d) / (c - d). The demos:
+the train world's PPO expert (trained once per pair, stopped at --expert-
+return), --demos of its deterministic episodes. Prints one line per job
+and, at the end, the table in docs/RESULTS.md's form.
+"""
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+BIN = ROOT / "target" / "release"
+ENV = dict(os.environ, RUST_LOG="warn")
+
+# train world, test world: (env id, options as TOML lines); the PPO settings
+# every job of the pair shares; the expert's stopping return.
+PAIRS = {
+    "lunarlander-wind": {
+        "train": ("LunarLander-v3", ""),
+        "test": ("LunarLander-v3", "enable_wind = true\nwind_power = 15.0\nturbulence_power = 1.5"),
+        "ppo": "learning_rate = 0.0005\nepochs = 4\nminibatch_size = 256\ngamma = 0.999\ngae_lambda = 0.98\nentropy_coef = 0.01",
+        "rollout": "num_envs = 16\nsteps_per_env = 256\nenvs_per_task = 4",
+        "expert_return": 250,
+    },
+    "lunarlander-gravity": {
+        "train": ("LunarLander-v3", ""),
+        "test": ("LunarLander-v3", "gravity = -5.0"),
+        "ppo": "learning_rate = 0.0005\nepochs = 4\nminibatch_size = 256\ngamma = 0.999\ngae_lambda = 0.98\nentropy_coef = 0.01",
+        "rollout": "num_envs = 16\nsteps_per_env = 256\nenvs_per_task = 4",
+        "expert_return": 250,
+    },
+}
+
+ON_POLICY_REWARDS = {
+    "airl-state-only": ("airl", "[airl]\nstate_only = true"),
+    "airl": ("airl", "[airl]\nstate_only = false"),
+    "gail": ("gail", "[gail]\nreward = \"neg_log_one_minus_d\""),
+    "gcl": ("gcl", "[gcl]\nloss = \"discriminator\""),
+}
+OFF_POLICY = "[rollout]\nnum_envs = 2\nenvs_per_task = 1\nsteps_per_env = 50\n[policy]\nhidden = [256, 256]\nactivation = \"relu\"\n[sac]\nlearning_starts = 5000\ncritic_hidden = [256, 256]\nbatch_size = 256\nlearning_rate = 0.0007\n"
+
+
+class Server:
+    """An irl-server and two workers on loopback ports, for one pair."""
+
+    def __init__(self, data):
+        self.proc = subprocess.Popen([BIN / "irl-server", "--listen", "127.0.0.1:0", "--print-address", "--data-dir", data],
+                                     stdout=subprocess.PIPE, text=True, env=ENV)
+        self.url = "http://" + self.proc.stdout.readline().split()[-1]
+        self.worker = subprocess.Popen([BIN / "irl-worker", "--server", self.url, "--slots", "2"], env=ENV)
+
+    def irl(self, *args):
+        return subprocess.run([BIN / "irl", *map(str, args), "--server", self.url], check=True, capture_output=True, text=True, env=ENV).stdout
+
+    def job(self, dir, name, text):
+        """Runs a job file to its end; its exported folder and summary."""
+        path = dir / f"{name}.toml"
+        path.write_text(text)
+        started = time.time()
+        job_id = self.irl("submit", path).split()[-1]
+        self.irl("watch", job_id, "--json")
+        out = dir / name
+        self.irl("export", job_id, "--out", out)
+        summary = json.loads((out / "summary.json").read_text())
+        summary["_seconds"] = time.time() - started
+        return job_id, out, summary
+
+    def close(self):
+        for p in (self.worker, self.proc):
+            p.terminate()
+            p.wait()
+
+
+def world(env):
+    """The `[env]` table of (id, options as TOML lines)."""
+    return f"[env]\nid = \"{env[0]}\"\n{env[1]}\n"
+
+
+def base(algo, seed, env, steps, evaluate_every=10):
+    return (f"algo = \"{algo}\"\nseed = {seed}\n{world(env)}"
+            f"[train]\nmax_iterations = 100000\nmax_env_steps = {steps}\n"
+            f"[eval]\nepisodes = 10\nevery = {evaluate_every}\nfinal_episodes = 20\n")
+
+
+def on_policy(pair, algo, seed, env, steps, extra=""):
+    return base(algo, seed, env, steps) + f"[rollout]\n{pair['rollout']}\n[ppo]\n{pair['ppo']}\n{extra}\n"
+
+
+def evaluate(policy, env):
+    """The deterministic return of a policy in `env`, 20 episodes from seed 10000."""
+    options = [a for line in env[1].splitlines() if line for a in ("--option", line.replace(" ", ""))]
+    out = subprocess.run([BIN / "irl", "eval", "--env", env[0], *options, "--controller", policy, "--episodes", "20", "--seed", "10000"],
+                         check=True, capture_output=True, text=True, env=ENV).stdout
+    return json.loads(out)["mean_return"]
+
+
+def expert_demos(server, pair, dir, count, expert_steps):
+    """The train world's PPO expert and `count` of its deterministic episodes."""
+    env = pair["train"]
+    text = on_policy(pair, "rl", 100, env, expert_steps).replace("max_iterations = 100000", f"max_iterations = 100000\nstop_at_return = {pair['expert_return']}")
+    _, out, summary = server.job(dir, "expert", text)
+    print(f"expert: {json.dumps({k: summary[k] for k in ('final_return_mean', 'env_steps')})} ({summary['_seconds']:.0f} s)", flush=True)
+    demos = dir / "demos.safetensors"
+    subprocess.run([BIN / "irl", "demos", "record", "--policy", out / "policy.safetensors", "--env", env[0], "--episodes", str(count),
+                    "--deterministic", "--seed", "500", "--out", demos], check=True, capture_output=True, env=ENV)
+    return demos
+
+
+def one_seed(server, pair, dir, demos, seed, budgets):
+    (steps, off_steps), (train, test) = budgets, (pair["train"], pair["test"])
+    cells = {}
+    demo_table = f"[demos]\npath = \"{demos}\"\n"
+    # (a) policies carried over.
+    _, out, _ = server.job(dir, f"bc-{seed}", f"algo = \"bc\"\nseed = {seed}\n{world(train)}[eval]\nfinal_episodes = 20\n{demo_table}")
+    cells["(a) BC policy"] = evaluate(out / "policy.safetensors", test)
+    rewards = {}
+    for name, (algo, table) in ON_POLICY_REWARDS.items():
+        job_id, out, summary = server.job(dir, f"{name}-{seed}", on_policy(pair, algo, seed, train, steps, table + "\n" + demo_table))
+        rewards[name] = job_id
+        print(f"  seed {seed} {name} in the train world: {summary['final_return_mean']:.1f} ({summary['_seconds']:.0f} s)", flush=True)
+        if name == "gail":
+            cells["(a) GAIL policy"] = evaluate(out / "policy.safetensors", test)
+    for algo in ("dac", "iq_learn"):
+        job_id, out, summary = server.job(dir, f"{algo}-{seed}", base(algo, seed, train, off_steps, 50) + OFF_POLICY + demo_table)
+        print(f"  seed {seed} {algo} in the train world: {summary['final_return_mean']:.1f} ({summary['_seconds']:.0f} s)", flush=True)
+        if algo == "dac":
+            cells["(a) DAC policy"] = evaluate(out / "policy.safetensors", test)
+        else:
+            rewards["iq_learn"] = job_id
+    # (b) fresh policies in the test world on each learned reward.
+    for name, job_id in rewards.items():
+        _, _, summary = server.job(dir, f"rl-on-{name}-{seed}", on_policy(pair, "rl", seed, test, steps, f"[reward]\nfrom = \"{job_id}\""))
+        cells[f"(b) RL on {name}'s reward"] = summary["final_return_mean"]
+    # (c) the ceiling, (d) random.
+    _, _, summary = server.job(dir, f"rl-true-{seed}", on_policy(pair, "rl", seed, test, steps))
+    cells["(c) RL on the true reward"] = summary["final_return_mean"]
+    cells["(d) random"] = summary["random_return"]
+    print(f"seed {seed}: {json.dumps(cells)}", flush=True)
+    return cells
+
+
+def table(per_seed):
+    rows = list(per_seed[0])
+    print("\n| policy | " + " | ".join(f"seed {s}" for s in range(1, len(per_seed) + 1)) + " | mean normalized |")
+    print("|---|" + "---|" * (len(per_seed) + 1))
+    for row in rows:
+        normalized = []
+        cells = []
+        for cells_of in per_seed:
+            c, d = cells_of["(c) RL on the true reward"], cells_of["(d) random"]
+            n = (cells_of[row] - d) / (c - d) if c != d else float("nan")
+            normalized.append(n)
+            cells.append(f"{cells_of[row]:.1f} ({n:.2f})")
+        print(f"| {row} | " + " | ".join(cells) + f" | {statistics.mean(normalized):.2f} |")
+
+
+def main():
+    p = argparse.ArgumentParser()
+    p.add_argument("--pair", choices=sorted(PAIRS), default="lunarlander-wind")
+    p.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3])
+    p.add_argument("--steps", type=int, default=1_000_000, help="env steps of every job (the expert's excepted)")
+    p.add_argument("--off-policy-steps", type=int, default=100_000, help="env steps of DAC and IQ-Learn (one SAC update each)")
+    p.add_argument("--demos", type=int, default=10)
+    p.add_argument("--expert-steps", type=int, default=3_000_000, help="the expert's budget (it stops at the pair's expert return)")
+    p.add_argument("--keep", type=Path, help="keep the jobs' folders here instead of a temporary directory")
+    args = p.parse_args()
+    pair = PAIRS[args.pair]
+    with tempfile.TemporaryDirectory(prefix="transfer-") as tmp:
+        dir = args.keep or Path(tmp)
+        dir.mkdir(parents=True, exist_ok=True)
+        server = Server(dir / "data")
+        try:
+            demos = expert_demos(server, pair, dir, args.demos, args.expert_steps)
+            per_seed = [one_seed(server, pair, dir, demos, seed, (args.steps, args.off_policy_steps)) for seed in args.seeds]
+        finally:
+            server.close()
+    print(f"\n{args.pair}: {pair['train']} -> {pair['test']}, {args.steps} env steps a job, {args.demos} demos")
+    table(per_seed)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
