@@ -8,7 +8,7 @@
 use std::collections::HashMap;
 use std::path::Path;
 
-use crate::safetensors_io::{self, Array, TensorFile, TensorFileError};
+use crate::safetensors_io::{self, Array, Region, RegionReader, TensorFile, TensorFileError};
 use crate::space::Space;
 use crate::trajectory::Segment;
 
@@ -155,12 +155,15 @@ impl Demos {
     /// number finite, every action inside the action space, at least one
     /// episode, no empty episode.
     pub fn from_bytes(bytes: &[u8]) -> Result<Self, DemoError> {
-        let file = TensorFile::parse(bytes)?;
-        let (env_id, observation_space, action_space) = read_metadata(&file)?;
-        let (lengths, terminated) = read_episode_table(&file)?;
+        Self::from_file(&TensorFile::parse(bytes)?)
+    }
+
+    fn from_file(file: &TensorFile<'_>) -> Result<Self, DemoError> {
+        let (env_id, observation_space, action_space) = read_metadata(file)?;
+        let (lengths, terminated) = read_episode_table(file)?;
         let n = total_steps(&lengths)?;
-        let steps = Steps::read(&file, n, observation_space.flat_dim(), &action_space)?;
-        let metrics = read_metrics(&file, lengths.len())?;
+        let mut steps = Steps::read(file, n, observation_space.flat_dim(), &action_space)?;
+        let metrics = read_metrics(file, lengths.len())?;
         let obs_dim = observation_space.flat_dim();
         let mut episodes = Vec::with_capacity(lengths.len());
         let mut start = 0usize;
@@ -169,11 +172,11 @@ impl Demos {
             let end = start + len;
             let episode = Segment {
                 env_index: 0,
-                observations: steps.observations.rows(start, end),
-                actions: steps.actions.rows(start, end),
-                log_probs: steps.log_probs.rows(start, end),
-                env_rewards: steps.rewards.rows(start, end),
-                final_observation: steps.next_observations.rows(end - 1, end),
+                observations: steps.observations.rows(start, end)?,
+                actions: steps.actions.rows(start, end)?,
+                log_probs: steps.log_probs.rows(start, end)?,
+                env_rewards: steps.rewards.rows(start, end)?,
+                final_observation: steps.next_observations.rows(end - 1, end)?,
                 terminated: terminated[i] != 0,
                 truncated: terminated[i] == 0,
                 starts_episode: true,
@@ -188,9 +191,13 @@ impl Demos {
 
     /// Reads the demo file at `path` and validates it as
     /// [`Demos::from_bytes`] does; [`DemoError::Io`] if it cannot be read.
+    /// The file is read array by array, a window at a time, into the
+    /// episodes: it is never held whole besides them (the server parses
+    /// uploads this way).
     pub fn load(path: &Path) -> Result<Self, DemoError> {
-        let bytes = std::fs::read(path).map_err(|source| DemoError::Io { path: path.display().to_string(), source })?;
-        Self::from_bytes(&bytes)
+        let io = |source| DemoError::Io { path: path.display().to_string(), source };
+        let file = TensorFile::open(std::fs::File::open(path).map_err(io)?)?;
+        Self::from_file(&file)
     }
 
     /// Writes atomically: a temporary file beside `path`, then a rename, so a
@@ -250,31 +257,32 @@ fn total_steps(lengths: &[usize]) -> Result<usize, DemoError> {
 
 /// A per-step array of the file, read episode by episode from its bytes
 /// (the whole array is never copied out: the episodes are the one copy).
-#[derive(Clone, Copy)]
 enum Column<'a> {
     F32 {
-        bytes: &'a [u8],
+        bytes: RegionReader<'a>,
         width: usize,
     },
     /// Discrete actions, stored as i64 indices.
-    I64(&'a [u8]),
+    I64(RegionReader<'a>),
     /// An optional array the file leaves out (`log_probs`).
     Zeros,
 }
 
 impl Column<'_> {
     /// Rows `start..end`, as f32.
-    fn rows(&self, start: usize, end: usize) -> Vec<f32> {
-        match *self {
+    fn rows(&mut self, start: usize, end: usize) -> Result<Vec<f32>, TensorFileError> {
+        Ok(match self {
             Column::F32 { bytes, width } => {
-                bytes[start * width * 4..end * width * 4].chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect()
+                let w = *width * 4;
+                bytes.bytes(start * w..end * w)?.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect()
             }
-            Column::I64(bytes) => bytes[start * 8..end * 8]
+            Column::I64(bytes) => bytes
+                .bytes(start * 8..end * 8)?
                 .chunks_exact(8)
                 .map(|c| i64::from_le_bytes([c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7]]) as f32)
                 .collect(),
             Column::Zeros => vec![0.0; end - start],
-        }
+        })
     }
 }
 
@@ -288,8 +296,9 @@ struct Steps<'a> {
 }
 
 impl<'a> Steps<'a> {
-    fn read(file: &TensorFile<'a>, n: usize, obs_dim: usize, action_space: &Space) -> Result<Self, DemoError> {
-        let (obs_shape, observations) = file.f32_bytes("observations")?;
+    fn read(file: &'a TensorFile<'_>, n: usize, obs_dim: usize, action_space: &Space) -> Result<Self, DemoError> {
+        let column = |region: Region<'a>, width: usize| Column::F32 { bytes: RegionReader::new(region), width };
+        let (obs_shape, observations) = file.f32_region("observations")?;
         if obs_shape != [n, obs_dim] {
             return Err(DemoError::Invalid(format!(
                 "observations have shape {obs_shape:?}, expected [{n}, {obs_dim}] ({n} steps of the {obs_dim}-dim observation space)"
@@ -297,32 +306,32 @@ impl<'a> Steps<'a> {
         }
         let actions = match action_space {
             Space::Discrete { .. } => {
-                let (shape, a) = file.i64_bytes("actions")?;
+                let (shape, a) = file.i64_region("actions")?;
                 expect_shape("actions", &shape, &[n])?;
-                Column::I64(a)
+                Column::I64(RegionReader::new(a))
             }
             Space::Box { .. } => {
-                let (shape, a) = file.f32_bytes("actions")?;
+                let (shape, a) = file.f32_region("actions")?;
                 expect_shape("actions", &shape, &[n, action_space.flat_dim()])?;
-                Column::F32 { bytes: a, width: action_space.flat_dim() }
+                column(a, action_space.flat_dim())
             }
         };
-        let (shape, next_observations) = file.f32_bytes("next_observations")?;
+        let (shape, next_observations) = file.f32_region("next_observations")?;
         expect_shape("next_observations", &shape, &[n, obs_dim])?;
-        let (shape, rewards) = file.f32_bytes("rewards")?;
+        let (shape, rewards) = file.f32_region("rewards")?;
         expect_shape("rewards", &shape, &[n])?;
-        let log_probs = match file.f32_bytes("log_probs") {
+        let log_probs = match file.f32_region("log_probs") {
             Ok((shape, lp)) => {
                 expect_shape("log_probs", &shape, &[n])?;
-                Column::F32 { bytes: lp, width: 1 }
+                column(lp, 1)
             }
             Err(_) => Column::Zeros,
         };
         Ok(Self {
-            observations: Column::F32 { bytes: observations, width: obs_dim },
+            observations: column(observations, obs_dim),
             actions,
-            next_observations: Column::F32 { bytes: next_observations, width: obs_dim },
-            rewards: Column::F32 { bytes: rewards, width: 1 },
+            next_observations: column(next_observations, obs_dim),
+            rewards: column(rewards, 1),
             log_probs,
         })
     }
@@ -451,5 +460,52 @@ mod tests {
         d.episodes[1].final_observation.clear();
         let err = Demos::from_bytes(&d.to_bytes().unwrap()).unwrap_err().to_string();
         assert!(err.contains("episode_lengths[1]: 0"), "{err}");
+    }
+
+    fn load_bytes(bytes: &[u8]) -> Result<Demos, DemoError> {
+        static NEXT: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
+        let n = NEXT.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        let path = std::env::temp_dir().join(format!("irl-demos-load-{}-{n}.safetensors", std::process::id()));
+        std::fs::write(&path, bytes).unwrap();
+        let loaded = Demos::load(&path);
+        let _ = std::fs::remove_file(&path);
+        loaded
+    }
+
+    #[test]
+    fn load_reads_from_disk_what_from_bytes_reads_from_memory() {
+        // Long enough (2 x 200,000 steps of 2 floats) that every column
+        // spans several of the reader's 1 MB windows.
+        let mut d = demos();
+        let long = |offset: f32| Segment {
+            observations: (0..400_000).map(|i| (i % 1000) as f32 + offset).collect(),
+            actions: (0..200_000).map(|i| (i % 2) as f32).collect(),
+            log_probs: vec![-0.1; 200_000],
+            env_rewards: vec![1.0; 200_000],
+            ..d.episodes[0].clone()
+        };
+        d.episodes = vec![long(0.0), d.episodes[1].clone(), long(0.5)];
+        let bytes = d.to_bytes().unwrap();
+        assert_eq!(load_bytes(&bytes).unwrap(), d);
+        assert_eq!(Demos::from_bytes(&bytes).unwrap(), d);
+    }
+
+    #[test]
+    fn load_refuses_what_from_bytes_refuses_with_the_same_words() {
+        let mut nan = demos();
+        nan.episodes[1].observations[0] = f32::NAN;
+        let valid = demos().to_bytes().unwrap();
+        let files = [
+            nan.to_bytes().unwrap(),
+            overflowing_lengths_file(),
+            b"\x08\0\0\0\0\0\0\0{}garbage".to_vec(),
+            valid[..valid.len() - 3].to_vec(),
+            valid[..5].to_vec(),
+            [&(u64::MAX).to_le_bytes()[..], &valid[8..]].concat(),
+        ];
+        for bytes in files {
+            let (memory, disk) = (Demos::from_bytes(&bytes).unwrap_err().to_string(), load_bytes(&bytes).unwrap_err().to_string());
+            assert_eq!(memory, disk);
+        }
     }
 }

@@ -4,7 +4,8 @@
 
 use std::collections::HashMap;
 
-use safetensors::tensor::{Dtype, SafeTensors, TensorView};
+use safetensors::SafeTensorError;
+use safetensors::tensor::{Dtype, Metadata, SafeTensors, TensorView};
 
 /// A safetensors buffer that cannot be parsed or written, or an array or
 /// metadata entry that is not there as asked.
@@ -23,6 +24,9 @@ pub enum TensorFileError {
         /// What is wrong with it.
         message: String,
     },
+    /// Reading the file failed (after its header: it shrank, or the disk).
+    #[error("cannot read the file: {0}")]
+    Read(std::io::Error),
     /// A metadata entry is missing.
     #[error("metadata '{key}': {message}")]
     Metadata {
@@ -87,10 +91,76 @@ fn canonical_header(bytes: Vec<u8>) -> Vec<u8> {
     out
 }
 
-/// A parsed safetensors buffer with typed, checked accessors.
+/// A parsed safetensors file with typed, checked accessors: a buffer in
+/// memory, or a file on disk whose header alone is read when it is opened
+/// and whose arrays are read when asked for (a large upload is then never
+/// held whole: docs/DEMOS.md, "What demos cost in memory").
 pub struct TensorFile<'a> {
-    tensors: SafeTensors<'a>,
+    backing: Backing<'a>,
     metadata: HashMap<String, String>,
+}
+
+enum Backing<'a> {
+    Memory(SafeTensors<'a>),
+    Disk {
+        file: std::fs::File,
+        /// Where the arrays' data begins (after the length and the header).
+        data_start: u64,
+        header: Metadata,
+    },
+}
+
+/// Where an array's bytes are: a slice of the buffer, or a range of the file.
+pub enum Region<'s> {
+    /// In the parsed buffer.
+    Memory(&'s [u8]),
+    /// `len` bytes of `file` from `offset`.
+    Disk {
+        /// The open file.
+        file: &'s std::fs::File,
+        /// The array's first byte in the file.
+        offset: u64,
+        /// The array's length in bytes.
+        len: usize,
+    },
+}
+
+/// Bytes read from a disk region at a time: a column read row range by row
+/// range costs one such window, not the array.
+const WINDOW: usize = 1 << 20;
+
+/// Reads ranges of a [`Region`], from a window of the file that moves
+/// forward as ranges are asked for (rows are asked for in order).
+pub struct RegionReader<'s> {
+    region: Region<'s>,
+    window: Vec<u8>,
+    window_start: usize,
+}
+
+impl<'s> RegionReader<'s> {
+    /// A reader of `region`.
+    pub fn new(region: Region<'s>) -> Self {
+        Self { region, window: Vec::new(), window_start: 0 }
+    }
+
+    /// The region's bytes `range` (which the caller keeps inside the
+    /// region: its shape was checked); an error if the file cannot be read.
+    pub fn bytes(&mut self, range: std::ops::Range<usize>) -> Result<&[u8], TensorFileError> {
+        match self.region {
+            Region::Memory(bytes) => Ok(&bytes[range]),
+            Region::Disk { file, offset, len } => {
+                let inside = range.start >= self.window_start && range.end <= self.window_start + self.window.len();
+                if !inside {
+                    use std::os::unix::fs::FileExt;
+                    let end = len.min(range.start + WINDOW.max(range.len()));
+                    self.window.resize(end - range.start, 0);
+                    file.read_exact_at(&mut self.window, offset + range.start as u64).map_err(TensorFileError::Read)?;
+                    self.window_start = range.start;
+                }
+                Ok(&self.window[range.start - self.window_start..range.end - self.window_start])
+            }
+        }
+    }
 }
 
 impl<'a> TensorFile<'a> {
@@ -99,12 +169,45 @@ impl<'a> TensorFile<'a> {
     pub fn parse(bytes: &'a [u8]) -> Result<Self, TensorFileError> {
         let tensors = SafeTensors::deserialize(bytes).map_err(|e| TensorFileError::Format(e.to_string()))?;
         let (_, meta) = SafeTensors::read_metadata(bytes).map_err(|e| TensorFileError::Format(e.to_string()))?;
-        Ok(Self { tensors, metadata: meta.metadata().clone().unwrap_or_default() })
+        Ok(Self { backing: Backing::Memory(tensors), metadata: meta.metadata().clone().unwrap_or_default() })
+    }
+
+    /// Opens the safetensors file `file` and checks its header as
+    /// [`TensorFile::parse`] does (offsets, sizes, the file's length);
+    /// arrays are read from the file when asked for.
+    pub fn open(mut file: std::fs::File) -> Result<TensorFile<'static>, TensorFileError> {
+        use std::io::Read;
+        let format = |e: SafeTensorError| TensorFileError::Format(e.to_string());
+        let file_len = file.metadata().map_err(TensorFileError::Read)?.len();
+        let mut n = [0u8; 8];
+        file.read_exact(&mut n).map_err(|_| format(SafeTensorError::HeaderTooSmall))?;
+        let n = u64::from_le_bytes(n);
+        // The safetensors crate's own bound on a header (100 MB).
+        if n > 100_000_000 {
+            return Err(format(SafeTensorError::HeaderTooLarge));
+        }
+        if n + 8 > file_len {
+            return Err(format(SafeTensorError::InvalidHeaderLength));
+        }
+        let mut header = vec![0u8; n as usize];
+        file.read_exact(&mut header).map_err(TensorFileError::Read)?;
+        let text = std::str::from_utf8(&header).map_err(|e| format(SafeTensorError::InvalidHeader(e)))?;
+        // Deserializing a Metadata validates it (offsets contiguous, sizes
+        // those of the shapes), as parsing a buffer does.
+        let header: Metadata = serde_json::from_str(text).map_err(|e| format(SafeTensorError::InvalidHeaderDeserialization(e)))?;
+        if header.data_len() as u64 + 8 + n != file_len {
+            return Err(format(SafeTensorError::MetadataIncompleteBuffer));
+        }
+        let metadata = header.metadata().clone().unwrap_or_default();
+        Ok(TensorFile { backing: Backing::Disk { file, data_start: 8 + n, header }, metadata })
     }
 
     /// The names of all arrays, in no particular order.
     pub fn names(&self) -> Vec<String> {
-        self.tensors.names().into_iter().map(String::from).collect()
+        match &self.backing {
+            Backing::Memory(tensors) => tensors.names().into_iter().map(String::from).collect(),
+            Backing::Disk { header, .. } => header.tensors().into_keys().collect(),
+        }
     }
 
     /// The metadata string under `key`; [`TensorFileError::Metadata`] if
@@ -113,54 +216,78 @@ impl<'a> TensorFile<'a> {
         self.metadata.get(key).map(String::as_str).ok_or_else(|| TensorFileError::Metadata { key: key.into(), message: "missing".into() })
     }
 
-    fn view(&self, name: &str, dtype: Dtype) -> Result<TensorView<'a>, TensorFileError> {
-        let view = self.tensors.tensor(name).map_err(|_| TensorFileError::Tensor { name: name.into(), message: "missing".into() })?;
-        if view.dtype() != dtype {
-            return Err(TensorFileError::Tensor { name: name.into(), message: format!("dtype {:?}, expected {:?}", view.dtype(), dtype) });
+    fn missing(name: &str) -> TensorFileError {
+        TensorFileError::Tensor { name: name.into(), message: "missing".into() }
+    }
+
+    /// Array `name`'s dtype, shape and where its bytes are.
+    fn locate(&self, name: &str) -> Result<(Dtype, Vec<usize>, Region<'_>), TensorFileError> {
+        match &self.backing {
+            Backing::Memory(tensors) => {
+                let view = tensors.tensor(name).map_err(|_| Self::missing(name))?;
+                Ok((view.dtype(), view.shape().to_vec(), Region::Memory(view.data())))
+            }
+            Backing::Disk { file, data_start, header } => {
+                let info = header.info(name).ok_or_else(|| Self::missing(name))?;
+                let (start, end) = info.data_offsets;
+                Ok((info.dtype, info.shape.clone(), Region::Disk { file, offset: data_start + start as u64, len: end - start }))
+            }
         }
-        Ok(view)
+    }
+
+    fn view(&self, name: &str, dtype: Dtype) -> Result<(Vec<usize>, Region<'_>), TensorFileError> {
+        let (found, shape, region) = self.locate(name)?;
+        if found != dtype {
+            return Err(TensorFileError::Tensor { name: name.into(), message: format!("dtype {found:?}, expected {dtype:?}") });
+        }
+        Ok((shape, region))
     }
 
     /// The shape of array `name`, whatever its dtype.
     pub fn shape(&self, name: &str) -> Result<Vec<usize>, TensorFileError> {
-        self.tensors
-            .tensor(name)
-            .map(|v| v.shape().to_vec())
-            .map_err(|_| TensorFileError::Tensor { name: name.into(), message: "missing".into() })
+        Ok(self.locate(name)?.1)
     }
 
-    /// An f32 array's shape and its little-endian bytes, not copied (a
-    /// reader that splits a large array need not hold it twice).
-    pub fn f32_bytes(&self, name: &str) -> Result<(Vec<usize>, &'a [u8]), TensorFileError> {
-        let v = self.view(name, Dtype::F32)?;
-        Ok((v.shape().to_vec(), v.data()))
+    /// An f32 array's shape and where its little-endian bytes are, not
+    /// read yet (a reader that splits a large array need not hold it twice).
+    pub fn f32_region(&self, name: &str) -> Result<(Vec<usize>, Region<'_>), TensorFileError> {
+        self.view(name, Dtype::F32)
     }
 
-    /// [`TensorFile::f32_bytes`] of an i64 array.
-    pub fn i64_bytes(&self, name: &str) -> Result<(Vec<usize>, &'a [u8]), TensorFileError> {
-        let v = self.view(name, Dtype::I64)?;
-        Ok((v.shape().to_vec(), v.data()))
+    /// [`TensorFile::f32_region`] of an i64 array.
+    pub fn i64_region(&self, name: &str) -> Result<(Vec<usize>, Region<'_>), TensorFileError> {
+        self.view(name, Dtype::I64)
+    }
+
+    /// All bytes of array `name` of `dtype`, with its shape.
+    fn read_all(&self, name: &str, dtype: Dtype) -> Result<(Vec<usize>, Vec<u8>), TensorFileError> {
+        let (shape, region) = self.view(name, dtype)?;
+        let len = match region {
+            Region::Memory(bytes) => bytes.len(),
+            Region::Disk { len, .. } => len,
+        };
+        let bytes = RegionReader::new(region).bytes(0..len)?.to_vec();
+        Ok((shape, bytes))
     }
 
     /// An f32 array's shape and values (copied); an error if it is missing
     /// or of another dtype.
     pub fn f32(&self, name: &str) -> Result<(Vec<usize>, Vec<f32>), TensorFileError> {
-        let v = self.view(name, Dtype::F32)?;
-        let data = v.data().chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().expect("chunks_exact(4) gives 4 bytes"))).collect();
-        Ok((v.shape().to_vec(), data))
+        let (shape, bytes) = self.read_all(name, Dtype::F32)?;
+        let data = bytes.chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().expect("chunks_exact(4) gives 4 bytes"))).collect();
+        Ok((shape, data))
     }
 
     /// [`TensorFile::f32`] of an i64 array.
     pub fn i64(&self, name: &str) -> Result<(Vec<usize>, Vec<i64>), TensorFileError> {
-        let v = self.view(name, Dtype::I64)?;
-        let data = v.data().chunks_exact(8).map(|c| i64::from_le_bytes(c.try_into().expect("chunks_exact(8) gives 8 bytes"))).collect();
-        Ok((v.shape().to_vec(), data))
+        let (shape, bytes) = self.read_all(name, Dtype::I64)?;
+        let data = bytes.chunks_exact(8).map(|c| i64::from_le_bytes(c.try_into().expect("chunks_exact(8) gives 8 bytes"))).collect();
+        Ok((shape, data))
     }
 
     /// [`TensorFile::f32`] of a u8 array.
     pub fn u8(&self, name: &str) -> Result<(Vec<usize>, Vec<u8>), TensorFileError> {
-        let v = self.view(name, Dtype::U8)?;
-        Ok((v.shape().to_vec(), v.data().to_vec()))
+        self.read_all(name, Dtype::U8)
     }
 }
 
