@@ -7,6 +7,7 @@ use std::path::PathBuf;
 use std::time::Duration;
 
 use anyhow::{anyhow, bail};
+use futures::StreamExt;
 use irl_proto::v1 as pb;
 use irl_proto::v1::job_service_client::JobServiceClient;
 use tonic::service::interceptor::InterceptedService;
@@ -136,6 +137,9 @@ pub(crate) async fn submit(client: &mut Client, remote: &Remote, run_file: &RunF
     submit_toml(client, remote, run_file.spec_toml.clone(), demos, env_model).await
 }
 
+/// Submits a job with UploadJob (its uploads streamed in chunks after
+/// their sizes, so that a server refuses one over its limit before it is
+/// sent); a server older than UploadJob gets SubmitJob.
 pub(crate) async fn submit_toml(
     client: &mut Client,
     remote: &Remote,
@@ -143,7 +147,15 @@ pub(crate) async fn submit_toml(
     demos: Vec<u8>,
     env_model: Vec<u8>,
 ) -> anyhow::Result<String> {
-    match client.submit_job(pb::SubmitJobRequest { spec_toml, demos, env_model }).await {
+    let uploads = std::sync::Arc::new((demos, env_model));
+    let answer = match client.upload_job(upload_messages(spec_toml.clone(), uploads.clone())).await {
+        Err(s) if s.code() == tonic::Code::Unimplemented => {
+            let (demos, env_model) = std::sync::Arc::try_unwrap(uploads).unwrap_or_else(|shared| (*shared).clone());
+            client.submit_job(pb::SubmitJobRequest { spec_toml, demos, env_model }).await
+        }
+        answer => answer,
+    };
+    match answer {
         Ok(response) => Ok(response.into_inner().job_id),
         Err(s) => {
             let hint =
@@ -151,6 +163,32 @@ pub(crate) async fn submit_toml(
             bail!("job refused: {}{hint}", explain(remote, &s).await)
         }
     }
+}
+
+/// Bytes of an upload per UploadJob message.
+const UPLOAD_CHUNK: usize = 1 << 20;
+
+/// UploadJob's messages: the job file and the sizes, then the demos' bytes
+/// and the model's, a chunk at a time (each copied out only when sent).
+fn upload_messages(
+    spec_toml: String,
+    uploads: std::sync::Arc<(Vec<u8>, Vec<u8>)>,
+) -> impl futures::Stream<Item = pb::UploadJobRequest> + Send + 'static {
+    let (demos_bytes, env_model_bytes) = (uploads.0.len() as u64, uploads.1.len() as u64);
+    let first = pb::UploadJobRequest { spec_toml, demos_bytes, env_model_bytes, data: Vec::new() };
+    let ranges: Vec<(bool, usize)> = [false, true]
+        .into_iter()
+        .flat_map(|model| {
+            let len = if model { uploads.1.len() } else { uploads.0.len() };
+            (0..len).step_by(UPLOAD_CHUNK).map(move |start| (model, start))
+        })
+        .collect();
+    let chunks = futures::stream::iter(ranges).map(move |(model, start)| {
+        let bytes = if model { &uploads.1 } else { &uploads.0 };
+        let data = bytes[start..bytes.len().min(start + UPLOAD_CHUNK)].to_vec();
+        pb::UploadJobRequest { data, ..Default::default() }
+    });
+    futures::stream::once(async move { first }).chain(chunks)
 }
 
 /// Text from a server, with control characters (a newline that would forge

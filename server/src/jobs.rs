@@ -26,6 +26,9 @@ use crate::store::{Store, StoreError};
 use crate::training::{self, JobContext, TrainError};
 
 mod hub_rollouts;
+pub(crate) mod upload;
+
+pub(crate) use self::upload::Staged;
 
 pub(crate) struct Job {
     pub(crate) id: String,
@@ -112,6 +115,9 @@ pub(crate) enum SubmitError {
     Spec(#[from] SpecError),
     #[error("{0}")]
     Limit(String),
+    /// An upload that is not what its sender declared.
+    #[error("{0}")]
+    Upload(String),
     #[error("the server cannot write {}: {source}", path.display())]
     Io { path: PathBuf, source: std::io::Error },
     #[error("the server's {0}")]
@@ -123,7 +129,7 @@ pub(crate) enum SubmitError {
 impl From<SubmitError> for Status {
     fn from(e: SubmitError) -> Self {
         match &e {
-            SubmitError::Spec(_) => Status::invalid_argument(e.to_string()),
+            SubmitError::Spec(_) | SubmitError::Upload(_) => Status::invalid_argument(e.to_string()),
             SubmitError::Limit(_) => Status::resource_exhausted(e.to_string()),
             // A full disk is a resource this server ran out of, not a bug.
             SubmitError::Io { source, .. } if source.kind() == std::io::ErrorKind::StorageFull => Status::resource_exhausted(e.to_string()),
@@ -150,12 +156,34 @@ pub(crate) struct JobManager {
     /// This process's hold on the data directory: a second server (or
     /// `irl run`) on it is refused.
     _lock: irl_plumbing::lock::DirLock,
+    /// Held while a submission's demos are parsed: parsing is what an
+    /// upload costs in memory (about 0.6 times the file), so concurrent
+    /// submissions parse one after another (docs/DEMOS.md).
+    parsing: Mutex<()>,
+}
+
+/// A job's uploads, each received whole into its file.
+#[derive(Debug, Default)]
+pub(crate) struct Uploads {
+    /// The demo file (or logs, for a dynamics job).
+    pub(crate) demos: Option<Staged>,
+    /// The learned environment's model.
+    pub(crate) model: Option<Staged>,
+}
+
+impl Uploads {
+    fn bytes(&self) -> u64 {
+        self.demos.iter().chain(&self.model).map(Staged::len).sum()
+    }
 }
 
 /// A job's uploads, parsed and checked against its spec.
 struct Prepared {
     env_model: Option<Arc<DynamicsModel>>,
     demos: Option<Demos>,
+    /// `demos.episodes` kept fewer episodes than the file holds: the job
+    /// directory's copy is written from them, not linked from the upload.
+    demos_truncated: bool,
     /// The largest trajectory message its workers will send (0: none).
     episode_message_bytes: u64,
 }
@@ -177,6 +205,8 @@ impl JobManager {
         let jobs_dir = data_dir.join("jobs");
         let io = |source| StoreError::Io { path: jobs_dir.clone(), source };
         std::fs::create_dir_all(&jobs_dir).map_err(io)?;
+        let uploads = data_dir.join("uploads");
+        std::fs::create_dir_all(&uploads).map_err(|source| StoreError::Io { path: uploads, source })?;
         remove_temporaries(&data_dir, 4);
         let store = Arc::new(Store::open(&data_dir)?);
         // Job ids continue after those already in the data directory, so a
@@ -199,6 +229,7 @@ impl JobManager {
             trainers: Mutex::new(Vec::new()),
             admitting: Mutex::new(0),
             _lock: lock,
+            parsing: Mutex::new(()),
         });
         for stored in store.jobs()? {
             manager.reopen(stored, resume);
@@ -241,10 +272,11 @@ impl JobManager {
 
     fn resume(&self, stored: &crate::store::StoredJob, job: Arc<Job>) -> Result<(), SubmitError> {
         let spec = JobSpec::parse(&stored.record.spec_toml)?;
-        let blob = |digest: &Option<String>| digest.as_deref().map(|d| self.store.blob(d)).transpose().map(Option::unwrap_or_default);
-        let demo_bytes = blob(&stored.demos_sha256)?;
-        let model_bytes = blob(&stored.model_sha256)?;
-        let prepared = prepare(&spec, &demo_bytes, &model_bytes)?;
+        // The demos are parsed from their blob's file, the model read whole
+        // (the job sends it to its workers).
+        let demos = stored.demos_sha256.as_deref().map(|d| self.store.blob_file(d)).transpose()?;
+        let model_bytes = stored.model_sha256.as_deref().map(|d| self.store.blob(d)).transpose()?.unwrap_or_default();
+        let prepared = prepare(&spec, demos.as_deref(), &model_bytes)?;
         info!(job_id = %job.id, "resuming job after a restart");
         self.start_thread(job, spec, prepared, model_bytes, true)
     }
@@ -302,12 +334,17 @@ impl JobManager {
         Ok(crate::store::artifact_files(&job.dir)?.into_iter().map(|name| Artifact { name, sha256: None }).collect())
     }
 
+    /// Where uploads are received (`<data-dir>/uploads/`).
+    pub(crate) fn uploads_dir(&self) -> PathBuf {
+        self.data_dir.join("uploads")
+    }
+
     /// Validates a job and starts its training thread.
-    pub(crate) fn submit(&self, spec_toml: &str, demo_bytes: &[u8], model_bytes: &[u8]) -> Result<String, SubmitError> {
+    pub(crate) fn submit(&self, spec_toml: &str, uploads: Uploads) -> Result<String, SubmitError> {
         if self.shutdown.is_cancelled() {
             return Err(SubmitError::Limit("the server is shutting down; submit to its successor".into()));
         }
-        let _admitted = self.admit(demo_bytes.len() + model_bytes.len())?;
+        let _admitted = self.admit(uploads.bytes())?;
         let spec = JobSpec::parse(spec_toml)?;
         for warning in spec.warnings() {
             tracing::warn!(job_name = %spec.name, %warning, "a submitted job file looks wrong");
@@ -319,7 +356,11 @@ impl JobManager {
                 self.limits.max_job_env_steps
             )));
         }
-        let prepared = prepare(&spec, demo_bytes, model_bytes)?;
+        let model_bytes = uploads.model.as_ref().map(Staged::read).transpose()?.unwrap_or_default();
+        let prepared = {
+            let _parsing = self.parsing.lock().unwrap_or_else(|e| e.into_inner());
+            prepare(&spec, uploads.demos.as_ref().map(Staged::path), &model_bytes)?
+        };
         if prepared.episode_message_bytes > self.limits.max_message_bytes as u64 {
             return Err(SubmitError::Limit(format!(
                 "env.max_episode_steps: an episode is a trajectory message of up to {:.1} MB, over this server's limit of {:.1} MB (irl-server --max-message-mb)",
@@ -327,20 +368,28 @@ impl JobManager {
                 mb(self.limits.max_message_bytes)
             )));
         }
-        self.start(spec, prepared, demo_bytes, model_bytes)
+        self.start(spec, prepared, &uploads, model_bytes)
+    }
+
+    /// Refuses an upload of `bytes` over this server's limit (from its
+    /// declared size: before its bytes are received).
+    pub(crate) fn check_upload(&self, bytes: u64) -> Result<(), SubmitError> {
+        let limit = self.limits.max_upload_bytes;
+        if bytes > limit as u64 {
+            return Err(SubmitError::Limit(format!(
+                "the upload ({:.1} MB) is over this server's limit of {:.1} MB (irl-server --max-upload-mb)",
+                bytes as f64 / (1 << 20) as f64,
+                mb(limit)
+            )));
+        }
+        Ok(())
     }
 
     /// The upload size and the number of active jobs this server takes; an
     /// admitted submission counts as active until it is listed (or refused).
-    fn admit(&self, upload: usize) -> Result<Admission<'_>, SubmitError> {
+    fn admit(&self, upload: u64) -> Result<Admission<'_>, SubmitError> {
         let limits = &self.limits;
-        if upload > limits.max_upload_bytes {
-            return Err(SubmitError::Limit(format!(
-                "the upload ({:.1} MB) is over this server's limit of {:.1} MB (irl-server --max-upload-mb)",
-                mb(upload),
-                mb(limits.max_upload_bytes)
-            )));
-        }
+        self.check_upload(upload)?;
         let mut admitting = self.admitting.lock().unwrap_or_else(|e| e.into_inner());
         let active = self.jobs.iter().filter(|j| !j.info().state.is_final()).count() + *admitting;
         if active >= limits.max_jobs {
@@ -354,17 +403,17 @@ impl JobManager {
 
     /// Writes the job directory and the store's record, then starts the
     /// training thread.
-    fn start(&self, spec: JobSpec, prepared: Prepared, demo_bytes: &[u8], model_bytes: &[u8]) -> Result<String, SubmitError> {
+    fn start(&self, spec: JobSpec, prepared: Prepared, uploads: &Uploads, model_bytes: Vec<u8>) -> Result<String, SubmitError> {
         let id = format!("job-{:06}", self.next_id.fetch_add(1, Ordering::Relaxed) + 1);
         let dir = self.data_dir.join("jobs").join(&id);
         // A submission refused half-way (a full disk) leaves no directory.
-        let record = self.write_job(&id, &dir, &spec, &prepared, (demo_bytes, model_bytes)).inspect_err(|_| {
+        let record = self.write_job(&id, &dir, &spec, &prepared, uploads).inspect_err(|_| {
             let _ = std::fs::remove_dir_all(&dir);
         })?;
         let job = Arc::new(Job::new(id.clone(), dir, record, self.shutdown.child_token()));
         self.jobs.insert(id.clone(), job.clone());
         info!(job_id = %id, name = %spec.name, algo = spec.algo().name(), env = %spec.env_label(), "job submitted");
-        self.start_thread(job, spec, prepared, model_bytes.to_vec(), false)?;
+        self.start_thread(job, spec, prepared, model_bytes, false)?;
         Ok(id)
     }
 
@@ -376,7 +425,7 @@ impl JobManager {
         dir: &std::path::Path,
         spec: &JobSpec,
         prepared: &Prepared,
-        (demo_bytes, model_bytes): (&[u8], &[u8]),
+        uploads: &Uploads,
     ) -> Result<JobRecord, SubmitError> {
         let resolved_toml = spec.to_toml();
         let write = |name: &str, bytes: &[u8]| {
@@ -385,15 +434,26 @@ impl JobManager {
         };
         std::fs::create_dir_all(dir).map_err(|source| SubmitError::Io { path: dir.to_path_buf(), source })?;
         write("spec.toml", resolved_toml.as_bytes())?;
-        if let Some(d) = &prepared.demos {
+        // The uploads are linked from their files, not written from memory;
+        // demos cut to `demos.episodes` are written from the episodes kept.
+        let link = |name: &str, upload: &Staged| {
+            let path = dir.join(name);
+            crate::store::link_or_copy(upload.path(), &path).map_err(|source| SubmitError::Io { path, source })
+        };
+        if let (Some(d), Some(upload)) = (&prepared.demos, &uploads.demos) {
             let name = if spec.algo() == AlgoKind::Dynamics { "logs.safetensors" } else { "demos.safetensors" };
-            write(name, &d.to_bytes().map_err(|e| SubmitError::Spec(SpecError::new("demos", e.to_string())))?)?;
+            if prepared.demos_truncated {
+                write(name, &d.to_bytes().map_err(|e| SubmitError::Spec(SpecError::new("demos", e.to_string())))?)?;
+            } else {
+                link(name, upload)?;
+            }
         }
-        if prepared.env_model.is_some() {
-            write("env_model.safetensors", model_bytes)?;
+        if let (Some(_), Some(upload)) = (&prepared.env_model, &uploads.model) {
+            link("env_model.safetensors", upload)?;
         }
-        let demos_sha256 = (!demo_bytes.is_empty()).then(|| self.store.put_blob(demo_bytes)).transpose()?;
-        let model_sha256 = (!model_bytes.is_empty()).then(|| self.store.put_blob(model_bytes)).transpose()?;
+        let blob = |u: &Staged| self.store.put_blob_file(u.path(), u.sha256(), u.len());
+        let demos_sha256 = uploads.demos.as_ref().map(blob).transpose()?;
+        let model_sha256 = uploads.model.as_ref().map(blob).transpose()?;
         let record = JobRecord {
             job_id: id.to_string(),
             name: spec.name.clone(),
@@ -612,7 +672,7 @@ fn try_record(store: &Store, info: &JobRecord, dir: &std::path::Path, ended: boo
 
 /// Parses a job's uploads and checks them against its spec (the model
 /// against `env`, the demos against the environment it builds).
-fn prepare(spec: &JobSpec, demo_bytes: &[u8], model_bytes: &[u8]) -> Result<Prepared, SpecError> {
+fn prepare(spec: &JobSpec, demos: Option<&std::path::Path>, model_bytes: &[u8]) -> Result<Prepared, SpecError> {
     let learned = spec.env().is_some_and(|e| e.is_learned());
     let env_model = match (learned, model_bytes.is_empty()) {
         (true, false) => Some(Arc::new(DynamicsModel::from_bytes(model_bytes).map_err(|e| SpecError::new("env.id", e.to_string()))?)),
@@ -625,12 +685,13 @@ fn prepare(spec: &JobSpec, demo_bytes: &[u8], model_bytes: &[u8]) -> Result<Prep
         (_, true) => None,
     };
     let mut episode_message_bytes = 0;
+    let mut demos_truncated = false;
     let demos = match &spec.kind {
         JobKind::Dynamics(_) => {
-            if demo_bytes.is_empty() {
+            let Some(path) = demos else {
                 return Err(SpecError::new("logs", "a dynamics job fits logged episodes, and none were uploaded"));
-            }
-            Some(Demos::from_bytes(demo_bytes).map_err(|e| demo_file_error("logs", &e))?)
+            };
+            Some(Demos::load(path).map_err(|e| demo_file_error("logs", &e))?)
         }
         JobKind::Policy(policy) => {
             let env = policy.check_model(env_model.as_ref())?;
@@ -640,18 +701,21 @@ fn prepare(spec: &JobSpec, demo_bytes: &[u8], model_bytes: &[u8]) -> Result<Prep
                 .map(irl_jobfile::work::episode_message_bytes)
                 .max()
                 .unwrap_or_default();
-            match (policy.demos.is_some(), demo_bytes.is_empty()) {
-                (true, true) => return Err(SpecError::new("demos", "this job learns from demonstrations, and none were uploaded")),
-                (true, false) => {
-                    let demos = Demos::from_bytes(demo_bytes).map_err(|e| demo_file_error("demos", &e))?;
-                    Some(policy.check_demos(demos, env.as_ref())?)
+            match (policy.demos.is_some(), demos) {
+                (true, None) => return Err(SpecError::new("demos", "this job learns from demonstrations, and none were uploaded")),
+                (true, Some(path)) => {
+                    let demos = Demos::load(path).map_err(|e| demo_file_error("demos", &e))?;
+                    let in_file = demos.episodes.len();
+                    let demos = policy.check_demos(demos, env.as_ref())?;
+                    demos_truncated = demos.episodes.len() < in_file;
+                    Some(demos)
                 }
                 (false, _) => None,
             }
         }
         JobKind::Maxent(_) => None,
     };
-    Ok(Prepared { env_model, demos, episode_message_bytes })
+    Ok(Prepared { env_model, demos, demos_truncated, episode_message_bytes })
 }
 
 /// An uploaded demo file's error as the error of `field` (a DemoError's

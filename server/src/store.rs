@@ -123,14 +123,30 @@ impl Store {
     /// indexed); returns the hex digest. A stored copy that no longer
     /// matches its digest (a bit flipped on disk, a truncated file) is
     /// written again: the job about to use it must resume from good bytes.
+    /// (The tests' way: uploads come as files, [`Store::put_blob_file`].)
+    #[cfg(test)]
     pub(crate) fn put_blob(&self, bytes: &[u8]) -> Result<String> {
         let digest = hex(&Sha256::digest(bytes));
         let path = self.blob_path(&digest);
-        if self.blob(&digest).is_err() {
+        if self.blob_file(&digest).is_err() {
             irl_core::write_atomically(&path, bytes).map_err(io_error(&path))?;
         }
         self.db().execute("INSERT OR IGNORE INTO blobs (sha256, bytes) VALUES (?1, ?2)", params![digest, bytes.len() as i64])?;
         Ok(digest)
+    }
+
+    /// Stores an upload received into the file `upload` (`len` bytes,
+    /// hashed as they came: `sha256`): linked into the blobs, not read (a
+    /// blob already there and intact is kept).
+    pub(crate) fn put_blob_file(&self, upload: &Path, sha256: &str, len: u64) -> Result<String> {
+        let path = self.blob_path(sha256);
+        if self.blob_file(sha256).is_err() {
+            let dir = path.parent().unwrap_or(&self.blob_dir);
+            std::fs::create_dir_all(dir).map_err(io_error(dir))?;
+            link_or_copy(upload, &path).map_err(io_error(&path))?;
+        }
+        self.db().execute("INSERT OR IGNORE INTO blobs (sha256, bytes) VALUES (?1, ?2)", params![sha256, len as i64])?;
+        Ok(sha256.to_string())
     }
 
     /// The bytes stored under `digest`, checked against it.
@@ -141,6 +157,19 @@ impl Store {
             return Err(StoreError::Corrupt { path });
         }
         Ok(bytes)
+    }
+
+    /// The file of the blob `digest`, its contents checked against it as
+    /// they are read (a few KB at a time: a resumed job's demos are then
+    /// parsed from the file, never held whole).
+    pub(crate) fn blob_file(&self, digest: &str) -> Result<PathBuf> {
+        let path = self.blob_path(digest);
+        let mut hasher = Sha256::new();
+        std::fs::File::open(&path).and_then(|mut f| std::io::copy(&mut f, &mut hasher)).map_err(io_error(&path))?;
+        if hex(&hasher.finalize()) != digest {
+            return Err(StoreError::Corrupt { path });
+        }
+        Ok(path)
     }
 
     fn blob_path(&self, digest: &str) -> PathBuf {
@@ -263,6 +292,24 @@ pub(crate) fn artifact_files(dir: &Path) -> Result<Vec<String>> {
         .collect();
     names.sort();
     Ok(names)
+}
+
+/// `src` at `dst`, atomically (a temporary name beside it, then a rename):
+/// a hard link where the file system allows one (no bytes copied), else a
+/// copy, which the kernel makes (`std::fs::copy`) without the bytes passing
+/// through this process's memory.
+pub(crate) fn link_or_copy(src: &Path, dst: &Path) -> std::io::Result<()> {
+    use std::sync::atomic::{AtomicU64, Ordering};
+    static NEXT: AtomicU64 = AtomicU64::new(0);
+    let tmp = dst.with_extension(format!("tmp.{}.{}", std::process::id(), NEXT.fetch_add(1, Ordering::Relaxed)));
+    if std::fs::hard_link(src, &tmp).is_err() {
+        std::fs::copy(src, &tmp).and_then(|_| std::fs::File::open(&tmp)?.sync_all()).inspect_err(|_| {
+            let _ = std::fs::remove_file(&tmp);
+        })?;
+    }
+    std::fs::rename(&tmp, dst).inspect_err(|_| {
+        let _ = std::fs::remove_file(&tmp);
+    })
 }
 
 pub(crate) fn hex(bytes: &[u8]) -> String {

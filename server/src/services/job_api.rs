@@ -10,7 +10,8 @@ use tokio::sync::watch;
 use tonic::{Request, Response, Status, Streaming};
 
 use crate::export::Exports;
-use crate::jobs::{Job, JobManager};
+use crate::jobs::upload::Receiver;
+use crate::jobs::{Job, JobManager, Staged, SubmitError, Uploads};
 use crate::record::{JobRecord, JobState};
 
 /// The gRPC face of the job manager.
@@ -22,7 +23,26 @@ pub(crate) struct JobApi {
     pub(crate) pilots: Arc<crate::pilot::Sessions>,
 }
 
+/// A receiver of `declared` bytes of `field`, none for none.
+async fn receiver(dir: &std::path::Path, field: &'static str, declared: u64) -> Result<Option<Receiver>, SubmitError> {
+    if declared == 0 {
+        return Ok(None);
+    }
+    Ok(Some(Receiver::create(dir, field, declared).await?))
+}
+
 impl JobApi {
+    /// Submits a job whose uploads are in their files (SubmitJob,
+    /// UploadJob, the console's form): parsing them and writing the job
+    /// directory is blocking work.
+    pub(crate) async fn submit_uploads(&self, spec_toml: String, uploads: Uploads) -> Result<String, Status> {
+        let jobs = self.jobs.clone();
+        let submitted = tokio::task::spawn_blocking(move || jobs.submit(&spec_toml, uploads))
+            .await
+            .map_err(|e| Status::internal(format!("submit: {e}")))?;
+        Ok(submitted?)
+    }
+
     fn job(&self, id: &str) -> Result<Arc<Job>, Status> {
         if id.is_empty() {
             return Err(Status::invalid_argument("job_id: must not be empty"));
@@ -74,16 +94,58 @@ fn watch_stream(jobs: Arc<JobManager>, job: Arc<Job>) -> InfoStream {
 #[tonic::async_trait]
 impl pb::job_service_server::JobService for JobApi {
     async fn submit_job(&self, request: Request<pb::SubmitJobRequest>) -> Result<Response<pb::SubmitJobResponse>, Status> {
-        let req = request.into_inner();
+        let pb::SubmitJobRequest { spec_toml, demos, env_model } = request.into_inner();
         let jobs = self.jobs.clone();
-        // Parsing demos and writing the job directory is blocking work.
-        let result = tokio::task::spawn_blocking(move || jobs.submit(&req.spec_toml, &req.demos, &req.env_model))
-            .await
-            .map_err(|e| Status::internal(format!("submit: {e}")))?;
-        match result {
-            Ok(job_id) => Ok(Response::new(pb::SubmitJobResponse { job_id })),
-            Err(e) => Err(e.into()),
+        // The uploads go to files, and their bytes out of memory, before
+        // the demos are parsed (from the file), as UploadJob's do.
+        let uploads = tokio::task::spawn_blocking(move || -> Result<Uploads, SubmitError> {
+            jobs.check_upload((demos.len() + env_model.len()) as u64)?;
+            let dir = jobs.uploads_dir();
+            let stage = |bytes: Vec<u8>| (!bytes.is_empty()).then(|| Staged::write(&dir, &bytes)).transpose();
+            Ok(Uploads { demos: stage(demos)?, model: stage(env_model)? })
+        })
+        .await
+        .map_err(|e| Status::internal(format!("submit: {e}")))??;
+        Ok(Response::new(pb::SubmitJobResponse { job_id: self.submit_uploads(spec_toml, uploads).await? }))
+    }
+
+    async fn upload_job(&self, request: Request<Streaming<pb::UploadJobRequest>>) -> Result<Response<pb::SubmitJobResponse>, Status> {
+        let mut stream = request.into_inner();
+        let first = stream.message().await?.ok_or_else(|| {
+            Status::invalid_argument("UploadJob: the stream ended before its first message (spec_toml, demos_bytes, env_model_bytes)")
+        })?;
+        // Refused from the declared sizes: an upload over the limit is never read.
+        self.jobs.check_upload(first.demos_bytes.saturating_add(first.env_model_bytes))?;
+        let dir = self.jobs.uploads_dir();
+        let mut demos = receiver(&dir, "demos_bytes", first.demos_bytes).await?;
+        let mut model = receiver(&dir, "env_model_bytes", first.env_model_bytes).await?;
+        let mut chunk = first.data;
+        loop {
+            let mut rest = &chunk[..];
+            for r in [&mut demos, &mut model].into_iter().flatten() {
+                let n = rest.len().min(usize::try_from(r.remaining()).unwrap_or(usize::MAX));
+                r.write(&rest[..n]).await?;
+                rest = &rest[n..];
+            }
+            if !rest.is_empty() {
+                return Err(Status::invalid_argument(format!(
+                    "data: more bytes were sent than demos_bytes + env_model_bytes ({} + {}) declared",
+                    first.demos_bytes, first.env_model_bytes
+                )));
+            }
+            match stream.message().await? {
+                Some(next) => chunk = next.data,
+                None => break,
+            }
         }
+        let finish = |r: Option<Receiver>| async move {
+            Ok::<_, SubmitError>(match r {
+                Some(r) => Some(r.finish().await?),
+                None => None,
+            })
+        };
+        let uploads = Uploads { demos: finish(demos).await?, model: finish(model).await? };
+        Ok(Response::new(pb::SubmitJobResponse { job_id: self.submit_uploads(first.spec_toml, uploads).await? }))
     }
 
     async fn get_job(&self, request: Request<pb::GetJobRequest>) -> Result<Response<pb::JobInfo>, Status> {
