@@ -486,7 +486,7 @@ impl JobManager {
         let ctx = JobContext {
             id: id.clone(),
             spec,
-            demos: prepared.demos,
+            demos: training::DemoSlot::new(prepared.demos),
             env_model: prepared.env_model.map(|model| (model, Arc::new(pb::EnvModel { job_id: id.clone(), safetensors: model_bytes }))),
             max_wall: self.limits.max_job_wall,
             dir: job.dir.clone(),

@@ -3,7 +3,156 @@
 //! reward learners and policy optimizers to read.
 
 use irl_core::{Segment, Space};
-use tch::{Device, Tensor};
+use tch::{Device, Kind, Tensor};
+
+/// Numbers gathered before each copy into a tensor being filled (1 MB).
+const GROUP: usize = 1 << 18;
+
+/// A `[rows, width]` f32 tensor filled a group at a time. Its pages are
+/// touched as they are filled (empty, not zeros).
+struct Filling {
+    tensor: Tensor,
+    group: Vec<f32>,
+    width: usize,
+    at: i64,
+}
+
+impl Filling {
+    fn new(rows: usize, width: usize) -> Self {
+        let tensor = Tensor::empty([rows as i64, width as i64], (Kind::Float, Device::Cpu));
+        Self { tensor, group: Vec::with_capacity(GROUP), width, at: 0 }
+    }
+
+    /// Copies the gathered group in once it is full (or `now`); true if it did.
+    fn flush(&mut self, now: bool) -> bool {
+        if self.group.is_empty() || (!now && self.group.len() < GROUP) {
+            return false;
+        }
+        let n = (self.group.len() / self.width.max(1)) as i64;
+        self.tensor.narrow(0, self.at, n).copy_(&Tensor::from_slice(&self.group).view([n, self.width as i64]));
+        self.at += n;
+        self.group.clear();
+        true
+    }
+
+    fn done(mut self) -> Tensor {
+        self.flush(true);
+        self.tensor
+    }
+}
+
+/// A `[rows, width]` tensor of what `fill(i, v)` appends for i in `0..count`.
+fn column(rows: usize, width: usize, count: usize, mut fill: impl FnMut(usize, &mut Vec<f32>)) -> Tensor {
+    let mut t = Filling::new(rows, width);
+    for i in 0..count {
+        fill(i, &mut t.group);
+        t.flush(false);
+    }
+    t.done()
+}
+
+/// Groups copied between two trims of the heap while owned segments are
+/// emptied (8 MB: what freed episodes may hold resident at most).
+const TRIM_EVERY: usize = 8;
+
+/// The segments a batch is made from, borrowed or to be emptied.
+enum Columns<'a> {
+    Borrowed(&'a [Segment]),
+    Owned(&'a mut Vec<Segment>),
+}
+
+impl Columns<'_> {
+    fn all(&self) -> &[Segment] {
+        match self {
+            Columns::Borrowed(s) => s,
+            Columns::Owned(s) => s,
+        }
+    }
+
+    /// The column `field` of every segment, as a `[rows, width]` tensor;
+    /// owned segments give theirs up as it is copied.
+    fn column(&mut self, rows: usize, width: usize, field: Field) -> Tensor {
+        self.columns(rows, width, field, false).0
+    }
+
+    /// [`Columns::column`], and with `next` the s' of every step besides
+    /// (the next step's observation, or the segment's final one), both
+    /// filled in one pass: owned segments' observations can then go as
+    /// they are copied.
+    fn columns(&mut self, rows: usize, width: usize, field: Field, next: bool) -> (Tensor, Option<Tensor>) {
+        let (mut this, mut after) = (Filling::new(rows, width), next.then(|| Filling::new(rows, width)));
+        let mut groups = 0;
+        let count = self.all().len();
+        for i in 0..count {
+            let s = &self.all()[i];
+            this.group.extend_from_slice(field.of(s));
+            if let Some(after) = after.as_mut() {
+                after.group.extend_from_slice(s.observations.get(width..).unwrap_or(&[]));
+                after.group.extend_from_slice(&s.final_observation);
+                after.flush(false);
+            }
+            if let Columns::Owned(segments) = self {
+                field.free(&mut segments[i]);
+            }
+            groups += this.flush(false) as usize;
+            if matches!(self, Columns::Owned(_)) && groups >= TRIM_EVERY {
+                give_back_freed_memory();
+                groups = 0;
+            }
+        }
+        if matches!(self, Columns::Owned(_)) {
+            give_back_freed_memory();
+        }
+        (this.done(), after.map(Filling::done))
+    }
+}
+
+/// A per-step column of a segment that a batch copies whole.
+#[derive(Clone, Copy)]
+enum Field {
+    Observations,
+    Actions,
+    LogProbs,
+}
+
+impl Field {
+    fn of(self, s: &Segment) -> &[f32] {
+        match self {
+            Field::Observations => &s.observations,
+            Field::Actions => &s.actions,
+            Field::LogProbs => &s.log_probs,
+        }
+    }
+
+    fn free(self, s: &mut Segment) {
+        let v = match self {
+            Field::Observations => &mut s.observations,
+            Field::Actions => &mut s.actions,
+            Field::LogProbs => &mut s.log_probs,
+        };
+        *v = Vec::new();
+    }
+}
+
+/// Returns the heap's free pages to the system. glibc's malloc keeps memory
+/// freed in the middle of its heaps (the demos' episodes, a few KB each)
+/// resident until it is asked to trim; without this, demos a job has let go
+/// of would still count in the server's RSS.
+#[cfg(all(target_os = "linux", target_env = "gnu"))]
+pub(crate) fn give_back_freed_memory() {
+    unsafe extern "C" {
+        fn malloc_trim(pad: usize) -> i32;
+    }
+    // SAFETY: malloc_trim takes no pointer and only walks glibc's own
+    // arenas, under their locks: it is safe from any thread at any time.
+    unsafe {
+        malloc_trim(0);
+    }
+}
+
+/// Elsewhere the allocator returns what it returns.
+#[cfg(not(all(target_os = "linux", target_env = "gnu")))]
+pub(crate) fn give_back_freed_memory() {}
 
 /// Where one segment sits in a [`Batch`].
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -34,35 +183,72 @@ pub(crate) struct Batch {
 }
 
 impl Batch {
+    /// The segments' steps as tensors, each filled a group of segments at
+    /// a time (no column is gathered whole first).
     pub(crate) fn from_segments(segments: &[Segment], obs_dim: usize, action_space: &Space, device: Device) -> Self {
-        let act_dim = action_space.flat_dim() as i64;
-        let mut obs = Vec::new();
-        let mut actions = Vec::new();
-        let mut log_probs = Vec::new();
-        let mut final_obs = Vec::new();
-        let mut env_rewards = Vec::new();
-        let mut next_obs = Vec::new();
-        let mut dones = Vec::new();
-        let mut spans = Vec::with_capacity(segments.len());
-        for s in segments {
-            spans.push(SegmentSpan { start: log_probs.len(), len: s.len(), terminated: s.terminated, complete: s.is_complete_episode() });
-            obs.extend_from_slice(&s.observations);
-            next_obs.extend_from_slice(s.observations.get(obs_dim..).unwrap_or(&[]));
-            next_obs.extend_from_slice(&s.final_observation);
-            dones.extend((0..s.len()).map(|t| (s.terminated && t + 1 == s.len()) as u8 as f32));
-            actions.extend_from_slice(&s.actions);
-            log_probs.extend_from_slice(&s.log_probs);
-            final_obs.extend_from_slice(&s.final_observation);
-            env_rewards.extend_from_slice(&s.env_rewards);
+        Self::build(&mut Columns::Borrowed(segments), obs_dim, action_space, device)
+    }
+
+    /// [`Batch::from_segments`] of segments it may empty: each segment's
+    /// numbers are freed as they are copied into the tensors (and the heap
+    /// trimmed after each column), so that a large expert batch made from
+    /// the demos costs the tensors and little more, not the tensors and the
+    /// episodes at once.
+    pub(crate) fn from_owned_segments(mut segments: Vec<Segment>, obs_dim: usize, action_space: &Space, device: Device) -> Self {
+        Self::build(&mut Columns::Owned(&mut segments), obs_dim, action_space, device)
+    }
+
+    fn build(segments: &mut Columns<'_>, obs_dim: usize, action_space: &Space, device: Device) -> Self {
+        let act_dim = action_space.flat_dim();
+        let all = segments.all();
+        let n: usize = all.iter().map(Segment::len).sum();
+        let mut spans = Vec::with_capacity(all.len());
+        let mut start = 0;
+        for s in all {
+            spans.push(SegmentSpan { start, len: s.len(), terminated: s.terminated, complete: s.is_complete_episode() });
+            start += s.len();
         }
-        let d = obs_dim as i64;
+        let count = all.len();
+        let final_obs = column(count, obs_dim, count, |i, v| v.extend_from_slice(&all[i].final_observation));
+        let dones =
+            column(n, 1, count, |i, v| v.extend((0..all[i].len()).map(|t| (all[i].terminated && t + 1 == all[i].len()) as u8 as f32)));
+        let env_rewards: Vec<f32> = all.iter().flat_map(|s| s.env_rewards.iter().copied()).collect();
+        // Last: the columns owned segments give up as they are copied.
+        let (obs, next_obs) = segments.columns(n, obs_dim, Field::Observations, true);
+        let next_obs = next_obs.unwrap_or_else(|| Tensor::empty([0, obs_dim as i64], (Kind::Float, Device::Cpu)));
+        let actions = segments.column(n, act_dim, Field::Actions);
+        let old_log_probs = segments.column(n, 1, Field::LogProbs);
+        let on = |t: Tensor| t.to_device(device);
         Self {
-            obs: Tensor::from_slice(&obs).view([-1, d]).to_device(device),
-            actions: Tensor::from_slice(&actions).view([-1, act_dim]).to_device(device),
-            old_log_probs: Tensor::from_slice(&log_probs).to_device(device),
-            final_obs: Tensor::from_slice(&final_obs).view([-1, d]).to_device(device),
-            next_obs: Tensor::from_slice(&next_obs).view([-1, d]).to_device(device),
-            dones: Tensor::from_slice(&dones).to_device(device),
+            obs: on(obs),
+            actions: on(actions),
+            old_log_probs: on(old_log_probs.view([-1])),
+            final_obs: on(final_obs),
+            next_obs: on(next_obs),
+            dones: on(dones.view([-1])),
+            env_rewards,
+            spans,
+        }
+    }
+
+    /// The first `segments` segments of this batch, then all of `extra`'s
+    /// (the demos, then the interventions as they grow): this batch's rows
+    /// are narrowed, not copied out, before the one concatenation.
+    pub(crate) fn keep_then(&self, segments: usize, extra: &Batch) -> Self {
+        let kept = &self.spans[..segments.min(self.spans.len())];
+        let steps = kept.last().map_or(0, |s| s.start + s.len);
+        let rows = |t: &Tensor, n: usize, more: &Tensor| Tensor::cat(&[t.narrow(0, 0, n as i64), more.shallow_clone()], 0);
+        let mut spans = kept.to_vec();
+        spans.extend(extra.spans.iter().map(|s| SegmentSpan { start: s.start + steps, ..*s }));
+        let mut env_rewards = self.env_rewards[..steps].to_vec();
+        env_rewards.extend_from_slice(&extra.env_rewards);
+        Self {
+            obs: rows(&self.obs, steps, &extra.obs),
+            actions: rows(&self.actions, steps, &extra.actions),
+            old_log_probs: rows(&self.old_log_probs, steps, &extra.old_log_probs),
+            final_obs: rows(&self.final_obs, kept.len(), &extra.final_obs),
+            next_obs: rows(&self.next_obs, steps, &extra.next_obs),
+            dones: rows(&self.dones, steps, &extra.dones),
             env_rewards,
             spans,
         }

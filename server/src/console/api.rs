@@ -113,27 +113,130 @@ pub(super) struct Submission<'a> {
     demos_base64: std::borrow::Cow<'a, str>,
 }
 
-/// A job file and its demos. The body is read as bytes and its demos
-/// decoded straight from them; then the body goes, before the server parses
-/// the demos: an upload is held as its body, then as its bytes, never as
-/// both and a copy of its text besides.
-pub(super) async fn submit(State(console): State<Console>, body: axum::body::Bytes) -> Answer {
-    let (spec_toml, demos) = {
-        let s: Submission<'_> =
-            serde_json::from_slice(&body).map_err(|e| error(StatusCode::BAD_REQUEST, &format!("not a submission: {e}")))?;
-        // The service would call `[expert]` an unknown field; say what it is for.
-        if let Some(e) = irl_jobfile::client_tables::client_only_table(&s.spec_toml) {
-            return Err(error(StatusCode::BAD_REQUEST, &e.to_string()));
+/// `POST /api/jobs?spec_bytes=N` with an `application/octet-stream` body:
+/// the job file's N bytes, then the demo file's.
+#[derive(serde::Deserialize)]
+pub(super) struct Streamed {
+    spec_bytes: Option<usize>,
+}
+
+/// A job file is at most this long (a larger one is surely not one).
+const MAX_SPEC_BYTES: usize = 1 << 20;
+
+/// Submits a job file and its demos. The page sends them as one stream
+/// (`application/octet-stream`, `?spec_bytes=N`: the job file, then the
+/// demo file), which is refused from its `content-length` if over the
+/// upload limit and written to disk as it comes (docs/DEMOS.md, "What demos
+/// cost in memory"); JSON with the demos in base64 (`spec_toml`,
+/// `demos_base64`) is taken too, its body held whole while it is decoded.
+pub(super) async fn submit(State(console): State<Console>, Query(q): Query<Streamed>, request: axum::extract::Request) -> Answer {
+    let octets = request.headers().get(header::CONTENT_TYPE).is_some_and(|t| t.as_bytes().starts_with(b"application/octet-stream"));
+    let (spec_toml, demos) = match (octets, q.spec_bytes) {
+        (true, Some(spec_bytes)) => receive_stream(&console, spec_bytes, request).await?,
+        (true, None) => {
+            return Err(error(
+                StatusCode::BAD_REQUEST,
+                "spec_bytes: required with an application/octet-stream body (the job file's length in bytes)",
+            ));
         }
-        let demos = base64::engine::general_purpose::STANDARD
-            .decode(s.demos_base64.trim())
-            .map_err(|e| error(StatusCode::BAD_REQUEST, &format!("demos_base64: not base64: {e}")))?;
-        (s.spec_toml, demos)
+        (false, _) => receive_json(&console, request).await?,
     };
-    drop(body);
-    let request = pb::SubmitJobRequest { spec_toml, demos, env_model: vec![] };
-    let job_id = console.api.submit_job(Request::new(request)).await.map_err(failed)?.into_inner().job_id;
+    // The service would call `[expert]` an unknown field; say what it is for.
+    if let Some(e) = irl_jobfile::client_tables::client_only_table(&spec_toml) {
+        return Err(error(StatusCode::BAD_REQUEST, &e.to_string()));
+    }
+    let uploads = crate::jobs::Uploads { demos, model: None };
+    let job_id = console.api.submit_uploads(spec_toml, uploads).await.map_err(failed)?;
     Ok((StatusCode::CREATED, Json(json!({ "job_id": job_id }))).into_response())
+}
+
+/// An over-limit upload as the console answers it (413, naming the limit).
+fn over_limit(e: crate::jobs::SubmitError) -> Response {
+    error(StatusCode::PAYLOAD_TOO_LARGE, &e.to_string())
+}
+
+/// The job file and the demos of a streamed submission: the size checked
+/// from `content-length` before anything is read, the demos written to a
+/// file chunk by chunk.
+async fn receive_stream(
+    console: &Console,
+    spec_bytes: usize,
+    request: axum::extract::Request,
+) -> Result<(String, Option<crate::jobs::Staged>), Response> {
+    let bad = |m: &str| error(StatusCode::BAD_REQUEST, m);
+    if spec_bytes > MAX_SPEC_BYTES {
+        return Err(bad(&format!("spec_bytes: {spec_bytes} is over the {MAX_SPEC_BYTES} bytes a job file may have")));
+    }
+    let length = request.headers().get(header::CONTENT_LENGTH).and_then(|v| v.to_str().ok()?.parse::<u64>().ok());
+    let Some(length) = length else {
+        return Err(error(StatusCode::LENGTH_REQUIRED, "content-length: required (an upload's size is checked before it is read)"));
+    };
+    let demos_bytes = length
+        .checked_sub(spec_bytes as u64)
+        .ok_or_else(|| bad(&format!("spec_bytes: {spec_bytes} is more than the body's {length} bytes")))?;
+    let jobs = &console.api.jobs;
+    jobs.check_upload(demos_bytes).map_err(over_limit)?;
+    let mut demos = match demos_bytes {
+        0 => None,
+        n => Some(crate::jobs::upload::Receiver::create(&jobs.uploads_dir(), "demos", n).await.map_err(|e| failed(e.into()))?),
+    };
+    let mut spec = Vec::with_capacity(spec_bytes);
+    let mut body = request.into_body().into_data_stream();
+    while let Some(chunk) = body.next().await {
+        let chunk = chunk.map_err(|e| bad(&format!("the upload broke off: {e}")))?;
+        let n = (spec_bytes - spec.len()).min(chunk.len());
+        spec.extend_from_slice(&chunk[..n]);
+        if let Some(d) = demos.as_mut() {
+            d.write(&chunk[n..]).await.map_err(|e| failed(e.into()))?;
+        }
+    }
+    let demos = match demos {
+        Some(d) => Some(d.finish().await.map_err(|e| failed(e.into()))?),
+        None => None,
+    };
+    let spec = String::from_utf8(spec).map_err(|e| bad(&format!("spec_bytes: the job file is not UTF-8: {e}")))?;
+    Ok((spec, demos))
+}
+
+/// Base64 characters decoded at a time (a multiple of 4: whole groups).
+const BASE64_CHUNK: usize = 4 << 20;
+
+/// The job file and the demos of a JSON submission: the body is read (up to
+/// the limit), and its demos decoded into a file straight from it a few MB
+/// at a time; then the body goes, before the server parses the demos.
+async fn receive_json(console: &Console, request: axum::extract::Request) -> Result<(String, Option<crate::jobs::Staged>), Response> {
+    let limit = console.max_upload_bytes / 3 * 4 + (1 << 20);
+    let body = axum::body::to_bytes(request.into_body(), limit).await.map_err(|e| {
+        error(
+            StatusCode::PAYLOAD_TOO_LARGE,
+            &format!(
+                "the submission is over this console's limit of {:.1} MB (base64 of irl-server --max-upload-mb, plus 1 MB): {e}",
+                limit as f64 / (1 << 20) as f64
+            ),
+        )
+    })?;
+    let s: Submission<'_> = serde_json::from_slice(&body).map_err(|e| error(StatusCode::BAD_REQUEST, &format!("not a submission: {e}")))?;
+    let text = s.demos_base64.trim().as_bytes();
+    // The decoded size of canonical (padded) base64; other text is refused
+    // by the decoder, at its last group at the latest.
+    let padding = text.iter().rev().take(2).filter(|&&c| c == b'=').count();
+    let decoded = (text.len() as u64 / 4 * 3).saturating_sub(padding as u64);
+    let jobs = &console.api.jobs;
+    jobs.check_upload(decoded).map_err(over_limit)?;
+    let demos = if text.is_empty() {
+        None
+    } else {
+        let mut r =
+            crate::jobs::upload::Receiver::create(&jobs.uploads_dir(), "demos_base64", decoded).await.map_err(|e| failed(e.into()))?;
+        for part in text.chunks(BASE64_CHUNK) {
+            let bytes = base64::engine::general_purpose::STANDARD
+                .decode(part)
+                .map_err(|e| error(StatusCode::BAD_REQUEST, &format!("demos_base64: not base64: {e}")))?;
+            r.write(&bytes).await.map_err(|e| failed(e.into()))?;
+        }
+        Some(r.finish().await.map_err(|e| failed(e.into()))?)
+    };
+    Ok((s.spec_toml, demos))
 }
 
 /// Cancels a job; one that had already ended is left as it is, and the

@@ -67,8 +67,9 @@ impl Console {
     }
 
     fn router(self) -> Router {
-        // A demo file travels base64-encoded in the submit call's JSON.
-        let body_limit = self.max_upload_bytes / 3 * 4 + (1 << 20);
+        // The JSON calls' bodies; a submission's is bounded by its handler
+        // (api::submit: the page streams its demo file, JSON carries it in base64).
+        let body_limit = 1 << 20;
         Router::new()
             .route("/", get(pages::jobs))
             .route("/jobs", get(pages::jobs))

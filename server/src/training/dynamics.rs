@@ -13,7 +13,8 @@ use crate::algo::stop::StopReason;
 use crate::record::JobProgress;
 
 pub(crate) fn run(ctx: &JobContext, spec: &DynamicsSpec) -> Result<(), TrainError> {
-    let logs = ctx.demos.as_ref().ok_or(TrainError::Missing("a dynamics job needs its logs"))?;
+    let logs = ctx.demos.get().ok_or(TrainError::Missing("a dynamics job needs its logs"))?;
+    let logs = logs.as_ref();
     // Columns holding arrays are several state numbers: name them by index.
     let schema = &spec.logs;
     let names: Vec<String> =

@@ -47,7 +47,7 @@ pub(crate) struct JobContext {
     pub(crate) id: String,
     pub(crate) spec: JobSpec,
     /// Demonstrations; for a dynamics job, the logged episodes.
-    pub(crate) demos: Option<Demos>,
+    pub(crate) demos: DemoSlot,
     /// A learned environment's model, parsed and as workers receive it.
     pub(crate) env_model: Option<(Arc<DynamicsModel>, Arc<pb::EnvModel>)>,
     /// The server's wall-time limit per job.
@@ -66,6 +66,31 @@ pub(crate) struct JobContext {
     /// The server's random-policy scores, measured once per environment,
     /// episodes and seed (None: measured by every job).
     pub(crate) baselines: Option<baselines::Baselines>,
+}
+
+/// A job's demonstrations, which a policy job lets go of once it holds them
+/// as its expert tensors (and nothing else will read the episodes again):
+/// the server then keeps its demos once (docs/DEMOS.md).
+#[derive(Default)]
+pub(crate) struct DemoSlot(std::sync::Mutex<Option<Arc<Demos>>>);
+
+impl DemoSlot {
+    pub(crate) fn new(demos: Option<Demos>) -> Self {
+        Self(std::sync::Mutex::new(demos.map(Arc::new)))
+    }
+
+    /// The demos, unless there are none or they were released.
+    pub(crate) fn get(&self) -> Option<Arc<Demos>> {
+        self.0.lock().unwrap_or_else(|e| e.into_inner()).clone()
+    }
+
+    /// Takes the demos out: the job's own if nothing else holds them
+    /// (what [`crate::algo::batch::Batch::from_owned_segments`] empties),
+    /// else a copy.
+    fn take(&self) -> Option<Demos> {
+        let demos = self.0.lock().unwrap_or_else(|e| e.into_inner()).take()?;
+        Some(Arc::try_unwrap(demos).unwrap_or_else(|shared| (*shared).clone()))
+    }
 }
 
 impl JobContext {

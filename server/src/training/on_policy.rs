@@ -93,9 +93,13 @@ impl OnPolicy {
         }
         let stretches = interventions.stretches();
         let steps: usize = stretches.iter().map(Segment::len).sum();
-        let mut segments = job.ctx.demos.as_ref().map(|d| d.episodes.clone()).unwrap_or_default();
-        segments.extend(stretches);
-        job.expert = Some(Batch::from_segments(&segments, job.shape.obs_dim, &job.shape.action_space, Device::Cpu));
+        // The demos' rows of the expert batch (the job let go of their
+        // episodes), then all the stretches.
+        let joined = Batch::from_segments(&stretches, job.shape.obs_dim, &job.shape.action_space, Device::Cpu);
+        job.expert = Some(match &job.expert {
+            Some(expert) => expert.keep_then(job.demo_segments, &joined),
+            None => joined,
+        });
         self.joined_interventions = count;
         job.counters.progress.intervention_steps = steps as u64;
         info!(job_id = %job.ctx.id, stretches = count, steps, "interventions joined the expert data");

@@ -119,7 +119,7 @@ impl Mode {
             Method::Bc(_) => Mode::Cloning,
             Method::Online(online) => Mode::OnPolicy(OnPolicy::new(online, nets, shapes, seed)?),
             Method::OffPolicy(off) => {
-                let learner = OffPolicyLearner::new(off, &nets.policy_vs, shapes, ctx.demos.as_ref(), (&ctx.dir, seed))?;
+                let learner = OffPolicyLearner::new(off, &nets.policy_vs, shapes, ctx.demos.get().as_deref(), (&ctx.dir, seed))?;
                 Mode::OffPolicy(Box::new(learner))
             }
         })
@@ -182,7 +182,13 @@ pub(super) struct JobCore<'a> {
     /// The demonstrations (with the interventions joined so far), as the
     /// on-policy rewards and cloning take them.
     pub(super) expert: Option<Batch>,
+    /// How many of `expert`'s segments are the demos' episodes (the
+    /// interventions joined so far follow them).
+    pub(super) demo_segments: usize,
     expert_return: Option<f64>,
+    /// The demos' mean per-episode metrics (summary.json), taken before
+    /// the demos are released.
+    expert_episode_metrics: std::collections::BTreeMap<String, f64>,
     best: Option<BestPolicy>,
     pub(super) counters: Counters,
     /// When training started, shifted back by the time a resumed job had
@@ -210,6 +216,27 @@ pub(crate) struct PolicyJob<'a> {
     job: JobCore<'a>,
 }
 
+/// What a policy job keeps of its demos: the expert batch (for the jobs
+/// that read one: learned on-policy rewards, cloning), its count of demo
+/// segments, and the demos' mean return and per-episode metrics. The demos
+/// are taken out of the job's context and emptied into the batch: nothing
+/// reads their episodes again (interventions join the batch's rows), so the
+/// job keeps its demos once, as tensors (docs/DEMOS.md).
+fn take_expert(
+    ctx: &JobContext,
+    spec: &PolicySpec,
+    obs_dim: usize,
+    action_space: &irl_core::Space,
+    device: Device,
+) -> (Option<Batch>, usize, Option<f64>, std::collections::BTreeMap<String, f64>) {
+    let Some(demos) = ctx.demos.take() else { return (None, 0, None, Default::default()) };
+    let (mean_return, metrics, segments) = (demos.mean_return(), mean_episode_metrics(&demos.episodes), demos.episodes.len());
+    let wants_expert = spec.online().is_some_and(|o| !matches!(o.reward, irl_jobfile::Reward::Env)) || spec.cloning().is_some();
+    let expert = wants_expert.then(|| Batch::from_owned_segments(demos.episodes, obs_dim, action_space, device));
+    crate::algo::batch::give_back_freed_memory();
+    (expert, segments, Some(mean_return), metrics)
+}
+
 impl<'a> PolicyJob<'a> {
     /// Builds the job's environments (to size the networks), networks and
     /// mode; nothing runs yet.
@@ -224,7 +251,8 @@ impl<'a> PolicyJob<'a> {
         let nets = Networks::new(&spec.policy, obs_dim, &action_space, ctx.spec.seed, device, spec.off_policy().is_some());
         let shapes = Shapes { obs_dim, action_space: &action_space, device, gamma: spec.discount() };
         let mode = Mode::new(ctx, spec, &nets, &shapes)?;
-        let expert = ctx.demos.as_ref().map(|d| Batch::from_segments(&d.episodes, obs_dim, &action_space, device));
+        let (expert, demo_segments, expert_return, expert_episode_metrics) = take_expert(ctx, spec, obs_dim, &action_space, device);
+        let expert_return = spec.eval.expert_return.or(expert_return);
         let env_model = ctx.env_model.as_ref().map(|(_, wire)| wire.clone());
         let keep = spec.train().map(|t| t.checkpoints_kept).unwrap_or(1);
         let job = JobCore {
@@ -235,7 +263,9 @@ impl<'a> PolicyJob<'a> {
             clocks,
             nets,
             expert,
-            expert_return: spec.eval.expert_return.or(ctx.demos.as_ref().map(|d| d.mean_return())),
+            demo_segments,
+            expert_return,
+            expert_episode_metrics,
             best: None,
             counters: Counters::default(),
             started: Instant::now(),
@@ -843,7 +873,7 @@ impl JobCore<'_> {
             replay_transitions: replay.map(|(received, _)| received),
             replay_recovered_transitions: replay.map(|(_, recovered)| recovered),
             final_episode_metrics: evaluation.episode_metrics,
-            expert_episode_metrics: self.ctx.demos.as_ref().map(|d| mean_episode_metrics(&d.episodes)).unwrap_or_default(),
+            expert_episode_metrics: self.expert_episode_metrics.clone(),
         }
     }
 }

@@ -310,7 +310,7 @@ impl Job {
         JobContext {
             id: "job-test".into(),
             spec: JobSpec::parse(spec).unwrap(),
-            demos: None,
+            demos: Default::default(),
             env_model: None,
             max_wall: None,
             dir: self.dir.clone(),

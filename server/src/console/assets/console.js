@@ -273,15 +273,14 @@ function jobPage() {
   stream(`${base}/events`, "job", update);
 }
 
-function readFile(input, asDataUrl) {
+function readFile(input) {
   return new Promise((resolve, reject) => {
     const file = input.files[0];
     if (!file) return resolve("");
     const reader = new FileReader();
     reader.onload = () => resolve(reader.result);
     reader.onerror = () => reject(reader.error);
-    if (asDataUrl) reader.readAsDataURL(file);
-    else reader.readAsText(file);
+    reader.readAsText(file);
   });
 }
 
@@ -289,12 +288,19 @@ function submitPage() {
   const text = document.getElementById("spec-toml");
   const shown = document.getElementById("submit-error");
   document.getElementById("spec-file").addEventListener("change", async (e) => {
-    text.value = await readFile(e.target, false);
+    text.value = await readFile(e.target);
   });
   document.getElementById("submit-form").addEventListener("submit", async (e) => {
     e.preventDefault();
-    const demos = await readFile(document.getElementById("demos-file"), true);
-    const response = await post("/api/jobs", { spec_toml: text.value, demos_base64: demos.replace(/^data:[^,]*,/, "") });
+    // The job file, then the demo file, as one body: the browser streams the
+    // file from disk, and the server writes it to disk as it comes.
+    const file = document.getElementById("demos-file").files[0];
+    const spec = new TextEncoder().encode(text.value);
+    const response = await fetch(`/api/jobs?spec_bytes=${spec.length}`, {
+      method: "POST",
+      headers: { "x-irl-console": "1", "content-type": "application/octet-stream" },
+      body: new Blob(file ? [spec, file] : [spec]),
+    });
     if (response.ok) {
       window.location = `/jobs/${encodeURIComponent((await response.json()).job_id)}`;
     } else {
