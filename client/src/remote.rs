@@ -165,8 +165,9 @@ pub(crate) async fn submit_toml(
     }
 }
 
-/// Bytes of an upload per UploadJob message.
-const UPLOAD_CHUNK: usize = 1 << 20;
+/// Bytes of an upload per UploadJob message: well under the smallest
+/// message limit a server may have (irl-server --max-message-mb 1).
+const UPLOAD_CHUNK: usize = 256 << 10;
 
 /// UploadJob's messages: the job file and the sizes, then the demos' bytes
 /// and the model's, a chunk at a time (each copied out only when sent).

@@ -143,6 +143,14 @@ class Client:
             demos = path if path.is_absolute() or base is None else base / path
             if not Path(demos).exists():
                 raise IrlError(f"demos.path: cannot read {demos}: no such file", field="demos.path")
+        # UploadJob: the sizes first (a server refuses an upload over its
+        # limit before it is sent), then the bytes in chunks, read from the
+        # files as they go; a server older than UploadJob gets SubmitJob.
+        try:
+            return self._jobs.UploadJob(_upload_messages(toml_text, demos, env_model), metadata=self._metadata).job_id
+        except grpc.RpcError as e:
+            if e.code() != grpc.StatusCode.UNIMPLEMENTED:
+                raise IrlError.of(e) from None
         request = pb.SubmitJobRequest(spec_toml=toml_text, demos=_bytes_of(demos), env_model=_bytes_of(env_model))
         return self._call(self._jobs.SubmitJob, request).job_id
 
@@ -304,6 +312,41 @@ def _job_text(job: Job):
         except OSError as e:
             raise IrlError(f"cannot read the job file {path}: {e.strerror}") from None
     return str(job), None
+
+
+# Bytes of an upload per UploadJob message: under the smallest message limit
+# a server may have (irl-server --max-message-mb 1).
+_UPLOAD_CHUNK = 256 << 10
+
+
+def _size_of(value) -> int:
+    if value is None:
+        return 0
+    if isinstance(value, (bytes, bytearray)):
+        return len(value)
+    return Path(value).stat().st_size
+
+
+def _chunks_of(value):
+    """An upload's bytes, a chunk at a time (a file is read as it is sent)."""
+    if value is None:
+        return
+    if isinstance(value, (bytes, bytearray)):
+        for start in range(0, len(value), _UPLOAD_CHUNK):
+            yield bytes(value[start : start + _UPLOAD_CHUNK])
+        return
+    with open(value, "rb") as f:
+        while chunk := f.read(_UPLOAD_CHUNK):
+            yield chunk
+
+
+def _upload_messages(toml_text: str, demos, env_model):
+    """UploadJob's messages: the job file and the sizes, then the demos'
+    bytes and the model's."""
+    yield pb.UploadJobRequest(spec_toml=toml_text, demos_bytes=_size_of(demos), env_model_bytes=_size_of(env_model))
+    for value in (demos, env_model):
+        for chunk in _chunks_of(value):
+            yield pb.UploadJobRequest(data=chunk)
 
 
 def _bytes_of(value) -> bytes:

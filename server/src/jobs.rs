@@ -334,6 +334,11 @@ impl JobManager {
         Ok(crate::store::artifact_files(&job.dir)?.into_iter().map(|name| Artifact { name, sha256: None }).collect())
     }
 
+    /// The largest upload this server takes (irl-server --max-upload-mb).
+    pub(crate) fn max_upload_bytes(&self) -> usize {
+        self.limits.max_upload_bytes
+    }
+
     /// Where uploads are received (`<data-dir>/uploads/`).
     pub(crate) fn uploads_dir(&self) -> PathBuf {
         self.data_dir.join("uploads")

@@ -210,7 +210,11 @@ async fn serve_with(
     let closing = hub.clone();
     let stopping = jobs.clone();
     let client_tokens = tokens.clone();
-    let job_api = JobServiceServer::new(job_api).max_decoding_message_size(max_message_bytes).max_encoding_message_size(MAX_MESSAGE_BYTES);
+    // A client's largest message is an old client's unary SubmitJob: its
+    // uploads and a job file. One over the upload limit is refused by the
+    // codec from its length prefix, before it is buffered.
+    let job_decoding = max_message_bytes.min(jobs.max_upload_bytes().saturating_add(1 << 20));
+    let job_api = JobServiceServer::new(job_api).max_decoding_message_size(job_decoding).max_encoding_message_size(MAX_MESSAGE_BYTES);
     let job_api = tonic::service::interceptor::InterceptedService::new(job_api, move |r: tonic::Request<()>| {
         client_tokens.check(&r, auth::Role::Client).map(|_| r)
     });

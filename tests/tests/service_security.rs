@@ -121,15 +121,26 @@ fn garbage_and_oversized_messages_are_refused_and_the_server_serves_on() {
     }
     assert_eq!(ok(irl(&["health", "--server", &server.url]), "health after garbage").trim(), "SERVING");
 
-    // A 2 MB upload against a 1 MB message limit: refused with the limit named.
+    // A 2 MB upload against a 1 MB message limit: irl submit streams it
+    // (UploadJob, in chunks under any message limit), so it is refused only
+    // for what it is, not a demo file.
     let job = write(
         tmp.path(),
         "big.toml",
         &format!("{}\n[demos]\npath = \"big.safetensors\"\n", TINY_JOB.replace("algo = \"rl\"", "algo = \"gail\"")),
     );
     std::fs::write(tmp.path().join("big.safetensors"), vec![0u8; 2 << 20]).unwrap();
-    let stderr = fails(irl(&["submit", job.to_str().unwrap(), "--server", &server.url]), "oversized message");
-    assert!(stderr.contains("too large") && stderr.contains("--max-message-mb"), "{stderr}");
+    let stderr = fails(irl(&["submit", job.to_str().unwrap(), "--server", &server.url]), "a streamed upload of garbage");
+    assert!(stderr.contains("demos: not a safetensors file"), "{stderr}");
+    // An old client's unary SubmitJob of it is one 2 MB message: refused
+    // with the limit named.
+    let rt = tokio::runtime::Runtime::new().unwrap();
+    let status = rt.block_on(async {
+        let mut client = irl_proto::v1::job_service_client::JobServiceClient::connect(server.url.clone()).await.unwrap();
+        let request = irl_proto::v1::SubmitJobRequest { spec_toml: TINY_JOB.into(), demos: vec![0u8; 2 << 20], env_model: vec![] };
+        client.submit_job(request).await.unwrap_err()
+    });
+    assert!(status.message().contains("too large"), "{status:?}");
     assert_eq!(ok(irl(&["health", "--server", &server.url]), "health after the big message").trim(), "SERVING");
 
     // CartPole episodes of up to 100000 steps, 32 bytes each: 3 MB
