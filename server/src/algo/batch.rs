@@ -69,6 +69,16 @@ impl Columns<'_> {
         }
     }
 
+    /// The environment's rewards of every step; owned segments give theirs up.
+    fn rewards(&mut self, n: usize) -> Vec<f32> {
+        let mut rewards = Vec::with_capacity(n);
+        match self {
+            Columns::Borrowed(s) => s.iter().for_each(|s| rewards.extend_from_slice(&s.env_rewards)),
+            Columns::Owned(s) => s.iter_mut().for_each(|s| rewards.append(&mut s.env_rewards)),
+        }
+        rewards
+    }
+
     /// The column `field` of every segment, as a `[rows, width]` tensor;
     /// owned segments give theirs up as it is copied.
     fn column(&mut self, rows: usize, width: usize, field: Field) -> Tensor {
@@ -212,8 +222,9 @@ impl Batch {
         let final_obs = column(count, obs_dim, count, |i, v| v.extend_from_slice(&all[i].final_observation));
         let dones =
             column(n, 1, count, |i, v| v.extend((0..all[i].len()).map(|t| (all[i].terminated && t + 1 == all[i].len()) as u8 as f32)));
-        let env_rewards: Vec<f32> = all.iter().flat_map(|s| s.env_rewards.iter().copied()).collect();
-        // Last: the columns owned segments give up as they are copied.
+        // Then the columns owned segments give up as they are copied (the
+        // log-probabilities last: a segment's `len` counts them).
+        let env_rewards = segments.rewards(n);
         let (obs, next_obs) = segments.columns(n, obs_dim, Field::Observations, true);
         let next_obs = next_obs.unwrap_or_else(|| Tensor::empty([0, obs_dim as i64], (Kind::Float, Device::Cpu)));
         let actions = segments.column(n, act_dim, Field::Actions);
@@ -312,5 +323,55 @@ mod tests {
         assert_eq!(to_vec(&batch.dones), vec![0.0, 1.0, 0.0]);
         assert_eq!(to_vec(&batch.final_obs), vec![2.0, 6.0]);
         assert_eq!(batch.spans[1], SegmentSpan { start: 2, len: 1, terminated: false, complete: false });
+    }
+
+    fn segments(count: usize, len: usize) -> Vec<Segment> {
+        (0..count)
+            .map(|k| Segment {
+                observations: (0..len * 2).map(|i| (k * 1000 + i) as f32).collect(),
+                actions: (0..len).map(|i| ((k + i) % 2) as f32).collect(),
+                log_probs: vec![-0.5; len],
+                env_rewards: (0..len).map(|i| i as f32).collect(),
+                final_observation: vec![-1.0, -(k as f32)],
+                terminated: k % 2 == 0,
+                ..Default::default()
+            })
+            .collect()
+    }
+
+    fn same(a: &Batch, b: &Batch) {
+        for (x, y) in [(&a.obs, &b.obs), (&a.actions, &b.actions), (&a.old_log_probs, &b.old_log_probs)].into_iter().chain([
+            (&a.final_obs, &b.final_obs),
+            (&a.next_obs, &b.next_obs),
+            (&a.dones, &b.dones),
+        ]) {
+            assert_eq!(x.size(), y.size());
+            assert_eq!(to_vec(x), to_vec(y));
+        }
+        assert_eq!(a.env_rewards, b.env_rewards);
+        assert_eq!(a.spans, b.spans);
+    }
+
+    #[test]
+    fn a_batch_of_owned_segments_is_the_batch_of_borrowed_ones_across_groups() {
+        // 300 segments of 1,000 steps of 2 numbers: columns span several groups.
+        let space = Space::Discrete { n: 2 };
+        let borrowed = Batch::from_segments(&segments(300, 1000), 2, &space, Device::Cpu);
+        let owned = Batch::from_owned_segments(segments(300, 1000), 2, &space, Device::Cpu);
+        same(&owned, &borrowed);
+        assert_eq!(owned.obs.size(), vec![300_000, 2]);
+        assert_eq!(owned.old_log_probs.size(), vec![300_000]);
+    }
+
+    #[test]
+    fn keep_then_is_the_batch_of_the_kept_segments_and_the_others() {
+        let space = Space::Discrete { n: 2 };
+        let (demos, stretches) = (segments(3, 4), segments(2, 5));
+        let joined = Batch::from_segments(&demos, 2, &space, Device::Cpu)
+            .keep_then(3, &Batch::from_segments(&stretches, 2, &space, Device::Cpu))
+            // Joined twice: the first stretches are replaced, not kept.
+            .keep_then(3, &Batch::from_segments(&stretches, 2, &space, Device::Cpu));
+        let all: Vec<Segment> = demos.into_iter().chain(stretches).collect();
+        same(&joined, &Batch::from_segments(&all, 2, &space, Device::Cpu));
     }
 }
