@@ -43,8 +43,8 @@ struct Args {
     /// Stop (fail) a job that has trained this many seconds (default: no limit).
     #[arg(long)]
     max_job_seconds: Option<u64>,
-    /// Largest gRPC message the server accepts, MB (a job's upload travels
-    /// in one message).
+    /// Largest gRPC message the server accepts, MB (a client's are bounded
+    /// by --max-upload-mb plus 1 MB besides: uploads stream in chunks).
     #[arg(long, default_value_t = (irl_proto::MAX_MESSAGE_BYTES >> 20) as u64)]
     max_message_mb: u64,
     /// Seconds between heartbeats (HTTP/2 pings) to each worker; a worker
