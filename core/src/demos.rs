@@ -165,18 +165,31 @@ impl Demos {
         let mut steps = Steps::read(file, n, observation_space.flat_dim(), &action_space)?;
         let metrics = read_metrics(file, lengths.len())?;
         let obs_dim = observation_space.flat_dim();
-        let mut episodes = Vec::with_capacity(lengths.len());
+        // In bounds: the lengths sum to n, the arrays' first dimension.
+        let mut spans = Vec::with_capacity(lengths.len());
         let mut start = 0usize;
-        for (i, len) in lengths.iter().enumerate() {
-            // In bounds: the lengths sum to n, the arrays' first dimension.
-            let end = start + len;
+        for len in &lengths {
+            spans.push((start, start + len));
+            start += len;
+        }
+        // Column by column, so that each column's vectors lie together in
+        // the heap: a job that copies one into its tensors and frees it
+        // gives those pages back whole (server/src/algo/batch.rs).
+        let column = |c: &mut Column<'_>| spans.iter().map(|&(start, end)| c.rows(start, end)).collect::<Result<Vec<_>, _>>();
+        let columns =
+            [column(&mut steps.observations)?, column(&mut steps.actions)?, column(&mut steps.log_probs)?, column(&mut steps.rewards)?];
+        let finals = spans.iter().map(|&(_, end)| steps.next_observations.rows(end - 1, end)).collect::<Result<Vec<_>, _>>()?;
+        let [observations, actions, log_probs, rewards] = columns.map(Vec::into_iter);
+        let mut episodes = Vec::with_capacity(lengths.len());
+        let per_episode = observations.zip(actions).zip(log_probs).zip(rewards).zip(finals);
+        for (i, ((((observations, actions), log_probs), env_rewards), final_observation)) in per_episode.enumerate() {
             let episode = Segment {
                 env_index: 0,
-                observations: steps.observations.rows(start, end)?,
-                actions: steps.actions.rows(start, end)?,
-                log_probs: steps.log_probs.rows(start, end)?,
-                env_rewards: steps.rewards.rows(start, end)?,
-                final_observation: steps.next_observations.rows(end - 1, end)?,
+                observations,
+                actions,
+                log_probs,
+                env_rewards,
+                final_observation,
                 terminated: terminated[i] != 0,
                 truncated: terminated[i] == 0,
                 starts_episode: true,
@@ -184,7 +197,6 @@ impl Demos {
             };
             episode.validate(obs_dim, &action_space).map_err(|e| DemoError::Invalid(format!("episode {i}: {e}")))?;
             episodes.push(episode);
-            start = end;
         }
         Ok(Self { env_id, observation_space, action_space, episodes })
     }
