@@ -94,7 +94,7 @@ fn one_upload_raises_the_servers_peak_memory_by_about_its_size() {
     // docs/DEMOS.md: 1.2 to 1.4 times the file at the peak (+70 MB
     // measured), about its size kept (+54), each with some 15 MB the job
     // needs anyway; the bound leaves 40 MB of margin (before: +230 MB at
-    // the peak, +80 MB kept).
+    // the peak).
     assert!(peak < 40 + 30 + 40, "a 40 MB upload raised the server's peak RSS by {peak} MB");
     assert!(kept < 40 + 30, "a 40 MB upload's job keeps {kept} MB");
     // The job directory holds the upload itself (linked, not re-written).
