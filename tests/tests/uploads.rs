@@ -91,11 +91,12 @@ fn one_upload_raises_the_servers_peak_memory_by_about_its_size() {
     server.jobs_line_saying(&id, "running", Duration::from_secs(60));
     std::thread::sleep(Duration::from_secs(3));
     let (peak, kept) = (memory(&server, "VmHWM") - before, memory(&server, "VmRSS").saturating_sub(before));
-    // docs/DEMOS.md: 1.2 to 1.4 times the file at the peak (+70 MB
+    // docs/DEMOS.md: the file plus 30 to 35 MB at the peak (+70 MB
     // measured), about its size kept (+54), each with some 15 MB the job
-    // needs anyway; the bound leaves 40 MB of margin (before: +230 MB at
-    // the peak).
-    assert!(peak < 40 + 30 + 40, "a 40 MB upload raised the server's peak RSS by {peak} MB");
+    // needs anyway: the upload's own cost within its size plus 30 MB, as
+    // the docs promise, with 10 MB of margin for the allocator (before:
+    // +230 MB at the peak).
+    assert!(peak < 40 + 30 + 15 + 10, "a 40 MB upload raised the server's peak RSS by {peak} MB");
     assert!(kept < 40 + 30, "a 40 MB upload's job keeps {kept} MB");
     // The job directory holds the upload itself (linked, not re-written).
     let copy = tmp.path().join("data/jobs").join(&id).join("demos.safetensors");
