@@ -173,3 +173,32 @@ impl Hub {
         }
     }
 }
+
+impl Hub {
+    /// Drops the queued tasks answering to `reply` and takes back those in
+    /// flight.
+    pub(super) fn take_back(&self, reply: &mpsc::UnboundedSender<Outcome>) {
+        self.queue.items().retain(|q| !q.reply.same_channel(reply));
+        let ours: Vec<u64> = self.inflight.iter().filter(|e| e.queued.reply.same_channel(reply)).map(|e| *e.key()).collect();
+        for id in ours {
+            if let Some((_, inflight)) = self.inflight.remove(&id) {
+                self.abandon(id, inflight.held);
+            }
+        }
+    }
+
+    /// Takes a task back from its worker: the worker is told to stop it,
+    /// and its late messages about it are ignored.
+    pub(super) fn abandon(&self, task_id: u64, held: Held) {
+        let cancel = pb::ServerMessage { msg: Some(pb::server_message::Msg::Cancel(pb::CancelTask { task_id })) };
+        // Known as taken back before the worker is told: a worker that
+        // answers the Cancel at once (its TaskFailed can arrive before this
+        // thread runs on) must find it here, or its answer would be a
+        // violation that ends its session.
+        let session = held.session.clone();
+        self.abandoned.insert(task_id, Abandoned { worker_id: held.worker_id, _slot: held.slot });
+        // A full or closed session: the worker is gone or will be dropped by
+        // its heartbeat; either way the task is no longer its.
+        let _ = session.try_send(Ok(cancel));
+    }
+}
