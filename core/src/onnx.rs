@@ -57,12 +57,7 @@ pub enum OnnxError {
 /// [batch, obs_dim] float32; outputs as the module says.
 pub fn policy_graph(policy_file: &[u8]) -> Result<Vec<u8>, OnnxError> {
     let file = TensorFile::parse(policy_file)?;
-    let format = file.metadata("format")?;
-    if format != "irl-policy/1" {
-        return Err(OnnxError::NotAPolicy(format!("format '{format}': not a policy file (irl-policy/1)")));
-    }
-    let arch_json = file.metadata("arch")?;
-    let arch: PolicyArch = serde_json::from_str(arch_json).map_err(|e| OnnxError::NotAPolicy(format!("its 'arch' metadata: {e}")))?;
+    let (arch, metadata) = read_arch::<PolicyArch>(&file, "policy", "irl-policy/1")?;
     let mut graph = GraphBuilder::default();
     let out = graph.policy_head(&file, "", &arch, "observation")?;
     let outputs = match &arch.action_space {
@@ -70,8 +65,23 @@ pub fn policy_graph(policy_file: &[u8]) -> Result<Vec<u8>, OnnxError> {
         Space::Box { low, high } => graph.gaussian(&file, &arch, &out, (low, high))?,
     };
     let inputs = vec![value_info("observation", FLOAT, arch.obs_dim)];
-    let metadata = HashMap::from([("arch".to_string(), arch_json.to_string()), ("format".to_string(), format.to_string())]);
     Ok(graph.model("irl policy", inputs, outputs, metadata).encode_to_vec())
+}
+
+/// The file's architecture, which its "format" must say is a `kind` file
+/// (`format`), and the metadata the graph carries over (format and arch).
+fn read_arch<T: serde::de::DeserializeOwned>(
+    file: &TensorFile<'_>,
+    kind: &str,
+    format: &str,
+) -> Result<(T, HashMap<String, String>), OnnxError> {
+    let found = file.metadata("format")?;
+    if found != format {
+        return Err(OnnxError::NotAPolicy(format!("format '{found}': not a {kind} file ({format})")));
+    }
+    let arch_json = file.metadata("arch")?;
+    let arch = serde_json::from_str(arch_json).map_err(|e| OnnxError::NotAPolicy(format!("its 'arch' metadata: {e}")))?;
+    Ok((arch, HashMap::from([("arch".to_string(), arch_json.to_string()), ("format".to_string(), found.to_string())])))
 }
 
 /// `reward.safetensors` (the reward's networks and its "arch" metadata) as
@@ -80,12 +90,7 @@ pub fn policy_graph(policy_file: &[u8]) -> Result<Vec<u8>, OnnxError> {
 /// average over random draws, not a function a graph can hold.
 pub fn reward_graph(reward_file: &[u8]) -> Result<Vec<u8>, OnnxError> {
     let file = TensorFile::parse(reward_file)?;
-    let format = file.metadata("format")?;
-    if format != "irl-reward/1" {
-        return Err(OnnxError::NotAPolicy(format!("format '{format}': not a reward file (irl-reward/1)")));
-    }
-    let arch_json = file.metadata("arch")?;
-    let arch: RewardArch = serde_json::from_str(arch_json).map_err(|e| OnnxError::NotAPolicy(format!("its 'arch' metadata: {e}")))?;
+    let (arch, metadata) = read_arch::<RewardArch>(&file, "reward", "irl-reward/1")?;
     let (obs_dim, space) = (arch.obs_dim(), arch.action_space().clone());
     let mut graph = GraphBuilder::default();
     let mut inputs = vec![value_info("observation", FLOAT, obs_dim), action_input(&space)];
@@ -116,7 +121,6 @@ pub fn reward_graph(reward_file: &[u8]) -> Result<Vec<u8>, OnnxError> {
     };
     graph.node("Identity", &[&reward], vec![], "reward");
     let outputs = vec![value_info_batch("reward", FLOAT, None)];
-    let metadata = HashMap::from([("arch".to_string(), arch_json.to_string()), ("format".to_string(), format.to_string())]);
     Ok(graph.model("irl reward", inputs, outputs, metadata).encode_to_vec())
 }
 

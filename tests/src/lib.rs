@@ -116,6 +116,18 @@ impl Server {
         Proc(child)
     }
 
+    /// Submits the job file `text` (written as `dir/name.toml`), waits for
+    /// its end and exports it into `dir/name` (with `export_args`, e.g.
+    /// `--onnx`): its id and that folder.
+    pub fn run_job(&self, dir: &Path, name: &str, text: &str, export_args: &[&str]) -> (String, PathBuf) {
+        let file = write(dir, &format!("{name}.toml"), text);
+        let id = ok(self.irl(&["submit", file.to_str().unwrap()]), "submit").trim().to_string();
+        ok(self.irl(&["watch", &id]), "watch");
+        let out = dir.join(name);
+        ok(self.irl(&[&["export", id.as_str(), "--out", out.to_str().unwrap()][..], export_args].concat()), "export");
+        (id, out)
+    }
+
     /// Runs the `irl` CLI against this server.
     pub fn irl(&self, args: &[&str]) -> Output {
         let mut all: Vec<&str> = args.to_vec();

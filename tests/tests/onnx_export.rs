@@ -63,11 +63,7 @@ fn an_exported_onnx_policy_acts_as_irl_does() {
         ("ppo-pendulum", PPO_PENDULUM, "Pendulum-v1"),
         ("sac-pendulum", SAC_PENDULUM, "Pendulum-v1"),
     ] {
-        let file = write(tmp.path(), &format!("{name}.toml"), job);
-        let id = ok(server.irl(&["submit", file.to_str().unwrap()]), "submit").trim().to_string();
-        ok(server.irl(&["watch", &id]), "watch");
-        let out = tmp.path().join(name);
-        ok(server.irl(&["export", &id, "--out", out.to_str().unwrap(), "--onnx"]), "export --onnx");
+        let (_, out) = server.run_job(tmp.path(), name, job, &["--onnx"]);
         let (policy, demos) = (out.join("policy.safetensors"), tmp.path().join(format!("{name}-demos.safetensors")));
         let args = [
             "demos",
@@ -121,11 +117,7 @@ fn reward_job(algo: &str, env: &str, demos: &std::path::Path, table: &str) -> St
 
 /// Demos of a briefly trained policy of `job` on `env`.
 fn demos_of(server: &Server, dir: &std::path::Path, job: &str, env: &str) -> std::path::PathBuf {
-    let file = write(dir, &format!("{env}-policy.toml"), job);
-    let id = ok(server.irl(&["submit", file.to_str().unwrap()]), "submit").trim().to_string();
-    ok(server.irl(&["watch", &id]), "watch");
-    let out = dir.join(format!("{env}-policy"));
-    ok(server.irl(&["export", &id, "--out", out.to_str().unwrap()]), "export");
+    let (_, out) = server.run_job(dir, &format!("{env}-policy"), job, &[]);
     let demos = dir.join(format!("{env}-demos.safetensors"));
     let policy = out.join("policy.safetensors");
     let args = [
@@ -167,11 +159,7 @@ fn every_learned_reward_as_onnx_gives_irls_reward() {
     for (k, (algo, env, table)) in cases.into_iter().enumerate() {
         let demos = if env == "CartPole-v1" { &cartpole } else { &pendulum };
         let name = format!("{algo} {env} {}", table.replace('\n', " "));
-        let file = write(tmp.path(), &format!("reward-{k}.toml"), &reward_job(algo, env, demos, table));
-        let id = ok(server.irl(&["submit", file.to_str().unwrap()]), "submit").trim().to_string();
-        ok(server.irl(&["watch", &id]), "watch");
-        let out = tmp.path().join(format!("reward-{k}"));
-        ok(server.irl(&["export", &id, "--out", out.to_str().unwrap(), "--onnx"]), "export --onnx");
+        let (_, out) = server.run_job(tmp.path(), &format!("reward-{k}"), &reward_job(algo, env, demos, table), &["--onnx"]);
         let scores = tmp.path().join(format!("scores-{k}.csv"));
         let reward = out.join("reward.safetensors");
         let args = ["demos", "score", demos.to_str().unwrap(), "--reward", reward.to_str().unwrap(), "--out", scores.to_str().unwrap()];

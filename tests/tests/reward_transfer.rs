@@ -14,12 +14,7 @@ fn ppo(env: &str, options: &str) -> String {
 }
 
 fn finished(server: &Server, dir: &std::path::Path, name: &str, job: &str) -> (String, std::path::PathBuf) {
-    let file = write(dir, &format!("{name}.toml"), job);
-    let id = ok(server.irl(&["submit", file.to_str().unwrap()]), "submit").trim().to_string();
-    ok(server.irl(&["watch", &id]), "watch");
-    let out = dir.join(name);
-    ok(server.irl(&["export", &id, "--out", out.to_str().unwrap()]), "export");
-    (id, out)
+    server.run_job(dir, name, job, &[])
 }
 
 #[test]
