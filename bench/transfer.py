@@ -62,7 +62,8 @@ ON_POLICY_REWARDS = {
     "gail": ("gail", "[gail]\nreward = \"neg_log_one_minus_d\""),
     "gcl": ("gcl", "[gcl]\nloss = \"discriminator\""),
 }
-OFF_POLICY = "[rollout]\nnum_envs = 2\nenvs_per_task = 1\nsteps_per_env = 50\n[policy]\nhidden = [256, 256]\nactivation = \"relu\"\n[sac]\nlearning_starts = 5000\ncritic_hidden = [256, 256]\nbatch_size = 256\nlearning_rate = 0.0007\n"
+# One actor: the two-slot worker's other slot runs the evaluations.
+OFF_POLICY = "[rollout]\nnum_envs = 1\nenvs_per_task = 1\nsteps_per_env = 50\n[policy]\nhidden = [256, 256]\nactivation = \"relu\"\n[sac]\nlearning_starts = 5000\ncritic_hidden = [256, 256]\nbatch_size = 256\nlearning_rate = 0.0007\n"
 
 
 class Server:
