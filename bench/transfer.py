@@ -47,6 +47,25 @@ PAIRS = {
         "rollout": "num_envs = 16\nsteps_per_env = 256\nenvs_per_task = 4",
         "expert_return": 250,
     },
+    # The craft with a 0.5 kg payload its controller was not told of, in a
+    # steady 2 m/s wind; demos: the scripted pilot's landings (`irl demos pilot`).
+    "uav-payload-wind": {
+        "train": ("uav-landing", "clock_speed = 0.0"),
+        "test": ("uav-landing", "clock_speed = 0.0\npayload = 0.5\nsteady_wind = [2.0, 0.0]"),
+        "ppo": "learning_rate = 0.0003\ngamma = 0.99\ngae_lambda = 0.95\nminibatch_size = 256",
+        "rollout": "num_envs = 16\nsteps_per_env = 256\nenvs_per_task = 8",
+        "demos": "pilot",
+    },
+    # Next year's purifier: twice the flow for twice the power, on a flatter
+    # power curve; demos: a PPO expert of the old one.
+    "air-purifier-fan": {
+        "train": ("air-purifier", ""),
+        "test": ("air-purifier", "fan_max_flow = 800.0\nfan_max_watts = 90.0\nfan_power_exponent = 2.0"),
+        "ppo": "learning_rate = 0.0003\ngamma = 0.99\nminibatch_size = 256",
+        "rollout": "num_envs = 16\nsteps_per_env = 80\nenvs_per_task = 8",
+        "policy": "[policy]\nnormalize_observations = true",
+        "expert_steps": 1_000_000,
+    },
     "lunarlander-gravity": {
         "train": ("LunarLander-v3", ""),
         "test": ("LunarLander-v3", "gravity = -5.0"),
@@ -109,7 +128,7 @@ def base(algo, seed, env, steps, evaluate_every=10):
 
 
 def on_policy(pair, algo, seed, env, steps, extra=""):
-    return base(algo, seed, env, steps) + f"[rollout]\n{pair['rollout']}\n[ppo]\n{pair['ppo']}\n{extra}\n"
+    return base(algo, seed, env, steps) + f"[rollout]\n{pair['rollout']}\n[ppo]\n{pair['ppo']}\n{pair.get('policy', '')}\n{extra}\n"
 
 
 def evaluate(policy, env):
@@ -121,12 +140,18 @@ def evaluate(policy, env):
 
 
 def expert_demos(server, pair, dir, count, expert_steps):
-    """The train world's PPO expert and `count` of its deterministic episodes."""
+    """The train world's PPO expert and `count` of its deterministic
+    episodes; or, for uav-landing, the scripted pilot's landings."""
     env = pair["train"]
-    text = on_policy(pair, "rl", 100, env, expert_steps).replace("max_iterations = 100000", f"max_iterations = 100000\nstop_at_return = {pair['expert_return']}")
+    demos = dir / "demos.safetensors"
+    if pair.get("demos") == "pilot":
+        subprocess.run([BIN / "irl", "demos", "pilot", "--episodes", str(count), "--seed", "500", "--out", demos], check=True, capture_output=True, env=ENV)
+        return demos
+    expert_steps = pair.get("expert_steps", expert_steps)
+    stop = f"\nstop_at_return = {pair['expert_return']}" if "expert_return" in pair else ""
+    text = on_policy(pair, "rl", 100, env, expert_steps).replace("max_iterations = 100000", "max_iterations = 100000" + stop)
     _, out, summary = server.job(dir, "expert", text)
     print(f"expert: {json.dumps({k: summary[k] for k in ('final_return_mean', 'env_steps')})} ({summary['_seconds']:.0f} s)", flush=True)
-    demos = dir / "demos.safetensors"
     subprocess.run([BIN / "irl", "demos", "record", "--policy", out / "policy.safetensors", "--env", env[0], "--episodes", str(count),
                     "--deterministic", "--seed", "500", "--out", demos], check=True, capture_output=True, env=ENV)
     return demos
