@@ -171,7 +171,7 @@ def one_seed(server, pair, dir, demos, seed, budgets):
         print(f"  seed {seed} {name} in the train world: {summary['final_return_mean']:.1f} ({summary['_seconds']:.0f} s)", flush=True)
         if name == "gail":
             cells["(a) GAIL policy"] = evaluate(out / "policy.safetensors", test)
-    for algo in ("dac", "iq_learn"):
+    for algo in ("dac", "iq_learn") if off_steps > 0 else ():
         job_id, out, summary = server.job(dir, f"{algo}-{seed}", base(algo, seed, train, off_steps, 50) + OFF_POLICY + demo_table)
         print(f"  seed {seed} {algo} in the train world: {summary['final_return_mean']:.1f} ({summary['_seconds']:.0f} s)", flush=True)
         if algo == "dac":
@@ -191,7 +191,7 @@ def one_seed(server, pair, dir, demos, seed, budgets):
 
 
 def table(per_seed):
-    rows = list(per_seed[0])
+    rows = [r for r in per_seed[0] if all(r in cells for cells in per_seed)]
     print("\n| policy | " + " | ".join(f"seed {s}" for s in range(1, len(per_seed) + 1)) + " | mean normalized |")
     print("|---|" + "---|" * (len(per_seed) + 1))
     for row in rows:
@@ -210,7 +210,7 @@ def main():
     p.add_argument("--pair", choices=sorted(PAIRS), default="lunarlander-wind")
     p.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3])
     p.add_argument("--steps", type=int, default=1_000_000, help="env steps of every job (the expert's excepted)")
-    p.add_argument("--off-policy-steps", type=int, default=100_000, help="env steps of DAC and IQ-Learn (one SAC update each)")
+    p.add_argument("--off-policy-steps", type=int, default=100_000, help="env steps of DAC and IQ-Learn (one SAC update each); 0 leaves them out")
     p.add_argument("--demos", type=int, default=10)
     p.add_argument("--expert-steps", type=int, default=3_000_000, help="the expert's budget (it stops at the pair's expert return)")
     p.add_argument("--keep", type=Path, help="keep the jobs' folders here instead of a temporary directory")
