@@ -190,9 +190,9 @@ def one_seed(server, pair, dir, demos, seed, budgets):
     return cells
 
 
-def table(per_seed):
+def table(per_seed, seeds):
     rows = [r for r in per_seed[0] if all(r in cells for cells in per_seed)]
-    print("\n| policy | " + " | ".join(f"seed {s}" for s in range(1, len(per_seed) + 1)) + " | mean normalized |")
+    print("\n| policy | " + " | ".join(f"seed {s}" for s in seeds) + " | mean normalized |")
     print("|---|" + "---|" * (len(per_seed) + 1))
     for row in rows:
         normalized = []
@@ -226,7 +226,7 @@ def main():
         finally:
             server.close()
     print(f"\n{args.pair}: {pair['train']} -> {pair['test']}, {args.steps} env steps a job, {args.demos} demos")
-    table(per_seed)
+    table(per_seed, args.seeds)
 
 
 if __name__ == "__main__":
