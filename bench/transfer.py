@@ -39,14 +39,17 @@ ENV = dict(os.environ, RUST_LOG="warn")
 
 # train world, test world: (env id, options as TOML lines); the PPO settings
 # every job of the pair shares; the expert's stopping return.
+# The lander's settings (examples/gail-lunarlander.toml's), its train world
+# the default one.
+LANDER = {
+    "train": ("LunarLander-v3", ""),
+    "ppo": "learning_rate = 0.0005\nepochs = 4\nminibatch_size = 256\ngamma = 0.999\ngae_lambda = 0.98\nentropy_coef = 0.01",
+    "rollout": "num_envs = 16\nsteps_per_env = 256\nenvs_per_task = 4",
+    "expert_return": 250,
+}
+
 PAIRS = {
-    "lunarlander-wind": {
-        "train": ("LunarLander-v3", ""),
-        "test": ("LunarLander-v3", "enable_wind = true\nwind_power = 15.0\nturbulence_power = 1.5"),
-        "ppo": "learning_rate = 0.0005\nepochs = 4\nminibatch_size = 256\ngamma = 0.999\ngae_lambda = 0.98\nentropy_coef = 0.01",
-        "rollout": "num_envs = 16\nsteps_per_env = 256\nenvs_per_task = 4",
-        "expert_return": 250,
-    },
+    "lunarlander-wind": {**LANDER, "test": ("LunarLander-v3", "enable_wind = true\nwind_power = 15.0\nturbulence_power = 1.5")},
     # The craft with a 0.5 kg payload its controller was not told of, in a
     # steady 2 m/s wind; demos: the scripted pilot's landings (`irl demos pilot`).
     "uav-payload-wind": {
@@ -66,13 +69,7 @@ PAIRS = {
         "policy": "[policy]\nnormalize_observations = true",
         "expert_steps": 1_000_000,
     },
-    "lunarlander-gravity": {
-        "train": ("LunarLander-v3", ""),
-        "test": ("LunarLander-v3", "gravity = -5.0"),
-        "ppo": "learning_rate = 0.0005\nepochs = 4\nminibatch_size = 256\ngamma = 0.999\ngae_lambda = 0.98\nentropy_coef = 0.01",
-        "rollout": "num_envs = 16\nsteps_per_env = 256\nenvs_per_task = 4",
-        "expert_return": 250,
-    },
+    "lunarlander-gravity": {**LANDER, "test": ("LunarLander-v3", "gravity = -5.0")},
 }
 
 ON_POLICY_REWARDS = {

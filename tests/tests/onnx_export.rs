@@ -65,26 +65,8 @@ fn an_exported_onnx_policy_acts_as_irl_does() {
     ] {
         let (_, out) = server.run_job(tmp.path(), name, job, &["--onnx"]);
         let (policy, demos) = (out.join("policy.safetensors"), tmp.path().join(format!("{name}-demos.safetensors")));
-        let args = [
-            "demos",
-            "record",
-            "--policy",
-            policy.to_str().unwrap(),
-            "--env",
-            env,
-            "--episodes",
-            "2",
-            "--deterministic",
-            "--out",
-            demos.to_str().unwrap(),
-        ];
-        ok(irl(&args), "demos record");
-        let check = Command::new(python())
-            .arg(python_script("onnx_check.py"))
-            .args([out.join("policy.onnx"), policy, demos])
-            .output()
-            .expect("run onnx_check.py");
-        let report: serde_json::Value = serde_json::from_str(&ok(check, "onnx_check.py")).unwrap();
+        record(&policy, env, &demos, &["--episodes", "2", "--deterministic"]);
+        let report = python_report("onnx_check.py", [out.join("policy.onnx"), policy, demos]);
         eprintln!("{name}: {report}");
         assert!(report["rows"].as_u64().unwrap() >= 2, "{name}: {report}");
         if env == "CartPole-v1" {
@@ -119,23 +101,20 @@ fn reward_job(algo: &str, env: &str, demos: &std::path::Path, table: &str) -> St
 fn demos_of(server: &Server, dir: &std::path::Path, job: &str, env: &str) -> std::path::PathBuf {
     let (_, out) = server.run_job(dir, &format!("{env}-policy"), job, &[]);
     let demos = dir.join(format!("{env}-demos.safetensors"));
-    let policy = out.join("policy.safetensors");
-    let args = [
-        "demos",
-        "record",
-        "--policy",
-        policy.to_str().unwrap(),
-        "--env",
-        env,
-        "--episodes",
-        "3",
-        "--seed",
-        "9",
-        "--out",
-        demos.to_str().unwrap(),
-    ];
-    ok(irl(&args), "demos record");
+    record(&out.join("policy.safetensors"), env, &demos, &["--episodes", "3", "--seed", "9"]);
     demos
+}
+
+/// `irl demos record` of `policy` on `env` into `out`, with `extra` flags.
+fn record(policy: &std::path::Path, env: &str, out: &std::path::Path, extra: &[&str]) {
+    let args = ["demos", "record", "--policy", policy.to_str().unwrap(), "--env", env, "--out", out.to_str().unwrap()];
+    ok(irl(&[&args[..], extra].concat()), "demos record");
+}
+
+/// What a tests/python check script printed, as JSON.
+fn python_report(script: &str, args: [std::path::PathBuf; 3]) -> serde_json::Value {
+    let check = Command::new(python()).arg(python_script(script)).args(args).output().expect("run the check script");
+    serde_json::from_str(&ok(check, script)).unwrap()
 }
 
 #[test]
@@ -164,12 +143,7 @@ fn every_learned_reward_as_onnx_gives_irls_reward() {
         let reward = out.join("reward.safetensors");
         let args = ["demos", "score", demos.to_str().unwrap(), "--reward", reward.to_str().unwrap(), "--out", scores.to_str().unwrap()];
         ok(irl(&args), "demos score");
-        let check = Command::new(python())
-            .arg(python_script("onnx_reward_check.py"))
-            .args([out.join("reward.onnx"), demos.clone(), scores])
-            .output()
-            .expect("run onnx_reward_check.py");
-        let report: serde_json::Value = serde_json::from_str(&ok(check, "onnx_reward_check.py")).unwrap();
+        let report = python_report("onnx_reward_check.py", [out.join("reward.onnx"), demos.clone(), scores]);
         eprintln!("{name}: {report}");
         assert!(report["error"].as_f64().unwrap() < 1e-5, "{name}: {report}");
         // Not a constant: the graph's inputs reach the reward.
