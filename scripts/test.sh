@@ -34,6 +34,7 @@ fi
 # irl-workspace-hack gives its dependencies the full build's features. A
 # third-party crate compiled here means that list fell behind. Its binary
 # replaces target/release/irl, so the full one is put back after it.
+rm -f target/release/irl-full
 cp target/release/irl target/release/irl-full
 lean_rebuilt=$(cargo build --release -p irl-client --no-default-features --message-format=json-render-diagnostics \
     | python3 scripts/rebuilt_dependencies.py)
@@ -42,6 +43,10 @@ if [ -n "$lean_rebuilt" ]; then
     echo "give them the full build's features in workspace-hack/Cargo.toml (see its comment)" >&2
     exit 1
 fi
-mv target/release/irl target/release/irl-lean
-mv target/release/irl-full target/release/irl
+# Copies, not cargo's hard links: on a second run in the same tree cargo
+# links target/release/irl to the lean binary irl-lean already is, and mv
+# refuses two names of one file.
+rm -f target/release/irl-lean
+cp target/release/irl target/release/irl-lean
+mv -f target/release/irl-full target/release/irl
 cargo test --release --workspace "$@"
