@@ -61,17 +61,17 @@ if [ ! -x "$TEST_VENV/bin/python" ] || ! "$TEST_VENV/bin/python" -c "import nump
     "$TEST_VENV/bin/python" -m pip install --quiet --disable-pip-version-check "numpy==2.*" "safetensors==0.*" "pyarrow>=20" "tensorboard==2.*" "kubernetes-validate==1.*" "check-jsonschema==0.*" "onnx==1.*" "onnxruntime==1.*"
 fi
 
-# The Python SDK (python/, with gymnasium and the AirSim adapter's msgpack),
-# installed into the test venv the way users install it; again whenever its
-# sources or the proto change.
+# The Python SDK (python/, with gymnasium, the AirSim adapter's msgpack and
+# irl.datasets' minari and pyarrow), installed into the test venv the way
+# users install it; again whenever its sources or the proto change.
 SDK_HASH="$(cat python/pyproject.toml python/setup.py proto/irl/v1/irl.proto $(find python/irl -name '*.py' | sort) | sha256sum | cut -c1-16)"
 SDK_STAMP="$TEST_VENV/.irl-sdk-$SDK_HASH"
 if [ ! -f "$SDK_STAMP" ]; then
-    echo "setup: installing the irl Python package (./python[gymnasium,airsim], distribution irl-service) into .venv-test" >&2
+    echo "setup: installing the irl Python package (./python[gymnasium,airsim,datasets], distribution irl-service) into .venv-test" >&2
     # Installed before its rename as the distribution `irl`: that one goes first.
     "$TEST_VENV/bin/python" -m pip uninstall --quiet --yes irl >/dev/null 2>&1 || true
     "$TEST_VENV/bin/python" -m pip install --quiet --disable-pip-version-check --force-reinstall --no-deps ./python
-    "$TEST_VENV/bin/python" -m pip install --quiet --disable-pip-version-check "./python[gymnasium,airsim]"
+    "$TEST_VENV/bin/python" -m pip install --quiet --disable-pip-version-check "./python[gymnasium,airsim,datasets]"
     rm -f "$TEST_VENV"/.irl-sdk-*
     touch "$SDK_STAMP"
 fi

@@ -476,20 +476,63 @@ pub(crate) enum DemosCommand {
         #[arg(long)]
         out: PathBuf,
     },
-    /// Import pilot logs flown elsewhere from CSV (uav-landing: an `episode`
-    /// column, the 15 observation columns and the 2 action columns, by name;
-    /// docs/DEMOS.md). Bad rows are refused with their row and column, and
-    /// nothing is written then.
+    /// Import demonstrations recorded elsewhere: pilot logs as CSV
+    /// (uav-landing: an `episode` column, the 15 observation columns and the
+    /// 2 action columns, by name), a Minari dataset (HDF5 or Arrow, read by
+    /// minari's own storage) or imitation's trajectory folder
+    /// (`serialize.save`); docs/DEMOS.md. Minari and imitation run the
+    /// Python package's irl.datasets (`pip install './python[datasets]'`).
+    /// Bad input is refused naming its row, episode or field, and nothing
+    /// is written then.
     Import {
-        /// The environment the logs were flown in (uav-landing only).
-        #[arg(long, default_value = "uav-landing")]
-        env: String,
-        /// The CSV log to read.
+        /// What SOURCE is.
+        #[arg(long = "from", value_enum, default_value = "csv")]
+        format: ImportFormat,
+        /// The CSV log; the Minari dataset's id (in minari's root) or
+        /// folder; imitation's folder.
+        #[arg(required_unless_present = "csv")]
+        source: Option<PathBuf>,
+        /// The CSV log (the same as `--from csv SOURCE`).
+        #[arg(long, conflicts_with = "source")]
+        csv: Option<PathBuf>,
+        /// The environment: CSV logs are uav-landing's (the default); a
+        /// Minari dataset names its own (this overrides it); imitation's
+        /// folders name none, so it is required there.
         #[arg(long)]
-        csv: PathBuf,
+        env: Option<String>,
         /// The demo file to write (safetensors).
         #[arg(long)]
         out: PathBuf,
+        /// The Python that has the irl package with minari and pyarrow.
+        #[arg(long, env = "IRL_PYTHON", default_value = "python3")]
+        python: PathBuf,
+    },
+    /// Write a demo file as a Minari dataset (which `minari.load_dataset`
+    /// then reads) or as imitation's trajectory folder (which
+    /// `imitation.data.serialize.load` reads), with the Python package's
+    /// irl.datasets.
+    Export {
+        /// The demo file (safetensors).
+        file: PathBuf,
+        /// The format to write.
+        #[arg(long, value_enum)]
+        to: ExportFormat,
+        /// Minari: the dataset's id, `namespace/name-v0`.
+        #[arg(long, required_if_eq("to", "minari"))]
+        dataset_id: Option<String>,
+        /// Minari: the datasets' root (default $MINARI_DATASETS_PATH, else
+        /// ~/.minari/datasets).
+        #[arg(long)]
+        root: Option<PathBuf>,
+        /// Minari: its storage.
+        #[arg(long, value_enum, default_value = "hdf5")]
+        data_format: MinariFormat,
+        /// imitation: the folder to write (it must not exist).
+        #[arg(long, required_if_eq("to", "imitation"))]
+        out: Option<PathBuf>,
+        /// The Python that has the irl package with minari and pyarrow.
+        #[arg(long, env = "IRL_PYTHON", default_value = "python3")]
+        python: PathBuf,
     },
     /// Fly uav-landing episodes with the scripted pilot (a person's reaction
     /// delay, noisy and saturating corrections, occasional overshoot) and
@@ -631,4 +674,26 @@ mod tests {
         let cli = Cli::try_parse_from(["irl", "run", "job.toml"]).unwrap();
         assert!(cli.server.explicit().is_none(), "irl run without --server is embedded");
     }
+}
+
+/// What `irl demos import` reads.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub(crate) enum ImportFormat {
+    Csv,
+    Minari,
+    Imitation,
+}
+
+/// What `irl demos export` writes.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub(crate) enum ExportFormat {
+    Minari,
+    Imitation,
+}
+
+/// Minari's two storage layouts.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub(crate) enum MinariFormat {
+    Hdf5,
+    Arrow,
 }

@@ -1,11 +1,12 @@
 //! `irl demos ...`: demonstration files: recorded with a trained policy
 //! (in this process) or the scripted pilot, flown by hand, imported from
-//! CSV, summarized and scored with a learned reward.
+//! CSV, Minari or imitation (datasets.rs), exported to those, summarized and
+//! scored with a learned reward.
 
 use std::path::Path;
 
-use crate::cli::{DemosCommand, parse_options};
-use crate::{csv_import, teleop};
+use crate::cli::{DemosCommand, ImportFormat, parse_options};
+use crate::{csv_import, datasets, teleop};
 
 use anyhow::{Context, anyhow, bail};
 use irl_core::arch::PolicyArch;
@@ -37,14 +38,28 @@ pub(crate) fn command(command: DemosCommand) -> anyhow::Result<()> {
             }
             Ok(())
         }
-        DemosCommand::Import { env, csv, out } => {
-            only_uav_landing(&env, "CSV import reads logs of")?;
-            let demos = csv_import::read_uav_log(&csv)?;
+        DemosCommand::Import { format, source, csv, env, out, python } => {
+            let source = csv.or(source).expect("clap requires SOURCE or --csv");
+            if format != ImportFormat::Csv {
+                let env = env.as_deref();
+                return datasets::import(&datasets::ImportRequest { format, source: &source, env, out: &out, python: &python });
+            }
+            only_uav_landing(env.as_deref().unwrap_or(irl_core::envs::uav_landing::ID), "CSV import reads logs of")?;
+            let demos = csv_import::read_uav_log(&source)?;
             demos.save(&out)?;
             let (episodes, steps) = (demos.episodes.len(), demos.num_steps());
-            println!("imported {episodes} episodes ({steps} steps) from {} to {}", csv.display(), out.display());
+            println!("imported {episodes} episodes ({steps} steps) from {} to {}", source.display(), out.display());
             Ok(())
         }
+        DemosCommand::Export { file, to, dataset_id, root, data_format, out, python } => datasets::export(&datasets::ExportRequest {
+            file: &file,
+            to,
+            dataset_id: dataset_id.as_deref(),
+            root: root.as_deref(),
+            data_format,
+            out: out.as_deref(),
+            python: &python,
+        }),
         DemosCommand::Pilot { env, options, episodes, seed, out } => pilot(&env, &options, episodes, seed, &out),
     }
 }

@@ -6,6 +6,7 @@ mod cancel;
 mod check;
 mod cli;
 mod csv_import;
+mod datasets;
 mod demos;
 mod embedded;
 mod env;
