@@ -13,7 +13,7 @@ use irl_proto::v1::job_service_client::JobServiceClient;
 use tonic::service::interceptor::InterceptedService;
 use tonic::transport::Channel;
 
-use crate::runfile::RunFile;
+use crate::runfile::{JobUploads, RunFile};
 
 /// A server to talk to, and how.
 #[derive(Clone, Debug)]
@@ -131,27 +131,20 @@ pub(crate) async fn speaks_http1(url: &str) -> bool {
     tokio::time::timeout(Duration::from_secs(3), probe).await.ok().flatten().unwrap_or(false)
 }
 
-/// Submits the job, uploading its demo file if it has one.
+/// Submits the job, uploading its demo file (model, reward) if it has one.
 pub(crate) async fn submit(client: &mut Client, remote: &Remote, run_file: &RunFile) -> anyhow::Result<String> {
-    let (demos, env_model) = run_file.uploads()?;
-    submit_toml(client, remote, run_file.spec_toml.clone(), demos, env_model).await
+    submit_toml(client, remote, run_file.spec_toml.clone(), run_file.uploads()?).await
 }
 
 /// Submits a job with UploadJob (its uploads streamed in chunks after
 /// their sizes, so that a server refuses one over its limit before it is
 /// sent); a server older than UploadJob gets SubmitJob.
-pub(crate) async fn submit_toml(
-    client: &mut Client,
-    remote: &Remote,
-    spec_toml: String,
-    demos: Vec<u8>,
-    env_model: Vec<u8>,
-) -> anyhow::Result<String> {
-    let uploads = std::sync::Arc::new((demos, env_model));
+pub(crate) async fn submit_toml(client: &mut Client, remote: &Remote, spec_toml: String, uploads: JobUploads) -> anyhow::Result<String> {
+    let uploads = std::sync::Arc::new(uploads);
     let answer = match client.upload_job(upload_messages(spec_toml.clone(), uploads.clone())).await {
         Err(s) if s.code() == tonic::Code::Unimplemented => {
-            let (demos, env_model) = std::sync::Arc::try_unwrap(uploads).unwrap_or_else(|shared| (*shared).clone());
-            client.submit_job(pb::SubmitJobRequest { spec_toml, demos, env_model }).await
+            let JobUploads { demos, env_model, reward } = std::sync::Arc::try_unwrap(uploads).unwrap_or_else(|shared| (*shared).clone());
+            client.submit_job(pb::SubmitJobRequest { spec_toml, demos, env_model, reward }).await
         }
         answer => answer,
     };
@@ -169,23 +162,19 @@ pub(crate) async fn submit_toml(
 /// message limit a server may have (irl-server --max-message-mb 1).
 const UPLOAD_CHUNK: usize = 256 << 10;
 
-/// UploadJob's messages: the job file and the sizes, then the demos' bytes
-/// and the model's, a chunk at a time (each copied out only when sent).
+/// UploadJob's messages: the job file and the sizes, then the demos', the
+/// model's and the reward's bytes, a chunk at a time (each copied out only
+/// when sent).
 fn upload_messages(
     spec_toml: String,
-    uploads: std::sync::Arc<(Vec<u8>, Vec<u8>)>,
+    uploads: std::sync::Arc<JobUploads>,
 ) -> impl futures::Stream<Item = pb::UploadJobRequest> + Send + 'static {
-    let (demos_bytes, env_model_bytes) = (uploads.0.len() as u64, uploads.1.len() as u64);
-    let first = pb::UploadJobRequest { spec_toml, demos_bytes, env_model_bytes, data: Vec::new() };
-    let ranges: Vec<(bool, usize)> = [false, true]
-        .into_iter()
-        .flat_map(|model| {
-            let len = if model { uploads.1.len() } else { uploads.0.len() };
-            (0..len).step_by(UPLOAD_CHUNK).map(move |start| (model, start))
-        })
-        .collect();
-    let chunks = futures::stream::iter(ranges).map(move |(model, start)| {
-        let bytes = if model { &uploads.1 } else { &uploads.0 };
+    let [demos_bytes, env_model_bytes, reward_bytes] = uploads.parts().map(|part| part.len() as u64);
+    let first = pb::UploadJobRequest { spec_toml, demos_bytes, env_model_bytes, reward_bytes, data: Vec::new() };
+    let ranges: Vec<(usize, usize)> =
+        (0..3).flat_map(|part| (0..uploads.parts()[part].len()).step_by(UPLOAD_CHUNK).map(move |start| (part, start))).collect();
+    let chunks = futures::stream::iter(ranges).map(move |(part, start)| {
+        let bytes = uploads.parts()[part];
         let data = bytes[start..bytes.len().min(start + UPLOAD_CHUNK)].to_vec();
         pb::UploadJobRequest { data, ..Default::default() }
     });

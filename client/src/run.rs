@@ -15,7 +15,7 @@ use irl_proto::v1 as pb;
 use crate::cli::Run;
 use crate::export::export;
 use crate::remote::{Client, Remote, answer, connect, finish_message, submit_toml};
-use crate::runfile::RunFile;
+use crate::runfile::{JobUploads, RunFile};
 use crate::watch::{Output, is_final, watch};
 use crate::{demos, embedded};
 
@@ -103,8 +103,8 @@ impl Pipeline<'_> {
     async fn run(&self, remote: &Remote) -> anyhow::Result<()> {
         self.ensure_demos(remote).await?;
         let mut client = connect(remote).await?;
-        let (demos, env_model) = self.run_file.uploads()?;
-        let id = self.submit_or_adopt(&mut client, remote, &self.run_file.spec_toml, &self.run_file.spec.name, demos, env_model).await?;
+        let uploads = self.run_file.uploads()?;
+        let id = self.submit_or_adopt(&mut client, remote, &self.run_file.spec_toml, &self.run_file.spec.name, uploads).await?;
         *self.current.lock().unwrap_or_else(|e| e.into_inner()) = Some((id.clone(), self.out.to_path_buf()));
         let info = watch(remote, &id, self.run_file.spec.algo().name(), Output::pick(self.json)).await?;
         finish_message(&info)?;
@@ -129,8 +129,7 @@ impl Pipeline<'_> {
         remote: &Remote,
         spec_toml: &str,
         name: &str,
-        demos: Vec<u8>,
-        model: Vec<u8>,
+        uploads: JobUploads,
     ) -> anyhow::Result<String> {
         if self.adopt {
             let jobs = answer(remote, "jobs", client.list_jobs(pb::ListJobsRequest {})).await?;
@@ -139,7 +138,7 @@ impl Pipeline<'_> {
                 return Ok(job.job_id);
             }
         }
-        submit_toml(client, remote, spec_toml.to_string(), demos, model).await
+        submit_toml(client, remote, spec_toml.to_string(), uploads).await
     }
 
     /// Makes the job's demo file if it does not exist yet.
@@ -236,11 +235,11 @@ async fn record_expert(
     let expert_dir = out.join("expert");
     let id = match pipeline {
         Some(p) => {
-            let id = p.submit_or_adopt(&mut client, remote, &expert_spec.to_toml(), &expert_spec.name, Vec::new(), Vec::new()).await?;
+            let id = p.submit_or_adopt(&mut client, remote, &expert_spec.to_toml(), &expert_spec.name, JobUploads::default()).await?;
             *p.current.lock().unwrap_or_else(|e| e.into_inner()) = Some((id.clone(), expert_dir.clone()));
             id
         }
-        None => submit_toml(&mut client, remote, expert_spec.to_toml(), Vec::new(), Vec::new()).await?,
+        None => submit_toml(&mut client, remote, expert_spec.to_toml(), JobUploads::default()).await?,
     };
     let info = watch(remote, &id, "expert", Output::pick(json)).await?;
     finish_message(&info)?;

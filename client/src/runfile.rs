@@ -55,6 +55,23 @@ pub(crate) struct RunFile {
     pub logs_path: Option<PathBuf>,
     /// The model file of a `learned:<path>` environment, resolved likewise.
     pub model_path: Option<PathBuf>,
+    /// `[reward] path` (an `rl` job's reward file), resolved likewise.
+    pub reward_path: Option<PathBuf>,
+}
+
+/// What `irl submit` uploads with a job file; each empty for none.
+#[derive(Clone, Debug, Default)]
+pub(crate) struct JobUploads {
+    pub demos: Vec<u8>,
+    pub env_model: Vec<u8>,
+    pub reward: Vec<u8>,
+}
+
+impl JobUploads {
+    /// The uploads in the order UploadJob sends them.
+    pub(crate) fn parts(&self) -> [&[u8]; 3] {
+        [&self.demos, &self.env_model, &self.reward]
+    }
 }
 
 impl RunFile {
@@ -92,13 +109,14 @@ impl RunFile {
         };
         let logs_path = spec.logs().map(|l| base.join(&l.path));
         let model_path = spec.env().and_then(EnvSpec::model_path).map(|p| base.join(p));
-        Ok(Self { spec_toml, spec, expert, pilot, demos_path, logs_path, model_path })
+        let reward_path = spec.policy().and_then(|p| p.transferred_reward()).and_then(|r| r.path.as_ref()).map(|p| base.join(p));
+        Ok(Self { spec_toml, spec, expert, pilot, demos_path, logs_path, model_path, reward_path })
     }
 
     /// What `irl submit` uploads with the job: the demo file (for a dynamics
-    /// job, the logs read by the schema, every cell checked) and the model
-    /// of a learned environment.
-    pub(crate) fn uploads(&self) -> anyhow::Result<(Vec<u8>, Vec<u8>)> {
+    /// job, the logs read by the schema, every cell checked), the model of a
+    /// learned environment and the reward file of `[reward] path`.
+    pub(crate) fn uploads(&self) -> anyhow::Result<JobUploads> {
         let demos = match (&self.logs_path, &self.demos_path) {
             (Some(path), _) => {
                 let schema = self.spec.logs().expect("logs_path implies [logs]");
@@ -113,7 +131,13 @@ impl RunFile {
                 .with_context(|| format!("env.id: cannot read the model {} (a dynamics job's dynamics.safetensors)", path.display()))?,
             None => Vec::new(),
         };
-        Ok((demos, model))
+        let reward = match &self.reward_path {
+            Some(path) => std::fs::read(path).with_context(|| {
+                format!("reward.path: cannot read {} (a reward.safetensors, from irl export of a job that learned one)", path.display())
+            })?,
+            None => Vec::new(),
+        };
+        Ok(JobUploads { demos, env_model: model, reward })
     }
 
     /// The learned environment's model, parsed.

@@ -14,7 +14,7 @@ use plotters::prelude::*;
 
 use crate::cli::Study;
 use crate::remote::{Client, Remote, connect, finish_message, submit_toml};
-use crate::runfile::RunFile;
+use crate::runfile::{JobUploads, RunFile};
 use irl_core::stats::mean_std;
 
 /// `irl study`: on `remote` if given (--server), else on an embedded
@@ -129,7 +129,7 @@ impl Grid<'_> {
     /// Submits one job per (number of demos, seed): (id, demos, seed).
     async fn submit(&self, client: &mut Client, remote: &Remote, args: &Study) -> anyhow::Result<Vec<(String, usize, u64)>> {
         let demo_bytes = std::fs::read(self.demos_path).with_context(|| format!("cannot read {}", self.demos_path.display()))?;
-        let (_, model_bytes) = self.run_file.uploads()?;
+        let uploads = JobUploads { demos: demo_bytes, ..self.run_file.uploads()? };
         let mut jobs = Vec::new();
         for &n in &args.demos {
             for s in 0..args.seeds {
@@ -142,7 +142,7 @@ impl Grid<'_> {
                 if let Some(d) = policy.demos.as_mut() {
                     d.episodes = Some(n);
                 }
-                let id = submit_toml(client, remote, spec.to_toml(), demo_bytes.clone(), model_bytes.clone()).await?;
+                let id = submit_toml(client, remote, spec.to_toml(), uploads.clone()).await?;
                 jobs.push((id, n, seed));
             }
         }

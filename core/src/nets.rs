@@ -684,6 +684,29 @@ impl LearnedReward {
         }
     }
 
+    /// AIRL's shaped reward f = g + γ (1 - done) h(s') - h(s), what its
+    /// discriminator scored (g alone is the reward it disentangled); None
+    /// for the other kinds, which have no potential.
+    pub fn airl_shaped_reward(&self, obs: &Tensor, actions: &Tensor, next_obs: &Tensor, dones: &Tensor, gamma: f64) -> Option<Tensor> {
+        let RewardNet::Airl(nets) = &self.net else { return None };
+        Some(tch::no_grad(|| {
+            let not_done = dones.ones_like() - dones;
+            nets.reward(obs, actions) + nets.potential(next_obs) * not_done * gamma - nets.potential(obs)
+        }))
+    }
+
+    /// Makes a GAIL (or DAC) reward `kind` of D; false, and nothing
+    /// changed, for the other kinds.
+    pub fn set_gail_reward(&mut self, kind: GailReward) -> bool {
+        match &mut self.net {
+            RewardNet::Gail(_, current) => {
+                *current = kind;
+                true
+            }
+            _ => false,
+        }
+    }
+
     /// The (s, a) reward EPIC compares: IQ-Learn's r(s, a, s') is its soft
     /// advantage min Q(s, a) - V(s) plus the shaping γ Φ(s') - Φ(s) with
     /// Φ = -V, and EPIC does not see shaping; the others' [`Self::reward`].

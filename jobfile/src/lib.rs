@@ -42,7 +42,7 @@ pub use algo::{
     maxent::MaxEntConfig,
     ppo::PpoConfig,
     reinforce::ReinforceConfig,
-    reward::RewardFrom,
+    reward::{AirlReward, RewardFrom},
     sac::{ReplayConfig, SacConfig},
     sqil::SqilConfig,
     trpo::TrpoConfig,

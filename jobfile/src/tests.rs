@@ -434,12 +434,12 @@ fn gails_default_reward_follows_how_the_episodes_end_and_a_wrong_sign_is_warned_
 fn an_rl_job_trains_on_another_jobs_reward_on_policy_or_with_sac() {
     let on = JobSpec::parse("algo = \"rl\"\n[env]\nid = \"Pendulum-v1\"\n[reward]\nfrom = \"job-000003\"\n").unwrap();
     assert_eq!(on.algo(), AlgoKind::Rl);
-    assert_eq!(online(&on).reward, Reward::Transferred(RewardFrom { from: "job-000003".into() }));
+    assert_eq!(online(&on).reward, Reward::Transferred(reward_from("job-000003")));
     assert!(!on.policy().unwrap().learns_reward(), "it trains on a reward, it learns none");
     assert_eq!(JobSpec::parse(&on.to_toml()).unwrap(), on);
     let sac = JobSpec::parse("algo = \"rl\"\noptimizer = \"sac\"\n[env]\nid = \"Pendulum-v1\"\n[reward]\nfrom = \"job-000004\"\n").unwrap();
     let off = sac.policy().and_then(PolicySpec::off_policy).expect("an off-policy job");
-    assert_eq!(off.reward, OffPolicyReward::Transferred(RewardFrom { from: "job-000004".into() }));
+    assert_eq!(off.reward, OffPolicyReward::Transferred(reward_from("job-000004")));
     assert_eq!(JobSpec::parse(&sac.to_toml()).unwrap(), sac);
     // Refused, naming the field.
     let gail = err("algo = \"gail\"\n[env]\nid = \"CartPole-v1\"\n[demos]\npath = \"d\"\n[reward]\nfrom = \"job-000003\"\n");
@@ -447,6 +447,28 @@ fn an_rl_job_trains_on_another_jobs_reward_on_policy_or_with_sac() {
     assert!(gail.message.contains("belongs to algo = \"rl\""), "{gail}");
     let bad = err("algo = \"rl\"\n[env]\nid = \"CartPole-v1\"\n[reward]\nfrom = \"3\"\n");
     assert_eq!(bad.field, "reward.from");
-    let unknown = err("algo = \"rl\"\n[env]\nid = \"CartPole-v1\"\n[reward]\nfrom = \"job-000003\"\npath = \"r.safetensors\"\n");
+    let unknown = err("algo = \"rl\"\n[env]\nid = \"CartPole-v1\"\n[reward]\nfrom = \"job-000003\"\nweight = 2.0\n");
     assert!(unknown.field.starts_with("reward"), "{unknown}");
+    // AIRL's shaped f, another function of GAIL's D: parsed and written back.
+    let chosen =
+        "algo = \"rl\"\n[env]\nid = \"Pendulum-v1\"\n[reward]\nfrom = \"job-000003\"\nairl_reward = \"f\"\ngail_reward = \"log_d\"\n";
+    let chosen = JobSpec::parse(chosen).unwrap();
+    let want = RewardFrom { airl_reward: AirlReward::F, gail_reward: Some(GailReward::LogD), ..reward_from("job-000003") };
+    assert_eq!(online(&chosen).reward, Reward::Transferred(want));
+    assert_eq!(JobSpec::parse(&chosen.to_toml()).unwrap(), chosen);
+    let bad = err("algo = \"rl\"\n[env]\nid = \"CartPole-v1\"\n[reward]\nfrom = \"job-000003\"\nairl_reward = \"h\"\n");
+    assert_eq!(bad.field, "reward.airl_reward", "{bad}");
+    // A reward file instead of a job: one or the other.
+    let file = JobSpec::parse("algo = \"rl\"\n[env]\nid = \"Pendulum-v1\"\n[reward]\npath = \"airl/reward.safetensors\"\n").unwrap();
+    let want = RewardFrom { path: Some("airl/reward.safetensors".into()), ..Default::default() };
+    assert_eq!(online(&file).reward, Reward::Transferred(want));
+    assert_eq!(JobSpec::parse(&file.to_toml()).unwrap(), file);
+    let both = err("algo = \"rl\"\n[env]\nid = \"CartPole-v1\"\n[reward]\nfrom = \"job-000003\"\npath = \"r.safetensors\"\n");
+    assert!(both.field == "reward" && both.message.contains("not both"), "{both}");
+    let neither = err("algo = \"rl\"\n[env]\nid = \"CartPole-v1\"\n[reward]\nairl_reward = \"f\"\n");
+    assert!(neither.field == "reward" && neither.message.contains("or path"), "{neither}");
+}
+
+fn reward_from(job: &str) -> RewardFrom {
+    RewardFrom { from: Some(job.into()), ..Default::default() }
 }

@@ -125,10 +125,12 @@ class Client:
             raise IrlError.of(e) from None
 
     # ------------------------------------------------------------ jobs --
-    def submit(self, job: Job, demos: Union[None, bytes, str, Path] = None, env_model: Union[None, bytes, str, Path] = None) -> str:
+    def submit(self, job: Job, demos: Union[None, bytes, str, Path] = None, env_model: Union[None, bytes, str, Path] = None,
+               reward: Union[None, bytes, str, Path] = None) -> str:
         """Submits a job: a TOML file's path, TOML text, or a dict of its
         tables. Demonstrations: bytes or a file; without them, a job file's
-        `[demos] path` is read relative to the file. Returns the job id."""
+        `[demos] path` is read relative to the file. An rl job's reward file
+        (`[reward] path`) likewise: `reward`, or the path. Returns the job id."""
         toml_text, base = _job_text(job)
         tables = tomllib.loads(toml_text)
         for table in CLIENT_TABLES:
@@ -138,20 +140,19 @@ class Client:
                     "the service does not read it: record them and pass demos=..., or use `irl run`",
                     field=table,
                 )
-        if demos is None and "demos" in tables and "path" in tables["demos"]:
-            path = Path(tables["demos"]["path"])
-            demos = path if path.is_absolute() or base is None else base / path
-            if not Path(demos).exists():
-                raise IrlError(f"demos.path: cannot read {demos}: no such file", field="demos.path")
+        if demos is None:
+            demos = _file_of(tables, "demos", base)
+        if reward is None:
+            reward = _file_of(tables, "reward", base)
         # UploadJob: the sizes first (a server refuses an upload over its
         # limit before it is sent), then the bytes in chunks, read from the
         # files as they go; a server older than UploadJob gets SubmitJob.
         try:
-            return self._jobs.UploadJob(_upload_messages(toml_text, demos, env_model), metadata=self._metadata).job_id
+            return self._jobs.UploadJob(_upload_messages(toml_text, demos, env_model, reward), metadata=self._metadata).job_id
         except grpc.RpcError as e:
             if e.code() != grpc.StatusCode.UNIMPLEMENTED:
                 raise IrlError.of(e) from None
-        request = pb.SubmitJobRequest(spec_toml=toml_text, demos=_bytes_of(demos), env_model=_bytes_of(env_model))
+        request = pb.SubmitJobRequest(spec_toml=toml_text, demos=_bytes_of(demos), env_model=_bytes_of(env_model), reward=_bytes_of(reward))
         return self._call(self._jobs.SubmitJob, request).job_id
 
     def get(self, job_id: str) -> pb.JobInfo:
@@ -340,11 +341,24 @@ def _chunks_of(value):
             yield chunk
 
 
-def _upload_messages(toml_text: str, demos, env_model):
-    """UploadJob's messages: the job file and the sizes, then the demos'
-    bytes and the model's."""
-    yield pb.UploadJobRequest(spec_toml=toml_text, demos_bytes=_size_of(demos), env_model_bytes=_size_of(env_model))
-    for value in (demos, env_model):
+def _file_of(tables: Dict[str, Any], table: str, base: Optional[Path]) -> Optional[Path]:
+    """A job file's `[table] path`, relative to the file; IrlError naming
+    the field if it does not exist."""
+    if table not in tables or "path" not in tables[table]:
+        return None
+    path = Path(tables[table]["path"])
+    path = path if path.is_absolute() or base is None else base / path
+    if not path.exists():
+        raise IrlError(f"{table}.path: cannot read {path}: no such file", field=f"{table}.path")
+    return path
+
+
+def _upload_messages(toml_text: str, demos, env_model, reward):
+    """UploadJob's messages: the job file and the sizes, then the demos',
+    the model's and the reward's bytes."""
+    yield pb.UploadJobRequest(spec_toml=toml_text, demos_bytes=_size_of(demos), env_model_bytes=_size_of(env_model),
+                              reward_bytes=_size_of(reward))
+    for value in (demos, env_model, reward):
         for chunk in _chunks_of(value):
             yield pb.UploadJobRequest(data=chunk)
 

@@ -169,11 +169,13 @@ pub(crate) struct Uploads {
     pub(crate) demos: Option<Staged>,
     /// The learned environment's model.
     pub(crate) model: Option<Staged>,
+    /// `[reward] path`: the reward file an `rl` job trains on.
+    pub(crate) reward: Option<Staged>,
 }
 
 impl Uploads {
     fn bytes(&self) -> u64 {
-        self.demos.iter().chain(&self.model).map(Staged::len).sum()
+        self.demos.iter().chain(&self.model).chain(&self.reward).map(Staged::len).sum()
     }
 }
 
@@ -181,8 +183,8 @@ impl Uploads {
 struct Prepared {
     env_model: Option<Arc<DynamicsModel>>,
     demos: Option<Demos>,
-    /// `[reward] from`: the other job's reward.safetensors, which this job
-    /// keeps as its own and trains on.
+    /// `[reward] from` or `path`: the other job's reward.safetensors, or
+    /// the uploaded one, which this job keeps as its own and trains on.
     transferred_reward: Option<Vec<u8>>,
     /// `demos.episodes` kept fewer episodes than the file holds: the job
     /// directory's copy is written from them, not linked from the upload.
@@ -369,7 +371,7 @@ impl JobManager {
             let _parsing = self.parsing.lock().unwrap_or_else(|e| e.into_inner());
             prepare(&spec, uploads.demos.as_ref().map(Staged::path), &model_bytes)?
         };
-        prepared.transferred_reward = self.transferred_reward(&spec)?;
+        prepared.transferred_reward = self.transferred_reward(&spec, uploads.reward.as_ref())?;
         if prepared.episode_message_bytes > self.limits.max_message_bytes as u64 {
             return Err(SubmitError::Limit(format!(
                 "env.max_episode_steps: an episode is a trajectory message of up to {:.1} MB, over this server's limit of {:.1} MB (irl-server --max-message-mb)",
@@ -395,36 +397,60 @@ impl JobManager {
     }
 
     /// `[reward] from = "job-..."`: that job's reward.safetensors, once it
-    /// has ended, if its spaces are this job's.
-    fn transferred_reward(&self, spec: &JobSpec) -> Result<Option<Vec<u8>>, SubmitError> {
-        let Some((from, policy)) = spec.policy().and_then(|p| p.transferred_reward().map(|f| (f, p))) else { return Ok(None) };
+    /// has ended; `[reward] path`: the uploaded file. Either if it is a
+    /// reward whose spaces are this job's.
+    fn transferred_reward(&self, spec: &JobSpec, upload: Option<&Staged>) -> Result<Option<Vec<u8>>, SubmitError> {
+        let Some((from, policy)) = spec.policy().and_then(|p| p.transferred_reward().map(|f| (f, p))) else {
+            return match upload {
+                Some(_) => Err(SubmitError::Spec(SpecError::new("reward", "a reward file came with the job, and it has no [reward] path"))),
+                None => Ok(None),
+            };
+        };
+        let (field, file) = match (&from.from, upload) {
+            (Some(job), None) => ("reward.from", self.finished_jobs_reward(job)?),
+            (None, Some(upload)) => ("reward.path", upload.read()?),
+            (None, None) => {
+                return Err(SubmitError::Spec(SpecError::new(
+                    "reward.path",
+                    "the reward file did not come with the job (irl submit uploads it)",
+                )));
+            }
+            (Some(_), Some(_)) => {
+                return Err(SubmitError::Spec(SpecError::new("reward", "a reward file came with a job whose reward is from a job")));
+            }
+        };
+        let refuse = |message: String| SubmitError::Spec(SpecError::new(field, message));
+        let source = from.source();
+        let arch = irl_core::safetensors_io::TensorFile::parse(&file)
+            .ok()
+            .and_then(|f| f.metadata("arch").ok().and_then(|a| serde_json::from_str::<irl_core::arch::RewardArch>(a).ok()))
+            .ok_or_else(|| refuse(format!("{source} is no reward.safetensors: it has no readable reward architecture")))?;
+        let env = policy.env.make("env", None)?;
+        let (obs_dim, action_space) = (env.observation_space().flat_dim(), env.action_space().clone());
+        if let Some(why) = crate::algo::transferred::misfit(&arch, obs_dim, &action_space) {
+            return Err(refuse(format!("{source}'s reward does not fit {}: {why}", spec.env_label())));
+        }
+        if let Some((field, why)) = crate::algo::transferred::choice_misfit(&arch, from) {
+            return Err(SubmitError::Spec(SpecError::new(field, why)));
+        }
+        Ok(Some(file))
+    }
+
+    /// The reward.safetensors of job `id` on this server, once it has ended.
+    fn finished_jobs_reward(&self, id: &str) -> Result<Vec<u8>, SubmitError> {
         let refuse = |message: String| SubmitError::Spec(SpecError::new("reward.from", message));
-        let Some(source) = self.jobs.get(&from.from).map(|j| j.clone()) else {
-            return Err(refuse(format!("no job {} on this server (irl jobs lists them)", from.from)));
+        let Some(source) = self.jobs.get(id).map(|j| j.clone()) else {
+            return Err(refuse(format!("no job {id} on this server (irl jobs lists them)")));
         };
         let info = source.info();
         if !info.state.is_final() {
             return Err(refuse(
-                format!("{} is still {:?}: its reward is not final; submit once it has ended", from.from, info.state).to_lowercase(),
+                format!("{id} is still {:?}: its reward is not final; submit once it has ended", info.state).to_lowercase(),
             ));
         }
-        let path = source.dir.join("reward.safetensors");
-        let Ok(file) = std::fs::read(&path) else {
-            return Err(refuse(format!(
-                "{} ({}) has no reward.safetensors: gail, airl, gcl, dac and iq_learn jobs learn one",
-                from.from, info.algo
-            )));
-        };
-        let arch = irl_core::safetensors_io::TensorFile::parse(&file)
-            .ok()
-            .and_then(|f| f.metadata("arch").ok().and_then(|a| serde_json::from_str::<irl_core::arch::RewardArch>(a).ok()))
-            .ok_or_else(|| refuse(format!("{}'s reward.safetensors has no readable reward architecture", from.from)))?;
-        let env = policy.env.make("env", None)?;
-        let (obs_dim, action_space) = (env.observation_space().flat_dim(), env.action_space().clone());
-        if let Some(why) = crate::algo::transferred::misfit(&arch, obs_dim, &action_space) {
-            return Err(refuse(format!("{}'s reward does not fit {}: {why}", from.from, spec.env_label())));
-        }
-        Ok(Some(file))
+        std::fs::read(source.dir.join("reward.safetensors")).map_err(|_| {
+            refuse(format!("{id} ({}) has no reward.safetensors: gail, airl, gcl, dac and iq_learn jobs learn one", info.algo))
+        })
     }
 
     /// The upload size and the number of active jobs this server takes; an

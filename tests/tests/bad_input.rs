@@ -100,7 +100,7 @@ fn bad_job_files_are_refused_with_the_field_named() {
     let status = rt.block_on(async {
         let mut client = pb::job_service_client::JobServiceClient::connect(server.url.clone()).await.unwrap();
         let spec_toml = PPO_JOB.replace("learning_rate = 0.001", "learning_rate = -0.001");
-        client.submit_job(pb::SubmitJobRequest { spec_toml, demos: vec![], env_model: vec![] }).await.unwrap_err()
+        client.submit_job(pb::SubmitJobRequest { spec_toml, demos: vec![], env_model: vec![], reward: vec![] }).await.unwrap_err()
     });
     assert_eq!(status.code(), tonic::Code::InvalidArgument);
     assert!(status.message().contains("ppo.learning_rate"), "{}", status.message());
@@ -200,7 +200,10 @@ fn a_server_that_cannot_write_says_internal_naming_the_file() {
     let rt = tokio::runtime::Runtime::new().unwrap();
     let status = rt.block_on(async {
         let mut client = pb::job_service_client::JobServiceClient::connect(server.url.clone()).await.unwrap();
-        client.submit_job(pb::SubmitJobRequest { spec_toml: PPO_JOB.to_string(), demos: vec![], env_model: vec![] }).await.unwrap_err()
+        client
+            .submit_job(pb::SubmitJobRequest { spec_toml: PPO_JOB.to_string(), demos: vec![], env_model: vec![], reward: vec![] })
+            .await
+            .unwrap_err()
     });
     assert_eq!(status.code(), tonic::Code::Internal, "{}", status.message());
     let dir = data.join("jobs").join("job-000001");
@@ -209,7 +212,7 @@ fn a_server_that_cannot_write_says_internal_naming_the_file() {
     let status = rt.block_on(async {
         let mut client = pb::job_service_client::JobServiceClient::connect(server.url.clone()).await.unwrap();
         let spec_toml = PPO_JOB.replace("CartPole-v1", "CartPole-v9");
-        client.submit_job(pb::SubmitJobRequest { spec_toml, demos: vec![], env_model: vec![] }).await.unwrap_err()
+        client.submit_job(pb::SubmitJobRequest { spec_toml, demos: vec![], env_model: vec![], reward: vec![] }).await.unwrap_err()
     });
     assert_eq!(status.code(), tonic::Code::InvalidArgument);
 }

@@ -63,13 +63,56 @@ fn an_rl_job_trains_on_an_airl_reward_in_a_windy_world_and_names_it() {
     assert_eq!(sac_summary["reward_from"], airl_id.as_str(), "{sac_summary}");
     assert!(sac_summary["env_steps"].as_u64().unwrap() >= 300, "{sac_summary}");
 
-    // Refused at submit, naming reward.from and why.
-    let refused = |from: &str, env: &str, what: &str| {
-        let job = write(tmp.path(), "refused.toml", &format!("{}[reward]\nfrom = \"{from}\"\n", ppo(env, "")));
+    // Refused at submit, naming reward.from (or the choice) and why.
+    let refused = |from: &str, env: &str, field: &str, what: &str| {
+        let job = write(tmp.path(), "refused.toml", &format!("{}[reward]\nfrom = \"{from}\n", ppo(env, "")));
         let stderr = fails(server.irl(&["submit", job.to_str().unwrap()]), "submit");
-        assert!(stderr.contains("reward.from") && stderr.contains(what), "{from} on {env}: {stderr}");
+        assert!(stderr.contains(field) && stderr.contains(what), "{from} on {env}: {stderr}");
     };
-    refused("job-000099", "LunarLander-v3", "no job job-000099 on this server");
-    refused(&ppo_id, "LunarLander-v3", "has no reward.safetensors");
-    refused(&airl_id, "CartPole-v1", "the reward takes 8-dim observations, this job's environment gives 4");
+    refused("job-000099\"", "LunarLander-v3", "reward.from", "no job job-000099 on this server");
+    refused(&format!("{ppo_id}\""), "LunarLander-v3", "reward.from", "has no reward.safetensors");
+    refused(&format!("{airl_id}\""), "CartPole-v1", "reward.from", "the reward takes 8-dim observations, this job's environment gives 4");
+    let log_d = format!("{airl_id}\"\ngail_reward = \"log_d\"");
+    refused(&log_d, "LunarLander-v3", "reward.gail_reward", &format!("a function of GAIL's D, and {airl_id}'s reward is AIRL's"));
+}
+
+#[test]
+fn a_reward_file_exported_from_one_server_trains_a_job_on_another() {
+    let tmp = TempDir::new("reward-path");
+    let (first, second) = (Server::start(&tmp.path().join("first")), Server::start(&tmp.path().join("second")));
+    let _workers = (first.worker(2), second.worker(2));
+    let demos = make_demos_of(&first, tmp.path());
+    let gail = format!(
+        "algo = \"gail\"\nseed = 3\n[env]\nid = \"CartPole-v1\"\n[demos]\npath = \"{}\"\n[rollout]\nnum_envs = 2\nsteps_per_env = 64\nenvs_per_task = 1\n[train]\nmax_iterations = 1\n[eval]\nepisodes = 1\nfinal_episodes = 1\nrandom_episodes = 1\n",
+        demos.display()
+    );
+    finished(&first, tmp.path(), "gail", &gail);
+
+    // The exported file, by a path relative to the job file, on a server
+    // that never saw the GAIL job; with another function of D.
+    let job = format!("{}[reward]\npath = \"gail/reward.safetensors\"\ngail_reward = \"logit\"\n", ppo("CartPole-v1", ""));
+    let (_, out) = finished(&second, tmp.path(), "from-file", &job);
+    let summary = read_json(&out.join("summary.json"));
+    assert_eq!(summary["reward_from"], "gail/reward.safetensors", "{summary}");
+    assert_eq!(std::fs::read(out.join("reward.safetensors")).unwrap(), std::fs::read(tmp.path().join("gail/reward.safetensors")).unwrap());
+
+    // Refused naming reward.path: no such file, not a reward, another env's.
+    let refused = |path: &str, env: &str, what: &str| {
+        let job = write(tmp.path(), "refused.toml", &format!("{}[reward]\npath = \"{path}\"\n", ppo(env, "")));
+        let stderr = fails(second.irl(&["submit", job.to_str().unwrap()]), "submit");
+        assert!(stderr.contains("reward.path") && stderr.contains(what), "{path} on {env}: {stderr}");
+    };
+    refused("none.safetensors", "CartPole-v1", "cannot read");
+    refused(demos.to_str().unwrap(), "CartPole-v1", "is no reward.safetensors");
+    refused("gail/reward.safetensors", "Pendulum-v1", "the reward takes 4-dim observations, this job's environment gives 3");
+}
+
+/// Three CartPole demos of a briefly trained policy.
+fn make_demos_of(server: &Server, dir: &std::path::Path) -> std::path::PathBuf {
+    let (_, expert) = finished(server, dir, "cartpole-expert", &ppo("CartPole-v1", ""));
+    let demos = dir.join("cartpole-demos.safetensors");
+    let policy = expert.join("policy.safetensors");
+    let record = ["demos", "record", "--policy", policy.to_str().unwrap(), "--env", "CartPole-v1", "--episodes", "3"];
+    ok(irl(&[&record[..], &["--out", demos.to_str().unwrap()]].concat()), "record");
+    demos
 }

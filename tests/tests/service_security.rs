@@ -137,7 +137,8 @@ fn garbage_and_oversized_messages_are_refused_and_the_server_serves_on() {
     let rt = tokio::runtime::Runtime::new().unwrap();
     let status = rt.block_on(async {
         let mut client = irl_proto::v1::job_service_client::JobServiceClient::connect(server.url.clone()).await.unwrap();
-        let request = irl_proto::v1::SubmitJobRequest { spec_toml: TINY_JOB.into(), demos: vec![0u8; 2 << 20], env_model: vec![] };
+        let request =
+            irl_proto::v1::SubmitJobRequest { spec_toml: TINY_JOB.into(), demos: vec![0u8; 2 << 20], env_model: vec![], reward: vec![] };
         client.submit_job(request).await.unwrap_err()
     });
     assert!(status.message().contains("too large"), "{status:?}");

@@ -3,29 +3,82 @@
 //! AIRL's protocol). The reward is computed on the learner from the other
 //! job's reward.safetensors as that job computes it
 //! (server/src/algo/transferred.rs): GAIL's function of D, DAC's logit,
-//! AIRL's g, GCL's -c, IQ-Learn's r(s, a, s').
+//! AIRL's g (or its shaped f), GCL's -c, IQ-Learn's r(s, a, s').
 
 use serde::{Deserialize, Serialize};
 
 use crate::SpecError;
 
-/// Where the reward comes from.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+use irl_core::arch::GailReward;
+
+/// Where the reward comes from: exactly one of `from` and `path`.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct RewardFrom {
     /// A job on this server that learned a reward and has ended
     /// (`irl jobs` lists them), e.g. "job-000003": its reward.safetensors.
     /// The reward's observation and action spaces must be this job's.
-    pub from: String,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub from: Option<String>,
+    /// A reward.safetensors on the client's disk (an `irl export` of a job
+    /// on another server), relative to the job file: `irl submit` uploads
+    /// it with the job, and the server checks it as it checks `from`'s.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub path: Option<String>,
+    /// An AIRL reward only: "g" (the default), the reward AIRL
+    /// disentangled from the dynamics, g(s) or g(s, a); or "f", that plus
+    /// the shaping γ h(s') minus h(s), the reward its discriminator scored,
+    /// with this job's γ (its shaping holds only in the world AIRL learned
+    /// in).
+    #[serde(default, skip_serializing_if = "AirlReward::is_default")]
+    pub airl_reward: AirlReward,
+    /// A GAIL or DAC reward only: the function of D to train on, instead of
+    /// the one that job used (reward.safetensors names it).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub gail_reward: Option<GailReward>,
+}
+
+/// Which of AIRL's two rewards a transferred AIRL reward is.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum AirlReward {
+    /// g(s) or g(s, a).
+    #[default]
+    G,
+    /// g + γ (1 - done) h(s') - h(s).
+    F,
+}
+
+impl AirlReward {
+    fn is_default(&self) -> bool {
+        *self == Self::G
+    }
 }
 
 impl RewardFrom {
-    /// Checks `from` is a job id.
+    /// Checks that exactly one of `from` and `path` is given, and `from` is
+    /// a job id.
     pub fn validate(&self) -> Result<(), SpecError> {
-        let digits = self.from.strip_prefix("job-").unwrap_or_default();
+        let from = match (&self.from, &self.path) {
+            (Some(_), Some(_)) => {
+                return Err(SpecError::new("reward", "give from (a job on this server) or path (a reward file), not both"));
+            }
+            (None, None) => {
+                return Err(SpecError::new("reward", "give from = \"job-...\" (a job on this server) or path (a reward.safetensors)"));
+            }
+            (None, Some(_)) => return Ok(()),
+            (Some(from), None) => from,
+        };
+        let digits = from.strip_prefix("job-").unwrap_or_default();
         if digits.is_empty() || !digits.bytes().all(|b| b.is_ascii_digit()) {
-            return Err(SpecError::new("reward.from", format!("expected a job id such as \"job-000003\", got \"{}\"", self.from)));
+            return Err(SpecError::new("reward.from", format!("expected a job id such as \"job-000003\", got \"{from}\"")));
         }
         Ok(())
+    }
+
+    /// What the reward is named by: the job id, or the file as the job file
+    /// gives it.
+    pub fn source(&self) -> &str {
+        self.from.as_deref().or(self.path.as_deref()).unwrap_or_default()
     }
 }

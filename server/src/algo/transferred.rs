@@ -5,7 +5,8 @@
 //! docs/RESULTS.md). The reward is what the other job computed
 //! (`irl_core::nets::LearnedReward::transition_reward`: GAIL's function of
 //! D, DAC's logit, AIRL's g, GCL's -c, IQ-Learn's r(s, a, s')), from its
-//! reward.safetensors and with that file's own input normalization.
+//! reward.safetensors and with that file's own input normalization; or, as
+//! `[reward]` chooses, AIRL's shaped f, or another function of GAIL's D.
 //!
 //! On-policy optimizers take it as a [`RewardLearner`] that learns nothing;
 //! SAC as an [`OffPolicyObjective`] that rewards each replay minibatch with
@@ -16,6 +17,7 @@
 use irl_core::Space;
 use irl_core::arch::{PolicyArch, RewardArch};
 use irl_core::nets::{LearnedReward, PolicyNet, WeightsError};
+use irl_jobfile::{AirlReward, RewardFrom};
 use tch::{Device, Tensor, nn};
 
 use super::batch::{Batch, to_vec};
@@ -29,27 +31,64 @@ pub(crate) struct Transferred {
     /// reward.safetensors as the other job wrote it: this job's
     /// reward.safetensors too, so its export says what it trained on.
     file: Vec<u8>,
+    /// AIRL's f: the γ of its shaping (None: the file's reward as it is).
+    shaping: Option<f64>,
+}
+
+/// The spaces of the job a reward is to reward, and its discount.
+pub(crate) struct RewardedJob<'a> {
+    pub(crate) obs_dim: usize,
+    pub(crate) action_space: &'a Space,
+    pub(crate) gamma: f64,
+    pub(crate) device: Device,
 }
 
 impl Transferred {
-    /// Reads `file`, which must take this job's observations (`obs_dim`
-    /// wide) and actions.
-    pub(crate) fn new(file: Vec<u8>, obs_dim: usize, action_space: &Space, device: Device) -> Result<Self, AlgoError> {
-        let (arch, net) = LearnedReward::from_bytes(&file, device)?;
-        if let Some(why) = misfit(&arch, obs_dim, action_space) {
+    /// Reads `file`, which must take the job's observations and actions,
+    /// and applies `[reward]`'s choices of AIRL's f or GAIL's function of D.
+    pub(crate) fn new(file: Vec<u8>, from: &RewardFrom, job: &RewardedJob) -> Result<Self, AlgoError> {
+        let (arch, mut net) = LearnedReward::from_bytes(&file, job.device)?;
+        if let Some(why) = misfit(&arch, job.obs_dim, job.action_space).or_else(|| choice_misfit(&arch, from).map(|(_, why)| why)) {
             return Err(WeightsError::Mismatch(why).into());
         }
-        Ok(Self { net, file })
+        if let Some(kind) = from.gail_reward {
+            net.set_gail_reward(kind);
+        }
+        let shaping = (from.airl_reward == AirlReward::F).then_some(job.gamma);
+        Ok(Self { net, file, shaping })
     }
 
     /// r(s, a, s') of each row, `[n]`.
     fn rewards(&self, obs: &Tensor, actions: &Tensor, next_obs: &Tensor, dones: &Tensor) -> Result<Vec<f32>, AlgoError> {
-        let rewards = to_vec(&self.net.transition_reward(obs, actions, next_obs, dones));
+        let rewards = to_vec(&self.reward_tensor(obs, actions, next_obs, dones));
         match rewards.iter().position(|r| !r.is_finite()) {
             Some(step) => Err(AlgoError::RewardDiverged { what: "the transferred reward", step, value: rewards[step] }),
             None => Ok(rewards),
         }
     }
+
+    fn reward_tensor(&self, obs: &Tensor, actions: &Tensor, next_obs: &Tensor, dones: &Tensor) -> Tensor {
+        let shaped = self.shaping.and_then(|gamma| self.net.airl_shaped_reward(obs, actions, next_obs, dones, gamma));
+        shaped.unwrap_or_else(|| self.net.transition_reward(obs, actions, next_obs, dones))
+    }
+}
+
+/// Why `[reward]`'s choices do not apply to a reward of `arch`, if they do
+/// not: the field and the reason.
+pub(crate) fn choice_misfit(arch: &RewardArch, from: &RewardFrom) -> Option<(&'static str, String)> {
+    let kind = match arch {
+        RewardArch::Gail { .. } => "GAIL's (or DAC's)",
+        RewardArch::Airl { .. } => "AIRL's",
+        RewardArch::Gcl { .. } => "GCL's",
+        RewardArch::IqLearn { .. } => "IQ-Learn's",
+    };
+    if from.airl_reward == AirlReward::F && !matches!(arch, RewardArch::Airl { .. }) {
+        return Some(("reward.airl_reward", format!("\"f\" is AIRL's shaped reward, and {}'s reward is {kind}", from.source())));
+    }
+    if from.gail_reward.is_some() && !matches!(arch, RewardArch::Gail { .. }) {
+        return Some(("reward.gail_reward", format!("a function of GAIL's D, and {}'s reward is {kind}", from.source())));
+    }
+    None
 }
 
 /// Why a reward of `arch` cannot reward a job of these spaces, if it cannot.
@@ -77,7 +116,7 @@ impl RewardLearner for Transferred {
     }
 
     fn learned_reward(&self, batch: &Batch) -> Vec<f32> {
-        to_vec(&self.net.transition_reward(&batch.obs, &batch.actions, &batch.next_obs, &batch.dones))
+        to_vec(&self.reward_tensor(&batch.obs, &batch.actions, &batch.next_obs, &batch.dones))
     }
 
     fn save_state(&self, _state: &mut State) {}
@@ -107,10 +146,19 @@ impl OffPolicyObjective for TransferredSac {
 mod tests {
     use irl_core::arch::{Activation, GailReward};
     use irl_core::nets::{Discriminator, gail_reward, reward_metadata};
-    use rand::SeedableRng;
+    use irl_core::trajectory::Segment;
+    use rand::{Rng, SeedableRng};
     use rand_pcg::Pcg64;
 
     use super::*;
+
+    fn from(job: &str) -> RewardFrom {
+        RewardFrom { from: Some(job.into()), ..Default::default() }
+    }
+
+    fn job(obs_dim: usize, action_space: &Space) -> RewardedJob<'_> {
+        RewardedJob { obs_dim, action_space, gamma: 0.9, device: Device::Cpu }
+    }
 
     /// A GAIL discriminator's reward.safetensors for CartPole's spaces, and
     /// the discriminator.
@@ -133,7 +181,7 @@ mod tests {
     #[test]
     fn it_rewards_samples_as_the_job_that_learned_it_and_learns_nothing() {
         let (file, _vs, disc) = gail_file();
-        let transferred = Transferred::new(file.clone(), 4, &Space::Discrete { n: 2 }, Device::Cpu).unwrap();
+        let transferred = Transferred::new(file.clone(), &from("job-1"), &job(4, &Space::Discrete { n: 2 })).unwrap();
         let obs = Tensor::from_slice(&[0.1f32, -0.2, 0.3, 0.0, 1.0, 0.5, -0.5, 0.2]).view([2, 4]);
         let actions = Tensor::from_slice(&[0f32, 1.0]).view([2, 1]);
         let zeros = Tensor::zeros([2], (tch::Kind::Float, Device::Cpu));
@@ -149,9 +197,130 @@ mod tests {
     #[test]
     fn a_reward_of_other_spaces_is_refused_naming_what_differs() {
         let (file, _vs, _disc) = gail_file();
-        let wider = Transferred::new(file.clone(), 8, &Space::Discrete { n: 2 }, Device::Cpu).err().unwrap().to_string();
+        let wider = Transferred::new(file.clone(), &from("job-1"), &job(8, &Space::Discrete { n: 2 })).err().unwrap().to_string();
         assert!(wider.contains("takes 4-dim observations, this job's environment gives 8"), "{wider}");
-        let boxed = Transferred::new(file, 4, &Space::uniform_box(1, -1.0, 1.0), Device::Cpu).err().unwrap().to_string();
+        let boxed = Transferred::new(file, &from("job-1"), &job(4, &Space::uniform_box(1, -1.0, 1.0))).err().unwrap().to_string();
         assert!(boxed.contains("the reward takes actions of"), "{boxed}");
+    }
+
+    /// Random steps of `obs_dim`-wide states in `space`, some terminal.
+    fn steps(obs_dim: usize, space: &Space, seed: u64) -> Batch {
+        let mut rng = Pcg64::seed_from_u64(seed);
+        let segments: Vec<Segment> = (0..4)
+            .map(|k| {
+                let len = 5 + k;
+                let action = |rng: &mut Pcg64| match space {
+                    Space::Discrete { n } => vec![rng.random_range(0..*n) as f32],
+                    Space::Box { low, .. } => (0..low.len()).map(|_| rng.random_range(-1.0..1.0)).collect(),
+                };
+                Segment {
+                    observations: (0..len * obs_dim).map(|_| rng.random_range(-3.0..3.0)).collect(),
+                    actions: (0..len).flat_map(|_| action(&mut rng)).collect(),
+                    log_probs: vec![0.0; len],
+                    env_rewards: vec![0.0; len],
+                    final_observation: (0..obs_dim).map(|_| rng.random_range(-3.0..3.0)).collect(),
+                    terminated: k % 2 == 0,
+                    ..Default::default()
+                }
+            })
+            .collect();
+        Batch::from_segments(&segments, obs_dim, space, Device::Cpu)
+    }
+
+    fn policy(obs_dim: usize, space: &Space) -> (nn::VarStore, PolicyNet) {
+        let vs = nn::VarStore::new(Device::Cpu);
+        let arch = PolicyArch {
+            obs_dim,
+            action_space: space.clone(),
+            hidden: vec![8],
+            activation: Activation::Tanh,
+            state_dependent_std: false,
+            init_log_std: 0.0,
+            normalize_observations: false,
+            squash: false,
+        };
+        let net = PolicyNet::new(&vs.root(), &arch, &mut Pcg64::seed_from_u64(5));
+        (vs, net)
+    }
+
+    fn assert_close(got: &[f32], want: &[f32], what: &str) {
+        assert_eq!(got.len(), want.len(), "{what}");
+        for (g, w) in got.iter().zip(want) {
+            assert!((g - w).abs() < 1e-6, "{what}: {got:?} against the job's own {want:?}");
+        }
+    }
+
+    #[test]
+    fn every_kind_of_reward_from_a_file_is_the_training_jobs_own_reward() {
+        use irl_jobfile::{AirlConfig, GailConfig, GclConfig, Reward};
+
+        let (obs_dim, gamma) = (3, 0.9);
+        for space in [Space::Discrete { n: 3 }, Space::uniform_box(2, -1.0, 1.0)] {
+            let (expert, samples) = (steps(obs_dim, &space, 1), steps(obs_dim, &space, 2));
+            let (_policy_vs, policy) = policy(obs_dim, &space);
+            let shapes = super::super::Shapes { obs_dim, action_space: &space, device: Device::Cpu, gamma };
+            let gail = |kind| Reward::Gail(GailConfig { reward: Some(kind), hidden: vec![8], batch_size: 8, ..Default::default() });
+            let airl = |state_only| AirlConfig {
+                state_only,
+                reward_hidden: vec![8],
+                potential_hidden: vec![8],
+                batch_size: 8,
+                ..Default::default()
+            };
+            let gcl = GclConfig { hidden: vec![8], batch_size: 8, demo_density_steps: 5, ..Default::default() };
+            let kinds = [
+                ("gail -log(1-D)", gail(GailReward::NegLogOneMinusD)),
+                ("gail log D", gail(GailReward::LogD)),
+                ("gail logit", gail(GailReward::Logit)),
+                ("airl g(s)", Reward::Airl(airl(true))),
+                ("airl g(s, a)", Reward::Airl(airl(false))),
+                ("gcl -c", Reward::Gcl(gcl)),
+            ];
+            for (what, reward) in kinds {
+                let what = format!("{what}, {}", space.describe());
+                let mut learner =
+                    super::super::build_reward_learner(&reward, &shapes, (&mut Pcg64::seed_from_u64(3), 4), None).unwrap().unwrap();
+                // One update: weights and input statistics off their start.
+                let (trained_on, _) = learner.update(&expert, &samples, &policy).unwrap();
+                let job = RewardedJob { obs_dim, action_space: &space, gamma, device: Device::Cpu };
+                let file = learner.save().unwrap();
+                let g = Transferred::new(file.clone(), &from("job-1"), &job).unwrap();
+                assert_close(&g.learned_reward(&samples), &learner.learned_reward(&samples), &what);
+                if what.starts_with("airl") {
+                    // f - log π is the logit the job's policy trained on.
+                    let f = Transferred::new(file, &RewardFrom { airl_reward: AirlReward::F, ..from("job-1") }, &job).unwrap();
+                    let log_pi = to_vec(&tch::no_grad(|| policy.dist(&samples.obs).log_prob(&samples.actions)));
+                    let logit: Vec<f32> = f.learned_reward(&samples).iter().zip(&log_pi).map(|(f, l)| f - l).collect();
+                    assert_close(&logit, &trained_on, &format!("{what}: f"));
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn a_dac_reward_from_a_file_is_the_discriminators_logit_on_real_states() {
+        let space = Space::uniform_box(2, -1.0, 1.0);
+        let batch = steps(3, &space, 6);
+        let mut dac = super::super::dac::Dac::new(Default::default(), 3, &space, Device::Cpu, &mut Pcg64::seed_from_u64(2), 3);
+        let flagged = Tensor::cat(&[&batch.obs, &batch.obs.narrow(1, 0, 1).zeros_like()], 1);
+        let real = Tensor::arange(batch.obs.size()[0], (tch::Kind::Int64, Device::Cpu));
+        let input = super::super::dac::DacInput { obs: &flagged, actions: &batch.actions, real: &real };
+        dac.update(&input, &input).unwrap();
+        let job = RewardedJob { obs_dim: 3, action_space: &space, gamma: 0.99, device: Device::Cpu };
+        let transferred = Transferred::new(dac.save().unwrap(), &from("job-1"), &job).unwrap();
+        assert_close(&transferred.learned_reward(&batch), &to_vec(&dac.reward(&flagged, &batch.actions)), "dac");
+    }
+
+    #[test]
+    fn the_choices_of_reward_apply_to_their_own_kind_only() {
+        let (file, _vs, disc) = gail_file();
+        let space = Space::Discrete { n: 2 };
+        let log_d = Transferred::new(file.clone(), &RewardFrom { gail_reward: Some(GailReward::Logit), ..from("job-7") }, &job(4, &space));
+        let batch = steps(4, &space, 8);
+        let want = to_vec(&gail_reward(&disc.logits(&batch.obs, &batch.actions), GailReward::Logit));
+        assert_close(&log_d.unwrap().learned_reward(&batch), &want, "gail_reward = logit");
+        let airl_f = Transferred::new(file, &RewardFrom { airl_reward: AirlReward::F, ..from("job-7") }, &job(4, &space));
+        let why = airl_f.err().unwrap().to_string();
+        assert!(why.contains("\"f\" is AIRL's shaped reward, and job-7's reward is GAIL's (or DAC's)"), "{why}");
     }
 }

@@ -145,7 +145,7 @@ pub(super) async fn submit(State(console): State<Console>, Query(q): Query<Strea
     if let Some(e) = irl_jobfile::client_tables::client_only_table(&spec_toml) {
         return Err(error(StatusCode::BAD_REQUEST, &e.to_string()));
     }
-    let uploads = crate::jobs::Uploads { demos, model: None };
+    let uploads = crate::jobs::Uploads { demos, model: None, reward: None };
     let job_id = console.api.submit_uploads(spec_toml, uploads).await.map_err(failed)?;
     Ok((StatusCode::CREATED, Json(json!({ "job_id": job_id }))).into_response())
 }

@@ -94,15 +94,15 @@ fn watch_stream(jobs: Arc<JobManager>, job: Arc<Job>) -> InfoStream {
 #[tonic::async_trait]
 impl pb::job_service_server::JobService for JobApi {
     async fn submit_job(&self, request: Request<pb::SubmitJobRequest>) -> Result<Response<pb::SubmitJobResponse>, Status> {
-        let pb::SubmitJobRequest { spec_toml, demos, env_model } = request.into_inner();
+        let pb::SubmitJobRequest { spec_toml, demos, env_model, reward } = request.into_inner();
         let jobs = self.jobs.clone();
         // The uploads go to files, and their bytes out of memory, before
         // the demos are parsed (from the file), as UploadJob's do.
         let uploads = tokio::task::spawn_blocking(move || -> Result<Uploads, SubmitError> {
-            jobs.check_upload((demos.len() + env_model.len()) as u64)?;
+            jobs.check_upload((demos.len() + env_model.len() + reward.len()) as u64)?;
             let dir = jobs.uploads_dir();
             let stage = |bytes: Vec<u8>| (!bytes.is_empty()).then(|| Staged::write(&dir, &bytes)).transpose();
-            Ok(Uploads { demos: stage(demos)?, model: stage(env_model)? })
+            Ok(Uploads { demos: stage(demos)?, model: stage(env_model)?, reward: stage(reward)? })
         })
         .await
         .map_err(|e| Status::internal(format!("submit: {e}")))??;
@@ -112,25 +112,28 @@ impl pb::job_service_server::JobService for JobApi {
     async fn upload_job(&self, request: Request<Streaming<pb::UploadJobRequest>>) -> Result<Response<pb::SubmitJobResponse>, Status> {
         let mut stream = request.into_inner();
         let first = stream.message().await?.ok_or_else(|| {
-            Status::invalid_argument("UploadJob: the stream ended before its first message (spec_toml, demos_bytes, env_model_bytes)")
+            Status::invalid_argument(
+                "UploadJob: the stream ended before its first message (spec_toml, demos_bytes, env_model_bytes, reward_bytes)",
+            )
         })?;
         // Refused from the declared sizes: an upload over the limit is never read.
-        self.jobs.check_upload(first.demos_bytes.saturating_add(first.env_model_bytes))?;
+        self.jobs.check_upload(first.demos_bytes.saturating_add(first.env_model_bytes).saturating_add(first.reward_bytes))?;
         let dir = self.jobs.uploads_dir();
         let mut demos = receiver(&dir, "demos_bytes", first.demos_bytes).await?;
         let mut model = receiver(&dir, "env_model_bytes", first.env_model_bytes).await?;
+        let mut reward = receiver(&dir, "reward_bytes", first.reward_bytes).await?;
         let mut chunk = first.data;
         loop {
             let mut rest = &chunk[..];
-            for r in [&mut demos, &mut model].into_iter().flatten() {
+            for r in [&mut demos, &mut model, &mut reward].into_iter().flatten() {
                 let n = rest.len().min(usize::try_from(r.remaining()).unwrap_or(usize::MAX));
                 r.write(&rest[..n]).await?;
                 rest = &rest[n..];
             }
             if !rest.is_empty() {
                 return Err(Status::invalid_argument(format!(
-                    "data: more bytes were sent than demos_bytes + env_model_bytes ({} + {}) declared",
-                    first.demos_bytes, first.env_model_bytes
+                    "data: more bytes were sent than demos_bytes + env_model_bytes + reward_bytes ({} + {} + {}) declared",
+                    first.demos_bytes, first.env_model_bytes, first.reward_bytes
                 )));
             }
             match stream.message().await? {
@@ -144,7 +147,7 @@ impl pb::job_service_server::JobService for JobApi {
                 None => None,
             })
         };
-        let uploads = Uploads { demos: finish(demos).await?, model: finish(model).await? };
+        let uploads = Uploads { demos: finish(demos).await?, model: finish(model).await?, reward: finish(reward).await? };
         Ok(Response::new(pb::SubmitJobResponse { job_id: self.submit_uploads(first.spec_toml, uploads).await? }))
     }
 

@@ -41,7 +41,7 @@ use super::summary::{Epic, ExportedReward, Learner, RewardComparison, Summary, c
 use super::{JobContext, TrainError};
 use crate::algo::batch::Batch;
 use crate::algo::stop::{Stop, StopReason};
-use crate::algo::transferred::Transferred;
+use crate::algo::transferred::{RewardedJob, Transferred};
 use crate::algo::{AlgoError, PolicyStats, RewardLearner, RewardStats, Shapes, bc};
 use crate::checkpoint::{Checkpoints, State};
 use crate::metrics::{CheckpointClock, METRICS};
@@ -118,17 +118,11 @@ pub(super) enum Mode {
 /// job's directory as its own reward.safetensors at submit (so a resumed
 /// job reads the same file, and its export holds the reward it trained on).
 fn transferred_reward(ctx: &JobContext, spec: &PolicySpec, shapes: &Shapes) -> Result<Option<Transferred>, TrainError> {
-    let transfers = match &spec.method {
-        Method::Online(o) => matches!(o.reward, irl_jobfile::Reward::Transferred(_)),
-        Method::OffPolicy(o) => matches!(o.reward, irl_jobfile::OffPolicyReward::Transferred(_)),
-        Method::Bc(_) => false,
-    };
-    if !transfers {
-        return Ok(None);
-    }
+    let Some(from) = spec.transferred_reward() else { return Ok(None) };
     let path = ctx.dir.join(TRANSFERRED_REWARD_FILE);
     let file = std::fs::read(&path).map_err(|e| AlgoError::NoData(format!("[reward] from: cannot read {}: {e}", path.display())))?;
-    Ok(Some(Transferred::new(file, shapes.obs_dim, shapes.action_space, shapes.device)?))
+    let job = RewardedJob { obs_dim: shapes.obs_dim, action_space: shapes.action_space, gamma: shapes.gamma, device: shapes.device };
+    Ok(Some(Transferred::new(file, from, &job)?))
 }
 
 /// Where a job with `[reward] from` keeps the reward it trains on.
@@ -882,7 +876,7 @@ impl JobCore<'_> {
             target_reached_env_steps: reached.then_some(p.target_reached_env_steps),
             target_reached_train_seconds: reached.then_some(p.target_reached_train_seconds),
             kept_best_iteration: self.best.as_ref().map(|b| b.iteration),
-            reward_from: self.spec.transferred_reward().map(|from| from.from.clone()),
+            reward_from: self.spec.transferred_reward().map(|from| from.source().to_string()),
             learned_reward_correlation: comparison.correlation,
             epic_distance: match comparison.epic {
                 Epic::Distance(d) => Some(d),
