@@ -4,6 +4,7 @@ fresh policy in a changed one, against the policies learned in the first
 world carried over, RL on the changed world's true reward, and random.
 
     python3 bench/transfer.py --pair lunarlander-wind [--seeds 1 2 3] [--steps 1000000] [--demos 10]
+        [--off-policy-steps 0] [--variants] [--same-world] [--keep DIR]
 
 For each seed, on one irl-server with two Rust workers (a fresh data
 directory per pair):
@@ -77,6 +78,13 @@ ON_POLICY_REWARDS = {
     "airl": ("airl", "[airl]\nstate_only = false"),
     "gail": ("gail", "[gail]\nreward = \"neg_log_one_minus_d\""),
     "gcl": ("gcl", "[gcl]\nloss = \"discriminator\""),
+}
+# --variants: other readings of the same reward files ([reward] airl_reward,
+# gail_reward): AIRL's shaped f, and GAIL's D as log D (a cost per step).
+VARIANTS = {
+    "airl": ("airl's f", "airl_reward = \"f\""),
+    "airl-state-only": ("airl-state-only's f", "airl_reward = \"f\""),
+    "gail": ("gail's log D", "gail_reward = \"log_d\""),
 }
 # One actor: the two-slot worker's other slot runs the evaluations.
 OFF_POLICY = "[rollout]\nnum_envs = 1\nenvs_per_task = 1\nsteps_per_env = 50\n[policy]\nhidden = [256, 256]\nactivation = \"relu\"\n[sac]\nlearning_starts = 5000\ncritic_hidden = [256, 256]\nbatch_size = 256\nlearning_rate = 0.0007\n"
@@ -154,12 +162,13 @@ def expert_demos(server, pair, dir, count, expert_steps):
     return demos
 
 
-def one_seed(server, pair, dir, demos, seed, budgets):
+def one_seed(server, pair, dir, demos, seed, budgets, options):
     (steps, off_steps), (train, test) = budgets, (pair["train"], pair["test"])
     cells = {}
     demo_table = f"[demos]\npath = \"{demos}\"\n"
     # (a) policies carried over.
-    _, out, _ = server.job(dir, f"bc-{seed}", f"algo = \"bc\"\nseed = {seed}\n{world(train)}[eval]\nfinal_episodes = 20\n{demo_table}")
+    _, out, summary = server.job(dir, f"bc-{seed}", f"algo = \"bc\"\nseed = {seed}\n{world(train)}[eval]\nfinal_episodes = 20\n{demo_table}")
+    print(f"  seed {seed} bc in the train world: {summary['final_return_mean']:.1f} ({summary['_seconds']:.0f} s)", flush=True)
     cells["(a) BC policy"] = evaluate(out / "policy.safetensors", test)
     rewards = {}
     for name, (algo, table) in ON_POLICY_REWARDS.items():
@@ -175,10 +184,21 @@ def one_seed(server, pair, dir, demos, seed, budgets):
             cells["(a) DAC policy"] = evaluate(out / "policy.safetensors", test)
         else:
             rewards["iq_learn"] = job_id
-    # (b) fresh policies in the test world on each learned reward.
-    for name, job_id in rewards.items():
-        _, _, summary = server.job(dir, f"rl-on-{name}-{seed}", on_policy(pair, "rl", seed, test, steps, f"[reward]\nfrom = \"{job_id}\""))
-        cells[f"(b) RL on {name}'s reward"] = summary["final_return_mean"]
+    # (b) fresh policies in the test world on each learned reward (and
+    # with --variants, on its other readings).
+    readings = [(f"{name}'s reward", name, job_id, "") for name, job_id in rewards.items()]
+    if options.variants:
+        readings += [(VARIANTS[name][0], name, job_id, VARIANTS[name][1]) for name, job_id in rewards.items() if name in VARIANTS]
+    for label, name, job_id, choice in readings:
+        reward = f"[reward]\nfrom = \"{job_id}\"\n{choice}"
+        tag = label.replace("'s ", "-").replace(" ", "-")
+        _, _, summary = server.job(dir, f"rl-on-{tag}-{seed}", on_policy(pair, "rl", seed, test, steps, reward))
+        cells[f"(b) RL on {label}"] = summary["final_return_mean"]
+        if options.same_world:
+            # Re-optimized where it was learned: whether the reward trains a
+            # fresh policy at all, apart from the change of world.
+            _, _, summary = server.job(dir, f"rl-train-world-on-{tag}-{seed}", on_policy(pair, "rl", seed, train, steps, reward))
+            print(f"  seed {seed} RL on {label} in the train world: {summary['final_return_mean']:.1f}", flush=True)
     # (c) the ceiling, (d) random.
     _, _, summary = server.job(dir, f"rl-true-{seed}", on_policy(pair, "rl", seed, test, steps))
     cells["(c) RL on the true reward"] = summary["final_return_mean"]
@@ -211,6 +231,8 @@ def main():
     p.add_argument("--demos", type=int, default=10)
     p.add_argument("--expert-steps", type=int, default=3_000_000, help="the expert's budget (it stops at the pair's expert return)")
     p.add_argument("--keep", type=Path, help="keep the jobs' folders here instead of a temporary directory")
+    p.add_argument("--variants", action="store_true", help="also train on AIRL's shaped f and on GAIL's D as log D")
+    p.add_argument("--same-world", action="store_true", help="also train on each reward in the train world (printed, not tabled)")
     args = p.parse_args()
     pair = PAIRS[args.pair]
     with tempfile.TemporaryDirectory(prefix="transfer-") as tmp:
@@ -219,7 +241,7 @@ def main():
         server = Server(dir / "data")
         try:
             demos = expert_demos(server, pair, dir, args.demos, args.expert_steps)
-            per_seed = [one_seed(server, pair, dir, demos, seed, (args.steps, args.off_policy_steps)) for seed in args.seeds]
+            per_seed = [one_seed(server, pair, dir, demos, seed, (args.steps, args.off_policy_steps), args) for seed in args.seeds]
         finally:
             server.close()
     print(f"\n{args.pair}: {pair['train']} -> {pair['test']}, {args.steps} env steps a job, {args.demos} demos")
