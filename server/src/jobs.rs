@@ -371,7 +371,7 @@ impl JobManager {
             let _parsing = self.parsing.lock().unwrap_or_else(|e| e.into_inner());
             prepare(&spec, uploads.demos.as_ref().map(Staged::path), &model_bytes)?
         };
-        prepared.transferred_reward = self.transferred_reward(&spec, uploads.reward.as_ref())?;
+        prepared.transferred_reward = self.transferred_reward(&spec, uploads.reward.as_ref(), prepared.env_model.as_ref())?;
         if prepared.episode_message_bytes > self.limits.max_message_bytes as u64 {
             return Err(SubmitError::Limit(format!(
                 "env.max_episode_steps: an episode is a trajectory message of up to {:.1} MB, over this server's limit of {:.1} MB (irl-server --max-message-mb)",
@@ -398,8 +398,14 @@ impl JobManager {
 
     /// `[reward] from = "job-..."`: that job's reward.safetensors, once it
     /// has ended; `[reward] path`: the uploaded file. Either if it is a
-    /// reward whose spaces are this job's.
-    fn transferred_reward(&self, spec: &JobSpec, upload: Option<&Staged>) -> Result<Option<Vec<u8>>, SubmitError> {
+    /// reward whose spaces are this job's (a learned environment's: its
+    /// uploaded `model`'s).
+    fn transferred_reward(
+        &self,
+        spec: &JobSpec,
+        upload: Option<&Staged>,
+        model: Option<&Arc<DynamicsModel>>,
+    ) -> Result<Option<Vec<u8>>, SubmitError> {
         let Some((from, policy)) = spec.policy().and_then(|p| p.transferred_reward().map(|f| (f, p))) else {
             return match upload {
                 Some(_) => Err(SubmitError::Spec(SpecError::new("reward", "a reward file came with the job, and it has no [reward] path"))),
@@ -425,7 +431,7 @@ impl JobManager {
             .ok()
             .and_then(|f| f.metadata("arch").ok().and_then(|a| serde_json::from_str::<irl_core::arch::RewardArch>(a).ok()))
             .ok_or_else(|| refuse(format!("{source} is no reward.safetensors: it has no readable reward architecture")))?;
-        let env = policy.env.make("env", None)?;
+        let env = policy.env.make("env", model)?;
         let (obs_dim, action_space) = (env.observation_space().flat_dim(), env.action_space().clone());
         if let Some(why) = crate::algo::transferred::misfit(&arch, obs_dim, &action_space) {
             return Err(refuse(format!("{source}'s reward does not fit {}: {why}", spec.env_label())));

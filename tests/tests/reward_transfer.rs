@@ -81,7 +81,7 @@ fn a_reward_file_exported_from_one_server_trains_a_job_on_another() {
     let tmp = TempDir::new("reward-path");
     let (first, second) = (Server::start(&tmp.path().join("first")), Server::start(&tmp.path().join("second")));
     let _workers = (first.worker(2), second.worker(2));
-    let demos = make_demos_of(&first, tmp.path());
+    let demos = make_demos_of(&first, tmp.path(), "CartPole-v1");
     let gail = format!(
         "algo = \"gail\"\nseed = 3\n[env]\nid = \"CartPole-v1\"\n[demos]\npath = \"{}\"\n[rollout]\nnum_envs = 2\nsteps_per_env = 64\nenvs_per_task = 1\n[train]\nmax_iterations = 1\n[eval]\nepisodes = 1\nfinal_episodes = 1\nrandom_episodes = 1\n",
         demos.display()
@@ -107,12 +107,48 @@ fn a_reward_file_exported_from_one_server_trains_a_job_on_another() {
     refused("gail/reward.safetensors", "Pendulum-v1", "the reward takes 4-dim observations, this job's environment gives 3");
 }
 
-/// Three CartPole demos of a briefly trained policy.
-fn make_demos_of(server: &Server, dir: &std::path::Path) -> std::path::PathBuf {
-    let (_, expert) = finished(server, dir, "cartpole-expert", &ppo("CartPole-v1", ""));
-    let demos = dir.join("cartpole-demos.safetensors");
+/// Three demos of a briefly trained policy on `env`.
+fn make_demos_of(server: &Server, dir: &std::path::Path, env: &str) -> std::path::PathBuf {
+    let (_, expert) = finished(server, dir, &format!("{env}-expert"), &ppo(env, ""));
+    let demos = dir.join(format!("{env}-demos.safetensors"));
     let policy = expert.join("policy.safetensors");
-    let record = ["demos", "record", "--policy", policy.to_str().unwrap(), "--env", "CartPole-v1", "--episodes", "3"];
+    let record = ["demos", "record", "--policy", policy.to_str().unwrap(), "--env", env, "--episodes", "3"];
     ok(irl(&[&record[..], &["--out", demos.to_str().unwrap()]].concat()), "record");
     demos
+}
+
+/// The learned-dynamics route: a reward learned on the old purifier trains
+/// a policy in a model fitted on the new purifier's logs (another fan),
+/// with `[reward] from`, scored on the new purifier itself. (Refused before
+/// issue 28's fix: the submit check built the learned environment without
+/// its model.) Small on purpose: the route, not the learning, is checked.
+#[test]
+fn a_reward_from_the_old_product_trains_in_a_model_of_the_new_products_logs() {
+    let tmp = TempDir::new("reward-learned-env");
+    let server = Server::start(&tmp.path().join("data"));
+    let _worker = server.worker(2);
+    let new_fan = ["--option", "fan_max_flow=800", "--option", "fan_max_watts=90"];
+    let logs = tmp.path().join("new-fan-logs.parquet");
+    let record = ["logs", "record", "--env", "air-purifier", "--episodes", "20", "--seed", "3", "--out", logs.to_str().unwrap()];
+    ok(irl(&[&record[..], &new_fan[..]].concat()), "logs of the new fan");
+    let dynamics = format!(
+        "algo = \"dynamics\"\nseed = 1\n[logs]\npath = \"{}\"\nstates = [\"voc_ppb\", \"fan_speed\", \"minutes\"]\nactions = [\"fan_command\"]\ntimestamp = \"time_s\"\ndiscrete_actions = 5\n[dynamics]\nensemble = 2\nhidden = [16]\nepochs = 5\n",
+        logs.display()
+    );
+    finished(&server, tmp.path(), "new-fan-model", &dynamics);
+
+    // GAIL on the old purifier, briefly.
+    let demos = make_demos_of(&server, tmp.path(), "air-purifier");
+    let gail = format!(
+        "algo = \"gail\"\nseed = 3\n[env]\nid = \"air-purifier\"\n[demos]\npath = \"{}\"\n[rollout]\nnum_envs = 2\nsteps_per_env = 80\nenvs_per_task = 1\n[train]\nmax_iterations = 2\n[eval]\nepisodes = 1\nfinal_episodes = 1\nrandom_episodes = 1\n",
+        demos.display()
+    );
+    let (gail_id, _) = finished(&server, tmp.path(), "old-fan-gail", &gail);
+    let rl = format!(
+        "algo = \"rl\"\nseed = 4\n[env]\nid = \"learned:new-fan-model/dynamics.safetensors\"\n[eval.env]\nid = \"air-purifier\"\nfan_max_flow = 800.0\nfan_max_watts = 90.0\n[rollout]\nnum_envs = 2\nsteps_per_env = 80\nenvs_per_task = 1\n[train]\nmax_iterations = 2\n[eval]\nepisodes = 1\nfinal_episodes = 2\nrandom_episodes = 1\n[reward]\nfrom = \"{gail_id}\"\n"
+    );
+    let (_, out) = finished(&server, tmp.path(), "new-fan-rl", &rl);
+    let summary = read_json(&out.join("summary.json"));
+    assert_eq!(summary["reward_from"], gail_id.as_str(), "{summary}");
+    assert!(summary["final_return_mean"].as_f64().is_some_and(f64::is_finite), "scored on the new purifier: {summary}");
 }
