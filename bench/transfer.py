@@ -72,6 +72,28 @@ PAIRS = {
     },
     "lunarlander-gravity": {**LANDER, "test": ("LunarLander-v3", "gravity = -5.0")},
 }
+# The learned-dynamics route of the same product change: each purifier is
+# known only by its logs (today's rule controller, 500 sessions), through a
+# dynamics model fitted on them (docs/LOGS.md). The rewards are learned in
+# the old purifier's model, the fresh policies trained in the new one's;
+# every policy is scored on the real new purifier, and (c) is PPO on it.
+# The IRL settings are examples/air-purifier-from-logs/'s.
+PAIRS["air-purifier-fan-logs"] = {**PAIRS["air-purifier-fan"], "logs": True, "rewards": {
+    "airl": ("airl", "[airl]\nstate_only = false\nupdates_per_iteration = 16\nlearning_rate = 0.001"),
+    "gail": ("gail", "[gail]\nreward = \"neg_log_one_minus_d\"\nupdates_per_iteration = 16\nlearning_rate = 0.001"),
+    "gcl": ("gcl", "[gcl]\nloss = \"discriminator\"\nupdates_per_iteration = 16\nlearning_rate = 0.001\nentropy_weight = 0.1"),
+}}
+DYNAMICS = """algo = "dynamics"
+seed = 1
+[logs]
+path = "{logs}"
+states = ["voc_ppb", "fan_speed", "minutes"]
+actions = ["fan_command"]
+timestamp = "time_s"
+discrete_actions = 5
+[dynamics]
+history = 2
+"""
 
 ON_POLICY_REWARDS = {
     "airl-state-only": ("airl", "[airl]\nstate_only = true"),
@@ -100,7 +122,10 @@ class Server:
         self.worker = subprocess.Popen([BIN / "irl-worker", "--server", self.url, "--slots", "2"], env=ENV)
 
     def irl(self, *args):
-        return subprocess.run([BIN / "irl", *map(str, args), "--server", self.url], check=True, capture_output=True, text=True, env=ENV).stdout
+        done = subprocess.run([BIN / "irl", *map(str, args), "--server", self.url], capture_output=True, text=True, env=ENV)
+        if done.returncode != 0:
+            raise RuntimeError(f"irl {' '.join(map(str, args))}: {done.stderr.strip()}")
+        return done.stdout
 
     def job(self, dir, name, text):
         """Runs a job file to its end; its exported folder and summary."""
@@ -136,10 +161,30 @@ def on_policy(pair, algo, seed, env, steps, extra=""):
     return base(algo, seed, env, steps) + f"[rollout]\n{pair['rollout']}\n[ppo]\n{pair['ppo']}\n{pair.get('policy', '')}\n{extra}\n"
 
 
+def cli_options(env):
+    return [a for line in env[1].splitlines() if line for a in ("--option", line.replace(" ", ""))]
+
+
+def learned_worlds(server, pair, dir):
+    """The logs route: a dynamics model of each world's logs; the pair with
+    its job worlds those models (each scored on its real world), and the
+    real ones kept for `evaluate` and (c)."""
+    worlds = {}
+    for side in ("train", "test"):
+        real = pair[side]
+        logs = dir / f"logs-{side}.parquet"
+        subprocess.run([BIN / "irl", "logs", "record", "--env", real[0], *cli_options(real), "--controller", "rule", "--episodes", "500",
+                        "--seed", "0", "--out", logs], check=True, capture_output=True, env=ENV)
+        _, out, summary = server.job(dir, f"model-{side}", DYNAMICS.format(logs=logs))
+        print(f"model of the {side} world's logs: {summary['_seconds']:.0f} s", flush=True)
+        eval_env = "\n".join(["residual_noise = true", "[eval.env]", f"id = \"{real[0]}\"", real[1]])
+        worlds[side] = (f"learned:{out / 'dynamics.safetensors'}", eval_env)
+    return {**pair, "train": worlds["train"], "test": worlds["test"], "train_real": pair["train"], "test_real": pair["test"]}
+
+
 def evaluate(policy, env):
     """The deterministic return of a policy in `env`, 20 episodes from seed 10000."""
-    options = [a for line in env[1].splitlines() if line for a in ("--option", line.replace(" ", ""))]
-    out = subprocess.run([BIN / "irl", "eval", "--env", env[0], *options, "--controller", policy, "--episodes", "20", "--seed", "10000"],
+    out = subprocess.run([BIN / "irl", "eval", "--env", env[0], *cli_options(env), "--controller", policy, "--episodes", "20", "--seed", "10000"],
                          check=True, capture_output=True, text=True, env=ENV).stdout
     return json.loads(out)["mean_return"]
 
@@ -148,6 +193,7 @@ def expert_demos(server, pair, dir, count, expert_steps):
     """The train world's PPO expert and `count` of its deterministic
     episodes; or, for uav-landing, the scripted pilot's landings."""
     env = pair["train"]
+    assert not env[0].startswith("learned:"), "the expert is trained in the real world"
     demos = dir / "demos.safetensors"
     if pair.get("demos") == "pilot":
         subprocess.run([BIN / "irl", "demos", "pilot", "--episodes", str(count), "--seed", "500", "--out", demos], check=True, capture_output=True, env=ENV)
@@ -169,19 +215,20 @@ def one_seed(server, pair, dir, demos, seed, budgets, options):
     # (a) policies carried over.
     _, out, summary = server.job(dir, f"bc-{seed}", f"algo = \"bc\"\nseed = {seed}\n{world(train)}[eval]\nfinal_episodes = 20\n{demo_table}")
     print(f"  seed {seed} bc in the train world: {summary['final_return_mean']:.1f} ({summary['_seconds']:.0f} s)", flush=True)
-    cells["(a) BC policy"] = evaluate(out / "policy.safetensors", test)
+    test_real = pair.get("test_real", test)
+    cells["(a) BC policy"] = evaluate(out / "policy.safetensors", test_real)
     rewards = {}
-    for name, (algo, table) in ON_POLICY_REWARDS.items():
+    for name, (algo, table) in pair.get("rewards", ON_POLICY_REWARDS).items():
         job_id, out, summary = server.job(dir, f"{name}-{seed}", on_policy(pair, algo, seed, train, steps, table + "\n" + demo_table))
         rewards[name] = job_id
         print(f"  seed {seed} {name} in the train world: {summary['final_return_mean']:.1f} ({summary['_seconds']:.0f} s)", flush=True)
         if name == "gail":
-            cells["(a) GAIL policy"] = evaluate(out / "policy.safetensors", test)
+            cells["(a) GAIL policy"] = evaluate(out / "policy.safetensors", test_real)
     for algo in ("dac", "iq_learn") if off_steps > 0 else ():
         job_id, out, summary = server.job(dir, f"{algo}-{seed}", base(algo, seed, train, off_steps, 50) + OFF_POLICY + demo_table)
         print(f"  seed {seed} {algo} in the train world: {summary['final_return_mean']:.1f} ({summary['_seconds']:.0f} s)", flush=True)
         if algo == "dac":
-            cells["(a) DAC policy"] = evaluate(out / "policy.safetensors", test)
+            cells["(a) DAC policy"] = evaluate(out / "policy.safetensors", test_real)
         else:
             rewards["iq_learn"] = job_id
     # (b) fresh policies in the test world on each learned reward (and
@@ -200,7 +247,7 @@ def one_seed(server, pair, dir, demos, seed, budgets, options):
             _, _, summary = server.job(dir, f"rl-train-world-on-{tag}-{seed}", on_policy(pair, "rl", seed, train, steps, reward))
             print(f"  seed {seed} RL on {label} in the train world: {summary['final_return_mean']:.1f}", flush=True)
     # (c) the ceiling, (d) random.
-    _, _, summary = server.job(dir, f"rl-true-{seed}", on_policy(pair, "rl", seed, test, steps))
+    _, _, summary = server.job(dir, f"rl-true-{seed}", on_policy(pair, "rl", seed, test_real, steps))
     cells["(c) RL on the true reward"] = summary["final_return_mean"]
     cells["(d) random"] = summary["random_return"]
     print(f"seed {seed}: {json.dumps(cells)}", flush=True)
@@ -241,10 +288,14 @@ def main():
         server = Server(dir / "data")
         try:
             demos = expert_demos(server, pair, dir, args.demos, args.expert_steps)
+            if pair.get("logs"):
+                pair = learned_worlds(server, pair, dir)
             per_seed = [one_seed(server, pair, dir, demos, seed, (args.steps, args.off_policy_steps), args) for seed in args.seeds]
         finally:
             server.close()
-    print(f"\n{args.pair}: {pair['train']} -> {pair['test']}, {args.steps} env steps a job, {args.demos} demos")
+    worlds = (pair.get("train_real", pair["train"]), pair.get("test_real", pair["test"]))
+    route = " (each known by a model of its logs)" if pair.get("logs") else ""
+    print(f"\n{args.pair}: {worlds[0]} -> {worlds[1]}{route}, {args.steps} env steps a job, {args.demos} demos")
     table(per_seed, args.seeds)
 
 
