@@ -9,6 +9,7 @@ Each prints what it measured and exits non-zero on a failed check.
 """
 
 import csv
+import json
 import os
 import sys
 import tomllib
@@ -142,6 +143,26 @@ def check_demo_upload(client: Client, work: Path) -> None:
     final = client.wait(job_id)
     assert state_name(final.state) == "succeeded", final
     print(f"demos: 3 gymnasium episodes written with infinite bounds, uploaded as bytes without a path: GAIL job {state_name(final.state)}")
+    check_reward_upload(client, work, job_id)
+
+
+def check_reward_upload(client: Client, work: Path, gail_id: str) -> None:
+    """An rl job's `[reward] path`, read relative to the job file and
+    uploaded with it, like `[demos] path`; a missing one names the field."""
+    client.export(gail_id, work / "gail-export")
+    (work / "on-gail.toml").write_text(TINY + '[reward]\npath = "gail-export/reward.safetensors"\n')
+    job_id = client.submit(work / "on-gail.toml")
+    assert state_name(client.wait(job_id).state) == "succeeded"
+    client.export(job_id, work / "on-gail")
+    summary = json.loads((work / "on-gail" / "summary.json").read_text())
+    assert summary["reward_from"] == "gail-export/reward.safetensors", summary
+    (work / "no-reward.toml").write_text(TINY + '[reward]\npath = "none.safetensors"\n')
+    try:
+        client.submit(work / "no-reward.toml")
+        raise AssertionError("a job whose reward file does not exist was sent")
+    except IrlError as e:
+        assert e.field == "reward.path", (e.field, e.message)
+    print(f"reward: {gail_id}'s exported reward.safetensors uploaded by [reward] path; rl job trained on it")
 
 
 def check_policy(policy_path: str, demos_path: str) -> None:
