@@ -5,17 +5,20 @@ world carried over, RL on the changed world's true reward, and random.
 
     python3 bench/transfer.py --pair lunarlander-wind [--seeds 1 2 3] [--steps 1000000] [--demos 10]
         [--off-policy-steps 0] [--variants] [--same-world] [--keep DIR]
+    python3 bench/transfer.py --pair lunarlander-wind --rescore DIR   # the cells again, from a --keep folder
 
 For each seed, on one irl-server with two Rust workers (a fresh data
 directory per pair):
-  (a) BC, GAIL and DAC trained in the train world; their policies scored in
-      the test world (`irl eval`, deterministic, 20 episodes from seed 10000);
+  (a) BC, GAIL and DAC trained in the train world, their policies carried
+      over to the test world;
   (b) AIRL (state-only), AIRL, GAIL (its discriminator), GCL and IQ-Learn
       trained in the train world; then an `algo = "rl"` PPO job in the test
-      world with `[reward] from` each of them, scored by its own final
-      evaluation there (20 unseen seeds, the true reward);
+      world with `[reward] from` each of them;
   (c) PPO on the test world's true reward (the ceiling);
-  (d) random, the random policy's return in the test world (c's summary).
+  (d) the random policy.
+Every cell is scored the same way, in the test world on its true reward:
+`irl eval`, deterministic, the same 50 episodes (seeds 10000-10049), none
+of which any job saw.
 Every on-policy job trains for the same env-step budget (--steps; DAC and
 IQ-Learn, one SAC update per step, for --off-policy-steps), with no stopping
 rule on the true return and no keep-best, so no cell peeks at the truth.
@@ -182,10 +185,15 @@ def learned_worlds(server, pair, dir):
     return {**pair, "train": worlds["train"], "test": worlds["test"], "train_real": pair["train"], "test_real": pair["test"]}
 
 
+# Every cell's episodes: the same unseen seeds for every policy.
+EVAL_EPISODES, EVAL_SEED = 50, 10_000
+
+
 def evaluate(policy, env):
-    """The deterministic return of a policy in `env`, 20 episodes from seed 10000."""
-    out = subprocess.run([BIN / "irl", "eval", "--env", env[0], *cli_options(env), "--controller", policy, "--episodes", "20", "--seed", "10000"],
-                         check=True, capture_output=True, text=True, env=ENV).stdout
+    """The deterministic return of a policy (a file, or "random") in `env`
+    over the cells' episodes."""
+    out = subprocess.run([BIN / "irl", "eval", "--env", env[0], *cli_options(env), "--controller", policy,
+                          "--episodes", str(EVAL_EPISODES), "--seed", str(EVAL_SEED)], check=True, capture_output=True, text=True, env=ENV).stdout
     return json.loads(out)["mean_return"]
 
 
@@ -239,19 +247,51 @@ def one_seed(server, pair, dir, demos, seed, budgets, options):
     for label, name, job_id, choice in readings:
         reward = f"[reward]\nfrom = \"{job_id}\"\n{choice}"
         tag = label.replace("'s ", "-").replace(" ", "-")
-        _, _, summary = server.job(dir, f"rl-on-{tag}-{seed}", on_policy(pair, "rl", seed, test, steps, reward))
-        cells[f"(b) RL on {label}"] = summary["final_return_mean"]
+        _, out, summary = server.job(dir, f"rl-on-{tag}-{seed}", on_policy(pair, "rl", seed, test, steps, reward))
+        cells[f"(b) RL on {label}"] = evaluate(out / "policy.safetensors", test_real)
         if options.same_world:
             # Re-optimized where it was learned: whether the reward trains a
             # fresh policy at all, apart from the change of world.
             _, _, summary = server.job(dir, f"rl-train-world-on-{tag}-{seed}", on_policy(pair, "rl", seed, train, steps, reward))
             print(f"  seed {seed} RL on {label} in the train world: {summary['final_return_mean']:.1f}", flush=True)
     # (c) the ceiling, (d) random.
-    _, _, summary = server.job(dir, f"rl-true-{seed}", on_policy(pair, "rl", seed, test_real, steps))
-    cells["(c) RL on the true reward"] = summary["final_return_mean"]
-    cells["(d) random"] = summary["random_return"]
+    _, out, summary = server.job(dir, f"rl-true-{seed}", on_policy(pair, "rl", seed, test_real, steps))
+    cells["(c) RL on the true reward"] = evaluate(out / "policy.safetensors", test_real)
+    cells["(d) random"] = evaluate("random", test_real)
     print(f"seed {seed}: {json.dumps(cells)}", flush=True)
     return cells
+
+
+def label_of(tag):
+    """A (b) row's label from its folder's tag: "airl-reward" (or, from
+    before the variants, "airl"), "airl-f", "gail-log-D"."""
+    for name in [*ON_POLICY_REWARDS, "iq_learn"]:
+        if tag in (name, f"{name}-reward"):
+            return f"{name}'s reward"
+    for label, _ in VARIANTS.values():
+        if tag == label.replace("'s ", "-").replace(" ", "-"):
+            return label
+    return tag
+
+
+def rescore(pair, dir, seeds):
+    """The cells of seeds' kept folders (--keep), each policy scored again
+    as `evaluate` scores them."""
+    test = pair["test"]
+    per_seed = []
+    for seed in seeds:
+        cells = {}
+        for name, row in (("bc", "(a) BC policy"), ("gail", "(a) GAIL policy"), ("dac", "(a) DAC policy")):
+            if (dir / f"{name}-{seed}" / "policy.safetensors").exists():
+                cells[row] = evaluate(dir / f"{name}-{seed}" / "policy.safetensors", test)
+        for folder in sorted(dir.glob(f"rl-on-*-{seed}")):
+            tag = folder.name[len("rl-on-"):-len(f"-{seed}")]
+            cells[f"(b) RL on {label_of(tag)}"] = evaluate(folder / "policy.safetensors", test)
+        cells["(c) RL on the true reward"] = evaluate(dir / f"rl-true-{seed}" / "policy.safetensors", test)
+        cells["(d) random"] = evaluate("random", test)
+        print(f"seed {seed}: {json.dumps(cells)}", flush=True)
+        per_seed.append(cells)
+    return per_seed
 
 
 def table(per_seed, seeds):
@@ -280,8 +320,13 @@ def main():
     p.add_argument("--keep", type=Path, help="keep the jobs' folders here instead of a temporary directory")
     p.add_argument("--variants", action="store_true", help="also train on AIRL's shaped f and on GAIL's D as log D")
     p.add_argument("--same-world", action="store_true", help="also train on each reward in the train world (printed, not tabled)")
+    p.add_argument("--rescore", type=Path, help="score the policies of a --keep folder again, training nothing")
     args = p.parse_args()
     pair = PAIRS[args.pair]
+    if args.rescore:
+        print(f"{args.pair}: {pair['train']} -> {pair['test']}, rescored from {args.rescore}, {EVAL_EPISODES} episodes from seed {EVAL_SEED}")
+        table(rescore(pair, args.rescore, args.seeds), args.seeds)
+        return
     with tempfile.TemporaryDirectory(prefix="transfer-") as tmp:
         dir = args.keep or Path(tmp)
         dir.mkdir(parents=True, exist_ok=True)
