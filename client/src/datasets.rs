@@ -146,7 +146,7 @@ fn run_python(python: &Path, args: &[String]) -> anyhow::Result<String> {
     if output.status.success() {
         return Ok(String::from_utf8_lossy(&output.stdout).into_owned());
     }
-    if stderr.contains("No module named irl") {
+    if stderr.contains("No module named 'irl'") || stderr.contains("No module named irl\n") {
         bail!(
             "{} has no irl package: pip install './python[datasets]' from the repository (or point --python / IRL_PYTHON at a Python that has it)",
             python.display()

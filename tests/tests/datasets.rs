@@ -162,6 +162,15 @@ fn bad_datasets_are_refused_naming_the_field_and_leave_no_file() {
         "export over a folder",
     );
     assert!(stderr.contains("exists already"), "{stderr}");
+    // A Python without the irl package (the machine's own; the suite's is
+    // .venv-test): said so, with what to install.
+    let bare = Command::new(bin("irl"))
+        .args(["demos", "export", good.to_str().unwrap(), "--to", "imitation", "--out", tmp.path().join("bare").to_str().unwrap()])
+        .args(["--python", "python3"])
+        .output()
+        .unwrap();
+    let stderr = fails(bare, "export with a Python that has no irl");
+    assert!(stderr.contains("has no irl package: pip install './python[datasets]'"), "{stderr}");
     let not_demos = write(tmp.path(), "notes.safetensors", "not a demo file");
     let stderr =
         fails(demos_cli(&root, &["export", not_demos.to_str().unwrap(), "--to", "minari", "--dataset-id", "x/y-v0"]), "export of no demos");
