@@ -162,11 +162,13 @@ fn bad_datasets_are_refused_naming_the_field_and_leave_no_file() {
         "export over a folder",
     );
     assert!(stderr.contains("exists already"), "{stderr}");
-    // A Python without the irl package (the machine's own; the suite's is
-    // .venv-test): said so, with what to install.
+    // A Python without the irl package (no site-packages at all): said so,
+    // with what to install.
+    let bare_python = write(tmp.path(), "bare-python", "#!/bin/sh\nexec python3 -I -S \"$@\"\n");
+    std::fs::set_permissions(&bare_python, std::os::unix::fs::PermissionsExt::from_mode(0o755)).unwrap();
     let bare = Command::new(bin("irl"))
         .args(["demos", "export", good.to_str().unwrap(), "--to", "imitation", "--out", tmp.path().join("bare").to_str().unwrap()])
-        .args(["--python", "python3"])
+        .args(["--python", bare_python.to_str().unwrap()])
         .output()
         .unwrap();
     let stderr = fails(bare, "export with a Python that has no irl");
