@@ -294,6 +294,30 @@ def rescore(pair, dir, seeds):
     return per_seed
 
 
+def train_world_scores(pair, dir, seeds):
+    """What the policies learned in the train world score there (the same
+    episodes), normalized by the expert and random there: how much of (a)'s
+    loss is the change of world."""
+    train = pair["train"]
+    if (dir / "expert").exists():
+        expert, whose = evaluate(dir / "expert" / "policy.safetensors", train), "the PPO expert"
+    else:  # the scripted pilot's demos: their own mean return
+        info = subprocess.run([BIN / "irl", "demos", "info", dir / "demos.safetensors"], check=True, capture_output=True, text=True).stdout
+        expert, whose = float(info.split("return: mean ")[1].split(",")[0]), "the demos' mean return"
+    random = evaluate("random", train)
+    print(f"\nin the train world: {whose} {expert:.1f}, random {random:.1f}")
+    print("| policy in the train world | " + " | ".join(f"seed {s}" for s in seeds) + " | mean normalized |")
+    print("|---|" + "---|" * (len(seeds) + 1))
+    for name in ["bc", *ON_POLICY_REWARDS, "dac"]:
+        folders = [dir / f"{name}-{s}" / "policy.safetensors" for s in seeds]
+        if not all(f.exists() for f in folders):
+            continue
+        scores = [evaluate(f, train) for f in folders]
+        normalized = [(x - random) / (expert - random) for x in scores]
+        cells = " | ".join(f"{x:.1f} ({n:.2f})" for x, n in zip(scores, normalized))
+        print(f"| {name}'s own policy | {cells} | {statistics.mean(normalized):.2f} |")
+
+
 def table(per_seed, seeds):
     rows = [r for r in per_seed[0] if all(r in cells for cells in per_seed)]
     print("\n| policy | " + " | ".join(f"seed {s}" for s in seeds) + " | mean normalized |")
@@ -326,6 +350,8 @@ def main():
     if args.rescore:
         print(f"{args.pair}: {pair['train']} -> {pair['test']}, rescored from {args.rescore}, {EVAL_EPISODES} episodes from seed {EVAL_SEED}")
         table(rescore(pair, args.rescore, args.seeds), args.seeds)
+        if not pair.get("logs"):
+            train_world_scores(pair, args.rescore, args.seeds)
         return
     with tempfile.TemporaryDirectory(prefix="transfer-") as tmp:
         dir = args.keep or Path(tmp)
