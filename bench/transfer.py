@@ -284,6 +284,11 @@ def rescore(pair, dir, seeds):
         for name, row in (("bc", "(a) BC policy"), ("gail", "(a) GAIL policy"), ("dac", "(a) DAC policy")):
             if (dir / f"{name}-{seed}" / "policy.safetensors").exists():
                 cells[row] = evaluate(dir / f"{name}-{seed}" / "policy.safetensors", test)
+        # Not the protocol's (a), but what it begs: the IRL jobs' own
+        # policies, carried over as BC's and GAIL's are.
+        for name in ("airl", "airl-state-only", "gcl"):
+            if (dir / f"{name}-{seed}" / "policy.safetensors").exists():
+                cells[f"(a+) {name}'s own policy"] = evaluate(dir / f"{name}-{seed}" / "policy.safetensors", test)
         for folder in sorted(dir.glob(f"rl-on-*-{seed}")):
             tag = folder.name[len("rl-on-"):-len(f"-{seed}")]
             cells[f"(b) RL on {label_of(tag)}"] = evaluate(folder / "policy.safetensors", test)
