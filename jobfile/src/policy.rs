@@ -454,7 +454,15 @@ impl PolicySpec {
             OffPolicyReward::Sqil(sqil) => sqil.validate()?,
             OffPolicyReward::Dac(dac) => dac.validate()?,
             OffPolicyReward::IqLearn(iq) => iq.validate()?,
-            OffPolicyReward::Transferred(from) => from.validate()?,
+            OffPolicyReward::Transferred(from) => {
+                from.validate()?;
+                if from.entropy_bonus != 0.0 {
+                    return Err(SpecError::new(
+                        "reward.entropy_bonus",
+                        "SAC's objective has its entropy term already (sac.alpha): entropy_bonus is for on-policy optimizers",
+                    ));
+                }
+            }
             OffPolicyReward::Env => {}
         }
         if self.rollout.episodes_per_env.is_some() {

@@ -467,6 +467,15 @@ fn an_rl_job_trains_on_another_jobs_reward_on_policy_or_with_sac() {
     assert!(both.field == "reward" && both.message.contains("not both"), "{both}");
     let neither = err("algo = \"rl\"\n[env]\nid = \"CartPole-v1\"\n[reward]\nairl_reward = \"f\"\n");
     assert!(neither.field == "reward" && neither.message.contains("or path"), "{neither}");
+    // The entropy bonus: on-policy only, and not negative.
+    let bonus =
+        JobSpec::parse("algo = \"rl\"\n[env]\nid = \"CartPole-v1\"\n[reward]\nfrom = \"job-000003\"\nentropy_bonus = 1.0\n").unwrap();
+    assert_eq!(JobSpec::parse(&bonus.to_toml()).unwrap(), bonus);
+    let negative = err("algo = \"rl\"\n[env]\nid = \"CartPole-v1\"\n[reward]\nfrom = \"job-000003\"\nentropy_bonus = -1.0\n");
+    assert_eq!(negative.field, "reward.entropy_bonus", "{negative}");
+    let sac =
+        err("algo = \"rl\"\noptimizer = \"sac\"\n[env]\nid = \"Pendulum-v1\"\n[reward]\nfrom = \"job-000003\"\nentropy_bonus = 1.0\n");
+    assert!(sac.field == "reward.entropy_bonus" && sac.message.contains("sac.alpha"), "{sac}");
 }
 
 fn reward_from(job: &str) -> RewardFrom {

@@ -36,6 +36,16 @@ pub struct RewardFrom {
     /// the one that job used (reward.safetensors names it).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub gail_reward: Option<GailReward>,
+    /// On-policy optimizers only: train on r - τ log π(a|s), the reward
+    /// with the entropy term of the maximum-entropy RL that AIRL's and
+    /// GCL's own policies were trained with (τ = 1 there: their policy
+    /// maximizes f - log π). 0 (the default): the reward alone.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub entropy_bonus: f64,
+}
+
+fn is_zero(x: &f64) -> bool {
+    *x == 0.0
 }
 
 /// Which of AIRL's two rewards a transferred AIRL reward is.
@@ -59,6 +69,9 @@ impl RewardFrom {
     /// Checks that exactly one of `from` and `path` is given, and `from` is
     /// a job id.
     pub fn validate(&self) -> Result<(), SpecError> {
+        if !(self.entropy_bonus.is_finite() && self.entropy_bonus >= 0.0) {
+            return Err(SpecError::new("reward.entropy_bonus", format!("expected a number >= 0, got {}", self.entropy_bonus)));
+        }
         let from = match (&self.from, &self.path) {
             (Some(_), Some(_)) => {
                 return Err(SpecError::new("reward", "give from (a job on this server) or path (a reward file), not both"));

@@ -33,6 +33,9 @@ pub(crate) struct Transferred {
     file: Vec<u8>,
     /// AIRL's f: the γ of its shaping (None: the file's reward as it is).
     shaping: Option<f64>,
+    /// τ of the entropy term an on-policy optimizer's rewards get:
+    /// r - τ log π(a|s).
+    entropy_bonus: f64,
 }
 
 /// The spaces of the job a reward is to reward, and its discount.
@@ -55,7 +58,7 @@ impl Transferred {
             net.set_gail_reward(kind);
         }
         let shaping = (from.airl_reward == AirlReward::F).then_some(job.gamma);
-        Ok(Self { net, file, shaping })
+        Ok(Self { net, file, shaping, entropy_bonus: from.entropy_bonus })
     }
 
     /// r(s, a, s') of each row, `[n]`.
@@ -102,9 +105,17 @@ pub(crate) fn misfit(arch: &RewardArch, obs_dim: usize, action_space: &Space) ->
 }
 
 impl RewardLearner for Transferred {
-    /// Learns nothing: the rewards of the samples, as they are.
+    /// Learns nothing: the rewards of the samples, with `entropy_bonus`
+    /// times -log π of each action as the policy took it.
     fn update(&mut self, _expert: &Batch, samples: &Batch, _policy: &PolicyNet) -> Result<(Vec<f32>, RewardStats), AlgoError> {
-        Ok((self.rewards(&samples.obs, &samples.actions, &samples.next_obs, &samples.dones)?, RewardStats::default()))
+        let mut rewards = self.rewards(&samples.obs, &samples.actions, &samples.next_obs, &samples.dones)?;
+        if self.entropy_bonus > 0.0 {
+            let log_probs = to_vec(&samples.old_log_probs);
+            for (r, log_pi) in rewards.iter_mut().zip(log_probs) {
+                *r -= (self.entropy_bonus * log_pi as f64) as f32;
+            }
+        }
+        Ok((rewards, RewardStats::default()))
     }
 
     fn learns(&self) -> bool {
@@ -216,7 +227,7 @@ mod tests {
                 Segment {
                     observations: (0..len * obs_dim).map(|_| rng.random_range(-3.0..3.0)).collect(),
                     actions: (0..len).flat_map(|_| action(&mut rng)).collect(),
-                    log_probs: vec![0.0; len],
+                    log_probs: (0..len).map(|t| -0.5 - 0.1 * t as f32).collect(),
                     env_rewards: vec![0.0; len],
                     final_observation: (0..obs_dim).map(|_| rng.random_range(-3.0..3.0)).collect(),
                     terminated: k % 2 == 0,
@@ -322,5 +333,20 @@ mod tests {
         let airl_f = Transferred::new(file, &RewardFrom { airl_reward: AirlReward::F, ..from("job-7") }, &job(4, &space));
         let why = airl_f.err().unwrap().to_string();
         assert!(why.contains("\"f\" is AIRL's shaped reward, and job-7's reward is GAIL's (or DAC's)"), "{why}");
+    }
+
+    #[test]
+    fn an_entropy_bonus_adds_tau_times_minus_log_pi_of_each_taken_action() {
+        let (file, _vs, _disc) = gail_file();
+        let space = Space::Discrete { n: 2 };
+        let batch = steps(4, &space, 9);
+        let (_policy_vs, policy) = policy(4, &space);
+        let plain = Transferred::new(file.clone(), &from("job-1"), &job(4, &space)).unwrap();
+        let mut bonus = Transferred::new(file, &RewardFrom { entropy_bonus: 0.5, ..from("job-1") }, &job(4, &space)).unwrap();
+        let (rewards, _) = bonus.update(&batch, &batch, &policy).unwrap();
+        // r - 0.5 log π: the steps' log π are -0.5, -0.6, ... (steps above).
+        let want: Vec<f32> = plain.learned_reward(&batch).iter().zip(to_vec(&batch.old_log_probs)).map(|(r, l)| r - 0.5 * l).collect();
+        assert_close(&rewards, &want, "entropy bonus");
+        assert_close(&bonus.learned_reward(&batch), &plain.learned_reward(&batch), "the reward itself, for the metrics");
     }
 }
