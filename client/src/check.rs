@@ -33,6 +33,9 @@ fn verdict(run_file: &RunFile, job: &std::path::Path) -> anyhow::Result<String> 
             let demos = irl_core::demos::Demos::load(path)?;
             policy.check_demos(demos, env.as_ref()).map_err(|e| anyhow!("{name}: {e}"))?;
         }
+        if let (Some(path), Some(from)) = (&run_file.reward_path, policy.transferred_reward()) {
+            check_reward_file(path, from, env.as_ref()).map_err(|e| anyhow!("{name}: {e}"))?;
+        }
     }
     Ok(match &run_file.demos_path {
         Some(path) if path.is_file() => format!("{name}: ok; demos {}", path.display()),
@@ -43,4 +46,16 @@ fn verdict(run_file: &RunFile, job: &std::path::Path) -> anyhow::Result<String> 
         }
         None => format!("{name}: ok"),
     })
+}
+
+/// `[reward] path`: a reward file whose spaces are the job's, with choices
+/// that apply to its kind (what the server checks at submit).
+fn check_reward_file(path: &std::path::Path, from: &irl_jobfile::RewardFrom, env: &dyn irl_core::env::Env) -> anyhow::Result<()> {
+    let bytes = std::fs::read(path).map_err(|e| anyhow!("reward.path: cannot read {}: {e}", path.display()))?;
+    let arch = irl_jobfile::reward_arch(&bytes)
+        .ok_or_else(|| anyhow!("reward.path: {} is no reward.safetensors: it has no readable reward architecture", path.display()))?;
+    match from.misfit(&arch, env.observation_space().flat_dim(), env.action_space()) {
+        Some((field, why)) => bail!("{field}: {why}"),
+        None => Ok(()),
+    }
 }

@@ -39,6 +39,9 @@ pub(crate) fn import(request: &ImportRequest) -> anyhow::Result<()> {
         ImportFormat::Imitation => "imitation",
         ImportFormat::Csv => unreachable!("CSV is read in Rust (csv_import)"),
     };
+    if let Some(folder) = request.out.parent().filter(|f| !f.as_os_str().is_empty() && !f.is_dir()) {
+        bail!("--out: the folder {} does not exist", folder.display());
+    }
     let env_spaces = request.env.and_then(known_spaces);
     if request.format == ImportFormat::Imitation && request.env.is_none() {
         bail!("--from imitation needs --env: imitation's folders do not name their environment");
@@ -80,8 +83,19 @@ pub(crate) struct ExportRequest<'a> {
 
 /// Writes a demo file as a Minari dataset or imitation's folder.
 pub(crate) fn export(request: &ExportRequest) -> anyhow::Result<()> {
+    // Options of the other format would be ignored: refused instead.
+    match request.to {
+        ExportFormat::Minari if request.out.is_some() => bail!("--out is imitation's; a Minari dataset goes to --root/--dataset-id"),
+        ExportFormat::Imitation if request.dataset_id.is_some() || request.root.is_some() => {
+            bail!("--dataset-id and --root are Minari's; imitation's folder goes to --out")
+        }
+        _ => {}
+    }
     // The server's checks first: a file it would refuse is not exported.
-    Demos::load(request.file).map_err(|e| anyhow::anyhow!("{}: {e}", request.file.display()))?;
+    Demos::load(request.file).map_err(|e| {
+        let file = request.file.display().to_string();
+        if e.to_string().contains(&file) { anyhow::anyhow!("{e}") } else { anyhow::anyhow!("{file}: {e}") }
+    })?;
     let mut args = vec!["export".into(), path_arg(request.file), "--to".into()];
     match request.to {
         ExportFormat::Minari => {
@@ -148,7 +162,7 @@ fn run_python(python: &Path, args: &[String]) -> anyhow::Result<String> {
     }
     if stderr.contains("No module named 'irl'") || stderr.contains("No module named irl\n") {
         bail!(
-            "{} has no irl package: pip install './python[datasets]' from the repository (or point --python / IRL_PYTHON at a Python that has it)",
+            "{} has no irl package: pip install './python[datasets]' from irl's repository (or point --python / IRL_PYTHON at a Python that has it)",
             python.display()
         );
     }

@@ -42,7 +42,7 @@ pub use algo::{
     maxent::MaxEntConfig,
     ppo::PpoConfig,
     reinforce::ReinforceConfig,
-    reward::{AirlReward, RewardFrom},
+    reward::{AirlReward, RewardFrom, reward_arch},
     sac::{ReplayConfig, SacConfig},
     sqil::SqilConfig,
     trpo::TrpoConfig,

@@ -257,6 +257,12 @@ impl PolicySpec {
             }
             _ => {}
         }
+        // A transferred GAIL reward's function of D, as `[gail] reward`'s.
+        if let Some(kind) = self.transferred_reward().and_then(|from| from.gail_reward) {
+            let gail = crate::GailConfig { reward: Some(kind), ..Default::default() };
+            let warning = gail.sign_warning(&self.env.id, self.env.termination());
+            warnings.extend(warning.map(|w| w.replacen("gail.reward", "reward.gail_reward", 1)));
+        }
         warnings
     }
 

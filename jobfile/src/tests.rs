@@ -467,6 +467,11 @@ fn an_rl_job_trains_on_another_jobs_reward_on_policy_or_with_sac() {
     assert!(both.field == "reward" && both.message.contains("not both"), "{both}");
     let neither = err("algo = \"rl\"\n[env]\nid = \"CartPole-v1\"\n[reward]\nairl_reward = \"f\"\n");
     assert!(neither.field == "reward" && neither.message.contains("or path"), "{neither}");
+    // GAIL's D as log D on CartPole: warned of, as [gail] reward is.
+    let log_d =
+        JobSpec::parse("algo = \"rl\"\n[env]\nid = \"CartPole-v1\"\n[reward]\nfrom = \"job-000003\"\ngail_reward = \"log_d\"\n").unwrap();
+    let warnings = log_d.warnings();
+    assert!(warnings.len() == 1 && warnings[0].starts_with("reward.gail_reward: \"log_d\""), "{warnings:?}");
     // The entropy bonus: on-policy only, and not negative.
     let bonus =
         JobSpec::parse("algo = \"rl\"\n[env]\nid = \"CartPole-v1\"\n[reward]\nfrom = \"job-000003\"\nentropy_bonus = 1.0\n").unwrap();

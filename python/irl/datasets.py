@@ -4,7 +4,8 @@ files (docs/DEMOS.md): Minari datasets and imitation's trajectory folders.
 Minari (minari.farama.org) keeps each episode's T+1 observations (the last
 one comes after the final action), T actions, rewards, terminations and
 truncations, as HDF5 or Arrow. Both layouts are read and written here by
-minari's own storage classes (`pip install 'irl-service[datasets]'`), so
+minari's own storage classes (`pip install './python[datasets]'` from irl's
+repository), so
 whatever minari writes, this reads. imitation's `serialize.save` writes a
 HuggingFace `datasets` folder, an Arrow stream with one row per trajectory
 (`obs` with T+1 rows, `acts`, `infos`, `terminal`, and `rews` when the
@@ -47,6 +48,7 @@ import argparse
 import contextlib
 import json
 import os
+import re
 import sys
 import warnings
 from pathlib import Path
@@ -99,9 +101,10 @@ def to_minari(demos, dataset_id: str, root: Union[str, Path, None] = None, data_
 
     if data_format not in MINARI_FORMATS:
         raise ValueError(f"data_format {data_format!r}: expected one of {', '.join(MINARI_FORMATS)}")
+    _check_dataset_id(dataset_id)
     demos = _demos(demos)
     buffers = [_to_minari_episode(i, episode) for i, episode in enumerate(demos.episodes)]
-    with _minari_root(root), warnings.catch_warnings():
+    with _minari_root(root), warnings.catch_warnings(), _removed_on_failure(dataset_id):
         # minari warns of every metadata field left empty (code_permalink,
         # author's e-mail, eval_env): not the user's to act on here.
         warnings.simplefilter("ignore", UserWarning)
@@ -114,6 +117,35 @@ def to_minari(demos, dataset_id: str, root: Union[str, Path, None] = None, data_
         return Path(minari.storage.get_dataset_path(dataset_id))
 
 
+DATASET_ID = re.compile(r"^(?:[A-Za-z0-9_.-]+/){0,2}[A-Za-z0-9_.-]+-v\d+$")
+
+
+def _check_dataset_id(dataset_id: str) -> None:
+    """Minari's id syntax, (namespace/)(env/)name-vN, checked before minari
+    makes any folder (it makes the folder first, and an id with `..` would
+    put it outside the root)."""
+    if not DATASET_ID.match(dataset_id) or any(part in ("", ".", "..") for part in dataset_id.split("/")):
+        raise ValueError(f"--dataset-id {dataset_id!r}: expected namespace/name-v0 (letters, digits, _ . -; a version -vN at the end)")
+
+
+@contextlib.contextmanager
+def _removed_on_failure(dataset_id: str) -> Iterator[None]:
+    """A dataset folder minari made for an export that then failed is
+    removed, so the id can be used again."""
+    import shutil
+
+    from minari.storage import get_dataset_path
+
+    folder = Path(get_dataset_path(dataset_id))
+    existed = folder.exists()
+    try:
+        yield
+    except Exception:
+        if not existed and folder.exists():
+            shutil.rmtree(folder)
+        raise
+
+
 def _open_minari(dataset) -> Tuple[object, str]:
     from minari import MinariDataset, load_dataset
 
@@ -122,11 +154,15 @@ def _open_minari(dataset) -> Tuple[object, str]:
     path = Path(dataset)
     if path.is_dir():
         data = path / "data" if (path / "data").is_dir() else path
+        if not (data / "metadata.json").is_file():
+            raise ValueError(f"{path}: not a Minari dataset folder (no data/metadata.json)")
         return MinariDataset(data), f"minari dataset {path}"
     try:
         return load_dataset(str(dataset)), f"minari dataset {dataset}"
-    except FileNotFoundError as e:
-        raise ValueError(f"{dataset}: neither a folder nor a dataset id in minari's local root ({e})") from None
+    except FileNotFoundError:
+        from minari.storage import get_dataset_path
+
+        raise ValueError(f"{dataset}: neither a folder nor a dataset id in minari's local root ({get_dataset_path()})") from None
 
 
 def _from_minari_episode(episode, where: str):
@@ -154,9 +190,11 @@ def _from_minari_episode(episode, where: str):
 
 
 def _success(infos: dict, steps: int) -> dict:
+    """The episode's last success info: minari keeps T of them, or T+1 when
+    the reset's info was recorded too (its DataCollector does)."""
     for key in SUCCESS_INFO_KEYS:
         values = infos.get(key)
-        if isinstance(values, np.ndarray) and len(values) == steps:
+        if isinstance(values, np.ndarray) and len(values) in (steps, steps + 1):
             return {"success": float(values[-1])}
     return {}
 
@@ -385,7 +423,7 @@ def main(argv: Optional[List[str]] = None) -> int:
                 raise ValueError("--to imitation needs --out FOLDER")
             print(f"wrote imitation's trajectories to {to_imitation(args.file, args.out)}")
     except ModuleNotFoundError as e:
-        print(f"irl.datasets: this needs the Python package {e.name!r}: pip install 'irl-service[datasets]'", file=sys.stderr)
+        print(f"irl.datasets: this needs the Python package {e.name!r}: pip install './python[datasets]' from irl's repository", file=sys.stderr)
         return 2
     except (ValueError, FileNotFoundError) as e:
         print(f"irl.datasets: {e}", file=sys.stderr)

@@ -427,17 +427,13 @@ impl JobManager {
         };
         let refuse = |message: String| SubmitError::Spec(SpecError::new(field, message));
         let source = from.source();
-        let arch = irl_core::safetensors_io::TensorFile::parse(&file)
-            .ok()
-            .and_then(|f| f.metadata("arch").ok().and_then(|a| serde_json::from_str::<irl_core::arch::RewardArch>(a).ok()))
+        let arch = irl_jobfile::reward_arch(&file)
             .ok_or_else(|| refuse(format!("{source} is no reward.safetensors: it has no readable reward architecture")))?;
         let env = policy.env.make("env", model)?;
         let (obs_dim, action_space) = (env.observation_space().flat_dim(), env.action_space().clone());
-        if let Some(why) = crate::algo::transferred::misfit(&arch, obs_dim, &action_space) {
-            return Err(refuse(format!("{source}'s reward does not fit {}: {why}", spec.env_label())));
-        }
-        if let Some((field, why)) = crate::algo::transferred::choice_misfit(&arch, from) {
-            return Err(SubmitError::Spec(SpecError::new(field, why)));
+        if let Some((misfit, why)) = from.misfit(&arch, obs_dim, &action_space) {
+            let why = if misfit == field { format!("{source}'s reward does not fit {}: {why}", spec.env_label()) } else { why };
+            return Err(SubmitError::Spec(SpecError::new(misfit, why)));
         }
         Ok(Some(file))
     }

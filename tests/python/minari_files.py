@@ -26,7 +26,7 @@ from minari.data_collector import EpisodeBuffer
 DATASETS = {"cartpole": ("CartPole-v1", 4, 500), "pendulum": ("Pendulum-v1", 3, 25)}
 
 
-def episodes(env_id, count, max_steps):
+def episodes(env_id, count, max_steps, infos=True):
     env = gymnasium.make(env_id)
     env.action_space.seed(11)
     for seed in range(count):
@@ -43,14 +43,21 @@ def episodes(env_id, count, max_steps):
             truncations.append(truncated and not terminated)
             if terminated or truncated:
                 break
+        # A success info as minari's DataCollector keeps infos: the reset's
+        # too, so T+1 of them; the last says whether the episode was cut
+        # (survived) rather than ended. (Minari 0.5.4's Arrow layout cannot
+        # read back a scalar info: hdf5 only.)
+        success = [False] * len(rewards) + [bool(truncations[-1])]
         yield EpisodeBuffer(id=seed, observations=np.array(rows), actions=np.array(actions), rewards=rewards,
-                            terminations=terminations, truncations=truncations)
+                            terminations=terminations, truncations=truncations,
+                            infos={"is_success": np.array(success)} if infos else None)
 
 
 def summary(dataset):
     return [{"steps": len(e), "terminated": bool(e.terminations[-1]), "obs_sum": float(np.sum(e.observations, dtype=np.float64)),
              "acts_sum": float(np.sum(e.actions, dtype=np.float64)), "rews_sum": float(np.sum(e.rewards, dtype=np.float64)),
-             "first_obs": e.observations[0].tolist(), "last_obs": e.observations[-1].tolist()} for e in dataset.iterate_episodes()]
+             "first_obs": e.observations[0].tolist(), "last_obs": e.observations[-1].tolist(),
+             "success": float(e.infos["is_success"][-1]) if "is_success" in e.infos else None} for e in dataset.iterate_episodes()]
 
 
 def make():
@@ -58,7 +65,7 @@ def make():
     for name, (env_id, count, max_steps) in DATASETS.items():
         for data_format in ("hdf5", "arrow"):
             dataset_id = f"made/{name}-{data_format}-v0"
-            minari.create_dataset_from_buffers(dataset_id, list(episodes(env_id, count, max_steps)), env=env_id,
+            minari.create_dataset_from_buffers(dataset_id, list(episodes(env_id, count, max_steps, data_format == "hdf5")), env=env_id,
                                                data_format=data_format, author="irl tests", description="random play")
             report[dataset_id] = {"env_id": env_id, "episodes": summary(minari.load_dataset(dataset_id))}
     print(json.dumps(report))

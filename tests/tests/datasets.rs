@@ -58,6 +58,10 @@ fn assert_holds(demos: &Demos, expected: &[Value], what: &str) {
         close(sum(&episode.observations) + sum(&episode.final_observation), "obs_sum");
         close(sum(&episode.actions), "acts_sum");
         close(sum(&episode.env_rewards), "rews_sum");
+        if let Some(success) = want.get("success").and_then(Value::as_f64) {
+            let metric = episode.episode_metrics.iter().find(|(name, _)| name == "success");
+            assert_eq!(metric.map(|(_, v)| *v), Some(success), "{what}, episode {k}: the last is_success info");
+        }
         let obs_dim = demos.obs_dim();
         let rows = [(&episode.observations[..obs_dim], "first_obs"), (&episode.final_observation[..], "last_obs")];
         for (row, key) in rows {
@@ -173,6 +177,13 @@ fn bad_datasets_are_refused_naming_the_field_and_leave_no_file() {
         .unwrap();
     let stderr = fails(bare, "export with a Python that has no irl");
     assert!(stderr.contains("has no irl package: pip install './python[datasets]'"), "{stderr}");
+    // A malformed dataset id, or one that climbs out of the root: refused
+    // before minari makes a folder.
+    for id in ["badid", "x/../../escape-v0"] {
+        let stderr = fails(demos_cli(&root, &["export", good.to_str().unwrap(), "--to", "minari", "--dataset-id", id]), id);
+        assert!(stderr.contains("--dataset-id") && stderr.contains("namespace/name-v0"), "{id}: {stderr}");
+    }
+    assert!(!root.join("badid").exists() && !tmp.path().join("escape-v0").exists(), "a refused id left a folder");
     let not_demos = write(tmp.path(), "notes.safetensors", "not a demo file");
     let stderr =
         fails(demos_cli(&root, &["export", not_demos.to_str().unwrap(), "--to", "minari", "--dataset-id", "x/y-v0"]), "export of no demos");

@@ -105,6 +105,17 @@ fn a_reward_file_exported_from_one_server_trains_a_job_on_another() {
     refused("none.safetensors", "CartPole-v1", "cannot read");
     refused(demos.to_str().unwrap(), "CartPole-v1", "is no reward.safetensors");
     refused("gail/reward.safetensors", "Pendulum-v1", "the reward takes 4-dim observations, this job's environment gives 3");
+    // `irl check` says the same before anything is sent.
+    let job = write(
+        tmp.path(),
+        "check.toml",
+        &format!("{}[reward]\npath = \"gail/reward.safetensors\"\nairl_reward = \"f\"\n", ppo("CartPole-v1", "")),
+    );
+    let stderr = fails(irl(&["check", job.to_str().unwrap()]), "check");
+    assert!(stderr.contains("reward.airl_reward: \"f\" is AIRL's shaped reward"), "{stderr}");
+    let job = write(tmp.path(), "check.toml", &format!("{}[reward]\npath = \"gail/reward.safetensors\"\n", ppo("Pendulum-v1", "")));
+    let stderr = fails(irl(&["check", job.to_str().unwrap()]), "check");
+    assert!(stderr.contains("reward.path: the reward takes 4-dim observations"), "{stderr}");
 }
 
 /// Three demos of a briefly trained policy on `env`.

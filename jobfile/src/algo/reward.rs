@@ -9,7 +9,8 @@ use serde::{Deserialize, Serialize};
 
 use crate::SpecError;
 
-use irl_core::arch::GailReward;
+use irl_core::Space;
+use irl_core::arch::{GailReward, RewardArch};
 
 /// Where the reward comes from: exactly one of `from` and `path`.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
@@ -89,9 +90,42 @@ impl RewardFrom {
         Ok(())
     }
 
+    /// Why a reward of `arch` cannot reward a job of these spaces with
+    /// these choices, if it cannot: the field to name and the reason.
+    pub fn misfit(&self, arch: &RewardArch, obs_dim: usize, action_space: &Space) -> Option<(&'static str, String)> {
+        let field = if self.path.is_some() { "reward.path" } else { "reward.from" };
+        if arch.obs_dim() != obs_dim {
+            return Some((field, format!("the reward takes {}-dim observations, this job's environment gives {obs_dim}", arch.obs_dim())));
+        }
+        if arch.action_space() != action_space {
+            let (theirs, ours) = (arch.action_space().describe(), action_space.describe());
+            return Some((field, format!("the reward takes actions of {theirs}, this job's environment takes {ours}")));
+        }
+        let kind = match arch {
+            RewardArch::Gail { .. } => "GAIL's (or DAC's)",
+            RewardArch::Airl { .. } => "AIRL's",
+            RewardArch::Gcl { .. } => "GCL's",
+            RewardArch::IqLearn { .. } => "IQ-Learn's",
+        };
+        if self.airl_reward == AirlReward::F && !matches!(arch, RewardArch::Airl { .. }) {
+            return Some(("reward.airl_reward", format!("\"f\" is AIRL's shaped reward, and {}'s reward is {kind}", self.source())));
+        }
+        if self.gail_reward.is_some() && !matches!(arch, RewardArch::Gail { .. }) {
+            return Some(("reward.gail_reward", format!("a function of GAIL's D, and {}'s reward is {kind}", self.source())));
+        }
+        None
+    }
+
     /// What the reward is named by: the job id, or the file as the job file
     /// gives it.
     pub fn source(&self) -> &str {
         self.from.as_deref().or(self.path.as_deref()).unwrap_or_default()
     }
+}
+
+/// The reward architecture a reward.safetensors declares (its "arch"
+/// metadata), if it is one.
+pub fn reward_arch(file: &[u8]) -> Option<RewardArch> {
+    let file = irl_core::safetensors_io::TensorFile::parse(file).ok()?;
+    serde_json::from_str(file.metadata("arch").ok()?).ok()
 }

@@ -15,7 +15,7 @@
 //! the same file again.
 
 use irl_core::Space;
-use irl_core::arch::{PolicyArch, RewardArch};
+use irl_core::arch::PolicyArch;
 use irl_core::nets::{LearnedReward, PolicyNet, WeightsError};
 use irl_jobfile::{AirlReward, RewardFrom};
 use tch::{Device, Tensor, nn};
@@ -51,7 +51,7 @@ impl Transferred {
     /// and applies `[reward]`'s choices of AIRL's f or GAIL's function of D.
     pub(crate) fn new(file: Vec<u8>, from: &RewardFrom, job: &RewardedJob) -> Result<Self, AlgoError> {
         let (arch, mut net) = LearnedReward::from_bytes(&file, job.device)?;
-        if let Some(why) = misfit(&arch, job.obs_dim, job.action_space).or_else(|| choice_misfit(&arch, from).map(|(_, why)| why)) {
+        if let Some((_, why)) = from.misfit(&arch, job.obs_dim, job.action_space) {
             return Err(WeightsError::Mismatch(why).into());
         }
         if let Some(kind) = from.gail_reward {
@@ -74,34 +74,6 @@ impl Transferred {
         let shaped = self.shaping.and_then(|gamma| self.net.airl_shaped_reward(obs, actions, next_obs, dones, gamma));
         shaped.unwrap_or_else(|| self.net.transition_reward(obs, actions, next_obs, dones))
     }
-}
-
-/// Why `[reward]`'s choices do not apply to a reward of `arch`, if they do
-/// not: the field and the reason.
-pub(crate) fn choice_misfit(arch: &RewardArch, from: &RewardFrom) -> Option<(&'static str, String)> {
-    let kind = match arch {
-        RewardArch::Gail { .. } => "GAIL's (or DAC's)",
-        RewardArch::Airl { .. } => "AIRL's",
-        RewardArch::Gcl { .. } => "GCL's",
-        RewardArch::IqLearn { .. } => "IQ-Learn's",
-    };
-    if from.airl_reward == AirlReward::F && !matches!(arch, RewardArch::Airl { .. }) {
-        return Some(("reward.airl_reward", format!("\"f\" is AIRL's shaped reward, and {}'s reward is {kind}", from.source())));
-    }
-    if from.gail_reward.is_some() && !matches!(arch, RewardArch::Gail { .. }) {
-        return Some(("reward.gail_reward", format!("a function of GAIL's D, and {}'s reward is {kind}", from.source())));
-    }
-    None
-}
-
-/// Why a reward of `arch` cannot reward a job of these spaces, if it cannot.
-pub(crate) fn misfit(arch: &RewardArch, obs_dim: usize, action_space: &Space) -> Option<String> {
-    if arch.obs_dim() != obs_dim {
-        return Some(format!("the reward takes {}-dim observations, this job's environment gives {obs_dim}", arch.obs_dim()));
-    }
-    (arch.action_space() != action_space).then(|| {
-        format!("the reward takes actions of {}, this job's environment takes {}", arch.action_space().describe(), action_space.describe())
-    })
 }
 
 impl RewardLearner for Transferred {
@@ -155,7 +127,7 @@ impl OffPolicyObjective for TransferredSac {
 
 #[cfg(test)]
 mod tests {
-    use irl_core::arch::{Activation, GailReward};
+    use irl_core::arch::{Activation, GailReward, RewardArch};
     use irl_core::nets::{Discriminator, gail_reward, reward_metadata};
     use irl_core::trajectory::Segment;
     use rand::{Rng, SeedableRng};
