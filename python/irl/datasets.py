@@ -103,7 +103,7 @@ def to_minari(demos, dataset_id: str, root: Union[str, Path, None] = None, data_
         raise ValueError(f"data_format {data_format!r}: expected one of {', '.join(MINARI_FORMATS)}")
     _check_dataset_id(dataset_id)
     demos = _demos(demos)
-    buffers = [_to_minari_episode(i, episode) for i, episode in enumerate(demos.episodes)]
+    buffers = [_to_minari_episode(i, episode, data_format) for i, episode in enumerate(demos.episodes)]
     with _minari_root(root), warnings.catch_warnings(), _removed_on_failure(dataset_id):
         # minari warns of every metadata field left empty (code_permalink,
         # author's e-mail, eval_env): not the user's to act on here.
@@ -199,17 +199,24 @@ def _success(infos: dict, steps: int) -> dict:
     return {}
 
 
-def _to_minari_episode(i: int, episode):
+def _to_minari_episode(i: int, episode, data_format: str):
+    """One episode as minari's buffer; its success metric, if it has one, as
+    a `success` info of T+1 entries (as DataCollector keeps infos), in
+    the hdf5 layout only: minari 0.5's Arrow layout cannot read a scalar
+    info back."""
     from minari.data_collector import EpisodeBuffer
 
     steps = len(episode)
+    infos = None
+    if "success" in episode.metrics and data_format == "hdf5":
+        infos = {"success": np.append(np.zeros(steps), episode.metrics["success"])}
     ends = np.zeros(steps, dtype=bool)
     ends[-1] = True
     observations = np.concatenate([np.asarray(episode.observations, dtype=np.float32),
                                    np.asarray(episode.final_observation, dtype=np.float32)[None, :]])
     return EpisodeBuffer(id=i, observations=observations, actions=np.asarray(episode.actions),
                          rewards=np.asarray(episode.rewards, dtype=np.float64),
-                         terminations=ends & episode.terminated, truncations=ends & (not episode.terminated))
+                         terminations=ends & episode.terminated, truncations=ends & (not episode.terminated), infos=infos)
 
 
 @contextlib.contextmanager

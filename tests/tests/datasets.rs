@@ -97,6 +97,22 @@ fn minari_datasets_that_minari_wrote_import_and_export_back() {
 }
 
 #[test]
+fn a_demo_files_success_metric_goes_to_minari_and_back() {
+    let tmp = TempDir::new("minari-success");
+    let root = tmp.path().join("minari");
+    let pilot = tmp.path().join("pilot.safetensors");
+    ok(irl(&["demos", "pilot", "--episodes", "4", "--seed", "3", "--out", pilot.to_str().unwrap()]), "pilot");
+    ok(demos_cli(&root, &["export", pilot.to_str().unwrap(), "--to", "minari", "--dataset-id", "irl/pilot-v0"]), "export");
+    let back = tmp.path().join("back.safetensors");
+    ok(demos_cli(&root, &["import", "--from", "minari", "irl/pilot-v0", "--out", back.to_str().unwrap()]), "import");
+    let success = |file: &Path| -> Vec<f64> {
+        let demos = Demos::load(file).unwrap();
+        demos.episodes.iter().map(|e| e.episode_metrics.iter().find(|(n, _)| n == "success").map(|(_, v)| *v).unwrap()).collect()
+    };
+    assert_eq!(success(&back), success(&pilot));
+}
+
+#[test]
 fn imitations_own_files_import_and_export_back() {
     let tmp = TempDir::new("imitation");
     let expected = read_json(&fixture("expected.json"));
