@@ -271,4 +271,48 @@ mod tests {
             }
         }
     }
+
+    #[test]
+    fn its_reward_file_gives_the_implied_reward_the_critics_and_policy_give() {
+        // After a few updates of the two-state MDP: reward.safetensors read
+        // back (as `[reward] from` reads it) against min Q(s, a) - γ V(s')
+        // computed from the live critics and policy.
+        let arch = PolicyArch {
+            obs_dim: 2,
+            action_space: Space::Discrete { n: 2 },
+            hidden: vec![16],
+            activation: Activation::Relu,
+            state_dependent_std: false,
+            init_log_std: 0.0,
+            normalize_observations: false,
+            squash: false,
+        };
+        let actor_vs = nn::VarStore::new(Device::Cpu);
+        let mut init = Pcg64::seed_from_u64(5);
+        let actor = PolicyNet::new(&actor_vs.root(), &arch, &mut init);
+        let sac_config =
+            SacConfig { critic_hidden: vec![16], tune_temperature: false, initial_temperature: 0.05, gamma: 0.9, ..Default::default() };
+        let mut sac = Sac::new(sac_config, &actor_vs, 2, &arch.action_space, &mut init, 4);
+        let config = IqLearnConfig::default();
+        let (batch, expert) = two_state_batch(true);
+        for _ in 0..50 {
+            sac.update_with_critic_loss(&actor, &batch, |sac, actor, b, alpha| critic_loss(&config, sac, actor, b, &expert, alpha))
+                .unwrap();
+        }
+        let objective = IqLearn::new(config, crate::replay::ReplayBuffer::new(1, 2, 1));
+        let file = objective.reward_file(&sac, (&arch, &actor_vs)).unwrap().unwrap();
+        let (_, read) = irl_core::nets::LearnedReward::from_bytes(&file, Device::Cpu).unwrap();
+        let states = t(&[1.0, 0.0, 0.0, 1.0, 1.0, 0.0]).view([3, 2]);
+        let actions = t(&[0.0, 1.0, 1.0]).view([3, 1]);
+        let next = t(&[1.0, 0.0, 0.0, 1.0, 0.0, 1.0]).view([3, 2]);
+        let dones = t(&[0.0, 0.0, 1.0]);
+        let alpha = sac.temperature();
+        let value = tch::no_grad(|| sac.soft_value(&actor, &next, alpha, false));
+        let want = tch::no_grad(|| sac.q(&states, &actions) - value * (dones.ones_like() - &dones) * 0.9);
+        let got = read.transition_reward(&states, &actions, &next, &dones);
+        let (got, want) = (Vec::<f32>::try_from(got).unwrap(), Vec::<f32>::try_from(want).unwrap());
+        for (g, w) in got.iter().zip(&want) {
+            assert!((g - w).abs() < 1e-6, "{got:?} against the live networks' {want:?}");
+        }
+    }
 }
