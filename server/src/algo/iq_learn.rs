@@ -203,10 +203,9 @@ mod tests {
         (batch, t(&expert))
     }
 
-    /// The implied reward r(s, a) = Q(s, a) - γ V(s') of both actions in
-    /// both states, and π(1|s), after 1,500 updates.
-    fn learn_two_state(mode: IqMode) -> ([[f64; 2]; 2], [f64; 2]) {
-        let arch = PolicyArch {
+    /// The policy of the two-state MDP: one-hot states, two actions.
+    fn two_state_policy() -> PolicyArch {
+        PolicyArch {
             obs_dim: 2,
             action_space: Space::Discrete { n: 2 },
             hidden: vec![16],
@@ -215,7 +214,13 @@ mod tests {
             init_log_std: 0.0,
             normalize_observations: false,
             squash: false,
-        };
+        }
+    }
+
+    /// The implied reward r(s, a) = Q(s, a) - γ V(s') of both actions in
+    /// both states, and π(1|s), after 1,500 updates.
+    fn learn_two_state(mode: IqMode) -> ([[f64; 2]; 2], [f64; 2]) {
+        let arch = two_state_policy();
         let actor_vs = nn::VarStore::new(Device::Cpu);
         let mut init = Pcg64::seed_from_u64(3);
         let actor = PolicyNet::new(&actor_vs.root(), &arch, &mut init);
@@ -277,16 +282,7 @@ mod tests {
         // After a few updates of the two-state MDP: reward.safetensors read
         // back (as `[reward] from` reads it) against min Q(s, a) - γ V(s')
         // computed from the live critics and policy.
-        let arch = PolicyArch {
-            obs_dim: 2,
-            action_space: Space::Discrete { n: 2 },
-            hidden: vec![16],
-            activation: Activation::Relu,
-            state_dependent_std: false,
-            init_log_std: 0.0,
-            normalize_observations: false,
-            squash: false,
-        };
+        let arch = two_state_policy();
         let actor_vs = nn::VarStore::new(Device::Cpu);
         let mut init = Pcg64::seed_from_u64(5);
         let actor = PolicyNet::new(&actor_vs.root(), &arch, &mut init);
