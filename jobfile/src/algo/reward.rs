@@ -1,5 +1,6 @@
 //! `[reward]` of an `algo = "rl"` job: train on a reward another job learned
-//! instead of the environment's (the reward's transfer to a changed world:
+//! (`from` a job on this server, or a reward file uploaded with the job:
+//! `path`) instead of the environment's (the reward's transfer to a changed world:
 //! AIRL's protocol). The reward is computed on the learner from the other
 //! job's reward.safetensors as that job computes it
 //! (server/src/algo/transferred.rs): GAIL's function of D, DAC's logit,
@@ -38,9 +39,9 @@ pub struct RewardFrom {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub gail_reward: Option<GailReward>,
     /// On-policy optimizers only: train on r - τ log π(a|s), the reward
-    /// with the entropy term of the maximum-entropy RL that AIRL's and
-    /// GCL's own policies were trained with (τ = 1 there: their policy
-    /// maximizes f - log π). 0 (the default): the reward alone.
+    /// with the entropy term of the maximum-entropy RL that AIRL's own
+    /// policy was trained with (it maximizes f - log π: τ = 1), and GCL's
+    /// (τ = its `entropy_weight`). 0 (the default): the reward alone.
     #[serde(default, skip_serializing_if = "is_zero")]
     pub entropy_bonus: f64,
 }
