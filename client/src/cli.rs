@@ -493,7 +493,7 @@ pub(crate) enum DemosCommand {
         #[arg(required_unless_present = "csv")]
         source: Option<PathBuf>,
         /// The CSV log (the same as `--from csv SOURCE`).
-        #[arg(long, conflicts_with = "source")]
+        #[arg(long, conflicts_with_all = ["source", "format"])]
         csv: Option<PathBuf>,
         /// The environment: CSV logs are uav-landing's (the default); a
         /// Minari dataset names its own (this overrides it); imitation's
