@@ -125,17 +125,11 @@ fn check_spaces(demos: &Demos, obs: &Space, act: &Space, source: &Path) -> anyho
     if have != want {
         bail!("{}: observations have {have} numbers, {env}'s {want}", source.display());
     }
-    if describe(&demos.action_space) != describe(act) {
-        bail!("{}: actions are {}, {env}'s are {}", source.display(), describe(&demos.action_space), describe(act));
+    let (have, want) = (demos.action_space.describe(), act.describe());
+    if have != want {
+        bail!("{}: actions are {have}, {env}'s are {want}", source.display());
     }
     Ok(())
-}
-
-fn describe(space: &Space) -> String {
-    match space {
-        Space::Discrete { n } => format!("Discrete({n})"),
-        Space::Box { low, .. } => format!("a Box of {}", low.len()),
-    }
 }
 
 fn partial_path(out: &Path) -> PathBuf {
