@@ -5,6 +5,7 @@ world carried over, RL on the changed world's true reward, and random.
 
     python3 bench/transfer.py --pair lunarlander-wind [--seeds 1 2 3] [--steps 1000000] [--demos 10]
         [--off-policy-steps 0] [--variants] [--same-world] [--keep DIR]
+        [--rewards airl-absorbing gcl ...] [--demos-file KEPT/demos.safetensors]
     python3 bench/transfer.py --pair lunarlander-wind --rescore DIR   # the cells again, from a --keep folder
 
 For each seed, on one irl-server with two Rust workers (a fresh data
@@ -103,6 +104,12 @@ ON_POLICY_REWARDS = {
     "airl": ("airl", "[airl]\nstate_only = false"),
     "gail": ("gail", "[gail]\nreward = \"neg_log_one_minus_d\""),
     "gcl": ("gcl", "[gcl]\nloss = \"discriminator\""),
+}
+# --rewards may also name these: AIRL with an absorbing state ([airl]
+# absorbing), whose reward values an episode's end.
+MORE_REWARDS = {
+    "airl-absorbing": ("airl", "[airl]\nstate_only = false\nabsorbing = true"),
+    "airl-state-only-absorbing": ("airl", "[airl]\nstate_only = true\nabsorbing = true"),
 }
 # --variants: other readings of the same reward files ([reward] airl_reward,
 # gail_reward): AIRL's shaped f, and GAIL's D as log D (a cost per step).
@@ -226,7 +233,7 @@ def one_seed(server, pair, dir, demos, seed, budgets, options):
     test_real = pair.get("test_real", test)
     cells["(a) BC policy"] = evaluate(out / "policy.safetensors", test_real)
     rewards = {}
-    for name, (algo, table) in pair.get("rewards", ON_POLICY_REWARDS).items():
+    for name, (algo, table) in chosen_rewards(pair, options.rewards).items():
         job_id, out, summary = server.job(dir, f"{name}-{seed}", on_policy(pair, algo, seed, train, steps, table + "\n" + demo_table))
         rewards[name] = job_id
         print(f"  seed {seed} {name} in the train world: {summary['final_return_mean']:.1f} ({summary['_seconds']:.0f} s)", flush=True)
@@ -262,10 +269,22 @@ def one_seed(server, pair, dir, demos, seed, budgets, options):
     return cells
 
 
+def chosen_rewards(pair, names):
+    """The pair's reward learners (name: (algo, table)), or those `names`
+    (--rewards) choose of them and of MORE_REWARDS."""
+    every = {**pair.get("rewards", ON_POLICY_REWARDS), **MORE_REWARDS}
+    if not names:
+        return pair.get("rewards", ON_POLICY_REWARDS)
+    unknown = [n for n in names if n not in every]
+    if unknown:
+        sys.exit(f"--rewards: {', '.join(unknown)} unknown; choose from {', '.join(every)}")
+    return {n: every[n] for n in names}
+
+
 def label_of(tag):
     """A (b) row's label from its folder's tag: "airl-reward" (or, from
     before the variants, "airl"), "airl-f", "gail-log-D"."""
-    for name in [*ON_POLICY_REWARDS, "iq_learn"]:
+    for name in [*ON_POLICY_REWARDS, *MORE_REWARDS, "iq_learn"]:
         if tag in (name, f"{name}-reward"):
             return f"{name}'s reward"
     for label, _ in VARIANTS.values():
@@ -286,7 +305,7 @@ def rescore(pair, dir, seeds):
                 cells[row] = evaluate(dir / f"{name}-{seed}" / "policy.safetensors", test)
         # Not the protocol's (a), but what it begs: the IRL jobs' own
         # policies, carried over as BC's and GAIL's are.
-        for name in ("airl", "airl-state-only", "gcl"):
+        for name in ("airl", "airl-state-only", "gcl", *MORE_REWARDS):
             if (dir / f"{name}-{seed}" / "policy.safetensors").exists():
                 cells[f"(a+) {name}'s own policy"] = evaluate(dir / f"{name}-{seed}" / "policy.safetensors", test)
         for folder in sorted(dir.glob(f"rl-on-*-{seed}")):
@@ -313,7 +332,7 @@ def train_world_scores(pair, dir, seeds):
     print(f"\nin the train world: {whose} {expert:.1f}, random {random:.1f}")
     print("| policy in the train world | " + " | ".join(f"seed {s}" for s in seeds) + " | mean normalized |")
     print("|---|" + "---|" * (len(seeds) + 1))
-    for name in ["bc", *ON_POLICY_REWARDS, "dac"]:
+    for name in ["bc", *ON_POLICY_REWARDS, *MORE_REWARDS, "dac"]:
         folders = [dir / f"{name}-{s}" / "policy.safetensors" for s in seeds]
         if not all(f.exists() for f in folders):
             continue
@@ -350,6 +369,9 @@ def main():
     p.add_argument("--variants", action="store_true", help="also train on AIRL's shaped f and on GAIL's D as log D")
     p.add_argument("--same-world", action="store_true", help="also train on each reward in the train world (printed, not tabled)")
     p.add_argument("--rescore", type=Path, help="score the policies of a --keep folder again, training nothing")
+    p.add_argument("--rewards", nargs="+", metavar="NAME",
+                   help=f"only these reward learners (of {', '.join([*ON_POLICY_REWARDS, *MORE_REWARDS])}); GAIL's policy is carried over only if gail is one")
+    p.add_argument("--demos-file", type=Path, help="these demos (e.g. a kept run's demos.safetensors) instead of training an expert")
     args = p.parse_args()
     pair = PAIRS[args.pair]
     if args.rescore:
@@ -363,7 +385,7 @@ def main():
         dir.mkdir(parents=True, exist_ok=True)
         server = Server(dir / "data")
         try:
-            demos = expert_demos(server, pair, dir, args.demos, args.expert_steps)
+            demos = args.demos_file.resolve() if args.demos_file else expert_demos(server, pair, dir, args.demos, args.expert_steps)
             if pair.get("logs"):
                 pair = learned_worlds(server, pair, dir)
             per_seed = [one_seed(server, pair, dir, demos, seed, (args.steps, args.off_policy_steps), args) for seed in args.seeds]

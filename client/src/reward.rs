@@ -40,6 +40,11 @@ struct Score {
     /// Why there is no EPIC distance, when there is none.
     #[serde(skip_serializing_if = "Option::is_none")]
     epic_not_measured: Option<String>,
+    /// What ending an episode is worth under the reward, γ / (1 - γ) r(s_a),
+    /// which it adds to a terminal step, where it learned an absorbing state
+    /// (GCL's, AIRL's with `absorbing`); absent where an end is worth 0.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    absorbing_value: Option<f64>,
 }
 
 /// The demo file's steps as transitions: (observations, actions, next
@@ -113,7 +118,8 @@ fn score(
             (distance, distance.is_none().then(|| "one of the two rewards is constant on these steps".to_string()))
         }
     };
-    Ok(Score { kind: learned.kind, steps: steps.dones.len(), pearson, env: env_id, epic, epic_not_measured })
+    let absorbing_value = learned.absorbing_value();
+    Ok(Score { kind: learned.kind, steps: steps.dones.len(), pearson, env: env_id, epic, epic_not_measured, absorbing_value })
 }
 
 #[cfg(feature = "embedded")]
@@ -154,6 +160,11 @@ mod learned {
             Ok(Vec::<f32>::try_from(r.contiguous().view([-1]))?.into_iter().map(f64::from).collect())
         }
 
+        /// What a terminal step adds: the absorbing state's value, if any.
+        pub(super) fn absorbing_value(&self) -> Option<f64> {
+            self.net.absorbing_value(Device::Cpu).map(|v| v.double_value(&[0]))
+        }
+
         /// The (s, a) reward EPIC compares, of rows.
         pub(super) fn epic_rewards(&self, r: &irl_core::epic::Rows, obs_dim: usize, space: &Space) -> Vec<f64> {
             let obs = Tensor::from_slice(&r.obs).view([-1, obs_dim as i64]);
@@ -188,6 +199,10 @@ mod learned {
 
         pub(super) fn epic_rewards(&self, _r: &irl_core::epic::Rows, _obs_dim: usize, _space: &Space) -> Vec<f64> {
             Vec::new()
+        }
+
+        pub(super) fn absorbing_value(&self) -> Option<f64> {
+            None
         }
     }
 }

@@ -150,6 +150,12 @@ pub enum RewardArch {
         potential_hidden: Vec<usize>,
         /// The nonlinearity after each hidden layer of g and of h.
         activation: Activation,
+        /// Trained with an absorbing state (`[airl] absorbing`): g has the
+        /// absorbing-state flag as a last input, and a terminal step's
+        /// reward adds g(s_a)'s value of staying there, γ / (1 - γ) g(s_a),
+        /// with this γ. Absent (and not written) otherwise.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        absorbing_gamma: Option<f64>,
     },
     /// GCL: the cost c([norm(s), a, 0]) (the last input is the absorbing-
     /// state flag); the reward is -c.
@@ -162,6 +168,12 @@ pub enum RewardArch {
         hidden: Vec<usize>,
         /// The nonlinearity after each hidden layer.
         activation: Activation,
+        /// `[gcl] gamma`: a terminal step's reward adds -γ / (1 - γ) c_abs,
+        /// the cost of staying in the absorbing state, as GCL's own policy
+        /// was rewarded. Absent in files written before it was recorded:
+        /// their reward is -c alone.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        absorbing_gamma: Option<f64>,
     },
     /// IQ-Learn: twin soft critics Q1, Q2 (ReLU, on the raw observation)
     /// and the policy π; the reward of a transition is

@@ -527,9 +527,12 @@ pub fn gail_reward(logits: &Tensor, kind: GailReward) -> Tensor {
 
 /// AIRL's two networks: the reward g (of the state, or of state and action)
 /// and the potential h that absorbs the shaping, on normalized states.
+/// With an absorbing state, g takes its flag as a last input (0 for real
+/// states); h does not, as h(s_a) = 0: the terminal cut of the shaping.
 pub struct AirlNets {
     action_space: Space,
     state_only: bool,
+    absorbing_flag: bool,
     /// The running statistics g and h normalize states with; public so that
     /// the trainer can fold its batches into them.
     pub obs_norm: RunningNorm,
@@ -537,34 +540,59 @@ pub struct AirlNets {
     h: nn::Sequential,
 }
 
+/// The widths of AIRL's two networks and their nonlinearity.
+pub struct AirlWidths<'a> {
+    /// g's hidden layers, input side first.
+    pub reward_hidden: &'a [usize],
+    /// h's hidden layers, input side first.
+    pub potential_hidden: &'a [usize],
+    /// The nonlinearity after each hidden layer of both.
+    pub activation: Activation,
+}
+
 impl AirlNets {
-    /// Builds g (`g.*`: input the normalized state, and the encoded action
-    /// unless `state_only`), h (`h.*`: input the normalized state) and their
-    /// statistics (`obs_norm.*`) under `path`, initial weights drawn from
-    /// `rng`.
-    #[allow(clippy::too_many_arguments)]
+    /// Builds g (`g.*`: input the normalized state, the encoded action
+    /// unless `state_only`, and the absorbing flag if `absorbing_flag`),
+    /// h (`h.*`: input the normalized state) and their statistics
+    /// (`obs_norm.*`) under `path`, initial weights drawn from `rng`.
     pub fn new(
         path: &nn::Path,
-        obs_dim: usize,
-        action_space: &Space,
-        state_only: bool,
-        reward_hidden: &[usize],
-        potential_hidden: &[usize],
-        activation: Activation,
+        (obs_dim, action_space): (usize, &Space),
+        (state_only, absorbing_flag): (bool, bool),
+        widths: &AirlWidths,
         rng: &mut Pcg64,
     ) -> Self {
-        let reward_input = obs_dim + if state_only { 0 } else { action_space.encoded_dim() };
+        let reward_input = obs_dim + if state_only { 0 } else { action_space.encoded_dim() } + usize::from(absorbing_flag);
         let obs_norm = RunningNorm::new(&(path / "obs_norm"), obs_dim);
-        let g = mlp(&(path / "g"), reward_input, reward_hidden, 1, activation, 1.0, rng);
-        let h = mlp(&(path / "h"), obs_dim, potential_hidden, 1, activation, 1.0, rng);
-        Self { action_space: action_space.clone(), state_only, obs_norm, g, h }
+        let g = mlp(&(path / "g"), reward_input, widths.reward_hidden, 1, widths.activation, 1.0, rng);
+        let h = mlp(&(path / "h"), obs_dim, widths.potential_hidden, 1, widths.activation, 1.0, rng);
+        Self { action_space: action_space.clone(), state_only, absorbing_flag, obs_norm, g, h }
     }
 
-    /// The learned reward g(s) (or g(s, a)), `[n]`.
+    /// The learned reward g(s) (or g(s, a)) of real states, `[n]`.
     pub fn reward(&self, obs: &Tensor, actions: &Tensor) -> Tensor {
-        let s = self.obs_norm.normalize(obs);
-        let input = if self.state_only { s } else { Tensor::cat(&[s, encode_actions(actions, &self.action_space)], 1) };
-        self.g.forward(&input).squeeze_dim(-1)
+        let mut input = vec![self.obs_norm.normalize(obs)];
+        if !self.state_only {
+            input.push(encode_actions(actions, &self.action_space));
+        }
+        if self.absorbing_flag {
+            input.push(obs.zeros_like().narrow(1, 0, 1));
+        }
+        self.g.forward(&Tensor::cat(&input, 1)).squeeze_dim(-1)
+    }
+
+    /// g(s_a), the reward of one step in the absorbing state (its
+    /// normalized state and action code zero, the flag 1), `[count]`
+    /// copies; None without the flag.
+    pub fn absorbing_reward(&self, count: i64, device: Device) -> Option<Tensor> {
+        if !self.absorbing_flag {
+            return None;
+        }
+        let width = self.obs_norm.dim() + if self.state_only { 0 } else { self.action_space.encoded_dim() };
+        let mut input = vec![0f32; width + 1];
+        input[width] = 1.0;
+        let row = Tensor::from_slice(&input).to_device(device).view([1, -1]);
+        Some(self.g.forward(&row).view([1]).repeat([count]))
     }
 
     /// The potential h(s), `[n]`.
@@ -619,8 +647,10 @@ pub struct LearnedReward {
 
 enum RewardNet {
     Gail(Discriminator, GailReward),
-    Airl(AirlNets),
-    Gcl(CostNet),
+    /// With γ of its absorbing state, if it has one.
+    Airl(AirlNets, Option<f64>),
+    /// With `[gcl] gamma`, if the file records it.
+    Gcl(CostNet, Option<f64>),
     IqLearn(Box<IqNets>),
 }
 
@@ -636,11 +666,13 @@ impl LearnedReward {
                 let build = if *absorbing_flag { Discriminator::with_absorbing_flag } else { Discriminator::new };
                 RewardNet::Gail(build(&root, *obs_dim, action_space, hidden, *activation, init), *reward)
             }
-            RewardArch::Airl { obs_dim, action_space, state_only, reward_hidden, potential_hidden, activation } => RewardNet::Airl(
-                AirlNets::new(&root, *obs_dim, action_space, *state_only, reward_hidden, potential_hidden, *activation, init),
-            ),
-            RewardArch::Gcl { obs_dim, action_space, hidden, activation } => {
-                RewardNet::Gcl(CostNet::new(&root, *obs_dim, action_space, hidden, *activation, init))
+            RewardArch::Airl { obs_dim, action_space, state_only, reward_hidden, potential_hidden, activation, absorbing_gamma } => {
+                let widths = AirlWidths { reward_hidden, potential_hidden, activation: *activation };
+                let nets = AirlNets::new(&root, (*obs_dim, action_space), (*state_only, absorbing_gamma.is_some()), &widths, init);
+                RewardNet::Airl(nets, *absorbing_gamma)
+            }
+            RewardArch::Gcl { obs_dim, action_space, hidden, activation, absorbing_gamma } => {
+                RewardNet::Gcl(CostNet::new(&root, *obs_dim, action_space, hidden, *activation, init), *absorbing_gamma)
             }
             RewardArch::IqLearn { obs_dim, action_space, critic_hidden, policy, gamma, temperature } => RewardNet::IqLearn(Box::new(
                 IqNets::new(&root, *obs_dim, action_space, critic_hidden, policy, (*gamma, *temperature), init),
@@ -669,29 +701,50 @@ impl LearnedReward {
     pub fn reward(&self, obs: &Tensor, actions: &Tensor) -> Tensor {
         tch::no_grad(|| match &self.net {
             RewardNet::Gail(d, kind) => gail_reward(&d.logits(obs, actions), *kind),
-            RewardNet::Airl(nets) => nets.reward(obs, actions),
-            RewardNet::Gcl(cost) => -cost.cost(obs, actions),
+            RewardNet::Airl(nets, _) => nets.reward(obs, actions),
+            RewardNet::Gcl(cost, _) => -cost.cost(obs, actions),
             RewardNet::IqLearn(iq) => iq.reward(obs, actions, obs, &obs.zeros_like().narrow(1, 0, 1).squeeze_dim(1)),
         })
     }
 
     /// The learned reward of each transition (s, a, s', done): IQ-Learn's
-    /// min Q(s, a) - γ (1 - done) V(s'); the others' [`Self::reward`].
+    /// min Q(s, a) - γ (1 - done) V(s'); the others' [`Self::reward`], plus
+    /// on a terminal step the value of the absorbing state where the reward
+    /// has one ([`Self::absorbing_value`]).
     pub fn transition_reward(&self, obs: &Tensor, actions: &Tensor, next_obs: &Tensor, dones: &Tensor) -> Tensor {
         match &self.net {
             RewardNet::IqLearn(iq) => tch::no_grad(|| iq.reward(obs, actions, next_obs, dones)),
-            _ => self.reward(obs, actions),
+            _ => match self.absorbing_value(obs.device()) {
+                Some(value) => self.reward(obs, actions) + dones * value,
+                None => self.reward(obs, actions),
+            },
         }
+    }
+
+    /// What ending an episode is worth, where the reward learned it with an
+    /// absorbing state s_a: the discounted reward of staying in s_a for
+    /// ever, γ / (1 - γ) r(s_a) (AIRL's g(s_a); GCL's -c_abs), as the job
+    /// that learned it rewarded its own terminal steps. Without it an end is
+    /// worth 0, and a reward that is negative on the demos' own steps pays a
+    /// fresh policy to end early (docs/RESULTS.md, "Reward transfer").
+    pub fn absorbing_value(&self, device: Device) -> Option<Tensor> {
+        let weight = |gamma: f64| gamma / (1.0 - gamma);
+        tch::no_grad(|| match &self.net {
+            RewardNet::Airl(nets, Some(gamma)) => nets.absorbing_reward(1, device).map(|g| g * weight(*gamma)),
+            RewardNet::Gcl(cost, Some(gamma)) => Some(-cost.absorbing_cost(1, device) * weight(*gamma)),
+            _ => None,
+        })
     }
 
     /// AIRL's shaped reward f = g + γ (1 - done) h(s') - h(s), what its
     /// discriminator scored (g alone is the reward it disentangled); None
     /// for the other kinds, which have no potential.
     pub fn airl_shaped_reward(&self, obs: &Tensor, actions: &Tensor, next_obs: &Tensor, dones: &Tensor, gamma: f64) -> Option<Tensor> {
-        let RewardNet::Airl(nets) = &self.net else { return None };
+        let RewardNet::Airl(nets, _) = &self.net else { return None };
+        let g = self.transition_reward(obs, actions, next_obs, dones);
         Some(tch::no_grad(|| {
             let not_done = dones.ones_like() - dones;
-            nets.reward(obs, actions) + nets.potential(next_obs) * not_done * gamma - nets.potential(obs)
+            g + nets.potential(next_obs) * not_done * gamma - nets.potential(obs)
         }))
     }
 

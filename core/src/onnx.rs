@@ -101,9 +101,10 @@ pub fn reward_graph(reward_file: &[u8]) -> Result<Vec<u8>, OnnxError> {
             let logit = graph.reward_net(&file, "net", (&code, &space, obs_dim), usize::from(*absorbing_flag), *activation)?;
             graph.gail_reward(&logit, *reward)
         }
-        RewardArch::Airl { state_only, activation, .. } => {
+        RewardArch::Airl { state_only, activation, absorbing_gamma, .. } => {
             let code = if *state_only { None } else { Some((code.as_str(), &space)) };
-            graph.airl_reward(&file, code, obs_dim, *activation)?
+            // As DAC's, an absorbing flag input is 0 in every real state.
+            graph.airl_reward(&file, code, (obs_dim, usize::from(absorbing_gamma.is_some())), *activation)?
         }
         RewardArch::Gcl { activation, .. } => {
             let cost = graph.reward_net(&file, "cost", (&code, &space, obs_dim), 1, *activation)?;
@@ -260,7 +261,7 @@ impl GraphBuilder {
         &mut self,
         file: &TensorFile<'_>,
         code: Option<(&str, &Space)>,
-        obs_dim: usize,
+        (obs_dim, flag_inputs): (usize, usize),
         activation: Activation,
     ) -> Result<String, OnnxError> {
         let s = self.normalized(file, "", "observation", obs_dim)?;
@@ -268,7 +269,7 @@ impl GraphBuilder {
             Some((code, space)) => (self.node("Concat", &[&s, code], vec![int_attribute("axis", 1)], ""), obs_dim + space.encoded_dim()),
             None => (s, obs_dim),
         };
-        let (out, _) = self.mlp(file, "g", (x, width), 0, activation)?;
+        let (out, _) = self.mlp(file, "g", (x, width), flag_inputs, activation)?;
         Ok(self.flat(&out))
     }
 

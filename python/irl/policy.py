@@ -37,9 +37,17 @@ reward.safetensors: "format" = "irl-reward/1", "arch" = JSON with "kind":
           or the logit itself ("logit", DAC's, whose net takes a last input,
           the absorbing-state flag, 0 for real states: "absorbing_flag": true)
     airl: reward = g(norm(s)) (state_only) or g([norm(s), onehot(a)]);
-          h, the shaping potential, is not part of the reward
+          h, the shaping potential, is not part of the reward. Trained with
+          an absorbing state ("absorbing_gamma": gamma), g takes the flag
+          as a last input, 0 for real states
     gcl:  reward = -cost([norm(s), onehot(a), 0]) (the last input is the
           absorbing-state flag, 0 for real states)
+
+    Where the arch has "absorbing_gamma" (AIRL with one; GCL), a terminal
+    transition's reward (LearnedReward.transition, done = 1) adds the value
+    of staying in the absorbing state for ever, gamma / (1 - gamma) r(s_a),
+    with r(s_a) the network on a zero state and action and the flag 1:
+    g(s_a), or -cost(s_a).
     iq_learn: r(s, a, s') = min Q(s, a) - gamma (1 - done) V(s') from the twin
           critics q1, q2 (ReLU networks on the raw observation, one output
           per action) and the policy (its tensors under "policy."), with
@@ -283,16 +291,31 @@ class LearnedReward:
                 return logit
             return -np.logaddexp(0.0, -logit)
         if self.kind == "airl":
-            x = s if self.arch["state_only"] else np.concatenate([s, a], axis=1)
+            flag = [np.zeros((s.shape[0], 1))] if "absorbing_gamma" in self.arch else []
+            x = np.concatenate([s, *([] if self.arch["state_only"] else [a]), *flag], axis=1)
             return self.net(x)[:, 0]
         flag = np.zeros((s.shape[0], 1))
         return -self.net(np.concatenate([s, a, flag], axis=1))[:, 0]
 
+    def absorbing_value(self) -> float:
+        """What ending an episode is worth: gamma / (1 - gamma) r(s_a) where
+        the reward learned an absorbing state ("absorbing_gamma"), else 0."""
+        gamma = self.arch.get("absorbing_gamma")
+        if gamma is None or self.kind not in ("airl", "gcl"):
+            return 0.0
+        width = self.obs_dim + (0 if self.kind == "airl" and self.arch["state_only"] else self.action_space.encoded_dim)
+        row = np.zeros((1, width + 1))
+        row[0, width] = 1.0
+        r = self.net(row)[0, 0]
+        return float(gamma / (1.0 - gamma) * (r if self.kind == "airl" else -r))
+
     def transition(self, observations, actions, next_observations, dones) -> np.ndarray:
         """The learned reward of each transition (s, a, s', done): IQ-Learn's
-        min Q(s, a) - gamma (1 - done) V(s'); the others' (s, a) reward."""
+        min Q(s, a) - gamma (1 - done) V(s'); the others' (s, a) reward,
+        plus `absorbing_value()` where done."""
         if self.kind != "iq_learn":
-            return self(observations, actions)
+            ended = np.asarray(dones, dtype=np.float64).reshape(-1)
+            return self(observations, actions) + ended * self.absorbing_value()
         obs = _rows(observations, self.obs_dim, "observations")
         next_obs = _rows(next_observations, self.obs_dim, "next_observations")
         return self.iq.reward(obs, actions, next_obs, np.asarray(dones, dtype=np.float64).reshape(-1))

@@ -3,7 +3,7 @@ artifacts; run by tests/tests/python_sdk.rs, which prepares both:
 
     python sdk_checks.py client SERVER_URL WORKDIR
     python sdk_checks.py policy POLICY.safetensors DEMOS.safetensors
-    python sdk_checks.py reward REWARD.safetensors SCORES.csv DEMOS.safetensors
+    python sdk_checks.py reward REWARD.safetensors SCORES.csv DEMOS.safetensors SCORE.json
 
 Each prints what it measured and exits non-zero on a failed check.
 """
@@ -184,8 +184,11 @@ def check_policy(policy_path: str, demos_path: str) -> None:
     assert worst < 1e-5, worst
 
 
-def check_reward(reward_path: str, scores_csv: str, demos_path: str) -> None:
-    """The learned reward computed here against `irl demos score`'s."""
+def check_reward(reward_path: str, scores_csv: str, demos_path: str, score_json: str) -> None:
+    """The learned reward computed here against `irl demos score`'s, and
+    its transitions' (a terminal step's absorbing value included) against
+    `irl reward score`'s report (its JSON): the absorbing value, and the
+    Pearson correlation with the recorded rewards."""
     reward = LearnedReward.load(reward_path)
     demos = read(demos_path)
     obs = np.concatenate([e.observations for e in demos.episodes])
@@ -198,8 +201,36 @@ def check_reward(reward_path: str, scores_csv: str, demos_path: str) -> None:
     worst = float(np.max(np.abs(ours - theirs) / np.maximum(1.0, np.abs(theirs))))
     print(f"reward {reward.kind}: {len(ours)} steps, max |difference| {worst:.2e} (relative beyond 1), mean {ours.mean():.4f}")
     assert len(ours) == len(theirs) and worst < 1e-5, worst
+    score = json.loads(score_json)
+    theirs_value, ours_value = score.get("absorbing_value"), reward.absorbing_value()
+    print(f"reward {reward.kind}: absorbing value {ours_value:.6f}, irl reward score's {theirs_value}")
+    if theirs_value is None:
+        assert ours_value == 0.0, ours_value
+    else:
+        assert abs(ours_value - theirs_value) <= 1e-5 * max(1.0, abs(theirs_value)), (ours_value, theirs_value)
+    if score["pearson"] is not None:
+        check_transition_correlation(reward, demos, score["pearson"])
     if reward.kind == "iq_learn":
         check_iq_learn_transitions(reward, demos)
+
+
+def check_transition_correlation(reward: LearnedReward, demos, pearson: float) -> None:
+    """`reward.transition` on the demos' steps (done on the last step of a
+    terminated episode) correlates with their recorded rewards as `irl
+    reward score` found."""
+    obs, actions, next_obs, dones, recorded = [], [], [], [], []
+    for e in demos.episodes:
+        obs.append(e.observations)
+        actions.append(e.actions)
+        next_obs.append(np.concatenate([e.observations[1:], np.asarray(e.final_observation).reshape(1, -1)]))
+        ended = np.zeros(len(e.observations))
+        ended[-1] = 1.0 if e.terminated else 0.0
+        dones.append(ended)
+        recorded.append(e.rewards)
+    values = reward.transition(np.concatenate(obs), np.concatenate(actions), np.concatenate(next_obs), np.concatenate(dones))
+    ours = float(np.corrcoef(values, np.concatenate(recorded))[0, 1])
+    print(f"reward {reward.kind}: transitions' Pearson {ours:.6f}, irl reward score's {pearson:.6f}")
+    assert abs(ours - pearson) < 1e-4, (ours, pearson)
 
 
 def check_iq_learn_transitions(reward: LearnedReward, demos) -> None:

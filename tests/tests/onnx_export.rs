@@ -130,6 +130,7 @@ fn every_learned_reward_as_onnx_gives_irls_reward() {
         ("gail", "Pendulum-v1", "[gail]\nreward = \"logit\"\n"),
         ("airl", "CartPole-v1", "[airl]\nstate_only = false\n"),
         ("airl", "Pendulum-v1", "[airl]\nstate_only = true\n"),
+        ("airl", "CartPole-v1", "[airl]\nabsorbing = true\n"),
         ("gcl", "Pendulum-v1", ""),
         ("gcl", "CartPole-v1", ""),
         ("dac", "CartPole-v1", ""),
@@ -150,7 +151,7 @@ fn every_learned_reward_as_onnx_gives_irls_reward() {
         assert!(report["spread"].as_f64().unwrap() > 1e-4, "{name}: {report}");
         check_reward_score(&name, &reward, demos, &scores_of(&tmp.path().join(format!("scores-{k}.csv"))), algo == "iq_learn");
     }
-    // Nine jobs came and went, DAC's and IQ-Learn's with actors the hub
+    // Ten jobs came and went, DAC's and IQ-Learn's with actors the hub
     // took back as each ended: the worker answered each Cancel at once and
     // was never disconnected for it (it was, before the hub recorded a task
     // as taken back ahead of telling the worker).

@@ -211,7 +211,15 @@ fn the_numpy_runtime_computes_the_rust_policies_log_probs_and_learned_rewards() 
     let dac = off_policy_job("dac", "CartPole-v1", "", &demos_table);
     // IQ-Learn's reward is its critics and policy (reward.safetensors as the server writes it).
     let iq_learn = off_policy_job("iq_learn", "CartPole-v1", "", &format!("{demos_table}[iq_learn]\nmode = \"online\"\n"));
-    let kinds = [("gail", ""), ("airl", ""), ("airl", "[airl]\nstate_only = true\n"), ("gcl", ""), ("dac", ""), ("iq_learn", "")];
+    let kinds = [
+        ("gail", ""),
+        ("airl", ""),
+        ("airl", "[airl]\nstate_only = true\n"),
+        ("airl", "[airl]\nabsorbing = true\n"),
+        ("gcl", ""),
+        ("dac", ""),
+        ("iq_learn", ""),
+    ];
     for (algo, extra) in kinds {
         let job = match algo {
             "dac" => dac.clone(),
@@ -227,7 +235,9 @@ fn the_numpy_runtime_computes_the_rust_policies_log_probs_and_learned_rewards() 
             irl(&["demos", "score", demos.to_str().unwrap(), "--reward", reward.to_str().unwrap(), "--out", scores.to_str().unwrap()]),
             "score",
         );
-        run_python(&[checks, "reward", reward.to_str().unwrap(), scores.to_str().unwrap(), demos.to_str().unwrap()], "reward parity");
+        let score = ok(irl(&["reward", "score", reward.to_str().unwrap(), "--demos", demos.to_str().unwrap()]), "reward score");
+        let args = [checks, "reward", reward.to_str().unwrap(), scores.to_str().unwrap(), demos.to_str().unwrap(), score.as_str()];
+        run_python(&args, "reward parity");
     }
     // A reader that stops early (`irl demos score ... | head`) is no error.
     let reward = tmp.path().join("gail-0").join("reward.safetensors");

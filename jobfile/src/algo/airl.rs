@@ -33,6 +33,20 @@ pub struct AirlConfig {
     pub activation: Activation,
     /// L2 penalty on g and h (Adam weight decay).
     pub weight_decay: f64,
+    /// A terminal step leads to an absorbing state s_a whose reward g(s_a)
+    /// is learned like any other (Kostrikov et al. 2019; as `[gcl]` and DAC
+    /// do): its steps join the demo and policy sets as often as their
+    /// episodes terminate, and a terminal step's reward adds the value of
+    /// staying there, γ / (1 - γ) g(s_a) with `absorbing_gamma`. Without it
+    /// an end is worth 0 whatever the demos did, and a g that is negative on
+    /// their steps pays a policy trained on it afresh to end early
+    /// (docs/RESULTS.md, "Reward transfer"). Off by default.
+    pub absorbing: bool,
+    /// γ of the absorbing state's value (weight γ / (1 - γ): 99 steps at
+    /// 0.99), in [0, 1). Not the optimizer's 0.999 by default, for
+    /// `[gcl] gamma`'s reason: one learned number that weighs 999 steps
+    /// swamps the rest of the reward.
+    pub absorbing_gamma: f64,
 }
 
 impl Default for AirlConfig {
@@ -47,6 +61,8 @@ impl Default for AirlConfig {
             potential_hidden: vec![64, 64],
             activation: Activation::Relu,
             weight_decay: 0.0,
+            absorbing: false,
+            absorbing_gamma: 0.99,
         }
     }
 }
@@ -54,7 +70,8 @@ impl Default for AirlConfig {
 impl AirlConfig {
     /// Checks the ranges: `learning_rate` positive, `batch_size` from 1 to
     /// 1,000,000, `updates_per_iteration` at most 100,000, `gamma` in [0, 1] if
-    /// set, the widths of g and h, `weight_decay` non-negative. That `gamma` is
+    /// set, the widths of g and h, `absorbing_gamma` in [0, 1),
+    /// `weight_decay` non-negative. That `gamma` is
     /// the optimizer's is checked with the optimizer's table, by
     /// [`crate::PolicySpec::validate`].
     pub fn validate(&self) -> Result<(), SpecError> {
@@ -69,6 +86,9 @@ impl AirlConfig {
             t.unit_interval(&[("gamma", gamma)])?;
         }
         t.widths(&[("reward_hidden", &self.reward_hidden), ("potential_hidden", &self.potential_hidden)])?;
+        if !(0.0..1.0).contains(&self.absorbing_gamma) {
+            return Err(t.error("absorbing_gamma", format!("must be in [0, 1), got {}", self.absorbing_gamma)));
+        }
         t.non_negative(&[("weight_decay", self.weight_decay)])
     }
 

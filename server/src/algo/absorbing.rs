@@ -1,6 +1,9 @@
 //! Absorbing states (Kostrikov et al. 2019, section 4.2), for the
 //! off-policy imitation objectives whose rewards would otherwise be biased
-//! by how episodes end: DAC (dac.rs) and SQIL (sqil.rs).
+//! by how episodes end: DAC (dac.rs) and SQIL (sqil.rs). The on-policy
+//! reward learners GCL (gcl.rs) and AIRL (airl.rs, `[airl] absorbing`) use
+//! [`absorbing_steps`]: their policies' returns have no bootstrap to carry
+//! s_a's worth, so a terminal step's reward adds it, γ / (1 - γ) r(s_a).
 //!
 //! With the usual terminal cut (y = r, no bootstrap, on a terminal step),
 //! an episode's end is worth exactly 0 whatever the demonstrations did
@@ -22,6 +25,7 @@
 
 use tch::Tensor;
 
+use super::batch::Batch;
 use super::sac::SacBatch;
 use crate::replay::Transitions;
 
@@ -54,6 +58,14 @@ impl AbsorbingRows {
     pub(crate) fn len(&self, action_dim: usize) -> usize {
         self.actions.len() / action_dim.max(1)
     }
+}
+
+/// Absorbing steps to add to `k` steps sampled from `data`, for an
+/// on-policy reward learner (GCL, AIRL) that scores s_a beside the steps:
+/// as many as `data`'s episodes terminate per step.
+pub(crate) fn absorbing_steps(data: &Batch, k: usize) -> i64 {
+    let terminated = data.spans.iter().filter(|s| s.terminated).count();
+    (k as f64 * terminated as f64 / data.len().max(1) as f64).round() as i64
 }
 
 /// `t`'s rows with the flag 0 (a terminal row's next state s_a), then one
@@ -142,6 +154,29 @@ impl FlaggedRows {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn absorbing_steps_follow_how_often_episodes_terminate() {
+        // 30 steps in three segments, two of them ending by termination:
+        // 2 absorbing steps per 30, so 4 (4.27) for 64 sampled steps.
+        let segment = |len: usize, terminated: bool| irl_core::trajectory::Segment {
+            observations: vec![0.0; len],
+            actions: vec![0.0; len],
+            log_probs: vec![0.0; len],
+            env_rewards: vec![0.0; len],
+            final_observation: vec![0.0],
+            terminated,
+            ..Default::default()
+        };
+        let segments = [segment(10, true), segment(15, false), segment(5, true)];
+        let batch = Batch::from_segments(&segments, 1, &irl_core::Space::Discrete { n: 2 }, tch::Device::Cpu);
+        assert_eq!(absorbing_steps(&batch, 64), 4);
+        assert_eq!(absorbing_steps(&batch, 15), 1);
+        assert_eq!(
+            absorbing_steps(&Batch::from_segments(&segments[1..2], 1, &irl_core::Space::Discrete { n: 2 }, tch::Device::Cpu), 64),
+            0
+        );
+    }
 
     #[test]
     fn a_terminal_step_leads_to_the_absorbing_state_which_leads_to_itself() {

@@ -12,6 +12,14 @@
 //! fared on Pendulum).
 //! h is a potential that absorbs the shaping. Observations are normalized by
 //! running statistics, and discrete actions one-hot encoded.
+//!
+//! With `absorbing` (absorbing.rs says why), a terminal step leads to the
+//! absorbing state s_a, where g takes a flag input and h(s_a) = 0 (the
+//! shaping's terminal cut, unchanged): s_a's steps enter both sides of the
+//! discriminator with logit g(s_a) (no action is taken there, log π = 0), as
+//! many per sampled step as that side's episodes terminate per step, and a
+//! terminal step's reward adds γ_a / (1 - γ_a) g(s_a), the value of staying
+//! in s_a for ever.
 
 use crate::checkpoint::State;
 use crate::optim::{Adam, AdamConfig};
@@ -19,11 +27,12 @@ use rand::SeedableRng;
 use rand_pcg::Pcg64;
 use tch::{Kind, Tensor, nn};
 
+use super::absorbing::absorbing_steps;
 use super::batch::{Batch, to_vec};
 use super::gail::discriminator_loss;
 use super::{AlgoError, RewardLearner, RewardStats, check_finite, check_rewards_finite, discriminator_accuracy, sample_rows};
 use irl_core::Space;
-use irl_core::nets::{self, AirlNets, PolicyNet, RewardArch};
+use irl_core::nets::{self, AirlNets, AirlWidths, PolicyNet, RewardArch};
 use irl_jobfile::AirlConfig;
 
 /// AIRL's discriminator logit from its parts: f - log π, with
@@ -54,6 +63,7 @@ impl Airl {
         init: &mut Pcg64,
         seed: u64,
     ) -> Self {
+        let absorbing_gamma = config.absorbing.then_some(config.absorbing_gamma);
         let arch = RewardArch::Airl {
             obs_dim,
             action_space: action_space.clone(),
@@ -61,17 +71,11 @@ impl Airl {
             reward_hidden: config.reward_hidden.clone(),
             potential_hidden: config.potential_hidden.clone(),
             activation: config.activation,
+            absorbing_gamma,
         };
-        let nets = AirlNets::new(
-            &vs.root(),
-            obs_dim,
-            action_space,
-            config.state_only,
-            &config.reward_hidden,
-            &config.potential_hidden,
-            config.activation,
-            init,
-        );
+        let widths =
+            AirlWidths { reward_hidden: &config.reward_hidden, potential_hidden: &config.potential_hidden, activation: config.activation };
+        let nets = AirlNets::new(&vs.root(), (obs_dim, action_space), (config.state_only, config.absorbing), &widths, init);
         let optimizer =
             Adam::with_config(&vs, config.learning_rate, AdamConfig { weight_decay: config.weight_decay, ..Default::default() });
         let gamma = config.discount(optimizer_gamma);
@@ -93,20 +97,40 @@ impl Airl {
             gamma,
         )
     }
+
+    /// The logits of `k` sampled rows of `data` and of as many absorbing
+    /// steps as its episodes terminate there (none without `absorbing`).
+    fn logits_with_absorbing(&mut self, data: &Batch, k: usize, policy: &PolicyNet) -> Tensor {
+        let device = data.obs.device();
+        let rows = sample_rows(&mut self.rng, data.len(), k, device);
+        let logits = self.logits(data, &rows, policy);
+        match self.nets.absorbing_reward(absorbing_steps(data, k), device) {
+            Some(absorbing) => Tensor::cat(&[logits, absorbing], 0),
+            None => logits,
+        }
+    }
+
+    /// The policy's reward of every step of `samples`: the logit, and on a
+    /// terminal step the absorbing state's value.
+    fn policy_rewards(&self, samples: &Batch, policy: &PolicyNet) -> Tensor {
+        let device = samples.obs.device();
+        let logits = self.logits(samples, &Tensor::arange(samples.len() as i64, (Kind::Int64, device)), policy);
+        match self.nets.absorbing_reward(1, device) {
+            Some(g) => logits + &samples.dones * g * (self.config.absorbing_gamma / (1.0 - self.config.absorbing_gamma)),
+            None => logits,
+        }
+    }
 }
 
 impl RewardLearner for Airl {
     fn update(&mut self, expert: &Batch, samples: &Batch, policy: &PolicyNet) -> Result<(Vec<f32>, RewardStats), AlgoError> {
         self.nets.obs_norm.update(&Tensor::cat(&[&expert.obs, &samples.obs], 0));
-        let device = samples.obs.device();
         let k = self.config.batch_size;
         let mut stats = RewardStats::default();
         for _ in 0..self.config.updates_per_iteration {
             super::stop::check()?;
-            let e = sample_rows(&mut self.rng, expert.len(), k, device);
-            let p = sample_rows(&mut self.rng, samples.len(), k, device);
-            let expert_logits = self.logits(expert, &e, policy);
-            let policy_logits = self.logits(samples, &p, policy);
+            let expert_logits = self.logits_with_absorbing(expert, k, policy);
+            let policy_logits = self.logits_with_absorbing(samples, k, policy);
             let loss = discriminator_loss(&expert_logits, &policy_logits);
             stats.loss = check_finite("airl discriminator loss", loss.double_value(&[]))?;
             self.optimizer.zero_grad();
@@ -114,8 +138,7 @@ impl RewardLearner for Airl {
             self.optimizer.step();
             stats.accuracy = discriminator_accuracy(&expert_logits, &policy_logits);
         }
-        let all = Tensor::arange(samples.len() as i64, (Kind::Int64, device));
-        let rewards = tch::no_grad(|| to_vec(&self.logits(samples, &all, policy)));
+        let rewards = tch::no_grad(|| to_vec(&self.policy_rewards(samples, policy)));
         check_rewards_finite("airl reward", &rewards)?;
         Ok((rewards, stats))
     }
@@ -145,6 +168,69 @@ impl RewardLearner for Airl {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use irl_core::arch::{Activation, PolicyArch};
+    use irl_core::trajectory::Segment;
+    use rand::Rng;
+    use tch::Device;
+
+    /// `count` terminated episodes of `len` steps, states drawn alike.
+    fn episodes(count: usize, len: usize, rng: &mut Pcg64) -> Batch {
+        let segments: Vec<Segment> = (0..count)
+            .map(|_| Segment {
+                observations: (0..len * 2).map(|_| rng.random_range(-1.0..1.0)).collect(),
+                actions: (0..len).map(|_| rng.random_range(0..2) as f32).collect(),
+                log_probs: vec![0.5f32.ln(); len],
+                env_rewards: vec![0.0; len],
+                final_observation: vec![0.0; 2],
+                terminated: true,
+                ..Default::default()
+            })
+            .collect();
+        Batch::from_segments(&segments, 2, &Space::Discrete { n: 2 }, Device::Cpu)
+    }
+
+    #[test]
+    fn with_an_absorbing_state_ending_sooner_than_the_demos_costs() {
+        // The demos' and the policy's states are alike; only how often
+        // their episodes end differs: 2 per 100 steps against 10. With 64
+        // steps a side, 1 and 6 absorbing steps join them (absorbing_steps),
+        // so the best D(s_a) is (1/65) / (1/65 + 6/70) = 0.15, a logit
+        // g(s_a) of -1.7; and a terminal step's reward carries 99 of it.
+        let mut rng = Pcg64::seed_from_u64(1);
+        let (expert, samples) = (episodes(2, 50, &mut rng), episodes(10, 10, &mut rng));
+        let space = Space::Discrete { n: 2 };
+        let policy_vs = nn::VarStore::new(Device::Cpu);
+        let arch = PolicyArch {
+            obs_dim: 2,
+            action_space: space.clone(),
+            hidden: vec![8],
+            activation: Activation::Tanh,
+            state_dependent_std: false,
+            init_log_std: 0.0,
+            normalize_observations: false,
+            squash: false,
+        };
+        let policy = PolicyNet::new(&policy_vs.root(), &arch, &mut Pcg64::seed_from_u64(2));
+        let config = AirlConfig {
+            state_only: true,
+            absorbing: true,
+            batch_size: 64,
+            updates_per_iteration: 400,
+            learning_rate: 3e-3,
+            reward_hidden: vec![16],
+            potential_hidden: vec![16],
+            ..Default::default()
+        };
+        let mut airl = Airl::new(config, nn::VarStore::new(Device::Cpu), 2, &space, 0.99, &mut Pcg64::seed_from_u64(3), 4);
+        let (rewards, _) = airl.update(&expert, &samples, &policy).unwrap();
+        let g_abs = airl.nets.absorbing_reward(1, Device::Cpu).unwrap().double_value(&[0]);
+        assert!((-2.6..-0.9).contains(&g_abs), "g(s_a) = {g_abs}, expected about -1.7");
+        let logits = to_vec(&tch::no_grad(|| airl.logits(&samples, &Tensor::arange(100, (Kind::Int64, Device::Cpu)), &policy)));
+        for (t, (r, logit)) in rewards.iter().zip(&logits).enumerate() {
+            let end = if t % 10 == 9 { 99.0 * g_abs } else { 0.0 };
+            assert!((*r as f64 - (*logit as f64 + end)).abs() < 1e-3, "step {t}: {r} against {logit} + {end}");
+        }
+    }
 
     #[test]
     fn logit_is_shaped_reward_minus_log_pi() {

@@ -47,6 +47,7 @@ use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64;
 use tch::{Kind, Tensor, nn};
 
+use super::absorbing::absorbing_steps;
 use super::batch::{Batch, SegmentSpan, to_vec};
 use super::bc::clone_demos;
 use super::gail::discriminator_loss;
@@ -112,8 +113,13 @@ pub(crate) struct Gcl {
 impl Gcl {
     pub(crate) fn new(config: GclConfig, vs: nn::VarStore, obs_dim: usize, action_space: &Space, init: &mut Pcg64, seed: u64) -> Self {
         let cost_net = CostNet::new(&vs.root(), obs_dim, action_space, &config.hidden, config.activation, init);
-        let arch =
-            RewardArch::Gcl { obs_dim, action_space: action_space.clone(), hidden: config.hidden.clone(), activation: config.activation };
+        let arch = RewardArch::Gcl {
+            obs_dim,
+            action_space: action_space.clone(),
+            hidden: config.hidden.clone(),
+            activation: config.activation,
+            absorbing_gamma: Some(config.gamma),
+        };
         let optimizer =
             Adam::with_config(&vs, config.learning_rate, AdamConfig { weight_decay: config.weight_decay, ..Default::default() });
         let demo_density_vs = nn::VarStore::new(vs.device());
@@ -152,13 +158,6 @@ impl Gcl {
         self.cost_net.absorbing_cost(count, device)
     }
 
-    /// Absorbing steps to add to `k` sampled steps of `data`: as many as its
-    /// episodes terminate per step.
-    fn absorbing_rows(data: &Batch, k: usize) -> i64 {
-        let terminated = data.spans.iter().filter(|s| s.terminated).count();
-        (k as f64 * terminated as f64 / data.len().max(1) as f64).round() as i64
-    }
-
     fn ensure_demo_density(&mut self, expert: &Batch) -> Result<(), AlgoError> {
         if !self.demo_density_fitted {
             let bc = BcConfig { gradient_steps: self.config.demo_density_steps, ..Default::default() };
@@ -192,7 +191,7 @@ impl Gcl {
         let p = sample_rows(&mut self.rng, samples.len(), k, device);
         let (e_obs, e_act) = (expert.obs.index_select(0, &e), expert.actions.index_select(0, &e));
         let (p_obs, p_act) = (samples.obs.index_select(0, &p), samples.actions.index_select(0, &p));
-        let (e_abs, p_abs) = (Self::absorbing_rows(expert, k), Self::absorbing_rows(samples, k));
+        let (e_abs, p_abs) = (absorbing_steps(expert, k), absorbing_steps(samples, k));
         let demo_costs = Tensor::cat(&[self.cost(&e_obs, &e_act), self.absorbing_cost(e_abs, device)], 0);
         let policy_costs = Tensor::cat(&[self.cost(&p_obs, &p_act), self.absorbing_cost(p_abs, device)], 0);
         // Entering the absorbing state is the dynamics' doing, not an action: log q = 0.

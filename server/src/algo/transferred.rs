@@ -243,20 +243,24 @@ mod tests {
             let (_policy_vs, policy) = policy(obs_dim, &space);
             let shapes = super::super::Shapes { obs_dim, action_space: &space, device: Device::Cpu, gamma };
             let gail = |kind| Reward::Gail(GailConfig { reward: Some(kind), hidden: vec![8], batch_size: 8, ..Default::default() });
-            let airl = |state_only| AirlConfig {
+            let airl = |state_only, absorbing| AirlConfig {
                 state_only,
+                absorbing,
+                absorbing_gamma: 0.8,
                 reward_hidden: vec![8],
                 potential_hidden: vec![8],
                 batch_size: 8,
                 ..Default::default()
             };
-            let gcl = GclConfig { hidden: vec![8], batch_size: 8, demo_density_steps: 5, ..Default::default() };
+            let gcl = GclConfig { hidden: vec![8], batch_size: 8, demo_density_steps: 5, entropy_weight: 0.3, ..Default::default() };
             let kinds = [
                 ("gail -log(1-D)", gail(GailReward::NegLogOneMinusD)),
                 ("gail log D", gail(GailReward::LogD)),
                 ("gail logit", gail(GailReward::Logit)),
-                ("airl g(s)", Reward::Airl(airl(true))),
-                ("airl g(s, a)", Reward::Airl(airl(false))),
+                ("airl g(s)", Reward::Airl(airl(true, false))),
+                ("airl g(s, a)", Reward::Airl(airl(false, false))),
+                ("airl g(s), absorbing", Reward::Airl(airl(true, true))),
+                ("airl g(s, a), absorbing", Reward::Airl(airl(false, true))),
                 ("gcl -c", Reward::Gcl(gcl)),
             ];
             for (what, reward) in kinds {
@@ -267,8 +271,18 @@ mod tests {
                 let (trained_on, _) = learner.update(&expert, &samples, &policy).unwrap();
                 let job = RewardedJob { obs_dim, action_space: &space, gamma, device: Device::Cpu };
                 let file = learner.save().unwrap();
-                let g = Transferred::new(file.clone(), &from("job-1"), &job).unwrap();
-                assert_close(&g.learned_reward(&samples), &learner.learned_reward(&samples), &what);
+                let mut g = Transferred::new(file.clone(), &from("job-1"), &job).unwrap();
+                // On the steps that do not end an episode; an end adds the
+                // absorbing state's value, checked below.
+                let not_terminal = |r: Vec<f32>| -> Vec<f32> {
+                    r.into_iter().zip(to_vec(&samples.dones)).filter(|(_, d)| *d == 0.0).map(|(r, _)| r).collect()
+                };
+                assert_close(&not_terminal(g.learned_reward(&samples)), &not_terminal(learner.learned_reward(&samples)), &what);
+                if what.starts_with("gcl") {
+                    // -c, -c_abs γ / (1 - γ) at an end, and GCL's entropy term.
+                    g.entropy_bonus = 0.3;
+                    assert_close(&g.update(&expert, &samples, &policy).unwrap().0, &trained_on, &format!("{what}: trained on"));
+                }
                 if what.starts_with("airl") {
                     // f - log π is the logit the job's policy trained on.
                     let f = Transferred::new(file, &RewardFrom { airl_reward: AirlReward::F, ..from("job-1") }, &job).unwrap();
