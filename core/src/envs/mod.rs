@@ -8,6 +8,7 @@ pub mod gridworld;
 pub mod learned;
 pub mod lunar_lander;
 pub mod pendulum;
+pub mod uav_camera;
 pub mod uav_landing;
 pub mod uav_pilot;
 
