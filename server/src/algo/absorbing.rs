@@ -23,6 +23,7 @@
 //! added per terminal row, as the paper adds one per terminated episode to
 //! its buffer.
 
+use rand::Rng;
 use tch::Tensor;
 
 use super::batch::Batch;
@@ -62,10 +63,20 @@ impl AbsorbingRows {
 
 /// Absorbing steps to add to `k` steps sampled from `data`, for an
 /// on-policy reward learner (GCL, AIRL) that scores s_a beside the steps:
-/// as many as `data`'s episodes terminate per step.
-pub(crate) fn absorbing_steps(data: &Batch, k: usize) -> i64 {
+/// as many as `data`'s episodes terminate per step, k x rate, rounded at
+/// random (up with the probability of its fraction) so that the count is
+/// right on average. Rounded to the nearest, a side whose k x rate is 0.4
+/// never showed s_a and one at 0.6 always did: on the lander, demos that
+/// end every 370 steps against a policy that ends every 700 made s_a look
+/// like the demos' alone, and the learned value of ending came out
+/// strongly positive (docs/RESULTS.md, "Reward transfer").
+pub(crate) fn absorbing_steps(data: &Batch, k: usize, rng: &mut impl Rng) -> i64 {
     let terminated = data.spans.iter().filter(|s| s.terminated).count();
-    (k as f64 * terminated as f64 / data.len().max(1) as f64).round() as i64
+    let expected = k as f64 * terminated as f64 / data.len().max(1) as f64;
+    let (whole, fraction) = (expected.floor(), expected - expected.floor());
+    // No draw without a fraction: where nothing terminates, the learner's
+    // other draws stay as they were.
+    whole as i64 + i64::from(fraction > 0.0 && rng.random::<f64>() < fraction)
 }
 
 /// `t`'s rows with the flag 0 (a terminal row's next state s_a), then one
@@ -156,9 +167,11 @@ mod tests {
     use super::*;
 
     #[test]
-    fn absorbing_steps_follow_how_often_episodes_terminate() {
+    fn absorbing_steps_follow_how_often_episodes_terminate_on_average() {
         // 30 steps in three segments, two of them ending by termination:
-        // 2 absorbing steps per 30, so 4 (4.27) for 64 sampled steps.
+        // 2 absorbing steps per 30, so 64 sampled steps bring 4.27 on
+        // average (4 or 5), and 6 bring 0.4 (0 or 1), not always 0.
+        use rand::SeedableRng;
         let segment = |len: usize, terminated: bool| irl_core::trajectory::Segment {
             observations: vec![0.0; len],
             actions: vec![0.0; len],
@@ -168,14 +181,20 @@ mod tests {
             terminated,
             ..Default::default()
         };
+        let space = irl_core::Space::Discrete { n: 2 };
         let segments = [segment(10, true), segment(15, false), segment(5, true)];
-        let batch = Batch::from_segments(&segments, 1, &irl_core::Space::Discrete { n: 2 }, tch::Device::Cpu);
-        assert_eq!(absorbing_steps(&batch, 64), 4);
-        assert_eq!(absorbing_steps(&batch, 15), 1);
-        assert_eq!(
-            absorbing_steps(&Batch::from_segments(&segments[1..2], 1, &irl_core::Space::Discrete { n: 2 }, tch::Device::Cpu), 64),
-            0
-        );
+        let batch = Batch::from_segments(&segments, 1, &space, tch::Device::Cpu);
+        let mut rng = rand_pcg::Pcg64::seed_from_u64(1);
+        let mean = |k: usize, rng: &mut rand_pcg::Pcg64| {
+            let counts: Vec<i64> = (0..20_000).map(|_| absorbing_steps(&batch, k, rng)).collect();
+            assert!(counts.iter().all(|c| (k as f64 * 2.0 / 30.0).floor() as i64 <= *c && *c <= (k as f64 * 2.0 / 30.0).ceil() as i64));
+            counts.iter().sum::<i64>() as f64 / counts.len() as f64
+        };
+        assert!((mean(64, &mut rng) - 64.0 * 2.0 / 30.0).abs() < 0.01);
+        assert!((mean(6, &mut rng) - 0.4).abs() < 0.01);
+        assert_eq!(absorbing_steps(&batch, 15, &mut rng), 1, "15 x 2/30 is whole");
+        let unterminated = Batch::from_segments(&segments[1..2], 1, &space, tch::Device::Cpu);
+        assert_eq!(absorbing_steps(&unterminated, 64, &mut rng), 0);
     }
 
     #[test]

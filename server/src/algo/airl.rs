@@ -104,7 +104,7 @@ impl Airl {
         let device = data.obs.device();
         let rows = sample_rows(&mut self.rng, data.len(), k, device);
         let logits = self.logits(data, &rows, policy);
-        match self.nets.absorbing_reward(absorbing_steps(data, k), device) {
+        match self.nets.absorbing_reward(absorbing_steps(data, k, &mut self.rng), device) {
             Some(absorbing) => Tensor::cat(&[logits, absorbing], 0),
             None => logits,
         }
@@ -193,9 +193,10 @@ mod tests {
     fn with_an_absorbing_state_ending_sooner_than_the_demos_costs() {
         // The demos' and the policy's states are alike; only how often
         // their episodes end differs: 2 per 100 steps against 10. With 64
-        // steps a side, 1 and 6 absorbing steps join them (absorbing_steps),
-        // so the best D(s_a) is (1/65) / (1/65 + 6/70) = 0.15, a logit
-        // g(s_a) of -1.7; and a terminal step's reward carries 99 of it.
+        // steps a side, 1.28 and 6.4 absorbing steps join them on average
+        // (absorbing_steps), so the best D(s_a) is about 1.28 / (1.28 +
+        // 6.4) = 0.17, a logit g(s_a) of -1.6; and a terminal step's reward
+        // carries 99 of it.
         let mut rng = Pcg64::seed_from_u64(1);
         let (expert, samples) = (episodes(2, 50, &mut rng), episodes(10, 10, &mut rng));
         let space = Space::Discrete { n: 2 };
@@ -224,7 +225,7 @@ mod tests {
         let mut airl = Airl::new(config, nn::VarStore::new(Device::Cpu), 2, &space, 0.99, &mut Pcg64::seed_from_u64(3), 4);
         let (rewards, _) = airl.update(&expert, &samples, &policy).unwrap();
         let g_abs = airl.nets.absorbing_reward(1, Device::Cpu).unwrap().double_value(&[0]);
-        assert!((-2.6..-0.9).contains(&g_abs), "g(s_a) = {g_abs}, expected about -1.7");
+        assert!((-2.5..-0.9).contains(&g_abs), "g(s_a) = {g_abs}, expected about -1.6");
         let logits = to_vec(&tch::no_grad(|| airl.logits(&samples, &Tensor::arange(100, (Kind::Int64, Device::Cpu)), &policy)));
         for (t, (r, logit)) in rewards.iter().zip(&logits).enumerate() {
             let end = if t % 10 == 9 { 99.0 * g_abs } else { 0.0 };

@@ -191,7 +191,7 @@ impl Gcl {
         let p = sample_rows(&mut self.rng, samples.len(), k, device);
         let (e_obs, e_act) = (expert.obs.index_select(0, &e), expert.actions.index_select(0, &e));
         let (p_obs, p_act) = (samples.obs.index_select(0, &p), samples.actions.index_select(0, &p));
-        let (e_abs, p_abs) = (absorbing_steps(expert, k), absorbing_steps(samples, k));
+        let (e_abs, p_abs) = (absorbing_steps(expert, k, &mut self.rng), absorbing_steps(samples, k, &mut self.rng));
         let demo_costs = Tensor::cat(&[self.cost(&e_obs, &e_act), self.absorbing_cost(e_abs, device)], 0);
         let policy_costs = Tensor::cat(&[self.cost(&p_obs, &p_act), self.absorbing_cost(p_abs, device)], 0);
         // Entering the absorbing state is the dynamics' doing, not an action: log q = 0.
