@@ -127,7 +127,9 @@ pub(crate) enum RewardCommand {
     /// How a learned reward agrees with an environment's true reward on the
     /// steps of a demo file, as JSON: the Pearson correlation with the
     /// rewards the file recorded, and the EPIC distance (0 to 1, blind to
-    /// shaping and scale) to the environment's reward function.
+    /// shaping and scale) to the environment's reward function; for a
+    /// reward that learned an absorbing state (GCL's, AIRL's with
+    /// `absorbing`), `absorbing_value`: what it adds to a terminal step.
     Score {
         /// A reward.safetensors exported from a GAIL, AIRL, GCL, DAC or IQ-Learn job.
         reward: PathBuf,
