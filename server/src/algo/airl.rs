@@ -104,7 +104,12 @@ impl Airl {
         let device = data.obs.device();
         let rows = sample_rows(&mut self.rng, data.len(), k, device);
         let logits = self.logits(data, &rows, policy);
-        match self.nets.absorbing_reward(absorbing_steps(data, k, &mut self.rng), device) {
+        if !self.config.absorbing {
+            // No draw for s_a: without it, AIRL samples as it always has.
+            return logits;
+        }
+        let count = absorbing_steps(data, k, &mut self.rng);
+        match self.nets.absorbing_reward(count, device) {
             Some(absorbing) => Tensor::cat(&[logits, absorbing], 0),
             None => logits,
         }
