@@ -98,18 +98,15 @@ impl Airl {
         )
     }
 
-    /// The logits of `k` sampled rows of `data` and of as many absorbing
-    /// steps as its episodes terminate there (none without `absorbing`).
-    fn logits_with_absorbing(&mut self, data: &Batch, k: usize, policy: &PolicyNet) -> Tensor {
-        let device = data.obs.device();
-        let rows = sample_rows(&mut self.rng, data.len(), k, device);
-        let logits = self.logits(data, &rows, policy);
+    /// `logits` of sampled rows of `data`, and after them those of as many
+    /// absorbing steps as `data`'s episodes terminate per `k` steps (none
+    /// without `absorbing`: AIRL then draws as it always has).
+    fn with_absorbing(&mut self, logits: Tensor, data: &Batch, k: usize) -> Tensor {
         if !self.config.absorbing {
-            // No draw for s_a: without it, AIRL samples as it always has.
             return logits;
         }
         let count = absorbing_steps(data, k, &mut self.rng);
-        match self.nets.absorbing_reward(count, device) {
+        match self.nets.absorbing_reward(count, data.obs.device()) {
             Some(absorbing) => Tensor::cat(&[logits, absorbing], 0),
             None => logits,
         }
@@ -130,12 +127,17 @@ impl Airl {
 impl RewardLearner for Airl {
     fn update(&mut self, expert: &Batch, samples: &Batch, policy: &PolicyNet) -> Result<(Vec<f32>, RewardStats), AlgoError> {
         self.nets.obs_norm.update(&Tensor::cat(&[&expert.obs, &samples.obs], 0));
+        let device = samples.obs.device();
         let k = self.config.batch_size;
         let mut stats = RewardStats::default();
         for _ in 0..self.config.updates_per_iteration {
             super::stop::check()?;
-            let expert_logits = self.logits_with_absorbing(expert, k, policy);
-            let policy_logits = self.logits_with_absorbing(samples, k, policy);
+            let e = sample_rows(&mut self.rng, expert.len(), k, device);
+            let p = sample_rows(&mut self.rng, samples.len(), k, device);
+            let expert_logits = self.logits(expert, &e, policy);
+            let expert_logits = self.with_absorbing(expert_logits, expert, k);
+            let policy_logits = self.logits(samples, &p, policy);
+            let policy_logits = self.with_absorbing(policy_logits, samples, k);
             let loss = discriminator_loss(&expert_logits, &policy_logits);
             stats.loss = check_finite("airl discriminator loss", loss.double_value(&[]))?;
             self.optimizer.zero_grad();
