@@ -175,7 +175,6 @@ impl RewardLearner for Airl {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use irl_core::arch::{Activation, PolicyArch};
     use irl_core::trajectory::Segment;
     use rand::Rng;
     use tch::Device;
@@ -207,18 +206,7 @@ mod tests {
         let mut rng = Pcg64::seed_from_u64(1);
         let (expert, samples) = (episodes(2, 50, &mut rng), episodes(10, 10, &mut rng));
         let space = Space::Discrete { n: 2 };
-        let policy_vs = nn::VarStore::new(Device::Cpu);
-        let arch = PolicyArch {
-            obs_dim: 2,
-            action_space: space.clone(),
-            hidden: vec![8],
-            activation: Activation::Tanh,
-            state_dependent_std: false,
-            init_log_std: 0.0,
-            normalize_observations: false,
-            squash: false,
-        };
-        let policy = PolicyNet::new(&policy_vs.root(), &arch, &mut Pcg64::seed_from_u64(2));
+        let (_policy_vs, policy) = super::super::transferred::tests::policy(2, &space);
         let config = AirlConfig {
             state_only: true,
             absorbing: true,

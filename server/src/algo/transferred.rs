@@ -126,7 +126,7 @@ impl OffPolicyObjective for TransferredSac {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use irl_core::arch::{Activation, GailReward, RewardArch};
     use irl_core::nets::{Discriminator, gail_reward, reward_metadata};
     use irl_core::trajectory::Segment;
@@ -210,7 +210,9 @@ mod tests {
         Batch::from_segments(&segments, obs_dim, space, Device::Cpu)
     }
 
-    fn policy(obs_dim: usize, space: &Space) -> (nn::VarStore, PolicyNet) {
+    /// A small Tanh policy of these spaces, weights seeded 5 (the other
+    /// algorithms' tests use it too).
+    pub(crate) fn policy(obs_dim: usize, space: &Space) -> (nn::VarStore, PolicyNet) {
         let vs = nn::VarStore::new(Device::Cpu);
         let arch = PolicyArch {
             obs_dim,
