@@ -154,6 +154,21 @@ fn airl_shapes_with_the_optimizers_discount() {
 }
 
 #[test]
+fn airls_absorbing_state_is_off_by_default_and_its_gamma_below_one() {
+    let airl = GOOD.replace("\"gail\"", "\"airl\"");
+    let plain = JobSpec::parse(&airl).unwrap();
+    let Reward::Airl(config) = &online(&plain).reward else { panic!("an AIRL job") };
+    assert!(!config.absorbing);
+    let spec = JobSpec::parse(&format!("{airl}[airl]\nabsorbing = true\nabsorbing_gamma = 0.95\n")).unwrap();
+    let Reward::Airl(config) = &online(&spec).reward else { panic!("an AIRL job") };
+    assert!(config.absorbing && config.absorbing_gamma == 0.95);
+    assert_eq!(JobSpec::parse(&spec.to_toml()).unwrap(), spec, "written back as read");
+    let e = err(&format!("{airl}[airl]\nabsorbing = true\nabsorbing_gamma = 1.0\n"));
+    assert_eq!(e.field, "airl.absorbing_gamma");
+    assert!(e.message.contains("must be in [0, 1), got 1"), "{e}");
+}
+
+#[test]
 fn every_kind_round_trips_through_its_resolved_file() {
     let files = [
         GOOD.to_string(),
