@@ -42,12 +42,6 @@ reward.safetensors: "format" = "irl-reward/1", "arch" = JSON with "kind":
           as a last input, 0 for real states
     gcl:  reward = -cost([norm(s), onehot(a), 0]) (the last input is the
           absorbing-state flag, 0 for real states)
-
-    Where the arch has "absorbing_gamma" (AIRL with one; GCL), a terminal
-    transition's reward (LearnedReward.transition, done = 1) adds the value
-    of staying in the absorbing state for ever, gamma / (1 - gamma) r(s_a),
-    with r(s_a) the network on a zero state and action and the flag 1:
-    g(s_a), or -cost(s_a).
     iq_learn: r(s, a, s') = min Q(s, a) - gamma (1 - done) V(s') from the twin
           critics q1, q2 (ReLU networks on the raw observation, one output
           per action) and the policy (its tensors under "policy."), with
@@ -60,6 +54,12 @@ reward.safetensors: "format" = "irl-reward/1", "arch" = JSON with "kind":
 where norm is the reward network's own obs_norm (always present) and
 onehot(a) is the action index one-hot for Discrete spaces, the action
 vector for boxes.
+
+Where the arch has "absorbing_gamma" (AIRL with one; GCL), a terminal
+transition's reward (LearnedReward.transition, done = 1) adds the value
+of staying in the absorbing state for ever, gamma / (1 - gamma) r(s_a),
+with r(s_a) the network on a zero state and action and the flag 1:
+g(s_a), or -cost(s_a).
 """
 
 from __future__ import annotations
