@@ -187,9 +187,19 @@ def learned_worlds(server, pair, dir):
                         "--seed", "0", "--out", logs], check=True, capture_output=True, env=ENV)
         _, out, summary = server.job(dir, f"model-{side}", DYNAMICS.format(logs=logs))
         print(f"model of the {side} world's logs: {summary['_seconds']:.0f} s", flush=True)
+        worlds[side] = out / "dynamics.safetensors"
+    return with_models(pair, worlds)
+
+
+def with_models(pair, models):
+    """The pair with its job worlds the dynamics models `models` (side:
+    path), each job evaluated on its real world, and the real ones kept
+    for `evaluate` and (c)."""
+    def world(side):
+        real = pair[side]
         eval_env = "\n".join(["residual_noise = true", "[eval.env]", f"id = \"{real[0]}\"", real[1]])
-        worlds[side] = (f"learned:{out / 'dynamics.safetensors'}", eval_env)
-    return {**pair, "train": worlds["train"], "test": worlds["test"], "train_real": pair["train"], "test_real": pair["test"]}
+        return (f"learned:{models[side]}", eval_env)
+    return {**pair, "train": world("train"), "test": world("test"), "train_real": pair["train"], "test_real": pair["test"]}
 
 
 # Every cell's episodes: the same unseen seeds for every policy.

@@ -23,16 +23,11 @@ import transfer  # noqa: E402
 
 
 def kept_worlds(pair, kept):
-    """The pair with its job worlds as transfer.learned_worlds made them,
-    from the kept run's two models (none for the simulated pairs)."""
+    """The pair with its job worlds the kept run's two dynamics models, as
+    transfer.learned_worlds made them (the simulated pairs as they are)."""
     if not pair.get("logs"):
         return pair
-    worlds = {}
-    for side in ("train", "test"):
-        real = pair[side]
-        eval_env = "\n".join(["residual_noise = true", "[eval.env]", f"id = \"{real[0]}\"", real[1]])
-        worlds[side] = (f"learned:{kept / f'model-{side}' / 'dynamics.safetensors'}", eval_env)
-    return {**pair, "train": worlds["train"], "test": worlds["test"], "train_real": pair["train"], "test_real": pair["test"]}
+    return transfer.with_models(pair, {side: kept / f"model-{side}" / "dynamics.safetensors" for side in ("train", "test")})
 
 
 def one_seed(server, dir, pair, args, seed, demos):

@@ -589,16 +589,22 @@ impl AirlNets {
             return None;
         }
         let width = self.obs_norm.dim() + if self.state_only { 0 } else { self.action_space.encoded_dim() };
-        let mut input = vec![0f32; width + 1];
-        input[width] = 1.0;
-        let row = Tensor::from_slice(&input).to_device(device).view([1, -1]);
-        Some(self.g.forward(&row).view([1]).repeat([count]))
+        Some(on_absorbing_state(&self.g, width, count, device))
     }
 
     /// The potential h(s), `[n]`.
     pub fn potential(&self, obs: &Tensor) -> Tensor {
         self.h.forward(&self.obs_norm.normalize(obs)).squeeze_dim(-1)
     }
+}
+
+/// `net`'s output in the absorbing state, `[count]` copies: its input is
+/// `width` zeros (the normalized state and action code) and the flag 1.
+fn on_absorbing_state(net: &nn::Sequential, width: usize, count: i64, device: Device) -> Tensor {
+    let mut input = vec![0f32; width + 1];
+    input[width] = 1.0;
+    let row = Tensor::from_slice(&input).to_device(device).view([1, -1]);
+    net.forward(&row).view([1]).repeat([count])
 }
 
 /// GCL's cost c(s, a), on normalized states, one-hot actions and an
@@ -630,11 +636,7 @@ impl CostNet {
 
     /// c_abs, the cost of one step in the absorbing state, `[count]` copies.
     pub fn absorbing_cost(&self, count: i64, device: Device) -> Tensor {
-        let width = self.obs_norm.dim() + self.action_space.encoded_dim();
-        let mut input = vec![0f32; width + 1];
-        input[width] = 1.0;
-        let row = Tensor::from_slice(&input).to_device(device).view([1, -1]);
-        self.net.forward(&row).view([1]).repeat([count])
+        on_absorbing_state(&self.net, self.obs_norm.dim() + self.action_space.encoded_dim(), count, device)
     }
 }
 
