@@ -12,11 +12,11 @@ use serde_json::{Map, Value, json};
 fn parse_action(value: &Value, space: &Space, index: usize) -> anyhow::Result<Vec<f32>> {
     let numbers: Vec<f64> = match (space, value) {
         (Space::Discrete { .. }, Value::Number(n)) => vec![n.as_f64().unwrap_or(f64::NAN)],
-        (Space::Box { .. }, Value::Array(items)) => {
+        (Space::Box { .. } | Space::Dict { .. }, Value::Array(items)) => {
             items.iter().map(|v| v.as_f64().ok_or_else(|| anyhow!("actions[{index}]: {v} is not a number"))).collect::<Result<_, _>>()?
         }
         (Space::Discrete { n }, other) => bail!("actions[{index}]: {other} is not an integer action of Discrete({n})"),
-        (Space::Box { low, .. }, other) => bail!("actions[{index}]: {other} is not an array of {} numbers", low.len()),
+        (space, other) => bail!("actions[{index}]: {other} is not an array of {} numbers", space.flat_dim()),
     };
     let action: Vec<f32> = numbers.into_iter().map(|x| x as f32).collect();
     space.check_action(&action).map_err(|e| anyhow!("actions[{index}]: {e}"))?;

@@ -171,7 +171,7 @@ pub(crate) fn info(schema: &LogSchema, path: &Path) -> anyhow::Result<Value> {
     let logs = schema.read(path)?;
     let demos = logs.to_demos();
     let lengths: Vec<usize> = logs.episodes.iter().map(Segment::len).collect();
-    let (irl_core::Space::Box { low, high }, names) = (&demos.observation_space, &schema.states) else {
+    let (irl_core::Space::Box { low, high, .. }, names) = (&demos.observation_space, &schema.states) else {
         unreachable!("logged states are a box")
     };
     let ranges: Map<String, Value> = if names.len() == low.len() {
@@ -197,7 +197,7 @@ fn schema_for(env: &dyn Env, path: &str) -> LogSchema {
         timestamp: Some("time_s".into()),
         discrete_actions: match env.action_space() {
             irl_core::Space::Discrete { n } => Some(*n),
-            irl_core::Space::Box { .. } => None,
+            _ => None,
         },
     }
 }

@@ -129,7 +129,7 @@ impl Demos {
         let discrete_actions: Vec<i64> = actions.iter().map(|a| *a as i64).collect();
         let action_array = match self.action_space {
             Space::Discrete { .. } => ("actions", vec![n], Array::I64(&discrete_actions)),
-            Space::Box { .. } => ("actions", vec![n, act_dim], Array::F32(&actions)),
+            _ => ("actions", vec![n, act_dim], Array::F32(&actions)),
         };
         let mut arrays = vec![
             ("observations", vec![n, obs_dim], Array::F32(&observations)),
@@ -322,7 +322,7 @@ impl<'a> Steps<'a> {
                 expect_shape("actions", &shape, &[n])?;
                 Column::I64(RegionReader::new(a))
             }
-            Space::Box { .. } => {
+            _ => {
                 let (shape, a) = file.f32_region("actions")?;
                 expect_shape("actions", &shape, &[n, action_space.flat_dim()])?;
                 column(a, action_space.flat_dim())

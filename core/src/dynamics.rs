@@ -177,7 +177,7 @@ impl DynamicsModel {
                 let index = action[0] as usize;
                 scratch.input.extend((0..n).map(|k| (k == index) as u8 as f32));
             }
-            Space::Box { .. } => scratch.input.extend_from_slice(action),
+            _ => scratch.input.extend_from_slice(action),
         }
         for ((x, m), s) in scratch.input.iter_mut().zip(&self.input_mean).zip(&self.input_std) {
             *x = (*x - m) / s;
@@ -384,7 +384,7 @@ mod tests {
     fn tiny() -> DynamicsModel {
         DynamicsModel {
             state_names: vec!["x".into()],
-            observation_space: Space::Box { low: vec![-10.0], high: vec![10.0] },
+            observation_space: Space::vector(vec![-10.0], vec![10.0]),
             action_space: Space::Discrete { n: 2 },
             activation: Activation::Tanh,
             history: 0,

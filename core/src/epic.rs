@@ -125,11 +125,12 @@ pub fn against_truth(
     let dones: Vec<f32> = rows.iter().map(|&i| all.dones[i]).collect();
     let coverage_rows: Vec<usize> = (0..16.min(n)).map(|i| rows[i * n / 16.min(n)]).collect();
     let states = pick(all.obs, obs_dim, &coverage_rows);
-    let action_samples: Vec<f32> = match action_space {
-        Space::Discrete { n } => (0..*n).map(|a| a as f32).collect(),
-        Space::Box { low, high } => {
+    let action_samples: Vec<f32> = match (action_space, action_space.flat_bounds()) {
+        (Space::Discrete { n }, _) => (0..*n).map(|a| a as f32).collect(),
+        (_, bounds) => {
+            let (low, high) = bounds.unwrap_or_default();
             let mut rng = rand_pcg::Pcg64::seed_from_u64(SeedStream::EpicActions.of(seed));
-            (0..8).flat_map(|_| low.iter().zip(high).map(|(l, h)| rng.random_range(*l..=*h)).collect::<Vec<_>>()).collect()
+            (0..8).flat_map(|_| low.iter().zip(&high).map(|(l, h)| rng.random_range(*l..=*h)).collect::<Vec<_>>()).collect()
         }
     };
     let cov = Coverage {

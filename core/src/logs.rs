@@ -190,12 +190,12 @@ impl Logs {
             Space::Box { low, .. } => {
                 let dim = low.len();
                 let (low, high) = logged_range(self.episodes.iter().flat_map(|e| e.actions.chunks(dim)), dim);
-                Space::Box { low, high }
+                Space::vector(low, high)
             }
             discrete => discrete.clone(),
         };
         let name = Path::new(&self.schema.path).file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
-        Demos { env_id: format!("logs:{name}"), observation_space: Space::Box { low, high }, action_space, episodes: self.episodes.clone() }
+        Demos { env_id: format!("logs:{name}"), observation_space: Space::vector(low, high), action_space, episodes: self.episodes.clone() }
     }
 
     /// Transitions over all episodes: each episode's rows but its last.
@@ -345,7 +345,7 @@ impl LogSchema {
         let state_dim: usize = self.states.iter().map(|c| widths[c]).sum();
         let action_space = match self.discrete_actions {
             Some(n) => Space::Discrete { n },
-            None => Space::Box { low: vec![f32::NEG_INFINITY; action_dim], high: vec![f32::INFINITY; action_dim] },
+            None => Space::vector(vec![f32::NEG_INFINITY; action_dim], vec![f32::INFINITY; action_dim]),
         };
         let segments = episodes
             .into_iter()
@@ -654,7 +654,7 @@ mod tests {
         assert_eq!(first.final_observation, vec![90.0, 2.0]);
         assert!(first.truncated && first.starts_episode);
         let demos = logs.to_demos();
-        assert_eq!(demos.observation_space, Space::Box { low: vec![50.0, 0.0], high: vec![120.0, 2.0] });
+        assert_eq!(demos.observation_space, Space::vector(vec![50.0, 0.0], vec![120.0, 2.0]));
         assert_eq!(demos.action_space, Space::Discrete { n: 5 });
         // The demo file format takes them as they are.
         crate::demos::Demos::from_bytes(&demos.to_bytes().unwrap()).unwrap();
@@ -692,7 +692,7 @@ mod tests {
         // Continuous actions are bounded by their logged range, so the demo
         // file (JSON metadata, no infinities) holds them.
         let demos = crate::demos::Demos::from_bytes(&logs.to_demos().to_bytes().unwrap()).unwrap();
-        assert_eq!(demos.action_space, Space::Box { low: vec![0.5], high: vec![0.5] }, "the last row's action is unused");
+        assert_eq!(demos.action_space, Space::vector(vec![0.5], vec![0.5]), "the last row's action is unused");
         // A row whose action has another width is refused with row and column.
         let bad =
             temp("bad-width.jsonl", "{\"episode\": 1, \"s\": [1, 2], \"a\": [0.5]}\n{\"episode\": 1, \"s\": [3, 4], \"a\": [0.25, 1]}\n");

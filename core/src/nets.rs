@@ -80,7 +80,7 @@ pub fn obs_tensor(observations: &[f32], obs_dim: usize, device: Device) -> Tenso
 pub fn encode_actions(actions: &Tensor, space: &Space) -> Tensor {
     match space {
         Space::Discrete { n } => actions.view([-1]).to_kind(Kind::Int64).one_hot(*n as i64).to_kind(Kind::Float),
-        Space::Box { low, .. } => actions.view([-1, low.len() as i64]),
+        other => actions.view([-1, other.flat_dim() as i64]),
     }
 }
 
@@ -138,16 +138,16 @@ impl PolicyNet {
     pub fn new(path: &nn::Path, arch: &PolicyArch, rng: &mut Pcg64) -> Self {
         let (out, log_std) = match &arch.action_space {
             Space::Discrete { n } => (*n, None),
-            Space::Box { low, .. } if arch.state_dependent_std => (2 * low.len(), None),
-            Space::Box { low, .. } => {
-                let d = low.len() as i64;
-                (low.len(), Some(path.var("log_std", &[d], nn::Init::Const(arch.init_log_std))))
+            other if arch.state_dependent_std => (2 * other.flat_dim(), None),
+            other => {
+                let d = other.flat_dim() as i64;
+                (other.flat_dim(), Some(path.var("log_std", &[d], nn::Init::Const(arch.init_log_std))))
             }
         };
         let net = mlp(&(path / "net"), arch.obs_dim, &arch.hidden, out, arch.activation, 0.01, rng);
         let obs_norm = arch.normalize_observations.then(|| RunningNorm::new(&(path / "obs_norm"), arch.obs_dim));
         let squash = match &arch.action_space {
-            Space::Box { low, high } if arch.squash => {
+            Space::Box { low, high, .. } if arch.squash => {
                 let center: Vec<f32> = low.iter().zip(high).map(|(l, h)| (l + h) / 2.0).collect();
                 let half: Vec<f32> = low.iter().zip(high).map(|(l, h)| (h - l) / 2.0).collect();
                 Some((Tensor::from_slice(&center).to_device(path.device()), Tensor::from_slice(&half).to_device(path.device())))
@@ -173,8 +173,8 @@ impl PolicyNet {
         let out = self.net.forward(&normalized(&self.obs_norm, obs));
         match &self.arch.action_space {
             Space::Discrete { .. } => Dist::Categorical { log_probs: out.log_softmax(-1, Kind::Float) },
-            Space::Box { low, .. } => {
-                let d = low.len() as i64;
+            other => {
+                let d = other.flat_dim() as i64;
                 let (mean, log_std) = match &self.log_std {
                     Some(log_std) => (out.shallow_clone(), log_std.expand_as(&out)),
                     None => (out.narrow(-1, 0, d), (out.narrow(-1, d, d) + self.arch.init_log_std).clamp(-20.0, 2.0)),
@@ -342,7 +342,7 @@ impl QNet {
     pub fn new(path: &nn::Path, obs_dim: usize, action_space: &Space, hidden: &[usize], activation: Activation, rng: &mut Pcg64) -> Self {
         let (input, output) = match action_space {
             Space::Discrete { n } => (obs_dim, *n),
-            Space::Box { low, .. } => (obs_dim + low.len(), 1),
+            other => (obs_dim + other.flat_dim(), 1),
         };
         Self { net: mlp(path, input, hidden, output, activation, 1.0, rng), action_space: action_space.clone() }
     }
@@ -351,7 +351,7 @@ impl QNet {
     pub fn q(&self, obs: &Tensor, actions: &Tensor) -> Tensor {
         match &self.action_space {
             Space::Discrete { .. } => self.all(obs).gather(-1, &actions.view([-1, 1]).to_kind(Kind::Int64), false).squeeze_dim(-1),
-            Space::Box { .. } => self.net.forward(&Tensor::cat(&[obs, &encode_actions(actions, &self.action_space)], 1)).squeeze_dim(-1),
+            _ => self.net.forward(&Tensor::cat(&[obs, &encode_actions(actions, &self.action_space)], 1)).squeeze_dim(-1),
         }
     }
 
@@ -1162,7 +1162,7 @@ mod tests {
     fn a_squashed_policy_acts_inside_its_bounds_with_the_log_prob_of_what_it_did() {
         let arch = PolicyArch {
             obs_dim: 2,
-            action_space: Space::Box { low: vec![-1.0, 0.0], high: vec![1.0, 10.0] },
+            action_space: Space::vector(vec![-1.0, 0.0], vec![1.0, 10.0]),
             hidden: vec![8],
             activation: Activation::Tanh,
             state_dependent_std: true,

@@ -62,7 +62,8 @@ pub fn policy_graph(policy_file: &[u8]) -> Result<Vec<u8>, OnnxError> {
     let out = graph.policy_head(&file, "", &arch, "observation")?;
     let outputs = match &arch.action_space {
         Space::Discrete { n } => graph.categorical(&out, *n),
-        Space::Box { low, high } => graph.gaussian(&file, &arch, &out, (low, high))?,
+        Space::Box { low, high, .. } => graph.gaussian(&file, &arch, &out, (low, high))?,
+        other => return Err(OnnxError::NotAPolicy(format!("the arch's action space is {}, not Discrete or a Box", other.describe()))),
     };
     let inputs = vec![value_info("observation", FLOAT, arch.obs_dim)];
     Ok(graph.model("irl policy", inputs, outputs, metadata).encode_to_vec())
@@ -129,7 +130,7 @@ pub fn reward_graph(reward_file: &[u8]) -> Result<Vec<u8>, OnnxError> {
 fn action_input(space: &Space) -> ValueInfoProto {
     match space {
         Space::Discrete { .. } => value_info_batch("action", INT64, None),
-        Space::Box { low, .. } => value_info("action", FLOAT, low.len()),
+        other => value_info("action", FLOAT, other.flat_dim()),
     }
 }
 
@@ -201,8 +202,8 @@ impl GraphBuilder {
         let (out, width) = self.mlp(file, &net, (x, arch.obs_dim), 0, arch.activation)?;
         let heads = match &arch.action_space {
             Space::Discrete { n } => *n,
-            Space::Box { low, .. } if arch.state_dependent_std => 2 * low.len(),
-            Space::Box { low, .. } => low.len(),
+            other if arch.state_dependent_std => 2 * other.flat_dim(),
+            other => other.flat_dim(),
         };
         if width != heads {
             return Err(OnnxError::NotAPolicy(format!(
@@ -221,7 +222,7 @@ impl GraphBuilder {
                 let values = self.constant("one_hot_values", &[2], vec![0.0, 1.0]);
                 self.node("OneHot", &["action", &depth, &values], vec![int_attribute("axis", -1)], "")
             }
-            Space::Box { .. } => "action".to_string(),
+            _ => "action".to_string(),
         }
     }
 

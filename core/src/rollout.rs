@@ -243,14 +243,20 @@ impl RandomPolicy {
     /// indices 0..n of a discrete space; numbers within a box's bounds, or
     /// within [-1, 1] in a dimension with an infinite bound.
     pub fn new(space: Space, seed: u64) -> Self {
+        // A dict is sampled as its flat box.
+        let space = match space.flat_bounds() {
+            Some((low, high)) => Space::vector(low, high),
+            None => space,
+        };
         let log_prob = match &space {
             Space::Discrete { n } => -(*n as f32).ln(),
             // Unbounded dimensions are sampled from the stand-in range
             // [-1, 1]; their density is then not well defined, so only
             // bounded dimensions enter the log-probability.
-            Space::Box { low, high } => {
+            Space::Box { low, high, .. } => {
                 low.iter().zip(high).filter(|(l, h)| l.is_finite() && h.is_finite()).map(|(l, h)| -(h - l).ln()).sum()
             }
+            Space::Dict { .. } => 0.0,
         };
         Self { space, rng: Pcg64::seed_from_u64(seed), log_prob }
     }
@@ -265,7 +271,7 @@ impl ActionSource for RandomPolicy {
                     *a = self.rng.random_range(0..*choices) as f32;
                 }
             }
-            Space::Box { low, high } => {
+            Space::Box { low, high, .. } => {
                 let dim = low.len();
                 for t in 0..n {
                     for d in 0..dim {
@@ -274,6 +280,7 @@ impl ActionSource for RandomPolicy {
                     }
                 }
             }
+            Space::Dict { .. } => unreachable!("RandomPolicy::new flattens a dict"),
         }
     }
 }

@@ -56,9 +56,10 @@ pub struct EnvSpec {
     pub options: serde_json::Map<String, serde_json::Value>,
 }
 
-/// Dimensions a declared space may have (the networks' widths are capped
-/// alike).
-const MAX_DECLARED_DIM: usize = 4096;
+/// Numbers an element of a declared space may hold: 2^16, room for a 96x96x3
+/// CarRacing frame (27,648) or an 84x84x4 stack (28,224), not for an
+/// uncompressed 256x256x3 one. (The networks' widths are capped apart.)
+pub const MAX_DECLARED_DIM: usize = 1 << 16;
 const MAX_EPISODE_METRICS: usize = 32;
 
 impl EnvSpec {
@@ -119,7 +120,11 @@ impl EnvSpec {
             let space = space.clone().ok_or_else(|| {
                 SpecError::new(&field, format!("missing: an external environment declares its spaces ({key} = {example})"))
             })?;
-            space.validate(MAX_DECLARED_DIM).map_err(|e| SpecError::new(&field, e.to_string()))?;
+            let checked = match key {
+                "action_space" => space.validate_action(MAX_DECLARED_DIM),
+                _ => space.validate(MAX_DECLARED_DIM),
+            };
+            checked.map_err(|e| SpecError::new(&field, e.to_string()))?;
             Ok(space)
         };
         let observation_space = space("observation_space", &self.observation_space, "{ type = \"box\", low = [...], high = [...] }")?;

@@ -292,6 +292,39 @@ fn an_external_env_needs_its_declaration_and_only_it_has_one() {
     assert!(err(&GOOD.replace("CartPole-v1", "AirSim-Quad-v0")).message.contains("external:NAME"));
 }
 
+#[test]
+fn an_external_env_may_observe_a_camera_frame_beside_a_vector() {
+    let camera = r#"observation_space = { type = "dict", spaces = { camera = { type = "box", low = 0, high = 255, shape = [64, 64, 3], dtype = "uint8" }, state = { type = "box", low = [-1, -1], high = [1, 1] } } }"#;
+    let spec =
+        JobSpec::parse(&EXTERNAL.replace("observation_space = { type = \"box\", low = [-inf, -inf, 0], high = [inf, inf, 1] }", camera))
+            .unwrap();
+    let env = spec.policy().unwrap().check_model(None).unwrap();
+    assert_eq!(env.observation_space().describe(), "Dict(camera: Box(64x64x3, uint8), state: Box(2))");
+    assert_eq!(env.observation_space().flat_dim(), 64 * 64 * 3 + 2);
+    let toml = spec.to_toml();
+    assert!(toml.contains("shape = [64, 64, 3]") && toml.contains("dtype = \"uint8\""), "{toml}");
+    assert_eq!(JobSpec::parse(&toml).unwrap(), spec);
+
+    let refused = |declaration: &str| {
+        err(&EXTERNAL.replace("observation_space = { type = \"box\", low = [-inf, -inf, 0], high = [inf, inf, 1] }", declaration))
+    };
+    let huge = refused(r#"observation_space = { type = "box", low = 0, high = 255, shape = [1024, 1024, 3], dtype = "uint8" }"#);
+    assert_eq!(
+        (huge.field.as_str(), huge.message.as_str()),
+        ("env.observation_space", "shape [1024, 1024, 3] holds more than 1048576 numbers")
+    );
+    let wide = refused(r#"observation_space = { type = "box", low = 0, high = 255, shape = [256, 256, 3], dtype = "uint8" }"#);
+    assert_eq!(wide.field, "env.observation_space");
+    assert!(wide.message.contains("1..=65536 numbers, got 196608"), "{wide:?}");
+    let pixel_actions = EXTERNAL.replace(
+        "action_space = { type = \"box\", low = [-1, -1], high = [1, 1] }",
+        r#"action_space = { type = "box", low = 0, high = 255, shape = [2, 2], dtype = "uint8" }"#,
+    );
+    let actions = err(&pixel_actions);
+    assert_eq!(actions.field, "env.action_space");
+    assert!(actions.message.contains("Discrete or a flat float32 Box, got Box(2x2, uint8)"), "{actions:?}");
+}
+
 const SAC_JOB: &str = r#"
 algo = "rl"
 optimizer = "sac"

@@ -146,7 +146,7 @@ impl PolicySpec {
         }
         if let Some(off) = self.off_policy() {
             networks.push(("sac.critic_hidden", mlp_parameters(pairs, &off.sac.critic_hidden, action.encoded_dim())));
-            if let Space::Box { low, high } = action
+            if let Space::Box { low, high, .. } = action
                 && low.iter().chain(high).any(|b| !b.is_finite())
             {
                 return Err(SpecError::new(
@@ -182,9 +182,9 @@ mod tests {
 
     #[test]
     fn a_step_counts_four_bytes_a_number() {
-        let obs = Space::Box { low: vec![0.0; 4], high: vec![1.0; 4] };
+        let obs = Space::vector(vec![0.0; 4], vec![1.0; 4]);
         // 4 observation + 2 (discrete action) + log-prob + reward.
         assert_eq!(bytes_per_step(&obs, &Space::Discrete { n: 2 }), 32);
-        assert_eq!(bytes_per_step(&obs, &Space::Box { low: vec![0.0; 3], high: vec![1.0; 3] }), 36);
+        assert_eq!(bytes_per_step(&obs, &Space::vector(vec![0.0; 3], vec![1.0; 3])), 36);
     }
 }

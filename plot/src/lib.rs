@@ -427,7 +427,9 @@ fn range_of(dim: Dim, obs_space: &Space, action_space: &Space) -> (f64, f64) {
         Dim::Angle { .. } => return (-std::f64::consts::PI, std::f64::consts::PI),
     };
     match space {
-        Space::Box { low, high } if low[i].is_finite() && high[i].is_finite() && (high[i] as f64) < 1e6 => (low[i] as f64, high[i] as f64),
+        Space::Box { low, high, .. } if low[i].is_finite() && high[i].is_finite() && (high[i] as f64) < 1e6 => {
+            (low[i] as f64, high[i] as f64)
+        }
         Space::Discrete { n } => (0.0, (*n - 1) as f64),
         _ => (-3.0, 3.0),
     }

@@ -206,7 +206,7 @@ mod tests {
     fn interventions_are_kept_on_disk_and_read_back_with_who_flew_them() {
         let dir = std::env::temp_dir().join(format!("irl-interventions-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
-        let spaces = (Space::Box { low: vec![-1e3; 2], high: vec![1e3; 2] }, Space::Box { low: vec![-100.0], high: vec![100.0] });
+        let spaces = (Space::vector(vec![-1e3; 2], vec![1e3; 2]), Space::vector(vec![-100.0], vec![100.0]));
         let stored = Interventions::open(&dir, "test", spaces.clone()).unwrap();
         assert_eq!((stored.count(), stored.steps()), (0, 0));
         let (_, stretch) = stretches_of(&episode(4), &[true, true, false, false], 2, 1).remove(0);

@@ -472,10 +472,10 @@ fn checked_control(control: pb::PilotControl, space: &irl_core::Space) -> Result
         }
         _ if action.iter().any(|v| !v.is_finite()) => bad("must be finite".into()),
         // A box action is applied as the environment applies any: clipped.
-        irl_core::Space::Box { low, high } => {
+        irl_core::Space::Box { low, high, .. } => {
             Ok(Some(action.iter().zip(low.iter().zip(high)).map(|(a, (l, h))| a.clamp(*l, *h)).collect()))
         }
-        irl_core::Space::Discrete { .. } => Ok(Some(action)),
+        irl_core::Space::Discrete { .. } | irl_core::Space::Dict { .. } => Ok(Some(action)),
     }
 }
 
@@ -519,7 +519,7 @@ mod tests {
             let e = checked_control(take(bad.clone()), &discrete).unwrap_err();
             assert!(e.code() == tonic::Code::InvalidArgument && e.message().starts_with("control.action"), "{bad:?}: {e}");
         }
-        let lean = irl_core::Space::Box { low: vec![-1.0, -1.0], high: vec![1.0, 1.0] };
+        let lean = irl_core::Space::vector(vec![-1.0, -1.0], vec![1.0, 1.0]);
         assert_eq!(checked_control(take(vec![0.6, -3.0]), &lean).unwrap(), Some(vec![0.6, -1.0]));
         assert!(checked_control(take(vec![f32::NAN, 0.0]), &lean).is_err());
         assert!(checked_control(take(vec![0.5]), &lean).is_err());

@@ -180,12 +180,28 @@ fn served_env_ids() -> Vec<String> {
     ids
 }
 
+/// A space as the hello describes it: a frame's bounds, mostly one number
+/// for all its pixels, are sent once.
+fn describe_space(space: &Space) -> pb::SpaceDescription {
+    match space {
+        Space::Discrete { n } => pb::SpaceDescription { discrete_n: *n as u32, ..Default::default() },
+        Space::Box { low, high, .. } if space.is_vector() => {
+            pb::SpaceDescription { low: low.clone(), high: high.clone(), ..Default::default() }
+        }
+        Space::Box { low, high, shape, dtype } => {
+            let once = |b: &[f32]| if b.iter().all(|x| *x == b[0]) { b[..1].to_vec() } else { b.to_vec() };
+            let shape = shape.iter().map(|d| *d as u32).collect();
+            pb::SpaceDescription { low: once(low), high: once(high), shape, dtype: dtype.name().into(), ..Default::default() }
+        }
+        Space::Dict { spaces } => {
+            pb::SpaceDescription { entries: spaces.iter().map(|(k, s)| (k.clone(), describe_space(s))).collect(), ..Default::default() }
+        }
+    }
+}
+
 /// A registered environment's spaces as the hello describes them.
 fn describe_env(env: &irl_core::envs::EnvInfo) -> pb::EnvDescription {
-    let space = |s: &Space| match s {
-        Space::Discrete { n } => pb::SpaceDescription { discrete_n: *n as u32, ..Default::default() },
-        Space::Box { low, high } => pb::SpaceDescription { discrete_n: 0, low: low.clone(), high: high.clone() },
-    };
+    let space = describe_space;
     pb::EnvDescription {
         env_id: env.id.to_string(),
         observation_space: Some(space(&env.observation_space)),
@@ -658,7 +674,7 @@ impl LiveSource<'_> {
         let fits = held.len() == act_dim
             && match &self.action_space {
                 Space::Discrete { n } => held[0].fract() == 0.0 && held[0] >= 0.0 && (held[0] as usize) < *n,
-                Space::Box { .. } => held.iter().all(|v| v.is_finite()),
+                _ => held.iter().all(|v| v.is_finite()),
             };
         fits.then_some(held)
     }
@@ -785,7 +801,7 @@ fn check_sendable(msg: &pb::WorkerMessage, index: u32) -> Result<(), TaskError> 
 fn encode_segment(s: Segment, task: &pb::RolloutTask, index: u32, policy_version: u64, action_space: &Space) -> pb::Trajectory {
     let (continuous_actions, discrete_actions) = match action_space {
         Space::Discrete { .. } => (vec![], s.actions.iter().map(|a| *a as i64).collect()),
-        Space::Box { .. } => (s.actions, vec![]),
+        _ => (s.actions, vec![]),
     };
     pb::Trajectory {
         task_id: task.task_id,
@@ -873,6 +889,17 @@ mod tests {
         let text = panicked.unwrap_err().to_string();
         assert_eq!(text, "the worker panicked running this task: env exploded at step 7");
         assert_eq!(catch_panic(|| Ok(3)).unwrap(), 3);
+    }
+
+    #[test]
+    fn a_frames_bounds_are_described_once_and_a_vectors_in_full() {
+        let spaces = [("camera".to_string(), Space::image(2, 3, 1)), ("state".to_string(), Space::vector(vec![-1.0, 0.0], vec![1.0; 2]))];
+        let described = describe_space(&Space::Dict { spaces: spaces.into_iter().collect() });
+        let camera = &described.entries["camera"];
+        assert_eq!((camera.low.as_slice(), camera.high.as_slice(), camera.shape.as_slice()), (&[0.0][..], &[255.0][..], &[2, 3, 1][..]));
+        assert_eq!(camera.dtype, "uint8");
+        let state = &described.entries["state"];
+        assert_eq!((state.low.as_slice(), state.shape.len(), state.dtype.as_str()), (&[-1.0, 0.0][..], 0, ""));
     }
 
     #[test]

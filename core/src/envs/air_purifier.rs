@@ -283,7 +283,7 @@ impl AirPurifier {
             exposure_ppm_min: 0.0,
             energy_wh: 0.0,
             peak_ppb: 0.0,
-            observation_space: Space::Box { low: vec![0.0, 0.0, 0.0], high: vec![f32::MAX, MAX_FAN as f32, 60.0] },
+            observation_space: Space::vector(vec![0.0, 0.0, 0.0], vec![f32::MAX, MAX_FAN as f32, 60.0]),
             action_space,
             options,
         }

@@ -58,7 +58,7 @@ impl CartPole {
             rng: NpRandom::new(0),
             sutton_barto_reward,
             terminated: true,
-            observation_space: Space::Box { low: high.iter().map(|h| -h).collect(), high: high.to_vec() },
+            observation_space: Space::vector(high.iter().map(|h| -h).collect(), high.to_vec()),
             action_space: Space::Discrete { n: 2 },
         }
     }

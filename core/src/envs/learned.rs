@@ -88,10 +88,7 @@ impl LearnedEnv {
     /// horizon. Panics on a model whose state space is Discrete, which model
     /// validation rules out.
     pub fn new(id: &str, model: Arc<DynamicsModel>, options: LearnedOptions) -> Self {
-        let (low, high) = match &model.observation_space {
-            Space::Box { low, high } => (low.clone(), high.clone()),
-            Space::Discrete { .. } => unreachable!("a model's state space is a box (checked when it was parsed)"),
-        };
+        let (low, high) = model.observation_space.flat_bounds().expect("a model's state space is a box (checked when it was parsed)");
         Self {
             id: id.to_string(),
             action_space: model.action_space.clone(),
@@ -150,12 +147,13 @@ impl Env for LearnedEnv {
         }
         self.action_space.check_action(action).map_err(|e| EnvError::InvalidAction { env: self.id.clone(), message: e.0 })?;
         let action: &[f32] = match &self.action_space {
-            Space::Box { low, high } => {
+            Space::Box { low, high, .. } => {
                 self.clipped_action.clear();
                 self.clipped_action.extend(action.iter().zip(low.iter().zip(high)).map(|(a, (l, h))| a.clamp(*l, *h)));
                 &self.clipped_action
             }
-            Space::Discrete { .. } => action,
+            // A model's actions are Discrete or a vector (checked when it was parsed).
+            Space::Discrete { .. } | Space::Dict { .. } => action,
         };
         let model = &self.model;
         let sd = model.state_dim();
@@ -209,7 +207,7 @@ mod tests {
         let member = |bias: f32| vec![Dense { inputs: 2, outputs: 1, weight: vec![0.0, 0.5], bias: vec![bias] }];
         Arc::new(DynamicsModel {
             state_names: vec!["x".into()],
-            observation_space: Space::Box { low: vec![0.0], high: vec![10.0] },
+            observation_space: Space::vector(vec![0.0], vec![10.0]),
             action_space: Space::uniform_box(1, -1.0, 1.0),
             activation: Activation::Relu,
             history: 0,

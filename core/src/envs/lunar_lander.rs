@@ -244,7 +244,7 @@ impl LunarLander {
             wind_idx: 0,
             torque_idx: 0,
             terminated: true,
-            observation_space: Space::Box { low, high },
+            observation_space: Space::vector(low, high),
             action_space,
         }
     }

@@ -52,7 +52,7 @@ impl Pendulum {
             theta_dot: 0.0,
             gravity,
             rng: NpRandom::new(0),
-            observation_space: Space::Box { low: vec![-1.0, -1.0, -MAX_SPEED as f32], high: vec![1.0, 1.0, MAX_SPEED as f32] },
+            observation_space: Space::vector(vec![-1.0, -1.0, -MAX_SPEED as f32], vec![1.0, 1.0, MAX_SPEED as f32]),
             action_space: Space::uniform_box(1, -MAX_TORQUE, MAX_TORQUE),
         }
     }

@@ -639,7 +639,7 @@ impl UavLanding {
             wind: Vector3::zeros(),
             rng: NpRandom::new(0),
             outcome: Outcome::Flying,
-            observation_space: Space::Box { low, high },
+            observation_space: Space::vector(low, high),
             action_space: Space::uniform_box(2, -1.0, 1.0),
             options,
         }

@@ -232,7 +232,7 @@ mod tests {
         // the normalized inputs (fresh statistics: mean 0, var 1, so x as
         // given up to 1e-8). Its gradient everywhere is w.
         let config = DacConfig { hidden: vec![], ..Default::default() };
-        let space = Space::Box { low: vec![-1.0], high: vec![1.0] };
+        let space = Space::vector(vec![-1.0], vec![1.0]);
         let mut dac = Dac::new(config, 1, &space, tch::Device::Cpu, &mut Pcg64::seed_from_u64(1), 2);
         // Flagged observations (s, flag) and actions of two rows each.
         let (eo, ea) = (Tensor::from_slice(&[0.1f32, 0.0, 0.6, 0.0]).view([2, 2]), Tensor::from_slice(&[0.2f32, 0.7]).view([2, 1]));

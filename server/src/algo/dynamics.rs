@@ -111,7 +111,7 @@ fn history_before(ep: &Segment, t: usize, sd: usize, history: usize, out: &mut V
 fn encode_action(space: &irl_core::Space, action: &[f32], out: &mut Vec<f32>) {
     match space {
         irl_core::Space::Discrete { n } => out.extend((0..*n).map(|k| (k == action[0] as usize) as u8 as f32)),
-        irl_core::Space::Box { .. } => out.extend_from_slice(action),
+        _ => out.extend_from_slice(action),
     }
 }
 
@@ -472,7 +472,7 @@ fn open_loop(model: &DynamicsModel, ep: &Segment, ad: usize, steps: usize) -> Ve
     let (mut scratch, mut members) = (Scratch::default(), Vec::new());
     let mut predicted = Segment { observations: ep.observations[..sd].to_vec(), ..Default::default() };
     let (mut next, mut context) = (vec![0f32; sd], Vec::new());
-    let irl_core::Space::Box { low, high } = &model.observation_space else { unreachable!("a model's states are a box") };
+    let irl_core::Space::Box { low, high, .. } = &model.observation_space else { unreachable!("a model's states are a box") };
     for t in 0..steps {
         history_before(&predicted, t, sd, model.history, &mut context);
         let state = predicted.observations[t * sd..(t + 1) * sd].to_vec();
@@ -608,7 +608,7 @@ mod tests {
         }
         let demos = Demos {
             env_id: "logs:test".into(),
-            observation_space: Space::Box { low: vec![-10.0], high: vec![10.0] },
+            observation_space: Space::vector(vec![-10.0], vec![10.0]),
             action_space: Space::uniform_box(1, -1.0, 1.0),
             episodes,
         };

@@ -168,7 +168,7 @@ impl Sac {
         let log_alpha = alpha_vs.root().var("log_alpha", &[1], nn::Init::Const(config.initial_temperature.ln()));
         let discrete_n = match action_space {
             Space::Discrete { n } => Some(*n),
-            Space::Box { .. } => None,
+            _ => None,
         };
         let target_entropy = config.target_entropy_for(action_space.flat_dim(), discrete_n);
         let critic_vars = critic_vs.variables();
@@ -508,7 +508,7 @@ mod tests {
         use std::time::Instant;
 
         use irl_core::nets::PolicyArch;
-        let space = Space::Box { low: vec![-2.0], high: vec![2.0] };
+        let space = Space::vector(vec![-2.0], vec![2.0]);
         let arch = PolicyArch {
             obs_dim: 3,
             action_space: space.clone(),

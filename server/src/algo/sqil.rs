@@ -41,7 +41,7 @@ impl Sqil {
     pub(crate) fn new(config: SqilConfig, demos: ReplayBuffer, action_space: &Space) -> Self {
         let discrete = match action_space {
             Space::Discrete { n } => Some(*n),
-            Space::Box { .. } => None,
+            _ => None,
         };
         Self { config, demos, discrete }
     }

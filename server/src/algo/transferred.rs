@@ -194,7 +194,7 @@ pub(crate) mod tests {
                 let len = 5 + k;
                 let action = |rng: &mut Pcg64| match space {
                     Space::Discrete { n } => vec![rng.random_range(0..*n) as f32],
-                    Space::Box { low, .. } => (0..low.len()).map(|_| rng.random_range(-1.0..1.0)).collect(),
+                    other => (0..other.flat_dim()).map(|_| rng.random_range(-1.0..1.0)).collect(),
                 };
                 Segment {
                     observations: (0..len * obs_dim).map(|_| rng.random_range(-3.0..3.0)).collect(),

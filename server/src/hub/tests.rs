@@ -34,7 +34,12 @@ pub(super) fn queued(env_id: &str, obs_dim: usize, action_space: Space) -> Queue
 }
 
 pub(super) fn description(env_id: &str, obs_dim: usize, n: u32) -> pb::EnvDescription {
-    let obs = pb::SpaceDescription { discrete_n: 0, low: vec![f32::NEG_INFINITY; obs_dim], high: vec![f32::INFINITY; obs_dim] };
+    let obs = pb::SpaceDescription {
+        discrete_n: 0,
+        low: vec![f32::NEG_INFINITY; obs_dim],
+        high: vec![f32::INFINITY; obs_dim],
+        ..Default::default()
+    };
     let act = pb::SpaceDescription { discrete_n: n, ..Default::default() };
     pb::EnvDescription { env_id: env_id.into(), observation_space: Some(obs), action_space: Some(act) }
 }
@@ -152,11 +157,16 @@ fn a_worker_takes_only_the_envs_it_serves_with_the_sizes_it_described() {
 
 #[test]
 fn only_an_external_envs_declared_bounds_are_checked_against_the_workers() {
-    let box_of = |low: f32, high: f32| Space::Box { low: vec![low], high: vec![high] };
+    let box_of = |low: f32, high: f32| Space::vector(vec![low], vec![high]);
     let torque = |env_id: &str| pb::EnvDescription {
         env_id: env_id.into(),
-        observation_space: Some(pb::SpaceDescription { discrete_n: 0, low: vec![-1.0, -1.0, -8.0], high: vec![1.0, 1.0, 8.0] }),
-        action_space: Some(pb::SpaceDescription { discrete_n: 0, low: vec![-2.0], high: vec![2.0] }),
+        observation_space: Some(pb::SpaceDescription {
+            discrete_n: 0,
+            low: vec![-1.0, -1.0, -8.0],
+            high: vec![1.0, 1.0, 8.0],
+            ..Default::default()
+        }),
+        action_space: Some(pb::SpaceDescription { discrete_n: 0, low: vec![-2.0], high: vec![2.0], ..Default::default() }),
     };
     let worker = WorkerInfo::from_hello(&hello(
         &["Pendulum-v1", "external:Pendulum-v1"],
@@ -170,6 +180,44 @@ fn only_an_external_envs_declared_bounds_are_checked_against_the_workers() {
     let external = worker.mismatch("w1", &queued("external:Pendulum-v1", 3, box_of(-4.0, 4.0)));
     assert_eq!(external.as_deref(), Some("action[0]: the job declares [-4, 4], worker w1 serves [-2, 2]"));
     assert_eq!(worker.mismatch("w1", &queued("external:Pendulum-v1", 3, box_of(-2.0, 2.0))), None);
+}
+
+#[test]
+fn a_hello_describes_a_camera_frame_in_a_dict_and_its_bad_forms_are_refused() {
+    // As the Python worker sends a gymnasium Dict: a frame's bounds once.
+    let frame =
+        pb::SpaceDescription { low: vec![0.0], high: vec![255.0], shape: vec![64, 64, 3], dtype: "uint8".into(), ..Default::default() };
+    let state = pb::SpaceDescription { low: vec![-1.0; 2], high: vec![1.0; 2], ..Default::default() };
+    let dict = |entries: Vec<(&str, pb::SpaceDescription)>| pb::SpaceDescription {
+        entries: entries.into_iter().map(|(k, s)| (k.to_string(), s)).collect(),
+        ..Default::default()
+    };
+    let with_obs = |obs: pb::SpaceDescription| {
+        let mut d = description("external:Cam-v0", 1, 2);
+        d.observation_space = Some(obs);
+        hello(&["external:Cam-v0"], vec![d])
+    };
+    let worker = WorkerInfo::from_hello(&with_obs(dict(vec![("camera", frame.clone()), ("state", state.clone())]))).unwrap();
+    assert_eq!(worker.mismatch("w1", &queued("external:Cam-v0", 64 * 64 * 3 + 2, Space::Discrete { n: 2 })), None);
+    let flat = worker.mismatch("w1", &queued("external:Cam-v0", 2, Space::Discrete { n: 2 })).unwrap();
+    assert!(flat.contains("12290-number observations"), "{flat}");
+
+    let refused = |obs: pb::SpaceDescription| WorkerInfo::from_hello(&with_obs(obs)).unwrap_err().message().to_string();
+    let nested = refused(dict(vec![("inner", dict(vec![("state", state.clone())]))]));
+    assert!(
+        nested.contains("hello.envs[0].observation_space: entries['inner']: entries: a dict of at most 64 boxes, not nested"),
+        "{nested}"
+    );
+    let bad_type = refused(pb::SpaceDescription { dtype: "int16".into(), ..frame.clone() });
+    assert!(bad_type.contains("dtype 'int16'"), "{bad_type}");
+    let absurd = refused(pb::SpaceDescription { shape: vec![u32::MAX, u32::MAX, 3], ..frame.clone() });
+    assert!(absurd.contains("more than 65536 numbers"), "{absurd}");
+    let short = refused(pb::SpaceDescription { low: vec![0.0; 7], ..frame.clone() });
+    assert!(short.contains("low: 7 bounds for shape [64, 64, 3]"), "{short}");
+    let mut pixel_actions = description("external:Cam-v0", 2, 0);
+    pixel_actions.action_space = Some(frame);
+    let actions = WorkerInfo::from_hello(&hello(&["external:Cam-v0"], vec![pixel_actions])).unwrap_err();
+    assert!(actions.message().contains("action_space: an action space is Discrete or a flat float32 Box"), "{}", actions.message());
 }
 
 #[test]
@@ -215,7 +263,7 @@ fn a_job_blames_its_actors_only_when_they_hold_every_slot() {
     // The job waits for its tasks' replies as long as it runs.
     let (reply, _replies) = mpsc::unbounded_channel();
     let job_task = || {
-        let mut q = Queued { reply: reply.clone(), ..queued("Pendulum-v1", 3, Space::Box { low: vec![-2.0], high: vec![2.0] }) };
+        let mut q = Queued { reply: reply.clone(), ..queued("Pendulum-v1", 3, Space::vector(vec![-2.0], vec![2.0])) };
         q.task.job_id = "job-1".into();
         q
     };

@@ -96,7 +96,7 @@ pub(super) fn decode_trajectory(
             }
             t.discrete_actions.iter().map(|a| *a as f32).collect()
         }
-        Space::Box { .. } => {
+        _ => {
             if !t.discrete_actions.is_empty() {
                 return Err(Violation(format!("{where_}: a continuous action space takes no discrete_actions")));
             }
@@ -129,7 +129,7 @@ pub(crate) fn fuzz_one(data: &[u8]) {
     let [flags, obs_dim, act, envs, per_env] = *head;
     let action_space = match flags & 1 {
         0 => Space::Discrete { n: (act % 8) as usize + 1 },
-        _ => Space::Box { low: vec![-1.0; (act % 8) as usize + 1], high: vec![1.0; (act % 8) as usize + 1] },
+        _ => Space::vector(vec![-1.0; (act % 8) as usize + 1], vec![1.0; (act % 8) as usize + 1]),
     };
     let shape = TaskShape { obs_dim: (obs_dim % 8) as usize, action_space, env_model: None };
     let (steps_per_env, episodes_per_env) = if flags & 2 == 0 { (per_env as u32, 0) } else { (0, per_env as u32) };

@@ -88,7 +88,7 @@ fn a_task_takes_no_more_segments_than_its_envs_can_produce() {
 fn a_valid_trajectory_becomes_its_segment() {
     let segment = decode_trajectory(trajectory(), &task(), &cartpole(), 0, 3).unwrap();
     assert_eq!((segment.len(), segment.actions.as_slice(), segment.terminated), (1, &[1.0][..], true));
-    let continuous = TaskShape { action_space: Space::Box { low: vec![-1.0], high: vec![1.0] }, ..cartpole() };
+    let continuous = TaskShape { action_space: Space::vector(vec![-1.0], vec![1.0]), ..cartpole() };
     let t = pb::Trajectory { discrete_actions: vec![], continuous_actions: vec![0.5], ..trajectory() };
     assert_eq!(decode_trajectory(t, &task(), &continuous, 0, 3).unwrap().actions, vec![0.5]);
 }
@@ -106,7 +106,7 @@ fn each_kind_of_bad_trajectory_is_refused_naming_what_is_wrong() {
     assert_eq!(length, "task 7 segment 0: length 2 but 1 log_probs");
     let mixed = refused(pb::Trajectory { continuous_actions: vec![0.5], ..trajectory() }, &shape);
     assert!(mixed.contains("a discrete action space needs 1 discrete_actions"), "{mixed}");
-    let boxed = TaskShape { action_space: Space::Box { low: vec![-1.0], high: vec![1.0] }, ..cartpole() };
+    let boxed = TaskShape { action_space: Space::vector(vec![-1.0], vec![1.0]), ..cartpole() };
     assert!(refused(trajectory(), &boxed).contains("a continuous action space takes no discrete_actions"));
     // What Segment::validate finds: a wrong-length observation, a NaN, an
     // action outside the space.

@@ -6,6 +6,7 @@ use std::sync::atomic::{AtomicI64, AtomicU64};
 use std::sync::{Mutex, PoisonError};
 
 use irl_core::Space;
+use irl_core::space::InvalidSpace;
 use irl_proto::v1 as pb;
 use tokio::time::Instant;
 use tonic::Status;
@@ -17,7 +18,8 @@ use crate::tasks::unix_ms;
 const MAX_SLOTS: u32 = 4096;
 const MAX_ENV_IDS: usize = 1024;
 const MAX_ID_CHARS: usize = 256;
-const MAX_DESCRIBED_DIM: usize = 4096;
+/// Numbers in an element of a described space: what a job may declare.
+const MAX_DESCRIBED_DIM: usize = irl_jobfile::tables::MAX_DECLARED_DIM;
 
 /// What `irl-server` knows about a connected worker: what it serves, and
 /// what it said it cannot run.
@@ -144,7 +146,7 @@ impl WorkerInfo {
 /// the worker serves (a policy acting within the job's bounds would send
 /// actions the environment does not take); None if all fit.
 fn bounds_mismatch(worker_id: &str, served: &Space, declared: &Space) -> Option<String> {
-    let (Space::Box { low, high }, Space::Box { low: want_low, high: want_high }) = (served, declared) else { return None };
+    let (Space::Box { low, high, .. }, Space::Box { low: want_low, high: want_high, .. }) = (served, declared) else { return None };
     let slack = |x: f32| 1e-6 * x.abs().max(1.0);
     (0..low.len().min(want_low.len())).find_map(|i| {
         let inside = want_low[i] >= low[i] - slack(low[i]) && want_high[i] <= high[i] + slack(high[i]);
@@ -165,7 +167,7 @@ fn described_spaces(hello: &pb::WorkerHello) -> Result<HashMap<String, (Space, S
     let mut spaces = HashMap::new();
     for (i, d) in hello.envs.iter().enumerate() {
         let space = |s: &Option<pb::SpaceDescription>, what: &str| {
-            space_of(s.as_ref()).map_err(|e| Status::invalid_argument(format!("hello.envs[{i}].{what}: {e}")))
+            space_of(s.as_ref(), what == "action_space").map_err(|e| Status::invalid_argument(format!("hello.envs[{i}].{what}: {e}")))
         };
         if !hello.env_ids.contains(&d.env_id) {
             return Err(Status::invalid_argument(format!("hello.envs[{i}]: '{}' is not one of env_ids", d.env_id)));
@@ -176,14 +178,47 @@ fn described_spaces(hello: &pb::WorkerHello) -> Result<HashMap<String, (Space, S
 }
 
 /// A space as a worker describes it.
-fn space_of(d: Option<&pb::SpaceDescription>) -> Result<Space, irl_core::space::InvalidSpace> {
-    let d = d.ok_or_else(|| irl_core::space::InvalidSpace("missing".into()))?;
-    let space = match d.discrete_n {
-        0 => Space::Box { low: d.low.clone(), high: d.high.clone() },
-        n => Space::Discrete { n: n as usize },
-    };
-    space.validate(MAX_DESCRIBED_DIM)?;
+fn space_of(d: Option<&pb::SpaceDescription>, of_actions: bool) -> Result<Space, InvalidSpace> {
+    let space = read_space(d.ok_or_else(|| InvalidSpace("missing".into()))?, 0)?;
+    match of_actions {
+        true => space.validate_action(MAX_DESCRIBED_DIM)?,
+        false => space.validate(MAX_DESCRIBED_DIM)?,
+    }
     Ok(space)
+}
+
+/// The space a description says, its sizes bounded before anything is
+/// allocated for them (a dict's entries are read one level deep).
+fn read_space(d: &pb::SpaceDescription, depth: usize) -> Result<Space, InvalidSpace> {
+    if !d.entries.is_empty() {
+        if depth > 0 || d.entries.len() > 64 {
+            return Err(InvalidSpace("entries: a dict of at most 64 boxes, not nested".into()));
+        }
+        let read = |(k, s): (&String, &pb::SpaceDescription)| {
+            Ok((k.clone(), read_space(s, 1).map_err(|e| InvalidSpace(format!("entries['{k}']: {e}")))?))
+        };
+        return Ok(Space::Dict { spaces: d.entries.iter().map(read).collect::<Result<_, InvalidSpace>>()? });
+    }
+    if d.discrete_n > 0 {
+        return Ok(Space::Discrete { n: d.discrete_n as usize });
+    }
+    let dtype = match d.dtype.as_str() {
+        "" | "float32" => irl_core::space::Dtype::Float32,
+        "uint8" => irl_core::space::Dtype::Uint8,
+        other => return Err(InvalidSpace(format!("dtype '{other}': float32 or uint8"))),
+    };
+    if d.shape.is_empty() {
+        return Ok(Space::Box { shape: vec![d.low.len()], low: d.low.clone(), high: d.high.clone(), dtype });
+    }
+    let shape: Vec<usize> = d.shape.iter().map(|x| *x as usize).collect();
+    let elements = shape.iter().try_fold(1usize, |n, x| n.checked_mul(*x).filter(|n| *n <= MAX_DESCRIBED_DIM));
+    let elements = elements.ok_or_else(|| InvalidSpace(format!("shape {shape:?}: more than {MAX_DESCRIBED_DIM} numbers")))?;
+    let expand = |b: &[f32], name: &str| match b.len() {
+        1 => Ok(vec![b[0]; elements]),
+        n if n == elements => Ok(b.to_vec()),
+        n => Err(InvalidSpace(format!("{name}: {n} bounds for shape {shape:?}"))),
+    };
+    Ok(Space::Box { low: expand(&d.low, "low")?, high: expand(&d.high, "high")?, shape: shape.clone(), dtype })
 }
 
 /// A worker of another major.minor release than the server's speaks

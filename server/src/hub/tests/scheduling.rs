@@ -189,14 +189,15 @@ async fn a_task_a_worker_cannot_run_goes_to_one_that_can_and_never_back() {
 #[tokio::test(start_paused = true)]
 async fn a_worker_serving_narrower_action_bounds_than_the_job_declares_is_refused_naming_the_dimension() {
     let hub = Hub::new();
-    let thrust = pb::SpaceDescription { discrete_n: 0, low: vec![-1.0, -1.0, -1.0, 0.0], high: vec![1.0, 1.0, 1.0, 0.8] };
-    let obs = pb::SpaceDescription { discrete_n: 0, low: vec![f32::NEG_INFINITY; 3], high: vec![f32::INFINITY; 3] };
+    let thrust =
+        pb::SpaceDescription { discrete_n: 0, low: vec![-1.0, -1.0, -1.0, 0.0], high: vec![1.0, 1.0, 1.0, 0.8], ..Default::default() };
+    let obs = pb::SpaceDescription { discrete_n: 0, low: vec![f32::NEG_INFINITY; 3], high: vec![f32::INFINITY; 3], ..Default::default() };
     let quad = pb::EnvDescription { env_id: "external:Quad-v0".into(), observation_space: Some(obs), action_space: Some(thrust) };
     let info = Arc::new(WorkerInfo::from_hello(&pb::WorkerHello { slots: 1, ..hello(&["external:Quad-v0"], vec![quad]) }).unwrap());
     hub.workers.insert("w1".into(), info.clone());
     let (out, mut inbox) = mpsc::channel(64);
     tokio::spawn(hub.clone().dispatch("w1".into(), info.clone(), Arc::new(Semaphore::new(1)), out));
-    let declared = Space::Box { low: vec![-1.0, -1.0, -1.0, -1.0], high: vec![1.0; 4] };
+    let declared = Space::vector(vec![-1.0, -1.0, -1.0, -1.0], vec![1.0; 4]);
     let shape = Arc::new(TaskShape { obs_dim: 3, action_space: declared, env_model: None });
     let weights = Arc::new(pb::PolicyWeights { job_id: "job-1".into(), version: 1, ..Default::default() });
     let wire = pb::RolloutTask {
