@@ -109,8 +109,8 @@ def to_minari(demos, dataset_id: str, root: Union[str, Path, None] = None, data_
         # author's e-mail, eval_env): not the user's to act on here.
         warnings.simplefilter("ignore", UserWarning)
         dataset = minari.create_dataset_from_buffers(
-            dataset_id, buffers, observation_space=_to_gymnasium(demos.observation_space),
-            action_space=_to_gymnasium(demos.action_space), data_format=data_format,
+            dataset_id, buffers, observation_space=demos.observation_space.to_gymnasium(),
+            action_space=demos.action_space.to_gymnasium(), data_format=data_format,
             algorithm_name="irl demos export", author=author, description=description,
         )
         dataset.storage.update_metadata({"env_spec": _env_spec(demos.env_id).to_json()})
@@ -397,14 +397,6 @@ def _space(space, where: str, name: str) -> Space:
         return Space.from_gymnasium(space)
     except ValueError as e:
         raise ValueError(f"{where}: {name}: {e}") from None
-
-
-def _to_gymnasium(space: Space):
-    import gymnasium
-
-    if space.is_discrete:
-        return gymnasium.spaces.Discrete(space.n)
-    return gymnasium.spaces.Box(np.asarray(space.low, dtype=np.float32), np.asarray(space.high, dtype=np.float32), dtype=np.float32)
 
 
 # ------------------------------------------------------------------- cli --

@@ -28,7 +28,7 @@ cloning job then learns from:
     ...       action_space=Space.from_gymnasium(env.action_space))
     >>> demos = read("cartpole-random.safetensors")
     >>> len(demos.episodes), demos.action_space
-    (3, Space(n=2, low=(), high=()))
+    (3, Space(Discrete(2)))
     >>> job = {"algo": "bc", "seed": 1, "env": {"id": "CartPole-v1"},
     ...        "demos": {"episodes": 3},  # no path: the demos go with the job
     ...        "bc": {"gradient_steps": 200},  # a quick clone; the default takes a minute

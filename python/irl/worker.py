@@ -431,7 +431,7 @@ class _Rollout:
 
     def __init__(self, task, envs, max_steps, obs_space: Space, act_space: Space, send, stop: threading.Event):
         self.task, self.envs, self.max_steps, self.send, self.stop = task, envs, max_steps, send, stop
-        self.obs_dim, self.act_space = obs_space.flat_dim, act_space
+        self.obs_space, self.obs_dim, self.act_space = obs_space, obs_space.flat_dim, act_space
         # Box actions are clipped to these before env.step (module docstring).
         if not act_space.is_discrete:
             self.act_low, self.act_high = np.asarray(act_space.low, np.float32), np.asarray(act_space.high, np.float32)
@@ -440,7 +440,10 @@ class _Rollout:
         self.version = task.policy_version
 
     def _observe(self, obs) -> np.ndarray:
-        flat = np.asarray(obs, dtype=np.float32).reshape(-1)
+        try:
+            flat = self.obs_space.flatten(obs)
+        except ValueError as e:
+            raise RuntimeError(f"{self.task.env_id} gave an observation that is not of its space {self.obs_space.describe()}: {e}") from None
         if flat.shape[0] != self.obs_dim or not np.all(np.isfinite(flat)):
             raise RuntimeError(f"{self.task.env_id} gave an observation of {flat.shape[0]} numbers that are not all finite: {flat[:8]}")
         return flat

@@ -309,6 +309,12 @@ fn the_protocol_page_examples_parse_and_its_job_table_checks() {
     let tmp = TempDir::new("protocol-toml");
     let job = write(tmp.path(), "job.toml", &format!("algo = \"rl\"\n{table}"));
     ok(irl(&["check", job.to_str().unwrap()]), "irl check of PROTOCOL.md's [env] example");
+    // The camera example, in place of that table's observation space.
+    let camera = text.split("```toml\n").nth(2).and_then(|rest| rest.split("```").next()).expect("the dict example");
+    let declared = table.lines().map(|l| if l.starts_with("observation_space") { camera.trim() } else { l }).collect::<Vec<_>>().join("\n");
+    let job = write(tmp.path(), "camera.toml", &format!("algo = \"rl\"\n{declared}\n"));
+    let checked = ok(irl(&["check", job.to_str().unwrap()]), "irl check of PROTOCOL.md's camera example");
+    assert!(checked.contains("[env.observation_space.spaces.camera]") && checked.contains("shape = [64, 64, 3]"), "{checked}");
 }
 
 #[test]
@@ -412,4 +418,60 @@ fn the_python_watch_yields_each_update_once_across_a_server_restart() {
     assert!(updates.last().unwrap().contains("JOB_STATE_SUCCEEDED"), "{updates:?}");
     let repeated = updates.windows(2).filter(|w| w[0] == w[1]).count();
     assert_eq!(repeated, 0, "watch() yielded an update twice in a row:\n{}", updates.join("\n"));
+}
+
+const PIXEL_SIDE: &str = "id = \"external:PixelSide-v0\"\nmax_episode_steps = 16\n\
+    observation_space = { type = \"dict\", spaces = { camera = { type = \"box\", low = 0, high = 255, shape = [4, 4, 1], dtype = \"uint8\" }, state = { type = \"box\", low = [-1, -1], high = [1, 1] } } }\n\
+    action_space = { type = \"discrete\", n = 2 }\n";
+
+#[test]
+fn a_policy_learns_from_a_camera_frame_in_a_dict_served_by_the_python_worker() {
+    let tmp = TempDir::new("py-pixels");
+    let server = Server::start(&tmp.path().join("data"));
+    let _worker = Proc(
+        Command::new(python())
+            .args(["-m", "irl.worker", "--server", &server.url, "--env", "PixelSide-v0=camera_envs:PixelSide", "--log-level", "error"])
+            .env("PYTHONPATH", python_script(""))
+            .spawn()
+            .unwrap(),
+    );
+    // Only the frame says which action pays: 16 a episode if it is read
+    // (flattened in key order: camera before state), 8 by chance.
+    let job = TINY_JOB
+        .replace("id = \"CartPole-v1\"\n", PIXEL_SIDE)
+        .replace("max_iterations = 2", "max_iterations = 12")
+        .replace("final_episodes = 2", "final_episodes = 20");
+    let id = submit(&server, tmp.path(), "job.toml", &job);
+    let out = tmp.path().join("out");
+    export(&server, &id, &out);
+    let summary = read_json(&out.join("summary.json"));
+    let final_return = summary["final_return_mean"].as_f64().unwrap_or_else(|| panic!("{summary}"));
+    eprintln!("pixels: final return {final_return} after {} env steps", summary["env_steps"]);
+    assert!(final_return >= 14.0, "return {final_return} of 16 from the pixels: {summary}");
+}
+
+#[test]
+fn an_observation_missing_a_key_of_its_dict_fails_the_task_naming_it_and_the_worker_stays() {
+    let tmp = TempDir::new("py-missing-key");
+    let server = Server::start(&tmp.path().join("data"));
+    let mut worker = Proc(
+        Command::new(python())
+            .args([
+                "-m",
+                "irl.worker",
+                "--server",
+                &server.url,
+                "--env",
+                "PixelSide-v0=camera_envs:PixelSideWithoutCamera",
+                "--log-level",
+                "error",
+            ])
+            .env("PYTHONPATH", python_script(""))
+            .spawn()
+            .unwrap(),
+    );
+    let id = submit(&server, tmp.path(), "job.toml", &TINY_JOB.replace("id = \"CartPole-v1\"\n", PIXEL_SIDE));
+    let failed = fails(server.irl(&["watch", &id, "--json"]), "watch of a job whose simulator leaves out the camera");
+    assert!(failed.contains("the observation has no 'camera'"), "{failed}");
+    assert!(worker.0.try_wait().unwrap().is_none(), "the worker exited over one bad observation");
 }
