@@ -187,13 +187,26 @@ pub(crate) fn fly_scripted_pilot(env_id: &str, env_options: &Map<String, Value>,
         bail!("--episodes: must be at least 1");
     }
     let mut env = irl_core::envs::make(env_id, env_options)?;
+    // With a camera, the pilot flies a twin without one, on the true state.
+    let mut twin = match env_options.get("camera") {
+        Some(camera) if camera != &Value::Bool(false) => {
+            let mut state_options = env_options.clone();
+            state_options.remove("camera");
+            Some(irl_core::envs::make(env_id, &state_options)?)
+        }
+        _ => None,
+    };
     let mut pilot = uav_pilot::ScriptedPilot::new(uav_pilot::PilotParams::default(), seed);
     let bar = indicatif::ProgressBar::new(episodes as u64).with_style(
         indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} episodes, {elapsed} (eta {eta})").expect("valid template"),
     );
     let mut flown = Vec::with_capacity(episodes);
     for k in 0..episodes {
-        flown.push(uav_pilot::fly_episode(env.as_mut(), &mut pilot, seed.wrapping_add(k as u64))?);
+        let episode_seed = seed.wrapping_add(k as u64);
+        flown.push(match twin.as_mut() {
+            Some(state) => uav_pilot::fly_camera_episode(state.as_mut(), env.as_mut(), &mut pilot, episode_seed)?,
+            None => uav_pilot::fly_episode(env.as_mut(), &mut pilot, episode_seed)?,
+        });
         bar.inc(1);
     }
     bar.finish_and_clear();

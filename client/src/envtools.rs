@@ -57,7 +57,7 @@ pub(crate) fn bench(env_id: &str, options: &Map<String, Value>, steps: u64, thre
     if threads == 0 {
         bail!("--threads: must be at least 1");
     }
-    make_env(env_id, options)?;
+    let observed = make_env(env_id, options)?.observation_space().describe();
     let started = Instant::now();
     let handles: Vec<_> = (0..threads)
         .map(|t| {
@@ -88,7 +88,7 @@ pub(crate) fn bench(env_id: &str, options: &Map<String, Value>, steps: u64, thre
     let seconds = started.elapsed().as_secs_f64();
     println!(
         "{}",
-        json!({ "env": env_id, "threads": threads, "steps": total, "seconds": seconds, "steps_per_second": total as f64 / seconds })
+        json!({ "env": env_id, "observation": observed, "threads": threads, "steps": total, "seconds": seconds, "steps_per_second": total as f64 / seconds })
     );
     Ok(())
 }

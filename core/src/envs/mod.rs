@@ -104,6 +104,7 @@ fn options_of(id: &str) -> &'static [&'static str] {
             "clock_speed",
             "max_touchdown_speed",
             "max_touchdown_tilt",
+            "camera",
         ],
         _ => &[],
     }
@@ -188,6 +189,7 @@ fn make_uav_landing(opts: &mut Options<'_>) -> Result<Box<dyn Env>, EnvError> {
         clock_speed: opts.number("clock_speed", d.clock_speed)?,
         max_touchdown_speed: opts.number("max_touchdown_speed", d.max_touchdown_speed)?,
         max_touchdown_tilt: opts.number("max_touchdown_tilt", d.max_touchdown_tilt)?,
+        camera: opts.camera("camera")?,
     };
     options.validate().map_err(|(option, message)| opts.bad(option, message))?;
     let steps = opts.max_steps(uav_landing::MAX_EPISODE_STEPS)?;
@@ -389,6 +391,31 @@ impl Options<'_> {
         }
     }
 
+    /// A camera: `true` (64 x 64, 90 degrees), or `{ width, height,
+    /// field_of_view }` (pixels, degrees; each defaulted), or `false`.
+    fn camera(&mut self, key: &str) -> Result<Option<uav_camera::CameraSpec>, EnvError> {
+        let mut camera = uav_camera::CameraSpec::default();
+        let table = match self.map.get(key) {
+            None | Some(Value::Bool(false)) => return Ok(None),
+            Some(Value::Bool(true)) => return Ok(Some(camera)),
+            Some(Value::Object(table)) => table,
+            Some(other) => return Err(self.bad(key, format!("expected true, false or {{ width, height, field_of_view }}, got {other}"))),
+        };
+        for (name, value) in table {
+            let whole = value.as_u64().filter(|n| *n <= uav_camera::MAX_PIXELS as u64).map(|n| n as usize);
+            match (name.as_str(), whole, value.as_f64()) {
+                ("width", Some(n), _) => camera.width = n,
+                ("height", Some(n), _) => camera.height = n,
+                ("field_of_view", _, Some(degrees)) => camera.field_of_view = degrees.to_radians(),
+                ("width" | "height", None, _) => {
+                    return Err(self.bad(key, format!("{name}: {} to {} pixels, got {value}", uav_camera::MIN_PIXELS, uav_camera::MAX_PIXELS)));
+                }
+                _ => return Err(self.bad(key, format!("{name} = {value}: a camera has width, height (pixels) and field_of_view (degrees)"))),
+            }
+        }
+        Ok(Some(camera))
+    }
+
     fn max_steps(&mut self, default: u32) -> Result<u32, EnvError> {
         match self.map.get("max_episode_steps") {
             None => Ok(default),
@@ -440,5 +467,23 @@ mod tests {
                 break;
             }
         }
+    }
+
+    #[test]
+    fn uav_landings_camera_option_sizes_its_frame_and_names_what_is_wrong() {
+        let with = |camera: Value| make(uav_landing::ID, &serde_json::json!({ "camera": camera }).as_object().unwrap().clone());
+        let described = |camera: Value| with(camera).unwrap().observation_space().describe();
+        assert_eq!(described(serde_json::json!(true)), "Dict(camera: Box(64x64x3, uint8), state: Box(10))");
+        assert_eq!(described(serde_json::json!({ "width": 32, "height": 24 })), "Dict(camera: Box(24x32x3, uint8), state: Box(10))");
+        assert_eq!(with(serde_json::json!(false)).unwrap().observation_space().describe(), "Box(15)");
+        let refused = |camera: Value| match with(camera) {
+            Err(EnvError::BadOption { option, message, .. }) => format!("{option}: {message}"),
+            other => panic!("not refused: {:?}", other.map(|e| e.observation_space().describe())),
+        };
+        assert_eq!(refused(serde_json::json!({ "width": 4 })), "camera: width: 8 to 128 pixels, got 4");
+        assert_eq!(refused(serde_json::json!({ "width": 100000 })), "camera: width: 8 to 128 pixels, got 100000");
+        assert_eq!(refused(serde_json::json!({ "field_of_view": 179 })), "camera: field_of_view: 30 to 150 degrees, got 179");
+        assert!(refused(serde_json::json!({ "fps": 30 })).contains("fps = 30: a camera has width, height"));
+        assert!(refused(serde_json::json!("yes")).contains("expected true, false or"));
     }
 }

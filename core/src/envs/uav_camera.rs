@@ -23,6 +23,10 @@ use nalgebra::{UnitQuaternion, Vector3};
 
 /// Bytes per pixel: R, G, B.
 pub const CHANNELS: usize = 3;
+/// The smallest and largest side of a frame, pixels.
+pub const MIN_PIXELS: usize = 8;
+/// 128 x 128 x 3 is 49,152 numbers, within what a job may declare.
+pub const MAX_PIXELS: usize = 128;
 
 /// The camera's image and lens.
 #[derive(Clone, Debug, PartialEq)]
@@ -53,6 +57,21 @@ impl CameraSpec {
     /// Bytes of one frame: height x width x 3.
     pub fn frame_bytes(&self) -> usize {
         self.width * self.height * CHANNELS
+    }
+
+    /// The sizes a job may ask for: 8 to 128 pixels a side, a field of view
+    /// of 30 to 150 degrees.
+    pub fn validate(&self) -> Result<(), String> {
+        for (name, pixels) in [("width", self.width), ("height", self.height)] {
+            if !(MIN_PIXELS..=MAX_PIXELS).contains(&pixels) {
+                return Err(format!("{name}: {MIN_PIXELS} to {MAX_PIXELS} pixels, got {pixels}"));
+            }
+        }
+        let degrees = self.field_of_view.to_degrees();
+        if !(30.0..=150.0).contains(&degrees) {
+            return Err(format!("field_of_view: 30 to 150 degrees, got {degrees}"));
+        }
+        Ok(())
     }
 
     /// Where `point` (world frame) appears in the image of a camera at
@@ -160,6 +179,11 @@ impl Ground {
         let palette = PALETTES[(pick % PALETTES.len() as u64) as usize];
         let cell = 1.5 + 2.5 * unit(mix(pick));
         Self { seed, palette, cell }
+    }
+
+    /// The seed it was drawn from.
+    pub fn seed(&self) -> u64 {
+        self.seed
     }
 
     /// The colour of the ground point (x, y).

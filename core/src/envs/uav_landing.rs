@@ -40,6 +40,7 @@ use nalgebra::{UnitQuaternion, Vector3};
 use crate::env::{Env, EnvError, StepOutcome};
 use crate::np_random::NpRandom;
 use crate::space::Space;
+use crate::envs::uav_camera::{CameraSpec, Ground, Scene};
 
 /// The id this environment is registered under (job files' `[env] id`).
 pub const ID: &str = "uav-landing";
@@ -48,6 +49,12 @@ pub const OBS_DIM: usize = 15;
 /// The observation's components, in order (also the CSV log columns).
 pub const OBSERVATION_NAMES: [&str; OBS_DIM] =
     ["x", "y", "z", "vx", "vy", "vz", "roll", "pitch", "yaw", "roll_rate", "pitch_rate", "yaw_rate", "pad_dx", "pad_dy", "pad_radius"];
+/// With `camera`, the observation is a dict: the camera's frame, and this
+/// part of the state (no position and no pad: those only the pixels show).
+pub const CAMERA_STATE_NAMES: [&str; 10] =
+    ["z", "vx", "vy", "vz", "roll", "pitch", "yaw", "roll_rate", "pitch_rate", "yaw_rate"];
+/// The indices of [`CAMERA_STATE_NAMES`] in the full observation.
+const CAMERA_STATE: [usize; 10] = [2, 3, 4, 5, 6, 7, 8, 9, 10, 11];
 /// The actions: roll- and pitch-rate commands in [-1, 1].
 pub const ACTION_NAMES: [&str; 2] = ["roll_rate_command", "pitch_rate_command"];
 /// The physics (and firmware) step, as AirSim's physics loop.
@@ -463,6 +470,11 @@ pub struct UavLandingOptions {
     pub max_touchdown_speed: f64,
     /// Largest tilt from vertical at a successful touchdown, rad (default 0.35, about 20°).
     pub max_touchdown_tilt: f64,
+    /// A downward camera (default none): the observation becomes
+    /// Dict{camera: its HWC uint8 frame, state: [`CAMERA_STATE_NAMES`]},
+    /// flat as camera then state. The dynamics, the reward and the random
+    /// numbers drawn are those of the same episode without it.
+    pub camera: Option<CameraSpec>,
 }
 
 impl Default for UavLandingOptions {
@@ -479,6 +491,7 @@ impl Default for UavLandingOptions {
             clock_speed: 1.0,
             max_touchdown_speed: 1.0,
             max_touchdown_tilt: 0.35,
+            camera: None,
         }
     }
 }
@@ -535,6 +548,9 @@ impl UavLandingOptions {
         if self.steady_wind.iter().any(|w| !(-MAX_STEADY_WIND..=MAX_STEADY_WIND).contains(w)) {
             return Err(("steady_wind", format!("each component at most {MAX_STEADY_WIND} m/s in size, got {:?}", self.steady_wind)));
         }
+        if let Some(camera) = &self.camera {
+            camera.validate().map_err(|message| ("camera", message))?;
+        }
         Ok(())
     }
 }
@@ -583,6 +599,8 @@ pub struct UavLanding {
     outcome: Outcome,
     observation_space: Space,
     action_space: Space,
+    /// With a camera: the episode's ground and pad, and its frame's bytes.
+    view: Option<(Scene, Vec<u8>)>,
 }
 
 impl UavLanding {
@@ -639,8 +657,12 @@ impl UavLanding {
             wind: Vector3::zeros(),
             rng: NpRandom::new(0),
             outcome: Outcome::Flying,
-            observation_space: Space::vector(low, high),
+            observation_space: camera_space(&options, Space::vector(low, high)),
             action_space: Space::uniform_box(2, -1.0, 1.0),
+            view: options.camera.as_ref().map(|camera| {
+                let scene = Scene { pad: (0.0, 0.0), pad_radius: options.pad_radius, ground: Ground::from_seed(0) };
+                (scene, vec![0; camera.frame_bytes()])
+            }),
             options,
         }
     }
@@ -656,7 +678,21 @@ impl UavLanding {
         (self.quad.position - self.pad).xy().norm()
     }
 
+    /// Writes the observation: the state vector, or with a camera its frame
+    /// and the part of the state it keeps. Every quantity's noise is drawn
+    /// either way, so that both draw the same random numbers.
     fn write_obs(&mut self, obs: &mut [f32]) {
+        let Some(camera) = self.options.camera.clone() else { return self.write_state(obs) };
+        let mut state = [0f32; OBS_DIM];
+        self.write_state(&mut state);
+        let Some((scene, frame)) = self.view.as_mut() else { unreachable!("a camera has its view (made in new)") };
+        camera.render(&self.quad.position, &self.quad.attitude, scene, frame);
+        let (pixels, kept) = obs.split_at_mut(frame.len());
+        pixels.iter_mut().zip(frame.iter()).for_each(|(o, p)| *o = f32::from(*p));
+        kept.iter_mut().zip(CAMERA_STATE).for_each(|(o, i)| *o = state[i]);
+    }
+
+    fn write_state(&mut self, obs: &mut [f32]) {
         let q = &self.quad;
         let (roll, pitch, yaw) = q.euler();
         let values = [
@@ -700,6 +736,18 @@ impl UavLanding {
     }
 }
 
+/// The observation space: `state` as it is, or with a camera
+/// Dict{camera: the frame, state: the part of `state` it keeps}.
+fn camera_space(options: &UavLandingOptions, state: Space) -> Space {
+    let (Some(camera), Some((low, high))) = (&options.camera, state.flat_bounds()) else { return state };
+    let kept = |bounds: &[f32]| CAMERA_STATE.iter().map(|i| bounds[*i]).collect::<Vec<f32>>();
+    let spaces = [
+        ("camera".to_string(), Space::image(camera.height, camera.width, crate::envs::uav_camera::CHANNELS)),
+        ("state".to_string(), Space::vector(kept(&low), kept(&high))),
+    ];
+    Space::Dict { spaces: spaces.into_iter().collect() }
+}
+
 impl Env for UavLanding {
     fn id(&self) -> &str {
         ID
@@ -714,6 +762,11 @@ impl Env for UavLanding {
     fn reset(&mut self, seed: Option<u64>, obs: &mut [f32]) {
         if let Some(seed) = seed {
             self.rng = NpRandom::new(seed);
+        }
+        // The ground follows the episode's seed (or, unseeded, the next
+        // ground after the last one), drawing nothing from `rng`.
+        if let Some((scene, _)) = self.view.as_mut() {
+            scene.ground = Ground::from_seed(seed.unwrap_or_else(|| scene.ground.seed().wrapping_add(1)));
         }
         let o = &self.options;
         let (region, low, high) = (o.start_region, o.min_start_height, o.max_start_height);
@@ -1029,5 +1082,52 @@ mod tests {
         assert_eq!(UavLandingOptions { payload: 1.5, ..Default::default() }.validate().unwrap_err().0, "payload");
         assert_eq!(UavLandingOptions { payload: -0.1, ..Default::default() }.validate().unwrap_err().0, "payload");
         assert_eq!(UavLandingOptions { steady_wind: [0.0, f64::NAN], ..Default::default() }.validate().unwrap_err().0, "steady_wind");
+    }
+
+    #[test]
+    fn a_camera_changes_the_observation_and_nothing_else() {
+        let camera = CameraSpec::default();
+        let frame = camera.frame_bytes();
+        let options = UavLandingOptions { clock_speed: 0.0, sensor_noise: 0.02, wind: 1.0, ..Default::default() };
+        let mut plain = UavLanding::new(options.clone());
+        let mut seeing = UavLanding::new(UavLandingOptions { camera: Some(camera.clone()), ..options });
+        assert_eq!(seeing.observation_space().describe(), "Dict(camera: Box(64x64x3, uint8), state: Box(10))");
+        let (mut state, mut seen) = ([0f32; OBS_DIM], vec![0f32; seeing.observation_space().flat_dim()]);
+        assert_eq!(seen.len(), frame + 10);
+        plain.reset(Some(3), &mut state);
+        seeing.reset(Some(3), &mut seen);
+        for step in 0.. {
+            // The same dynamics, noise and ending; the state part is the full
+            // state's without position and pad.
+            let kept: Vec<f32> = CAMERA_STATE.iter().map(|i| state[*i]).collect();
+            assert_eq!(&seen[frame..], kept.as_slice(), "step {step}");
+            // The pad is where the camera projects its centre (a pixel's
+            // ray may miss the centre mark, a few cm across, but not the pad).
+            if let Some((col, row)) = camera.project(&seeing.quad.position, &seeing.quad.attitude, &Vector3::zeros()) {
+                let (col, row) = (col.floor() as usize, row.floor() as usize);
+                if col < camera.width && row < camera.height {
+                    let at = (row * camera.width + col) * 3;
+                    let pad = [[225.0, 225.0, 220.0], [40.0, 40.0, 45.0]];
+                    assert!(pad.iter().any(|c| seen[at..at + 3] == c[..]), "step {step}: pixel ({col}, {row}) is not the pad's");
+                }
+            }
+            let action = [0.3 * (step as f32 * 0.1).sin(), -0.2];
+            let (a, b) = (plain.step(&action, &mut state).unwrap(), seeing.step(&action, &mut seen).unwrap());
+            assert_eq!((a.reward, a.terminated), (b.reward, b.terminated), "step {step}");
+            if a.terminated {
+                break;
+            }
+        }
+        // The ground follows the episode's seed.
+        let first = |env: &mut UavLanding, seed| {
+            let mut obs = vec![0f32; frame + 10];
+            env.reset(Some(seed), &mut obs);
+            obs
+        };
+        assert_eq!(first(&mut seeing, 5), first(&mut seeing, 5));
+        assert_ne!(first(&mut seeing, 5)[..frame], first(&mut seeing, 6)[..frame]);
+        let small = CameraSpec { width: 7, ..CameraSpec::default() };
+        let refused = UavLandingOptions { camera: Some(small), ..Default::default() }.validate().unwrap_err();
+        assert_eq!(refused, ("camera", "width: 8 to 128 pixels, got 7".to_string()));
     }
 }

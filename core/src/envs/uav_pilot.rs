@@ -140,18 +140,43 @@ impl ScriptedPilot {
 /// Flies one whole episode of `env` (reset with `seed`) and returns it as a
 /// demonstration segment (log-probabilities 0: the pilot has none).
 pub fn fly_episode(env: &mut dyn Env, pilot: &mut ScriptedPilot, seed: u64) -> Result<Segment, EnvError> {
-    let obs_dim = env.observation_space().flat_dim();
-    let mut obs = vec![0f32; obs_dim];
+    fly(env, None, pilot, seed)
+}
+
+/// [`fly_episode`] on `env`'s true state, recording what `camera_env` (the
+/// same options with a camera: the same flight, its camera's observations)
+/// observed instead. The two are stepped with the same actions and stay in
+/// step, as a camera changes only what is observed.
+pub fn fly_camera_episode(env: &mut dyn Env, camera_env: &mut dyn Env, pilot: &mut ScriptedPilot, seed: u64) -> Result<Segment, EnvError> {
+    fly(env, Some(camera_env), pilot, seed)
+}
+
+fn fly(env: &mut dyn Env, mut camera_env: Option<&mut dyn Env>, pilot: &mut ScriptedPilot, seed: u64) -> Result<Segment, EnvError> {
+    let mut obs = vec![0f32; env.observation_space().flat_dim()];
     env.reset(Some(seed), &mut obs);
+    let mut seen = match camera_env.as_deref_mut() {
+        Some(camera) => {
+            let mut frame = vec![0f32; camera.observation_space().flat_dim()];
+            camera.reset(Some(seed), &mut frame);
+            frame
+        }
+        None => obs.clone(),
+    };
     pilot.start_episode();
     let mut episode = Segment { starts_episode: true, ..Default::default() };
     loop {
         let action = pilot.act(&obs);
-        let seen = obs.clone();
+        let before = seen.clone();
         let out = env.step(&action, &mut obs)?;
-        episode.push_step(&seen, &action, 0.0, out.reward);
+        match camera_env.as_deref_mut() {
+            Some(camera) => {
+                camera.step(&action, &mut seen)?;
+            }
+            None => seen.copy_from_slice(&obs),
+        }
+        episode.push_step(&before, &action, 0.0, out.reward);
         if out.done() {
-            episode.end_episode(&obs, &out, env);
+            episode.end_episode(&seen, &out, camera_env.map_or(env, |c| c));
             return Ok(episode);
         }
     }
@@ -175,6 +200,29 @@ mod tests {
         eprintln!("scripted pilot: success {success}, touchdown error {error}");
         assert!((0.5..0.95).contains(&success), "success rate {success}");
         assert!((0.1..1.0).contains(&error), "touchdown error {error}");
+    }
+
+    #[test]
+    fn camera_demos_are_the_same_flights_seen_through_the_camera() {
+        let options = |camera: bool| {
+            let mut options = serde_json::Map::new();
+            options.insert("clock_speed".into(), 0.0.into());
+            if camera {
+                options.insert("camera".into(), serde_json::json!({ "width": 16, "height": 16 }));
+            }
+            crate::envs::make(super::super::uav_landing::ID, &options).unwrap()
+        };
+        let (mut state, mut camera) = (options(false), options(true));
+        let plain = fly_episode(state.as_mut(), &mut ScriptedPilot::new(PilotParams::default(), 3), 40).unwrap();
+        let seen = fly_camera_episode(state.as_mut(), camera.as_mut(), &mut ScriptedPilot::new(PilotParams::default(), 3), 40).unwrap();
+        assert_eq!((&seen.actions, &seen.env_rewards, &seen.episode_metrics), (&plain.actions, &plain.env_rewards, &plain.episode_metrics));
+        let frame = 16 * 16 * 3;
+        assert_eq!(seen.observations.len(), plain.len() * (frame + 10));
+        // Row by row: the frame's pixels, then the state without position and pad.
+        for (t, row) in seen.observations.chunks(frame + 10).enumerate() {
+            assert!(row[..frame].iter().all(|p| p.fract() == 0.0 && (0.0..=255.0).contains(p)));
+            assert_eq!(row[frame], plain.observations[t * 15 + 2], "step {t}: the height");
+        }
     }
 }
 
