@@ -106,9 +106,12 @@ impl Demos {
         let mut log_probs = Vec::with_capacity(n);
         let mut lengths = Vec::with_capacity(self.episodes.len());
         let mut terminated = Vec::with_capacity(self.episodes.len());
+        let framed = self.observation_space.has_frames();
         for ep in &self.episodes {
-            observations.extend_from_slice(&ep.observations);
-            next_observations.extend(ep.next_observations(obs_dim));
+            if !framed {
+                observations.extend_from_slice(&ep.observations);
+                next_observations.extend(ep.next_observations(obs_dim));
+            }
             actions.extend_from_slice(&ep.actions);
             rewards.extend_from_slice(&ep.env_rewards);
             log_probs.extend_from_slice(&ep.log_probs);
@@ -131,15 +134,21 @@ impl Demos {
             Space::Discrete { .. } => ("actions", vec![n], Array::I64(&discrete_actions)),
             _ => ("actions", vec![n, act_dim], Array::F32(&actions)),
         };
-        let mut arrays = vec![
-            ("observations", vec![n, obs_dim], Array::F32(&observations)),
+        let framed = self.observation_space.has_frames().then(|| framed_observations(&self.observation_space, &self.episodes));
+        let mut arrays = match &framed {
+            Some(parts) => parts.iter().map(|(name, shape, array)| (name.as_str(), shape.clone(), array.as_array())).collect(),
+            None => vec![
+                ("observations", vec![n, obs_dim], Array::F32(&observations)),
+                ("next_observations", vec![n, obs_dim], Array::F32(&next_observations)),
+            ],
+        };
+        arrays.extend([
             action_array,
-            ("next_observations", vec![n, obs_dim], Array::F32(&next_observations)),
             ("rewards", vec![n], Array::F32(&rewards)),
             ("log_probs", vec![n], Array::F32(&log_probs)),
             ("episode_lengths", vec![lengths.len()], Array::I64(&lengths)),
             ("terminated", vec![terminated.len()], Array::U8(&terminated)),
-        ];
+        ]);
         for (name, values) in &metric_values {
             arrays.push((name.as_str(), vec![values.len()], Array::F32(values)));
         }
@@ -162,7 +171,7 @@ impl Demos {
         let (env_id, observation_space, action_space) = read_metadata(file)?;
         let (lengths, terminated) = read_episode_table(file)?;
         let n = total_steps(&lengths)?;
-        let mut steps = Steps::read(file, n, observation_space.flat_dim(), &action_space)?;
+        let mut steps = Steps::read(file, (n, lengths.len()), &observation_space, &action_space)?;
         let metrics = read_metrics(file, lengths.len())?;
         let obs_dim = observation_space.flat_dim();
         // In bounds: the lengths sum to n, the arrays' first dimension.
@@ -178,7 +187,14 @@ impl Demos {
         let column = |c: &mut Column<'_>| spans.iter().map(|&(start, end)| c.rows(start, end)).collect::<Result<Vec<_>, _>>();
         let columns =
             [column(&mut steps.observations)?, column(&mut steps.actions)?, column(&mut steps.log_probs)?, column(&mut steps.rewards)?];
-        let finals = spans.iter().map(|&(_, end)| steps.next_observations.rows(end - 1, end)).collect::<Result<Vec<_>, _>>()?;
+        // A framed file holds each episode's final observation; the other
+        // layout, every step's next one.
+        let framed = observation_space.has_frames();
+        let finals = spans
+            .iter()
+            .enumerate()
+            .map(|(i, &(_, end))| if framed { steps.next_observations.rows(i, i + 1) } else { steps.next_observations.rows(end - 1, end) })
+            .collect::<Result<Vec<_>, _>>()?;
         let [observations, actions, log_probs, rewards] = columns.map(Vec::into_iter);
         let mut episodes = Vec::with_capacity(lengths.len());
         let per_episode = observations.zip(actions).zip(log_probs).zip(rewards).zip(finals);
@@ -221,13 +237,74 @@ impl Demos {
 }
 
 /// The file's format check, then its environment id and spaces.
+/// The arrays of one part of a framed observation space: its steps'
+/// observations and its episodes' final ones, each in the part's dtype.
+fn part_names(key: &str) -> (String, String) {
+    match key {
+        "" => ("observations".into(), "final_observations".into()),
+        key => (format!("observations.{key}"), format!("final_observations.{key}")),
+    }
+}
+
+/// An array to write, owned.
+enum Owned {
+    F32(Vec<f32>),
+    U8(Vec<u8>),
+}
+
+impl Owned {
+    fn as_array(&self) -> Array<'_> {
+        match self {
+            Owned::F32(v) => Array::F32(v),
+            Owned::U8(v) => Array::U8(v),
+        }
+    }
+}
+
+/// A framed space's observations, part by part (a dict's keys, or the box
+/// alone), in each part's dtype and shape: the steps' `observations.<key>`
+/// and the episodes' `final_observations.<key>` (a step's next observation
+/// is the following step's, so only each episode's last is written). A
+/// 64x64x3 frame is 12 KB a step, not the 96 KB of two f32 copies.
+fn framed_observations(space: &Space, episodes: &[Segment]) -> Vec<(String, Vec<usize>, Owned)> {
+    let obs_dim = space.flat_dim();
+    let steps: usize = episodes.iter().map(Segment::len).sum();
+    let mut offset = 0;
+    let mut arrays = Vec::new();
+    for (key, part) in space.parts() {
+        let (width, shape, bytes) = match part {
+            Space::Box { shape, dtype, .. } => (part.flat_dim(), shape.clone(), *dtype == crate::space::Dtype::Uint8),
+            other => (other.flat_dim(), vec![other.flat_dim()], false),
+        };
+        let rows = |flat: &[f32]| {
+            flat.chunks_exact(obs_dim).flat_map(move |row| row[offset..offset + width].iter().copied()).collect::<Vec<f32>>()
+        };
+        let stepped: Vec<f32> = episodes.iter().flat_map(|ep| rows(&ep.observations)).collect();
+        let finals: Vec<f32> = episodes.iter().flat_map(|ep| rows(&ep.final_observation)).collect();
+        let owned = |values: Vec<f32>| {
+            if bytes { Owned::U8(values.iter().map(|v| v.round().clamp(0.0, 255.0) as u8).collect()) } else { Owned::F32(values) }
+        };
+        let (steps_name, finals_name) = part_names(key);
+        arrays.push((steps_name, [vec![steps], shape.clone()].concat(), owned(stepped)));
+        arrays.push((finals_name, [vec![episodes.len()], shape].concat(), owned(finals)));
+        offset += width;
+    }
+    arrays
+}
+
 fn read_metadata(file: &TensorFile<'_>) -> Result<(String, Space, Space), DemoError> {
     let format = file.metadata("format")?;
     if format != FORMAT {
         return Err(DemoError::Invalid(format!("format '{format}' is not {FORMAT}")));
     }
     let parse_space = |key: &str| -> Result<Space, DemoError> {
-        serde_json::from_str(file.metadata(key)?).map_err(|e| DemoError::Invalid(format!("metadata '{key}': {e}")))
+        let space: Space = serde_json::from_str(file.metadata(key)?).map_err(|e| DemoError::Invalid(format!("metadata '{key}': {e}")))?;
+        let checked = match key {
+            "action_space" => space.validate_action(crate::space::MAX_SPACE_ELEMENTS),
+            _ => space.validate(crate::space::MAX_SPACE_ELEMENTS),
+        };
+        checked.map_err(|e| DemoError::Invalid(format!("metadata '{key}': {e}")))?;
+        Ok(space)
     };
     Ok((file.metadata("env_id")?.to_string(), parse_space("observation_space")?, parse_space("action_space")?))
 }
@@ -276,6 +353,13 @@ enum Column<'a> {
     },
     /// Discrete actions, stored as i64 indices.
     I64(RegionReader<'a>),
+    /// Frames, stored as bytes, `width` a row.
+    U8 {
+        bytes: RegionReader<'a>,
+        width: usize,
+    },
+    /// A framed observation's parts, side by side in each row.
+    Parts(Vec<(Column<'a>, usize)>),
     /// An optional array the file leaves out (`log_probs`).
     Zeros,
 }
@@ -293,6 +377,17 @@ impl Column<'_> {
                 .chunks_exact(8)
                 .map(|c| i64::from_le_bytes([c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7]]) as f32)
                 .collect(),
+            Column::U8 { bytes, width } => bytes.bytes(start * *width..end * *width)?.iter().map(|b| f32::from(*b)).collect(),
+            Column::Parts(parts) => {
+                let blocks = parts.iter_mut().map(|(c, w)| Ok((c.rows(start, end)?, *w))).collect::<Result<Vec<_>, TensorFileError>>()?;
+                let mut rows = Vec::with_capacity(blocks.iter().map(|(b, _)| b.len()).sum());
+                for r in 0..end - start {
+                    for (block, w) in &blocks {
+                        rows.extend_from_slice(&block[r * w..(r + 1) * w]);
+                    }
+                }
+                rows
+            }
             Column::Zeros => vec![0.0; end - start],
         })
     }
@@ -308,14 +403,23 @@ struct Steps<'a> {
 }
 
 impl<'a> Steps<'a> {
-    fn read(file: &'a TensorFile<'_>, n: usize, obs_dim: usize, action_space: &Space) -> Result<Self, DemoError> {
+    fn read(file: &'a TensorFile<'_>, (n, episodes): (usize, usize), space: &Space, action_space: &Space) -> Result<Self, DemoError> {
+        let obs_dim = space.flat_dim();
         let column = |region: Region<'a>, width: usize| Column::F32 { bytes: RegionReader::new(region), width };
-        let (obs_shape, observations) = file.f32_region("observations")?;
-        if obs_shape != [n, obs_dim] {
-            return Err(DemoError::Invalid(format!(
-                "observations have shape {obs_shape:?}, expected [{n}, {obs_dim}] ({n} steps of the {obs_dim}-dim observation space)"
-            )));
-        }
+        let (observations, next_observations) = match space.has_frames() {
+            true => (framed_column(file, space, n, 0)?, framed_column(file, space, episodes, 1)?),
+            false => {
+                let (obs_shape, observations) = file.f32_region("observations")?;
+                if obs_shape != [n, obs_dim] {
+                    return Err(DemoError::Invalid(format!(
+                        "observations have shape {obs_shape:?}, expected [{n}, {obs_dim}] ({n} steps of the {obs_dim}-dim observation space)"
+                    )));
+                }
+                let (shape, next_observations) = file.f32_region("next_observations")?;
+                expect_shape("next_observations", &shape, &[n, obs_dim])?;
+                (column(observations, obs_dim), column(next_observations, obs_dim))
+            }
+        };
         let actions = match action_space {
             Space::Discrete { .. } => {
                 let (shape, a) = file.i64_region("actions")?;
@@ -328,8 +432,6 @@ impl<'a> Steps<'a> {
                 column(a, action_space.flat_dim())
             }
         };
-        let (shape, next_observations) = file.f32_region("next_observations")?;
-        expect_shape("next_observations", &shape, &[n, obs_dim])?;
         let (shape, rewards) = file.f32_region("rewards")?;
         expect_shape("rewards", &shape, &[n])?;
         let log_probs = match file.f32_region("log_probs") {
@@ -339,14 +441,35 @@ impl<'a> Steps<'a> {
             }
             Err(_) => Column::Zeros,
         };
-        Ok(Self {
-            observations: column(observations, obs_dim),
-            actions,
-            next_observations: column(next_observations, obs_dim),
-            rewards: column(rewards, 1),
-            log_probs,
-        })
+        Ok(Self { observations, actions, next_observations, rewards: column(rewards, 1), log_probs })
     }
+}
+
+/// The column of a framed space's `observations.<key>` arrays (`which` 0)
+/// or its `final_observations.<key>` ones (1), `rows` each, every part
+/// checked to have its space's shape and dtype.
+fn framed_column<'a>(file: &'a TensorFile<'_>, space: &Space, rows: usize, which: usize) -> Result<Column<'a>, DemoError> {
+    let mut parts = Vec::new();
+    for (key, part) in space.parts() {
+        let names = part_names(key);
+        let name = if which == 0 { names.0 } else { names.1 };
+        let Space::Box { shape, dtype, .. } = part else {
+            return Err(DemoError::Invalid(format!("observation_space: part '{key}' is {}, not a box", part.describe())));
+        };
+        let width = part.flat_dim();
+        let (found, region) = match dtype {
+            crate::space::Dtype::Uint8 => file.u8_region(&name)?,
+            crate::space::Dtype::Float32 => file.f32_region(&name)?,
+        };
+        expect_shape(&name, &found, &[vec![rows], shape.clone()].concat())?;
+        let bytes = RegionReader::new(region);
+        let column = match dtype {
+            crate::space::Dtype::Uint8 => Column::U8 { bytes, width },
+            crate::space::Dtype::Float32 => Column::F32 { bytes, width },
+        };
+        parts.push((column, width));
+    }
+    Ok(Column::Parts(parts))
 }
 
 fn expect_shape(name: &str, shape: &[usize], want: &[usize]) -> Result<(), DemoError> {
@@ -399,6 +522,68 @@ mod tests {
         let back = Demos::from_bytes(&d.to_bytes().unwrap()).unwrap();
         assert_eq!(back, d);
         assert_eq!(back.mean_return(), 2.5);
+    }
+
+    /// Two episodes of a camera (2x2 RGB frames) beside a 2-number state.
+    fn camera_demos() -> Demos {
+        let frame = Space::image(2, 2, 3);
+        let space = Space::Dict { spaces: [("camera".to_string(), frame), ("state".to_string(), Space::uniform_box(2, -1.0, 1.0))].into() };
+        let step = |t: usize| [(0..12).map(|p| ((t * 12 + p) % 256) as f32).collect::<Vec<f32>>(), vec![t as f32 * 0.1, -0.5]].concat();
+        let episode = |from: usize, len: usize, terminated: bool| Segment {
+            observations: (from..from + len).flat_map(step).collect(),
+            actions: (0..len).map(|t| (t % 2) as f32).collect(),
+            log_probs: vec![-0.7; len],
+            env_rewards: vec![1.0; len],
+            final_observation: step(from + len),
+            terminated,
+            truncated: !terminated,
+            starts_episode: true,
+            ..Default::default()
+        };
+        Demos {
+            env_id: "uav-landing".into(),
+            observation_space: space,
+            action_space: Space::Discrete { n: 2 },
+            episodes: vec![episode(0, 3, true), episode(7, 2, false)],
+        }
+    }
+
+    #[test]
+    fn frames_are_stored_as_bytes_part_by_part_and_read_back_whole() {
+        let d = camera_demos();
+        let bytes = d.to_bytes().unwrap();
+        assert_eq!(Demos::from_bytes(&bytes).unwrap(), d);
+        let file = TensorFile::parse(&bytes).unwrap();
+        let (shape, pixels) = file.u8("observations.camera").unwrap();
+        assert_eq!((shape, &pixels[..3], pixels[12]), (vec![5, 2, 2, 3], &[0, 1, 2][..], 12));
+        assert_eq!(file.u8("final_observations.camera").unwrap().0, [2, 2, 2, 3], "one final frame an episode");
+        assert_eq!(file.f32("observations.state").unwrap(), (vec![5, 2], vec![0.0, -0.5, 0.1, -0.5, 0.2, -0.5, 0.7, -0.5, 0.8, -0.5]));
+        assert!(file.f32("observations").is_err() && file.f32("next_observations").is_err());
+        // The same arrays under a space of wider frames: refused, naming the array.
+        let mut meta = HashMap::new();
+        meta.insert("format".into(), FORMAT.into());
+        meta.insert("env_id".into(), "uav-landing".into());
+        let wider = Space::Dict {
+            spaces: [("camera".to_string(), Space::image(2, 3, 3)), ("state".to_string(), Space::uniform_box(2, -1.0, 1.0))].into(),
+        };
+        meta.insert("observation_space".into(), serde_json::to_string(&wider).unwrap());
+        meta.insert("action_space".into(), serde_json::to_string(&Space::Discrete { n: 2 }).unwrap());
+        let relabelled = safetensors_io::encode(
+            &[
+                ("observations.camera", vec![5, 2, 2, 3], Array::U8(&pixels)),
+                ("final_observations.camera", vec![2, 2, 2, 3], Array::U8(&file.u8("final_observations.camera").unwrap().1)),
+                ("observations.state", vec![5, 2], Array::F32(&file.f32("observations.state").unwrap().1)),
+                ("final_observations.state", vec![2, 2], Array::F32(&file.f32("final_observations.state").unwrap().1)),
+                ("actions", vec![5], Array::I64(&[0, 1, 0, 0, 1])),
+                ("rewards", vec![5], Array::F32(&[1.0; 5])),
+                ("episode_lengths", vec![2], Array::I64(&[3, 2])),
+                ("terminated", vec![2], Array::U8(&[1, 0])),
+            ],
+            meta,
+        )
+        .unwrap();
+        let err = Demos::from_bytes(&relabelled).unwrap_err().to_string();
+        assert!(err.contains("observations.camera") && err.contains("[5, 2, 3, 3]"), "{err}");
     }
 
     #[test]

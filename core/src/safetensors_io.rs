@@ -259,6 +259,11 @@ impl<'a> TensorFile<'a> {
         self.view(name, Dtype::I64)
     }
 
+    /// [`TensorFile::f32_region`] of a u8 array.
+    pub fn u8_region(&self, name: &str) -> Result<(Vec<usize>, Region<'_>), TensorFileError> {
+        self.view(name, Dtype::U8)
+    }
+
     /// All bytes of array `name` of `dtype`, with its shape.
     fn read_all(&self, name: &str, dtype: Dtype) -> Result<(Vec<usize>, Vec<u8>), TensorFileError> {
         let (shape, region) = self.view(name, dtype)?;

@@ -289,6 +289,21 @@ impl Space {
         }
     }
 
+    /// The boxes an element is made of, in flat order, with their keys: a
+    /// dict's entries, or this space alone under the key "".
+    pub fn parts(&self) -> Vec<(&str, &Space)> {
+        match self {
+            Space::Dict { spaces } => spaces.iter().map(|(key, space)| (key.as_str(), space)).collect(),
+            other => vec![("", other)],
+        }
+    }
+
+    /// Whether some part is a uint8 box: camera frames, which files store
+    /// as bytes.
+    pub fn has_frames(&self) -> bool {
+        self.parts().iter().any(|(_, space)| matches!(space, Space::Box { dtype: Dtype::Uint8, .. }))
+    }
+
     /// Whether this is a plain vector: a float32 box of one dimension, the
     /// only kind of box an action space may be.
     pub fn is_vector(&self) -> bool {

@@ -105,6 +105,11 @@ def to_bytes(episodes: Sequence[Episode], env_id: str, observation_space: Space,
         lengths.append(len(rews))
         terminated.append(1 if ep.terminated else 0)
     arrays = {k: np.ascontiguousarray(np.concatenate(v, axis=0)) for k, v in columns.items()}
+    if observation_space.has_frames:
+        finals = np.stack([np.asarray(ep.final_observation, dtype=np.float32).reshape(-1) for ep in episodes])
+        steps = arrays.pop("observations")
+        del arrays["next_observations"]
+        arrays.update(_framed(observation_space, steps, finals))
     arrays["episode_lengths"] = np.asarray(lengths, dtype=np.int64)
     arrays["terminated"] = np.asarray(terminated, dtype=np.uint8)
     for name in episodes[0].metrics:
@@ -117,6 +122,32 @@ def to_bytes(episodes: Sequence[Episode], env_id: str, observation_space: Space,
         "action_space": json.dumps(action_space.to_json()),
     }
     return save(arrays, metadata=metadata)
+
+
+def _names(key: str):
+    return ("observations", "final_observations") if not key else (f"observations.{key}", f"final_observations.{key}")
+
+
+def _framed(space: Space, steps: np.ndarray, finals: np.ndarray) -> Dict[str, np.ndarray]:
+    """A framed space's observations part by part, in each part's dtype and
+    shape (irl_core::demos): the steps' and the episodes' final ones."""
+    arrays, offset = {}, 0
+    for key, part in space.parts():
+        width = part.flat_dim
+        dtype = np.uint8 if part.dtype == "uint8" else np.float32
+        for name, rows in zip(_names(key), (steps, finals)):
+            values = rows[:, offset:offset + width]
+            if dtype is np.uint8:
+                values = np.clip(np.round(values), 0, 255)
+            arrays[name] = np.ascontiguousarray(values.astype(dtype).reshape((len(rows),) + part.element_shape))
+        offset += width
+    return arrays
+
+
+def _unframed(space: Space, arrays: Dict[str, np.ndarray], which: int) -> np.ndarray:
+    """The flat float32 rows of a framed file's steps (which 0) or finals (1)."""
+    parts = [arrays[_names(key)[which]] for key, _ in space.parts()]
+    return np.concatenate([p.reshape(len(p), -1).astype(np.float32) for p in parts], axis=1)
 
 
 def _checked(i: int, ep: Episode, obs_dim: int, action_space: Space):
@@ -169,14 +200,18 @@ def from_bytes(data: bytes) -> Demos:
     ends = np.cumsum(arrays["episode_lengths"])
     starts = np.concatenate([[0], ends[:-1]])
     metric_names = [k[len(METRIC_PREFIX) :] for k in arrays if k.startswith(METRIC_PREFIX)]
+    if observation_space.has_frames:
+        steps, finals = _unframed(observation_space, arrays, 0), _unframed(observation_space, arrays, 1)
+    else:
+        steps, finals = arrays["observations"], arrays["next_observations"][ends - 1]
     episodes = []
     for e, (a, b) in enumerate(zip(starts, ends)):
         episodes.append(
             Episode(
-                observations=arrays["observations"][a:b],
+                observations=steps[a:b],
                 actions=arrays["actions"][a:b],
                 rewards=arrays["rewards"][a:b],
-                final_observation=arrays["next_observations"][b - 1],
+                final_observation=finals[e],
                 terminated=bool(arrays["terminated"][e]),
                 log_probs=arrays["log_probs"][a:b],
                 metrics={m: float(arrays[METRIC_PREFIX + m][e]) for m in metric_names},

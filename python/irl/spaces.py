@@ -118,6 +118,17 @@ class Space:
         """Width of the network encoding (one-hot for discrete)."""
         return self.n if self.is_discrete else self.flat_dim
 
+    def parts(self):
+        """The boxes an element is made of, in flat order, with their keys:
+        a dict's entries, or this space alone under the key ""."""
+        return list(self.entries) if self.is_dict else [("", self)]
+
+    @property
+    def has_frames(self) -> bool:
+        """Whether some part is a uint8 box (camera frames, which demo files
+        store as bytes)."""
+        return any(space.dtype == "uint8" for _, space in self.parts() if not space.is_discrete)
+
     @property
     def element_shape(self) -> tuple:
         """A box's shape: (len(low),) for a plain vector."""

@@ -475,3 +475,25 @@ fn an_observation_missing_a_key_of_its_dict_fails_the_task_naming_it_and_the_wor
     assert!(failed.contains("the observation has no 'camera'"), "{failed}");
     assert!(worker.0.try_wait().unwrap().is_none(), "the worker exited over one bad observation");
 }
+
+#[test]
+fn camera_demo_files_cross_between_rust_and_python_pixel_for_pixel() {
+    let tmp = TempDir::new("py-camera-demos");
+    let flown = tmp.path().join("flown.safetensors");
+    let camera = r#"camera={"width":16,"height":12}"#;
+    ok(irl(&["demos", "pilot", "--episodes", "2", "--option", camera, "--out", flown.to_str().unwrap()]), "camera demos");
+    // Python reads irl's file and writes its own copy; irl reads that back.
+    let again = tmp.path().join("again.safetensors");
+    let script = "import sys, numpy as np\nfrom irl import demos\nd = demos.read(sys.argv[1])\n\
+        demos.write(sys.argv[2], d.episodes, d.env_id, d.observation_space, d.action_space)\n\
+        obs = np.concatenate([e.observations for e in d.episodes]).astype(np.float64)\n\
+        print(d.observation_space.describe(), obs.shape, int(obs[:, :576].sum()), f'{obs[:, 576:].sum():.3f}')";
+    let said = run_python(&["-c", script, flown.to_str().unwrap(), again.to_str().unwrap()], "irl.demos on camera demos");
+    let (rust, python) = (irl_core::demos::Demos::load(&flown).unwrap(), irl_core::demos::Demos::load(&again).unwrap());
+    assert_eq!(rust, python, "the copy Python wrote");
+    let steps: Vec<&[f32]> = rust.episodes.iter().flat_map(|e| e.observations.chunks(586)).collect();
+    let pixels: f64 = steps.iter().map(|row| row[..576].iter().map(|p| *p as f64).sum::<f64>()).sum();
+    let state: f64 = steps.iter().map(|row| row[576..].iter().map(|x| *x as f64).sum::<f64>()).sum();
+    let expected = format!("Dict(camera: Box(12x16x3, uint8), state: Box(10)) ({}, 586) {} {:.3}", steps.len(), pixels as i64, state);
+    assert_eq!(said.trim(), expected, "what Python read");
+}

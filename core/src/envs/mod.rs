@@ -408,9 +408,13 @@ impl Options<'_> {
                 ("height", Some(n), _) => camera.height = n,
                 ("field_of_view", _, Some(degrees)) => camera.field_of_view = degrees.to_radians(),
                 ("width" | "height", None, _) => {
-                    return Err(self.bad(key, format!("{name}: {} to {} pixels, got {value}", uav_camera::MIN_PIXELS, uav_camera::MAX_PIXELS)));
+                    return Err(
+                        self.bad(key, format!("{name}: {} to {} pixels, got {value}", uav_camera::MIN_PIXELS, uav_camera::MAX_PIXELS))
+                    );
                 }
-                _ => return Err(self.bad(key, format!("{name} = {value}: a camera has width, height (pixels) and field_of_view (degrees)"))),
+                _ => {
+                    return Err(self.bad(key, format!("{name} = {value}: a camera has width, height (pixels) and field_of_view (degrees)")));
+                }
             }
         }
         Ok(Some(camera))

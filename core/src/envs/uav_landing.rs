@@ -38,9 +38,9 @@ use std::time::Duration;
 use nalgebra::{UnitQuaternion, Vector3};
 
 use crate::env::{Env, EnvError, StepOutcome};
+use crate::envs::uav_camera::{CameraSpec, Ground, Scene};
 use crate::np_random::NpRandom;
 use crate::space::Space;
-use crate::envs::uav_camera::{CameraSpec, Ground, Scene};
 
 /// The id this environment is registered under (job files' `[env] id`).
 pub const ID: &str = "uav-landing";
@@ -51,8 +51,7 @@ pub const OBSERVATION_NAMES: [&str; OBS_DIM] =
     ["x", "y", "z", "vx", "vy", "vz", "roll", "pitch", "yaw", "roll_rate", "pitch_rate", "yaw_rate", "pad_dx", "pad_dy", "pad_radius"];
 /// With `camera`, the observation is a dict: the camera's frame, and this
 /// part of the state (no position and no pad: those only the pixels show).
-pub const CAMERA_STATE_NAMES: [&str; 10] =
-    ["z", "vx", "vy", "vz", "roll", "pitch", "yaw", "roll_rate", "pitch_rate", "yaw_rate"];
+pub const CAMERA_STATE_NAMES: [&str; 10] = ["z", "vx", "vy", "vz", "roll", "pitch", "yaw", "roll_rate", "pitch_rate", "yaw_rate"];
 /// The indices of [`CAMERA_STATE_NAMES`] in the full observation.
 const CAMERA_STATE: [usize; 10] = [2, 3, 4, 5, 6, 7, 8, 9, 10, 11];
 /// The actions: roll- and pitch-rate commands in [-1, 1].
