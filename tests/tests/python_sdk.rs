@@ -23,9 +23,28 @@ fn run_python_on(args: &[&str], what: &str, tiny: &str) -> String {
     out
 }
 
+/// A Python worker serving `env` (ID=module:Class) from tests/python/.
+fn worker_of_tests_envs(server: &Server, env: &str) -> Proc {
+    Proc(
+        Command::new(python())
+            .args(["-m", "irl.worker", "--server", &server.url, "--env", env, "--log-level", "error"])
+            .env("PYTHONPATH", python_script(""))
+            .spawn()
+            .unwrap(),
+    )
+}
+
 fn submit(server: &Server, dir: &Path, name: &str, toml: &str) -> String {
     let job = write(dir, name, toml);
     ok(server.irl(&["submit", job.to_str().unwrap()]), "submit").trim().to_string()
+}
+
+/// The summary.json of `toml`'s job, run to its end.
+fn finished_summary(server: &Server, dir: &Path, toml: &str) -> serde_json::Value {
+    let id = submit(server, dir, "job.toml", toml);
+    let out = dir.join("out");
+    export(server, &id, &out);
+    read_json(&out.join("summary.json"))
 }
 
 fn export(server: &Server, id: &str, out: &Path) {
@@ -319,19 +338,20 @@ fn the_protocol_page_examples_parse_and_its_job_table_checks() {
 
 #[test]
 fn a_simulator_that_gives_a_nan_reward_fails_its_task_and_the_python_worker_stays() {
-    let tmp = TempDir::new("py-nan");
-    let server = Server::start(&tmp.path().join("data"));
-    let mut worker = Proc(
-        Command::new(python())
-            .args(["-m", "irl.worker", "--server", &server.url, "--env", "CartPole-v1=odd_envs:NanReward", "--log-level", "error"])
-            .env("PYTHONPATH", python_script(""))
-            .spawn()
-            .unwrap(),
-    );
-    let id = submit(&server, tmp.path(), "job.toml", &TINY_JOB.replace("id = \"CartPole-v1\"\n", GYMNASIUM_CARTPOLE));
-    let failed = fails(server.irl(&["watch", &id, "--json"]), "watch of a job whose simulator gives NaN rewards");
+    let failed = a_bad_simulators_job_fails("CartPole-v1=odd_envs:NanReward", GYMNASIUM_CARTPOLE);
     assert!(failed.contains("gave a reward of nan") && failed.contains("3 times"), "{failed}");
-    assert!(worker.0.try_wait().unwrap().is_none(), "the worker exited over one bad reward");
+}
+
+/// How a tiny job in `declared` fails on a Python worker serving the
+/// misbehaving `env` of tests/python/, checking the worker stays up.
+fn a_bad_simulators_job_fails(env: &str, declared: &str) -> String {
+    let tmp = TempDir::new("py-bad-sim");
+    let server = Server::start(&tmp.path().join("data"));
+    let mut worker = worker_of_tests_envs(&server, env);
+    let id = submit(&server, tmp.path(), "job.toml", &TINY_JOB.replace("id = \"CartPole-v1\"\n", declared));
+    let failed = fails(server.irl(&["watch", &id, "--json"]), &format!("watch of a job on {env}"));
+    assert!(worker.0.try_wait().unwrap().is_none(), "the worker exited over one bad task");
+    failed
 }
 
 #[test]
@@ -347,10 +367,7 @@ fn a_jobs_time_limit_holds_past_gymnasiums_registered_one() {
         .replace("id = \"CartPole-v1\"\n", declared)
         .replace("steps_per_env = 64", "episodes_per_env = 1")
         .replace("max_iterations = 2", "max_iterations = 1");
-    let id = submit(&server, tmp.path(), "job.toml", &job);
-    let out = tmp.path().join("out");
-    export(&server, &id, &out);
-    let summary = read_json(&out.join("summary.json"));
+    let summary = finished_summary(&server, tmp.path(), &job);
     assert_eq!(summary["env_steps"], 4 * 300, "{summary}");
 }
 
@@ -428,23 +445,14 @@ const PIXEL_SIDE: &str = "id = \"external:PixelSide-v0\"\nmax_episode_steps = 16
 fn a_policy_learns_from_a_camera_frame_in_a_dict_served_by_the_python_worker() {
     let tmp = TempDir::new("py-pixels");
     let server = Server::start(&tmp.path().join("data"));
-    let _worker = Proc(
-        Command::new(python())
-            .args(["-m", "irl.worker", "--server", &server.url, "--env", "PixelSide-v0=camera_envs:PixelSide", "--log-level", "error"])
-            .env("PYTHONPATH", python_script(""))
-            .spawn()
-            .unwrap(),
-    );
+    let _worker = worker_of_tests_envs(&server, "PixelSide-v0=camera_envs:PixelSide");
     // Only the frame says which action pays: 16 a episode if it is read
     // (flattened in key order: camera before state), 8 by chance.
     let job = TINY_JOB
         .replace("id = \"CartPole-v1\"\n", PIXEL_SIDE)
         .replace("max_iterations = 2", "max_iterations = 12")
         .replace("final_episodes = 2", "final_episodes = 20");
-    let id = submit(&server, tmp.path(), "job.toml", &job);
-    let out = tmp.path().join("out");
-    export(&server, &id, &out);
-    let summary = read_json(&out.join("summary.json"));
+    let summary = finished_summary(&server, tmp.path(), &job);
     let final_return = summary["final_return_mean"].as_f64().unwrap_or_else(|| panic!("{summary}"));
     eprintln!("pixels: final return {final_return} after {} env steps", summary["env_steps"]);
     assert!(final_return >= 14.0, "return {final_return} of 16 from the pixels: {summary}");
@@ -452,28 +460,8 @@ fn a_policy_learns_from_a_camera_frame_in_a_dict_served_by_the_python_worker() {
 
 #[test]
 fn an_observation_missing_a_key_of_its_dict_fails_the_task_naming_it_and_the_worker_stays() {
-    let tmp = TempDir::new("py-missing-key");
-    let server = Server::start(&tmp.path().join("data"));
-    let mut worker = Proc(
-        Command::new(python())
-            .args([
-                "-m",
-                "irl.worker",
-                "--server",
-                &server.url,
-                "--env",
-                "PixelSide-v0=camera_envs:PixelSideWithoutCamera",
-                "--log-level",
-                "error",
-            ])
-            .env("PYTHONPATH", python_script(""))
-            .spawn()
-            .unwrap(),
-    );
-    let id = submit(&server, tmp.path(), "job.toml", &TINY_JOB.replace("id = \"CartPole-v1\"\n", PIXEL_SIDE));
-    let failed = fails(server.irl(&["watch", &id, "--json"]), "watch of a job whose simulator leaves out the camera");
+    let failed = a_bad_simulators_job_fails("PixelSide-v0=camera_envs:PixelSideWithoutCamera", PIXEL_SIDE);
     assert!(failed.contains("the observation has no 'camera'"), "{failed}");
-    assert!(worker.0.try_wait().unwrap().is_none(), "the worker exited over one bad observation");
 }
 
 #[test]
