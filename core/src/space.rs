@@ -111,17 +111,41 @@ mod repr {
             dtype: Dtype,
         },
         Dict {
-            spaces: BTreeMap<String, super::Space>,
+            spaces: BTreeMap<String, Space>,
         },
+    }
+
+    impl Space {
+        /// The numbers an element holds, counted before any bound is
+        /// expanded (a dict's entries together); None past
+        /// [`MAX_SPACE_ELEMENTS`], so that a few bytes of text (a dict of
+        /// many `low = 0, shape = [1024, 1024]` boxes) cannot make gigabytes.
+        fn elements(&self) -> Option<usize> {
+            let within = |n: usize| (n <= MAX_SPACE_ELEMENTS).then_some(n);
+            match self {
+                Space::Discrete { .. } => Some(1),
+                Space::Box { shape: Some(shape), .. } => shape.iter().try_fold(1usize, |n, d| n.checked_mul(*d).and_then(within)),
+                Space::Box { low, high, .. } => within(low.len().max(high.len())),
+                Space::Dict { spaces } => spaces.values().try_fold(0usize, |n, s| n.checked_add(s.elements()?).and_then(within)),
+            }
+        }
     }
 
     impl TryFrom<Space> for super::Space {
         type Error = String;
 
         fn try_from(written: Space) -> Result<Self, String> {
+            if written.elements().is_none() {
+                return Err(match &written {
+                    Space::Box { shape: Some(shape), .. } => format!("shape {shape:?} holds more than {MAX_SPACE_ELEMENTS} numbers"),
+                    _ => format!("the space holds more than {MAX_SPACE_ELEMENTS} numbers"),
+                });
+            }
             Ok(match written {
                 Space::Discrete { n } => super::Space::Discrete { n },
-                Space::Dict { spaces } => super::Space::Dict { spaces },
+                Space::Dict { spaces } => super::Space::Dict {
+                    spaces: spaces.into_iter().map(|(k, s)| Ok((k, super::Space::try_from(s)?))).collect::<Result<_, String>>()?,
+                },
                 Space::Box { low, high, shape, dtype } => {
                     let shape = match (shape, &low, &high) {
                         (Some(shape), _, _) => shape,
@@ -130,10 +154,7 @@ mod repr {
                             return Err("a box whose low and high are single numbers needs a shape".into());
                         }
                     };
-                    let elements = shape
-                        .iter()
-                        .try_fold(1usize, |n, d| n.checked_mul(*d).filter(|n| *n <= MAX_SPACE_ELEMENTS))
-                        .ok_or_else(|| format!("shape {shape:?} holds more than {MAX_SPACE_ELEMENTS} numbers"))?;
+                    let elements: usize = shape.iter().product();
                     let expand = |bounds: Bounds, name: &str| match bounds {
                         Bounds::One(x) => Ok(vec![x; elements]),
                         Bounds::Each(each) if each.len() == elements => Ok(each),
@@ -149,7 +170,7 @@ mod repr {
         fn from(space: super::Space) -> Self {
             match space {
                 super::Space::Discrete { n } => Space::Discrete { n },
-                super::Space::Dict { spaces } => Space::Dict { spaces },
+                super::Space::Dict { spaces } => Space::Dict { spaces: spaces.into_iter().map(|(k, s)| (k, s.into())).collect() },
                 super::Space::Box { low, high, shape, dtype } => {
                     let flat = shape.len() == 1;
                     // A frame's bounds are mostly one number for all: write it once.
@@ -173,6 +194,16 @@ mod bounds {
     pub(super) enum Bounds {
         One(f32),
         Each(Vec<f32>),
+    }
+
+    impl Bounds {
+        /// How many are written.
+        pub(super) fn len(&self) -> usize {
+            match self {
+                Bounds::One(_) => 1,
+                Bounds::Each(each) => each.len(),
+            }
+        }
     }
 
     #[derive(Deserialize)]
@@ -511,6 +542,10 @@ mod tests {
         assert!(read(r#"{"type":"box","low":0,"high":1}"#).contains("needs a shape"));
         // Refused before a bound is expanded: no 2^64-element allocation.
         assert!(read(r#"{"type":"box","low":0,"high":1,"shape":[4294967296,4294967296]}"#).contains("more than 1048576 numbers"));
+        // Many boxes each within the bound, together past it: refused before any is expanded.
+        let entries: Vec<String> = (0..64).map(|k| format!(r#""e{k}":{{"type":"box","low":0,"high":1,"shape":[1024,1024]}}"#)).collect();
+        let many = format!(r#"{{"type":"dict","spaces":{{{}}}}}"#, entries.join(","));
+        assert!(read(&many).contains("the space holds more than 1048576 numbers"), "{}", read(&many));
         let big = serde_json::from_str::<Space>(r#"{"type":"box","low":0,"high":255,"shape":[512,512,3],"dtype":"uint8"}"#).unwrap();
         assert!(big.validate(65536).unwrap_err().0.contains("1..=65536 numbers, got 786432"));
         let bad_pixels = serde_json::from_str::<Space>(r#"{"type":"box","low":-1,"high":255,"shape":[2,2,1],"dtype":"uint8"}"#).unwrap();

@@ -212,6 +212,11 @@ fn a_hello_describes_a_camera_frame_in_a_dict_and_its_bad_forms_are_refused() {
     assert!(bad_type.contains("dtype 'int16'"), "{bad_type}");
     let absurd = refused(pb::SpaceDescription { shape: vec![u32::MAX, u32::MAX, 3], ..frame.clone() });
     assert!(absurd.contains("more than 65536 numbers"), "{absurd}");
+    let wide = pb::SpaceDescription { shape: vec![256, 256], ..frame.clone() };
+    // 60 boxes of 65,536 each, a few bytes apiece on the wire.
+    let keys: Vec<String> = (0..60).map(|k| format!("e{k}")).collect();
+    let many = refused(dict(keys.iter().map(|k| (k.as_str(), wide.clone())).collect()));
+    assert!(many.contains("entries: more than 65536 numbers in all"), "{many}");
     let short = refused(pb::SpaceDescription { low: vec![0.0; 7], ..frame.clone() });
     assert!(short.contains("low: 7 bounds for shape [64, 64, 3]"), "{short}");
     let mut pixel_actions = description("external:Cam-v0", 2, 0);

@@ -187,12 +187,27 @@ fn space_of(d: Option<&pb::SpaceDescription>, of_actions: bool) -> Result<Space,
     Ok(space)
 }
 
+/// The numbers a box's description holds (its shape's product, or its
+/// bounds' count); None if that overflows.
+fn described_elements(d: &pb::SpaceDescription) -> Option<usize> {
+    match d.shape.is_empty() {
+        true => Some(d.low.len().max(d.high.len()).max(1)),
+        false => d.shape.iter().try_fold(1usize, |n, x| n.checked_mul(*x as usize)),
+    }
+}
+
 /// The space a description says, its sizes bounded before anything is
 /// allocated for them (a dict's entries are read one level deep).
 fn read_space(d: &pb::SpaceDescription, depth: usize) -> Result<Space, InvalidSpace> {
     if !d.entries.is_empty() {
         if depth > 0 || d.entries.len() > 64 {
             return Err(InvalidSpace("entries: a dict of at most 64 boxes, not nested".into()));
+        }
+        // Counted before any entry's bounds are expanded.
+        let elements =
+            d.entries.values().try_fold(0usize, |n, s| n.checked_add(described_elements(s)?).filter(|n| *n <= MAX_DESCRIBED_DIM));
+        if elements.is_none() {
+            return Err(InvalidSpace(format!("entries: more than {MAX_DESCRIBED_DIM} numbers in all")));
         }
         let read = |(k, s): (&String, &pb::SpaceDescription)| {
             Ok((k.clone(), read_space(s, 1).map_err(|e| InvalidSpace(format!("entries['{k}']: {e}")))?))
