@@ -106,9 +106,10 @@ impl Demos {
         let mut log_probs = Vec::with_capacity(n);
         let mut lengths = Vec::with_capacity(self.episodes.len());
         let mut terminated = Vec::with_capacity(self.episodes.len());
-        let framed = self.observation_space.has_frames();
+        // A framed space's observations are written part by part instead.
+        let framed = self.observation_space.has_frames().then(|| framed_observations(&self.observation_space, &self.episodes));
         for ep in &self.episodes {
-            if !framed {
+            if framed.is_none() {
                 observations.extend_from_slice(&ep.observations);
                 next_observations.extend(ep.next_observations(obs_dim));
             }
@@ -134,7 +135,6 @@ impl Demos {
             Space::Discrete { .. } => ("actions", vec![n], Array::I64(&discrete_actions)),
             _ => ("actions", vec![n, act_dim], Array::F32(&actions)),
         };
-        let framed = self.observation_space.has_frames().then(|| framed_observations(&self.observation_space, &self.episodes));
         let mut arrays = match &framed {
             Some(parts) => parts.iter().map(|(name, shape, array)| (name.as_str(), shape.clone(), array.as_array())).collect(),
             None => vec![
@@ -236,15 +236,17 @@ impl Demos {
     }
 }
 
-/// The file's format check, then its environment id and spaces.
-/// The arrays of one part of a framed observation space: its steps'
-/// observations and its episodes' final ones, each in the part's dtype.
-fn part_names(key: &str) -> (String, String) {
-    match key {
-        "" => ("observations".into(), "final_observations".into()),
-        key => (format!("observations.{key}"), format!("final_observations.{key}")),
-    }
+/// The steps' ([`STEPS`]) or the episodes' final ([`FINALS`]) observations
+/// of one part of a framed space: `<prefix>.<key>`, or `<prefix>` for a
+/// space that is one box.
+fn part_name(prefix: &str, key: &str) -> String {
+    if key.is_empty() { prefix.to_string() } else { format!("{prefix}.{key}") }
 }
+
+/// A framed file's arrays of the steps' observations, part by part.
+const STEPS: &str = "observations";
+/// A framed file's arrays of each episode's last observation.
+const FINALS: &str = "final_observations";
 
 /// An array to write, owned.
 enum Owned {
@@ -284,14 +286,14 @@ fn framed_observations(space: &Space, episodes: &[Segment]) -> Vec<(String, Vec<
         let owned = |values: Vec<f32>| {
             if bytes { Owned::U8(values.iter().map(|v| v.round().clamp(0.0, 255.0) as u8).collect()) } else { Owned::F32(values) }
         };
-        let (steps_name, finals_name) = part_names(key);
-        arrays.push((steps_name, [vec![steps], shape.clone()].concat(), owned(stepped)));
-        arrays.push((finals_name, [vec![episodes.len()], shape].concat(), owned(finals)));
+        arrays.push((part_name(STEPS, key), [vec![steps], shape.clone()].concat(), owned(stepped)));
+        arrays.push((part_name(FINALS, key), [vec![episodes.len()], shape].concat(), owned(finals)));
         offset += width;
     }
     arrays
 }
 
+/// The file's format check, then its environment id and spaces.
 fn read_metadata(file: &TensorFile<'_>) -> Result<(String, Space, Space), DemoError> {
     let format = file.metadata("format")?;
     if format != FORMAT {
@@ -407,7 +409,7 @@ impl<'a> Steps<'a> {
         let obs_dim = space.flat_dim();
         let column = |region: Region<'a>, width: usize| Column::F32 { bytes: RegionReader::new(region), width };
         let (observations, next_observations) = match space.has_frames() {
-            true => (framed_column(file, space, n, 0)?, framed_column(file, space, episodes, 1)?),
+            true => (framed_column(file, space, STEPS, n)?, framed_column(file, space, FINALS, episodes)?),
             false => {
                 let (obs_shape, observations) = file.f32_region("observations")?;
                 if obs_shape != [n, obs_dim] {
@@ -445,14 +447,13 @@ impl<'a> Steps<'a> {
     }
 }
 
-/// The column of a framed space's `observations.<key>` arrays (`which` 0)
+/// The column of a framed space's `<prefix>.<key>` arrays
 /// or its `final_observations.<key>` ones (1), `rows` each, every part
 /// checked to have its space's shape and dtype.
-fn framed_column<'a>(file: &'a TensorFile<'_>, space: &Space, rows: usize, which: usize) -> Result<Column<'a>, DemoError> {
+fn framed_column<'a>(file: &'a TensorFile<'_>, space: &Space, prefix: &str, rows: usize) -> Result<Column<'a>, DemoError> {
     let mut parts = Vec::new();
     for (key, part) in space.parts() {
-        let names = part_names(key);
-        let name = if which == 0 { names.0 } else { names.1 };
+        let name = part_name(prefix, key);
         let Space::Box { shape, dtype, .. } = part else {
             return Err(DemoError::Invalid(format!("observation_space: part '{key}' is {}, not a box", part.describe())));
         };

@@ -124,8 +124,13 @@ def to_bytes(episodes: Sequence[Episode], env_id: str, observation_space: Space,
     return save(arrays, metadata=metadata)
 
 
-def _names(key: str):
-    return ("observations", "final_observations") if not key else (f"observations.{key}", f"final_observations.{key}")
+# A framed file's arrays of the steps' observations and of each episode's
+# last one, part by part: `<prefix>.<key>`, or `<prefix>` for one box.
+STEPS, FINALS = "observations", "final_observations"
+
+
+def _name(prefix: str, key: str) -> str:
+    return f"{prefix}.{key}" if key else prefix
 
 
 def _framed(space: Space, steps: np.ndarray, finals: np.ndarray) -> Dict[str, np.ndarray]:
@@ -135,7 +140,7 @@ def _framed(space: Space, steps: np.ndarray, finals: np.ndarray) -> Dict[str, np
     for key, part in space.parts():
         width = part.flat_dim
         dtype = np.uint8 if part.dtype == "uint8" else np.float32
-        for name, rows in zip(_names(key), (steps, finals)):
+        for name, rows in ((_name(STEPS, key), steps), (_name(FINALS, key), finals)):
             values = rows[:, offset:offset + width]
             if dtype is np.uint8:
                 values = np.clip(np.round(values), 0, 255)
@@ -144,9 +149,9 @@ def _framed(space: Space, steps: np.ndarray, finals: np.ndarray) -> Dict[str, np
     return arrays
 
 
-def _unframed(space: Space, arrays: Dict[str, np.ndarray], which: int) -> np.ndarray:
-    """The flat float32 rows of a framed file's steps (which 0) or finals (1)."""
-    parts = [arrays[_names(key)[which]] for key, _ in space.parts()]
+def _unframed(space: Space, arrays: Dict[str, np.ndarray], prefix: str) -> np.ndarray:
+    """The flat float32 rows of a framed file's STEPS or FINALS arrays."""
+    parts = [arrays[_name(prefix, key)] for key, _ in space.parts()]
     return np.concatenate([p.reshape(len(p), -1).astype(np.float32) for p in parts], axis=1)
 
 
@@ -201,7 +206,7 @@ def from_bytes(data: bytes) -> Demos:
     starts = np.concatenate([[0], ends[:-1]])
     metric_names = [k[len(METRIC_PREFIX) :] for k in arrays if k.startswith(METRIC_PREFIX)]
     if observation_space.has_frames:
-        steps, finals = _unframed(observation_space, arrays, 0), _unframed(observation_space, arrays, 1)
+        steps, finals = _unframed(observation_space, arrays, STEPS), _unframed(observation_space, arrays, FINALS)
     else:
         steps, finals = arrays["observations"], arrays["next_observations"][ends - 1]
     episodes = []

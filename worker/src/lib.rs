@@ -201,11 +201,10 @@ fn describe_space(space: &Space) -> pb::SpaceDescription {
 
 /// A registered environment's spaces as the hello describes them.
 fn describe_env(env: &irl_core::envs::EnvInfo) -> pb::EnvDescription {
-    let space = describe_space;
     pb::EnvDescription {
         env_id: env.id.to_string(),
-        observation_space: Some(space(&env.observation_space)),
-        action_space: Some(space(&env.action_space)),
+        observation_space: Some(describe_space(&env.observation_space)),
+        action_space: Some(describe_space(&env.action_space)),
     }
 }
 

@@ -598,8 +598,26 @@ pub struct UavLanding {
     outcome: Outcome,
     observation_space: Space,
     action_space: Space,
-    /// With a camera: the episode's ground and pad, and its frame's bytes.
-    view: Option<(Scene, Vec<u8>)>,
+    /// With a camera: what it sees.
+    view: Option<CameraView>,
+}
+
+/// A camera's scene (the episode's ground and the pad) and its last frame.
+struct CameraView {
+    camera: CameraSpec,
+    scene: Scene,
+    frame: Vec<u8>,
+}
+
+impl CameraView {
+    /// The frame from the craft's pose, then the part of `state` kept
+    /// beside it, into `obs` (flat: camera, then state).
+    fn observe(&mut self, quad: &Quadrotor, state: &[f32; OBS_DIM], obs: &mut [f32]) {
+        self.camera.render(&quad.position, &quad.attitude, &self.scene, &mut self.frame);
+        let (pixels, kept) = obs.split_at_mut(self.frame.len());
+        pixels.iter_mut().zip(&self.frame).for_each(|(o, p)| *o = f32::from(*p));
+        kept.iter_mut().zip(CAMERA_STATE).for_each(|(o, i)| *o = state[i]);
+    }
 }
 
 impl UavLanding {
@@ -658,9 +676,10 @@ impl UavLanding {
             outcome: Outcome::Flying,
             observation_space: camera_space(&options, Space::vector(low, high)),
             action_space: Space::uniform_box(2, -1.0, 1.0),
-            view: options.camera.as_ref().map(|camera| {
-                let scene = Scene { pad: (0.0, 0.0), pad_radius: options.pad_radius, ground: Ground::from_seed(0) };
-                (scene, vec![0; camera.frame_bytes()])
+            view: options.camera.clone().map(|camera| CameraView {
+                scene: Scene { pad: (0.0, 0.0), pad_radius: options.pad_radius, ground: Ground::from_seed(0) },
+                frame: vec![0; camera.frame_bytes()],
+                camera,
             }),
             options,
         }
@@ -681,14 +700,14 @@ impl UavLanding {
     /// and the part of the state it keeps. Every quantity's noise is drawn
     /// either way, so that both draw the same random numbers.
     fn write_obs(&mut self, obs: &mut [f32]) {
-        let Some(camera) = self.options.camera.clone() else { return self.write_state(obs) };
+        if self.view.is_none() {
+            return self.write_state(obs);
+        }
         let mut state = [0f32; OBS_DIM];
         self.write_state(&mut state);
-        let Some((scene, frame)) = self.view.as_mut() else { unreachable!("a camera has its view (made in new)") };
-        camera.render(&self.quad.position, &self.quad.attitude, scene, frame);
-        let (pixels, kept) = obs.split_at_mut(frame.len());
-        pixels.iter_mut().zip(frame.iter()).for_each(|(o, p)| *o = f32::from(*p));
-        kept.iter_mut().zip(CAMERA_STATE).for_each(|(o, i)| *o = state[i]);
+        if let Some(view) = self.view.as_mut() {
+            view.observe(&self.quad, &state, obs);
+        }
     }
 
     fn write_state(&mut self, obs: &mut [f32]) {
@@ -764,8 +783,8 @@ impl Env for UavLanding {
         }
         // The ground follows the episode's seed (or, unseeded, the next
         // ground after the last one), drawing nothing from `rng`.
-        if let Some((scene, _)) = self.view.as_mut() {
-            scene.ground = Ground::from_seed(seed.unwrap_or_else(|| scene.ground.seed().wrapping_add(1)));
+        if let Some(view) = self.view.as_mut() {
+            view.scene.ground = Ground::from_seed(seed.unwrap_or_else(|| view.scene.ground.seed().wrapping_add(1)));
         }
         let o = &self.options;
         let (region, low, high) = (o.start_region, o.min_start_height, o.max_start_height);
