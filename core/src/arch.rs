@@ -53,6 +53,10 @@ pub struct PolicyArch {
     /// so the arch of an unsquashed policy reads as before.
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub squash: bool,
+    /// Observations with camera frames: how the network splits and encodes
+    /// them. Absent (and not written) for vector observations.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub encoder: Option<EncoderArch>,
 }
 
 /// A policy that cannot act in an environment: what differs.
@@ -134,6 +138,11 @@ pub enum RewardArch {
         /// a last input. False when absent, and written only when true.
         #[serde(default, skip_serializing_if = "std::ops::Not::not")]
         absorbing_flag: bool,
+        /// Observations with camera frames: how the discriminator encodes
+        /// them (the policy's encoder, with weights of its own). Absent
+        /// for vector observations.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        encoder: Option<EncoderArch>,
     },
     /// AIRL: the reward g(norm(s)) or g([norm(s), a]), and the potential
     /// h(norm(s)) that absorbed the shaping (not part of the reward).
@@ -214,5 +223,100 @@ impl RewardArch {
             | Self::Gcl { action_space, .. }
             | Self::IqLearn { action_space, .. } => action_space,
         }
+    }
+}
+
+/// One convolution of a [`CnnArch`]: `channels` filters of `kernel` x
+/// `kernel` pixels moved `stride` pixels at a time (no padding), then ReLU.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ConvLayer {
+    /// Output channels.
+    pub channels: usize,
+    /// Side of the square kernel, in pixels.
+    pub kernel: usize,
+    /// Step between kernel positions, in pixels.
+    pub stride: usize,
+}
+
+/// The convolutional encoder that reads a camera frame: its convolutions,
+/// then one linear layer to `features` units (ReLU), which the network's
+/// MLP takes beside the observation's vector part. Pixels are scaled to
+/// [0, 1] (by the space's bounds) before the first convolution, so frames
+/// stay bytes everywhere else.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CnnArch {
+    /// The convolutions, input side first.
+    pub layers: Vec<ConvLayer>,
+    /// Width of the encoder's output.
+    pub features: usize,
+}
+
+impl CnnArch {
+    /// `"small"`, the default, sized for 64x64 frames on a CPU: 16, 32
+    /// and 32 channels of kernels 4, 4 and 3, each of stride 2 (64 px: 31,
+    /// 14, then 6 px), then 128 features.
+    pub fn small() -> Self {
+        let layer = |channels, kernel| ConvLayer { channels, kernel, stride: 2 };
+        Self { layers: vec![layer(16, 4), layer(32, 4), layer(32, 3)], features: 128 }
+    }
+
+    /// `"nature"`: the DQN paper's encoder (Mnih et al. 2015, SB3's
+    /// NatureCNN) for 84x84 frames: 32, 64 and 64 channels of kernels 8, 4
+    /// and 3 and strides 4, 2 and 1 (84 px: 20, 9, then 7 px), then 512
+    /// features.
+    pub fn nature() -> Self {
+        let layer = |channels, kernel, stride| ConvLayer { channels, kernel, stride };
+        Self { layers: vec![layer(32, 8, 4), layer(64, 4, 2), layer(64, 3, 1)], features: 512 }
+    }
+
+    /// The output's height and width for a `height` x `width` frame, or
+    /// what is wrong: a layer whose kernel no longer fits, or a zero size.
+    pub fn output_size(&self, height: usize, width: usize) -> Result<(usize, usize), String> {
+        if self.layers.is_empty() || self.features == 0 {
+            return Err("needs at least one layer and one feature".into());
+        }
+        let (mut h, mut w) = (height, width);
+        for (i, layer) in self.layers.iter().enumerate() {
+            if layer.channels == 0 || layer.kernel == 0 || layer.stride == 0 {
+                return Err(format!("layer {i}: channels, kernel and stride must each be at least 1"));
+            }
+            if layer.kernel > h || layer.kernel > w {
+                return Err(format!("layer {i}: its {k}x{k} kernel does not fit the {h}x{w} input it gets", k = layer.kernel));
+            }
+            (h, w) = ((h - layer.kernel) / layer.stride + 1, (w - layer.kernel) / layer.stride + 1);
+        }
+        Ok((h, w))
+    }
+}
+
+/// How a network reads observations that hold camera frames: the
+/// observation space, whose parts locate each frame in the flat
+/// observation, and the encoder each frame goes through. Networks of
+/// vector observations have none.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct EncoderArch {
+    /// The observation space: its image parts ([`Space::frame_shape`]) go
+    /// through the encoder, the rest (and any input beyond its flat width,
+    /// such as DAC's absorbing flag) is the vector part.
+    pub observation_space: Space,
+    /// The convolutional encoder, one per image part.
+    pub cnn: CnnArch,
+}
+
+impl EncoderArch {
+    /// The encoder for `observation_space` if it holds images (None for a
+    /// vector space), or why `cnn` cannot read its frames.
+    pub fn for_space(observation_space: &Space, cnn: &CnnArch) -> Result<Option<Self>, String> {
+        let mut any = false;
+        for (key, part) in observation_space.parts() {
+            if let Some((h, w, _)) = part.frame_shape() {
+                let named = if key.is_empty() { String::new() } else { format!(" '{key}'") };
+                cnn.output_size(h, w).map_err(|e| format!("the frame{named} is {h}x{w}: {e}"))?;
+                any = true;
+            }
+        }
+        Ok(any.then(|| Self { observation_space: observation_space.clone(), cnn: cnn.clone() }))
     }
 }

@@ -15,7 +15,10 @@ use crate::rollout::ActionSource;
 use crate::safetensors_io::{self, Array, TensorFile, TensorFileError};
 use crate::space::Space;
 
-pub use crate::arch::{Activation, GailReward, PolicyArch, RewardArch};
+pub use crate::arch::{Activation, CnnArch, EncoderArch, GailReward, PolicyArch, RewardArch};
+pub use encoder::ObsEncoder;
+
+mod encoder;
 
 /// A multilayer perceptron: hidden layers with `activation`, linear output.
 /// Orthogonal initialization (gain sqrt 2 in hidden layers, `output_gain` on
@@ -94,7 +97,7 @@ pub struct PolicyNet {
     pub arch: PolicyArch,
     net: nn::Sequential,
     log_std: Option<Tensor>,
-    obs_norm: Option<RunningNorm>,
+    input: ObsEncoder,
     /// Squashed policies: the bounds' centre and half range, `[d]`.
     squash: Option<(Tensor, Tensor)>,
 }
@@ -144,8 +147,8 @@ impl PolicyNet {
                 (other.flat_dim(), Some(path.var("log_std", &[d], nn::Init::Const(arch.init_log_std))))
             }
         };
-        let net = mlp(&(path / "net"), arch.obs_dim, &arch.hidden, out, arch.activation, 0.01, rng);
-        let obs_norm = arch.normalize_observations.then(|| RunningNorm::new(&(path / "obs_norm"), arch.obs_dim));
+        let input = ObsEncoder::new(path, arch.obs_dim, arch.encoder.as_ref(), arch.normalize_observations, rng);
+        let net = mlp(&(path / "net"), input.width(), &arch.hidden, out, arch.activation, 0.01, rng);
         let squash = match &arch.action_space {
             Space::Box { low, high, .. } if arch.squash => {
                 let center: Vec<f32> = low.iter().zip(high).map(|(l, h)| (l + h) / 2.0).collect();
@@ -154,23 +157,21 @@ impl PolicyNet {
             }
             _ => None,
         };
-        Self { arch: arch.clone(), net, log_std, obs_norm, squash }
+        Self { arch: arch.clone(), net, log_std, input, squash }
     }
 
     /// Folds observations into the input statistics (no-op without them).
     /// The trainer calls it after an update, so that an update and the
     /// rollouts it learns from see the same normalization.
     pub fn update_normalizer(&mut self, obs: &Tensor) {
-        if let Some(norm) = &mut self.obs_norm {
-            norm.update(obs);
-        }
+        self.input.update(obs);
     }
 
     /// The action distribution of each of the observations `[n, obs_dim]`.
     /// A state-dependent log-std is its head's output plus `init_log_std`,
     /// clamped to [-20, 2]; a state-independent one is not clamped.
     pub fn dist(&self, obs: &Tensor) -> Dist {
-        let out = self.net.forward(&normalized(&self.obs_norm, obs));
+        let out = self.net.forward(&self.input.forward(obs));
         match &self.arch.action_space {
             Space::Discrete { .. } => Dist::Categorical { log_probs: out.log_softmax(-1, Kind::Float) },
             other => {
@@ -296,35 +297,34 @@ impl Dist {
 /// A state-value network V(s).
 pub struct ValueNet {
     net: nn::Sequential,
-    obs_norm: Option<RunningNorm>,
+    input: ObsEncoder,
 }
 
 impl ValueNet {
-    /// An MLP V(s) under `path` (linear output, gain 1), with running
+    /// An MLP V(s) under `path` (linear output, gain 1) on the observation
+    /// as `encoder` reads it ([`ObsEncoder::new`]), with running
     /// observation statistics (`obs_norm.*`) when `normalize_observations`;
     /// initial weights drawn from `rng`.
     pub fn new(
         path: &nn::Path,
-        obs_dim: usize,
+        (obs_dim, encoder): (usize, Option<&EncoderArch>),
         hidden: &[usize],
         activation: Activation,
         normalize_observations: bool,
         rng: &mut Pcg64,
     ) -> Self {
-        let obs_norm = normalize_observations.then(|| RunningNorm::new(&(path / "obs_norm"), obs_dim));
-        Self { net: mlp(path, obs_dim, hidden, 1, activation, 1.0, rng), obs_norm }
+        let input = ObsEncoder::new(path, obs_dim, encoder, normalize_observations, rng);
+        Self { net: mlp(path, input.width(), hidden, 1, activation, 1.0, rng), input }
     }
 
     /// As `PolicyNet::update_normalizer`.
     pub fn update_normalizer(&mut self, obs: &Tensor) {
-        if let Some(norm) = &mut self.obs_norm {
-            norm.update(obs);
-        }
+        self.input.update(obs);
     }
 
     /// `[n]` values of `[n, obs_dim]` observations.
     pub fn forward(&self, obs: &Tensor) -> Tensor {
-        self.net.forward(&normalized(&self.obs_norm, obs)).squeeze_dim(-1)
+        self.net.forward(&self.input.forward(obs)).squeeze_dim(-1)
     }
 }
 
@@ -332,32 +332,45 @@ impl ValueNet {
 /// for boxes; Q(s, ·), one output per action, for discrete spaces.
 pub struct QNet {
     net: nn::Sequential,
+    input: ObsEncoder,
     action_space: Space,
 }
 
 impl QNet {
     /// Builds Q under `path`, initial weights drawn from `rng`: the input is
-    /// the raw observation (and the action, for a box space); one output,
-    /// or one per action of a discrete space.
-    pub fn new(path: &nn::Path, obs_dim: usize, action_space: &Space, hidden: &[usize], activation: Activation, rng: &mut Pcg64) -> Self {
-        let (input, output) = match action_space {
-            Space::Discrete { n } => (obs_dim, *n),
-            other => (obs_dim + other.flat_dim(), 1),
+    /// the raw observation as `encoder` reads it (frames through their
+    /// convolutions, no running statistics), and the action, for a box
+    /// space; one output, or one per action of a discrete space.
+    pub fn new(
+        path: &nn::Path,
+        (obs_dim, encoder): (usize, Option<&EncoderArch>),
+        action_space: &Space,
+        hidden: &[usize],
+        activation: Activation,
+        rng: &mut Pcg64,
+    ) -> Self {
+        let input = ObsEncoder::new(path, obs_dim, encoder, false, rng);
+        let (width, output) = match action_space {
+            Space::Discrete { n } => (input.width(), *n),
+            other => (input.width() + other.flat_dim(), 1),
         };
-        Self { net: mlp(path, input, hidden, output, activation, 1.0, rng), action_space: action_space.clone() }
+        Self { net: mlp(path, width, hidden, output, activation, 1.0, rng), input, action_space: action_space.clone() }
     }
 
     /// `[n]` values of the flat `actions` in `obs`.
     pub fn q(&self, obs: &Tensor, actions: &Tensor) -> Tensor {
         match &self.action_space {
             Space::Discrete { .. } => self.all(obs).gather(-1, &actions.view([-1, 1]).to_kind(Kind::Int64), false).squeeze_dim(-1),
-            _ => self.net.forward(&Tensor::cat(&[obs, &encode_actions(actions, &self.action_space)], 1)).squeeze_dim(-1),
+            _ => {
+                let input = Tensor::cat(&[self.input.forward(obs), encode_actions(actions, &self.action_space)], 1);
+                self.net.forward(&input).squeeze_dim(-1)
+            }
         }
     }
 
     /// `[n, k]` values of every action (discrete spaces only).
     pub fn all(&self, obs: &Tensor) -> Tensor {
-        self.net.forward(obs)
+        self.net.forward(&self.input.forward(obs))
     }
 }
 
@@ -366,14 +379,6 @@ impl QNet {
 pub fn standard_normal(rng: &mut Pcg64, rows: usize, cols: usize, device: Device) -> Tensor {
     let draws: Vec<f32> = (0..rows * cols).map(|_| rng.sample(StandardNormal) as f32).collect();
     Tensor::from_slice(&draws).view([rows as i64, cols as i64]).to_device(device)
-}
-
-/// The network input: `obs` through the normalizer when there is one.
-fn normalized(norm: &Option<RunningNorm>, obs: &Tensor) -> Tensor {
-    match norm {
-        Some(norm) => norm.normalize(obs),
-        None => obs.shallow_clone(),
-    }
 }
 
 /// Running mean and variance of inputs (Chan et al.'s parallel update),
@@ -429,7 +434,7 @@ impl RunningNorm {
 /// labelled 1.
 pub struct Discriminator {
     action_space: Space,
-    obs_norm: RunningNorm,
+    input: ObsEncoder,
     net: nn::Sequential,
     /// DAC's: a last input, 1 in the absorbing state (0 for real states).
     absorbing_flag: bool,
@@ -437,36 +442,45 @@ pub struct Discriminator {
 
 impl Discriminator {
     /// One without the absorbing-state flag (GAIL's), under `path`
-    /// (`obs_norm.*`, `net.*`), initial weights drawn from `rng`.
-    pub fn new(path: &nn::Path, obs_dim: usize, action_space: &Space, hidden: &[usize], activation: Activation, rng: &mut Pcg64) -> Self {
-        Self::build(path, obs_dim, action_space, (hidden, activation), false, rng)
-    }
-
-    /// One whose last input is the absorbing-state flag (DAC's).
-    pub fn with_absorbing_flag(
+    /// (`obs_norm.*`, `net.*`, and `encoder.*` for frames), initial weights
+    /// drawn from `rng`.
+    pub fn new(
         path: &nn::Path,
-        obs_dim: usize,
+        observations: (usize, Option<&EncoderArch>),
         action_space: &Space,
         hidden: &[usize],
         activation: Activation,
         rng: &mut Pcg64,
     ) -> Self {
-        Self::build(path, obs_dim, action_space, (hidden, activation), true, rng)
+        Self::build(path, observations, action_space, (hidden, activation), false, rng)
+    }
+
+    /// One whose last input is the absorbing-state flag (DAC's).
+    pub fn with_absorbing_flag(
+        path: &nn::Path,
+        observations: (usize, Option<&EncoderArch>),
+        action_space: &Space,
+        hidden: &[usize],
+        activation: Activation,
+        rng: &mut Pcg64,
+    ) -> Self {
+        Self::build(path, observations, action_space, (hidden, activation), true, rng)
     }
 
     fn build(
         path: &nn::Path,
-        obs_dim: usize,
+        (obs_dim, encoder): (usize, Option<&EncoderArch>),
         action_space: &Space,
         (hidden, activation): (&[usize], Activation),
         absorbing_flag: bool,
         rng: &mut Pcg64,
     ) -> Self {
-        let input = obs_dim + action_space.encoded_dim() + usize::from(absorbing_flag);
+        let input = ObsEncoder::new(path, obs_dim, encoder, true, rng);
+        let width = input.width() + action_space.encoded_dim() + usize::from(absorbing_flag);
         Self {
             action_space: action_space.clone(),
-            obs_norm: RunningNorm::new(&(path / "obs_norm"), obs_dim),
-            net: mlp(&(path / "net"), input, hidden, 1, activation, 1.0, rng),
+            net: mlp(&(path / "net"), width, hidden, 1, activation, 1.0, rng),
+            input,
             absorbing_flag,
         }
     }
@@ -474,7 +488,7 @@ impl Discriminator {
     /// Folds observations `[n, obs_dim]` into the running statistics (the
     /// trainers pass expert and policy observations together).
     pub fn update_normalizer(&mut self, obs: &Tensor) {
-        self.obs_norm.update(obs)
+        self.input.update(obs)
     }
 
     /// Logits `[n]` for observations `[n, obs_dim]` and flat actions (of
@@ -495,23 +509,26 @@ impl Discriminator {
     /// normalized observation is zero: its raw zeros would normalize to
     /// -mean/std, huge in a dimension that barely varies.
     pub fn logits_flagged(&self, obs: &Tensor, codes: &Tensor, flags: &Tensor) -> Tensor {
-        self.logits_of_normalized(&self.obs_norm.normalize(obs), codes, flags)
+        self.logits_of_normalized(&self.input.prepare(obs), codes, flags)
     }
 
-    /// The observations as the network sees them (the running statistics'
-    /// normalization; a gradient penalty is taken there).
+    /// The observations as the network sees them (frames scaled to [0, 1],
+    /// the rest through the running statistics; a gradient penalty is
+    /// taken there).
     pub fn normalize(&self, obs: &Tensor) -> Tensor {
-        self.obs_norm.normalize(obs)
+        self.input.prepare(obs)
     }
 
     /// [`Self::logits_flagged`] of observations already normalized.
     pub fn logits_of_normalized(&self, normalized_obs: &Tensor, codes: &Tensor, flags: &Tensor) -> Tensor {
-        let mut input = vec![normalized_obs.shallow_clone(), codes.shallow_clone()];
-        if self.absorbing_flag {
+        // (Not in place: a gradient penalty differentiates through the input.)
+        let input = if self.absorbing_flag {
             let flags = flags.view([-1, 1]);
-            input[0] = &input[0] * (-&flags + 1.0);
-            input.push(flags);
-        }
+            let state = normalized_obs * (-&flags + 1.0);
+            vec![self.input.features(&state), codes.shallow_clone(), flags]
+        } else {
+            vec![self.input.features(normalized_obs), codes.shallow_clone()]
+        };
         self.net.forward(&Tensor::cat(&input, -1)).squeeze_dim(-1)
     }
 }
@@ -664,9 +681,9 @@ impl LearnedReward {
     fn build(vs: &nn::VarStore, arch: &RewardArch, init: &mut Pcg64) -> RewardNet {
         let root = vs.root();
         match arch {
-            RewardArch::Gail { obs_dim, action_space, hidden, activation, reward, absorbing_flag } => {
+            RewardArch::Gail { obs_dim, action_space, hidden, activation, reward, absorbing_flag, encoder } => {
                 let build = if *absorbing_flag { Discriminator::with_absorbing_flag } else { Discriminator::new };
-                RewardNet::Gail(build(&root, *obs_dim, action_space, hidden, *activation, init), *reward)
+                RewardNet::Gail(build(&root, (*obs_dim, encoder.as_ref()), action_space, hidden, *activation, init), *reward)
             }
             RewardArch::Airl { obs_dim, action_space, state_only, reward_hidden, potential_hidden, activation, absorbing_gamma } => {
                 let widths = AirlWidths { reward_hidden, potential_hidden, activation: *activation };
@@ -798,8 +815,10 @@ impl IqNets {
         (gamma, temperature): (f64, f64),
         rng: &mut Pcg64,
     ) -> Self {
-        let q1 = QNet::new(&(path / "q1"), obs_dim, action_space, critic_hidden, Activation::Relu, rng);
-        let q2 = QNet::new(&(path / "q2"), obs_dim, action_space, critic_hidden, Activation::Relu, rng);
+        // The critics read frames as the policy does (SAC builds them so).
+        let observations = (obs_dim, policy.encoder.as_ref());
+        let q1 = QNet::new(&(path / "q1"), observations, action_space, critic_hidden, Activation::Relu, rng);
+        let q2 = QNet::new(&(path / "q2"), observations, action_space, critic_hidden, Activation::Relu, rng);
         let policy = PolicyNet::new(&(path / "policy"), policy, rng);
         Self { q1, q2, policy, gamma, temperature }
     }
@@ -1169,6 +1188,7 @@ mod tests {
             init_log_std: 1.0,
             normalize_observations: false,
             squash: true,
+            encoder: None,
         };
         let vs = nn::VarStore::new(Device::Cpu);
         let net = PolicyNet::new(&vs.root(), &arch, &mut Pcg64::seed_from_u64(1));
@@ -1199,6 +1219,7 @@ mod tests {
             init_log_std: 0.0,
             normalize_observations: false,
             squash: false,
+            encoder: None,
         };
         let vs = nn::VarStore::new(Device::Cpu);
         let net = PolicyNet::new(&vs.root(), &arch, &mut Pcg64::seed_from_u64(1));

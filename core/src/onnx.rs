@@ -27,7 +27,7 @@ use std::collections::HashMap;
 
 use prost::Message;
 
-use crate::arch::{Activation, GailReward, PolicyArch, RewardArch};
+use crate::arch::{Activation, EncoderArch, GailReward, PolicyArch, RewardArch};
 use crate::safetensors_io::{TensorFile, TensorFileError};
 use crate::space::Space;
 
@@ -58,6 +58,7 @@ pub enum OnnxError {
 pub fn policy_graph(policy_file: &[u8]) -> Result<Vec<u8>, OnnxError> {
     let file = TensorFile::parse(policy_file)?;
     let (arch, metadata) = read_arch::<PolicyArch>(&file, "policy", "irl-policy/1")?;
+    refuse_encoder(arch.encoder.as_ref())?;
     let mut graph = GraphBuilder::default();
     let out = graph.policy_head(&file, "", &arch, "observation")?;
     let outputs = match &arch.action_space {
@@ -67,6 +68,17 @@ pub fn policy_graph(policy_file: &[u8]) -> Result<Vec<u8>, OnnxError> {
     };
     let inputs = vec![value_info("observation", FLOAT, arch.obs_dim)];
     Ok(graph.model("irl policy", inputs, outputs, metadata).encode_to_vec())
+}
+
+/// Networks with a convolutional encoder have no graph here yet.
+fn refuse_encoder(encoder: Option<&EncoderArch>) -> Result<(), OnnxError> {
+    match encoder {
+        Some(encoder) => Err(OnnxError::NotAPolicy(format!(
+            "its observation ({}) goes through a convolutional encoder, and ONNX export writes MLPs only",
+            encoder.observation_space.describe()
+        ))),
+        None => Ok(()),
+    }
 }
 
 /// The file's architecture, which its "format" must say is a `kind` file
@@ -92,6 +104,11 @@ fn read_arch<T: serde::de::DeserializeOwned>(
 pub fn reward_graph(reward_file: &[u8]) -> Result<Vec<u8>, OnnxError> {
     let file = TensorFile::parse(reward_file)?;
     let (arch, metadata) = read_arch::<RewardArch>(&file, "reward", "irl-reward/1")?;
+    match &arch {
+        RewardArch::Gail { encoder, .. } => refuse_encoder(encoder.as_ref())?,
+        RewardArch::IqLearn { policy, .. } => refuse_encoder(policy.encoder.as_ref())?,
+        _ => {}
+    }
     let (obs_dim, space) = (arch.obs_dim(), arch.action_space().clone());
     let mut graph = GraphBuilder::default();
     let mut inputs = vec![value_info("observation", FLOAT, obs_dim), action_input(&space)];
@@ -617,6 +634,7 @@ mod tests {
             init_log_std: 0.0,
             normalize_observations: false,
             squash: false,
+            encoder: None,
         };
         let arch = serde_json::to_string(&arch).unwrap();
         let weight = vec![0.5f32; weight_shape[0] * weight_shape[1]];
@@ -664,6 +682,7 @@ mod tests {
             init_log_std: 0.0,
             normalize_observations: false,
             squash: true,
+            encoder: None,
         };
         let arch = RewardArch::IqLearn {
             obs_dim: 3,

@@ -335,6 +335,18 @@ impl Space {
         self.parts().iter().any(|(_, space)| matches!(space, Space::Box { dtype: Dtype::Uint8, .. }))
     }
 
+    /// An image's height, width and channels, if this is one: a box of
+    /// shape `[h, w, c]` (HWC, as gymnasium writes frames) or a uint8 box of
+    /// shape `[h, w]` (one channel). Networks read these through their
+    /// convolutional encoder.
+    pub fn frame_shape(&self) -> Option<(usize, usize, usize)> {
+        match self {
+            Space::Box { shape, .. } if shape.len() == 3 => Some((shape[0], shape[1], shape[2])),
+            Space::Box { shape, dtype: Dtype::Uint8, .. } if shape.len() == 2 => Some((shape[0], shape[1], 1)),
+            _ => None,
+        }
+    }
+
     /// Whether this is a plain vector: a float32 box of one dimension, the
     /// only kind of box an action space may be.
     pub fn is_vector(&self) -> bool {

@@ -488,6 +488,9 @@ impl PolicySpec {
         if let (Some(train), Some(eval)) = (&train_env, &eval_env) {
             check_fits(train.as_ref(), eval.as_ref(), "eval.env")?;
         }
+        if let Some(train) = &train_env {
+            self.policy.encoder.for_space(train.observation_space())?;
+        }
         match &train_env {
             Some(train) => self.check_work(train.as_ref(), eval_env.as_deref()),
             None => Ok(()),
@@ -505,6 +508,7 @@ impl PolicySpec {
         if let Some(eval) = &eval_env {
             check_fits(env.as_ref(), eval.as_ref(), "eval.env")?;
         }
+        self.policy.encoder.for_space(env.observation_space())?;
         self.check_work(env.as_ref(), eval_env.as_deref())?;
         Ok(env)
     }

@@ -3,7 +3,7 @@
 
 use std::sync::Arc;
 
-use irl_core::arch::Activation;
+use irl_core::arch::{Activation, CnnArch, EncoderArch};
 use irl_core::dynamics::DynamicsModel;
 use irl_core::envs::Termination;
 use irl_core::envs::external::{Declaration, ExternalEnv};
@@ -416,13 +416,107 @@ pub struct PolicyConfig {
     /// `sac.critic_hidden`).
     pub value_hidden: Vec<usize>,
     /// Running mean/variance normalization of the policy's and value
-    /// network's inputs (as SB3's VecNormalize does for observations).
+    /// network's inputs (as SB3's VecNormalize does for observations; with
+    /// camera frames, of the vector part only: frames are scaled to [0, 1]).
     pub normalize_observations: bool,
+    /// The convolutional encoder every network reads camera frames with
+    /// (policy, value, SAC's critics, the discriminators): `"small"` (the
+    /// default, for 64x64), `"nature"` (DQN's, for 84x84), or
+    /// `{ layers = [{ channels = 16, kernel = 4, stride = 2 }, ...], features = 128 }`.
+    /// Ignored for vector observations.
+    #[serde(skip_serializing_if = "Encoder::is_default")]
+    pub encoder: Encoder,
 }
 
 impl Default for PolicyConfig {
     fn default() -> Self {
-        Self { hidden: vec![64, 64], activation: Activation::Tanh, value_hidden: vec![64, 64], normalize_observations: false }
+        Self {
+            hidden: vec![64, 64],
+            activation: Activation::Tanh,
+            value_hidden: vec![64, 64],
+            normalize_observations: false,
+            encoder: Encoder::default(),
+        }
+    }
+}
+
+/// `[policy] encoder`: a named convolutional encoder or one spelled out.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(untagged)]
+pub enum Encoder {
+    /// `"small"` or `"nature"` ([`CnnArch::small`], [`CnnArch::nature`]).
+    Named(NamedEncoder),
+    /// Layers and features of one's own.
+    Custom(CnnArch),
+}
+
+/// The encoders `[policy] encoder` names.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum NamedEncoder {
+    /// [`CnnArch::small`].
+    #[default]
+    Small,
+    /// [`CnnArch::nature`].
+    Nature,
+}
+
+impl Default for Encoder {
+    fn default() -> Self {
+        Encoder::Named(NamedEncoder::Small)
+    }
+}
+
+/// Bounds on a spelled-out encoder's layers, so that no job file can make
+/// the learner build an absurd network.
+const MAX_KERNEL: usize = 16;
+const MAX_STRIDE: usize = 8;
+const MAX_CHANNELS: usize = 256;
+
+impl Encoder {
+    fn is_default(&self) -> bool {
+        *self == Encoder::default()
+    }
+
+    /// The convolutions it stands for.
+    pub fn cnn(&self) -> CnnArch {
+        match self {
+            Encoder::Named(NamedEncoder::Small) => CnnArch::small(),
+            Encoder::Named(NamedEncoder::Nature) => CnnArch::nature(),
+            Encoder::Custom(cnn) => cnn.clone(),
+        }
+    }
+
+    /// Checks a spelled-out encoder: 1 to [`crate::check::MAX_LAYERS`]
+    /// layers, each of 1 to 256 channels, a kernel of 1 to 16 and a stride
+    /// of 1 to 8 pixels; 1 to [`crate::check::MAX_LAYER_WIDTH`] features.
+    /// The error names the field (`policy.encoder.layers[1].kernel`).
+    pub fn validate(&self) -> Result<(), SpecError> {
+        let Encoder::Custom(cnn) = self else { return Ok(()) };
+        let field = |name: &str| format!("policy.encoder.{name}");
+        if cnn.layers.is_empty() || cnn.layers.len() > crate::check::MAX_LAYERS {
+            return Err(SpecError::new(field("layers"), format!("{} layers; from 1 to {}", cnn.layers.len(), crate::check::MAX_LAYERS)));
+        }
+        for (i, layer) in cnn.layers.iter().enumerate() {
+            for (name, value, max) in
+                [("channels", layer.channels, MAX_CHANNELS), ("kernel", layer.kernel, MAX_KERNEL), ("stride", layer.stride, MAX_STRIDE)]
+            {
+                if !(1..=max).contains(&value) {
+                    return Err(SpecError::new(field(&format!("layers[{i}].{name}")), format!("{value}; from 1 to {max}")));
+                }
+            }
+        }
+        if !(1..=crate::check::MAX_LAYER_WIDTH).contains(&cnn.features) {
+            let max = crate::check::MAX_LAYER_WIDTH;
+            return Err(SpecError::new(field("features"), format!("{}; from 1 to {max}", cnn.features)));
+        }
+        Ok(())
+    }
+
+    /// The encoder of `observation_space`'s frames (None for vector
+    /// observations), or why it cannot read them, naming `policy.encoder`.
+    pub fn for_space(&self, observation_space: &Space) -> Result<Option<EncoderArch>, SpecError> {
+        EncoderArch::for_space(observation_space, &self.cnn()).map_err(|e| SpecError::new("policy.encoder", e))
     }
 }
 
@@ -432,7 +526,8 @@ impl PolicyConfig {
     /// [`MAX_LAYERS`](crate::check::MAX_LAYERS) layers. The error names the
     /// list (`policy.hidden`).
     pub fn validate(&self) -> Result<(), SpecError> {
-        Table("policy").widths(&[("hidden", &self.hidden), ("value_hidden", &self.value_hidden)])
+        Table("policy").widths(&[("hidden", &self.hidden), ("value_hidden", &self.value_hidden)])?;
+        self.encoder.validate()
     }
 }
 

@@ -117,10 +117,17 @@ pub(crate) struct Dac {
 }
 
 impl Dac {
-    pub(crate) fn new(config: DacConfig, obs_dim: usize, action_space: &Space, device: tch::Device, init: &mut Pcg64, seed: u64) -> Self {
+    pub(crate) fn new(
+        config: DacConfig,
+        (obs_dim, encoder): (usize, Option<&nets::EncoderArch>),
+        action_space: &Space,
+        device: tch::Device,
+        init: &mut Pcg64,
+        seed: u64,
+    ) -> Self {
         let vs = nn::VarStore::new(device);
         let activation = nets::Activation::Tanh;
-        let disc = Discriminator::with_absorbing_flag(&vs.root(), obs_dim, action_space, &config.hidden, activation, init);
+        let disc = Discriminator::with_absorbing_flag(&vs.root(), (obs_dim, encoder), action_space, &config.hidden, activation, init);
         let optimizer = Adam::new(&vs, config.learning_rate);
         // Exported as GAIL's discriminator with the logit as its reward.
         let arch = RewardArch::Gail {
@@ -130,6 +137,7 @@ impl Dac {
             activation,
             reward: GailReward::Logit,
             absorbing_flag: true,
+            encoder: encoder.cloned(),
         };
         Self { config, arch, vs, disc, optimizer, action_space: action_space.clone(), obs_dim, rng: Pcg64::seed_from_u64(seed) }
     }
@@ -233,7 +241,7 @@ mod tests {
         // given up to 1e-8). Its gradient everywhere is w.
         let config = DacConfig { hidden: vec![], ..Default::default() };
         let space = Space::vector(vec![-1.0], vec![1.0]);
-        let mut dac = Dac::new(config, 1, &space, tch::Device::Cpu, &mut Pcg64::seed_from_u64(1), 2);
+        let mut dac = Dac::new(config, (1, None), &space, tch::Device::Cpu, &mut Pcg64::seed_from_u64(1), 2);
         // Flagged observations (s, flag) and actions of two rows each.
         let (eo, ea) = (Tensor::from_slice(&[0.1f32, 0.0, 0.6, 0.0]).view([2, 2]), Tensor::from_slice(&[0.2f32, 0.7]).view([2, 1]));
         let (po, pa) = (Tensor::from_slice(&[-0.3f32, 0.0, 0.2, 0.0]).view([2, 2]), Tensor::from_slice(&[0.4f32, 0.0]).view([2, 1]));

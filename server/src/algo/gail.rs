@@ -25,7 +25,7 @@ use super::batch::{Batch, to_vec};
 use super::{AlgoError, RewardLearner, RewardStats, check_finite, check_rewards_finite, discriminator_accuracy, sample_rows};
 use irl_core::Space;
 use irl_core::nets::{self, PolicyNet};
-use irl_core::nets::{Discriminator, RewardArch};
+use irl_core::nets::{Discriminator, EncoderArch, RewardArch};
 use irl_jobfile::GailConfig;
 
 /// Binary cross-entropy of the discriminator, experts labelled 1.
@@ -49,8 +49,15 @@ pub(crate) struct Gail {
 }
 
 impl Gail {
-    pub(crate) fn new(config: GailConfig, vs: nn::VarStore, obs_dim: usize, action_space: &Space, init: &mut Pcg64, seed: u64) -> Self {
-        let discriminator = Discriminator::new(&vs.root(), obs_dim, action_space, &config.hidden, config.activation, init);
+    pub(crate) fn new(
+        config: GailConfig,
+        vs: nn::VarStore,
+        (obs_dim, encoder): (usize, Option<&EncoderArch>),
+        action_space: &Space,
+        init: &mut Pcg64,
+        seed: u64,
+    ) -> Self {
+        let discriminator = Discriminator::new(&vs.root(), (obs_dim, encoder), action_space, &config.hidden, config.activation, init);
         let optimizer =
             Adam::with_config(&vs, config.learning_rate, AdamConfig { weight_decay: config.weight_decay, ..Default::default() });
         let arch = RewardArch::Gail {
@@ -60,6 +67,7 @@ impl Gail {
             activation: config.activation,
             reward: config.reward(),
             absorbing_flag: false,
+            encoder: encoder.cloned(),
         };
         Self { config, arch, vs, discriminator, optimizer, rng: Pcg64::seed_from_u64(seed) }
     }

@@ -132,6 +132,7 @@ impl Gcl {
             init_log_std: 0.0,
             normalize_observations: false,
             squash: false,
+            encoder: None,
         };
         let demo_density = PolicyNet::new(&demo_density_vs.root(), &density_arch, init);
         Self {

@@ -214,6 +214,7 @@ mod tests {
             init_log_std: 0.0,
             normalize_observations: false,
             squash: false,
+            encoder: None,
         }
     }
 
@@ -232,7 +233,7 @@ mod tests {
             gamma: 0.9,
             ..Default::default()
         };
-        let mut sac = Sac::new(sac_config, &actor_vs, 2, &arch.action_space, &mut init, 4);
+        let mut sac = Sac::new(sac_config, &actor_vs, (2, None), &arch.action_space, &mut init, 4);
         let config = IqLearnConfig { mode, ..Default::default() };
         let (batch, expert) = two_state_batch(mode == IqMode::Online);
         for _ in 0..2000 {
@@ -288,7 +289,7 @@ mod tests {
         let actor = PolicyNet::new(&actor_vs.root(), &arch, &mut init);
         let sac_config =
             SacConfig { critic_hidden: vec![16], tune_temperature: false, initial_temperature: 0.05, gamma: 0.9, ..Default::default() };
-        let mut sac = Sac::new(sac_config, &actor_vs, 2, &arch.action_space, &mut init, 4);
+        let mut sac = Sac::new(sac_config, &actor_vs, (2, None), &arch.action_space, &mut init, 4);
         let config = IqLearnConfig::default();
         let (batch, expert) = two_state_batch(true);
         for _ in 0..50 {

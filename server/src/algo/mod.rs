@@ -59,7 +59,7 @@ pub(crate) mod trpo;
 use irl_core::Space;
 use irl_core::arch::PolicyArch;
 use irl_core::demos::Demos;
-use irl_core::nets::{PolicyNet, ValueNet};
+use irl_core::nets::{EncoderArch, PolicyNet, ValueNet};
 use irl_core::seed::SeedStream;
 use irl_jobfile::{OffPolicyReward, Optimizer, Reward};
 use rand::SeedableRng;
@@ -129,6 +129,8 @@ pub(crate) trait RewardLearner: Send {
 /// optimizer uses (AIRL's shaping must use the same).
 pub(crate) struct Shapes<'a> {
     pub(crate) obs_dim: usize,
+    /// How the networks read camera frames, if the observations hold any.
+    pub(crate) encoder: Option<&'a EncoderArch>,
     pub(crate) action_space: &'a Space,
     pub(crate) device: Device,
     pub(crate) gamma: f64,
@@ -147,7 +149,7 @@ pub(crate) fn build_reward_learner(
     let vs = nn::VarStore::new(shapes.device);
     let (obs_dim, action_space) = (shapes.obs_dim, shapes.action_space);
     Ok(match reward {
-        Reward::Gail(c) => Some(Box::new(gail::Gail::new(c.clone(), vs, obs_dim, action_space, init, seed))),
+        Reward::Gail(c) => Some(Box::new(gail::Gail::new(c.clone(), vs, (obs_dim, shapes.encoder), action_space, init, seed))),
         Reward::Airl(c) => Some(Box::new(airl::Airl::new(c.clone(), vs, obs_dim, action_space, shapes.gamma, init, seed))),
         Reward::Gcl(c) => Some(Box::new(gcl::Gcl::new(c.clone(), vs, obs_dim, action_space, init, seed))),
         Reward::Transferred(_) => Some(Box::new(transferred.ok_or_else(no_transferred_reward)?)),
@@ -222,8 +224,9 @@ pub(crate) fn build_off_policy_objective(
         OffPolicyReward::Sqil(c) => Box::new(sqil::Sqil::new(c.clone(), demos()?, shapes.action_space)),
         OffPolicyReward::Dac(c) => {
             let mut init = Pcg64::seed_from_u64(SeedStream::RewardInit.of(seed));
+            let observations = (shapes.obs_dim, shapes.encoder);
             let dac =
-                dac::Dac::new(c.clone(), shapes.obs_dim, shapes.action_space, shapes.device, &mut init, SeedStream::RewardLearner.of(seed));
+                dac::Dac::new(c.clone(), observations, shapes.action_space, shapes.device, &mut init, SeedStream::RewardLearner.of(seed));
             Box::new(dac::DacObjective::new(dac, demos()?))
         }
         OffPolicyReward::IqLearn(c) => Box::new(iq_learn::IqLearn::new(c.clone(), demos()?)),

@@ -25,7 +25,7 @@
 //! own ([`Sac::update_with_critic_loss`]).
 
 use irl_core::Space;
-use irl_core::nets::{Activation, Dist, PolicyNet, QNet, standard_normal};
+use irl_core::nets::{Activation, Dist, EncoderArch, PolicyNet, QNet, standard_normal};
 use irl_jobfile::SacConfig;
 use rand::SeedableRng;
 use rand_pcg::Pcg64;
@@ -113,9 +113,9 @@ struct Critics {
 }
 
 impl Critics {
-    fn new(path: &nn::Path, obs_dim: usize, action_space: &Space, hidden: &[usize], init: &mut Pcg64) -> Self {
-        let q1 = QNet::new(&(path / "q1"), obs_dim, action_space, hidden, Activation::Relu, init);
-        let q2 = QNet::new(&(path / "q2"), obs_dim, action_space, hidden, Activation::Relu, init);
+    fn new(path: &nn::Path, observations: (usize, Option<&EncoderArch>), action_space: &Space, hidden: &[usize], init: &mut Pcg64) -> Self {
+        let q1 = QNet::new(&(path / "q1"), observations, action_space, hidden, Activation::Relu, init);
+        let q2 = QNet::new(&(path / "q2"), observations, action_space, hidden, Activation::Relu, init);
         Self { q1, q2 }
     }
 
@@ -152,16 +152,16 @@ impl Sac {
     pub(crate) fn new(
         config: SacConfig,
         actor_vs: &nn::VarStore,
-        obs_dim: usize,
+        observations: (usize, Option<&EncoderArch>),
         action_space: &Space,
         init: &mut Pcg64,
         seed: u64,
     ) -> Self {
         let device = actor_vs.device();
         let critic_vs = nn::VarStore::new(device);
-        let critics = Critics::new(&critic_vs.root(), obs_dim, action_space, &config.critic_hidden, init);
+        let critics = Critics::new(&critic_vs.root(), observations, action_space, &config.critic_hidden, init);
         let mut target_vs = nn::VarStore::new(device);
-        let targets = Critics::new(&target_vs.root(), obs_dim, action_space, &config.critic_hidden, init);
+        let targets = Critics::new(&target_vs.root(), observations, action_space, &config.critic_hidden, init);
         target_vs.copy(&critic_vs).expect("the target critics have the critics' shapes");
         target_vs.freeze();
         let alpha_vs = nn::VarStore::new(device);
@@ -464,13 +464,14 @@ mod tests {
             init_log_std: 0.0,
             normalize_observations: false,
             squash: false,
+            encoder: None,
         };
         let run = || {
             let actor_vs = nn::VarStore::new(Device::Cpu);
             let mut init = Pcg64::seed_from_u64(1);
             let actor = PolicyNet::new(&actor_vs.root(), &arch, &mut init);
             let config = SacConfig { critic_hidden: vec![16], learning_rate: 1e-2, ..Default::default() };
-            let mut sac = Sac::new(config, &actor_vs, 3, &arch.action_space, &mut init, 2);
+            let mut sac = Sac::new(config, &actor_vs, (3, None), &arch.action_space, &mut init, 2);
             let b = batch(32);
             let q_mean = |sac: &Sac| sac.q(&b.obs, &b.actions).mean(Kind::Float).double_value(&[]);
             let q_before = q_mean(&sac);
@@ -518,12 +519,13 @@ mod tests {
             init_log_std: 0.0,
             normalize_observations: false,
             squash: true,
+            encoder: None,
         };
         let actor_vs = nn::VarStore::new(Device::Cpu);
         let mut init = Pcg64::seed_from_u64(1);
         let actor = PolicyNet::new(&actor_vs.root(), &arch, &mut init);
         let config = SacConfig { critic_hidden: vec![hidden, hidden], batch_size, ..Default::default() };
-        let mut sac = Sac::new(config, &actor_vs, 3, &space, &mut init, 2);
+        let mut sac = Sac::new(config, &actor_vs, (3, None), &space, &mut init, 2);
         let mut b = batch(batch_size);
         b.actions = Tensor::rand([batch_size as i64, 1], (Kind::Float, Device::Cpu)) * 4.0 - 2.0;
         let median = |mut v: Vec<f64>| {

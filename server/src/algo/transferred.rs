@@ -148,7 +148,7 @@ pub(crate) mod tests {
     fn gail_file() -> (Vec<u8>, nn::VarStore, Discriminator) {
         let vs = nn::VarStore::new(Device::Cpu);
         let space = Space::Discrete { n: 2 };
-        let disc = Discriminator::new(&vs.root(), 4, &space, &[8], Activation::Tanh, &mut Pcg64::seed_from_u64(3));
+        let disc = Discriminator::new(&vs.root(), (4, None), &space, &[8], Activation::Tanh, &mut Pcg64::seed_from_u64(3));
         let arch = RewardArch::Gail {
             obs_dim: 4,
             action_space: space,
@@ -156,6 +156,7 @@ pub(crate) mod tests {
             activation: Activation::Tanh,
             reward: GailReward::LogD,
             absorbing_flag: false,
+            encoder: None,
         };
         let file = irl_core::nets::save_vars(&vs, reward_metadata(&arch)).unwrap();
         (file, vs, disc)
@@ -223,6 +224,7 @@ pub(crate) mod tests {
             init_log_std: 0.0,
             normalize_observations: false,
             squash: false,
+            encoder: None,
         };
         let net = PolicyNet::new(&vs.root(), &arch, &mut Pcg64::seed_from_u64(5));
         (vs, net)
@@ -243,7 +245,7 @@ pub(crate) mod tests {
         for space in [Space::Discrete { n: 3 }, Space::uniform_box(2, -1.0, 1.0)] {
             let (expert, samples) = (steps(obs_dim, &space, 1), steps(obs_dim, &space, 2));
             let (_policy_vs, policy) = policy(obs_dim, &space);
-            let shapes = super::super::Shapes { obs_dim, action_space: &space, device: Device::Cpu, gamma };
+            let shapes = super::super::Shapes { obs_dim, encoder: None, action_space: &space, device: Device::Cpu, gamma };
             let gail = |kind| Reward::Gail(GailConfig { reward: Some(kind), hidden: vec![8], batch_size: 8, ..Default::default() });
             let airl = |state_only, absorbing| AirlConfig {
                 state_only,
@@ -300,7 +302,7 @@ pub(crate) mod tests {
     fn a_dac_reward_from_a_file_is_the_discriminators_logit_on_real_states() {
         let space = Space::uniform_box(2, -1.0, 1.0);
         let batch = steps(3, &space, 6);
-        let mut dac = super::super::dac::Dac::new(Default::default(), 3, &space, Device::Cpu, &mut Pcg64::seed_from_u64(2), 3);
+        let mut dac = super::super::dac::Dac::new(Default::default(), (3, None), &space, Device::Cpu, &mut Pcg64::seed_from_u64(2), 3);
         let flagged = Tensor::cat(&[&batch.obs, &batch.obs.narrow(1, 0, 1).zeros_like()], 1);
         let real = Tensor::arange(batch.obs.size()[0], (tch::Kind::Int64, Device::Cpu));
         let input = super::super::dac::DacInput { obs: &flagged, actions: &batch.actions, real: &real };

@@ -6,7 +6,7 @@ use std::path::Path;
 use std::sync::Arc;
 
 use irl_core::Space;
-use irl_core::nets::{self, PolicyArch, PolicyNet, ValueNet};
+use irl_core::nets::{self, EncoderArch, PolicyArch, PolicyNet, ValueNet};
 use irl_core::seed::SeedStream;
 use irl_jobfile::PolicyConfig;
 use irl_proto::v1 as pb;
@@ -34,7 +34,13 @@ impl Networks {
     /// Fresh networks, initialized from the job's own streams.
     /// `squashed`: a SAC actor, whose Gaussian (for boxes) has a
     /// state-dependent std and is squashed into the bounds.
-    pub(crate) fn new(config: &PolicyConfig, obs_dim: usize, action_space: &Space, seed: u64, device: Device, squashed: bool) -> Self {
+    pub(crate) fn new(
+        config: &PolicyConfig,
+        (obs_dim, encoder): (usize, Option<&EncoderArch>),
+        action_space: &Space,
+        seed: u64,
+        (device, squashed): (Device, bool),
+    ) -> Self {
         let squashed = squashed && !action_space.is_discrete();
         let arch = PolicyArch {
             obs_dim,
@@ -45,6 +51,7 @@ impl Networks {
             init_log_std: 0.0,
             normalize_observations: config.normalize_observations,
             squash: squashed,
+            encoder: encoder.cloned(),
         };
         let policy_vs = nn::VarStore::new(device);
         let policy = PolicyNet::new(&policy_vs.root(), &arch, &mut Pcg64::seed_from_u64(SeedStream::PolicyInit.of(seed)));
@@ -52,7 +59,7 @@ impl Networks {
         let mut value_init = Pcg64::seed_from_u64(SeedStream::ValueInit.of(seed));
         let value = ValueNet::new(
             &value_vs.root(),
-            obs_dim,
+            (obs_dim, encoder),
             &config.value_hidden,
             config.activation,
             config.normalize_observations,

@@ -109,7 +109,8 @@ impl OffPolicyLearner {
         let objective = build_off_policy_objective(&config.reward, (demos, transferred), shapes, seed)?;
         let mut init = Pcg64::seed_from_u64(SeedStream::ValueInit.of(seed));
         let critic_obs_dim = objective.critic_obs_dim(obs_dim);
-        let sac = Sac::new(config.sac.clone(), actor_vs, critic_obs_dim, action_space, &mut init, SeedStream::Optimizer.of(seed));
+        let observations = (critic_obs_dim, shapes.encoder);
+        let sac = Sac::new(config.sac.clone(), actor_vs, observations, action_space, &mut init, SeedStream::Optimizer.of(seed));
         let action_dim = action_space.flat_dim();
         let mut buffer = ReplayBuffer::new(config.replay.capacity as usize, obs_dim, action_dim);
         let (log, recovered) = ReplayLog::open(&dir.join("replay"), config.replay.file_mb * MB, (obs_dim, action_dim))?;
