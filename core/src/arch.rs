@@ -319,4 +319,34 @@ impl EncoderArch {
         }
         Ok(any.then(|| Self { observation_space: observation_space.clone(), cnn: cnn.clone() }))
     }
+
+    /// The frames' parts: each one's height, width and channels.
+    fn frames(&self) -> impl Iterator<Item = (usize, usize, usize)> + '_ {
+        self.observation_space.parts().into_iter().filter_map(|(_, part)| part.frame_shape())
+    }
+
+    /// Width of what the network's MLP takes from an `input_dim`-wide
+    /// input: each frame's features, then every other column.
+    pub fn width(&self, input_dim: usize) -> usize {
+        let frame_columns: usize = self.frames().map(|(h, w, c)| h * w * c).sum();
+        self.frames().count() * self.cnn.features + input_dim.saturating_sub(frame_columns)
+    }
+
+    /// Weights and biases of the encoders of every frame (0 for a size
+    /// [`Self::for_space`] would refuse).
+    pub fn parameters(&self) -> u64 {
+        let mut total = 0u64;
+        for (h, w, c) in self.frames() {
+            let Ok((out_h, out_w)) = self.cnn.output_size(h, w) else { return 0 };
+            let mut channels = c as u64;
+            for layer in &self.cnn.layers {
+                let (out, k) = (layer.channels as u64, layer.kernel as u64);
+                total = total.saturating_add(out.saturating_mul(channels * k * k + 1));
+                channels = out;
+            }
+            let flat = channels.saturating_mul((out_h * out_w) as u64);
+            total = total.saturating_add(flat.saturating_mul(self.cnn.features as u64) + self.cnn.features as u64);
+        }
+        total
+    }
 }

@@ -329,6 +329,15 @@ impl Space {
         }
     }
 
+    /// Bytes one element takes stored in its parts' own types: one a uint8
+    /// number, four a float (a discrete index is stored as a float).
+    pub fn stored_bytes(&self) -> usize {
+        self.parts()
+            .iter()
+            .map(|(_, part)| if matches!(part, Space::Box { dtype: Dtype::Uint8, .. }) { part.flat_dim() } else { 4 * part.flat_dim() })
+            .sum()
+    }
+
     /// Whether some part is a uint8 box: camera frames, which files store
     /// as bytes.
     pub fn has_frames(&self) -> bool {

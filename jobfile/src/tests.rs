@@ -534,3 +534,50 @@ fn an_rl_job_trains_on_another_jobs_reward_on_policy_or_with_sac() {
 fn reward_from(job: &str) -> RewardFrom {
     RewardFrom { from: Some(job.into()), ..Default::default() }
 }
+
+/// DAC on uav-landing's camera (64x64x3 frames beside 10 numbers).
+const CAMERA_DAC: &str = r#"
+name = "dac-camera"
+algo = "dac"
+
+[env]
+id = "uav-landing"
+camera = true
+
+[demos]
+path = "demos.safetensors"
+"#;
+
+#[test]
+fn a_replay_of_frames_is_bounded_in_bytes_when_the_job_is_submitted() {
+    // A transition: two 12,288-byte frames and 10-number states, a 2-number
+    // action, reward, terminal flag and policy version.
+    let per_transition = 2 * (64 * 64 * 3 + 4 * 10) + 4 * 2 + 4 + 4 + 8;
+    let refused = err(CAMERA_DAC);
+    assert_eq!(refused.field, "replay.capacity");
+    let fits = (4096u64 << 20) / per_transition;
+    assert!(refused.message.contains(&format!("1000000 transitions of {per_transition} bytes")), "{}", refused.message);
+    assert!(refused.message.contains(&format!("a capacity of at most {fits} fits")), "{}", refused.message);
+    JobSpec::parse(&format!("{CAMERA_DAC}\n[replay]\ncapacity = {fits}\n")).unwrap();
+    let raised = format!("{CAMERA_DAC}\n[replay]\nmemory_mb = 16384\n");
+    assert_eq!(err(&raised).field, "replay.capacity", "a million pairs of frames need 23.5 GB");
+    assert_eq!(err(&format!("{CAMERA_DAC}\n[replay]\nmemory_mb = 100000\n")).field, "replay.memory_mb");
+}
+
+#[test]
+fn an_encoder_that_cannot_read_the_frames_is_refused_by_name() {
+    let job = |policy: &str| format!("{CAMERA_DAC}\n[replay]\ncapacity = 10000\n\n[policy]\n{policy}\n");
+    JobSpec::parse(&job("encoder = \"nature\"")).unwrap();
+    let small = err(&job("encoder = \"nature\"").replace("camera = true", "camera = { width = 16, height = 16 }"));
+    assert_eq!(small.field, "policy.encoder");
+    assert!(small.message.contains("16x16") && small.message.contains("kernel"), "{}", small.message);
+    let custom = |layers: &str| job(&format!("encoder = {{ layers = [{layers}], features = 64 }}"));
+    JobSpec::parse(&custom("{ channels = 8, kernel = 5, stride = 3 }")).unwrap();
+    assert_eq!(
+        err(&custom("{ channels = 8, kernel = 5, stride = 3 }, { channels = 8, kernel = 40, stride = 1 }")).field,
+        "policy.encoder.layers[1].kernel"
+    );
+    assert_eq!(err(&custom("{ channels = 0, kernel = 5, stride = 3 }")).field, "policy.encoder.layers[0].channels");
+    assert_eq!(err(&custom("")).field, "policy.encoder.layers");
+    assert_eq!(err(&job("encoder = \"huge\"")).field, "policy.encoder");
+}

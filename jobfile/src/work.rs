@@ -8,6 +8,7 @@
 
 use irl_core::{Env, Space};
 
+use crate::algo::sac::{MAX_REPLAY_MEMORY_MB, ReplayConfig};
 use crate::tables::MAX_STEPS_PER_ITERATION;
 use crate::{Optimizer, PolicySpec, Reward, SpecError};
 
@@ -60,7 +61,31 @@ impl PolicySpec {
             self.check_steps(eval, "eval.env")?;
         }
         self.check_sgd_steps(env)?;
+        self.check_replay_memory(env)?;
         self.check_networks(env)
+    }
+
+    /// `[replay] capacity` transitions of `env` fit in `[replay] memory_mb`.
+    fn check_replay_memory(&self, env: &dyn Env) -> Result<(), SpecError> {
+        let Some(off) = self.off_policy() else { return Ok(()) };
+        let replay = &off.replay;
+        let per_transition = ReplayConfig::transition_bytes(env.observation_space(), env.action_space());
+        let needed = replay.capacity.saturating_mul(per_transition);
+        let limit = replay.memory_mb << 20;
+        if needed <= limit {
+            return Ok(());
+        }
+        Err(SpecError::new(
+            "replay.capacity",
+            format!(
+                "{} transitions of {per_transition} bytes ({}) take {} MB, past replay.memory_mb = {}: a capacity of at most {} fits, or raise memory_mb (at most {MAX_REPLAY_MEMORY_MB})",
+                replay.capacity,
+                env.observation_space().describe(),
+                needed.div_ceil(1 << 20),
+                replay.memory_mb,
+                limit / per_transition
+            ),
+        ))
     }
 
     /// epochs x ceil(batch / minibatch) of the policy optimizer, the batch
@@ -129,7 +154,14 @@ impl PolicySpec {
     }
 
     fn check_networks(&self, env: &dyn Env) -> Result<(), SpecError> {
-        let (obs, action) = (env.observation_space().flat_dim(), env.action_space());
+        let action = env.action_space();
+        // With camera frames, each network's MLP reads the encoder's
+        // features, and the encoder's weights count towards its size.
+        let encoder = self.policy.encoder.for_space(env.observation_space())?;
+        let flat = env.observation_space().flat_dim();
+        let obs = encoder.as_ref().map_or(flat, |e| e.width(flat));
+        let cnn = encoder.as_ref().map_or(0, |e| e.parameters());
+        let mlp_parameters = |inputs, widths: &[usize], outputs| cnn.saturating_add(mlp_parameters(inputs, widths, outputs));
         let pairs = obs + action.encoded_dim();
         let mut networks = vec![
             ("policy.hidden", mlp_parameters(obs, &self.policy.hidden, action.encoded_dim())),

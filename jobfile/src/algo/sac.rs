@@ -3,6 +3,7 @@
 //! algorithm is server/src/algo/sac.rs. `[replay]`: where its transitions
 //! are kept.
 
+use irl_core::Space;
 use serde::{Deserialize, Serialize};
 
 use crate::SpecError;
@@ -111,22 +112,43 @@ pub struct ReplayConfig {
     /// The log is rotated into files of about this size, so old ones can be
     /// deleted whole.
     pub file_mb: u64,
+    /// Most memory the buffer may take, in MB: `capacity` transitions of
+    /// two observations each (a camera frame's pixels a byte each), the
+    /// action and three numbers. A job whose capacity needs more is refused
+    /// when it is submitted.
+    pub memory_mb: u64,
 }
+
+/// Most `[replay] memory_mb` a job may ask for: 64 GB.
+pub const MAX_REPLAY_MEMORY_MB: u64 = 65_536;
 
 impl Default for ReplayConfig {
     fn default() -> Self {
-        Self { capacity: 1_000_000, sync_seconds: 1.0, file_mb: 64 }
+        Self { capacity: 1_000_000, sync_seconds: 1.0, file_mb: 64, memory_mb: 4096 }
     }
 }
 
 impl ReplayConfig {
+    /// Bytes the buffer keeps a transition in: s and s' in their stored
+    /// types, the action, the reward, the terminal flag (f32 each) and the
+    /// policy version (u64).
+    pub fn transition_bytes(observation: &Space, action: &Space) -> u64 {
+        (2 * observation.stored_bytes() + 4 * action.flat_dim() + 4 + 4 + 8) as u64
+    }
+
     /// Checks the ranges: `capacity` from 1 to 100,000,000, `file_mb` from 1 to
-    /// 4096, `sync_seconds` in (0, 3600]. The error names the first field out
-    /// of range (`replay.capacity`).
+    /// 4096, `memory_mb` from 1 to [`MAX_REPLAY_MEMORY_MB`], `sync_seconds`
+    /// in (0, 3600]. The error names the first field out of range
+    /// (`replay.capacity`). Whether `capacity` fits in `memory_mb` depends on
+    /// the environment: [`crate::PolicySpec::check_work`] checks it.
     pub fn validate(&self) -> Result<(), SpecError> {
         let t = Table("replay");
-        t.at_least_one(&[("capacity", self.capacity), ("file_mb", self.file_mb)])?;
-        t.at_most(&[("capacity", self.capacity, 100_000_000), ("file_mb", self.file_mb, 4096)])?;
+        t.at_least_one(&[("capacity", self.capacity), ("file_mb", self.file_mb), ("memory_mb", self.memory_mb)])?;
+        t.at_most(&[
+            ("capacity", self.capacity, 100_000_000),
+            ("file_mb", self.file_mb, 4096),
+            ("memory_mb", self.memory_mb, MAX_REPLAY_MEMORY_MB),
+        ])?;
         t.positive(&[("sync_seconds", self.sync_seconds)])?;
         if self.sync_seconds > 3600.0 {
             return Err(t.error("sync_seconds", format!("at most an hour, got {}", self.sync_seconds)));

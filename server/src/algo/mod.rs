@@ -68,7 +68,7 @@ use tch::{Device, Kind, Tensor, nn};
 
 use crate::checkpoint::{CheckpointError, State};
 use crate::optim::Adam;
-use crate::replay::{ReplayBuffer, ReplaySegment};
+use crate::replay::{ObsLayout, ReplayBuffer, ReplaySegment};
 use batch::Batch;
 use sac::{Sac, SacStats};
 
@@ -128,6 +128,8 @@ pub(crate) trait RewardLearner: Send {
 /// The sizes a job's networks are built for, and the discount its policy
 /// optimizer uses (AIRL's shaping must use the same).
 pub(crate) struct Shapes<'a> {
+    /// The observation space (the replay keeps its frames as bytes).
+    pub(crate) observation_space: &'a Space,
     pub(crate) obs_dim: usize,
     /// How the networks read camera frames, if the observations hold any.
     pub(crate) encoder: Option<&'a EncoderArch>,
@@ -215,7 +217,7 @@ pub(crate) fn build_off_policy_objective(
     let action_dim = shapes.action_space.flat_dim();
     let demos = || {
         demos
-            .map(|d| demo_buffer(d, shapes.obs_dim, action_dim))
+            .map(|d| demo_buffer(d, &ObsLayout::of(shapes.observation_space), action_dim))
             .ok_or_else(|| AlgoError::NoData("this algorithm learns from demonstrations: the job has none".into()))
     };
     Ok(match reward {
@@ -235,9 +237,10 @@ pub(crate) fn build_off_policy_objective(
 
 /// The demonstrations as replay transitions (their rewards are set per
 /// minibatch).
-fn demo_buffer(demos: &Demos, obs_dim: usize, action_dim: usize) -> ReplayBuffer {
+fn demo_buffer(demos: &Demos, layout: &ObsLayout, action_dim: usize) -> ReplayBuffer {
     let steps: usize = demos.episodes.iter().map(irl_core::Segment::len).sum();
-    let mut buffer = ReplayBuffer::new(steps.max(1), obs_dim, action_dim);
+    let mut buffer = ReplayBuffer::with_layout(steps.max(1), layout, action_dim);
+    let obs_dim = layout.obs_dim();
     let mut seq = 0;
     for episode in &demos.episodes {
         let mut segment = ReplaySegment::from_segment(episode, 0, obs_dim, action_dim);

@@ -245,7 +245,15 @@ pub(crate) mod tests {
         for space in [Space::Discrete { n: 3 }, Space::uniform_box(2, -1.0, 1.0)] {
             let (expert, samples) = (steps(obs_dim, &space, 1), steps(obs_dim, &space, 2));
             let (_policy_vs, policy) = policy(obs_dim, &space);
-            let shapes = super::super::Shapes { obs_dim, encoder: None, action_space: &space, device: Device::Cpu, gamma };
+            let observation_space = Space::uniform_box(obs_dim, -1.0, 1.0);
+            let shapes = super::super::Shapes {
+                observation_space: &observation_space,
+                obs_dim,
+                encoder: None,
+                action_space: &space,
+                device: Device::Cpu,
+                gamma,
+            };
             let gail = |kind| Reward::Gail(GailConfig { reward: Some(kind), hidden: vec![8], batch_size: 8, ..Default::default() });
             let airl = |state_only, absorbing| AirlConfig {
                 state_only,

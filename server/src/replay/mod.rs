@@ -3,10 +3,13 @@
 //! `capacity`) and on disk so none is lost in a crash ([`wal`], its
 //! write-ahead log).
 
+mod rows;
 pub(crate) mod wal;
 
 use irl_core::trajectory::Segment;
 use rand::Rng;
+pub(crate) use rows::ObsLayout;
+use rows::ObsRows;
 
 /// One accepted segment as the replay keeps it: what a transition needs
 /// (s, a, r, s', terminal) and where it came from.
@@ -68,17 +71,21 @@ impl ReplaySegment {
 
     /// Little-endian: seq u64, policy_version u64, env_index u32, obs_dim
     /// u32, action_dim u32, len u32, flags u8 (1 terminated, 2 truncated),
-    /// then the f32s of observations, final_observation, actions, rewards.
-    pub(crate) fn encode(&self) -> Vec<u8> {
-        let floats = self.observations.len() + self.final_observation.len() + self.actions.len() + self.env_rewards.len();
-        let mut out = Vec::with_capacity(FIXED_BYTES + 4 * floats);
+    /// then the observations and the final observation in `layout` (f32s,
+    /// and a byte a pixel for uint8 frames), then the f32s of actions and
+    /// rewards.
+    pub(crate) fn encode(&self, layout: &ObsLayout) -> Vec<u8> {
+        let observations = (self.len() + 1) * layout.bytes_per_observation();
+        let mut out = Vec::with_capacity(FIXED_BYTES + observations + 4 * (self.actions.len() + self.env_rewards.len()));
         out.extend_from_slice(&self.seq.to_le_bytes());
         out.extend_from_slice(&self.policy_version.to_le_bytes());
         for n in [self.env_index, self.obs_dim, self.action_dim, self.len() as u32] {
             out.extend_from_slice(&n.to_le_bytes());
         }
         out.push(u8::from(self.terminated) | (u8::from(self.truncated) << 1));
-        for values in [&self.observations, &self.final_observation, &self.actions, &self.env_rewards] {
+        layout.encode_into(&self.observations, &mut out);
+        layout.encode_into(&self.final_observation, &mut out);
+        for values in [&self.actions, &self.env_rewards] {
             for v in values.iter() {
                 out.extend_from_slice(&v.to_le_bytes());
             }
@@ -86,19 +93,33 @@ impl ReplaySegment {
         out
     }
 
-    pub(crate) fn decode(bytes: &[u8]) -> Result<Self, DecodeError> {
+    /// The observation and action widths a payload's header gives, if it
+    /// has a whole header.
+    pub(crate) fn header_dims(bytes: &[u8]) -> Option<(u32, u32)> {
+        let u32_at = |at: usize| Some(u32::from_le_bytes(bytes.get(at..at + 4)?.try_into().ok()?));
+        Some((u32_at(20)?, u32_at(24)?))
+    }
+
+    /// Reads what [`Self::encode`] wrote in `layout`.
+    pub(crate) fn decode(bytes: &[u8], layout: &ObsLayout) -> Result<Self, DecodeError> {
         if bytes.len() < FIXED_BYTES {
             return Err(DecodeError::Short(bytes.len()));
         }
         let u64_at = |at: usize| u64::from_le_bytes(bytes[at..at + 8].try_into().expect("8 bytes"));
         let u32_at = |at: usize| u32::from_le_bytes(bytes[at..at + 4].try_into().expect("4 bytes"));
         let (obs_dim, action_dim, len) = (u32_at(20), u32_at(24), u32_at(28) as usize);
-        let counts = [len * obs_dim as usize, obs_dim as usize, len * action_dim as usize, len];
-        let expected = FIXED_BYTES + 4 * counts.iter().sum::<usize>();
+        if obs_dim as usize != layout.obs_dim() {
+            return Err(DecodeError::Sizes(format!("{obs_dim}-wide observations where the layout has {}", layout.obs_dim())));
+        }
+        let observation_bytes = (len + 1) * layout.bytes_per_observation();
+        let expected = FIXED_BYTES + observation_bytes + 4 * (len * action_dim as usize + len);
         if bytes.len() != expected {
             return Err(DecodeError::Sizes(format!("{} bytes, {len} steps of {obs_dim} + {action_dim} need {expected}", bytes.len())));
         }
-        let mut floats = bytes[FIXED_BYTES..].chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().expect("4 bytes")));
+        let (observed, rest) = bytes[FIXED_BYTES..].split_at(observation_bytes);
+        let mut observations = layout.decode(observed, len + 1);
+        let final_observation = observations.split_off(len * obs_dim as usize);
+        let mut floats = rest.chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().expect("4 bytes")));
         let mut take = |n: usize| floats.by_ref().take(n).collect::<Vec<f32>>();
         let flags = bytes[32];
         Ok(Self {
@@ -107,10 +128,10 @@ impl ReplaySegment {
             env_index: u32_at(16),
             obs_dim,
             action_dim,
-            observations: take(counts[0]),
-            final_observation: take(counts[1]),
-            actions: take(counts[2]),
-            env_rewards: take(counts[3]),
+            observations,
+            final_observation,
+            actions: take(len * action_dim as usize),
+            env_rewards: take(len),
             terminated: flags & 1 != 0,
             truncated: flags & 2 != 0,
         })
@@ -122,8 +143,8 @@ pub(crate) struct ReplayBuffer {
     capacity: usize,
     obs_dim: usize,
     action_dim: usize,
-    obs: Vec<f32>,
-    next_obs: Vec<f32>,
+    obs: ObsRows,
+    next_obs: ObsRows,
     actions: Vec<f32>,
     env_rewards: Vec<f32>,
     /// 1.0 where s' is terminal (no bootstrap).
@@ -160,14 +181,22 @@ impl Transitions {
 }
 
 impl ReplayBuffer {
+    /// Room for `capacity` transitions of vector observations.
+    #[cfg(test)]
     pub(crate) fn new(capacity: usize, obs_dim: usize, action_dim: usize) -> Self {
+        Self::with_layout(capacity, &ObsLayout::floats(obs_dim), action_dim)
+    }
+
+    /// Room for `capacity` transitions of observations in `layout` (a
+    /// frame's pixels a byte each).
+    pub(crate) fn with_layout(capacity: usize, layout: &ObsLayout, action_dim: usize) -> Self {
         let capacity = capacity.max(1);
         Self {
             capacity,
-            obs_dim,
+            obs_dim: layout.obs_dim(),
             action_dim,
-            obs: vec![0.0; capacity * obs_dim],
-            next_obs: vec![0.0; capacity * obs_dim],
+            obs: ObsRows::new(capacity, layout.clone()),
+            next_obs: ObsRows::new(capacity, layout.clone()),
             actions: vec![0.0; capacity * action_dim],
             env_rewards: vec![0.0; capacity],
             terminals: vec![0.0; capacity],
@@ -193,9 +222,9 @@ impl ReplayBuffer {
         let n = segment.len();
         for t in 0..n {
             let row = self.head;
-            self.obs[row * o..(row + 1) * o].copy_from_slice(&segment.observations[t * o..(t + 1) * o]);
+            self.obs.write(row, &segment.observations[t * o..(t + 1) * o]);
             let next = if t + 1 < n { &segment.observations[(t + 1) * o..(t + 2) * o] } else { &segment.final_observation[..] };
-            self.next_obs[row * o..(row + 1) * o].copy_from_slice(next);
+            self.next_obs.write(row, next);
             self.actions[row * a..(row + 1) * a].copy_from_slice(&segment.actions[t * a..(t + 1) * a]);
             self.env_rewards[row] = segment.env_rewards[t];
             self.terminals[row] = if t + 1 == n && segment.terminated { 1.0 } else { 0.0 };
@@ -214,11 +243,11 @@ impl ReplayBuffer {
 
     /// The transitions at these row indices (0..len).
     pub(crate) fn rows(&self, rows: &[usize]) -> Transitions {
-        let (o, a) = (self.obs_dim, self.action_dim);
+        let a = self.action_dim;
         let mut out = Transitions::default();
         for &row in rows {
-            out.obs.extend_from_slice(&self.obs[row * o..(row + 1) * o]);
-            out.next_obs.extend_from_slice(&self.next_obs[row * o..(row + 1) * o]);
+            self.obs.read_into(row, &mut out.obs);
+            self.next_obs.read_into(row, &mut out.next_obs);
             out.actions.extend_from_slice(&self.actions[row * a..(row + 1) * a]);
             out.env_rewards.push(self.env_rewards[row]);
             out.terminals.push(self.terminals[row]);
@@ -251,11 +280,12 @@ mod tests {
     #[test]
     fn a_payload_round_trips_and_a_bad_one_is_refused() {
         let s = two_step(5, true);
-        let bytes = s.encode();
+        let layout = ObsLayout::floats(1);
+        let bytes = s.encode(&layout);
         assert_eq!(bytes.len(), FIXED_BYTES + 4 * (2 + 1 + 2 + 2));
-        assert_eq!(ReplaySegment::decode(&bytes).unwrap(), s);
-        assert!(matches!(ReplaySegment::decode(&bytes[..bytes.len() - 4]), Err(DecodeError::Sizes(_))));
-        assert_eq!(ReplaySegment::decode(&bytes[..10]), Err(DecodeError::Short(10)));
+        assert_eq!(ReplaySegment::decode(&bytes, &layout).unwrap(), s);
+        assert!(matches!(ReplaySegment::decode(&bytes[..bytes.len() - 4], &layout), Err(DecodeError::Sizes(_))));
+        assert_eq!(ReplaySegment::decode(&bytes[..10], &layout), Err(DecodeError::Short(10)));
     }
 
     #[test]

@@ -34,7 +34,7 @@ use std::path::{Path, PathBuf};
 
 use tracing::warn;
 
-use super::ReplaySegment;
+use super::{ObsLayout, ReplaySegment};
 
 const HEADER: usize = 8;
 /// No record is larger: a length past it is a torn or corrupt header, not
@@ -101,12 +101,17 @@ pub(crate) struct ReplayLog {
     /// The next transition's sequence number.
     next_seq: u64,
     synced: LogPosition,
+    /// How records hold observations (a frame's pixels as bytes).
+    layout: ObsLayout,
 }
+
+/// The observations (in their layout) and the action width of a job's records.
+pub(crate) type RecordShape<'a> = (&'a ObsLayout, usize);
 
 impl ReplayLog {
     /// Opens (or creates) the log in `dir` and reads back what it holds of
-    /// a job whose observations and actions are `dims` wide.
-    pub(crate) fn open(dir: &Path, file_bytes: u64, dims: (usize, usize)) -> Result<(Self, Recovered), ReplayLogError> {
+    /// a job whose records have this `shape`.
+    pub(crate) fn open(dir: &Path, file_bytes: u64, shape: RecordShape) -> Result<(Self, Recovered), ReplayLogError> {
         std::fs::create_dir_all(dir).map_err(|source| ReplayLogError::Io { path: dir.to_path_buf(), source })?;
         let numbers = file_numbers(dir)?;
         let mut recovered = Recovered::default();
@@ -115,7 +120,7 @@ impl ReplayLog {
         for (i, &number) in numbers.iter().enumerate() {
             let path = file_path(dir, number);
             let newest = i + 1 == numbers.len();
-            let read = read_file(&path, dims)?;
+            let read = read_file(&path, shape)?;
             if let Some(bad) = &read.bad {
                 if newest {
                     recovered.torn_bytes = read.file_len - read.good_bytes;
@@ -141,7 +146,8 @@ impl ReplayLog {
         };
         let writer = BufWriter::new(open_append(&file_path(dir, number))?);
         let synced = LogPosition { transitions: seq, file: number, offset: end_of_last };
-        let log = Self { dir: dir.to_path_buf(), file_bytes, files, writer, written: end_of_last, next_seq: seq, synced };
+        let layout = shape.0.clone();
+        let log = Self { dir: dir.to_path_buf(), file_bytes, files, writer, written: end_of_last, next_seq: seq, synced, layout };
         Ok((log, recovered))
     }
 
@@ -152,7 +158,7 @@ impl ReplayLog {
             self.start_file()?;
         }
         segment.seq = self.next_seq;
-        let payload = segment.encode();
+        let payload = segment.encode(&self.layout);
         let mut record = Vec::with_capacity(HEADER + payload.len());
         record.extend_from_slice(&(payload.len() as u32).to_le_bytes());
         record.extend_from_slice(&crc32c::crc32c(&payload).to_le_bytes());
@@ -251,14 +257,14 @@ struct FileRead {
     bad: Option<BadRecord>,
 }
 
-fn read_file(path: &Path, dims: (usize, usize)) -> Result<FileRead, ReplayLogError> {
+fn read_file(path: &Path, shape: RecordShape) -> Result<FileRead, ReplayLogError> {
     let mut bytes = Vec::new();
     File::open(path)
         .and_then(|mut f| f.read_to_end(&mut bytes))
         .map_err(|source| ReplayLogError::Io { path: path.to_path_buf(), source })?;
     let (mut segments, mut at, mut bad) = (Vec::new(), 0usize, None);
     while at < bytes.len() {
-        match read_record(&bytes[at..], dims) {
+        match read_record(&bytes[at..], shape) {
             Ok((segment, used)) => {
                 segments.push(segment);
                 at += used;
@@ -273,8 +279,8 @@ fn read_file(path: &Path, dims: (usize, usize)) -> Result<FileRead, ReplayLogErr
 }
 
 /// Decodes the record at the start of `bytes`, of a job whose observations
-/// and actions are `dims` wide: the segment and the bytes used.
-fn read_record(bytes: &[u8], dims: (usize, usize)) -> Result<(ReplaySegment, usize), BadRecord> {
+/// and actions have this `shape`: the segment and the bytes used.
+fn read_record(bytes: &[u8], (layout, action_dim): RecordShape) -> Result<(ReplaySegment, usize), BadRecord> {
     let (Some(len), Some(crc)) = (u32_at(bytes, 0), u32_at(bytes, 4)) else {
         return Err(BadRecord::ShortHeader(bytes.len()));
     };
@@ -288,11 +294,13 @@ fn read_record(bytes: &[u8], dims: (usize, usize)) -> Result<(ReplaySegment, usi
     if crc32c::crc32c(payload) != crc {
         return Err(BadRecord::Crc);
     }
-    let segment = ReplaySegment::decode(payload)?;
-    if (segment.obs_dim as usize, segment.action_dim as usize) != dims {
-        return Err(BadRecord::Dimensions { obs_dim: segment.obs_dim, action_dim: segment.action_dim, want: dims });
+    let (obs_dim, record_action_dim) =
+        ReplaySegment::header_dims(payload).ok_or(BadRecord::Undecodable(super::DecodeError::Short(payload.len())))?;
+    let want = (layout.obs_dim(), action_dim);
+    if (obs_dim as usize, record_action_dim as usize) != want {
+        return Err(BadRecord::Dimensions { obs_dim, action_dim: record_action_dim, want });
     }
-    Ok((segment, HEADER + len))
+    Ok((ReplaySegment::decode(payload, layout)?, HEADER + len))
 }
 
 /// The little-endian u32 at `at`, if `bytes` reach that far.
@@ -306,6 +314,10 @@ mod tests {
 
     /// The test segments' observation and action widths.
     const DIMS: (usize, usize) = (2, 1);
+
+    fn floats() -> ObsLayout {
+        ObsLayout::floats(DIMS.0)
+    }
 
     fn segment(len: usize, marker: f32) -> ReplaySegment {
         ReplaySegment {
@@ -332,30 +344,30 @@ mod tests {
     #[test]
     fn a_record_is_length_crc_payload() {
         let dir = tempdir("framing");
-        let (mut log, recovered) = ReplayLog::open(&dir, 1 << 20, DIMS).unwrap();
+        let (mut log, recovered) = ReplayLog::open(&dir, 1 << 20, (&floats(), DIMS.1)).unwrap();
         assert!(recovered.segments.is_empty());
         let mut s = segment(3, 1.0);
         assert_eq!(log.append(&mut s).unwrap(), 0);
         log.sync().unwrap();
         let bytes = std::fs::read(dir.join("000001.log")).unwrap();
-        let payload = s.encode();
+        let payload = s.encode(&floats());
         assert_eq!(bytes.len(), 8 + payload.len());
         assert_eq!(&bytes[0..4], &(payload.len() as u32).to_le_bytes());
         assert_eq!(&bytes[4..8], &crc32c::crc32c(&payload).to_le_bytes());
         assert_eq!(&bytes[8..], &payload[..]);
-        assert_eq!(ReplaySegment::decode(&payload).unwrap(), s);
+        assert_eq!(ReplaySegment::decode(&payload, &floats()).unwrap(), s);
     }
 
     #[test]
     fn a_reopened_log_holds_what_was_synced_and_numbers_on() {
         let dir = tempdir("reopen");
-        let (mut log, _) = ReplayLog::open(&dir, 1 << 20, DIMS).unwrap();
+        let (mut log, _) = ReplayLog::open(&dir, 1 << 20, (&floats(), DIMS.1)).unwrap();
         for marker in [1.0, 2.0] {
             log.append(&mut segment(4, marker)).unwrap();
         }
         assert_eq!(log.sync().unwrap(), LogPosition { transitions: 8, file: 1, offset: log.written });
         drop(log);
-        let (mut log, recovered) = ReplayLog::open(&dir, 1 << 20, DIMS).unwrap();
+        let (mut log, recovered) = ReplayLog::open(&dir, 1 << 20, (&floats(), DIMS.1)).unwrap();
         assert_eq!(recovered.segments.iter().map(|s| s.seq).collect::<Vec<_>>(), vec![0, 4]);
         assert_eq!(recovered.segments[1], ReplaySegment { seq: 4, ..segment(4, 2.0) });
         assert_eq!(log.append(&mut segment(2, 1.0)).unwrap(), 8);
@@ -365,7 +377,7 @@ mod tests {
     #[test]
     fn a_torn_tail_is_cut_off_and_appends_go_on_after_the_last_whole_record() {
         let dir = tempdir("torn");
-        let (mut log, _) = ReplayLog::open(&dir, 1 << 20, DIMS).unwrap();
+        let (mut log, _) = ReplayLog::open(&dir, 1 << 20, (&floats(), DIMS.1)).unwrap();
         log.append(&mut segment(4, 1.0)).unwrap();
         log.append(&mut segment(4, 2.0)).unwrap();
         log.sync().unwrap();
@@ -373,24 +385,24 @@ mod tests {
         // The crash came while the second record was being written.
         let path = dir.join("000001.log");
         let len = std::fs::metadata(&path).unwrap().len();
-        let first = (8 + segment(4, 1.0).encode().len()) as u64;
+        let first = (8 + segment(4, 1.0).encode(&floats()).len()) as u64;
         OpenOptions::new().write(true).open(&path).unwrap().set_len(len - 5).unwrap();
 
-        let (mut log, recovered) = ReplayLog::open(&dir, 1 << 20, DIMS).unwrap();
+        let (mut log, recovered) = ReplayLog::open(&dir, 1 << 20, (&floats(), DIMS.1)).unwrap();
         assert_eq!(recovered.segments.len(), 1);
         assert_eq!(recovered.torn_bytes, len - 5 - first);
         assert_eq!(std::fs::metadata(&path).unwrap().len(), first);
         assert_eq!(log.append(&mut segment(1, 3.0)).unwrap(), 4);
         log.sync().unwrap();
         drop(log);
-        let (_, recovered) = ReplayLog::open(&dir, 1 << 20, DIMS).unwrap();
+        let (_, recovered) = ReplayLog::open(&dir, 1 << 20, (&floats(), DIMS.1)).unwrap();
         assert_eq!(recovered.segments.iter().map(|s| (s.seq, s.len())).collect::<Vec<_>>(), vec![(0, 4), (4, 1)]);
     }
 
     #[test]
     fn a_flipped_bit_fails_the_crc() {
         let dir = tempdir("bitflip");
-        let (mut log, _) = ReplayLog::open(&dir, 1 << 20, DIMS).unwrap();
+        let (mut log, _) = ReplayLog::open(&dir, 1 << 20, (&floats(), DIMS.1)).unwrap();
         log.append(&mut segment(4, 1.0)).unwrap();
         log.sync().unwrap();
         drop(log);
@@ -398,8 +410,8 @@ mod tests {
         let mut bytes = std::fs::read(&path).unwrap();
         bytes[20] ^= 0x10;
         std::fs::write(&path, &bytes).unwrap();
-        assert_eq!(read_record(&bytes, DIMS).unwrap_err(), BadRecord::Crc);
-        let (_, recovered) = ReplayLog::open(&dir, 1 << 20, DIMS).unwrap();
+        assert_eq!(read_record(&bytes, (&floats(), DIMS.1)).unwrap_err(), BadRecord::Crc);
+        let (_, recovered) = ReplayLog::open(&dir, 1 << 20, (&floats(), DIMS.1)).unwrap();
         assert!(recovered.segments.is_empty());
         assert_eq!(recovered.torn_bytes, bytes.len() as u64);
     }
@@ -407,9 +419,9 @@ mod tests {
     #[test]
     fn files_rotate_and_compaction_keeps_what_the_buffer_holds() {
         let dir = tempdir("rotate");
-        let record = (8 + segment(10, 1.0).encode().len()) as u64;
+        let record = (8 + segment(10, 1.0).encode(&floats()).len()) as u64;
         // Two records per file.
-        let (mut log, _) = ReplayLog::open(&dir, 2 * record, DIMS).unwrap();
+        let (mut log, _) = ReplayLog::open(&dir, 2 * record, (&floats(), DIMS.1)).unwrap();
         for _ in 0..7 {
             log.append(&mut segment(10, 1.0)).unwrap();
         }
@@ -421,7 +433,7 @@ mod tests {
         assert_eq!(file_numbers(&dir).unwrap(), vec![2, 3, 4]);
         assert_eq!(log.compact(1_000).unwrap(), 2, "the current file always stays");
         drop(log);
-        let (log, recovered) = ReplayLog::open(&dir, 2 * record, DIMS).unwrap();
+        let (log, recovered) = ReplayLog::open(&dir, 2 * record, (&floats(), DIMS.1)).unwrap();
         assert_eq!(recovered.segments.iter().map(|s| s.seq).collect::<Vec<_>>(), vec![60]);
         assert_eq!(log.transitions(), 70);
     }
@@ -429,8 +441,8 @@ mod tests {
     #[test]
     fn a_corrupt_record_in_an_older_file_skips_the_rest_of_that_file_only() {
         let dir = tempdir("corrupt");
-        let record = (8 + segment(10, 1.0).encode().len()) as u64;
-        let (mut log, _) = ReplayLog::open(&dir, 2 * record, DIMS).unwrap();
+        let record = (8 + segment(10, 1.0).encode(&floats()).len()) as u64;
+        let (mut log, _) = ReplayLog::open(&dir, 2 * record, (&floats(), DIMS.1)).unwrap();
         for _ in 0..4 {
             log.append(&mut segment(10, 1.0)).unwrap();
         }
@@ -441,7 +453,7 @@ mod tests {
         let at = record as usize + 12;
         bytes[at] ^= 1;
         std::fs::write(&path, &bytes).unwrap();
-        let (_, recovered) = ReplayLog::open(&dir, 2 * record, DIMS).unwrap();
+        let (_, recovered) = ReplayLog::open(&dir, 2 * record, (&floats(), DIMS.1)).unwrap();
         assert_eq!(recovered.segments.iter().map(|s| s.seq).collect::<Vec<_>>(), vec![0, 20, 30]);
         assert_eq!(recovered.corrupt_records, 1);
         assert_eq!(std::fs::metadata(&path).unwrap().len(), bytes.len() as u64, "an older file is not truncated");
@@ -450,7 +462,7 @@ mod tests {
     #[test]
     fn a_sound_record_of_another_jobs_dimensions_is_bad_as_a_corrupt_one_is() {
         let dir = tempdir("dimensions");
-        let (mut log, _) = ReplayLog::open(&dir, 1 << 20, DIMS).unwrap();
+        let (mut log, _) = ReplayLog::open(&dir, 1 << 20, (&floats(), DIMS.1)).unwrap();
         log.append(&mut segment(4, 1.0)).unwrap();
         // CRC-valid, and decodable, but 3-wide observations: not this job's.
         let mut wide = ReplaySegment { obs_dim: 3, observations: vec![0.5; 12], final_observation: vec![0.5; 3], ..segment(4, 2.0) };
@@ -460,11 +472,11 @@ mod tests {
         drop(log);
         let path = dir.join("000001.log");
         let bytes = std::fs::read(&path).unwrap();
-        let first = 8 + segment(4, 1.0).encode().len();
-        let e = read_record(&bytes[first..], DIMS).unwrap_err();
+        let first = 8 + segment(4, 1.0).encode(&floats()).len();
+        let e = read_record(&bytes[first..], (&floats(), DIMS.1)).unwrap_err();
         assert_eq!(e, BadRecord::Dimensions { obs_dim: 3, action_dim: 1, want: DIMS });
         // In the newest file, as a torn tail: cut there, appends go on.
-        let (mut log, recovered) = ReplayLog::open(&dir, 1 << 20, DIMS).unwrap();
+        let (mut log, recovered) = ReplayLog::open(&dir, 1 << 20, (&floats(), DIMS.1)).unwrap();
         assert_eq!(recovered.segments.iter().map(|s| (s.seq, s.len())).collect::<Vec<_>>(), vec![(0, 4)]);
         assert_eq!(std::fs::metadata(&path).unwrap().len(), first as u64);
         assert_eq!(log.append(&mut segment(1, 3.0)).unwrap(), 4);
@@ -472,5 +484,33 @@ mod tests {
         let mut buffer = super::super::ReplayBuffer::new(16, DIMS.0, DIMS.1);
         recovered.segments.iter().for_each(|s| buffer.push(s));
         assert_eq!(buffer.len(), 4);
+    }
+
+    #[test]
+    fn frames_are_logged_a_byte_a_pixel_and_read_back_after_a_crash() {
+        use std::collections::BTreeMap;
+
+        use irl_core::Space;
+        // Dict{camera: 4x4x3 bytes, state: 1 float}: 49 numbers, 52 bytes.
+        let spaces =
+            BTreeMap::from([("camera".to_string(), Space::image(4, 4, 3)), ("state".to_string(), Space::uniform_box(1, -1.0, 1.0))]);
+        let layout = ObsLayout::of(&Space::Dict { spaces });
+        let observation = |t: usize| -> Vec<f32> { (0..48).map(|i| ((i * 5 + t * 17) % 256) as f32).chain([-0.25 * t as f32]).collect() };
+        let mut segment = ReplaySegment {
+            obs_dim: 49,
+            observations: (0..3).flat_map(observation).collect(),
+            final_observation: observation(3),
+            ..segment(3, 1.0)
+        };
+        let dir = tempdir("frames");
+        let (mut log, _) = ReplayLog::open(&dir, 1 << 20, (&layout, 1)).unwrap();
+        log.append(&mut segment).unwrap();
+        log.sync().unwrap();
+        // Killed here: nothing but the synced file survives.
+        std::mem::forget(log);
+        let file = std::fs::metadata(dir.join("000001.log")).unwrap().len() as usize;
+        assert_eq!(file, 8 + 33 + 4 * 52 + 4 * (3 + 3), "four observations of 48 bytes and a float");
+        let (_, recovered) = ReplayLog::open(&dir, 1 << 20, (&layout, 1)).unwrap();
+        assert_eq!(recovered.segments, vec![segment]);
     }
 }

@@ -45,7 +45,7 @@ use crate::checkpoint::State;
 use crate::metrics::METRICS;
 use crate::record::PhaseSeconds;
 use crate::replay::wal::{LogPosition, ReplayLog};
-use crate::replay::{ReplayBuffer, ReplaySegment};
+use crate::replay::{ObsLayout, ReplayBuffer, ReplaySegment};
 use crate::tasks::{ActorFleet, ActorSegment};
 
 /// Segments the job's stream holds while its learner is busy (evaluating,
@@ -112,8 +112,9 @@ impl OffPolicyLearner {
         let observations = (critic_obs_dim, shapes.encoder);
         let sac = Sac::new(config.sac.clone(), actor_vs, observations, action_space, &mut init, SeedStream::Optimizer.of(seed));
         let action_dim = action_space.flat_dim();
-        let mut buffer = ReplayBuffer::new(config.replay.capacity as usize, obs_dim, action_dim);
-        let (log, recovered) = ReplayLog::open(&dir.join("replay"), config.replay.file_mb * MB, (obs_dim, action_dim))?;
+        let layout = ObsLayout::of(shapes.observation_space);
+        let mut buffer = ReplayBuffer::with_layout(config.replay.capacity as usize, &layout, action_dim);
+        let (log, recovered) = ReplayLog::open(&dir.join("replay"), config.replay.file_mb * MB, (&layout, action_dim))?;
         for segment in &recovered.segments {
             buffer.push(segment);
         }

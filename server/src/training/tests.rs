@@ -632,7 +632,7 @@ fn append_foreign_record(replay_dir: &Path) {
         env_rewards: vec![1.0; len],
         ..Default::default()
     };
-    let payload = segment.encode();
+    let payload = segment.encode(&crate::replay::ObsLayout::floats(obs_dim));
     let mut record = (payload.len() as u32).to_le_bytes().to_vec();
     record.extend_from_slice(&crc32c::crc32c(&payload).to_le_bytes());
     record.extend_from_slice(&payload);
