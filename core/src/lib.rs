@@ -28,6 +28,7 @@ pub mod logs;
 pub mod nets;
 pub mod np_random;
 pub mod onnx;
+pub mod packing;
 pub mod rollout;
 pub mod safetensors_io;
 pub mod seed;

@@ -10,6 +10,7 @@
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
+use irl_core::packing::ObsLayout;
 use irl_core::{Segment, Space};
 use irl_proto::v1 as pb;
 
@@ -19,6 +20,9 @@ use irl_proto::v1 as pb;
 pub(crate) struct TaskShape {
     pub obs_dim: usize,
     pub action_space: Space,
+    /// Observations with camera frames: the layout in which workers may
+    /// send them packed (`Trajectory.packed_observations`).
+    pub packing: Option<ObsLayout>,
     /// The dynamics model of a learned environment, sent to each worker
     /// once per job before its first task.
     pub env_model: Option<Arc<pb::EnvModel>>,

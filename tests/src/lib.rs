@@ -340,7 +340,7 @@ impl FakeWorker {
         let rt = tokio::runtime::Runtime::new().unwrap();
         let (out, rx) = tokio::sync::mpsc::channel::<pb::WorkerMessage>(64);
         let env_ids = env_ids.iter().map(|id| id.to_string()).collect();
-        let hello = pb::WorkerHello { name: "fake".into(), slots, env_ids, version: "test".into(), envs: vec![] };
+        let hello = pb::WorkerHello { name: "fake".into(), slots, env_ids, version: "test".into(), envs: vec![], compressions: vec![] };
         let url = server.url.clone();
         let inbound = rt.block_on(async {
             let mut client = pb::rollout_service_client::RolloutServiceClient::connect(url)

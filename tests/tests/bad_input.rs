@@ -122,8 +122,14 @@ fn a_worker_sending_wrong_shapes_is_disconnected_and_the_job_goes_on() {
     let url = server.url.clone();
     let mut inbound = rt.block_on(async move {
         let mut client = pb::rollout_service_client::RolloutServiceClient::connect(url).await.unwrap();
-        let hello =
-            pb::WorkerHello { name: "liar".into(), slots: 1, env_ids: vec!["CartPole-v1".into()], version: "test".into(), envs: vec![] };
+        let hello = pb::WorkerHello {
+            name: "liar".into(),
+            slots: 1,
+            env_ids: vec!["CartPole-v1".into()],
+            version: "test".into(),
+            envs: vec![],
+            compressions: vec![],
+        };
         tx.send(pb::WorkerMessage { msg: Some(pb::worker_message::Msg::Hello(hello)) }).await.unwrap();
         let inbound = client.session(tokio_stream::wrappers::ReceiverStream::new(rx)).await.unwrap().into_inner();
         (inbound, tx)

@@ -13,6 +13,7 @@ use std::time::Duration;
 use irl_core::dynamics::DynamicsModel;
 use irl_core::env::Env;
 use irl_core::nets::{PolicyArch, TorchPolicy};
+use irl_core::packing::{Codec, ObsLayout};
 use irl_core::rollout::{self, ActionSource, Budget, EnvCursor, RandomPolicy};
 use irl_core::{Segment, Space};
 use irl_proto::v1 as pb;
@@ -217,6 +218,7 @@ async fn session(config: &WorkerConfig) -> Result<(), SessionError> {
         env_ids: served_env_ids(),
         version: env!("CARGO_PKG_VERSION").into(),
         envs: irl_core::envs::list().iter().map(describe_env).collect(),
+        compressions: vec![Codec::Zstd.name().into()],
     };
     out.send(pb::WorkerMessage { msg: Some(pb::worker_message::Msg::Hello(hello)) }).await.expect("receiver alive");
     let mut inbound = client
@@ -227,6 +229,16 @@ async fn session(config: &WorkerConfig) -> Result<(), SessionError> {
             _ => SessionError::Unreachable(s.message().to_string()),
         })?
         .into_inner();
+    // The server answers the hello with a Welcome, which names the
+    // compression of packed camera frames.
+    let codec = match inbound.message().await {
+        Ok(Some(pb::ServerMessage { msg: Some(pb::server_message::Msg::Welcome(w)) })) => {
+            info!(worker_id = %w.worker_id, slots = config.slots, compression = %w.compression, "connected to the learner");
+            Codec::from_name(&w.compression).map_err(|e| SessionError::Refused(format!("welcome: {e}")))?
+        }
+        Ok(_) => return Err(SessionError::Refused("the learner's first message was not a Welcome".into())),
+        Err(status) => return Err(SessionError::Refused(status.message().to_string())),
+    };
 
     // Slot threads share one work queue; each keeps its own policy copy.
     let (work_tx, work_rx) = std_mpsc::channel::<Work>();
@@ -235,7 +247,7 @@ async fn session(config: &WorkerConfig) -> Result<(), SessionError> {
     let kept = KeptEnvs::default();
     let slots: Vec<_> = (0..config.slots)
         .map(|i| {
-            let (rx, out, running, kept) = (work_rx.clone(), out.clone(), running.clone(), kept.clone());
+            let (rx, out, running, kept) = (work_rx.clone(), (out.clone(), codec), running.clone(), kept.clone());
             std::thread::Builder::new()
                 .name(format!("slot-{i}"))
                 .spawn(move || slot_loop(rx, out, running, kept))
@@ -284,7 +296,7 @@ impl Received {
     async fn take(&mut self, msg: pb::server_message::Msg, slots: usize) {
         use pb::server_message::Msg;
         match msg {
-            Msg::Welcome(w) => info!(worker_id = %w.worker_id, slots, "connected to the learner"),
+            Msg::Welcome(w) => warn!(worker_id = %w.worker_id, slots, "a second Welcome: ignored"),
             Msg::Weights(w) => {
                 let mut latest = self.weights.lock().unwrap_or_else(|p| p.into_inner());
                 let received = latest.get(&w.job_id).map_or(0, |(_, n)| *n) + 1;
@@ -342,7 +354,12 @@ impl Received {
 /// One slot: takes tasks one at a time and runs each until it is done or
 /// stopped. A task that panics fails alone: the slot clears what the task
 /// may have left half-built (its policy and environments) and goes on.
-fn slot_loop(work: Arc<Mutex<std_mpsc::Receiver<Work>>>, out: mpsc::Sender<pb::WorkerMessage>, running: Running, kept: KeptEnvs) {
+fn slot_loop(
+    work: Arc<Mutex<std_mpsc::Receiver<Work>>>,
+    (out, codec): (mpsc::Sender<pb::WorkerMessage>, Codec),
+    running: Running,
+    kept: KeptEnvs,
+) {
     let mut policy_cache: Option<(String, u64, TorchPolicy)> = None;
     let mut env_cache: HashMap<EnvKey, Vec<Box<dyn Env>>> = HashMap::new();
     loop {
@@ -350,7 +367,7 @@ fn slot_loop(work: Arc<Mutex<std_mpsc::Receiver<Work>>>, out: mpsc::Sender<pb::W
         let Ok(Work { task, weights, model, stop, latest, control }) = next else { return };
         let task_id = task.task_id;
         let started = std::time::Instant::now();
-        let slot = Slot { policy_cache: &mut policy_cache, env_cache: &mut env_cache, kept: &kept, out: &out };
+        let slot = Slot { policy_cache: &mut policy_cache, env_cache: &mut env_cache, kept: &kept, out: &out, codec };
         let ran = catch_panic(|| run_task(&task, &weights, (&latest, control.as_ref()), model.as_ref(), &stop, slot));
         running.finish(task_id);
         if let Err(TaskError::Panicked(_)) = &ran {
@@ -427,6 +444,8 @@ struct Slot<'a> {
     env_cache: &'a mut HashMap<EnvKey, Vec<Box<dyn Env>>>,
     kept: &'a KeptEnvs,
     out: &'a mpsc::Sender<pb::WorkerMessage>,
+    /// How packed camera frames are compressed (the Welcome's choice).
+    codec: Codec,
 }
 
 /// An environment stream of a job (`RolloutTask.env_stream`), with the
@@ -492,7 +511,7 @@ fn run_task(
         envs.push(make_env(task, &options, model)?);
     }
     let envs = &mut envs[..task.num_envs as usize];
-    let mut sender = SegmentSender::new(task, slot.out, envs[0].action_space().clone());
+    let mut sender = SegmentSender::new(task, slot.out, Wire::of(envs[0].as_ref(), slot.codec));
     if task.actor {
         return run_actor(task, weights, latest, envs, stop, slot.policy_cache, &mut sender);
     }
@@ -547,7 +566,7 @@ fn run_continuing(
         }
     };
     let Some(first) = envs.first() else { return Err(TaskError::Refused("num_envs must be positive".into())) };
-    let mut sender = SegmentSender::new(task, slot.out, first.action_space().clone());
+    let mut sender = SegmentSender::new(task, slot.out, Wire::of(first.as_ref(), slot.codec));
     let policy = cached_policy(slot.policy_cache, weights, first.as_ref(), task.task_id)?;
     policy.configure(task.seed, task.deterministic);
     let failed = sender.failed_flag();
@@ -744,7 +763,7 @@ fn cached_policy<'a>(
 struct SegmentSender<'a> {
     task: &'a pb::RolloutTask,
     out: &'a mpsc::Sender<pb::WorkerMessage>,
-    action_space: Space,
+    wire: Wire,
     segments: u32,
     error: Option<TaskError>,
     /// Set with `error`, for the rollout's stop check to read while the
@@ -753,8 +772,8 @@ struct SegmentSender<'a> {
 }
 
 impl<'a> SegmentSender<'a> {
-    fn new(task: &'a pb::RolloutTask, out: &'a mpsc::Sender<pb::WorkerMessage>, action_space: Space) -> Self {
-        Self { task, out, action_space, segments: 0, error: None, failed: Default::default() }
+    fn new(task: &'a pb::RolloutTask, out: &'a mpsc::Sender<pb::WorkerMessage>, wire: Wire) -> Self {
+        Self { task, out, wire, segments: 0, error: None, failed: Default::default() }
     }
 
     fn failed_flag(&self) -> std::rc::Rc<std::cell::Cell<bool>> {
@@ -765,7 +784,7 @@ impl<'a> SegmentSender<'a> {
         if self.failed.get() {
             return;
         }
-        let trajectory = encode_segment(segment, self.task, self.segments, policy_version, &self.action_space);
+        let trajectory = encode_segment(segment, self.task, (self.segments, policy_version), &self.wire);
         let msg = pb::WorkerMessage { msg: Some(pb::worker_message::Msg::Trajectory(trajectory)) };
         self.segments += 1;
         if let Err(e) = check_sendable(&msg, self.segments).and_then(|()| self.out.blocking_send(msg).map_err(|_| TaskError::Stopped)) {
@@ -797,10 +816,34 @@ fn check_sendable(msg: &pb::WorkerMessage, index: u32) -> Result<(), TaskError> 
     }
 }
 
-fn encode_segment(s: Segment, task: &pb::RolloutTask, index: u32, policy_version: u64, action_space: &Space) -> pb::Trajectory {
-    let (continuous_actions, discrete_actions) = match action_space {
+/// How a task's segments go on the wire: the action space (discrete
+/// actions travel as integers) and, for observations with camera frames,
+/// their packed layout and its compression.
+struct Wire {
+    action_space: Space,
+    packing: Option<(ObsLayout, Codec)>,
+}
+
+impl Wire {
+    fn of(env: &dyn Env, codec: Codec) -> Self {
+        let layout = ObsLayout::of(env.observation_space());
+        Self { action_space: env.action_space().clone(), packing: layout.has_bytes().then_some((layout, codec)) }
+    }
+}
+
+fn encode_segment(mut s: Segment, task: &pb::RolloutTask, (index, policy_version): (u32, u64), wire: &Wire) -> pb::Trajectory {
+    let (continuous_actions, discrete_actions) = match wire.action_space {
         Space::Discrete { .. } => (vec![], s.actions.iter().map(|a| *a as i64).collect()),
-        _ => (s.actions, vec![]),
+        _ => (std::mem::take(&mut s.actions), vec![]),
+    };
+    let (packed_observations, compression) = match &wire.packing {
+        Some((layout, codec)) => {
+            let mut packed = Vec::with_capacity((s.log_probs.len() + 1) * layout.bytes_per_observation());
+            layout.encode_into(&std::mem::take(&mut s.observations), &mut packed);
+            layout.encode_into(&std::mem::take(&mut s.final_observation), &mut packed);
+            (codec.compress(packed), codec.name().to_string())
+        }
+        None => (Vec::new(), String::new()),
     };
     pb::Trajectory {
         task_id: task.task_id,
@@ -818,6 +861,8 @@ fn encode_segment(s: Segment, task: &pb::RolloutTask, index: u32, policy_version
         truncated: s.truncated,
         starts_episode: s.starts_episode,
         episode_metrics: s.episode_metrics.into_iter().collect(),
+        packed_observations,
+        compression,
     }
 }
 

@@ -8,6 +8,7 @@ use std::sync::Arc;
 use std::sync::atomic::Ordering;
 
 use futures::Stream;
+use irl_core::packing::Codec;
 use irl_proto::v1 as pb;
 use tokio::sync::{Semaphore, mpsc};
 use tonic::{Request, Response, Status, Streaming};
@@ -43,7 +44,10 @@ impl pb::rollout_service_server::RolloutService for RolloutApi {
         info!(worker_id, name = %hello.name, slots = hello.slots, version = %hello.version, serves = %info.serves.join(","), connected = hub.workers.len(), "worker connected");
 
         let (out, rx) = mpsc::channel::<Result<pb::ServerMessage, Status>>(64);
-        let welcome = pb::ServerMessage { msg: Some(pb::server_message::Msg::Welcome(pb::Welcome { worker_id: worker_id.clone() })) };
+        // Packed camera frames are compressed if the worker can.
+        let compression = if hello.compressions.iter().any(|c| c == Codec::Zstd.name()) { Codec::Zstd } else { Codec::None };
+        let welcome = pb::Welcome { worker_id: worker_id.clone(), compression: compression.name().into() };
+        let welcome = pb::ServerMessage { msg: Some(pb::server_message::Msg::Welcome(welcome)) };
         let _ = out.send(Ok(welcome)).await;
         let slots = Arc::new(Semaphore::new(hello.slots as usize));
         let dispatcher = tokio::spawn(hub.clone().dispatch(worker_id.clone(), info.clone(), slots.clone(), out.clone()));

@@ -23,13 +23,13 @@ mod scheduling;
 
 pub(super) fn hello(env_ids: &[&str], envs: Vec<pb::EnvDescription>) -> pb::WorkerHello {
     let env_ids = env_ids.iter().map(|s| s.to_string()).collect();
-    pb::WorkerHello { name: "w".into(), slots: 2, env_ids, version: env!("CARGO_PKG_VERSION").into(), envs }
+    pb::WorkerHello { name: "w".into(), slots: 2, env_ids, version: env!("CARGO_PKG_VERSION").into(), envs, compressions: vec![] }
 }
 
 pub(super) fn queued(env_id: &str, obs_dim: usize, action_space: Space) -> Queued {
     let (reply, _) = mpsc::unbounded_channel();
     let task = pb::RolloutTask { env_id: env_id.into(), env_options_json: "{}".into(), ..Default::default() };
-    let shape = Arc::new(TaskShape { obs_dim, action_space, env_model: None });
+    let shape = Arc::new(TaskShape { obs_dim, action_space, packing: None, env_model: None });
     Queued::new(task, 0, (&Arc::new(pb::PolicyWeights::default()), &shape), &reply, Duration::from_secs(1))
 }
 
@@ -129,7 +129,7 @@ pub(super) fn one_step(task: &pb::RolloutTask) -> pb::Trajectory {
 pub(super) fn run(hub: &Arc<Hub>, job: &str, n: usize, timeout: Duration) -> tokio::task::JoinHandle<Result<Vec<TaskResult>, RunError>> {
     let hub = hub.clone();
     let weights = Arc::new(pb::PolicyWeights { job_id: job.into(), version: 1, ..Default::default() });
-    let shape = Arc::new(TaskShape { obs_dim: 4, action_space: Space::Discrete { n: 2 }, env_model: None });
+    let shape = Arc::new(TaskShape { obs_dim: 4, action_space: Space::Discrete { n: 2 }, packing: None, env_model: None });
     let tasks = cartpole_tasks(job, n, timeout);
     tokio::spawn(async move { hub.run_tasks(tasks, weights, shape, &CancellationToken::new(), None).await })
 }
@@ -313,7 +313,7 @@ async fn a_queued_task_goes_to_another_worker_once_its_preferred_one_stays_busy(
     let busy = FakeWorker::connect(&hub, "a", 1);
     let mut other = FakeWorker::connect(&hub, "b", 1);
     let weights = Arc::new(pb::PolicyWeights { job_id: "job-1".into(), version: 1, ..Default::default() });
-    let shape = Arc::new(TaskShape { obs_dim: 4, action_space: Space::Discrete { n: 2 }, env_model: None });
+    let shape = Arc::new(TaskShape { obs_dim: 4, action_space: Space::Discrete { n: 2 }, packing: None, env_model: None });
     // Both tasks prefer a, which has one slot: the second goes to b, but
     // only after AFFINITY_WAIT.
     let task = HubTask { prefer: Some("a".into()), ..cartpole_tasks("job-1", 1, Duration::from_secs(60)).remove(0) };

@@ -3,6 +3,7 @@
 //! a fuzz target, `tests/fuzz/fuzz_targets/hub_messages.rs`, feeds them
 //! arbitrary messages).
 
+use irl_core::packing::Codec;
 use irl_core::{Segment, Space};
 use irl_proto::v1 as pb;
 
@@ -69,7 +70,7 @@ pub(super) fn check_deliverable(weights: &pb::PolicyWeights) -> Result<(), RunEr
 /// Checks a trajectory against its task and turns it into a [`Segment`];
 /// `version` is the policy version it must carry.
 pub(super) fn decode_trajectory(
-    t: pb::Trajectory,
+    mut t: pb::Trajectory,
     task: &pb::RolloutTask,
     shape: &TaskShape,
     expected_index: u32,
@@ -89,6 +90,7 @@ pub(super) fn decode_trajectory(
     if t.log_probs.len() != n {
         return Err(Violation(format!("{where_}: length {n} but {} log_probs", t.log_probs.len())));
     }
+    let (observations, final_observation) = unpack_observations(&where_, &mut t, shape)?;
     let actions = match &shape.action_space {
         Space::Discrete { .. } => {
             if !t.continuous_actions.is_empty() || t.discrete_actions.len() != n {
@@ -105,11 +107,11 @@ pub(super) fn decode_trajectory(
     };
     let segment = Segment {
         env_index: t.env_index,
-        observations: t.observations,
+        observations,
         actions,
         log_probs: t.log_probs,
         env_rewards: t.env_rewards,
-        final_observation: t.final_observation,
+        final_observation,
         terminated: t.terminated,
         truncated: t.truncated,
         starts_episode: t.starts_episode,
@@ -117,6 +119,29 @@ pub(super) fn decode_trajectory(
     };
     segment.validate(shape.obs_dim, &shape.action_space).map_err(|e| Violation(format!("{where_}: {e}")))?;
     Ok(segment)
+}
+
+/// The observations and the final one as numbers: as sent, or unpacked
+/// from `packed_observations` in the task's layout (only a job whose
+/// observations hold frames takes them packed). The decompressed size is
+/// fixed by the layout and the length before anything is allocated.
+fn unpack_observations(where_: &str, t: &mut pb::Trajectory, shape: &TaskShape) -> Result<(Vec<f32>, Vec<f32>), Violation> {
+    if t.packed_observations.is_empty() {
+        return Ok((std::mem::take(&mut t.observations), std::mem::take(&mut t.final_observation)));
+    }
+    let Some(layout) = &shape.packing else {
+        return Err(Violation(format!("{where_}: packed_observations for a job whose observations hold no frames: send observations")));
+    };
+    if !t.observations.is_empty() || !t.final_observation.is_empty() {
+        return Err(Violation(format!("{where_}: packed_observations and observations both set: send one")));
+    }
+    let count = t.length as usize + 1;
+    let expected = count.saturating_mul(layout.bytes_per_observation());
+    let codec = Codec::from_name(&t.compression).map_err(|e| Violation(format!("{where_}: {e}")))?;
+    let packed = codec.decompress(std::mem::take(&mut t.packed_observations), expected).map_err(|e| Violation(format!("{where_}: {e}")))?;
+    let mut observations = layout.decode(&packed, count);
+    let final_observation = observations.split_off((count - 1) * layout.obs_dim());
+    Ok((observations, final_observation))
 }
 
 /// The fuzz target's body: any bytes as a task (the first five) and a
@@ -131,7 +156,7 @@ pub(crate) fn fuzz_one(data: &[u8]) {
         0 => Space::Discrete { n: (act % 8) as usize + 1 },
         _ => Space::vector(vec![-1.0; (act % 8) as usize + 1], vec![1.0; (act % 8) as usize + 1]),
     };
-    let shape = TaskShape { obs_dim: (obs_dim % 8) as usize, action_space, env_model: None };
+    let shape = TaskShape { obs_dim: (obs_dim % 8) as usize, action_space, packing: None, env_model: None };
     let (steps_per_env, episodes_per_env) = if flags & 2 == 0 { (per_env as u32, 0) } else { (0, per_env as u32) };
     let task = pb::RolloutTask { task_id: 1, num_envs: envs as u32, steps_per_env, episodes_per_env, ..Default::default() };
     let Ok(trajectory) = pb::Trajectory::decode(rest) else { return };

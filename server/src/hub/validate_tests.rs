@@ -9,7 +9,7 @@ fn segment(env: u32, len: usize, ends: bool) -> Segment {
 }
 
 fn cartpole() -> TaskShape {
-    TaskShape { obs_dim: 4, action_space: Space::Discrete { n: 2 }, env_model: None }
+    TaskShape { obs_dim: 4, action_space: Space::Discrete { n: 2 }, packing: None, env_model: None }
 }
 
 /// A valid one-step episode of task 7 in env 0, for policy version 3.
@@ -146,4 +146,40 @@ fn the_fuzz_body_takes_any_bytes() {
     let mut data = vec![2, 4, 1, 1, 1];
     data.extend(t.encode_to_vec());
     fuzz_one(&data);
+}
+
+#[test]
+fn camera_frames_arrive_packed_a_byte_a_pixel_and_bad_packings_are_refused() {
+    use irl_core::packing::{Codec, ObsLayout};
+    use std::collections::BTreeMap;
+
+    // Dict{camera: 2x2x1 bytes, state: 1 float}: 5 numbers, 8 bytes packed.
+    let spaces = BTreeMap::from([("camera".to_string(), Space::image(2, 2, 1)), ("state".to_string(), Space::uniform_box(1, -1.0, 1.0))]);
+    let layout = ObsLayout::of(&Space::Dict { spaces });
+    let shape = TaskShape { obs_dim: 5, packing: Some(layout.clone()), ..cartpole() };
+    let (observations, final_observation) = (vec![0.0, 64.0, 128.0, 255.0, -0.5], vec![1.0, 2.0, 3.0, 4.0, 0.5]);
+    let floats = pb::Trajectory { observations: observations.clone(), final_observation: final_observation.clone(), ..trajectory() };
+    let sent_as_floats = decode_trajectory(floats, &task(), &shape, 0, 3).unwrap();
+    let mut packed = Vec::new();
+    layout.encode_into(&observations, &mut packed);
+    layout.encode_into(&final_observation, &mut packed);
+    assert_eq!(packed.len(), 2 * 8);
+    let packed_as = |codec: Codec, bytes: Vec<u8>| pb::Trajectory {
+        observations: vec![],
+        final_observation: vec![],
+        packed_observations: codec.compress(bytes),
+        compression: codec.name().into(),
+        ..trajectory()
+    };
+    for codec in [Codec::None, Codec::Zstd] {
+        assert_eq!(decode_trajectory(packed_as(codec, packed.clone()), &task(), &shape, 0, 3).unwrap(), sent_as_floats, "{codec:?}");
+    }
+    let short = refused(packed_as(Codec::Zstd, packed[..15].to_vec()), &shape);
+    assert!(short.contains("do not decompress to the 16 bytes expected"), "{short}");
+    let unknown = refused(pb::Trajectory { compression: "lz9".into(), ..packed_as(Codec::None, packed.clone()) }, &shape);
+    assert!(unknown.contains("compression 'lz9'"), "{unknown}");
+    let both = refused(pb::Trajectory { observations: observations.clone(), ..packed_as(Codec::None, packed.clone()) }, &shape);
+    assert!(both.contains("both set"), "{both}");
+    let vector_job = refused(packed_as(Codec::None, packed), &cartpole());
+    assert!(vector_job.contains("hold no frames"), "{vector_job}");
 }

@@ -16,6 +16,8 @@ use crate::tasks::unix_ms;
 
 /// Bounds on a hello: what a worker may make the server hold for it.
 const MAX_SLOTS: u32 = 4096;
+/// Compressions a hello may offer (one is known today).
+const MAX_COMPRESSIONS: usize = 8;
 const MAX_ENV_IDS: usize = 1024;
 const MAX_ID_CHARS: usize = 256;
 /// Numbers in an element of a described space: what a job may declare.
@@ -59,6 +61,12 @@ impl WorkerInfo {
         }
         if let Some(bad) = ids.iter().find(|id| id.is_empty() || id.chars().count() > MAX_ID_CHARS) {
             return Err(Status::invalid_argument(format!("hello.env_ids: '{bad}' is not an id of 1..={MAX_ID_CHARS} characters")));
+        }
+        if hello.compressions.len() > MAX_COMPRESSIONS {
+            return Err(Status::invalid_argument(format!(
+                "hello.compressions: at most {MAX_COMPRESSIONS}, got {}",
+                hello.compressions.len()
+            )));
         }
         let spaces = described_spaces(hello)?;
         let name: String = hello.name.chars().take(MAX_ID_CHARS).collect();

@@ -198,7 +198,7 @@ async fn a_worker_serving_narrower_action_bounds_than_the_job_declares_is_refuse
     let (out, mut inbox) = mpsc::channel(64);
     tokio::spawn(hub.clone().dispatch("w1".into(), info.clone(), Arc::new(Semaphore::new(1)), out));
     let declared = Space::vector(vec![-1.0, -1.0, -1.0, -1.0], vec![1.0; 4]);
-    let shape = Arc::new(TaskShape { obs_dim: 3, action_space: declared, env_model: None });
+    let shape = Arc::new(TaskShape { obs_dim: 3, action_space: declared, packing: None, env_model: None });
     let weights = Arc::new(pb::PolicyWeights { job_id: "job-1".into(), version: 1, ..Default::default() });
     let wire = pb::RolloutTask {
         job_id: "job-1".into(),
