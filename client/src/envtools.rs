@@ -5,6 +5,7 @@ use std::time::Instant;
 
 use anyhow::{Context, anyhow, bail};
 use irl_core::Space;
+use irl_core::packing::{Codec, ObsLayout};
 use irl_core::rollout::{ActionSource, RandomPolicy};
 use serde_json::{Map, Value, json};
 
@@ -86,11 +87,52 @@ pub(crate) fn bench(env_id: &str, options: &Map<String, Value>, steps: u64, thre
         total += h.join().map_err(|_| anyhow!("a bench thread panicked"))??;
     }
     let seconds = started.elapsed().as_secs_f64();
+    let wire = wire_bytes(env_id, options)?;
     println!(
         "{}",
-        json!({ "env": env_id, "observation": observed, "threads": threads, "steps": total, "seconds": seconds, "steps_per_second": total as f64 / seconds })
+        json!({ "env": env_id, "observation": observed, "threads": threads, "steps": total, "seconds": seconds, "steps_per_second": total as f64 / seconds, "wire": wire })
     );
     Ok(())
+}
+
+/// Steps in the segment [`wire_bytes`] measures: rollout.steps_per_env's default.
+const WIRE_SEGMENT_STEPS: usize = 256;
+
+/// What a step's observation takes on the wire, from one 256-step segment
+/// of random actions: as f32s, packed (frames a byte a pixel), and packed
+/// then zstd-compressed as workers send frames, with the compressor's speed
+/// on this core.
+fn wire_bytes(env_id: &str, options: &Map<String, Value>) -> anyhow::Result<Value> {
+    let mut env = make_env(env_id, options)?;
+    let space = env.action_space().clone();
+    let mut policy = RandomPolicy::new(space.clone(), 0);
+    let dim = env.observation_space().flat_dim();
+    let mut observations = vec![0f32; dim * WIRE_SEGMENT_STEPS];
+    let mut action = vec![0f32; space.flat_dim()];
+    env.reset(Some(0), &mut observations[..dim]);
+    for t in 1..WIRE_SEGMENT_STEPS {
+        let (done, next) = observations.split_at_mut(t * dim);
+        policy.act(&done[(t - 1) * dim..], 1, &mut action, &mut [0f32]);
+        if env.step(&action, &mut next[..dim])?.done() {
+            env.reset(None, &mut next[..dim]);
+        }
+    }
+    let layout = ObsLayout::of(env.observation_space());
+    let mut packed = Vec::new();
+    layout.encode_into(&observations, &mut packed);
+    let started = Instant::now();
+    let (mut rounds, mut compressed) = (0u32, 0);
+    while rounds == 0 || started.elapsed().as_secs_f64() < 0.5 {
+        compressed = Codec::Zstd.compress(packed.clone()).len();
+        rounds += 1;
+    }
+    let per_step = |bytes: usize| bytes as f64 / WIRE_SEGMENT_STEPS as f64;
+    Ok(json!({
+        "float_bytes_per_step": 4 * dim,
+        "packed_bytes_per_step": layout.bytes_per_observation(),
+        "zstd_bytes_per_step": per_step(compressed),
+        "zstd_steps_per_second": (rounds as usize * WIRE_SEGMENT_STEPS) as f64 / started.elapsed().as_secs_f64(),
+    }))
 }
 
 /// One episode of a hand-written controller: its return, how the last step
