@@ -10,6 +10,7 @@ From a fresh shell, in the repository (the irl binaries built, e.g. by
 
     python3 bench/sac_sb3.py                     # seeds 1 2 3, capped at 30,000 env steps
     python3 bench/sac_sb3.py --update-rate       # SB3's updates/s and irl's (and where their time goes)
+    python3 bench/sac_sb3.py --cnn-update-rate   # the same from 64x64x3 frames, CnnPolicy against [policy] encoder = "nature"
     python3 bench/sac_sb3.py --seeds 1 2 3 --cap 30000 --bin /tmp/bin --venv /tmp/venv-sb3
 
 The orchestrator needs only Python 3.11 (tomllib). SB3 runs in its own venv,
@@ -66,6 +67,13 @@ optimizer steps, Polyak) says where the time goes; --profile adds
 torch.profiler's top operators. irl's side is its ignored measurement test
 (IRL_UPDATE_RATE below: both sizes, its update's steps timed apart), run
 right after SB3's 256x256 measurement.
+
+--cnn-update-rate: the same from 64x64x3 uint8 frames, at batches of 128
+and 256: SB3's SAC("CnnPolicy") (NatureCNN, 512 features, separate
+extractors for the actor and the critics as SAC's default, net_arch
+[256, 256]) on a replay of 2,000 random frames, median of --repeats of 10
+updates; irl's is IRL_CNN_UPDATE_RATE (`[policy] encoder = "nature"` in
+the actor and in each of the four critics, 256x256 layers).
 """
 import argparse
 import json
@@ -410,6 +418,82 @@ def sb3_update_rate(args):
     }))
 
 
+def sb3_cnn_update_rate(args):
+    """Child process: SB3's SAC updates per second from 64x64x3 frames
+    (CnnPolicy); prints a JSON line."""
+    torch = sb3_child_setup()
+    import gymnasium as gym
+    import numpy as np
+    import stable_baselines3
+    from stable_baselines3 import SAC
+    from stable_baselines3.common.logger import configure
+
+    class Frames(gym.Env):
+        """A 64x64x3 camera and a 2-d action: only the spaces matter here."""
+        observation_space = gym.spaces.Box(0, 255, (64, 64, 3), np.uint8)
+        action_space = gym.spaces.Box(-1.0, 1.0, (2,), np.float32)
+
+        def reset(self, seed=None, options=None):
+            return self.observation_space.sample(), {}
+
+        def step(self, action):
+            return self.observation_space.sample(), 0.0, False, False, {}
+
+    model = SAC("CnnPolicy", Frames(), policy_kwargs={"net_arch": [256, 256]}, batch_size=args.batch, learning_starts=0,
+                buffer_size=2_000, learning_rate=3e-4, ent_coef="auto", seed=0, device="cpu")
+    model.set_logger(configure(folder=None, format_strings=[]))
+    rb, n, rng = model.replay_buffer, 2_000, np.random.default_rng(0)
+    frames = rng.integers(0, 256, (n, 1) + rb.observations.shape[2:], dtype=np.uint8)
+    rb.observations[:n] = frames
+    rb.next_observations[:n] = np.roll(frames, 1, axis=0)
+    rb.actions[:n, 0] = rng.uniform(-1, 1, (n, 2))
+    rb.rewards[:n, 0] = rng.uniform(-1, 0, n)
+    rb.dones[:n, 0] = 0
+    rb.full, rb.pos = True, 0
+    model.train(gradient_steps=3, batch_size=args.batch)
+    rates = []
+    for _ in range(args.repeats):
+        t = time.perf_counter()
+        model.train(gradient_steps=10, batch_size=args.batch)
+        rates.append(10 / (time.perf_counter() - t))
+    print(json.dumps({
+        "rates": rates,
+        "versions": f"stable-baselines3 {stable_baselines3.__version__}, torch {torch.__version__}",
+        "threads": torch.get_num_threads(),
+        "observation": str(rb.observations.shape[2:]),
+    }))
+
+
+IRL_CNN_UPDATE_RATE = "cargo test --release -p irl-server --lib sac_cnn_update_rate -- --ignored --nocapture"
+
+
+def cnn_update_rate(args, py):
+    """SB3's CnnPolicy SAC at batch 128, irl's both batches, SB3's at 256."""
+    print(f"{os.cpu_count()} CPUs; load average at start {loadavg()}", flush=True)
+    irl = None
+    for batch in (128, 256):
+        cmd = [str(py), str(Path(__file__).resolve()), "--sb3-child", "cnn-update-rate", "--batch", str(batch),
+               "--repeats", str(args.repeats)]
+        proc, wall, cpu, busy = measured(cmd)
+        if proc.returncode != 0:
+            raise RuntimeError(f"the SB3 CNN update-rate run failed: {proc.stderr[-3000:]}")
+        r = json.loads(proc.stdout.strip().splitlines()[-1])
+        rate = statistics.median(r["rates"])
+        print(f"\n### SAC updates per second from 64x64x3 frames, NatureCNN + 256x256, batch {batch} "
+              f"({r['versions']}, {r['threads']} torch thread; SB3's observation {r['observation']}; others' cores {busy - cpu / wall:.2f})\n")
+        print(f"SB3 CnnPolicy: **{rate:.2f} updates/s** (median of {args.repeats} x 10; {', '.join(f'{x:.2f}' for x in r['rates'])})")
+        if irl is None:
+            done = subprocess.run(["bash", "-c", f"source scripts/env.sh >/dev/null && {IRL_CNN_UPDATE_RATE}"], cwd=ROOT,
+                                  capture_output=True, text=True)
+            if done.returncode != 0:
+                raise RuntimeError(f"irl's CNN update-rate measurement failed: {done.stderr[-3000:]}")
+            irl = [l for l in done.stdout.splitlines() if l.startswith("irl SAC update")]
+        print(f"irl (`{IRL_CNN_UPDATE_RATE}`):")
+        for line in irl:
+            if f"batch {batch}," in line:
+                print(line)
+
+
 # ---------------------------------------------------------------- reports
 
 
@@ -563,11 +647,12 @@ def main():
                         help="where irl is (default $IRL_BIN or target/release)")
     parser.add_argument("--venv", type=Path, default=Path("/tmp/venv-sb3"), help="SB3's venv, made when missing")
     parser.add_argument("--update-rate", action="store_true", help="measure SAC updates per second instead")
+    parser.add_argument("--cnn-update-rate", action="store_true", help="measure SAC updates per second from 64x64x3 frames instead")
     parser.add_argument("--updates", type=int, default=500, help="--update-rate: updates per repeat")
     parser.add_argument("--repeats", type=int, default=5, help="--update-rate: repeats")
     parser.add_argument("--profile", action="store_true", help="--update-rate: add torch.profiler's top operators")
     # The SB3 child processes (run in the venv by the orchestrator).
-    parser.add_argument("--sb3-child", choices=["to-target", "update-rate"], help=argparse.SUPPRESS)
+    parser.add_argument("--sb3-child", choices=["to-target", "update-rate", "cnn-update-rate"], help=argparse.SUPPRESS)
     parser.add_argument("--seed", type=int, help=argparse.SUPPRESS)
     parser.add_argument("--config", help=argparse.SUPPRESS)
     parser.add_argument("--target", type=float, default=TARGET, help=argparse.SUPPRESS)
@@ -579,8 +664,12 @@ def main():
         return sb3_to_target(args)
     if args.sb3_child == "update-rate":
         return sb3_update_rate(args)
+    if args.sb3_child == "cnn-update-rate":
+        return sb3_cnn_update_rate(args)
     py = ensure_venv(args.venv)
-    if args.update_rate:
+    if args.cnn_update_rate:
+        cnn_update_rate(args, py)
+    elif args.update_rate:
         update_rate(args, py)
     else:
         if not (args.bin / "irl").exists():

@@ -516,7 +516,10 @@ impl Encoder {
     /// The encoder of `observation_space`'s frames (None for vector
     /// observations), or why it cannot read them, naming `policy.encoder`.
     pub fn for_space(&self, observation_space: &Space) -> Result<Option<EncoderArch>, SpecError> {
-        EncoderArch::for_space(observation_space, &self.cnn()).map_err(|e| SpecError::new("policy.encoder", e))
+        EncoderArch::for_space(observation_space, &self.cnn()).map_err(|e| {
+            let hint = "a smaller one can be spelled out: encoder = { layers = [{ channels = 8, kernel = 3, stride = 1 }], features = 64 }";
+            SpecError::new("policy.encoder", format!("{e}; {hint}"))
+        })
     }
 }
 

@@ -24,6 +24,19 @@ deterministic action is the mean. Actions are not clipped here: irl.worker
 clips them to the Box before stepping an environment (as irl's own
 environments clip), and demo files and trajectories carry them unclipped.
 
+With "encoder" (observations with camera frames: {"observation_space":
+the space, "cnn": {"layers": [{"channels", "kernel", "stride"}, ...],
+"features": f}}), the network's input is not obs but the encoder's
+features: each image part of the space (a box of shape [h, w, c], or a
+uint8 one of [h, w]) is scaled to [0, 1] by its bounds, (x - low) / (high
+- low), and read by its own convolutions under "encoder.<key>." (key
+"frame" for a space that is one image): conv0, conv1, ... (weights [out,
+in, k, k], no padding, the layer's stride, then ReLU, on the frame as
+channels x height x width), then out (linear to f, ReLU). The features of
+the frames come first, in the space's order, then every other column
+(normalized by obs_norm, over those columns only, when
+normalize_observations).
+
 With "squash": true (SAC's policies), the Gaussian's draw u is squashed
 into the box: a = center + half * tanh(u), center = (low + high) / 2,
 half = (high - low) / 2; log pi(a|s) = log N(u) - sum over d of
@@ -133,6 +146,67 @@ class Normalizer:
         return np.clip((x - self.mean) / np.sqrt(self.var + 1e-8), -10.0, 10.0)
 
 
+def _frame_shape(space: Space) -> Optional[Tuple[int, int, int]]:
+    shape = tuple(space.shape)
+    if len(shape) == 3:
+        return shape
+    if len(shape) == 2 and space.dtype == "uint8":
+        return shape + (1,)
+    return None
+
+
+def _conv2d(x: np.ndarray, weight: np.ndarray, bias: np.ndarray, stride: int) -> np.ndarray:
+    """x [n, c, h, w], weight [o, c, k, k]: the valid convolution (torch's
+    cross-correlation) at `stride`."""
+    k = weight.shape[-1]
+    windows = np.lib.stride_tricks.sliding_window_view(x, (k, k), axis=(2, 3))[:, :, ::stride, ::stride]
+    return np.einsum("ncijkl,ockl->noij", windows, weight, optimize=True) + bias[None, :, None, None]
+
+
+class Encoder:
+    """How a network with an "encoder" arch reads observations (as
+    irl_core::nets::ObsEncoder): frames through their convolutions, the
+    rest through the optional running statistics."""
+
+    def __init__(self, tensors: Dict[str, np.ndarray], prefix: str, arch: dict, input_dim: int, normalize: bool):
+        space = Space.from_json(arch["observation_space"])
+        layers = arch["cnn"]["layers"]
+        low = np.concatenate([np.asarray(p.low, np.float64) for _, p in space.parts()])
+        high = np.concatenate([np.asarray(p.high, np.float64) for _, p in space.parts()])
+        self.frames, self.vector, offset = [], [], 0
+        for key, part in space.parts():
+            width, shape = part.flat_dim, _frame_shape(part)
+            if shape is None:
+                self.vector.append((offset, width))
+            else:
+                name = f"{prefix}encoder.{key or 'frame'}"
+                span = slice(offset, offset + width)
+                finite = (high[span] > low[span]) & np.isfinite(high[span] - low[span])
+                inv_range = np.where(finite, 1.0 / np.where(finite, high[span] - low[span], 1.0), 1.0)
+                convs = [(tensors[f"{name}.conv{i}.weight"].astype(np.float64), tensors[f"{name}.conv{i}.bias"].astype(np.float64),
+                          int(layer["stride"])) for i, layer in enumerate(layers)]
+                out = (tensors[f"{name}.out.weight"].astype(np.float64), tensors[f"{name}.out.bias"].astype(np.float64))
+                self.frames.append((span, shape, np.where(np.isfinite(low[span]), low[span], 0.0), inv_range, convs, out))
+            offset += width
+        if input_dim > offset:
+            self.vector.append((offset, input_dim - offset))
+        vector_dim = sum(w for _, w in self.vector)
+        self.normalizer = Normalizer(tensors, f"{prefix}obs_norm") if normalize and vector_dim else None
+        self.width = len(self.frames) * int(arch["cnn"]["features"]) + vector_dim
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        columns = []
+        for span, (h, w, c), low, inv_range, convs, (out_w, out_b) in self.frames:
+            y = ((x[:, span] - low) * inv_range).reshape(-1, h, w, c).transpose(0, 3, 1, 2)
+            for weight, bias, stride in convs:
+                y = np.maximum(_conv2d(y, weight, bias, stride), 0.0)
+            columns.append(np.maximum(y.reshape(len(x), -1) @ out_w.T + out_b, 0.0))
+        if self.vector:
+            vector = np.concatenate([x[:, o:o + w] for o, w in self.vector], axis=1)
+            columns.append(self.normalizer(vector) if self.normalizer is not None else vector)
+        return np.concatenate(columns, axis=1)
+
+
 def _rows(x, width: int, what: str) -> np.ndarray:
     x = np.asarray(x, dtype=np.float64)
     if x.ndim == 1:
@@ -160,7 +234,9 @@ class Policy:
         self.obs_dim = int(arch["obs_dim"])
         self.action_space = Space.from_json(arch["action_space"])
         self.net = Mlp(tensors, "net", arch["activation"])
-        self.normalizer = Normalizer(tensors, "obs_norm") if arch.get("normalize_observations") else None
+        normalize = bool(arch.get("normalize_observations"))
+        self.encoder = Encoder(tensors, "", arch["encoder"], self.obs_dim, normalize) if arch.get("encoder") else None
+        self.normalizer = Normalizer(tensors, "obs_norm") if normalize and self.encoder is None else None
         self.state_dependent_std = bool(arch.get("state_dependent_std", False))
         self.init_log_std = float(arch.get("init_log_std", 0.0))
         self.log_std = None
@@ -170,8 +246,9 @@ class Policy:
             self.squash = ((low + high) / 2.0, (high - low) / 2.0)
         if not self.action_space.is_discrete and not self.state_dependent_std:
             self.log_std = tensors["log_std"].astype(np.float64)
-        if self.net.input_dim != self.obs_dim:
-            raise ValueError(f"the network takes {self.net.input_dim} inputs, the arch says obs_dim {self.obs_dim}")
+        width = self.encoder.width if self.encoder is not None else self.obs_dim
+        if self.net.input_dim != width:
+            raise ValueError(f"the network takes {self.net.input_dim} inputs, the arch says {width}")
 
     @staticmethod
     def load(source: Source, arch_json: Optional[str] = None) -> "Policy":
@@ -189,7 +266,9 @@ class Policy:
         """(log-probabilities [n, k], None) for Discrete; (mean, log_std)
         [n, d] each for boxes."""
         x = _rows(observations, self.obs_dim, "observations")
-        if self.normalizer is not None:
+        if self.encoder is not None:
+            x = self.encoder(x)
+        elif self.normalizer is not None:
             x = self.normalizer(x)
         out = self.net(x)
         if self.action_space.is_discrete:
@@ -251,6 +330,9 @@ class LearnedReward:
         self.kind = arch["kind"]
         self.obs_dim = int(arch["obs_dim"])
         self.action_space = Space.from_json(arch["action_space"])
+        if arch.get("encoder") or (arch.get("policy") or {}).get("encoder"):
+            raise ValueError("a reward whose networks read camera frames through a convolutional encoder: "
+                             "the Python package reads MLP rewards only so far (irl's own `irl demos score` reads it)")
         if self.kind == "iq_learn":
             self.iq = _IqLearnReward(arch, tensors, self.action_space)
             return

@@ -276,12 +276,7 @@ fn flight(job: Arc<Job>, mut start: pb::PilotStart) -> Result<Flight, Status> {
     let episode_steps = made.max_episode_steps().unwrap_or(10_000).min(100_000) as f64;
     let timeout = Duration::from_secs(120) + Duration::from_secs_f64(2.0 * episode_steps * step_seconds);
     let labels = (irl_core::envs::observation_labels(made.as_ref()), irl_core::envs::action_labels(made.as_ref()));
-    let shape = Arc::new(TaskShape {
-        obs_dim: made.observation_space().flat_dim(),
-        action_space: made.action_space().clone(),
-        packing: None,
-        env_model: None,
-    });
+    let shape = Arc::new(TaskShape::new(made.observation_space(), made.action_space().clone(), None));
     Ok(Flight { job, interventions, env, shape, live_step_seconds, timeout, labels, start })
 }
 

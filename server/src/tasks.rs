@@ -28,6 +28,15 @@ pub(crate) struct TaskShape {
     pub env_model: Option<Arc<pb::EnvModel>>,
 }
 
+impl TaskShape {
+    /// The shape of tasks in an environment of these spaces: workers pack
+    /// its observations if they hold camera frames.
+    pub(crate) fn new(observation_space: &Space, action_space: Space, env_model: Option<Arc<pb::EnvModel>>) -> Self {
+        let packing = Some(ObsLayout::of(observation_space)).filter(ObsLayout::has_bytes);
+        Self { obs_dim: observation_space.flat_dim(), action_space, packing, env_model }
+    }
+}
+
 /// The result of one task, in the order the job listed its tasks.
 #[derive(Debug)]
 pub(crate) struct TaskResult {

@@ -175,10 +175,12 @@ def check_policy(policy_path: str, demos_path: str) -> None:
     recorded = np.concatenate([e.log_probs for e in demos.episodes])
     ours = policy.log_prob(obs, actions)
     worst = float(np.max(np.abs(ours - recorded)))
-    norm = "normalized" if policy.normalizer is not None else "raw"
+    normalizer = policy.encoder.normalizer if policy.encoder is not None else policy.normalizer
+    norm = "normalized" if normalizer is not None else "raw"
     squashed = ", squashed by tanh" if policy.squash is not None else ""
+    encoded = f", {len(policy.encoder.frames)} frame(s) through a CNN" if policy.encoder is not None else ""
     print(
-        f"policy {policy.action_space.describe()}{squashed}, {norm} observations: {len(ours)} steps, "
+        f"policy {policy.action_space.describe()}{squashed}, {norm} observations{encoded}: {len(ours)} steps, "
         f"max |log-prob difference| {worst:.2e}"
     )
     assert worst < 1e-5, worst

@@ -224,6 +224,20 @@ fn the_numpy_runtime_computes_the_rust_policies_log_probs_and_learned_rewards() 
     record(&out.join("policy.safetensors"), "Pendulum-v1", &demos);
     run_python(&[checks, "policy", out.join("policy.safetensors").to_str().unwrap(), demos.to_str().unwrap()], "squashed policy parity");
 
+    // A policy that reads uav-landing's camera through its convolutional
+    // encoder, with the state's running statistics.
+    let camera = "[env]\nid = \"uav-landing\"\ncamera = { width = 24, height = 24 }\n";
+    let job = TINY_JOB.replace("[env]\nid = \"CartPole-v1\"\n", camera) + "[policy]\nnormalize_observations = true\n";
+    let id = submit(&server, tmp.path(), "camera.toml", &job);
+    let out = tmp.path().join("camera");
+    export(&server, &id, &out);
+    let (policy, demos) = (out.join("policy.safetensors"), tmp.path().join("camera-demos.safetensors"));
+    let (policy, demos) = (policy.to_str().unwrap(), demos.to_str().unwrap());
+    let option = r#"camera={"width":24,"height":24}"#;
+    let recorded = ["demos", "record", "--policy", policy, "--env", "uav-landing", "--option", option, "--episodes", "2", "--out", demos];
+    ok(irl(&recorded), "record from the camera");
+    run_python(&[checks, "policy", policy, demos], "camera policy parity");
+
     // Learned rewards of each kind, on demos of a CartPole policy.
     let demos = tmp.path().join("CartPole-v1-true.safetensors");
     let demos_table = format!("[demos]\npath = \"{}\"\n", demos.display());
@@ -338,17 +352,17 @@ fn the_protocol_page_examples_parse_and_its_job_table_checks() {
 
 #[test]
 fn a_simulator_that_gives_a_nan_reward_fails_its_task_and_the_python_worker_stays() {
-    let failed = a_bad_simulators_job_fails("CartPole-v1=odd_envs:NanReward", GYMNASIUM_CARTPOLE);
+    let failed = a_bad_simulators_job_fails("CartPole-v1=odd_envs:NanReward", GYMNASIUM_CARTPOLE, "");
     assert!(failed.contains("gave a reward of nan") && failed.contains("3 times"), "{failed}");
 }
 
 /// How a tiny job in `declared` fails on a Python worker serving the
 /// misbehaving `env` of tests/python/, checking the worker stays up.
-fn a_bad_simulators_job_fails(env: &str, declared: &str) -> String {
+fn a_bad_simulators_job_fails(env: &str, declared: &str, tables: &str) -> String {
     let tmp = TempDir::new("py-bad-sim");
     let server = Server::start(&tmp.path().join("data"));
     let mut worker = worker_of_tests_envs(&server, env);
-    let id = submit(&server, tmp.path(), "job.toml", &TINY_JOB.replace("id = \"CartPole-v1\"\n", declared));
+    let id = submit(&server, tmp.path(), "job.toml", &(TINY_JOB.replace("id = \"CartPole-v1\"\n", declared) + tables));
     let failed = fails(server.irl(&["watch", &id, "--json"]), &format!("watch of a job on {env}"));
     assert!(worker.0.try_wait().unwrap().is_none(), "the worker exited over one bad task");
     failed
@@ -441,6 +455,10 @@ const PIXEL_SIDE: &str = "id = \"external:PixelSide-v0\"\nmax_episode_steps = 16
     observation_space = { type = \"dict\", spaces = { camera = { type = \"box\", low = 0, high = 255, shape = [4, 4, 1], dtype = \"uint8\" }, state = { type = \"box\", low = [-1, -1], high = [1, 1] } } }\n\
     action_space = { type = \"discrete\", n = 2 }\n";
 
+/// The 4x4 frame is too small for the default encoder ("small" needs 24
+/// pixels): one 2x2 convolution of 8 channels.
+const FOUR_PIXEL_ENCODER: &str = "\n[policy]\nencoder = { layers = [{ channels = 8, kernel = 2, stride = 1 }], features = 16 }\n";
+
 #[test]
 fn a_policy_learns_from_a_camera_frame_in_a_dict_served_by_the_python_worker() {
     let tmp = TempDir::new("py-pixels");
@@ -451,7 +469,8 @@ fn a_policy_learns_from_a_camera_frame_in_a_dict_served_by_the_python_worker() {
     let job = TINY_JOB
         .replace("id = \"CartPole-v1\"\n", PIXEL_SIDE)
         .replace("max_iterations = 2", "max_iterations = 12")
-        .replace("final_episodes = 2", "final_episodes = 20");
+        .replace("final_episodes = 2", "final_episodes = 20")
+        + FOUR_PIXEL_ENCODER;
     let summary = finished_summary(&server, tmp.path(), &job);
     let final_return = summary["final_return_mean"].as_f64().unwrap_or_else(|| panic!("{summary}"));
     eprintln!("pixels: final return {final_return} after {} env steps", summary["env_steps"]);
@@ -460,7 +479,7 @@ fn a_policy_learns_from_a_camera_frame_in_a_dict_served_by_the_python_worker() {
 
 #[test]
 fn an_observation_missing_a_key_of_its_dict_fails_the_task_naming_it_and_the_worker_stays() {
-    let failed = a_bad_simulators_job_fails("PixelSide-v0=camera_envs:PixelSideWithoutCamera", PIXEL_SIDE);
+    let failed = a_bad_simulators_job_fails("PixelSide-v0=camera_envs:PixelSideWithoutCamera", PIXEL_SIDE, FOUR_PIXEL_ENCODER);
     assert!(failed.contains("the observation has no 'camera'"), "{failed}");
 }
 

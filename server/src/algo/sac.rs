@@ -505,6 +505,72 @@ mod tests {
         }
     }
 
+    /// The same from 64x64x3 frames, every network reading them through
+    /// `[policy] encoder = "nature"` (SB3's NatureCNN) before 256x256
+    /// layers, at batches of 128 and 256: the comparison with SB3's
+    /// SAC and its CnnPolicy (`python3 bench/sac_sb3.py --cnn-update-rate`).
+    ///   cargo test --release -p irl-server --lib sac_cnn_update_rate -- --ignored --nocapture
+    #[test]
+    #[ignore = "a measurement, not a check: run it by name"]
+    fn sac_cnn_update_rate() {
+        use std::time::Instant;
+
+        use irl_core::nets::{CnnArch, EncoderArch, PolicyArch};
+        tch::set_num_threads(1);
+        let (frames, space) = (Space::image(64, 64, 3), Space::vector(vec![-1.0; 2], vec![1.0; 2]));
+        let encoder = EncoderArch::for_space(&frames, &CnnArch::nature()).unwrap().unwrap();
+        let obs_dim = frames.flat_dim();
+        for batch_size in [128, 256] {
+            let arch = PolicyArch {
+                obs_dim,
+                action_space: space.clone(),
+                hidden: vec![256, 256],
+                activation: Activation::Relu,
+                state_dependent_std: true,
+                init_log_std: 0.0,
+                normalize_observations: false,
+                squash: true,
+                encoder: Some(encoder.clone()),
+            };
+            let actor_vs = nn::VarStore::new(Device::Cpu);
+            let mut init = Pcg64::seed_from_u64(1);
+            let actor = PolicyNet::new(&actor_vs.root(), &arch, &mut init);
+            let config = SacConfig { critic_hidden: vec![256, 256], batch_size, ..Default::default() };
+            let mut sac = Sac::new(config, &actor_vs, (obs_dim, Some(&encoder)), &space, &mut init, 2);
+            let n = batch_size as i64;
+            let pixels = |seed: i64| {
+                tch::manual_seed(seed);
+                (Tensor::rand([n, obs_dim as i64], (Kind::Float, Device::Cpu)) * 255.0).round()
+            };
+            let b = SacBatch {
+                obs: pixels(1),
+                next_obs: pixels(2),
+                actions: Tensor::rand([n, 2], (Kind::Float, Device::Cpu)) * 2.0 - 1.0,
+                rewards: Tensor::ones([n], (Kind::Float, Device::Cpu)),
+                terminals: Tensor::zeros([n], (Kind::Float, Device::Cpu)),
+                policy_rows: None,
+            };
+            for _ in 0..3 {
+                sac.update(&actor, &b).unwrap();
+            }
+            let mut ms: Vec<f64> = (0..5)
+                .map(|_| {
+                    let started = Instant::now();
+                    for _ in 0..10 {
+                        sac.update(&actor, &b).unwrap();
+                    }
+                    started.elapsed().as_secs_f64() / 10.0 * 1e3
+                })
+                .collect();
+            ms.sort_by(f64::total_cmp);
+            println!(
+                "irl SAC update, nature CNN 64x64x3 + 256x256, batch {batch_size}, 1 thread: {:.1} ms median of 5 x 10 = {:.2} updates/s",
+                ms[2],
+                1e3 / ms[2]
+            );
+        }
+    }
+
     fn measure_update_rate(hidden: usize, batch_size: usize) {
         use std::time::Instant;
 

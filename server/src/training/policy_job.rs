@@ -24,7 +24,6 @@ use std::time::{Duration, Instant};
 
 use irl_core::Segment;
 use irl_core::nets::LearnedReward;
-use irl_core::packing::ObsLayout;
 use irl_core::seed::SeedStream;
 use irl_core::stats::mean_std;
 use irl_core::trajectory::mean_episode_metrics;
@@ -277,13 +276,12 @@ impl<'a> PolicyJob<'a> {
         let (expert, demo_segments, expert_return, expert_episode_metrics) = take_expert(ctx, spec, obs_dim, &action_space, device);
         let expert_return = spec.eval.expert_return.or(expert_return);
         let env_model = ctx.env_model.as_ref().map(|(_, wire)| wire.clone());
-        let packing = Some(ObsLayout::of(observation_space)).filter(ObsLayout::has_bytes);
         let keep = spec.train().map(|t| t.checkpoints_kept).unwrap_or(1);
         let job = JobCore {
             ctx,
             spec,
             rollouts,
-            shape: Arc::new(TaskShape { obs_dim, action_space, packing, env_model }),
+            shape: Arc::new(TaskShape::new(observation_space, action_space, env_model)),
             clocks,
             nets,
             expert,
