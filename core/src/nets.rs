@@ -372,6 +372,11 @@ impl QNet {
     pub fn all(&self, obs: &Tensor) -> Tensor {
         self.net.forward(&self.input.forward(obs))
     }
+
+    /// [`ObsEncoder::random_shift`] of observations as this network reads them.
+    pub fn random_shift(&self, obs: &Tensor, pad: usize, rng: &mut Pcg64) -> Tensor {
+        self.input.random_shift(obs, pad, rng)
+    }
 }
 
 /// `[rows, cols]` standard-normal draws from `rng` (not torch's global
@@ -489,6 +494,11 @@ impl Discriminator {
     /// trainers pass expert and policy observations together).
     pub fn update_normalizer(&mut self, obs: &Tensor) {
         self.input.update(obs)
+    }
+
+    /// [`ObsEncoder::random_shift`] of observations as the discriminator reads them.
+    pub fn random_shift(&self, obs: &Tensor, pad: usize, rng: &mut Pcg64) -> Tensor {
+        self.input.random_shift(obs, pad, rng)
     }
 
     /// Logits `[n]` for observations `[n, obs_dim]` and flat actions (of

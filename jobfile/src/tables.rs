@@ -426,6 +426,21 @@ pub struct PolicyConfig {
     /// Ignored for vector observations.
     #[serde(skip_serializing_if = "Encoder::is_default")]
     pub encoder: Encoder,
+    /// DrQ's random shift (Kostrikov et al. 2020) of camera frames in
+    /// off-policy updates and discriminator steps: each frame padded by this
+    /// many pixels and cropped back at a random offset (default 4; 0 turns
+    /// it off). Acting, evaluation and rewards see frames as they are.
+    #[serde(skip_serializing_if = "is_default_shift")]
+    pub random_shift: usize,
+}
+
+/// `[policy] random_shift`'s default, DrQ's: 4 pixels.
+const DEFAULT_RANDOM_SHIFT: usize = 4;
+/// Most pixels `[policy] random_shift` may be.
+const MAX_RANDOM_SHIFT: usize = 32;
+
+fn is_default_shift(pad: &usize) -> bool {
+    *pad == DEFAULT_RANDOM_SHIFT
 }
 
 impl Default for PolicyConfig {
@@ -436,6 +451,7 @@ impl Default for PolicyConfig {
             value_hidden: vec![64, 64],
             normalize_observations: false,
             encoder: Encoder::default(),
+            random_shift: DEFAULT_RANDOM_SHIFT,
         }
     }
 }
@@ -529,7 +545,9 @@ impl PolicyConfig {
     /// [`MAX_LAYERS`](crate::check::MAX_LAYERS) layers. The error names the
     /// list (`policy.hidden`).
     pub fn validate(&self) -> Result<(), SpecError> {
-        Table("policy").widths(&[("hidden", &self.hidden), ("value_hidden", &self.value_hidden)])?;
+        let t = Table("policy");
+        t.widths(&[("hidden", &self.hidden), ("value_hidden", &self.value_hidden)])?;
+        t.at_most(&[("random_shift", self.random_shift as u64, MAX_RANDOM_SHIFT as u64)])?;
         self.encoder.validate()
     }
 }

@@ -272,3 +272,60 @@ fn a_service_with_no_slot_left_for_the_evaluations_says_so_and_goes_on_once_one_
     }
     ok(server.irl(&["cancel", &id]), "cancel");
 }
+
+/// DAC from uav-landing's 24x24 camera: the policy, the critics and the
+/// discriminator read the frames through their encoders, DrQ shifts them in
+/// every update, and the worker sends them packed.
+const DAC_CAMERA: &str = r#"
+algo = "dac"
+seed = 1
+[env]
+id = "uav-landing"
+camera = { width = 24, height = 24 }
+[demos]
+path = "DEMOS"
+[rollout]
+num_envs = 1
+envs_per_task = 1
+steps_per_env = 50
+[train]
+max_iterations = 12
+[eval]
+episodes = 2
+every = 0
+final_episodes = 2
+random_episodes = 2
+[policy]
+hidden = [32]
+activation = "relu"
+[sac]
+learning_starts = 300
+critic_hidden = [32]
+batch_size = 32
+[replay]
+capacity = 10000
+"#;
+
+#[test]
+fn a_camera_jobs_replay_log_keeps_frames_a_byte_a_pixel() {
+    let tmp = TempDir::new("dac-camera");
+    let data = tmp.path().join("data");
+    let server = Server::start(&data);
+    let _worker = server.worker(2);
+    let demos = tmp.path().join("demos.safetensors");
+    let (demos, option) = (demos.to_str().unwrap(), r#"camera={"width":24,"height":24}"#);
+    ok(irl(&["demos", "pilot", "--episodes", "2", "--option", option, "--out", demos]), "pilot demos");
+    let id = submit(&server, tmp.path(), &DAC_CAMERA.replace("DEMOS", demos));
+    let summary = finish(&server, &id, &tmp.path().join("out"));
+    let steps = summary["env_steps"].as_u64().unwrap();
+    assert_eq!(steps, 600, "{summary}");
+    assert_eq!(summary["replay_transitions"], summary["env_steps"], "{summary}");
+    // A transition's observation: 24 x 24 x 3 pixels and 10 floats, 1,768
+    // bytes packed, 6,952 as floats; a record adds its segment's final
+    // observation and fixed fields.
+    let logs = std::fs::read_dir(data.join("jobs").join(&id).join("replay")).unwrap();
+    let bytes: u64 = logs.map(|f| f.unwrap().metadata().unwrap().len()).sum();
+    let per_step = bytes as f64 / steps as f64;
+    eprintln!("replay log: {bytes} bytes for {steps} transitions, {per_step:.0} a step");
+    assert!(per_step > 1_768.0 && per_step < 2.0 * 1_768.0, "{per_step} bytes a logged step");
+}

@@ -15,6 +15,7 @@
 //! result is as wide as the input, frames first) and
 //! [`ObsEncoder::features`] (the convolutions).
 
+use rand::Rng;
 use rand_pcg::Pcg64;
 use tch::{Tensor, nn};
 
@@ -151,6 +152,30 @@ impl ObsEncoder {
         self.features(&self.prepare(obs))
     }
 
+    /// DrQ's random shift (Kostrikov et al. 2020) of raw observations
+    /// `[n, input_dim]`: each frame of each row padded by `pad` pixels
+    /// (its edges repeated) and cropped back at an offset of 0..=2 pad in
+    /// each direction drawn from `rng`; every other column as it is. No
+    /// frames, or `pad` 0: the observations as they are.
+    pub fn random_shift(&self, obs: &Tensor, pad: usize, rng: &mut Pcg64) -> Tensor {
+        if self.frames.is_empty() || pad == 0 {
+            return obs.shallow_clone();
+        }
+        let width = obs.size()[1];
+        let (mut columns, mut at) = (Vec::new(), 0);
+        for frame in &self.frames {
+            if frame.offset > at {
+                columns.push(obs.narrow(1, at, frame.offset - at));
+            }
+            columns.push(frame.shift(&obs.narrow(1, frame.offset, frame.len), pad as i64, rng));
+            at = frame.offset + frame.len;
+        }
+        if at < width {
+            columns.push(obs.narrow(1, at, width - at));
+        }
+        Tensor::cat(&columns, 1)
+    }
+
     fn vector_part(&self, obs: &Tensor) -> Tensor {
         let parts: Vec<Tensor> = self.vector.iter().map(|&(offset, len)| obs.narrow(1, offset, len)).collect();
         Tensor::cat(&parts, 1)
@@ -198,6 +223,19 @@ impl FrameInput {
             convs,
             out,
         }
+    }
+
+    /// Flat HWC frames `[n, h * w * c]` shifted as [`ObsEncoder::random_shift`] says.
+    fn shift(&self, flat: &Tensor, pad: i64, rng: &mut Pcg64) -> Tensor {
+        let [h, w, c] = self.shape;
+        let padded = flat.view([-1, h, w, c]).permute([0, 3, 1, 2]).replication_pad2d([pad, pad, pad, pad]);
+        let crops: Vec<Tensor> = (0..flat.size()[0])
+            .map(|i| {
+                let (dy, dx) = (rng.random_range(0..=2 * pad), rng.random_range(0..=2 * pad));
+                padded.get(i).narrow(1, dy, h).narrow(2, dx, w)
+            })
+            .collect();
+        Tensor::stack(&crops, 0).permute([0, 2, 3, 1]).reshape([-1, h * w * c])
     }
 
     /// Features `[n, features]` of scaled HWC frames `[n, h * w * c]`.
@@ -311,5 +349,34 @@ mod tests {
         let obs = Tensor::from_slice(&[1f32, 2.0, 3.0]).view([1, 3]);
         assert_eq!(encoder.width(), 3);
         assert_eq!((encoder.forward(&obs) - &obs).abs().max().double_value(&[]), 0.0);
+    }
+
+    #[test]
+    fn a_random_shift_moves_each_frame_by_at_most_its_pad_keeps_the_rest_and_is_seeded() {
+        let space = camera_and_state(24, 24);
+        let (_vs, encoder) = built(&space, space.flat_dim() + 1, false, 1);
+        // Each row: one lit pixel at (12, 12) of channel 1, state (0.5, -0.5), a flag 1.
+        let mut row = vec![0f32; 24 * 24 * 3];
+        row[(12 * 24 + 12) * 3 + 1] = 255.0;
+        row.extend([0.5, -0.5, 1.0]);
+        let obs = Tensor::from_slice(&row.repeat(16)).view([16, -1]);
+        let shifted = encoder.random_shift(&obs, 4, &mut Pcg64::seed_from_u64(9));
+        assert_eq!(shifted.size(), obs.size());
+        assert_eq!(shifted.narrow(1, 24 * 24 * 3, 3), obs.narrow(1, 24 * 24 * 3, 3), "state and flag untouched");
+        let mut offsets = std::collections::BTreeSet::new();
+        for i in 0..16 {
+            let frame: Vec<f32> = Vec::try_from(shifted.get(i).narrow(0, 0, 24 * 24 * 3)).unwrap();
+            let lit: Vec<usize> = (0..frame.len()).filter(|&k| frame[k] > 0.0).collect();
+            assert_eq!(lit.len(), 1, "row {i}: the lit pixel is still one pixel (away from the edges)");
+            let (y, x, channel) = (lit[0] / 3 / 24, lit[0] / 3 % 24, lit[0] % 3);
+            assert_eq!(channel, 1);
+            assert!(y.abs_diff(12) <= 4 && x.abs_diff(12) <= 4, "row {i}: moved to ({y}, {x})");
+            offsets.insert((y, x));
+        }
+        assert!(offsets.len() > 8, "the offsets vary from row to row: {offsets:?}");
+        let again = encoder.random_shift(&obs, 4, &mut Pcg64::seed_from_u64(9));
+        assert_eq!(again, shifted, "the same generator, the same shifts");
+        assert_ne!(encoder.random_shift(&obs, 4, &mut Pcg64::seed_from_u64(10)), shifted);
+        assert_eq!(encoder.random_shift(&obs, 0, &mut Pcg64::seed_from_u64(9)), obs, "pad 0: no shift");
     }
 }

@@ -114,6 +114,8 @@ pub(crate) struct Dac {
     action_space: Space,
     obs_dim: usize,
     rng: Pcg64,
+    /// DrQ's random shift of frames in discriminator steps, in pixels.
+    random_shift: usize,
 }
 
 impl Dac {
@@ -139,11 +141,22 @@ impl Dac {
             absorbing_flag: true,
             encoder: encoder.cloned(),
         };
-        Self { config, arch, vs, disc, optimizer, action_space: action_space.clone(), obs_dim, rng: Pcg64::seed_from_u64(seed) }
+        let rng = Pcg64::seed_from_u64(seed);
+        Self { config, arch, vs, disc, optimizer, action_space: action_space.clone(), obs_dim, rng, random_shift: 0 }
+    }
+
+    /// Discriminator steps from now on shift each frame by up to `pad`
+    /// pixels (`[policy] random_shift`, DrQ's augmentation).
+    pub(crate) fn with_random_shift(mut self, pad: usize) -> Self {
+        self.random_shift = pad;
+        self
     }
 
     /// One discriminator step on demo rows against replay rows.
     pub(crate) fn update(&mut self, expert: &DacInput, policy: &DacInput) -> Result<RewardStats, AlgoError> {
+        let (expert_obs, policy_obs) = (self.shifted(expert.obs), self.shifted(policy.obs));
+        let expert = &DacInput { obs: &expert_obs, ..*expert };
+        let policy = &DacInput { obs: &policy_obs, ..*policy };
         let real_obs = |x: &DacInput| self.split(x.obs).0.index_select(0, x.real);
         self.disc.update_normalizer(&Tensor::cat(&[real_obs(expert), real_obs(policy)], 0));
         let logits = |x: &DacInput| {
@@ -158,6 +171,12 @@ impl Dac {
         let value = check_finite("dac discriminator loss", loss.double_value(&[]))?;
         self.optimizer.backward_step(&loss);
         Ok(RewardStats { loss: value, accuracy: discriminator_accuracy(&e, &p) })
+    }
+
+    /// Flagged observations with their frames shifted (the flag, past the
+    /// observation, is not).
+    fn shifted(&mut self, flagged: &Tensor) -> Tensor {
+        self.disc.random_shift(flagged, self.random_shift, &mut self.rng)
     }
 
     /// A flagged observation batch as (observations, flags).

@@ -46,6 +46,8 @@ pub(crate) struct Gail {
     discriminator: Discriminator,
     optimizer: Adam,
     rng: Pcg64,
+    /// DrQ's random shift of frames in discriminator steps, in pixels.
+    random_shift: usize,
 }
 
 impl Gail {
@@ -69,7 +71,18 @@ impl Gail {
             absorbing_flag: false,
             encoder: encoder.cloned(),
         };
-        Self { config, arch, vs, discriminator, optimizer, rng: Pcg64::seed_from_u64(seed) }
+        Self { config, arch, vs, discriminator, optimizer, rng: Pcg64::seed_from_u64(seed), random_shift: 0 }
+    }
+
+    /// Discriminator steps from now on shift each frame by up to `pad`
+    /// pixels (`[policy] random_shift`, DrQ's augmentation).
+    pub(crate) fn with_random_shift(mut self, pad: usize) -> Self {
+        self.random_shift = pad;
+        self
+    }
+
+    fn shifted(&mut self, obs: &Tensor) -> Tensor {
+        self.discriminator.random_shift(obs, self.random_shift, &mut self.rng)
     }
 }
 
@@ -87,8 +100,9 @@ impl RewardLearner for Gail {
             super::stop::check()?;
             let e = sample_rows(&mut self.rng, n_expert, k, device);
             let p = sample_rows(&mut self.rng, n_policy, k, device);
-            let expert_logits = self.discriminator.logits(&expert.obs.index_select(0, &e), &expert.actions.index_select(0, &e));
-            let policy_logits = self.discriminator.logits(&batch.obs.index_select(0, &p), &batch.actions.index_select(0, &p));
+            let (expert_obs, policy_obs) = (self.shifted(&expert.obs.index_select(0, &e)), self.shifted(&batch.obs.index_select(0, &p)));
+            let expert_logits = self.discriminator.logits(&expert_obs, &expert.actions.index_select(0, &e));
+            let policy_logits = self.discriminator.logits(&policy_obs, &batch.actions.index_select(0, &p));
             let loss = discriminator_loss(&expert_logits, &policy_logits);
             stats.loss = check_finite("gail discriminator loss", loss.double_value(&[]))?;
             self.optimizer.zero_grad();

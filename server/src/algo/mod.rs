@@ -133,6 +133,9 @@ pub(crate) struct Shapes<'a> {
     pub(crate) obs_dim: usize,
     /// How the networks read camera frames, if the observations hold any.
     pub(crate) encoder: Option<&'a EncoderArch>,
+    /// `[policy] random_shift`: DrQ's shift of frames in off-policy updates
+    /// and discriminator steps, in pixels.
+    pub(crate) random_shift: usize,
     pub(crate) action_space: &'a Space,
     pub(crate) device: Device,
     pub(crate) gamma: f64,
@@ -151,7 +154,9 @@ pub(crate) fn build_reward_learner(
     let vs = nn::VarStore::new(shapes.device);
     let (obs_dim, action_space) = (shapes.obs_dim, shapes.action_space);
     Ok(match reward {
-        Reward::Gail(c) => Some(Box::new(gail::Gail::new(c.clone(), vs, (obs_dim, shapes.encoder), action_space, init, seed))),
+        Reward::Gail(c) => Some(Box::new(
+            gail::Gail::new(c.clone(), vs, (obs_dim, shapes.encoder), action_space, init, seed).with_random_shift(shapes.random_shift),
+        )),
         Reward::Airl(c) => Some(Box::new(airl::Airl::new(c.clone(), vs, obs_dim, action_space, shapes.gamma, init, seed))),
         Reward::Gcl(c) => Some(Box::new(gcl::Gcl::new(c.clone(), vs, obs_dim, action_space, init, seed))),
         Reward::Transferred(_) => Some(Box::new(transferred.ok_or_else(no_transferred_reward)?)),
@@ -228,7 +233,8 @@ pub(crate) fn build_off_policy_objective(
             let mut init = Pcg64::seed_from_u64(SeedStream::RewardInit.of(seed));
             let observations = (shapes.obs_dim, shapes.encoder);
             let dac =
-                dac::Dac::new(c.clone(), observations, shapes.action_space, shapes.device, &mut init, SeedStream::RewardLearner.of(seed));
+                dac::Dac::new(c.clone(), observations, shapes.action_space, shapes.device, &mut init, SeedStream::RewardLearner.of(seed))
+                    .with_random_shift(shapes.random_shift);
             Box::new(dac::DacObjective::new(dac, demos()?))
         }
         OffPolicyReward::IqLearn(c) => Box::new(iq_learn::IqLearn::new(c.clone(), demos()?)),

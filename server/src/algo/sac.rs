@@ -144,6 +144,9 @@ pub(crate) struct Sac {
     target_pairs: Vec<(Tensor, Tensor)>,
     rng: Pcg64,
     updates: u64,
+    /// DrQ's random shift of frames in every update's s and s', in pixels
+    /// (0: none; vector observations have no frames to shift).
+    random_shift: usize,
 }
 
 impl Sac {
@@ -186,6 +189,7 @@ impl Sac {
             log_alpha,
             target_pairs,
             rng: Pcg64::seed_from_u64(seed),
+            random_shift: 0,
             updates: 0,
             config,
         }
@@ -199,6 +203,25 @@ impl Sac {
     /// Gradient steps taken so far.
     pub(crate) fn updates(&self) -> u64 {
         self.updates
+    }
+
+    /// Updates from now on shift each frame of s and s' by up to `pad`
+    /// pixels (`[policy] random_shift`), with draws from SAC's generator.
+    pub(crate) fn set_random_shift(&mut self, pad: usize) {
+        self.random_shift = pad;
+    }
+
+    /// `batch` with its frames shifted (DrQ), s and s' independently.
+    fn shifted(&mut self, batch: &SacBatch) -> SacBatch {
+        let critics = &self.critics.q1;
+        SacBatch {
+            obs: critics.random_shift(&batch.obs, self.random_shift, &mut self.rng),
+            next_obs: critics.random_shift(&batch.next_obs, self.random_shift, &mut self.rng),
+            actions: batch.actions.shallow_clone(),
+            rewards: batch.rewards.shallow_clone(),
+            terminals: batch.terminals.shallow_clone(),
+            policy_rows: batch.policy_rows.as_ref().map(Tensor::shallow_clone),
+        }
     }
 
     /// One SAC update on `batch`.
@@ -215,6 +238,13 @@ impl Sac {
         critic_loss: impl FnOnce(&mut Self, &PolicyNet, &SacBatch, f64) -> Tensor,
     ) -> Result<SacStats, AlgoError> {
         stop::check()?;
+        let shifted;
+        let batch = if self.random_shift > 0 {
+            shifted = self.shifted(batch);
+            &shifted
+        } else {
+            batch
+        };
         let alpha = self.temperature();
         let policy_obs = match &batch.policy_rows {
             Some(rows) => batch.obs.index_select(0, rows),

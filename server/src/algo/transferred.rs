@@ -250,6 +250,7 @@ pub(crate) mod tests {
                 observation_space: &observation_space,
                 obs_dim,
                 encoder: None,
+                random_shift: 0,
                 action_space: &space,
                 device: Device::Cpu,
                 gamma,

@@ -110,7 +110,8 @@ impl OffPolicyLearner {
         let mut init = Pcg64::seed_from_u64(SeedStream::ValueInit.of(seed));
         let critic_obs_dim = objective.critic_obs_dim(obs_dim);
         let observations = (critic_obs_dim, shapes.encoder);
-        let sac = Sac::new(config.sac.clone(), actor_vs, observations, action_space, &mut init, SeedStream::Optimizer.of(seed));
+        let mut sac = Sac::new(config.sac.clone(), actor_vs, observations, action_space, &mut init, SeedStream::Optimizer.of(seed));
+        sac.set_random_shift(shapes.random_shift);
         let action_dim = action_space.flat_dim();
         let layout = ObsLayout::of(shapes.observation_space);
         let mut buffer = ReplayBuffer::with_layout(config.replay.capacity as usize, &layout, action_dim);

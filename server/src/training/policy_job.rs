@@ -270,8 +270,15 @@ impl<'a> PolicyJob<'a> {
         let observations = (obs_dim, encoder.as_ref());
         let nets = Networks::new(&spec.policy, observations, &action_space, ctx.spec.seed, (device, spec.off_policy().is_some()));
         let observation_space = env.observation_space();
-        let shapes =
-            Shapes { observation_space, obs_dim, encoder: encoder.as_ref(), action_space: &action_space, device, gamma: spec.discount() };
+        let shapes = Shapes {
+            observation_space,
+            obs_dim,
+            encoder: encoder.as_ref(),
+            random_shift: spec.policy.random_shift,
+            action_space: &action_space,
+            device,
+            gamma: spec.discount(),
+        };
         let mode = Mode::new(ctx, spec, &nets, &shapes)?;
         let (expert, demo_segments, expert_return, expert_episode_metrics) = take_expert(ctx, spec, obs_dim, &action_space, device);
         let expert_return = spec.eval.expert_return.or(expert_return);
