@@ -328,19 +328,24 @@ impl ValueNet {
     }
 }
 
-/// Soft Q-functions (SAC's critics): Q(s, a) with the action as an input
-/// for boxes; Q(s, ·), one output per action, for discrete spaces.
-pub struct QNet {
-    net: nn::Sequential,
+/// SAC's twin soft Q-functions Q1 and Q2: Q(s, a) with the action as an
+/// input for boxes; Q(s, ·), one output per action, for discrete spaces.
+/// Both read the observation through one encoder (camera frames are
+/// encoded once for the two, as SB3's twin critics share their features
+/// extractor): under their path, the heads are `q1.*` and `q2.*`, the
+/// encoder `encoder.*` (with frames only).
+pub struct TwinQ {
     input: ObsEncoder,
+    q1: nn::Sequential,
+    q2: nn::Sequential,
     action_space: Space,
 }
 
-impl QNet {
-    /// Builds Q under `path`, initial weights drawn from `rng`: the input is
-    /// the raw observation as `encoder` reads it (frames through their
-    /// convolutions, no running statistics), and the action, for a box
-    /// space; one output, or one per action of a discrete space.
+impl TwinQ {
+    /// Builds both under `path`, initial weights drawn from `rng` (the
+    /// encoder's, then Q1's, then Q2's): the input is the raw observation as
+    /// `encoder` reads it (frames through their convolutions, no running
+    /// statistics), and the action, for a box space.
     pub fn new(
         path: &nn::Path,
         (obs_dim, encoder): (usize, Option<&EncoderArch>),
@@ -354,26 +359,40 @@ impl QNet {
             Space::Discrete { n } => (input.width(), *n),
             other => (input.width() + other.flat_dim(), 1),
         };
-        Self { net: mlp(path, width, hidden, output, activation, 1.0, rng), input, action_space: action_space.clone() }
+        let q1 = mlp(&(path / "q1"), width, hidden, output, activation, 1.0, rng);
+        let q2 = mlp(&(path / "q2"), width, hidden, output, activation, 1.0, rng);
+        Self { input, q1, q2, action_space: action_space.clone() }
     }
 
-    /// `[n]` values of the flat `actions` in `obs`.
-    pub fn q(&self, obs: &Tensor, actions: &Tensor) -> Tensor {
+    /// Each critic's `[n]` values of the flat `actions` in `obs`.
+    pub fn q(&self, obs: &Tensor, actions: &Tensor) -> (Tensor, Tensor) {
+        let features = self.input.forward(obs);
         match &self.action_space {
-            Space::Discrete { .. } => self.all(obs).gather(-1, &actions.view([-1, 1]).to_kind(Kind::Int64), false).squeeze_dim(-1),
+            Space::Discrete { .. } => {
+                let index = actions.view([-1, 1]).to_kind(Kind::Int64);
+                let pick = |net: &nn::Sequential| net.forward(&features).gather(-1, &index, false).squeeze_dim(-1);
+                (pick(&self.q1), pick(&self.q2))
+            }
             _ => {
-                let input = Tensor::cat(&[self.input.forward(obs), encode_actions(actions, &self.action_space)], 1);
-                self.net.forward(&input).squeeze_dim(-1)
+                let input = Tensor::cat(&[features, encode_actions(actions, &self.action_space)], 1);
+                (self.q1.forward(&input).squeeze_dim(-1), self.q2.forward(&input).squeeze_dim(-1))
             }
         }
     }
 
-    /// `[n, k]` values of every action (discrete spaces only).
-    pub fn all(&self, obs: &Tensor) -> Tensor {
-        self.net.forward(&self.input.forward(obs))
+    /// min(Q1, Q2) of the flat `actions` in `obs`, `[n]`.
+    pub fn min_q(&self, obs: &Tensor, actions: &Tensor) -> Tensor {
+        let (q1, q2) = self.q(obs, actions);
+        q1.minimum(&q2)
     }
 
-    /// [`ObsEncoder::random_shift`] of observations as this network reads them.
+    /// min(Q1, Q2) of every action, `[n, k]` (discrete spaces only).
+    pub fn min_all(&self, obs: &Tensor) -> Tensor {
+        let features = self.input.forward(obs);
+        self.q1.forward(&features).minimum(&self.q2.forward(&features))
+    }
+
+    /// [`ObsEncoder::random_shift`] of observations as these critics read them.
     pub fn random_shift(&self, obs: &Tensor, pad: usize, rng: &mut Pcg64) -> Tensor {
         self.input.random_shift(obs, pad, rng)
     }
@@ -803,8 +822,7 @@ impl LearnedReward {
 /// IQ-Learn's networks, read back: the twin critics and the policy whose
 /// soft value V(s) = E_π[min Q(s, a) - α log π(a|s)] the reward uses.
 pub struct IqNets {
-    q1: QNet,
-    q2: QNet,
+    critics: TwinQ,
     policy: PolicyNet,
     gamma: f64,
     temperature: f64,
@@ -815,7 +833,8 @@ pub struct IqNets {
 const IQ_VALUE_DRAWS: usize = 16;
 
 impl IqNets {
-    /// Built as the server's SAC names them: `q1.*`, `q2.*`, `policy.*`.
+    /// Built as the server's SAC names them: `q1.*`, `q2.*` (and their
+    /// `encoder.*`), `policy.*`.
     pub fn new(
         path: &nn::Path,
         obs_dim: usize,
@@ -827,14 +846,13 @@ impl IqNets {
     ) -> Self {
         // The critics read frames as the policy does (SAC builds them so).
         let observations = (obs_dim, policy.encoder.as_ref());
-        let q1 = QNet::new(&(path / "q1"), observations, action_space, critic_hidden, Activation::Relu, rng);
-        let q2 = QNet::new(&(path / "q2"), observations, action_space, critic_hidden, Activation::Relu, rng);
+        let critics = TwinQ::new(path, observations, action_space, critic_hidden, Activation::Relu, rng);
         let policy = PolicyNet::new(&(path / "policy"), policy, rng);
-        Self { q1, q2, policy, gamma, temperature }
+        Self { critics, policy, gamma, temperature }
     }
 
     fn min_q(&self, obs: &Tensor, actions: &Tensor) -> Tensor {
-        self.q1.q(obs, actions).minimum(&self.q2.q(obs, actions))
+        self.critics.min_q(obs, actions)
     }
 
     /// V(s), `[n]`: exact for discrete actions, else the mean of
@@ -843,7 +861,7 @@ impl IqNets {
         let alpha = self.temperature;
         match self.policy.dist(obs) {
             Dist::Categorical { log_probs } => {
-                let q = self.q1.all(obs).minimum(&self.q2.all(obs));
+                let q = self.critics.min_all(obs);
                 (log_probs.exp() * (q - &log_probs * alpha)).sum_dim_intlist(-1, false, Kind::Float)
             }
             dist => {

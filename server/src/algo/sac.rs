@@ -25,7 +25,7 @@
 //! own ([`Sac::update_with_critic_loss`]).
 
 use irl_core::Space;
-use irl_core::nets::{Activation, Dist, EncoderArch, PolicyNet, QNet, standard_normal};
+use irl_core::nets::{Activation, Dist, EncoderArch, PolicyNet, TwinQ, standard_normal};
 use irl_jobfile::SacConfig;
 use rand::SeedableRng;
 use rand_pcg::Pcg64;
@@ -106,35 +106,13 @@ impl PolicyDraw {
     }
 }
 
-/// Twin critics; the smaller of their values is used everywhere.
-struct Critics {
-    q1: QNet,
-    q2: QNet,
-}
-
-impl Critics {
-    fn new(path: &nn::Path, observations: (usize, Option<&EncoderArch>), action_space: &Space, hidden: &[usize], init: &mut Pcg64) -> Self {
-        let q1 = QNet::new(&(path / "q1"), observations, action_space, hidden, Activation::Relu, init);
-        let q2 = QNet::new(&(path / "q2"), observations, action_space, hidden, Activation::Relu, init);
-        Self { q1, q2 }
-    }
-
-    fn min_q(&self, obs: &Tensor, actions: &Tensor) -> Tensor {
-        self.q1.q(obs, actions).minimum(&self.q2.q(obs, actions))
-    }
-
-    fn min_all(&self, obs: &Tensor) -> Tensor {
-        self.q1.all(obs).minimum(&self.q2.all(obs))
-    }
-}
-
 pub(crate) struct Sac {
     config: SacConfig,
     target_entropy: f64,
     critic_vs: nn::VarStore,
-    critics: Critics,
+    critics: TwinQ,
     target_vs: nn::VarStore,
-    targets: Critics,
+    targets: TwinQ,
     alpha_vs: nn::VarStore,
     log_alpha: Tensor,
     actor_opt: Adam,
@@ -162,9 +140,9 @@ impl Sac {
     ) -> Self {
         let device = actor_vs.device();
         let critic_vs = nn::VarStore::new(device);
-        let critics = Critics::new(&critic_vs.root(), observations, action_space, &config.critic_hidden, init);
+        let critics = TwinQ::new(&critic_vs.root(), observations, action_space, &config.critic_hidden, Activation::Relu, init);
         let mut target_vs = nn::VarStore::new(device);
-        let targets = Critics::new(&target_vs.root(), observations, action_space, &config.critic_hidden, init);
+        let targets = TwinQ::new(&target_vs.root(), observations, action_space, &config.critic_hidden, Activation::Relu, init);
         target_vs.copy(&critic_vs).expect("the target critics have the critics' shapes");
         target_vs.freeze();
         let alpha_vs = nn::VarStore::new(device);
@@ -213,7 +191,7 @@ impl Sac {
 
     /// `batch` with its frames shifted (DrQ), s and s' independently.
     fn shifted(&mut self, batch: &SacBatch) -> SacBatch {
-        let critics = &self.critics.q1;
+        let critics = &self.critics;
         SacBatch {
             obs: critics.random_shift(&batch.obs, self.random_shift, &mut self.rng),
             next_obs: critics.random_shift(&batch.next_obs, self.random_shift, &mut self.rng),
@@ -307,8 +285,7 @@ impl Sac {
             let next_value = self.soft_value(actor, &batch.next_obs, alpha, true);
             soft_td_target(&batch.rewards, &batch.terminals, &next_value, self.config.gamma)
         });
-        let q1 = self.critics.q1.q(&batch.obs, &batch.actions);
-        let q2 = self.critics.q2.q(&batch.obs, &batch.actions);
+        let (q1, q2) = self.critics.q(&batch.obs, &batch.actions);
         (q1 - &target).square().mean(Kind::Float) + (q2 - &target).square().mean(Kind::Float)
     }
 
@@ -346,7 +323,7 @@ impl Sac {
 
     /// Each critic's Q(s, a) (IQ-Learn's loss takes them one by one).
     pub(crate) fn twin_q(&self, obs: &Tensor, actions: &Tensor) -> (Tensor, Tensor) {
-        (self.critics.q1.q(obs, actions), self.critics.q2.q(obs, actions))
+        self.critics.q(obs, actions)
     }
 
     pub(crate) fn gamma(&self) -> f64 {
