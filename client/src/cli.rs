@@ -444,6 +444,21 @@ pub(crate) enum DemosCommand {
         /// A demo file (safetensors).
         file: PathBuf,
     },
+    /// A demo episode's camera frames as one PNG strip: evenly spaced from
+    /// its first step to its last, each labelled with its step.
+    Show {
+        /// A demo file (safetensors) whose observations hold camera frames.
+        file: PathBuf,
+        /// Which episode (0 is the first).
+        #[arg(long, default_value_t = 0)]
+        episode: usize,
+        /// Frames to show, 1 to 32.
+        #[arg(long, default_value_t = 8)]
+        frames: usize,
+        /// The PNG to write.
+        #[arg(long)]
+        out: PathBuf,
+    },
     /// The learned reward of every step of a demo file, as CSV (episode,
     /// step, learned_reward, env_reward): what a job's reward.safetensors
     /// says of these demonstrations.

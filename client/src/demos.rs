@@ -28,6 +28,12 @@ pub(crate) fn command(command: DemosCommand) -> anyhow::Result<()> {
         }
         DemosCommand::Score { file, reward, out } => score(&file, &reward, out.as_deref()),
         DemosCommand::Info { file } => info(&file),
+        DemosCommand::Show { file, episode, frames, out } => {
+            let demos = Demos::load(&file)?;
+            irl_plot::frames::frames_strip(&demos, episode, frames, &out).map_err(|e| anyhow!("{}: {e}", file.display()))?;
+            println!("{frames} frames of episode {episode} to {}", out.display());
+            Ok(())
+        }
         DemosCommand::Teleop { env, options, episodes, seed, out } => {
             only_uav_landing(&env, "teleop flies")?;
             let kept = teleop::teleop(&parse_options(&options)?, episodes, seed, &out)?;

@@ -7,6 +7,8 @@
 
 use std::path::Path;
 
+pub mod frames;
+
 use anyhow::{Context, anyhow, bail};
 use irl_core::Space;
 use irl_jobfile::{AlgoKind, JobSpec};

@@ -213,3 +213,29 @@ fn gail_from_the_pilots_lands_more_often_and_closer_than_they_do() {
     let height = u32::from_be_bytes(png[20..24].try_into().unwrap());
     assert_eq!(height, 1440, "PNG height");
 }
+
+/// A PNG's width and height, from its IHDR chunk.
+fn png_size(path: &std::path::Path) -> (u32, u32) {
+    let bytes = std::fs::read(path).unwrap();
+    assert_eq!(&bytes[1..4], b"PNG", "{} is no PNG", path.display());
+    let at = |i: usize| u32::from_be_bytes(bytes[i..i + 4].try_into().unwrap());
+    (at(16), at(20))
+}
+
+#[test]
+fn demos_show_draws_a_camera_episode_as_a_strip_of_frames_and_refuses_a_file_without_one() {
+    let tmp = TempDir::new("demos-show");
+    let demos = tmp.path().join("camera.safetensors");
+    let option = r#"camera={"width":32,"height":32}"#;
+    ok(irl(&["demos", "pilot", "--episodes", "1", "--option", option, "--out", demos.to_str().unwrap()]), "pilot");
+    let png = tmp.path().join("strip.png");
+    ok(irl(&["demos", "show", demos.to_str().unwrap(), "--frames", "5", "--out", png.to_str().unwrap()]), "show");
+    // Five 32-pixel frames drawn 4 times over (128 px), 6 px apart, a 24 px label band.
+    assert_eq!(png_size(&png), (6 + 5 * (128 + 6), 6 + 128 + 24));
+    let flat = tmp.path().join("flat.safetensors");
+    ok(irl(&["demos", "pilot", "--episodes", "1", "--out", flat.to_str().unwrap()]), "pilot");
+    let refused = fails(irl(&["demos", "show", flat.to_str().unwrap(), "--out", png.to_str().unwrap()]), "show a vector file");
+    assert!(refused.contains("observes Box(15): no camera frames to show"), "{refused}");
+    let too_many = fails(irl(&["demos", "show", demos.to_str().unwrap(), "--frames", "99", "--out", png.to_str().unwrap()]), "99 frames");
+    assert!(too_many.contains("--frames 99: from 1 to 32"), "{too_many}");
+}
