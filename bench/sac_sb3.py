@@ -464,6 +464,15 @@ def sb3_cnn_update_rate(args):
     }))
 
 
+def sb3_child(py, child, arguments):
+    """Runs this script's SB3 child `child` in SB3's venv, measured: its
+    JSON line, and the run's wall seconds, CPU seconds and busy cores."""
+    proc, wall, cpu, busy = measured([str(py), str(Path(__file__).resolve()), "--sb3-child", child] + arguments)
+    if proc.returncode != 0:
+        raise RuntimeError(f"the SB3 {child} run failed: {proc.stderr[-3000:]}")
+    return json.loads(proc.stdout.strip().splitlines()[-1]), wall, cpu, busy
+
+
 IRL_CNN_UPDATE_RATE = "cargo test --release -p irl-server --lib sac_cnn_update_rate -- --ignored --nocapture"
 
 
@@ -472,12 +481,7 @@ def cnn_update_rate(args, py):
     print(f"{os.cpu_count()} CPUs; load average at start {loadavg()}", flush=True)
     irl = None
     for batch in (128, 256):
-        cmd = [str(py), str(Path(__file__).resolve()), "--sb3-child", "cnn-update-rate", "--batch", str(batch),
-               "--repeats", str(args.repeats)]
-        proc, wall, cpu, busy = measured(cmd)
-        if proc.returncode != 0:
-            raise RuntimeError(f"the SB3 CNN update-rate run failed: {proc.stderr[-3000:]}")
-        r = json.loads(proc.stdout.strip().splitlines()[-1])
+        r, wall, cpu, busy = sb3_child(py, "cnn-update-rate", ["--batch", str(batch), "--repeats", str(args.repeats)])
         rate = statistics.median(r["rates"])
         print(f"\n### SAC updates per second from 64x64x3 frames, NatureCNN + 256x256, batch {batch} "
               f"({r['versions']}, {r['threads']} torch thread; SB3's observation {r['observation']}; others' cores {busy - cpu / wall:.2f})\n")
@@ -606,12 +610,8 @@ def update_rate(args, py):
     irl_lines = None
     for hidden, batch in (("256x256", 256), ("64x64", 128)):
         load0 = loadavg()
-        cmd = [str(py), str(Path(__file__).resolve()), "--sb3-child", "update-rate", "--hidden", hidden, "--batch", str(batch),
-               "--updates", str(args.updates), "--repeats", str(args.repeats), "--warmup", "200"] + (["--profile"] if args.profile else [])
-        proc, wall, cpu, busy = measured(cmd)
-        if proc.returncode != 0:
-            raise RuntimeError(f"the SB3 update-rate run failed: {proc.stderr[-3000:]}")
-        r = json.loads(proc.stdout.strip().splitlines()[-1])
+        r, wall, cpu, busy = sb3_child(py, "update-rate", ["--hidden", hidden, "--batch", str(batch), "--updates", str(args.updates),
+                                                         "--repeats", str(args.repeats), "--warmup", "200"] + (["--profile"] if args.profile else []))
         rate = statistics.median(r["rates"])
         print(f"\n### SAC updates per second, {hidden} actor and critics, batch {batch}, obs 3, action 1 "
               f"({r['versions']}, {r['threads']} torch thread; load {load0} -> {loadavg()}, "
