@@ -49,6 +49,27 @@ if [ ! -f "$STAMP" ]; then
     touch "$STAMP"
 fi
 
+# IRL_CUDA=1: the CUDA libraries libtorch's CUDA half loads (cuBLAS, cuDNN,
+# NCCL, ...; about 3 GB), the versions torch $TORCH_VERSION's wheel asks for,
+# from PyPI. They go where libtorch_cuda.so's RPATH looks, .libtorch/nvidia/,
+# beside the runtime installed above (pip --target would not merge into an
+# existing directory, so they are staged and copied in). Without them the
+# learner trains on the CPU: `irl-server --print-device --device cuda` says
+# why not.
+CUDA_STAMP="$LIBTORCH_DIR/.irl-cuda-installed-$TORCH_VERSION"
+if [ "${IRL_CUDA:-0}" = "1" ] && [ ! -f "$CUDA_STAMP" ]; then
+    echo "setup: IRL_CUDA=1: installing libtorch's CUDA libraries from PyPI into .libtorch/nvidia (about 3 GB, once)" >&2
+    STAGING="$LIBTORCH_DIR/.cuda-staging"
+    rm -rf "$STAGING"
+    python3 -m pip install --quiet --disable-pip-version-check --target "$STAGING" \
+        "cuda-toolkit[cublas,cudart,cufft,cufile,cupti,cusolver,cusparse,nvjitlink,nvrtc,nvtx]==13.2.2" \
+        "nvidia-cudnn-cu13==9.26.0.51" "nvidia-cusparselt-cu13==0.8.1" "nvidia-nccl-cu13==2.30.7" "nvidia-nvshmem-cu13==3.7.2"
+    mkdir -p "$LIBTORCH_DIR/nvidia"
+    cp -a "$STAGING/nvidia/." "$LIBTORCH_DIR/nvidia/"
+    rm -rf "$STAGING"
+    touch "$CUDA_STAMP"
+fi
+
 # A small venv for the tests that read our files back from Python the way
 # users will (numpy + safetensors; TensorBoard's own event reader), write
 # logs as they would (pyarrow's Parquet), check the deployment manifests

@@ -178,6 +178,7 @@ impl RunFile {
             rollout: cfg.rollout.clone(),
             eval,
             policy: policy.policy.clone(),
+            learner: policy.learner.clone(),
             demos: None,
             method: Method::Online(online),
         };

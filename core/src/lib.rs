@@ -12,6 +12,8 @@
 //! - [`arch`]: activations and the policy architecture (no tch).
 //! - [`nets`]: policy, value and discriminator networks (tch, the `torch`
 //!   feature) and weight transfer.
+//! - [`device`]: the learner's device (`auto`, `cpu`, `cuda:N`) and loading
+//!   libtorch's CUDA half when asked for.
 //! - [`onnx`]: a policy file as an ONNX graph (no tch).
 //! - [`seed`]: the named random streams of a job; [`stats`]: mean, spread, correlation.
 
@@ -19,6 +21,7 @@
 
 pub mod arch;
 pub mod demos;
+pub mod device;
 pub mod dynamics;
 pub mod env;
 pub mod envs;

@@ -9,7 +9,7 @@ use serde::{Deserialize, Serialize};
 use toml::{Table, Value};
 
 use crate::policy::{Method, OffPolicy, OffPolicyReward, Online, Optimizer, OptimizerKind, PolicySpec, Reward};
-use crate::tables::{DemosConfig, EnvSpec, EvalConfig, PolicyConfig, RolloutConfig};
+use crate::tables::{DemosConfig, EnvSpec, EvalConfig, LearnerConfig, PolicyConfig, RolloutConfig};
 use crate::{AlgoKind, JobKind, JobSpec, SpecError};
 
 pub(crate) fn parse(text: &str) -> Result<JobSpec, SpecError> {
@@ -82,6 +82,7 @@ fn readers_of(key: &str) -> Option<(&'static [AlgoKind], &'static str)> {
             "a dynamics fit reads logs, not an environment",
         ),
         "rollout" | "eval" | "policy" | "demos" => (&POLICY_ALGOS, "this job learns no policy by acting in an environment"),
+        "learner" => (&POLICY_ALGOS, "a dynamics fit and MaxEnt's tabular solve run on the server's CPU"),
         "bc" => (&POLICY_ALGOS, "this job learns no policy to clone into"),
         "sac" | "replay" => {
             (&OFF_POLICY_ALGOS, "only off-policy jobs read it (algo = \"rl\" with optimizer = \"sac\", sqil, dac or iq_learn)")
@@ -113,7 +114,7 @@ fn refuse_foreign_tables(algo: AlgoKind, table: &Table) -> Result<(), SpecError>
 
 /// Every top-level key a job file can have (besides `algo`), in the order
 /// a person writes them: the scalars, then the tables.
-const TOP_LEVEL_KEYS: [&str; 26] = [
+const TOP_LEVEL_KEYS: [&str; 27] = [
     "name",
     "seed",
     "optimizer",
@@ -123,6 +124,7 @@ const TOP_LEVEL_KEYS: [&str; 26] = [
     "train",
     "eval",
     "policy",
+    "learner",
     "demos",
     "bc",
     "ppo",
@@ -205,6 +207,8 @@ struct SharedTables {
     #[serde(default)]
     policy: PolicyConfig,
     #[serde(default)]
+    learner: LearnerConfig,
+    #[serde(default)]
     demos: Option<DemosConfig>,
 }
 
@@ -221,7 +225,15 @@ fn parse_policy(algo: AlgoKind, mut table: Table) -> Result<PolicySpec, SpecErro
         Method::Online(parse_online(algo, &mut table)?)
     };
     let shared: SharedTables = deserialize_at(Value::Table(table), "")?;
-    Ok(PolicySpec { env: shared.env, rollout: shared.rollout, eval: shared.eval, policy: shared.policy, demos: shared.demos, method })
+    Ok(PolicySpec {
+        env: shared.env,
+        rollout: shared.rollout,
+        eval: shared.eval,
+        policy: shared.policy,
+        learner: shared.learner,
+        demos: shared.demos,
+        method,
+    })
 }
 
 /// `optimizer = "sac"`: the off-policy learner.
@@ -370,6 +382,9 @@ fn write_policy(t: &mut Table, p: &PolicySpec) {
     }
     put(t, "eval", &p.eval);
     put(t, "policy", &p.policy);
+    if p.learner != LearnerConfig::default() {
+        put(t, "learner", &p.learner);
+    }
     match &p.method {
         Method::Bc(bc) => put(t, "bc", bc),
         Method::OffPolicy(o) => {

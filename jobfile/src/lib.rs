@@ -49,7 +49,7 @@ pub use algo::{
 };
 pub use irl_core::envs::Termination;
 pub use policy::{Method, OffPolicy, OffPolicyReward, Online, Optimizer, OptimizerKind, PolicySpec, Reward};
-pub use tables::{DemosConfig, EnvSpec, EvalConfig, PolicyConfig, RolloutConfig, TrainConfig};
+pub use tables::{DemosConfig, EnvSpec, EvalConfig, LearnerConfig, PolicyConfig, RolloutConfig, TrainConfig};
 
 /// An error in a job file, naming the field (`ppo.learning_rate`, `env.id`).
 #[derive(Clone, Debug, PartialEq, thiserror::Error)]

@@ -30,6 +30,8 @@ pub struct PolicySpec {
     pub eval: EvalConfig,
     /// `[policy]`: the policy and value networks.
     pub policy: PolicyConfig,
+    /// `[learner]`: the device the server trains them on.
+    pub learner: crate::LearnerConfig,
     /// The demonstrations: required by BC and the learned rewards, and by a
     /// BC warm start.
     pub demos: Option<DemosConfig>,

@@ -401,6 +401,19 @@ impl EvalConfig {
     }
 }
 
+/// `[learner]`: where the server trains this job's networks.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LearnerConfig {
+    /// `"auto"` (the first CUDA device the server's libtorch sees, else the
+    /// CPU), `"cpu"`, `"cuda"` or `"cuda:N"`. Unsaid: the server's
+    /// `--device` (auto unless told). A job that asks for a device the
+    /// server does not have is refused when it is submitted. Workers act on
+    /// the CPU whatever this says.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub device: Option<irl_core::device::DeviceChoice>,
+}
+
 /// `[policy]`: the policy and value networks.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]

@@ -103,7 +103,7 @@ fn tables_of_other_algorithms_are_refused_saying_whose_they_are() {
 
 #[test]
 fn a_mistyped_top_level_key_names_every_key_the_job_reads_and_the_nearest() {
-    let every = "algo, name, seed, optimizer, env, rollout, train, eval, policy, demos, bc, ppo, trpo, a2c, reinforce, gail";
+    let every = "algo, name, seed, optimizer, env, rollout, train, eval, policy, learner, demos, bc, ppo, trpo, a2c, reinforce, gail";
     for (text, typo, meant) in [
         (format!("{GOOD}[trian]\nmax_iterations = 3\n"), "trian", "train"),
         (format!("sed = 1\n{GOOD}"), "sed", "seed"),
@@ -580,4 +580,24 @@ fn an_encoder_that_cannot_read_the_frames_is_refused_by_name() {
     assert_eq!(err(&custom("{ channels = 0, kernel = 5, stride = 3 }")).field, "policy.encoder.layers[0].channels");
     assert_eq!(err(&custom("")).field, "policy.encoder.layers");
     assert_eq!(err(&job("encoder = \"huge\"")).field, "policy.encoder");
+}
+
+#[test]
+fn a_job_names_its_learner_device_and_only_policy_jobs_may() {
+    use irl_core::device::DeviceChoice;
+    let unsaid = JobSpec::parse(GOOD).unwrap();
+    assert_eq!(unsaid.policy().unwrap().learner.device, None, "unsaid: the server's --device");
+    assert!(!unsaid.to_toml().contains("[learner]"), "an unsaid device is not written as one");
+    for (text, device) in [("auto", DeviceChoice::Auto), ("cpu", DeviceChoice::Cpu), ("cuda", DeviceChoice::Cuda(0)), ("cuda:3", DeviceChoice::Cuda(3))] {
+        let spec = JobSpec::parse(&format!("{GOOD}[learner]\ndevice = \"{text}\"\n")).unwrap();
+        assert_eq!(spec.policy().unwrap().learner.device, Some(device));
+        assert_eq!(JobSpec::parse(&spec.to_toml()).unwrap(), spec, "spec.toml reads back");
+    }
+    let bad = err(&format!("{GOOD}[learner]\ndevice = \"gpu\"\n"));
+    assert_eq!(bad.field, "learner.device");
+    assert!(bad.message.contains("auto, cpu, cuda or cuda:N"), "{}", bad.message);
+    assert_eq!(err(&format!("{GOOD}[learner]\ndevise = \"cpu\"\n")).field, "learner.devise");
+    let maxent = err("algo = \"maxent\"\n[env]\nid = \"GridWorld-v0\"\n[learner]\ndevice = \"cpu\"\n");
+    assert_eq!(maxent.field, "learner");
+    assert!(maxent.message.contains("CPU"), "{}", maxent.message);
 }

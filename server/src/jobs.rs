@@ -9,6 +9,7 @@ use std::sync::{Arc, Mutex};
 
 use dashmap::DashMap;
 use irl_core::demos::Demos;
+use irl_core::device::DeviceChoice;
 use irl_core::dynamics::DynamicsModel;
 use irl_jobfile::{AlgoKind, JobKind, JobSpec, SpecError};
 use irl_proto::v1 as pb;
@@ -146,6 +147,8 @@ pub(crate) struct JobManager {
     next_id: AtomicU64,
     runtime: tokio::runtime::Handle,
     limits: Limits,
+    /// `irl-server --device`: where a job without `[learner] device` trains.
+    device: DeviceChoice,
     /// Cancelled on server shutdown; every job's `cancel` is its child.
     shutdown: CancellationToken,
     trainers: Mutex<Vec<std::thread::JoinHandle<()>>>,
@@ -202,7 +205,7 @@ impl JobManager {
         hub: Arc<Hub>,
         data_dir: PathBuf,
         runtime: tokio::runtime::Handle,
-        limits: Limits,
+        (limits, device): (Limits, DeviceChoice),
         resume: bool,
     ) -> Result<Arc<Self>, StoreError> {
         let holder = std::env::args().next().map(|a| a.rsplit('/').next().unwrap_or_default().to_string()).unwrap_or_default();
@@ -230,6 +233,7 @@ impl JobManager {
             next_id: AtomicU64::new(highest),
             runtime,
             limits,
+            device,
             shutdown: CancellationToken::new(),
             trainers: Mutex::new(Vec::new()),
             admitting: Mutex::new(0),
@@ -372,6 +376,7 @@ impl JobManager {
             prepare(&spec, uploads.demos.as_ref().map(Staged::path), &model_bytes)?
         };
         prepared.transferred_reward = self.transferred_reward(&spec, uploads.reward.as_ref(), prepared.env_model.as_ref())?;
+        self.learner_device(&spec)?;
         if prepared.episode_message_bytes > self.limits.max_message_bytes as u64 {
             return Err(SubmitError::Limit(format!(
                 "env.max_episode_steps: an episode is a trajectory message of up to {:.1} MB, over this server's limit of {:.1} MB (irl-server --max-message-mb)",
@@ -380,6 +385,18 @@ impl JobManager {
             )));
         }
         self.start(spec, prepared, &uploads, model_bytes)
+    }
+
+    /// Where the job's networks train: its `[learner] device`, else the
+    /// server's `--device`, on this machine; refused naming the field when
+    /// the machine has no such device (a GPU job on a CPU server).
+    fn learner_device(&self, spec: &JobSpec) -> Result<tch::Device, SubmitError> {
+        let asked = spec.policy().and_then(|p| p.learner.device);
+        let (field, choice) = match asked {
+            Some(choice) => ("learner.device", choice),
+            None => ("--device", self.device),
+        };
+        choice.resolve().map_err(|e| SubmitError::Spec(SpecError::new(field, format!("\"{choice}\": {e}"))))
     }
 
     /// Refuses an upload of `bytes` over this server's limit (from its
@@ -552,6 +569,7 @@ impl JobManager {
         resume: bool,
     ) -> Result<(), SubmitError> {
         let id = job.id.clone();
+        let device = self.learner_device(&spec)?;
         let interventions = open_interventions(&spec, &job.dir, prepared.env_model.as_ref())?;
         if let Some(i) = &interventions {
             let _ = job.interventions.set(i.clone());
@@ -566,6 +584,7 @@ impl JobManager {
             cancel: job.cancel.clone(),
             shutdown: self.shutdown.clone(),
             resume,
+            device,
             report: reporter(job.clone(), self.store.clone()),
             interventions,
             baselines: Some(training::baselines::Baselines::new(self.data_dir.join("baselines"))),

@@ -107,6 +107,9 @@ pub struct ServerOptions {
     pub metrics_listen: Option<std::net::SocketAddr>,
     /// Where to serve the web console; None: nowhere.
     pub http_listen: Option<std::net::SocketAddr>,
+    /// Where a job that does not say (`[learner] device`) trains; checked
+    /// by `irl-server` before it listens.
+    pub device: irl_core::device::DeviceChoice,
 }
 
 /// The server's TLS material, PEM bytes.
@@ -155,7 +158,7 @@ pub async fn serve_with_options(
     if max_connections < limits.max_connections {
         tracing::warn!(max_connections, "the file-descriptor limit (ulimit -n) lowers --max-connections");
     }
-    let jobs = JobManager::open(hub.clone(), data_dir, tokio::runtime::Handle::current(), limits.clone(), options.resume_jobs)?;
+    let jobs = JobManager::open(hub.clone(), data_dir, tokio::runtime::Handle::current(), (limits.clone(), options.device), options.resume_jobs)?;
     let heartbeat = options.heartbeat.unwrap_or(std::time::Duration::from_secs(10));
     if let Some(addr) = options.metrics_listen {
         let listener = TcpListener::bind(addr).await.map_err(|e| anyhow::anyhow!("--metrics-listen {addr}: {e}"))?;

@@ -86,6 +86,17 @@ struct Args {
     /// workers usually share the machine: more threads mostly spin.
     #[arg(long, default_value_t = 1)]
     torch_threads: i32,
+    /// Where jobs train their networks unless their `[learner] device`
+    /// says: auto (the first CUDA device libtorch sees, else the CPU), cpu,
+    /// cuda or cuda:N. Checked at start: asking for a GPU this machine does
+    /// not have (or libtorch's CUDA libraries, see IRL_CUDA=1 in
+    /// scripts/setup.sh) is an error. Workers act on the CPU.
+    #[arg(long, default_value = "auto", env = "IRL_DEVICE")]
+    device: irl_core::device::DeviceChoice,
+    /// Print the device --device resolves to on this machine (`cpu`,
+    /// `cuda:0`) and exit: 0 if it is there, 1 saying why not.
+    #[arg(long)]
+    print_device: bool,
 }
 
 /// An ordinary start-up error (a bad flag, a port in use) is one line on
@@ -99,14 +110,20 @@ async fn main() {
 }
 
 async fn run(args: Args) -> anyhow::Result<()> {
+    let device = || args.device.resolve().map_err(|e| anyhow::anyhow!("--device {}: {e}", args.device));
+    if args.print_device {
+        println!("{}", irl_core::device::device_name(device()?));
+        return Ok(());
+    }
     irl_plumbing::logging::init(args.log_format, "info");
     if args.torch_threads < 1 {
         anyhow::bail!("--torch-threads: must be at least 1");
     }
     tch::set_num_threads(args.torch_threads);
-    // Every flag is checked, every file read and the data directory found
-    // free before the port is taken (and `listening` printed).
+    // Every flag is checked, every file read, the device found and the data
+    // directory found free before the port is taken (and `listening` printed).
     let options = options(&args)?;
+    let device = device()?;
     drop(irl_plumbing::lock::DirLock::acquire(&args.data_dir, "irl-server").map_err(|e| anyhow::anyhow!("--data-dir: {e}"))?);
     let listener = tokio::net::TcpListener::bind(args.listen).await.with_context(|| format!("cannot listen on {}", args.listen))?;
     let addr = listener.local_addr()?;
@@ -114,6 +131,7 @@ async fn run(args: Args) -> anyhow::Result<()> {
     if args.print_address {
         println!("listening on {addr}");
     }
+    log_device(args.device, device);
     // Ctrl-C or SIGTERM (what `docker stop` and Kubernetes send): stop
     // accepting calls, report NotServing, and exit cleanly.
     let mut terminate = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()).context("cannot watch SIGTERM")?;
@@ -125,6 +143,17 @@ async fn run(args: Args) -> anyhow::Result<()> {
         info!("shutting down");
     };
     irl_server::serve_with_options(listener, args.data_dir, options, shutdown).await
+}
+
+/// Where jobs train by default, and, when `auto` fell back to the CPU for
+/// want of libtorch's CUDA library, why it did not load.
+fn log_device(asked: irl_core::device::DeviceChoice, device: tch::Device) {
+    let name = irl_core::device::device_name(device);
+    let fell_back = asked == irl_core::device::DeviceChoice::Auto && device == tch::Device::Cpu;
+    match fell_back.then(irl_core::device::cuda_devices).and_then(Result::err) {
+        Some(why) => info!(device = %name, no_cuda = %why, "jobs without [learner] device train here"),
+        None => info!(device = %name, "jobs without [learner] device train here"),
+    }
 }
 
 /// Why a --listen address is not one.
@@ -182,6 +211,7 @@ fn options(args: &Args) -> anyhow::Result<irl_server::ServerOptions> {
         resume_jobs: true,
         metrics_listen: args.metrics_listen,
         http_listen: args.http_listen,
+        device: args.device,
     })
 }
 

@@ -105,10 +105,24 @@ fn bad_job_files_are_refused_with_the_field_named() {
     assert_eq!(status.code(), tonic::Code::InvalidArgument);
     assert!(status.message().contains("ppo.learning_rate"), "{}", status.message());
 
-    // ... and still serves: a good job runs to the end.
-    let job = write(tmp.path(), "good.toml", PPO_JOB);
-    let id = ok(server.irl(&["submit", job.to_str().unwrap()]), "good job").trim().to_string();
-    ok(server.irl(&["watch", &id, "--json"]), "watch good job");
+    // A GPU job on a server without one is refused naming the field (where
+    // this machine has a GPU, the case is moot); a bad device string is a
+    // job-file error like any other.
+    let gpu = PPO_JOB.to_string() + "[learner]\ndevice = \"cuda:0\"\n";
+    if !std::process::Command::new(bin("irl-server")).args(["--print-device", "--device", "cuda:0"]).output().unwrap().status.success() {
+        let stderr = fails(server.irl(&["submit", write(tmp.path(), "gpu.toml", &gpu).to_str().unwrap()]), "a GPU job");
+        assert!(stderr.contains("learner.device") && stderr.contains("CUDA is not available"), "{stderr}");
+    }
+    let typo = PPO_JOB.to_string() + "[learner]\ndevice = \"gpu\"\n";
+    let stderr = fails(server.irl(&["submit", write(tmp.path(), "typo.toml", &typo).to_str().unwrap()]), "device gpu");
+    assert!(stderr.contains("learner.device") && stderr.contains("auto, cpu, cuda or cuda:N"), "{stderr}");
+
+    // ... and still serves: a good job runs to the end, on the device it
+    // asked for.
+    let good = PPO_JOB.to_string() + "[learner]\ndevice = \"cpu\"\n";
+    let (_, out) = server.run_job(tmp.path(), "good", &good, &[]);
+    assert_eq!(read_json(&out.join("summary.json"))["device"], "cpu");
+    assert!(std::fs::read_to_string(out.join("spec.toml")).unwrap().contains("[learner]\ndevice = \"cpu\""));
 }
 
 #[test]

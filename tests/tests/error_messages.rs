@@ -184,4 +184,17 @@ fn start_up_errors_are_one_line_without_a_backtrace() {
     assert!(!refused.status.success());
     let e = String::from_utf8(refused.stderr).unwrap();
     assert!(e.contains("'127.0.0.1' is not an address: give an IP address and port such as 127.0.0.1:50051"), "{e}");
+
+    // The device: this machine's, printed; a GPU it lacks, refused before
+    // the port is taken, saying why (the loader's words, or no driver).
+    let cpu = Command::new(bin("irl-server")).args(["--print-device", "--device", "cpu"]).output().unwrap();
+    assert_eq!((cpu.status.code(), String::from_utf8(cpu.stdout).unwrap().as_str()), (Some(0), "cpu\n"));
+    let gpu = Command::new(bin("irl-server")).args(["--print-device", "--device", "cuda:63"]).output().unwrap();
+    if !gpu.status.success() {
+        let e = run("irl-server", &["--data-dir", data, "--device", "cuda:63", "--print-address"]);
+        assert!(e.starts_with("error: --device cuda:63: "), "{e}");
+        assert!(e.contains("CUDA is not available") || e.contains("CUDA device(s)"), "{e}");
+        assert!(!e.contains("listening"), "{e}");
+        assert_reads_well(&e, "irl-server --device");
+    }
 }

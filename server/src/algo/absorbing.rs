@@ -137,20 +137,22 @@ pub(crate) struct FlaggedRows {
 }
 
 impl FlaggedRows {
-    pub(crate) fn of(rows: &AbsorbingRows, action_dim: usize) -> Self {
+    /// The rows as tensors on `device`.
+    pub(crate) fn of(rows: &AbsorbingRows, action_dim: usize, device: tch::Device) -> Self {
         let n = rows.len(action_dim) as i64;
         Self {
-            obs: Tensor::from_slice(&rows.obs).view([n, -1]),
-            actions: Tensor::from_slice(&rows.actions).view([n, action_dim as i64]),
-            next_obs: Tensor::from_slice(&rows.next_obs).view([n, -1]),
-            real: Tensor::from_slice(&rows.real),
+            obs: Tensor::from_slice(&rows.obs).view([n, -1]).to_device(device),
+            actions: Tensor::from_slice(&rows.actions).view([n, action_dim as i64]).to_device(device),
+            next_obs: Tensor::from_slice(&rows.next_obs).view([n, -1]).to_device(device),
+            real: Tensor::from_slice(&rows.real).to_device(device),
         }
     }
 
-    /// SAC's minibatch of these rows with `rewards` (`[n]`): no row is
-    /// terminal (an episode's end leads to s_a), and the actor steps on the
-    /// real rows only.
+    /// SAC's minibatch of these rows with `rewards` (`[n]`, moved to the
+    /// rows' device): no row is terminal (an episode's end leads to s_a),
+    /// and the actor steps on the real rows only.
     pub(crate) fn into_batch(self, rewards: Tensor) -> SacBatch {
+        let rewards = rewards.to_device(self.obs.device());
         SacBatch {
             terminals: rewards.zeros_like(),
             rewards,

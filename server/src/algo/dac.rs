@@ -61,9 +61,10 @@ impl OffPolicyObjective for DacObjective {
     /// rows against them.
     fn update(&mut self, sac: &mut Sac, actor: &PolicyNet, replay: Replay) -> Result<SacStats, AlgoError> {
         let (n, obs_dim, action_dim) = (replay.batch_size, replay.obs_dim, replay.action_dim);
-        let t = FlaggedRows::of(&absorbing_rows(&replay.buffer.sample(replay.rng, n), obs_dim, action_dim), action_dim);
+        let flagged = |rows| FlaggedRows::of(&absorbing_rows(&rows, obs_dim, action_dim), action_dim, replay.device);
+        let t = flagged(replay.buffer.sample(replay.rng, n));
         if sac.updates().is_multiple_of(self.dac.config.update_every) {
-            let d = FlaggedRows::of(&absorbing_rows(&self.demos.sample(replay.rng, n), obs_dim, action_dim), action_dim);
+            let d = flagged(self.demos.sample(replay.rng, n));
             self.stats = self.dac.update(&input(&d), &input(&t))?;
         }
         let rewards = self.dac.reward(&t.obs, &t.actions);

@@ -55,8 +55,8 @@ impl OffPolicyObjective for IqLearn {
         let mut expert = vec![0f32; replay_rows];
         expert.resize(rows.env_rewards.len(), 1.0);
         // No reward: the critic loss below takes the TD loss's place.
-        let batch = SacBatch::of(&rows, (replay.obs_dim, replay.action_dim), &vec![0f32; expert.len()]);
-        let expert = Tensor::from_slice(&expert);
+        let batch = SacBatch::of(&rows, (replay.obs_dim, replay.action_dim), &vec![0f32; expert.len()], replay.device);
+        let expert = Tensor::from_slice(&expert).to_device(replay.device);
         let config = &self.config;
         sac.update_with_critic_loss(actor, &batch, |sac, actor, b, alpha| critic_loss(config, sac, actor, b, &expert, alpha))
     }

@@ -178,6 +178,8 @@ pub(crate) struct Replay<'a> {
     pub(crate) batch_size: usize,
     pub(crate) obs_dim: usize,
     pub(crate) action_dim: usize,
+    /// Where the learner's tensors live: the minibatch is moved there.
+    pub(crate) device: tch::Device,
 }
 
 /// What an off-policy job's SAC optimizes: how each update's minibatch is

@@ -53,17 +53,17 @@ pub(crate) struct SacBatch {
 }
 
 impl SacBatch {
-    /// Sampled transitions as tensors, with `rewards` (one per row; the
-    /// method's, not necessarily the environment's).
-    pub(crate) fn of(t: &Transitions, (obs_dim, action_dim): (usize, usize), rewards: &[f32]) -> Self {
+    /// Sampled transitions as tensors on `device`, with `rewards` (one per
+    /// row; the method's, not necessarily the environment's).
+    pub(crate) fn of(t: &Transitions, (obs_dim, action_dim): (usize, usize), rewards: &[f32], device: tch::Device) -> Self {
         let n = t.env_rewards.len() as i64;
-        let rows = |v: &[f32], width: usize| Tensor::from_slice(v).view([n, width as i64]);
+        let rows = |v: &[f32], width: usize| Tensor::from_slice(v).view([n, width as i64]).to_device(device);
         Self {
             obs: rows(&t.obs, obs_dim),
             actions: rows(&t.actions, action_dim),
-            rewards: Tensor::from_slice(rewards),
+            rewards: Tensor::from_slice(rewards).to_device(device),
             next_obs: rows(&t.next_obs, obs_dim),
-            terminals: Tensor::from_slice(&t.terminals),
+            terminals: Tensor::from_slice(&t.terminals).to_device(device),
             policy_rows: None,
         }
     }
@@ -75,7 +75,7 @@ pub(crate) struct EnvReward;
 impl OffPolicyObjective for EnvReward {
     fn update(&mut self, sac: &mut Sac, actor: &PolicyNet, replay: Replay) -> Result<SacStats, AlgoError> {
         let sampled = replay.buffer.sample(replay.rng, replay.batch_size);
-        sac.update(actor, &SacBatch::of(&sampled, (replay.obs_dim, replay.action_dim), &sampled.env_rewards))
+        sac.update(actor, &SacBatch::of(&sampled, (replay.obs_dim, replay.action_dim), &sampled.env_rewards, replay.device))
     }
 }
 
@@ -181,6 +181,11 @@ impl Sac {
     /// Gradient steps taken so far.
     pub(crate) fn updates(&self) -> u64 {
         self.updates
+    }
+
+    /// Where its networks live (the actor's device).
+    pub(crate) fn device(&self) -> tch::Device {
+        self.critic_vs.device()
     }
 
     /// Updates from now on shift each frame of s and s' by up to `pad`
@@ -497,11 +502,40 @@ mod tests {
         assert_eq!(first.critic_loss, again.critic_loss, "the same seeds give the same update");
     }
 
+    /// Where the update-rate measurements run: IRL_BENCH_DEVICE (`cpu`,
+    /// the default; `cuda`, ...: bench/gpu_check.sh sets it), and how a
+    /// line names it.
+    fn bench_device() -> (Device, String) {
+        let asked = std::env::var("IRL_BENCH_DEVICE").unwrap_or_else(|_| "cpu".into());
+        let choice: irl_core::device::DeviceChoice = asked.parse().unwrap_or_else(|e| panic!("IRL_BENCH_DEVICE: {e}"));
+        let device = choice.resolve().unwrap_or_else(|e| panic!("IRL_BENCH_DEVICE={asked}: {e}"));
+        (device, irl_core::device::device_name(device))
+    }
+
+    /// Waits for the device's queued work (CUDA runs it asynchronously), so
+    /// that a clock read after it counts the work.
+    fn finish(device: Device) {
+        if let Device::Cuda(i) = device {
+            tch::Cuda::synchronize(i as i64);
+        }
+    }
+
+    fn on(b: SacBatch, device: Device) -> SacBatch {
+        SacBatch {
+            obs: b.obs.to_device(device),
+            next_obs: b.next_obs.to_device(device),
+            actions: b.actions.to_device(device),
+            rewards: b.rewards.to_device(device),
+            terminals: b.terminals.to_device(device),
+            policy_rows: b.policy_rows.map(|r| r.to_device(device)),
+        }
+    }
+
     /// The learner's update rate (docs/BENCHMARKS.md; bench/sac_sb3.py
     /// runs it beside SB3's): SAC updates per second on Pendulum's sizes,
     /// one libtorch thread, and where an update's time goes; with the
     /// issue's 256 x 256 networks and batches of 256, and with the SB3
-    /// comparison's 64 x 64 and 128.
+    /// comparison's 64 x 64 and 128. On IRL_BENCH_DEVICE (cpu unless set).
     ///   cargo test --release -p irl-server --lib sac_update_rate -- --ignored --nocapture
     #[test]
     #[ignore = "a measurement, not a check: run it by name"]
@@ -527,6 +561,7 @@ mod tests {
         let (frames, space) = (Space::image(64, 64, 3), Space::vector(vec![-1.0; 2], vec![1.0; 2]));
         let encoder = EncoderArch::for_space(&frames, &CnnArch::nature()).unwrap().unwrap();
         let obs_dim = frames.flat_dim();
+        let (device, device_name) = bench_device();
         for batch_size in [128, 256] {
             let arch = PolicyArch {
                 obs_dim,
@@ -539,7 +574,7 @@ mod tests {
                 squash: true,
                 encoder: Some(encoder.clone()),
             };
-            let actor_vs = nn::VarStore::new(Device::Cpu);
+            let actor_vs = nn::VarStore::new(device);
             let mut init = Pcg64::seed_from_u64(1);
             let actor = PolicyNet::new(&actor_vs.root(), &arch, &mut init);
             let config = SacConfig { critic_hidden: vec![256, 256], batch_size, ..Default::default() };
@@ -557,6 +592,7 @@ mod tests {
                 terminals: Tensor::zeros([n], (Kind::Float, Device::Cpu)),
                 policy_rows: None,
             };
+            let b = on(b, device);
             for _ in 0..3 {
                 sac.update(&actor, &b).unwrap();
             }
@@ -566,12 +602,13 @@ mod tests {
                     for _ in 0..10 {
                         sac.update(&actor, &b).unwrap();
                     }
+                    finish(device);
                     started.elapsed().as_secs_f64() / 10.0 * 1e3
                 })
                 .collect();
             ms.sort_by(f64::total_cmp);
             println!(
-                "irl SAC update, nature CNN 64x64x3 + 256x256, batch {batch_size}, 1 thread: {:.1} ms median of 5 x 10 = {:.2} updates/s",
+                "irl SAC update on {device_name}, nature CNN 64x64x3 + 256x256, batch {batch_size}, 1 thread: {:.1} ms median of 5 x 10 = {:.2} updates/s",
                 ms[2],
                 1e3 / ms[2]
             );
@@ -594,13 +631,15 @@ mod tests {
             squash: true,
             encoder: None,
         };
-        let actor_vs = nn::VarStore::new(Device::Cpu);
+        let (device, device_name) = bench_device();
+        let actor_vs = nn::VarStore::new(device);
         let mut init = Pcg64::seed_from_u64(1);
         let actor = PolicyNet::new(&actor_vs.root(), &arch, &mut init);
         let config = SacConfig { critic_hidden: vec![hidden, hidden], batch_size, ..Default::default() };
         let mut sac = Sac::new(config, &actor_vs, (3, None), &space, &mut init, 2);
         let mut b = batch(batch_size);
         b.actions = Tensor::rand([batch_size as i64, 1], (Kind::Float, Device::Cpu)) * 4.0 - 2.0;
+        let b = on(b, device);
         let median = |mut v: Vec<f64>| {
             v.sort_by(f64::total_cmp);
             v[v.len() / 2]
@@ -610,6 +649,7 @@ mod tests {
             for _ in 0..n {
                 f();
             }
+            finish(device);
             started.elapsed().as_secs_f64() / n as f64 * 1e3
         };
         for _ in 0..50 {
@@ -633,7 +673,7 @@ mod tests {
         }
         let ms = median(whole);
         println!(
-            "irl SAC update, {hidden}x{hidden}, batch {batch_size}, 1 thread: {ms:.2} ms median of 5 x 300 = {:.0} updates/s",
+            "irl SAC update on {device_name}, {hidden}x{hidden}, batch {batch_size}, 1 thread: {ms:.2} ms median of 5 x 300 = {:.0} updates/s",
             1e3 / ms
         );
         println!(

@@ -58,11 +58,11 @@ impl OffPolicyObjective for Sqil {
         let dims = (replay.obs_dim, replay.action_dim);
         let batch = if self.config.absorbing() {
             let (rows, rewards) = absorbing_minibatch(&replay_rows, &demo_rows, dims, self.discrete);
-            FlaggedRows::of(&rows, replay.action_dim).into_batch(Tensor::from_slice(&rewards))
+            FlaggedRows::of(&rows, replay.action_dim, replay.device).into_batch(Tensor::from_slice(&rewards))
         } else {
             let (from_replay, mut rows) = (replay_rows.env_rewards.len(), replay_rows);
             rows.extend(demo_rows);
-            SacBatch::of(&rows, dims, &labels(from_replay, rows.env_rewards.len()))
+            SacBatch::of(&rows, dims, &labels(from_replay, rows.env_rewards.len()), replay.device)
         };
         sac.update(actor, &batch)
     }
@@ -136,7 +136,7 @@ mod tests {
         let from_demos = sqil.config.demo_rows(8);
         let mut rows = replay.sample(&mut rng, 8 - from_demos);
         rows.extend(sqil.demos.sample(&mut rng, from_demos));
-        let batch = SacBatch::of(&rows, (1, 1), &labels(8 - from_demos, 8));
+        let batch = SacBatch::of(&rows, (1, 1), &labels(8 - from_demos, 8), tch::Device::Cpu);
         let obs: Vec<f32> = Vec::try_from(batch.obs.view([-1])).unwrap();
         let rewards: Vec<f32> = Vec::try_from(batch.rewards).unwrap();
         assert_eq!(obs, vec![1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 2.0, 2.0]);
@@ -173,7 +173,7 @@ mod tests {
         assert_eq!(rewards, vec![0.0, 0.0, 0.0, 1.0, 1.0]);
 
         // As SAC takes them: nothing terminal, so the goal bootstraps.
-        let batch = FlaggedRows::of(&rows, 1).into_batch(Tensor::from_slice(&rewards));
+        let batch = FlaggedRows::of(&rows, 1, tch::Device::Cpu).into_batch(Tensor::from_slice(&rewards));
         let terminals: Vec<f32> = Vec::try_from(&batch.terminals).unwrap();
         assert_eq!(terminals, vec![0.0; 5]);
         assert_eq!(batch.obs.size(), vec![5, 2]);

@@ -115,9 +115,9 @@ pub(crate) struct TransferredSac(pub(crate) Transferred);
 impl OffPolicyObjective for TransferredSac {
     fn update(&mut self, sac: &mut Sac, actor: &PolicyNet, replay: Replay) -> Result<SacStats, AlgoError> {
         let sampled = replay.buffer.sample(replay.rng, replay.batch_size);
-        let batch = SacBatch::of(&sampled, (replay.obs_dim, replay.action_dim), &sampled.env_rewards);
+        let batch = SacBatch::of(&sampled, (replay.obs_dim, replay.action_dim), &sampled.env_rewards, replay.device);
         let rewards = self.0.rewards(&batch.obs, &batch.actions, &batch.next_obs, &batch.terminals)?;
-        sac.update(actor, &SacBatch { rewards: Tensor::from_slice(&rewards), ..batch })
+        sac.update(actor, &SacBatch { rewards: Tensor::from_slice(&rewards).to_device(replay.device), ..batch })
     }
 
     fn reward_file(&self, _sac: &Sac, _actor: (&PolicyArch, &nn::VarStore)) -> Result<Option<Vec<u8>>, AlgoError> {

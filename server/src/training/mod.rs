@@ -60,6 +60,10 @@ pub(crate) struct JobContext {
     pub(crate) shutdown: CancellationToken,
     /// Continue from the newest readable checkpoint, if there is one.
     pub(crate) resume: bool,
+    /// Where a policy job's networks and batches live (`[learner] device`
+    /// or `irl-server --device`, resolved): every tensor of its training is
+    /// made there; what goes to workers and files is moved to the CPU.
+    pub(crate) device: tch::Device,
     /// Called with every progress change.
     pub(crate) report: Box<dyn Fn(&JobProgress) + Send>,
     /// What people flew of it (Pilot): joins the expert data as it grows.

@@ -30,7 +30,6 @@ use irl_core::trajectory::Segment;
 use irl_jobfile::{IqMode, OffPolicy, OffPolicyReward};
 use rand::SeedableRng;
 use rand_pcg::Pcg64;
-use tch::Device;
 use tracing::info;
 
 use super::TrainError;
@@ -188,7 +187,7 @@ impl OffPolicyLearner {
     /// An iteration's learning, taken into the job's counters and progress.
     fn took(&self, job: &mut JobCore, iteration: u64, done: OffPolicyIteration) -> Iteration {
         job.phases = PhaseSeconds { evaluation: 0.0, checkpoint: job.phases.checkpoint, ..done.phases };
-        let batch = Batch::from_segments(&done.segments, job.shape.obs_dim, &job.shape.action_space, Device::Cpu);
+        let batch = Batch::from_segments(&done.segments, job.shape.obs_dim, &job.shape.action_space, job.ctx.device);
         let episodes_ended = done.segments.iter().filter(|s| s.terminated || s.truncated).count();
         job.counters.trajectories_accepted += done.segments.len() as u64;
         let p = &mut job.counters.progress;
@@ -375,6 +374,7 @@ impl OffPolicyLearner {
             batch_size: self.config.sac.batch_size,
             obs_dim: self.obs_dim,
             action_dim: self.action_dim,
+            device: self.sac.device(),
         };
         Ok(self.objective.update(&mut self.sac, actor, replay)?)
     }

@@ -15,7 +15,6 @@ use irl_core::Segment;
 use irl_core::seed::SeedStream;
 use irl_core::stats::mean_std;
 use irl_jobfile::Online;
-use tch::Device;
 use tracing::info;
 
 use super::TrainError;
@@ -107,7 +106,7 @@ impl OnPolicy {
         let steps: usize = stretches.iter().map(Segment::len).sum();
         // The demos' rows of the expert batch (the job let go of their
         // episodes), then all the stretches.
-        let joined = Batch::from_segments(&stretches, job.shape.obs_dim, &job.shape.action_space, Device::Cpu);
+        let joined = Batch::from_segments(&stretches, job.shape.obs_dim, &job.shape.action_space, job.ctx.device);
         job.expert = Some(match &job.expert {
             Some(expert) => expert.keep_then(job.demo_segments, &joined),
             None => joined,
@@ -171,7 +170,7 @@ fn collect(job: &mut JobCore, iteration: u64) -> Result<Collected, TrainError> {
     job.counters.trajectories_accepted += results.iter().map(|r| r.segments.len() as u64).sum::<u64>();
     let segments: Vec<Segment> = results.into_iter().flat_map(|r| r.segments).collect();
     let episodes_ended = segments.iter().filter(|s| s.terminated || s.truncated).count();
-    let batch = Batch::from_segments(&segments, job.shape.obs_dim, &job.shape.action_space, Device::Cpu);
+    let batch = Batch::from_segments(&segments, job.shape.obs_dim, &job.shape.action_space, job.ctx.device);
     job.counters.progress.env_steps += batch.len() as u64;
     job.counters.progress.iteration = iteration;
     Ok(Collected { batch, episodes_ended, policy_lag: None })

@@ -259,7 +259,7 @@ impl<'a> PolicyJob<'a> {
     /// Builds the job's environments (to size the networks), networks and
     /// mode; nothing runs yet.
     pub(crate) fn new(ctx: &'a JobContext, spec: &'a PolicySpec, rollouts: &'a dyn Rollouts) -> Result<Self, TrainError> {
-        let device = Device::Cpu;
+        let device = ctx.device;
         let env = spec.check_model(ctx.env_model.as_ref().map(|(model, _)| model))?;
         let (obs_dim, action_space) = (env.observation_space().flat_dim(), env.action_space().clone());
         let eval_env = spec.eval.env.as_ref().map(|e| e.make("eval.env", None)).transpose()?;
@@ -529,12 +529,12 @@ impl<'a> PolicyJob<'a> {
     /// reward file it exports.
     fn compare_rewards(&self, final_segments: &[Segment], reward_file: Option<&[u8]>) -> Result<RewardComparison, TrainError> {
         let job = &self.job;
-        let held_out = || Batch::from_segments(final_segments, job.shape.obs_dim, &job.shape.action_space, Device::Cpu);
+        let held_out = || Batch::from_segments(final_segments, job.shape.obs_dim, &job.shape.action_space, job.ctx.device);
         let (spec, seed, action_space) = (job.spec, job.ctx.spec.seed, &job.shape.action_space);
         Ok(match (self.mode.reward_learner(), reward_file) {
             (Some(learner), _) => compare_rewards(spec, seed, &Learner(learner), &held_out(), action_space)?,
             (None, Some(bytes)) => {
-                let (_, learned) = LearnedReward::from_bytes(bytes, Device::Cpu).map_err(AlgoError::from)?;
+                let (_, learned) = LearnedReward::from_bytes(bytes, job.ctx.device).map_err(AlgoError::from)?;
                 compare_rewards(spec, seed, &ExportedReward(learned), &held_out(), action_space)?
             }
             (None, None) => RewardComparison::default(),
@@ -573,7 +573,8 @@ impl JobCore<'_> {
         self.counters.progress.random_return = self.random_return()?;
         self.counters.progress.expert_return = self.expert_return.unwrap_or(0.0);
         self.counters.progress.has_normalized_return = self.expert_return.is_some();
-        info!(job_id = %self.ctx.id, random_return = self.counters.progress.random_return, expert_return = ?self.expert_return, "training starts");
+        let device = irl_core::device::device_name(self.ctx.device);
+        info!(job_id = %self.ctx.id, %device, random_return = self.counters.progress.random_return, expert_return = ?self.expert_return, "training starts");
         if let Some(config) = self.spec.cloning() {
             let demos = self.expert.as_ref().ok_or(TrainError::Missing("behavioural cloning needs demonstrations"))?;
             // Cloning sees only the demos: their statistics start the normalizer.
@@ -875,6 +876,7 @@ impl JobCore<'_> {
             job_id: self.ctx.id.clone(),
             algo: self.spec.algo().name().into(),
             env_id: self.spec.env.id.clone(),
+            device: irl_core::device::device_name(self.ctx.device),
             iterations: p.iteration,
             env_steps: p.env_steps,
             wall_seconds: p.wall_seconds,

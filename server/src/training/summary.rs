@@ -7,7 +7,6 @@ use std::collections::BTreeMap;
 use irl_core::{Env, Space};
 use irl_jobfile::PolicySpec;
 use serde::Serialize;
-use tch::Device;
 
 use irl_core::nets::LearnedReward;
 
@@ -21,6 +20,11 @@ pub(crate) struct Summary {
     pub(crate) job_id: String,
     pub(crate) algo: String,
     pub(crate) env_id: String,
+    /// Where the networks trained (`cpu`, `cuda:0`): the job's
+    /// `[learner] device`, or the server's `--device`, resolved. Empty for
+    /// the jobs that always run on the CPU (maxent, dynamics).
+    #[serde(skip_serializing_if = "String::is_empty")]
+    pub(crate) device: String,
     pub(crate) iterations: u64,
     pub(crate) env_steps: u64,
     pub(crate) wall_seconds: f64,
@@ -174,7 +178,7 @@ fn epic_against_truth(env: &dyn Env, learner: &dyn RewardView, all: &Batch, acti
     let (obs, actions, next_obs, dones) = (to_vec(&all.obs), to_vec(&all.actions), to_vec(&all.next_obs), to_vec(&all.dones));
     let transitions = Transitions { obs: &obs, actions: &actions, next_obs: &next_obs, dones: &dones, obs_dim };
     let mut learned = |r: &Rows| {
-        let batch = Batch::from_rows(&r.obs, &r.actions, obs_dim, action_space, Device::Cpu);
+        let batch = Batch::from_rows(&r.obs, &r.actions, obs_dim, action_space, all.obs.device());
         learner.epic_reward(&batch).into_iter().map(f64::from).collect()
     };
     let truth = |o: &[f32], a: &[f32]| env.reward_function(o, a).unwrap_or(0.0);

@@ -317,6 +317,7 @@ impl Job {
             cancel: self.cancel.clone(),
             shutdown: self.shutdown.clone(),
             resume,
+            device: tch::Device::Cpu,
             report: Box::new(move |p| progress.lock().unwrap().push(*p)),
             interventions: None,
             baselines: None,
