@@ -172,7 +172,9 @@ mod tests {
 
     #[test]
     fn device_strings_parse_and_print_back() {
-        for (text, choice) in [("auto", DeviceChoice::Auto), ("cpu", DeviceChoice::Cpu), ("cuda:0", DeviceChoice::Cuda(0)), ("cuda:7", DeviceChoice::Cuda(7))] {
+        for (text, choice) in
+            [("auto", DeviceChoice::Auto), ("cpu", DeviceChoice::Cpu), ("cuda:0", DeviceChoice::Cuda(0)), ("cuda:7", DeviceChoice::Cuda(7))]
+        {
             assert_eq!(text.parse::<DeviceChoice>(), Ok(choice));
             assert_eq!(choice.to_string(), text);
         }

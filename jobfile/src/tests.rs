@@ -588,7 +588,9 @@ fn a_job_names_its_learner_device_and_only_policy_jobs_may() {
     let unsaid = JobSpec::parse(GOOD).unwrap();
     assert_eq!(unsaid.policy().unwrap().learner.device, None, "unsaid: the server's --device");
     assert!(!unsaid.to_toml().contains("[learner]"), "an unsaid device is not written as one");
-    for (text, device) in [("auto", DeviceChoice::Auto), ("cpu", DeviceChoice::Cpu), ("cuda", DeviceChoice::Cuda(0)), ("cuda:3", DeviceChoice::Cuda(3))] {
+    for (text, device) in
+        [("auto", DeviceChoice::Auto), ("cpu", DeviceChoice::Cpu), ("cuda", DeviceChoice::Cuda(0)), ("cuda:3", DeviceChoice::Cuda(3))]
+    {
         let spec = JobSpec::parse(&format!("{GOOD}[learner]\ndevice = \"{text}\"\n")).unwrap();
         assert_eq!(spec.policy().unwrap().learner.device, Some(device));
         assert_eq!(JobSpec::parse(&spec.to_toml()).unwrap(), spec, "spec.toml reads back");

@@ -158,7 +158,8 @@ pub async fn serve_with_options(
     if max_connections < limits.max_connections {
         tracing::warn!(max_connections, "the file-descriptor limit (ulimit -n) lowers --max-connections");
     }
-    let jobs = JobManager::open(hub.clone(), data_dir, tokio::runtime::Handle::current(), (limits.clone(), options.device), options.resume_jobs)?;
+    let jobs =
+        JobManager::open(hub.clone(), data_dir, tokio::runtime::Handle::current(), (limits.clone(), options.device), options.resume_jobs)?;
     let heartbeat = options.heartbeat.unwrap_or(std::time::Duration::from_secs(10));
     if let Some(addr) = options.metrics_listen {
         let listener = TcpListener::bind(addr).await.map_err(|e| anyhow::anyhow!("--metrics-listen {addr}: {e}"))?;
