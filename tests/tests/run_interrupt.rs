@@ -56,3 +56,67 @@ fn ctrl_c_checkpoints_and_leaves_the_policy_and_resume_finishes_the_job() {
         .collect();
     assert_eq!(rows, (1..=12).collect::<Vec<_>>(), "each iteration once");
 }
+
+/// An off-policy job's actors wait for the learner's weights between
+/// stretches: Ctrl-C used to leave them waiting, the stream to the embedded
+/// server open, and `irl run` hanging after its checkpoint for ever.
+#[test]
+fn ctrl_c_stops_an_off_policy_run_too() {
+    let tmp = TempDir::new("interrupt-sac");
+    let out = tmp.path().join("out");
+    let text = r#"
+algo = "rl"
+optimizer = "sac"
+seed = 1
+[env]
+id = "Pendulum-v1"
+[rollout]
+num_envs = 1
+envs_per_task = 1
+steps_per_env = 50
+[train]
+max_iterations = 1000
+[eval]
+episodes = 2
+every = 0
+final_episodes = 2
+random_episodes = 2
+[policy]
+hidden = [32, 32]
+[sac]
+learning_starts = 100
+critic_hidden = [32, 32]
+batch_size = 32
+"#;
+    let job = write(tmp.path(), "sac.toml", text);
+    let mut run = Proc(
+        Command::new(bin("irl"))
+            .args(["run", job.to_str().unwrap(), "--out", out.to_str().unwrap(), "--json"])
+            .env("RUST_LOG", "warn")
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap(),
+    );
+    let stdout = run.0.stdout.take().unwrap();
+    for line in BufReader::new(stdout).lines() {
+        let progress: serde_json::Value = serde_json::from_str(&line.unwrap()).expect("stdout holds JSON lines only");
+        if progress["iteration"].as_u64().unwrap_or(0) >= 5 {
+            break;
+        }
+    }
+    assert!(Command::new("kill").args(["-INT", &run.0.id().to_string()]).status().unwrap().success());
+    // The checkpoint takes well under a second; a minute is for a busy machine.
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(60);
+    let status = loop {
+        if let Some(status) = run.0.try_wait().unwrap() {
+            break status;
+        }
+        assert!(std::time::Instant::now() < deadline, "irl run still running 60 s after Ctrl-C");
+        std::thread::sleep(std::time::Duration::from_millis(100));
+    };
+    let mut stderr = String::new();
+    std::io::Read::read_to_string(run.0.stderr.as_mut().unwrap(), &mut stderr).unwrap();
+    assert_eq!(status.code(), Some(130), "{stderr}");
+    assert!(stderr.contains("--resume") && out.join("policy.safetensors").is_file(), "{stderr}");
+}

@@ -144,6 +144,19 @@ impl Running {
     }
 }
 
+/// Stops a session's tasks however the session ends, its future dropped by
+/// a shutdown too: an off-policy actor waiting for the learner's next
+/// weights would otherwise wait for ever, and its slot's handle on the
+/// stream to the server would keep that stream open, and the server's
+/// graceful shutdown waiting on it (`irl run`'s Ctrl-C hung so).
+struct StopOnDrop(Running);
+
+impl Drop for StopOnDrop {
+    fn drop(&mut self) {
+        self.0.stop_all();
+    }
+}
+
 /// What a task stopped by the server answers: the server ignores it, and
 /// it frees the slot the server keeps counted until the worker answers.
 const STOPPED: &str = "stopped: the server took the task back";
@@ -244,6 +257,7 @@ async fn session(config: &WorkerConfig) -> Result<(), SessionError> {
     let (work_tx, work_rx) = std_mpsc::channel::<Work>();
     let work_rx = Arc::new(Mutex::new(work_rx));
     let running = Running::default();
+    let _stop_on_drop = StopOnDrop(running.clone());
     let kept = KeptEnvs::default();
     let slots: Vec<_> = (0..config.slots)
         .map(|i| {
@@ -271,7 +285,7 @@ async fn session(config: &WorkerConfig) -> Result<(), SessionError> {
             Err(status) => break Err(SessionError::Refused(status.message().to_string())),
         }
     };
-    running.stop_all();
+    drop(_stop_on_drop);
     drop(received);
     // Slots let go of their stopped tasks; their answers go nowhere, which
     // is fine: the server requeues whatever was in flight on this session.
