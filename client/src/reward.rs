@@ -45,6 +45,12 @@ struct Score {
     /// (GCL's, AIRL's with `absorbing`); absent where an end is worth 0.
     #[serde(skip_serializing_if = "Option::is_none")]
     absorbing_value: Option<f64>,
+    /// A DAC reward's: what one step in its absorbing state pays (each
+    /// step after an episode's end, discounted by the training job's γ,
+    /// which the file does not record). Beside the demos' steps it says
+    /// whether ending an episode early pays.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    absorbing_step_reward: Option<f64>,
 }
 
 /// The demo file's steps as transitions: (observations, actions, next
@@ -118,8 +124,17 @@ fn score(
             (distance, distance.is_none().then(|| "one of the two rewards is constant on these steps".to_string()))
         }
     };
-    let absorbing_value = learned.absorbing_value();
-    Ok(Score { kind: learned.kind, steps: steps.dones.len(), pearson, env: env_id, epic, epic_not_measured, absorbing_value })
+    let (absorbing_value, absorbing_step_reward) = (learned.absorbing_value(), learned.absorbing_step_reward());
+    Ok(Score {
+        kind: learned.kind,
+        steps: steps.dones.len(),
+        pearson,
+        env: env_id,
+        epic,
+        epic_not_measured,
+        absorbing_value,
+        absorbing_step_reward,
+    })
 }
 
 #[cfg(feature = "embedded")]
@@ -165,6 +180,11 @@ mod learned {
             self.net.absorbing_value(Device::Cpu).map(|v| v.double_value(&[0]))
         }
 
+        /// A DAC reward's pay for one step in the absorbing state.
+        pub(super) fn absorbing_step_reward(&self) -> Option<f64> {
+            self.net.absorbing_step_reward(Device::Cpu).map(|v| v.double_value(&[0]))
+        }
+
         /// The (s, a) reward EPIC compares, of rows.
         pub(super) fn epic_rewards(&self, r: &irl_core::epic::Rows, obs_dim: usize, space: &Space) -> Vec<f64> {
             let obs = Tensor::from_slice(&r.obs).view([-1, obs_dim as i64]);
@@ -202,6 +222,10 @@ mod learned {
         }
 
         pub(super) fn absorbing_value(&self) -> Option<f64> {
+            None
+        }
+
+        pub(super) fn absorbing_step_reward(&self) -> Option<f64> {
             None
         }
     }

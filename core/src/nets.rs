@@ -462,6 +462,7 @@ pub struct Discriminator {
     net: nn::Sequential,
     /// DAC's: a last input, 1 in the absorbing state (0 for real states).
     absorbing_flag: bool,
+    obs_dim: usize,
 }
 
 impl Discriminator {
@@ -506,7 +507,20 @@ impl Discriminator {
             net: mlp(&(path / "net"), width, hidden, 1, activation, 1.0, rng),
             input,
             absorbing_flag,
+            obs_dim,
         }
+    }
+
+    /// DAC's logit of one step in the absorbing state, `[1]`: the row its
+    /// training scores there (a zero state, the zero action, the flag 1);
+    /// None without the flag (GAIL's).
+    pub fn absorbing_logit(&self, device: Device) -> Option<Tensor> {
+        if !self.absorbing_flag {
+            return None;
+        }
+        let zeros = |width: usize| Tensor::zeros([1, width as i64], (Kind::Float, device));
+        let codes = encode_actions(&zeros(self.action_space.flat_dim()), &self.action_space);
+        Some(self.logits_flagged(&zeros(self.obs_dim), &codes, &Tensor::ones([1], (Kind::Float, device))))
     }
 
     /// Folds observations `[n, obs_dim]` into the running statistics (the
@@ -776,12 +790,22 @@ impl LearnedReward {
     /// worth 0, and a reward that is negative on the demos' own steps pays a
     /// fresh policy to end early (docs/RESULTS.md, "Reward transfer").
     pub fn absorbing_value(&self, device: Device) -> Option<Tensor> {
+        // (DAC's file records no γ: [`Self::absorbing_step_reward`] is its.)
         let weight = |gamma: f64| gamma / (1.0 - gamma);
         tch::no_grad(|| match &self.net {
             RewardNet::Airl(nets, Some(gamma)) => nets.absorbing_reward(1, device).map(|g| g * weight(*gamma)),
             RewardNet::Gcl(cost, Some(gamma)) => Some(-cost.absorbing_cost(1, device) * weight(*gamma)),
             _ => None,
         })
+    }
+
+    /// What one step in the absorbing state pays, for a DAC reward (each
+    /// step after an episode's end, discounted by the training job's γ):
+    /// its function of D at [`Discriminator::absorbing_logit`]; None for
+    /// the other kinds.
+    pub fn absorbing_step_reward(&self, device: Device) -> Option<Tensor> {
+        let RewardNet::Gail(discriminator, kind) = &self.net else { return None };
+        tch::no_grad(|| discriminator.absorbing_logit(device).map(|logit| gail_reward(&logit, *kind)))
     }
 
     /// AIRL's shaped reward f = g + γ (1 - done) h(s') - h(s), what its

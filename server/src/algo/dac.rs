@@ -286,5 +286,8 @@ mod tests {
         let at_mean = Tensor::from_slice(&[100.0f32, 0.0, 0.0, 1.0]).view([2, 2]);
         let r = dac.reward(&at_mean, &Tensor::zeros([2, 1], (Kind::Float, tch::Device::Cpu)));
         assert!((r.double_value(&[1]) - r.double_value(&[0]) - 2.5).abs() < 1e-4, "{r:?}");
+        // What `irl reward score` reports of the absorbing state is that row's logit.
+        let absorbing = dac.disc.absorbing_logit(tch::Device::Cpu).expect("DAC's discriminator has the flag").double_value(&[0]);
+        assert!((absorbing - r.double_value(&[1])).abs() < 1e-6, "{absorbing} against {r:?}");
     }
 }
