@@ -2,17 +2,14 @@
 //! --out, and `irl run --resume` continues it from there to the end.
 
 use std::io::{BufRead, BufReader};
+use std::path::Path;
 use std::process::{Command, Stdio};
 
 use irl_tests::*;
 
-#[test]
-fn ctrl_c_checkpoints_and_leaves_the_policy_and_resume_finishes_the_job() {
-    let tmp = TempDir::new("interrupt");
-    let out = tmp.path().join("out");
-    let text = EXPERT_JOB.replace("max_iterations = 150", "max_iterations = 12").replace("stop_at_return = 500", "stop_at_return = 100000")
-        + "[eval]\nepisodes = 4\nfinal_episodes = 4\nrandom_episodes = 4\n";
-    let job = write(tmp.path(), "job.toml", &text);
+/// `irl run JOB --out OUT --json`, sent SIGINT (Ctrl-C) once its progress
+/// lines on stdout reach `iteration`.
+fn interrupted_after(job: &Path, out: &Path, iteration: u64) -> Proc {
     let mut run = Proc(
         Command::new(bin("irl"))
             .args(["run", job.to_str().unwrap(), "--out", out.to_str().unwrap(), "--json"])
@@ -22,15 +19,25 @@ fn ctrl_c_checkpoints_and_leaves_the_policy_and_resume_finishes_the_job() {
             .spawn()
             .unwrap(),
     );
-    // Progress lines on stdout: interrupt after the third iteration.
     let stdout = run.0.stdout.take().unwrap();
     for line in BufReader::new(stdout).lines() {
         let progress: serde_json::Value = serde_json::from_str(&line.unwrap()).expect("stdout holds JSON lines only");
-        if progress["iteration"].as_u64().unwrap_or(0) >= 3 {
+        if progress["iteration"].as_u64().unwrap_or(0) >= iteration {
             break;
         }
     }
     assert!(Command::new("kill").args(["-INT", &run.0.id().to_string()]).status().unwrap().success());
+    run
+}
+
+#[test]
+fn ctrl_c_checkpoints_and_leaves_the_policy_and_resume_finishes_the_job() {
+    let tmp = TempDir::new("interrupt");
+    let out = tmp.path().join("out");
+    let text = EXPERT_JOB.replace("max_iterations = 150", "max_iterations = 12").replace("stop_at_return = 500", "stop_at_return = 100000")
+        + "[eval]\nepisodes = 4\nfinal_episodes = 4\nrandom_episodes = 4\n";
+    let job = write(tmp.path(), "job.toml", &text);
+    let mut run = interrupted_after(&job, &out, 3);
     let status = run.0.wait().unwrap();
     let mut stderr = String::new();
     std::io::Read::read_to_string(run.0.stderr.as_mut().unwrap(), &mut stderr).unwrap();
@@ -89,23 +96,7 @@ critic_hidden = [32, 32]
 batch_size = 32
 "#;
     let job = write(tmp.path(), "sac.toml", text);
-    let mut run = Proc(
-        Command::new(bin("irl"))
-            .args(["run", job.to_str().unwrap(), "--out", out.to_str().unwrap(), "--json"])
-            .env("RUST_LOG", "warn")
-            .stdout(Stdio::piped())
-            .stderr(Stdio::piped())
-            .spawn()
-            .unwrap(),
-    );
-    let stdout = run.0.stdout.take().unwrap();
-    for line in BufReader::new(stdout).lines() {
-        let progress: serde_json::Value = serde_json::from_str(&line.unwrap()).expect("stdout holds JSON lines only");
-        if progress["iteration"].as_u64().unwrap_or(0) >= 5 {
-            break;
-        }
-    }
-    assert!(Command::new("kill").args(["-INT", &run.0.id().to_string()]).status().unwrap().success());
+    let mut run = interrupted_after(&job, &out, 5);
     // The checkpoint takes well under a second; a minute is for a busy machine.
     let deadline = std::time::Instant::now() + std::time::Duration::from_secs(60);
     let status = loop {
