@@ -43,7 +43,7 @@ pub use algo::{
     ppo::PpoConfig,
     reinforce::ReinforceConfig,
     reward::{AirlReward, RewardFrom, reward_arch},
-    sac::{ReplayConfig, SacConfig},
+    sac::{ActorEncoder, ReplayConfig, SacConfig},
     sqil::SqilConfig,
     trpo::TrpoConfig,
 };

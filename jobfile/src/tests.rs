@@ -603,3 +603,16 @@ fn a_job_names_its_learner_device_and_only_policy_jobs_may() {
     assert_eq!(maxent.field, "learner");
     assert!(maxent.message.contains("CPU"), "{}", maxent.message);
 }
+
+#[test]
+fn the_actors_encoder_is_the_critics_unless_the_job_says_own() {
+    let dac = format!("{CAMERA_DAC}\n[replay]\ncapacity = 10000\n");
+    let spec = JobSpec::parse(&dac).unwrap();
+    let sac = |spec: &JobSpec| spec.policy().and_then(PolicySpec::off_policy).unwrap().sac.actor_encoder;
+    assert_eq!(sac(&spec), crate::ActorEncoder::Critic);
+    assert!(!spec.to_toml().contains("actor_encoder"), "the default is not written");
+    let own = JobSpec::parse(&format!("{dac}\n[sac]\nactor_encoder = \"own\"\n")).unwrap();
+    assert_eq!(sac(&own), crate::ActorEncoder::Own);
+    assert_eq!(JobSpec::parse(&own.to_toml()).unwrap(), own);
+    assert_eq!(err(&format!("{dac}\n[sac]\nactor_encoder = \"shared\"\n")).field, "sac.actor_encoder");
+}

@@ -45,6 +45,31 @@ pub struct SacConfig {
     /// updates (actors of simulators without a clock get them whenever the
     /// learner has caught up with their data, and wait for them).
     pub publish_every: u64,
+    /// Camera frames: which convolutions the actor reads them through.
+    /// `"critic"` (the default; DrQ's): the critics', copied into the actor
+    /// before every update, the actor's loss not reaching them, so the
+    /// encoder learns from the TD loss alone; `"own"`: its own, trained by
+    /// the actor's loss. Ignored for vector observations (and not written
+    /// to spec.toml while it holds the default).
+    #[serde(skip_serializing_if = "ActorEncoder::is_default")]
+    pub actor_encoder: ActorEncoder,
+}
+
+/// `[sac] actor_encoder`.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ActorEncoder {
+    /// The critics' encoder, detached (DrQ, Kostrikov et al. 2020).
+    #[default]
+    Critic,
+    /// Its own, trained by the actor's loss.
+    Own,
+}
+
+impl ActorEncoder {
+    fn is_default(&self) -> bool {
+        *self == Self::default()
+    }
 }
 
 impl Default for SacConfig {
@@ -61,6 +86,7 @@ impl Default for SacConfig {
             tune_temperature: true,
             target_entropy: None,
             publish_every: 16,
+            actor_encoder: ActorEncoder::default(),
         }
     }
 }

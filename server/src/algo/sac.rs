@@ -26,7 +26,7 @@
 
 use irl_core::Space;
 use irl_core::nets::{Activation, Dist, EncoderArch, PolicyNet, TwinQ, standard_normal};
-use irl_jobfile::SacConfig;
+use irl_jobfile::{ActorEncoder, SacConfig};
 use rand::SeedableRng;
 use rand_pcg::Pcg64;
 use tch::{Kind, Tensor, nn};
@@ -67,6 +67,23 @@ impl SacBatch {
             policy_rows: None,
         }
     }
+}
+
+/// The actor's frame-encoder variables (`encoder.*`) paired with the
+/// critics' of the same name and shape, each set to the critics' value and
+/// out of the actor's gradient: the actor reads the critics' encoder,
+/// detached, as DrQ's does.
+fn share_encoder(actor_vs: &nn::VarStore, critic_vars: &std::collections::HashMap<String, Tensor>) -> Vec<(Tensor, Tensor)> {
+    let pairs: Vec<(Tensor, Tensor)> = actor_vs
+        .variables()
+        .into_iter()
+        .filter(|(name, _)| name.starts_with("encoder."))
+        .filter_map(|(name, actor)| critic_vars.get(&name).filter(|c| c.size() == actor.size()).map(|c| (actor, c.shallow_clone())))
+        .collect();
+    for (actor, _) in &pairs {
+        _ = actor.set_requires_grad(false);
+    }
+    pairs
 }
 
 /// SAC on the environment's own reward (`algo = "rl"`, `optimizer = "sac"`).
@@ -125,6 +142,11 @@ pub(crate) struct Sac {
     /// DrQ's random shift of frames in every update's s and s', in pixels
     /// (0: none; vector observations have no frames to shift).
     random_shift: usize,
+    /// (actor, critic) variables of the frame encoder the actor reads from
+    /// the critics (`[sac] actor_encoder = "critic"`), matched by name:
+    /// copied into the actor before every update. Empty without frames, or
+    /// with an encoder of its own.
+    shared_encoder: Vec<(Tensor, Tensor)>,
 }
 
 impl Sac {
@@ -154,6 +176,11 @@ impl Sac {
         let target_entropy = config.target_entropy_for(action_space.flat_dim(), discrete_n);
         let critic_vars = critic_vs.variables();
         let target_pairs = target_vs.variables().into_iter().map(|(name, t)| (t, critic_vars[&name].shallow_clone())).collect();
+        // Before the actor's optimizer is made: it leaves the shared ones out.
+        let shared_encoder = match (config.actor_encoder, observations.1) {
+            (ActorEncoder::Critic, Some(_)) => share_encoder(actor_vs, &critic_vars),
+            _ => Vec::new(),
+        };
         Self {
             actor_opt: Adam::new(actor_vs, config.learning_rate),
             critic_opt: Adam::new(&critic_vs, config.learning_rate),
@@ -168,9 +195,19 @@ impl Sac {
             target_pairs,
             rng: Pcg64::seed_from_u64(seed),
             random_shift: 0,
+            shared_encoder,
             updates: 0,
             config,
         }
+    }
+
+    /// The critics' encoder into the actor's (`[sac] actor_encoder = "critic"`).
+    fn sync_actor_encoder(&self) {
+        tch::no_grad(|| {
+            for (actor, critic) in &self.shared_encoder {
+                actor.shallow_clone().copy_(critic);
+            }
+        });
     }
 
     /// The temperature α now.
@@ -221,6 +258,7 @@ impl Sac {
         critic_loss: impl FnOnce(&mut Self, &PolicyNet, &SacBatch, f64) -> Tensor,
     ) -> Result<SacStats, AlgoError> {
         stop::check()?;
+        self.sync_actor_encoder();
         let shifted;
         let batch = if self.random_shift > 0 {
             shifted = self.shifted(batch);
@@ -500,6 +538,76 @@ mod tests {
         assert!(q_after > q_before + 1.0, "{q_before} -> {q_after}");
         let (again, ..) = run();
         assert_eq!(first.critic_loss, again.critic_loss, "the same seeds give the same update");
+    }
+
+    #[test]
+    fn the_actor_reads_the_critics_frame_encoder_unless_told_otherwise() {
+        use irl_core::arch::ConvLayer;
+        use irl_core::nets::{CnnArch, EncoderArch, PolicyArch};
+        let frames = Space::image(8, 8, 1);
+        let cnn = CnnArch { layers: vec![ConvLayer { channels: 4, kernel: 4, stride: 4 }], features: 8 };
+        let encoder = EncoderArch::for_space(&frames, &cnn).unwrap().unwrap();
+        let obs_dim = frames.flat_dim();
+        let space = Space::vector(vec![-1.0], vec![1.0]);
+        let arch = PolicyArch {
+            obs_dim,
+            action_space: space.clone(),
+            hidden: vec![8],
+            activation: Activation::Relu,
+            state_dependent_std: true,
+            init_log_std: 0.0,
+            normalize_observations: false,
+            squash: true,
+            encoder: Some(encoder.clone()),
+        };
+        let n = 16;
+        tch::manual_seed(3);
+        let pixels = || (Tensor::rand([n, obs_dim as i64], (Kind::Float, Device::Cpu)) * 255.0).round();
+        let b = SacBatch {
+            obs: pixels(),
+            next_obs: pixels(),
+            actions: Tensor::rand([n, 1], (Kind::Float, Device::Cpu)) * 2.0 - 1.0,
+            rewards: Tensor::ones([n], (Kind::Float, Device::Cpu)),
+            terminals: Tensor::zeros([n], (Kind::Float, Device::Cpu)),
+            policy_rows: None,
+        };
+        let encoder_vars = |vs: &nn::VarStore| -> Vec<(String, Tensor)> {
+            let mut vars: Vec<_> = vs.variables().into_iter().filter(|(name, _)| name.starts_with("encoder.")).collect();
+            vars.sort_by(|a, b| a.0.cmp(&b.0));
+            vars.into_iter().map(|(name, t)| (name, t.detach().copy())).collect()
+        };
+        for mode in [ActorEncoder::Critic, ActorEncoder::Own] {
+            let actor_vs = nn::VarStore::new(Device::Cpu);
+            let mut init = Pcg64::seed_from_u64(1);
+            let actor = PolicyNet::new(&actor_vs.root(), &arch, &mut init);
+            let config = SacConfig { critic_hidden: vec![8], learning_rate: 1e-2, actor_encoder: mode, ..Default::default() };
+            let mut sac = Sac::new(config, &actor_vs, (obs_dim, Some(&encoder)), &space, &mut init, 2);
+            let initial = encoder_vars(&actor_vs);
+            assert!(!initial.is_empty(), "the actor has a frame encoder");
+            for _ in 0..3 {
+                sac.update(&actor, &b).unwrap();
+            }
+            let critics_before = encoder_vars(&sac.critic_vs);
+            sac.update(&actor, &b).unwrap();
+            let (actor_now, critics_now) = (encoder_vars(&actor_vs), encoder_vars(&sac.critic_vs));
+            let same =
+                |a: &[(String, Tensor)], b: &[(String, Tensor)]| a.iter().zip(b).all(|((na, ta), (nb, tb))| na == nb && ta.equal(tb));
+            match mode {
+                // The critics' encoder as the update began: copied in, then
+                // left alone by the actor's step.
+                ActorEncoder::Critic => {
+                    assert_eq!(actor_now.len(), critics_now.len());
+                    assert!(same(&actor_now, &critics_before), "the actor's encoder is the critics' of before the update");
+                    assert!(!same(&actor_now, &critics_now), "the critics' step moved theirs");
+                    let learned = actor_vs.variables().values().filter(|t| t.requires_grad()).count();
+                    assert_eq!(learned, actor_vs.variables().len() - actor_now.len(), "the encoder is out of the actor's gradient");
+                }
+                ActorEncoder::Own => {
+                    assert!(!same(&actor_now, &initial), "its own, trained by the actor's loss");
+                    assert!(!same(&actor_now, &critics_before));
+                }
+            }
+        }
     }
 
     /// Where the update-rate measurements run: IRL_BENCH_DEVICE (`cpu`,
