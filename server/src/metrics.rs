@@ -20,11 +20,14 @@ pub(crate) struct ServerMetrics {
     pub tasks_done: IntCounter,
     pub tasks_reassigned: IntCounter,
     pub trajectories: IntCounter,
+    pub weights_sent_bytes: IntCounter,
     pub actor_segments_dropped: IntCounter,
     pub replay_synced: IntCounter,
     pub env_steps: IntCounter,
     /// Seconds from a policy's publication to a trajectory of it arriving.
     pub policy_age: Histogram,
+    /// Seconds from a task's queueing to its dispatch to a worker.
+    pub queue_wait: Histogram,
     pub policy_lag_versions: Histogram,
     /// Seconds of one learner update (reward and policy) per iteration.
     pub update_seconds: Histogram,
@@ -73,6 +76,11 @@ pub(crate) static METRICS: LazyLock<ServerMetrics> = LazyLock::new(|| {
         tasks_done: counter(&r, "irl_tasks_done_total", "Rollout tasks completed"),
         tasks_reassigned: counter(&r, "irl_tasks_reassigned_total", "Tasks requeued because their worker went away"),
         trajectories: counter(&r, "irl_trajectories_total", "Trajectory segments accepted from workers"),
+        weights_sent_bytes: counter(
+            &r,
+            "irl_weights_sent_bytes_total",
+            "Bytes of policy weights sent to workers (each worker gets each version its tasks need once)",
+        ),
         actor_segments_dropped: counter(
             &r,
             "irl_actor_segments_dropped_total",
@@ -89,6 +97,12 @@ pub(crate) static METRICS: LazyLock<ServerMetrics> = LazyLock::new(|| {
             "irl_policy_age_seconds",
             "Seconds from a task's queueing (right after its policy version is published) to its completion: the age of the policy behind arriving trajectories",
             seconds.clone(),
+        ),
+        queue_wait: histogram(
+            &r,
+            "irl_task_queue_wait_seconds",
+            "Seconds from a rollout task's queueing (or requeueing's first queueing) to its dispatch to a worker",
+            prometheus::exponential_buckets(0.0001, 2.0, 20).expect("valid buckets"),
         ),
         policy_lag_versions: histogram(
             &r,

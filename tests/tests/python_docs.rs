@@ -58,7 +58,9 @@ fn the_python_docstring_and_docs_examples_run_as_written() {
     let out = ok(output, "the docstring and docs examples");
     eprintln!("{out}");
     // Each module that shows code ran its examples.
-    for module in ["irl.client", "irl.worker", "irl.demos", "irl.datasets", "irl.spaces", "irl.envs.airsim", "irl.envs.airsim_rpc"] {
+    for module in
+        ["irl.client", "irl.worker", "irl.demos", "irl.datasets", "irl.spaces", "irl.declare", "irl.envs.airsim", "irl.envs.airsim_rpc"]
+    {
         let line = out.lines().find(|l| l.starts_with(&format!("doctest {module}:"))).unwrap_or_else(|| panic!("{module} not run:\n{out}"));
         assert!(!line.contains(": 0 examples") && line.contains(" examples, 0 failed"), "{line}");
     }

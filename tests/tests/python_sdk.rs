@@ -504,3 +504,34 @@ fn camera_demo_files_cross_between_rust_and_python_pixel_for_pixel() {
     let expected = format!("Dict(camera: Box(12x16x3, uint8), state: Box(10)) ({}, 586) {} {:.3}", steps.len(), pixels as i64, state);
     assert_eq!(said.trim(), expected, "what Python read");
 }
+
+#[test]
+fn irl_declare_writes_tables_that_irl_check_takes_and_whose_spaces_the_python_worker_serves() {
+    let tmp = TempDir::new("declare");
+    let declare = |args: &[&str]| Command::new(python()).args([&["-m", "irl.declare"], args].concat()).output().expect("run python");
+    let cartpole = ok(declare(&["CartPole-v1"]), "declare CartPole-v1");
+    assert!(cartpole.contains("id = \"external:CartPole-v1\"\nmax_episode_steps = 500\n"), "{cartpole}");
+    assert!(cartpole.contains("action_space = { type = \"discrete\", n = 2 }"), "{cartpole}");
+    let pendulum = ok(declare(&["Pendulum-v1", "--option", "max_episode_steps=100"]), "declare Pendulum-v1");
+    assert!(pendulum.contains("max_episode_steps = 100\nobservation_space = { type = \"box\", low = [-1, -1, -8]"), "{pendulum}");
+    for (name, declared) in [("cartpole", &cartpole), ("pendulum", &pendulum)] {
+        let job = write(tmp.path(), &format!("{name}.toml"), &format!("name = \"{name}\"\nalgo = \"rl\"\n{declared}"));
+        ok(irl(&["check", job.to_str().unwrap()]), &format!("irl check of the declared {name}"));
+    }
+    let unknown = fails(declare(&["CartPol-v1"]), "declare CartPol-v1");
+    assert!(
+        unknown.contains("python -m irl.declare: CartPol-v1: gymnasium has no environment CartPol-v1 (did you mean CartPole-v1?)"),
+        "{unknown}"
+    );
+
+    // The declared bounds are the very numbers the worker describes: the
+    // server routes it the job's tasks (a mismatch would be refused).
+    let server = Server::start(&tmp.path().join("data"));
+    let _worker = server.python_worker(1, &["CartPole-v1"]);
+    let job = format!(
+        "name = \"declared\"\nalgo = \"rl\"\nseed = 1\n[train]\nmax_iterations = 2\n[rollout]\nnum_envs = 2\nenvs_per_task = 1\nsteps_per_env = 64\n\
+         [eval]\nepisodes = 2\nfinal_episodes = 2\nrandom_episodes = 2\n{cartpole}"
+    );
+    let summary = finished_summary(&server, tmp.path(), &job);
+    assert!(summary["env_steps"].as_u64().unwrap() >= 2 * 2 * 64, "{summary}");
+}

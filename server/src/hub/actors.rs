@@ -85,6 +85,7 @@ impl Hub {
     pub(crate) fn publish(&self, weights: Arc<pb::PolicyWeights>) {
         let job_id = weights.job_id.clone();
         self.latest.insert(job_id.clone(), weights.clone());
+        crate::metrics::METRICS.weights_sent_bytes.inc_by(weights.safetensors.len() as u64);
         let msg = pb::ServerMessage { msg: Some(pb::server_message::Msg::Weights((*weights).clone())) };
         let mut told = std::collections::HashSet::new();
         for entry in self.inflight.iter().filter(|e| e.queued.stream.is_some() && e.queued.task.job_id == job_id) {

@@ -95,11 +95,12 @@ impl Hub {
         check_deliverable(&weights)?;
         let (reply, mut outcomes) = mpsc::unbounded_channel();
         let n = tasks.len();
-        for (index, HubTask { mut wire, timeout, prefer }) in tasks.into_iter().enumerate() {
+        let queued = tasks.into_iter().enumerate().map(|(index, HubTask { mut wire, timeout, prefer })| {
             wire.task_id = self.new_task_id();
             let queued = Queued::new(wire, index, (&weights, &shape), &reply, timeout);
-            self.queue.push_back(Queued { prefer, live: live.clone(), ..queued });
-        }
+            Queued { prefer, live: live.clone(), ..queued }
+        });
+        self.queue.push_all(queued.collect::<Vec<_>>());
         let _taken_back_on_exit = TakeBack { hub: self, reply };
         let past_deadline = async {
             match deadline {
@@ -143,6 +144,7 @@ impl Hub {
                 self.refused(queued, &format!("worker {worker_id} refused it: {why}"));
                 continue;
             }
+            crate::metrics::METRICS.queue_wait.observe(queued.queued_at.elapsed().as_secs_f64());
             let job_id = queued.task.job_id.clone();
             let needs_weights = sent_versions.get(&job_id) != Some(&queued.weights.version);
             let weights = queued.weights.clone();
@@ -161,6 +163,7 @@ impl Hub {
                 // A worker's actors switch to any newer weights it gets
                 // (an evaluation's): their trajectories may carry them.
                 self.note_sent(&weights);
+                crate::metrics::METRICS.weights_sent_bytes.inc_by(weights.safetensors.len() as u64);
                 let msg = pb::ServerMessage { msg: Some(pb::server_message::Msg::Weights((*weights).clone())) };
                 if out.send(Ok(msg)).await.is_err() {
                     return;

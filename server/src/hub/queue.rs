@@ -38,6 +38,13 @@ pub(super) const MAX_LOSSES: u32 = 10;
 /// How often in-flight tasks are checked against their deadlines.
 pub(super) const DEADLINE_CHECK: Duration = Duration::from_millis(250);
 
+/// A gap between two deadline checks this much longer than
+/// [`DEADLINE_CHECK`] is a pause of the server's own (the process stopped
+/// by SIGSTOP, a paused VM, a starved process), which is not counted
+/// against the tasks in flight: their workers, embedded ones certainly,
+/// may not have run either.
+pub(super) const PAUSE_NOT_COUNTED: Duration = Duration::from_secs(2);
+
 /// How long a task waits for its preferred worker's free slot before any
 /// worker may take it (its episodes then start anew there).
 pub(super) const AFFINITY_WAIT: Duration = Duration::from_secs(2);
@@ -149,7 +156,14 @@ impl TaskQueue {
     }
 
     pub(super) fn push_back(&self, q: Queued) {
-        self.items().push_back(q);
+        self.push_all(std::iter::once(q));
+    }
+
+    /// Queues a job's tasks at once, waking the idle dispatchers once
+    /// rather than once a task: each wake-up is every waiting worker's
+    /// look at the queue (a thousand workers, a thousand looks).
+    pub(super) fn push_all(&self, tasks: impl IntoIterator<Item = Queued>) {
+        self.items().extend(tasks);
         self.changed.notify_waiters();
     }
 
@@ -164,17 +178,34 @@ impl TaskQueue {
     pub(super) async fn pop(&self, takes: impl Fn(&Queued) -> bool) -> Queued {
         loop {
             let changed = self.changed.notified();
-            {
-                let mut items = self.items();
-                items.retain(|q| !q.reply.is_closed());
-                if let Some(at) = items.iter().position(&takes) {
-                    return items.remove(at).expect("position is in range");
-                }
+            if let Some(q) = Self::first_taken(&mut self.items(), &takes) {
+                return q;
             }
             // A task waiting for its preferred worker is anyone's after
             // AFFINITY_WAIT: look again then even if nothing changed.
             let _ = tokio::time::timeout(AFFINITY_WAIT, changed).await;
         }
+    }
+}
+
+impl TaskQueue {
+    /// Removes and returns the first task `takes`, dropping the tasks of
+    /// stopped jobs it passes on the way. It looks no further than that
+    /// task: a scan of the whole queue at every pop made each dispatch
+    /// cost the queue's length (a stopped job's tasks are dropped at
+    /// once anyway, by [`Hub::take_back`]).
+    fn first_taken(items: &mut VecDeque<Queued>, takes: impl Fn(&Queued) -> bool) -> Option<Queued> {
+        let mut at = 0;
+        while at < items.len() {
+            if items[at].reply.is_closed() {
+                items.remove(at);
+            } else if takes(&items[at]) {
+                return items.remove(at);
+            } else {
+                at += 1;
+            }
+        }
+        None
     }
 }
 
@@ -232,12 +263,29 @@ impl Hub {
     /// elsewhere; runs until the server shuts down.
     pub(crate) async fn enforce_deadlines(self: Arc<Self>) {
         let mut tick = tokio::time::interval(DEADLINE_CHECK);
+        tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+        let mut last = Instant::now();
         loop {
             tokio::select! {
                 _ = self.closing.cancelled() => return,
                 _ = tick.tick() => {}
             }
-            self.take_back_overdue(Instant::now());
+            let now = Instant::now();
+            let gap = now - last;
+            last = now;
+            if gap > DEADLINE_CHECK + PAUSE_NOT_COUNTED {
+                self.extend_deadlines(gap - DEADLINE_CHECK);
+            }
+            self.take_back_overdue(now);
+        }
+    }
+
+    /// Moves every in-flight task's deadline `by` later: the time the
+    /// server itself did not run.
+    pub(super) fn extend_deadlines(&self, by: Duration) {
+        warn!(paused_seconds = by.as_secs_f64(), "the server did not run for a while: task deadlines moved by as much");
+        for mut task in self.inflight.iter_mut() {
+            task.held.deadline += by;
         }
     }
 

@@ -359,3 +359,24 @@ fn cartpole_tasks(job: &str, n: usize, timeout: Duration) -> Vec<HubTask> {
     };
     (0..n).map(|_| HubTask { wire: wire.clone(), timeout, prefer: None }).collect()
 }
+
+#[tokio::test]
+async fn a_pop_drops_the_stopped_jobs_tasks_it_passes_and_looks_no_further_than_the_one_it_takes() {
+    let queue = super::queue::TaskQueue::default();
+    let (running, _job) = mpsc::unbounded_channel();
+    let (stopped, ended) = mpsc::unbounded_channel();
+    drop(ended);
+    let task = |id: u64, reply: &mpsc::UnboundedSender<_>| {
+        let mut q = Queued { reply: reply.clone(), ..queued("CartPole-v1", 4, Space::Discrete { n: 2 }) };
+        q.task.task_id = id;
+        q
+    };
+    let ids = |queue: &super::queue::TaskQueue| queue.items().iter().map(|q| q.task.task_id).collect::<Vec<_>>();
+    queue.push_all([task(1, &stopped), task(2, &running), task(3, &stopped), task(4, &running), task(5, &stopped)]);
+    let taken = queue.pop(|q| q.task.task_id % 2 == 0 && q.task.task_id > 2).await;
+    assert_eq!(taken.task.task_id, 4);
+    assert_eq!(ids(&queue), [2, 5], "1 and 3 were passed and dropped; 5, past the one taken, was not looked at");
+    assert_eq!(queue.pop(|_| true).await.task.task_id, 2);
+    let nothing = tokio::time::timeout(Duration::from_millis(10), queue.pop(|_| true)).await;
+    assert!(nothing.is_err() && ids(&queue).is_empty(), "5 was dropped on the next look");
+}

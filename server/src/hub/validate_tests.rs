@@ -130,7 +130,7 @@ fn each_kind_of_bad_trajectory_is_refused_naming_what_is_wrong() {
 #[test]
 fn weights_too_large_for_a_message_fail_the_job_at_once() {
     assert!(check_deliverable(&pb::PolicyWeights::default()).is_ok());
-    let huge = pb::PolicyWeights { safetensors: vec![0; irl_proto::MAX_MESSAGE_BYTES + 1], ..Default::default() };
+    let huge = pb::PolicyWeights { safetensors: vec![0; irl_proto::MAX_MESSAGE_BYTES + 1].into(), ..Default::default() };
     let RunError::TaskFailed(why) = check_deliverable(&huge).unwrap_err() else { panic!("not a task failure") };
     assert!(why.contains("MB, past the") && why.contains("[policy] hidden"), "{why}");
 }

@@ -79,7 +79,7 @@ impl Networks {
             job_id: job_id.to_string(),
             version: self.version,
             arch_json: serde_json::to_string(&self.arch).expect("arch serializes"),
-            safetensors: self.policy_bytes()?,
+            safetensors: self.policy_bytes()?.into(),
         });
         self.published = Some(weights.clone());
         Ok(weights)

@@ -194,7 +194,7 @@ impl Rollouts for FakeRollouts {
     ) -> Result<Vec<TaskResult>, RunError> {
         let n = {
             let mut calls = self.calls.lock().unwrap();
-            calls.push(Call { tasks: tasks.clone(), weights: policy.weights.safetensors.clone() });
+            calls.push(Call { tasks: tasks.clone(), weights: policy.weights.safetensors.to_vec() });
             calls.len() - 1
         };
         if let Some((_, token)) = self.faults.cancel_at_call.as_ref().filter(|(at, _)| *at == n) {

@@ -75,6 +75,25 @@ async fn a_task_past_its_deadline_is_taken_back_and_run_elsewhere() {
 }
 
 #[tokio::test(start_paused = true)]
+async fn a_pause_of_the_server_itself_is_not_counted_against_its_tasks_deadlines() {
+    let hub = Hub::new();
+    tokio::spawn(hub.clone().enforce_deadlines());
+    let mut worker = FakeWorker::connect(&hub, "w", 1);
+    let timeout = Duration::from_secs(30);
+    let job = run(&hub, "job-1", 1, timeout);
+    let held = worker.task().await;
+    // The whole process stopped for 100 s (kill -STOP, then -CONT): the
+    // clock jumps, and nothing ran meanwhile. Before, the next check took
+    // the task back at once (three such pauses failed the job).
+    tokio::time::advance(Duration::from_secs(100)).await;
+    tokio::time::sleep(Duration::from_secs(1)).await;
+    assert!(worker.inbox.try_recv().is_err(), "the task was taken back after the pause");
+    assert!(hub.inflight.contains_key(&held.task_id));
+    worker.finish(&hub, &held).unwrap();
+    assert_eq!(job.await.unwrap().unwrap()[0].worker_id, "w");
+}
+
+#[tokio::test(start_paused = true)]
 async fn a_worker_that_goes_away_has_its_task_requeued_and_counted_as_reassigned() {
     let hub = Hub::new();
     let mut leaving = FakeWorker::connect(&hub, "leaving", 1);
