@@ -23,7 +23,11 @@ more than 2,000 workers or an hour, and the server is stopped at the end.
 
     python3 bench/load.py [--workers 10,30,100,300,1000] [--slots 4] [--seconds 30] \
         [--repeats 3] [--jobs 4] [--tasks 1024] [--steps 8] [--bin-dir target/release] \
-        [--out bench/results-load.md] [--figure docs/figures/hub-load.png]
+        [--out bench/results-load.md] [--figure docs/figures/hub-load.png] \
+        [--baseline OLD-RESULTS.md] [--replot RESULTS.md]
+
+--baseline draws an earlier run's curves (other binaries: --bin-dir)
+dashed beside these; --replot redraws a results file's figure.
 """
 import argparse
 import json
@@ -244,7 +248,12 @@ def write_table(rows, args, path):
     Path(path).write_text("\n".join(lines))
 
 
-def plot(rows, path):
+def rows_of(path):
+    """The rows of a results file this script wrote (its raw JSON lines)."""
+    return [json.loads(line) for line in Path(path).read_text().splitlines() if line.startswith("{")]
+
+
+def plot(rows, path, baseline=None):
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -257,16 +266,27 @@ def plot(rows, path):
         ("queue → dispatch (ms)", [("p50", [r["wait_p50_ms"] for r in rows]), ("p99", [r["wait_p99_ms"] for r in rows])]),
         ("server memory per idle worker (KB)", [("KB", [r["idle_kb_per_worker"] for r in rows])]),
     ]
+    before = {}
+    if baseline:
+        bw = [r["workers"] for r in baseline]
+        pick = lambda key: [r.get(key, float("nan")) for r in baseline]  # noqa: E731
+        before = {"tasks/s": pick("tasks_per_s"), "segments in": pick("ingest_mb_per_s"),
+                  "p50": pick("wait_p50_ms"), "p99": pick("wait_p99_ms")}
     for ax, (title, series) in zip(axes, panels):
         for label, ys in series:
-            ax.plot(w, ys, marker="o", label=label)
+            line = ax.plot(w, ys, marker="o", label=label + (" (after)" if label in before else ""))[0]
+            if label in before:
+                ax.plot(bw, before[label], marker="x", linestyle="--", color=line.get_color(), alpha=0.6, label=label + " (before)")
         ax.set_xscale("log")
         ax.set_xlabel("fake workers")
         ax.set_title(title)
         ax.grid(alpha=0.3)
-        if len(series) > 1:
+        if title.startswith("queue") or title == "MB/s":
             ax.set_yscale("log")
-            ax.legend()
+        else:
+            ax.set_ylim(bottom=0)
+        if len(series) > 1 or before:
+            ax.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
 
@@ -284,6 +304,8 @@ def main():
     p.add_argument("--bin-dir", default=str(ROOT / "target/release"))
     p.add_argument("--out", default=str(ROOT / "bench/results-load.md"))
     p.add_argument("--figure", default=str(ROOT / "docs/figures/hub-load.png"))
+    p.add_argument("--baseline", help="a results file of an earlier run (other binaries): its curves drawn dashed beside these")
+    p.add_argument("--replot", help="draw the figure of this results file instead of measuring")
     args = p.parse_args()
     try:
         import matplotlib  # noqa: F401
@@ -292,6 +314,11 @@ def main():
         if not venv.exists():
             p.error("the figure needs matplotlib: run bench/python/setup.sh (it makes .venv-bench), or install it")
         os.execv(venv, [str(venv), __file__, *os.sys.argv[1:]])
+    baseline = rows_of(args.baseline) if args.baseline else None
+    if args.replot:
+        plot(rows_of(args.replot), args.figure, baseline)
+        print(f"wrote {args.figure}")
+        return
     if args.seconds < args.ramp + 5:
         p.error("--seconds must leave at least 5 s after --ramp")
     metrics_port = free_port()
@@ -317,7 +344,7 @@ def main():
             server.terminate()
             server.wait(timeout=60)
     write_table(rows, args, args.out)
-    plot(rows, args.figure)
+    plot(rows, args.figure, baseline)
     print(f"wrote {args.out} and {args.figure}")
 
 
