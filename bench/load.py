@@ -41,6 +41,8 @@ import time
 import urllib.request
 from pathlib import Path
 
+from soak import rss_mb  # bench/soak.py: a process's VmRSS in MB
+
 ROOT = Path(__file__).resolve().parent.parent
 ENV = dict(os.environ)
 ENV["LD_LIBRARY_PATH"] = f"{ROOT}/.libtorch/torch/lib:" + ENV.get("LD_LIBRARY_PATH", "")
@@ -76,14 +78,6 @@ def free_port():
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
-
-
-def rss_mb(pid):
-    with open(f"/proc/{pid}/status") as f:
-        for line in f:
-            if line.startswith("VmRSS:"):
-                return int(line.split()[1]) / 1024
-    return float("nan")
 
 
 def cpu_seconds(pid):
@@ -293,15 +287,15 @@ def plot(rows, path, baseline=None):
 
 def main():
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--workers", default="10,30,100,300,1000")
-    p.add_argument("--slots", type=int, default=4)
-    p.add_argument("--seconds", type=int, default=30)
-    p.add_argument("--ramp", type=float, default=3.0)
+    p.add_argument("--workers", default="10,30,100,300,1000", help="the counts of fake workers, comma-separated")
+    p.add_argument("--slots", type=int, default=4, help="slots of each fake worker")
+    p.add_argument("--seconds", type=int, default=30, help="how long each run's workers stay connected")
+    p.add_argument("--ramp", type=float, default=3.0, help="seconds over which a run's workers connect (not measured)")
     p.add_argument("--repeats", type=int, default=3, help="runs per worker count; the table gives their medians")
-    p.add_argument("--jobs", type=int, default=4)
-    p.add_argument("--tasks", type=int, default=1024)
-    p.add_argument("--steps", type=int, default=8)
-    p.add_argument("--bin-dir", default=str(ROOT / "target/release"))
+    p.add_argument("--jobs", type=int, default=4, help="PPO CartPole jobs on the server")
+    p.add_argument("--tasks", type=int, default=1024, help="tasks of each job's iteration (one environment each)")
+    p.add_argument("--steps", type=int, default=8, help="env steps of each task")
+    p.add_argument("--bin-dir", default=str(ROOT / "target/release"), help="where irl-server, irl and irl-load are")
     p.add_argument("--out", default=str(ROOT / "bench/results-load.md"))
     p.add_argument("--figure", default=str(ROOT / "docs/figures/hub-load.png"))
     p.add_argument("--baseline", help="a results file of an earlier run (other binaries): its curves drawn dashed beside these")
