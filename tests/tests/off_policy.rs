@@ -166,6 +166,20 @@ fn sac_learns_pendulum_and_dac_imitates_ten_of_its_episodes_through_the_python_w
     let final_return = summary["final_return_mean"].as_f64().unwrap();
     assert!(final_return >= -200.0, "final return {final_return} on 20 unseen seeds: {summary}");
     assert_eq!(summary["replay_transitions"], summary["env_steps"], "{summary}");
+    // The update-to-data ratio is honoured: the actors wait for the
+    // learner, so every row's updates are updates_per_step (1) per env
+    // step past learning_starts, give or take the actor's stretches (50
+    // steps each) on their way: one, two at the most.
+    let metrics = std::fs::read_to_string(expert.join("metrics.csv")).unwrap();
+    let header: Vec<&str> = metrics.lines().next().unwrap().split(',').collect();
+    let column = |name: &str| header.iter().position(|c| *c == name).unwrap();
+    for row in metrics.lines().skip(1) {
+        let cells: Vec<&str> = row.split(',').collect();
+        let (steps, updates): (i64, i64) = (cells[column("env_steps")].parse().unwrap(), cells[column("updates")].parse().unwrap());
+        let owed = (steps - 1000).max(0);
+        assert!((updates - owed).abs() <= 100, "env steps {steps}, updates {updates}: {row}");
+        assert!(!cells[column("updates_per_second")].is_empty(), "{row}");
+    }
     // The policy lag is a TensorBoard scalar (tags are stored as text).
     let events = std::fs::read_dir(&expert).unwrap().flatten().find(|e| e.file_name().to_string_lossy().starts_with("events.out.tfevents"));
     let events = std::fs::read(events.expect("an event file among the artifacts").path()).unwrap();

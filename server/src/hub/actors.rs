@@ -85,14 +85,13 @@ impl Hub {
     pub(crate) fn publish(&self, weights: Arc<pb::PolicyWeights>) {
         let job_id = weights.job_id.clone();
         self.latest.insert(job_id.clone(), weights.clone());
-        crate::metrics::METRICS.weights_sent_bytes.inc_by(weights.safetensors.len() as u64);
         let msg = pb::ServerMessage { msg: Some(pb::server_message::Msg::Weights((*weights).clone())) };
         let mut told = std::collections::HashSet::new();
         for entry in self.inflight.iter().filter(|e| e.queued.stream.is_some() && e.queued.task.job_id == job_id) {
             // One copy per worker; a full session is one whose worker is
             // behind, and gets the next version instead.
-            if told.insert(entry.held.worker_id.clone()) {
-                let _ = entry.held.session.try_send(Ok(msg.clone()));
+            if told.insert(entry.held.worker_id.clone()) && entry.held.session.try_send(Ok(msg.clone())).is_ok() {
+                crate::metrics::METRICS.weights_sent_bytes.inc_by(weights.safetensors.len() as u64);
             }
         }
     }

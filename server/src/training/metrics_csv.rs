@@ -56,6 +56,12 @@ pub(crate) struct MetricsRow {
     /// written before it).
     pub(crate) checkpoint_seconds: f64,
     pub(crate) waiting_for_workers_seconds: f64,
+    /// Off-policy jobs: the learner's gradient updates so far (SAC's, one
+    /// minibatch each), and their rate over this iteration's train time
+    /// (empty on a resumed job's first row). updates / (env_steps -
+    /// learning_starts) is the update-to-data ratio the job kept.
+    pub(crate) updates: Option<u64>,
+    pub(crate) updates_per_second: Option<f64>,
 }
 
 /// The part of a row TensorBoard has and the CSV does not.
@@ -76,8 +82,9 @@ pub(crate) struct MetricsLog {
     metric_names: Vec<String>,
     /// None once the event file could not be made or written: the CSV goes on.
     events: Option<EventWriter>,
-    /// (env steps, train seconds) at the previous row, for the step rate.
-    last: (u64, f64),
+    /// (env steps, train seconds, updates) at the previous row, for the
+    /// rates (the updates unknown on a resumed job's first row).
+    last: (u64, f64, Option<u64>),
 }
 
 /// The CSV header: the row's field names, then one column per episode metric.
@@ -118,28 +125,33 @@ impl MetricsLog {
         let events = EventWriter::create(dir)
             .inspect_err(|e| warn!(job_id, error = %e, "cannot create the TensorBoard event file; metrics.csv only"))
             .ok();
-        Ok(Self { path, csv, metric_names, events, last: (0, 0.0) })
+        Ok(Self { path, csv, metric_names, events, last: (0, 0.0, Some(0)) })
     }
 
-    /// Where the step rate is measured from (a resumed job's checkpoint).
+    /// Where the step rate is measured from (a resumed job's checkpoint:
+    /// the updates done by then are not known here, so its first row has
+    /// no update rate).
     pub(crate) fn set_baseline(&mut self, env_steps: u64, train_seconds: f64) {
-        self.last = (env_steps, train_seconds);
+        self.last = (env_steps, train_seconds, None);
     }
 
     /// Appends a row, and its scalars to the event file.
     pub(crate) fn write(&mut self, row: &MetricsRow, extra: Extra) -> Result<(), TrainError> {
+        let (steps_before, seconds_before, updates_before) = self.last;
+        let seconds = (row.train_seconds - seconds_before).max(1e-9);
+        let step_rate = row.env_steps.saturating_sub(steps_before) as f64 / seconds;
+        let updates_per_second = row.updates.zip(updates_before).map(|(now, before)| now.saturating_sub(before) as f64 / seconds);
+        self.last = (row.env_steps, row.train_seconds, row.updates);
+        let row = MetricsRow { updates_per_second, ..row.clone() };
         let cells: Vec<Option<f64>> =
             self.metric_names.iter().map(|name| extra.evaluation.and_then(|e| e.episode_metrics.get(name).copied())).collect();
-        let result = self.csv.serialize((row, cells)).and_then(|()| Ok(self.csv.flush()?));
+        let result = self.csv.serialize((&row, cells)).and_then(|()| Ok(self.csv.flush()?));
         result.map_err(|e| TrainError::Write { what: "metrics", path: self.path.clone(), source: e.into() })?;
-        self.write_events(row, &extra);
+        self.write_events(&row, &extra, step_rate);
         Ok(())
     }
 
-    fn write_events(&mut self, row: &MetricsRow, extra: &Extra) {
-        let (steps_before, seconds_before) = self.last;
-        let rate = row.env_steps.saturating_sub(steps_before) as f64 / (row.train_seconds - seconds_before).max(1e-9);
-        self.last = (row.env_steps, row.train_seconds);
+    fn write_events(&mut self, row: &MetricsRow, extra: &Extra, rate: f64) {
         let Some(events) = &mut self.events else { return };
         let mut scalars: Vec<(String, f64)> = [
             ("reward/loss", row.reward_loss),
@@ -157,6 +169,7 @@ impl MetricsLog {
         .into_iter()
         .map(|(tag, v)| (tag.to_string(), v))
         .collect();
+        scalars.extend(row.updates_per_second.map(|r| ("throughput/updates_per_second".to_string(), r)));
         if let Some((versions, seconds)) = extra.policy_lag {
             scalars.extend([("policy/lag_versions".to_string(), versions), ("policy/lag_seconds".to_string(), seconds)]);
         }
@@ -197,7 +210,7 @@ mod tests {
         let text = std::fs::read_to_string(dir.join("metrics.csv")).unwrap();
         let lines: Vec<&str> = text.lines().collect();
         assert!(lines[0].starts_with("iteration,env_steps,wall_seconds,train_seconds,eval_return_mean,"), "{}", lines[0]);
-        assert!(lines[0].ends_with(",episodes,collect_seconds,reward_update_seconds,policy_update_seconds,evaluation_seconds,checkpoint_seconds,waiting_for_workers_seconds,eval_success"), "{}", lines[0]);
+        assert!(lines[0].ends_with(",episodes,collect_seconds,reward_update_seconds,policy_update_seconds,evaluation_seconds,checkpoint_seconds,waiting_for_workers_seconds,updates,updates_per_second,eval_success"), "{}", lines[0]);
         let columns = lines[0].split(',').count();
         assert!(lines[1..].iter().all(|l| l.split(',').count() == columns), "{text}");
         let cell = |line: &str, name: &str| line.split(',').nth(lines[0].split(',').position(|c| c == name).unwrap()).unwrap().to_string();
@@ -211,6 +224,27 @@ mod tests {
         let events = std::fs::read_dir(&dir).unwrap().flatten().filter(|e| e.file_name().to_string_lossy().starts_with("events."));
         let steps: Vec<i64> = events.flat_map(|e| crate::tensorboard::steps_in(&e.path())).collect();
         assert!(steps.contains(&100) && steps.iter().all(|s| *s <= 100), "{steps:?}");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn the_update_rate_is_measured_over_each_rows_train_seconds_and_not_across_a_resume() {
+        let dir = std::env::temp_dir().join(format!("irl-metrics-csv-rate-test-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let mut log = MetricsLog::open(&dir, "job", vec![], None).unwrap();
+        let row = |i, seconds, updates| MetricsRow { iteration: i, train_seconds: seconds, updates: Some(updates), ..Default::default() };
+        let extra = || Extra { learned_reward_std: 0.0, evaluation: None, policy_lag: None };
+        log.write(&row(1, 2.0, 100), extra()).unwrap();
+        log.write(&row(2, 6.0, 300), extra()).unwrap();
+        log.set_baseline(0, 6.0);
+        log.write(&row(3, 7.0, 350), extra()).unwrap();
+        log.write(&MetricsRow { iteration: 4, train_seconds: 8.0, ..Default::default() }, extra()).unwrap();
+        let text = std::fs::read_to_string(dir.join("metrics.csv")).unwrap();
+        let column = text.lines().next().unwrap().split(',').position(|c| c == "updates_per_second").unwrap();
+        let rates: Vec<&str> = text.lines().skip(1).map(|l| l.split(',').nth(column).unwrap()).collect();
+        // 100 in 2 s, 200 in 4 s; after a resume nothing to measure from;
+        // an on-policy row has none.
+        assert_eq!(rates, ["50.0", "50.0", "", ""], "{text}");
         std::fs::remove_dir_all(&dir).unwrap();
     }
 }

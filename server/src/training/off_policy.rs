@@ -202,7 +202,7 @@ impl OffPolicyLearner {
         let stats = self.objective.reward_stats();
         (p.reward_loss, p.reward_accuracy) = (stats.loss, stats.accuracy);
         let collected = Collected { batch, episodes_ended, policy_lag: done.policy_lag };
-        Iteration { collected, learned: Learned::env(vec![], stats), update }
+        Iteration { collected, learned: Learned::env(vec![], stats), update, updates: Some(self.sac.updates()) }
     }
 
     /// The job's actors, on their first iteration here (a new job, or one

@@ -65,7 +65,7 @@ impl OnPolicy {
         let started = Instant::now();
         let update = self.update_policy(job, iteration, &collected.batch, &learned.rewards)?;
         job.phases.policy_update = started.elapsed().as_secs_f64();
-        Ok(Iteration { collected, learned, update })
+        Ok(Iteration { collected, learned, update, updates: None })
     }
 
     /// Fits the learned reward to the demos against this batch and

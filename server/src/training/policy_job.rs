@@ -99,6 +99,8 @@ pub(super) struct Iteration {
     pub(super) collected: Collected,
     pub(super) learned: Learned,
     pub(super) update: PolicyStats,
+    /// Off-policy jobs: the learner's SAC updates so far.
+    pub(super) updates: Option<u64>,
 }
 
 /// How the job learns: each mode holds what it needs and nothing else.
@@ -559,7 +561,9 @@ impl JobCore<'_> {
         self.install_stop();
         let resumed_at = (first > 1).then_some(first - 1);
         let mut log = MetricsLog::open(&self.ctx.dir, &self.ctx.id, self.metric_names.clone(), resumed_at)?;
-        log.set_baseline(self.counters.progress.env_steps, self.counters.progress.train_seconds);
+        if resumed_at.is_some() {
+            log.set_baseline(self.counters.progress.env_steps, self.counters.progress.train_seconds);
+        }
         self.log = Some(log);
         (self.ctx.report)(&self.counters.progress);
         Ok(())
@@ -823,6 +827,9 @@ impl JobCore<'_> {
             evaluation_seconds: p.phases.evaluation,
             checkpoint_seconds: p.phases.checkpoint,
             waiting_for_workers_seconds: p.phases.waiting_for_workers,
+            updates: done.updates,
+            // The metrics log measures it, from its previous row.
+            updates_per_second: None,
         }
     }
 
