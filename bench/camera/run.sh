@@ -2,7 +2,8 @@
 # uav-landing from its downward camera (docs/RESULTS.md, issue 29): BC-CNN
 # and DAC-CNN from the scripted pilot's camera demos, seeds 1-3.
 #   bench/camera/run.sh ALGO CAMERA DEMOS SEEDS...   e.g. bench/camera/run.sh dac 32 10 1 2 3
-# ALGO is bc or dac, CAMERA 32 or 64 (bc only has a 64 template). Each run's
+# ALGO is a template's name: bc, dac, dacaug (the shift), dacue4 (update_every = 4),
+# daccrit (the actor on the critics' encoder); CAMERA 32 or 64 (bc only has a 64 template). Each run's
 # summary line is appended to results-CAMERA.out in the working directory;
 # the pilot's demos are flown into demosCAMERA-DEMOS.safetensors first ([pilot]).
 set -euo pipefail
