@@ -502,6 +502,27 @@ mod tests {
         }
     }
 
+    /// SAC's actor as the jobs build it: a squashed Gaussian with a
+    /// state-dependent std over ReLU layers.
+    fn squashed_actor(
+        obs_dim: usize,
+        action_space: &Space,
+        hidden: Vec<usize>,
+        encoder: Option<irl_core::nets::EncoderArch>,
+    ) -> irl_core::nets::PolicyArch {
+        irl_core::nets::PolicyArch {
+            obs_dim,
+            action_space: action_space.clone(),
+            hidden,
+            activation: Activation::Relu,
+            state_dependent_std: true,
+            init_log_std: 0.0,
+            normalize_observations: false,
+            squash: true,
+            encoder,
+        }
+    }
+
     #[test]
     fn updates_move_the_critics_towards_the_targets_and_are_seeded() {
         use irl_core::nets::PolicyArch;
@@ -543,23 +564,13 @@ mod tests {
     #[test]
     fn the_actor_reads_the_critics_frame_encoder_unless_told_otherwise() {
         use irl_core::arch::ConvLayer;
-        use irl_core::nets::{CnnArch, EncoderArch, PolicyArch};
+        use irl_core::nets::{CnnArch, EncoderArch};
         let frames = Space::image(8, 8, 1);
         let cnn = CnnArch { layers: vec![ConvLayer { channels: 4, kernel: 4, stride: 4 }], features: 8 };
         let encoder = EncoderArch::for_space(&frames, &cnn).unwrap().unwrap();
         let obs_dim = frames.flat_dim();
         let space = Space::vector(vec![-1.0], vec![1.0]);
-        let arch = PolicyArch {
-            obs_dim,
-            action_space: space.clone(),
-            hidden: vec![8],
-            activation: Activation::Relu,
-            state_dependent_std: true,
-            init_log_std: 0.0,
-            normalize_observations: false,
-            squash: true,
-            encoder: Some(encoder.clone()),
-        };
+        let arch = squashed_actor(obs_dim, &space, vec![8], Some(encoder.clone()));
         let n = 16;
         tch::manual_seed(3);
         let pixels = || (Tensor::rand([n, obs_dim as i64], (Kind::Float, Device::Cpu)) * 255.0).round();
@@ -664,24 +675,14 @@ mod tests {
     fn sac_cnn_update_rate() {
         use std::time::Instant;
 
-        use irl_core::nets::{CnnArch, EncoderArch, PolicyArch};
+        use irl_core::nets::{CnnArch, EncoderArch};
         tch::set_num_threads(1);
         let (frames, space) = (Space::image(64, 64, 3), Space::vector(vec![-1.0; 2], vec![1.0; 2]));
         let encoder = EncoderArch::for_space(&frames, &CnnArch::nature()).unwrap().unwrap();
         let obs_dim = frames.flat_dim();
         let (device, device_name) = bench_device();
         for batch_size in [128, 256] {
-            let arch = PolicyArch {
-                obs_dim,
-                action_space: space.clone(),
-                hidden: vec![256, 256],
-                activation: Activation::Relu,
-                state_dependent_std: true,
-                init_log_std: 0.0,
-                normalize_observations: false,
-                squash: true,
-                encoder: Some(encoder.clone()),
-            };
+            let arch = squashed_actor(obs_dim, &space, vec![256, 256], Some(encoder.clone()));
             let actor_vs = nn::VarStore::new(device);
             let mut init = Pcg64::seed_from_u64(1);
             let actor = PolicyNet::new(&actor_vs.root(), &arch, &mut init);
@@ -726,19 +727,8 @@ mod tests {
     fn measure_update_rate(hidden: usize, batch_size: usize) {
         use std::time::Instant;
 
-        use irl_core::nets::PolicyArch;
         let space = Space::vector(vec![-2.0], vec![2.0]);
-        let arch = PolicyArch {
-            obs_dim: 3,
-            action_space: space.clone(),
-            hidden: vec![hidden, hidden],
-            activation: Activation::Relu,
-            state_dependent_std: true,
-            init_log_std: 0.0,
-            normalize_observations: false,
-            squash: true,
-            encoder: None,
-        };
+        let arch = squashed_actor(3, &space, vec![hidden, hidden], None);
         let (device, device_name) = bench_device();
         let actor_vs = nn::VarStore::new(device);
         let mut init = Pcg64::seed_from_u64(1);

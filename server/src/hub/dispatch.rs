@@ -100,6 +100,7 @@ impl Hub {
             let queued = Queued::new(wire, index, (&weights, &shape), &reply, timeout);
             Queued { prefer, live: live.clone(), ..queued }
         });
+        // Made before the queue's lock is taken (each parses its options).
         self.queue.push_all(queued.collect::<Vec<_>>());
         let _taken_back_on_exit = TakeBack { hub: self, reply };
         let past_deadline = async {

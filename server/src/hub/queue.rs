@@ -186,9 +186,7 @@ impl TaskQueue {
             let _ = tokio::time::timeout(AFFINITY_WAIT, changed).await;
         }
     }
-}
 
-impl TaskQueue {
     /// Removes and returns the first task `takes`, dropping the tasks of
     /// stopped jobs it passes on the way. It looks no further than that
     /// task: a scan of the whole queue at every pop made each dispatch
